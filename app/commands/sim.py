@@ -1,0 +1,175 @@
+"""`exo-session sim`: the report's control experiments on the simulated linear test bed."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+from app import exit_codes
+from app.arguments import UsageError, finite_number, output_file, output_folder, whole_number
+from exo_driver.experiments import (
+    CONTROLLERS,
+    REPORT_AMPLITUDE,
+    REPORT_TABLE_3,
+    SIGNALS,
+    ExperimentConfig,
+    ExperimentResult,
+    run_experiment,
+    plant_options,
+)
+from exo_driver.controllers.pi import REPORT_KI, REPORT_KP
+from exo_driver.testbed import LinearTestBed
+
+MAX_LOAD_N = 20.0
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser(
+        "sim",
+        help="run the report's step, ramp and sine experiments on the simulated test bed",
+        description="Simulate the report's linear test bed (pump + FAM + load) under PI or MRAC control.",
+    )
+    p.add_argument("--controller", choices=CONTROLLERS, default="pi", help="position controller (default pi)")
+    p.add_argument("--signal", choices=SIGNALS, default="step", help="desired strain signal (default step)")
+    p.add_argument("--all", action="store_true", help="run all six controller × signal experiments beside Table 3")
+    p.add_argument("--trials", type=whole_number(1, 1000), default=1,
+                   help="trials; more than 1 adds seeded sensor noise and plant spread (default 1: the noise-free simulation)")
+    p.add_argument("--seed", type=whole_number(0, 2**32 - 1), default=0, help="seed of the trial variation (default 0)")
+    p.add_argument("--kp", type=finite_number(0.0, 100.0), default=REPORT_KP, help=f"PI proportional gain (default {REPORT_KP})")
+    p.add_argument("--ki", type=finite_number(0.0, 100.0), default=REPORT_KI, help=f"PI integral gain (default {REPORT_KI})")
+    p.add_argument("--anti-windup", action="store_true", help="PI stops integrating while saturated (off reproduces the report)")
+    p.add_argument("--mrac-gains", choices=("experiment", "simulation"), default="experiment",
+                   help="Table 2 initial gains for MRAC (default experiment)")
+    p.add_argument("--friction", action="store_true", help="realistic pump: dry friction plus the rig's 0.53 PWM boost")
+    p.add_argument("--load", type=finite_number(0.0, MAX_LOAD_N, "N"), default=0.0, metavar="NEWTONS",
+                   help="hanging load in newtons on top of the bladder's own stiffness (default 0)")
+    p.add_argument("--amplitude", type=float, default=REPORT_AMPLITUDE, metavar="STRAIN",
+                   help=f"peak desired strain (default {REPORT_AMPLITUDE})")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.add_argument("--plot", type=output_file, metavar="FILE.png", help="write a report-style plot")
+    p.add_argument("--csv", type=output_file, metavar="FILE", help="write the (mean) series as CSV")
+    p.add_argument("--out-dir", type=output_folder, default=Path("plots"), metavar="DIR",
+                   help="with --all: the folder for the six plots (default ./plots)")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.all and (args.plot or args.csv):
+        raise UsageError("exo-session sim: --all writes its plots into --out-dir; --plot and --csv go with one experiment")
+    configs = _configs(args)
+    _check_amplitude(configs[0], args.amplitude)
+    if args.all:
+        return _run_all(args, configs)
+    result = run_experiment(configs[0])
+    if args.plot:
+        from app.plots import plot_experiment
+
+        plot_experiment(result, args.plot)
+    if args.csv:
+        write_series_csv(result, args.csv)
+    if args.json:
+        json.dump(experiment_json(result, with_series=True), sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+    else:
+        print(format_table([result]))
+    return exit_codes.OK
+
+
+def _configs(args: argparse.Namespace) -> list[ExperimentConfig]:
+    common = dict(
+        trials=args.trials, seed=args.seed, kp=args.kp, ki=args.ki, anti_windup=args.anti_windup,
+        mrac_initial_gains=args.mrac_gains, friction=args.friction, amplitude=args.amplitude,
+        hanging_load_n=args.load,
+    )
+    if not args.all:
+        return [ExperimentConfig(controller=args.controller, signal=args.signal, **common)]
+    return [ExperimentConfig(controller=c, signal=s, **common) for s in SIGNALS for c in CONTROLLERS]
+
+
+def _check_amplitude(config: ExperimentConfig, amplitude: float) -> None:
+    fam = LinearTestBed(plant_options(config, None)).fam
+    if not 0.0 < amplitude < fam.max_strain:  # also rejects NaN
+        raise UsageError(
+            f"exo-session sim: argument --amplitude: strain {amplitude:g} is outside the {fam.name} model's "
+            f"range (0, {fam.max_strain:.3f}), its maximum contraction"
+        )
+
+
+def _run_all(args: argparse.Namespace, configs: list[ExperimentConfig]) -> int:
+    from app.plots import plot_experiment
+
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    results = []
+    for config in configs:
+        result = run_experiment(config)
+        results.append(result)
+        plot_experiment(result, args.out_dir / f"{config.controller}-{config.signal}.png")
+    if args.json:
+        json.dump({"experiments": [experiment_json(r, with_series=False) for r in results]}, sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+    else:
+        print(format_table(results))
+        print(f"\nplots: {', '.join(str(args.out_dir / f'{r.config.controller}-{r.config.signal}.png') for r in results)}")
+    return exit_codes.OK
+
+
+def experiment_json(result: ExperimentResult, with_series: bool) -> dict:
+    c = result.config
+    out: dict = {
+        "controller": c.controller,
+        "signal": c.signal,
+        "trials": c.trials,
+        "seed": c.seed,
+        "friction": c.friction,
+        "load_n": c.hanging_load_n,
+        "amplitude": c.amplitude,
+        "parameters": {"kp": c.kp, "ki": c.ki, "anti_windup": c.anti_windup} if c.controller == "pi"
+        else {"initial_gains": c.mrac_initial_gains},
+        "metrics": result.metrics,
+        "metrics_std": result.metrics_std,
+        "report_table_3_mean_abs_error": REPORT_TABLE_3.get((c.controller, c.signal)),
+    }
+    if with_series:
+        out["series"] = {k: [round(float(v), 6) for v in values] for k, values in result.mean_series().items()}
+        if c.trials > 1:
+            out["series_std"] = {k: [round(float(v), 6) for v in values]
+                                 for k, values in result.std_series().items() if k not in ("t", "desired")}
+    return out
+
+
+def write_series_csv(result: ExperimentResult, path: Path) -> None:
+    mean, std = result.mean_series(), result.std_series()
+    columns = [k for k in ("t", "desired", "strain", "u", "reference") if k in mean]
+    header = ["t_s" if k == "t" else k for k in columns]
+    spread = [k for k in ("strain", "u") if result.config.trials > 1]
+    header += [f"{k}_std" for k in spread]
+    tmp = path.with_name(path.name + ".partial")
+    with tmp.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        for i in range(len(mean["t"])):
+            writer.writerow([f"{mean[k][i]:.6g}" for k in columns] + [f"{std[k][i]:.6g}" for k in spread])
+    tmp.replace(path)
+
+
+def format_table(results: list[ExperimentResult]) -> str:
+    def cell(value, digits=4):
+        return "—" if value is None else f"{value:.{digits}f}"
+
+    rows = [("signal", "controller", "|e| ours", "Table 3", "|e| vs desired", "lag s", "overshoot", "final", "settle s")]
+    for r in results:
+        m, c = r.metrics, r.config
+        rows.append((
+            c.signal, c.controller.upper(), cell(m["mean_abs_error"]), cell(REPORT_TABLE_3.get((c.controller, c.signal))),
+            cell(m["mean_abs_error_vs_desired"]), cell(m["lag_s"], 2), cell(m["max_overshoot"]),
+            cell(m["final_value"]), cell(m["settling_time_s"], 2),
+        ))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(v.ljust(w) if i < 2 else v.rjust(w) for i, (v, w) in enumerate(zip(row, widths))) for row in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    note = ("|e|: mean absolute tracking error, PI against the desired strain, MRAC against its reference model "
+            "(as Table 3); lag: step, time to half the step; ramp and sine, best-aligning delay.")
+    return "\n".join(lines) + "\n" + note

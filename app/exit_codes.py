@@ -1,0 +1,6 @@
+"""Exit codes of `exo-session`, one place for all of them (DESIGN.md, Command line)."""
+
+OK = 0
+RUNTIME_FAILURE = 1
+BAD_INPUT = 2
+SAFETY_TRIP = 3

@@ -1,0 +1,92 @@
+"""`exo-session sim` as a user runs it."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from app.cli import main
+
+EXO = str(Path(sys.executable).with_name("exo-session"))
+
+
+def run_json(capsys, *args):
+    assert main(["sim", *args, "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_json_has_the_metrics_and_equal_length_series(capsys):
+    out = run_json(capsys, "--controller", "pi", "--signal", "ramp")
+    for key in ("mean_abs_error", "mean_abs_error_vs_desired", "lag_s", "max_overshoot", "final_value", "settling_time_s"):
+        assert key in out["metrics"]
+    series = out["series"]
+    assert set(series) == {"t", "desired", "strain", "u"}
+    assert len({len(v) for v in series.values()}) == 1 and len(series["t"]) == 2000
+    assert 0.3 <= out["metrics"]["lag_s"] <= 1.5
+    assert out["report_table_3_mean_abs_error"] == 0.0137
+
+
+def test_mrac_json_carries_the_reference_model(capsys):
+    out = run_json(capsys, "--controller", "mrac", "--signal", "sine", "--trials", "3", "--seed", "4")
+    assert len(out["series"]["reference"]) == len(out["series"]["t"]) == 4000
+    assert out["metrics_std"]["mean_abs_error"] > 0
+    assert set(out["series_std"]) == {"strain", "u", "reference"}
+
+
+def test_gains_change_the_result(capsys):
+    slow = run_json(capsys, "--signal", "ramp", "--kp", "1.0")["metrics"]["lag_s"]
+    fast = run_json(capsys, "--signal", "ramp", "--kp", "4.0")["metrics"]["lag_s"]
+    assert slow > fast
+
+
+def test_plot_and_csv_files(tmp_path, capsys):
+    png, csv_path = tmp_path / "pi.png", tmp_path / "pi.csv"
+    assert main(["sim", "--trials", "2", "--plot", str(png), "--csv", str(csv_path)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    lines = csv_path.read_text().splitlines()
+    assert lines[0] == "t_s,desired,strain,u,strain_std,u_std"
+    assert len(lines) == 2001
+    assert not list(tmp_path.glob("*.partial*"))
+
+
+def test_all_prints_a_table_beside_table_3_and_writes_six_plots(tmp_path, capsys):
+    assert main(["sim", "--all", "--out-dir", str(tmp_path / "plots")]) == 0
+    out = capsys.readouterr().out
+    assert "Table 3" in out
+    for value in ("0.0102", "0.0034", "0.0137", "0.0045", "0.0197", "0.0106"):
+        assert value in out
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == sorted(
+        f"{c}-{s}.png" for c in ("pi", "mrac") for s in ("step", "ramp", "sine")
+    )
+
+
+@pytest.mark.parametrize(
+    "args, names",
+    [
+        (["--trials", "-3"], "--trials"),
+        (["--trials", "many"], "--trials"),
+        (["--controller", "pid"], "--controller"),
+        (["--kp", "nan"], "--kp"),
+        (["--ki", "inf"], "--ki"),
+        (["--amplitude", "0.6"], "--amplitude"),
+        (["--amplitude", "nan"], "--amplitude"),
+        (["--plot", "/no/such/folder/x.png"], "--plot"),
+        (["--all", "--csv", "x.csv"], "--all"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line_naming_the_problem(args, names, tmp_path):
+    result = subprocess.run([EXO, "sim", *args], capture_output=True, text=True, cwd=tmp_path)
+    assert result.returncode == 2
+    assert result.stdout == ""
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and names in lines[0], result.stderr
+    assert "Traceback" not in result.stderr
+    assert list(tmp_path.iterdir()) == []  # nothing half-written
+
+
+def test_no_subcommand_shows_the_commands():
+    result = subprocess.run([EXO], capture_output=True, text=True)
+    assert result.returncode == 0
+    assert "sim" in result.stdout
