@@ -1,0 +1,1 @@
+"""Benchmarks: each prints its figures and the ratio against a named peer, never asserts on time."""

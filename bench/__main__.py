@@ -1,0 +1,19 @@
+"""`python -m bench` (or `make bench`): run every benchmark, or those named on the command line."""
+
+import sys
+
+from bench import pi_vs_simple_pid, sim_vs_python_control
+
+BENCHMARKS = {
+    "sim": sim_vs_python_control.main,
+    "pi": pi_vs_simple_pid.main,
+}
+
+if __name__ == "__main__":
+    names = sys.argv[1:] or list(BENCHMARKS)
+    unknown = [n for n in names if n not in BENCHMARKS]
+    if unknown:
+        sys.exit(f"bench: unknown benchmark {', '.join(unknown)}; choose from {', '.join(BENCHMARKS)}")
+    for name in names:
+        BENCHMARKS[name]()
+        print()
