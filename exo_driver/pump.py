@@ -78,6 +78,9 @@ class SyringePump:
         self.current_a = 0.0
         self.speed_rad_s = 0.0
         self.piston_m = piston_m
+        #: A jammed screw (a blocked pump): the shaft cannot turn whatever the duty.
+        self.jammed = False
+        self.slip_m_per_s_per_pa = self.parameters.slip_m_per_s_per_pa
 
     @property
     def piston_speed_m_s(self) -> float:
@@ -92,6 +95,9 @@ class SyringePump:
         load = pressure_pa * self._torque_per_pa
         friction = p.coulomb_friction_nm
         i, w = self.current_a, self.speed_rad_s
+        if self.jammed:
+            self._stay_stuck(voltage)
+            return
         if friction > 0.0 and w == 0.0:
             drive = p.torque_constant_nm_per_a * i - load
             if abs(drive) <= friction:
@@ -112,13 +118,32 @@ class SyringePump:
         self._slip(pressure_pa)
         self._end_stops()
 
+    def run(self, duty: float, pressure_pa: float, substeps: int) -> None:
+        """`substeps` sub-steps at constant duty and pressure.
+
+        While dry friction holds the shaft, the current relaxes monotonically towards V/R,
+        so if it stays inside the stiction band at both ends it does so throughout and the
+        whole stretch is one exact step. Otherwise, sub-step by sub-step.
+        """
+        p = self.parameters
+        if self.speed_rad_s == 0.0 and p.coulomb_friction_nm > 0.0 and not self.jammed and not self.slip_m_per_s_per_pa:
+            voltage = max(-1.0, min(1.0, duty if duty == duty else 0.0)) * p.supply_v
+            final = voltage / p.resistance_ohm + (self.current_a - voltage / p.resistance_ohm) * self._stuck_decay**substeps
+            load = pressure_pa * self._torque_per_pa
+            kt, friction = p.torque_constant_nm_per_a, p.coulomb_friction_nm
+            if abs(kt * self.current_a - load) <= friction and abs(kt * final - load) <= friction:
+                self.current_a = final
+                return
+        for _ in range(substeps):
+            self.substep(duty, pressure_pa)
+
     def _stay_stuck(self, voltage: float) -> None:
         r = self.parameters.resistance_ohm
         self.current_a = voltage / r + (self.current_a - voltage / r) * self._stuck_decay
         self.speed_rad_s = 0.0
 
     def _slip(self, pressure_pa: float) -> None:
-        creep = self.parameters.slip_m_per_s_per_pa
+        creep = self.slip_m_per_s_per_pa
         if creep and pressure_pa > 0.0:
             self.piston_m -= creep * pressure_pa * self.substep_s
 
@@ -148,6 +173,24 @@ def _exact_discretisation(p: PumpParameters, h: float, screw: float):
     return (tuple(map(float, ad[0, :2])), tuple(map(float, ad[1, :2])), tuple(map(float, ad[2, :2]))), tuple(
         tuple(map(float, row)) for row in bd
     )
+
+
+def load_aware_duty(u: float, pressure_pa: float, parameters: PumpParameters,
+                    boost: float = REPORT_BREAKAWAY_DUTY, deadband: float = 0.005) -> float:
+    """The finger rig's friction boost: A.1's boost, less what the pressure already gives.
+
+    Pushing in, the boost overcomes dry friction and the controller handles the load. Pulling
+    back, the syringe pressure already turns the screw backwards, so the full 0.53 would make
+    the plunger jump; the boost is reduced by the duty the pressure is worth (never below 0).
+    A tiny effort (below `deadband`) is no effort: no boost, no chatter around a target.
+    """
+    if u != u or abs(u) < deadband:
+        return 0.0
+    if u > 0.0:
+        return min(1.0, u + boost)
+    stall_torque_per_duty = parameters.torque_constant_nm_per_a * parameters.supply_v / parameters.resistance_ohm
+    assist = max(0.0, pressure_pa) * parameters.load_torque_per_pa / stall_torque_per_duty
+    return max(-1.0, u - max(0.0, boost - assist))
 
 
 def boosted_duty(u: float, boost: float = REPORT_BREAKAWAY_DUTY) -> float:

@@ -1,0 +1,329 @@
+"""The safety supervisor: sees every reading and every command; a controller cannot talk around it.
+
+Each tick the executor asks `check()` for a verdict on the newest reading and the target,
+then passes the controller's effort through `gate()`, which is the only way a command reaches
+the rig. Trips are graded (warn → hold → release → disable) and latched: a trip never clears
+by itself; `acknowledge()` clears a hold or a release (never a disable) once a person has
+seen it. Every decision is a `SafetyEvent` with its reason, its values and the action taken.
+Checks act on a single tick's evidence (two for a missing reading) so an unsafe reading trips
+within two control ticks of becoming visible.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from exo_driver.kinematics import CHANNEL_JOINTS, DeviceModel
+from exo_driver.rig import MOTORS_OFF, RELEASE, RigCommand, RigReading
+from protocols.records import CHANNELS, JOINTS, Pair, SafetyAction, SafetyEvent, Triple
+
+_SEVERITY = {SafetyAction.WARN: 0, SafetyAction.HOLD: 1, SafetyAction.RELEASE: 2, SafetyAction.DISABLE: 3}
+_RAD = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    """The protocol's limits, in degrees: what this patient's therapist allowed."""
+
+    min_deg: Triple
+    max_deg: Triple
+    overshoot_tolerance_deg: float
+    max_joint_speed_deg_s: float
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """Thresholds of the checks (docs/safety.md gives the reasoning for each)."""
+
+    #: The hard range limit trips this far inside the therapist's limit: the sensors' error bound.
+    limit_guard_deg: float = 1.0
+    #: A flex reading outside this span is not a finger.
+    sensor_span_deg: tuple[float, float] = (-30.0, 150.0)
+    #: More than this change in one 10 ms tick (800 deg/s) is a sensor fault, not motion.
+    implausible_step_deg: float = 8.0
+    #: Each channel's speed (as its first joint's angle) may reach this multiple of the
+    #: protocol's speed cap, never less than the floor.
+    speed_margin: float = 2.0
+    speed_floor_deg_s: float = 60.0
+    #: No single joint may move faster than this. The DIP is observed, not driven: it runs
+    #: ahead of the PIP when the finger extends, so it gets a bound of its own, still far
+    #: below a runaway pump (≥ 260 deg/s at the MCP).
+    joint_speed_limit_deg_s: float = 150.0
+    speed_window_ticks: int = 5
+    #: A reading bit-identical this many ticks while its plunger moved this far is frozen.
+    frozen_ticks: int = 10
+    frozen_piston_m: float = 0.3e-3
+    #: Reverse-on-load: syringe pressure above this releases (a finger resisting, a jam).
+    reverse_on_load_pa: float = 250e3
+    #: Flex-sensor excursion against plunger-volume excursion, per channel (m of tendon).
+    residual_limit_m: float = 0.15e-3
+    #: Blocked pump: |effort| at least this for this many ticks with the plunger this still.
+    blocked_effort: float = 0.9
+    blocked_ticks: int = 25
+    blocked_piston_m: float = 0.05e-3
+    #: Consecutive ticks without a reading before the trip (the first is motors-off only).
+    stale_ticks: int = 2
+    #: A tick later than this is recorded; later than the hold level stops the motors.
+    deadline_warn_s: float = 0.005
+    deadline_hold_s: float = 0.05
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    action: SafetyAction | None  # the latched action in force, None when all is well
+    use_readings: bool  # False: no trustworthy reading this tick, the controller must not run
+    motors_off_this_tick: bool = False
+
+
+class Supervisor:
+    def __init__(self, limits: SafetyLimits, device: DeviceModel | None = None,
+                 config: SupervisorConfig | None = None) -> None:
+        self.limits = limits
+        self.device = device or DeviceModel()
+        self.config = config or SupervisorConfig()
+        c = self.config
+        self._speed_limit = max(c.speed_floor_deg_s, c.speed_margin * limits.max_joint_speed_deg_s)
+        self._trip_max = tuple(m - c.limit_guard_deg for m in limits.max_deg)
+        self._trip_min = tuple(m - c.limit_guard_deg for m in limits.min_deg)
+        self.action: SafetyAction | None = None
+        self.events: list[SafetyEvent] = []
+        self._history: list[Triple] = []  # recent valid flex readings, newest last
+        self._pistons: list[Pair] = []
+        self._efforts: list[Pair] = []
+        self._missing_ticks = 0
+        self._identical_ticks = [0, 0, 0]
+        self._slack_excursion_m: Pair | None = None
+        self._tripped_reasons: set[str] = set()
+
+    # -- what the executor calls -----------------------------------------------------------
+
+    def check(self, t_s: float, reading: RigReading | None, target_deg: Triple, destination_deg: Triple,
+              approach: tuple[int, int], link_lost: bool = False) -> Verdict:
+        """Judge the newest reading; trips latch and are recorded.
+
+        `target_deg` is this tick's setpoint; `destination_deg` the pose the current move
+        goes to (or holds) and `approach` per channel its direction (+1 flexing, −1
+        extending, 0 none yet): overshoot means past the destination in that direction.
+        """
+        if link_lost:
+            self._trip(t_s, "link_lost", SafetyAction.DISABLE, "The connection to the device was lost.")
+            return Verdict(self.action, use_readings=False)
+        if reading is None:
+            self._missing_ticks += 1
+            if self._missing_ticks >= self.config.stale_ticks:
+                self._trip(t_s, "stale_sensor", SafetyAction.RELEASE,
+                           "The device stopped sending readings.", {"missing_ticks": self._missing_ticks})
+            return Verdict(self.action, use_readings=False, motors_off_this_tick=True)
+        self._missing_ticks = 0
+        if not self._sensors_plausible(t_s, reading):
+            return Verdict(self.action, use_readings=False)
+        self._check_motion(t_s, reading, destination_deg, approach)
+        self._check_actuators(t_s, reading)
+        self._history.append(reading.joint_deg)
+        self._pistons.append(reading.piston_m)
+        del self._history[: -self.config.frozen_ticks - 1]
+        del self._pistons[: -max(self.config.frozen_ticks, self.config.blocked_ticks) - 1]
+        return Verdict(self.action, use_readings=True)
+
+    def gate(self, effort: Pair, verdict: Verdict) -> RigCommand:
+        """The command that reaches the rig: the effort only when nothing is latched."""
+        self._efforts.append(effort)
+        del self._efforts[: -self.config.blocked_ticks - 1]
+        action = self.action
+        if action is None or action is SafetyAction.WARN:
+            if verdict.motors_off_this_tick or not verdict.use_readings:
+                return MOTORS_OFF
+            return RigCommand(duty=(_clip(effort[0]), _clip(effort[1])))
+        if action is SafetyAction.RELEASE:
+            return RELEASE
+        return MOTORS_OFF
+
+    def clamp_target(self, t_s: float, target_deg: Triple) -> Triple:
+        """Targets never leave the protocol's range; one outside is clamped and recorded."""
+        lo, hi = self.limits.min_deg, self.limits.max_deg
+        clamped = tuple(min(max(v, lo[j]), hi[j]) for j, v in enumerate(target_deg))
+        if clamped != tuple(target_deg):
+            self._trip(t_s, "target_outside_limits", SafetyAction.WARN,
+                       "A target outside the protocol's limits was clamped to them.",
+                       {f"{JOINTS[j]}_target_deg": v for j, v in enumerate(target_deg)})
+        return clamped
+
+    def request_stop(self, t_s: float, reason: str = "user_stop", message: str = "Stopped at the user's request.") -> None:
+        self._trip(t_s, reason, SafetyAction.HOLD, message)
+
+    def report_lateness(self, t_s: float, lateness_s: float) -> None:
+        c = self.config
+        if lateness_s > c.deadline_hold_s:
+            self._trip(t_s, "deadline_overrun", SafetyAction.HOLD,
+                       "The control loop fell behind; the motors were stopped.", {"late_ms": lateness_s * 1e3})
+        elif lateness_s > c.deadline_warn_s:
+            self._record(t_s, "deadline_overrun", SafetyAction.WARN, "A control tick ran late.",
+                         {"late_ms": lateness_s * 1e3})
+
+    def escalate(self, t_s: float, reason: str, action: SafetyAction, message: str, values: dict | None = None) -> None:
+        """A trip decided outside the per-tick checks (e.g. a release that cannot finish)."""
+        self._trip(t_s, reason, action, message, values or {})
+
+    def acknowledge(self) -> bool:
+        """A person has seen the trip: clear a hold or release. A disable stays."""
+        if self.action is SafetyAction.DISABLE:
+            return False
+        self.action = None
+        self._tripped_reasons.clear()
+        self._history.clear()
+        self._missing_ticks = 0
+        self._identical_ticks = [0, 0, 0]
+        return True
+
+    def drain_events(self) -> list[SafetyEvent]:
+        events, self.events = self.events, []
+        return events
+
+    def check_start(self, t_s: float, reading: RigReading | None) -> str | None:
+        """Before anything moves: the finger must be readable and inside its limits."""
+        if reading is None:
+            return "the device sent no reading"
+        for j, name in enumerate(JOINTS):
+            value = reading.joint_deg[j]
+            if value != value:
+                return f"the {name.upper()} sensor gives no reading"
+            if value > self._trip_max[j] or value < self._trip_min[j]:
+                return (f"the {name.upper()} joint reads {value:.1f}°, outside its limits "
+                        f"{self.limits.min_deg[j]:g}° to {self.limits.max_deg[j]:g}°")
+        self._slack_excursion_m = self.device.geometry.excursion_m(reading.joint_deg)
+        return None
+
+    # -- checks ----------------------------------------------------------------------------
+
+    def _sensors_plausible(self, t_s: float, reading: RigReading) -> bool:
+        c = self.config
+        last = self._history[-1] if self._history else None
+        ok = True
+        for j, value in enumerate(reading.joint_deg):
+            name = JOINTS[j]
+            if value != value:
+                self._trip(t_s, "missing_sensor", SafetyAction.RELEASE,
+                           f"The {name.upper()} sensor stopped giving readings.", joint=name)
+                ok = False
+            elif not c.sensor_span_deg[0] <= value <= c.sensor_span_deg[1]:
+                self._trip(t_s, "implausible_sensor", SafetyAction.RELEASE,
+                           f"The {name.upper()} sensor reads an impossible angle.", {"reading_deg": value}, joint=name)
+                ok = False
+            elif last is not None and abs(value - last[j]) > c.implausible_step_deg:
+                self._trip(t_s, "implausible_sensor", SafetyAction.RELEASE,
+                           f"The {name.upper()} sensor jumped further than a finger can move.",
+                           {"reading_deg": value, "previous_deg": last[j]}, joint=name)
+                ok = False
+        if ok and self._pistons:
+            for j, value in enumerate(reading.joint_deg):
+                self._identical_ticks[j] = self._identical_ticks[j] + 1 if last is not None and value == last[j] else 0
+                if self._identical_ticks[j] >= c.frozen_ticks:
+                    channel = 0 if j == 0 else 1
+                    moved = abs(reading.piston_m[channel] - self._pistons[-c.frozen_ticks][channel])
+                    if moved > c.frozen_piston_m:
+                        self._trip(t_s, "frozen_sensor", SafetyAction.RELEASE,
+                                   f"The {JOINTS[j].upper()} sensor stopped changing while the finger moved.",
+                                   {"reading_deg": value, "piston_moved_mm": moved * 1e3}, joint=JOINTS[j])
+                        ok = False
+        return ok
+
+    def _check_motion(self, t_s: float, reading: RigReading, destination_deg: Triple, approach: tuple[int, int]) -> None:
+        c, limits = self.config, self.limits
+        angles = reading.joint_deg
+        for j, value in enumerate(angles):
+            name = JOINTS[j]
+            if value > self._trip_max[j]:
+                self._trip(t_s, "hard_limit", SafetyAction.RELEASE,
+                           f"The {name.upper()} joint reached its flexion limit.",
+                           {"reading_deg": value, "limit_deg": limits.max_deg[j]}, joint=name)
+            elif value < self._trip_min[j]:
+                self._trip(t_s, "hard_limit", SafetyAction.HOLD,
+                           f"The {name.upper()} joint went past its extension limit.",
+                           {"reading_deg": value, "limit_deg": limits.min_deg[j]}, joint=name)
+        geometry = self.device.geometry
+        measured_eq = _equivalent_deg(geometry, angles)
+        target_eq = _equivalent_deg(geometry, destination_deg)
+        for ch in range(2):
+            past = approach[ch] * (measured_eq[ch] - target_eq[ch])
+            if approach[ch] and past > limits.overshoot_tolerance_deg:
+                joint = JOINTS[CHANNEL_JOINTS[ch][0]]
+                self._trip(t_s, "overshoot", SafetyAction.HOLD,
+                           f"The finger moved past its target by more than {limits.overshoot_tolerance_deg:g}°.",
+                           {"past_target_deg": past, "tolerance_deg": limits.overshoot_tolerance_deg},
+                           channel=CHANNELS[ch], joint=joint)
+        n = c.speed_window_ticks
+        if len(self._history) >= n:
+            oldest = self._history[-n]
+            window_s = n * 0.01
+            for j, value in enumerate(angles):
+                speed = abs(value - oldest[j]) / window_s
+                if speed > c.joint_speed_limit_deg_s:
+                    self._trip(t_s, "joint_speed", SafetyAction.HOLD,
+                               f"The {JOINTS[j].upper()} joint moved faster than allowed.",
+                               {"speed_deg_s": speed, "limit_deg_s": c.joint_speed_limit_deg_s}, joint=JOINTS[j])
+            oldest_eq = _equivalent_deg(geometry, oldest)
+            for ch in range(2):
+                speed = abs(measured_eq[ch] - oldest_eq[ch]) / window_s
+                if speed > self._speed_limit:
+                    self._trip(t_s, "joint_speed", SafetyAction.HOLD, "The finger moved faster than allowed.",
+                               {"speed_deg_s": speed, "limit_deg_s": self._speed_limit}, channel=CHANNELS[ch])
+
+    def _check_actuators(self, t_s: float, reading: RigReading) -> None:
+        c = self.config
+        for ch in range(2):
+            pressure = reading.pressure_pa[ch]
+            if pressure > c.reverse_on_load_pa:
+                self._trip(t_s, "reverse_on_load", SafetyAction.RELEASE,
+                           "The finger pushed back hard, so the device let go.",
+                           {"pressure_kpa": pressure / 1e3, "limit_kpa": c.reverse_on_load_pa / 1e3},
+                           channel=CHANNELS[ch])
+        excursion = self.device.geometry.excursion_m(reading.joint_deg)
+        slack = self._slack_excursion_m or (0.0, 0.0)
+        for ch in range(2):
+            expected = max(self.device.excursion_from_piston_m(reading.piston_m[ch]), slack[ch])
+            residual = excursion[ch] - expected
+            if abs(residual) > c.residual_limit_m:
+                self._trip(t_s, "model_residual", SafetyAction.RELEASE,
+                           "The finger's position and the pump's disagree: a sensor or a leak.",
+                           {"residual_mm": residual * 1e3, "limit_mm": c.residual_limit_m * 1e3}, channel=CHANNELS[ch])
+        if len(self._efforts) >= c.blocked_ticks and len(self._pistons) >= c.blocked_ticks:
+            for ch in range(2):
+                if all(abs(e[ch]) >= c.blocked_effort for e in self._efforts[-c.blocked_ticks:]):
+                    moved = abs(reading.piston_m[ch] - self._pistons[-c.blocked_ticks][ch])
+                    if moved < c.blocked_piston_m:
+                        self._trip(t_s, "blocked_actuator", SafetyAction.DISABLE,
+                                   "The pump is pushing but not moving: it may be jammed.",
+                                   {"piston_moved_mm": moved * 1e3}, channel=CHANNELS[ch])
+
+    # -- latching and recording ---------------------------------------------------------------
+
+    def _trip(self, t_s: float, reason: str, action: SafetyAction, message: str, values: dict | None = None,
+              channel: str | None = None, joint: str | None = None) -> None:
+        key = f"{reason}:{channel}:{joint}"
+        current = _SEVERITY[self.action] if self.action else -1
+        if key in self._tripped_reasons and _SEVERITY[action] <= current:
+            return  # already latched for this reason; don't flood the record
+        self._tripped_reasons.add(key)
+        if _SEVERITY[action] > current:
+            self.action = action
+        self._record(t_s, reason, action, message, values or {}, channel, joint)
+
+    def _record(self, t_s: float, reason: str, action: SafetyAction, message: str, values: dict | None = None,
+                channel: str | None = None, joint: str | None = None) -> None:
+        self.events.append(SafetyEvent(t_s=t_s, reason=reason, action=action, message=message,
+                                       values={k: float(v) for k, v in (values or {}).items()},
+                                       channel=channel, joint=joint))
+
+
+def _equivalent_deg(geometry, angles: Triple) -> Pair:
+    """Each channel's excursion as the angle of its first joint alone (MCP, PIP), degrees."""
+    excursion = geometry.excursion_m(angles)
+    r = geometry.moment_arm_m
+    return (excursion[0] / r[0] / _RAD, excursion[1] / r[1] / _RAD)
+
+
+def _clip(u: float) -> float:
+    if u != u:
+        return 0.0
+    return 1.0 if u > 1.0 else -1.0 if u < -1.0 else u
