@@ -68,6 +68,7 @@ class _StepTracker:
     hold_error_sum: float = 0.0
     hold_ticks: int = 0
     reached_in_hold: bool = False
+    goal_eq: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass
@@ -108,7 +109,7 @@ class Executor:
         self.latest: Sample | None = None
         self.progress = 0.0
         self.paused = False
-        check_plan(self._targets, plan.limits, supervisor.config.limit_guard_deg)
+        check_plan(self._targets, plan.limits, supervisor.limit_guard_deg)
 
     # -- controls from other threads --------------------------------------------------------
 
@@ -293,11 +294,13 @@ class Executor:
         if tracker is None or (tracker.repetition, tracker.step) != key:
             if tracker is not None:
                 results.append(self._result(tracker))
-            tracker = _StepTracker(segment.repetition, segment.step, segment.pose, tuple(segment.target_deg), t)
+            target = tuple(segment.target_deg)
+            tracker = _StepTracker(segment.repetition, segment.step, segment.pose, target, t,
+                                   goal_eq=self.plan.device.geometry.equivalent_deg(target))
         geometry = self.plan.device.geometry
         tolerance = self.plan.limits.overshoot_tolerance_deg
-        measured = _equivalent(geometry, reading.joint_deg)
-        goal = _equivalent(geometry, tracker.target_deg)
+        measured = geometry.equivalent_deg(reading.joint_deg)
+        goal = tracker.goal_eq
         errors = [abs(measured[c] - goal[c]) for c in range(2)]
         approach = self._approach[index]
         for c in range(2):
@@ -327,23 +330,17 @@ class Executor:
         )
 
 
-def check_plan(targets_deg: np.ndarray, limits: SafetyLimits, guard_deg: float) -> None:
+def check_plan(targets_deg: np.ndarray, limits: SafetyLimits, guard_deg) -> None:
     """Refuse a plan whose targets leave the limits or sit where the hard limit would trip."""
     for j, name in enumerate(JOINTS):
         highest, lowest = float(np.max(targets_deg[:, j])), float(np.min(targets_deg[:, j]))
-        if highest > limits.max_deg[j] - guard_deg:
+        if highest > limits.max_deg[j] - guard_deg[j]:
             raise SessionRefused(
-                f"{name} target {highest:g}° is within {guard_deg:g}° of (or past) its {limits.max_deg[j]:g}° limit; "
-                f"the supervisor would stop the session there"
+                f"{name} target {highest:g}° is within {guard_deg[j]:.1f}° of (or past) its {limits.max_deg[j]:g}° "
+                f"limit, where the supervisor stops the session; lower the target or widen the limit"
             )
         if lowest < limits.min_deg[j]:
             raise SessionRefused(f"{name} target {lowest:g}° is below its {limits.min_deg[j]:g}° limit")
-
-
-def _equivalent(geometry, angles) -> tuple[float, float]:
-    excursion = geometry.excursion_m(angles)
-    r = geometry.moment_arm_m
-    return (math.degrees(excursion[0] / r[0]), math.degrees(excursion[1] / r[1]))
 
 
 def _destinations(device: DeviceModel, trajectory) -> tuple[list[tuple[float, float, float]], list[tuple[int, int]]]:

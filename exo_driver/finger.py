@@ -135,6 +135,8 @@ class _ChannelState:
     leaked_m3: float = 0.0
     leak_m3_per_s: float = 0.0
     extra_tension_n: float = 0.0
+    applied_extra_n: float = 0.0
+    volume_m3: float = math.nan  # the fluid volume the finger was last updated for
     angles: list[float] = field(default_factory=list)
 
 
@@ -163,9 +165,10 @@ class SimulatedFinger:
         self.substeps = substeps
         self.fam: VolumeStrainModel = DynamicallyCorrected(FixedEndFAM(), DYNAMIC_CORRECTION)
         self._rng = np.random.default_rng(seed)
+        self._noise_block: list[float] = []
         s = self.sensors
-        self._flex_offset = self._rng.uniform(-s.flex_offset_deg, s.flex_offset_deg, 3)
-        self._flex_gain = 1.0 + self._rng.uniform(-s.flex_gain_error, s.flex_gain_error, 3)
+        self._flex_offset = self._rng.uniform(-s.flex_offset_deg, s.flex_offset_deg, 3).tolist()
+        self._flex_gain = (1.0 + self._rng.uniform(-s.flex_gain_error, s.flex_gain_error, 3)).tolist()
         self._fault_magnitude = {f: self._rng.uniform(0.0, 1.0) for f in self.faults}
         self._boost = REPORT_BREAKAWAY_DUTY if self.pump_parameters.coulomb_friction_nm > 0 else 0.0
         self._channels = [self._make_channel(c) for c in range(2)]
@@ -193,8 +196,8 @@ class SimulatedFinger:
         return RigReading(
             t_s=t,
             joint_deg=self._flex_readings(t),
-            piston_m=tuple(ch.pump.piston_m + float(self._rng.normal(0.0, self.sensors.piston_noise_m)) for ch in self._channels),
-            pressure_pa=tuple(max(0.0, ch.pressure_pa + float(self._rng.normal(0.0, self.sensors.pressure_noise_pa)))
+            piston_m=tuple(ch.pump.piston_m + self.sensors.piston_noise_m * self._normal() for ch in self._channels),
+            pressure_pa=tuple(max(0.0, ch.pressure_pa + self.sensors.pressure_noise_pa * self._normal())
                               for ch in self._channels),
             true_joint_deg=tuple(self._angles_deg),
         )
@@ -290,6 +293,10 @@ class SimulatedFinger:
         return load_aware_duty(u, ch.pressure_pa, self.pump_parameters, self._boost) if self._boost else u
 
     def _update_finger(self, c: int, ch: _ChannelState, volume_m3: float) -> None:
+        resistance = self.patient.spasticity_nm_s_per_rad or self.patient.resist_at_s is not None
+        if volume_m3 == ch.volume_m3 and not resistance and ch.extra_tension_n == ch.applied_extra_n:
+            return  # nothing moved and nothing pushes: the finger is where it was
+        ch.volume_m3, ch.applied_extra_n = volume_m3, ch.extra_tension_n
         fam = self.fam
         if volume_m3 <= 0.0:
             strain = 0.0
@@ -353,12 +360,18 @@ class SimulatedFinger:
 
     # -- sensors ------------------------------------------------------------------------
 
+    def _normal(self) -> float:
+        """One standard normal draw, from a block drawn at once (a numpy call per draw is slow)."""
+        if not self._noise_block:
+            self._noise_block = self._rng.standard_normal(4096).tolist()
+        return self._noise_block.pop()
+
     def _flex_readings(self, t: float) -> tuple[float, float, float]:
         s = self.sensors
         values = []
         for j in range(3):
             true = self._angles_deg[j]
-            reading = true * self._flex_gain[j] + self._flex_offset[j] + self._rng.normal(0.0, s.flex_noise_deg)
+            reading = true * self._flex_gain[j] + self._flex_offset[j] + s.flex_noise_deg * self._normal()
             values.append(float(round(reading / s.flex_resolution_deg) * s.flex_resolution_deg))
         for fault in self.faults:
             if fault.kind not in ("dropout", "stuck", "spike", "sign-flip") or not fault.active(t):

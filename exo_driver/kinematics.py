@@ -39,8 +39,18 @@ class FingerGeometry:
 
     def excursion_m(self, joint_deg: Triple) -> Pair:
         """Tendon excursion per channel (m) at `joint_deg`."""
-        strain = self.channel_strain(joint_deg)
-        return (strain[0] * self.fam_length_m, strain[1] * self.fam_length_m)
+        r = self.moment_arm_m
+        k = math.pi / 180.0
+        return (r[0] * joint_deg[0] * k, (r[1] * joint_deg[1] + r[2] * joint_deg[2]) * k)
+
+    def equivalent_deg(self, joint_deg: Triple) -> Pair:
+        """Each channel's excursion as the angle of its first joint alone (MCP, PIP), degrees.
+
+        The unit in which a channel's overshoot, speed and tracking error are judged: the
+        distal channel moves PIP and DIP together, in proportions the patient's finger decides.
+        """
+        r = self.moment_arm_m
+        return (joint_deg[0], joint_deg[1] + r[2] / r[1] * joint_deg[2])
 
 
 

@@ -19,7 +19,6 @@ from exo_driver.rig import MOTORS_OFF, RELEASE, RigCommand, RigReading
 from protocols.records import CHANNELS, JOINTS, Pair, SafetyAction, SafetyEvent, Triple
 
 _SEVERITY = {SafetyAction.WARN: 0, SafetyAction.HOLD: 1, SafetyAction.RELEASE: 2, SafetyAction.DISABLE: 3}
-_RAD = math.pi / 180.0
 
 
 @dataclass(frozen=True)
@@ -36,8 +35,11 @@ class SafetyLimits:
 class SupervisorConfig:
     """Thresholds of the checks (docs/safety.md gives the reasoning for each)."""
 
-    #: The hard range limit trips this far inside the therapist's limit: the sensors' error bound.
-    limit_guard_deg: float = 1.0
+    #: The hard range limit trips inside the therapist's limit by the largest sensor error the
+    #: model-residual check lets through at that joint (residual_limit_m / moment arm) plus
+    #: this margin (a tick of motion and the calibration error), so the true angle cannot pass
+    #: the limit even while a sensor lies.
+    limit_guard_margin_deg: float = 1.0
     #: A flex reading outside this span is not a finger.
     sensor_span_deg: tuple[float, float] = (-30.0, 150.0)
     #: More than this change in one 10 ms tick (800 deg/s) is a sensor fault, not motion.
@@ -84,8 +86,9 @@ class Supervisor:
         self.config = config or SupervisorConfig()
         c = self.config
         self._speed_limit = max(c.speed_floor_deg_s, c.speed_margin * limits.max_joint_speed_deg_s)
-        self._trip_max = tuple(m - c.limit_guard_deg for m in limits.max_deg)
-        self._trip_min = tuple(m - c.limit_guard_deg for m in limits.min_deg)
+        self.limit_guard_deg = limit_guard_deg(self.device, c)
+        self._trip_max = tuple(m - g for m, g in zip(limits.max_deg, self.limit_guard_deg))
+        self._trip_min = tuple(m - c.limit_guard_margin_deg for m in limits.min_deg)
         self.action: SafetyAction | None = None
         self.events: list[SafetyEvent] = []
         self._history: list[Triple] = []  # recent valid flex readings, newest last
@@ -242,8 +245,8 @@ class Supervisor:
                            f"The {name.upper()} joint went past its extension limit.",
                            {"reading_deg": value, "limit_deg": limits.min_deg[j]}, joint=name)
         geometry = self.device.geometry
-        measured_eq = _equivalent_deg(geometry, angles)
-        target_eq = _equivalent_deg(geometry, destination_deg)
+        measured_eq = geometry.equivalent_deg(angles)
+        target_eq = geometry.equivalent_deg(destination_deg)
         for ch in range(2):
             past = approach[ch] * (measured_eq[ch] - target_eq[ch])
             if approach[ch] and past > limits.overshoot_tolerance_deg:
@@ -262,7 +265,7 @@ class Supervisor:
                     self._trip(t_s, "joint_speed", SafetyAction.HOLD,
                                f"The {JOINTS[j].upper()} joint moved faster than allowed.",
                                {"speed_deg_s": speed, "limit_deg_s": c.joint_speed_limit_deg_s}, joint=JOINTS[j])
-            oldest_eq = _equivalent_deg(geometry, oldest)
+            oldest_eq = geometry.equivalent_deg(oldest)
             for ch in range(2):
                 speed = abs(measured_eq[ch] - oldest_eq[ch]) / window_s
                 if speed > self._speed_limit:
@@ -316,11 +319,10 @@ class Supervisor:
                                        channel=channel, joint=joint))
 
 
-def _equivalent_deg(geometry, angles: Triple) -> Pair:
-    """Each channel's excursion as the angle of its first joint alone (MCP, PIP), degrees."""
-    excursion = geometry.excursion_m(angles)
-    r = geometry.moment_arm_m
-    return (excursion[0] / r[0] / _RAD, excursion[1] / r[1] / _RAD)
+def limit_guard_deg(device: DeviceModel, config: SupervisorConfig) -> Triple:
+    """Per joint, how far inside its flexion limit the hard-limit check trips (degrees)."""
+    return tuple(math.degrees(config.residual_limit_m / r) + config.limit_guard_margin_deg
+                 for r in device.geometry.moment_arm_m)
 
 
 def _clip(u: float) -> float:
