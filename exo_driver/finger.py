@@ -225,6 +225,11 @@ class SimulatedFinger:
     def time_s(self) -> float:
         return self._time_s
 
+    @property
+    def motors_off(self) -> bool:
+        """No duty and no release under way: what `stop()` leaves behind."""
+        return self._command.duty == (0.0, 0.0) and not self._command.release
+
     def released(self) -> bool:
         return all(ch.pump.piston_m <= RELEASE_DONE_M for ch in self._channels)
 

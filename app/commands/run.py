@@ -1,0 +1,198 @@
+"""`exo-session run`: one therapy session on a rig, from the command line."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+
+from app import exit_codes
+from app.arguments import UsageError, output_file, whole_number
+from exo_driver.clock import MonotonicClock, SyntheticClock
+from exo_driver.executor import Executor, SessionOutcome, SessionRefused
+from exo_driver.faults import FaultSpecError, parse_fault
+from exo_driver.finger import PATIENTS, SimulatedFinger
+from exo_driver.session import CONTROLLER_NAMES, build_executor
+from protocols import Protocol, ProtocolError, resolve_protocol
+from protocols.records import JOINTS, SafetyEvent, Sample, SessionStatus
+
+FAULT_HELP = "KIND@SECONDS[:CHANNEL]; KIND one of dropout, stuck, spike, sign-flip, slip, leak, blocked, stall, spasm"
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser("run", help="run one tendon-glide session on a rig",
+                            description="Run a protocol on the simulated finger (or a real rig) through the "
+                                        "controllers and the safety supervisor.")
+    p.add_argument("--rig", default="sim", help="sim (the simulated finger) or a serial port URL (default sim)")
+    p.add_argument("--protocol", required=True, metavar="NAME|FILE", help="a built-in protocol name or a TOML file")
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, default="pi", help="position controller (default pi)")
+    p.add_argument("--fast", action="store_true", help="simulation only: run on a synthetic clock, as fast as possible")
+    p.add_argument("--seed", type=whole_number(0, 2**31 - 1), default=0, help="seed of the simulated finger (default 0)")
+    p.add_argument("--finger", choices=sorted(PATIENTS), default="typical",
+                   help="simulation only: the simulated patient's finger (default typical)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC", help=f"simulation only, repeatable: {FAULT_HELP}")
+    p.add_argument("--samples", type=output_file, metavar="FILE.csv", help="write every control tick as CSV")
+    p.add_argument("--json", action="store_true", help="print a JSON summary instead of a table")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    protocol = _protocol(args.protocol)
+    if args.rig != "sim":
+        raise UsageError("exo-session run: argument --rig: only 'sim' is available in this release")
+    try:
+        faults = tuple(parse_fault(spec) for spec in args.fault)
+    except FaultSpecError as error:
+        raise UsageError(f"exo-session run: argument --fault: {error}") from None
+    clock = SyntheticClock() if args.fast else MonotonicClock()
+    rig = SimulatedFinger(clock, PATIENTS[args.finger], faults=faults, seed=args.seed)
+    collector = Collector(keep_samples=args.samples is not None)
+    try:
+        executor = build_executor(protocol, rig, clock, args.controller, sinks=[collector])
+    except SessionRefused as error:
+        raise UsageError(f"exo-session run: {protocol.name}: not started: {error}") from None
+    outcome = run_with_progress(executor, show=sys.stderr.isatty() and not args.json)
+    if args.samples:
+        write_samples(collector.samples, args.samples)
+    summary = summary_json(protocol, args, outcome)
+    if args.json:
+        json.dump(summary, sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+    else:
+        print(format_summary(summary))
+    return exit_codes.SAFETY_TRIP if outcome.status is SessionStatus.TRIPPED else exit_codes.OK
+
+
+def _protocol(name_or_path: str) -> Protocol:
+    try:
+        return resolve_protocol(name_or_path)
+    except ProtocolError as error:
+        raise UsageError(str(error)) from None
+
+
+class Collector:
+    """Keeps the session in memory for the summary and the CSV (the loop only appends)."""
+
+    def __init__(self, keep_samples: bool) -> None:
+        self.keep_samples = keep_samples
+        self.samples: list[Sample] = []
+        self.events: list[SafetyEvent] = []
+
+    def sample(self, sample: Sample) -> None:
+        if self.keep_samples:
+            self.samples.append(sample)
+
+    def event(self, event: SafetyEvent) -> None:
+        self.events.append(event)
+
+
+def run_with_progress(executor: Executor, show: bool) -> SessionOutcome:
+    """Run the loop in its own thread; this thread draws the progress bar and relays Ctrl-C as STOP."""
+    result: list[SessionOutcome] = []
+    failure: list[BaseException] = []
+
+    def target() -> None:
+        try:
+            result.append(executor.run())
+        except BaseException as error:  # re-raised below, in the caller's thread
+            failure.append(error)
+
+    loop = threading.Thread(target=target, name="exo-control-loop", daemon=True)
+    loop.start()
+    try:
+        while loop.is_alive():
+            loop.join(0.2)
+            if show:
+                _draw(executor)
+    except KeyboardInterrupt:
+        executor.stop()
+        loop.join()
+    if show:
+        sys.stderr.write("\r\033[K")
+    if failure:
+        raise failure[0]
+    return result[0]
+
+
+def _draw(executor: Executor) -> None:
+    width = 30
+    done = int(executor.progress * width)
+    latest = executor.latest
+    t = f"{latest.t_s:6.1f} s" if latest else ""
+    sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {executor.progress:4.0%} {t}")
+    sys.stderr.flush()
+
+
+def write_samples(samples: list[Sample], path: Path) -> None:
+    header = ["t_s", *(f"{j}_deg" for j in JOINTS), *(f"{j}_target_deg" for j in JOINTS), "u_proximal", "u_distal"]
+    simulated = any(s.true_deg is not None for s in samples)
+    if simulated:
+        header += [f"true_{j}_deg" for j in JOINTS]
+    tmp = path.with_name(path.name + ".partial")
+    with tmp.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        for s in samples:
+            row = [f"{s.t_s:.2f}", *(f"{v:.3f}" for v in s.measured_deg), *(f"{v:.3f}" for v in s.target_deg),
+                   *(f"{v:.4f}" for v in s.effort)]
+            if simulated:
+                row += [f"{v:.3f}" for v in (s.true_deg or (float("nan"),) * 3)]
+            writer.writerow(row)
+    tmp.replace(path)
+
+
+def summary_json(protocol: Protocol, args: argparse.Namespace, outcome: SessionOutcome) -> dict:
+    return {
+        "protocol": {"name": protocol.name, "version": protocol.version},
+        "rig": args.rig,
+        "controller": args.controller,
+        "seed": args.seed,
+        "finger": args.finger,
+        "faults": list(args.fault),
+        "status": outcome.status.value,
+        "trip_reason": outcome.trip_reason,
+        "duration_s": round(outcome.duration_s, 2),
+        "steps": [
+            {
+                "repetition": r.repetition + 1,
+                "step": r.step + 1,
+                "pose": r.pose,
+                "target_deg": dict(zip(JOINTS, r.target_deg)),
+                "reached": r.reached,
+                "time_to_reach_s": r.time_to_reach_s,
+                "max_overshoot_deg": r.max_overshoot_deg,
+                "mean_error_deg": None if r.mean_error_deg != r.mean_error_deg else r.mean_error_deg,
+            }
+            for r in outcome.step_results
+        ],
+        "events": [
+            {"t_s": round(e.t_s, 2), "reason": e.reason, "action": e.action.value, "message": e.message,
+             "channel": e.channel, "joint": e.joint, "values": {k: round(v, 4) for k, v in e.values.items()}}
+            for e in outcome.events
+        ],
+    }
+
+
+def format_summary(summary: dict) -> str:
+    lines = [f"{summary['protocol']['name']} v{summary['protocol']['version']} on {summary['rig']}: "
+             f"{summary['status']} after {summary['duration_s']:.1f} s"]
+    steps = summary["steps"]
+    if steps:
+        reached = sum(s["reached"] for s in steps)
+        lines.append(f"poses reached: {reached} of {len(steps)}")
+        lines.append(f"{'rep':>3}  {'pose':<14}{'target mcp/pip/dip °':>21}  {'reached':<8}{'in s':>6}{'overshoot °':>12}{'error °':>9}")
+        for s in steps:
+            target = "/".join(f"{v:g}" for v in s["target_deg"].values())
+            t = "—" if s["time_to_reach_s"] is None else f"{s['time_to_reach_s']:.1f}"
+            error = "—" if s["mean_error_deg"] is None else f"{s['mean_error_deg']:.1f}"
+            lines.append(f"{s['repetition']:>3}  {s['pose']:<14}{target:>21}  {'yes' if s['reached'] else 'NO':<8}"
+                         f"{t:>6}{s['max_overshoot_deg']:>12.1f}{error:>9}")
+    if summary["events"]:
+        lines.append("safety events:")
+        for e in summary["events"]:
+            lines.append(f"  {e['t_s']:7.2f} s  {e['action']:<8}{e['reason']:<20}{e['message']}")
+    return "\n".join(lines)
