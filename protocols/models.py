@@ -1,0 +1,186 @@
+"""A tendon-glide protocol as a therapist writes it: validated strictly, immutable once made.
+
+Strict mode: text where a number belongs, a true/false where a count belongs and a
+fraction where a whole number belongs are refused, never coerced; NaN and infinities are
+refused; unknown fields are refused. A target outside the protocol's own range limits is an
+error, never silently clamped. Every rule and its reason is in docs/protocols.md.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from protocols.errors import rule_violation
+from protocols.poses import PHYSIOLOGICAL_LIMITS_DEG, POSE_DEFAULTS_DEG, STRAIGHT_HAND_DEG, PoseName
+from protocols.records import JOINTS, Triple
+from protocols.trajectory import planned_duration_s
+
+#: No session may be planned longer than an hour, whatever its max_session_s.
+LONGEST_SESSION_S = 3600.0
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(strict=True, extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+McpDeg = Annotated[float, Field(ge=PHYSIOLOGICAL_LIMITS_DEG["mcp"][0], le=PHYSIOLOGICAL_LIMITS_DEG["mcp"][1])]
+PipDeg = Annotated[float, Field(ge=PHYSIOLOGICAL_LIMITS_DEG["pip"][0], le=PHYSIOLOGICAL_LIMITS_DEG["pip"][1])]
+DipDeg = Annotated[float, Field(ge=PHYSIOLOGICAL_LIMITS_DEG["dip"][0], le=PHYSIOLOGICAL_LIMITS_DEG["dip"][1])]
+
+
+class JointRange(_Strict):
+    """The therapist's limits for one joint, inside the physiological bounds of its subclass."""
+
+    min_deg: float
+    max_deg: float
+
+    @model_validator(mode="after")
+    def _ordered_around_straight(self) -> JointRange:
+        if not self.min_deg < self.max_deg:
+            raise rule_violation("max_deg", f"{self.max_deg:g} deg is not above min_deg {self.min_deg:g} deg; "
+                                            "allowed: min_deg < max_deg")
+        if self.min_deg > STRAIGHT_HAND_DEG[0]:
+            raise rule_violation("min_deg", f"{self.min_deg:g} deg leaves out straight-hand (0 deg), where every "
+                                            "session starts, rests and ends; allowed: min_deg <= 0")
+        if self.max_deg <= STRAIGHT_HAND_DEG[0]:
+            raise rule_violation("max_deg", f"{self.max_deg:g} deg allows no flexion; allowed: max_deg > 0")
+        return self
+
+
+class McpRange(JointRange):
+    min_deg: McpDeg
+    max_deg: McpDeg
+
+
+class PipRange(JointRange):
+    min_deg: PipDeg
+    max_deg: PipDeg
+
+
+class DipRange(JointRange):
+    min_deg: DipDeg
+    max_deg: DipDeg
+
+
+class RangeLimits(_Strict):
+    """Per-joint limits no target may pass; the supervisor trips on measured angles beyond them."""
+
+    mcp: McpRange
+    pip: PipRange
+    dip: DipRange
+
+    def of(self, joint: str) -> JointRange:
+        return getattr(self, joint)
+
+
+class JointTargets(_Strict):
+    """Per-joint overrides of a pose's default target; a joint left out keeps the default."""
+
+    mcp_deg: McpDeg | None = None
+    pip_deg: PipDeg | None = None
+    dip_deg: DipDeg | None = None
+
+
+class Step(_Strict):
+    """Move to a pose, then hold it. The transition is timed by `transition_s`, by
+    `max_speed_deg_s`, or (neither given) by the protocol's `max_joint_speed_deg_s`."""
+
+    pose: PoseName = Field(description="the pose to move to")
+    hold_s: Annotated[float, Field(ge=0, le=120)] = Field(description="how long the pose is held, seconds")
+    transition_s: Annotated[float, Field(ge=0.5, le=60)] | None = Field(
+        None, description="how long the move takes, seconds; lengthened where it would pass the speed cap")
+    max_speed_deg_s: Annotated[float, Field(ge=5, le=90)] | None = Field(
+        None, description="peak joint speed of the move, degrees per second, at most max_joint_speed_deg_s")
+    targets: JointTargets | None = Field(None, description="per-joint overrides of the pose's default target")
+
+    @model_validator(mode="after")
+    def _one_timing(self) -> Step:
+        if self.transition_s is not None and self.max_speed_deg_s is not None:
+            raise rule_violation("max_speed_deg_s", "give transition_s or max_speed_deg_s, not both; "
+                                                    "allowed: one of them, or neither")
+        return self
+
+    @property
+    def target_deg(self) -> Triple:
+        """The pose's default target with this step's overrides, (mcp, pip, dip)."""
+        overrides = self.targets or JointTargets()
+        default = POSE_DEFAULTS_DEG[self.pose]
+        return tuple(  # type: ignore[return-value]
+            d if o is None else o for d, o in zip(default, (overrides.mcp_deg, overrides.pip_deg, overrides.dip_deg))
+        )
+
+
+class Protocol(_Strict):
+    """A whole session: `repetitions` passes through `steps`, rests between them."""
+
+    name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[a-z0-9]+(-[a-z0-9]+)*$")] = Field(
+        description="slug: lowercase letters, digits and single hyphens")
+    version: Annotated[int, Field(ge=1)] = Field(description="raised by the therapist at every change")
+    description: Annotated[str, Field(max_length=500)] = ""
+    repetitions: Annotated[int, Field(ge=1, le=50)] = Field(description="passes through the steps")
+    rest_s: Annotated[float, Field(ge=0, le=300)] = Field(
+        description="rest at straight-hand between repetitions, seconds")
+    warmup_cycles: Annotated[int, Field(ge=0, le=50)] = Field(
+        description="first repetitions with a reduced range, at most repetitions; cycle k of N goes (k+1)/(N+1) of the way")
+    overshoot_tolerance_deg: Annotated[float, Field(ge=0.5, le=20)] = Field(
+        description="how far a measured angle may pass its target before the supervisor trips, degrees")
+    max_session_s: Annotated[float, Field(ge=60, le=LONGEST_SESSION_S)] = Field(
+        description="the planned session must fit in this, seconds")
+    max_joint_speed_deg_s: Annotated[float, Field(ge=5, le=90)] = Field(
+        30.0, description="peak speed of any joint in any move, degrees per second")
+    range_limits: RangeLimits = Field(description="per-joint limits no target may pass")
+    steps: Annotated[tuple[Step, ...], Field(min_length=1, max_length=20, strict=False)] = Field(
+        description="the poses of one repetition, in order")
+
+    def warmup_fraction(self, repetition: int) -> float:
+        """How far from straight-hand towards each target repetition `repetition` (0-based) goes.
+
+        Warm-up cycle k of N reaches (k + 1)/(N + 1) of the way, a linear widening as a CPM
+        machine's; every later repetition goes the whole way.
+        """
+        if repetition < self.warmup_cycles:
+            return (repetition + 1) / (self.warmup_cycles + 1)
+        return 1.0
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Protocol:
+        if self.warmup_cycles > self.repetitions:
+            raise rule_violation("warmup_cycles", f"{self.warmup_cycles} is more than repetitions "
+                                                  f"({self.repetitions}); allowed: 0 to {self.repetitions}")
+        for index, step in enumerate(self.steps):
+            self._check_step(index, step)
+        planned_s = planned_duration_s(self)
+        if planned_s > self.max_session_s:
+            remedy = (f"max_session_s of at least {planned_s:g} s, or " if planned_s <= LONGEST_SESSION_S else "") + \
+                "fewer repetitions or shorter holds, rests and transitions"
+            raise rule_violation("max_session_s", f"the planned session takes {planned_s:g} s, more than "
+                                                  f"max_session_s {self.max_session_s:g} s; allowed: {remedy}")
+        return self
+
+    def _check_step(self, index: int, step: Step) -> None:
+        if step.max_speed_deg_s is not None and step.max_speed_deg_s > self.max_joint_speed_deg_s:
+            raise rule_violation(f"steps[{index}].max_speed_deg_s",
+                                 f"{step.max_speed_deg_s:g} deg/s is above the protocol's max_joint_speed_deg_s "
+                                 f"{self.max_joint_speed_deg_s:g} deg/s; allowed: a number from 5 to "
+                                 f"{self.max_joint_speed_deg_s:g} deg/s")
+        overridden = step.targets.model_fields_set if step.targets else set()
+        for joint, target in zip(JOINTS, step.target_deg):
+            limits = self.range_limits.of(joint)
+            if limits.min_deg <= target <= limits.max_deg:
+                continue
+            span = f"{limits.min_deg:g} to {limits.max_deg:g} deg"
+            if f"{joint}_deg" in overridden:
+                raise rule_violation(f"steps[{index}].targets.{joint}_deg",
+                                     f"{target:g} deg is outside range_limits.{joint}; allowed: {span}")
+            raise rule_violation(f"steps[{index}].pose",
+                                 f"{step.pose}'s default {joint} target {target:g} deg is outside "
+                                 f"range_limits.{joint}; allowed: set steps[{index}].targets.{joint}_deg "
+                                 f"within {span}, or widen range_limits.{joint}")
+
+
+def protocol_json_schema() -> dict:
+    """The JSON Schema of a protocol file's content (shapes and bounds; the loader adds the
+    cross-field rules: ordering, warm-up, targets inside range limits, duration)."""
+    return Protocol.model_json_schema()
