@@ -7,13 +7,14 @@ import sys
 
 from app import exit_codes
 from app.arguments import Parser, UsageError
-from app.commands import sim
+from app.commands import protocol, sim
 
 
 def build_parser() -> Parser:
     parser = Parser(prog="exo-session", description="Tendon-glide rehabilitation on a soft hand exoskeleton.")
     commands = parser.add_subparsers(title="commands", metavar="COMMAND")
     sim.register(commands)
+    protocol.register(commands)
     return parser
 
 
@@ -29,6 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as error:
         print(error, file=sys.stderr)
         return exit_codes.BAD_INPUT
+    except BrokenPipeError:  # the reader (`| head`) has gone: stop quietly, as other command-line tools do
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return exit_codes.RUNTIME_FAILURE
     except KeyboardInterrupt:
         print("exo-session: interrupted", file=sys.stderr)
         return exit_codes.RUNTIME_FAILURE

@@ -1,0 +1,173 @@
+"""`exo-session protocol`: list, show, validate and export tendon-glide protocols; print their schema."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from app import exit_codes
+from app.arguments import UsageError, output_file
+from app.output import write_text_atomically
+from protocols import (
+    RATE_HZ,
+    Protocol,
+    ProtocolError,
+    Step,
+    build_trajectory,
+    list_builtin_protocols,
+    load_builtin_protocol,
+    load_protocol_file,
+    planned_duration_s,
+    protocol_json_schema,
+    protocol_to_toml,
+    resolve_protocol,
+)
+from protocols.records import JOINTS
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    parser = commands.add_parser(
+        "protocol",
+        help="list, show, validate and export tendon-glide protocols",
+        description="Tendon-glide protocols: the built-ins and TOML files a therapist writes (docs/protocols.md).",
+    )
+    actions = parser.add_subparsers(title="actions", metavar="ACTION")
+    parser.set_defaults(handler=lambda args: _help(parser))
+
+    listing = actions.add_parser("list", help="the built-in protocols with their planned duration")
+    listing.set_defaults(handler=run_list)
+
+    show = actions.add_parser("show", help="a readable summary of a protocol, or its validated JSON")
+    show.add_argument("protocol", metavar="NAME_OR_FILE", help="a built-in name or a protocol file")
+    show.add_argument("--json", action="store_true", help="print the protocol as its validated JSON")
+    show.set_defaults(handler=run_show)
+
+    validate = actions.add_parser("validate", help="check a protocol file; exit 2 with one line naming the field if bad")
+    validate.add_argument("file", metavar="FILE", help="a protocol file (.toml)")
+    validate.set_defaults(handler=run_validate)
+
+    export = actions.add_parser("export", help="write a protocol as a TOML file to start a new one from")
+    export.add_argument("protocol", metavar="NAME", help="a built-in name or a protocol file")
+    export.add_argument("-o", "--output", type=output_file, required=True, metavar="FILE", help="the TOML file to write")
+    export.set_defaults(handler=run_export)
+
+    schema = actions.add_parser("schema", help="the JSON Schema of a protocol file")
+    schema.add_argument("-o", "--output", type=output_file, metavar="FILE", help="write it here instead of printing it")
+    schema.set_defaults(handler=run_schema)
+
+
+def run_list(args: argparse.Namespace) -> int:
+    rows = [("name", "version", "repetitions", "duration", "description")]
+    for name in list_builtin_protocols():
+        protocol = _protocol(load_builtin_protocol, name)
+        rows.append((name, str(protocol.version), str(protocol.repetitions),
+                     minutes_seconds(planned_duration_s(protocol)), protocol.description))
+    print(format_rows(rows, right_aligned={1, 2, 3}))
+    return exit_codes.OK
+
+
+def run_show(args: argparse.Namespace) -> int:
+    protocol = _protocol(resolve_protocol, args.protocol)
+    if args.json:
+        print(protocol.model_dump_json(indent=2, exclude_none=True))
+    else:
+        print(summary(protocol))
+    return exit_codes.OK
+
+
+def run_validate(args: argparse.Namespace) -> int:
+    protocol = _protocol(load_protocol_file, args.file)
+    print(f"{args.file}: ok (planned duration {minutes_seconds(planned_duration_s(protocol))})")
+    return exit_codes.OK
+
+
+def run_export(args: argparse.Namespace) -> int:
+    protocol = _protocol(resolve_protocol, args.protocol)
+    return _write(args.output, protocol_to_toml(protocol), f"{protocol.name} version {protocol.version}")
+
+
+def run_schema(args: argparse.Namespace) -> int:
+    text = json.dumps(protocol_json_schema(), indent=2) + "\n"
+    if args.output is None:
+        sys.stdout.write(text)
+        return exit_codes.OK
+    return _write(args.output, text, "the protocol JSON Schema")
+
+
+def summary(protocol: Protocol) -> str:
+    """What a therapist checks before prescribing: the steps as they will run, the limits, the time."""
+    trajectory = build_trajectory(protocol)
+    last = protocol.repetitions - 1
+    transitions = {s.step: s for s in trajectory.segments if s.kind == "transition" and s.repetition == last}
+    warmup = ", ".join(f"{protocol.warmup_fraction(k):.0%}" for k in range(protocol.warmup_cycles))
+    lines = [
+        f"{protocol.name}, version {protocol.version}",
+        *([protocol.description] if protocol.description else []),
+        "",
+        f"repetitions {protocol.repetitions}, rest {protocol.rest_s:g} s between them at straight-hand",
+        f"warm-up {protocol.warmup_cycles} cycle{'s' if protocol.warmup_cycles != 1 else ''}"
+        + (f" ({warmup} of the range, then all of it)" if warmup else ""),
+        f"speed cap {protocol.max_joint_speed_deg_s:g} deg/s, overshoot tolerance {protocol.overshoot_tolerance_deg:g} deg",
+        f"planned duration {minutes_seconds(trajectory.duration_s)} (limit {minutes_seconds(protocol.max_session_s)})",
+        "",
+    ]
+    limits = [("range limits", "min deg", "max deg")]
+    limits += [(f"  {j}", f"{protocol.range_limits.of(j).min_deg:g}", f"{protocol.range_limits.of(j).max_deg:g}")
+               for j in JOINTS]
+    lines += [format_rows(limits, right_aligned={1, 2}), ""]
+    rows = [("#", "pose", "mcp deg", "pip deg", "dip deg", "hold s", "transition")]
+    for index, step in enumerate(protocol.steps):
+        overridden = step.targets.model_fields_set if step.targets else set()
+        targets = [f"{v:g}{'*' if f'{j}_deg' in overridden else ''}" for j, v in zip(JOINTS, step.target_deg)]
+        move = transitions[index]
+        rows.append((str(index + 1), step.pose, *targets, f"{step.hold_s:g}",
+                     _transition(step, (move.stop_index - move.start_index) / RATE_HZ)))
+    lines.append(format_rows(rows, right_aligned={0, 2, 3, 4, 5}))
+    lines.append("* set by the step; other targets are the pose's defaults. Transition times are a full-range repetition's.")
+    return "\n".join(lines)
+
+
+def _transition(step: Step, seconds: float) -> str:
+    if step.max_speed_deg_s is not None:
+        return f"{seconds:.2f} s at {step.max_speed_deg_s:g} deg/s peak"
+    if step.transition_s is not None and seconds > step.transition_s + 0.01:
+        return f"{seconds:.2f} s (asked {step.transition_s:g} s; lengthened for the speed cap)"
+    return f"{seconds:.2f} s"
+
+
+def minutes_seconds(seconds: float) -> str:
+    whole = round(seconds)
+    return f"{whole // 60}:{whole % 60:02d}"
+
+
+def format_rows(rows: list[tuple[str, ...]], right_aligned: set[int]) -> str:
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    return "\n".join(
+        "  ".join(cell.rjust(w) if i in right_aligned else cell.ljust(w) for i, (cell, w) in enumerate(zip(row, widths))).rstrip()
+        for row in rows
+    )
+
+
+def _protocol(loader: Callable[[str], Protocol], name: str) -> Protocol:
+    try:
+        return loader(name)
+    except ProtocolError as error:
+        raise UsageError(str(error)) from None
+
+
+def _write(path: Path, text: str, what: str) -> int:
+    try:
+        write_text_atomically(path, text)
+    except OSError as error:
+        print(f"exo-session protocol: cannot write {path}: {error.strerror or error}", file=sys.stderr)
+        return exit_codes.RUNTIME_FAILURE
+    print(f"{path}: wrote {what}")
+    return exit_codes.OK
+
+
+def _help(parser: argparse.ArgumentParser) -> int:
+    parser.print_help()
+    return exit_codes.OK
