@@ -115,7 +115,7 @@ def _kind(value: Any) -> str:
     if isinstance(value, str):
         return f"text {_shown(value)}"
     if isinstance(value, float):
-        return f"{_shown(value)}, not a whole number" if value.is_integer() else f"{_shown(value)}"
+        return repr(value)  # 2.0, not 2: shows why a whole number was refused
     if isinstance(value, int):
         return f"the number {value}"
     if isinstance(value, dict):
@@ -158,15 +158,17 @@ def _allowed_at(model: type[BaseModel], loc: tuple[int | str, ...]) -> str | Non
     if typing.get_origin(base) is tuple:
         return f"{_span(low, high)} {loc[-1]}"
     if base is str:
-        text = f"{low or 0:g} to {high:g} characters"
-        return text + (" of lowercase letters, digits and single hyphens" if pattern else " of text")
+        kind = "lowercase letters, digits and single hyphens," if pattern else "text"
+        return f"{kind} {_span(low or None, high)} characters"
     unit = _unit(str(loc[-1]))
     noun = "a whole number" if base is int else "a number"
-    return f"{noun} {_span(low, high, unit)}" if low is not None or high is not None else noun
+    return f"{noun} {_span(low, high, unit)}".rstrip()
 
 
 def _span(low: float | None, high: float | None, unit: str = "") -> str:
     unit = f" {unit}" if unit else ""
+    if low is None and high is None:
+        return ""
     if high is None:
         return f"of at least {low:g}{unit}"
     if low is None:
@@ -210,4 +212,3 @@ def _model_at(model: type[BaseModel] | None, loc: tuple[int | str, ...]) -> type
             return None
         model = _model_in(model.model_fields[item].annotation)
     return model
-

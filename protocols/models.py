@@ -102,6 +102,10 @@ class Step(_Strict):
                                                     "allowed: one of them, or neither")
         return self
 
+    def overrides(self, joint: str) -> bool:
+        """Whether this step sets `joint`'s target itself rather than taking the pose's default."""
+        return self.targets is not None and getattr(self.targets, f"{joint}_deg") is not None
+
     @property
     def target_deg(self) -> Triple:
         """The pose's default target with this step's overrides, (mcp, pip, dip)."""
@@ -165,13 +169,12 @@ class Protocol(_Strict):
                                  f"{step.max_speed_deg_s:g} deg/s is above the protocol's max_joint_speed_deg_s "
                                  f"{self.max_joint_speed_deg_s:g} deg/s; allowed: a number from 5 to "
                                  f"{self.max_joint_speed_deg_s:g} deg/s")
-        overridden = step.targets.model_fields_set if step.targets else set()
         for joint, target in zip(JOINTS, step.target_deg):
             limits = self.range_limits.of(joint)
             if limits.min_deg <= target <= limits.max_deg:
                 continue
             span = f"{limits.min_deg:g} to {limits.max_deg:g} deg"
-            if f"{joint}_deg" in overridden:
+            if step.overrides(joint):
                 raise rule_violation(f"steps[{index}].targets.{joint}_deg",
                                      f"{target:g} deg is outside range_limits.{joint}; allowed: {span}")
             raise rule_violation(f"steps[{index}].pose",

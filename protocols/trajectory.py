@@ -69,7 +69,7 @@ def minimum_jerk(tau: np.ndarray) -> np.ndarray:
     return tau**3 * (10.0 + tau * (-15.0 + 6.0 * tau))
 
 
-def transition_time_s(distance_deg: float, step: Step | None, protocol: Protocol) -> float:
+def _transition_time_s(distance_deg: float, step: Step | None, protocol: Protocol) -> float:
     """How long a move over `distance_deg` (the farthest-moving joint) takes.
 
     A step's `max_speed_deg_s`, else the protocol's `max_joint_speed_deg_s`, caps the peak
@@ -130,7 +130,7 @@ def _pieces(protocol: Protocol, rate_hz: int) -> list[_Piece]:
     def move(to: Triple, repetition: int, index: int | None, pose: str, step: Step | None) -> None:
         nonlocal position
         distance = max(abs(a - b) for a, b in zip(to, position))
-        samples = math.ceil(transition_time_s(distance, step, protocol) * rate_hz)  # up: never faster than the cap
+        samples = math.ceil(_transition_time_s(distance, step, protocol) * rate_hz)  # up: never faster than the cap
         pieces.append(_Piece("transition", repetition, index, pose, samples, position, to))
         position = to
 

@@ -120,8 +120,7 @@ def summary(protocol: Protocol) -> str:
     lines += [format_rows(limits, right_aligned={1, 2}), ""]
     rows = [("#", "pose", "mcp deg", "pip deg", "dip deg", "hold s", "transition")]
     for index, step in enumerate(protocol.steps):
-        overridden = step.targets.model_fields_set if step.targets else set()
-        targets = [f"{v:g}{'*' if f'{j}_deg' in overridden else ''}" for j, v in zip(JOINTS, step.target_deg)]
+        targets = [f"{v:g}{'*' if step.overrides(j) else ''}" for j, v in zip(JOINTS, step.target_deg)]
         move = transitions[index]
         rows.append((str(index + 1), step.pose, *targets, f"{step.hold_s:g}",
                      _transition(step, (move.stop_index - move.start_index) / RATE_HZ)))
