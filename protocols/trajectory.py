@@ -11,7 +11,7 @@ outside them, so for a valid protocol the clamp never acts).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -102,17 +102,15 @@ def build_trajectory(protocol: Protocol, rate_hz: int = RATE_HZ) -> Trajectory:
     tau = local / lengths[segment_index]  # in [0, 1); 1 only at the closing sample. Holds and rests: begin == end
     targets = begin[segment_index] + (end - begin)[segment_index] * minimum_jerk(tau)[:, None]
 
-    segments = tuple(
+    segments = [
         Segment(p.kind, p.repetition, p.step, p.pose, int(start), int(start + p.samples), p.target_deg)
         for p, start in zip(pieces, starts)
-    )
-    last = segments[-1]
-    segments = segments[:-1] + (Segment(last.kind, last.repetition, last.step, last.pose,
-                                        last.start_index, total, last.target_deg),)
+    ]
+    segments[-1] = replace(segments[-1], stop_index=total)  # the closing sample
     t_s = np.arange(total) / rate_hz
     for array in (t_s, targets, segment_index):
         array.flags.writeable = False  # shared by the control loop and the UI: nobody edits it
-    return Trajectory(t_s, targets, segment_index, segments, (total - 1) / rate_hz)
+    return Trajectory(t_s, targets, segment_index, tuple(segments), (total - 1) / rate_hz)
 
 
 def _pieces(protocol: Protocol, rate_hz: int) -> list[_Piece]:
