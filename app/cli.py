@@ -7,7 +7,7 @@ import sys
 
 from app import exit_codes
 from app.arguments import Parser, UsageError
-from app.commands import protocol, sim
+from app.commands import protocol, run, safety, sim
 
 
 def build_parser() -> Parser:
@@ -15,6 +15,8 @@ def build_parser() -> Parser:
     commands = parser.add_subparsers(title="commands", metavar="COMMAND")
     sim.register(commands)
     protocol.register(commands)
+    run.register(commands)
+    safety.register(commands)
     return parser
 
 

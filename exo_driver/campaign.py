@@ -32,7 +32,7 @@ UNSAFE_READING_DEG = 3.0
 MAX_TICKS_TO_TRIP = 2
 #: Fault times are drawn in this window of session time (s); each session runs on for
 #: `TAIL_S` after its fault unless a trip ends it sooner.
-FAULT_WINDOW_S = (3.0, 90.0)
+FAULT_WINDOW_S = (3.0, 300.0)
 TAIL_S = 20.0
 
 

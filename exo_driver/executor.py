@@ -21,14 +21,15 @@ import numpy as np
 from exo_driver.clock import Clock
 from exo_driver.controllers import Controller
 from exo_driver.kinematics import DeviceModel
-from exo_driver.rig import MOTORS_OFF, RELEASE, Rig, RigReading
+from exo_driver.rig import MOTORS_OFF, RELEASE, RELEASED_PISTON_M, Rig, RigReading
 from exo_driver.supervisor import SafetyLimits, Supervisor
 from protocols.records import JOINTS, SafetyAction, SafetyEvent, Sample, SessionStatus, StepResult
 
 CONTROL_PERIOD_S = 0.01
 #: After the session (or a trip) the pistons must be back at rest within this time.
 RELEASE_TIMEOUT_S = 15.0
-RELEASED_PISTON_M = 0.0001
+#: Released means this many consecutive readings at rest (noise cannot end a release early).
+RELEASED_TICKS = 5
 #: A channel target at or below this FAM strain is the rest pose.
 REST_STRAIN = 1e-4
 _NAN3 = (math.nan, math.nan, math.nan)
@@ -109,7 +110,7 @@ class Executor:
         self.latest: Sample | None = None
         self.progress = 0.0
         self.paused = False
-        check_plan(self._targets, plan.limits, supervisor.limit_guard_deg)
+        check_plan(self._targets, plan.limits, supervisor.limit_guard_deg, plan.device.geometry)
 
     # -- controls from other threads --------------------------------------------------------
 
@@ -158,6 +159,7 @@ class Executor:
         finish_started = 0.0
         trip_reason: str | None = None
         reading: RigReading | None = first
+        released_ticks = 0
         while True:
             tick += 1
             deadline = start + tick * dt
@@ -233,8 +235,9 @@ class Executor:
             if self.on_tick is not None:
                 self.on_tick(tick)
             if finishing is not None:
-                released = reading is not None and all(p <= RELEASED_PISTON_M for p in reading.piston_m)
-                if action is SafetyAction.DISABLE or released:
+                at_rest = reading is not None and all(p <= RELEASED_PISTON_M for p in reading.piston_m)
+                released_ticks = released_ticks + 1 if at_rest else 0
+                if action is SafetyAction.DISABLE or released_ticks >= RELEASED_TICKS:
                     break
                 if t - finish_started > RELEASE_TIMEOUT_S:
                     supervisor.escalate(t, "release_timeout", SafetyAction.DISABLE,
@@ -330,15 +333,25 @@ class Executor:
         )
 
 
-def check_plan(targets_deg: np.ndarray, limits: SafetyLimits, guard_deg) -> None:
-    """Refuse a plan whose targets leave the limits or sit where the hard limit would trip."""
+def check_plan(targets_deg: np.ndarray, limits: SafetyLimits, guard_deg, geometry) -> None:
+    """Refuse a plan that would carry a joint past its limit, or to where the hard limit trips.
+
+    Judged on where the joints are predicted to go (`FingerGeometry.predicted_joint_deg`),
+    not only on the targets: one distal FAM cannot place the PIP and DIP independently.
+    """
+    predicted = geometry.predicted_joint_deg(targets_deg)
     for j, name in enumerate(JOINTS):
-        highest, lowest = float(np.max(targets_deg[:, j])), float(np.min(targets_deg[:, j]))
+        row = int(np.argmax(predicted[:, j]))
+        highest, asked = float(predicted[row, j]), float(targets_deg[row, j])
         if highest > limits.max_deg[j] - guard_deg[j]:
+            why = "" if abs(highest - asked) < 0.05 else (
+                f" (its target is {asked:g}°, but this finger flexes the PIP before the DIP, so the "
+                f"distal targets ask for that much PIP)")
             raise SessionRefused(
-                f"{name} target {highest:g}° is within {guard_deg[j]:.1f}° of (or past) its {limits.max_deg[j]:g}° "
-                f"limit, where the supervisor stops the session; lower the target or widen the limit"
+                f"{name} would reach {highest:.1f}°{why}, within {guard_deg[j]:.1f}° of (or past) its "
+                f"{limits.max_deg[j]:g}° limit, where the supervisor stops the session; lower the targets or widen the limit"
             )
+        lowest = float(np.min(targets_deg[:, j]))
         if lowest < limits.min_deg[j]:
             raise SessionRefused(f"{name} target {lowest:g}° is below its {limits.min_deg[j]:g}° limit")
 

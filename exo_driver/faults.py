@@ -55,7 +55,7 @@ class Fault:
         return self.duration_s if self.duration_s is not None else DEFAULT_DURATION_S[self.kind]
 
     def active(self, t_s: float) -> bool:
-        if t_s < self.at_s:
+        if t_s < self.at_s - 1e-9:  # session times are sums of 10 ms ticks: allow their rounding
             return False
         lasts = self.lasts_s
         return lasts is None or t_s < self.at_s + lasts - 1e-9

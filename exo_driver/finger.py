@@ -21,7 +21,7 @@ from exo_driver.fam import DYNAMIC_CORRECTION, DynamicallyCorrected, FixedEndFAM
 from exo_driver.faults import Fault
 from exo_driver.kinematics import CHANNEL_JOINTS, FingerGeometry
 from exo_driver.pump import REPORT_BREAKAWAY_DUTY, PumpParameters, SyringePump, load_aware_duty
-from exo_driver.rig import RigCommand, RigInfo, RigReading
+from exo_driver.rig import RELEASED_PISTON_M, RigCommand, RigInfo, RigReading
 from exo_driver.testbed import ELASTIC_PRESSURE_PA_PER_STRAIN, OVERFILL_PRESSURE_PA_PER_M3
 
 #: Section 5.1: the constant-force spring that returns the finger to extension (N).
@@ -30,7 +30,8 @@ RESTORING_FORCE_N = 4.58
 WATCHDOG_S = 0.1
 #: Release: retract at this plunger speed (m/s) until the plunger is back at first deflection.
 RELEASE_SPEED_M_S = 0.001
-RELEASE_DONE_M = 0.00005
+#: The release stops here, inside the interface's released band.
+RELEASE_DONE_M = 0.5 * RELEASED_PISTON_M
 _RAD = math.pi / 180.0
 
 
@@ -231,7 +232,7 @@ class SimulatedFinger:
         return self._command.duty == (0.0, 0.0) and not self._command.release
 
     def released(self) -> bool:
-        return all(ch.pump.piston_m <= RELEASE_DONE_M for ch in self._channels)
+        return all(ch.pump.piston_m <= RELEASED_PISTON_M for ch in self._channels)
 
     def advance(self, seconds: float) -> None:
         """Run the physics forward on the held command (the clock need not move)."""

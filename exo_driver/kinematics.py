@@ -17,6 +17,9 @@ import numpy as np
 from exo_driver.fam import DYNAMIC_CORRECTION, DynamicallyCorrected, FixedEndFAM, VolumeStrainModel
 from protocols.records import Pair, Triple
 
+#: On the nominal finger the distal tendon flexes the PIP first and the DIP only once the PIP
+#: nears this angle (its passive end range); docs/models.md, "Finger channels".
+PIP_KNEE_DEG = 90.0
 #: Which joints each channel's tendon crosses, by index into JOINTS.
 CHANNEL_JOINTS: tuple[tuple[int, ...], tuple[int, ...]] = ((0,), (1, 2))
 
@@ -42,6 +45,20 @@ class FingerGeometry:
         r = self.moment_arm_m
         k = math.pi / 180.0
         return (r[0] * joint_deg[0] * k, (r[1] * joint_deg[1] + r[2] * joint_deg[2]) * k)
+
+    def predicted_joint_deg(self, targets_deg: np.ndarray) -> np.ndarray:
+        """Where a nominal finger's joints end up for targets (N, 3): the distal excursion goes
+        into the PIP up to its knee (or the target's own PIP, if higher), the rest into the DIP.
+
+        Used to refuse plans that would carry a joint past its limit: a partial hook fist
+        (PIP 60°, DIP 40°) asks for an excursion this finger makes as PIP ≈ 82°, DIP 0°.
+        """
+        t = np.asarray(targets_deg, dtype=float)
+        r = self.moment_arm_m
+        excursion_as_pip = t[:, 1] + r[2] / r[1] * t[:, 2]
+        pip = np.minimum(excursion_as_pip, np.maximum(PIP_KNEE_DEG, t[:, 1]))
+        dip = (excursion_as_pip - pip) * r[1] / r[2]
+        return np.stack([t[:, 0], pip, dip], axis=1)
 
     def equivalent_deg(self, joint_deg: Triple) -> Pair:
         """Each channel's excursion as the angle of its first joint alone (MCP, PIP), degrees.

@@ -31,6 +31,9 @@ class RigCommand:
     release: bool = False  # retract both pistons to the unpressured position at limited speed
 
 
+#: A plunger within this distance of its first-deflection point leaves the FAM unpressured.
+RELEASED_PISTON_M = 1e-4
+
 MOTORS_OFF = RigCommand()
 RELEASE = RigCommand(release=True)
 

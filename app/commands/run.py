@@ -7,7 +7,6 @@ import csv
 import json
 import sys
 import threading
-import time
 from pathlib import Path
 
 from app import exit_codes
@@ -186,7 +185,7 @@ def format_summary(summary: dict) -> str:
         lines.append(f"poses reached: {reached} of {len(steps)}")
         lines.append(f"{'rep':>3}  {'pose':<14}{'target mcp/pip/dip °':>21}  {'reached':<8}{'in s':>6}{'overshoot °':>12}{'error °':>9}")
         for s in steps:
-            target = "/".join(f"{v:g}" for v in s["target_deg"].values())
+            target = "/".join(f"{v:.0f}" for v in s["target_deg"].values())
             t = "—" if s["time_to_reach_s"] is None else f"{s['time_to_reach_s']:.1f}"
             error = "—" if s["mean_error_deg"] is None else f"{s['mean_error_deg']:.1f}"
             lines.append(f"{s['repetition']:>3}  {s['pose']:<14}{target:>21}  {'yes' if s['reached'] else 'NO':<8}"

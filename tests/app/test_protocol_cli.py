@@ -35,9 +35,9 @@ def test_show_prints_the_steps_limits_and_planned_duration():
     result = exo("show", "tendon-glide-gentle")
     assert result.returncode == 0
     out = result.stdout
-    assert "planned duration 8:43 (limit 15:00)" in out
+    assert "planned duration 6:11 (limit 15:00)" in out
     assert "warm-up 3 cycles (25%, 50%, 75% of the range, then all of it)" in out
-    assert any(line.split()[:6] == ["1", "hook-fist", "0", "60*", "40*", "8"] for line in out.splitlines())
+    assert any(line.split()[:6] == ["3", "straight-fist", "55*", "60*", "0*", "8"] for line in out.splitlines())
     assert any(line.split()[:3] == ["pip", "0", "70"] for line in out.splitlines())
 
 

@@ -181,8 +181,10 @@ def test_the_gentle_protocol_is_gentler_than_the_standard_in_every_respect():
     assert gentle.max_joint_speed_deg_s < standard.max_joint_speed_deg_s
     assert gentle.repetitions < standard.repetitions and gentle.warmup_cycles > standard.warmup_cycles
     assert min(s.hold_s for s in gentle.steps) >= max(s.hold_s for s in standard.steps)
-    assert [s.pose for s in gentle.steps] == [s.pose for s in standard.steps]
-    for g, s in zip(gentle.steps, standard.steps):
-        assert all(a <= b for a, b in zip(g.target_deg, s.target_deg))
+    # The MCP and PIP glides only (docs/protocols.md): every gentle pose is a standard one, smaller.
+    standard_targets = {s.pose: s.target_deg for s in standard.steps}
+    assert [s.pose for s in gentle.steps] == ["tabletop", "straight-hand", "straight-fist", "straight-hand"]
+    for g in gentle.steps:
+        assert all(a <= b for a, b in zip(g.target_deg, standard_targets[g.pose]))
     peak = lambda p: (np.abs(np.diff(build_trajectory(p).targets_deg, axis=0)) * RATE_HZ).max()  # noqa: E731
     assert peak(gentle) < peak(standard)

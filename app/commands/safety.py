@@ -1,0 +1,94 @@
+"""`exo-session safety campaign`: the fault campaign behind docs/safety.md, rerunnable by anyone."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from app import exit_codes
+from app.arguments import UsageError, output_file, whole_number
+from exo_driver.campaign import (
+    MAX_TICKS_TO_TRIP,
+    UNSAFE_READING_DEG,
+    campaign_passed,
+    plan_cases,
+    run_case,
+    summarise,
+)
+from exo_driver.faults import FAULT_KINDS
+from exo_driver.session import build_executor, safety_limits
+from protocols import ProtocolError, resolve_protocol
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser("safety", help="safety evidence: the simulated fault campaign")
+    sub = p.add_subparsers(title="safety commands", metavar="COMMAND", required=True)
+    c = sub.add_parser("campaign", help="run simulated sessions with every fault kind and judge them by the true angles")
+    c.add_argument("--sessions", type=whole_number(9, 100_000), default=216, help="sessions to run (default 216)")
+    c.add_argument("--seed", type=whole_number(0, 2**31 - 1), default=1, help="seed of fault times, channels, patients")
+    c.add_argument("--protocol", default="tendon-glide-standard", metavar="NAME|FILE", help="protocol to run")
+    c.add_argument("--markdown", type=output_file, metavar="FILE", help="also write the result table as Markdown")
+    c.add_argument("--json", action="store_true", help="print every session's result as JSON")
+    c.set_defaults(handler=campaign)
+
+
+def campaign(args: argparse.Namespace) -> int:
+    try:
+        protocol = resolve_protocol(args.protocol)
+    except ProtocolError as error:
+        raise UsageError(str(error)) from None
+    limits = safety_limits(protocol)
+    results = []
+    show = sys.stderr.isatty() and not args.json
+    for case in plan_cases(args.sessions, args.seed):
+        results.append(run_case(case, lambda rig, clock, sinks: build_executor(protocol, rig, clock, sinks=sinks),
+                                limits.max_deg))
+        if show:
+            sys.stderr.write(f"\r{len(results)}/{args.sessions} sessions")
+            sys.stderr.flush()
+    if show:
+        sys.stderr.write("\r\033[K")
+    table = format_markdown(results, args)
+    if args.markdown:
+        tmp = args.markdown.with_name(args.markdown.name + ".partial")
+        tmp.write_text(table + "\n")
+        tmp.replace(args.markdown)
+    if args.json:
+        json.dump([_case_json(r) for r in results], sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(table)
+    return exit_codes.OK if campaign_passed(results) else exit_codes.RUNTIME_FAILURE
+
+
+def format_markdown(results, args) -> str:
+    summary = summarise(results)
+    lines = [
+        f"Command: `exo-session safety campaign --sessions {args.sessions} --seed {args.seed} --protocol {args.protocol}`",
+        "",
+        "| fault | sessions | tripped | unsafe readings | tripped within "
+        f"{MAX_TICKS_TO_TRIP} ticks | worst ticks | true angle past a limit | ended unsafe | closest to a limit (°) | trip reasons |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for kind in FAULT_KINDS:
+        s = summary[kind]
+        reasons = ", ".join(f"{r} {n}" for r, n in sorted(s.reasons.items(), key=lambda kv: -kv[1])) or "—"
+        worst = "—" if s.worst_ticks is None else str(s.worst_ticks)
+        in_time = f"{s.in_time} of {s.unsafe}" if s.unsafe else "—"
+        lines.append(f"| {kind} | {s.sessions} | {s.tripped} | {s.unsafe} | {in_time} | {worst} | "
+                     f"{s.limit_violations} | {s.unsafe_ends} | {s.worst_margin_deg:.1f} | {reasons} |")
+    verdict = "PASSED" if campaign_passed(results) else "FAILED"
+    lines += ["", f"Campaign {verdict}: {len(results)} sessions; a reading is unsafe when missing or more than "
+              f"{UNSAFE_READING_DEG:g}° from the true angle."]
+    return "\n".join(lines)
+
+
+def _case_json(r) -> dict:
+    return {
+        "index": r.case.index, "fault": str(r.case.fault), "patient": r.case.patient, "seed": r.case.seed,
+        "status": r.status, "trip_reason": r.trip_reason, "trip_t_s": r.trip_t, "unsafe_reading_t_s": r.unsafe_reading_t,
+        "ticks_to_trip": r.ticks_to_trip, "worst_margin_deg": round(r.worst_margin_deg, 3),
+        "ended_safe": r.ended_safe, "event_recorded": r.event_recorded,
+    }
