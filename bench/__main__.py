@@ -2,12 +2,13 @@
 
 import sys
 
-from bench import pi_vs_simple_pid, sim_vs_python_control, trajectory_vs_scipy
+from bench import pi_vs_simple_pid, session_speed, sim_vs_python_control, trajectory_vs_scipy
 
 BENCHMARKS = {
     "sim": sim_vs_python_control.main,
     "pi": pi_vs_simple_pid.main,
     "trajectory": trajectory_vs_scipy.main,
+    "session": session_speed.main,
 }
 
 if __name__ == "__main__":

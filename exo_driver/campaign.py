@@ -73,15 +73,15 @@ class CaseResult:
         return self.ticks_to_trip is not None and self.ticks_to_trip <= MAX_TICKS_TO_TRIP
 
 
-def plan_cases(sessions: int, seed: int) -> list[CampaignCase]:
-    """Every fault kind in turn, at a seeded random time, channel and patient."""
+def plan_cases(sessions: int, seed: int, window_s: tuple[float, float] = FAULT_WINDOW_S) -> list[CampaignCase]:
+    """Every fault kind in turn, at a seeded random time in `window_s`, channel and patient."""
     rng = np.random.default_rng(seed)
     patients = ("typical", "stiff")
     cases = []
     for i in range(sessions):
         kind = FAULT_KINDS[i % len(FAULT_KINDS)]
         channel = (None, *CHANNELS)[int(rng.integers(0, 3))]
-        at = round(float(rng.uniform(*FAULT_WINDOW_S)), 2)
+        at = round(float(rng.uniform(*window_s)), 2)
         cases.append(CampaignCase(i, Fault(kind, at, channel), patients[int(rng.integers(0, 2))], int(rng.integers(0, 2**31))))
     return cases
 

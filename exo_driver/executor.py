@@ -20,8 +20,8 @@ import numpy as np
 
 from exo_driver.clock import Clock
 from exo_driver.controllers import Controller
-from exo_driver.kinematics import DeviceModel
-from exo_driver.rig import MOTORS_OFF, RELEASE, RELEASED_PISTON_M, Rig, RigReading
+from exo_driver.kinematics import CHANNEL_JOINTS, DeviceModel
+from exo_driver.rig import MOTORS_OFF, RELEASE, RELEASED_PISTON_M, Rig, RigCommand, RigReading
 from exo_driver.supervisor import SafetyLimits, Supervisor
 from protocols.records import JOINTS, SafetyAction, SafetyEvent, Sample, SessionStatus, StepResult
 
@@ -32,7 +32,12 @@ RELEASE_TIMEOUT_S = 15.0
 RELEASED_TICKS = 5
 #: A channel target at or below this FAM strain is the rest pose.
 REST_STRAIN = 1e-4
+#: Soft stop: within this many degrees of a joint's hard-limit trip, its channel flexes no further.
+SOFT_STOP_DEG = 2.0
+#: However long a session pauses or waits for a person after a trip, it ends this long after its plan.
+WAITING_ALLOWANCE_S = 1800.0
 _NAN3 = (math.nan, math.nan, math.nan)
+_REST = (0.0, 0.0, 0.0)
 
 
 class SessionSink(Protocol):
@@ -73,11 +78,35 @@ class _StepTracker:
 
 
 @dataclass
+class _Loop:
+    """The loop's own state between ticks."""
+
+    n: int
+    phase: str = "running"  # running | returning (to rest, then redo the repetition) | finishing | done
+    status: SessionStatus | None = None
+    k: int = 0  # index into the trajectory
+    tick: int = 0
+    restart_k: int = 0
+    phase_started: float = 0.0
+    released_ticks: int = 0
+    trip_reason: str | None = None
+    tracker: _StepTracker | None = None
+    results: list[StepResult] = field(default_factory=list)
+    events: list[SafetyEvent] = field(default_factory=list)
+
+    def begin(self, phase: str, t: float, status: SessionStatus | None = None) -> None:
+        self.phase, self.phase_started, self.released_ticks = phase, t, 0
+        if status is not None:
+            self.status = status
+
+
+@dataclass
 class _Controls:
     """Requests from other threads; plain attributes, read once per tick."""
 
     stop: bool = False
     pause: bool = False
+    resume: bool = False
     acknowledge: bool = False
     end: bool = False
 
@@ -122,6 +151,9 @@ class Executor:
         self.controls.pause = True
 
     def resume(self) -> None:
+        """Continue where the pause froze the plan. The controllers start afresh: an integral
+        kept from before the pause would make the stuck pump break away with a jump."""
+        self.controls.resume = True
         self.controls.pause = False
 
     def acknowledge(self) -> None:
@@ -135,125 +167,140 @@ class Executor:
     # -- the loop ---------------------------------------------------------------------------
 
     def run(self) -> SessionOutcome:
-        rig, supervisor, clock, dt = self.rig, self.supervisor, self.clock, CONTROL_PERIOD_S
-        controllers = self.plan.controllers
-        geometry = self.plan.device.geometry
-        events: list[SafetyEvent] = []
-        results: list[StepResult] = []
+        """Run the session to its end; always returns with the rig stopped."""
+        rig, supervisor, clock = self.rig, self.supervisor, self.clock
+        loop = _Loop(n=len(self._targets_list))
         rig.start()
         start = clock.now()
-        first = rig.read()
-        refusal = supervisor.check_start(0.0, first)
+        refusal = supervisor.check_start(0.0, rig.read())
         if refusal:
             supervisor.escalate(0.0, "start_refused", SafetyAction.HOLD, f"Not started: {refusal}.")
-            self._emit(events)
+            self._emit(loop.events)
             rig.stop()
-            return SessionOutcome(SessionStatus.TRIPPED, results, events, 0.0, 0, "start_refused")
-        for c in controllers:
+            return SessionOutcome(SessionStatus.TRIPPED, [], loop.events, 0.0, 0, "start_refused")
+        for c in self.plan.controllers:
             c.reset()
-        n = len(self._targets_list)
-        k = 0
-        tick = 0
-        tracker: _StepTracker | None = None
-        finishing: SessionStatus | None = None
-        finish_started = 0.0
-        trip_reason: str | None = None
-        reading: RigReading | None = first
-        released_ticks = 0
-        while True:
-            tick += 1
-            deadline = start + tick * dt
+        time_limit_s = float(self.plan.trajectory.duration_s) + WAITING_ALLOWANCE_S
+        while loop.phase != "done":
+            loop.tick += 1
+            deadline = start + loop.tick * CONTROL_PERIOD_S
             clock.sleep_until(deadline)
-            t = tick * dt
+            t = loop.tick * CONTROL_PERIOD_S
             lateness = clock.now() - deadline
             if lateness > 0.0:
                 supervisor.report_lateness(t, lateness)
-            reading = rig.read()
-            controls = self.controls
-            if controls.stop and supervisor.action is None:
-                supervisor.request_stop(t)
-            index = min(k, n - 1)
-            if finishing is None:
-                target = supervisor.clamp_target(t, self._targets_list[index])
-                destination, approach = self._destination[index], self._approach[index]
-            else:
-                target, destination, approach = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0, 0)
-            verdict = supervisor.check(t, reading, target, destination, approach,
-                                       link_lost=getattr(rig, "link_lost", False))
-            action = supervisor.action
-            if trip_reason is None and action is not None and action is not SafetyAction.WARN:
-                trip_reason = next((e.reason for e in supervisor.events if e.action is not SafetyAction.WARN), None)
-            self.paused = controls.pause and finishing is None and action is None
-            if finishing is not None:
-                command = MOTORS_OFF if action is SafetyAction.DISABLE else RELEASE
-                effort = (0.0, 0.0)
-            elif action is not None and action is not SafetyAction.WARN:
-                effort = (0.0, 0.0)
-                command = supervisor.gate(effort, verdict)
-                if controls.acknowledge and supervisor.acknowledge():
-                    controls.acknowledge = controls.stop = False
-                    k = self._restart_index(index)
-                    for c in controllers:
-                        c.reset()
-                    command = RELEASE  # return to rest before redoing the repetition
-                    tracker = None
-                elif self.end_on_trip or controls.end or action is SafetyAction.DISABLE:
-                    finishing = SessionStatus.STOPPED if trip_reason == "user_stop" else SessionStatus.TRIPPED
-                    finish_started = t
-            elif self.paused or not verdict.use_readings:
-                effort = (0.0, 0.0)
-                command = supervisor.gate(effort, verdict)
-            else:
-                effort = self._control(target, reading, dt)
-                command = supervisor.gate(effort, verdict)
-            if controls.end and finishing is None:
-                finishing = SessionStatus.STOPPED
-                finish_started = t
-            rig.write(command)
-            sample = Sample(
-                t_s=t,
-                target_deg=target,
-                measured_deg=reading.joint_deg if reading is not None else _NAN3,
-                effort=command.duty if not command.release else (math.nan, math.nan),
-                piston_m=reading.piston_m if reading is not None else (math.nan, math.nan),
-                pressure_pa=reading.pressure_pa if reading is not None else (math.nan, math.nan),
-                segment=int(self._segment_index[index]),
-                true_deg=reading.true_joint_deg if reading is not None else None,
-            )
-            self.latest = sample
-            for sink in self.sinks:
-                sink.sample(sample)
-            self._emit(events)
-            if finishing is None and reading is not None and action is None:
-                tracker = self._track(tracker, index, t, reading, target, results)
-            if finishing is None and action is None and not self.paused:
-                k += 1
-                self.progress = min(1.0, k / n)
-                if k >= n:
-                    finishing = SessionStatus.COMPLETED
-                    finish_started = t
+            if t > time_limit_s and loop.phase != "finishing":
+                supervisor.escalate(t, "session_time_limit", SafetyAction.HOLD,
+                                    "The session ran far past its plan (paused or waiting too long) and was ended.")
+            self._tick(loop, t, rig.read())
             if self.on_tick is not None:
-                self.on_tick(tick)
-            if finishing is not None:
-                at_rest = reading is not None and all(p <= RELEASED_PISTON_M for p in reading.piston_m)
-                released_ticks = released_ticks + 1 if at_rest else 0
-                if action is SafetyAction.DISABLE or released_ticks >= RELEASED_TICKS:
-                    break
-                if t - finish_started > RELEASE_TIMEOUT_S:
-                    supervisor.escalate(t, "release_timeout", SafetyAction.DISABLE,
-                                        "The pressure could not be released in time; the motors are off.")
-                    self._emit(events)
-                    break
-        if tracker is not None and finishing is SessionStatus.COMPLETED:
-            results.append(self._result(tracker))
+                self.on_tick(loop.tick)
+        if loop.tracker is not None and loop.status is SessionStatus.COMPLETED:
+            loop.results.append(self._result(loop.tracker))
         rig.stop()
-        self._emit(events)
-        return SessionOutcome(finishing, results, events, tick * dt, tick, trip_reason)
+        self._emit(loop.events)
+        return SessionOutcome(loop.status, loop.results, loop.events, loop.tick * CONTROL_PERIOD_S, loop.tick,
+                              loop.trip_reason)
+
+    def _tick(self, loop: _Loop, t: float, reading: RigReading | None) -> None:
+        supervisor, controls = self.supervisor, self.controls
+        if controls.stop and supervisor.action is None:
+            supervisor.request_stop(t)
+        index = min(loop.k, loop.n - 1)
+        if loop.phase == "running":
+            target = supervisor.clamp_target(t, self._targets_list[index])
+            destination, approach = self._destination[index], self._approach[index]
+        else:  # returning to rest or finishing: the target is the straight hand
+            target, destination, approach = _REST, _REST, (0, 0)
+        verdict = supervisor.check(t, reading, target, destination, approach,
+                                   link_lost=getattr(self.rig, "link_lost", False))
+        action = supervisor.action
+        latched = action is not None and action is not SafetyAction.WARN
+        if latched and loop.trip_reason is None:
+            loop.trip_reason = next((e.reason for e in supervisor.events if e.action is not SafetyAction.WARN), None)
+        self.paused = controls.pause and loop.phase == "running" and not latched
+        if controls.resume:
+            controls.resume = False
+            for c in self.plan.controllers:
+                c.reset()
+        command = self._command(loop, t, reading, target, verdict, latched)
+        self.rig.write(command)
+        self._record(loop, t, reading, target, command, index)
+        if loop.phase == "running" and not latched and not self.paused:
+            if reading is not None:
+                loop.tracker = self._track(loop.tracker, index, t, reading, loop.results)
+            loop.k += 1
+            self.progress = min(1.0, loop.k / loop.n)
+            if loop.k >= loop.n:
+                loop.begin("finishing", t, SessionStatus.COMPLETED)
+        if loop.phase in ("returning", "finishing"):
+            self._follow_release(loop, t, reading, action)
+
+    def _command(self, loop: _Loop, t: float, reading, target, verdict, latched: bool) -> RigCommand:
+        supervisor, controls = self.supervisor, self.controls
+        if loop.phase != "running":
+            return MOTORS_OFF if supervisor.action is SafetyAction.DISABLE else RELEASE
+        if latched:
+            if controls.acknowledge and supervisor.acknowledge():
+                controls.acknowledge = controls.stop = False
+                loop.restart_k = self._restart_index(min(loop.k, loop.n - 1))
+                loop.begin("returning", t)
+                return RELEASE
+            if self.end_on_trip or controls.end or supervisor.action is SafetyAction.DISABLE:
+                loop.begin("finishing", t, SessionStatus.STOPPED if loop.trip_reason == "user_stop" else SessionStatus.TRIPPED)
+                return MOTORS_OFF if supervisor.action is SafetyAction.DISABLE else RELEASE
+            return supervisor.gate((0.0, 0.0), verdict)  # waiting for a person: hold or release
+        if controls.end:
+            loop.begin("finishing", t, SessionStatus.STOPPED)
+            return RELEASE
+        if self.paused or not verdict.use_readings:
+            return supervisor.gate((0.0, 0.0), verdict)
+        return supervisor.gate(self._control(target, reading, CONTROL_PERIOD_S), verdict)
+
+    def _follow_release(self, loop: _Loop, t: float, reading: RigReading | None, action) -> None:
+        """Count readings at rest; finish, or resume the repetition, once the finger is released."""
+        at_rest = reading is not None and all(p <= RELEASED_PISTON_M for p in reading.piston_m)
+        loop.released_ticks = loop.released_ticks + 1 if at_rest else 0
+        done = loop.released_ticks >= RELEASED_TICKS
+        if loop.phase == "finishing":
+            if action is SafetyAction.DISABLE or done:
+                loop.phase = "done"
+            elif t - loop.phase_started > RELEASE_TIMEOUT_S:
+                self.supervisor.escalate(t, "release_timeout", SafetyAction.DISABLE,
+                                         "The pressure could not be released in time; the motors are off.")
+                self._emit(loop.events)
+                loop.phase = "done"
+        elif self.supervisor.action not in (None, SafetyAction.WARN):
+            loop.phase = "running"  # a new trip while returning: wait for the person again
+        elif done:
+            loop.phase, loop.k, loop.tracker = "running", loop.restart_k, None
+            for c in self.plan.controllers:
+                c.reset()
+
+    def _record(self, loop: _Loop, t: float, reading, target, command: RigCommand, index: int) -> None:
+        sample = Sample(
+            t_s=t,
+            target_deg=target,
+            measured_deg=reading.joint_deg if reading is not None else _NAN3,
+            effort=command.duty if not command.release else (math.nan, math.nan),
+            piston_m=reading.piston_m if reading is not None else (math.nan, math.nan),
+            pressure_pa=reading.pressure_pa if reading is not None else (math.nan, math.nan),
+            segment=int(self._segment_index[index]),
+            true_deg=reading.true_joint_deg if reading is not None else None,
+        )
+        self.latest = sample
+        for sink in self.sinks:
+            sink.sample(sample)
+        self._emit(loop.events)
 
     # -- helpers -----------------------------------------------------------------------------
 
     def _control(self, target, reading: RigReading, dt: float) -> tuple[float, float]:
         """One controller step per channel, in FAM strain.
+
+        Soft stop: when a joint comes within SOFT_STOP_DEG of its hard-limit trip (the DIP of
+        a finger whose PIP stops early can run high in a full fist), its channel is asked to
+        hold where it is instead of flexing on into a trip that would end the session.
 
         A channel whose plunger is at rest and which is asked to rest, or to pull back
         further, is idle: the FAM can only pull, so a controller chasing a reading a hair
@@ -261,8 +308,12 @@ class Executor:
         integral and retract the plunger into slack, then jerk when the next pose starts.
         """
         geometry = self.plan.device.geometry
-        wanted = geometry.channel_strain(target)
+        wanted = list(geometry.channel_strain(target))
         measured = geometry.channel_strain(reading.joint_deg)
+        trip = self.supervisor.flexion_trip_deg
+        for c, joints in enumerate(CHANNEL_JOINTS):
+            if wanted[c] > measured[c] and any(reading.joint_deg[j] > trip[j] - SOFT_STOP_DEG for j in joints):
+                wanted[c] = measured[c]
         effort = [0.0, 0.0]
         for c, controller in enumerate(self.plan.controllers):
             u = controller.step(wanted[c], measured[c], dt)
@@ -286,7 +337,7 @@ class Executor:
         return 0
 
     def _track(self, tracker: _StepTracker | None, index: int, t: float, reading: RigReading,
-               target, results: list[StepResult]) -> _StepTracker | None:
+               results: list[StepResult]) -> _StepTracker | None:
         """Per pose and repetition: reached?, when, overshoot and error (channel-equivalent degrees)."""
         segment = self._segments[int(self._segment_index[index])]
         if segment.step is None:

@@ -355,7 +355,7 @@ class SimulatedFinger:
                     continue
                 on = fault.active(t)
                 if fault.kind == "slip":
-                    ch.pump.slip_m_per_s_per_pa = (1e-8 + 4e-8 * magnitude) if on else self.pump_parameters.slip_m_per_s_per_pa
+                    ch.pump.slip_m_per_s_per_pa = (2e-9 + 8e-9 * magnitude) if on else self.pump_parameters.slip_m_per_s_per_pa
                 elif fault.kind == "leak":
                     ch.leak_m3_per_s = (5e-8 + 2e-7 * magnitude) if on else 0.0
                 elif fault.kind == "blocked":

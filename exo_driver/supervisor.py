@@ -87,7 +87,9 @@ class Supervisor:
         c = self.config
         self._speed_limit = max(c.speed_floor_deg_s, c.speed_margin * limits.max_joint_speed_deg_s)
         self.limit_guard_deg = limit_guard_deg(self.device, c)
-        self._trip_max = tuple(m - g for m, g in zip(limits.max_deg, self.limit_guard_deg))
+        #: Per joint, the reading at which the flexion hard limit trips.
+        self.flexion_trip_deg = tuple(m - g for m, g in zip(limits.max_deg, self.limit_guard_deg))
+        self._trip_max = self.flexion_trip_deg
         self._trip_min = tuple(m - c.limit_guard_margin_deg for m in limits.min_deg)
         self.action: SafetyAction | None = None
         self.events: list[SafetyEvent] = []

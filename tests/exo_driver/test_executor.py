@@ -1,0 +1,144 @@
+"""The executor: sessions on the simulated finger, on a synthetic clock."""
+
+import dataclasses
+import math
+
+import pytest
+
+from exo_driver.clock import SyntheticClock
+from exo_driver.executor import SessionRefused
+from exo_driver.finger import PATIENTS, SimulatedFinger
+from exo_driver.faults import Fault
+from exo_driver.rig import RELEASED_PISTON_M
+from exo_driver.session import build_executor
+from protocols import resolve_protocol, validate_protocol
+from protocols.records import SafetyAction, SessionStatus
+
+
+class Keep:
+    def __init__(self):
+        self.samples, self.events = [], []
+
+    def sample(self, s):
+        self.samples.append(s)
+
+    def event(self, e):
+        self.events.append(e)
+
+
+def short_standard(**changes):
+    data = resolve_protocol("tendon-glide-standard").model_dump(mode="json")
+    data.update(repetitions=1, warmup_cycles=0, rest_s=2, **changes)
+    return validate_protocol(data, "test")
+
+
+def session(protocol=None, patient=None, faults=(), end_on_trip=True, seed=2):
+    clock = SyntheticClock()
+    rig = SimulatedFinger(clock, patient or PATIENTS["typical"], faults=faults, seed=seed)
+    keep = Keep()
+    executor = build_executor(protocol or short_standard(), rig, clock, sinks=[keep], end_on_trip=end_on_trip)
+    return executor, rig, keep
+
+
+def test_a_session_ends_released_with_motors_off():
+    executor, rig, keep = session()
+    outcome = executor.run()
+    assert outcome.status is SessionStatus.COMPLETED
+    assert rig.released() and rig.motors_off
+    assert all(p <= RELEASED_PISTON_M for p in keep.samples[-1].piston_m)
+    assert [r.pose for r in outcome.step_results] == [s.pose for s in short_standard().steps]
+
+
+def test_every_tick_is_recorded_on_the_10_ms_grid():
+    executor, _, keep = session()
+    outcome = executor.run()
+    times = [s.t_s for s in keep.samples]
+    assert len(times) == outcome.ticks
+    assert all(abs(b - a - 0.01) < 1e-9 for a, b in zip(times, times[1:]))
+
+
+def test_stop_holds_the_motors_at_the_next_tick_and_ends_stopped():
+    executor, rig, keep = session()
+    executor.on_tick = lambda tick: executor.stop() if tick == 500 else None
+    outcome = executor.run()
+    assert outcome.status is SessionStatus.STOPPED and outcome.trip_reason == "user_stop"
+    stop = next(e for e in outcome.events if e.reason == "user_stop")
+    assert stop.action is SafetyAction.HOLD and stop.t_s == pytest.approx(5.01)
+    after = next(s for s in keep.samples if s.t_s > stop.t_s - 1e-9)
+    assert all(math.isnan(u) for u in after.effort) or after.effort == (0.0, 0.0)  # released (NaN) or off
+    assert rig.released()
+
+
+def test_pause_freezes_the_trajectory_and_resume_continues():
+    executor, _, keep = session()
+    executor.on_tick = lambda tick: executor.pause() if tick == 300 else (executor.resume() if tick == 500 else None)
+    paused = executor.run()
+    executor2, _, _ = session()
+    plain = executor2.run()
+    assert paused.status is SessionStatus.COMPLETED
+    assert paused.duration_s == pytest.approx(plain.duration_s + 2.0, abs=0.5)  # + the release time
+    held = [s for s in keep.samples if 3.05 < s.t_s < 4.95]
+    assert all(s.effort == (0.0, 0.0) for s in held)
+    assert len({s.target_deg for s in held}) == 1
+
+
+def test_acknowledging_a_trip_returns_to_rest_and_redoes_the_repetition():
+    executor, rig, keep = session(end_on_trip=False)
+    state = {}
+
+    def on_tick(tick):
+        if tick == 800:
+            executor.stop()
+        if tick == 900:
+            executor.acknowledge()
+
+    executor.on_tick = on_tick
+    outcome = executor.run()
+    assert outcome.status is SessionStatus.COMPLETED
+    assert [e.reason for e in outcome.events] == ["user_stop"]
+    restarted = [s for s in keep.samples if 9.015 < s.t_s < 9.2]  # after the acknowledging tick
+    assert all(max(s.target_deg) == 0.0 and all(math.isnan(u) for u in s.effort) for s in restarted)  # releasing
+
+
+def test_a_plan_past_a_limit_never_starts():
+    protocol = short_standard()
+    data = protocol.model_dump(mode="json")
+    data["range_limits"]["mcp"]["max_deg"] = 86  # tabletop's 85° sits inside the guard
+    with pytest.raises(SessionRefused, match="mcp would reach 85.0"):
+        session(validate_protocol(data, "test"))
+
+
+def test_a_finger_outside_its_limits_at_the_start_does_not_move():
+    contracted = dataclasses.replace(PATIENTS["contracture"])  # PIP rests at 10°
+    data = short_standard().model_dump(mode="json")
+    executor, rig, keep = session(patient=contracted)
+    executor.supervisor.flexion_trip_deg  # the limits are the protocol's; 10° PIP is inside them
+    outcome = executor.run()
+    assert outcome.trip_reason != "start_refused"
+    executor, rig, _ = session(patient=contracted)
+    executor.supervisor._trip_max = (90.0, 5.0, 80.0)  # a PIP limit of 5° + guard: 10° is outside
+    outcome = executor.run()
+    assert outcome.status is SessionStatus.TRIPPED and outcome.trip_reason == "start_refused"
+    assert outcome.ticks == 0 and rig._channels[1].pump.piston_m == 0.0
+
+
+def test_the_soft_stop_keeps_a_high_running_dip_out_of_a_trip():
+    """A finger whose PIP stops early sends the distal excursion into the DIP."""
+    typical = PATIENTS["typical"]
+    early_pip = dataclasses.replace(typical, joints=(typical.joints[0],
+                                                     dataclasses.replace(typical.joints[1], max_deg=84.0),
+                                                     typical.joints[2]))
+    executor, rig, keep = session(patient=early_pip)
+    outcome = executor.run()
+    assert outcome.status is SessionStatus.COMPLETED, outcome.events
+    assert not any(e.reason == "hard_limit" for e in outcome.events)
+    assert max(s.true_deg[2] for s in keep.samples) < 80.0
+
+
+def test_a_lost_reading_turns_the_motors_off_and_releases():
+    executor, rig, keep = session(faults=(Fault("stall", 20.0),))
+    outcome = executor.run()
+    assert outcome.trip_reason == "stale_sensor"
+    missing = [s for s in keep.samples if math.isnan(s.measured_deg[0])]
+    assert missing and missing[0].t_s == pytest.approx(20.0, abs=0.011)
+    assert missing[0].effort == (0.0, 0.0)
