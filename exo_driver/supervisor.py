@@ -44,8 +44,9 @@ class SupervisorConfig:
     sensor_span_deg: tuple[float, float] = (-30.0, 150.0)
     #: More than this change in one 10 ms tick (800 deg/s) is a sensor fault, not motion.
     implausible_step_deg: float = 8.0
-    #: Each channel's speed (as its first joint's angle) may reach this multiple of the
-    #: protocol's speed cap, never less than the floor.
+    #: Each channel's flexion speed (as its first joint's angle) may reach this multiple of the
+    #: protocol's speed cap, never less than the floor. The FAMs only pull: extension is the
+    #: spring's, after a release or a stick-slip of the pump, and is bounded per joint below.
     speed_margin: float = 2.0
     speed_floor_deg_s: float = 60.0
     #: No single joint may move faster than this. The DIP is observed, not driven: it runs
@@ -269,7 +270,7 @@ class Supervisor:
                                {"speed_deg_s": speed, "limit_deg_s": c.joint_speed_limit_deg_s}, joint=JOINTS[j])
             oldest_eq = geometry.equivalent_deg(oldest)
             for ch in range(2):
-                speed = abs(measured_eq[ch] - oldest_eq[ch]) / window_s
+                speed = (measured_eq[ch] - oldest_eq[ch]) / window_s  # flexing only: extension is the spring's
                 if speed > self._speed_limit:
                     self._trip(t_s, "joint_speed", SafetyAction.HOLD, "The finger moved faster than allowed.",
                                {"speed_deg_s": speed, "limit_deg_s": self._speed_limit}, channel=CHANNELS[ch])
