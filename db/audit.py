@@ -1,0 +1,99 @@
+"""Every change to the record, and who made it: an ORM flush listener writes the audit log.
+
+All writes that a person or the app makes go through `record_session(engine, actor)`. The
+recorder's high-rate appends (sample chunks, safety events, step results) are not audited row
+by row: the session row they belong to is, when it starts and when it ends.
+"""
+
+from __future__ import annotations
+
+import getpass
+import os
+from datetime import date, datetime, timezone
+from typing import Any
+
+from sqlalchemy import event, inspect, insert
+from sqlalchemy.engine import Engine
+from sqlalchemy.orm import Session
+
+from db.errors import InvalidRecordError
+from db.models import AuditEntry, Assignment, Clinician, ComfortReport, Patient, ProtocolVersion, TherapySession
+
+AUDITED = (Patient, Clinician, ProtocolVersion, Assignment, TherapySession, ComfortReport)
+
+
+class RecordSession(Session):
+    """An ORM session whose flushes are written to the audit log under `info["actor"]`."""
+
+
+def default_actor() -> str:
+    """The person at the keyboard: EXO_SESSION_ACTOR, else the login name."""
+    try:
+        return os.environ.get("EXO_SESSION_ACTOR") or getpass.getuser()
+    except (KeyError, OSError):
+        return "unknown"
+
+
+def record_session(engine: Engine, actor: str | None = None) -> RecordSession:
+    return RecordSession(engine, info={"actor": actor or default_actor()}, expire_on_commit=False)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, (datetime, date)):
+        return value.isoformat()
+    return value
+
+
+def _columns(obj) -> dict[str, Any]:
+    mapper = inspect(obj).mapper
+    return {c.key: _jsonable(getattr(obj, c.key)) for c in mapper.column_attrs}
+
+
+def _changes(obj) -> dict[str, Any]:
+    state = inspect(obj)
+    changed = {}
+    for attr in state.mapper.column_attrs:
+        history = state.attrs[attr.key].history
+        if history.has_changes():
+            old = history.deleted[0] if history.deleted else None
+            new = history.added[0] if history.added else None
+            changed[attr.key] = {"old": _jsonable(old), "new": _jsonable(new)}
+    return changed
+
+
+@event.listens_for(RecordSession, "before_flush")
+def _collect(session: Session, flush_context, instances) -> None:
+    pending = session.info.setdefault("audit_pending", [])
+    for obj in session.dirty:
+        if isinstance(obj, ProtocolVersion) and _changes(obj):
+            raise InvalidRecordError(
+                f"protocol {obj.name} version {obj.version} is immutable: store the edit as a new version"
+            )
+        if isinstance(obj, AUDITED) and (changes := _changes(obj)):
+            pending.append(("update", obj, changes))
+    for obj in session.deleted:
+        if isinstance(obj, AUDITED):
+            pending.append(("delete", obj, _columns(obj)))
+    for obj in session.new:
+        if isinstance(obj, AUDITED):
+            pending.append(("insert", obj, None))
+
+
+@event.listens_for(RecordSession, "after_flush")
+def _write(session: Session, flush_context) -> None:
+    pending = session.info.pop("audit_pending", [])
+    if not pending:
+        return
+    now = datetime.now(timezone.utc)
+    rows = [
+        {
+            "at": now,
+            "actor": session.info.get("actor") or "unknown",
+            "table_name": obj.__tablename__,
+            "row_id": str(inspect(obj).identity[0] if inspect(obj).identity else getattr(obj, "id", "")),
+            "action": action,
+            "changes": changes if changes is not None else _columns(obj),
+        }
+        for action, obj, changes in pending
+    ]
+    session.connection().execute(insert(AuditEntry), rows)

@@ -1,0 +1,35 @@
+"""Errors the record raises for a person to read: one line each, and whether the input was at fault.
+
+db never imports app, so it cannot know exit codes; `bad_input` tells the command line whether
+to answer 2 (the user gave something unusable) or 1 (the database could not do its job now).
+"""
+
+from __future__ import annotations
+
+
+class RecordError(Exception):
+    """A failure shown to a person as one line."""
+
+    bad_input = False
+
+
+class NotFoundError(RecordError):
+    """A patient, session or protocol version that the database does not hold."""
+
+    bad_input = True
+
+
+class InvalidRecordError(RecordError):
+    """Input that the record refuses: a duplicate identifier, a bad schedule, an edited protocol version."""
+
+    bad_input = True
+
+
+class NewerSchemaError(RecordError):
+    """The database was written by a newer exo-session: we refuse it rather than guess (exit 2)."""
+
+    bad_input = True
+
+
+class DatabaseUnavailableError(RecordError):
+    """The database cannot be opened or is busy (locked by another program): try again later (exit 1)."""

@@ -1,0 +1,233 @@
+"""The record's tables as typed SQLAlchemy models. docs/record.md describes each one.
+
+Times are aware UTC (`UTCDateTime`); angles are degrees and say so in their names. Samples
+are not one row per tick: `SampleChunk` holds about one second of them as a compact blob
+(db/samples.py) beside the per-chunk figures that progress queries need without decoding.
+"""
+
+from __future__ import annotations
+
+from datetime import date, datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    CheckConstraint,
+    Date,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    LargeBinary,
+    MetaData,
+    String,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+from db.types import UTCDateTime
+
+NAMING = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING)
+    type_annotation_map = {datetime: UTCDateTime(), dict[str, Any]: JSON(), list[str]: JSON()}
+
+
+class Patient(Base):
+    __tablename__ = "patients"
+    __table_args__ = (CheckConstraint("affected_hand IN ('left', 'right')", name="affected_hand"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    identifier: Mapped[str] = mapped_column(String(64), unique=True)
+    name: Mapped[str] = mapped_column(String(200))
+    birth_date: Mapped[date | None] = mapped_column(Date)
+    affected_hand: Mapped[str | None] = mapped_column(String(5))
+    notes: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[datetime]
+
+    assignments: Mapped[list[Assignment]] = relationship(back_populates="patient", order_by="Assignment.id")
+
+
+class Clinician(Base):
+    __tablename__ = "clinicians"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    identifier: Mapped[str] = mapped_column(String(64), unique=True)
+    name: Mapped[str] = mapped_column(String(200))
+    created_at: Mapped[datetime]
+
+
+class ProtocolVersion(Base):
+    """One immutable version of a protocol: an edit is a new row, the same content is the same row."""
+
+    __tablename__ = "protocol_versions"
+    __table_args__ = (UniqueConstraint("name", "version", name="name_version"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(100))
+    version: Mapped[int]
+    content: Mapped[dict[str, Any]]
+    content_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    created_at: Mapped[datetime]
+
+
+class Assignment(Base):
+    """A patient's prescription: a protocol version on an RFC 5545 recurrence, in the patient's time zone."""
+
+    __tablename__ = "assignments"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    patient_id: Mapped[int] = mapped_column(ForeignKey("patients.id"), index=True)
+    protocol_version_id: Mapped[int] = mapped_column(ForeignKey("protocol_versions.id"))
+    clinician_id: Mapped[int | None] = mapped_column(ForeignKey("clinicians.id"))
+    rrule: Mapped[str] = mapped_column(Text)
+    timezone: Mapped[str] = mapped_column(String(64))
+    starts_at: Mapped[datetime]
+    ends_at: Mapped[datetime | None]
+    created_at: Mapped[datetime]
+
+    patient: Mapped[Patient] = relationship(back_populates="assignments")
+    protocol_version: Mapped[ProtocolVersion] = relationship()
+
+
+class TherapySession(Base):
+    """One therapy session. `status` is NULL while a recorder is writing it."""
+
+    __tablename__ = "sessions"
+    __table_args__ = (
+        CheckConstraint("status IN ('completed', 'stopped', 'tripped', 'interrupted')", name="status"),
+        Index("ix_sessions_patient_started", "patient_id", "started_at"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    patient_id: Mapped[int] = mapped_column(ForeignKey("patients.id"))
+    protocol_version_id: Mapped[int] = mapped_column(ForeignKey("protocol_versions.id"))
+    assignment_id: Mapped[int | None] = mapped_column(ForeignKey("assignments.id"))
+    scheduled_at: Mapped[datetime | None]
+    started_at: Mapped[datetime]
+    ended_at: Mapped[datetime | None]
+    status: Mapped[str | None] = mapped_column(String(16))
+    rig: Mapped[str] = mapped_column(String(200))
+    controller: Mapped[str] = mapped_column(String(50))
+    controller_params: Mapped[dict[str, Any]]
+    controlled_joints: Mapped[list[str]]
+    software_version: Mapped[str] = mapped_column(String(50))
+    # Who is writing it: lets the start-up sweep tell a live recording from a dead one.
+    recorder_host: Mapped[str | None] = mapped_column(String(255))
+    recorder_pid: Mapped[int | None]
+    heartbeat_at: Mapped[datetime | None]
+    # Summary of the samples, filled when the session ends (or is found interrupted).
+    sample_count: Mapped[int] = mapped_column(default=0)
+    recorded_s: Mapped[float | None] = mapped_column(Float)
+    mcp_flexion_max_deg: Mapped[float | None] = mapped_column(Float)
+    pip_flexion_max_deg: Mapped[float | None] = mapped_column(Float)
+    dip_flexion_max_deg: Mapped[float | None] = mapped_column(Float)
+    mcp_extension_min_deg: Mapped[float | None] = mapped_column(Float)
+    pip_extension_min_deg: Mapped[float | None] = mapped_column(Float)
+    dip_extension_min_deg: Mapped[float | None] = mapped_column(Float)
+    tracking_error_deg: Mapped[float | None] = mapped_column(Float)
+    max_overshoot_deg: Mapped[float | None] = mapped_column(Float)
+
+    patient: Mapped[Patient] = relationship()
+    protocol_version: Mapped[ProtocolVersion] = relationship()
+    comfort: Mapped[ComfortReport | None] = relationship(back_populates="session")
+
+
+class StepResult(Base):
+    __tablename__ = "step_results"
+    __table_args__ = (UniqueConstraint("session_id", "repetition", "step", name="session_repetition_step"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"))
+    repetition: Mapped[int]
+    step: Mapped[int]
+    pose: Mapped[str] = mapped_column(String(50))
+    target_mcp_deg: Mapped[float] = mapped_column(Float)
+    target_pip_deg: Mapped[float] = mapped_column(Float)
+    target_dip_deg: Mapped[float] = mapped_column(Float)
+    reached: Mapped[bool]
+    time_to_reach_s: Mapped[float | None] = mapped_column(Float)
+    max_overshoot_deg: Mapped[float] = mapped_column(Float)
+    mean_error_deg: Mapped[float] = mapped_column(Float)
+
+
+class SampleChunk(Base):
+    """About one second of samples, encoded by db/samples.py, with the figures progress needs."""
+
+    __tablename__ = "sample_chunks"
+
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True)
+    seq: Mapped[int] = mapped_column(primary_key=True)
+    t_start_s: Mapped[float] = mapped_column(Float)
+    t_end_s: Mapped[float] = mapped_column(Float)
+    sample_count: Mapped[int]
+    codec: Mapped[int]
+    channels: Mapped[str] = mapped_column(Text)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+    mcp_flexion_max_deg: Mapped[float | None] = mapped_column(Float)
+    pip_flexion_max_deg: Mapped[float | None] = mapped_column(Float)
+    dip_flexion_max_deg: Mapped[float | None] = mapped_column(Float)
+    mcp_extension_min_deg: Mapped[float | None] = mapped_column(Float)
+    pip_extension_min_deg: Mapped[float | None] = mapped_column(Float)
+    dip_extension_min_deg: Mapped[float | None] = mapped_column(Float)
+    abs_error_sum_deg: Mapped[float] = mapped_column(Float)
+    abs_error_count: Mapped[int]
+
+
+class SafetyEventRow(Base):
+    __tablename__ = "safety_events"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"), index=True)
+    t_s: Mapped[float] = mapped_column(Float)
+    reason: Mapped[str] = mapped_column(String(50))
+    action: Mapped[str] = mapped_column(String(16))
+    message: Mapped[str] = mapped_column(Text)
+    values: Mapped[dict[str, Any]]
+    channel: Mapped[str | None] = mapped_column(String(16))
+    joint: Mapped[str | None] = mapped_column(String(8))
+
+
+class ComfortReport(Base):
+    """The patient's own word after a session: pain on the 0–10 numeric rating scale."""
+
+    __tablename__ = "comfort_reports"
+    __table_args__ = (CheckConstraint("pain BETWEEN 0 AND 10", name="pain_range"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"), unique=True)
+    pain: Mapped[int] = mapped_column(Integer)
+    note: Mapped[str | None] = mapped_column(Text)
+    reported_at: Mapped[datetime]
+
+    session: Mapped[TherapySession] = relationship(back_populates="comfort")
+
+
+class AuditEntry(Base):
+    """Who changed what, when: written by the flush listener in db/audit.py."""
+
+    __tablename__ = "audit_log"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    at: Mapped[datetime]
+    actor: Mapped[str] = mapped_column(String(200))
+    table_name: Mapped[str] = mapped_column(String(64))
+    row_id: Mapped[str] = mapped_column(String(64))
+    action: Mapped[str] = mapped_column(String(8))
+    changes: Mapped[dict[str, Any]]
+
+
+#: Tables in an order that respects foreign keys (parents first): backups and exports walk it.
+TABLES_IN_ORDER = [m.__table__ for m in (
+    Patient, Clinician, ProtocolVersion, Assignment, TherapySession, StepResult, SampleChunk, SafetyEventRow,
+    ComfortReport, AuditEntry,
+)]

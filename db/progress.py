@@ -1,0 +1,109 @@
+"""How a patient is doing: range of motion, TAM, tracking, overshoot, pain and adherence over time.
+
+Definitions (docs/record.md, "Progress"), all from the *measured* angles (what the sensors saw:
+the record of a real rig has no true angle; `true_deg` exists only in simulation):
+- maximum flexion of a joint: the largest measured angle in the session (0° = straight);
+- maximum extension: the smallest measured angle; its extension deficit is max(0, that angle),
+  so hyperextension (a negative angle) counts as no deficit;
+- TAM, total active motion (American Society for Surgery of the Hand, Clinical Assessment
+  Committee, 1976): sum of MCP, PIP and DIP maximum flexion minus the sum of their extension
+  deficits; the ASSH norm for a finger is 260°;
+- tracking error: mean |measured − target| over every sample of the controlled joints;
+- overshoot: the largest `max_overshoot_deg` of the session's step results;
+- comfort: the patient's pain report (0–10) after the session.
+Everything is read from the session rows' summary columns, so a year of sessions is one query.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+
+from sqlalchemy import select
+from sqlalchemy.engine import Engine
+
+from db.audit import record_session
+from db.models import ComfortReport, TherapySession
+from db.schedule import WeekAdherence, occurrences, weekly_adherence
+from db.store import get_patient
+from protocols.records import JOINTS
+
+TAM_NORM_DEG = 260.0
+
+
+@dataclass(frozen=True)
+class SessionProgress:
+    session_id: int
+    started_at: datetime
+    status: str | None
+    sample_count: int
+    recorded_s: float | None
+    flexion_max_deg: dict[str, float | None]
+    extension_min_deg: dict[str, float | None]
+    tracking_error_deg: float | None
+    max_overshoot_deg: float | None
+    pain: int | None
+
+    @property
+    def extension_deficit_deg(self) -> dict[str, float | None]:
+        return {j: None if v is None else max(0.0, v) for j, v in self.extension_min_deg.items()}
+
+    @property
+    def tam_deg(self) -> float | None:
+        """ASSH total active motion; None unless all three joints were measured."""
+        flexion = list(self.flexion_max_deg.values())
+        deficit = list(self.extension_deficit_deg.values())
+        if any(v is None for v in flexion + deficit):
+            return None
+        return sum(flexion) - sum(deficit)
+
+    def as_dict(self) -> dict:
+        return {
+            "session_id": self.session_id, "started_at": self.started_at.isoformat(), "status": self.status,
+            "sample_count": self.sample_count, "recorded_s": self.recorded_s,
+            "flexion_max_deg": self.flexion_max_deg, "extension_min_deg": self.extension_min_deg,
+            "extension_deficit_deg": self.extension_deficit_deg, "tam_deg": self.tam_deg,
+            "tracking_error_deg": self.tracking_error_deg, "max_overshoot_deg": self.max_overshoot_deg,
+            "pain": self.pain,
+        }
+
+
+@dataclass(frozen=True)
+class Progress:
+    patient_identifier: str
+    start: datetime
+    end: datetime
+    sessions: list[SessionProgress]
+    weeks: list[WeekAdherence] = field(default_factory=list)
+
+    @property
+    def adherence(self) -> float | None:
+        scheduled = sum(w.scheduled for w in self.weeks)
+        return sum(w.done for w in self.weeks) / scheduled if scheduled else None
+
+
+def _row_progress(row, pain: int | None) -> SessionProgress:
+    return SessionProgress(
+        session_id=row.id, started_at=row.started_at, status=row.status, sample_count=row.sample_count,
+        recorded_s=row.recorded_s,
+        flexion_max_deg={j: getattr(row, f"{j}_flexion_max_deg") for j in JOINTS},
+        extension_min_deg={j: getattr(row, f"{j}_extension_min_deg") for j in JOINTS},
+        tracking_error_deg=row.tracking_error_deg, max_overshoot_deg=row.max_overshoot_deg, pain=pain,
+    )
+
+
+def patient_progress(engine: Engine, patient_identifier: str, start: datetime, end: datetime,
+                     now: datetime | None = None) -> Progress:
+    """Per-session progress for sessions started in [start, end) and adherence per ISO week."""
+    patient = get_patient(engine, patient_identifier)
+    with record_session(engine) as orm:
+        rows = orm.execute(
+            select(TherapySession, ComfortReport.pain)
+            .outerjoin(ComfortReport, ComfortReport.session_id == TherapySession.id)
+            .where(TherapySession.patient_id == patient.id, TherapySession.started_at >= start,
+                   TherapySession.started_at < end)
+            .order_by(TherapySession.started_at, TherapySession.id)
+        ).all()
+        sessions = [_row_progress(row, pain) for row, pain in rows]
+    weeks = weekly_adherence(occurrences(engine, patient_identifier, start, end, now or datetime.now(timezone.utc)))
+    return Progress(patient_identifier, start, end, sessions, weeks)

@@ -1,0 +1,129 @@
+"""The sample blob: about one second of 100 Hz samples in a few kilobytes, decoded exactly with numpy.
+
+Codec 1 (docs/record.md, "Sample blob format"): each channel is quantised to int32 with a fixed
+scale, NaN becoming the reserved value −2³¹; each channel is delta-encoded along time (wrapping
+int32 arithmetic, so the decoder's cumulative sum is the exact inverse), zigzag-mapped so small
+steps of either sign are small unsigned numbers, split into four byte planes (all low bytes,
+then all second bytes, ...), and the whole compressed with zlib. The chunk row stores the
+channel names, the sample count and the first sample's time; times in the blob are offsets
+from it.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from protocols.records import CHANNELS, JOINTS, Sample
+
+CODEC = 1
+#: The value that stands for NaN (a missing sensor reading) after quantisation.
+NAN_SENTINEL = np.iinfo(np.int32).min
+_LARGEST = np.iinfo(np.int32).max
+
+#: Channel name → quantisation step, in codec 1's fixed order. `true_deg.*` only where known.
+SCALES: dict[str, float] = {
+    "t_s": 1e-5,  # 10 µs, offset from the chunk's first sample
+    **{f"target_deg.{j}": 0.01 for j in JOINTS},
+    **{f"measured_deg.{j}": 0.01 for j in JOINTS},
+    **{f"effort.{c}": 1e-4 for c in CHANNELS},
+    **{f"piston_m.{c}": 1e-6 for c in CHANNELS},
+    **{f"pressure_pa.{c}": 10.0 for c in CHANNELS},
+    "segment": 1.0,
+    **{f"true_deg.{j}": 0.01 for j in JOINTS},
+}
+REQUIRED = [name for name in SCALES if not name.startswith("true_deg.")]
+TRUE_CHANNELS = [f"true_deg.{j}" for j in JOINTS]
+
+Columns = dict[str, np.ndarray]
+
+
+def columns_from_samples(samples: Sequence[Sample]) -> Columns:
+    """Samples as one float64 array per channel; `true_deg` only when every sample has it."""
+    columns: Columns = {"t_s": np.array([s.t_s for s in samples], dtype=np.float64)}
+    for field, names in (("target_deg", JOINTS), ("measured_deg", JOINTS), ("effort", CHANNELS),
+                         ("piston_m", CHANNELS), ("pressure_pa", CHANNELS)):
+        block = np.array([getattr(s, field) for s in samples], dtype=np.float64).reshape(len(samples), len(names))
+        for i, name in enumerate(names):
+            columns[f"{field}.{name}"] = block[:, i]
+    columns["segment"] = np.array([s.segment for s in samples], dtype=np.float64)
+    if samples and any(s.true_deg is not None for s in samples):
+        nan3 = (np.nan, np.nan, np.nan)
+        block = np.array([s.true_deg if s.true_deg is not None else nan3 for s in samples], dtype=np.float64)
+        for i, joint in enumerate(JOINTS):
+            columns[f"true_deg.{joint}"] = block[:, i]
+    return columns
+
+
+def samples_from_columns(columns: Mapping[str, np.ndarray]) -> list[Sample]:
+    """The inverse of `columns_from_samples` (to the quantisation, after a round trip)."""
+    has_true = "true_deg.mcp" in columns
+
+    def triple(field: str, k: int):
+        return tuple(float(columns[f"{field}.{j}"][k]) for j in JOINTS)
+
+    def pair(field: str, k: int):
+        return tuple(float(columns[f"{field}.{c}"][k]) for c in CHANNELS)
+
+    return [
+        Sample(
+            t_s=float(columns["t_s"][k]), target_deg=triple("target_deg", k), measured_deg=triple("measured_deg", k),
+            effort=pair("effort", k), piston_m=pair("piston_m", k), pressure_pa=pair("pressure_pa", k),
+            segment=int(columns["segment"][k]), true_deg=triple("true_deg", k) if has_true else None,
+        )
+        for k in range(len(columns["t_s"]))
+    ]
+
+
+def channel_names(columns: Mapping[str, np.ndarray]) -> list[str]:
+    missing = [name for name in REQUIRED if name not in columns]
+    if missing:
+        raise ValueError(f"sample columns lack {', '.join(missing)}")
+    return [name for name in SCALES if name in columns]
+
+
+def quantise(values: np.ndarray, scale: float) -> np.ndarray:
+    """Round to the nearest step; NaN → the sentinel; beyond int32 (or ±inf) saturates."""
+    scaled = np.asarray(values, dtype=np.float64) / scale
+    missing = np.isnan(scaled)
+    q = np.rint(np.clip(np.where(missing, 0.0, scaled), -_LARGEST, _LARGEST)).astype(np.int32)
+    q[missing] = NAN_SENTINEL
+    return q
+
+
+def encode_chunk(columns: Mapping[str, np.ndarray]) -> tuple[bytes, str]:
+    """Encode a chunk; returns the blob and its channel list (comma-separated) for the chunk row."""
+    names = channel_names(columns)
+    t = np.asarray(columns["t_s"], dtype=np.float64)
+    if t.size == 0:
+        raise ValueError("a chunk needs at least one sample")
+    offsets = {"t_s": t - t[0]}
+    q = np.stack([quantise(offsets.get(name, columns[name]), SCALES[name]) for name in names])
+    delta = q.copy()
+    delta[:, 1:] = q[:, 1:] - q[:, :-1]  # wraps modulo 2**32, as the decoder's cumsum does
+    zigzag = ((delta << 1) ^ (delta >> 31)).astype("<u4")
+    planes = zigzag.view(np.uint8).reshape(len(names), t.size, 4).transpose(2, 0, 1)
+    return zlib.compress(np.ascontiguousarray(planes).tobytes(), 6), ",".join(names)
+
+
+def decode_chunk(data: bytes, channels: str, sample_count: int, t_start_s: float) -> Columns:
+    """Decode a chunk blob back to float64 arrays (NaN where the sentinel was)."""
+    names = channels.split(",")
+    planes = np.frombuffer(zlib.decompress(data), dtype=np.uint8).reshape(4, len(names), sample_count)
+    zigzag = np.ascontiguousarray(planes.transpose(1, 2, 0)).view("<u4").reshape(len(names), sample_count)
+    delta = ((zigzag >> 1) ^ (-(zigzag & 1)).astype(np.uint32)).view(np.int32)
+    q = np.cumsum(delta, axis=1, dtype=np.int32)
+    values = np.where(q == NAN_SENTINEL, np.nan, q.astype(np.float64) * np.array([[SCALES[n]] for n in names]))
+    columns = dict(zip(names, values))
+    columns["t_s"] = columns["t_s"] + t_start_s
+    return columns
+
+
+def concatenate(chunks: Sequence[Columns]) -> Columns:
+    """Chunks of one session joined in order (channels present in every chunk)."""
+    if not chunks:
+        return {name: np.empty(0) for name in REQUIRED}
+    names = [n for n in chunks[0] if all(n in c for c in chunks)]
+    return {name: np.concatenate([c[name] for c in chunks]) for name in names}

@@ -1,0 +1,208 @@
+"""Writing and reading the record's people and prescriptions: patients, clinicians, protocol
+versions, assignments, comfort reports. Every write is audited under its actor (db/audit.py).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from collections.abc import Mapping
+from datetime import date, datetime, timezone
+from typing import Any
+from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+
+from sqlalchemy import select
+from sqlalchemy.engine import Engine
+from sqlalchemy.exc import IntegrityError
+
+from db.audit import record_session
+from db.errors import InvalidRecordError, NotFoundError
+from db.models import Assignment, Clinician, ComfortReport, Patient, ProtocolVersion, TherapySession
+
+IDENTIFIER = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+HANDS = ("left", "right")
+
+
+def check_identifier(identifier: str, what: str = "patient ID") -> str:
+    if not IDENTIFIER.fullmatch(identifier or ""):
+        raise InvalidRecordError(
+            f"{what} {identifier!r}: use 1 to 64 letters, digits, '.', '_' or '-', starting with a letter or digit"
+        )
+    return identifier
+
+
+def _check_name(name: str) -> str:
+    name = (name or "").strip()
+    if not 1 <= len(name) <= 200:
+        raise InvalidRecordError(f"name {name!r}: give 1 to 200 characters")
+    return name
+
+
+def add_patient(
+    engine: Engine, identifier: str, name: str, birth_date: date | None = None,
+    affected_hand: str | None = None, notes: str | None = None, actor: str | None = None,
+) -> Patient:
+    check_identifier(identifier)
+    name = _check_name(name)
+    if affected_hand is not None and affected_hand not in HANDS:
+        raise InvalidRecordError(f"hand {affected_hand!r}: choose left or right")
+    if birth_date is not None and birth_date > date.today():
+        raise InvalidRecordError(f"birth date {birth_date.isoformat()} is in the future")
+    with record_session(engine, actor) as orm:
+        if orm.scalar(select(Patient.id).where(Patient.identifier == identifier)) is not None:
+            raise InvalidRecordError(f"patient {identifier} exists already")
+        patient = Patient(identifier=identifier, name=name, birth_date=birth_date, affected_hand=affected_hand,
+                          notes=notes or None, created_at=datetime.now(timezone.utc))
+        orm.add(patient)
+        try:
+            orm.commit()
+        except IntegrityError:  # another program added it in between
+            raise InvalidRecordError(f"patient {identifier} exists already") from None
+        return patient
+
+
+def get_patient(engine: Engine, identifier: str) -> Patient:
+    with record_session(engine) as orm:
+        patient = orm.scalar(select(Patient).where(Patient.identifier == identifier))
+    if patient is None:
+        raise NotFoundError(f"patient {identifier}: no such patient (see `exo-session patient list`)")
+    return patient
+
+
+def list_patients(engine: Engine) -> list[Patient]:
+    with record_session(engine) as orm:
+        return list(orm.scalars(select(Patient).order_by(Patient.identifier)))
+
+
+def add_clinician(engine: Engine, identifier: str, name: str, actor: str | None = None) -> Clinician:
+    check_identifier(identifier, "clinician ID")
+    with record_session(engine, actor) as orm:
+        if orm.scalar(select(Clinician.id).where(Clinician.identifier == identifier)) is not None:
+            raise InvalidRecordError(f"clinician {identifier} exists already")
+        clinician = Clinician(identifier=identifier, name=_check_name(name), created_at=datetime.now(timezone.utc))
+        orm.add(clinician)
+        orm.commit()
+        return clinician
+
+
+def content_sha256(name: str, version: int, content: Mapping[str, Any]) -> str:
+    """SHA-256 of the canonical JSON (sorted keys, no spaces, UTF-8) of name, version and content."""
+    try:
+        canonical = json.dumps({"name": name, "version": version, "content": content}, sort_keys=True,
+                               separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+    except (TypeError, ValueError) as error:
+        raise InvalidRecordError(f"protocol {name} version {version}: content is not plain JSON ({error})") from None
+    return hashlib.sha256(canonical.encode("utf-8")).hexdigest()
+
+
+def store_protocol_version(
+    engine: Engine, name: str, version: int, content: Mapping[str, Any], actor: str | None = None,
+) -> ProtocolVersion:
+    """Store a validated protocol (e.g. `json.loads(protocol.model_dump_json())`) as an immutable version.
+
+    The same name, version and content again returns the existing row; the same name and
+    version with other content is refused: an edit must carry a new version number.
+    """
+    if not isinstance(version, int) or version < 1:
+        raise InvalidRecordError(f"protocol {name}: version {version!r} must be a whole number from 1")
+    digest = content_sha256(name, version, content)
+    with record_session(engine, actor) as orm:
+        existing = orm.scalar(select(ProtocolVersion).where(ProtocolVersion.content_sha256 == digest))
+        if existing is not None:
+            return existing
+        clash = orm.scalar(select(ProtocolVersion).where(ProtocolVersion.name == name, ProtocolVersion.version == version))
+        if clash is not None:
+            raise InvalidRecordError(
+                f"protocol {name} version {version} is stored already with other content: give the edit a new version"
+            )
+        row = ProtocolVersion(name=name, version=version, content=json.loads(json.dumps(content)),
+                              content_sha256=digest, created_at=datetime.now(timezone.utc))
+        orm.add(row)
+        orm.commit()
+        return row
+
+
+def protocol_versions(engine: Engine, name: str | None = None) -> list[ProtocolVersion]:
+    with record_session(engine) as orm:
+        query = select(ProtocolVersion).order_by(ProtocolVersion.name, ProtocolVersion.version)
+        if name is not None:
+            query = query.where(ProtocolVersion.name == name)
+        return list(orm.scalars(query))
+
+
+def check_timezone(name: str) -> ZoneInfo:
+    try:
+        return ZoneInfo(name)
+    except (ZoneInfoNotFoundError, ValueError):
+        raise InvalidRecordError(f"time zone {name!r}: not an IANA zone name such as Europe/Paris or UTC") from None
+
+
+def assign_protocol(
+    engine: Engine, patient_identifier: str, protocol_version_id: int, rrule: str, starts_at: datetime,
+    ends_at: datetime | None = None, timezone_name: str = "UTC", clinician_identifier: str | None = None,
+    actor: str | None = None,
+) -> Assignment:
+    """Prescribe a protocol version on an RFC 5545 RRULE (e.g. "FREQ=DAILY;BYHOUR=9,14,19;BYMINUTE=0").
+
+    The rule is expanded in `timezone_name` from `starts_at` (the DTSTART), so "9:00" stays
+    9:00 local time across daylight-saving changes.
+    """
+    from db.schedule import parse_rule
+
+    check_timezone(timezone_name)
+    parse_rule(rrule, starts_at, timezone_name)
+    if ends_at is not None and ends_at <= starts_at:
+        raise InvalidRecordError(f"assignment end {ends_at.isoformat()} is not after its start {starts_at.isoformat()}")
+    patient = get_patient(engine, patient_identifier)
+    with record_session(engine, actor) as orm:
+        if orm.get(ProtocolVersion, protocol_version_id) is None:
+            raise NotFoundError(f"protocol version {protocol_version_id}: no such protocol version")
+        clinician_id = None
+        if clinician_identifier is not None:
+            clinician_id = orm.scalar(select(Clinician.id).where(Clinician.identifier == clinician_identifier))
+            if clinician_id is None:
+                raise NotFoundError(f"clinician {clinician_identifier}: no such clinician")
+        row = Assignment(patient_id=patient.id, protocol_version_id=protocol_version_id, clinician_id=clinician_id,
+                         rrule=rrule, timezone=timezone_name, starts_at=starts_at, ends_at=ends_at,
+                         created_at=datetime.now(timezone.utc))
+        orm.add(row)
+        orm.commit()
+        return row
+
+
+def record_comfort(
+    engine: Engine, session_id: int, pain: int, note: str | None = None, reported_at: datetime | None = None,
+    actor: str | None = None,
+) -> ComfortReport:
+    """The patient's pain after a session, 0 (none) to 10 (worst imaginable), and an optional note."""
+    if isinstance(pain, bool) or not isinstance(pain, int) or not 0 <= pain <= 10:
+        raise InvalidRecordError(f"pain {pain!r}: give a whole number from 0 (no pain) to 10 (worst pain)")
+    with record_session(engine, actor) as orm:
+        if orm.get(TherapySession, session_id) is None:
+            raise NotFoundError(f"session {session_id}: no such session")
+        if orm.scalar(select(ComfortReport.id).where(ComfortReport.session_id == session_id)) is not None:
+            raise InvalidRecordError(f"session {session_id} has a comfort report already")
+        row = ComfortReport(session_id=session_id, pain=pain, note=note or None,
+                            reported_at=reported_at or datetime.now(timezone.utc))
+        orm.add(row)
+        orm.commit()
+        return row
+
+
+def patient_sessions(
+    engine: Engine, identifier: str, start: datetime | None = None, end: datetime | None = None,
+) -> list[TherapySession]:
+    """The patient's sessions started in [start, end), oldest first, comfort reports loaded."""
+    from sqlalchemy.orm import selectinload
+
+    patient = get_patient(engine, identifier)
+    query = (select(TherapySession).where(TherapySession.patient_id == patient.id)
+             .options(selectinload(TherapySession.comfort), selectinload(TherapySession.protocol_version))
+             .order_by(TherapySession.started_at, TherapySession.id))
+    if start is not None:
+        query = query.where(TherapySession.started_at >= start)
+    if end is not None:
+        query = query.where(TherapySession.started_at < end)
+    with record_session(engine) as orm:
+        return list(orm.scalars(query))
