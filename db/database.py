@@ -55,6 +55,7 @@ def _sqlite_pragmas(dbapi_connection, connection_record) -> None:
     """WAL (readers never block the recorder), enforced foreign keys, commits that survive power loss."""
     cursor = dbapi_connection.cursor()
     cursor.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
+    cursor.execute("PRAGMA page_size = 16384")  # takes effect only when the file is created: less slack around ~1 KB chunks
     cursor.execute("PRAGMA journal_mode = WAL")
     cursor.execute("PRAGMA foreign_keys = ON")
     cursor.execute("PRAGMA synchronous = FULL")

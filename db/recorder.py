@@ -27,6 +27,7 @@ import numpy as np
 from sqlalchemy import func, insert, select, update
 from sqlalchemy.engine import Connection, Engine
 from sqlalchemy.exc import DBAPIError
+from sqlalchemy.orm import Session
 
 from db.audit import record_session
 from db.database import open_database, translate_database_error
@@ -116,6 +117,20 @@ def summarise_session(connection: Connection, session_id: int) -> dict[str, Any]
         "tracking_error_deg": float(error_sum) / error_count if error_count else None,
         "max_overshoot_deg": overshoot,
     }
+
+
+def close_session(orm: Session, session_id: int, status: SessionStatus, ended_at: datetime,
+                  step_results: Iterable[StepResultRecord] = ()) -> TherapySession:
+    """Store the step results, the summary and the final status of a session (not committed)."""
+    steps = [step_values(session_id, r) for r in step_results]
+    if steps:
+        orm.execute(insert(StepResult), steps)
+    row = orm.get(TherapySession, session_id)
+    for key, value in summarise_session(orm.connection(), session_id).items():
+        setattr(row, key, value)
+    row.status = str(status)
+    row.ended_at = ended_at
+    return row
 
 
 @dataclass
@@ -270,17 +285,9 @@ class SessionRecorder:
         self._stop.set()
         self._writer.join()
         self.flush()
-        steps = [step_values(self.session_id, r) for r in step_results]
         try:
             with record_session(self.engine, self.actor) as orm:
-                if steps:
-                    orm.execute(insert(StepResult), steps)
-                summary = summarise_session(orm.connection(), self.session_id)
-                row = orm.get(TherapySession, self.session_id)
-                for key, value in summary.items():
-                    setattr(row, key, value)
-                row.status = str(status)
-                row.ended_at = datetime.now(timezone.utc)
+                close_session(orm, self.session_id, status, datetime.now(timezone.utc), step_results)
                 orm.commit()
         except DBAPIError as error:
             raise translate_database_error(self.engine, error) from None

@@ -1,0 +1,81 @@
+"""The sample blob decodes to what was recorded, to the quantisation, NaN included."""
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from db.samples import SCALES, columns_from_samples, decode_chunk, encode_chunk, samples_from_columns
+from protocols.records import Sample
+
+finite = lambda bound: st.floats(min_value=-bound, max_value=bound, allow_nan=False)  # noqa: E731
+maybe_missing = lambda bound: st.one_of(finite(bound), st.just(math.nan))  # noqa: E731
+
+
+@st.composite
+def chunks(draw):
+    n = draw(st.integers(1, 120))
+    t0 = draw(st.floats(0, 3600, allow_nan=False))
+    with_true = draw(st.booleans())
+    samples = []
+    for k in range(n):
+        triple = lambda bound: tuple(draw(maybe_missing(bound)) for _ in range(3))  # noqa: E731
+        samples.append(Sample(
+            t_s=t0 + 0.01 * k + draw(st.floats(0, 0.004)),
+            target_deg=tuple(draw(finite(180)) for _ in range(3)),
+            measured_deg=triple(180),
+            effort=(draw(finite(1)), draw(finite(1))),
+            piston_m=(draw(finite(0.1)), draw(finite(0.1))),
+            pressure_pa=(draw(finite(1e6)), draw(finite(1e6))),
+            segment=draw(st.integers(0, 10_000)),
+            true_deg=triple(180) if with_true else None,
+        ))
+    return samples
+
+
+def _close(original: Sample, decoded: Sample) -> None:
+    pairs = [("t_s", [original.t_s], [decoded.t_s])]
+    for field in ("target_deg", "measured_deg", "effort", "piston_m", "pressure_pa", "true_deg"):
+        a, b = getattr(original, field), getattr(decoded, field)
+        assert (a is None) == (b is None), field
+        if a is not None:
+            pairs.append((field, a, b))
+    assert decoded.segment == original.segment
+    for field, values, back in pairs:
+        step = SCALES["t_s" if field == "t_s" else f"{field}.{'mcp' if field.endswith('deg') else 'proximal'}"]
+        for x, y in zip(values, back):
+            if math.isnan(x):
+                assert math.isnan(y), field
+            else:
+                assert abs(x - y) <= step / 2 + 1e-9 * max(1.0, abs(x)), (field, x, y)
+
+
+@settings(max_examples=150, deadline=None)
+@given(chunks())
+def test_a_chunk_round_trips_to_the_quantisation_with_nan_kept(samples):
+    columns = columns_from_samples(samples)
+    data, channels = encode_chunk(columns)
+    decoded = samples_from_columns(decode_chunk(data, channels, len(samples), samples[0].t_s))
+    assert len(decoded) == len(samples)
+    for original, back in zip(samples, decoded):
+        _close(original, back)
+
+
+def test_a_second_of_smooth_motion_is_small():
+    t = np.arange(100) * 0.01
+    angle = 45 - 45 * np.cos(np.pi * t)
+    samples = [Sample(float(tk), (a, a, a), (a, a, a), (0.3, 0.3), (0.01, 0.01), (5e4, 5e4), 0) for tk, a in zip(t, angle)]
+    data, _ = encode_chunk(columns_from_samples(samples))
+    raw = 100 * 14 * 8
+    assert len(data) < raw / 20
+
+
+def test_values_beyond_the_integer_range_saturate_instead_of_wrapping():
+    sample = Sample(0.0, (1e12, -1e12, 0.0), (math.inf, -math.inf, math.nan), (0, 0), (0, 0), (0, 0), 0)
+    columns = columns_from_samples([sample])
+    data, channels = encode_chunk(columns)
+    back = decode_chunk(data, channels, 1, 0.0)
+    assert back["target_deg.mcp"][0] > 2e7 and back["target_deg.pip"][0] < -2e7
+    assert back["measured_deg.mcp"][0] > 2e7 and back["measured_deg.pip"][0] < -2e7
+    assert math.isnan(back["measured_deg.dip"][0])
