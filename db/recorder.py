@@ -156,6 +156,7 @@ class SessionRecorder:
         self._state = _WriterState(open_chunk=[])
         self._last_heartbeat = 0.0
         self._stop = threading.Event()
+        self._flush_lock = threading.Lock()  # flush runs on the writer, or in finish; never in the loop
         self._finished = False
         self._writer = threading.Thread(target=self._run, name=f"recorder-{session_id}", daemon=True)
         self._writer.start()
@@ -234,6 +235,10 @@ class SessionRecorder:
 
     def flush(self) -> None:
         """Write what has arrived. Runs on the writer thread (and once more in `finish`)."""
+        with self._flush_lock:
+            self._flush()
+
+    def _flush(self) -> None:
         samples = _drain(self._samples)
         events = _drain(self._events)
         state = self._state

@@ -18,7 +18,8 @@ from sqlalchemy.exc import IntegrityError
 
 from db.audit import record_session
 from db.errors import InvalidRecordError, NotFoundError
-from db.models import Assignment, Clinician, ComfortReport, Patient, ProtocolVersion, TherapySession
+from db.models import Assignment, Clinician, ComfortReport, Patient, ProtocolVersion, SampleChunk, TherapySession
+from db.samples import Columns, concatenate, decode_chunk
 
 IDENTIFIER = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 HANDS = ("left", "right")
@@ -206,3 +207,13 @@ def patient_sessions(
         query = query.where(TherapySession.started_at < end)
     with record_session(engine) as orm:
         return list(orm.scalars(query))
+
+
+def session_samples(engine: Engine, session_id: int) -> Columns:
+    """All samples of a session, decoded: one float64 array per channel (see db/samples.py)."""
+    with engine.connect() as connection:
+        rows = connection.execute(
+            select(SampleChunk.data, SampleChunk.channels, SampleChunk.sample_count, SampleChunk.t_start_s)
+            .where(SampleChunk.session_id == session_id).order_by(SampleChunk.seq)
+        ).all()
+    return concatenate([decode_chunk(*row) for row in rows])
