@@ -176,7 +176,7 @@ def generate_demo(
             progress(k, sessions)
         if rng.random() < 0.1:
             continue  # missed: the schedule shows this occurrence overdue
-        recovery = 1.0 - math.exp(-k / max(1.0, sessions / 3.0))
+        recovery = float(np.clip(1.0 - math.exp(-k / max(1.0, sessions / 3.0)) + rng.normal(0, 0.04), 0.0, 1.0))
         started = (due + timedelta(minutes=float(rng.uniform(-20, 45)))).astimezone(timezone.utc)
         draw = rng.random()
         status = SessionStatus.TRIPPED if draw < 0.02 else SessionStatus.STOPPED if draw < 0.05 else SessionStatus.COMPLETED

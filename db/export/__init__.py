@@ -1,0 +1,81 @@
+"""Exporting a patient's record: CSV (zip), JSON, FHIR R4 bundle, PDF report, iCalendar schedule.
+
+`export_patient` writes to a temporary name beside the target and renames it at the end, so a
+failed export leaves nothing behind and an existing file is replaced only by a complete one.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from datetime import date, datetime, timezone
+from pathlib import Path
+
+from sqlalchemy import func, select
+from sqlalchemy.engine import Engine
+
+from db.audit import record_session
+from db.export.collect import ExportData, collect, export_range
+from db.models import Assignment, TherapySession
+from db.store import get_patient
+
+FORMATS = ("csv", "json", "fhir", "report", "ics")
+
+
+def _writer(fmt: str) -> Callable:
+    if fmt == "csv":
+        from db.export.tabular import write_csv_zip as writer
+    elif fmt == "json":
+        from db.export.tabular import write_json as writer
+    elif fmt == "fhir":
+        from db.export.fhir import write_fhir as writer
+    elif fmt == "report":
+        from db.export.report import write_report as writer
+    else:
+        raise ValueError(f"unknown export format {fmt!r}; choose from {', '.join(FORMATS)}")
+    return writer
+
+
+def _record_start(engine: Engine, identifier: str) -> datetime:
+    """The earliest assignment start or session start of the patient (or now, for an empty record)."""
+    patient = get_patient(engine, identifier)
+    with record_session(engine) as orm:
+        firsts = [orm.scalar(select(func.min(Assignment.starts_at)).where(Assignment.patient_id == patient.id)),
+                  orm.scalar(select(func.min(TherapySession.started_at)).where(TherapySession.patient_id == patient.id))]
+    known = [f for f in firsts if f is not None]
+    start = min(known) if known else datetime.now(timezone.utc)
+    return start.replace(hour=0, minute=0, second=0, microsecond=0)
+
+
+def export_patient(
+    engine: Engine, identifier: str, fmt: str, path: Path, *, first: date | None = None, last: date | None = None,
+    deidentify: bool = False, with_samples: bool = False, now: datetime | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Path:
+    """Write the patient's record for the inclusive dates [first, last] (UTC) to `path` in `fmt`."""
+    now = now or datetime.now(timezone.utc)
+    if fmt == "ics":
+        from db.schedule import schedule_ics
+
+        get_patient(engine, identifier)
+        payload = schedule_ics(engine, identifier)
+        return _atomic_write(path, lambda out: out.write(payload))
+    writer = _writer(fmt)
+    start, end = export_range(first, last, _record_start(engine, identifier), now)
+    data: ExportData = collect(engine, identifier, start, end, deidentify=deidentify, with_samples=with_samples,
+                               now=now, progress=progress)
+    return _atomic_write(path, lambda out: writer(data, out))
+
+
+def _atomic_write(path: Path, write: Callable) -> Path:
+    partial = path.with_name(f".{path.name}.partial")
+    try:
+        with open(partial, "wb") as out:
+            write(out)
+            out.flush()
+            os.fsync(out.fileno())
+        os.replace(partial, path)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+    return path

@@ -1,0 +1,238 @@
+"""What an export holds: a patient's record as plain tables, optionally de-identified.
+
+Every format is written from this one `ExportData`, so they agree with each other. Rows are in
+a fixed order and hold only JSON-able values (NaN becomes None), so the same record always
+gives the same bytes.
+
+De-identification (docs/record.md): the name, birth date and every free-text note are dropped,
+the patient identifier becomes a pseudonym, the audit log is left out (it names people and
+quotes changed values), and every date and time is moved back by the same whole number of
+weeks — so weekdays, times of day, intervals and ISO-week adherence are kept. The pseudonym
+and the offset are derived from the identifier (SHA-256), so an export made twice is the same.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import date, datetime, time, timedelta, timezone
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.engine import Engine
+
+from db.audit import record_session
+from db.errors import InvalidRecordError
+from db.models import (
+    Assignment, AuditEntry, ComfortReport, ProtocolVersion, SafetyEventRow, SampleChunk, StepResult, TherapySession,
+)
+from db.progress import SessionProgress, patient_progress
+from db.samples import REQUIRED, decode_chunk
+from db.schedule import occurrences, weekly_adherence
+from db.store import get_patient
+from protocols.records import JOINTS
+
+Progress = Callable[[int, int], None]
+
+
+@dataclass
+class ExportData:
+    patient_identifier: str
+    start: datetime
+    end: datetime
+    deidentified: bool
+    shift: timedelta
+    tables: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    progress: list[SessionProgress] = field(default_factory=list)
+
+
+def export_range(first: date | None, last: date | None, default_start: datetime, now: datetime) -> tuple[datetime, datetime]:
+    """[start, end) in UTC for the inclusive dates --from and --to (defaults: the whole record up to today)."""
+    start = datetime.combine(first, time(0), tzinfo=timezone.utc) if first else default_start
+    end_day = last or now.astimezone(timezone.utc).date()
+    end = datetime.combine(end_day + timedelta(days=1), time(0), tzinfo=timezone.utc)
+    if end <= start:
+        raise InvalidRecordError(f"--from {start.date().isoformat()} is after --to {end_day.isoformat()}")
+    return start, end
+
+
+def _digest(identifier: str) -> bytes:
+    return hashlib.sha256(f"exo-session de-identification\0{identifier}".encode()).digest()
+
+
+def pseudonym(identifier: str) -> str:
+    return "anon-" + _digest(identifier).hex()[:12]
+
+
+def date_shift(identifier: str) -> timedelta:
+    """Between 52 and 519 whole weeks back, fixed for the identifier."""
+    return timedelta(weeks=52 + int.from_bytes(_digest(identifier)[16:20], "big") % 468)
+
+
+def _clean(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in sorted(value.items())}
+    if isinstance(value, list):
+        return [_clean(v) for v in value]
+    return value
+
+
+class _Shifter:
+    def __init__(self, shift: timedelta) -> None:
+        self.shift = shift
+
+    def at(self, value: datetime | None) -> str | None:
+        return None if value is None else (value - self.shift).astimezone(timezone.utc).isoformat()
+
+    def day(self, value: date | None) -> str | None:
+        return None if value is None else (value - self.shift).isoformat()
+
+
+def collect(engine: Engine, identifier: str, start: datetime, end: datetime, *, deidentify: bool = False,
+            with_samples: bool = False, now: datetime | None = None, progress: Progress | None = None) -> ExportData:
+    """Gather the patient's record for sessions started in [start, end)."""
+    now = now or datetime.now(timezone.utc)
+    patient = get_patient(engine, identifier)
+    shift = date_shift(identifier) if deidentify else timedelta(0)
+    s = _Shifter(shift)
+    data = ExportData(pseudonym(identifier) if deidentify else identifier, start - shift, end - shift, deidentify, shift)
+    t = data.tables
+    t["patient"] = [{
+        "identifier": data.patient_identifier,
+        "name": None if deidentify else patient.name,
+        "birth_date": None if deidentify else (patient.birth_date.isoformat() if patient.birth_date else None),
+        "affected_hand": patient.affected_hand,
+        "notes": None if deidentify else patient.notes,
+        "created_at": s.at(patient.created_at),
+    }]
+    with record_session(engine) as orm:
+        sessions = list(orm.scalars(
+            select(TherapySession).where(TherapySession.patient_id == patient.id, TherapySession.started_at >= start,
+                                         TherapySession.started_at < end)
+            .order_by(TherapySession.started_at, TherapySession.id)))
+        session_ids = [row.id for row in sessions]
+        assignments = list(orm.scalars(select(Assignment).where(Assignment.patient_id == patient.id).order_by(Assignment.id)))
+        protocol_ids = sorted({a.protocol_version_id for a in assignments} | {r.protocol_version_id for r in sessions})
+        protocols = list(orm.scalars(select(ProtocolVersion).where(ProtocolVersion.id.in_(protocol_ids)).order_by(ProtocolVersion.id)))
+        steps = _in_sessions(orm, StepResult, session_ids, (StepResult.session_id, StepResult.repetition, StepResult.step))
+        events = _in_sessions(orm, SafetyEventRow, session_ids, (SafetyEventRow.session_id, SafetyEventRow.t_s, SafetyEventRow.id))
+        comfort = _in_sessions(orm, ComfortReport, session_ids, (ComfortReport.session_id,))
+        audit = [] if deidentify else _audit_entries(orm, patient.id, assignments, sessions, comfort)
+
+    t["protocol_versions"] = [{"id": p.id, "name": p.name, "version": p.version, "content_sha256": p.content_sha256,
+                               "content": _clean(p.content), "created_at": s.at(p.created_at)} for p in protocols]
+    t["assignments"] = [{"id": a.id, "protocol_version_id": a.protocol_version_id, "rrule": a.rrule,
+                         "timezone": a.timezone, "starts_at": s.at(a.starts_at), "ends_at": s.at(a.ends_at),
+                         "created_at": s.at(a.created_at)} for a in assignments]
+    data.progress = patient_progress(engine, identifier, start, end, now).sessions
+    by_id = {p.session_id: p for p in data.progress}
+    t["sessions"] = [_session_row(row, by_id[row.id], s) for row in sessions]
+    t["step_results"] = [{
+        "session_id": r.session_id, "repetition": r.repetition, "step": r.step, "pose": r.pose,
+        **{f"target_{j}_deg": getattr(r, f"target_{j}_deg") for j in JOINTS}, "reached": r.reached,
+        "time_to_reach_s": r.time_to_reach_s, "max_overshoot_deg": r.max_overshoot_deg,
+        "mean_error_deg": r.mean_error_deg,
+    } for r in steps]
+    t["safety_events"] = [{
+        "session_id": e.session_id, "t_s": e.t_s, "reason": e.reason, "action": e.action, "message": e.message,
+        "values": _clean(e.values), "channel": e.channel, "joint": e.joint,
+    } for e in events]
+    t["comfort_reports"] = [{"session_id": c.session_id, "pain": c.pain, "note": None if deidentify else c.note,
+                             "reported_at": s.at(c.reported_at)} for c in comfort]
+    schedule = occurrences(engine, identifier, start, min(end, _end_of_today(now)), now)
+    t["schedule"] = [{"assignment_id": o.assignment_id, "due_at": s.at(o.due_at), "local_day": s.day(o.local_day),
+                      "state": o.state, "session_id": o.session_id} for o in schedule]
+    t["adherence"] = [{"iso_week": _shifted_week(w.iso_year, w.iso_week, shift), "scheduled": w.scheduled,
+                       "done": w.done, "overdue": w.overdue, "adherence": w.ratio} for w in weekly_adherence(schedule)]
+    t["audit_log"] = [{"at": s.at(a.at), "actor": a.actor, "table": a.table_name, "row_id": a.row_id,
+                       "action": a.action, "changes": _clean(a.changes)} for a in audit]
+    if with_samples:
+        t["samples"] = list(_samples(engine, session_ids, progress))
+    for name, rows in t.items():
+        t[name] = [_clean(row) for row in rows]
+    return data
+
+
+def _end_of_today(now: datetime) -> datetime:
+    return datetime.combine(now.astimezone(timezone.utc).date() + timedelta(days=1), time(0), tzinfo=timezone.utc)
+
+
+def _shifted_week(year: int, week: int, shift: timedelta) -> str:
+    monday = date.fromisocalendar(year, week, 1) - shift
+    iso = monday.isocalendar()
+    return f"{iso.year}-W{iso.week:02d}"
+
+
+def _session_row(row: TherapySession, progress: SessionProgress, s: _Shifter) -> dict[str, Any]:
+    return {
+        "id": row.id, "assignment_id": row.assignment_id, "protocol_version_id": row.protocol_version_id,
+        "scheduled_at": s.at(row.scheduled_at), "started_at": s.at(row.started_at), "ended_at": s.at(row.ended_at),
+        "status": row.status or "recording", "rig": row.rig, "controller": row.controller,
+        "controller_params": row.controller_params, "controlled_joints": ",".join(row.controlled_joints),
+        "software_version": row.software_version, "sample_count": row.sample_count, "recorded_s": row.recorded_s,
+        **{f"{j}_flexion_max_deg": progress.flexion_max_deg[j] for j in JOINTS},
+        **{f"{j}_extension_min_deg": progress.extension_min_deg[j] for j in JOINTS},
+        "tam_deg": progress.tam_deg, "tracking_error_deg": row.tracking_error_deg,
+        "max_overshoot_deg": row.max_overshoot_deg, "pain": progress.pain,
+    }
+
+
+def _in_sessions(orm, model, session_ids: list[int], order) -> list:
+    rows = []
+    for i in range(0, len(session_ids), 500):  # keep the IN lists short for every backend
+        rows += orm.scalars(select(model).where(model.session_id.in_(session_ids[i:i + 500]))).all()
+    keys = [column.key for column in order]
+    return sorted(rows, key=lambda r: tuple(getattr(r, k) for k in keys))
+
+
+def _audit_entries(orm, patient_id, assignments, sessions, comfort) -> list[AuditEntry]:
+    wanted = {("patients", str(patient_id))} | {("assignments", str(a.id)) for a in assignments}
+    wanted |= {("sessions", str(r.id)) for r in sessions} | {("comfort_reports", str(c.id)) for c in comfort}
+    tables = sorted({table for table, _ in wanted})
+    rows = orm.scalars(select(AuditEntry).where(AuditEntry.table_name.in_(tables)).order_by(AuditEntry.id)).all()
+    return [row for row in rows if (row.table_name, row.row_id) in wanted]
+
+
+def _samples(engine: Engine, session_ids: list[int], progress: Progress | None):
+    """Decoded samples, one row per tick, session by session."""
+    for n, session_id in enumerate(session_ids):
+        if progress:
+            progress(n, len(session_ids))
+        with engine.connect() as connection:
+            chunks = connection.execute(
+                select(SampleChunk.data, SampleChunk.channels, SampleChunk.sample_count, SampleChunk.t_start_s)
+                .where(SampleChunk.session_id == session_id).order_by(SampleChunk.seq)).all()
+        for chunk in chunks:
+            columns = decode_chunk(*chunk)
+            names = [name for name in columns]
+            for k in range(chunk.sample_count):
+                row: dict[str, Any] = {"session_id": session_id}
+                for name in names:
+                    value = float(columns[name][k])
+                    row[name] = int(value) if name == "segment" else (None if math.isnan(value) else round(value, 6))
+                yield row
+
+
+SAMPLE_COLUMNS = ["session_id", *REQUIRED, *[f"true_deg.{j}" for j in JOINTS]]
+_JOINT_FIGURES = [f"{j}_flexion_max_deg" for j in JOINTS] + [f"{j}_extension_min_deg" for j in JOINTS]
+#: Every table's columns, in order (the CSV headers, also of empty tables).
+TABLE_COLUMNS: dict[str, list[str]] = {
+    "patient": ["identifier", "name", "birth_date", "affected_hand", "notes", "created_at"],
+    "protocol_versions": ["id", "name", "version", "content_sha256", "content", "created_at"],
+    "assignments": ["id", "protocol_version_id", "rrule", "timezone", "starts_at", "ends_at", "created_at"],
+    "sessions": ["id", "assignment_id", "protocol_version_id", "scheduled_at", "started_at", "ended_at", "status", "rig",
+                 "controller", "controller_params", "controlled_joints", "software_version", "sample_count",
+                 "recorded_s", *_JOINT_FIGURES, "tam_deg", "tracking_error_deg", "max_overshoot_deg", "pain"],
+    "step_results": ["session_id", "repetition", "step", "pose", *[f"target_{j}_deg" for j in JOINTS], "reached",
+                     "time_to_reach_s", "max_overshoot_deg", "mean_error_deg"],
+    "safety_events": ["session_id", "t_s", "reason", "action", "message", "values", "channel", "joint"],
+    "comfort_reports": ["session_id", "pain", "note", "reported_at"],
+    "schedule": ["assignment_id", "due_at", "local_day", "state", "session_id"],
+    "adherence": ["iso_week", "scheduled", "done", "overdue", "adherence"],
+    "audit_log": ["at", "actor", "table", "row_id", "action", "changes"],
+    "samples": SAMPLE_COLUMNS,
+}
