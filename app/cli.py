@@ -7,13 +7,19 @@ import sys
 
 from app import exit_codes
 from app.arguments import Parser, UsageError
-from app.commands import sim
+from app.commands import db as db_command
+from app.commands import export, history, patient, sim
+from db.errors import RecordError
 
 
 def build_parser() -> Parser:
     parser = Parser(prog="exo-session", description="Tendon-glide rehabilitation on a soft hand exoskeleton.")
     commands = parser.add_subparsers(title="commands", metavar="COMMAND")
     sim.register(commands)
+    patient.register(commands)
+    history.register(commands)
+    export.register(commands)
+    db_command.register(commands)
     return parser
 
 
@@ -29,12 +35,19 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as error:
         print(error, file=sys.stderr)
         return exit_codes.BAD_INPUT
+    except RecordError as error:
+        print(f"exo-session: {error}", file=sys.stderr)
+        return exit_codes.BAD_INPUT if error.bad_input else exit_codes.RUNTIME_FAILURE
     except KeyboardInterrupt:
         print("exo-session: interrupted", file=sys.stderr)
         return exit_codes.RUNTIME_FAILURE
     except Exception as error:  # a traceback in front of a user is a bug: one line instead
         if os.environ.get("EXO_SESSION_DEBUG"):
             raise
+        if type(error).__module__.startswith("sqlalchemy"):  # a driver failure after the database was opened
+            first_line = str(getattr(error, "orig", None) or error).strip().splitlines()[0]
+            print(f"exo-session: database error: {first_line}", file=sys.stderr)
+            return exit_codes.RUNTIME_FAILURE
         print(f"exo-session: unexpected {type(error).__name__}: {error} (EXO_SESSION_DEBUG=1 shows details)", file=sys.stderr)
         return exit_codes.RUNTIME_FAILURE
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 
-from sqlalchemy import select
+from sqlalchemy import inspect, select
 from sqlalchemy.engine import Engine
 
 from db.audit import record_session
@@ -82,7 +82,10 @@ class Progress:
         return sum(w.done for w in self.weeks) / scheduled if scheduled else None
 
 
-def _row_progress(row, pain: int | None) -> SessionProgress:
+def session_progress(row: TherapySession, pain: int | None = None) -> SessionProgress:
+    """The progress figures of one session row (pain from its comfort report unless given)."""
+    if pain is None and "comfort" not in inspect(row).unloaded and row.comfort is not None:
+        pain = row.comfort.pain
     return SessionProgress(
         session_id=row.id, started_at=row.started_at, status=row.status, sample_count=row.sample_count,
         recorded_s=row.recorded_s,
@@ -104,6 +107,6 @@ def patient_progress(engine: Engine, patient_identifier: str, start: datetime, e
                    TherapySession.started_at < end)
             .order_by(TherapySession.started_at, TherapySession.id)
         ).all()
-        sessions = [_row_progress(row, pain) for row, pain in rows]
+        sessions = [session_progress(row, pain) for row, pain in rows]
     weeks = weekly_adherence(occurrences(engine, patient_identifier, start, end, now or datetime.now(timezone.utc)))
     return Progress(patient_identifier, start, end, sessions, weeks)

@@ -217,3 +217,13 @@ def session_samples(engine: Engine, session_id: int) -> Columns:
             .where(SampleChunk.session_id == session_id).order_by(SampleChunk.seq)
         ).all()
     return concatenate([decode_chunk(*row) for row in rows])
+
+
+def patient_assignments(engine: Engine, identifier: str) -> list[Assignment]:
+    """The patient's assignments, oldest first, with their protocol versions loaded."""
+    from sqlalchemy.orm import selectinload
+
+    patient = get_patient(engine, identifier)
+    with record_session(engine) as orm:
+        return list(orm.scalars(select(Assignment).where(Assignment.patient_id == patient.id)
+                                .options(selectinload(Assignment.protocol_version)).order_by(Assignment.id)))

@@ -1,0 +1,61 @@
+"""`exo-session db upgrade | backup | check`: looking after the database itself."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from app import exit_codes
+from app.arguments import output_file
+from app.record import add_database_option, open_record, terminal_progress
+from db.database import current_revisions, describe, upgrade
+from db.maintenance import backup, check
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser("db", help="upgrade, back up or check the database",
+                            description="Look after the record's database.")
+    actions = p.add_subparsers(title="actions", metavar="ACTION", required=True)
+    up = actions.add_parser("upgrade", help="bring the schema to this version's revision")
+    add_database_option(up)
+    up.set_defaults(handler=run_upgrade)
+    copy = actions.add_parser("backup", help="write a consistent SQLite copy of the database")
+    copy.add_argument("-o", "--output", required=True, type=output_file, metavar="FILE", help="the backup file")
+    add_database_option(copy)
+    copy.set_defaults(handler=run_backup)
+    probe = actions.add_parser("check", help="integrity, schema revision and row counts (changes nothing)")
+    probe.add_argument("--json", action="store_true", help="print JSON")
+    add_database_option(probe)
+    probe.set_defaults(handler=run_check)
+
+
+def run_upgrade(args: argparse.Namespace) -> int:
+    engine = open_record(args, migrate=False, sweep=False)
+    before = current_revisions(engine)
+    after = upgrade(engine)
+    was = before[0] if before else "empty"
+    print(f"{describe(engine)}: schema at revision {after}" + ("" if was == after else f" (was {was})"))
+    return exit_codes.OK
+
+
+def run_backup(args: argparse.Namespace) -> int:
+    engine = open_record(args)
+    backup(engine, args.output, terminal_progress("backup"))
+    print(f"wrote {args.output}")
+    return exit_codes.OK
+
+
+def run_check(args: argparse.Namespace) -> int:
+    report = check(open_record(args, migrate=False, sweep=False))
+    if args.json:
+        print(json.dumps(report.as_dict(), sort_keys=True))
+    else:
+        print(f"database   {report.database} ({report.backend})")
+        print(f"integrity  {'; '.join(report.integrity)}")
+        state = "current" if report.revision == report.head else f"behind: this version writes {report.head} (run `exo-session db upgrade`)"
+        print(f"schema     {report.revision or 'empty'} ({state})")
+        for table, count in report.counts.items():
+            print(f"  {table:18} {count:>10}")
+        if report.unfinished_sessions:
+            print(f"{report.unfinished_sessions} session(s) still recording or waiting for the start-up sweep")
+    return exit_codes.OK if report.ok else exit_codes.RUNTIME_FAILURE

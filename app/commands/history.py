@@ -1,0 +1,61 @@
+"""`exo-session history --patient ID`: a patient's sessions, newest last."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from datetime import datetime, time, timedelta, timezone
+
+from app import exit_codes
+from app.arguments import UsageError
+from app.record import add_database_option, calendar_date, open_record
+from db.progress import session_progress
+from db.store import patient_sessions
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser("history", help="list a patient's sessions",
+                            description="A patient's sessions: when, how they ended, how much was recorded.")
+    p.add_argument("--patient", required=True, metavar="ID", help="the patient's identifier")
+    p.add_argument("--from", dest="first", type=calendar_date, metavar="YYYY-MM-DD", help="first day (UTC), inclusive")
+    p.add_argument("--to", dest="last", type=calendar_date, metavar="YYYY-MM-DD", help="last day (UTC), inclusive")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    add_database_option(p)
+    p.set_defaults(handler=run)
+
+
+def session_json(row) -> dict:
+    progress = session_progress(row)
+    return {
+        "id": row.id, "status": row.status or "recording", "scheduled_at": _iso(row.scheduled_at),
+        "started_at": _iso(row.started_at), "ended_at": _iso(row.ended_at), "sample_count": row.sample_count,
+        "recorded_s": row.recorded_s, "protocol": row.protocol_version.name, "protocol_version": row.protocol_version.version,
+        "rig": row.rig, "controller": row.controller, "tam_deg": progress.tam_deg,
+        "tracking_error_deg": row.tracking_error_deg, "pain": progress.pain,
+    }
+
+
+def _iso(value: datetime | None) -> str | None:
+    return value.isoformat() if value else None
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.first and args.last and args.first > args.last:
+        raise UsageError(f"exo-session history: --from {args.first} is after --to {args.last}")
+    start = datetime.combine(args.first, time(0), tzinfo=timezone.utc) if args.first else None
+    end = datetime.combine(args.last + timedelta(days=1), time(0), tzinfo=timezone.utc) if args.last else None
+    sessions = patient_sessions(open_record(args), args.patient, start, end)
+    if args.json:
+        print(json.dumps({"patient": args.patient, "sessions": [session_json(s) for s in sessions]}, sort_keys=True))
+        return exit_codes.OK
+    if not sessions:
+        print(f"patient {args.patient} has no sessions in this period")
+        return exit_codes.OK
+    print(f"{'id':>6}  {'started (UTC)':16}  {'minutes':>7}  {'status':11}  {'samples':>8}  {'TAM':>5}  pain")
+    for s in sessions:
+        item = session_json(s)
+        minutes = f"{s.recorded_s / 60:.1f}" if s.recorded_s else "—"
+        tam = f"{item['tam_deg']:.0f}°" if item["tam_deg"] is not None else "—"
+        pain = "—" if item["pain"] is None else str(item["pain"])
+        print(f"{s.id:>6}  {s.started_at:%Y-%m-%d %H:%M}  {minutes:>7}  {item['status']:11}  {s.sample_count:>8}  {tam:>5}  {pain}")
+    return exit_codes.OK

@@ -1,0 +1,100 @@
+"""`exo-session patient add | list | show`: the people whose sessions are recorded."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from zoneinfo import ZoneInfo
+
+from app import exit_codes
+from app.record import add_database_option, calendar_date, open_record
+from db.progress import session_progress
+from db.store import HANDS, add_patient, get_patient, list_patients, patient_assignments, patient_sessions
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser("patient", help="add, list and show patients", description="Patients in the record.")
+    actions = p.add_subparsers(title="actions", metavar="ACTION", required=True)
+
+    add = actions.add_parser("add", help="add a patient", description="Add a patient to the record.")
+    add.add_argument("identifier", metavar="ID", help="the patient's identifier (letters, digits, '.', '_', '-')")
+    add.add_argument("--name", required=True, help="full name")
+    add.add_argument("--birth-date", type=calendar_date, metavar="YYYY-MM-DD")
+    add.add_argument("--hand", choices=HANDS, help="the affected hand")
+    add.add_argument("--notes", help="free-text notes (left out of de-identified exports)")
+    add_database_option(add)
+    add.set_defaults(handler=run_add)
+
+    listing = actions.add_parser("list", help="list patients", description="List the patients in the record.")
+    listing.add_argument("--json", action="store_true", help="print JSON")
+    add_database_option(listing)
+    listing.set_defaults(handler=run_list)
+
+    show = actions.add_parser("show", help="show one patient", description="Show a patient, assignments and progress.")
+    show.add_argument("identifier", metavar="ID")
+    show.add_argument("--json", action="store_true", help="print JSON")
+    add_database_option(show)
+    show.set_defaults(handler=run_show)
+
+
+def run_add(args: argparse.Namespace) -> int:
+    engine = open_record(args)
+    patient = add_patient(engine, args.identifier, args.name, args.birth_date, args.hand, args.notes)
+    print(f"added patient {patient.identifier} ({patient.name})")
+    return exit_codes.OK
+
+
+def _patient_json(patient) -> dict:
+    return {"id": patient.identifier, "name": patient.name,
+            "birth_date": patient.birth_date.isoformat() if patient.birth_date else None,
+            "hand": patient.affected_hand, "notes": patient.notes, "created_at": patient.created_at.isoformat()}
+
+
+def run_list(args: argparse.Namespace) -> int:
+    patients = list_patients(open_record(args))
+    if args.json:
+        print(json.dumps({"patients": [_patient_json(p) for p in patients]}, sort_keys=True))
+        return exit_codes.OK
+    if not patients:
+        print("no patients yet: add one with `exo-session patient add ID --name NAME`")
+        return exit_codes.OK
+    width = max(len(p.identifier) for p in patients)
+    print(f"{'ID'.ljust(width)}  hand   birth date  name")
+    for p in patients:
+        born = p.birth_date.isoformat() if p.birth_date else "—"
+        print(f"{p.identifier.ljust(width)}  {(p.affected_hand or '—').ljust(5)}  {born:10}  {p.name}")
+    return exit_codes.OK
+
+
+def run_show(args: argparse.Namespace) -> int:
+    engine = open_record(args)
+    patient = get_patient(engine, args.identifier)
+    sessions = patient_sessions(engine, args.identifier)
+    assignments = [(a, a.protocol_version) for a in patient_assignments(engine, args.identifier)]
+    latest = session_progress(sessions[-1]) if sessions else None
+    if args.json:
+        out = _patient_json(patient) | {
+            "assignments": [{"id": a.id, "protocol": p.name, "version": p.version, "rrule": a.rrule, "timezone": a.timezone,
+                             "starts_at": a.starts_at.isoformat(), "ends_at": a.ends_at.isoformat() if a.ends_at else None}
+                            for a, p in assignments],
+            "session_count": len(sessions), "latest_session": latest.as_dict() if latest else None,
+        }
+        print(json.dumps(out, sort_keys=True))
+        return exit_codes.OK
+    print(f"{patient.identifier}: {patient.name}")
+    print(f"  birth date {patient.birth_date.isoformat() if patient.birth_date else '—'}, affected hand {patient.affected_hand or '—'}")
+    if patient.notes:
+        print(f"  notes: {patient.notes}")
+    for a, p in assignments:
+        zone = ZoneInfo(a.timezone)
+        until = f" until {a.ends_at.astimezone(zone).date().isoformat()}" if a.ends_at else ""
+        print(f"  assignment {a.id}: {p.name} v{p.version}, {a.rrule} ({a.timezone}) "
+              f"from {a.starts_at.astimezone(zone).date().isoformat()}{until}")
+    if not assignments:
+        print("  no assignment yet")
+    print(f"  {len(sessions)} sessions")
+    if latest:
+        tam = f"{latest.tam_deg:.0f}°" if latest.tam_deg is not None else "—"
+        print(f"  latest: {latest.started_at.isoformat(timespec='minutes')} {latest.status or 'recording'}, TAM {tam}, "
+              f"pain {latest.pain if latest.pain is not None else '—'}")
+    return exit_codes.OK

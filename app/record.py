@@ -1,0 +1,50 @@
+"""What the record's subcommands share: the --db option, opening the database, dates, a progress bar."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from datetime import date
+
+from db.database import open_database
+
+DB_HELP = "database URL: sqlite:///FILE or postgresql+psycopg://USER@HOST/NAME (default: EXO_SESSION_DB, else SQLite in the user data folder)"
+
+
+def add_database_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--db", metavar="URL", help=DB_HELP)
+
+
+def open_record(args: argparse.Namespace, *, migrate: bool = True, sweep: bool = True):
+    return open_database(args.db, migrate=migrate, sweep=sweep)
+
+
+def calendar_date(text: str) -> date:
+    """A YYYY-MM-DD date (argparse type)."""
+    try:
+        return date.fromisoformat(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a date as YYYY-MM-DD, got {text!r}") from None
+
+
+def terminal_progress(label: str):
+    """A progress callback drawing a bar on stderr when it is a terminal; None otherwise."""
+    if not sys.stderr.isatty():
+        return None
+    state = {"shown": -1.0}
+
+    def show(done: int, total: int) -> None:
+        now = time.monotonic()
+        finished = total and done >= total
+        if not finished and now - state["shown"] < 0.1:
+            return
+        state["shown"] = now
+        share = done / total if total else 1.0
+        bar = "#" * int(30 * share)
+        sys.stderr.write(f"\r{label} [{bar:<30}] {100 * share:5.1f} %")
+        if finished:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+    return show
