@@ -1,0 +1,139 @@
+"""Exports: the same record gives the same bytes; FHIR validates; de-identification removes the person."""
+
+import csv
+import re
+import io
+import json
+import zipfile
+from datetime import date, datetime, timedelta, timezone
+
+import pytest
+from pydantic import ValidationError
+
+from db.demo import DEMO_START, generate_demo
+from db.errors import InvalidRecordError, NotFoundError
+from db.export import FORMATS, export_patient
+from db.export.collect import TABLE_COLUMNS, collect, date_shift
+from db.export.fhir import build_bundle, validate_bundle
+
+NOW = datetime(2026, 1, 12, 12, tzinfo=timezone.utc)
+FIRST, LAST = date(2026, 1, 4), date(2026, 1, 10)
+
+
+@pytest.fixture
+def demo(engine):
+    generate_demo(engine, 9, seed=5, session_minutes=0.5)
+    return engine
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_the_same_export_twice_is_byte_identical(demo, tmp_path, fmt):
+    a, b = tmp_path / f"a.{fmt}", tmp_path / f"b.{fmt}"
+    for path in (a, b):
+        export_patient(demo, "demo-001", fmt, path, first=FIRST, last=LAST, now=NOW)
+    assert a.read_bytes() == b.read_bytes() and a.stat().st_size > 500
+    assert [p.name for p in tmp_path.iterdir() if "partial" in p.name] == []
+
+
+def test_the_csv_zip_has_one_file_per_table_with_headers(demo, tmp_path):
+    path = export_patient(demo, "demo-001", "csv", tmp_path / "r.zip", first=FIRST, last=LAST, now=NOW, with_samples=True)
+    with zipfile.ZipFile(path) as archive:
+        names = sorted(archive.namelist())
+        assert names == sorted(f"{t}.csv" for t in TABLE_COLUMNS)
+        assert {i.date_time for i in archive.infolist()} == {(1980, 1, 1, 0, 0, 0)}
+        tables = {n[:-4]: list(csv.DictReader(io.StringIO(archive.read(n).decode()))) for n in names}
+    assert tables["patient"][0]["name"] == "Alex Demo"
+    sessions = tables["sessions"]
+    assert len(sessions) >= 5 and {s["status"] for s in sessions} <= {"completed", "stopped", "tripped"}
+    assert sum(int(s["sample_count"]) for s in sessions) == len(tables["samples"])
+    assert {s["state"] for s in tables["schedule"]} <= {"done", "overdue", "due"}
+    assert float(tables["samples"][10]["t_s"]) == pytest.approx(0.10)
+
+
+def test_json_is_one_document_of_the_same_tables(demo, tmp_path):
+    path = export_patient(demo, "demo-001", "json", tmp_path / "r.json", first=FIRST, last=LAST, now=NOW)
+    document = json.loads(path.read_text())
+    assert document["format"] == "exo-session-export" and document["deidentified"] is False
+    assert set(TABLE_COLUMNS) - {"samples"} <= set(document)
+    assert all(set(row) == set(TABLE_COLUMNS["sessions"]) for row in document["sessions"])
+    assert document["protocol_versions"][0]["content"]["name"] == "tendon-glide-standard"
+
+
+def test_the_fhir_bundle_validates_and_says_degrees_and_pain(demo, tmp_path):
+    path = export_patient(demo, "demo-001", "fhir", tmp_path / "r.json", first=FIRST, last=LAST, now=NOW)
+    bundle = json.loads(path.read_text())
+    validate_bundle(bundle)
+    resources = [e["resource"] for e in bundle["entry"]]
+    kinds = [r["resourceType"] for r in resources]
+    assert kinds[0] == "Patient" and kinds.count("Encounter") >= 5
+    rom = [r for r in resources if r["resourceType"] == "Observation" and "component" in r]
+    assert len(rom) == 3 * kinds.count("Encounter")
+    quantity = rom[0]["component"][0]["valueQuantity"]
+    assert (quantity["unit"], quantity["system"], quantity["code"]) == ("deg", "http://unitsofmeasure.org", "deg")
+    pain = [r for r in resources if r.get("code", {}).get("coding", [{}])[0].get("code") == "72514-3"]
+    assert len(pain) == kinds.count("Encounter") and all(0 <= r["valueInteger"] <= 10 for r in pain)
+    urls = {e["fullUrl"] for e in bundle["entry"]}
+    assert all(r["subject"]["reference"] in urls for r in resources if "subject" in r)
+
+
+def test_an_invalid_bundle_is_caught(demo):
+    bundle = build_bundle(collect(demo, "demo-001", datetime(2026, 1, 4, tzinfo=timezone.utc),
+                                  datetime(2026, 1, 11, tzinfo=timezone.utc), now=NOW))
+    validate_bundle(bundle)
+    del bundle["entry"][1]["resource"]["status"]  # required in an Encounter
+    with pytest.raises(ValidationError, match="status"):
+        validate_bundle(bundle)
+    bundle["entry"][1]["resource"]["status"] = "finished"
+    bundle["entry"][2]["resource"]["valueQuantity"] = {"value": "ninety"}
+    with pytest.raises(ValidationError, match="valueQuantity"):
+        validate_bundle(bundle)
+
+
+def test_deidentified_exports_drop_the_person_and_shift_dates_by_whole_weeks(demo, tmp_path):
+    plain = json.loads(export_patient(demo, "demo-001", "json", tmp_path / "p.json", first=FIRST, last=LAST, now=NOW).read_text())
+    anon_path = export_patient(demo, "demo-001", "json", tmp_path / "a.json", first=FIRST, last=LAST, now=NOW, deidentify=True)
+    text = anon_path.read_text()
+    for secret in ("Alex Demo", "1968-04-17", "demo-001", "Zone II", "Stiff this morning"):
+        assert secret not in text
+    anon = json.loads(text)
+    assert anon["deidentified"] is True and anon["audit_log"] == []
+    shift = date_shift("demo-001")
+    assert shift.days % 7 == 0 and shift >= timedelta(weeks=52)
+    for before, after in zip(plain["sessions"], anon["sessions"]):
+        moved = datetime.fromisoformat(before["started_at"]) - datetime.fromisoformat(after["started_at"])
+        assert moved == shift
+        assert before["tam_deg"] == after["tam_deg"]
+    fhir = export_patient(demo, "demo-001", "fhir", tmp_path / "a.fhir", first=FIRST, last=LAST, now=NOW, deidentify=True)
+    patient = json.loads(fhir.read_text())["entry"][0]["resource"]
+    assert "name" not in patient and "birthDate" not in patient
+
+
+def test_a_pdf_report_has_its_pages_and_no_creation_date(demo, tmp_path):
+    path = export_patient(demo, "demo-001", "report", tmp_path / "r.pdf", first=FIRST, last=LAST, now=NOW)
+    data = path.read_bytes()
+    assert data.startswith(b"%PDF")
+    assert len(re.findall(rb"/Type\s*/Page\b(?!s)", data)) == 4  # summary, trends, adherence, safety events
+    assert b"/CreationDate" not in data
+
+
+def test_bad_export_input_changes_nothing(demo, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    with pytest.raises(NotFoundError):
+        export_patient(demo, "nobody", "json", out / "x.json")
+    with pytest.raises(InvalidRecordError, match="after"):
+        export_patient(demo, "demo-001", "json", out / "x.json", first=date(2026, 2, 1), last=date(2026, 1, 1))
+    assert list(out.iterdir()) == []
+
+
+def test_the_demo_is_the_same_for_the_same_seed(tmp_path):
+    from db.database import open_database
+    from db.store import session_samples
+
+    runs = []
+    for name in ("a", "b"):
+        engine = open_database(f"sqlite:///{tmp_path / name}.db")
+        record = generate_demo(engine, 4, seed=9, session_minutes=0.2)
+        runs.append([session_samples(engine, s)["measured_deg.pip"].tobytes() for s in record.session_ids])
+    assert runs[0] == runs[1] and len(runs[0]) >= 3
+    assert DEMO_START.weekday() == 0

@@ -1,0 +1,51 @@
+"""Progress figures from what the sensors measured: ROM per joint, ASSH TAM, tracking, overshoot, pain."""
+
+import math
+from datetime import datetime, timedelta, timezone
+
+import pytest
+
+from db.progress import patient_progress
+from db.recorder import SessionRecorder
+from db.store import record_comfort
+from protocols.records import Sample, SessionStatus, StepResult
+
+from tests.db.helpers import patient_and_protocol
+
+
+def _record(engine, protocol_id, measured, target=(0.0, 0.0, 0.0), started_at=None, steps=()):
+    recorder = SessionRecorder.open(engine, "p-1", protocol_id, started_at=started_at)
+    for k, angles in enumerate(measured):
+        recorder.sample(Sample(0.01 * k, target, angles, (0, 0), (0, 0), (0, 0), 0))
+    return recorder.finish(SessionStatus.COMPLETED, steps)
+
+
+def test_tam_is_flexion_minus_extension_deficits_with_hyperextension_counting_none(engine):
+    protocol_id = patient_and_protocol(engine)
+    measured = [(5.0, -3.0, 10.0), (80.0, 95.0, 65.0), (40.0, math.nan, 30.0)]
+    steps = [StepResult(0, 0, "full_fist", (85, 100, 70), False, None, 1.5, 4.0),
+             StepResult(0, 1, "straight", (0, 0, 0), True, 2.0, 3.25, 1.0)]
+    session_id = _record(engine, protocol_id, measured, steps=steps)
+    record_comfort(engine, session_id, 2)
+    start = datetime.now(timezone.utc) - timedelta(days=1)
+    [session] = patient_progress(engine, "p-1", start, start + timedelta(days=2)).sessions
+    assert session.flexion_max_deg == pytest.approx({"mcp": 80.0, "pip": 95.0, "dip": 65.0})
+    assert session.extension_min_deg == pytest.approx({"mcp": 5.0, "pip": -3.0, "dip": 10.0})
+    assert session.extension_deficit_deg == pytest.approx({"mcp": 5.0, "pip": 0.0, "dip": 10.0})
+    assert session.tam_deg == pytest.approx(80 + 95 + 65 - 5 - 0 - 10)
+    assert session.max_overshoot_deg == 3.25
+    assert session.pain == 2
+    # tracking error: mean |measured − target| over the controlled joints' samples that were measured
+    values = [abs(v) for row in measured for v in row if not math.isnan(v)]
+    assert session.tracking_error_deg == pytest.approx(sum(values) / len(values), abs=0.01)
+
+
+def test_progress_over_time_is_in_order_and_limited_to_the_range(engine):
+    protocol_id = patient_and_protocol(engine)
+    day = datetime(2026, 2, 2, 9, tzinfo=timezone.utc)
+    for n, flexion in enumerate((50.0, 60.0, 70.0)):
+        _record(engine, protocol_id, [(0.0, 0.0, 0.0), (flexion, flexion, flexion)], started_at=day + timedelta(days=n))
+    progress = patient_progress(engine, "p-1", day + timedelta(days=1), day + timedelta(days=3))
+    assert [s.flexion_max_deg["pip"] for s in progress.sessions] == [60.0, 70.0]
+    assert [s.tam_deg for s in progress.sessions] == [180.0, 210.0]
+    assert progress.adherence is None  # nothing was scheduled

@@ -1,0 +1,75 @@
+"""Schedules: occurrences in local time, done/overdue/due, adherence per ISO week, the .ics file."""
+
+from datetime import datetime, timedelta, timezone
+from zoneinfo import ZoneInfo
+
+from icalendar import Calendar
+from dateutil.rrule import rrulestr
+
+from db.recorder import SessionRecorder
+from db.schedule import DONE, DUE, OVERDUE, occurrences, schedule_ics, weekly_adherence
+from db.store import assign_protocol
+from protocols.records import SessionStatus
+
+from tests.db.helpers import patient_and_protocol
+
+BERLIN = ZoneInfo("Europe/Berlin")
+
+
+def _session(engine, protocol_id, started_at, status=SessionStatus.COMPLETED):
+    return SessionRecorder.open(engine, "p-1", protocol_id, started_at=started_at).finish(status)
+
+
+def _assigned(engine, rule="FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0", start=datetime(2026, 3, 23, tzinfo=BERLIN)):
+    protocol_id = patient_and_protocol(engine)
+    assign_protocol(engine, "p-1", protocol_id, rule, start.astimezone(timezone.utc), timezone_name="Europe/Berlin")
+    return protocol_id
+
+
+def test_local_times_survive_the_change_to_summer_time(engine):
+    _assigned(engine)
+    items = occurrences(engine, "p-1", datetime(2026, 3, 28, tzinfo=timezone.utc), datetime(2026, 3, 31, tzinfo=timezone.utc))
+    morning = [o.due_at for o in items if o.due_at.astimezone(BERLIN).hour == 9]
+    assert [t.astimezone(BERLIN).hour for t in morning] == [9, 9, 9]
+    assert [t.hour for t in morning] == [8, 7, 7]  # UTC: CET before 29 March, CEST after
+
+
+def test_the_kth_completed_session_of_a_day_fulfils_the_kth_occurrence(engine):
+    protocol_id = _assigned(engine)
+    day = datetime(2026, 3, 24, tzinfo=BERLIN)
+    late_morning = _session(engine, protocol_id, (day + timedelta(hours=11)).astimezone(timezone.utc))
+    _session(engine, protocol_id, (day + timedelta(hours=20)).astimezone(timezone.utc), SessionStatus.STOPPED)
+    next_day = _session(engine, protocol_id, (day + timedelta(days=1, hours=7)).astimezone(timezone.utc))
+    now = (day + timedelta(days=1, hours=12)).astimezone(timezone.utc)
+    items = occurrences(engine, "p-1", day.astimezone(timezone.utc), (day + timedelta(days=2)).astimezone(timezone.utc), now)
+    assert [(o.due_at.astimezone(BERLIN).strftime("%d %H"), o.state, o.session_id) for o in items] == [
+        ("24 09", DONE, late_morning),   # done later that day still counts
+        ("24 18", OVERDUE, None),        # a stopped session is not a done one; the day is over
+        ("25 09", DONE, next_day),       # done early (7:00) on the same day
+        ("25 18", DUE, None),            # the day is not over yet
+    ]
+
+
+def test_adherence_is_done_over_scheduled_per_iso_week(engine):
+    protocol_id = _assigned(engine, "FREQ=DAILY;BYHOUR=9;BYMINUTE=0;BYSECOND=0", datetime(2026, 3, 23, tzinfo=BERLIN))
+    for day in (23, 24, 30):  # Monday and Tuesday of week 13, Monday of week 14
+        _session(engine, protocol_id, datetime(2026, 3, day, 10, tzinfo=BERLIN).astimezone(timezone.utc))
+    items = occurrences(engine, "p-1", datetime(2026, 3, 23, tzinfo=timezone.utc), datetime(2026, 4, 6, tzinfo=timezone.utc),
+                        now=datetime(2026, 5, 1, tzinfo=timezone.utc))
+    weeks = weekly_adherence(items)
+    assert [(w.label, w.scheduled, w.done, w.overdue) for w in weeks] == [("2026-W13", 7, 2, 5), ("2026-W14", 7, 1, 6)]
+    assert weeks[0].ratio == 2 / 7
+
+
+def test_the_ics_file_carries_the_rule_and_repeats_itself(engine):
+    _assigned(engine)
+    data = schedule_ics(engine, "p-1")
+    assert data == schedule_ics(engine, "p-1")
+    calendar = Calendar.from_ical(data)
+    events = [c for c in calendar.walk("VEVENT")]
+    assert len(events) == 1 and b"Ann" not in data
+    event = events[0]
+    assert event.decoded("dtstart") == datetime(2026, 3, 23, tzinfo=BERLIN)
+    rule = rrulestr(event["rrule"].to_ical().decode(), dtstart=event.decoded("dtstart"))
+    assert rule[0].astimezone(BERLIN).hour == 9 and rule[1].astimezone(BERLIN).hour == 18
+    assert any(c.name == "VTIMEZONE" for c in calendar.walk())
