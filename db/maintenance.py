@@ -26,6 +26,7 @@ def backup(engine: Engine, path: Path, progress: Progress | None = None) -> Path
     """
     partial = path.with_name(f".{path.name}.partial")
     partial.unlink(missing_ok=True)
+    partial.touch()  # an unwritable target fails here, as an OSError naming the reason
     try:
         if engine.dialect.name == "sqlite":
             _sqlite_backup(engine, partial, progress)

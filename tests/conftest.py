@@ -1,6 +1,134 @@
-"""Every test gets its own data folder: nothing reads or writes the real user data folder."""
+"""Shared fixtures: a private data folder for every test, and the record's databases.
+
+Every test gets its own data folder, so nothing reads or writes the real user data folder.
+The record's tests run on SQLite and on a real PostgreSQL server that this suite starts
+itself: `postgres_server` (session scope) finds the PostgreSQL binaries, installs Debian's
+`postgresql` when they are missing and we are root, starts a throwaway cluster listening only
+on a unix socket in a temporary folder (as an unprivileged user: initdb refuses root), and
+stops it at the end. If no server can be had, the PostgreSQL tests fail with the reason; they
+never skip.
+"""
+
+
+from __future__ import annotations
+
+import glob
+import itertools
+import os
+import pwd
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
 
 import pytest
+
+from db.database import open_database
+
+PORT = 5432  # only names the socket file: the server listens on no TCP address
+_database_numbers = itertools.count(1)
+
+
+def _postgres_bindir() -> Path | None:
+    for candidate in sorted(glob.glob("/usr/lib/postgresql/*/bin"), reverse=True):
+        if Path(candidate, "initdb").exists() and Path(candidate, "pg_ctl").exists():
+            return Path(candidate)
+    initdb = shutil.which("initdb")
+    return Path(initdb).parent if initdb and shutil.which("pg_ctl") else None
+
+
+def _install_postgres() -> str:
+    """apt-get install postgresql (Debian), updating the lists first if the install alone fails."""
+    env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
+    install = ["apt-get", "install", "-y", "-q", "--no-install-recommends", "postgresql"]
+    result = subprocess.run(install, capture_output=True, text=True, env=env)
+    if result.returncode != 0:
+        subprocess.run(["apt-get", "update", "-q"], capture_output=True, text=True, env=env)
+        result = subprocess.run(install, capture_output=True, text=True, env=env)
+    return (result.stdout + result.stderr)[-2000:]
+
+
+def _server_user() -> str | None:
+    """Who runs the server: ourselves unless we are root; then `postgres` (or `nobody`)."""
+    if os.geteuid() != 0:
+        return None
+    for name in ("postgres", "nobody"):
+        try:
+            pwd.getpwnam(name)
+            return name
+        except KeyError:
+            continue
+    pytest.fail("PostgreSQL tests: running as root and there is no 'postgres' or 'nobody' user to run the server")
+
+
+def _as(user: str | None, command: list[str]) -> list[str]:
+    return command if user is None else ["runuser", "-u", user, "--", *command]
+
+
+@pytest.fixture(scope="session")
+def postgres_server():
+    bindir = _postgres_bindir()
+    install_log = ""
+    if bindir is None and os.geteuid() == 0 and shutil.which("apt-get"):
+        install_log = _install_postgres()
+        bindir = _postgres_bindir()
+    if bindir is None:
+        pytest.fail(
+            "PostgreSQL tests need the server binaries (initdb, pg_ctl) and none were found; "
+            "`apt-get install postgresql` as root provides them. " + install_log
+        )
+    user = _server_user()
+    folder = Path(tempfile.mkdtemp(prefix="exo-pg-"))
+    if user is not None:
+        shutil.chown(folder, user=user)
+    data = folder / "data"
+    log = folder / "server.log"
+    initdb = subprocess.run(
+        _as(user, [str(bindir / "initdb"), "-D", str(data), "-U", "exo", "-A", "trust", "-E", "UTF8", "--no-locale"]),
+        capture_output=True, text=True,
+    )
+    if initdb.returncode != 0:
+        pytest.fail(f"PostgreSQL tests: initdb failed: {initdb.stderr.strip()[-1000:]}")
+    options = f"-k {folder} -c listen_addresses='' -p {PORT} -c fsync=off"
+    start = subprocess.run(
+        _as(user, [str(bindir / "pg_ctl"), "-D", str(data), "-l", str(log), "-o", options, "-w", "-t", "60", "start"]),
+        capture_output=True, text=True,
+    )
+    if start.returncode != 0:
+        detail = log.read_text()[-1000:] if log.exists() else start.stderr
+        pytest.fail(f"PostgreSQL tests: the server did not start: {detail}")
+    try:
+        yield {"socket_dir": str(folder), "port": PORT, "user": "exo"}
+    finally:
+        subprocess.run(_as(user, [str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "-w", "stop"]),
+                       capture_output=True, text=True)
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def new_postgres_database(server) -> str:
+    """A fresh, empty database on the test server; returns its SQLAlchemy URL."""
+    import psycopg
+
+    name = f"exo_test_{os.getpid()}_{next(_database_numbers)}"
+    with psycopg.connect(host=server["socket_dir"], port=server["port"], user=server["user"], dbname="postgres",
+                         autocommit=True) as connection:
+        connection.execute(f'CREATE DATABASE "{name}"')
+    return f"postgresql+psycopg://{server['user']}@/{name}?host={server['socket_dir']}&port={server['port']}"
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def database_url(request, tmp_path) -> str:
+    """An empty database on each backend."""
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'record.db'}"
+    return new_postgres_database(request.getfixturevalue("postgres_server"))
+
+
+@pytest.fixture
+def engine(database_url):
+    engine = open_database(database_url)
+    yield engine
+    engine.dispose()
 
 
 @pytest.fixture(autouse=True)

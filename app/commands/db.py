@@ -6,7 +6,7 @@ import argparse
 import json
 
 from app import exit_codes
-from app.arguments import output_file
+from app.arguments import UsageError, output_file
 from app.record import add_database_option, open_record, terminal_progress
 from db.database import current_revisions, describe, upgrade
 from db.maintenance import backup, check
@@ -40,7 +40,10 @@ def run_upgrade(args: argparse.Namespace) -> int:
 
 def run_backup(args: argparse.Namespace) -> int:
     engine = open_record(args)
-    backup(engine, args.output, terminal_progress("backup"))
+    try:
+        backup(engine, args.output, terminal_progress("backup"))
+    except OSError as error:
+        raise UsageError(f"exo-session db backup: argument -o/--output: cannot write {args.output}: {error.strerror}") from None
     print(f"wrote {args.output}")
     return exit_codes.OK
 

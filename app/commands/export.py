@@ -33,8 +33,11 @@ def run(args: argparse.Namespace) -> int:
     if args.samples and args.format not in ("csv", "json"):
         raise UsageError(f"exo-session export: --samples goes with --format csv or json, not {args.format}")
     engine = open_record(args)
-    path = export_patient(engine, args.patient, args.format, args.output, first=args.first, last=args.last,
-                          deidentify=args.deidentify, with_samples=args.samples,
-                          progress=terminal_progress(f"export {args.format}"))
+    try:
+        path = export_patient(engine, args.patient, args.format, args.output, first=args.first, last=args.last,
+                              deidentify=args.deidentify, with_samples=args.samples,
+                              progress=terminal_progress(f"export {args.format}"))
+    except OSError as error:
+        raise UsageError(f"exo-session export: argument -o/--output: cannot write {args.output}: {error.strerror}") from None
     print(f"wrote {path}")
     return exit_codes.OK

@@ -1,0 +1,176 @@
+"""The record's commands as a user runs them: through the installed `exo-session` script."""
+
+import hashlib
+import json
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from db.database import open_database
+from db.demo import generate_demo
+from tests.conftest import new_postgres_database
+
+EXO = str(Path(sys.executable).with_name("exo-session"))
+
+
+def exo(*args, cwd=None):
+    return subprocess.run([EXO, *args], capture_output=True, text=True, cwd=cwd)
+
+
+@pytest.fixture
+def demo_db(tmp_path):
+    url = f"sqlite:///{tmp_path / 'record.db'}"
+    engine = open_database(url)
+    generate_demo(engine, 6, seed=1, session_minutes=0.3)
+    engine.dispose()
+    return url
+
+
+def one_line(result, code, *words):
+    assert result.returncode == code, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
+    for word in words:
+        assert word in lines[0], lines[0]
+    return lines[0]
+
+
+def test_patient_add_list_show(tmp_path):
+    db = f"sqlite:///{tmp_path / 'r.db'}"
+    added = exo("patient", "add", "p-7", "--name", "Ann Example", "--birth-date", "1961-05-06", "--hand", "left",
+                "--notes", "after repair", "--db", db)
+    assert added.returncode == 0 and "added patient p-7" in added.stdout
+    listing = json.loads(exo("patient", "list", "--json", "--db", db).stdout)
+    assert listing["patients"][0] | {"created_at": None} == {
+        "id": "p-7", "name": "Ann Example", "birth_date": "1961-05-06", "hand": "left", "notes": "after repair",
+        "created_at": None}
+    shown = exo("patient", "show", "p-7", "--db", db)
+    assert "Ann Example" in shown.stdout and "0 sessions" in shown.stdout and "no assignment yet" in shown.stdout
+
+
+def test_the_default_database_is_in_the_data_dir(private_data_dir):
+    assert exo("patient", "add", "p-1", "--name", "Ann").returncode == 0
+    assert (private_data_dir / "exo-session.db").exists()
+    assert "p-1" in exo("patient", "list").stdout
+
+
+def test_history_json_lists_the_sessions(demo_db):
+    out = json.loads(exo("history", "--patient", "demo-001", "--json", "--db", demo_db).stdout)
+    sessions = out["sessions"]
+    assert len(sessions) >= 4
+    for s in sessions:
+        assert {"id", "status", "started_at", "ended_at", "sample_count"} <= set(s)
+        assert s["status"] in ("completed", "stopped", "tripped") and s["sample_count"] > 0
+    assert [s["started_at"] for s in sessions] == sorted(s["started_at"] for s in sessions)
+    table = exo("history", "--patient", "demo-001", "--db", demo_db).stdout
+    assert "completed" in table and str(sessions[0]["sample_count"]) in table
+
+
+@pytest.mark.parametrize("fmt, suffix, magic", [("csv", "zip", b"PK"), ("json", "json", b"{"), ("fhir", "json", b"{"),
+                                                 ("report", "pdf", b"%PDF"), ("ics", "ics", b"BEGIN:VCALENDAR")])
+def test_export_writes_each_format_the_same_twice(demo_db, tmp_path, fmt, suffix, magic):
+    a, b = tmp_path / f"a.{suffix}", tmp_path / f"b.{suffix}"
+    for path in (a, b):
+        result = exo("export", "--patient", "demo-001", "--format", fmt, "-o", str(path), "--to", "2026-01-10",
+                     "--db", demo_db)
+        assert result.returncode == 0, result.stderr
+        assert result.stdout.strip() == f"wrote {path}" and result.stderr == ""  # no progress bar off a terminal
+    assert a.read_bytes().startswith(magic) and a.read_bytes() == b.read_bytes()
+
+
+def _digest(url: str) -> str:
+    return hashlib.sha256(Path(url.removeprefix("sqlite:///")).read_bytes()).hexdigest()
+
+
+@pytest.mark.parametrize("args, code, words", [
+    (["history", "--patient", "nobody"], 2, ["patient nobody", "no such patient"]),
+    (["patient", "show", "nobody"], 2, ["patient nobody"]),
+    (["export", "--patient", "nobody", "--format", "json", "-o", "OUT/x.json"], 2, ["patient nobody"]),
+    (["export", "--patient", "demo-001", "--format", "json", "-o", "OUT/x.json", "--from", "2026-13-01"], 2, ["--from", "YYYY-MM-DD"]),
+    (["export", "--patient", "demo-001", "--format", "json", "-o", "OUT/x.json", "--from", "2026-02-01", "--to", "2026-01-01"], 2, ["--from", "after"]),
+    (["history", "--patient", "demo-001", "--from", "2026-02-01", "--to", "2026-01-01"], 2, ["--from", "after"]),
+    (["export", "--patient", "demo-001", "--format", "json", "-o", "OUT/no/such/folder/x.json"], 2, ["--output", "does not exist"]),
+    (["export", "--patient", "demo-001", "--format", "json", "-o", "/sys/x.json"], 2, ["--output", "cannot write"]),
+    (["export", "--patient", "demo-001", "--format", "pdf", "-o", "OUT/x.pdf"], 2, ["--format"]),
+    (["export", "--patient", "demo-001", "--format", "report", "--samples", "-o", "OUT/x.pdf"], 2, ["--samples"]),
+    (["db", "backup", "-o", "/sys/backup.db"], 2, ["--output", "cannot write"]),
+    (["patient", "add", "demo-001", "--name", "Again"], 2, ["demo-001", "exists already"]),
+    (["patient", "add", "new one", "--name", "Spaces"], 2, ["patient ID"]),
+    (["patient", "add", "p-9", "--name", "Ann", "--birth-date", "yesterday"], 2, ["--birth-date"]),
+    (["patient", "add", "p-9", "--name", "Ann", "--hand", "both"], 2, ["--hand"]),
+])
+def test_bad_input_is_one_line_and_changes_nothing(demo_db, tmp_path, args, code, words):
+    out = tmp_path / "out"
+    out.mkdir()
+    before = _digest(demo_db)
+    result = exo(*[a.replace("OUT", str(out)) for a in args], "--db", demo_db)
+    one_line(result, code, *words)
+    assert list(out.iterdir()) == []
+    assert _digest(demo_db) == before
+
+
+def test_a_database_from_a_newer_schema_is_refused_untouched(demo_db):
+    path = demo_db.removeprefix("sqlite:///")
+    with sqlite3.connect(path) as raw:
+        raw.execute("UPDATE alembic_version SET version_num = '0999_newer'")
+    raw.close()
+    before = _digest(demo_db)
+    for args in (["patient", "list"], ["history", "--patient", "demo-001"], ["db", "upgrade"], ["db", "check"]):
+        one_line(exo(*args, "--db", demo_db), 2, path, "0999_newer", "newer exo-session")
+    assert _digest(demo_db) == before
+
+
+def test_a_locked_database_is_one_line_exit_1(demo_db):
+    path = demo_db.removeprefix("sqlite:///")
+    holder = sqlite3.connect(path, isolation_level=None)
+    holder.execute("PRAGMA locking_mode = EXCLUSIVE")
+    holder.execute("BEGIN EXCLUSIVE")
+    holder.execute("UPDATE patients SET notes = notes")  # takes the exclusive lock and keeps it
+    try:
+        for args in (["patient", "list"], ["patient", "add", "p-2", "--name", "Ben"], ["history", "--patient", "demo-001"]):
+            one_line(exo(*args, "--db", demo_db), 1, "locked")
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
+    assert "p-2" not in exo("patient", "list", "--db", demo_db).stdout
+
+
+def test_a_bad_database_url_or_file_is_bad_input(tmp_path):
+    one_line(exo("patient", "list", "--db", "nonsense"), 2, "--db", "not a database URL")
+    junk = tmp_path / "junk.db"
+    junk.write_bytes(b"this is not a database" * 100)
+    one_line(exo("patient", "list", "--db", f"sqlite:///{junk}"), 2, "not an exo-session database")
+
+
+def test_db_upgrade_check_and_backup(demo_db, tmp_path):
+    upgraded = exo("db", "upgrade", "--db", demo_db)
+    assert upgraded.returncode == 0 and "schema at revision 0001" in upgraded.stdout
+    report = json.loads(exo("db", "check", "--json", "--db", demo_db).stdout)
+    assert report["ok"] and report["integrity"] == ["ok"] and report["counts"]["sessions"] >= 4
+    backup = tmp_path / "copy.db"
+    result = exo("db", "backup", "-o", str(backup), "--db", demo_db)
+    assert result.returncode == 0 and backup.exists()
+    copied = json.loads(exo("db", "check", "--json", "--db", f"sqlite:///{backup}").stdout)
+    assert copied["counts"] == report["counts"]
+
+
+def test_the_commands_work_on_postgresql(postgres_server, tmp_path):
+    url = new_postgres_database(postgres_server)
+    assert exo("patient", "add", "p-1", "--name", "Ann Example", "--db", url).returncode == 0
+    engine = open_database(url)
+    generate_demo(engine, 3, seed=4, session_minutes=0.2, patient_identifier="demo-pg")
+    engine.dispose()
+    history = json.loads(exo("history", "--patient", "demo-pg", "--json", "--db", url).stdout)
+    assert len(history["sessions"]) >= 2
+    check = json.loads(exo("db", "check", "--json", "--db", url).stdout)
+    assert check["backend"] == "postgresql" and check["ok"] and check["counts"]["patients"] == 2
+    backup = tmp_path / "pg-copy.db"
+    assert exo("db", "backup", "-o", str(backup), "--db", url).returncode == 0
+    copied = json.loads(exo("db", "check", "--json", "--db", f"sqlite:///{backup}").stdout)
+    assert copied["counts"] == check["counts"]
+    report = tmp_path / "r.pdf"
+    assert exo("export", "--patient", "demo-pg", "--format", "report", "-o", str(report), "--db", url).returncode == 0
+    one_line(exo("history", "--patient", "nobody", "--db", url), 2, "no such patient")
