@@ -2,11 +2,12 @@
 
 import sys
 
-from bench import pi_vs_simple_pid, sim_vs_python_control
+from bench import pi_vs_simple_pid, record_year, sim_vs_python_control
 
 BENCHMARKS = {
     "sim": sim_vs_python_control.main,
     "pi": pi_vs_simple_pid.main,
+    "record": record_year.main,
 }
 
 if __name__ == "__main__":

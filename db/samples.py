@@ -84,7 +84,7 @@ def channel_names(columns: Mapping[str, np.ndarray]) -> list[str]:
     return [name for name in SCALES if name in columns]
 
 
-def quantise(values: np.ndarray, scale: float) -> np.ndarray:
+def quantise(values: np.ndarray, scale: float | np.ndarray) -> np.ndarray:
     """Round to the nearest step; NaN → the sentinel; beyond int32 (or ±inf) saturates."""
     scaled = np.asarray(values, dtype=np.float64) / scale
     missing = np.isnan(scaled)
@@ -100,7 +100,8 @@ def encode_chunk(columns: Mapping[str, np.ndarray]) -> tuple[bytes, str]:
     if t.size == 0:
         raise ValueError("a chunk needs at least one sample")
     offsets = {"t_s": t - t[0]}
-    q = np.stack([quantise(offsets.get(name, columns[name]), SCALES[name]) for name in names])
+    values = np.stack([np.asarray(offsets.get(name, columns[name]), dtype=np.float64) for name in names])
+    q = quantise(values, np.array([[SCALES[name]] for name in names]))
     delta = q.copy()
     delta[:, 1:] = q[:, 1:] - q[:, :-1]  # wraps modulo 2**32, as the decoder's cumsum does
     zigzag = ((delta << 1) ^ (delta >> 31)).astype("<u4")
