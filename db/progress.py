@@ -82,9 +82,16 @@ class Progress:
         return sum(w.done for w in self.weeks) / scheduled if scheduled else None
 
 
-def session_progress(row: TherapySession, pain: int | None = None) -> SessionProgress:
-    """The progress figures of one session row (pain from its comfort report unless given)."""
-    if pain is None and "comfort" not in inspect(row).unloaded and row.comfort is not None:
+#: The session columns progress needs: a year of sessions is one narrow query.
+PROGRESS_COLUMNS = [getattr(TherapySession, name) for name in (
+    "id", "started_at", "status", "sample_count", "recorded_s", "tracking_error_deg", "max_overshoot_deg",
+    *[f"{j}_flexion_max_deg" for j in JOINTS], *[f"{j}_extension_min_deg" for j in JOINTS],
+)]
+
+
+def session_progress(row, pain: int | None = None) -> SessionProgress:
+    """The progress figures of a session row (an ORM row's pain comes from its loaded comfort report)."""
+    if pain is None and isinstance(row, TherapySession) and "comfort" not in inspect(row).unloaded and row.comfort:
         pain = row.comfort.pain
     return SessionProgress(
         session_id=row.id, started_at=row.started_at, status=row.status, sample_count=row.sample_count,
@@ -101,12 +108,12 @@ def patient_progress(engine: Engine, patient_identifier: str, start: datetime, e
     patient = get_patient(engine, patient_identifier)
     with record_session(engine) as orm:
         rows = orm.execute(
-            select(TherapySession, ComfortReport.pain)
+            select(*PROGRESS_COLUMNS, ComfortReport.pain)
             .outerjoin(ComfortReport, ComfortReport.session_id == TherapySession.id)
             .where(TherapySession.patient_id == patient.id, TherapySession.started_at >= start,
                    TherapySession.started_at < end)
             .order_by(TherapySession.started_at, TherapySession.id)
         ).all()
-        sessions = [session_progress(row, pain) for row, pain in rows]
+        sessions = [session_progress(row, row.pain) for row in rows]
     weeks = weekly_adherence(occurrences(engine, patient_identifier, start, end, now or datetime.now(timezone.utc)))
     return Progress(patient_identifier, start, end, sessions, weeks)

@@ -248,8 +248,9 @@ class SessionRecorder:
         seq, partial_written = state.seq, state.partial_written
         try:
             with self.engine.begin() as connection:
-                while len(open_chunk) >= CHUNK_SAMPLES or (open_chunk and samples):
-                    chunk, rest = open_chunk[:CHUNK_SAMPLES], open_chunk[CHUNK_SAMPLES:]
+                start = 0
+                while len(open_chunk) - start >= CHUNK_SAMPLES or (len(open_chunk) > start and samples):
+                    chunk = open_chunk[start:start + CHUNK_SAMPLES]
                     values = chunk_values(self.session_id, seq, columns_from_samples(chunk), self.controlled_joints)
                     if partial_written:
                         connection.execute(
@@ -261,7 +262,7 @@ class SessionRecorder:
                     if len(chunk) < CHUNK_SAMPLES:
                         partial_written = True
                         break
-                    open_chunk, seq, partial_written = rest, seq + 1, False
+                    start, seq, partial_written = start + CHUNK_SAMPLES, seq + 1, False
                 if events:
                     connection.execute(insert(SafetyEventRow), [event_values(self.session_id, e) for e in events])
                 connection.execute(
@@ -272,7 +273,7 @@ class SessionRecorder:
             self._samples.extendleft(reversed(samples))  # nothing was committed: keep everything for the next try
             self._events.extendleft(reversed(events))
             raise translate_database_error(self.engine, error) from None
-        self._state = _WriterState(seq=seq, open_chunk=open_chunk, partial_written=partial_written)
+        self._state = _WriterState(seq=seq, open_chunk=open_chunk[start:], partial_written=partial_written)
         self._last_heartbeat = time.monotonic()
 
     def _heartbeat_due(self) -> bool:

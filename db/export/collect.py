@@ -72,8 +72,9 @@ def date_shift(identifier: str) -> timedelta:
 
 
 def _clean(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
+    """JSON-able: non-finite floats become None, mappings get sorted keys."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
     if isinstance(value, dict):
         return {k: _clean(v) for k, v in sorted(value.items())}
     if isinstance(value, list):
@@ -118,9 +119,11 @@ def collect(engine: Engine, identifier: str, start: datetime, end: datetime, *, 
         assignments = list(orm.scalars(select(Assignment).where(Assignment.patient_id == patient.id).order_by(Assignment.id)))
         protocol_ids = sorted({a.protocol_version_id for a in assignments} | {r.protocol_version_id for r in sessions})
         protocols = list(orm.scalars(select(ProtocolVersion).where(ProtocolVersion.id.in_(protocol_ids)).order_by(ProtocolVersion.id)))
-        steps = _in_sessions(orm, StepResult, session_ids, (StepResult.session_id, StepResult.repetition, StepResult.step))
-        events = _in_sessions(orm, SafetyEventRow, session_ids, (SafetyEventRow.session_id, SafetyEventRow.t_s, SafetyEventRow.id))
-        comfort = _in_sessions(orm, ComfortReport, session_ids, (ComfortReport.session_id,))
+        in_range = (TherapySession.patient_id == patient.id, TherapySession.started_at >= start,
+                    TherapySession.started_at < end)
+        steps = _rows(orm, StepResult, in_range, (StepResult.session_id, StepResult.repetition, StepResult.step))
+        events = _rows(orm, SafetyEventRow, in_range, (SafetyEventRow.session_id, SafetyEventRow.t_s, SafetyEventRow.id))
+        comfort = _rows(orm, ComfortReport, in_range, (ComfortReport.session_id,))
         audit = [] if deidentify else _audit_entries(orm, patient.id, assignments, sessions, comfort)
 
     t["protocol_versions"] = [{"id": p.id, "name": p.name, "version": p.version, "content_sha256": p.content_sha256,
@@ -153,7 +156,7 @@ def collect(engine: Engine, identifier: str, start: datetime, end: datetime, *, 
     if with_samples:
         t["samples"] = list(_samples(engine, session_ids, progress))
     for name, rows in t.items():
-        t[name] = [_clean(row) for row in rows]
+        t[name] = [{k: _clean(v) for k, v in row.items()} for row in rows]
     return data
 
 
@@ -181,12 +184,11 @@ def _session_row(row: TherapySession, progress: SessionProgress, s: _Shifter) ->
     }
 
 
-def _in_sessions(orm, model, session_ids: list[int], order) -> list:
-    rows = []
-    for i in range(0, len(session_ids), 500):  # keep the IN lists short for every backend
-        rows += orm.scalars(select(model).where(model.session_id.in_(session_ids[i:i + 500]))).all()
-    keys = [column.key for column in order]
-    return sorted(rows, key=lambda r: tuple(getattr(r, k) for k in keys))
+def _rows(orm, model, in_range, order) -> list:
+    """Plain rows (attribute access) of a per-session table for the sessions in range, in order."""
+    query = (select(*model.__table__.columns).join(TherapySession, TherapySession.id == model.session_id)
+             .where(*in_range).order_by(*order))
+    return orm.execute(query).all()
 
 
 def _audit_entries(orm, patient_id, assignments, sessions, comfort) -> list[AuditEntry]:
