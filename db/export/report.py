@@ -27,7 +27,7 @@ from protocols.records import JOINTS  # noqa: E402
 
 A4 = (8.27, 11.69)
 JOINT_TITLES = {"mcp": "MCP (knuckle)", "pip": "PIP (middle joint)", "dip": "DIP (fingertip joint)"}
-EVENT_ROWS_PER_PAGE = 34
+EVENT_ROW_HEIGHT = 0.02  # of the page height
 MAX_EVENT_PAGES = 6
 CALENDAR_COLOURS = ["#d7301f", "#fc8d59", "#a6d96a", "#1a9850"]
 CALENDAR_LABELS = ["none done", "less than half", "half or more", "all done"]
@@ -258,37 +258,37 @@ def _adherence_page(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
 
 
 def _event_pages(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
+    """A count of every event by check and action, then a table of those that stopped the motion."""
     events = data.tables["safety_events"]
     started = {s["id"]: s["started_at"] for s in data.tables["sessions"]}
     counts = Counter((e["reason"], e["action"]) for e in events)
-    serious = [e for e in events if e["action"] != "warn"]
-    rows: list[list[str]] = []
-    for e in serious:
-        at = _local(started[e["session_id"]], zone) + timedelta(seconds=e["t_s"])
-        rows.append([at.strftime("%Y-%m-%d %H:%M"), str(e["session_id"]), e["reason"], e["action"], _wrap(e["message"], 80)])
-    pages = [rows[i:i + EVENT_ROWS_PER_PAGE] for i in range(0, len(rows), EVENT_ROWS_PER_PAGE)][:MAX_EVENT_PAGES] or [[]]
-    for number, page in enumerate(pages):
+    rows = [[(_local(started[e["session_id"]], zone) + timedelta(seconds=e["t_s"])).strftime("%Y-%m-%d %H:%M"),
+             str(e["session_id"]), e["reason"], e["action"], _wrap(e["message"], 80)]
+            for e in events if e["action"] != "warn"]
+    shown = 0
+    for number in range(MAX_EVENT_PAGES):
         fig = plt.figure(figsize=A4)
         fig.text(0.06, 0.95, "Safety events" + (f" (continued, page {number + 1})" if number else ""), fontsize=14, weight="bold")
         y = 0.91
         if number == 0:
             fig.text(0.06, y, "All events by check and action:", fontsize=10)
             y -= 0.022
-            for (reason, action), count in sorted(counts.items(), key=lambda item: (-item[1], item[0])):
-                fig.text(0.08, y, f"{count:5d} × {reason} → {action}", fontsize=9, family="monospace")
-                y -= 0.018
-            if not counts:
-                fig.text(0.08, y, "none", fontsize=9)
+            for (reason, action), count in sorted(counts.items(), key=lambda item: (-item[1], item[0])) or [(("none", ""), 0)]:
+                fig.text(0.08, y, f"{count:5d} × {reason} → {action}" if count else "none", fontsize=9, family="monospace")
                 y -= 0.018
             y -= 0.015
             fig.text(0.06, y, "Events that held, released or disabled the exoskeleton (warnings are counted above only):",
                      fontsize=10)
-            y -= 0.01
+            y -= 0.015
+        capacity = int((y - 0.06) / EVENT_ROW_HEIGHT) - 1
+        page = rows[shown:shown + capacity]
+        shown += len(page)
         if page:
-            axes = fig.add_axes((0.06, max(0.04, y - 0.024 * (len(page) + 1)), 0.9, 0.024 * (len(page) + 1)))
+            height = EVENT_ROW_HEIGHT * (len(page) + 1)
+            axes = fig.add_axes((0.06, y - height, 0.9, height))
             axes.axis("off")
             table = axes.table(cellText=page, colLabels=["time", "session", "check", "action", "what happened"],
-                               loc="upper left", cellLoc="left", colWidths=[0.15, 0.07, 0.13, 0.07, 0.58])
+                               cellLoc="left", colWidths=[0.15, 0.07, 0.13, 0.07, 0.58], bbox=(0, 0, 1, 1))
             table.auto_set_font_size(False)
             table.set_fontsize(7)
             for (r, _), cell in table.get_celld().items():
@@ -297,11 +297,13 @@ def _event_pages(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
                     cell.set_text_props(weight="bold")
         elif number == 0:
             fig.text(0.08, y - 0.02, "none", fontsize=9)
-        if number == len(pages) - 1 and len(rows) > sum(len(p) for p in pages):
-            fig.text(0.06, 0.02, f"… and {len(rows) - sum(len(p) for p in pages)} more: see the CSV or JSON export.",
-                     fontsize=9)
+        last = shown >= len(rows) or number == MAX_EVENT_PAGES - 1
+        if last and shown < len(rows):
+            fig.text(0.06, 0.03, f"… and {len(rows) - shown} more: see the CSV or JSON export.", fontsize=9)
         pdf.savefig(fig)
         plt.close(fig)
+        if last:
+            return
 
 
 def _wrap(text: str, width: int) -> str:
