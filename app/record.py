@@ -7,6 +7,7 @@ import sys
 import time
 from datetime import date
 
+from app.arguments import UsageError
 from db.database import open_database
 
 DB_HELP = "database URL: sqlite:///FILE or postgresql+psycopg://USER@HOST/NAME (default: EXO_SESSION_DB, else SQLite in the user data folder)"
@@ -26,6 +27,16 @@ def calendar_date(text: str) -> date:
         return date.fromisoformat(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a date as YYYY-MM-DD, got {text!r}") from None
+
+
+def add_date_range_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--from", dest="first", type=calendar_date, metavar="YYYY-MM-DD", help="first day (UTC), inclusive")
+    parser.add_argument("--to", dest="last", type=calendar_date, metavar="YYYY-MM-DD", help="last day (UTC), inclusive")
+
+
+def check_date_range(args: argparse.Namespace, prog: str) -> None:
+    if args.first and args.last and args.first > args.last:
+        raise UsageError(f"{prog}: --from {args.first} is after --to {args.last}")
 
 
 def terminal_progress(label: str):

@@ -42,6 +42,17 @@ class Base(DeclarativeBase):
     type_annotation_map = {datetime: UTCDateTime(), dict[str, Any]: JSON(), list[str]: JSON()}
 
 
+class JointRange:
+    """The largest and smallest measured angle per joint that a row saw (NULL: never measured)."""
+
+    mcp_flexion_max_deg: Mapped[float | None] = mapped_column(Float)
+    pip_flexion_max_deg: Mapped[float | None] = mapped_column(Float)
+    dip_flexion_max_deg: Mapped[float | None] = mapped_column(Float)
+    mcp_extension_min_deg: Mapped[float | None] = mapped_column(Float)
+    pip_extension_min_deg: Mapped[float | None] = mapped_column(Float)
+    dip_extension_min_deg: Mapped[float | None] = mapped_column(Float)
+
+
 class Patient(Base):
     __tablename__ = "patients"
     __table_args__ = (CheckConstraint("affected_hand IN ('left', 'right')", name="affected_hand"),)
@@ -99,7 +110,7 @@ class Assignment(Base):
     protocol_version: Mapped[ProtocolVersion] = relationship()
 
 
-class TherapySession(Base):
+class TherapySession(JointRange, Base):
     """One therapy session. `status` is NULL while a recorder is writing it."""
 
     __tablename__ = "sessions"
@@ -128,12 +139,6 @@ class TherapySession(Base):
     # Summary of the samples, filled when the session ends (or is found interrupted).
     sample_count: Mapped[int] = mapped_column(default=0)
     recorded_s: Mapped[float | None] = mapped_column(Float)
-    mcp_flexion_max_deg: Mapped[float | None] = mapped_column(Float)
-    pip_flexion_max_deg: Mapped[float | None] = mapped_column(Float)
-    dip_flexion_max_deg: Mapped[float | None] = mapped_column(Float)
-    mcp_extension_min_deg: Mapped[float | None] = mapped_column(Float)
-    pip_extension_min_deg: Mapped[float | None] = mapped_column(Float)
-    dip_extension_min_deg: Mapped[float | None] = mapped_column(Float)
     tracking_error_deg: Mapped[float | None] = mapped_column(Float)
     max_overshoot_deg: Mapped[float | None] = mapped_column(Float)
 
@@ -160,7 +165,7 @@ class StepResult(Base):
     mean_error_deg: Mapped[float] = mapped_column(Float)
 
 
-class SampleChunk(Base):
+class SampleChunk(JointRange, Base):
     """About one second of samples, encoded by db/samples.py, with the figures progress needs."""
 
     __tablename__ = "sample_chunks"
@@ -173,12 +178,6 @@ class SampleChunk(Base):
     codec: Mapped[int]
     channels: Mapped[str] = mapped_column(Text)
     data: Mapped[bytes] = mapped_column(LargeBinary)
-    mcp_flexion_max_deg: Mapped[float | None] = mapped_column(Float)
-    pip_flexion_max_deg: Mapped[float | None] = mapped_column(Float)
-    dip_flexion_max_deg: Mapped[float | None] = mapped_column(Float)
-    mcp_extension_min_deg: Mapped[float | None] = mapped_column(Float)
-    pip_extension_min_deg: Mapped[float | None] = mapped_column(Float)
-    dip_extension_min_deg: Mapped[float | None] = mapped_column(Float)
     abs_error_sum_deg: Mapped[float] = mapped_column(Float)
     abs_error_count: Mapped[int]
 

@@ -6,7 +6,7 @@ import argparse
 
 from app import exit_codes
 from app.arguments import UsageError, output_file
-from app.record import add_database_option, calendar_date, open_record, terminal_progress
+from app.record import add_database_option, add_date_range_options, check_date_range, open_record, terminal_progress
 from db.export import FORMATS, export_patient
 
 
@@ -14,8 +14,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("export", help="export a patient's record: csv, json, fhir, report (PDF) or ics",
                             description="Export a patient's record. The same record exports to the same bytes.")
     p.add_argument("--patient", required=True, metavar="ID", help="the patient's identifier")
-    p.add_argument("--from", dest="first", type=calendar_date, metavar="YYYY-MM-DD", help="first day (UTC), inclusive")
-    p.add_argument("--to", dest="last", type=calendar_date, metavar="YYYY-MM-DD", help="last day (UTC), inclusive")
+    add_date_range_options(p)
     p.add_argument("--format", required=True, choices=FORMATS,
                    help="csv: a zip of one CSV per table; json: one document; fhir: an R4 Bundle; "
                         "report: a PDF for the clinician; ics: the schedule as iCalendar")
@@ -28,8 +27,7 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.first and args.last and args.first > args.last:
-        raise UsageError(f"exo-session export: --from {args.first} is after --to {args.last}")
+    check_date_range(args, "exo-session export")
     if args.samples and args.format not in ("csv", "json"):
         raise UsageError(f"exo-session export: --samples goes with --format csv or json, not {args.format}")
     engine = open_record(args)

@@ -7,8 +7,7 @@ import json
 from datetime import datetime, time, timedelta, timezone
 
 from app import exit_codes
-from app.arguments import UsageError
-from app.record import add_database_option, calendar_date, open_record
+from app.record import add_database_option, add_date_range_options, check_date_range, open_record
 from db.progress import session_progress
 from db.store import patient_sessions
 
@@ -17,8 +16,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("history", help="list a patient's sessions",
                             description="A patient's sessions: when, how they ended, how much was recorded.")
     p.add_argument("--patient", required=True, metavar="ID", help="the patient's identifier")
-    p.add_argument("--from", dest="first", type=calendar_date, metavar="YYYY-MM-DD", help="first day (UTC), inclusive")
-    p.add_argument("--to", dest="last", type=calendar_date, metavar="YYYY-MM-DD", help="last day (UTC), inclusive")
+    add_date_range_options(p)
     p.add_argument("--json", action="store_true", help="print JSON")
     add_database_option(p)
     p.set_defaults(handler=run)
@@ -40,8 +38,7 @@ def _iso(value: datetime | None) -> str | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.first and args.last and args.first > args.last:
-        raise UsageError(f"exo-session history: --from {args.first} is after --to {args.last}")
+    check_date_range(args, "exo-session history")
     start = datetime.combine(args.first, time(0), tzinfo=timezone.utc) if args.first else None
     end = datetime.combine(args.last + timedelta(days=1), time(0), tzinfo=timezone.utc) if args.last else None
     sessions = patient_sessions(open_record(args), args.patient, start, end)

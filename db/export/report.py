@@ -138,15 +138,8 @@ def _summary_page(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
                                      ("Pain (0 none – 10 worst)", "pain", "", 0)):
         first, last = _first_last(sessions, key)
         rows.append([label, _fmt(first, unit, digits), _fmt(last, unit, digits), _change(first, last, unit, digits)])
-    table_axes = fig.add_axes((0.08, y - 0.04 - 0.026 * len(rows), 0.84, 0.026 * len(rows)))
-    table_axes.axis("off")
-    table = table_axes.table(cellText=rows, loc="upper left", cellLoc="left", colWidths=[0.52, 0.16, 0.16, 0.16])
-    table.auto_set_font_size(False)
-    table.set_fontsize(10)
-    for (r, _), cell in table.get_celld().items():
-        cell.set_edgecolor("0.8")
-        if r == 0:
-            cell.set_text_props(weight="bold")
+    _table(fig, (0.08, y - 0.04 - 0.026 * len(rows), 0.84, 0.026 * len(rows)), rows[1:], rows[0],
+           [0.52, 0.16, 0.16, 0.16], fontsize=10)
     fig.text(0.08, 0.04, "TAM: total active motion (American Society for Surgery of the Hand): the sum of MCP, PIP\n"
              "and DIP flexion minus their extension deficits. Definitions: docs/record.md of exo-session.",
              fontsize=8, color="0.4")
@@ -285,16 +278,8 @@ def _event_pages(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
         shown += len(page)
         if page:
             height = EVENT_ROW_HEIGHT * (len(page) + 1)
-            axes = fig.add_axes((0.06, y - height, 0.9, height))
-            axes.axis("off")
-            table = axes.table(cellText=page, colLabels=["time", "session", "check", "action", "what happened"],
-                               cellLoc="left", colWidths=[0.15, 0.07, 0.13, 0.07, 0.58], bbox=(0, 0, 1, 1))
-            table.auto_set_font_size(False)
-            table.set_fontsize(7)
-            for (r, _), cell in table.get_celld().items():
-                cell.set_edgecolor("0.85")
-                if r == 0:
-                    cell.set_text_props(weight="bold")
+            _table(fig, (0.06, y - height, 0.9, height), page, ["time", "session", "check", "action", "what happened"],
+                   [0.15, 0.07, 0.13, 0.07, 0.58], fontsize=7)
         elif number == 0:
             fig.text(0.08, y - 0.02, "none", fontsize=9)
         last = shown >= len(rows) or number == MAX_EVENT_PAGES - 1
@@ -304,6 +289,19 @@ def _event_pages(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
         plt.close(fig)
         if last:
             return
+
+
+def _table(fig, box, rows: list[list[str]], header: list[str], widths: list[float], fontsize: float) -> None:
+    """A plain table filling `box` (figure coordinates), bold header, light rules."""
+    axes = fig.add_axes(box)
+    axes.axis("off")
+    table = axes.table(cellText=rows, colLabels=header, cellLoc="left", colWidths=widths, bbox=(0, 0, 1, 1))
+    table.auto_set_font_size(False)
+    table.set_fontsize(fontsize)
+    for (row, _), cell in table.get_celld().items():
+        cell.set_edgecolor("0.82")
+        if row == 0:
+            cell.set_text_props(weight="bold")
 
 
 def _wrap(text: str, width: int) -> str:
