@@ -62,9 +62,14 @@ def export_patient(
         return _atomic_write(path, lambda out: out.write(payload))
     writer = _writer(fmt)
     start, end = export_range(first, last, _record_start(engine, identifier), now)
+    report = progress or (lambda done, total: None)
+    report(0, 2)  # two halves: gathering the record, then writing the file
     data: ExportData = collect(engine, identifier, start, end, deidentify=deidentify, with_samples=with_samples,
-                               now=now, progress=progress)
-    return _atomic_write(path, lambda out: writer(data, out))
+                               now=now, progress=lambda done, total: report(done, 2 * total))
+    report(1, 2)
+    written = _atomic_write(path, lambda out: writer(data, out))
+    report(2, 2)
+    return written
 
 
 def _atomic_write(path: Path, write: Callable) -> Path:

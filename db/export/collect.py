@@ -43,7 +43,6 @@ class ExportData:
     start: datetime
     end: datetime
     deidentified: bool
-    shift: timedelta
     tables: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     progress: list[SessionProgress] = field(default_factory=list)
 
@@ -100,7 +99,7 @@ def collect(engine: Engine, identifier: str, start: datetime, end: datetime, *, 
     patient = get_patient(engine, identifier)
     shift = date_shift(identifier) if deidentify else timedelta(0)
     s = _Shifter(shift)
-    data = ExportData(pseudonym(identifier) if deidentify else identifier, start - shift, end - shift, deidentify, shift)
+    data = ExportData(pseudonym(identifier) if deidentify else identifier, start - shift, end - shift, deidentify)
     t = data.tables
     t["patient"] = [{
         "identifier": data.patient_identifier,
@@ -110,17 +109,14 @@ def collect(engine: Engine, identifier: str, start: datetime, end: datetime, *, 
         "notes": None if deidentify else patient.notes,
         "created_at": s.at(patient.created_at),
     }]
+    in_range = (TherapySession.patient_id == patient.id, TherapySession.started_at >= start, TherapySession.started_at < end)
     with record_session(engine) as orm:
         sessions = list(orm.scalars(
-            select(TherapySession).where(TherapySession.patient_id == patient.id, TherapySession.started_at >= start,
-                                         TherapySession.started_at < end)
-            .order_by(TherapySession.started_at, TherapySession.id)))
+            select(TherapySession).where(*in_range).order_by(TherapySession.started_at, TherapySession.id)))
         session_ids = [row.id for row in sessions]
         assignments = list(orm.scalars(select(Assignment).where(Assignment.patient_id == patient.id).order_by(Assignment.id)))
         protocol_ids = sorted({a.protocol_version_id for a in assignments} | {r.protocol_version_id for r in sessions})
         protocols = list(orm.scalars(select(ProtocolVersion).where(ProtocolVersion.id.in_(protocol_ids)).order_by(ProtocolVersion.id)))
-        in_range = (TherapySession.patient_id == patient.id, TherapySession.started_at >= start,
-                    TherapySession.started_at < end)
         steps = _rows(orm, StepResult, in_range, (StepResult.session_id, StepResult.repetition, StepResult.step))
         events = _rows(orm, SafetyEventRow, in_range, (SafetyEventRow.session_id, SafetyEventRow.t_s, SafetyEventRow.id))
         comfort = _rows(orm, ComfortReport, in_range, (ComfortReport.session_id,))
@@ -153,8 +149,7 @@ def collect(engine: Engine, identifier: str, start: datetime, end: datetime, *, 
                        "done": w.done, "overdue": w.overdue, "adherence": w.ratio} for w in weekly_adherence(schedule)]
     t["audit_log"] = [{"at": s.at(a.at), "actor": a.actor, "table": a.table_name, "row_id": a.row_id,
                        "action": a.action, "changes": _clean(a.changes)} for a in audit]
-    if with_samples:
-        t["samples"] = list(_samples(engine, session_ids, progress))
+    t["samples"] = list(_samples(engine, session_ids, progress)) if with_samples else []
     for name, rows in t.items():
         t[name] = [{k: _clean(v) for k, v in row.items()} for row in rows]
     return data
@@ -210,10 +205,9 @@ def _samples(engine: Engine, session_ids: list[int], progress: Progress | None):
                 .where(SampleChunk.session_id == session_id).order_by(SampleChunk.seq)).all()
         for chunk in chunks:
             columns = decode_chunk(*chunk)
-            names = [name for name in columns]
             for k in range(chunk.sample_count):
                 row: dict[str, Any] = {"session_id": session_id}
-                for name in names:
+                for name in columns:
                     value = float(columns[name][k])
                     row[name] = int(value) if name == "segment" else (None if math.isnan(value) else round(value, 6))
                 yield row

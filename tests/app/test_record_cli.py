@@ -174,3 +174,22 @@ def test_the_commands_work_on_postgresql(postgres_server, tmp_path):
     report = tmp_path / "r.pdf"
     assert exo("export", "--patient", "demo-pg", "--format", "report", "-o", str(report), "--db", url).returncode == 0
     one_line(exo("history", "--patient", "nobody", "--db", url), 2, "no such patient")
+
+
+def test_long_work_draws_a_progress_bar_only_on_a_terminal(monkeypatch):
+    import io
+
+    from app.record import terminal_progress
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    screen = Terminal()
+    monkeypatch.setattr(sys, "stderr", screen)
+    show = terminal_progress("export csv")
+    show(0, 4)
+    show(4, 4)
+    assert "export csv [" in screen.getvalue() and "100.0 %" in screen.getvalue() and screen.getvalue().endswith("\n")
+    monkeypatch.setattr(sys, "stderr", io.StringIO())
+    assert terminal_progress("export csv") is None
