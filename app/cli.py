@@ -8,7 +8,7 @@ import sys
 from app import exit_codes
 from app.arguments import Parser, UsageError
 from app.commands import db as db_command
-from app.commands import export, history, patient, protocol, run, safety, sim
+from app.commands import assign, export, history, patient, protocol, run, safety, sim
 from db.errors import RecordError
 
 
@@ -20,6 +20,7 @@ def build_parser() -> Parser:
     run.register(commands)
     safety.register(commands)
     patient.register(commands)
+    assign.register(commands)
     history.register(commands)
     export.register(commands)
     db_command.register(commands)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from app import exit_codes
 from app.arguments import UsageError, output_file, whole_number
+from app.record import add_database_option
 from exo_driver.clock import MonotonicClock, SyntheticClock
 from exo_driver.executor import Executor, SessionOutcome, SessionRefused
 from exo_driver.faults import FaultSpecError, parse_fault
@@ -36,6 +37,8 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="SPEC", help=f"simulation only, repeatable: {FAULT_HELP}")
     p.add_argument("--samples", type=output_file, metavar="FILE.csv", help="write every control tick as CSV")
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of a table")
+    p.add_argument("--patient", metavar="ID", help="record the session for this patient (without it nothing is recorded)")
+    add_database_option(p)
     p.set_defaults(handler=run)
 
 
@@ -54,7 +57,12 @@ def run(args: argparse.Namespace) -> int:
         executor = build_executor(protocol, rig, clock, args.controller, sinks=[collector])
     except SessionRefused as error:
         raise UsageError(f"exo-session run: {protocol.name}: not started: {error}") from None
+    recorder = _recorder(args, protocol) if args.patient else None
+    if recorder is not None:
+        executor.sinks.append(recorder)
     outcome = run_with_progress(executor, show=sys.stderr.isatty() and not args.json)
+    if recorder is not None:  # a crash before here leaves the session for the next start to mark interrupted
+        args.session_id = recorder.finish(outcome.status, outcome.step_results)
     if args.samples:
         write_samples(collector.samples, args.samples)
     summary = summary_json(protocol, args, outcome)
@@ -64,6 +72,14 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(format_summary(summary))
     return exit_codes.SAFETY_TRIP if outcome.status is SessionStatus.TRIPPED else exit_codes.OK
+
+
+def _recorder(args: argparse.Namespace, protocol: Protocol):
+    """Open the record before anything moves: an unknown patient or database stops us here."""
+    from app.record import open_record
+    from app.recording import open_recorder
+
+    return open_recorder(open_record(args), args.patient, protocol, args.rig, args.controller)
 
 
 def _protocol(name_or_path: str) -> Protocol:
@@ -153,6 +169,8 @@ def summary_json(protocol: Protocol, args: argparse.Namespace, outcome: SessionO
         "finger": args.finger,
         "faults": list(args.fault),
         "status": outcome.status.value,
+        "patient": args.patient,
+        "session_id": getattr(args, "session_id", None),
         "trip_reason": outcome.trip_reason,
         "duration_s": round(outcome.duration_s, 2),
         "steps": [
@@ -179,6 +197,8 @@ def summary_json(protocol: Protocol, args: argparse.Namespace, outcome: SessionO
 def format_summary(summary: dict) -> str:
     lines = [f"{summary['protocol']['name']} v{summary['protocol']['version']} on {summary['rig']}: "
              f"{summary['status']} after {summary['duration_s']:.1f} s"]
+    if summary["session_id"] is not None:
+        lines.append(f"recorded for patient {summary['patient']} as session {summary['session_id']}")
     steps = summary["steps"]
     if steps:
         reached = sum(s["reached"] for s in steps)

@@ -1,0 +1,71 @@
+"""`exo-session assign`: prescribe a protocol version to a patient on a recurring schedule."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from datetime import date, datetime, time, timedelta, timezone
+from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+
+from app import exit_codes
+from app.arguments import UsageError
+from app.record import add_database_option, open_record
+from db import assign_protocol, store_protocol_version
+from db.schedule import occurrences
+from protocols import ProtocolError, resolve_protocol
+
+
+def local_time(text: str) -> datetime:
+    """YYYY-MM-DD or YYYY-MM-DDTHH:MM, in the assignment's time zone (argparse type)."""
+    try:
+        return datetime.fromisoformat(text) if "T" in text else datetime.combine(date.fromisoformat(text), time())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected YYYY-MM-DD or YYYY-MM-DDTHH:MM, got {text!r}") from None
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser("assign", help="prescribe a protocol to a patient on a schedule",
+                            description="Assign a protocol version to a patient with an RFC 5545 RRULE schedule.")
+    p.add_argument("--patient", required=True, metavar="ID")
+    p.add_argument("--protocol", required=True, metavar="NAME|FILE", help="a built-in protocol or a TOML file")
+    p.add_argument("--rrule", default="FREQ=DAILY;BYHOUR=9,14,19;BYMINUTE=0",
+                   help="when sessions are due (default: daily at 9:00, 14:00 and 19:00)")
+    p.add_argument("--start", type=local_time, metavar="DATE[THH:MM]", help="first day (default: today)")
+    p.add_argument("--end", type=local_time, metavar="DATE[THH:MM]", help="the schedule ends before this (default: open)")
+    p.add_argument("--timezone", default="UTC", metavar="ZONE", help="the patient's IANA time zone, e.g. Europe/Paris (default UTC)")
+    p.add_argument("--clinician", metavar="ID", help="the prescribing clinician's identifier")
+    p.add_argument("--json", action="store_true", help="print the assignment as JSON")
+    add_database_option(p)
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        protocol = resolve_protocol(args.protocol)
+    except ProtocolError as error:
+        raise UsageError(str(error)) from None
+    try:
+        zone = ZoneInfo(args.timezone)
+    except (ZoneInfoNotFoundError, ValueError):
+        raise UsageError(f"exo-session assign: argument --timezone: {args.timezone!r} is not an IANA zone name "
+                         f"such as Europe/Paris or UTC") from None
+    starts = (args.start or datetime.combine(datetime.now(zone).date(), time())).replace(tzinfo=zone)
+    ends = args.end.replace(tzinfo=zone) if args.end else None
+    engine = open_record(args)
+    version = store_protocol_version(engine, protocol.name, protocol.version, json.loads(protocol.model_dump_json()))
+    assignment = assign_protocol(engine, args.patient, version.id, args.rrule, starts, ends, args.timezone,
+                                 args.clinician)
+    now = datetime.now(timezone.utc)
+    upcoming = [o for o in occurrences(engine, args.patient, max(now, starts), max(now, starts) + timedelta(days=7))
+                if o.assignment_id == assignment.id][:3]
+    if args.json:
+        print(json.dumps({"assignment_id": assignment.id, "patient": args.patient, "protocol": protocol.name,
+                          "version": protocol.version, "rrule": args.rrule, "starts_at": starts.isoformat(),
+                          "ends_at": ends.isoformat() if ends else None, "timezone": args.timezone,
+                          "next": [o.due_at.isoformat() for o in upcoming]}, sort_keys=True))
+        return exit_codes.OK
+    print(f"assigned {protocol.name} v{protocol.version} to {args.patient}: {args.rrule} from "
+          f"{starts:%Y-%m-%d %H:%M} {args.timezone}" + (f" until {ends:%Y-%m-%d %H:%M}" if ends else ""))
+    if upcoming:
+        print("next: " + ", ".join(f"{o.due_at.astimezone(zone):%a %d %b %H:%M}" for o in upcoming))
+    return exit_codes.OK

@@ -1,0 +1,110 @@
+"""`exo-session assign` and `exo-session run --patient`: sessions land in the record."""
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import pytest
+
+from db.audit import record_session
+from db.database import open_database
+from db.models import TherapySession
+from db.store import session_samples
+
+EXO = str(Path(sys.executable).with_name("exo-session"))
+
+
+@pytest.fixture
+def record(tmp_path):
+    url = f"sqlite:///{tmp_path / 'record.db'}"
+    env = {**os.environ, "EXO_SESSION_DB": url}
+    subprocess.run([EXO, "patient", "add", "p1", "--name", "Test Patient", "--hand", "left"], env=env, check=True,
+                   capture_output=True)
+    return tmp_path / "record.db", env
+
+
+def exo(env, *args):
+    return subprocess.run([EXO, *args], capture_output=True, text=True, env=env)
+
+
+def test_a_recorded_simulated_session_shows_in_the_history(record):
+    _, env = record
+    assigned = exo(env, "assign", "--patient", "p1", "--protocol", "tendon-glide-gentle", "--json")
+    assert assigned.returncode == 0, assigned.stderr
+    assert json.loads(assigned.stdout)["protocol"] == "tendon-glide-gentle"
+    result = exo(env, "run", "--protocol", "tendon-glide-gentle", "--fast", "--patient", "p1", "--json")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    history = json.loads(exo(env, "history", "--patient", "p1", "--json").stdout)
+    (session,) = history["sessions"]
+    assert session["id"] == summary["session_id"] and session["status"] == "completed"
+    assert session["sample_count"] == int(round(summary["duration_s"] / 0.01))
+    assert session["started_at"] and session["ended_at"]
+
+
+def test_a_tripped_session_is_recorded_as_tripped_with_its_event(record):
+    database, env = record
+    result = exo(env, "run", "--protocol", "tendon-glide-gentle", "--fast", "--patient", "p1",
+                 "--fault", "spike@40:proximal", "--json")
+    assert result.returncode == 3
+    history = json.loads(exo(env, "history", "--patient", "p1", "--json").stdout)
+    assert history["sessions"][0]["status"] == "tripped"
+    with sqlite3.connect(database) as raw:
+        events = raw.execute("SELECT reason, action FROM safety_events").fetchall()
+    assert ("implausible_sensor", "release") in events
+
+
+def test_run_without_patient_records_nothing_and_unknown_patient_moves_nothing(record):
+    database, env = record
+    assert exo(env, "run", "--protocol", "tendon-glide-gentle", "--fast").returncode == 0
+    unknown = exo(env, "run", "--protocol", "tendon-glide-gentle", "--fast", "--patient", "nobody", "--json")
+    assert unknown.returncode == 2 and unknown.stdout == ""
+    assert len(unknown.stderr.strip().splitlines()) == 1 and "nobody" in unknown.stderr
+    with sqlite3.connect(database) as raw:
+        assert raw.execute("SELECT count(*) FROM sessions").fetchone() == (0,)
+
+
+def test_assign_refuses_bad_input_with_one_line(record):
+    _, env = record
+    for args, word in [(["--rrule", "FREQ=SOMETIMES"], "rrule"), (["--timezone", "Mars/Olympus"], "--timezone"),
+                       (["--start", "2026-13-01"], "--start"), (["--protocol", "no-such"], "no-such")]:
+        base = {"--patient": "p1", "--protocol": "tendon-glide-standard"}
+        full = [x for k, v in base.items() if k not in args for x in (k, v)] + args
+        result = exo(env, "assign", *full)
+        assert result.returncode == 2, (args, result.stderr)
+        assert len(result.stderr.strip().splitlines()) == 1 and word in result.stderr
+
+
+def test_kill_9_during_a_real_time_simulated_session(record):
+    database, env = record
+    session = subprocess.Popen([EXO, "run", "--protocol", "tendon-glide-standard", "--patient", "p1"], env=env,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while True:  # wait until the session row exists, then let it record for a few seconds
+        assert session.poll() is None, session.stderr.read().decode()
+        assert time.monotonic() < deadline
+        with sqlite3.connect(database) as raw:
+            if raw.execute("SELECT count(*) FROM sessions").fetchone()[0]:
+                break
+        time.sleep(0.1)
+    time.sleep(4.0)
+    session.send_signal(signal.SIGKILL)
+    killed_at = datetime.now(timezone.utc)
+    session.wait()
+    with sqlite3.connect(database) as raw:
+        assert raw.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
+    engine = open_database(f"sqlite:///{database}")  # the next start: the sweep marks it interrupted
+    with record_session(engine) as orm:
+        row = orm.query(TherapySession).one()
+        started_at = row.started_at
+    assert row.status == "interrupted"
+    samples = session_samples(engine, row.id)
+    recorded_for = (killed_at - started_at).total_seconds()
+    last = float(samples["t_s"][-1])
+    assert recorded_for - 1.0 <= last <= recorded_for, (last, recorded_for)
