@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from exo_driver.experiments import ExperimentResult  # noqa: E402
 
-_NAMES = {"pi": "PI", "mrac": "MRAC"}
+_NAMES = {"pi": "PI", "mrac": "MRAC", "hybrid": "Hybrid"}
 _SIGNAL_NAMES = {"step": "a step of 0.2", "ramp": "a ramp of slope 0.02/s to 0.2", "sine": "0.1(1 − cos 0.1πt)"}
 
 
@@ -45,6 +45,8 @@ def plot_experiment(result: ExperimentResult, path: Path) -> Path:
     extras = ["friction + 0.53 boost" if c.friction else "friction-free"]
     if c.hanging_load_n:
         extras.append(f"load {c.hanging_load_n:g} N")
+    if c.plant_gain_scale != 1.0:
+        extras.append(f"plant gain ×{c.plant_gain_scale:g}")
     bottom.legend(loc="upper right", title=", ".join(extras), title_fontsize="small")
     tmp = path.with_name(path.stem + ".partial" + path.suffix)
     fig.savefig(tmp, dpi=110)

@@ -14,9 +14,11 @@ from typing import Literal
 import numpy as np
 
 from exo_driver.controllers import (
+    ChannelModel,
     MRAC_EXPERIMENT_GAINS,
     MRAC_SIMULATION_GAINS,
     Controller,
+    HybridController,
     MRACController,
     PIController,
 )
@@ -26,7 +28,7 @@ from exo_driver.testbed import LinearTestBed, TestBedOptions
 
 Signal = Literal["step", "ramp", "sine"]
 SIGNALS: tuple[Signal, ...] = ("step", "ramp", "sine")
-CONTROLLERS = ("pi", "mrac")
+CONTROLLERS = ("pi", "mrac", "hybrid")
 CONTROL_PERIOD_S = 0.01
 #: Section 4.4: the step starts at t = 0.01 s.
 STEP_TIME_S = 0.01
@@ -48,6 +50,16 @@ TRIAL_PLANT_SPREAD = 0.05
 #: Largest lag searched for (s); a lag at this bound means "at least this much".
 MAX_LAG_S = 5.0
 SETTLING_BAND = 0.02
+#: Oscillation measure: a reversal of direction counts once the strain has come back this far
+#: from its last extreme (1 % of the report's 0.2 stroke, ~20σ of the smoothed sensor noise).
+REVERSAL_HYSTERESIS = 0.002
+#: The strain is smoothed over this window (s) before reversals are counted (sensor noise).
+REVERSAL_SMOOTHING_S = 0.1
+#: A trial oscillates when it has this many reversals the desired signal does not have: a
+#: swing there and back again. One (an overshoot that returns) is the overshoot limit's job.
+OSCILLATION_REVERSALS = 2
+#: Issue 7's overshoot limit: 2 % of the peak desired strain (0.004 for the report's 0.2).
+OVERSHOOT_LIMIT_FRACTION = 0.02
 
 
 def desired_strain(signal: Signal, t, amplitude: float = REPORT_AMPLITUDE):
@@ -76,6 +88,8 @@ class ExperimentConfig:
     friction: bool = False
     amplitude: float = REPORT_AMPLITUDE
     hanging_load_n: float = 0.0
+    #: The true FAM's strain per volume against the nominal model every controller assumes.
+    plant_gain_scale: float = 1.0
     duration_s: float | None = None
 
     @property
@@ -101,6 +115,11 @@ class ExperimentResult:
     metrics: dict[str, float | None] = field(default_factory=dict)
     metrics_std: dict[str, float | None] = field(default_factory=dict)
 
+    def worst(self, name: str) -> float | None:
+        """The largest value of metric `name` over the trials (None if a trial has none)."""
+        values = [m[name] for m in self.trial_metrics]
+        return None if any(v is None for v in values) else float(max(values))
+
     def mean_series(self) -> dict[str, np.ndarray]:
         """Per-sample mean over trials of every recorded series."""
         return self._reduce(np.mean)
@@ -123,12 +142,14 @@ def make_controller(config: ExperimentConfig) -> Controller:
     if config.controller == "mrac":
         gains = MRAC_EXPERIMENT_GAINS if config.mrac_initial_gains == "experiment" else MRAC_SIMULATION_GAINS
         return MRACController(gains)
+    if config.controller == "hybrid":
+        return HybridController(ChannelModel(boost_duty=REPORT_BREAKAWAY_DUTY if config.friction else 0.0))
     raise ValueError(f"unknown controller {config.controller!r}: choose one of {', '.join(CONTROLLERS)}")
 
 
 def plant_options(config: ExperimentConfig, rng: np.random.Generator | None) -> TestBedOptions:
     """The plant of one trial: the report's, or (with `rng`) one drawn with seeded spread."""
-    options = TestBedOptions(hanging_load_n=config.hanging_load_n)
+    options = TestBedOptions(hanging_load_n=config.hanging_load_n, strain_per_volume_scale=config.plant_gain_scale)
     pump = options.pump.with_report_friction() if config.friction else options.pump
     if rng is None:
         return replace(options, pump=pump)
@@ -211,10 +232,42 @@ def tracking_metrics(trial: Trial, amplitude: float = REPORT_AMPLITUDE) -> dict[
         "max_overshoot": float(max(0.0, np.max(error))),
         "final_value": float(np.mean(strain[-tail:])),
         "settling_time_s": settling,
+        "excess_reversals": float(excess_reversals(desired, strain, dt)),
     }
     if trial.reference is not None:
         metrics["max_overshoot_vs_reference"] = float(max(0.0, np.max(strain - trial.reference)))
     return metrics
+
+
+def direction_reversals(series: np.ndarray, hysteresis: float = REVERSAL_HYSTERESIS) -> int:
+    """How often `series` turns back by more than `hysteresis` from its last extreme.
+
+    A peak–valley count with hysteresis: noise and stick–slip steps smaller than the
+    hysteresis never count, a swing back of more than it always does.
+    """
+    reversals, direction = 0, 0  # direction: +1 rising, −1 falling, 0 not yet known
+    high = low = float(series[0])
+    for value in map(float, series):
+        if direction >= 0 and value < high - hysteresis:
+            reversals += direction
+            direction, low = -1, value
+        elif direction <= 0 and value > low + hysteresis:
+            reversals -= direction
+            direction, high = 1, value
+        else:
+            high, low = max(high, value), min(low, value)
+    return reversals
+
+
+def excess_reversals(desired: np.ndarray, strain: np.ndarray, dt: float) -> int:
+    """Oscillation: reversals of the (smoothed) strain that the desired signal does not have.
+
+    0 for a response that moves only where and as often as the desired strain does (none for
+    the step and the ramp, three for the 40 s sine); each visible wobble adds two.
+    """
+    window = max(1, int(round(REVERSAL_SMOOTHING_S / dt)))
+    smoothed = np.convolve(strain, np.ones(window) / window, mode="valid")
+    return direction_reversals(smoothed) - direction_reversals(desired)
 
 
 def delay_time(t: np.ndarray, desired: np.ndarray, response: np.ndarray) -> float | None:

@@ -316,6 +316,32 @@ class DynamicallyCorrected(VolumeStrainModel):
         return self.model._volume_slope(strain / self.factor) / self.factor
 
 
+class VolumeScaled(VolumeStrainModel):
+    """A FAM that reaches every strain of `model` with 1/`factor` of its volume.
+
+    Its strain per volume (dε/dV at a given strain) is `factor` times the model's: the
+    plant-gain error of the experiments, since the volume–strain relation is exactly what a
+    model-based controller inverts. Maximum contraction is unchanged.
+    """
+
+    def __init__(self, model: VolumeStrainModel, factor: float) -> None:
+        super().__init__(model.geometry)
+        if not factor > 0:
+            raise ValueError(f"strain-per-volume factor must be > 0, got {factor}")
+        self.model, self.factor = model, factor
+        self.name = f"{model.name}, strain per volume ×{factor:g}"
+
+    @property
+    def _strain_limit(self) -> float:
+        return self.model._strain_limit
+
+    def _volume(self, strain):
+        return self.model._volume(strain) / self.factor
+
+    def _volume_slope(self, strain):
+        return self.model._volume_slope(strain) / self.factor
+
+
 def syringe_volume(displacement_m, syringe_radius_m: float = QUASI_STATIC_SYRINGE_RADIUS_M):
     """Eqn 9: volume (m³) ejected by a plunger moved `displacement_m`."""
     return math.pi * syringe_radius_m**2 * np.asarray(displacement_m, dtype=float)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from exo_driver.fam import DYNAMIC_CORRECTION, DynamicallyCorrected, FixedEndFAM, VolumeStrainModel
+from exo_driver.fam import DYNAMIC_CORRECTION, DynamicallyCorrected, FixedEndFAM, VolumeScaled, VolumeStrainModel
 from exo_driver.pump import PumpParameters, SyringePump
 
 #: Section 3.2.2: the linear potentiometer's resolution (m) over the 54 mm FAM.
@@ -33,6 +33,8 @@ class TestBedOptions:
     hanging_load_n: float = 0.0
     #: Scale strain by section 3.4.2's 1.35 (None: the quasi-static fixed-end model).
     dynamic_correction: float | None = DYNAMIC_CORRECTION
+    #: The true FAM's strain per volume against the nominal model's (1: the model is exact).
+    strain_per_volume_scale: float = 1.0
     elastic_pressure_pa_per_strain: float = ELASTIC_PRESSURE_PA_PER_STRAIN
     #: Standard deviation of the strain sensor's noise (strain); 0 for the report's simulation.
     sensor_noise: float = 0.0
@@ -54,6 +56,8 @@ class LinearTestBed:
         model: VolumeStrainModel = FixedEndFAM()
         if o.dynamic_correction is not None:
             model = DynamicallyCorrected(model, o.dynamic_correction)
+        if o.strain_per_volume_scale != 1.0:
+            model = VolumeScaled(model, o.strain_per_volume_scale)
         self.fam = model
         self._rng = np.random.default_rng(seed)
         self._pump = SyringePump(o.pump, o.control_period_s / o.substeps_per_tick)

@@ -6,6 +6,7 @@ import argparse
 import csv
 import json
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 from app import exit_codes
@@ -20,21 +21,24 @@ from exo_driver.experiments import (
     run_experiment,
     plant_options,
 )
+from exo_driver.controllers import HybridGains
 from exo_driver.controllers.pi import REPORT_KI, REPORT_KP
 from exo_driver.testbed import LinearTestBed
 
 MAX_LOAD_N = 20.0
+PLANT_GAIN_RANGE = (0.5, 2.0)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser(
         "sim",
         help="run the report's step, ramp and sine experiments on the simulated test bed",
-        description="Simulate the report's linear test bed (pump + FAM + load) under PI or MRAC control.",
+        description="Simulate the report's linear test bed (pump + FAM + load) under PI, MRAC or hybrid control.",
     )
-    p.add_argument("--controller", choices=CONTROLLERS, default="pi", help="position controller (default pi)")
+    p.add_argument("--controller", choices=CONTROLLERS, default="pi",
+                   help="position controller: the report's PI or MRAC, or hybrid (reference model + model feed-forward + PI); default pi")
     p.add_argument("--signal", choices=SIGNALS, default="step", help="desired strain signal (default step)")
-    p.add_argument("--all", action="store_true", help="run all six controller × signal experiments beside Table 3")
+    p.add_argument("--all", action="store_true", help="run all nine controller × signal experiments beside Table 3")
     p.add_argument("--trials", type=whole_number(1, 1000), default=1,
                    help="trials; more than 1 adds seeded sensor noise and plant spread (default 1: the noise-free simulation)")
     p.add_argument("--seed", type=whole_number(0, 2**32 - 1), default=0, help="seed of the trial variation (default 0)")
@@ -46,13 +50,16 @@ def register(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--friction", action="store_true", help="realistic pump: dry friction plus the rig's 0.53 PWM boost")
     p.add_argument("--load", type=finite_number(0.0, MAX_LOAD_N, "N"), default=0.0, metavar="NEWTONS",
                    help="hanging load in newtons on top of the bladder's own stiffness (default 0)")
+    p.add_argument("--plant-gain", type=finite_number(*PLANT_GAIN_RANGE), default=1.0, metavar="X",
+                   help="the true FAM's strain per volume is X times the nominal model's, which every controller "
+                        "keeps (default 1)")
     p.add_argument("--amplitude", type=float, default=REPORT_AMPLITUDE, metavar="STRAIN",
                    help=f"peak desired strain (default {REPORT_AMPLITUDE})")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.add_argument("--plot", type=output_file, metavar="FILE.png", help="write a report-style plot")
     p.add_argument("--csv", type=output_file, metavar="FILE", help="write the (mean) series as CSV")
     p.add_argument("--out-dir", type=output_folder, default=Path("plots"), metavar="DIR",
-                   help="with --all: the folder for the six plots (default ./plots)")
+                   help="with --all: the folder for the nine plots (default ./plots)")
     p.set_defaults(handler=run)
 
 
@@ -82,7 +89,7 @@ def _configs(args: argparse.Namespace) -> list[ExperimentConfig]:
     common = dict(
         trials=args.trials, seed=args.seed, kp=args.kp, ki=args.ki, anti_windup=args.anti_windup,
         mrac_initial_gains=args.mrac_gains, friction=args.friction, amplitude=args.amplitude,
-        hanging_load_n=args.load,
+        hanging_load_n=args.load, plant_gain_scale=args.plant_gain,
     )
     if not args.all:
         return [ExperimentConfig(controller=args.controller, signal=args.signal, **common)]
@@ -125,9 +132,9 @@ def experiment_json(result: ExperimentResult, with_series: bool) -> dict:
         "seed": c.seed,
         "friction": c.friction,
         "load_n": c.hanging_load_n,
+        "plant_gain": c.plant_gain_scale,
         "amplitude": c.amplitude,
-        "parameters": {"kp": c.kp, "ki": c.ki, "anti_windup": c.anti_windup} if c.controller == "pi"
-        else {"initial_gains": c.mrac_initial_gains},
+        "parameters": controller_parameters(c),
         "metrics": result.metrics,
         "metrics_std": result.metrics_std,
         "report_table_3_mean_abs_error": REPORT_TABLE_3.get((c.controller, c.signal)),
@@ -138,6 +145,14 @@ def experiment_json(result: ExperimentResult, with_series: bool) -> dict:
             out["series_std"] = {k: [round(float(v), 6) for v in values]
                                  for k, values in result.std_series().items() if k not in ("t", "desired")}
     return out
+
+
+def controller_parameters(config: ExperimentConfig) -> dict:
+    if config.controller == "pi":
+        return {"kp": config.kp, "ki": config.ki, "anti_windup": config.anti_windup}
+    if config.controller == "mrac":
+        return {"initial_gains": config.mrac_initial_gains}
+    return asdict(HybridGains())
 
 
 def write_series_csv(result: ExperimentResult, path: Path) -> None:
@@ -159,17 +174,19 @@ def format_table(results: list[ExperimentResult]) -> str:
     def cell(value, digits=4):
         return "—" if value is None else f"{value:.{digits}f}"
 
-    rows = [("signal", "controller", "|e| ours", "Table 3", "|e| vs desired", "lag s", "overshoot", "final", "settle s")]
+    rows = [("signal", "controller", "|e| ours", "Table 3", "|e| vs desired", "lag s", "overshoot", "final",
+             "settle s", "reversals")]
     for r in results:
         m, c = r.metrics, r.config
         rows.append((
             c.signal, c.controller.upper(), cell(m["mean_abs_error"]), cell(REPORT_TABLE_3.get((c.controller, c.signal))),
             cell(m["mean_abs_error_vs_desired"]), cell(m["lag_s"], 2), cell(m["max_overshoot"]),
-            cell(m["final_value"]), cell(m["settling_time_s"], 2),
+            cell(m["final_value"]), cell(m["settling_time_s"], 2), cell(r.worst("excess_reversals"), 0),
         ))
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(v.ljust(w) if i < 2 else v.rjust(w) for i, (v, w) in enumerate(zip(row, widths))) for row in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
-    note = ("|e|: mean absolute tracking error, PI against the desired strain, MRAC against its reference model "
-            "(as Table 3); lag: step, time to half the step; ramp and sine, best-aligning delay.")
+    note = ("|e|: mean absolute tracking error, PI and HYBRID against the desired strain, MRAC against its reference "
+            "model (as Table 3); lag: step, time to half the step; ramp and sine, best-aligning delay; reversals: "
+            "the most reversals of direction the desired strain does not have, in any trial (2 or more: oscillating).")
     return "\n".join(lines) + "\n" + note

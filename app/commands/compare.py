@@ -1,0 +1,98 @@
+"""`exo-session compare`: PI, MRAC and hybrid over issue 7's robustness grid, one table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from app import exit_codes
+from app.arguments import whole_number
+from exo_driver.experiments import CONTROLLERS, SIGNALS, ExperimentResult
+from exo_driver.robustness import conditions, grid_configs, run_all, verdict
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser(
+        "compare",
+        help="compare PI, MRAC and hybrid over the report's loads and a ±30%% plant-gain error",
+        description="Run every controller on every signal under the report's hanging loads (0, 2.93, 5.26, "
+                    "7.58 N) and a ±30% error in the FAM's strain per volume, with and without friction, "
+                    "and print one table with each result's verdict.",
+    )
+    p.add_argument("--trials", type=whole_number(2, 1000), default=30,
+                   help="seeded trials per experiment, with sensor noise and plant spread (default 30, as the report)")
+    p.add_argument("--seed", type=whole_number(0, 2**32 - 1), default=0, help="seed of the trial variation (default 0)")
+    p.add_argument("--signal", choices=SIGNALS, action="append", dest="signals", metavar="{" + ",".join(SIGNALS) + "}",
+                   help="only this signal (repeatable; default all three)")
+    p.add_argument("--workers", type=whole_number(1, 256), default=None,
+                   help="processes to run experiments in (default: one per core)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    signals = tuple(s for s in SIGNALS if s in args.signals) if args.signals else SIGNALS
+    configs = grid_configs(args.trials, args.seed, signals=signals)
+    results = run_all(configs, args.workers)
+    rows = comparison_rows(results, signals)
+    if args.json:
+        json.dump({"trials": args.trials, "seed": args.seed, "rows": rows}, sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+    else:
+        print(format_comparison(rows, args.trials))
+    return exit_codes.OK
+
+
+def comparison_rows(results: list[ExperimentResult], signals: tuple[str, ...] = SIGNALS) -> list[dict]:
+    """One row per plant and signal: each controller's error, overshoot, reversals, verdict."""
+    by_key = {(r.config.friction, r.config.hanging_load_n, r.config.plant_gain_scale, r.config.signal,
+               r.config.controller): r for r in results}
+    rows = []
+    for plant in conditions():
+        for signal in signals:
+            row: dict = {"condition": plant.label, "signal": signal}
+            for controller in CONTROLLERS:
+                r = by_key.get((plant.friction, plant.hanging_load_n, plant.plant_gain_scale, signal, controller))
+                if r is None:
+                    continue
+                row[controller] = {
+                    "mean_abs_error_vs_desired": r.metrics["mean_abs_error_vs_desired"],
+                    "max_overshoot": r.metrics["max_overshoot"],
+                    "worst_overshoot": r.worst("max_overshoot"),
+                    "most_excess_reversals": r.worst("excess_reversals"),
+                    "failures": verdict(r),
+                }
+            if "hybrid" in row and "mrac" in row:
+                hybrid, mrac = row["hybrid"], row["mrac"]
+                if hybrid["mean_abs_error_vs_desired"] > mrac["mean_abs_error_vs_desired"]:
+                    hybrid["failures"].append("error > MRAC")
+            rows.append(row)
+    return rows
+
+
+def format_comparison(rows: list[dict], trials: int) -> str:
+    controllers = [c for c in CONTROLLERS if c in rows[0]]
+    header = ["condition", "signal"]
+    for c in controllers:
+        name = c.upper()
+        header += [f"{name} |e|", "os", "rev", "verdict"]
+    table = [header]
+    for row in rows:
+        cells = [row["condition"], row["signal"]]
+        for c in controllers:
+            m = row[c]
+            cells += [f"{m['mean_abs_error_vs_desired']:.4f}", f"{m['max_overshoot']:.4f}",
+                      f"{m['most_excess_reversals']:.0f}", ", ".join(m["failures"]) or "ok"]
+        table.append(cells)
+    widths = [max(len(r[i]) for r in table) for i in range(len(header))]
+    lines = ["  ".join(v.ljust(w) if i < 2 or header[i] == "verdict" else v.rjust(w)
+                       for i, (v, w) in enumerate(zip(r, widths))).rstrip() for r in table]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    passed = sum(1 for row in rows if "hybrid" in row and not row["hybrid"]["failures"])
+    summary = (f"{trials} seeded trials each. |e|: mean absolute error against the desired strain; os: mean over "
+               f"trials of the largest overshoot above it (limit 2 % of the peak); rev: most reversals of direction "
+               f"the desired strain does not have, in any trial (2 or more: oscillating).")
+    if any("hybrid" in row for row in rows):
+        summary += f"\nhybrid passes {passed} of {len(rows)}: overshoot, oscillation, and error no higher than MRAC's."
+    return "\n".join(lines) + "\n" + summary
