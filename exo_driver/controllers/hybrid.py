@@ -109,10 +109,10 @@ class HybridController:
             return 0.0  # motor off, never a guess
         if self._last_setpoint is None:  # bumpless start from wherever the FAM is
             self.reference = min(max(measurement, 0.0), self._max_strain)
+        error = self.reference - measurement  # against the plan for this instant
         self._advance_reference(min(max(setpoint, 0.0), self._max_strain), dt)
         g = self.gains
         duty_per_rate, holding = self._lookup(self.reference)
-        error = self.reference - measurement
         share = self._holding_share(self.reference_rate) if self.model.boost_duty else 1.0
         # Errors inside the sensor's noise band are not integrated (no hunting on a stuck
         # pump); nor, fully, those of fast moves, where a gain error of the feed-forward, not
@@ -130,6 +130,9 @@ class HybridController:
 
     def _advance_reference(self, setpoint: float, dt: float) -> None:
         """One step of the critically damped reference model, fed the setpoint's rate.
+
+        Afterwards `reference` is the plan for the end of this tick, when the effort now
+        computed has acted, and `reference_rate` the strain rate over the tick.
 
         Both the setpoint's rate (a step's is a single huge sample) and the model's own rate
         are clamped to what the planned duty gives, so r(t) is a trajectory the pump can follow.
