@@ -37,16 +37,17 @@ class FAMGeometry:
     bladder_inner_diameter_m: float = 0.00476
     bladder_outer_diameter_m: float = 0.00635
 
-    @property
+    # Cached: the plant's hot path reads them several times per 1 ms sub-step.
+    @cached_property
     def rest_volume_m3(self) -> float:
         """Volume of the unpressured cylinder, π r0² l0."""
         return math.pi * self.radius_m**2 * self.length_m
 
-    @property
+    @cached_property
     def sin2(self) -> float:
         return math.sin(math.radians(self.braid_angle_deg)) ** 2
 
-    @property
+    @cached_property
     def tan2(self) -> float:
         return math.tan(math.radians(self.braid_angle_deg)) ** 2
 

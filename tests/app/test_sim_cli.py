@@ -51,15 +51,31 @@ def test_plot_and_csv_files(tmp_path, capsys):
     assert not list(tmp_path.glob("*.partial*"))
 
 
-def test_all_prints_a_table_beside_table_3_and_writes_six_plots(tmp_path, capsys):
+def test_all_prints_a_table_beside_table_3_and_writes_nine_plots(tmp_path, capsys):
     assert main(["sim", "--all", "--out-dir", str(tmp_path / "plots")]) == 0
     out = capsys.readouterr().out
     assert "Table 3" in out
     for value in ("0.0102", "0.0034", "0.0137", "0.0045", "0.0197", "0.0106"):
         assert value in out
+    assert [line.split()[1] for line in out.splitlines()[2:11]] == ["PI", "MRAC", "HYBRID"] * 3
     assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == sorted(
-        f"{c}-{s}.png" for c in ("pi", "mrac") for s in ("step", "ramp", "sine")
+        f"{c}-{s}.png" for c in ("pi", "mrac", "hybrid") for s in ("step", "ramp", "sine")
     )
+
+
+def test_hybrid_tracks_the_ramp_where_pi_lags(capsys):
+    hybrid = run_json(capsys, "--controller", "hybrid", "--signal", "ramp")
+    pi = run_json(capsys, "--controller", "pi", "--signal", "ramp")
+    assert hybrid["metrics"]["lag_s"] < 0.05 < 0.3 < pi["metrics"]["lag_s"]
+    assert hybrid["metrics"]["mean_abs_error_vs_desired"] < pi["metrics"]["mean_abs_error_vs_desired"] / 10
+    assert hybrid["parameters"]["kp"] == 10.0 and "reference" not in hybrid["series"]
+
+
+def test_a_plant_gain_error_reaches_the_plant_not_the_controller(capsys):
+    exact = run_json(capsys, "--controller", "pi", "--signal", "ramp")
+    weak = run_json(capsys, "--controller", "pi", "--signal", "ramp", "--plant-gain", "0.7")
+    assert weak["plant_gain"] == 0.7
+    assert weak["metrics"]["lag_s"] > exact["metrics"]["lag_s"]  # PI's loop gain fell by 30 %
 
 
 @pytest.mark.parametrize(
@@ -74,6 +90,8 @@ def test_all_prints_a_table_beside_table_3_and_writes_six_plots(tmp_path, capsys
         (["--amplitude", "nan"], "--amplitude"),
         (["--plot", "/no/such/folder/x.png"], "--plot"),
         (["--all", "--csv", "x.csv"], "--all"),
+        (["--plant-gain", "0"], "--plant-gain"),
+        (["--plant-gain", "nan"], "--plant-gain"),
     ],
 )
 def test_bad_input_exits_2_with_one_line_naming_the_problem(args, names, tmp_path):

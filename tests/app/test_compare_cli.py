@@ -1,0 +1,51 @@
+"""`exo-session compare` as a user runs it."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from app.cli import main
+
+EXO = str(Path(sys.executable).with_name("exo-session"))
+
+
+@pytest.fixture(scope="module")
+def step_grid():
+    """The whole grid of plants on the step, two trials each: small but complete."""
+    result = subprocess.run([EXO, "compare", "--signal", "step", "--trials", "2", "--json"],
+                            capture_output=True, text=True, check=True)
+    return json.loads(result.stdout)
+
+
+def test_every_plant_of_the_grid_gets_a_row_with_all_three_controllers(step_grid):
+    rows = step_grid["rows"]
+    assert len(rows) == 12 and {r["signal"] for r in rows} == {"step"}
+    assert rows[0]["condition"] == "no friction" and rows[-1]["condition"] == "friction, gain ×1.3"
+    assert any("load 7.58 N" in r["condition"] for r in rows)
+    for row in rows:
+        for controller in ("pi", "mrac", "hybrid"):
+            assert set(row[controller]) == {"mean_abs_error_vs_desired", "max_overshoot", "worst_overshoot",
+                                            "most_excess_reversals", "failures"}
+
+
+def test_the_verdicts_tell_mracs_oscillation_from_hybrids_smoothness(step_grid):
+    rows = step_grid["rows"]
+    assert all("oscillation" in r["mrac"]["failures"] for r in rows)
+    assert all(r["hybrid"]["failures"] == [] for r in rows)
+
+
+def test_the_table_names_the_limits_and_sums_up(capsys):
+    assert main(["compare", "--signal", "ramp", "--trials", "2", "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[0].split()[:3] == ["condition", "signal", "PI"]
+    assert "2 % of the peak" in out and "hybrid passes 12 of 12" in out
+
+
+@pytest.mark.parametrize("args", [["--trials", "1"], ["--signal", "square"], ["--workers", "0"]])
+def test_bad_input_exits_2_with_one_line(args):
+    result = subprocess.run([EXO, "compare", *args], capture_output=True, text=True)
+    assert result.returncode == 2 and result.stdout == ""
+    assert len(result.stderr.strip().splitlines()) == 1 and args[0] in result.stderr
