@@ -296,15 +296,23 @@ class FixedEndFAM(VolumeStrainModel):
         return -dv_dx
 
 
-class DynamicallyCorrected(VolumeStrainModel):
-    """A model whose strain is scaled by `factor` (section 3.4.2's dynamic correction)."""
+class _Scaled(VolumeStrainModel):
+    """Another model with one positive factor applied; the subclasses say to what."""
 
-    def __init__(self, model: VolumeStrainModel, factor: float = DYNAMIC_CORRECTION) -> None:
+    def __init__(self, model: VolumeStrainModel, factor: float, name: str) -> None:
         super().__init__(model.geometry)
         if not factor > 0:
-            raise ValueError(f"correction factor must be > 0, got {factor}")
-        self.model, self.factor = model, factor
-        self.name = f"{model.name} ×{factor:g}"
+            raise ValueError(f"{self.what} factor must be > 0, got {factor}")
+        self.model, self.factor, self.name = model, factor, name
+
+
+class DynamicallyCorrected(_Scaled):
+    """A model whose strain is scaled by `factor` (section 3.4.2's dynamic correction)."""
+
+    what = "correction"
+
+    def __init__(self, model: VolumeStrainModel, factor: float = DYNAMIC_CORRECTION) -> None:
+        super().__init__(model, factor, f"{model.name} ×{factor:g}")
 
     @property
     def _strain_limit(self) -> float:
@@ -317,7 +325,7 @@ class DynamicallyCorrected(VolumeStrainModel):
         return self.model._volume_slope(strain / self.factor) / self.factor
 
 
-class VolumeScaled(VolumeStrainModel):
+class VolumeScaled(_Scaled):
     """A FAM that reaches every strain of `model` with 1/`factor` of its volume.
 
     Its strain per volume (dε/dV at a given strain) is `factor` times the model's: the
@@ -325,12 +333,10 @@ class VolumeScaled(VolumeStrainModel):
     model-based controller inverts. Maximum contraction is unchanged.
     """
 
+    what = "strain-per-volume"
+
     def __init__(self, model: VolumeStrainModel, factor: float) -> None:
-        super().__init__(model.geometry)
-        if not factor > 0:
-            raise ValueError(f"strain-per-volume factor must be > 0, got {factor}")
-        self.model, self.factor = model, factor
-        self.name = f"{model.name}, strain per volume ×{factor:g}"
+        super().__init__(model, factor, f"{model.name}, strain per volume ×{factor:g}")
 
     @property
     def _strain_limit(self) -> float:

@@ -14,6 +14,7 @@ from exo_driver.fam import (
     FixedEndFAM,
     IdealFAM,
     TonduFAM,
+    VolumeScaled,
     strain_from_syringe_displacement,
     syringe_volume,
 )
@@ -125,3 +126,19 @@ def test_refine_strain_converges_from_a_nearby_guess():
     model = FixedEndFAM()
     exact = model.strain_from_volume(2e-6)
     assert model.refine_strain(2e-6, exact + 1e-3) == pytest.approx(exact, abs=1e-10)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.floats(0.0, 0.4), st.floats(0.5, 2.0))
+def test_a_volume_scaled_fam_reaches_each_strain_with_1_over_x_of_the_volume(strain, factor):
+    """The plant-gain error of the experiments: strain per volume × factor, same contraction."""
+    nominal = DynamicallyCorrected(FixedEndFAM())
+    scaled = VolumeScaled(nominal, factor)
+    assert scaled.max_strain == pytest.approx(nominal.max_strain)
+    assert scaled.strain_from_volume(nominal.volume_change(strain) / factor) == pytest.approx(strain, abs=1e-9)
+    assert scaled.volume_slope(strain) == pytest.approx(nominal.volume_slope(strain) / factor)
+
+
+def test_a_scale_factor_must_be_positive():
+    with pytest.raises(ValueError, match="strain-per-volume factor"):
+        VolumeScaled(FixedEndFAM(), 0.0)
