@@ -14,8 +14,9 @@ trajectory; its MRAC tracks better but oscillates (section 4.7). Here the three 
    learns while the plan is slow (in a fast move the error is the feed-forward's gain error,
    which an integral would carry past the target) and outside the sensor's noise band.
 4. On a rig that adds a friction boost (the report's 0.53), only the duty 1 − boost is the
-   controller's, and the holding duty is applied in full to move forward, in part to rest
-   and not at all to retreat (see `_holding_share`).
+   controller's, the holding duty is applied in full to move forward, in part to rest and
+   not at all to retreat (see `_holding_share`), and a tiny effort is motor off, not a kick
+   of the boost's size on the sign of the sensor noise.
 
 Parts 1 and 2 act on the setpoint only; they cannot change the stability of the loop, which
 is that of PI on an integrating plant (docs/models.md gives the margins).
@@ -49,6 +50,8 @@ class HybridGains:
     holding_fade_rate: float = 0.005
     #: With a friction boost: the share of the holding duty that keeps a resting pump stuck.
     holding_share_at_rest: float = 0.3
+    #: With a friction boost, any u ≠ 0 drives at least the boost: smaller |u| gives 0.
+    boosted_effort_deadband: float = 0.02
 
     def __post_init__(self) -> None:
         for name in ("kp", "ki", "reference_bandwidth_rad_s", "holding_fade_rate", "integral_gate_rate"):
@@ -56,8 +59,9 @@ class HybridGains:
                 raise ValueError(f"hybrid gain {name} must be > 0, got {getattr(self, name)}")
         if not 0 < self.planned_duty < 1:
             raise ValueError(f"planned_duty must be in (0, 1), got {self.planned_duty}")
-        if not self.error_deadband >= 0:
-            raise ValueError(f"error_deadband must be >= 0, got {self.error_deadband}")
+        for name in ("error_deadband", "boosted_effort_deadband"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 0 <= self.holding_share_at_rest <= 1:
             raise ValueError(f"holding_share_at_rest must be in [0, 1], got {self.holding_share_at_rest}")
 
@@ -126,6 +130,8 @@ class HybridController:
         u = saturate(raw, self._duty_limit)
         if not (u != raw and (raw - u) * error > 0):  # conditional integration (anti-windup)
             self.integral, self._last_integrated = integral, integrated
+        if self.model.boost_duty and abs(u) < g.boosted_effort_deadband:
+            return 0.0  # motor off, friction holds: not ±0.53 kicks on the sign of the noise
         return u
 
     def _advance_reference(self, setpoint: float, dt: float) -> None:

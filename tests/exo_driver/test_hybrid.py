@@ -107,8 +107,25 @@ def test_with_the_boost_the_controller_keeps_only_what_is_left_of_the_duty():
     assert boosted.step(0.3, 0.0, DT) <= 1.0 - REPORT_BREAKAWAY_DUTY + 1e-12
 
 
+def test_with_the_boost_a_tiny_effort_is_motor_off_not_a_half_duty_kick():
+    """At rest near zero strain the noise would flip u's sign, and the boost makes each ±0.53."""
+    boosted = HybridController(ChannelModel(boost_duty=REPORT_BREAKAWAY_DUTY))
+    plain = HybridController()
+    for noise in (3e-4, -3e-4, 2e-4, -4e-4):
+        assert boosted.step(0.0, noise, DT) == 0.0
+        assert plain.step(0.0, noise, DT) != 0.0
+
+
+def test_with_the_boost_the_holding_duty_is_for_going_forward_not_for_retreating():
+    boosted = HybridController(ChannelModel(boost_duty=REPORT_BREAKAWAY_DUTY))
+    share = boosted._holding_share
+    assert share(0.02) == 1.0 and share(0.0) == pytest.approx(0.3) and share(-0.02) == 0.0
+    assert share(0.001) > share(0.0) > share(-0.001)
+
+
 @pytest.mark.parametrize("bad", [dict(kp=0), dict(ki=-1), dict(planned_duty=1.0), dict(error_deadband=-0.1),
-                                 dict(holding_share_at_rest=1.5), dict(reference_bandwidth_rad_s=math.nan)])
+                                 dict(holding_share_at_rest=1.5), dict(reference_bandwidth_rad_s=math.nan),
+                                 dict(boosted_effort_deadband=-0.01), dict(integral_gate_rate=0)])
 def test_bad_gains_are_refused(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         HybridGains(**bad)
