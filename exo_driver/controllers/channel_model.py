@@ -18,7 +18,8 @@ from exo_driver.fam import DynamicallyCorrected, FixedEndFAM, VolumeStrainModel
 from exo_driver.pump import PumpParameters
 from exo_driver.testbed import ELASTIC_PRESSURE_PA_PER_STRAIN
 
-#: Table points over the stroke; linear interpolation between them is within 1e-4 relative.
+#: Table points over the stroke: linear interpolation errs by under 0.01 % on the duty per rate
+#: and 1 % on the holding duty (at the end of the stroke, where a hanging load's grows fastest).
 TABLE_POINTS = 256
 #: The tables stop short of the maximum contraction, where dV/dε → 0 and the load pressure
 #: grows without bound.
