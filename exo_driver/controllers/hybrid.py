@@ -144,7 +144,8 @@ class HybridController:
         are clamped to what the planned duty gives, so r(t) is a trajectory the pump can follow.
         """
         duty_per_rate, holding = self._lookup(self.reference)
-        rate_up = (self._planned_duty - holding) / duty_per_rate
+        # A load too heavy to hold within the planned duty stops the plan, never reverses it.
+        rate_up = max(0.0, (self._planned_duty - holding) / duty_per_rate)
         rate_down = -(self._planned_duty + holding) / duty_per_rate
         last = setpoint if self._last_setpoint is None else self._last_setpoint
         setpoint_rate = min(max((setpoint - last) / dt, rate_down), rate_up)

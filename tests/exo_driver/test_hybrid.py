@@ -149,3 +149,10 @@ def test_the_effort_is_always_a_finite_duty_in_range(ticks, boosted):
     for setpoint, measurement in ticks:
         u = hybrid.step(setpoint, measurement, DT)
         assert math.isfinite(u) and -limit <= u <= limit
+
+
+def test_a_load_too_heavy_for_the_planned_duty_stops_the_plan_and_never_reverses_it():
+    heavy = HybridController(ChannelModel(load_n=60.0))
+    for _ in range(300):
+        heavy.step(0.3, heavy.reference, DT)
+    assert 0.05 < heavy.reference < 0.3 and heavy.reference_rate >= 0.0
