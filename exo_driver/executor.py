@@ -33,7 +33,7 @@ RELEASED_TICKS = 5
 #: A channel target at or below this FAM strain is the rest pose.
 REST_STRAIN = 1e-4
 #: Soft stop: within this many degrees of a joint's hard-limit trip, its channel flexes no further.
-SOFT_STOP_DEG = 2.0
+SOFT_STOP_DEG = 1.0
 #: However long a session pauses or waits for a person after a trip, it ends this long after its plan.
 WAITING_ALLOWANCE_S = 1800.0
 _NAN3 = (math.nan, math.nan, math.nan)

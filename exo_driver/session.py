@@ -9,7 +9,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from exo_driver.clock import Clock
-from exo_driver.controllers import MRAC_SIMULATION_GAINS, Controller, MRACController, PIController
+from exo_driver.controllers import (
+    MRAC_SIMULATION_GAINS,
+    ChannelModel,
+    Controller,
+    HybridController,
+    MRACController,
+    PIController,
+)
+from exo_driver.finger import RESTORING_FORCE_N
+from exo_driver.pump import REPORT_BREAKAWAY_DUTY, PumpParameters
 from exo_driver.executor import Executor, ExecutorPlan, SessionSink
 from exo_driver.kinematics import DeviceModel
 from exo_driver.rig import Rig
@@ -23,7 +32,9 @@ from protocols.records import JOINTS
 #: report's own procedure applied to the finger (docs/models.md, "Finger channels").
 FINGER_PI_KP = 10.0
 FINGER_PI_KI = 4.0
-CONTROLLER_NAMES = ("pi", "mrac")
+CONTROLLER_NAMES = ("pi", "mrac", "hybrid")
+#: The tendon tension of a typical finger in mid-range (N); see finger_channel_model.
+NOMINAL_JOINT_TENSION_N = 4.0
 
 
 def safety_limits(protocol: Protocol) -> SafetyLimits:
@@ -41,7 +52,17 @@ def make_channel_controllers(name: str = "pi") -> list[Controller]:
         return [PIController(FINGER_PI_KP, FINGER_PI_KI, anti_windup=True) for _ in range(2)]
     if name == "mrac":
         return [MRACController(MRAC_SIMULATION_GAINS) for _ in range(2)]
+    if name == "hybrid":
+        return [HybridController(finger_channel_model()) for _ in range(2)]
     raise ValueError(f"unknown controller {name!r}; choose from {', '.join(CONTROLLER_NAMES)}")
+
+
+def finger_channel_model() -> ChannelModel:
+    """The hybrid controller's nominal model of a finger channel: the rig's pump with its
+    friction boost, the device's FAM, and the load a finger puts on its tendon: the restoring
+    spring plus a nominal joint tension (its integral learns the patient's real one)."""
+    return ChannelModel(fam=DeviceModel().fam, pump=PumpParameters().with_report_friction(),
+                        load_n=RESTORING_FORCE_N + NOMINAL_JOINT_TENSION_N, boost_duty=REPORT_BREAKAWAY_DUTY)
 
 
 def build_executor(
