@@ -1,0 +1,101 @@
+/* The rig's I/O node: what the firmware does with frames, sensors and motors, free of mbed.
+ *
+ * The host runs the 100 Hz control loop; this node only carries its commands out, and on its
+ * own protects the patient: a watchdog stops the motors when no valid COMMAND came for the
+ * watchdog time; hard limits on pressure and the plunger end stops hold whatever the host
+ * says; E-stop latches; RELEASE (or a silent host) retracts the plungers to their touch
+ * point. exo_driver/emulated_firmware.py mirrors this file and is cross-tested against it. */
+#ifndef EXO_NODE_H
+#define EXO_NODE_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "wire.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* Compiled-in limits: the power-on configuration and the most CONFIGURE may allow. */
+#define NODE_FW_MAX_PRESSURE_COUNTS 800u  /* ~63 kPa with the nominal INA118 gain and offset */
+#define NODE_FW_PLUNGER_MIN_COUNTS 100u   /* clear of the potentiometer's rails */
+#define NODE_FW_PLUNGER_MAX_COUNTS 3995u
+#define NODE_FW_WATCHDOG_MS 100u
+#define NODE_DEFAULT_TOUCH_THRESHOLD 901u /* 0.22 of full scale, the report's `touch < .22` */
+#define NODE_DEFAULT_TELEMETRY_HZ 100u
+#define NODE_DEFAULT_LINK_LOSS_RELEASE_MS 1000u
+#define NODE_RELEASE_DUTY 7500            /* 0.75, the report's release duty */
+#define NODE_RELEASE_TIMEOUT_MS 20000u
+#define NODE_SENSOR_LOW 20u               /* a reading this close to a rail is a broken wire */
+#define NODE_SENSOR_HIGH 4075u
+#define NODE_TX_CAPACITY 512u
+
+typedef struct {
+    uint16_t plunger[WIRE_CHANNELS];
+    uint16_t pressure[WIRE_CHANNELS];
+    uint16_t touch[WIRE_CHANNELS];
+    uint16_t flex[WIRE_JOINTS];
+    bool estop_button; /* pressed, or its normally-closed loop broken */
+} node_inputs_t;
+
+typedef struct {
+    int16_t duty[WIRE_CHANNELS]; /* ±10000; the sign is the direction (+ advances the plunger) */
+    bool enable[WIRE_CHANNELS];  /* motor driver enable line */
+} node_outputs_t;
+
+typedef struct {
+    /* identity */
+    char firmware_version[WIRE_FIRMWARE_VERSION_BYTES + 1u];
+    uint64_t device_id;
+    uint32_t capabilities;
+    /* link */
+    wire_rx_t rx;
+    uint16_t tx_seq;
+    uint8_t tx[NODE_TX_CAPACITY];
+    size_t tx_length;
+    uint32_t tx_dropped;
+    uint32_t last_frame_us;
+    bool link_loss_handled;
+    /* session */
+    bool session_open;
+    wire_config_t config;
+    bool have_command;
+    uint32_t last_command_us;
+    uint16_t last_command_seq;
+    int16_t command_duty[WIRE_CHANNELS];
+    uint8_t command_flags;
+    /* safety state */
+    bool button_pressed;
+    bool estop;
+    bool releasing;
+    bool released;
+    bool release_timeout;
+    uint32_t release_started_us;
+    uint16_t previous_status;
+    uint8_t previous_sensor_faults[WIRE_CHANNELS]; /* bit 0 plunger, bit 1 pressure */
+    /* telemetry */
+    bool telemetry_started;
+    uint32_t last_telemetry_us;
+} node_t;
+
+void node_init(node_t *node, const char *firmware_version, uint64_t device_id, uint32_t capabilities);
+
+/* The power-on configuration. */
+wire_config_t node_default_config(void);
+
+/* Bytes that arrived from the host at `now_us`. */
+void node_receive(node_t *node, const uint8_t *data, size_t length, uint32_t now_us);
+
+/* One control tick: decide the motor outputs that hold from `now_us` for `period_us`. */
+void node_tick(node_t *node, uint32_t now_us, uint32_t period_us, const node_inputs_t *inputs, node_outputs_t *outputs);
+
+/* Move up to `capacity` queued bytes (replies, telemetry, faults) into `buffer`. */
+size_t node_take_output(node_t *node, uint8_t *buffer, size_t capacity);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif
