@@ -113,7 +113,8 @@ static void open_session(node_t *n)
 
 static void configure(node_t *n, const wire_config_t *requested)
 {
-    /* The host may tighten the compiled-in limits, never loosen them. */
+    /* The host may tighten the compiled-in limits, never loosen them. A configuration whose
+     * end stops lie wholly outside the firmware's is refused and the old one kept. */
     wire_config_t c = *requested;
     if (c.watchdog_ms > NODE_FW_WATCHDOG_MS) {
         c.watchdog_ms = NODE_FW_WATCHDOG_MS;
@@ -128,6 +129,10 @@ static void configure(node_t *n, const wire_config_t *requested)
         }
         if (l->plunger_max_counts > NODE_FW_PLUNGER_MAX_COUNTS) {
             l->plunger_max_counts = NODE_FW_PLUNGER_MAX_COUNTS;
+        }
+        if (l->plunger_min_counts >= l->plunger_max_counts) {
+            fault(n, WIRE_FAULT_CONFIG_REFUSED, (uint8_t)ch, l->plunger_min_counts, l->plunger_max_counts);
+            return;
         }
     }
     n->config = c;

@@ -551,6 +551,23 @@ static void test_configure_tightens_but_never_loosens(void)
     CHECK_EQ(out.duty[1], 0);
 }
 
+static void test_configure_outside_the_firmware_end_stops_is_refused(void)
+{
+    node_t n;
+    host_t h;
+    fresh_session(&n, &h);
+    wire_msg_t m = {.type = WIRE_CONFIGURE};
+    m.u.config = node_default_config();
+    m.u.config.watchdog_ms = 50;
+    m.u.config.limits[1].plunger_min_counts = 4000; /* both above the firmware's 3995 */
+    m.u.config.limits[1].plunger_max_counts = 4090;
+    deliver(&n, &m, 0);
+    host_collect(&h, &n);
+    CHECK(host_last(&h, WIRE_CONFIGURED) == NULL);
+    CHECK_EQ(host_faults(&h, WIRE_FAULT_CONFIG_REFUSED), 1);
+    CHECK_EQ(n.config.watchdog_ms, NODE_FW_WATCHDOG_MS); /* nothing of it applied */
+}
+
 static void test_sensor_faults_stop_the_channel(void)
 {
     node_t n;
@@ -798,6 +815,7 @@ int main(void)
     test_pressure_limit_blocks_only_forward_motion();
     test_end_stops_hold_whatever_the_host_says();
     test_configure_tightens_but_never_loosens();
+    test_configure_outside_the_firmware_end_stops_is_refused();
     test_sensor_faults_stop_the_channel();
     test_disabled_channel_never_moves();
     test_brake_keeps_an_idle_driver_enabled();
