@@ -7,13 +7,14 @@ import sys
 
 from app import exit_codes
 from app.arguments import Parser, UsageError
-from app.commands import sim
+from app.commands import rig, sim
 
 
 def build_parser() -> Parser:
     parser = Parser(prog="exo-session", description="Tendon-glide rehabilitation on a soft hand exoskeleton.")
     commands = parser.add_subparsers(title="commands", metavar="COMMAND")
     sim.register(commands)
+    rig.register(commands)
     return parser
 
 

@@ -222,4 +222,4 @@ def test_duty_to_wire_always_gives_a_valid_duty(duty):
     counts_ = wire.duty_to_wire(duty)
     assert -wire.DUTY_SCALE <= counts_ <= wire.DUTY_SCALE
     if -1.0 <= duty <= 1.0:
-        assert abs(counts_ / wire.DUTY_SCALE - duty) <= 0.5 / wire.DUTY_SCALE
+        assert abs(counts_ - duty * wire.DUTY_SCALE) <= 0.5

@@ -1,0 +1,33 @@
+"""Helpers for tests against the emulated rig."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from exo_driver.calibration import Calibration, LinearMap
+from exo_driver.emulator import SensorCharacteristics, device_id_for
+from exo_driver.serial_link import LINK_TIMEOUT_S as PRODUCT_LINK_TIMEOUT_S
+from exo_driver.standin_finger import StandInFinger
+
+EXO = str(Path(sys.executable).with_name("exo-session"))
+EMULATOR_SEED = 7
+
+
+@dataclass
+class InProcessEmulator:
+    path: str
+    finger: StandInFinger
+    seed: int
+
+
+def true_calibration(seed: int = EMULATOR_SEED) -> Calibration:
+    """The mapping an ideal calibration of the emulated device `seed` would find."""
+    s = SensorCharacteristics.seeded(seed)
+    return Calibration(
+        f"{device_id_for(seed):016x}",
+        tuple(LinearMap(s.flex_counts_straight[j], 1 / s.flex_counts_per_deg[j]) for j in range(3)),
+        tuple(LinearMap(s.plunger_counts_at_touch[ch], 1 / s.plunger_counts_per_m[ch]) for ch in range(2)),
+        tuple(LinearMap(s.pressure_counts_at_zero[ch], 1 / s.pressure_counts_per_pa[ch]) for ch in range(2)),
+    )

@@ -1,0 +1,116 @@
+"""The emulated device on a synthetic clock: its firmware protects the finger on its own."""
+
+import pytest
+
+from exo_driver import wire
+from exo_driver.emulated_firmware import FW_MAX_PRESSURE_COUNTS, RELEASE_DUTY
+from exo_driver.emulator import TICK_US, EmulatedDevice, SensorCharacteristics
+from exo_driver.rig import RigReading
+from exo_driver.standin_finger import StandInFinger
+from exo_driver.wire import Command, FrameDecoder, Hello, Release, Status, encode_frame
+
+
+class Host:
+    """Plays the host on the device's own timeline: frames in, everything it sends decoded."""
+
+    def __init__(self, seed: int = 1) -> None:
+        self.finger = StandInFinger()
+        self.device = EmulatedDevice(self.finger, seed)
+        self.device.start()
+        self.decoder = FrameDecoder("host")
+        self.seq = 0
+        self.now_us = 0
+        self.telemetry: list[wire.Telemetry] = []
+        self.faults: list[wire.Fault] = []
+
+    def send(self, message) -> int:
+        self.seq += 1
+        self.device.receive(encode_frame(message, self.seq), self.now_us)
+        return self.seq
+
+    def tick(self) -> None:
+        self.now_us += TICK_US
+        for _, message in self.decoder.feed(self.device.tick(self.now_us)):
+            if isinstance(message, wire.Telemetry):
+                self.telemetry.append(message)
+            elif isinstance(message, wire.Fault):
+                self.faults.append(message)
+
+    def run(self, seconds: float, command=None) -> None:
+        for _ in range(round(seconds * 1e6 / TICK_US)):
+            if command is not None:
+                self.send(command)
+            self.tick()
+
+
+def test_motors_stop_within_100_ms_of_the_last_command():
+    host = Host()
+    host.send(Hello())
+    host.run(0.5, Command((6000, 6000)))
+    last_seq = host.seq
+    host.run(0.3)
+    seen = [t for t in host.telemetry if t.last_command_seq == last_seq]
+    last_command_us = seen[0].device_time_us  # the tick at which the device took the last command
+    stopped = next(t for t in seen if t.applied_duty == (0, 0))
+    assert stopped.status & Status.WATCHDOG
+    assert 0 < stopped.device_time_us - last_command_us <= 100_000
+    running = [t for t in seen if t.device_time_us - last_command_us <= 80_000]
+    assert all(t.applied_duty == (6000, 6000) for t in running)  # not stopped early either
+    assert [f.code for f in host.faults] == [wire.FaultCode.WATCHDOG]
+    piston = list(host.finger.piston_m)
+    host.run(0.2)
+    assert host.finger.piston_m == pytest.approx(piston, abs=1e-6)  # the pump has really stopped
+
+
+def test_the_pressure_limit_holds_whatever_the_host_commands():
+    host = Host()
+    host.send(Hello())
+    host.run(8.0, Command((10000, 10000)))
+    last = host.telemetry[-1]
+    assert last.applied_duty == (0, 0) and last.status & Status.PRESSURE_LIMIT_PROXIMAL
+    assert all(t.pressure[0] < FW_MAX_PRESSURE_COUNTS + 20 for t in host.telemetry)  # a lag's overshoot at most
+    assert {f.code for f in host.faults} == {wire.FaultCode.PRESSURE_LIMIT}
+
+
+def test_release_retracts_to_the_touch_point_by_itself():
+    host = Host()
+    host.send(Hello())
+    host.run(1.5, Command((8000, 8000)))
+    assert min(host.finger.pressure_pa) > 20e3
+    host.send(Release())
+    host.run(4.0)
+    last = host.telemetry[-1]
+    assert last.status & Status.RELEASED and not last.status & Status.RELEASING
+    assert any(t.applied_duty == (-RELEASE_DUTY, -RELEASE_DUTY) for t in host.telemetry)
+    assert max(host.finger.pressure_pa) < 300  # unpressured: the touch sensors read unloaded
+    assert min(last.touch) >= 901
+
+
+def test_a_silent_host_gets_its_finger_released_after_a_second():
+    host = Host()
+    host.send(Hello())
+    host.run(1.0, Command((8000, 8000)))  # the last command arrives at 0.99 s
+    host.run(0.98)
+    assert not host.telemetry[-1].status & Status.RELEASING  # 0.99 s of silence: not yet
+    host.run(3.0)
+    assert any(t.status & Status.RELEASING for t in host.telemetry)
+    assert wire.FaultCode.LINK_LOSS in [f.code for f in host.faults]
+    assert max(host.finger.pressure_pa) < 300
+
+
+def test_raw_counts_follow_each_devices_own_gain_and_offset():
+    reading = RigReading(0.0, (30.0, 60.0, 0.0), (0.002, 0.004), (10e3, 20e3))
+    a, b = SensorCharacteristics.seeded(1), SensorCharacteristics.seeded(2)
+    assert a == SensorCharacteristics.seeded(1) and a != b
+    quiet = SensorCharacteristics(**{**a.__dict__, "noise_counts": 0.0})
+    counts = quiet.inputs(reading, __import__("random").Random(0))
+    assert counts.plunger[1] == round(a.plunger_counts_at_touch[1] + a.plunger_counts_per_m[1] * 0.004)
+    assert counts.pressure[0] == round(a.pressure_counts_at_zero[0] + a.pressure_counts_per_pa[0] * 10e3)
+    assert counts.flex[1] == round(a.flex_counts_straight[1] + a.flex_counts_per_deg[1] * 60.0)
+    assert counts.touch == (300, 300)  # loaded
+
+
+def test_nothing_moves_without_a_handshake():
+    host = Host()
+    host.run(0.5, Command((8000, 8000)))
+    assert host.telemetry == [] and host.finger.piston_m == [0.0, 0.0]

@@ -1,0 +1,296 @@
+"""SerialRig through real pyserial to emulators on ptys: handshake, readings, commands, link loss."""
+
+import os
+import select
+import signal
+import threading
+import time
+import tty
+from dataclasses import replace
+
+import pytest
+
+from exo_driver import wire
+from exo_driver.calibration import CalibrationError, CalibrationStore
+from exo_driver.clock import MonotonicClock
+from exo_driver.rig import RELEASE, RigCommand
+from exo_driver.serial_link import LinkMonitor, RigError, SerialLink
+from exo_driver.serial_rig import SerialRig
+from exo_driver.wire import FrameDecoder, HelloReply, Status, Telemetry, encode_frame
+from tests.emulated_rigs import PRODUCT_LINK_TIMEOUT_S, true_calibration
+
+
+def drive(rig, command, seconds):
+    """Write `command` at 100 Hz for `seconds` of wall time (the device's watchdog needs it)."""
+    clock = MonotonicClock()
+    start = clock.now()
+    readings = []
+    for k in range(round(seconds * 100)):
+        readings.append(rig.read())
+        rig.write(command)
+        clock.sleep_until(start + (k + 1) * 0.01)
+    return readings
+
+
+def wait_for_status(rig, bit, seconds=10.0):
+    clock = MonotonicClock()
+    deadline = clock.now() + seconds
+    while not (rig.status is not None and rig.status & bit):
+        assert clock.now() < deadline, f"no {bit!r} within {seconds} s, status {rig.status!r}"
+        clock.sleep_until(clock.now() + 0.01)
+
+
+# ---- link health on a synthetic clock --------------------------------------------------------
+
+def test_link_monitor_declares_loss_only_after_100_ms_of_silence_and_latches():
+    monitor = LinkMonitor(0.1)
+    assert not monitor.check(5.0)  # not armed before the first telemetry
+    monitor.heard(10.0)
+    assert not monitor.check(10.1)
+    assert monitor.check(10.1001)
+    assert "no telemetry for 0.100 s" in monitor.reason and monitor.event.is_set()
+    monitor.heard(10.2)  # telemetry after the loss does not bring the link back
+    assert monitor.check(10.2) and monitor.last_heard_s == 10.0
+
+
+def test_the_first_reason_for_a_loss_wins():
+    monitor = LinkMonitor(0.1)
+    monitor.lose("the port /dev/x went away")
+    monitor.lose("no telemetry")
+    assert monitor.reason == "the port /dev/x went away"
+
+
+# ---- against the in-process emulator ---------------------------------------------------------
+
+def test_readings_are_calibrated_si_values_of_the_finger(emulator):
+    rig = SerialRig(emulator.path, true_calibration())
+    info = rig.start()
+    assert info.name == emulator.path and info.firmware_version == "1.0.0-emulator" and info.simulated
+    try:
+        readings = drive(rig, RigCommand(duty=(0.4, 0.3)), 0.6) + drive(rig, RigCommand(), 0.3)
+    finally:
+        rig.close()
+    got = [r for r in readings if r is not None]
+    times = [r.t_s for r in got]
+    assert times == sorted(set(times))  # never the same telemetry twice
+    last, finger = got[-1], emulator.finger
+    assert last.true_joint_deg is None
+    assert last.piston_m == pytest.approx(tuple(finger.piston_m), abs=5e-5)
+    assert last.joint_deg == pytest.approx(finger.joint_deg, abs=0.6)
+    assert last.pressure_pa == pytest.approx(finger.pressure_pa, abs=250)
+    assert finger.piston_m[0] > 1e-3 and finger.piston_m[1] > 1e-3
+
+
+def test_release_then_stop_latches_the_motors_off_until_the_next_start(emulator):
+    rig = SerialRig(emulator.path, true_calibration())
+    rig.start()
+    try:
+        drive(rig, RigCommand(duty=(0.5, 0.5)), 0.5)
+        rig.write(RELEASE)
+        wait_for_status(rig, Status.RELEASED)
+        assert max(emulator.finger.pressure_pa) < 300
+        rig.stop()
+        wait_for_status(rig, Status.ESTOP)
+        drive(rig, RigCommand(duty=(0.5, 0.5)), 0.2)  # ignored after stop()
+        assert max(emulator.finger.pressure_pa) < 300
+        rig.start()  # a new handshake clears the device's E-stop latch
+        drive(rig, RigCommand(duty=(0.5, 0.0)), 0.3)
+        assert emulator.finger.pressure_pa[0] > 1000
+        assert wire.FaultCode.ESTOP in [f.code for f in rig.faults()]
+    finally:
+        rig.close()
+    rig.stop()  # safe twice, and after close
+
+
+def test_the_device_limits_come_from_the_calibration(emulator):
+    rig = SerialRig(emulator.path, true_calibration())
+    rig.start()
+    try:
+        applied = rig.link.applied
+        calibration = true_calibration()
+        expected = round(calibration.pressure_pa[0].counts(rig.limits.max_pressure_pa[0]))
+        assert applied.limits[0].max_pressure_counts == min(expected, 800)
+        assert applied.limits[1].plunger_max_counts == round(calibration.piston_m[1].counts(0.015))
+    finally:
+        rig.close()
+
+
+def test_an_uncalibrated_rig_says_how_to_calibrate(emulator, tmp_path):
+    rig = SerialRig(emulator.path, CalibrationStore(tmp_path))
+    with pytest.raises(CalibrationError, match=f"not calibrated: run `exo-session rig calibrate --port {emulator.path}`"):
+        rig.start()
+
+
+def test_another_devices_calibration_is_refused(emulator):
+    with pytest.raises(CalibrationError, match="calibration is for rig"):
+        SerialRig(emulator.path, true_calibration(seed=99)).start()
+
+
+def test_a_missing_port_is_one_clear_line():
+    with pytest.raises(RigError, match="cannot open /dev/no-such-rig"):
+        SerialRig("/dev/no-such-rig", true_calibration()).start()
+
+
+# ---- against scripted devices ----------------------------------------------------------------
+
+class ScriptedDevice:
+    """A pty that answers HELLO with `reply` (or not at all) and then sends telemetry: every
+    10 ms with `junk` before each frame, or, with stream=False, only when told to (`emit`)."""
+
+    def __init__(self, reply: HelloReply | None, junk: bytes = b"", stream: bool = True) -> None:
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        self.path = os.ttyname(self._slave)
+        self.reply, self.junk, self.stream = reply, junk, stream
+        self.seq, self.now_us = 0, 0
+        self.session = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def emit(self) -> None:
+        self.seq += 1
+        self.now_us += 10_000
+        t = Telemetry(self.now_us, 0, (600, 600), (110, 110), (2700, 2700), (1500, 1500, 1500), 1, (0, 0), 0)
+        os.write(self._master, self.junk + encode_frame(t, self.seq))
+
+    def _serve(self) -> None:
+        decoder = FrameDecoder("device")
+        while not self._stop.wait(0.01):
+            if select.select([self._master], [], [], 0)[0]:
+                for _, message in decoder.feed(os.read(self._master, 4096)):
+                    if isinstance(message, wire.Configure) and self.session.is_set():
+                        self.seq += 1
+                        os.write(self._master, encode_frame(wire.Configured(*message.values()[:4], message.limits), self.seq))
+                    if isinstance(message, wire.Hello) and self.reply is not None:
+                        self.seq += 1
+                        os.write(self._master, encode_frame(self.reply, self.seq))
+                        self.session.set()
+                        if not self.stream:
+                            self.emit()  # the first telemetry ends the host's handshake
+            if self.session.is_set() and self.stream:
+                self.emit()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        os.close(self._master)
+        os.close(self._slave)
+
+
+@pytest.fixture
+def scripted():
+    devices = []
+
+    def make(*args, **kwargs):
+        devices.append(ScriptedDevice(*args, **kwargs))
+        return devices[-1]
+
+    yield make
+    for device in devices:
+        device.close()
+
+
+def test_read_gives_each_telemetry_once_and_none_in_between(scripted):
+    device = scripted(HelloReply(1, 0, 7, "1.0.0"), stream=False)
+    calibration = replace(true_calibration(), device_id=f"{7:016x}")
+    rig = SerialRig(device.path, calibration)
+    rig.start()
+    try:
+        first = rig.read()
+        assert first is not None and rig.read() is None
+        count = rig.link.latest().count
+        device.emit()
+        rig.link.next_telemetry(after=count, timeout_s=2.0)
+        second = rig.read()
+        assert second is not None and second.t_s == pytest.approx(first.t_s + 0.01) and rig.read() is None
+    finally:
+        rig.close()
+
+
+def test_a_wrong_protocol_version_is_one_clear_line(scripted):
+    device = scripted(HelloReply(2, 0, 1, "2.0.0"))
+    with pytest.raises(RigError) as caught:
+        SerialLink(device.path).open()
+    assert str(caught.value) == (f"{device.path} speaks wire protocol 2, this exo-session speaks 1: update exo-session")
+
+
+def test_a_silent_port_is_one_clear_line(scripted):
+    device = scripted(None)
+    with pytest.raises(RigError, match=f"no reply to HELLO from {device.path} within 0.3 s"):
+        SerialLink(device.path, timeout_s=0.3).open()
+
+
+def test_junk_on_the_line_is_counted_and_survived(scripted):
+    raw = bytearray(wire.cobs.decode(encode_frame(wire.Fault(1, 0, 0, 0), 1)[:-1]))
+    raw[-1] ^= 0x5A  # a wrong CRC
+    junk = b"\x05\x11\x00" + b"\x07" * 100 + b"\x00" + wire.cobs.encode(bytes(raw)) + b"\x00"
+    device = scripted(HelloReply(1, 0, 1, "1.0.0"), junk=junk)
+    link = SerialLink(device.path)
+    link.open()
+    try:
+        first = link.latest().count
+        received = link.next_telemetry(after=first + 20, timeout_s=2.0)
+        counters = link.counters()
+    finally:
+        link.close()
+    assert received.telemetry.plunger == (600, 600) and not link.monitor.lost
+    assert counters["cobs"] >= 20 and counters["oversize"] >= 20 and counters["crc"] >= 20
+
+
+# ---- a real emulator process, stopped and killed ---------------------------------------------
+
+def _first_reading(rig):
+    clock = MonotonicClock()
+    deadline = clock.now() + 5
+    while (reading := rig.read()) is None:
+        assert clock.now() < deadline
+        clock.sleep_until(clock.now() + 0.005)
+    return reading
+
+
+def test_a_frozen_device_is_a_lost_link_until_the_user_reconnects(emulator_process):
+    process, path = emulator_process
+    rig = SerialRig(path, true_calibration(), link_timeout_s=PRODUCT_LINK_TIMEOUT_S)
+    rig.start()
+    try:
+        _first_reading(rig)
+        os.kill(process.pid, signal.SIGSTOP)
+        try:
+            assert rig.link_lost_event.wait(5.0)
+        finally:
+            os.kill(process.pid, signal.SIGCONT)
+        assert rig.link_lost and rig.link_lost_reason.startswith("no telemetry for")
+        monitor = rig.link.monitor
+        assert monitor.lost_at_s - monitor.last_heard_s > 0.1  # it waited the whole timeout
+        clock, heard = MonotonicClock(), rig.link.latest().count
+        deadline = clock.now() + 5
+        while rig.link.latest().count < heard + 5:  # the device talks again...
+            assert clock.now() < deadline
+            clock.sleep_until(clock.now() + 0.01)
+        assert all(rig.read() is None for _ in range(20)) and rig.link_lost  # ...but the link stays lost
+        rig.write(RigCommand(duty=(0.5, 0.5)))  # ignored, no exception
+        rig.reconnect()  # only on the user's word
+        assert not rig.link_lost and _first_reading(rig) is not None
+    finally:
+        rig.close()
+
+
+def test_a_killed_device_is_noticed_and_reads_none_forever(emulator_process):
+    process, path = emulator_process
+    rig = SerialRig(path, true_calibration(), link_timeout_s=PRODUCT_LINK_TIMEOUT_S)
+    rig.start()
+    try:
+        drive(rig, RigCommand(duty=(0.2, 0.2)), 0.1)
+        process.kill()
+        process.wait(timeout=10)
+        assert rig.link_lost_event.wait(5.0)
+        assert "went away" in rig.link_lost_reason or "no telemetry" in rig.link_lost_reason
+        assert all(rig.read() is None for _ in range(20))
+        rig.write(RigCommand(duty=(0.5, 0.5)))
+        rig.stop()
+        rig.stop()
+        with pytest.raises(RigError, match="cannot open"):
+            rig.reconnect()
+    finally:
+        rig.close()
