@@ -2,11 +2,13 @@
 
 import sys
 
-from bench import pi_vs_simple_pid, sim_vs_python_control
+from bench import fuzz_wire, pi_vs_simple_pid, serial_jitter, sim_vs_python_control
 
 BENCHMARKS = {
     "sim": sim_vs_python_control.main,
     "pi": pi_vs_simple_pid.main,
+    "fuzz": lambda: fuzz_wire.main([]),
+    "serial": lambda: serial_jitter.main([]),  # ten minutes at 100 Hz
 }
 
 if __name__ == "__main__":

@@ -3,8 +3,8 @@
 The reader thread decodes everything that arrives, keeps only the newest telemetry (so a
 100 Hz loop never waits on the port), queues replies and faults, and sends a HEARTBEAT
 every 200 ms so the device knows the host is alive. Link loss latches: once no telemetry
-came for `link_timeout_s`, or the port failed, the link stays lost until the user asks for
-a new one; it never reconnects by itself.
+came for `link_timeout_s` (judged after each read of the port), or the port failed, the
+link stays lost until the user asks for a new one; it never reconnects by itself.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from exo_driver.wire import Configure, Configured, Fault, FaultCode, FrameDecode
 #: No telemetry for longer than this (at 100 Hz: ten frames in a row) and the link is lost.
 LINK_TIMEOUT_S = 0.1
 HEARTBEAT_PERIOD_S = 0.2
-BAUDRATE = 115_200  # the mbed's USB serial ignores it; a UART bridge would need it
+BAUDRATE = 115_200  # the mbed interface chip bridges USB to the LPC1768 UART at this rate: both ends agree
 _READ_TIMEOUT_S = 0.01
 _WRITE_TIMEOUT_S = 0.05
 
@@ -189,7 +189,9 @@ class SerialLink:
 
     @property
     def link_lost(self) -> bool:
-        return self.monitor.check(self._clock())
+        """Judged by the reader thread after it has drained the port (every 10 ms at most), so a
+        pause of this process with telemetry waiting in the port is not taken for silence."""
+        return self.monitor.lost
 
     def close(self) -> None:
         self._closing.set()

@@ -19,7 +19,7 @@ extern "C" {
 #endif
 
 /* Compiled-in limits: the power-on configuration and the most CONFIGURE may allow. */
-#define NODE_FW_MAX_PRESSURE_COUNTS 800u  /* ~63 kPa with the nominal INA118 gain and offset */
+#define NODE_FW_MAX_PRESSURE_COUNTS 800u  /* ~62 kPa at the nominal 90 Pa per count and ~110 counts offset */
 #define NODE_FW_PLUNGER_MIN_COUNTS 100u   /* clear of the potentiometer's rails */
 #define NODE_FW_PLUNGER_MAX_COUNTS 3995u
 #define NODE_FW_WATCHDOG_MS 100u

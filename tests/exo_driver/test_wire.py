@@ -1,7 +1,9 @@
 """The host's wire codec: identity for every message, and a decoder that survives anything."""
 
 import random
+import re
 import struct
+from pathlib import Path
 from binascii import crc_hqx
 
 import pytest
@@ -223,3 +225,9 @@ def test_duty_to_wire_always_gives_a_valid_duty(duty):
     assert -wire.DUTY_SCALE <= counts_ <= wire.DUTY_SCALE
     if -1.0 <= duty <= 1.0:
         assert abs(counts_ - duty * wire.DUTY_SCALE) <= 0.5
+
+
+def test_the_worked_example_in_the_protocol_document_is_what_we_send():
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "wire-protocol.md").read_text()
+    on_the_line = re.search(r"on the line: ((?:[0-9a-f]{2} ?)+)", doc).group(1)
+    assert encode_frame(Command((2500, -10000)), 7) == bytes.fromhex(on_the_line)

@@ -3,11 +3,13 @@ agreement with the Python codec in both directions."""
 
 import random
 import re
+import shutil
 import subprocess
 
 import pytest
 
 from exo_driver import wire
+from tests.firmware.build import CORE_SOURCES, FIRMWARE, WARNINGS
 from exo_driver.wire import FrameDecoder, encode_frame
 from tests.wire_streams import message_line, mixed_stream, random_message
 
@@ -18,6 +20,22 @@ def test_the_core_unit_tests_pass(firmware_build, sanitized):
     assert result.returncode == 0, result.stdout + result.stderr
     checks, failed = map(int, re.search(r"(\d+) checks, (\d+) failed", result.stdout).groups())
     assert checks > 1000 and failed == 0
+
+
+def test_the_core_headers_work_from_cpp(firmware_build, tmp_path):
+    """src/main.cpp is C++ and cannot be built here (no Arm toolchain); its use of the core can."""
+    gxx = shutil.which("g++")
+    if gxx is None:
+        pytest.fail("g++ is needed to check the firmware core's headers from C++ (apt-get install g++)")
+    objects = []
+    for source in CORE_SOURCES:
+        objects.append(tmp_path / (source.stem + ".o"))
+        subprocess.run([firmware_build.gcc, *WARNINGS, "-c", str(source), "-o", str(objects[-1])], check=True)
+    program = tmp_path / "cpp_headers"
+    result = subprocess.run([gxx, "-std=c++14", "-Wall", "-Wextra", "-Werror", str(FIRMWARE / "tests" / "cpp_headers.cpp"),
+                             *map(str, objects), "-o", str(program)], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert subprocess.run([program]).returncode == 0
 
 
 def test_a_million_frames_into_the_c_decoder(firmware_build):
