@@ -20,6 +20,7 @@ import serial
 
 from exo_driver import wire
 from exo_driver.wire import Configure, Configured, Fault, FaultCode, FrameDecoder, Heartbeat, Hello, HelloReply, Telemetry
+from protocols.records import CHANNELS
 
 #: No telemetry for longer than this (at 100 Hz: ten frames in a row) and the link is lost.
 LINK_TIMEOUT_S = 0.1
@@ -148,8 +149,9 @@ class SerialLink:
         self._send(config)
         reply = self._await_reply((Configured, Fault), "reply to CONFIGURE")
         if isinstance(reply, Fault):
-            raise RigError(f"{self.url} refused the configuration: channel {reply.channel} end stops "
-                           f"{reply.value}..{reply.limit} counts lie outside the firmware's own")
+            channel = CHANNELS[reply.channel] if reply.channel < len(CHANNELS) else f"channel {reply.channel}"
+            raise RigError(f"{self.url} refused the configuration: the {channel} end stops would be "
+                           f"{reply.value}..{reply.limit} counts, outside the firmware's own")
         self.applied = reply
         return reply
 

@@ -55,9 +55,10 @@ class StandInFinger:
 
     @property
     def joint_deg(self) -> Triple:
-        p, (proximal, distal) = self.parameters, (max(0.0, x) for x in self.piston_m)
-        driven = (p.mcp_deg_per_m * proximal, p.pip_deg_per_m * distal, p.dip_deg_per_m * distal)
-        return tuple(d + b for d, b in zip(driven, self._passive_deg))  # type: ignore[return-value]
+        p = self.parameters
+        proximal, distal = max(0.0, self.piston_m[0]), max(0.0, self.piston_m[1])
+        mcp, pip, dip = self._passive_deg
+        return (mcp + p.mcp_deg_per_m * proximal, pip + p.pip_deg_per_m * distal, dip + p.dip_deg_per_m * distal)
 
     @property
     def pressure_pa(self) -> Pair:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import signal
+import sys
 import threading
 
 from serial.tools import list_ports
@@ -13,7 +14,7 @@ from app import exit_codes
 from app.arguments import UsageError, whole_number
 from app.paths import data_dir
 from exo_driver import wire
-from exo_driver.calibration import CalibrationError, CalibrationStore, run_calibration
+from exo_driver.calibration import Calibration, CalibrationError, CalibrationStore, run_calibration
 from exo_driver.emulator import serve_emulator
 from exo_driver.rig import Rig
 from exo_driver.serial_link import RigError, SerialLink
@@ -127,14 +128,14 @@ def run_check(args: argparse.Namespace) -> int:
         for fault in link.faults():
             print(f"fault         {_fault_text(fault)}")
     except RigError as error:
-        print(f"exo-session rig check: {error}")
+        print(f"exo-session rig check: {error}", file=sys.stderr)
         return exit_codes.RUNTIME_FAILURE
     finally:
         link.close()
     return exit_codes.OK
 
 
-def _reading_line(telemetry: wire.Telemetry, calibration) -> str:
+def _reading_line(telemetry: wire.Telemetry, calibration: Calibration | None) -> str:
     raw = (f"raw plunger {telemetry.plunger[0]:4d} {telemetry.plunger[1]:4d}  pressure {telemetry.pressure[0]:4d} "
            f"{telemetry.pressure[1]:4d}  touch {telemetry.touch[0]:4d} {telemetry.touch[1]:4d}  flex "
            + " ".join(f"{c:4d}" for c in telemetry.flex))
@@ -164,10 +165,10 @@ def run_calibrate(args: argparse.Namespace) -> int:
         calibration = run_calibration(link, ask=input, say=print)
         path = _store().save(calibration)
     except (RigError, CalibrationError) as error:
-        print(f"exo-session rig calibrate: {error}")
+        print(f"exo-session rig calibrate: {error}", file=sys.stderr)
         return exit_codes.RUNTIME_FAILURE
     except EOFError:
-        print("exo-session rig calibrate: cancelled (input ended); nothing was stored")
+        print("exo-session rig calibrate: cancelled (input ended); nothing was stored", file=sys.stderr)
         return exit_codes.RUNTIME_FAILURE
     finally:
         link.send(wire.Command((0, 0), flags=0))

@@ -12,6 +12,7 @@
 #include "../core/cobs.h"
 #include "../core/crc16.h"
 #include "../core/wire.h"
+#include "sealed_frame.h"
 
 static uint64_t rng_state;
 
@@ -206,17 +207,6 @@ static void random_message(wire_end_t at, wire_msg_t *m)
     }
 }
 
-/* Raw bytes (type | seq | payload), CRC added, COBS-encoded and delimited. */
-static size_t seal(uint8_t *raw, size_t n, uint8_t *out)
-{
-    uint16_t crc = crc16_ccitt_false(raw, n);
-    raw[n] = (uint8_t)crc;
-    raw[n + 1] = (uint8_t)(crc >> 8);
-    size_t encoded = cobs_encode(raw, n + 2, out, 400);
-    out[encoded] = 0;
-    return encoded + 1;
-}
-
 typedef struct {
     wire_end_t at;
     uint16_t next_seq;
@@ -303,7 +293,7 @@ static size_t generate(sender_t *s, int kind, uint8_t *out)
         for (int i = 0; i < length; i++) {
             raw[3 + i] = (uint8_t)next_random();
         }
-        return seal(raw, 3u + (size_t)length, out);
+        return sealed_frame(raw, 3u + (size_t)length, out);
     }
     case FIELD: {
         /* A valid message with one payload byte changed and the CRC made right again. */
@@ -317,7 +307,7 @@ static size_t generate(sender_t *s, int kind, uint8_t *out)
         cobs_decode(frame, fn - 1, raw, sizeof raw, &n);
         n -= 2;
         raw[3 + below((uint32_t)(n - 3))] = (uint8_t)next_random();
-        return seal(raw, n, out);
+        return sealed_frame(raw, n, out);
     }
     case STALE:
         if (s->previous_n == 0) {

@@ -7,6 +7,7 @@
 #include "../core/node.h"
 #include "../core/wire.h"
 #include "check.h"
+#include "sealed_frame.h"
 
 /* ---- helpers ---------------------------------------------------------------------------- */
 
@@ -83,6 +84,13 @@ static void send_command(node_t *n, int16_t proximal, int16_t distal, uint8_t fl
 static void send_empty(node_t *n, uint8_t type, uint32_t now)
 {
     wire_msg_t m = {.type = type};
+    deliver(n, &m, now);
+}
+
+static void send_config(node_t *n, const wire_config_t *config, uint32_t now)
+{
+    wire_msg_t m = {.type = WIRE_CONFIGURE};
+    m.u.config = *config;
     deliver(n, &m, now);
 }
 
@@ -265,19 +273,6 @@ static void test_encoder_refuses_invalid_messages(void)
     CHECK_EQ(wire_encode(&m, 1, frame, sizeof frame), 0);
 }
 
-/* A raw frame (type | seq | payload) with a correct CRC, COBS-encoded and delimited. */
-static size_t crafted(const uint8_t *body, size_t length, uint8_t *out)
-{
-    uint8_t raw[80];
-    memcpy(raw, body, length);
-    uint16_t crc = crc16_ccitt_false(raw, length);
-    raw[length] = (uint8_t)crc;
-    raw[length + 1] = (uint8_t)(crc >> 8);
-    size_t encoded = cobs_encode(raw, length + 2, out, 100);
-    out[encoded] = 0;
-    return encoded + 1;
-}
-
 static void push_all(wire_rx_t *rx, const uint8_t *bytes, size_t length, int *accepted)
 {
     wire_msg_t m;
@@ -299,26 +294,26 @@ static void test_receiver_counts_every_reject_reason(void)
     push_all(&rx, (const uint8_t *)"\x05\x11\x00", 3, &accepted);
     CHECK_EQ(rx.rejected[WIRE_REJECT_COBS], 1);
 
-    size_t n = crafted((const uint8_t *)"\x03\x01", 2, frame); /* 4 bytes decoded */
+    size_t n = sealed_frame((const uint8_t *)"\x03\x01", 2, frame); /* 4 bytes decoded */
     push_all(&rx, frame, n, &accepted);
     CHECK_EQ(rx.rejected[WIRE_REJECT_SHORT], 1);
 
-    n = crafted((const uint8_t *)"\x04\x01\x00", 3, frame); /* HEARTBEAT seq 1 */
+    n = sealed_frame((const uint8_t *)"\x04\x01\x00", 3, frame); /* HEARTBEAT seq 1 */
     frame[2] ^= 0x40;                                          /* corrupt the CRC */
     push_all(&rx, frame, n, &accepted);
     CHECK_EQ(rx.rejected[WIRE_REJECT_CRC], 1);
 
-    n = crafted((const uint8_t *)"\x42\x01\x00", 3, frame); /* unknown type */
+    n = sealed_frame((const uint8_t *)"\x42\x01\x00", 3, frame); /* unknown type */
     push_all(&rx, frame, n, &accepted);
-    n = crafted((const uint8_t *)"\x83\x01\x00", 3, frame); /* TELEMETRY: the device never receives it */
+    n = sealed_frame((const uint8_t *)"\x83\x01\x00", 3, frame); /* TELEMETRY: the device never receives it */
     push_all(&rx, frame, n, &accepted);
     CHECK_EQ(rx.rejected[WIRE_REJECT_TYPE], 2);
 
-    n = crafted((const uint8_t *)"\x04\x01\x00\x99", 4, frame); /* HEARTBEAT with a payload byte */
+    n = sealed_frame((const uint8_t *)"\x04\x01\x00\x99", 4, frame); /* HEARTBEAT with a payload byte */
     push_all(&rx, frame, n, &accepted);
     CHECK_EQ(rx.rejected[WIRE_REJECT_LENGTH], 1);
 
-    n = crafted((const uint8_t *)"\x03\x01\x00\x11\x27\x00\x00\x00", 8, frame); /* duty 10001 */
+    n = sealed_frame((const uint8_t *)"\x03\x01\x00\x11\x27\x00\x00\x00", 8, frame); /* duty 10001 */
     push_all(&rx, frame, n, &accepted);
     CHECK_EQ(rx.rejected[WIRE_REJECT_INVALID], 1);
 
@@ -330,16 +325,16 @@ static void test_receiver_counts_every_reject_reason(void)
     CHECK_EQ(rx.rejected[WIRE_REJECT_OVERSIZE], 1);
     CHECK_EQ(accepted, 0);
 
-    n = crafted((const uint8_t *)"\x04\x0A\x00", 3, frame); /* HEARTBEAT seq 10: accepted */
+    n = sealed_frame((const uint8_t *)"\x04\x0A\x00", 3, frame); /* HEARTBEAT seq 10: accepted */
     push_all(&rx, frame, n, &accepted);
     push_all(&rx, frame, n, &accepted); /* the same again: stale */
     CHECK_EQ(rx.rejected[WIRE_REJECT_STALE], 1);
-    n = crafted((const uint8_t *)"\x04\x0D\x00", 3, frame); /* seq 13: two lost, accepted */
+    n = sealed_frame((const uint8_t *)"\x04\x0D\x00", 3, frame); /* seq 13: two lost, accepted */
     push_all(&rx, frame, n, &accepted);
     CHECK_EQ(rx.lost, 2);
-    n = crafted((const uint8_t *)"\x01\x05\x00\x01\x00", 5, frame); /* HELLO seq 5 restarts the sequence */
+    n = sealed_frame((const uint8_t *)"\x01\x05\x00\x01\x00", 5, frame); /* HELLO seq 5 restarts the sequence */
     push_all(&rx, frame, n, &accepted);
-    n = crafted((const uint8_t *)"\x04\x06\x00", 3, frame);
+    n = sealed_frame((const uint8_t *)"\x04\x06\x00", 3, frame);
     push_all(&rx, frame, n, &accepted);
     CHECK_EQ(accepted, 4);
     CHECK_EQ(rx.accepted, 4);
@@ -352,9 +347,9 @@ static void test_sequence_wraps(void)
     wire_rx_init(&rx, WIRE_AT_DEVICE);
     int accepted = 0;
     uint8_t frame[32];
-    size_t n = crafted((const uint8_t *)"\x04\xFF\xFF", 3, frame);
+    size_t n = sealed_frame((const uint8_t *)"\x04\xFF\xFF", 3, frame);
     push_all(&rx, frame, n, &accepted);
-    n = crafted((const uint8_t *)"\x04\x00\x00", 3, frame); /* 0xFFFF -> 0 is the next */
+    n = sealed_frame((const uint8_t *)"\x04\x00\x00", 3, frame); /* 0xFFFF -> 0 is the next */
     push_all(&rx, frame, n, &accepted);
     CHECK_EQ(accepted, 2);
     CHECK_EQ(rx.lost, 0);
@@ -527,13 +522,12 @@ static void test_configure_tightens_but_never_loosens(void)
     node_t n;
     host_t h;
     fresh_session(&n, &h);
-    wire_msg_t m = {.type = WIRE_CONFIGURE};
-    m.u.config = node_default_config();
-    m.u.config.limits[0].max_pressure_counts = 4000; /* looser than the firmware allows */
-    m.u.config.limits[0].plunger_min_counts = 0;
-    m.u.config.limits[1].max_pressure_counts = 500; /* tighter */
-    m.u.config.limits[1].plunger_max_counts = 2000;
-    deliver(&n, &m, 0);
+    wire_config_t c = node_default_config();
+    c.limits[0].max_pressure_counts = 4000; /* looser than the firmware allows */
+    c.limits[0].plunger_min_counts = 0;
+    c.limits[1].max_pressure_counts = 500; /* tighter */
+    c.limits[1].plunger_max_counts = 2000;
+    send_config(&n, &c, 0);
     host_collect(&h, &n);
     const wire_msg_t *applied = host_last(&h, WIRE_CONFIGURED);
     CHECK(applied != NULL);
@@ -556,12 +550,11 @@ static void test_configure_outside_the_firmware_end_stops_is_refused(void)
     node_t n;
     host_t h;
     fresh_session(&n, &h);
-    wire_msg_t m = {.type = WIRE_CONFIGURE};
-    m.u.config = node_default_config();
-    m.u.config.watchdog_ms = 50;
-    m.u.config.limits[1].plunger_min_counts = 4000; /* both above the firmware's 3995 */
-    m.u.config.limits[1].plunger_max_counts = 4090;
-    deliver(&n, &m, 0);
+    wire_config_t c = node_default_config();
+    c.watchdog_ms = 50;
+    c.limits[1].plunger_min_counts = 4000; /* both above the firmware's 3995 */
+    c.limits[1].plunger_max_counts = 4090;
+    send_config(&n, &c, 0);
     host_collect(&h, &n);
     CHECK(host_last(&h, WIRE_CONFIGURED) == NULL);
     CHECK_EQ(host_faults(&h, WIRE_FAULT_CONFIG_REFUSED), 1);
@@ -591,10 +584,9 @@ static void test_disabled_channel_never_moves(void)
     node_t n;
     host_t h;
     fresh_session(&n, &h);
-    wire_msg_t m = {.type = WIRE_CONFIGURE};
-    m.u.config = node_default_config();
-    m.u.config.enabled_channels = 1;
-    deliver(&n, &m, 0);
+    wire_config_t c = node_default_config();
+    c.enabled_channels = 1;
+    send_config(&n, &c, 0);
     node_inputs_t in = healthy_inputs();
     node_outputs_t out;
     send_command(&n, 3000, 3000, WIRE_COMMAND_BRAKE, 0);
@@ -764,10 +756,9 @@ static void test_telemetry_follows_the_configured_rate(void)
     node_t n;
     host_t h;
     fresh_session(&n, &h);
-    wire_msg_t m = {.type = WIRE_CONFIGURE};
-    m.u.config = node_default_config();
-    m.u.config.telemetry_rate_hz = 20;
-    deliver(&n, &m, 0);
+    wire_config_t c = node_default_config();
+    c.telemetry_rate_hz = 20;
+    send_config(&n, &c, 0);
     node_inputs_t in = healthy_inputs();
     node_outputs_t out;
     for (uint32_t t = 0; t < 1000000; t += 1000) {

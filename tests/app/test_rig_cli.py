@@ -58,8 +58,8 @@ def test_check_shows_the_device_its_calibration_and_readings(emulator, data_dir,
 
 def test_a_port_that_does_not_exist_is_one_line(data_dir, capsys):
     assert main(["rig", "check", "--port", "/dev/no-such-rig"]) == 1
-    out = capsys.readouterr().out.strip()
-    assert out.startswith("exo-session rig check: cannot open /dev/no-such-rig:") and "\n" not in out
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("exo-session rig check: cannot open /dev/no-such-rig:") and "\n" not in err
 
 
 def test_calibrate_answers_prompts_stores_the_file_and_check_uses_it(emulator, data_dir, monkeypatch, capsys):
@@ -84,8 +84,8 @@ def test_calibrate_with_a_finger_that_never_bends_fails_clearly(emulator_process
     result = subprocess.run([EXO, "rig", "calibrate", "--port", path], input="\n\n", capture_output=True, text=True,
                             timeout=60, env={**os.environ, "EXO_SESSION_DATA_DIR": str(data_dir)})
     assert result.returncode == 1
-    assert re.search(r"exo-session rig calibrate: the MCP flex sensor read \d+ straight and \d+ bent: check that it "
-                     r"sits over the joint and is plugged in\n$", result.stdout)
+    assert re.fullmatch(r"exo-session rig calibrate: the MCP flex sensor read \d+ straight and \d+ bent: check that "
+                        r"it sits over the joint and is plugged in\n", result.stderr)
     assert not (data_dir / "calibration").exists()
 
 
@@ -94,7 +94,7 @@ def test_calibrate_stops_cleanly_when_input_ends(emulator_process, data_dir):
     result = subprocess.run([EXO, "rig", "calibrate", "--port", path], input="", capture_output=True, text=True,
                             timeout=60, env={**os.environ, "EXO_SESSION_DATA_DIR": str(data_dir)})
     assert result.returncode == 1
-    assert result.stdout.strip().endswith("exo-session rig calibrate: cancelled (input ended); nothing was stored")
+    assert result.stderr == "exo-session rig calibrate: cancelled (input ended); nothing was stored\n"
 
 
 @pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT])
