@@ -8,7 +8,7 @@ import sys
 from app import exit_codes
 from app.arguments import Parser, UsageError
 from app.commands import db as db_command
-from app.commands import assign, compare, export, history, patient, protocol, run, safety, sim
+from app.commands import assign, compare, export, history, patient, protocol, rig, run, safety, sim
 from db.errors import RecordError
 
 
@@ -25,6 +25,7 @@ def build_parser() -> Parser:
     export.register(commands)
     db_command.register(commands)
     compare.register(commands)
+    rig.register(commands)
     return parser
 
 

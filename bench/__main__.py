@@ -2,7 +2,7 @@
 
 import sys
 
-from bench import pi_vs_simple_pid, record_year, session_speed, sim_vs_python_control, trajectory_vs_scipy
+from bench import fuzz_wire, pi_vs_simple_pid, record_year, serial_jitter, session_speed, sim_vs_python_control, trajectory_vs_scipy
 
 BENCHMARKS = {
     "sim": sim_vs_python_control.main,
@@ -10,6 +10,8 @@ BENCHMARKS = {
     "trajectory": trajectory_vs_scipy.main,
     "session": session_speed.main,
     "record": record_year.main,
+    "fuzz": lambda: fuzz_wire.main([]),
+    "serial": lambda: serial_jitter.main([]),  # ten minutes at 100 Hz
 }
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Shared fixtures: a private data folder for every test, and the record's databases.
+"""Shared fixtures: a private data folder for every test, the record's databases, emulated rigs.
 
 Every test gets its own data folder, so nothing reads or writes the real user data folder.
 The record's tests run on SQLite and on a real PostgreSQL server that this suite starts
@@ -6,7 +6,7 @@ itself: `postgres_server` (session scope) finds the PostgreSQL binaries, install
 `postgresql` when they are missing and we are root, starts a throwaway cluster listening only
 on a unix socket in a temporary folder (as an unprivileged user: initdb refuses root), and
 stops it at the end. If no server can be had, the PostgreSQL tests fail with the reason; they
-never skip.
+never skip. Emulated rigs: one in this process (its finger reachable), one as a real subprocess.
 """
 
 
@@ -16,14 +16,20 @@ import glob
 import itertools
 import os
 import pwd
+import queue
 import shutil
 import subprocess
 import tempfile
+import threading
 from pathlib import Path
 
 import pytest
 
 from db.database import open_database
+from exo_driver import serial_link
+from exo_driver.emulator import serve_emulator
+from exo_driver.standin_finger import StandInFinger
+from tests.emulated_rigs import EMULATOR_SEED, EXO, InProcessEmulator
 
 PORT = 5432  # only names the socket file: the server listens on no TCP address
 _database_numbers = itertools.count(1)
@@ -137,3 +143,35 @@ def private_data_dir(tmp_path, monkeypatch):
     monkeypatch.delenv("EXO_SESSION_DB", raising=False)
     monkeypatch.setenv("EXO_SESSION_ACTOR", "test-clinician")
     return tmp_path / "user-data"
+
+@pytest.fixture(autouse=True)
+def patient_link_timeout(monkeypatch):
+    """The product declares a link lost after 100 ms without telemetry. On a shared, loaded
+    test machine a thread can stall that long, so tests that are not about link loss allow
+    more; the link-loss tests pass PRODUCT_LINK_TIMEOUT_S explicitly."""
+    monkeypatch.setattr(serial_link, "LINK_TIMEOUT_S", 2.0)
+
+
+@pytest.fixture
+def emulator():
+    """An emulator on a pty in a thread of this process, backed by a stand-in finger."""
+    finger, stop, ready = StandInFinger(), threading.Event(), queue.Queue()
+    thread = threading.Thread(target=serve_emulator, args=(finger,),
+                              kwargs=dict(seed=EMULATOR_SEED, stop=stop, on_ready=ready.put), daemon=True)
+    thread.start()
+    yield InProcessEmulator(ready.get(timeout=10), finger, EMULATOR_SEED)
+    stop.set()
+    thread.join(timeout=10)
+
+
+@pytest.fixture
+def emulator_process():
+    """`exo-session rig emulate` as a user starts it; yields (process, device path)."""
+    process = subprocess.Popen([EXO, "rig", "emulate", "--seed", str(EMULATOR_SEED)], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    path = process.stdout.readline().strip()
+    assert path.startswith("/dev/"), process.stderr.read() if process.poll() is not None else path
+    yield process, path
+    if process.poll() is None:
+        process.kill()
+    process.wait(timeout=10)
