@@ -71,7 +71,11 @@ class LinearMap:
 class RigLimits:
     """The session's limits in SI units; the device enforces them in counts, on its own."""
 
-    max_pressure_pa: Pair = (50e3, 50e3)  # the MPX2050GP's full scale
+    #: The firmware's own backstop, above the host's reverse-on-load (250 kPa) so the host acts
+    #: first. The report's MPX2050GP is rated to 50 kPa only; a finger session runs to ~150 kPa,
+    #: so the product needs a 0–500 kPa gauge sensor on the same 90 Pa/count scaling
+    #: (docs/firmware.md). 300 kPa is 3 330 counts, inside the 12-bit range.
+    max_pressure_pa: Pair = (300e3, 300e3)
     #: Plunger end stops from the touch point: 4 mm behind it, 15 mm ahead (past the FAM's
     #: maximum contraction volume with the report's syringe, so the pressure limit acts first).
     piston_range_m: tuple[Pair, Pair] = ((-0.004, 0.015), (-0.004, 0.015))

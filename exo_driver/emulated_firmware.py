@@ -15,14 +15,19 @@ from exo_driver.wire import (
     Release, Status, Telemetry,
 )
 
-FW_MAX_PRESSURE_COUNTS = 800
+FW_MAX_PRESSURE_COUNTS = 3450  # ~300 kPa: the firmware backstop above the host's 250 kPa reverse-on-load
 FW_PLUNGER_MIN_COUNTS = 100
 FW_PLUNGER_MAX_COUNTS = 3995
 FW_WATCHDOG_MS = 100
 DEFAULT_TOUCH_THRESHOLD = 901
 DEFAULT_TELEMETRY_HZ = 100
 DEFAULT_LINK_LOSS_RELEASE_MS = 1000
-RELEASE_DUTY = 7500
+RELEASE_DUTY = 500  # beyond friction: about 1 mm/s of plunger (node.h)
+#: The drive stage's load-aware friction boost, as node.h defines it.
+BOOST_DUTY = 5300
+BOOST_DEADBAND = 50
+PRESSURE_ZERO_COUNTS = 110
+ASSIST_PER_1000_COUNTS = 1208
 RELEASE_TIMEOUT_MS = 20000
 SENSOR_LOW = 20
 SENSOR_HIGH = 4075
@@ -35,6 +40,18 @@ _PLUNGER_FAULT, _PRESSURE_FAULT = 1, 2
 def default_config() -> Configure:
     limits = ChannelLimits(FW_MAX_PRESSURE_COUNTS, FW_PLUNGER_MIN_COUNTS, FW_PLUNGER_MAX_COUNTS, DEFAULT_TOUCH_THRESHOLD)
     return Configure(DEFAULT_TELEMETRY_HZ, 3, FW_WATCHDOG_MS, DEFAULT_LINK_LOSS_RELEASE_MS, (limits, limits))
+
+
+def drive_duty(duty: int, pressure_counts: int) -> int:
+    """node.c's node_drive_duty, the same integers: the drive stage after the node's decision,
+    A.1's friction boost less the pressure's help when pulling back."""
+    if -BOOST_DEADBAND < duty < BOOST_DEADBAND:
+        return 0
+    if duty > 0:
+        return min(10000, duty + BOOST_DUTY)
+    above_zero = pressure_counts - PRESSURE_ZERO_COUNTS
+    assist = above_zero * ASSIST_PER_1000_COUNTS // 1000 if above_zero > 0 else 0  # both ≥ 0: // truncates as C does
+    return max(-10000, duty - max(0, BOOST_DUTY - assist))
 
 
 def _since(now: int, then: int) -> int:

@@ -18,7 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from exo_driver import wire
-from exo_driver.emulated_firmware import EmulatedFirmware, Inputs, Outputs
+from exo_driver.emulated_firmware import drive_duty, EmulatedFirmware, Inputs, Outputs
 from exo_driver.rig import MOTORS_OFF, Rig, RigCommand, RigReading
 
 FIRMWARE_VERSION = "1.0.0-emulator"
@@ -108,7 +108,8 @@ class EmulatedDevice:
         self._reading = self.rig.read() or self._reading
         inputs = self.sensors.inputs(self._reading, self._noise)
         self.outputs = out = self.firmware.tick(now_us, TICK_US, inputs)
-        duty = tuple(out.duty[ch] / wire.DUTY_SCALE if out.enable[ch] else 0.0 for ch in range(2))
+        duty = tuple(drive_duty(out.duty[ch], inputs.pressure[ch]) / wire.DUTY_SCALE if out.enable[ch] else 0.0
+                     for ch in range(2))
         self.rig.write(RigCommand(duty=duty))  # type: ignore[arg-type]
         return self.firmware.take_output()
 

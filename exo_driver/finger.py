@@ -121,6 +121,8 @@ class SensorModel:
     flex_offset_deg: float = 0.3
     flex_gain_error: float = 0.003
     piston_noise_m: float = 2e-6
+    #: Section 3.2.2: the linear potentiometers resolve 1.27e-5 m.
+    piston_resolution_m: float = 1.27e-5
     pressure_noise_pa: float = 90.0
 
 
@@ -155,7 +157,11 @@ class SimulatedFinger:
         sensors: SensorModel | None = None,
         control_period_s: float = 0.01,
         substeps: int = 10,
+        drive_compensation: bool = True,
     ) -> None:
+        """`drive_compensation`: the rig's drive stage adds the load-aware friction boost and
+        retracts on RELEASE itself, as the firmware does; off when a firmware model (the
+        emulator) stands in front of this finger and does both."""
         self.clock = clock
         self.patient = patient or PATIENTS["typical"]
         self.pump_parameters = pump if pump is not None else PumpParameters().with_report_friction()
@@ -171,7 +177,8 @@ class SimulatedFinger:
         self._flex_offset = self._rng.uniform(-s.flex_offset_deg, s.flex_offset_deg, 3).tolist()
         self._flex_gain = (1.0 + self._rng.uniform(-s.flex_gain_error, s.flex_gain_error, 3)).tolist()
         self._fault_magnitude = {f: self._rng.uniform(0.0, 1.0) for f in self.faults}
-        self._boost = REPORT_BREAKAWAY_DUTY if self.pump_parameters.coulomb_friction_nm > 0 else 0.0
+        has_friction = self.pump_parameters.coulomb_friction_nm > 0
+        self._boost = REPORT_BREAKAWAY_DUTY if has_friction and drive_compensation else 0.0
         self._channels = [self._make_channel(c) for c in range(2)]
         self._angles_deg = [0.0, 0.0, 0.0]
         for ch in self._channels:  # at rest: each joint at its passive extension limit
@@ -197,7 +204,7 @@ class SimulatedFinger:
         return RigReading(
             t_s=t,
             joint_deg=self._flex_readings(t),
-            piston_m=tuple(ch.pump.piston_m + self.sensors.piston_noise_m * self._normal() for ch in self._channels),
+            piston_m=tuple(self._piston_reading(ch.pump.piston_m) for ch in self._channels),
             pressure_pa=tuple(max(0.0, ch.pressure_pa + self.sensors.pressure_noise_pa * self._normal())
                               for ch in self._channels),
             true_joint_deg=tuple(self._angles_deg),
@@ -365,6 +372,11 @@ class SimulatedFinger:
                     ch.extra_tension_n = torque / self.geometry.moment_arm_m[ch.joints[0]] if on else 0.0
 
     # -- sensors ------------------------------------------------------------------------
+
+    def _piston_reading(self, piston_m: float) -> float:
+        s = self.sensors
+        value = piston_m + s.piston_noise_m * self._normal()
+        return round(value / s.piston_resolution_m) * s.piston_resolution_m
 
     def _normal(self) -> float:
         """One standard normal draw, from a block drawn at once (a numpy call per draw is slow)."""

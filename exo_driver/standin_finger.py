@@ -28,8 +28,9 @@ class StandInParameters:
     mcp_deg_per_m: float = 10_000.0
     pip_deg_per_m: float = 11_000.0
     dip_deg_per_m: float = 8_000.0
-    #: Syringe gauge pressure per metre past the touch point (5 kPa per mm).
-    pressure_pa_per_m: float = 5e6
+    #: Syringe gauge pressure per metre past the touch point (30 kPa per mm: the firmware's 300 kPa
+    #: limit comes at 10 mm, before the 15 mm end stop).
+    pressure_pa_per_m: float = 3e7
     #: The duty of RigCommand(release=True), the firmware's release duty.
     release_duty: float = 0.75
 

@@ -61,6 +61,9 @@ class SupervisorConfig:
     reverse_on_load_pa: float = 250e3
     #: Flex-sensor excursion against plunger-volume excursion, per channel (m of tendon).
     residual_limit_m: float = 0.15e-3
+    #: The residual is averaged over this many readings: one plunger-potentiometer count
+    #: (12.7 µm) is worth ~35 µm of tendon, so single readings are too noisy to judge.
+    residual_window_ticks: int = 4
     #: Blocked pump: |effort| at least this for this many ticks with the plunger this still.
     blocked_effort: float = 0.9
     blocked_ticks: int = 25
@@ -95,11 +98,13 @@ class Supervisor:
         self.action: SafetyAction | None = None
         self.events: list[SafetyEvent] = []
         self._history: list[Triple] = []  # recent valid flex readings, newest last
+        self._history_t: list[float] = []  # their rig timestamps: readings can arrive late or not at all
         self._pistons: list[Pair] = []
         self._efforts: list[Pair] = []
         self._missing_ticks = 0
         self._identical_ticks = [0, 0, 0]
         self._slack_excursion_m: Pair | None = None
+        self._residuals: tuple[list[float], list[float]] = ([], [])
         self._tripped_reasons: set[str] = set()
 
     # -- what the executor calls -----------------------------------------------------------
@@ -127,8 +132,10 @@ class Supervisor:
         self._check_motion(t_s, reading, destination_deg, approach)
         self._check_actuators(t_s, reading)
         self._history.append(reading.joint_deg)
+        self._history_t.append(reading.t_s)
         self._pistons.append(reading.piston_m)
         del self._history[: -self.config.frozen_ticks - 1]
+        del self._history_t[: -self.config.frozen_ticks - 1]
         del self._pistons[: -max(self.config.frozen_ticks, self.config.blocked_ticks) - 1]
         return Verdict(self.action, use_readings=True)
 
@@ -178,6 +185,9 @@ class Supervisor:
         self.action = None
         self._tripped_reasons.clear()
         self._history.clear()
+        self._history_t.clear()
+        for recent in self._residuals:
+            recent.clear()
         self._missing_ticks = 0
         self._identical_ticks = [0, 0, 0]
         return True
@@ -205,6 +215,8 @@ class Supervisor:
     def _sensors_plausible(self, t_s: float, reading: RigReading) -> bool:
         c = self.config
         last = self._history[-1] if self._history else None
+        # A jump is judged per 10 ms of rig time: after missed readings a finger moved further.
+        ticks = max(1.0, (reading.t_s - self._history_t[-1]) / 0.01) if last is not None else 1.0
         ok = True
         for j, value in enumerate(reading.joint_deg):
             name = JOINTS[j]
@@ -216,7 +228,7 @@ class Supervisor:
                 self._trip(t_s, "implausible_sensor", SafetyAction.RELEASE,
                            f"The {name.upper()} sensor reads an impossible angle.", {"reading_deg": value}, joint=name)
                 ok = False
-            elif last is not None and abs(value - last[j]) > c.implausible_step_deg:
+            elif last is not None and abs(value - last[j]) > c.implausible_step_deg * ticks:
                 self._trip(t_s, "implausible_sensor", SafetyAction.RELEASE,
                            f"The {name.upper()} sensor jumped further than a finger can move.",
                            {"reading_deg": value, "previous_deg": last[j]}, joint=name)
@@ -261,7 +273,7 @@ class Supervisor:
         n = c.speed_window_ticks
         if len(self._history) >= n:
             oldest = self._history[-n]
-            window_s = n * 0.01
+            window_s = max(reading.t_s - self._history_t[-n], n * 0.01)  # rig time, not the count of readings
             for j, value in enumerate(angles):
                 speed = abs(value - oldest[j]) / window_s
                 if speed > c.joint_speed_limit_deg_s:
@@ -288,7 +300,10 @@ class Supervisor:
         slack = self._slack_excursion_m or (0.0, 0.0)
         for ch in range(2):
             expected = max(self.device.excursion_from_piston_m(reading.piston_m[ch]), slack[ch])
-            residual = excursion[ch] - expected
+            recent = self._residuals[ch]
+            recent.append(excursion[ch] - expected)
+            del recent[: -c.residual_window_ticks]
+            residual = sum(recent) / len(recent)
             if abs(residual) > c.residual_limit_m:
                 self._trip(t_s, "model_residual", SafetyAction.RELEASE,
                            "The finger's position and the pump's disagree: a sensor or a leak.",

@@ -18,7 +18,6 @@ from exo_driver.calibration import Calibration, CalibrationError, CalibrationSto
 from exo_driver.emulator import serve_emulator
 from exo_driver.rig import Rig
 from exo_driver.serial_link import RigError, SerialLink
-from exo_driver.standin_finger import StandInFinger
 from protocols.records import CHANNELS, JOINTS
 
 #: USB vendor id of the mbed interface chip on the LPC1768 board.
@@ -26,8 +25,11 @@ MBED_VENDOR_ID = 0x0D28
 
 
 def emulated_rig(seed: int) -> Rig:
-    """The finger behind `rig emulate`: the place to plug in the simulated finger."""
-    return StandInFinger()
+    """The finger behind `rig emulate`: the simulated finger, in real time."""
+    from exo_driver.clock import MonotonicClock
+    from exo_driver.finger import SimulatedFinger
+
+    return SimulatedFinger(MonotonicClock(), seed=seed, drive_compensation=False)  # the firmware boosts
 
 
 def register(commands: argparse._SubParsersAction) -> None:

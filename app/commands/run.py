@@ -12,10 +12,12 @@ from pathlib import Path
 from app import exit_codes
 from app.arguments import UsageError, output_file, whole_number
 from app.record import add_database_option
+from exo_driver.calibration import CalibrationError
 from exo_driver.clock import MonotonicClock, SyntheticClock
 from exo_driver.executor import Executor, SessionOutcome, SessionRefused
 from exo_driver.faults import FaultSpecError, parse_fault
 from exo_driver.finger import PATIENTS, SimulatedFinger
+from exo_driver.serial_link import RigError
 from exo_driver.session import CONTROLLER_NAMES, build_executor
 from protocols import Protocol, ProtocolError, resolve_protocol
 from protocols.records import JOINTS, SafetyEvent, Sample, SessionStatus
@@ -27,7 +29,8 @@ def register(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("run", help="run one tendon-glide session on a rig",
                             description="Run a protocol on the simulated finger (or a real rig) through the "
                                         "controllers and the safety supervisor.")
-    p.add_argument("--rig", default="sim", help="sim (the simulated finger) or a serial port URL (default sim)")
+    p.add_argument("--rig", default="sim", metavar="sim|URL",
+                   help="sim (the simulated finger) or the rig's pyserial URL, e.g. /dev/ttyACM0 (default sim)")
     p.add_argument("--protocol", required=True, metavar="NAME|FILE", help="a built-in protocol name or a TOML file")
     p.add_argument("--controller", choices=CONTROLLER_NAMES, default="pi", help="position controller (default pi)")
     p.add_argument("--fast", action="store_true", help="simulation only: run on a synthetic clock, as fast as possible")
@@ -44,14 +47,7 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     protocol = _protocol(args.protocol)
-    if args.rig != "sim":
-        raise UsageError("exo-session run: argument --rig: only 'sim' is available in this release")
-    try:
-        faults = tuple(parse_fault(spec) for spec in args.fault)
-    except FaultSpecError as error:
-        raise UsageError(f"exo-session run: argument --fault: {error}") from None
-    clock = SyntheticClock() if args.fast else MonotonicClock()
-    rig = SimulatedFinger(clock, PATIENTS[args.finger], faults=faults, seed=args.seed)
+    clock, rig = _rig(args)
     collector = Collector(keep_samples=args.samples is not None)
     try:
         executor = build_executor(protocol, rig, clock, args.controller, sinks=[collector])
@@ -60,7 +56,11 @@ def run(args: argparse.Namespace) -> int:
     recorder = _recorder(args, protocol) if args.patient else None
     if recorder is not None:
         executor.sinks.append(recorder)
-    outcome = run_with_progress(executor, show=sys.stderr.isatty() and not args.json)
+    try:
+        outcome = run_with_progress(executor, show=sys.stderr.isatty() and not args.json)
+    except (RigError, CalibrationError) as error:
+        print(f"exo-session run: {error}", file=sys.stderr)  # the rig could not be used: nothing moved
+        return exit_codes.RUNTIME_FAILURE
     if recorder is not None:  # a crash before here leaves the session for the next start to mark interrupted
         args.session_id = recorder.finish(outcome.status, outcome.step_results)
     if args.samples:
@@ -72,6 +72,26 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(format_summary(summary))
     return exit_codes.SAFETY_TRIP if outcome.status is SessionStatus.TRIPPED else exit_codes.OK
+
+
+def _rig(args: argparse.Namespace):
+    """The simulated finger, or the real rig on a serial port (its options are simulation-only)."""
+    if args.rig == "sim":
+        try:
+            faults = tuple(parse_fault(spec) for spec in args.fault)
+        except FaultSpecError as error:
+            raise UsageError(f"exo-session run: argument --fault: {error}") from None
+        clock = SyntheticClock() if args.fast else MonotonicClock()
+        return clock, SimulatedFinger(clock, PATIENTS[args.finger], faults=faults, seed=args.seed)
+    simulation_only = [name for name, given in (("--fast", args.fast), ("--fault", args.fault),
+                                                ("--finger", args.finger != "typical")) if given]
+    if simulation_only:
+        raise UsageError(f"exo-session run: {', '.join(simulation_only)}: for the simulated finger only (--rig sim)")
+    from app.paths import data_dir
+    from exo_driver.calibration import CalibrationStore
+    from exo_driver.serial_rig import SerialRig  # the serial stack only when a rig is asked for
+
+    return MonotonicClock(), SerialRig(args.rig, CalibrationStore(data_dir()))
 
 
 def _recorder(args: argparse.Namespace, protocol: Protocol):

@@ -299,6 +299,23 @@ static void send_telemetry(node_t *n, uint32_t now, const node_inputs_t *in, con
     n->last_telemetry_us = now;
 }
 
+int16_t node_drive_duty(int16_t duty, uint16_t pressure_counts)
+{
+    if (duty > -NODE_BOOST_DEADBAND && duty < NODE_BOOST_DEADBAND) {
+        return 0;
+    }
+    int32_t boost = NODE_BOOST_DUTY;
+    if (duty < 0) {
+        int32_t above_zero = (int32_t)pressure_counts - (int32_t)NODE_PRESSURE_ZERO_COUNTS;
+        int32_t assist = above_zero > 0 ? above_zero * NODE_ASSIST_PER_1000_COUNTS / 1000 : 0;
+        boost = boost > assist ? boost - assist : 0;
+        int32_t reverse = (int32_t)duty - boost;
+        return (int16_t)(reverse < -10000 ? -10000 : reverse);
+    }
+    int32_t forward = (int32_t)duty + boost;
+    return (int16_t)(forward > 10000 ? 10000 : forward);
+}
+
 void node_tick(node_t *n, uint32_t now, uint32_t period, const node_inputs_t *in, node_outputs_t *out)
 {
     uint16_t status = 0;

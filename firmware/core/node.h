@@ -19,14 +19,23 @@ extern "C" {
 #endif
 
 /* Compiled-in limits: the power-on configuration and the most CONFIGURE may allow. */
-#define NODE_FW_MAX_PRESSURE_COUNTS 800u  /* ~62 kPa at the nominal 90 Pa per count and ~110 counts offset */
+#define NODE_FW_MAX_PRESSURE_COUNTS 3450u  /* ~300 kPa at the nominal 90 Pa per count and ~110 counts offset: above the host's 250 kPa reverse-on-load */
 #define NODE_FW_PLUNGER_MIN_COUNTS 100u   /* clear of the potentiometer's rails */
 #define NODE_FW_PLUNGER_MAX_COUNTS 3995u
 #define NODE_FW_WATCHDOG_MS 100u
 #define NODE_DEFAULT_TOUCH_THRESHOLD 901u /* 0.22 of full scale, the report's `touch < .22` */
 #define NODE_DEFAULT_TELEMETRY_HZ 100u
 #define NODE_DEFAULT_LINK_LOSS_RELEASE_MS 1000u
-#define NODE_RELEASE_DUTY 7500            /* 0.75, the report's release duty */
+#define NODE_RELEASE_DUTY 500             /* beyond friction: about 1 mm/s of plunger on the report's pump */
+/* A.1's friction boost (0.53: the duty that just starts the unloaded pump), made load-aware:
+ * pulling back, the syringe pressure already turns the screw, worth about 1.208 duty units
+ * per pressure count above zero (90 Pa/count, A.3's screw factor, 0.64 N·m stall torque at
+ * full duty), so the reverse boost is reduced by that much. exo_driver/pump.load_aware_duty
+ * is the same law in SI units. */
+#define NODE_BOOST_DUTY 5300
+#define NODE_BOOST_DEADBAND 50            /* |duty| below this is no command: no boost, no chatter */
+#define NODE_PRESSURE_ZERO_COUNTS 110     /* the amplifier's nominal zero */
+#define NODE_ASSIST_PER_1000_COUNTS 1208
 #define NODE_RELEASE_TIMEOUT_MS 20000u
 #define NODE_SENSOR_LOW 20u               /* a reading this close to a rail is a broken wire */
 #define NODE_SENSOR_HIGH 4075u
@@ -93,6 +102,11 @@ void node_tick(node_t *node, uint32_t now_us, uint32_t period_us, const node_inp
 
 /* Move up to `capacity` queued bytes (replies, telemetry, faults) into `buffer`. */
 size_t node_take_output(node_t *node, uint8_t *buffer, size_t capacity);
+
+/* The drive stage, after the node's decision: add the load-aware friction boost to an
+ * output duty for the motor driver. 0 stays 0 (and so does a deadband's worth), the sign never
+ * changes, so nothing the node stopped can start again here. */
+int16_t node_drive_duty(int16_t duty, uint16_t pressure_counts);
 
 #ifdef __cplusplus
 }

@@ -76,15 +76,17 @@ void sample(node_inputs_t *in)
     in->estop_button = estop_loop.read() != 0;
 }
 
-// Off first, on last: a driver is never enabled with a stale direction or duty.
-void apply(const node_outputs_t *out)
+// Off first, on last: a driver is never enabled with a stale direction or duty. The drive
+// stage adds the load-aware friction boost to what the node decided (node_drive_duty).
+void apply(const node_outputs_t *out, const node_inputs_t *in)
 {
     for (unsigned ch = 0; ch < WIRE_CHANNELS; ch++) {
         if (!out->enable[ch]) {
             motor_enable[ch]->write(0);
         }
-        motor_direction[ch]->write(out->duty[ch] > 0);  // 1 advances the plunger (the report's dr = 1)
-        int magnitude = out->duty[ch] < 0 ? -out->duty[ch] : out->duty[ch];
+        int16_t drive = node_drive_duty(out->duty[ch], in->pressure[ch]);
+        motor_direction[ch]->write(drive > 0);  // 1 advances the plunger (the report's dr = 1)
+        int magnitude = drive < 0 ? -drive : drive;
         motor_pwm[ch]->write((float)magnitude / WIRE_DUTY_SCALE);
         if (out->enable[ch]) {
             motor_enable[ch]->write(1);
@@ -135,7 +137,7 @@ int main()
             node_outputs_t out;
             sample(&in);
             node_tick(&node, us_ticker_read(), TICK_US, &in, &out);
-            apply(&out);
+            apply(&out, &in);
             led_session = node.session_open;
             led_estop = node.estop;
             led_limit = (node.previous_status & (WIRE_STATUS_PRESSURE_LIMIT_PROXIMAL | WIRE_STATUS_PRESSURE_LIMIT_DISTAL |

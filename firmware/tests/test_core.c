@@ -788,6 +788,20 @@ static void test_device_counts_what_it_rejects(void)
     CHECK(t && t->u.telemetry.rx_rejected == 2); /* the bad COBS run, then the empty frame */
 }
 
+static void test_the_drive_stage_adds_a_load_aware_friction_boost(void)
+{
+    CHECK_EQ(node_drive_duty(0, 2000), 0);            /* off stays off */
+    CHECK_EQ(node_drive_duty(49, 2000), 0);           /* below the deadband: no kick */
+    CHECK_EQ(node_drive_duty(-49, 2000), 0);
+    CHECK_EQ(node_drive_duty(1000, 2000), 6300);      /* forward: the full boost */
+    CHECK_EQ(node_drive_duty(6000, 0), 10000);        /* capped at full duty */
+    CHECK_EQ(node_drive_duty(-1000, 110), -6300);     /* back, unpressured: the full boost */
+    /* back at 1110 counts (90 kPa): the pressure is worth 1208 duty units, the boost shrinks */
+    CHECK_EQ(node_drive_duty(-1000, 1110), -(1000 + 5300 - 1208));
+    CHECK_EQ(node_drive_duty(-1000, 4000), -1601);    /* near full scale the pressure does most of it */
+    CHECK_EQ(node_drive_duty(-9000, 110), -10000);
+}
+
 int main(void)
 {
     test_crc_check_value();
@@ -818,5 +832,6 @@ int main(void)
     test_heartbeats_keep_the_link_but_not_the_motors();
     test_telemetry_follows_the_configured_rate();
     test_device_counts_what_it_rejects();
+    test_the_drive_stage_adds_a_load_aware_friction_boost();
     return check_report("test_core");
 }

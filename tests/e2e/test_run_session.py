@@ -134,10 +134,17 @@ def test_a_plan_the_finger_cannot_make_within_its_limits_does_not_start(tmp_path
     (["--protocol", "tendon-glide-standard", "--fault", "melt@3"], "--fault"),
     (["--protocol", "tendon-glide-standard", "--fault", "stuck@soon"], "--fault"),
     (["--protocol", "tendon-glide-standard", "--fault", "stuck@3:thumb"], "--fault"),
-    (["--protocol", "tendon-glide-standard", "--rig", "/dev/ttyNOPE"], "--rig"),
+    (["--protocol", "tendon-glide-standard", "--rig", "/dev/ttyNOPE", "--fast"], "--fast"),
 ])
 def test_bad_arguments_exit_2_with_one_line(args, names):
     result = run(*args)
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and names in lines[0] and "Traceback" not in result.stderr
+
+
+def test_a_rig_that_cannot_be_reached_is_one_line_and_exit_1():
+    result = run("--protocol", "tendon-glide-standard", "--rig", "/dev/ttyNOPE")
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "/dev/ttyNOPE" in lines[0] and "Traceback" not in result.stderr

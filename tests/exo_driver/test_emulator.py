@@ -68,7 +68,8 @@ def test_the_pressure_limit_holds_whatever_the_host_commands():
     host.run(8.0, Command((10000, 10000)))
     last = host.telemetry[-1]
     assert last.applied_duty == (0, 0) and last.status & Status.PRESSURE_LIMIT_PROXIMAL
-    assert all(t.pressure[0] < FW_MAX_PRESSURE_COUNTS + 20 for t in host.telemetry)  # a lag's overshoot at most
+    # At most the rise of a few ticks of the stand-in's lag (30 kPa/mm at 10 mm/s is 33 counts a tick).
+    assert all(t.pressure[0] < FW_MAX_PRESSURE_COUNTS + 100 for t in host.telemetry)
     assert {f.code for f in host.faults} == {wire.FaultCode.PRESSURE_LIMIT}
 
 
@@ -92,7 +93,7 @@ def test_a_silent_host_gets_its_finger_released_after_a_second():
     host.run(1.0, Command((8000, 8000)))  # the last command arrives at 0.99 s
     host.run(0.98)
     assert not host.telemetry[-1].status & Status.RELEASING  # 0.99 s of silence: not yet
-    host.run(3.0)
+    host.run(5.0)  # the release retracts slowly (about 1 mm/s beyond friction)
     assert any(t.status & Status.RELEASING for t in host.telemetry)
     assert wire.FaultCode.LINK_LOSS in [f.code for f in host.faults]
     assert max(host.finger.pressure_pa) < 300
@@ -114,3 +115,16 @@ def test_nothing_moves_without_a_handshake():
     host = Host()
     host.run(0.5, Command((8000, 8000)))
     assert host.telemetry == [] and host.finger.piston_m == [0.0, 0.0]
+
+
+def test_the_drive_stage_matches_the_c_law_and_the_hosts_si_law():
+    from exo_driver.emulated_firmware import drive_duty
+    from exo_driver.pump import PumpParameters, load_aware_duty
+
+    assert [drive_duty(d, p) for d, p in [(0, 2000), (49, 2000), (1000, 2000), (6000, 0), (-1000, 110),
+                                          (-1000, 1110), (-1000, 4000), (-9000, 110)]] == [
+        0, 0, 6300, 10000, -6300, -(1000 + 5300 - 1208), -1601, -10000]
+    params = PumpParameters()
+    for duty, counts in [(-1000, 1110), (-2000, 2500), (3000, 900)]:
+        si = load_aware_duty(duty / 10000, (counts - 110) * 90.0, params)
+        assert drive_duty(duty, counts) / 10000 == pytest.approx(si, abs=2e-3)  # the same law, integer-rounded

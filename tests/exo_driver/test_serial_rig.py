@@ -12,6 +12,7 @@ import pytest
 
 from exo_driver import wire
 from exo_driver.calibration import CalibrationError, CalibrationStore
+from exo_driver.emulated_firmware import FW_MAX_PRESSURE_COUNTS
 from exo_driver.clock import MonotonicClock
 from exo_driver.rig import RELEASE, RigCommand
 from exo_driver.serial_link import LinkMonitor, RigError, SerialLink
@@ -109,7 +110,7 @@ def test_the_device_limits_come_from_the_calibration(emulator):
         applied = rig.link.applied
         calibration = true_calibration()
         expected = round(calibration.pressure_pa[0].counts(rig.limits.max_pressure_pa[0]))
-        assert applied.limits[0].max_pressure_counts == min(expected, 800)
+        assert applied.limits[0].max_pressure_counts == min(expected, FW_MAX_PRESSURE_COUNTS)
         assert applied.limits[1].plunger_max_counts == round(calibration.piston_m[1].counts(0.015))
     finally:
         rig.close()

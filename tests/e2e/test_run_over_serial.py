@@ -1,0 +1,59 @@
+"""A session through the emulated rig over real pyserial: the same as on the simulated finger."""
+
+import dataclasses
+import os
+import subprocess
+
+import pytest
+
+from exo_driver.clock import MonotonicClock, SyntheticClock
+from exo_driver.finger import SimulatedFinger
+from exo_driver.serial_rig import SerialRig
+from exo_driver.session import build_executor
+from exo_driver.supervisor import SupervisorConfig
+from protocols import load_protocol_file, protocol_to_toml, resolve_protocol, validate_protocol
+from protocols.records import SessionStatus
+from tests.emulated_rigs import EMULATOR_SEED, EXO, true_calibration
+
+
+@pytest.fixture
+def short_protocol(tmp_path):
+    """One full-range repetition of three poses: a real-time session of about half a minute."""
+    data = resolve_protocol("tendon-glide-standard").model_dump(mode="json")
+    data.update(repetitions=1, warmup_cycles=0, rest_s=0, steps=[
+        {"pose": "tabletop", "hold_s": 3.0}, {"pose": "straight-fist", "hold_s": 3.0},
+        {"pose": "straight-hand", "hold_s": 2.0}])
+    path = tmp_path / "short.toml"
+    path.write_text(protocol_to_toml(validate_protocol(data, "test")))
+    return path
+
+
+def test_a_session_over_the_emulator_matches_the_simulated_rig(emulator_process, short_protocol):
+    """In this process, so the loop's deadline checks can be relaxed for a shared, loaded test
+    machine (a 50 ms stall of the whole machine is a real trip on a patient's computer, not a
+    finding here); the link, the emulated firmware and the finger are the real ones."""
+    _, device = emulator_process
+    protocol = load_protocol_file(short_protocol)
+    relaxed = dataclasses.replace(SupervisorConfig(), deadline_warn_s=1.0, deadline_hold_s=2.0)
+    clock = MonotonicClock()
+    over_serial = build_executor(protocol, SerialRig(device, true_calibration(EMULATOR_SEED)), clock,
+                                 supervisor_config=relaxed).run()
+    synthetic = SyntheticClock()
+    simulated = build_executor(protocol, SimulatedFinger(synthetic, seed=0), synthetic).run()
+    assert over_serial.status is simulated.status is SessionStatus.COMPLETED, over_serial.events
+    assert [r.pose for r in over_serial.step_results] == [r.pose for r in simulated.step_results]
+    for a, b in zip(over_serial.step_results, simulated.step_results):
+        assert a.reached and b.reached
+        # Sensor noise, ADC quantisation and the link's latency: within a degree and half a second.
+        assert a.mean_error_deg == pytest.approx(b.mean_error_deg, abs=1.0)
+        assert a.time_to_reach_s == pytest.approx(b.time_to_reach_s, abs=0.5)
+        assert a.max_overshoot_deg <= b.max_overshoot_deg + 1.0
+
+
+def test_an_uncalibrated_rig_is_one_line_and_nothing_moves(emulator_process, short_protocol, tmp_path):
+    _, device = emulator_process
+    env = {**os.environ, "EXO_SESSION_DATA_DIR": str(tmp_path / "empty")}
+    result = subprocess.run([EXO, "run", "--protocol", str(short_protocol), "--rig", device], capture_output=True,
+                            text=True, env=env)
+    assert result.returncode == 1
+    assert len(result.stderr.strip().splitlines()) == 1 and "calibrat" in result.stderr
