@@ -45,6 +45,10 @@ class SerialRig:
 
     # ---- the Rig protocol ----------------------------------------------------------------
 
+    #: Telemetry may pause this many 10 ms ticks (USB and OS scheduling) before the supervisor
+    #: calls the readings stale; the link itself is lost after LINK_TIMEOUT_S.
+    tolerated_gap_ticks = 7
+
     def start(self) -> RigInfo:
         """Connect (the first time), handshake and configure the device's own limits."""
         if self._link is None:

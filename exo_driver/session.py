@@ -7,6 +7,7 @@ command line, the apps and the fault campaign all run sessions the same way.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 
 from exo_driver.clock import Clock
 from exo_driver.controllers import (
@@ -17,10 +18,10 @@ from exo_driver.controllers import (
     MRACController,
     PIController,
 )
-from exo_driver.finger import RESTORING_FORCE_N
-from exo_driver.pump import REPORT_BREAKAWAY_DUTY, PumpParameters
 from exo_driver.executor import Executor, ExecutorPlan, SessionSink
+from exo_driver.finger import RESTORING_FORCE_N
 from exo_driver.kinematics import DeviceModel
+from exo_driver.pump import REPORT_BREAKAWAY_DUTY, PumpParameters
 from exo_driver.rig import Rig
 from exo_driver.supervisor import SafetyLimits, Supervisor, SupervisorConfig
 from protocols import Protocol, build_trajectory
@@ -79,5 +80,11 @@ def build_executor(
     device = device or DeviceModel()
     limits = safety_limits(protocol)
     plan = ExecutorPlan(build_trajectory(protocol), limits, make_channel_controllers(controller), device)
-    supervisor = Supervisor(limits, device, supervisor_config)
+    config = supervisor_config or SupervisorConfig()
+    # A serial link delivers telemetry at the loop's own rate with jitter: it may go quiet for
+    # a few ticks without being lost (the link-loss check is its own, at 100 ms).
+    gap = getattr(rig, "tolerated_gap_ticks", 0)
+    if gap:
+        config = replace(config, stale_ticks=config.stale_ticks + gap)
+    supervisor = Supervisor(limits, device, config)
     return Executor(rig, plan, supervisor, clock, sinks, end_on_trip=end_on_trip)

@@ -68,8 +68,9 @@ class SupervisorConfig:
     blocked_effort: float = 0.9
     blocked_ticks: int = 25
     blocked_piston_m: float = 0.05e-3
-    #: Consecutive ticks without a reading before the trip (the first is motors-off only).
-    stale_ticks: int = 2
+    #: Consecutive ticks without a new reading before the trip (until then: motors off for the
+    #: tick). A serial link at the loop's own rate can miss one tick, or two, under load.
+    stale_ticks: int = 3
     #: A tick later than this is recorded; later than the hold level stops the motors.
     deadline_warn_s: float = 0.005
     deadline_hold_s: float = 0.05

@@ -44,10 +44,12 @@ def test_a_session_over_the_emulator_matches_the_simulated_rig(emulator_process,
     assert [r.pose for r in over_serial.step_results] == [r.pose for r in simulated.step_results]
     for a, b in zip(over_serial.step_results, simulated.step_results):
         assert a.reached and b.reached
-        # Sensor noise, ADC quantisation and the link's latency: within a degree and half a second.
+        # Sensor noise, ADC quantisation and the link's latency and jitter: within a degree and
+        # half a second; the extra latency adds up to a couple of degrees of overshoot.
         assert a.mean_error_deg == pytest.approx(b.mean_error_deg, abs=1.0)
         assert a.time_to_reach_s == pytest.approx(b.time_to_reach_s, abs=0.5)
-        assert a.max_overshoot_deg <= b.max_overshoot_deg + 1.0
+        assert a.max_overshoot_deg == pytest.approx(b.max_overshoot_deg, abs=2.5)
+        assert a.max_overshoot_deg < protocol.overshoot_tolerance_deg
 
 
 def test_an_uncalibrated_rig_is_one_line_and_nothing_moves(emulator_process, short_protocol, tmp_path):
@@ -57,3 +59,19 @@ def test_an_uncalibrated_rig_is_one_line_and_nothing_moves(emulator_process, sho
                             text=True, env=env)
     assert result.returncode == 1
     assert len(result.stderr.strip().splitlines()) == 1 and "calibrat" in result.stderr
+
+
+def test_killing_the_emulator_mid_session_ends_it_in_the_safe_state_with_the_event(emulator_process, short_protocol):
+    from tests.emulated_rigs import PRODUCT_LINK_TIMEOUT_S
+
+    process, device = emulator_process
+    protocol = load_protocol_file(short_protocol)
+    relaxed = dataclasses.replace(SupervisorConfig(), deadline_warn_s=1.0, deadline_hold_s=2.0)
+    rig = SerialRig(device, true_calibration(EMULATOR_SEED), link_timeout_s=PRODUCT_LINK_TIMEOUT_S)
+    executor = build_executor(protocol, rig, MonotonicClock(), supervisor_config=relaxed)
+    executor.on_tick = lambda tick: process.kill() if tick == 300 else None  # 3 s in, mid-move
+    outcome = executor.run()
+    assert outcome.status is SessionStatus.TRIPPED and outcome.trip_reason == "link_lost"
+    (event,) = [e for e in outcome.events if e.reason == "link_lost"]
+    assert event.action.value == "disable" and event.t_s > 3.0
+    assert rig.link_lost and rig.read() is None  # nothing more from the device, and no reconnect

@@ -89,12 +89,13 @@ def test_lagging_behind_a_destination_is_not_overshoot(sup):
     assert sup.action is None
 
 
-def test_missing_reading_turns_motors_off_then_trips_on_the_second(sup):
+def test_missing_readings_turn_motors_off_then_trip_on_the_third(sup):
     feed(sup)
-    first = sup.check(0.02, None, HOLD_POSE, HOLD_POSE, (1, 1))
-    assert first.action is None and sup.gate((0.5, 0.5), first) == MOTORS_OFF
-    second = sup.check(0.03, None, HOLD_POSE, HOLD_POSE, (1, 1))
-    assert second.action is SafetyAction.RELEASE
+    for t in (0.02, 0.03):
+        verdict = sup.check(t, None, HOLD_POSE, HOLD_POSE, (1, 1))
+        assert verdict.action is None and sup.gate((0.5, 0.5), verdict) == MOTORS_OFF
+    third = sup.check(0.04, None, HOLD_POSE, HOLD_POSE, (1, 1))
+    assert third.action is SafetyAction.RELEASE
     assert reasons(sup) == [("stale_sensor", SafetyAction.RELEASE)]
 
 
