@@ -13,17 +13,8 @@ from exo_driver.rig import RELEASED_PISTON_M
 from exo_driver.session import build_executor
 from protocols import resolve_protocol, validate_protocol
 from protocols.records import SafetyAction, SessionStatus
+from tests.sinks import KeepSink
 
-
-class Keep:
-    def __init__(self):
-        self.samples, self.events = [], []
-
-    def sample(self, s):
-        self.samples.append(s)
-
-    def event(self, e):
-        self.events.append(e)
 
 
 def short_standard(**changes):
@@ -35,7 +26,7 @@ def short_standard(**changes):
 def session(protocol=None, patient=None, faults=(), end_on_trip=True, seed=2):
     clock = SyntheticClock()
     rig = SimulatedFinger(clock, patient or PATIENTS["typical"], faults=faults, seed=seed)
-    keep = Keep()
+    keep = KeepSink()
     executor = build_executor(protocol or short_standard(), rig, clock, sinks=[keep], end_on_trip=end_on_trip)
     return executor, rig, keep
 

@@ -10,22 +10,13 @@ from exo_driver.kinematics import FingerGeometry
 from exo_driver.session import build_executor
 from protocols import resolve_protocol
 from protocols.records import SessionStatus
+from tests.sinks import KeepSink
 
 GEOMETRY = FingerGeometry()
 #: MRAC trips on this finger (it oscillates); errors are compared where all three ran.
 COMPARED_S = 160.0
 LARGEST_MOVE_DEG = 85.0
 
-
-class Keep:
-    def __init__(self):
-        self.samples, self.events = [], []
-
-    def sample(self, s):
-        self.samples.append(s)
-
-    def event(self, e):
-        self.events.append(e)
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +25,7 @@ def runs():
     out = {}
     for name in ("pi", "mrac", "hybrid"):
         clock = SyntheticClock()
-        keep = Keep()
+        keep = KeepSink()
         outcome = build_executor(protocol, SimulatedFinger(clock, seed=0), clock, name, sinks=[keep]).run()
         out[name] = (outcome, keep)
     return out
