@@ -16,7 +16,6 @@ from protocols.records import SafetyAction, SessionStatus
 from tests.sinks import KeepSink
 
 
-
 def short_standard(**changes):
     data = resolve_protocol("tendon-glide-standard").model_dump(mode="json")
     data.update(repetitions=1, warmup_cycles=0, rest_s=2, **changes)

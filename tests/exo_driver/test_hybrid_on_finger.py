@@ -18,7 +18,6 @@ COMPARED_S = 160.0
 LARGEST_MOVE_DEG = 85.0
 
 
-
 @pytest.fixture(scope="module")
 def runs():
     protocol = resolve_protocol("tendon-glide-standard")
