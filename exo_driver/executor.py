@@ -24,6 +24,7 @@ from exo_driver.kinematics import CHANNEL_JOINTS, DeviceModel
 from exo_driver.rig import MOTORS_OFF, RELEASE, RELEASED_PISTON_M, Rig, RigCommand, RigReading
 from exo_driver.supervisor import SafetyLimits, Supervisor
 from protocols.records import JOINTS, SafetyAction, SafetyEvent, Sample, SessionStatus, StepResult
+from protocols.trajectory import Trajectory
 
 CONTROL_PERIOD_S = 0.01
 #: After the session (or a trip) the pistons must be back at rest within this time.
@@ -113,9 +114,9 @@ class _Controls:
 
 @dataclass
 class ExecutorPlan:
-    """A trajectory (protocols.trajectory.Trajectory) and the limits it must respect."""
+    """A trajectory and the limits it must respect."""
 
-    trajectory: object
+    trajectory: Trajectory
     limits: SafetyLimits
     controllers: Sequence[Controller]
     device: DeviceModel = field(default_factory=DeviceModel)
