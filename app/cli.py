@@ -1,4 +1,8 @@
-"""The `exo-session` entry point: one parser, subcommands in app/commands, one-line errors."""
+"""The `exo-session` entry point: one parser, subcommands in app/commands, one-line errors.
+
+With no subcommand it opens the patient app; that path builds only the small parser of the
+app's options, so the other command modules (and scipy, matplotlib) are never imported.
+"""
 
 from __future__ import annotations
 
@@ -7,13 +11,28 @@ import sys
 
 from app import exit_codes
 from app.arguments import Parser, UsageError
-from app.commands import db as db_command
-from app.commands import assign, export, history, patient, protocol, run, safety, sim
-from db.errors import RecordError
+from app.commands.patient_app import add_app_options, run_patient_app
+
+COMMANDS = ("sim", "protocol", "run", "safety", "patient", "assign", "history", "export", "db", "therapist")
+DESCRIPTION = ("Tendon-glide rehabilitation on a soft hand exoskeleton. With no COMMAND: the patient app "
+               "(today's exercise, the session, history).")
+
+
+def build_app_parser() -> Parser:
+    """The parser of `exo-session [--db URL] [--rig sim] [--patient ID] [--demo] [--speed X]`."""
+    parser = Parser(prog="exo-session", description=DESCRIPTION)
+    add_app_options(parser)
+    parser.set_defaults(handler=run_patient_app)
+    return parser
 
 
 def build_parser() -> Parser:
-    parser = Parser(prog="exo-session", description="Tendon-glide rehabilitation on a soft hand exoskeleton.")
+    from app.commands import db as db_command
+    from app.commands import assign, export, history, patient, protocol, run, safety, sim, therapist
+
+    parser = Parser(prog="exo-session", description=DESCRIPTION)
+    add_app_options(parser)
+    parser.set_defaults(handler=run_patient_app)
     commands = parser.add_subparsers(title="commands", metavar="COMMAND")
     sim.register(commands)
     protocol.register(commands)
@@ -24,18 +43,22 @@ def build_parser() -> Parser:
     history.register(commands)
     export.register(commands)
     db_command.register(commands)
+    therapist.register(commands)
     return parser
 
 
+def _names_a_command(argv: list[str]) -> bool:
+    return any(token in COMMANDS or token in ("-h", "--help") for token in argv)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    from db.errors import RecordError
+
+    argv = sys.argv[1:] if argv is None else argv
     try:
+        parser = build_parser() if _names_a_command(argv) else build_app_parser()
         args = parser.parse_args(argv)
-        handler = getattr(args, "handler", None)
-        if handler is None:
-            parser.print_help()
-            return exit_codes.OK
-        return handler(args)
+        return args.handler(args)
     except UsageError as error:
         print(error, file=sys.stderr)
         return exit_codes.BAD_INPUT

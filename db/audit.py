@@ -20,6 +20,9 @@ from db.errors import InvalidRecordError
 from db.models import AuditEntry, Assignment, Clinician, ComfortReport, Patient, ProtocolVersion, TherapySession
 
 AUDITED = (Patient, Clinician, ProtocolVersion, Assignment, TherapySession, ComfortReport)
+#: Columns whose values the log names as changed but never copies (a passphrase hash is a secret too).
+REDACTED_COLUMNS = frozenset({"passphrase_hash"})
+REDACTED = "(redacted)"
 
 
 class RecordSession(Session):
@@ -44,9 +47,15 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def _logged(key: str, value: Any) -> Any:
+    if key in REDACTED_COLUMNS and value is not None:
+        return REDACTED
+    return _jsonable(value)
+
+
 def _columns(obj) -> dict[str, Any]:
     mapper = inspect(obj).mapper
-    return {c.key: _jsonable(getattr(obj, c.key)) for c in mapper.column_attrs}
+    return {c.key: _logged(c.key, getattr(obj, c.key)) for c in mapper.column_attrs}
 
 
 def _changes(obj) -> dict[str, Any]:
@@ -57,7 +66,7 @@ def _changes(obj) -> dict[str, Any]:
         if history.has_changes():
             old = history.deleted[0] if history.deleted else None
             new = history.added[0] if history.added else None
-            changed[attr.key] = {"old": _jsonable(old), "new": _jsonable(new)}
+            changed[attr.key] = {"old": _logged(attr.key, old), "new": _logged(attr.key, new)}
     return changed
 
 

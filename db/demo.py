@@ -24,6 +24,7 @@ from db.audit import record_session
 from db.models import SafetyEventRow, SampleChunk, TherapySession
 from db.recorder import CHUNK_SAMPLES, chunk_values, close_session, event_values, software_version
 from db.store import add_patient, assign_protocol, record_comfort, store_protocol_version
+from protocols import load_builtin_protocol, validate_protocol
 from protocols.records import JOINTS, SafetyAction, SafetyEvent, SessionStatus, StepResult
 
 RATE_HZ = 100.0
@@ -32,24 +33,11 @@ DEMO_TIMEZONE = "Europe/Berlin"
 DEMO_RRULE = "FREQ=DAILY;BYHOUR=9,14,19;BYMINUTE=0;BYSECOND=0"
 DEMO_START = datetime(2026, 1, 5, tzinfo=ZoneInfo(DEMO_TIMEZONE))  # a Monday
 
-#: The protocol the demo patient is assigned (the protocols package's schema may grow; the
-#: record keeps whatever validated JSON it is given).
-DEMO_PROTOCOL = {
-    "name": "tendon-glide-standard",
-    "version": 1,
-    "description": "The five tendon-glide poses, held 5 s each, 15 repetitions.",
-    "repetitions": 15,
-    "transition_s": 3.0,
-    "steps": [
-        {"pose": "straight", "target_deg": {"mcp": 0.0, "pip": 0.0, "dip": 0.0}, "hold_s": 5.0},
-        {"pose": "hook", "target_deg": {"mcp": 0.0, "pip": 90.0, "dip": 70.0}, "hold_s": 5.0},
-        {"pose": "full_fist", "target_deg": {"mcp": 85.0, "pip": 100.0, "dip": 70.0}, "hold_s": 5.0},
-        {"pose": "tabletop", "target_deg": {"mcp": 85.0, "pip": 0.0, "dip": 0.0}, "hold_s": 5.0},
-        {"pose": "straight_fist", "target_deg": {"mcp": 85.0, "pip": 100.0, "dip": 5.0}, "hold_s": 5.0},
-    ],
-    "range_limits_deg": {"mcp": [-10.0, 90.0], "pip": [-5.0, 105.0], "dip": [-5.0, 80.0]},
-    "overshoot_tolerance_deg": 8.0,
-}
+#: The demo patient is assigned the built-in standard protocol itself (valid content, so the
+#: apps and `exo-session run --patient` can run it and store the same version without a clash).
+#: The synthetic sessions move through its steps with a fixed transition time.
+DEMO_PROTOCOL = load_builtin_protocol("tendon-glide-standard").model_dump(mode="json")
+DEMO_TRANSITION_S = 3.0
 CONTROLLED_JOINTS = ("mcp", "pip")
 JOINT_MAX_DEG = np.array([85.0, 100.0, 70.0])
 
@@ -64,8 +52,8 @@ class DemoRecord:
 
 def _trajectory(duration_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[int, int, int, int]]]:
     """Target angles (n × 3), segment index per tick, and (rep, step, start, end) of each hold."""
-    steps = DEMO_PROTOCOL["steps"]
-    ramp = DEMO_PROTOCOL["transition_s"]
+    steps = validate_protocol(DEMO_PROTOCOL, "demo protocol").steps
+    ramp = DEMO_TRANSITION_S
     n = int(round(duration_s * RATE_HZ))
     t = np.arange(n) / RATE_HZ
     target = np.zeros((n, 3))
@@ -75,8 +63,8 @@ def _trajectory(duration_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
     start, index, segment_index = 0.0, 0, 0
     while start < duration_s:
         rep, step = divmod(index, len(steps))
-        pose = np.array([steps[step]["target_deg"][j] for j in JOINTS])
-        hold = steps[step]["hold_s"]
+        pose = np.array(steps[step].target_deg)
+        hold = steps[step].hold_s
         in_ramp = (t >= start) & (t < start + ramp)
         phase = (t[in_ramp] - start) / ramp
         target[in_ramp] = previous + (pose - previous) * (0.5 - 0.5 * np.cos(np.pi * phase))[:, None]
@@ -142,7 +130,7 @@ def _step_results(target, measured, holds) -> list[StepResult]:
         results.append(StepResult(
             repetition=rep, step=step, pose=DEMO_PROTOCOL["steps"][step]["pose"],
             target_deg=tuple(float(v) for v in pose_target), reached=bool(reached_at.size),
-            time_to_reach_s=float(reached_at[0] / RATE_HZ + DEMO_PROTOCOL["transition_s"]) if reached_at.size else None,
+            time_to_reach_s=float(reached_at[0] / RATE_HZ + DEMO_TRANSITION_S) if reached_at.size else None,
             max_overshoot_deg=float(max(0.0, overshoot.max())), mean_error_deg=round(mean_error, 4),
         ))
     return results

@@ -75,6 +75,8 @@ class Clinician(Base):
     identifier: Mapped[str] = mapped_column(String(64), unique=True)
     name: Mapped[str] = mapped_column(String(200))
     created_at: Mapped[datetime]
+    #: The therapist app's passphrase: "scrypt$n$r$p$salt$hash" (app/ui/passphrase.py); never the passphrase.
+    passphrase_hash: Mapped[str | None] = mapped_column(String(200))
 
 
 class ProtocolVersion(Base):

@@ -71,6 +71,26 @@ def get_patient(engine: Engine, identifier: str) -> Patient:
     return patient
 
 
+def update_patient(
+    engine: Engine, identifier: str, name: str, birth_date: date | None = None,
+    affected_hand: str | None = None, notes: str | None = None, actor: str | None = None,
+) -> Patient:
+    """Change a patient's details (the identifier stays: sessions and exports refer to it)."""
+    name = _check_name(name)
+    if affected_hand is not None and affected_hand not in HANDS:
+        raise InvalidRecordError(f"hand {affected_hand!r}: choose left or right")
+    if birth_date is not None and birth_date > date.today():
+        raise InvalidRecordError(f"birth date {birth_date.isoformat()} is in the future")
+    with record_session(engine, actor) as orm:
+        patient = orm.scalar(select(Patient).where(Patient.identifier == identifier))
+        if patient is None:
+            raise NotFoundError(f"patient {identifier}: no such patient")
+        patient.name, patient.birth_date, patient.affected_hand = name, birth_date, affected_hand
+        patient.notes = notes or None
+        orm.commit()
+        return patient
+
+
 def list_patients(engine: Engine) -> list[Patient]:
     with record_session(engine) as orm:
         return list(orm.scalars(select(Patient).order_by(Patient.identifier)))
@@ -83,6 +103,31 @@ def add_clinician(engine: Engine, identifier: str, name: str, actor: str | None 
             raise InvalidRecordError(f"clinician {identifier} exists already")
         clinician = Clinician(identifier=identifier, name=_check_name(name), created_at=datetime.now(timezone.utc))
         orm.add(clinician)
+        orm.commit()
+        return clinician
+
+
+def list_clinicians(engine: Engine) -> list[Clinician]:
+    with record_session(engine) as orm:
+        return list(orm.scalars(select(Clinician).order_by(Clinician.identifier)))
+
+
+def get_clinician(engine: Engine, identifier: str) -> Clinician:
+    with record_session(engine) as orm:
+        clinician = orm.scalar(select(Clinician).where(Clinician.identifier == identifier))
+    if clinician is None:
+        raise NotFoundError(f"clinician {identifier}: no such clinician")
+    return clinician
+
+
+def set_clinician_passphrase_hash(engine: Engine, identifier: str, passphrase_hash: str,
+                                  actor: str | None = None) -> Clinician:
+    """Store the salted hash of a clinician's passphrase (the audit log names the change, never the hash)."""
+    with record_session(engine, actor) as orm:
+        clinician = orm.scalar(select(Clinician).where(Clinician.identifier == identifier))
+        if clinician is None:
+            raise NotFoundError(f"clinician {identifier}: no such clinician")
+        clinician.passphrase_hash = passphrase_hash
         orm.commit()
         return clinician
 

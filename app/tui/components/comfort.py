@@ -1,0 +1,91 @@
+"""After the session: how much pain (0–10, one key each: 0–9 and T for ten), an optional note."""
+
+from __future__ import annotations
+
+from rich.text import Text
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import Vertical
+from textual.screen import Screen
+from textual.widgets import Input, Static
+
+from app.tui.components.keys import KeyBar
+from app.tui.sessions import FinishedSession
+from protocols import Protocol
+
+TEN_KEY = "t"
+SCALE = ("0 = no pain", "5 = moderate", "10 = worst pain imaginable")
+
+
+class ComfortScreen(Screen):
+    AUTO_FOCUS = None  # the digit keys are the rating; the note field takes keys only after N
+    BINDINGS = [
+        *[Binding(str(d), f"pain({d})", show=False) for d in range(10)],
+        Binding(TEN_KEY, "pain(10)", show=False),
+        Binding("n", "note", "Note", show=False),
+        Binding("enter", "save", "Save", show=False),
+    ]
+
+    def __init__(self, finished: FinishedSession, protocol: Protocol) -> None:
+        super().__init__()
+        self.finished = finished
+        self.protocol = protocol
+        self.pain: int | None = None
+
+    def compose(self) -> ComposeResult:
+        with Vertical(id="comfort"):
+            yield Static(Text("How much pain do you feel now?", style="bold bright_white"), classes="title")
+            yield Static(Text("Press a number key: " + ",  ".join(SCALE) + f"  (press {TEN_KEY.upper()} for 10)",
+                              style="bright_white"))
+            yield Static(id="scale")
+            yield Static(id="chosen")
+            yield Input(placeholder="A note for your therapist (optional), then Enter", id="note", max_length=500,
+                        disabled=True)
+        yield KeyBar([("0-9", "Pain"), (TEN_KEY.upper(), "Pain 10")], id="keys")
+
+    def on_mount(self) -> None:
+        self.query_one("#note").display = False
+        self._draw()
+
+    def _draw(self) -> None:
+        scale = Text()
+        for value in range(11):
+            style = "bold black on bright_yellow" if value == self.pain else "bold bright_white on grey23"
+            scale.append(f" {value} ", style=style)
+            scale.append(" ")
+        self.query_one("#scale", Static).update(scale)
+        chosen = "" if self.pain is None else f"Your pain: {self.pain} of 10"
+        self.query_one("#chosen", Static).update(Text(chosen, style="bold bright_green"))
+        keys = [("0-9", "Pain"), (TEN_KEY.upper(), "Pain 10")]
+        if self.pain is not None:
+            keys += [("N", "Add a note"), ("ENTER", "Save")]
+        self.query_one("#keys", KeyBar).show(keys)
+
+    def action_pain(self, value: int) -> None:
+        if self.query_one("#note", Input).has_focus:
+            return
+        self.pain = value
+        self._draw()
+
+    def action_note(self) -> None:
+        if self.pain is None:
+            return
+        note = self.query_one("#note", Input)
+        note.display, note.disabled = True, False
+        note.focus()
+        self.query_one("#keys", KeyBar).show([("ENTER", "Save")])
+
+    def on_input_submitted(self, event: Input.Submitted) -> None:
+        self.action_save()
+
+    def action_save(self) -> None:
+        if self.pain is None:
+            return
+        from db import record_comfort
+
+        from app.tui.components.summary import SummaryScreen
+
+        note = self.query_one("#note", Input).value.strip() or None
+        record_comfort(self.app.engine, self.finished.session_id, self.pain, note,
+                       actor=f"patient {self.app.patient_id}")
+        self.app.switch_screen(SummaryScreen(self.finished, self.protocol, pain=self.pain))

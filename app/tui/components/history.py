@@ -1,0 +1,59 @@
+"""Past sessions and the range of motion over them: each joint's best flexion per session as bars."""
+
+from __future__ import annotations
+
+from rich.text import Text
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import Vertical
+from textual.screen import Screen
+from textual.widgets import DataTable, Static
+
+from app.tui.components.keys import KeyBar
+from app.tui.patient_data import history_rows
+from app.tui.plots import bar_row
+from protocols.records import JOINTS
+
+#: The newest sessions the chart shows, one column each.
+CHART_SESSIONS = 40
+JOINT_NAMES = {"mcp": "Knuckle (MCP)", "pip": "Middle (PIP)", "dip": "Tip (DIP)"}
+STATUS_WORDS = {"completed": "completed", "stopped": "stopped", "tripped": "safety stop", "interrupted": "interrupted"}
+
+
+def rom_chart(series: dict[str, list[float | None]]) -> Text:
+    text = Text("How far each joint bent (best of each session, oldest on the left)\n", style="bold bright_cyan")
+    for joint in JOINTS:
+        values = series[joint][-CHART_SESSIONS:]
+        seen = [v for v in values if v is not None]
+        text.append(f" {JOINT_NAMES[joint]:<15}", style="bold bright_white")
+        text.append(bar_row(values, 110.0), style="bright_green")
+        if seen:
+            text.append(f"  {seen[0]:.0f}° → {seen[-1]:.0f}°", style="bold bright_white")
+        text.append("\n")
+    return text
+
+
+class HistoryScreen(Screen):
+    BINDINGS = [Binding("b", "back", "Back", show=False), Binding("escape", "back", "Back", show=False)]
+
+    def compose(self) -> ComposeResult:
+        with Vertical(id="history"):
+            yield Static(Text("Your sessions", style="bold bright_white"), classes="title")
+            yield Static(id="chart")
+            yield DataTable(id="sessions", zebra_stripes=True, cursor_type="row")
+        yield KeyBar([("↑ ↓", "Scroll"), ("B", "Back")], id="keys")
+
+    def on_mount(self) -> None:
+        rows, series = history_rows(self.app.engine, self.app.patient_id)
+        self.query_one("#chart", Static).update(rom_chart(series))
+        table = self.query_one("#sessions", DataTable)
+        table.add_columns("When", "How it ended", "Minutes", "Knuckle", "Middle", "Tip", "Pain")
+        for row in rows:
+            degrees = [("—" if row.flexion_max_deg[j] is None else f"{row.flexion_max_deg[j]:.0f}°") for j in JOINTS]
+            table.add_row(row.local_start, STATUS_WORDS.get(row.status, row.status),
+                          "—" if row.minutes is None else f"{row.minutes:.0f}", *degrees,
+                          "—" if row.pain is None else f"{row.pain}/10")
+        table.focus()
+
+    def action_back(self) -> None:
+        self.app.pop_screen()

@@ -1,0 +1,132 @@
+"""The patient's home: today's sessions, the last result, this week's adherence; S starts."""
+
+from __future__ import annotations
+
+from rich.text import Text
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import Vertical
+from textual.screen import Screen
+from textual.widgets import Static
+
+from app.tui.components.keys import KeyBar
+from app.tui.patient_data import HomeData, home_data
+
+STATE_STYLE = {"done": ("done  ✓", "bold bright_green"), "due": ("to do", "bold bright_yellow"),
+               "overdue": ("missed", "bold bright_red")}
+STATUS_WORDS = {"completed": "completed", "stopped": "stopped early", "tripped": "ended by a safety stop",
+                "interrupted": "interrupted"}
+
+
+def greeting(hour: int) -> str:
+    return "Good morning" if hour < 12 else "Good afternoon" if hour < 18 else "Good evening"
+
+
+class HomeScreen(Screen):
+    BINDINGS = [
+        Binding("s", "start", "Start", show=False),
+        Binding("h", "history", "History", show=False),
+        Binding("q", "quit", "Quit", show=False),
+    ]
+
+    def compose(self) -> ComposeResult:
+        with Vertical(id="home"):
+            yield Static(id="greeting", classes="title")
+            yield Static(id="today", classes="panel")
+            yield Static(id="last", classes="panel")
+            yield Static(id="week", classes="panel")
+            yield Static(id="problem", classes="problem")
+        yield KeyBar([("S", "Start the next session"), ("H", "History"), ("Q", "Quit")], id="keys")
+
+    def on_mount(self) -> None:
+        self.reload()
+
+    def on_screen_resume(self) -> None:
+        self.reload()
+
+    def reload(self) -> None:
+        self.data = home_data(self.app.engine, self.app.patient_id, self.app.now())
+        self.query_one("#greeting", Static).update(self._greeting())
+        self.query_one("#today", Static).update(self._today(self.data))
+        self.query_one("#last", Static).update(self._last(self.data))
+        self.query_one("#week", Static).update(self._week(self.data))
+        problem = self.data.next.problem or ""
+        self.query_one("#problem", Static).update(problem)
+        self.query_one("#problem").display = bool(problem)
+
+    def _greeting(self) -> Text:
+        hour = self.data.local_hour
+        return Text(f"{greeting(hour)}, {self.data.patient_name.split()[0]}", style="bold bright_white")
+
+    @staticmethod
+    def _today(data: HomeData) -> Text:
+        text = Text("Today's exercise\n", style="bold bright_cyan")
+        if not data.today:
+            text.append("Nothing scheduled today.", style="bright_white")
+        for item in data.today:
+            word, style = STATE_STYLE[item.state]
+            text.append(f"  {item.local_time}   ", style="bold bright_white")
+            text.append(f"{word:<8}", style=style)
+            text.append(f"  {item.protocol}\n", style="white")
+        text.rstrip()
+        return text
+
+    @staticmethod
+    def _last(data: HomeData) -> Text:
+        text = Text("Last session\n", style="bold bright_cyan")
+        last = data.last
+        if last is None:
+            return text.append("  None yet.", style="bright_white")
+        text.append(f"  {last.local_start}: {STATUS_WORDS.get(last.status, last.status)}, {last.minutes:.0f} min",
+                    style="bright_white")
+        if last.poses_total:
+            text.append(f", {last.poses_reached} of {last.poses_total} poses reached", style="bright_white")
+        if last.pain is not None:
+            text.append(f", pain {last.pain} of 10", style="bright_white")
+        return text
+
+    @staticmethod
+    def _week(data: HomeData) -> Text:
+        text = Text("This week\n", style="bold bright_cyan")
+        scheduled = data.week_done + data.week_missed + data.week_to_come
+        if not scheduled:
+            return text.append("  No sessions scheduled this week.", style="bright_white")
+        width = 30
+        done = round(width * data.week_done / scheduled)
+        missed = round(width * data.week_missed / scheduled)
+        text.append("  " + "█" * done, style="bright_green")
+        text.append("█" * missed, style="bright_red")
+        text.append("░" * (width - done - missed), style="grey50")
+        text.append(f"  {data.week_done} done", style="bold bright_green")
+        text.append(f", {data.week_missed} missed", style="bold bright_red")
+        text.append(f", {data.week_to_come} still to do", style="bold bright_white")
+        return text
+
+    def action_start(self) -> None:
+        from app.tui.components.session import SessionScreen, UiSink
+        from app.tui.sessions import LiveSession
+        from exo_driver.executor import SessionRefused
+
+        upcoming = self.data.next
+        if upcoming.protocol is None:
+            self.app.bell()
+            return
+        app, sink = self.app, UiSink()
+        try:
+            live = LiveSession(upcoming.protocol, app.rig_factory, app.clock_factory, [sink], app.engine,
+                               app.patient_id, upcoming.scheduled_at, app.settings.rig)
+        except SessionRefused as refused:
+            self._show_problem(f"This exercise cannot start on your finger as prescribed ({refused}). "
+                               "Please call your therapist.")
+            return
+        app.push_screen(SessionScreen(live, sink))
+
+    def _show_problem(self, problem: str) -> None:
+        widget = self.query_one("#problem", Static)
+        widget.update(problem)
+        widget.display = True
+
+    def action_history(self) -> None:
+        from app.tui.components.history import HistoryScreen
+
+        self.app.push_screen(HistoryScreen())

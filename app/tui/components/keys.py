@@ -1,0 +1,26 @@
+"""The line of keys at the bottom of a patient screen: every action's key, large and plain."""
+
+from __future__ import annotations
+
+from rich.text import Text
+from textual.widgets import Static
+
+
+def key_text(keys: list[tuple[str, str]]) -> Text:
+    text = Text()
+    for index, (key, label) in enumerate(keys):
+        if index:
+            text.append("    ")
+        text.append(f" {key} ", style="bold black on bright_yellow")
+        text.append(f" {label}", style="bold bright_white")
+    return text
+
+
+class KeyBar(Static):
+    """Shows the keys of the screen's actions; update it when they change."""
+
+    def __init__(self, keys: list[tuple[str, str]], **kwargs) -> None:
+        super().__init__(key_text(keys), **kwargs)
+
+    def show(self, keys: list[tuple[str, str]]) -> None:
+        self.update(key_text(keys))

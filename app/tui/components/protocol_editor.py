@@ -1,0 +1,318 @@
+"""The protocol editor: every field of a protocol, checked as it is typed, a plot of the plan,
+and saving as a new immutable version (one above the highest stored, or built in, for the name).
+
+Messages come from the same validation the files get (`protocols.validate_protocol`: one line
+naming the field and what is allowed), shown beside the field they name; a plan the finger
+cannot make within its limits (`SessionRefused`) is shown too, and neither can be saved.
+"""
+
+from __future__ import annotations
+
+import json
+
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import Grid, Horizontal, Vertical, VerticalScroll
+from textual.widgets import Button, DataTable, Input, Label, Select, Static
+
+from app.tui.plots import trajectory_plot
+from app.tui.therapist_app import ProtocolSaved
+from protocols import POSES, Protocol, ProtocolError, list_builtin_protocols, load_builtin_protocol, validate_protocol
+from protocols.records import JOINTS
+
+#: (input id, protocol field, whole number?, label)
+FIELDS = [
+    ("f-repetitions", "repetitions", True, "Repetitions"),
+    ("f-warmup", "warmup_cycles", True, "Warm-up cycles"),
+    ("f-rest", "rest_s", False, "Rest between repetitions, s"),
+    ("f-overshoot", "overshoot_tolerance_deg", False, "Overshoot tolerance, °"),
+    ("f-speed", "max_joint_speed_deg_s", False, "Joint speed cap, °/s"),
+    ("f-max-session", "max_session_s", False, "Longest session, s"),
+]
+
+
+def number(text: str, whole: bool) -> int | float | str:
+    """The typed value as a number when it is one; otherwise the text, for validation to refuse."""
+    text = text.strip()
+    try:
+        return int(text) if whole else float(text)
+    except ValueError:
+        return text
+
+
+class ProtocolEditor(VerticalScroll):
+    BINDINGS = [
+        Binding("ctrl+s", "save", "Save as new version"),
+        Binding("ctrl+n", "add_step", "Add step"),
+        Binding("ctrl+x", "remove_step", "Remove step"),
+        Binding("ctrl+up", "move_step(-1)", "Step up"),
+        Binding("ctrl+down", "move_step(1)", "Step down"),
+    ]
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.steps: list[dict] = []
+        self.valid: Protocol | None = None
+        self.loading = False
+
+    def compose(self) -> ComposeResult:
+        with Horizontal(classes="row"):
+            yield Label("Start from")
+            yield Select([], compact=True, id="e-source", prompt="choose a protocol", allow_blank=True)
+            yield Static(id="e-version", classes="help")
+        with Horizontal(classes="row"):
+            yield Label("Name")
+            yield Input(compact=True, id="f-name")
+            yield Static(id="err-name", classes="error")
+        with Horizontal(classes="row"):
+            yield Label("Description")
+            yield Input(compact=True, id="f-description")
+            yield Static(id="err-description", classes="error")
+        with Grid(id="e-numbers"):
+            for input_id, field, _, label in FIELDS:
+                yield Label(label)
+                yield Input(compact=True, id=input_id)
+                yield Static(id=f"err-{field}", classes="error")
+        yield Static("Range limits, ° (min / max)", classes="subtitle")
+        with Grid(id="e-limits"):
+            for joint in JOINTS:
+                yield Label(joint.upper())
+                yield Input(compact=True, id=f"f-{joint}-min")
+                yield Input(compact=True, id=f"f-{joint}-max")
+            yield Static(id="err-range_limits", classes="error")
+        yield Static("Poses, in order (select one to edit it)", classes="subtitle")
+        with Horizontal(id="e-steps-row"):
+            yield DataTable(id="e-steps", cursor_type="row")
+            with Vertical(id="e-step-form"):
+                yield Label("Pose")
+                yield Select([(p, p) for p in POSES], compact=True, id="s-pose", allow_blank=False)
+                yield Label("Hold, s")
+                yield Input(compact=True, id="s-hold")
+                yield Label("Transition, s (empty: from the speed cap)")
+                yield Input(compact=True, id="s-transition")
+                with Horizontal(classes="buttons"):
+                    yield Button(compact=True, label="Add", id="b-add")
+                    yield Button(compact=True, label="Remove", id="b-remove")
+                    yield Button(compact=True, label="Up", id="b-up")
+                    yield Button(compact=True, label="Down", id="b-down")
+        yield Static(id="err-steps", classes="error")
+        yield Static(id="e-plot", classes="plot")
+        with Horizontal(classes="buttons"):
+            yield Button(compact=True, label="Save as new version (Ctrl+S)", id="b-save", variant="primary")
+            yield Static(id="e-status", classes="status")
+
+    def on_mount(self) -> None:
+        self.query_one("#e-steps", DataTable).add_columns("#", "Pose", "Hold s", "Transition s")
+        self.reload_sources()
+        self._load(load_builtin_protocol(list_builtin_protocols()[-1]).model_dump(mode="json"))
+
+    def reload_sources(self) -> None:
+        from db import protocol_versions
+
+        names = sorted(set(list_builtin_protocols()) | {v.name for v in protocol_versions(self.app.engine)})
+        self.query_one("#e-source", Select).set_options([(n, n) for n in names])
+
+    # -- loading ----------------------------------------------------------------------------
+
+    def _latest(self, name: str) -> dict:
+        from db import protocol_versions
+
+        stored = protocol_versions(self.app.engine, name)
+        for version in reversed(stored):
+            try:
+                return validate_protocol(version.content, f"{name} v{version.version}").model_dump(mode="json")
+            except ProtocolError:
+                continue
+        return load_builtin_protocol(name).model_dump(mode="json")
+
+    def next_version(self, name: str) -> int:
+        from db import protocol_versions
+
+        highest = max((v.version for v in protocol_versions(self.app.engine, name)), default=0)
+        if name in list_builtin_protocols():
+            highest = max(highest, load_builtin_protocol(name).version)
+        return highest + 1
+
+    def _load(self, data: dict) -> None:
+        self.loading = True
+        self.query_one("#f-name", Input).value = data["name"]
+        self.query_one("#f-description", Input).value = data.get("description", "")
+        for input_id, field, _, _ in FIELDS:
+            self.query_one(f"#{input_id}", Input).value = f"{data[field]:g}"
+        for joint in JOINTS:
+            self.query_one(f"#f-{joint}-min", Input).value = f"{data['range_limits'][joint]['min_deg']:g}"
+            self.query_one(f"#f-{joint}-max", Input).value = f"{data['range_limits'][joint]['max_deg']:g}"
+        self.steps = [{k: v for k, v in step.items() if v is not None} for step in data["steps"]]
+        self._draw_steps(0)
+        self.loading = False
+        self.check()
+
+    def on_select_changed(self, event: Select.Changed) -> None:
+        if event.select.id == "e-source" and event.value is not Select.BLANK:
+            self._load(self._latest(event.value))
+        elif event.select.id == "s-pose" and self._typed_into(event.select):
+            self._edit_step()
+
+    # -- steps ------------------------------------------------------------------------------
+
+    def _selected(self) -> int:
+        return self.query_one("#e-steps", DataTable).cursor_row
+
+    def _draw_steps(self, select: int) -> None:
+        table = self.query_one("#e-steps", DataTable)
+        table.clear()
+        for index, step in enumerate(self.steps):
+            transition = step.get("transition_s")
+            table.add_row(str(index + 1), str(step["pose"]), f"{step['hold_s']:g}" if isinstance(step["hold_s"], float | int)
+                          else str(step["hold_s"]), "—" if transition is None else f"{transition}")
+        if self.steps:
+            table.move_cursor(row=max(0, min(select, len(self.steps) - 1)))
+
+    def on_data_table_row_highlighted(self, event: DataTable.RowHighlighted) -> None:
+        if not self.steps or event.cursor_row >= len(self.steps):
+            return
+        step = self.steps[event.cursor_row]
+        self.query_one("#s-pose", Select).value = step["pose"]
+        self.query_one("#s-hold", Input).value = f"{step['hold_s']:g}" if isinstance(step["hold_s"], float | int) \
+            else str(step["hold_s"])
+        transition = step.get("transition_s")
+        self.query_one("#s-transition", Input).value = "" if transition is None else str(transition)
+
+    def _edit_step(self) -> None:
+        if not self.steps:
+            return
+        index = self._selected()
+        step = dict(self.steps[index])
+        step["pose"] = self.query_one("#s-pose", Select).value
+        step["hold_s"] = number(self.query_one("#s-hold", Input).value, whole=False)
+        transition = self.query_one("#s-transition", Input).value.strip()
+        step.pop("transition_s", None)
+        if transition:
+            step["transition_s"] = number(transition, whole=False)
+        self.steps[index] = step
+        self._draw_steps(index)
+        self.check()
+
+    def action_add_step(self) -> None:
+        index = self._selected() + 1 if self.steps else 0
+        self.steps.insert(index, {"pose": "straight-hand", "hold_s": 5.0})
+        self._draw_steps(index)
+        self.check()
+
+    def action_remove_step(self) -> None:
+        if self.steps:
+            index = self._selected()
+            del self.steps[index]
+            self._draw_steps(index)
+            self.check()
+
+    def action_move_step(self, offset: int) -> None:
+        index = self._selected()
+        other = index + offset
+        if self.steps and 0 <= other < len(self.steps):
+            self.steps[index], self.steps[other] = self.steps[other], self.steps[index]
+            self._draw_steps(other)
+            self.check()
+
+    def on_button_pressed(self, event: Button.Pressed) -> None:
+        actions = {"b-add": self.action_add_step, "b-remove": self.action_remove_step,
+                   "b-up": lambda: self.action_move_step(-1), "b-down": lambda: self.action_move_step(1),
+                   "b-save": self.action_save}
+        if event.button.id in actions:
+            actions[event.button.id]()
+
+    # -- checking ---------------------------------------------------------------------------
+
+    def on_input_changed(self, event: Input.Changed) -> None:
+        if self.loading:
+            return
+        if event.input.id in ("s-hold", "s-transition"):
+            if self._typed_into(event.input):
+                self._edit_step()
+        else:
+            self.check()
+
+    def _typed_into(self, widget) -> bool:
+        """A change the therapist made (the widget has focus), not one from selecting a step."""
+        focused = self.screen.focused
+        return focused is not None and (focused is widget or widget in focused.ancestors)
+
+    def draft(self) -> dict:
+        name = self.query_one("#f-name", Input).value.strip()
+        data = {"name": name, "version": self.next_version(name) if name else 1,
+                "description": self.query_one("#f-description", Input).value.strip()}
+        for input_id, field, whole, _ in FIELDS:
+            data[field] = number(self.query_one(f"#{input_id}", Input).value, whole)
+        data["range_limits"] = {
+            joint: {"min_deg": number(self.query_one(f"#f-{joint}-min", Input).value, False),
+                    "max_deg": number(self.query_one(f"#f-{joint}-max", Input).value, False)}
+            for joint in JOINTS
+        }
+        data["steps"] = [dict(step) for step in self.steps]
+        return data
+
+    def check(self) -> Protocol | None:
+        """Validate the draft; put the message beside its field; plot it when it is good."""
+        for static in self.query(".error"):
+            static.update("")
+        data = self.draft()
+        self.query_one("#e-version", Static).update(f"saves as version {data['version']}")
+        self.valid = None
+        try:
+            protocol = validate_protocol(data, "editor")
+        except ProtocolError as error:
+            self._show_error(error.where or "", error.problem)
+            self.query_one("#e-plot", Static).update("")
+            return None
+        refusal = _refusal(protocol)
+        if refusal:
+            self.query_one("#err-steps", Static).update(f"This finger cannot make this plan: {refusal}")
+            return None
+        self.valid = protocol
+        from protocols import build_trajectory
+
+        trajectory = build_trajectory(protocol)
+        top = max(protocol.range_limits.of(j).max_deg for j in JOINTS)
+        self.query_one("#e-plot", Static).update(
+            "Plan: M = MCP, P = PIP, D = DIP (°) over the session\n"
+            + trajectory_plot(trajectory.t_s, trajectory.targets_deg, width=80, height=10, top_deg=top))
+        return protocol
+
+    def _show_error(self, where: str, problem: str) -> None:
+        field = where.split(".")[0].split("[")[0]
+        target = f"#err-{field}" if field in {"name", "description", "range_limits", "steps",
+                                              *(f for _, f, _, _ in FIELDS)} else "#err-steps"
+        self.query_one(target, Static).update(f"{where}: {problem}" if where else problem)
+
+    def action_save(self) -> None:
+        from db import store_protocol_version
+        from db.errors import RecordError
+
+        protocol = self.check()
+        status = self.query_one("#e-status", Static)
+        if protocol is None:
+            status.update("Not saved: mend the field marked in red first.")
+            return
+        try:
+            row = store_protocol_version(self.app.engine, protocol.name, protocol.version,
+                                         json.loads(protocol.model_dump_json()), actor=self.app.clinician)
+        except RecordError as error:
+            status.update(f"Not saved: {error}")
+            return
+        status.update(f"Saved {row.name} version {row.version}.")
+        self.reload_sources()
+        self.check()
+        self.post_message(ProtocolSaved())
+
+
+def _refusal(protocol: Protocol) -> str | None:
+    """Why the executor would refuse this plan on the finger (SessionRefused), or None."""
+    from exo_driver.clock import SyntheticClock
+    from exo_driver.executor import SessionRefused
+    from exo_driver.session import build_executor
+
+    try:
+        build_executor(protocol, rig=None, clock=SyntheticClock())
+    except SessionRefused as refused:
+        return str(refused)
+    return None

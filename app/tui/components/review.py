@@ -1,0 +1,176 @@
+"""Review one patient: sessions, range of motion per joint over time, tracking error, safety
+events, comfort; and the export for clinical review, written on a thread worker with its
+progress on a bar (Escape cancels it; nothing half-written is left)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rich.text import Text
+from textual import work
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import Horizontal, Vertical
+from textual.widgets import Button, DataTable, Input, ProgressBar, Select, Static
+from textual.worker import get_current_worker
+
+from app.tui.plots import bar_row
+from app.tui.therapist_app import ExportFinished, ExportProgress
+from protocols.records import JOINTS
+
+FORMATS = [("PDF report", "report"), ("CSV tables (zip)", "csv"), ("JSON", "json"), ("FHIR R4 bundle", "fhir"),
+           ("schedule (iCalendar)", "ics")]
+SUFFIX = {"report": ".pdf", "csv": ".zip", "json": ".json", "fhir": ".fhir.json", "ics": ".ics"}
+CHART_SESSIONS = 60
+
+
+class ExportCancelled(Exception):
+    """The therapist cancelled the export; the partial file is removed by the writer."""
+
+
+class ReviewPane(Vertical):
+    BINDINGS = [Binding("escape", "cancel_export", "Cancel export")]
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.patient: str | None = None
+
+    def compose(self) -> ComposeResult:
+        yield Static("Choose a patient on the Patients tab (F1).", id="r-patient", classes="title")
+        yield Static(id="r-charts", classes="plot")
+        with Horizontal(id="r-tables"):
+            yield DataTable(id="r-sessions", cursor_type="row", zebra_stripes=True)
+            yield Static(id="r-events", classes="help")
+        with Horizontal(classes="row"):
+            yield Select(FORMATS, id="r-format", value="report", allow_blank=False)
+            yield Input(id="r-path", placeholder="file to write")
+            yield Button("Export", id="r-export", variant="primary")
+        with Horizontal(classes="row"):
+            yield ProgressBar(total=100, show_eta=False, id="r-progress")
+            yield Static(id="r-status", classes="status")
+
+    def show_patient(self, identifier: str) -> None:
+        from datetime import datetime, timedelta, timezone
+
+        from db import get_patient
+        from db.progress import patient_progress
+
+        self.patient = identifier
+        patient = get_patient(self.app.engine, identifier)
+        progress = patient_progress(self.app.engine, identifier, datetime(1970, 1, 1, tzinfo=timezone.utc),
+                                    self.app.now() + timedelta(days=1), now=self.app.now())
+        self.sessions = progress.sessions
+        adherence = progress.adherence
+        self.query_one("#r-patient", Static).update(
+            f"{patient.name} ({identifier}): {len(progress.sessions)} sessions"
+            + ("" if adherence is None else f", adherence {adherence:.0%}"))
+        self.query_one("#r-charts", Static).update(self._charts(progress.sessions[-CHART_SESSIONS:]))
+        table = self.query_one("#r-sessions", DataTable)
+        table.clear(columns=True)
+        table.add_columns("Started (UTC)", "Status", "Min", "MCP°", "PIP°", "DIP°", "TAM°", "Error°", "Pain")
+        for s in reversed(progress.sessions):
+            table.add_row(s.started_at.strftime("%Y-%m-%d %H:%M"), s.status or "—",
+                          "—" if s.recorded_s is None else f"{s.recorded_s / 60:.1f}",
+                          *[_deg(s.flexion_max_deg[j]) for j in JOINTS], _deg(s.tam_deg),
+                          "—" if s.tracking_error_deg is None else f"{s.tracking_error_deg:.1f}",
+                          "—" if s.pain is None else str(s.pain), key=str(s.session_id))
+        suffix = SUFFIX[self.query_one("#r-format", Select).value]
+        self.query_one("#r-path", Input).value = str(self.app.export_dir / f"{identifier}{suffix}")
+
+    @staticmethod
+    def _charts(sessions) -> Text:
+        text = Text("Per session, oldest on the left: best flexion per joint (0–110°), tracking error (0–10°), pain (0–10)\n",
+                    style="bold")
+        for joint in JOINTS:
+            values = [s.flexion_max_deg[joint] for s in sessions]
+            text.append(f" {joint.upper():<6}{bar_row(values, 110.0)}  {_span(values)}\n")
+        errors = [s.tracking_error_deg for s in sessions]
+        text.append(f" {'error':<6}{bar_row(errors, 10.0)}  {_span(errors)}\n")
+        pains = [None if s.pain is None else float(s.pain) for s in sessions]
+        text.append(f" {'pain':<6}{bar_row(pains, 10.0)}  {_span(pains)}")
+        return text
+
+    def on_data_table_row_highlighted(self, event: DataTable.RowHighlighted) -> None:
+        if event.data_table.id != "r-sessions" or event.row_key.value is None:
+            return
+        from sqlalchemy import select
+
+        from db.audit import record_session
+        from db.models import ComfortReport, SafetyEventRow
+
+        session_id = int(event.row_key.value)
+        with record_session(self.app.engine) as orm:
+            events = list(orm.scalars(select(SafetyEventRow).where(SafetyEventRow.session_id == session_id)
+                                      .order_by(SafetyEventRow.t_s)))
+            comfort = orm.scalar(select(ComfortReport).where(ComfortReport.session_id == session_id))
+        lines = [f"Session {session_id}: safety events"]
+        lines += [f"  {e.t_s:7.1f} s  {e.action:<7} {e.reason}: {e.message}" for e in events] or ["  none"]
+        lines.append("Comfort: " + ("not reported" if comfort is None else
+                                    f"pain {comfort.pain}/10" + (f", “{comfort.note}”" if comfort.note else "")))
+        self.query_one("#r-events", Static).update("\n".join(lines))
+
+    def on_select_changed(self, event: Select.Changed) -> None:
+        if event.select.id == "r-format" and self.patient:
+            path = Path(self.query_one("#r-path", Input).value or self.patient)
+            stem = path.name.split(".")[0]
+            self.query_one("#r-path", Input).value = str(path.with_name(stem + SUFFIX[event.value]))
+
+    def on_button_pressed(self, event: Button.Pressed) -> None:
+        if event.button.id != "r-export":
+            return
+        status = self.query_one("#r-status", Static)
+        if self.patient is None:
+            status.update("Choose a patient first.")
+            return
+        path = Path(self.query_one("#r-path", Input).value.strip())
+        if not path.parent.is_dir():
+            status.update(f"Folder {path.parent} does not exist.")
+            return
+        self.query_one("#r-progress", ProgressBar).update(total=100, progress=0)
+        status.update("Exporting… (Escape cancels)")
+        self.export(self.patient, self.query_one("#r-format", Select).value, path)
+
+    @work(thread=True, exclusive=True, group="export", exit_on_error=False)
+    def export(self, identifier: str, fmt: str, path: Path) -> None:
+        from db.errors import RecordError
+        from db.export import export_patient
+
+        worker = get_current_worker()
+
+        def progress(done: int, total: int) -> None:
+            if worker.is_cancelled:
+                raise ExportCancelled()
+            self.post_message(ExportProgress(done, total))
+
+        try:
+            written = export_patient(self.app.engine, identifier, fmt, path, now=self.app.now(), progress=progress)
+        except ExportCancelled:
+            self.post_message(ExportFinished(None, "Export cancelled; nothing was written."))
+        except (RecordError, OSError) as error:
+            self.post_message(ExportFinished(None, f"Export failed: {error}"))
+        else:
+            self.post_message(ExportFinished(written))
+
+    def action_cancel_export(self) -> None:
+        self.workers.cancel_group(self, "export")
+
+    def on_export_progress(self, message: ExportProgress) -> None:
+        self.query_one("#r-progress", ProgressBar).update(total=message.total, progress=message.done)
+
+    def on_export_finished(self, message: ExportFinished) -> None:
+        status = self.query_one("#r-status", Static)
+        if message.path is None:
+            status.update(message.problem)
+        else:
+            bar = self.query_one("#r-progress", ProgressBar)
+            bar.update(progress=bar.total)
+            status.update(f"Written: {message.path}")
+
+
+def _deg(value) -> str:
+    return "—" if value is None else f"{value:.0f}"
+
+
+def _span(values) -> str:
+    seen = [v for v in values if v is not None]
+    return f"{seen[0]:.0f} → {seen[-1]:.0f}" if seen else ""

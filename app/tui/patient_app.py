@@ -1,0 +1,94 @@
+"""The patient's app (`exo-session` with no subcommand): today's exercise, the session, comfort, history.
+
+Keyboard only, one key per action, each key shown on screen. STOP (Space or Escape) is on
+the session screen at all times and stops the motors at the next control tick. Nothing here
+can change a protocol or a limit: the app reads prescriptions and writes only sessions and
+comfort reports (tests/app/test_patient_app.py checks that).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from datetime import datetime, timezone
+
+from textual.app import App
+from textual.message import Message
+
+from app.tui.sessions import ClockFactory, FinishedSession, RigFactory, clock_factory_for, simulated_rig_factory
+from app.tui.settings import AppSettings
+from protocols.records import SafetyEvent
+
+Now = Callable[[], datetime]
+
+
+class SafetyEventPosted(Message):
+    """A supervisor event, posted from the control thread by the UI's session sink."""
+
+    def __init__(self, event: SafetyEvent) -> None:
+        super().__init__()
+        self.event = event
+
+
+class SessionFinished(Message):
+    """The session's worker thread is done: the outcome and the recorded session's id."""
+
+    def __init__(self, finished: FinishedSession) -> None:
+        super().__init__()
+        self.finished = finished
+
+
+class SessionFailed(Message):
+    """The session's worker thread failed (e.g. the record could not be written): one line."""
+
+    def __init__(self, problem: str) -> None:
+        super().__init__()
+        self.problem = problem
+
+
+class PatientApp(App):
+    CSS_PATH = "components/patient.tcss"
+    TITLE = "exo-session"
+    ENABLE_COMMAND_PALETTE = False
+
+    def __init__(self, settings: AppSettings, engine, patient_id: str, rig_factory: RigFactory,
+                 clock_factory: ClockFactory, now: Now) -> None:
+        super().__init__()
+        self.settings = settings
+        self.engine = engine
+        self.patient_id = patient_id
+        self.rig_factory = rig_factory
+        self.clock_factory = clock_factory
+        self.now = now
+        self.animation_level = "none"
+        self.mounted_at: float | None = None
+
+    def on_mount(self) -> None:
+        from app.tui.components.home import HomeScreen
+
+        self.push_screen(HomeScreen())
+
+    def on_ready(self) -> None:
+        import time
+
+        self.mounted_at = time.perf_counter()  # the first screen is painted (bench/patient_app.py)
+
+
+def make_patient_app(settings: AppSettings, *, engine=None, rig_factory: RigFactory | None = None,
+                     clock_factory: ClockFactory | None = None, now: Now | None = None) -> PatientApp:
+    """The patient app on `settings`; tests inject the database, the rig, the clock and the time.
+
+    Opens (and migrates) the record, seeds demo data with `settings.demo`, and resolves the
+    patient; an unknown patient or an unusable database raises db.errors.RecordError (one line).
+    """
+    from app.tui.patient_data import resolve_patient, seed_demo
+    from db import get_patient, open_database
+
+    now = now or (lambda: datetime.now(timezone.utc))
+    engine = engine if engine is not None else open_database(settings.db)
+    patient_id = resolve_patient(engine, settings.patient, settings.demo)
+    if settings.demo:
+        seed_demo(engine, patient_id, now())
+    get_patient(engine, patient_id)
+    return PatientApp(settings, engine, patient_id,
+                      rig_factory or simulated_rig_factory(settings.finger, settings.seed),
+                      clock_factory or clock_factory_for(settings.speed), now)

@@ -1,0 +1,189 @@
+"""What the patient app reads from the record: today's schedule, the last session, this week's
+adherence, the next session to run, and the history. Read-only, except `seed_demo`.
+
+Days and times are the patient's local ones: the time zone of their newest assignment (the
+schedule is expanded in it), UTC when they have none. `now` is injected so tests and
+snapshots see a fixed day.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import date, datetime, time, timedelta, timezone
+from zoneinfo import ZoneInfo
+
+from protocols import Protocol, ProtocolError, validate_protocol
+from protocols.records import JOINTS
+
+DEMO_PATIENT = "demo-001"
+DEMO_SESSIONS = 12
+
+
+@dataclass(frozen=True)
+class TodayItem:
+    local_time: str  # "14:00"
+    state: str  # due | overdue | done
+    protocol: str  # "tendon-glide-standard v1"
+
+
+@dataclass(frozen=True)
+class LastSession:
+    local_start: str  # "Mon 11 Jan 14:05"
+    status: str
+    minutes: float
+    poses_reached: int | None
+    poses_total: int | None
+    pain: int | None
+
+
+@dataclass(frozen=True)
+class NextSession:
+    protocol: Protocol | None
+    scheduled_at: datetime | None  # the occurrence it fulfils (UTC), None for an extra session
+    problem: str | None = None  # why it cannot start (one plain line)
+
+
+@dataclass(frozen=True)
+class HomeData:
+    patient_name: str
+    local_hour: int
+    today: list[TodayItem]
+    last: LastSession | None
+    week_done: int
+    week_missed: int
+    week_to_come: int
+    next: NextSession
+
+
+@dataclass(frozen=True)
+class HistoryRow:
+    local_start: str
+    status: str
+    minutes: float | None
+    flexion_max_deg: dict[str, float | None]
+    pain: int | None
+
+
+def patient_zone(assignments) -> ZoneInfo:
+    return ZoneInfo(assignments[-1].timezone) if assignments else ZoneInfo("UTC")
+
+
+def local_day_bounds(day: date, zone: ZoneInfo) -> tuple[datetime, datetime]:
+    start = datetime.combine(day, time(0), tzinfo=zone)
+    return start.astimezone(timezone.utc), (start + timedelta(days=1)).astimezone(timezone.utc)
+
+
+def _protocol_of(version) -> tuple[Protocol | None, str | None]:
+    try:
+        return validate_protocol(version.content, f"{version.name} v{version.version}"), None
+    except ProtocolError:
+        return None, (f"The prescription {version.name} v{version.version} cannot be run by this "
+                      "version of the program. Please call your therapist.")
+
+
+def home_data(engine, patient_id: str, now: datetime) -> HomeData:
+    from db import get_patient, patient_assignments, patient_sessions
+    from db.schedule import DONE, occurrences
+
+    patient = get_patient(engine, patient_id)
+    assignments = patient_assignments(engine, patient_id)
+    zone = patient_zone(assignments)
+    today_local = now.astimezone(zone).date()
+    day_start, day_end = local_day_bounds(today_local, zone)
+    monday = today_local - timedelta(days=today_local.weekday())
+    week_start, _ = local_day_bounds(monday, zone)
+    _, week_end = local_day_bounds(monday + timedelta(days=6), zone)
+    by_id = {a.id: a for a in assignments}
+    today = occurrences(engine, patient_id, day_start, day_end, now)
+    week = occurrences(engine, patient_id, week_start, week_end, now)
+    items = [TodayItem(o.due_at.astimezone(zone).strftime("%H:%M"), o.state, _version_label(by_id[o.assignment_id]))
+             for o in today]
+    sessions = [s for s in patient_sessions(engine, patient_id) if s.status is not None]
+    last = _last_session(engine, sessions[-1], zone) if sessions else None
+    pending = [o for o in today if o.state != DONE]
+    from db.schedule import DUE, OVERDUE
+
+    counts = {state: sum(o.state == state for o in week) for state in (DONE, OVERDUE, DUE)}
+    return HomeData(patient.name, now.astimezone(zone).hour, items, last, counts[DONE], counts[OVERDUE], counts[DUE],
+                    _next_session(assignments, pending, now))
+
+
+def _version_label(assignment) -> str:
+    version = assignment.protocol_version
+    return f"{version.name} v{version.version}"
+
+
+def _next_session(assignments, pending, now: datetime) -> NextSession:
+    by_id = {a.id: a for a in assignments}
+    if pending:
+        assignment = by_id[pending[0].assignment_id]
+        protocol, problem = _protocol_of(assignment.protocol_version)
+        return NextSession(protocol, pending[0].due_at, problem)
+    in_force = [a for a in assignments if a.starts_at <= now and (a.ends_at is None or a.ends_at > now)]
+    if not in_force:
+        return NextSession(None, None, "No exercise is prescribed for you yet. Please call your therapist.")
+    protocol, problem = _protocol_of(in_force[-1].protocol_version)
+    return NextSession(protocol, None, problem)
+
+
+def _last_session(engine, session, zone: ZoneInfo) -> LastSession:
+    from sqlalchemy import case, func, select
+
+    from db.models import StepResult
+
+    with engine.connect() as connection:
+        reached, total = connection.execute(
+            select(func.sum(case((StepResult.reached, 1), else_=0)), func.count(StepResult.id))
+            .where(StepResult.session_id == session.id)
+        ).one()
+    minutes = ((session.ended_at or session.started_at) - session.started_at).total_seconds() / 60.0
+    return LastSession(session.started_at.astimezone(zone).strftime("%a %d %b %H:%M"), session.status, minutes,
+                       int(reached) if total else None, int(total) if total else None,
+                       session.comfort.pain if session.comfort else None)
+
+
+def history_rows(engine, patient_id: str) -> tuple[list[HistoryRow], dict[str, list[float | None]]]:
+    """Past sessions, newest first, and per joint its maximum flexion per session, oldest first."""
+    from db import patient_assignments
+    from db.progress import patient_progress
+
+    zone = patient_zone(patient_assignments(engine, patient_id))
+    far_past = datetime(1970, 1, 1, tzinfo=timezone.utc)
+    progress = patient_progress(engine, patient_id, far_past, datetime.now(timezone.utc) + timedelta(days=1))
+    rows = [HistoryRow(s.started_at.astimezone(zone).strftime("%a %d %b %H:%M"), s.status or "recording",
+                       None if s.recorded_s is None else s.recorded_s / 60.0, s.flexion_max_deg, s.pain)
+            for s in reversed(progress.sessions)]
+    series = {j: [s.flexion_max_deg[j] for s in progress.sessions] for j in JOINTS}
+    return rows, series
+
+
+def resolve_patient(engine, wanted: str | None, demo: bool) -> str:
+    """The patient to open: the one asked for, else the only one, else (with --demo) the demo patient."""
+    from db import list_patients
+    from db.errors import InvalidRecordError
+
+    if wanted:
+        return wanted
+    patients = list_patients(engine)
+    if demo:
+        return DEMO_PATIENT
+    if len(patients) == 1:
+        return patients[0].identifier
+    if not patients:
+        raise InvalidRecordError("no patient in the record: add one (`exo-session patient add`), or start with --demo")
+    raise InvalidRecordError(f"{len(patients)} patients in the record: choose one with --patient ID "
+                             f"({', '.join(p.identifier for p in patients[:5])}{', ...' if len(patients) > 5 else ''})")
+
+
+def seed_demo(engine, patient_id: str, now: datetime) -> bool:
+    """Demo data for `patient_id` unless they exist already: four days of history up to today."""
+    from db import list_patients
+    from db.demo import DEMO_TIMEZONE, generate_demo
+
+    if any(p.identifier == patient_id for p in list_patients(engine)):
+        return False
+    zone = ZoneInfo(DEMO_TIMEZONE)
+    first_day = now.astimezone(zone).date() - timedelta(days=DEMO_SESSIONS // 3)
+    generate_demo(engine, DEMO_SESSIONS, seed=0, patient_identifier=patient_id,
+                  start=datetime.combine(first_day, time(0), tzinfo=zone))
+    return True

@@ -1,0 +1,92 @@
+"""What the app tests share: a clock the test paces, a demo record made once, the rig they drive."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import threading
+from contextlib import asynccontextmanager
+from datetime import datetime, timezone
+
+from textual.widgets import Static
+
+from exo_driver.finger import PATIENTS, SimulatedFinger
+
+#: The fixed "now" of every app test and snapshot: a Thursday morning in the demo's week.
+NOW = datetime(2026, 1, 8, 7, 30, tzinfo=timezone.utc)
+SIZE = (100, 32)
+#: A deadline for a paced step that never comes only if the loop has died (a hang, not a timing check).
+HANG_S = 60.0
+
+
+class PacedClock:
+    """Synthetic time that the test lets run: the loop's sleep blocks until `run_to` allows it.
+
+    So a test can stop a session at an exact session time, press a key, and let exactly one
+    more tick run, with no wall-clock waiting and no race.
+    """
+
+    def __init__(self) -> None:
+        self._now = 0.0
+        self._allowed = 0.0
+        self._condition = threading.Condition()
+
+    def now(self) -> float:
+        return self._now
+
+    def sleep_until(self, deadline: float) -> None:
+        with self._condition:
+            self._condition.wait_for(lambda: deadline <= self._allowed + 1e-9)
+            self._now = max(self._now, deadline)
+            self._condition.notify_all()
+
+    def run_to(self, t_s: float) -> None:
+        """Let session time run to `t_s` and wait until the loop has got there."""
+        with self._condition:
+            self._allowed = max(self._allowed, t_s)
+            self._condition.notify_all()
+            reached = self._condition.wait_for(lambda: self._now >= t_s - 1e-9, timeout=HANG_S)
+        assert reached, f"the control loop did not reach {t_s} s"
+
+    def release(self) -> None:
+        """Let the session run freely to its end."""
+        with self._condition:
+            self._allowed = math.inf
+            self._condition.notify_all()
+
+
+class Rigs:
+    """A rig factory that keeps the simulated fingers it made, so a test can look at the motors."""
+
+    def __init__(self, faults=(), seed: int = 1) -> None:
+        self.faults, self.seed, self.made = tuple(faults), seed, []
+
+    def __call__(self, clock):
+        rig = SimulatedFinger(clock, PATIENTS["typical"], faults=self.faults, seed=self.seed)
+        self.made.append(rig)
+        return rig
+
+
+def copy_database(template, folder) -> str:
+    target = folder / "record.db"
+    shutil.copy(template, target)
+    return f"sqlite:///{target}"
+
+
+def text_of(app, selector: str) -> str:
+    return str(app.screen.query_one(selector, Static).content)
+
+
+def screen_text(app) -> str:
+    return "\n".join(str(w.content) for w in app.screen.query(Static) if w.display)
+
+
+@asynccontextmanager
+async def running(app, clock: PacedClock | None = None, size=SIZE):
+    """`app.run_test` that lets a paced session go at the end, pass or fail, so the app can close."""
+    async with app.run_test(size=size) as pilot:
+        try:
+            yield pilot
+        finally:
+            if clock is not None:
+                clock.release()

@@ -1,0 +1,225 @@
+"""The patient app through Pilot: start, STOP, a trip explained, comfort saved, history; and no
+way in it to change a protocol or a limit. Sessions run on a clock the test paces."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+from sqlalchemy import select
+
+from app.tui.components.comfort import ComfortScreen
+from app.tui.components.home import HomeScreen
+from app.tui.components.session import SessionScreen
+from app.tui.components.summary import SummaryScreen
+from app.tui.patient_app import make_patient_app
+from app.tui.settings import AppSettings
+from db.audit import record_session
+from db.models import AuditEntry, ComfortReport, ProtocolVersion, TherapySession
+from exo_driver.faults import Fault
+from protocols.records import SafetyAction
+from tests.app.apps_support import NOW, PacedClock, Rigs, running, screen_text, text_of
+
+
+def patient_app(engine, faults=()):
+    clock, rigs = PacedClock(), Rigs(faults)
+    app = make_patient_app(AppSettings(patient="demo-001"), engine=engine, rig_factory=rigs,
+                           clock_factory=lambda: clock, now=lambda: NOW)
+    return app, clock, rigs
+
+
+async def test_home_shows_today_the_last_session_and_the_week(demo_engine):
+    app, clock, _ = patient_app(demo_engine)
+    async with running(app, clock):
+        assert isinstance(app.screen, HomeScreen)
+        today = text_of(app, "#today")
+        assert "09:00" in today and "14:00" in today and "19:00" in today
+        assert "Last session" in text_of(app, "#last") and "pain" in text_of(app, "#last")
+        assert "done" in text_of(app, "#week")
+        assert "Start the next session" in screen_text(app)
+
+
+async def test_s_starts_a_session_that_moves_the_finger(demo_engine):
+    app, clock, rigs = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        assert isinstance(app.screen, SessionScreen)
+        clock.run_to(3.0)
+        await pilot.pause()
+        app.screen.refresh_view()
+        assert rigs.made[0].true_joint_deg[1] > 5.0  # the PIP is flexing towards the hook fist
+        assert "Hook fist" in text_of(app, "#pose") and "Repetition 1 of 10" in text_of(app, "#repetition")
+        assert "STOP" in screen_text(app)
+        app.screen.action_stop()
+        app.screen.action_end()
+        clock.release()
+        await app.workers.wait_for_complete()
+
+
+async def test_stop_mid_pose_turns_the_motors_off_at_the_next_tick(demo_engine):
+    app, clock, rigs = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        screen = app.screen
+        clock.run_to(4.0)  # moving into the hook fist
+        rig, executor = rigs.made[0], screen.executor
+        assert not rig.motors_off
+        await pilot.press("space")
+        clock.run_to(4.01)  # one tick
+        assert rig.motors_off
+        assert executor.supervisor.action is SafetyAction.HOLD
+        await pilot.pause()
+        assert [(e.reason, e.action) for e in screen.events] == [("user_stop", SafetyAction.HOLD)]
+        screen.refresh_view()
+        assert "You pressed STOP" in text_of(app, "#trip")
+        clock.run_to(6.0)
+        assert rig.motors_off  # and it stays off while waiting for the person
+        await pilot.press("e")
+        clock.release()
+        await app.workers.wait_for_complete()
+        await pilot.pause()
+        assert isinstance(app.screen, ComfortScreen)
+
+
+async def test_escape_is_stop_too(demo_engine):
+    app, clock, rigs = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        clock.run_to(4.0)
+        await pilot.press("escape")
+        clock.run_to(4.01)
+        assert rigs.made[0].motors_off
+        await pilot.press("e")
+        clock.release()
+        await app.workers.wait_for_complete()
+
+
+async def test_a_sensor_dropout_is_explained_with_what_to_do_and_continue_or_end(demo_engine):
+    app, clock, _ = patient_app(demo_engine, faults=[Fault("dropout", 2.0, "distal")])
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        clock.run_to(2.5)
+        await pilot.pause()
+        screen = app.screen
+        screen.refresh_view()
+        trip = text_of(app, "#trip")
+        assert "glove is on properly" in trip and "call your therapist" in trip
+        keys = text_of(app, "#session-keys")
+        assert "Continue" in keys and "End the session" in keys
+        await pilot.press("e")
+        clock.release()
+        await app.workers.wait_for_complete()
+
+
+async def test_pause_holds_the_motors_and_p_resumes(demo_engine):
+    app, clock, rigs = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        clock.run_to(3.0)
+        await pilot.press("p")
+        clock.run_to(3.02)
+        assert rigs.made[0].motors_off and app.screen.executor.paused
+        await pilot.pause()
+        app.screen.refresh_view()
+        assert "Paused" in text_of(app, "#trip")
+        await pilot.press("p")
+        clock.run_to(3.1)
+        assert not app.screen.executor.paused
+        await pilot.press("space")
+        await pilot.press("e")
+        clock.release()
+        await app.workers.wait_for_complete()
+
+
+async def test_the_comfort_rating_and_note_are_saved_then_the_summary_shows(demo_engine):
+    app, clock, _ = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        clock.run_to(8.0)
+        await pilot.press("space")
+        clock.run_to(8.05)
+        await pilot.press("e")
+        clock.release()
+        await app.workers.wait_for_complete()
+        await pilot.pause()
+        assert isinstance(app.screen, ComfortScreen)
+        session_id = app.screen.finished.session_id
+        await pilot.press("t")  # ten, then change of mind: three
+        await pilot.press("3")
+        await pilot.press("n")
+        await pilot.press(*"sore")
+        await pilot.press("enter")
+        await pilot.pause()
+        assert isinstance(app.screen, SummaryScreen)
+        assert "Pain            3 of 10" in screen_text(app)
+        with record_session(demo_engine) as orm:
+            comfort = orm.scalar(select(ComfortReport).where(ComfortReport.session_id == session_id))
+            session = orm.get(TherapySession, session_id)
+        assert (comfort.pain, comfort.note) == (3, "sore")
+        assert session.status == "stopped" and session.sample_count > 0
+        await pilot.press("enter")
+        assert isinstance(app.screen, HomeScreen)
+
+
+async def test_history_lists_past_sessions_and_charts_each_joint(demo_engine):
+    app, clock, _ = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("h")
+        chart = text_of(app, "#chart")
+        assert "Knuckle (MCP)" in chart and "Middle (PIP)" in chart and "Tip (DIP)" in chart and "→" in chart
+        assert app.screen.query_one("#sessions").row_count >= 10
+        await pilot.press("b")
+        assert isinstance(app.screen, HomeScreen)
+
+
+# -- nothing in the patient app can change a protocol or a limit -------------------------------
+
+PATIENT_MODULES = ["app/tui/patient_app.py", "app/tui/patient_data.py", "app/tui/sessions.py",
+                   *[f"app/tui/components/{name}.py" for name in ("home", "session", "comfort", "summary", "history", "keys")]]
+WRITES = {"store_protocol_version", "assign_protocol", "update_patient", "add_patient", "protocol_to_toml",
+          "set_clinician_passphrase_hash", "add_clinician", "ProtocolEditor", "AssignPane"}
+PATIENT_ACTIONS = {"start", "history", "quit", "stop", "pause", "continue", "end", "note", "save", "home", "back"}
+
+
+def test_the_patient_app_code_names_no_write_to_protocols_limits_or_prescriptions():
+    root = Path(__file__).resolve().parents[2]
+    for module in PATIENT_MODULES:
+        names = {node.id for node in ast.walk(ast.parse((root / module).read_text())) if isinstance(node, ast.Name)}
+        names |= {alias.name for node in ast.walk(ast.parse((root / module).read_text()))
+                  if isinstance(node, ast.ImportFrom) for alias in node.names}
+        assert not names & WRITES, f"{module} uses {names & WRITES}"
+
+
+async def test_no_key_or_field_in_the_patient_app_edits_a_protocol_and_a_session_writes_none(demo_engine):
+    app, clock, _ = patient_app(demo_engine)
+    with record_session(demo_engine) as orm:
+        versions_before = orm.scalars(select(ProtocolVersion.content_sha256)).all()
+    async with running(app, clock) as pilot:
+        seen = []
+        seen.append(app.screen)
+        await pilot.press("h")
+        seen.append(app.screen)
+        await pilot.press("b")
+        await pilot.press("s")
+        seen.append(app.screen)
+        clock.run_to(2.0)
+        await pilot.press("space")
+        clock.run_to(2.05)
+        await pilot.press("e")
+        clock.release()
+        await app.workers.wait_for_complete()
+        await pilot.pause()
+        seen.append(app.screen)
+        await pilot.press("5")
+        await pilot.press("enter")
+        await pilot.pause()
+        seen.append(app.screen)
+        for screen in seen:
+            actions = {binding.action.split("(")[0] for binding in type(screen).BINDINGS}
+            assert actions <= PATIENT_ACTIONS | {"pain"}, f"{type(screen).__name__}: {actions - PATIENT_ACTIONS}"
+            inputs = [w for w in screen.query("Input")]
+            assert all(w.id == "note" for w in inputs), f"{type(screen).__name__} has an input field"
+    with record_session(demo_engine) as orm:
+        assert orm.scalars(select(ProtocolVersion.content_sha256)).all() == versions_before
+        patient_writes = orm.scalars(select(AuditEntry.table_name).where(AuditEntry.actor == "patient demo-001")).all()
+    assert set(patient_writes) <= {"sessions", "comfort_reports"}
