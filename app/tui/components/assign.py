@@ -64,7 +64,7 @@ class AssignPane(Vertical):
             self.query_one("#a-timezone", Input).value = assignments[-1].timezone
 
     def on_select_changed(self, event: Select.Changed) -> None:
-        if event.select.id == "a-preset" and event.value not in (CUSTOM, Select.BLANK):
+        if event.select.id == "a-preset" and event.value not in (CUSTOM, Select.NULL):
             self.query_one("#a-rrule", Input).value = event.value
 
     def on_button_pressed(self, event: Button.Pressed) -> None:
@@ -80,7 +80,7 @@ class AssignPane(Vertical):
 
         status = self.query_one("#a-status", Static)
         version = self.query_one("#a-version", Select).value
-        if self.patient is None or version is Select.BLANK:
+        if self.patient is None or version is Select.NULL:
             status.update("Choose a patient (Patients tab) and a protocol version first.")
             return
         try:

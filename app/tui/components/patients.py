@@ -54,7 +54,8 @@ class PatientsPane(Horizontal):
             table.move_cursor(row=table.get_row_index(select))
 
     def on_data_table_row_highlighted(self, event: DataTable.RowHighlighted) -> None:
-        if event.row_key.value is not None:
+        shown = self.query_one("#p-id", Input).value.strip()
+        if event.row_key.value is not None and event.row_key.value != shown:  # never overwrite an edit in progress
             self._fill(event.row_key.value)
 
     def _fill(self, identifier: str) -> None:
@@ -64,7 +65,7 @@ class PatientsPane(Horizontal):
         self.query_one("#p-id", Input).value = patient.identifier
         self.query_one("#p-name", Input).value = patient.name
         self.query_one("#p-birth", Input).value = patient.birth_date.isoformat() if patient.birth_date else ""
-        self.query_one("#p-hand", Select).value = patient.affected_hand or Select.BLANK
+        self.query_one("#p-hand", Select).value = patient.affected_hand or Select.NULL
         self.query_one("#p-notes", Input).value = patient.notes or ""
         prescriptions = [f"{a.protocol_version.name} v{a.protocol_version.version}: {a.rrule}"
                          for a in patient_assignments(self.app.engine, identifier)]
@@ -79,7 +80,7 @@ class PatientsPane(Horizontal):
             "identifier": self.query_one("#p-id", Input).value.strip(),
             "name": self.query_one("#p-name", Input).value.strip(),
             "birth_date": date.fromisoformat(birth) if birth else None,
-            "affected_hand": None if hand is Select.BLANK else hand,
+            "affected_hand": None if hand is Select.NULL else hand,
             "notes": self.query_one("#p-notes", Input).value.strip() or None,
         }
 

@@ -148,7 +148,7 @@ class ProtocolEditor(VerticalScroll):
         self.check()
 
     def on_select_changed(self, event: Select.Changed) -> None:
-        if event.select.id == "e-source" and event.value is not Select.BLANK:
+        if event.select.id == "e-source" and event.value is not Select.NULL:
             self._load(self._latest(event.value))
         elif event.select.id == "s-pose" and self._typed_into(event.select):
             self._edit_step()
