@@ -30,13 +30,16 @@ class PacedClock:
         self._now = 0.0
         self._allowed = 0.0
         self._condition = threading.Condition()
+        #: Runs freely once this says so (e.g. once the app has asked the session to end as it closes).
+        self.free_when = lambda: False
 
     def now(self) -> float:
         return self._now
 
     def sleep_until(self, deadline: float) -> None:
         with self._condition:
-            self._condition.wait_for(lambda: deadline <= self._allowed + 1e-9)
+            while not (deadline <= self._allowed + 1e-9 or self.free_when()):
+                self._condition.wait(0.05)
             self._now = max(self._now, deadline)
             self._condition.notify_all()
 

@@ -1,0 +1,146 @@
+"""Snapshots of the main screens at 100 × 32 (pytest-textual-snapshot; `--snapshot-update` to accept).
+
+Stable by construction: a seeded demo record, a fixed "now", sessions on a paced clock
+stopped at a fixed session time, no animations, no blinking cursor.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from textual.widgets import Input
+
+from app.tui.patient_app import make_patient_app
+from app.tui.passphrase import hash_passphrase
+from app.tui.settings import AppSettings
+from app.tui.therapist_app import make_therapist_app
+from db import add_clinician, set_clinician_passphrase_hash
+from exo_driver.faults import Fault
+from tests.app.apps_support import NOW, SIZE, PacedClock, Rigs
+
+PASSPHRASE = "correct horse battery"
+
+
+@pytest.fixture
+def clock():
+    paced = PacedClock()
+    yield paced
+    paced.release()  # the app has closed: let its session's thread finish
+
+
+def patient(engine, clock, faults=()):
+    return make_patient_app(AppSettings(patient="demo-001"), engine=engine, rig_factory=Rigs(faults),
+                            clock_factory=lambda: clock, now=lambda: NOW)
+
+
+def therapist(engine, first_run=False):
+    if not first_run:
+        add_clinician(engine, "ot-jane", "Jane Example", actor="setup")
+        set_clinician_passphrase_hash(engine, "ot-jane", hash_passphrase(PASSPHRASE), actor="setup")
+    return make_therapist_app(AppSettings(timezone="Europe/Berlin"), engine=engine, now=lambda: NOW,
+                              export_dir=Path("/srv/exports"))
+
+
+async def still(pilot) -> None:
+    for widget in pilot.app.screen.query(Input):
+        widget.cursor_blink = False
+    await pilot.pause()
+
+
+def test_home(snap_compare, demo_engine, clock):
+    assert snap_compare(patient(demo_engine, clock), terminal_size=SIZE)
+
+
+def test_session(snap_compare, demo_engine, clock):
+    async def mid_pose(pilot):
+        await pilot.press("s")
+        executor = pilot.app.screen.executor
+        clock.free_when = lambda: executor.controls.end  # the app asks the session to end as it closes
+        clock.run_to(12.0)
+        await pilot.pause()
+        pilot.app.screen.refresh_view()
+        await pilot.pause()
+
+    assert snap_compare(patient(demo_engine, clock), run_before=mid_pose, terminal_size=SIZE)
+
+
+def test_trip_explained(snap_compare, demo_engine, clock):
+    async def tripped(pilot):
+        await pilot.press("s")
+        executor = pilot.app.screen.executor
+        clock.free_when = lambda: executor.controls.end
+        clock.run_to(2.5)
+        await pilot.pause()
+        pilot.app.screen.refresh_view()
+        await pilot.pause()
+
+    app = patient(demo_engine, clock, faults=[Fault("dropout", 2.0, "distal")])
+    assert snap_compare(app, run_before=tripped, terminal_size=SIZE)
+
+
+async def _finish_early(pilot, clock):
+    await pilot.press("s")
+    clock.run_to(9.0)
+    await pilot.press("space")
+    clock.run_to(9.05)
+    await pilot.press("e")
+    clock.release()
+    await pilot.app.workers.wait_for_complete()
+    await pilot.pause()
+
+
+def test_comfort(snap_compare, demo_engine, clock):
+    async def rated(pilot):
+        await _finish_early(pilot, clock)
+        await pilot.press("3")
+        await still(pilot)
+
+    assert snap_compare(patient(demo_engine, clock), run_before=rated, terminal_size=SIZE)
+
+
+def test_summary(snap_compare, demo_engine, clock):
+    async def summary(pilot):
+        await _finish_early(pilot, clock)
+        await pilot.press("3", "enter")
+        await pilot.pause()
+
+    assert snap_compare(patient(demo_engine, clock), run_before=summary, terminal_size=SIZE)
+
+
+def test_history(snap_compare, demo_engine, clock):
+    assert snap_compare(patient(demo_engine, clock), press=["h"], terminal_size=SIZE)
+
+
+def test_therapist_first_run(snap_compare, demo_engine):
+    assert snap_compare(therapist(demo_engine, first_run=True), run_before=still, terminal_size=(100, 40))
+
+
+async def _logged_in(pilot, tab=None):
+    pilot.app.screen.query_one("#passphrase").value = PASSPHRASE
+    pilot.app.screen.query_one("#passphrase").focus()
+    await pilot.press("enter")
+    await pilot.pause()
+    if tab:
+        await pilot.press(tab)
+    await still(pilot)
+
+
+def test_therapist_patients(snap_compare, demo_engine):
+    assert snap_compare(therapist(demo_engine), run_before=_logged_in, terminal_size=(120, 40))
+
+
+def test_therapist_protocol_editor(snap_compare, demo_engine):
+    async def editor(pilot):
+        await _logged_in(pilot, "f2")
+        pilot.app.screen.query_one("#e-source").value = "tendon-glide-standard"
+        await still(pilot)
+
+    assert snap_compare(therapist(demo_engine), run_before=editor, terminal_size=(120, 60))
+
+
+def test_therapist_review(snap_compare, demo_engine):
+    async def review(pilot):
+        await _logged_in(pilot, "f4")
+
+    assert snap_compare(therapist(demo_engine), run_before=review, terminal_size=(120, 40))
