@@ -1,15 +1,19 @@
 # The two commands of the quick start: `make run` and `make test`. Each makes its own
 # virtual environment and installs the project into it; both are quick when nothing changed.
+# `make run` opens the patient app on the simulated finger, with a demo record in ./.demo
+# (made and filled with demo data on the first start).
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 DEV    := $(VENV)/.installed-dev
 BENCH  := $(VENV)/.installed-bench
-RUN_ARGS ?= sim --all --trials 30 --out-dir plots
+DEMO_DIR := .demo
+RUN_ARGS ?= --db sqlite:///$(DEMO_DIR)/exo-session.db --demo --rig sim
 
 .PHONY: run test bench clean
 
 run: $(DEV)
+	@mkdir -p $(DEMO_DIR)
 	$(BIN)/exo-session $(RUN_ARGS)
 
 test: $(DEV)
@@ -32,4 +36,4 @@ $(BENCH): $(DEV)
 	@touch $@
 
 clean:
-	rm -rf $(VENV) plots .pytest_cache
+	rm -rf $(VENV) plots .pytest_cache $(DEMO_DIR)

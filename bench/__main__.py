@@ -2,7 +2,10 @@
 
 import sys
 
-from bench import pi_vs_simple_pid, record_year, session_speed, sim_vs_python_control, trajectory_vs_scipy
+from bench import (
+    patient_app_start, pi_vs_simple_pid, record_year, session_speed, session_ui_deadlines, sim_vs_python_control,
+    trajectory_vs_scipy,
+)
 
 BENCHMARKS = {
     "sim": sim_vs_python_control.main,
@@ -10,6 +13,8 @@ BENCHMARKS = {
     "trajectory": trajectory_vs_scipy.main,
     "session": session_speed.main,
     "record": record_year.main,
+    "app-start": patient_app_start.main,
+    "ui-deadlines": session_ui_deadlines.main,
 }
 
 if __name__ == "__main__":

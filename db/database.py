@@ -11,11 +11,7 @@ import os
 from pathlib import Path
 
 import platformdirs
-from alembic import command
-from alembic.config import Config
-from alembic.runtime.migration import MigrationContext
-from alembic.script import ScriptDirectory
-from sqlalchemy import create_engine, event
+from sqlalchemy import create_engine, event, text
 from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.exc import ArgumentError, DBAPIError
 
@@ -26,6 +22,9 @@ DB_URL_ENV = "EXO_SESSION_DB"
 DB_FILE_NAME = "exo-session.db"
 #: How long a write waits for another writer before the database counts as locked.
 SQLITE_BUSY_TIMEOUT_MS = 2000
+#: The newest migration in db/migrations (a test keeps it equal to Alembic's head). A database
+#: already there opens without importing Alembic, which keeps the patient app's start fast.
+HEAD_REVISION = "0002"
 
 
 def data_dir() -> Path:
@@ -81,8 +80,10 @@ def create_record_engine(url: str) -> Engine:
     return engine
 
 
-def alembic_config(connection=None) -> Config:
+def alembic_config(connection=None):
     """Alembic configured in code: the migrations ship inside this package (db/migrations)."""
+    from alembic.config import Config
+
     config = Config()
     config.set_main_option("script_location", "db:migrations")
     config.attributes["connection"] = connection
@@ -90,16 +91,34 @@ def alembic_config(connection=None) -> Config:
 
 
 def head_revision() -> str:
+    from alembic.script import ScriptDirectory
+
     return ScriptDirectory.from_config(alembic_config()).get_current_head()
 
 
 def current_revisions(engine: Engine) -> tuple[str, ...]:
+    from alembic.runtime.migration import MigrationContext
+
     with engine.connect() as connection:
         return tuple(MigrationContext.configure(connection).get_current_heads())
 
 
+def _at_head(engine: Engine) -> bool:
+    """True when the database's one revision is HEAD_REVISION (a plain query; no Alembic)."""
+    from sqlalchemy.exc import OperationalError, ProgrammingError
+
+    try:
+        with engine.connect() as connection:
+            rows = connection.execute(text("SELECT version_num FROM alembic_version")).scalars().all()
+    except (OperationalError, ProgrammingError):  # no version table yet: a new database
+        return False
+    return rows == [HEAD_REVISION]
+
+
 def check_schema_is_known(engine: Engine) -> tuple[str, ...]:
     """The database's revisions; NewerSchemaError if one of them is not a migration we ship."""
+    from alembic.script import ScriptDirectory
+
     current = current_revisions(engine)
     script = ScriptDirectory.from_config(alembic_config())
     known = {revision.revision for revision in script.walk_revisions()}
@@ -114,6 +133,8 @@ def check_schema_is_known(engine: Engine) -> tuple[str, ...]:
 
 def upgrade(engine: Engine) -> str:
     """Bring the schema to the head revision (a no-op when it is there already)."""
+    from alembic import command
+
     check_schema_is_known(engine)
     with engine.begin() as connection:
         command.upgrade(alembic_config(connection), "head")
@@ -142,9 +163,10 @@ def open_database(url: str | None = None, *, migrate: bool = True, sweep: bool =
 
     engine = create_record_engine(database_url(url))
     try:
-        check_schema_is_known(engine)
-        if migrate:
-            upgrade(engine)
+        if not _at_head(engine):
+            check_schema_is_known(engine)
+            if migrate:
+                upgrade(engine)
         if sweep:
             sweep_unfinished_sessions(engine)
     except DBAPIError as error:

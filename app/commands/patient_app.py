@@ -22,6 +22,9 @@ def add_app_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--patient", metavar="ID", help="the patient (default: the only patient, or the demo patient with --demo)")
     group.add_argument("--demo", action="store_true", help="seed demo data (patient demo-001) if it is not there yet")
     group.add_argument("--speed", type=finite_number(0.1, 100.0), metavar="X", help=SPEED_HELP)
+    group.add_argument("--fault", action="append", metavar="KIND@SECONDS[:CHANNEL]",
+                       help="simulation only, repeatable: a fault in the simulated finger, to see a safety stop "
+                            "(as in `exo-session run --fault`)")
     add_database_option(group)
 
 
@@ -32,6 +35,8 @@ def settings_from(args: argparse.Namespace):
     from app.tui.settings import AppSettings
 
     given = {key: getattr(args, key, None) for key in ("db", "rig", "patient", "speed")}
+    if getattr(args, "fault", None):
+        given["faults"] = args.fault
     given = {key: value for key, value in given.items() if value is not None}
     if getattr(args, "demo", False):
         given["demo"] = True
@@ -39,8 +44,9 @@ def settings_from(args: argparse.Namespace):
         return AppSettings(**given)
     except ValidationError as error:
         first = error.errors()[0]
-        field = ".".join(str(part) for part in first["loc"])
-        raise UsageError(f"exo-session: EXO_SESSION_{field.upper()}: {first['msg']}") from None
+        field = str(first["loc"][0]) if first["loc"] else "settings"
+        given_as = f"--{field.removesuffix('s')}" if field in given else f"EXO_SESSION_{field.upper()}"
+        raise UsageError(f"exo-session: {given_as}: {first['msg'].removeprefix('Value error, ')}") from None
 
 
 def run_patient_app(args: argparse.Namespace) -> int:

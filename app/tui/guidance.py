@@ -52,6 +52,16 @@ _BY_REASON: dict[str, tuple[str, str]] = {
 }
 
 
+_PLAIN_JOINTS = {"MCP": "knuckle", "PIP": "middle-joint", "DIP": "fingertip"}
+
+
+def plain_words(message: str) -> str:
+    """A supervisor message with the joints' clinical abbreviations in everyday words."""
+    for abbreviation, words in _PLAIN_JOINTS.items():
+        message = message.replace(abbreviation, words)
+    return message
+
+
 def guidance_for(event: SafetyEvent) -> Guidance:
     """The title and next step for the trip that `event` records."""
     title, next_step = _BY_REASON.get(event.reason, ("The device paused",

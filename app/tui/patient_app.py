@@ -19,6 +19,8 @@ from app.tui.settings import AppSettings
 from protocols.records import SafetyEvent
 
 Now = Callable[[], datetime]
+#: How long a thread may hold the GIL while another waits (bench/session_ui_deadlines.py).
+SWITCH_INTERVAL_S = 0.0005
 
 
 class SafetyEventPosted(Message):
@@ -60,7 +62,7 @@ class PatientApp(App):
         self.clock_factory = clock_factory
         self.now = now
         self.animation_level = "none"
-        self.mounted_at: float | None = None
+        self.ready_at: float | None = None
 
     def on_mount(self) -> None:
         from app.tui.components.home import HomeScreen
@@ -70,7 +72,31 @@ class PatientApp(App):
     def on_ready(self) -> None:
         import time
 
-        self.mounted_at = time.perf_counter()  # the first screen is painted (bench/patient_app.py)
+        self.ready_at = time.time()  # the first screen is painted (bench/patient_app_start.py)
+        self.run_worker(_load_the_driver, name="preload", thread=True)
+        tune_for_the_control_loop()
+
+
+def tune_for_the_control_loop() -> None:
+    """Keep the UI from delaying the control loop's thread.
+
+    The loop waits for the GIL whenever it wakes; the interpreter hands it over every
+    `switchinterval` (5 ms by default, as long as the deadline warning), so make that short.
+    A full garbage collection holds the GIL for tens of milliseconds on this many objects:
+    freeze what start-up made (it lives as long as the app) so collections stay small.
+    """
+    import gc
+    import sys
+
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    gc.collect()
+    gc.freeze()
+
+
+def _load_the_driver() -> None:
+    """Import the driver (scipy) while the person reads the home screen, so S starts at once."""
+    import exo_driver.finger  # noqa: F401
+    import exo_driver.session  # noqa: F401
 
 
 def make_patient_app(settings: AppSettings, *, engine=None, rig_factory: RigFactory | None = None,
@@ -90,5 +116,5 @@ def make_patient_app(settings: AppSettings, *, engine=None, rig_factory: RigFact
         seed_demo(engine, patient_id, now())
     get_patient(engine, patient_id)
     return PatientApp(settings, engine, patient_id,
-                      rig_factory or simulated_rig_factory(settings.finger, settings.seed),
+                      rig_factory or simulated_rig_factory(settings.finger, settings.seed, settings.faults),
                       clock_factory or clock_factory_for(settings.speed), now)

@@ -143,7 +143,8 @@ def _last_session(engine, session, zone: ZoneInfo) -> LastSession:
 
 
 def history_rows(engine, patient_id: str) -> tuple[list[HistoryRow], dict[str, list[float | None]]]:
-    """Past sessions, newest first, and per joint its maximum flexion per session, oldest first."""
+    """Past sessions, newest first, and per joint its maximum flexion per completed session, oldest
+    first (a session cut short says little about how far the finger bends)."""
     from db import patient_assignments
     from db.progress import patient_progress
 
@@ -153,7 +154,8 @@ def history_rows(engine, patient_id: str) -> tuple[list[HistoryRow], dict[str, l
     rows = [HistoryRow(s.started_at.astimezone(zone).strftime("%a %d %b %H:%M"), s.status or "recording",
                        None if s.recorded_s is None else s.recorded_s / 60.0, s.flexion_max_deg, s.pain)
             for s in reversed(progress.sessions)]
-    series = {j: [s.flexion_max_deg[j] for s in progress.sessions] for j in JOINTS}
+    completed = [s for s in progress.sessions if s.status == "completed"]
+    series = {j: [s.flexion_max_deg[j] for s in completed] for j in JOINTS}
     return rows, series
 
 
@@ -178,10 +180,11 @@ def resolve_patient(engine, wanted: str | None, demo: bool) -> str:
 def seed_demo(engine, patient_id: str, now: datetime) -> bool:
     """Demo data for `patient_id` unless they exist already: four days of history up to today."""
     from db import list_patients
-    from db.demo import DEMO_TIMEZONE, generate_demo
 
     if any(p.identifier == patient_id for p in list_patients(engine)):
         return False
+    from db.demo import DEMO_TIMEZONE, generate_demo  # scipy: only when there is demo data to make
+
     zone = ZoneInfo(DEMO_TIMEZONE)
     first_day = now.astimezone(zone).date() - timedelta(days=DEMO_SESSIONS // 3)
     generate_demo(engine, DEMO_SESSIONS, seed=0, patient_identifier=patient_id,

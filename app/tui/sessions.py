@@ -27,11 +27,18 @@ ClockFactory = Callable[[], Clock]
 CONTROLLER = "pi"
 
 
-def simulated_rig_factory(finger: str = "typical", seed: int = 0, faults: Sequence = ()) -> RigFactory:
-    """The simulated finger, a new one (at rest) for every session."""
-    from exo_driver.finger import PATIENTS, SimulatedFinger
+def simulated_rig_factory(finger: str = "typical", seed: int = 0, faults: Sequence[str] = ()) -> RigFactory:
+    """The simulated finger, a new one (at rest) for every session; `faults` as KIND@SECONDS[:CHANNEL]."""
+    from exo_driver.faults import parse_fault
 
-    return lambda clock: SimulatedFinger(clock, PATIENTS[finger], faults=tuple(faults), seed=seed)
+    parsed = tuple(parse_fault(spec) for spec in faults)
+
+    def make(clock: Clock) -> Rig:
+        from exo_driver.finger import PATIENTS, SimulatedFinger  # scipy: when a session starts, not at the app's
+
+        return SimulatedFinger(clock, PATIENTS[finger], faults=parsed, seed=seed)
+
+    return make
 
 
 def clock_factory_for(speed: float) -> ClockFactory:

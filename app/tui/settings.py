@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 #: The highest --speed: a 10-minute session in 6 s is as lively as a demo needs.
@@ -25,5 +25,18 @@ class AppSettings(BaseSettings):
     speed: float = Field(1.0, gt=0, le=MAX_SPEED, description="simulation only: session time per wall-clock second")
     finger: Literal["typical", "stiff", "contracture", "spastic"] = Field("typical", description="the simulated finger")
     seed: int = Field(0, ge=0, description="seed of the simulated finger")
+    faults: list[str] = Field([], description="simulation only: faults to inject, KIND@SECONDS[:CHANNEL]")
     clinician: str | None = Field(None, description="therapist app: the clinician's ID at the login")
     timezone: str = Field("UTC", description="therapist app: the default time zone of a new schedule")
+
+    @field_validator("faults")
+    @classmethod
+    def _faults_parse(cls, faults: list[str]) -> list[str]:
+        from exo_driver.faults import FaultSpecError, parse_fault
+
+        for spec in faults:
+            try:
+                parse_fault(spec)
+            except FaultSpecError as error:
+                raise ValueError(str(error)) from None
+        return faults

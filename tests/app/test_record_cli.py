@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from db.database import open_database
+from db.database import HEAD_REVISION
 from db.demo import generate_demo
 from tests.conftest import new_postgres_database
 
@@ -147,7 +148,7 @@ def test_a_bad_database_url_or_file_is_bad_input(tmp_path):
 
 def test_db_upgrade_check_and_backup(demo_db, tmp_path):
     upgraded = exo("db", "upgrade", "--db", demo_db)
-    assert upgraded.returncode == 0 and "schema at revision 0001" in upgraded.stdout
+    assert upgraded.returncode == 0 and f"schema at revision {HEAD_REVISION}" in upgraded.stdout
     report = json.loads(exo("db", "check", "--json", "--db", demo_db).stdout)
     assert report["ok"] and report["integrity"] == ["ok"] and report["counts"]["sessions"] >= 4
     backup = tmp_path / "copy.db"

@@ -88,3 +88,29 @@ def test_a_missing_folder_or_a_bad_url_is_bad_input(tmp_path):
         open_database(f"sqlite:///{tmp_path / 'nowhere' / 'r.db'}")
     with pytest.raises(InvalidRecordError, match="not a database URL"):
         open_database("not a url")
+
+
+def test_the_fast_path_head_revision_is_alembic_s_head():
+    from db.database import HEAD_REVISION
+
+    assert HEAD_REVISION == head_revision()
+
+
+def test_a_database_at_0001_upgrades_to_the_passphrase_column_keeping_its_clinicians(tmp_path):
+    from alembic import command
+
+    from db.database import alembic_config, create_record_engine
+    from db.store import get_clinician
+
+    url = f"sqlite:///{tmp_path / 'old.db'}"
+    old = create_record_engine(url)
+    with old.begin() as connection:
+        command.upgrade(alembic_config(connection), "0001")
+        connection.execute(text("INSERT INTO clinicians (identifier, name, created_at) "
+                                "VALUES ('ot-jane', 'Jane', '2026-01-01 00:00:00.000000')"))
+    old.dispose()
+    engine = open_database(url)
+    clinician = get_clinician(engine, "ot-jane")
+    assert clinician.name == "Jane" and clinician.passphrase_hash is None
+    assert current_revisions(engine) == (head_revision(),)
+    engine.dispose()

@@ -21,7 +21,8 @@ STATUS_WORDS = {"completed": "completed", "stopped": "stopped", "tripped": "safe
 
 
 def rom_chart(series: dict[str, list[float | None]]) -> Text:
-    text = Text("How far each joint bent (best of each session, oldest on the left)\n", style="bold bright_cyan")
+    text = Text("How far each joint bent (best of each completed session, oldest on the left)\n",
+                style="bold bright_cyan")
     for joint in JOINTS:
         values = series[joint][-CHART_SESSIONS:]
         seen = [v for v in values if v is not None]
@@ -51,7 +52,7 @@ class HistoryScreen(Screen):
         for row in rows:
             degrees = [("—" if row.flexion_max_deg[j] is None else f"{row.flexion_max_deg[j]:.0f}°") for j in JOINTS]
             table.add_row(row.local_start, STATUS_WORDS.get(row.status, row.status),
-                          "—" if row.minutes is None else f"{row.minutes:.0f}", *degrees,
+                          "—" if row.minutes is None else ("<1" if row.minutes < 1 else f"{row.minutes:.0f}"), *degrees,
                           "—" if row.pain is None else f"{row.pain}/10")
         table.focus()
 

@@ -63,11 +63,16 @@ class HomeScreen(Screen):
         text = Text("Today's exercise\n", style="bold bright_cyan")
         if not data.today:
             text.append("Nothing scheduled today.", style="bright_white")
+        marked = False
         for item in data.today:
             word, style = STATE_STYLE[item.state]
             text.append(f"  {item.local_time}   ", style="bold bright_white")
             text.append(f"{word:<8}", style=style)
-            text.append(f"  {item.protocol}\n", style="white")
+            text.append(f"  {item.protocol}", style="white")
+            if item.state != "done" and not marked:
+                text.append("   ◀ next: press S", style="bold bright_yellow")
+                marked = True
+            text.append("\n")
         text.rstrip()
         return text
 

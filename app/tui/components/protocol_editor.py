@@ -104,7 +104,7 @@ class ProtocolEditor(VerticalScroll):
     def on_mount(self) -> None:
         self.query_one("#e-steps", DataTable).add_columns("#", "Pose", "Hold s", "Transition s")
         self.reload_sources()
-        self._load(load_builtin_protocol(list_builtin_protocols()[-1]).model_dump(mode="json"))
+        self.query_one("#e-source", Select).value = list_builtin_protocols()[-1]  # loads it (on_select_changed)
 
     def reload_sources(self) -> None:
         from db import protocol_versions

@@ -64,7 +64,8 @@ class ReviewPane(Vertical):
         self.query_one("#r-patient", Static).update(
             f"{patient.name} ({identifier}): {len(progress.sessions)} sessions"
             + ("" if adherence is None else f", adherence {adherence:.0%}"))
-        self.query_one("#r-charts", Static).update(self._charts(progress.sessions[-CHART_SESSIONS:]))
+        completed = [s for s in progress.sessions if s.status == "completed"]
+        self.query_one("#r-charts", Static).update(self._charts(completed[-CHART_SESSIONS:]))
         table = self.query_one("#r-sessions", DataTable)
         table.clear(columns=True)
         table.add_columns("Started (UTC)", "Status", "Min", "MCP°", "PIP°", "DIP°", "TAM°", "Error°", "Pain")
@@ -79,8 +80,8 @@ class ReviewPane(Vertical):
 
     @staticmethod
     def _charts(sessions) -> Text:
-        text = Text("Per session, oldest on the left: best flexion per joint (0–110°), tracking error (0–10°), pain (0–10)\n",
-                    style="bold")
+        text = Text("Per completed session, oldest on the left: best flexion per joint (0–110°), tracking error "
+                    "(0–10°), pain (0–10)\n", style="bold")
         for joint in JOINTS:
             values = [s.flexion_max_deg[joint] for s in sessions]
             text.append(f" {joint.upper():<6}{bar_row(values, 110.0)}  {_span(values)}\n")

@@ -18,14 +18,17 @@ from textual.screen import Screen
 from textual.widgets import ProgressBar, Static
 
 from app.tui.components.keys import KeyBar
-from app.tui.guidance import guidance_for
+from app.tui.guidance import guidance_for, plain_words
 from app.tui.hand_art import POSE_HINTS, pose_art, pose_title
 from app.tui.patient_app import SafetyEventPosted, SessionFailed, SessionFinished
 from app.tui.sessions import LiveSession, SessionView
 from protocols.records import JOINTS, SafetyAction, SafetyEvent
 
 REFRESH_HZ = 25
-BAR_WIDTH = 36
+BAR_WIDTH = 32
+JOINT_LABELS = {"mcp": "Knuckle (MCP)", "pip": "Middle (PIP)", "dip": "Tip (DIP)"}
+#: Warnings about the computer, not the hand: the therapist sees them in the record; the patient can do nothing.
+UNTOLD_WARNINGS = {"deadline_overrun"}
 #: The angle the joint bars span (the widest range limit a protocol may set is 110°).
 BAR_TOP_DEG = 110.0
 
@@ -58,7 +61,7 @@ def joint_bars(view: SessionView) -> Text:
             for i in range(min(BAR_WIDTH, round(max(0.0, measured) / BAR_TOP_DEG * BAR_WIDTH))):
                 cells[i] = "█"
         marker = min(BAR_WIDTH - 1, max(0, round(target / BAR_TOP_DEG * BAR_WIDTH)))
-        text.append(f" {joint.upper():<4}", style="bold bright_white")
+        text.append(f" {JOINT_LABELS[joint]:<16}", style="bold bright_white")
         for i, cell in enumerate(cells):
             if i == marker:
                 text.append("┃", style="bold bright_yellow")
@@ -85,6 +88,7 @@ class SessionScreen(Screen):
         self.executor = live.executor
         sink.target = self
         self.events: list[SafetyEvent] = []
+        self._shown: dict[str, object] = {}
         self.stop_pressed = False
         self.ending = False
         self.finished = False
@@ -112,7 +116,15 @@ class SessionScreen(Screen):
         self.query_one("#trip").display = False
         self.refresh_view()
         self.set_interval(1 / REFRESH_HZ, self.refresh_view)
-        self.run_worker(self._run_session, name="session", thread=True, exclusive=True, exit_on_error=False)
+        # Start the loop once this screen is painted: its first layout is the UI's heaviest moment.
+        self.call_after_refresh(self.run_worker, self._run_session, name="session", thread=True, exclusive=True,
+                                exit_on_error=False)
+
+    def _show(self, selector: str, content) -> None:
+        """Update a widget only when what it shows changed: every redraw costs the loop's thread GIL time."""
+        if self._shown.get(selector) != content:
+            self._shown[selector] = content
+            self.query_one(selector, Static).update(content)
 
     def on_unmount(self) -> None:
         if not self.finished:  # leaving (the app quits): never leave the motors running
@@ -198,20 +210,23 @@ class SessionScreen(Screen):
         if self.finished:
             return
         view = self.live.view()
-        self.query_one("#art", Static).update(Text(pose_art(view.pose), style="bold bright_white"))
-        self.query_one("#pose", Static).update(Text(self._pose_line(view), style="bold bright_white"))
-        self.query_one("#repetition", Static).update(
-            Text(f"Repetition {view.repetition} of {view.repetitions}", style="bold bright_cyan"))
-        self.query_one("#countdown", Static).update(self._countdown(view))
-        self.query_one("#hint", Static).update(Text(POSE_HINTS.get(view.pose or "", "Relax your hand."),
-                                                    style="bright_white"))
-        self.query_one("#joints", Static).update(joint_bars(view))
-        self.query_one("#progress", ProgressBar).update(progress=round(100 * view.progress, 1))
-        self.query_one("#elapsed", Static).update(
-            Text(f"{clock_text(view.progress * view.planned_s)} of {clock_text(view.planned_s)}", style="bright_white"))
-        warnings = [e for e in self.events if e.action is SafetyAction.WARN]
-        self.query_one("#note", Static).update(Text(f"Note: {warnings[-1].message}" if warnings else "",
-                                                    style="bright_yellow"))
+        self._show("#art", Text(pose_art(view.pose), style="bold bright_white"))
+        waiting = self._waiting()
+        pose_line = f"Stopped: {pose_title(view.pose)}" if waiting else self._pose_line(view)
+        self._show("#pose", Text(pose_line, style="bold bright_white"))
+        self._show("#repetition", Text(f"Repetition {view.repetition} of {view.repetitions}", style="bold bright_cyan"))
+        self._show("#countdown", Text("The motors are off.", style="bold bright_yellow") if waiting
+                   else self._countdown(view))
+        self._show("#hint", Text(POSE_HINTS.get(view.pose or "", "Relax your hand."), style="bright_white"))
+        self._show("#joints", joint_bars(view))
+        progress = round(100 * view.progress, 1)
+        if self._shown.get("#progress") != progress:
+            self._shown["#progress"] = progress
+            self.query_one("#progress", ProgressBar).update(progress=progress)
+        self._show("#elapsed", Text(f"{clock_text(view.progress * view.planned_s)} of {clock_text(view.planned_s)}",
+                                    style="bright_white"))
+        notes = [e for e in self.events if e.action is SafetyAction.WARN and e.reason not in UNTOLD_WARNINGS]
+        self._show("#note", Text(f"Note: {plain_words(notes[-1].message)}" if notes else "", style="bright_yellow"))
         self._show_trip(view)
 
     @staticmethod
@@ -231,20 +246,15 @@ class SessionScreen(Screen):
                     style="bold black on bright_green")
 
     def _show_trip(self, view: SessionView) -> None:
-        trip = self.query_one("#trip", Static)
-        keys = self.query_one("#session-keys", KeyBar)
         if self.ending:
-            trip.display = True
-            trip.update(Text("Ending the session: the glove is letting go of your finger…", style="bold bright_white"))
-            keys.show([])
+            self._panel(Text("Ending the session: the glove is letting go of your finger…", style="bold bright_white"), [])
             return
         if not self._waiting():
-            trip.display = False
-            keys.show([("P", "Resume" if view.paused or self.executor.controls.pause else "Pause")])
             if self.executor.controls.pause:
-                trip.display = True
-                trip.update(Text("Paused. The motors are off.", style="bold bright_white"))
-                keys.show([("P", "Resume"), ("E", "End the session")])
+                self._panel(Text("Paused. The motors are off.", style="bold bright_white"),
+                            [("P", "Resume"), ("E", "End the session")])
+            else:
+                self._panel(None, [("P", "Pause")])
             return
         event = self._trip_event()
         if event is None or (self.stop_pressed and event.reason != "user_stop" and view.latched is None):
@@ -252,10 +262,21 @@ class SessionScreen(Screen):
                                                        "Continue when you are ready, or end the session.", True)
         else:
             guidance = guidance_for(event)
-            title, message, next_step, can_continue = guidance.title, event.message, guidance.next_step, guidance.can_continue
+            title, message, next_step, can_continue = (guidance.title, plain_words(event.message), guidance.next_step,
+                                                       guidance.can_continue)
         text = Text(f"{title}\n", style="bold bright_yellow")
         text.append(f"{message}\n", style="bright_white")
         text.append(next_step, style="bold bright_white")
-        trip.display = True
-        trip.update(text)
-        keys.show([("C", "Continue"), ("E", "End the session")] if can_continue else [("E", "End the session")])
+        self._panel(text, [("C", "Continue"), ("E", "End the session")] if can_continue else [("E", "End the session")])
+
+    def _panel(self, text: Text | None, keys: list[tuple[str, str]]) -> None:
+        """The explanation panel (hidden when `text` is None) and the keys under it, redrawn on change only."""
+        if self._shown.get("#trip") != text:
+            self._shown["#trip"] = text
+            trip = self.query_one("#trip", Static)
+            trip.display = text is not None
+            if text is not None:
+                trip.update(text)
+        if self._shown.get("#session-keys") != keys:
+            self._shown["#session-keys"] = keys
+            self.query_one("#session-keys", KeyBar).show(keys)

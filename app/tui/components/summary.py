@@ -12,6 +12,7 @@ from textual.screen import Screen
 from textual.widgets import Static
 
 from app.tui.components.keys import KeyBar
+from app.tui.guidance import plain_words
 from app.tui.hand_art import pose_title
 from app.tui.sessions import FinishedSession
 from protocols import Protocol
@@ -46,7 +47,8 @@ class SummaryScreen(Screen):
         reached = sum(r.reached for r in results)
         minutes, seconds = divmod(int(outcome.duration_s), 60)
         text.append(f"  Time            {minutes} min {seconds:02d} s\n", style="bright_white")
-        text.append(f"  Poses reached   {reached} of {len(results)}\n", style="bright_white")
+        text.append(f"  Poses reached   {reached} of {len(results)}\n" if results else
+                    "  Poses reached   none finished\n", style="bright_white")
         if results:
             by_pose = Counter(r.pose for r in results if r.reached)
             totals = Counter(r.pose for r in results)
@@ -58,7 +60,8 @@ class SummaryScreen(Screen):
         warnings = [e for e in outcome.events if e.action is SafetyAction.WARN]
         text.append(f"  Safety stops    {len(stops)}\n", style="bright_white")
         for event in stops[:4]:
-            text.append(f"      at {int(event.t_s) // 60}:{int(event.t_s) % 60:02d}  {event.message}\n", style="white")
+            text.append(f"      at {int(event.t_s) // 60}:{int(event.t_s) % 60:02d}  {plain_words(event.message)}\n",
+                        style="white")
         if warnings:
             text.append(f"  Notes           {len(warnings)} (your therapist will see them)\n", style="bright_white")
         if self.finished.session_id is not None:

@@ -1,0 +1,104 @@
+"""The apps' plain parts: passphrase hashing, the patient's guidance per trip, settings, charts."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from app.cli import main
+from app.tui.guidance import THERAPIST, guidance_for, plain_words
+from app.tui.hand_art import POSE_TITLES, pose_art
+from app.tui.passphrase import check_new_passphrase, hash_passphrase, verify_passphrase
+from app.tui.plots import bar_row, trajectory_plot
+from protocols import POSES, build_trajectory, resolve_protocol
+from protocols.records import SafetyAction, SafetyEvent
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@settings(max_examples=8, deadline=None)  # scrypt is slow on purpose
+@given(st.text(min_size=1, max_size=40), st.text(min_size=1, max_size=40))
+def test_a_passphrase_verifies_against_its_hash_and_no_other(passphrase, other):
+    stored = hash_passphrase(passphrase)
+    assert verify_passphrase(passphrase, stored)
+    assert verify_passphrase(other, stored) == (other == passphrase)
+    assert passphrase not in stored.split("$")[4:]
+
+
+@pytest.mark.parametrize("stored", [None, "", "plain", "md5$x$y", "scrypt$1$8$1$!!$!!", "scrypt$a$b$c$d$e"])
+def test_a_missing_or_malformed_hash_never_verifies(stored):
+    assert not verify_passphrase("anything", stored)
+
+
+def test_a_new_passphrase_must_be_long_enough_and_typed_twice_the_same():
+    assert "8 characters" in check_new_passphrase("short", "short")
+    assert "differ" in check_new_passphrase("long enough", "long enough!")
+    assert check_new_passphrase("long enough", "long enough") is None
+
+
+def _supervisor_reasons() -> set[str]:
+    source = "\n".join(p.read_text() for p in (ROOT / "exo_driver").glob("*.py"))
+    return set(re.findall(r'(?:_trip|escalate)\([a-z_]+, "([a-z_]+)"', source)) | {"user_stop", "start_refused"}
+
+
+@pytest.mark.parametrize("reason", sorted(_supervisor_reasons()))
+def test_every_trip_the_supervisor_can_make_has_its_own_plain_next_step(reason):
+    guidance = guidance_for(SafetyEvent(1.0, reason, SafetyAction.HOLD, "x"))
+    assert guidance.title != "The device paused"  # not the fallback
+    assert not re.search(r"\b(MCP|PIP|DIP|FAM|PWM)\b", guidance.title + guidance.next_step)
+
+
+def test_when_the_device_is_disabled_only_ending_is_offered():
+    assert not guidance_for(SafetyEvent(1.0, "link_lost", SafetyAction.DISABLE, "x")).can_continue
+    assert not guidance_for(SafetyEvent(1.0, "overshoot", SafetyAction.DISABLE, "x")).can_continue
+    assert guidance_for(SafetyEvent(1.0, "reverse_on_load", SafetyAction.RELEASE, "x")).can_continue
+    assert THERAPIST in guidance_for(SafetyEvent(1.0, "stale_sensor", SafetyAction.HOLD, "x")).next_step
+
+
+def test_joint_abbreviations_become_everyday_words():
+    assert plain_words("The DIP sensor stopped; the PIP and MCP too.") == \
+        "The fingertip sensor stopped; the middle-joint and knuckle too."
+
+
+def test_every_pose_has_a_title_and_a_drawing_of_the_same_size():
+    drawings = [pose_art(pose).splitlines() for pose in POSES]
+    assert set(POSE_TITLES) == set(POSES)
+    assert len({len(d) for d in drawings}) == 1 and len({len(line) for d in drawings for line in d}) == 1
+    assert len({tuple(d) for d in drawings}) == len(POSES)
+
+
+def test_bars_scale_and_show_gaps():
+    assert bar_row([0.0, 55.0, 110.0, None, 500.0], 110.0) == "▁▄█·█"
+
+
+def test_the_trajectory_plot_spans_the_session_with_each_joint_marked():
+    trajectory = build_trajectory(resolve_protocol("tendon-glide-standard"))
+    plot = trajectory_plot(trajectory.t_s, trajectory.targets_deg, width=60, height=10, top_deg=100.0)
+    lines = plot.splitlines()
+    assert len(lines) == 12 and all(len(line) == len(lines[0]) for line in lines[:-1])
+    assert {"M", "P", "D"} <= set(plot) and lines[-1].strip().endswith("11:19")
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--speed", "0"], ["--speed", "0.1 to 100"]),
+    (["--fault", "melt@3"], ["--fault", "unknown fault kind"]),
+    (["--rig", "usb"], ["--rig", "invalid choice"]),
+])
+def test_bad_patient_app_options_are_one_line_and_exit_2(args, words, capsys):
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and all(w in err for w in words)
+
+
+def test_the_patient_app_refuses_an_unknown_patient_in_one_line(tmp_path, capsys):
+    assert main(["--db", f"sqlite:///{tmp_path / 'r.db'}", "--patient", "nobody"]) == 2
+    assert capsys.readouterr().err.strip() == "exo-session: patient nobody: no such patient (see `exo-session patient list`)"
+
+
+def test_with_no_patient_the_patient_app_says_how_to_add_one(tmp_path, capsys):
+    assert main(["--db", f"sqlite:///{tmp_path / 'r.db'}"]) == 2
+    assert "--demo" in capsys.readouterr().err
