@@ -12,6 +12,8 @@ from dataclasses import dataclass
 from protocols.records import SafetyAction, SafetyEvent
 
 THERAPIST = "your therapist"
+#: Warnings about the computer, not the hand: the therapist sees them in the record; the patient can do nothing.
+UNTOLD_WARNINGS = frozenset({"deadline_overrun"})
 
 
 @dataclass(frozen=True)
@@ -29,7 +31,7 @@ _STOPPED_FOR_GOOD = ("The device has stopped for this session. Take the glove of
                      + THERAPIST + " before using it again.")
 
 _BY_REASON: dict[str, tuple[str, str]] = {
-    "user_stop": ("You pressed STOP", "The motors are off. Continue when you are ready, or end the session."),
+    "user_stop": ("You pressed STOP", "Continue when you are ready, or end the session."),
     "reverse_on_load": ("Your finger pushed back",
                         "That is all right. Relax your hand; the device has let go. You can continue when ready."),
     "overshoot": ("Your finger went further than planned", _MOVED_TOO_FAR),

@@ -44,10 +44,17 @@ def hash_passphrase(passphrase: str, salt: bytes | None = None) -> str:
     return f"scrypt${SCRYPT_N}${SCRYPT_R}${SCRYPT_P}${encode(salt)}${encode(key)}"
 
 
+#: Checked against when there is no stored hash, so an unknown clinician takes as long as a known one.
+_NO_HASH = "scrypt$32768$8$1$AAAAAAAAAAAAAAAAAAAAAA==$AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAA="
+
+
 def verify_passphrase(passphrase: str, stored: str | None) -> bool:
     """True only when `passphrase` gives the stored hash; a missing or malformed hash is False."""
+    if not stored:
+        verify_passphrase(passphrase, _NO_HASH)
+        return False
     try:
-        scheme, n, r, p, salt, key = (stored or "").split("$")
+        scheme, n, r, p, salt, key = stored.split("$")
         if scheme != "scrypt":
             return False
         expected = base64.b64decode(key, validate=True)

@@ -86,7 +86,14 @@ def test_bad_input_exits_2_with_one_line_naming_the_problem(args, names, tmp_pat
     assert list(tmp_path.iterdir()) == []  # nothing half-written
 
 
-def test_no_subcommand_shows_the_commands():
-    result = subprocess.run([EXO], capture_output=True, text=True)
+def test_help_shows_the_commands_and_the_patient_app_options():
+    result = subprocess.run([EXO, "--help"], capture_output=True, text=True)
     assert result.returncode == 0
-    assert "sim" in result.stdout
+    assert all(word in result.stdout for word in ("sim", "therapist", "--patient", "--demo", "--speed"))
+
+
+def test_no_subcommand_opens_the_patient_app_which_needs_a_patient():
+    result = subprocess.run([EXO], capture_output=True, text=True)  # an empty record in the private data folder
+    assert result.returncode == 2
+    assert result.stderr.strip() == ("exo-session: no patient in the record: add one (`exo-session patient add`), "
+                                     "or start with --demo")

@@ -18,7 +18,7 @@ from textual.screen import Screen
 from textual.widgets import ProgressBar, Static
 
 from app.tui.components.keys import KeyBar
-from app.tui.guidance import guidance_for, plain_words
+from app.tui.guidance import UNTOLD_WARNINGS, guidance_for, plain_words
 from app.tui.hand_art import POSE_HINTS, pose_art, pose_title
 from app.tui.patient_app import SafetyEventPosted, SessionFailed, SessionFinished
 from app.tui.sessions import LiveSession, SessionView
@@ -27,8 +27,6 @@ from protocols.records import JOINTS, SafetyAction, SafetyEvent
 REFRESH_HZ = 25
 BAR_WIDTH = 32
 JOINT_LABELS = {"mcp": "Knuckle (MCP)", "pip": "Middle (PIP)", "dip": "Tip (DIP)"}
-#: Warnings about the computer, not the hand: the therapist sees them in the record; the patient can do nothing.
-UNTOLD_WARNINGS = {"deadline_overrun"}
 #: The angle the joint bars span (the widest range limit a protocol may set is 110°).
 BAR_TOP_DEG = 110.0
 
@@ -262,8 +260,8 @@ class SessionScreen(Screen):
                                                        "Continue when you are ready, or end the session.", True)
         else:
             guidance = guidance_for(event)
-            title, message, next_step, can_continue = (guidance.title, plain_words(event.message), guidance.next_step,
-                                                       guidance.can_continue)
+            message = "The motors are off." if event.reason == "user_stop" else plain_words(event.message)
+            title, next_step, can_continue = guidance.title, guidance.next_step, guidance.can_continue
         text = Text(f"{title}\n", style="bold bright_yellow")
         text.append(f"{message}\n", style="bright_white")
         text.append(next_step, style="bold bright_white")

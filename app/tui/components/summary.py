@@ -12,7 +12,7 @@ from textual.screen import Screen
 from textual.widgets import Static
 
 from app.tui.components.keys import KeyBar
-from app.tui.guidance import plain_words
+from app.tui.guidance import UNTOLD_WARNINGS, plain_words
 from app.tui.hand_art import pose_title
 from app.tui.sessions import FinishedSession
 from protocols import Protocol
@@ -57,11 +57,11 @@ class SummaryScreen(Screen):
         if self.pain is not None:
             text.append(f"  Pain            {self.pain} of 10\n", style="bright_white")
         stops = [e for e in outcome.events if e.action is not SafetyAction.WARN]
-        warnings = [e for e in outcome.events if e.action is SafetyAction.WARN]
-        text.append(f"  Safety stops    {len(stops)}\n", style="bright_white")
+        warnings = [e for e in outcome.events if e.action is SafetyAction.WARN and e.reason not in UNTOLD_WARNINGS]
+        text.append(f"  Stops           {len(stops)}\n", style="bright_white")
         for event in stops[:4]:
-            text.append(f"      at {int(event.t_s) // 60}:{int(event.t_s) % 60:02d}  {plain_words(event.message)}\n",
-                        style="white")
+            said = "You pressed STOP." if event.reason == "user_stop" else plain_words(event.message)
+            text.append(f"      at {int(event.t_s) // 60}:{int(event.t_s) % 60:02d}  {said}\n", style="white")
         if warnings:
             text.append(f"  Notes           {len(warnings)} (your therapist will see them)\n", style="bright_white")
         if self.finished.session_id is not None:
