@@ -5,7 +5,8 @@ Counted: ticks later than 5 ms (the supervisor's `deadline_warn_s`, recorded as
 deadline_overrun warnings) and later than 50 ms (its hold level: the motors stop), the
 supervisor's deadline_overrun events, and the lateness percentiles, from a clock that
 measures every wake-up. The peer is the same session with no UI at all (the loop alone in
-the process), for up to a minute. `python -m bench.session_ui_deadlines --seconds 60`.
+the process, the garbage collector frozen once the session is built as the app does), for up
+to a minute. `python -m bench.session_ui_deadlines --seconds 60`.
 """
 
 from __future__ import annotations
@@ -66,6 +67,7 @@ async def _with_ui(seconds: float) -> tuple[MeasuringClock, int]:
 
 
 def _without_ui(seconds: float) -> tuple[MeasuringClock, int]:
+    from app.tui.patient_app import freeze_garbage
     from exo_driver.finger import PATIENTS, SimulatedFinger
     from exo_driver.session import build_executor
     from protocols import resolve_protocol
@@ -82,6 +84,7 @@ def _without_ui(seconds: float) -> tuple[MeasuringClock, int]:
 
     executor = build_executor(resolve_protocol("tendon-glide-standard"), SimulatedFinger(clock, PATIENTS["typical"], seed=1),
                               clock, sinks=[Count()], end_on_trip=False)
+    freeze_garbage()  # as the app does once a session is built, so only the UI differs
     loop = threading.Thread(target=executor.run)
     loop.start()
     time.sleep(seconds)

@@ -40,16 +40,21 @@ def _check_name(name: str) -> str:
     return name
 
 
+def _check_details(name: str, birth_date: date | None, affected_hand: str | None) -> str:
+    """A patient's name (stripped), after checking it, the hand and the birth date."""
+    if affected_hand is not None and affected_hand not in HANDS:
+        raise InvalidRecordError(f"hand {affected_hand!r}: choose left or right")
+    if birth_date is not None and birth_date > date.today():
+        raise InvalidRecordError(f"birth date {birth_date.isoformat()} is in the future")
+    return _check_name(name)
+
+
 def add_patient(
     engine: Engine, identifier: str, name: str, birth_date: date | None = None,
     affected_hand: str | None = None, notes: str | None = None, actor: str | None = None,
 ) -> Patient:
     check_identifier(identifier)
-    name = _check_name(name)
-    if affected_hand is not None and affected_hand not in HANDS:
-        raise InvalidRecordError(f"hand {affected_hand!r}: choose left or right")
-    if birth_date is not None and birth_date > date.today():
-        raise InvalidRecordError(f"birth date {birth_date.isoformat()} is in the future")
+    name = _check_details(name, birth_date, affected_hand)
     with record_session(engine, actor) as orm:
         if orm.scalar(select(Patient.id).where(Patient.identifier == identifier)) is not None:
             raise InvalidRecordError(f"patient {identifier} exists already")
@@ -76,11 +81,7 @@ def update_patient(
     affected_hand: str | None = None, notes: str | None = None, actor: str | None = None,
 ) -> Patient:
     """Change a patient's details (the identifier stays: sessions and exports refer to it)."""
-    name = _check_name(name)
-    if affected_hand is not None and affected_hand not in HANDS:
-        raise InvalidRecordError(f"hand {affected_hand!r}: choose left or right")
-    if birth_date is not None and birth_date > date.today():
-        raise InvalidRecordError(f"birth date {birth_date.isoformat()} is in the future")
+    name = _check_details(name, birth_date, affected_hand)
     with record_session(engine, actor) as orm:
         patient = orm.scalar(select(Patient).where(Patient.identifier == identifier))
         if patient is None:

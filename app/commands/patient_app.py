@@ -1,7 +1,7 @@
 """`exo-session` with no subcommand: the patient app, and the options it takes.
 
 Kept light on purpose: the patient app's start goes through here without importing the other
-command modules (scipy, matplotlib), so its first screen comes up fast (bench/patient_app.py).
+command modules (scipy, matplotlib), so its first screen comes up fast (bench/patient_app_start.py).
 """
 
 from __future__ import annotations

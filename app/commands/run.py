@@ -107,6 +107,10 @@ class Collector:
 
 def run_with_progress(executor: Executor, show: bool) -> SessionOutcome:
     """Run the loop in its own thread; this thread draws the progress bar and relays Ctrl-C as STOP."""
+    import gc
+
+    gc.collect()
+    gc.freeze()  # a full collection over the session's plan held the GIL ~100 ms: an overrun on a real rig
     result: list[SessionOutcome] = []
     failure: list[BaseException] = []
 

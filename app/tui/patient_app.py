@@ -82,13 +82,24 @@ def tune_for_the_control_loop() -> None:
 
     The loop waits for the GIL whenever it wakes; the interpreter hands it over every
     `switchinterval` (5 ms by default, as long as the deadline warning), so make that short.
-    A full garbage collection holds the GIL for tens of milliseconds on this many objects:
-    freeze what start-up made (it lives as long as the app) so collections stay small.
     """
-    import gc
     import sys
 
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+    freeze_garbage()
+
+
+def freeze_garbage() -> None:
+    """Move every object alive now out of the garbage collector's reach (`gc.freeze`).
+
+    A full collection walks every tracked object while holding the GIL: with the app, the
+    record and a session's plan in memory that took 60–90 ms, long enough to stop the motors
+    for a deadline overrun. What exists at start-up and when a session is built lives as long
+    as the app or the session, so it need not be walked again. Called after start-up and
+    again when a session has been built, before its loop starts.
+    """
+    import gc
+
     gc.collect()
     gc.freeze()
 

@@ -93,3 +93,14 @@ async def running(app, clock: PacedClock | None = None, size=SIZE):
         finally:
             if clock is not None:
                 clock.release()
+
+
+async def stop_and_end(pilot, clock: PacedClock, at_s: float) -> None:
+    """Run the session to `at_s`, press STOP, then E, and let it finish (release to rest, record)."""
+    clock.run_to(at_s)
+    await pilot.press("space")
+    clock.run_to(at_s + 0.05)
+    await pilot.press("e")
+    clock.release()
+    await pilot.app.workers.wait_for_complete()
+    await pilot.pause()

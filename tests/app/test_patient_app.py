@@ -18,7 +18,7 @@ from db.audit import record_session
 from db.models import AuditEntry, ComfortReport, ProtocolVersion, TherapySession
 from exo_driver.faults import Fault
 from protocols.records import SafetyAction
-from tests.app.apps_support import NOW, PacedClock, Rigs, running, screen_text, text_of
+from tests.app.apps_support import NOW, PacedClock, Rigs, running, screen_text, stop_and_end, text_of
 
 
 def patient_app(engine, faults=()):
@@ -90,8 +90,6 @@ async def test_escape_is_stop_too(demo_engine):
         clock.run_to(4.01)
         assert rigs.made[0].motors_off
         await pilot.press("e")
-        clock.release()
-        await app.workers.wait_for_complete()
 
 
 async def test_a_sensor_dropout_is_explained_with_what_to_do_and_continue_or_end(demo_engine):
@@ -125,23 +123,14 @@ async def test_pause_holds_the_motors_and_p_resumes(demo_engine):
         await pilot.press("p")
         clock.run_to(3.1)
         assert not app.screen.executor.paused
-        await pilot.press("space")
-        await pilot.press("e")
-        clock.release()
-        await app.workers.wait_for_complete()
+        await stop_and_end(pilot, clock, 3.2)
 
 
 async def test_the_comfort_rating_and_note_are_saved_then_the_summary_shows(demo_engine):
     app, clock, _ = patient_app(demo_engine)
     async with running(app, clock) as pilot:
         await pilot.press("s")
-        clock.run_to(8.0)
-        await pilot.press("space")
-        clock.run_to(8.05)
-        await pilot.press("e")
-        clock.release()
-        await app.workers.wait_for_complete()
-        await pilot.pause()
+        await stop_and_end(pilot, clock, 8.0)
         assert isinstance(app.screen, ComfortScreen)
         session_id = app.screen.finished.session_id
         await pilot.press("t")  # ten, then change of mind: three
@@ -202,13 +191,7 @@ async def test_no_key_or_field_in_the_patient_app_edits_a_protocol_and_a_session
         await pilot.press("b")
         await pilot.press("s")
         seen.append(app.screen)
-        clock.run_to(2.0)
-        await pilot.press("space")
-        clock.run_to(2.05)
-        await pilot.press("e")
-        clock.release()
-        await app.workers.wait_for_complete()
-        await pilot.pause()
+        await stop_and_end(pilot, clock, 2.0)
         seen.append(app.screen)
         await pilot.press("5")
         await pilot.press("enter")

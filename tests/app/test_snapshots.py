@@ -17,7 +17,7 @@ from app.tui.settings import AppSettings
 from app.tui.therapist_app import make_therapist_app
 from db import add_clinician, set_clinician_passphrase_hash
 from exo_driver.faults import Fault
-from tests.app.apps_support import NOW, SIZE, PacedClock, Rigs
+from tests.app.apps_support import NOW, SIZE, PacedClock, Rigs, stop_and_end
 
 PASSPHRASE = "correct horse battery"
 
@@ -81,13 +81,7 @@ def test_trip_explained(snap_compare, demo_engine, clock):
 
 async def _finish_early(pilot, clock):
     await pilot.press("s")
-    clock.run_to(9.0)
-    await pilot.press("space")
-    clock.run_to(9.05)
-    await pilot.press("e")
-    clock.release()
-    await pilot.app.workers.wait_for_complete()
-    await pilot.pause()
+    await stop_and_end(pilot, clock, 9.0)
 
 
 def test_comfort(snap_compare, demo_engine, clock):

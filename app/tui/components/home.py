@@ -110,6 +110,7 @@ class HomeScreen(Screen):
     def action_start(self) -> None:
         from app.tui.components.session import SessionScreen, UiSink
         from app.tui.sessions import LiveSession
+        from db.errors import RecordError
         from exo_driver.executor import SessionRefused
 
         upcoming = self.data.next
@@ -123,6 +124,9 @@ class HomeScreen(Screen):
         except SessionRefused as refused:
             self._show_problem(f"This exercise cannot start on your finger as prescribed ({refused}). "
                                "Please call your therapist.")
+            return
+        except RecordError as error:
+            self._show_problem(f"The session cannot be recorded: {error}. Please call your therapist.")
             return
         app.push_screen(SessionScreen(live, sink))
 

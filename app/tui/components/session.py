@@ -20,7 +20,7 @@ from textual.widgets import ProgressBar, Static
 from app.tui.components.keys import KeyBar
 from app.tui.guidance import UNTOLD_WARNINGS, guidance_for, plain_words
 from app.tui.hand_art import POSE_HINTS, pose_art, pose_title
-from app.tui.patient_app import SafetyEventPosted, SessionFailed, SessionFinished
+from app.tui.patient_app import SafetyEventPosted, SessionFailed, SessionFinished, freeze_garbage
 from app.tui.sessions import LiveSession, SessionView
 from protocols.records import JOINTS, SafetyAction, SafetyEvent
 
@@ -78,6 +78,7 @@ class SessionScreen(Screen):
         Binding("p", "pause", "Pause", show=False),
         Binding("c", "continue", "Continue", show=False),
         Binding("e", "end", "End", show=False),
+        Binding("enter", "home", "Home", show=False),
     ]
 
     def __init__(self, live: LiveSession, sink: UiSink) -> None:
@@ -114,6 +115,7 @@ class SessionScreen(Screen):
         self.query_one("#trip").display = False
         self.refresh_view()
         self.set_interval(1 / REFRESH_HZ, self.refresh_view)
+        freeze_garbage()  # the session's plan is built: keep full collections short while it runs
         # Start the loop once this screen is painted: its first layout is the UI's heaviest moment.
         self.call_after_refresh(self.run_worker, self._run_session, name="session", thread=True, exclusive=True,
                                 exit_on_error=False)
@@ -192,7 +194,11 @@ class SessionScreen(Screen):
         self.finished = True
         self.query_one("#note", Static).update(Text(f"The session could not go on: {message.problem}. "
                                                      "Please call your therapist.", style="bold bright_red"))
-        self.query_one("#session-keys", KeyBar).show([("Q", "Quit")])
+        self._panel(None, [("ENTER", "Home")])
+
+    def action_home(self) -> None:
+        if self.finished:  # only after a failure: a running session leaves through STOP and E
+            self.app.pop_screen()
 
     # -- drawing ----------------------------------------------------------------------------
 
