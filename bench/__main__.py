@@ -2,7 +2,10 @@
 
 import sys
 
-from bench import fuzz_wire, pi_vs_simple_pid, record_year, serial_jitter, session_speed, sim_vs_python_control, trajectory_vs_scipy
+from bench import (
+    fuzz_wire, patient_app_start, pi_vs_simple_pid, record_year, serial_jitter, session_speed, session_ui_deadlines,
+    sim_vs_python_control, trajectory_vs_scipy,
+)
 
 BENCHMARKS = {
     "sim": sim_vs_python_control.main,
@@ -12,6 +15,8 @@ BENCHMARKS = {
     "record": record_year.main,
     "fuzz": lambda: fuzz_wire.main([]),
     "serial": lambda: serial_jitter.main([]),  # ten minutes at 100 Hz
+    "app-start": patient_app_start.main,
+    "ui-deadlines": session_ui_deadlines.main,
 }
 
 if __name__ == "__main__":
