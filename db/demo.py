@@ -148,7 +148,7 @@ def generate_demo(
     """
     rng = np.random.default_rng(seed)
     add_patient(engine, patient_identifier, "Alex Demo", birth_date=date(1968, 4, 17), affected_hand="right",
-                notes="Zone II flexor tendon repair, index finger; demo data.", actor=DEMO_ACTOR)
+                notes="Stroke in September, right hemiparesis; stiff index finger; demo data.", actor=DEMO_ACTOR)
     protocol = store_protocol_version(engine, DEMO_PROTOCOL["name"], DEMO_PROTOCOL["version"], DEMO_PROTOCOL, actor=DEMO_ACTOR)
     assignment = assign_protocol(engine, patient_identifier, protocol.id, DEMO_RRULE, start.astimezone(timezone.utc),
                                  timezone_name=DEMO_TIMEZONE, actor=DEMO_ACTOR)

@@ -93,7 +93,7 @@ def test_deidentified_exports_drop_the_person_and_shift_dates_by_whole_weeks(dem
     plain = json.loads(export_patient(demo, "demo-001", "json", tmp_path / "p.json", first=FIRST, last=LAST, now=NOW).read_text())
     anon_path = export_patient(demo, "demo-001", "json", tmp_path / "a.json", first=FIRST, last=LAST, now=NOW, deidentify=True)
     text = anon_path.read_text()
-    for secret in ("Alex Demo", "1968-04-17", "demo-001", "Zone II", "Stiff this morning"):
+    for secret in ("Alex Demo", "1968-04-17", "demo-001", "hemiparesis", "Stiff this morning"):
         assert secret not in text
     anon = json.loads(text)
     assert anon["deidentified"] is True and anon["audit_log"] == []
