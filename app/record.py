@@ -14,11 +14,13 @@ DB_HELP = "database URL: sqlite:///FILE or postgresql+psycopg://USER@HOST/NAME (
 
 
 def add_database_option(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--db", metavar="URL", help=DB_HELP)
+    # SUPPRESS: an unset --db after the command must not overwrite one given before it
+    # (`exo-session --db URL therapist`); argparse copies a subparser's defaults over the parent's.
+    parser.add_argument("--db", metavar="URL", default=argparse.SUPPRESS, help=DB_HELP)
 
 
 def open_record(args: argparse.Namespace, *, migrate: bool = True, sweep: bool = True):
-    return open_database(args.db, migrate=migrate, sweep=sweep)
+    return open_database(getattr(args, "db", None), migrate=migrate, sweep=sweep)
 
 
 def calendar_date(text: str) -> date:

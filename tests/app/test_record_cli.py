@@ -52,6 +52,14 @@ def test_patient_add_list_show(tmp_path):
     assert "Ann Example" in shown.stdout and "0 sessions" in shown.stdout and "no assignment yet" in shown.stdout
 
 
+def test_db_given_before_or_after_the_command_is_the_one_used(private_data_dir, tmp_path):
+    db = f"sqlite:///{tmp_path / 'r.db'}"
+    assert exo("--db", db, "patient", "add", "p-8", "--name", "Bea").returncode == 0
+    assert "p-8" in exo("patient", "list", "--db", db).stdout
+    assert "p-8" in exo("--db", db, "patient", "list").stdout
+    assert not (private_data_dir / "exo-session.db").exists()
+
+
 def test_the_default_database_is_in_the_data_dir(private_data_dir):
     assert exo("patient", "add", "p-1", "--name", "Ann").returncode == 0
     assert (private_data_dir / "exo-session.db").exists()
