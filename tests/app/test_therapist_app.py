@@ -206,3 +206,39 @@ async def test_review_shows_range_of_motion_and_events_and_exports_with_progress
         assert bar.progress == bar.total
         assert f"Written: {target}" in text_of(app, "#r-status")
     assert json.loads(target.read_text())["patient"][0]["identifier"] == "demo-001"
+
+
+async def test_escape_cancels_an_export_and_leaves_no_file(demo_engine, tmp_path, monkeypatch):
+    import threading
+
+    import db.export
+
+    real_export = db.export.export_patient
+    first_progress, escape_pressed = threading.Event(), threading.Event()
+
+    def export_held_at_its_first_progress(*args, progress, **kwargs):
+        def held(done, total):
+            progress(done, total)
+            if not first_progress.is_set():
+                first_progress.set()
+                escape_pressed.wait(10)
+        return real_export(*args, progress=held, **kwargs)
+
+    monkeypatch.setattr(db.export, "export_patient", export_held_at_its_first_progress)
+    app = therapist_app(demo_engine, tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await pilot.press("f4")
+        await pilot.pause()
+        pane = app.screen.query_one("ReviewPane")
+        (tmp_path / "exports").mkdir()
+        pane.query_one("#r-path").value = str(tmp_path / "exports" / "demo-001.pdf")
+        await pilot.click("#r-export")
+        assert first_progress.wait(10)
+        assert "Escape cancels" in text_of(app, "#r-status")
+        await pilot.press("escape")
+        escape_pressed.set()
+        await app.workers.wait_for_complete()
+        await pilot.pause()
+        assert "Export cancelled; nothing was written." in text_of(app, "#r-status")
+    assert list((tmp_path / "exports").iterdir()) == []
