@@ -50,8 +50,22 @@ def build_parser() -> Parser:
     return parser
 
 
+APP_ONLY_OPTIONS = ("--rig", "--patient", "--demo", "--speed", "--fault")
+
+
 def _names_a_command(argv: list[str]) -> bool:
     return any(token in COMMANDS or token in ("-h", "--help") for token in argv)
+
+
+def _check_no_app_option_before_the_command(argv: list[str]) -> None:
+    """`exo-session --patient P run …` would silently run unrecorded (argparse lets the command's
+    own defaults win), so the patient app's options are refused before a command; --db is shared."""
+    command = next((token for token in argv if token in COMMANDS), None)
+    for token in argv[:argv.index(command)] if command else ():
+        option = token.split("=", 1)[0]
+        if option in APP_ONLY_OPTIONS:
+            raise UsageError(f"exo-session: {option} before '{command}' would be ignored; give the command's "
+                             f"own options after it (exo-session {command} --help)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,7 +73,11 @@ def main(argv: list[str] | None = None) -> int:
 
     argv = sys.argv[1:] if argv is None else argv
     try:
-        parser = build_parser() if _names_a_command(argv) else build_app_parser()
+        if _names_a_command(argv):
+            _check_no_app_option_before_the_command(argv)
+            parser = build_parser()
+        else:
+            parser = build_app_parser()
         args = parser.parse_args(argv)
         return args.handler(args)
     except UsageError as error:

@@ -60,6 +60,14 @@ def test_db_given_before_or_after_the_command_is_the_one_used(private_data_dir, 
     assert not (private_data_dir / "exo-session.db").exists()
 
 
+def test_a_patient_app_option_before_a_command_is_refused_not_ignored(tmp_path):
+    db = f"sqlite:///{tmp_path / 'r.db'}"
+    assert exo("patient", "add", "p-9", "--name", "Cy", "--db", db).returncode == 0
+    refused = exo("--db", db, "--patient", "p-9", "run", "--protocol", "tendon-glide-standard", "--fast")
+    one_line(refused, 2, "--patient before 'run' would be ignored", "exo-session run --help")
+    assert "0 sessions" in exo("patient", "show", "p-9", "--db", db).stdout
+
+
 def test_the_default_database_is_in_the_data_dir(private_data_dir):
     assert exo("patient", "add", "p-1", "--name", "Ann").returncode == 0
     assert (private_data_dir / "exo-session.db").exists()
