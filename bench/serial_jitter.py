@@ -3,7 +3,8 @@
 The emulator runs in its own process (`exo-session rig emulate`), as the LPC1768 would. The
 loop paces itself with MonotonicClock, reads, and writes a slow sine of duty. It prints the
 period jitter |period − 10 ms| (p50, p99, max), deadline misses (a tick starting more than
-5 ms late), reads with nothing new, reading age, link losses and the decode counters —
+5 ms late) and how many of those a witness process saw the whole machine stall through
+(bench.stall_witness), reads with nothing new, reading age, link losses and the decode counters —
 beside the peer: the same loop with no rig, on the same machine, just before. A lost link is
 counted and reconnected (the bench plays the user), so the run covers its whole duration.
 Run: python -m bench.serial_jitter [--seconds 600] [--baseline-seconds 60]
@@ -20,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.stall_witness import StallWitness
 from exo_driver.clock import MonotonicClock
 from exo_driver.rig import RigCommand
 from exo_driver.serial_rig import SerialRig
@@ -31,6 +33,7 @@ SEED = 1
 
 
 def paced_loop(seconds: float, rig: SerialRig | None) -> dict:
+    witness = StallWitness()
     clock = MonotonicClock()
     n = round(seconds / PERIOD_S)
     starts = np.empty(n)
@@ -52,13 +55,17 @@ def paced_loop(seconds: float, rig: SerialRig | None) -> dict:
             ages.append(now - rig.link.latest().arrived_s)
         duty = 0.3 * math.sin(2 * math.pi * 0.05 * k * PERIOD_S)
         rig.write(RigCommand(duty=(duty, -duty)))
+    witness.collect()
     periods = np.diff(starts)
-    lateness = starts - (start + np.arange(n) * PERIOD_S)
+    deadlines = start + np.arange(n) * PERIOD_S
+    lateness = starts - deadlines
+    late = lateness > MISS_S
     jitter = np.abs(periods - PERIOD_S) * 1e3
     return {
         "ticks": n,
         "p50": float(np.percentile(jitter, 50)), "p99": float(np.percentile(jitter, 99)), "max": float(jitter.max()),
-        "misses": int(np.sum(lateness > MISS_S)), "empty": empty, "losses": losses,
+        "misses": int(np.sum(late)), "empty": empty, "losses": losses,
+        "machine": witness.explain(list(zip(deadlines[late], starts[late]))),
         "age_p50": float(np.percentile(ages, 50) * 1e3) if ages else math.nan,
         "age_p99": float(np.percentile(ages, 99) * 1e3) if ages else math.nan,
         "load": os.getloadavg()[0],
@@ -67,7 +74,8 @@ def paced_loop(seconds: float, rig: SerialRig | None) -> dict:
 
 def line(name: str, r: dict) -> str:
     return (f"  {name:<26} {r['ticks']:7d} ticks  jitter p50 {r['p50']:.3f} ms  p99 {r['p99']:.3f} ms  "
-            f"max {r['max']:.2f} ms  misses >5 ms: {r['misses']}  (load average {r['load']:.1f})")
+            f"max {r['max']:.2f} ms  misses >5 ms: {r['misses']}  (load average {r['load']:.1f})\n"
+            f"  {'':<26} {r['machine']}")
 
 
 def main(argv: list[str] | None = None) -> None:

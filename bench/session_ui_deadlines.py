@@ -4,7 +4,8 @@ session screen running headless and refreshing at its polling rate (25 Hz).
 Counted: ticks later than 5 ms (the supervisor's `deadline_warn_s`, recorded as
 deadline_overrun warnings) and later than 50 ms (its hold level: the motors stop), the
 supervisor's deadline_overrun events, and the lateness percentiles, from a clock that
-measures every wake-up. The peer is the same session with no UI at all (the loop alone in
+measures every wake-up, and how many late ticks a witness process saw the whole machine stall
+through (bench.stall_witness). The peer is the same session with no UI at all (the loop alone in
 the process, the garbage collector frozen once the session is built as the app does), for up
 to a minute. `python -m bench.session_ui_deadlines --seconds 60`.
 """
@@ -19,6 +20,7 @@ import time
 
 import numpy as np
 
+from bench.stall_witness import StallWitness
 from exo_driver.clock import MonotonicClock
 
 DEFAULT_SECONDS = 300.0
@@ -31,20 +33,26 @@ class MeasuringClock(MonotonicClock):
 
     def __init__(self) -> None:
         self.lateness_s: list[float] = []
+        self.late: list[tuple[float, float]] = []  # (deadline, woke) of each tick later than 5 ms
+        self.witness = StallWitness()
 
     def sleep_until(self, deadline: float) -> None:
         super().sleep_until(deadline)
-        self.lateness_s.append(time.monotonic() - deadline)
+        woke = time.monotonic()
+        self.lateness_s.append(woke - deadline)
+        if woke - deadline > WARN_S:
+            self.late.append((deadline, woke))
 
 
 def _report(label: str, clock: MeasuringClock, overrun_events: int) -> None:
+    clock.witness.collect()
     late = np.asarray(clock.lateness_s)
     worst = np.flatnonzero(late > WARN_S)
     print(f"  {label}: {late.size} ticks, {int((late > WARN_S).sum())} later than 5 ms, "
           f"{int((late > HOLD_S).sum())} later than 50 ms, {overrun_events} deadline_overrun events; "
           f"lateness p50 {1e3 * np.percentile(late, 50):.2f} ms, p99 {1e3 * np.percentile(late, 99):.2f} ms, "
           f"max {1e3 * late.max():.2f} ms" + (f"; the late ticks at {', '.join(f'{k / 100:g}' for k in worst[:8])} s"
-                                              if worst.size else ""))
+                                              if worst.size else "") + f"\n    {clock.witness.explain(clock.late)}")
 
 
 async def _with_ui(seconds: float) -> tuple[MeasuringClock, int]:
