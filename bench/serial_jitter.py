@@ -37,7 +37,7 @@ def paced_loop(seconds: float, rig: SerialRig | None) -> dict:
     clock = MonotonicClock()
     n = round(seconds / PERIOD_S)
     starts = np.empty(n)
-    ages, empty, losses = [], 0, []
+    ages, empty, losses, reconnects = [], 0, [], []
     start = clock.now() + PERIOD_S
     for k in range(n):
         clock.sleep_until(start + k * PERIOD_S)
@@ -47,6 +47,7 @@ def paced_loop(seconds: float, rig: SerialRig | None) -> dict:
         if rig.link_lost:
             losses.append(f"at {now - start:.1f} s: {rig.link_lost_reason}")
             rig.reconnect()
+            reconnects.append((now, clock.now()))
             continue
         reading = rig.read()
         if reading is None:
@@ -65,7 +66,7 @@ def paced_loop(seconds: float, rig: SerialRig | None) -> dict:
         "ticks": n,
         "p50": float(np.percentile(jitter, 50)), "p99": float(np.percentile(jitter, 99)), "max": float(jitter.max()),
         "misses": int(np.sum(late)), "empty": empty, "losses": losses,
-        "machine": witness.explain(list(zip(deadlines[late], starts[late]))),
+        "machine": witness.explain(list(zip(deadlines[late], starts[late])), MISS_S, reconnects),
         "age_p50": float(np.percentile(ages, 50) * 1e3) if ages else math.nan,
         "age_p99": float(np.percentile(ages, 99) * 1e3) if ages else math.nan,
         "load": os.getloadavg()[0],

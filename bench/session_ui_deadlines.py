@@ -52,7 +52,7 @@ def _report(label: str, clock: MeasuringClock, overrun_events: int) -> None:
           f"{int((late > HOLD_S).sum())} later than 50 ms, {overrun_events} deadline_overrun events; "
           f"lateness p50 {1e3 * np.percentile(late, 50):.2f} ms, p99 {1e3 * np.percentile(late, 99):.2f} ms, "
           f"max {1e3 * late.max():.2f} ms" + (f"; the late ticks at {', '.join(f'{k / 100:g}' for k in worst[:8])} s"
-                                              if worst.size else "") + f"\n    {clock.witness.explain(clock.late)}")
+                                              if worst.size else "") + f"\n    {clock.witness.explain(clock.late, WARN_S)}")
 
 
 async def _with_ui(seconds: float) -> tuple[MeasuringClock, int]:
