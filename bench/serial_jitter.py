@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from app.loop_tuning import tune_for_the_control_loop
 from bench.stall_witness import StallWitness
 from exo_driver.clock import MonotonicClock
 from exo_driver.rig import RigCommand
@@ -87,6 +88,7 @@ def main(argv: list[str] | None = None) -> None:
 
     print(f"serial jitter: SerialRig at 100 Hz over a pty for {args.seconds:g} s "
           f"(peer: the bare loop for {args.baseline_seconds:g} s)")
+    tune_for_the_control_loop()  # as `exo-session run --rig URL` does before its loop
     baseline = paced_loop(args.baseline_seconds, None)
     exo = str(Path(sys.executable).with_name("exo-session"))
     emulator = subprocess.Popen([exo, "rig", "emulate", "--seed", str(SEED)], stdout=subprocess.PIPE, text=True)

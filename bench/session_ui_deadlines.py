@@ -75,7 +75,7 @@ async def _with_ui(seconds: float) -> tuple[MeasuringClock, int]:
 
 
 def _without_ui(seconds: float) -> tuple[MeasuringClock, int]:
-    from app.tui.patient_app import freeze_garbage
+    from app.loop_tuning import freeze_garbage
     from exo_driver.finger import PATIENTS, SimulatedFinger
     from exo_driver.session import build_executor
     from protocols import resolve_protocol

@@ -127,10 +127,9 @@ class Collector:
 
 def run_with_progress(executor: Executor, show: bool) -> SessionOutcome:
     """Run the loop in its own thread; this thread draws the progress bar and relays Ctrl-C as STOP."""
-    import gc
+    from app.loop_tuning import tune_for_the_control_loop
 
-    gc.collect()
-    gc.freeze()  # a full collection over the session's plan held the GIL ~100 ms: an overrun on a real rig
+    tune_for_the_control_loop()  # a full collection over the plan held the GIL ~100 ms: an overrun on a real rig
     result: list[SessionOutcome] = []
     failure: list[BaseException] = []
 

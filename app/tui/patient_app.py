@@ -14,13 +14,13 @@ from datetime import datetime, timezone
 from textual.app import App
 from textual.message import Message
 
+from app.loop_tuning import tune_for_the_control_loop
 from app.tui.sessions import ClockFactory, FinishedSession, RigFactory, clock_factory_for, simulated_rig_factory
 from app.tui.settings import AppSettings
 from protocols.records import SafetyEvent
 
 Now = Callable[[], datetime]
 #: How long a thread may hold the GIL while another waits (bench/session_ui_deadlines.py).
-SWITCH_INTERVAL_S = 0.0005
 
 
 class SafetyEventPosted(Message):
@@ -75,33 +75,6 @@ class PatientApp(App):
         self.ready_at = time.time()  # the first screen is painted (bench/patient_app_start.py)
         self.run_worker(_load_the_driver, name="preload", thread=True)
         tune_for_the_control_loop()
-
-
-def tune_for_the_control_loop() -> None:
-    """Keep the UI from delaying the control loop's thread.
-
-    The loop waits for the GIL whenever it wakes; the interpreter hands it over every
-    `switchinterval` (5 ms by default, as long as the deadline warning), so make that short.
-    """
-    import sys
-
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
-    freeze_garbage()
-
-
-def freeze_garbage() -> None:
-    """Move every object alive now out of the garbage collector's reach (`gc.freeze`).
-
-    A full collection walks every tracked object while holding the GIL: with the app, the
-    record and a session's plan in memory that took 60–90 ms, long enough to stop the motors
-    for a deadline overrun. What exists at start-up and when a session is built lives as long
-    as the app or the session, so it need not be walked again. Called after start-up and
-    again when a session has been built, before its loop starts.
-    """
-    import gc
-
-    gc.collect()
-    gc.freeze()
 
 
 def _load_the_driver() -> None:

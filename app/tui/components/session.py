@@ -20,7 +20,8 @@ from textual.widgets import ProgressBar, Static
 from app.tui.components.keys import KeyBar
 from app.tui.guidance import UNTOLD_WARNINGS, guidance_for, plain_words
 from app.tui.hand_art import POSE_HINTS, pose_art, pose_title
-from app.tui.patient_app import SafetyEventPosted, SessionFailed, SessionFinished, freeze_garbage
+from app.loop_tuning import freeze_garbage
+from app.tui.patient_app import SafetyEventPosted, SessionFailed, SessionFinished
 from app.tui.sessions import LiveSession, SessionView
 from protocols.records import JOINTS, SafetyAction, SafetyEvent
 
