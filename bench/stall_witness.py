@@ -6,7 +6,8 @@ On a shared virtual machine the guest is sometimes paused by its host for tens o
 milliseconds (seen here: two idle processes late by the same 50 ms at the same instant, with
 no steal time, page fault or context switch counted). CLOCK_MONOTONIC is shared by every
 process, so the witness's gaps and the loop's late ticks are on one time line. A late tick
-that is on time once the witness's gaps are taken off lost its time to the machine; the rest is ours.
+that is back within the threshold once the witness's gaps are taken off lost its time to the
+machine; the rest is the loop's own.
 Run alone: python -m bench.stall_witness (prints its gaps as JSON when sent SIGTERM).
 """
 
