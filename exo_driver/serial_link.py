@@ -102,6 +102,9 @@ class SerialLink:
         self._latest: Received | None = None
         self._telemetry_arrived = threading.Condition()
         self._device_rejected = 0
+        self._write_timeouts = 0
+        self._last_write_ok_s = 0.0  # set when the port opens
+        self._resync_next = False
 
     # ---- opening ---------------------------------------------------------------------
 
@@ -113,6 +116,7 @@ class SerialLink:
         except (serial.SerialException, ValueError, OSError) as error:
             raise RigError(f"cannot open {self.url}: {error}") from None
         self._port.reset_input_buffer()
+        self._last_write_ok_s = self._clock()
         self._reader = threading.Thread(target=self._read_loop, name=f"rig reader {self.url}", daemon=True)
         self._reader.start()
         try:
@@ -184,10 +188,11 @@ class SerialLink:
         return drained
 
     def counters(self) -> dict[str, int]:
-        """Frames accepted, lost (sequence gaps) and rejected by reason on this end, and the
-        device's own count of frames it rejected (from its telemetry)."""
+        """Frames accepted, lost (sequence gaps) and rejected by reason on this end, the device's
+        own count of frames it rejected (from its telemetry), and writes that timed out."""
         d = self._decoder
-        return {"accepted": d.accepted, "lost": d.lost, **d.rejected, "device_rejected": self._device_rejected}
+        return {"accepted": d.accepted, "lost": d.lost, **d.rejected, "device_rejected": self._device_rejected,
+                "write_timeouts": self._write_timeouts}
 
     @property
     def link_lost(self) -> bool:
@@ -226,12 +231,29 @@ class SerialLink:
             seq = self._seq
             frame = wire.encode_frame(message, seq)
             self._seq = (seq + 1) & 0xFFFF
+            resync, self._resync_next = resync or self._resync_next, False
             try:
                 port.write(b"\0" + frame if resync else frame)  # a leading 0 ends any partial frame
-            except Exception as error:  # SerialException, SerialTimeoutException, OSError on a vanished port
+            except serial.SerialTimeoutException as error:
+                return None if self._write_timed_out(error) else seq
+            except Exception as error:  # SerialException, OSError on a vanished port
                 self.monitor.lose(f"cannot write to {self.url} ({error})", self._clock())
                 return None
+            self._last_write_ok_s = self._clock()
         return seq
+
+    def _write_timed_out(self, error: Exception) -> bool:
+        """pyserial also times a write out when this process was paused past the timeout after
+        the bytes went out (it looks at the clock once os.write has returned): a stall of the
+        host, not a dead device. So a timed-out write is counted, taken as sent (a frame that
+        did not arrive shows as a sequence gap or missing reply) and the next frame resynced;
+        the link is lost (True) when writes have failed for longer than the link timeout."""
+        now = self._clock()
+        self._write_timeouts += 1
+        self._resync_next = True
+        if now - self._last_write_ok_s > self.monitor.timeout_s:
+            self.monitor.lose(f"cannot write to {self.url} for {now - self._last_write_ok_s:.3f} s ({error})", now)
+        return self.monitor.lost
 
     def _drain_replies(self) -> None:
         while not self._replies.empty():

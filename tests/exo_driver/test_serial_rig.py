@@ -103,6 +103,45 @@ def test_release_then_stop_latches_the_motors_off_until_the_next_start(emulator)
     rig.stop()  # safe twice, and after close
 
 
+def _writes_time_out_after_sending(port, when):
+    """pyserial's write: the bytes go out, then SerialTimeoutException if the clock says so."""
+    import serial
+
+    real_write = port.write
+
+    def write(data):
+        real_write(data)
+        if when():
+            raise serial.SerialTimeoutException("Write timeout")
+
+    port.write = write
+
+
+def test_a_write_timed_out_by_a_host_pause_is_counted_not_a_lost_link(emulator):
+    rig = SerialRig(emulator.path, true_calibration(), link_timeout_s=PRODUCT_LINK_TIMEOUT_S)
+    rig.start()
+    try:
+        once = iter([True])
+        _writes_time_out_after_sending(rig.link._port, lambda: next(once, False))
+        drive(rig, RigCommand(duty=(0.3, 0.3)), 0.3)
+        assert not rig.link_lost
+        assert rig.counters()["write_timeouts"] == 1
+        assert emulator.finger.piston_m[0] > 1e-4  # the commands kept arriving
+    finally:
+        rig.close()
+
+
+def test_writes_failing_for_longer_than_the_link_timeout_lose_the_link(emulator):
+    rig = SerialRig(emulator.path, true_calibration(), link_timeout_s=PRODUCT_LINK_TIMEOUT_S)
+    rig.start()
+    try:
+        _writes_time_out_after_sending(rig.link._port, lambda: True)
+        drive(rig, RigCommand(), 3 * PRODUCT_LINK_TIMEOUT_S)
+        assert rig.link_lost and "cannot write" in rig.link.monitor.reason
+    finally:
+        rig.close()
+
+
 def test_the_device_limits_come_from_the_calibration(emulator):
     rig = SerialRig(emulator.path, true_calibration())
     rig.start()
