@@ -1,7 +1,7 @@
 """The real finger rig as a `Rig`: wire protocol 1 over a serial port, readings in SI units.
 
-`read()` never blocks the 100 Hz loop: it returns the newest telemetry the reader thread has
-decoded, calibrated, or None when nothing new arrived. Link loss is reported, not hidden:
+`read()` holds the 100 Hz loop 3 ms at most: it returns the newest telemetry the reader thread
+has decoded, calibrated, or None when nothing new arrived in that time. Link loss is reported, not hidden:
 `link_lost` turns True (and `link_lost_event` is set) when no telemetry came for 100 ms or
 the port failed; from then on `read()` returns None and `write()` does nothing, until the
 user asks for `reconnect()`. The rig never reconnects by itself.
@@ -18,6 +18,12 @@ from exo_driver.calibration import Calibration, CalibrationError, CalibrationSto
 from exo_driver.rig import RigCommand, RigInfo, RigReading
 from exo_driver.serial_link import RigError, SerialLink
 from exo_driver.wire import Command, EmergencyStop, Release, Status
+
+#: The device's 100 Hz telemetry and the loop's 100 Hz tick drift past each other, so a frame
+#: due now often lands a moment after the loop looks. Wait this long for it rather than call
+#: the reading missing: a missing reading turns the motors off for the tick, the pump's
+#: friction grabs it, and the breakaway that follows can outrun the channel's speed limit.
+READ_WAIT_S = 0.003
 
 
 class SerialRig:
@@ -74,7 +80,10 @@ class SerialRig:
             return None
         received = link.latest()
         if received is None or received.count == self._last_count:
-            return None
+            try:
+                received = link.next_telemetry(self._last_count, READ_WAIT_S)
+            except RigError:
+                return None
         self._last_count = received.count
         return self.calibration.reading(received.telemetry, self._device_seconds(received.telemetry.device_time_us))
 

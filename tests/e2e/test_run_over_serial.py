@@ -69,9 +69,9 @@ def test_killing_the_emulator_mid_session_ends_it_in_the_safe_state_with_the_eve
     relaxed = dataclasses.replace(SupervisorConfig(), deadline_warn_s=1.0, deadline_hold_s=2.0)
     rig = SerialRig(device, true_calibration(EMULATOR_SEED), link_timeout_s=PRODUCT_LINK_TIMEOUT_S)
     executor = build_executor(protocol, rig, MonotonicClock(), supervisor_config=relaxed)
-    executor.on_tick = lambda tick: process.kill() if tick == 300 else None  # 3 s in, mid-move
+    executor.on_tick = lambda tick: process.kill() if tick == 150 else None  # 1.5 s in, mid-move
     outcome = executor.run()
-    assert outcome.status is SessionStatus.TRIPPED and outcome.trip_reason == "link_lost"
+    assert outcome.status is SessionStatus.TRIPPED and outcome.trip_reason == "link_lost", outcome.events
     (event,) = [e for e in outcome.events if e.reason == "link_lost"]
-    assert event.action.value == "disable" and event.t_s > 3.0
+    assert event.action.value == "disable" and event.t_s > 1.5
     assert rig.link_lost and rig.read() is None  # nothing more from the device, and no reconnect
