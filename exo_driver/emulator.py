@@ -131,11 +131,14 @@ class PtyEmulator:
         start = time.monotonic()
         next_tick = start + period
         while not stop.is_set():
-            remaining = next_tick - time.monotonic()
-            if remaining > 0:
-                stop.wait(remaining)
+            now = time.monotonic()
+            if next_tick - now > 0:
+                stop.wait(next_tick - now)
                 continue
-            now_us = round((next_tick - start) * 1e6)
+            # Stamped when the sensors are sampled, as the LPC1768's own timer would: after a pause
+            # of this process the scheduled time lags the backing rig's (real-time) state, and a
+            # frame stamped with it makes the finger look faster to the host than it moved.
+            now_us = round((now - start) * 1e6)
             self.device.receive(self._read_available(), now_us)
             self._write(self.device.tick(now_us))
             next_tick += period

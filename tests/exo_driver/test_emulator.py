@@ -128,3 +128,47 @@ def test_the_drive_stage_matches_the_c_law_and_the_hosts_si_law():
     for duty, counts in [(-1000, 1110), (-2000, 2500), (3000, 900)]:
         si = load_aware_duty(duty / 10000, (counts - 110) * 90.0, params)
         assert drive_duty(duty, counts) / 10000 == pytest.approx(si, abs=2e-3)  # the same law, integer-rounded
+
+
+def test_a_tick_after_the_emulator_was_paused_is_stamped_when_it_sampled(monkeypatch):
+    """A pause of the emulator's process (a busy machine) while it waits for its next tick: the
+    frame it sends then must carry the time its sensors were read, or the host sees the finger
+    cover the paused time's motion in a shorter stretch of device time (a false speed trip)."""
+    import threading
+
+    from exo_driver import emulator
+
+    real_monotonic = emulator.time.monotonic
+    paused = {"s": 0.0, "next_wait": False}
+    monkeypatch.setattr(emulator.time, "monotonic", lambda: real_monotonic() + paused["s"])
+    stamped: list[tuple[int, float]] = []  # (the frame's device time, the clock when it sampled)
+
+    class PausedInItsWait(threading.Event):
+        def wait(self, timeout=None):
+            woke = super().wait(timeout)
+            if paused["next_wait"]:
+                paused["s"] += 0.040  # the process stood still 40 ms longer than it asked to sleep
+                paused["next_wait"] = False
+            return woke
+
+    stop = PausedInItsWait()
+
+    class Recording:
+        def receive(self, data: bytes, now_us: int) -> None:
+            pass
+
+        def tick(self, now_us: int) -> bytes:
+            stamped.append((now_us, emulator.time.monotonic()))
+            paused["next_wait"] = len(stamped) == 10
+            if len(stamped) == 20:
+                stop.set()
+            return b""
+
+    pty = emulator.PtyEmulator(Recording())  # type: ignore[arg-type]
+    try:
+        pty.serve(stop)
+    finally:
+        pty.close()
+    offsets = [clock - now_us / 1e6 for now_us, clock in stamped]
+    assert max(offsets) - min(offsets) < 0.003  # every frame's stamp is its sampling time
+    assert stamped[10][0] - stamped[9][0] >= 40_000  # the pause shows as device time passing
