@@ -3,10 +3,11 @@
 The emulator runs in its own process (`exo-session rig emulate`), as the LPC1768 would. The
 loop paces itself with MonotonicClock, reads, and writes a slow sine of duty. It prints the
 period jitter |period − 10 ms| (p50, p99, max), deadline misses (a tick starting more than
-5 ms late) and how many of those a witness process saw the whole machine stall through
-(bench.stall_witness), reads with nothing new, reading age, link losses and the decode counters —
-beside the peer: the same loop with no rig, on the same machine, just before. A lost link is
-counted and reconnected (the bench plays the user), so the run covers its whole duration.
+5 ms late) and how many of those the witnesses of the CPUs the loop slept and woke on saw
+those CPUs stand still through (bench.stall_witness), reads with nothing new, reading age,
+link losses and the decode counters — beside the peer: the same loop with no rig, on the same
+machine, just before. A lost link is counted and reconnected (the bench plays the user), so
+the run covers its whole duration.
 Run: python -m bench.serial_jitter [--seconds 600] [--baseline-seconds 60]
 """
 
@@ -22,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from app.loop_tuning import tune_for_the_control_loop
-from bench.stall_witness import StallWitness
+from bench.stall_witness import StallWitness, current_cpu
 from exo_driver.clock import MonotonicClock
 from exo_driver.rig import RigCommand
 from exo_driver.serial_rig import SerialRig
@@ -38,11 +39,14 @@ def paced_loop(seconds: float, rig: SerialRig | None) -> dict:
     clock = MonotonicClock()
     n = round(seconds / PERIOD_S)
     starts = np.empty(n)
+    cpus = np.empty((n, 2), dtype=int)  # the CPU the loop slept on and the one it woke on
     ages, empty, losses, reconnects = [], 0, [], []
     start = clock.now() + PERIOD_S
     for k in range(n):
+        slept_on = current_cpu()
         clock.sleep_until(start + k * PERIOD_S)
         starts[k] = now = clock.now()
+        cpus[k] = slept_on, current_cpu()
         if rig is None:
             continue
         if rig.link_lost:
@@ -67,7 +71,7 @@ def paced_loop(seconds: float, rig: SerialRig | None) -> dict:
         "ticks": n,
         "p50": float(np.percentile(jitter, 50)), "p99": float(np.percentile(jitter, 99)), "max": float(jitter.max()),
         "misses": int(np.sum(late)), "empty": empty, "losses": losses,
-        "machine": witness.explain(list(zip(deadlines[late], starts[late])), MISS_S, reconnects),
+        "machine": witness.explain(list(zip(deadlines[late], starts[late], map(tuple, cpus[late]))), MISS_S, reconnects),
         "age_p50": float(np.percentile(ages, 50) * 1e3) if ages else math.nan,
         "age_p99": float(np.percentile(ages, 99) * 1e3) if ages else math.nan,
         "load": os.getloadavg()[0],

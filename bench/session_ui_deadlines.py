@@ -4,10 +4,10 @@ session screen running headless and refreshing at its polling rate (25 Hz).
 Counted: ticks later than 5 ms (the supervisor's `deadline_warn_s`, recorded as
 deadline_overrun warnings) and later than 50 ms (its hold level: the motors stop), the
 supervisor's deadline_overrun events, and the lateness percentiles, from a clock that
-measures every wake-up, and how many late ticks a witness process saw the whole machine stall
-through (bench.stall_witness). The peer is the same session with no UI at all (the loop alone in
-the process, the garbage collector frozen once the session is built as the app does), for up
-to a minute. `python -m bench.session_ui_deadlines --seconds 60`.
+measures every wake-up, and how many late ticks the witnesses of the CPUs the loop slept and
+woke on saw those CPUs stand still through (bench.stall_witness). The peer is the same session
+with no UI at all (the loop alone in the process, the garbage collector frozen once the session
+is built as the app does), for up to a minute. `python -m bench.session_ui_deadlines --seconds 60`.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from bench.stall_witness import StallWitness
+from bench.stall_witness import StallWitness, current_cpu
 from exo_driver.clock import MonotonicClock
 
 DEFAULT_SECONDS = 300.0
@@ -33,15 +33,16 @@ class MeasuringClock(MonotonicClock):
 
     def __init__(self) -> None:
         self.lateness_s: list[float] = []
-        self.late: list[tuple[float, float]] = []  # (deadline, woke) of each tick later than 5 ms
+        self.late: list[tuple[float, float, tuple[int, int]]] = []  # (deadline, woke, cpus) of each tick later than 5 ms
         self.witness = StallWitness()
 
     def sleep_until(self, deadline: float) -> None:
+        slept_on = current_cpu()
         super().sleep_until(deadline)
         woke = time.monotonic()
         self.lateness_s.append(woke - deadline)
         if woke - deadline > WARN_S:
-            self.late.append((deadline, woke))
+            self.late.append((deadline, woke, (slept_on, current_cpu())))
 
 
 def _report(label: str, clock: MeasuringClock, overrun_events: int) -> None:
