@@ -328,10 +328,13 @@ class EmulatedFirmware:
         self.previous_status = int(status)
 
         outputs = Outputs((duties[0], duties[1]), (enables[0], enables[1]))
+        # On a fixed grid of the configured rate, at the tick nearest each grid point (node.c says why).
         interval = 1_000_000 // self.config.telemetry_rate_hz
-        if self.session_open and (not self.telemetry_started or _since(now, self.last_telemetry_us) >= interval):
+        if self.session_open and (not self.telemetry_started
+                                  or _since(now, self.last_telemetry_us) + period_us // 2 >= interval):
+            resync = not self.telemetry_started or _since(now, self.last_telemetry_us) >= 2 * interval
             self._send(Telemetry(now, self.last_command_seq, inputs.plunger, inputs.pressure, inputs.touch, inputs.flex,
                                  int(status), outputs.duty, min(self.rx.rejected_total, 0xFFFF)))
             self.telemetry_started = True
-            self.last_telemetry_us = now
+            self.last_telemetry_us = now if resync else (self.last_telemetry_us + interval) & _U32
         return outputs

@@ -296,7 +296,6 @@ static void send_telemetry(node_t *n, uint32_t now, const node_inputs_t *in, con
     t->rx_rejected = (uint16_t)(rejected > 0xFFFFu ? 0xFFFFu : rejected);
     send(n, &m);
     n->telemetry_started = true;
-    n->last_telemetry_us = now;
 }
 
 int16_t node_drive_duty(int16_t duty, uint16_t pressure_counts)
@@ -410,9 +409,15 @@ void node_tick(node_t *n, uint32_t now, uint32_t period, const node_inputs_t *in
     }
     n->previous_status = status;
 
+    /* Telemetry on a fixed grid of the configured rate, sent at the tick nearest each grid point:
+     * "since the last frame >= interval" would wait for the first tick past it every time and,
+     * with ticks serviced a little late or early, run slow (1 ms ticks: about 95 Hz) or drop frames. */
+    uint32_t interval = 1000000u / n->config.telemetry_rate_hz;
     if (n->session_open &&
-        (!n->telemetry_started || since(now, n->last_telemetry_us) >= 1000000u / n->config.telemetry_rate_hz)) {
+        (!n->telemetry_started || since(now, n->last_telemetry_us) + period / 2u >= interval)) {
+        bool resync = !n->telemetry_started || since(now, n->last_telemetry_us) >= 2u * interval;
         send_telemetry(n, now, in, out, status);
+        n->last_telemetry_us = resync ? now : n->last_telemetry_us + interval;
     }
 }
 

@@ -774,6 +774,32 @@ static void test_telemetry_follows_the_configured_rate(void)
     CHECK_EQ(h.rx.lost, 0);
 }
 
+static void test_telemetry_keeps_its_rate_when_ticks_are_serviced_late(void)
+{
+    node_t n;
+    host_t h;
+    fresh_session(&n, &h);
+    node_inputs_t in = healthy_inputs();
+    node_outputs_t out;
+    /* The 1 ms ticks of main.cpp, each serviced up to 0.4 ms late (the main loop was busy). */
+    for (uint32_t k = 0; k < 1000; k++) {
+        uint32_t t = k * 1000u + (k * 7919u) % 400u;
+        send_empty(&n, WIRE_HEARTBEAT, t);
+        node_tick(&n, t, 1000, &in, &out);
+        host_collect(&h, &n);
+    }
+    int telemetry = 0;
+    uint32_t first = 0, last = 0;
+    for (int i = 0; i < h.count; i++) {
+        if (h.received[i].type == WIRE_TELEMETRY) {
+            last = h.received[i].u.telemetry.device_time_us;
+            first = telemetry++ == 0 ? last : first;
+        }
+    }
+    CHECK_EQ(telemetry, 100); /* 100 Hz over the second: waiting for 10 ms since the last frame gave 92 */
+    CHECK(last - first >= 989000u && last - first <= 991000u);
+}
+
 static void test_device_counts_what_it_rejects(void)
 {
     node_t n;
@@ -831,6 +857,7 @@ int main(void)
     test_a_silent_host_gets_a_release();
     test_heartbeats_keep_the_link_but_not_the_motors();
     test_telemetry_follows_the_configured_rate();
+    test_telemetry_keeps_its_rate_when_ticks_are_serviced_late();
     test_device_counts_what_it_rejects();
     test_the_drive_stage_adds_a_load_aware_friction_boost();
     return check_report("test_core");

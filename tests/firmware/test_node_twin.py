@@ -72,7 +72,8 @@ def random_script(seed: int, ticks: int = 3000) -> list[str]:
         if rng.random() < 0.003:
             button = not button
         now = (now + period) & 0xFFFFFFFF
-        lines.append(f"t {now} {period} {plunger[0]} {pressure[0]} {touch[0]} {plunger[1]} {pressure[1]} {touch[1]} "
+        serviced = (now + rng.randrange(period * 2 // 5)) & 0xFFFFFFFF  # the main loop services ticks late
+        lines.append(f"t {serviced} {period} {plunger[0]} {pressure[0]} {touch[0]} {plunger[1]} {pressure[1]} {touch[1]} "
                      f"{flex[0]} {flex[1]} {flex[2]} {int(button)}")
     return lines
 
