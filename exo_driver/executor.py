@@ -190,6 +190,12 @@ class Executor:
             lateness = clock.now() - deadline
             if lateness > 0.0:
                 supervisor.report_lateness(t, lateness)
+            if lateness >= CONTROL_PERIOD_S:
+                # Woke past later deadlines too: skip those ticks rather than run them back to back.
+                # A burst of ticks a few microseconds apart, each stepping the controllers by a
+                # full period against readings that have not moved, winds the efforts up.
+                loop.tick += int(lateness / CONTROL_PERIOD_S)
+                t = loop.tick * CONTROL_PERIOD_S
             if t > time_limit_s and loop.phase != "finishing":
                 supervisor.escalate(t, "session_time_limit", SafetyAction.HOLD,
                                     "The session ran far past its plan (paused or waiting too long) and was ended.")

@@ -47,6 +47,37 @@ def test_every_tick_is_recorded_on_the_10_ms_grid():
     assert all(abs(b - a - 0.01) < 1e-9 for a, b in zip(times, times[1:]))
 
 
+class StallingClock(SyntheticClock):
+    """Synthetic time in which the loop's process once stands still for `stall_s` (a busy machine)."""
+
+    def __init__(self, stall_at_s: float, stall_s: float) -> None:
+        super().__init__()
+        self.stall_at_s, self.stall_s = stall_at_s, stall_s
+
+    def sleep_until(self, deadline: float) -> None:
+        super().sleep_until(deadline)
+        if self.stall_at_s is not None and deadline >= self.stall_at_s:
+            self.advance(self.stall_s)
+            self.stall_at_s = None
+
+
+def test_a_stalled_loop_skips_the_ticks_it_missed_and_the_supervisor_records_it():
+    clock = StallingClock(stall_at_s=3.0, stall_s=0.045)
+    keep = KeepSink()
+    executor = build_executor(short_standard(), SimulatedFinger(clock, PATIENTS["typical"], seed=2), clock, sinks=[keep])
+    outcome = executor.run()
+    assert outcome.status is SessionStatus.COMPLETED
+    late = [e for e in outcome.events if e.reason == "deadline_overrun"]
+    assert len(late) == 1 and late[0].action is SafetyAction.WARN and late[0].values["late_ms"] == pytest.approx(45)
+    times = [s.t_s for s in keep.samples]
+    gap = next(i for i, (a, b) in enumerate(zip(times, times[1:])) if b - a > 0.015)
+    assert times[gap] == pytest.approx(2.99) and times[gap + 1] == pytest.approx(3.04)  # 4 ticks skipped, none bunched
+    assert all(abs(b - a - 0.01) < 1e-9 for a, b in zip(times[gap + 1:], times[gap + 2:]))
+    before, after = keep.samples[gap], keep.samples[gap + 1]
+    step = max(abs(a - b) for a, b in zip(before.target_deg, after.target_deg))
+    assert step < 0.5  # the plan resumes where it stood: no setpoint jump across the stall
+
+
 def test_stop_holds_the_motors_at_the_next_tick_and_ends_stopped():
     executor, rig, keep = session()
     executor.on_tick = lambda tick: executor.stop() if tick == 500 else None
