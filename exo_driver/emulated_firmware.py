@@ -103,7 +103,7 @@ class EmulatedFirmware:
     previous_status: int = 0
     previous_sensor_faults: list[int] = field(default_factory=lambda: [0, 0])
     telemetry_started: bool = False
-    last_telemetry_us: int = 0
+    last_telemetry_us: int = 0  # the grid point of the last frame sent
 
     # ---- the line ----------------------------------------------------------------------
 

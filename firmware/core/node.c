@@ -409,9 +409,9 @@ void node_tick(node_t *n, uint32_t now, uint32_t period, const node_inputs_t *in
     }
     n->previous_status = status;
 
-    /* Telemetry on a fixed grid of the configured rate, sent at the tick nearest each grid point:
-     * "since the last frame >= interval" would wait for the first tick past it every time and,
-     * with ticks serviced a little late or early, run slow (1 ms ticks: about 95 Hz) or drop frames. */
+    /* Telemetry on a fixed grid of the configured rate, sent at the tick nearest each grid point.
+     * "Since the last frame >= interval" waits for the first tick past it every time: on 1 ms
+     * ticks serviced up to 0.4 ms late that ran at 92 Hz, and with jittery ticks it drops frames. */
     uint32_t interval = 1000000u / n->config.telemetry_rate_hz;
     if (n->session_open &&
         (!n->telemetry_started || since(now, n->last_telemetry_us) + period / 2u >= interval)) {

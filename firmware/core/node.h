@@ -86,7 +86,7 @@ typedef struct {
     uint8_t previous_sensor_faults[WIRE_CHANNELS]; /* bit 0 plunger, bit 1 pressure */
     /* telemetry */
     bool telemetry_started;
-    uint32_t last_telemetry_us;
+    uint32_t last_telemetry_us; /* the grid point of the last frame sent */
 } node_t;
 
 void node_init(node_t *node, const char *firmware_version, uint64_t device_id, uint32_t capabilities);
