@@ -1,8 +1,10 @@
 """The emulated device on a synthetic clock: its firmware protects the finger on its own."""
 
+import threading
+
 import pytest
 
-from exo_driver import wire
+from exo_driver import emulator, wire
 from exo_driver.emulated_firmware import FW_MAX_PRESSURE_COUNTS, RELEASE_DUTY
 from exo_driver.emulator import TICK_US, EmulatedDevice, SensorCharacteristics
 from exo_driver.rig import RigReading
@@ -134,10 +136,6 @@ def test_a_tick_after_the_emulator_was_paused_is_stamped_when_it_sampled(monkeyp
     """A pause of the emulator's process (a busy machine) while it waits for its next tick: the
     frame it sends then must carry the time its sensors were read, or the host sees the finger
     cover the paused time's motion in a shorter stretch of device time (a false speed trip)."""
-    import threading
-
-    from exo_driver import emulator
-
     real_monotonic = emulator.time.monotonic
     paused = {"s": 0.0, "next_wait": False}
     monkeypatch.setattr(emulator.time, "monotonic", lambda: real_monotonic() + paused["s"])
