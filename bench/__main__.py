@@ -3,7 +3,8 @@
 import sys
 
 from bench import (
-    fuzz_wire, patient_app_start, pi_vs_simple_pid, record_year, serial_jitter, session_speed, session_ui_deadlines,
+    fuzz_wire, patient_app_start, pi_vs_simple_pid, record_year, serial_jitter, serial_session, session_speed,
+    session_ui_deadlines,
     sim_vs_python_control, trajectory_vs_scipy,
 )
 
@@ -15,6 +16,7 @@ BENCHMARKS = {
     "record": record_year.main,
     "fuzz": lambda: fuzz_wire.main([]),
     "serial": lambda: serial_jitter.main([]),  # ten minutes at 100 Hz
+    "serial-session": serial_session.main,  # the whole standard protocol over the emulator, about 11 minutes
     "app-start": patient_app_start.main,
     "ui-deadlines": session_ui_deadlines.main,
 }
