@@ -13,7 +13,6 @@ Run: python -m bench.serial_session
 
 from __future__ import annotations
 
-import dataclasses
 import subprocess
 
 import numpy as np
@@ -23,9 +22,8 @@ from exo_driver.clock import MonotonicClock, SyntheticClock
 from exo_driver.finger import SimulatedFinger
 from exo_driver.serial_rig import SerialRig
 from exo_driver.session import build_executor
-from exo_driver.supervisor import SupervisorConfig
 from protocols import resolve_protocol
-from tests.emulated_rigs import EMULATOR_SEED, EXO, true_calibration
+from tests.emulated_rigs import EMULATOR_SEED, EXO, RELAXED_DEADLINES, true_calibration
 
 PROTOCOL = "tendon-glide-standard"
 
@@ -34,10 +32,9 @@ def _over_serial(protocol):
     emulator = subprocess.Popen([EXO, "rig", "emulate", "--seed", str(EMULATOR_SEED)], stdout=subprocess.PIPE, text=True)
     try:
         rig = SerialRig(emulator.stdout.readline().strip(), true_calibration(EMULATOR_SEED))
-        relaxed = dataclasses.replace(SupervisorConfig(), deadline_warn_s=1.0, deadline_hold_s=2.0)
         tune_for_the_control_loop()  # as `exo-session run --rig URL` does
         try:
-            outcome = build_executor(protocol, rig, MonotonicClock(), supervisor_config=relaxed).run()
+            outcome = build_executor(protocol, rig, MonotonicClock(), supervisor_config=RELAXED_DEADLINES).run()
             return outcome, rig.counters()
         finally:
             rig.close()
@@ -53,7 +50,7 @@ def _line(name: str, outcome) -> str:
             f"{len(outcome.step_results)} poses reached; events: {events}")
 
 
-def main(argv: list[str] | None = None) -> None:
+def main() -> None:
     protocol = resolve_protocol(PROTOCOL)
     print(f"serial session: {PROTOCOL} over the emulator in real time, beside the simulated rig")
     serial, counters = _over_serial(protocol)

@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from exo_driver.calibration import Calibration, LinearMap
 from exo_driver.emulator import SensorCharacteristics, device_id_for
 from exo_driver.serial_link import LINK_TIMEOUT_S as PRODUCT_LINK_TIMEOUT_S
 from exo_driver.standin_finger import StandInFinger
+from exo_driver.supervisor import SupervisorConfig
 
 EXO = str(Path(sys.executable).with_name("exo-session"))
 EMULATOR_SEED = 7
+#: Real-time sessions on a shared, loaded build machine: a 50 ms stall of the whole machine is a
+#: real hold on a patient's computer, not a finding about the link, the firmware or the finger.
+RELAXED_DEADLINES = replace(SupervisorConfig(), deadline_warn_s=1.0, deadline_hold_s=2.0)
 
 
 @dataclass

@@ -1,6 +1,5 @@
 """A session through the emulated rig over real pyserial: the same as on the simulated finger."""
 
-import dataclasses
 import os
 import subprocess
 
@@ -10,10 +9,9 @@ from exo_driver.clock import MonotonicClock, SyntheticClock
 from exo_driver.finger import SimulatedFinger
 from exo_driver.serial_rig import SerialRig
 from exo_driver.session import build_executor
-from exo_driver.supervisor import SupervisorConfig
 from protocols import load_protocol_file, protocol_to_toml, resolve_protocol, validate_protocol
 from protocols.records import SessionStatus
-from tests.emulated_rigs import EMULATOR_SEED, EXO, true_calibration
+from tests.emulated_rigs import EMULATOR_SEED, EXO, RELAXED_DEADLINES, true_calibration
 
 
 @pytest.fixture
@@ -34,10 +32,9 @@ def test_a_session_over_the_emulator_matches_the_simulated_rig(emulator_process,
     finding here); the link, the emulated firmware and the finger are the real ones."""
     _, device = emulator_process
     protocol = load_protocol_file(short_protocol)
-    relaxed = dataclasses.replace(SupervisorConfig(), deadline_warn_s=1.0, deadline_hold_s=2.0)
     clock = MonotonicClock()
     over_serial = build_executor(protocol, SerialRig(device, true_calibration(EMULATOR_SEED)), clock,
-                                 supervisor_config=relaxed).run()
+                                 supervisor_config=RELAXED_DEADLINES).run()
     synthetic = SyntheticClock()
     simulated = build_executor(protocol, SimulatedFinger(synthetic, seed=0), synthetic).run()
     assert over_serial.status is simulated.status is SessionStatus.COMPLETED, over_serial.events
@@ -66,9 +63,8 @@ def test_killing_the_emulator_mid_session_ends_it_in_the_safe_state_with_the_eve
 
     process, device = emulator_process
     protocol = load_protocol_file(short_protocol)
-    relaxed = dataclasses.replace(SupervisorConfig(), deadline_warn_s=1.0, deadline_hold_s=2.0)
     rig = SerialRig(device, true_calibration(EMULATOR_SEED), link_timeout_s=PRODUCT_LINK_TIMEOUT_S)
-    executor = build_executor(protocol, rig, MonotonicClock(), supervisor_config=relaxed)
+    executor = build_executor(protocol, rig, MonotonicClock(), supervisor_config=RELAXED_DEADLINES)
     executor.on_tick = lambda tick: process.kill() if tick == 150 else None  # 1.5 s in, mid-move
     outcome = executor.run()
     assert outcome.status is SessionStatus.TRIPPED and outcome.trip_reason == "link_lost", outcome.events
