@@ -29,6 +29,8 @@ class PacedClock:
     def __init__(self) -> None:
         self._now = 0.0
         self._allowed = 0.0
+        #: The deadline the loop is blocked on: it has finished every tick before it.
+        self._asleep_for = -math.inf
         self._condition = threading.Condition()
         #: Runs freely once this says so (e.g. once the app has asked the session to end as it closes).
         self.free_when = lambda: False
@@ -38,17 +40,22 @@ class PacedClock:
 
     def sleep_until(self, deadline: float) -> None:
         with self._condition:
+            self._asleep_for = deadline
+            self._condition.notify_all()
             while not (deadline <= self._allowed + 1e-9 or self.free_when()):
                 self._condition.wait(0.05)
             self._now = max(self._now, deadline)
-            self._condition.notify_all()
 
     def run_to(self, t_s: float) -> None:
-        """Let session time run to `t_s` and wait until the loop has got there."""
+        """Let session time run to `t_s` and wait until the loop has done the tick at `t_s`.
+
+        Done means asleep for a later deadline: waking at `t_s` is not enough, the tick's
+        command may not be written yet.
+        """
         with self._condition:
             self._allowed = max(self._allowed, t_s)
             self._condition.notify_all()
-            reached = self._condition.wait_for(lambda: self._now >= t_s - 1e-9, timeout=HANG_S)
+            reached = self._condition.wait_for(lambda: self._asleep_for > t_s + 1e-9, timeout=HANG_S)
         assert reached, f"the control loop did not reach {t_s} s"
 
     def release(self) -> None:
