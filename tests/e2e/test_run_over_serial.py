@@ -26,6 +26,28 @@ def short_protocol(tmp_path):
     return path
 
 
+#: How many seeds of the simulated finger show the spread sensor noise alone gives a session.
+SIMULATED_SEEDS = 16
+
+
+def _simulated_spread(protocol):
+    """Per step, the lowest and highest mean error, time to reach and overshoot over the seeds.
+
+    Sensor noise alone moves where the pump's stick-slip lets the finger settle: one step's hold
+    error ranges 0.2-1.4 degrees from seed to seed, more than any one tolerance could allow
+    against a single simulated session.
+    """
+    runs = []
+    for seed in range(SIMULATED_SEEDS):
+        clock = SyntheticClock()
+        outcome = build_executor(protocol, SimulatedFinger(clock, seed=seed), clock).run()
+        assert outcome.status is SessionStatus.COMPLETED, outcome.events
+        runs.append(outcome.step_results)
+    metrics = ("mean_error_deg", "time_to_reach_s", "max_overshoot_deg")
+    return [{m: (min(getattr(r, m) for r in step), max(getattr(r, m) for r in step)) for m in metrics}
+            for step in zip(*runs)], runs[0]
+
+
 def test_a_session_over_the_emulator_matches_the_simulated_rig(emulator_process, short_protocol):
     """In this process, so the loop's deadline checks can be relaxed for a shared, loaded test
     machine (a 50 ms stall of the whole machine is a real trip on a patient's computer, not a
@@ -35,18 +57,21 @@ def test_a_session_over_the_emulator_matches_the_simulated_rig(emulator_process,
     clock = MonotonicClock()
     over_serial = build_executor(protocol, SerialRig(device, true_calibration(EMULATOR_SEED)), clock,
                                  supervisor_config=RELAXED_DEADLINES).run()
-    synthetic = SyntheticClock()
-    simulated = build_executor(protocol, SimulatedFinger(synthetic, seed=0), synthetic).run()
-    assert over_serial.status is simulated.status is SessionStatus.COMPLETED, over_serial.events
-    assert [r.pose for r in over_serial.step_results] == [r.pose for r in simulated.step_results]
-    for a, b in zip(over_serial.step_results, simulated.step_results):
-        assert a.reached and b.reached
-        # Sensor noise, ADC quantisation and the link's latency and jitter: within a degree and
-        # half a second; the extra latency adds up to a couple of degrees of overshoot.
-        assert a.mean_error_deg == pytest.approx(b.mean_error_deg, abs=1.0)
-        assert a.time_to_reach_s == pytest.approx(b.time_to_reach_s, abs=0.5)
-        assert a.max_overshoot_deg == pytest.approx(b.max_overshoot_deg, abs=2.5)
-        assert a.max_overshoot_deg < protocol.overshoot_tolerance_deg
+    spread, simulated = _simulated_spread(protocol)
+    assert over_serial.status is SessionStatus.COMPLETED, over_serial.events
+    assert [r.pose for r in over_serial.step_results] == [r.pose for r in simulated]
+    # Beyond what sensor noise gives the simulated finger: ADC quantisation and the link's latency
+    # and jitter, a few tenths of a degree and of a second. (Tried: readings 150 ms late fall
+    # outside; a calibration 1.5 degrees off trips the model residual before any step ends.)
+    margins = {"mean_error_deg": 0.5, "time_to_reach_s": 0.25, "max_overshoot_deg": 1.0}
+    for step, (result, ranges) in enumerate(zip(over_serial.step_results, spread)):
+        assert result.reached, result
+        for metric, margin in margins.items():
+            low, high = ranges[metric]
+            value = getattr(result, metric)
+            assert low - margin <= value <= high + margin, \
+                f"step {step} ({result.pose}) {metric} {value} over serial, {low}..{high} simulated"
+        assert result.max_overshoot_deg < protocol.overshoot_tolerance_deg
 
 
 def test_an_uncalibrated_rig_is_one_line_and_nothing_moves(emulator_process, short_protocol, tmp_path):

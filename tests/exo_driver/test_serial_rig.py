@@ -284,7 +284,7 @@ def _first_reading(rig):
     clock = MonotonicClock()
     deadline = clock.now() + 5
     while (reading := rig.read()) is None:
-        assert clock.now() < deadline
+        assert clock.now() < deadline, f"no reading within 5 s (link lost: {rig.link_lost_reason})"
         clock.sleep_until(clock.now() + 0.005)
     return reading
 
@@ -306,7 +306,7 @@ def test_a_frozen_device_is_a_lost_link_until_the_user_reconnects(emulator_proce
         clock, heard = MonotonicClock(), rig.link.latest().count
         deadline = clock.now() + 5
         while rig.link.latest().count < heard + 5:  # the device talks again...
-            assert clock.now() < deadline
+            assert clock.now() < deadline, f"the emulator did not talk again after SIGCONT ({heard} frames)"
             clock.sleep_until(clock.now() + 0.01)
         assert all(rig.read() is None for _ in range(20)) and rig.link_lost  # ...but the link stays lost
         rig.write(RigCommand(duty=(0.5, 0.5)))  # ignored, no exception
