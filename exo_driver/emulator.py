@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 from exo_driver import wire
 from exo_driver.emulated_firmware import drive_duty, EmulatedFirmware, Inputs, Outputs
+from exo_driver.realtime import EMULATOR_PRIORITY, realtime
 from exo_driver.rig import MOTORS_OFF, Rig, RigCommand, RigReading
 
 FIRMWARE_VERSION = "1.0.0-emulator"
@@ -127,6 +128,12 @@ class PtyEmulator:
         self.dropped_bytes = 0
 
     def serve(self, stop: threading.Event) -> None:
+        # A microcontroller is never kept waiting by the host's other work: ask for that, below the
+        # host's loop, for as long as this serves (the calling thread is put back afterwards).
+        with realtime(EMULATOR_PRIORITY):
+            self._serve(stop)
+
+    def _serve(self, stop: threading.Event) -> None:
         period = TICK_US / 1e6
         start = time.monotonic()
         next_tick = start + period

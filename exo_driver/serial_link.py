@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import serial
 
 from exo_driver import wire
+from exo_driver.realtime import LOOP_PRIORITY, request_realtime
 from exo_driver.wire import Configure, Configured, Fault, FaultCode, FrameDecoder, Heartbeat, Hello, HelloReply, Telemetry
 from protocols.records import CHANNELS
 
@@ -105,6 +106,8 @@ class SerialLink:
         self._write_timeouts = 0
         self._last_write_ok_s = 0.0  # set when the port opens
         self._resync_next = False
+        #: Why the reader thread runs at normal priority, or None when it runs real-time.
+        self.realtime_refused: str | None = None
 
     # ---- opening ---------------------------------------------------------------------
 
@@ -272,6 +275,8 @@ class SerialLink:
                 return reply
 
     def _read_loop(self) -> None:
+        # The loop reads the newest telemetry the moment it wakes: this thread must have put it there.
+        self.realtime_refused = request_realtime(LOOP_PRIORITY)
         port = self._port
         next_heartbeat = self._clock() + HEARTBEAT_PERIOD_S
         while not self._closing.is_set():

@@ -28,6 +28,7 @@ import pytest
 from db.database import open_database
 from exo_driver import serial_link
 from exo_driver.emulator import serve_emulator
+from exo_driver.realtime import is_realtime
 from exo_driver.standin_finger import StandInFinger
 from tests.emulated_rigs import EMULATOR_SEED, EXO, InProcessEmulator
 
@@ -143,6 +144,15 @@ def private_data_dir(tmp_path, monkeypatch):
     monkeypatch.delenv("EXO_SESSION_DB", raising=False)
     monkeypatch.setenv("EXO_SESSION_ACTOR", "test-clinician")
     return tmp_path / "user-data"
+
+
+@pytest.fixture(autouse=True)
+def test_thread_stays_normal_priority():
+    """Code under test that asks real-time priority for a thread it does not own would leave the
+    test runner's thread real-time: every test after it would compute flat out above the machine."""
+    yield
+    assert not is_realtime(), "the test left its thread at real-time priority"
+
 
 @pytest.fixture(autouse=True)
 def patient_link_timeout(monkeypatch):

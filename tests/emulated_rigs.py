@@ -35,3 +35,16 @@ def true_calibration(seed: int = EMULATOR_SEED) -> Calibration:
         tuple(LinearMap(s.plunger_counts_at_touch[ch], 1 / s.plunger_counts_per_m[ch]) for ch in range(2)),
         tuple(LinearMap(s.pressure_counts_at_zero[ch], 1 / s.pressure_counts_per_pa[ch]) for ch in range(2)),
     )
+
+
+def realtime_allowed() -> bool:
+    """Whether this process may run a thread at the loop's real-time priority (asked in a throwaway thread)."""
+    import threading
+
+    from exo_driver.realtime import LOOP_PRIORITY, request_realtime
+
+    answer: list[str | None] = []
+    thread = threading.Thread(target=lambda: answer.append(request_realtime(LOOP_PRIORITY)))
+    thread.start()
+    thread.join()
+    return answer[0] is None
