@@ -1,15 +1,21 @@
-"""Interpreter settings that keep other threads from delaying the control loop's thread.
+"""Settings that keep other threads and programs from delaying the control loop's thread.
 
 The loop shares the GIL with the UI, the recorder and a serial rig's reader thread. Two
 things decide how long it can be kept waiting when it wakes: how often the interpreter hands
 the GIL over, and how long a full garbage collection holds it. Both are process-wide, so the
-program that runs a session (the apps, `exo-session run`) sets them, not the driver.
+program that runs a session (the apps, `exo-session run`) sets them, not the driver. The
+program also knows which clock the loop runs on, so it asks real-time priority for the loop's
+thread when the loop runs on wall time against a real rig.
 """
 
 from __future__ import annotations
 
 import gc
 import sys
+from contextlib import AbstractContextManager, nullcontext
+
+from exo_driver.clock import Clock, MonotonicClock
+from exo_driver.realtime import LOOP_PRIORITY, realtime
 
 SWITCH_INTERVAL_S = 0.0005  # the default 5 ms equals the deadline warning itself
 
@@ -31,3 +37,9 @@ def freeze_garbage() -> None:
     """
     gc.collect()
     gc.freeze()
+
+
+def loop_priority(clock: Clock) -> AbstractContextManager[str | None]:
+    """Real-time priority for the loop's thread while it runs on wall time (a real rig); on a simulated
+    clock nothing changes (such a loop may compute flat out). Yields why not, or None when granted."""
+    return realtime(LOOP_PRIORITY) if isinstance(clock, MonotonicClock) else nullcontext(None)

@@ -16,6 +16,7 @@ from app.paths import data_dir
 from exo_driver import wire
 from exo_driver.calibration import Calibration, CalibrationError, CalibrationStore, run_calibration
 from exo_driver.emulator import serve_emulator
+from exo_driver.realtime import LOOP_PRIORITY
 from exo_driver.rig import Rig
 from exo_driver.serial_link import RigError, SerialLink
 from protocols.records import CHANNELS, JOINTS
@@ -127,6 +128,7 @@ def run_check(args: argparse.Namespace) -> int:
         detail = ", ".join(f"{k} {v}" for k, v in rejected.items()) or "none"
         print(f"host decoder  accepted {counters['accepted']}, lost {counters['lost']}, rejected: {detail}")
         print(f"device        rejected {counters['device_rejected']} frames since power-on")
+        print(f"real time     {link.realtime_refused or f'granted (the loop and the reader run at SCHED_FIFO {LOOP_PRIORITY})'}")
         for fault in link.faults():
             print(f"fault         {_fault_text(fault)}")
     except RigError as error:

@@ -127,7 +127,7 @@ class Collector:
 
 def run_with_progress(executor: Executor, show: bool) -> SessionOutcome:
     """Run the loop in its own thread; this thread draws the progress bar and relays Ctrl-C as STOP."""
-    from app.loop_tuning import tune_for_the_control_loop
+    from app.loop_tuning import loop_priority, tune_for_the_control_loop
 
     tune_for_the_control_loop()  # a full collection over the plan held the GIL ~100 ms: an overrun on a real rig
     result: list[SessionOutcome] = []
@@ -135,7 +135,10 @@ def run_with_progress(executor: Executor, show: bool) -> SessionOutcome:
 
     def target() -> None:
         try:
-            result.append(executor.run())
+            with loop_priority(executor.clock) as refused:
+                if refused:
+                    print(f"exo-session: note: {refused}", file=sys.stderr)
+                result.append(executor.run())
         except BaseException as error:  # re-raised below, in the caller's thread
             failure.append(error)
 

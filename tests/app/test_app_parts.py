@@ -102,3 +102,29 @@ def test_the_patient_app_refuses_an_unknown_patient_in_one_line(tmp_path, capsys
 def test_with_no_patient_the_patient_app_says_how_to_add_one(tmp_path, capsys):
     assert main(["--db", f"sqlite:///{tmp_path / 'r.db'}"]) == 2
     assert "--demo" in capsys.readouterr().err
+
+
+class _LoopProbe:
+    """Stands in for an executor: its run() says whether its thread runs real-time."""
+
+    progress, latest = 0.0, None
+
+    def __init__(self, clock) -> None:
+        self.clock = clock
+
+    def run(self):
+        from exo_driver.realtime import is_realtime
+
+        return is_realtime()
+
+
+def test_the_loop_thread_runs_real_time_on_wall_time_only(capsys):
+    from app.commands.run import run_with_progress
+    from exo_driver.clock import MonotonicClock, SyntheticClock
+    from tests.emulated_rigs import realtime_allowed
+
+    allowed = realtime_allowed()
+    assert run_with_progress(_LoopProbe(MonotonicClock()), show=False) is allowed
+    note = capsys.readouterr().err
+    assert (note == "") is allowed and ("" if allowed else "exo-session: note: real-time priority") in note
+    assert run_with_progress(_LoopProbe(SyntheticClock()), show=False) is False  # a simulated loop may compute flat out

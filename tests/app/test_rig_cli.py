@@ -11,7 +11,7 @@ import pytest
 
 from app.cli import main
 from app.commands import rig as rig_command
-from tests.emulated_rigs import EXO, true_calibration
+from tests.emulated_rigs import EXO, realtime_allowed, true_calibration
 from tests.exo_driver.test_calibration import Patient
 
 
@@ -104,3 +104,12 @@ def test_emulate_prints_its_device_and_exits_cleanly_when_stopped(emulator_proce
     process.send_signal(stop_signal)
     assert process.wait(timeout=10) == 0
     assert process.stderr.read() == ""
+
+
+def test_check_says_whether_the_loop_may_run_real_time(emulator, data_dir, capsys):
+    assert main(["rig", "check", "--port", emulator.path, "--readings", "1"]) == 0
+    (line,) = [line for line in capsys.readouterr().out.splitlines() if line.startswith("real time")]
+    if realtime_allowed():
+        assert line == "real time     granted (the loop and the reader run at SCHED_FIFO 20)"
+    else:
+        assert "refused" in line or "not available" in line

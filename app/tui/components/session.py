@@ -20,7 +20,7 @@ from textual.widgets import ProgressBar, Static
 from app.tui.components.keys import KeyBar
 from app.tui.guidance import UNTOLD_WARNINGS, guidance_for, plain_words
 from app.tui.hand_art import POSE_HINTS, pose_art, pose_title
-from app.loop_tuning import freeze_garbage
+from app.loop_tuning import freeze_garbage, loop_priority
 from app.tui.patient_app import SafetyEventPosted, SessionFailed, SessionFinished
 from app.tui.sessions import LiveSession, SessionView
 from protocols.records import JOINTS, SafetyAction, SafetyEvent
@@ -134,7 +134,8 @@ class SessionScreen(Screen):
 
     def _run_session(self) -> None:
         try:
-            finished = self.live.run()
+            with loop_priority(self.executor.clock):  # refused: `exo-session rig check` says so and why
+                finished = self.live.run()
         except Exception as error:  # shown on screen as one line; the rig is stopped below
             self.post_message(SessionFailed(f"{type(error).__name__}: {error}"))
         else:
