@@ -1,7 +1,8 @@
 """SerialRig at 100 Hz against the emulator over a pty: the control loop's period jitter.
 
 The emulator runs in its own process (`exo-session rig emulate`), as the LPC1768 would. The
-loop paces itself with MonotonicClock, reads, and writes a slow sine of duty. It prints the
+loop paces itself with MonotonicClock at the real-time priority `exo-session run` asks for (when
+granted), reads, and writes a slow sine of duty. It prints the
 period jitter |period − 10 ms| (p50, p99, max), deadline misses (a tick starting more than
 5 ms late) and how many of those the witnesses of the CPUs the loop slept and woke on saw
 those CPUs stand still through (bench.stall_witness), reads with nothing new, reading age,
@@ -25,6 +26,7 @@ import numpy as np
 from app.loop_tuning import tune_for_the_control_loop
 from bench.stall_witness import StallWitness, current_cpu
 from exo_driver.clock import MonotonicClock
+from exo_driver.realtime import LOOP_PRIORITY, request_realtime
 from exo_driver.rig import RigCommand
 from exo_driver.serial_rig import SerialRig
 from tests.emulated_rigs import true_calibration
@@ -36,6 +38,7 @@ SEED = 1
 
 def paced_loop(seconds: float, rig: SerialRig | None) -> dict:
     witness = StallWitness()
+    refused = request_realtime(LOOP_PRIORITY)  # as `exo-session run` asks for its loop's thread
     clock = MonotonicClock()
     n = round(seconds / PERIOD_S)
     starts = np.empty(n)
@@ -75,12 +78,14 @@ def paced_loop(seconds: float, rig: SerialRig | None) -> dict:
         "age_p50": float(np.percentile(ages, 50) * 1e3) if ages else math.nan,
         "age_p99": float(np.percentile(ages, 99) * 1e3) if ages else math.nan,
         "load": os.getloadavg()[0],
+        "scheduling": refused or f"SCHED_FIFO {LOOP_PRIORITY}",
     }
 
 
 def line(name: str, r: dict) -> str:
     return (f"  {name:<26} {r['ticks']:7d} ticks  jitter p50 {r['p50']:.3f} ms  p99 {r['p99']:.3f} ms  "
-            f"max {r['max']:.2f} ms  misses >5 ms: {r['misses']}  (load average {r['load']:.1f})\n"
+            f"max {r['max']:.2f} ms  misses >5 ms: {r['misses']}  (load average {r['load']:.1f}, "
+            f"{r['scheduling']})\n"
             f"  {'':<26} {r['machine']}")
 
 

@@ -17,7 +17,7 @@ import subprocess
 
 import numpy as np
 
-from app.loop_tuning import tune_for_the_control_loop
+from app.loop_tuning import loop_priority, tune_for_the_control_loop
 from exo_driver.clock import MonotonicClock, SyntheticClock
 from exo_driver.finger import SimulatedFinger
 from exo_driver.serial_rig import SerialRig
@@ -34,7 +34,9 @@ def _over_serial(protocol):
         rig = SerialRig(emulator.stdout.readline().strip(), true_calibration(EMULATOR_SEED))
         tune_for_the_control_loop()  # as `exo-session run --rig URL` does
         try:
-            outcome = build_executor(protocol, rig, MonotonicClock(), supervisor_config=RELAXED_DEADLINES).run()
+            executor = build_executor(protocol, rig, MonotonicClock(), supervisor_config=RELAXED_DEADLINES)
+            with loop_priority(executor.clock):
+                outcome = executor.run()
             return outcome, rig.counters()
         finally:
             rig.close()

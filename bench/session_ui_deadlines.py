@@ -7,7 +7,8 @@ supervisor's deadline_overrun events, and the lateness percentiles, from a clock
 measures every wake-up, and how many late ticks the witnesses of the CPUs the loop slept and
 woke on saw those CPUs stand still through (bench.stall_witness). The peer is the same session
 with no UI at all (the loop alone in the process, the garbage collector frozen once the session
-is built as the app does), for up to a minute. `python -m bench.session_ui_deadlines --seconds 60`.
+is built as the app does), for up to a minute. Both loops run at the real-time priority the app
+asks for when it is granted (docs/safety.md). `python -m bench.session_ui_deadlines --seconds 60`.
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ async def _with_ui(seconds: float) -> tuple[MeasuringClock, int]:
 
 
 def _without_ui(seconds: float) -> tuple[MeasuringClock, int]:
-    from app.loop_tuning import freeze_garbage
+    from app.loop_tuning import freeze_garbage, loop_priority
     from exo_driver.finger import PATIENTS, SimulatedFinger
     from exo_driver.session import build_executor
     from protocols import resolve_protocol
@@ -94,7 +95,12 @@ def _without_ui(seconds: float) -> tuple[MeasuringClock, int]:
     executor = build_executor(resolve_protocol("tendon-glide-standard"), SimulatedFinger(clock, PATIENTS["typical"], seed=1),
                               clock, sinks=[Count()], end_on_trip=False)
     freeze_garbage()  # as the app does once a session is built, so only the UI differs
-    loop = threading.Thread(target=executor.run)
+
+    def run() -> None:
+        with loop_priority(clock):  # as the session screen's worker asks
+            executor.run()
+
+    loop = threading.Thread(target=run)
     loop.start()
     time.sleep(seconds)
     executor.stop()

@@ -6,8 +6,8 @@ On a shared virtual machine the host pauses the guest's virtual CPUs, one at a t
 together, for milliseconds to tens of milliseconds (seen here: idle processes pinned to the two
 CPUs late by 5–11 ms at moments the other CPU ran on; both late by the same 50 ms at others;
 no steal time, page fault or context switch counted). Each witness runs at real-time priority
-(SCHED_FIFO) when allowed, so nothing in the guest, our own threads included, can keep it
-waiting: a gap of its own is then its CPU not running at all. CLOCK_MONOTONIC is shared by every
+(SCHED_FIFO, the highest priority: above the loop's own) when allowed, so nothing in the guest,
+our own threads included, can keep it waiting: a gap of its own is then its CPU not running at all. CLOCK_MONOTONIC is shared by every
 process, so the witnesses' gaps and the loop's late ticks are on one time line. A late tick that
 is back within the threshold once the gaps of its CPUs are taken off lost its
 time to the machine; the rest is the loop's own. Two CPUs can be on a tick's path: the one
@@ -50,7 +50,7 @@ def _become_witness(cpu: int) -> bool:
     """Pin this process to `cpu` and raise it to real-time priority; False if that is not allowed."""
     os.sched_setaffinity(0, {cpu})
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(os.sched_get_priority_max(os.SCHED_FIFO)))
     except PermissionError:
         return False
     return True
