@@ -84,22 +84,25 @@ class StallWitness:
         was not. `reconnects` are spans when the benchmark itself reconnected a lost link."""
         every_cpu = tuple(self.gaps)
         counts = {"reconnect": 0, "loop_cpus": 0, "other_cpu": 0, "own": 0}
+        own = []  # (lateness, of it in stalls of any CPU) in ms
         for d, w, cpus in late:
             if _overlap(reconnects, d, w) > 0:
                 counts["reconnect"] += 1
             elif w - d - self._stalled(cpus, d, w) <= threshold_s:
                 counts["loop_cpus"] += 1
-            elif w - d - self._stalled(every_cpu, d, w) <= threshold_s:
+            elif w - d - (stalled := self._stalled(every_cpu, d, w)) <= threshold_s:
                 counts["other_cpu"] += 1
             else:
                 counts["own"] += 1
+                own.append(f"{1e3 * (w - d):.1f} ms late, {1e3 * stalled:.1f} ms of it stalled")
         longest = max((b - a for gaps in self.gaps.values() for a, b in gaps), default=0.0)
         priority = "real-time" if self.real_time else "normal-priority (not allowed real time: weaker evidence)"
         return (f"{len(late)} late: {counts['loop_cpus']} the machine's (on time once the time the loop's "
                 f"CPUs stood still is taken off), {counts['other_cpu']} only once the other CPU's stalls are "
                 f"taken off too (a thread holding the GIL stopped there, or not), "
                 + (f"{counts['reconnect']} while the bench reconnected a lost link, " if reconnects else "")
-                + f"{counts['own']} of the loop's own; the {len(self.gaps)} {priority} witnesses saw "
+                + f"{counts['own']} of the loop's own" + (f" ({'; '.join(own[:5])})" if own else "")
+                + f"; the {len(self.gaps)} {priority} witnesses saw "
                 f"{sum(map(len, self.gaps.values()))} stalls, longest {1e3 * longest:.0f} ms")
 
     def _stalled(self, cpus: tuple[int, ...], deadline: float, woke: float) -> float:
