@@ -3,7 +3,7 @@
 At normal priority the control loop and the rig's reader share the CPUs with everything else
 on the computer: a busy neighbour can keep a woken loop waiting past its 5 ms deadline warning.
 Under SCHED_FIFO they run the moment they wake. Linux grants it to root, to CAP_SYS_NICE, or up
-to the RLIMIT_RTPRIO a user is given (limits.conf: `@exo - rtprio 20`). Where it is refused the
+to the RLIMIT_RTPRIO a user is given (limits.conf `rtprio 20`, docs/safety.md). Where it is refused the
 threads stay at normal priority and the supervisor's deadline checks still stop the motors on
 an overrun; the refusal is reported so a person can grant it.
 

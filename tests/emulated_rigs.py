@@ -37,14 +37,19 @@ def true_calibration(seed: int = EMULATOR_SEED) -> Calibration:
     )
 
 
-def realtime_allowed() -> bool:
-    """Whether this process may run a thread at the loop's real-time priority (asked in a throwaway thread)."""
+def in_a_thread(function):
+    """`function()` run on a new thread, so what it does to its thread's scheduling ends with it."""
     import threading
 
-    from exo_driver.realtime import LOOP_PRIORITY, request_realtime
-
-    answer: list[str | None] = []
-    thread = threading.Thread(target=lambda: answer.append(request_realtime(LOOP_PRIORITY)))
+    result = []
+    thread = threading.Thread(target=lambda: result.append(function()))
     thread.start()
     thread.join()
-    return answer[0] is None
+    return result[0]
+
+
+def realtime_allowed() -> bool:
+    """Whether this process may run a thread at the loop's real-time priority (asked in a throwaway thread)."""
+    from exo_driver.realtime import LOOP_PRIORITY, request_realtime
+
+    return in_a_thread(lambda: request_realtime(LOOP_PRIORITY)) is None

@@ -8,15 +8,7 @@ import threading
 from exo_driver import realtime
 from exo_driver.realtime import LOOP_PRIORITY, is_realtime, request_realtime
 from exo_driver.serial_link import SerialLink
-from tests.emulated_rigs import realtime_allowed
-
-
-def in_a_thread(function):
-    result = []
-    thread = threading.Thread(target=lambda: result.append(function()))
-    thread.start()
-    thread.join()
-    return result[0]
+from tests.emulated_rigs import in_a_thread, realtime_allowed
 
 
 def test_the_block_runs_real_time_where_granted_and_the_thread_is_put_back():
