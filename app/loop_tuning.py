@@ -5,7 +5,7 @@ things decide how long it can be kept waiting when it wakes: how often the inter
 the GIL over, and how long a full garbage collection holds it. Both are process-wide, so the
 program that runs a session (the apps, `exo-session run`) sets them, not the driver. The
 program also knows which clock the loop runs on, so it asks real-time priority for the loop's
-thread when the loop runs on wall time against a real rig.
+thread when the loop runs on wall time (a real rig, or `run --rig sim` in real time).
 """
 
 from __future__ import annotations
@@ -40,6 +40,6 @@ def freeze_garbage() -> None:
 
 
 def loop_priority(clock: Clock) -> AbstractContextManager[str | None]:
-    """Real-time priority for the loop's thread while it runs on wall time (a real rig); on a simulated
+    """Real-time priority for the loop's thread while it runs on wall time; on a synthetic or scaled
     clock nothing changes (such a loop may compute flat out). Yields why not, or None when granted."""
     return realtime(LOOP_PRIORITY) if isinstance(clock, MonotonicClock) else nullcontext(None)

@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from app.loop_tuning import tune_for_the_control_loop
+from app.loop_tuning import loop_priority, tune_for_the_control_loop
 from bench.stall_witness import StallWitness, current_cpu
 from exo_driver.clock import MonotonicClock
-from exo_driver.realtime import LOOP_PRIORITY, request_realtime
+from exo_driver.realtime import LOOP_PRIORITY
 from exo_driver.rig import RigCommand
 from exo_driver.serial_rig import SerialRig
 from tests.emulated_rigs import true_calibration
@@ -38,32 +38,32 @@ SEED = 1
 
 def paced_loop(seconds: float, rig: SerialRig | None) -> dict:
     witness = StallWitness()
-    refused = request_realtime(LOOP_PRIORITY)  # as `exo-session run` asks for its loop's thread
     clock = MonotonicClock()
     n = round(seconds / PERIOD_S)
     starts = np.empty(n)
     cpus = np.empty((n, 2), dtype=int)  # the CPU the loop slept on and the one it woke on
     ages, empty, losses, reconnects = [], 0, [], []
-    start = clock.now() + PERIOD_S
-    for k in range(n):
-        slept_on = current_cpu()
-        clock.sleep_until(start + k * PERIOD_S)
-        starts[k] = now = clock.now()
-        cpus[k] = slept_on, current_cpu()
-        if rig is None:
-            continue
-        if rig.link_lost:
-            losses.append(f"at {now - start:.1f} s: {rig.link_lost_reason}")
-            rig.reconnect()
-            reconnects.append((now, clock.now()))
-            continue
-        reading = rig.read()
-        if reading is None:
-            empty += 1
-        else:
-            ages.append(now - rig.link.latest().arrived_s)
-        duty = 0.3 * math.sin(2 * math.pi * 0.05 * k * PERIOD_S)
-        rig.write(RigCommand(duty=(duty, -duty)))
+    with loop_priority(clock) as refused:  # as `exo-session run` asks for its loop's thread
+        start = clock.now() + PERIOD_S
+        for k in range(n):
+            slept_on = current_cpu()
+            clock.sleep_until(start + k * PERIOD_S)
+            starts[k] = now = clock.now()
+            cpus[k] = slept_on, current_cpu()
+            if rig is None:
+                continue
+            if rig.link_lost:
+                losses.append(f"at {now - start:.1f} s: {rig.link_lost_reason}")
+                rig.reconnect()
+                reconnects.append((now, clock.now()))
+                continue
+            reading = rig.read()
+            if reading is None:
+                empty += 1
+            else:
+                ages.append(now - rig.link.latest().arrived_s)
+            duty = 0.3 * math.sin(2 * math.pi * 0.05 * k * PERIOD_S)
+            rig.write(RigCommand(duty=(duty, -duty)))
     witness.collect()
     periods = np.diff(starts)
     deadlines = start + np.arange(n) * PERIOD_S

@@ -5,10 +5,11 @@ tick of its own from one where the CPU it ran on stood still.
 On a shared virtual machine the host pauses the guest's virtual CPUs, one at a time or all
 together, for milliseconds to tens of milliseconds (seen here: idle processes pinned to the two
 CPUs late by 5–11 ms at moments the other CPU ran on; both late by the same 50 ms at others;
-no steal time, page fault or context switch counted). Each witness runs at real-time priority
-(SCHED_FIFO, the highest priority: above the loop's own) when allowed, so nothing in the guest,
-our own threads included, can keep it waiting: a gap of its own is then its CPU not running at all. CLOCK_MONOTONIC is shared by every
-process, so the witnesses' gaps and the loop's late ticks are on one time line. A late tick that
+no steal time, page fault or context switch counted). Each witness runs at the highest
+real-time priority (SCHED_FIFO, above the loop's own) when allowed, so nothing in the guest, our
+own threads included, can keep it waiting: a gap of its own is then its CPU not running at all.
+CLOCK_MONOTONIC is shared by every process, so the witnesses' gaps and the loop's late ticks are
+on one time line. A late tick that
 is back within the threshold once the gaps of its CPUs are taken off lost its
 time to the machine; the rest is the loop's own. Two CPUs can be on a tick's path: the one
 the loop went to sleep on, whose timer wakes it, and the one it woke on.
@@ -84,7 +85,7 @@ class StallWitness:
         was not. `reconnects` are spans when the benchmark itself reconnected a lost link."""
         every_cpu = tuple(self.gaps)
         counts = {"reconnect": 0, "loop_cpus": 0, "other_cpu": 0, "own": 0}
-        own = []  # (lateness, of it in stalls of any CPU) in ms
+        own = []  # each: how late, and how much of that any CPU stood still
         for d, w, cpus in late:
             if _overlap(reconnects, d, w) > 0:
                 counts["reconnect"] += 1
