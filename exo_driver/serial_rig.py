@@ -21,8 +21,8 @@ from exo_driver.wire import Command, EmergencyStop, Release, Status
 
 #: The device's 100 Hz telemetry and the loop's 100 Hz tick drift past each other, so a frame
 #: due now often lands a moment after the loop looks. Wait this long for it rather than call
-#: the reading missing: a missing reading turns the motors off for the tick, the pump's
-#: friction grabs it, and the breakaway that follows can outrun the channel's speed limit.
+#: the reading missing: the loop then holds its last command without a look at the finger, and
+#: from a second missing tick on the motors are off (the supervisor's hold_missing_ticks).
 READ_WAIT_S = 0.003
 
 

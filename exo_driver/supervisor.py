@@ -6,7 +6,8 @@ the rig. Trips are graded (warn → hold → release → disable) and latched: a
 by itself; `acknowledge()` clears a hold or a release (never a disable) once a person has
 seen it. Every decision is a `SafetyEvent` with its reason, its values and the action taken.
 Checks act on a single tick's evidence (two for a missing reading) so an unsafe reading trips
-within two control ticks of becoming visible.
+within two control ticks of becoming visible. Over one missing reading the last command is held,
+as any sample-and-hold loop does; the motors are off from the second.
 """
 
 from __future__ import annotations
@@ -68,9 +69,14 @@ class SupervisorConfig:
     blocked_effort: float = 0.9
     blocked_ticks: int = 25
     blocked_piston_m: float = 0.05e-3
-    #: Consecutive ticks without a new reading before the trip (until then: motors off for the
-    #: tick). A serial link at the loop's own rate can miss one tick, or two, under load.
+    #: Consecutive ticks without a new reading before the trip. A serial link at the loop's own
+    #: rate can miss one tick, or two, under load.
     stale_ticks: int = 3
+    #: For this many of them the last command is held, as the firmware holds it between commands;
+    #: then the motors are off until a reading comes. Turning them off at the first gap lets the
+    #: pump's friction grab, and the breakaway when the next command comes can outrun the speed
+    #: limit. One tick of held motion is within limit_guard_margin_deg, so the limits still hold.
+    hold_missing_ticks: int = 1
     #: A tick later than this is recorded; later than the hold level stops the motors.
     deadline_warn_s: float = 0.005
     deadline_hold_s: float = 0.05
@@ -80,7 +86,7 @@ class SupervisorConfig:
 class Verdict:
     action: SafetyAction | None  # the latched action in force, None when all is well
     use_readings: bool  # False: no trustworthy reading this tick, the controller must not run
-    motors_off_this_tick: bool = False
+    reading_missing: bool = False  # no new reading this tick: the gate holds or stops
 
 
 class Supervisor:
@@ -103,6 +109,7 @@ class Supervisor:
         self._pistons: list[Pair] = []
         self._efforts: list[Pair] = []
         self._missing_ticks = 0
+        self._last_command = MOTORS_OFF  # the last duty command gated through: held over a missing reading
         self._identical_ticks = [0, 0, 0]
         self._slack_excursion_m: Pair | None = None
         self._residuals: tuple[list[float], list[float]] = ([], [])
@@ -126,7 +133,7 @@ class Supervisor:
             if self._missing_ticks >= self.config.stale_ticks:
                 self._trip(t_s, "stale_sensor", SafetyAction.RELEASE,
                            "The device stopped sending readings.", {"missing_ticks": self._missing_ticks})
-            return Verdict(self.action, use_readings=False, motors_off_this_tick=True)
+            return Verdict(self.action, use_readings=False, reading_missing=True)
         self._missing_ticks = 0
         if not self._sensors_plausible(t_s, reading):
             return Verdict(self.action, use_readings=False)
@@ -146,12 +153,17 @@ class Supervisor:
         del self._efforts[: -self.config.blocked_ticks - 1]
         action = self.action
         if action is None or action is SafetyAction.WARN:
-            if verdict.motors_off_this_tick or not verdict.use_readings:
-                return MOTORS_OFF
-            return RigCommand(duty=(_clip(effort[0]), _clip(effort[1])))
-        if action is SafetyAction.RELEASE:
-            return RELEASE
-        return MOTORS_OFF
+            if verdict.reading_missing:
+                held = self._missing_ticks <= self.config.hold_missing_ticks
+                command = self._last_command if held else MOTORS_OFF
+            elif not verdict.use_readings:
+                command = MOTORS_OFF
+            else:
+                command = RigCommand(duty=(_clip(effort[0]), _clip(effort[1])))
+        else:
+            command = RELEASE if action is SafetyAction.RELEASE else MOTORS_OFF
+        self._last_command = command if not command.release else MOTORS_OFF
+        return command
 
     def clamp_target(self, t_s: float, target_deg: Triple) -> Triple:
         """Targets never leave the protocol's range; one outside is clamped and recorded."""
@@ -190,6 +202,7 @@ class Supervisor:
         for recent in self._residuals:
             recent.clear()
         self._missing_ticks = 0
+        self._last_command = MOTORS_OFF
         self._identical_ticks = [0, 0, 0]
         return True
 

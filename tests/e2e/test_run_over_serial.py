@@ -7,11 +7,12 @@ import pytest
 
 from exo_driver.clock import MonotonicClock, SyntheticClock
 from exo_driver.finger import SimulatedFinger
+from exo_driver.realtime import LOOP_PRIORITY, realtime
 from exo_driver.serial_rig import SerialRig
 from exo_driver.session import build_executor
 from protocols import load_protocol_file, protocol_to_toml, resolve_protocol, validate_protocol
 from protocols.records import SessionStatus
-from tests.emulated_rigs import EMULATOR_SEED, EXO, RELAXED_DEADLINES, true_calibration
+from tests.emulated_rigs import EMULATOR_SEED, EXO, RELAXED_DEADLINES, in_a_thread, true_calibration
 
 
 @pytest.fixture
@@ -54,9 +55,14 @@ def test_a_session_over_the_emulator_matches_the_simulated_rig(emulator_process,
     finding here); the link, the emulated firmware and the finger are the real ones."""
     _, device = emulator_process
     protocol = load_protocol_file(short_protocol)
-    clock = MonotonicClock()
-    over_serial = build_executor(protocol, SerialRig(device, true_calibration(EMULATOR_SEED)), clock,
-                                 supervisor_config=RELAXED_DEADLINES).run()
+    executor = build_executor(protocol, SerialRig(device, true_calibration(EMULATOR_SEED)), MonotonicClock(),
+                              supervisor_config=RELAXED_DEADLINES)
+
+    def run_as_the_product_does():  # at the loop's real-time priority where granted (exo-session run)
+        with realtime(LOOP_PRIORITY):
+            return executor.run()
+
+    over_serial = in_a_thread(run_as_the_product_does)
     spread, simulated = _simulated_spread(protocol)
     assert over_serial.status is SessionStatus.COMPLETED, over_serial.events
     assert [r.pose for r in over_serial.step_results] == [r.pose for r in simulated]

@@ -2,12 +2,14 @@
 
 import dataclasses
 import math
+import random
 
 import pytest
 
 from exo_driver.clock import SyntheticClock
 from exo_driver.executor import SessionRefused
 from exo_driver.finger import PATIENTS, SimulatedFinger
+from exo_driver.kinematics import DeviceModel
 from exo_driver.faults import Fault
 from exo_driver.rig import RELEASED_PISTON_M
 from exo_driver.session import build_executor
@@ -18,7 +20,7 @@ from tests.sinks import KeepSink
 
 def short_standard(**changes):
     data = resolve_protocol("tendon-glide-standard").model_dump(mode="json")
-    data.update(repetitions=1, warmup_cycles=0, rest_s=2, **changes)
+    data.update({"repetitions": 1, "warmup_cycles": 0, "rest_s": 2, **changes})
     return validate_protocol(data, "test")
 
 
@@ -156,10 +158,52 @@ def test_the_soft_stop_keeps_a_high_running_dip_out_of_a_trip():
     assert max(s.true_deg[2] for s in keep.samples) < 80.0
 
 
-def test_a_lost_reading_turns_the_motors_off_and_releases():
-    executor, rig, keep = session(faults=(Fault("stall", 20.0),))
+def test_a_lost_reading_holds_one_tick_then_turns_the_motors_off_and_releases():
+    executor, rig, keep = session(faults=(Fault("stall", 3.0),))
     outcome = executor.run()
     assert outcome.trip_reason == "stale_sensor"
-    missing = [s for s in keep.samples if math.isnan(s.measured_deg[0])]
-    assert missing and missing[0].t_s == pytest.approx(20.0, abs=0.011)
-    assert missing[0].effort == (0.0, 0.0)
+    first = next(k for k, s in enumerate(keep.samples) if math.isnan(s.measured_deg[0]))
+    assert keep.samples[first].t_s == pytest.approx(3.0, abs=0.011)
+    assert keep.samples[first].effort == keep.samples[first - 1].effort != (0.0, 0.0)
+    assert keep.samples[first + 1].effort == (0.0, 0.0)
+
+
+class DroppingReadings:
+    """The simulated finger with a seeded share of its readings lost one at a time, as over a
+    busy serial link (gaps long enough to be stale are the stall fault's)."""
+
+    def __init__(self, rig, share: float, seed: int) -> None:
+        self.rig, self.share, self.rng = rig, share, random.Random(seed)
+        self.dropped_last = False
+
+    def __getattr__(self, name):
+        return getattr(self.rig, name)
+
+    def read(self):
+        reading = self.rig.read()
+        self.dropped_last = not self.dropped_last and self.rng.random() < self.share
+        return None if self.dropped_last else reading
+
+
+def true_flexion_speeds(samples, window=5):
+    """Each channel's true flexion speed (deg/s of its equivalent angle) over `window` ticks."""
+    geometry = DeviceModel().geometry
+    samples = [s for s in samples if s.true_deg is not None]  # a lost reading has no truth with it
+    angles = [geometry.equivalent_deg(s.true_deg) for s in samples]
+    return [(angles[k][ch] - angles[k - window][ch]) / (samples[k].t_s - samples[k - window].t_s)
+            for k in range(window, len(samples)) for ch in range(2)]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_lost_reading_now_and_then_does_not_jerk_the_finger(seed):
+    """Motors off at every gap let the pump's friction grab; the breakaway at the next command
+    ran the finger up to 66 deg/s, past the 60 deg/s limit (four seeds of eight tripped)."""
+    clock = SyntheticClock()
+    finger = SimulatedFinger(clock, PATIENTS["typical"], seed=seed)
+    keep = KeepSink()
+    protocol = short_standard(steps=[{"pose": "tabletop", "hold_s": 3.0}, {"pose": "straight-fist", "hold_s": 3.0},
+                                     {"pose": "straight-hand", "hold_s": 2.0}], rest_s=0)
+    outcome = build_executor(protocol, DroppingReadings(finger, 0.05, seed), clock, sinks=[keep]).run()
+    assert outcome.status is SessionStatus.COMPLETED, outcome.events
+    assert sum(math.isnan(s.measured_deg[0]) for s in keep.samples) > 0.03 * len(keep.samples)
+    assert max(true_flexion_speeds(keep.samples)) < 45.0  # 32-33 deg/s with no reading lost

@@ -89,14 +89,24 @@ def test_lagging_behind_a_destination_is_not_overshoot(sup):
     assert sup.action is None
 
 
-def test_missing_readings_turn_motors_off_then_trip_on_the_third(sup):
-    feed(sup)
-    for t in (0.02, 0.03):
-        verdict = sup.check(t, None, HOLD_POSE, HOLD_POSE, (1, 1))
-        assert verdict.action is None and sup.gate((0.5, 0.5), verdict) == MOTORS_OFF
+def test_a_missing_reading_holds_the_last_command_the_next_stops_the_motors_the_third_trips(sup):
+    verdict = feed(sup)
+    assert sup.gate((0.5, 0.4), verdict) == RigCommand(duty=(0.5, 0.4))
+    first = sup.check(0.02, None, HOLD_POSE, HOLD_POSE, (1, 1))
+    assert first.action is None and sup.gate((0.9, 0.9), first) == RigCommand(duty=(0.5, 0.4))
+    second = sup.check(0.03, None, HOLD_POSE, HOLD_POSE, (1, 1))
+    assert second.action is None and sup.gate((0.9, 0.9), second) == MOTORS_OFF
     third = sup.check(0.04, None, HOLD_POSE, HOLD_POSE, (1, 1))
-    assert third.action is SafetyAction.RELEASE
+    assert third.action is SafetyAction.RELEASE and sup.gate((0.9, 0.9), third) == RELEASE
     assert reasons(sup) == [("stale_sensor", SafetyAction.RELEASE)]
+
+
+def test_a_reading_gap_after_a_trip_is_acknowledged_holds_nothing_from_before(sup):
+    sup.gate((0.5, 0.4), feed(sup))
+    sup.request_stop(0.02)
+    sup.gate((0.5, 0.4), feed(sup, t0=0.03))
+    assert sup.acknowledge()
+    assert sup.gate((0.5, 0.4), sup.check(0.04, None, HOLD_POSE, HOLD_POSE, (1, 1))) == MOTORS_OFF
 
 
 def test_nan_sensor_releases_at_once(sup):
