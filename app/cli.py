@@ -6,6 +6,7 @@ app's options, so the other command modules (and scipy, matplotlib) are never im
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
 
@@ -15,6 +16,9 @@ from app.commands.patient_app import add_app_options, run_patient_app
 
 COMMANDS = ("sim", "compare", "protocol", "run", "safety", "patient", "assign", "history", "export", "db", "rig",
             "therapist")
+#: The order `exo-session --help` lists them in (each is the module app.commands.NAME).
+HELP_ORDER = ("sim", "protocol", "run", "safety", "patient", "assign", "history", "export", "db", "compare", "rig",
+              "therapist")
 DESCRIPTION = ("Tendon-glide rehabilitation on a soft hand exoskeleton. With no COMMAND: the patient app "
                "(today's exercise, the session, history).")
 
@@ -27,26 +31,16 @@ def build_app_parser() -> Parser:
     return parser
 
 
-def build_parser() -> Parser:
-    from app.commands import db as db_command
-    from app.commands import assign, compare, export, history, patient, protocol, rig, run, safety, sim, therapist
-
+def build_parser(command: str | None = None) -> Parser:
+    """The whole parser, or (naming `command`) the parser with only that command: each command
+    module imports what it needs (scipy, SQLAlchemy, Textual), and a start that loads them all
+    costs seconds."""
     parser = Parser(prog="exo-session", description=DESCRIPTION)
     add_app_options(parser)
     parser.set_defaults(handler=run_patient_app)
     commands = parser.add_subparsers(title="commands", metavar="COMMAND")
-    sim.register(commands)
-    protocol.register(commands)
-    run.register(commands)
-    safety.register(commands)
-    patient.register(commands)
-    assign.register(commands)
-    history.register(commands)
-    export.register(commands)
-    db_command.register(commands)
-    compare.register(commands)
-    rig.register(commands)
-    therapist.register(commands)
+    for name in HELP_ORDER if command is None else (command,):
+        importlib.import_module(f"app.commands.{name}").register(commands)
     return parser
 
 
@@ -57,10 +51,13 @@ def _names_a_command(argv: list[str]) -> bool:
     return any(token in COMMANDS or token in ("-h", "--help") for token in argv)
 
 
-def _check_no_app_option_before_the_command(argv: list[str]) -> None:
+def _command_in(argv: list[str]) -> str | None:
+    return next((token for token in argv if token in COMMANDS), None)
+
+
+def _check_no_app_option_before_the_command(argv: list[str], command: str | None) -> None:
     """`exo-session --patient P run …` would silently run unrecorded (argparse lets the command's
     own defaults win), so the patient app's options are refused before a command; --db is shared."""
-    command = next((token for token in argv if token in COMMANDS), None)
     for token in argv[:argv.index(command)] if command else ():
         option = token.split("=", 1)[0]
         if option in APP_ONLY_OPTIONS:
@@ -74,8 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
         if _names_a_command(argv):
-            _check_no_app_option_before_the_command(argv)
-            parser = build_parser()
+            command = _command_in(argv)
+            _check_no_app_option_before_the_command(argv, command)
+            parser = build_parser(command)
         else:
             parser = build_app_parser()
         args = parser.parse_args(argv)

@@ -4,18 +4,28 @@ Imports protocols only (never exo_driver, app or textual). The names below are w
 command line and the apps use; each module's docstring says more.
 """
 
-from db.database import database_url, open_database
-from db.errors import DatabaseUnavailableError, InvalidRecordError, NewerSchemaError, NotFoundError, RecordError
-from db.recorder import SessionRecorder, sweep_unfinished_sessions
-from db.store import (
-    add_clinician, add_patient, assign_protocol, get_clinician, get_patient, list_clinicians, list_patients,
-    patient_assignments, patient_sessions, protocol_versions, record_comfort, session_samples,
-    set_clinician_passphrase_hash, store_protocol_version, update_patient,
-)
+import importlib
 
-__all__ = [
-    "DatabaseUnavailableError", "InvalidRecordError", "NewerSchemaError", "NotFoundError", "RecordError",
-    "SessionRecorder", "add_clinician", "add_patient", "assign_protocol", "database_url", "get_clinician",
-    "get_patient", "list_clinicians", "list_patients", "set_clinician_passphrase_hash", "update_patient", "open_database", "patient_assignments", "patient_sessions", "protocol_versions",
-    "record_comfort", "session_samples", "store_protocol_version", "sweep_unfinished_sessions",
-]
+#: Each public name and the module it lives in, imported when first asked for (PEP 562): the
+#: command line's error handling needs db.errors at every start, SQLAlchemy only when a command
+#: opens the record.
+_HOMES = {
+    "database_url": "database", "open_database": "database",
+    "DatabaseUnavailableError": "errors", "InvalidRecordError": "errors", "NewerSchemaError": "errors",
+    "NotFoundError": "errors", "RecordError": "errors",
+    "SessionRecorder": "recorder", "sweep_unfinished_sessions": "recorder",
+    **dict.fromkeys((
+        "add_clinician", "add_patient", "assign_protocol", "get_clinician", "get_patient", "list_clinicians",
+        "list_patients", "patient_assignments", "patient_sessions", "protocol_versions", "record_comfort",
+        "session_samples", "set_clinician_passphrase_hash", "store_protocol_version", "update_patient"), "store"),
+}
+
+__all__ = sorted(_HOMES)
+
+
+def __getattr__(name: str):
+    if name not in _HOMES:
+        raise AttributeError(f"module 'db' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"db.{_HOMES[name]}"), name)
+    globals()[name] = value
+    return value

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from scipy.optimize import brentq
 
 #: Section 3.4.2: dynamic strain is the quasi-static prediction times this factor.
 DYNAMIC_CORRECTION = 1.35
@@ -128,6 +127,8 @@ class VolumeStrainModel(ABC):
     @cached_property
     def max_strain(self) -> float:
         """Maximum contraction: the strain at which the volume peaks (dV/dε = 0)."""
+        from scipy.optimize import brentq  # once per model (cached): not worth importing at every start
+
         grid = np.linspace(0.0, self._strain_limit, 2001)
         slope = self._volume_slope(grid)
         falling = np.nonzero(slope <= 0.0)[0]
