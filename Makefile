@@ -16,8 +16,12 @@ run: $(DEV)
 	@mkdir -p $(DEMO_DIR)
 	$(BIN)/exo-session $(RUN_ARGS)
 
+# The CPU-bound tests spread over the cores (a module stays on one worker, so its shared
+# fixtures run once); then the wall-clock ones alone, as on a patient's computer. Exit 5 is
+# "nothing selected" (PYTEST_ARGS naming a file of only one kind).
 test: $(DEV)
-	$(BIN)/python -m pytest $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n auto --dist loadfile -m "not wall_clock" $(PYTEST_ARGS) || [ $$? -eq 5 ]
+	$(BIN)/python -m pytest -m wall_clock $(PYTEST_ARGS) || [ $$? -eq 5 ]
 
 bench: $(BENCH)
 	$(BIN)/python -m bench

@@ -6,7 +6,8 @@ itself: `postgres_server` (session scope) finds the PostgreSQL binaries, install
 `postgresql` when they are missing and we are root, starts a throwaway cluster listening only
 on a unix socket in a temporary folder (as an unprivileged user: initdb refuses root), and
 stops it at the end. If no server can be had, the PostgreSQL tests fail with the reason; they
-never skip. Emulated rigs: one in this process (its finger reachable), one as a real subprocess.
+never skip. Emulated rigs: one in this process (its finger reachable), one as a real subprocess;
+a test that uses either is marked `wall_clock` (see `make test`).
 """
 
 
@@ -70,6 +71,16 @@ def _server_user() -> str | None:
 
 def _as(user: str | None, command: list[str]) -> list[str]:
     return command if user is None else ["runuser", "-u", user, "--", *command]
+
+
+#: Fixtures that put a real-time device on a pty: a test using one is paced by the wall clock.
+WALL_CLOCK_FIXTURES = frozenset({"emulator", "emulator_process"})
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if WALL_CLOCK_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.wall_clock)
 
 
 @pytest.fixture(scope="session")

@@ -118,6 +118,7 @@ class _LoopProbe:
         return is_realtime()
 
 
+@pytest.mark.wall_clock
 def test_the_loop_thread_runs_real_time_on_wall_time_only(capsys):
     from app.commands.run import run_with_progress
     from exo_driver.clock import MonotonicClock, SyntheticClock

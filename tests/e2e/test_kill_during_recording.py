@@ -8,10 +8,14 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from db.audit import record_session
 from db.database import open_database
 from db.models import TherapySession
 from db.store import session_samples
+
+pytestmark = pytest.mark.wall_clock  # a real-time recording, killed after a wall-clock wait
 
 ROOT = Path(__file__).resolve().parents[2]
 RECORD_SECONDS = 3.0

@@ -81,6 +81,7 @@ def test_assign_refuses_bad_input_with_one_line(record):
         assert len(result.stderr.strip().splitlines()) == 1 and word in result.stderr
 
 
+@pytest.mark.wall_clock
 def test_kill_9_during_a_real_time_simulated_session(record):
     database, env = record
     session = subprocess.Popen([EXO, "run", "--protocol", "tendon-glide-standard", "--patient", "p1"], env=env,

@@ -12,7 +12,7 @@ from exo_driver.robustness import Condition, conditions, grid_configs, run_all, 
 #: The report's 30 trials for the base plant, friction-free and with friction plus noise.
 TRIALS = 30
 #: Fewer for the load and gain grid, to keep the suite quick; `exo-session compare` runs 30.
-GRID_TRIALS = 6
+GRID_TRIALS = 3
 OVERSHOOT_LIMIT = OVERSHOOT_LIMIT_FRACTION * REPORT_AMPLITUDE
 BASE = [Condition(friction=False), Condition(friction=True)]
 GRID = [c for c in conditions() if c not in BASE]

@@ -5,10 +5,14 @@ import subprocess
 import sys
 import threading
 
+import pytest
+
 from exo_driver import realtime
 from exo_driver.realtime import LOOP_PRIORITY, is_realtime, request_realtime
 from exo_driver.serial_link import SerialLink
 from tests.emulated_rigs import in_a_thread, realtime_allowed
+
+pytestmark = pytest.mark.wall_clock  # threads at real-time priority
 
 
 def test_the_block_runs_real_time_where_granted_and_the_thread_is_put_back():

@@ -20,6 +20,8 @@ from exo_driver.serial_rig import SerialRig
 from exo_driver.wire import FrameDecoder, HelloReply, Status, Telemetry, encode_frame
 from tests.emulated_rigs import PRODUCT_LINK_TIMEOUT_S, true_calibration
 
+pytestmark = pytest.mark.wall_clock  # real pyserial to real ptys, with the link's timeouts
+
 
 def drive(rig, command, seconds):
     """Write `command` at 100 Hz for `seconds` of wall time (the device's watchdog needs it)."""
