@@ -149,8 +149,6 @@ class Supervisor:
 
     def gate(self, effort: Pair, verdict: Verdict) -> RigCommand:
         """The command that reaches the rig: the effort only when nothing is latched."""
-        self._efforts.append(effort)
-        del self._efforts[: -self.config.blocked_ticks - 1]
         action = self.action
         if action is None or action is SafetyAction.WARN:
             if verdict.reading_missing:
@@ -163,6 +161,8 @@ class Supervisor:
         else:
             command = RELEASE if action is SafetyAction.RELEASE else MOTORS_OFF
         self._last_command = command if not command.release else MOTORS_OFF
+        self._efforts.append(command.duty)  # the blocked check judges what the motors got, a held command too
+        del self._efforts[: -self.config.blocked_ticks - 1]
         return command
 
     def clamp_target(self, t_s: float, target_deg: Triple) -> Triple:

@@ -168,6 +168,18 @@ def test_blocked_pump_disables(sup):
     assert sup.action is SafetyAction.DISABLE
 
 
+def test_a_blocked_pump_is_caught_on_time_through_a_missing_reading(sup):
+    """The held command still pushes against the jam, so the gap does not restart the count."""
+    config = SupervisorConfig()
+    for k in range(config.blocked_ticks + 2):
+        t = 0.01 * (k + 1)
+        if k == 10:  # no reading: the executor runs no controller and asks for nothing
+            sup.gate((0.0, 0.0), sup.check(t, None, HOLD_POSE, HOLD_POSE, (1, 1)))
+        else:
+            sup.gate((1.0, 0.2), feed(sup, t0=t))
+    assert ("blocked_actuator", SafetyAction.DISABLE) in reasons(sup)
+
+
 def test_link_loss_disables(sup):
     verdict = sup.check(0.01, None, HOLD_POSE, HOLD_POSE, (1, 1), link_lost=True)
     assert verdict.action is SafetyAction.DISABLE
