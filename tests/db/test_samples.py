@@ -51,7 +51,7 @@ def _close(original: Sample, decoded: Sample) -> None:
                 assert abs(x - y) <= step / 2 + 1e-9 * max(1.0, abs(x)), (field, x, y)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=60, deadline=None)  # each example is up to 120 samples of 20 values
 @given(chunks())
 def test_a_chunk_round_trips_to_the_quantisation_with_nan_kept(samples):
     columns = columns_from_samples(samples)
