@@ -110,8 +110,12 @@ def _at_head(engine: Engine) -> bool:
     try:
         with engine.connect() as connection:
             rows = connection.execute(text("SELECT version_num FROM alembic_version")).scalars().all()
-    except (OperationalError, ProgrammingError):  # no version table yet: a new database
+    except ProgrammingError:  # PostgreSQL: no version table yet, a new database
         return False
+    except OperationalError as error:
+        if "no such table" in str(error.orig):  # SQLite: a new database
+            return False
+        raise  # locked, unreachable: said at once, not after a second wait for the lock
     return rows == [HEAD_REVISION]
 
 

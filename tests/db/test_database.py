@@ -114,3 +114,28 @@ def test_a_database_at_0001_upgrades_to_the_passphrase_column_keeping_its_clinic
     assert clinician.name == "Jane" and clinician.passphrase_hash is None
     assert current_revisions(engine) == (head_revision(),)
     engine.dispose()
+
+
+def test_a_locked_record_is_reported_after_one_wait_for_the_lock(tmp_path, monkeypatch):
+    """Each connection waits out the busy timeout (2 s) on a locked file: the user hears after one."""
+    import sqlite3
+
+    from db import database
+    from db.errors import DatabaseUnavailableError
+
+    path = tmp_path / "record.db"
+    open_database(f"sqlite:///{path}").dispose()
+    holder = sqlite3.connect(path, isolation_level=None)
+    holder.execute("PRAGMA locking_mode = EXCLUSIVE")
+    holder.execute("BEGIN EXCLUSIVE")
+    holder.execute("UPDATE alembic_version SET version_num = version_num")
+    connections = []
+    pragmas = database._sqlite_pragmas
+    monkeypatch.setattr(database, "_sqlite_pragmas", lambda *a: (connections.append(1), pragmas(*a)))
+    try:
+        with pytest.raises(DatabaseUnavailableError, match="locked by another program"):
+            open_database(f"sqlite:///{path}")
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
+    assert len(connections) == 1
