@@ -5,9 +5,9 @@ import subprocess
 
 import pytest
 
+from app.loop_tuning import loop_priority
 from exo_driver.clock import MonotonicClock, SyntheticClock
 from exo_driver.finger import SimulatedFinger
-from exo_driver.realtime import LOOP_PRIORITY, realtime
 from exo_driver.serial_rig import SerialRig
 from exo_driver.session import build_executor
 from protocols import load_protocol_file, protocol_to_toml, resolve_protocol, validate_protocol
@@ -55,11 +55,12 @@ def test_a_session_over_the_emulator_matches_the_simulated_rig(emulator_process,
     finding here); the link, the emulated firmware and the finger are the real ones."""
     _, device = emulator_process
     protocol = load_protocol_file(short_protocol)
-    executor = build_executor(protocol, SerialRig(device, true_calibration(EMULATOR_SEED)), MonotonicClock(),
+    clock = MonotonicClock()
+    executor = build_executor(protocol, SerialRig(device, true_calibration(EMULATOR_SEED)), clock,
                               supervisor_config=RELAXED_DEADLINES)
 
-    def run_as_the_product_does():  # at the loop's real-time priority where granted (exo-session run)
-        with realtime(LOOP_PRIORITY):
+    def run_as_the_product_does():  # at the loop's priority, as `exo-session run` asks for it
+        with loop_priority(clock):
             return executor.run()
 
     over_serial = in_a_thread(run_as_the_product_does)
