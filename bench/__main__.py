@@ -3,7 +3,7 @@
 import sys
 
 from bench import (
-    fuzz_wire, patient_app_start, pi_vs_simple_pid, record_year, serial_jitter, serial_session, session_speed,
+    cross_cpu_wake, fuzz_wire, patient_app_start, pi_vs_simple_pid, record_year, serial_jitter, serial_session, session_speed,
     session_ui_deadlines,
     sim_vs_python_control, trajectory_vs_scipy,
 )
@@ -19,6 +19,7 @@ BENCHMARKS = {
     "serial-session": serial_session.main,  # the whole standard protocol over the emulator, about 11 minutes
     "app-start": patient_app_start.main,
     "ui-deadlines": session_ui_deadlines.main,
+    "cross-cpu-wake": lambda: cross_cpu_wake.main([]),  # is a late tick the machine's? three minutes
 }
 
 if __name__ == "__main__":
