@@ -78,8 +78,9 @@ class Progress:
 
     @property
     def adherence(self) -> float | None:
-        scheduled = sum(w.scheduled for w in self.weeks)
-        return sum(w.done for w in self.weeks) / scheduled if scheduled else None
+        """Of the sessions due so far in the period, the share done (WeekAdherence.ratio over all weeks)."""
+        decided = sum(w.decided for w in self.weeks)
+        return sum(w.done for w in self.weeks) / decided if decided else None
 
 
 #: The session columns progress needs: a year of sessions is one narrow query.

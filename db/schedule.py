@@ -50,8 +50,14 @@ class WeekAdherence:
     overdue: int
 
     @property
+    def decided(self) -> int:
+        """Occurrences done or past their day: a session still due today (or later) is neither."""
+        return self.done + self.overdue
+
+    @property
     def ratio(self) -> float | None:
-        return self.done / self.scheduled if self.scheduled else None
+        """Done / decided: of the sessions due so far, how many were done (None before any was due)."""
+        return self.done / self.decided if self.decided else None
 
     @property
     def label(self) -> str:
@@ -125,7 +131,7 @@ def occurrences(engine: Engine, patient_identifier: str, start: datetime, end: d
 
 
 def weekly_adherence(items: list[Occurrence]) -> list[WeekAdherence]:
-    """Done / scheduled per ISO week (of the occurrences' local days), oldest week first."""
+    """Scheduled, done and overdue per ISO week (of the occurrences' local days), oldest week first."""
     weeks: dict[tuple[int, int], list[Occurrence]] = defaultdict(list)
     for item in items:
         iso = item.local_day.isocalendar()

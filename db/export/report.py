@@ -114,7 +114,7 @@ def _summary_page(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
     status_text = ", ".join(f"{statuses[k]} {k}" for k in ("completed", "stopped", "tripped", "interrupted", "recording") if statuses[k])
     for label, value in [
         ("Sessions", f"{len(sessions)}" + (f" ({status_text})" if status_text else "")),
-        ("Adherence", f"{done} of {decided} scheduled sessions done ({100 * done / decided:.0f} %)" if decided else "nothing scheduled yet"),
+        ("Adherence", f"{done} of the {decided} sessions due so far done ({100 * done / decided:.0f} %)" if decided else "no session due yet"),
         ("Safety events", _event_summary(data.tables["safety_events"])),
     ]:
         fig.text(0.08, y, label, fontsize=11, color="0.35")
@@ -226,13 +226,12 @@ def _adherence_page(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
     weekly = fig.add_axes((0.1, 0.29, 0.85, 0.16))
     rows = data.tables["adherence"]
     if rows:
-        weekly.bar(range(len(rows)), [100 * (r["done"] / (r["done"] + r["overdue"])) if r["done"] + r["overdue"] else 0
-                                      for r in rows], color="tab:green")
+        weekly.bar(range(len(rows)), [100 * (r["adherence"] or 0) for r in rows], color="tab:green")
         step = max(1, len(rows) // 12)
         weekly.set_xticks(range(0, len(rows), step), [r["iso_week"].replace("-", "\n") for r in rows][::step], fontsize=7)
         weekly.set_ylim(0, 105)
     weekly.set_ylabel("% done")
-    weekly.set_title("Adherence per ISO week (done / scheduled so far)", loc="left", fontsize=11)
+    weekly.set_title("Adherence per ISO week (done of those due so far)", loc="left", fontsize=11)
     weekly.grid(True, axis="y", alpha=0.3)
     pain = fig.add_axes((0.1, 0.06, 0.85, 0.16))
     points = [(_local(s["started_at"], zone), s["pain"]) for s in sessions if s["pain"] is not None]

@@ -7,6 +7,7 @@ from icalendar import Calendar
 from dateutil.rrule import rrulestr
 
 from db.recorder import SessionRecorder
+from db.progress import patient_progress
 from db.schedule import DONE, DUE, OVERDUE, occurrences, schedule_ics, weekly_adherence
 from db.store import assign_protocol
 from protocols.records import SessionStatus
@@ -59,6 +60,22 @@ def test_adherence_is_done_over_scheduled_per_iso_week(engine):
     weeks = weekly_adherence(items)
     assert [(w.label, w.scheduled, w.done, w.overdue) for w in weeks] == [("2026-W13", 7, 2, 5), ("2026-W14", 7, 1, 6)]
     assert weeks[0].ratio == 2 / 7
+
+
+def test_a_week_in_progress_counts_only_the_sessions_due_so_far(engine):
+    """Wednesday noon: Monday and Tuesday done, Wednesday's 9:00 still doable today, the rest to come."""
+    protocol_id = _assigned(engine, "FREQ=DAILY;BYHOUR=9;BYMINUTE=0;BYSECOND=0", datetime(2026, 3, 23, tzinfo=BERLIN))
+    for day in (23, 24):
+        _session(engine, protocol_id, datetime(2026, 3, day, 10, tzinfo=BERLIN).astimezone(timezone.utc))
+    wednesday_noon = datetime(2026, 3, 25, 12, tzinfo=BERLIN).astimezone(timezone.utc)
+    start, end = datetime(2026, 3, 23, tzinfo=BERLIN), datetime(2026, 3, 30, tzinfo=BERLIN)
+    (week,) = weekly_adherence(occurrences(engine, "p-1", start, end, now=wednesday_noon))
+    assert (week.scheduled, week.done, week.overdue, week.ratio) == (7, 2, 0, 1.0)
+    progress = patient_progress(engine, "p-1", start, wednesday_noon + timedelta(days=1), now=wednesday_noon)
+    assert progress.adherence == 1.0  # the therapist's review: tomorrow's session is not a missed one
+    thursday_night = datetime(2026, 3, 27, 0, 30, tzinfo=BERLIN).astimezone(timezone.utc)
+    (week,) = weekly_adherence(occurrences(engine, "p-1", start, end, now=thursday_night))
+    assert (week.done, week.overdue, week.ratio) == (2, 2, 0.5)  # Wednesday and Thursday have ended undone
 
 
 def test_the_ics_file_carries_the_rule_and_repeats_itself(engine):
