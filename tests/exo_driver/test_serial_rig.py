@@ -250,6 +250,34 @@ def test_read_gives_each_telemetry_once_and_none_in_between(scripted):
         rig.close()
 
 
+def test_read_waits_for_a_frame_landing_just_after_the_loop_looks_but_not_for_a_late_one(scripted):
+    """The device's 100 Hz drifts past the loop's: a frame 1 ms behind the tick is that tick's
+    reading (READ_WAIT_S), not a missing one; a frame far behind is not waited for."""
+    device = scripted(HelloReply(1, 0, 7, "1.0.0"), stream=False)
+    rig = SerialRig(device.path, replace(true_calibration(), device_id=f"{7:016x}"))
+    rig.start()
+    try:
+        assert rig.read() is not None
+
+        def read_with_a_frame_after(delay_s):
+            """What read() gives when the device's next frame is sent `delay_s` after it is called."""
+            count = rig.link.latest().count
+            emitter = threading.Timer(delay_s, device.emit)
+            emitter.start()
+            reading = rig.read()
+            emitter.join()
+            rig.link.next_telemetry(after=count, timeout_s=2.0)
+            if reading is None:
+                assert rig.read() is not None  # the frame did come: the next tick reads it
+            return reading
+
+        caught = sum(read_with_a_frame_after(0.001) is not None for _ in range(10))
+        assert caught >= 5, f"only {caught} of 10 frames landing 1 ms after read() were its reading"
+        assert read_with_a_frame_after(0.2) is None  # not waited for: the next tick's reading
+    finally:
+        rig.close()
+
+
 def test_a_wrong_protocol_version_is_one_clear_line(scripted):
     device = scripted(HelloReply(2, 0, 1, "2.0.0"))
     with pytest.raises(RigError) as caught:
