@@ -7,6 +7,7 @@ trials and the machines this runs on have more than one core.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 
@@ -69,12 +70,25 @@ def grid_configs(
     ]
 
 
-def run_all(configs: list[ExperimentConfig], workers: int | None = None) -> list[ExperimentResult]:
-    """Run every experiment, in a pool of `workers` processes (None: one per core; 1: here)."""
+def run_all(configs: list[ExperimentConfig], workers: int | None = None,
+            on_result: Callable[[int], None] | None = None) -> list[ExperimentResult]:
+    """Run every experiment, in a pool of `workers` processes (None: one per core; 1: here).
+
+    `on_result(n)` is called as the n-th result (in the order of `configs`) is in, for progress.
+    """
     if workers == 1 or len(configs) == 1:
-        return [run_experiment(c) for c in configs]
+        return _collect(map(run_experiment, configs), on_result)
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(run_experiment, configs))
+        return _collect(pool.map(run_experiment, configs), on_result)
+
+
+def _collect(done: Iterable[ExperimentResult], on_result: Callable[[int], None] | None) -> list[ExperimentResult]:
+    results = []
+    for result in done:
+        results.append(result)
+        if on_result is not None:
+            on_result(len(results))
+    return results
 
 
 def verdict(result: ExperimentResult) -> list[str]:

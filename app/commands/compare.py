@@ -34,7 +34,15 @@ def register(commands: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     signals = tuple(s for s in SIGNALS if s in args.signals) if args.signals else SIGNALS
     configs = grid_configs(args.trials, args.seed, signals=signals)
-    results = run_all(configs, args.workers)
+    show = sys.stderr.isatty()
+
+    def progress(done: int) -> None:
+        sys.stderr.write(f"\r{done}/{len(configs)} experiments of {args.trials} trials")
+        sys.stderr.flush()
+
+    results = run_all(configs, args.workers, progress if show else None)
+    if show:
+        sys.stderr.write("\r\033[K")
     rows = comparison_rows(results, signals)
     if args.json:
         json.dump({"trials": args.trials, "seed": args.seed, "rows": rows}, sys.stdout, allow_nan=False)

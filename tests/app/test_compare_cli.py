@@ -37,11 +37,15 @@ def test_the_verdicts_tell_mracs_oscillation_from_hybrids_smoothness(step_grid):
     assert all(r["hybrid"]["failures"] == [] for r in rows)
 
 
-def test_the_table_names_the_limits_and_sums_up(capsys):
+def test_the_table_names_the_limits_and_sums_up_after_counting_the_experiments(capsys, monkeypatch):
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)  # at a terminal: progress on stderr
     assert main(["compare", "--signal", "ramp", "--trials", "2", "--workers", "1"]) == 0
-    out = capsys.readouterr().out
+    out, err = capsys.readouterr()
     assert out.splitlines()[0].split()[:3] == ["condition", "signal", "PI"]
     assert "2 % of the peak" in out and "hybrid passes 12 of 12" in out
+    counted = err.split("\r")
+    assert counted[1:4] == ["1/36 experiments of 2 trials", "2/36 experiments of 2 trials", "3/36 experiments of 2 trials"]
+    assert counted[-2:] == ["36/36 experiments of 2 trials", "\033[K"]  # the line is cleared for the table
 
 
 @pytest.mark.parametrize("args", [["--trials", "1"], ["--signal", "square"], ["--workers", "0"]])
