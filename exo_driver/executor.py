@@ -105,7 +105,7 @@ class _Loop:
 class _Controls:
     """Requests from other threads; plain attributes, read once per tick."""
 
-    stop: bool = False
+    stop: tuple[str, str, bool] | None = None  # (reason, message, end too) of a requested stop
     pause: bool = False
     resume: bool = False
     acknowledge: bool = False
@@ -144,9 +144,13 @@ class Executor:
 
     # -- controls from other threads --------------------------------------------------------
 
-    def stop(self) -> None:
-        """STOP: motors off at the next tick, latched as a user stop."""
-        self.controls.stop = True
+    def stop(self, reason: str = "user_stop", message: str = "Stopped at the user's request.",
+             end: bool = False) -> None:
+        """STOP: motors off at the next tick, latched as `reason` (the person's STOP unless told
+        otherwise). A stop for another reason is recorded even over a trip already latched.
+        With `end`, the same tick also ends the session (as `end()`): one request, so the loop
+        cannot see the end without the stop and finish the session as if nothing had tripped."""
+        self.controls.stop = (reason, message, end)
 
     def pause(self) -> None:
         self.controls.pause = True
@@ -211,8 +215,12 @@ class Executor:
 
     def _tick(self, loop: _Loop, t: float, reading: RigReading | None) -> None:
         supervisor, controls = self.supervisor, self.controls
-        if controls.stop and supervisor.action is None:
-            supervisor.request_stop(t)
+        if controls.stop is not None:
+            reason, message, end = controls.stop
+            if supervisor.action is None or reason != "user_stop":
+                supervisor.request_stop(t, reason, message)
+            if end:
+                controls.end = True
         index = min(loop.k, loop.n - 1)
         if loop.phase == "running":
             target = supervisor.clamp_target(t, self._targets_list[index])
@@ -249,7 +257,7 @@ class Executor:
             return MOTORS_OFF if supervisor.action is SafetyAction.DISABLE else RELEASE
         if latched:
             if controls.acknowledge and supervisor.acknowledge():
-                controls.acknowledge = controls.stop = False
+                controls.acknowledge, controls.stop = False, None
                 loop.restart_k = self._restart_index(min(loop.k, loop.n - 1))
                 loop.begin("returning", t)
                 return RELEASE

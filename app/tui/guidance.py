@@ -49,6 +49,10 @@ _BY_REASON: dict[str, tuple[str, str]] = {
     "deadline_overrun": ("The computer fell behind", "The motors were stopped to be safe. You can continue "
                          "when ready; if it happens again, close other programs or call " + THERAPIST + "."),
     "session_time_limit": ("The session ran too long", "It was ended to be safe. Start a new session later."),
+    "app_closed": ("The app closed during the session",
+                   "The motors were stopped and the device let go. Start a new session when you are ready."),
+    "terminal_lost": ("The app's window was closed during the session",
+                      "The motors were stopped and the device let go. Start a new session when you are ready."),
     "start_refused": ("The session could not start", "Check that the glove is on and your hand is relaxed "
                       "and straight, then try again. If it still will not start, call " + THERAPIST + "."),
 }

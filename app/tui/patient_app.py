@@ -8,19 +8,24 @@ comfort reports (tests/app/test_patient_app.py checks that).
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from datetime import datetime, timezone
 
 from textual.app import App
 from textual.message import Message
 
+from app import exit_codes
 from app.loop_tuning import tune_for_the_control_loop
-from app.tui.sessions import ClockFactory, FinishedSession, RigFactory, clock_factory_for, simulated_rig_factory
+from app.tui.sessions import (
+    UNATTENDED_FINISH_S, ClockFactory, FinishedSession, LiveSession, RigFactory, clock_factory_for,
+    simulated_rig_factory,
+)
 from app.tui.settings import AppSettings
+from app.tui.terminal_watch import TerminalWatch
 from protocols.records import SafetyEvent
 
 Now = Callable[[], datetime]
-#: How long a thread may hold the GIL while another waits (bench/session_ui_deadlines.py).
 
 
 class SafetyEventPosted(Message):
@@ -63,11 +68,27 @@ class PatientApp(App):
         self.now = now
         self.animation_level = "none"
         self.ready_at: float | None = None
+        self.live_session: LiveSession | None = None  # the session screen's, once one starts
 
     def on_mount(self) -> None:
         from app.tui.components.home import HomeScreen
 
+        if not self.is_headless:  # a test's app has no terminal to lose
+            TerminalWatch(self._terminal_lost).start()
         self.push_screen(HomeScreen())
+
+    def _terminal_lost(self, why: str) -> None:
+        """From the terminal watch's thread (the UI's may be stuck on the dead terminal): a running
+        session is stopped, released and recorded, then the program ends, as SIGHUP would end it."""
+        self.stop_unattended_session(why)
+        os._exit(exit_codes.RUNTIME_FAILURE)
+
+    def stop_unattended_session(self, why: str) -> None:
+        """Stop a running session for good; wait (bounded) until it has released and been recorded."""
+        live = self.live_session
+        if live is not None and not live.done.is_set():
+            live.stop_unattended(why)
+            live.done.wait(UNATTENDED_FINISH_S)
 
     def on_ready(self) -> None:
         import time

@@ -9,6 +9,7 @@ test's paced clock).
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
@@ -25,6 +26,12 @@ if TYPE_CHECKING:  # the executor pulls in scipy: imported when a session starts
 RigFactory = Callable[[Clock], Rig]
 ClockFactory = Callable[[], Clock]
 CONTROLLER = "pi"
+#: The safety event of a session stopped because its screen was lost (app/tui/terminal_watch.py).
+TERMINAL_LOST = "terminal_lost"
+#: ... and of one stopped because the app closed under it (it quit, or failed), not by the person's STOP.
+APP_CLOSED = "app_closed"
+#: How long a lost screen's session may take to release and be recorded before the app exits.
+UNATTENDED_FINISH_S = 30.0
 
 
 def simulated_rig_factory(finger: str = "typical", seed: int = 0, faults: Sequence[str] = ()) -> RigFactory:
@@ -103,6 +110,7 @@ class LiveSession:
         from exo_driver.session import build_executor
 
         self.protocol = protocol
+        self.done = threading.Event()  # set once run() has returned, the record written
         self.clock = clock_factory()
         self.rig = rig_factory(self.clock)
         # build first: a refused plan (SessionRefused) must not leave a recorded session behind
@@ -117,11 +125,25 @@ class LiveSession:
 
     def run(self) -> FinishedSession:
         """Blocks for the whole session: call it on a worker thread, never on the UI's."""
-        outcome = self.executor.run()
-        session_id = None
-        if self.recorder is not None:
-            session_id = self.recorder.finish(outcome.status, outcome.step_results)
-        return FinishedSession(outcome, session_id)
+        try:
+            outcome = self.executor.run()
+            session_id = None
+            if self.recorder is not None:
+                session_id = self.recorder.finish(outcome.status, outcome.step_results)
+            return FinishedSession(outcome, session_id)
+        finally:
+            self.done.set()
+
+    def stop_for_closing(self) -> None:
+        """The app is closing under a running session: never leave the motors running."""
+        self.executor.stop(APP_CLOSED, "The app closed during the session. The motors were stopped and the "
+                                       "plungers released.", end=True)
+
+    def stop_unattended(self, why: str) -> None:
+        """Nobody can see the session any more (its terminal is gone): stop it, release, end it."""
+        self.executor.stop(TERMINAL_LOST, f"The app's screen was lost ({why}): nobody could see the session "
+                                          "or press STOP. The motors were stopped and the plungers released.",
+                           end=True)
 
     def view(self) -> SessionView:
         return session_view(self.executor, self.protocol.repetitions)

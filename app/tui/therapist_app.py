@@ -7,6 +7,7 @@ clinician as the actor.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from datetime import datetime, timezone
 from pathlib import Path
@@ -14,7 +15,9 @@ from pathlib import Path
 from textual.app import App
 from textual.message import Message
 
+from app import exit_codes
 from app.tui.settings import AppSettings
+from app.tui.terminal_watch import TerminalWatch
 
 Now = Callable[[], datetime]
 
@@ -68,6 +71,8 @@ class TherapistApp(App):
     def on_mount(self) -> None:
         from app.tui.components.login import LoginScreen
 
+        if not self.is_headless:  # its terminal gone, it ends as SIGHUP would end it, not spin on dead input
+            TerminalWatch(lambda why: os._exit(exit_codes.RUNTIME_FAILURE)).start()
         self.push_screen(LoginScreen())
 
     def on_logged_in(self, message: LoggedIn) -> None:

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import re
+import signal
+import threading
 from pathlib import Path
 
 import pytest
@@ -14,8 +17,11 @@ from app.tui.guidance import THERAPIST, guidance_for, plain_words
 from app.tui.hand_art import POSE_TITLES, pose_art
 from app.tui.passphrase import check_new_passphrase, hash_passphrase, verify_passphrase
 from app.tui.plots import bar_row, trajectory_plot
+from app.tui.sessions import APP_CLOSED, TERMINAL_LOST
+from app.tui.terminal_watch import TerminalWatch
 from protocols import POSES, build_trajectory, resolve_protocol
 from protocols.records import SafetyAction, SafetyEvent
+from tests.app.apps_support import HANG_S
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -42,7 +48,8 @@ def test_a_new_passphrase_must_be_long_enough_and_typed_twice_the_same():
 
 def _supervisor_reasons() -> set[str]:
     source = "\n".join(p.read_text() for p in (ROOT / "exo_driver").glob("*.py"))
-    return set(re.findall(r'(?:_trip|escalate)\([a-z_]+, "([a-z_]+)"', source)) | {"user_stop", "start_refused"}
+    return set(re.findall(r'(?:_trip|escalate)\([a-z_]+, "([a-z_]+)"', source)) | {"user_stop", "start_refused",
+                                                                                   TERMINAL_LOST, APP_CLOSED}
 
 
 @pytest.mark.parametrize("reason", sorted(_supervisor_reasons()))
@@ -129,3 +136,53 @@ def test_the_loop_thread_runs_real_time_on_wall_time_only(capsys):
     note = capsys.readouterr().err
     assert (note == "") is allowed and ("" if allowed else "exo-session: note: real-time priority") in note
     assert run_with_progress(_LoopProbe(SyntheticClock()), show=False) is False  # a simulated loop may compute flat out
+
+
+# ---- the terminal watch (app/tui/terminal_watch.py) -------------------------------------------
+
+@pytest.fixture
+def sighup_restored():
+    previous = signal.getsignal(signal.SIGHUP)
+    yield
+    signal.signal(signal.SIGHUP, previous)
+
+
+def _watched_terminal():
+    """A pty whose terminal end is watched; what the watch reported, and an event set when it did."""
+    master, terminal = os.openpty()
+    lost, reported = [], threading.Event()
+    watch = TerminalWatch(lambda why: (lost.append(why), reported.set()), fd=terminal, poll_s=0.01)
+    return master, terminal, watch, lost, reported
+
+
+def test_the_terminal_watch_reports_a_closed_terminal_once(sighup_restored):
+    master, terminal, watch, lost, reported = _watched_terminal()
+    try:
+        assert watch.start()
+        assert not reported.wait(0.1)  # an open terminal is not lost
+        os.close(master)  # the window closes: the terminal end now answers EIO, and no signal comes
+        assert reported.wait(HANG_S)
+        assert lost == ["the terminal was closed"]
+    finally:
+        os.close(terminal)
+
+
+def test_sighup_is_a_lost_terminal_too(sighup_restored):
+    master, terminal, watch, lost, reported = _watched_terminal()
+    try:
+        assert watch.start()
+        os.kill(os.getpid(), signal.SIGHUP)  # would have killed the program mid-session
+        assert reported.wait(HANG_S)
+        assert lost == ["the terminal hung up (SIGHUP)"]
+    finally:
+        os.close(master)
+        os.close(terminal)
+
+
+def test_an_app_not_on_a_terminal_is_not_watched():
+    read_end, write_end = os.pipe()
+    try:
+        assert not TerminalWatch(lambda why: None, fd=write_end).start()
+    finally:
+        os.close(read_end)
+        os.close(write_end)

@@ -4,6 +4,8 @@ way in it to change a protocol or a limit. Sessions run on a clock the test pace
 from __future__ import annotations
 
 import ast
+import threading
+import time
 from pathlib import Path
 
 from sqlalchemy import select
@@ -15,10 +17,10 @@ from app.tui.components.summary import SummaryScreen
 from app.tui.patient_app import make_patient_app
 from app.tui.settings import AppSettings
 from db.audit import record_session
-from db.models import AuditEntry, ComfortReport, ProtocolVersion, TherapySession
+from db.models import AuditEntry, ComfortReport, ProtocolVersion, SafetyEventRow, TherapySession
 from exo_driver.faults import Fault
 from protocols.records import SafetyAction
-from tests.app.apps_support import NOW, PacedClock, Rigs, running, screen_text, stop_and_end, text_of
+from tests.app.apps_support import HANG_S, NOW, PacedClock, Rigs, running, screen_text, stop_and_end, text_of
 
 
 def patient_app(engine, faults=()):
@@ -26,6 +28,15 @@ def patient_app(engine, faults=()):
     app = make_patient_app(AppSettings(patient="demo-001"), engine=engine, rig_factory=rigs,
                            clock_factory=lambda: clock, now=lambda: NOW)
     return app, clock, rigs
+
+
+def last_recorded(engine):
+    """The newest recorded session and its safety events as (reason, action)."""
+    with record_session(engine) as orm:
+        session = orm.scalars(select(TherapySession).order_by(TherapySession.id.desc())).first()
+        events = [(e.reason, e.action) for e in orm.scalars(
+            select(SafetyEventRow).where(SafetyEventRow.session_id == session.id).order_by(SafetyEventRow.id))]
+    return session, events
 
 
 async def test_home_shows_today_the_last_session_and_the_week(demo_engine):
@@ -79,6 +90,46 @@ async def test_stop_mid_pose_turns_the_motors_off_at_the_next_tick(demo_engine):
         await app.workers.wait_for_complete()
         await pilot.pause()
         assert isinstance(app.screen, ComfortScreen)
+
+
+async def test_a_session_whose_screen_is_lost_is_stopped_released_and_recorded(demo_engine):
+    """What the terminal watch does, from its own thread, when the terminal goes away mid-move."""
+    app, clock, rigs = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        clock.run_to(4.0)  # moving into the hook fist
+        rig = rigs.made[0]
+        assert not rig.motors_off and not rig.released()
+        stopper = threading.Thread(target=app.stop_unattended_session, args=("the terminal was closed",))
+        stopper.start()
+        controls = app.screen.executor.controls
+        for _ in range(int(HANG_S / 0.001)):  # until the stopper has asked (no tick runs meanwhile)
+            if controls.stop is not None:
+                break
+            time.sleep(0.001)
+        clock.run_to(4.01)  # one tick: stopped, and ending, so the release begins at once
+        assert app.screen.executor.supervisor.action is SafetyAction.HOLD
+        clock.release()
+        stopper.join(HANG_S)
+        assert not stopper.is_alive(), "the session did not end"
+        assert rig.released()  # the plungers are back: the finger is let go, not held
+        session, events = last_recorded(demo_engine)
+        assert session.status == "tripped" and session.sample_count > 0
+        assert ("terminal_lost", "hold") in events and ("user_stop", "hold") not in events
+
+
+async def test_the_app_closing_mid_session_stops_and_ends_it_but_not_as_the_persons_stop(demo_engine):
+    app, clock, rigs = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        clock.run_to(4.0)
+        live = app.live_session
+        app.exit()  # as when the app fails (Textual's input thread dies with the terminal) or quits
+        await pilot.pause()
+    assert live.done.wait(HANG_S), "the session did not end"
+    assert rigs.made[0].released()
+    session, events = last_recorded(demo_engine)
+    assert session.status == "tripped" and [r for r, a in events if a == "hold"] == ["app_closed"]
 
 
 async def test_escape_is_stop_too(demo_engine):

@@ -56,7 +56,7 @@ def test_session(snap_compare, demo_engine, clock):
     async def mid_pose(pilot):
         await pilot.press("s")
         executor = pilot.app.screen.executor
-        clock.free_when = lambda: executor.controls.end  # the app asks the session to end as it closes
+        clock.free_when = lambda: executor.controls.stop is not None  # the app stops the session as it closes
         clock.run_to(12.0)
         await pilot.pause()
         pilot.app.screen.refresh_view()
@@ -69,7 +69,7 @@ def test_trip_explained(snap_compare, demo_engine, clock):
     async def tripped(pilot):
         await pilot.press("s")
         executor = pilot.app.screen.executor
-        clock.free_when = lambda: executor.controls.end
+        clock.free_when = lambda: executor.controls.stop is not None
         clock.run_to(2.5)
         await pilot.pause()
         pilot.app.screen.refresh_view()

@@ -92,6 +92,26 @@ def test_stop_holds_the_motors_at_the_next_tick_and_ends_stopped():
     assert rig.released()
 
 
+def test_a_stop_for_another_reason_is_recorded_over_a_latched_stop_and_ends_the_session():
+    """The patient app's terminal closing while a STOP waits for the person: both are on record."""
+    executor, rig, _ = session()
+
+    def on_tick(tick):
+        if tick == 500:
+            executor.stop()
+        elif tick == 520:
+            executor.stop()  # pressed again: no second event
+        elif tick == 600:
+            executor.stop("terminal_lost", "The screen was lost.", end=True)
+
+    executor.on_tick = on_tick
+    outcome = executor.run()
+    assert [(e.reason, round(e.t_s, 2)) for e in outcome.events if e.action is SafetyAction.HOLD] == [
+        ("user_stop", 5.01), ("terminal_lost", 6.01)]
+    assert outcome.status is SessionStatus.STOPPED and outcome.trip_reason == "user_stop"
+    assert rig.released()
+
+
 def test_pause_freezes_the_trajectory_and_resume_continues():
     executor, _, keep = session()
     executor.on_tick = lambda tick: executor.pause() if tick == 300 else (executor.resume() if tick == 500 else None)

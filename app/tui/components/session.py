@@ -113,6 +113,7 @@ class SessionScreen(Screen):
             yield KeyBar([], id="session-keys")
 
     def on_mount(self) -> None:
+        self.app.live_session = self.live  # the app stops it if the terminal goes away
         self.query_one("#trip").display = False
         self.refresh_view()
         self.set_interval(1 / REFRESH_HZ, self.refresh_view)
@@ -128,9 +129,8 @@ class SessionScreen(Screen):
             self.query_one(selector, Static).update(content)
 
     def on_unmount(self) -> None:
-        if not self.finished:  # leaving (the app quits): never leave the motors running
-            self.executor.stop()
-            self.executor.end()
+        if not self.finished:  # leaving (the app quits or fails, or its terminal went away)
+            self.live.stop_for_closing()
 
     def _run_session(self) -> None:
         try:
