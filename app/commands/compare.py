@@ -8,6 +8,7 @@ import sys
 
 from app import exit_codes
 from app.arguments import whole_number
+from app.progress_line import ProgressLine
 from exo_driver.experiments import CONTROLLERS, SIGNALS, ExperimentResult
 from exo_driver.robustness import conditions, grid_configs, run_all, verdict
 
@@ -34,15 +35,10 @@ def register(commands: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     signals = tuple(s for s in SIGNALS if s in args.signals) if args.signals else SIGNALS
     configs = grid_configs(args.trials, args.seed, signals=signals)
-    show = sys.stderr.isatty()
-
-    def progress(done: int) -> None:
-        sys.stderr.write(f"\r{done}/{len(configs)} experiments of {args.trials} trials")
-        sys.stderr.flush()
-
-    results = run_all(configs, args.workers, progress if show else None)
-    if show:
-        sys.stderr.write("\r\033[K")
+    progress = ProgressLine()
+    results = run_all(configs, args.workers,
+                      lambda done: progress.show(f"{done}/{len(configs)} experiments of {args.trials} trials"))
+    progress.clear()
     rows = comparison_rows(results, signals)
     if args.json:
         json.dump({"trials": args.trials, "seed": args.seed, "rows": rows}, sys.stdout, allow_nan=False)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from app import exit_codes
 from app.arguments import UsageError, output_file, whole_number
+from app.progress_line import ProgressLine
 from app.record import add_database_option
 from exo_driver.calibration import CalibrationError
 from exo_driver.clock import MonotonicClock, SyntheticClock
@@ -57,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     if recorder is not None:
         executor.sinks.append(recorder)
     try:
-        outcome = run_with_progress(executor, show=sys.stderr.isatty() and not args.json)
+        outcome = run_with_progress(executor, ProgressLine(shown=not args.json))
     except (RigError, CalibrationError) as error:
         print(f"exo-session run: {error}", file=sys.stderr)  # the rig could not be used: nothing moved
         return exit_codes.RUNTIME_FAILURE
@@ -125,7 +126,7 @@ class Collector:
         self.events.append(event)
 
 
-def run_with_progress(executor: Executor, show: bool) -> SessionOutcome:
+def run_with_progress(executor: Executor, progress: ProgressLine) -> SessionOutcome:
     """Run the loop in its own thread; this thread draws the progress bar and relays Ctrl-C as STOP."""
     from app.loop_tuning import loop_priority, tune_for_the_control_loop
 
@@ -147,25 +148,22 @@ def run_with_progress(executor: Executor, show: bool) -> SessionOutcome:
     try:
         while loop.is_alive():
             loop.join(0.2)
-            if show:
-                _draw(executor)
+            progress.show(_bar(executor))
     except KeyboardInterrupt:
         executor.stop()
         loop.join()
-    if show:
-        sys.stderr.write("\r\033[K")
+    progress.clear()
     if failure:
         raise failure[0]
     return result[0]
 
 
-def _draw(executor: Executor) -> None:
+def _bar(executor: Executor) -> str:
     width = 30
     done = int(executor.progress * width)
     latest = executor.latest
     t = f"{latest.t_s:6.1f} s" if latest else ""
-    sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {executor.progress:4.0%} {t}")
-    sys.stderr.flush()
+    return f"[{'#' * done}{'.' * (width - done)}] {executor.progress:4.0%} {t}"
 
 
 def write_samples(samples: list[Sample], path: Path) -> None:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from app import exit_codes
 from app.arguments import UsageError, output_file, whole_number
+from app.progress_line import ProgressLine
 from exo_driver.campaign import (
     MAX_TICKS_TO_TRIP,
     UNSAFE_READING_DEG,
@@ -41,15 +42,12 @@ def campaign(args: argparse.Namespace) -> int:
         raise UsageError(str(error)) from None
     limits = safety_limits(protocol)
     results = []
-    show = sys.stderr.isatty() and not args.json
+    progress = ProgressLine(shown=not args.json)
     for case in plan_cases(args.sessions, args.seed):
         results.append(run_case(case, lambda rig, clock, sinks: build_executor(protocol, rig, clock, sinks=sinks),
                                 limits.max_deg))
-        if show:
-            sys.stderr.write(f"\r{len(results)}/{args.sessions} sessions")
-            sys.stderr.flush()
-    if show:
-        sys.stderr.write("\r\033[K")
+        progress.show(f"{len(results)}/{args.sessions} sessions")
+    progress.clear()
     table = format_markdown(results, args)
     if args.markdown:
         tmp = args.markdown.with_name(args.markdown.name + ".partial")

@@ -1,0 +1,23 @@
+"""A command's one-line progress on standard error, redrawn in place and cleared at the end.
+
+Only at a terminal: a pipe, a log file or a test capturing the output gets none of it.
+"""
+
+from __future__ import annotations
+
+import sys
+
+
+class ProgressLine:
+    def __init__(self, shown: bool = True) -> None:
+        self.shown = shown and sys.stderr.isatty()
+
+    def show(self, text: str) -> None:
+        if self.shown:
+            sys.stderr.write(f"\r{text}")
+            sys.stderr.flush()
+
+    def clear(self) -> None:
+        """Leave the line empty for what the command prints next."""
+        if self.shown:
+            sys.stderr.write("\r\033[K")
