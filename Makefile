@@ -1,7 +1,7 @@
 # The two commands of the quick start: `make run` and `make test`. Each makes its own
 # virtual environment and installs the project into it; both are quick when nothing changed.
 # `make run` opens the patient app on the simulated finger, with a demo record in ./.demo
-# (made and filled with demo data on the first start).
+# (the folder made and filled with demo data on the first start).
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -13,7 +13,6 @@ RUN_ARGS ?= --db sqlite:///$(DEMO_DIR)/exo-session.db --demo --rig sim
 .PHONY: run test bench clean
 
 run: $(DEV)
-	@mkdir -p $(DEMO_DIR)
 	$(BIN)/exo-session $(RUN_ARGS)
 
 # The CPU-bound tests spread over the cores (a module stays on one worker, so its shared

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import difflib
 import math
 import os
+import sys
+from datetime import date, datetime, time
 from pathlib import Path
 
 
@@ -13,7 +16,31 @@ class UsageError(Exception):
 
 
 class Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one actionable line instead of usage + error."""
+    """An ArgumentParser whose errors are one actionable line instead of usage + error, and which
+    never takes an abbreviation (`--pat` for `--patient` once ran a session unrecorded)."""
+
+    def __init__(self, *args, allow_abbrev: bool = False, **kwargs) -> None:
+        super().__init__(*args, allow_abbrev=allow_abbrev, **kwargs)
+        self._given: list[str] = []
+
+    def parse_known_args(self, args=None, namespace=None):
+        self._given = list(sys.argv[1:] if args is None else args)  # for the messages of _unknown_command
+        return super().parse_known_args(args, namespace)
+
+    def _check_value(self, action: argparse.Action, value) -> None:
+        if isinstance(action, argparse._SubParsersAction) and value not in action.choices:
+            raise argparse.ArgumentError(None, self._unknown_command(value, list(action.choices)))
+        super()._check_value(action, value)
+
+    def _unknown_command(self, value: str, commands: list[str]) -> str:
+        """Why `value` stands where a command should: most often the value of a mistyped option."""
+        before = self._given[self._given.index(value) - 1] if value in self._given[1:] else ""
+        if before.startswith("-") and before.split("=")[0] not in self._option_string_actions:
+            meant = [option for option in self._option_string_actions if option.startswith(before)]
+            return f"unrecognized option {before}" + (f" (did you mean {' or '.join(meant)}?)" if meant else "")
+        meant = difflib.get_close_matches(value, commands, n=1)
+        return (f"unknown command {value!r}" + (f" (did you mean {meant[0]}?)" if meant else "")
+                + f"; the commands: {', '.join(commands)}")
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise UsageError(f"{self.prog}: {message}")
@@ -45,6 +72,14 @@ def finite_number(low: float, high: float, unit: str = ""):
         return value
 
     return parse
+
+
+def local_time(text: str) -> datetime:
+    """YYYY-MM-DD or YYYY-MM-DDTHH:MM, naive: the caller puts it in its time zone."""
+    try:
+        return datetime.fromisoformat(text) if "T" in text else datetime.combine(date.fromisoformat(text), time())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected YYYY-MM-DD or YYYY-MM-DDTHH:MM, got {text!r}") from None
 
 
 def output_file(text: str) -> Path:

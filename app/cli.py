@@ -1,68 +1,39 @@
-"""The `exo-session` entry point: one parser, subcommands in app/commands, one-line errors.
+"""The `exo-session` entry point: parse with the one tree of app/parser.py, dispatch, one-line errors.
 
-With no subcommand it opens the patient app; that path builds only the small parser of the
-app's options, so the other command modules (and scipy, matplotlib) are never imported.
+With no command it opens the patient app. A handler is imported only when its command runs,
+so a start imports what that command needs and nothing else.
 """
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import os
 import sys
 
 from app import exit_codes
-from app.arguments import Parser, UsageError
-from app.commands.patient_app import add_app_options, run_patient_app
-
-COMMANDS = ("sim", "compare", "protocol", "run", "safety", "patient", "assign", "history", "export", "db", "rig",
-            "therapist")
-#: The order `exo-session --help` lists them in (each is the module app.commands.NAME).
-HELP_ORDER = ("sim", "protocol", "run", "safety", "patient", "assign", "history", "export", "db", "compare", "rig",
-              "therapist")
-DESCRIPTION = ("Tendon-glide rehabilitation on a soft hand exoskeleton. With no COMMAND: the patient app "
-               "(today's exercise, the session, history).")
+from app.arguments import UsageError
+from app.parser import APP_OPTIONS, build_parser
 
 
-def build_app_parser() -> Parser:
-    """The parser of `exo-session [--db URL] [--rig sim] [--patient ID] [--demo] [--speed X]`."""
-    parser = Parser(prog="exo-session", description=DESCRIPTION)
-    add_app_options(parser)
-    parser.set_defaults(handler=run_patient_app)
-    return parser
+def refuse_app_options_with_a_command(args: argparse.Namespace) -> None:
+    """The patient app's options go with no command: given before one, they would be ignored
+    (`exo-session --patient P run ...` would run unrecorded), so they are refused instead."""
+    if args.command is None:
+        return
+    for flag, dest in APP_OPTIONS:
+        if getattr(args, dest) not in (None, False):
+            raise UsageError(f"exo-session: {flag} before '{args.command}' would be ignored; give the "
+                             f"command's own options after it (exo-session {args.command} --help)")
 
 
-def build_parser(command: str | None = None) -> Parser:
-    """The whole parser, or (naming `command`) the parser with only that command: each command
-    module imports what it needs (scipy, SQLAlchemy, Textual), and a start that loads them all
-    costs seconds."""
-    parser = Parser(prog="exo-session", description=DESCRIPTION)
-    add_app_options(parser)
-    parser.set_defaults(handler=run_patient_app)
-    commands = parser.add_subparsers(title="commands", metavar="COMMAND")
-    for name in HELP_ORDER if command is None else (command,):
-        importlib.import_module(f"app.commands.{name}").register(commands)
-    return parser
-
-
-APP_ONLY_OPTIONS = ("--rig", "--patient", "--demo", "--speed", "--fault")
-
-
-def _names_a_command(argv: list[str]) -> bool:
-    return any(token in COMMANDS or token in ("-h", "--help") for token in argv)
-
-
-def _command_in(argv: list[str]) -> str | None:
-    return next((token for token in argv if token in COMMANDS), None)
-
-
-def _check_no_app_option_before_the_command(argv: list[str], command: str | None) -> None:
-    """`exo-session --patient P run …` would silently run unrecorded (argparse lets the command's
-    own defaults win), so the patient app's options are refused before a command; --db is shared."""
-    for token in argv[:argv.index(command)] if command else ():
-        option = token.split("=", 1)[0]
-        if option in APP_ONLY_OPTIONS:
-            raise UsageError(f"exo-session: {option} before '{command}' would be ignored; give the command's "
-                             f"own options after it (exo-session {command} --help)")
+def handler_of(args: argparse.Namespace):
+    """The function that runs the parsed command: "module:function", imported now."""
+    if args.handler is None:  # a command whose action was not given (`exo-session rig`)
+        raise UsageError(f"{args.action_prog}: choose one of {', '.join(args.action_choices)} "
+                         f"({args.action_prog} --help says what each does)")
+    module, function = args.handler.split(":")
+    return getattr(importlib.import_module(module), function)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -70,14 +41,11 @@ def main(argv: list[str] | None = None) -> int:
 
     argv = sys.argv[1:] if argv is None else argv
     try:
-        if _names_a_command(argv):
-            command = _command_in(argv)
-            _check_no_app_option_before_the_command(argv, command)
-            parser = build_parser(command)
-        else:
-            parser = build_app_parser()
-        args = parser.parse_args(argv)
-        return args.handler(args)
+        args = build_parser().parse_args(argv)
+        refuse_app_options_with_a_command(args)
+        return handler_of(args)(args)
+    except SystemExit as done:  # --help printed: argparse's own exit
+        return done.code if isinstance(done.code, int) else exit_codes.OK
     except UsageError as error:
         print(error, file=sys.stderr)
         return exit_codes.BAD_INPUT

@@ -8,7 +8,6 @@ import time
 from datetime import date
 
 from app.arguments import UsageError
-from db.database import open_database
 
 DB_HELP = "database URL: sqlite:///FILE or postgresql+psycopg://USER@HOST/NAME (default: EXO_SESSION_DB, else SQLite in the user data folder)"
 
@@ -20,6 +19,8 @@ def add_database_option(parser: argparse.ArgumentParser) -> None:
 
 
 def open_record(args: argparse.Namespace, *, migrate: bool = True, sweep: bool = True):
+    from db.database import open_database  # SQLAlchemy: when a command opens the record, not at every start
+
     return open_database(getattr(args, "db", None), migrate=migrate, sweep=sweep)
 
 

@@ -23,10 +23,10 @@ CHILD = r"""
 import sys, time
 spawned = float(sys.argv[2])
 from app.commands.patient_app import settings_from
-from app.cli import build_app_parser
+from app.parser import build_parser
 from app.tui.patient_app import make_patient_app
 
-args = build_app_parser().parse_args(["--db", sys.argv[1], "--demo"])
+args = build_parser().parse_args(["--db", sys.argv[1], "--demo"])
 app = make_patient_app(settings_from(args))
 
 async def report(pilot):

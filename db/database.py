@@ -61,14 +61,18 @@ def _sqlite_pragmas(dbapi_connection, connection_record) -> None:
     cursor.close()
 
 
-def create_record_engine(url: str) -> Engine:
-    """An engine for `url`, with the SQLite settings attached when it is SQLite. No schema work."""
+def create_record_engine(url: str, *, make_folder: bool = False) -> Engine:
+    """An engine for `url`, with the SQLite settings attached when it is SQLite. No schema work.
+
+    A SQLite file's folder must exist (a mistyped path is refused), unless `make_folder`."""
     try:
         parsed = make_url(url)
     except ArgumentError:
         raise InvalidRecordError(f"--db {url!r}: not a database URL (e.g. sqlite:///path/to/file.db or postgresql+psycopg://host/db)") from None
     if parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database != ":memory:":
         folder = Path(parsed.database).expanduser().resolve().parent
+        if make_folder and not folder.exists():
+            folder.mkdir(parents=True)
         if not folder.is_dir():
             raise InvalidRecordError(f"--db {url}: folder {folder} does not exist")
     try:
@@ -156,7 +160,8 @@ def translate_database_error(engine: Engine, error: DBAPIError) -> DatabaseUnava
     return DatabaseUnavailableError(f"{where}: cannot use the database: {text}")
 
 
-def open_database(url: str | None = None, *, migrate: bool = True, sweep: bool = True) -> Engine:
+def open_database(url: str | None = None, *, migrate: bool = True, sweep: bool = True,
+                  make_folder: bool = False) -> Engine:
     """Open the record at `url` (see `database_url`), migrate it to the current schema and sweep it.
 
     The sweep marks sessions whose recorder died as interrupted (db/recorder.py). A database
@@ -165,7 +170,7 @@ def open_database(url: str | None = None, *, migrate: bool = True, sweep: bool =
     """
     from db.recorder import sweep_unfinished_sessions
 
-    engine = create_record_engine(database_url(url))
+    engine = create_record_engine(database_url(url), make_folder=make_folder)
     try:
         if not _at_head(engine):
             check_schema_is_known(engine)

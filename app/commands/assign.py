@@ -4,39 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
-from datetime import date, datetime, time, timedelta, timezone
+from datetime import datetime, time, timedelta, timezone
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 from app import exit_codes
 from app.arguments import UsageError
-from app.record import add_database_option, open_record
+from app.record import open_record
 from db import assign_protocol, store_protocol_version
 from db.schedule import occurrences
 from protocols import ProtocolError, resolve_protocol
-
-
-def local_time(text: str) -> datetime:
-    """YYYY-MM-DD or YYYY-MM-DDTHH:MM, in the assignment's time zone (argparse type)."""
-    try:
-        return datetime.fromisoformat(text) if "T" in text else datetime.combine(date.fromisoformat(text), time())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected YYYY-MM-DD or YYYY-MM-DDTHH:MM, got {text!r}") from None
-
-
-def register(commands: argparse._SubParsersAction) -> None:
-    p = commands.add_parser("assign", help="prescribe a protocol to a patient on a schedule",
-                            description="Assign a protocol version to a patient with an RFC 5545 RRULE schedule.")
-    p.add_argument("--patient", required=True, metavar="ID")
-    p.add_argument("--protocol", required=True, metavar="NAME|FILE", help="a built-in protocol or a TOML file")
-    p.add_argument("--rrule", default="FREQ=DAILY;BYHOUR=9,14,19;BYMINUTE=0",
-                   help="when sessions are due (default: daily at 9:00, 14:00 and 19:00)")
-    p.add_argument("--start", type=local_time, metavar="DATE[THH:MM]", help="first day (default: today)")
-    p.add_argument("--end", type=local_time, metavar="DATE[THH:MM]", help="the schedule ends before this (default: open)")
-    p.add_argument("--timezone", default="UTC", metavar="ZONE", help="the patient's IANA time zone, e.g. Europe/Paris (default UTC)")
-    p.add_argument("--clinician", metavar="ID", help="the prescribing clinician's identifier")
-    p.add_argument("--json", action="store_true", help="print the assignment as JSON")
-    add_database_option(p)
-    p.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:

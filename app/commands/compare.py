@@ -7,29 +7,9 @@ import json
 import sys
 
 from app import exit_codes
-from app.arguments import whole_number
 from app.progress_line import ProgressLine
 from exo_driver.experiments import CONTROLLERS, SIGNALS, ExperimentResult
 from exo_driver.robustness import conditions, grid_configs, run_all, verdict
-
-
-def register(commands: argparse._SubParsersAction) -> None:
-    p = commands.add_parser(
-        "compare",
-        help="compare PI, MRAC and hybrid over the report's loads and a ±30%% plant-gain error",
-        description="Run every controller on every signal under the report's hanging loads (0, 2.93, 5.26, "
-                    "7.58 N) and a ±30% error in the FAM's strain per volume, with and without friction, "
-                    "and print one table with each result's verdict.",
-    )
-    p.add_argument("--trials", type=whole_number(2, 1000), default=30,
-                   help="seeded trials per experiment, with sensor noise and plant spread (default 30, as the report)")
-    p.add_argument("--seed", type=whole_number(0, 2**32 - 1), default=0, help="seed of the trial variation (default 0)")
-    p.add_argument("--signal", choices=SIGNALS, action="append", dest="signals", metavar="{" + ",".join(SIGNALS) + "}",
-                   help="only this signal (repeatable; default all three)")
-    p.add_argument("--workers", type=whole_number(1, 256), default=None,
-                   help="processes to run experiments in (default: one per core)")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    p.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -6,27 +6,10 @@ import argparse
 import json
 
 from app import exit_codes
-from app.arguments import UsageError, output_file
-from app.record import add_database_option, open_record, terminal_progress
+from app.arguments import UsageError
+from app.record import open_record, terminal_progress
 from db.database import current_revisions, describe, upgrade
 from db.maintenance import backup, check
-
-
-def register(commands: argparse._SubParsersAction) -> None:
-    p = commands.add_parser("db", help="upgrade, back up or check the database",
-                            description="Look after the record's database.")
-    actions = p.add_subparsers(title="actions", metavar="ACTION", required=True)
-    up = actions.add_parser("upgrade", help="bring the schema to this version's revision")
-    add_database_option(up)
-    up.set_defaults(handler=run_upgrade)
-    copy = actions.add_parser("backup", help="write a consistent SQLite copy of the database")
-    copy.add_argument("-o", "--output", required=True, type=output_file, metavar="FILE", help="the backup file")
-    add_database_option(copy)
-    copy.set_defaults(handler=run_backup)
-    probe = actions.add_parser("check", help="integrity, schema revision and row counts (changes nothing)")
-    probe.add_argument("--json", action="store_true", help="print JSON")
-    add_database_option(probe)
-    probe.set_defaults(handler=run_check)
 
 
 def run_upgrade(args: argparse.Namespace) -> int:

@@ -7,19 +7,9 @@ import json
 from datetime import datetime, time, timedelta, timezone
 
 from app import exit_codes
-from app.record import add_database_option, add_date_range_options, check_date_range, open_record
+from app.record import check_date_range, open_record
 from db.progress import session_progress
 from db.store import patient_sessions
-
-
-def register(commands: argparse._SubParsersAction) -> None:
-    p = commands.add_parser("history", help="list a patient's sessions",
-                            description="A patient's sessions: when, how they ended, how much was recorded.")
-    p.add_argument("--patient", required=True, metavar="ID", help="the patient's identifier")
-    add_date_range_options(p)
-    p.add_argument("--json", action="store_true", help="print JSON")
-    add_database_option(p)
-    p.set_defaults(handler=run)
 
 
 def session_json(row) -> dict:

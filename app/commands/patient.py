@@ -7,34 +7,9 @@ import json
 from zoneinfo import ZoneInfo
 
 from app import exit_codes
-from app.record import add_database_option, calendar_date, open_record
+from app.record import open_record
 from db.progress import session_progress
-from db.store import HANDS, add_patient, get_patient, list_patients, patient_assignments, patient_sessions
-
-
-def register(commands: argparse._SubParsersAction) -> None:
-    p = commands.add_parser("patient", help="add, list and show patients", description="Patients in the record.")
-    actions = p.add_subparsers(title="actions", metavar="ACTION", required=True)
-
-    add = actions.add_parser("add", help="add a patient", description="Add a patient to the record.")
-    add.add_argument("identifier", metavar="ID", help="the patient's identifier (letters, digits, '.', '_', '-')")
-    add.add_argument("--name", required=True, help="full name")
-    add.add_argument("--birth-date", type=calendar_date, metavar="YYYY-MM-DD")
-    add.add_argument("--hand", choices=HANDS, help="the affected hand")
-    add.add_argument("--notes", help="free-text notes (left out of de-identified exports)")
-    add_database_option(add)
-    add.set_defaults(handler=run_add)
-
-    listing = actions.add_parser("list", help="list patients", description="List the patients in the record.")
-    listing.add_argument("--json", action="store_true", help="print JSON")
-    add_database_option(listing)
-    listing.set_defaults(handler=run_list)
-
-    show = actions.add_parser("show", help="show one patient", description="Show a patient, assignments and progress.")
-    show.add_argument("identifier", metavar="ID")
-    show.add_argument("--json", action="store_true", help="print JSON")
-    add_database_option(show)
-    show.set_defaults(handler=run_show)
+from db.store import add_patient, get_patient, list_patients, patient_assignments, patient_sessions
 
 
 def run_add(args: argparse.Namespace) -> int:

@@ -9,7 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from app import exit_codes
-from app.arguments import UsageError, output_file
+from app.arguments import UsageError
 from app.output import write_text_atomically
 from protocols import (
     RATE_HZ,
@@ -26,37 +26,6 @@ from protocols import (
     resolve_protocol,
 )
 from protocols.records import JOINTS
-
-
-def register(commands: argparse._SubParsersAction) -> None:
-    parser = commands.add_parser(
-        "protocol",
-        help="list, show, validate and export tendon-glide protocols",
-        description="Tendon-glide protocols: the built-ins and TOML files a therapist writes (docs/protocols.md).",
-    )
-    actions = parser.add_subparsers(title="actions", metavar="ACTION")
-    parser.set_defaults(handler=lambda args: _help(parser))
-
-    listing = actions.add_parser("list", help="the built-in protocols with their planned duration")
-    listing.set_defaults(handler=run_list)
-
-    show = actions.add_parser("show", help="a readable summary of a protocol, or its validated JSON")
-    show.add_argument("protocol", metavar="NAME_OR_FILE", help="a built-in name or a protocol file")
-    show.add_argument("--json", action="store_true", help="print the protocol as its validated JSON")
-    show.set_defaults(handler=run_show)
-
-    validate = actions.add_parser("validate", help="check a protocol file; exit 2 with one line naming the field if bad")
-    validate.add_argument("file", metavar="FILE", help="a protocol file (.toml)")
-    validate.set_defaults(handler=run_validate)
-
-    export = actions.add_parser("export", help="write a protocol as a TOML file to start a new one from")
-    export.add_argument("protocol", metavar="NAME", help="a built-in name or a protocol file")
-    export.add_argument("-o", "--output", type=output_file, required=True, metavar="FILE", help="the TOML file to write")
-    export.set_defaults(handler=run_export)
-
-    schema = actions.add_parser("schema", help="the JSON Schema of a protocol file")
-    schema.add_argument("-o", "--output", type=output_file, metavar="FILE", help="write it here instead of printing it")
-    schema.set_defaults(handler=run_schema)
 
 
 def run_list(args: argparse.Namespace) -> int:

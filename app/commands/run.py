@@ -10,41 +10,17 @@ import threading
 from pathlib import Path
 
 from app import exit_codes
-from app.arguments import UsageError, output_file, whole_number
+from app.arguments import UsageError
 from app.progress_line import ProgressLine
-from app.record import add_database_option
 from exo_driver.calibration import CalibrationError
 from exo_driver.clock import MonotonicClock, SyntheticClock
 from exo_driver.executor import Executor, SessionOutcome, SessionRefused
 from exo_driver.faults import FaultSpecError, parse_fault
 from exo_driver.finger import PATIENTS, SimulatedFinger
 from exo_driver.serial_link import RigError
-from exo_driver.session import CONTROLLER_NAMES, build_executor
+from exo_driver.session import build_executor
 from protocols import Protocol, ProtocolError, resolve_protocol
 from protocols.records import JOINTS, SafetyEvent, Sample, SessionStatus
-
-FAULT_HELP = "KIND@SECONDS[:CHANNEL]; KIND one of dropout, stuck, spike, sign-flip, slip, leak, blocked, stall, spasm"
-
-
-def register(commands: argparse._SubParsersAction) -> None:
-    p = commands.add_parser("run", help="run one tendon-glide session on a rig",
-                            description="Run a protocol on the simulated finger (or a real rig) through the "
-                                        "controllers and the safety supervisor.")
-    p.add_argument("--rig", default="sim", metavar="sim|URL",
-                   help="sim (the simulated finger) or the rig's pyserial URL, e.g. /dev/ttyACM0 (default sim)")
-    p.add_argument("--protocol", required=True, metavar="NAME|FILE", help="a built-in protocol name or a TOML file")
-    p.add_argument("--controller", choices=CONTROLLER_NAMES, default="pi", help="position controller (default pi)")
-    p.add_argument("--fast", action="store_true", help="simulation only: run on a synthetic clock, as fast as possible")
-    p.add_argument("--seed", type=whole_number(0, 2**31 - 1), default=0, help="seed of the simulated finger (default 0)")
-    p.add_argument("--finger", choices=sorted(PATIENTS), default="typical",
-                   help="simulation only: the simulated patient's finger (default typical)")
-    p.add_argument("--fault", action="append", default=[], metavar="SPEC", help=f"simulation only, repeatable: {FAULT_HELP}")
-    p.add_argument("--samples", type=output_file, metavar="FILE.csv", help="write every control tick as CSV")
-    p.add_argument("--json", action="store_true", help="print a JSON summary instead of a table")
-    p.add_argument("--patient", metavar="ID", help="record the session for this patient (without it nothing is recorded)")
-    add_database_option(p)
-    p.set_defaults(handler=run)
-
 
 def run(args: argparse.Namespace) -> int:
     protocol = _protocol(args.protocol)

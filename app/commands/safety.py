@@ -5,10 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 from app import exit_codes
-from app.arguments import UsageError, output_file, whole_number
+from app.arguments import UsageError
 from app.progress_line import ProgressLine
 from exo_driver.campaign import (
     MAX_TICKS_TO_TRIP,
@@ -21,18 +20,6 @@ from exo_driver.campaign import (
 from exo_driver.faults import FAULT_KINDS
 from exo_driver.session import build_executor, safety_limits
 from protocols import ProtocolError, resolve_protocol
-
-
-def register(commands: argparse._SubParsersAction) -> None:
-    p = commands.add_parser("safety", help="safety evidence: the simulated fault campaign")
-    sub = p.add_subparsers(title="safety commands", metavar="COMMAND", required=True)
-    c = sub.add_parser("campaign", help="run simulated sessions with every fault kind and judge them by the true angles")
-    c.add_argument("--sessions", type=whole_number(9, 100_000), default=216, help="sessions to run (default 216)")
-    c.add_argument("--seed", type=whole_number(0, 2**31 - 1), default=1, help="seed of fault times, channels, patients")
-    c.add_argument("--protocol", default="tendon-glide-standard", metavar="NAME|FILE", help="protocol to run")
-    c.add_argument("--markdown", type=output_file, metavar="FILE", help="also write the result table as Markdown")
-    c.add_argument("--json", action="store_true", help="print every session's result as JSON")
-    c.set_defaults(handler=campaign)
 
 
 def campaign(args: argparse.Namespace) -> int:

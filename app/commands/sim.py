@@ -10,10 +10,9 @@ from dataclasses import asdict
 from pathlib import Path
 
 from app import exit_codes
-from app.arguments import UsageError, finite_number, output_file, output_folder, whole_number
+from app.arguments import UsageError
 from exo_driver.experiments import (
     CONTROLLERS,
-    REPORT_AMPLITUDE,
     REPORT_TABLE_3,
     SIGNALS,
     ExperimentConfig,
@@ -22,46 +21,7 @@ from exo_driver.experiments import (
     plant_options,
 )
 from exo_driver.controllers import HybridGains
-from exo_driver.controllers.pi import REPORT_KI, REPORT_KP
 from exo_driver.testbed import LinearTestBed
-
-MAX_LOAD_N = 20.0
-PLANT_GAIN_RANGE = (0.5, 2.0)
-
-
-def register(commands: argparse._SubParsersAction) -> None:
-    p = commands.add_parser(
-        "sim",
-        help="run the report's step, ramp and sine experiments on the simulated test bed",
-        description="Simulate the report's linear test bed (pump + FAM + load) under PI, MRAC or hybrid control.",
-    )
-    p.add_argument("--controller", choices=CONTROLLERS, default="pi",
-                   help="position controller: the report's PI or MRAC, or hybrid (reference model + model feed-forward + PI); default pi")
-    p.add_argument("--signal", choices=SIGNALS, default="step", help="desired strain signal (default step)")
-    p.add_argument("--all", action="store_true", help="run all nine controller × signal experiments beside Table 3")
-    p.add_argument("--trials", type=whole_number(1, 1000), default=1,
-                   help="trials; more than 1 adds seeded sensor noise and plant spread (default 1: the noise-free simulation)")
-    p.add_argument("--seed", type=whole_number(0, 2**32 - 1), default=0, help="seed of the trial variation (default 0)")
-    p.add_argument("--kp", type=finite_number(0.0, 100.0), default=REPORT_KP, help=f"PI proportional gain (default {REPORT_KP})")
-    p.add_argument("--ki", type=finite_number(0.0, 100.0), default=REPORT_KI, help=f"PI integral gain (default {REPORT_KI})")
-    p.add_argument("--anti-windup", action="store_true", help="PI stops integrating while saturated (off reproduces the report)")
-    p.add_argument("--mrac-gains", choices=("experiment", "simulation"), default="experiment",
-                   help="Table 2 initial gains for MRAC (default experiment)")
-    p.add_argument("--friction", action="store_true", help="realistic pump: dry friction plus the rig's 0.53 PWM boost")
-    p.add_argument("--load", type=finite_number(0.0, MAX_LOAD_N, "N"), default=0.0, metavar="NEWTONS",
-                   help="hanging load in newtons on top of the bladder's own stiffness (default 0)")
-    p.add_argument("--plant-gain", type=finite_number(*PLANT_GAIN_RANGE), default=1.0, metavar="X",
-                   help="the true FAM's strain per volume is X times the nominal model's, which every controller "
-                        "keeps (default 1)")
-    p.add_argument("--amplitude", type=float, default=REPORT_AMPLITUDE, metavar="STRAIN",
-                   help=f"peak desired strain (default {REPORT_AMPLITUDE})")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    p.add_argument("--plot", type=output_file, metavar="FILE.png", help="write a report-style plot")
-    p.add_argument("--csv", type=output_file, metavar="FILE", help="write the (mean) series as CSV")
-    p.add_argument("--out-dir", type=output_folder, default=Path("plots"), metavar="DIR",
-                   help="with --all: the folder for the nine plots (default ./plots)")
-    p.set_defaults(handler=run)
-
 
 def run(args: argparse.Namespace) -> int:
     if args.all and (args.plot or args.csv):

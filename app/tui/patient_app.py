@@ -108,14 +108,15 @@ def make_patient_app(settings: AppSettings, *, engine=None, rig_factory: RigFact
                      clock_factory: ClockFactory | None = None, now: Now | None = None) -> PatientApp:
     """The patient app on `settings`; tests inject the database, the rig, the clock and the time.
 
-    Opens (and migrates) the record, seeds demo data with `settings.demo`, and resolves the
+    Opens (and migrates) the record, seeds demo data with `settings.demo` (making the record's
+    folder if it is not there: a demo starts anywhere), and resolves the
     patient; an unknown patient or an unusable database raises db.errors.RecordError (one line).
     """
     from app.tui.patient_data import resolve_patient, seed_demo
     from db import get_patient, open_database
 
     now = now or (lambda: datetime.now(timezone.utc))
-    engine = engine if engine is not None else open_database(settings.db)
+    engine = engine if engine is not None else open_database(settings.db, make_folder=settings.demo)
     patient_id = resolve_patient(engine, settings.patient, settings.demo)
     if settings.demo:
         seed_demo(engine, patient_id, now())

@@ -139,7 +139,7 @@ def test_showing_or_exporting_a_bad_file_is_the_same_one_line_and_writes_nothing
         (["export", "tendon-glide-standard"], "-o/--output"),
         (["export", "tendon-glide-standard", "-o", "/no/such/folder/p.toml"], "folder /no/such/folder does not exist"),
         (["schema", "-o", "/no/such/folder/s.json"], "folder /no/such/folder does not exist"),
-        (["frobnicate"], "invalid choice"),
+        (["frobnicate"], "unknown command 'frobnicate'"),
     ],
 )
 def test_bad_usage_exits_2_with_one_line(args, names, tmp_path):
@@ -150,8 +150,8 @@ def test_bad_usage_exits_2_with_one_line(args, names, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_protocol_without_an_action_shows_the_actions():
+def test_protocol_without_an_action_names_the_actions_in_one_line():
     result = exo()
-    assert result.returncode == 0
+    assert result.returncode == 2 and len(result.stderr.splitlines()) == 1
     for action in ("list", "show", "validate", "export", "schema"):
-        assert action in result.stdout
+        assert action in result.stderr

@@ -1,0 +1,120 @@
+"""The command line's one parser, through `app.cli.main` in this process: what each way of typing a
+command does, including the ones a token scan once got wrong."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from app import cli, parser
+from app.tui.patient_app import PatientApp
+from db import list_patients, open_database
+
+RUN_ARGS = ["--rig", "sim"]  # with --db and --demo: the Makefile's RUN_ARGS
+
+
+def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
+    code = cli.main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def one_line_error(capsys, *argv: str) -> str:
+    code, out, err = run_cli(capsys, *argv)
+    assert code == 2 and out == "" and len(err.splitlines()) == 1, (code, out, err)
+    return err
+
+
+@pytest.fixture
+def app_runs(monkeypatch):
+    """The patient app opens as far as its first screen would; what it was started with is kept."""
+    started: list[PatientApp] = []
+    monkeypatch.setattr(PatientApp, "run", lambda self, *a, **k: started.append(self))
+    return started
+
+
+def test_make_runs_arguments_open_the_patient_app_and_make_the_demo_folder(capsys, tmp_path, app_runs):
+    database = tmp_path / "not-yet" / "exo-session.db"
+    code, _, err = run_cli(capsys, "--db", f"sqlite:///{database}", "--demo", *RUN_ARGS)
+    assert code == 0, err
+    assert [app.patient_id for app in app_runs] == ["demo-001"]
+    assert database.is_file()
+    assert [p.identifier for p in list_patients(open_database(f"sqlite:///{database}"))] == ["demo-001"]
+
+
+@pytest.mark.parametrize("value", ["run", "export", "sim", "therapist"])
+def test_a_command_name_as_the_patient_is_a_patient(capsys, tmp_path, value):
+    err = one_line_error(capsys, "--db", f"sqlite:///{tmp_path / 'x.db'}", "--patient", value)
+    assert f"patient {value}: no such patient" in err
+
+
+def test_a_command_name_as_a_fault_is_a_bad_fault(capsys):
+    assert "--fault: expected KIND@SECONDS" in one_line_error(capsys, "--fault", "sim")
+
+
+def test_a_command_name_as_the_database_is_a_bad_database_url(capsys):
+    assert "--db 'db': not a database URL" in one_line_error(capsys, "--db", "db", "patient", "list")
+
+
+@pytest.mark.parametrize("flag, value", [("--rig", "sim"), ("--patient", "P-0001"), ("--demo", None),
+                                         ("--speed", "2"), ("--fault", "stuck@1")])
+def test_a_patient_app_option_before_a_command_is_refused(capsys, flag, value):
+    given = [flag] if value is None else [flag, value]
+    err = one_line_error(capsys, *given, "run", "--protocol", "tendon-glide-gentle", "--fast")
+    assert f"{flag} before 'run' would be ignored" in err
+
+
+def test_an_abbreviated_option_is_refused_before_anything_runs(capsys):
+    err = one_line_error(capsys, "--pat", "P-0001", "run", "--protocol", "tendon-glide-standard", "--fast")
+    assert "unrecognized option --pat (did you mean --patient?)" in err
+
+
+def test_an_abbreviated_option_of_a_command_is_refused(capsys):
+    err = one_line_error(capsys, "run", "--pat", "P-0001", "--protocol", "tendon-glide-gentle", "--fast")
+    assert "unrecognized arguments: --pat P-0001" in err
+
+
+def test_help_before_a_command_lists_every_command(capsys):
+    code, out, _ = run_cli(capsys, "-h", "run")
+    assert code == 0
+    commands = out.split("commands:")[1]
+    for name in ("sim", "protocol", "run", "safety", "patient", "assign", "history", "export", "db", "compare", "rig",
+                 "therapist"):
+        assert f"\n    {name} " in commands, name
+
+
+def test_a_misspelt_command_is_named_with_the_one_meant(capsys):
+    assert "unknown command 'simm' (did you mean sim?)" in one_line_error(capsys, "simm")
+
+
+def test_a_command_without_its_action_names_the_actions(capsys):
+    err = one_line_error(capsys, "db")
+    assert "exo-session db: choose one of upgrade, backup, check" in err
+
+
+def test_building_the_parser_imports_nothing_heavy():
+    code = ("import sys; import app.cli; app.parser.build_parser(); "
+            "heavy = [m for m in ('sqlalchemy', 'scipy', 'textual', 'matplotlib', 'numpy', 'pydantic') if m in sys.modules]; "
+            "print(heavy)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == "[]"
+
+
+def test_choices_restated_in_the_parser_equal_their_sources():
+    from db.export import FORMATS
+    from db.store import HANDS
+    from exo_driver.controllers.pi import REPORT_KI, REPORT_KP
+    from exo_driver.experiments import CONTROLLERS, REPORT_AMPLITUDE, SIGNALS
+    from exo_driver.faults import FAULT_KINDS
+    from exo_driver.finger import PATIENTS
+    from exo_driver.session import CONTROLLER_NAMES
+
+    assert parser.CONTROLLERS == CONTROLLERS == CONTROLLER_NAMES
+    assert parser.SIGNALS == SIGNALS
+    assert parser.FINGERS == tuple(sorted(PATIENTS))
+    assert parser.EXPORT_FORMATS == FORMATS
+    assert parser.HANDS == HANDS
+    assert (parser.REPORT_KP, parser.REPORT_KI, parser.REPORT_AMPLITUDE) == (REPORT_KP, REPORT_KI, REPORT_AMPLITUDE)
+    assert parser.FAULT_HELP.endswith(", ".join(FAULT_KINDS))
