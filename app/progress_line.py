@@ -13,11 +13,17 @@ class ProgressLine:
         self.shown = shown and sys.stderr.isatty()
 
     def show(self, text: str) -> None:
-        if self.shown:
-            sys.stderr.write(f"\r{text}")
-            sys.stderr.flush()
+        self._write(f"\r{text}")
 
     def clear(self) -> None:
         """Leave the line empty for what the command prints next."""
-        if self.shown:
-            sys.stderr.write("\r\033[K")
+        self._write("\r\033[K")
+
+    def _write(self, text: str) -> None:
+        if not self.shown:
+            return
+        try:
+            sys.stderr.write(text)
+            sys.stderr.flush()
+        except OSError:  # the terminal has gone (closed window): the command goes on without its progress
+            self.shown = False

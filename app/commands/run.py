@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import signal
 import sys
 import threading
+from contextlib import contextmanager
 from pathlib import Path
 
 from app import exit_codes
@@ -103,7 +105,8 @@ class Collector:
 
 
 def run_with_progress(executor: Executor, progress: ProgressLine) -> SessionOutcome:
-    """Run the loop in its own thread; this thread draws the progress bar and relays Ctrl-C as STOP."""
+    """Run the loop in its own thread; this thread draws the progress bar. Ctrl-C, SIGTERM and
+    SIGHUP are the STOP button meanwhile: the session stops, releases and ends as it would."""
     from app.loop_tuning import loop_priority, tune_for_the_control_loop
 
     tune_for_the_control_loop()  # a full collection over the plan held the GIL ~100 ms: an overrun on a real rig
@@ -120,18 +123,41 @@ def run_with_progress(executor: Executor, progress: ProgressLine) -> SessionOutc
             failure.append(error)
 
     loop = threading.Thread(target=target, name="exo-control-loop", daemon=True)
-    loop.start()
-    try:
+    with signals_stop(executor):
+        loop.start()
         while loop.is_alive():
             loop.join(0.2)
             progress.show(_bar(executor))
-    except KeyboardInterrupt:
-        executor.stop()
-        loop.join()
     progress.clear()
     if failure:
         raise failure[0]
     return result[0]
+
+
+#: The signals that stop a running session as the STOP button does (the terminal's Ctrl-C, a
+#: service manager's SIGTERM, a closed terminal's SIGHUP), instead of killing the program mid-move.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+@contextmanager
+def signals_stop(executor: Executor):
+    """While the session runs, each of STOP_SIGNALS asks the executor to stop; the loop then
+    releases the finger and ends the session, and the command reports it as usual."""
+    if threading.current_thread() is not threading.main_thread():  # only the main thread may set handlers
+        yield
+        return
+
+    def stop(number: int, frame) -> None:
+        name = signal.Signals(number).name
+        executor.stop(message="Stopped at the user's request (Ctrl-C)." if number == signal.SIGINT
+                      else f"Stopped by {name}.")
+
+    previous = {number: signal.signal(number, stop) for number in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
 
 
 def _bar(executor: Executor) -> str:

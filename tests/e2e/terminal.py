@@ -1,0 +1,67 @@
+"""A real terminal for whole-program tests: a program on a new pty, read as its screen is drawn."""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import select
+import struct
+import subprocess
+import termios
+import time
+from pathlib import Path
+
+#: Only a program that has hung takes this long to draw what is waited for, or to exit.
+HANG_S = 60.0
+
+
+class Window:
+    """`command` in a terminal window of `columns` x `rows`, in a session of its own with no
+    controlling terminal, so that closing the window sends it no signal, as under `make run`."""
+
+    def __init__(self, command: list[str], env: dict[str, str], cwd: Path | None = None,
+                 columns: int = 110, rows: int = 36) -> None:
+        self.window, terminal = os.openpty()
+        fcntl.ioctl(terminal, termios.TIOCSWINSZ, struct.pack("HHHH", rows, columns, 0, 0))
+        self.process = subprocess.Popen(command, stdin=terminal, stdout=terminal, stderr=terminal, cwd=cwd,
+                                        env={**os.environ, "TERM": "xterm-256color", **env}, start_new_session=True)
+        os.close(terminal)
+        self.drawn = b""
+        self.closed = False
+
+    def read_until(self, text: str) -> None:
+        """Read what the program draws until `text` appears (never letting it block on a full pty)."""
+        deadline = time.monotonic() + HANG_S
+        while text.encode() not in self.drawn:
+            assert time.monotonic() < deadline, f"never shown: {text!r}; last drawn: {self.drawn[-400:]!r}"
+            assert self.process.poll() is None or select.select([self.window], [], [], 0)[0], \
+                f"the program exited ({self.process.returncode}) before showing {text!r}: {self.drawn[-400:]!r}"
+            if select.select([self.window], [], [], 0.2)[0]:
+                try:
+                    self.drawn += os.read(self.window, 65536)
+                except OSError:  # the program has gone and its side of the pty with it
+                    pass
+        self.drawn = self.drawn[self.drawn.index(text.encode()) + len(text):]  # wait anew for what follows
+
+    def type(self, keys: bytes) -> None:
+        os.write(self.window, keys)
+
+    def close(self) -> None:
+        """Close the window, as when the person closes it."""
+        os.close(self.window)
+        self.closed = True
+
+    def exit_code(self) -> int:
+        """Wait for the program to end, reading what it still draws so it never blocks."""
+        deadline = time.monotonic() + HANG_S
+        try:
+            while not self.closed and self.process.poll() is None and time.monotonic() < deadline:
+                if select.select([self.window], [], [], 0.1)[0]:
+                    try:
+                        os.read(self.window, 65536)
+                    except OSError:
+                        pass
+            return self.process.wait(timeout=max(1.0, deadline - time.monotonic()))
+        finally:
+            if self.process.poll() is None:
+                self.process.kill()

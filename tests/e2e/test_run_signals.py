@@ -1,0 +1,45 @@
+"""A signal to `exo-session run` is its STOP button, as README says of Ctrl-C: the motors off at the
+next tick, the release, a `user_stop` event, the session ended and recorded, the summary, exit 0.
+SIGTERM (a service manager) and SIGHUP (a closed terminal) do the same instead of killing the
+program mid-move."""
+
+import signal
+import subprocess
+
+import pytest
+from sqlalchemy import select
+
+from db.audit import record_session
+from db.database import open_database
+from db.models import SafetyEventRow, TherapySession
+from tests.e2e.terminal import Window
+from tests.emulated_rigs import EXO
+
+pytestmark = pytest.mark.wall_clock  # a real terminal, a real-time session
+
+
+@pytest.mark.parametrize("number", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP], ids=lambda n: n.name)
+def test_a_signal_stops_releases_records_and_summarises_the_session(tmp_path, number):
+    url = f"sqlite:///{tmp_path / 'record.db'}"
+    subprocess.run([EXO, "patient", "add", "P-1", "--name", "Ann Example", "--db", url], check=True,
+                   capture_output=True)
+    window = Window([EXO, "run", "--protocol", "tendon-glide-standard", "--patient", "P-1", "--db", url],
+                    env={"EXO_SESSION_DATA_DIR": str(tmp_path)})
+    try:
+        window.read_until("%")  # the progress line: the session is running
+        window.process.send_signal(number)
+        window.read_until("stopped after")
+        window.read_until("user_stop")
+        assert window.exit_code() == 0
+    finally:
+        window.close()
+
+    engine = open_database(url)
+    try:
+        with record_session(engine) as orm:
+            session = orm.scalars(select(TherapySession)).one()
+            events = orm.scalars(select(SafetyEventRow).where(SafetyEventRow.session_id == session.id)).all()
+    finally:
+        engine.dispose()
+    assert session.status == "stopped" and session.ended_at is not None and session.sample_count > 0
+    assert [(e.reason, e.action) for e in events] == [("user_stop", "hold")]
