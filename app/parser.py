@@ -294,6 +294,9 @@ def _rig(commands: argparse._SubParsersAction) -> None:
                                    description="Walk through extension and flexion of each joint and a known "
                                                "displacement of each plunger; store the mapping for this device.")
     calibrate.add_argument("--port", metavar="URL", help=PORT_HELP)
+    calibrate.add_argument("--factory", action="store_true",
+                           help="once at manufacture, on the factory's fixture: keep the result in the rig itself, "
+                                "as its factory calibration (your own calibration overrides it)")
     calibrate.set_defaults(handler="app.commands.rig:run_calibrate")
 
     emulate = actions.add_parser("emulate", help="an emulated rig on a pseudo-terminal (prints its path)",

@@ -8,11 +8,12 @@ bytes on the line. Times are the device's wrapping 32-bit microseconds.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 from exo_driver import wire
 from exo_driver.wire import (
-    ChannelLimits, Command, Configure, Configured, EmergencyStop, Fault, FaultCode, FrameDecoder, Hello, HelloReply,
-    Release, Status, Telemetry,
+    ChannelLimits, Command, Configure, Configured, EmergencyStop, FactoryAnswer, FactoryCalibration, Fault, FaultCode,
+    FrameDecoder, Hello, HelloReply, ReadFactoryCalibration, Release, Status, Telemetry, WriteFactoryCalibration,
 )
 
 FW_MAX_PRESSURE_COUNTS = 3450  # ~300 kPa: the firmware backstop above the host's 250 kPa reverse-on-load
@@ -59,6 +60,33 @@ def _since(now: int, then: int) -> int:
     return 0 if elapsed >= 0x80000000 else elapsed
 
 
+class FactoryStorage(Protocol):
+    """node.h's node_storage_t: where the device keeps its factory calibration record."""
+
+    def read(self) -> bytes | None:
+        """The kept record, or None when none was ever written."""
+
+    def write(self, record: bytes) -> bool:
+        """Keep `record` through power-off; False when storing failed."""
+
+
+@dataclass
+class MemoryStorage:
+    """Storage in memory: the emulator's, and the twin test's (`failing` makes writes fail)."""
+
+    record: bytes | None = None
+    failing: bool = False
+
+    def read(self) -> bytes | None:
+        return self.record
+
+    def write(self, record: bytes) -> bool:
+        if self.failing:
+            return False
+        self.record = bytes(record)
+        return True
+
+
 @dataclass(frozen=True, slots=True)
 class Inputs:
     """Raw ADC counts as the firmware samples them."""
@@ -81,6 +109,7 @@ class EmulatedFirmware:
     firmware_version: str
     device_id: int
     capabilities: int
+    storage: FactoryStorage | None = None
     rx: FrameDecoder = field(default_factory=lambda: FrameDecoder("device"))
     tx_seq: int = 0
     tx: bytearray = field(default_factory=bytearray)
@@ -159,6 +188,27 @@ class EmulatedFirmware:
                 self._start_release(now)
         elif isinstance(message, EmergencyStop):
             self._emergency_stop(wire.ESTOP_BY_COMMAND)
+        elif isinstance(message, ReadFactoryCalibration):
+            if self.session_open:
+                self._reply_factory(FactoryAnswer.READ)
+        elif isinstance(message, WriteFactoryCalibration):
+            if self.session_open:
+                self._write_factory(message.record)
+
+    def _reply_factory(self, answer: FactoryAnswer) -> None:
+        record = self.storage.read() if self.storage is not None else None
+        self._send(FactoryCalibration(record is not None, answer, record or bytes(wire.FACTORY_RECORD_BYTES)))
+
+    def _write_factory(self, record: bytes) -> None:
+        if self.have_command or self.releasing:
+            answer = FactoryAnswer.REFUSED_MOTORS_ON
+        elif not wire.factory_record_sealed(self.device_id, record):
+            answer = FactoryAnswer.REFUSED_RECORD
+        elif self.storage is None or not self.storage.write(record) or self.storage.read() != record:
+            answer = FactoryAnswer.STORAGE_FAILED
+        else:
+            answer = FactoryAnswer.WRITTEN
+        self._reply_factory(answer)
 
     def _open_session(self) -> None:
         self.session_open = True

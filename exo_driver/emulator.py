@@ -4,7 +4,9 @@
 and a host talks to it through pyserial exactly as to the LPC1768. Behind the pty sits
 `EmulatedDevice`: the firmware's node logic (exo_driver.emulated_firmware, the twin of
 firmware/core/node.c), sensors with per-device gains and offsets (seeded, so calibration
-matters), and motors whose duty drives the backing rig one control period per tick.
+matters), and motors whose duty drives the backing rig one control period per tick. Like a
+board from the factory it keeps a factory calibration: its sensors' true gains and offsets,
+so a host without a calibration of its own can run a session on it.
 """
 
 from __future__ import annotations
@@ -18,14 +20,18 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from exo_driver import wire
-from exo_driver.emulated_firmware import drive_duty, EmulatedFirmware, Inputs, Outputs
+from exo_driver.calibration import Calibration, LinearMap
+from exo_driver.emulated_firmware import drive_duty, EmulatedFirmware, Inputs, MemoryStorage, Outputs
+from exo_driver.factory_calibration import pack_record
 from exo_driver.realtime import EMULATOR_PRIORITY, realtime
 from exo_driver.rig import MOTORS_OFF, Rig, RigCommand, RigReading
 
-FIRMWARE_VERSION = "1.0.0-emulator"
+FIRMWARE_VERSION = "1.1.0-emulator"
 CAPABILITIES = (wire.Capability.TWO_CHANNELS | wire.Capability.FLEX_SENSORS | wire.Capability.TOUCH_SENSORS
-                | wire.Capability.LINK_LOSS_RELEASE | wire.Capability.EMULATOR)
+                | wire.Capability.LINK_LOSS_RELEASE | wire.Capability.FACTORY_CALIBRATION | wire.Capability.EMULATOR)
 TICK_US = 10_000  # the emulator's firmware ticks with the backing rig's 100 Hz period
+#: When every emulated device was "calibrated at the factory".
+FACTORY_CALIBRATED_AT = "2026-01-01T00:00:00+00:00"
 
 
 def device_id_for(seed: int) -> int:
@@ -80,14 +86,31 @@ class SensorCharacteristics:
                      for j in range(3))
         return Inputs(plunger, pressure, touch, flex)  # type: ignore[arg-type]
 
+    def calibration(self, device_id: str, calibrated_at: str = "") -> Calibration:
+        """The mapping an ideal calibration of these sensors finds: the inverse of `inputs`."""
+        return Calibration(
+            device_id,
+            tuple(LinearMap(self.flex_counts_straight[j], 1 / self.flex_counts_per_deg[j]) for j in range(3)),
+            tuple(LinearMap(self.plunger_counts_at_touch[ch], 1 / self.plunger_counts_per_m[ch]) for ch in range(2)),
+            tuple(LinearMap(self.pressure_counts_at_zero[ch], 1 / self.pressure_counts_per_pa[ch]) for ch in range(2)),
+            calibrated_at=calibrated_at,
+        )  # type: ignore[arg-type]
+
 
 class EmulatedDevice:
-    """The rig as the firmware sees it: frames in, raw sensors, motor outputs, frames out."""
+    """The rig as the firmware sees it: frames in, raw sensors, motor outputs, frames out.
 
-    def __init__(self, rig: Rig, seed: int = 0) -> None:
+    `factory_calibration=False` makes a board on which none was ever written.
+    """
+
+    def __init__(self, rig: Rig, seed: int = 0, factory_calibration: bool = True) -> None:
         self.rig = rig
         self.sensors = SensorCharacteristics.seeded(seed)
-        self.firmware = EmulatedFirmware(FIRMWARE_VERSION, device_id_for(seed), int(CAPABILITIES))
+        device_id = device_id_for(seed)
+        self.storage = MemoryStorage()
+        if factory_calibration:
+            self.storage.record = pack_record(self.sensors.calibration(f"{device_id:016x}", FACTORY_CALIBRATED_AT))
+        self.firmware = EmulatedFirmware(FIRMWARE_VERSION, device_id, int(CAPABILITIES), self.storage)
         self.outputs = Outputs((0, 0), (False, False))
         self._noise = random.Random(f"noise-{seed}")
         self._reading: RigReading | None = None
@@ -182,13 +205,13 @@ class PtyEmulator:
 
 
 def serve_emulator(rig: Rig, *, seed: int = 0, stop: threading.Event | None = None,
-                   on_ready: Callable[[str], None] | None = None) -> None:
+                   on_ready: Callable[[str], None] | None = None, factory_calibration: bool = True) -> None:
     """Serve wire protocol 1 on a new pty backed by `rig` until `stop` is set.
 
     `on_ready` receives the device path (e.g. /dev/pts/5) once the emulator listens. The
     rig is started here and closed on the way out.
     """
-    device = EmulatedDevice(rig, seed)
+    device = EmulatedDevice(rig, seed, factory_calibration)
     device.start()
     emulator = PtyEmulator(device)
     try:

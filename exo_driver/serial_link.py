@@ -2,7 +2,8 @@
 
 The reader thread decodes everything that arrives, keeps only the newest telemetry (so a
 100 Hz loop never waits on the port), queues replies and faults, and sends a HEARTBEAT
-every 200 ms so the device knows the host is alive. Link loss latches: once no telemetry
+every 200 ms so the device knows the host is alive. The handshake also reads the factory
+calibration a device keeps, when it announces one. Link loss latches: once no telemetry
 came for `link_timeout_s` (judged after each read of the port), or the port failed, the
 link stays lost until the user asks for a new one; it never reconnects by itself.
 """
@@ -20,7 +21,10 @@ import serial
 
 from exo_driver import wire
 from exo_driver.realtime import LOOP_PRIORITY, request_realtime
-from exo_driver.wire import Configure, Configured, Fault, FaultCode, FrameDecoder, Heartbeat, Hello, HelloReply, Telemetry
+from exo_driver.wire import (
+    Capability, Configure, Configured, FactoryCalibration, Fault, FaultCode, FrameDecoder, Heartbeat, Hello, HelloReply,
+    ReadFactoryCalibration, Telemetry, WriteFactoryCalibration,
+)
 from protocols.records import CHANNELS
 
 #: No telemetry for longer than this (at 100 Hz: ten frames in a row) and the link is lost.
@@ -88,6 +92,8 @@ class SerialLink:
         self.timeout_s = timeout_s
         self.monitor = LinkMonitor(LINK_TIMEOUT_S if link_timeout_s is None else link_timeout_s)
         self.device: HelloReply | None = None
+        #: The device's answer to READ_FACTORY_CALIBRATION at the handshake; None when it keeps none.
+        self.factory: FactoryCalibration | None = None
         self.applied: Configured | None = None
         self._clock = clock
         self._port: serial.SerialBase | None = None
@@ -129,7 +135,8 @@ class SerialLink:
             raise
 
     def handshake(self) -> HelloReply:
-        """HELLO, check the protocol version, wait for the first telemetry of the session."""
+        """HELLO, check the protocol version, wait for the first telemetry of the session, read
+        the factory calibration of a device that announces one."""
         if self.monitor.lost:
             raise RigError(f"the link to {self.url} was lost ({self.monitor.reason}); reconnect to use it again")
         self._session = False
@@ -148,6 +155,10 @@ class SerialLink:
                 self.timeout_s)
         if not first or self.monitor.lost:
             raise RigError(f"{self.url} answered HELLO but sent no telemetry within {self.timeout_s:g} s")
+        self.factory = None
+        if reply.capabilities & Capability.FACTORY_CALIBRATION:
+            self._send(ReadFactoryCalibration())
+            self.factory = self._await_reply(FactoryCalibration, "reply to READ_FACTORY_CALIBRATION")
         return reply
 
     def configure(self, config: Configure) -> Configured:
@@ -161,6 +172,17 @@ class SerialLink:
                            f"{reply.value}..{reply.limit} counts, outside the firmware's own")
         self.applied = reply
         return reply
+
+    def write_factory_calibration(self, record: bytes) -> FactoryCalibration:
+        """Ask the device to keep `record` as its factory calibration; its answer says how it went.
+
+        The motors must be stopped (no command for the watchdog time, no release running). A
+        board may stall while it stores (the LPC1768 erases flash for about 100 ms), which this
+        link may take for a loss: read the record back over a new link.
+        """
+        self._drain_replies()
+        self._send(WriteFactoryCalibration(record))
+        return self._await_reply(FactoryCalibration, "reply to WRITE_FACTORY_CALIBRATION")
 
     # ---- using ------------------------------------------------------------------------
 

@@ -1,10 +1,11 @@
 """The real finger rig as a `Rig`: wire protocol 1 over a serial port, readings in SI units.
 
 `read()` holds the 100 Hz loop 3 ms at most: it returns the newest telemetry the reader thread
-has decoded, calibrated, or None when nothing new arrived in that time. Link loss is reported, not hidden:
-`link_lost` turns True (and `link_lost_event` is set) when no telemetry came for 100 ms or
-the port failed; from then on `read()` returns None and `write()` does nothing, until the
-user asks for `reconnect()`. The rig never reconnects by itself.
+has decoded, calibrated, or None when nothing new arrived in that time. The calibration is the
+user's own for the device, else the factory calibration the device keeps. Link loss is
+reported, not hidden: `link_lost` turns True (and `link_lost_event` is set) when no telemetry
+came for 100 ms or the port failed; from then on `read()` returns None and `write()` does
+nothing, until the user asks for `reconnect()`. The rig never reconnects by itself.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from collections.abc import Callable
 
 from exo_driver import wire
 from exo_driver.calibration import Calibration, CalibrationError, CalibrationStore, RigLimits
+from exo_driver.factory_calibration import choose_calibration
 from exo_driver.rig import RigCommand, RigInfo, RigReading
 from exo_driver.serial_link import RigError, SerialLink
 from exo_driver.wire import Command, EmergencyStop, Release, Status
@@ -29,8 +31,9 @@ READ_WAIT_S = 0.003
 class SerialRig:
     """A rig on `url` (any pyserial URL: /dev/ttyACM0, /dev/pts/5, rfc2217://host:port ...).
 
-    `calibration` is the mapping for the device, or a store to look it up in by the device
-    id found in the handshake. `link_timeout_s` defaults to serial_link.LINK_TIMEOUT_S (0.1 s).
+    `calibration` is the mapping for the device, or a store to look up the user's own in by the
+    device id found in the handshake, with the device's factory calibration as the fallback.
+    `link_timeout_s` defaults to serial_link.LINK_TIMEOUT_S (0.1 s).
     """
 
     def __init__(self, url: str, calibration: Calibration | CalibrationStore, *, timeout_s: float = 1.0,
@@ -161,14 +164,15 @@ class SerialRig:
 
     def _calibration_for(self, device_id: str) -> Calibration:
         source = self._source
-        calibration = source.load(device_id) if isinstance(source, CalibrationStore) else source
-        if calibration is None:
-            raise CalibrationError(f"the rig {device_id} on {self.url} is not calibrated: "
-                                   f"run `exo-session rig calibrate --port {self.url}`")
-        if calibration.device_id != device_id:
-            raise CalibrationError(f"the calibration is for rig {calibration.device_id}, but {self.url} is rig "
-                                   f"{device_id}: calibrate this one")
-        return calibration
+        if isinstance(source, Calibration):
+            if source.device_id != device_id:
+                raise CalibrationError(f"the calibration is for rig {source.device_id}, but {self.url} is rig "
+                                       f"{device_id}: calibrate this one")
+            return source
+        choice = choose_calibration(source, device_id, self._link.factory, self.url)  # type: ignore[union-attr]
+        if choice.calibration is None:
+            raise CalibrationError(f"the rig {device_id} on {self.url} is not calibrated: {choice.description}")
+        return choice.calibration
 
     def _device_seconds(self, device_us: int) -> float:
         """The device's wrapping 32-bit microseconds as seconds that keep counting."""

@@ -24,6 +24,10 @@ ADC_MAX = 4095
 #: A receiver buffers at most this many bytes before a delimiter; longer runs are "oversize".
 MAX_ENCODED = 64
 FIRMWARE_VERSION_BYTES = 16
+#: The factory calibration record the device keeps for the host (its layout: factory_calibration.py):
+#: a format byte first, its own CRC last.
+FACTORY_RECORD_BYTES = 53
+FACTORY_RECORD_FORMAT = 1
 #: Why a run of bytes was not accepted, in the order the checks run.
 REJECT_REASONS = ("empty", "oversize", "cobs", "short", "crc", "type", "length", "invalid", "stale")
 
@@ -39,10 +43,13 @@ class MessageType(IntEnum):
     HEARTBEAT = 0x04
     RELEASE = 0x05
     EMERGENCY_STOP = 0x06
+    READ_FACTORY_CALIBRATION = 0x07
+    WRITE_FACTORY_CALIBRATION = 0x08
     HELLO_REPLY = 0x81
     CONFIGURED = 0x82
     TELEMETRY = 0x83
     FAULT = 0x84
+    FACTORY_CALIBRATION = 0x85
 
 
 class CommandFlag(IntFlag):
@@ -83,6 +90,7 @@ class Capability(IntFlag):
     TOUCH_SENSORS = 1 << 2
     ESTOP_BUTTON = 1 << 3
     LINK_LOSS_RELEASE = 1 << 4
+    FACTORY_CALIBRATION = 1 << 5  # answers READ_ and WRITE_FACTORY_CALIBRATION
     EMULATOR = 1 << 7
 
 
@@ -102,6 +110,19 @@ _FAULT_CODES = frozenset(int(code) for code in FaultCode)
 NO_CHANNEL = 0xFF
 ESTOP_BY_BUTTON = 1
 ESTOP_BY_COMMAND = 2
+
+
+class FactoryAnswer(IntEnum):
+    """What a FACTORY_CALIBRATION answers: a READ, or how a WRITE went."""
+
+    READ = 0
+    WRITTEN = 1  # stored and read back equal
+    REFUSED_MOTORS_ON = 2  # a command or a release was in force
+    REFUSED_RECORD = 3  # an unknown format, or a CRC that is not over this device's id
+    STORAGE_FAILED = 4  # no storage, the write failed, or it read back different
+
+
+_FACTORY_ANSWERS = frozenset(int(answer) for answer in FactoryAnswer)
 
 
 class InvalidMessage(ValueError):
@@ -303,6 +324,67 @@ class EmergencyStop(_Empty):
 
 
 @dataclass(frozen=True, slots=True)
+class ReadFactoryCalibration(_Empty):
+    """Host → device: send the factory calibration record you keep."""
+
+    TYPE: ClassVar = MessageType.READ_FACTORY_CALIBRATION
+
+
+@dataclass(frozen=True, slots=True)
+class WriteFactoryCalibration:
+    """Host → device, once at manufacture: keep this record in non-volatile storage."""
+
+    record: bytes
+
+    TYPE: ClassVar = MessageType.WRITE_FACTORY_CALIBRATION
+    LAYOUT: ClassVar = struct.Struct(f"<{FACTORY_RECORD_BYTES}s")
+
+    def values(self) -> tuple:
+        return (self.record,)
+
+    @classmethod
+    def from_values(cls, v: tuple) -> WriteFactoryCalibration:
+        return cls(v[0])
+
+    def problem(self) -> str | None:
+        return None if len(self.record) == FACTORY_RECORD_BYTES else f"record must be {FACTORY_RECORD_BYTES} bytes"
+
+
+@dataclass(frozen=True, slots=True)
+class FactoryCalibration:
+    """Device → host: the record it keeps (all zeros when none is stored), answering a READ or a WRITE.
+
+    The device vouches only for having stored the bytes; whether they make a usable calibration
+    is the host's judgement (exo_driver.factory_calibration).
+    """
+
+    stored: bool
+    answer: int  # FactoryAnswer
+    record: bytes
+
+    TYPE: ClassVar = MessageType.FACTORY_CALIBRATION
+    LAYOUT: ClassVar = struct.Struct(f"<BB{FACTORY_RECORD_BYTES}s")
+
+    def values(self) -> tuple:
+        return (int(self.stored), self.answer, self.record)
+
+    @classmethod
+    def from_values(cls, v: tuple) -> FactoryCalibration:
+        if v[0] > 1:
+            raise InvalidMessage("stored must be 0 or 1")
+        return cls(bool(v[0]), v[1], v[2])
+
+    def problem(self) -> str | None:
+        if len(self.record) != FACTORY_RECORD_BYTES:
+            return f"record must be {FACTORY_RECORD_BYTES} bytes"
+        if self.answer not in _FACTORY_ANSWERS:
+            return f"unknown answer {self.answer}"
+        if not self.stored and any(self.record):
+            return "a record that is not stored must be all zeros"
+        return None
+
+
+@dataclass(frozen=True, slots=True)
 class Telemetry:
     """Device → host at the telemetry rate: raw sensors, what the motors do, the status."""
 
@@ -366,8 +448,10 @@ class Fault:
         return None
 
 
-Message = Hello | HelloReply | Configure | Configured | Command | Heartbeat | Release | EmergencyStop | Telemetry | Fault
-MESSAGE_CLASSES = (Hello, HelloReply, Configure, Configured, Command, Heartbeat, Release, EmergencyStop, Telemetry, Fault)
+Message = (Hello | HelloReply | Configure | Configured | Command | Heartbeat | Release | EmergencyStop
+           | ReadFactoryCalibration | WriteFactoryCalibration | Telemetry | Fault | FactoryCalibration)
+MESSAGE_CLASSES = (Hello, HelloReply, Configure, Configured, Command, Heartbeat, Release, EmergencyStop,
+                   ReadFactoryCalibration, WriteFactoryCalibration, Telemetry, Fault, FactoryCalibration)
 _BY_TYPE = {cls.TYPE: cls for cls in MESSAGE_CLASSES}
 End = Literal["device", "host"]
 
@@ -484,6 +568,18 @@ class FrameDecoder:
             self.lost += ahead - 1
         self._last_seq = seq
         return None, Frame(seq, message)
+
+
+def factory_record_crc(device_id: int, record: bytes) -> int:
+    """The record's own check: CRC-16/CCITT-FALSE over the device id (u64, little-endian) and the
+    record before its CRC. A record copied onto another board fails it."""
+    return crc_hqx(struct.pack("<Q", device_id) + record[:-_CRC.size], 0xFFFF)
+
+
+def factory_record_sealed(device_id: int, record: bytes) -> bool:
+    """Whether `record` is of a known format and carries the right CRC for device `device_id`."""
+    return (len(record) == FACTORY_RECORD_BYTES and record[0] == FACTORY_RECORD_FORMAT
+            and _CRC.unpack_from(record, len(record) - _CRC.size)[0] == factory_record_crc(device_id, record))
 
 
 def duty_to_wire(duty: float) -> int:

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from exo_driver.calibration import Calibration, LinearMap
-from exo_driver.emulator import SensorCharacteristics, device_id_for
+from exo_driver.calibration import Calibration
+from exo_driver.emulator import EmulatedDevice, PtyEmulator, SensorCharacteristics, device_id_for
 from exo_driver.serial_link import LINK_TIMEOUT_S as PRODUCT_LINK_TIMEOUT_S
 from exo_driver.standin_finger import StandInFinger
 from exo_driver.supervisor import SupervisorConfig
@@ -28,13 +31,24 @@ class InProcessEmulator:
 
 def true_calibration(seed: int = EMULATOR_SEED) -> Calibration:
     """The mapping an ideal calibration of the emulated device `seed` would find."""
-    s = SensorCharacteristics.seeded(seed)
-    return Calibration(
-        f"{device_id_for(seed):016x}",
-        tuple(LinearMap(s.flex_counts_straight[j], 1 / s.flex_counts_per_deg[j]) for j in range(3)),
-        tuple(LinearMap(s.plunger_counts_at_touch[ch], 1 / s.plunger_counts_per_m[ch]) for ch in range(2)),
-        tuple(LinearMap(s.pressure_counts_at_zero[ch], 1 / s.pressure_counts_per_pa[ch]) for ch in range(2)),
-    )
+    return SensorCharacteristics.seeded(seed).calibration(f"{device_id_for(seed):016x}")
+
+
+@contextmanager
+def served(device: EmulatedDevice) -> Iterator[str]:
+    """`device` (a board made to order: blank, or with a damaged record) on a pty, ticking in a
+    thread of this process; yields the pty's path."""
+    device.start()
+    emulator, stop = PtyEmulator(device), threading.Event()
+    thread = threading.Thread(target=emulator.serve, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        yield emulator.path
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+        emulator.close()
+        device.rig.close()
 
 
 def in_a_thread(function):

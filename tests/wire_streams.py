@@ -13,8 +13,8 @@ from collections.abc import Iterator
 
 from exo_driver import wire
 from exo_driver.wire import (
-    ChannelLimits, Command, Configure, Configured, EmergencyStop, Fault, Heartbeat, Hello, HelloReply, Release,
-    Telemetry,
+    ChannelLimits, Command, Configure, Configured, EmergencyStop, FactoryCalibration, Fault, Heartbeat, Hello,
+    HelloReply, ReadFactoryCalibration, Release, Telemetry, WriteFactoryCalibration,
 )
 
 KINDS = ("valid", "bit-flip", "byte-set", "byte-delete", "byte-insert", "truncate", "junk", "wrong-length",
@@ -31,6 +31,12 @@ def random_config(rng: random.Random, cls=Configure):
                (random_limits(rng), random_limits(rng)))
 
 
+def sealed_record(rng: random.Random, device_id: int) -> bytes:
+    """A factory record of the known format, random inside, with its CRC sealed over `device_id`."""
+    unsealed = bytes([wire.FACTORY_RECORD_FORMAT]) + rng.randbytes(wire.FACTORY_RECORD_BYTES - 1)
+    return unsealed[:-2] + struct.pack("<H", wire.factory_record_crc(device_id, unsealed))
+
+
 def random_message(rng: random.Random, at: wire.End) -> wire.Message:
     """A valid message of a type that arrives at `at`."""
     def duty() -> int:
@@ -41,15 +47,18 @@ def random_message(rng: random.Random, at: wire.End) -> wire.Message:
 
     if at == "device":
         kind = rng.choice(("hello", "configure", "command", "command", "command", "command", "heartbeat",
-                           "release", "estop"))
+                           "release", "estop", "read-factory", "write-factory"))
         if kind == "hello":
             return Hello(1 if rng.random() < 0.75 else rng.randint(0, 0xFFFF))
         if kind == "configure":
             return random_config(rng)
         if kind == "command":
             return Command((duty(), duty()), rng.randint(0, 1))
-        return {"heartbeat": Heartbeat, "release": Release, "estop": EmergencyStop}[kind]()
-    kind = rng.choice(("reply", "configured", "telemetry", "telemetry", "telemetry", "telemetry", "fault"))
+        if kind == "write-factory":
+            return WriteFactoryCalibration(rng.randbytes(wire.FACTORY_RECORD_BYTES))
+        return {"heartbeat": Heartbeat, "release": Release, "estop": EmergencyStop,
+                "read-factory": ReadFactoryCalibration}[kind]()
+    kind = rng.choice(("reply", "configured", "telemetry", "telemetry", "telemetry", "telemetry", "fault", "factory"))
     if kind == "reply":
         version = "".join(chr(rng.randint(0x20, 0x7E)) for _ in range(rng.randint(1, 16)))
         return HelloReply(rng.randint(0, 2), rng.getrandbits(32), rng.getrandbits(64), version)
@@ -58,6 +67,10 @@ def random_message(rng: random.Random, at: wire.End) -> wire.Message:
     if kind == "telemetry":
         return Telemetry(rng.getrandbits(32), rng.getrandbits(16), counts(2), counts(2), counts(2), counts(3),
                          rng.getrandbits(16) & wire.STATUS_KNOWN, (duty(), duty()), rng.getrandbits(16))
+    if kind == "factory":
+        stored = rng.random() < 0.5
+        record = rng.randbytes(wire.FACTORY_RECORD_BYTES) if stored else bytes(wire.FACTORY_RECORD_BYTES)
+        return FactoryCalibration(stored, rng.choice(list(wire.FactoryAnswer)), record)
     channel = rng.choice((0, 1, wire.NO_CHANNEL))
     return Fault(rng.randint(1, 9), channel, rng.randint(-2**31, 2**31 - 1), rng.randint(-2**31, 2**31 - 1))
 
@@ -171,8 +184,8 @@ def reference_cobs_decode(chunk: bytes) -> bytes | None:
 
 
 _LENGTHS = {
-    "device": {0x01: 2, 0x02: 23, 0x03: 5, 0x04: 0, 0x05: 0, 0x06: 0},
-    "host": {0x81: 30, 0x82: 23, 0x83: 32, 0x84: 10},
+    "device": {0x01: 2, 0x02: 23, 0x03: 5, 0x04: 0, 0x05: 0, 0x06: 0, 0x07: 0, 0x08: 53},
+    "host": {0x81: 30, 0x82: 23, 0x83: 32, 0x84: 10, 0x85: 55},
 }
 
 
@@ -234,6 +247,8 @@ class ReferenceReceiver:
             return all(c <= 4095 for c in v[2:11]) and v[11] < 1 << 13 and abs(v[12]) <= 10000 and abs(v[13]) <= 10000
         if kind == 0x84:
             return 1 <= p[0] <= 9 and p[1] in (0, 1, 0xFF)
+        if kind == 0x85:
+            return p[0] <= 1 and p[1] <= 4 and (p[0] == 1 or not any(p[2:]))
         return True
 
 
@@ -248,7 +263,5 @@ def chunks(stream: bytes) -> Iterator[bytes]:
 # ---- the line format of firmware/tests/wire_tool.c ------------------------------------------
 
 def message_line(seq: int, message: wire.Message) -> str:
-    values = list(message.values())
-    if isinstance(message, HelloReply):
-        values[3] = values[3].hex()
+    values = [v.hex() if isinstance(v, bytes) else v for v in message.values()]
     return " ".join(str(v) for v in (int(message.TYPE), seq, *values))

@@ -11,11 +11,12 @@ import threading
 from serial.tools import list_ports
 
 from app import exit_codes
-from app.arguments import UsageError, whole_number
+from app.arguments import UsageError
 from app.paths import data_dir
 from exo_driver import wire
 from exo_driver.calibration import Calibration, CalibrationError, CalibrationStore, run_calibration
 from exo_driver.emulator import serve_emulator
+from exo_driver.factory_calibration import choose_calibration, pack_record
 from exo_driver.realtime import LOOP_PRIORITY
 from exo_driver.rig import Rig
 from exo_driver.serial_link import RigError, SerialLink
@@ -31,35 +32,6 @@ def emulated_rig(seed: int) -> Rig:
     from exo_driver.finger import SimulatedFinger
 
     return SimulatedFinger(MonotonicClock(), seed=seed, drive_compensation=False)  # the firmware boosts
-
-
-def register(commands: argparse._SubParsersAction) -> None:
-    rig = commands.add_parser("rig", help="the real finger rig: ports, check, calibrate, emulate",
-                              description="Work with the finger rig on a serial port (or its emulator).")
-    sub = rig.add_subparsers(title="rig commands", metavar="COMMAND")
-    rig.set_defaults(handler=lambda args: _usage(rig))
-
-    ports = sub.add_parser("ports", help="list the serial ports", description="List the serial ports; an mbed is marked.")
-    ports.set_defaults(handler=run_ports)
-
-    port_help = "pyserial URL or device of the rig (default: the one mbed found on USB)"
-    check = sub.add_parser("check", help="handshake, show the device, its calibration and a few readings",
-                           description="Handshake with the rig and show what it is and what it reads.")
-    check.add_argument("--port", metavar="URL", help=port_help)
-    check.add_argument("--readings", type=whole_number(1, 1000), default=5, help="readings to show (default 5)")
-    check.set_defaults(handler=run_check)
-
-    calibrate = sub.add_parser("calibrate", help="measure the flex sensors and plungers, store the result",
-                               description="Walk through extension and flexion of each joint and a known "
-                                           "displacement of each plunger; store the mapping for this device.")
-    calibrate.add_argument("--port", metavar="URL", help=port_help)
-    calibrate.set_defaults(handler=run_calibrate)
-
-    emulate = sub.add_parser("emulate", help="an emulated rig on a pseudo-terminal (prints its path)",
-                             description="Serve wire protocol 1 on a new pseudo-terminal until Ctrl-C or SIGTERM.")
-    emulate.add_argument("--seed", type=whole_number(0, 2**32 - 1), default=0,
-                         help="seed of the emulated device: its id and sensor gains and offsets (default 0)")
-    emulate.set_defaults(handler=run_emulate)
 
 
 def _usage(parser: argparse.ArgumentParser) -> int:
@@ -103,17 +75,14 @@ def run_check(args: argparse.Namespace) -> int:
         print(f"firmware      {reply.firmware_version} (wire protocol {reply.protocol_version})")
         print(f"device id     {device_id}")
         print(f"capabilities  {', '.join(kinds) or 'none'}")
-        store = _store()
         try:
-            calibration = store.load(device_id)
+            choice = choose_calibration(_store(), device_id, link.factory, url)
         except CalibrationError as error:
             calibration = None
             print(f"calibration   unusable: {error}")
         else:
-            if calibration is None:
-                print(f"calibration   none: run `exo-session rig calibrate --port {url}`")
-            else:
-                print(f"calibration   {calibration.calibrated_at or 'stored'} ({store.path_for(device_id)})")
+            calibration = choice.calibration
+            print(f"calibration   {'' if calibration else 'none: '}{choice.description}")
         print()
         count = link.latest().count  # type: ignore[union-attr]
         for _ in range(args.readings):
@@ -162,12 +131,24 @@ def _fault_text(fault: wire.Fault) -> str:
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
-    url = _port(args)
+    """The user's own calibration, kept in their data folder for this device id; or with
+    `--factory`, once at manufacture, the same walk-through (on the factory's fixture) with its
+    result kept in the rig itself, where every host finds it at the handshake."""
+    if args.factory:
+        return _calibrate(_port(args), _keep_in_the_rig, factory=True)
+    return _calibrate(_port(args), lambda link, calibration: f"Saved the calibration of rig {calibration.device_id} "
+                                                             f"to {_store().save(calibration)}.")
+
+
+def _calibrate(url: str, keep, factory: bool = False) -> int:
+    """Walk through the calibration on `url`; `keep(link, calibration)` stores it and says where."""
     link = SerialLink(url)
     try:
         link.open()
+        if factory and link.factory is not None and link.factory.stored:
+            print("The rig keeps a factory calibration already: this one replaces it.")
         calibration = run_calibration(link, ask=input, say=print)
-        path = _store().save(calibration)
+        done = keep(link, calibration)
     except (RigError, CalibrationError) as error:
         print(f"exo-session rig calibrate: {error}", file=sys.stderr)
         return exit_codes.RUNTIME_FAILURE
@@ -177,8 +158,37 @@ def run_calibrate(args: argparse.Namespace) -> int:
     finally:
         link.send(wire.Command((0, 0), flags=0))
         link.close()
-    print(f"Saved the calibration of rig {calibration.device_id} to {path}.")
+    print(done)
     return exit_codes.OK
+
+
+_WRITE_REFUSED = {
+    wire.FactoryAnswer.REFUSED_MOTORS_ON: "a motor was still commanded; run the calibration again",
+    wire.FactoryAnswer.REFUSED_RECORD: "it took the record for another rig's (its firmware reads another format)",
+    wire.FactoryAnswer.STORAGE_FAILED: "its storage failed or read back different: the rig needs service",
+}
+
+
+def _keep_in_the_rig(link: SerialLink, calibration: Calibration) -> str:
+    """Write the factory calibration, then read it back over a new link as every host will."""
+    if link.device is None or not link.device.capabilities & wire.Capability.FACTORY_CALIBRATION:
+        raise CalibrationError(f"the rig on {link.url} cannot keep a factory calibration (its firmware is older)")
+    record = pack_record(calibration)
+    answer = link.write_factory_calibration(record).answer
+    if answer != wire.FactoryAnswer.WRITTEN:
+        why = _WRITE_REFUSED.get(answer, f"it gave the answer {answer}")
+        raise CalibrationError(f"the rig did not store its factory calibration: {why}")
+    link.close()  # storing may have stalled the board past this link's patience
+    check = SerialLink(link.url)
+    try:
+        check.open()
+        kept = check.factory
+    finally:
+        check.close()
+    if kept is None or kept.record != record:
+        raise CalibrationError("the rig answered that it stored its factory calibration, but reads back another: "
+                               "the rig needs service")
+    return f"Stored the factory calibration of rig {calibration.device_id} in the rig."
 
 
 def run_emulate(args: argparse.Namespace) -> int:

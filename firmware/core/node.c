@@ -30,12 +30,14 @@ wire_config_t node_default_config(void)
     return c;
 }
 
-void node_init(node_t *n, const char *firmware_version, uint64_t device_id, uint32_t capabilities)
+void node_init(node_t *n, const char *firmware_version, uint64_t device_id, uint32_t capabilities,
+               const node_storage_t *storage)
 {
     memset(n, 0, sizeof *n);
     strncpy(n->firmware_version, firmware_version, WIRE_FIRMWARE_VERSION_BYTES);
     n->device_id = device_id;
     n->capabilities = capabilities;
+    n->storage = storage;
     wire_rx_init(&n->rx, WIRE_AT_DEVICE);
     n->config = node_default_config();
 }
@@ -96,6 +98,39 @@ static void reply_hello(node_t *n)
     m.u.hello_reply.device_id = n->device_id;
     memcpy(m.u.hello_reply.firmware_version, n->firmware_version, sizeof n->firmware_version);
     send(n, &m);
+}
+
+/* FACTORY_CALIBRATION: the record kept now (zeros when none), answering a READ or a WRITE. */
+static void reply_factory(node_t *n, uint8_t answer)
+{
+    wire_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_FACTORY_CALIBRATION;
+    m.u.factory.answer = answer;
+    if (n->storage != NULL && n->storage->read(n->storage->context, m.u.factory.record)) {
+        m.u.factory.stored = 1;
+    } else {
+        memset(m.u.factory.record, 0, sizeof m.u.factory.record);
+    }
+    send(n, &m);
+}
+
+/* Keep a factory record: only with the motors stopped (storing may stall the MCU, as the
+ * LPC1768's flash erase does for about 100 ms), only a record sealed for this device, and
+ * only once it reads back as sent. */
+static void write_factory(node_t *n, const uint8_t *record)
+{
+    uint8_t kept[WIRE_FACTORY_RECORD_BYTES];
+    uint8_t answer = WIRE_FACTORY_WRITTEN;
+    if (n->have_command || n->releasing) {
+        answer = WIRE_FACTORY_REFUSED_MOTORS_ON;
+    } else if (!wire_factory_record_sealed(n->device_id, record)) {
+        answer = WIRE_FACTORY_REFUSED_RECORD;
+    } else if (n->storage == NULL || !n->storage->write(n->storage->context, record) ||
+               !n->storage->read(n->storage->context, kept) || memcmp(kept, record, sizeof kept) != 0) {
+        answer = WIRE_FACTORY_STORAGE_FAILED;
+    }
+    reply_factory(n, answer);
 }
 
 static void open_session(node_t *n)
@@ -182,6 +217,16 @@ static void handle(node_t *n, const wire_msg_t *m, uint32_t now)
         break;
     case WIRE_EMERGENCY_STOP:
         emergency_stop(n, WIRE_ESTOP_BY_COMMAND);
+        break;
+    case WIRE_READ_FACTORY_CALIBRATION:
+        if (n->session_open) {
+            reply_factory(n, WIRE_FACTORY_READ);
+        }
+        break;
+    case WIRE_WRITE_FACTORY_CALIBRATION:
+        if (n->session_open) {
+            write_factory(n, m->u.factory_write.record);
+        }
         break;
     default: /* HEARTBEAT: only proves the host is alive */
         break;

@@ -54,11 +54,23 @@ typedef struct {
     bool enable[WIRE_CHANNELS];  /* motor driver enable line */
 } node_outputs_t;
 
+/* Non-volatile storage of the factory calibration record, which the glue implements (main.cpp:
+ * the LPC1768's reserved IAP flash sector). The node keeps the bytes and never interprets them
+ * beyond the record's format and seal; the host does. */
+typedef struct {
+    /* Copy the kept record into `record`; false when none was ever written. */
+    bool (*read)(void *context, uint8_t record[WIRE_FACTORY_RECORD_BYTES]);
+    /* Keep `record` through power-off; false when storing failed. Called only with the motors stopped. */
+    bool (*write)(void *context, const uint8_t record[WIRE_FACTORY_RECORD_BYTES]);
+    void *context;
+} node_storage_t;
+
 typedef struct {
     /* identity */
     char firmware_version[WIRE_FIRMWARE_VERSION_BYTES + 1u];
     uint64_t device_id;
     uint32_t capabilities;
+    const node_storage_t *storage; /* NULL: none, and no factory calibration */
     /* link */
     wire_rx_t rx;
     uint16_t tx_seq;
@@ -89,7 +101,8 @@ typedef struct {
     uint32_t last_telemetry_us; /* the grid point of the last frame sent */
 } node_t;
 
-void node_init(node_t *node, const char *firmware_version, uint64_t device_id, uint32_t capabilities);
+void node_init(node_t *node, const char *firmware_version, uint64_t device_id, uint32_t capabilities,
+               const node_storage_t *storage);
 
 /* The power-on configuration. */
 wire_config_t node_default_config(void);

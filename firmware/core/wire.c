@@ -53,10 +53,13 @@ int wire_payload_length(uint8_t type)
     case WIRE_HEARTBEAT: return 0;
     case WIRE_RELEASE: return 0;
     case WIRE_EMERGENCY_STOP: return 0;
+    case WIRE_READ_FACTORY_CALIBRATION: return 0;
+    case WIRE_WRITE_FACTORY_CALIBRATION: return (int)WIRE_FACTORY_RECORD_BYTES;
     case WIRE_HELLO_REPLY: return 30;
     case WIRE_CONFIGURED: return 23;
     case WIRE_TELEMETRY: return 32;
     case WIRE_FAULT: return 10;
+    case WIRE_FACTORY_CALIBRATION: return 2 + (int)WIRE_FACTORY_RECORD_BYTES;
     default: return -1;
     }
 }
@@ -131,6 +134,19 @@ static bool telemetry_ok(const wire_telemetry_t *t)
     return (t->status & ~(uint16_t)WIRE_STATUS_KNOWN) == 0;
 }
 
+static bool factory_answer_ok(uint8_t stored, uint8_t answer, const uint8_t *record)
+{
+    if (stored > 1 || answer > WIRE_FACTORY_LAST) {
+        return false;
+    }
+    for (unsigned i = 0; !stored && i < WIRE_FACTORY_RECORD_BYTES; i++) {
+        if (record[i] != 0) {
+            return false; /* one spelling of "none kept" */
+        }
+    }
+    return true;
+}
+
 wire_result_t wire_validate(const wire_msg_t *m)
 {
     bool ok = true;
@@ -139,6 +155,8 @@ wire_result_t wire_validate(const wire_msg_t *m)
     case WIRE_HEARTBEAT:
     case WIRE_RELEASE:
     case WIRE_EMERGENCY_STOP:
+    case WIRE_READ_FACTORY_CALIBRATION:
+    case WIRE_WRITE_FACTORY_CALIBRATION: /* the record is the host's to judge; the node checks its seal */
         break;
     case WIRE_CONFIGURE:
     case WIRE_CONFIGURED:
@@ -157,6 +175,9 @@ wire_result_t wire_validate(const wire_msg_t *m)
     case WIRE_FAULT:
         ok = m->u.fault.code >= 1 && m->u.fault.code <= WIRE_FAULT_LAST &&
              (m->u.fault.channel < WIRE_CHANNELS || m->u.fault.channel == WIRE_FAULT_NO_CHANNEL);
+        break;
+    case WIRE_FACTORY_CALIBRATION:
+        ok = factory_answer_ok(m->u.factory.stored, m->u.factory.answer, m->u.factory.record);
         break;
     default:
         return WIRE_REJECT_TYPE;
@@ -240,7 +261,15 @@ static void put_payload(const wire_msg_t *m, uint8_t *p)
         put_u32(p + 2, (uint32_t)m->u.fault.value);
         put_u32(p + 6, (uint32_t)m->u.fault.limit);
         break;
-    default: /* HEARTBEAT, RELEASE, EMERGENCY_STOP: no payload */
+    case WIRE_WRITE_FACTORY_CALIBRATION:
+        memcpy(p, m->u.factory_write.record, WIRE_FACTORY_RECORD_BYTES);
+        break;
+    case WIRE_FACTORY_CALIBRATION:
+        p[0] = m->u.factory.stored;
+        p[1] = m->u.factory.answer;
+        memcpy(p + 2, m->u.factory.record, WIRE_FACTORY_RECORD_BYTES);
+        break;
+    default: /* HEARTBEAT, RELEASE, EMERGENCY_STOP, READ_FACTORY_CALIBRATION: no payload */
         break;
     }
 }
@@ -291,9 +320,31 @@ static void get_payload(const uint8_t *p, wire_msg_t *m)
         m->u.fault.value = (int32_t)get_u32(p + 2);
         m->u.fault.limit = (int32_t)get_u32(p + 6);
         break;
+    case WIRE_WRITE_FACTORY_CALIBRATION:
+        memcpy(m->u.factory_write.record, p, WIRE_FACTORY_RECORD_BYTES);
+        break;
+    case WIRE_FACTORY_CALIBRATION:
+        m->u.factory.stored = p[0];
+        m->u.factory.answer = p[1];
+        memcpy(m->u.factory.record, p + 2, WIRE_FACTORY_RECORD_BYTES);
+        break;
     default:
         break;
     }
+}
+
+uint16_t wire_factory_record_crc(uint64_t device_id, const uint8_t record[WIRE_FACTORY_RECORD_BYTES])
+{
+    uint8_t covered[8 + WIRE_FACTORY_RECORD_BYTES - WIRE_CRC_BYTES];
+    put_u64(covered, device_id);
+    memcpy(covered + 8, record, WIRE_FACTORY_RECORD_BYTES - WIRE_CRC_BYTES);
+    return crc16_ccitt_false(covered, sizeof covered);
+}
+
+bool wire_factory_record_sealed(uint64_t device_id, const uint8_t record[WIRE_FACTORY_RECORD_BYTES])
+{
+    return record[0] == WIRE_FACTORY_RECORD_FORMAT &&
+           get_u16(record + WIRE_FACTORY_RECORD_BYTES - WIRE_CRC_BYTES) == wire_factory_record_crc(device_id, record);
 }
 
 size_t wire_encode(const wire_msg_t *m, uint16_t seq, uint8_t *out, size_t capacity)

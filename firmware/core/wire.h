@@ -17,7 +17,7 @@ extern "C" {
 #define WIRE_PROTOCOL_VERSION 1u
 #define WIRE_HEADER_BYTES 3u /* type u8, seq u16 */
 #define WIRE_CRC_BYTES 2u
-#define WIRE_MAX_PAYLOAD 32u /* TELEMETRY, the largest */
+#define WIRE_MAX_PAYLOAD 55u /* FACTORY_CALIBRATION, the largest */
 #define WIRE_MAX_DECODED (WIRE_HEADER_BYTES + WIRE_MAX_PAYLOAD + WIRE_CRC_BYTES)
 /* Longest run of bytes a receiver buffers before a delimiter; longer runs are "oversize". */
 #define WIRE_MAX_ENCODED 64u
@@ -29,6 +29,10 @@ extern "C" {
 #define WIRE_FIRMWARE_VERSION_BYTES 16u
 #define WIRE_CHANNELS 2u
 #define WIRE_JOINTS 3u
+/* The factory calibration record the device keeps for the host: a format byte first, its own
+ * CRC (over the device id and the rest of the record) in the last two bytes. */
+#define WIRE_FACTORY_RECORD_BYTES 53u
+#define WIRE_FACTORY_RECORD_FORMAT 1u
 
 /* Message types: host to device below 0x80, device to host from 0x80. */
 enum {
@@ -38,10 +42,13 @@ enum {
     WIRE_HEARTBEAT = 0x04,
     WIRE_RELEASE = 0x05,
     WIRE_EMERGENCY_STOP = 0x06,
+    WIRE_READ_FACTORY_CALIBRATION = 0x07,
+    WIRE_WRITE_FACTORY_CALIBRATION = 0x08,
     WIRE_HELLO_REPLY = 0x81,
     WIRE_CONFIGURED = 0x82,
     WIRE_TELEMETRY = 0x83,
     WIRE_FAULT = 0x84,
+    WIRE_FACTORY_CALIBRATION = 0x85,
 };
 
 /* COMMAND flags. */
@@ -73,6 +80,7 @@ enum {
     WIRE_CAP_TOUCH_SENSORS = 1u << 2,
     WIRE_CAP_ESTOP_BUTTON = 1u << 3,
     WIRE_CAP_LINK_LOSS_RELEASE = 1u << 4,
+    WIRE_CAP_FACTORY_CALIBRATION = 1u << 5, /* answers READ_ and WRITE_FACTORY_CALIBRATION */
     WIRE_CAP_EMULATOR = 1u << 7,
 };
 
@@ -92,6 +100,16 @@ enum {
 #define WIRE_FAULT_NO_CHANNEL 0xFFu
 #define WIRE_ESTOP_BY_BUTTON 1
 #define WIRE_ESTOP_BY_COMMAND 2
+
+/* What a FACTORY_CALIBRATION answers: a READ, or how a WRITE went. */
+enum {
+    WIRE_FACTORY_READ = 0,
+    WIRE_FACTORY_WRITTEN = 1,           /* stored and read back equal */
+    WIRE_FACTORY_REFUSED_MOTORS_ON = 2, /* a command or a release was in force */
+    WIRE_FACTORY_REFUSED_RECORD = 3,    /* an unknown format, or a CRC not over this device's id */
+    WIRE_FACTORY_STORAGE_FAILED = 4,    /* no storage, the write failed, or it read back different */
+    WIRE_FACTORY_LAST = 4,
+};
 
 /* Why a run of bytes was not accepted as a message. */
 typedef enum {
@@ -162,6 +180,14 @@ typedef struct {
             int32_t value;
             int32_t limit;
         } fault;
+        struct {
+            uint8_t record[WIRE_FACTORY_RECORD_BYTES];
+        } factory_write; /* WRITE_FACTORY_CALIBRATION */
+        struct {
+            uint8_t stored; /* 0: none kept, and the record is all zeros */
+            uint8_t answer; /* WIRE_FACTORY_READ ... */
+            uint8_t record[WIRE_FACTORY_RECORD_BYTES];
+        } factory; /* FACTORY_CALIBRATION */
     } u;
 } wire_msg_t;
 
@@ -174,6 +200,13 @@ wire_result_t wire_validate(const wire_msg_t *msg);
 /* Encode `msg` with sequence number `seq` as one frame including its 0x00 delimiter.
  * Returns the frame length, or 0 when the message is invalid or does not fit. */
 size_t wire_encode(const wire_msg_t *msg, uint16_t seq, uint8_t *out, size_t capacity);
+
+/* The factory record's own check: CRC-16/CCITT-FALSE over the device id (u64, little-endian)
+ * and the record before its CRC, so a record copied onto another board fails it. */
+uint16_t wire_factory_record_crc(uint64_t device_id, const uint8_t record[WIRE_FACTORY_RECORD_BYTES]);
+
+/* Whether `record` is of a known format and carries the right CRC for `device_id`. */
+bool wire_factory_record_sealed(uint64_t device_id, const uint8_t record[WIRE_FACTORY_RECORD_BYTES]);
 
 /* Which end a receiver sits at: it accepts only the other end's message types. */
 typedef enum { WIRE_AT_DEVICE, WIRE_AT_HOST } wire_end_t;

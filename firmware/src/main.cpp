@@ -12,10 +12,14 @@
 
 namespace {
 
-const char FIRMWARE_VERSION[] = "1.0.0";
+const char FIRMWARE_VERSION[] = "1.1.0";
 const uint32_t CAPABILITIES = WIRE_CAP_TWO_CHANNELS | WIRE_CAP_FLEX_SENSORS | WIRE_CAP_TOUCH_SENSORS |
-                              WIRE_CAP_ESTOP_BUTTON | WIRE_CAP_LINK_LOSS_RELEASE;
+                              WIRE_CAP_ESTOP_BUTTON | WIRE_CAP_LINK_LOSS_RELEASE | WIRE_CAP_FACTORY_CALIBRATION;
 const uint32_t TICK_US = 1000;
+// The factory calibration lives in the LPC1768's last flash sector (29: 0x78000-0x7FFFF, 32 KB),
+// which mbed_app.json keeps out of the program image (target.mbed_app_size).
+const uint32_t FACTORY_SECTOR = 0x78000;
+const uint32_t FLASH_PAGE_BYTES = 256;  // the LPC1768's IAP programs whole 256-byte pages
 
 // Pinout: docs/firmware.md. mbed's pin objects cannot be copied, so each is named once and
 // the channel tables hold pointers; index 0 is the proximal channel, 1 the distal.
@@ -39,6 +43,7 @@ DigitalOut led_session(LED1), led_motor(LED2), led_limit(LED3), led_estop(LED4);
 BufferedSerial host(USBTX, USBRX, 115200);
 Ticker control_tick;
 volatile bool tick_due = false;
+FlashIAP flash;
 node_t node;
 
 void on_tick()
@@ -95,6 +100,34 @@ void apply(const node_outputs_t *out, const node_inputs_t *in)
     led_motor = out->duty[0] != 0 || out->duty[1] != 0;
 }
 
+// node_storage_t on the reserved sector. An erased sector (every byte 0xFF) holds no record; a
+// record cut short by a reset fails its CRC at the host and is refused there.
+bool factory_read(void *, uint8_t record[WIRE_FACTORY_RECORD_BYTES])
+{
+    if (flash.read(record, FACTORY_SECTOR, WIRE_FACTORY_RECORD_BYTES) != 0) {
+        return false;
+    }
+    for (unsigned i = 0; i < WIRE_FACTORY_RECORD_BYTES; i++) {
+        if (record[i] != flash.get_erase_value()) {
+            return true;
+        }
+    }
+    return false;
+}
+
+// Erasing the sector stops the CPU for about 100 ms: the node calls this only with the motors
+// stopped, and the 250 ms hardware watchdog outlasts it.
+bool factory_write(void *, const uint8_t record[WIRE_FACTORY_RECORD_BYTES])
+{
+    static uint8_t page[FLASH_PAGE_BYTES];
+    memset(page, flash.get_erase_value(), sizeof page);
+    memcpy(page, record, WIRE_FACTORY_RECORD_BYTES);
+    return flash.erase(FACTORY_SECTOR, flash.get_sector_size(FACTORY_SECTOR)) == 0 &&
+           flash.program(page, FACTORY_SECTOR, sizeof page) == 0;
+}
+
+const node_storage_t factory_storage = {factory_read, factory_write, nullptr};
+
 // The LPC1768's 128-bit serial number (IAP command 58), folded to 64 bits.
 uint64_t device_id()
 {
@@ -119,7 +152,8 @@ int main()
     flex_adc.format(8, 0);
     flex_adc.frequency(1000000);
     host.set_blocking(false);
-    node_init(&node, FIRMWARE_VERSION, device_id(), CAPABILITIES);
+    flash.init();
+    node_init(&node, FIRMWARE_VERSION, device_id(), CAPABILITIES, &factory_storage);
     Watchdog::get_instance().start(250);  // a hung loop resets the MCU, and a reset drives every pin low
     control_tick.attach(&on_tick, 1ms);
 

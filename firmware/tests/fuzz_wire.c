@@ -75,10 +75,11 @@ static bool reference_cobs(const uint8_t *in, size_t n, uint8_t *out, size_t *ou
 
 static int reference_length(uint8_t type, wire_end_t at)
 {
-    static const uint8_t to_device[][2] = {{0x01, 2}, {0x02, 23}, {0x03, 5}, {0x04, 0}, {0x05, 0}, {0x06, 0}};
-    static const uint8_t to_host[][2] = {{0x81, 30}, {0x82, 23}, {0x83, 32}, {0x84, 10}};
+    static const uint8_t to_device[][2] = {{0x01, 2}, {0x02, 23}, {0x03, 5}, {0x04, 0}, {0x05, 0}, {0x06, 0},
+                                           {0x07, 0}, {0x08, 53}};
+    static const uint8_t to_host[][2] = {{0x81, 30}, {0x82, 23}, {0x83, 32}, {0x84, 10}, {0x85, 55}};
     const uint8_t(*table)[2] = at == WIRE_AT_DEVICE ? to_device : to_host;
-    int rows = at == WIRE_AT_DEVICE ? 6 : 4;
+    int rows = at == WIRE_AT_DEVICE ? 8 : 5;
     for (int i = 0; i < rows; i++) {
         if (table[i][0] == type) {
             return table[i][1];
@@ -140,6 +141,13 @@ static wire_result_t reference_judge(reference_t *ref, wire_end_t at, const uint
 
 /* ---- generators ----------------------------------------------------------------------- */
 
+static void random_bytes(uint8_t *bytes, size_t n)
+{
+    for (size_t i = 0; i < n; i++) {
+        bytes[i] = (uint8_t)next_random();
+    }
+}
+
 static void random_config(wire_config_t *c)
 {
     c->telemetry_rate_hz = (uint16_t)(1 + below(100));
@@ -159,7 +167,7 @@ static void random_message(wire_end_t at, wire_msg_t *m)
 {
     memset(m, 0, sizeof *m);
     if (at == WIRE_AT_DEVICE) {
-        static const uint8_t types[] = {0x01, 0x02, 0x03, 0x03, 0x03, 0x03, 0x04, 0x05, 0x06};
+        static const uint8_t types[] = {0x01, 0x02, 0x03, 0x03, 0x03, 0x03, 0x04, 0x05, 0x06, 0x07, 0x08};
         m->type = types[below(sizeof types)];
         if (m->type == WIRE_HELLO) {
             m->u.hello.protocol_version = (uint16_t)(below(4) ? 1 : below(65536));
@@ -169,10 +177,12 @@ static void random_message(wire_end_t at, wire_msg_t *m)
             m->u.command.duty[0] = (int16_t)((int)below(20001) - 10000);
             m->u.command.duty[1] = (int16_t)((int)below(20001) - 10000);
             m->u.command.flags = (uint8_t)below(2);
+        } else if (m->type == WIRE_WRITE_FACTORY_CALIBRATION) {
+            random_bytes(m->u.factory_write.record, WIRE_FACTORY_RECORD_BYTES);
         }
         return;
     }
-    static const uint8_t types[] = {0x81, 0x82, 0x83, 0x83, 0x83, 0x83, 0x84};
+    static const uint8_t types[] = {0x81, 0x82, 0x83, 0x83, 0x83, 0x83, 0x84, 0x85};
     m->type = types[below(sizeof types)];
     if (m->type == WIRE_HELLO_REPLY) {
         m->u.hello_reply.protocol_version = (uint16_t)below(3);
@@ -199,6 +209,12 @@ static void random_message(wire_end_t at, wire_msg_t *m)
         }
         t->status = (uint16_t)(below(65536) & WIRE_STATUS_KNOWN);
         t->rx_rejected = (uint16_t)below(65536);
+    } else if (m->type == WIRE_FACTORY_CALIBRATION) {
+        m->u.factory.stored = (uint8_t)below(2);
+        m->u.factory.answer = (uint8_t)below(WIRE_FACTORY_LAST + 1);
+        if (m->u.factory.stored) {
+            random_bytes(m->u.factory.record, WIRE_FACTORY_RECORD_BYTES);
+        }
     } else {
         m->u.fault.code = (uint8_t)(1 + below(WIRE_FAULT_LAST));
         m->u.fault.channel = (uint8_t)(below(3) == 2 ? WIRE_FAULT_NO_CHANNEL : below(2));

@@ -6,14 +6,42 @@
  *   r T HEX                                   bytes HEX arrive from the host at T µs
  *   t T PERIOD P0 PR0 TO0 P1 PR1 TO1 F0 F1 F2 BUTTON
  *                                             one tick with those raw inputs
+ *   w FAILING                                 from now, storage writes fail (1) or succeed (0)
  * After each tick it prints "o DUTY0 EN0 DUTY1 EN1" and, when the node queued bytes,
- * "x HEX". The Python twin (exo_driver.emulated_firmware) must print the same. */
+ * "x HEX". The Python twin (exo_driver.emulated_firmware) must print the same. The node's
+ * storage is in memory and starts empty, as the twin's MemoryStorage. */
 #include <inttypes.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "../core/node.h"
+
+static struct {
+    bool kept;
+    bool failing;
+    uint8_t record[WIRE_FACTORY_RECORD_BYTES];
+} memory;
+
+static bool memory_read(void *context, uint8_t record[WIRE_FACTORY_RECORD_BYTES])
+{
+    (void)context;
+    if (memory.kept) {
+        memcpy(record, memory.record, WIRE_FACTORY_RECORD_BYTES);
+    }
+    return memory.kept;
+}
+
+static bool memory_write(void *context, const uint8_t record[WIRE_FACTORY_RECORD_BYTES])
+{
+    (void)context;
+    if (memory.failing) {
+        return false;
+    }
+    memcpy(memory.record, record, WIRE_FACTORY_RECORD_BYTES);
+    memory.kept = true;
+    return true;
+}
 
 int main(int argc, char **argv)
 {
@@ -22,10 +50,13 @@ int main(int argc, char **argv)
         return 2;
     }
     static node_t node;
-    node_init(&node, argv[1], strtoull(argv[2], NULL, 10), (uint32_t)strtoul(argv[3], NULL, 10));
+    static const node_storage_t storage = {memory_read, memory_write, NULL};
+    node_init(&node, argv[1], strtoull(argv[2], NULL, 10), (uint32_t)strtoul(argv[3], NULL, 10), &storage);
     char line[4096];
     while (fgets(line, sizeof line, stdin)) {
-        if (line[0] == 'r') {
+        if (line[0] == 'w') {
+            memory.failing = line[2] == '1';
+        } else if (line[0] == 'r') {
             unsigned long long t;
             char hex[4000];
             if (sscanf(line, "r %llu %3999s", &t, hex) != 2) {

@@ -103,12 +103,58 @@ static node_inputs_t healthy_inputs(void)
     return in;
 }
 
-static void fresh_session(node_t *n, host_t *h)
+#define TEST_DEVICE_ID 0x0123456789ABCDEFull
+
+static void open_with_storage(node_t *n, host_t *h, const node_storage_t *storage)
 {
-    node_init(n, "1.0.0-test", 0x0123456789ABCDEFull, WIRE_CAP_TWO_CHANNELS);
+    node_init(n, "1.0.0-test", TEST_DEVICE_ID, WIRE_CAP_TWO_CHANNELS, storage);
     host_init(h);
     send_hello(n, WIRE_PROTOCOL_VERSION, 0);
     host_collect(h, n);
+}
+
+static void fresh_session(node_t *n, host_t *h)
+{
+    open_with_storage(n, h, NULL);
+}
+
+/* Storage in RAM, as the LPC1768's flash sector would keep it. */
+typedef struct {
+    bool kept;
+    bool failing;
+    int writes;
+    uint8_t record[WIRE_FACTORY_RECORD_BYTES];
+} memory_t;
+
+static bool memory_read(void *context, uint8_t record[WIRE_FACTORY_RECORD_BYTES])
+{
+    memory_t *m = context;
+    if (m->kept) {
+        memcpy(record, m->record, WIRE_FACTORY_RECORD_BYTES);
+    }
+    return m->kept;
+}
+
+static bool memory_write(void *context, const uint8_t record[WIRE_FACTORY_RECORD_BYTES])
+{
+    memory_t *m = context;
+    m->writes++;
+    if (m->failing) {
+        return false;
+    }
+    memcpy(m->record, record, WIRE_FACTORY_RECORD_BYTES);
+    m->kept = true;
+    return true;
+}
+
+/* A record of format 1 with filler `fill`, its CRC sealed over `device_id`. */
+static void sealed_record(uint8_t record[WIRE_FACTORY_RECORD_BYTES], uint8_t fill, uint64_t device_id)
+{
+    memset(record, fill, WIRE_FACTORY_RECORD_BYTES);
+    record[0] = WIRE_FACTORY_RECORD_FORMAT;
+    uint16_t crc = wire_factory_record_crc(device_id, record);
+    record[WIRE_FACTORY_RECORD_BYTES - 2] = (uint8_t)crc;
+    record[WIRE_FACTORY_RECORD_BYTES - 1] = (uint8_t)(crc >> 8);
 }
 
 /* ---- CRC and COBS ----------------------------------------------------------------------- */
@@ -246,6 +292,42 @@ static void test_every_message_round_trips(void)
     roundtrip(&m, WIRE_AT_HOST);
 }
 
+static void test_the_factory_messages_round_trip(void)
+{
+    wire_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_READ_FACTORY_CALIBRATION;
+    roundtrip(&m, WIRE_AT_DEVICE);
+    m.type = WIRE_WRITE_FACTORY_CALIBRATION;
+    sealed_record(m.u.factory_write.record, 0xA5, TEST_DEVICE_ID);
+    roundtrip(&m, WIRE_AT_DEVICE);
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_FACTORY_CALIBRATION;
+    roundtrip(&m, WIRE_AT_HOST); /* none kept: all zeros */
+    m.u.factory.stored = 1;
+    m.u.factory.answer = WIRE_FACTORY_STORAGE_FAILED;
+    memset(m.u.factory.record, 0xFF, sizeof m.u.factory.record); /* the largest frame: 62 bytes on the line */
+    uint8_t frame[WIRE_MAX_FRAME];
+    CHECK_EQ(wire_encode(&m, 1, frame, sizeof frame), WIRE_MAX_FRAME);
+    roundtrip(&m, WIRE_AT_HOST);
+}
+
+static void test_a_factory_record_is_sealed_for_one_device(void)
+{
+    uint8_t record[WIRE_FACTORY_RECORD_BYTES];
+    sealed_record(record, 0x11, TEST_DEVICE_ID);
+    CHECK(wire_factory_record_sealed(TEST_DEVICE_ID, record));
+    CHECK(!wire_factory_record_sealed(TEST_DEVICE_ID ^ 1u, record)); /* copied onto another board */
+    record[20] ^= 0x04;
+    CHECK(!wire_factory_record_sealed(TEST_DEVICE_ID, record));
+    sealed_record(record, 0x11, TEST_DEVICE_ID);
+    record[0] = 2; /* a format this firmware does not know, even with a matching CRC */
+    uint16_t crc = wire_factory_record_crc(TEST_DEVICE_ID, record);
+    record[WIRE_FACTORY_RECORD_BYTES - 2] = (uint8_t)crc;
+    record[WIRE_FACTORY_RECORD_BYTES - 1] = (uint8_t)(crc >> 8);
+    CHECK(!wire_factory_record_sealed(TEST_DEVICE_ID, record));
+}
+
 static void test_encoder_refuses_invalid_messages(void)
 {
     uint8_t frame[WIRE_MAX_FRAME];
@@ -270,6 +352,15 @@ static void test_encoder_refuses_invalid_messages(void)
     memset(&m, 0, sizeof m);
     m.type = WIRE_HELLO_REPLY;
     strcpy(m.u.hello_reply.firmware_version, "bad\tversion");
+    CHECK_EQ(wire_encode(&m, 1, frame, sizeof frame), 0);
+    memset(&m, 0, sizeof m);
+    m.type = WIRE_FACTORY_CALIBRATION;
+    m.u.factory.record[3] = 1; /* "none kept" with bytes in the record */
+    CHECK_EQ(wire_encode(&m, 1, frame, sizeof frame), 0);
+    m.u.factory.stored = 2;
+    CHECK_EQ(wire_encode(&m, 1, frame, sizeof frame), 0);
+    m.u.factory.stored = 1;
+    m.u.factory.answer = WIRE_FACTORY_LAST + 1;
     CHECK_EQ(wire_encode(&m, 1, frame, sizeof frame), 0);
 }
 
@@ -361,7 +452,7 @@ static void test_nothing_moves_before_a_handshake(void)
 {
     node_t n;
     host_t h;
-    node_init(&n, "1.0.0-test", 7, 0);
+    node_init(&n, "1.0.0-test", 7, 0, NULL);
     host_init(&h);
     send_command(&n, 5000, 5000, 0, 0);
     node_inputs_t in = healthy_inputs();
@@ -402,7 +493,7 @@ static void test_wrong_protocol_version_gets_a_reply_but_no_session(void)
 {
     node_t n;
     host_t h;
-    node_init(&n, "1.0.0-test", 7, 0);
+    node_init(&n, "1.0.0-test", 7, 0, NULL);
     host_init(&h);
     send_hello(&n, 2, 0);
     send_command(&n, 5000, 0, 0, 10);
@@ -814,6 +905,105 @@ static void test_device_counts_what_it_rejects(void)
     CHECK(t && t->u.telemetry.rx_rejected == 2); /* the bad COBS run, then the empty frame */
 }
 
+/* The node's answer to the last factory message, or NULL. */
+static const wire_msg_t *factory_answer(host_t *h, node_t *n)
+{
+    host_collect(h, n);
+    return host_last(h, WIRE_FACTORY_CALIBRATION);
+}
+
+static void write_record(node_t *n, const uint8_t *record, uint32_t now)
+{
+    wire_msg_t m = {.type = WIRE_WRITE_FACTORY_CALIBRATION};
+    memcpy(m.u.factory_write.record, record, WIRE_FACTORY_RECORD_BYTES);
+    deliver(n, &m, now);
+}
+
+static void test_the_factory_calibration_is_read_from_storage(void)
+{
+    node_t n;
+    host_t h;
+    memory_t memory = {0};
+    node_storage_t storage = {memory_read, memory_write, &memory};
+    sealed_record(memory.record, 0x42, TEST_DEVICE_ID);
+    memory.kept = true;
+
+    node_init(&n, "1.0.0-test", TEST_DEVICE_ID, WIRE_CAP_FACTORY_CALIBRATION, &storage);
+    host_init(&h);
+    send_empty(&n, WIRE_READ_FACTORY_CALIBRATION, 0);
+    CHECK(factory_answer(&h, &n) == NULL); /* no session, no answer */
+
+    send_hello(&n, WIRE_PROTOCOL_VERSION, 10);
+    send_empty(&n, WIRE_READ_FACTORY_CALIBRATION, 20);
+    const wire_msg_t *a = factory_answer(&h, &n);
+    CHECK(a != NULL);
+    if (a) {
+        CHECK_EQ(a->u.factory.stored, 1);
+        CHECK_EQ(a->u.factory.answer, WIRE_FACTORY_READ);
+        CHECK(memcmp(a->u.factory.record, memory.record, WIRE_FACTORY_RECORD_BYTES) == 0);
+    }
+
+    memory.kept = false; /* a board on which none was ever written */
+    send_empty(&n, WIRE_READ_FACTORY_CALIBRATION, 30);
+    a = factory_answer(&h, &n);
+    CHECK(a && a->u.factory.stored == 0 && a->u.factory.record[0] == 0);
+
+    open_with_storage(&n, &h, NULL); /* no storage at all */
+    send_empty(&n, WIRE_READ_FACTORY_CALIBRATION, 40);
+    a = factory_answer(&h, &n);
+    CHECK(a && a->u.factory.stored == 0);
+    CHECK_EQ(memory.writes, 0); /* reading never writes */
+}
+
+static void test_a_factory_write_needs_stopped_motors_and_a_record_sealed_for_this_device(void)
+{
+    node_t n;
+    host_t h;
+    memory_t memory = {0};
+    node_storage_t storage = {memory_read, memory_write, &memory};
+    open_with_storage(&n, &h, &storage);
+    node_inputs_t in = healthy_inputs();
+    node_outputs_t out;
+    uint8_t record[WIRE_FACTORY_RECORD_BYTES];
+    sealed_record(record, 0x33, TEST_DEVICE_ID);
+
+    send_command(&n, 3000, 0, 0, 1000);
+    node_tick(&n, 2000, 1000, &in, &out);
+    write_record(&n, record, 2500); /* a command is in force */
+    const wire_msg_t *a = factory_answer(&h, &n);
+    CHECK(a && a->u.factory.answer == WIRE_FACTORY_REFUSED_MOTORS_ON && a->u.factory.stored == 0);
+    CHECK_EQ(memory.writes, 0);
+
+    node_tick(&n, 101000, 1000, &in, &out); /* the watchdog stops the motors */
+    CHECK_EQ(out.duty[0], 0);
+    uint8_t other[WIRE_FACTORY_RECORD_BYTES];
+    sealed_record(other, 0x33, TEST_DEVICE_ID + 1u);
+    write_record(&n, other, 102000); /* another board's record */
+    a = factory_answer(&h, &n);
+    CHECK(a && a->u.factory.answer == WIRE_FACTORY_REFUSED_RECORD);
+    CHECK_EQ(memory.writes, 0);
+
+    memory.failing = true;
+    write_record(&n, record, 103000);
+    a = factory_answer(&h, &n);
+    CHECK(a && a->u.factory.answer == WIRE_FACTORY_STORAGE_FAILED && a->u.factory.stored == 0);
+
+    memory.failing = false;
+    write_record(&n, record, 104000);
+    a = factory_answer(&h, &n);
+    CHECK(a && a->u.factory.answer == WIRE_FACTORY_WRITTEN && a->u.factory.stored == 1);
+    CHECK(a && memcmp(a->u.factory.record, record, sizeof record) == 0);
+    CHECK(memcmp(memory.record, record, sizeof record) == 0);
+
+    in.touch[0] = in.touch[1] = 300;
+    send_empty(&n, WIRE_RELEASE, 105000); /* a release moves the plungers */
+    sealed_record(other, 0x44, TEST_DEVICE_ID);
+    write_record(&n, other, 105500);
+    a = factory_answer(&h, &n);
+    CHECK(a && a->u.factory.answer == WIRE_FACTORY_REFUSED_MOTORS_ON);
+    CHECK(memcmp(memory.record, record, sizeof record) == 0); /* what was kept stays */
+}
+
 static void test_the_drive_stage_adds_a_load_aware_friction_boost(void)
 {
     CHECK_EQ(node_drive_duty(0, 2000), 0);            /* off stays off */
@@ -834,6 +1024,8 @@ int main(void)
     test_cobs_vectors();
     test_cobs_rejects_bad_encodings();
     test_every_message_round_trips();
+    test_the_factory_messages_round_trip();
+    test_a_factory_record_is_sealed_for_one_device();
     test_encoder_refuses_invalid_messages();
     test_receiver_counts_every_reject_reason();
     test_sequence_wraps();
@@ -860,5 +1052,7 @@ int main(void)
     test_telemetry_keeps_its_rate_when_ticks_are_serviced_late();
     test_device_counts_what_it_rejects();
     test_the_drive_stage_adds_a_load_aware_friction_boost();
+    test_the_factory_calibration_is_read_from_storage();
+    test_a_factory_write_needs_stopped_motors_and_a_record_sealed_for_this_device();
     return check_report("test_core");
 }

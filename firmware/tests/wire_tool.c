@@ -4,7 +4,7 @@
  *   wire_tool encode              < lines    each line "TYPE SEQ FIELD..." becomes one frame
  *
  * A message line is the type (decimal), the sequence number and the payload fields in wire
- * order, integers in decimal; the firmware version string is written in hex. */
+ * order, integers in decimal; the firmware version string and factory records are written in hex. */
 #include <inttypes.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -18,6 +18,14 @@ static void print_config(const wire_config_t *c)
     for (int ch = 0; ch < 2; ch++) {
         const wire_channel_limits_t *l = &c->limits[ch];
         printf(" %u %u %u %u", l->max_pressure_counts, l->plunger_min_counts, l->plunger_max_counts, l->touch_threshold_counts);
+    }
+}
+
+static void print_hex(const uint8_t *bytes, size_t n)
+{
+    printf(" ");
+    for (size_t i = 0; i < n; i++) {
+        printf("%02x", bytes[i]);
     }
 }
 
@@ -55,6 +63,13 @@ static void print_message(const wire_msg_t *m)
     case WIRE_FAULT:
         printf(" %u %u %" PRId32 " %" PRId32, m->u.fault.code, m->u.fault.channel, m->u.fault.value, m->u.fault.limit);
         break;
+    case WIRE_WRITE_FACTORY_CALIBRATION:
+        print_hex(m->u.factory_write.record, WIRE_FACTORY_RECORD_BYTES);
+        break;
+    case WIRE_FACTORY_CALIBRATION:
+        printf(" %u %u", m->u.factory.stored, m->u.factory.answer);
+        print_hex(m->u.factory.record, WIRE_FACTORY_RECORD_BYTES);
+        break;
     default:
         break;
     }
@@ -85,6 +100,17 @@ static long long field(void)
 {
     const char *token = strtok(NULL, " \n");
     return token ? strtoll(token, NULL, 10) : 0;
+}
+
+/* The next field as `n` bytes of hex. */
+static void read_hex(uint8_t *bytes, size_t n)
+{
+    const char *hex = strtok(NULL, " \n");
+    for (size_t i = 0; hex && i < n && hex[2 * i] && hex[2 * i + 1]; i++) {
+        unsigned byte;
+        sscanf(hex + 2 * i, "%2x", &byte);
+        bytes[i] = (uint8_t)byte;
+    }
 }
 
 static void read_config(wire_config_t *c)
@@ -162,6 +188,14 @@ static int encode(void)
             m.u.fault.channel = (uint8_t)field();
             m.u.fault.value = (int32_t)field();
             m.u.fault.limit = (int32_t)field();
+            break;
+        case WIRE_WRITE_FACTORY_CALIBRATION:
+            read_hex(m.u.factory_write.record, WIRE_FACTORY_RECORD_BYTES);
+            break;
+        case WIRE_FACTORY_CALIBRATION:
+            m.u.factory.stored = (uint8_t)field();
+            m.u.factory.answer = (uint8_t)field();
+            read_hex(m.u.factory.record, WIRE_FACTORY_RECORD_BYTES);
             break;
         default:
             break;

@@ -5,13 +5,19 @@ import re
 import os
 import signal
 import subprocess
+from argparse import Namespace
+from datetime import datetime, timezone
 from types import SimpleNamespace
 
 import pytest
 
 from app.cli import main
 from app.commands import rig as rig_command
-from tests.emulated_rigs import EXO, realtime_allowed, true_calibration
+from exo_driver.calibration import CalibrationStore
+from exo_driver.emulator import FACTORY_CALIBRATED_AT, EmulatedDevice
+from exo_driver.serial_rig import SerialRig
+from exo_driver.standin_finger import StandInFinger
+from tests.emulated_rigs import EMULATOR_SEED, EXO, realtime_allowed, served, true_calibration
 from tests.exo_driver.test_calibration import Patient
 
 
@@ -45,15 +51,26 @@ def test_the_one_mbed_is_found_without_a_port(monkeypatch, emulator, data_dir, c
     assert f"port          {emulator.path}" in capsys.readouterr().out
 
 
-def test_check_shows_the_device_its_calibration_and_readings(emulator, data_dir, capsys):
+def test_check_shows_the_device_its_factory_calibration_and_readings(emulator, data_dir, capsys):
     assert main(["rig", "check", "--port", emulator.path, "--readings", "3"]) == 0
     out = capsys.readouterr().out
     device_id = true_calibration().device_id
-    assert "firmware      1.0.0-emulator (wire protocol 1)" in out
+    assert "firmware      1.1.0-emulator (wire protocol 1)" in out
     assert f"device id     {device_id}" in out
-    assert f"calibration   none: run `exo-session rig calibrate --port {emulator.path}`" in out
-    assert sum(line.startswith("raw plunger") for line in out.splitlines()) == 3
+    assert "factory calibration" in next(line for line in out.splitlines() if line.startswith("capabilities"))
+    assert (f"calibration   the rig's factory calibration of {FACTORY_CALIBRATED_AT} (one of your own overrides "
+            f"it: run `exo-session rig calibrate --port {emulator.path}`)") in out
+    assert sum(line.startswith("MCP PIP DIP ") and " kPa   | raw plunger" in line for line in out.splitlines()) == 3
     assert "host decoder  accepted" in out and "status        session, watchdog" in out
+
+
+@pytest.mark.wall_clock
+def test_check_of_a_rig_without_any_calibration_says_what_to_do_and_shows_raw_counts(data_dir, capsys):
+    with served(EmulatedDevice(StandInFinger(), EMULATOR_SEED, factory_calibration=False)) as path:
+        assert main(["rig", "check", "--port", path, "--readings", "2"]) == 0
+    out = capsys.readouterr().out
+    assert f"calibration   none: run `exo-session rig calibrate --port {path}`" in out
+    assert sum(line.startswith("raw plunger") for line in out.splitlines()) == 2
 
 
 def test_a_port_that_does_not_exist_is_one_line(data_dir, capsys):
@@ -75,7 +92,35 @@ def test_calibrate_answers_prompts_stores_the_file_and_check_uses_it(emulator, d
     assert json.loads(path.read_text())["device_id"] == device_id
     assert main(["rig", "check", "--port", emulator.path, "--readings", "2"]) == 0
     out = capsys.readouterr().out
-    assert f"({path})" in out and " kPa   | raw plunger" in out
+    assert f"({path}); it overrides the rig's factory calibration of {FACTORY_CALIBRATED_AT}\n" in out
+    assert "calibration   yours of 20" in out and " kPa   | raw plunger" in out
+
+
+def test_calibrate_factory_keeps_the_result_in_the_rig_where_every_host_finds_it(emulator, data_dir, monkeypatch,
+                                                                                capsys):
+    patient = Patient(emulator.finger)
+    with monkeypatch.context() as m:
+        m.setattr("builtins.input", patient.ask)
+        m.setattr(rig_command, "print", lambda *args: patient.say(" ".join(map(str, args))), raising=False)
+        assert rig_command.run_calibrate(Namespace(port=emulator.path, factory=True)) == 0
+    device_id = true_calibration().device_id
+    assert patient.prompts[0] == "The rig keeps a factory calibration already: this one replaces it."
+    assert patient.prompts[-1] == f"Stored the factory calibration of rig {device_id} in the rig."
+    assert not (data_dir / "calibration").exists()  # nothing of the user's
+
+    assert main(["rig", "check", "--port", emulator.path, "--readings", "1"]) == 0
+    (line,) = [line for line in capsys.readouterr().out.splitlines() if line.startswith("calibration")]
+    today = datetime.now(timezone.utc).date().isoformat()
+    assert line.startswith(f"calibration   the rig's factory calibration of {today}T")
+    rig = SerialRig(emulator.path, CalibrationStore(data_dir))
+    rig.start()
+    try:
+        kept = rig.calibration
+    finally:
+        rig.close()
+    assert kept.calibrated_at.startswith(today)
+    for m, t in zip(kept.joint_deg, true_calibration().joint_deg):  # and it reads the finger right
+        assert m.value(t.counts(60.0)) == pytest.approx(60.0, abs=1.5)
 
 
 def test_calibrate_with_a_finger_that_never_bends_fails_clearly(emulator_process, data_dir):

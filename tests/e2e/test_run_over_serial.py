@@ -7,12 +7,14 @@ import pytest
 
 from app.loop_tuning import loop_priority
 from exo_driver.clock import MonotonicClock, SyntheticClock
+from exo_driver.emulator import EmulatedDevice
 from exo_driver.finger import SimulatedFinger
 from exo_driver.serial_rig import SerialRig
+from exo_driver.standin_finger import StandInFinger
 from exo_driver.session import build_executor
 from protocols import load_protocol_file, protocol_to_toml, resolve_protocol, validate_protocol
 from protocols.records import SessionStatus
-from tests.emulated_rigs import EMULATOR_SEED, EXO, RELAXED_DEADLINES, in_a_thread, true_calibration
+from tests.emulated_rigs import EMULATOR_SEED, EXO, RELAXED_DEADLINES, in_a_thread, served, true_calibration
 
 
 @pytest.fixture
@@ -81,13 +83,18 @@ def test_a_session_over_the_emulator_matches_the_simulated_rig(emulator_process,
         assert result.max_overshoot_deg < protocol.overshoot_tolerance_deg
 
 
-def test_an_uncalibrated_rig_is_one_line_and_nothing_moves(emulator_process, short_protocol, tmp_path):
-    _, device = emulator_process
-    env = {**os.environ, "EXO_SESSION_DATA_DIR": str(tmp_path / "empty")}
-    result = subprocess.run([EXO, "run", "--protocol", str(short_protocol), "--rig", device], capture_output=True,
-                            text=True, env=env)
+@pytest.mark.wall_clock
+def test_an_uncalibrated_rig_is_one_line_and_nothing_moves(short_protocol, tmp_path):
+    """A board on which no factory calibration was ever written, and no calibration of one's own."""
+    finger = StandInFinger()
+    with served(EmulatedDevice(finger, EMULATOR_SEED, factory_calibration=False)) as device:
+        env = {**os.environ, "EXO_SESSION_DATA_DIR": str(tmp_path / "empty")}
+        result = subprocess.run([EXO, "run", "--protocol", str(short_protocol), "--rig", device], capture_output=True,
+                                text=True, env=env)
     assert result.returncode == 1
-    assert len(result.stderr.strip().splitlines()) == 1 and "calibrat" in result.stderr
+    assert result.stderr == (f"exo-session run: the rig {true_calibration().device_id} on {device} is not calibrated: "
+                             f"run `exo-session rig calibrate --port {device}`\n")
+    assert finger.piston_m == [0.0, 0.0]
 
 
 def test_killing_the_emulator_mid_session_ends_it_in_the_safe_state_with_the_event(emulator_process, short_protocol):

@@ -9,21 +9,22 @@ from exo_driver.emulated_firmware import FW_MAX_PRESSURE_COUNTS, RELEASE_DUTY
 from exo_driver.emulator import TICK_US, EmulatedDevice, SensorCharacteristics
 from exo_driver.rig import RigReading
 from exo_driver.standin_finger import StandInFinger
-from exo_driver.wire import Command, FrameDecoder, Hello, Release, Status, encode_frame
+from exo_driver.wire import Command, FrameDecoder, Hello, ReadFactoryCalibration, Release, Status, encode_frame
 
 
 class Host:
     """Plays the host on the device's own timeline: frames in, everything it sends decoded."""
 
-    def __init__(self, seed: int = 1) -> None:
+    def __init__(self, seed: int = 1, factory_calibration: bool = True) -> None:
         self.finger = StandInFinger()
-        self.device = EmulatedDevice(self.finger, seed)
+        self.device = EmulatedDevice(self.finger, seed, factory_calibration)
         self.device.start()
         self.decoder = FrameDecoder("host")
         self.seq = 0
         self.now_us = 0
         self.telemetry: list[wire.Telemetry] = []
         self.faults: list[wire.Fault] = []
+        self.factory: list[wire.FactoryCalibration] = []
 
     def send(self, message) -> int:
         self.seq += 1
@@ -37,6 +38,8 @@ class Host:
                 self.telemetry.append(message)
             elif isinstance(message, wire.Fault):
                 self.faults.append(message)
+            elif isinstance(message, wire.FactoryCalibration):
+                self.factory.append(message)
 
     def run(self, seconds: float, command=None) -> None:
         for _ in range(round(seconds * 1e6 / TICK_US)):
@@ -111,6 +114,34 @@ def test_raw_counts_follow_each_devices_own_gain_and_offset():
     assert counts.pressure[0] == round(a.pressure_counts_at_zero[0] + a.pressure_counts_per_pa[0] * 10e3)
     assert counts.flex[1] == round(a.flex_counts_straight[1] + a.flex_counts_per_deg[1] * 60.0)
     assert counts.touch == (300, 300)  # loaded
+
+
+@pytest.mark.parametrize("seed", [0, 1, 7])
+def test_the_device_keeps_its_sensors_true_calibration_as_its_factory_calibration(seed):
+    from exo_driver.factory_calibration import factory_calibration
+    from tests.emulated_rigs import true_calibration
+
+    host = Host(seed)
+    host.send(Hello())
+    host.send(ReadFactoryCalibration())
+    host.tick()
+    (answer,) = host.factory
+    truth = true_calibration(seed)
+    kept = factory_calibration(answer, truth.device_id)
+    assert kept.calibrated_at == emulator.FACTORY_CALIBRATED_AT
+    for group in ("joint_deg", "piston_m", "pressure_pa"):  # to the record's resolution
+        for m, t in zip(getattr(kept, group), getattr(truth, group)):
+            assert m.counts_at_zero == pytest.approx(t.counts_at_zero, abs=1 / 32)
+            assert m.per_count == pytest.approx(t.per_count, rel=2e-5)
+
+
+def test_a_blank_device_keeps_no_factory_calibration():
+    host = Host(factory_calibration=False)
+    host.send(Hello())
+    host.send(ReadFactoryCalibration())
+    host.tick()
+    assert [a.stored for a in host.factory] == [False]
+    assert host.device.firmware.capabilities & wire.Capability.FACTORY_CALIBRATION  # it can keep one
 
 
 def test_nothing_moves_without_a_handshake():

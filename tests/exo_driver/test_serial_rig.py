@@ -11,14 +11,16 @@ from dataclasses import replace
 import pytest
 
 from exo_driver import wire
-from exo_driver.calibration import CalibrationError, CalibrationStore
+from exo_driver.calibration import CalibrationError, CalibrationStore, LinearMap
 from exo_driver.emulated_firmware import FW_MAX_PRESSURE_COUNTS
+from exo_driver.emulator import EmulatedDevice
 from exo_driver.clock import MonotonicClock
 from exo_driver.rig import RELEASE, RigCommand
 from exo_driver.serial_link import LinkMonitor, RigError, SerialLink
 from exo_driver.serial_rig import SerialRig
+from exo_driver.standin_finger import StandInFinger
 from exo_driver.wire import FrameDecoder, HelloReply, Status, Telemetry, encode_frame
-from tests.emulated_rigs import PRODUCT_LINK_TIMEOUT_S, true_calibration
+from tests.emulated_rigs import EMULATOR_SEED, PRODUCT_LINK_TIMEOUT_S, served, true_calibration
 
 pytestmark = pytest.mark.wall_clock  # real pyserial to real ptys, with the link's timeouts
 
@@ -68,7 +70,7 @@ def test_the_first_reason_for_a_loss_wins():
 def test_readings_are_calibrated_si_values_of_the_finger(emulator):
     rig = SerialRig(emulator.path, true_calibration())
     info = rig.start()
-    assert info.name == emulator.path and info.firmware_version == "1.0.0-emulator" and info.simulated
+    assert info.name == emulator.path and info.firmware_version == "1.1.0-emulator" and info.simulated
     try:
         readings = drive(rig, RigCommand(duty=(0.4, 0.3)), 0.6) + drive(rig, RigCommand(), 0.3)
     finally:
@@ -157,10 +159,64 @@ def test_the_device_limits_come_from_the_calibration(emulator):
         rig.close()
 
 
-def test_an_uncalibrated_rig_says_how_to_calibrate(emulator, tmp_path):
-    rig = SerialRig(emulator.path, CalibrationStore(tmp_path))
-    with pytest.raises(CalibrationError, match=f"not calibrated: run `exo-session rig calibrate --port {emulator.path}`"):
-        rig.start()
+def _reading_of(rig, finger, angles):
+    """What `rig` reads once the stand-in finger is held at `angles`."""
+    rig.start()
+    try:
+        finger.bend(angles)
+        return _reading_where(rig, lambda r: abs(r.joint_deg[1] - angles[1]) < 10)
+    finally:
+        rig.close()
+
+
+def _reading_where(rig, condition, seconds=5.0):
+    clock = MonotonicClock()
+    deadline = clock.now() + seconds
+    while (reading := rig.read()) is None or not condition(reading):
+        assert clock.now() < deadline, "no such reading"
+        clock.sleep_until(clock.now() + 0.005)
+    return reading
+
+
+def test_without_a_calibration_of_ones_own_the_rig_runs_on_its_factory_calibration(emulator, tmp_path):
+    reading = _reading_of(SerialRig(emulator.path, CalibrationStore(tmp_path)), emulator.finger, (20.0, 45.0, 30.0))
+    assert reading.joint_deg == pytest.approx((20.0, 45.0, 30.0), abs=0.6)
+    assert reading.piston_m == pytest.approx(tuple(emulator.finger.piston_m), abs=5e-5)
+    assert reading.pressure_pa == pytest.approx((0.0, 0.0), abs=250)
+    assert not (tmp_path / "calibration").exists()
+
+
+def test_ones_own_calibration_overrides_the_factory_one(emulator, tmp_path):
+    truth = true_calibration()
+    mcp = truth.joint_deg[0]
+    own = replace(truth, joint_deg=(LinearMap(mcp.counts(10.0), mcp.per_count),) + truth.joint_deg[1:])  # 10° less
+    store = CalibrationStore(tmp_path)
+    store.save(own)
+    reading = _reading_of(SerialRig(emulator.path, store), emulator.finger, (40.0, 45.0, 30.0))
+    assert reading.joint_deg == pytest.approx((30.0, 45.0, 30.0), abs=0.6)
+
+
+def test_a_damaged_factory_calibration_is_refused_and_nothing_moves(tmp_path):
+    finger = StandInFinger()
+    device = EmulatedDevice(finger, EMULATOR_SEED)
+    record = bytearray(device.storage.record)
+    record[9] ^= 0x01  # one bit of the MCP gain
+    device.storage.record = bytes(record)
+    with served(device) as path:
+        piston = tuple(finger.piston_m)
+        with pytest.raises(CalibrationError) as refused:
+            SerialRig(path, CalibrationStore(tmp_path)).start()
+        assert tuple(finger.piston_m) == piston
+    assert str(refused.value) == (f"the rig {true_calibration().device_id} on {path} is not calibrated: the rig's "
+                                  f"factory calibration is refused: its CRC does not match (the record is damaged, "
+                                  f"or was written for another rig): run `exo-session rig calibrate --port {path}`")
+
+
+def test_a_rig_without_a_factory_calibration_says_how_to_calibrate(tmp_path):
+    with served(EmulatedDevice(StandInFinger(), EMULATOR_SEED, factory_calibration=False)) as path:
+        rig = SerialRig(path, CalibrationStore(tmp_path))
+        with pytest.raises(CalibrationError, match=f"not calibrated: run `exo-session rig calibrate --port {path}`$"):
+            rig.start()
 
 
 def test_another_devices_calibration_is_refused(emulator):

@@ -12,8 +12,9 @@ from hypothesis import strategies as st
 
 from exo_driver import wire
 from exo_driver.wire import (
-    ChannelLimits, Command, Configure, Configured, EmergencyStop, Fault, FrameDecoder, Heartbeat, Hello, HelloReply,
-    InvalidMessage, Release, Telemetry, encode_frame,
+    ChannelLimits, Command, Configure, Configured, EmergencyStop, FactoryAnswer, FactoryCalibration, Fault,
+    FrameDecoder, Heartbeat, Hello, HelloReply, InvalidMessage, ReadFactoryCalibration, Release, Telemetry,
+    WriteFactoryCalibration, encode_frame,
 )
 from tests.wire_streams import FrameSource, ReferenceReceiver, chunks, random_message, seal
 
@@ -35,11 +36,13 @@ def configs(cls):
 
 
 printable = st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E), min_size=1, max_size=16)
+records = st.binary(min_size=wire.FACTORY_RECORD_BYTES, max_size=wire.FACTORY_RECORD_BYTES)
 host_messages = st.one_of(
     st.builds(Hello, u16),
     configs(Configure),
     st.builds(Command, st.tuples(duties, duties), st.integers(0, 1)),
     st.just(Heartbeat()), st.just(Release()), st.just(EmergencyStop()),
+    st.just(ReadFactoryCalibration()), st.builds(WriteFactoryCalibration, records),
 )
 device_messages = st.one_of(
     st.builds(HelloReply, u16, st.integers(0, 2**32 - 1), st.integers(0, 2**64 - 1), printable),
@@ -49,6 +52,9 @@ device_messages = st.one_of(
               st.tuples(duties, duties), u16),
     st.builds(Fault, st.integers(1, 9), st.sampled_from((0, 1, wire.NO_CHANNEL)), st.integers(-2**31, 2**31 - 1),
               st.integers(-2**31, 2**31 - 1)),
+    st.builds(FactoryCalibration, st.just(True), st.sampled_from(list(FactoryAnswer)), records),
+    st.builds(FactoryCalibration, st.just(False), st.sampled_from(list(FactoryAnswer)),
+              st.just(bytes(wire.FACTORY_RECORD_BYTES))),
 )
 
 
@@ -113,6 +119,10 @@ def _fields(config):
     Fault(10, 0, 0, 0),
     Fault(1, 2, 0, 0),
     Hello(70000),
+    WriteFactoryCalibration(bytes(52)),
+    FactoryCalibration(True, 5, bytes(53)),
+    FactoryCalibration(False, 0, b"\x01" + bytes(52)),  # "none kept" with bytes in the record
+    FactoryCalibration(True, 0, bytes(54)),
 ])
 def test_the_encoder_refuses_messages_out_of_range(message):
     with pytest.raises(InvalidMessage):
@@ -176,6 +186,24 @@ def test_junk_without_a_delimiter_does_not_grow_memory():
     frame = encode_frame(Fault(1, 0, 0, 0), 1)
     assert [f.message for f in decoder.feed(b"\0" + frame)] == [Fault(1, 0, 0, 0)]
     assert decoder.rejected["oversize"] == 1 and decoder.rejected_total == 1
+
+
+def test_the_factory_calibration_is_the_largest_frame_and_fits_the_receiver():
+    frame = encode_frame(FactoryCalibration(True, FactoryAnswer.WRITTEN, b"\xff" * wire.FACTORY_RECORD_BYTES), 1)
+    assert len(frame) == 62 and len(frame) - 1 <= wire.MAX_ENCODED
+
+
+def test_a_stored_flag_other_than_0_or_1_is_invalid():
+    decoder, frames = _decoder_after("host", seal(b"\x85\x01\x00\x02\x00" + bytes(wire.FACTORY_RECORD_BYTES)))
+    assert frames == [] and decoder.rejected["invalid"] == 1
+
+
+def test_a_factory_record_is_sealed_over_its_device_id():
+    record = bytes([wire.FACTORY_RECORD_FORMAT]) + bytes(range(50))
+    record += struct.pack("<H", crc_hqx(struct.pack("<Q", 0xE301_0000_0000_0007) + record, 0xFFFF))
+    assert wire.factory_record_sealed(0xE301_0000_0000_0007, record)
+    assert not wire.factory_record_sealed(0xE301_0000_0000_0006, record)
+    assert not wire.factory_record_sealed(0xE301_0000_0000_0007, b"\x02" + record[1:])
 
 
 def test_firmware_version_padding_must_be_nul():

@@ -1,8 +1,9 @@
 """The emulator's firmware (exo_driver.emulated_firmware) behaves exactly as firmware/core/node.c.
 
-Random scripts of host frames (valid, broken, silent spells) and sensor readings (crossing
-every limit, rails, the E-stop button) drive both; motor outputs and every byte each one
-puts on the line must be identical.
+Random scripts of host frames (valid, broken, silent spells, factory calibration reads and
+writes), sensor readings (crossing every limit, rails, the E-stop button) and storage that
+sometimes fails drive both; motor outputs and every byte each one puts on the line must be
+identical.
 """
 
 import random
@@ -11,9 +12,12 @@ import subprocess
 import pytest
 
 from exo_driver import wire
-from exo_driver.emulated_firmware import EmulatedFirmware, Inputs
-from exo_driver.wire import Command, Configure, EmergencyStop, Heartbeat, Hello, Release, encode_frame
-from tests.wire_streams import FrameSource, random_limits
+from exo_driver.emulated_firmware import EmulatedFirmware, Inputs, MemoryStorage
+from exo_driver.wire import (
+    Command, Configure, EmergencyStop, Heartbeat, Hello, ReadFactoryCalibration, Release, WriteFactoryCalibration,
+    encode_frame,
+)
+from tests.wire_streams import FrameSource, random_limits, sealed_record
 
 FIRMWARE_VERSION, DEVICE_ID, CAPABILITIES = "1.0.0-twin", 0xFEEDFACECAFEBEEF, 0x97
 
@@ -60,6 +64,10 @@ def random_script(seed: int, ticks: int = 3000) -> list[str]:
                                         rng.randint(500, 3000), (random_limits(rng), random_limits(rng))))
             elif roll < 0.80:
                 data += frame(Heartbeat())
+            elif roll < 0.81:
+                data += frame(ReadFactoryCalibration())
+            elif roll < 0.82:
+                data += frame(WriteFactoryCalibration(_factory_record(rng)))
             elif roll < 0.85:
                 data += junk.make(rng.choice(("bit-flip", "junk", "stale", "wrong-type", "field", "empty")))
             if data:
@@ -71,6 +79,8 @@ def random_script(seed: int, ticks: int = 3000) -> list[str]:
         flex = [_walk(rng, f, 0, 4095, 20) for f in flex]
         if rng.random() < 0.003:
             button = not button
+        if rng.random() < 0.002:
+            lines.append(f"w {int(rng.random() < 0.5)}")
         now = (now + period) & 0xFFFFFFFF
         serviced = (now + rng.randrange(period * 2 // 5)) & 0xFFFFFFFF  # the main loop services ticks late
         lines.append(f"t {serviced} {period} {plunger[0]} {pressure[0]} {touch[0]} {plunger[1]} {pressure[1]} {touch[1]} "
@@ -78,11 +88,29 @@ def random_script(seed: int, ticks: int = 3000) -> list[str]:
     return lines
 
 
+def _factory_record(rng) -> bytes:
+    """Mostly sealed for this device; some for another, some damaged, some not records at all."""
+    roll = rng.random()
+    if roll < 0.6:
+        return sealed_record(rng, DEVICE_ID)
+    if roll < 0.75:
+        return sealed_record(rng, DEVICE_ID ^ 1)
+    if roll < 0.9:
+        record = bytearray(sealed_record(rng, DEVICE_ID))
+        record[rng.randrange(len(record))] ^= 1 << rng.randrange(8)
+        return bytes(record)
+    return rng.randbytes(wire.FACTORY_RECORD_BYTES)
+
+
 def run_in_python(script: list[str]) -> list[str]:
-    node = EmulatedFirmware(FIRMWARE_VERSION, DEVICE_ID, CAPABILITIES)
+    storage = MemoryStorage()
+    node = EmulatedFirmware(FIRMWARE_VERSION, DEVICE_ID, CAPABILITIES, storage)
     out = []
     for line in script:
         fields = line.split()
+        if fields[0] == "w":
+            storage.failing = fields[1] == "1"
+            continue
         if fields[0] == "r":
             node.receive(bytes.fromhex(fields[2]), int(fields[1]))
             continue
@@ -124,3 +152,16 @@ def test_the_scripts_reach_every_protection():
                         seen_status |= message.status
     assert seen_faults == set(wire.FaultCode) - {wire.FaultCode.RELEASE_TIMEOUT}
     assert seen_status == wire.STATUS_KNOWN & ~wire.Status.RELEASE_TIMEOUT
+
+
+def test_the_scripts_reach_every_factory_calibration_answer():
+    """Reads and writes that are kept, refused for running motors, refused as another board's
+    or damaged, and lost to failing storage: the twin agrees on each only if each happens."""
+    answers = set()
+    for seed in range(12):
+        decoder = wire.FrameDecoder("host")
+        for line in run_in_python(random_script(seed)):
+            if line.startswith("x "):
+                answers |= {m.answer for _, m in decoder.feed(bytes.fromhex(line[2:]))
+                            if isinstance(m, wire.FactoryCalibration)}
+    assert answers == set(wire.FactoryAnswer)
