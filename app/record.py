@@ -32,9 +32,13 @@ def calendar_date(text: str) -> date:
         raise argparse.ArgumentTypeError(f"expected a date as YYYY-MM-DD, got {text!r}") from None
 
 
+DAY_HELP = "day, inclusive, in the patient's time zone (their newest assignment's; UTC if none)"
+
+
 def add_date_range_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--from", dest="first", type=calendar_date, metavar="YYYY-MM-DD", help="first day (UTC), inclusive")
-    parser.add_argument("--to", dest="last", type=calendar_date, metavar="YYYY-MM-DD", help="last day (UTC), inclusive")
+    parser.add_argument("--from", dest="first", type=calendar_date, metavar="YYYY-MM-DD", help=f"first {DAY_HELP}")
+    parser.add_argument("--to", dest="last", type=calendar_date, metavar="YYYY-MM-DD",
+                        help=f"last {DAY_HELP}; default: today")
 
 
 def check_date_range(args: argparse.Namespace, prog: str) -> None:

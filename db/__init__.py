@@ -15,7 +15,8 @@ _HOMES = {
     "NotFoundError": "errors", "RecordError": "errors",
     "SessionRecorder": "recorder", "sweep_unfinished_sessions": "recorder",
     **dict.fromkeys((
-        "add_clinician", "add_patient", "assign_protocol", "get_clinician", "get_patient", "list_clinicians",
+        "add_clinician", "add_patient", "assign_protocol", "change_assignment", "end_assignment", "get_clinician",
+        "get_patient", "list_clinicians",
         "list_patients", "patient_assignments", "patient_sessions", "protocol_versions", "record_comfort",
         "session_samples", "set_clinician_passphrase_hash", "store_protocol_version", "update_patient"), "store"),
 }

@@ -10,14 +10,19 @@ the record of a real rig has no true angle; `true_deg` exists only in simulation
   deficits; the ASSH norm for a finger is 260°;
 - tracking error: mean |measured − target| over every sample of the controlled joints;
 - overshoot: the largest `max_overshoot_deg` of the session's step results;
-- comfort: the patient's pain report (0–10) after the session.
+- comfort: the patient's pain report (0–10) after the session;
+- a figure's start and end over a period (what the review and the report show as "57 → 85"):
+  its median over the first and over the last completed sessions of the period, five at each
+  end, or half of them (rounded down, at least one) when there are fewer than ten.
 Everything is read from the session rows' summary columns, so a year of sessions is one query.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
+from statistics import median
 
 from sqlalchemy import inspect, select
 from sqlalchemy.engine import Engine
@@ -26,9 +31,11 @@ from db.audit import record_session
 from db.models import ComfortReport, TherapySession
 from db.schedule import WeekAdherence, occurrences, weekly_adherence
 from db.store import get_patient
-from protocols.records import JOINTS
+from protocols.records import JOINTS, SessionStatus
 
 TAM_NORM_DEG = 260.0
+#: Completed sessions at each end of a period whose median is its start and its end figure.
+PERIOD_END_SESSIONS = 5
 
 
 @dataclass(frozen=True)
@@ -81,6 +88,31 @@ class Progress:
         """Of the sessions due so far in the period, the share done (WeekAdherence.ratio over all weeks)."""
         decided = sum(w.decided for w in self.weeks)
         return sum(w.done for w in self.weeks) / decided if decided else None
+
+
+@dataclass(frozen=True)
+class PeriodChange:
+    """A figure at the start and at the end of a period, and how many sessions make each end."""
+    start: float | None
+    end: float | None
+    sessions: int
+
+    @property
+    def change(self) -> float | None:
+        return None if self.start is None or self.end is None else self.end - self.start
+
+
+def period_change(sessions: Sequence[SessionProgress], figure: Callable[[SessionProgress], float | None]) -> PeriodChange:
+    """The figure's median over the first and over the last completed sessions (in time order) that have it.
+
+    Completed only: a session stopped or tripped part way did not go through every pose. A
+    median of several, not one session, so that one bad day does not make the trend.
+    """
+    values = [v for s in sessions if s.status == SessionStatus.COMPLETED and (v := figure(s)) is not None]
+    if not values:
+        return PeriodChange(None, None, 0)
+    n = max(1, min(PERIOD_END_SESSIONS, len(values) // 2))
+    return PeriodChange(median(values[:n]), median(values[-n:]), n)
 
 
 #: The session columns progress needs: a year of sessions is one narrow query.

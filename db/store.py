@@ -8,7 +8,7 @@ import hashlib
 import json
 import re
 from collections.abc import Mapping
-from datetime import date, datetime, timezone
+from datetime import date, datetime, time, timezone
 from typing import Any
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
@@ -193,29 +193,118 @@ def assign_protocol(
     """Prescribe a protocol version on an RFC 5545 RRULE (e.g. "FREQ=DAILY;BYHOUR=9,14,19;BYMINUTE=0").
 
     The rule is expanded in `timezone_name` from `starts_at` (the DTSTART), so "9:00" stays
-    9:00 local time across daylight-saving changes.
+    9:00 local time across daylight-saving changes. The same prescription again while one is
+    in force is refused: the patient would be asked for every session twice.
     """
-    from db.schedule import parse_rule
+    patient = get_patient(engine, patient_identifier)
+    with record_session(engine, actor) as orm:
+        row = _new_assignment(orm, patient, protocol_version_id, rrule, starts_at, ends_at, timezone_name,
+                              clinician_identifier)
+        orm.commit()
+        return row
+
+
+def end_assignment(engine: Engine, assignment_id: int, first_day_without: date, actor: str | None = None,
+                   now: datetime | None = None) -> Assignment:
+    """End a prescription: no session is due from `first_day_without` (a day in its zone) on.
+
+    The row stays, its end set (an audited update), so what was due before stays in the record
+    as it was: the end is never before now (ending today keeps today's earlier sessions) nor
+    before the prescription's start (ending one not begun withdraws it).
+    """
+    now = now or datetime.now(timezone.utc)
+    with record_session(engine, actor) as orm:
+        row = _assignment(orm, assignment_id)
+        zone = ZoneInfo(row.timezone)
+        today = now.astimezone(zone).date()
+        if first_day_without < today:
+            raise InvalidRecordError(f"end of assignment {assignment_id}: {first_day_without.isoformat()} is in the "
+                                     f"past; allowed: today, {today.isoformat()}, or later")
+        ends_at = max(datetime.combine(first_day_without, time(0), tzinfo=zone), now, row.starts_at)
+        _refuse_ended(row, ends_at)
+        row.ends_at = ends_at.astimezone(timezone.utc)
+        orm.commit()
+        return row
+
+
+def change_assignment(
+    engine: Engine, assignment_id: int, protocol_version_id: int, rrule: str, starts_at: datetime,
+    ends_at: datetime | None = None, timezone_name: str = "UTC", clinician_identifier: str | None = None,
+    actor: str | None = None, now: datetime | None = None,
+) -> Assignment:
+    """Change a prescription from `starts_at` on: the old one ends there and the new one starts
+    there, in one audited write. Both rows stay; a change never reaches back before now."""
+    now = now or datetime.now(timezone.utc)
+    if starts_at < now:
+        raise InvalidRecordError(f"change of assignment {assignment_id}: it would start {starts_at.isoformat()}, "
+                                 "before now; allowed: from now on (what was due until now stays as it was)")
+    with record_session(engine, actor) as orm:
+        old = _assignment(orm, assignment_id)
+        _refuse_ended(old, starts_at)
+        old.ends_at = max(starts_at, old.starts_at).astimezone(timezone.utc)
+        row = _new_assignment(orm, old.patient, protocol_version_id, rrule, starts_at, ends_at, timezone_name,
+                              clinician_identifier)
+        orm.commit()
+        return row
+
+
+def _assignment(orm, assignment_id: int) -> Assignment:
+    row = orm.get(Assignment, assignment_id)
+    if row is None:
+        raise NotFoundError(f"assignment {assignment_id}: no such assignment")
+    return row
+
+
+def _refuse_ended(row: Assignment, ends_at: datetime) -> None:
+    """Refuse to move an end later: an ended prescription is history (assign a new one instead)."""
+    if row.ends_at is not None and row.ends_at <= ends_at:
+        ended = row.ends_at.astimezone(ZoneInfo(row.timezone))
+        raise InvalidRecordError(f"assignment {row.id} ends already on {ended:%Y-%m-%d %H:%M} ({row.timezone}); "
+                                 "allowed: an earlier end, or a new assignment")
+
+
+def _new_assignment(orm, patient: Patient, protocol_version_id: int, rrule: str, starts_at: datetime,
+                    ends_at: datetime | None, timezone_name: str, clinician_identifier: str | None) -> Assignment:
+    """A checked assignment row, added to `orm` (not committed)."""
+    from db.schedule import parse_rule, schedule_in_words
 
     check_timezone(timezone_name)
     parse_rule(rrule, starts_at, timezone_name)
     if ends_at is not None and ends_at <= starts_at:
         raise InvalidRecordError(f"assignment end {ends_at.isoformat()} is not after its start {starts_at.isoformat()}")
-    patient = get_patient(engine, patient_identifier)
-    with record_session(engine, actor) as orm:
-        if orm.get(ProtocolVersion, protocol_version_id) is None:
-            raise NotFoundError(f"protocol version {protocol_version_id}: no such protocol version")
-        clinician_id = None
-        if clinician_identifier is not None:
-            clinician_id = orm.scalar(select(Clinician.id).where(Clinician.identifier == clinician_identifier))
-            if clinician_id is None:
-                raise NotFoundError(f"clinician {clinician_identifier}: no such clinician")
-        row = Assignment(patient_id=patient.id, protocol_version_id=protocol_version_id, clinician_id=clinician_id,
-                         rrule=rrule, timezone=timezone_name, starts_at=starts_at, ends_at=ends_at,
-                         created_at=datetime.now(timezone.utc))
-        orm.add(row)
-        orm.commit()
-        return row
+    version = orm.get(ProtocolVersion, protocol_version_id)
+    if version is None:
+        raise NotFoundError(f"protocol version {protocol_version_id}: no such protocol version")
+    clinician_id = None
+    if clinician_identifier is not None:
+        clinician_id = orm.scalar(select(Clinician.id).where(Clinician.identifier == clinician_identifier))
+        if clinician_id is None:
+            raise NotFoundError(f"clinician {clinician_identifier}: no such clinician")
+    for same in orm.scalars(select(Assignment).where(
+            Assignment.patient_id == patient.id, Assignment.protocol_version_id == protocol_version_id,
+            Assignment.timezone == timezone_name)):
+        if _rule_text(same.rrule) == _rule_text(rrule) and _overlap(same, starts_at, ends_at):
+            words = schedule_in_words(same.rrule, same.starts_at, same.ends_at, same.timezone)
+            raise InvalidRecordError(f"patient {patient.identifier} has this prescription already: assignment "
+                                     f"{same.id}, {version.name} v{version.version} {words}; end or change that one "
+                                     "instead")
+    row = Assignment(patient_id=patient.id, protocol_version_id=protocol_version_id, clinician_id=clinician_id,
+                     rrule=rrule, timezone=timezone_name, starts_at=starts_at, ends_at=ends_at,
+                     created_at=datetime.now(timezone.utc))
+    orm.add(row)
+    return row
+
+
+def _rule_text(rule: str) -> str:
+    return rule.strip().upper().removeprefix("RRULE:")
+
+
+def _overlap(row: Assignment, starts_at: datetime, ends_at: datetime | None) -> bool:
+    """Whether the assignment is in force at some time in [starts_at, ends_at)."""
+    row_end = row.ends_at
+    if row_end is not None and (row_end <= row.starts_at or row_end <= starts_at):
+        return False
+    return ends_at is None or row.starts_at < ends_at
 
 
 def record_comfort(

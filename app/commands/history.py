@@ -1,14 +1,19 @@
-"""`exo-session history --patient ID`: a patient's sessions, newest last."""
+"""`exo-session history --patient ID`: a patient's sessions, newest last.
+
+The table's days and times are the patient's (db.schedule.patient_zone), as are --from and
+--to; the JSON's timestamps are ISO 8601 in UTC, with their offset.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
-from datetime import datetime, time, timedelta, timezone
+from datetime import datetime
 
 from app import exit_codes
 from app.record import check_date_range, open_record
 from db.progress import session_progress
+from db.schedule import local_days, patient_zone
 from db.store import patient_sessions
 
 
@@ -29,20 +34,23 @@ def _iso(value: datetime | None) -> str | None:
 
 def run(args: argparse.Namespace) -> int:
     check_date_range(args, "exo-session history")
-    start = datetime.combine(args.first, time(0), tzinfo=timezone.utc) if args.first else None
-    end = datetime.combine(args.last + timedelta(days=1), time(0), tzinfo=timezone.utc) if args.last else None
-    sessions = patient_sessions(open_record(args), args.patient, start, end)
+    engine = open_record(args)
+    zone = patient_zone(engine, args.patient)
+    sessions = patient_sessions(engine, args.patient, *local_days(args.first, args.last, zone))
     if args.json:
         print(json.dumps({"patient": args.patient, "sessions": [session_json(s) for s in sessions]}, sort_keys=True))
         return exit_codes.OK
     if not sessions:
         print(f"patient {args.patient} has no sessions in this period")
         return exit_codes.OK
-    print(f"{'id':>6}  {'started (UTC)':16}  {'minutes':>7}  {'status':11}  {'samples':>8}  {'TAM':>5}  pain")
+    started = f"started ({zone.key})"
+    width = max(16, len(started))
+    print(f"{'id':>6}  {started:{width}}  {'minutes':>7}  {'status':11}  {'samples':>8}  {'TAM':>5}  pain")
     for s in sessions:
         item = session_json(s)
         minutes = f"{s.recorded_s / 60:.1f}" if s.recorded_s else "—"
         tam = f"{item['tam_deg']:.0f}°" if item["tam_deg"] is not None else "—"
         pain = "—" if item["pain"] is None else str(item["pain"])
-        print(f"{s.id:>6}  {s.started_at:%Y-%m-%d %H:%M}  {minutes:>7}  {item['status']:11}  {s.sample_count:>8}  {tam:>5}  {pain}")
+        when = s.started_at.astimezone(zone).strftime("%Y-%m-%d %H:%M")
+        print(f"{s.id:>6}  {when:{width}}  {minutes:>7}  {item['status']:11}  {s.sample_count:>8}  {tam:>5}  {pain}")
     return exit_codes.OK

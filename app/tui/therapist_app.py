@@ -13,6 +13,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from textual.app import App
+from textual.binding import Binding
 from textual.message import Message
 
 from app import exit_codes
@@ -40,6 +41,14 @@ class ProtocolSaved(Message):
     """A new protocol version was stored (the assignment tab lists it)."""
 
 
+class AssignmentsChanged(Message):
+    """A patient's prescriptions changed (the patients and review tabs show them)."""
+
+    def __init__(self, identifier: str) -> None:
+        super().__init__()
+        self.identifier = identifier
+
+
 class ExportProgress(Message):
     """Posted from the export's worker thread: `done` of `total` steps."""
 
@@ -58,6 +67,7 @@ class TherapistApp(App):
     CSS_PATH = "components/therapist.tcss"
     TITLE = "exo-session · therapist"
     ENABLE_COMMAND_PALETTE = False
+    BINDINGS = [Binding("ctrl+q", "quit", "Quit", priority=True)]
 
     def __init__(self, settings: AppSettings, engine, now: Now, export_dir: Path) -> None:
         super().__init__()

@@ -17,6 +17,7 @@ from sqlalchemy.engine import Engine
 from db.audit import record_session
 from db.export.collect import ExportData, collect, export_range
 from db.models import Assignment, TherapySession
+from db.schedule import patient_zone
 from db.store import get_patient
 
 FORMATS = ("csv", "json", "fhir", "report", "ics")
@@ -36,15 +37,25 @@ def _writer(fmt: str) -> Callable:
     return writer
 
 
-def _record_start(engine: Engine, identifier: str) -> datetime:
-    """The earliest assignment start or session start of the patient (or now, for an empty record)."""
+def _record_start(engine: Engine, identifier: str) -> datetime | None:
+    """The earliest assignment start or session start of the patient (None for an empty record)."""
     patient = get_patient(engine, identifier)
     with record_session(engine) as orm:
         firsts = [orm.scalar(select(func.min(Assignment.starts_at)).where(Assignment.patient_id == patient.id)),
                   orm.scalar(select(func.min(TherapySession.started_at)).where(TherapySession.patient_id == patient.id))]
     known = [f for f in firsts if f is not None]
-    start = min(known) if known else datetime.now(timezone.utc)
-    return start.replace(hour=0, minute=0, second=0, microsecond=0)
+    return min(known) if known else None
+
+
+def gather(
+    engine: Engine, identifier: str, *, first: date | None = None, last: date | None = None, deidentify: bool = False,
+    with_samples: bool = False, now: datetime | None = None, progress: Callable[[int, int], None] | None = None,
+) -> ExportData:
+    """The patient's record for the inclusive days [first, last] in the patient's zone (db.schedule.patient_zone)."""
+    now = now or datetime.now(timezone.utc)
+    start, end = export_range(first, last, _record_start(engine, identifier), now, patient_zone(engine, identifier))
+    return collect(engine, identifier, start, end, deidentify=deidentify, with_samples=with_samples, now=now,
+                   progress=progress)
 
 
 def export_patient(
@@ -52,8 +63,7 @@ def export_patient(
     deidentify: bool = False, with_samples: bool = False, now: datetime | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> Path:
-    """Write the patient's record for the inclusive dates [first, last] (UTC) to `path` in `fmt`."""
-    now = now or datetime.now(timezone.utc)
+    """Write the patient's record for the inclusive days [first, last] (the patient's) to `path` in `fmt`."""
     if fmt == "ics":
         from db.schedule import schedule_ics
 
@@ -61,11 +71,10 @@ def export_patient(
         payload = schedule_ics(engine, identifier)
         return _atomic_write(path, lambda out: out.write(payload))
     writer = _writer(fmt)
-    start, end = export_range(first, last, _record_start(engine, identifier), now)
     report = progress or (lambda done, total: None)
     report(0, 2)  # two halves: gathering the record, then writing the file
-    data: ExportData = collect(engine, identifier, start, end, deidentify=deidentify, with_samples=with_samples,
-                               now=now, progress=lambda done, total: report(done, 2 * total))
+    data = gather(engine, identifier, first=first, last=last, deidentify=deidentify, with_samples=with_samples,
+                  now=now, progress=lambda done, total: report(done, 2 * total))
     report(1, 2)
     written = _atomic_write(path, lambda out: writer(data, out))
     report(2, 2)

@@ -2,7 +2,8 @@
 
 Every format is written from this one `ExportData`, so they agree with each other. Rows are in
 a fixed order and hold only JSON-able values (NaN becomes None), so the same record always
-gives the same bytes.
+gives the same bytes. Timestamps are ISO 8601 in UTC; the days of the range and of the schedule
+are the patient's (`timezone`, db.schedule.patient_zone).
 
 De-identification (docs/record.md): the name, birth date and every free-text note are dropped,
 the patient identifier becomes a pseudonym, the audit log is left out (it names people and
@@ -17,8 +18,9 @@ import hashlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from datetime import date, datetime, time, timedelta, timezone
+from datetime import date, datetime, timedelta, timezone
 from typing import Any
+from zoneinfo import ZoneInfo
 
 from sqlalchemy import select
 from sqlalchemy.engine import Engine
@@ -30,7 +32,7 @@ from db.models import (
 )
 from db.progress import SessionProgress, patient_progress
 from db.samples import REQUIRED, decode_chunk
-from db.schedule import occurrences, weekly_adherence
+from db.schedule import local_days, occurrences, patient_zone, weekly_adherence
 from db.store import get_patient
 from protocols.records import JOINTS
 
@@ -43,18 +45,26 @@ class ExportData:
     start: datetime
     end: datetime
     deidentified: bool
+    timezone: str = "UTC"  # the patient's: the zone of the range's days and of the report's times
     tables: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     progress: list[SessionProgress] = field(default_factory=list)
 
 
-def export_range(first: date | None, last: date | None, default_start: datetime, now: datetime) -> tuple[datetime, datetime]:
-    """[start, end) in UTC for the inclusive dates --from and --to (defaults: the whole record up to today)."""
-    start = datetime.combine(first, time(0), tzinfo=timezone.utc) if first else default_start
-    end_day = last or now.astimezone(timezone.utc).date()
-    end = datetime.combine(end_day + timedelta(days=1), time(0), tzinfo=timezone.utc)
-    if end <= start:
-        raise InvalidRecordError(f"--from {start.date().isoformat()} is after --to {end_day.isoformat()}")
-    return start, end
+def export_range(first: date | None, last: date | None, record_start: datetime | None, now: datetime,
+                 zone: ZoneInfo) -> tuple[datetime, datetime]:
+    """[start, end) for the inclusive days --from and --to in the patient's zone.
+
+    Defaults: from the record's first day (its first assignment or session), or the last day
+    when the record starts later (a schedule that begins tomorrow), to today.
+    """
+    today = now.astimezone(zone).date()
+    if first and last and first > last:
+        raise InvalidRecordError(f"--from {first.isoformat()} is after --to {last.isoformat()}")
+    if first and not last and first > today:
+        raise InvalidRecordError(f"--from {first.isoformat()} is after today ({today.isoformat()} in {zone.key})")
+    last = last or today
+    first = first or min(record_start.astimezone(zone).date() if record_start else last, last)
+    return local_days(first, last, zone)
 
 
 def _digest(identifier: str) -> bytes:
@@ -97,9 +107,11 @@ def collect(engine: Engine, identifier: str, start: datetime, end: datetime, *, 
     """Gather the patient's record for sessions started in [start, end)."""
     now = now or datetime.now(timezone.utc)
     patient = get_patient(engine, identifier)
+    zone = patient_zone(engine, identifier)
     shift = date_shift(identifier) if deidentify else timedelta(0)
     s = _Shifter(shift)
-    data = ExportData(pseudonym(identifier) if deidentify else identifier, start - shift, end - shift, deidentify)
+    data = ExportData(pseudonym(identifier) if deidentify else identifier, start - shift, end - shift, deidentify,
+                      zone.key)
     t = data.tables
     t["patient"] = [{
         "identifier": data.patient_identifier,
@@ -142,7 +154,7 @@ def collect(engine: Engine, identifier: str, start: datetime, end: datetime, *, 
     } for e in events]
     t["comfort_reports"] = [{"session_id": c.session_id, "pain": c.pain, "note": None if deidentify else c.note,
                              "reported_at": s.at(c.reported_at)} for c in comfort]
-    schedule = occurrences(engine, identifier, start, min(end, _end_of_today(now)), now)
+    schedule = occurrences(engine, identifier, start, min(end, _end_of_today(now, zone)), now)
     t["schedule"] = [{"assignment_id": o.assignment_id, "due_at": s.at(o.due_at), "local_day": s.day(o.local_day),
                       "state": o.state, "session_id": o.session_id} for o in schedule]
     t["adherence"] = [{"iso_week": _shifted_week(w.iso_year, w.iso_week, shift), "scheduled": w.scheduled,
@@ -155,8 +167,9 @@ def collect(engine: Engine, identifier: str, start: datetime, end: datetime, *, 
     return data
 
 
-def _end_of_today(now: datetime) -> datetime:
-    return datetime.combine(now.astimezone(timezone.utc).date() + timedelta(days=1), time(0), tzinfo=timezone.utc)
+def _end_of_today(now: datetime, zone: ZoneInfo) -> datetime:
+    today = now.astimezone(zone).date()
+    return local_days(today, today, zone)[1]
 
 
 def _shifted_week(year: int, week: int, shift: timedelta) -> str:

@@ -1,12 +1,14 @@
 """A PDF report for the clinician: summary, range-of-motion trends, adherence calendar, safety events.
 
 Written with matplotlib's PdfPages with fixed metadata (no creation date), so the same record
-gives the same bytes. Times are shown in the patient's schedule time zone.
+gives the same bytes. Every day and time is in the patient's zone (docs/record.md, "Time"); the
+start and end of each figure over the period is db.progress.period_change, as in the review.
 """
 
 from __future__ import annotations
 
 from collections import Counter, defaultdict
+from collections.abc import Iterator
 from datetime import date, datetime, timedelta
 from statistics import median
 from typing import Any, BinaryIO
@@ -22,7 +24,8 @@ from matplotlib.colors import ListedColormap  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
 from db.export.collect import ExportData  # noqa: E402
-from db.progress import TAM_NORM_DEG  # noqa: E402
+from db.progress import PERIOD_END_SESSIONS, TAM_NORM_DEG, period_change  # noqa: E402
+from db.schedule import first_occurrence  # noqa: E402
 from protocols.records import JOINTS  # noqa: E402
 
 A4 = (8.27, 11.69)
@@ -41,11 +44,6 @@ def _calendar_level(done: int, scheduled: int) -> int:
     return 2 if 2 * done >= scheduled else 1
 
 
-def _zone(data: ExportData) -> ZoneInfo:
-    zones = [a["timezone"] for a in data.tables["assignments"]]
-    return ZoneInfo(zones[-1] if zones else "UTC")
-
-
 def _local(text: str, zone: ZoneInfo) -> datetime:
     return datetime.fromisoformat(text).astimezone(zone).replace(tzinfo=None)
 
@@ -58,47 +56,52 @@ def _fmt(value: float | None, unit: str = "°", digits: int = 0) -> str:
 
 
 def _change(first: float | None, last: float | None, unit: str = "°", digits: int = 0) -> str:
+    """The change between the two figures as printed, so that start + change = end on the page."""
     if first is None or last is None:
         return "—"
-    text = _fmt(last - first, unit, digits)
+    text = _fmt(round(last, digits) - round(first, digits), unit, digits)
     return text if text.startswith(("-", "0")) else "+" + text
 
 
 def _weekly(sessions: list[dict], key: str, zone: ZoneInfo) -> tuple[list[datetime], list[float]]:
-    """Median of a per-session figure per ISO week, placed at the week's Thursday."""
-    weeks: dict[date, list[float]] = defaultdict(list)
+    """Median of a per-session figure per ISO week (of local days), placed midway between the
+    week's first and last session: a line never starts before the first session or ends after the last."""
+    weeks: dict[date, list[tuple[datetime, float]]] = defaultdict(list)
     for s in sessions:
         if s[key] is None:
             continue
-        day = _local(s["started_at"], zone).date()
-        weeks[day - timedelta(days=day.weekday())].append(s[key])
-    days = sorted(weeks)
-    return [datetime.combine(d + timedelta(days=3), datetime.min.time()) for d in days], [median(weeks[d]) for d in days]
+        at = _local(s["started_at"], zone)
+        weeks[at.date() - timedelta(days=at.weekday())].append((at, s[key]))
+    points = [(week[0][0] + (week[-1][0] - week[0][0]) / 2, median(v for _, v in week))
+              for _, week in sorted(weeks.items())]
+    return [at for at, _ in points], [value for _, value in points]
 
 
-def _first_last(sessions: list[dict], key: str) -> tuple[float | None, float | None]:
-    values = [s[key] for s in sessions if s[key] is not None]
-    if not values:
-        return None, None
-    n = max(1, min(5, len(values) // 4 or 1))
-    return median(values[:n]), median(values[-n:])
+def _first_scheduled(data: ExportData, zone: ZoneInfo) -> str:
+    """When the first session of the period is (or was) due, for a record with none yet."""
+    times = [first_occurrence(a["rrule"], datetime.fromisoformat(a["starts_at"]),
+                              datetime.fromisoformat(a["ends_at"]) if a["ends_at"] else None, a["timezone"], data.start)
+             for a in data.tables["assignments"]]
+    times = [t for t in times if t is not None]
+    return min(times).astimezone(zone).strftime("%a %Y-%m-%d %H:%M") if times else "nothing scheduled"
 
 
-def _summary_page(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
+def _summary_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
     patient = data.tables["patient"][0]
     sessions = data.tables["sessions"]
     schedule = data.tables["schedule"]
     fig = plt.figure(figsize=A4)
     fig.text(0.08, 0.95, "Tendon-glide therapy report", fontsize=20, weight="bold")
-    shown_end = (data.end - timedelta(days=1)).date()
+    first_day = data.start.astimezone(zone).date()
+    last_day = (data.end.astimezone(zone) - timedelta(days=1)).date()
     lines = [
         ("Patient", patient["name"] or "(de-identified)"),
         ("Identifier", patient["identifier"]),
         ("Birth date", patient["birth_date"] or "—"),
         ("Affected hand", patient["affected_hand"] or "—"),
-        ("Period", f"{data.start.date().isoformat()} to {shown_end.isoformat()}" + (" (dates shifted)" if data.deidentified else "")),
+        ("Period", f"{first_day.isoformat()} to {last_day.isoformat()}" + (" (dates shifted)" if data.deidentified else "")),
         ("Protocols", ", ".join(f"{p['name']} v{p['version']}" for p in data.tables["protocol_versions"]) or "—"),
-        ("Times shown in", str(zone)),
+        ("Days and times in", f"{zone.key} (the patient's time zone)"),
     ]
     y = 0.90
     for label, value in lines:
@@ -113,7 +116,8 @@ def _summary_page(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
     y -= 0.032
     status_text = ", ".join(f"{statuses[k]} {k}" for k in ("completed", "stopped", "tripped", "interrupted", "recording") if statuses[k])
     for label, value in [
-        ("Sessions", f"{len(sessions)}" + (f" ({status_text})" if status_text else "")),
+        ("Sessions", f"{len(sessions)} ({status_text})" if sessions else
+         f"none recorded yet; first scheduled: {_first_scheduled(data, zone)}"),
         ("Adherence", f"{done} of the {decided} sessions due so far done ({100 * done / decided:.0f} %)" if decided else "no session due yet"),
         ("Safety events", _event_summary(data.tables["safety_events"])),
     ]:
@@ -123,28 +127,30 @@ def _summary_page(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
     y -= 0.02
     fig.text(0.08, y, "Range of motion: start of the period → end of the period", fontsize=14, weight="bold")
     y -= 0.02
-    fig.text(0.08, y, "Median of the first and of the last sessions (up to 5 each), from the exoskeleton's sensors; "
-             "0° is straight.", fontsize=9, color="0.35")
-    rows = [["", "start", "end", "change"]]
-    for joint in JOINTS:
-        first, last = _first_last(sessions, f"{joint}_flexion_max_deg")
-        rows.append([f"{joint.upper()} flexion (largest angle)", _fmt(first), _fmt(last), _change(first, last)])
-        deficits = [{"d": None if s[f"{joint}_extension_min_deg"] is None else max(0.0, s[f"{joint}_extension_min_deg"])}
-                    for s in sessions]
-        first, last = _first_last(deficits, "d")
-        rows.append([f"{joint.upper()} extension deficit (0° = straight)", _fmt(first), _fmt(last), _change(first, last)])
-    for label, key, unit, digits in (("TAM (ASSH norm 260°)", "tam_deg", "°", 0),
-                                     ("Tracking error (mean |measured − target|)", "tracking_error_deg", "°", 1),
-                                     ("Pain (0 none – 10 worst)", "pain", "", 0)):
-        first, last = _first_last(sessions, key)
-        rows.append([label, _fmt(first, unit, digits), _fmt(last, unit, digits), _change(first, last, unit, digits)])
-    _table(fig, (0.08, y - 0.04 - 0.026 * len(rows), 0.84, 0.026 * len(rows)), rows[1:], rows[0],
-           [0.52, 0.16, 0.16, 0.16], fontsize=10)
+    fig.text(0.08, y, f"Start: the median of the period's first {PERIOD_END_SESSIONS} completed sessions; end: of its last "
+             f"{PERIOD_END_SESSIONS} (half of them when\nthere are fewer than {2 * PERIOD_END_SESSIONS}). "
+             "From the exoskeleton's sensors; 0° is straight.", fontsize=9, color="0.35", va="top")
+    rows = [[label, _fmt(c.start, unit, digits), _fmt(c.end, unit, digits), _change(c.start, c.end, unit, digits)]
+            for label, c, unit, digits in _period_rows(data)]
+    _table(fig, (0.08, y - 0.05 - 0.026 * (len(rows) + 1), 0.84, 0.026 * (len(rows) + 1)), rows,
+           ["", "start", "end", "change"], [0.52, 0.16, 0.16, 0.16], fontsize=10)
     fig.text(0.08, 0.04, "TAM: total active motion (American Society for Surgery of the Hand): the sum of MCP, PIP\n"
              "and DIP flexion minus their extension deficits. Definitions: docs/record.md of exo-session.",
              fontsize=8, color="0.4")
-    pdf.savefig(fig)
-    plt.close(fig)
+    return fig
+
+
+def _period_rows(data: ExportData):
+    """(label, PeriodChange, unit, digits) of each figure in the summary table."""
+    sessions = data.progress
+    for joint in JOINTS:
+        yield (f"{joint.upper()} flexion (largest angle)",
+               period_change(sessions, lambda s, j=joint: s.flexion_max_deg[j]), "°", 0)
+        yield (f"{joint.upper()} extension deficit (0° = straight)",
+               period_change(sessions, lambda s, j=joint: s.extension_deficit_deg[j]), "°", 0)
+    yield "TAM (ASSH norm 260°)", period_change(sessions, lambda s: s.tam_deg), "°", 0
+    yield ("Tracking error (mean |measured − target|)", period_change(sessions, lambda s: s.tracking_error_deg), "°", 1)
+    yield "Pain (0 none – 10 worst)", period_change(sessions, lambda s: s.pain), "", 0
 
 
 def _event_summary(events: list[dict]) -> str:
@@ -154,11 +160,23 @@ def _event_summary(events: list[dict]) -> str:
     return ", ".join(f"{actions[a]} {a}" for a in ("warn", "hold", "release", "disable") if actions[a])
 
 
-def _trends_page(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
+def _blank(ax, message: str) -> None:
+    """An empty plot says why instead of drawing axes with no data on them."""
+    ax.axis("off")
+    ax.text(0.5, 0.5, message, ha="center", va="center", fontsize=14, transform=ax.transAxes)
+
+
+def _trends_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
     sessions = data.tables["sessions"]
+    title = ("Range of motion per session (dots) and weekly median (lines)\n"
+             "0° is straight; above 0 the joint is bent, below 0 hyperextended")
+    if not sessions:
+        fig = plt.figure(figsize=A4)
+        fig.suptitle(title, fontsize=13, weight="bold")
+        _blank(fig.add_axes((0.1, 0.1, 0.8, 0.8)), "No sessions in this period")
+        return fig
     fig, axes = plt.subplots(4, 1, figsize=A4, sharex=True, constrained_layout=True)
-    fig.suptitle("Range of motion per session (dots) and weekly median (lines)\n"
-                 "0° is straight; above 0 the joint is bent, below 0 hyperextended", fontsize=13, weight="bold")
+    fig.suptitle(title, fontsize=13, weight="bold")
     times = [_local(s["started_at"], zone) for s in sessions]
     for ax, joint in zip(axes, JOINTS):
         for key, colour, label in ((f"{joint}_flexion_max_deg", "tab:blue", "maximum flexion"),
@@ -186,13 +204,11 @@ def _trends_page(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
     ax.grid(True, alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
     ax.xaxis.set_major_formatter(mdates.ConciseDateFormatter(ax.xaxis.get_major_locator()))
-    if not sessions:
-        fig.text(0.5, 0.5, "No sessions in this period", ha="center", fontsize=14)
-    pdf.savefig(fig)
-    plt.close(fig)
+    ax.set_xlabel(f"session start ({zone.key})")
+    return fig
 
 
-def _adherence_page(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
+def _adherence_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
     schedule = data.tables["schedule"]
     sessions = data.tables["sessions"]
     per_day: dict[date, list[str]] = defaultdict(list)
@@ -221,35 +237,42 @@ def _adherence_page(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
         calendar.legend(handles=[Patch(color=c, label=label) for c, label in zip(CALENDAR_COLOURS, CALENDAR_LABELS)],
                         loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=4, fontsize=9, frameon=False)
     else:
-        calendar.axis("off")
-        calendar.text(0.5, 0.5, "No schedule in this period", ha="center", fontsize=14)
+        _blank(calendar, "No schedule in this period")
     weekly = fig.add_axes((0.1, 0.29, 0.85, 0.16))
     rows = data.tables["adherence"]
-    if rows:
-        weekly.bar(range(len(rows)), [100 * (r["adherence"] or 0) for r in rows], color="tab:green")
+    if not rows:
+        _blank(weekly, "No session due in this period")
+    else:
+        decided = [(n, r["adherence"]) for n, r in enumerate(rows) if r["adherence"] is not None]
+        weekly.bar([n for n, _ in decided], [100 * ratio for _, ratio in decided], color="tab:green")
+        for n, row in enumerate(rows):
+            if row["adherence"] is None:  # a week whose sessions are all still to come: not a 0 % one
+                weekly.text(n, 4, "none due\nyet", ha="center", fontsize=6, color="0.4")
+        weekly.set_xlim(-0.6, len(rows) - 0.4)
         step = max(1, len(rows) // 12)
         weekly.set_xticks(range(0, len(rows), step), [r["iso_week"].replace("-", "\n") for r in rows][::step], fontsize=7)
         weekly.set_ylim(0, 105)
-    weekly.set_ylabel("% done")
+        weekly.set_ylabel("% done")
+        weekly.grid(True, axis="y", alpha=0.3)
     weekly.set_title("Adherence per ISO week (done of those due so far)", loc="left", fontsize=11)
-    weekly.grid(True, axis="y", alpha=0.3)
     pain = fig.add_axes((0.1, 0.06, 0.85, 0.16))
     points = [(_local(s["started_at"], zone), s["pain"]) for s in sessions if s["pain"] is not None]
-    if points:
+    if not points:
+        _blank(pain, "No pain reported in this period" if sessions else "No sessions in this period")
+    else:
         pain.plot([p[0] for p in points], [p[1] for p in points], "o", ms=2.5, color="tab:red", alpha=0.4)
         weeks, values = _weekly(sessions, "pain", zone)
         pain.plot(weeks, values, "-", color="tab:red", lw=2, label="weekly median")
         pain.legend(loc="upper right", fontsize=8)
         pain.xaxis.set_major_formatter(mdates.ConciseDateFormatter(pain.xaxis.get_major_locator()))
-    pain.set_ylim(-0.5, 10.5)
-    pain.set_ylabel("pain (0–10)")
+        pain.set_ylim(-0.5, 10.5)
+        pain.set_ylabel("pain (0–10)")
+        pain.grid(True, alpha=0.3)
     pain.set_title("Pain reported after each session (0 none, 10 worst)", loc="left", fontsize=11)
-    pain.grid(True, alpha=0.3)
-    pdf.savefig(fig)
-    plt.close(fig)
+    return fig
 
 
-def _event_pages(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
+def _event_pages(data: ExportData, zone: ZoneInfo) -> Iterator[plt.Figure]:
     """A count of every event by check and action, then a table of those that stopped the motion."""
     events = data.tables["safety_events"]
     started = {s["id"]: s["started_at"] for s in data.tables["sessions"]}
@@ -284,8 +307,7 @@ def _event_pages(pdf: PdfPages, data: ExportData, zone: ZoneInfo) -> None:
         last = shown >= len(rows) or number == MAX_EVENT_PAGES - 1
         if last and shown < len(rows):
             fig.text(0.06, 0.03, f"… and {len(rows) - shown} more: see the CSV or JSON export.", fontsize=9)
-        pdf.savefig(fig)
-        plt.close(fig)
+        yield fig
         if last:
             return
 
@@ -307,12 +329,19 @@ def _wrap(text: str, width: int) -> str:
     return text if len(text) <= width else text[: width - 1] + "…"
 
 
+def report_pages(data: ExportData) -> Iterator[plt.Figure]:
+    """The report's pages in order; whoever takes one closes it."""
+    zone = ZoneInfo(data.timezone)
+    yield _summary_page(data, zone)
+    yield _trends_page(data, zone)
+    yield _adherence_page(data, zone)
+    yield from _event_pages(data, zone)
+
+
 def write_report(data: ExportData, out: BinaryIO) -> None:
-    zone = _zone(data)
     metadata: dict[str, Any] = {"Title": "Tendon-glide therapy report", "Creator": "exo-session",
                                 "CreationDate": None, "ModDate": None}
     with PdfPages(out, metadata=metadata) as pdf:
-        _summary_page(pdf, data, zone)
-        _trends_page(pdf, data, zone)
-        _adherence_page(pdf, data, zone)
-        _event_pages(pdf, data, zone)
+        for fig in report_pages(data):
+            pdf.savefig(fig)
+            plt.close(fig)

@@ -5,7 +5,9 @@ import json
 import sqlite3
 import subprocess
 import sys
+from datetime import datetime, time, timedelta, timezone
 from pathlib import Path
+from zoneinfo import ZoneInfo
 
 import pytest
 
@@ -84,6 +86,52 @@ def test_history_json_lists_the_sessions(demo_db):
     assert [s["started_at"] for s in sessions] == sorted(s["started_at"] for s in sessions)
     table = exo("history", "--patient", "demo-001", "--db", demo_db).stdout
     assert "completed" in table and str(sessions[0]["sample_count"]) in table
+
+
+def _record_on_a_schedule(tmp_path, *, session_at=None, schedule_from=None):
+    """p-1 on a daily schedule from `schedule_from` in its zone, with one completed session at `session_at`."""
+    from db.recorder import SessionRecorder
+    from db.store import assign_protocol
+    from protocols.records import SessionStatus
+    from tests.db.helpers import patient_and_protocol
+
+    url = f"sqlite:///{tmp_path / 'berlin.db'}"
+    engine = open_database(url)
+    protocol_id = patient_and_protocol(engine)
+    starts_at = schedule_from or session_at
+    assign_protocol(engine, "p-1", protocol_id, "FREQ=DAILY;BYHOUR=9;BYMINUTE=0;BYSECOND=0",
+                    starts_at.astimezone(timezone.utc), timezone_name=starts_at.tzinfo.key)
+    if session_at:
+        SessionRecorder.open(engine, "p-1", protocol_id, started_at=session_at.astimezone(timezone.utc)).finish(
+            SessionStatus.COMPLETED)
+    engine.dispose()
+    return url
+
+
+def test_history_days_and_times_are_the_patients(tmp_path):
+    """00:30 in Berlin on 5 January is 23:30 UTC on the 4th: the patient did it on the 5th."""
+    db = _record_on_a_schedule(tmp_path, session_at=datetime(2026, 1, 5, 0, 30, tzinfo=ZoneInfo("Europe/Berlin")))
+    fifth = exo("history", "--patient", "p-1", "--from", "2026-01-05", "--to", "2026-01-05", "--db", db)
+    assert fifth.returncode == 0, fifth.stderr
+    header, row = fifth.stdout.splitlines()
+    assert "started (Europe/Berlin)" in header and "2026-01-05 00:30" in row
+    assert header.index("status") == row.index("completed")  # the columns line up under a long zone name
+    fourth = exo("history", "--patient", "p-1", "--from", "2026-01-04", "--to", "2026-01-04", "--db", db)
+    assert "no sessions in this period" in fourth.stdout
+    machine = json.loads(exo("history", "--patient", "p-1", "--json", "--db", db).stdout)
+    assert machine["sessions"][0]["started_at"] == "2026-01-04T23:30:00+00:00"  # ISO 8601 with its offset
+    for command in ("history", "export"):
+        assert "in the patient's time zone" in exo(command, "--help").stdout
+
+
+def test_a_new_patient_whose_schedule_starts_tomorrow_exports_as_pdf(tmp_path):
+    utc = ZoneInfo("UTC")
+    tomorrow = datetime.now(utc).date() + timedelta(days=1)
+    db = _record_on_a_schedule(tmp_path, schedule_from=datetime.combine(tomorrow, time(0), utc))
+    for fmt in ("report", "ics"):
+        out = tmp_path / f"new.{fmt}"
+        result = exo("export", "--patient", "p-1", "--format", fmt, "-o", str(out), "--db", db)
+        assert (result.returncode, result.stderr) == (0, "") and out.stat().st_size > 300
 
 
 @pytest.mark.parametrize("fmt, suffix, magic", [("csv", "zip", b"PK"), ("json", "json", b"{"), ("fhir", "json", b"{"),

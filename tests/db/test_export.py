@@ -6,15 +6,24 @@ import io
 import json
 import zipfile
 from datetime import date, datetime, timedelta, timezone
+from zoneinfo import ZoneInfo
 
+import matplotlib.pyplot as plt
 import pytest
 from pydantic import ValidationError
 
 from db.demo import DEMO_START, generate_demo
 from db.errors import InvalidRecordError, NotFoundError
-from db.export import FORMATS, export_patient
+from db.export import FORMATS, export_patient, gather
 from db.export.collect import TABLE_COLUMNS, collect, date_shift
 from db.export.fhir import build_bundle, validate_bundle
+from db.export.report import report_pages
+from db.recorder import SessionRecorder
+from db.store import assign_protocol
+from protocols.records import SessionStatus
+
+from tests.db.helpers import patient_and_protocol
+from tests.db.report_text import read_pages, table_rows
 
 NOW = datetime(2026, 1, 12, 12, tzinfo=timezone.utc)
 FIRST, LAST = date(2026, 1, 4), date(2026, 1, 10)
@@ -137,3 +146,95 @@ def test_the_demo_is_the_same_for_the_same_seed(tmp_path):
         runs.append([session_samples(engine, s)["measured_deg.pip"].tobytes() for s in record.session_ids])
     assert runs[0] == runs[1] and len(runs[0]) >= 3
     assert DEMO_START.weekday() == 0
+
+
+BERLIN = ZoneInfo("Europe/Berlin")
+
+
+def _patient_on_a_schedule(engine, starts_at, sessions=()):
+    """p-1 on 9:00 and 18:00 from `starts_at`, in its zone, with completed sessions started at the given times."""
+    protocol_id = patient_and_protocol(engine)
+    assign_protocol(engine, "p-1", protocol_id, "FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0",
+                    starts_at.astimezone(timezone.utc), timezone_name=starts_at.tzinfo.key)
+    for started_at in sessions:
+        SessionRecorder.open(engine, "p-1", protocol_id, started_at=started_at.astimezone(timezone.utc)).finish(
+            SessionStatus.COMPLETED)
+
+
+def test_a_new_patient_whose_schedule_starts_tomorrow_exports_a_report_that_says_so(engine, tmp_path):
+    new_york = ZoneInfo("America/New_York")  # tomorrow's midnight there is tomorrow in UTC too
+    now = datetime(2026, 12, 17, 15, tzinfo=new_york)
+    _patient_on_a_schedule(engine, datetime(2026, 12, 18, tzinfo=new_york))
+    for fmt in ("report", "json", "csv", "fhir"):
+        assert export_patient(engine, "p-1", fmt, tmp_path / f"new.{fmt}", now=now).stat().st_size > 200
+    (summary, _), (trends, _), (adherence, _), _ = read_pages(gather(engine, "p-1", now=now))
+    assert "Period\n2026-12-17 to 2026-12-17" in summary
+    assert "none recorded yet; first scheduled: Fri 2026-12-18 09:00" in summary
+    assert "no session due yet" in summary
+    for page in (trends, adherence):  # a message, not empty axes dated 1970
+        assert "No sessions in this period" in page and "1970" not in page and "0.04" not in page
+
+
+def test_days_are_the_patients_and_so_is_the_reports_period(engine, tmp_path):
+    """A session at 00:30 in Berlin on 5 January is 23:30 UTC on the 4th: it belongs to the 5th."""
+    just_after_midnight = datetime(2026, 1, 5, 0, 30, tzinfo=BERLIN)
+    _patient_on_a_schedule(engine, datetime(2026, 1, 5, tzinfo=BERLIN), [just_after_midnight])
+    now = datetime(2026, 1, 6, 12, tzinfo=BERLIN)
+    fifth = gather(engine, "p-1", first=date(2026, 1, 5), last=date(2026, 1, 5), now=now)
+    assert [s["started_at"] for s in fifth.tables["sessions"]] == ["2026-01-04T23:30:00+00:00"]  # machine time: UTC
+    assert (fifth.start.isoformat(), fifth.end.isoformat()) == ("2026-01-05T00:00:00+01:00", "2026-01-06T00:00:00+01:00")
+    assert gather(engine, "p-1", first=date(2026, 1, 4), last=date(2026, 1, 4), now=now).tables["sessions"] == []
+    whole = gather(engine, "p-1", now=now)  # the record's first day is the patient's 5th, not UTC's 4th
+    [(summary, _), *_] = read_pages(whole)
+    assert "Period\n2026-01-05 to 2026-01-06" in summary and "Europe/Berlin" in summary
+    document = json.loads(export_patient(engine, "p-1", "json", tmp_path / "r.json", now=now).read_text())
+    assert (document["from"], document["timezone"]) == ("2026-01-05T00:00:00+01:00", "Europe/Berlin")
+
+
+def test_a_future_from_alone_says_it_is_after_today(engine):
+    _patient_on_a_schedule(engine, datetime(2026, 1, 5, tzinfo=BERLIN))
+    with pytest.raises(InvalidRecordError, match=r"--from 2026-02-01 is after today \(2026-01-06 in Europe/Berlin\)"):
+        gather(engine, "p-1", first=date(2026, 2, 1), now=datetime(2026, 1, 6, 12, tzinfo=BERLIN))
+
+
+def _weekly_lines(fig) -> list[tuple[list, list]]:
+    """(weekly-median line x, that axes' per-session dots x) for each plotted figure of a page."""
+    pairs = []
+    for ax in fig.axes:
+        dots = [x for line in ax.lines if line.get_marker() == "o" for x in line.get_xdata()]
+        for line in ax.lines:
+            if line.get_linestyle() == "-" and line.get_marker() in ("None", None, "") and dots:
+                pairs.append((list(line.get_xdata()), dots))
+    return pairs
+
+
+def test_weekly_median_lines_run_only_between_the_first_and_last_session(demo):
+    """The demo's sessions of 5 to 7 January are a Monday to Wednesday: a line at that week's
+    Thursday would end after the last session."""
+    pages = read_pages(gather(demo, "demo-001", first=FIRST, last=LAST, now=NOW))
+    lines = _weekly_lines(pages[1][1]) + _weekly_lines(pages[2][1])  # range of motion and TAM; pain
+    assert len(lines) == 8
+    for line, dots in lines:
+        assert min(dots) <= min(line) and max(line) <= max(dots)
+
+
+def test_a_week_with_nothing_due_yet_is_not_drawn_as_a_week_with_nothing_done(demo):
+    """Monday noon: that week's sessions are all still to come (adherence None), not missed."""
+    data = gather(demo, "demo-001", first=FIRST, last=date(2026, 1, 12), now=NOW)
+    weeks = data.tables["adherence"]
+    assert [w["iso_week"] for w in weeks] == ["2026-W02", "2026-W03"] and weeks[1]["adherence"] is None
+    (text, adherence_page), = [(t, fig) for t, fig in read_pages(data) if "Adherence per ISO week" in t]
+    (weekly,) = [ax for ax in adherence_page.axes if ax.get_title(loc="left").startswith("Adherence per ISO week")]
+    assert [round(bar.get_height(), 6) for bar in weekly.patches] == [round(100 * weeks[0]["adherence"], 6)]
+    assert "none due\nyet" in text
+
+
+def test_each_change_in_the_reports_table_is_its_end_minus_its_start_as_printed(engine):
+    generate_demo(engine, 12, seed=0, session_minutes=0.5)
+    summary = next(report_pages(gather(engine, "demo-001", now=NOW)))
+    plt.close(summary)
+    number = lambda text: float(text.rstrip("°").replace("−", "-"))  # noqa: E731
+    rows = table_rows(summary)
+    assert len(rows) == 9  # flexion and extension deficit per joint, TAM, tracking error, pain
+    for label, (start, end, change) in rows.items():
+        assert number(start) + number(change) == pytest.approx(number(end)), (label, start, end, change)

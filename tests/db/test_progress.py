@@ -5,10 +5,10 @@ from datetime import datetime, timedelta, timezone
 
 import pytest
 
-from db.progress import patient_progress
+from db.progress import SessionProgress, patient_progress, period_change
 from db.recorder import SessionRecorder
 from db.store import record_comfort
-from protocols.records import Sample, SessionStatus, StepResult
+from protocols.records import JOINTS, Sample, SessionStatus, StepResult
 
 from tests.db.helpers import patient_and_protocol
 
@@ -49,3 +49,22 @@ def test_progress_over_time_is_in_order_and_limited_to_the_range(engine):
     assert [s.flexion_max_deg["pip"] for s in progress.sessions] == [60.0, 70.0]
     assert [s.tam_deg for s in progress.sessions] == [180.0, 210.0]
     assert progress.adherence is None  # nothing was scheduled
+
+
+def _progress(n: int, mcp: float | None, status: str = "completed") -> SessionProgress:
+    return SessionProgress(n, datetime(2026, 2, 2, tzinfo=timezone.utc) + timedelta(hours=n), status, 100, 60.0,
+                           {"mcp": mcp, "pip": None, "dip": None}, {j: None for j in JOINTS}, None, None, None)
+
+
+def test_a_period_runs_from_the_median_of_its_first_completed_sessions_to_that_of_its_last():
+    mcp = lambda s: s.flexion_max_deg["mcp"]  # noqa: E731
+    sessions = [_progress(0, 20.0, "tripped"), *[_progress(n, 50.0 + n) for n in range(1, 13)], _progress(13, 5.0, "stopped"),
+                _progress(14, None)]
+    change = period_change(sessions, mcp)  # 12 completed with a value: 5 at each end; stopped, tripped, missing left out
+    assert (change.start, change.end, change.change, change.sessions) == (53.0, 60.0, 7.0, 5)
+    three = period_change([_progress(n, v) for n, v in enumerate((40.0, 90.0, 45.0))], mcp)
+    assert (three.start, three.end, three.sessions) == (40.0, 45.0, 1)  # fewer than 10: half of them at each end
+    one = period_change([_progress(0, 40.0)], mcp)
+    assert (one.start, one.end, one.change) == (40.0, 40.0, 0.0)
+    none = period_change([_progress(0, 40.0, "stopped")], mcp)
+    assert (none.start, none.end, none.change, none.sessions) == (None, None, None, 0)

@@ -85,8 +85,35 @@ def test_the_ics_file_carries_the_rule_and_repeats_itself(engine):
     calendar = Calendar.from_ical(data)
     events = [c for c in calendar.walk("VEVENT")]
     assert len(events) == 1 and b"Ann" not in data
-    event = events[0]
-    assert event.decoded("dtstart") == datetime(2026, 3, 23, tzinfo=BERLIN)
-    rule = rrulestr(event["rrule"].to_ical().decode(), dtstart=event.decoded("dtstart"))
+    assert b"DTSTART;TZID=Europe/Berlin:20260323T090000" in data  # the first session, not midnight
+    rule = rrulestr(events[0]["rrule"].to_ical().decode(), dtstart=events[0].decoded("dtstart"))
     assert rule[0].astimezone(BERLIN).hour == 9 and rule[1].astimezone(BERLIN).hour == 18
     assert any(c.name == "VTIMEZONE" for c in calendar.walk())
+
+
+def _calendar_sessions(data: bytes, until: datetime) -> list[datetime]:
+    """The events a calendar that follows RFC 5545 shows: DTSTART is always the first instance."""
+    times = []
+    for event in Calendar.from_ical(data).walk("VEVENT"):
+        dtstart = event.decoded("dtstart")
+        rule = rrulestr(event["rrule"].to_ical().decode(), dtstart=dtstart)
+        times += [dtstart, *(t for t in rule.between(dtstart, until, inc=True) if t != dtstart)]
+    return sorted(t.astimezone(timezone.utc) for t in times)
+
+
+def test_a_calendar_shows_exactly_the_scheduled_sessions(engine):
+    """Midnight starts, an end, a rule with an end of its own, one with none before its end, summer time."""
+    protocol_id = _assigned(engine)  # from midnight 23 March: 9:00 and 18:00, no end
+    assign_protocol(engine, "p-1", protocol_id, "FREQ=DAILY;BYHOUR=8,12,17;BYMINUTE=30;BYSECOND=0",
+                    datetime(2026, 3, 26, 10, tzinfo=BERLIN), datetime(2026, 3, 31, 23, 59, 59, tzinfo=BERLIN),
+                    timezone_name="Europe/Berlin")
+    assign_protocol(engine, "p-1", protocol_id, "FREQ=WEEKLY;BYDAY=MO,TH;BYHOUR=7;UNTIL=20260415T000000Z",
+                    datetime(2026, 3, 24, 12, tzinfo=BERLIN), datetime(2026, 4, 20, tzinfo=BERLIN),
+                    timezone_name="Europe/Berlin")
+    assign_protocol(engine, "p-1", protocol_id, "FREQ=WEEKLY;BYDAY=SA;BYHOUR=10",  # Monday to Wednesday: none
+                    datetime(2026, 3, 23, tzinfo=BERLIN), datetime(2026, 3, 25, tzinfo=BERLIN),
+                    timezone_name="Europe/Berlin")
+    start, until = datetime(2026, 3, 1, tzinfo=timezone.utc), datetime(2026, 5, 1, tzinfo=timezone.utc)
+    expected = sorted(o.due_at for o in occurrences(engine, "p-1", start, until, now=start))
+    assert expected[0] == datetime(2026, 3, 23, 9, tzinfo=BERLIN)
+    assert _calendar_sessions(schedule_ics(engine, "p-1"), until) == expected

@@ -1,6 +1,7 @@
 """Patients, protocol versions, assignments, comfort, and the audit log of every change."""
 
 from datetime import date, datetime, timezone
+from zoneinfo import ZoneInfo
 
 import pytest
 from sqlalchemy import select
@@ -10,7 +11,8 @@ from db.errors import InvalidRecordError, NotFoundError
 from db.models import AuditEntry, ProtocolVersion
 from db.recorder import SessionRecorder
 from db.store import (
-    add_patient, assign_protocol, get_patient, list_patients, record_comfort, store_protocol_version,
+    add_patient, assign_protocol, change_assignment, end_assignment, get_patient, list_patients, patient_assignments,
+    record_comfort, store_protocol_version,
 )
 from protocols.records import SessionStatus
 
@@ -109,3 +111,89 @@ def test_bad_schedules_and_comfort_reports_are_refused(engine):
             record_comfort(engine, session_id, pain)
     with pytest.raises(NotFoundError, match="session 999"):
         record_comfort(engine, 999, 3)
+
+
+DAILY = "FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0"
+BERLIN_TZ = ZoneInfo("Europe/Berlin")
+BERLIN_NOON = datetime(2026, 3, 10, 11, tzinfo=timezone.utc)  # Tuesday 12:00 in Berlin
+
+
+def _prescribed(engine, rule=DAILY, start=datetime(2026, 3, 1, tzinfo=timezone.utc), **kwargs):
+    protocol_id = patient_and_protocol(engine)
+    row = assign_protocol(engine, "p-1", protocol_id, rule, start, timezone_name="Europe/Berlin", **kwargs)
+    return protocol_id, row
+
+
+def test_a_prescription_in_force_is_not_made_twice(engine):
+    protocol_id, first = _prescribed(engine)
+    with pytest.raises(InvalidRecordError, match=f"has this prescription already.*assignment {first.id}"):
+        assign_protocol(engine, "p-1", protocol_id, " rrule:" + DAILY.lower(), datetime(2026, 3, 5, tzinfo=timezone.utc),
+                        timezone_name="Europe/Berlin")
+    other_times = assign_protocol(engine, "p-1", protocol_id, "FREQ=DAILY;BYHOUR=10", datetime(2026, 3, 5, tzinfo=timezone.utc),
+                                  timezone_name="Europe/Berlin")
+    assert [a.id for a in patient_assignments(engine, "p-1")] == [first.id, other_times.id]
+
+
+def test_a_prescription_ends_from_a_day_kept_as_history_and_audited(engine):
+    protocol_id, row = _prescribed(engine, actor="dr-who")
+    ended = end_assignment(engine, row.id, date(2026, 3, 12), actor="dr-who", now=BERLIN_NOON)
+    assert ended.ends_at == datetime(2026, 3, 11, 23, tzinfo=timezone.utc)  # Berlin midnight, 12 March
+    (stored,) = patient_assignments(engine, "p-1")
+    assert (stored.rrule, stored.starts_at, stored.ends_at) == (DAILY, row.starts_at, ended.ends_at)
+    assert _audit(engine)[-1][:3] == ("dr-who", "assignments", "update")
+    assert _audit(engine)[-1][3]["ends_at"]["old"] is None
+    assign_protocol(engine, "p-1", protocol_id, DAILY, datetime(2026, 3, 12, tzinfo=BERLIN_TZ), timezone_name="Europe/Berlin")
+
+
+def test_ending_today_keeps_what_was_due_before_now(engine):
+    _, row = _prescribed(engine)
+    ended = end_assignment(engine, row.id, date(2026, 3, 10), now=BERLIN_NOON)
+    assert ended.ends_at == BERLIN_NOON
+
+
+@pytest.mark.parametrize("day, message", [
+    (date(2026, 3, 9), "2026-03-09 is in the past; allowed: today, 2026-03-10, or later"),
+    (date(2026, 3, 20), "ends already on"),
+])
+def test_an_end_that_would_rewrite_the_record_is_refused(engine, day, message):
+    _, row = _prescribed(engine)
+    end_assignment(engine, row.id, date(2026, 3, 15), now=BERLIN_NOON)
+    with pytest.raises(InvalidRecordError, match=message):
+        end_assignment(engine, row.id, day, now=BERLIN_NOON)
+    assert patient_assignments(engine, "p-1")[0].ends_at == datetime(2026, 3, 14, 23, tzinfo=timezone.utc)
+    with pytest.raises(NotFoundError, match="assignment 99"):
+        end_assignment(engine, 99, date(2026, 3, 15), now=BERLIN_NOON)
+
+
+def test_a_change_ends_the_old_prescription_where_the_new_one_starts_in_one_audited_write(engine):
+    protocol_id, old = _prescribed(engine)
+    starts = datetime(2026, 3, 11, tzinfo=BERLIN_TZ)
+    new = change_assignment(engine, old.id, protocol_id, "FREQ=DAILY;BYHOUR=10", starts, None, "Europe/Berlin",
+                            actor="dr-who", now=BERLIN_NOON)
+    first, second = patient_assignments(engine, "p-1")
+    assert (first.id, first.rrule, first.ends_at) == (old.id, DAILY, starts)
+    assert (second.id, second.rrule, second.starts_at, second.ends_at) == (new.id, "FREQ=DAILY;BYHOUR=10", starts, None)
+    assert [(actor, action) for actor, table, action, _ in _audit(engine) if table == "assignments"][-2:] == [
+        ("dr-who", "update"), ("dr-who", "insert")]
+
+
+def test_a_change_from_before_now_or_of_an_ended_prescription_is_refused_and_changes_nothing(engine):
+    protocol_id, old = _prescribed(engine)
+    with pytest.raises(InvalidRecordError, match="before now"):
+        change_assignment(engine, old.id, protocol_id, "FREQ=DAILY;BYHOUR=10", datetime(2026, 3, 10, tzinfo=BERLIN_TZ),
+                          None, "Europe/Berlin", now=BERLIN_NOON)
+    with pytest.raises(InvalidRecordError, match="rrule"):
+        change_assignment(engine, old.id, protocol_id, "FREQ=SOMETIMES", datetime(2026, 3, 11, tzinfo=BERLIN_TZ),
+                          None, "Europe/Berlin", now=BERLIN_NOON)
+    other = assign_protocol(engine, "p-1", protocol_id, "FREQ=DAILY;BYHOUR=10", datetime(2026, 3, 1, tzinfo=timezone.utc),
+                            timezone_name="Europe/Berlin")
+    with pytest.raises(InvalidRecordError, match=f"assignment {other.id}, tendon-glide-standard v1 once a day at 10:00"):
+        change_assignment(engine, old.id, protocol_id, "FREQ=DAILY;BYHOUR=10", datetime(2026, 3, 11, tzinfo=BERLIN_TZ),
+                          None, "Europe/Berlin", now=BERLIN_NOON)
+    assert patient_assignments(engine, "p-1")[0].ends_at is None
+    end_assignment(engine, other.id, date(2026, 3, 10), now=BERLIN_NOON)
+    end_assignment(engine, old.id, date(2026, 3, 10), now=BERLIN_NOON)
+    with pytest.raises(InvalidRecordError, match="ends already"):
+        change_assignment(engine, old.id, protocol_id, "FREQ=DAILY;BYHOUR=10", datetime(2026, 3, 11, tzinfo=BERLIN_TZ),
+                          None, "Europe/Berlin", now=BERLIN_NOON)
+    assert [a.ends_at for a in patient_assignments(engine, "p-1")] == [BERLIN_NOON, BERLIN_NOON]

@@ -1,14 +1,26 @@
-"""Assign a stored protocol version to the chosen patient on a schedule: a preset or any RRULE."""
+"""Prescriptions of the chosen patient: those in force, in words, to end or change; and a form
+for a new one (a stored or built-in protocol version on a preset schedule or any RRULE).
+
+Ending or changing keeps the rows as history (db.store.end_assignment, change_assignment);
+the same prescription twice while one is in force is refused by the record.
+"""
 
 from __future__ import annotations
 
-from datetime import date, datetime, time
+import json
+from datetime import date, datetime, time, timedelta
 
 from textual.app import ComposeResult
 from textual.containers import Horizontal, Vertical
-from textual.widgets import Button, Input, Label, Select, Static
+from textual.widgets import Button, Input, Label, OptionList, Select, Static
+from textual.widgets.option_list import Option
+
+from app.tui.components.patients import prescription_lines
+from app.tui.therapist_app import AssignmentsChanged
+from protocols import list_builtin_protocols, load_builtin_protocol
 
 CUSTOM = "custom"
+BUILT_IN = "built-in:"  # the prefix of a built-in protocol's choice, stored when assigned
 PRESETS = [
     ("3 times a day (9:00, 14:00, 19:00)", "FREQ=DAILY;BYHOUR=9,14,19;BYMINUTE=0;BYSECOND=0"),
     ("twice a day (9:00, 18:00)", "FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0"),
@@ -25,83 +37,260 @@ class AssignPane(Vertical):
 
     def compose(self) -> ComposeResult:
         yield Static("Choose a patient on the Patients tab (F1).", id="a-patient", classes="title")
-        yield Label("Protocol version")
-        yield Select([], id="a-version", prompt="choose a stored version")
-        yield Label("Schedule")
-        yield Select([(label, rule) for label, rule in PRESETS] + [("custom RRULE (type below)", CUSTOM)],
-                     id="a-preset", value=PRESETS[0][1], allow_blank=False)
-        yield Label("RRULE (RFC 5545)")
-        yield Input(PRESETS[0][1], id="a-rrule")
+        yield Static("In force (select one to end or change it)", classes="subtitle")
+        yield OptionList(id="a-prescriptions")
+        with Horizontal(classes="row"):
+            yield Label("First day without it")
+            yield Input(compact=True, id="a-end-day", placeholder="YYYY-MM-DD")
+            yield Button("End it", compact=True, id="a-end")
+            yield Button("Change it to the one below", compact=True, id="a-change")
+        yield Static("New prescription", classes="subtitle")
+        with Horizontal(classes="row"):
+            yield Label("Protocol version")
+            yield Select([], compact=True, id="a-version", prompt="choose a protocol version")
+        with Horizontal(classes="row"):
+            yield Label("Schedule")
+            yield Select([(label, rule) for label, rule in PRESETS] + [("custom RRULE (type below)", CUSTOM)],
+                         compact=True, id="a-preset", value=PRESETS[0][1], allow_blank=False)
+        with Horizontal(classes="row"):
+            yield Label("RRULE (RFC 5545)")
+            yield Input(PRESETS[0][1], compact=True, id="a-rrule")
         with Horizontal(classes="row"):
             yield Label("First day (YYYY-MM-DD)")
-            yield Input(id="a-start")
-            yield Label("Last day (optional)")
-            yield Input(id="a-end")
-        yield Label("Time zone (IANA, e.g. Europe/Paris)")
-        yield Input(id="a-timezone")
-        yield Button("Assign", id="a-assign", variant="primary")
+            yield Input(compact=True, id="a-start")
+            yield Label("Last day (YYYY-MM-DD)", classes="second")
+            yield Input(compact=True, id="a-end-last", placeholder="optional")
+        with Horizontal(classes="row"):
+            yield Label("Time zone (IANA)")
+            yield Input(compact=True, id="a-timezone", placeholder="e.g. Europe/Paris")
+        yield Static(id="a-words", classes="help")
+        yield Button("Assign", id="a-assign", variant="primary", compact=True)
         yield Static(id="a-status", classes="status")
 
     def on_mount(self) -> None:
-        self.query_one("#a-start", Input).value = self.app.now().date().isoformat()
-        self.query_one("#a-timezone", Input).value = self.app.settings.timezone
+        self._set_zone(self.app.settings.timezone)
         self.reload_versions()
 
-    def reload_versions(self) -> None:
-        from db import protocol_versions
+    def _set_zone(self, zone_name: str) -> None:
+        """The form's zone, and its days from today there."""
+        self.query_one("#a-timezone", Input).value = zone_name
+        self.query_one("#a-start", Input).value = self._today().isoformat()
+        self.query_one("#a-end-day", Input).value = self._today().isoformat()
 
-        versions = protocol_versions(self.app.engine)
-        self.query_one("#a-version", Select).set_options([(f"{v.name} v{v.version}", v.id) for v in versions])
+    def _today(self) -> date:
+        """Today in the form's time zone (the clinic's while the zone typed is not one)."""
+        from zoneinfo import ZoneInfo
+
+        from db.errors import RecordError
+        from db.store import check_timezone
+
+        try:
+            zone = check_timezone(self.query_one("#a-timezone", Input).value.strip())
+        except RecordError:
+            zone = ZoneInfo(self.app.settings.timezone)
+        return self.app.now().astimezone(zone).date()
+
+    def reload_versions(self) -> None:
+        """Every stored version, and each built-in one not stored yet (stored when assigned)."""
+        from db import protocol_versions
+        from db.store import content_sha256
+
+        stored = protocol_versions(self.app.engine)
+        choices = [(f"{v.name} v{v.version}", v.id) for v in stored]
+        digests = {v.content_sha256 for v in stored}
+        for name in list_builtin_protocols():
+            protocol = load_builtin_protocol(name)
+            if content_sha256(name, protocol.version, _content(protocol)) not in digests:
+                choices.append((f"{name} v{protocol.version} (built in)", BUILT_IN + name))
+        select = self.query_one("#a-version", Select)
+        chosen = select.value
+        select.set_options(sorted(choices, key=lambda choice: choice[0]))
+        if chosen in [value for _, value in choices]:
+            select.value = chosen
 
     def show_patient(self, identifier: str) -> None:
-        from db import get_patient, patient_assignments
+        from db import get_patient
 
         self.patient = identifier
         patient = get_patient(self.app.engine, identifier)
-        self.query_one("#a-patient", Static).update(f"Assign to {patient.name} ({identifier})")
-        assignments = patient_assignments(self.app.engine, identifier)
-        if assignments:
-            self.query_one("#a-timezone", Input).value = assignments[-1].timezone
+        self.query_one("#a-patient", Static).update(f"Prescriptions of {patient.name} ({identifier})")
+        self._status("")
+        assignments = self.reload_prescriptions()
+        self._set_zone(assignments[-1].timezone if assignments else self.app.settings.timezone)  # the clinic's: a first
+
+    def reload_prescriptions(self) -> list:
+        """List the patient's prescriptions in force; return all their assignments, oldest first."""
+        from db import patient_assignments
+
+        now = self.app.now()
+        prescriptions = self.query_one("#a-prescriptions", OptionList)
+        prescriptions.clear_options()
+        assignments = patient_assignments(self.app.engine, self.patient)
+        in_force = [a for a in assignments if a.ends_at is None or a.ends_at > now]
+        prescriptions.add_options(Option(f"#{a.id} {prescription_lines(a, now).strip()}", id=str(a.id))
+                                  for a in in_force)
+        if not in_force:
+            prescriptions.add_option(Option("none", disabled=True))
+        prescriptions.highlighted = None
+        return assignments
 
     def on_select_changed(self, event: Select.Changed) -> None:
         if event.select.id == "a-preset" and event.value not in (CUSTOM, Select.NULL):
             self.query_one("#a-rrule", Input).value = event.value
+        self._say_schedule()
 
-    def on_button_pressed(self, event: Button.Pressed) -> None:
-        if event.button.id == "a-assign":
-            self.assign()
+    def on_input_changed(self, event: Input.Changed) -> None:
+        if event.input.id in ("a-rrule", "a-start", "a-end-last", "a-timezone"):
+            self._say_schedule()
 
-    def assign(self) -> None:
+    def _say_schedule(self) -> None:
+        """The form's schedule in words, as it will be stored, or what is wrong with it."""
+        from db.errors import RecordError
+        from db.schedule import next_sessions, schedule_in_words, sessions_in_words
+
+        words = self.query_one("#a-words", Static)
+        try:
+            rule, starts, ends, zone_name = self._schedule()
+            upcoming = next_sessions(rule, starts, ends, zone_name, max(starts, self.app.now()))
+        except (ValueError, RecordError) as problem:
+            words.update(str(problem))
+            return
+        words.update(f"{schedule_in_words(rule, starts, ends, zone_name)}\nfirst: {sessions_in_words(upcoming)}")
+
+    def _schedule(self) -> tuple[str, datetime, datetime | None, str]:
+        """(rule, start, end, zone) from the form; ValueError or RecordError naming the field."""
         from zoneinfo import ZoneInfo
 
-        from db import assign_protocol
-        from db.errors import RecordError
+        from db.schedule import parse_rule
         from db.store import check_timezone
 
-        status = self.query_one("#a-status", Static)
-        version = self.query_one("#a-version", Select).value
-        if self.patient is None or version is Select.NULL:
-            status.update("Choose a patient (Patients tab) and a protocol version first.")
+        zone_name = self.query_one("#a-timezone", Input).value.strip()
+        check_timezone(zone_name)
+        zone = ZoneInfo(zone_name)
+        first = _day(self.query_one("#a-start", Input).value, "First day")
+        last_text = self.query_one("#a-end-last", Input).value.strip()
+        starts = datetime.combine(first, time(0), tzinfo=zone)
+        ends = datetime.combine(_day(last_text, "Last day"), time(23, 59, 59), tzinfo=zone) if last_text else None
+        rule = self.query_one("#a-rrule", Input).value.strip()
+        parse_rule(rule, starts, zone_name)
+        return rule, starts, ends, zone_name
+
+    def on_option_list_option_highlighted(self, event: OptionList.OptionHighlighted) -> None:
+        """Put the chosen prescription in the form, to change it from there."""
+        from db.audit import record_session
+        from db.models import Assignment
+
+        if event.option.id is None:
+            return
+        with record_session(self.app.engine) as orm:
+            chosen = orm.get(Assignment, int(event.option.id))
+        self.query_one("#a-version", Select).value = chosen.protocol_version_id
+        rules = [rule for _, rule in PRESETS]
+        self.query_one("#a-preset", Select).value = chosen.rrule if chosen.rrule in rules else CUSTOM
+        self.query_one("#a-rrule", Input).value = chosen.rrule
+        self.query_one("#a-timezone", Input).value = chosen.timezone
+        self.query_one("#a-start", Input).value = (self._today() + timedelta(days=1)).isoformat()
+
+    def on_button_pressed(self, event: Button.Pressed) -> None:
+        actions = {"a-assign": self.assign, "a-end": self.end, "a-change": self.change}
+        if event.button.id in actions:
+            actions[event.button.id]()
+
+    def _chosen(self) -> int | None:
+        prescriptions = self.query_one("#a-prescriptions", OptionList)
+        option = prescriptions.highlighted_option
+        if option is None or option.id is None:
+            self._status("Choose the prescription in the list first.")
+            return None
+        return int(option.id)
+
+    def _status(self, text: str) -> None:
+        self.query_one("#a-status", Static).update(text)
+
+    def _written(self, text: str) -> None:
+        self._status(text)
+        self.reload_versions()
+        self.reload_prescriptions()
+        self.post_message(AssignmentsChanged(self.patient))
+
+    def end(self) -> None:
+        from db.errors import RecordError
+        from db.schedule import day_in_words
+        from db import end_assignment
+
+        assignment = self._chosen()
+        if assignment is None:
             return
         try:
-            zone_name = self.query_one("#a-timezone", Input).value.strip()
-            check_timezone(zone_name)
-            zone = ZoneInfo(zone_name)
-            first = date.fromisoformat(self.query_one("#a-start", Input).value.strip())
-            last_text = self.query_one("#a-end", Input).value.strip()
-            starts = datetime.combine(first, time(0), tzinfo=zone)
-            ends = datetime.combine(date.fromisoformat(last_text), time(23, 59, 59), tzinfo=zone) if last_text else None
-        except ValueError:
-            status.update("First and last day: give them as YYYY-MM-DD.")
+            day = _day(self.query_one("#a-end-day", Input).value, "First day without it")
+            end_assignment(self.app.engine, assignment, day, actor=self.app.clinician, now=self.app.now())
+        except (ValueError, RecordError) as problem:
+            self._status(str(problem))
             return
-        except RecordError as error:
-            status.update(str(error))
+        since = "now" if day == self._today() else day_in_words(day)
+        self._written(f"Ended assignment {assignment}: no session from {since} on.")
+
+    def change(self) -> None:
+        from db.errors import RecordError
+        from db.schedule import day_in_words
+        from db import change_assignment
+
+        assignment = self._chosen()
+        if assignment is None:
             return
         try:
-            row = assign_protocol(self.app.engine, self.patient, version, self.query_one("#a-rrule", Input).value.strip(),
-                                  starts, ends, zone_name, clinician_identifier=self.app.clinician,
-                                  actor=self.app.clinician)
-        except RecordError as error:
-            status.update(str(error))
+            rule, starts, ends, zone_name = self._schedule()
+            tomorrow = self._today() + timedelta(days=1)
+            if starts.date() < tomorrow:
+                raise ValueError(f"First day: a change starts on a new day, {tomorrow.isoformat()} or later "
+                                 "(End stops a prescription today)")
+            version = self._version()
+            row = change_assignment(self.app.engine, assignment, version, rule, starts, ends, zone_name,
+                                    clinician_identifier=self.app.clinician, actor=self.app.clinician,
+                                    now=self.app.now())
+        except (ValueError, RecordError) as problem:
+            self._status(str(problem))
             return
-        status.update(f"Assigned (assignment {row.id}) to {self.patient}.")
+        self._written(f"Changed: assignment {assignment} ends where assignment {row.id} starts, "
+                      f"{day_in_words(starts)}.")
+
+    def assign(self) -> None:
+        from db import assign_protocol
+        from db.errors import RecordError
+
+        if self.patient is None:
+            self._status("Choose a patient on the Patients tab (F1) first.")
+            return
+        try:
+            rule, starts, ends, zone_name = self._schedule()
+            version = self._version()
+            row = assign_protocol(self.app.engine, self.patient, version, rule, starts, ends, zone_name,
+                                  clinician_identifier=self.app.clinician, actor=self.app.clinician)
+        except (ValueError, RecordError) as problem:
+            self._status(str(problem))
+            return
+        self._written(f"Assigned (assignment {row.id}) to {self.patient}.")
+
+    def _version(self) -> int:
+        """The chosen version's id; a built-in one is stored first (as `exo-session assign` does)."""
+        from db import store_protocol_version
+
+        chosen = self.query_one("#a-version", Select).value
+        if chosen is Select.NULL:
+            raise ValueError("Protocol version: choose one")
+        if isinstance(chosen, str) and chosen.startswith(BUILT_IN):
+            protocol = load_builtin_protocol(chosen.removeprefix(BUILT_IN))
+            return store_protocol_version(self.app.engine, protocol.name, protocol.version, _content(protocol),
+                                          actor=self.app.clinician).id
+        return chosen
+
+
+def _content(protocol) -> dict:
+    return json.loads(protocol.model_dump_json())
+
+
+def _day(text: str, label: str) -> date:
+    try:
+        return date.fromisoformat(text.strip())
+    except ValueError:
+        raise ValueError(f"{label}: give it as YYYY-MM-DD, e.g. 2026-01-09") from None

@@ -1,17 +1,25 @@
-"""The therapist's workspace after the login: four tabs, each a pane of its own module."""
+"""The therapist's workspace after the login: four tabs, each a pane of its own module.
+
+Every key is bound here, on the screen, so it works wherever the focus is (a form field, a
+button, the tab bar); a pane's keys work while its tab is shown.
+"""
 
 from __future__ import annotations
 
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.screen import Screen
+from textual.widget import Widget
 from textual.widgets import Footer, Header, TabbedContent, TabPane
 
 from app.tui.components.assign import AssignPane
 from app.tui.components.patients import PatientsPane
 from app.tui.components.protocol_editor import ProtocolEditor
 from app.tui.components.review import ReviewPane
-from app.tui.therapist_app import PatientChosen, ProtocolSaved
+from app.tui.therapist_app import AssignmentsChanged, PatientChosen, ProtocolSaved
+
+PANES: dict[str, type[Widget]] = {"patients": PatientsPane, "protocols": ProtocolEditor, "assign": AssignPane,
+                                  "review": ReviewPane}
 
 
 class ClinicScreen(Screen):
@@ -20,7 +28,13 @@ class ClinicScreen(Screen):
         Binding("f2", "tab('protocols')", "Protocol editor"),
         Binding("f3", "tab('assign')", "Assign"),
         Binding("f4", "tab('review')", "Review"),
-        Binding("ctrl+q", "app.quit", "Quit"),
+        Binding("ctrl+s", "in_tab('protocols', 'save')", "Save"),
+        # The step keys are shown on the editor's step buttons.
+        Binding("ctrl+n", "in_tab('protocols', 'add_step')", "Add step", show=False),
+        Binding("ctrl+r", "in_tab('protocols', 'remove_step')", "Remove step", show=False),
+        Binding("ctrl+up", "in_tab('protocols', 'move_step(-1)')", "Step up", show=False),
+        Binding("ctrl+down", "in_tab('protocols', 'move_step(1)')", "Step down", show=False),
+        Binding("escape", "in_tab('review', 'cancel_export')", "Cancel export"),
     ]
 
     def compose(self) -> ComposeResult:
@@ -37,7 +51,33 @@ class ClinicScreen(Screen):
         yield Footer()
 
     def action_tab(self, tab: str) -> None:
+        # A focused widget that the switch hides gives its focus to a sibling, whose tab then
+        # comes back: let go of it first.
+        self.set_focus(None)
         self.query_one(TabbedContent).active = tab
+
+    def on_tabbed_content_tab_activated(self, event: TabbedContent.TabActivated) -> None:
+        self.refresh_bindings()
+        pane = self.query_one(PANES[event.pane.id])
+        if self.focused is None or pane not in self.focused.ancestors:
+            self.call_after_refresh(self._focus_first, pane)
+
+    def _focus_first(self, pane: Widget) -> None:
+        """Put the focus on the pane's first field, so Tab goes on from there."""
+        for widget in self.focus_chain:
+            if pane in widget.ancestors:
+                widget.focus()
+                return
+
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        if action != "in_tab":
+            return True
+        tab, pane_action = parameters
+        return (self.query_one(TabbedContent).active == tab
+                and self.query_one(PANES[tab]).check_action(pane_action.split("(")[0], ()) is not False)
+
+    async def action_in_tab(self, tab: str, pane_action: str) -> None:
+        await self.query_one(PANES[tab]).run_action(pane_action)
 
     def on_patient_chosen(self, message: PatientChosen) -> None:
         self.query_one(AssignPane).show_patient(message.identifier)
@@ -45,3 +85,7 @@ class ClinicScreen(Screen):
 
     def on_protocol_saved(self, message: ProtocolSaved) -> None:
         self.query_one(AssignPane).reload_versions()
+
+    def on_assignments_changed(self, message: AssignmentsChanged) -> None:
+        self.query_one(PatientsPane).show_prescriptions()
+        self.query_one(ReviewPane).show_patient(message.identifier)

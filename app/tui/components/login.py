@@ -5,7 +5,7 @@ from __future__ import annotations
 from textual.app import ComposeResult
 from textual.containers import Vertical
 from textual.screen import Screen
-from textual.widgets import Button, Input, Label, Static
+from textual.widgets import Button, Footer, Input, Label, Static
 
 from app.tui.passphrase import MIN_LENGTH, check_new_passphrase, hash_passphrase, verify_passphrase
 from app.tui.therapist_app import LoggedIn
@@ -40,6 +40,7 @@ class LoginScreen(Screen):
                 yield Input(password=True, id="passphrase")
                 yield Button("Open", id="open", variant="primary")
             yield Static(id="login-error", classes="error")
+        yield Footer()
 
     def on_mount(self) -> None:
         target = "#passphrase" if self.query_one("#clinician", Input).value else "#clinician"

@@ -1,4 +1,6 @@
-"""Patients: the list, and a form to add one or edit the selected one (identifier fixed once made)."""
+"""Patients: the list, the selected one's prescriptions in words, and a form that edits the
+selected patient (its ID fixed: sessions and exports refer to it) or, after "New patient",
+starts empty to add one."""
 
 from __future__ import annotations
 
@@ -11,15 +13,21 @@ from textual.widgets import Button, DataTable, Input, Label, Select, Static
 from app.tui.therapist_app import PatientChosen
 
 HAND_CHOICES = [("left", "left"), ("right", "right")]
+TEXT_FIELDS = ("#p-id", "#p-name", "#p-birth", "#p-notes")
 
 
 class PatientsPane(Horizontal):
+    def __init__(self) -> None:
+        super().__init__()
+        self.editing: str | None = None  # the patient the form edits; None: a new one
+        self.chosen: str | None = None  # the patient selected in the list, whom the other tabs show
+
     def compose(self) -> ComposeResult:
         with Vertical(id="patient-list"):
             yield DataTable(id="patients-table", cursor_type="row", zebra_stripes=True)
             yield Static(id="patient-detail", classes="help")
         with Vertical(id="patient-form", classes="form"):
-            yield Static("Add or edit a patient", classes="title")
+            yield Static("New patient", id="p-title", classes="title")
             yield Label("Patient ID (fixed once added)")
             yield Input(id="p-id", placeholder="e.g. P-0001")
             yield Label("Full name")
@@ -32,12 +40,14 @@ class PatientsPane(Horizontal):
             yield Input(id="p-notes", placeholder="optional")
             with Horizontal(classes="buttons"):
                 yield Button("Add patient", id="p-add", variant="primary")
-                yield Button("Save changes", id="p-save")
+                yield Button("Save changes", id="p-save", variant="primary")
+                yield Button("New patient", id="p-new")
             yield Static(id="p-status", classes="error")
 
     def on_mount(self) -> None:
         table = self.query_one("#patients-table", DataTable)
         table.add_columns("ID", "Name", "Born", "Hand", "Sessions")
+        self._new_form()
         self.reload()
 
     def reload(self, select: str | None = None) -> None:
@@ -54,30 +64,58 @@ class PatientsPane(Horizontal):
             table.move_cursor(row=table.get_row_index(select))
 
     def on_data_table_row_highlighted(self, event: DataTable.RowHighlighted) -> None:
-        shown = self.query_one("#p-id", Input).value.strip()
-        if event.row_key.value is not None and event.row_key.value != shown:  # never overwrite an edit in progress
+        if event.row_key.value is not None and event.row_key.value != self.editing:
             self._fill(event.row_key.value)
 
+    def on_data_table_row_selected(self, event: DataTable.RowSelected) -> None:
+        """Enter or a click on the highlighted patient edits it again after "New patient"."""
+        if event.row_key.value is not None and event.row_key.value != self.editing:
+            self._fill(event.row_key.value)
+
+    def _new_form(self) -> None:
+        """An empty form with the ID open, to add a patient."""
+        self.editing = None
+        for field in TEXT_FIELDS:
+            self.query_one(field, Input).value = ""
+        self.query_one("#p-hand", Select).clear()
+        self.query_one("#p-id", Input).disabled = False
+        self.query_one("#p-title", Static).update("New patient")
+        self.query_one("#p-add").display, self.query_one("#p-save").display = True, False
+        self.query_one("#p-status", Static).update("")
+
     def _fill(self, identifier: str) -> None:
-        from db import get_patient, patient_assignments
+        """The form edits `identifier`; the other tabs work on it."""
+        from db import get_patient
 
         patient = get_patient(self.app.engine, identifier)
+        self.editing = self.chosen = identifier
         self.query_one("#p-id", Input).value = patient.identifier
+        self.query_one("#p-id", Input).disabled = True
         self.query_one("#p-name", Input).value = patient.name
         self.query_one("#p-birth", Input).value = patient.birth_date.isoformat() if patient.birth_date else ""
         self.query_one("#p-hand", Select).value = patient.affected_hand or Select.NULL
         self.query_one("#p-notes", Input).value = patient.notes or ""
-        prescriptions = [f"{a.protocol_version.name} v{a.protocol_version.version}: {a.rrule}"
-                         for a in patient_assignments(self.app.engine, identifier)]
-        self.query_one("#patient-detail", Static).update(
-            f"{patient.name} — prescriptions:\n" + ("\n".join(f"  {p}" for p in prescriptions) or "  none"))
+        self.query_one("#p-title", Static).update(f"Edit patient {identifier}")
+        self.query_one("#p-add").display, self.query_one("#p-save").display = False, True
+        self.query_one("#p-status", Static).update("")
+        self.show_prescriptions()
         self.post_message(PatientChosen(identifier))
+
+    def show_prescriptions(self) -> None:
+        """The chosen patient's prescriptions in force, in words, with the sessions due next."""
+        from db import get_patient, patient_assignments
+
+        now = self.app.now()
+        lines = [prescription_lines(a, now) for a in patient_assignments(self.app.engine, self.chosen)
+                 if a.ends_at is None or a.ends_at > now]
+        self.query_one("#patient-detail", Static).update(
+            f"{get_patient(self.app.engine, self.chosen).name}: prescriptions in force\n"
+            + ("\n".join(lines) or "  none (assign one on the Assign tab, F3)"))
 
     def _form(self) -> dict:
         birth = self.query_one("#p-birth", Input).value.strip()
         hand = self.query_one("#p-hand", Select).value
         return {
-            "identifier": self.query_one("#p-id", Input).value.strip(),
             "name": self.query_one("#p-name", Input).value.strip(),
             "birth_date": date.fromisoformat(birth) if birth else None,
             "affected_hand": None if hand is Select.NULL else hand,
@@ -85,6 +123,13 @@ class PatientsPane(Horizontal):
         }
 
     def on_button_pressed(self, event: Button.Pressed) -> None:
+        if event.button.id == "p-new":
+            self._new_form()
+            self.query_one("#p-id", Input).focus()
+        elif event.button.id in ("p-add", "p-save"):
+            self._write(adding=event.button.id == "p-add")
+
+    def _write(self, adding: bool) -> None:
         from db import add_patient, update_patient
         from db.errors import RecordError
 
@@ -92,17 +137,28 @@ class PatientsPane(Horizontal):
         try:
             form = self._form()
         except ValueError:
-            status.update("Birth date: give it as YYYY-MM-DD, e.g. 1961-05-06.")
+            typed = self.query_one("#p-birth", Input).value.strip()
+            status.update(f"Birth date: {typed!r} is not a day; give it as YYYY-MM-DD, e.g. 1961-05-06.")
             return
-        actor = self.app.clinician
+        identifier = self.query_one("#p-id", Input).value.strip() if adding else self.editing
         try:
-            if event.button.id == "p-add":
-                add_patient(self.app.engine, **form, actor=actor)
-                status.update(f"Added patient {form['identifier']}.")
-            elif event.button.id == "p-save":
-                update_patient(self.app.engine, **form, actor=actor)
-                status.update(f"Saved patient {form['identifier']}.")
+            if adding:
+                add_patient(self.app.engine, identifier, **form, actor=self.app.clinician)
+            else:
+                update_patient(self.app.engine, identifier, **form, actor=self.app.clinician)
         except RecordError as error:
             status.update(str(error))
             return
-        self.reload(select=form["identifier"])
+        self.reload(select=identifier)
+        self._fill(identifier)
+        status.update(f"{'Added' if adding else 'Saved'} patient {identifier}.")
+
+
+def prescription_lines(assignment, now) -> str:
+    """ "  tendon-glide-standard v1: 3 times a day at …, Europe/Berlin" and its next sessions."""
+    from db.schedule import next_sessions, schedule_in_words, sessions_in_words
+
+    version = assignment.protocol_version
+    rule = (assignment.rrule, assignment.starts_at, assignment.ends_at, assignment.timezone)
+    return (f"  {version.name} v{version.version}: {schedule_in_words(*rule)}\n"
+            f"    next: {sessions_in_words(next_sessions(*rule, now))}")

@@ -1,34 +1,34 @@
 """The protocol editor: every field of a protocol, checked as it is typed, a plot of the plan,
 and saving as a new immutable version (one above the highest stored, or built in, for the name).
 
-Messages come from the same validation the files get (`protocols.validate_protocol`: one line
-naming the field and what is allowed), shown beside the field they name; a plan the finger
-cannot make within its limits (`SessionRefused`) is shown too, and neither can be saved.
+Messages come from the same validation the files get (`protocols.validate_protocol`), said in
+the form's own labels (protocol_words.py) beside the field they name; a plan the finger cannot
+make within its limits (`SessionRefused`) is shown too, and neither can be saved. Its keys
+(Ctrl+S and the step keys) are bound on the clinic screen, which calls the actions here.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 
 from textual.app import ComposeResult
-from textual.binding import Binding
 from textual.containers import Grid, Horizontal, Vertical, VerticalScroll
 from textual.widgets import Button, DataTable, Input, Label, Select, Static
 
+from app.tui.components.confirm import Confirm
+from app.tui.components.protocol_words import FIELD_LABELS, FIELDS, message_in_words, problem_in_words
 from app.tui.plots import trajectory_plot
 from app.tui.therapist_app import ProtocolSaved
-from protocols import POSES, Protocol, ProtocolError, list_builtin_protocols, load_builtin_protocol, validate_protocol
+from protocols import (
+    POSE_DEFAULTS_DEG, POSES, Protocol, ProtocolError, list_builtin_protocols, load_builtin_protocol,
+    validate_protocol,
+)
 from protocols.records import JOINTS
 
-#: (input id, protocol field, whole number?, label)
-FIELDS = [
-    ("f-repetitions", "repetitions", True, "Repetitions"),
-    ("f-warmup", "warmup_cycles", True, "Warm-up cycles"),
-    ("f-rest", "rest_s", False, "Rest between repetitions, s"),
-    ("f-overshoot", "overshoot_tolerance_deg", False, "Overshoot tolerance, °"),
-    ("f-speed", "max_joint_speed_deg_s", False, "Joint speed cap, °/s"),
-    ("f-max-session", "max_session_s", False, "Longest session, s"),
-]
+#: The step form's inputs: (input id, step field) for the timing, then one target per joint.
+STEP_NUMBERS = [("s-hold", "hold_s"), ("s-transition", "transition_s"), ("s-speed", "max_speed_deg_s")]
+STEP_TARGETS = [(f"s-{joint}", f"{joint}_deg") for joint in JOINTS]
 
 
 def number(text: str, whole: bool) -> int | float | str:
@@ -40,20 +40,18 @@ def number(text: str, whole: bool) -> int | float | str:
         return text
 
 
-class ProtocolEditor(VerticalScroll):
-    BINDINGS = [
-        Binding("ctrl+s", "save", "Save as new version"),
-        Binding("ctrl+n", "add_step", "Add step"),
-        Binding("ctrl+x", "remove_step", "Remove step"),
-        Binding("ctrl+up", "move_step(-1)", "Step up"),
-        Binding("ctrl+down", "move_step(1)", "Step down"),
-    ]
+def shown(value) -> str:
+    """A number as the form shows it (5.0 -> "5"); anything else as typed."""
+    return f"{value:g}" if isinstance(value, float | int) else str(value)
 
+
+class ProtocolEditor(VerticalScroll):
     def __init__(self) -> None:
         super().__init__()
         self.steps: list[dict] = []
         self.valid: Protocol | None = None
-        self.loading = False
+        self.source: str | None = None  # the protocol "Start from" loaded
+        self.unchanged: dict | None = None  # the draft as loaded or last saved
 
     def compose(self) -> ComposeResult:
         with Horizontal(classes="row"):
@@ -79,30 +77,39 @@ class ProtocolEditor(VerticalScroll):
                 yield Label(joint.upper())
                 yield Input(compact=True, id=f"f-{joint}-min")
                 yield Input(compact=True, id=f"f-{joint}-max")
-            yield Static(id="err-range_limits", classes="error")
-        yield Static("Poses, in order (select one to edit it)", classes="subtitle")
+        yield Static(id="err-range_limits", classes="error")
+        yield Static("Poses, in order (select one to edit it; * a target set for this step, not the pose's own)",
+                     classes="subtitle")
         with Horizontal(id="e-steps-row"):
             yield DataTable(id="e-steps", cursor_type="row")
             with Vertical(id="e-step-form"):
                 yield Label("Pose")
                 yield Select([(p, p) for p in POSES], compact=True, id="s-pose", allow_blank=False)
-                yield Label("Hold, s")
-                yield Input(compact=True, id="s-hold")
-                yield Label("Transition, s (empty: from the speed cap)")
-                yield Input(compact=True, id="s-transition")
+                with Grid(id="e-step-times"):
+                    yield Label("Hold, s")
+                    yield Input(compact=True, id="s-hold")
+                    yield Label("Transition, s")
+                    yield Input(compact=True, id="s-transition", placeholder="from speed")
+                    yield Label("or peak speed, °/s")
+                    yield Input(compact=True, id="s-speed", placeholder="the cap")
+                yield Label("Targets, ° (empty: the pose's own)")
+                with Grid(id="e-step-targets"):
+                    for input_id, _ in STEP_TARGETS:
+                        yield Label(input_id.removeprefix("s-").upper())
+                        yield Input(compact=True, id=input_id)
                 with Horizontal(classes="buttons"):
-                    yield Button(compact=True, label="Add", id="b-add")
-                    yield Button(compact=True, label="Remove", id="b-remove")
-                    yield Button(compact=True, label="Up", id="b-up")
-                    yield Button(compact=True, label="Down", id="b-down")
+                    yield Button(compact=True, label="Add ^N", id="b-add")
+                    yield Button(compact=True, label="Remove ^R", id="b-remove")
+                    yield Button(compact=True, label="Up ^↑", id="b-up")
+                    yield Button(compact=True, label="Down ^↓", id="b-down")
         yield Static(id="err-steps", classes="error")
         yield Static(id="e-plot", classes="plot")
         with Horizontal(classes="buttons"):
-            yield Button(compact=True, label="Save as new version (Ctrl+S)", id="b-save", variant="primary")
+            yield Button(compact=True, label="Save as new version ^S", id="b-save", variant="primary")
             yield Static(id="e-status", classes="status")
 
     def on_mount(self) -> None:
-        self.query_one("#e-steps", DataTable).add_columns("#", "Pose", "Hold s", "Transition s")
+        self.query_one("#e-steps", DataTable).add_columns("#", "Pose", "Hold s", "Move", "MCP°", "PIP°", "DIP°")
         self.reload_sources()
         self.query_one("#e-source", Select).value = list_builtin_protocols()[-1]  # loads it (on_select_changed)
 
@@ -110,7 +117,11 @@ class ProtocolEditor(VerticalScroll):
         from db import protocol_versions
 
         names = sorted(set(list_builtin_protocols()) | {v.name for v in protocol_versions(self.app.engine)})
-        self.query_one("#e-source", Select).set_options([(n, n) for n in names])
+        source = self.query_one("#e-source", Select)
+        with self.prevent(Select.Changed):  # set_options empties the choice: put back the one shown
+            source.set_options([(n, n) for n in names])
+            if self.source in names:
+                source.value = self.source
 
     # -- loading ----------------------------------------------------------------------------
 
@@ -133,25 +144,44 @@ class ProtocolEditor(VerticalScroll):
             highest = max(highest, load_builtin_protocol(name).version)
         return highest + 1
 
-    def _load(self, data: dict) -> None:
-        self.loading = True
-        self.query_one("#f-name", Input).value = data["name"]
-        self.query_one("#f-description", Input).value = data.get("description", "")
-        for input_id, field, _, _ in FIELDS:
-            self.query_one(f"#{input_id}", Input).value = f"{data[field]:g}"
-        for joint in JOINTS:
-            self.query_one(f"#f-{joint}-min", Input).value = f"{data['range_limits'][joint]['min_deg']:g}"
-            self.query_one(f"#f-{joint}-max", Input).value = f"{data['range_limits'][joint]['max_deg']:g}"
-        self.steps = [{k: v for k, v in step.items() if v is not None} for step in data["steps"]]
+    def _load(self, name: str) -> None:
+        data = self._latest(name)
+        with self.prevent(Input.Changed):
+            self.query_one("#f-name", Input).value = data["name"]
+            self.query_one("#f-description", Input).value = data.get("description", "")
+            for input_id, field, _, _ in FIELDS:
+                self.query_one(f"#{input_id}", Input).value = f"{data[field]:g}"
+            for joint in JOINTS:
+                self.query_one(f"#f-{joint}-min", Input).value = f"{data['range_limits'][joint]['min_deg']:g}"
+                self.query_one(f"#f-{joint}-max", Input).value = f"{data['range_limits'][joint]['max_deg']:g}"
+        self.steps = [_step_as_edited(step) for step in data["steps"]]
         self._draw_steps(0)
-        self.loading = False
+        self.source = name
+        self.unchanged = self.draft()
+        self.query_one("#e-status", Static).update("")
         self.check()
 
     def on_select_changed(self, event: Select.Changed) -> None:
-        if event.select.id == "e-source" and event.value is not Select.NULL:
-            self._load(self._latest(event.value))
+        if event.select.id == "e-source" and event.value not in (Select.NULL, self.source):
+            self._start_from(event.value)
         elif event.select.id == "s-pose" and self._typed_into(event.select):
             self._edit_step()
+
+    def _start_from(self, name: str) -> None:
+        """Load `name`, after asking when that would drop unsaved changes."""
+        if self.unchanged is None or self.draft() == self.unchanged:
+            self._load(name)
+            return
+
+        def answered(discard: bool | None) -> None:
+            if discard:
+                self._load(name)
+            else:
+                with self.prevent(Select.Changed):
+                    self.query_one("#e-source", Select).value = self.source
+
+        self.app.push_screen(Confirm(f"Your changes to {self.unchanged['name']} are not saved. Start from {name} "
+                                     "and lose them?", yes="Discard my changes", no="Keep editing"), answered)
 
     # -- steps ------------------------------------------------------------------------------
 
@@ -162,9 +192,7 @@ class ProtocolEditor(VerticalScroll):
         table = self.query_one("#e-steps", DataTable)
         table.clear()
         for index, step in enumerate(self.steps):
-            transition = step.get("transition_s")
-            table.add_row(str(index + 1), str(step["pose"]), f"{step['hold_s']:g}" if isinstance(step["hold_s"], float | int)
-                          else str(step["hold_s"]), "—" if transition is None else f"{transition}")
+            table.add_row(str(index + 1), str(step["pose"]), shown(step["hold_s"]), _move(step), *_targets(step))
         if self.steps:
             table.move_cursor(row=max(0, min(select, len(self.steps) - 1)))
 
@@ -172,23 +200,29 @@ class ProtocolEditor(VerticalScroll):
         if not self.steps or event.cursor_row >= len(self.steps):
             return
         step = self.steps[event.cursor_row]
-        self.query_one("#s-pose", Select).value = step["pose"]
-        self.query_one("#s-hold", Input).value = f"{step['hold_s']:g}" if isinstance(step["hold_s"], float | int) \
-            else str(step["hold_s"])
-        transition = step.get("transition_s")
-        self.query_one("#s-transition", Input).value = "" if transition is None else str(transition)
+        targets = step.get("targets", {})
+        with self.prevent(Input.Changed, Select.Changed):  # showing a step is not editing it
+            self.query_one("#s-pose", Select).value = step["pose"]
+            for input_id, field in STEP_NUMBERS:
+                self.query_one(f"#{input_id}", Input).value = shown(step.get(field, ""))
+            for (input_id, field), default in zip(STEP_TARGETS, POSE_DEFAULTS_DEG[step["pose"]]):
+                target = self.query_one(f"#{input_id}", Input)
+                target.value = shown(targets.get(field, ""))
+                target.placeholder = f"{default:g}"  # the pose's own target
 
     def _edit_step(self) -> None:
         if not self.steps:
             return
         index = self._selected()
-        step = dict(self.steps[index])
-        step["pose"] = self.query_one("#s-pose", Select).value
-        step["hold_s"] = number(self.query_one("#s-hold", Input).value, whole=False)
-        transition = self.query_one("#s-transition", Input).value.strip()
-        step.pop("transition_s", None)
-        if transition:
-            step["transition_s"] = number(transition, whole=False)
+        step = {"pose": self.query_one("#s-pose", Select).value}
+        for input_id, field in STEP_NUMBERS:
+            text = self.query_one(f"#{input_id}", Input).value.strip()
+            if text or field == "hold_s":
+                step[field] = number(text, whole=False)
+        targets = {field: number(text, whole=False) for input_id, field in STEP_TARGETS
+                   if (text := self.query_one(f"#{input_id}", Input).value.strip())}
+        if targets:
+            step["targets"] = targets
         self.steps[index] = step
         self._draw_steps(index)
         self.check()
@@ -224,9 +258,7 @@ class ProtocolEditor(VerticalScroll):
     # -- checking ---------------------------------------------------------------------------
 
     def on_input_changed(self, event: Input.Changed) -> None:
-        if self.loading:
-            return
-        if event.input.id in ("s-hold", "s-transition"):
+        if event.input.id.startswith("s-"):
             if self._typed_into(event.input):
                 self._edit_step()
         else:
@@ -248,7 +280,7 @@ class ProtocolEditor(VerticalScroll):
                     "max_deg": number(self.query_one(f"#f-{joint}-max", Input).value, False)}
             for joint in JOINTS
         }
-        data["steps"] = [dict(step) for step in self.steps]
+        data["steps"] = copy.deepcopy(self.steps)
         return data
 
     def check(self) -> Protocol | None:
@@ -266,7 +298,8 @@ class ProtocolEditor(VerticalScroll):
             return None
         refusal = _refusal(protocol)
         if refusal:
-            self.query_one("#err-steps", Static).update(f"This finger cannot make this plan: {refusal}")
+            self.query_one("#err-steps", Static).update(f"This finger cannot make this plan: {problem_in_words(refusal)}")
+            self.query_one("#e-plot", Static).update("")
             return None
         self.valid = protocol
         from protocols import build_trajectory
@@ -280,9 +313,8 @@ class ProtocolEditor(VerticalScroll):
 
     def _show_error(self, where: str, problem: str) -> None:
         field = where.split(".")[0].split("[")[0]
-        target = f"#err-{field}" if field in {"name", "description", "range_limits", "steps",
-                                              *(f for _, f, _, _ in FIELDS)} else "#err-steps"
-        self.query_one(target, Static).update(f"{where}: {problem}" if where else problem)
+        target = f"#err-{field}" if field in {*FIELD_LABELS, "range_limits"} else "#err-steps"
+        self.query_one(target, Static).update(message_in_words(where, problem))
 
     def action_save(self) -> None:
         from db import store_protocol_version
@@ -299,10 +331,34 @@ class ProtocolEditor(VerticalScroll):
         except RecordError as error:
             status.update(f"Not saved: {error}")
             return
-        status.update(f"Saved {row.name} version {row.version}.")
+        self.source = row.name
         self.reload_sources()
         self.check()
+        self.unchanged = self.draft()
+        status.update(f"Saved {row.name} version {row.version}.")
         self.post_message(ProtocolSaved())
+
+
+def _step_as_edited(step: dict) -> dict:
+    """A stored step without its empty fields (None), as the form edits it."""
+    edited = {k: v for k, v in step.items() if v is not None and k != "targets"}
+    targets = {k: v for k, v in (step.get("targets") or {}).items() if v is not None}
+    return edited | ({"targets": targets} if targets else {})
+
+
+def _move(step: dict) -> str:
+    if "transition_s" in step:
+        return f"{shown(step['transition_s'])} s"
+    if "max_speed_deg_s" in step:
+        return f"{shown(step['max_speed_deg_s'])}°/s"
+    return "—"
+
+
+def _targets(step: dict) -> list[str]:
+    """Each joint's target: the step's own (marked *) or the pose's."""
+    own = step.get("targets", {})
+    return [f"{shown(own[f'{joint}_deg'])}*" if f"{joint}_deg" in own else f"{default:g}"
+            for joint, default in zip(JOINTS, POSE_DEFAULTS_DEG[step["pose"]])]
 
 
 def _refusal(protocol: Protocol) -> str | None:

@@ -1,19 +1,21 @@
 """Review one patient: sessions, range of motion per joint over time, tracking error, safety
 events, comfort; and the export for clinical review, written on a thread worker with its
-progress on a bar (Escape cancels it; nothing half-written is left)."""
+progress on a bar (Escape, bound on the clinic screen, cancels it; nothing half-written is
+left). Times are the patient's local ones: the zone of their newest assignment."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from rich.text import Text
 from textual import work
 from textual.app import ComposeResult
-from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
 from textual.widgets import Button, DataTable, Input, ProgressBar, Select, Static
 from textual.worker import get_current_worker
 
+from app.tui.components.confirm import Confirm
 from app.tui.plots import bar_row
 from app.tui.therapist_app import ExportFinished, ExportProgress
 from protocols.records import JOINTS
@@ -22,6 +24,8 @@ FORMATS = [("PDF report", "report"), ("CSV tables (zip)", "csv"), ("JSON", "json
            ("schedule (iCalendar)", "ics")]
 SUFFIX = {"report": ".pdf", "csv": ".zip", "json": ".json", "fhir": ".fhir.json", "ics": ".ics"}
 CHART_SESSIONS = 60
+NO_SESSION_CHOSEN = "Select a session to see its safety events and comfort."
+NO_SESSIONS = "No sessions recorded yet."
 
 
 class ExportCancelled(Exception):
@@ -29,11 +33,10 @@ class ExportCancelled(Exception):
 
 
 class ReviewPane(Vertical):
-    BINDINGS = [Binding("escape", "cancel_export", "Cancel export")]
-
     def __init__(self) -> None:
         super().__init__()
         self.patient: str | None = None
+        self.exporting = False
 
     def compose(self) -> ComposeResult:
         yield Static("Choose a patient on the Patients tab (F1).", id="r-patient", classes="title")
@@ -54,9 +57,11 @@ class ReviewPane(Vertical):
 
         from db import get_patient
         from db.progress import patient_progress
+        from db.schedule import patient_zone
 
         self.patient = identifier
         patient = get_patient(self.app.engine, identifier)
+        zone = patient_zone(self.app.engine, identifier)
         progress = patient_progress(self.app.engine, identifier, datetime(1970, 1, 1, tzinfo=timezone.utc),
                                     self.app.now() + timedelta(days=1), now=self.app.now())
         self.sessions = progress.sessions
@@ -64,31 +69,45 @@ class ReviewPane(Vertical):
         self.query_one("#r-patient", Static).update(
             f"{patient.name} ({identifier}): {len(progress.sessions)} sessions"
             + ("" if adherence is None else f", adherence {adherence:.0%}"))
-        completed = [s for s in progress.sessions if s.status == "completed"]
-        self.query_one("#r-charts", Static).update(self._charts(completed[-CHART_SESSIONS:]))
+        self.query_one("#r-charts", Static).update(self._charts(progress.sessions))
         table = self.query_one("#r-sessions", DataTable)
         table.clear(columns=True)
-        table.add_columns("Started (UTC)", "Status", "Min", "MCP°", "PIP°", "DIP°", "TAM°", "Error°", "Pain")
+        table.add_columns(f"Started ({zone.key})", "Status", "Min", "MCP°", "PIP°", "DIP°", "TAM°", "Error°", "Pain")
         for s in reversed(progress.sessions):
-            table.add_row(s.started_at.strftime("%Y-%m-%d %H:%M"), s.status or "—",
+            table.add_row(s.started_at.astimezone(zone).strftime("%Y-%m-%d %H:%M"), s.status or "—",
                           "—" if s.recorded_s is None else f"{s.recorded_s / 60:.1f}",
                           *[_deg(s.flexion_max_deg[j]) for j in JOINTS], _deg(s.tam_deg),
                           "—" if s.tracking_error_deg is None else f"{s.tracking_error_deg:.1f}",
                           "—" if s.pain is None else str(s.pain), key=str(s.session_id))
         suffix = SUFFIX[self.query_one("#r-format", Select).value]
         self.query_one("#r-path", Input).value = str(self.app.export_dir / f"{identifier}{suffix}")
+        self.query_one("#r-events", Static).update(NO_SESSION_CHOSEN if progress.sessions else NO_SESSIONS)
+        if not self.exporting:
+            self.query_one("#r-status", Static).update("")
+            self.query_one("#r-progress", ProgressBar).update(total=100, progress=0)
 
     @staticmethod
     def _charts(sessions) -> Text:
-        text = Text("Per completed session, oldest on the left: best flexion per joint (0–110°), tracking error "
-                    "(0–10°), pain (0–10)\n", style="bold")
+        """Bars for the latest completed sessions; beside each, its start → end over all the period's
+        sessions as db.progress.period_change defines it, the numbers the PDF report gives."""
+        from db.progress import PERIOD_END_SESSIONS, period_change
+
+        completed = [s for s in sessions if s.status == "completed"]
+        shown = completed[-CHART_SESSIONS:]
+        errors = [s.tracking_error_deg for s in shown]
+        error_top = 5 * math.ceil(max([10.0, *(e for e in errors if e is not None)]) / 5)
+        text = Text(f"Completed sessions, oldest on the left ({len(shown)} of {len(completed)}). Bars: best flexion "
+                    f"0–110°, tracking error 0–{error_top}°, pain 0–10\n"
+                    f"start → end: the median of the first and of the last {PERIOD_END_SESSIONS} completed sessions "
+                    "(as in the PDF report)\n", style="bold")
         for joint in JOINTS:
-            values = [s.flexion_max_deg[joint] for s in sessions]
-            text.append(f" {joint.upper():<6}{bar_row(values, 110.0)}  {_span(values)}\n")
-        errors = [s.tracking_error_deg for s in sessions]
-        text.append(f" {'error':<6}{bar_row(errors, 10.0)}  {_span(errors)}\n")
-        pains = [None if s.pain is None else float(s.pain) for s in sessions]
-        text.append(f" {'pain':<6}{bar_row(pains, 10.0)}  {_span(pains)}")
+            values = [s.flexion_max_deg[joint] for s in shown]
+            change = period_change(sessions, lambda s, j=joint: s.flexion_max_deg[j])
+            text.append(f" {joint.upper():<6}{bar_row(values, 110.0)}  {_span(change, '°')}\n")
+        text.append(f" {'error':<6}{bar_row(errors, error_top)}  "
+                    f"{_span(period_change(sessions, lambda s: s.tracking_error_deg), '°', 1)}\n")
+        pains = [None if s.pain is None else float(s.pain) for s in shown]
+        text.append(f" {'pain':<6}{bar_row(pains, 10.0)}  {_span(period_change(sessions, lambda s: s.pain))}")
         return text
 
     def on_data_table_row_highlighted(self, event: DataTable.RowHighlighted) -> None:
@@ -104,8 +123,9 @@ class ReviewPane(Vertical):
             events = list(orm.scalars(select(SafetyEventRow).where(SafetyEventRow.session_id == session_id)
                                       .order_by(SafetyEventRow.t_s)))
             comfort = orm.scalar(select(ComfortReport).where(ComfortReport.session_id == session_id))
-        lines = [f"Session {session_id}: safety events"]
-        lines += [f"  {e.t_s:7.1f} s  {e.action:<7} {e.reason}: {e.message}" for e in events] or ["  none"]
+        started = event.data_table.get_row(event.row_key)[0]
+        lines = [f"Session {session_id}, {started}", "Safety events:"]
+        lines += [f"  {e.t_s:.1f} s, {e.action}: {e.message}" for e in events] or ["  none"]
         lines.append("Comfort: " + ("not reported" if comfort is None else
                                     f"pain {comfort.pain}/10" + (f", “{comfort.note}”" if comfort.note else "")))
         self.query_one("#r-events", Static).update("\n".join(lines))
@@ -127,9 +147,30 @@ class ReviewPane(Vertical):
         if not path.parent.is_dir():
             status.update(f"Folder {path.parent} does not exist.")
             return
+        if path.exists():
+            self.app.push_screen(Confirm(f"{path} exists already. Replace it?", yes="Replace it", no="Cancel"),
+                                 lambda replace: self._replace(path, replace))
+            return
+        self._start_export(path)
+
+    def _replace(self, path: Path, replace: bool | None) -> None:
+        if replace:
+            self._start_export(path)
+        else:
+            self.query_one("#r-status", Static).update("Not exported; the file is as it was.")
+
+    def _start_export(self, path: Path) -> None:
         self.query_one("#r-progress", ProgressBar).update(total=100, progress=0)
-        status.update("Exporting… (Escape cancels)")
+        self.query_one("#r-status", Static).update("Exporting… (Escape cancels)")
+        self._exporting(True)
         self.export(self.patient, self.query_one("#r-format", Select).value, path)
+
+    def _exporting(self, running: bool) -> None:
+        self.exporting = running
+        self.screen.refresh_bindings()
+
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        return self.exporting if action == "cancel_export" else True
 
     @work(thread=True, exclusive=True, group="export", exit_on_error=False)
     def export(self, identifier: str, fmt: str, path: Path) -> None:
@@ -159,6 +200,7 @@ class ReviewPane(Vertical):
         self.query_one("#r-progress", ProgressBar).update(total=message.total, progress=message.done)
 
     def on_export_finished(self, message: ExportFinished) -> None:
+        self._exporting(False)
         status = self.query_one("#r-status", Static)
         if message.path is None:
             status.update(message.problem)
@@ -172,6 +214,8 @@ def _deg(value) -> str:
     return "—" if value is None else f"{value:.0f}"
 
 
-def _span(values) -> str:
-    seen = [v for v in values if v is not None]
-    return f"{seen[0]:.0f} → {seen[-1]:.0f}" if seen else ""
+def _span(change, unit: str = "", digits: int = 0) -> str:
+    """A figure's start → end over the period, written as the PDF report writes it."""
+    if change.start is None:
+        return ""
+    return f"{change.start:.{digits}f}{unit} → {change.end:.{digits}f}{unit}"
