@@ -64,10 +64,6 @@ class HistoryRow:
     pain: int | None
 
 
-def patient_zone(assignments) -> ZoneInfo:
-    return ZoneInfo(assignments[-1].timezone) if assignments else ZoneInfo("UTC")
-
-
 def local_day_bounds(day: date, zone: ZoneInfo) -> tuple[datetime, datetime]:
     start = datetime.combine(day, time(0), tzinfo=zone)
     return start.astimezone(timezone.utc), (start + timedelta(days=1)).astimezone(timezone.utc)
@@ -83,11 +79,11 @@ def _protocol_of(version) -> tuple[Protocol | None, str | None]:
 
 def home_data(engine, patient_id: str, now: datetime) -> HomeData:
     from db import get_patient, patient_assignments, patient_sessions
-    from db.schedule import DONE, occurrences
+    from db.schedule import DONE, occurrences, patient_zone
 
     patient = get_patient(engine, patient_id)
     assignments = patient_assignments(engine, patient_id)
-    zone = patient_zone(assignments)
+    zone = patient_zone(engine, patient_id)
     today_local = now.astimezone(zone).date()
     day_start, day_end = local_day_bounds(today_local, zone)
     monday = today_local - timedelta(days=today_local.weekday())
@@ -142,21 +138,18 @@ def _last_session(engine, session, zone: ZoneInfo) -> LastSession:
                        session.comfort.pain if session.comfort else None)
 
 
-def history_rows(engine, patient_id: str) -> tuple[list[HistoryRow], dict[str, list[float | None]]]:
-    """Past sessions, newest first, and per joint its maximum flexion per completed session, oldest
-    first (a session cut short says little about how far the finger bends)."""
-    from db import patient_assignments
+def history_rows(engine, patient_id: str, now: datetime) -> tuple[list[HistoryRow], list]:
+    """Past sessions as rows, newest first, and their progress figures (db.progress), oldest first."""
     from db.progress import patient_progress
+    from db.schedule import patient_zone
 
-    zone = patient_zone(patient_assignments(engine, patient_id))
+    zone = patient_zone(engine, patient_id)
     far_past = datetime(1970, 1, 1, tzinfo=timezone.utc)
-    progress = patient_progress(engine, patient_id, far_past, datetime.now(timezone.utc) + timedelta(days=1))
+    progress = patient_progress(engine, patient_id, far_past, now + timedelta(days=1), now=now)
     rows = [HistoryRow(s.started_at.astimezone(zone).strftime("%a %d %b %H:%M"), s.status or "recording",
                        None if s.recorded_s is None else s.recorded_s / 60.0, s.flexion_max_deg, s.pain)
             for s in reversed(progress.sessions)]
-    completed = [s for s in progress.sessions if s.status == "completed"]
-    series = {j: [s.flexion_max_deg[j] for s in completed] for j in JOINTS}
-    return rows, series
+    return rows, progress.sessions
 
 
 def resolve_patient(engine, wanted: str | None, demo: bool) -> str:

@@ -201,6 +201,54 @@ async def test_the_comfort_rating_and_note_are_saved_then_the_summary_shows(demo
         assert isinstance(app.screen, HomeScreen)
 
 
+async def test_q_on_the_home_screen_quits_with_exit_code_0(demo_engine):
+    app, clock, _ = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("q")
+        await pilot.pause()
+        assert app.return_code == 0
+
+
+#: A key as a KeyBar shows it, and the keys Textual binds for it.
+KEYS_SHOWN = {"0-9": [str(d) for d in range(10)], "↑ ↓": [], "SPACE": ["space"], "ESC": ["escape"]}
+
+
+def bound_actions(screen, shown: str) -> list:
+    """The methods that the key `shown` on `screen`'s key bar runs (none: the key does nothing)."""
+    found = []
+    for key in KEYS_SHOWN.get(shown, [shown.lower()]):
+        for binding in type(screen).BINDINGS:
+            if key in binding.key.split(","):
+                namespace, name = (screen.app, binding.action[4:]) if binding.action.startswith("app.") \
+                    else (screen, binding.action)
+                found.append(getattr(namespace, f"action_{name.split('(')[0]}", None))
+    return found
+
+
+async def test_every_key_shown_on_a_patient_screen_is_bound_to_an_action_that_exists(demo_engine):
+    from app.tui.components.keys import KeyBar
+
+    app, clock, _ = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        seen = [app.screen]
+        await pilot.press("h")
+        seen.append(app.screen)
+        await pilot.press("b")
+        await pilot.press("s")
+        clock.run_to(1.0)
+        await pilot.pause()
+        seen.append(app.screen)
+        await stop_and_end(pilot, clock, 2.0)
+        seen.append(app.screen)
+        for screen in seen:
+            for bar in screen.query(KeyBar):
+                for key, label in bar.keys:
+                    if key == "↑ ↓":  # the sessions table's own scrolling
+                        continue
+                    actions = bound_actions(screen, key)
+                    assert actions and all(actions), f"{type(screen).__name__}: {key} {label!r} does nothing"
+
+
 async def test_history_lists_past_sessions_and_charts_each_joint(demo_engine):
     app, clock, _ = patient_app(demo_engine)
     async with running(app, clock) as pilot:
@@ -212,13 +260,29 @@ async def test_history_lists_past_sessions_and_charts_each_joint(demo_engine):
         assert isinstance(app.screen, HomeScreen)
 
 
+async def test_history_gives_each_joints_change_as_the_therapists_review_does(demo_engine):
+    from datetime import datetime, timedelta, timezone
+
+    from db.progress import patient_progress, period_change
+
+    sessions = patient_progress(demo_engine, "demo-001", datetime(1970, 1, 1, tzinfo=timezone.utc),
+                                NOW + timedelta(days=1), now=NOW).sessions
+    app, clock, _ = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("h")
+        chart = text_of(app, "#chart")
+    for joint in ("mcp", "pip", "dip"):
+        change = period_change(sessions, lambda s: s.flexion_max_deg[joint])
+        assert f"{change.start:.0f}° → {change.end:.0f}°" in chart, (joint, chart)
+
+
 # -- nothing in the patient app can change a protocol or a limit -------------------------------
 
 PATIENT_MODULES = ["app/tui/patient_app.py", "app/tui/patient_data.py", "app/tui/sessions.py",
                    *[f"app/tui/components/{name}.py" for name in ("home", "session", "comfort", "summary", "history", "keys")]]
 WRITES = {"store_protocol_version", "assign_protocol", "update_patient", "add_patient", "protocol_to_toml",
           "set_clinician_passphrase_hash", "add_clinician", "ProtocolEditor", "AssignPane"}
-PATIENT_ACTIONS = {"start", "history", "quit", "stop", "pause", "continue", "end", "note", "save", "home", "back"}
+PATIENT_ACTIONS = {"start", "history", "app.quit", "stop", "pause", "continue", "end", "note", "save", "home", "back"}
 
 
 def test_the_patient_app_code_names_no_write_to_protocols_limits_or_prescriptions():

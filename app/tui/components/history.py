@@ -20,16 +20,21 @@ JOINT_NAMES = {"mcp": "Knuckle (MCP)", "pip": "Middle (PIP)", "dip": "Tip (DIP)"
 STATUS_WORDS = {"completed": "completed", "stopped": "stopped", "tripped": "safety stop", "interrupted": "interrupted"}
 
 
-def rom_chart(series: dict[str, list[float | None]]) -> Text:
+def rom_chart(sessions) -> Text:
+    """Each joint's best flexion per completed session as bars (a session cut short says little about
+    how far the finger bends), and its change over the record as the therapist's review gives it."""
+    from db.progress import period_change
+
+    completed = [s for s in sessions if s.status == "completed"]
     text = Text("How far each joint bent (best of each completed session, oldest on the left)\n",
                 style="bold bright_cyan")
     for joint in JOINTS:
-        values = series[joint][-CHART_SESSIONS:]
-        seen = [v for v in values if v is not None]
+        values = [s.flexion_max_deg[joint] for s in completed][-CHART_SESSIONS:]
+        change = period_change(sessions, lambda s: s.flexion_max_deg[joint])
         text.append(f" {JOINT_NAMES[joint]:<15}", style="bold bright_white")
         text.append(bar_row(values, 110.0), style="bright_green")
-        if seen:
-            text.append(f"  {seen[0]:.0f}° → {seen[-1]:.0f}°", style="bold bright_white")
+        if change.start is not None:
+            text.append(f"  {change.start:.0f}° → {change.end:.0f}°", style="bold bright_white")
         text.append("\n")
     return text
 
@@ -45,8 +50,8 @@ class HistoryScreen(Screen):
         yield KeyBar([("↑ ↓", "Scroll"), ("B", "Back")], id="keys")
 
     def on_mount(self) -> None:
-        rows, series = history_rows(self.app.engine, self.app.patient_id)
-        self.query_one("#chart", Static).update(rom_chart(series))
+        rows, sessions = history_rows(self.app.engine, self.app.patient_id, self.app.now())
+        self.query_one("#chart", Static).update(rom_chart(sessions))
         table = self.query_one("#sessions", DataTable)
         table.add_columns("When", "How it ended", "Minutes", "Knuckle", "Middle", "Tip", "Pain")
         for row in rows:

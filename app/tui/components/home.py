@@ -26,7 +26,7 @@ class HomeScreen(Screen):
     BINDINGS = [
         Binding("s", "start", "Start", show=False),
         Binding("h", "history", "History", show=False),
-        Binding("q", "quit", "Quit", show=False),
+        Binding("q", "app.quit", "Quit", show=False),
     ]
 
     def compose(self) -> ComposeResult:

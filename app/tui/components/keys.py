@@ -21,6 +21,8 @@ class KeyBar(Static):
 
     def __init__(self, keys: list[tuple[str, str]], **kwargs) -> None:
         super().__init__(key_text(keys), **kwargs)
+        self.keys = keys
 
     def show(self, keys: list[tuple[str, str]]) -> None:
+        self.keys = keys
         self.update(key_text(keys))
