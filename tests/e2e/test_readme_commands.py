@@ -1,0 +1,186 @@
+"""Every `exo-session` command in the README's shell blocks, run as a reader would run it, in the
+README's order, against a throwaway record: it exits as the README says (0, or the exit code its
+comment names) and prints what its comment quotes. The patient app's lines open its home screen
+in a real terminal and quit with Q; `run` in real time is stopped with Ctrl-C, as the README says;
+the rig lines run against `exo-session rig emulate`, started as the README starts it."""
+
+from __future__ import annotations
+
+import os
+import re
+import shlex
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from app.parser import build_parser
+from tests.e2e.terminal import Window
+from tests.emulated_rigs import EXO
+
+ROOT = Path(__file__).resolve().parents[2]
+#: Commands too long to run in the suite, each with the test that runs the same thing shorter.
+TOO_LONG = {
+    "exo-session compare": "tens of CPU-minutes; tests/app/test_compare_cli.py runs it with fewer trials",
+    "exo-session safety campaign --sessions 216 --seed 1 --markdown campaign.md":
+        "216 sessions, minutes; tests/exo_driver/test_campaign.py runs the campaign with fewer",
+    "exo-session run --rig /dev/pts/N --protocol tendon-glide-standard":
+        "11 minutes in real time; tests/e2e/test_newcomer_rig.py runs the same over a new emulator, shorter",
+}
+#: What a line presupposes that the README leaves to the reader ("a patient's own record").
+PREPARED = {
+    "exo-session --db sqlite:///my.db --patient P-0001": [["patient", "add", "P-0001", "--name", "Ann Example",
+                                                           "--db", "sqlite:///my.db"]],
+}
+
+
+def readme_commands() -> list[tuple[str, str]]:
+    """(command, its comment) for each `exo-session` line of the README's sh blocks, in order."""
+    blocks = re.findall(r"^```sh\n(.*?)^```", (ROOT / "README.md").read_text(), flags=re.S | re.M)
+    lines = [line.strip() for block in blocks for line in block.splitlines()]
+    found = []
+    for line in lines:
+        if line.startswith("exo-session"):
+            command, _, comment = line.partition("#")
+            found.append((command.strip(), comment.strip()))
+    return found
+
+
+def kind_of(command: str) -> str:
+    args = build_parser().parse_args(shlex.split(command)[1:])
+    if command in TOO_LONG:
+        return "too long"
+    if args.command is None:
+        return "patient app"
+    if args.command == "rig" or (args.command == "run" and args.rig != "sim"):
+        return "rig"
+    if args.command == "run" and not args.fast:
+        return "real time"
+    return "plain"
+
+
+COMMANDS = readme_commands()
+WALL_CLOCK = {"patient app", "real time", "rig"}
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    """The reader's folder, with the default record (EXO_SESSION_DB) and data folder in it."""
+    return tmp_path_factory.mktemp("reader")
+
+
+@pytest.fixture(scope="module")
+def env(folder):
+    return {**os.environ, "EXO_SESSION_DB": f"sqlite:///{folder / 'record.db'}",
+            "EXO_SESSION_DATA_DIR": str(folder / "data"),
+            "PATH": f"{Path(EXO).parent}{os.pathsep}{os.environ['PATH']}"}  # as after `source .venv/bin/activate`
+
+
+class Emulators:
+    """The emulated rigs the README's `rig emulate` lines start; later lines use the latest."""
+
+    def __init__(self, folder: Path, env: dict) -> None:
+        self.folder, self.env = folder, env
+        self.started: list[tuple[subprocess.Popen, str]] = []
+
+    def start(self, command: str) -> None:
+        process = subprocess.Popen(shlex.split(command), cwd=self.folder, env=self.env, stdout=subprocess.PIPE,
+                                   text=True)
+        self.started.append((process, re.search(r"/dev/pts/\d+", process.stdout.readline())[0]))
+
+    def latest(self) -> str:
+        process, path = self.started[-1]
+        assert process.poll() is None, "the emulator stopped serving"
+        return path
+
+
+@pytest.fixture(scope="module")
+def emulators(folder, env):
+    """... and, as the README says, each stops on SIGTERM with exit code 0."""
+    emulators = Emulators(folder, env)
+    yield emulators
+    for process, _ in emulators.started:
+        process.send_signal(signal.SIGTERM)
+        try:
+            assert process.wait(timeout=30) == 0
+        finally:
+            process.kill()
+
+
+def expected_exit(comment: str) -> int:
+    match = re.search(r"exit (\d)", comment)
+    return int(match[1]) if match else 0
+
+
+def quoted(comment: str) -> list[str]:
+    return re.findall(r'"([^"]+)"', comment)
+
+
+def run_plain(command: str, folder: Path, env: dict) -> subprocess.CompletedProcess:
+    return subprocess.run(shlex.split(command), cwd=folder, env=env, capture_output=True, text=True, timeout=600)
+
+
+def run_patient_app(command: str, folder: Path, env: dict) -> None:
+    window = Window(shlex.split(command), cwd=folder, env=env)
+    try:
+        window.read_until("Start the next session")
+        window.type(b"q")
+        assert window.exit_code() == 0
+    finally:
+        window.close()
+
+
+def run_in_real_time(command: str, folder: Path, env: dict) -> None:
+    window = Window(shlex.split(command), cwd=folder, env=env)
+    try:
+        window.read_until("%")  # its progress line: the session runs
+        window.process.send_signal(signal.SIGINT)  # Ctrl-C
+        window.read_until("stopped after")
+        assert window.exit_code() == 0
+    finally:
+        window.close()
+
+
+def cases():
+    for command, comment in COMMANDS:
+        kind = kind_of(command)
+        marks = [pytest.mark.wall_clock] if kind in WALL_CLOCK else []
+        yield pytest.param(command, comment, kind, marks=marks, id=command.removeprefix("exo-session ") or "app")
+
+
+@pytest.mark.parametrize("command, comment, kind", cases())
+def test_the_readme_command(command, comment, kind, folder, env, request):
+    for prepared in PREPARED.get(command, []):
+        subprocess.run([EXO, *prepared], cwd=folder, env=env, check=True, capture_output=True)
+    if kind == "too long":  # parsed as the reader types it; run shorter by the test TOO_LONG names
+        args = build_parser().parse_args(shlex.split(command)[1:])
+        assert args.handler and args.command, command
+        return
+    if kind == "patient app":
+        run_patient_app(command, folder, env)
+        return
+    if kind == "real time":
+        run_in_real_time(command, folder, env)
+        return
+    if kind == "rig":
+        emulators = request.getfixturevalue("emulators")
+        if command.startswith("exo-session rig emulate"):
+            emulators.start(command)
+            emulators.latest()
+            return
+        command = re.sub(r"/dev/pts/\w+", emulators.latest(), command)
+    result = run_plain(command, folder, env)
+    lines = result.stderr.strip().splitlines()
+    if command in ("exo-session rig check", "exo-session rig calibrate") and "no mbed on USB" in result.stderr:
+        assert result.returncode == 2 and len(lines) == 1  # README: none on USB is a usage error (exit 2)
+        return
+    assert result.returncode == expected_exit(comment), result.stderr
+    for text in quoted(comment):
+        assert text in result.stdout, (text, result.stdout)
+    assert "Traceback" not in result.stderr
+
+
+def test_every_long_command_excused_is_in_the_readme():
+    assert set(TOO_LONG) <= {command for command, _ in COMMANDS}
+    assert set(PREPARED) <= {command for command, _ in COMMANDS}
