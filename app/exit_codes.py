@@ -1,4 +1,4 @@
-"""Exit codes of `exo-session`, one place for all of them (DESIGN.md, Command line)."""
+"""Exit codes of `exo-session`, one place for all of them (docs/architecture.md, The command line)."""
 
 OK = 0
 RUNTIME_FAILURE = 1

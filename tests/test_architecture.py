@@ -1,4 +1,4 @@
-"""The package arrows of DESIGN.md, enforced by import-linter from the test suite."""
+"""The package arrows of docs/architecture.md, enforced by import-linter from the test suite."""
 
 import subprocess
 import sys
