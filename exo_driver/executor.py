@@ -289,6 +289,9 @@ class Executor:
             loop.phase = "running"  # a new trip while returning: wait for the person again
         elif done:
             loop.phase, loop.k, loop.tracker = "running", loop.restart_k, None
+            # The repetition is done again from its start: the new attempt's results replace the old.
+            redone = self._segments[int(self._segment_index[loop.restart_k])].repetition
+            loop.results = [r for r in loop.results if r.repetition != redone]
             for c in self.plan.controllers:
                 c.reset()
 

@@ -17,7 +17,7 @@ from app.tui.components.summary import SummaryScreen
 from app.tui.patient_app import make_patient_app
 from app.tui.settings import AppSettings
 from db.audit import record_session
-from db.models import AuditEntry, ComfortReport, ProtocolVersion, SafetyEventRow, TherapySession
+from db.models import AuditEntry, ComfortReport, ProtocolVersion, SafetyEventRow, StepResult, TherapySession
 from exo_driver.faults import Fault
 from protocols.records import SafetyAction
 from tests.app.apps_support import HANG_S, NOW, PacedClock, Rigs, running, screen_text, stop_and_end, text_of
@@ -130,6 +130,28 @@ async def test_the_app_closing_mid_session_stops_and_ends_it_but_not_as_the_pers
     assert rigs.made[0].released()
     session, events = last_recorded(demo_engine)
     assert session.status == "tripped" and [r for r, a in events if a == "hold"] == ["app_closed"]
+
+
+async def test_continue_after_stop_redoes_the_repetition_and_the_session_is_recorded(demo_engine):
+    """STOP, C, then STOP and E later: the repetition redone holds poses already done, and the
+    record keeps one result per pose (the ending failed with 'UNIQUE constraint failed')."""
+    app, clock, _ = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        clock.run_to(22.0)  # repetition 1, poses done
+        await pilot.press("space")
+        clock.run_to(22.05)
+        await pilot.press("c")
+        clock.run_to(40.0)  # released, back at the start of the repetition, and through a pose again
+        assert isinstance(app.screen, SessionScreen)
+        await stop_and_end(pilot, clock, 40.0)
+        assert isinstance(app.screen, ComfortScreen)
+    session, events = last_recorded(demo_engine)
+    assert session.status == "stopped" and events == [("user_stop", "hold"), ("user_stop", "hold")]
+    with record_session(demo_engine) as orm:
+        steps = orm.execute(select(StepResult.repetition, StepResult.step)
+                            .where(StepResult.session_id == session.id)).all()
+    assert steps and len(steps) == len(set(steps))
 
 
 async def test_escape_is_stop_too(demo_engine):

@@ -143,6 +143,19 @@ def test_acknowledging_a_trip_returns_to_rest_and_redoes_the_repetition():
     assert all(max(s.target_deg) == 0.0 and all(math.isnan(u) for u in s.effort) for s in restarted)  # releasing
 
 
+def test_a_redone_repetition_keeps_one_result_per_pose_the_redone_one():
+    """Acknowledging a trip redoes the repetition from its start: its poses already done are done
+    again, and the record keeps one result per repetition and pose (the database refuses two)."""
+    executor, _, _ = session(end_on_trip=False)
+    executor.on_tick = lambda tick: executor.stop() if tick == 2500 else (executor.acknowledge() if tick == 2600 else None)
+    outcome = executor.run()
+    keys = [(r.repetition, r.step) for r in outcome.step_results]
+    assert outcome.status is SessionStatus.COMPLETED
+    assert len(keys) == len(set(keys)) == len(short_standard().steps)
+    redone = [r for r in outcome.step_results if r.step == 0]
+    assert redone[0].reached
+
+
 def test_a_plan_past_a_limit_never_starts():
     protocol = short_standard()
     data = protocol.model_dump(mode="json")
