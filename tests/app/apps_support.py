@@ -83,6 +83,19 @@ def copy_database(template, folder) -> str:
     return f"sqlite:///{target}"
 
 
+async def click(pilot, selector: str) -> None:
+    """Click a widget as a user does, and make sure the click landed on it.
+
+    A click is aimed at where the widget was last drawn; on a loaded machine a layout that is
+    still settling (a status line that just grew) can put something else there for a moment.
+    """
+    for _ in range(50):
+        await pilot.pause()
+        if await pilot.click(selector):
+            return
+    raise AssertionError(f"a click never landed on {selector}")
+
+
 def text_of(app, selector: str) -> str:
     return str(app.screen.query_one(selector, Static).content)
 

@@ -18,7 +18,7 @@ from db import (
 )
 from db.audit import record_session
 from db.models import AuditEntry
-from tests.app.apps_support import NOW, running, text_of
+from tests.app.apps_support import NOW, click, running, text_of
 
 PASSPHRASE = "correct horse battery"
 CLINICIAN = "ot-jane"
@@ -213,7 +213,7 @@ async def test_review_shows_range_of_motion_and_events_and_exports_with_progress
         await pilot.pause()
         target = tmp_path / "demo-001.json"
         assert pane.query_one("#r-path").value == str(target)
-        await pilot.click("#r-export")
+        await click(pilot, "#r-export")
         await app.workers.wait_for_complete()
         await pilot.pause()
         bar = pane.query_one("#r-progress")
@@ -247,7 +247,7 @@ async def test_escape_cancels_an_export_and_leaves_no_file(demo_engine, tmp_path
         pane = app.screen.query_one("ReviewPane")
         (tmp_path / "exports").mkdir()
         pane.query_one("#r-path").value = str(tmp_path / "exports" / "demo-001.pdf")
-        await pilot.click("#r-export")
+        await click(pilot, "#r-export")
         assert first_progress.wait(10)
         assert "Escape cancels" in text_of(app, "#r-status")
         await pilot.press("escape")
@@ -297,7 +297,7 @@ async def test_choosing_another_patient_clears_what_the_review_showed_of_the_pre
         await pilot.pause()
         assert "Session" in text_of(app, "#r-events") and "Comfort: pain" in text_of(app, "#r-events")
         pane.query_one("#r-format").value = "json"
-        await pilot.click("#r-export")
+        await click(pilot, "#r-export")
         await app.workers.wait_for_complete()
         await pilot.pause()
         assert "Written" in text_of(app, "#r-status")
@@ -442,10 +442,10 @@ async def test_the_patient_id_of_a_patient_added_cannot_be_edited(demo_engine, t
         await log_in(pilot)
         screen = app.screen
         assert screen.query_one("#p-id").value == "demo-001" and screen.query_one("#p-id").disabled
-        await pilot.click("#p-id")
+        await click(pilot, "#p-id")
         await pilot.press("x")
         screen.query_one("#p-name").value = "Alex Demo-Example"
-        await pilot.click("#p-save")
+        await click(pilot, "#p-save")
         await pilot.pause()
         assert text_of(app, "#p-status") == "Saved patient demo-001."
     assert get_patient(demo_engine, "demo-001").name == "Alex Demo-Example"
@@ -457,7 +457,7 @@ async def test_a_new_patient_starts_from_an_empty_form(demo_engine, tmp_path):
         await log_in(pilot)
         screen = app.screen
         assert screen.query_one("#p-notes").value  # the demo patient's notes, being edited
-        await pilot.click("#p-new")
+        await click(pilot, "#p-new")
         await pilot.pause()
         assert [screen.query_one(f).value for f in ("#p-id", "#p-name", "#p-birth", "#p-notes")] == ["", "", "", ""]
         assert screen.query_one("#p-hand").is_blank() and not screen.query_one("#p-id").disabled
@@ -465,10 +465,10 @@ async def test_a_new_patient_starts_from_an_empty_form(demo_engine, tmp_path):
         screen.query_one("#patients-table").focus()
         await pilot.press("enter")  # the patient still selected in the list: edit it again
         assert text_of(app, "#p-title") == "Edit patient demo-001" and screen.query_one("#p-notes").value
-        await pilot.click("#p-new")
+        await click(pilot, "#p-new")
         await pilot.pause()
         await pilot.press(*"P-0002", "tab", *"Ben Example")
-        await pilot.click("#p-add")
+        await click(pilot, "#p-add")
         await pilot.pause()
         assert text_of(app, "#p-status") == "Added patient P-0002."
         assert text_of(app, "#p-title") == "Edit patient P-0002" and screen.query_one("#p-id").disabled
@@ -504,16 +504,16 @@ async def test_assign_pressed_twice_makes_one_prescription(demo_engine, tmp_path
         pane = app.screen.query_one("AssignPane")
         (demo,) = patient_assignments(demo_engine, "demo-001")
         pane.query_one("#a-version").value = demo.protocol_version_id
-        await pilot.click("#a-assign")
+        await click(pilot, "#a-assign")
         await pilot.pause()
         assert text_of(app, "#a-status") == (
             f"patient demo-001 has this prescription already: assignment {demo.id}, tendon-glide-standard v1 3 times "
             "a day at 9:00, 14:00 and 19:00, from Sun 4 Jan 2026, Europe/Berlin; end or change that one instead")
         pane.query_one("#a-preset").value = "FREQ=DAILY;INTERVAL=2;BYHOUR=10;BYMINUTE=0;BYSECOND=0"
-        await pilot.click("#a-assign")
+        await click(pilot, "#a-assign")
         await pilot.pause()
         assert "Assigned" in text_of(app, "#a-status")
-        await pilot.click("#a-assign")
+        await click(pilot, "#a-assign")
         await pilot.pause()
         assert "has this prescription already" in text_of(app, "#a-status")
     assert len(patient_assignments(demo_engine, "demo-001")) == 2
@@ -529,7 +529,7 @@ async def test_the_patients_prescriptions_follow_an_assignment_made_on_the_assig
         pane = app.screen.query_one("AssignPane")
         pane.query_one("#a-version").value = patient_assignments(demo_engine, "demo-001")[0].protocol_version_id
         pane.query_one("#a-preset").value = "FREQ=DAILY;INTERVAL=2;BYHOUR=10;BYMINUTE=0;BYSECOND=0"
-        await pilot.click("#a-assign")
+        await click(pilot, "#a-assign")
         await pilot.pause()
         await pilot.press("f1")
         assert "every other day at 10:00" in text_of(app, "#patient-detail")
@@ -544,7 +544,7 @@ async def test_a_prescription_is_ended_from_a_day_and_changed_keeping_its_histor
         await pilot.press("f3")
         pane = app.screen.query_one("AssignPane")
         prescriptions = pane.query_one("#a-prescriptions")
-        await pilot.click("#a-change")
+        await click(pilot, "#a-change")
         assert text_of(app, "#a-status") == "Choose the prescription in the list first."
         prescriptions.focus()
         prescriptions.highlighted = 0
@@ -554,11 +554,11 @@ async def test_a_prescription_is_ended_from_a_day_and_changed_keeping_its_histor
         assert pane.query_one("#a-start").value == "2026-01-09"  # a change starts tomorrow at the earliest
         pane.query_one("#a-preset").value = "FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0"
         pane.query_one("#a-start").value = "2026-01-08"
-        await pilot.click("#a-change")
+        await click(pilot, "#a-change")
         await pilot.pause()
         assert "2026-01-09 or later" in text_of(app, "#a-status")
         pane.query_one("#a-start").value = "2026-01-12"
-        await pilot.click("#a-change")
+        await click(pilot, "#a-change")
         await pilot.pause()
         assert "Changed" in text_of(app, "#a-status")
         old, new = patient_assignments(demo_engine, "demo-001")
@@ -567,11 +567,11 @@ async def test_a_prescription_is_ended_from_a_day_and_changed_keeping_its_histor
         assert prescriptions.option_count == 2
         prescriptions.highlighted = 1
         pane.query_one("#a-end-day").value = "2026-01-07"
-        await pilot.click("#a-end")
+        await click(pilot, "#a-end")
         await pilot.pause()
         assert "2026-01-07 is in the past" in text_of(app, "#a-status")
         pane.query_one("#a-end-day").value = "2026-01-20"
-        await pilot.click("#a-end")
+        await click(pilot, "#a-end")
         await pilot.pause()
         assert text_of(app, "#a-status") == f"Ended assignment {new.id}: no session from Tue 20 Jan 2026 on."
         await pilot.press("f1")
@@ -592,7 +592,7 @@ async def test_a_built_in_protocol_is_assigned_without_saving_it_first(demo_engi
         assert "tendon-glide-standard v1 (built in)" not in choices  # the demo stored that one already
         pane.query_one("#a-version").value = choices["tendon-glide-gentle v1 (built in)"]
         pane.query_one("#a-preset").value = "FREQ=DAILY;BYHOUR=10;BYMINUTE=0;BYSECOND=0"
-        await pilot.click("#a-assign")
+        await click(pilot, "#a-assign")
         await pilot.pause()
         assert "Assigned" in text_of(app, "#a-status")
     (gentle,) = protocol_versions(demo_engine, "tendon-glide-gentle")
@@ -622,7 +622,7 @@ async def test_start_from_asks_before_it_discards_unsaved_edits(demo_engine, tmp
         assert editor.query_one("#e-source").value == "tendon-glide-gentle"
         editor.query_one("#e-source").value = "tendon-glide-standard"
         await pilot.pause()
-        await pilot.click("#confirm-yes")
+        await click(pilot, "#confirm-yes")
         await pilot.pause()
         assert editor.query_one("#f-name").value == "tendon-glide-standard"
         assert editor.query_one("#f-repetitions").value == "10"
@@ -637,16 +637,16 @@ async def test_an_export_asks_before_it_replaces_a_file(demo_engine, tmp_path):
         await pilot.press("f4")
         app.screen.query_one("#r-format").value = "json"
         await pilot.pause()
-        await pilot.click("#r-export")
+        await click(pilot, "#r-export")
         await pilot.pause()
         assert "exists already. Replace it?" in text_of(app, "#confirm-question")
-        await pilot.click("#confirm-no")
+        await click(pilot, "#confirm-no")
         await pilot.pause()
         assert target.read_text() == "the therapist's own notes"
         assert text_of(app, "#r-status") == "Not exported; the file is as it was."
-        await pilot.click("#r-export")
+        await click(pilot, "#r-export")
         await pilot.pause()
-        await pilot.click("#confirm-yes")
+        await click(pilot, "#confirm-yes")
         await app.workers.wait_for_complete()
         await pilot.pause()
         assert f"Written: {target}" in text_of(app, "#r-status")
