@@ -1,8 +1,10 @@
 """Opening the record: where it lives, SQLite settings, schema migration, and the start-up sweep.
 
 Every program that opens the database goes through `open_database`, so a database is always
-at the current schema, a newer one is refused untouched, and sessions that a crash left
-unfinished are marked interrupted before anyone reads them.
+at the current schema (migrated by one program at a time, under the record's write lock), a
+newer one is refused untouched, what a recorder had to keep in a spool file is stored
+(db/spool.py), and sessions that a crash left unfinished are marked interrupted before anyone
+reads them.
 """
 
 from __future__ import annotations
@@ -12,10 +14,12 @@ from pathlib import Path
 
 import platformdirs
 from sqlalchemy import create_engine, event, text
-from sqlalchemy.engine import Engine, make_url
-from sqlalchemy.exc import ArgumentError, DBAPIError
+from sqlalchemy.engine import Connection, Engine, make_url
+from sqlalchemy.exc import ArgumentError, DataError, DBAPIError, IntegrityError
 
-from db.errors import DatabaseUnavailableError, InvalidRecordError, NewerSchemaError
+from db.errors import (
+    DatabaseBusyError, DatabaseUnavailableError, InvalidRecordError, NewerSchemaError, RecordError, RecordRefusedError,
+)
 
 DATA_DIR_ENV = "EXO_SESSION_DATA_DIR"
 DB_URL_ENV = "EXO_SESSION_DB"
@@ -25,6 +29,10 @@ SQLITE_BUSY_TIMEOUT_MS = 2000
 #: The newest migration in db/migrations (a test keeps it equal to Alembic's head). A database
 #: already there opens without importing Alembic, which keeps the patient app's start fast.
 HEAD_REVISION = "0002"
+#: PostgreSQL advisory lock keys ("exo" and a number): one program at a time migrates the schema
+#: or replays a spool. SQLite has one write lock for the whole file and needs no key.
+MIGRATION_LOCK_KEY = 0x65786F01
+SPOOL_LOCK_KEY = 0x65786F02
 
 
 def data_dir() -> Path:
@@ -101,10 +109,28 @@ def head_revision() -> str:
 
 
 def current_revisions(engine: Engine) -> tuple[str, ...]:
+    with engine.connect() as connection:
+        return _revisions(connection)
+
+
+def _revisions(connection: Connection) -> tuple[str, ...]:
     from alembic.runtime.migration import MigrationContext
 
-    with engine.connect() as connection:
-        return tuple(MigrationContext.configure(connection).get_current_heads())
+    return tuple(MigrationContext.configure(connection).get_current_heads())
+
+
+def begin_writing(connection: Connection, lock_key: int | None = None) -> None:
+    """Start this transaction as a writer; its first statement.
+
+    SQLite: BEGIN IMMEDIATE takes the file's one write lock now (waiting the busy timeout for
+    it), so a busy record is found before anything is done, and pysqlite's savepoints work
+    (they need a transaction begun by SQL). PostgreSQL: with `lock_key`, the transaction's
+    advisory lock of that key, so that one program at a time does that job.
+    """
+    if connection.dialect.name == "sqlite":
+        connection.exec_driver_sql("BEGIN IMMEDIATE")
+    elif lock_key is not None:
+        connection.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": lock_key})
 
 
 def _at_head(engine: Engine) -> bool:
@@ -123,11 +149,11 @@ def _at_head(engine: Engine) -> bool:
     return rows == [HEAD_REVISION]
 
 
-def check_schema_is_known(engine: Engine) -> tuple[str, ...]:
+def check_schema_is_known(engine: Engine, connection: Connection | None = None) -> tuple[str, ...]:
     """The database's revisions; NewerSchemaError if one of them is not a migration we ship."""
     from alembic.script import ScriptDirectory
 
-    current = current_revisions(engine)
+    current = _revisions(connection) if connection is not None else current_revisions(engine)
     script = ScriptDirectory.from_config(alembic_config())
     known = {revision.revision for revision in script.walk_revisions()}
     unknown = [r for r in current if r not in known]
@@ -140,21 +166,44 @@ def check_schema_is_known(engine: Engine) -> tuple[str, ...]:
 
 
 def upgrade(engine: Engine) -> str:
-    """Bring the schema to the head revision (a no-op when it is there already)."""
+    """Bring the schema to the head revision (a no-op when it is there already).
+
+    Under the write lock, in one transaction, and looking again once the lock is held: programs
+    opening a new record at once wait for the first, then find the schema made (without the
+    lock, each made tables the others had made: "table audit_log already exists").
+    """
     from alembic import command
 
     check_schema_is_known(engine)
+    head = head_revision()
     with engine.begin() as connection:
-        command.upgrade(alembic_config(connection), "head")
-    return head_revision()
+        begin_writing(connection, MIGRATION_LOCK_KEY)
+        if check_schema_is_known(engine, connection) != (head,):
+            command.upgrade(alembic_config(connection), "head")
+    return head
 
 
-def translate_database_error(engine: Engine, error: DBAPIError) -> DatabaseUnavailableError | InvalidRecordError:
-    """One line for a driver failure: locked or unreachable (exit 1), or not a database at all (exit 2)."""
-    text = str(error.orig).strip().splitlines()[0] if error.orig else str(error)
-    where = describe(engine)
+def database_error_text(error: DBAPIError) -> str:
+    """The driver's own words, first line only."""
+    return (str(error.orig) if error.orig else str(error)).strip().splitlines()[0]
+
+
+def translate_database_error(engine: Engine, error: DBAPIError) -> RecordError:
+    """One line for a driver failure: locked (exit 1; waiting may do), unwritable or unreachable
+    (exit 1), refused by a constraint (exit 1: a fault of ours, not the database's nor the
+    user's), or not a database at all (exit 2)."""
+    text = database_error_text(error)
+    translated = _translated(describe(engine), error, text)
+    translated.detail = text
+    return translated
+
+
+def _translated(where: str, error: DBAPIError, text: str) -> RecordError:
+    if isinstance(error, (IntegrityError, DataError)):
+        return RecordRefusedError(f"{where}: the record refused a write ({text}): a fault in exo-session, "
+                                  "please report it")
     if "locked" in text or "busy" in text:
-        return DatabaseUnavailableError(f"{where}: the database is locked by another program; try again when it has finished")
+        return DatabaseBusyError(f"{where}: the database is locked by another program; try again when it has finished")
     if "not a database" in text or "malformed" in text:
         return InvalidRecordError(f"{where}: not an exo-session database ({text})")
     return DatabaseUnavailableError(f"{where}: cannot use the database: {text}")
@@ -164,11 +213,13 @@ def open_database(url: str | None = None, *, migrate: bool = True, sweep: bool =
                   make_folder: bool = False) -> Engine:
     """Open the record at `url` (see `database_url`), migrate it to the current schema and sweep it.
 
-    The sweep marks sessions whose recorder died as interrupted (db/recorder.py). A database
+    What recorders kept in spool files beside the record is stored first (db/spool.py); then
+    the sweep marks sessions whose recorder died as interrupted (db/recorder.py). A database
     from a newer schema raises NewerSchemaError before anything is written; a locked one
-    raises DatabaseUnavailableError.
+    raises DatabaseBusyError.
     """
     from db.recorder import sweep_unfinished_sessions
+    from db.spool import replay_spools
 
     engine = create_record_engine(database_url(url), make_folder=make_folder)
     try:
@@ -177,6 +228,7 @@ def open_database(url: str | None = None, *, migrate: bool = True, sweep: bool =
             if migrate:
                 upgrade(engine)
         if sweep:
+            replay_spools(engine)
             sweep_unfinished_sessions(engine)
     except DBAPIError as error:
         engine.dispose()

@@ -11,6 +11,8 @@ class RecordError(Exception):
     """A failure shown to a person as one line."""
 
     bad_input = False
+    #: The database driver's own words, for an error translated from one (db.database).
+    detail: str | None = None
 
 
 class NotFoundError(RecordError):
@@ -32,4 +34,12 @@ class NewerSchemaError(RecordError):
 
 
 class DatabaseUnavailableError(RecordError):
-    """The database cannot be opened or is busy (locked by another program): try again later (exit 1)."""
+    """The database cannot be opened or written (unreachable, full, read-only): try again later (exit 1)."""
+
+
+class DatabaseBusyError(DatabaseUnavailableError):
+    """Another program holds the database's lock: waiting a little may be enough."""
+
+
+class RecordRefusedError(RecordError):
+    """The database refused a write by a constraint: a fault in exo-session, not in the input (exit 1)."""

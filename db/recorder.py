@@ -4,8 +4,11 @@
 I/O). A writer thread wakes every `FLUSH_INTERVAL_S`, encodes what arrived into chunks of
 `CHUNK_SAMPLES` (about one second; the unfinished chunk is written too and rewritten as it
 fills) and commits. So a crash or `kill -9` loses at most the last flush interval plus the
-time of one commit. `finish` stops the writer, stores the step results and the summary, and
-sets the status. A session nobody finished is marked `interrupted` by the next
+time of one commit. A write that fails keeps everything on the writer's side and is tried
+again, less often while it keeps failing. `finish` stops the writer and stores the rest, the
+step results, the summary and the status in one transaction, waiting out a busy record for a
+while; what the record still cannot take goes to a spool file that the next `open_database`
+stores (db/spool.py). A session nobody finished is marked `interrupted` by the next
 `open_database` (`sweep_unfinished_sessions`), keeping everything that was written.
 """
 
@@ -18,26 +21,33 @@ import threading
 import time
 from collections import deque
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timedelta, timezone
 from importlib import metadata
 from typing import Any
 
 import numpy as np
-from sqlalchemy import func, insert, select, update
+from sqlalchemy import func, insert, select
 from sqlalchemy.engine import Connection, Engine
 from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
+from db import spool
 from db.audit import record_session
 from db.database import open_database, translate_database_error
-from db.errors import InvalidRecordError, NotFoundError, RecordError
-from db.models import Assignment, Patient, ProtocolVersion, SafetyEventRow, SampleChunk, StepResult, TherapySession
+from db.errors import DatabaseBusyError, InvalidRecordError, NotFoundError, RecordError, RecordRefusedError
+from db.models import Assignment, Patient, ProtocolVersion, SampleChunk, StepResult, TherapySession
+from db.pending import PendingWrites, Refused, Shortfall, store
 from db.samples import CODEC, Columns, columns_from_samples, encode_chunk
 from protocols.records import JOINTS, SafetyEvent, Sample, SessionStatus
 from protocols.records import StepResult as StepResultRecord
 
 FLUSH_INTERVAL_S = 0.25
+#: After failed writes the writer waits twice as long each time, up to this (the record is busy or down).
+RETRY_INTERVAL_MAX_S = 2.0
+#: How long `finish` waits for a busy record before keeping the rest in a spool file: longer than
+#: a backup or another program's write takes, short of the patient app's 30 s for a lost screen.
+FINISH_PATIENCE_S = 20.0
 CHUNK_SAMPLES = 100
 HEARTBEAT_INTERVAL_S = 5.0
 #: A recording on another machine whose heartbeat is older than this is taken for dead.
@@ -134,26 +144,38 @@ def close_session(orm: Session, session_id: int, status: SessionStatus, ended_at
 
 
 @dataclass
-class _WriterState:
-    """What the writer has committed: the open chunk's samples and whether a partial row exists."""
+class _Unstored:
+    """What the writer holds that the record does not have in full yet (the writer's alone)."""
 
-    seq: int = 0
-    open_chunk: list[Sample] | None = None
-    partial_written: bool = False
+    seq: int = 0  # the first chunk not stored in full
+    full_rows: list[dict[str, Any]] = field(default_factory=list)  # chunks seq, seq + 1, ... encoded, not stored
+    open_samples: list[Sample] = field(default_factory=list)  # the chunk after them, not full yet
+    open_changed: bool = False  # it has samples the record has not seen
+    samples_in_record: int = 0  # how many samples of chunk `seq` the record has (a partial row)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    events_stored: int = 0
 
 
 class SessionRecorder:
-    """Records one session; feed it from the control loop, `finish` it at the end."""
+    """Records one session; feed it from the control loop, `finish` it at the end.
 
-    def __init__(self, engine: Engine, session_id: int, controlled_joints: Sequence[str], actor: str | None) -> None:
+    After `finish`, `shortfalls` says what the record does not hold (empty: everything is in it),
+    each kept in a spool file or not kept at all, in one line for a person.
+    """
+
+    def __init__(self, engine: Engine, session_id: int, controlled_joints: Sequence[str], actor: str | None,
+                 started_at: datetime | None = None) -> None:
         self.engine = engine
         self.session_id = session_id
         self.controlled_joints = tuple(controlled_joints)
         self.actor = actor
+        self.started_at = started_at
         self.write_error: RecordError | None = None
+        self.shortfalls: list[Shortfall] = []
         self._samples: deque[Sample] = deque()
         self._events: deque[SafetyEvent] = deque()
-        self._state = _WriterState(open_chunk=[])
+        self._unstored = _Unstored()
+        self._refused: list[Refused] = []
         self._last_heartbeat = 0.0
         self._stop = threading.Event()
         self._flush_lock = threading.Lock()  # flush runs on the writer, or in finish; never in the loop
@@ -210,7 +232,7 @@ class SessionRecorder:
             )
             orm.add(row)
             orm.commit()
-            return cls(engine, row.id, controlled_joints, actor)
+            return cls(engine, row.id, controlled_joints, actor, started_at)
 
     # --- called from the control loop: append only -------------------------------------------
 
@@ -223,57 +245,78 @@ class SessionRecorder:
     # --- the writer thread ---------------------------------------------------------------------
 
     def _run(self) -> None:
-        while not self._stop.wait(FLUSH_INTERVAL_S):
-            self._flush_quietly()
+        """Flush every FLUSH_INTERVAL_S; after a failure wait twice as long, up to RETRY_INTERVAL_MAX_S."""
+        wait = FLUSH_INTERVAL_S
+        while not self._stop.wait(wait):
+            stored = self._flush_quietly()
+            wait = FLUSH_INTERVAL_S if stored else min(2 * wait, RETRY_INTERVAL_MAX_S)
 
-    def _flush_quietly(self) -> None:
+    def _flush_quietly(self) -> bool:
         try:
             self.flush()
-            self.write_error = None
         except RecordError as error:  # kept in memory; the next flush tries again
             self.write_error = error
+            return False
+        self.write_error = None
+        return True
 
     def flush(self) -> None:
-        """Write what has arrived. Runs on the writer thread (and once more in `finish`)."""
+        """Write what has arrived. Runs on the writer thread (and in tests)."""
         with self._flush_lock:
-            self._flush()
+            self._take_what_arrived()
+            if self._unstored.full_rows or self._unstored.open_changed or self._unstored.events \
+                    or self._heartbeat_due():
+                self._store(replace(self._pending(), heartbeat_at=datetime.now(timezone.utc)))
 
-    def _flush(self) -> None:
+    def _take_what_arrived(self) -> None:
+        """Move what the loop appended to the writer's side, encoding every chunk that is full (once)."""
+        unstored = self._unstored
         samples = _drain(self._samples)
-        events = _drain(self._events)
-        state = self._state
-        open_chunk = state.open_chunk + samples
-        if not samples and not events and not self._heartbeat_due():
+        unstored.events += [event_values(self.session_id, e) for e in _drain(self._events)]
+        if not samples:
             return
-        seq, partial_written = state.seq, state.partial_written
+        waiting = unstored.open_samples + samples
+        full = len(waiting) - len(waiting) % CHUNK_SAMPLES
+        for start in range(0, full, CHUNK_SAMPLES):
+            chunk = waiting[start:start + CHUNK_SAMPLES]
+            unstored.full_rows.append(self._chunk_row(unstored.seq + len(unstored.full_rows), chunk))
+        unstored.open_samples = waiting[full:]
+        unstored.open_changed = True
+
+    def _chunk_row(self, seq: int, samples: list[Sample]) -> dict[str, Any]:
+        return chunk_values(self.session_id, seq, columns_from_samples(samples), self.controlled_joints)
+
+    def _pending(self, end: tuple[str, datetime] | None = None,
+                 step_results: Iterable[StepResultRecord] = ()) -> PendingWrites:
+        unstored = self._unstored
+        rows = list(unstored.full_rows)
+        if unstored.open_samples and unstored.open_changed:
+            rows.append(self._chunk_row(unstored.seq + len(rows), unstored.open_samples))
+        return PendingWrites(
+            session_id=self.session_id, started_at=self.started_at, actor=self.actor, chunks_from_seq=unstored.seq,
+            chunks=rows, samples_in_record=unstored.samples_in_record if rows else 0,
+            events_stored=unstored.events_stored, events=list(unstored.events),
+            step_results=[step_values(self.session_id, r) for r in step_results], end=end,
+        )
+
+    def _store(self, pending: PendingWrites) -> None:
+        """Store `pending` in one transaction; on success the writer's side forgets it. RecordError if not."""
         try:
-            with self.engine.begin() as connection:
-                start = 0
-                while len(open_chunk) - start >= CHUNK_SAMPLES or (len(open_chunk) > start and samples):
-                    chunk = open_chunk[start:start + CHUNK_SAMPLES]
-                    values = chunk_values(self.session_id, seq, columns_from_samples(chunk), self.controlled_joints)
-                    if partial_written:
-                        connection.execute(
-                            update(SampleChunk).where(SampleChunk.session_id == self.session_id, SampleChunk.seq == seq),
-                            values,
-                        )
-                    else:
-                        connection.execute(insert(SampleChunk), values)
-                    if len(chunk) < CHUNK_SAMPLES:
-                        partial_written = True
-                        break
-                    start, seq, partial_written = start + CHUNK_SAMPLES, seq + 1, False
-                if events:
-                    connection.execute(insert(SafetyEventRow), [event_values(self.session_id, e) for e in events])
-                connection.execute(
-                    update(TherapySession).where(TherapySession.id == self.session_id)
-                    .values(heartbeat_at=datetime.now(timezone.utc))
-                )
-        except DBAPIError as error:
-            self._samples.extendleft(reversed(samples))  # nothing was committed: keep everything for the next try
-            self._events.extendleft(reversed(events))
+            refused = store(self.engine, pending)
+        except DBAPIError as error:  # nothing was committed: the writer's side keeps everything for the next try
             raise translate_database_error(self.engine, error) from None
-        self._state = _WriterState(seq=seq, open_chunk=open_chunk[start:], partial_written=partial_written)
+        self._refused += refused
+        self._stored(pending, sum(r.count for r in refused if r.kind == "safety event"))
+
+    def _stored(self, pending: PendingWrites, events_refused: int) -> None:
+        unstored = self._unstored
+        if pending.chunks:
+            unstored.seq += len(unstored.full_rows)
+            unstored.full_rows = []
+            unstored.samples_in_record = len(unstored.open_samples)
+            unstored.open_changed = False
+        unstored.events_stored += len(unstored.events) - events_refused
+        unstored.events = []
         self._last_heartbeat = time.monotonic()
 
     def _heartbeat_due(self) -> bool:
@@ -282,7 +325,12 @@ class SessionRecorder:
     # --- the end ---------------------------------------------------------------------------------
 
     def finish(self, status: SessionStatus, step_results: Iterable[StepResultRecord] = ()) -> int:
-        """Flush everything, store the step results and the summary, set the status. Returns the session id."""
+        """Store everything, the step results, the summary and the status. Returns the session id.
+
+        A busy record is waited for, with backoff, for up to FINISH_PATIENCE_S; one that stays
+        busy or cannot be written gets the rest kept in a spool file (db/spool.py). Either way
+        the session is over here: `shortfalls` says what the record does not hold.
+        """
         if self._finished:
             raise InvalidRecordError(f"session {self.session_id} is finished already")
         status = SessionStatus(status)
@@ -290,15 +338,44 @@ class SessionRecorder:
             raise InvalidRecordError("interrupted is set by the start-up sweep, not by a recorder")
         self._stop.set()
         self._writer.join()
-        self.flush()
-        try:
-            with record_session(self.engine, self.actor) as orm:
-                close_session(orm, self.session_id, status, datetime.now(timezone.utc), step_results)
-                orm.commit()
-        except DBAPIError as error:
-            raise translate_database_error(self.engine, error) from None
+        with self._flush_lock:
+            self._take_what_arrived()
+            pending = self._pending(end=(str(status), datetime.now(timezone.utc)), step_results=step_results)
+            error = self._store_patiently(pending)
+            if error is not None:
+                self.shortfalls.append(self._keep(pending, error))
+        self.shortfalls[:0] = [Shortfall((f"{r.count:,} of {r.total:,} {r.kind}s",), r.why, refused=True)
+                               for r in self._refused]
         self._finished = True
         return self.session_id
+
+    def _store_patiently(self, pending: PendingWrites) -> RecordError | None:
+        """Store the end, waiting out a busy record for up to FINISH_PATIENCE_S; the error if it could not."""
+        deadline = time.monotonic() + FINISH_PATIENCE_S
+        wait = FLUSH_INTERVAL_S
+        while True:
+            try:
+                self._store(pending)
+                return None
+            except DatabaseBusyError as error:
+                if time.monotonic() + wait > deadline:
+                    return error
+            except RecordError as error:  # not busy: full, read-only, unreachable; waiting will not help now
+                return error
+            time.sleep(wait)
+            wait = min(2 * wait, RETRY_INTERVAL_MAX_S)
+
+    def _keep(self, pending: PendingWrites, error: RecordError) -> Shortfall:
+        """Put what the record could not take in a spool file, and say so (what it refuses would never be stored)."""
+        busy = isinstance(error, DatabaseBusyError)
+        why = error.detail or str(error)
+        if isinstance(error, RecordRefusedError):
+            return Shortfall(tuple(pending.parts()), why, refused=True)
+        try:
+            path = spool.write_spool(self.engine, pending, "end")
+        except OSError as failure:
+            return Shortfall(tuple(pending.parts()), why, busy=busy, spool_error=str(failure))
+        return Shortfall(tuple(pending.parts()), why, busy=busy, kept_in=path)
 
 
 def _drain(queue: deque) -> list:

@@ -14,10 +14,11 @@ from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 from sqlalchemy import select
 from sqlalchemy.engine import Engine
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import DBAPIError, IntegrityError
 
 from db.audit import record_session
-from db.errors import InvalidRecordError, NotFoundError
+from db.database import translate_database_error
+from db.errors import DatabaseUnavailableError, InvalidRecordError, NotFoundError, RecordError
 from db.models import Assignment, Clinician, ComfortReport, Patient, ProtocolVersion, SampleChunk, TherapySession
 from db.samples import Columns, concatenate, decode_chunk
 
@@ -149,25 +150,43 @@ def store_protocol_version(
     """Store a validated protocol (e.g. `json.loads(protocol.model_dump_json())`) as an immutable version.
 
     The same name, version and content again returns the existing row; the same name and
-    version with other content is refused: an edit must carry a new version number.
+    version with other content is refused: an edit must carry a new version number. A get or
+    insert: when another program stores the same content between our look and our insert (two
+    sessions of a new protocol starting at once), its row is the one returned.
     """
     if not isinstance(version, int) or version < 1:
         raise InvalidRecordError(f"protocol {name}: version {version!r} must be a whole number from 1")
     digest = content_sha256(name, version, content)
     with record_session(engine, actor) as orm:
-        existing = orm.scalar(select(ProtocolVersion).where(ProtocolVersion.content_sha256 == digest))
+        existing = _stored_version(orm, name, version, digest)
         if existing is not None:
             return existing
-        clash = orm.scalar(select(ProtocolVersion).where(ProtocolVersion.name == name, ProtocolVersion.version == version))
-        if clash is not None:
-            raise InvalidRecordError(
-                f"protocol {name} version {version} is stored already with other content: give the edit a new version"
-            )
         row = ProtocolVersion(name=name, version=version, content=json.loads(json.dumps(content)),
                               content_sha256=digest, created_at=datetime.now(timezone.utc))
         orm.add(row)
-        orm.commit()
+        try:
+            orm.commit()
+        except IntegrityError:  # stored by another program in between: theirs, or a clash, as above
+            orm.rollback()
+            existing = _stored_version(orm, name, version, digest)
+            if existing is None:
+                raise
+            return existing
         return row
+
+
+def _stored_version(orm, name: str, version: int, digest: str) -> ProtocolVersion | None:
+    """The row of this name and version, None if there is none; InvalidRecordError if it holds other content.
+
+    One query: the digest covers the name and version, so no other row can hold this content
+    (two queries would race with a program storing it between them).
+    """
+    stored = orm.scalar(select(ProtocolVersion).where(ProtocolVersion.name == name, ProtocolVersion.version == version))
+    if stored is not None and stored.content_sha256 != digest:
+        raise InvalidRecordError(
+            f"protocol {name} version {version} is stored already with other content: give the edit a new version"
+        )
+    return stored
 
 
 def protocol_versions(engine: Engine, name: str | None = None) -> list[ProtocolVersion]:
@@ -202,6 +221,37 @@ def assign_protocol(
                               clinician_identifier)
         orm.commit()
         return row
+
+
+def prescribe_protocol(
+    engine: Engine, patient_identifier: str, name: str, version: int, content: Mapping[str, Any], rrule: str,
+    starts_at: datetime, ends_at: datetime | None = None, timezone_name: str = "UTC",
+    clinician_identifier: str | None = None, actor: str | None = None,
+) -> Assignment:
+    """Store a validated protocol's version (if new) and assign it, as `assign_protocol` does, in one
+    transaction: an assignment the record refuses leaves no protocol version behind either."""
+    patient = get_patient(engine, patient_identifier)
+    with record_session(engine, actor) as orm:
+        stored = _version_row(orm, name, version, content)
+        row = _new_assignment(orm, patient, stored.id, rrule, starts_at, ends_at, timezone_name, clinician_identifier)
+        orm.commit()
+        return row
+
+
+def _version_row(orm, name: str, version: int, content: Mapping[str, Any]) -> ProtocolVersion:
+    """The stored row of this protocol version, added to `orm` and flushed if new (not committed)."""
+    digest = content_sha256(name, version, content)
+    existing = orm.scalar(select(ProtocolVersion).where(ProtocolVersion.content_sha256 == digest))
+    if existing is not None:
+        return existing
+    if orm.scalar(select(ProtocolVersion.id).where(ProtocolVersion.name == name, ProtocolVersion.version == version)):
+        raise InvalidRecordError(
+            f"protocol {name} version {version} is stored already with other content: give the edit a new version")
+    row = ProtocolVersion(name=name, version=version, content=json.loads(json.dumps(content)), content_sha256=digest,
+                          created_at=datetime.now(timezone.utc))
+    orm.add(row)
+    orm.flush()
+    return row
 
 
 def end_assignment(engine: Engine, assignment_id: int, first_day_without: date, actor: str | None = None,
@@ -310,20 +360,46 @@ def _overlap(row: Assignment, starts_at: datetime, ends_at: datetime | None) -> 
 def record_comfort(
     engine: Engine, session_id: int, pain: int, note: str | None = None, reported_at: datetime | None = None,
     actor: str | None = None,
-) -> ComfortReport:
-    """The patient's pain after a session, 0 (none) to 10 (worst imaginable), and an optional note."""
+) -> bool:
+    """The patient's pain after a session, 0 (none) to 10 (worst imaginable), and an optional note.
+
+    A record that cannot take it now (busy past the lock's wait, full, read-only) gets it kept
+    in a spool file, stored at the next open (db/spool.py): the patient said it once. True when
+    it is in the record now, False when it is kept for the next open; a RecordError when neither.
+    """
     if isinstance(pain, bool) or not isinstance(pain, int) or not 0 <= pain <= 10:
         raise InvalidRecordError(f"pain {pain!r}: give a whole number from 0 (no pain) to 10 (worst pain)")
     with record_session(engine, actor) as orm:
-        if orm.get(TherapySession, session_id) is None:
+        session = orm.get(TherapySession, session_id)
+        if session is None:
             raise NotFoundError(f"session {session_id}: no such session")
         if orm.scalar(select(ComfortReport.id).where(ComfortReport.session_id == session_id)) is not None:
             raise InvalidRecordError(f"session {session_id} has a comfort report already")
         row = ComfortReport(session_id=session_id, pain=pain, note=note or None,
                             reported_at=reported_at or datetime.now(timezone.utc))
         orm.add(row)
-        orm.commit()
-        return row
+        try:
+            orm.commit()
+        except DBAPIError as error:
+            orm.rollback()
+            _keep_comfort(engine, session, row, actor, translate_database_error(engine, error))
+            return False
+        return True
+
+
+def _keep_comfort(engine: Engine, session: TherapySession, row: ComfortReport, actor: str | None,
+                  error: RecordError) -> None:
+    """Keep a comfort report the record could not take in a spool file; `error` if it cannot be kept either."""
+    from db import spool
+    from db.pending import PendingWrites
+
+    if not isinstance(error, DatabaseUnavailableError):
+        raise error
+    comfort = {"pain": row.pain, "note": row.note, "reported_at": row.reported_at}
+    try:
+        spool.write_spool(engine, PendingWrites(session.id, session.started_at, actor, comfort=comfort), "comfort")
+    except OSError:
+        raise error from None
 
 
 def patient_sessions(

@@ -99,6 +99,8 @@ def session_view(executor: Executor, repetitions: int) -> SessionView:
 class FinishedSession:
     outcome: SessionOutcome
     session_id: int | None
+    #: For the patient, in plain words, when the record does not hold all of the session yet (or lost part).
+    record_note: str | None = None
 
 
 class LiveSession:
@@ -111,6 +113,7 @@ class LiveSession:
 
         self.protocol = protocol
         self.done = threading.Event()  # set once run() has returned, the record written
+        self.saving = False  # the loop has ended and the recorder is storing the session (it may wait for the record)
         self.clock = clock_factory()
         self.rig = rig_factory(self.clock)
         # build first: a refused plan (SessionRefused) must not leave a recorded session behind
@@ -127,10 +130,12 @@ class LiveSession:
         """Blocks for the whole session: call it on a worker thread, never on the UI's."""
         try:
             outcome = self.executor.run()
-            session_id = None
-            if self.recorder is not None:
-                session_id = self.recorder.finish(outcome.status, outcome.step_results)
-            return FinishedSession(outcome, session_id)
+            if self.recorder is None:
+                return FinishedSession(outcome, None)
+            self.saving = True
+            session_id = self.recorder.finish(outcome.status, outcome.step_results)
+            shortfalls = sorted(self.recorder.shortfalls, key=lambda s: not s.lost)  # a loss is said first
+            return FinishedSession(outcome, session_id, shortfalls[0].plain_words() if shortfalls else None)
         finally:
             self.done.set()
 

@@ -154,6 +154,45 @@ async def test_continue_after_stop_redoes_the_repetition_and_the_session_is_reco
     assert steps and len(steps) == len(set(steps))
 
 
+async def _summary_after_rating_pain_on_a_read_only_record(demo_engine) -> str:
+    """Run a session to its end, then make the record read-only as the patient rates their pain."""
+    from tests.db.faults import RecordFaults
+
+    faults = RecordFaults(demo_engine.url.database)
+    app, clock, _ = patient_app(demo_engine)
+    try:
+        async with running(app, clock) as pilot:
+            await pilot.press("s")
+            await stop_and_end(pilot, clock, 2.0)
+            faults.inject("read-only")
+            try:
+                await pilot.press("3")
+                await pilot.press("enter")
+                await pilot.pause()
+            finally:
+                faults.lift()
+            assert isinstance(app.screen, SummaryScreen)
+            return text_of(app, "#summary-text")
+    finally:
+        faults.close()
+
+
+async def test_a_pain_rating_the_record_cannot_take_is_kept_and_the_summary_says_so(demo_engine):
+    said = await _summary_after_rating_pain_on_a_read_only_record(demo_engine)
+    assert "kept on this computer" in said and "Saved for your therapist" not in said
+
+
+async def test_a_pain_rating_that_cannot_be_kept_at_all_is_said_not_crashed_on(demo_engine, monkeypatch):
+    from db import spool
+
+    def no_room(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(spool, "write_spool", no_room)
+    said = await _summary_after_rating_pain_on_a_read_only_record(demo_engine)
+    assert "could not be saved" in said and "tell your therapist" in said
+
+
 async def test_escape_is_stop_too(demo_engine):
     app, clock, rigs = patient_app(demo_engine)
     async with running(app, clock) as pilot:

@@ -1,6 +1,11 @@
 """Opening the record: migrations from the package, SQLite settings, UTC, refusing newer schemas."""
 
+import os
+import subprocess
+import sys
+import time
 from datetime import datetime, timedelta, timezone
+from pathlib import Path
 
 import pytest
 from alembic.autogenerate import compare_metadata
@@ -139,3 +144,93 @@ def test_a_locked_record_is_reported_after_one_wait_for_the_lock(tmp_path, monke
         holder.execute("ROLLBACK")
         holder.close()
     assert len(connections) == 1
+
+
+# --- a new record opened by several programs at once -------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[2]
+AT_ONCE = Path(__file__).with_name("at_once.py")
+TOGETHER = 8
+
+
+def _at_once(folder: Path, *argv: str) -> list[subprocess.CompletedProcess]:
+    """`exo-session ARGV` in TOGETHER real processes let go at the same instant."""
+    go = folder / "go"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    processes = [subprocess.Popen([sys.executable, str(AT_ONCE), str(folder / f"ready-{n}"), str(go), *argv],
+                                  cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                 for n in range(TOGETHER)]
+    deadline = time.monotonic() + 300  # only a hang ends here: the imports take seconds on a loaded machine
+    while not all((folder / f"ready-{n}").exists() for n in range(TOGETHER)):
+        assert all(p.poll() is None for p in processes), [p.communicate() for p in processes if p.poll() is not None]
+        assert time.monotonic() < deadline, "the processes never got ready"
+        time.sleep(0.05)
+    go.touch()
+    results = []
+    for process in processes:
+        out, err = process.communicate(timeout=600)
+        results.append(subprocess.CompletedProcess(process.args, process.returncode, out, err))
+    return results
+
+
+def _all_succeeded(results) -> None:
+    failures = [(r.returncode, r.stderr.strip()) for r in results if r.returncode != 0 or r.stderr.strip()]
+    assert failures == [], failures
+
+
+def test_a_new_record_opened_by_eight_programs_at_once_is_migrated_once(database_url, tmp_path):
+    _all_succeeded(_at_once(tmp_path, "patient", "list", "--db", database_url))
+    engine = open_database(database_url)
+    assert current_revisions(engine) == (head_revision(),)
+    engine.dispose()
+
+
+def test_eight_recorded_runs_started_at_once_store_one_protocol_version_and_eight_sessions(database_url, tmp_path):
+    from db.models import ProtocolVersion, TherapySession
+    from tests.db.test_record_faults import DRILL
+
+    drill = tmp_path / "drill.toml"
+    drill.write_text(DRILL)
+    engine = open_database(database_url)
+    add_patient(engine, "p-1", "Ann Example")
+    engine.dispose()
+    _all_succeeded(_at_once(tmp_path, "run", "--protocol", str(drill), "--fast", "--patient", "p-1", "--json",
+                            "--db", database_url))
+    engine = open_database(database_url)
+    with engine.connect() as connection:
+        versions = connection.execute(text(f"SELECT count(*) FROM {ProtocolVersion.__tablename__}")).scalar()
+        statuses = connection.execute(text(f"SELECT status FROM {TherapySession.__tablename__}")).scalars().all()
+    assert versions == 1 and statuses == ["completed"] * TOGETHER
+    engine.dispose()
+
+
+def test_a_protocol_version_stored_by_another_program_between_our_look_and_our_insert_is_returned(engine):
+    """What two runs starting at once do: both look, neither finds it, both insert the same content."""
+    from sqlalchemy import event
+
+    from db.audit import RecordSession
+    from db.store import protocol_versions, store_protocol_version
+    from tests.db.helpers import PROTOCOL
+
+    other, stored_by_the_other = create_engine_like(engine), []
+
+    def the_other_program_stores_it_first(session, flush_context, instances):
+        if session.bind is engine and not stored_by_the_other:
+            stored_by_the_other.append(
+                store_protocol_version(other, PROTOCOL["name"], PROTOCOL["version"], PROTOCOL, actor="the other run"))
+
+    event.listen(RecordSession, "before_flush", the_other_program_stores_it_first)
+    try:
+        row = store_protocol_version(engine, PROTOCOL["name"], PROTOCOL["version"], PROTOCOL)
+    finally:
+        event.remove(RecordSession, "before_flush", the_other_program_stores_it_first)
+        other.dispose()
+    assert stored_by_the_other
+    (stored,) = protocol_versions(engine)
+    assert row.id == stored.id and row.content == PROTOCOL
+
+
+def create_engine_like(engine):
+    from db.database import create_record_engine
+
+    return create_record_engine(engine.url.render_as_string(hide_password=False))

@@ -1,4 +1,5 @@
-"""kill -9 during a real-time recording: the file is sound, the session interrupted, at most ~1 s lost."""
+"""kill -9 during a real-time recording: the file is sound, the session interrupted, every chunk
+committed before the kill kept, and at most ~1 s lost."""
 
 import os
 import signal
@@ -32,6 +33,7 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path):
         assert time.monotonic() < deadline, "the producer never started recording"
         time.sleep(0.05)
     time.sleep(RECORD_SECONDS)
+    committed = _committed_samples(database)  # read beside the writer (WAL): what is in the record now
     producer.send_signal(signal.SIGKILL)
     killed_at = time.time()
     producer.wait()  # reaped: its pid is gone
@@ -48,5 +50,11 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path):
     samples = session_samples(engine, session.id)
     last_t = float(samples["t_s"][-1])
     assert samples["t_s"].size == session.sample_count > 100
-    print(f"recorded for {recorded_for:.3f} s, last sample at {last_t:.3f} s")
+    assert samples["t_s"].size >= committed  # nothing committed before the kill is lost
+    print(f"recorded for {recorded_for:.3f} s, last sample at {last_t:.3f} s: {recorded_for - last_t:.3f} s lost")
     assert recorded_for - 1.0 <= last_t <= recorded_for + 0.05, (last_t, recorded_for)
+
+
+def _committed_samples(database: Path) -> int:
+    with sqlite3.connect(database) as raw:
+        return raw.execute("SELECT coalesce(sum(sample_count), 0) FROM sample_chunks").fetchone()[0]

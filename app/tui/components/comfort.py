@@ -81,11 +81,16 @@ class ComfortScreen(Screen):
     def action_save(self) -> None:
         if self.pain is None:
             return
-        from db import record_comfort
+        from db import RecordError, record_comfort
 
-        from app.tui.components.summary import SummaryScreen
+        from app.tui.components.summary import COMFORT_KEPT, COMFORT_NOT_SAVED, SummaryScreen
 
         note = self.query_one("#note", Input).value.strip() or None
-        record_comfort(self.app.engine, self.finished.session_id, self.pain, note,
-                       actor=f"patient {self.app.patient_id}")
-        self.app.switch_screen(SummaryScreen(self.finished, self.protocol, pain=self.pain))
+        try:
+            stored = record_comfort(self.app.engine, self.finished.session_id, self.pain, note,
+                                    actor=f"patient {self.app.patient_id}")
+        except RecordError:  # neither the record nor a spool file could take it: the patient must know
+            comfort_note = COMFORT_NOT_SAVED
+        else:
+            comfort_note = None if stored else COMFORT_KEPT
+        self.app.switch_screen(SummaryScreen(self.finished, self.protocol, pain=self.pain, comfort_note=comfort_note))

@@ -30,6 +30,8 @@ BAR_WIDTH = 32
 JOINT_LABELS = {"mcp": "Knuckle (MCP)", "pip": "Middle (PIP)", "dip": "Tip (DIP)"}
 #: The angle the joint bars span (the widest range limit a protocol may set is 110°).
 BAR_TOP_DEG = 110.0
+#: How long the note about a session the record could not take stays on screen: through the comfort question.
+RECORD_NOTE_S = 60.0
 
 
 class UiSink:
@@ -187,6 +189,8 @@ class SessionScreen(Screen):
 
         self.finished = True
         finished = message.finished
+        if finished.record_note is not None:  # the record was busy or failed: said over the comfort question
+            self.app.notify(finished.record_note, title="Your session", severity="warning", timeout=RECORD_NOTE_S)
         if finished.session_id is not None:
             self.app.switch_screen(ComfortScreen(finished, self.live.protocol))
         else:
@@ -252,6 +256,9 @@ class SessionScreen(Screen):
                     style="bold black on bright_green")
 
     def _show_trip(self, view: SessionView) -> None:
+        if self.live.saving:  # a busy record can keep the recorder waiting (up to 20 s) before the next screen
+            self._panel(Text("Saving your session for your therapist…", style="bold bright_white"), [])
+            return
         if self.ending:
             self._panel(Text("Ending the session: the glove is letting go of your finger…", style="bold bright_white"), [])
             return

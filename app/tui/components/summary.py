@@ -25,14 +25,23 @@ ENDINGS = {
 }
 
 
+#: What the summary says when the pain rating is not in the record yet, or could not be kept at all.
+COMFORT_KEPT = ("The record was busy, so your pain rating is kept on this computer for now. It will be saved "
+                "for your therapist the next time the app starts.")
+COMFORT_NOT_SAVED = ("Your pain rating could not be saved. Please tell your therapist how much it hurt after this "
+                     "session.")
+
+
 class SummaryScreen(Screen):
     BINDINGS = [Binding("enter", "home", "Home", show=False), Binding("h", "home", "Home", show=False)]
 
-    def __init__(self, finished: FinishedSession, protocol: Protocol, pain: int | None = None) -> None:
+    def __init__(self, finished: FinishedSession, protocol: Protocol, pain: int | None = None,
+                 comfort_note: str | None = None) -> None:
         super().__init__()
         self.finished = finished
         self.protocol = protocol
         self.pain = pain
+        self.comfort_note = comfort_note
 
     def compose(self) -> ComposeResult:
         with Vertical(id="summary"):
@@ -65,7 +74,8 @@ class SummaryScreen(Screen):
         if warnings:
             text.append(f"  Notes           {len(warnings)} (your therapist will see them)\n", style="bright_white")
         if self.finished.session_id is not None:
-            text.append("\n  Saved for your therapist.", style="bright_cyan")
+            said = self.comfort_note or self.finished.record_note
+            text.append(f"\n  {said or 'Saved for your therapist.'}", style="bold bright_yellow" if said else "bright_cyan")
         return text
 
     def action_home(self) -> None:
