@@ -10,6 +10,8 @@ import sys
 from datetime import date, datetime, time
 from pathlib import Path
 
+from app.printable import printable
+
 
 class UsageError(Exception):
     """Bad input or usage: shown as one line, exit code 2, nothing done."""
@@ -74,16 +76,50 @@ def finite_number(low: float, high: float, unit: str = ""):
     return parse
 
 
-def local_time(text: str) -> datetime:
-    """YYYY-MM-DD or YYYY-MM-DDTHH:MM, naive: the caller puts it in its time zone."""
+#: The days a command takes: any a patient's record can hold (a birth date, a schedule, a period
+#: of sessions), far enough from the calendar's ends that a time zone or de-identification's
+#: shift of up to ten years never moves one off it.
+EARLIEST_DAY, LATEST_DAY = date(1900, 1, 1), date(2199, 12, 31)
+_DAYS = f"from {EARLIEST_DAY.isoformat()} to {LATEST_DAY.isoformat()}"
+
+
+def calendar_date(text: str) -> date:
+    """A YYYY-MM-DD date from EARLIEST_DAY to LATEST_DAY (argparse type)."""
     try:
-        return datetime.fromisoformat(text) if "T" in text else datetime.combine(date.fromisoformat(text), time())
+        day = date.fromisoformat(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected YYYY-MM-DD or YYYY-MM-DDTHH:MM, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected a date as YYYY-MM-DD {_DAYS}, got {text!r}") from None
+    return _on_the_calendar(day, day)
+
+
+def local_time(text: str) -> datetime:
+    """YYYY-MM-DD or YYYY-MM-DDTHH:MM from EARLIEST_DAY to LATEST_DAY, naive: the caller puts it in its time zone."""
+    try:
+        value = datetime.fromisoformat(text) if "T" in text else datetime.combine(date.fromisoformat(text), time())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected YYYY-MM-DD or YYYY-MM-DDTHH:MM {_DAYS}, got {text!r}") from None
+    if value.tzinfo is not None:
+        raise argparse.ArgumentTypeError(f"{text!r} has a UTC offset; give the local time as YYYY-MM-DDTHH:MM "
+                                         "(--timezone names its zone)")
+    return _on_the_calendar(value.date(), value)
+
+
+def _on_the_calendar(day: date, value):
+    if not EARLIEST_DAY <= day <= LATEST_DAY:
+        raise argparse.ArgumentTypeError(f"{day.isoformat()} is out of range; allowed: a day {_DAYS}")
+    return value
+
+
+def port_url(text: str) -> str:
+    """A serial device or pyserial URL: a line break or control character can be in neither."""
+    if printable(text) != text:
+        raise argparse.ArgumentTypeError(f"expected a device such as /dev/ttyACM0 or a pyserial URL, got {text!r}")
+    return text
 
 
 def output_file(text: str) -> Path:
-    """A file we can create: its folder exists and is writable, and it is not a folder."""
+    """A file we can create: its folder exists and is writable, and it is not a folder. What else
+    an output may not be (the record, a database) the command checks (app/output.py)."""
     path = Path(text)
     folder = path.parent if str(path.parent) else Path(".")
     if path.is_dir():
@@ -91,7 +127,8 @@ def output_file(text: str) -> Path:
     if not folder.is_dir():
         raise argparse.ArgumentTypeError(f"folder {folder} does not exist")
     if not os.access(folder, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
-        raise argparse.ArgumentTypeError(f"cannot write {text}: permission denied")
+        why = "read-only file system" if os.statvfs(folder).f_flag & os.ST_RDONLY else "permission denied"
+        raise argparse.ArgumentTypeError(f"cannot write {text}: {why}")
     return path
 
 

@@ -14,6 +14,7 @@ import sys
 from app import exit_codes
 from app.arguments import UsageError
 from app.parser import APP_OPTIONS, build_parser
+from app.printable import printable
 
 
 def refuse_app_options_with_a_command(args: argparse.Namespace) -> None:
@@ -36,6 +37,19 @@ def handler_of(args: argparse.Namespace):
     return getattr(importlib.import_module(module), function)
 
 
+def say(message: object) -> None:
+    """An error as one line on stderr: whatever a user or the record put in it stays on that line."""
+    print(printable(message), file=sys.stderr)
+
+
+def output_error() -> type[OSError]:
+    """protocols.atomic_write.OutputError, imported only when an exception is being matched
+    (importing protocols loads pydantic: too slow for every start)."""
+    from protocols.atomic_write import OutputError
+
+    return OutputError
+
+
 def main(argv: list[str] | None = None) -> int:
     from db.errors import RecordError
 
@@ -47,25 +61,28 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as done:  # --help printed: argparse's own exit
         return done.code if isinstance(done.code, int) else exit_codes.OK
     except UsageError as error:
-        print(error, file=sys.stderr)
+        say(error)
         return exit_codes.BAD_INPUT
     except BrokenPipeError:  # the reader (`| head`) has gone: stop quietly, as other command-line tools do
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return exit_codes.RUNTIME_FAILURE
     except RecordError as error:
-        print(f"exo-session: {error}", file=sys.stderr)
+        say(f"exo-session: {error}")
         return exit_codes.BAD_INPUT if error.bad_input else exit_codes.RUNTIME_FAILURE
     except KeyboardInterrupt:
         print("exo-session: interrupted", file=sys.stderr)
         return exit_codes.RUNTIME_FAILURE
+    except output_error() as error:  # a path refused before writing: 2; a failure while writing: 1
+        say(f"exo-session: {error}")
+        return exit_codes.BAD_INPUT if error.bad_input else exit_codes.RUNTIME_FAILURE
     except Exception as error:  # a traceback in front of a user is a bug: one line instead
         if os.environ.get("EXO_SESSION_DEBUG"):
             raise
         if type(error).__module__.startswith("sqlalchemy"):  # a driver failure after the database was opened
             first_line = str(getattr(error, "orig", None) or error).strip().splitlines()[0]
-            print(f"exo-session: database error: {first_line}", file=sys.stderr)
+            say(f"exo-session: database error: {first_line}")
             return exit_codes.RUNTIME_FAILURE
-        print(f"exo-session: unexpected {type(error).__name__}: {error} (EXO_SESSION_DEBUG=1 shows details)", file=sys.stderr)
+        say(f"exo-session: unexpected {type(error).__name__}: {error} (EXO_SESSION_DEBUG=1 shows details)")
         return exit_codes.RUNTIME_FAILURE
 
 

@@ -15,8 +15,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from app.arguments import Parser, finite_number, local_time, output_file, output_folder, whole_number
-from app.record import add_database_option, add_date_range_options, calendar_date
+from app.arguments import (
+    Parser, calendar_date, finite_number, local_time, output_file, output_folder, port_url, whole_number,
+)
+from app.record import add_database_option, add_date_range_options
 
 DESCRIPTION = ("Tendon-glide rehabilitation on a soft hand exoskeleton. With no COMMAND: the patient app "
                "(today's exercise, the session, history).")
@@ -161,7 +163,7 @@ def _run(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("run", help="run one tendon-glide session on a rig",
                             description="Run a protocol on the simulated finger (or a real rig) through the "
                                         "controllers and the safety supervisor.")
-    p.add_argument("--rig", default="sim", metavar="sim|URL",
+    p.add_argument("--rig", type=port_url, default="sim", metavar="sim|URL",
                    help="sim (the simulated finger) or the rig's pyserial URL, e.g. /dev/ttyACM0 (default sim)")
     p.add_argument("--protocol", required=True, metavar="NAME|FILE", help="a built-in protocol name or a TOML file")
     p.add_argument("--controller", choices=CONTROLLERS, default="pi", help="position controller (default pi)")
@@ -286,14 +288,14 @@ def _rig(commands: argparse._SubParsersAction) -> None:
 
     check = actions.add_parser("check", help="handshake, show the device, its calibration and a few readings",
                                description="Handshake with the rig and show what it is and what it reads.")
-    check.add_argument("--port", metavar="URL", help=PORT_HELP)
+    check.add_argument("--port", type=port_url, metavar="URL", help=PORT_HELP)
     check.add_argument("--readings", type=whole_number(1, 1000), default=5, help="readings to show (default 5)")
     check.set_defaults(handler="app.commands.rig:run_check")
 
     calibrate = actions.add_parser("calibrate", help="measure the flex sensors and plungers, store the result",
                                    description="Walk through extension and flexion of each joint and a known "
                                                "displacement of each plunger; store the mapping for this device.")
-    calibrate.add_argument("--port", metavar="URL", help=PORT_HELP)
+    calibrate.add_argument("--port", type=port_url, metavar="URL", help=PORT_HELP)
     calibrate.add_argument("--factory", action="store_true",
                            help="once at manufacture, on the factory's fixture: keep the result in the rig itself, "
                                 "as its factory calibration (your own calibration overrides it)")

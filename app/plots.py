@@ -8,14 +8,28 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only, never a window
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 
+from app.arguments import UsageError  # noqa: E402
+from app.output import write_output  # noqa: E402
 from exo_driver.experiments import ExperimentResult  # noqa: E402
+
+#: The file types a plot can be, told by its extension (what matplotlib infers the format from).
+PLOT_EXTENSIONS = tuple(f".{kind}" for kind in sorted(FigureCanvasAgg.get_supported_filetypes()))
 
 _NAMES = {"pi": "PI", "mrac": "MRAC", "hybrid": "Hybrid"}
 _SIGNAL_NAMES = {"step": "a step of 0.2", "ramp": "a ramp of slope 0.02/s to 0.2", "sine": "0.1(1 − cos 0.1πt)"}
 
 
-def plot_experiment(result: ExperimentResult, path: Path) -> Path:
+def check_plot_name(path: Path) -> None:
+    """A plot's file type is its extension: refuse, before any work, a name without a known one."""
+    if path.suffix.lower() not in PLOT_EXTENSIONS:
+        raise UsageError(f"exo-session sim: argument --plot: {path} does not end in a file type extension; "
+                         f"use one of {', '.join(PLOT_EXTENSIONS)}")
+
+
+def plot_experiment(result: ExperimentResult, path: Path, option: str = "--plot") -> Path:
+    """Write the figure to `path`, given by `option`, in the file type its extension names."""
     c = result.config
     mean, std = result.mean_series(), result.std_series()
     t = mean["t"]
@@ -48,8 +62,7 @@ def plot_experiment(result: ExperimentResult, path: Path) -> Path:
     if c.plant_gain_scale != 1.0:
         extras.append(f"plant gain ×{c.plant_gain_scale:g}")
     bottom.legend(loc="upper right", title=", ".join(extras), title_fontsize="small")
-    tmp = path.with_name(path.stem + ".partial" + path.suffix)
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    try:
+        return write_output(path, lambda out: fig.savefig(out, format=path.suffix[1:].lower(), dpi=110), option)
+    finally:
+        plt.close(fig)

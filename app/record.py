@@ -5,9 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from datetime import date
 
-from app.arguments import UsageError
+from app.arguments import UsageError, calendar_date
 
 DB_HELP = "database URL: sqlite:///FILE or postgresql+psycopg://USER@HOST/NAME (default: EXO_SESSION_DB, else SQLite in the user data folder)"
 
@@ -22,14 +21,6 @@ def open_record(args: argparse.Namespace, *, migrate: bool = True, sweep: bool =
     from db.database import open_database  # SQLAlchemy: when a command opens the record, not at every start
 
     return open_database(getattr(args, "db", None), migrate=migrate, sweep=sweep)
-
-
-def calendar_date(text: str) -> date:
-    """A YYYY-MM-DD date (argparse type)."""
-    try:
-        return date.fromisoformat(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a date as YYYY-MM-DD, got {text!r}") from None
 
 
 DAY_HELP = "day, inclusive, in the patient's time zone (their newest assignment's; UTC if none)"

@@ -2,53 +2,60 @@
 
 from __future__ import annotations
 
-import os
 import sqlite3
 from collections.abc import Callable
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from sqlalchemy import func, insert, select, text
 from sqlalchemy.engine import Engine
+from sqlalchemy.exc import OperationalError
 
 from db.database import current_revisions, describe, head_revision, open_database
 from db.models import TABLES_IN_ORDER, TherapySession
+from db.record_files import protected_files
+from protocols.atomic_write import OutputError, atomic_path
 
 Progress = Callable[[int, int], None]
 _COPY_BATCH = 2000
 
 
 def backup(engine: Engine, path: Path, progress: Progress | None = None) -> Path:
-    """A consistent copy of the record as a SQLite file at `path` (written aside, then renamed).
+    """A consistent copy of the record as a SQLite file at `path`, whole or not at all
+    (protocols.atomic_write); it may replace an older backup, never the record itself.
 
     SQLite is copied page by page with SQLite's online backup (the recorder may keep writing);
     any other backend is copied row by row into a new SQLite file at the same schema revision.
     """
-    partial = path.with_name(f".{path.name}.partial")
-    partial.unlink(missing_ok=True)
-    partial.touch()  # an unwritable target fails here, as an OSError naming the reason
-    try:
-        if engine.dialect.name == "sqlite":
-            _sqlite_backup(engine, partial, progress)
-        else:
-            _copy_rows(engine, partial, progress)
-        os.replace(partial, path)
-    except BaseException:
-        partial.unlink(missing_ok=True)
-        raise
+    with atomic_path(path, protected=protected_files(engine.url), may_replace_database=True) as partial:
+        try:
+            if engine.dialect.name == "sqlite":
+                _sqlite_backup(engine, partial, progress)
+            else:
+                _copy_rows(engine, partial, progress)
+        except (sqlite3.Error, OperationalError) as error:
+            if not _disk_failure(error):
+                raise
+            raise OutputError(path, str(getattr(error, "orig", None) or error), bad_input=False) from error
     return path
+
+
+def _disk_failure(error: Exception) -> bool:
+    """A full disk or an I/O error writing the copy: SQLite's own answer, or SQLAlchemy's wrapping of it."""
+    cause = getattr(error, "orig", None) or error
+    return getattr(cause, "sqlite_errorcode", 0) & 0xFF in (sqlite3.SQLITE_FULL, sqlite3.SQLITE_IOERR)
 
 
 def _sqlite_backup(engine: Engine, target: Path, progress: Progress | None) -> None:
     source = engine.raw_connection()
     try:
-        with sqlite3.connect(target) as copy:
+        with closing(sqlite3.connect(target)) as copy:
             def report(status: int, remaining: int, total: int) -> None:
                 if progress:
                     progress(total - remaining, total)
 
             source.driver_connection.backup(copy, pages=256, progress=report)
-        copy.close()
     finally:
         source.close()
 

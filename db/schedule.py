@@ -25,6 +25,7 @@ from sqlalchemy import select
 from sqlalchemy.engine import Engine
 
 from db.audit import record_session
+from db.deidentify import date_shift, protocol_pseudonyms, shifted_rule
 from db.errors import InvalidRecordError
 from db.models import Assignment, TherapySession
 from db.store import get_patient
@@ -90,6 +91,7 @@ def parse_rule(rule: str, starts_at: datetime, timezone_name: str) -> rrule:
     text = rule.strip()
     if text.upper().startswith("RRULE:"):
         text = text[6:]
+    _check_rule_text(rule, text)
     dtstart = starts_at.astimezone(ZoneInfo(timezone_name))
     try:
         parsed = rrulestr(text, dtstart=dtstart)
@@ -98,6 +100,30 @@ def parse_rule(rule: str, starts_at: datetime, timezone_name: str) -> rrule:
     if not isinstance(parsed, rrule):
         raise InvalidRecordError(f"rrule {rule!r}: give one RRULE, not a set")
     return parsed
+
+
+#: Frequencies no prescription has: a session every minute or second is not an exercise plan.
+_TOO_OFTEN = ("MINUTELY", "SECONDLY")
+#: Bounds of a rule's numbers: with INTERVAL=0 the rule never advances, and a COUNT in the
+#: billions is walked to its end wherever the schedule's last session is said.
+_RULE_NUMBERS = {"INTERVAL": (1, 1000), "COUNT": (1, 10_000)}
+
+
+def _check_rule_text(rule: str, text: str) -> None:
+    """Refuse what dateutil would take and the schedule cannot keep: other iCalendar lines (a
+    DTSTART of its own), too frequent a rule, an INTERVAL or COUNT out of bounds."""
+    if not text.isprintable() or ":" in text:
+        raise InvalidRecordError(f"rrule {rule!r}: give one RRULE such as FREQ=DAILY;BYHOUR=9, without DTSTART "
+                                 "or other iCalendar lines")
+    parts = _rule_parts(text)
+    if parts.get("FREQ") in _TOO_OFTEN:
+        raise InvalidRecordError(f"rrule {rule!r}: FREQ={parts['FREQ']} is too often for sessions; allowed: "
+                                 "YEARLY, MONTHLY, WEEKLY, DAILY or HOURLY")
+    for name, (low, high) in _RULE_NUMBERS.items():
+        value = parts.get(name)
+        if value is not None and not (value.isascii() and value.isdigit() and len(value) <= 9
+                                      and low <= int(value) <= high):
+            raise InvalidRecordError(f"rrule {rule!r}: {name}={value}: allowed: a whole number from {low} to {high}")
 
 
 def _occurrence_times(assignment: Assignment, start: datetime, end: datetime) -> list[datetime]:
@@ -276,36 +302,41 @@ def first_occurrence(rule: str, starts_at: datetime, ends_at: datetime | None, t
     return None if found is None or (ends_at is not None and found >= ends_at) else found
 
 
-def _ics_rule(assignment: Assignment):
-    """The RRULE for the calendar: its end, if any, is the last occurrence before `ends_at` (UNTIL, in UTC)."""
+def _ics_rule(assignment: Assignment, shift: timedelta):
+    """The RRULE for the calendar, its dates moved back by `shift`: its end, if any, is the last
+    occurrence before `ends_at` (UNTIL, in UTC)."""
     from icalendar import vRecur
 
-    rule = vRecur.from_ical(assignment.rrule.strip().removeprefix("RRULE:"))
+    rule = vRecur.from_ical(shifted_rule(assignment.rrule.strip().removeprefix("RRULE:"), shift))
     if assignment.ends_at:
         last = parse_rule(assignment.rrule, assignment.starts_at, assignment.timezone).before(assignment.ends_at)
         rule.pop("COUNT", None)
-        rule["UNTIL"] = last.astimezone(timezone.utc)
+        rule["UNTIL"] = (last - shift).astimezone(timezone.utc)
     return rule
 
 
-def schedule_ics(engine: Engine, patient_identifier: str) -> bytes:
+def schedule_ics(engine: Engine, patient_identifier: str, *, deidentify: bool = False) -> bytes:
     """The patient's assignments as an iCalendar file: one recurring event per assignment.
 
     RFC 5545 makes DTSTART the first instance whether or not the rule yields it, so DTSTART is
     the first real occurrence (an assignment that starts at midnight does not show a midnight
     session), in the assignment's zone; one with no occurrence before its end has no event.
     Deterministic: UIDs come from the assignment ids and DTSTAMP is the assignment's creation
-    time, so the same record always gives the same bytes. No name or note goes in.
+    time, so the same record always gives the same bytes. No name or note goes in; de-identified,
+    every date moves back by the patient's shift in the zone's local time (a 9:00 session stays
+    at 9:00) and a protocol not built in is named by its pseudonym, as in the other exports.
     """
     from icalendar import Calendar, Event
 
     patient = get_patient(engine, patient_identifier)
+    shift = date_shift(patient_identifier) if deidentify else timedelta(0)
     calendar = Calendar()
     calendar.add("prodid", "-//exo-session//schedule//EN")
     calendar.add("version", "2.0")
     calendar.add("calscale", "GREGORIAN")
     with record_session(engine) as orm:
         assignments = list(orm.scalars(select(Assignment).where(Assignment.patient_id == patient.id).order_by(Assignment.id)))
+        names = protocol_pseudonyms(orm, patient.id) if deidentify else {}
         for assignment in assignments:
             first = first_occurrence(assignment.rrule, assignment.starts_at, assignment.ends_at, assignment.timezone)
             if first is None:
@@ -313,11 +344,11 @@ def schedule_ics(engine: Engine, patient_identifier: str) -> bytes:
             protocol = assignment.protocol_version
             event = Event()
             event.add("uid", f"assignment-{assignment.id}@exo-session")
-            event.add("dtstamp", assignment.created_at.astimezone(timezone.utc))
-            event.add("dtstart", first.astimezone(ZoneInfo(assignment.timezone)))
+            event.add("dtstamp", (assignment.created_at - shift).astimezone(timezone.utc))
+            event.add("dtstart", first.astimezone(ZoneInfo(assignment.timezone)) - shift)
             event.add("duration", timedelta(minutes=ICS_EVENT_MINUTES))
-            event.add("rrule", _ics_rule(assignment))
-            event.add("summary", f"Tendon-glide exercise: {protocol.name} v{protocol.version}")
+            event.add("rrule", _ics_rule(assignment, shift))
+            event.add("summary", f"Tendon-glide exercise: {names.get(protocol.name, protocol.name)} v{protocol.version}")
             event.add("description", "Put on the exoskeleton glove and start the session in exo-session.")
             calendar.add_component(event)
     calendar.add_missing_timezones()

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -25,6 +23,7 @@ from exo_driver.clock import Clock, MonotonicClock
 from exo_driver.rig import RigReading
 from exo_driver.serial_link import RigError, SerialLink
 from exo_driver.wire import ChannelLimits, Command, Configure, Release, Status, Telemetry
+from protocols.atomic_write import write_atomically
 from protocols.records import CHANNELS, JOINTS, Pair
 
 #: Section 3.2: the INA118-amplified MPX2050GP resolves 9.0e-2 kPa per count.
@@ -197,14 +196,11 @@ class CalibrationStore:
         return calibration
 
     def save(self, calibration: Calibration) -> Path:
-        """Write atomically: a reader sees the old file or the new one, never half of one."""
+        """Written whole (protocols.atomic_write): a reader sees the old file or the new one, never half of one."""
         path = self.path_for(calibration.device_id)
         path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile("w", dir=path.parent, prefix=path.name, suffix=".partial", delete=False) as f:
-            json.dump(calibration.to_json(), f, indent=2)
-            f.write("\n")
-        os.replace(f.name, path)
-        return path
+        text = json.dumps(calibration.to_json(), indent=2) + "\n"
+        return write_atomically(path, lambda out: out.write(text.encode("utf-8")))
 
 
 # ---- the walk-through ---------------------------------------------------------------------

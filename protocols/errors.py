@@ -170,10 +170,15 @@ def _span(low: float | None, high: float | None, unit: str = "") -> str:
     if low is None and high is None:
         return ""
     if high is None:
-        return f"of at least {low:g}{unit}"
+        return f"of at least {_bound(low)}{unit}"
     if low is None:
-        return f"of at most {high:g}{unit}"
-    return f"from {low:g} to {high:g}{unit}"
+        return f"of at most {_bound(high)}{unit}"
+    return f"from {_bound(low)} to {_bound(high)}{unit}"
+
+
+def _bound(value: float) -> str:
+    """A limit as a person writes it: whole numbers in full (1000000, not 1e+06)."""
+    return str(value) if isinstance(value, int) else f"{value:g}"
 
 
 def _unit(name: str) -> str:

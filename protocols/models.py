@@ -19,6 +19,9 @@ from protocols.trajectory import planned_duration_s
 
 #: No session may be planned longer than an hour, whatever its max_session_s.
 LONGEST_SESSION_S = 3600.0
+#: A therapist raises the version at every change: a million is more than a career's edits, and
+#: far inside the record's version column (a 32-bit integer on PostgreSQL).
+HIGHEST_VERSION = 1_000_000
 
 
 class _Strict(BaseModel):
@@ -121,7 +124,7 @@ class Protocol(_Strict):
 
     name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[a-z0-9]+(-[a-z0-9]+)*$")] = Field(
         description="slug: lowercase letters, digits and single hyphens")
-    version: Annotated[int, Field(ge=1)] = Field(description="raised by the therapist at every change")
+    version: Annotated[int, Field(ge=1, le=HIGHEST_VERSION)] = Field(description="raised by the therapist at every change")
     description: Annotated[str, Field(max_length=500)] = ""
     repetitions: Annotated[int, Field(ge=1, le=50)] = Field(description="passes through the steps")
     rest_s: Annotated[float, Field(ge=0, le=300)] = Field(

@@ -9,9 +9,10 @@ from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 from app import exit_codes
 from app.arguments import UsageError
+from app.printable import printable
 from app.record import open_record
-from db import assign_protocol, store_protocol_version
 from db.schedule import occurrences
+from db.store import prescribe_protocol
 from protocols import ProtocolError, resolve_protocol
 
 
@@ -28,9 +29,9 @@ def run(args: argparse.Namespace) -> int:
     starts = (args.start or datetime.combine(datetime.now(zone).date(), time())).replace(tzinfo=zone)
     ends = args.end.replace(tzinfo=zone) if args.end else None
     engine = open_record(args)
-    version = store_protocol_version(engine, protocol.name, protocol.version, json.loads(protocol.model_dump_json()))
-    assignment = assign_protocol(engine, args.patient, version.id, args.rrule, starts, ends, args.timezone,
-                                 args.clinician)
+    assignment = prescribe_protocol(engine, args.patient, protocol.name, protocol.version,
+                                    json.loads(protocol.model_dump_json()), args.rrule, starts, ends, args.timezone,
+                                    args.clinician)
     now = datetime.now(timezone.utc)
     upcoming = [o for o in occurrences(engine, args.patient, max(now, starts), max(now, starts) + timedelta(days=7))
                 if o.assignment_id == assignment.id][:3]
@@ -40,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
                           "ends_at": ends.isoformat() if ends else None, "timezone": args.timezone,
                           "next": [o.due_at.isoformat() for o in upcoming]}, sort_keys=True))
         return exit_codes.OK
-    print(f"assigned {protocol.name} v{protocol.version} to {args.patient}: {args.rrule} from "
+    print(f"assigned {protocol.name} v{protocol.version} to {args.patient}: {printable(args.rrule)} from "
           f"{starts:%Y-%m-%d %H:%M} {args.timezone}" + (f" until {ends:%Y-%m-%d %H:%M}" if ends else ""))
     if upcoming:
         print("next: " + ", ".join(f"{o.due_at.astimezone(zone):%a %d %b %H:%M}" for o in upcoming))

@@ -6,7 +6,7 @@ import argparse
 import json
 
 from app import exit_codes
-from app.arguments import UsageError
+from app.output import naming
 from app.record import open_record, terminal_progress
 from db.database import current_revisions, describe, upgrade
 from db.maintenance import backup, check
@@ -22,11 +22,8 @@ def run_upgrade(args: argparse.Namespace) -> int:
 
 
 def run_backup(args: argparse.Namespace) -> int:
-    engine = open_record(args)
-    try:
-        backup(engine, args.output, terminal_progress("backup"))
-    except OSError as error:
-        raise UsageError(f"exo-session db backup: argument -o/--output: cannot write {args.output}: {error.strerror}") from None
+    with naming("-o/--output"):
+        backup(open_record(args), args.output, terminal_progress("backup"))
     print(f"wrote {args.output}")
     return exit_codes.OK
 

@@ -6,6 +6,7 @@ import argparse
 
 from app import exit_codes
 from app.arguments import UsageError
+from app.output import naming
 from app.record import check_date_range, open_record, terminal_progress
 from db.export import export_patient
 
@@ -15,11 +16,9 @@ def run(args: argparse.Namespace) -> int:
     if args.samples and args.format not in ("csv", "json"):
         raise UsageError(f"exo-session export: --samples goes with --format csv or json, not {args.format}")
     engine = open_record(args)
-    try:
+    with naming("-o/--output"):
         path = export_patient(engine, args.patient, args.format, args.output, first=args.first, last=args.last,
                               deidentify=args.deidentify, with_samples=args.samples,
                               progress=terminal_progress(f"export {args.format}"))
-    except OSError as error:
-        raise UsageError(f"exo-session export: argument -o/--output: cannot write {args.output}: {error.strerror}") from None
     print(f"wrote {path}")
     return exit_codes.OK

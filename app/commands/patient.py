@@ -7,6 +7,7 @@ import json
 from zoneinfo import ZoneInfo
 
 from app import exit_codes
+from app.printable import printable
 from app.record import open_record
 from db.progress import session_progress
 from db.store import add_patient, get_patient, list_patients, patient_assignments, patient_sessions
@@ -15,7 +16,7 @@ from db.store import add_patient, get_patient, list_patients, patient_assignment
 def run_add(args: argparse.Namespace) -> int:
     engine = open_record(args)
     patient = add_patient(engine, args.identifier, args.name, args.birth_date, args.hand, args.notes)
-    print(f"added patient {patient.identifier} ({patient.name})")
+    print(f"added patient {patient.identifier} ({printable(patient.name)})")
     return exit_codes.OK
 
 
@@ -37,7 +38,7 @@ def run_list(args: argparse.Namespace) -> int:
     print(f"{'ID'.ljust(width)}  hand   birth date  name")
     for p in patients:
         born = p.birth_date.isoformat() if p.birth_date else "—"
-        print(f"{p.identifier.ljust(width)}  {(p.affected_hand or '—').ljust(5)}  {born:10}  {p.name}")
+        print(f"{p.identifier.ljust(width)}  {(p.affected_hand or '—').ljust(5)}  {born:10}  {printable(p.name)}")
     return exit_codes.OK
 
 
@@ -56,14 +57,14 @@ def run_show(args: argparse.Namespace) -> int:
         }
         print(json.dumps(out, sort_keys=True))
         return exit_codes.OK
-    print(f"{patient.identifier}: {patient.name}")
+    print(f"{patient.identifier}: {printable(patient.name)}")
     print(f"  birth date {patient.birth_date.isoformat() if patient.birth_date else '—'}, affected hand {patient.affected_hand or '—'}")
     if patient.notes:
-        print(f"  notes: {patient.notes}")
+        print(f"  notes: {printable(patient.notes)}")
     for a, p in assignments:
         zone = ZoneInfo(a.timezone)
         until = f" until {a.ends_at.astimezone(zone).date().isoformat()}" if a.ends_at else ""
-        print(f"  assignment {a.id}: {p.name} v{p.version}, {a.rrule} ({a.timezone}) "
+        print(f"  assignment {a.id}: {p.name} v{p.version}, {printable(a.rrule)} ({a.timezone}) "
               f"from {a.starts_at.astimezone(zone).date().isoformat()}{until}")
     if not assignments:
         print("  no assignment yet")

@@ -18,6 +18,7 @@ OPTION_DESTS = {"db": "db", "rig": "app_rig", "patient": "app_patient", "speed":
 def settings_from(args: argparse.Namespace):
     """AppSettings from EXO_SESSION_* variables, with the options given on top."""
     from pydantic import ValidationError
+    from pydantic_settings import SettingsError
 
     from app.tui.settings import AppSettings
 
@@ -27,6 +28,9 @@ def settings_from(args: argparse.Namespace):
         given["demo"] = True
     try:
         return AppSettings(**given)
+    except (SettingsError, RecursionError):  # of the variables only EXO_SESSION_FAULTS, a list, is read as JSON
+        raise UsageError('exo-session: EXO_SESSION_FAULTS: expected a JSON list of KIND@SECONDS[:CHANNEL], '
+                         'e.g. ["dropout@5:distal"]') from None
     except ValidationError as error:
         first = error.errors()[0]
         field = str(first["loc"][0]) if first["loc"] else "settings"

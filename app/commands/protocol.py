@@ -10,7 +10,8 @@ from pathlib import Path
 
 from app import exit_codes
 from app.arguments import UsageError
-from app.output import write_text_atomically
+from app.output import write_output
+from app.printable import printable
 from protocols import (
     RATE_HZ,
     Protocol,
@@ -74,7 +75,7 @@ def summary(protocol: Protocol) -> str:
     warmup = ", ".join(f"{protocol.warmup_fraction(k):.0%}" for k in range(protocol.warmup_cycles))
     lines = [
         f"{protocol.name}, version {protocol.version}",
-        *([protocol.description] if protocol.description else []),
+        *([printable(protocol.description)] if protocol.description else []),
         "",
         f"repetitions {protocol.repetitions}, rest {protocol.rest_s:g} s between them at straight-hand",
         f"warm-up {protocol.warmup_cycles} cycle{'s' if protocol.warmup_cycles != 1 else ''}"
@@ -127,11 +128,7 @@ def _protocol(loader: Callable[[str], Protocol], name: str) -> Protocol:
 
 
 def _write(path: Path, text: str, what: str) -> int:
-    try:
-        write_text_atomically(path, text)
-    except OSError as error:
-        print(f"exo-session protocol: cannot write {path}: {error.strerror or error}", file=sys.stderr)
-        return exit_codes.RUNTIME_FAILURE
+    write_output(path, lambda out: out.write(text.encode("utf-8")), "-o/--output")
     print(f"{path}: wrote {what}")
     return exit_codes.OK
 

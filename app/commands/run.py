@@ -13,6 +13,8 @@ from pathlib import Path
 
 from app import exit_codes
 from app.arguments import UsageError
+from app.output import check_output_path, write_text_output
+from app.printable import printable
 from app.progress_line import ProgressLine
 from exo_driver.calibration import CalibrationError
 from exo_driver.clock import MonotonicClock, SyntheticClock
@@ -22,10 +24,13 @@ from exo_driver.finger import PATIENTS, SimulatedFinger
 from exo_driver.serial_link import RigError
 from exo_driver.session import build_executor
 from protocols import Protocol, ProtocolError, resolve_protocol
+from protocols.atomic_write import OutputError
 from protocols.records import JOINTS, SafetyEvent, Sample, SessionStatus
 
 def run(args: argparse.Namespace) -> int:
     protocol = _protocol(args.protocol)
+    if args.samples:  # refused now, before anything moves, rather than after the session
+        check_output_path(args.samples, "--samples", getattr(args, "db", None))
     clock, rig = _rig(args)
     collector = Collector(keep_samples=args.samples is not None)
     try:
@@ -42,15 +47,24 @@ def run(args: argparse.Namespace) -> int:
         return exit_codes.RUNTIME_FAILURE
     if recorder is not None:  # a crash before here leaves the session for the next start to mark interrupted
         args.session_id = recorder.finish(outcome.status, outcome.step_results)
-    if args.samples:
-        write_samples(collector.samples, args.samples)
+    record_kept = _say_what_the_record_lacks(recorder)  # before the summary: a closed pipe must not hide it
+    samples_written = _save_samples(collector.samples, args.samples) if args.samples else exit_codes.OK
     summary = summary_json(protocol, args, outcome)
     if args.json:
         json.dump(summary, sys.stdout, allow_nan=False)
         sys.stdout.write("\n")
     else:
         print(format_summary(summary))
-    return exit_codes.SAFETY_TRIP if outcome.status is SessionStatus.TRIPPED else exit_codes.OK
+    return exit_codes.SAFETY_TRIP if outcome.status is SessionStatus.TRIPPED else samples_written or record_kept
+
+
+def _say_what_the_record_lacks(recorder) -> int:
+    """One line for each part of the session the record does not hold (kept for later, or lost);
+    exit code 1 if a part is lost, else 0: a session kept in a spool file is not a failure."""
+    shortfalls = recorder.shortfalls if recorder is not None else []
+    for shortfall in shortfalls:
+        print(printable(f"exo-session run: {shortfall.line()}"), file=sys.stderr)
+    return exit_codes.RUNTIME_FAILURE if any(s.lost for s in shortfalls) else exit_codes.OK
 
 
 def _rig(args: argparse.Namespace):
@@ -168,14 +182,24 @@ def _bar(executor: Executor) -> str:
     return f"[{'#' * done}{'.' * (width - done)}] {executor.progress:4.0%} {t}"
 
 
+def _save_samples(samples: list[Sample], path: Path) -> int:
+    """Write the samples file, or say in one line that it was not written; the summary follows either way."""
+    try:
+        write_samples(samples, path)
+    except OutputError as error:
+        print(printable(f"exo-session run: {error}; the samples file was not written"), file=sys.stderr)
+        return exit_codes.BAD_INPUT if error.bad_input else exit_codes.RUNTIME_FAILURE
+    return exit_codes.OK
+
+
 def write_samples(samples: list[Sample], path: Path) -> None:
     header = ["t_s", *(f"{j}_deg" for j in JOINTS), *(f"{j}_target_deg" for j in JOINTS), "u_proximal", "u_distal"]
     simulated = any(s.true_deg is not None for s in samples)
     if simulated:
         header += [f"true_{j}_deg" for j in JOINTS]
-    tmp = path.with_name(path.name + ".partial")
-    with tmp.open("w", newline="") as f:
-        writer = csv.writer(f)
+
+    def write(out) -> None:
+        writer = csv.writer(out)
         writer.writerow(header)
         for s in samples:
             row = [f"{s.t_s:.2f}", *(f"{v:.3f}" for v in s.measured_deg), *(f"{v:.3f}" for v in s.target_deg),
@@ -183,7 +207,8 @@ def write_samples(samples: list[Sample], path: Path) -> None:
             if simulated:
                 row += [f"{v:.3f}" for v in (s.true_deg or (float("nan"),) * 3)]
             writer.writerow(row)
-    tmp.replace(path)
+
+    write_text_output(path, write, "--samples")
 
 
 def summary_json(protocol: Protocol, args: argparse.Namespace, outcome: SessionOutcome) -> dict:

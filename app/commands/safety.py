@@ -8,6 +8,7 @@ import sys
 
 from app import exit_codes
 from app.arguments import UsageError
+from app.output import check_output_path, write_output
 from app.progress_line import ProgressLine
 from exo_driver.campaign import (
     MAX_TICKS_TO_TRIP,
@@ -27,6 +28,8 @@ def campaign(args: argparse.Namespace) -> int:
         protocol = resolve_protocol(args.protocol)
     except ProtocolError as error:
         raise UsageError(str(error)) from None
+    if args.markdown:  # refused now rather than after the campaign
+        check_output_path(args.markdown, "--markdown")
     limits = safety_limits(protocol)
     results = []
     progress = ProgressLine(shown=not args.json)
@@ -37,9 +40,7 @@ def campaign(args: argparse.Namespace) -> int:
     progress.clear()
     table = format_markdown(results, args)
     if args.markdown:
-        tmp = args.markdown.with_name(args.markdown.name + ".partial")
-        tmp.write_text(table + "\n")
-        tmp.replace(args.markdown)
+        write_output(args.markdown, lambda out: out.write(f"{table}\n".encode()), "--markdown")
     if args.json:
         json.dump([_case_json(r) for r in results], sys.stdout)
         sys.stdout.write("\n")

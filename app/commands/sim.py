@@ -11,6 +11,7 @@ from pathlib import Path
 
 from app import exit_codes
 from app.arguments import UsageError
+from app.output import check_output_path, write_text_output
 from exo_driver.experiments import (
     CONTROLLERS,
     REPORT_TABLE_3,
@@ -30,6 +31,7 @@ def run(args: argparse.Namespace) -> int:
     _check_amplitude(configs[0], args.amplitude)
     if args.all:
         return _run_all(args, configs)
+    _check_outputs(args)
     result = run_experiment(configs[0])
     if args.plot:
         from app.plots import plot_experiment
@@ -56,6 +58,17 @@ def _configs(args: argparse.Namespace) -> list[ExperimentConfig]:
     return [ExperimentConfig(controller=c, signal=s, **common) for s in SIGNALS for c in CONTROLLERS]
 
 
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Refuse an unusable --plot or --csv before the experiment runs (their trials can take minutes)."""
+    if args.plot:
+        from app.plots import check_plot_name
+
+        check_plot_name(args.plot)
+        check_output_path(args.plot, "--plot")
+    if args.csv:
+        check_output_path(args.csv, "--csv")
+
+
 def _check_amplitude(config: ExperimentConfig, amplitude: float) -> None:
     fam = LinearTestBed(plant_options(config, None)).fam
     if not 0.0 < amplitude < fam.max_strain:  # also rejects NaN
@@ -73,7 +86,7 @@ def _run_all(args: argparse.Namespace, configs: list[ExperimentConfig]) -> int:
     for config in configs:
         result = run_experiment(config)
         results.append(result)
-        plot_experiment(result, args.out_dir / f"{config.controller}-{config.signal}.png")
+        plot_experiment(result, args.out_dir / f"{config.controller}-{config.signal}.png", "--out-dir")
     if args.json:
         json.dump({"experiments": [experiment_json(r, with_series=False) for r in results]}, sys.stdout, allow_nan=False)
         sys.stdout.write("\n")
@@ -121,13 +134,14 @@ def write_series_csv(result: ExperimentResult, path: Path) -> None:
     header = ["t_s" if k == "t" else k for k in columns]
     spread = [k for k in ("strain", "u") if result.config.trials > 1]
     header += [f"{k}_std" for k in spread]
-    tmp = path.with_name(path.name + ".partial")
-    with tmp.open("w", newline="") as f:
-        writer = csv.writer(f)
+
+    def write(out) -> None:
+        writer = csv.writer(out)
         writer.writerow(header)
         for i in range(len(mean["t"])):
             writer.writerow([f"{mean[k][i]:.6g}" for k in columns] + [f"{std[k][i]:.6g}" for k in spread])
-    tmp.replace(path)
+
+    write_text_output(path, write, "--csv")
 
 
 def format_table(results: list[ExperimentResult]) -> str:

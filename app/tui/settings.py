@@ -24,7 +24,7 @@ class AppSettings(BaseSettings):
     demo: bool = Field(False, description="seed demo data if the patient has none")
     speed: float = Field(1.0, gt=0, le=MAX_SPEED, description="simulation only: session time per wall-clock second")
     finger: Literal["typical", "stiff", "contracture", "spastic"] = Field("typical", description="the simulated finger")
-    seed: int = Field(0, ge=0, description="seed of the simulated finger")
+    seed: int = Field(0, ge=0, le=2**31 - 1, description="seed of the simulated finger (as `exo-session run --seed`)")
     faults: list[str] = Field([], description="simulation only: faults to inject, KIND@SECONDS[:CHANNEL]")
     clinician: str | None = Field(None, description="therapist app: the clinician's ID at the login")
     timezone: str = Field("UTC", description="therapist app: the default time zone of a new schedule")

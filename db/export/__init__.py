@@ -1,12 +1,11 @@
 """Exporting a patient's record: CSV (zip), JSON, FHIR R4 bundle, PDF report, iCalendar schedule.
 
-`export_patient` writes to a temporary name beside the target and renames it at the end, so a
-failed export leaves nothing behind and an existing file is replaced only by a complete one.
+`export_patient` writes through protocols.atomic_write: a failed export leaves nothing behind,
+an existing file is replaced only by a complete one, and never the record (db.record_files).
 """
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from datetime import date, datetime, timezone
 from pathlib import Path
@@ -17,8 +16,10 @@ from sqlalchemy.engine import Engine
 from db.audit import record_session
 from db.export.collect import ExportData, collect, export_range
 from db.models import Assignment, TherapySession
+from db.record_files import protected_files
 from db.schedule import patient_zone
 from db.store import get_patient
+from protocols.atomic_write import check_output, write_atomically
 
 FORMATS = ("csv", "json", "fhir", "report", "ics")
 
@@ -63,33 +64,23 @@ def export_patient(
     deidentify: bool = False, with_samples: bool = False, now: datetime | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> Path:
-    """Write the patient's record for the inclusive days [first, last] (the patient's) to `path` in `fmt`."""
+    """Write the patient's record for the inclusive days [first, last] (the patient's) to `path` in `fmt`.
+
+    A path that may not be written (the record among them) is refused before the record is read."""
+    protected = protected_files(engine.url)
+    check_output(path, protected=protected)
     if fmt == "ics":
         from db.schedule import schedule_ics
 
         get_patient(engine, identifier)
-        payload = schedule_ics(engine, identifier)
-        return _atomic_write(path, lambda out: out.write(payload))
+        payload = schedule_ics(engine, identifier, deidentify=deidentify)
+        return write_atomically(path, lambda out: out.write(payload), protected=protected)
     writer = _writer(fmt)
     report = progress or (lambda done, total: None)
     report(0, 2)  # two halves: gathering the record, then writing the file
     data = gather(engine, identifier, first=first, last=last, deidentify=deidentify, with_samples=with_samples,
                   now=now, progress=lambda done, total: report(done, 2 * total))
     report(1, 2)
-    written = _atomic_write(path, lambda out: writer(data, out))
+    written = write_atomically(path, lambda out: writer(data, out), protected=protected)
     report(2, 2)
     return written
-
-
-def _atomic_write(path: Path, write: Callable) -> Path:
-    partial = path.with_name(f".{path.name}.partial")
-    try:
-        with open(partial, "wb") as out:
-            write(out)
-            out.flush()
-            os.fsync(out.fileno())
-        os.replace(partial, path)
-    except BaseException:
-        partial.unlink(missing_ok=True)
-        raise
-    return path

@@ -7,14 +7,14 @@ are the patient's (`timezone`, db.schedule.patient_zone).
 
 De-identification (docs/record.md): the name, birth date and every free-text note are dropped,
 the patient identifier becomes a pseudonym, the audit log is left out (it names people and
-quotes changed values), and every date and time is moved back by the same whole number of
-weeks — so weekdays, times of day, intervals and ISO-week adherence are kept. The pseudonym
-and the offset are derived from the identifier (SHA-256), so an export made twice is the same.
+quotes changed values), a protocol keeps its name only if it is a built-in's and loses its
+description, and every date and time (an RRULE's UNTIL too) is moved back by the same whole
+number of weeks — so weekdays, times of day, intervals and ISO-week adherence are kept. The
+pseudonyms and the offset are db.deidentify's, as the iCalendar export's.
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,6 +26,7 @@ from sqlalchemy import select
 from sqlalchemy.engine import Engine
 
 from db.audit import record_session
+from db.deidentify import date_shift, deidentified_content, protocol_pseudonyms, pseudonym, shifted_rule
 from db.errors import InvalidRecordError
 from db.models import (
     Assignment, AuditEntry, ComfortReport, ProtocolVersion, SafetyEventRow, SampleChunk, StepResult, TherapySession,
@@ -65,19 +66,6 @@ def export_range(first: date | None, last: date | None, record_start: datetime |
     last = last or today
     first = first or min(record_start.astimezone(zone).date() if record_start else last, last)
     return local_days(first, last, zone)
-
-
-def _digest(identifier: str) -> bytes:
-    return hashlib.sha256(f"exo-session de-identification\0{identifier}".encode()).digest()
-
-
-def pseudonym(identifier: str) -> str:
-    return "anon-" + _digest(identifier).hex()[:12]
-
-
-def date_shift(identifier: str) -> timedelta:
-    """Between 52 and 519 whole weeks back, fixed for the identifier."""
-    return timedelta(weeks=52 + int.from_bytes(_digest(identifier)[16:20], "big") % 468)
 
 
 def _clean(value: Any) -> Any:
@@ -133,10 +121,11 @@ def collect(engine: Engine, identifier: str, start: datetime, end: datetime, *, 
         events = _rows(orm, SafetyEventRow, in_range, (SafetyEventRow.session_id, SafetyEventRow.t_s, SafetyEventRow.id))
         comfort = _rows(orm, ComfortReport, in_range, (ComfortReport.session_id,))
         audit = [] if deidentify else _audit_entries(orm, patient.id, assignments, sessions, comfort)
+        names = protocol_pseudonyms(orm, patient.id) if deidentify else {}
 
-    t["protocol_versions"] = [{"id": p.id, "name": p.name, "version": p.version, "content_sha256": p.content_sha256,
-                               "content": _clean(p.content), "created_at": s.at(p.created_at)} for p in protocols]
-    t["assignments"] = [{"id": a.id, "protocol_version_id": a.protocol_version_id, "rrule": a.rrule,
+    t["protocol_versions"] = [_protocol_row(p, names.get(p.name), s) for p in protocols]
+    t["assignments"] = [{"id": a.id, "protocol_version_id": a.protocol_version_id,
+                         "rrule": shifted_rule(a.rrule, shift),
                          "timezone": a.timezone, "starts_at": s.at(a.starts_at), "ends_at": s.at(a.ends_at),
                          "created_at": s.at(a.created_at)} for a in assignments]
     data.progress = patient_progress(engine, identifier, start, end, now).sessions
@@ -165,6 +154,18 @@ def collect(engine: Engine, identifier: str, start: datetime, end: datetime, *, 
     for name, rows in t.items():
         t[name] = [{k: _clean(v) for k, v in row.items()} for row in rows]
     return data
+
+
+def _protocol_row(version: ProtocolVersion, shown_name: str | None, s: _Shifter) -> dict[str, Any]:
+    """A stored protocol version; de-identified, under `shown_name`, without its description and
+    without its content's hash, which would confirm a guess at the real name."""
+    row = {"id": version.id, "name": version.name, "version": version.version,
+           "content_sha256": version.content_sha256, "content": _clean(version.content),
+           "created_at": s.at(version.created_at)}
+    if shown_name is None:
+        return row
+    return row | {"name": shown_name, "content_sha256": None,
+                  "content": _clean(deidentified_content(version.content, shown_name))}
 
 
 def _end_of_today(now: datetime, zone: ZoneInfo) -> datetime:

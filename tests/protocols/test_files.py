@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import tomllib
 from pathlib import Path
 
@@ -76,10 +77,10 @@ def test_missing_folder_and_unreadable_files_are_one_line(tmp_path, monkeypatch)
     assert "is a folder" in load_error(tmp_path).problem
     path = write(tmp_path, BRIEF_EXAMPLE)
 
-    def refuse(self):
+    def refuse(*args, **kwargs):  # as root no file is unreadable: the refusal is stood in for
         raise PermissionError(13, "Permission denied")
 
-    monkeypatch.setattr(Path, "read_bytes", refuse)
+    monkeypatch.setattr(os, "open", refuse)
     assert load_error(path).problem == "cannot read: Permission denied"
 
 

@@ -94,7 +94,7 @@ def test_a_protocol_is_immutable():
         ("repetitions", 10_000, "repetitions", "10000 is out of range; allowed: a whole number from 1 to 50"),
         ("repetitions", 2.5, "repetitions", "a whole number"),
         ("repetitions", True, "repetitions", "true/false"),
-        ("version", 0, "version", "a whole number of at least 1"),
+        ("version", 0, "version", "a whole number from 1 to 1000000"),
         ("name", "Tendon Glide", "name", "lowercase letters, digits and single hyphens"),
         ("name", "a" * 65, "name", "1 to 64 characters"),
         ("overshoot_tolerance_deg", 0.1, "overshoot_tolerance_deg", "from 0.5 to 20 deg"),

@@ -1,0 +1,46 @@
+"""Which files are the record, so that no output (an export, a plot, a CSV, a backup) replaces one.
+
+The record is the open database and the default one (EXO_SESSION_DB, and the user data folder's
+file), each with SQLite's side files (its write-ahead log, its shared memory and its journal) and
+its spool files (db/spool.py: a session's writes the record has not stored yet).
+Writers pass these to protocols.atomic_write, which refuses them (and, without being told, any
+other SQLite database's side files, and an SQLite database where the writer does not write one).
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+from pathlib import Path
+
+from sqlalchemy.engine import URL, make_url
+from sqlalchemy.exc import ArgumentError
+
+from db.database import DB_FILE_NAME, DB_URL_ENV, data_dir
+from protocols.atomic_write import SQLITE_SIDE_FILES
+
+
+def sqlite_file(url: str | URL) -> Path | None:
+    """The database file of a SQLite URL; None for another backend, an in-memory database or a non-URL."""
+    try:
+        parsed = make_url(url)
+    except ArgumentError:
+        return None
+    if parsed.get_backend_name() != "sqlite" or parsed.database in (None, "", ":memory:"):
+        return None
+    return Path(parsed.database).expanduser()
+
+
+def protected_files(url: str | URL | None = None) -> dict[Path, str]:
+    """The files of the record at `url` and of the default record, each with why it is refused."""
+    urls = (url, os.environ.get(DB_URL_ENV), f"sqlite:///{data_dir() / DB_FILE_NAME}")
+    files: dict[Path, str] = {}
+    for database in filter(None, (sqlite_file(u) for u in urls if u)):
+        files[database] = "it is the record"
+        for side in SQLITE_SIDE_FILES:
+            files[Path(f"{database}{side}")] = f"it is the record's {side} file"
+        for spool in database.parent.glob(f"{glob.escape(database.name)}.spool-*"):
+            files[spool] = "it keeps writes of a session that the record has not stored yet"
+    for spool in (data_dir() / "spool").glob("*.spool-*"):  # a server record's (db/spool.py)
+        files[spool] = "it keeps writes of a session that the record has not stored yet"
+    return files

@@ -1,0 +1,30 @@
+"""The therapist app's export (Review, F4) never writes onto the record it reviews: it says so."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from db.maintenance import check
+from tests.app.apps_support import click, running, text_of
+from tests.app.test_therapist_app import log_in, therapist_app
+
+
+async def test_an_export_onto_the_record_itself_is_refused_on_screen_and_the_record_is_intact(demo_engine, tmp_path):
+    record = Path(demo_engine.url.database)
+    app = therapist_app(demo_engine, tmp_path)
+    before = check(demo_engine).counts
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await pilot.press("f4")
+        app.screen.query_one("#r-format").value = "json"
+        await pilot.pause()
+        app.screen.query_one("#r-path").value = str(record)
+        await click(pilot, "#r-export")
+        await pilot.pause()
+        await click(pilot, "#confirm-yes")  # it asks before it replaces a file; the therapist says yes
+        await app.workers.wait_for_complete()
+        await pilot.pause()
+        status = text_of(app, "#r-status")
+        assert status.startswith("Export failed: cannot write") and "it is the record" in status, status
+    assert record.read_bytes().startswith(b"SQLite format 3\x00")
+    assert check(demo_engine).ok and check(demo_engine).counts == before
