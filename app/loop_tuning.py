@@ -14,8 +14,8 @@ import gc
 import sys
 from contextlib import AbstractContextManager, nullcontext
 
-from exo_driver.clock import Clock, MonotonicClock
-from exo_driver.realtime import LOOP_PRIORITY, realtime
+from exo_driver.runtime.clock import Clock, MonotonicClock
+from exo_driver.runtime.realtime import LOOP_PRIORITY, realtime
 
 SWITCH_INTERVAL_S = 0.0005  # the default 5 ms equals the deadline warning itself
 

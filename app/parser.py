@@ -18,7 +18,7 @@ from pathlib import Path
 from app.arguments import (
     Parser, calendar_date, finite_number, local_time, output_file, output_folder, port_url, whole_number,
 )
-from app.record import add_database_option, add_date_range_options
+from app.record_options import add_database_option, add_date_range_options
 
 DESCRIPTION = ("Tendon-glide rehabilitation on a soft hand exoskeleton. With no COMMAND: the patient app "
                "(today's exercise, the session, history).")
@@ -27,13 +27,13 @@ FAULT_HELP = "KIND@SECONDS[:CHANNEL]; KIND one of dropout, stuck, spike, sign-fl
 PORT_HELP = "pyserial URL or device of the rig (default: the one mbed found on USB)"
 
 # Restated from heavy modules (tests/app/test_parser.py checks each against its source).
-CONTROLLERS = ("pi", "mrac", "hybrid")  # exo_driver.experiments.CONTROLLERS, exo_driver.session.CONTROLLER_NAMES
-SIGNALS = ("step", "ramp", "sine")  # exo_driver.experiments.SIGNALS
-FINGERS = ("contracture", "spastic", "stiff", "typical")  # exo_driver.finger.PATIENTS
+CONTROLLERS = ("pi", "mrac", "hybrid")  # exo_driver.testbed.experiments.CONTROLLERS, exo_driver.runtime.session_builder.CONTROLLER_NAMES
+SIGNALS = ("step", "ramp", "sine")  # exo_driver.testbed.experiments.SIGNALS
+FINGERS = ("contracture", "spastic", "stiff", "typical")  # exo_driver.sim.simulated_finger.PATIENTS
 EXPORT_FORMATS = ("csv", "json", "fhir", "report", "ics")  # db.export.FORMATS
 HANDS = ("left", "right")  # db.store.HANDS
 REPORT_KP, REPORT_KI = 2.35, 0.28  # exo_driver.controllers.pi
-REPORT_AMPLITUDE = 0.2  # exo_driver.experiments.REPORT_AMPLITUDE
+REPORT_AMPLITUDE = 0.2  # exo_driver.testbed.experiments.REPORT_AMPLITUDE
 
 #: The patient app's options: (flag, dest). Refused with a command (app/cli.py).
 APP_OPTIONS = (("--rig", "app_rig"), ("--patient", "app_patient"), ("--demo", "app_demo"),
@@ -45,7 +45,7 @@ PLANT_GAIN_RANGE = (0.5, 2.0)
 def build_parser() -> Parser:
     parser = Parser(prog="exo-session", description=DESCRIPTION)
     _app_options(parser)
-    parser.set_defaults(handler="app.commands.patient_app:run_patient_app")
+    parser.set_defaults(handler="app.commands.patient_app_start:run_patient_app")
     commands = parser.add_subparsers(title="commands", metavar="COMMAND", dest="command")
     for add in (_sim, _protocol, _run, _safety, _patient, _assign, _history, _export, _db, _compare, _rig, _therapist):
         add(commands)

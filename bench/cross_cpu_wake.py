@@ -25,8 +25,8 @@ import time
 
 import numpy as np
 
-from exo_driver.clock import MonotonicClock
-from exo_driver.realtime import LOOP_PRIORITY, request_realtime
+from exo_driver.runtime.clock import MonotonicClock
+from exo_driver.runtime.realtime import LOOP_PRIORITY, request_realtime
 
 PERIOD_S = 0.01
 MISS_S = 0.005

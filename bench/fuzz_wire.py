@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from exo_driver.wire import FrameDecoder
+from exo_driver.real_rig.wire import FrameDecoder
 from tests.wire_streams import mixed_stream
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"

@@ -22,7 +22,7 @@ RUNS = 5
 CHILD = r"""
 import sys, time
 spawned = float(sys.argv[2])
-from app.commands.patient_app import settings_from
+from app.commands.patient_app_start import settings_from
 from app.parser import build_parser
 from app.tui.patient_app import make_patient_app
 

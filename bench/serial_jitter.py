@@ -25,10 +25,10 @@ import numpy as np
 
 from app.loop_tuning import loop_priority, tune_for_the_control_loop
 from bench.stall_witness import StallWitness, current_cpu
-from exo_driver.clock import MonotonicClock
-from exo_driver.realtime import LOOP_PRIORITY
-from exo_driver.rig import RigCommand
-from exo_driver.serial_rig import SerialRig
+from exo_driver.runtime.clock import MonotonicClock
+from exo_driver.runtime.realtime import LOOP_PRIORITY
+from exo_driver.runtime.rig_interface import RigCommand
+from exo_driver.real_rig.serial_rig import SerialRig
 from tests.emulated_rigs import true_calibration
 
 PERIOD_S = 0.01

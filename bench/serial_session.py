@@ -18,10 +18,10 @@ import subprocess
 import numpy as np
 
 from app.loop_tuning import loop_priority, tune_for_the_control_loop
-from exo_driver.clock import MonotonicClock, SyntheticClock
-from exo_driver.finger import SimulatedFinger
-from exo_driver.serial_rig import SerialRig
-from exo_driver.session import build_executor
+from exo_driver.runtime.clock import MonotonicClock, SyntheticClock
+from exo_driver.sim.simulated_finger import SimulatedFinger
+from exo_driver.real_rig.serial_rig import SerialRig
+from exo_driver.runtime.session_builder import build_executor
 from protocols import resolve_protocol
 from tests.emulated_rigs import EMULATOR_SEED, EXO, RELAXED_DEADLINES, true_calibration
 

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import time
 
-from exo_driver.clock import SyntheticClock
-from exo_driver.finger import SimulatedFinger
-from exo_driver.rig import RigInfo, RigReading
-from exo_driver.session import build_executor
+from exo_driver.runtime.clock import SyntheticClock
+from exo_driver.sim.simulated_finger import SimulatedFinger
+from exo_driver.runtime.rig_interface import RigInfo, RigReading
+from exo_driver.runtime.session_builder import build_executor
 from protocols import resolve_protocol, validate_protocol
 
 GOAL_REAL_TIME_FACTOR = 200.0

@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from bench.stall_witness import StallWitness, current_cpu
-from exo_driver.clock import MonotonicClock
+from exo_driver.runtime.clock import MonotonicClock
 
 DEFAULT_SECONDS = 300.0
 PEER_SECONDS = 60.0
@@ -78,8 +78,8 @@ async def _with_ui(seconds: float) -> tuple[MeasuringClock, int]:
 
 def _without_ui(seconds: float) -> tuple[MeasuringClock, int]:
     from app.loop_tuning import freeze_garbage, loop_priority
-    from exo_driver.finger import PATIENTS, SimulatedFinger
-    from exo_driver.session import build_executor
+    from exo_driver.sim.simulated_finger import PATIENTS, SimulatedFinger
+    from exo_driver.runtime.session_builder import build_executor
     from protocols import resolve_protocol
 
     clock = MeasuringClock()

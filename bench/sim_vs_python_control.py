@@ -13,8 +13,8 @@ import time
 import numpy as np
 
 from exo_driver.controllers import PIController
-from exo_driver.experiments import CONTROL_PERIOD_S, ExperimentConfig, desired_strain, plant_options, run_trial
-from exo_driver.testbed import LinearTestBed
+from exo_driver.testbed.experiments import CONTROL_PERIOD_S, ExperimentConfig, desired_strain, plant_options, run_trial
+from exo_driver.testbed.linear_test_bed import LinearTestBed
 
 DURATION_S = 20.0
 

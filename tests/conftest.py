@@ -27,10 +27,10 @@ from pathlib import Path
 import pytest
 
 from db.database import open_database
-from exo_driver import serial_link
-from exo_driver.emulator import serve_emulator
-from exo_driver.realtime import is_realtime
-from exo_driver.standin_finger import StandInFinger
+from exo_driver.real_rig import serial_link
+from exo_driver.emulator.pty_device import serve_emulator
+from exo_driver.runtime.realtime import is_realtime
+from tests.standin_finger import StandInFinger
 from tests.emulated_rigs import EMULATOR_SEED, EXO, InProcessEmulator
 
 PORT = 5432  # only names the socket file: the server listens on no TCP address

@@ -9,11 +9,11 @@ from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from exo_driver.calibration import Calibration
-from exo_driver.emulator import EmulatedDevice, PtyEmulator, SensorCharacteristics, device_id_for
-from exo_driver.serial_link import LINK_TIMEOUT_S as PRODUCT_LINK_TIMEOUT_S
-from exo_driver.standin_finger import StandInFinger
-from exo_driver.supervisor import SupervisorConfig
+from exo_driver.real_rig.calibration import Calibration
+from exo_driver.emulator.pty_device import EmulatedDevice, PtyEmulator, SensorCharacteristics, device_id_for
+from exo_driver.real_rig.serial_link import LINK_TIMEOUT_S as PRODUCT_LINK_TIMEOUT_S
+from tests.standin_finger import StandInFinger
+from exo_driver.runtime.supervisor import SupervisorConfig
 
 EXO = str(Path(sys.executable).with_name("exo-session"))
 EMULATOR_SEED = 7
@@ -64,6 +64,6 @@ def in_a_thread(function):
 
 def realtime_allowed() -> bool:
     """Whether this process may run a thread at the loop's real-time priority (asked in a throwaway thread)."""
-    from exo_driver.realtime import LOOP_PRIORITY, request_realtime
+    from exo_driver.runtime.realtime import LOOP_PRIORITY, request_realtime
 
     return in_a_thread(lambda: request_realtime(LOOP_PRIORITY)) is None

@@ -1,7 +1,7 @@
 """Random and mutated wire-protocol streams, and an independent judge of them.
 
 Used by the codec tests, the C cross-tests and bench/fuzz_wire.py. The reference judge is
-written apart from exo_driver.wire (its own COBS decoder, bitwise CRC, type and length
+written apart from exo_driver.real_rig.wire (its own COBS decoder, bitwise CRC, type and length
 tables, sequence tracking) so that agreeing with it means something.
 """
 
@@ -11,8 +11,8 @@ import random
 import struct
 from collections.abc import Iterator
 
-from exo_driver import wire
-from exo_driver.wire import (
+from exo_driver.real_rig import wire
+from exo_driver.real_rig.wire import (
     ChannelLimits, Command, Configure, Configured, EmergencyStop, FactoryCalibration, Fault, Heartbeat, Hello,
     HelloReply, ReadFactoryCalibration, Release, Telemetry, WriteFactoryCalibration,
 )

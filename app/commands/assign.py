@@ -10,7 +10,7 @@ from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 from app import exit_codes
 from app.arguments import UsageError
 from app.printable import printable
-from app.record import open_record
+from app.record_options import open_record
 from db.schedule import occurrences
 from db.store import prescribe_protocol
 from protocols import ProtocolError, resolve_protocol

@@ -8,8 +8,8 @@ import sys
 
 from app import exit_codes
 from app.progress_line import ProgressLine
-from exo_driver.experiments import CONTROLLERS, SIGNALS, ExperimentResult
-from exo_driver.robustness import conditions, grid_configs, run_all, verdict
+from exo_driver.testbed.experiments import CONTROLLERS, SIGNALS, ExperimentResult
+from exo_driver.testbed.robustness import conditions, grid_configs, run_all, verdict
 
 
 def run(args: argparse.Namespace) -> int:

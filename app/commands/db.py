@@ -7,7 +7,7 @@ import json
 
 from app import exit_codes
 from app.output import naming
-from app.record import open_record, terminal_progress
+from app.record_options import open_record, terminal_progress
 from db.database import current_revisions, describe, upgrade
 from db.maintenance import backup, check
 

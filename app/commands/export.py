@@ -7,7 +7,7 @@ import argparse
 from app import exit_codes
 from app.arguments import UsageError
 from app.output import naming
-from app.record import check_date_range, open_record, terminal_progress
+from app.record_options import check_date_range, open_record, terminal_progress
 from db.export import export_patient
 
 

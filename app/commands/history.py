@@ -11,7 +11,7 @@ import json
 from datetime import datetime
 
 from app import exit_codes
-from app.record import check_date_range, open_record
+from app.record_options import check_date_range, open_record
 from db.progress import session_progress
 from db.schedule import local_days, patient_zone
 from db.store import patient_sessions

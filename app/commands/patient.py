@@ -8,7 +8,7 @@ from zoneinfo import ZoneInfo
 
 from app import exit_codes
 from app.printable import printable
-from app.record import open_record
+from app.record_options import open_record
 from db.progress import session_progress
 from db.store import add_patient, get_patient, list_patients, patient_assignments, patient_sessions
 

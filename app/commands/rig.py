@@ -13,13 +13,13 @@ from serial.tools import list_ports
 from app import exit_codes
 from app.arguments import UsageError
 from app.paths import data_dir
-from exo_driver import wire
-from exo_driver.calibration import Calibration, CalibrationError, CalibrationStore, run_calibration
-from exo_driver.emulator import serve_emulator
-from exo_driver.factory_calibration import choose_calibration, pack_record
-from exo_driver.realtime import LOOP_PRIORITY
-from exo_driver.rig import Rig
-from exo_driver.serial_link import RigError, SerialLink
+from exo_driver.real_rig import wire
+from exo_driver.real_rig.calibration import Calibration, CalibrationError, CalibrationStore, run_calibration
+from exo_driver.emulator.pty_device import serve_emulator
+from exo_driver.real_rig.factory_calibration import choose_calibration, pack_record
+from exo_driver.runtime.realtime import LOOP_PRIORITY
+from exo_driver.runtime.rig_interface import Rig
+from exo_driver.real_rig.serial_link import RigError, SerialLink
 from protocols.records import CHANNELS, JOINTS
 
 #: USB vendor id of the mbed interface chip on the LPC1768 board.
@@ -28,8 +28,8 @@ MBED_VENDOR_ID = 0x0D28
 
 def emulated_rig(seed: int) -> Rig:
     """The finger behind `rig emulate`: the simulated finger, in real time."""
-    from exo_driver.clock import MonotonicClock
-    from exo_driver.finger import SimulatedFinger
+    from exo_driver.runtime.clock import MonotonicClock
+    from exo_driver.sim.simulated_finger import SimulatedFinger
 
     return SimulatedFinger(MonotonicClock(), seed=seed, drive_compensation=False)  # the firmware boosts
 

@@ -16,13 +16,13 @@ from app.arguments import UsageError
 from app.output import check_output_path, write_text_output
 from app.printable import printable
 from app.progress_line import ProgressLine
-from exo_driver.calibration import CalibrationError
-from exo_driver.clock import MonotonicClock, SyntheticClock
-from exo_driver.executor import Executor, SessionOutcome, SessionRefused
-from exo_driver.faults import FaultSpecError, parse_fault
-from exo_driver.finger import PATIENTS, SimulatedFinger
-from exo_driver.serial_link import RigError
-from exo_driver.session import build_executor
+from exo_driver.real_rig.calibration import CalibrationError
+from exo_driver.runtime.clock import MonotonicClock, SyntheticClock
+from exo_driver.runtime.executor import Executor, SessionOutcome, SessionRefused
+from exo_driver.sim.faults import FaultSpecError, parse_fault
+from exo_driver.sim.simulated_finger import PATIENTS, SimulatedFinger
+from exo_driver.real_rig.serial_link import RigError
+from exo_driver.runtime.session_builder import build_executor
 from protocols import Protocol, ProtocolError, resolve_protocol
 from protocols.atomic_write import OutputError
 from protocols.records import JOINTS, SafetyEvent, Sample, SessionStatus
@@ -81,16 +81,16 @@ def _rig(args: argparse.Namespace):
     if simulation_only:
         raise UsageError(f"exo-session run: {', '.join(simulation_only)}: for the simulated finger only (--rig sim)")
     from app.paths import data_dir
-    from exo_driver.calibration import CalibrationStore
-    from exo_driver.serial_rig import SerialRig  # the serial stack only when a rig is asked for
+    from exo_driver.real_rig.calibration import CalibrationStore
+    from exo_driver.real_rig.serial_rig import SerialRig  # the serial stack only when a rig is asked for
 
     return MonotonicClock(), SerialRig(args.rig, CalibrationStore(data_dir()))
 
 
 def _recorder(args: argparse.Namespace, protocol: Protocol):
     """Open the record before anything moves: an unknown patient or database stops us here."""
-    from app.record import open_record
-    from app.recording import open_recorder
+    from app.record_options import open_record
+    from app.session_recording import open_recorder
 
     return open_recorder(open_record(args), args.patient, protocol, args.rig, args.controller)
 

@@ -10,7 +10,7 @@ from app import exit_codes
 from app.arguments import UsageError
 from app.output import check_output_path, write_output
 from app.progress_line import ProgressLine
-from exo_driver.campaign import (
+from exo_driver.sim.fault_campaign import (
     MAX_TICKS_TO_TRIP,
     UNSAFE_READING_DEG,
     campaign_passed,
@@ -18,8 +18,8 @@ from exo_driver.campaign import (
     run_case,
     summarise,
 )
-from exo_driver.faults import FAULT_KINDS
-from exo_driver.session import build_executor, safety_limits
+from exo_driver.sim.faults import FAULT_KINDS
+from exo_driver.runtime.session_builder import build_executor, safety_limits
 from protocols import ProtocolError, resolve_protocol
 
 

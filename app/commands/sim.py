@@ -12,7 +12,7 @@ from pathlib import Path
 from app import exit_codes
 from app.arguments import UsageError
 from app.output import check_output_path, write_text_output
-from exo_driver.experiments import (
+from exo_driver.testbed.experiments import (
     CONTROLLERS,
     REPORT_TABLE_3,
     SIGNALS,
@@ -22,7 +22,7 @@ from exo_driver.experiments import (
     plant_options,
 )
 from exo_driver.controllers import HybridGains
-from exo_driver.testbed import LinearTestBed
+from exo_driver.testbed.linear_test_bed import LinearTestBed
 
 def run(args: argparse.Namespace) -> int:
     if args.all and (args.plot or args.csv):
@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     _check_outputs(args)
     result = run_experiment(configs[0])
     if args.plot:
-        from app.plots import plot_experiment
+        from app.report_figures import plot_experiment
 
         plot_experiment(result, args.plot)
     if args.csv:
@@ -61,7 +61,7 @@ def _configs(args: argparse.Namespace) -> list[ExperimentConfig]:
 def _check_outputs(args: argparse.Namespace) -> None:
     """Refuse an unusable --plot or --csv before the experiment runs (their trials can take minutes)."""
     if args.plot:
-        from app.plots import check_plot_name
+        from app.report_figures import check_plot_name
 
         check_plot_name(args.plot)
         check_output_path(args.plot, "--plot")
@@ -79,7 +79,7 @@ def _check_amplitude(config: ExperimentConfig, amplitude: float) -> None:
 
 
 def _run_all(args: argparse.Namespace, configs: list[ExperimentConfig]) -> int:
-    from app.plots import plot_experiment
+    from app.report_figures import plot_experiment
 
     args.out_dir.mkdir(parents=True, exist_ok=True)
     results = []

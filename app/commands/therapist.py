@@ -8,7 +8,7 @@ from app import exit_codes
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.commands.patient_app import settings_from
+    from app.commands.patient_app_start import settings_from
     from app.tui.therapist_app import make_therapist_app
 
     settings = settings_from(args)

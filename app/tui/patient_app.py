@@ -17,7 +17,7 @@ from textual.message import Message
 
 from app import exit_codes
 from app.loop_tuning import tune_for_the_control_loop
-from app.tui.sessions import (
+from app.tui.live_session import (
     UNATTENDED_FINISH_S, ClockFactory, FinishedSession, LiveSession, RigFactory, clock_factory_for,
     simulated_rig_factory,
 )
@@ -100,8 +100,8 @@ class PatientApp(App):
 
 def _load_the_driver() -> None:
     """Import the driver (scipy) while the person reads the home screen, so S starts at once."""
-    import exo_driver.finger  # noqa: F401
-    import exo_driver.session  # noqa: F401
+    import exo_driver.sim.simulated_finger  # noqa: F401
+    import exo_driver.runtime.session_builder  # noqa: F401
 
 
 def make_patient_app(settings: AppSettings, *, engine=None, rig_factory: RigFactory | None = None,

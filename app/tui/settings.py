@@ -32,7 +32,7 @@ class AppSettings(BaseSettings):
     @field_validator("faults")
     @classmethod
     def _faults_parse(cls, faults: list[str]) -> list[str]:
-        from exo_driver.faults import FaultSpecError, parse_fault
+        from exo_driver.sim.faults import FaultSpecError, parse_fault
 
         for spec in faults:
             try:

@@ -14,9 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from exo_driver.fam import DynamicallyCorrected, FixedEndFAM, VolumeStrainModel
-from exo_driver.pump import PumpParameters
-from exo_driver.testbed import ELASTIC_PRESSURE_PA_PER_STRAIN
+from exo_driver.model.fam import ELASTIC_PRESSURE_PA_PER_STRAIN, DynamicallyCorrected, FixedEndFAM, VolumeStrainModel
+from exo_driver.model.pump import PumpParameters
 
 #: Table points over the stroke: linear interpolation errs by under 0.01 % on the duty per rate
 #: and 1 % on the holding duty (at the end of the stroke, where a hanging load's grows fastest).

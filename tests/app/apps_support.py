@@ -10,7 +10,7 @@ from datetime import datetime, timezone
 
 from textual.widgets import Static
 
-from exo_driver.finger import PATIENTS, SimulatedFinger
+from exo_driver.sim.simulated_finger import PATIENTS, SimulatedFinger
 
 #: The fixed "now" of every app test and snapshot: a Thursday morning in the demo's week.
 NOW = datetime(2026, 1, 8, 7, 30, tzinfo=timezone.utc)

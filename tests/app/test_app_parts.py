@@ -16,8 +16,8 @@ from app.cli import main
 from app.tui.guidance import THERAPIST, guidance_for, plain_words
 from app.tui.hand_art import POSE_TITLES, pose_art
 from app.tui.passphrase import check_new_passphrase, hash_passphrase, verify_passphrase
-from app.tui.plots import bar_row, trajectory_plot
-from app.tui.sessions import APP_CLOSED, TERMINAL_LOST
+from app.tui.text_charts import bar_row, trajectory_plot
+from app.tui.live_session import APP_CLOSED, TERMINAL_LOST
 from app.tui.terminal_watch import TerminalWatch
 from protocols import POSES, build_trajectory, resolve_protocol
 from protocols.records import SafetyAction, SafetyEvent
@@ -120,7 +120,7 @@ class _LoopProbe:
         self.clock = clock
 
     def run(self):
-        from exo_driver.realtime import is_realtime
+        from exo_driver.runtime.realtime import is_realtime
 
         return is_realtime()
 
@@ -129,7 +129,7 @@ class _LoopProbe:
 def test_the_loop_thread_runs_real_time_on_wall_time_only(capsys):
     from app.commands.run import run_with_progress
     from app.progress_line import ProgressLine
-    from exo_driver.clock import MonotonicClock, SyntheticClock
+    from exo_driver.runtime.clock import MonotonicClock, SyntheticClock
     from tests.emulated_rigs import realtime_allowed
 
     allowed = realtime_allowed()

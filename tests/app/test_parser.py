@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from app import cli, parser
+from app import cli
+from app import parser
 from app.tui.patient_app import PatientApp
 from db import list_patients, open_database
 
@@ -106,10 +107,10 @@ def test_choices_restated_in_the_parser_equal_their_sources():
     from db.export import FORMATS
     from db.store import HANDS
     from exo_driver.controllers.pi import REPORT_KI, REPORT_KP
-    from exo_driver.experiments import CONTROLLERS, REPORT_AMPLITUDE, SIGNALS
-    from exo_driver.faults import FAULT_KINDS
-    from exo_driver.finger import PATIENTS
-    from exo_driver.session import CONTROLLER_NAMES
+    from exo_driver.testbed.experiments import CONTROLLERS, REPORT_AMPLITUDE, SIGNALS
+    from exo_driver.sim.faults import FAULT_KINDS
+    from exo_driver.sim.simulated_finger import PATIENTS
+    from exo_driver.runtime.session_builder import CONTROLLER_NAMES
 
     assert parser.CONTROLLERS == CONTROLLERS == CONTROLLER_NAMES
     assert parser.SIGNALS == SIGNALS

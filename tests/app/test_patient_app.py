@@ -12,13 +12,13 @@ from sqlalchemy import select
 
 from app.tui.components.comfort import ComfortScreen
 from app.tui.components.home import HomeScreen
-from app.tui.components.session import SessionScreen
+from app.tui.components.session_screen import SessionScreen
 from app.tui.components.summary import SummaryScreen
 from app.tui.patient_app import make_patient_app
 from app.tui.settings import AppSettings
 from db.audit import record_session
 from db.models import AuditEntry, ComfortReport, ProtocolVersion, SafetyEventRow, StepResult, TherapySession
-from exo_driver.faults import Fault
+from exo_driver.sim.faults import Fault
 from protocols.records import SafetyAction
 from tests.app.apps_support import HANG_S, NOW, PacedClock, Rigs, running, screen_text, stop_and_end, text_of
 
@@ -339,7 +339,7 @@ async def test_history_gives_each_joints_change_as_the_therapists_review_does(de
 
 # -- nothing in the patient app can change a protocol or a limit -------------------------------
 
-PATIENT_MODULES = ["app/tui/patient_app.py", "app/tui/patient_data.py", "app/tui/sessions.py",
+PATIENT_MODULES = ["app/tui/patient_app.py", "app/tui/patient_data.py", "app/tui/live_session.py",
                    *[f"app/tui/components/{name}.py" for name in ("home", "session", "comfort", "summary", "history", "keys")]]
 WRITES = {"store_protocol_version", "assign_protocol", "update_patient", "add_patient", "protocol_to_toml",
           "set_clinician_passphrase_hash", "add_clinician", "ProtocolEditor", "AssignPane"}

@@ -244,7 +244,7 @@ def test_the_commands_work_on_postgresql(postgres_server, tmp_path):
 def test_long_work_draws_a_progress_bar_only_on_a_terminal(monkeypatch):
     import io
 
-    from app.record import terminal_progress
+    from app.record_options import terminal_progress
 
     class Terminal(io.StringIO):
         def isatty(self):

@@ -7,7 +7,7 @@ from datetime import timedelta
 
 import matplotlib.pyplot as plt
 
-from app.tui.plots import bar_row
+from app.tui.text_charts import bar_row
 from db.demo import DEMO_START, generate_demo
 from db.export import gather
 from db.export.report import report_pages

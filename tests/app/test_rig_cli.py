@@ -13,12 +13,12 @@ import pytest
 
 from app.cli import main
 from app.commands import rig as rig_command
-from exo_driver.calibration import CalibrationStore
-from exo_driver.emulator import FACTORY_CALIBRATED_AT, EmulatedDevice
-from exo_driver.serial_rig import SerialRig
-from exo_driver.standin_finger import StandInFinger
+from exo_driver.real_rig.calibration import CalibrationStore
+from exo_driver.emulator.pty_device import FACTORY_CALIBRATED_AT, EmulatedDevice
+from exo_driver.real_rig.serial_rig import SerialRig
+from tests.standin_finger import StandInFinger
 from tests.emulated_rigs import EMULATOR_SEED, EXO, realtime_allowed, served, true_calibration
-from tests.exo_driver.test_calibration import Patient
+from tests.exo_driver.real_rig.test_calibration import Patient
 
 
 @pytest.fixture

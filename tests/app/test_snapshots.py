@@ -16,7 +16,7 @@ from app.tui.passphrase import hash_passphrase
 from app.tui.settings import AppSettings
 from app.tui.therapist_app import make_therapist_app
 from db import add_clinician, set_clinician_passphrase_hash
-from exo_driver.faults import Fault
+from exo_driver.sim.faults import Fault
 from tests.app.apps_support import NOW, SIZE, PacedClock, Rigs, stop_and_end
 
 PASSPHRASE = "correct horse battery"

@@ -13,7 +13,7 @@ import app.commands.patient  # noqa: F401
 import app.commands.run  # noqa: F401
 import db.recorder  # noqa: F401
 import db.store  # noqa: F401
-import exo_driver.session  # noqa: F401
+import exo_driver.runtime.session_builder  # noqa: F401
 from app.cli import main
 
 ready, go = Path(sys.argv[1]), Path(sys.argv[2])

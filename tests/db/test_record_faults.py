@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from sqlalchemy import func, select
 
-import app.recording
+import app.session_recording
 from app.cli import main
 from db import database, recorder as recorder_module
 from db.audit import record_session
@@ -330,7 +330,7 @@ def _run(drill, engine, capsys, *more):
 def _counting_recorder(monkeypatch, on_start=lambda recorder: None):
     """What the loop gave the recorder, counted as it gave it; `on_start` runs once the session is stored."""
     produced = {"samples": 0, "events": 0, "recorder": None}
-    real = app.recording.open_recorder
+    real = app.session_recording.open_recorder
 
     def open_recorder(*args, **kwargs):
         recorder = real(*args, **kwargs)
@@ -349,7 +349,7 @@ def _counting_recorder(monkeypatch, on_start=lambda recorder: None):
         on_start(recorder)
         return recorder
 
-    monkeypatch.setattr(app.recording, "open_recorder", open_recorder)
+    monkeypatch.setattr(app.session_recording, "open_recorder", open_recorder)
     return produced
 
 
@@ -457,8 +457,8 @@ def test_run_with_a_refused_step_result_ends_the_session_and_exits_1_naming_what
 
 
 def test_the_patient_app_tells_the_patient_in_plain_words_where_a_busy_records_session_is(record, drill):
-    from app.tui.sessions import LiveSession, simulated_rig_factory
-    from exo_driver.clock import SyntheticClock
+    from app.tui.live_session import LiveSession, simulated_rig_factory
+    from exo_driver.runtime.clock import SyntheticClock
     from protocols import resolve_protocol
 
     engine, _, faults = record

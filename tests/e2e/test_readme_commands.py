@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[2]
 TOO_LONG = {
     "exo-session compare": "tens of CPU-minutes; tests/app/test_compare_cli.py runs it with fewer trials",
     "exo-session safety campaign --sessions 216 --seed 1 --markdown campaign.md":
-        "216 sessions, minutes; tests/exo_driver/test_campaign.py runs the campaign with fewer",
+        "216 sessions, minutes; tests/exo_driver/sim/test_campaign.py runs the campaign with fewer",
     "exo-session run --rig /dev/pts/N --protocol tendon-glide-standard":
         "11 minutes in real time; tests/e2e/test_newcomer_rig.py runs the same over a new emulator, shorter",
 }

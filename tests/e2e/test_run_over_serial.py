@@ -6,12 +6,12 @@ import subprocess
 import pytest
 
 from app.loop_tuning import loop_priority
-from exo_driver.clock import MonotonicClock, SyntheticClock
-from exo_driver.emulator import EmulatedDevice
-from exo_driver.finger import SimulatedFinger
-from exo_driver.serial_rig import SerialRig
-from exo_driver.standin_finger import StandInFinger
-from exo_driver.session import build_executor
+from exo_driver.runtime.clock import MonotonicClock, SyntheticClock
+from exo_driver.emulator.pty_device import EmulatedDevice
+from exo_driver.sim.simulated_finger import SimulatedFinger
+from exo_driver.real_rig.serial_rig import SerialRig
+from tests.standin_finger import StandInFinger
+from exo_driver.runtime.session_builder import build_executor
 from protocols import load_protocol_file, protocol_to_toml, resolve_protocol, validate_protocol
 from protocols.records import SessionStatus
 from tests.emulated_rigs import EMULATOR_SEED, EXO, RELAXED_DEADLINES, in_a_thread, served, true_calibration

@@ -8,9 +8,9 @@ import subprocess
 
 import pytest
 
-from exo_driver import wire
+from exo_driver.real_rig import wire
 from tests.firmware.build import CORE_SOURCES, FIRMWARE, WARNINGS
-from exo_driver.wire import FrameDecoder, encode_frame
+from exo_driver.real_rig.wire import FrameDecoder, encode_frame
 from tests.wire_streams import message_line, mixed_stream, random_message
 
 

@@ -1,4 +1,4 @@
-"""The emulator's firmware (exo_driver.emulated_firmware) behaves exactly as firmware/core/node.c.
+"""The emulator's firmware (exo_driver.emulator.emulated_firmware) behaves exactly as firmware/core/node.c.
 
 Random scripts of host frames (valid, broken, silent spells, factory calibration reads and
 writes), sensor readings (crossing every limit, rails, the E-stop button) and storage that
@@ -11,9 +11,9 @@ import subprocess
 
 import pytest
 
-from exo_driver import wire
-from exo_driver.emulated_firmware import EmulatedFirmware, Inputs, MemoryStorage
-from exo_driver.wire import (
+from exo_driver.real_rig import wire
+from exo_driver.emulator.emulated_firmware import EmulatedFirmware, Inputs, MemoryStorage
+from exo_driver.real_rig.wire import (
     Command, Configure, EmergencyStop, Heartbeat, Hello, ReadFactoryCalibration, Release, WriteFactoryCalibration,
     encode_frame,
 )

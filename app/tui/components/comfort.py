@@ -10,7 +10,7 @@ from textual.screen import Screen
 from textual.widgets import Input, Static
 
 from app.tui.components.keys import KeyBar
-from app.tui.sessions import FinishedSession
+from app.tui.live_session import FinishedSession
 from protocols import Protocol
 
 TEN_KEY = "t"

@@ -11,7 +11,7 @@ from textual.widgets import DataTable, Static
 
 from app.tui.components.keys import KeyBar
 from app.tui.patient_data import history_rows
-from app.tui.plots import bar_row
+from app.tui.text_charts import bar_row
 from protocols.records import JOINTS
 
 #: The newest sessions the chart shows, one column each.

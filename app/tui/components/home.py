@@ -108,10 +108,10 @@ class HomeScreen(Screen):
         return text
 
     def action_start(self) -> None:
-        from app.tui.components.session import SessionScreen, UiSink
-        from app.tui.sessions import LiveSession
+        from app.tui.components.session_screen import SessionScreen, UiSink
+        from app.tui.live_session import LiveSession
         from db.errors import RecordError
-        from exo_driver.executor import SessionRefused
+        from exo_driver.runtime.executor import SessionRefused
 
         upcoming = self.data.next
         if upcoming.protocol is None:

@@ -18,7 +18,7 @@ from textual.widgets import Button, DataTable, Input, Label, Select, Static
 
 from app.tui.components.confirm import Confirm
 from app.tui.components.protocol_words import FIELD_LABELS, FIELDS, message_in_words, problem_in_words
-from app.tui.plots import trajectory_plot
+from app.tui.text_charts import trajectory_plot
 from app.tui.therapist_app import ProtocolSaved
 from protocols import (
     POSE_DEFAULTS_DEG, POSES, Protocol, ProtocolError, list_builtin_protocols, load_builtin_protocol,
@@ -363,9 +363,9 @@ def _targets(step: dict) -> list[str]:
 
 def _refusal(protocol: Protocol) -> str | None:
     """Why the executor would refuse this plan on the finger (SessionRefused), or None."""
-    from exo_driver.clock import SyntheticClock
-    from exo_driver.executor import SessionRefused
-    from exo_driver.session import build_executor
+    from exo_driver.runtime.clock import SyntheticClock
+    from exo_driver.runtime.executor import SessionRefused
+    from exo_driver.runtime.session_builder import build_executor
 
     try:
         build_executor(protocol, rig=None, clock=SyntheticClock())

@@ -16,7 +16,7 @@ from textual.widgets import Button, DataTable, Input, ProgressBar, Select, Stati
 from textual.worker import get_current_worker
 
 from app.tui.components.confirm import Confirm
-from app.tui.plots import bar_row
+from app.tui.text_charts import bar_row
 from app.tui.therapist_app import ExportFinished, ExportProgress
 from protocols.records import JOINTS
 

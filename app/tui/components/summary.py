@@ -14,7 +14,7 @@ from textual.widgets import Static
 from app.tui.components.keys import KeyBar
 from app.tui.guidance import UNTOLD_WARNINGS, plain_words
 from app.tui.hand_art import pose_title
-from app.tui.sessions import FinishedSession
+from app.tui.live_session import FinishedSession
 from protocols import Protocol
 from protocols.records import SafetyAction, SessionStatus
 

@@ -1,0 +1,451 @@
+"""The real-time executor: runs one session's trajectory through the controllers and the supervisor.
+
+Every 10 ms on the injected clock: read the rig, let the supervisor judge the reading, step
+one controller per channel (in FAM strain, the unit the report's gains are tuned in), pass
+the effort through the supervisor's gate, write the command, hand a `Sample` and any
+`SafetyEvent`s to the sinks. The loop owns its thread; other threads talk to it only through
+`stop()`, `pause()`, `resume()`, `acknowledge()` and `end()`, and read `latest` and `progress`.
+A session always ends in the safe state: pressure released (unless the device is disabled),
+motors off, `rig.stop()` called.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from exo_driver.runtime.clock import Clock
+from exo_driver.controllers import Controller
+from exo_driver.model.kinematics import CHANNEL_JOINTS, DeviceModel
+from exo_driver.runtime.rig_interface import MOTORS_OFF, RELEASE, RELEASED_PISTON_M, Rig, RigCommand, RigReading
+from exo_driver.runtime.supervisor import SafetyLimits, Supervisor
+from protocols.records import JOINTS, SafetyAction, SafetyEvent, Sample, SessionStatus, StepResult
+from protocols.trajectory import Trajectory
+
+CONTROL_PERIOD_S = 0.01
+#: After the session (or a trip) the pistons must be back at rest within this time.
+RELEASE_TIMEOUT_S = 15.0
+#: Released means this many consecutive readings at rest (noise cannot end a release early).
+RELEASED_TICKS = 5
+#: A channel target at or below this FAM strain is the rest pose.
+REST_STRAIN = 1e-4
+#: Soft stop: within this many degrees of a joint's hard-limit trip, its channel flexes no further.
+SOFT_STOP_DEG = 1.0
+#: However long a session pauses or waits for a person after a trip, it ends this long after its plan.
+WAITING_ALLOWANCE_S = 1800.0
+_NAN3 = (math.nan, math.nan, math.nan)
+_REST = (0.0, 0.0, 0.0)
+
+
+class SessionSink(Protocol):
+    """Receives the session as it happens. Called from the control thread: must not block."""
+
+    def sample(self, sample: Sample) -> None: ...
+
+    def event(self, event: SafetyEvent) -> None: ...
+
+
+class SessionRefused(ValueError):
+    """The plan would move a joint past its limits: nothing was started."""
+
+
+@dataclass
+class SessionOutcome:
+    status: SessionStatus
+    step_results: list[StepResult]
+    events: list[SafetyEvent]
+    duration_s: float
+    ticks: int
+    trip_reason: str | None = None
+
+
+@dataclass
+class _StepTracker:
+    repetition: int
+    step: int
+    pose: str
+    target_deg: tuple[float, float, float]
+    start_t: float
+    reached_t: float | None = None
+    max_overshoot: float = 0.0
+    hold_error_sum: float = 0.0
+    hold_ticks: int = 0
+    reached_in_hold: bool = False
+    goal_eq: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass
+class _Loop:
+    """The loop's own state between ticks."""
+
+    n: int
+    phase: str = "running"  # running | returning (to rest, then redo the repetition) | finishing | done
+    status: SessionStatus | None = None
+    k: int = 0  # index into the trajectory
+    tick: int = 0
+    restart_k: int = 0
+    phase_started: float = 0.0
+    released_ticks: int = 0
+    trip_reason: str | None = None
+    tracker: _StepTracker | None = None
+    results: list[StepResult] = field(default_factory=list)
+    events: list[SafetyEvent] = field(default_factory=list)
+
+    def begin(self, phase: str, t: float, status: SessionStatus | None = None) -> None:
+        self.phase, self.phase_started, self.released_ticks = phase, t, 0
+        if status is not None:
+            self.status = status
+
+
+@dataclass
+class _Controls:
+    """Requests from other threads; plain attributes, read once per tick."""
+
+    stop: tuple[str, str, bool] | None = None  # (reason, message, end too) of a requested stop
+    pause: bool = False
+    resume: bool = False
+    acknowledge: bool = False
+    end: bool = False
+
+
+@dataclass
+class ExecutorPlan:
+    """A trajectory and the limits it must respect."""
+
+    trajectory: Trajectory
+    limits: SafetyLimits
+    controllers: Sequence[Controller]
+    device: DeviceModel = field(default_factory=DeviceModel)
+
+
+class Executor:
+    def __init__(self, rig: Rig, plan: ExecutorPlan, supervisor: Supervisor, clock: Clock,
+                 sinks: Sequence[SessionSink] = (), end_on_trip: bool = True,
+                 on_tick: Callable[[int], None] | None = None) -> None:
+        self.rig, self.plan, self.supervisor, self.clock = rig, plan, supervisor, clock
+        self.sinks = list(sinks)
+        self.end_on_trip = end_on_trip
+        self.on_tick = on_tick
+        trajectory = plan.trajectory
+        self._targets = np.asarray(trajectory.targets_deg, dtype=float)
+        self._segment_index = np.asarray(trajectory.segment_index)
+        self._segments = trajectory.segments
+        self._destination, self._approach = _destinations(plan.device, trajectory)
+        self._targets_list = [tuple(map(float, row)) for row in self._targets]
+        self.controls = _Controls()
+        self.latest: Sample | None = None
+        self.progress = 0.0
+        self.paused = False
+        check_plan(self._targets, plan.limits, supervisor.limit_guard_deg, plan.device.geometry)
+
+    # -- controls from other threads --------------------------------------------------------
+
+    def stop(self, reason: str = "user_stop", message: str = "Stopped at the user's request.",
+             end: bool = False) -> None:
+        """STOP: motors off at the next tick, latched as `reason` (the person's STOP unless told
+        otherwise). A stop for another reason is recorded even over a trip already latched.
+        With `end`, the same tick also ends the session (as `end()`): one request, so the loop
+        cannot see the end without the stop and finish the session as if nothing had tripped."""
+        self.controls.stop = (reason, message, end)
+
+    def pause(self) -> None:
+        self.controls.pause = True
+
+    def resume(self) -> None:
+        """Continue where the pause froze the plan. The controllers start afresh: an integral
+        kept from before the pause would make the stuck pump break away with a jump."""
+        self.controls.resume = True
+        self.controls.pause = False
+
+    def acknowledge(self) -> None:
+        """After a hold or release trip: clear it, return to rest and redo the repetition."""
+        self.controls.acknowledge = True
+
+    def end(self) -> None:
+        """End the session now (after a trip, or instead of resuming a stop)."""
+        self.controls.end = True
+
+    # -- the loop ---------------------------------------------------------------------------
+
+    def run(self) -> SessionOutcome:
+        """Run the session to its end; always returns with the rig stopped."""
+        rig, supervisor, clock = self.rig, self.supervisor, self.clock
+        loop = _Loop(n=len(self._targets_list))
+        rig.start()
+        start = clock.now()
+        refusal = supervisor.check_start(0.0, rig.read())
+        if refusal:
+            supervisor.escalate(0.0, "start_refused", SafetyAction.HOLD, f"Not started: {refusal}.")
+            self._emit(loop.events)
+            rig.stop()
+            return SessionOutcome(SessionStatus.TRIPPED, [], loop.events, 0.0, 0, "start_refused")
+        for c in self.plan.controllers:
+            c.reset()
+        time_limit_s = float(self.plan.trajectory.duration_s) + WAITING_ALLOWANCE_S
+        while loop.phase != "done":
+            loop.tick += 1
+            deadline = start + loop.tick * CONTROL_PERIOD_S
+            clock.sleep_until(deadline)
+            t = loop.tick * CONTROL_PERIOD_S
+            lateness = clock.now() - deadline
+            if lateness > 0.0:
+                supervisor.report_lateness(t, lateness)
+            if lateness >= CONTROL_PERIOD_S:
+                # Woke past later deadlines too: skip those ticks rather than run them back to back.
+                # A burst of ticks a few microseconds apart, each stepping the controllers by a
+                # full period against readings that have not moved, winds the efforts up.
+                loop.tick += int(lateness / CONTROL_PERIOD_S)
+                t = loop.tick * CONTROL_PERIOD_S
+            if t > time_limit_s and loop.phase != "finishing":
+                supervisor.escalate(t, "session_time_limit", SafetyAction.HOLD,
+                                    "The session ran far past its plan (paused or waiting too long) and was ended.")
+            self._tick(loop, t, rig.read())
+            if self.on_tick is not None:
+                self.on_tick(loop.tick)
+        if loop.tracker is not None and loop.status is SessionStatus.COMPLETED:
+            loop.results.append(self._result(loop.tracker))
+        rig.stop()
+        self._emit(loop.events)
+        return SessionOutcome(loop.status, loop.results, loop.events, loop.tick * CONTROL_PERIOD_S, loop.tick,
+                              loop.trip_reason)
+
+    def _tick(self, loop: _Loop, t: float, reading: RigReading | None) -> None:
+        supervisor, controls = self.supervisor, self.controls
+        if controls.stop is not None:
+            reason, message, end = controls.stop
+            if supervisor.action is None or reason != "user_stop":
+                supervisor.request_stop(t, reason, message)
+            if end:
+                controls.end = True
+        index = min(loop.k, loop.n - 1)
+        if loop.phase == "running":
+            target = supervisor.clamp_target(t, self._targets_list[index])
+            destination, approach = self._destination[index], self._approach[index]
+        else:  # returning to rest or finishing: the target is the straight hand
+            target, destination, approach = _REST, _REST, (0, 0)
+        verdict = supervisor.check(t, reading, target, destination, approach,
+                                   link_lost=getattr(self.rig, "link_lost", False))
+        action = supervisor.action
+        latched = action is not None and action is not SafetyAction.WARN
+        if latched and loop.trip_reason is None:
+            loop.trip_reason = next((e.reason for e in supervisor.events if e.action is not SafetyAction.WARN), None)
+        self.paused = controls.pause and loop.phase == "running" and not latched
+        if controls.resume:
+            controls.resume = False
+            for c in self.plan.controllers:
+                c.reset()
+        command = self._command(loop, t, reading, target, verdict, latched)
+        self.rig.write(command)
+        self._record(loop, t, reading, target, command, index)
+        if loop.phase == "running" and not latched and not self.paused:
+            if reading is not None:
+                loop.tracker = self._track(loop.tracker, index, t, reading, loop.results)
+            loop.k += 1
+            self.progress = min(1.0, loop.k / loop.n)
+            if loop.k >= loop.n:
+                loop.begin("finishing", t, SessionStatus.COMPLETED)
+        if loop.phase in ("returning", "finishing"):
+            self._follow_release(loop, t, reading, action)
+
+    def _command(self, loop: _Loop, t: float, reading, target, verdict, latched: bool) -> RigCommand:
+        supervisor, controls = self.supervisor, self.controls
+        if loop.phase != "running":
+            return MOTORS_OFF if supervisor.action is SafetyAction.DISABLE else RELEASE
+        if latched:
+            if controls.acknowledge and supervisor.acknowledge():
+                controls.acknowledge, controls.stop = False, None
+                loop.restart_k = self._restart_index(min(loop.k, loop.n - 1))
+                loop.begin("returning", t)
+                return RELEASE
+            if self.end_on_trip or controls.end or supervisor.action is SafetyAction.DISABLE:
+                loop.begin("finishing", t, SessionStatus.STOPPED if loop.trip_reason == "user_stop" else SessionStatus.TRIPPED)
+                return MOTORS_OFF if supervisor.action is SafetyAction.DISABLE else RELEASE
+            return supervisor.gate((0.0, 0.0), verdict)  # waiting for a person: hold or release
+        if controls.end:
+            loop.begin("finishing", t, SessionStatus.STOPPED)
+            return RELEASE
+        if self.paused or not verdict.use_readings:
+            return supervisor.gate((0.0, 0.0), verdict)
+        return supervisor.gate(self._control(target, reading, CONTROL_PERIOD_S), verdict)
+
+    def _follow_release(self, loop: _Loop, t: float, reading: RigReading | None, action) -> None:
+        """Count readings at rest; finish, or resume the repetition, once the finger is released."""
+        at_rest = reading is not None and all(p <= RELEASED_PISTON_M for p in reading.piston_m)
+        loop.released_ticks = loop.released_ticks + 1 if at_rest else 0
+        done = loop.released_ticks >= RELEASED_TICKS
+        if loop.phase == "finishing":
+            if action is SafetyAction.DISABLE or done:
+                loop.phase = "done"
+            elif t - loop.phase_started > RELEASE_TIMEOUT_S:
+                self.supervisor.escalate(t, "release_timeout", SafetyAction.DISABLE,
+                                         "The pressure could not be released in time; the motors are off.")
+                self._emit(loop.events)
+                loop.phase = "done"
+        elif self.supervisor.action not in (None, SafetyAction.WARN):
+            loop.phase = "running"  # a new trip while returning: wait for the person again
+        elif done:
+            loop.phase, loop.k, loop.tracker = "running", loop.restart_k, None
+            # The repetition is done again from its start: the new attempt's results replace the old.
+            redone = self._segments[int(self._segment_index[loop.restart_k])].repetition
+            loop.results = [r for r in loop.results if r.repetition != redone]
+            for c in self.plan.controllers:
+                c.reset()
+
+    def _record(self, loop: _Loop, t: float, reading, target, command: RigCommand, index: int) -> None:
+        sample = Sample(
+            t_s=t,
+            target_deg=target,
+            measured_deg=reading.joint_deg if reading is not None else _NAN3,
+            effort=command.duty if not command.release else (math.nan, math.nan),
+            piston_m=reading.piston_m if reading is not None else (math.nan, math.nan),
+            pressure_pa=reading.pressure_pa if reading is not None else (math.nan, math.nan),
+            segment=int(self._segment_index[index]),
+            true_deg=reading.true_joint_deg if reading is not None else None,
+        )
+        self.latest = sample
+        for sink in self.sinks:
+            sink.sample(sample)
+        self._emit(loop.events)
+
+    # -- helpers -----------------------------------------------------------------------------
+
+    def _control(self, target, reading: RigReading, dt: float) -> tuple[float, float]:
+        """One controller step per channel, in FAM strain.
+
+        Soft stop: when a joint comes within SOFT_STOP_DEG of its hard-limit trip (the DIP of
+        a finger whose PIP stops early can run high in a full fist), its channel is asked to
+        hold where it is instead of flexing on into a trip that would end the session.
+
+        A channel whose plunger is at rest and which is asked to rest, or to pull back
+        further, is idle: the FAM can only pull, so a controller chasing a reading a hair
+        below its target (a sensor offset, a contracture's slack tendon) would only wind its
+        integral and retract the plunger into slack, then jerk when the next pose starts.
+        """
+        geometry = self.plan.device.geometry
+        wanted = list(geometry.channel_strain(target))
+        measured = geometry.channel_strain(reading.joint_deg)
+        trip = self.supervisor.flexion_trip_deg
+        for c, joints in enumerate(CHANNEL_JOINTS):
+            if wanted[c] > measured[c] and any(reading.joint_deg[j] > trip[j] - SOFT_STOP_DEG for j in joints):
+                wanted[c] = measured[c]
+        effort = [0.0, 0.0]
+        for c, controller in enumerate(self.plan.controllers):
+            u = controller.step(wanted[c], measured[c], dt)
+            if reading.piston_m[c] <= RELEASED_PISTON_M and (u < 0.0 or wanted[c] <= REST_STRAIN):
+                controller.reset()  # at rest and asked to pull back further: nothing to do
+            else:
+                effort[c] = u
+        return effort[0], effort[1]
+
+    def _emit(self, collected: list[SafetyEvent]) -> None:
+        for event in self.supervisor.drain_events():
+            collected.append(event)
+            for sink in self.sinks:
+                sink.event(event)
+
+    def _restart_index(self, index: int) -> int:
+        repetition = self._segments[int(self._segment_index[index])].repetition
+        for segment in self._segments:
+            if segment.repetition == repetition:
+                return segment.start_index
+        return 0
+
+    def _track(self, tracker: _StepTracker | None, index: int, t: float, reading: RigReading,
+               results: list[StepResult]) -> _StepTracker | None:
+        """Per pose and repetition: reached?, when, overshoot and error (channel-equivalent degrees)."""
+        segment = self._segments[int(self._segment_index[index])]
+        if segment.step is None:
+            if tracker is not None:
+                results.append(self._result(tracker))
+            return None
+        key = (segment.repetition, segment.step)
+        if tracker is None or (tracker.repetition, tracker.step) != key:
+            if tracker is not None:
+                results.append(self._result(tracker))
+            target = tuple(segment.target_deg)
+            tracker = _StepTracker(segment.repetition, segment.step, segment.pose, target, t,
+                                   goal_eq=self.plan.device.geometry.equivalent_deg(target))
+        geometry = self.plan.device.geometry
+        tolerance = self.plan.limits.overshoot_tolerance_deg
+        measured = geometry.equivalent_deg(reading.joint_deg)
+        goal = tracker.goal_eq
+        errors = [abs(measured[c] - goal[c]) for c in range(2)]
+        approach = self._approach[index]
+        for c in range(2):
+            if approach[c]:
+                tracker.max_overshoot = max(tracker.max_overshoot, approach[c] * (measured[c] - goal[c]))
+        within = all(e <= tolerance for e in errors)
+        if within and tracker.reached_t is None:
+            tracker.reached_t = t
+        if segment.kind == "hold":
+            tracker.hold_error_sum += 0.5 * (errors[0] + errors[1])
+            tracker.hold_ticks += 1
+            tracker.reached_in_hold = tracker.reached_in_hold or within
+        return tracker
+
+    @staticmethod
+    def _result(tracker: _StepTracker) -> StepResult:
+        reached = tracker.reached_in_hold or (tracker.hold_ticks == 0 and tracker.reached_t is not None)
+        return StepResult(
+            repetition=tracker.repetition,
+            step=tracker.step,
+            pose=tracker.pose,
+            target_deg=tracker.target_deg,
+            reached=reached,
+            time_to_reach_s=None if tracker.reached_t is None else round(tracker.reached_t - tracker.start_t, 3),
+            max_overshoot_deg=round(max(0.0, tracker.max_overshoot), 3),
+            mean_error_deg=round(tracker.hold_error_sum / tracker.hold_ticks, 3) if tracker.hold_ticks else math.nan,
+        )
+
+
+def check_plan(targets_deg: np.ndarray, limits: SafetyLimits, guard_deg, geometry) -> None:
+    """Refuse a plan that would carry a joint past its limit, or to where the hard limit trips.
+
+    Judged on where the joints are predicted to go (`FingerGeometry.predicted_joint_deg`),
+    not only on the targets: one distal FAM cannot place the PIP and DIP independently.
+    """
+    predicted = geometry.predicted_joint_deg(targets_deg)
+    for j, name in enumerate(JOINTS):
+        row = int(np.argmax(predicted[:, j]))
+        highest, asked = float(predicted[row, j]), float(targets_deg[row, j])
+        if highest > limits.max_deg[j] - guard_deg[j]:
+            why = "" if abs(highest - asked) < 0.05 else (
+                f" (its target is {asked:g}°, but this finger flexes the PIP before the DIP, so the "
+                f"distal targets ask for that much PIP)")
+            raise SessionRefused(
+                f"{name} would reach {highest:.1f}°{why}, within {guard_deg[j]:.1f}° of (or past) its "
+                f"{limits.max_deg[j]:g}° limit, where the supervisor stops the session; lower the targets or widen the limit"
+            )
+        lowest = float(np.min(targets_deg[:, j]))
+        if lowest < limits.min_deg[j]:
+            raise SessionRefused(f"{name} target {lowest:g}° is below its {limits.min_deg[j]:g}° limit")
+
+
+def _destinations(device: DeviceModel, trajectory) -> tuple[list[tuple[float, float, float]], list[tuple[int, int]]]:
+    """Per sample: the pose its segment moves to or holds, and per channel the direction of
+    that move (+1 flexing, −1 extending, 0 not moved yet). A hold keeps its approach's direction.
+
+    Overshoot is judged against these, not against the moving setpoint: a finger that lags
+    a setpoint which then turns back has not gone past anything.
+    """
+    r = device.geometry.moment_arm_m
+
+    def excursion(pose) -> tuple[float, float]:
+        return (r[0] * pose[0], r[1] * pose[1] + r[2] * pose[2])
+
+    per_segment_dest, per_segment_dir = [], []
+    previous = excursion((0.0, 0.0, 0.0))
+    direction = (0, 0)
+    for segment in trajectory.segments:
+        here = excursion(segment.target_deg)
+        moved = tuple(0 if abs(h - p) < 1e-12 else (1 if h > p else -1) for h, p in zip(here, previous))
+        direction = tuple(m if m else d for m, d in zip(moved, direction))
+        per_segment_dest.append(tuple(map(float, segment.target_deg)))
+        per_segment_dir.append(direction)
+        previous = here
+    index = np.asarray(trajectory.segment_index)
+    return [per_segment_dest[i] for i in index], [per_segment_dir[i] for i in index]

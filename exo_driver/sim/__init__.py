@@ -1,0 +1,1 @@
+"""The simulated finger rig, its injectable faults and the safety fault campaign."""
