@@ -10,10 +10,10 @@ import importlib
 #: command line's error handling needs db.errors at every start, SQLAlchemy only when a command
 #: opens the record.
 _HOMES = {
-    "database_url": "database", "open_database": "database",
+    "database_url": "engine", "open_database": "database",
     "DatabaseUnavailableError": "errors", "InvalidRecordError": "errors", "NewerSchemaError": "errors",
     "NotFoundError": "errors", "RecordError": "errors",
-    "SessionRecorder": "recorder", "sweep_unfinished_sessions": "recorder",
+    "SessionRecorder": "recorder", "sweep_unfinished_sessions": "session_end",
     **dict.fromkeys((
         "add_clinician", "add_patient", "assign_protocol", "change_assignment", "end_assignment", "get_clinician",
         "get_patient", "list_clinicians",

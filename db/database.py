@@ -1,95 +1,33 @@
-"""Opening the record: where it lives, SQLite settings, schema migration, and the start-up sweep.
+"""Opening the record: schema migration, and the start-up work before anyone reads it.
 
 Every program that opens the database goes through `open_database`, so a database is always
 at the current schema (migrated by one program at a time, under the record's write lock), a
 newer one is refused untouched, what a recorder had to keep in a spool file is stored
-(db/spool.py), and sessions that a crash left unfinished are marked interrupted before anyone
-reads them.
+(db/spool.py), and sessions that a crash left unfinished are marked interrupted
+(db/session_end.py) before anyone reads them. The engine itself is db/engine.py's.
 """
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
+from sqlalchemy import text
+from sqlalchemy.engine import Connection, Engine
+from sqlalchemy.exc import DBAPIError, OperationalError, ProgrammingError
 
-import platformdirs
-from sqlalchemy import create_engine, event, text
-from sqlalchemy.engine import Connection, Engine, make_url
-from sqlalchemy.exc import ArgumentError, DataError, DBAPIError, IntegrityError
-
-from db.errors import (
-    DatabaseBusyError, DatabaseUnavailableError, InvalidRecordError, NewerSchemaError, RecordError, RecordRefusedError,
+from db.engine import (
+    MIGRATION_LOCK_KEY,
+    begin_writing,
+    create_record_engine,
+    database_url,
+    describe,
+    translate_database_error,
 )
+from db.errors import NewerSchemaError
+from db.session_end import sweep_unfinished_sessions
+from db.spool import replay_spools
 
-DATA_DIR_ENV = "EXO_SESSION_DATA_DIR"
-DB_URL_ENV = "EXO_SESSION_DB"
-DB_FILE_NAME = "exo-session.db"
-#: How long a write waits for another writer before the database counts as locked.
-SQLITE_BUSY_TIMEOUT_MS = 2000
 #: The newest migration in db/migrations (a test keeps it equal to Alembic's head). A database
 #: already there opens without importing Alembic, which keeps the patient app's start fast.
 HEAD_REVISION = "0002"
-#: PostgreSQL advisory lock keys ("exo" and a number): one program at a time migrates the schema
-#: or replays a spool. SQLite has one write lock for the whole file and needs no key.
-MIGRATION_LOCK_KEY = 0x65786F01
-SPOOL_LOCK_KEY = 0x65786F02
-
-
-def data_dir() -> Path:
-    """The platform's user data folder for exo-session, or EXO_SESSION_DATA_DIR."""
-    return Path(os.environ.get(DATA_DIR_ENV) or platformdirs.user_data_dir("exo-session", appauthor=False))
-
-
-def database_url(url: str | None = None) -> str:
-    """The URL to open: the one given, else EXO_SESSION_DB, else SQLite in the user data folder."""
-    if url:
-        return url
-    if os.environ.get(DB_URL_ENV):
-        return os.environ[DB_URL_ENV]
-    folder = data_dir()
-    folder.mkdir(parents=True, exist_ok=True)
-    return f"sqlite:///{folder / DB_FILE_NAME}"
-
-
-def describe(engine: Engine) -> str:
-    """How to name the database in a message: the file for SQLite, the URL without password otherwise."""
-    if engine.dialect.name == "sqlite":
-        return engine.url.database or ":memory:"
-    return engine.url.render_as_string(hide_password=True)
-
-
-def _sqlite_pragmas(dbapi_connection, connection_record) -> None:
-    """WAL (readers never block the recorder), enforced foreign keys, commits that survive power loss."""
-    cursor = dbapi_connection.cursor()
-    cursor.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
-    cursor.execute("PRAGMA page_size = 16384")  # takes effect only when the file is created: less slack around ~1 KB chunks
-    cursor.execute("PRAGMA journal_mode = WAL")
-    cursor.execute("PRAGMA foreign_keys = ON")
-    cursor.execute("PRAGMA synchronous = FULL")
-    cursor.close()
-
-
-def create_record_engine(url: str, *, make_folder: bool = False) -> Engine:
-    """An engine for `url`, with the SQLite settings attached when it is SQLite. No schema work.
-
-    A SQLite file's folder must exist (a mistyped path is refused), unless `make_folder`."""
-    try:
-        parsed = make_url(url)
-    except ArgumentError:
-        raise InvalidRecordError(f"--db {url!r}: not a database URL (e.g. sqlite:///path/to/file.db or postgresql+psycopg://host/db)") from None
-    if parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database != ":memory:":
-        folder = Path(parsed.database).expanduser().resolve().parent
-        if make_folder and not folder.exists():
-            folder.mkdir(parents=True)
-        if not folder.is_dir():
-            raise InvalidRecordError(f"--db {url}: folder {folder} does not exist")
-    try:
-        engine = create_engine(parsed)
-    except Exception as error:  # unknown dialect or driver
-        raise InvalidRecordError(f"--db {url}: {error}") from None
-    if engine.dialect.name == "sqlite":
-        event.listen(engine, "connect", _sqlite_pragmas)
-    return engine
 
 
 def alembic_config(connection=None):
@@ -119,24 +57,8 @@ def _revisions(connection: Connection) -> tuple[str, ...]:
     return tuple(MigrationContext.configure(connection).get_current_heads())
 
 
-def begin_writing(connection: Connection, lock_key: int | None = None) -> None:
-    """Start this transaction as a writer; its first statement.
-
-    SQLite: BEGIN IMMEDIATE takes the file's one write lock now (waiting the busy timeout for
-    it), so a busy record is found before anything is done, and pysqlite's savepoints work
-    (they need a transaction begun by SQL). PostgreSQL: with `lock_key`, the transaction's
-    advisory lock of that key, so that one program at a time does that job.
-    """
-    if connection.dialect.name == "sqlite":
-        connection.exec_driver_sql("BEGIN IMMEDIATE")
-    elif lock_key is not None:
-        connection.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": lock_key})
-
-
 def _at_head(engine: Engine) -> bool:
     """True when the database's one revision is HEAD_REVISION (a plain query; no Alembic)."""
-    from sqlalchemy.exc import OperationalError, ProgrammingError
-
     try:
         with engine.connect() as connection:
             rows = connection.execute(text("SELECT version_num FROM alembic_version")).scalars().all()
@@ -183,44 +105,15 @@ def upgrade(engine: Engine) -> str:
     return head
 
 
-def database_error_text(error: DBAPIError) -> str:
-    """The driver's own words, first line only."""
-    return (str(error.orig) if error.orig else str(error)).strip().splitlines()[0]
-
-
-def translate_database_error(engine: Engine, error: DBAPIError) -> RecordError:
-    """One line for a driver failure: locked (exit 1; waiting may do), unwritable or unreachable
-    (exit 1), refused by a constraint (exit 1: a fault of ours, not the database's nor the
-    user's), or not a database at all (exit 2)."""
-    text = database_error_text(error)
-    translated = _translated(describe(engine), error, text)
-    translated.detail = text
-    return translated
-
-
-def _translated(where: str, error: DBAPIError, text: str) -> RecordError:
-    if isinstance(error, (IntegrityError, DataError)):
-        return RecordRefusedError(f"{where}: the record refused a write ({text}): a fault in exo-session, "
-                                  "please report it")
-    if "locked" in text or "busy" in text:
-        return DatabaseBusyError(f"{where}: the database is locked by another program; try again when it has finished")
-    if "not a database" in text or "malformed" in text:
-        return InvalidRecordError(f"{where}: not an exo-session database ({text})")
-    return DatabaseUnavailableError(f"{where}: cannot use the database: {text}")
-
-
 def open_database(url: str | None = None, *, migrate: bool = True, sweep: bool = True,
                   make_folder: bool = False) -> Engine:
     """Open the record at `url` (see `database_url`), migrate it to the current schema and sweep it.
 
     What recorders kept in spool files beside the record is stored first (db/spool.py); then
-    the sweep marks sessions whose recorder died as interrupted (db/recorder.py). A database
+    the sweep marks sessions whose recorder died as interrupted (db/session_end.py). A database
     from a newer schema raises NewerSchemaError before anything is written; a locked one
     raises DatabaseBusyError.
     """
-    from db.recorder import sweep_unfinished_sessions
-    from db.spool import replay_spools
-
     engine = create_record_engine(database_url(url), make_folder=make_folder)
     try:
         if not _at_head(engine):

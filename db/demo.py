@@ -22,7 +22,9 @@ from sqlalchemy.engine import Engine
 
 from db.audit import record_session
 from db.models import SafetyEventRow, SampleChunk, TherapySession
-from db.recorder import CHUNK_SAMPLES, chunk_values, close_session, event_values, software_version
+from db.recorder import CHUNK_SAMPLES, chunk_values, event_values, software_version
+from db.schedule_rules import parse_rule
+from db.session_end import close_session
 from db.store import add_patient, assign_protocol, record_comfort, store_protocol_version
 from protocols import load_builtin_protocol, validate_protocol
 from protocols.records import JOINTS, SafetyAction, SafetyEvent, SessionStatus, StepResult
@@ -152,8 +154,6 @@ def generate_demo(
     protocol = store_protocol_version(engine, DEMO_PROTOCOL["name"], DEMO_PROTOCOL["version"], DEMO_PROTOCOL, actor=DEMO_ACTOR)
     assignment = assign_protocol(engine, patient_identifier, protocol.id, DEMO_RRULE, start.astimezone(timezone.utc),
                                  timezone_name=DEMO_TIMEZONE, actor=DEMO_ACTOR)
-    from db.schedule import parse_rule
-
     rule = parse_rule(DEMO_RRULE, start, DEMO_TIMEZONE)
     session_ids = []
     occurrence_times = iter(rule)

@@ -12,7 +12,8 @@ from sqlalchemy import func, insert, select, text
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import OperationalError
 
-from db.database import current_revisions, describe, head_revision, open_database
+from db.database import current_revisions, head_revision, open_database
+from db.engine import describe
 from db.models import TABLES_IN_ORDER, TherapySession
 from db.record_files import protected_files
 from protocols.atomic_write import OutputError, atomic_path

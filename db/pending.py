@@ -24,8 +24,9 @@ from sqlalchemy.exc import DataError, IntegrityError
 from sqlalchemy.orm import Session
 
 from db.audit import record_session
-from db.database import begin_writing, database_error_text
+from db.engine import begin_writing, database_error_text
 from db.models import ComfortReport, SafetyEventRow, SampleChunk, StepResult, TherapySession
+from db.session_end import close_session
 from protocols.records import SessionStatus
 
 SWEPT = str(SessionStatus.INTERRUPTED)
@@ -125,8 +126,6 @@ def _store_once(engine: Engine, pending: PendingWrites, lock_key: int | None, ca
 
 
 def _store_pending(orm: Session, pending: PendingWrites, careful: bool) -> list[Refused]:
-    from db.recorder import close_session
-
     session = orm.get(TherapySession, pending.session_id)
     if session is None or (pending.started_at is not None and session.started_at != pending.started_at):
         raise NotThisRecord(f"session {pending.session_id}")

@@ -16,7 +16,7 @@ from pathlib import Path
 from sqlalchemy.engine import URL, make_url
 from sqlalchemy.exc import ArgumentError
 
-from db.database import DB_FILE_NAME, DB_URL_ENV, data_dir
+from db.engine import DB_FILE_NAME, DB_URL_ENV, data_dir
 from protocols.atomic_write import SQLITE_SIDE_FILES
 
 

@@ -9,7 +9,7 @@ again, less often while it keeps failing. `finish` stops the writer and stores t
 step results, the summary and the status in one transaction, waiting out a busy record for a
 while; what the record still cannot take goes to a spool file that the next `open_database`
 stores (db/spool.py). A session nobody finished is marked `interrupted` by the next
-`open_database` (`sweep_unfinished_sessions`), keeping everything that was written.
+`open_database` (db/session_end.py), keeping everything that was written.
 """
 
 from __future__ import annotations
@@ -22,23 +22,24 @@ import time
 from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
-from datetime import datetime, timedelta, timezone
+from datetime import datetime, timezone
 from importlib import metadata
 from typing import Any
 
 import numpy as np
-from sqlalchemy import func, insert, select
-from sqlalchemy.engine import Connection, Engine
+from sqlalchemy import select
+from sqlalchemy.engine import Engine
 from sqlalchemy.exc import DBAPIError
-from sqlalchemy.orm import Session
 
 from db import spool
 from db.audit import record_session
-from db.database import open_database, translate_database_error
+from db.database import open_database
+from db.engine import translate_database_error
 from db.errors import DatabaseBusyError, InvalidRecordError, NotFoundError, RecordError, RecordRefusedError
-from db.models import Assignment, Patient, ProtocolVersion, SampleChunk, StepResult, TherapySession
+from db.models import Assignment, Patient, ProtocolVersion, TherapySession
 from db.pending import PendingWrites, Refused, Shortfall, store
 from db.samples import CODEC, Columns, columns_from_samples, encode_chunk
+from db.session_end import step_values
 from protocols.records import JOINTS, SafetyEvent, Sample, SessionStatus
 from protocols.records import StepResult as StepResultRecord
 
@@ -49,11 +50,7 @@ RETRY_INTERVAL_MAX_S = 2.0
 #: a backup or another program's write takes, short of the patient app's 30 s for a lost screen.
 FINISH_PATIENCE_S = 20.0
 CHUNK_SAMPLES = 100
-HEARTBEAT_INTERVAL_S = 5.0
-#: A recording on another machine whose heartbeat is older than this is taken for dead.
-HEARTBEAT_STALE_S = 120.0
-
-SUMMARY_COLUMNS = [f"{j}_flexion_max_deg" for j in JOINTS] + [f"{j}_extension_min_deg" for j in JOINTS]
+HEARTBEAT_INTERVAL_S = 5.0  # well inside db.session_end.HEARTBEAT_STALE_S
 
 
 def software_version() -> str:
@@ -96,51 +93,6 @@ def event_values(session_id: int, event: SafetyEvent) -> dict[str, Any]:
         "message": event.message, "values": {k: _finite_or_none(v) for k, v in sorted(event.values.items())},
         "channel": event.channel, "joint": event.joint,
     }
-
-
-def step_values(session_id: int, result: StepResultRecord) -> dict[str, Any]:
-    return {
-        "session_id": session_id, "repetition": result.repetition, "step": result.step, "pose": result.pose,
-        **{f"target_{j}_deg": float(v) for j, v in zip(JOINTS, result.target_deg)},
-        "reached": bool(result.reached), "time_to_reach_s": result.time_to_reach_s,
-        "max_overshoot_deg": result.max_overshoot_deg, "mean_error_deg": result.mean_error_deg,
-    }
-
-
-def summarise_session(connection: Connection, session_id: int) -> dict[str, Any]:
-    """The session's summary columns, aggregated from its chunk rows and step results."""
-    c = SampleChunk
-    row = connection.execute(
-        select(
-            func.coalesce(func.sum(c.sample_count), 0), func.max(c.t_end_s),
-            *[func.max(getattr(c, f"{j}_flexion_max_deg")) for j in JOINTS],
-            *[func.min(getattr(c, f"{j}_extension_min_deg")) for j in JOINTS],
-            func.coalesce(func.sum(c.abs_error_sum_deg), 0.0), func.coalesce(func.sum(c.abs_error_count), 0),
-        ).where(c.session_id == session_id)
-    ).one()
-    overshoot = connection.execute(
-        select(func.max(StepResult.max_overshoot_deg)).where(StepResult.session_id == session_id)
-    ).scalar()
-    error_sum, error_count = row[-2], row[-1]
-    return {
-        "sample_count": int(row[0]), "recorded_s": row[1], **dict(zip(SUMMARY_COLUMNS, row[2:8])),
-        "tracking_error_deg": float(error_sum) / error_count if error_count else None,
-        "max_overshoot_deg": overshoot,
-    }
-
-
-def close_session(orm: Session, session_id: int, status: SessionStatus, ended_at: datetime,
-                  step_results: Iterable[StepResultRecord] = ()) -> TherapySession:
-    """Store the step results, the summary and the final status of a session (not committed)."""
-    steps = [step_values(session_id, r) for r in step_results]
-    if steps:
-        orm.execute(insert(StepResult), steps)
-    row = orm.get(TherapySession, session_id)
-    for key, value in summarise_session(orm.connection(), session_id).items():
-        setattr(row, key, value)
-    row.status = str(status)
-    row.ended_at = ended_at
-    return row
 
 
 @dataclass
@@ -387,33 +339,3 @@ def _drain(queue: deque) -> list:
             return items
 
 
-def _recorder_is_gone(row: TherapySession, now: datetime) -> bool:
-    """True when the process that was writing this session is dead (same machine) or silent too long."""
-    if row.recorder_host == socket.gethostname() and row.recorder_pid:
-        try:
-            os.kill(row.recorder_pid, 0)
-        except ProcessLookupError:
-            return True
-        except PermissionError:
-            pass
-    heartbeat = row.heartbeat_at or row.started_at
-    return now - heartbeat > timedelta(seconds=HEARTBEAT_STALE_S)
-
-
-def sweep_unfinished_sessions(engine: Engine, now: datetime | None = None) -> list[int]:
-    """Mark sessions whose recorder died as interrupted, with the summary of what they recorded."""
-    now = now or datetime.now(timezone.utc)
-    with record_session(engine, "exo-session start-up sweep") as orm:
-        rows = orm.scalars(select(TherapySession).where(TherapySession.status.is_(None))).all()
-        swept = []
-        for row in rows:
-            if not _recorder_is_gone(row, now):
-                continue
-            for key, value in summarise_session(orm.connection(), row.id).items():
-                setattr(row, key, value)
-            row.status = str(SessionStatus.INTERRUPTED)
-            row.ended_at = row.started_at + timedelta(seconds=row.recorded_s or 0.0)
-            swept.append(row.id)
-        if swept:
-            orm.commit()
-        return swept

@@ -24,7 +24,7 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.exc import DataError, DBAPIError, IntegrityError
 
 from db.audit import default_actor
-from db.database import SPOOL_LOCK_KEY, data_dir
+from db.engine import SPOOL_LOCK_KEY, data_dir
 from db.pending import NotThisRecord, PendingWrites, store
 from protocols.atomic_write import write_atomically
 

@@ -15,12 +15,16 @@ from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 from sqlalchemy import select
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import DBAPIError, IntegrityError
+from sqlalchemy.orm import selectinload
 
+from db import spool
 from db.audit import record_session
-from db.database import translate_database_error
+from db.engine import translate_database_error
 from db.errors import DatabaseUnavailableError, InvalidRecordError, NotFoundError, RecordError
 from db.models import Assignment, Clinician, ComfortReport, Patient, ProtocolVersion, SampleChunk, TherapySession
+from db.pending import PendingWrites
 from db.samples import Columns, concatenate, decode_chunk
+from db.schedule_rules import parse_rule, schedule_in_words
 
 IDENTIFIER = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 HANDS = ("left", "right")
@@ -316,8 +320,6 @@ def _refuse_ended(row: Assignment, ends_at: datetime) -> None:
 def _new_assignment(orm, patient: Patient, protocol_version_id: int, rrule: str, starts_at: datetime,
                     ends_at: datetime | None, timezone_name: str, clinician_identifier: str | None) -> Assignment:
     """A checked assignment row, added to `orm` (not committed)."""
-    from db.schedule import parse_rule, schedule_in_words
-
     check_timezone(timezone_name)
     parse_rule(rrule, starts_at, timezone_name)
     if ends_at is not None and ends_at <= starts_at:
@@ -390,9 +392,6 @@ def record_comfort(
 def _keep_comfort(engine: Engine, session: TherapySession, row: ComfortReport, actor: str | None,
                   error: RecordError) -> None:
     """Keep a comfort report the record could not take in a spool file; `error` if it cannot be kept either."""
-    from db import spool
-    from db.pending import PendingWrites
-
     if not isinstance(error, DatabaseUnavailableError):
         raise error
     comfort = {"pain": row.pain, "note": row.note, "reported_at": row.reported_at}
@@ -406,8 +405,6 @@ def patient_sessions(
     engine: Engine, identifier: str, start: datetime | None = None, end: datetime | None = None,
 ) -> list[TherapySession]:
     """The patient's sessions started in [start, end), oldest first, comfort reports loaded."""
-    from sqlalchemy.orm import selectinload
-
     patient = get_patient(engine, identifier)
     query = (select(TherapySession).where(TherapySession.patient_id == patient.id)
              .options(selectinload(TherapySession.comfort), selectinload(TherapySession.protocol_version))
@@ -432,8 +429,6 @@ def session_samples(engine: Engine, session_id: int) -> Columns:
 
 def patient_assignments(engine: Engine, identifier: str) -> list[Assignment]:
     """The patient's assignments, oldest first, with their protocol versions loaded."""
-    from sqlalchemy.orm import selectinload
-
     patient = get_patient(engine, identifier)
     with record_session(engine) as orm:
         return list(orm.scalars(select(Assignment).where(Assignment.patient_id == patient.id)

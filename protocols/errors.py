@@ -15,7 +15,7 @@ from typing import Any, Literal
 import annotated_types
 from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
-from pydantic_core import PydanticCustomError
+from pydantic_core import ErrorDetails, PydanticCustomError
 
 RULE_ERROR = "protocol_rule"
 
@@ -59,7 +59,7 @@ def field_path(loc: tuple[int | str, ...]) -> str:
     return path
 
 
-def describe(detail: dict[str, Any], model: type[BaseModel]) -> tuple[str, str]:
+def describe(detail: ErrorDetails, model: type[BaseModel]) -> tuple[str, str]:
     """(field path, problem) for one pydantic error detail against the root `model`."""
     loc, kind, value = tuple(detail["loc"]), detail["type"], detail.get("input")
     if kind == RULE_ERROR:
@@ -68,8 +68,8 @@ def describe(detail: dict[str, Any], model: type[BaseModel]) -> tuple[str, str]:
     where = field_path(loc) or "protocol"
     if kind == "extra_forbidden":
         parent = _model_at(model, loc[:-1])
-        allowed = ", ".join(parent.model_fields) if parent else "none"
-        return where, f"unknown field; allowed fields here: {allowed}"
+        fields = ", ".join(parent.model_fields) if parent else "none"
+        return where, f"unknown field; allowed fields here: {fields}"
     allowed = _allowed_at(model, loc)
     suffix = f"; allowed: {allowed}" if allowed else ""
     if kind == "missing":
@@ -88,7 +88,7 @@ def describe(detail: dict[str, Any], model: type[BaseModel]) -> tuple[str, str]:
     return where, f"{detail['msg']}{suffix}"
 
 
-def _is_echo(detail: dict[str, Any]) -> bool:
+def _is_echo(detail: ErrorDetails) -> bool:
     """Pydantic adds a 'too short' for a tuple whose items failed; the item errors say it all."""
     ctx = detail.get("ctx") or {}
     value = detail.get("input")
@@ -143,12 +143,14 @@ def _allowed_at(model: type[BaseModel], loc: tuple[int | str, ...]) -> str | Non
         return ", ".join(str(v) for v in typing.get_args(base))
     if isinstance(base, type) and issubclass(base, BaseModel):
         return "a table of " + ", ".join(base.model_fields)
-    low = high = pattern = None
+    low: float | None = None
+    high: float | None = None
+    pattern = None
     for c in constraints:
         if isinstance(c, annotated_types.Ge | annotated_types.Gt):
-            low = c.ge if isinstance(c, annotated_types.Ge) else c.gt
+            low = _number(c.ge if isinstance(c, annotated_types.Ge) else c.gt)
         elif isinstance(c, annotated_types.Le | annotated_types.Lt):
-            high = c.le if isinstance(c, annotated_types.Le) else c.lt
+            high = _number(c.le if isinstance(c, annotated_types.Le) else c.lt)
         elif isinstance(c, annotated_types.MinLen):
             low = c.min_length
         elif isinstance(c, annotated_types.MaxLen):
@@ -165,15 +167,20 @@ def _allowed_at(model: type[BaseModel], loc: tuple[int | str, ...]) -> str | Non
     return f"{noun} {_span(low, high, unit)}".rstrip()
 
 
+def _number(bound: object) -> float | None:
+    """A constraint's bound, if it is a number (every bound of a protocol's fields is)."""
+    return bound if isinstance(bound, int | float) else None
+
+
 def _span(low: float | None, high: float | None, unit: str = "") -> str:
     unit = f" {unit}" if unit else ""
-    if low is None and high is None:
-        return ""
-    if high is None:
+    if low is not None and high is not None:
+        return f"from {_bound(low)} to {_bound(high)}{unit}"
+    if low is not None:
         return f"of at least {_bound(low)}{unit}"
-    if low is None:
+    if high is not None:
         return f"of at most {_bound(high)}{unit}"
-    return f"from {_bound(low)} to {_bound(high)}{unit}"
+    return ""
 
 
 def _bound(value: float) -> str:

@@ -1,27 +1,44 @@
-"""A tendon-glide protocol as a therapist writes it: validated strictly, immutable once made.
+"""A tendon-glide protocol as a therapist writes it, validated strictly and immutable once made;
+and its plan, which the validation times and protocols.trajectory fills in on the control grid.
 
 Strict mode: text where a number belongs, a true/false where a count belongs and a
 fraction where a whole number belongs are refused, never coerced; NaN and infinities are
 refused; unknown fields are refused. A target outside the protocol's own range limits is an
 error, never silently clamped. Every rule and its reason is in docs/protocols.md.
+
+The plan: the session starts at straight-hand, and for each repetition moves to each step's
+target (scaled by the warm-up) and holds it; between repetitions it returns to straight-hand
+and rests; it ends back at straight-hand. Each move is timed so that no joint passes its speed
+cap on a minimum-jerk curve. Every target is clamped to the range limits as defence in depth
+(validation already refused targets outside them, so for a valid protocol the clamp never acts).
 """
 
 from __future__ import annotations
 
-from typing import Annotated
+import math
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from protocols.errors import rule_violation
-from protocols.poses import PHYSIOLOGICAL_LIMITS_DEG, POSE_DEFAULTS_DEG, STRAIGHT_HAND_DEG, PoseName
+from protocols.poses import PHYSIOLOGICAL_LIMITS_DEG, POSE_DEFAULTS_DEG, STRAIGHT_HAND, STRAIGHT_HAND_DEG, PoseName
 from protocols.records import JOINTS, Triple
-from protocols.trajectory import planned_duration_s
 
 #: No session may be planned longer than an hour, whatever its max_session_s.
 LONGEST_SESSION_S = 3600.0
 #: A therapist raises the version at every change: a million is more than a career's edits, and
 #: far inside the record's version column (a 32-bit integer on PostgreSQL).
 HIGHEST_VERSION = 1_000_000
+#: The control grid's rate: setpoints and samples per second.
+RATE_HZ = 100
+#: No transition is shorter than this, even one that moves nothing: the shortest a therapist may write.
+MIN_TRANSITION_S = 0.5
+#: Peak speed of a minimum-jerk move over distance D in time T is 1.875 D / T (at T/2).
+MIN_JERK_PEAK_SPEED_FACTOR = 1.875
+
+SegmentKind = Literal["transition", "hold", "rest"]
 
 
 class _Strict(BaseModel):
@@ -75,7 +92,8 @@ class RangeLimits(_Strict):
     dip: DipRange
 
     def of(self, joint: str) -> JointRange:
-        return getattr(self, joint)
+        ranges: dict[str, JointRange] = {"mcp": self.mcp, "pip": self.pip, "dip": self.dip}
+        return ranges[joint]
 
 
 class JointTargets(_Strict):
@@ -114,9 +132,9 @@ class Step(_Strict):
         """The pose's default target with this step's overrides, (mcp, pip, dip)."""
         overrides = self.targets or JointTargets()
         default = POSE_DEFAULTS_DEG[self.pose]
-        return tuple(  # type: ignore[return-value]
-            d if o is None else o for d, o in zip(default, (overrides.mcp_deg, overrides.pip_deg, overrides.dip_deg))
-        )
+        mcp, pip, dip = (d if o is None else o
+                         for d, o in zip(default, (overrides.mcp_deg, overrides.pip_deg, overrides.dip_deg), strict=True))
+        return mcp, pip, dip
 
 
 class Protocol(_Strict):
@@ -186,7 +204,78 @@ class Protocol(_Strict):
                                  f"within {span}, or widen range_limits.{joint}")
 
 
-def protocol_json_schema() -> dict:
+def protocol_json_schema() -> dict[str, Any]:
     """The JSON Schema of a protocol file's content (shapes and bounds; the loader adds the
     cross-field rules: ordering, warm-up, targets inside range limits, duration)."""
     return Protocol.model_json_schema()
+
+
+@dataclass(frozen=True)
+class Piece:
+    """One move, hold or rest of the plan, as long as it lasts on the control grid."""
+
+    kind: SegmentKind
+    repetition: int
+    step: int | None
+    pose: str | None
+    samples: int
+    start_deg: Triple
+    target_deg: Triple
+
+
+def _transition_time_s(distance_deg: float, step: Step | None, protocol: Protocol) -> float:
+    """How long a move over `distance_deg` (the farthest-moving joint) takes.
+
+    A step's `max_speed_deg_s`, else the protocol's `max_joint_speed_deg_s`, caps the peak
+    speed; a step's `transition_s` is a wish that the cap may lengthen, never shorten.
+    """
+    if step is not None and step.max_speed_deg_s is not None:
+        cap, wanted = step.max_speed_deg_s, MIN_TRANSITION_S
+    else:
+        cap = protocol.max_joint_speed_deg_s
+        wanted = step.transition_s if step is not None and step.transition_s is not None else MIN_TRANSITION_S
+    return max(wanted, MIN_JERK_PEAK_SPEED_FACTOR * distance_deg / cap)
+
+
+def planned_duration_s(protocol: Protocol, rate_hz: int = RATE_HZ) -> float:
+    """The session's length on the grid, without building it (validation uses this)."""
+    return sum(piece.samples for piece in plan(protocol, rate_hz)) / rate_hz
+
+
+def plan(protocol: Protocol, rate_hz: int = RATE_HZ) -> list[Piece]:
+    """The session's moves, holds and rests in order, each with its length in samples."""
+    low = np.array([protocol.range_limits.of(j).min_deg for j in JOINTS])
+    high = np.array([protocol.range_limits.of(j).max_deg for j in JOINTS])
+    straight = np.array(STRAIGHT_HAND_DEG)
+
+    def clamped(target: np.ndarray) -> Triple:
+        mcp, pip, dip = (float(v) for v in np.clip(target, low, high))
+        return mcp, pip, dip
+
+    home = clamped(straight)
+    pieces: list[Piece] = []
+    position = home
+
+    def move(to: Triple, repetition: int, index: int | None, pose: str, step: Step | None) -> None:
+        nonlocal position
+        distance = max(abs(a - b) for a, b in zip(to, position))
+        samples = math.ceil(_transition_time_s(distance, step, protocol) * rate_hz)  # up: never faster than the cap
+        pieces.append(Piece("transition", repetition, index, pose, samples, position, to))
+        position = to
+
+    rest_samples = round(protocol.rest_s * rate_hz)
+    for repetition in range(protocol.repetitions):
+        if repetition > 0 and rest_samples > 0:
+            if position != home:
+                move(home, repetition - 1, None, STRAIGHT_HAND, None)
+            pieces.append(Piece("rest", repetition - 1, None, None, rest_samples, home, home))
+        fraction = protocol.warmup_fraction(repetition)
+        for index, step in enumerate(protocol.steps):
+            target = clamped(straight + fraction * (np.array(step.target_deg) - straight))
+            move(target, repetition, index, step.pose, step)
+            hold_samples = round(step.hold_s * rate_hz)
+            if hold_samples > 0:
+                pieces.append(Piece("hold", repetition, index, step.pose, hold_samples, target, target))
+    if position != home:
+        move(home, protocol.repetitions - 1, None, STRAIGHT_HAND, None)
+    return pieces

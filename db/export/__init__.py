@@ -17,7 +17,7 @@ from db.audit import record_session
 from db.export.collect import ExportData, collect, export_range
 from db.models import Assignment, TherapySession
 from db.record_files import protected_files
-from db.schedule import patient_zone
+from db.schedule import patient_zone, schedule_ics
 from db.store import get_patient
 from protocols.atomic_write import check_output, write_atomically
 
@@ -70,8 +70,6 @@ def export_patient(
     protected = protected_files(engine.url)
     check_output(path, protected=protected)
     if fmt == "ics":
-        from db.schedule import schedule_ics
-
         get_patient(engine, identifier)
         payload = schedule_ics(engine, identifier, deidentify=deidentify)
         return write_atomically(path, lambda out: out.write(payload), protected=protected)

@@ -16,24 +16,25 @@ pseudonyms and the offset are db.deidentify's, as the iCalendar export's.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from datetime import date, datetime, timedelta, timezone
 from typing import Any
 from zoneinfo import ZoneInfo
 
 from sqlalchemy import select
-from sqlalchemy.engine import Engine
+from sqlalchemy.engine import Engine, Row
 
 from db.audit import record_session
 from db.deidentify import date_shift, deidentified_content, protocol_pseudonyms, pseudonym, shifted_rule
 from db.errors import InvalidRecordError
 from db.models import (
-    Assignment, AuditEntry, ComfortReport, ProtocolVersion, SafetyEventRow, SampleChunk, StepResult, TherapySession,
+    Assignment, AuditEntry, ComfortReport, Patient, ProtocolVersion, SafetyEventRow, SampleChunk, StepResult,
+    TherapySession,
 )
 from db.progress import SessionProgress, patient_progress
-from db.samples import REQUIRED, decode_chunk
-from db.schedule import local_days, occurrences, patient_zone, weekly_adherence
+from db.samples import REQUIRED, Columns, decode_chunk
+from db.schedule import Occurrence, WeekAdherence, local_days, occurrences, patient_zone, weekly_adherence
 from db.store import get_patient
 from protocols.records import JOINTS
 
@@ -90,30 +91,61 @@ class _Shifter:
         return None if value is None else (value - self.shift).isoformat()
 
 
+@dataclass
+class _Record:
+    """The patient's rows for the range, as the database gives them (`_gather`), before any projection."""
+
+    patient: Patient
+    sessions: list[TherapySession]
+    assignments: list[Assignment]
+    protocols: list[ProtocolVersion]
+    steps: list[Row]
+    events: list[Row]
+    comfort: list[Row]
+    audit: list[AuditEntry]
+    pseudonyms: dict[str, str]  # protocol name -> its de-identified name (empty unless de-identifying)
+    progress: list[SessionProgress]
+    schedule: list[Occurrence]
+
+
 def collect(engine: Engine, identifier: str, start: datetime, end: datetime, *, deidentify: bool = False,
             with_samples: bool = False, now: datetime | None = None, progress: Progress | None = None) -> ExportData:
     """Gather the patient's record for sessions started in [start, end)."""
     now = now or datetime.now(timezone.utc)
-    patient = get_patient(engine, identifier)
     zone = patient_zone(engine, identifier)
+    record = _gather(engine, identifier, start, end, deidentify, now, zone)
     shift = date_shift(identifier) if deidentify else timedelta(0)
     s = _Shifter(shift)
     data = ExportData(pseudonym(identifier) if deidentify else identifier, start - shift, end - shift, deidentify,
-                      zone.key)
+                      zone.key, progress=record.progress)
+    by_id = {p.session_id: p for p in record.progress}
     t = data.tables
-    t["patient"] = [{
-        "identifier": data.patient_identifier,
-        "name": None if deidentify else patient.name,
-        "birth_date": None if deidentify else (patient.birth_date.isoformat() if patient.birth_date else None),
-        "affected_hand": patient.affected_hand,
-        "notes": None if deidentify else patient.notes,
-        "created_at": s.at(patient.created_at),
-    }]
+    t["patient"] = [_patient_row(record.patient, data.patient_identifier, deidentify, s)]
+    t["protocol_versions"] = [_protocol_row(p, record.pseudonyms.get(p.name), s) for p in record.protocols]
+    t["assignments"] = [_assignment_row(a, shift, s) for a in record.assignments]
+    t["sessions"] = [_session_row(row, by_id[row.id], s) for row in record.sessions]
+    t["step_results"] = [_step_row(r) for r in record.steps]
+    t["safety_events"] = [_event_row(e) for e in record.events]
+    t["comfort_reports"] = [_comfort_row(c, deidentify, s) for c in record.comfort]
+    t["schedule"] = [_occurrence_row(o, s) for o in record.schedule]
+    t["adherence"] = [_adherence_row(w, shift) for w in weekly_adherence(record.schedule)]
+    t["audit_log"] = [_audit_row(a, s) for a in record.audit]
+    session_ids = [row.id for row in record.sessions]
+    t["samples"] = [_sample_row(session_id, columns, k) for session_id, columns, count in
+                    _sample_chunks(engine, session_ids, progress) for k in range(count)] if with_samples else []
+    for name, rows in t.items():
+        t[name] = [{k: _clean(v) for k, v in row.items()} for row in rows]
+    return data
+
+
+def _gather(engine: Engine, identifier: str, start: datetime, end: datetime, deidentify: bool, now: datetime,
+            zone: ZoneInfo) -> _Record:
+    """Every row the export needs, from the database: the audit log and pseudonyms only as asked."""
+    patient = get_patient(engine, identifier)
     in_range = (TherapySession.patient_id == patient.id, TherapySession.started_at >= start, TherapySession.started_at < end)
     with record_session(engine) as orm:
         sessions = list(orm.scalars(
             select(TherapySession).where(*in_range).order_by(TherapySession.started_at, TherapySession.id)))
-        session_ids = [row.id for row in sessions]
         assignments = list(orm.scalars(select(Assignment).where(Assignment.patient_id == patient.id).order_by(Assignment.id)))
         protocol_ids = sorted({a.protocol_version_id for a in assignments} | {r.protocol_version_id for r in sessions})
         protocols = list(orm.scalars(select(ProtocolVersion).where(ProtocolVersion.id.in_(protocol_ids)).order_by(ProtocolVersion.id)))
@@ -121,39 +153,63 @@ def collect(engine: Engine, identifier: str, start: datetime, end: datetime, *, 
         events = _rows(orm, SafetyEventRow, in_range, (SafetyEventRow.session_id, SafetyEventRow.t_s, SafetyEventRow.id))
         comfort = _rows(orm, ComfortReport, in_range, (ComfortReport.session_id,))
         audit = [] if deidentify else _audit_entries(orm, patient.id, assignments, sessions, comfort)
-        names = protocol_pseudonyms(orm, patient.id) if deidentify else {}
+        pseudonyms = protocol_pseudonyms(orm, patient.id) if deidentify else {}
+    return _Record(
+        patient, sessions, assignments, protocols, steps, events, comfort, audit, pseudonyms,
+        progress=patient_progress(engine, identifier, start, end, now).sessions,
+        schedule=occurrences(engine, identifier, start, min(end, _end_of_today(now, zone)), now),
+    )
 
-    t["protocol_versions"] = [_protocol_row(p, names.get(p.name), s) for p in protocols]
-    t["assignments"] = [{"id": a.id, "protocol_version_id": a.protocol_version_id,
-                         "rrule": shifted_rule(a.rrule, shift),
-                         "timezone": a.timezone, "starts_at": s.at(a.starts_at), "ends_at": s.at(a.ends_at),
-                         "created_at": s.at(a.created_at)} for a in assignments]
-    data.progress = patient_progress(engine, identifier, start, end, now).sessions
-    by_id = {p.session_id: p for p in data.progress}
-    t["sessions"] = [_session_row(row, by_id[row.id], s) for row in sessions]
-    t["step_results"] = [{
+
+def _patient_row(patient: Patient, shown_identifier: str, deidentify: bool, s: _Shifter) -> dict[str, Any]:
+    return {
+        "identifier": shown_identifier,
+        "name": None if deidentify else patient.name,
+        "birth_date": None if deidentify else (patient.birth_date.isoformat() if patient.birth_date else None),
+        "affected_hand": patient.affected_hand,
+        "notes": None if deidentify else patient.notes,
+        "created_at": s.at(patient.created_at),
+    }
+
+
+def _assignment_row(a: Assignment, shift: timedelta, s: _Shifter) -> dict[str, Any]:
+    return {"id": a.id, "protocol_version_id": a.protocol_version_id, "rrule": shifted_rule(a.rrule, shift),
+            "timezone": a.timezone, "starts_at": s.at(a.starts_at), "ends_at": s.at(a.ends_at),
+            "created_at": s.at(a.created_at)}
+
+
+def _step_row(r: Row) -> dict[str, Any]:
+    return {
         "session_id": r.session_id, "repetition": r.repetition, "step": r.step, "pose": r.pose,
         **{f"target_{j}_deg": getattr(r, f"target_{j}_deg") for j in JOINTS}, "reached": r.reached,
         "time_to_reach_s": r.time_to_reach_s, "max_overshoot_deg": r.max_overshoot_deg,
         "mean_error_deg": r.mean_error_deg,
-    } for r in steps]
-    t["safety_events"] = [{
-        "session_id": e.session_id, "t_s": e.t_s, "reason": e.reason, "action": e.action, "message": e.message,
-        "values": _clean(e.values), "channel": e.channel, "joint": e.joint,
-    } for e in events]
-    t["comfort_reports"] = [{"session_id": c.session_id, "pain": c.pain, "note": None if deidentify else c.note,
-                             "reported_at": s.at(c.reported_at)} for c in comfort]
-    schedule = occurrences(engine, identifier, start, min(end, _end_of_today(now, zone)), now)
-    t["schedule"] = [{"assignment_id": o.assignment_id, "due_at": s.at(o.due_at), "local_day": s.day(o.local_day),
-                      "state": o.state, "session_id": o.session_id} for o in schedule]
-    t["adherence"] = [{"iso_week": _shifted_week(w.iso_year, w.iso_week, shift), "scheduled": w.scheduled,
-                       "done": w.done, "overdue": w.overdue, "adherence": w.ratio} for w in weekly_adherence(schedule)]
-    t["audit_log"] = [{"at": s.at(a.at), "actor": a.actor, "table": a.table_name, "row_id": a.row_id,
-                       "action": a.action, "changes": _clean(a.changes)} for a in audit]
-    t["samples"] = list(_samples(engine, session_ids, progress)) if with_samples else []
-    for name, rows in t.items():
-        t[name] = [{k: _clean(v) for k, v in row.items()} for row in rows]
-    return data
+    }
+
+
+def _event_row(e: Row) -> dict[str, Any]:
+    return {"session_id": e.session_id, "t_s": e.t_s, "reason": e.reason, "action": e.action, "message": e.message,
+            "values": _clean(e.values), "channel": e.channel, "joint": e.joint}
+
+
+def _comfort_row(c: Row, deidentify: bool, s: _Shifter) -> dict[str, Any]:
+    return {"session_id": c.session_id, "pain": c.pain, "note": None if deidentify else c.note,
+            "reported_at": s.at(c.reported_at)}
+
+
+def _occurrence_row(o: Occurrence, s: _Shifter) -> dict[str, Any]:
+    return {"assignment_id": o.assignment_id, "due_at": s.at(o.due_at), "local_day": s.day(o.local_day),
+            "state": o.state, "session_id": o.session_id}
+
+
+def _adherence_row(w: WeekAdherence, shift: timedelta) -> dict[str, Any]:
+    return {"iso_week": _shifted_week(w.iso_year, w.iso_week, shift), "scheduled": w.scheduled, "done": w.done,
+            "overdue": w.overdue, "adherence": w.ratio}
+
+
+def _audit_row(a: AuditEntry, s: _Shifter) -> dict[str, Any]:
+    return {"at": s.at(a.at), "actor": a.actor, "table": a.table_name, "row_id": a.row_id, "action": a.action,
+            "changes": _clean(a.changes)}
 
 
 def _protocol_row(version: ProtocolVersion, shown_name: str | None, s: _Shifter) -> dict[str, Any]:
@@ -208,8 +264,9 @@ def _audit_entries(orm, patient_id, assignments, sessions, comfort) -> list[Audi
     return [row for row in rows if (row.table_name, row.row_id) in wanted]
 
 
-def _samples(engine: Engine, session_ids: list[int], progress: Progress | None):
-    """Decoded samples, one row per tick, session by session."""
+def _sample_chunks(engine: Engine, session_ids: list[int],
+                   progress: Progress | None) -> Iterator[tuple[int, Columns, int]]:
+    """Each session's chunks decoded, in order: (session id, columns, sample count), session by session."""
     for n, session_id in enumerate(session_ids):
         if progress:
             progress(n, len(session_ids))
@@ -218,13 +275,16 @@ def _samples(engine: Engine, session_ids: list[int], progress: Progress | None):
                 select(SampleChunk.data, SampleChunk.channels, SampleChunk.sample_count, SampleChunk.t_start_s)
                 .where(SampleChunk.session_id == session_id).order_by(SampleChunk.seq)).all()
         for chunk in chunks:
-            columns = decode_chunk(*chunk)
-            for k in range(chunk.sample_count):
-                row: dict[str, Any] = {"session_id": session_id}
-                for name in columns:
-                    value = float(columns[name][k])
-                    row[name] = int(value) if name == "segment" else (None if math.isnan(value) else round(value, 6))
-                yield row
+            yield session_id, decode_chunk(*chunk), chunk.sample_count
+
+
+def _sample_row(session_id: int, columns: Columns, k: int) -> dict[str, Any]:
+    """Tick k of a chunk: NaN (a dropout) as None, the segment as a whole number."""
+    row: dict[str, Any] = {"session_id": session_id}
+    for name in columns:
+        value = float(columns[name][k])
+        row[name] = int(value) if name == "segment" else (None if math.isnan(value) else round(value, 6))
+    return row
 
 
 SAMPLE_COLUMNS = ["session_id", *REQUIRED, *[f"true_deg.{j}" for j in JOINTS]]

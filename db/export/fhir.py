@@ -1,6 +1,6 @@
-"""The record as an HL7 FHIR R4 (4.x) Bundle of type `collection`, validated before it is written.
+"""The record as an HL7 FHIR R4 (4.x) Bundle of type `collection`, each resource validated as it is built.
 
-Validated with fhir.resources' R4B models (FHIR 4.3.0): fhir.resources 8 defaults to R5 and
+Built with fhir.resources' R4B models (FHIR 4.3.0): fhir.resources 8 defaults to R5 and
 ships R4B, not 4.0.1; Patient, Encounter, Observation and Bundle are the same in R4 and R4B
 for every element used here. Contents: one Patient; per session one Encounter (class HH,
 home health) and, referencing it, one Observation per joint (maximum flexion and maximum
@@ -12,7 +12,22 @@ from __future__ import annotations
 
 import json
 import uuid
+from dataclasses import dataclass
+from datetime import date
 from typing import Any, BinaryIO
+
+from fhir.resources.R4B.annotation import Annotation
+from fhir.resources.R4B.bundle import Bundle, BundleEntry
+from fhir.resources.R4B.codeableconcept import CodeableConcept
+from fhir.resources.R4B.coding import Coding
+from fhir.resources.R4B.encounter import Encounter
+from fhir.resources.R4B.humanname import HumanName
+from fhir.resources.R4B.identifier import Identifier
+from fhir.resources.R4B.observation import Observation, ObservationComponent
+from fhir.resources.R4B.patient import Patient
+from fhir.resources.R4B.period import Period
+from fhir.resources.R4B.quantity import Quantity
+from fhir.resources.R4B.reference import Reference
 
 from db.export.collect import ExportData
 from protocols.records import JOINTS
@@ -28,101 +43,128 @@ ENCOUNTER_STATUS = {"completed": "finished", "stopped": "finished", "tripped": "
                     "recording": "in-progress"}
 
 
+@dataclass(frozen=True)
+class _Session:
+    """What each Observation of a session refers to: its patient, its encounter, when it began."""
+
+    patient_url: str
+    encounter_url: str
+    started_at: str
+
+
+def _uuid(*parts: Any) -> str:
+    return str(uuid.uuid5(NAMESPACE, "/".join(str(p) for p in parts)))
+
+
 def _urn(*parts: Any) -> str:
-    return f"urn:uuid:{uuid.uuid5(NAMESPACE, '/'.join(str(p) for p in parts))}"
+    return f"urn:uuid:{_uuid(*parts)}"
 
 
-def _degrees(value: float) -> dict[str, Any]:
-    return {"value": round(value, 2), "unit": "deg", "system": UCUM, "code": "deg"}
+def _degrees(value: float) -> Quantity:
+    return Quantity(value=round(value, 2), unit="deg", system=UCUM, code="deg")
 
 
-def _category(code: str) -> list[dict[str, Any]]:
-    return [{"coding": [{"system": CATEGORY, "code": code}]}]
+def _local_code(code: str, text: str) -> CodeableConcept:
+    return CodeableConcept(coding=[Coding(system=LOCAL_CODES, code=code)], text=text)
 
 
-def build_bundle(data: ExportData) -> dict[str, Any]:
-    patient_row = data.tables["patient"][0]
-    patient_url = _urn("patient", data.patient_identifier)
-    patient: dict[str, Any] = {
-        "resourceType": "Patient", "id": patient_url.rsplit(":", 1)[1],
-        "identifier": [{"system": "urn:exo-session:patient", "value": data.patient_identifier}],
-    }
-    if patient_row["name"]:
-        patient["name"] = [{"text": patient_row["name"]}]
-    if patient_row["birth_date"]:
-        patient["birthDate"] = patient_row["birth_date"]
-    entries = [(patient_url, patient)]
-    hand = patient_row["affected_hand"]
-    notes = {c["session_id"]: c for c in data.tables["comfort_reports"]}
+def _observation(session: _Session, part: str, category: str, code: CodeableConcept, **values: Any) -> Observation:
+    """A final Observation of the session, its id from the encounter and `part`."""
+    return Observation(
+        id=_uuid(session.encounter_url, part), status="final", subject=Reference(reference=session.patient_url),
+        encounter=Reference(reference=session.encounter_url), effectiveDateTime=session.started_at,
+        category=[CodeableConcept(coding=[Coding(system=CATEGORY, code=category)])], code=code, **values,
+    )
+
+
+def _patient(data: ExportData) -> Patient:
+    row = data.tables["patient"][0]
+    return Patient(
+        id=_uuid("patient", data.patient_identifier),
+        identifier=[Identifier(system="urn:exo-session:patient", value=data.patient_identifier)],
+        name=[HumanName(text=row["name"])] if row["name"] else None, birthDate=row["birth_date"] or None,
+    )
+
+
+def _encounter(session: dict[str, Any], ids: _Session) -> Encounter:
+    return Encounter(
+        id=ids.encounter_url.rsplit(":", 1)[1], status=ENCOUNTER_STATUS[session["status"]],
+        class_fhir=Coding(system="http://terminology.hl7.org/CodeSystem/v3-ActCode", code="HH", display="home health"),
+        type=[CodeableConcept(text="Tendon-glide exercise with a soft hand exoskeleton")],
+        subject=Reference(reference=ids.patient_url),
+        period=Period(start=session["started_at"], end=session["ended_at"]),
+        identifier=[Identifier(system="urn:exo-session:session", value=str(session["id"]))],
+    )
+
+
+def _joint_observations(session: dict[str, Any], ids: _Session, hand: str | None) -> list[Observation]:
+    """Per joint with both figures, its active range of motion: maximum flexion and maximum extension."""
+    observations = []
+    for joint in JOINTS:
+        flexion, extension = session[f"{joint}_flexion_max_deg"], session[f"{joint}_extension_min_deg"]
+        if flexion is None or extension is None:
+            continue
+        name = JOINT_NAMES[joint]
+        observations.append(_observation(
+            ids, joint, "exam",
+            _local_code(f"{joint}-active-range-of-motion",
+                        f"Active range of motion of the {name} joint, measured by the exoskeleton"),
+            bodySite=CodeableConcept(text=f"{name} joint" + (f", {hand} hand" if hand else "")),
+            component=[
+                ObservationComponent(code=_local_code("maximum-flexion", "Maximum flexion"),
+                                     valueQuantity=_degrees(flexion)),
+                ObservationComponent(
+                    code=_local_code("maximum-extension", "Maximum extension (negative: hyperextension)"),
+                    valueQuantity=_degrees(extension)),
+            ],
+        ))
+    return observations
+
+
+def _tam_observation(session: dict[str, Any], ids: _Session) -> list[Observation]:
+    if session["tam_deg"] is None:
+        return []
+    code = _local_code("total-active-motion",
+                       "Total active motion (ASSH): MCP + PIP + DIP flexion minus extension deficits")
+    return [_observation(ids, "tam", "exam", code, valueQuantity=_degrees(session["tam_deg"]))]
+
+
+def _pain_observation(session: dict[str, Any], ids: _Session, note: str | None) -> list[Observation]:
+    if session["pain"] is None:
+        return []
+    code = CodeableConcept(coding=[Coding(system=LOINC, code="72514-3",
+                                          display="Pain severity - 0-10 verbal numeric rating [Score] - Reported")])
+    return [_observation(ids, "pain", "survey", code, valueInteger=session["pain"],
+                         note=[Annotation(text=note)] if note else None)]
+
+
+def build_bundle(data: ExportData) -> Bundle:
+    """The Patient, then per session its Encounter, joint Observations, TAM and pain, in that order.
+
+    pydantic's ValidationError, naming the element, at the first resource that is not valid FHIR."""
+    patient = _patient(data)
+    resources: list[Patient | Encounter | Observation] = [patient]
+    hand = data.tables["patient"][0]["affected_hand"]
+    notes = {c["session_id"]: c["note"] for c in data.tables["comfort_reports"]}
     for session in data.tables["sessions"]:
-        encounter_url = _urn("patient", data.patient_identifier, "session", session["id"])
-        period = {"start": session["started_at"]}
-        if session["ended_at"]:
-            period["end"] = session["ended_at"]
-        entries.append((encounter_url, {
-            "resourceType": "Encounter", "id": encounter_url.rsplit(":", 1)[1],
-            "status": ENCOUNTER_STATUS[session["status"]],
-            "class": {"system": "http://terminology.hl7.org/CodeSystem/v3-ActCode", "code": "HH", "display": "home health"},
-            "type": [{"text": "Tendon-glide exercise with a soft hand exoskeleton"}],
-            "subject": {"reference": patient_url}, "period": period,
-            "identifier": [{"system": "urn:exo-session:session", "value": str(session["id"])}],
-        }))
-        common = {"status": "final", "subject": {"reference": patient_url}, "encounter": {"reference": encounter_url},
-                  "effectiveDateTime": session["started_at"]}
-        for joint in JOINTS:
-            flexion, extension = session[f"{joint}_flexion_max_deg"], session[f"{joint}_extension_min_deg"]
-            if flexion is None or extension is None:
-                continue
-            site = f"{JOINT_NAMES[joint]} joint" + (f", {hand} hand" if hand else "")
-            url = _urn(encounter_url, joint)
-            entries.append((url, {
-                "resourceType": "Observation", "id": url.rsplit(":", 1)[1], **common, "category": _category("exam"),
-                "code": {"coding": [{"system": LOCAL_CODES, "code": f"{joint}-active-range-of-motion"}],
-                         "text": f"Active range of motion of the {JOINT_NAMES[joint]} joint, measured by the exoskeleton"},
-                "bodySite": {"text": site},
-                "component": [
-                    {"code": {"coding": [{"system": LOCAL_CODES, "code": "maximum-flexion"}], "text": "Maximum flexion"},
-                     "valueQuantity": _degrees(flexion)},
-                    {"code": {"coding": [{"system": LOCAL_CODES, "code": "maximum-extension"}],
-                              "text": "Maximum extension (negative: hyperextension)"},
-                     "valueQuantity": _degrees(extension)},
-                ],
-            }))
-        if session["tam_deg"] is not None:
-            url = _urn(encounter_url, "tam")
-            entries.append((url, {
-                "resourceType": "Observation", "id": url.rsplit(":", 1)[1], **common, "category": _category("exam"),
-                "code": {"coding": [{"system": LOCAL_CODES, "code": "total-active-motion"}],
-                         "text": "Total active motion (ASSH): MCP + PIP + DIP flexion minus extension deficits"},
-                "valueQuantity": _degrees(session["tam_deg"]),
-            }))
-        if session["pain"] is not None:
-            url = _urn(encounter_url, "pain")
-            pain: dict[str, Any] = {
-                "resourceType": "Observation", "id": url.rsplit(":", 1)[1], **common, "category": _category("survey"),
-                "code": {"coding": [{"system": LOINC, "code": "72514-3",
-                                     "display": "Pain severity - 0-10 verbal numeric rating [Score] - Reported"}]},
-                "valueInteger": session["pain"],
-            }
-            note = notes.get(session["id"], {}).get("note")
-            if note:
-                pain["note"] = [{"text": note}]
-            entries.append((url, pain))
-    return {
-        "resourceType": "Bundle", "id": _urn("bundle", data.patient_identifier, data.start.isoformat(),
-                                             data.end.isoformat()).rsplit(":", 1)[1],
-        "type": "collection", "entry": [{"fullUrl": url, "resource": resource} for url, resource in entries],
-    }
+        ids = _Session(f"urn:uuid:{patient.id}", _urn("patient", data.patient_identifier, "session", session["id"]),
+                       session["started_at"])
+        resources += [_encounter(session, ids), *_joint_observations(session, ids, hand),
+                      *_tam_observation(session, ids), *_pain_observation(session, ids, notes.get(session["id"]))]
+    return Bundle(
+        id=_uuid("bundle", data.patient_identifier, data.start.isoformat(), data.end.isoformat()), type="collection",
+        entry=[BundleEntry(fullUrl=f"urn:uuid:{resource.id}", resource=resource) for resource in resources],
+    )
 
 
-def validate_bundle(bundle: dict[str, Any]) -> None:
-    """Raises pydantic's ValidationError if the bundle is not valid FHIR (R4B models)."""
-    from fhir.resources.R4B.bundle import Bundle
-
-    Bundle.model_validate(bundle)
+def _iso(value: Any) -> str:
+    """Dates and times as the other exports write them: UTC as +00:00, where the models' own JSON writes Z."""
+    if isinstance(value, date):
+        return value.isoformat()
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
 
 
 def write_fhir(data: ExportData, out: BinaryIO) -> None:
-    bundle = build_bundle(data)
-    validate_bundle(bundle)
-    out.write(json.dumps(bundle, sort_keys=True, indent=1, ensure_ascii=False, allow_nan=False).encode("utf-8") + b"\n")
+    document = build_bundle(data).model_dump(mode="python")
+    out.write(json.dumps(document, sort_keys=True, indent=1, ensure_ascii=False, allow_nan=False, default=_iso)
+              .encode("utf-8") + b"\n")

@@ -25,7 +25,7 @@ from matplotlib.patches import Patch  # noqa: E402
 
 from db.export.collect import ExportData  # noqa: E402
 from db.progress import PERIOD_END_SESSIONS, TAM_NORM_DEG, period_change  # noqa: E402
-from db.schedule import first_occurrence  # noqa: E402
+from db.schedule_rules import first_occurrence  # noqa: E402
 from protocols.records import JOINTS  # noqa: E402
 
 A4 = (8.27, 11.69)

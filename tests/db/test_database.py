@@ -12,7 +12,8 @@ from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
 from sqlalchemy import text
 
-from db.database import current_revisions, database_url, head_revision, open_database
+from db.database import current_revisions, head_revision, open_database
+from db.engine import database_url
 from db.errors import InvalidRecordError, NewerSchemaError
 from db.models import Base
 from db.store import add_patient, get_patient
@@ -80,7 +81,7 @@ def test_a_newer_schema_is_refused_and_left_untouched(database_url):
     engine.dispose()
     with pytest.raises(NewerSchemaError, match="9999_from_the_future.*newer exo-session"):
         open_database(database_url)
-    from db.database import create_record_engine
+    from db.engine import create_record_engine
 
     raw = create_record_engine(database_url)
     with raw.connect() as connection:
@@ -104,7 +105,8 @@ def test_the_fast_path_head_revision_is_alembic_s_head():
 def test_a_database_at_0001_upgrades_to_the_passphrase_column_keeping_its_clinicians(tmp_path):
     from alembic import command
 
-    from db.database import alembic_config, create_record_engine
+    from db.database import alembic_config
+    from db.engine import create_record_engine
     from db.store import get_clinician
 
     url = f"sqlite:///{tmp_path / 'old.db'}"
@@ -125,7 +127,7 @@ def test_a_locked_record_is_reported_after_one_wait_for_the_lock(tmp_path, monke
     """Each connection waits out the busy timeout (2 s) on a locked file: the user hears after one."""
     import sqlite3
 
-    from db import database
+    from db import engine as record_engine
     from db.errors import DatabaseUnavailableError
 
     path = tmp_path / "record.db"
@@ -135,8 +137,8 @@ def test_a_locked_record_is_reported_after_one_wait_for_the_lock(tmp_path, monke
     holder.execute("BEGIN EXCLUSIVE")
     holder.execute("UPDATE alembic_version SET version_num = version_num")
     connections = []
-    pragmas = database._sqlite_pragmas
-    monkeypatch.setattr(database, "_sqlite_pragmas", lambda *a: (connections.append(1), pragmas(*a)))
+    pragmas = record_engine._sqlite_pragmas
+    monkeypatch.setattr(record_engine, "_sqlite_pragmas", lambda *a: (connections.append(1), pragmas(*a)))
     try:
         with pytest.raises(DatabaseUnavailableError, match="locked by another program"):
             open_database(f"sqlite:///{path}")
@@ -231,6 +233,6 @@ def test_a_protocol_version_stored_by_another_program_between_our_look_and_our_i
 
 
 def create_engine_like(engine):
-    from db.database import create_record_engine
+    from db.engine import create_record_engine
 
     return create_record_engine(engine.url.render_as_string(hide_password=False))

@@ -10,13 +10,14 @@ from zoneinfo import ZoneInfo
 
 import matplotlib.pyplot as plt
 import pytest
+from fhir.resources.R4B.bundle import Bundle
 from pydantic import ValidationError
 
 from db.demo import DEMO_START, generate_demo
 from db.errors import InvalidRecordError, NotFoundError
 from db.export import FORMATS, export_patient, gather
 from db.export.collect import TABLE_COLUMNS, collect, date_shift
-from db.export.fhir import build_bundle, validate_bundle
+from db.export.fhir import build_bundle
 from db.export.report import report_pages
 from db.recorder import SessionRecorder
 from db.store import assign_protocol
@@ -71,7 +72,7 @@ def test_json_is_one_document_of_the_same_tables(demo, tmp_path):
 def test_the_fhir_bundle_validates_and_says_degrees_and_pain(demo, tmp_path):
     path = export_patient(demo, "demo-001", "fhir", tmp_path / "r.json", first=FIRST, last=LAST, now=NOW)
     bundle = json.loads(path.read_text())
-    validate_bundle(bundle)
+    Bundle.model_validate(bundle)  # R4B: the same as R4 for every element used
     resources = [e["resource"] for e in bundle["entry"]]
     kinds = [r["resourceType"] for r in resources]
     assert kinds[0] == "Patient" and kinds.count("Encounter") >= 5
@@ -85,17 +86,16 @@ def test_the_fhir_bundle_validates_and_says_degrees_and_pain(demo, tmp_path):
     assert all(r["subject"]["reference"] in urls for r in resources if "subject" in r)
 
 
-def test_an_invalid_bundle_is_caught(demo):
-    bundle = build_bundle(collect(demo, "demo-001", datetime(2026, 1, 4, tzinfo=timezone.utc),
-                                  datetime(2026, 1, 11, tzinfo=timezone.utc), now=NOW))
-    validate_bundle(bundle)
-    del bundle["entry"][1]["resource"]["status"]  # required in an Encounter
-    with pytest.raises(ValidationError, match="status"):
-        validate_bundle(bundle)
-    bundle["entry"][1]["resource"]["status"] = "finished"
-    bundle["entry"][2]["resource"]["valueQuantity"] = {"value": "ninety"}
-    with pytest.raises(ValidationError, match="valueQuantity"):
-        validate_bundle(bundle)
+@pytest.mark.parametrize("column, value, element", [
+    ("pain", "severe", "valueInteger"), ("started_at", "yesterday", r"Period\s+start"), ("ended_at", "later", r"Period\s+end"),
+])
+def test_a_value_that_is_not_fhir_stops_the_bundle_at_the_resource_that_holds_it(demo, column, value, element):
+    data = collect(demo, "demo-001", datetime(2026, 1, 4, tzinfo=timezone.utc), datetime(2026, 1, 11, tzinfo=timezone.utc),
+                   now=NOW)
+    build_bundle(data)
+    data.tables["sessions"][0][column] = value
+    with pytest.raises(ValidationError, match=element):
+        build_bundle(data)
 
 
 def test_deidentified_exports_drop_the_person_and_shift_dates_by_whole_weeks(demo, tmp_path):

@@ -19,9 +19,10 @@ from sqlalchemy import func, select
 
 import app.session_recording
 from app.cli import main
-from db import database, recorder as recorder_module
+from db import engine as record_engine, recorder as recorder_module
 from db.audit import record_session
-from db.database import open_database, translate_database_error
+from db.database import open_database
+from db.engine import translate_database_error
 from db.errors import DatabaseBusyError, RecordRefusedError
 from db.models import ComfortReport, SafetyEventRow, StepResult as StepRow, TherapySession
 from db.recorder import SessionRecorder
@@ -61,7 +62,7 @@ SAMPLES = 3000
 @pytest.fixture
 def record(tmp_path, monkeypatch):
     """A SQLite record with patient p-1, quick to find locked (100 ms), and its faults."""
-    monkeypatch.setattr(database, "SQLITE_BUSY_TIMEOUT_MS", 100)
+    monkeypatch.setattr(record_engine, "SQLITE_BUSY_TIMEOUT_MS", 100)
     monkeypatch.setattr(recorder_module, "FINISH_PATIENCE_S", 0.5, raising=False)
     path = tmp_path / "record.db"
     engine = open_database(f"sqlite:///{path}")

@@ -11,7 +11,8 @@ from db.audit import record_session
 from db.database import open_database
 from db.errors import DatabaseUnavailableError, InvalidRecordError, NotFoundError
 from db.models import AuditEntry, SafetyEventRow, SampleChunk, StepResult as StepRow, TherapySession
-from db.recorder import CHUNK_SAMPLES, SessionRecorder, sweep_unfinished_sessions
+from db.recorder import CHUNK_SAMPLES, SessionRecorder
+from db.session_end import sweep_unfinished_sessions
 from db.store import session_samples
 from protocols.records import SafetyAction, SafetyEvent, SessionStatus, StepResult
 

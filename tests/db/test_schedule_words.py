@@ -6,7 +6,7 @@ from zoneinfo import ZoneInfo
 
 import pytest
 
-from db.schedule import next_sessions, schedule_in_words, sessions_in_words
+from db.schedule_rules import next_sessions, schedule_in_words, sessions_in_words
 
 BERLIN = ZoneInfo("Europe/Berlin")
 THURSDAY = datetime(2026, 1, 8, tzinfo=BERLIN)

@@ -6,8 +6,8 @@ from hypothesis import assume
 from hypothesis import strategies as st
 
 from protocols import PHYSIOLOGICAL_LIMITS_DEG, POSE_DEFAULTS_DEG, POSES, Protocol, RangeLimits, Step
+from protocols.models import planned_duration_s
 from protocols.records import JOINTS
-from protocols.trajectory import planned_duration_s
 
 LONGEST_S = 3600.0
 

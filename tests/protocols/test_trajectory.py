@@ -9,8 +9,9 @@ import pytest
 from hypothesis import given, settings
 
 from protocols import RATE_HZ, Protocol, Step, build_trajectory, planned_duration_s, resolve_protocol, validate_protocol
+from protocols.models import MIN_JERK_PEAK_SPEED_FACTOR
 from protocols.records import JOINTS
-from protocols.trajectory import MIN_JERK_PEAK_SPEED_FACTOR, minimum_jerk
+from protocols.trajectory import minimum_jerk
 from tests.protocols.strategies import protocol_data
 from tests.protocols.test_models import EXAMPLE, changed
 

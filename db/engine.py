@@ -1,0 +1,125 @@
+"""The record's engine: where the record lives, SQLite's settings, a writer's transaction, and a
+driver's failure in one line.
+
+It imports nothing of db but the errors, so that opening the record (db/database.py), storing a
+session's writes (db/pending.py) and the spool files (db/spool.py) can all build on it.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import platformdirs
+from sqlalchemy import create_engine, event, text
+from sqlalchemy.engine import Connection, Engine, make_url
+from sqlalchemy.exc import ArgumentError, DataError, DBAPIError, IntegrityError
+
+from db.errors import DatabaseBusyError, DatabaseUnavailableError, InvalidRecordError, RecordError, RecordRefusedError
+
+DATA_DIR_ENV = "EXO_SESSION_DATA_DIR"
+DB_URL_ENV = "EXO_SESSION_DB"
+DB_FILE_NAME = "exo-session.db"
+#: How long a write waits for another writer before the database counts as locked.
+SQLITE_BUSY_TIMEOUT_MS = 2000
+#: PostgreSQL advisory lock keys ("exo" and a number): one program at a time migrates the schema
+#: or replays a spool. SQLite has one write lock for the whole file and needs no key.
+MIGRATION_LOCK_KEY = 0x65786F01
+SPOOL_LOCK_KEY = 0x65786F02
+
+
+def data_dir() -> Path:
+    """The platform's user data folder for exo-session, or EXO_SESSION_DATA_DIR."""
+    return Path(os.environ.get(DATA_DIR_ENV) or platformdirs.user_data_dir("exo-session", appauthor=False))
+
+
+def database_url(url: str | None = None) -> str:
+    """The URL to open: the one given, else EXO_SESSION_DB, else SQLite in the user data folder."""
+    if url:
+        return url
+    if os.environ.get(DB_URL_ENV):
+        return os.environ[DB_URL_ENV]
+    folder = data_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    return f"sqlite:///{folder / DB_FILE_NAME}"
+
+
+def describe(engine: Engine) -> str:
+    """How to name the database in a message: the file for SQLite, the URL without password otherwise."""
+    if engine.dialect.name == "sqlite":
+        return engine.url.database or ":memory:"
+    return engine.url.render_as_string(hide_password=True)
+
+
+def _sqlite_pragmas(dbapi_connection, connection_record) -> None:
+    """WAL (readers never block the recorder), enforced foreign keys, commits that survive power loss."""
+    cursor = dbapi_connection.cursor()
+    cursor.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
+    cursor.execute("PRAGMA page_size = 16384")  # takes effect only when the file is created: less slack around ~1 KB chunks
+    cursor.execute("PRAGMA journal_mode = WAL")
+    cursor.execute("PRAGMA foreign_keys = ON")
+    cursor.execute("PRAGMA synchronous = FULL")
+    cursor.close()
+
+
+def create_record_engine(url: str, *, make_folder: bool = False) -> Engine:
+    """An engine for `url`, with the SQLite settings attached when it is SQLite. No schema work.
+
+    A SQLite file's folder must exist (a mistyped path is refused), unless `make_folder`."""
+    try:
+        parsed = make_url(url)
+    except ArgumentError:
+        raise InvalidRecordError(f"--db {url!r}: not a database URL (e.g. sqlite:///path/to/file.db or postgresql+psycopg://host/db)") from None
+    if parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database != ":memory:":
+        folder = Path(parsed.database).expanduser().resolve().parent
+        if make_folder and not folder.exists():
+            folder.mkdir(parents=True)
+        if not folder.is_dir():
+            raise InvalidRecordError(f"--db {url}: folder {folder} does not exist")
+    try:
+        engine = create_engine(parsed)
+    except Exception as error:  # unknown dialect or driver
+        raise InvalidRecordError(f"--db {url}: {error}") from None
+    if engine.dialect.name == "sqlite":
+        event.listen(engine, "connect", _sqlite_pragmas)
+    return engine
+
+
+def begin_writing(connection: Connection, lock_key: int | None = None) -> None:
+    """Start this transaction as a writer; its first statement.
+
+    SQLite: BEGIN IMMEDIATE takes the file's one write lock now (waiting the busy timeout for
+    it), so a busy record is found before anything is done, and pysqlite's savepoints work
+    (they need a transaction begun by SQL). PostgreSQL: with `lock_key`, the transaction's
+    advisory lock of that key, so that one program at a time does that job.
+    """
+    if connection.dialect.name == "sqlite":
+        connection.exec_driver_sql("BEGIN IMMEDIATE")
+    elif lock_key is not None:
+        connection.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": lock_key})
+
+
+def database_error_text(error: DBAPIError) -> str:
+    """The driver's own words, first line only."""
+    return (str(error.orig) if error.orig else str(error)).strip().splitlines()[0]
+
+
+def translate_database_error(engine: Engine, error: DBAPIError) -> RecordError:
+    """One line for a driver failure: locked (exit 1; waiting may do), unwritable or unreachable
+    (exit 1), refused by a constraint (exit 1: a fault of ours, not the database's nor the
+    user's), or not a database at all (exit 2)."""
+    text = database_error_text(error)
+    translated = _translated(describe(engine), error, text)
+    translated.detail = text
+    return translated
+
+
+def _translated(where: str, error: DBAPIError, text: str) -> RecordError:
+    if isinstance(error, (IntegrityError, DataError)):
+        return RecordRefusedError(f"{where}: the record refused a write ({text}): a fault in exo-session, "
+                                  "please report it")
+    if "locked" in text or "busy" in text:
+        return DatabaseBusyError(f"{where}: the database is locked by another program; try again when it has finished")
+    if "not a database" in text or "malformed" in text:
+        return InvalidRecordError(f"{where}: not an exo-session database ({text})")
+    return DatabaseUnavailableError(f"{where}: cannot use the database: {text}")
