@@ -9,47 +9,20 @@ comfort reports (tests/app/test_patient_app.py checks that).
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+import time
 from datetime import datetime, timezone
 
 from textual.app import App
-from textual.message import Message
 
 from app import exit_codes
 from app.loop_tuning import tune_for_the_control_loop
+from app.tui.components.home import HomeScreen
+from app.tui.handles import Now, PatientHandle
 from app.tui.live_session import (
-    UNATTENDED_FINISH_S, ClockFactory, FinishedSession, LiveSession, RigFactory, clock_factory_for,
-    simulated_rig_factory,
+    UNATTENDED_FINISH_S, ClockFactory, LiveSession, RigFactory, clock_factory_for, simulated_rig_factory,
 )
 from app.tui.settings import AppSettings
 from app.tui.terminal_watch import TerminalWatch
-from protocols.records import SafetyEvent
-
-Now = Callable[[], datetime]
-
-
-class SafetyEventPosted(Message):
-    """A supervisor event, posted from the control thread by the UI's session sink."""
-
-    def __init__(self, event: SafetyEvent) -> None:
-        super().__init__()
-        self.event = event
-
-
-class SessionFinished(Message):
-    """The session's worker thread is done: the outcome and the recorded session's id."""
-
-    def __init__(self, finished: FinishedSession) -> None:
-        super().__init__()
-        self.finished = finished
-
-
-class SessionFailed(Message):
-    """The session's worker thread failed (e.g. the record could not be written): one line."""
-
-    def __init__(self, problem: str) -> None:
-        super().__init__()
-        self.problem = problem
 
 
 class PatientApp(App):
@@ -61,21 +34,20 @@ class PatientApp(App):
                  clock_factory: ClockFactory, now: Now) -> None:
         super().__init__()
         self.settings = settings
-        self.engine = engine
-        self.patient_id = patient_id
-        self.rig_factory = rig_factory
-        self.clock_factory = clock_factory
-        self.now = now
+        self.handle = PatientHandle(engine, patient_id, now, rig_factory, clock_factory, settings.rig,
+                                    self._keep_session)
         self.animation_level = "none"
         self.ready_at: float | None = None
         self.live_session: LiveSession | None = None  # the session screen's, once one starts
 
     def on_mount(self) -> None:
-        from app.tui.components.home import HomeScreen
-
         if not self.is_headless:  # a test's app has no terminal to lose
             TerminalWatch(self._terminal_lost).start()
-        self.push_screen(HomeScreen())
+        self.push_screen(HomeScreen(self.handle))
+
+    def _keep_session(self, live: LiveSession) -> None:
+        """The session screen's session, before it moves: stopped here if the terminal goes away."""
+        self.live_session = live
 
     def _terminal_lost(self, why: str) -> None:
         """From the terminal watch's thread (the UI's may be stuck on the dead terminal): a running
@@ -91,8 +63,6 @@ class PatientApp(App):
             live.done.wait(UNATTENDED_FINISH_S)
 
     def on_ready(self) -> None:
-        import time
-
         self.ready_at = time.time()  # the first screen is painted (bench/patient_app_start.py)
         self.run_worker(_load_the_driver, name="preload", thread=True)
         tune_for_the_control_loop()

@@ -40,7 +40,7 @@ def test_make_runs_arguments_open_the_patient_app_and_make_the_demo_folder(capsy
     database = tmp_path / "not-yet" / "exo-session.db"
     code, _, err = run_cli(capsys, "--db", f"sqlite:///{database}", "--demo", *RUN_ARGS)
     assert code == 0, err
-    assert [app.patient_id for app in app_runs] == ["demo-001"]
+    assert [app.handle.patient_id for app in app_runs] == ["demo-001"]
     assert database.is_file()
     assert [p.identifier for p in list_patients(open_database(f"sqlite:///{database}"))] == ["demo-001"]
 

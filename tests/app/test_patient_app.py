@@ -340,7 +340,9 @@ async def test_history_gives_each_joints_change_as_the_therapists_review_does(de
 # -- nothing in the patient app can change a protocol or a limit -------------------------------
 
 PATIENT_MODULES = ["app/tui/patient_app.py", "app/tui/patient_data.py", "app/tui/live_session.py",
-                   *[f"app/tui/components/{name}.py" for name in ("home", "session", "comfort", "summary", "history", "keys")]]
+                   "app/tui/handles.py", "app/tui/messages.py",
+                   *[f"app/tui/components/{name}.py"
+                     for name in ("home", "session_screen", "comfort", "summary", "history", "keys")]]
 WRITES = {"store_protocol_version", "assign_protocol", "update_patient", "add_patient", "protocol_to_toml",
           "set_clinician_passphrase_hash", "add_clinician", "ProtocolEditor", "AssignPane"}
 PATIENT_ACTIONS = {"start", "history", "app.quit", "stop", "pause", "continue", "end", "note", "save", "home", "back"}

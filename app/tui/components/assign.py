@@ -16,7 +16,8 @@ from textual.widgets import Button, Input, Label, OptionList, Select, Static
 from textual.widgets.option_list import Option
 
 from app.tui.components.patients import prescription_lines
-from app.tui.therapist_app import AssignmentsChanged
+from app.tui.handles import ClinicHandle
+from app.tui.messages import AssignmentsChanged
 from protocols import list_builtin_protocols, load_builtin_protocol
 
 CUSTOM = "custom"
@@ -31,8 +32,9 @@ PRESETS = [
 
 
 class AssignPane(Vertical):
-    def __init__(self) -> None:
+    def __init__(self, handle: ClinicHandle) -> None:
         super().__init__(classes="form")
+        self.handle = handle
         self.patient: str | None = None
 
     def compose(self) -> ComposeResult:
@@ -68,7 +70,7 @@ class AssignPane(Vertical):
         yield Static(id="a-status", classes="status")
 
     def on_mount(self) -> None:
-        self._set_zone(self.app.settings.timezone)
+        self._set_zone(self.handle.timezone)
         self.reload_versions()
 
     def _set_zone(self, zone_name: str) -> None:
@@ -87,15 +89,15 @@ class AssignPane(Vertical):
         try:
             zone = check_timezone(self.query_one("#a-timezone", Input).value.strip())
         except RecordError:
-            zone = ZoneInfo(self.app.settings.timezone)
-        return self.app.now().astimezone(zone).date()
+            zone = ZoneInfo(self.handle.timezone)
+        return self.handle.now().astimezone(zone).date()
 
     def reload_versions(self) -> None:
         """Every stored version, and each built-in one not stored yet (stored when assigned)."""
         from db import protocol_versions
         from db.store import content_sha256
 
-        stored = protocol_versions(self.app.engine)
+        stored = protocol_versions(self.handle.engine)
         choices = [(f"{v.name} v{v.version}", v.id) for v in stored]
         digests = {v.content_sha256 for v in stored}
         for name in list_builtin_protocols():
@@ -112,20 +114,20 @@ class AssignPane(Vertical):
         from db import get_patient
 
         self.patient = identifier
-        patient = get_patient(self.app.engine, identifier)
+        patient = get_patient(self.handle.engine, identifier)
         self.query_one("#a-patient", Static).update(f"Prescriptions of {patient.name} ({identifier})")
         self._status("")
         assignments = self.reload_prescriptions()
-        self._set_zone(assignments[-1].timezone if assignments else self.app.settings.timezone)  # the clinic's: a first
+        self._set_zone(assignments[-1].timezone if assignments else self.handle.timezone)  # the clinic's: a first
 
     def reload_prescriptions(self) -> list:
         """List the patient's prescriptions in force; return all their assignments, oldest first."""
         from db import patient_assignments
 
-        now = self.app.now()
+        now = self.handle.now()
         prescriptions = self.query_one("#a-prescriptions", OptionList)
         prescriptions.clear_options()
-        assignments = patient_assignments(self.app.engine, self.patient)
+        assignments = patient_assignments(self.handle.engine, self.patient)
         in_force = [a for a in assignments if a.ends_at is None or a.ends_at > now]
         prescriptions.add_options(Option(f"#{a.id} {prescription_lines(a, now).strip()}", id=str(a.id))
                                   for a in in_force)
@@ -146,12 +148,12 @@ class AssignPane(Vertical):
     def _say_schedule(self) -> None:
         """The form's schedule in words, as it will be stored, or what is wrong with it."""
         from db.errors import RecordError
-        from db.schedule import next_sessions, schedule_in_words, sessions_in_words
+        from db.schedule_rules import next_sessions, schedule_in_words, sessions_in_words
 
         words = self.query_one("#a-words", Static)
         try:
             rule, starts, ends, zone_name = self._schedule()
-            upcoming = next_sessions(rule, starts, ends, zone_name, max(starts, self.app.now()))
+            upcoming = next_sessions(rule, starts, ends, zone_name, max(starts, self.handle.now()))
         except (ValueError, RecordError) as problem:
             words.update(str(problem))
             return
@@ -161,7 +163,7 @@ class AssignPane(Vertical):
         """(rule, start, end, zone) from the form; ValueError or RecordError naming the field."""
         from zoneinfo import ZoneInfo
 
-        from db.schedule import parse_rule
+        from db.schedule_rules import parse_rule
         from db.store import check_timezone
 
         zone_name = self.query_one("#a-timezone", Input).value.strip()
@@ -182,7 +184,7 @@ class AssignPane(Vertical):
 
         if event.option.id is None:
             return
-        with record_session(self.app.engine) as orm:
+        with record_session(self.handle.engine) as orm:
             chosen = orm.get(Assignment, int(event.option.id))
         self.query_one("#a-version", Select).value = chosen.protocol_version_id
         rules = [rule for _, rule in PRESETS]
@@ -215,7 +217,7 @@ class AssignPane(Vertical):
 
     def end(self) -> None:
         from db.errors import RecordError
-        from db.schedule import day_in_words
+        from db.schedule_rules import day_in_words
         from db import end_assignment
 
         assignment = self._chosen()
@@ -223,7 +225,7 @@ class AssignPane(Vertical):
             return
         try:
             day = _day(self.query_one("#a-end-day", Input).value, "First day without it")
-            end_assignment(self.app.engine, assignment, day, actor=self.app.clinician, now=self.app.now())
+            end_assignment(self.handle.engine, assignment, day, actor=self.handle.clinician, now=self.handle.now())
         except (ValueError, RecordError) as problem:
             self._status(str(problem))
             return
@@ -232,7 +234,7 @@ class AssignPane(Vertical):
 
     def change(self) -> None:
         from db.errors import RecordError
-        from db.schedule import day_in_words
+        from db.schedule_rules import day_in_words
         from db import change_assignment
 
         assignment = self._chosen()
@@ -245,9 +247,9 @@ class AssignPane(Vertical):
                 raise ValueError(f"First day: a change starts on a new day, {tomorrow.isoformat()} or later "
                                  "(End stops a prescription today)")
             version = self._version()
-            row = change_assignment(self.app.engine, assignment, version, rule, starts, ends, zone_name,
-                                    clinician_identifier=self.app.clinician, actor=self.app.clinician,
-                                    now=self.app.now())
+            row = change_assignment(self.handle.engine, assignment, version, rule, starts, ends, zone_name,
+                                    clinician_identifier=self.handle.clinician, actor=self.handle.clinician,
+                                    now=self.handle.now())
         except (ValueError, RecordError) as problem:
             self._status(str(problem))
             return
@@ -264,8 +266,8 @@ class AssignPane(Vertical):
         try:
             rule, starts, ends, zone_name = self._schedule()
             version = self._version()
-            row = assign_protocol(self.app.engine, self.patient, version, rule, starts, ends, zone_name,
-                                  clinician_identifier=self.app.clinician, actor=self.app.clinician)
+            row = assign_protocol(self.handle.engine, self.patient, version, rule, starts, ends, zone_name,
+                                  clinician_identifier=self.handle.clinician, actor=self.handle.clinician)
         except (ValueError, RecordError) as problem:
             self._status(str(problem))
             return
@@ -280,8 +282,8 @@ class AssignPane(Vertical):
             raise ValueError("Protocol version: choose one")
         if isinstance(chosen, str) and chosen.startswith(BUILT_IN):
             protocol = load_builtin_protocol(chosen.removeprefix(BUILT_IN))
-            return store_protocol_version(self.app.engine, protocol.name, protocol.version, _content(protocol),
-                                          actor=self.app.clinician).id
+            return store_protocol_version(self.handle.engine, protocol.name, protocol.version, _content(protocol),
+                                          actor=self.handle.clinician).id
         return chosen
 
 

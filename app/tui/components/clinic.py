@@ -16,7 +16,8 @@ from app.tui.components.assign import AssignPane
 from app.tui.components.patients import PatientsPane
 from app.tui.components.protocol_editor import ProtocolEditor
 from app.tui.components.review import ReviewPane
-from app.tui.therapist_app import AssignmentsChanged, PatientChosen, ProtocolSaved
+from app.tui.handles import ClinicHandle
+from app.tui.messages import AssignmentsChanged, PatientChosen, ProtocolSaved
 
 PANES: dict[str, type[Widget]] = {"patients": PatientsPane, "protocols": ProtocolEditor, "assign": AssignPane,
                                   "review": ReviewPane}
@@ -37,17 +38,21 @@ class ClinicScreen(Screen):
         Binding("escape", "in_tab('review', 'cancel_export')", "Cancel export"),
     ]
 
+    def __init__(self, handle: ClinicHandle) -> None:
+        super().__init__()
+        self.handle = handle
+
     def compose(self) -> ComposeResult:
         yield Header()
         with TabbedContent(initial="patients"):
             with TabPane("Patients (F1)", id="patients"):
-                yield PatientsPane()
+                yield PatientsPane(self.handle)
             with TabPane("Protocol editor (F2)", id="protocols"):
-                yield ProtocolEditor()
+                yield ProtocolEditor(self.handle)
             with TabPane("Assign (F3)", id="assign"):
-                yield AssignPane()
+                yield AssignPane(self.handle)
             with TabPane("Review (F4)", id="review"):
-                yield ReviewPane()
+                yield ReviewPane(self.handle)
         yield Footer()
 
     def action_tab(self, tab: str) -> None:

@@ -10,6 +10,8 @@ from textual.screen import Screen
 from textual.widgets import Input, Static
 
 from app.tui.components.keys import KeyBar
+from app.tui.components.summary import COMFORT_KEPT, COMFORT_NOT_SAVED, SummaryScreen
+from app.tui.handles import PatientHandle
 from app.tui.live_session import FinishedSession
 from protocols import Protocol
 
@@ -26,8 +28,9 @@ class ComfortScreen(Screen):
         Binding("enter", "save", "Save", show=False),
     ]
 
-    def __init__(self, finished: FinishedSession, protocol: Protocol) -> None:
+    def __init__(self, finished: FinishedSession, protocol: Protocol, handle: PatientHandle) -> None:
         super().__init__()
+        self.handle = handle
         self.finished = finished
         self.protocol = protocol
         self.pain: int | None = None
@@ -83,12 +86,10 @@ class ComfortScreen(Screen):
             return
         from db import RecordError, record_comfort
 
-        from app.tui.components.summary import COMFORT_KEPT, COMFORT_NOT_SAVED, SummaryScreen
-
         note = self.query_one("#note", Input).value.strip() or None
         try:
-            stored = record_comfort(self.app.engine, self.finished.session_id, self.pain, note,
-                                    actor=f"patient {self.app.patient_id}")
+            stored = record_comfort(self.handle.engine, self.finished.session_id, self.pain, note,
+                                    actor=f"patient {self.handle.patient_id}")
         except RecordError:  # neither the record nor a spool file could take it: the patient must know
             comfort_note = COMFORT_NOT_SAVED
         else:

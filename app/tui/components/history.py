@@ -10,6 +10,7 @@ from textual.screen import Screen
 from textual.widgets import DataTable, Static
 
 from app.tui.components.keys import KeyBar
+from app.tui.handles import PatientHandle
 from app.tui.patient_data import history_rows
 from app.tui.text_charts import bar_row
 from protocols.records import JOINTS
@@ -42,6 +43,10 @@ def rom_chart(sessions) -> Text:
 class HistoryScreen(Screen):
     BINDINGS = [Binding("b", "back", "Back", show=False), Binding("escape", "back", "Back", show=False)]
 
+    def __init__(self, handle: PatientHandle) -> None:
+        super().__init__()
+        self.handle = handle
+
     def compose(self) -> ComposeResult:
         with Vertical(id="history"):
             yield Static(Text("Your sessions", style="bold bright_white"), classes="title")
@@ -50,7 +55,7 @@ class HistoryScreen(Screen):
         yield KeyBar([("↑ ↓", "Scroll"), ("B", "Back")], id="keys")
 
     def on_mount(self) -> None:
-        rows, sessions = history_rows(self.app.engine, self.app.patient_id, self.app.now())
+        rows, sessions = history_rows(self.handle.engine, self.handle.patient_id, self.handle.now())
         self.query_one("#chart", Static).update(rom_chart(sessions))
         table = self.query_one("#sessions", DataTable)
         table.add_columns("When", "How it ended", "Minutes", "Knuckle", "Middle", "Tip", "Pain")

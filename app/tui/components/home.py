@@ -9,8 +9,13 @@ from textual.containers import Vertical
 from textual.screen import Screen
 from textual.widgets import Static
 
+from app.tui.components.history import HistoryScreen
 from app.tui.components.keys import KeyBar
+from app.tui.components.session_screen import SessionScreen, UiSink
+from app.tui.handles import PatientHandle
+from app.tui.live_session import LiveSession
 from app.tui.patient_data import HomeData, home_data
+from db.errors import RecordError
 
 STATE_STYLE = {"done": ("done  ✓", "bold bright_green"), "due": ("to do", "bold bright_yellow"),
                "overdue": ("missed", "bold bright_red")}
@@ -29,6 +34,10 @@ class HomeScreen(Screen):
         Binding("q", "app.quit", "Quit", show=False),
     ]
 
+    def __init__(self, handle: PatientHandle) -> None:
+        super().__init__()
+        self.handle = handle
+
     def compose(self) -> ComposeResult:
         with Vertical(id="home"):
             yield Static(id="greeting", classes="title")
@@ -45,7 +54,7 @@ class HomeScreen(Screen):
         self.reload()
 
     def reload(self) -> None:
-        self.data = home_data(self.app.engine, self.app.patient_id, self.app.now())
+        self.data = home_data(self.handle.engine, self.handle.patient_id, self.handle.now())
         self.query_one("#greeting", Static).update(self._greeting())
         self.query_one("#today", Static).update(self._today(self.data))
         self.query_one("#last", Static).update(self._last(self.data))
@@ -108,19 +117,16 @@ class HomeScreen(Screen):
         return text
 
     def action_start(self) -> None:
-        from app.tui.components.session_screen import SessionScreen, UiSink
-        from app.tui.live_session import LiveSession
-        from db.errors import RecordError
-        from exo_driver.runtime.executor import SessionRefused
+        from exo_driver.runtime.executor import SessionRefused  # scipy: not at the app's start
 
         upcoming = self.data.next
         if upcoming.protocol is None:
             self.app.bell()
             return
-        app, sink = self.app, UiSink()
+        handle, sink = self.handle, UiSink()
         try:
-            live = LiveSession(upcoming.protocol, app.rig_factory, app.clock_factory, [sink], app.engine,
-                               app.patient_id, upcoming.scheduled_at, app.settings.rig)
+            live = LiveSession(upcoming.protocol, handle.rig_factory, handle.clock_factory, [sink], handle.engine,
+                               handle.patient_id, upcoming.scheduled_at, handle.rig_name)
         except SessionRefused as refused:
             self._show_problem(f"This exercise cannot start on your finger as prescribed ({refused}). "
                                "Please call your therapist.")
@@ -128,7 +134,7 @@ class HomeScreen(Screen):
         except RecordError as error:
             self._show_problem(f"The session cannot be recorded: {error}. Please call your therapist.")
             return
-        app.push_screen(SessionScreen(live, sink))
+        self.app.push_screen(SessionScreen(live, sink, handle))
 
     def _show_problem(self, problem: str) -> None:
         widget = self.query_one("#problem", Static)
@@ -136,6 +142,4 @@ class HomeScreen(Screen):
         widget.display = True
 
     def action_history(self) -> None:
-        from app.tui.components.history import HistoryScreen
-
-        self.app.push_screen(HistoryScreen())
+        self.app.push_screen(HistoryScreen(self.handle))

@@ -2,22 +2,33 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from textual.app import ComposeResult
 from textual.containers import Vertical
 from textual.screen import Screen
 from textual.widgets import Button, Footer, Input, Label, Static
 
+from app.tui.messages import LoggedIn
 from app.tui.passphrase import MIN_LENGTH, check_new_passphrase, hash_passphrase, verify_passphrase
-from app.tui.therapist_app import LoggedIn
+
+if TYPE_CHECKING:  # SQLAlchemy is loaded when the record opens, not by importing the apps
+    from sqlalchemy.engine import Engine
 
 
 class LoginScreen(Screen):
+    def __init__(self, engine: Engine, suggested_clinician: str | None) -> None:
+        """`suggested_clinician`: the ID the form starts with (from the settings), if any."""
+        super().__init__()
+        self.engine = engine
+        self.suggested_clinician = suggested_clinician
+
     def compose(self) -> ComposeResult:
         from db import list_clinicians
 
-        clinicians = [c for c in list_clinicians(self.app.engine) if c.passphrase_hash]
+        clinicians = [c for c in list_clinicians(self.engine) if c.passphrase_hash]
         self.first_run = not clinicians
-        wanted = self.app.settings.clinician or (clinicians[0].identifier if len(clinicians) == 1 else "")
+        wanted = self.suggested_clinician or (clinicians[0].identifier if len(clinicians) == 1 else "")
         with Vertical(id="login"):
             if self.first_run:
                 yield Static("First start: set the clinician's passphrase", classes="title")
@@ -69,7 +80,7 @@ class LoginScreen(Screen):
             self._set_first_passphrase(identifier, passphrase)
             return
         try:
-            stored = get_clinician(self.app.engine, identifier).passphrase_hash
+            stored = get_clinician(self.engine, identifier).passphrase_hash
         except NotFoundError:
             stored = None
         if not verify_passphrase(passphrase, stored):
@@ -88,9 +99,9 @@ class LoginScreen(Screen):
             self._error(f"Passphrase: {problem}.")
             return
         try:
-            if identifier not in {c.identifier for c in list_clinicians(self.app.engine)}:
-                add_clinician(self.app.engine, identifier, name, actor=identifier)
-            set_clinician_passphrase_hash(self.app.engine, identifier, hash_passphrase(passphrase), actor=identifier)
+            if identifier not in {c.identifier for c in list_clinicians(self.engine)}:
+                add_clinician(self.engine, identifier, name, actor=identifier)
+            set_clinician_passphrase_hash(self.engine, identifier, hash_passphrase(passphrase), actor=identifier)
         except RecordError as error:
             self._error(str(error))
             return

@@ -10,15 +10,17 @@ from textual.app import ComposeResult
 from textual.containers import Horizontal, Vertical
 from textual.widgets import Button, DataTable, Input, Label, Select, Static
 
-from app.tui.therapist_app import PatientChosen
+from app.tui.handles import ClinicHandle
+from app.tui.messages import PatientChosen
 
 HAND_CHOICES = [("left", "left"), ("right", "right")]
 TEXT_FIELDS = ("#p-id", "#p-name", "#p-birth", "#p-notes")
 
 
 class PatientsPane(Horizontal):
-    def __init__(self) -> None:
+    def __init__(self, handle: ClinicHandle) -> None:
         super().__init__()
+        self.handle = handle
         self.editing: str | None = None  # the patient the form edits; None: a new one
         self.chosen: str | None = None  # the patient selected in the list, whom the other tabs show
 
@@ -55,7 +57,7 @@ class PatientsPane(Horizontal):
 
         table = self.query_one("#patients-table", DataTable)
         table.clear()
-        engine = self.app.engine
+        engine = self.handle.engine
         for patient in list_patients(engine):
             table.add_row(patient.identifier, patient.name, patient.birth_date.isoformat() if patient.birth_date else "—",
                           patient.affected_hand or "—", str(len(patient_sessions(engine, patient.identifier))),
@@ -87,7 +89,7 @@ class PatientsPane(Horizontal):
         """The form edits `identifier`; the other tabs work on it."""
         from db import get_patient
 
-        patient = get_patient(self.app.engine, identifier)
+        patient = get_patient(self.handle.engine, identifier)
         self.editing = self.chosen = identifier
         self.query_one("#p-id", Input).value = patient.identifier
         self.query_one("#p-id", Input).disabled = True
@@ -105,11 +107,11 @@ class PatientsPane(Horizontal):
         """The chosen patient's prescriptions in force, in words, with the sessions due next."""
         from db import get_patient, patient_assignments
 
-        now = self.app.now()
-        lines = [prescription_lines(a, now) for a in patient_assignments(self.app.engine, self.chosen)
+        now = self.handle.now()
+        lines = [prescription_lines(a, now) for a in patient_assignments(self.handle.engine, self.chosen)
                  if a.ends_at is None or a.ends_at > now]
         self.query_one("#patient-detail", Static).update(
-            f"{get_patient(self.app.engine, self.chosen).name}: prescriptions in force\n"
+            f"{get_patient(self.handle.engine, self.chosen).name}: prescriptions in force\n"
             + ("\n".join(lines) or "  none (assign one on the Assign tab, F3)"))
 
     def _form(self) -> dict:
@@ -143,9 +145,9 @@ class PatientsPane(Horizontal):
         identifier = self.query_one("#p-id", Input).value.strip() if adding else self.editing
         try:
             if adding:
-                add_patient(self.app.engine, identifier, **form, actor=self.app.clinician)
+                add_patient(self.handle.engine, identifier, **form, actor=self.handle.clinician)
             else:
-                update_patient(self.app.engine, identifier, **form, actor=self.app.clinician)
+                update_patient(self.handle.engine, identifier, **form, actor=self.handle.clinician)
         except RecordError as error:
             status.update(str(error))
             return
@@ -156,7 +158,7 @@ class PatientsPane(Horizontal):
 
 def prescription_lines(assignment, now) -> str:
     """ "  tendon-glide-standard v1: 3 times a day at …, Europe/Berlin" and its next sessions."""
-    from db.schedule import next_sessions, schedule_in_words, sessions_in_words
+    from db.schedule_rules import next_sessions, schedule_in_words, sessions_in_words
 
     version = assignment.protocol_version
     rule = (assignment.rrule, assignment.starts_at, assignment.ends_at, assignment.timezone)

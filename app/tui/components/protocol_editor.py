@@ -18,8 +18,9 @@ from textual.widgets import Button, DataTable, Input, Label, Select, Static
 
 from app.tui.components.confirm import Confirm
 from app.tui.components.protocol_words import FIELD_LABELS, FIELDS, message_in_words, problem_in_words
+from app.tui.handles import ClinicHandle
+from app.tui.messages import ProtocolSaved
 from app.tui.text_charts import trajectory_plot
-from app.tui.therapist_app import ProtocolSaved
 from protocols import (
     POSE_DEFAULTS_DEG, POSES, Protocol, ProtocolError, list_builtin_protocols, load_builtin_protocol,
     validate_protocol,
@@ -46,8 +47,9 @@ def shown(value) -> str:
 
 
 class ProtocolEditor(VerticalScroll):
-    def __init__(self) -> None:
+    def __init__(self, handle: ClinicHandle) -> None:
         super().__init__()
+        self.handle = handle
         self.steps: list[dict] = []
         self.valid: Protocol | None = None
         self.source: str | None = None  # the protocol "Start from" loaded
@@ -116,7 +118,7 @@ class ProtocolEditor(VerticalScroll):
     def reload_sources(self) -> None:
         from db import protocol_versions
 
-        names = sorted(set(list_builtin_protocols()) | {v.name for v in protocol_versions(self.app.engine)})
+        names = sorted(set(list_builtin_protocols()) | {v.name for v in protocol_versions(self.handle.engine)})
         source = self.query_one("#e-source", Select)
         with self.prevent(Select.Changed):  # set_options empties the choice: put back the one shown
             source.set_options([(n, n) for n in names])
@@ -128,7 +130,7 @@ class ProtocolEditor(VerticalScroll):
     def _latest(self, name: str) -> dict:
         from db import protocol_versions
 
-        stored = protocol_versions(self.app.engine, name)
+        stored = protocol_versions(self.handle.engine, name)
         for version in reversed(stored):
             try:
                 return validate_protocol(version.content, f"{name} v{version.version}").model_dump(mode="json")
@@ -139,7 +141,7 @@ class ProtocolEditor(VerticalScroll):
     def next_version(self, name: str) -> int:
         from db import protocol_versions
 
-        highest = max((v.version for v in protocol_versions(self.app.engine, name)), default=0)
+        highest = max((v.version for v in protocol_versions(self.handle.engine, name)), default=0)
         if name in list_builtin_protocols():
             highest = max(highest, load_builtin_protocol(name).version)
         return highest + 1
@@ -326,8 +328,8 @@ class ProtocolEditor(VerticalScroll):
             status.update("Not saved: mend the field marked in red first.")
             return
         try:
-            row = store_protocol_version(self.app.engine, protocol.name, protocol.version,
-                                         json.loads(protocol.model_dump_json()), actor=self.app.clinician)
+            row = store_protocol_version(self.handle.engine, protocol.name, protocol.version,
+                                         json.loads(protocol.model_dump_json()), actor=self.handle.clinician)
         except RecordError as error:
             status.update(f"Not saved: {error}")
             return

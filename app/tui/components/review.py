@@ -16,8 +16,9 @@ from textual.widgets import Button, DataTable, Input, ProgressBar, Select, Stati
 from textual.worker import get_current_worker
 
 from app.tui.components.confirm import Confirm
+from app.tui.handles import ClinicHandle
+from app.tui.messages import ExportFinished, ExportProgress
 from app.tui.text_charts import bar_row
-from app.tui.therapist_app import ExportFinished, ExportProgress
 from protocols.records import JOINTS
 
 FORMATS = [("PDF report", "report"), ("CSV tables (zip)", "csv"), ("JSON", "json"), ("FHIR R4 bundle", "fhir"),
@@ -33,8 +34,9 @@ class ExportCancelled(Exception):
 
 
 class ReviewPane(Vertical):
-    def __init__(self) -> None:
+    def __init__(self, handle: ClinicHandle) -> None:
         super().__init__()
+        self.handle = handle
         self.patient: str | None = None
         self.exporting = False
 
@@ -60,10 +62,10 @@ class ReviewPane(Vertical):
         from db.schedule import patient_zone
 
         self.patient = identifier
-        patient = get_patient(self.app.engine, identifier)
-        zone = patient_zone(self.app.engine, identifier)
-        progress = patient_progress(self.app.engine, identifier, datetime(1970, 1, 1, tzinfo=timezone.utc),
-                                    self.app.now() + timedelta(days=1), now=self.app.now())
+        patient = get_patient(self.handle.engine, identifier)
+        zone = patient_zone(self.handle.engine, identifier)
+        progress = patient_progress(self.handle.engine, identifier, datetime(1970, 1, 1, tzinfo=timezone.utc),
+                                    self.handle.now() + timedelta(days=1), now=self.handle.now())
         self.sessions = progress.sessions
         adherence = progress.adherence
         self.query_one("#r-patient", Static).update(
@@ -80,7 +82,7 @@ class ReviewPane(Vertical):
                           "—" if s.tracking_error_deg is None else f"{s.tracking_error_deg:.1f}",
                           "—" if s.pain is None else str(s.pain), key=str(s.session_id))
         suffix = SUFFIX[self.query_one("#r-format", Select).value]
-        self.query_one("#r-path", Input).value = str(self.app.export_dir / f"{identifier}{suffix}")
+        self.query_one("#r-path", Input).value = str(self.handle.export_dir / f"{identifier}{suffix}")
         self.query_one("#r-events", Static).update(NO_SESSION_CHOSEN if progress.sessions else NO_SESSIONS)
         if not self.exporting:
             self.query_one("#r-status", Static).update("")
@@ -119,7 +121,7 @@ class ReviewPane(Vertical):
         from db.models import ComfortReport, SafetyEventRow
 
         session_id = int(event.row_key.value)
-        with record_session(self.app.engine) as orm:
+        with record_session(self.handle.engine) as orm:
             events = list(orm.scalars(select(SafetyEventRow).where(SafetyEventRow.session_id == session_id)
                                       .order_by(SafetyEventRow.t_s)))
             comfort = orm.scalar(select(ComfortReport).where(ComfortReport.session_id == session_id))
@@ -185,7 +187,8 @@ class ReviewPane(Vertical):
             self.post_message(ExportProgress(done, total))
 
         try:
-            written = export_patient(self.app.engine, identifier, fmt, path, now=self.app.now(), progress=progress)
+            written = export_patient(self.handle.engine, identifier, fmt, path, now=self.handle.now(),
+                                     progress=progress)
         except ExportCancelled:
             self.post_message(ExportFinished(None, "Export cancelled; nothing was written."))
         except (RecordError, OSError) as error:

@@ -17,12 +17,15 @@ from textual.containers import Horizontal, Vertical
 from textual.screen import Screen
 from textual.widgets import ProgressBar, Static
 
+from app.loop_tuning import freeze_garbage, loop_priority
+from app.tui.components.comfort import ComfortScreen
 from app.tui.components.keys import KeyBar
+from app.tui.components.summary import SummaryScreen
 from app.tui.guidance import UNTOLD_WARNINGS, guidance_for, plain_words
 from app.tui.hand_art import POSE_HINTS, pose_art, pose_title
-from app.loop_tuning import freeze_garbage, loop_priority
-from app.tui.patient_app import SafetyEventPosted, SessionFailed, SessionFinished
+from app.tui.handles import PatientHandle
 from app.tui.live_session import LiveSession, SessionView
+from app.tui.messages import SafetyEventPosted, SessionFailed, SessionFinished
 from protocols.records import JOINTS, SafetyAction, SafetyEvent
 
 REFRESH_HZ = 25
@@ -84,8 +87,9 @@ class SessionScreen(Screen):
         Binding("enter", "home", "Home", show=False),
     ]
 
-    def __init__(self, live: LiveSession, sink: UiSink) -> None:
+    def __init__(self, live: LiveSession, sink: UiSink, handle: PatientHandle) -> None:
         super().__init__()
+        self.handle = handle
         self.live = live
         self.executor = live.executor
         sink.target = self
@@ -115,7 +119,7 @@ class SessionScreen(Screen):
             yield KeyBar([], id="session-keys")
 
     def on_mount(self) -> None:
-        self.app.live_session = self.live  # the app stops it if the terminal goes away
+        self.handle.keep_session(self.live)  # the app stops it if the terminal goes away
         self.query_one("#trip").display = False
         self.refresh_view()
         self.set_interval(1 / REFRESH_HZ, self.refresh_view)
@@ -184,15 +188,12 @@ class SessionScreen(Screen):
         self.refresh_view()
 
     def on_session_finished(self, message: SessionFinished) -> None:
-        from app.tui.components.comfort import ComfortScreen
-        from app.tui.components.summary import SummaryScreen
-
         self.finished = True
         finished = message.finished
         if finished.record_note is not None:  # the record was busy or failed: said over the comfort question
             self.app.notify(finished.record_note, title="Your session", severity="warning", timeout=RECORD_NOTE_S)
         if finished.session_id is not None:
-            self.app.switch_screen(ComfortScreen(finished, self.live.protocol))
+            self.app.switch_screen(ComfortScreen(finished, self.live.protocol, self.handle))
         else:
             self.app.switch_screen(SummaryScreen(finished, self.live.protocol))
 

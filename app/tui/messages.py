@@ -1,0 +1,82 @@
+"""The apps' Message classes, in a module that imports no screen and no app (as harlequin's and
+posting's `messages.py`): a screen or a worker posts one and the screen or app above reacts,
+so no screen imports the app, nor a screen one that imports it back.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from textual.message import Message
+
+from app.tui.live_session import FinishedSession
+from protocols.records import SafetyEvent
+
+# -- the patient's app ---------------------------------------------------------------------
+
+
+class SafetyEventPosted(Message):
+    """A supervisor event, posted from the control thread by the UI's session sink."""
+
+    def __init__(self, event: SafetyEvent) -> None:
+        super().__init__()
+        self.event = event
+
+
+class SessionFinished(Message):
+    """The session's worker thread is done: the outcome and the recorded session's id."""
+
+    def __init__(self, finished: FinishedSession) -> None:
+        super().__init__()
+        self.finished = finished
+
+
+class SessionFailed(Message):
+    """The session's worker thread failed (e.g. the record could not be written): one line."""
+
+    def __init__(self, problem: str) -> None:
+        super().__init__()
+        self.problem = problem
+
+
+# -- the therapist's app -------------------------------------------------------------------
+
+
+class LoggedIn(Message):
+    def __init__(self, clinician: str) -> None:
+        super().__init__()
+        self.clinician = clinician
+
+
+class PatientChosen(Message):
+    """The patient the other tabs work on changed."""
+
+    def __init__(self, identifier: str) -> None:
+        super().__init__()
+        self.identifier = identifier
+
+
+class ProtocolSaved(Message):
+    """A new protocol version was stored (the assignment tab lists it)."""
+
+
+class AssignmentsChanged(Message):
+    """A patient's prescriptions changed (the patients and review tabs show them)."""
+
+    def __init__(self, identifier: str) -> None:
+        super().__init__()
+        self.identifier = identifier
+
+
+class ExportProgress(Message):
+    """Posted from the export's worker thread: `done` of `total` steps."""
+
+    def __init__(self, done: int, total: int) -> None:
+        super().__init__()
+        self.done, self.total = done, total
+
+
+class ExportFinished(Message):
+    def __init__(self, path: Path | None, problem: str | None = None) -> None:
+        super().__init__()
+        self.path, self.problem = path, problem
