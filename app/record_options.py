@@ -1,10 +1,8 @@
-"""What the record's subcommands share: the --db option, opening the database, dates, a progress bar."""
+"""What the record's subcommands share: the --db option, opening the database, dates."""
 
 from __future__ import annotations
 
 import argparse
-import sys
-import time
 
 from app.arguments import UsageError, calendar_date
 
@@ -35,25 +33,3 @@ def add_date_range_options(parser: argparse.ArgumentParser) -> None:
 def check_date_range(args: argparse.Namespace, prog: str) -> None:
     if args.first and args.last and args.first > args.last:
         raise UsageError(f"{prog}: --from {args.first} is after --to {args.last}")
-
-
-def terminal_progress(label: str):
-    """A progress callback drawing a bar on stderr when it is a terminal; None otherwise."""
-    if not sys.stderr.isatty():
-        return None
-    state = {"shown": -1.0}
-
-    def show(done: int, total: int) -> None:
-        now = time.monotonic()
-        finished = total and done >= total
-        if not finished and now - state["shown"] < 0.1:
-            return
-        state["shown"] = now
-        share = done / total if total else 1.0
-        bar = "#" * int(30 * share)
-        sys.stderr.write(f"\r{label} [{bar:<30}] {100 * share:5.1f} %")
-        if finished:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-    return show

@@ -7,12 +7,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # files only, never a window
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+import matplotlib.pyplot as plt
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-from app.arguments import UsageError  # noqa: E402
-from app.output import write_output  # noqa: E402
-from exo_driver.testbed.experiments import ExperimentResult  # noqa: E402
+from app.arguments import UsageError
+from app.output import write_output
+from exo_driver.testbed.experiments import ExperimentResult
 
 #: The file types a plot can be, told by its extension (what matplotlib infers the format from).
 PLOT_EXTENSIONS = tuple(f".{kind}" for kind in sorted(FigureCanvasAgg.get_supported_filetypes()))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from datetime import datetime, time, timedelta, timezone
+from datetime import UTC, datetime, time, timedelta
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 from app import exit_codes
@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     assignment = prescribe_protocol(engine, args.patient, protocol.name, protocol.version,
                                     json.loads(protocol.model_dump_json()), args.rrule, starts, ends, args.timezone,
                                     args.clinician)
-    now = datetime.now(timezone.utc)
+    now = datetime.now(UTC)
     upcoming = [o for o in occurrences(engine, args.patient, max(now, starts), max(now, starts) + timedelta(days=7))
                 if o.assignment_id == assignment.id][:3]
     if args.json:

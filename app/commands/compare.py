@@ -7,7 +7,7 @@ import json
 import sys
 
 from app import exit_codes
-from app.progress_line import ProgressLine
+from app.progress import progress_bar
 from exo_driver.testbed.experiments import CONTROLLERS, SIGNALS, ExperimentResult
 from exo_driver.testbed.robustness import conditions, grid_configs, run_all, verdict
 
@@ -15,10 +15,8 @@ from exo_driver.testbed.robustness import conditions, grid_configs, run_all, ver
 def run(args: argparse.Namespace) -> int:
     signals = tuple(s for s in SIGNALS if s in args.signals) if args.signals else SIGNALS
     configs = grid_configs(args.trials, args.seed, signals=signals)
-    progress = ProgressLine()
-    results = run_all(configs, args.workers,
-                      lambda done: progress.show(f"{done}/{len(configs)} experiments of {args.trials} trials"))
-    progress.clear()
+    with progress_bar(unit=f"experiments of {args.trials} trials") as show:
+        results = run_all(configs, args.workers, lambda done: show(done, len(configs)))
     rows = comparison_rows(results, signals)
     if args.json:
         json.dump({"trials": args.trials, "seed": args.seed, "rows": rows}, sys.stdout, allow_nan=False)

@@ -7,7 +7,8 @@ import json
 
 from app import exit_codes
 from app.output import naming
-from app.record_options import open_record, terminal_progress
+from app.progress import progress_bar
+from app.record_options import open_record
 from db.database import current_revisions, describe, upgrade
 from db.maintenance import backup, check
 
@@ -22,8 +23,8 @@ def run_upgrade(args: argparse.Namespace) -> int:
 
 
 def run_backup(args: argparse.Namespace) -> int:
-    with naming("-o/--output"):
-        backup(open_record(args), args.output, terminal_progress("backup"))
+    with naming("-o/--output"), progress_bar("backup") as show:
+        backup(open_record(args), args.output, show)
     print(f"wrote {args.output}")
     return exit_codes.OK
 

@@ -7,19 +7,20 @@ import math
 import signal
 import sys
 import threading
+from dataclasses import dataclass
 
 from serial.tools import list_ports
 
 from app import exit_codes
 from app.arguments import UsageError
 from app.paths import data_dir
+from exo_driver.emulator.pty_device import serve_emulator
 from exo_driver.real_rig import wire
 from exo_driver.real_rig.calibration import Calibration, CalibrationError, CalibrationStore, run_calibration
-from exo_driver.emulator.pty_device import serve_emulator
 from exo_driver.real_rig.factory_calibration import choose_calibration, pack_record
+from exo_driver.real_rig.serial_link import RigError, SerialLink
 from exo_driver.runtime.realtime import LOOP_PRIORITY
 from exo_driver.runtime.rig_interface import Rig
-from exo_driver.real_rig.serial_link import RigError, SerialLink
 from protocols.records import CHANNELS, JOINTS
 
 #: USB vendor id of the mbed interface chip on the LPC1768 board.
@@ -64,48 +65,84 @@ def run_ports(args: argparse.Namespace) -> int:
     return exit_codes.OK
 
 
+@dataclass(frozen=True)
+class RigCheck:
+    """What `rig check` learnt from a rig over one link, for `format_check` to print."""
+
+    url: str
+    hello: wire.HelloReply
+    calibration: Calibration | None
+    calibration_text: str  #: where the calibration comes from, or why there is none
+    readings: list[wire.Telemetry]
+    counters: dict[str, int]
+    realtime_refused: str | None  #: why the loop may not run real-time; None: it may
+    faults: list[wire.Fault]
+
+
 def run_check(args: argparse.Namespace) -> int:
-    url = _port(args)
-    link = SerialLink(url)
     try:
-        reply = link.open()
-        device_id = reply.device_id_text
-        kinds = [c.name.lower().replace("_", " ") for c in wire.Capability if reply.capabilities & c]
-        print(f"port          {url}")
-        print(f"firmware      {reply.firmware_version} (wire protocol {reply.protocol_version})")
-        print(f"device id     {device_id}")
-        print(f"capabilities  {', '.join(kinds) or 'none'}")
-        try:
-            choice = choose_calibration(_store(), device_id, link.factory, url)
-        except CalibrationError as error:
-            calibration = None
-            print(f"calibration   unusable: {error}")
-        else:
-            calibration = choice.calibration
-            print(f"calibration   {'' if calibration else 'none: '}{choice.description}")
-        print()
-        count = link.latest().count  # type: ignore[union-attr]
-        for _ in range(args.readings):
-            received = link.next_telemetry(after=count, timeout_s=link.timeout_s)
-            count = received.count
-            print(_reading_line(received.telemetry, calibration))
-        print()
-        status = wire.Status(received.telemetry.status)
-        print(f"status        {', '.join(s.name.lower() for s in wire.Status if status & s) or 'none'}")
-        counters = link.counters()
-        rejected = {k: v for k, v in counters.items() if k in wire.REJECT_REASONS and v}
-        detail = ", ".join(f"{k} {v}" for k, v in rejected.items()) or "none"
-        print(f"host decoder  accepted {counters['accepted']}, lost {counters['lost']}, rejected: {detail}")
-        print(f"device        rejected {counters['device_rejected']} frames since power-on")
-        print(f"real time     {link.realtime_refused or f'granted (the loop and the reader run at SCHED_FIFO {LOOP_PRIORITY})'}")
-        for fault in link.faults():
-            print(f"fault         {_fault_text(fault)}")
+        check = gather_check(_port(args), args.readings)
     except RigError as error:
         print(f"exo-session rig check: {error}", file=sys.stderr)
         return exit_codes.RUNTIME_FAILURE
+    print(format_check(check))
+    return exit_codes.OK
+
+
+def gather_check(url: str, readings: int) -> RigCheck:
+    """Handshake with the rig on `url`, choose its calibration, take `readings` telemetry frames,
+    then its counters and faults; RigError if the link fails."""
+    link = SerialLink(url)
+    try:
+        hello = link.open()
+        try:
+            choice = choose_calibration(_store(), hello.device_id_text, link.factory, url)
+        except CalibrationError as error:
+            calibration, calibration_text = None, f"unusable: {error}"
+        else:
+            calibration = choice.calibration
+            calibration_text = f"{'' if calibration else 'none: '}{choice.description}"
+        telemetry = _next_readings(link, readings)
+        return RigCheck(url, hello, calibration, calibration_text, telemetry, link.counters(), link.realtime_refused,
+                        link.faults())
     finally:
         link.close()
-    return exit_codes.OK
+
+
+def _next_readings(link: SerialLink, readings: int) -> list[wire.Telemetry]:
+    """The next `readings` telemetry frames, each newer than the last."""
+    count = link.latest().count  # type: ignore[union-attr]
+    frames = []
+    for _ in range(readings):
+        received = link.next_telemetry(after=count, timeout_s=link.timeout_s)
+        count = received.count
+        frames.append(received.telemetry)
+    return frames
+
+
+def format_check(check: RigCheck) -> str:
+    """The check as `rig check` prints it: the device, its calibration, the readings, the link's health."""
+    hello = check.hello
+    kinds = [c.name.lower().replace("_", " ") for c in wire.Capability if hello.capabilities & c]
+    status = wire.Status(check.readings[-1].status)
+    counters = check.counters
+    rejected = ", ".join(f"{k} {v}" for k, v in counters.items() if k in wire.REJECT_REASONS and v) or "none"
+    realtime = check.realtime_refused or f"granted (the loop and the reader run at SCHED_FIFO {LOOP_PRIORITY})"
+    return "\n".join([
+        f"port          {check.url}",
+        f"firmware      {hello.firmware_version} (wire protocol {hello.protocol_version})",
+        f"device id     {hello.device_id_text}",
+        f"capabilities  {', '.join(kinds) or 'none'}",
+        f"calibration   {check.calibration_text}",
+        "",
+        *(_reading_line(telemetry, check.calibration) for telemetry in check.readings),
+        "",
+        f"status        {', '.join(s.name.lower() for s in wire.Status if status & s) or 'none'}",
+        f"host decoder  accepted {counters['accepted']}, lost {counters['lost']}, rejected: {rejected}",
+        f"device        rejected {counters['device_rejected']} frames since power-on",
+        f"real time     {realtime}",
+        *(f"fault         {_fault_text(fault)}" for fault in check.faults),
+    ])
 
 
 def _reading_line(telemetry: wire.Telemetry, calibration: Calibration | None) -> str:

@@ -15,17 +15,18 @@ from app import exit_codes
 from app.arguments import UsageError
 from app.output import check_output_path, write_text_output
 from app.printable import printable
-from app.progress_line import ProgressLine
+from app.progress import progress_bar
 from exo_driver.real_rig.calibration import CalibrationError
+from exo_driver.real_rig.serial_link import RigError
 from exo_driver.runtime.clock import MonotonicClock, SyntheticClock
 from exo_driver.runtime.executor import Executor, SessionOutcome, SessionRefused
+from exo_driver.runtime.session_builder import build_executor
 from exo_driver.sim.faults import FaultSpecError, parse_fault
 from exo_driver.sim.simulated_finger import PATIENTS, SimulatedFinger
-from exo_driver.real_rig.serial_link import RigError
-from exo_driver.runtime.session_builder import build_executor
 from protocols import Protocol, ProtocolError, resolve_protocol
 from protocols.atomic_write import OutputError
 from protocols.records import JOINTS, SafetyEvent, Sample, SessionStatus
+
 
 def run(args: argparse.Namespace) -> int:
     protocol = _protocol(args.protocol)
@@ -41,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     if recorder is not None:
         executor.sinks.append(recorder)
     try:
-        outcome = run_with_progress(executor, ProgressLine(shown=not args.json))
+        outcome = run_with_progress(executor, shown=not args.json)
     except (RigError, CalibrationError) as error:
         print(f"exo-session run: {error}", file=sys.stderr)  # the rig could not be used: nothing moved
         return exit_codes.RUNTIME_FAILURE
@@ -118,9 +119,10 @@ class Collector:
         self.events.append(event)
 
 
-def run_with_progress(executor: Executor, progress: ProgressLine) -> SessionOutcome:
-    """Run the loop in its own thread; this thread draws the progress bar. Ctrl-C, SIGTERM and
-    SIGHUP are the STOP button meanwhile: the session stops, releases and ends as it would."""
+def run_with_progress(executor: Executor, shown: bool = True) -> SessionOutcome:
+    """Run the loop in its own thread; this thread updates the progress bar (unless not `shown`).
+    Ctrl-C, SIGTERM and SIGHUP are the STOP button meanwhile: the session stops, releases and
+    ends as it would."""
     from app.loop_tuning import loop_priority, tune_for_the_control_loop
 
     tune_for_the_control_loop()  # a full collection over the plan held the GIL ~100 ms: an overrun on a real rig
@@ -137,12 +139,11 @@ def run_with_progress(executor: Executor, progress: ProgressLine) -> SessionOutc
             failure.append(error)
 
     loop = threading.Thread(target=target, name="exo-control-loop", daemon=True)
-    with signals_stop(executor):
+    with signals_stop(executor), progress_bar(shown=shown) as show:
         loop.start()
         while loop.is_alive():
             loop.join(0.2)
-            progress.show(_bar(executor))
-    progress.clear()
+            show(executor.progress, 1, note=_session_time(executor))
     if failure:
         raise failure[0]
     return result[0]
@@ -174,12 +175,9 @@ def signals_stop(executor: Executor):
             signal.signal(number, handler)
 
 
-def _bar(executor: Executor) -> str:
-    width = 30
-    done = int(executor.progress * width)
+def _session_time(executor: Executor) -> str:
     latest = executor.latest
-    t = f"{latest.t_s:6.1f} s" if latest else ""
-    return f"[{'#' * done}{'.' * (width - done)}] {executor.progress:4.0%} {t}"
+    return f"{latest.t_s:6.1f} s" if latest else ""
 
 
 def _save_samples(samples: list[Sample], path: Path) -> int:

@@ -9,7 +9,8 @@ import sys
 from app import exit_codes
 from app.arguments import UsageError
 from app.output import check_output_path, write_output
-from app.progress_line import ProgressLine
+from app.progress import progress_bar
+from exo_driver.runtime.session_builder import build_executor, safety_limits
 from exo_driver.sim.fault_campaign import (
     MAX_TICKS_TO_TRIP,
     UNSAFE_READING_DEG,
@@ -19,7 +20,6 @@ from exo_driver.sim.fault_campaign import (
     summarise,
 )
 from exo_driver.sim.faults import FAULT_KINDS
-from exo_driver.runtime.session_builder import build_executor, safety_limits
 from protocols import ProtocolError, resolve_protocol
 
 
@@ -32,12 +32,11 @@ def campaign(args: argparse.Namespace) -> int:
         check_output_path(args.markdown, "--markdown")
     limits = safety_limits(protocol)
     results = []
-    progress = ProgressLine(shown=not args.json)
-    for case in plan_cases(args.sessions, args.seed):
-        results.append(run_case(case, lambda rig, clock, sinks: build_executor(protocol, rig, clock, sinks=sinks),
-                                limits.max_deg))
-        progress.show(f"{len(results)}/{args.sessions} sessions")
-    progress.clear()
+    with progress_bar(unit="sessions", shown=not args.json) as show:
+        for case in plan_cases(args.sessions, args.seed):
+            results.append(run_case(case, lambda rig, clock, sinks: build_executor(protocol, rig, clock, sinks=sinks),
+                                    limits.max_deg))
+            show(len(results), args.sessions)
     table = format_markdown(results, args)
     if args.markdown:
         write_output(args.markdown, lambda out: out.write(f"{table}\n".encode()), "--markdown")

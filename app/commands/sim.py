@@ -12,17 +12,18 @@ from pathlib import Path
 from app import exit_codes
 from app.arguments import UsageError
 from app.output import check_output_path, write_text_output
+from exo_driver.controllers import HybridGains
 from exo_driver.testbed.experiments import (
     CONTROLLERS,
     REPORT_TABLE_3,
     SIGNALS,
     ExperimentConfig,
     ExperimentResult,
-    run_experiment,
     plant_options,
+    run_experiment,
 )
-from exo_driver.controllers import HybridGains
 from exo_driver.testbed.linear_test_bed import LinearTestBed
+
 
 def run(args: argparse.Namespace) -> int:
     if args.all and (args.plot or args.csv):

@@ -128,15 +128,14 @@ class _LoopProbe:
 @pytest.mark.wall_clock
 def test_the_loop_thread_runs_real_time_on_wall_time_only(capsys):
     from app.commands.run import run_with_progress
-    from app.progress_line import ProgressLine
     from exo_driver.runtime.clock import MonotonicClock, SyntheticClock
     from tests.emulated_rigs import realtime_allowed
 
     allowed = realtime_allowed()
-    assert run_with_progress(_LoopProbe(MonotonicClock()), ProgressLine(shown=False)) is allowed
+    assert run_with_progress(_LoopProbe(MonotonicClock()), shown=False) is allowed
     note = capsys.readouterr().err
     assert (note == "") is allowed and ("" if allowed else "exo-session: note: real-time priority") in note
-    assert run_with_progress(_LoopProbe(SyntheticClock()), ProgressLine(shown=False)) is False  # a simulated loop may compute flat out
+    assert run_with_progress(_LoopProbe(SyntheticClock()), shown=False) is False  # a simulated loop may compute flat out
 
 
 # ---- the terminal watch (app/tui/terminal_watch.py) -------------------------------------------

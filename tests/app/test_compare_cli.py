@@ -1,6 +1,7 @@
 """`exo-session compare` as a user runs it."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -8,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from app.cli import main
+from tests.app.terminal_screen import at_a_terminal, lines_seen, screen
 
 EXO = str(Path(sys.executable).with_name("exo-session"))
 
@@ -38,14 +40,15 @@ def test_the_verdicts_tell_mracs_oscillation_from_hybrids_smoothness(step_grid):
 
 
 def test_the_table_names_the_limits_and_sums_up_after_counting_the_experiments(capsys, monkeypatch):
-    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)  # at a terminal: progress on stderr
+    terminal = at_a_terminal(monkeypatch)  # at a terminal: progress on stderr
     assert main(["compare", "--signal", "ramp", "--trials", "2", "--workers", "1"]) == 0
-    out, err = capsys.readouterr()
+    out = capsys.readouterr().out
     assert out.splitlines()[0].split()[:3] == ["condition", "signal", "PI"]
     assert "2 % of the peak" in out and "hybrid passes 12 of 12" in out
-    counted = err.split("\r")
-    assert counted[1:4] == ["1/36 experiments of 2 trials", "2/36 experiments of 2 trials", "3/36 experiments of 2 trials"]
-    assert counted[-2:] == ["36/36 experiments of 2 trials", "\033[K"]  # the line is cleared for the table
+    seen = lines_seen(terminal.getvalue())
+    assert re.fullmatch(r"\S{30}  1/36 experiments of 2 trials", seen[0]), seen
+    assert re.fullmatch(r"\S{30} 36/36 experiments of 2 trials", seen[-1]), seen
+    assert screen(terminal.getvalue()) == [""]  # the line is emptied for the table
 
 
 @pytest.mark.parametrize("args", [["--trials", "1"], ["--signal", "square"], ["--workers", "0"]])

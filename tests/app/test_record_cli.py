@@ -2,18 +2,19 @@
 
 import hashlib
 import json
+import re
 import sqlite3
 import subprocess
 import sys
-from datetime import datetime, time, timedelta, timezone
+from datetime import UTC, datetime, time, timedelta
 from pathlib import Path
 from zoneinfo import ZoneInfo
 
 import pytest
 
-from db.database import open_database
-from db.database import HEAD_REVISION
+from db.database import HEAD_REVISION, open_database
 from db.demo import generate_demo
+from tests.app.terminal_screen import ClosedTerminal, at_a_terminal, lines_seen, screen
 from tests.conftest import new_postgres_database
 
 EXO = str(Path(sys.executable).with_name("exo-session"))
@@ -100,9 +101,9 @@ def _record_on_a_schedule(tmp_path, *, session_at=None, schedule_from=None):
     protocol_id = patient_and_protocol(engine)
     starts_at = schedule_from or session_at
     assign_protocol(engine, "p-1", protocol_id, "FREQ=DAILY;BYHOUR=9;BYMINUTE=0;BYSECOND=0",
-                    starts_at.astimezone(timezone.utc), timezone_name=starts_at.tzinfo.key)
+                    starts_at.astimezone(UTC), timezone_name=starts_at.tzinfo.key)
     if session_at:
-        SessionRecorder.open(engine, "p-1", protocol_id, started_at=session_at.astimezone(timezone.utc)).finish(
+        SessionRecorder.open(engine, "p-1", protocol_id, started_at=session_at.astimezone(UTC)).finish(
             SessionStatus.COMPLETED)
     engine.dispose()
     return url
@@ -241,20 +242,30 @@ def test_the_commands_work_on_postgresql(postgres_server, tmp_path):
     one_line(exo("history", "--patient", "nobody", "--db", url), 2, "no such patient")
 
 
-def test_long_work_draws_a_progress_bar_only_on_a_terminal(monkeypatch):
-    import io
+LONG_WORK = [(["export", "--patient", "demo-001", "--format", "csv", "--samples", "-o", "OUT"], "export csv"),
+             (["db", "backup", "-o", "OUT"], "backup")]
 
-    from app.record_options import terminal_progress
 
-    class Terminal(io.StringIO):
-        def isatty(self):
-            return True
+@pytest.mark.parametrize("command, label", LONG_WORK, ids=["export", "backup"])
+def test_long_work_at_a_terminal_shows_its_progress_then_clears_the_line(demo_db, tmp_path, monkeypatch, capsys,
+                                                                        command, label):
+    from app.cli import main
 
-    screen = Terminal()
-    monkeypatch.setattr(sys, "stderr", screen)
-    show = terminal_progress("export csv")
-    show(0, 4)
-    show(4, 4)
-    assert "export csv [" in screen.getvalue() and "100.0 %" in screen.getvalue() and screen.getvalue().endswith("\n")
-    monkeypatch.setattr(sys, "stderr", io.StringIO())
-    assert terminal_progress("export csv") is None
+    terminal = at_a_terminal(monkeypatch)
+    out = tmp_path / "out"
+    assert main([*(str(out) if a == "OUT" else a for a in command), "--db", demo_db]) == 0
+    seen = lines_seen(terminal.getvalue())
+    assert seen and all(re.fullmatch(rf"{label} .* \d+(\.\d)? ?%", line) for line in seen), seen
+    assert re.search(r"100(\.0)? ?%$", seen[-1]), seen
+    assert screen(terminal.getvalue()) == [""]  # then emptied for what the command prints next
+    assert capsys.readouterr().out == f"wrote {out}\n"
+
+
+@pytest.mark.parametrize("command", [command for command, _ in LONG_WORK], ids=["export", "backup"])
+def test_a_terminal_closed_during_long_work_does_not_stop_it(demo_db, tmp_path, monkeypatch, command):
+    from app.cli import main
+
+    at_a_terminal(monkeypatch, ClosedTerminal(lasts=1))
+    out = tmp_path / "out"
+    assert main([*(str(out) if a == "OUT" else a for a in command), "--db", demo_db]) == 0
+    assert out.stat().st_size > 0

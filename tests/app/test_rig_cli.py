@@ -1,24 +1,24 @@
 """`exo-session rig ...` as a user runs it, against emulated rigs."""
 
 import json
-import re
 import os
+import re
 import signal
 import subprocess
 from argparse import Namespace
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from types import SimpleNamespace
 
 import pytest
 
 from app.cli import main
 from app.commands import rig as rig_command
-from exo_driver.real_rig.calibration import CalibrationStore
 from exo_driver.emulator.pty_device import FACTORY_CALIBRATED_AT, EmulatedDevice
+from exo_driver.real_rig.calibration import CalibrationStore
 from exo_driver.real_rig.serial_rig import SerialRig
-from tests.standin_finger import StandInFinger
 from tests.emulated_rigs import EMULATOR_SEED, EXO, realtime_allowed, served, true_calibration
 from tests.exo_driver.real_rig.test_calibration import Patient
+from tests.standin_finger import StandInFinger
 
 
 @pytest.fixture
@@ -110,7 +110,7 @@ def test_calibrate_factory_keeps_the_result_in_the_rig_where_every_host_finds_it
 
     assert main(["rig", "check", "--port", emulator.path, "--readings", "1"]) == 0
     (line,) = [line for line in capsys.readouterr().out.splitlines() if line.startswith("calibration")]
-    today = datetime.now(timezone.utc).date().isoformat()
+    today = datetime.now(UTC).date().isoformat()
     assert line.startswith(f"calibration   the rig's factory calibration of {today}T")
     rig = SerialRig(emulator.path, CalibrationStore(data_dir))
     rig.start()
@@ -158,3 +158,35 @@ def test_check_says_whether_the_loop_may_run_real_time(emulator, data_dir, capsy
         assert line == "real time     granted (the loop and the reader run at SCHED_FIFO 20)"
     else:
         assert "refused" in line or "not available" in line
+
+
+def test_check_of_a_troubled_rig_names_its_status_rejects_faults_and_why_not_real_time():
+    from exo_driver.real_rig import wire
+
+    telemetry = wire.Telemetry(device_time_us=0, last_command_seq=0, plunger=(600, 610), pressure=(100, 120),
+                               touch=(0, 0), flex=(1500, 1501, 1502),
+                               status=wire.Status.ESTOP | wire.Status.PRESSURE_LIMIT_DISTAL, applied_duty=(0, 0),
+                               rx_rejected=4)
+    counters = {"accepted": 9, "lost": 2, **dict.fromkeys(wire.REJECT_REASONS, 0), "crc": 3, "stale": 1,
+                "device_rejected": 4, "write_timeouts": 0}
+    check = rig_command.RigCheck(
+        url="/dev/ttyACM0", hello=wire.HelloReply(1, int(wire.Capability.TWO_CHANNELS), 0xABC, "1.0.0"),
+        calibration=None, calibration_text="none: run `exo-session rig calibrate`", readings=[telemetry],
+        counters=counters, realtime_refused="refused: no permission",
+        faults=[wire.Fault(int(wire.FaultCode.PRESSURE_LIMIT), 1, 2100, 2000), wire.Fault(99, 255, 1, 2)])
+    assert rig_command.format_check(check).splitlines() == [
+        "port          /dev/ttyACM0",
+        "firmware      1.0.0 (wire protocol 1)",
+        f"device id     {check.hello.device_id_text}",
+        "capabilities  two channels",
+        "calibration   none: run `exo-session rig calibrate`",
+        "",
+        "raw plunger  600  610  pressure  100  120  touch    0    0  flex 1500 1501 1502",
+        "",
+        "status        estop, pressure_limit_distal",
+        "host decoder  accepted 9, lost 2, rejected: crc 3, stale 1",
+        "device        rejected 4 frames since power-on",
+        "real time     refused: no permission",
+        "fault         pressure limit on the distal channel (value 2100, limit 2000)",
+        "fault         code 99 (value 1, limit 2)",
+    ]
