@@ -13,8 +13,10 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from functools import cached_property
+from typing import ClassVar, TypeVar
 
 import numpy as np
+import numpy.typing as npt
 
 #: A.3's `TorqueApprox = 2300` as the bladder's pressure per unit strain (Pa), docs/models.md.
 ELASTIC_PRESSURE_PA_PER_STRAIN = 2300.0 * 100.0
@@ -24,6 +26,11 @@ OVERFILL_PRESSURE_PA_PER_M3 = 5e12
 DYNAMIC_CORRECTION = 1.35
 #: Syringe radius of the quasi-static tests and appendix A.7's closed form (m).
 QUASI_STATIC_SYRINGE_RADIUS_M = 0.010
+
+FloatArray = npt.NDArray[np.float64]
+#: A strain, volume or displacement: a float on the plant's hot path, an array when vectorised;
+#: each function answers in the kind it was given.
+FloatOrArray = TypeVar("FloatOrArray", float, FloatArray)
 
 
 class FAMRangeError(ValueError):
@@ -64,11 +71,11 @@ class VolumeStrainModel(ABC):
         self.geometry = geometry or FAMGeometry()
 
     @abstractmethod
-    def _volume(self, strain):
+    def _volume(self, strain: FloatOrArray) -> FloatOrArray:
         """Volume (m³) at `strain`, plain arithmetic so floats and arrays both work."""
 
     @abstractmethod
-    def _volume_slope(self, strain):
+    def _volume_slope(self, strain: FloatOrArray) -> FloatOrArray:
         """dV/dε (m³ per unit strain)."""
 
     @property
@@ -78,21 +85,21 @@ class VolumeStrainModel(ABC):
 
     # -- public, validated, vectorised -------------------------------------------------
 
-    def volume(self, strain):
+    def volume(self, strain: FloatOrArray) -> FloatOrArray:
         """FAM volume in m³ at `strain` (scalar or array), on the physical branch only."""
         strain = self._check_strain(strain)
         return self._volume(strain)
 
-    def volume_change(self, strain):
+    def volume_change(self, strain: FloatOrArray) -> FloatOrArray:
         """Volume pushed in to reach `strain`, relative to the unpressured FAM (m³)."""
         strain = self._check_strain(strain)
         return self._volume(strain) - self._rest_volume
 
-    def volume_slope(self, strain):
+    def volume_slope(self, strain: FloatOrArray) -> FloatOrArray:
         """dV/dε at `strain` (m³ per unit strain)."""
         return self._volume_slope(self._check_strain(strain))
 
-    def strain_from_volume(self, volume_change_m3):
+    def strain_from_volume(self, volume_change_m3: FloatOrArray) -> FloatOrArray:
         """Exact inverse of `volume_change` on the physical branch (scalar or array)."""
         dv = np.asarray(volume_change_m3, dtype=float)
         tolerance = 1e-12 * self.max_volume_change
@@ -105,7 +112,9 @@ class VolumeStrainModel(ABC):
             )
         dv = np.clip(dv, 0.0, self.max_volume_change)
         strain = self._newton(dv)
-        return float(strain) if strain.ndim == 0 else strain
+        if isinstance(volume_change_m3, np.ndarray):
+            return strain
+        return float(strain)
 
     def refine_strain(self, volume_change_m3: float, guess: float) -> float:
         """Two Newton steps from a nearby strain: the plant's per-sub-step inverse.
@@ -152,20 +161,22 @@ class VolumeStrainModel(ABC):
         return float(self._volume(0.0))
 
     @cached_property
-    def _table(self) -> tuple[np.ndarray, np.ndarray]:
+    def _table(self) -> tuple[FloatArray, FloatArray]:
         strains = np.linspace(0.0, self.max_strain, 257)
         return self._volume(strains) - self._rest_volume, strains
 
-    def _check_strain(self, strain):
+    def _check_strain(self, strain: FloatOrArray) -> FloatOrArray:
         values = np.asarray(strain, dtype=float)
         if np.any(~np.isfinite(values)) or np.any(values < 0.0) or np.any(values > self.max_strain * (1 + 1e-12)):
             raise FAMRangeError(
                 f"strain outside the {self.name} model's range 0 to {self.max_strain:.4f} "
                 f"(its maximum contraction)"
             )
-        return values if values.ndim else float(values)
+        if isinstance(strain, np.ndarray):
+            return values
+        return float(strain)
 
-    def _newton(self, dv: np.ndarray) -> np.ndarray:
+    def _newton(self, dv: FloatArray) -> FloatArray:
         """Safeguarded Newton on the monotone branch, started from a table bracket."""
         volumes, strains = self._table
         k = np.clip(np.searchsorted(volumes, dv), 1, len(volumes) - 1)
@@ -192,17 +203,17 @@ class IdealFAM(VolumeStrainModel):
 
     name = "ideal"
 
-    def _volume(self, strain):
+    def _volume(self, strain: FloatOrArray) -> FloatOrArray:
         g = self.geometry
         x = 1.0 - strain
         return g.rest_volume_m3 * (x / g.sin2 - x * x * x / g.tan2)
 
-    def _volume_slope(self, strain):
+    def _volume_slope(self, strain: FloatOrArray) -> FloatOrArray:
         g = self.geometry
         x = 1.0 - strain
         return g.rest_volume_m3 * (-1.0 / g.sin2 + 3.0 * x * x / g.tan2)
 
-    def force(self, strain, pressure_pa):
+    def force(self, strain: FloatOrArray, pressure_pa: float) -> FloatOrArray:
         """Eqn 5: tensile force (N) at `strain` under gauge pressure `pressure_pa`."""
         g = self.geometry
         strain = self._check_strain(strain)
@@ -210,7 +221,7 @@ class IdealFAM(VolumeStrainModel):
         x = 1.0 - strain
         return math.pi * g.radius_m**2 * pressure_pa * (a * x * x - b)
 
-    def pressure_for_force(self, strain, force_n):
+    def pressure_for_force(self, strain: FloatOrArray, force_n: float) -> FloatOrArray:
         """Eqn 5 inverted: the pressure (Pa) that makes the FAM pull `force_n` at `strain`."""
         return force_n / self.force(strain, 1.0)
 
@@ -234,7 +245,9 @@ class TonduFAM(VolumeStrainModel):
     def _strain_limit(self) -> float:
         return min(0.95, 1.0 / (1.0 + 2.0 * self.cone_factor))
 
-    def _parts(self, strain):
+    def _parts(
+        self, strain: FloatOrArray
+    ) -> tuple[FloatOrArray, float, FloatOrArray, FloatOrArray, FloatOrArray, FloatOrArray]:
         g = self.geometry
         x = 1.0 - strain
         c2 = 1.0 - g.sin2
@@ -244,12 +257,12 @@ class TonduFAM(VolumeStrainModel):
         cylinder = g.length_m * x - 2.0 * cone
         return x, c2, r2, r, cone, cylinder
 
-    def _volume(self, strain):
+    def _volume(self, strain: FloatOrArray) -> FloatOrArray:
         r0 = self.geometry.radius_m
         _, _, r2, r, cone, cylinder = self._parts(strain)
         return math.pi * r2 * cylinder + 2.0 * math.pi * cone / 3.0 * (r2 + r * r0 + r0 * r0)
 
-    def _volume_slope(self, strain):
+    def _volume_slope(self, strain: FloatOrArray) -> FloatOrArray:
         g = self.geometry
         r0 = g.radius_m
         x, c2, r2, r, cone, cylinder = self._parts(strain)
@@ -282,17 +295,17 @@ class FixedEndFAM(VolumeStrainModel):
         g = self.geometry
         return min(0.95, 1.0 - 2.0 * self.end_length_m / g.length_m)
 
-    def _centre_ratio(self, x):
+    def _centre_ratio(self, x: FloatOrArray) -> FloatOrArray:
         g = self.geometry
         return (g.length_m * x - 2.0 * self.end_length_m) / (g.length_m - 2.0 * self.end_length_m)
 
-    def _volume(self, strain):
+    def _volume(self, strain: FloatOrArray) -> FloatOrArray:
         g = self.geometry
         x = 1.0 - strain
         q = self._centre_ratio(x)
         return g.rest_volume_m3 * x * (1.0 / g.sin2 - q * q / g.tan2)
 
-    def _volume_slope(self, strain):
+    def _volume_slope(self, strain: FloatOrArray) -> FloatOrArray:
         g = self.geometry
         x = 1.0 - strain
         q = self._centre_ratio(x)
@@ -303,6 +316,8 @@ class FixedEndFAM(VolumeStrainModel):
 
 class _Scaled(VolumeStrainModel):
     """Another model with one positive factor applied; the subclasses say to what."""
+
+    what: ClassVar[str]
 
     def __init__(self, model: VolumeStrainModel, factor: float, name: str) -> None:
         super().__init__(model.geometry)
@@ -323,10 +338,10 @@ class DynamicallyCorrected(_Scaled):
     def _strain_limit(self) -> float:
         return self.model._strain_limit * self.factor
 
-    def _volume(self, strain):
+    def _volume(self, strain: FloatOrArray) -> FloatOrArray:
         return self.model._volume(strain / self.factor)
 
-    def _volume_slope(self, strain):
+    def _volume_slope(self, strain: FloatOrArray) -> FloatOrArray:
         return self.model._volume_slope(strain / self.factor) / self.factor
 
 
@@ -347,22 +362,24 @@ class VolumeScaled(_Scaled):
     def _strain_limit(self) -> float:
         return self.model._strain_limit
 
-    def _volume(self, strain):
+    def _volume(self, strain: FloatOrArray) -> FloatOrArray:
         return self.model._volume(strain) / self.factor
 
-    def _volume_slope(self, strain):
+    def _volume_slope(self, strain: FloatOrArray) -> FloatOrArray:
         return self.model._volume_slope(strain) / self.factor
 
 
-def syringe_volume(displacement_m, syringe_radius_m: float = QUASI_STATIC_SYRINGE_RADIUS_M):
+def syringe_volume(
+    displacement_m: FloatOrArray, syringe_radius_m: float = QUASI_STATIC_SYRINGE_RADIUS_M
+) -> FloatOrArray:
     """Eqn 9: volume (m³) ejected by a plunger moved `displacement_m`."""
-    return math.pi * syringe_radius_m**2 * np.asarray(displacement_m, dtype=float)
+    return math.pi * syringe_radius_m**2 * displacement_m
 
 
 def strain_from_syringe_displacement(
     model: VolumeStrainModel,
-    displacement_m,
+    displacement_m: FloatOrArray,
     syringe_radius_m: float = QUASI_STATIC_SYRINGE_RADIUS_M,
-):
+) -> FloatOrArray:
     """Strain reached when a syringe of `syringe_radius_m` pushes its plunger `displacement_m`."""
     return model.strain_from_volume(syringe_volume(displacement_m, syringe_radius_m))

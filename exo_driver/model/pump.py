@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+import numpy.typing as npt
 from scipy.linalg import expm
 
 #: Section 4.4: the PWM duty (of a 12 V supply, i.e. 6.36 V) that just starts the unloaded pump.
@@ -155,7 +156,11 @@ class SyringePump:
             self.piston_m, self.speed_rad_s = p.stroke_min_m, 0.0
 
 
-def _exact_discretisation(p: PumpParameters, h: float, screw: float):
+#: A 3×2 matrix as three rows of plain floats.
+_Rows = tuple[tuple[float, float], tuple[float, float], tuple[float, float]]
+
+
+def _exact_discretisation(p: PumpParameters, h: float, screw: float) -> tuple[_Rows, _Rows]:
     """Zero-order-hold discretisation of [current, speed, plunger] with inputs [V, τ_load]."""
     a = np.array(
         [
@@ -170,9 +175,12 @@ def _exact_discretisation(p: PumpParameters, h: float, screw: float):
     e = expm(block * h)
     ad, bd = e[:3, :3], e[:3, 3:]
     # The plunger row is a pure increment: its own coefficient is exactly 1 and is dropped.
-    return (tuple(map(float, ad[0, :2])), tuple(map(float, ad[1, :2])), tuple(map(float, ad[2, :2]))), tuple(
-        tuple(map(float, row)) for row in bd
-    )
+    return (_pair(ad[0]), _pair(ad[1]), _pair(ad[2])), (_pair(bd[0]), _pair(bd[1]), _pair(bd[2]))
+
+
+def _pair(row: npt.NDArray[np.float64]) -> tuple[float, float]:
+    """A row's first two coefficients as plain floats: the sub-step's scalar arithmetic is faster."""
+    return float(row[0]), float(row[1])
 
 
 def load_aware_duty(u: float, pressure_pa: float, parameters: PumpParameters,

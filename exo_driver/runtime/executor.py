@@ -20,10 +20,10 @@ import numpy as np
 
 from exo_driver.runtime.clock import Clock
 from exo_driver.controllers import Controller
-from exo_driver.model.kinematics import CHANNEL_JOINTS, DeviceModel
+from exo_driver.model.kinematics import CHANNEL_JOINTS, DeviceModel, FingerGeometry
 from exo_driver.runtime.rig_interface import MOTORS_OFF, RELEASE, RELEASED_PISTON_M, Rig, RigCommand, RigReading
-from exo_driver.runtime.supervisor import SafetyLimits, Supervisor
-from protocols.records import JOINTS, SafetyAction, SafetyEvent, Sample, SessionStatus, StepResult
+from exo_driver.runtime.supervisor import SafetyLimits, Supervisor, Verdict
+from protocols.records import JOINTS, Pair, SafetyAction, SafetyEvent, Sample, SessionStatus, StepResult, Triple
 from protocols.trajectory import Trajectory
 
 CONTROL_PERIOD_S = 0.01
@@ -37,8 +37,8 @@ REST_STRAIN = 1e-4
 SOFT_STOP_DEG = 1.0
 #: However long a session pauses or waits for a person after a trip, it ends this long after its plan.
 WAITING_ALLOWANCE_S = 1800.0
-_NAN3 = (math.nan, math.nan, math.nan)
-_REST = (0.0, 0.0, 0.0)
+_NAN3: Triple = (math.nan, math.nan, math.nan)
+_REST: Triple = (0.0, 0.0, 0.0)
 
 
 class SessionSink(Protocol):
@@ -68,14 +68,14 @@ class _StepTracker:
     repetition: int
     step: int
     pose: str
-    target_deg: tuple[float, float, float]
+    target_deg: Triple
     start_t: float
     reached_t: float | None = None
     max_overshoot: float = 0.0
     hold_error_sum: float = 0.0
     hold_ticks: int = 0
     reached_in_hold: bool = False
-    goal_eq: tuple[float, float] = (0.0, 0.0)
+    goal_eq: Pair = (0.0, 0.0)
 
 
 @dataclass
@@ -135,7 +135,7 @@ class Executor:
         self._segment_index = np.asarray(trajectory.segment_index)
         self._segments = trajectory.segments
         self._destination, self._approach = _destinations(plan.device, trajectory)
-        self._targets_list = [tuple(map(float, row)) for row in self._targets]
+        self._targets_list: list[Triple] = [(float(m), float(p), float(d)) for m, p, d in self._targets]
         self.controls = _Controls()
         self.latest: Sample | None = None
         self.progress = 0.0
@@ -210,6 +210,7 @@ class Executor:
             loop.results.append(self._result(loop.tracker))
         rig.stop()
         self._emit(loop.events)
+        assert loop.status is not None, "the loop is done only after finishing, which sets the status"
         return SessionOutcome(loop.status, loop.results, loop.events, loop.tick * CONTROL_PERIOD_S, loop.tick,
                               loop.trip_reason)
 
@@ -251,7 +252,8 @@ class Executor:
         if loop.phase in ("returning", "finishing"):
             self._follow_release(loop, t, reading, action)
 
-    def _command(self, loop: _Loop, t: float, reading, target, verdict, latched: bool) -> RigCommand:
+    def _command(self, loop: _Loop, t: float, reading: RigReading | None, target: Triple, verdict: Verdict,
+                 latched: bool) -> RigCommand:
         supervisor, controls = self.supervisor, self.controls
         if loop.phase != "running":
             return MOTORS_OFF if supervisor.action is SafetyAction.DISABLE else RELEASE
@@ -268,11 +270,12 @@ class Executor:
         if controls.end:
             loop.begin("finishing", t, SessionStatus.STOPPED)
             return RELEASE
-        if self.paused or not verdict.use_readings:
+        if self.paused or not verdict.use_readings or reading is None:
             return supervisor.gate((0.0, 0.0), verdict)
         return supervisor.gate(self._control(target, reading, CONTROL_PERIOD_S), verdict)
 
-    def _follow_release(self, loop: _Loop, t: float, reading: RigReading | None, action) -> None:
+    def _follow_release(self, loop: _Loop, t: float, reading: RigReading | None,
+                        action: SafetyAction | None) -> None:
         """Count readings at rest; finish, or resume the repetition, once the finger is released."""
         at_rest = reading is not None and all(p <= RELEASED_PISTON_M for p in reading.piston_m)
         loop.released_ticks = loop.released_ticks + 1 if at_rest else 0
@@ -295,7 +298,8 @@ class Executor:
             for c in self.plan.controllers:
                 c.reset()
 
-    def _record(self, loop: _Loop, t: float, reading, target, command: RigCommand, index: int) -> None:
+    def _record(self, loop: _Loop, t: float, reading: RigReading | None, target: Triple, command: RigCommand,
+                index: int) -> None:
         sample = Sample(
             t_s=t,
             target_deg=target,
@@ -313,7 +317,7 @@ class Executor:
 
     # -- helpers -----------------------------------------------------------------------------
 
-    def _control(self, target, reading: RigReading, dt: float) -> tuple[float, float]:
+    def _control(self, target: Triple, reading: RigReading, dt: float) -> Pair:
         """One controller step per channel, in FAM strain.
 
         Soft stop: when a joint comes within SOFT_STOP_DEG of its hard-limit trip (the DIP of
@@ -358,7 +362,7 @@ class Executor:
                results: list[StepResult]) -> _StepTracker | None:
         """Per pose and repetition: reached?, when, overshoot and error (channel-equivalent degrees)."""
         segment = self._segments[int(self._segment_index[index])]
-        if segment.step is None:
+        if segment.step is None or segment.pose is None:  # a rest or a return to straight-hand
             if tracker is not None:
                 results.append(self._result(tracker))
             return None
@@ -366,7 +370,7 @@ class Executor:
         if tracker is None or (tracker.repetition, tracker.step) != key:
             if tracker is not None:
                 results.append(self._result(tracker))
-            target = tuple(segment.target_deg)
+            target = segment.target_deg
             tracker = _StepTracker(segment.repetition, segment.step, segment.pose, target, t,
                                    goal_eq=self.plan.device.geometry.equivalent_deg(target))
         geometry = self.plan.device.geometry
@@ -402,7 +406,7 @@ class Executor:
         )
 
 
-def check_plan(targets_deg: np.ndarray, limits: SafetyLimits, guard_deg, geometry) -> None:
+def check_plan(targets_deg: np.ndarray, limits: SafetyLimits, guard_deg: Triple, geometry: FingerGeometry) -> None:
     """Refuse a plan that would carry a joint past its limit, or to where the hard limit trips.
 
     Judged on where the joints are predicted to go (`FingerGeometry.predicted_joint_deg`),
@@ -425,7 +429,7 @@ def check_plan(targets_deg: np.ndarray, limits: SafetyLimits, guard_deg, geometr
             raise SessionRefused(f"{name} target {lowest:g}° is below its {limits.min_deg[j]:g}° limit")
 
 
-def _destinations(device: DeviceModel, trajectory) -> tuple[list[tuple[float, float, float]], list[tuple[int, int]]]:
+def _destinations(device: DeviceModel, trajectory: Trajectory) -> tuple[list[Triple], list[tuple[int, int]]]:
     """Per sample: the pose its segment moves to or holds, and per channel the direction of
     that move (+1 flexing, −1 extending, 0 not moved yet). A hold keeps its approach's direction.
 
@@ -434,17 +438,18 @@ def _destinations(device: DeviceModel, trajectory) -> tuple[list[tuple[float, fl
     """
     r = device.geometry.moment_arm_m
 
-    def excursion(pose) -> tuple[float, float]:
+    def excursion(pose: Triple) -> Pair:
         return (r[0] * pose[0], r[1] * pose[1] + r[2] * pose[2])
 
-    per_segment_dest, per_segment_dir = [], []
-    previous = excursion((0.0, 0.0, 0.0))
+    per_segment_dest: list[Triple] = []
+    per_segment_dir: list[tuple[int, int]] = []
+    previous = excursion(_REST)
     direction = (0, 0)
     for segment in trajectory.segments:
         here = excursion(segment.target_deg)
-        moved = tuple(0 if abs(h - p) < 1e-12 else (1 if h > p else -1) for h, p in zip(here, previous))
-        direction = tuple(m if m else d for m, d in zip(moved, direction))
-        per_segment_dest.append(tuple(map(float, segment.target_deg)))
+        moved = [0 if abs(h - p) < 1e-12 else (1 if h > p else -1) for h, p in zip(here, previous)]
+        direction = (moved[0] or direction[0], moved[1] or direction[1])
+        per_segment_dest.append(segment.target_deg)
         per_segment_dir.append(direction)
         previous = here
     index = np.asarray(trajectory.segment_index)

@@ -24,7 +24,6 @@ from exo_driver.model.pump import REPORT_BREAKAWAY_DUTY, PumpParameters
 from exo_driver.runtime.rig_interface import Rig
 from exo_driver.runtime.supervisor import SafetyLimits, Supervisor, SupervisorConfig
 from protocols import Protocol, build_trajectory
-from protocols.records import JOINTS
 
 #: PI gains for a finger channel (in FAM strain). The report's 2.35/0.28 were tuned on the
 #: linear test bed; on the finger the tendon and the spring load the pump and those gains
@@ -39,9 +38,10 @@ NOMINAL_JOINT_TENSION_N = 4.0
 
 def safety_limits(protocol: Protocol) -> SafetyLimits:
     limits = protocol.range_limits
+    mcp, pip, dip = limits.mcp, limits.pip, limits.dip
     return SafetyLimits(
-        min_deg=tuple(limits.of(j).min_deg for j in JOINTS),
-        max_deg=tuple(limits.of(j).max_deg for j in JOINTS),
+        min_deg=(mcp.min_deg, pip.min_deg, dip.min_deg),
+        max_deg=(mcp.max_deg, pip.max_deg, dip.max_deg),
         overshoot_tolerance_deg=protocol.overshoot_tolerance_deg,
         max_joint_speed_deg_s=protocol.max_joint_speed_deg_s,
     )

@@ -168,7 +168,8 @@ class Supervisor:
     def clamp_target(self, t_s: float, target_deg: Triple) -> Triple:
         """Targets never leave the protocol's range; one outside is clamped and recorded."""
         lo, hi = self.limits.min_deg, self.limits.max_deg
-        clamped = tuple(min(max(v, lo[j]), hi[j]) for j, v in enumerate(target_deg))
+        mcp, pip, dip = (min(max(v, lo[j]), hi[j]) for j, v in enumerate(target_deg))
+        clamped = (mcp, pip, dip)
         if clamped != tuple(target_deg):
             self._trip(t_s, "target_outside_limits", SafetyAction.WARN,
                        "A target outside the protocol's limits was clamped to them.",
@@ -187,7 +188,8 @@ class Supervisor:
             self._record(t_s, "deadline_overrun", SafetyAction.WARN, "A control tick ran late.",
                          {"late_ms": lateness_s * 1e3})
 
-    def escalate(self, t_s: float, reason: str, action: SafetyAction, message: str, values: dict | None = None) -> None:
+    def escalate(self, t_s: float, reason: str, action: SafetyAction, message: str,
+                 values: dict[str, float] | None = None) -> None:
         """A trip decided outside the per-tick checks (e.g. a release that cannot finish)."""
         self._trip(t_s, reason, action, message, values or {})
 
@@ -333,8 +335,8 @@ class Supervisor:
 
     # -- latching and recording ---------------------------------------------------------------
 
-    def _trip(self, t_s: float, reason: str, action: SafetyAction, message: str, values: dict | None = None,
-              channel: str | None = None, joint: str | None = None) -> None:
+    def _trip(self, t_s: float, reason: str, action: SafetyAction, message: str,
+              values: dict[str, float] | None = None, channel: str | None = None, joint: str | None = None) -> None:
         key = f"{reason}:{channel}:{joint}"
         current = _SEVERITY[self.action] if self.action else -1
         if key in self._tripped_reasons and _SEVERITY[action] <= current:
@@ -344,8 +346,8 @@ class Supervisor:
             self.action = action
         self._record(t_s, reason, action, message, values or {}, channel, joint)
 
-    def _record(self, t_s: float, reason: str, action: SafetyAction, message: str, values: dict | None = None,
-                channel: str | None = None, joint: str | None = None) -> None:
+    def _record(self, t_s: float, reason: str, action: SafetyAction, message: str,
+                values: dict[str, float] | None = None, channel: str | None = None, joint: str | None = None) -> None:
         self.events.append(SafetyEvent(t_s=t_s, reason=reason, action=action, message=message,
                                        values={k: float(v) for k, v in (values or {}).items()},
                                        channel=channel, joint=joint))
@@ -353,8 +355,9 @@ class Supervisor:
 
 def limit_guard_deg(device: DeviceModel, config: SupervisorConfig) -> Triple:
     """Per joint, how far inside its flexion limit the hard-limit check trips (degrees)."""
-    return tuple(math.degrees(config.residual_limit_m / r) + config.limit_guard_margin_deg
-                 for r in device.geometry.moment_arm_m)
+    mcp, pip, dip = (math.degrees(config.residual_limit_m / r) + config.limit_guard_margin_deg
+                     for r in device.geometry.moment_arm_m)
+    return mcp, pip, dip
 
 
 def _clip(u: float) -> float:

@@ -92,7 +92,7 @@ def _collect(done: Iterable[ExperimentResult], on_result: Callable[[int], None] 
 
 
 def verdict(result: ExperimentResult) -> list[str]:
-    """Which of issue 7's smoothness limits a trial set fails: "overshoot", "oscillation".
+    """Which of the smoothness limits a trial set fails: "overshoot", "oscillation".
 
     Overshoot is the mean over trials of each trial's largest x − x_d (the table's figure),
     against 2 % of the peak; oscillation is any trial with two or more reversals of direction
