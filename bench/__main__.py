@@ -5,11 +5,12 @@ import sys
 from bench import (
     cross_cpu_wake, fuzz_wire, patient_app_start, pi_vs_simple_pid, record_year, serial_jitter, serial_session, session_speed,
     session_ui_deadlines,
-    sim_vs_python_control, trajectory_vs_scipy,
+    sim_batch, sim_vs_python_control, trajectory_vs_scipy,
 )
 
 BENCHMARKS = {
     "sim": sim_vs_python_control.main,
+    "sim-batch": sim_batch.main,  # the nine experiments' 30 trials, scalar and batch: about 90 s
     "pi": pi_vs_simple_pid.main,
     "trajectory": trajectory_vs_scipy.main,
     "session": session_speed.main,

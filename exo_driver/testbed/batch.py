@@ -1,0 +1,153 @@
+"""The experiments' trials as one numpy batch: `run_experiment` without a Python loop per trial.
+
+All the trials of one or many experiments are stepped together, tick by tick, the plant and
+the controllers on arrays (one trial per element). Each trial is seeded and drawn exactly as
+`run_trial` does it, and the arithmetic is the scalar path's, so the results are the same
+numbers; the scalar path (`experiments.run_experiment`) stays the reference the tests hold
+this one to. Experiments of different lengths run as separate batches.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from exo_driver.controllers import MRAC_EXPERIMENT_GAINS, MRAC_SIMULATION_GAINS
+from exo_driver.model.pump import REPORT_BREAKAWAY_DUTY
+from exo_driver.testbed.batch_controllers import BatchHybrid, BatchMRAC, BatchPI
+from exo_driver.testbed.batch_plant import BatchTestBed
+from exo_driver.testbed.experiments import (
+    CONTROL_PERIOD_S,
+    CONTROLLERS,
+    ExperimentConfig,
+    ExperimentResult,
+    Trial,
+    desired_strain,
+    plant_options,
+    tracking_metrics,
+)
+
+
+def run_experiment_batch(config: ExperimentConfig) -> ExperimentResult:
+    """`run_experiment`, its trials stepped as one batch."""
+    return run_experiments_batch([config])[0]
+
+
+def run_experiments_batch(configs: Sequence[ExperimentConfig]) -> list[ExperimentResult]:
+    """`run_experiment` of each config, in order, all their trials in one batch.
+
+    A trial shorter than the longest runs on with the others and its extra ticks are dropped:
+    the cost of a tick is mostly numpy's per-operation overhead, nearly the same for more trials.
+    """
+    for config in configs:
+        _check(config)
+    return [_summarise(config, trials) for config, trials in zip(configs, _run_batch(list(configs)), strict=True)]
+
+
+@dataclass(frozen=True)
+class _Slot:
+    """One trial of the batch: its experiment (by index) and seed (None: noise-free)."""
+
+    experiment: int
+    seed: int | None
+
+
+def _run_batch(configs: list[ExperimentConfig]) -> list[list[Trial]]:
+    """Every trial of `configs` stepped together; the trials per config."""
+    # Trials of one controller kind are adjacent, so each controller steps a slice (a view).
+    slots = sorted(
+        (_Slot(e, seed) for e, config in enumerate(configs) for seed in _trial_seeds(config)),
+        key=lambda slot: CONTROLLERS.index(configs[slot.experiment].controller),
+    )
+    slot_configs = [configs[slot.experiment] for slot in slots]
+    n = max(map(_ticks, configs))
+    t = np.arange(n) * CONTROL_PERIOD_S
+    desired = [desired_strain(c.signal, t, c.amplitude) for c in configs]
+    setpoints = np.stack([desired[slot.experiment] for slot in slots], axis=1)
+    options = [plant_options(c, None if s.seed is None else np.random.default_rng(s.seed)) for c, s in zip(slot_configs, slots, strict=True)]
+    bed = BatchTestBed(options, [s.seed for s in slots], n)
+    controllers = _controllers(slot_configs)
+    boost = np.array([REPORT_BREAKAWAY_DUTY if c.friction else 0.0 for c in slot_configs])
+    strain, effort = np.empty((n, len(slots))), np.empty((n, len(slots)))
+    mrac = next((where for where, c in controllers if isinstance(c, BatchMRAC)), None)
+    reference = np.empty((n, mrac.stop - mrac.start)) if mrac is not None else None
+    u = np.empty(len(slots))
+    for k in range(n):
+        measured = bed.measure(k)
+        for where, controller in controllers:
+            u[where] = controller.step(setpoints[k, where], measured[where], CONTROL_PERIOD_S)
+            if where == mrac:
+                reference[k] = controller.reference
+        strain[k], effort[k] = measured, u
+        bed.apply(_boosted_duty(u, boost) if boost.any() else u)
+    per_config: list[list[Trial]] = [[] for _ in configs]
+    for column, slot in enumerate(slots):
+        config, own = configs[slot.experiment], _ticks(configs[slot.experiment])
+        is_mrac = mrac is not None and mrac.start <= column < mrac.stop
+        ref = reference[:own, column - mrac.start].copy() if is_mrac else None
+        per_config[slot.experiment].append(Trial(
+            config.signal, t[:own], desired[slot.experiment][:own], strain[:own, column].copy(), effort[:own, column].copy(), ref,
+        ))
+    return per_config
+
+
+def _controllers(configs: list[ExperimentConfig]) -> list[tuple[slice, BatchPI | BatchMRAC | BatchHybrid]]:
+    """One batch controller per controller kind, over its slice of the (sorted) trials."""
+    out: list[tuple[slice, BatchPI | BatchMRAC | BatchHybrid]] = []
+    kinds = [c.controller for c in configs]
+    for kind in CONTROLLERS:
+        if kind not in kinds:
+            continue
+        where = slice(kinds.index(kind), len(kinds) - kinds[::-1].index(kind))
+        group = configs[where]
+        if kind == "pi":
+            controller: BatchPI | BatchMRAC | BatchHybrid = BatchPI(
+                np.array([c.kp for c in group]), np.array([c.ki for c in group]), np.array([c.anti_windup for c in group])
+            )
+        elif kind == "mrac":
+            controller = BatchMRAC(
+                [MRAC_EXPERIMENT_GAINS if c.mrac_initial_gains == "experiment" else MRAC_SIMULATION_GAINS for c in group]
+            )
+        else:
+            controller = BatchHybrid(np.array([REPORT_BREAKAWAY_DUTY if c.friction else 0.0 for c in group]))
+        out.append((where, controller))
+    return out
+
+
+def _boosted_duty(u: np.ndarray, boost: np.ndarray) -> np.ndarray:
+    """`pump.boosted_duty` per trial; a trial without a boost gets its effort unchanged."""
+    boosted = np.where((u == 0.0) | np.isnan(u), 0.0, np.copysign(np.minimum(1.0, np.abs(u) + boost), u))
+    return np.where(boost != 0.0, boosted, u)
+
+
+def _trial_seeds(config: ExperimentConfig) -> list[int | None]:
+    """As `run_experiment`: one noise-free trial, or one seed per trial from the config's seed."""
+    if config.trials == 1:
+        return [None]
+    return [int(s) for s in np.random.SeedSequence(config.seed).generate_state(config.trials)]
+
+
+def _ticks(config: ExperimentConfig) -> int:
+    return round(config.duration / CONTROL_PERIOD_S)
+
+
+def _check(config: ExperimentConfig) -> None:
+    if config.trials < 1:
+        raise ValueError(f"trials must be at least 1, got {config.trials}")
+    if config.controller not in CONTROLLERS:
+        raise ValueError(f"unknown controller {config.controller!r}: choose one of {', '.join(CONTROLLERS)}")
+
+
+def _summarise(config: ExperimentConfig, trials: list[Trial]) -> ExperimentResult:
+    """Per-trial metrics and their mean and spread, exactly as `run_experiment` reports them."""
+    per_trial = [tracking_metrics(tr, config.amplitude) for tr in trials]
+    result = ExperimentResult(config, trials, per_trial)
+    for name in per_trial[0]:
+        values = [m[name] for m in per_trial]
+        known = [v for v in values if v is not None]
+        settled_all = len(known) == len(values)
+        result.metrics[name] = float(np.mean(known)) if settled_all else None
+        result.metrics_std[name] = float(np.std(known)) if settled_all else None
+    return result

@@ -1,0 +1,101 @@
+"""The batch path gives the scalar path's numbers: same seeds, same plants, every metric.
+
+The scalar `run_experiment` is the reference. The batch does the same arithmetic on arrays, so
+the agreement asked for (1e-9 strain) is in fact exact; the tests hold it to 1e-9.
+"""
+
+import numpy as np
+import pytest
+
+from exo_driver.testbed.batch import run_experiment_batch, run_experiments_batch
+from exo_driver.testbed.experiments import CONTROLLERS, SIGNALS, ExperimentConfig, run_experiment
+from exo_driver.testbed.robustness import conditions
+
+TOLERANCE = 1e-9
+NINE = [(c, s) for c in CONTROLLERS for s in SIGNALS]
+
+
+def assert_same_result(batch, scalar):
+    assert batch.config == scalar.config
+    assert len(batch.trials) == len(scalar.trials) == scalar.config.trials
+    for b, s in zip(batch.trials, scalar.trials, strict=True):
+        assert np.array_equal(b.t, s.t) and np.array_equal(b.desired, s.desired)
+        for name in ("strain", "u", "reference"):
+            b_series, s_series = getattr(b, name), getattr(s, name)
+            assert (b_series is None) == (s_series is None), name
+            if s_series is not None:
+                assert b_series.shape == s_series.shape
+                assert np.max(np.abs(b_series - s_series)) <= TOLERANCE, name
+    for b_metrics, s_metrics in [(batch.metrics, scalar.metrics), (batch.metrics_std, scalar.metrics_std),
+                                 *zip(batch.trial_metrics, scalar.trial_metrics, strict=True)]:
+        assert b_metrics.keys() == s_metrics.keys()
+        for name, value in s_metrics.items():
+            if value is None:
+                assert b_metrics[name] is None, name
+            else:
+                assert b_metrics[name] == pytest.approx(value, rel=0, abs=TOLERANCE), name
+
+
+def test_an_array_of_normal_draws_is_the_same_as_successive_single_draws():
+    """The batch draws each trial's sensor noise as one array; the scalar test bed, a draw a tick."""
+    seed, sigma, ticks = 2_718_281_828, 3e-4, 4000
+    single = np.random.default_rng(seed)
+    one_by_one = np.array([float(single.normal(0.0, sigma)) for _ in range(ticks)])
+    at_once = np.random.default_rng(seed).normal(0.0, sigma, size=ticks)
+    assert np.array_equal(at_once, one_by_one)
+    assert np.array_equal(np.random.default_rng(seed).normal(0.0, sigma, size=2 * ticks)[:ticks], one_by_one)
+
+
+def nine(trials, friction):
+    return [ExperimentConfig(controller=c, signal=s, trials=trials, friction=friction, seed=11) for c, s in NINE]
+
+
+#: The nine experiments noise-free (one trial, the report's simulation), then with three noisy
+#: trials without and with friction: 27 experiments of three lengths in one batch.
+CONFIGS = nine(1, False) + nine(3, False) + nine(3, True)
+
+
+@pytest.fixture(scope="module")
+def batch_results():
+    return dict(zip(CONFIGS, run_experiments_batch(CONFIGS), strict=True))
+
+
+@pytest.mark.parametrize("config", CONFIGS, ids=lambda c: f"{c.controller}-{c.signal}-{c.trials}-{'friction' if c.friction else 'smooth'}")
+def test_each_of_the_nine_experiments_matches_the_scalar_path(batch_results, config):
+    assert_same_result(batch_results[config], run_experiment(config))
+
+
+def grid_sample():
+    """Every plant of the robustness grid, each with another controller and signal."""
+    return [
+        ExperimentConfig(controller=NINE[k % 9][0], signal=NINE[k % 9][1], trials=2, seed=k, friction=p.friction,
+                         hanging_load_n=p.hanging_load_n, plant_gain_scale=p.plant_gain_scale)
+        for k, p in enumerate(conditions())
+    ]
+
+
+def test_the_robustness_grids_plants_match_the_scalar_path():
+    configs = grid_sample()
+    assert {(c.hanging_load_n, c.plant_gain_scale, c.friction) for c in configs} == {
+        (p.hanging_load_n, p.plant_gain_scale, p.friction) for p in conditions()
+    }
+    for batch, config in zip(run_experiments_batch(configs), configs, strict=True):
+        assert_same_result(batch, run_experiment(config))
+
+
+def test_one_experiment_alone_matches_too():
+    config = ExperimentConfig(controller="hybrid", signal="ramp", trials=4, seed=3, friction=True,
+                              hanging_load_n=5.26, duration_s=6.0)
+    assert_same_result(run_experiment_batch(config), run_experiment(config))
+
+
+@pytest.mark.parametrize(("field", "value", "message"), [
+    ("trials", 0, "trials must be at least 1, got 0"),
+    ("controller", "pid", "unknown controller 'pid': choose one of pi, mrac, hybrid"),
+])
+def test_a_bad_config_is_refused_with_the_scalar_paths_message(field, value, message):
+    config = ExperimentConfig(**{field: value})
+    with pytest.raises(ValueError, match=message):
+        run_experiment(config)
+    with pytest.raises(ValueError, match=message):
+        run_experiment_batch(config)
