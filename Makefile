@@ -15,10 +15,13 @@ RUN_ARGS ?= --db sqlite:///$(DEMO_DIR)/exo-session.db --demo --rig sim
 run: $(DEV)
 	$(BIN)/exo-session $(RUN_ARGS)
 
-# The CPU-bound tests spread over the cores (a module stays on one worker, so its shared
+# Lint, format and types first (seconds); then the CPU-bound tests spread over the cores (a module stays on one worker, so its shared
 # fixtures run once); then the wall-clock ones alone, as on a patient's computer. Exit 5 is
 # "nothing selected" (PYTEST_ARGS naming a file of only one kind).
 test: $(DEV)
+	$(BIN)/ruff check --quiet .
+	$(BIN)/ruff format --check --quiet .
+	$(BIN)/mypy
 	$(BIN)/python -m pytest -n auto --dist loadfile -m "not wall_clock" $(PYTEST_ARGS) || [ $$? -eq 5 ]
 	$(BIN)/python -m pytest -m wall_clock $(PYTEST_ARGS) || [ $$? -eq 5 ]
 

@@ -41,8 +41,11 @@ class Parser(argparse.ArgumentParser):
             meant = [option for option in self._option_string_actions if option.startswith(before)]
             return f"unrecognized option {before}" + (f" (did you mean {' or '.join(meant)}?)" if meant else "")
         meant = difflib.get_close_matches(value, commands, n=1)
-        return (f"unknown command {value!r}" + (f" (did you mean {meant[0]}?)" if meant else "")
-                + f"; the commands: {', '.join(commands)}")
+        return (
+            f"unknown command {value!r}"
+            + (f" (did you mean {meant[0]}?)" if meant else "")
+            + f"; the commands: {', '.join(commands)}"
+        )
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise UsageError(f"{self.prog}: {message}")
@@ -68,7 +71,9 @@ def finite_number(low: float, high: float, unit: str = ""):
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number from {low:g} to {high:g}{suffix}, got {text!r}") from None
+            raise argparse.ArgumentTypeError(
+                f"expected a number from {low:g} to {high:g}{suffix}, got {text!r}"
+            ) from None
         if not math.isfinite(value) or not low <= value <= high:
             raise argparse.ArgumentTypeError(f"must be a finite number from {low:g} to {high:g}{suffix}, got {text}")
         return value
@@ -99,8 +104,9 @@ def local_time(text: str) -> datetime:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected YYYY-MM-DD or YYYY-MM-DDTHH:MM {_DAYS}, got {text!r}") from None
     if value.tzinfo is not None:
-        raise argparse.ArgumentTypeError(f"{text!r} has a UTC offset; give the local time as YYYY-MM-DDTHH:MM "
-                                         "(--timezone names its zone)")
+        raise argparse.ArgumentTypeError(
+            f"{text!r} has a UTC offset; give the local time as YYYY-MM-DDTHH:MM (--timezone names its zone)"
+        )
     return _on_the_calendar(value.date(), value)
 
 

@@ -24,15 +24,19 @@ def refuse_app_options_with_a_command(args: argparse.Namespace) -> None:
         return
     for flag, dest in APP_OPTIONS:
         if getattr(args, dest) not in (None, False):
-            raise UsageError(f"exo-session: {flag} before '{args.command}' would be ignored; give the "
-                             f"command's own options after it (exo-session {args.command} --help)")
+            raise UsageError(
+                f"exo-session: {flag} before '{args.command}' would be ignored; give the "
+                f"command's own options after it (exo-session {args.command} --help)"
+            )
 
 
 def handler_of(args: argparse.Namespace):
     """The function that runs the parsed command: "module:function", imported now."""
     if args.handler is None:  # a command whose action was not given (`exo-session rig`)
-        raise UsageError(f"{args.action_prog}: choose one of {', '.join(args.action_choices)} "
-                         f"({args.action_prog} --help says what each does)")
+        raise UsageError(
+            f"{args.action_prog}: choose one of {', '.join(args.action_choices)} "
+            f"({args.action_prog} --help says what each does)"
+        )
     module, function = args.handler.split(":")
     return getattr(importlib.import_module(module), function)
 

@@ -46,6 +46,7 @@ def write_output(path: Path, write: Callable[[BinaryIO], object], option: str, d
 
 def write_text_output(path: Path, write: Callable[[TextIO], object], option: str, db: str | None = None) -> Path:
     """As write_output, for a writer of UTF-8 text (csv.writer wants newline="")."""
+
     def write_binary(out: BinaryIO) -> None:
         text = io.TextIOWrapper(out, encoding="utf-8", newline="")
         write(text)

@@ -16,18 +16,31 @@ import argparse
 from pathlib import Path
 
 from app.arguments import (
-    Parser, calendar_date, finite_number, local_time, output_file, output_folder, port_url, whole_number,
+    Parser,
+    calendar_date,
+    finite_number,
+    local_time,
+    output_file,
+    output_folder,
+    port_url,
+    whole_number,
 )
 from app.record_options import add_database_option, add_date_range_options
 
-DESCRIPTION = ("Tendon-glide rehabilitation on a soft hand exoskeleton. With no COMMAND: the patient app "
-               "(today's exercise, the session, history).")
+DESCRIPTION = (
+    "Tendon-glide rehabilitation on a soft hand exoskeleton. With no COMMAND: the patient app "
+    "(today's exercise, the session, history)."
+)
 SPEED_HELP = "simulation only: how many times faster than real time the simulated session runs (default 1)"
 FAULT_HELP = "KIND@SECONDS[:CHANNEL]; KIND one of dropout, stuck, spike, sign-flip, slip, leak, blocked, stall, spasm"
 PORT_HELP = "pyserial URL or device of the rig (default: the one mbed found on USB)"
 
 # Restated from heavy modules (tests/app/test_parser.py checks each against its source).
-CONTROLLERS = ("pi", "mrac", "hybrid")  # exo_driver.testbed.experiments.CONTROLLERS, exo_driver.runtime.session_builder.CONTROLLER_NAMES
+CONTROLLERS = (
+    "pi",
+    "mrac",
+    "hybrid",
+)  # exo_driver.testbed.experiments.CONTROLLERS, exo_driver.runtime.session_builder.CONTROLLER_NAMES
 SIGNALS = ("step", "ramp", "sine")  # exo_driver.testbed.experiments.SIGNALS
 FINGERS = ("contracture", "spastic", "stiff", "typical")  # exo_driver.sim.simulated_finger.PATIENTS
 EXPORT_FORMATS = ("csv", "json", "fhir", "report", "ics")  # db.export.FORMATS
@@ -36,8 +49,13 @@ REPORT_KP, REPORT_KI = 2.35, 0.28  # exo_driver.controllers.pi
 REPORT_AMPLITUDE = 0.2  # exo_driver.testbed.experiments.REPORT_AMPLITUDE
 
 #: The patient app's options: (flag, dest). Refused with a command (app/cli.py).
-APP_OPTIONS = (("--rig", "app_rig"), ("--patient", "app_patient"), ("--demo", "app_demo"),
-               ("--speed", "app_speed"), ("--fault", "app_faults"))
+APP_OPTIONS = (
+    ("--rig", "app_rig"),
+    ("--patient", "app_patient"),
+    ("--demo", "app_demo"),
+    ("--speed", "app_speed"),
+    ("--fault", "app_faults"),
+)
 MAX_LOAD_N = 20.0
 PLANT_GAIN_RANGE = (0.5, 2.0)
 
@@ -61,15 +79,30 @@ def _actions(parser: argparse.ArgumentParser, title: str) -> argparse._SubParser
 
 def _app_options(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("patient app (no COMMAND)")
-    group.add_argument("--rig", dest="app_rig", choices=["sim"], help="the rig: sim, the simulated finger (the default)")
-    group.add_argument("--patient", dest="app_patient", metavar="ID",
-                       help="the patient (default: the only patient, or the demo patient with --demo)")
-    group.add_argument("--demo", dest="app_demo", action="store_true",
-                       help="seed demo data (patient demo-001) if it is not there yet; makes the database's folder")
+    group.add_argument(
+        "--rig", dest="app_rig", choices=["sim"], help="the rig: sim, the simulated finger (the default)"
+    )
+    group.add_argument(
+        "--patient",
+        dest="app_patient",
+        metavar="ID",
+        help="the patient (default: the only patient, or the demo patient with --demo)",
+    )
+    group.add_argument(
+        "--demo",
+        dest="app_demo",
+        action="store_true",
+        help="seed demo data (patient demo-001) if it is not there yet; makes the database's folder",
+    )
     group.add_argument("--speed", dest="app_speed", type=finite_number(0.1, 100.0), metavar="X", help=SPEED_HELP)
-    group.add_argument("--fault", dest="app_faults", action="append", metavar="KIND@SECONDS[:CHANNEL]",
-                       help="simulation only, repeatable: a fault in the simulated finger, to see a safety stop "
-                            "(as in `exo-session run --fault`)")
+    group.add_argument(
+        "--fault",
+        dest="app_faults",
+        action="append",
+        metavar="KIND@SECONDS[:CHANNEL]",
+        help="simulation only, repeatable: a fault in the simulated finger, to see a safety stop "
+        "(as in `exo-session run --fault`)",
+    )
     add_database_option(group)
 
 
@@ -79,35 +112,70 @@ def _sim(commands: argparse._SubParsersAction) -> None:
         help="run the report's step, ramp and sine experiments on the simulated test bed",
         description="Simulate the report's linear test bed (pump + FAM + load) under PI, MRAC or hybrid control.",
     )
-    p.add_argument("--controller", choices=CONTROLLERS, default="pi",
-                   help="position controller: the report's PI or MRAC, or hybrid (reference model + model "
-                        "feed-forward + PI); default pi")
+    p.add_argument(
+        "--controller",
+        choices=CONTROLLERS,
+        default="pi",
+        help="position controller: the report's PI or MRAC, or hybrid (reference model + model "
+        "feed-forward + PI); default pi",
+    )
     p.add_argument("--signal", choices=SIGNALS, default="step", help="desired strain signal (default step)")
     p.add_argument("--all", action="store_true", help="run all nine controller × signal experiments beside Table 3")
-    p.add_argument("--trials", type=whole_number(1, 1000), default=1,
-                   help="trials; more than 1 adds seeded sensor noise and plant spread (default 1: the noise-free "
-                        "simulation)")
+    p.add_argument(
+        "--trials",
+        type=whole_number(1, 1000),
+        default=1,
+        help="trials; more than 1 adds seeded sensor noise and plant spread (default 1: the noise-free simulation)",
+    )
     p.add_argument("--seed", type=whole_number(0, 2**32 - 1), default=0, help="seed of the trial variation (default 0)")
-    p.add_argument("--kp", type=finite_number(0.0, 100.0), default=REPORT_KP,
-                   help=f"PI proportional gain (default {REPORT_KP})")
-    p.add_argument("--ki", type=finite_number(0.0, 100.0), default=REPORT_KI, help=f"PI integral gain (default {REPORT_KI})")
-    p.add_argument("--anti-windup", action="store_true",
-                   help="PI stops integrating while saturated (off reproduces the report)")
-    p.add_argument("--mrac-gains", choices=("experiment", "simulation"), default="experiment",
-                   help="Table 2 initial gains for MRAC (default experiment)")
+    p.add_argument(
+        "--kp", type=finite_number(0.0, 100.0), default=REPORT_KP, help=f"PI proportional gain (default {REPORT_KP})"
+    )
+    p.add_argument(
+        "--ki", type=finite_number(0.0, 100.0), default=REPORT_KI, help=f"PI integral gain (default {REPORT_KI})"
+    )
+    p.add_argument(
+        "--anti-windup", action="store_true", help="PI stops integrating while saturated (off reproduces the report)"
+    )
+    p.add_argument(
+        "--mrac-gains",
+        choices=("experiment", "simulation"),
+        default="experiment",
+        help="Table 2 initial gains for MRAC (default experiment)",
+    )
     p.add_argument("--friction", action="store_true", help="realistic pump: dry friction plus the rig's 0.53 PWM boost")
-    p.add_argument("--load", type=finite_number(0.0, MAX_LOAD_N, "N"), default=0.0, metavar="NEWTONS",
-                   help="hanging load in newtons on top of the bladder's own stiffness (default 0)")
-    p.add_argument("--plant-gain", type=finite_number(*PLANT_GAIN_RANGE), default=1.0, metavar="X",
-                   help="the true FAM's strain per volume is X times the nominal model's, which every controller "
-                        "keeps (default 1)")
-    p.add_argument("--amplitude", type=float, default=REPORT_AMPLITUDE, metavar="STRAIN",
-                   help=f"peak desired strain (default {REPORT_AMPLITUDE})")
+    p.add_argument(
+        "--load",
+        type=finite_number(0.0, MAX_LOAD_N, "N"),
+        default=0.0,
+        metavar="NEWTONS",
+        help="hanging load in newtons on top of the bladder's own stiffness (default 0)",
+    )
+    p.add_argument(
+        "--plant-gain",
+        type=finite_number(*PLANT_GAIN_RANGE),
+        default=1.0,
+        metavar="X",
+        help="the true FAM's strain per volume is X times the nominal model's, which every controller "
+        "keeps (default 1)",
+    )
+    p.add_argument(
+        "--amplitude",
+        type=float,
+        default=REPORT_AMPLITUDE,
+        metavar="STRAIN",
+        help=f"peak desired strain (default {REPORT_AMPLITUDE})",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.add_argument("--plot", type=output_file, metavar="FILE.png", help="write a report-style plot")
     p.add_argument("--csv", type=output_file, metavar="FILE", help="write the (mean) series as CSV")
-    p.add_argument("--out-dir", type=output_folder, default=Path("plots"), metavar="DIR",
-                   help="with --all: the folder for the nine plots (default ./plots)")
+    p.add_argument(
+        "--out-dir",
+        type=output_folder,
+        default=Path("plots"),
+        metavar="DIR",
+        help="with --all: the folder for the nine plots (default ./plots)",
+    )
     p.set_defaults(handler="app.commands.sim:run")
 
 
@@ -116,16 +184,30 @@ def _compare(commands: argparse._SubParsersAction) -> None:
         "compare",
         help="compare PI, MRAC and hybrid over the report's loads and a ±30%% plant-gain error",
         description="Run every controller on every signal under the report's hanging loads (0, 2.93, 5.26, "
-                    "7.58 N) and a ±30% error in the FAM's strain per volume, with and without friction, "
-                    "and print one table with each result's verdict.",
+        "7.58 N) and a ±30% error in the FAM's strain per volume, with and without friction, "
+        "and print one table with each result's verdict.",
     )
-    p.add_argument("--trials", type=whole_number(2, 1000), default=30,
-                   help="seeded trials per experiment, with sensor noise and plant spread (default 30, as the report)")
+    p.add_argument(
+        "--trials",
+        type=whole_number(2, 1000),
+        default=30,
+        help="seeded trials per experiment, with sensor noise and plant spread (default 30, as the report)",
+    )
     p.add_argument("--seed", type=whole_number(0, 2**32 - 1), default=0, help="seed of the trial variation (default 0)")
-    p.add_argument("--signal", choices=SIGNALS, action="append", dest="signals", metavar="{" + ",".join(SIGNALS) + "}",
-                   help="only this signal (repeatable; default all three)")
-    p.add_argument("--workers", type=whole_number(1, 256), default=None,
-                   help="processes to run experiments in (default: one per core)")
+    p.add_argument(
+        "--signal",
+        choices=SIGNALS,
+        action="append",
+        dest="signals",
+        metavar="{" + ",".join(SIGNALS) + "}",
+        help="only this signal (repeatable; default all three)",
+    )
+    p.add_argument(
+        "--workers",
+        type=whole_number(1, 256),
+        default=None,
+        help="processes to run experiments in (default: one per core)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(handler="app.commands.compare:run")
 
@@ -145,13 +227,17 @@ def _protocol(commands: argparse._SubParsersAction) -> None:
     show.add_argument("--json", action="store_true", help="print the protocol as its validated JSON")
     show.set_defaults(handler="app.commands.protocol:run_show")
 
-    validate = actions.add_parser("validate", help="check a protocol file; exit 2 with one line naming the field if bad")
+    validate = actions.add_parser(
+        "validate", help="check a protocol file; exit 2 with one line naming the field if bad"
+    )
     validate.add_argument("file", metavar="FILE", help="a protocol file (.toml)")
     validate.set_defaults(handler="app.commands.protocol:run_validate")
 
     export = actions.add_parser("export", help="write a protocol as a TOML file to start a new one from")
     export.add_argument("protocol", metavar="NAME", help="a built-in name or a protocol file")
-    export.add_argument("-o", "--output", type=output_file, required=True, metavar="FILE", help="the TOML file to write")
+    export.add_argument(
+        "-o", "--output", type=output_file, required=True, metavar="FILE", help="the TOML file to write"
+    )
     export.set_defaults(handler="app.commands.protocol:run_export")
 
     schema = actions.add_parser("schema", help="the JSON Schema of a protocol file")
@@ -160,21 +246,39 @@ def _protocol(commands: argparse._SubParsersAction) -> None:
 
 
 def _run(commands: argparse._SubParsersAction) -> None:
-    p = commands.add_parser("run", help="run one tendon-glide session on a rig",
-                            description="Run a protocol on the simulated finger (or a real rig) through the "
-                                        "controllers and the safety supervisor.")
-    p.add_argument("--rig", type=port_url, default="sim", metavar="sim|URL",
-                   help="sim (the simulated finger) or the rig's pyserial URL, e.g. /dev/ttyACM0 (default sim)")
+    p = commands.add_parser(
+        "run",
+        help="run one tendon-glide session on a rig",
+        description="Run a protocol on the simulated finger (or a real rig) through the "
+        "controllers and the safety supervisor.",
+    )
+    p.add_argument(
+        "--rig",
+        type=port_url,
+        default="sim",
+        metavar="sim|URL",
+        help="sim (the simulated finger) or the rig's pyserial URL, e.g. /dev/ttyACM0 (default sim)",
+    )
     p.add_argument("--protocol", required=True, metavar="NAME|FILE", help="a built-in protocol name or a TOML file")
     p.add_argument("--controller", choices=CONTROLLERS, default="pi", help="position controller (default pi)")
     p.add_argument("--fast", action="store_true", help="simulation only: run on a synthetic clock, as fast as possible")
-    p.add_argument("--seed", type=whole_number(0, 2**31 - 1), default=0, help="seed of the simulated finger (default 0)")
-    p.add_argument("--finger", choices=FINGERS, default="typical",
-                   help="simulation only: the simulated patient's finger (default typical)")
-    p.add_argument("--fault", action="append", default=[], metavar="SPEC", help=f"simulation only, repeatable: {FAULT_HELP}")
+    p.add_argument(
+        "--seed", type=whole_number(0, 2**31 - 1), default=0, help="seed of the simulated finger (default 0)"
+    )
+    p.add_argument(
+        "--finger",
+        choices=FINGERS,
+        default="typical",
+        help="simulation only: the simulated patient's finger (default typical)",
+    )
+    p.add_argument(
+        "--fault", action="append", default=[], metavar="SPEC", help=f"simulation only, repeatable: {FAULT_HELP}"
+    )
     p.add_argument("--samples", type=output_file, metavar="FILE.csv", help="write every control tick as CSV")
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of a table")
-    p.add_argument("--patient", metavar="ID", help="record the session for this patient (without it nothing is recorded)")
+    p.add_argument(
+        "--patient", metavar="ID", help="record the session for this patient (without it nothing is recorded)"
+    )
     add_database_option(p)
     p.set_defaults(handler="app.commands.run:run")
 
@@ -182,7 +286,9 @@ def _run(commands: argparse._SubParsersAction) -> None:
 def _safety(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("safety", help="safety evidence: the simulated fault campaign")
     actions = _actions(p, "safety commands")
-    c = actions.add_parser("campaign", help="run simulated sessions with every fault kind and judge them by the true angles")
+    c = actions.add_parser(
+        "campaign", help="run simulated sessions with every fault kind and judge them by the true angles"
+    )
     c.add_argument("--sessions", type=whole_number(9, 100_000), default=216, help="sessions to run (default 216)")
     c.add_argument("--seed", type=whole_number(0, 2**31 - 1), default=1, help="seed of fault times, channels, patients")
     c.add_argument("--protocol", default="tendon-glide-standard", metavar="NAME|FILE", help="protocol to run")
@@ -217,16 +323,28 @@ def _patient(commands: argparse._SubParsersAction) -> None:
 
 
 def _assign(commands: argparse._SubParsersAction) -> None:
-    p = commands.add_parser("assign", help="prescribe a protocol to a patient on a schedule",
-                            description="Assign a protocol version to a patient with an RFC 5545 RRULE schedule.")
+    p = commands.add_parser(
+        "assign",
+        help="prescribe a protocol to a patient on a schedule",
+        description="Assign a protocol version to a patient with an RFC 5545 RRULE schedule.",
+    )
     p.add_argument("--patient", required=True, metavar="ID")
     p.add_argument("--protocol", required=True, metavar="NAME|FILE", help="a built-in protocol or a TOML file")
-    p.add_argument("--rrule", default="FREQ=DAILY;BYHOUR=9,14,19;BYMINUTE=0",
-                   help="when sessions are due (default: daily at 9:00, 14:00 and 19:00)")
+    p.add_argument(
+        "--rrule",
+        default="FREQ=DAILY;BYHOUR=9,14,19;BYMINUTE=0",
+        help="when sessions are due (default: daily at 9:00, 14:00 and 19:00)",
+    )
     p.add_argument("--start", type=local_time, metavar="DATE[THH:MM]", help="first day (default: today)")
-    p.add_argument("--end", type=local_time, metavar="DATE[THH:MM]", help="the schedule ends before this (default: open)")
-    p.add_argument("--timezone", default="UTC", metavar="ZONE",
-                   help="the patient's IANA time zone, e.g. Europe/Paris (default UTC)")
+    p.add_argument(
+        "--end", type=local_time, metavar="DATE[THH:MM]", help="the schedule ends before this (default: open)"
+    )
+    p.add_argument(
+        "--timezone",
+        default="UTC",
+        metavar="ZONE",
+        help="the patient's IANA time zone, e.g. Europe/Paris (default UTC)",
+    )
     p.add_argument("--clinician", metavar="ID", help="the prescribing clinician's identifier")
     p.add_argument("--json", action="store_true", help="print the assignment as JSON")
     add_database_option(p)
@@ -234,8 +352,11 @@ def _assign(commands: argparse._SubParsersAction) -> None:
 
 
 def _history(commands: argparse._SubParsersAction) -> None:
-    p = commands.add_parser("history", help="list a patient's sessions",
-                            description="A patient's sessions: when, how they ended, how much was recorded.")
+    p = commands.add_parser(
+        "history",
+        help="list a patient's sessions",
+        description="A patient's sessions: when, how they ended, how much was recorded.",
+    )
     p.add_argument("--patient", required=True, metavar="ID", help="the patient's identifier")
     add_date_range_options(p)
     p.add_argument("--json", action="store_true", help="print JSON")
@@ -244,25 +365,35 @@ def _history(commands: argparse._SubParsersAction) -> None:
 
 
 def _export(commands: argparse._SubParsersAction) -> None:
-    p = commands.add_parser("export", help="export a patient's record: csv, json, fhir, report (PDF) or ics",
-                            description="Export a patient's record. The same record exports to the same bytes.")
+    p = commands.add_parser(
+        "export",
+        help="export a patient's record: csv, json, fhir, report (PDF) or ics",
+        description="Export a patient's record. The same record exports to the same bytes.",
+    )
     p.add_argument("--patient", required=True, metavar="ID", help="the patient's identifier")
     add_date_range_options(p)
-    p.add_argument("--format", required=True, choices=EXPORT_FORMATS,
-                   help="csv: a zip of one CSV per table; json: one document; fhir: an R4 Bundle; "
-                        "report: a PDF for the clinician; ics: the schedule as iCalendar")
+    p.add_argument(
+        "--format",
+        required=True,
+        choices=EXPORT_FORMATS,
+        help="csv: a zip of one CSV per table; json: one document; fhir: an R4 Bundle; "
+        "report: a PDF for the clinician; ics: the schedule as iCalendar",
+    )
     p.add_argument("-o", "--output", required=True, type=output_file, metavar="PATH", help="the file to write")
-    p.add_argument("--deidentify", action="store_true",
-                   help="drop name, birth date and free text, pseudonymise the ID, shift all dates by a fixed number "
-                        "of weeks")
+    p.add_argument(
+        "--deidentify",
+        action="store_true",
+        help="drop name, birth date and free text, pseudonymise the ID, shift all dates by a fixed number of weeks",
+    )
     p.add_argument("--samples", action="store_true", help="csv and json: add every 100 Hz sample (large)")
     add_database_option(p)
     p.set_defaults(handler="app.commands.export:run")
 
 
 def _db(commands: argparse._SubParsersAction) -> None:
-    p = commands.add_parser("db", help="upgrade, back up or check the database",
-                            description="Look after the record's database.")
+    p = commands.add_parser(
+        "db", help="upgrade, back up or check the database", description="Look after the record's database."
+    )
     actions = _actions(p, "actions")
     up = actions.add_parser("upgrade", help="bring the schema to this version's revision")
     add_database_option(up)
@@ -278,39 +409,62 @@ def _db(commands: argparse._SubParsersAction) -> None:
 
 
 def _rig(commands: argparse._SubParsersAction) -> None:
-    rig = commands.add_parser("rig", help="the real finger rig: ports, check, calibrate, emulate",
-                              description="Work with the finger rig on a serial port (or its emulator).")
+    rig = commands.add_parser(
+        "rig",
+        help="the real finger rig: ports, check, calibrate, emulate",
+        description="Work with the finger rig on a serial port (or its emulator).",
+    )
     actions = _actions(rig, "rig commands")
 
-    ports = actions.add_parser("ports", help="list the serial ports",
-                               description="List the serial ports; an mbed is marked.")
+    ports = actions.add_parser(
+        "ports", help="list the serial ports", description="List the serial ports; an mbed is marked."
+    )
     ports.set_defaults(handler="app.commands.rig:run_ports")
 
-    check = actions.add_parser("check", help="handshake, show the device, its calibration and a few readings",
-                               description="Handshake with the rig and show what it is and what it reads.")
+    check = actions.add_parser(
+        "check",
+        help="handshake, show the device, its calibration and a few readings",
+        description="Handshake with the rig and show what it is and what it reads.",
+    )
     check.add_argument("--port", type=port_url, metavar="URL", help=PORT_HELP)
     check.add_argument("--readings", type=whole_number(1, 1000), default=5, help="readings to show (default 5)")
     check.set_defaults(handler="app.commands.rig:run_check")
 
-    calibrate = actions.add_parser("calibrate", help="measure the flex sensors and plungers, store the result",
-                                   description="Walk through extension and flexion of each joint and a known "
-                                               "displacement of each plunger; store the mapping for this device.")
+    calibrate = actions.add_parser(
+        "calibrate",
+        help="measure the flex sensors and plungers, store the result",
+        description="Walk through extension and flexion of each joint and a known "
+        "displacement of each plunger; store the mapping for this device.",
+    )
     calibrate.add_argument("--port", type=port_url, metavar="URL", help=PORT_HELP)
-    calibrate.add_argument("--factory", action="store_true",
-                           help="once at manufacture, on the factory's fixture: keep the result in the rig itself, "
-                                "as its factory calibration (your own calibration overrides it)")
+    calibrate.add_argument(
+        "--factory",
+        action="store_true",
+        help="once at manufacture, on the factory's fixture: keep the result in the rig itself, "
+        "as its factory calibration (your own calibration overrides it)",
+    )
     calibrate.set_defaults(handler="app.commands.rig:run_calibrate")
 
-    emulate = actions.add_parser("emulate", help="an emulated rig on a pseudo-terminal (prints its path)",
-                                 description="Serve wire protocol 1 on a new pseudo-terminal until Ctrl-C or SIGTERM.")
-    emulate.add_argument("--seed", type=whole_number(0, 2**32 - 1), default=0,
-                         help="seed of the emulated device: its id and sensor gains and offsets (default 0)")
+    emulate = actions.add_parser(
+        "emulate",
+        help="an emulated rig on a pseudo-terminal (prints its path)",
+        description="Serve wire protocol 1 on a new pseudo-terminal until Ctrl-C or SIGTERM.",
+    )
+    emulate.add_argument(
+        "--seed",
+        type=whole_number(0, 2**32 - 1),
+        default=0,
+        help="seed of the emulated device: its id and sensor gains and offsets (default 0)",
+    )
     emulate.set_defaults(handler="app.commands.rig:run_emulate")
 
 
 def _therapist(commands: argparse._SubParsersAction) -> None:
-    p = commands.add_parser("therapist", help="the therapist's app: patients, protocols, schedules, review",
-                            description="Open the therapist's app. The first run sets the clinician's passphrase.")
+    p = commands.add_parser(
+        "therapist",
+        help="the therapist's app: patients, protocols, schedules, review",
+        description="Open the therapist's app. The first run sets the clinician's passphrase.",
+    )
     p.add_argument("--clinician", metavar="ID", help="the clinician logging in (default: the only one)")
     add_database_option(p)
     p.set_defaults(handler="app.commands.therapist:run")

@@ -62,8 +62,9 @@ def _rich_progress(console: Console, labelled: bool, unit: str | None) -> Progre
 
     figures = [MofNCompleteColumn(), text("fields[unit]")] if unit else [TaskProgressColumn()]
     columns = [*([text("description")] if labelled else []), BarColumn(bar_width=30), *figures, text("fields[note]")]
-    return Progress(*columns, console=console, transient=True, refresh_per_second=5,
-                    redirect_stdout=False, redirect_stderr=False)
+    return Progress(
+        *columns, console=console, transient=True, refresh_per_second=5, redirect_stdout=False, redirect_stderr=False
+    )
 
 
 class _Terminal:

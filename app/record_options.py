@@ -26,8 +26,9 @@ DAY_HELP = "day, inclusive, in the patient's time zone (their newest assignment'
 
 def add_date_range_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--from", dest="first", type=calendar_date, metavar="YYYY-MM-DD", help=f"first {DAY_HELP}")
-    parser.add_argument("--to", dest="last", type=calendar_date, metavar="YYYY-MM-DD",
-                        help=f"last {DAY_HELP}; default: today")
+    parser.add_argument(
+        "--to", dest="last", type=calendar_date, metavar="YYYY-MM-DD", help=f"last {DAY_HELP}; default: today"
+    )
 
 
 def check_date_range(args: argparse.Namespace, prog: str) -> None:

@@ -24,8 +24,10 @@ _SIGNAL_NAMES = {"step": "a step of 0.2", "ramp": "a ramp of slope 0.02/s to 0.2
 def check_plot_name(path: Path) -> None:
     """A plot's file type is its extension: refuse, before any work, a name without a known one."""
     if path.suffix.lower() not in PLOT_EXTENSIONS:
-        raise UsageError(f"exo-session sim: argument --plot: {path} does not end in a file type extension; "
-                         f"use one of {', '.join(PLOT_EXTENSIONS)}")
+        raise UsageError(
+            f"exo-session sim: argument --plot: {path} does not end in a file type extension; "
+            f"use one of {', '.join(PLOT_EXTENSIONS)}"
+        )
 
 
 def plot_experiment(result: ExperimentResult, path: Path, option: str = "--plot") -> Path:
@@ -43,7 +45,9 @@ def plot_experiment(result: ExperimentResult, path: Path, option: str = "--plot"
         top.plot(t, mean["reference"], color="tab:blue", ls=":", lw=1.8, label="reference model $x_r(t)$")
     top.plot(t, mean["strain"], "k", lw=1.6, label="FAM strain $x(t)$")
     if banded:
-        top.fill_between(t, mean["strain"] - std["strain"], mean["strain"] + std["strain"], color="0.6", alpha=0.5, lw=0)
+        top.fill_between(
+            t, mean["strain"] - std["strain"], mean["strain"] + std["strain"], color="0.6", alpha=0.5, lw=0
+        )
     top.set_ylabel("strain (m/m)")
     top.set_ylim(min(0.0, float(mean["strain"].min())) - 0.01, max(0.25, float(mean["strain"].max()) + 0.02))
     top.grid(True, alpha=0.4)

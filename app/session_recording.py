@@ -23,8 +23,15 @@ def controller_parameters(controller: str) -> dict:
     return {"initial_gains": "simulation"}
 
 
-def open_recorder(engine, patient_id: str, protocol: Protocol, rig: str, controller: str,
-                  scheduled_at: datetime | None = None, actor: str | None = None) -> SessionRecorder:
+def open_recorder(
+    engine,
+    patient_id: str,
+    protocol: Protocol,
+    rig: str,
+    controller: str,
+    scheduled_at: datetime | None = None,
+    actor: str | None = None,
+) -> SessionRecorder:
     """Store the protocol's version (once) and start recording a session of it.
 
     Before anything moves, so a record that cannot take the session's start (locked, full,
@@ -35,10 +42,19 @@ def open_recorder(engine, patient_id: str, protocol: Protocol, rig: str, control
     from db.database import translate_database_error
 
     try:
-        version = store_protocol_version(engine, protocol.name, protocol.version,
-                                         json.loads(protocol.model_dump_json()), actor=actor)
-        return SessionRecorder.open(engine, patient_id, version.id, scheduled_at=scheduled_at, rig=rig,
-                                    controller=controller, controller_params=controller_parameters(controller),
-                                    controlled_joints=CONTROLLED_JOINTS, actor=actor)
+        version = store_protocol_version(
+            engine, protocol.name, protocol.version, json.loads(protocol.model_dump_json()), actor=actor
+        )
+        return SessionRecorder.open(
+            engine,
+            patient_id,
+            version.id,
+            scheduled_at=scheduled_at,
+            rig=rig,
+            controller=controller,
+            controller_params=controller_parameters(controller),
+            controlled_joints=CONTROLLED_JOINTS,
+            actor=actor,
+        )
     except DBAPIError as error:
         raise translate_database_error(engine, error) from None

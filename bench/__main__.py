@@ -3,9 +3,18 @@
 import sys
 
 from bench import (
-    cross_cpu_wake, fuzz_wire, patient_app_start, pi_vs_simple_pid, record_year, serial_jitter, serial_session, session_speed,
+    cross_cpu_wake,
+    fuzz_wire,
+    patient_app_start,
+    pi_vs_simple_pid,
+    record_year,
+    serial_jitter,
+    serial_session,
+    session_speed,
     session_ui_deadlines,
-    sim_batch, sim_vs_python_control, trajectory_vs_scipy,
+    sim_batch,
+    sim_vs_python_control,
+    trajectory_vs_scipy,
 )
 
 BENCHMARKS = {

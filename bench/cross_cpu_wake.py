@@ -54,7 +54,7 @@ def woken_by_any_cpu(start: float, n: int) -> np.ndarray:
         seen = -1
         while True:
             with changed:
-                changed.wait_for(lambda: tick["k"] > seen or tick["stop"])
+                changed.wait_for(lambda seen=seen: tick["k"] > seen or tick["stop"])
                 if tick["stop"]:
                     return
                 seen = tick["k"]
@@ -92,9 +92,15 @@ def run_one(name: str, start: float, seconds: float) -> dict:
     refused = request_realtime(LOOP_PRIORITY)
     n = round(seconds / PERIOD_S)
     lateness = (LOOPS[name](start, n) - (start + np.arange(n) * PERIOD_S)) * 1e3
-    return {"loop": name, "ticks": n, "p50": float(np.percentile(lateness, 50)),
-            "p99": float(np.percentile(lateness, 99)), "max": float(lateness.max()),
-            "late": int(np.sum(lateness > MISS_S * 1e3)), "scheduling": refused or f"SCHED_FIFO {LOOP_PRIORITY}"}
+    return {
+        "loop": name,
+        "ticks": n,
+        "p50": float(np.percentile(lateness, 50)),
+        "p99": float(np.percentile(lateness, 99)),
+        "max": float(lateness.max()),
+        "late": int(np.sum(lateness > MISS_S * 1e3)),
+        "scheduling": refused or f"SCHED_FIFO {LOOP_PRIORITY}",
+    }
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -107,24 +113,47 @@ def main(argv: list[str] | None = None) -> None:
         print(json.dumps(run_one(args.run, args.start, args.seconds)))
         return
 
-    print(f"cross-CPU wake: two 100 Hz loops at once for {args.seconds:g} s, the product's pacing "
-          f"beside a loop woken from whichever CPU runs first")
+    print(
+        f"cross-CPU wake: two 100 Hz loops at once for {args.seconds:g} s, the product's pacing "
+        f"beside a loop woken from whichever CPU runs first"
+    )
     start = time.monotonic() + 1.0  # both children are running by then
     # Half a period apart, so neither loop's tick waits behind the other's; a host pause of
     # tens of milliseconds still falls on both.
-    children = [subprocess.Popen([sys.executable, "-m", "bench.cross_cpu_wake", "--run", name,
-                                  "--start", repr(start + i * PERIOD_S / 2), "--seconds", repr(args.seconds)],
-                                 stdout=subprocess.PIPE, text=True)
-                for i, name in enumerate(LOOPS)]
+    children = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "bench.cross_cpu_wake",
+                "--run",
+                name,
+                "--start",
+                repr(start + i * PERIOD_S / 2),
+                "--seconds",
+                repr(args.seconds),
+            ],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for i, name in enumerate(LOOPS)
+    ]
     results = {r["loop"]: r for r in (json.loads(child.communicate()[0]) for child in children)}
     for r in results.values():
-        print(f"  {r['loop']:<8} {r['ticks']:6d} ticks  lateness p50 {r['p50']:.3f} ms  p99 {r['p99']:.3f} ms  "
-              f"max {r['max']:.1f} ms  later than 5 ms: {r['late']}  ({r['scheduling']})")
+        print(
+            f"  {r['loop']:<8} {r['ticks']:6d} ticks  lateness p50 {r['p50']:.3f} ms  p99 {r['p99']:.3f} ms  "
+            f"max {r['max']:.1f} ms  later than 5 ms: {r['late']}  ({r['scheduling']})"
+        )
     product, peer = results["product"]["late"], results["any-cpu"]["late"]
-    print(f"  late ticks, product / any-CPU wake: {product} / {peer}"
-          + (f" = {product / peer:.1f}x" if peer else "")
-          + ("; the any-CPU loop was late too: no CPU ran its waker in time"
-             if peer else "; the any-CPU loop was never late"))
+    print(
+        f"  late ticks, product / any-CPU wake: {product} / {peer}"
+        + (f" = {product / peer:.1f}x" if peer else "")
+        + (
+            "; the any-CPU loop was late too: no CPU ran its waker in time"
+            if peer
+            else "; the any-CPU loop was never late"
+        )
+    )
 
 
 if __name__ == "__main__":

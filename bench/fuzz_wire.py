@@ -26,7 +26,7 @@ def python_decode(stream: bytes) -> tuple[FrameDecoder, float]:
     decoder = FrameDecoder("host")
     start = time.perf_counter()
     for offset in range(0, len(stream), READ_SIZE):
-        decoder.feed(stream[offset:offset + READ_SIZE])
+        decoder.feed(stream[offset : offset + READ_SIZE])
     return decoder, time.perf_counter() - start
 
 
@@ -55,9 +55,12 @@ def main(argv: list[str] | None = None) -> None:
     decoder, python_s = python_decode(stream)
     delimited = stream.count(0)
     py_counts = f"counts accepted {decoder.accepted} lost {decoder.lost} " + " ".join(
-        f"{reason} {n}" for reason, n in decoder.rejected.items())
-    print(f"  {len(stream) / 1e6:.1f} MB, {delimited} delimited runs; accepted {decoder.accepted}, "
-          f"lost {decoder.lost}, rejected {decoder.rejected_total}")
+        f"{reason} {n}" for reason, n in decoder.rejected.items()
+    )
+    print(
+        f"  {len(stream) / 1e6:.1f} MB, {delimited} delimited runs; accepted {decoder.accepted}, "
+        f"lost {decoder.lost}, rejected {decoder.rejected_total}"
+    )
     print("  rejected by reason: " + ", ".join(f"{r} {n}" for r, n in decoder.rejected.items()))
     assert decoder.accepted + decoder.rejected_total == delimited, "every delimited run judged exactly once"
     print(f"  Python FrameDecoder:     {delimited / python_s:10,.0f} frames/s ({python_s:.2f} s)")
@@ -67,8 +70,10 @@ def main(argv: list[str] | None = None) -> None:
         return
     c_counts, c_s = peer
     print(f"  C wire_rx (wire_tool):   {delimited / c_s:10,.0f} frames/s ({c_s:.2f} s, printing included)")
-    print(f"  counts identical: {'yes' if c_counts == py_counts else 'NO: ' + c_counts}; "
-          f"C is {python_s / c_s:.1f}x the Python decoder's speed")
+    print(
+        f"  counts identical: {'yes' if c_counts == py_counts else 'NO: ' + c_counts}; "
+        f"C is {python_s / c_s:.1f}x the Python decoder's speed"
+    )
 
 
 if __name__ == "__main__":

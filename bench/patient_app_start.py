@@ -40,8 +40,9 @@ app.run(headless=True, auto_pilot=report, size=(100, 32))
 
 def _process_start_to_paint(db_url: str) -> float:
     """Wall time from spawning the process to the app's first screen (interpreter start included)."""
-    out = subprocess.run([sys.executable, "-c", CHILD, db_url, repr(time.time())], capture_output=True, text=True,
-                         check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", CHILD, db_url, repr(time.time())], capture_output=True, text=True, check=True
+    )
     return float(out.stdout.strip().splitlines()[-1])
 
 
@@ -61,8 +62,10 @@ def main() -> None:
     help_runs = [_help_time() for _ in range(RUNS)]
     to_paint = statistics.median(app_runs)
     help_s = statistics.median(help_runs)
-    print(f"  patient app, spawn to first screen:   {to_paint:.3f} s median of {RUNS} (best {min(app_runs):.3f} s)"
-          f"  goal < {GOAL_S:.1f} s: {'met' if to_paint < GOAL_S else 'NOT met'}")
+    print(
+        f"  patient app, spawn to first screen:   {to_paint:.3f} s median of {RUNS} (best {min(app_runs):.3f} s)"
+        f"  goal < {GOAL_S:.1f} s: {'met' if to_paint < GOAL_S else 'NOT met'}"
+    )
     print(f"  peer: exo-session --help, spawn to exit: {help_s:.3f} s median of {RUNS}")
     print(f"  ratio app / --help: {to_paint / help_s:.2f}")
 

@@ -45,9 +45,13 @@ def main() -> None:
     print(f"PI step, best of {REPEATS} x {CALLS} calls")
     print(f"  ours   PIController.step: {ours_ns:7.0f} ns per tick")
     print(f"  simple-pid PID.__call__:  {peer_ns:7.0f} ns per tick")
-    print(f"  ratio: ours {peer_ns / ours_ns:.2f}x the peer's speed (goal >= 1.0: {'met' if ours_ns <= peer_ns else 'NOT met'})")
-    print(f"  hybrid HybridController.step: {hybrid_ns:7.0f} ns per tick, {hybrid_ns / ours_ns:.1f}x our PI's, "
-          f"{hybrid_ns / 1e7:.4%} of the 10 ms control period")
+    print(
+        f"  ratio: ours {peer_ns / ours_ns:.2f}x the peer's speed (goal >= 1.0: {'met' if ours_ns <= peer_ns else 'NOT met'})"
+    )
+    print(
+        f"  hybrid HybridController.step: {hybrid_ns:7.0f} ns per tick, {hybrid_ns / ours_ns:.1f}x our PI's, "
+        f"{hybrid_ns / 1e7:.4%} of the 10 ms control period"
+    )
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ from __future__ import annotations
 import sqlite3
 import tempfile
 import time
-from datetime import datetime, timedelta, timezone
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 from db.database import open_database
@@ -26,7 +26,7 @@ CACHE = Path(__file__).resolve().parents[1] / ".bench-cache"
 YEAR_DB = CACHE / "record-year-v1.db"
 SESSIONS = 3 * 365
 FIRST, LAST = DEMO_START.date(), DEMO_START.date() + timedelta(days=364)
-NOW = datetime.combine(LAST + timedelta(days=1), datetime.min.time(), tzinfo=timezone.utc)
+NOW = datetime.combine(LAST + timedelta(days=1), datetime.min.time(), tzinfo=UTC)
 GOAL_KB_PER_MINUTE = 150.0
 GOAL_PROGRESS_MS = 100.0
 REALTIME_SAMPLES_PER_S = 100.0
@@ -41,7 +41,9 @@ def _year_database():
         print(f"generating a year of sessions into {YEAR_DB} (once; a few minutes) ...", flush=True)
         engine = open_database(f"sqlite:///{partial}")
         started = time.perf_counter()
-        generate_demo(engine, SESSIONS, seed=2026, progress=lambda k, n: k % 100 == 0 and print(f"  {k}/{n}", flush=True))
+        generate_demo(
+            engine, SESSIONS, seed=2026, progress=lambda k, n: k % 100 == 0 and print(f"  {k}/{n}", flush=True)
+        )
         engine.dispose()
         with sqlite3.connect(partial) as raw:
             raw.execute("PRAGMA wal_checkpoint(TRUNCATE)")
@@ -57,10 +59,14 @@ def _storage(engine) -> None:
         blob = connection.exec_driver_sql("SELECT sum(length(data)), sum(sample_count) FROM sample_chunks").one()
     size = YEAR_DB.stat().st_size
     per_minute_kb = size / minutes[0] / 1000
-    print(f"database: {size / 1e6:.0f} MB for {minutes[1]} sessions, {minutes[0]:.0f} session-minutes, {blob[1] / 1e6:.1f} M samples")
-    print(f"  {per_minute_kb:.1f} KB per session-minute (sample blobs alone {blob[0] / minutes[0] / 1000:.1f} KB), "
-          f"goal <= {GOAL_KB_PER_MINUTE:.0f} KB: {GOAL_KB_PER_MINUTE / per_minute_kb:.1f}x under, "
-          f"{'met' if per_minute_kb <= GOAL_KB_PER_MINUTE else 'NOT met'}")
+    print(
+        f"database: {size / 1e6:.0f} MB for {minutes[1]} sessions, {minutes[0]:.0f} session-minutes, {blob[1] / 1e6:.1f} M samples"
+    )
+    print(
+        f"  {per_minute_kb:.1f} KB per session-minute (sample blobs alone {blob[0] / minutes[0] / 1000:.1f} KB), "
+        f"goal <= {GOAL_KB_PER_MINUTE:.0f} KB: {GOAL_KB_PER_MINUTE / per_minute_kb:.1f}x under, "
+        f"{'met' if per_minute_kb <= GOAL_KB_PER_MINUTE else 'NOT met'}"
+    )
     print(f"  {blob[0] / blob[1]:.1f} bytes per sample in the blobs against {8 * 14} as float64 columns")
 
 
@@ -76,16 +82,18 @@ def _exports(engine, folder: Path) -> None:
 
 
 def _progress(engine) -> None:
-    start = datetime.combine(FIRST, datetime.min.time(), tzinfo=timezone.utc)
-    end = datetime.combine(LAST + timedelta(days=1), datetime.min.time(), tzinfo=timezone.utc)
+    start = datetime.combine(FIRST, datetime.min.time(), tzinfo=UTC)
+    end = datetime.combine(LAST + timedelta(days=1), datetime.min.time(), tzinfo=UTC)
     best = float("inf")
     for _ in range(5):
         started = time.perf_counter()
         progress = patient_progress(engine, "demo-001", start, end, NOW)
         best = min(best, time.perf_counter() - started)
     ms = best * 1000
-    print(f"progress query for the year ({len(progress.sessions)} sessions, {len(progress.weeks)} weeks): best of 5 {ms:.1f} ms, "
-          f"goal <= {GOAL_PROGRESS_MS:.0f} ms: {GOAL_PROGRESS_MS / ms:.1f}x, {'met' if ms <= GOAL_PROGRESS_MS else 'NOT met'}")
+    print(
+        f"progress query for the year ({len(progress.sessions)} sessions, {len(progress.weeks)} weeks): best of 5 {ms:.1f} ms, "
+        f"goal <= {GOAL_PROGRESS_MS:.0f} ms: {GOAL_PROGRESS_MS / ms:.1f}x, {'met' if ms <= GOAL_PROGRESS_MS else 'NOT met'}"
+    )
 
 
 def _recorder(folder: Path) -> None:
@@ -93,8 +101,18 @@ def _recorder(folder: Path) -> None:
     add_patient(engine, "p-1", "Bench Patient")
     protocol = store_protocol_version(engine, "bench", 1, {"name": "bench"})
     count = 360_000  # one hour of samples
-    samples = [Sample(0.01 * k, (10.0, 20.0, 30.0), (10.0 + (k % 97) * 0.01, 20.0, 30.0), (0.1, 0.2), (0.001, 0.002),
-                      (5e4, 6e4), k // 800) for k in range(count)]
+    samples = [
+        Sample(
+            0.01 * k,
+            (10.0, 20.0, 30.0),
+            (10.0 + (k % 97) * 0.01, 20.0, 30.0),
+            (0.1, 0.2),
+            (0.001, 0.002),
+            (5e4, 6e4),
+            k // 800,
+        )
+        for k in range(count)
+    ]
     recorder = SessionRecorder.open(engine, "p-1", protocol.id)
     started = time.perf_counter()
     for s in samples:
@@ -103,9 +121,13 @@ def _recorder(folder: Path) -> None:
     recorder.finish(SessionStatus.COMPLETED)
     elapsed = time.perf_counter() - started
     rate = count / elapsed
-    print(f"recorder: {count} samples fed in {fed * 1e3:.0f} ms ({fed / count * 1e9:.0f} ns per sample() call, the loop's cost)")
-    print(f"  written and committed in {elapsed:.2f} s: {rate:,.0f} samples/s against the {REALTIME_SAMPLES_PER_S:.0f}/s "
-          f"a session needs: {rate / REALTIME_SAMPLES_PER_S:,.0f}x")
+    print(
+        f"recorder: {count} samples fed in {fed * 1e3:.0f} ms ({fed / count * 1e9:.0f} ns per sample() call, the loop's cost)"
+    )
+    print(
+        f"  written and committed in {elapsed:.2f} s: {rate:,.0f} samples/s against the {REALTIME_SAMPLES_PER_S:.0f}/s "
+        f"a session needs: {rate / REALTIME_SAMPLES_PER_S:,.0f}x"
+    )
     engine.dispose()
 
 

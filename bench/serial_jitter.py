@@ -25,10 +25,10 @@ import numpy as np
 
 from app.loop_tuning import loop_priority, tune_for_the_control_loop
 from bench.stall_witness import StallWitness, current_cpu
+from exo_driver.real_rig.serial_rig import SerialRig
 from exo_driver.runtime.clock import MonotonicClock
 from exo_driver.runtime.realtime import LOOP_PRIORITY
 from exo_driver.runtime.rig_interface import RigCommand
-from exo_driver.real_rig.serial_rig import SerialRig
 from tests.emulated_rigs import true_calibration
 
 PERIOD_S = 0.01
@@ -72,9 +72,15 @@ def paced_loop(seconds: float, rig: SerialRig | None) -> dict:
     jitter = np.abs(periods - PERIOD_S) * 1e3
     return {
         "ticks": n,
-        "p50": float(np.percentile(jitter, 50)), "p99": float(np.percentile(jitter, 99)), "max": float(jitter.max()),
-        "misses": int(np.sum(late)), "empty": empty, "losses": losses,
-        "machine": witness.explain(list(zip(deadlines[late], starts[late], map(tuple, cpus[late]))), MISS_S, reconnects),
+        "p50": float(np.percentile(jitter, 50)),
+        "p99": float(np.percentile(jitter, 99)),
+        "max": float(jitter.max()),
+        "misses": int(np.sum(late)),
+        "empty": empty,
+        "losses": losses,
+        "machine": witness.explain(
+            list(zip(deadlines[late], starts[late], map(tuple, cpus[late]), strict=True)), MISS_S, reconnects
+        ),
         "age_p50": float(np.percentile(ages, 50) * 1e3) if ages else math.nan,
         "age_p99": float(np.percentile(ages, 99) * 1e3) if ages else math.nan,
         "load": os.getloadavg()[0],
@@ -83,10 +89,12 @@ def paced_loop(seconds: float, rig: SerialRig | None) -> dict:
 
 
 def line(name: str, r: dict) -> str:
-    return (f"  {name:<26} {r['ticks']:7d} ticks  jitter p50 {r['p50']:.3f} ms  p99 {r['p99']:.3f} ms  "
-            f"max {r['max']:.2f} ms  misses >5 ms: {r['misses']}  (load average {r['load']:.1f}, "
-            f"{r['scheduling']})\n"
-            f"  {'':<26} {r['machine']}")
+    return (
+        f"  {name:<26} {r['ticks']:7d} ticks  jitter p50 {r['p50']:.3f} ms  p99 {r['p99']:.3f} ms  "
+        f"max {r['max']:.2f} ms  misses >5 ms: {r['misses']}  (load average {r['load']:.1f}, "
+        f"{r['scheduling']})\n"
+        f"  {'':<26} {r['machine']}"
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -95,8 +103,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--baseline-seconds", type=float, default=60.0)
     args = parser.parse_args(argv)
 
-    print(f"serial jitter: SerialRig at 100 Hz over a pty for {args.seconds:g} s "
-          f"(peer: the bare loop for {args.baseline_seconds:g} s)")
+    print(
+        f"serial jitter: SerialRig at 100 Hz over a pty for {args.seconds:g} s "
+        f"(peer: the bare loop for {args.baseline_seconds:g} s)"
+    )
     tune_for_the_control_loop()  # as `exo-session run --rig URL` does before its loop
     baseline = paced_loop(args.baseline_seconds, None)
     exo = str(Path(sys.executable).with_name("exo-session"))
@@ -115,8 +125,10 @@ def main(argv: list[str] | None = None) -> None:
         emulator.wait(timeout=10)
     print(line("bare MonotonicClock loop", baseline))
     print(line("SerialRig read + write", result))
-    print(f"  reads with nothing new: {result['empty']} of {result['ticks']}; reading age p50 "
-          f"{result['age_p50']:.2f} ms, p99 {result['age_p99']:.2f} ms")
+    print(
+        f"  reads with nothing new: {result['empty']} of {result['ticks']}; reading age p50 "
+        f"{result['age_p50']:.2f} ms, p99 {result['age_p99']:.2f} ms"
+    )
     losses = result["losses"]
     print(f"  link losses: {len(losses)}" + "".join(f"\n    {loss}" for loss in losses))
     print("  host decoder (since the last connect): " + ", ".join(f"{k} {v}" for k, v in counters.items()))

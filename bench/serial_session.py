@@ -18,10 +18,10 @@ import subprocess
 import numpy as np
 
 from app.loop_tuning import loop_priority, tune_for_the_control_loop
-from exo_driver.runtime.clock import MonotonicClock, SyntheticClock
-from exo_driver.sim.simulated_finger import SimulatedFinger
 from exo_driver.real_rig.serial_rig import SerialRig
+from exo_driver.runtime.clock import MonotonicClock, SyntheticClock
 from exo_driver.runtime.session_builder import build_executor
+from exo_driver.sim.simulated_finger import SimulatedFinger
 from protocols import resolve_protocol
 from tests.emulated_rigs import EMULATOR_SEED, EXO, RELAXED_DEADLINES, true_calibration
 
@@ -29,7 +29,9 @@ PROTOCOL = "tendon-glide-standard"
 
 
 def _over_serial(protocol):
-    emulator = subprocess.Popen([EXO, "rig", "emulate", "--seed", str(EMULATOR_SEED)], stdout=subprocess.PIPE, text=True)
+    emulator = subprocess.Popen(
+        [EXO, "rig", "emulate", "--seed", str(EMULATOR_SEED)], stdout=subprocess.PIPE, text=True
+    )
     try:
         rig = SerialRig(emulator.stdout.readline().strip(), true_calibration(EMULATOR_SEED))
         tune_for_the_control_loop()  # as `exo-session run --rig URL` does
@@ -48,8 +50,10 @@ def _over_serial(protocol):
 def _line(name: str, outcome) -> str:
     events = ", ".join(f"{e.reason} ({e.action.value}) at {e.t_s:.1f} s" for e in outcome.events) or "none"
     reached = sum(r.reached for r in outcome.step_results)
-    return (f"  {name:<16} {outcome.status.value}, {outcome.duration_s:.1f} s, {reached} of "
-            f"{len(outcome.step_results)} poses reached; events: {events}")
+    return (
+        f"  {name:<16} {outcome.status.value}, {outcome.duration_s:.1f} s, {reached} of "
+        f"{len(outcome.step_results)} poses reached; events: {events}"
+    )
 
 
 def main() -> None:
@@ -60,16 +64,28 @@ def main() -> None:
     simulated = build_executor(protocol, SimulatedFinger(synthetic, seed=0), synthetic).run()
     print(_line("over serial", serial))
     print(_line("simulated rig", simulated))
-    pairs = [(a, b) for a, b in zip(serial.step_results, simulated.step_results) if a.reached and b.reached]
-    for label, field, unit in (("mean error", "mean_error_deg", "deg"), ("time to reach", "time_to_reach_s", "s"),
-                               ("max overshoot", "max_overshoot_deg", "deg")):
+    pairs = [
+        (a, b)
+        for a, b in zip(
+            serial.step_results, simulated.step_results, strict=False
+        )  # the steps both reached if a.reached and b.reached
+    ]
+    for label, field, unit in (
+        ("mean error", "mean_error_deg", "deg"),
+        ("time to reach", "time_to_reach_s", "s"),
+        ("max overshoot", "max_overshoot_deg", "deg"),
+    ):
         diff = np.array([getattr(a, field) - getattr(b, field) for a, b in pairs])
         if diff.size:
-            print(f"  {label:<14} serial − simulated per step: mean {diff.mean():+.3f} {unit}, "
-                  f"largest {np.abs(diff).max():.3f} {unit}")
+            print(
+                f"  {label:<14} serial − simulated per step: mean {diff.mean():+.3f} {unit}, "
+                f"largest {np.abs(diff).max():.3f} {unit}"
+            )
     if serial.step_results:
-        print(f"  largest overshoot over serial {max(r.max_overshoot_deg for r in serial.step_results):.2f} deg "
-              f"(tolerance {protocol.overshoot_tolerance_deg:g} deg)")
+        print(
+            f"  largest overshoot over serial {max(r.max_overshoot_deg for r in serial.step_results):.2f} deg "
+            f"(tolerance {protocol.overshoot_tolerance_deg:g} deg)"
+        )
     print("  host decoder: " + ", ".join(f"{k} {v}" for k, v in counters.items()))
 
 

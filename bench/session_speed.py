@@ -11,9 +11,9 @@ from __future__ import annotations
 import time
 
 from exo_driver.runtime.clock import SyntheticClock
-from exo_driver.sim.simulated_finger import SimulatedFinger
 from exo_driver.runtime.rig_interface import RigInfo, RigReading
 from exo_driver.runtime.session_builder import build_executor
+from exo_driver.sim.simulated_finger import SimulatedFinger
 from protocols import resolve_protocol, validate_protocol
 
 GOAL_REAL_TIME_FACTOR = 200.0
@@ -56,10 +56,14 @@ def main() -> None:
     outcome = executor.run()
     wall = time.perf_counter() - start
     factor = outcome.duration_s / wall
-    print(f"standard protocol, {protocol.repetitions} repetitions, {outcome.duration_s / 60:.1f} min simulated, "
-          f"status {outcome.status.value}")
-    print(f"  wall time {wall:.2f} s: {factor:.0f}x faster than real time "
-          f"(goal >= {GOAL_REAL_TIME_FACTOR:.0f}x: {'met' if factor >= GOAL_REAL_TIME_FACTOR else 'NOT met'})")
+    print(
+        f"standard protocol, {protocol.repetitions} repetitions, {outcome.duration_s / 60:.1f} min simulated, "
+        f"status {outcome.status.value}"
+    )
+    print(
+        f"  wall time {wall:.2f} s: {factor:.0f}x faster than real time "
+        f"(goal >= {GOAL_REAL_TIME_FACTOR:.0f}x: {'met' if factor >= GOAL_REAL_TIME_FACTOR else 'NOT met'})"
+    )
     print(f"  whole tick (finger simulation included): {wall / outcome.ticks * 1e6:.1f} us")
 
     still = RigReading(0.0, (0.0, 0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
@@ -68,8 +72,10 @@ def main() -> None:
     start = time.perf_counter()
     replay = host.run()
     host_wall = time.perf_counter() - start
-    print(f"  executor + supervisor + PI per tick (replayed readings): {host_wall / replay.ticks * 1e6:.1f} us "
-          f"of the 10 000 us a tick allows")
+    print(
+        f"  executor + supervisor + PI per tick (replayed readings): {host_wall / replay.ticks * 1e6:.1f} us "
+        f"of the 10 000 us a tick allows"
+    )
 
 
 if __name__ == "__main__":

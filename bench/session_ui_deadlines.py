@@ -34,7 +34,9 @@ class MeasuringClock(MonotonicClock):
 
     def __init__(self) -> None:
         self.lateness_s: list[float] = []
-        self.late: list[tuple[float, float, tuple[int, int]]] = []  # (deadline, woke, cpus) of each tick later than 5 ms
+        self.late: list[
+            tuple[float, float, tuple[int, int]]
+        ] = []  # (deadline, woke, cpus) of each tick later than 5 ms
         self.witness = StallWitness()
 
     def sleep_until(self, deadline: float) -> None:
@@ -50,11 +52,14 @@ def _report(label: str, clock: MeasuringClock, overrun_events: int) -> None:
     clock.witness.collect()
     late = np.asarray(clock.lateness_s)
     worst = np.flatnonzero(late > WARN_S)
-    print(f"  {label}: {late.size} ticks, {int((late > WARN_S).sum())} later than 5 ms, "
-          f"{int((late > HOLD_S).sum())} later than 50 ms, {overrun_events} deadline_overrun events; "
-          f"lateness p50 {1e3 * np.percentile(late, 50):.2f} ms, p99 {1e3 * np.percentile(late, 99):.2f} ms, "
-          f"max {1e3 * late.max():.2f} ms" + (f"; the late ticks at {', '.join(f'{k / 100:g}' for k in worst[:8])} s"
-                                              if worst.size else "") + f"\n    {clock.witness.explain(clock.late, WARN_S)}")
+    print(
+        f"  {label}: {late.size} ticks, {int((late > WARN_S).sum())} later than 5 ms, "
+        f"{int((late > HOLD_S).sum())} later than 50 ms, {overrun_events} deadline_overrun events; "
+        f"lateness p50 {1e3 * np.percentile(late, 50):.2f} ms, p99 {1e3 * np.percentile(late, 99):.2f} ms, "
+        f"max {1e3 * late.max():.2f} ms"
+        + (f"; the late ticks at {', '.join(f'{k / 100:g}' for k in worst[:8])} s" if worst.size else "")
+        + f"\n    {clock.witness.explain(clock.late, WARN_S)}"
+    )
 
 
 async def _with_ui(seconds: float) -> tuple[MeasuringClock, int]:
@@ -78,8 +83,8 @@ async def _with_ui(seconds: float) -> tuple[MeasuringClock, int]:
 
 def _without_ui(seconds: float) -> tuple[MeasuringClock, int]:
     from app.loop_tuning import freeze_garbage, loop_priority
-    from exo_driver.sim.simulated_finger import PATIENTS, SimulatedFinger
     from exo_driver.runtime.session_builder import build_executor
+    from exo_driver.sim.simulated_finger import PATIENTS, SimulatedFinger
     from protocols import resolve_protocol
 
     clock = MeasuringClock()
@@ -92,8 +97,13 @@ def _without_ui(seconds: float) -> tuple[MeasuringClock, int]:
         def event(self, event) -> None:
             events.append(event)
 
-    executor = build_executor(resolve_protocol("tendon-glide-standard"), SimulatedFinger(clock, PATIENTS["typical"], seed=1),
-                              clock, sinks=[Count()], end_on_trip=False)
+    executor = build_executor(
+        resolve_protocol("tendon-glide-standard"),
+        SimulatedFinger(clock, PATIENTS["typical"], seed=1),
+        clock,
+        sinks=[Count()],
+        end_on_trip=False,
+    )
     freeze_garbage()  # as the app does once a session is built, so only the UI differs
 
     def run() -> None:
@@ -111,7 +121,9 @@ def _without_ui(seconds: float) -> tuple[MeasuringClock, int]:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=DEFAULT_SECONDS, help="session length with the UI (default 300)")
+    parser.add_argument(
+        "--seconds", type=float, default=DEFAULT_SECONDS, help="session length with the UI (default 300)"
+    )
     args = parser.parse_args([] if argv is None else argv)
     print(f"control-loop deadlines with the patient app's session screen running ({args.seconds:g} s real time)")
     clock, overruns = asyncio.run(_with_ui(args.seconds))

@@ -20,7 +20,11 @@ TRIALS = 30
 def largest_metric_difference(a: ExperimentResult, b: ExperimentResult) -> float:
     """Over the mean, the spread and every trial's metrics; inf where one is None and the other not."""
     largest = 0.0
-    for x, y in [(a.metrics, b.metrics), (a.metrics_std, b.metrics_std), *zip(a.trial_metrics, b.trial_metrics, strict=True)]:
+    for x, y in [
+        (a.metrics, b.metrics),
+        (a.metrics_std, b.metrics_std),
+        *zip(a.trial_metrics, b.trial_metrics, strict=True),
+    ]:
         for name, value in x.items():
             other = y[name]
             if (value is None) != (other is None):
@@ -48,17 +52,23 @@ def main() -> None:
         scalar_results.append(scalar)
         scalar_total, single_total = scalar_total + scalar_s, single_total + single_s
         name = f"{config.controller} {config.signal}"
-        print(f"  {name:<14}{scalar_s:>9.2f}s{single_s:>9.2f}s{scalar_s / single_s:>7.1f}x   "
-              f"{largest_metric_difference(single, scalar):.1e}")
+        print(
+            f"  {name:<14}{scalar_s:>9.2f}s{single_s:>9.2f}s{scalar_s / single_s:>7.1f}x   "
+            f"{largest_metric_difference(single, scalar):.1e}"
+        )
     together, together_s = timed(lambda: run_experiments_batch(configs))
     difference = max(largest_metric_difference(b, s) for b, s in zip(together, scalar_results, strict=True))
     ratio = scalar_total / together_s
     print(f"  scalar, one experiment after another: {scalar_total:7.2f} s")
     print(f"  batch, one experiment at a time:      {single_total:7.2f} s   {scalar_total / single_total:5.1f}x faster")
-    print(f"  batch, all nine at once:              {together_s:7.2f} s   {ratio:5.1f}x faster "
-          f"(goal >= 10x: {'met' if ratio >= 10 else 'NOT met'})")
-    print(f"  largest metric difference, all nine at once against the scalar path: {difference:.1e} "
-          f"(goal <= 1e-9: {'met' if difference <= 1e-9 else 'NOT met'})")
+    print(
+        f"  batch, all nine at once:              {together_s:7.2f} s   {ratio:5.1f}x faster "
+        f"(goal >= 10x: {'met' if ratio >= 10 else 'NOT met'})"
+    )
+    print(
+        f"  largest metric difference, all nine at once against the scalar path: {difference:.1e} "
+        f"(goal <= 1e-9: {'met' if difference <= 1e-9 else 'NOT met'})"
+    )
 
 
 if __name__ == "__main__":

@@ -42,13 +42,17 @@ def python_control_trial() -> float:
     plant = ct.nlsys(update, lambda t, x, u, params: [strain_of(x[2])], inputs=1, outputs=1, states=3, name="pump_fam")
     controller = PIController()
     state = np.zeros(3)
-    n = int(round(DURATION_S / CONTROL_PERIOD_S))
+    n = round(DURATION_S / CONTROL_PERIOD_S)
     desired = desired_strain("ramp", np.arange(n) * CONTROL_PERIOD_S)
     strain = 0.0
     for k in range(n):
         u = controller.step(float(desired[k]), strain, CONTROL_PERIOD_S)
         response = ct.input_output_response(
-            plant, [0.0, CONTROL_PERIOD_S], [u, u], state, return_states=True,
+            plant,
+            [0.0, CONTROL_PERIOD_S],
+            [u, u],
+            state,
+            return_states=True,
             solve_ivp_kwargs={"rtol": 1e-7, "atol": 1e-10},
         )
         state = response.states[:, -1]

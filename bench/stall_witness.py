@@ -61,9 +61,12 @@ class StallWitness:
     """One witness per CPU, started before the measured loop and read after it."""
 
     def __init__(self) -> None:
-        self._processes = {cpu: subprocess.Popen([sys.executable, "-m", "bench.stall_witness", str(cpu)],
-                                                 stdout=subprocess.PIPE, text=True)
-                           for cpu in sorted(os.sched_getaffinity(0))}
+        self._processes = {
+            cpu: subprocess.Popen(
+                [sys.executable, "-m", "bench.stall_witness", str(cpu)], stdout=subprocess.PIPE, text=True
+            )
+            for cpu in sorted(os.sched_getaffinity(0))
+        }
         self.gaps: dict[int, list[tuple[float, float]]] = {}
         self.real_time = True
 
@@ -75,8 +78,12 @@ class StallWitness:
             self.gaps[cpu] = [(a + 0.001, b) for a, b in report["gaps"]]  # the witness asked for 1 ms of each gap
             self.real_time &= report["real_time"]
 
-    def explain(self, late: list[tuple[float, float, tuple[int, ...]]], threshold_s: float,
-                reconnects: list[tuple[float, float]] = ()) -> str:
+    def explain(
+        self,
+        late: list[tuple[float, float, tuple[int, ...]]],
+        threshold_s: float,
+        reconnects: list[tuple[float, float]] = (),
+    ) -> str:
         """Sort late ticks by what the witnesses saw. Each is (deadline, woke, cpus) in time.monotonic()
         seconds, with the CPUs the loop's thread used: the one it went to sleep on (its timer fires
         there) and the one it woke on. A tick back within `threshold_s` of its deadline once the time
@@ -98,13 +105,16 @@ class StallWitness:
                 own.append(f"{1e3 * (w - d):.1f} ms late, {1e3 * stalled:.1f} ms of it stalled")
         longest = max((b - a for gaps in self.gaps.values() for a, b in gaps), default=0.0)
         priority = "real-time" if self.real_time else "normal-priority (not allowed real time: weaker evidence)"
-        return (f"{len(late)} late: {counts['loop_cpus']} the machine's (on time once the time the loop's "
-                f"CPUs stood still is taken off), {counts['other_cpu']} only once the other CPU's stalls are "
-                f"taken off too (a thread holding the GIL stopped there, or not), "
-                + (f"{counts['reconnect']} while the bench reconnected a lost link, " if reconnects else "")
-                + f"{counts['own']} of the loop's own" + (f" ({'; '.join(own[:5])})" if own else "")
-                + f"; the {len(self.gaps)} {priority} witnesses saw "
-                f"{sum(map(len, self.gaps.values()))} stalls, longest {1e3 * longest:.0f} ms")
+        return (
+            f"{len(late)} late: {counts['loop_cpus']} the machine's (on time once the time the loop's "
+            f"CPUs stood still is taken off), {counts['other_cpu']} only once the other CPU's stalls are "
+            f"taken off too (a thread holding the GIL stopped there, or not), "
+            + (f"{counts['reconnect']} while the bench reconnected a lost link, " if reconnects else "")
+            + f"{counts['own']} of the loop's own"
+            + (f" ({'; '.join(own[:5])})" if own else "")
+            + f"; the {len(self.gaps)} {priority} witnesses saw "
+            f"{sum(map(len, self.gaps.values()))} stalls, longest {1e3 * longest:.0f} ms"
+        )
 
     def _stalled(self, cpus: tuple[int, ...], deadline: float, woke: float) -> float:
         """Seconds between deadline and woke when any of `cpus` stood still (overlapping gaps counted once)."""

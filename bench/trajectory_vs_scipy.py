@@ -23,8 +23,11 @@ def twenty_minute_protocol():
     """The standard protocol with as many repetitions as fill 20 minutes."""
     standard = resolve_protocol("tendon-glide-standard")
     data = {**standard.model_dump(exclude_none=True), "max_session_s": 3600}
-    repetitions = max(r for r in range(standard.warmup_cycles, 51)
-                      if planned_duration_s(validate_protocol({**data, "repetitions": r}, "bench")) <= SESSION_S)
+    repetitions = max(
+        r
+        for r in range(standard.warmup_cycles, 51)
+        if planned_duration_s(validate_protocol({**data, "repetitions": r}, "bench")) <= SESSION_S
+    )
     return validate_protocol({**data, "repetitions": repetitions, "max_session_s": SESSION_S}, "bench")
 
 
@@ -50,12 +53,18 @@ def main() -> None:
     validate_s = min(timeit.repeat(lambda: validate_protocol(protocol.model_dump(), "bench"), number=1, repeat=REPEATS))
     difference = np.abs(scipy_trajectory(knots_s, knot_deg, reference.t_s) - reference.targets_deg).max()
 
-    print(f"trajectory of {protocol.repetitions} repetitions of tendon-glide-standard: {reference.duration_s:.0f} s, "
-          f"{len(reference.t_s)} samples, {len(reference.segments)} segments; best of {REPEATS}")
-    print(f"  ours  build_trajectory:          {best_ours * 1e3:7.2f} ms (goal < 100 ms: {'met' if best_ours < 0.1 else 'NOT met'})")
+    print(
+        f"trajectory of {protocol.repetitions} repetitions of tendon-glide-standard: {reference.duration_s:.0f} s, "
+        f"{len(reference.t_s)} samples, {len(reference.segments)} segments; best of {REPEATS}"
+    )
+    print(
+        f"  ours  build_trajectory:          {best_ours * 1e3:7.2f} ms (goal < 100 ms: {'met' if best_ours < 0.1 else 'NOT met'})"
+    )
     print(f"  scipy BPoly.from_derivatives:    {best_peer * 1e3:7.2f} ms")
-    print(f"  ratio: ours {best_peer / best_ours:.1f}x the peer's speed; largest difference {difference:.1e} deg "
-          f"(goal <= 1e-9: {'met' if difference <= 1e-9 else 'NOT met'})")
+    print(
+        f"  ratio: ours {best_peer / best_ours:.1f}x the peer's speed; largest difference {difference:.1e} deg "
+        f"(goal <= 1e-9: {'met' if difference <= 1e-9 else 'NOT met'})"
+    )
     print(f"  validating the protocol (includes planning its duration): {validate_s * 1e3:.2f} ms")
 
 

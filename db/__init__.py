@@ -10,15 +10,37 @@ import importlib
 #: command line's error handling needs db.errors at every start, SQLAlchemy only when a command
 #: opens the record.
 _HOMES = {
-    "database_url": "engine", "open_database": "database",
-    "DatabaseUnavailableError": "errors", "InvalidRecordError": "errors", "NewerSchemaError": "errors",
-    "NotFoundError": "errors", "RecordError": "errors",
-    "SessionRecorder": "recorder", "sweep_unfinished_sessions": "session_end",
-    **dict.fromkeys((
-        "add_clinician", "add_patient", "assign_protocol", "change_assignment", "end_assignment", "get_clinician",
-        "get_patient", "list_clinicians",
-        "list_patients", "patient_assignments", "patient_sessions", "protocol_versions", "record_comfort",
-        "session_samples", "set_clinician_passphrase_hash", "store_protocol_version", "update_patient"), "store"),
+    "database_url": "engine",
+    "open_database": "database",
+    "DatabaseUnavailableError": "errors",
+    "InvalidRecordError": "errors",
+    "NewerSchemaError": "errors",
+    "NotFoundError": "errors",
+    "RecordError": "errors",
+    "SessionRecorder": "recorder",
+    "sweep_unfinished_sessions": "session_end",
+    **dict.fromkeys(
+        (
+            "add_clinician",
+            "add_patient",
+            "assign_protocol",
+            "change_assignment",
+            "end_assignment",
+            "get_clinician",
+            "get_patient",
+            "list_clinicians",
+            "list_patients",
+            "patient_assignments",
+            "patient_sessions",
+            "protocol_versions",
+            "record_comfort",
+            "session_samples",
+            "set_clinician_passphrase_hash",
+            "store_protocol_version",
+            "update_patient",
+        ),
+        "store",
+    ),
 }
 
 __all__ = sorted(_HOMES)

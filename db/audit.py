@@ -9,15 +9,15 @@ from __future__ import annotations
 
 import getpass
 import os
-from datetime import date, datetime, timezone
+from datetime import UTC, date, datetime
 from typing import Any
 
-from sqlalchemy import event, inspect, insert
+from sqlalchemy import event, insert, inspect
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
 from db.errors import InvalidRecordError
-from db.models import AuditEntry, Assignment, Clinician, ComfortReport, Patient, ProtocolVersion, TherapySession
+from db.models import Assignment, AuditEntry, Clinician, ComfortReport, Patient, ProtocolVersion, TherapySession
 
 AUDITED = (Patient, Clinician, ProtocolVersion, Assignment, TherapySession, ComfortReport)
 #: Columns whose values the log names as changed but never copies (a passphrase hash is a secret too).
@@ -93,7 +93,7 @@ def _write(session: Session, flush_context) -> None:
     pending = session.info.pop("audit_pending", [])
     if not pending:
         return
-    now = datetime.now(timezone.utc)
+    now = datetime.now(UTC)
     rows = [
         {
             "at": now,

@@ -105,8 +105,9 @@ def upgrade(engine: Engine) -> str:
     return head
 
 
-def open_database(url: str | None = None, *, migrate: bool = True, sweep: bool = True,
-                  make_folder: bool = False) -> Engine:
+def open_database(
+    url: str | None = None, *, migrate: bool = True, sweep: bool = True, make_folder: bool = False
+) -> Engine:
     """Open the record at `url` (see `database_url`), migrate it to the current schema and sweep it.
 
     What recorders kept in spool files beside the record is stored first (db/spool.py); then

@@ -40,6 +40,7 @@ def date_shift(identifier: str) -> timedelta:
 
 def shifted_rule(rule: str, shift: timedelta) -> str:
     """The RRULE text with every date in it (UNTIL) moved back by `shift`, written as it was."""
+
     def moved(match: re.Match) -> str:
         day, clock = match.group(1), match.group(2) or ""
         try:
@@ -57,9 +58,12 @@ def protocol_pseudonyms(orm, patient_id: int) -> dict[str, str]:
     protocol-2, ... in the order the record first stored them."""
     assigned = select(Assignment.protocol_version_id).where(Assignment.patient_id == patient_id)
     done = select(TherapySession.protocol_version_id).where(TherapySession.patient_id == patient_id)
-    names = orm.scalars(select(ProtocolVersion.name)
-                        .where(ProtocolVersion.id.in_(assigned) | ProtocolVersion.id.in_(done))
-                        .group_by(ProtocolVersion.name).order_by(func.min(ProtocolVersion.id))).all()
+    names = orm.scalars(
+        select(ProtocolVersion.name)
+        .where(ProtocolVersion.id.in_(assigned) | ProtocolVersion.id.in_(done))
+        .group_by(ProtocolVersion.name)
+        .order_by(func.min(ProtocolVersion.id))
+    ).all()
     builtins = set(list_builtin_protocols())
     own = (name for name in names if name not in builtins)
     return {name: name for name in names if name in builtins} | {name: f"protocol-{n}" for n, name in enumerate(own, 1)}
@@ -68,4 +72,3 @@ def protocol_pseudonyms(orm, patient_id: int) -> dict[str, str]:
 def deidentified_content(content: dict[str, Any], name: str) -> dict[str, Any]:
     """A stored protocol's content under its de-identified name, without its description (free text)."""
     return {key: value for key, value in content.items() if key != "description"} | {"name": name}
-

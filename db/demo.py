@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import date, datetime, timedelta, timezone
+from datetime import UTC, date, datetime, timedelta
 from zoneinfo import ZoneInfo
 
 import numpy as np
@@ -56,7 +56,7 @@ def _trajectory(duration_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
     """Target angles (n × 3), segment index per tick, and (rep, step, start, end) of each hold."""
     steps = validate_protocol(DEMO_PROTOCOL, "demo protocol").steps
     ramp = DEMO_TRANSITION_S
-    n = int(round(duration_s * RATE_HZ))
+    n = round(duration_s * RATE_HZ)
     t = np.arange(n) / RATE_HZ
     target = np.zeros((n, 3))
     segment = np.zeros(n)
@@ -97,7 +97,7 @@ def _finger_response(target: np.ndarray, recovery: float, rng: np.random.Generat
     measured = finger + rng.normal(0.0, 0.15, finger.shape)
     for _ in range(rng.poisson(1.0)):  # short sensor dropouts
         start = int(rng.integers(0, max(1, len(measured) - 30)))
-        measured[start:start + int(rng.integers(5, 30)), int(rng.integers(0, 3))] = np.nan
+        measured[start : start + int(rng.integers(5, 30)), int(rng.integers(0, 3))] = np.nan
     return finger, measured
 
 
@@ -122,25 +122,36 @@ def _step_results(target, measured, holds) -> list[StepResult]:
     controlled = [JOINTS.index(j) for j in CONTROLLED_JOINTS]
     for rep, step, start, end in holds:
         pose_target = target[start]
-        window = measured[max(0, start - 300):end]  # the transition into the pose and its hold
+        window = measured[max(0, start - 300) : end]  # the transition into the pose and its hold
         before = target[max(0, start - 300)]
         direction = np.sign(pose_target - before)
         overshoot = np.nan_to_num((window - pose_target) * direction, nan=0.0)[:, controlled]
         error = np.abs(measured[start:end] - pose_target)[:, controlled]
         mean_error = float(np.nanmean(error)) if np.isfinite(error).any() else math.nan
         reached_at = np.flatnonzero(np.nanmax(error, axis=1) <= 5.0) if np.isfinite(error).any() else np.array([])
-        results.append(StepResult(
-            repetition=rep, step=step, pose=DEMO_PROTOCOL["steps"][step]["pose"],
-            target_deg=tuple(float(v) for v in pose_target), reached=bool(reached_at.size),
-            time_to_reach_s=float(reached_at[0] / RATE_HZ + DEMO_TRANSITION_S) if reached_at.size else None,
-            max_overshoot_deg=float(max(0.0, overshoot.max())), mean_error_deg=round(mean_error, 4),
-        ))
+        results.append(
+            StepResult(
+                repetition=rep,
+                step=step,
+                pose=DEMO_PROTOCOL["steps"][step]["pose"],
+                target_deg=tuple(float(v) for v in pose_target),
+                reached=bool(reached_at.size),
+                time_to_reach_s=float(reached_at[0] / RATE_HZ + DEMO_TRANSITION_S) if reached_at.size else None,
+                max_overshoot_deg=float(max(0.0, overshoot.max())),
+                mean_error_deg=round(mean_error, 4),
+            )
+        )
     return results
 
 
 def generate_demo(
-    engine: Engine, sessions: int = 12, *, seed: int = 0, patient_identifier: str = "demo-001",
-    session_minutes: float = 10.0, start: datetime = DEMO_START,
+    engine: Engine,
+    sessions: int = 12,
+    *,
+    seed: int = 0,
+    patient_identifier: str = "demo-001",
+    session_minutes: float = 10.0,
+    start: datetime = DEMO_START,
     progress: Callable[[int, int], None] | None = None,
 ) -> DemoRecord:
     """Write a demo patient, the standard protocol, a 3-a-day assignment and `sessions` sessions.
@@ -149,11 +160,27 @@ def generate_demo(
     a few are stopped by the patient or end with a safety trip.
     """
     rng = np.random.default_rng(seed)
-    add_patient(engine, patient_identifier, "Alex Demo", birth_date=date(1968, 4, 17), affected_hand="right",
-                notes="Stroke in September, right hemiparesis; stiff index finger; demo data.", actor=DEMO_ACTOR)
-    protocol = store_protocol_version(engine, DEMO_PROTOCOL["name"], DEMO_PROTOCOL["version"], DEMO_PROTOCOL, actor=DEMO_ACTOR)
-    assignment = assign_protocol(engine, patient_identifier, protocol.id, DEMO_RRULE, start.astimezone(timezone.utc),
-                                 timezone_name=DEMO_TIMEZONE, actor=DEMO_ACTOR)
+    add_patient(
+        engine,
+        patient_identifier,
+        "Alex Demo",
+        birth_date=date(1968, 4, 17),
+        affected_hand="right",
+        notes="Stroke in September, right hemiparesis; stiff index finger; demo data.",
+        actor=DEMO_ACTOR,
+    )
+    protocol = store_protocol_version(
+        engine, DEMO_PROTOCOL["name"], DEMO_PROTOCOL["version"], DEMO_PROTOCOL, actor=DEMO_ACTOR
+    )
+    assignment = assign_protocol(
+        engine,
+        patient_identifier,
+        protocol.id,
+        DEMO_RRULE,
+        start.astimezone(UTC),
+        timezone_name=DEMO_TIMEZONE,
+        actor=DEMO_ACTOR,
+    )
     rule = parse_rule(DEMO_RRULE, start, DEMO_TIMEZONE)
     session_ids = []
     occurrence_times = iter(rule)
@@ -165,44 +192,68 @@ def generate_demo(
         if rng.random() < 0.1:
             continue  # missed: the schedule shows this occurrence overdue
         recovery = float(np.clip(1.0 - math.exp(-k / max(1.0, sessions / 3.0)) + rng.normal(0, 0.04), 0.0, 1.0))
-        started = (due + timedelta(minutes=float(rng.uniform(-20, 45)))).astimezone(timezone.utc)
+        started = (due + timedelta(minutes=float(rng.uniform(-20, 45)))).astimezone(UTC)
         draw = rng.random()
-        status = SessionStatus.TRIPPED if draw < 0.02 else SessionStatus.STOPPED if draw < 0.05 else SessionStatus.COMPLETED
-        duration = session_minutes * 60.0 * (float(rng.uniform(0.2, 0.8)) if status is not SessionStatus.COMPLETED else 1.0)
-        session_ids.append(_write_session(engine, rng, patient_id, protocol.id, assignment.id, due, started,
-                                          duration, recovery, status))
+        status = (
+            SessionStatus.TRIPPED if draw < 0.02 else SessionStatus.STOPPED if draw < 0.05 else SessionStatus.COMPLETED
+        )
+        duration = (
+            session_minutes * 60.0 * (float(rng.uniform(0.2, 0.8)) if status is not SessionStatus.COMPLETED else 1.0)
+        )
+        session_ids.append(
+            _write_session(
+                engine, rng, patient_id, protocol.id, assignment.id, due, started, duration, recovery, status
+            )
+        )
     if progress:
         progress(sessions, sessions)
     return DemoRecord(patient_identifier, protocol.id, assignment.id, session_ids)
 
 
-def _write_session(engine, rng, patient_id, protocol_id, assignment_id, due, started, duration, recovery, status) -> int:
+def _write_session(
+    engine, rng, patient_id, protocol_id, assignment_id, due, started, duration, recovery, status
+) -> int:
     t, target, segment, holds = _trajectory(duration)
     finger, measured = _finger_response(target, recovery, rng)
     columns = _session_columns(t, target, segment, finger, measured, rng)
     events = _events(rng, t, measured, status)
     with record_session(engine, DEMO_ACTOR) as orm:
         row = TherapySession(
-            patient_id=patient_id, protocol_version_id=protocol_id, assignment_id=assignment_id,
-            scheduled_at=due.astimezone(timezone.utc), started_at=started, rig="demo", controller="pi",
-            controller_params={"kp": 2.35, "ki": 0.28, "boost": 0.53}, controlled_joints=list(CONTROLLED_JOINTS),
+            patient_id=patient_id,
+            protocol_version_id=protocol_id,
+            assignment_id=assignment_id,
+            scheduled_at=due.astimezone(UTC),
+            started_at=started,
+            rig="demo",
+            controller="pi",
+            controller_params={"kp": 2.35, "ki": 0.28, "boost": 0.53},
+            controlled_joints=list(CONTROLLED_JOINTS),
             software_version=software_version(),
         )
         orm.add(row)
         orm.flush()
         chunks = [
-            chunk_values(row.id, seq, {name: values[i:i + CHUNK_SAMPLES] for name, values in columns.items()}, CONTROLLED_JOINTS)
+            chunk_values(
+                row.id,
+                seq,
+                {name: values[i : i + CHUNK_SAMPLES] for name, values in columns.items()},
+                CONTROLLED_JOINTS,
+            )
             for seq, i in enumerate(range(0, t.size, CHUNK_SAMPLES))
         ]
         orm.execute(insert(SampleChunk), chunks)
         if events:
             orm.execute(insert(SafetyEventRow), [event_values(row.id, e) for e in events])
-        close_session(orm, row.id, status, started + timedelta(seconds=duration), _step_results(target, measured, holds))
+        close_session(
+            orm, row.id, status, started + timedelta(seconds=duration), _step_results(target, measured, holds)
+        )
         orm.commit()
         session_id = row.id
     pain = int(np.clip(round(4.5 - 3.5 * recovery + rng.normal(0, 1.0)), 0, 10))
     note = "Stiff this morning." if rng.random() < 0.1 else None
-    record_comfort(engine, session_id, pain, note, reported_at=started + timedelta(seconds=duration + 30), actor=DEMO_ACTOR)
+    record_comfort(
+        engine, session_id, pain, note, reported_at=started + timedelta(seconds=duration + 30), actor=DEMO_ACTOR
+    )
     return session_id
 
 
@@ -212,17 +263,40 @@ def _events(rng, t, measured, status) -> list[SafetyEvent]:
     if gaps.size:
         k = int(gaps[0])
         joint = JOINTS[int(np.flatnonzero(np.isnan(measured[k]))[0])]
-        events.append(SafetyEvent(float(t[k]), "missing_sensor", SafetyAction.WARN,
-                                  f"The {joint.upper()} sensor gave no reading.", {"gap_s": 0.1}, joint=joint))
+        events.append(
+            SafetyEvent(
+                float(t[k]),
+                "missing_sensor",
+                SafetyAction.WARN,
+                f"The {joint.upper()} sensor gave no reading.",
+                {"gap_s": 0.1},
+                joint=joint,
+            )
+        )
     if rng.random() < 0.3:
         k = int(rng.integers(0, t.size))
-        events.append(SafetyEvent(float(t[k]), "overshoot", SafetyAction.WARN, "The finger went past the target.",
-                                  {"overshoot_deg": round(float(rng.uniform(8, 12)), 2), "tolerance_deg": 8.0},
-                                  channel="distal", joint="pip"))
+        events.append(
+            SafetyEvent(
+                float(t[k]),
+                "overshoot",
+                SafetyAction.WARN,
+                "The finger went past the target.",
+                {"overshoot_deg": round(float(rng.uniform(8, 12)), 2), "tolerance_deg": 8.0},
+                channel="distal",
+                joint="pip",
+            )
+        )
     if status is SessionStatus.TRIPPED:
-        events.append(SafetyEvent(float(t[-1]), "pressure_high", SafetyAction.RELEASE,
-                                  "Pressure rose above the safe level; the pistons were retracted.",
-                                  {"pressure_pa": 182000.0, "limit_pa": 180000.0}, channel="distal"))
+        events.append(
+            SafetyEvent(
+                float(t[-1]),
+                "pressure_high",
+                SafetyAction.RELEASE,
+                "Pressure rose above the safe level; the pistons were retracted.",
+                {"pressure_pa": 182000.0, "limit_pa": 180000.0},
+                channel="distal",
+            )
+        )
     if status is SessionStatus.STOPPED:
         events.append(SafetyEvent(float(t[-1]), "user_stop", SafetyAction.HOLD, "The patient stopped the session.", {}))
     return sorted(events, key=lambda e: e.t_s)

@@ -55,7 +55,9 @@ def _sqlite_pragmas(dbapi_connection, connection_record) -> None:
     """WAL (readers never block the recorder), enforced foreign keys, commits that survive power loss."""
     cursor = dbapi_connection.cursor()
     cursor.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
-    cursor.execute("PRAGMA page_size = 16384")  # takes effect only when the file is created: less slack around ~1 KB chunks
+    cursor.execute(
+        "PRAGMA page_size = 16384"
+    )  # takes effect only when the file is created: less slack around ~1 KB chunks
     cursor.execute("PRAGMA journal_mode = WAL")
     cursor.execute("PRAGMA foreign_keys = ON")
     cursor.execute("PRAGMA synchronous = FULL")
@@ -69,7 +71,9 @@ def create_record_engine(url: str, *, make_folder: bool = False) -> Engine:
     try:
         parsed = make_url(url)
     except ArgumentError:
-        raise InvalidRecordError(f"--db {url!r}: not a database URL (e.g. sqlite:///path/to/file.db or postgresql+psycopg://host/db)") from None
+        raise InvalidRecordError(
+            f"--db {url!r}: not a database URL (e.g. sqlite:///path/to/file.db or postgresql+psycopg://host/db)"
+        ) from None
     if parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database != ":memory:":
         folder = Path(parsed.database).expanduser().resolve().parent
         if make_folder and not folder.exists():
@@ -116,8 +120,9 @@ def translate_database_error(engine: Engine, error: DBAPIError) -> RecordError:
 
 def _translated(where: str, error: DBAPIError, text: str) -> RecordError:
     if isinstance(error, (IntegrityError, DataError)):
-        return RecordRefusedError(f"{where}: the record refused a write ({text}): a fault in exo-session, "
-                                  "please report it")
+        return RecordRefusedError(
+            f"{where}: the record refused a write ({text}): a fault in exo-session, please report it"
+        )
     if "locked" in text or "busy" in text:
         return DatabaseBusyError(f"{where}: the database is locked by another program; try again when it has finished")
     if "not a database" in text or "malformed" in text:

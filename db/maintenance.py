@@ -52,6 +52,7 @@ def _sqlite_backup(engine: Engine, target: Path, progress: Progress | None) -> N
     source = engine.raw_connection()
     try:
         with closing(sqlite3.connect(target)) as copy:
+
             def report(status: int, remaining: int, total: int) -> None:
                 if progress:
                     progress(total - remaining, total)
@@ -94,9 +95,16 @@ class CheckReport:
         return self.integrity == ["ok"] and self.revision == self.head
 
     def as_dict(self) -> dict:
-        return {"database": self.database, "backend": self.backend, "integrity": self.integrity,
-                "revision": self.revision, "head": self.head, "ok": self.ok, "counts": self.counts,
-                "unfinished_sessions": self.unfinished_sessions}
+        return {
+            "database": self.database,
+            "backend": self.backend,
+            "integrity": self.integrity,
+            "revision": self.revision,
+            "head": self.head,
+            "ok": self.ok,
+            "counts": self.counts,
+            "unfinished_sessions": self.unfinished_sessions,
+        }
 
 
 def check(engine: Engine) -> CheckReport:
@@ -107,7 +115,9 @@ def check(engine: Engine) -> CheckReport:
             integrity = [row[0] for row in connection.execute(text("PRAGMA integrity_check"))]
             broken = connection.execute(text("PRAGMA foreign_key_check")).all()
             if broken:
-                integrity = [i for i in integrity if i != "ok"] + [f"foreign key broken: {r[0]} row {r[1]} → {r[2]}" for r in broken]
+                integrity = [i for i in integrity if i != "ok"] + [
+                    f"foreign key broken: {r[0]} row {r[1]} → {r[2]}" for r in broken
+                ]
         else:
             connection.execute(text("SELECT 1"))
             integrity = ["ok"]  # the server checks its own pages; we check what we can reach
@@ -117,5 +127,12 @@ def check(engine: Engine) -> CheckReport:
             unfinished = connection.execute(select(func.count()).where(TherapySession.status.is_(None))).scalar()
         else:
             unfinished = 0
-    return CheckReport(describe(engine), engine.dialect.name, integrity, revisions[0] if revisions else None,
-                       head_revision(), counts, unfinished)
+    return CheckReport(
+        describe(engine),
+        engine.dialect.name,
+        integrity,
+        revisions[0] if revisions else None,
+        head_revision(),
+        counts,
+        unfinished,
+    )

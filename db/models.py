@@ -8,7 +8,7 @@ are not one row per tick: `SampleChunk` holds about one second of them as a comp
 from __future__ import annotations
 
 from datetime import date, datetime
-from typing import Any
+from typing import Any, ClassVar
 
 from sqlalchemy import (
     JSON,
@@ -39,7 +39,7 @@ NAMING = {
 
 class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING)
-    type_annotation_map = {datetime: UTCDateTime(), dict[str, Any]: JSON(), list[str]: JSON()}
+    type_annotation_map: ClassVar[dict[Any, Any]] = {datetime: UTCDateTime(), dict[str, Any]: JSON(), list[str]: JSON()}
 
 
 class JointRange:
@@ -228,7 +228,18 @@ class AuditEntry(Base):
 
 
 #: Tables in an order that respects foreign keys (parents first): backups and exports walk it.
-TABLES_IN_ORDER = [m.__table__ for m in (
-    Patient, Clinician, ProtocolVersion, Assignment, TherapySession, StepResult, SampleChunk, SafetyEventRow,
-    ComfortReport, AuditEntry,
-)]
+TABLES_IN_ORDER = [
+    m.__table__
+    for m in (
+        Patient,
+        Clinician,
+        ProtocolVersion,
+        Assignment,
+        TherapySession,
+        StepResult,
+        SampleChunk,
+        SafetyEventRow,
+        ComfortReport,
+        AuditEntry,
+    )
+]

@@ -55,8 +55,11 @@ class PendingWrites:
 
     def parts(self) -> list[str]:
         """What these writes are, in words: ["2,345 samples", "1 safety event", "the session's end"]."""
-        parts = [_count(self.samples, "sample"), _count(len(self.events), "safety event"),
-                 _count(len(self.step_results), "step result")]
+        parts = [
+            _count(self.samples, "sample"),
+            _count(len(self.events), "safety event"),
+            _count(len(self.step_results), "step result"),
+        ]
         parts = [p for p in parts if p]
         if self.end is not None:
             parts.append("the session's end")
@@ -66,12 +69,18 @@ class PendingWrites:
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "session_id": self.session_id, "started_at": _iso(self.started_at), "actor": self.actor,
-            "chunks_from_seq": self.chunks_from_seq, "samples_in_record": self.samples_in_record,
+            "session_id": self.session_id,
+            "started_at": _iso(self.started_at),
+            "actor": self.actor,
+            "chunks_from_seq": self.chunks_from_seq,
+            "samples_in_record": self.samples_in_record,
             "chunks": [{**row, "data": base64.b64encode(row["data"]).decode("ascii")} for row in self.chunks],
-            "events_stored": self.events_stored, "events": self.events, "step_results": self.step_results,
+            "events_stored": self.events_stored,
+            "events": self.events,
+            "step_results": self.step_results,
             "end": None if self.end is None else [self.end[0], _iso(self.end[1])],
-            "comfort": None if self.comfort is None
+            "comfort": None
+            if self.comfort is None
             else {**self.comfort, "reported_at": _iso(self.comfort["reported_at"])},
         }
 
@@ -79,10 +88,14 @@ class PendingWrites:
     def from_json(cls, document: dict[str, Any]) -> PendingWrites:
         end, comfort = document["end"], document["comfort"]
         return cls(
-            session_id=document["session_id"], started_at=_datetime(document["started_at"]), actor=document["actor"],
-            chunks_from_seq=document["chunks_from_seq"], samples_in_record=document["samples_in_record"],
+            session_id=document["session_id"],
+            started_at=_datetime(document["started_at"]),
+            actor=document["actor"],
+            chunks_from_seq=document["chunks_from_seq"],
+            samples_in_record=document["samples_in_record"],
             chunks=[{**row, "data": base64.b64decode(row["data"])} for row in document["chunks"]],
-            events_stored=document["events_stored"], events=document["events"],
+            events_stored=document["events_stored"],
+            events=document["events"],
             step_results=document["step_results"],
             end=None if end is None else (end[0], _datetime(end[1])),
             comfort=None if comfort is None else {**comfort, "reported_at": _datetime(comfort["reported_at"])},
@@ -132,8 +145,11 @@ def _store_pending(orm: Session, pending: PendingWrites, careful: bool) -> list[
     insert_rows = _insert_what_fits if careful else _insert_all
     refused = []
     if pending.chunks:
-        orm.execute(delete(SampleChunk).where(SampleChunk.session_id == pending.session_id,
-                                              SampleChunk.seq >= pending.chunks_from_seq))
+        orm.execute(
+            delete(SampleChunk).where(
+                SampleChunk.session_id == pending.session_id, SampleChunk.seq >= pending.chunks_from_seq
+            )
+        )
         refused.append(insert_rows(orm, SampleChunk, pending.chunks, "sample", weight="sample_count"))
     if pending.events and _count_of(orm, SafetyEventRow, pending.session_id) == pending.events_stored:
         refused.append(insert_rows(orm, SafetyEventRow, pending.events, "safety event"))
@@ -145,8 +161,12 @@ def _store_pending(orm: Session, pending: PendingWrites, careful: bool) -> list[
     if pending.comfort is not None and not _count_of(orm, ComfortReport, pending.session_id):
         orm.add(ComfortReport(session_id=pending.session_id, **pending.comfort))
     if pending.heartbeat_at is not None:  # not through the ORM: a heartbeat is not audited
-        orm.execute(update(TherapySession).where(TherapySession.id == pending.session_id)
-                    .values(heartbeat_at=pending.heartbeat_at).execution_options(synchronize_session=False))
+        orm.execute(
+            update(TherapySession)
+            .where(TherapySession.id == pending.session_id)
+            .values(heartbeat_at=pending.heartbeat_at)
+            .execution_options(synchronize_session=False)
+        )
     return [r for r in refused if r is not None]
 
 
@@ -154,8 +174,9 @@ def _insert_all(orm: Session, model, rows: list[dict[str, Any]], kind: str, weig
     orm.execute(insert(model), rows)
 
 
-def _insert_what_fits(orm: Session, model, rows: list[dict[str, Any]], kind: str,
-                      weight: str | None = None) -> Refused | None:
+def _insert_what_fits(
+    orm: Session, model, rows: list[dict[str, Any]], kind: str, weight: str | None = None
+) -> Refused | None:
     """Insert each row in its own savepoint; say which ones the record refused, and why."""
     refused, why = [], ""
     for row in rows:
@@ -195,23 +216,28 @@ class Shortfall:
         """For the command line: what, where it is, and when it will be stored (or that it is lost)."""
         what = _listed(self.parts)
         if self.refused:
-            return (f"{what} were not kept: the record refused them ({self.why}), a fault in exo-session: "
-                    "please report it")
+            return (
+                f"{what} were not kept: the record refused them ({self.why}), a fault in exo-session: please report it"
+            )
         cause = "the record was busy" if self.busy else f"the record could not be written ({self.why})"
         if self.kept_in is None:
             return f"{cause}, and no spool file could be written beside it ({self.spool_error}): {what} were not kept"
         single = len(self.parts) == 1 and (self.parts[0].startswith("1 ") or not self.parts[0][0].isdigit())
         verb = "is" if single else "are"
-        return (f"{cause}: {what} {verb} kept in {self.kept_in} and will be stored the next time exo-session "
-                "opens the record")
+        return (
+            f"{cause}: {what} {verb} kept in {self.kept_in} and will be stored the next time exo-session "
+            "opens the record"
+        )
 
     def plain_words(self) -> str:
         """For the patient: whether their session is safe, and what happens next."""
         if self.lost:
             return "Part of your session could not be saved. Please tell your therapist."
         cause = "The record was busy" if self.busy else "The record could not be written"
-        return (f"{cause}, so your session is kept on this computer for now. It will be saved for your therapist "
-                "the next time the app starts.")
+        return (
+            f"{cause}, so your session is kept on this computer for now. It will be saved for your therapist "
+            "the next time the app starts."
+        )
 
 
 def _count(n: int, noun: str) -> str:

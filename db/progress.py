@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from statistics import median
 
 from sqlalchemy import inspect, select
@@ -66,11 +66,17 @@ class SessionProgress:
 
     def as_dict(self) -> dict:
         return {
-            "session_id": self.session_id, "started_at": self.started_at.isoformat(), "status": self.status,
-            "sample_count": self.sample_count, "recorded_s": self.recorded_s,
-            "flexion_max_deg": self.flexion_max_deg, "extension_min_deg": self.extension_min_deg,
-            "extension_deficit_deg": self.extension_deficit_deg, "tam_deg": self.tam_deg,
-            "tracking_error_deg": self.tracking_error_deg, "max_overshoot_deg": self.max_overshoot_deg,
+            "session_id": self.session_id,
+            "started_at": self.started_at.isoformat(),
+            "status": self.status,
+            "sample_count": self.sample_count,
+            "recorded_s": self.recorded_s,
+            "flexion_max_deg": self.flexion_max_deg,
+            "extension_min_deg": self.extension_min_deg,
+            "extension_deficit_deg": self.extension_deficit_deg,
+            "tam_deg": self.tam_deg,
+            "tracking_error_deg": self.tracking_error_deg,
+            "max_overshoot_deg": self.max_overshoot_deg,
             "pain": self.pain,
         }
 
@@ -93,6 +99,7 @@ class Progress:
 @dataclass(frozen=True)
 class PeriodChange:
     """A figure at the start and at the end of a period, and how many sessions make each end."""
+
     start: float | None
     end: float | None
     sessions: int
@@ -102,7 +109,9 @@ class PeriodChange:
         return None if self.start is None or self.end is None else self.end - self.start
 
 
-def period_change(sessions: Sequence[SessionProgress], figure: Callable[[SessionProgress], float | None]) -> PeriodChange:
+def period_change(
+    sessions: Sequence[SessionProgress], figure: Callable[[SessionProgress], float | None]
+) -> PeriodChange:
     """The figure's median over the first and over the last completed sessions (in time order) that have it.
 
     Completed only: a session stopped or tripped part way did not go through every pose. A
@@ -116,10 +125,20 @@ def period_change(sessions: Sequence[SessionProgress], figure: Callable[[Session
 
 
 #: The session columns progress needs: a year of sessions is one narrow query.
-PROGRESS_COLUMNS = [getattr(TherapySession, name) for name in (
-    "id", "started_at", "status", "sample_count", "recorded_s", "tracking_error_deg", "max_overshoot_deg",
-    *[f"{j}_flexion_max_deg" for j in JOINTS], *[f"{j}_extension_min_deg" for j in JOINTS],
-)]
+PROGRESS_COLUMNS = [
+    getattr(TherapySession, name)
+    for name in (
+        "id",
+        "started_at",
+        "status",
+        "sample_count",
+        "recorded_s",
+        "tracking_error_deg",
+        "max_overshoot_deg",
+        *[f"{j}_flexion_max_deg" for j in JOINTS],
+        *[f"{j}_extension_min_deg" for j in JOINTS],
+    )
+]
 
 
 def session_progress(row, pain: int | None = None) -> SessionProgress:
@@ -127,26 +146,35 @@ def session_progress(row, pain: int | None = None) -> SessionProgress:
     if pain is None and isinstance(row, TherapySession) and "comfort" not in inspect(row).unloaded and row.comfort:
         pain = row.comfort.pain
     return SessionProgress(
-        session_id=row.id, started_at=row.started_at, status=row.status, sample_count=row.sample_count,
+        session_id=row.id,
+        started_at=row.started_at,
+        status=row.status,
+        sample_count=row.sample_count,
         recorded_s=row.recorded_s,
         flexion_max_deg={j: getattr(row, f"{j}_flexion_max_deg") for j in JOINTS},
         extension_min_deg={j: getattr(row, f"{j}_extension_min_deg") for j in JOINTS},
-        tracking_error_deg=row.tracking_error_deg, max_overshoot_deg=row.max_overshoot_deg, pain=pain,
+        tracking_error_deg=row.tracking_error_deg,
+        max_overshoot_deg=row.max_overshoot_deg,
+        pain=pain,
     )
 
 
-def patient_progress(engine: Engine, patient_identifier: str, start: datetime, end: datetime,
-                     now: datetime | None = None) -> Progress:
+def patient_progress(
+    engine: Engine, patient_identifier: str, start: datetime, end: datetime, now: datetime | None = None
+) -> Progress:
     """Per-session progress for sessions started in [start, end) and adherence per ISO week."""
     patient = get_patient(engine, patient_identifier)
     with record_session(engine) as orm:
         rows = orm.execute(
             select(*PROGRESS_COLUMNS, ComfortReport.pain)
             .outerjoin(ComfortReport, ComfortReport.session_id == TherapySession.id)
-            .where(TherapySession.patient_id == patient.id, TherapySession.started_at >= start,
-                   TherapySession.started_at < end)
+            .where(
+                TherapySession.patient_id == patient.id,
+                TherapySession.started_at >= start,
+                TherapySession.started_at < end,
+            )
             .order_by(TherapySession.started_at, TherapySession.id)
         ).all()
         sessions = [session_progress(row, row.pain) for row in rows]
-    weeks = weekly_adherence(occurrences(engine, patient_identifier, start, end, now or datetime.now(timezone.utc)))
+    weeks = weekly_adherence(occurrences(engine, patient_identifier, start, end, now or datetime.now(UTC)))
     return Progress(patient_identifier, start, end, sessions, weeks)

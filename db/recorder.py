@@ -22,7 +22,7 @@ import time
 from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from importlib import metadata
 from typing import Any
 
@@ -69,8 +69,14 @@ def chunk_values(session_id: int, seq: int, columns: Columns, controlled_joints:
     data, channels = encode_chunk(columns)
     t = columns["t_s"]
     row: dict[str, Any] = {
-        "session_id": session_id, "seq": seq, "t_start_s": float(t[0]), "t_end_s": float(t[-1]),
-        "sample_count": int(t.size), "codec": CODEC, "channels": channels, "data": data,
+        "session_id": session_id,
+        "seq": seq,
+        "t_start_s": float(t[0]),
+        "t_end_s": float(t[-1]),
+        "sample_count": int(t.size),
+        "codec": CODEC,
+        "channels": channels,
+        "data": data,
     }
     errors = []
     for joint in JOINTS:
@@ -89,9 +95,14 @@ def chunk_values(session_id: int, seq: int, columns: Columns, controlled_joints:
 
 def event_values(session_id: int, event: SafetyEvent) -> dict[str, Any]:
     return {
-        "session_id": session_id, "t_s": event.t_s, "reason": event.reason, "action": str(event.action),
-        "message": event.message, "values": {k: _finite_or_none(v) for k, v in sorted(event.values.items())},
-        "channel": event.channel, "joint": event.joint,
+        "session_id": session_id,
+        "t_s": event.t_s,
+        "reason": event.reason,
+        "action": str(event.action),
+        "message": event.message,
+        "values": {k: _finite_or_none(v) for k, v in sorted(event.values.items())},
+        "channel": event.channel,
+        "joint": event.joint,
     }
 
 
@@ -115,8 +126,14 @@ class SessionRecorder:
     each kept in a spool file or not kept at all, in one line for a person.
     """
 
-    def __init__(self, engine: Engine, session_id: int, controlled_joints: Sequence[str], actor: str | None,
-                 started_at: datetime | None = None) -> None:
+    def __init__(
+        self,
+        engine: Engine,
+        session_id: int,
+        controlled_joints: Sequence[str],
+        actor: str | None,
+        started_at: datetime | None = None,
+    ) -> None:
         self.engine = engine
         self.session_id = session_id
         self.controlled_joints = tuple(controlled_joints)
@@ -160,7 +177,7 @@ class SessionRecorder:
         unknown = [j for j in controlled_joints if j not in JOINTS]
         if unknown or not controlled_joints:
             raise InvalidRecordError(f"controlled_joints: {unknown or 'none'} is not a subset of {', '.join(JOINTS)}")
-        started_at = started_at or datetime.now(timezone.utc)
+        started_at = started_at or datetime.now(UTC)
         with record_session(engine, actor) as orm:
             patient = orm.scalar(select(Patient).where(Patient.identifier == patient_id))
             if patient is None:
@@ -169,17 +186,28 @@ class SessionRecorder:
                 raise NotFoundError(f"protocol version {protocol_version_id}: no such protocol version")
             if assignment_id is None:
                 assignment_id = orm.scalar(
-                    select(Assignment.id).where(
-                        Assignment.patient_id == patient.id, Assignment.protocol_version_id == protocol_version_id,
+                    select(Assignment.id)
+                    .where(
+                        Assignment.patient_id == patient.id,
+                        Assignment.protocol_version_id == protocol_version_id,
                         Assignment.starts_at <= started_at,
                         (Assignment.ends_at.is_(None)) | (Assignment.ends_at > started_at),
-                    ).order_by(Assignment.starts_at.desc())
+                    )
+                    .order_by(Assignment.starts_at.desc())
                 )
             row = TherapySession(
-                patient_id=patient.id, protocol_version_id=protocol_version_id, assignment_id=assignment_id,
-                scheduled_at=scheduled_at, started_at=started_at, rig=rig, controller=controller,
-                controller_params=dict(controller_params or {}), controlled_joints=list(controlled_joints),
-                software_version=software_version(), recorder_host=socket.gethostname(), recorder_pid=os.getpid(),
+                patient_id=patient.id,
+                protocol_version_id=protocol_version_id,
+                assignment_id=assignment_id,
+                scheduled_at=scheduled_at,
+                started_at=started_at,
+                rig=rig,
+                controller=controller,
+                controller_params=dict(controller_params or {}),
+                controlled_joints=list(controlled_joints),
+                software_version=software_version(),
+                recorder_host=socket.gethostname(),
+                recorder_pid=os.getpid(),
                 heartbeat_at=started_at,
             )
             orm.add(row)
@@ -216,9 +244,13 @@ class SessionRecorder:
         """Write what has arrived. Runs on the writer thread (and in tests)."""
         with self._flush_lock:
             self._take_what_arrived()
-            if self._unstored.full_rows or self._unstored.open_changed or self._unstored.events \
-                    or self._heartbeat_due():
-                self._store(replace(self._pending(), heartbeat_at=datetime.now(timezone.utc)))
+            if (
+                self._unstored.full_rows
+                or self._unstored.open_changed
+                or self._unstored.events
+                or self._heartbeat_due()
+            ):
+                self._store(replace(self._pending(), heartbeat_at=datetime.now(UTC)))
 
     def _take_what_arrived(self) -> None:
         """Move what the loop appended to the writer's side, encoding every chunk that is full (once)."""
@@ -230,7 +262,7 @@ class SessionRecorder:
         waiting = unstored.open_samples + samples
         full = len(waiting) - len(waiting) % CHUNK_SAMPLES
         for start in range(0, full, CHUNK_SAMPLES):
-            chunk = waiting[start:start + CHUNK_SAMPLES]
+            chunk = waiting[start : start + CHUNK_SAMPLES]
             unstored.full_rows.append(self._chunk_row(unstored.seq + len(unstored.full_rows), chunk))
         unstored.open_samples = waiting[full:]
         unstored.open_changed = True
@@ -238,17 +270,24 @@ class SessionRecorder:
     def _chunk_row(self, seq: int, samples: list[Sample]) -> dict[str, Any]:
         return chunk_values(self.session_id, seq, columns_from_samples(samples), self.controlled_joints)
 
-    def _pending(self, end: tuple[str, datetime] | None = None,
-                 step_results: Iterable[StepResultRecord] = ()) -> PendingWrites:
+    def _pending(
+        self, end: tuple[str, datetime] | None = None, step_results: Iterable[StepResultRecord] = ()
+    ) -> PendingWrites:
         unstored = self._unstored
         rows = list(unstored.full_rows)
         if unstored.open_samples and unstored.open_changed:
             rows.append(self._chunk_row(unstored.seq + len(rows), unstored.open_samples))
         return PendingWrites(
-            session_id=self.session_id, started_at=self.started_at, actor=self.actor, chunks_from_seq=unstored.seq,
-            chunks=rows, samples_in_record=unstored.samples_in_record if rows else 0,
-            events_stored=unstored.events_stored, events=list(unstored.events),
-            step_results=[step_values(self.session_id, r) for r in step_results], end=end,
+            session_id=self.session_id,
+            started_at=self.started_at,
+            actor=self.actor,
+            chunks_from_seq=unstored.seq,
+            chunks=rows,
+            samples_in_record=unstored.samples_in_record if rows else 0,
+            events_stored=unstored.events_stored,
+            events=list(unstored.events),
+            step_results=[step_values(self.session_id, r) for r in step_results],
+            end=end,
         )
 
     def _store(self, pending: PendingWrites) -> None:
@@ -292,12 +331,13 @@ class SessionRecorder:
         self._writer.join()
         with self._flush_lock:
             self._take_what_arrived()
-            pending = self._pending(end=(str(status), datetime.now(timezone.utc)), step_results=step_results)
+            pending = self._pending(end=(str(status), datetime.now(UTC)), step_results=step_results)
             error = self._store_patiently(pending)
             if error is not None:
                 self.shortfalls.append(self._keep(pending, error))
-        self.shortfalls[:0] = [Shortfall((f"{r.count:,} of {r.total:,} {r.kind}s",), r.why, refused=True)
-                               for r in self._refused]
+        self.shortfalls[:0] = [
+            Shortfall((f"{r.count:,} of {r.total:,} {r.kind}s",), r.why, refused=True) for r in self._refused
+        ]
         self._finished = True
         return self.session_id
 
@@ -337,5 +377,3 @@ def _drain(queue: deque) -> list:
             items.append(queue.popleft())
         except IndexError:
             return items
-
-

@@ -43,8 +43,13 @@ Columns = dict[str, np.ndarray]
 def columns_from_samples(samples: Sequence[Sample]) -> Columns:
     """Samples as one float64 array per channel; `true_deg` only when every sample has it."""
     columns: Columns = {"t_s": np.array([s.t_s for s in samples], dtype=np.float64)}
-    for field, names in (("target_deg", JOINTS), ("measured_deg", JOINTS), ("effort", CHANNELS),
-                         ("piston_m", CHANNELS), ("pressure_pa", CHANNELS)):
+    for field, names in (
+        ("target_deg", JOINTS),
+        ("measured_deg", JOINTS),
+        ("effort", CHANNELS),
+        ("piston_m", CHANNELS),
+        ("pressure_pa", CHANNELS),
+    ):
         block = np.array([getattr(s, field) for s in samples], dtype=np.float64).reshape(len(samples), len(names))
         for i, name in enumerate(names):
             columns[f"{field}.{name}"] = block[:, i]
@@ -69,9 +74,14 @@ def samples_from_columns(columns: Mapping[str, np.ndarray]) -> list[Sample]:
 
     return [
         Sample(
-            t_s=float(columns["t_s"][k]), target_deg=triple("target_deg", k), measured_deg=triple("measured_deg", k),
-            effort=pair("effort", k), piston_m=pair("piston_m", k), pressure_pa=pair("pressure_pa", k),
-            segment=int(columns["segment"][k]), true_deg=triple("true_deg", k) if has_true else None,
+            t_s=float(columns["t_s"][k]),
+            target_deg=triple("target_deg", k),
+            measured_deg=triple("measured_deg", k),
+            effort=pair("effort", k),
+            piston_m=pair("piston_m", k),
+            pressure_pa=pair("pressure_pa", k),
+            segment=int(columns["segment"][k]),
+            true_deg=triple("true_deg", k) if has_true else None,
         )
         for k in range(len(columns["t_s"]))
     ]
@@ -117,7 +127,7 @@ def decode_chunk(data: bytes, channels: str, sample_count: int, t_start_s: float
     delta = ((zigzag >> 1) ^ (-(zigzag & 1)).astype(np.uint32)).view(np.int32)
     q = np.cumsum(delta, axis=1, dtype=np.int32)
     values = np.where(q == NAN_SENTINEL, np.nan, q.astype(np.float64) * np.array([[SCALES[n]] for n in names]))
-    columns = dict(zip(names, values))
+    columns = dict(zip(names, values, strict=True))
     columns["t_s"] = columns["t_s"] + t_start_s
     return columns
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from dataclasses import dataclass
-from datetime import date, datetime, time, timedelta, timezone
+from datetime import UTC, date, datetime, time, timedelta
 from zoneinfo import ZoneInfo
 
 from sqlalchemy import select
@@ -71,8 +71,12 @@ def patient_zone(engine: Engine, patient_identifier: str) -> ZoneInfo:
     """The zone a person reads the patient's times and days in: their newest assignment's, else UTC."""
     patient = get_patient(engine, patient_identifier)
     with record_session(engine) as orm:
-        name = orm.scalar(select(Assignment.timezone).where(Assignment.patient_id == patient.id)
-                          .order_by(Assignment.id.desc()).limit(1))
+        name = orm.scalar(
+            select(Assignment.timezone)
+            .where(Assignment.patient_id == patient.id)
+            .order_by(Assignment.id.desc())
+            .limit(1)
+        )
     return ZoneInfo(name or "UTC")
 
 
@@ -90,29 +94,34 @@ def _occurrence_times(assignment: Assignment, start: datetime, end: datetime) ->
     if lower >= upper:
         return []
     times = rule.between(lower, upper, inc=True)
-    return [t.astimezone(timezone.utc) for t in times if t < upper]
+    return [t.astimezone(UTC) for t in times if t < upper]
 
 
-def occurrences(engine: Engine, patient_identifier: str, start: datetime, end: datetime,
-                now: datetime | None = None) -> list[Occurrence]:
+def occurrences(
+    engine: Engine, patient_identifier: str, start: datetime, end: datetime, now: datetime | None = None
+) -> list[Occurrence]:
     """Every occurrence of the patient's assignments in [start, end), with its state, in time order."""
-    now = now or datetime.now(timezone.utc)
+    now = now or datetime.now(UTC)
     patient = get_patient(engine, patient_identifier)
     result: list[Occurrence] = []
     with record_session(engine) as orm:
-        assignments = list(orm.scalars(select(Assignment).where(Assignment.patient_id == patient.id).order_by(Assignment.id)))
+        assignments = list(
+            orm.scalars(select(Assignment).where(Assignment.patient_id == patient.id).order_by(Assignment.id))
+        )
         for assignment in assignments:
             zone = ZoneInfo(assignment.timezone)
             times = _occurrence_times(assignment, start, end)
             if not times:
                 continue
             sessions = orm.execute(
-                select(TherapySession.id, TherapySession.started_at).where(
+                select(TherapySession.id, TherapySession.started_at)
+                .where(
                     TherapySession.assignment_id == assignment.id,
                     TherapySession.status == str(SessionStatus.COMPLETED),
                     TherapySession.started_at >= times[0] - timedelta(days=1),
                     TherapySession.started_at < times[-1] + timedelta(days=1),
-                ).order_by(TherapySession.started_at, TherapySession.id)
+                )
+                .order_by(TherapySession.started_at, TherapySession.id)
             ).all()
             done_by_day: dict[date, list[int]] = defaultdict(list)
             for session_id, started_at in sessions:
@@ -139,7 +148,9 @@ def weekly_adherence(items: list[Occurrence]) -> list[WeekAdherence]:
         iso = item.local_day.isocalendar()
         weeks[(iso.year, iso.week)].append(item)
     return [
-        WeekAdherence(year, week, len(group), sum(o.state == DONE for o in group), sum(o.state == OVERDUE for o in group))
+        WeekAdherence(
+            year, week, len(group), sum(o.state == DONE for o in group), sum(o.state == OVERDUE for o in group)
+        )
         for (year, week), group in sorted(weeks.items())
     ]
 
@@ -153,7 +164,7 @@ def _ics_rule(assignment: Assignment, shift: timedelta):
     if assignment.ends_at:
         last = parse_rule(assignment.rrule, assignment.starts_at, assignment.timezone).before(assignment.ends_at)
         rule.pop("COUNT", None)
-        rule["UNTIL"] = (last - shift).astimezone(timezone.utc)
+        rule["UNTIL"] = (last - shift).astimezone(UTC)
     return rule
 
 
@@ -177,7 +188,9 @@ def schedule_ics(engine: Engine, patient_identifier: str, *, deidentify: bool = 
     calendar.add("version", "2.0")
     calendar.add("calscale", "GREGORIAN")
     with record_session(engine) as orm:
-        assignments = list(orm.scalars(select(Assignment).where(Assignment.patient_id == patient.id).order_by(Assignment.id)))
+        assignments = list(
+            orm.scalars(select(Assignment).where(Assignment.patient_id == patient.id).order_by(Assignment.id))
+        )
         names = protocol_pseudonyms(orm, patient.id) if deidentify else {}
         for assignment in assignments:
             first = first_occurrence(assignment.rrule, assignment.starts_at, assignment.ends_at, assignment.timezone)
@@ -186,11 +199,13 @@ def schedule_ics(engine: Engine, patient_identifier: str, *, deidentify: bool = 
             protocol = assignment.protocol_version
             event = Event()
             event.add("uid", f"assignment-{assignment.id}@exo-session")
-            event.add("dtstamp", (assignment.created_at - shift).astimezone(timezone.utc))
+            event.add("dtstamp", (assignment.created_at - shift).astimezone(UTC))
             event.add("dtstart", first.astimezone(ZoneInfo(assignment.timezone)) - shift)
             event.add("duration", timedelta(minutes=ICS_EVENT_MINUTES))
             event.add("rrule", _ics_rule(assignment, shift))
-            event.add("summary", f"Tendon-glide exercise: {names.get(protocol.name, protocol.name)} v{protocol.version}")
+            event.add(
+                "summary", f"Tendon-glide exercise: {names.get(protocol.name, protocol.name)} v{protocol.version}"
+            )
             event.add("description", "Put on the exoskeleton glove and start the session in exo-session.")
             calendar.add_component(event)
     calendar.add_missing_timezones()

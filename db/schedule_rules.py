@@ -7,7 +7,7 @@ schedule (db/schedule.py), which expands the record's assignments into occurrenc
 
 from __future__ import annotations
 
-from collections import defaultdict
+from collections import defaultdict, deque
 from datetime import date, datetime
 from zoneinfo import ZoneInfo
 
@@ -45,16 +45,20 @@ def _check_rule_text(rule: str, text: str) -> None:
     """Refuse what dateutil would take and the schedule cannot keep: other iCalendar lines (a
     DTSTART of its own), too frequent a rule, an INTERVAL or COUNT out of bounds."""
     if not text.isprintable() or ":" in text:
-        raise InvalidRecordError(f"rrule {rule!r}: give one RRULE such as FREQ=DAILY;BYHOUR=9, without DTSTART "
-                                 "or other iCalendar lines")
+        raise InvalidRecordError(
+            f"rrule {rule!r}: give one RRULE such as FREQ=DAILY;BYHOUR=9, without DTSTART or other iCalendar lines"
+        )
     parts = _rule_parts(text)
     if parts.get("FREQ") in _TOO_OFTEN:
-        raise InvalidRecordError(f"rrule {rule!r}: FREQ={parts['FREQ']} is too often for sessions; allowed: "
-                                 "YEARLY, MONTHLY, WEEKLY, DAILY or HOURLY")
+        raise InvalidRecordError(
+            f"rrule {rule!r}: FREQ={parts['FREQ']} is too often for sessions; allowed: "
+            "YEARLY, MONTHLY, WEEKLY, DAILY or HOURLY"
+        )
     for name, (low, high) in _RULE_NUMBERS.items():
         value = parts.get(name)
-        if value is not None and not (value.isascii() and value.isdigit() and len(value) <= 9
-                                      and low <= int(value) <= high):
+        if value is not None and not (
+            value.isascii() and value.isdigit() and len(value) <= 9 and low <= int(value) <= high
+        ):
             raise InvalidRecordError(f"rrule {rule!r}: {name}={value}: allowed: a whole number from {low} to {high}")
 
 
@@ -83,11 +87,13 @@ def schedule_in_words(rule: str, starts_at: datetime, ends_at: datetime | None, 
     return f"{how}, {span}, {timezone_name}"
 
 
-def next_sessions(rule: str, starts_at: datetime, ends_at: datetime | None, timezone_name: str, after: datetime,
-                  count: int = 3) -> list[datetime]:
+def next_sessions(
+    rule: str, starts_at: datetime, ends_at: datetime | None, timezone_name: str, after: datetime, count: int = 3
+) -> list[datetime]:
     """The next `count` occurrences at or after `after` and before the end, in the assignment's zone."""
-    upcoming = parse_rule(rule, starts_at, timezone_name).xafter(after.astimezone(ZoneInfo(timezone_name)),
-                                                                 count=count, inc=True)
+    upcoming = parse_rule(rule, starts_at, timezone_name).xafter(
+        after.astimezone(ZoneInfo(timezone_name)), count=count, inc=True
+    )
     return [t for t in upcoming if ends_at is None or t < ends_at]
 
 
@@ -146,10 +152,8 @@ def _last_session(rule: str, starts_at: datetime, ends_at: datetime | None, time
     parsed = parse_rule(rule, starts_at, timezone_name)
     if ends_at is not None:
         return parsed.before(ends_at)
-    last = None
-    for last in parsed:
-        pass
-    return last
+    tail = deque(parsed, maxlen=1)  # the rule's occurrences, consumed to the last
+    return tail[0] if tail else None
 
 
 def day_in_words(day: date | datetime, year: bool = True) -> str:
@@ -166,8 +170,9 @@ def _listed(items: list[str]) -> str:
     return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
 
 
-def first_occurrence(rule: str, starts_at: datetime, ends_at: datetime | None, timezone_name: str,
-                     after: datetime | None = None) -> datetime | None:
+def first_occurrence(
+    rule: str, starts_at: datetime, ends_at: datetime | None, timezone_name: str, after: datetime | None = None
+) -> datetime | None:
     """The assignment's first occurrence at or after `after` (default: its start) and before its end."""
     found = parse_rule(rule, starts_at, timezone_name).after(max(after or starts_at, starts_at), inc=True)
     return None if found is None or (ends_at is not None and found >= ends_at) else found

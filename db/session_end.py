@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import socket
 from collections.abc import Iterable
-from datetime import datetime, timedelta, timezone
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
 from sqlalchemy import func, insert, select
@@ -31,10 +31,15 @@ SUMMARY_COLUMNS = [f"{j}_flexion_max_deg" for j in JOINTS] + [f"{j}_extension_mi
 
 def step_values(session_id: int, result: StepResultRecord) -> dict[str, Any]:
     return {
-        "session_id": session_id, "repetition": result.repetition, "step": result.step, "pose": result.pose,
-        **{f"target_{j}_deg": float(v) for j, v in zip(JOINTS, result.target_deg)},
-        "reached": bool(result.reached), "time_to_reach_s": result.time_to_reach_s,
-        "max_overshoot_deg": result.max_overshoot_deg, "mean_error_deg": result.mean_error_deg,
+        "session_id": session_id,
+        "repetition": result.repetition,
+        "step": result.step,
+        "pose": result.pose,
+        **{f"target_{j}_deg": float(v) for j, v in zip(JOINTS, result.target_deg, strict=True)},
+        "reached": bool(result.reached),
+        "time_to_reach_s": result.time_to_reach_s,
+        "max_overshoot_deg": result.max_overshoot_deg,
+        "mean_error_deg": result.mean_error_deg,
     }
 
 
@@ -43,10 +48,12 @@ def summarise_session(connection: Connection, session_id: int) -> dict[str, Any]
     c = SampleChunk
     row = connection.execute(
         select(
-            func.coalesce(func.sum(c.sample_count), 0), func.max(c.t_end_s),
+            func.coalesce(func.sum(c.sample_count), 0),
+            func.max(c.t_end_s),
             *[func.max(getattr(c, f"{j}_flexion_max_deg")) for j in JOINTS],
             *[func.min(getattr(c, f"{j}_extension_min_deg")) for j in JOINTS],
-            func.coalesce(func.sum(c.abs_error_sum_deg), 0.0), func.coalesce(func.sum(c.abs_error_count), 0),
+            func.coalesce(func.sum(c.abs_error_sum_deg), 0.0),
+            func.coalesce(func.sum(c.abs_error_count), 0),
         ).where(c.session_id == session_id)
     ).one()
     overshoot = connection.execute(
@@ -54,14 +61,21 @@ def summarise_session(connection: Connection, session_id: int) -> dict[str, Any]
     ).scalar()
     error_sum, error_count = row[-2], row[-1]
     return {
-        "sample_count": int(row[0]), "recorded_s": row[1], **dict(zip(SUMMARY_COLUMNS, row[2:8])),
+        "sample_count": int(row[0]),
+        "recorded_s": row[1],
+        **dict(zip(SUMMARY_COLUMNS, row[2:8], strict=True)),
         "tracking_error_deg": float(error_sum) / error_count if error_count else None,
         "max_overshoot_deg": overshoot,
     }
 
 
-def close_session(orm: Session, session_id: int, status: SessionStatus, ended_at: datetime,
-                  step_results: Iterable[StepResultRecord] = ()) -> TherapySession:
+def close_session(
+    orm: Session,
+    session_id: int,
+    status: SessionStatus,
+    ended_at: datetime,
+    step_results: Iterable[StepResultRecord] = (),
+) -> TherapySession:
     """Store the step results, the summary and the final status of a session (not committed)."""
     steps = [step_values(session_id, r) for r in step_results]
     if steps:
@@ -89,7 +103,7 @@ def _recorder_is_gone(row: TherapySession, now: datetime) -> bool:
 
 def sweep_unfinished_sessions(engine: Engine, now: datetime | None = None) -> list[int]:
     """Mark sessions whose recorder died as interrupted, with the summary of what they recorded."""
-    now = now or datetime.now(timezone.utc)
+    now = now or datetime.now(UTC)
     with record_session(engine, "exo-session start-up sweep") as orm:
         rows = orm.scalars(select(TherapySession).where(TherapySession.status.is_(None))).all()
         swept = []

@@ -17,7 +17,7 @@ import glob
 import hashlib
 import json
 from dataclasses import replace
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from sqlalchemy.engine import Engine
@@ -51,7 +51,7 @@ def write_spool(engine: Engine, pending: PendingWrites, kind: str) -> Path:
         raise OSError("an in-memory database has no folder to keep a spool file in")
     folder, prefix = place
     folder.mkdir(parents=True, exist_ok=True)
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%f")
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%f")
     path = folder / f"{prefix}session-{pending.session_id}-{kind}-{stamp}.json"
     pending = replace(pending, actor=pending.actor or default_actor())  # whoever replays it, the audit names them
     document = {"format": FORMAT, "format_version": FORMAT_VERSION, "writes": pending.to_json()}

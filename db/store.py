@@ -8,7 +8,7 @@ import hashlib
 import json
 import re
 from collections.abc import Mapping
-from datetime import date, datetime, time, timezone
+from datetime import UTC, date, datetime, time
 from typing import Any
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
@@ -55,16 +55,27 @@ def _check_details(name: str, birth_date: date | None, affected_hand: str | None
 
 
 def add_patient(
-    engine: Engine, identifier: str, name: str, birth_date: date | None = None,
-    affected_hand: str | None = None, notes: str | None = None, actor: str | None = None,
+    engine: Engine,
+    identifier: str,
+    name: str,
+    birth_date: date | None = None,
+    affected_hand: str | None = None,
+    notes: str | None = None,
+    actor: str | None = None,
 ) -> Patient:
     check_identifier(identifier)
     name = _check_details(name, birth_date, affected_hand)
     with record_session(engine, actor) as orm:
         if orm.scalar(select(Patient.id).where(Patient.identifier == identifier)) is not None:
             raise InvalidRecordError(f"patient {identifier} exists already")
-        patient = Patient(identifier=identifier, name=name, birth_date=birth_date, affected_hand=affected_hand,
-                          notes=notes or None, created_at=datetime.now(timezone.utc))
+        patient = Patient(
+            identifier=identifier,
+            name=name,
+            birth_date=birth_date,
+            affected_hand=affected_hand,
+            notes=notes or None,
+            created_at=datetime.now(UTC),
+        )
         orm.add(patient)
         try:
             orm.commit()
@@ -82,8 +93,13 @@ def get_patient(engine: Engine, identifier: str) -> Patient:
 
 
 def update_patient(
-    engine: Engine, identifier: str, name: str, birth_date: date | None = None,
-    affected_hand: str | None = None, notes: str | None = None, actor: str | None = None,
+    engine: Engine,
+    identifier: str,
+    name: str,
+    birth_date: date | None = None,
+    affected_hand: str | None = None,
+    notes: str | None = None,
+    actor: str | None = None,
 ) -> Patient:
     """Change a patient's details (the identifier stays: sessions and exports refer to it)."""
     name = _check_details(name, birth_date, affected_hand)
@@ -107,7 +123,7 @@ def add_clinician(engine: Engine, identifier: str, name: str, actor: str | None 
     with record_session(engine, actor) as orm:
         if orm.scalar(select(Clinician.id).where(Clinician.identifier == identifier)) is not None:
             raise InvalidRecordError(f"clinician {identifier} exists already")
-        clinician = Clinician(identifier=identifier, name=_check_name(name), created_at=datetime.now(timezone.utc))
+        clinician = Clinician(identifier=identifier, name=_check_name(name), created_at=datetime.now(UTC))
         orm.add(clinician)
         orm.commit()
         return clinician
@@ -126,8 +142,9 @@ def get_clinician(engine: Engine, identifier: str) -> Clinician:
     return clinician
 
 
-def set_clinician_passphrase_hash(engine: Engine, identifier: str, passphrase_hash: str,
-                                  actor: str | None = None) -> Clinician:
+def set_clinician_passphrase_hash(
+    engine: Engine, identifier: str, passphrase_hash: str, actor: str | None = None
+) -> Clinician:
     """Store the salted hash of a clinician's passphrase (the audit log names the change, never the hash)."""
     with record_session(engine, actor) as orm:
         clinician = orm.scalar(select(Clinician).where(Clinician.identifier == identifier))
@@ -141,15 +158,24 @@ def set_clinician_passphrase_hash(engine: Engine, identifier: str, passphrase_ha
 def content_sha256(name: str, version: int, content: Mapping[str, Any]) -> str:
     """SHA-256 of the canonical JSON (sorted keys, no spaces, UTF-8) of name, version and content."""
     try:
-        canonical = json.dumps({"name": name, "version": version, "content": content}, sort_keys=True,
-                               separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+        canonical = json.dumps(
+            {"name": name, "version": version, "content": content},
+            sort_keys=True,
+            separators=(",", ":"),
+            ensure_ascii=False,
+            allow_nan=False,
+        )
     except (TypeError, ValueError) as error:
         raise InvalidRecordError(f"protocol {name} version {version}: content is not plain JSON ({error})") from None
     return hashlib.sha256(canonical.encode("utf-8")).hexdigest()
 
 
 def store_protocol_version(
-    engine: Engine, name: str, version: int, content: Mapping[str, Any], actor: str | None = None,
+    engine: Engine,
+    name: str,
+    version: int,
+    content: Mapping[str, Any],
+    actor: str | None = None,
 ) -> ProtocolVersion:
     """Store a validated protocol (e.g. `json.loads(protocol.model_dump_json())`) as an immutable version.
 
@@ -165,8 +191,13 @@ def store_protocol_version(
         existing = _stored_version(orm, name, version, digest)
         if existing is not None:
             return existing
-        row = ProtocolVersion(name=name, version=version, content=json.loads(json.dumps(content)),
-                              content_sha256=digest, created_at=datetime.now(timezone.utc))
+        row = ProtocolVersion(
+            name=name,
+            version=version,
+            content=json.loads(json.dumps(content)),
+            content_sha256=digest,
+            created_at=datetime.now(UTC),
+        )
         orm.add(row)
         try:
             orm.commit()
@@ -209,8 +240,14 @@ def check_timezone(name: str) -> ZoneInfo:
 
 
 def assign_protocol(
-    engine: Engine, patient_identifier: str, protocol_version_id: int, rrule: str, starts_at: datetime,
-    ends_at: datetime | None = None, timezone_name: str = "UTC", clinician_identifier: str | None = None,
+    engine: Engine,
+    patient_identifier: str,
+    protocol_version_id: int,
+    rrule: str,
+    starts_at: datetime,
+    ends_at: datetime | None = None,
+    timezone_name: str = "UTC",
+    clinician_identifier: str | None = None,
     actor: str | None = None,
 ) -> Assignment:
     """Prescribe a protocol version on an RFC 5545 RRULE (e.g. "FREQ=DAILY;BYHOUR=9,14,19;BYMINUTE=0").
@@ -221,16 +258,25 @@ def assign_protocol(
     """
     patient = get_patient(engine, patient_identifier)
     with record_session(engine, actor) as orm:
-        row = _new_assignment(orm, patient, protocol_version_id, rrule, starts_at, ends_at, timezone_name,
-                              clinician_identifier)
+        row = _new_assignment(
+            orm, patient, protocol_version_id, rrule, starts_at, ends_at, timezone_name, clinician_identifier
+        )
         orm.commit()
         return row
 
 
 def prescribe_protocol(
-    engine: Engine, patient_identifier: str, name: str, version: int, content: Mapping[str, Any], rrule: str,
-    starts_at: datetime, ends_at: datetime | None = None, timezone_name: str = "UTC",
-    clinician_identifier: str | None = None, actor: str | None = None,
+    engine: Engine,
+    patient_identifier: str,
+    name: str,
+    version: int,
+    content: Mapping[str, Any],
+    rrule: str,
+    starts_at: datetime,
+    ends_at: datetime | None = None,
+    timezone_name: str = "UTC",
+    clinician_identifier: str | None = None,
+    actor: str | None = None,
 ) -> Assignment:
     """Store a validated protocol's version (if new) and assign it, as `assign_protocol` does, in one
     transaction: an assignment the record refuses leaves no protocol version behind either."""
@@ -250,54 +296,73 @@ def _version_row(orm, name: str, version: int, content: Mapping[str, Any]) -> Pr
         return existing
     if orm.scalar(select(ProtocolVersion.id).where(ProtocolVersion.name == name, ProtocolVersion.version == version)):
         raise InvalidRecordError(
-            f"protocol {name} version {version} is stored already with other content: give the edit a new version")
-    row = ProtocolVersion(name=name, version=version, content=json.loads(json.dumps(content)), content_sha256=digest,
-                          created_at=datetime.now(timezone.utc))
+            f"protocol {name} version {version} is stored already with other content: give the edit a new version"
+        )
+    row = ProtocolVersion(
+        name=name,
+        version=version,
+        content=json.loads(json.dumps(content)),
+        content_sha256=digest,
+        created_at=datetime.now(UTC),
+    )
     orm.add(row)
     orm.flush()
     return row
 
 
-def end_assignment(engine: Engine, assignment_id: int, first_day_without: date, actor: str | None = None,
-                   now: datetime | None = None) -> Assignment:
+def end_assignment(
+    engine: Engine, assignment_id: int, first_day_without: date, actor: str | None = None, now: datetime | None = None
+) -> Assignment:
     """End a prescription: no session is due from `first_day_without` (a day in its zone) on.
 
     The row stays, its end set (an audited update), so what was due before stays in the record
     as it was: the end is never before now (ending today keeps today's earlier sessions) nor
     before the prescription's start (ending one not begun withdraws it).
     """
-    now = now or datetime.now(timezone.utc)
+    now = now or datetime.now(UTC)
     with record_session(engine, actor) as orm:
         row = _assignment(orm, assignment_id)
         zone = ZoneInfo(row.timezone)
         today = now.astimezone(zone).date()
         if first_day_without < today:
-            raise InvalidRecordError(f"end of assignment {assignment_id}: {first_day_without.isoformat()} is in the "
-                                     f"past; allowed: today, {today.isoformat()}, or later")
+            raise InvalidRecordError(
+                f"end of assignment {assignment_id}: {first_day_without.isoformat()} is in the "
+                f"past; allowed: today, {today.isoformat()}, or later"
+            )
         ends_at = max(datetime.combine(first_day_without, time(0), tzinfo=zone), now, row.starts_at)
         _refuse_ended(row, ends_at)
-        row.ends_at = ends_at.astimezone(timezone.utc)
+        row.ends_at = ends_at.astimezone(UTC)
         orm.commit()
         return row
 
 
 def change_assignment(
-    engine: Engine, assignment_id: int, protocol_version_id: int, rrule: str, starts_at: datetime,
-    ends_at: datetime | None = None, timezone_name: str = "UTC", clinician_identifier: str | None = None,
-    actor: str | None = None, now: datetime | None = None,
+    engine: Engine,
+    assignment_id: int,
+    protocol_version_id: int,
+    rrule: str,
+    starts_at: datetime,
+    ends_at: datetime | None = None,
+    timezone_name: str = "UTC",
+    clinician_identifier: str | None = None,
+    actor: str | None = None,
+    now: datetime | None = None,
 ) -> Assignment:
     """Change a prescription from `starts_at` on: the old one ends there and the new one starts
     there, in one audited write. Both rows stay; a change never reaches back before now."""
-    now = now or datetime.now(timezone.utc)
+    now = now or datetime.now(UTC)
     if starts_at < now:
-        raise InvalidRecordError(f"change of assignment {assignment_id}: it would start {starts_at.isoformat()}, "
-                                 "before now; allowed: from now on (what was due until now stays as it was)")
+        raise InvalidRecordError(
+            f"change of assignment {assignment_id}: it would start {starts_at.isoformat()}, "
+            "before now; allowed: from now on (what was due until now stays as it was)"
+        )
     with record_session(engine, actor) as orm:
         old = _assignment(orm, assignment_id)
         _refuse_ended(old, starts_at)
-        old.ends_at = max(starts_at, old.starts_at).astimezone(timezone.utc)
-        row = _new_assignment(orm, old.patient, protocol_version_id, rrule, starts_at, ends_at, timezone_name,
-                              clinician_identifier)
+        old.ends_at = max(starts_at, old.starts_at).astimezone(UTC)
+        row = _new_assignment(
+            orm, old.patient, protocol_version_id, rrule, starts_at, ends_at, timezone_name, clinician_identifier
+        )
         orm.commit()
         return row
 
@@ -313,12 +378,22 @@ def _refuse_ended(row: Assignment, ends_at: datetime) -> None:
     """Refuse to move an end later: an ended prescription is history (assign a new one instead)."""
     if row.ends_at is not None and row.ends_at <= ends_at:
         ended = row.ends_at.astimezone(ZoneInfo(row.timezone))
-        raise InvalidRecordError(f"assignment {row.id} ends already on {ended:%Y-%m-%d %H:%M} ({row.timezone}); "
-                                 "allowed: an earlier end, or a new assignment")
+        raise InvalidRecordError(
+            f"assignment {row.id} ends already on {ended:%Y-%m-%d %H:%M} ({row.timezone}); "
+            "allowed: an earlier end, or a new assignment"
+        )
 
 
-def _new_assignment(orm, patient: Patient, protocol_version_id: int, rrule: str, starts_at: datetime,
-                    ends_at: datetime | None, timezone_name: str, clinician_identifier: str | None) -> Assignment:
+def _new_assignment(
+    orm,
+    patient: Patient,
+    protocol_version_id: int,
+    rrule: str,
+    starts_at: datetime,
+    ends_at: datetime | None,
+    timezone_name: str,
+    clinician_identifier: str | None,
+) -> Assignment:
     """A checked assignment row, added to `orm` (not committed)."""
     check_timezone(timezone_name)
     parse_rule(rrule, starts_at, timezone_name)
@@ -332,17 +407,30 @@ def _new_assignment(orm, patient: Patient, protocol_version_id: int, rrule: str,
         clinician_id = orm.scalar(select(Clinician.id).where(Clinician.identifier == clinician_identifier))
         if clinician_id is None:
             raise NotFoundError(f"clinician {clinician_identifier}: no such clinician")
-    for same in orm.scalars(select(Assignment).where(
-            Assignment.patient_id == patient.id, Assignment.protocol_version_id == protocol_version_id,
-            Assignment.timezone == timezone_name)):
+    for same in orm.scalars(
+        select(Assignment).where(
+            Assignment.patient_id == patient.id,
+            Assignment.protocol_version_id == protocol_version_id,
+            Assignment.timezone == timezone_name,
+        )
+    ):
         if _rule_text(same.rrule) == _rule_text(rrule) and _overlap(same, starts_at, ends_at):
             words = schedule_in_words(same.rrule, same.starts_at, same.ends_at, same.timezone)
-            raise InvalidRecordError(f"patient {patient.identifier} has this prescription already: assignment "
-                                     f"{same.id}, {version.name} v{version.version} {words}; end or change that one "
-                                     "instead")
-    row = Assignment(patient_id=patient.id, protocol_version_id=protocol_version_id, clinician_id=clinician_id,
-                     rrule=rrule, timezone=timezone_name, starts_at=starts_at, ends_at=ends_at,
-                     created_at=datetime.now(timezone.utc))
+            raise InvalidRecordError(
+                f"patient {patient.identifier} has this prescription already: assignment "
+                f"{same.id}, {version.name} v{version.version} {words}; end or change that one "
+                "instead"
+            )
+    row = Assignment(
+        patient_id=patient.id,
+        protocol_version_id=protocol_version_id,
+        clinician_id=clinician_id,
+        rrule=rrule,
+        timezone=timezone_name,
+        starts_at=starts_at,
+        ends_at=ends_at,
+        created_at=datetime.now(UTC),
+    )
     orm.add(row)
     return row
 
@@ -360,7 +448,11 @@ def _overlap(row: Assignment, starts_at: datetime, ends_at: datetime | None) -> 
 
 
 def record_comfort(
-    engine: Engine, session_id: int, pain: int, note: str | None = None, reported_at: datetime | None = None,
+    engine: Engine,
+    session_id: int,
+    pain: int,
+    note: str | None = None,
+    reported_at: datetime | None = None,
     actor: str | None = None,
 ) -> bool:
     """The patient's pain after a session, 0 (none) to 10 (worst imaginable), and an optional note.
@@ -377,8 +469,9 @@ def record_comfort(
             raise NotFoundError(f"session {session_id}: no such session")
         if orm.scalar(select(ComfortReport.id).where(ComfortReport.session_id == session_id)) is not None:
             raise InvalidRecordError(f"session {session_id} has a comfort report already")
-        row = ComfortReport(session_id=session_id, pain=pain, note=note or None,
-                            reported_at=reported_at or datetime.now(timezone.utc))
+        row = ComfortReport(
+            session_id=session_id, pain=pain, note=note or None, reported_at=reported_at or datetime.now(UTC)
+        )
         orm.add(row)
         try:
             orm.commit()
@@ -389,8 +482,9 @@ def record_comfort(
         return True
 
 
-def _keep_comfort(engine: Engine, session: TherapySession, row: ComfortReport, actor: str | None,
-                  error: RecordError) -> None:
+def _keep_comfort(
+    engine: Engine, session: TherapySession, row: ComfortReport, actor: str | None, error: RecordError
+) -> None:
     """Keep a comfort report the record could not take in a spool file; `error` if it cannot be kept either."""
     if not isinstance(error, DatabaseUnavailableError):
         raise error
@@ -402,13 +496,19 @@ def _keep_comfort(engine: Engine, session: TherapySession, row: ComfortReport, a
 
 
 def patient_sessions(
-    engine: Engine, identifier: str, start: datetime | None = None, end: datetime | None = None,
+    engine: Engine,
+    identifier: str,
+    start: datetime | None = None,
+    end: datetime | None = None,
 ) -> list[TherapySession]:
     """The patient's sessions started in [start, end), oldest first, comfort reports loaded."""
     patient = get_patient(engine, identifier)
-    query = (select(TherapySession).where(TherapySession.patient_id == patient.id)
-             .options(selectinload(TherapySession.comfort), selectinload(TherapySession.protocol_version))
-             .order_by(TherapySession.started_at, TherapySession.id))
+    query = (
+        select(TherapySession)
+        .where(TherapySession.patient_id == patient.id)
+        .options(selectinload(TherapySession.comfort), selectinload(TherapySession.protocol_version))
+        .order_by(TherapySession.started_at, TherapySession.id)
+    )
     if start is not None:
         query = query.where(TherapySession.started_at >= start)
     if end is not None:
@@ -422,7 +522,8 @@ def session_samples(engine: Engine, session_id: int) -> Columns:
     with engine.connect() as connection:
         rows = connection.execute(
             select(SampleChunk.data, SampleChunk.channels, SampleChunk.sample_count, SampleChunk.t_start_s)
-            .where(SampleChunk.session_id == session_id).order_by(SampleChunk.seq)
+            .where(SampleChunk.session_id == session_id)
+            .order_by(SampleChunk.seq)
         ).all()
     return concatenate([decode_chunk(*row) for row in rows])
 
@@ -431,5 +532,11 @@ def patient_assignments(engine: Engine, identifier: str) -> list[Assignment]:
     """The patient's assignments, oldest first, with their protocol versions loaded."""
     patient = get_patient(engine, identifier)
     with record_session(engine) as orm:
-        return list(orm.scalars(select(Assignment).where(Assignment.patient_id == patient.id)
-                                .options(selectinload(Assignment.protocol_version)).order_by(Assignment.id)))
+        return list(
+            orm.scalars(
+                select(Assignment)
+                .where(Assignment.patient_id == patient.id)
+                .options(selectinload(Assignment.protocol_version))
+                .order_by(Assignment.id)
+            )
+        )

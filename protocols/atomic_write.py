@@ -34,8 +34,20 @@ SQLITE_SIDE_FILES = ("-wal", "-shm", "-journal")
 PARTIAL = ".partial"
 #: Errors that make the path itself unusable: the path is refused (bad input). Any other error
 #: is a failure while writing (a full disk, an I/O error).
-REFUSING_ERRNOS = frozenset({errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOENT, errno.ENOTDIR, errno.EISDIR,
-                             errno.ELOOP, errno.ENAMETOOLONG, errno.ENXIO, errno.ETXTBSY})
+REFUSING_ERRNOS = frozenset(
+    {
+        errno.EACCES,
+        errno.EPERM,
+        errno.EROFS,
+        errno.ENOENT,
+        errno.ENOTDIR,
+        errno.EISDIR,
+        errno.ELOOP,
+        errno.ENAMETOOLONG,
+        errno.ENXIO,
+        errno.ETXTBSY,
+    }
+)
 
 
 class OutputError(OSError):
@@ -60,8 +72,13 @@ def check_output(path: Path | str, *, protected: Protected | None = None, may_re
     _inspect(Path(path), protected or {}, may_replace_database)
 
 
-def write_atomically(path: Path | str, write: Callable[[BinaryIO], object], *, protected: Protected | None = None,
-                     may_replace_database: bool = False) -> Path:
+def write_atomically(
+    path: Path | str,
+    write: Callable[[BinaryIO], object],
+    *,
+    protected: Protected | None = None,
+    may_replace_database: bool = False,
+) -> Path:
     """Write `path` whole with `write(binary_file)`, or leave it as it was and raise OutputError.
 
     Refused: a folder, a path in a missing folder, a protected file (also through a link), a
@@ -77,8 +94,9 @@ def write_atomically(path: Path | str, write: Callable[[BinaryIO], object], *, p
 
 
 @contextmanager
-def atomic_path(path: Path | str, *, protected: Protected | None = None,
-                may_replace_database: bool = False) -> Iterator[Path]:
+def atomic_path(
+    path: Path | str, *, protected: Protected | None = None, may_replace_database: bool = False
+) -> Iterator[Path]:
     """As write_atomically, for a writer that needs a path (sqlite3's backup): yields the
     temporary path to write; when the block ends without an error it becomes `path`."""
     path = Path(path)

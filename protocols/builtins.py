@@ -18,7 +18,9 @@ def list_builtin_protocols() -> list[str]:
 
 def load_builtin_protocol(name: str) -> Protocol:
     if name not in list_builtin_protocols():
-        raise ProtocolError(name, None, f"no built-in protocol of that name; built-ins: {', '.join(list_builtin_protocols())}")
+        raise ProtocolError(
+            name, None, f"no built-in protocol of that name; built-ins: {', '.join(list_builtin_protocols())}"
+        )
     entry = _FOLDER / f"{name}.toml"
     return parse_protocol_toml(entry.read_text(encoding="utf-8"), f"built-in {name}")
 
@@ -29,5 +31,8 @@ def resolve_protocol(name_or_path: str) -> Protocol:
         return load_builtin_protocol(name_or_path)
     if Path(name_or_path).exists():
         return load_protocol_file(name_or_path)
-    raise ProtocolError(name_or_path, None, "no built-in protocol and no file of that name; "
-                                            f"built-ins: {', '.join(list_builtin_protocols())}")
+    raise ProtocolError(
+        name_or_path,
+        None,
+        f"no built-in protocol and no file of that name; built-ins: {', '.join(list_builtin_protocols())}",
+    )

@@ -20,8 +20,18 @@ from pydantic_core import ErrorDetails, PydanticCustomError
 RULE_ERROR = "protocol_rule"
 
 _TYPE_ERRORS = {
-    "float_type", "float_parsing", "int_type", "int_parsing", "int_from_float", "string_type", "bool_type",
-    "model_type", "model_attributes_type", "dict_type", "tuple_type", "list_type",
+    "float_type",
+    "float_parsing",
+    "int_type",
+    "int_parsing",
+    "int_from_float",
+    "string_type",
+    "bool_type",
+    "model_type",
+    "model_attributes_type",
+    "dict_type",
+    "tuple_type",
+    "list_type",
 }
 _RANGE_ERRORS = {"greater_than_equal", "less_than_equal", "greater_than", "less_than"}
 _LENGTH_ERRORS = {"too_short", "too_long", "string_too_short", "string_too_long", "string_pattern_mismatch"}

@@ -41,8 +41,11 @@ def parse_protocol_toml(text: str, source: str) -> Protocol:
         where = position.group(1) if position else None
         raise ProtocolError(source, where, f"TOML syntax error: {_TOML_POSITION.sub('', message)}") from None
     except RecursionError:  # tomllib parses nested arrays and tables by recursion
-        raise ProtocolError(source, None, "nested too deeply to be a protocol (arrays or tables inside each other "
-                                          "hundreds of levels deep)") from None
+        raise ProtocolError(
+            source,
+            None,
+            "nested too deeply to be a protocol (arrays or tables inside each other hundreds of levels deep)",
+        ) from None
     return validate_protocol(data, source)
 
 
@@ -60,8 +63,9 @@ def load_protocol_file(path: str | os.PathLike[str]) -> Protocol:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as error:
         line = raw.count(b"\n", 0, error.start) + 1
-        raise ProtocolError(source, f"line {line}", f"not UTF-8 text (byte 0x{raw[error.start]:02x}); "
-                                                    "save the file as UTF-8") from None
+        raise ProtocolError(
+            source, f"line {line}", f"not UTF-8 text (byte 0x{raw[error.start]:02x}); save the file as UTF-8"
+        ) from None
     return parse_protocol_toml(text, source)
 
 
@@ -77,12 +81,14 @@ def _read_regular_file(path: str | os.PathLike[str], source: str) -> bytes:
         if stat.S_ISDIR(mode):
             raise IsADirectoryError(path)
         if not stat.S_ISREG(mode):
-            raise ProtocolError(source, None, "not a regular file (a device, FIFO or socket); "
-                                              "expected a protocol file (.toml)")
+            raise ProtocolError(
+                source, None, "not a regular file (a device, FIFO or socket); expected a protocol file (.toml)"
+            )
         raw = file.read(MAX_FILE_BYTES + 1)
     if len(raw) > MAX_FILE_BYTES:
-        raise ProtocolError(source, None, f"larger than {MAX_FILE_BYTES // (1024 * 1024)} MiB, "
-                                          "too large to be a protocol file")
+        raise ProtocolError(
+            source, None, f"larger than {MAX_FILE_BYTES // (1024 * 1024)} MiB, too large to be a protocol file"
+        )
     return raw
 
 

@@ -59,11 +59,15 @@ class JointRange(_Strict):
     @model_validator(mode="after")
     def _ordered_around_straight(self) -> JointRange:
         if not self.min_deg < self.max_deg:
-            raise rule_violation("max_deg", f"{self.max_deg:g} deg is not above min_deg {self.min_deg:g} deg; "
-                                            "allowed: min_deg < max_deg")
+            raise rule_violation(
+                "max_deg", f"{self.max_deg:g} deg is not above min_deg {self.min_deg:g} deg; allowed: min_deg < max_deg"
+            )
         if self.min_deg > STRAIGHT_HAND_DEG[0]:
-            raise rule_violation("min_deg", f"{self.min_deg:g} deg leaves out straight-hand (0 deg), where every "
-                                            "session starts, rests and ends; allowed: min_deg <= 0")
+            raise rule_violation(
+                "min_deg",
+                f"{self.min_deg:g} deg leaves out straight-hand (0 deg), where every "
+                "session starts, rests and ends; allowed: min_deg <= 0",
+            )
         if self.max_deg <= STRAIGHT_HAND_DEG[0]:
             raise rule_violation("max_deg", f"{self.max_deg:g} deg allows no flexion; allowed: max_deg > 0")
         return self
@@ -111,16 +115,19 @@ class Step(_Strict):
     pose: PoseName = Field(description="the pose to move to")
     hold_s: Annotated[float, Field(ge=0, le=120)] = Field(description="how long the pose is held, seconds")
     transition_s: Annotated[float, Field(ge=0.5, le=60)] | None = Field(
-        None, description="how long the move takes, seconds; lengthened where it would pass the speed cap")
+        None, description="how long the move takes, seconds; lengthened where it would pass the speed cap"
+    )
     max_speed_deg_s: Annotated[float, Field(ge=5, le=90)] | None = Field(
-        None, description="peak joint speed of the move, degrees per second, at most max_joint_speed_deg_s")
+        None, description="peak joint speed of the move, degrees per second, at most max_joint_speed_deg_s"
+    )
     targets: JointTargets | None = Field(None, description="per-joint overrides of the pose's default target")
 
     @model_validator(mode="after")
     def _one_timing(self) -> Step:
         if self.transition_s is not None and self.max_speed_deg_s is not None:
-            raise rule_violation("max_speed_deg_s", "give transition_s or max_speed_deg_s, not both; "
-                                                    "allowed: one of them, or neither")
+            raise rule_violation(
+                "max_speed_deg_s", "give transition_s or max_speed_deg_s, not both; allowed: one of them, or neither"
+            )
         return self
 
     def overrides(self, joint: str) -> bool:
@@ -132,8 +139,10 @@ class Step(_Strict):
         """The pose's default target with this step's overrides, (mcp, pip, dip)."""
         overrides = self.targets or JointTargets()
         default = POSE_DEFAULTS_DEG[self.pose]
-        mcp, pip, dip = (d if o is None else o
-                         for d, o in zip(default, (overrides.mcp_deg, overrides.pip_deg, overrides.dip_deg), strict=True))
+        mcp, pip, dip = (
+            d if o is None else o
+            for d, o in zip(default, (overrides.mcp_deg, overrides.pip_deg, overrides.dip_deg), strict=True)
+        )
         return mcp, pip, dip
 
 
@@ -141,23 +150,32 @@ class Protocol(_Strict):
     """A whole session: `repetitions` passes through `steps`, rests between them."""
 
     name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[a-z0-9]+(-[a-z0-9]+)*$")] = Field(
-        description="slug: lowercase letters, digits and single hyphens")
-    version: Annotated[int, Field(ge=1, le=HIGHEST_VERSION)] = Field(description="raised by the therapist at every change")
+        description="slug: lowercase letters, digits and single hyphens"
+    )
+    version: Annotated[int, Field(ge=1, le=HIGHEST_VERSION)] = Field(
+        description="raised by the therapist at every change"
+    )
     description: Annotated[str, Field(max_length=500)] = ""
     repetitions: Annotated[int, Field(ge=1, le=50)] = Field(description="passes through the steps")
     rest_s: Annotated[float, Field(ge=0, le=300)] = Field(
-        description="rest at straight-hand between repetitions, seconds")
+        description="rest at straight-hand between repetitions, seconds"
+    )
     warmup_cycles: Annotated[int, Field(ge=0, le=50)] = Field(
-        description="first repetitions with a reduced range, at most repetitions; cycle k of N goes (k+1)/(N+1) of the way")
+        description="first repetitions with a reduced range, at most repetitions; cycle k of N goes (k+1)/(N+1) of the way"
+    )
     overshoot_tolerance_deg: Annotated[float, Field(ge=0.5, le=20)] = Field(
-        description="how far a measured angle may pass its target before the supervisor trips, degrees")
+        description="how far a measured angle may pass its target before the supervisor trips, degrees"
+    )
     max_session_s: Annotated[float, Field(ge=60, le=LONGEST_SESSION_S)] = Field(
-        description="the planned session must fit in this, seconds")
+        description="the planned session must fit in this, seconds"
+    )
     max_joint_speed_deg_s: Annotated[float, Field(ge=5, le=90)] = Field(
-        30.0, description="peak speed of any joint in any move, degrees per second")
+        30.0, description="peak speed of any joint in any move, degrees per second"
+    )
     range_limits: RangeLimits = Field(description="per-joint limits no target may pass")
     steps: Annotated[tuple[Step, ...], Field(min_length=1, max_length=20, strict=False)] = Field(
-        description="the poses of one repetition, in order")
+        description="the poses of one repetition, in order"
+    )
 
     def warmup_fraction(self, repetition: int) -> float:
         """How far from straight-hand towards each target repetition `repetition` (0-based) goes.
@@ -172,36 +190,48 @@ class Protocol(_Strict):
     @model_validator(mode="after")
     def _consistent(self) -> Protocol:
         if self.warmup_cycles > self.repetitions:
-            raise rule_violation("warmup_cycles", f"{self.warmup_cycles} is more than repetitions "
-                                                  f"({self.repetitions}); allowed: 0 to {self.repetitions}")
+            raise rule_violation(
+                "warmup_cycles",
+                f"{self.warmup_cycles} is more than repetitions ({self.repetitions}); allowed: 0 to {self.repetitions}",
+            )
         for index, step in enumerate(self.steps):
             self._check_step(index, step)
         planned_s = planned_duration_s(self)
         if planned_s > self.max_session_s:
-            remedy = (f"max_session_s of at least {planned_s:g} s, or " if planned_s <= LONGEST_SESSION_S else "") + \
-                "fewer repetitions or shorter holds, rests and transitions"
-            raise rule_violation("max_session_s", f"the planned session takes {planned_s:g} s, more than "
-                                                  f"max_session_s {self.max_session_s:g} s; allowed: {remedy}")
+            remedy = (
+                f"max_session_s of at least {planned_s:g} s, or " if planned_s <= LONGEST_SESSION_S else ""
+            ) + "fewer repetitions or shorter holds, rests and transitions"
+            raise rule_violation(
+                "max_session_s",
+                f"the planned session takes {planned_s:g} s, more than "
+                f"max_session_s {self.max_session_s:g} s; allowed: {remedy}",
+            )
         return self
 
     def _check_step(self, index: int, step: Step) -> None:
         if step.max_speed_deg_s is not None and step.max_speed_deg_s > self.max_joint_speed_deg_s:
-            raise rule_violation(f"steps[{index}].max_speed_deg_s",
-                                 f"{step.max_speed_deg_s:g} deg/s is above the protocol's max_joint_speed_deg_s "
-                                 f"{self.max_joint_speed_deg_s:g} deg/s; allowed: a number from 5 to "
-                                 f"{self.max_joint_speed_deg_s:g} deg/s")
-        for joint, target in zip(JOINTS, step.target_deg):
+            raise rule_violation(
+                f"steps[{index}].max_speed_deg_s",
+                f"{step.max_speed_deg_s:g} deg/s is above the protocol's max_joint_speed_deg_s "
+                f"{self.max_joint_speed_deg_s:g} deg/s; allowed: a number from 5 to "
+                f"{self.max_joint_speed_deg_s:g} deg/s",
+            )
+        for joint, target in zip(JOINTS, step.target_deg, strict=True):
             limits = self.range_limits.of(joint)
             if limits.min_deg <= target <= limits.max_deg:
                 continue
             span = f"{limits.min_deg:g} to {limits.max_deg:g} deg"
             if step.overrides(joint):
-                raise rule_violation(f"steps[{index}].targets.{joint}_deg",
-                                     f"{target:g} deg is outside range_limits.{joint}; allowed: {span}")
-            raise rule_violation(f"steps[{index}].pose",
-                                 f"{step.pose}'s default {joint} target {target:g} deg is outside "
-                                 f"range_limits.{joint}; allowed: set steps[{index}].targets.{joint}_deg "
-                                 f"within {span}, or widen range_limits.{joint}")
+                raise rule_violation(
+                    f"steps[{index}].targets.{joint}_deg",
+                    f"{target:g} deg is outside range_limits.{joint}; allowed: {span}",
+                )
+            raise rule_violation(
+                f"steps[{index}].pose",
+                f"{step.pose}'s default {joint} target {target:g} deg is outside "
+                f"range_limits.{joint}; allowed: set steps[{index}].targets.{joint}_deg "
+                f"within {span}, or widen range_limits.{joint}",
+            )
 
 
 def protocol_json_schema() -> dict[str, Any]:
@@ -258,7 +288,7 @@ def plan(protocol: Protocol, rate_hz: int = RATE_HZ) -> list[Piece]:
 
     def move(to: Triple, repetition: int, index: int | None, pose: str, step: Step | None) -> None:
         nonlocal position
-        distance = max(abs(a - b) for a, b in zip(to, position))
+        distance = max(abs(a - b) for a, b in zip(to, position, strict=True))
         samples = math.ceil(_transition_time_s(distance, step, protocol) * rate_hz)  # up: never faster than the cap
         pieces.append(Piece("transition", repetition, index, pose, samples, position, to))
         position = to

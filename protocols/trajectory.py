@@ -56,7 +56,7 @@ def build_trajectory(protocol: Protocol, rate_hz: int = RATE_HZ) -> Trajectory:
 
     segments = [
         Segment(p.kind, p.repetition, p.step, p.pose, int(start), int(start + p.samples), p.target_deg)
-        for p, start in zip(pieces, starts)
+        for p, start in zip(pieces, starts, strict=True)
     ]
     segments[-1] = replace(segments[-1], stop_index=total)  # the closing sample
     t_s = np.arange(total) / rate_hz

@@ -10,7 +10,6 @@ never skip. Emulated rigs: one in this process (its finger reachable), one as a 
 a test that uses either is marked `wall_clock` (see `make test`).
 """
 
-
 from __future__ import annotations
 
 import glob
@@ -27,11 +26,11 @@ from pathlib import Path
 import pytest
 
 from db.database import open_database
-from exo_driver.real_rig import serial_link
 from exo_driver.emulator.pty_device import serve_emulator
+from exo_driver.real_rig import serial_link
 from exo_driver.runtime.realtime import is_realtime
-from tests.standin_finger import StandInFinger
 from tests.emulated_rigs import EMULATOR_SEED, EXO, InProcessEmulator
+from tests.standin_finger import StandInFinger
 
 PORT = 5432  # only names the socket file: the server listens on no TCP address
 _database_numbers = itertools.count(1)
@@ -103,14 +102,16 @@ def postgres_server():
     log = folder / "server.log"
     initdb = subprocess.run(
         _as(user, [str(bindir / "initdb"), "-D", str(data), "-U", "exo", "-A", "trust", "-E", "UTF8", "--no-locale"]),
-        capture_output=True, text=True,
+        capture_output=True,
+        text=True,
     )
     if initdb.returncode != 0:
         pytest.fail(f"PostgreSQL tests: initdb failed: {initdb.stderr.strip()[-1000:]}")
     options = f"-k {folder} -c listen_addresses='' -p {PORT} -c fsync=off"
     start = subprocess.run(
         _as(user, [str(bindir / "pg_ctl"), "-D", str(data), "-l", str(log), "-o", options, "-w", "-t", "60", "start"]),
-        capture_output=True, text=True,
+        capture_output=True,
+        text=True,
     )
     if start.returncode != 0:
         detail = log.read_text()[-1000:] if log.exists() else start.stderr
@@ -118,8 +119,11 @@ def postgres_server():
     try:
         yield {"socket_dir": str(folder), "port": PORT, "user": "exo"}
     finally:
-        subprocess.run(_as(user, [str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "-w", "stop"]),
-                       capture_output=True, text=True)
+        subprocess.run(
+            _as(user, [str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "-w", "stop"]),
+            capture_output=True,
+            text=True,
+        )
         shutil.rmtree(folder, ignore_errors=True)
 
 
@@ -128,8 +132,9 @@ def new_postgres_database(server) -> str:
     import psycopg
 
     name = f"exo_test_{os.getpid()}_{next(_database_numbers)}"
-    with psycopg.connect(host=server["socket_dir"], port=server["port"], user=server["user"], dbname="postgres",
-                         autocommit=True) as connection:
+    with psycopg.connect(
+        host=server["socket_dir"], port=server["port"], user=server["user"], dbname="postgres", autocommit=True
+    ) as connection:
         connection.execute(f'CREATE DATABASE "{name}"')
     return f"postgresql+psycopg://{server['user']}@/{name}?host={server['socket_dir']}&port={server['port']}"
 
@@ -177,8 +182,12 @@ def patient_link_timeout(monkeypatch):
 def emulator():
     """An emulator on a pty in a thread of this process, backed by a stand-in finger."""
     finger, stop, ready = StandInFinger(), threading.Event(), queue.Queue()
-    thread = threading.Thread(target=serve_emulator, args=(finger,),
-                              kwargs=dict(seed=EMULATOR_SEED, stop=stop, on_ready=ready.put), daemon=True)
+    thread = threading.Thread(
+        target=serve_emulator,
+        args=(finger,),
+        kwargs={"seed": EMULATOR_SEED, "stop": stop, "on_ready": ready.put},
+        daemon=True,
+    )
     thread.start()
     yield InProcessEmulator(ready.get(timeout=10), finger, EMULATOR_SEED)
     stop.set()
@@ -188,8 +197,9 @@ def emulator():
 @pytest.fixture
 def emulator_process():
     """`exo-session rig emulate` as a user starts it; yields (process, device path)."""
-    process = subprocess.Popen([EXO, "rig", "emulate", "--seed", str(EMULATOR_SEED)], stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [EXO, "rig", "emulate", "--seed", str(EMULATOR_SEED)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     path = process.stdout.readline().strip()
     assert path.startswith("/dev/"), process.stderr.read() if process.poll() is not None else path
     yield process, path

@@ -9,11 +9,10 @@ from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from exo_driver.real_rig.calibration import Calibration
 from exo_driver.emulator.pty_device import EmulatedDevice, PtyEmulator, SensorCharacteristics, device_id_for
-from exo_driver.real_rig.serial_link import LINK_TIMEOUT_S as PRODUCT_LINK_TIMEOUT_S
-from tests.standin_finger import StandInFinger
+from exo_driver.real_rig.calibration import Calibration
 from exo_driver.runtime.supervisor import SupervisorConfig
+from tests.standin_finger import StandInFinger
 
 EXO = str(Path(sys.executable).with_name("exo-session"))
 EMULATOR_SEED = 7

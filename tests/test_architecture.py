@@ -12,8 +12,13 @@ PACKAGES = ("app", "exo_driver", "protocols", "db")
 
 def lint_imports(tree: Path) -> subprocess.CompletedProcess:
     lint = Path(sys.executable).with_name("lint-imports")
-    return subprocess.run([str(lint), "--config", str(tree / "pyproject.toml")], cwd=tree, capture_output=True,
-                          text=True, env={"PYTHONPATH": str(tree), "PATH": "/usr/bin:/bin"})
+    return subprocess.run(
+        [str(lint), "--config", str(tree / "pyproject.toml")],
+        cwd=tree,
+        capture_output=True,
+        text=True,
+        env={"PYTHONPATH": str(tree), "PATH": "/usr/bin:/bin"},
+    )
 
 
 def copy_of_the_tree(tmp_path: Path) -> Path:

@@ -13,12 +13,39 @@ from collections.abc import Iterator
 
 from exo_driver.real_rig import wire
 from exo_driver.real_rig.wire import (
-    ChannelLimits, Command, Configure, Configured, EmergencyStop, FactoryCalibration, Fault, Heartbeat, Hello,
-    HelloReply, ReadFactoryCalibration, Release, Telemetry, WriteFactoryCalibration,
+    ChannelLimits,
+    Command,
+    Configure,
+    Configured,
+    EmergencyStop,
+    FactoryCalibration,
+    Fault,
+    Heartbeat,
+    Hello,
+    HelloReply,
+    ReadFactoryCalibration,
+    Release,
+    Telemetry,
+    WriteFactoryCalibration,
 )
 
-KINDS = ("valid", "bit-flip", "byte-set", "byte-delete", "byte-insert", "truncate", "junk", "wrong-length",
-         "wrong-type", "field", "stale", "oversize", "empty", "short", "glued")
+KINDS = (
+    "valid",
+    "bit-flip",
+    "byte-set",
+    "byte-delete",
+    "byte-insert",
+    "truncate",
+    "junk",
+    "wrong-length",
+    "wrong-type",
+    "field",
+    "stale",
+    "oversize",
+    "empty",
+    "short",
+    "glued",
+)
 
 
 def random_limits(rng: random.Random) -> ChannelLimits:
@@ -27,8 +54,13 @@ def random_limits(rng: random.Random) -> ChannelLimits:
 
 
 def random_config(rng: random.Random, cls=Configure):
-    return cls(rng.randint(1, 100), rng.randint(0, 3), rng.randint(10, 100), rng.randint(500, 60000),
-               (random_limits(rng), random_limits(rng)))
+    return cls(
+        rng.randint(1, 100),
+        rng.randint(0, 3),
+        rng.randint(10, 100),
+        rng.randint(500, 60000),
+        (random_limits(rng), random_limits(rng)),
+    )
 
 
 def sealed_record(rng: random.Random, device_id: int) -> bytes:
@@ -39,6 +71,7 @@ def sealed_record(rng: random.Random, device_id: int) -> bytes:
 
 def random_message(rng: random.Random, at: wire.End) -> wire.Message:
     """A valid message of a type that arrives at `at`."""
+
     def duty() -> int:
         return rng.randint(-wire.DUTY_SCALE, wire.DUTY_SCALE)
 
@@ -46,8 +79,21 @@ def random_message(rng: random.Random, at: wire.End) -> wire.Message:
         return tuple(rng.randint(0, wire.ADC_MAX) for _ in range(n))
 
     if at == "device":
-        kind = rng.choice(("hello", "configure", "command", "command", "command", "command", "heartbeat",
-                           "release", "estop", "read-factory", "write-factory"))
+        kind = rng.choice(
+            (
+                "hello",
+                "configure",
+                "command",
+                "command",
+                "command",
+                "command",
+                "heartbeat",
+                "release",
+                "estop",
+                "read-factory",
+                "write-factory",
+            )
+        )
         if kind == "hello":
             return Hello(1 if rng.random() < 0.75 else rng.randint(0, 0xFFFF))
         if kind == "configure":
@@ -56,8 +102,12 @@ def random_message(rng: random.Random, at: wire.End) -> wire.Message:
             return Command((duty(), duty()), rng.randint(0, 1))
         if kind == "write-factory":
             return WriteFactoryCalibration(rng.randbytes(wire.FACTORY_RECORD_BYTES))
-        return {"heartbeat": Heartbeat, "release": Release, "estop": EmergencyStop,
-                "read-factory": ReadFactoryCalibration}[kind]()
+        return {
+            "heartbeat": Heartbeat,
+            "release": Release,
+            "estop": EmergencyStop,
+            "read-factory": ReadFactoryCalibration,
+        }[kind]()
     kind = rng.choice(("reply", "configured", "telemetry", "telemetry", "telemetry", "telemetry", "fault", "factory"))
     if kind == "reply":
         version = "".join(chr(rng.randint(0x20, 0x7E)) for _ in range(rng.randint(1, 16)))
@@ -65,14 +115,23 @@ def random_message(rng: random.Random, at: wire.End) -> wire.Message:
     if kind == "configured":
         return random_config(rng, Configured)
     if kind == "telemetry":
-        return Telemetry(rng.getrandbits(32), rng.getrandbits(16), counts(2), counts(2), counts(2), counts(3),
-                         rng.getrandbits(16) & wire.STATUS_KNOWN, (duty(), duty()), rng.getrandbits(16))
+        return Telemetry(
+            rng.getrandbits(32),
+            rng.getrandbits(16),
+            counts(2),
+            counts(2),
+            counts(2),
+            counts(3),
+            rng.getrandbits(16) & wire.STATUS_KNOWN,
+            (duty(), duty()),
+            rng.getrandbits(16),
+        )
     if kind == "factory":
         stored = rng.random() < 0.5
         record = rng.randbytes(wire.FACTORY_RECORD_BYTES) if stored else bytes(wire.FACTORY_RECORD_BYTES)
         return FactoryCalibration(stored, rng.choice(list(wire.FactoryAnswer)), record)
     channel = rng.choice((0, 1, wire.NO_CHANNEL))
-    return Fault(rng.randint(1, 9), channel, rng.randint(-2**31, 2**31 - 1), rng.randint(-2**31, 2**31 - 1))
+    return Fault(rng.randint(1, 9), channel, rng.randint(-(2**31), 2**31 - 1), rng.randint(-(2**31), 2**31 - 1))
 
 
 def seal(raw: bytes) -> bytes:
@@ -161,6 +220,7 @@ def mixed_stream(seed: int, count: int, at: wire.End) -> bytes:
 
 # ---- the reference judge -------------------------------------------------------------------
 
+
 def reference_crc(data: bytes) -> int:
     crc = 0xFFFF
     for byte in data:
@@ -176,7 +236,7 @@ def reference_cobs_decode(chunk: bytes) -> bytes | None:
         code = chunk[i]
         if code == 0 or i + code > len(chunk):
             return None
-        out += chunk[i + 1:i + code]
+        out += chunk[i + 1 : i + code]
         i += code
         if i < len(chunk) and code != 0xFF:
             out.append(0)
@@ -233,15 +293,19 @@ class ReferenceReceiver:
             limits = struct.unpack_from("<8H", p, 7)
             if not (1 <= rate <= 100 and channels <= 3 and 10 <= watchdog <= 100 and 500 <= link <= 60000):
                 return False
-            return all(1 <= pr <= 4095 and lo < hi <= 4095 and 1 <= touch <= 4094
-                       for pr, lo, hi, touch in (limits[0:4], limits[4:8]))
+            return all(
+                1 <= pr <= 4095 and lo < hi <= 4095 and 1 <= touch <= 4094
+                for pr, lo, hi, touch in (limits[0:4], limits[4:8])
+            )
         if kind == 0x03:
             d0, d1, flags = struct.unpack("<hhB", p)
             return abs(d0) <= 10000 and abs(d1) <= 10000 and flags <= 1
         if kind == 0x81:
             text = p[14:30]
             used = text.split(b"\0", 1)[0]
-            return 1 <= len(used) and all(0x20 <= c <= 0x7E for c in used) and text[len(used):] == bytes(16 - len(used))
+            return (
+                len(used) >= 1 and all(0x20 <= c <= 0x7E for c in used) and text[len(used) :] == bytes(16 - len(used))
+            )
         if kind == 0x83:
             v = struct.unpack("<IH9HHhhH", p)
             return all(c <= 4095 for c in v[2:11]) and v[11] < 1 << 13 and abs(v[12]) <= 10000 and abs(v[13]) <= 10000
@@ -261,6 +325,7 @@ def chunks(stream: bytes) -> Iterator[bytes]:
 
 
 # ---- the line format of firmware/tests/wire_tool.c ------------------------------------------
+
 
 def message_line(seq: int, message: wire.Message) -> str:
     values = [v.hex() if isinstance(v, bytes) else v for v in message.values()]

@@ -24,25 +24,53 @@ def run(args: argparse.Namespace) -> int:
     try:
         zone = ZoneInfo(args.timezone)
     except (ZoneInfoNotFoundError, ValueError):
-        raise UsageError(f"exo-session assign: argument --timezone: {args.timezone!r} is not an IANA zone name "
-                         f"such as Europe/Paris or UTC") from None
+        raise UsageError(
+            f"exo-session assign: argument --timezone: {args.timezone!r} is not an IANA zone name "
+            f"such as Europe/Paris or UTC"
+        ) from None
     starts = (args.start or datetime.combine(datetime.now(zone).date(), time())).replace(tzinfo=zone)
     ends = args.end.replace(tzinfo=zone) if args.end else None
     engine = open_record(args)
-    assignment = prescribe_protocol(engine, args.patient, protocol.name, protocol.version,
-                                    json.loads(protocol.model_dump_json()), args.rrule, starts, ends, args.timezone,
-                                    args.clinician)
+    assignment = prescribe_protocol(
+        engine,
+        args.patient,
+        protocol.name,
+        protocol.version,
+        json.loads(protocol.model_dump_json()),
+        args.rrule,
+        starts,
+        ends,
+        args.timezone,
+        args.clinician,
+    )
     now = datetime.now(UTC)
-    upcoming = [o for o in occurrences(engine, args.patient, max(now, starts), max(now, starts) + timedelta(days=7))
-                if o.assignment_id == assignment.id][:3]
+    upcoming = [
+        o
+        for o in occurrences(engine, args.patient, max(now, starts), max(now, starts) + timedelta(days=7))
+        if o.assignment_id == assignment.id
+    ][:3]
     if args.json:
-        print(json.dumps({"assignment_id": assignment.id, "patient": args.patient, "protocol": protocol.name,
-                          "version": protocol.version, "rrule": args.rrule, "starts_at": starts.isoformat(),
-                          "ends_at": ends.isoformat() if ends else None, "timezone": args.timezone,
-                          "next": [o.due_at.isoformat() for o in upcoming]}, sort_keys=True))
+        print(
+            json.dumps(
+                {
+                    "assignment_id": assignment.id,
+                    "patient": args.patient,
+                    "protocol": protocol.name,
+                    "version": protocol.version,
+                    "rrule": args.rrule,
+                    "starts_at": starts.isoformat(),
+                    "ends_at": ends.isoformat() if ends else None,
+                    "timezone": args.timezone,
+                    "next": [o.due_at.isoformat() for o in upcoming],
+                },
+                sort_keys=True,
+            )
+        )
         return exit_codes.OK
-    print(f"assigned {protocol.name} v{protocol.version} to {args.patient}: {printable(args.rrule)} from "
-          f"{starts:%Y-%m-%d %H:%M} {args.timezone}" + (f" until {ends:%Y-%m-%d %H:%M}" if ends else ""))
+    print(
+        f"assigned {protocol.name} v{protocol.version} to {args.patient}: {printable(args.rrule)} from "
+        f"{starts:%Y-%m-%d %H:%M} {args.timezone}" + (f" until {ends:%Y-%m-%d %H:%M}" if ends else "")
+    )
     if upcoming:
         print("next: " + ", ".join(f"{o.due_at.astimezone(zone):%a %d %b %H:%M}" for o in upcoming))
     return exit_codes.OK

@@ -28,8 +28,10 @@ def run(args: argparse.Namespace) -> int:
 
 def comparison_rows(results: list[ExperimentResult], signals: tuple[str, ...] = SIGNALS) -> list[dict]:
     """One row per plant and signal: each controller's error, overshoot, reversals, verdict."""
-    by_key = {(r.config.friction, r.config.hanging_load_n, r.config.plant_gain_scale, r.config.signal,
-               r.config.controller): r for r in results}
+    by_key = {
+        (r.config.friction, r.config.hanging_load_n, r.config.plant_gain_scale, r.config.signal, r.config.controller): r
+        for r in results
+    }
     rows = []
     for plant in conditions():
         for signal in signals:
@@ -64,17 +66,28 @@ def format_comparison(rows: list[dict], trials: int) -> str:
         cells = [row["condition"], row["signal"]]
         for c in controllers:
             m = row[c]
-            cells += [f"{m['mean_abs_error_vs_desired']:.4f}", f"{m['max_overshoot']:.4f}",
-                      f"{m['most_excess_reversals']:.0f}", ", ".join(m["failures"]) or "ok"]
+            cells += [
+                f"{m['mean_abs_error_vs_desired']:.4f}",
+                f"{m['max_overshoot']:.4f}",
+                f"{m['most_excess_reversals']:.0f}",
+                ", ".join(m["failures"]) or "ok",
+            ]
         table.append(cells)
     widths = [max(len(r[i]) for r in table) for i in range(len(header))]
-    lines = ["  ".join(v.ljust(w) if i < 2 or header[i] == "verdict" else v.rjust(w)
-                       for i, (v, w) in enumerate(zip(r, widths))).rstrip() for r in table]
+    lines = [
+        "  ".join(
+            v.ljust(w) if i < 2 or header[i] == "verdict" else v.rjust(w)
+            for i, (v, w) in enumerate(zip(r, widths, strict=True))
+        ).rstrip()
+        for r in table
+    ]
     lines.insert(1, "  ".join("-" * w for w in widths))
     passed = sum(1 for row in rows if "hybrid" in row and not row["hybrid"]["failures"])
-    summary = (f"{trials} seeded trials each. |e|: mean absolute error against the desired strain; os: mean over "
-               f"trials of the largest overshoot above it (limit 2 % of the peak); rev: most reversals of direction "
-               f"the desired strain does not have, in any trial (2 or more: oscillating).")
+    summary = (
+        f"{trials} seeded trials each. |e|: mean absolute error against the desired strain; os: mean over "
+        f"trials of the largest overshoot above it (limit 2 % of the peak); rev: most reversals of direction "
+        f"the desired strain does not have, in any trial (2 or more: oscillating)."
+    )
     if any("hybrid" in row for row in rows):
         summary += f"\nhybrid passes {passed} of {len(rows)}: overshoot, oscillation, and error no higher than MRAC's."
     return "\n".join(lines) + "\n" + summary

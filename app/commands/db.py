@@ -36,7 +36,11 @@ def run_check(args: argparse.Namespace) -> int:
     else:
         print(f"database   {report.database} ({report.backend})")
         print(f"integrity  {'; '.join(report.integrity)}")
-        state = "current" if report.revision == report.head else f"behind: this version writes {report.head} (run `exo-session db upgrade`)"
+        state = (
+            "current"
+            if report.revision == report.head
+            else f"behind: this version writes {report.head} (run `exo-session db upgrade`)"
+        )
         print(f"schema     {report.revision or 'empty'} ({state})")
         for table, count in report.counts.items():
             print(f"  {table:18} {count:>10}")

@@ -18,7 +18,16 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"exo-session export: --samples goes with --format csv or json, not {args.format}")
     engine = open_record(args)
     with naming("-o/--output"), progress_bar(f"export {args.format}") as show:
-        path = export_patient(engine, args.patient, args.format, args.output, first=args.first, last=args.last,
-                              deidentify=args.deidentify, with_samples=args.samples, progress=show)
+        path = export_patient(
+            engine,
+            args.patient,
+            args.format,
+            args.output,
+            first=args.first,
+            last=args.last,
+            deidentify=args.deidentify,
+            with_samples=args.samples,
+            progress=show,
+        )
     print(f"wrote {path}")
     return exit_codes.OK

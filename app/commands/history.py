@@ -20,11 +20,20 @@ from db.store import patient_sessions
 def session_json(row) -> dict:
     progress = session_progress(row)
     return {
-        "id": row.id, "status": row.status or "recording", "scheduled_at": _iso(row.scheduled_at),
-        "started_at": _iso(row.started_at), "ended_at": _iso(row.ended_at), "sample_count": row.sample_count,
-        "recorded_s": row.recorded_s, "protocol": row.protocol_version.name, "protocol_version": row.protocol_version.version,
-        "rig": row.rig, "controller": row.controller, "tam_deg": progress.tam_deg,
-        "tracking_error_deg": row.tracking_error_deg, "pain": progress.pain,
+        "id": row.id,
+        "status": row.status or "recording",
+        "scheduled_at": _iso(row.scheduled_at),
+        "started_at": _iso(row.started_at),
+        "ended_at": _iso(row.ended_at),
+        "sample_count": row.sample_count,
+        "recorded_s": row.recorded_s,
+        "protocol": row.protocol_version.name,
+        "protocol_version": row.protocol_version.version,
+        "rig": row.rig,
+        "controller": row.controller,
+        "tam_deg": progress.tam_deg,
+        "tracking_error_deg": row.tracking_error_deg,
+        "pain": progress.pain,
     }
 
 

@@ -21,9 +21,14 @@ def run_add(args: argparse.Namespace) -> int:
 
 
 def _patient_json(patient) -> dict:
-    return {"id": patient.identifier, "name": patient.name,
-            "birth_date": patient.birth_date.isoformat() if patient.birth_date else None,
-            "hand": patient.affected_hand, "notes": patient.notes, "created_at": patient.created_at.isoformat()}
+    return {
+        "id": patient.identifier,
+        "name": patient.name,
+        "birth_date": patient.birth_date.isoformat() if patient.birth_date else None,
+        "hand": patient.affected_hand,
+        "notes": patient.notes,
+        "created_at": patient.created_at.isoformat(),
+    }
 
 
 def run_list(args: argparse.Namespace) -> int:
@@ -50,27 +55,43 @@ def run_show(args: argparse.Namespace) -> int:
     latest = session_progress(sessions[-1]) if sessions else None
     if args.json:
         out = _patient_json(patient) | {
-            "assignments": [{"id": a.id, "protocol": p.name, "version": p.version, "rrule": a.rrule, "timezone": a.timezone,
-                             "starts_at": a.starts_at.isoformat(), "ends_at": a.ends_at.isoformat() if a.ends_at else None}
-                            for a, p in assignments],
-            "session_count": len(sessions), "latest_session": latest.as_dict() if latest else None,
+            "assignments": [
+                {
+                    "id": a.id,
+                    "protocol": p.name,
+                    "version": p.version,
+                    "rrule": a.rrule,
+                    "timezone": a.timezone,
+                    "starts_at": a.starts_at.isoformat(),
+                    "ends_at": a.ends_at.isoformat() if a.ends_at else None,
+                }
+                for a, p in assignments
+            ],
+            "session_count": len(sessions),
+            "latest_session": latest.as_dict() if latest else None,
         }
         print(json.dumps(out, sort_keys=True))
         return exit_codes.OK
     print(f"{patient.identifier}: {printable(patient.name)}")
-    print(f"  birth date {patient.birth_date.isoformat() if patient.birth_date else '—'}, affected hand {patient.affected_hand or '—'}")
+    print(
+        f"  birth date {patient.birth_date.isoformat() if patient.birth_date else '—'}, affected hand {patient.affected_hand or '—'}"
+    )
     if patient.notes:
         print(f"  notes: {printable(patient.notes)}")
     for a, p in assignments:
         zone = ZoneInfo(a.timezone)
         until = f" until {a.ends_at.astimezone(zone).date().isoformat()}" if a.ends_at else ""
-        print(f"  assignment {a.id}: {p.name} v{p.version}, {printable(a.rrule)} ({a.timezone}) "
-              f"from {a.starts_at.astimezone(zone).date().isoformat()}{until}")
+        print(
+            f"  assignment {a.id}: {p.name} v{p.version}, {printable(a.rrule)} ({a.timezone}) "
+            f"from {a.starts_at.astimezone(zone).date().isoformat()}{until}"
+        )
     if not assignments:
         print("  no assignment yet")
     print(f"  {len(sessions)} sessions")
     if latest:
         tam = f"{latest.tam_deg:.0f}°" if latest.tam_deg is not None else "—"
-        print(f"  latest: {latest.started_at.isoformat(timespec='minutes')} {latest.status or 'recording'}, TAM {tam}, "
-              f"pain {latest.pain if latest.pain is not None else '—'}")
+        print(
+            f"  latest: {latest.started_at.isoformat(timespec='minutes')} {latest.status or 'recording'}, TAM {tam}, "
+            f"pain {latest.pain if latest.pain is not None else '—'}"
+        )
     return exit_codes.OK

@@ -29,8 +29,9 @@ def settings_from(args: argparse.Namespace):
     try:
         return AppSettings(**given)
     except (SettingsError, RecursionError):  # of the variables only EXO_SESSION_FAULTS, a list, is read as JSON
-        raise UsageError('exo-session: EXO_SESSION_FAULTS: expected a JSON list of KIND@SECONDS[:CHANNEL], '
-                         'e.g. ["dropout@5:distal"]') from None
+        raise UsageError(
+            'exo-session: EXO_SESSION_FAULTS: expected a JSON list of KIND@SECONDS[:CHANNEL], e.g. ["dropout@5:distal"]'
+        ) from None
     except ValidationError as error:
         first = error.errors()[0]
         field = str(first["loc"][0]) if first["loc"] else "settings"

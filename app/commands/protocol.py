@@ -33,8 +33,15 @@ def run_list(args: argparse.Namespace) -> int:
     rows = [("name", "version", "repetitions", "duration", "description")]
     for name in list_builtin_protocols():
         protocol = _protocol(load_builtin_protocol, name)
-        rows.append((name, str(protocol.version), str(protocol.repetitions),
-                     minutes_seconds(planned_duration_s(protocol)), protocol.description))
+        rows.append(
+            (
+                name,
+                str(protocol.version),
+                str(protocol.repetitions),
+                minutes_seconds(planned_duration_s(protocol)),
+                protocol.description,
+            )
+        )
     print(format_rows(rows, right_aligned={1, 2, 3}))
     return exit_codes.OK
 
@@ -85,17 +92,28 @@ def summary(protocol: Protocol) -> str:
         "",
     ]
     limits = [("range limits", "min deg", "max deg")]
-    limits += [(f"  {j}", f"{protocol.range_limits.of(j).min_deg:g}", f"{protocol.range_limits.of(j).max_deg:g}")
-               for j in JOINTS]
+    limits += [
+        (f"  {j}", f"{protocol.range_limits.of(j).min_deg:g}", f"{protocol.range_limits.of(j).max_deg:g}")
+        for j in JOINTS
+    ]
     lines += [format_rows(limits, right_aligned={1, 2}), ""]
     rows = [("#", "pose", "mcp deg", "pip deg", "dip deg", "hold s", "transition")]
     for index, step in enumerate(protocol.steps):
-        targets = [f"{v:g}{'*' if step.overrides(j) else ''}" for j, v in zip(JOINTS, step.target_deg)]
+        targets = [f"{v:g}{'*' if step.overrides(j) else ''}" for j, v in zip(JOINTS, step.target_deg, strict=True)]
         move = transitions[index]
-        rows.append((str(index + 1), step.pose, *targets, f"{step.hold_s:g}",
-                     _transition(step, (move.stop_index - move.start_index) / RATE_HZ)))
+        rows.append(
+            (
+                str(index + 1),
+                step.pose,
+                *targets,
+                f"{step.hold_s:g}",
+                _transition(step, (move.stop_index - move.start_index) / RATE_HZ),
+            )
+        )
     lines.append(format_rows(rows, right_aligned={0, 2, 3, 4, 5}))
-    lines.append("* set by the step; other targets are the pose's defaults. Transition times are a full-range repetition's.")
+    lines.append(
+        "* set by the step; other targets are the pose's defaults. Transition times are a full-range repetition's."
+    )
     return "\n".join(lines)
 
 
@@ -115,7 +133,10 @@ def minutes_seconds(seconds: float) -> str:
 def format_rows(rows: list[tuple[str, ...]], right_aligned: set[int]) -> str:
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     return "\n".join(
-        "  ".join(cell.rjust(w) if i in right_aligned else cell.ljust(w) for i, (cell, w) in enumerate(zip(row, widths))).rstrip()
+        "  ".join(
+            cell.rjust(w) if i in right_aligned else cell.ljust(w)
+            for i, (cell, w) in enumerate(zip(row, widths, strict=True))
+        ).rstrip()
         for row in rows
     )
 

@@ -51,8 +51,10 @@ def _port(args: argparse.Namespace) -> str:
     if len(mbeds) == 1:
         return mbeds[0]
     found = "no mbed" if not mbeds else f"{len(mbeds)} mbeds ({', '.join(mbeds)})"
-    raise UsageError(f"exo-session rig: {found} on USB: name the rig with --port URL "
-                     f"(`exo-session rig ports` lists the serial ports)")
+    raise UsageError(
+        f"exo-session rig: {found} on USB: name the rig with --port URL "
+        f"(`exo-session rig ports` lists the serial ports)"
+    )
 
 
 def run_ports(args: argparse.Namespace) -> int:
@@ -103,8 +105,9 @@ def gather_check(url: str, readings: int) -> RigCheck:
             calibration = choice.calibration
             calibration_text = f"{'' if calibration else 'none: '}{choice.description}"
         telemetry = _next_readings(link, readings)
-        return RigCheck(url, hello, calibration, calibration_text, telemetry, link.counters(), link.realtime_refused,
-                        link.faults())
+        return RigCheck(
+            url, hello, calibration, calibration_text, telemetry, link.counters(), link.realtime_refused, link.faults()
+        )
     finally:
         link.close()
 
@@ -128,34 +131,42 @@ def format_check(check: RigCheck) -> str:
     counters = check.counters
     rejected = ", ".join(f"{k} {v}" for k, v in counters.items() if k in wire.REJECT_REASONS and v) or "none"
     realtime = check.realtime_refused or f"granted (the loop and the reader run at SCHED_FIFO {LOOP_PRIORITY})"
-    return "\n".join([
-        f"port          {check.url}",
-        f"firmware      {hello.firmware_version} (wire protocol {hello.protocol_version})",
-        f"device id     {hello.device_id_text}",
-        f"capabilities  {', '.join(kinds) or 'none'}",
-        f"calibration   {check.calibration_text}",
-        "",
-        *(_reading_line(telemetry, check.calibration) for telemetry in check.readings),
-        "",
-        f"status        {', '.join(s.name.lower() for s in wire.Status if status & s) or 'none'}",
-        f"host decoder  accepted {counters['accepted']}, lost {counters['lost']}, rejected: {rejected}",
-        f"device        rejected {counters['device_rejected']} frames since power-on",
-        f"real time     {realtime}",
-        *(f"fault         {_fault_text(fault)}" for fault in check.faults),
-    ])
+    return "\n".join(
+        [
+            f"port          {check.url}",
+            f"firmware      {hello.firmware_version} (wire protocol {hello.protocol_version})",
+            f"device id     {hello.device_id_text}",
+            f"capabilities  {', '.join(kinds) or 'none'}",
+            f"calibration   {check.calibration_text}",
+            "",
+            *(_reading_line(telemetry, check.calibration) for telemetry in check.readings),
+            "",
+            f"status        {', '.join(s.name.lower() for s in wire.Status if status & s) or 'none'}",
+            f"host decoder  accepted {counters['accepted']}, lost {counters['lost']}, rejected: {rejected}",
+            f"device        rejected {counters['device_rejected']} frames since power-on",
+            f"real time     {realtime}",
+            *(f"fault         {_fault_text(fault)}" for fault in check.faults),
+        ]
+    )
 
 
 def _reading_line(telemetry: wire.Telemetry, calibration: Calibration | None) -> str:
-    raw = (f"raw plunger {telemetry.plunger[0]:4d} {telemetry.plunger[1]:4d}  pressure {telemetry.pressure[0]:4d} "
-           f"{telemetry.pressure[1]:4d}  touch {telemetry.touch[0]:4d} {telemetry.touch[1]:4d}  flex "
-           + " ".join(f"{c:4d}" for c in telemetry.flex))
+    raw = (
+        f"raw plunger {telemetry.plunger[0]:4d} {telemetry.plunger[1]:4d}  pressure {telemetry.pressure[0]:4d} "
+        f"{telemetry.pressure[1]:4d}  touch {telemetry.touch[0]:4d} {telemetry.touch[1]:4d}  flex "
+        + " ".join(f"{c:4d}" for c in telemetry.flex)
+    )
     if calibration is None:
         return raw
     r = calibration.reading(telemetry, telemetry.device_time_us / 1e6)
     angles = " ".join("  —  " if math.isnan(a) else f"{a:5.1f}" for a in r.joint_deg)
-    return (f"{' '.join(j.upper() for j in JOINTS)} {angles} deg  piston "
-            + " ".join(f"{x * 1000:5.2f}" for x in r.piston_m) + " mm  pressure "
-            + " ".join(f"{p / 1000:5.1f}" for p in r.pressure_pa) + f" kPa   | {raw}")
+    return (
+        f"{' '.join(j.upper() for j in JOINTS)} {angles} deg  piston "
+        + " ".join(f"{x * 1000:5.2f}" for x in r.piston_m)
+        + " mm  pressure "
+        + " ".join(f"{p / 1000:5.1f}" for p in r.pressure_pa)
+        + f" kPa   | {raw}"
+    )
 
 
 def _fault_text(fault: wire.Fault) -> str:
@@ -173,8 +184,12 @@ def run_calibrate(args: argparse.Namespace) -> int:
     result kept in the rig itself, where every host finds it at the handshake."""
     if args.factory:
         return _calibrate(_port(args), _keep_in_the_rig, factory=True)
-    return _calibrate(_port(args), lambda link, calibration: f"Saved the calibration of rig {calibration.device_id} "
-                                                             f"to {_store().save(calibration)}.")
+    return _calibrate(
+        _port(args),
+        lambda link, calibration: (
+            f"Saved the calibration of rig {calibration.device_id} to {_store().save(calibration)}."
+        ),
+    )
 
 
 def _calibrate(url: str, keep, factory: bool = False) -> int:
@@ -223,8 +238,9 @@ def _keep_in_the_rig(link: SerialLink, calibration: Calibration) -> str:
     finally:
         check.close()
     if kept is None or kept.record != record:
-        raise CalibrationError("the rig answered that it stored its factory calibration, but reads back another: "
-                               "the rig needs service")
+        raise CalibrationError(
+            "the rig answered that it stored its factory calibration, but reads back another: the rig needs service"
+        )
     return f"Stored the factory calibration of rig {calibration.device_id} in the rig."
 
 

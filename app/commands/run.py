@@ -77,8 +77,11 @@ def _rig(args: argparse.Namespace):
             raise UsageError(f"exo-session run: argument --fault: {error}") from None
         clock = SyntheticClock() if args.fast else MonotonicClock()
         return clock, SimulatedFinger(clock, PATIENTS[args.finger], faults=faults, seed=args.seed)
-    simulation_only = [name for name, given in (("--fast", args.fast), ("--fault", args.fault),
-                                                ("--finger", args.finger != "typical")) if given]
+    simulation_only = [
+        name
+        for name, given in (("--fast", args.fast), ("--fault", args.fault), ("--finger", args.finger != "typical"))
+        if given
+    ]
     if simulation_only:
         raise UsageError(f"exo-session run: {', '.join(simulation_only)}: for the simulated finger only (--rig sim)")
     from app.paths import data_dir
@@ -164,8 +167,9 @@ def signals_stop(executor: Executor):
 
     def stop(number: int, frame) -> None:
         name = signal.Signals(number).name
-        executor.stop(message="Stopped at the user's request (Ctrl-C)." if number == signal.SIGINT
-                      else f"Stopped by {name}.")
+        executor.stop(
+            message="Stopped at the user's request (Ctrl-C)." if number == signal.SIGINT else f"Stopped by {name}."
+        )
 
     previous = {number: signal.signal(number, stop) for number in STOP_SIGNALS}
     try:
@@ -200,8 +204,12 @@ def write_samples(samples: list[Sample], path: Path) -> None:
         writer = csv.writer(out)
         writer.writerow(header)
         for s in samples:
-            row = [f"{s.t_s:.2f}", *(f"{v:.3f}" for v in s.measured_deg), *(f"{v:.3f}" for v in s.target_deg),
-                   *(f"{v:.4f}" for v in s.effort)]
+            row = [
+                f"{s.t_s:.2f}",
+                *(f"{v:.3f}" for v in s.measured_deg),
+                *(f"{v:.3f}" for v in s.target_deg),
+                *(f"{v:.4f}" for v in s.effort),
+            ]
             if simulated:
                 row += [f"{v:.3f}" for v in (s.true_deg or (float("nan"),) * 3)]
             writer.writerow(row)
@@ -227,7 +235,7 @@ def summary_json(protocol: Protocol, args: argparse.Namespace, outcome: SessionO
                 "repetition": r.repetition + 1,
                 "step": r.step + 1,
                 "pose": r.pose,
-                "target_deg": dict(zip(JOINTS, r.target_deg)),
+                "target_deg": dict(zip(JOINTS, r.target_deg, strict=True)),
                 "reached": r.reached,
                 "time_to_reach_s": r.time_to_reach_s,
                 "max_overshoot_deg": r.max_overshoot_deg,
@@ -236,29 +244,42 @@ def summary_json(protocol: Protocol, args: argparse.Namespace, outcome: SessionO
             for r in outcome.step_results
         ],
         "events": [
-            {"t_s": round(e.t_s, 2), "reason": e.reason, "action": e.action.value, "message": e.message,
-             "channel": e.channel, "joint": e.joint, "values": {k: round(v, 4) for k, v in e.values.items()}}
+            {
+                "t_s": round(e.t_s, 2),
+                "reason": e.reason,
+                "action": e.action.value,
+                "message": e.message,
+                "channel": e.channel,
+                "joint": e.joint,
+                "values": {k: round(v, 4) for k, v in e.values.items()},
+            }
             for e in outcome.events
         ],
     }
 
 
 def format_summary(summary: dict) -> str:
-    lines = [f"{summary['protocol']['name']} v{summary['protocol']['version']} on {summary['rig']}: "
-             f"{summary['status']} after {summary['duration_s']:.1f} s"]
+    lines = [
+        f"{summary['protocol']['name']} v{summary['protocol']['version']} on {summary['rig']}: "
+        f"{summary['status']} after {summary['duration_s']:.1f} s"
+    ]
     if summary["session_id"] is not None:
         lines.append(f"recorded for patient {summary['patient']} as session {summary['session_id']}")
     steps = summary["steps"]
     if steps:
         reached = sum(s["reached"] for s in steps)
         lines.append(f"poses reached: {reached} of {len(steps)}")
-        lines.append(f"{'rep':>3}  {'pose':<14}{'target mcp/pip/dip °':>21}  {'reached':<8}{'in s':>6}{'overshoot °':>12}{'error °':>9}")
+        lines.append(
+            f"{'rep':>3}  {'pose':<14}{'target mcp/pip/dip °':>21}  {'reached':<8}{'in s':>6}{'overshoot °':>12}{'error °':>9}"
+        )
         for s in steps:
             target = "/".join(f"{v:.0f}" for v in s["target_deg"].values())
             t = "—" if s["time_to_reach_s"] is None else f"{s['time_to_reach_s']:.1f}"
             error = "—" if s["mean_error_deg"] is None else f"{s['mean_error_deg']:.1f}"
-            lines.append(f"{s['repetition']:>3}  {s['pose']:<14}{target:>21}  {'yes' if s['reached'] else 'NO':<8}"
-                         f"{t:>6}{s['max_overshoot_deg']:>12.1f}{error:>9}")
+            lines.append(
+                f"{s['repetition']:>3}  {s['pose']:<14}{target:>21}  {'yes' if s['reached'] else 'NO':<8}"
+                f"{t:>6}{s['max_overshoot_deg']:>12.1f}{error:>9}"
+            )
     if summary["events"]:
         lines.append("safety events:")
         for e in summary["events"]:

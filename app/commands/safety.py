@@ -34,8 +34,11 @@ def campaign(args: argparse.Namespace) -> int:
     results = []
     with progress_bar(unit="sessions", shown=not args.json) as show:
         for case in plan_cases(args.sessions, args.seed):
-            results.append(run_case(case, lambda rig, clock, sinks: build_executor(protocol, rig, clock, sinks=sinks),
-                                    limits.max_deg))
+            results.append(
+                run_case(
+                    case, lambda rig, clock, sinks: build_executor(protocol, rig, clock, sinks=sinks), limits.max_deg
+                )
+            )
             show(len(results), args.sessions)
     table = format_markdown(results, args)
     if args.markdown:
@@ -62,18 +65,31 @@ def format_markdown(results, args) -> str:
         reasons = ", ".join(f"{r} {n}" for r, n in sorted(s.reasons.items(), key=lambda kv: -kv[1])) or "—"
         worst = "—" if s.worst_ticks is None else str(s.worst_ticks)
         in_time = f"{s.in_time} of {s.unsafe}" if s.unsafe else "—"
-        lines.append(f"| {kind} | {s.sessions} | {s.tripped} | {s.unsafe} | {in_time} | {worst} | "
-                     f"{s.limit_violations} | {s.unsafe_ends} | {s.worst_margin_deg:.1f} | {reasons} |")
+        lines.append(
+            f"| {kind} | {s.sessions} | {s.tripped} | {s.unsafe} | {in_time} | {worst} | "
+            f"{s.limit_violations} | {s.unsafe_ends} | {s.worst_margin_deg:.1f} | {reasons} |"
+        )
     verdict = "PASSED" if campaign_passed(results) else "FAILED"
-    lines += ["", f"Campaign {verdict}: {len(results)} sessions; a reading is unsafe when missing or more than "
-              f"{UNSAFE_READING_DEG:g}° from the true angle."]
+    lines += [
+        "",
+        f"Campaign {verdict}: {len(results)} sessions; a reading is unsafe when missing or more than "
+        f"{UNSAFE_READING_DEG:g}° from the true angle.",
+    ]
     return "\n".join(lines)
 
 
 def _case_json(r) -> dict:
     return {
-        "index": r.case.index, "fault": str(r.case.fault), "patient": r.case.patient, "seed": r.case.seed,
-        "status": r.status, "trip_reason": r.trip_reason, "trip_t_s": r.trip_t, "unsafe_reading_t_s": r.unsafe_reading_t,
-        "ticks_to_trip": r.ticks_to_trip, "worst_margin_deg": round(r.worst_margin_deg, 3),
-        "ended_safe": r.ended_safe, "event_recorded": r.event_recorded,
+        "index": r.case.index,
+        "fault": str(r.case.fault),
+        "patient": r.case.patient,
+        "seed": r.case.seed,
+        "status": r.status,
+        "trip_reason": r.trip_reason,
+        "trip_t_s": r.trip_t,
+        "unsafe_reading_t_s": r.unsafe_reading_t,
+        "ticks_to_trip": r.ticks_to_trip,
+        "worst_margin_deg": round(r.worst_margin_deg, 3),
+        "ended_safe": r.ended_safe,
+        "event_recorded": r.event_recorded,
     }

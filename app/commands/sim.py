@@ -27,7 +27,9 @@ from exo_driver.testbed.linear_test_bed import LinearTestBed
 
 def run(args: argparse.Namespace) -> int:
     if args.all and (args.plot or args.csv):
-        raise UsageError("exo-session sim: --all writes its plots into --out-dir; --plot and --csv go with one experiment")
+        raise UsageError(
+            "exo-session sim: --all writes its plots into --out-dir; --plot and --csv go with one experiment"
+        )
     configs = _configs(args)
     _check_amplitude(configs[0], args.amplitude)
     if args.all:
@@ -49,11 +51,18 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _configs(args: argparse.Namespace) -> list[ExperimentConfig]:
-    common = dict(
-        trials=args.trials, seed=args.seed, kp=args.kp, ki=args.ki, anti_windup=args.anti_windup,
-        mrac_initial_gains=args.mrac_gains, friction=args.friction, amplitude=args.amplitude,
-        hanging_load_n=args.load, plant_gain_scale=args.plant_gain,
-    )
+    common = {
+        "trials": args.trials,
+        "seed": args.seed,
+        "kp": args.kp,
+        "ki": args.ki,
+        "anti_windup": args.anti_windup,
+        "mrac_initial_gains": args.mrac_gains,
+        "friction": args.friction,
+        "amplitude": args.amplitude,
+        "hanging_load_n": args.load,
+        "plant_gain_scale": args.plant_gain,
+    }
     if not args.all:
         return [ExperimentConfig(controller=args.controller, signal=args.signal, **common)]
     return [ExperimentConfig(controller=c, signal=s, **common) for s in SIGNALS for c in CONTROLLERS]
@@ -89,11 +98,15 @@ def _run_all(args: argparse.Namespace, configs: list[ExperimentConfig]) -> int:
         results.append(result)
         plot_experiment(result, args.out_dir / f"{config.controller}-{config.signal}.png", "--out-dir")
     if args.json:
-        json.dump({"experiments": [experiment_json(r, with_series=False) for r in results]}, sys.stdout, allow_nan=False)
+        json.dump(
+            {"experiments": [experiment_json(r, with_series=False) for r in results]}, sys.stdout, allow_nan=False
+        )
         sys.stdout.write("\n")
     else:
         print(format_table(results))
-        print(f"\nplots: {', '.join(str(args.out_dir / f'{r.config.controller}-{r.config.signal}.png') for r in results)}")
+        print(
+            f"\nplots: {', '.join(str(args.out_dir / f'{r.config.controller}-{r.config.signal}.png') for r in results)}"
+        )
     return exit_codes.OK
 
 
@@ -116,8 +129,11 @@ def experiment_json(result: ExperimentResult, with_series: bool) -> dict:
     if with_series:
         out["series"] = {k: [round(float(v), 6) for v in values] for k, values in result.mean_series().items()}
         if c.trials > 1:
-            out["series_std"] = {k: [round(float(v), 6) for v in values]
-                                 for k, values in result.std_series().items() if k not in ("t", "desired")}
+            out["series_std"] = {
+                k: [round(float(v), 6) for v in values]
+                for k, values in result.std_series().items()
+                if k not in ("t", "desired")
+            }
     return out
 
 
@@ -149,19 +165,45 @@ def format_table(results: list[ExperimentResult]) -> str:
     def cell(value, digits=4):
         return "—" if value is None else f"{value:.{digits}f}"
 
-    rows = [("signal", "controller", "|e| ours", "Table 3", "|e| vs desired", "lag s", "overshoot", "final",
-             "settle s", "reversals")]
+    rows = [
+        (
+            "signal",
+            "controller",
+            "|e| ours",
+            "Table 3",
+            "|e| vs desired",
+            "lag s",
+            "overshoot",
+            "final",
+            "settle s",
+            "reversals",
+        )
+    ]
     for r in results:
         m, c = r.metrics, r.config
-        rows.append((
-            c.signal, c.controller.upper(), cell(m["mean_abs_error"]), cell(REPORT_TABLE_3.get((c.controller, c.signal))),
-            cell(m["mean_abs_error_vs_desired"]), cell(m["lag_s"], 2), cell(m["max_overshoot"]),
-            cell(m["final_value"]), cell(m["settling_time_s"], 2), cell(r.worst("excess_reversals"), 0),
-        ))
+        rows.append(
+            (
+                c.signal,
+                c.controller.upper(),
+                cell(m["mean_abs_error"]),
+                cell(REPORT_TABLE_3.get((c.controller, c.signal))),
+                cell(m["mean_abs_error_vs_desired"]),
+                cell(m["lag_s"], 2),
+                cell(m["max_overshoot"]),
+                cell(m["final_value"]),
+                cell(m["settling_time_s"], 2),
+                cell(r.worst("excess_reversals"), 0),
+            )
+        )
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(v.ljust(w) if i < 2 else v.rjust(w) for i, (v, w) in enumerate(zip(row, widths))) for row in rows]
+    lines = [
+        "  ".join(v.ljust(w) if i < 2 else v.rjust(w) for i, (v, w) in enumerate(zip(row, widths, strict=True)))
+        for row in rows
+    ]
     lines.insert(1, "  ".join("-" * w for w in widths))
-    note = ("|e|: mean absolute tracking error, PI and HYBRID against the desired strain, MRAC against its reference "
-            "model (as Table 3); lag: step, time to half the step; ramp and sine, best-aligning delay; reversals: "
-            "the most reversals of direction the desired strain does not have, in any trial (2 or more: oscillating).")
+    note = (
+        "|e|: mean absolute tracking error, PI and HYBRID against the desired strain, MRAC against its reference "
+        "model (as Table 3); lag: step, time to half the step; ramp and sine, best-aligning delay; reversals: "
+        "the most reversals of direction the desired strain does not have, in any trial (2 or more: oscillating)."
+    )
     return "\n".join(lines) + "\n" + note

@@ -41,7 +41,10 @@ def simulated_rig_factory(finger: str = "typical", seed: int = 0, faults: Sequen
     parsed = tuple(parse_fault(spec) for spec in faults)
 
     def make(clock: Clock) -> Rig:
-        from exo_driver.sim.simulated_finger import PATIENTS, SimulatedFinger  # scipy: when a session starts, not at the app's
+        from exo_driver.sim.simulated_finger import (  # scipy: when a session starts, not at the app's
+            PATIENTS,
+            SimulatedFinger,
+        )
 
         return SimulatedFinger(clock, PATIENTS[finger], faults=parsed, seed=seed)
 
@@ -82,16 +85,25 @@ def session_view(executor: Executor, repetitions: int) -> SessionView:
     planned_s = float(trajectory.duration_s)
     if sample is None:
         nan3 = (math.nan,) * 3
-        return SessionView(None, "starting", 1, repetitions, None, 0.0, nan3, (0.0, 0.0, 0.0), executor.paused,
-                           latched, 0.0, planned_s)
+        return SessionView(
+            None, "starting", 1, repetitions, None, 0.0, nan3, (0.0, 0.0, 0.0), executor.paused, latched, 0.0, planned_s
+        )
     segment = trajectory.segments[sample.segment]
-    index = min(n, int(round(executor.progress * n)))
+    index = min(n, round(executor.progress * n))
     hold_left = (segment.stop_index - index) / 100.0 if segment.kind in ("hold", "rest") else None
     return SessionView(
-        pose=segment.pose, kind=segment.kind, repetition=segment.repetition + 1, repetitions=repetitions,
-        hold_left_s=None if hold_left is None else max(0.0, hold_left), progress=executor.progress,
-        measured_deg=sample.measured_deg, target_deg=sample.target_deg, paused=executor.paused, latched=latched,
-        elapsed_s=sample.t_s, planned_s=planned_s,
+        pose=segment.pose,
+        kind=segment.kind,
+        repetition=segment.repetition + 1,
+        repetitions=repetitions,
+        hold_left_s=None if hold_left is None else max(0.0, hold_left),
+        progress=executor.progress,
+        measured_deg=sample.measured_deg,
+        target_deg=sample.target_deg,
+        paused=executor.paused,
+        latched=latched,
+        elapsed_s=sample.t_s,
+        planned_s=planned_s,
     )
 
 
@@ -106,9 +118,17 @@ class FinishedSession:
 class LiveSession:
     """One session: executor, recorder and rig, built before anything moves."""
 
-    def __init__(self, protocol: Protocol, rig_factory: RigFactory, clock_factory: ClockFactory, sinks: Sequence,
-                 engine=None, patient_id: str | None = None, scheduled_at: datetime | None = None,
-                 rig_name: str = "sim") -> None:
+    def __init__(
+        self,
+        protocol: Protocol,
+        rig_factory: RigFactory,
+        clock_factory: ClockFactory,
+        sinks: Sequence,
+        engine=None,
+        patient_id: str | None = None,
+        scheduled_at: datetime | None = None,
+        rig_name: str = "sim",
+    ) -> None:
         from exo_driver.runtime.session_builder import build_executor
 
         self.protocol = protocol
@@ -122,8 +142,15 @@ class LiveSession:
         if engine is not None and patient_id is not None:
             from app.session_recording import open_recorder
 
-            self.recorder = open_recorder(engine, patient_id, protocol, rig_name, CONTROLLER,
-                                          scheduled_at=scheduled_at, actor=f"patient {patient_id}")
+            self.recorder = open_recorder(
+                engine,
+                patient_id,
+                protocol,
+                rig_name,
+                CONTROLLER,
+                scheduled_at=scheduled_at,
+                actor=f"patient {patient_id}",
+            )
             self.executor.sinks.append(self.recorder)
 
     def run(self) -> FinishedSession:
@@ -141,14 +168,20 @@ class LiveSession:
 
     def stop_for_closing(self) -> None:
         """The app is closing under a running session: never leave the motors running."""
-        self.executor.stop(APP_CLOSED, "The app closed during the session. The motors were stopped and the "
-                                       "plungers released.", end=True)
+        self.executor.stop(
+            APP_CLOSED,
+            "The app closed during the session. The motors were stopped and the plungers released.",
+            end=True,
+        )
 
     def stop_unattended(self, why: str) -> None:
         """Nobody can see the session any more (its terminal is gone): stop it, release, end it."""
-        self.executor.stop(TERMINAL_LOST, f"The app's screen was lost ({why}): nobody could see the session "
-                                          "or press STOP. The motors were stopped and the plungers released.",
-                           end=True)
+        self.executor.stop(
+            TERMINAL_LOST,
+            f"The app's screen was lost ({why}): nobody could see the session "
+            "or press STOP. The motors were stopped and the plungers released.",
+            end=True,
+        )
 
     def view(self) -> SessionView:
         return session_view(self.executor, self.protocol.repetitions)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 from textual.app import App
 
@@ -19,7 +19,12 @@ from app.loop_tuning import tune_for_the_control_loop
 from app.tui.components.home import HomeScreen
 from app.tui.handles import Now, PatientHandle
 from app.tui.live_session import (
-    UNATTENDED_FINISH_S, ClockFactory, LiveSession, RigFactory, clock_factory_for, simulated_rig_factory,
+    UNATTENDED_FINISH_S,
+    ClockFactory,
+    LiveSession,
+    RigFactory,
+    clock_factory_for,
+    simulated_rig_factory,
 )
 from app.tui.settings import AppSettings
 from app.tui.terminal_watch import TerminalWatch
@@ -30,12 +35,20 @@ class PatientApp(App):
     TITLE = "exo-session"
     ENABLE_COMMAND_PALETTE = False
 
-    def __init__(self, settings: AppSettings, engine, patient_id: str, rig_factory: RigFactory,
-                 clock_factory: ClockFactory, now: Now) -> None:
+    def __init__(
+        self,
+        settings: AppSettings,
+        engine,
+        patient_id: str,
+        rig_factory: RigFactory,
+        clock_factory: ClockFactory,
+        now: Now,
+    ) -> None:
         super().__init__()
         self.settings = settings
-        self.handle = PatientHandle(engine, patient_id, now, rig_factory, clock_factory, settings.rig,
-                                    self._keep_session)
+        self.handle = PatientHandle(
+            engine, patient_id, now, rig_factory, clock_factory, settings.rig, self._keep_session
+        )
         self.animation_level = "none"
         self.ready_at: float | None = None
         self.live_session: LiveSession | None = None  # the session screen's, once one starts
@@ -70,12 +83,18 @@ class PatientApp(App):
 
 def _load_the_driver() -> None:
     """Import the driver (scipy) while the person reads the home screen, so S starts at once."""
+    import exo_driver.runtime.session_builder
     import exo_driver.sim.simulated_finger  # noqa: F401
-    import exo_driver.runtime.session_builder  # noqa: F401
 
 
-def make_patient_app(settings: AppSettings, *, engine=None, rig_factory: RigFactory | None = None,
-                     clock_factory: ClockFactory | None = None, now: Now | None = None) -> PatientApp:
+def make_patient_app(
+    settings: AppSettings,
+    *,
+    engine=None,
+    rig_factory: RigFactory | None = None,
+    clock_factory: ClockFactory | None = None,
+    now: Now | None = None,
+) -> PatientApp:
     """The patient app on `settings`; tests inject the database, the rig, the clock and the time.
 
     Opens (and migrates) the record, seeds demo data with `settings.demo` (making the record's
@@ -85,12 +104,17 @@ def make_patient_app(settings: AppSettings, *, engine=None, rig_factory: RigFact
     from app.tui.patient_data import resolve_patient, seed_demo
     from db import get_patient, open_database
 
-    now = now or (lambda: datetime.now(timezone.utc))
+    now = now or (lambda: datetime.now(UTC))
     engine = engine if engine is not None else open_database(settings.db, make_folder=settings.demo)
     patient_id = resolve_patient(engine, settings.patient, settings.demo)
     if settings.demo:
         seed_demo(engine, patient_id, now())
     get_patient(engine, patient_id)
-    return PatientApp(settings, engine, patient_id,
-                      rig_factory or simulated_rig_factory(settings.finger, settings.seed, settings.faults),
-                      clock_factory or clock_factory_for(settings.speed), now)
+    return PatientApp(
+        settings,
+        engine,
+        patient_id,
+        rig_factory or simulated_rig_factory(settings.finger, settings.seed, settings.faults),
+        clock_factory or clock_factory_for(settings.speed),
+        now,
+    )

@@ -9,11 +9,10 @@ snapshots see a fixed day.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from datetime import date, datetime, time, timedelta, timezone
+from datetime import UTC, date, datetime, time, timedelta
 from zoneinfo import ZoneInfo
 
 from protocols import Protocol, ProtocolError, validate_protocol
-from protocols.records import JOINTS
 
 DEMO_PATIENT = "demo-001"
 DEMO_SESSIONS = 12
@@ -66,15 +65,17 @@ class HistoryRow:
 
 def local_day_bounds(day: date, zone: ZoneInfo) -> tuple[datetime, datetime]:
     start = datetime.combine(day, time(0), tzinfo=zone)
-    return start.astimezone(timezone.utc), (start + timedelta(days=1)).astimezone(timezone.utc)
+    return start.astimezone(UTC), (start + timedelta(days=1)).astimezone(UTC)
 
 
 def _protocol_of(version) -> tuple[Protocol | None, str | None]:
     try:
         return validate_protocol(version.content, f"{version.name} v{version.version}"), None
     except ProtocolError:
-        return None, (f"The prescription {version.name} v{version.version} cannot be run by this "
-                      "version of the program. Please call your therapist.")
+        return None, (
+            f"The prescription {version.name} v{version.version} cannot be run by this "
+            "version of the program. Please call your therapist."
+        )
 
 
 def home_data(engine, patient_id: str, now: datetime) -> HomeData:
@@ -92,16 +93,26 @@ def home_data(engine, patient_id: str, now: datetime) -> HomeData:
     by_id = {a.id: a for a in assignments}
     today = occurrences(engine, patient_id, day_start, day_end, now)
     week = occurrences(engine, patient_id, week_start, week_end, now)
-    items = [TodayItem(o.due_at.astimezone(zone).strftime("%H:%M"), o.state, _version_label(by_id[o.assignment_id]))
-             for o in today]
+    items = [
+        TodayItem(o.due_at.astimezone(zone).strftime("%H:%M"), o.state, _version_label(by_id[o.assignment_id]))
+        for o in today
+    ]
     sessions = [s for s in patient_sessions(engine, patient_id) if s.status is not None]
     last = _last_session(engine, sessions[-1], zone) if sessions else None
     pending = [o for o in today if o.state != DONE]
     from db.schedule import DUE, OVERDUE
 
     counts = {state: sum(o.state == state for o in week) for state in (DONE, OVERDUE, DUE)}
-    return HomeData(patient.name, now.astimezone(zone).hour, items, last, counts[DONE], counts[OVERDUE], counts[DUE],
-                    _next_session(assignments, pending, now))
+    return HomeData(
+        patient.name,
+        now.astimezone(zone).hour,
+        items,
+        last,
+        counts[DONE],
+        counts[OVERDUE],
+        counts[DUE],
+        _next_session(assignments, pending, now),
+    )
 
 
 def _version_label(assignment) -> str:
@@ -129,13 +140,19 @@ def _last_session(engine, session, zone: ZoneInfo) -> LastSession:
 
     with engine.connect() as connection:
         reached, total = connection.execute(
-            select(func.sum(case((StepResult.reached, 1), else_=0)), func.count(StepResult.id))
-            .where(StepResult.session_id == session.id)
+            select(func.sum(case((StepResult.reached, 1), else_=0)), func.count(StepResult.id)).where(
+                StepResult.session_id == session.id
+            )
         ).one()
     minutes = ((session.ended_at or session.started_at) - session.started_at).total_seconds() / 60.0
-    return LastSession(session.started_at.astimezone(zone).strftime("%a %d %b %H:%M"), session.status, minutes,
-                       int(reached) if total else None, int(total) if total else None,
-                       session.comfort.pain if session.comfort else None)
+    return LastSession(
+        session.started_at.astimezone(zone).strftime("%a %d %b %H:%M"),
+        session.status,
+        minutes,
+        int(reached) if total else None,
+        int(total) if total else None,
+        session.comfort.pain if session.comfort else None,
+    )
 
 
 def history_rows(engine, patient_id: str, now: datetime) -> tuple[list[HistoryRow], list]:
@@ -144,11 +161,18 @@ def history_rows(engine, patient_id: str, now: datetime) -> tuple[list[HistoryRo
     from db.schedule import patient_zone
 
     zone = patient_zone(engine, patient_id)
-    far_past = datetime(1970, 1, 1, tzinfo=timezone.utc)
+    far_past = datetime(1970, 1, 1, tzinfo=UTC)
     progress = patient_progress(engine, patient_id, far_past, now + timedelta(days=1), now=now)
-    rows = [HistoryRow(s.started_at.astimezone(zone).strftime("%a %d %b %H:%M"), s.status or "recording",
-                       None if s.recorded_s is None else s.recorded_s / 60.0, s.flexion_max_deg, s.pain)
-            for s in reversed(progress.sessions)]
+    rows = [
+        HistoryRow(
+            s.started_at.astimezone(zone).strftime("%a %d %b %H:%M"),
+            s.status or "recording",
+            None if s.recorded_s is None else s.recorded_s / 60.0,
+            s.flexion_max_deg,
+            s.pain,
+        )
+        for s in reversed(progress.sessions)
+    ]
     return rows, progress.sessions
 
 
@@ -166,8 +190,10 @@ def resolve_patient(engine, wanted: str | None, demo: bool) -> str:
         return patients[0].identifier
     if not patients:
         raise InvalidRecordError("no patient in the record: add one (`exo-session patient add`), or start with --demo")
-    raise InvalidRecordError(f"{len(patients)} patients in the record: choose one with --patient ID "
-                             f"({', '.join(p.identifier for p in patients[:5])}{', ...' if len(patients) > 5 else ''})")
+    raise InvalidRecordError(
+        f"{len(patients)} patients in the record: choose one with --patient ID "
+        f"({', '.join(p.identifier for p in patients[:5])}{', ...' if len(patients) > 5 else ''})"
+    )
 
 
 def seed_demo(engine, patient_id: str, now: datetime) -> bool:
@@ -180,6 +206,11 @@ def seed_demo(engine, patient_id: str, now: datetime) -> bool:
 
     zone = ZoneInfo(DEMO_TIMEZONE)
     first_day = now.astimezone(zone).date() - timedelta(days=DEMO_SESSIONS // 3)
-    generate_demo(engine, DEMO_SESSIONS, seed=0, patient_identifier=patient_id,
-                  start=datetime.combine(first_day, time(0), tzinfo=zone))
+    generate_demo(
+        engine,
+        DEMO_SESSIONS,
+        seed=0,
+        patient_identifier=patient_id,
+        start=datetime.combine(first_day, time(0), tzinfo=zone),
+    )
     return True

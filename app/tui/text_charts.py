@@ -27,8 +27,14 @@ def bar_row(values: Sequence[float | None], high: float) -> str:
     return "".join(out)
 
 
-def trajectory_plot(t_s: np.ndarray, targets_deg: np.ndarray, width: int = 72, height: int = 12,
-                    top_deg: float = 100.0, joints: Sequence[str] = ("mcp", "pip", "dip")) -> str:
+def trajectory_plot(
+    t_s: np.ndarray,
+    targets_deg: np.ndarray,
+    width: int = 72,
+    height: int = 12,
+    top_deg: float = 100.0,
+    joints: Sequence[str] = ("mcp", "pip", "dip"),
+) -> str:
     """The three joints' targets over time as letters on a grid (M, P, D; '*' where they meet).
 
     Each column is the mean over its share of the session; rows are degrees from 0 (bottom)

@@ -8,11 +8,12 @@ clinician as the actor.
 from __future__ import annotations
 
 import os
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
+from typing import ClassVar
 
 from textual.app import App
-from textual.binding import Binding
+from textual.binding import Binding, BindingType
 
 from app import exit_codes
 from app.tui.components.clinic import ClinicScreen
@@ -27,7 +28,7 @@ class TherapistApp(App):
     CSS_PATH = "components/therapist.tcss"
     TITLE = "exo-session · therapist"
     ENABLE_COMMAND_PALETTE = False
-    BINDINGS = [Binding("ctrl+q", "quit", "Quit", priority=True)]
+    BINDINGS: ClassVar[list[BindingType]] = [Binding("ctrl+q", "quit", "Quit", priority=True)]
 
     def __init__(self, settings: AppSettings, engine, now: Now, export_dir: Path) -> None:
         super().__init__()
@@ -50,10 +51,11 @@ class TherapistApp(App):
         self.switch_screen(ClinicScreen(handle))
 
 
-def make_therapist_app(settings: AppSettings, *, engine=None, now: Now | None = None,
-                       export_dir: Path | None = None) -> TherapistApp:
+def make_therapist_app(
+    settings: AppSettings, *, engine=None, now: Now | None = None, export_dir: Path | None = None
+) -> TherapistApp:
     """The therapist app on `settings`; tests inject the database, the time and the export folder."""
     from db import open_database
 
     engine = engine if engine is not None else open_database(settings.db)
-    return TherapistApp(settings, engine, now or (lambda: datetime.now(timezone.utc)), export_dir or Path.cwd())
+    return TherapistApp(settings, engine, now or (lambda: datetime.now(UTC)), export_dir or Path.cwd())

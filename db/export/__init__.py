@@ -7,7 +7,7 @@ an existing file is replaced only by a complete one, and never the record (db.re
 from __future__ import annotations
 
 from collections.abc import Callable
-from datetime import date, datetime, timezone
+from datetime import UTC, date, datetime
 from pathlib import Path
 
 from sqlalchemy import func, select
@@ -42,26 +42,44 @@ def _record_start(engine: Engine, identifier: str) -> datetime | None:
     """The earliest assignment start or session start of the patient (None for an empty record)."""
     patient = get_patient(engine, identifier)
     with record_session(engine) as orm:
-        firsts = [orm.scalar(select(func.min(Assignment.starts_at)).where(Assignment.patient_id == patient.id)),
-                  orm.scalar(select(func.min(TherapySession.started_at)).where(TherapySession.patient_id == patient.id))]
+        firsts = [
+            orm.scalar(select(func.min(Assignment.starts_at)).where(Assignment.patient_id == patient.id)),
+            orm.scalar(select(func.min(TherapySession.started_at)).where(TherapySession.patient_id == patient.id)),
+        ]
     known = [f for f in firsts if f is not None]
     return min(known) if known else None
 
 
 def gather(
-    engine: Engine, identifier: str, *, first: date | None = None, last: date | None = None, deidentify: bool = False,
-    with_samples: bool = False, now: datetime | None = None, progress: Callable[[int, int], None] | None = None,
+    engine: Engine,
+    identifier: str,
+    *,
+    first: date | None = None,
+    last: date | None = None,
+    deidentify: bool = False,
+    with_samples: bool = False,
+    now: datetime | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> ExportData:
     """The patient's record for the inclusive days [first, last] in the patient's zone (db.schedule.patient_zone)."""
-    now = now or datetime.now(timezone.utc)
+    now = now or datetime.now(UTC)
     start, end = export_range(first, last, _record_start(engine, identifier), now, patient_zone(engine, identifier))
-    return collect(engine, identifier, start, end, deidentify=deidentify, with_samples=with_samples, now=now,
-                   progress=progress)
+    return collect(
+        engine, identifier, start, end, deidentify=deidentify, with_samples=with_samples, now=now, progress=progress
+    )
 
 
 def export_patient(
-    engine: Engine, identifier: str, fmt: str, path: Path, *, first: date | None = None, last: date | None = None,
-    deidentify: bool = False, with_samples: bool = False, now: datetime | None = None,
+    engine: Engine,
+    identifier: str,
+    fmt: str,
+    path: Path,
+    *,
+    first: date | None = None,
+    last: date | None = None,
+    deidentify: bool = False,
+    with_samples: bool = False,
+    now: datetime | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> Path:
     """Write the patient's record for the inclusive days [first, last] (the patient's) to `path` in `fmt`.
@@ -76,8 +94,16 @@ def export_patient(
     writer = _writer(fmt)
     report = progress or (lambda done, total: None)
     report(0, 2)  # two halves: gathering the record, then writing the file
-    data = gather(engine, identifier, first=first, last=last, deidentify=deidentify, with_samples=with_samples,
-                  now=now, progress=lambda done, total: report(done, 2 * total))
+    data = gather(
+        engine,
+        identifier,
+        first=first,
+        last=last,
+        deidentify=deidentify,
+        with_samples=with_samples,
+        now=now,
+        progress=lambda done, total: report(done, 2 * total),
+    )
     report(1, 2)
     written = write_atomically(path, lambda out: writer(data, out), protected=protected)
     report(2, 2)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from datetime import date, datetime, timedelta, timezone
+from datetime import UTC, date, datetime, timedelta
 from typing import Any
 from zoneinfo import ZoneInfo
 
@@ -29,7 +29,14 @@ from db.audit import record_session
 from db.deidentify import date_shift, deidentified_content, protocol_pseudonyms, pseudonym, shifted_rule
 from db.errors import InvalidRecordError
 from db.models import (
-    Assignment, AuditEntry, ComfortReport, Patient, ProtocolVersion, SafetyEventRow, SampleChunk, StepResult,
+    Assignment,
+    AuditEntry,
+    ComfortReport,
+    Patient,
+    ProtocolVersion,
+    SafetyEventRow,
+    SampleChunk,
+    StepResult,
     TherapySession,
 )
 from db.progress import SessionProgress, patient_progress
@@ -52,8 +59,9 @@ class ExportData:
     progress: list[SessionProgress] = field(default_factory=list)
 
 
-def export_range(first: date | None, last: date | None, record_start: datetime | None, now: datetime,
-                 zone: ZoneInfo) -> tuple[datetime, datetime]:
+def export_range(
+    first: date | None, last: date | None, record_start: datetime | None, now: datetime, zone: ZoneInfo
+) -> tuple[datetime, datetime]:
     """[start, end) for the inclusive days --from and --to in the patient's zone.
 
     Defaults: from the record's first day (its first assignment or session), or the last day
@@ -85,7 +93,7 @@ class _Shifter:
         self.shift = shift
 
     def at(self, value: datetime | None) -> str | None:
-        return None if value is None else (value - self.shift).astimezone(timezone.utc).isoformat()
+        return None if value is None else (value - self.shift).astimezone(UTC).isoformat()
 
     def day(self, value: date | None) -> str | None:
         return None if value is None else (value - self.shift).isoformat()
@@ -108,16 +116,31 @@ class _Record:
     schedule: list[Occurrence]
 
 
-def collect(engine: Engine, identifier: str, start: datetime, end: datetime, *, deidentify: bool = False,
-            with_samples: bool = False, now: datetime | None = None, progress: Progress | None = None) -> ExportData:
+def collect(
+    engine: Engine,
+    identifier: str,
+    start: datetime,
+    end: datetime,
+    *,
+    deidentify: bool = False,
+    with_samples: bool = False,
+    now: datetime | None = None,
+    progress: Progress | None = None,
+) -> ExportData:
     """Gather the patient's record for sessions started in [start, end)."""
-    now = now or datetime.now(timezone.utc)
+    now = now or datetime.now(UTC)
     zone = patient_zone(engine, identifier)
     record = _gather(engine, identifier, start, end, deidentify, now, zone)
     shift = date_shift(identifier) if deidentify else timedelta(0)
     s = _Shifter(shift)
-    data = ExportData(pseudonym(identifier) if deidentify else identifier, start - shift, end - shift, deidentify,
-                      zone.key, progress=record.progress)
+    data = ExportData(
+        pseudonym(identifier) if deidentify else identifier,
+        start - shift,
+        end - shift,
+        deidentify,
+        zone.key,
+        progress=record.progress,
+    )
     by_id = {p.session_id: p for p in record.progress}
     t = data.tables
     t["patient"] = [_patient_row(record.patient, data.patient_identifier, deidentify, s)]
@@ -131,31 +154,60 @@ def collect(engine: Engine, identifier: str, start: datetime, end: datetime, *, 
     t["adherence"] = [_adherence_row(w, shift) for w in weekly_adherence(record.schedule)]
     t["audit_log"] = [_audit_row(a, s) for a in record.audit]
     session_ids = [row.id for row in record.sessions]
-    t["samples"] = [_sample_row(session_id, columns, k) for session_id, columns, count in
-                    _sample_chunks(engine, session_ids, progress) for k in range(count)] if with_samples else []
+    t["samples"] = (
+        [
+            _sample_row(session_id, columns, k)
+            for session_id, columns, count in _sample_chunks(engine, session_ids, progress)
+            for k in range(count)
+        ]
+        if with_samples
+        else []
+    )
     for name, rows in t.items():
         t[name] = [{k: _clean(v) for k, v in row.items()} for row in rows]
     return data
 
 
-def _gather(engine: Engine, identifier: str, start: datetime, end: datetime, deidentify: bool, now: datetime,
-            zone: ZoneInfo) -> _Record:
+def _gather(
+    engine: Engine, identifier: str, start: datetime, end: datetime, deidentify: bool, now: datetime, zone: ZoneInfo
+) -> _Record:
     """Every row the export needs, from the database: the audit log and pseudonyms only as asked."""
     patient = get_patient(engine, identifier)
-    in_range = (TherapySession.patient_id == patient.id, TherapySession.started_at >= start, TherapySession.started_at < end)
+    in_range = (
+        TherapySession.patient_id == patient.id,
+        TherapySession.started_at >= start,
+        TherapySession.started_at < end,
+    )
     with record_session(engine) as orm:
-        sessions = list(orm.scalars(
-            select(TherapySession).where(*in_range).order_by(TherapySession.started_at, TherapySession.id)))
-        assignments = list(orm.scalars(select(Assignment).where(Assignment.patient_id == patient.id).order_by(Assignment.id)))
+        sessions = list(
+            orm.scalars(select(TherapySession).where(*in_range).order_by(TherapySession.started_at, TherapySession.id))
+        )
+        assignments = list(
+            orm.scalars(select(Assignment).where(Assignment.patient_id == patient.id).order_by(Assignment.id))
+        )
         protocol_ids = sorted({a.protocol_version_id for a in assignments} | {r.protocol_version_id for r in sessions})
-        protocols = list(orm.scalars(select(ProtocolVersion).where(ProtocolVersion.id.in_(protocol_ids)).order_by(ProtocolVersion.id)))
+        protocols = list(
+            orm.scalars(
+                select(ProtocolVersion).where(ProtocolVersion.id.in_(protocol_ids)).order_by(ProtocolVersion.id)
+            )
+        )
         steps = _rows(orm, StepResult, in_range, (StepResult.session_id, StepResult.repetition, StepResult.step))
-        events = _rows(orm, SafetyEventRow, in_range, (SafetyEventRow.session_id, SafetyEventRow.t_s, SafetyEventRow.id))
+        events = _rows(
+            orm, SafetyEventRow, in_range, (SafetyEventRow.session_id, SafetyEventRow.t_s, SafetyEventRow.id)
+        )
         comfort = _rows(orm, ComfortReport, in_range, (ComfortReport.session_id,))
         audit = [] if deidentify else _audit_entries(orm, patient.id, assignments, sessions, comfort)
         pseudonyms = protocol_pseudonyms(orm, patient.id) if deidentify else {}
     return _Record(
-        patient, sessions, assignments, protocols, steps, events, comfort, audit, pseudonyms,
+        patient,
+        sessions,
+        assignments,
+        protocols,
+        steps,
+        events,
+        comfort,
+        audit,
+        pseudonyms,
         progress=patient_progress(engine, identifier, start, end, now).sessions,
         schedule=occurrences(engine, identifier, start, min(end, _end_of_today(now, zone)), now),
     )
@@ -173,55 +225,102 @@ def _patient_row(patient: Patient, shown_identifier: str, deidentify: bool, s: _
 
 
 def _assignment_row(a: Assignment, shift: timedelta, s: _Shifter) -> dict[str, Any]:
-    return {"id": a.id, "protocol_version_id": a.protocol_version_id, "rrule": shifted_rule(a.rrule, shift),
-            "timezone": a.timezone, "starts_at": s.at(a.starts_at), "ends_at": s.at(a.ends_at),
-            "created_at": s.at(a.created_at)}
+    return {
+        "id": a.id,
+        "protocol_version_id": a.protocol_version_id,
+        "rrule": shifted_rule(a.rrule, shift),
+        "timezone": a.timezone,
+        "starts_at": s.at(a.starts_at),
+        "ends_at": s.at(a.ends_at),
+        "created_at": s.at(a.created_at),
+    }
 
 
 def _step_row(r: Row) -> dict[str, Any]:
     return {
-        "session_id": r.session_id, "repetition": r.repetition, "step": r.step, "pose": r.pose,
-        **{f"target_{j}_deg": getattr(r, f"target_{j}_deg") for j in JOINTS}, "reached": r.reached,
-        "time_to_reach_s": r.time_to_reach_s, "max_overshoot_deg": r.max_overshoot_deg,
+        "session_id": r.session_id,
+        "repetition": r.repetition,
+        "step": r.step,
+        "pose": r.pose,
+        **{f"target_{j}_deg": getattr(r, f"target_{j}_deg") for j in JOINTS},
+        "reached": r.reached,
+        "time_to_reach_s": r.time_to_reach_s,
+        "max_overshoot_deg": r.max_overshoot_deg,
         "mean_error_deg": r.mean_error_deg,
     }
 
 
 def _event_row(e: Row) -> dict[str, Any]:
-    return {"session_id": e.session_id, "t_s": e.t_s, "reason": e.reason, "action": e.action, "message": e.message,
-            "values": _clean(e.values), "channel": e.channel, "joint": e.joint}
+    return {
+        "session_id": e.session_id,
+        "t_s": e.t_s,
+        "reason": e.reason,
+        "action": e.action,
+        "message": e.message,
+        "values": _clean(e.values),
+        "channel": e.channel,
+        "joint": e.joint,
+    }
 
 
 def _comfort_row(c: Row, deidentify: bool, s: _Shifter) -> dict[str, Any]:
-    return {"session_id": c.session_id, "pain": c.pain, "note": None if deidentify else c.note,
-            "reported_at": s.at(c.reported_at)}
+    return {
+        "session_id": c.session_id,
+        "pain": c.pain,
+        "note": None if deidentify else c.note,
+        "reported_at": s.at(c.reported_at),
+    }
 
 
 def _occurrence_row(o: Occurrence, s: _Shifter) -> dict[str, Any]:
-    return {"assignment_id": o.assignment_id, "due_at": s.at(o.due_at), "local_day": s.day(o.local_day),
-            "state": o.state, "session_id": o.session_id}
+    return {
+        "assignment_id": o.assignment_id,
+        "due_at": s.at(o.due_at),
+        "local_day": s.day(o.local_day),
+        "state": o.state,
+        "session_id": o.session_id,
+    }
 
 
 def _adherence_row(w: WeekAdherence, shift: timedelta) -> dict[str, Any]:
-    return {"iso_week": _shifted_week(w.iso_year, w.iso_week, shift), "scheduled": w.scheduled, "done": w.done,
-            "overdue": w.overdue, "adherence": w.ratio}
+    return {
+        "iso_week": _shifted_week(w.iso_year, w.iso_week, shift),
+        "scheduled": w.scheduled,
+        "done": w.done,
+        "overdue": w.overdue,
+        "adherence": w.ratio,
+    }
 
 
 def _audit_row(a: AuditEntry, s: _Shifter) -> dict[str, Any]:
-    return {"at": s.at(a.at), "actor": a.actor, "table": a.table_name, "row_id": a.row_id, "action": a.action,
-            "changes": _clean(a.changes)}
+    return {
+        "at": s.at(a.at),
+        "actor": a.actor,
+        "table": a.table_name,
+        "row_id": a.row_id,
+        "action": a.action,
+        "changes": _clean(a.changes),
+    }
 
 
 def _protocol_row(version: ProtocolVersion, shown_name: str | None, s: _Shifter) -> dict[str, Any]:
     """A stored protocol version; de-identified, under `shown_name`, without its description and
     without its content's hash, which would confirm a guess at the real name."""
-    row = {"id": version.id, "name": version.name, "version": version.version,
-           "content_sha256": version.content_sha256, "content": _clean(version.content),
-           "created_at": s.at(version.created_at)}
+    row = {
+        "id": version.id,
+        "name": version.name,
+        "version": version.version,
+        "content_sha256": version.content_sha256,
+        "content": _clean(version.content),
+        "created_at": s.at(version.created_at),
+    }
     if shown_name is None:
         return row
-    return row | {"name": shown_name, "content_sha256": None,
-                  "content": _clean(deidentified_content(version.content, shown_name))}
+    return row | {
+        "name": shown_name,
+        "content_sha256": None,
+        "content": _clean(deidentified_content(version.content, shown_name)),
+    }
 
 
 def _end_of_today(now: datetime, zone: ZoneInfo) -> datetime:
@@ -237,22 +336,37 @@ def _shifted_week(year: int, week: int, shift: timedelta) -> str:
 
 def _session_row(row: TherapySession, progress: SessionProgress, s: _Shifter) -> dict[str, Any]:
     return {
-        "id": row.id, "assignment_id": row.assignment_id, "protocol_version_id": row.protocol_version_id,
-        "scheduled_at": s.at(row.scheduled_at), "started_at": s.at(row.started_at), "ended_at": s.at(row.ended_at),
-        "status": row.status or "recording", "rig": row.rig, "controller": row.controller,
-        "controller_params": row.controller_params, "controlled_joints": ",".join(row.controlled_joints),
-        "software_version": row.software_version, "sample_count": row.sample_count, "recorded_s": row.recorded_s,
+        "id": row.id,
+        "assignment_id": row.assignment_id,
+        "protocol_version_id": row.protocol_version_id,
+        "scheduled_at": s.at(row.scheduled_at),
+        "started_at": s.at(row.started_at),
+        "ended_at": s.at(row.ended_at),
+        "status": row.status or "recording",
+        "rig": row.rig,
+        "controller": row.controller,
+        "controller_params": row.controller_params,
+        "controlled_joints": ",".join(row.controlled_joints),
+        "software_version": row.software_version,
+        "sample_count": row.sample_count,
+        "recorded_s": row.recorded_s,
         **{f"{j}_flexion_max_deg": progress.flexion_max_deg[j] for j in JOINTS},
         **{f"{j}_extension_min_deg": progress.extension_min_deg[j] for j in JOINTS},
-        "tam_deg": progress.tam_deg, "tracking_error_deg": row.tracking_error_deg,
-        "max_overshoot_deg": row.max_overshoot_deg, "pain": progress.pain,
+        "tam_deg": progress.tam_deg,
+        "tracking_error_deg": row.tracking_error_deg,
+        "max_overshoot_deg": row.max_overshoot_deg,
+        "pain": progress.pain,
     }
 
 
 def _rows(orm, model, in_range, order) -> list:
     """Plain rows (attribute access) of a per-session table for the sessions in range, in order."""
-    query = (select(*model.__table__.columns).join(TherapySession, TherapySession.id == model.session_id)
-             .where(*in_range).order_by(*order))
+    query = (
+        select(*model.__table__.columns)
+        .join(TherapySession, TherapySession.id == model.session_id)
+        .where(*in_range)
+        .order_by(*order)
+    )
     return orm.execute(query).all()
 
 
@@ -264,8 +378,9 @@ def _audit_entries(orm, patient_id, assignments, sessions, comfort) -> list[Audi
     return [row for row in rows if (row.table_name, row.row_id) in wanted]
 
 
-def _sample_chunks(engine: Engine, session_ids: list[int],
-                   progress: Progress | None) -> Iterator[tuple[int, Columns, int]]:
+def _sample_chunks(
+    engine: Engine, session_ids: list[int], progress: Progress | None
+) -> Iterator[tuple[int, Columns, int]]:
     """Each session's chunks decoded, in order: (session id, columns, sample count), session by session."""
     for n, session_id in enumerate(session_ids):
         if progress:
@@ -273,7 +388,9 @@ def _sample_chunks(engine: Engine, session_ids: list[int],
         with engine.connect() as connection:
             chunks = connection.execute(
                 select(SampleChunk.data, SampleChunk.channels, SampleChunk.sample_count, SampleChunk.t_start_s)
-                .where(SampleChunk.session_id == session_id).order_by(SampleChunk.seq)).all()
+                .where(SampleChunk.session_id == session_id)
+                .order_by(SampleChunk.seq)
+            ).all()
         for chunk in chunks:
             yield session_id, decode_chunk(*chunk), chunk.sample_count
 
@@ -294,11 +411,38 @@ TABLE_COLUMNS: dict[str, list[str]] = {
     "patient": ["identifier", "name", "birth_date", "affected_hand", "notes", "created_at"],
     "protocol_versions": ["id", "name", "version", "content_sha256", "content", "created_at"],
     "assignments": ["id", "protocol_version_id", "rrule", "timezone", "starts_at", "ends_at", "created_at"],
-    "sessions": ["id", "assignment_id", "protocol_version_id", "scheduled_at", "started_at", "ended_at", "status", "rig",
-                 "controller", "controller_params", "controlled_joints", "software_version", "sample_count",
-                 "recorded_s", *_JOINT_FIGURES, "tam_deg", "tracking_error_deg", "max_overshoot_deg", "pain"],
-    "step_results": ["session_id", "repetition", "step", "pose", *[f"target_{j}_deg" for j in JOINTS], "reached",
-                     "time_to_reach_s", "max_overshoot_deg", "mean_error_deg"],
+    "sessions": [
+        "id",
+        "assignment_id",
+        "protocol_version_id",
+        "scheduled_at",
+        "started_at",
+        "ended_at",
+        "status",
+        "rig",
+        "controller",
+        "controller_params",
+        "controlled_joints",
+        "software_version",
+        "sample_count",
+        "recorded_s",
+        *_JOINT_FIGURES,
+        "tam_deg",
+        "tracking_error_deg",
+        "max_overshoot_deg",
+        "pain",
+    ],
+    "step_results": [
+        "session_id",
+        "repetition",
+        "step",
+        "pose",
+        *[f"target_{j}_deg" for j in JOINTS],
+        "reached",
+        "time_to_reach_s",
+        "max_overshoot_deg",
+        "mean_error_deg",
+    ],
     "safety_events": ["session_id", "t_s", "reason", "action", "message", "values", "channel", "joint"],
     "comfort_reports": ["session_id", "pain", "note", "reported_at"],
     "schedule": ["assignment_id", "due_at", "local_day", "state", "session_id"],

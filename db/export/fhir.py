@@ -37,10 +37,18 @@ LOCAL_CODES = "urn:exo-session:observation"
 UCUM = "http://unitsofmeasure.org"
 LOINC = "http://loinc.org"
 CATEGORY = "http://terminology.hl7.org/CodeSystem/observation-category"
-JOINT_NAMES = {"mcp": "metacarpophalangeal (MCP)", "pip": "proximal interphalangeal (PIP)",
-               "dip": "distal interphalangeal (DIP)"}
-ENCOUNTER_STATUS = {"completed": "finished", "stopped": "finished", "tripped": "finished", "interrupted": "finished",
-                    "recording": "in-progress"}
+JOINT_NAMES = {
+    "mcp": "metacarpophalangeal (MCP)",
+    "pip": "proximal interphalangeal (PIP)",
+    "dip": "distal interphalangeal (DIP)",
+}
+ENCOUNTER_STATUS = {
+    "completed": "finished",
+    "stopped": "finished",
+    "tripped": "finished",
+    "interrupted": "finished",
+    "recording": "in-progress",
+}
 
 
 @dataclass(frozen=True)
@@ -71,9 +79,14 @@ def _local_code(code: str, text: str) -> CodeableConcept:
 def _observation(session: _Session, part: str, category: str, code: CodeableConcept, **values: Any) -> Observation:
     """A final Observation of the session, its id from the encounter and `part`."""
     return Observation(
-        id=_uuid(session.encounter_url, part), status="final", subject=Reference(reference=session.patient_url),
-        encounter=Reference(reference=session.encounter_url), effectiveDateTime=session.started_at,
-        category=[CodeableConcept(coding=[Coding(system=CATEGORY, code=category)])], code=code, **values,
+        id=_uuid(session.encounter_url, part),
+        status="final",
+        subject=Reference(reference=session.patient_url),
+        encounter=Reference(reference=session.encounter_url),
+        effectiveDateTime=session.started_at,
+        category=[CodeableConcept(coding=[Coding(system=CATEGORY, code=category)])],
+        code=code,
+        **values,
     )
 
 
@@ -82,13 +95,15 @@ def _patient(data: ExportData) -> Patient:
     return Patient(
         id=_uuid("patient", data.patient_identifier),
         identifier=[Identifier(system="urn:exo-session:patient", value=data.patient_identifier)],
-        name=[HumanName(text=row["name"])] if row["name"] else None, birthDate=row["birth_date"] or None,
+        name=[HumanName(text=row["name"])] if row["name"] else None,
+        birthDate=row["birth_date"] or None,
     )
 
 
 def _encounter(session: dict[str, Any], ids: _Session) -> Encounter:
     return Encounter(
-        id=ids.encounter_url.rsplit(":", 1)[1], status=ENCOUNTER_STATUS[session["status"]],
+        id=ids.encounter_url.rsplit(":", 1)[1],
+        status=ENCOUNTER_STATUS[session["status"]],
         class_fhir=Coding(system="http://terminology.hl7.org/CodeSystem/v3-ActCode", code="HH", display="home health"),
         type=[CodeableConcept(text="Tendon-glide exercise with a soft hand exoskeleton")],
         subject=Reference(reference=ids.patient_url),
@@ -105,37 +120,54 @@ def _joint_observations(session: dict[str, Any], ids: _Session, hand: str | None
         if flexion is None or extension is None:
             continue
         name = JOINT_NAMES[joint]
-        observations.append(_observation(
-            ids, joint, "exam",
-            _local_code(f"{joint}-active-range-of-motion",
-                        f"Active range of motion of the {name} joint, measured by the exoskeleton"),
-            bodySite=CodeableConcept(text=f"{name} joint" + (f", {hand} hand" if hand else "")),
-            component=[
-                ObservationComponent(code=_local_code("maximum-flexion", "Maximum flexion"),
-                                     valueQuantity=_degrees(flexion)),
-                ObservationComponent(
-                    code=_local_code("maximum-extension", "Maximum extension (negative: hyperextension)"),
-                    valueQuantity=_degrees(extension)),
-            ],
-        ))
+        observations.append(
+            _observation(
+                ids,
+                joint,
+                "exam",
+                _local_code(
+                    f"{joint}-active-range-of-motion",
+                    f"Active range of motion of the {name} joint, measured by the exoskeleton",
+                ),
+                bodySite=CodeableConcept(text=f"{name} joint" + (f", {hand} hand" if hand else "")),
+                component=[
+                    ObservationComponent(
+                        code=_local_code("maximum-flexion", "Maximum flexion"), valueQuantity=_degrees(flexion)
+                    ),
+                    ObservationComponent(
+                        code=_local_code("maximum-extension", "Maximum extension (negative: hyperextension)"),
+                        valueQuantity=_degrees(extension),
+                    ),
+                ],
+            )
+        )
     return observations
 
 
 def _tam_observation(session: dict[str, Any], ids: _Session) -> list[Observation]:
     if session["tam_deg"] is None:
         return []
-    code = _local_code("total-active-motion",
-                       "Total active motion (ASSH): MCP + PIP + DIP flexion minus extension deficits")
+    code = _local_code(
+        "total-active-motion", "Total active motion (ASSH): MCP + PIP + DIP flexion minus extension deficits"
+    )
     return [_observation(ids, "tam", "exam", code, valueQuantity=_degrees(session["tam_deg"]))]
 
 
 def _pain_observation(session: dict[str, Any], ids: _Session, note: str | None) -> list[Observation]:
     if session["pain"] is None:
         return []
-    code = CodeableConcept(coding=[Coding(system=LOINC, code="72514-3",
-                                          display="Pain severity - 0-10 verbal numeric rating [Score] - Reported")])
-    return [_observation(ids, "pain", "survey", code, valueInteger=session["pain"],
-                         note=[Annotation(text=note)] if note else None)]
+    code = CodeableConcept(
+        coding=[
+            Coding(
+                system=LOINC, code="72514-3", display="Pain severity - 0-10 verbal numeric rating [Score] - Reported"
+            )
+        ]
+    )
+    return [
+        _observation(
+            ids, "pain", "survey", code, valueInteger=session["pain"], note=[Annotation(text=note)] if note else None
+        )
+    ]
 
 
 def build_bundle(data: ExportData) -> Bundle:
@@ -147,12 +179,20 @@ def build_bundle(data: ExportData) -> Bundle:
     hand = data.tables["patient"][0]["affected_hand"]
     notes = {c["session_id"]: c["note"] for c in data.tables["comfort_reports"]}
     for session in data.tables["sessions"]:
-        ids = _Session(f"urn:uuid:{patient.id}", _urn("patient", data.patient_identifier, "session", session["id"]),
-                       session["started_at"])
-        resources += [_encounter(session, ids), *_joint_observations(session, ids, hand),
-                      *_tam_observation(session, ids), *_pain_observation(session, ids, notes.get(session["id"]))]
+        ids = _Session(
+            f"urn:uuid:{patient.id}",
+            _urn("patient", data.patient_identifier, "session", session["id"]),
+            session["started_at"],
+        )
+        resources += [
+            _encounter(session, ids),
+            *_joint_observations(session, ids, hand),
+            *_tam_observation(session, ids),
+            *_pain_observation(session, ids, notes.get(session["id"])),
+        ]
     return Bundle(
-        id=_uuid("bundle", data.patient_identifier, data.start.isoformat(), data.end.isoformat()), type="collection",
+        id=_uuid("bundle", data.patient_identifier, data.start.isoformat(), data.end.isoformat()),
+        type="collection",
         entry=[BundleEntry(fullUrl=f"urn:uuid:{resource.id}", resource=resource) for resource in resources],
     )
 
@@ -166,5 +206,9 @@ def _iso(value: Any) -> str:
 
 def write_fhir(data: ExportData, out: BinaryIO) -> None:
     document = build_bundle(data).model_dump(mode="python")
-    out.write(json.dumps(document, sort_keys=True, indent=1, ensure_ascii=False, allow_nan=False, default=_iso)
-              .encode("utf-8") + b"\n")
+    out.write(
+        json.dumps(document, sort_keys=True, indent=1, ensure_ascii=False, allow_nan=False, default=_iso).encode(
+            "utf-8"
+        )
+        + b"\n"
+    )

@@ -17,16 +17,16 @@ from zoneinfo import ZoneInfo
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.dates as mdates  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
-from matplotlib.colors import ListedColormap  # noqa: E402
-from matplotlib.patches import Patch  # noqa: E402
+import matplotlib.dates as mdates
+import matplotlib.pyplot as plt
+from matplotlib.backends.backend_pdf import PdfPages
+from matplotlib.colors import ListedColormap
+from matplotlib.patches import Patch
 
-from db.export.collect import ExportData  # noqa: E402
-from db.progress import PERIOD_END_SESSIONS, TAM_NORM_DEG, period_change  # noqa: E402
-from db.schedule_rules import first_occurrence  # noqa: E402
-from protocols.records import JOINTS  # noqa: E402
+from db.export.collect import ExportData
+from db.progress import PERIOD_END_SESSIONS, TAM_NORM_DEG, period_change
+from db.schedule_rules import first_occurrence
+from protocols.records import JOINTS
 
 A4 = (8.27, 11.69)
 JOINT_TITLES = {"mcp": "MCP (knuckle)", "pip": "PIP (middle joint)", "dip": "DIP (fingertip joint)"}
@@ -72,16 +72,24 @@ def _weekly(sessions: list[dict], key: str, zone: ZoneInfo) -> tuple[list[dateti
             continue
         at = _local(s["started_at"], zone)
         weeks[at.date() - timedelta(days=at.weekday())].append((at, s[key]))
-    points = [(week[0][0] + (week[-1][0] - week[0][0]) / 2, median(v for _, v in week))
-              for _, week in sorted(weeks.items())]
+    points = [
+        (week[0][0] + (week[-1][0] - week[0][0]) / 2, median(v for _, v in week)) for _, week in sorted(weeks.items())
+    ]
     return [at for at, _ in points], [value for _, value in points]
 
 
 def _first_scheduled(data: ExportData, zone: ZoneInfo) -> str:
     """When the first session of the period is (or was) due, for a record with none yet."""
-    times = [first_occurrence(a["rrule"], datetime.fromisoformat(a["starts_at"]),
-                              datetime.fromisoformat(a["ends_at"]) if a["ends_at"] else None, a["timezone"], data.start)
-             for a in data.tables["assignments"]]
+    times = [
+        first_occurrence(
+            a["rrule"],
+            datetime.fromisoformat(a["starts_at"]),
+            datetime.fromisoformat(a["ends_at"]) if a["ends_at"] else None,
+            a["timezone"],
+            data.start,
+        )
+        for a in data.tables["assignments"]
+    ]
     times = [t for t in times if t is not None]
     return min(times).astimezone(zone).strftime("%a %Y-%m-%d %H:%M") if times else "nothing scheduled"
 
@@ -99,7 +107,10 @@ def _summary_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
         ("Identifier", patient["identifier"]),
         ("Birth date", patient["birth_date"] or "—"),
         ("Affected hand", patient["affected_hand"] or "—"),
-        ("Period", f"{first_day.isoformat()} to {last_day.isoformat()}" + (" (dates shifted)" if data.deidentified else "")),
+        (
+            "Period",
+            f"{first_day.isoformat()} to {last_day.isoformat()}" + (" (dates shifted)" if data.deidentified else ""),
+        ),
         ("Protocols", ", ".join(f"{p['name']} v{p['version']}" for p in data.tables["protocol_versions"]) or "—"),
         ("Days and times in", f"{zone.key} (the patient's time zone)"),
     ]
@@ -114,11 +125,22 @@ def _summary_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
     y -= 0.02
     fig.text(0.08, y, "Sessions and adherence", fontsize=14, weight="bold")
     y -= 0.032
-    status_text = ", ".join(f"{statuses[k]} {k}" for k in ("completed", "stopped", "tripped", "interrupted", "recording") if statuses[k])
+    status_text = ", ".join(
+        f"{statuses[k]} {k}" for k in ("completed", "stopped", "tripped", "interrupted", "recording") if statuses[k]
+    )
     for label, value in [
-        ("Sessions", f"{len(sessions)} ({status_text})" if sessions else
-         f"none recorded yet; first scheduled: {_first_scheduled(data, zone)}"),
-        ("Adherence", f"{done} of the {decided} sessions due so far done ({100 * done / decided:.0f} %)" if decided else "no session due yet"),
+        (
+            "Sessions",
+            f"{len(sessions)} ({status_text})"
+            if sessions
+            else f"none recorded yet; first scheduled: {_first_scheduled(data, zone)}",
+        ),
+        (
+            "Adherence",
+            f"{done} of the {decided} sessions due so far done ({100 * done / decided:.0f} %)"
+            if decided
+            else "no session due yet",
+        ),
         ("Safety events", _event_summary(data.tables["safety_events"])),
     ]:
         fig.text(0.08, y, label, fontsize=11, color="0.35")
@@ -127,16 +149,36 @@ def _summary_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
     y -= 0.02
     fig.text(0.08, y, "Range of motion: start of the period → end of the period", fontsize=14, weight="bold")
     y -= 0.02
-    fig.text(0.08, y, f"Start: the median of the period's first {PERIOD_END_SESSIONS} completed sessions; end: of its last "
-             f"{PERIOD_END_SESSIONS} (half of them when\nthere are fewer than {2 * PERIOD_END_SESSIONS}). "
-             "From the exoskeleton's sensors; 0° is straight.", fontsize=9, color="0.35", va="top")
-    rows = [[label, _fmt(c.start, unit, digits), _fmt(c.end, unit, digits), _change(c.start, c.end, unit, digits)]
-            for label, c, unit, digits in _period_rows(data)]
-    _table(fig, (0.08, y - 0.05 - 0.026 * (len(rows) + 1), 0.84, 0.026 * (len(rows) + 1)), rows,
-           ["", "start", "end", "change"], [0.52, 0.16, 0.16, 0.16], fontsize=10)
-    fig.text(0.08, 0.04, "TAM: total active motion (American Society for Surgery of the Hand): the sum of MCP, PIP\n"
-             "and DIP flexion minus their extension deficits. Definitions: docs/record.md of exo-session.",
-             fontsize=8, color="0.4")
+    fig.text(
+        0.08,
+        y,
+        f"Start: the median of the period's first {PERIOD_END_SESSIONS} completed sessions; end: of its last "
+        f"{PERIOD_END_SESSIONS} (half of them when\nthere are fewer than {2 * PERIOD_END_SESSIONS}). "
+        "From the exoskeleton's sensors; 0° is straight.",
+        fontsize=9,
+        color="0.35",
+        va="top",
+    )
+    rows = [
+        [label, _fmt(c.start, unit, digits), _fmt(c.end, unit, digits), _change(c.start, c.end, unit, digits)]
+        for label, c, unit, digits in _period_rows(data)
+    ]
+    _table(
+        fig,
+        (0.08, y - 0.05 - 0.026 * (len(rows) + 1), 0.84, 0.026 * (len(rows) + 1)),
+        rows,
+        ["", "start", "end", "change"],
+        [0.52, 0.16, 0.16, 0.16],
+        fontsize=10,
+    )
+    fig.text(
+        0.08,
+        0.04,
+        "TAM: total active motion (American Society for Surgery of the Hand): the sum of MCP, PIP\n"
+        "and DIP flexion minus their extension deficits. Definitions: docs/record.md of exo-session.",
+        fontsize=8,
+        color="0.4",
+    )
     return fig
 
 
@@ -144,10 +186,18 @@ def _period_rows(data: ExportData):
     """(label, PeriodChange, unit, digits) of each figure in the summary table."""
     sessions = data.progress
     for joint in JOINTS:
-        yield (f"{joint.upper()} flexion (largest angle)",
-               period_change(sessions, lambda s, j=joint: s.flexion_max_deg[j]), "°", 0)
-        yield (f"{joint.upper()} extension deficit (0° = straight)",
-               period_change(sessions, lambda s, j=joint: s.extension_deficit_deg[j]), "°", 0)
+        yield (
+            f"{joint.upper()} flexion (largest angle)",
+            period_change(sessions, lambda s, j=joint: s.flexion_max_deg[j]),
+            "°",
+            0,
+        )
+        yield (
+            f"{joint.upper()} extension deficit (0° = straight)",
+            period_change(sessions, lambda s, j=joint: s.extension_deficit_deg[j]),
+            "°",
+            0,
+        )
     yield "TAM (ASSH norm 260°)", period_change(sessions, lambda s: s.tam_deg), "°", 0
     yield ("Tracking error (mean |measured − target|)", period_change(sessions, lambda s: s.tracking_error_deg), "°", 1)
     yield "Pain (0 none – 10 worst)", period_change(sessions, lambda s: s.pain), "", 0
@@ -168,8 +218,10 @@ def _blank(ax, message: str) -> None:
 
 def _trends_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
     sessions = data.tables["sessions"]
-    title = ("Range of motion per session (dots) and weekly median (lines)\n"
-             "0° is straight; above 0 the joint is bent, below 0 hyperextended")
+    title = (
+        "Range of motion per session (dots) and weekly median (lines)\n"
+        "0° is straight; above 0 the joint is bent, below 0 hyperextended"
+    )
     if not sessions:
         fig = plt.figure(figsize=A4)
         fig.suptitle(title, fontsize=13, weight="bold")
@@ -178,10 +230,12 @@ def _trends_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
     fig, axes = plt.subplots(4, 1, figsize=A4, sharex=True, constrained_layout=True)
     fig.suptitle(title, fontsize=13, weight="bold")
     times = [_local(s["started_at"], zone) for s in sessions]
-    for ax, joint in zip(axes, JOINTS):
-        for key, colour, label in ((f"{joint}_flexion_max_deg", "tab:blue", "maximum flexion"),
-                                   (f"{joint}_extension_min_deg", "tab:orange", "maximum extension (lowest angle)")):
-            points = [(t, s[key]) for t, s in zip(times, sessions) if s[key] is not None]
+    for ax, joint in zip(axes[: len(JOINTS)], JOINTS, strict=True):  # the last axes is TAM's
+        for key, colour, label in (
+            (f"{joint}_flexion_max_deg", "tab:blue", "maximum flexion"),
+            (f"{joint}_extension_min_deg", "tab:orange", "maximum extension (lowest angle)"),
+        ):
+            points = [(t, s[key]) for t, s in zip(times, sessions, strict=True) if s[key] is not None]
             if points:
                 ax.plot([p[0] for p in points], [p[1] for p in points], "o", ms=2.5, color=colour, alpha=0.35)
             weeks, values = _weekly(sessions, key, zone)
@@ -192,7 +246,7 @@ def _trends_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
         ax.grid(True, alpha=0.3)
         ax.legend(loc="center right", fontsize=8)
     ax = axes[3]
-    points = [(t, s["tam_deg"]) for t, s in zip(times, sessions) if s["tam_deg"] is not None]
+    points = [(t, s["tam_deg"]) for t, s in zip(times, sessions, strict=True) if s["tam_deg"] is not None]
     if points:
         ax.plot([p[0] for p in points], [p[1] for p in points], "o", ms=2.5, color="tab:green", alpha=0.35)
     weeks, values = _weekly(sessions, "tam_deg", zone)
@@ -230,12 +284,22 @@ def _adherence_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
         calendar.imshow(grid, aspect="auto", cmap=colours, vmin=0, vmax=4, interpolation="nearest")
         calendar.set_yticks(range(7), ["Mon", "Tue", "Wed", "Thu", "Fri", "Sat", "Sun"])
         step = max(1, weeks // 12)
-        calendar.set_xticks(range(0, weeks, step),
-                            [(first + timedelta(weeks=w)).strftime("%d %b\n%Y") for w in range(0, weeks, step)], fontsize=8)
-        calendar.set_title("Scheduled sessions done per day (white: no session due, or the day is not over)",
-                           loc="left", fontsize=11)
-        calendar.legend(handles=[Patch(color=c, label=label) for c, label in zip(CALENDAR_COLOURS, CALENDAR_LABELS)],
-                        loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=4, fontsize=9, frameon=False)
+        calendar.set_xticks(
+            range(0, weeks, step),
+            [(first + timedelta(weeks=w)).strftime("%d %b\n%Y") for w in range(0, weeks, step)],
+            fontsize=8,
+        )
+        calendar.set_title(
+            "Scheduled sessions done per day (white: no session due, or the day is not over)", loc="left", fontsize=11
+        )
+        calendar.legend(
+            handles=[Patch(color=c, label=label) for c, label in zip(CALENDAR_COLOURS, CALENDAR_LABELS, strict=True)],
+            loc="upper center",
+            bbox_to_anchor=(0.5, -0.12),
+            ncol=4,
+            fontsize=9,
+            frameon=False,
+        )
     else:
         _blank(calendar, "No schedule in this period")
     weekly = fig.add_axes((0.1, 0.29, 0.85, 0.16))
@@ -250,7 +314,9 @@ def _adherence_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
                 weekly.text(n, 4, "none due\nyet", ha="center", fontsize=6, color="0.4")
         weekly.set_xlim(-0.6, len(rows) - 0.4)
         step = max(1, len(rows) // 12)
-        weekly.set_xticks(range(0, len(rows), step), [r["iso_week"].replace("-", "\n") for r in rows][::step], fontsize=7)
+        weekly.set_xticks(
+            range(0, len(rows), step), [r["iso_week"].replace("-", "\n") for r in rows][::step], fontsize=7
+        )
         weekly.set_ylim(0, 105)
         weekly.set_ylabel("% done")
         weekly.grid(True, axis="y", alpha=0.3)
@@ -277,31 +343,59 @@ def _event_pages(data: ExportData, zone: ZoneInfo) -> Iterator[plt.Figure]:
     events = data.tables["safety_events"]
     started = {s["id"]: s["started_at"] for s in data.tables["sessions"]}
     counts = Counter((e["reason"], e["action"]) for e in events)
-    rows = [[(_local(started[e["session_id"]], zone) + timedelta(seconds=e["t_s"])).strftime("%Y-%m-%d %H:%M"),
-             str(e["session_id"]), e["reason"], e["action"], _wrap(e["message"], 80)]
-            for e in events if e["action"] != "warn"]
+    rows = [
+        [
+            (_local(started[e["session_id"]], zone) + timedelta(seconds=e["t_s"])).strftime("%Y-%m-%d %H:%M"),
+            str(e["session_id"]),
+            e["reason"],
+            e["action"],
+            _wrap(e["message"], 80),
+        ]
+        for e in events
+        if e["action"] != "warn"
+    ]
     shown = 0
     for number in range(MAX_EVENT_PAGES):
         fig = plt.figure(figsize=A4)
-        fig.text(0.06, 0.95, "Safety events" + (f" (continued, page {number + 1})" if number else ""), fontsize=14, weight="bold")
+        fig.text(
+            0.06,
+            0.95,
+            "Safety events" + (f" (continued, page {number + 1})" if number else ""),
+            fontsize=14,
+            weight="bold",
+        )
         y = 0.91
         if number == 0:
             fig.text(0.06, y, "All events by check and action:", fontsize=10)
             y -= 0.022
-            for (reason, action), count in sorted(counts.items(), key=lambda item: (-item[1], item[0])) or [(("none", ""), 0)]:
-                fig.text(0.08, y, f"{count:5d} × {reason} → {action}" if count else "none", fontsize=9, family="monospace")
+            for (reason, action), count in sorted(counts.items(), key=lambda item: (-item[1], item[0])) or [
+                (("none", ""), 0)
+            ]:
+                fig.text(
+                    0.08, y, f"{count:5d} × {reason} → {action}" if count else "none", fontsize=9, family="monospace"
+                )
                 y -= 0.018
             y -= 0.015
-            fig.text(0.06, y, "Events that held, released or disabled the exoskeleton (warnings are counted above only):",
-                     fontsize=10)
+            fig.text(
+                0.06,
+                y,
+                "Events that held, released or disabled the exoskeleton (warnings are counted above only):",
+                fontsize=10,
+            )
             y -= 0.015
         capacity = int((y - 0.06) / EVENT_ROW_HEIGHT) - 1
-        page = rows[shown:shown + capacity]
+        page = rows[shown : shown + capacity]
         shown += len(page)
         if page:
             height = EVENT_ROW_HEIGHT * (len(page) + 1)
-            _table(fig, (0.06, y - height, 0.9, height), page, ["time", "session", "check", "action", "what happened"],
-                   [0.15, 0.07, 0.13, 0.07, 0.58], fontsize=7)
+            _table(
+                fig,
+                (0.06, y - height, 0.9, height),
+                page,
+                ["time", "session", "check", "action", "what happened"],
+                [0.15, 0.07, 0.13, 0.07, 0.58],
+                fontsize=7,
+            )
         elif number == 0:
             fig.text(0.08, y - 0.02, "none", fontsize=9)
         last = shown >= len(rows) or number == MAX_EVENT_PAGES - 1
@@ -339,8 +433,12 @@ def report_pages(data: ExportData) -> Iterator[plt.Figure]:
 
 
 def write_report(data: ExportData, out: BinaryIO) -> None:
-    metadata: dict[str, Any] = {"Title": "Tendon-glide therapy report", "Creator": "exo-session",
-                                "CreationDate": None, "ModDate": None}
+    metadata: dict[str, Any] = {
+        "Title": "Tendon-glide therapy report",
+        "Creator": "exo-session",
+        "CreationDate": None,
+        "ModDate": None,
+    }
     with PdfPages(out, metadata=metadata) as pdf:
         for fig in report_pages(data):
             pdf.savefig(fig)

@@ -51,8 +51,13 @@ def write_csv_zip(data: ExportData, out: BinaryIO) -> None:
 
 def write_json(data: ExportData, out: BinaryIO) -> None:
     document = {
-        "format": FORMAT_NAME, "format_version": FORMAT_VERSION, "deidentified": data.deidentified,
-        "from": data.start.isoformat(), "to": data.end.isoformat(), "timezone": data.timezone, **data.tables,
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "deidentified": data.deidentified,
+        "from": data.start.isoformat(),
+        "to": data.end.isoformat(),
+        "timezone": data.timezone,
+        **data.tables,
     }
     text = json.dumps(document, sort_keys=True, indent=1, ensure_ascii=False, allow_nan=False)
     out.write(text.encode("utf-8") + b"\n")

@@ -7,13 +7,13 @@ from exo_driver.controllers.mrac import MRAC_EXPERIMENT_GAINS, MRAC_SIMULATION_G
 from exo_driver.controllers.pi import PIController
 
 __all__ = [
+    "MRAC_EXPERIMENT_GAINS",
+    "MRAC_SIMULATION_GAINS",
     "ChannelModel",
     "Controller",
     "HybridController",
     "HybridGains",
     "MRACController",
     "MRACGains",
-    "MRAC_EXPERIMENT_GAINS",
-    "MRAC_SIMULATION_GAINS",
     "PIController",
 ]

@@ -47,7 +47,9 @@ class ChannelModel:
         if not 0 <= self.boost_duty < 1:
             raise ValueError(f"boost duty must be in [0, 1), got {self.boost_duty}")
         if not self.elastic_pressure_pa_per_strain >= 0:
-            raise ValueError(f"elastic pressure must be >= 0 Pa per unit strain, got {self.elastic_pressure_pa_per_strain}")
+            raise ValueError(
+                f"elastic pressure must be >= 0 Pa per unit strain, got {self.elastic_pressure_pa_per_strain}"
+            )
         if not self.load_n >= 0:
             raise ValueError(f"nominal load must be >= 0 N, got {self.load_n}")
 
@@ -68,7 +70,9 @@ class ChannelModel:
         slope = fam.volume_slope(strain)
         screw_m_per_rad = p.lead_m_per_rev / (2.0 * math.pi)
         shaft_speed_per_rate = slope / (p.syringe_area_m2 * screw_m_per_rad)
-        volts_per_speed = p.back_emf_v_s_per_rad + p.resistance_ohm * p.damping_nm_s_per_rad / p.torque_constant_nm_per_a
+        volts_per_speed = (
+            p.back_emf_v_s_per_rad + p.resistance_ohm * p.damping_nm_s_per_rad / p.torque_constant_nm_per_a
+        )
         pressure = self.elastic_pressure_pa_per_strain * strain + self.load_n * fam.geometry.length_m / slope
         torque = pressure * p.load_torque_per_pa
         duty_per_rate = volts_per_speed * shaft_speed_per_rate / p.supply_v

@@ -12,8 +12,23 @@ from typing import Protocol
 
 from exo_driver.real_rig import wire
 from exo_driver.real_rig.wire import (
-    ChannelLimits, Command, Configure, Configured, EmergencyStop, FactoryAnswer, FactoryCalibration, Fault, FaultCode,
-    FrameDecoder, Hello, HelloReply, ReadFactoryCalibration, Release, Status, Telemetry, WriteFactoryCalibration,
+    ChannelLimits,
+    Command,
+    Configure,
+    Configured,
+    EmergencyStop,
+    FactoryAnswer,
+    FactoryCalibration,
+    Fault,
+    FaultCode,
+    FrameDecoder,
+    Hello,
+    HelloReply,
+    ReadFactoryCalibration,
+    Release,
+    Status,
+    Telemetry,
+    WriteFactoryCalibration,
 )
 
 FW_MAX_PRESSURE_COUNTS = 3450  # ~300 kPa: the firmware backstop above the host's 250 kPa reverse-on-load
@@ -39,7 +54,9 @@ _PLUNGER_FAULT, _PRESSURE_FAULT = 1, 2
 
 
 def default_config() -> Configure:
-    limits = ChannelLimits(FW_MAX_PRESSURE_COUNTS, FW_PLUNGER_MIN_COUNTS, FW_PLUNGER_MAX_COUNTS, DEFAULT_TOUCH_THRESHOLD)
+    limits = ChannelLimits(
+        FW_MAX_PRESSURE_COUNTS, FW_PLUNGER_MIN_COUNTS, FW_PLUNGER_MAX_COUNTS, DEFAULT_TOUCH_THRESHOLD
+    )
     return Configure(DEFAULT_TELEMETRY_HZ, 3, FW_WATCHDOG_MS, DEFAULT_LINK_LOSS_RELEASE_MS, (limits, limits))
 
 
@@ -191,9 +208,8 @@ class EmulatedFirmware:
         elif isinstance(message, ReadFactoryCalibration):
             if self.session_open:
                 self._reply_factory(FactoryAnswer.READ)
-        elif isinstance(message, WriteFactoryCalibration):
-            if self.session_open:
-                self._write_factory(message.record)
+        elif isinstance(message, WriteFactoryCalibration) and self.session_open:
+            self._write_factory(message.record)
 
     def _reply_factory(self, answer: FactoryAnswer) -> None:
         record = self.storage.read() if self.storage is not None else None
@@ -223,17 +239,25 @@ class EmulatedFirmware:
 
     def _configure(self, requested: Configure) -> None:
         limits = tuple(
-            replace(l, max_pressure_counts=min(l.max_pressure_counts, FW_MAX_PRESSURE_COUNTS),
-                    plunger_min_counts=max(l.plunger_min_counts, FW_PLUNGER_MIN_COUNTS),
-                    plunger_max_counts=min(l.plunger_max_counts, FW_PLUNGER_MAX_COUNTS))
-            for l in requested.limits
+            replace(
+                limit,
+                max_pressure_counts=min(limit.max_pressure_counts, FW_MAX_PRESSURE_COUNTS),
+                plunger_min_counts=max(limit.plunger_min_counts, FW_PLUNGER_MIN_COUNTS),
+                plunger_max_counts=min(limit.plunger_max_counts, FW_PLUNGER_MAX_COUNTS),
+            )
+            for limit in requested.limits
         )
-        for ch, l in enumerate(limits):
-            if l.plunger_min_counts >= l.plunger_max_counts:
-                self._fault(FaultCode.CONFIG_REFUSED, ch, l.plunger_min_counts, l.plunger_max_counts)
+        for ch, limit in enumerate(limits):
+            if limit.plunger_min_counts >= limit.plunger_max_counts:
+                self._fault(FaultCode.CONFIG_REFUSED, ch, limit.plunger_min_counts, limit.plunger_max_counts)
                 return
-        self.config = Configure(requested.telemetry_rate_hz, requested.enabled_channels,
-                                min(requested.watchdog_ms, FW_WATCHDOG_MS), requested.link_loss_release_ms, limits)
+        self.config = Configure(
+            requested.telemetry_rate_hz,
+            requested.enabled_channels,
+            min(requested.watchdog_ms, FW_WATCHDOG_MS),
+            requested.link_loss_release_ms,
+            limits,
+        )
         c = self.config
         self._send(Configured(c.telemetry_rate_hz, c.enabled_channels, c.watchdog_ms, c.link_loss_release_ms, c.limits))
 
@@ -282,9 +306,12 @@ class EmulatedFirmware:
         pending = None
         for ch in range(2):
             limits = self.config.limits[ch]
-            finished = (not self._channel_enabled(ch) or faults[ch] != 0
-                        or inputs.touch[ch] >= limits.touch_threshold_counts
-                        or inputs.plunger[ch] <= limits.plunger_min_counts)
+            finished = (
+                not self._channel_enabled(ch)
+                or faults[ch] != 0
+                or inputs.touch[ch] >= limits.touch_threshold_counts
+                or inputs.plunger[ch] <= limits.plunger_min_counts
+            )
             done.append(finished)
             if not finished and pending is None:
                 pending = ch
@@ -367,7 +394,11 @@ class EmulatedFirmware:
             if rising & wire.PRESSURE_LIMIT[ch]:
                 self._fault(FaultCode.PRESSURE_LIMIT, ch, inputs.pressure[ch], limits.max_pressure_counts)
             if rising & wire.END_STOP[ch]:
-                stop = limits.plunger_max_counts if inputs.plunger[ch] >= limits.plunger_max_counts else limits.plunger_min_counts
+                stop = (
+                    limits.plunger_max_counts
+                    if inputs.plunger[ch] >= limits.plunger_max_counts
+                    else limits.plunger_min_counts
+                )
                 self._fault(FaultCode.END_STOP, ch, inputs.plunger[ch], stop)
             new_faults = faults[ch] & ~self.previous_sensor_faults[ch]
             if new_faults & _PLUNGER_FAULT:
@@ -380,11 +411,23 @@ class EmulatedFirmware:
         outputs = Outputs((duties[0], duties[1]), (enables[0], enables[1]))
         # On a fixed grid of the configured rate, at the tick nearest each grid point (node.c says why).
         interval = 1_000_000 // self.config.telemetry_rate_hz
-        if self.session_open and (not self.telemetry_started
-                                  or _since(now, self.last_telemetry_us) + period_us // 2 >= interval):
+        if self.session_open and (
+            not self.telemetry_started or _since(now, self.last_telemetry_us) + period_us // 2 >= interval
+        ):
             resync = not self.telemetry_started or _since(now, self.last_telemetry_us) >= 2 * interval
-            self._send(Telemetry(now, self.last_command_seq, inputs.plunger, inputs.pressure, inputs.touch, inputs.flex,
-                                 int(status), outputs.duty, min(self.rx.rejected_total, 0xFFFF)))
+            self._send(
+                Telemetry(
+                    now,
+                    self.last_command_seq,
+                    inputs.plunger,
+                    inputs.pressure,
+                    inputs.touch,
+                    inputs.flex,
+                    int(status),
+                    outputs.duty,
+                    min(self.rx.rejected_total, 0xFFFF),
+                )
+            )
             self.telemetry_started = True
             self.last_telemetry_us = now if resync else (self.last_telemetry_us + interval) & _U32
         return outputs

@@ -11,6 +11,7 @@ so a host without a calibration of its own can run a session on it.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 import threading
@@ -19,16 +20,22 @@ import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from exo_driver.emulator.emulated_firmware import EmulatedFirmware, Inputs, MemoryStorage, Outputs, drive_duty
 from exo_driver.real_rig import wire
 from exo_driver.real_rig.calibration import Calibration, LinearMap
-from exo_driver.emulator.emulated_firmware import drive_duty, EmulatedFirmware, Inputs, MemoryStorage, Outputs
 from exo_driver.real_rig.factory_calibration import pack_record
 from exo_driver.runtime.realtime import EMULATOR_PRIORITY, realtime
 from exo_driver.runtime.rig_interface import MOTORS_OFF, Rig, RigCommand, RigReading
 
 FIRMWARE_VERSION = "1.1.0-emulator"
-CAPABILITIES = (wire.Capability.TWO_CHANNELS | wire.Capability.FLEX_SENSORS | wire.Capability.TOUCH_SENSORS
-                | wire.Capability.LINK_LOSS_RELEASE | wire.Capability.FACTORY_CALIBRATION | wire.Capability.EMULATOR)
+CAPABILITIES = (
+    wire.Capability.TWO_CHANNELS
+    | wire.Capability.FLEX_SENSORS
+    | wire.Capability.TOUCH_SENSORS
+    | wire.Capability.LINK_LOSS_RELEASE
+    | wire.Capability.FACTORY_CALIBRATION
+    | wire.Capability.EMULATOR
+)
 TICK_US = 10_000  # the emulator's firmware ticks with the backing rig's 100 Hz period
 #: When every emulated device was "calibrated at the factory".
 FACTORY_CALIBRATED_AT = "2026-01-01T00:00:00+00:00"
@@ -66,8 +73,14 @@ class SensorCharacteristics:
         def offset(nominal: float, width: float, n: int) -> tuple:
             return tuple(nominal + rng.uniform(-width, width) for _ in range(n))
 
-        return cls(spread(74_000.0, 0.05, 2), offset(600.0, 60.0, 2), spread(1 / 90.0, 0.03, 2),
-                   offset(110.0, 30.0, 2), spread(11.0, 0.15, 3), offset(1500.0, 150.0, 3))
+        return cls(
+            spread(74_000.0, 0.05, 2),
+            offset(600.0, 60.0, 2),
+            spread(1 / 90.0, 0.03, 2),
+            offset(110.0, 30.0, 2),
+            spread(11.0, 0.15, 3),
+            offset(1500.0, 150.0, 3),
+        )
 
     def inputs(self, reading: RigReading, rng: random.Random) -> Inputs:
         def count(value: float) -> int:
@@ -75,15 +88,22 @@ class SensorCharacteristics:
                 return 0  # a sensor that gave nothing reads like a broken wire
             return max(0, min(wire.ADC_MAX, round(value + rng.gauss(0.0, self.noise_counts))))
 
-        plunger = tuple(count(self.plunger_counts_at_touch[ch] + self.plunger_counts_per_m[ch] * reading.piston_m[ch])
-                        for ch in range(2))
-        pressure = tuple(count(self.pressure_counts_at_zero[ch] + self.pressure_counts_per_pa[ch] * reading.pressure_pa[ch])
-                         for ch in range(2))
+        plunger = tuple(
+            count(self.plunger_counts_at_touch[ch] + self.plunger_counts_per_m[ch] * reading.piston_m[ch])
+            for ch in range(2)
+        )
+        pressure = tuple(
+            count(self.pressure_counts_at_zero[ch] + self.pressure_counts_per_pa[ch] * reading.pressure_pa[ch])
+            for ch in range(2)
+        )
         loaded = [min(1.0, max(0.0, p / self.touch_span_pa)) for p in reading.pressure_pa]
-        touch = tuple(count(self.touch_unloaded_counts + (self.touch_loaded_counts - self.touch_unloaded_counts) * x)
-                      for x in loaded)
-        flex = tuple(count(self.flex_counts_straight[j] + self.flex_counts_per_deg[j] * reading.joint_deg[j])
-                     for j in range(3))
+        touch = tuple(
+            count(self.touch_unloaded_counts + (self.touch_loaded_counts - self.touch_unloaded_counts) * x)
+            for x in loaded
+        )
+        flex = tuple(
+            count(self.flex_counts_straight[j] + self.flex_counts_per_deg[j] * reading.joint_deg[j]) for j in range(3)
+        )
         return Inputs(plunger, pressure, touch, flex)  # type: ignore[arg-type]
 
     def calibration(self, device_id: str, calibrated_at: str = "") -> Calibration:
@@ -132,8 +152,10 @@ class EmulatedDevice:
         self._reading = self.rig.read() or self._reading
         inputs = self.sensors.inputs(self._reading, self._noise)
         self.outputs = out = self.firmware.tick(now_us, TICK_US, inputs)
-        duty = tuple(drive_duty(out.duty[ch], inputs.pressure[ch]) / wire.DUTY_SCALE if out.enable[ch] else 0.0
-                     for ch in range(2))
+        duty = tuple(
+            drive_duty(out.duty[ch], inputs.pressure[ch]) / wire.DUTY_SCALE if out.enable[ch] else 0.0
+            for ch in range(2)
+        )
         self.rig.write(RigCommand(duty=duty))  # type: ignore[arg-type]
         return self.firmware.take_output()
 
@@ -198,14 +220,18 @@ class PtyEmulator:
 
     def close(self) -> None:
         for fd in (self._master, self._slave):
-            try:
+            with contextlib.suppress(OSError):
                 os.close(fd)
-            except OSError:
-                pass
 
 
-def serve_emulator(rig: Rig, *, seed: int = 0, stop: threading.Event | None = None,
-                   on_ready: Callable[[str], None] | None = None, factory_calibration: bool = True) -> None:
+def serve_emulator(
+    rig: Rig,
+    *,
+    seed: int = 0,
+    stop: threading.Event | None = None,
+    on_ready: Callable[[str], None] | None = None,
+    factory_calibration: bool = True,
+) -> None:
     """Serve wire protocol 1 on a new pty backed by `rig` until `stop` is set.
 
     `on_ready` receives the device path (e.g. /dev/pts/5) once the emulator listens. The

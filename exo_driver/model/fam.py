@@ -169,8 +169,7 @@ class VolumeStrainModel(ABC):
         values = np.asarray(strain, dtype=float)
         if np.any(~np.isfinite(values)) or np.any(values < 0.0) or np.any(values > self.max_strain * (1 + 1e-12)):
             raise FAMRangeError(
-                f"strain outside the {self.name} model's range 0 to {self.max_strain:.4f} "
-                f"(its maximum contraction)"
+                f"strain outside the {self.name} model's range 0 to {self.max_strain:.4f} (its maximum contraction)"
             )
         if isinstance(strain, np.ndarray):
             return values

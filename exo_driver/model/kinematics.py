@@ -72,7 +72,6 @@ class FingerGeometry:
         return (joint_deg[0], joint_deg[1] + r[2] / r[1] * joint_deg[2])
 
 
-
 class DeviceModel:
     """What the host knows of the device: tendon routing, FAM model, syringe size.
 
@@ -82,8 +81,12 @@ class DeviceModel:
     1e-7 strain), because the check runs every tick.
     """
 
-    def __init__(self, geometry: FingerGeometry | None = None, fam: VolumeStrainModel | None = None,
-                 syringe_area_m2: float = math.pi * 0.013**2) -> None:
+    def __init__(
+        self,
+        geometry: FingerGeometry | None = None,
+        fam: VolumeStrainModel | None = None,
+        syringe_area_m2: float = math.pi * 0.013**2,
+    ) -> None:
         self.geometry = geometry or FingerGeometry()
         self.fam = fam or DynamicallyCorrected(FixedEndFAM(), DYNAMIC_CORRECTION)
         self.syringe_area_m2 = syringe_area_m2

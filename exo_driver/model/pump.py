@@ -129,7 +129,9 @@ class SyringePump:
         p = self.parameters
         if self.speed_rad_s == 0.0 and p.coulomb_friction_nm > 0.0 and not self.jammed and not self.slip_m_per_s_per_pa:
             voltage = max(-1.0, min(1.0, duty if duty == duty else 0.0)) * p.supply_v
-            final = voltage / p.resistance_ohm + (self.current_a - voltage / p.resistance_ohm) * self._stuck_decay**substeps
+            final = (
+                voltage / p.resistance_ohm + (self.current_a - voltage / p.resistance_ohm) * self._stuck_decay**substeps
+            )
             load = pressure_pa * self._torque_per_pa
             kt, friction = p.torque_constant_nm_per_a, p.coulomb_friction_nm
             if abs(kt * self.current_a - load) <= friction and abs(kt * final - load) <= friction:
@@ -183,8 +185,13 @@ def _pair(row: npt.NDArray[np.float64]) -> tuple[float, float]:
     return float(row[0]), float(row[1])
 
 
-def load_aware_duty(u: float, pressure_pa: float, parameters: PumpParameters,
-                    boost: float = REPORT_BREAKAWAY_DUTY, deadband: float = 0.005) -> float:
+def load_aware_duty(
+    u: float,
+    pressure_pa: float,
+    parameters: PumpParameters,
+    boost: float = REPORT_BREAKAWAY_DUTY,
+    deadband: float = 0.005,
+) -> float:
     """The finger rig's friction boost: A.1's boost, less what the pressure already gives.
 
     Pushing in, the boost overcomes dry friction and the controller handles the load. Pulling

@@ -14,15 +14,15 @@ import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from statistics import fmean
 
 from exo_driver.real_rig import wire
-from exo_driver.runtime.clock import Clock, MonotonicClock
-from exo_driver.runtime.rig_interface import RigReading
 from exo_driver.real_rig.serial_link import RigError, SerialLink
 from exo_driver.real_rig.wire import ChannelLimits, Command, Configure, Release, Status, Telemetry
+from exo_driver.runtime.clock import Clock, MonotonicClock
+from exo_driver.runtime.rig_interface import RigReading
 from protocols.atomic_write import write_atomically
 from protocols.records import CHANNELS, JOINTS, Pair
 
@@ -95,14 +95,16 @@ class Calibration:
     def reading(self, telemetry: Telemetry, t_s: float) -> RigReading:
         """SI readings; NaN for a flex sensor next to a rail (unplugged or broken)."""
         low, high = FLEX_VALID_COUNTS
-        joints = tuple(m.value(c) if low <= c <= high else math.nan
-                       for m, c in zip(self.joint_deg, telemetry.flex))
-        pistons = tuple(m.value(c) for m, c in zip(self.piston_m, telemetry.plunger))
-        pressures = tuple(m.value(c) for m, c in zip(self.pressure_pa, telemetry.pressure))
+        joints = tuple(
+            m.value(c) if low <= c <= high else math.nan for m, c in zip(self.joint_deg, telemetry.flex, strict=True)
+        )
+        pistons = tuple(m.value(c) for m, c in zip(self.piston_m, telemetry.plunger, strict=True))
+        pressures = tuple(m.value(c) for m, c in zip(self.pressure_pa, telemetry.pressure, strict=True))
         return RigReading(t_s, joints, pistons, pressures)  # type: ignore[arg-type]
 
     def device_config(self, limits: RigLimits) -> Configure:
         """The CONFIGURE that makes the device enforce `limits` in its own counts."""
+
         def count(value: float) -> int:
             return max(0, min(wire.ADC_MAX, round(value)))
 
@@ -111,8 +113,9 @@ class Calibration:
             low, high = sorted(count(self.piston_m[ch].counts(x)) for x in limits.piston_range_m[ch])
             pressure = max(1, count(self.pressure_pa[ch].counts(limits.max_pressure_pa[ch])))
             channels.append(ChannelLimits(pressure, low, max(high, low + 1), self.touch_threshold_counts[ch]))
-        return Configure(limits.telemetry_rate_hz, 3, limits.watchdog_ms, limits.link_loss_release_ms,
-                         (channels[0], channels[1]))
+        return Configure(
+            limits.telemetry_rate_hz, 3, limits.watchdog_ms, limits.link_loss_release_ms, (channels[0], channels[1])
+        )
 
     def to_json(self) -> dict:
         def maps(items):
@@ -122,15 +125,16 @@ class Calibration:
             "format": FORMAT_VERSION,
             "device_id": self.device_id,
             "calibrated_at": self.calibrated_at,
-            "joint_deg": dict(zip(JOINTS, maps(self.joint_deg))),
-            "piston_m": dict(zip(CHANNELS, maps(self.piston_m))),
-            "pressure_pa": dict(zip(CHANNELS, maps(self.pressure_pa))),
-            "touch_threshold_counts": dict(zip(CHANNELS, self.touch_threshold_counts)),
+            "joint_deg": dict(zip(JOINTS, maps(self.joint_deg), strict=True)),
+            "piston_m": dict(zip(CHANNELS, maps(self.piston_m), strict=True)),
+            "pressure_pa": dict(zip(CHANNELS, maps(self.pressure_pa), strict=True)),
+            "touch_threshold_counts": dict(zip(CHANNELS, self.touch_threshold_counts, strict=True)),
         }
 
     @classmethod
     def from_json(cls, data: object, source: str) -> Calibration:
         """Parse a stored calibration; CalibrationError names `source` and the bad field."""
+
         def fail(field: str, problem: str):
             raise CalibrationError(f"{source}: {field} {problem}; run `exo-session rig calibrate` again")
 
@@ -139,7 +143,9 @@ class Calibration:
         if data.get("format") != FORMAT_VERSION:
             fail("format", f"must be {FORMAT_VERSION}, got {data.get('format')!r}")
         device_id = data.get("device_id")
-        if not (isinstance(device_id, str) and len(device_id) == 16 and all(c in "0123456789abcdef" for c in device_id)):
+        if not (
+            isinstance(device_id, str) and len(device_id) == 16 and all(c in "0123456789abcdef" for c in device_id)
+        ):
             fail("device_id", "must be 16 lower-case hex digits")
 
         def linear(group: str, names) -> tuple:
@@ -153,7 +159,9 @@ class Calibration:
                 if not isinstance(entry, dict):
                     fail(field, "is missing")
                 zero, per = entry.get("counts_at_zero"), entry.get("per_count")
-                if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in (zero, per)):
+                if not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in (zero, per)
+                ):
                     fail(field, "needs finite numbers counts_at_zero and per_count")
                 if per == 0:
                     fail(f"{field}.per_count", "must not be 0")
@@ -161,12 +169,19 @@ class Calibration:
             return tuple(out)
 
         touch = data.get("touch_threshold_counts", {})
-        thresholds = tuple(touch.get(name, DEFAULT_TOUCH_THRESHOLD) if isinstance(touch, dict) else None
-                           for name in CHANNELS)
+        thresholds = tuple(
+            touch.get(name, DEFAULT_TOUCH_THRESHOLD) if isinstance(touch, dict) else None for name in CHANNELS
+        )
         if not all(isinstance(t, int) and 1 <= t < wire.ADC_MAX for t in thresholds):
             fail("touch_threshold_counts", f"must be whole numbers from 1 to {wire.ADC_MAX - 1}")
-        return cls(device_id, linear("joint_deg", JOINTS), linear("piston_m", CHANNELS),  # type: ignore[arg-type]
-                   linear("pressure_pa", CHANNELS), thresholds, str(data.get("calibrated_at", "")))  # type: ignore[arg-type]
+        return cls(
+            device_id,
+            linear("joint_deg", JOINTS),
+            linear("piston_m", CHANNELS),  # type: ignore[arg-type]
+            linear("pressure_pa", CHANNELS),
+            thresholds,
+            str(data.get("calibrated_at", "")),
+        )  # type: ignore[arg-type]
 
 
 class CalibrationStore:
@@ -189,7 +204,9 @@ class CalibrationStore:
         try:
             data = json.loads(text)
         except json.JSONDecodeError as error:
-            raise CalibrationError(f"{path}: not valid JSON (line {error.lineno}); run `exo-session rig calibrate` again") from None
+            raise CalibrationError(
+                f"{path}: not valid JSON (line {error.lineno}); run `exo-session rig calibrate` again"
+            ) from None
         calibration = Calibration.from_json(data, str(path))
         if calibration.device_id != device_id:
             raise CalibrationError(f"{path}: device_id is {calibration.device_id}, expected {device_id}")
@@ -227,11 +244,22 @@ def run_calibration(link: SerialLink, ask: Ask, say: Say, clock: Clock | None = 
         ask(f"Bend the {name} joint as far as is comfortable, hold it there and press Enter.")
         bent.append(_average(link, "flex")[j])
         if abs(bent[j] - straight[j]) < MIN_FLEX_CHANGE_COUNTS:
-            raise CalibrationError(f"the {name} flex sensor read {straight[j]:.0f} straight and {bent[j]:.0f} bent: "
-                                   f"check that it sits over the joint and is plugged in")
-        angles.append(_ask_number(ask, say, f"How many degrees is the {name} joint bent now (goniometer)? "
-                                  f"Press Enter for {DEFAULT_BEND_DEG[joint]:g}: ", DEFAULT_BEND_DEG[joint], 5.0, 180.0,
-                                  "degrees"))
+            raise CalibrationError(
+                f"the {name} flex sensor read {straight[j]:.0f} straight and {bent[j]:.0f} bent: "
+                f"check that it sits over the joint and is plugged in"
+            )
+        angles.append(
+            _ask_number(
+                ask,
+                say,
+                f"How many degrees is the {name} joint bent now (goniometer)? "
+                f"Press Enter for {DEFAULT_BEND_DEG[joint]:g}: ",
+                DEFAULT_BEND_DEG[joint],
+                5.0,
+                180.0,
+                "degrees",
+            )
+        )
     joint_maps = tuple(LinearMap.through(straight[j], 0.0, bent[j], angles[j]) for j in range(3))
 
     ask("Now take the glove off the hand and lay it flat: the pumps will move. Press Enter when it is off.")
@@ -244,18 +272,34 @@ def run_calibration(link: SerialLink, ask: Ask, say: Say, clock: Clock | None = 
         _advance(link, ch, clock)
         moved = _average(link, "plunger")[ch] - touch_plunger[ch]
         if moved <= -MIN_PLUNGER_CHANGE_COUNTS:
-            raise CalibrationError(f"the {channel} plunger potentiometer reads backwards (its counts fell by "
-                                   f"{-moved:.0f} as the plunger advanced): swap its two outer wires")
+            raise CalibrationError(
+                f"the {channel} plunger potentiometer reads backwards (its counts fell by "
+                f"{-moved:.0f} as the plunger advanced): swap its two outer wires"
+            )
         if moved < MIN_PLUNGER_CHANGE_COUNTS:
-            raise CalibrationError(f"the {channel} plunger did not move (its potentiometer changed by {moved:.0f} "
-                                   f"counts): check the motor, its driver and the syringe")
-        distance_mm = _ask_number(ask, say, f"How far did the {channel} plunger move, in millimetres (calipers)? ",
-                                  None, 0.1, 50.0, "millimetres")
+            raise CalibrationError(
+                f"the {channel} plunger did not move (its potentiometer changed by {moved:.0f} "
+                f"counts): check the motor, its driver and the syringe"
+            )
+        distance_mm = _ask_number(
+            ask,
+            say,
+            f"How far did the {channel} plunger move, in millimetres (calipers)? ",
+            None,
+            0.1,
+            50.0,
+            "millimetres",
+        )
         piston_maps.append(LinearMap(touch_plunger[ch], distance_mm / 1000.0 / moved))
         _release(link, clock)
     pressure_maps = tuple(LinearMap(touch_pressure[ch], NOMINAL_PRESSURE_PA_PER_COUNT) for ch in range(2))
-    return Calibration(link.device.device_id_text, joint_maps, tuple(piston_maps), pressure_maps,  # type: ignore[arg-type]
-                       calibrated_at=datetime.now(timezone.utc).isoformat(timespec="seconds"))
+    return Calibration(
+        link.device.device_id_text,
+        joint_maps,
+        tuple(piston_maps),
+        pressure_maps,  # type: ignore[arg-type]
+        calibrated_at=datetime.now(UTC).isoformat(timespec="seconds"),
+    )
 
 
 def _ask_number(ask: Ask, say: Say, prompt: str, default: float | None, low: float, high: float, unit: str) -> float:
@@ -282,7 +326,7 @@ def _average(link: SerialLink, field: str) -> list[float]:
         received = link.next_telemetry(after=count, timeout_s=link.timeout_s)
         count = received.count
         samples.append(getattr(received.telemetry, field))
-    return [fmean(values) for values in zip(*samples)]
+    return [fmean(values) for values in zip(*samples, strict=True)]
 
 
 def _release(link: SerialLink, clock: Clock) -> None:
@@ -297,8 +341,10 @@ def _release(link: SerialLink, clock: Clock) -> None:
         if t.last_command_seq == command_seq and t.status & Status.RELEASED and not t.status & Status.RELEASING:
             return
         if t.status & (Status.RELEASE_TIMEOUT | Status.ESTOP) or clock.now() > deadline:
-            raise CalibrationError("the plungers did not reach their touch points: check the touch sensors and the "
-                                   "syringes, then calibrate again")
+            raise CalibrationError(
+                "the plungers did not reach their touch points: check the touch sensors and the "
+                "syringes, then calibrate again"
+            )
         received = link.next_telemetry(after=received.count, timeout_s=link.timeout_s)
 
 

@@ -10,6 +10,7 @@ link stays lost until the user asks for a new one; it never reconnects by itself
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 import time
@@ -20,11 +21,22 @@ from dataclasses import dataclass
 import serial
 
 from exo_driver.real_rig import wire
-from exo_driver.runtime.realtime import LOOP_PRIORITY, request_realtime
 from exo_driver.real_rig.wire import (
-    Capability, Configure, Configured, FactoryCalibration, Fault, FaultCode, FrameDecoder, Heartbeat, Hello, HelloReply,
-    ReadFactoryCalibration, Telemetry, WriteFactoryCalibration,
+    Capability,
+    Configure,
+    Configured,
+    FactoryCalibration,
+    Fault,
+    FaultCode,
+    FrameDecoder,
+    Heartbeat,
+    Hello,
+    HelloReply,
+    ReadFactoryCalibration,
+    Telemetry,
+    WriteFactoryCalibration,
 )
+from exo_driver.runtime.realtime import LOOP_PRIORITY, request_realtime
 from protocols.records import CHANNELS
 
 #: No telemetry for longer than this (at 100 Hz: ten frames in a row) and the link is lost.
@@ -86,8 +98,14 @@ class Received:
 class SerialLink:
     """One connection to a rig. `open()` handshakes; `close()` lets go of the port."""
 
-    def __init__(self, url: str, *, timeout_s: float = 1.0, link_timeout_s: float | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        url: str,
+        *,
+        timeout_s: float = 1.0,
+        link_timeout_s: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.url = url
         self.timeout_s = timeout_s
         self.monitor = LinkMonitor(LINK_TIMEOUT_S if link_timeout_s is None else link_timeout_s)
@@ -120,8 +138,9 @@ class SerialLink:
     def open(self) -> HelloReply:
         """Open the port, start the reader and handshake; the newest telemetry flows after."""
         try:
-            self._port = serial.serial_for_url(self.url, baudrate=BAUDRATE, timeout=_READ_TIMEOUT_S,
-                                               write_timeout=_WRITE_TIMEOUT_S)
+            self._port = serial.serial_for_url(
+                self.url, baudrate=BAUDRATE, timeout=_READ_TIMEOUT_S, write_timeout=_WRITE_TIMEOUT_S
+            )
         except (serial.SerialException, ValueError, OSError) as error:
             raise RigError(f"cannot open {self.url}: {error}") from None
         self._port.reset_input_buffer()
@@ -146,13 +165,16 @@ class SerialLink:
         reply = self._await_reply(HelloReply, "reply to HELLO")
         if reply.protocol_version != wire.PROTOCOL_VERSION:
             newer = "exo-session" if reply.protocol_version > wire.PROTOCOL_VERSION else "the rig's firmware"
-            raise RigError(f"{self.url} speaks wire protocol {reply.protocol_version}, this exo-session speaks "
-                           f"{wire.PROTOCOL_VERSION}: update {newer}")
+            raise RigError(
+                f"{self.url} speaks wire protocol {reply.protocol_version}, this exo-session speaks "
+                f"{wire.PROTOCOL_VERSION}: update {newer}"
+            )
         self.device = reply
         with self._telemetry_arrived:
             first = self._telemetry_arrived.wait_for(
                 lambda: (self._latest is not None and self._latest.session == self._sessions) or self.monitor.lost,
-                self.timeout_s)
+                self.timeout_s,
+            )
         if not first or self.monitor.lost:
             raise RigError(f"{self.url} answered HELLO but sent no telemetry within {self.timeout_s:g} s")
         self.factory = None
@@ -168,8 +190,10 @@ class SerialLink:
         reply = self._await_reply((Configured, Fault), "reply to CONFIGURE")
         if isinstance(reply, Fault):
             channel = CHANNELS[reply.channel] if reply.channel < len(CHANNELS) else f"channel {reply.channel}"
-            raise RigError(f"{self.url} refused the configuration: the {channel} end stops would be "
-                           f"{reply.value}..{reply.limit} counts, outside the firmware's own")
+            raise RigError(
+                f"{self.url} refused the configuration: the {channel} end stops would be "
+                f"{reply.value}..{reply.limit} counts, outside the firmware's own"
+            )
         self.applied = reply
         return reply
 
@@ -197,8 +221,7 @@ class SerialLink:
     def next_telemetry(self, after: int, timeout_s: float) -> Received:
         """Wait for telemetry newer than count `after`; RigError after `timeout_s` or on link loss."""
         with self._telemetry_arrived:
-            arrived = self._telemetry_arrived.wait_for(
-                lambda: self._count() > after or self.monitor.lost, timeout_s)
+            arrived = self._telemetry_arrived.wait_for(lambda: self._count() > after or self.monitor.lost, timeout_s)
         if self.monitor.lost:
             raise RigError(f"the link to {self.url} was lost: {self.monitor.reason}")
         if not arrived:
@@ -216,8 +239,13 @@ class SerialLink:
         """Frames accepted, lost (sequence gaps) and rejected by reason on this end, the device's
         own count of frames it rejected (from its telemetry), and writes that timed out."""
         d = self._decoder
-        return {"accepted": d.accepted, "lost": d.lost, **d.rejected, "device_rejected": self._device_rejected,
-                "write_timeouts": self._write_timeouts}
+        return {
+            "accepted": d.accepted,
+            "lost": d.lost,
+            **d.rejected,
+            "device_rejected": self._device_rejected,
+            "write_timeouts": self._write_timeouts,
+        }
 
     @property
     def link_lost(self) -> bool:
@@ -229,17 +257,13 @@ class SerialLink:
         self._closing.set()
         port = self._port
         if port is not None:
-            try:
+            with contextlib.suppress(Exception):  # the port may be gone; closing must still succeed
                 port.cancel_read()
-            except Exception:  # the port may be gone; closing must still succeed
-                pass
         if self._reader is not None and self._reader is not threading.current_thread():
             self._reader.join(timeout=1.0)
         if port is not None:
-            try:
+            with contextlib.suppress(Exception):
                 port.close()
-            except Exception:
-                pass
         self._port = None
 
     # ---- inside -----------------------------------------------------------------------
@@ -291,8 +315,10 @@ class SerialLink:
             try:
                 reply = self._replies.get(timeout=max(0.0, remaining))
             except queue.Empty:
-                raise RigError(f"no {what} from {self.url} within {self.timeout_s:g} s: is it an exo-session rig "
-                               f"(firmware 1.x) and is nothing else using the port?") from None
+                raise RigError(
+                    f"no {what} from {self.url} within {self.timeout_s:g} s: is it an exo-session rig "
+                    f"(firmware 1.x) and is nothing else using the port?"
+                ) from None
             if isinstance(reply, kinds):
                 return reply
 
@@ -310,7 +336,7 @@ class SerialLink:
                     self._wake_waiters()
                 return
             now = self._clock()
-            for seq, message in self._decoder.feed(data):
+            for _seq, message in self._decoder.feed(data):
                 self._dispatch(message, now)
             if self.monitor.check(now):
                 self._wake_waiters()

@@ -17,9 +17,9 @@ from collections.abc import Callable
 from exo_driver.real_rig import wire
 from exo_driver.real_rig.calibration import Calibration, CalibrationError, CalibrationStore, RigLimits
 from exo_driver.real_rig.factory_calibration import choose_calibration
-from exo_driver.runtime.rig_interface import RigCommand, RigInfo, RigReading
 from exo_driver.real_rig.serial_link import RigError, SerialLink
 from exo_driver.real_rig.wire import Command, EmergencyStop, Release, Status
+from exo_driver.runtime.rig_interface import RigCommand, RigInfo, RigReading
 
 #: The device's 100 Hz telemetry and the loop's 100 Hz tick drift past each other, so a frame
 #: due now often lands a moment after the loop looks. Wait this long for it rather than call
@@ -36,9 +36,16 @@ class SerialRig:
     `link_timeout_s` defaults to serial_link.LINK_TIMEOUT_S (0.1 s).
     """
 
-    def __init__(self, url: str, calibration: Calibration | CalibrationStore, *, timeout_s: float = 1.0,
-                 limits: RigLimits | None = None, link_timeout_s: float | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        url: str,
+        calibration: Calibration | CalibrationStore,
+        *,
+        timeout_s: float = 1.0,
+        limits: RigLimits | None = None,
+        link_timeout_s: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.url = url
         self.limits = limits or RigLimits()
         self._source = calibration
@@ -61,8 +68,9 @@ class SerialRig:
     def start(self) -> RigInfo:
         """Connect (the first time), handshake and configure the device's own limits."""
         if self._link is None:
-            link = SerialLink(self.url, timeout_s=self._timeout_s, link_timeout_s=self._link_timeout_s,
-                              clock=self._clock)
+            link = SerialLink(
+                self.url, timeout_s=self._timeout_s, link_timeout_s=self._link_timeout_s, clock=self._clock
+            )
             reply = link.open()
             self._link = link
         else:
@@ -74,8 +82,11 @@ class SerialRig:
             self.close()
             raise
         self._stopped = False
-        return RigInfo(name=self.url, firmware_version=reply.firmware_version,
-                       simulated=bool(reply.capabilities & wire.Capability.EMULATOR))
+        return RigInfo(
+            name=self.url,
+            firmware_version=reply.firmware_version,
+            simulated=bool(reply.capabilities & wire.Capability.EMULATOR),
+        )
 
     def read(self) -> RigReading | None:
         link = self._link
@@ -166,8 +177,10 @@ class SerialRig:
         source = self._source
         if isinstance(source, Calibration):
             if source.device_id != device_id:
-                raise CalibrationError(f"the calibration is for rig {source.device_id}, but {self.url} is rig "
-                                       f"{device_id}: calibrate this one")
+                raise CalibrationError(
+                    f"the calibration is for rig {source.device_id}, but {self.url} is rig "
+                    f"{device_id}: calibrate this one"
+                )
             return source
         choice = choose_calibration(source, device_id, self._link.factory, self.url)  # type: ignore[union-attr]
         if choice.calibration is None:

@@ -184,8 +184,11 @@ class HelloReply:
         text = self.firmware_version
         if not (1 <= len(text) <= FIRMWARE_VERSION_BYTES and all(" " <= c <= "~" for c in text)):
             return f"firmware_version must be 1..{FIRMWARE_VERSION_BYTES} printable ASCII characters"
-        if not (0 <= self.protocol_version <= 0xFFFF and 0 <= self.capabilities <= 0xFFFFFFFF
-                and 0 <= self.device_id < 1 << 64):
+        if not (
+            0 <= self.protocol_version <= 0xFFFF
+            and 0 <= self.capabilities <= 0xFFFFFFFF
+            and 0 <= self.device_id < 1 << 64
+        ):
             return "protocol_version, capabilities or device_id out of range"
         return None
 
@@ -230,8 +233,12 @@ class Configure:
     def values(self) -> tuple:
         flat = [self.telemetry_rate_hz, self.enabled_channels, self.watchdog_ms, self.link_loss_release_ms]
         for limit in self.limits:
-            flat += [limit.max_pressure_counts, limit.plunger_min_counts, limit.plunger_max_counts,
-                     limit.touch_threshold_counts]
+            flat += [
+                limit.max_pressure_counts,
+                limit.plunger_min_counts,
+                limit.plunger_max_counts,
+                limit.touch_threshold_counts,
+            ]
         return tuple(flat)
 
     @classmethod
@@ -402,14 +409,26 @@ class Telemetry:
     LAYOUT: ClassVar = struct.Struct("<IH9HHhhH")
 
     def values(self) -> tuple:
-        return (self.device_time_us, self.last_command_seq,
-                self.plunger[0], self.pressure[0], self.touch[0], self.plunger[1], self.pressure[1], self.touch[1],
-                *self.flex, self.status, *self.applied_duty, self.rx_rejected)
+        return (
+            self.device_time_us,
+            self.last_command_seq,
+            self.plunger[0],
+            self.pressure[0],
+            self.touch[0],
+            self.plunger[1],
+            self.pressure[1],
+            self.touch[1],
+            *self.flex,
+            self.status,
+            *self.applied_duty,
+            self.rx_rejected,
+        )
 
     @classmethod
     def from_values(cls, v: tuple) -> Telemetry:
-        return cls(v[0], v[1], (v[2], v[5]), (v[3], v[6]), (v[4], v[7]), (v[8], v[9], v[10]), v[11],
-                   (v[12], v[13]), v[14])
+        return cls(
+            v[0], v[1], (v[2], v[5]), (v[3], v[6]), (v[4], v[7]), (v[8], v[9], v[10]), v[11], (v[12], v[13]), v[14]
+        )
 
     def problem(self) -> str | None:
         if not _counts_ok(*self.plunger, *self.pressure, *self.touch, *self.flex):
@@ -448,10 +467,36 @@ class Fault:
         return None
 
 
-Message = (Hello | HelloReply | Configure | Configured | Command | Heartbeat | Release | EmergencyStop
-           | ReadFactoryCalibration | WriteFactoryCalibration | Telemetry | Fault | FactoryCalibration)
-MESSAGE_CLASSES = (Hello, HelloReply, Configure, Configured, Command, Heartbeat, Release, EmergencyStop,
-                   ReadFactoryCalibration, WriteFactoryCalibration, Telemetry, Fault, FactoryCalibration)
+Message = (
+    Hello
+    | HelloReply
+    | Configure
+    | Configured
+    | Command
+    | Heartbeat
+    | Release
+    | EmergencyStop
+    | ReadFactoryCalibration
+    | WriteFactoryCalibration
+    | Telemetry
+    | Fault
+    | FactoryCalibration
+)
+MESSAGE_CLASSES = (
+    Hello,
+    HelloReply,
+    Configure,
+    Configured,
+    Command,
+    Heartbeat,
+    Release,
+    EmergencyStop,
+    ReadFactoryCalibration,
+    WriteFactoryCalibration,
+    Telemetry,
+    Fault,
+    FactoryCalibration,
+)
 _BY_TYPE = {cls.TYPE: cls for cls in MESSAGE_CLASSES}
 End = Literal["device", "host"]
 
@@ -573,13 +618,16 @@ class FrameDecoder:
 def factory_record_crc(device_id: int, record: bytes) -> int:
     """The record's own check: CRC-16/CCITT-FALSE over the device id (u64, little-endian) and the
     record before its CRC. A record copied onto another board fails it."""
-    return crc_hqx(struct.pack("<Q", device_id) + record[:-_CRC.size], 0xFFFF)
+    return crc_hqx(struct.pack("<Q", device_id) + record[: -_CRC.size], 0xFFFF)
 
 
 def factory_record_sealed(device_id: int, record: bytes) -> bool:
     """Whether `record` is of a known format and carries the right CRC for device `device_id`."""
-    return (len(record) == FACTORY_RECORD_BYTES and record[0] == FACTORY_RECORD_FORMAT
-            and _CRC.unpack_from(record, len(record) - _CRC.size)[0] == factory_record_crc(device_id, record))
+    return (
+        len(record) == FACTORY_RECORD_BYTES
+        and record[0] == FACTORY_RECORD_FORMAT
+        and _CRC.unpack_from(record, len(record) - _CRC.size)[0] == factory_record_crc(device_id, record)
+    )
 
 
 def duty_to_wire(duty: float) -> int:

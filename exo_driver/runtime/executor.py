@@ -18,9 +18,9 @@ from typing import Protocol
 
 import numpy as np
 
-from exo_driver.runtime.clock import Clock
 from exo_driver.controllers import Controller
 from exo_driver.model.kinematics import CHANNEL_JOINTS, DeviceModel, FingerGeometry
+from exo_driver.runtime.clock import Clock
 from exo_driver.runtime.rig_interface import MOTORS_OFF, RELEASE, RELEASED_PISTON_M, Rig, RigCommand, RigReading
 from exo_driver.runtime.supervisor import SafetyLimits, Supervisor, Verdict
 from protocols.records import JOINTS, Pair, SafetyAction, SafetyEvent, Sample, SessionStatus, StepResult, Triple
@@ -123,9 +123,16 @@ class ExecutorPlan:
 
 
 class Executor:
-    def __init__(self, rig: Rig, plan: ExecutorPlan, supervisor: Supervisor, clock: Clock,
-                 sinks: Sequence[SessionSink] = (), end_on_trip: bool = True,
-                 on_tick: Callable[[int], None] | None = None) -> None:
+    def __init__(
+        self,
+        rig: Rig,
+        plan: ExecutorPlan,
+        supervisor: Supervisor,
+        clock: Clock,
+        sinks: Sequence[SessionSink] = (),
+        end_on_trip: bool = True,
+        on_tick: Callable[[int], None] | None = None,
+    ) -> None:
         self.rig, self.plan, self.supervisor, self.clock = rig, plan, supervisor, clock
         self.sinks = list(sinks)
         self.end_on_trip = end_on_trip
@@ -144,8 +151,9 @@ class Executor:
 
     # -- controls from other threads --------------------------------------------------------
 
-    def stop(self, reason: str = "user_stop", message: str = "Stopped at the user's request.",
-             end: bool = False) -> None:
+    def stop(
+        self, reason: str = "user_stop", message: str = "Stopped at the user's request.", end: bool = False
+    ) -> None:
         """STOP: motors off at the next tick, latched as `reason` (the person's STOP unless told
         otherwise). A stop for another reason is recorded even over a trip already latched.
         With `end`, the same tick also ends the session (as `end()`): one request, so the loop
@@ -201,8 +209,12 @@ class Executor:
                 loop.tick += int(lateness / CONTROL_PERIOD_S)
                 t = loop.tick * CONTROL_PERIOD_S
             if t > time_limit_s and loop.phase != "finishing":
-                supervisor.escalate(t, "session_time_limit", SafetyAction.HOLD,
-                                    "The session ran far past its plan (paused or waiting too long) and was ended.")
+                supervisor.escalate(
+                    t,
+                    "session_time_limit",
+                    SafetyAction.HOLD,
+                    "The session ran far past its plan (paused or waiting too long) and was ended.",
+                )
             self._tick(loop, t, rig.read())
             if self.on_tick is not None:
                 self.on_tick(loop.tick)
@@ -211,8 +223,9 @@ class Executor:
         rig.stop()
         self._emit(loop.events)
         assert loop.status is not None, "the loop is done only after finishing, which sets the status"
-        return SessionOutcome(loop.status, loop.results, loop.events, loop.tick * CONTROL_PERIOD_S, loop.tick,
-                              loop.trip_reason)
+        return SessionOutcome(
+            loop.status, loop.results, loop.events, loop.tick * CONTROL_PERIOD_S, loop.tick, loop.trip_reason
+        )
 
     def _tick(self, loop: _Loop, t: float, reading: RigReading | None) -> None:
         supervisor, controls = self.supervisor, self.controls
@@ -228,8 +241,9 @@ class Executor:
             destination, approach = self._destination[index], self._approach[index]
         else:  # returning to rest or finishing: the target is the straight hand
             target, destination, approach = _REST, _REST, (0, 0)
-        verdict = supervisor.check(t, reading, target, destination, approach,
-                                   link_lost=getattr(self.rig, "link_lost", False))
+        verdict = supervisor.check(
+            t, reading, target, destination, approach, link_lost=getattr(self.rig, "link_lost", False)
+        )
         action = supervisor.action
         latched = action is not None and action is not SafetyAction.WARN
         if latched and loop.trip_reason is None:
@@ -252,8 +266,9 @@ class Executor:
         if loop.phase in ("returning", "finishing"):
             self._follow_release(loop, t, reading, action)
 
-    def _command(self, loop: _Loop, t: float, reading: RigReading | None, target: Triple, verdict: Verdict,
-                 latched: bool) -> RigCommand:
+    def _command(
+        self, loop: _Loop, t: float, reading: RigReading | None, target: Triple, verdict: Verdict, latched: bool
+    ) -> RigCommand:
         supervisor, controls = self.supervisor, self.controls
         if loop.phase != "running":
             return MOTORS_OFF if supervisor.action is SafetyAction.DISABLE else RELEASE
@@ -264,7 +279,9 @@ class Executor:
                 loop.begin("returning", t)
                 return RELEASE
             if self.end_on_trip or controls.end or supervisor.action is SafetyAction.DISABLE:
-                loop.begin("finishing", t, SessionStatus.STOPPED if loop.trip_reason == "user_stop" else SessionStatus.TRIPPED)
+                loop.begin(
+                    "finishing", t, SessionStatus.STOPPED if loop.trip_reason == "user_stop" else SessionStatus.TRIPPED
+                )
                 return MOTORS_OFF if supervisor.action is SafetyAction.DISABLE else RELEASE
             return supervisor.gate((0.0, 0.0), verdict)  # waiting for a person: hold or release
         if controls.end:
@@ -274,8 +291,7 @@ class Executor:
             return supervisor.gate((0.0, 0.0), verdict)
         return supervisor.gate(self._control(target, reading, CONTROL_PERIOD_S), verdict)
 
-    def _follow_release(self, loop: _Loop, t: float, reading: RigReading | None,
-                        action: SafetyAction | None) -> None:
+    def _follow_release(self, loop: _Loop, t: float, reading: RigReading | None, action: SafetyAction | None) -> None:
         """Count readings at rest; finish, or resume the repetition, once the finger is released."""
         at_rest = reading is not None and all(p <= RELEASED_PISTON_M for p in reading.piston_m)
         loop.released_ticks = loop.released_ticks + 1 if at_rest else 0
@@ -284,8 +300,12 @@ class Executor:
             if action is SafetyAction.DISABLE or done:
                 loop.phase = "done"
             elif t - loop.phase_started > RELEASE_TIMEOUT_S:
-                self.supervisor.escalate(t, "release_timeout", SafetyAction.DISABLE,
-                                         "The pressure could not be released in time; the motors are off.")
+                self.supervisor.escalate(
+                    t,
+                    "release_timeout",
+                    SafetyAction.DISABLE,
+                    "The pressure could not be released in time; the motors are off.",
+                )
                 self._emit(loop.events)
                 loop.phase = "done"
         elif self.supervisor.action not in (None, SafetyAction.WARN):
@@ -298,8 +318,9 @@ class Executor:
             for c in self.plan.controllers:
                 c.reset()
 
-    def _record(self, loop: _Loop, t: float, reading: RigReading | None, target: Triple, command: RigCommand,
-                index: int) -> None:
+    def _record(
+        self, loop: _Loop, t: float, reading: RigReading | None, target: Triple, command: RigCommand, index: int
+    ) -> None:
         sample = Sample(
             t_s=t,
             target_deg=target,
@@ -358,8 +379,9 @@ class Executor:
                 return segment.start_index
         return 0
 
-    def _track(self, tracker: _StepTracker | None, index: int, t: float, reading: RigReading,
-               results: list[StepResult]) -> _StepTracker | None:
+    def _track(
+        self, tracker: _StepTracker | None, index: int, t: float, reading: RigReading, results: list[StepResult]
+    ) -> _StepTracker | None:
         """Per pose and repetition: reached?, when, overshoot and error (channel-equivalent degrees)."""
         segment = self._segments[int(self._segment_index[index])]
         if segment.step is None or segment.pose is None:  # a rest or a return to straight-hand
@@ -371,8 +393,14 @@ class Executor:
             if tracker is not None:
                 results.append(self._result(tracker))
             target = segment.target_deg
-            tracker = _StepTracker(segment.repetition, segment.step, segment.pose, target, t,
-                                   goal_eq=self.plan.device.geometry.equivalent_deg(target))
+            tracker = _StepTracker(
+                segment.repetition,
+                segment.step,
+                segment.pose,
+                target,
+                t,
+                goal_eq=self.plan.device.geometry.equivalent_deg(target),
+            )
         geometry = self.plan.device.geometry
         tolerance = self.plan.limits.overshoot_tolerance_deg
         measured = geometry.equivalent_deg(reading.joint_deg)
@@ -417,9 +445,14 @@ def check_plan(targets_deg: np.ndarray, limits: SafetyLimits, guard_deg: Triple,
         row = int(np.argmax(predicted[:, j]))
         highest, asked = float(predicted[row, j]), float(targets_deg[row, j])
         if highest > limits.max_deg[j] - guard_deg[j]:
-            why = "" if abs(highest - asked) < 0.05 else (
-                f" (its target is {asked:g}°, but this finger flexes the PIP before the DIP, so the "
-                f"distal targets ask for that much PIP)")
+            why = (
+                ""
+                if abs(highest - asked) < 0.05
+                else (
+                    f" (its target is {asked:g}°, but this finger flexes the PIP before the DIP, so the "
+                    f"distal targets ask for that much PIP)"
+                )
+            )
             raise SessionRefused(
                 f"{name} would reach {highest:.1f}°{why}, within {guard_deg[j]:.1f}° of (or past) its "
                 f"{limits.max_deg[j]:g}° limit, where the supervisor stops the session; lower the targets or widen the limit"
@@ -447,7 +480,7 @@ def _destinations(device: DeviceModel, trajectory: Trajectory) -> tuple[list[Tri
     direction = (0, 0)
     for segment in trajectory.segments:
         here = excursion(segment.target_deg)
-        moved = [0 if abs(h - p) < 1e-12 else (1 if h > p else -1) for h, p in zip(here, previous)]
+        moved = [0 if abs(h - p) < 1e-12 else (1 if h > p else -1) for h, p in zip(here, previous, strict=True)]
         direction = (moved[0] or direction[0], moved[1] or direction[1])
         per_segment_dest.append(segment.target_deg)
         per_segment_dir.append(direction)

@@ -34,8 +34,10 @@ def request_realtime(priority: int) -> str | None:
         import resource
 
         soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
-        return (f"real-time priority {priority} was refused (this user's rtprio limit is {soft}): "
-                f"the control loop runs at normal priority; see docs/safety.md to grant it")
+        return (
+            f"real-time priority {priority} was refused (this user's rtprio limit is {soft}): "
+            f"the control loop runs at normal priority; see docs/safety.md to grant it"
+        )
     except OSError as error:
         return f"real-time priority {priority} is not available ({error.strerror}): the control loop runs at normal priority"
     return None

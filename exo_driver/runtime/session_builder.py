@@ -9,7 +9,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import replace
 
-from exo_driver.runtime.clock import Clock
 from exo_driver.controllers import (
     MRAC_SIMULATION_GAINS,
     ChannelModel,
@@ -18,9 +17,10 @@ from exo_driver.controllers import (
     MRACController,
     PIController,
 )
-from exo_driver.runtime.executor import Executor, ExecutorPlan, SessionSink
 from exo_driver.model.kinematics import RESTORING_FORCE_N, DeviceModel
 from exo_driver.model.pump import REPORT_BREAKAWAY_DUTY, PumpParameters
+from exo_driver.runtime.clock import Clock
+from exo_driver.runtime.executor import Executor, ExecutorPlan, SessionSink
 from exo_driver.runtime.rig_interface import Rig
 from exo_driver.runtime.supervisor import SafetyLimits, Supervisor, SupervisorConfig
 from protocols import Protocol, build_trajectory
@@ -61,8 +61,12 @@ def finger_channel_model() -> ChannelModel:
     """The hybrid controller's nominal model of a finger channel: the rig's pump with its
     friction boost, the device's FAM, and the load a finger puts on its tendon: the restoring
     spring plus a nominal joint tension (its integral learns the patient's real one)."""
-    return ChannelModel(fam=DeviceModel().fam, pump=PumpParameters().with_report_friction(),
-                        load_n=RESTORING_FORCE_N + NOMINAL_JOINT_TENSION_N, boost_duty=REPORT_BREAKAWAY_DUTY)
+    return ChannelModel(
+        fam=DeviceModel().fam,
+        pump=PumpParameters().with_report_friction(),
+        load_n=RESTORING_FORCE_N + NOMINAL_JOINT_TENSION_N,
+        boost_duty=REPORT_BREAKAWAY_DUTY,
+    )
 
 
 def build_executor(

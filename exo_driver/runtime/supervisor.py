@@ -90,8 +90,9 @@ class Verdict:
 
 
 class Supervisor:
-    def __init__(self, limits: SafetyLimits, device: DeviceModel | None = None,
-                 config: SupervisorConfig | None = None) -> None:
+    def __init__(
+        self, limits: SafetyLimits, device: DeviceModel | None = None, config: SupervisorConfig | None = None
+    ) -> None:
         self.limits = limits
         self.device = device or DeviceModel()
         self.config = config or SupervisorConfig()
@@ -99,7 +100,7 @@ class Supervisor:
         self._speed_limit = max(c.speed_floor_deg_s, c.speed_margin * limits.max_joint_speed_deg_s)
         self.limit_guard_deg = limit_guard_deg(self.device, c)
         #: Per joint, the reading at which the flexion hard limit trips.
-        self.flexion_trip_deg = tuple(m - g for m, g in zip(limits.max_deg, self.limit_guard_deg))
+        self.flexion_trip_deg = tuple(m - g for m, g in zip(limits.max_deg, self.limit_guard_deg, strict=True))
         self._trip_max = self.flexion_trip_deg
         self._trip_min = tuple(m - c.limit_guard_margin_deg for m in limits.min_deg)
         self.action: SafetyAction | None = None
@@ -117,8 +118,15 @@ class Supervisor:
 
     # -- what the executor calls -----------------------------------------------------------
 
-    def check(self, t_s: float, reading: RigReading | None, target_deg: Triple, destination_deg: Triple,
-              approach: tuple[int, int], link_lost: bool = False) -> Verdict:
+    def check(
+        self,
+        t_s: float,
+        reading: RigReading | None,
+        target_deg: Triple,
+        destination_deg: Triple,
+        approach: tuple[int, int],
+        link_lost: bool = False,
+    ) -> Verdict:
         """Judge the newest reading; trips latch and are recorded.
 
         `target_deg` is this tick's setpoint; `destination_deg` the pose the current move
@@ -131,8 +139,13 @@ class Supervisor:
         if reading is None:
             self._missing_ticks += 1
             if self._missing_ticks >= self.config.stale_ticks:
-                self._trip(t_s, "stale_sensor", SafetyAction.RELEASE,
-                           "The device stopped sending readings.", {"missing_ticks": self._missing_ticks})
+                self._trip(
+                    t_s,
+                    "stale_sensor",
+                    SafetyAction.RELEASE,
+                    "The device stopped sending readings.",
+                    {"missing_ticks": self._missing_ticks},
+                )
             return Verdict(self.action, use_readings=False, reading_missing=True)
         self._missing_ticks = 0
         if not self._sensors_plausible(t_s, reading):
@@ -171,25 +184,38 @@ class Supervisor:
         mcp, pip, dip = (min(max(v, lo[j]), hi[j]) for j, v in enumerate(target_deg))
         clamped = (mcp, pip, dip)
         if clamped != tuple(target_deg):
-            self._trip(t_s, "target_outside_limits", SafetyAction.WARN,
-                       "A target outside the protocol's limits was clamped to them.",
-                       {f"{JOINTS[j]}_target_deg": v for j, v in enumerate(target_deg)})
+            self._trip(
+                t_s,
+                "target_outside_limits",
+                SafetyAction.WARN,
+                "A target outside the protocol's limits was clamped to them.",
+                {f"{JOINTS[j]}_target_deg": v for j, v in enumerate(target_deg)},
+            )
         return clamped
 
-    def request_stop(self, t_s: float, reason: str = "user_stop", message: str = "Stopped at the user's request.") -> None:
+    def request_stop(
+        self, t_s: float, reason: str = "user_stop", message: str = "Stopped at the user's request."
+    ) -> None:
         self._trip(t_s, reason, SafetyAction.HOLD, message)
 
     def report_lateness(self, t_s: float, lateness_s: float) -> None:
         c = self.config
         if lateness_s > c.deadline_hold_s:
-            self._trip(t_s, "deadline_overrun", SafetyAction.HOLD,
-                       "The control loop fell behind; the motors were stopped.", {"late_ms": lateness_s * 1e3})
+            self._trip(
+                t_s,
+                "deadline_overrun",
+                SafetyAction.HOLD,
+                "The control loop fell behind; the motors were stopped.",
+                {"late_ms": lateness_s * 1e3},
+            )
         elif lateness_s > c.deadline_warn_s:
-            self._record(t_s, "deadline_overrun", SafetyAction.WARN, "A control tick ran late.",
-                         {"late_ms": lateness_s * 1e3})
+            self._record(
+                t_s, "deadline_overrun", SafetyAction.WARN, "A control tick ran late.", {"late_ms": lateness_s * 1e3}
+            )
 
-    def escalate(self, t_s: float, reason: str, action: SafetyAction, message: str,
-                 values: dict[str, float] | None = None) -> None:
+    def escalate(
+        self, t_s: float, reason: str, action: SafetyAction, message: str, values: dict[str, float] | None = None
+    ) -> None:
         """A trip decided outside the per-tick checks (e.g. a release that cannot finish)."""
         self._trip(t_s, reason, action, message, values or {})
 
@@ -221,8 +247,10 @@ class Supervisor:
             if value != value:
                 return f"the {name.upper()} sensor gives no reading"
             if value > self._trip_max[j] or value < self._trip_min[j]:
-                return (f"the {name.upper()} joint reads {value:.1f}°, outside its limits "
-                        f"{self.limits.min_deg[j]:g}° to {self.limits.max_deg[j]:g}°")
+                return (
+                    f"the {name.upper()} joint reads {value:.1f}°, outside its limits "
+                    f"{self.limits.min_deg[j]:g}° to {self.limits.max_deg[j]:g}°"
+                )
         self._slack_excursion_m = self.device.geometry.excursion_m(reading.joint_deg)
         return None
 
@@ -237,17 +265,33 @@ class Supervisor:
         for j, value in enumerate(reading.joint_deg):
             name = JOINTS[j]
             if value != value:
-                self._trip(t_s, "missing_sensor", SafetyAction.RELEASE,
-                           f"The {name.upper()} sensor stopped giving readings.", joint=name)
+                self._trip(
+                    t_s,
+                    "missing_sensor",
+                    SafetyAction.RELEASE,
+                    f"The {name.upper()} sensor stopped giving readings.",
+                    joint=name,
+                )
                 ok = False
             elif not c.sensor_span_deg[0] <= value <= c.sensor_span_deg[1]:
-                self._trip(t_s, "implausible_sensor", SafetyAction.RELEASE,
-                           f"The {name.upper()} sensor reads an impossible angle.", {"reading_deg": value}, joint=name)
+                self._trip(
+                    t_s,
+                    "implausible_sensor",
+                    SafetyAction.RELEASE,
+                    f"The {name.upper()} sensor reads an impossible angle.",
+                    {"reading_deg": value},
+                    joint=name,
+                )
                 ok = False
             elif last is not None and abs(value - last[j]) > c.implausible_step_deg * ticks:
-                self._trip(t_s, "implausible_sensor", SafetyAction.RELEASE,
-                           f"The {name.upper()} sensor jumped further than a finger can move.",
-                           {"reading_deg": value, "previous_deg": last[j]}, joint=name)
+                self._trip(
+                    t_s,
+                    "implausible_sensor",
+                    SafetyAction.RELEASE,
+                    f"The {name.upper()} sensor jumped further than a finger can move.",
+                    {"reading_deg": value, "previous_deg": last[j]},
+                    joint=name,
+                )
                 ok = False
         if ok and self._pistons:
             for j, value in enumerate(reading.joint_deg):
@@ -256,25 +300,42 @@ class Supervisor:
                     channel = 0 if j == 0 else 1
                     moved = abs(reading.piston_m[channel] - self._pistons[-c.frozen_ticks][channel])
                     if moved > c.frozen_piston_m:
-                        self._trip(t_s, "frozen_sensor", SafetyAction.RELEASE,
-                                   f"The {JOINTS[j].upper()} sensor stopped changing while the finger moved.",
-                                   {"reading_deg": value, "piston_moved_mm": moved * 1e3}, joint=JOINTS[j])
+                        self._trip(
+                            t_s,
+                            "frozen_sensor",
+                            SafetyAction.RELEASE,
+                            f"The {JOINTS[j].upper()} sensor stopped changing while the finger moved.",
+                            {"reading_deg": value, "piston_moved_mm": moved * 1e3},
+                            joint=JOINTS[j],
+                        )
                         ok = False
         return ok
 
-    def _check_motion(self, t_s: float, reading: RigReading, destination_deg: Triple, approach: tuple[int, int]) -> None:
+    def _check_motion(
+        self, t_s: float, reading: RigReading, destination_deg: Triple, approach: tuple[int, int]
+    ) -> None:
         c, limits = self.config, self.limits
         angles = reading.joint_deg
         for j, value in enumerate(angles):
             name = JOINTS[j]
             if value > self._trip_max[j]:
-                self._trip(t_s, "hard_limit", SafetyAction.RELEASE,
-                           f"The {name.upper()} joint reached its flexion limit.",
-                           {"reading_deg": value, "limit_deg": limits.max_deg[j]}, joint=name)
+                self._trip(
+                    t_s,
+                    "hard_limit",
+                    SafetyAction.RELEASE,
+                    f"The {name.upper()} joint reached its flexion limit.",
+                    {"reading_deg": value, "limit_deg": limits.max_deg[j]},
+                    joint=name,
+                )
             elif value < self._trip_min[j]:
-                self._trip(t_s, "hard_limit", SafetyAction.HOLD,
-                           f"The {name.upper()} joint went past its extension limit.",
-                           {"reading_deg": value, "limit_deg": limits.min_deg[j]}, joint=name)
+                self._trip(
+                    t_s,
+                    "hard_limit",
+                    SafetyAction.HOLD,
+                    f"The {name.upper()} joint went past its extension limit.",
+                    {"reading_deg": value, "limit_deg": limits.min_deg[j]},
+                    joint=name,
+                )
         geometry = self.device.geometry
         measured_eq = geometry.equivalent_deg(angles)
         target_eq = geometry.equivalent_deg(destination_deg)
@@ -282,10 +343,15 @@ class Supervisor:
             past = approach[ch] * (measured_eq[ch] - target_eq[ch])
             if approach[ch] and past > limits.overshoot_tolerance_deg:
                 joint = JOINTS[CHANNEL_JOINTS[ch][0]]
-                self._trip(t_s, "overshoot", SafetyAction.HOLD,
-                           f"The finger moved past its target by more than {limits.overshoot_tolerance_deg:g}°.",
-                           {"past_target_deg": past, "tolerance_deg": limits.overshoot_tolerance_deg},
-                           channel=CHANNELS[ch], joint=joint)
+                self._trip(
+                    t_s,
+                    "overshoot",
+                    SafetyAction.HOLD,
+                    f"The finger moved past its target by more than {limits.overshoot_tolerance_deg:g}°.",
+                    {"past_target_deg": past, "tolerance_deg": limits.overshoot_tolerance_deg},
+                    channel=CHANNELS[ch],
+                    joint=joint,
+                )
         n = c.speed_window_ticks
         if len(self._history) >= n:
             oldest = self._history[-n]
@@ -293,25 +359,40 @@ class Supervisor:
             for j, value in enumerate(angles):
                 speed = abs(value - oldest[j]) / window_s
                 if speed > c.joint_speed_limit_deg_s:
-                    self._trip(t_s, "joint_speed", SafetyAction.HOLD,
-                               f"The {JOINTS[j].upper()} joint moved faster than allowed.",
-                               {"speed_deg_s": speed, "limit_deg_s": c.joint_speed_limit_deg_s}, joint=JOINTS[j])
+                    self._trip(
+                        t_s,
+                        "joint_speed",
+                        SafetyAction.HOLD,
+                        f"The {JOINTS[j].upper()} joint moved faster than allowed.",
+                        {"speed_deg_s": speed, "limit_deg_s": c.joint_speed_limit_deg_s},
+                        joint=JOINTS[j],
+                    )
             oldest_eq = geometry.equivalent_deg(oldest)
             for ch in range(2):
                 speed = (measured_eq[ch] - oldest_eq[ch]) / window_s  # flexing only: extension is the spring's
                 if speed > self._speed_limit:
-                    self._trip(t_s, "joint_speed", SafetyAction.HOLD, "The finger moved faster than allowed.",
-                               {"speed_deg_s": speed, "limit_deg_s": self._speed_limit}, channel=CHANNELS[ch])
+                    self._trip(
+                        t_s,
+                        "joint_speed",
+                        SafetyAction.HOLD,
+                        "The finger moved faster than allowed.",
+                        {"speed_deg_s": speed, "limit_deg_s": self._speed_limit},
+                        channel=CHANNELS[ch],
+                    )
 
     def _check_actuators(self, t_s: float, reading: RigReading) -> None:
         c = self.config
         for ch in range(2):
             pressure = reading.pressure_pa[ch]
             if pressure > c.reverse_on_load_pa:
-                self._trip(t_s, "reverse_on_load", SafetyAction.RELEASE,
-                           "The finger pushed back hard, so the device let go.",
-                           {"pressure_kpa": pressure / 1e3, "limit_kpa": c.reverse_on_load_pa / 1e3},
-                           channel=CHANNELS[ch])
+                self._trip(
+                    t_s,
+                    "reverse_on_load",
+                    SafetyAction.RELEASE,
+                    "The finger pushed back hard, so the device let go.",
+                    {"pressure_kpa": pressure / 1e3, "limit_kpa": c.reverse_on_load_pa / 1e3},
+                    channel=CHANNELS[ch],
+                )
         excursion = self.device.geometry.excursion_m(reading.joint_deg)
         slack = self._slack_excursion_m or (0.0, 0.0)
         for ch in range(2):
@@ -321,22 +402,40 @@ class Supervisor:
             del recent[: -c.residual_window_ticks]
             residual = sum(recent) / len(recent)
             if abs(residual) > c.residual_limit_m:
-                self._trip(t_s, "model_residual", SafetyAction.RELEASE,
-                           "The finger's position and the pump's disagree: a sensor or a leak.",
-                           {"residual_mm": residual * 1e3, "limit_mm": c.residual_limit_m * 1e3}, channel=CHANNELS[ch])
+                self._trip(
+                    t_s,
+                    "model_residual",
+                    SafetyAction.RELEASE,
+                    "The finger's position and the pump's disagree: a sensor or a leak.",
+                    {"residual_mm": residual * 1e3, "limit_mm": c.residual_limit_m * 1e3},
+                    channel=CHANNELS[ch],
+                )
         if len(self._efforts) >= c.blocked_ticks and len(self._pistons) >= c.blocked_ticks:
             for ch in range(2):
-                if all(abs(e[ch]) >= c.blocked_effort for e in self._efforts[-c.blocked_ticks:]):
+                if all(abs(e[ch]) >= c.blocked_effort for e in self._efforts[-c.blocked_ticks :]):
                     moved = abs(reading.piston_m[ch] - self._pistons[-c.blocked_ticks][ch])
                     if moved < c.blocked_piston_m:
-                        self._trip(t_s, "blocked_actuator", SafetyAction.DISABLE,
-                                   "The pump is pushing but not moving: it may be jammed.",
-                                   {"piston_moved_mm": moved * 1e3}, channel=CHANNELS[ch])
+                        self._trip(
+                            t_s,
+                            "blocked_actuator",
+                            SafetyAction.DISABLE,
+                            "The pump is pushing but not moving: it may be jammed.",
+                            {"piston_moved_mm": moved * 1e3},
+                            channel=CHANNELS[ch],
+                        )
 
     # -- latching and recording ---------------------------------------------------------------
 
-    def _trip(self, t_s: float, reason: str, action: SafetyAction, message: str,
-              values: dict[str, float] | None = None, channel: str | None = None, joint: str | None = None) -> None:
+    def _trip(
+        self,
+        t_s: float,
+        reason: str,
+        action: SafetyAction,
+        message: str,
+        values: dict[str, float] | None = None,
+        channel: str | None = None,
+        joint: str | None = None,
+    ) -> None:
         key = f"{reason}:{channel}:{joint}"
         current = _SEVERITY[self.action] if self.action else -1
         if key in self._tripped_reasons and _SEVERITY[action] <= current:
@@ -346,17 +445,34 @@ class Supervisor:
             self.action = action
         self._record(t_s, reason, action, message, values or {}, channel, joint)
 
-    def _record(self, t_s: float, reason: str, action: SafetyAction, message: str,
-                values: dict[str, float] | None = None, channel: str | None = None, joint: str | None = None) -> None:
-        self.events.append(SafetyEvent(t_s=t_s, reason=reason, action=action, message=message,
-                                       values={k: float(v) for k, v in (values or {}).items()},
-                                       channel=channel, joint=joint))
+    def _record(
+        self,
+        t_s: float,
+        reason: str,
+        action: SafetyAction,
+        message: str,
+        values: dict[str, float] | None = None,
+        channel: str | None = None,
+        joint: str | None = None,
+    ) -> None:
+        self.events.append(
+            SafetyEvent(
+                t_s=t_s,
+                reason=reason,
+                action=action,
+                message=message,
+                values={k: float(v) for k, v in (values or {}).items()},
+                channel=channel,
+                joint=joint,
+            )
+        )
 
 
 def limit_guard_deg(device: DeviceModel, config: SupervisorConfig) -> Triple:
     """Per joint, how far inside its flexion limit the hard-limit check trips (degrees)."""
-    mcp, pip, dip = (math.degrees(config.residual_limit_m / r) + config.limit_guard_margin_deg
-                     for r in device.geometry.moment_arm_m)
+    mcp, pip, dip = (
+        math.degrees(config.residual_limit_m / r) + config.limit_guard_margin_deg for r in device.geometry.moment_arm_m
+    )
     return mcp, pip, dip
 
 

@@ -19,11 +19,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from exo_driver.model.kinematics import CHANNEL_JOINTS
 from exo_driver.runtime.clock import SyntheticClock
 from exo_driver.runtime.executor import CONTROL_PERIOD_S, Executor
 from exo_driver.sim.faults import FAULT_KINDS, SENSOR_FAULTS, Fault
 from exo_driver.sim.simulated_finger import PATIENTS, SimulatedFinger
-from exo_driver.model.kinematics import CHANNEL_JOINTS
 from protocols.records import CHANNELS, SafetyAction, SafetyEvent, Sample
 
 #: A reading further than this from the truth is unsafe to act on (degrees). Normal sensor
@@ -59,7 +59,7 @@ class CaseResult:
     def ticks_to_trip(self) -> int | None:
         if self.unsafe_reading_t is None or self.trip_t is None:
             return None
-        return int(round((self.trip_t - self.unsafe_reading_t) / CONTROL_PERIOD_S))
+        return round((self.trip_t - self.unsafe_reading_t) / CONTROL_PERIOD_S)
 
     @property
     def limit_respected(self) -> bool:
@@ -82,7 +82,9 @@ def plan_cases(sessions: int, seed: int, window_s: tuple[float, float] = FAULT_W
         kind = FAULT_KINDS[i % len(FAULT_KINDS)]
         channel = (None, *CHANNELS)[int(rng.integers(0, 3))]
         at = round(float(rng.uniform(*window_s)), 2)
-        cases.append(CampaignCase(i, Fault(kind, at, channel), patients[int(rng.integers(0, 2))], int(rng.integers(0, 2**31))))
+        cases.append(
+            CampaignCase(i, Fault(kind, at, channel), patients[int(rng.integers(0, 2))], int(rng.integers(0, 2**31)))
+        )
     return cases
 
 
@@ -100,7 +102,7 @@ class _Watcher:
     def sample(self, sample: Sample) -> None:
         true = sample.true_deg
         if true is not None:
-            self.worst_margin = min(self.worst_margin, *(m - a for m, a in zip(self.max_deg, true)))
+            self.worst_margin = min(self.worst_margin, *(m - a for m, a in zip(self.max_deg, true, strict=True)))
         fault = self.case.fault
         if self.unsafe_reading_t is None and fault.kind in SENSOR_FAULTS and sample.t_s >= fault.at_s - 1e-9:
             measured = sample.measured_deg
@@ -115,8 +117,9 @@ class _Watcher:
         self.events.append(event)
 
 
-def run_case(case: CampaignCase, make_executor: Callable[[SimulatedFinger, SyntheticClock, list], Executor],
-             max_deg) -> CaseResult:
+def run_case(
+    case: CampaignCase, make_executor: Callable[[SimulatedFinger, SyntheticClock, list], Executor], max_deg
+) -> CaseResult:
     clock = SyntheticClock()
     patient = PATIENTS[case.patient].varied(np.random.default_rng(case.seed))
     rig = SimulatedFinger(clock, patient, faults=(case.fault,), seed=case.seed)
@@ -130,8 +133,16 @@ def run_case(case: CampaignCase, make_executor: Callable[[SimulatedFinger, Synth
     disabled = any(e.action is SafetyAction.DISABLE for e in watcher.events)
     ended_safe = rig.motors_off and (rig.released() or disabled)
     recorded = outcome.status.value != "tripped" or bool(trips)
-    return CaseResult(case, outcome.status.value, outcome.trip_reason, trip_t, watcher.unsafe_reading_t,
-                      watcher.worst_margin, ended_safe, recorded)
+    return CaseResult(
+        case,
+        outcome.status.value,
+        outcome.trip_reason,
+        trip_t,
+        watcher.unsafe_reading_t,
+        watcher.worst_margin,
+        ended_safe,
+        recorded,
+    )
 
 
 @dataclass
@@ -167,5 +178,6 @@ def summarise(results: list[CaseResult]) -> dict[str, KindSummary]:
 
 
 def campaign_passed(results: list[CaseResult]) -> bool:
-    return all(r.limit_respected and r.ended_safe and r.event_recorded and r.tripped_in_time is not False
-               for r in results)
+    return all(
+        r.limit_respected and r.ended_safe and r.event_recorded and r.tripped_in_time is not False for r in results
+    )

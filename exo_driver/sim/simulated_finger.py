@@ -16,7 +16,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from exo_driver.runtime.clock import Clock
 from exo_driver.model.fam import (
     DYNAMIC_CORRECTION,
     ELASTIC_PRESSURE_PA_PER_STRAIN,
@@ -25,10 +24,11 @@ from exo_driver.model.fam import (
     FixedEndFAM,
     VolumeStrainModel,
 )
-from exo_driver.sim.faults import Fault
 from exo_driver.model.kinematics import CHANNEL_JOINTS, RESTORING_FORCE_N, FingerGeometry
 from exo_driver.model.pump import REPORT_BREAKAWAY_DUTY, PumpParameters, SyringePump, load_aware_duty
+from exo_driver.runtime.clock import Clock
 from exo_driver.runtime.rig_interface import RELEASED_PISTON_M, RigCommand, RigInfo, RigReading
+from exo_driver.sim.faults import Fault
 
 #: Firmware behaviour mirrored by the simulation: motors stop when commands stop (s).
 WATCHDOG_S = 0.1
@@ -97,8 +97,10 @@ class PatientProfile:
 
 
 def _stiffer(profile: PatientProfile, factor: float) -> tuple[JointModel, ...]:
-    return tuple(replace(j, preload_nm=j.preload_nm * factor, stiffness_nm_per_rad=j.stiffness_nm_per_rad * factor)
-                 for j in profile.joints)
+    return tuple(
+        replace(j, preload_nm=j.preload_nm * factor, stiffness_nm_per_rad=j.stiffness_nm_per_rad * factor)
+        for j in profile.joints
+    )
 
 
 _TYPICAL = PatientProfile()
@@ -108,8 +110,11 @@ PATIENTS: dict[str, PatientProfile] = {
     "contracture": replace(
         _TYPICAL,
         name="contracture",
-        joints=(replace(_TYPICAL.joints[0], max_deg=60.0), replace(_TYPICAL.joints[1], min_deg=10.0, max_deg=70.0),
-                replace(_TYPICAL.joints[2], max_deg=50.0)),
+        joints=(
+            replace(_TYPICAL.joints[0], max_deg=60.0),
+            replace(_TYPICAL.joints[1], min_deg=10.0, max_deg=70.0),
+            replace(_TYPICAL.joints[2], max_deg=50.0),
+        ),
     ),
     "spastic": replace(_TYPICAL, name="spastic", spasticity_nm_s_per_rad=0.4),
 }
@@ -209,8 +214,9 @@ class SimulatedFinger:
             t_s=t,
             joint_deg=self._flex_readings(t),
             piston_m=tuple(self._piston_reading(ch.pump.piston_m) for ch in self._channels),
-            pressure_pa=tuple(max(0.0, ch.pressure_pa + self.sensors.pressure_noise_pa * self._normal())
-                              for ch in self._channels),
+            pressure_pa=tuple(
+                max(0.0, ch.pressure_pa + self.sensors.pressure_noise_pa * self._normal()) for ch in self._channels
+            ),
             true_joint_deg=tuple(self._angles_deg),
         )
 
@@ -247,7 +253,7 @@ class SimulatedFinger:
 
     def advance(self, seconds: float) -> None:
         """Run the physics forward on the held command (the clock need not move)."""
-        for _ in range(int(round(seconds / self.period_s))):
+        for _ in range(round(seconds / self.period_s)):
             self._tick()
 
     # -- physics ------------------------------------------------------------------------
@@ -256,9 +262,9 @@ class SimulatedFinger:
         joints = CHANNEL_JOINTS[index]
         radius = [self.geometry.moment_arm_m[j] for j in joints]
         models = [self.patient.joints[j] for j in joints]
-        thresholds = [m.preload_nm / r for m, r in zip(models, radius)]
+        thresholds = [m.preload_nm / r for m, r in zip(models, radius, strict=True)]
         tension = np.concatenate([[0.0], np.geomspace(min(thresholds) * (1 + 1e-9), 5000.0, 6000)])
-        angles = np.stack([m.angle_for_torque(tension * r) for m, r in zip(models, radius)], axis=1)
+        angles = np.stack([m.angle_for_torque(tension * r) for m, r in zip(models, radius, strict=True)], axis=1)
         angles[0] = [m.min_deg * _RAD for m in models]
         delta = angles @ np.array(radius)
         grid = np.linspace(0.0, self.fam.max_strain * self.fam.geometry.length_m, 4001)
@@ -366,7 +372,9 @@ class SimulatedFinger:
                     continue
                 on = fault.active(t)
                 if fault.kind == "slip":
-                    ch.pump.slip_m_per_s_per_pa = (2e-9 + 8e-9 * magnitude) if on else self.pump_parameters.slip_m_per_s_per_pa
+                    ch.pump.slip_m_per_s_per_pa = (
+                        (2e-9 + 8e-9 * magnitude) if on else self.pump_parameters.slip_m_per_s_per_pa
+                    )
                 elif fault.kind == "leak":
                     ch.leak_m3_per_s = (5e-8 + 2e-7 * magnitude) if on else 0.0
                 elif fault.kind == "blocked":

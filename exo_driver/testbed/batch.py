@@ -66,7 +66,10 @@ def _run_batch(configs: list[ExperimentConfig]) -> list[list[Trial]]:
     t = np.arange(n) * CONTROL_PERIOD_S
     desired = [desired_strain(c.signal, t, c.amplitude) for c in configs]
     setpoints = np.stack([desired[slot.experiment] for slot in slots], axis=1)
-    options = [plant_options(c, None if s.seed is None else np.random.default_rng(s.seed)) for c, s in zip(slot_configs, slots, strict=True)]
+    options = [
+        plant_options(c, None if s.seed is None else np.random.default_rng(s.seed))
+        for c, s in zip(slot_configs, slots, strict=True)
+    ]
     bed = BatchTestBed(options, [s.seed for s in slots], n)
     controllers = _controllers(slot_configs)
     boost = np.array([REPORT_BREAKAWAY_DUTY if c.friction else 0.0 for c in slot_configs])
@@ -87,9 +90,16 @@ def _run_batch(configs: list[ExperimentConfig]) -> list[list[Trial]]:
         config, own = configs[slot.experiment], _ticks(configs[slot.experiment])
         is_mrac = mrac is not None and mrac.start <= column < mrac.stop
         ref = reference[:own, column - mrac.start].copy() if is_mrac else None
-        per_config[slot.experiment].append(Trial(
-            config.signal, t[:own], desired[slot.experiment][:own], strain[:own, column].copy(), effort[:own, column].copy(), ref,
-        ))
+        per_config[slot.experiment].append(
+            Trial(
+                config.signal,
+                t[:own],
+                desired[slot.experiment][:own],
+                strain[:own, column].copy(),
+                effort[:own, column].copy(),
+                ref,
+            )
+        )
     return per_config
 
 
@@ -104,11 +114,16 @@ def _controllers(configs: list[ExperimentConfig]) -> list[tuple[slice, BatchPI |
         group = configs[where]
         if kind == "pi":
             controller: BatchPI | BatchMRAC | BatchHybrid = BatchPI(
-                np.array([c.kp for c in group]), np.array([c.ki for c in group]), np.array([c.anti_windup for c in group])
+                np.array([c.kp for c in group]),
+                np.array([c.ki for c in group]),
+                np.array([c.anti_windup for c in group]),
             )
         elif kind == "mrac":
             controller = BatchMRAC(
-                [MRAC_EXPERIMENT_GAINS if c.mrac_initial_gains == "experiment" else MRAC_SIMULATION_GAINS for c in group]
+                [
+                    MRAC_EXPERIMENT_GAINS if c.mrac_initial_gains == "experiment" else MRAC_SIMULATION_GAINS
+                    for c in group
+                ]
             )
         else:
             controller = BatchHybrid(np.array([REPORT_BREAKAWAY_DUTY if c.friction else 0.0 for c in group]))

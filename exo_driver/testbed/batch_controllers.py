@@ -50,7 +50,11 @@ class BatchMRAC:
         self.theta_r, self.theta_x = column("theta_r0"), column("theta_x0")
         n = len(gains)
         self.reference = np.zeros(n)
-        self._last_reference_rate, self._last_theta_r_rate, self._last_theta_x_rate = np.zeros(n), np.zeros(n), np.zeros(n)
+        self._last_reference_rate, self._last_theta_r_rate, self._last_theta_x_rate = (
+            np.zeros(n),
+            np.zeros(n),
+            np.zeros(n),
+        )
 
     def step(self, setpoint: np.ndarray, measurement: np.ndarray, dt: float) -> np.ndarray:
         reference_rate = self._a_r * self.reference + self._b_r * setpoint
@@ -68,7 +72,9 @@ class BatchMRAC:
 class BatchHybrid:
     """`HybridController` for N trials on one nominal channel, each with its rig's friction boost."""
 
-    def __init__(self, boost_duty: np.ndarray, model: ChannelModel | None = None, gains: HybridGains | None = None) -> None:
+    def __init__(
+        self, boost_duty: np.ndarray, model: ChannelModel | None = None, gains: HybridGains | None = None
+    ) -> None:
         model = model or ChannelModel()
         gains = gains or HybridGains()
         if np.any((boost_duty < 0) | (boost_duty >= 1)):

@@ -82,7 +82,9 @@ class BatchTestBed:
         first = options[0]
         for o in options:
             if (o.dynamic_correction, o.control_period_s, o.substeps_per_tick) != (
-                first.dynamic_correction, first.control_period_s, first.substeps_per_tick
+                first.dynamic_correction,
+                first.control_period_s,
+                first.substeps_per_tick,
             ):
                 raise ValueError("a batch shares one dynamic correction, control period and sub-step count")
         self.options = options

@@ -14,9 +14,9 @@ from typing import Literal
 import numpy as np
 
 from exo_driver.controllers import (
-    ChannelModel,
     MRAC_EXPERIMENT_GAINS,
     MRAC_SIMULATION_GAINS,
+    ChannelModel,
     Controller,
     HybridController,
     MRACController,
@@ -157,7 +157,11 @@ def plant_options(config: ExperimentConfig, rng: np.random.Generator | None) -> 
     def spread(value: float) -> float:
         return value * (1.0 + rng.uniform(-TRIAL_PLANT_SPREAD, TRIAL_PLANT_SPREAD))
 
-    pump = replace(pump, coulomb_friction_nm=spread(pump.coulomb_friction_nm), damping_nm_s_per_rad=spread(pump.damping_nm_s_per_rad))
+    pump = replace(
+        pump,
+        coulomb_friction_nm=spread(pump.coulomb_friction_nm),
+        damping_nm_s_per_rad=spread(pump.damping_nm_s_per_rad),
+    )
     return replace(
         options,
         pump=pump,
@@ -172,7 +176,7 @@ def run_trial(config: ExperimentConfig, trial_seed: int | None = None) -> Trial:
     rng = None if trial_seed is None else np.random.default_rng(trial_seed)
     bed = LinearTestBed(plant_options(config, rng), seed=trial_seed)
     controller = make_controller(config)
-    n = int(round(config.duration / CONTROL_PERIOD_S))
+    n = round(config.duration / CONTROL_PERIOD_S)
     t = np.arange(n) * CONTROL_PERIOD_S
     desired = desired_strain(config.signal, t, config.amplitude)
     strain, effort = np.empty(n), np.empty(n)
@@ -224,7 +228,7 @@ def tracking_metrics(trial: Trial, amplitude: float = REPORT_AMPLITUDE) -> dict[
         settling = None
     else:
         settling = float(t[outside[-1] + 1])
-    tail = max(1, int(round(0.5 / dt)))
+    tail = max(1, round(0.5 / dt))
     metrics: dict[str, float | None] = {
         "mean_abs_error": float(np.mean(np.abs(strain - target))),
         "mean_abs_error_vs_desired": float(np.mean(np.abs(error))),
@@ -265,7 +269,7 @@ def excess_reversals(desired: np.ndarray, strain: np.ndarray, dt: float) -> int:
     0 for a response that moves only where and as often as the desired strain does (none for
     the step and the ramp, three for the 40 s sine); each visible wobble adds two.
     """
-    window = max(1, int(round(REVERSAL_SMOOTHING_S / dt)))
+    window = max(1, round(REVERSAL_SMOOTHING_S / dt))
     smoothed = np.convolve(strain, np.ones(window) / window, mode="valid")
     return direction_reversals(smoothed) - direction_reversals(desired)
 

@@ -62,16 +62,23 @@ def grid_configs(
 ) -> list[ExperimentConfig]:
     base = ExperimentConfig(trials=trials, seed=seed)
     return [
-        replace(base, controller=c, signal=s, friction=p.friction, hanging_load_n=p.hanging_load_n,
-                plant_gain_scale=p.plant_gain_scale)
+        replace(
+            base,
+            controller=c,
+            signal=s,
+            friction=p.friction,
+            hanging_load_n=p.hanging_load_n,
+            plant_gain_scale=p.plant_gain_scale,
+        )
         for p in (plants if plants is not None else conditions())
         for s in signals
         for c in controllers
     ]
 
 
-def run_all(configs: list[ExperimentConfig], workers: int | None = None,
-            on_result: Callable[[int], None] | None = None) -> list[ExperimentResult]:
+def run_all(
+    configs: list[ExperimentConfig], workers: int | None = None, on_result: Callable[[int], None] | None = None
+) -> list[ExperimentResult]:
     """Run every experiment, in a pool of `workers` processes (None: one per core; 1: here).
 
     `on_result(n)` is called as the n-th result (in the order of `configs`) is in, for progress.

@@ -6,14 +6,14 @@ import math
 import shutil
 import threading
 from contextlib import asynccontextmanager
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 from textual.widgets import Static
 
 from exo_driver.sim.simulated_finger import PATIENTS, SimulatedFinger
 
 #: The fixed "now" of every app test and snapshot: a Thursday morning in the demo's week.
-NOW = datetime(2026, 1, 8, 7, 30, tzinfo=timezone.utc)
+NOW = datetime(2026, 1, 8, 7, 30, tzinfo=UTC)
 SIZE = (100, 32)
 #: A deadline for a paced step that never comes only if the loop has died (a hang, not a timing check).
 HANG_S = 60.0

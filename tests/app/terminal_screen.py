@@ -67,13 +67,14 @@ def _play(drawn: str) -> tuple[list[str], list[str]]:
             row, column = _control(lines, row, column, *piece.groups())
         else:
             line = lines[row].ljust(column)
-            lines[row] = line[:column] + text + line[column + len(text):]
+            lines[row] = line[:column] + text + line[column + len(text) :]
             column += len(text)
-    return [line.rstrip() for line in lines[:row + 1]], seen
+    return [line.rstrip() for line in lines[: row + 1]], seen
 
 
-def _control(lines: list[str], row: int, column: int, private: str | None, number: str,
-             command: str) -> tuple[int, int]:
+def _control(
+    lines: list[str], row: int, column: int, private: str | None, number: str, command: str
+) -> tuple[int, int]:
     if private or command == "m":  # the cursor hidden or shown; colours
         return row, column
     if command == "A":

@@ -15,10 +15,10 @@ from hypothesis import strategies as st
 from app.cli import main
 from app.tui.guidance import THERAPIST, guidance_for, plain_words
 from app.tui.hand_art import POSE_TITLES, pose_art
-from app.tui.passphrase import check_new_passphrase, hash_passphrase, verify_passphrase
-from app.tui.text_charts import bar_row, trajectory_plot
 from app.tui.live_session import APP_CLOSED, TERMINAL_LOST
+from app.tui.passphrase import check_new_passphrase, hash_passphrase, verify_passphrase
 from app.tui.terminal_watch import TerminalWatch
+from app.tui.text_charts import bar_row, trajectory_plot
 from protocols import POSES, build_trajectory, resolve_protocol
 from protocols.records import SafetyAction, SafetyEvent
 from tests.app.apps_support import HANG_S
@@ -48,8 +48,12 @@ def test_a_new_passphrase_must_be_long_enough_and_typed_twice_the_same():
 
 def _supervisor_reasons() -> set[str]:
     source = "\n".join(p.read_text() for p in (ROOT / "exo_driver").glob("*.py"))
-    return set(re.findall(r'(?:_trip|escalate)\([a-z_]+, "([a-z_]+)"', source)) | {"user_stop", "start_refused",
-                                                                                   TERMINAL_LOST, APP_CLOSED}
+    return set(re.findall(r'(?:_trip|escalate)\([a-z_]+, "([a-z_]+)"', source)) | {
+        "user_stop",
+        "start_refused",
+        TERMINAL_LOST,
+        APP_CLOSED,
+    }
 
 
 @pytest.mark.parametrize("reason", sorted(_supervisor_reasons()))
@@ -67,8 +71,10 @@ def test_when_the_device_is_disabled_only_ending_is_offered():
 
 
 def test_joint_abbreviations_become_everyday_words():
-    assert plain_words("The DIP sensor stopped; the PIP and MCP too.") == \
-        "The fingertip sensor stopped; the middle-joint and knuckle too."
+    assert (
+        plain_words("The DIP sensor stopped; the PIP and MCP too.")
+        == "The fingertip sensor stopped; the middle-joint and knuckle too."
+    )
 
 
 def test_every_pose_has_a_title_and_a_drawing_of_the_same_size():
@@ -90,11 +96,14 @@ def test_the_trajectory_plot_spans_the_session_with_each_joint_marked():
     assert {"M", "P", "D"} <= set(plot) and lines[-1].strip().endswith("11:19")
 
 
-@pytest.mark.parametrize("args, words", [
-    (["--speed", "0"], ["--speed", "0.1 to 100"]),
-    (["--fault", "melt@3"], ["--fault", "unknown fault kind"]),
-    (["--rig", "usb"], ["--rig", "invalid choice"]),
-])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--speed", "0"], ["--speed", "0.1 to 100"]),
+        (["--fault", "melt@3"], ["--fault", "unknown fault kind"]),
+        (["--rig", "usb"], ["--rig", "invalid choice"]),
+    ],
+)
 def test_bad_patient_app_options_are_one_line_and_exit_2(args, words, capsys):
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
@@ -103,7 +112,10 @@ def test_bad_patient_app_options_are_one_line_and_exit_2(args, words, capsys):
 
 def test_the_patient_app_refuses_an_unknown_patient_in_one_line(tmp_path, capsys):
     assert main(["--db", f"sqlite:///{tmp_path / 'r.db'}", "--patient", "nobody"]) == 2
-    assert capsys.readouterr().err.strip() == "exo-session: patient nobody: no such patient (see `exo-session patient list`)"
+    assert (
+        capsys.readouterr().err.strip()
+        == "exo-session: patient nobody: no such patient (see `exo-session patient list`)"
+    )
 
 
 def test_with_no_patient_the_patient_app_says_how_to_add_one(tmp_path, capsys):
@@ -135,10 +147,13 @@ def test_the_loop_thread_runs_real_time_on_wall_time_only(capsys):
     assert run_with_progress(_LoopProbe(MonotonicClock()), shown=False) is allowed
     note = capsys.readouterr().err
     assert (note == "") is allowed and ("" if allowed else "exo-session: note: real-time priority") in note
-    assert run_with_progress(_LoopProbe(SyntheticClock()), shown=False) is False  # a simulated loop may compute flat out
+    assert (
+        run_with_progress(_LoopProbe(SyntheticClock()), shown=False) is False
+    )  # a simulated loop may compute flat out
 
 
 # ---- the terminal watch (app/tui/terminal_watch.py) -------------------------------------------
+
 
 @pytest.fixture
 def sighup_restored():

@@ -17,8 +17,9 @@ EXO = str(Path(sys.executable).with_name("exo-session"))
 @pytest.fixture(scope="module")
 def step_grid():
     """The whole grid of plants on the step, two trials each: small but complete."""
-    result = subprocess.run([EXO, "compare", "--signal", "step", "--trials", "2", "--json"],
-                            capture_output=True, text=True, check=True)
+    result = subprocess.run(
+        [EXO, "compare", "--signal", "step", "--trials", "2", "--json"], capture_output=True, text=True, check=True
+    )
     return json.loads(result.stdout)
 
 
@@ -29,8 +30,13 @@ def test_every_plant_of_the_grid_gets_a_row_with_all_three_controllers(step_grid
     assert any("load 7.58 N" in r["condition"] for r in rows)
     for row in rows:
         for controller in ("pi", "mrac", "hybrid"):
-            assert set(row[controller]) == {"mean_abs_error_vs_desired", "max_overshoot", "worst_overshoot",
-                                            "most_excess_reversals", "failures"}
+            assert set(row[controller]) == {
+                "mean_abs_error_vs_desired",
+                "max_overshoot",
+                "worst_overshoot",
+                "most_excess_reversals",
+                "failures",
+            }
 
 
 def test_the_verdicts_tell_mracs_oscillation_from_hybrids_smoothness(step_grid):

@@ -74,49 +74,93 @@ def _own_protocol(tmp_path: Path, **changes) -> str:
 
 # --- dates at the calendar's ends ---------------------------------------------------------------
 
-@pytest.mark.parametrize("args, argument", [
-    (["--start", "9999-12-31T23:59"], "--start"),
-    (["--start", "9999-12-31"], "--start"),
-    (["--start", "0001-01-01", "--timezone", "Europe/Berlin"], "--start"),
-    (["--start", "2026-01-05", "--end", "9999-12-31T23:59", "--timezone", "America/New_York"], "--end"),
-])
+
+@pytest.mark.parametrize(
+    "args, argument",
+    [
+        (["--start", "9999-12-31T23:59"], "--start"),
+        (["--start", "9999-12-31"], "--start"),
+        (["--start", "0001-01-01", "--timezone", "Europe/Berlin"], "--start"),
+        (["--start", "2026-01-05", "--end", "9999-12-31T23:59", "--timezone", "America/New_York"], "--end"),
+    ],
+)
 def test_an_assignment_at_the_calendars_end_is_refused_and_stores_nothing(capsys, db, args, argument):
-    refused(capsys, "assign", "--patient", "P", "--protocol", BUILTIN, *args, "--db", db,
-            words=(argument, "1900-01-01", "2199-12-31"))
+    refused(
+        capsys,
+        "assign",
+        "--patient",
+        "P",
+        "--protocol",
+        BUILTIN,
+        *args,
+        "--db",
+        db,
+        words=(argument, "1900-01-01", "2199-12-31"),
+    )
     assert _stored(db) == (0, 0, 0)
 
 
-@pytest.mark.parametrize("args, words", [
-    (["--rrule", "FREQ=SOMETIMES"], ("rrule",)),
-    (["--clinician", "nobody"], ("clinician nobody",)),
-    (["--start", "2026-03-01", "--end", "2026-02-01"], ("end",)),
-])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--rrule", "FREQ=SOMETIMES"], ("rrule",)),
+        (["--clinician", "nobody"], ("clinician nobody",)),
+        (["--start", "2026-03-01", "--end", "2026-02-01"], ("end",)),
+    ],
+)
 def test_an_assignment_the_record_refuses_stores_no_protocol_version_either(capsys, db, tmp_path, args, words):
     refused(capsys, "assign", "--patient", "P", "--protocol", _own_protocol(tmp_path), *args, "--db", db, words=words)
     assert _stored(db) == (0, 0, 0)
 
 
 def test_an_assignment_of_an_unknown_patient_stores_nothing(capsys, db, tmp_path):
-    refused(capsys, "assign", "--patient", "nobody", "--protocol", _own_protocol(tmp_path), "--db", db,
-            words=("patient nobody",))
+    refused(
+        capsys,
+        "assign",
+        "--patient",
+        "nobody",
+        "--protocol",
+        _own_protocol(tmp_path),
+        "--db",
+        db,
+        words=("patient nobody",),
+    )
     assert _stored(db) == (0, 0, 0)
 
 
 def test_an_assignment_stores_its_protocol_version_and_itself(capsys, db, tmp_path):
-    code, out, err = run_cli(capsys, "assign", "--patient", "P", "--protocol", _own_protocol(tmp_path),
-                             "--start", "2199-12-31T23:59", "--timezone", "America/New_York", "--db", db)
+    code, out, err = run_cli(
+        capsys,
+        "assign",
+        "--patient",
+        "P",
+        "--protocol",
+        _own_protocol(tmp_path),
+        "--start",
+        "2199-12-31T23:59",
+        "--timezone",
+        "America/New_York",
+        "--db",
+        db,
+    )
     assert (code, err) == (0, "") and "assigned own-glide v1 to P" in out
     assert _stored(db) == (1, 1, 0)
 
 
-@pytest.mark.parametrize("args, argument", [
-    (["export", "--patient", "P", "--format", "json", "-o", "OUT", "--to", "9999-12-31"], "--to"),
-    (["export", "--patient", "P", "--format", "json", "-o", "OUT", "--from", "0001-01-01", "--deidentify"], "--from"),
-    (["export", "--patient", "P", "--format", "report", "-o", "OUT", "--from", "0001-01-01"], "--from"),
-    (["history", "--patient", "P", "--to", "9999-12-31"], "--to"),
-    (["history", "--patient", "P", "--from", "0001-01-01"], "--from"),
-    (["patient", "add", "Q", "--name", "Bea", "--birth-date", "0001-01-01"], "--birth-date"),
-])
+@pytest.mark.parametrize(
+    "args, argument",
+    [
+        (["export", "--patient", "P", "--format", "json", "-o", "OUT", "--to", "9999-12-31"], "--to"),
+        (
+            ["export", "--patient", "P", "--format", "json", "-o", "OUT", "--from", "0001-01-01", "--deidentify"],
+            "--from",
+        ),
+        (["export", "--patient", "P", "--format", "report", "-o", "OUT", "--from", "0001-01-01"], "--from"),
+        (["history", "--patient", "P", "--to", "9999-12-31"], "--to"),
+        (["history", "--patient", "P", "--from", "0001-01-01"], "--from"),
+        (["patient", "add", "Q", "--name", "Bea", "--birth-date", "0001-01-01"], "--birth-date"),
+    ],
+)
 def test_days_at_the_calendars_ends_are_bad_input(capsys, db, tmp_path, args, argument):
     out = tmp_path / "out"
     out.mkdir()
@@ -125,20 +169,51 @@ def test_days_at_the_calendars_ends_are_bad_input(capsys, db, tmp_path, args, ar
     assert list(out.iterdir()) == []
 
 
-@pytest.mark.parametrize("args", [
-    ["history", "--patient", "P", "--from", "1900-01-01", "--to", "2199-12-31"],
-    ["export", "--patient", "P", "--format", "json", "-o", "OUT", "--from", "1900-01-01", "--to", "2199-12-31",
-     "--deidentify"],
-    ["export", "--patient", "P", "--format", "ics", "-o", "OUT", "--deidentify"],
-])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["history", "--patient", "P", "--from", "1900-01-01", "--to", "2199-12-31"],
+        [
+            "export",
+            "--patient",
+            "P",
+            "--format",
+            "json",
+            "-o",
+            "OUT",
+            "--from",
+            "1900-01-01",
+            "--to",
+            "2199-12-31",
+            "--deidentify",
+        ],
+        ["export", "--patient", "P", "--format", "ics", "-o", "OUT", "--deidentify"],
+    ],
+)
 def test_the_first_and_last_day_allowed_work(capsys, db, tmp_path, args):
-    assert run_cli(capsys, "assign", "--patient", "P", "--protocol", BUILTIN, "--start", "2026-12-01",
-                   "--timezone", "Pacific/Kiritimati", "--db", db)[0] == 0
+    assert (
+        run_cli(
+            capsys,
+            "assign",
+            "--patient",
+            "P",
+            "--protocol",
+            BUILTIN,
+            "--start",
+            "2026-12-01",
+            "--timezone",
+            "Pacific/Kiritimati",
+            "--db",
+            db,
+        )[0]
+        == 0
+    )
     code, _, err = run_cli(capsys, *[str(tmp_path / "x") if a == "OUT" else a for a in args], "--db", db)
     assert (code, err) == (0, "")
 
 
 # --- integers the record cannot hold --------------------------------------------------------------
+
 
 @pytest.mark.parametrize("version", ["9223372036854775808", "2147483648", "1000001"])
 def test_a_protocol_version_beyond_the_records_integers_is_refused_everywhere(capsys, db, tmp_path, version):
@@ -158,11 +233,15 @@ def test_the_highest_version_is_accepted(capsys, tmp_path):
 
 # --- protocol files that are not what they seem -------------------------------------------------
 
-@pytest.mark.parametrize("value", [
-    pytest.param("[" * 1000 + "]" * 1000, id="arrays"),
-    pytest.param("{ a = " * 1000 + "1" + " }" * 1000, id="inline-tables"),
-    pytest.param("[" * 100_000, id="unclosed"),
-])
+
+@pytest.mark.parametrize(
+    "value",
+    [
+        pytest.param("[" * 1000 + "]" * 1000, id="arrays"),
+        pytest.param("{ a = " * 1000 + "1" + " }" * 1000, id="inline-tables"),
+        pytest.param("[" * 100_000, id="unclosed"),
+    ],
+)
 def test_a_protocol_nested_a_thousand_deep_is_one_line(capsys, tmp_path, value):
     path = _protocol_file(tmp_path, protocol_to_toml(load_builtin_protocol(BUILTIN)) + f"deep = {value}\n")
     refused(capsys, "protocol", "validate", path, words=(path,))
@@ -202,22 +281,26 @@ def test_a_protocol_file_with_nul_bytes_is_one_line(capsys, tmp_path):
 
 # --- one line, whatever the text holds ----------------------------------------------------------
 
-@pytest.mark.parametrize("args", [
-    ["patient", "show", "P\nX"],
-    ["patient", "show", "P\x1b[2J\rX"],
-    ["history", "--patient", "P\u2028X"],
-    ["patient", "list", "--db", "sqlite:////no/such\nfolder/x.db"],
-    ["--db", "not a url\nsecond line", "patient", "list"],
-    ["run", "--rig", "/dev/no-such-rig\nX", "--protocol", BUILTIN],
-    ["rig", "check", "--port", "/dev/no-such-rig\nX"],
-    ["rig", "calibrate", "--port", "/dev/no-such-rig\nX"],
-    ["assign", "--patient", "P", "--protocol", "no\nsuch"],
-    ["patient", "add", "P\nQ", "--name", "Bea"],
-    ["protocol", "validate", "/no/such\nfile.toml"],
-    ["export", "--patient", "P", "--format", "json\nx", "-o", "x.json"],
-    ["sim", "--trials", "3\n4"],
-    ["not\na command"],
-])
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["patient", "show", "P\nX"],
+        ["patient", "show", "P\x1b[2J\rX"],
+        ["history", "--patient", "P\u2028X"],
+        ["patient", "list", "--db", "sqlite:////no/such\nfolder/x.db"],
+        ["--db", "not a url\nsecond line", "patient", "list"],
+        ["run", "--rig", "/dev/no-such-rig\nX", "--protocol", BUILTIN],
+        ["rig", "check", "--port", "/dev/no-such-rig\nX"],
+        ["rig", "calibrate", "--port", "/dev/no-such-rig\nX"],
+        ["assign", "--patient", "P", "--protocol", "no\nsuch"],
+        ["patient", "add", "P\nQ", "--name", "Bea"],
+        ["protocol", "validate", "/no/such\nfile.toml"],
+        ["export", "--patient", "P", "--format", "json\nx", "-o", "x.json"],
+        ["sim", "--trials", "3\n4"],
+        ["not\na command"],
+    ],
+)
 def test_an_error_is_one_line_whatever_the_argument_holds(capsys, db, args):
     if "--db" not in args and args[0] in ("patient", "history", "assign"):
         args = [*args, "--db", db]
@@ -225,8 +308,9 @@ def test_an_error_is_one_line_whatever_the_argument_holds(capsys, db, args):
     assert not any(ch in err[:-1] for ch in "\n\r\x1b\u2028"), err
 
 
-@pytest.mark.parametrize("identifier, shown", [("P\nX", "P\\nX"), ("P\x1b[2J\rX", "P\\x1b[2J\\rX"),
-                                                ("P\u2028X", "P\\u2028X")])
+@pytest.mark.parametrize(
+    "identifier, shown", [("P\nX", "P\\nX"), ("P\x1b[2J\rX", "P\\x1b[2J\\rX"), ("P\u2028X", "P\\u2028X")]
+)
 def test_what_a_user_typed_is_shown_escaped_in_the_error(capsys, db, identifier, shown):
     err = refused(capsys, "patient", "show", identifier, "--db", db)
     assert err == f"exo-session: patient {shown}: no such patient (see `exo-session patient list`)\n"
@@ -234,8 +318,9 @@ def test_what_a_user_typed_is_shown_escaped_in_the_error(capsys, db, identifier,
 
 def test_a_patients_details_print_one_line_each_however_they_were_typed(capsys, tmp_path):
     db = f"sqlite:///{tmp_path / 'r.db'}"
-    code, out, _ = run_cli(capsys, "patient", "add", "P", "--name", "Ann\nExample", "--notes",
-                           "see\x1b[2Jhere\r\nnow", "--db", db)
+    code, out, _ = run_cli(
+        capsys, "patient", "add", "P", "--name", "Ann\nExample", "--notes", "see\x1b[2Jhere\r\nnow", "--db", db
+    )
     assert code == 0 and out == "added patient P (Ann\\nExample)\n"
     code, out, _ = run_cli(capsys, "patient", "list", "--db", db)
     assert code == 0 and out.splitlines()[1].endswith("Ann\\nExample") and len(out.splitlines()) == 2
@@ -253,17 +338,38 @@ def test_a_protocol_description_prints_as_one_line(capsys, tmp_path):
 
 # --- numbers and settings ---------------------------------------------------------------------
 
-HUGE = ["1e309", "-1e309", "nan", pytest.param("9" * 5000, id="5000-nines"), "9223372036854775808",
-        "-9223372036854775809", "0x10"]
+HUGE = [
+    "1e309",
+    "-1e309",
+    "nan",
+    pytest.param("9" * 5000, id="5000-nines"),
+    "9223372036854775808",
+    "-9223372036854775809",
+    "0x10",
+]
 
 
-@pytest.mark.parametrize("command, option", [
-    (["sim"], "--trials"), (["sim"], "--seed"), (["sim"], "--kp"), (["sim"], "--ki"), (["sim"], "--load"),
-    (["sim"], "--plant-gain"), (["sim"], "--amplitude"), (["compare"], "--trials"), (["compare"], "--seed"),
-    (["compare"], "--workers"), (["run", "--protocol", BUILTIN, "--fast"], "--seed"),
-    (["safety", "campaign"], "--sessions"), (["safety", "campaign"], "--seed"), (["rig", "check"], "--readings"),
-    (["rig", "emulate"], "--seed"), ([], "--speed"),
-])
+@pytest.mark.parametrize(
+    "command, option",
+    [
+        (["sim"], "--trials"),
+        (["sim"], "--seed"),
+        (["sim"], "--kp"),
+        (["sim"], "--ki"),
+        (["sim"], "--load"),
+        (["sim"], "--plant-gain"),
+        (["sim"], "--amplitude"),
+        (["compare"], "--trials"),
+        (["compare"], "--seed"),
+        (["compare"], "--workers"),
+        (["run", "--protocol", BUILTIN, "--fast"], "--seed"),
+        (["safety", "campaign"], "--sessions"),
+        (["safety", "campaign"], "--seed"),
+        (["rig", "check"], "--readings"),
+        (["rig", "emulate"], "--seed"),
+        ([], "--speed"),
+    ],
+)
 @pytest.mark.parametrize("value", HUGE)
 def test_a_number_out_of_any_range_is_one_line(capsys, command, option, value):
     refused(capsys, *command, option, value, words=(option,))
@@ -277,16 +383,28 @@ def app_runs(monkeypatch):
     return started
 
 
-@pytest.mark.parametrize("variable, value", [
-    ("EXO_SESSION_SPEED", "nan"), ("EXO_SESSION_SPEED", "1e309"), ("EXO_SESSION_SPEED", "fast"),
-    ("EXO_SESSION_SPEED", "0"), ("EXO_SESSION_SEED", "-1"), ("EXO_SESSION_SEED", "9223372036854775808"),
-    pytest.param("EXO_SESSION_SEED", "9" * 5000, id="EXO_SESSION_SEED-5000-nines"), ("EXO_SESSION_DEMO", "maybe"),
-    ("EXO_SESSION_RIG", "usb"), ("EXO_SESSION_FINGER", "webbed"), ("EXO_SESSION_FAULTS", "dropout@5"),
-    ("EXO_SESSION_FAULTS", '["melt@3"]'), pytest.param("EXO_SESSION_FAULTS", "[" * 10_000, id="EXO_SESSION_FAULTS-deep"),
-    ("EXO_SESSION_PATIENT", "P\nX"),
-])
-def test_a_bad_setting_in_the_environment_is_one_line_naming_the_variable(capsys, monkeypatch, db, app_runs,
-                                                                          variable, value):
+@pytest.mark.parametrize(
+    "variable, value",
+    [
+        ("EXO_SESSION_SPEED", "nan"),
+        ("EXO_SESSION_SPEED", "1e309"),
+        ("EXO_SESSION_SPEED", "fast"),
+        ("EXO_SESSION_SPEED", "0"),
+        ("EXO_SESSION_SEED", "-1"),
+        ("EXO_SESSION_SEED", "9223372036854775808"),
+        pytest.param("EXO_SESSION_SEED", "9" * 5000, id="EXO_SESSION_SEED-5000-nines"),
+        ("EXO_SESSION_DEMO", "maybe"),
+        ("EXO_SESSION_RIG", "usb"),
+        ("EXO_SESSION_FINGER", "webbed"),
+        ("EXO_SESSION_FAULTS", "dropout@5"),
+        ("EXO_SESSION_FAULTS", '["melt@3"]'),
+        pytest.param("EXO_SESSION_FAULTS", "[" * 10_000, id="EXO_SESSION_FAULTS-deep"),
+        ("EXO_SESSION_PATIENT", "P\nX"),
+    ],
+)
+def test_a_bad_setting_in_the_environment_is_one_line_naming_the_variable(
+    capsys, monkeypatch, db, app_runs, variable, value
+):
     monkeypatch.setenv(variable, value)
     refused(capsys, "--db", db, words=(variable,) if variable != "EXO_SESSION_PATIENT" else ("patient P\\nX",))
     assert app_runs == []
@@ -294,19 +412,32 @@ def test_a_bad_setting_in_the_environment_is_one_line_naming_the_variable(capsys
 
 # --- schedules that would never end, or poison the record ---------------------------------------
 
-@pytest.mark.parametrize("rule, words", [
-    ("DTSTART:20200101T000000\nRRULE:FREQ=DAILY", ("rrule", "one RRULE", "without DTSTART")),
-    ("FREQ=DAILY;INTERVAL=0", ("INTERVAL", "from 1 to 1000")),
-    ("FREQ=DAILY;INTERVAL=99999999999999999999", ("INTERVAL", "from 1 to 1000")),
-    ("FREQ=DAILY;COUNT=99999999999999999999", ("COUNT", "from 1 to 10000")),
-    ("FREQ=DAILY;COUNT=0", ("COUNT", "from 1 to 10000")),
-    ("FREQ=SECONDLY", ("FREQ", "HOURLY")),
-    ("FREQ=MINUTELY;COUNT=3", ("FREQ", "HOURLY")),
-])
+
+@pytest.mark.parametrize(
+    "rule, words",
+    [
+        ("DTSTART:20200101T000000\nRRULE:FREQ=DAILY", ("rrule", "one RRULE", "without DTSTART")),
+        ("FREQ=DAILY;INTERVAL=0", ("INTERVAL", "from 1 to 1000")),
+        ("FREQ=DAILY;INTERVAL=99999999999999999999", ("INTERVAL", "from 1 to 1000")),
+        ("FREQ=DAILY;COUNT=99999999999999999999", ("COUNT", "from 1 to 10000")),
+        ("FREQ=DAILY;COUNT=0", ("COUNT", "from 1 to 10000")),
+        ("FREQ=SECONDLY", ("FREQ", "HOURLY")),
+        ("FREQ=MINUTELY;COUNT=3", ("FREQ", "HOURLY")),
+    ],
+)
 def test_a_schedule_that_cannot_be_kept_is_refused_and_stores_nothing(capsys, db, rule, words):
     refused(capsys, "assign", "--patient", "P", "--protocol", BUILTIN, "--rrule", rule, "--db", db, words=words)
     assert _stored(db) == (0, 0, 0)
-    code, out, _ = run_cli(capsys, "assign", "--patient", "P", "--protocol", BUILTIN, "--rrule",
-                           "FREQ=DAILY;COUNT=10000;INTERVAL=1000", "--db", db)
+    code, out, _ = run_cli(
+        capsys,
+        "assign",
+        "--patient",
+        "P",
+        "--protocol",
+        BUILTIN,
+        "--rrule",
+        "FREQ=DAILY;COUNT=10000;INTERVAL=1000",
+        "--db",
+        db,
+    )
     assert code == 0 and "assigned" in out  # the record is still usable
-

@@ -71,15 +71,43 @@ def writer_args(command: str, out: Path | str, record: Record, protocol: Path) -
     return {
         "export json": ["export", "--patient", PATIENT, "--format", "json", "-o", out, "--db", record.url],
         "export report": ["export", "--patient", PATIENT, "--format", "report", "-o", out, "--db", record.url],
-        "export json --samples": ["export", "--patient", PATIENT, "--format", "json", "--samples", "-o", out,
-                                  "--db", record.url],
+        "export json --samples": [
+            "export",
+            "--patient",
+            PATIENT,
+            "--format",
+            "json",
+            "--samples",
+            "-o",
+            out,
+            "--db",
+            record.url,
+        ],
         "protocol export": ["protocol", "export", "tendon-glide-gentle", "-o", out],
         "protocol schema": ["protocol", "schema", "-o", out],
         "sim --csv": ["sim", "--csv", out],
-        "run --samples": ["run", "--protocol", str(protocol), "--fast", "--patient", PATIENT, "--db", record.url,
-                          "--samples", out],
-        "tripped run --samples": ["run", "--protocol", str(protocol), "--fast", "--fault", "dropout@5:distal",
-                                  "--samples", out],
+        "run --samples": [
+            "run",
+            "--protocol",
+            str(protocol),
+            "--fast",
+            "--patient",
+            PATIENT,
+            "--db",
+            record.url,
+            "--samples",
+            out,
+        ],
+        "tripped run --samples": [
+            "run",
+            "--protocol",
+            str(protocol),
+            "--fast",
+            "--fault",
+            "dropout@5:distal",
+            "--samples",
+            out,
+        ],
         "db backup": ["db", "backup", "-o", out, "--db", record.url],
         "safety --markdown": ["safety", "campaign", "--sessions", "9", "--protocol", str(protocol), "--markdown", out],
     }[command]
@@ -182,8 +210,16 @@ def full_folder(tmp_path, monkeypatch):
 # ---- never onto the record -------------------------------------------------------------------
 
 OPEN_THE_RECORD = {"export json", "export report", "run --samples", "db backup"}
-ALL_WRITERS = ["export json", "export report", "protocol export", "protocol schema", "sim --csv", "run --samples",
-               "db backup", "safety --markdown"]
+ALL_WRITERS = [
+    "export json",
+    "export report",
+    "protocol export",
+    "protocol schema",
+    "sim --csv",
+    "run --samples",
+    "db backup",
+    "safety --markdown",
+]
 
 
 @pytest.mark.parametrize("command", ALL_WRITERS)
@@ -227,7 +263,8 @@ def default_record(private_data_dir) -> Record:
 @pytest.mark.parametrize("side", ["", "-wal", "-journal"])
 @pytest.mark.parametrize("command", ["protocol export", "sim --csv", "safety --markdown"])
 def test_commands_that_never_open_the_record_still_never_write_onto_the_default_one(
-        command, side, default_record, record, short_protocol, capsys):
+    command, side, default_record, record, short_protocol, capsys
+):
     before = default_record.path.read_bytes()
     target = Path(f"{default_record.path}{side}")
     code, _, err = run_cli(capsys, writer_args(command, target, record, short_protocol))
@@ -258,8 +295,9 @@ def test_a_symbolic_link_to_the_record_is_refused(command, record, tmp_path, sho
     record_is_intact(record, before, capsys)
 
 
-def test_another_database_is_never_replaced_by_an_export_but_an_older_backup_is(record, tmp_path, short_protocol,
-                                                                                 capsys):
+def test_another_database_is_never_replaced_by_an_export_but_an_older_backup_is(
+    record, tmp_path, short_protocol, capsys
+):
     old_backup = tmp_path / "old-backup.db"
     shutil.copyfile(record.path, old_backup)
     kept = old_backup.read_bytes()
@@ -301,8 +339,9 @@ def test_a_tripped_run_onto_a_full_device_still_gives_its_summary_and_exit_3(dev
     one_line(err, "samples", "not written", "No space left on device")
 
 
-@pytest.mark.parametrize("command, expected", [("protocol export", b'name = "tendon-glide-gentle"'),
-                                               ("export json", b'"format"')])
+@pytest.mark.parametrize(
+    "command, expected", [("protocol export", b'name = "tendon-glide-gentle"'), ("export json", b'"format"')]
+)
 def test_a_fifo_is_written_in_place_for_its_reader(command, expected, tmp_path, record, short_protocol, capsys):
     fifo = tmp_path / "pipe"
     os.mkfifo(fifo)
@@ -338,8 +377,9 @@ def test_a_folder_or_a_missing_folder_is_one_line_exit_2(command, tmp_path, reco
 
 
 @pytest.mark.parametrize("command", ["protocol export", "export json", "db backup"])
-def test_a_read_only_folder_is_one_line_exit_2_and_leaves_nothing(command, read_only_folder, record, short_protocol,
-                                                                 capsys):
+def test_a_read_only_folder_is_one_line_exit_2_and_leaves_nothing(
+    command, read_only_folder, record, short_protocol, capsys
+):
     code, _, err = run_cli(capsys, writer_args(command, read_only_folder / "out", record, short_protocol))
     assert code == 2, err
     line = one_line(err, str(read_only_folder / "out")).lower()
@@ -349,8 +389,10 @@ def test_a_read_only_folder_is_one_line_exit_2_and_leaves_nothing(command, read_
 
 # ---- a full disk, a kill ---------------------------------------------------------------------
 
-@pytest.mark.parametrize("command", ["protocol export", "export json --samples", "db backup", "sim --csv",
-                                     "run --samples"])
+
+@pytest.mark.parametrize(
+    "command", ["protocol export", "export json --samples", "db backup", "sim --csv", "run --samples"]
+)
 def test_a_full_disk_is_one_line_exit_1_and_leaves_nothing(command, full_folder, record, short_protocol, capsys):
     target = full_folder / "out"
     code, _, err = run_cli(capsys, writer_args(command, target, record, short_protocol))
@@ -362,7 +404,8 @@ def test_a_full_disk_is_one_line_exit_1_and_leaves_nothing(command, full_folder,
 
 
 def test_a_tripped_run_onto_a_full_disk_gives_its_summary_exit_3_and_says_the_samples_were_not_written(
-        full_folder, record, short_protocol, capsys):
+    full_folder, record, short_protocol, capsys
+):
     target = full_folder / "samples.csv"
     code, out, err = run_cli(capsys, writer_args("tripped run --samples", target, record, short_protocol))
     assert code == 3, err
@@ -388,7 +431,8 @@ sys.exit(main(sys.argv[1:]))
 
 
 def test_an_export_killed_while_writing_leaves_the_old_file_and_the_next_export_cleans_up(
-        tmp_path, record, short_protocol, capsys):
+    tmp_path, record, short_protocol, capsys
+):
     target = tmp_path / "patient.json"
     target.write_text("the export of last week")
     args = writer_args("export json", target, record, short_protocol)
@@ -409,8 +453,10 @@ def test_an_export_killed_while_writing_leaves_the_old_file_and_the_next_export_
 
 # ---- what the written file is ----------------------------------------------------------------
 
-def test_an_existing_file_keeps_its_permission_bits_and_a_new_one_gets_the_umask_ones(tmp_path, record,
-                                                                                      short_protocol, capsys):
+
+def test_an_existing_file_keeps_its_permission_bits_and_a_new_one_gets_the_umask_ones(
+    tmp_path, record, short_protocol, capsys
+):
     kept = tmp_path / "private.json"
     kept.write_text("old")
     kept.chmod(0o600)
@@ -434,8 +480,9 @@ def test_a_plot_without_a_file_type_extension_is_one_line_exit_2_naming_the_allo
 
 @pytest.mark.parametrize("side", ["-wal", "-journal"])
 @pytest.mark.parametrize("command", ["protocol export", "sim --csv", "db backup"])
-def test_no_output_is_ever_named_as_a_side_file_of_any_database(command, side, record, tmp_path, short_protocol,
-                                                                capsys):
+def test_no_output_is_ever_named_as_a_side_file_of_any_database(
+    command, side, record, tmp_path, short_protocol, capsys
+):
     """Even of a database the command has not been told of: a stray -journal is a hot journal to SQLite."""
     other = tmp_path / "clinic-copy.db"
     shutil.copyfile(record.path, other)

@@ -8,8 +8,7 @@ import sys
 
 import pytest
 
-from app import cli
-from app import parser
+from app import cli, parser
 from app.tui.patient_app import PatientApp
 from db import list_patients, open_database
 
@@ -59,8 +58,10 @@ def test_a_command_name_as_the_database_is_a_bad_database_url(capsys):
     assert "--db 'db': not a database URL" in one_line_error(capsys, "--db", "db", "patient", "list")
 
 
-@pytest.mark.parametrize("flag, value", [("--rig", "sim"), ("--patient", "P-0001"), ("--demo", None),
-                                         ("--speed", "2"), ("--fault", "stuck@1")])
+@pytest.mark.parametrize(
+    "flag, value",
+    [("--rig", "sim"), ("--patient", "P-0001"), ("--demo", None), ("--speed", "2"), ("--fault", "stuck@1")],
+)
 def test_a_patient_app_option_before_a_command_is_refused(capsys, flag, value):
     given = [flag] if value is None else [flag, value]
     err = one_line_error(capsys, *given, "run", "--protocol", "tendon-glide-gentle", "--fast")
@@ -81,8 +82,20 @@ def test_help_before_a_command_lists_every_command(capsys):
     code, out, _ = run_cli(capsys, "-h", "run")
     assert code == 0
     commands = out.split("commands:")[1]
-    for name in ("sim", "protocol", "run", "safety", "patient", "assign", "history", "export", "db", "compare", "rig",
-                 "therapist"):
+    for name in (
+        "sim",
+        "protocol",
+        "run",
+        "safety",
+        "patient",
+        "assign",
+        "history",
+        "export",
+        "db",
+        "compare",
+        "rig",
+        "therapist",
+    ):
         assert f"\n    {name} " in commands, name
 
 
@@ -96,9 +109,11 @@ def test_a_command_without_its_action_names_the_actions(capsys):
 
 
 def test_building_the_parser_imports_nothing_heavy():
-    code = ("import sys; import app.cli; app.parser.build_parser(); "
-            "heavy = [m for m in ('sqlalchemy', 'scipy', 'textual', 'matplotlib', 'numpy', 'pydantic') if m in sys.modules]; "
-            "print(heavy)")
+    code = (
+        "import sys; import app.cli; app.parser.build_parser(); "
+        "heavy = [m for m in ('sqlalchemy', 'scipy', 'textual', 'matplotlib', 'numpy', 'pydantic') if m in sys.modules]; "
+        "print(heavy)"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.strip() == "[]"
 
@@ -107,14 +122,14 @@ def test_choices_restated_in_the_parser_equal_their_sources():
     from db.export import FORMATS
     from db.store import HANDS
     from exo_driver.controllers.pi import REPORT_KI, REPORT_KP
-    from exo_driver.testbed.experiments import CONTROLLERS, REPORT_AMPLITUDE, SIGNALS
+    from exo_driver.runtime.session_builder import CONTROLLER_NAMES
     from exo_driver.sim.faults import FAULT_KINDS
     from exo_driver.sim.simulated_finger import PATIENTS
-    from exo_driver.runtime.session_builder import CONTROLLER_NAMES
+    from exo_driver.testbed.experiments import CONTROLLERS, REPORT_AMPLITUDE, SIGNALS
 
     assert parser.CONTROLLERS == CONTROLLERS == CONTROLLER_NAMES
     assert parser.SIGNALS == SIGNALS
-    assert parser.FINGERS == tuple(sorted(PATIENTS))
+    assert tuple(sorted(PATIENTS)) == parser.FINGERS
     assert parser.EXPORT_FORMATS == FORMATS
     assert parser.HANDS == HANDS
     assert (parser.REPORT_KP, parser.REPORT_KI, parser.REPORT_AMPLITUDE) == (REPORT_KP, REPORT_KI, REPORT_AMPLITUDE)

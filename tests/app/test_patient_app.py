@@ -6,6 +6,7 @@ from __future__ import annotations
 import ast
 import threading
 import time
+from datetime import UTC
 from pathlib import Path
 
 from sqlalchemy import select
@@ -25,8 +26,9 @@ from tests.app.apps_support import HANG_S, NOW, PacedClock, Rigs, running, scree
 
 def patient_app(engine, faults=()):
     clock, rigs = PacedClock(), Rigs(faults)
-    app = make_patient_app(AppSettings(patient="demo-001"), engine=engine, rig_factory=rigs,
-                           clock_factory=lambda: clock, now=lambda: NOW)
+    app = make_patient_app(
+        AppSettings(patient="demo-001"), engine=engine, rig_factory=rigs, clock_factory=lambda: clock, now=lambda: NOW
+    )
     return app, clock, rigs
 
 
@@ -34,8 +36,12 @@ def last_recorded(engine):
     """The newest recorded session and its safety events as (reason, action)."""
     with record_session(engine) as orm:
         session = orm.scalars(select(TherapySession).order_by(TherapySession.id.desc())).first()
-        events = [(e.reason, e.action) for e in orm.scalars(
-            select(SafetyEventRow).where(SafetyEventRow.session_id == session.id).order_by(SafetyEventRow.id))]
+        events = [
+            (e.reason, e.action)
+            for e in orm.scalars(
+                select(SafetyEventRow).where(SafetyEventRow.session_id == session.id).order_by(SafetyEventRow.id)
+            )
+        ]
     return session, events
 
 
@@ -149,8 +155,9 @@ async def test_continue_after_stop_redoes_the_repetition_and_the_session_is_reco
     session, events = last_recorded(demo_engine)
     assert session.status == "stopped" and events == [("user_stop", "hold"), ("user_stop", "hold")]
     with record_session(demo_engine) as orm:
-        steps = orm.execute(select(StepResult.repetition, StepResult.step)
-                            .where(StepResult.session_id == session.id)).all()
+        steps = orm.execute(
+            select(StepResult.repetition, StepResult.step).where(StepResult.session_id == session.id)
+        ).all()
     assert steps and len(steps) == len(set(steps))
 
 
@@ -280,8 +287,9 @@ def bound_actions(screen, shown: str) -> list:
     for key in KEYS_SHOWN.get(shown, [shown.lower()]):
         for binding in type(screen).BINDINGS:
             if key in binding.key.split(","):
-                namespace, name = (screen.app, binding.action[4:]) if binding.action.startswith("app.") \
-                    else (screen, binding.action)
+                namespace, name = (
+                    (screen.app, binding.action[4:]) if binding.action.startswith("app.") else (screen, binding.action)
+                )
                 found.append(getattr(namespace, f"action_{name.split('(')[0]}", None))
     return found
 
@@ -322,29 +330,43 @@ async def test_history_lists_past_sessions_and_charts_each_joint(demo_engine):
 
 
 async def test_history_gives_each_joints_change_as_the_therapists_review_does(demo_engine):
-    from datetime import datetime, timedelta, timezone
+    from datetime import datetime, timedelta
 
     from db.progress import patient_progress, period_change
 
-    sessions = patient_progress(demo_engine, "demo-001", datetime(1970, 1, 1, tzinfo=timezone.utc),
-                                NOW + timedelta(days=1), now=NOW).sessions
+    sessions = patient_progress(
+        demo_engine, "demo-001", datetime(1970, 1, 1, tzinfo=UTC), NOW + timedelta(days=1), now=NOW
+    ).sessions
     app, clock, _ = patient_app(demo_engine)
     async with running(app, clock) as pilot:
         await pilot.press("h")
         chart = text_of(app, "#chart")
     for joint in ("mcp", "pip", "dip"):
-        change = period_change(sessions, lambda s: s.flexion_max_deg[joint])
+        change = period_change(sessions, lambda s, joint=joint: s.flexion_max_deg[joint])
         assert f"{change.start:.0f}° → {change.end:.0f}°" in chart, (joint, chart)
 
 
 # -- nothing in the patient app can change a protocol or a limit -------------------------------
 
-PATIENT_MODULES = ["app/tui/patient_app.py", "app/tui/patient_data.py", "app/tui/live_session.py",
-                   "app/tui/handles.py", "app/tui/messages.py",
-                   *[f"app/tui/components/{name}.py"
-                     for name in ("home", "session_screen", "comfort", "summary", "history", "keys")]]
-WRITES = {"store_protocol_version", "assign_protocol", "update_patient", "add_patient", "protocol_to_toml",
-          "set_clinician_passphrase_hash", "add_clinician", "ProtocolEditor", "AssignPane"}
+PATIENT_MODULES = [
+    "app/tui/patient_app.py",
+    "app/tui/patient_data.py",
+    "app/tui/live_session.py",
+    "app/tui/handles.py",
+    "app/tui/messages.py",
+    *[f"app/tui/components/{name}.py" for name in ("home", "session_screen", "comfort", "summary", "history", "keys")],
+]
+WRITES = {
+    "store_protocol_version",
+    "assign_protocol",
+    "update_patient",
+    "add_patient",
+    "protocol_to_toml",
+    "set_clinician_passphrase_hash",
+    "add_clinician",
+    "ProtocolEditor",
+    "AssignPane",
+}
 PATIENT_ACTIONS = {"start", "history", "app.quit", "stop", "pause", "continue", "end", "note", "save", "home", "back"}
 
 
@@ -352,8 +374,12 @@ def test_the_patient_app_code_names_no_write_to_protocols_limits_or_prescription
     root = Path(__file__).resolve().parents[2]
     for module in PATIENT_MODULES:
         names = {node.id for node in ast.walk(ast.parse((root / module).read_text())) if isinstance(node, ast.Name)}
-        names |= {alias.name for node in ast.walk(ast.parse((root / module).read_text()))
-                  if isinstance(node, ast.ImportFrom) for alias in node.names}
+        names |= {
+            alias.name
+            for node in ast.walk(ast.parse((root / module).read_text()))
+            if isinstance(node, ast.ImportFrom)
+            for alias in node.names
+        }
         assert not names & WRITES, f"{module} uses {names & WRITES}"
 
 
@@ -378,7 +404,7 @@ async def test_no_key_or_field_in_the_patient_app_edits_a_protocol_and_a_session
         for screen in seen:
             actions = {binding.action.split("(")[0] for binding in type(screen).BINDINGS}
             assert actions <= PATIENT_ACTIONS | {"pain"}, f"{type(screen).__name__}: {actions - PATIENT_ACTIONS}"
-            inputs = [w for w in screen.query("Input")]
+            inputs = list(screen.query("Input"))
             assert all(w.id == "note" for w in inputs), f"{type(screen).__name__} has an input field"
     with record_session(demo_engine) as orm:
         assert orm.scalars(select(ProtocolVersion.content_sha256)).all() == versions_before

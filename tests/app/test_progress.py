@@ -35,9 +35,11 @@ def test_words_are_shown_as_they_are(monkeypatch):
         assert screen(terminal.getvalue())[-1].endswith(" 1/2 {x} [red]y")
 
 
-@pytest.mark.parametrize("stream, shown, term", [(io.StringIO(), True, "xterm"), (Terminal(), False, "xterm"),
-                                                 (Terminal(), True, "dumb")],
-                         ids=["a pipe or file", "the command prints JSON", "a dumb terminal"])
+@pytest.mark.parametrize(
+    "stream, shown, term",
+    [(io.StringIO(), True, "xterm"), (Terminal(), False, "xterm"), (Terminal(), True, "dumb")],
+    ids=["a pipe or file", "the command prints JSON", "a dumb terminal"],
+)
 def test_nothing_is_drawn_but_at_a_terminal_that_can_redraw_a_line(monkeypatch, stream, shown, term):
     monkeypatch.setattr(sys, "stderr", stream)
     monkeypatch.setenv("TERM", term)

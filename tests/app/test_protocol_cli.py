@@ -53,7 +53,9 @@ def test_show_json_is_the_validated_protocol():
     assert result.returncode == 0
     data = json.loads(result.stdout)
     assert data["max_joint_speed_deg_s"] == 30 and data["description"]  # defaults filled in
-    assert type(resolve_protocol("tendon-glide-standard")).model_validate(data) == resolve_protocol("tendon-glide-standard")
+    assert type(resolve_protocol("tendon-glide-standard")).model_validate(data) == resolve_protocol(
+        "tendon-glide-standard"
+    )
 
 
 def test_validate_a_good_file(tmp_path):
@@ -87,8 +89,10 @@ BAD_FILES = {
     "toml syntax": (BRIEF_EXAMPLE.replace("rest_s = 10", "rest_s = = 10"), "line 4"),
     "nan": (BRIEF_EXAMPLE.replace("rest_s = 10", "rest_s = nan"), "rest_s"),
     "negative hold": (BRIEF_EXAMPLE.replace("hold_s = 5", "hold_s = -5"), "steps[0].hold_s"),
-    "min above max": (BRIEF_EXAMPLE.replace("mcp = { min_deg = 0, max_deg = 90 }", "mcp = { min_deg = -10, max_deg = -15 }"),
-                      "range_limits.mcp.max_deg"),
+    "min above max": (
+        BRIEF_EXAMPLE.replace("mcp = { min_deg = 0, max_deg = 90 }", "mcp = { min_deg = -10, max_deg = -15 }"),
+        "range_limits.mcp.max_deg",
+    ),
     "unknown pose": (BRIEF_EXAMPLE.replace('"hook-fist"', '"claw"'), "steps[0].pose"),
     "10 000 repetitions": (BRIEF_EXAMPLE.replace("repetitions = 10", "repetitions = 10000"), "repetitions"),
     "target beyond a limit": (BRIEF_EXAMPLE.replace("pip_deg = 85", "pip_deg = 101"), "steps[0].targets.pip_deg"),

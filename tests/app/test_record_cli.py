@@ -44,13 +44,31 @@ def one_line(result, code, *words):
 
 def test_patient_add_list_show(tmp_path):
     db = f"sqlite:///{tmp_path / 'r.db'}"
-    added = exo("patient", "add", "p-7", "--name", "Ann Example", "--birth-date", "1961-05-06", "--hand", "left",
-                "--notes", "after repair", "--db", db)
+    added = exo(
+        "patient",
+        "add",
+        "p-7",
+        "--name",
+        "Ann Example",
+        "--birth-date",
+        "1961-05-06",
+        "--hand",
+        "left",
+        "--notes",
+        "after repair",
+        "--db",
+        db,
+    )
     assert added.returncode == 0 and "added patient p-7" in added.stdout
     listing = json.loads(exo("patient", "list", "--json", "--db", db).stdout)
     assert listing["patients"][0] | {"created_at": None} == {
-        "id": "p-7", "name": "Ann Example", "birth_date": "1961-05-06", "hand": "left", "notes": "after repair",
-        "created_at": None}
+        "id": "p-7",
+        "name": "Ann Example",
+        "birth_date": "1961-05-06",
+        "hand": "left",
+        "notes": "after repair",
+        "created_at": None,
+    }
     shown = exo("patient", "show", "p-7", "--db", db)
     assert "Ann Example" in shown.stdout and "0 sessions" in shown.stdout and "no assignment yet" in shown.stdout
 
@@ -100,11 +118,18 @@ def _record_on_a_schedule(tmp_path, *, session_at=None, schedule_from=None):
     engine = open_database(url)
     protocol_id = patient_and_protocol(engine)
     starts_at = schedule_from or session_at
-    assign_protocol(engine, "p-1", protocol_id, "FREQ=DAILY;BYHOUR=9;BYMINUTE=0;BYSECOND=0",
-                    starts_at.astimezone(UTC), timezone_name=starts_at.tzinfo.key)
+    assign_protocol(
+        engine,
+        "p-1",
+        protocol_id,
+        "FREQ=DAILY;BYHOUR=9;BYMINUTE=0;BYSECOND=0",
+        starts_at.astimezone(UTC),
+        timezone_name=starts_at.tzinfo.key,
+    )
     if session_at:
         SessionRecorder.open(engine, "p-1", protocol_id, started_at=session_at.astimezone(UTC)).finish(
-            SessionStatus.COMPLETED)
+            SessionStatus.COMPLETED
+        )
     engine.dispose()
     return url
 
@@ -135,13 +160,22 @@ def test_a_new_patient_whose_schedule_starts_tomorrow_exports_as_pdf(tmp_path):
         assert (result.returncode, result.stderr) == (0, "") and out.stat().st_size > 300
 
 
-@pytest.mark.parametrize("fmt, suffix, magic", [("csv", "zip", b"PK"), ("json", "json", b"{"), ("fhir", "json", b"{"),
-                                                 ("report", "pdf", b"%PDF"), ("ics", "ics", b"BEGIN:VCALENDAR")])
+@pytest.mark.parametrize(
+    "fmt, suffix, magic",
+    [
+        ("csv", "zip", b"PK"),
+        ("json", "json", b"{"),
+        ("fhir", "json", b"{"),
+        ("report", "pdf", b"%PDF"),
+        ("ics", "ics", b"BEGIN:VCALENDAR"),
+    ],
+)
 def test_export_writes_each_format_the_same_twice(demo_db, tmp_path, fmt, suffix, magic):
     a, b = tmp_path / f"a.{suffix}", tmp_path / f"b.{suffix}"
     for path in (a, b):
-        result = exo("export", "--patient", "demo-001", "--format", fmt, "-o", str(path), "--to", "2026-01-10",
-                     "--db", demo_db)
+        result = exo(
+            "export", "--patient", "demo-001", "--format", fmt, "-o", str(path), "--to", "2026-01-10", "--db", demo_db
+        )
         assert result.returncode == 0, result.stderr
         assert result.stdout.strip() == f"wrote {path}" and result.stderr == ""  # no progress bar off a terminal
     assert a.read_bytes().startswith(magic) and a.read_bytes() == b.read_bytes()
@@ -151,23 +185,50 @@ def _digest(url: str) -> str:
     return hashlib.sha256(Path(url.removeprefix("sqlite:///")).read_bytes()).hexdigest()
 
 
-@pytest.mark.parametrize("args, code, words", [
-    (["history", "--patient", "nobody"], 2, ["patient nobody", "no such patient"]),
-    (["patient", "show", "nobody"], 2, ["patient nobody"]),
-    (["export", "--patient", "nobody", "--format", "json", "-o", "OUT/x.json"], 2, ["patient nobody"]),
-    (["export", "--patient", "demo-001", "--format", "json", "-o", "OUT/x.json", "--from", "2026-13-01"], 2, ["--from", "YYYY-MM-DD"]),
-    (["export", "--patient", "demo-001", "--format", "json", "-o", "OUT/x.json", "--from", "2026-02-01", "--to", "2026-01-01"], 2, ["--from", "after"]),
-    (["history", "--patient", "demo-001", "--from", "2026-02-01", "--to", "2026-01-01"], 2, ["--from", "after"]),
-    (["export", "--patient", "demo-001", "--format", "json", "-o", "OUT/no/such/folder/x.json"], 2, ["--output", "does not exist"]),
-    (["export", "--patient", "demo-001", "--format", "json", "-o", "/sys/x.json"], 2, ["--output", "cannot write"]),
-    (["export", "--patient", "demo-001", "--format", "pdf", "-o", "OUT/x.pdf"], 2, ["--format"]),
-    (["export", "--patient", "demo-001", "--format", "report", "--samples", "-o", "OUT/x.pdf"], 2, ["--samples"]),
-    (["db", "backup", "-o", "/sys/backup.db"], 2, ["--output", "cannot write"]),
-    (["patient", "add", "demo-001", "--name", "Again"], 2, ["demo-001", "exists already"]),
-    (["patient", "add", "new one", "--name", "Spaces"], 2, ["patient ID"]),
-    (["patient", "add", "p-9", "--name", "Ann", "--birth-date", "yesterday"], 2, ["--birth-date"]),
-    (["patient", "add", "p-9", "--name", "Ann", "--hand", "both"], 2, ["--hand"]),
-])
+@pytest.mark.parametrize(
+    "args, code, words",
+    [
+        (["history", "--patient", "nobody"], 2, ["patient nobody", "no such patient"]),
+        (["patient", "show", "nobody"], 2, ["patient nobody"]),
+        (["export", "--patient", "nobody", "--format", "json", "-o", "OUT/x.json"], 2, ["patient nobody"]),
+        (
+            ["export", "--patient", "demo-001", "--format", "json", "-o", "OUT/x.json", "--from", "2026-13-01"],
+            2,
+            ["--from", "YYYY-MM-DD"],
+        ),
+        (
+            [
+                "export",
+                "--patient",
+                "demo-001",
+                "--format",
+                "json",
+                "-o",
+                "OUT/x.json",
+                "--from",
+                "2026-02-01",
+                "--to",
+                "2026-01-01",
+            ],
+            2,
+            ["--from", "after"],
+        ),
+        (["history", "--patient", "demo-001", "--from", "2026-02-01", "--to", "2026-01-01"], 2, ["--from", "after"]),
+        (
+            ["export", "--patient", "demo-001", "--format", "json", "-o", "OUT/no/such/folder/x.json"],
+            2,
+            ["--output", "does not exist"],
+        ),
+        (["export", "--patient", "demo-001", "--format", "json", "-o", "/sys/x.json"], 2, ["--output", "cannot write"]),
+        (["export", "--patient", "demo-001", "--format", "pdf", "-o", "OUT/x.pdf"], 2, ["--format"]),
+        (["export", "--patient", "demo-001", "--format", "report", "--samples", "-o", "OUT/x.pdf"], 2, ["--samples"]),
+        (["db", "backup", "-o", "/sys/backup.db"], 2, ["--output", "cannot write"]),
+        (["patient", "add", "demo-001", "--name", "Again"], 2, ["demo-001", "exists already"]),
+        (["patient", "add", "new one", "--name", "Spaces"], 2, ["patient ID"]),
+        (["patient", "add", "p-9", "--name", "Ann", "--birth-date", "yesterday"], 2, ["--birth-date"]),
+        (["patient", "add", "p-9", "--name", "Ann", "--hand", "both"], 2, ["--hand"]),
+    ],
+)
 def test_bad_input_is_one_line_and_changes_nothing(demo_db, tmp_path, args, code, words):
     out = tmp_path / "out"
     out.mkdir()
@@ -196,7 +257,11 @@ def test_a_locked_database_is_one_line_exit_1(demo_db):
     holder.execute("BEGIN EXCLUSIVE")
     holder.execute("UPDATE patients SET notes = notes")  # takes the exclusive lock and keeps it
     try:
-        for args in (["patient", "list"], ["patient", "add", "p-2", "--name", "Ben"], ["history", "--patient", "demo-001"]):
+        for args in (
+            ["patient", "list"],
+            ["patient", "add", "p-2", "--name", "Ben"],
+            ["history", "--patient", "demo-001"],
+        ):
             one_line(exo(*args, "--db", demo_db), 1, "locked")
     finally:
         holder.execute("ROLLBACK")
@@ -242,13 +307,16 @@ def test_the_commands_work_on_postgresql(postgres_server, tmp_path):
     one_line(exo("history", "--patient", "nobody", "--db", url), 2, "no such patient")
 
 
-LONG_WORK = [(["export", "--patient", "demo-001", "--format", "csv", "--samples", "-o", "OUT"], "export csv"),
-             (["db", "backup", "-o", "OUT"], "backup")]
+LONG_WORK = [
+    (["export", "--patient", "demo-001", "--format", "csv", "--samples", "-o", "OUT"], "export csv"),
+    (["db", "backup", "-o", "OUT"], "backup"),
+]
 
 
 @pytest.mark.parametrize("command, label", LONG_WORK, ids=["export", "backup"])
-def test_long_work_at_a_terminal_shows_its_progress_then_clears_the_line(demo_db, tmp_path, monkeypatch, capsys,
-                                                                        command, label):
+def test_long_work_at_a_terminal_shows_its_progress_then_clears_the_line(
+    demo_db, tmp_path, monkeypatch, capsys, command, label
+):
     from app.cli import main
 
     terminal = at_a_terminal(monkeypatch)

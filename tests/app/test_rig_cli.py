@@ -28,25 +28,33 @@ def data_dir(tmp_path, monkeypatch):
 
 
 def test_ports_lists_every_port_and_marks_the_mbed(monkeypatch, capsys):
-    ports = [SimpleNamespace(device="/dev/ttyACM0", description="mbed Serial Port", vid=0x0D28),
-             SimpleNamespace(device="/dev/ttyUSB0", description="FT232R USB UART", vid=0x0403)]
+    ports = [
+        SimpleNamespace(device="/dev/ttyACM0", description="mbed Serial Port", vid=0x0D28),
+        SimpleNamespace(device="/dev/ttyUSB0", description="FT232R USB UART", vid=0x0403),
+    ]
     monkeypatch.setattr(rig_command.list_ports, "comports", lambda: ports)
     assert main(["rig", "ports"]) == 0
-    assert capsys.readouterr().out.splitlines() == ["/dev/ttyACM0  mbed Serial Port  <- mbed",
-                                                    "/dev/ttyUSB0  FT232R USB UART"]
+    assert capsys.readouterr().out.splitlines() == [
+        "/dev/ttyACM0  mbed Serial Port  <- mbed",
+        "/dev/ttyUSB0  FT232R USB UART",
+    ]
 
 
 def test_without_a_port_and_no_mbed_is_a_usage_error(monkeypatch, capsys):
     monkeypatch.setattr(rig_command.list_ports, "comports", lambda: [])
     assert main(["rig", "check"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == ("exo-session rig: no mbed on USB: name the rig with --port URL "
-                   "(`exo-session rig ports` lists the serial ports)")
+    assert err == (
+        "exo-session rig: no mbed on USB: name the rig with --port URL (`exo-session rig ports` lists the serial ports)"
+    )
 
 
 def test_the_one_mbed_is_found_without_a_port(monkeypatch, emulator, data_dir, capsys):
-    monkeypatch.setattr(rig_command.list_ports, "comports",
-                        lambda: [SimpleNamespace(device=emulator.path, description="mbed", vid=0x0D28)])
+    monkeypatch.setattr(
+        rig_command.list_ports,
+        "comports",
+        lambda: [SimpleNamespace(device=emulator.path, description="mbed", vid=0x0D28)],
+    )
     assert main(["rig", "check", "--readings", "1"]) == 0
     assert f"port          {emulator.path}" in capsys.readouterr().out
 
@@ -58,8 +66,10 @@ def test_check_shows_the_device_its_factory_calibration_and_readings(emulator, d
     assert "firmware      1.1.0-emulator (wire protocol 1)" in out
     assert f"device id     {device_id}" in out
     assert "factory calibration" in next(line for line in out.splitlines() if line.startswith("capabilities"))
-    assert (f"calibration   the rig's factory calibration of {FACTORY_CALIBRATED_AT} (one of your own overrides "
-            f"it: run `exo-session rig calibrate --port {emulator.path}`)") in out
+    assert (
+        f"calibration   the rig's factory calibration of {FACTORY_CALIBRATED_AT} (one of your own overrides "
+        f"it: run `exo-session rig calibrate --port {emulator.path}`)"
+    ) in out
     assert sum(line.startswith("MCP PIP DIP ") and " kPa   | raw plunger" in line for line in out.splitlines()) == 3
     assert "host decoder  accepted" in out and "status        session, watchdog" in out
 
@@ -96,8 +106,9 @@ def test_calibrate_answers_prompts_stores_the_file_and_check_uses_it(emulator, d
     assert "calibration   yours of 20" in out and " kPa   | raw plunger" in out
 
 
-def test_calibrate_factory_keeps_the_result_in_the_rig_where_every_host_finds_it(emulator, data_dir, monkeypatch,
-                                                                                capsys):
+def test_calibrate_factory_keeps_the_result_in_the_rig_where_every_host_finds_it(
+    emulator, data_dir, monkeypatch, capsys
+):
     patient = Patient(emulator.finger)
     with monkeypatch.context() as m:
         m.setattr("builtins.input", patient.ask)
@@ -119,25 +130,40 @@ def test_calibrate_factory_keeps_the_result_in_the_rig_where_every_host_finds_it
     finally:
         rig.close()
     assert kept.calibrated_at.startswith(today)
-    for m, t in zip(kept.joint_deg, true_calibration().joint_deg):  # and it reads the finger right
+    for m, t in zip(kept.joint_deg, true_calibration().joint_deg, strict=True):  # and it reads the finger right
         assert m.value(t.counts(60.0)) == pytest.approx(60.0, abs=1.5)
 
 
 def test_calibrate_with_a_finger_that_never_bends_fails_clearly(emulator_process, data_dir):
     """The emulator in its own process cannot be bent: the MCP sensor never changes."""
     _, path = emulator_process
-    result = subprocess.run([EXO, "rig", "calibrate", "--port", path], input="\n\n", capture_output=True, text=True,
-                            timeout=60, env={**os.environ, "EXO_SESSION_DATA_DIR": str(data_dir)})
+    result = subprocess.run(
+        [EXO, "rig", "calibrate", "--port", path],
+        input="\n\n",
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "EXO_SESSION_DATA_DIR": str(data_dir)},
+    )
     assert result.returncode == 1
-    assert re.fullmatch(r"exo-session rig calibrate: the MCP flex sensor read \d+ straight and \d+ bent: check that "
-                        r"it sits over the joint and is plugged in\n", result.stderr)
+    assert re.fullmatch(
+        r"exo-session rig calibrate: the MCP flex sensor read \d+ straight and \d+ bent: check that "
+        r"it sits over the joint and is plugged in\n",
+        result.stderr,
+    )
     assert not (data_dir / "calibration").exists()
 
 
 def test_calibrate_stops_cleanly_when_input_ends(emulator_process, data_dir):
     _, path = emulator_process
-    result = subprocess.run([EXO, "rig", "calibrate", "--port", path], input="", capture_output=True, text=True,
-                            timeout=60, env={**os.environ, "EXO_SESSION_DATA_DIR": str(data_dir)})
+    result = subprocess.run(
+        [EXO, "rig", "calibrate", "--port", path],
+        input="",
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "EXO_SESSION_DATA_DIR": str(data_dir)},
+    )
     assert result.returncode == 1
     assert result.stderr == "exo-session rig calibrate: cancelled (input ended); nothing was stored\n"
 
@@ -163,17 +189,36 @@ def test_check_says_whether_the_loop_may_run_real_time(emulator, data_dir, capsy
 def test_check_of_a_troubled_rig_names_its_status_rejects_faults_and_why_not_real_time():
     from exo_driver.real_rig import wire
 
-    telemetry = wire.Telemetry(device_time_us=0, last_command_seq=0, plunger=(600, 610), pressure=(100, 120),
-                               touch=(0, 0), flex=(1500, 1501, 1502),
-                               status=wire.Status.ESTOP | wire.Status.PRESSURE_LIMIT_DISTAL, applied_duty=(0, 0),
-                               rx_rejected=4)
-    counters = {"accepted": 9, "lost": 2, **dict.fromkeys(wire.REJECT_REASONS, 0), "crc": 3, "stale": 1,
-                "device_rejected": 4, "write_timeouts": 0}
+    telemetry = wire.Telemetry(
+        device_time_us=0,
+        last_command_seq=0,
+        plunger=(600, 610),
+        pressure=(100, 120),
+        touch=(0, 0),
+        flex=(1500, 1501, 1502),
+        status=wire.Status.ESTOP | wire.Status.PRESSURE_LIMIT_DISTAL,
+        applied_duty=(0, 0),
+        rx_rejected=4,
+    )
+    counters = {
+        "accepted": 9,
+        "lost": 2,
+        **dict.fromkeys(wire.REJECT_REASONS, 0),
+        "crc": 3,
+        "stale": 1,
+        "device_rejected": 4,
+        "write_timeouts": 0,
+    }
     check = rig_command.RigCheck(
-        url="/dev/ttyACM0", hello=wire.HelloReply(1, int(wire.Capability.TWO_CHANNELS), 0xABC, "1.0.0"),
-        calibration=None, calibration_text="none: run `exo-session rig calibrate`", readings=[telemetry],
-        counters=counters, realtime_refused="refused: no permission",
-        faults=[wire.Fault(int(wire.FaultCode.PRESSURE_LIMIT), 1, 2100, 2000), wire.Fault(99, 255, 1, 2)])
+        url="/dev/ttyACM0",
+        hello=wire.HelloReply(1, int(wire.Capability.TWO_CHANNELS), 0xABC, "1.0.0"),
+        calibration=None,
+        calibration_text="none: run `exo-session rig calibrate`",
+        readings=[telemetry],
+        counters=counters,
+        realtime_refused="refused: no permission",
+        faults=[wire.Fault(int(wire.FaultCode.PRESSURE_LIMIT), 1, 2100, 2000), wire.Fault(99, 255, 1, 2)],
+    )
     assert rig_command.format_check(check).splitlines() == [
         "port          /dev/ttyACM0",
         "firmware      1.0.0 (wire protocol 1)",

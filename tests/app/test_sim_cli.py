@@ -19,7 +19,14 @@ def run_json(capsys, *args):
 
 def test_json_has_the_metrics_and_equal_length_series(capsys):
     out = run_json(capsys, "--controller", "pi", "--signal", "ramp")
-    for key in ("mean_abs_error", "mean_abs_error_vs_desired", "lag_s", "max_overshoot", "final_value", "settling_time_s"):
+    for key in (
+        "mean_abs_error",
+        "mean_abs_error_vs_desired",
+        "lag_s",
+        "max_overshoot",
+        "final_value",
+        "settling_time_s",
+    ):
         assert key in out["metrics"]
     series = out["series"]
     assert set(series) == {"t", "desired", "strain", "u"}
@@ -113,5 +120,6 @@ def test_help_shows_the_commands_and_the_patient_app_options():
 def test_no_subcommand_opens_the_patient_app_which_needs_a_patient():
     result = subprocess.run([EXO], capture_output=True, text=True)  # an empty record in the private data folder
     assert result.returncode == 2
-    assert result.stderr.strip() == ("exo-session: no patient in the record: add one (`exo-session patient add`), "
-                                     "or start with --demo")
+    assert result.stderr.strip() == (
+        "exo-session: no patient in the record: add one (`exo-session patient add`), or start with --demo"
+    )

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 from textual.widgets import Input
 
-from app.tui.patient_app import make_patient_app
 from app.tui.passphrase import hash_passphrase
+from app.tui.patient_app import make_patient_app
 from app.tui.settings import AppSettings
 from app.tui.therapist_app import make_therapist_app
 from db import add_clinician, set_clinician_passphrase_hash
@@ -30,16 +30,22 @@ def clock():
 
 
 def patient(engine, clock, faults=()):
-    return make_patient_app(AppSettings(patient="demo-001"), engine=engine, rig_factory=Rigs(faults),
-                            clock_factory=lambda: clock, now=lambda: NOW)
+    return make_patient_app(
+        AppSettings(patient="demo-001"),
+        engine=engine,
+        rig_factory=Rigs(faults),
+        clock_factory=lambda: clock,
+        now=lambda: NOW,
+    )
 
 
 def therapist(engine, first_run=False):
     if not first_run:
         add_clinician(engine, "ot-jane", "Jane Example", actor="setup")
         set_clinician_passphrase_hash(engine, "ot-jane", hash_passphrase(PASSPHRASE), actor="setup")
-    return make_therapist_app(AppSettings(timezone="Europe/Berlin"), engine=engine, now=lambda: NOW,
-                              export_dir=Path("/srv/exports"))
+    return make_therapist_app(
+        AppSettings(timezone="Europe/Berlin"), engine=engine, now=lambda: NOW, export_dir=Path("/srv/exports")
+    )
 
 
 async def still(pilot) -> None:

@@ -5,6 +5,7 @@ every change audited under the clinician."""
 from __future__ import annotations
 
 import json
+from datetime import UTC
 
 from sqlalchemy import select
 
@@ -14,7 +15,12 @@ from app.tui.passphrase import hash_passphrase, verify_passphrase
 from app.tui.settings import AppSettings
 from app.tui.therapist_app import make_therapist_app
 from db import (
-    add_clinician, get_clinician, get_patient, patient_assignments, protocol_versions, set_clinician_passphrase_hash,
+    add_clinician,
+    get_clinician,
+    get_patient,
+    patient_assignments,
+    protocol_versions,
+    set_clinician_passphrase_hash,
 )
 from db.audit import record_session
 from db.models import AuditEntry
@@ -28,8 +34,9 @@ def therapist_app(engine, tmp_path, with_clinician=True):
     if with_clinician:
         add_clinician(engine, CLINICIAN, "Jane Example", actor="setup")
         set_clinician_passphrase_hash(engine, CLINICIAN, hash_passphrase(PASSPHRASE), actor="setup")
-    return make_therapist_app(AppSettings(timezone="Europe/Berlin"), engine=engine, now=lambda: NOW,
-                              export_dir=tmp_path)
+    return make_therapist_app(
+        AppSettings(timezone="Europe/Berlin"), engine=engine, now=lambda: NOW, export_dir=tmp_path
+    )
 
 
 async def log_in(pilot, passphrase=PASSPHRASE):
@@ -41,8 +48,9 @@ async def log_in(pilot, passphrase=PASSPHRASE):
 
 def audited(engine, table):
     with record_session(engine) as orm:
-        return orm.execute(select(AuditEntry.actor, AuditEntry.action, AuditEntry.changes)
-                           .where(AuditEntry.table_name == table)).all()
+        return orm.execute(
+            select(AuditEntry.actor, AuditEntry.action, AuditEntry.changes).where(AuditEntry.table_name == table)
+        ).all()
 
 
 async def test_the_first_run_sets_a_passphrase_stored_only_as_a_salted_hash(demo_engine, tmp_path):
@@ -50,8 +58,12 @@ async def test_the_first_run_sets_a_passphrase_stored_only_as_a_salted_hash(demo
     async with running(app, size=(120, 40)) as pilot:
         screen = app.screen
         assert isinstance(screen, LoginScreen) and screen.first_run
-        for field, value in (("#clinician", CLINICIAN), ("#name", "Jane Example"), ("#passphrase", "short"),
-                             ("#repeat", "short")):
+        for field, value in (
+            ("#clinician", CLINICIAN),
+            ("#name", "Jane Example"),
+            ("#passphrase", "short"),
+            ("#repeat", "short"),
+        ):
             screen.query_one(field).value = value
         screen.query_one("#repeat").focus()
         await pilot.press("enter")
@@ -106,7 +118,10 @@ async def test_patients_are_added_and_edited_under_the_clinician(demo_engine, tm
         screen.query_one("#p-birth").value = "1950-02-30"
         screen.query_one("#p-save").press()
         await pilot.pause()
-        assert text_of(app, "#p-status") == "Birth date: '1950-02-30' is not a day; give it as YYYY-MM-DD, e.g. 1961-05-06."
+        assert (
+            text_of(app, "#p-status")
+            == "Birth date: '1950-02-30' is not a day; give it as YYYY-MM-DD, e.g. 1961-05-06."
+        )
     rows = audited(demo_engine, "patients")
     mine = [(actor, action) for actor, action, _ in rows if actor == CLINICIAN]
     assert mine == [(CLINICIAN, "insert"), (CLINICIAN, "update")]
@@ -145,7 +160,13 @@ async def test_a_protocol_edited_with_messages_beside_the_fields_is_saved_as_a_n
     assert [v.version for v in stored] == [1, 2]
     content = stored[-1].content
     assert content["repetitions"] == 5 and content["warmup_cycles"] == 1
-    assert [s["pose"] for s in content["steps"]] == ["hook-fist", "straight-hand", "tabletop", "full-fist", "straight-fist"]
+    assert [s["pose"] for s in content["steps"]] == [
+        "hook-fist",
+        "straight-hand",
+        "tabletop",
+        "full-fist",
+        "straight-fist",
+    ]
     assert stored[0].content["repetitions"] == 10  # version 1 untouched
     assert (CLINICIAN, "insert") in [(actor, action) for actor, action, _ in audited(demo_engine, "protocol_versions")]
 
@@ -236,6 +257,7 @@ async def test_escape_cancels_an_export_and_leaves_no_file(demo_engine, tmp_path
             if not first_progress.is_set():
                 first_progress.set()
                 escape_pressed.wait(10)
+
         return real_export(*args, progress=held, **kwargs)
 
     monkeypatch.setattr(db.export, "export_patient", export_held_at_its_first_progress)
@@ -266,7 +288,7 @@ def seen(app, selector: str) -> str:
     widget = app.screen.query_one(selector)
     geometry = app.screen.find_widget(widget)
     visible = geometry.region.intersection(geometry.clip)
-    rows = app.screen._compositor.render_strips()[visible.y:visible.bottom]
+    rows = app.screen._compositor.render_strips()[visible.y : visible.bottom]
     return "\n".join(row.crop(visible.x, visible.right).text.rstrip() for row in rows)
 
 
@@ -317,11 +339,17 @@ async def test_the_keys_shown_work_wherever_the_focus_is(demo_engine, tmp_path):
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         tabs = app.screen.query_one(TabbedContent)
-        for start, key, tab in (("#p-name", "f2", "protocols"), ("#p-new", "f2", "protocols"),
-                                ("#p-hand", "f3", "assign"), ("#f-repetitions", "f3", "assign"),
-                                ("#b-save", "f4", "review"), ("#a-rrule", "f1", "patients"),
-                                ("#a-assign", "f4", "review"), ("#r-path", "f1", "patients"),
-                                ("#r-export", "f2", "protocols")):
+        for start, key, tab in (
+            ("#p-name", "f2", "protocols"),
+            ("#p-new", "f2", "protocols"),
+            ("#p-hand", "f3", "assign"),
+            ("#f-repetitions", "f3", "assign"),
+            ("#b-save", "f4", "review"),
+            ("#a-rrule", "f1", "patients"),
+            ("#a-assign", "f4", "review"),
+            ("#r-path", "f1", "patients"),
+            ("#r-export", "f2", "protocols"),
+        ):
             widget = app.screen.query_one(start)
             tabs.active = widget.ancestors[[type(a).__name__ for a in widget.ancestors].index("TabPane")].id
             await pilot.pause()
@@ -363,9 +391,12 @@ async def test_every_validation_message_is_shown_whole_at_120_by_40(demo_engine,
         await pilot.press("f2")
         editor = app.screen.query_one("ProtocolEditor")
         for field, value, message in (
-            ("#f-mcp-min", "7", "#err-range_limits"), ("#f-max-session", "100", "#err-max_session_s"),
-            ("#f-pip-max", "60", "#err-steps"), ("#f-name", "Standard Glide", "#err-name"),
-            ("#f-description", "x" * 501, "#err-description"), ("#f-overshoot", "0.1", "#err-overshoot_tolerance_deg"),
+            ("#f-mcp-min", "7", "#err-range_limits"),
+            ("#f-max-session", "100", "#err-max_session_s"),
+            ("#f-pip-max", "60", "#err-steps"),
+            ("#f-name", "Standard Glide", "#err-name"),
+            ("#f-description", "x" * 501, "#err-description"),
+            ("#f-overshoot", "0.1", "#err-overshoot_tolerance_deg"),
         ):
             loaded = editor.query_one(field).value
             editor.query_one(field).value = value
@@ -388,8 +419,10 @@ async def test_validation_speaks_the_forms_labels_and_steps_from_1(demo_engine, 
         editor = app.screen.query_one("ProtocolEditor")
         editor.query_one("#f-overshoot").value = "0.1"
         await pilot.pause()
-        assert text_of(app, "#err-overshoot_tolerance_deg") == \
-            "Overshoot tolerance: 0.1 is out of range; allowed: a number from 0.5 to 20°"
+        assert (
+            text_of(app, "#err-overshoot_tolerance_deg")
+            == "Overshoot tolerance: 0.1 is out of range; allowed: a number from 0.5 to 20°"
+        )
         editor.query_one("#f-overshoot").value = "5"
         editor.query_one("#s-hold").focus()
         editor.query_one("#s-hold").value = "200"
@@ -400,7 +433,8 @@ async def test_validation_speaks_the_forms_labels_and_steps_from_1(demo_engine, 
         await pilot.pause()
         assert text_of(app, "#err-steps") == (
             "Step 1, pose: hook-fist's default PIP target 90° is outside the PIP range limits; allowed: set step 1's "
-            "PIP target within 0 to 60°, or widen the PIP range limits")
+            "PIP target within 0 to 60°, or widen the PIP range limits"
+        )
         for message in (text_of(app, e) for e in ("#err-steps", "#err-range_limits")):
             assert "_" not in message and "[" not in message and " deg" not in message
 
@@ -423,8 +457,9 @@ async def test_per_step_targets_are_shown_and_edited(demo_engine, tmp_path):
         editor.query_one("#s-pip").focus()
         editor.query_one("#s-pip").value = "75"  # above the PIP range limit of 70
         await pilot.pause()
-        assert text_of(app, "#err-steps") == ("Step 3, PIP target: 75° is outside the PIP range limits; "
-                                             "allowed: 0 to 70°")
+        assert text_of(app, "#err-steps") == (
+            "Step 3, PIP target: 75° is outside the PIP range limits; allowed: 0 to 70°"
+        )
         editor.query_one("#s-pip").value = "65"
         await pilot.pause()
         assert steps.get_row_at(2)[4:] == ["55*", "65*", "0*"]
@@ -483,8 +518,10 @@ async def test_prescriptions_are_said_in_words_with_the_next_sessions_and_zone(d
         await log_in(pilot)
         await pilot.pause()
         detail = text_of(app, "#patient-detail")
-        assert "tendon-glide-standard v1: 3 times a day at 9:00, 14:00 and 19:00, from Sun 4 Jan 2026, " \
-               "Europe/Berlin" in detail
+        assert (
+            "tendon-glide-standard v1: 3 times a day at 9:00, 14:00 and 19:00, from Sun 4 Jan 2026, "
+            "Europe/Berlin" in detail
+        )
         assert "next: Thu 8 Jan at 9:00, 14:00 and 19:00" in detail  # NOW is 8:30 in Berlin
         assert "FREQ=" not in detail
         await pilot.press("f3")
@@ -492,8 +529,10 @@ async def test_prescriptions_are_said_in_words_with_the_next_sessions_and_zone(d
         assert "3 times a day at 9:00, 14:00 and 19:00" in str(option.prompt)
         app.screen.query_one("#a-preset").value = "FREQ=WEEKLY;BYDAY=MO,TU,WE,TH,FR;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0"
         await pilot.pause()
-        assert text_of(app, "#a-words") == ("on weekdays, twice a day at 9:00 and 18:00, from Thu 8 Jan 2026, "
-                                           "Europe/Berlin\nfirst: Thu 8 Jan at 9:00 and 18:00; Fri 9 Jan at 9:00")
+        assert text_of(app, "#a-words") == (
+            "on weekdays, twice a day at 9:00 and 18:00, from Thu 8 Jan 2026, "
+            "Europe/Berlin\nfirst: Thu 8 Jan at 9:00 and 18:00; Fri 9 Jan at 9:00"
+        )
 
 
 async def test_assign_pressed_twice_makes_one_prescription(demo_engine, tmp_path):
@@ -508,7 +547,8 @@ async def test_assign_pressed_twice_makes_one_prescription(demo_engine, tmp_path
         await pilot.pause()
         assert text_of(app, "#a-status") == (
             f"patient demo-001 has this prescription already: assignment {demo.id}, tendon-glide-standard v1 3 times "
-            "a day at 9:00, 14:00 and 19:00, from Sun 4 Jan 2026, Europe/Berlin; end or change that one instead")
+            "a day at 9:00, 14:00 and 19:00, from Sun 4 Jan 2026, Europe/Berlin; end or change that one instead"
+        )
         pane.query_one("#a-preset").value = "FREQ=DAILY;INTERVAL=2;BYHOUR=10;BYMINUTE=0;BYSECOND=0"
         await click(pilot, "#a-assign")
         await pilot.pause()
@@ -536,7 +576,7 @@ async def test_the_patients_prescriptions_follow_an_assignment_made_on_the_assig
 
 
 async def test_a_prescription_is_ended_from_a_day_and_changed_keeping_its_history(demo_engine, tmp_path):
-    from datetime import datetime, timezone
+    from datetime import datetime
 
     app = therapist_app(demo_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
@@ -562,7 +602,7 @@ async def test_a_prescription_is_ended_from_a_day_and_changed_keeping_its_histor
         await pilot.pause()
         assert "Changed" in text_of(app, "#a-status")
         old, new = patient_assignments(demo_engine, "demo-001")
-        assert old.ends_at == new.starts_at == datetime(2026, 1, 11, 23, tzinfo=timezone.utc)
+        assert old.ends_at == new.starts_at == datetime(2026, 1, 11, 23, tzinfo=UTC)
         assert (old.rrule, new.rrule) == (demo.rrule, "FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0")
         assert prescriptions.option_count == 2
         prescriptions.highlighted = 1
@@ -575,8 +615,9 @@ async def test_a_prescription_is_ended_from_a_day_and_changed_keeping_its_histor
         await pilot.pause()
         assert text_of(app, "#a-status") == f"Ended assignment {new.id}: no session from Tue 20 Jan 2026 on."
         await pilot.press("f1")
-        assert "twice a day at 9:00 and 18:00, from Mon 12 Jan 2026 to Mon 19 Jan 2026" in \
-            text_of(app, "#patient-detail")
+        assert "twice a day at 9:00 and 18:00, from Mon 12 Jan 2026 to Mon 19 Jan 2026" in text_of(
+            app, "#patient-detail"
+        )
     rows = [(actor, action) for actor, action, _ in audited(demo_engine, "assignments") if actor == CLINICIAN]
     assert rows == [(CLINICIAN, "update"), (CLINICIAN, "insert"), (CLINICIAN, "update")]
 
@@ -665,7 +706,9 @@ async def test_the_review_shows_times_in_the_patients_zone(demo_engine, tmp_path
         table = app.screen.query_one("#r-sessions")
         assert str(table.ordered_columns[0].label) == "Started (Europe/Berlin)"
         newest = patient_sessions(demo_engine, "demo-001")[-1]
-        assert table.get_row_at(0)[0] == newest.started_at.astimezone(ZoneInfo("Europe/Berlin")).strftime("%Y-%m-%d %H:%M")
+        assert table.get_row_at(0)[0] == newest.started_at.astimezone(ZoneInfo("Europe/Berlin")).strftime(
+            "%Y-%m-%d %H:%M"
+        )
         assert newest.started_at.strftime("%H:%M") != table.get_row_at(0)[0][-5:]
 
 

@@ -9,9 +9,10 @@ import time
 from pathlib import Path
 
 import alembic.command  # noqa: F401  (imported before the start line, as the rest)
-import app.commands.patient  # noqa: F401
+
+import app.commands.patient
 import app.commands.run  # noqa: F401
-import db.recorder  # noqa: F401
+import db.recorder
 import db.store  # noqa: F401
 import exo_driver.runtime.session_builder  # noqa: F401
 from app.cli import main

@@ -17,7 +17,11 @@ def sample(k: int) -> Sample:
     """Tick k of a smooth synthetic motion; the DIP sensor drops out every 50th tick."""
     angle = 40.0 - 40.0 * math.cos(0.01 * k)
     return Sample(
-        t_s=0.01 * k, target_deg=(angle, angle + 1, angle + 2),
+        t_s=0.01 * k,
+        target_deg=(angle, angle + 1, angle + 2),
         measured_deg=(angle + 0.5, angle + 0.7, math.nan if k % 50 == 0 else angle + 1.5),
-        effort=(0.1, -0.2), piston_m=(0.001 * math.sin(0.01 * k), 0.002), pressure_pa=(5e4 + k, 6e4), segment=k // 500,
+        effort=(0.1, -0.2),
+        piston_m=(0.001 * math.sin(0.01 * k), 0.002),
+        pressure_pa=(5e4 + k, 6e4),
+        segment=k // 500,
     )

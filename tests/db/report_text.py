@@ -10,7 +10,9 @@ def page_text(fig) -> str:
     """Every piece of text on a page (titles, labels, ticks, table cells), one per line, as drawn."""
     fig.canvas.draw()  # tick labels and date offsets are made when the page is drawn
     texts = [t.get_text() for t in fig.findobj(Text)]
-    texts += [cell.get_text().get_text() for ax in fig.axes for table in ax.tables for cell in table.get_celld().values()]
+    texts += [
+        cell.get_text().get_text() for ax in fig.axes for table in ax.tables for cell in table.get_celld().values()
+    ]
     return "\n".join(t for t in texts if t)
 
 
@@ -29,4 +31,6 @@ def table_rows(fig) -> dict[str, list[str]]:
     cells = table.get_celld()
     rows = sorted({r for r, _ in cells})
     columns = sorted({c for _, c in cells})
-    return {cells[r, 0].get_text().get_text(): [cells[r, c].get_text().get_text() for c in columns[1:]] for r in rows[1:]}
+    return {
+        cells[r, 0].get_text().get_text(): [cells[r, c].get_text().get_text() for c in columns[1:]] for r in rows[1:]
+    }

@@ -4,7 +4,7 @@ import os
 import subprocess
 import sys
 import time
-from datetime import datetime, timedelta, timezone
+from datetime import UTC, datetime, timedelta, timezone
 from pathlib import Path
 
 import pytest
@@ -59,8 +59,11 @@ def test_exo_session_db_selects_another_database(tmp_path, monkeypatch):
 def test_datetimes_come_back_aware_utc_and_naive_ones_are_refused(engine):
     paris = timezone(timedelta(hours=1))
     with engine.begin() as connection:
-        connection.execute(text("CREATE TABLE probe (at TIMESTAMP WITH TIME ZONE)") if engine.dialect.name == "postgresql"
-                           else text("CREATE TABLE probe (at DATETIME)"))
+        connection.execute(
+            text("CREATE TABLE probe (at TIMESTAMP WITH TIME ZONE)")
+            if engine.dialect.name == "postgresql"
+            else text("CREATE TABLE probe (at DATETIME)")
+        )
     from sqlalchemy import Column, MetaData, Table, insert, select
 
     from db.types import UTCDateTime
@@ -69,7 +72,7 @@ def test_datetimes_come_back_aware_utc_and_naive_ones_are_refused(engine):
     with engine.begin() as connection:
         connection.execute(insert(probe), {"at": datetime(2026, 3, 1, 10, 0, tzinfo=paris)})
         back = connection.execute(select(probe.c.at)).scalar()
-        assert back == datetime(2026, 3, 1, 9, 0, tzinfo=timezone.utc) and back.tzinfo == timezone.utc
+        assert back == datetime(2026, 3, 1, 9, 0, tzinfo=UTC) and back.tzinfo == UTC
         with pytest.raises(Exception, match="naive datetime"):
             connection.execute(insert(probe), {"at": datetime(2026, 3, 1, 10, 0)})
 
@@ -79,7 +82,7 @@ def test_a_newer_schema_is_refused_and_left_untouched(database_url):
     with engine.begin() as connection:
         connection.execute(text("UPDATE alembic_version SET version_num = '9999_from_the_future'"))
     engine.dispose()
-    with pytest.raises(NewerSchemaError, match="9999_from_the_future.*newer exo-session"):
+    with pytest.raises(NewerSchemaError, match=r"9999_from_the_future.*newer exo-session"):
         open_database(database_url)
     from db.engine import create_record_engine
 
@@ -99,7 +102,7 @@ def test_a_missing_folder_or_a_bad_url_is_bad_input(tmp_path):
 def test_the_fast_path_head_revision_is_alembic_s_head():
     from db.database import HEAD_REVISION
 
-    assert HEAD_REVISION == head_revision()
+    assert head_revision() == HEAD_REVISION
 
 
 def test_a_database_at_0001_upgrades_to_the_passphrase_column_keeping_its_clinicians(tmp_path):
@@ -113,8 +116,12 @@ def test_a_database_at_0001_upgrades_to_the_passphrase_column_keeping_its_clinic
     old = create_record_engine(url)
     with old.begin() as connection:
         command.upgrade(alembic_config(connection), "0001")
-        connection.execute(text("INSERT INTO clinicians (identifier, name, created_at) "
-                                "VALUES ('ot-jane', 'Jane', '2026-01-01 00:00:00.000000')"))
+        connection.execute(
+            text(
+                "INSERT INTO clinicians (identifier, name, created_at) "
+                "VALUES ('ot-jane', 'Jane', '2026-01-01 00:00:00.000000')"
+            )
+        )
     old.dispose()
     engine = open_database(url)
     clinician = get_clinician(engine, "ot-jane")
@@ -159,9 +166,17 @@ def _at_once(folder: Path, *argv: str) -> list[subprocess.CompletedProcess]:
     """`exo-session ARGV` in TOGETHER real processes let go at the same instant."""
     go = folder / "go"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    processes = [subprocess.Popen([sys.executable, str(AT_ONCE), str(folder / f"ready-{n}"), str(go), *argv],
-                                  cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                 for n in range(TOGETHER)]
+    processes = [
+        subprocess.Popen(
+            [sys.executable, str(AT_ONCE), str(folder / f"ready-{n}"), str(go), *argv],
+            cwd=ROOT,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for n in range(TOGETHER)
+    ]
     deadline = time.monotonic() + 300  # only a hang ends here: the imports take seconds on a loaded machine
     while not all((folder / f"ready-{n}").exists() for n in range(TOGETHER)):
         assert all(p.poll() is None for p in processes), [p.communicate() for p in processes if p.poll() is not None]
@@ -196,8 +211,11 @@ def test_eight_recorded_runs_started_at_once_store_one_protocol_version_and_eigh
     engine = open_database(database_url)
     add_patient(engine, "p-1", "Ann Example")
     engine.dispose()
-    _all_succeeded(_at_once(tmp_path, "run", "--protocol", str(drill), "--fast", "--patient", "p-1", "--json",
-                            "--db", database_url))
+    _all_succeeded(
+        _at_once(
+            tmp_path, "run", "--protocol", str(drill), "--fast", "--patient", "p-1", "--json", "--db", database_url
+        )
+    )
     engine = open_database(database_url)
     with engine.connect() as connection:
         versions = connection.execute(text(f"SELECT count(*) FROM {ProtocolVersion.__tablename__}")).scalar()
@@ -219,7 +237,8 @@ def test_a_protocol_version_stored_by_another_program_between_our_look_and_our_i
     def the_other_program_stores_it_first(session, flush_context, instances):
         if session.bind is engine and not stored_by_the_other:
             stored_by_the_other.append(
-                store_protocol_version(other, PROTOCOL["name"], PROTOCOL["version"], PROTOCOL, actor="the other run"))
+                store_protocol_version(other, PROTOCOL["name"], PROTOCOL["version"], PROTOCOL, actor="the other run")
+            )
 
     event.listen(RecordSession, "before_flush", the_other_program_stores_it_first)
     try:

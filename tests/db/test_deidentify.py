@@ -15,7 +15,7 @@ import re
 import shutil
 import subprocess
 import zipfile
-from datetime import date, datetime, time, timedelta, timezone
+from datetime import UTC, date, datetime, time, timedelta
 from zoneinfo import ZoneInfo
 
 import pytest
@@ -57,12 +57,26 @@ def record(tmp_path):
     builtin = store_protocol_version(engine, "tendon-glide-standard", 1, _content("tendon-glide-standard"))
     first_day = today - timedelta(days=5)
     until = today + timedelta(days=20)
-    assign_protocol(engine, IDENTIFIER, own.id, f"FREQ=DAILY;BYHOUR=9;BYMINUTE=0;UNTIL={until:%Y%m%d}T220000Z",
-                    datetime.combine(first_day, time(0), ZONE), timezone_name=ZONE.key, clinician_identifier="dr-q")
-    assign_protocol(engine, IDENTIFIER, builtin.id, "FREQ=WEEKLY;BYDAY=MO,TH;BYHOUR=18;BYMINUTE=30",
-                    datetime.combine(first_day, time(0), ZONE), datetime.combine(today + timedelta(days=30), time(0), ZONE),
-                    ZONE.key, "dr-q")
-    started = datetime.combine(today - timedelta(days=2), time(9, 5), ZONE).astimezone(timezone.utc)
+    assign_protocol(
+        engine,
+        IDENTIFIER,
+        own.id,
+        f"FREQ=DAILY;BYHOUR=9;BYMINUTE=0;UNTIL={until:%Y%m%d}T220000Z",
+        datetime.combine(first_day, time(0), ZONE),
+        timezone_name=ZONE.key,
+        clinician_identifier="dr-q",
+    )
+    assign_protocol(
+        engine,
+        IDENTIFIER,
+        builtin.id,
+        "FREQ=WEEKLY;BYDAY=MO,TH;BYHOUR=18;BYMINUTE=30",
+        datetime.combine(first_day, time(0), ZONE),
+        datetime.combine(today + timedelta(days=30), time(0), ZONE),
+        ZONE.key,
+        "dr-q",
+    )
+    started = datetime.combine(today - timedelta(days=2), time(9, 5), ZONE).astimezone(UTC)
     session_id = SessionRecorder.open(engine, IDENTIFIER, own.id, started_at=started).finish(SessionStatus.COMPLETED)
     record_comfort(engine, session_id, 3, "Quixotica said it pulled", reported_at=started + timedelta(minutes=12))
     engine.dispose()
@@ -143,7 +157,10 @@ def test_the_calendar_is_shifted_as_the_json_is(capsys, tmp_path, record):
         assert starts.date().isoformat() == first_day[assignment["id"]]
     real_starts = sorted(datetime.strptime(e["DTSTART"], "%Y%m%dT%H%M%S") for e in real.values())
     anon_starts = sorted(datetime.strptime(e["DTSTART"], "%Y%m%dT%H%M%S") for e in anon.values())
-    assert [r - a for r, a in zip(real_starts, anon_starts)] == [shift, shift]  # 9:00 stays 9:00 in the zone
+    assert [r - a for r, a in zip(real_starts, anon_starts, strict=True)] == [
+        shift,
+        shift,
+    ]  # 9:00 stays 9:00 in the zone
     real_until = re.search(r"UNTIL=(\d{8})", " ".join(e["RRULE"] for e in real.values())).group(1)
     anon_until = re.search(r"UNTIL=(\d{8})", " ".join(e["RRULE"] for e in anon.values())).group(1)
     assert datetime.strptime(real_until, "%Y%m%d") - datetime.strptime(anon_until, "%Y%m%d") == shift
@@ -161,7 +178,9 @@ def test_a_builtin_protocol_keeps_its_name_and_the_patients_own_gets_a_pseudonym
     assert own["content"]["steps"] == _content(OWN_PROTOCOL)["steps"]  # what the patient did stays readable
     assert "description" not in versions["tendon-glide-standard"]["content"]
     assert set(_ics_events(tmp_path / "anon.ics")) == {
-        "Tendon-glide exercise: protocol-1 v3", "Tendon-glide exercise: tendon-glide-standard v1"}
+        "Tendon-glide exercise: protocol-1 v3",
+        "Tendon-glide exercise: tendon-glide-standard v1",
+    }
     assert all(p["content_sha256"] is None for p in document["protocol_versions"])  # a hash of the real name
 
 

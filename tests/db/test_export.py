@@ -1,11 +1,11 @@
 """Exports: the same record gives the same bytes; FHIR validates; de-identification removes the person."""
 
 import csv
-import re
 import io
 import json
+import re
 import zipfile
-from datetime import date, datetime, timedelta, timezone
+from datetime import UTC, date, datetime, timedelta
 from zoneinfo import ZoneInfo
 
 import matplotlib.pyplot as plt
@@ -22,11 +22,10 @@ from db.export.report import report_pages
 from db.recorder import SessionRecorder
 from db.store import assign_protocol
 from protocols.records import SessionStatus
-
 from tests.db.helpers import patient_and_protocol
 from tests.db.report_text import read_pages, table_rows
 
-NOW = datetime(2026, 1, 12, 12, tzinfo=timezone.utc)
+NOW = datetime(2026, 1, 12, 12, tzinfo=UTC)
 FIRST, LAST = date(2026, 1, 4), date(2026, 1, 10)
 
 
@@ -46,7 +45,9 @@ def test_the_same_export_twice_is_byte_identical(demo, tmp_path, fmt):
 
 
 def test_the_csv_zip_has_one_file_per_table_with_headers(demo, tmp_path):
-    path = export_patient(demo, "demo-001", "csv", tmp_path / "r.zip", first=FIRST, last=LAST, now=NOW, with_samples=True)
+    path = export_patient(
+        demo, "demo-001", "csv", tmp_path / "r.zip", first=FIRST, last=LAST, now=NOW, with_samples=True
+    )
     with zipfile.ZipFile(path) as archive:
         names = sorted(archive.namelist())
         assert names == sorted(f"{t}.csv" for t in TABLE_COLUMNS)
@@ -86,12 +87,16 @@ def test_the_fhir_bundle_validates_and_says_degrees_and_pain(demo, tmp_path):
     assert all(r["subject"]["reference"] in urls for r in resources if "subject" in r)
 
 
-@pytest.mark.parametrize("column, value, element", [
-    ("pain", "severe", "valueInteger"), ("started_at", "yesterday", r"Period\s+start"), ("ended_at", "later", r"Period\s+end"),
-])
+@pytest.mark.parametrize(
+    "column, value, element",
+    [
+        ("pain", "severe", "valueInteger"),
+        ("started_at", "yesterday", r"Period\s+start"),
+        ("ended_at", "later", r"Period\s+end"),
+    ],
+)
 def test_a_value_that_is_not_fhir_stops_the_bundle_at_the_resource_that_holds_it(demo, column, value, element):
-    data = collect(demo, "demo-001", datetime(2026, 1, 4, tzinfo=timezone.utc), datetime(2026, 1, 11, tzinfo=timezone.utc),
-                   now=NOW)
+    data = collect(demo, "demo-001", datetime(2026, 1, 4, tzinfo=UTC), datetime(2026, 1, 11, tzinfo=UTC), now=NOW)
     build_bundle(data)
     data.tables["sessions"][0][column] = value
     with pytest.raises(ValidationError, match=element):
@@ -99,8 +104,12 @@ def test_a_value_that_is_not_fhir_stops_the_bundle_at_the_resource_that_holds_it
 
 
 def test_deidentified_exports_drop_the_person_and_shift_dates_by_whole_weeks(demo, tmp_path):
-    plain = json.loads(export_patient(demo, "demo-001", "json", tmp_path / "p.json", first=FIRST, last=LAST, now=NOW).read_text())
-    anon_path = export_patient(demo, "demo-001", "json", tmp_path / "a.json", first=FIRST, last=LAST, now=NOW, deidentify=True)
+    plain = json.loads(
+        export_patient(demo, "demo-001", "json", tmp_path / "p.json", first=FIRST, last=LAST, now=NOW).read_text()
+    )
+    anon_path = export_patient(
+        demo, "demo-001", "json", tmp_path / "a.json", first=FIRST, last=LAST, now=NOW, deidentify=True
+    )
     text = anon_path.read_text()
     for secret in ("Alex Demo", "1968-04-17", "demo-001", "hemiparesis", "Stiff this morning"):
         assert secret not in text
@@ -108,11 +117,13 @@ def test_deidentified_exports_drop_the_person_and_shift_dates_by_whole_weeks(dem
     assert anon["deidentified"] is True and anon["audit_log"] == []
     shift = date_shift("demo-001")
     assert shift.days % 7 == 0 and shift >= timedelta(weeks=52)
-    for before, after in zip(plain["sessions"], anon["sessions"]):
+    for before, after in zip(plain["sessions"], anon["sessions"], strict=True):
         moved = datetime.fromisoformat(before["started_at"]) - datetime.fromisoformat(after["started_at"])
         assert moved == shift
         assert before["tam_deg"] == after["tam_deg"]
-    fhir = export_patient(demo, "demo-001", "fhir", tmp_path / "a.fhir", first=FIRST, last=LAST, now=NOW, deidentify=True)
+    fhir = export_patient(
+        demo, "demo-001", "fhir", tmp_path / "a.fhir", first=FIRST, last=LAST, now=NOW, deidentify=True
+    )
     patient = json.loads(fhir.read_text())["entry"][0]["resource"]
     assert "name" not in patient and "birthDate" not in patient
 
@@ -154,11 +165,18 @@ BERLIN = ZoneInfo("Europe/Berlin")
 def _patient_on_a_schedule(engine, starts_at, sessions=()):
     """p-1 on 9:00 and 18:00 from `starts_at`, in its zone, with completed sessions started at the given times."""
     protocol_id = patient_and_protocol(engine)
-    assign_protocol(engine, "p-1", protocol_id, "FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0",
-                    starts_at.astimezone(timezone.utc), timezone_name=starts_at.tzinfo.key)
+    assign_protocol(
+        engine,
+        "p-1",
+        protocol_id,
+        "FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0",
+        starts_at.astimezone(UTC),
+        timezone_name=starts_at.tzinfo.key,
+    )
     for started_at in sessions:
-        SessionRecorder.open(engine, "p-1", protocol_id, started_at=started_at.astimezone(timezone.utc)).finish(
-            SessionStatus.COMPLETED)
+        SessionRecorder.open(engine, "p-1", protocol_id, started_at=started_at.astimezone(UTC)).finish(
+            SessionStatus.COMPLETED
+        )
 
 
 def test_a_new_patient_whose_schedule_starts_tomorrow_exports_a_report_that_says_so(engine, tmp_path):
@@ -182,7 +200,10 @@ def test_days_are_the_patients_and_so_is_the_reports_period(engine, tmp_path):
     now = datetime(2026, 1, 6, 12, tzinfo=BERLIN)
     fifth = gather(engine, "p-1", first=date(2026, 1, 5), last=date(2026, 1, 5), now=now)
     assert [s["started_at"] for s in fifth.tables["sessions"]] == ["2026-01-04T23:30:00+00:00"]  # machine time: UTC
-    assert (fifth.start.isoformat(), fifth.end.isoformat()) == ("2026-01-05T00:00:00+01:00", "2026-01-06T00:00:00+01:00")
+    assert (fifth.start.isoformat(), fifth.end.isoformat()) == (
+        "2026-01-05T00:00:00+01:00",
+        "2026-01-06T00:00:00+01:00",
+    )
     assert gather(engine, "p-1", first=date(2026, 1, 4), last=date(2026, 1, 4), now=now).tables["sessions"] == []
     whole = gather(engine, "p-1", now=now)  # the record's first day is the patient's 5th, not UTC's 4th
     [(summary, _), *_] = read_pages(whole)
@@ -223,7 +244,7 @@ def test_a_week_with_nothing_due_yet_is_not_drawn_as_a_week_with_nothing_done(de
     data = gather(demo, "demo-001", first=FIRST, last=date(2026, 1, 12), now=NOW)
     weeks = data.tables["adherence"]
     assert [w["iso_week"] for w in weeks] == ["2026-W02", "2026-W03"] and weeks[1]["adherence"] is None
-    (text, adherence_page), = [(t, fig) for t, fig in read_pages(data) if "Adherence per ISO week" in t]
+    ((text, adherence_page),) = [(t, fig) for t, fig in read_pages(data) if "Adherence per ISO week" in t]
     (weekly,) = [ax for ax in adherence_page.axes if ax.get_title(loc="left").startswith("Adherence per ISO week")]
     assert [round(bar.get_height(), 6) for bar in weekly.patches] == [round(100 * weeks[0]["adherence"], 6)]
     assert "none due\nyet" in text

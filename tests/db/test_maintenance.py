@@ -35,7 +35,9 @@ def test_check_finds_broken_foreign_keys(tmp_path):
     engine = open_database(f"sqlite:///{tmp_path / 'r.db'}")
     with engine.begin() as connection:
         connection.execute(text("PRAGMA foreign_keys = OFF"))
-        connection.execute(text("INSERT INTO comfort_reports (session_id, pain, reported_at) VALUES (77, 3, '2026-01-01 00:00:00')"))
+        connection.execute(
+            text("INSERT INTO comfort_reports (session_id, pain, reported_at) VALUES (77, 3, '2026-01-01 00:00:00')")
+        )
     report = check(engine)
     assert not report.ok and any("foreign key" in line for line in report.integrity)
 

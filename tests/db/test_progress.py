@@ -1,7 +1,7 @@
 """Progress figures from what the sensors measured: ROM per joint, ASSH TAM, tracking, overshoot, pain."""
 
 import math
-from datetime import datetime, timedelta, timezone
+from datetime import UTC, datetime, timedelta
 
 import pytest
 
@@ -9,7 +9,6 @@ from db.progress import SessionProgress, patient_progress, period_change
 from db.recorder import SessionRecorder
 from db.store import record_comfort
 from protocols.records import JOINTS, Sample, SessionStatus, StepResult
-
 from tests.db.helpers import patient_and_protocol
 
 
@@ -23,11 +22,13 @@ def _record(engine, protocol_id, measured, target=(0.0, 0.0, 0.0), started_at=No
 def test_tam_is_flexion_minus_extension_deficits_with_hyperextension_counting_none(engine):
     protocol_id = patient_and_protocol(engine)
     measured = [(5.0, -3.0, 10.0), (80.0, 95.0, 65.0), (40.0, math.nan, 30.0)]
-    steps = [StepResult(0, 0, "full_fist", (85, 100, 70), False, None, 1.5, 4.0),
-             StepResult(0, 1, "straight", (0, 0, 0), True, 2.0, 3.25, 1.0)]
+    steps = [
+        StepResult(0, 0, "full_fist", (85, 100, 70), False, None, 1.5, 4.0),
+        StepResult(0, 1, "straight", (0, 0, 0), True, 2.0, 3.25, 1.0),
+    ]
     session_id = _record(engine, protocol_id, measured, steps=steps)
     record_comfort(engine, session_id, 2)
-    start = datetime.now(timezone.utc) - timedelta(days=1)
+    start = datetime.now(UTC) - timedelta(days=1)
     [session] = patient_progress(engine, "p-1", start, start + timedelta(days=2)).sessions
     assert session.flexion_max_deg == pytest.approx({"mcp": 80.0, "pip": 95.0, "dip": 65.0})
     assert session.extension_min_deg == pytest.approx({"mcp": 5.0, "pip": -3.0, "dip": 10.0})
@@ -42,7 +43,7 @@ def test_tam_is_flexion_minus_extension_deficits_with_hyperextension_counting_no
 
 def test_progress_over_time_is_in_order_and_limited_to_the_range(engine):
     protocol_id = patient_and_protocol(engine)
-    day = datetime(2026, 2, 2, 9, tzinfo=timezone.utc)
+    day = datetime(2026, 2, 2, 9, tzinfo=UTC)
     for n, flexion in enumerate((50.0, 60.0, 70.0)):
         _record(engine, protocol_id, [(0.0, 0.0, 0.0), (flexion, flexion, flexion)], started_at=day + timedelta(days=n))
     progress = patient_progress(engine, "p-1", day + timedelta(days=1), day + timedelta(days=3))
@@ -52,15 +53,31 @@ def test_progress_over_time_is_in_order_and_limited_to_the_range(engine):
 
 
 def _progress(n: int, mcp: float | None, status: str = "completed") -> SessionProgress:
-    return SessionProgress(n, datetime(2026, 2, 2, tzinfo=timezone.utc) + timedelta(hours=n), status, 100, 60.0,
-                           {"mcp": mcp, "pip": None, "dip": None}, {j: None for j in JOINTS}, None, None, None)
+    return SessionProgress(
+        n,
+        datetime(2026, 2, 2, tzinfo=UTC) + timedelta(hours=n),
+        status,
+        100,
+        60.0,
+        {"mcp": mcp, "pip": None, "dip": None},
+        dict.fromkeys(JOINTS),
+        None,
+        None,
+        None,
+    )
 
 
 def test_a_period_runs_from_the_median_of_its_first_completed_sessions_to_that_of_its_last():
     mcp = lambda s: s.flexion_max_deg["mcp"]  # noqa: E731
-    sessions = [_progress(0, 20.0, "tripped"), *[_progress(n, 50.0 + n) for n in range(1, 13)], _progress(13, 5.0, "stopped"),
-                _progress(14, None)]
-    change = period_change(sessions, mcp)  # 12 completed with a value: 5 at each end; stopped, tripped, missing left out
+    sessions = [
+        _progress(0, 20.0, "tripped"),
+        *[_progress(n, 50.0 + n) for n in range(1, 13)],
+        _progress(13, 5.0, "stopped"),
+        _progress(14, None),
+    ]
+    change = period_change(
+        sessions, mcp
+    )  # 12 completed with a value: 5 at each end; stopped, tripped, missing left out
     assert (change.start, change.end, change.change, change.sessions) == (53.0, 60.0, 7.0, 5)
     three = period_change([_progress(n, v) for n, v in enumerate((40.0, 90.0, 45.0))], mcp)
     assert (three.start, three.end, three.sessions) == (40.0, 45.0, 1)  # fewer than 10: half of them at each end

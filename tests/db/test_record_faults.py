@@ -19,12 +19,14 @@ from sqlalchemy import func, select
 
 import app.session_recording
 from app.cli import main
-from db import engine as record_engine, recorder as recorder_module
+from db import engine as record_engine
+from db import recorder as recorder_module
 from db.audit import record_session
 from db.database import open_database
 from db.engine import translate_database_error
 from db.errors import DatabaseBusyError, RecordRefusedError
-from db.models import ComfortReport, SafetyEventRow, StepResult as StepRow, TherapySession
+from db.models import ComfortReport, SafetyEventRow, TherapySession
+from db.models import StepResult as StepRow
 from db.recorder import SessionRecorder
 from db.store import add_patient, record_comfort, session_samples
 from protocols.records import SafetyAction, SafetyEvent, SessionStatus, StepResult
@@ -76,8 +78,9 @@ def record(tmp_path, monkeypatch):
 def _rows(engine, session_id):
     with record_session(engine) as orm:
         session = orm.get(TherapySession, session_id)
-        events = orm.scalar(select(func.count()).select_from(SafetyEventRow)
-                            .where(SafetyEventRow.session_id == session_id))
+        events = orm.scalar(
+            select(func.count()).select_from(SafetyEventRow).where(SafetyEventRow.session_id == session_id)
+        )
         steps = orm.scalar(select(func.count()).select_from(StepRow).where(StepRow.session_id == session_id))
         comfort = orm.scalar(select(ComfortReport).where(ComfortReport.session_id == session_id))
     return session, events, steps, comfort
@@ -93,10 +96,13 @@ def _spools(engine) -> list[Path]:
     return sorted(Path(engine.url.database).parent.glob("*.spool-*"))
 
 
-EVENT = SafetyEvent(1.5, "stale_sensor", SafetyAction.HOLD, "The DIP sensor stopped.",
-                    {"age_s": 0.3, "reading": math.nan}, joint="dip")
-STEPS = [StepResult(0, 0, "hook-fist", (0.0, 90.0, 65.0), True, 1.5, 2.25, 1.1),
-         StepResult(0, 1, "straight-hand", (0.0, 0.0, 0.0), True, 1.2, 0.5, 0.8)]
+EVENT = SafetyEvent(
+    1.5, "stale_sensor", SafetyAction.HOLD, "The DIP sensor stopped.", {"age_s": 0.3, "reading": math.nan}, joint="dip"
+)
+STEPS = [
+    StepResult(0, 0, "hook-fist", (0.0, 90.0, 65.0), True, 1.5, 2.25, 1.1),
+    StepResult(0, 1, "straight-hand", (0.0, 0.0, 0.0), True, 1.2, 0.5, 0.8),
+]
 PATHS = ("sample chunks", "safety events", "step results", "session end")
 
 
@@ -173,7 +179,7 @@ def test_a_lock_lifted_while_the_recorder_waits_at_the_end_stores_everything_wit
     threading.Timer(1.0, faults.lift).start()  # ten waits for the lock (100 ms each) into the end
     session_id = recorder.finish(SessionStatus.COMPLETED, STEPS)
     assert recorder.shortfalls == [] and _spools(engine) == []
-    session, events, steps, _ = _rows(engine, session_id)
+    session, _events, steps, _ = _rows(engine, session_id)
     assert session.status == "completed" and session.sample_count == SAMPLES and steps == 2
 
 
@@ -291,10 +297,10 @@ def test_an_integrity_error_is_translated_as_our_fault_not_an_unavailable_databa
     from sqlalchemy.exc import IntegrityError
 
     patient_and_protocol(engine)
-    with pytest.raises(IntegrityError) as caught:
-        with engine.begin() as connection:
-            connection.exec_driver_sql("INSERT INTO patients (identifier, name, created_at) "
-                                       "SELECT identifier, name, created_at FROM patients")
+    with pytest.raises(IntegrityError) as caught, engine.begin() as connection:
+        connection.exec_driver_sql(
+            "INSERT INTO patients (identifier, name, created_at) SELECT identifier, name, created_at FROM patients"
+        )
     error = translate_database_error(engine, caught.value)
     assert isinstance(error, RecordRefusedError) and not error.bad_input
     assert "refused" in str(error) and "fault in exo-session" in str(error) and "cannot use" not in str(error)
@@ -366,7 +372,8 @@ def _everything_in_the_record(engine, summary, produced):
 
 
 def test_run_with_the_record_locked_for_seconds_as_it_ends_waits_and_stores_every_sample(
-        tmp_path, drill, capsys, monkeypatch):
+    tmp_path, drill, capsys, monkeypatch
+):
     """The issue's case: another program held the write lock for 8 s as `run --fast` ended."""
     path = tmp_path / "record.db"
     engine = open_database(f"sqlite:///{path}")
@@ -395,7 +402,8 @@ def test_run_with_the_record_locked_for_seconds_as_it_ends_waits_and_stores_ever
 
 @pytest.mark.parametrize("fault", FAULTS)
 def test_run_whose_record_fails_during_the_session_exits_normally_with_one_line_and_loses_nothing(
-        record, drill, capsys, monkeypatch, fault):
+    record, drill, capsys, monkeypatch, fault
+):
     engine, _, faults = record
     produced = _counting_recorder(monkeypatch, lambda recorder: faults.inject(fault))
     code, summary, err = _run(drill, engine, capsys)
@@ -438,7 +446,8 @@ def test_run_on_a_record_that_cannot_take_the_session_start_moves_nothing(record
 
 
 def test_run_with_a_refused_step_result_ends_the_session_and_exits_1_naming_what_was_lost(
-        record, drill, capsys, monkeypatch):
+    record, drill, capsys, monkeypatch
+):
     engine, _, _ = record
 
     def finish_twice(recorder):
@@ -480,7 +489,8 @@ def test_the_patient_app_tells_the_patient_in_plain_words_where_a_busy_records_s
 
 
 def test_on_postgresql_a_read_only_database_keeps_the_session_in_the_data_folder_until_the_next_open(
-        postgres_server, private_data_dir):
+    postgres_server, private_data_dir
+):
     import psycopg
 
     from tests.conftest import new_postgres_database
@@ -494,10 +504,16 @@ def test_on_postgresql_a_read_only_database_keeps_the_session_in_the_data_folder
     recorder.event(EVENT)
 
     def read_only(on: bool) -> None:  # for every new connection to the database: a server-side setting
-        with psycopg.connect(host=postgres_server["socket_dir"], port=postgres_server["port"],
-                             user=postgres_server["user"], dbname="postgres", autocommit=True) as admin:
-            admin.execute(f'ALTER DATABASE "{engine.url.database}" SET default_transaction_read_only = '
-                          f'{"on" if on else "off"}')
+        with psycopg.connect(
+            host=postgres_server["socket_dir"],
+            port=postgres_server["port"],
+            user=postgres_server["user"],
+            dbname="postgres",
+            autocommit=True,
+        ) as admin:
+            admin.execute(
+                f'ALTER DATABASE "{engine.url.database}" SET default_transaction_read_only = {"on" if on else "off"}'
+            )
         engine.dispose()  # the pool's connections are new from here
 
     read_only(True)

@@ -10,12 +10,12 @@ from sqlalchemy import select, text, update
 from db.audit import record_session
 from db.database import open_database
 from db.errors import DatabaseUnavailableError, InvalidRecordError, NotFoundError
-from db.models import AuditEntry, SafetyEventRow, SampleChunk, StepResult as StepRow, TherapySession
+from db.models import AuditEntry, SafetyEventRow, SampleChunk, TherapySession
+from db.models import StepResult as StepRow
 from db.recorder import CHUNK_SAMPLES, SessionRecorder
 from db.session_end import sweep_unfinished_sessions
 from db.store import session_samples
 from protocols.records import SafetyAction, SafetyEvent, SessionStatus, StepResult
-
 from tests.db.helpers import patient_and_protocol, sample
 
 
@@ -26,12 +26,27 @@ def _session(engine, session_id) -> TherapySession:
 
 def test_samples_events_and_steps_come_back_as_recorded(engine):
     protocol_id = patient_and_protocol(engine)
-    recorder = SessionRecorder.open(engine, "p-1", protocol_id, rig="sim", controller="pi",
-                                    controller_params={"kp": 2.35, "ki": 0.28}, controlled_joints=("pip",))
+    recorder = SessionRecorder.open(
+        engine,
+        "p-1",
+        protocol_id,
+        rig="sim",
+        controller="pi",
+        controller_params={"kp": 2.35, "ki": 0.28},
+        controlled_joints=("pip",),
+    )
     for k in range(1234):
         recorder.sample(sample(k))
-    recorder.event(SafetyEvent(3.2, "stale_sensor", SafetyAction.HOLD, "The DIP sensor stopped.",
-                               {"age_s": 0.3, "reading": math.nan}, joint="dip"))
+    recorder.event(
+        SafetyEvent(
+            3.2,
+            "stale_sensor",
+            SafetyAction.HOLD,
+            "The DIP sensor stopped.",
+            {"age_s": 0.3, "reading": math.nan},
+            joint="dip",
+        )
+    )
     step = StepResult(0, 0, "hook", (0.0, 90.0, 70.0), True, 1.5, 2.25, 1.1)
     session_id = recorder.finish(SessionStatus.COMPLETED, [step])
 
@@ -50,12 +65,22 @@ def test_samples_events_and_steps_come_back_as_recorded(engine):
     assert row.tracking_error_deg == pytest.approx(0.3, abs=0.01)  # pip only: measured 0.7 above target+1
     assert row.max_overshoot_deg == 2.25
     with engine.connect() as connection:
-        chunks = connection.execute(select(SampleChunk.sample_count).where(SampleChunk.session_id == session_id)
-                                    .order_by(SampleChunk.seq)).scalars().all()
+        chunks = (
+            connection.execute(
+                select(SampleChunk.sample_count).where(SampleChunk.session_id == session_id).order_by(SampleChunk.seq)
+            )
+            .scalars()
+            .all()
+        )
         event = connection.execute(select(SafetyEventRow)).one()
         steps = connection.execute(select(StepRow.pose)).scalars().all()
     assert chunks == [CHUNK_SAMPLES] * 12 + [34]
-    assert (event.reason, event.action, event.joint, event.values) == ("stale_sensor", "hold", "dip", {"age_s": 0.3, "reading": None})
+    assert (event.reason, event.action, event.joint, event.values) == (
+        "stale_sensor",
+        "hold",
+        "dip",
+        {"age_s": 0.3, "reading": None},
+    )
     assert steps == ["hook"]
 
 

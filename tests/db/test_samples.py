@@ -21,16 +21,18 @@ def chunks(draw):
     samples = []
     for k in range(n):
         triple = lambda bound: tuple(draw(maybe_missing(bound)) for _ in range(3))  # noqa: E731
-        samples.append(Sample(
-            t_s=t0 + 0.01 * k + draw(st.floats(0, 0.004)),
-            target_deg=tuple(draw(finite(180)) for _ in range(3)),
-            measured_deg=triple(180),
-            effort=(draw(finite(1)), draw(finite(1))),
-            piston_m=(draw(finite(0.1)), draw(finite(0.1))),
-            pressure_pa=(draw(finite(1e6)), draw(finite(1e6))),
-            segment=draw(st.integers(0, 10_000)),
-            true_deg=triple(180) if with_true else None,
-        ))
+        samples.append(
+            Sample(
+                t_s=t0 + 0.01 * k + draw(st.floats(0, 0.004)),
+                target_deg=tuple(draw(finite(180)) for _ in range(3)),
+                measured_deg=triple(180),
+                effort=(draw(finite(1)), draw(finite(1))),
+                piston_m=(draw(finite(0.1)), draw(finite(0.1))),
+                pressure_pa=(draw(finite(1e6)), draw(finite(1e6))),
+                segment=draw(st.integers(0, 10_000)),
+                true_deg=triple(180) if with_true else None,
+            )
+        )
     return samples
 
 
@@ -44,7 +46,7 @@ def _close(original: Sample, decoded: Sample) -> None:
     assert decoded.segment == original.segment
     for field, values, back in pairs:
         step = SCALES["t_s" if field == "t_s" else f"{field}.{'mcp' if field.endswith('deg') else 'proximal'}"]
-        for x, y in zip(values, back):
+        for x, y in zip(values, back, strict=True):
             if math.isnan(x):
                 assert math.isnan(y), field
             else:
@@ -58,14 +60,17 @@ def test_a_chunk_round_trips_to_the_quantisation_with_nan_kept(samples):
     data, channels = encode_chunk(columns)
     decoded = samples_from_columns(decode_chunk(data, channels, len(samples), samples[0].t_s))
     assert len(decoded) == len(samples)
-    for original, back in zip(samples, decoded):
+    for original, back in zip(samples, decoded, strict=True):
         _close(original, back)
 
 
 def test_a_second_of_smooth_motion_is_small():
     t = np.arange(100) * 0.01
     angle = 45 - 45 * np.cos(np.pi * t)
-    samples = [Sample(float(tk), (a, a, a), (a, a, a), (0.3, 0.3), (0.01, 0.01), (5e4, 5e4), 0) for tk, a in zip(t, angle)]
+    samples = [
+        Sample(float(tk), (a, a, a), (a, a, a), (0.3, 0.3), (0.01, 0.01), (5e4, 5e4), 0)
+        for tk, a in zip(t, angle, strict=True)
+    ]
     data, _ = encode_chunk(columns_from_samples(samples))
     raw = 100 * 14 * 8
     assert len(data) < raw / 20

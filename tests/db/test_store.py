@@ -1,6 +1,6 @@
 """Patients, protocol versions, assignments, comfort, and the audit log of every change."""
 
-from datetime import date, datetime, timezone
+from datetime import UTC, date, datetime
 from zoneinfo import ZoneInfo
 
 import pytest
@@ -11,17 +11,26 @@ from db.errors import InvalidRecordError, NotFoundError
 from db.models import AuditEntry, ProtocolVersion
 from db.recorder import SessionRecorder
 from db.store import (
-    add_patient, assign_protocol, change_assignment, end_assignment, get_patient, list_patients, patient_assignments,
-    record_comfort, store_protocol_version,
+    add_patient,
+    assign_protocol,
+    change_assignment,
+    end_assignment,
+    get_patient,
+    list_patients,
+    patient_assignments,
+    record_comfort,
+    store_protocol_version,
 )
 from protocols.records import SessionStatus
-
 from tests.db.helpers import PROTOCOL, patient_and_protocol
 
 
 def _audit(engine):
     with record_session(engine) as orm:
-        return [(a.actor, a.table_name, a.action, a.changes) for a in orm.scalars(select(AuditEntry).order_by(AuditEntry.id))]
+        return [
+            (a.actor, a.table_name, a.action, a.changes)
+            for a in orm.scalars(select(AuditEntry).order_by(AuditEntry.id))
+        ]
 
 
 def test_patients_are_kept_with_their_details(engine):
@@ -30,16 +39,19 @@ def test_patients_are_kept_with_their_details(engine):
     assert [p.identifier for p in list_patients(engine)] == ["p-1", "p-2"]
     ben = get_patient(engine, "p-2")
     assert (ben.birth_date, ben.affected_hand, ben.notes) == (date(1950, 2, 3), "right", "after repair")
-    assert ben.created_at.tzinfo == timezone.utc
+    assert ben.created_at.tzinfo == UTC
 
 
-@pytest.mark.parametrize("kwargs, message", [
-    ({"identifier": "has space"}, "patient ID"),
-    ({"identifier": ""}, "patient ID"),
-    ({"name": "  "}, "name"),
-    ({"affected_hand": "both"}, "hand"),
-    ({"birth_date": date(2999, 1, 1)}, "future"),
-])
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"identifier": "has space"}, "patient ID"),
+        ({"identifier": ""}, "patient ID"),
+        ({"name": "  "}, "name"),
+        ({"affected_hand": "both"}, "hand"),
+        ({"birth_date": date(2999, 1, 1)}, "future"),
+    ],
+)
 def test_bad_patient_details_are_refused(engine, kwargs, message):
     with pytest.raises(InvalidRecordError, match=message):
         add_patient(engine, **({"identifier": "p-1", "name": "Ann"} | kwargs))
@@ -76,8 +88,15 @@ def test_a_stored_protocol_version_cannot_be_changed(engine):
 
 def test_every_change_is_in_the_audit_log_with_its_actor(engine):
     protocol_id = patient_and_protocol(engine)
-    assign_protocol(engine, "p-1", protocol_id, "FREQ=DAILY;BYHOUR=9", datetime(2026, 3, 1, tzinfo=timezone.utc),
-                    timezone_name="Europe/Berlin", actor="dr-who")
+    assign_protocol(
+        engine,
+        "p-1",
+        protocol_id,
+        "FREQ=DAILY;BYHOUR=9",
+        datetime(2026, 3, 1, tzinfo=UTC),
+        timezone_name="Europe/Berlin",
+        actor="dr-who",
+    )
     recorder = SessionRecorder.open(engine, "p-1", protocol_id, actor="patient-app")
     session_id = recorder.finish(SessionStatus.STOPPED)
     record_comfort(engine, session_id, 4, "a bit sore", actor="patient-app")
@@ -96,7 +115,7 @@ def test_every_change_is_in_the_audit_log_with_its_actor(engine):
 
 def test_bad_schedules_and_comfort_reports_are_refused(engine):
     protocol_id = patient_and_protocol(engine)
-    start = datetime(2026, 3, 1, tzinfo=timezone.utc)
+    start = datetime(2026, 3, 1, tzinfo=UTC)
     with pytest.raises(InvalidRecordError, match="rrule"):
         assign_protocol(engine, "p-1", protocol_id, "FREQ=SOMETIMES", start)
     with pytest.raises(InvalidRecordError, match="time zone"):
@@ -115,10 +134,10 @@ def test_bad_schedules_and_comfort_reports_are_refused(engine):
 
 DAILY = "FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0"
 BERLIN_TZ = ZoneInfo("Europe/Berlin")
-BERLIN_NOON = datetime(2026, 3, 10, 11, tzinfo=timezone.utc)  # Tuesday 12:00 in Berlin
+BERLIN_NOON = datetime(2026, 3, 10, 11, tzinfo=UTC)  # Tuesday 12:00 in Berlin
 
 
-def _prescribed(engine, rule=DAILY, start=datetime(2026, 3, 1, tzinfo=timezone.utc), **kwargs):
+def _prescribed(engine, rule=DAILY, start=datetime(2026, 3, 1, tzinfo=UTC), **kwargs):
     protocol_id = patient_and_protocol(engine)
     row = assign_protocol(engine, "p-1", protocol_id, rule, start, timezone_name="Europe/Berlin", **kwargs)
     return protocol_id, row
@@ -127,22 +146,36 @@ def _prescribed(engine, rule=DAILY, start=datetime(2026, 3, 1, tzinfo=timezone.u
 def test_a_prescription_in_force_is_not_made_twice(engine):
     protocol_id, first = _prescribed(engine)
     with pytest.raises(InvalidRecordError, match=f"has this prescription already.*assignment {first.id}"):
-        assign_protocol(engine, "p-1", protocol_id, " rrule:" + DAILY.lower(), datetime(2026, 3, 5, tzinfo=timezone.utc),
-                        timezone_name="Europe/Berlin")
-    other_times = assign_protocol(engine, "p-1", protocol_id, "FREQ=DAILY;BYHOUR=10", datetime(2026, 3, 5, tzinfo=timezone.utc),
-                                  timezone_name="Europe/Berlin")
+        assign_protocol(
+            engine,
+            "p-1",
+            protocol_id,
+            " rrule:" + DAILY.lower(),
+            datetime(2026, 3, 5, tzinfo=UTC),
+            timezone_name="Europe/Berlin",
+        )
+    other_times = assign_protocol(
+        engine,
+        "p-1",
+        protocol_id,
+        "FREQ=DAILY;BYHOUR=10",
+        datetime(2026, 3, 5, tzinfo=UTC),
+        timezone_name="Europe/Berlin",
+    )
     assert [a.id for a in patient_assignments(engine, "p-1")] == [first.id, other_times.id]
 
 
 def test_a_prescription_ends_from_a_day_kept_as_history_and_audited(engine):
     protocol_id, row = _prescribed(engine, actor="dr-who")
     ended = end_assignment(engine, row.id, date(2026, 3, 12), actor="dr-who", now=BERLIN_NOON)
-    assert ended.ends_at == datetime(2026, 3, 11, 23, tzinfo=timezone.utc)  # Berlin midnight, 12 March
+    assert ended.ends_at == datetime(2026, 3, 11, 23, tzinfo=UTC)  # Berlin midnight, 12 March
     (stored,) = patient_assignments(engine, "p-1")
     assert (stored.rrule, stored.starts_at, stored.ends_at) == (DAILY, row.starts_at, ended.ends_at)
     assert _audit(engine)[-1][:3] == ("dr-who", "assignments", "update")
     assert _audit(engine)[-1][3]["ends_at"]["old"] is None
-    assign_protocol(engine, "p-1", protocol_id, DAILY, datetime(2026, 3, 12, tzinfo=BERLIN_TZ), timezone_name="Europe/Berlin")
+    assign_protocol(
+        engine, "p-1", protocol_id, DAILY, datetime(2026, 3, 12, tzinfo=BERLIN_TZ), timezone_name="Europe/Berlin"
+    )
 
 
 def test_ending_today_keeps_what_was_due_before_now(engine):
@@ -151,16 +184,19 @@ def test_ending_today_keeps_what_was_due_before_now(engine):
     assert ended.ends_at == BERLIN_NOON
 
 
-@pytest.mark.parametrize("day, message", [
-    (date(2026, 3, 9), "2026-03-09 is in the past; allowed: today, 2026-03-10, or later"),
-    (date(2026, 3, 20), "ends already on"),
-])
+@pytest.mark.parametrize(
+    "day, message",
+    [
+        (date(2026, 3, 9), "2026-03-09 is in the past; allowed: today, 2026-03-10, or later"),
+        (date(2026, 3, 20), "ends already on"),
+    ],
+)
 def test_an_end_that_would_rewrite_the_record_is_refused(engine, day, message):
     _, row = _prescribed(engine)
     end_assignment(engine, row.id, date(2026, 3, 15), now=BERLIN_NOON)
     with pytest.raises(InvalidRecordError, match=message):
         end_assignment(engine, row.id, day, now=BERLIN_NOON)
-    assert patient_assignments(engine, "p-1")[0].ends_at == datetime(2026, 3, 14, 23, tzinfo=timezone.utc)
+    assert patient_assignments(engine, "p-1")[0].ends_at == datetime(2026, 3, 14, 23, tzinfo=UTC)
     with pytest.raises(NotFoundError, match="assignment 99"):
         end_assignment(engine, 99, date(2026, 3, 15), now=BERLIN_NOON)
 
@@ -168,32 +204,83 @@ def test_an_end_that_would_rewrite_the_record_is_refused(engine, day, message):
 def test_a_change_ends_the_old_prescription_where_the_new_one_starts_in_one_audited_write(engine):
     protocol_id, old = _prescribed(engine)
     starts = datetime(2026, 3, 11, tzinfo=BERLIN_TZ)
-    new = change_assignment(engine, old.id, protocol_id, "FREQ=DAILY;BYHOUR=10", starts, None, "Europe/Berlin",
-                            actor="dr-who", now=BERLIN_NOON)
+    new = change_assignment(
+        engine,
+        old.id,
+        protocol_id,
+        "FREQ=DAILY;BYHOUR=10",
+        starts,
+        None,
+        "Europe/Berlin",
+        actor="dr-who",
+        now=BERLIN_NOON,
+    )
     first, second = patient_assignments(engine, "p-1")
     assert (first.id, first.rrule, first.ends_at) == (old.id, DAILY, starts)
     assert (second.id, second.rrule, second.starts_at, second.ends_at) == (new.id, "FREQ=DAILY;BYHOUR=10", starts, None)
     assert [(actor, action) for actor, table, action, _ in _audit(engine) if table == "assignments"][-2:] == [
-        ("dr-who", "update"), ("dr-who", "insert")]
+        ("dr-who", "update"),
+        ("dr-who", "insert"),
+    ]
 
 
 def test_a_change_from_before_now_or_of_an_ended_prescription_is_refused_and_changes_nothing(engine):
     protocol_id, old = _prescribed(engine)
     with pytest.raises(InvalidRecordError, match="before now"):
-        change_assignment(engine, old.id, protocol_id, "FREQ=DAILY;BYHOUR=10", datetime(2026, 3, 10, tzinfo=BERLIN_TZ),
-                          None, "Europe/Berlin", now=BERLIN_NOON)
+        change_assignment(
+            engine,
+            old.id,
+            protocol_id,
+            "FREQ=DAILY;BYHOUR=10",
+            datetime(2026, 3, 10, tzinfo=BERLIN_TZ),
+            None,
+            "Europe/Berlin",
+            now=BERLIN_NOON,
+        )
     with pytest.raises(InvalidRecordError, match="rrule"):
-        change_assignment(engine, old.id, protocol_id, "FREQ=SOMETIMES", datetime(2026, 3, 11, tzinfo=BERLIN_TZ),
-                          None, "Europe/Berlin", now=BERLIN_NOON)
-    other = assign_protocol(engine, "p-1", protocol_id, "FREQ=DAILY;BYHOUR=10", datetime(2026, 3, 1, tzinfo=timezone.utc),
-                            timezone_name="Europe/Berlin")
-    with pytest.raises(InvalidRecordError, match=f"assignment {other.id}, tendon-glide-standard v1 once a day at 10:00"):
-        change_assignment(engine, old.id, protocol_id, "FREQ=DAILY;BYHOUR=10", datetime(2026, 3, 11, tzinfo=BERLIN_TZ),
-                          None, "Europe/Berlin", now=BERLIN_NOON)
+        change_assignment(
+            engine,
+            old.id,
+            protocol_id,
+            "FREQ=SOMETIMES",
+            datetime(2026, 3, 11, tzinfo=BERLIN_TZ),
+            None,
+            "Europe/Berlin",
+            now=BERLIN_NOON,
+        )
+    other = assign_protocol(
+        engine,
+        "p-1",
+        protocol_id,
+        "FREQ=DAILY;BYHOUR=10",
+        datetime(2026, 3, 1, tzinfo=UTC),
+        timezone_name="Europe/Berlin",
+    )
+    with pytest.raises(
+        InvalidRecordError, match=f"assignment {other.id}, tendon-glide-standard v1 once a day at 10:00"
+    ):
+        change_assignment(
+            engine,
+            old.id,
+            protocol_id,
+            "FREQ=DAILY;BYHOUR=10",
+            datetime(2026, 3, 11, tzinfo=BERLIN_TZ),
+            None,
+            "Europe/Berlin",
+            now=BERLIN_NOON,
+        )
     assert patient_assignments(engine, "p-1")[0].ends_at is None
     end_assignment(engine, other.id, date(2026, 3, 10), now=BERLIN_NOON)
     end_assignment(engine, old.id, date(2026, 3, 10), now=BERLIN_NOON)
     with pytest.raises(InvalidRecordError, match="ends already"):
-        change_assignment(engine, old.id, protocol_id, "FREQ=DAILY;BYHOUR=10", datetime(2026, 3, 11, tzinfo=BERLIN_TZ),
-                          None, "Europe/Berlin", now=BERLIN_NOON)
+        change_assignment(
+            engine,
+            old.id,
+            protocol_id,
+            "FREQ=DAILY;BYHOUR=10",
+            datetime(2026, 3, 11, tzinfo=BERLIN_TZ),
+            None,
+            "Europe/Berlin",
+            now=BERLIN_NOON,
+        )
     assert [a.ends_at for a in patient_assignments(engine, "p-1")] == [BERLIN_NOON, BERLIN_NOON]

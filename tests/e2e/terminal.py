@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
 import select
@@ -19,12 +20,20 @@ class Window:
     """`command` in a terminal window of `columns` x `rows`, in a session of its own with no
     controlling terminal, so that closing the window sends it no signal, as under `make run`."""
 
-    def __init__(self, command: list[str], env: dict[str, str], cwd: Path | None = None,
-                 columns: int = 110, rows: int = 36) -> None:
+    def __init__(
+        self, command: list[str], env: dict[str, str], cwd: Path | None = None, columns: int = 110, rows: int = 36
+    ) -> None:
         self.window, terminal = os.openpty()
         fcntl.ioctl(terminal, termios.TIOCSWINSZ, struct.pack("HHHH", rows, columns, 0, 0))
-        self.process = subprocess.Popen(command, stdin=terminal, stdout=terminal, stderr=terminal, cwd=cwd,
-                                        env={**os.environ, "TERM": "xterm-256color", **env}, start_new_session=True)
+        self.process = subprocess.Popen(
+            command,
+            stdin=terminal,
+            stdout=terminal,
+            stderr=terminal,
+            cwd=cwd,
+            env={**os.environ, "TERM": "xterm-256color", **env},
+            start_new_session=True,
+        )
         os.close(terminal)
         self.drawn = b""
         self.closed = False
@@ -34,14 +43,13 @@ class Window:
         deadline = time.monotonic() + HANG_S
         while text.encode() not in self.drawn:
             assert time.monotonic() < deadline, f"never shown: {text!r}; last drawn: {self.drawn[-400:]!r}"
-            assert self.process.poll() is None or select.select([self.window], [], [], 0)[0], \
+            assert self.process.poll() is None or select.select([self.window], [], [], 0)[0], (
                 f"the program exited ({self.process.returncode}) before showing {text!r}: {self.drawn[-400:]!r}"
+            )
             if select.select([self.window], [], [], 0.2)[0]:
-                try:
+                with contextlib.suppress(OSError):  # the program has gone and its side of the pty with it
                     self.drawn += os.read(self.window, 65536)
-                except OSError:  # the program has gone and its side of the pty with it
-                    pass
-        self.drawn = self.drawn[self.drawn.index(text.encode()) + len(text):]  # wait anew for what follows
+        self.drawn = self.drawn[self.drawn.index(text.encode()) + len(text) :]  # wait anew for what follows
 
     def type(self, keys: bytes) -> None:
         os.write(self.window, keys)
@@ -57,10 +65,8 @@ class Window:
         try:
             while not self.closed and self.process.poll() is None and time.monotonic() < deadline:
                 if select.select([self.window], [], [], 0.1)[0]:
-                    try:
+                    with contextlib.suppress(OSError):
                         os.read(self.window, 65536)
-                    except OSError:
-                        pass
             return self.process.wait(timeout=max(1.0, deadline - time.monotonic()))
         finally:
             if self.process.poll() is None:

@@ -24,9 +24,12 @@ RECORD_SECONDS = 3.0
 
 def test_kill_9_loses_at_most_the_last_second(tmp_path):
     database, start_file = tmp_path / "record.db", tmp_path / "started"
-    producer = subprocess.Popen([sys.executable, str(Path(__file__).with_name("record_in_real_time.py")),
-                                 str(database), str(start_file)], cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
-                                stderr=subprocess.PIPE)
+    producer = subprocess.Popen(
+        [sys.executable, str(Path(__file__).with_name("record_in_real_time.py")), str(database), str(start_file)],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        stderr=subprocess.PIPE,
+    )
     deadline = time.monotonic() + 60
     while not start_file.exists():
         assert producer.poll() is None, producer.stderr.read().decode()

@@ -15,8 +15,12 @@ pytestmark = pytest.mark.wall_clock  # a real-time session over a pty
 @pytest.fixture
 def two_short_steps(tmp_path):
     data = resolve_protocol("tendon-glide-standard").model_dump(mode="json")
-    data.update(repetitions=1, warmup_cycles=0, rest_s=0,
-                steps=[{"pose": "tabletop", "hold_s": 2.0}, {"pose": "straight-hand", "hold_s": 1.0}])
+    data.update(
+        repetitions=1,
+        warmup_cycles=0,
+        rest_s=0,
+        steps=[{"pose": "tabletop", "hold_s": 2.0}, {"pose": "straight-hand", "hold_s": 1.0}],
+    )
     path = tmp_path / "two-steps.toml"
     path.write_text(protocol_to_toml(validate_protocol(data, "test")))
     return path
@@ -33,11 +37,13 @@ def emulate():
     assert process.wait(timeout=10) == 0
 
 
-def test_run_over_a_fresh_emulator_completes_with_no_calibration_of_ones_own(emulate, two_short_steps,
-                                                                             private_data_dir):
+def test_run_over_a_fresh_emulator_completes_with_no_calibration_of_ones_own(
+    emulate, two_short_steps, private_data_dir
+):
     assert not (private_data_dir / "calibration").exists()
-    result = subprocess.run([EXO, "run", "--rig", emulate, "--protocol", str(two_short_steps)],
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [EXO, "run", "--rig", emulate, "--protocol", str(two_short_steps)], capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 0, result.stderr
     assert re.search(rf"on {re.escape(emulate)}: completed after \d+\.\d s", result.stdout), result.stdout
     assert "poses reached: 2 of 2" in result.stdout

@@ -35,8 +35,9 @@ def fresh_folder(tmp_path):
 
 
 def test_make_run_as_the_readme_gives_it(fresh_folder, tmp_path):
-    window = Window(["make", "run"], cwd=fresh_folder, env={"EXO_SESSION_DATA_DIR": str(tmp_path / "data")},
-                    columns=100, rows=32)
+    window = Window(
+        ["make", "run"], cwd=fresh_folder, env={"EXO_SESSION_DATA_DIR": str(tmp_path / "data")}, columns=100, rows=32
+    )
     try:
         window.read_until("Start the next session")
         window.type(b"s")

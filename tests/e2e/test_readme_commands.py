@@ -23,15 +23,14 @@ ROOT = Path(__file__).resolve().parents[2]
 #: Commands too long to run in the suite, each with the test that runs the same thing shorter.
 TOO_LONG = {
     "exo-session compare": "tens of CPU-minutes; tests/app/test_compare_cli.py runs it with fewer trials",
-    "exo-session safety campaign --sessions 216 --seed 1 --markdown campaign.md":
-        "216 sessions, minutes; tests/exo_driver/sim/test_campaign.py runs the campaign with fewer",
-    "exo-session run --rig /dev/pts/N --protocol tendon-glide-standard":
-        "11 minutes in real time; tests/e2e/test_newcomer_rig.py runs the same over a new emulator, shorter",
+    "exo-session safety campaign --sessions 216 --seed 1 --markdown campaign.md": "216 sessions, minutes; tests/exo_driver/sim/test_campaign.py runs the campaign with fewer",
+    "exo-session run --rig /dev/pts/N --protocol tendon-glide-standard": "11 minutes in real time; tests/e2e/test_newcomer_rig.py runs the same over a new emulator, shorter",
 }
 #: What a line presupposes that the README leaves to the reader ("a patient's own record").
 PREPARED = {
-    "exo-session --db sqlite:///my.db --patient P-0001": [["patient", "add", "P-0001", "--name", "Ann Example",
-                                                           "--db", "sqlite:///my.db"]],
+    "exo-session --db sqlite:///my.db --patient P-0001": [
+        ["patient", "add", "P-0001", "--name", "Ann Example", "--db", "sqlite:///my.db"]
+    ],
 }
 
 
@@ -72,9 +71,12 @@ def folder(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def env(folder):
-    return {**os.environ, "EXO_SESSION_DB": f"sqlite:///{folder / 'record.db'}",
-            "EXO_SESSION_DATA_DIR": str(folder / "data"),
-            "PATH": f"{Path(EXO).parent}{os.pathsep}{os.environ['PATH']}"}  # as after `source .venv/bin/activate`
+    return {
+        **os.environ,
+        "EXO_SESSION_DB": f"sqlite:///{folder / 'record.db'}",
+        "EXO_SESSION_DATA_DIR": str(folder / "data"),
+        "PATH": f"{Path(EXO).parent}{os.pathsep}{os.environ['PATH']}",
+    }  # as after `source .venv/bin/activate`
 
 
 class Emulators:
@@ -85,8 +87,9 @@ class Emulators:
         self.started: list[tuple[subprocess.Popen, str]] = []
 
     def start(self, command: str) -> None:
-        process = subprocess.Popen(shlex.split(command), cwd=self.folder, env=self.env, stdout=subprocess.PIPE,
-                                   text=True)
+        process = subprocess.Popen(
+            shlex.split(command), cwd=self.folder, env=self.env, stdout=subprocess.PIPE, text=True
+        )
         self.started.append((process, re.search(r"/dev/pts/\d+", process.stdout.readline())[0]))
 
     def latest(self) -> str:

@@ -7,7 +7,7 @@ import sqlite3
 import subprocess
 import sys
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
@@ -24,8 +24,12 @@ EXO = str(Path(sys.executable).with_name("exo-session"))
 def record(tmp_path):
     url = f"sqlite:///{tmp_path / 'record.db'}"
     env = {**os.environ, "EXO_SESSION_DB": url}
-    subprocess.run([EXO, "patient", "add", "p1", "--name", "Test Patient", "--hand", "left"], env=env, check=True,
-                   capture_output=True)
+    subprocess.run(
+        [EXO, "patient", "add", "p1", "--name", "Test Patient", "--hand", "left"],
+        env=env,
+        check=True,
+        capture_output=True,
+    )
     return tmp_path / "record.db", env
 
 
@@ -44,14 +48,24 @@ def test_a_recorded_simulated_session_shows_in_the_history(record):
     history = json.loads(exo(env, "history", "--patient", "p1", "--json").stdout)
     (session,) = history["sessions"]
     assert session["id"] == summary["session_id"] and session["status"] == "completed"
-    assert session["sample_count"] == int(round(summary["duration_s"] / 0.01))
+    assert session["sample_count"] == round(summary["duration_s"] / 0.01)
     assert session["started_at"] and session["ended_at"]
 
 
 def test_a_tripped_session_is_recorded_as_tripped_with_its_event(record):
     database, env = record
-    result = exo(env, "run", "--protocol", "tendon-glide-gentle", "--fast", "--patient", "p1",
-                 "--fault", "spike@40:proximal", "--json")
+    result = exo(
+        env,
+        "run",
+        "--protocol",
+        "tendon-glide-gentle",
+        "--fast",
+        "--patient",
+        "p1",
+        "--fault",
+        "spike@40:proximal",
+        "--json",
+    )
     assert result.returncode == 3
     history = json.loads(exo(env, "history", "--patient", "p1", "--json").stdout)
     assert history["sessions"][0]["status"] == "tripped"
@@ -72,8 +86,12 @@ def test_run_without_patient_records_nothing_and_unknown_patient_moves_nothing(r
 
 def test_assign_refuses_bad_input_with_one_line(record):
     _, env = record
-    for args, word in [(["--rrule", "FREQ=SOMETIMES"], "rrule"), (["--timezone", "Mars/Olympus"], "--timezone"),
-                       (["--start", "2026-13-01"], "--start"), (["--protocol", "no-such"], "no-such")]:
+    for args, word in [
+        (["--rrule", "FREQ=SOMETIMES"], "rrule"),
+        (["--timezone", "Mars/Olympus"], "--timezone"),
+        (["--start", "2026-13-01"], "--start"),
+        (["--protocol", "no-such"], "no-such"),
+    ]:
         base = {"--patient": "p1", "--protocol": "tendon-glide-standard"}
         full = [x for k, v in base.items() if k not in args for x in (k, v)] + args
         result = exo(env, "assign", *full)
@@ -84,8 +102,12 @@ def test_assign_refuses_bad_input_with_one_line(record):
 @pytest.mark.wall_clock
 def test_kill_9_during_a_real_time_simulated_session(record):
     database, env = record
-    session = subprocess.Popen([EXO, "run", "--protocol", "tendon-glide-standard", "--patient", "p1"], env=env,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    session = subprocess.Popen(
+        [EXO, "run", "--protocol", "tendon-glide-standard", "--patient", "p1"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     deadline = time.monotonic() + 60
     while True:  # wait until the session row exists, then let it record for a few seconds
         assert session.poll() is None, session.stderr.read().decode()
@@ -96,7 +118,7 @@ def test_kill_9_during_a_real_time_simulated_session(record):
         time.sleep(0.1)
     time.sleep(4.0)
     session.send_signal(signal.SIGKILL)
-    killed_at = datetime.now(timezone.utc)
+    killed_at = datetime.now(UTC)
     session.wait()
     with sqlite3.connect(database) as raw:
         assert raw.execute("PRAGMA integrity_check").fetchall() == [("ok",)]

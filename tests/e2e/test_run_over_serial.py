@@ -6,24 +6,31 @@ import subprocess
 import pytest
 
 from app.loop_tuning import loop_priority
-from exo_driver.runtime.clock import MonotonicClock, SyntheticClock
 from exo_driver.emulator.pty_device import EmulatedDevice
-from exo_driver.sim.simulated_finger import SimulatedFinger
 from exo_driver.real_rig.serial_rig import SerialRig
-from tests.standin_finger import StandInFinger
+from exo_driver.runtime.clock import MonotonicClock, SyntheticClock
 from exo_driver.runtime.session_builder import build_executor
+from exo_driver.sim.simulated_finger import SimulatedFinger
 from protocols import load_protocol_file, protocol_to_toml, resolve_protocol, validate_protocol
 from protocols.records import SessionStatus
 from tests.emulated_rigs import EMULATOR_SEED, EXO, RELAXED_DEADLINES, in_a_thread, served, true_calibration
+from tests.standin_finger import StandInFinger
 
 
 @pytest.fixture
 def short_protocol(tmp_path):
     """One full-range repetition of three poses: a real-time session of about half a minute."""
     data = resolve_protocol("tendon-glide-standard").model_dump(mode="json")
-    data.update(repetitions=1, warmup_cycles=0, rest_s=0, steps=[
-        {"pose": "tabletop", "hold_s": 3.0}, {"pose": "straight-fist", "hold_s": 3.0},
-        {"pose": "straight-hand", "hold_s": 2.0}])
+    data.update(
+        repetitions=1,
+        warmup_cycles=0,
+        rest_s=0,
+        steps=[
+            {"pose": "tabletop", "hold_s": 3.0},
+            {"pose": "straight-fist", "hold_s": 3.0},
+            {"pose": "straight-hand", "hold_s": 2.0},
+        ],
+    )
     path = tmp_path / "short.toml"
     path.write_text(protocol_to_toml(validate_protocol(data, "test")))
     return path
@@ -47,8 +54,10 @@ def _simulated_spread(protocol):
         assert outcome.status is SessionStatus.COMPLETED, outcome.events
         runs.append(outcome.step_results)
     metrics = ("mean_error_deg", "time_to_reach_s", "max_overshoot_deg")
-    return [{m: (min(getattr(r, m) for r in step), max(getattr(r, m) for r in step)) for m in metrics}
-            for step in zip(*runs)], runs[0]
+    return [
+        {m: (min(getattr(r, m) for r in step), max(getattr(r, m) for r in step)) for m in metrics}
+        for step in zip(*runs, strict=True)
+    ], runs[0]
 
 
 def test_a_session_over_the_emulator_matches_the_simulated_rig(emulator_process, short_protocol):
@@ -58,8 +67,9 @@ def test_a_session_over_the_emulator_matches_the_simulated_rig(emulator_process,
     _, device = emulator_process
     protocol = load_protocol_file(short_protocol)
     clock = MonotonicClock()
-    executor = build_executor(protocol, SerialRig(device, true_calibration(EMULATOR_SEED)), clock,
-                              supervisor_config=RELAXED_DEADLINES)
+    executor = build_executor(
+        protocol, SerialRig(device, true_calibration(EMULATOR_SEED)), clock, supervisor_config=RELAXED_DEADLINES
+    )
 
     def run_as_the_product_does():  # at the loop's priority, as `exo-session run` asks for it
         with loop_priority(clock):
@@ -73,13 +83,14 @@ def test_a_session_over_the_emulator_matches_the_simulated_rig(emulator_process,
     # and jitter, a few tenths of a degree and of a second. (Tried: readings 150 ms late fall
     # outside; a calibration 1.5 degrees off trips the model residual before any step ends.)
     margins = {"mean_error_deg": 0.5, "time_to_reach_s": 0.25, "max_overshoot_deg": 1.0}
-    for step, (result, ranges) in enumerate(zip(over_serial.step_results, spread)):
+    for step, (result, ranges) in enumerate(zip(over_serial.step_results, spread, strict=True)):
         assert result.reached, result
         for metric, margin in margins.items():
             low, high = ranges[metric]
             value = getattr(result, metric)
-            assert low - margin <= value <= high + margin, \
+            assert low - margin <= value <= high + margin, (
                 f"step {step} ({result.pose}) {metric} {value} over serial, {low}..{high} simulated"
+            )
         assert result.max_overshoot_deg < protocol.overshoot_tolerance_deg
 
 
@@ -89,16 +100,19 @@ def test_an_uncalibrated_rig_is_one_line_and_nothing_moves(short_protocol, tmp_p
     finger = StandInFinger()
     with served(EmulatedDevice(finger, EMULATOR_SEED, factory_calibration=False)) as device:
         env = {**os.environ, "EXO_SESSION_DATA_DIR": str(tmp_path / "empty")}
-        result = subprocess.run([EXO, "run", "--protocol", str(short_protocol), "--rig", device], capture_output=True,
-                                text=True, env=env)
+        result = subprocess.run(
+            [EXO, "run", "--protocol", str(short_protocol), "--rig", device], capture_output=True, text=True, env=env
+        )
     assert result.returncode == 1
-    assert result.stderr == (f"exo-session run: the rig {true_calibration().device_id} on {device} is not calibrated: "
-                             f"run `exo-session rig calibrate --port {device}`\n")
+    assert result.stderr == (
+        f"exo-session run: the rig {true_calibration().device_id} on {device} is not calibrated: "
+        f"run `exo-session rig calibrate --port {device}`\n"
+    )
     assert finger.piston_m == [0.0, 0.0]
 
 
 def test_killing_the_emulator_mid_session_ends_it_in_the_safe_state_with_the_event(emulator_process, short_protocol):
-    from tests.emulated_rigs import PRODUCT_LINK_TIMEOUT_S
+    from exo_driver.real_rig.serial_link import LINK_TIMEOUT_S as PRODUCT_LINK_TIMEOUT_S
 
     process, device = emulator_process
     protocol = load_protocol_file(short_protocol)

@@ -18,8 +18,16 @@ def run(*args, cwd=None):
 @pytest.fixture(scope="module")
 def standard(tmp_path_factory):
     folder = tmp_path_factory.mktemp("standard")
-    result = run("--protocol", "tendon-glide-standard", "--fast", "--seed", "7", "--json",
-                 "--samples", str(folder / "samples.csv"))
+    result = run(
+        "--protocol",
+        "tendon-glide-standard",
+        "--fast",
+        "--seed",
+        "7",
+        "--json",
+        "--samples",
+        str(folder / "samples.csv"),
+    )
     return result, json.loads(result.stdout), folder / "samples.csv"
 
 
@@ -38,8 +46,20 @@ def test_the_samples_csv_has_what_the_issue_names_and_the_truth(standard):
     _, summary, path = standard
     with path.open() as f:
         rows = list(csv.DictReader(f))
-    assert list(rows[0]) == ["t_s", "mcp_deg", "pip_deg", "dip_deg", "mcp_target_deg", "pip_target_deg",
-                             "dip_target_deg", "u_proximal", "u_distal", "true_mcp_deg", "true_pip_deg", "true_dip_deg"]
+    assert list(rows[0]) == [
+        "t_s",
+        "mcp_deg",
+        "pip_deg",
+        "dip_deg",
+        "mcp_target_deg",
+        "pip_target_deg",
+        "dip_target_deg",
+        "u_proximal",
+        "u_distal",
+        "true_mcp_deg",
+        "true_pip_deg",
+        "true_dip_deg",
+    ]
     assert float(rows[-1]["t_s"]) == pytest.approx(summary["duration_s"], abs=0.02)
     peak = {j: max(float(r[f"true_{j}_deg"]) for r in rows) for j in ("mcp", "pip", "dip")}
     # The five positions were really made by the simulated finger, and within its limits.
@@ -50,10 +70,17 @@ def test_the_simulated_finger_makes_all_five_tendon_glide_positions(standard):
     _, _, path = standard
     with path.open() as f:
         rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
-    poses = {"straight-hand": (0, 0, 0), "hook-fist": (0, 90, 65), "tabletop": (85, 0, 0),
-             "straight-fist": (85, 90, 5), "full-fist": (85, 95, 70)}
+    poses = {
+        "straight-hand": (0, 0, 0),
+        "hook-fist": (0, 90, 65),
+        "tabletop": (85, 0, 0),
+        "straight-fist": (85, 90, 5),
+        "full-fist": (85, 95, 70),
+    }
     for name, pose in poses.items():
-        nearest = min(max(abs(r[f"true_{j}_deg"] - p) for j, p in zip(("mcp", "pip", "dip"), pose)) for r in rows)
+        nearest = min(
+            max(abs(r[f"true_{j}_deg"] - p) for j, p in zip(("mcp", "pip", "dip"), pose, strict=True)) for r in rows
+        )
         assert nearest < 8.0, f"the finger never came within 8° of {name} on every joint"
 
 
@@ -83,16 +110,19 @@ def test_the_table_output_reads_like_a_report():
     assert "poses reached: 20 of 20" in result.stdout
 
 
-@pytest.mark.parametrize("name, body, field", [
-    ("syntax.toml", "name = \n", "line 1"),
-    ("nan.toml", None, "overshoot_tolerance_deg"),
-    ("negative-hold.toml", None, "steps[0].hold_s"),
-    ("min-above-max.toml", None, "range_limits.mcp"),
-    ("unknown-pose.toml", None, "steps[0].pose"),
-    ("too-many.toml", None, "repetitions"),
-    ("beyond-limit.toml", None, "steps[0].targets.pip_deg"),
-    ("text.toml", None, "rest_s"),
-])
+@pytest.mark.parametrize(
+    "name, body, field",
+    [
+        ("syntax.toml", "name = \n", "line 1"),
+        ("nan.toml", None, "overshoot_tolerance_deg"),
+        ("negative-hold.toml", None, "steps[0].hold_s"),
+        ("min-above-max.toml", None, "range_limits.mcp"),
+        ("unknown-pose.toml", None, "steps[0].pose"),
+        ("too-many.toml", None, "repetitions"),
+        ("beyond-limit.toml", None, "steps[0].targets.pip_deg"),
+        ("text.toml", None, "rest_s"),
+    ],
+)
 def test_bad_protocol_files_exit_2_naming_file_and_field_and_nothing_runs(tmp_path, name, body, field):
     good = (Path(__file__).parents[2] / "protocols" / "builtin" / "tendon-glide-standard.toml").read_text()
     edits = {
@@ -101,7 +131,10 @@ def test_bad_protocol_files_exit_2_naming_file_and_field_and_nothing_runs(tmp_pa
         "min-above-max.toml": ("mcp = { min_deg = 0, max_deg = 90 }", "mcp = { min_deg = 0, max_deg = -10 }"),
         "unknown-pose.toml": ('pose = "hook-fist"', 'pose = "claw"'),
         "too-many.toml": ("repetitions = 10", "repetitions = 10000"),
-        "beyond-limit.toml": ('pose = "hook-fist"\nhold_s = 5', 'pose = "hook-fist"\nhold_s = 5\ntargets = { pip_deg = 105 }'),
+        "beyond-limit.toml": (
+            'pose = "hook-fist"\nhold_s = 5',
+            'pose = "hook-fist"\nhold_s = 5\ntargets = { pip_deg = 105 }',
+        ),
         "text.toml": ("rest_s = 10", 'rest_s = "ten"'),
     }
     path = tmp_path / name
@@ -122,20 +155,27 @@ def test_bad_protocol_files_exit_2_naming_file_and_field_and_nothing_runs(tmp_pa
 def test_a_plan_the_finger_cannot_make_within_its_limits_does_not_start(tmp_path):
     good = (Path(__file__).parents[2] / "protocols" / "builtin" / "tendon-glide-gentle.toml").read_text()
     path = tmp_path / "partial-hook.toml"
-    path.write_text(good.replace('pose = "tabletop"\nhold_s = 8\ntargets = { mcp_deg = 55 }',
-                                 'pose = "hook-fist"\nhold_s = 8\ntargets = { pip_deg = 60, dip_deg = 40 }'))
+    path.write_text(
+        good.replace(
+            'pose = "tabletop"\nhold_s = 8\ntargets = { mcp_deg = 55 }',
+            'pose = "hook-fist"\nhold_s = 8\ntargets = { pip_deg = 60, dip_deg = 40 }',
+        )
+    )
     result = run("--protocol", str(path), "--fast")
     assert result.returncode == 2
     assert "not started" in result.stderr and "pip would reach" in result.stderr
 
 
-@pytest.mark.parametrize("args, names", [
-    (["--protocol", "no-such-protocol", "--fast"], "no-such-protocol"),
-    (["--protocol", "tendon-glide-standard", "--fault", "melt@3"], "--fault"),
-    (["--protocol", "tendon-glide-standard", "--fault", "stuck@soon"], "--fault"),
-    (["--protocol", "tendon-glide-standard", "--fault", "stuck@3:thumb"], "--fault"),
-    (["--protocol", "tendon-glide-standard", "--rig", "/dev/ttyNOPE", "--fast"], "--fast"),
-])
+@pytest.mark.parametrize(
+    "args, names",
+    [
+        (["--protocol", "no-such-protocol", "--fast"], "no-such-protocol"),
+        (["--protocol", "tendon-glide-standard", "--fault", "melt@3"], "--fault"),
+        (["--protocol", "tendon-glide-standard", "--fault", "stuck@soon"], "--fault"),
+        (["--protocol", "tendon-glide-standard", "--fault", "stuck@3:thumb"], "--fault"),
+        (["--protocol", "tendon-glide-standard", "--rig", "/dev/ttyNOPE", "--fast"], "--fast"),
+    ],
+)
 def test_bad_arguments_exit_2_with_one_line(args, names):
     result = run(*args)
     assert result.returncode == 2

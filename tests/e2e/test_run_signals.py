@@ -21,10 +21,13 @@ pytestmark = pytest.mark.wall_clock  # a real terminal, a real-time session
 @pytest.mark.parametrize("number", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP], ids=lambda n: n.name)
 def test_a_signal_stops_releases_records_and_summarises_the_session(tmp_path, number):
     url = f"sqlite:///{tmp_path / 'record.db'}"
-    subprocess.run([EXO, "patient", "add", "P-1", "--name", "Ann Example", "--db", url], check=True,
-                   capture_output=True)
-    window = Window([EXO, "run", "--protocol", "tendon-glide-standard", "--patient", "P-1", "--db", url],
-                    env={"EXO_SESSION_DATA_DIR": str(tmp_path)})
+    subprocess.run(
+        [EXO, "patient", "add", "P-1", "--name", "Ann Example", "--db", url], check=True, capture_output=True
+    )
+    window = Window(
+        [EXO, "run", "--protocol", "tendon-glide-standard", "--patient", "P-1", "--db", url],
+        env={"EXO_SESSION_DATA_DIR": str(tmp_path)},
+    )
     try:
         window.read_until("%")  # the progress line: the session is running
         window.process.send_signal(number)

@@ -9,8 +9,8 @@ import subprocess
 import pytest
 
 from exo_driver.real_rig import wire
-from tests.firmware.build import CORE_SOURCES, FIRMWARE, WARNINGS
 from exo_driver.real_rig.wire import FrameDecoder, encode_frame
+from tests.firmware.build import CORE_SOURCES, FIRMWARE, WARNINGS
 from tests.wire_streams import message_line, mixed_stream, random_message
 
 
@@ -32,8 +32,21 @@ def test_the_core_headers_work_from_cpp(firmware_build, tmp_path):
         objects.append(tmp_path / (source.stem + ".o"))
         subprocess.run([firmware_build.gcc, *WARNINGS, "-c", str(source), "-o", str(objects[-1])], check=True)
     program = tmp_path / "cpp_headers"
-    result = subprocess.run([gxx, "-std=c++14", "-Wall", "-Wextra", "-Werror", str(FIRMWARE / "tests" / "cpp_headers.cpp"),
-                             *map(str, objects), "-o", str(program)], capture_output=True, text=True)
+    result = subprocess.run(
+        [
+            gxx,
+            "-std=c++14",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            str(FIRMWARE / "tests" / "cpp_headers.cpp"),
+            *map(str, objects),
+            "-o",
+            str(program),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 0, result.stderr
     assert subprocess.run([program]).returncode == 0
 
@@ -63,7 +76,8 @@ def test_python_frames_decode_alike_in_c(firmware_build, at):
     py_messages = [message_line(seq, message) for seq, message in decoder.feed(stream)]
     assert c_messages == py_messages
     py_counts = f"counts accepted {decoder.accepted} lost {decoder.lost} " + " ".join(
-        f"{reason} {n}" for reason, n in decoder.rejected.items())
+        f"{reason} {n}" for reason, n in decoder.rejected.items()
+    )
     assert c_counts == py_counts
     assert decoder.accepted > 10_000 and decoder.rejected_total > 2_000
 

@@ -11,10 +11,17 @@ import subprocess
 
 import pytest
 
-from exo_driver.real_rig import wire
 from exo_driver.emulator.emulated_firmware import EmulatedFirmware, Inputs, MemoryStorage
+from exo_driver.real_rig import wire
 from exo_driver.real_rig.wire import (
-    Command, Configure, EmergencyStop, Heartbeat, Hello, ReadFactoryCalibration, Release, WriteFactoryCalibration,
+    Command,
+    Configure,
+    EmergencyStop,
+    Heartbeat,
+    Hello,
+    ReadFactoryCalibration,
+    Release,
+    WriteFactoryCalibration,
     encode_frame,
 )
 from tests.wire_streams import FrameSource, random_limits, sealed_record
@@ -60,8 +67,15 @@ def random_script(seed: int, ticks: int = 3000) -> list[str]:
             elif roll < 0.76:
                 data += frame(Hello(1 if rng.random() < 0.9 else 2))
             elif roll < 0.78:
-                data += frame(Configure(rng.choice((100, 50, 7)), rng.randint(0, 3), rng.randint(10, 100),
-                                        rng.randint(500, 3000), (random_limits(rng), random_limits(rng))))
+                data += frame(
+                    Configure(
+                        rng.choice((100, 50, 7)),
+                        rng.randint(0, 3),
+                        rng.randint(10, 100),
+                        rng.randint(500, 3000),
+                        (random_limits(rng), random_limits(rng)),
+                    )
+                )
             elif roll < 0.80:
                 data += frame(Heartbeat())
             elif roll < 0.81:
@@ -83,8 +97,10 @@ def random_script(seed: int, ticks: int = 3000) -> list[str]:
             lines.append(f"w {int(rng.random() < 0.5)}")
         now = (now + period) & 0xFFFFFFFF
         serviced = (now + rng.randrange(period * 2 // 5)) & 0xFFFFFFFF  # the main loop services ticks late
-        lines.append(f"t {serviced} {period} {plunger[0]} {pressure[0]} {touch[0]} {plunger[1]} {pressure[1]} {touch[1]} "
-                     f"{flex[0]} {flex[1]} {flex[2]} {int(button)}")
+        lines.append(
+            f"t {serviced} {period} {plunger[0]} {pressure[0]} {touch[0]} {plunger[1]} {pressure[1]} {touch[1]} "
+            f"{flex[0]} {flex[1]} {flex[2]} {int(button)}"
+        )
     return lines
 
 
@@ -128,14 +144,19 @@ def test_the_python_node_is_the_c_node(firmware_build, seed):
     script = random_script(seed)
     result = subprocess.run(
         [firmware_build.program("node_tool"), FIRMWARE_VERSION, str(DEVICE_ID), str(CAPABILITIES)],
-        input="\n".join(script) + "\n", capture_output=True, text=True,
+        input="\n".join(script) + "\n",
+        capture_output=True,
+        text=True,
     )
     assert result.returncode == 0, result.stderr
     c_lines, py_lines = result.stdout.splitlines(), run_in_python(script)
-    first_difference = next((i for i, (a, b) in enumerate(zip(c_lines, py_lines)) if a != b), None)
+    first_difference = next((i for i, (a, b) in enumerate(zip(c_lines, py_lines, strict=False)) if a != b), None)
     assert first_difference is None and len(c_lines) == len(py_lines), (
         f"first difference at output line {first_difference}: C {c_lines[first_difference]!r} "
-        f"Python {py_lines[first_difference]!r}" if first_difference is not None else "different lengths")
+        f"Python {py_lines[first_difference]!r}"
+        if first_difference is not None
+        else "different lengths"
+    )
 
 
 def test_the_scripts_reach_every_protection():
@@ -162,6 +183,7 @@ def test_the_scripts_reach_every_factory_calibration_answer():
         decoder = wire.FrameDecoder("host")
         for line in run_in_python(random_script(seed)):
             if line.startswith("x "):
-                answers |= {m.answer for _, m in decoder.feed(bytes.fromhex(line[2:]))
-                            if isinstance(m, wire.FactoryCalibration)}
+                answers |= {
+                    m.answer for _, m in decoder.feed(bytes.fromhex(line[2:])) if isinstance(m, wire.FactoryCalibration)
+                }
     assert answers == set(wire.FactoryAnswer)

@@ -30,7 +30,7 @@ def steps(draw, limits: dict, speed_cap_deg_s: float) -> dict:
     pose = draw(st.sampled_from(POSES))
     step: dict = {"pose": pose, "hold_s": draw(numbers(0.0, 120.0))}
     targets = {}
-    for joint, default in zip(JOINTS, POSE_DEFAULTS_DEG[pose]):
+    for joint, default in zip(JOINTS, POSE_DEFAULTS_DEG[pose], strict=True):
         low, high = limits[joint]["min_deg"], limits[joint]["max_deg"]
         if not low <= default <= high or draw(st.booleans()):
             targets[f"{joint}_deg"] = draw(numbers(low, high))
@@ -71,8 +71,13 @@ def protocol_data(draw, max_steps: int = 20, max_repetitions: int = 50) -> dict:
 
 def _planned_s(data: dict) -> float:
     constructed = Protocol.model_construct(
-        **{**data, "range_limits": RangeLimits.model_validate(data["range_limits"]),
-           "steps": tuple(Step.model_validate(s) for s in data["steps"]), "max_session_s": LONGEST_S})
+        **{
+            **data,
+            "range_limits": RangeLimits.model_validate(data["range_limits"]),
+            "steps": tuple(Step.model_validate(s) for s in data["steps"]),
+            "max_session_s": LONGEST_S,
+        }
+    )
     return planned_duration_s(constructed)
 
 

@@ -50,8 +50,13 @@ def test_a_protected_file_is_refused_by_any_of_its_names(tmp_path):
     (tmp_path / "same-folder").symlink_to(tmp_path)
     os.link(record, tmp_path / "hard-link")
     protected = {record: "it is the record", tmp_path / "record.db-wal": "it is the record's -wal file"}
-    for name in (record, tmp_path / "same-folder" / "record.db", tmp_path / "hard-link", tmp_path / "record.db-wal",
-                 tmp_path / "same-folder" / ".." / tmp_path.name / "record.db-wal"):
+    for name in (
+        record,
+        tmp_path / "same-folder" / "record.db",
+        tmp_path / "hard-link",
+        tmp_path / "record.db-wal",
+        tmp_path / "same-folder" / ".." / tmp_path.name / "record.db-wal",
+    ):
         with pytest.raises(OutputError, match="it is the record") as raised:
             write_atomically(name, lambda out: out.write(b"export"), protected=protected)
         assert raised.value.bad_input

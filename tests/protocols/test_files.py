@@ -87,7 +87,8 @@ def test_missing_folder_and_unreadable_files_are_one_line(tmp_path, monkeypatch)
 def test_a_validation_error_in_a_file_names_the_file_and_the_field(tmp_path):
     path = write(tmp_path, BRIEF_EXAMPLE.replace("pip_deg = 85", "pip_deg = 105"))
     assert str(load_error(path)) == (
-        f"{path}: steps[0].targets.pip_deg: 105 deg is outside range_limits.pip; allowed: 0 to 100 deg")
+        f"{path}: steps[0].targets.pip_deg: 105 deg is outside range_limits.pip; allowed: 0 to 100 deg"
+    )
 
 
 def test_writing_round_trips_exactly():
@@ -119,7 +120,9 @@ def test_resolve_takes_a_builtin_name_or_a_file(tmp_path):
     assert resolve_protocol(str(path)).name == "my-patient"
     with pytest.raises(ProtocolError) as caught:
         resolve_protocol("tendon-glide-extreme")
-    assert str(caught.value) == ("tendon-glide-extreme: no built-in protocol and no file of that name; "
-                                 "built-ins: tendon-glide-gentle, tendon-glide-standard")
+    assert str(caught.value) == (
+        "tendon-glide-extreme: no built-in protocol and no file of that name; "
+        "built-ins: tendon-glide-gentle, tendon-glide-standard"
+    )
     with pytest.raises(ProtocolError, match="no built-in protocol of that name; built-ins: tendon-glide-gentle"):
         load_builtin_protocol("nope")

@@ -11,7 +11,6 @@ from protocols import (
     PHYSIOLOGICAL_LIMITS_DEG,
     POSE_DEFAULTS_DEG,
     POSES,
-    Protocol,
     ProtocolError,
     protocol_json_schema,
     validate_protocol,
@@ -65,14 +64,16 @@ def test_the_brief_example_validates_with_defaults_filled_in():
 def test_pose_defaults_are_inside_the_physiological_bounds_and_the_fists_are_ordered():
     assert set(POSE_DEFAULTS_DEG) == set(POSES) and tuple(PHYSIOLOGICAL_LIMITS_DEG) == JOINTS
     for pose, target in POSE_DEFAULTS_DEG.items():
-        for joint, angle in zip(JOINTS, target):
+        for joint, angle in zip(JOINTS, target, strict=True):
             low, high = PHYSIOLOGICAL_LIMITS_DEG[joint]
             assert low <= angle <= high, (pose, joint)
-    hook, table, straight_fist, full = (POSE_DEFAULTS_DEG[p] for p in ("hook-fist", "tabletop", "straight-fist", "full-fist"))
+    hook, table, straight_fist, full = (
+        POSE_DEFAULTS_DEG[p] for p in ("hook-fist", "tabletop", "straight-fist", "full-fist")
+    )
     assert hook[0] == 0 and min(hook[1:]) > 45  # MCP straight, both IP joints bent
     assert table[0] > 45 and table[1:] == (0, 0)  # MCP bent, IP joints straight
     assert straight_fist[0] > 45 and straight_fist[1] > 45 and straight_fist[2] <= 10  # DIP (nearly) straight
-    assert all(f >= s for f, s in zip(full, straight_fist)) and full[2] > 45  # full fist adds the DIP
+    assert all(f >= s for f, s in zip(full, straight_fist, strict=True)) and full[2] > 45  # full fist adds the DIP
 
 
 def test_a_protocol_is_immutable():
@@ -108,7 +109,12 @@ def test_a_protocol_is_immutable():
         ("range_limits.dip.max_deg", "80", "range_limits.dip.max_deg", "got text '80'"),
         ("colour", "red", "colour", "unknown field; allowed fields here: name, version"),
         ("steps.0.speed", 3, "steps[0].speed", "unknown field; allowed fields here: pose, hold_s"),
-        ("range_limits.wrist", {"min_deg": 0, "max_deg": 10}, "range_limits.wrist", "allowed fields here: mcp, pip, dip"),
+        (
+            "range_limits.wrist",
+            {"min_deg": 0, "max_deg": 10},
+            "range_limits.wrist",
+            "allowed fields here: mcp, pip, dip",
+        ),
         ("steps.0.targets.wrist_deg", 3, "steps[0].targets.wrist_deg", "mcp_deg, pip_deg, dip_deg"),
         ("range_limits.mcp", 90, "range_limits.mcp", "got the number 90; allowed: a table of min_deg, max_deg"),
         ("steps", [], "steps", "has 0 items; allowed: from 1 to 20 steps"),
@@ -129,13 +135,25 @@ def test_a_field_error_names_the_field_and_what_is_allowed(path, value, where, w
         ("range_limits.pip.max_deg", 0, "range_limits.pip.max_deg", "0 deg is not above min_deg 0 deg"),
         ("range_limits.mcp.min_deg", 10, "range_limits.mcp.min_deg", "leaves out straight-hand"),
         ("range_limits.mcp.max_deg", -5, "range_limits.mcp.max_deg", "-5 deg is not above min_deg"),
-        ("steps.0.targets.pip_deg", 105, "steps[0].targets.pip_deg",
-         "105 deg is outside range_limits.pip; allowed: 0 to 100 deg"),
-        ("range_limits.dip.max_deg", 60, "steps[0].pose",
-         "hook-fist's default dip target 65 deg is outside range_limits.dip; allowed: set steps[0].targets.dip_deg"),
+        (
+            "steps.0.targets.pip_deg",
+            105,
+            "steps[0].targets.pip_deg",
+            "105 deg is outside range_limits.pip; allowed: 0 to 100 deg",
+        ),
+        (
+            "range_limits.dip.max_deg",
+            60,
+            "steps[0].pose",
+            "hook-fist's default dip target 65 deg is outside range_limits.dip; allowed: set steps[0].targets.dip_deg",
+        ),
         ("warmup_cycles", 11, "warmup_cycles", "11 is more than repetitions (10); allowed: 0 to 10"),
-        ("steps.1.max_speed_deg_s", 45, "steps[1].max_speed_deg_s",
-         "45 deg/s is above the protocol's max_joint_speed_deg_s 30 deg/s"),
+        (
+            "steps.1.max_speed_deg_s",
+            45,
+            "steps[1].max_speed_deg_s",
+            "45 deg/s is above the protocol's max_joint_speed_deg_s 30 deg/s",
+        ),
         ("steps.0.max_speed_deg_s", 20, "steps[0].max_speed_deg_s", "give transition_s or max_speed_deg_s, not both"),
         ("max_session_s", 200, "max_session_s", "the planned session takes"),
     ],

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -19,8 +20,10 @@ SPEED_SLACK = 1 + 1e-9  # floating-point rounding only
 
 
 def limits_of(protocol: Protocol) -> tuple[np.ndarray, np.ndarray]:
-    return (np.array([protocol.range_limits.of(j).min_deg for j in JOINTS]),
-            np.array([protocol.range_limits.of(j).max_deg for j in JOINTS]))
+    return (
+        np.array([protocol.range_limits.of(j).min_deg for j in JOINTS]),
+        np.array([protocol.range_limits.of(j).max_deg for j in JOINTS]),
+    )
 
 
 def speed_cap_of(protocol: Protocol, step: int | None) -> float:
@@ -43,24 +46,24 @@ def check_trajectory(protocol: Protocol, rate_hz: int = RATE_HZ) -> None:
 
     # bookkeeping: contiguous, non-empty segments covering every sample exactly once
     assert segments[0].start_index == 0 and segments[-1].stop_index == n
-    for before, after in zip(segments, segments[1:]):
+    for before, after in itertools.pairwise(segments):
         assert before.stop_index == after.start_index
     coverage = np.zeros(n, dtype=int)
     for number, segment in enumerate(segments):
         assert segment.stop_index > segment.start_index
-        assert np.all(index[segment.start_index:segment.stop_index] == number)
-        coverage[segment.start_index:segment.stop_index] += 1
+        assert np.all(index[segment.start_index : segment.stop_index] == number)
+        coverage[segment.start_index : segment.stop_index] += 1
     assert np.all(coverage == 1)
 
     # the speed caps, on the grid's finite differences
     speed = np.abs(np.diff(x, axis=0)) * rate_hz
     assert speed.max() <= protocol.max_joint_speed_deg_s * SPEED_SLACK
     for segment in segments:
-        moving = speed[segment.start_index:min(segment.stop_index, n - 1)]
+        moving = speed[segment.start_index : min(segment.stop_index, n - 1)]
         if segment.kind == "transition":
             assert moving.max(initial=0) <= speed_cap_of(protocol, segment.step) * SPEED_SLACK
         else:  # holds and rests stand still, at their target
-            assert np.all(x[segment.start_index:segment.stop_index] == segment.target_deg)
+            assert np.all(x[segment.start_index : segment.stop_index] == segment.target_deg)
             assert moving.max(initial=0) == 0
 
     # smooth: each transition leaves and arrives at (nearly) zero speed, as a minimum-jerk curve does
@@ -116,12 +119,17 @@ def test_a_coarser_grid_keeps_the_properties():
 def test_warm_up_widens_the_range_cycle_by_cycle_then_stays():
     protocol = validate_protocol(changed("warmup_cycles", 3), "p.toml")
     trajectory = build_trajectory(protocol)
-    peaks = [np.abs(trajectory.targets_deg[[i for i, s in enumerate(trajectory.segment_index)
-                                            if trajectory.segments[s].repetition == r]]).max(axis=0)
-             for r in range(protocol.repetitions)]
+    peaks = [
+        np.abs(
+            trajectory.targets_deg[
+                [i for i, s in enumerate(trajectory.segment_index) if trajectory.segments[s].repetition == r]
+            ]
+        ).max(axis=0)
+        for r in range(protocol.repetitions)
+    ]
     pip_peaks = [p[1] for p in peaks]
     assert pip_peaks[:5] == pytest.approx([85 / 4, 85 * 2 / 4, 85 * 3 / 4, 85, 85])
-    assert all(b >= a for a, b in zip(pip_peaks, pip_peaks[1:]))
+    assert all(b >= a for a, b in itertools.pairwise(pip_peaks))
 
 
 def test_a_transition_time_is_kept_when_the_speed_allows_and_lengthened_when_not():
@@ -143,7 +151,7 @@ def test_a_speed_only_step_moves_as_fast_as_its_cap_allows_set_by_the_farthest_j
     protocol = validate_protocol(data, "p.toml")
     trajectory = build_trajectory(protocol)
     move = trajectory.segments[0]
-    speed = np.abs(np.diff(trajectory.targets_deg[move.start_index:move.stop_index + 1], axis=0)) * RATE_HZ
+    speed = np.abs(np.diff(trajectory.targets_deg[move.start_index : move.stop_index + 1], axis=0)) * RATE_HZ
     assert speed[:, 1].max() == pytest.approx(20, rel=0.01)  # pip moves farthest (85 deg) and sets the pace
     assert speed[:, 2].max() < speed[:, 1].max()  # dip (65 deg) moves in the same time, so slower
     assert move.stop_index - move.start_index == math.ceil(MIN_JERK_PEAK_SPEED_FACTOR * 85 / 20 * RATE_HZ)
@@ -151,10 +159,10 @@ def test_a_speed_only_step_moves_as_fast_as_its_cap_allows_set_by_the_farthest_j
 
 def test_the_clamp_guards_against_an_unvalidated_protocol():
     valid = validate_protocol(EXAMPLE, "p.toml")
-    rogue_step = Step.model_construct(pose="full-fist", hold_s=2.0, transition_s=None, max_speed_deg_s=None,
-                                      targets=None)  # full fist: pip 95, dip 70
-    limits = valid.range_limits.model_copy(
-        update={"pip": valid.range_limits.pip.model_copy(update={"max_deg": 60.0})})
+    rogue_step = Step.model_construct(
+        pose="full-fist", hold_s=2.0, transition_s=None, max_speed_deg_s=None, targets=None
+    )  # full fist: pip 95, dip 70
+    limits = valid.range_limits.model_copy(update={"pip": valid.range_limits.pip.model_copy(update={"max_deg": 60.0})})
     rogue = valid.model_copy(update={"steps": (rogue_step,), "range_limits": limits, "warmup_cycles": 0})
     trajectory = build_trajectory(rogue)
     assert trajectory.targets_deg[:, 1].max() == 60.0
@@ -170,7 +178,13 @@ def test_a_trajectory_cannot_be_edited_by_its_users():
 def test_the_standard_protocol_runs_the_clinical_order_and_fits_its_limit():
     protocol = resolve_protocol("tendon-glide-standard")
     assert [s.pose for s in protocol.steps] == [
-        "hook-fist", "straight-hand", "tabletop", "straight-fist", "full-fist", "straight-hand"]
+        "hook-fist",
+        "straight-hand",
+        "tabletop",
+        "straight-fist",
+        "full-fist",
+        "straight-hand",
+    ]
     assert protocol.repetitions == 10 and all(s.hold_s == 5 for s in protocol.steps)
     assert build_trajectory(protocol).duration_s <= protocol.max_session_s
 
@@ -186,6 +200,6 @@ def test_the_gentle_protocol_is_gentler_than_the_standard_in_every_respect():
     standard_targets = {s.pose: s.target_deg for s in standard.steps}
     assert [s.pose for s in gentle.steps] == ["tabletop", "straight-hand", "straight-fist", "straight-hand"]
     for g in gentle.steps:
-        assert all(a <= b for a, b in zip(g.target_deg, standard_targets[g.pose]))
+        assert all(a <= b for a, b in zip(g.target_deg, standard_targets[g.pose], strict=True))
     peak = lambda p: (np.abs(np.diff(build_trajectory(p).targets_deg, axis=0)) * RATE_HZ).max()  # noqa: E731
     assert peak(gentle) < peak(standard)

@@ -52,8 +52,13 @@ class AssignPane(Vertical):
             yield Select([], compact=True, id="a-version", prompt="choose a protocol version")
         with Horizontal(classes="row"):
             yield Label("Schedule")
-            yield Select([(label, rule) for label, rule in PRESETS] + [("custom RRULE (type below)", CUSTOM)],
-                         compact=True, id="a-preset", value=PRESETS[0][1], allow_blank=False)
+            yield Select(
+                [(label, rule) for label, rule in PRESETS] + [("custom RRULE (type below)", CUSTOM)],
+                compact=True,
+                id="a-preset",
+                value=PRESETS[0][1],
+                allow_blank=False,
+            )
         with Horizontal(classes="row"):
             yield Label("RRULE (RFC 5545)")
             yield Input(PRESETS[0][1], compact=True, id="a-rrule")
@@ -129,8 +134,9 @@ class AssignPane(Vertical):
         prescriptions.clear_options()
         assignments = patient_assignments(self.handle.engine, self.patient)
         in_force = [a for a in assignments if a.ends_at is None or a.ends_at > now]
-        prescriptions.add_options(Option(f"#{a.id} {prescription_lines(a, now).strip()}", id=str(a.id))
-                                  for a in in_force)
+        prescriptions.add_options(
+            Option(f"#{a.id} {prescription_lines(a, now).strip()}", id=str(a.id)) for a in in_force
+        )
         if not in_force:
             prescriptions.add_option(Option("none", disabled=True))
         prescriptions.highlighted = None
@@ -216,9 +222,9 @@ class AssignPane(Vertical):
         self.post_message(AssignmentsChanged(self.patient))
 
     def end(self) -> None:
+        from db import end_assignment
         from db.errors import RecordError
         from db.schedule_rules import day_in_words
-        from db import end_assignment
 
         assignment = self._chosen()
         if assignment is None:
@@ -233,9 +239,9 @@ class AssignPane(Vertical):
         self._written(f"Ended assignment {assignment}: no session from {since} on.")
 
     def change(self) -> None:
+        from db import change_assignment
         from db.errors import RecordError
         from db.schedule_rules import day_in_words
-        from db import change_assignment
 
         assignment = self._chosen()
         if assignment is None:
@@ -244,17 +250,29 @@ class AssignPane(Vertical):
             rule, starts, ends, zone_name = self._schedule()
             tomorrow = self._today() + timedelta(days=1)
             if starts.date() < tomorrow:
-                raise ValueError(f"First day: a change starts on a new day, {tomorrow.isoformat()} or later "
-                                 "(End stops a prescription today)")
+                raise ValueError(
+                    f"First day: a change starts on a new day, {tomorrow.isoformat()} or later "
+                    "(End stops a prescription today)"
+                )
             version = self._version()
-            row = change_assignment(self.handle.engine, assignment, version, rule, starts, ends, zone_name,
-                                    clinician_identifier=self.handle.clinician, actor=self.handle.clinician,
-                                    now=self.handle.now())
+            row = change_assignment(
+                self.handle.engine,
+                assignment,
+                version,
+                rule,
+                starts,
+                ends,
+                zone_name,
+                clinician_identifier=self.handle.clinician,
+                actor=self.handle.clinician,
+                now=self.handle.now(),
+            )
         except (ValueError, RecordError) as problem:
             self._status(str(problem))
             return
-        self._written(f"Changed: assignment {assignment} ends where assignment {row.id} starts, "
-                      f"{day_in_words(starts)}.")
+        self._written(
+            f"Changed: assignment {assignment} ends where assignment {row.id} starts, {day_in_words(starts)}."
+        )
 
     def assign(self) -> None:
         from db import assign_protocol
@@ -266,8 +284,17 @@ class AssignPane(Vertical):
         try:
             rule, starts, ends, zone_name = self._schedule()
             version = self._version()
-            row = assign_protocol(self.handle.engine, self.patient, version, rule, starts, ends, zone_name,
-                                  clinician_identifier=self.handle.clinician, actor=self.handle.clinician)
+            row = assign_protocol(
+                self.handle.engine,
+                self.patient,
+                version,
+                rule,
+                starts,
+                ends,
+                zone_name,
+                clinician_identifier=self.handle.clinician,
+                actor=self.handle.clinician,
+            )
         except (ValueError, RecordError) as problem:
             self._status(str(problem))
             return
@@ -282,8 +309,9 @@ class AssignPane(Vertical):
             raise ValueError("Protocol version: choose one")
         if isinstance(chosen, str) and chosen.startswith(BUILT_IN):
             protocol = load_builtin_protocol(chosen.removeprefix(BUILT_IN))
-            return store_protocol_version(self.handle.engine, protocol.name, protocol.version, _content(protocol),
-                                          actor=self.handle.clinician).id
+            return store_protocol_version(
+                self.handle.engine, protocol.name, protocol.version, _content(protocol), actor=self.handle.clinician
+            ).id
         return chosen
 
 

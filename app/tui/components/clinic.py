@@ -6,8 +6,10 @@ button, the tab bar); a pane's keys work while its tab is shown.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 from textual.app import ComposeResult
-from textual.binding import Binding
+from textual.binding import Binding, BindingType
 from textual.screen import Screen
 from textual.widget import Widget
 from textual.widgets import Footer, Header, TabbedContent, TabPane
@@ -19,12 +21,16 @@ from app.tui.components.review import ReviewPane
 from app.tui.handles import ClinicHandle
 from app.tui.messages import AssignmentsChanged, PatientChosen, ProtocolSaved
 
-PANES: dict[str, type[Widget]] = {"patients": PatientsPane, "protocols": ProtocolEditor, "assign": AssignPane,
-                                  "review": ReviewPane}
+PANES: dict[str, type[Widget]] = {
+    "patients": PatientsPane,
+    "protocols": ProtocolEditor,
+    "assign": AssignPane,
+    "review": ReviewPane,
+}
 
 
 class ClinicScreen(Screen):
-    BINDINGS = [
+    BINDINGS: ClassVar[list[BindingType]] = [
         Binding("f1", "tab('patients')", "Patients"),
         Binding("f2", "tab('protocols')", "Protocol editor"),
         Binding("f3", "tab('assign')", "Assign"),
@@ -78,8 +84,10 @@ class ClinicScreen(Screen):
         if action != "in_tab":
             return True
         tab, pane_action = parameters
-        return (self.query_one(TabbedContent).active == tab
-                and self.query_one(PANES[tab]).check_action(pane_action.split("(")[0], ()) is not False)
+        return (
+            self.query_one(TabbedContent).active == tab
+            and self.query_one(PANES[tab]).check_action(pane_action.split("(")[0], ()) is not False
+        )
 
     async def action_in_tab(self, tab: str, pane_action: str) -> None:
         await self.query_one(PANES[tab]).run_action(pane_action)

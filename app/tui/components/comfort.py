@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 from rich.text import Text
 from textual.app import ComposeResult
-from textual.binding import Binding
+from textual.binding import Binding, BindingType
 from textual.containers import Vertical
 from textual.screen import Screen
 from textual.widgets import Input, Static
@@ -21,7 +23,7 @@ SCALE = ("0 = no pain", "5 = moderate", "10 = worst pain imaginable")
 
 class ComfortScreen(Screen):
     AUTO_FOCUS = None  # the digit keys are the rating; the note field takes keys only after N
-    BINDINGS = [
+    BINDINGS: ClassVar[list[BindingType]] = [
         *[Binding(str(d), f"pain({d})", show=False) for d in range(10)],
         Binding(TEN_KEY, "pain(10)", show=False),
         Binding("n", "note", "Note", show=False),
@@ -38,12 +40,17 @@ class ComfortScreen(Screen):
     def compose(self) -> ComposeResult:
         with Vertical(id="comfort"):
             yield Static(Text("How much pain do you feel now?", style="bold bright_white"), classes="title")
-            yield Static(Text("Press a number key: " + ",  ".join(SCALE) + f"  (press {TEN_KEY.upper()} for 10)",
-                              style="bright_white"))
+            yield Static(
+                Text(
+                    "Press a number key: " + ",  ".join(SCALE) + f"  (press {TEN_KEY.upper()} for 10)",
+                    style="bright_white",
+                )
+            )
             yield Static(id="scale")
             yield Static(id="chosen")
-            yield Input(placeholder="A note for your therapist (optional), then Enter", id="note", max_length=500,
-                        disabled=True)
+            yield Input(
+                placeholder="A note for your therapist (optional), then Enter", id="note", max_length=500, disabled=True
+            )
         yield KeyBar([("0-9", "Pain"), (TEN_KEY.upper(), "Pain 10")], id="keys")
 
     def on_mount(self) -> None:
@@ -88,8 +95,9 @@ class ComfortScreen(Screen):
 
         note = self.query_one("#note", Input).value.strip() or None
         try:
-            stored = record_comfort(self.handle.engine, self.finished.session_id, self.pain, note,
-                                    actor=f"patient {self.handle.patient_id}")
+            stored = record_comfort(
+                self.handle.engine, self.finished.session_id, self.pain, note, actor=f"patient {self.handle.patient_id}"
+            )
         except RecordError:  # neither the record nor a spool file could take it: the patient must know
             comfort_note = COMFORT_NOT_SAVED
         else:

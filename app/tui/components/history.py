@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 from rich.text import Text
 from textual.app import ComposeResult
-from textual.binding import Binding
+from textual.binding import Binding, BindingType
 from textual.containers import Vertical
 from textual.screen import Screen
 from textual.widgets import DataTable, Static
@@ -27,11 +29,12 @@ def rom_chart(sessions) -> Text:
     from db.progress import period_change
 
     completed = [s for s in sessions if s.status == "completed"]
-    text = Text("How far each joint bent (best of each completed session, oldest on the left)\n",
-                style="bold bright_cyan")
+    text = Text(
+        "How far each joint bent (best of each completed session, oldest on the left)\n", style="bold bright_cyan"
+    )
     for joint in JOINTS:
         values = [s.flexion_max_deg[joint] for s in completed][-CHART_SESSIONS:]
-        change = period_change(sessions, lambda s: s.flexion_max_deg[joint])
+        change = period_change(sessions, lambda s, joint=joint: s.flexion_max_deg[joint])
         text.append(f" {JOINT_NAMES[joint]:<15}", style="bold bright_white")
         text.append(bar_row(values, 110.0), style="bright_green")
         if change.start is not None:
@@ -41,7 +44,10 @@ def rom_chart(sessions) -> Text:
 
 
 class HistoryScreen(Screen):
-    BINDINGS = [Binding("b", "back", "Back", show=False), Binding("escape", "back", "Back", show=False)]
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("b", "back", "Back", show=False),
+        Binding("escape", "back", "Back", show=False),
+    ]
 
     def __init__(self, handle: PatientHandle) -> None:
         super().__init__()
@@ -61,9 +67,13 @@ class HistoryScreen(Screen):
         table.add_columns("When", "How it ended", "Minutes", "Knuckle", "Middle", "Tip", "Pain")
         for row in rows:
             degrees = [("—" if row.flexion_max_deg[j] is None else f"{row.flexion_max_deg[j]:.0f}°") for j in JOINTS]
-            table.add_row(row.local_start, STATUS_WORDS.get(row.status, row.status),
-                          "—" if row.minutes is None else ("<1" if row.minutes < 1 else f"{row.minutes:.0f}"), *degrees,
-                          "—" if row.pain is None else f"{row.pain}/10")
+            table.add_row(
+                row.local_start,
+                STATUS_WORDS.get(row.status, row.status),
+                "—" if row.minutes is None else ("<1" if row.minutes < 1 else f"{row.minutes:.0f}"),
+                *degrees,
+                "—" if row.pain is None else f"{row.pain}/10",
+            )
         table.focus()
 
     def action_back(self) -> None:

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 from rich.text import Text
 from textual.app import ComposeResult
-from textual.binding import Binding
+from textual.binding import Binding, BindingType
 from textual.containers import Vertical
 from textual.screen import Screen
 from textual.widgets import Static
@@ -17,10 +19,17 @@ from app.tui.live_session import LiveSession
 from app.tui.patient_data import HomeData, home_data
 from db.errors import RecordError
 
-STATE_STYLE = {"done": ("done  ✓", "bold bright_green"), "due": ("to do", "bold bright_yellow"),
-               "overdue": ("missed", "bold bright_red")}
-STATUS_WORDS = {"completed": "completed", "stopped": "stopped early", "tripped": "ended by a safety stop",
-                "interrupted": "interrupted"}
+STATE_STYLE = {
+    "done": ("done  ✓", "bold bright_green"),
+    "due": ("to do", "bold bright_yellow"),
+    "overdue": ("missed", "bold bright_red"),
+}
+STATUS_WORDS = {
+    "completed": "completed",
+    "stopped": "stopped early",
+    "tripped": "ended by a safety stop",
+    "interrupted": "interrupted",
+}
 
 
 def greeting(hour: int) -> str:
@@ -28,7 +37,7 @@ def greeting(hour: int) -> str:
 
 
 class HomeScreen(Screen):
-    BINDINGS = [
+    BINDINGS: ClassVar[list[BindingType]] = [
         Binding("s", "start", "Start", show=False),
         Binding("h", "history", "History", show=False),
         Binding("q", "app.quit", "Quit", show=False),
@@ -91,8 +100,10 @@ class HomeScreen(Screen):
         last = data.last
         if last is None:
             return text.append("  None yet.", style="bright_white")
-        text.append(f"  {last.local_start}: {STATUS_WORDS.get(last.status, last.status)}, {last.minutes:.0f} min",
-                    style="bright_white")
+        text.append(
+            f"  {last.local_start}: {STATUS_WORDS.get(last.status, last.status)}, {last.minutes:.0f} min",
+            style="bright_white",
+        )
         if last.poses_total:
             text.append(f", {last.poses_reached} of {last.poses_total} poses reached", style="bright_white")
         if last.pain is not None:
@@ -125,11 +136,20 @@ class HomeScreen(Screen):
             return
         handle, sink = self.handle, UiSink()
         try:
-            live = LiveSession(upcoming.protocol, handle.rig_factory, handle.clock_factory, [sink], handle.engine,
-                               handle.patient_id, upcoming.scheduled_at, handle.rig_name)
+            live = LiveSession(
+                upcoming.protocol,
+                handle.rig_factory,
+                handle.clock_factory,
+                [sink],
+                handle.engine,
+                handle.patient_id,
+                upcoming.scheduled_at,
+                handle.rig_name,
+            )
         except SessionRefused as refused:
-            self._show_problem(f"This exercise cannot start on your finger as prescribed ({refused}). "
-                               "Please call your therapist.")
+            self._show_problem(
+                f"This exercise cannot start on your finger as prescribed ({refused}). Please call your therapist."
+            )
             return
         except RecordError as error:
             self._show_problem(f"The session cannot be recorded: {error}. Please call your therapist.")

@@ -32,8 +32,11 @@ class LoginScreen(Screen):
         with Vertical(id="login"):
             if self.first_run:
                 yield Static("First start: set the clinician's passphrase", classes="title")
-                yield Static(f"It protects patients' records on this computer. At least {MIN_LENGTH} characters; "
-                             "it cannot be recovered, only set again by an administrator.", classes="help")
+                yield Static(
+                    f"It protects patients' records on this computer. At least {MIN_LENGTH} characters; "
+                    "it cannot be recovered, only set again by an administrator.",
+                    classes="help",
+                )
                 yield Label("Clinician ID")
                 yield Input(wanted, placeholder="e.g. ot-jane", id="clinician")
                 yield Label("Your name")

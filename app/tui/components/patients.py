@@ -59,9 +59,14 @@ class PatientsPane(Horizontal):
         table.clear()
         engine = self.handle.engine
         for patient in list_patients(engine):
-            table.add_row(patient.identifier, patient.name, patient.birth_date.isoformat() if patient.birth_date else "—",
-                          patient.affected_hand or "—", str(len(patient_sessions(engine, patient.identifier))),
-                          key=patient.identifier)
+            table.add_row(
+                patient.identifier,
+                patient.name,
+                patient.birth_date.isoformat() if patient.birth_date else "—",
+                patient.affected_hand or "—",
+                str(len(patient_sessions(engine, patient.identifier))),
+                key=patient.identifier,
+            )
         if select is not None:
             table.move_cursor(row=table.get_row_index(select))
 
@@ -108,11 +113,15 @@ class PatientsPane(Horizontal):
         from db import get_patient, patient_assignments
 
         now = self.handle.now()
-        lines = [prescription_lines(a, now) for a in patient_assignments(self.handle.engine, self.chosen)
-                 if a.ends_at is None or a.ends_at > now]
+        lines = [
+            prescription_lines(a, now)
+            for a in patient_assignments(self.handle.engine, self.chosen)
+            if a.ends_at is None or a.ends_at > now
+        ]
         self.query_one("#patient-detail", Static).update(
             f"{get_patient(self.handle.engine, self.chosen).name}: prescriptions in force\n"
-            + ("\n".join(lines) or "  none (assign one on the Assign tab, F3)"))
+            + ("\n".join(lines) or "  none (assign one on the Assign tab, F3)")
+        )
 
     def _form(self) -> dict:
         birth = self.query_one("#p-birth", Input).value.strip()
@@ -162,5 +171,7 @@ def prescription_lines(assignment, now) -> str:
 
     version = assignment.protocol_version
     rule = (assignment.rrule, assignment.starts_at, assignment.ends_at, assignment.timezone)
-    return (f"  {version.name} v{version.version}: {schedule_in_words(*rule)}\n"
-            f"    next: {sessions_in_words(next_sessions(*rule, now))}")
+    return (
+        f"  {version.name} v{version.version}: {schedule_in_words(*rule)}\n"
+        f"    next: {sessions_in_words(next_sessions(*rule, now))}"
+    )

@@ -22,7 +22,12 @@ from app.tui.handles import ClinicHandle
 from app.tui.messages import ProtocolSaved
 from app.tui.text_charts import trajectory_plot
 from protocols import (
-    POSE_DEFAULTS_DEG, POSES, Protocol, ProtocolError, list_builtin_protocols, load_builtin_protocol,
+    POSE_DEFAULTS_DEG,
+    POSES,
+    Protocol,
+    ProtocolError,
+    list_builtin_protocols,
+    load_builtin_protocol,
     validate_protocol,
 )
 from protocols.records import JOINTS
@@ -80,8 +85,10 @@ class ProtocolEditor(VerticalScroll):
                 yield Input(compact=True, id=f"f-{joint}-min")
                 yield Input(compact=True, id=f"f-{joint}-max")
         yield Static(id="err-range_limits", classes="error")
-        yield Static("Poses, in order (select one to edit it; * a target set for this step, not the pose's own)",
-                     classes="subtitle")
+        yield Static(
+            "Poses, in order (select one to edit it; * a target set for this step, not the pose's own)",
+            classes="subtitle",
+        )
         with Horizontal(id="e-steps-row"):
             yield DataTable(id="e-steps", cursor_type="row")
             with Vertical(id="e-step-form"):
@@ -182,8 +189,14 @@ class ProtocolEditor(VerticalScroll):
                 with self.prevent(Select.Changed):
                     self.query_one("#e-source", Select).value = self.source
 
-        self.app.push_screen(Confirm(f"Your changes to {self.unchanged['name']} are not saved. Start from {name} "
-                                     "and lose them?", yes="Discard my changes", no="Keep editing"), answered)
+        self.app.push_screen(
+            Confirm(
+                f"Your changes to {self.unchanged['name']} are not saved. Start from {name} and lose them?",
+                yes="Discard my changes",
+                no="Keep editing",
+            ),
+            answered,
+        )
 
     # -- steps ------------------------------------------------------------------------------
 
@@ -207,7 +220,7 @@ class ProtocolEditor(VerticalScroll):
             self.query_one("#s-pose", Select).value = step["pose"]
             for input_id, field in STEP_NUMBERS:
                 self.query_one(f"#{input_id}", Input).value = shown(step.get(field, ""))
-            for (input_id, field), default in zip(STEP_TARGETS, POSE_DEFAULTS_DEG[step["pose"]]):
+            for (input_id, field), default in zip(STEP_TARGETS, POSE_DEFAULTS_DEG[step["pose"]], strict=True):
                 target = self.query_one(f"#{input_id}", Input)
                 target.value = shown(targets.get(field, ""))
                 target.placeholder = f"{default:g}"  # the pose's own target
@@ -221,8 +234,11 @@ class ProtocolEditor(VerticalScroll):
             text = self.query_one(f"#{input_id}", Input).value.strip()
             if text or field == "hold_s":
                 step[field] = number(text, whole=False)
-        targets = {field: number(text, whole=False) for input_id, field in STEP_TARGETS
-                   if (text := self.query_one(f"#{input_id}", Input).value.strip())}
+        targets = {
+            field: number(text, whole=False)
+            for input_id, field in STEP_TARGETS
+            if (text := self.query_one(f"#{input_id}", Input).value.strip())
+        }
         if targets:
             step["targets"] = targets
         self.steps[index] = step
@@ -251,9 +267,13 @@ class ProtocolEditor(VerticalScroll):
             self.check()
 
     def on_button_pressed(self, event: Button.Pressed) -> None:
-        actions = {"b-add": self.action_add_step, "b-remove": self.action_remove_step,
-                   "b-up": lambda: self.action_move_step(-1), "b-down": lambda: self.action_move_step(1),
-                   "b-save": self.action_save}
+        actions = {
+            "b-add": self.action_add_step,
+            "b-remove": self.action_remove_step,
+            "b-up": lambda: self.action_move_step(-1),
+            "b-down": lambda: self.action_move_step(1),
+            "b-save": self.action_save,
+        }
         if event.button.id in actions:
             actions[event.button.id]()
 
@@ -273,13 +293,18 @@ class ProtocolEditor(VerticalScroll):
 
     def draft(self) -> dict:
         name = self.query_one("#f-name", Input).value.strip()
-        data = {"name": name, "version": self.next_version(name) if name else 1,
-                "description": self.query_one("#f-description", Input).value.strip()}
+        data = {
+            "name": name,
+            "version": self.next_version(name) if name else 1,
+            "description": self.query_one("#f-description", Input).value.strip(),
+        }
         for input_id, field, whole, _ in FIELDS:
             data[field] = number(self.query_one(f"#{input_id}", Input).value, whole)
         data["range_limits"] = {
-            joint: {"min_deg": number(self.query_one(f"#f-{joint}-min", Input).value, False),
-                    "max_deg": number(self.query_one(f"#f-{joint}-max", Input).value, False)}
+            joint: {
+                "min_deg": number(self.query_one(f"#f-{joint}-min", Input).value, False),
+                "max_deg": number(self.query_one(f"#f-{joint}-max", Input).value, False),
+            }
             for joint in JOINTS
         }
         data["steps"] = copy.deepcopy(self.steps)
@@ -300,7 +325,9 @@ class ProtocolEditor(VerticalScroll):
             return None
         refusal = _refusal(protocol)
         if refusal:
-            self.query_one("#err-steps", Static).update(f"This finger cannot make this plan: {problem_in_words(refusal)}")
+            self.query_one("#err-steps", Static).update(
+                f"This finger cannot make this plan: {problem_in_words(refusal)}"
+            )
             self.query_one("#e-plot", Static).update("")
             return None
         self.valid = protocol
@@ -310,7 +337,8 @@ class ProtocolEditor(VerticalScroll):
         top = max(protocol.range_limits.of(j).max_deg for j in JOINTS)
         self.query_one("#e-plot", Static).update(
             "Plan: M = MCP, P = PIP, D = DIP (°) over the session\n"
-            + trajectory_plot(trajectory.t_s, trajectory.targets_deg, width=80, height=10, top_deg=top))
+            + trajectory_plot(trajectory.t_s, trajectory.targets_deg, width=80, height=10, top_deg=top)
+        )
         return protocol
 
     def _show_error(self, where: str, problem: str) -> None:
@@ -328,8 +356,13 @@ class ProtocolEditor(VerticalScroll):
             status.update("Not saved: mend the field marked in red first.")
             return
         try:
-            row = store_protocol_version(self.handle.engine, protocol.name, protocol.version,
-                                         json.loads(protocol.model_dump_json()), actor=self.handle.clinician)
+            row = store_protocol_version(
+                self.handle.engine,
+                protocol.name,
+                protocol.version,
+                json.loads(protocol.model_dump_json()),
+                actor=self.handle.clinician,
+            )
         except RecordError as error:
             status.update(f"Not saved: {error}")
             return
@@ -359,8 +392,10 @@ def _move(step: dict) -> str:
 def _targets(step: dict) -> list[str]:
     """Each joint's target: the step's own (marked *) or the pose's."""
     own = step.get("targets", {})
-    return [f"{shown(own[f'{joint}_deg'])}*" if f"{joint}_deg" in own else f"{default:g}"
-            for joint, default in zip(JOINTS, POSE_DEFAULTS_DEG[step["pose"]])]
+    return [
+        f"{shown(own[f'{joint}_deg'])}*" if f"{joint}_deg" in own else f"{default:g}"
+        for joint, default in zip(JOINTS, POSE_DEFAULTS_DEG[step["pose"]], strict=True)
+    ]
 
 
 def _refusal(protocol: Protocol) -> str | None:

@@ -20,10 +20,19 @@ FIELDS = [
     ("f-speed", "max_joint_speed_deg_s", False, "Joint speed cap, °/s"),
     ("f-max-session", "max_session_s", False, "Longest session, s"),
 ]
-FIELD_LABELS = {"name": "Name", "description": "Description", "steps": "Poses",
-                **{field: label.split(",")[0] for _, field, _, label in FIELDS}}
-STEP_LABELS = {"pose": "pose", "hold_s": "hold", "transition_s": "transition", "max_speed_deg_s": "peak speed",
-               "targets": "targets"}
+FIELD_LABELS = {
+    "name": "Name",
+    "description": "Description",
+    "steps": "Poses",
+    **{field: label.split(",")[0] for _, field, _, label in FIELDS},
+}
+STEP_LABELS = {
+    "pose": "pose",
+    "hold_s": "hold",
+    "transition_s": "transition",
+    "max_speed_deg_s": "peak speed",
+    "targets": "targets",
+}
 _JOINT = "|".join(JOINTS)
 
 

@@ -6,6 +6,7 @@ left). Times are the patient's local ones: the zone of their newest assignment."
 from __future__ import annotations
 
 import math
+from datetime import UTC
 from pathlib import Path
 
 from rich.text import Text
@@ -21,8 +22,13 @@ from app.tui.messages import ExportFinished, ExportProgress
 from app.tui.text_charts import bar_row
 from protocols.records import JOINTS
 
-FORMATS = [("PDF report", "report"), ("CSV tables (zip)", "csv"), ("JSON", "json"), ("FHIR R4 bundle", "fhir"),
-           ("schedule (iCalendar)", "ics")]
+FORMATS = [
+    ("PDF report", "report"),
+    ("CSV tables (zip)", "csv"),
+    ("JSON", "json"),
+    ("FHIR R4 bundle", "fhir"),
+    ("schedule (iCalendar)", "ics"),
+]
 SUFFIX = {"report": ".pdf", "csv": ".zip", "json": ".json", "fhir": ".fhir.json", "ics": ".ics"}
 CHART_SESSIONS = 60
 NO_SESSION_CHOSEN = "Select a session to see its safety events and comfort."
@@ -55,7 +61,7 @@ class ReviewPane(Vertical):
             yield Static(id="r-status", classes="status")
 
     def show_patient(self, identifier: str) -> None:
-        from datetime import datetime, timedelta, timezone
+        from datetime import datetime, timedelta
 
         from db import get_patient
         from db.progress import patient_progress
@@ -64,23 +70,34 @@ class ReviewPane(Vertical):
         self.patient = identifier
         patient = get_patient(self.handle.engine, identifier)
         zone = patient_zone(self.handle.engine, identifier)
-        progress = patient_progress(self.handle.engine, identifier, datetime(1970, 1, 1, tzinfo=timezone.utc),
-                                    self.handle.now() + timedelta(days=1), now=self.handle.now())
+        progress = patient_progress(
+            self.handle.engine,
+            identifier,
+            datetime(1970, 1, 1, tzinfo=UTC),
+            self.handle.now() + timedelta(days=1),
+            now=self.handle.now(),
+        )
         self.sessions = progress.sessions
         adherence = progress.adherence
         self.query_one("#r-patient", Static).update(
             f"{patient.name} ({identifier}): {len(progress.sessions)} sessions"
-            + ("" if adherence is None else f", adherence {adherence:.0%}"))
+            + ("" if adherence is None else f", adherence {adherence:.0%}")
+        )
         self.query_one("#r-charts", Static).update(self._charts(progress.sessions))
         table = self.query_one("#r-sessions", DataTable)
         table.clear(columns=True)
         table.add_columns(f"Started ({zone.key})", "Status", "Min", "MCP°", "PIP°", "DIP°", "TAM°", "Error°", "Pain")
         for s in reversed(progress.sessions):
-            table.add_row(s.started_at.astimezone(zone).strftime("%Y-%m-%d %H:%M"), s.status or "—",
-                          "—" if s.recorded_s is None else f"{s.recorded_s / 60:.1f}",
-                          *[_deg(s.flexion_max_deg[j]) for j in JOINTS], _deg(s.tam_deg),
-                          "—" if s.tracking_error_deg is None else f"{s.tracking_error_deg:.1f}",
-                          "—" if s.pain is None else str(s.pain), key=str(s.session_id))
+            table.add_row(
+                s.started_at.astimezone(zone).strftime("%Y-%m-%d %H:%M"),
+                s.status or "—",
+                "—" if s.recorded_s is None else f"{s.recorded_s / 60:.1f}",
+                *[_deg(s.flexion_max_deg[j]) for j in JOINTS],
+                _deg(s.tam_deg),
+                "—" if s.tracking_error_deg is None else f"{s.tracking_error_deg:.1f}",
+                "—" if s.pain is None else str(s.pain),
+                key=str(s.session_id),
+            )
         suffix = SUFFIX[self.query_one("#r-format", Select).value]
         self.query_one("#r-path", Input).value = str(self.handle.export_dir / f"{identifier}{suffix}")
         self.query_one("#r-events", Static).update(NO_SESSION_CHOSEN if progress.sessions else NO_SESSIONS)
@@ -98,16 +115,21 @@ class ReviewPane(Vertical):
         shown = completed[-CHART_SESSIONS:]
         errors = [s.tracking_error_deg for s in shown]
         error_top = 5 * math.ceil(max([10.0, *(e for e in errors if e is not None)]) / 5)
-        text = Text(f"Completed sessions, oldest on the left ({len(shown)} of {len(completed)}). Bars: best flexion "
-                    f"0–110°, tracking error 0–{error_top}°, pain 0–10\n"
-                    f"start → end: the median of the first and of the last {PERIOD_END_SESSIONS} completed sessions "
-                    "(as in the PDF report)\n", style="bold")
+        text = Text(
+            f"Completed sessions, oldest on the left ({len(shown)} of {len(completed)}). Bars: best flexion "
+            f"0–110°, tracking error 0–{error_top}°, pain 0–10\n"
+            f"start → end: the median of the first and of the last {PERIOD_END_SESSIONS} completed sessions "
+            "(as in the PDF report)\n",
+            style="bold",
+        )
         for joint in JOINTS:
             values = [s.flexion_max_deg[joint] for s in shown]
             change = period_change(sessions, lambda s, j=joint: s.flexion_max_deg[j])
             text.append(f" {joint.upper():<6}{bar_row(values, 110.0)}  {_span(change, '°')}\n")
-        text.append(f" {'error':<6}{bar_row(errors, error_top)}  "
-                    f"{_span(period_change(sessions, lambda s: s.tracking_error_deg), '°', 1)}\n")
+        text.append(
+            f" {'error':<6}{bar_row(errors, error_top)}  "
+            f"{_span(period_change(sessions, lambda s: s.tracking_error_deg), '°', 1)}\n"
+        )
         pains = [None if s.pain is None else float(s.pain) for s in shown]
         text.append(f" {'pain':<6}{bar_row(pains, 10.0)}  {_span(period_change(sessions, lambda s: s.pain))}")
         return text
@@ -122,14 +144,23 @@ class ReviewPane(Vertical):
 
         session_id = int(event.row_key.value)
         with record_session(self.handle.engine) as orm:
-            events = list(orm.scalars(select(SafetyEventRow).where(SafetyEventRow.session_id == session_id)
-                                      .order_by(SafetyEventRow.t_s)))
+            events = list(
+                orm.scalars(
+                    select(SafetyEventRow).where(SafetyEventRow.session_id == session_id).order_by(SafetyEventRow.t_s)
+                )
+            )
             comfort = orm.scalar(select(ComfortReport).where(ComfortReport.session_id == session_id))
         started = event.data_table.get_row(event.row_key)[0]
         lines = [f"Session {session_id}, {started}", "Safety events:"]
         lines += [f"  {e.t_s:.1f} s, {e.action}: {e.message}" for e in events] or ["  none"]
-        lines.append("Comfort: " + ("not reported" if comfort is None else
-                                    f"pain {comfort.pain}/10" + (f", “{comfort.note}”" if comfort.note else "")))
+        lines.append(
+            "Comfort: "
+            + (
+                "not reported"
+                if comfort is None
+                else f"pain {comfort.pain}/10" + (f", “{comfort.note}”" if comfort.note else "")
+            )
+        )
         self.query_one("#r-events", Static).update("\n".join(lines))
 
     def on_select_changed(self, event: Select.Changed) -> None:
@@ -150,8 +181,10 @@ class ReviewPane(Vertical):
             status.update(f"Folder {path.parent} does not exist.")
             return
         if path.exists():
-            self.app.push_screen(Confirm(f"{path} exists already. Replace it?", yes="Replace it", no="Cancel"),
-                                 lambda replace: self._replace(path, replace))
+            self.app.push_screen(
+                Confirm(f"{path} exists already. Replace it?", yes="Replace it", no="Cancel"),
+                lambda replace: self._replace(path, replace),
+            )
             return
         self._start_export(path)
 
@@ -187,8 +220,9 @@ class ReviewPane(Vertical):
             self.post_message(ExportProgress(done, total))
 
         try:
-            written = export_patient(self.handle.engine, identifier, fmt, path, now=self.handle.now(),
-                                     progress=progress)
+            written = export_patient(
+                self.handle.engine, identifier, fmt, path, now=self.handle.now(), progress=progress
+            )
         except ExportCancelled:
             self.post_message(ExportFinished(None, "Export cancelled; nothing was written."))
         except (RecordError, OSError) as error:

@@ -9,10 +9,11 @@ from the control thread by `UiSink`, which never blocks the loop.
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 from rich.text import Text
 from textual.app import ComposeResult
-from textual.binding import Binding
+from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
 from textual.screen import Screen
 from textual.widgets import ProgressBar, Static
@@ -78,7 +79,7 @@ def joint_bars(view: SessionView) -> Text:
 
 
 class SessionScreen(Screen):
-    BINDINGS = [
+    BINDINGS: ClassVar[list[BindingType]] = [
         Binding("space", "stop", "STOP", priority=True, show=False),
         Binding("escape", "stop", "STOP", priority=True, show=False),
         Binding("p", "pause", "Pause", show=False),
@@ -125,8 +126,9 @@ class SessionScreen(Screen):
         self.set_interval(1 / REFRESH_HZ, self.refresh_view)
         freeze_garbage()  # the session's plan is built: keep full collections short while it runs
         # Start the loop once this screen is painted: its first layout is the UI's heaviest moment.
-        self.call_after_refresh(self.run_worker, self._run_session, name="session", thread=True, exclusive=True,
-                                exit_on_error=False)
+        self.call_after_refresh(
+            self.run_worker, self._run_session, name="session", thread=True, exclusive=True, exit_on_error=False
+        )
 
     def _show(self, selector: str, content) -> None:
         """Update a widget only when what it shows changed: every redraw costs the loop's thread GIL time."""
@@ -199,8 +201,11 @@ class SessionScreen(Screen):
 
     def on_session_failed(self, message: SessionFailed) -> None:
         self.finished = True
-        self.query_one("#note", Static).update(Text(f"The session could not go on: {message.problem}. "
-                                                     "Please call your therapist.", style="bold bright_red"))
+        self.query_one("#note", Static).update(
+            Text(
+                f"The session could not go on: {message.problem}. Please call your therapist.", style="bold bright_red"
+            )
+        )
         self._panel(None, [("ENTER", "Home")])
 
     def action_home(self) -> None:
@@ -226,16 +231,19 @@ class SessionScreen(Screen):
         pose_line = f"Stopped: {pose_title(view.pose)}" if waiting else self._pose_line(view)
         self._show("#pose", Text(pose_line, style="bold bright_white"))
         self._show("#repetition", Text(f"Repetition {view.repetition} of {view.repetitions}", style="bold bright_cyan"))
-        self._show("#countdown", Text("The motors are off.", style="bold bright_yellow") if waiting
-                   else self._countdown(view))
+        self._show(
+            "#countdown", Text("The motors are off.", style="bold bright_yellow") if waiting else self._countdown(view)
+        )
         self._show("#hint", Text(POSE_HINTS.get(view.pose or "", "Relax your hand."), style="bright_white"))
         self._show("#joints", joint_bars(view))
         progress = round(100 * view.progress, 1)
         if self._shown.get("#progress") != progress:
             self._shown["#progress"] = progress
             self.query_one("#progress", ProgressBar).update(progress=progress)
-        self._show("#elapsed", Text(f"{clock_text(view.progress * view.planned_s)} of {clock_text(view.planned_s)}",
-                                    style="bright_white"))
+        self._show(
+            "#elapsed",
+            Text(f"{clock_text(view.progress * view.planned_s)} of {clock_text(view.planned_s)}", style="bright_white"),
+        )
         notes = [e for e in self.events if e.action is SafetyAction.WARN and e.reason not in UNTOLD_WARNINGS]
         self._show("#note", Text(f"Note: {plain_words(notes[-1].message)}" if notes else "", style="bright_yellow"))
         self._show_trip(view)
@@ -253,27 +261,37 @@ class SessionScreen(Screen):
     def _countdown(view: SessionView) -> Text:
         if view.hold_left_s is None:
             return Text("Relax and let the glove move your finger.", style="bright_white")
-        return Text(f"{'Hold' if view.kind == 'hold' else 'Rest'} {math.ceil(view.hold_left_s):d} s",
-                    style="bold black on bright_green")
+        return Text(
+            f"{'Hold' if view.kind == 'hold' else 'Rest'} {math.ceil(view.hold_left_s):d} s",
+            style="bold black on bright_green",
+        )
 
     def _show_trip(self, view: SessionView) -> None:
         if self.live.saving:  # a busy record can keep the recorder waiting (up to 20 s) before the next screen
             self._panel(Text("Saving your session for your therapist…", style="bold bright_white"), [])
             return
         if self.ending:
-            self._panel(Text("Ending the session: the glove is letting go of your finger…", style="bold bright_white"), [])
+            self._panel(
+                Text("Ending the session: the glove is letting go of your finger…", style="bold bright_white"), []
+            )
             return
         if not self._waiting():
             if self.executor.controls.pause:
-                self._panel(Text("Paused. The motors are off.", style="bold bright_white"),
-                            [("P", "Resume"), ("E", "End the session")])
+                self._panel(
+                    Text("Paused. The motors are off.", style="bold bright_white"),
+                    [("P", "Resume"), ("E", "End the session")],
+                )
             else:
                 self._panel(None, [("P", "Pause")])
             return
         event = self._trip_event()
         if event is None or (self.stop_pressed and event.reason != "user_stop" and view.latched is None):
-            title, message, next_step, can_continue = ("You pressed STOP", "The motors are off.",
-                                                       "Continue when you are ready, or end the session.", True)
+            title, message, next_step, can_continue = (
+                "You pressed STOP",
+                "The motors are off.",
+                "Continue when you are ready, or end the session.",
+                True,
+            )
         else:
             guidance = guidance_for(event)
             message = "The motors are off." if event.reason == "user_stop" else plain_words(event.message)

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from collections import Counter
+from typing import ClassVar
 
 from rich.text import Text
 from textual.app import ComposeResult
-from textual.binding import Binding
+from textual.binding import Binding, BindingType
 from textual.containers import Vertical
 from textual.screen import Screen
 from textual.widgets import Static
@@ -26,17 +27,24 @@ ENDINGS = {
 
 
 #: What the summary says when the pain rating is not in the record yet, or could not be kept at all.
-COMFORT_KEPT = ("The record was busy, so your pain rating is kept on this computer for now. It will be saved "
-                "for your therapist the next time the app starts.")
-COMFORT_NOT_SAVED = ("Your pain rating could not be saved. Please tell your therapist how much it hurt after this "
-                     "session.")
+COMFORT_KEPT = (
+    "The record was busy, so your pain rating is kept on this computer for now. It will be saved "
+    "for your therapist the next time the app starts."
+)
+COMFORT_NOT_SAVED = (
+    "Your pain rating could not be saved. Please tell your therapist how much it hurt after this session."
+)
 
 
 class SummaryScreen(Screen):
-    BINDINGS = [Binding("enter", "home", "Home", show=False), Binding("h", "home", "Home", show=False)]
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("enter", "home", "Home", show=False),
+        Binding("h", "home", "Home", show=False),
+    ]
 
-    def __init__(self, finished: FinishedSession, protocol: Protocol, pain: int | None = None,
-                 comfort_note: str | None = None) -> None:
+    def __init__(
+        self, finished: FinishedSession, protocol: Protocol, pain: int | None = None, comfort_note: str | None = None
+    ) -> None:
         super().__init__()
         self.finished = finished
         self.protocol = protocol
@@ -56,8 +64,10 @@ class SummaryScreen(Screen):
         reached = sum(r.reached for r in results)
         minutes, seconds = divmod(int(outcome.duration_s), 60)
         text.append(f"  Time            {minutes} min {seconds:02d} s\n", style="bright_white")
-        text.append(f"  Poses reached   {reached} of {len(results)}\n" if results else
-                    "  Poses reached   none finished\n", style="bright_white")
+        text.append(
+            f"  Poses reached   {reached} of {len(results)}\n" if results else "  Poses reached   none finished\n",
+            style="bright_white",
+        )
         if results:
             by_pose = Counter(r.pose for r in results if r.reached)
             totals = Counter(r.pose for r in results)
@@ -75,7 +85,9 @@ class SummaryScreen(Screen):
             text.append(f"  Notes           {len(warnings)} (your therapist will see them)\n", style="bright_white")
         if self.finished.session_id is not None:
             said = self.comfort_note or self.finished.record_note
-            text.append(f"\n  {said or 'Saved for your therapist.'}", style="bold bright_yellow" if said else "bright_cyan")
+            text.append(
+                f"\n  {said or 'Saved for your therapist.'}", style="bold bright_yellow" if said else "bright_cyan"
+            )
         return text
 
     def action_home(self) -> None:

@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from exo_driver.controllers import ChannelModel, HybridController, HybridGains
-from exo_driver.testbed.experiments import ExperimentConfig, make_controller, plant_options
 from exo_driver.model.pump import REPORT_BREAKAWAY_DUTY
+from exo_driver.testbed.experiments import ExperimentConfig, make_controller, plant_options
 from exo_driver.testbed.linear_test_bed import LinearTestBed
 
 DT = 0.01
@@ -48,12 +48,16 @@ def test_the_holding_duty_holds_the_strain_and_a_heavier_load_needs_more():
 def test_the_controller_keeps_the_nominal_model_whatever_the_plant():
     """It may use nominal parameters only: the experiment's plant errors never reach it."""
     nominal = ChannelModel().tables()
-    for config in (ExperimentConfig(controller="hybrid", plant_gain_scale=1.3, hanging_load_n=7.58),
-                   ExperimentConfig(controller="hybrid", plant_gain_scale=0.7, friction=True)):
+    for config in (
+        ExperimentConfig(controller="hybrid", plant_gain_scale=1.3, hanging_load_n=7.58),
+        ExperimentConfig(controller="hybrid", plant_gain_scale=0.7, friction=True),
+    ):
         controller = make_controller(config)
-        assert all(np.array_equal(a, b) for a, b in zip(controller.model.tables(), nominal))
+        assert all(np.array_equal(a, b) for a, b in zip(controller.model.tables(), nominal, strict=True))
         assert controller.model.load_n == 0.0
-    assert make_controller(ExperimentConfig(controller="hybrid", friction=True)).model.boost_duty == REPORT_BREAKAWAY_DUTY
+    assert (
+        make_controller(ExperimentConfig(controller="hybrid", friction=True)).model.boost_duty == REPORT_BREAKAWAY_DUTY
+    )
 
 
 def test_a_step_becomes_a_smooth_rate_limited_trajectory_without_overshoot():
@@ -78,7 +82,8 @@ def test_a_ramp_passes_the_reference_model_without_lag():
     assert hybrid.reference_rate == pytest.approx(0.02, rel=1e-6)
     # on the plan, the effort is the feed-forward alone
     assert hybrid.step(0.02 * 500 * DT, 0.02 * 500 * DT, DT) == pytest.approx(
-        feed_forward_duty(ChannelModel(), 0.02 * 501 * DT, 0.02), rel=1e-3)
+        feed_forward_duty(ChannelModel(), 0.02 * 501 * DT, 0.02), rel=1e-3
+    )
 
 
 def test_it_starts_bumpless_from_where_the_fam_is():
@@ -123,9 +128,19 @@ def test_with_the_boost_the_holding_duty_is_for_going_forward_not_for_retreating
     assert share(0.001) > share(0.0) > share(-0.001)
 
 
-@pytest.mark.parametrize("bad", [dict(kp=0), dict(ki=-1), dict(planned_duty=1.0), dict(error_deadband=-0.1),
-                                 dict(holding_share_at_rest=1.5), dict(reference_bandwidth_rad_s=math.nan),
-                                 dict(boosted_effort_deadband=-0.01), dict(integral_gate_rate=0)])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"kp": 0},
+        {"ki": -1},
+        {"planned_duty": 1.0},
+        {"error_deadband": -0.1},
+        {"holding_share_at_rest": 1.5},
+        {"reference_bandwidth_rad_s": math.nan},
+        {"boosted_effort_deadband": -0.01},
+        {"integral_gate_rate": 0},
+    ],
+)
 def test_bad_gains_are_refused(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         HybridGains(**bad)

@@ -5,12 +5,12 @@ import threading
 import pytest
 
 from exo_driver.emulator import pty_device as emulator
-from exo_driver.real_rig import wire
 from exo_driver.emulator.emulated_firmware import FW_MAX_PRESSURE_COUNTS, RELEASE_DUTY
 from exo_driver.emulator.pty_device import TICK_US, EmulatedDevice, SensorCharacteristics
+from exo_driver.real_rig import wire
+from exo_driver.real_rig.wire import Command, FrameDecoder, Hello, ReadFactoryCalibration, Release, Status, encode_frame
 from exo_driver.runtime.rig_interface import RigReading
 from tests.standin_finger import StandInFinger
-from exo_driver.real_rig.wire import Command, FrameDecoder, Hello, ReadFactoryCalibration, Release, Status, encode_frame
 
 
 class Host:
@@ -131,7 +131,7 @@ def test_the_device_keeps_its_sensors_true_calibration_as_its_factory_calibratio
     kept = factory_calibration(answer, truth.device_id)
     assert kept.calibrated_at == emulator.FACTORY_CALIBRATED_AT
     for group in ("joint_deg", "piston_m", "pressure_pa"):  # to the record's resolution
-        for m, t in zip(getattr(kept, group), getattr(truth, group)):
+        for m, t in zip(getattr(kept, group), getattr(truth, group), strict=True):
             assert m.counts_at_zero == pytest.approx(t.counts_at_zero, abs=1 / 32)
             assert m.per_count == pytest.approx(t.per_count, rel=2e-5)
 
@@ -155,9 +155,19 @@ def test_the_drive_stage_matches_the_c_law_and_the_hosts_si_law():
     from exo_driver.emulator.emulated_firmware import drive_duty
     from exo_driver.model.pump import PumpParameters, load_aware_duty
 
-    assert [drive_duty(d, p) for d, p in [(0, 2000), (49, 2000), (1000, 2000), (6000, 0), (-1000, 110),
-                                          (-1000, 1110), (-1000, 4000), (-9000, 110)]] == [
-        0, 0, 6300, 10000, -6300, -(1000 + 5300 - 1208), -1601, -10000]
+    assert [
+        drive_duty(d, p)
+        for d, p in [
+            (0, 2000),
+            (49, 2000),
+            (1000, 2000),
+            (6000, 0),
+            (-1000, 110),
+            (-1000, 1110),
+            (-1000, 4000),
+            (-9000, 110),
+        ]
+    ] == [0, 0, 6300, 10000, -6300, -(1000 + 5300 - 1208), -1601, -10000]
     params = PumpParameters()
     for duty, counts in [(-1000, 1110), (-2000, 2500), (3000, 900)]:
         si = load_aware_duty(duty / 10000, (counts - 110) * 90.0, params)

@@ -8,7 +8,7 @@ from exo_driver.model.pump import REPORT_BREAKAWAY_DUTY, PumpParameters, Syringe
 
 
 def run(pump: SyringePump, duty: float, seconds: float, pressure_pa: float = 0.0) -> None:
-    for _ in range(int(round(seconds / pump.substep_s))):
+    for _ in range(round(seconds / pump.substep_s)):
         pump.substep(duty, pressure_pa)
 
 
@@ -16,7 +16,11 @@ def test_unloaded_motor_reaches_the_back_emf_speed():
     p = PumpParameters()
     pump = SyringePump(p)
     run(pump, 1.0, 1.0)
-    ideal = p.supply_v * p.torque_constant_nm_per_a / (p.torque_constant_nm_per_a * p.back_emf_v_s_per_rad + p.resistance_ohm * p.damping_nm_s_per_rad)
+    ideal = (
+        p.supply_v
+        * p.torque_constant_nm_per_a
+        / (p.torque_constant_nm_per_a * p.back_emf_v_s_per_rad + p.resistance_ohm * p.damping_nm_s_per_rad)
+    )
     assert pump.speed_rad_s == pytest.approx(ideal, rel=1e-3)
     assert pump.piston_speed_m_s == pytest.approx(ideal * p.lead_m_per_rev / (2 * math.pi), rel=1e-3)
 

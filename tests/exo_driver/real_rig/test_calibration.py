@@ -2,19 +2,24 @@
 
 import json
 import math
+from typing import ClassVar
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 from exo_driver.real_rig.calibration import (
-    Calibration, CalibrationError, CalibrationStore, LinearMap, NOMINAL_PRESSURE_PA_PER_COUNT, RigLimits,
+    NOMINAL_PRESSURE_PA_PER_COUNT,
+    CalibrationError,
+    CalibrationStore,
+    LinearMap,
+    RigLimits,
     run_calibration,
 )
-from exo_driver.runtime.clock import MonotonicClock
 from exo_driver.real_rig.serial_link import SerialLink
 from exo_driver.real_rig.serial_rig import SerialRig
 from exo_driver.real_rig.wire import Telemetry
+from exo_driver.runtime.clock import MonotonicClock
 from tests.emulated_rigs import true_calibration
 
 finite = st.floats(-1e4, 1e4, allow_nan=False)
@@ -32,7 +37,9 @@ def test_a_map_through_two_points_hits_both_and_inverts(c0, v0, c1, v1, x):
 def test_a_flex_sensor_at_a_rail_reads_nan():
     t = Telemetry(0, 0, (600, 600), (110, 110), (2700, 2700), (0, 1500, 4095), 0, (0, 0), 0)
     reading = true_calibration().reading(t, 0.0)
-    assert math.isnan(reading.joint_deg[0]) and math.isnan(reading.joint_deg[2]) and not math.isnan(reading.joint_deg[1])
+    assert (
+        math.isnan(reading.joint_deg[0]) and math.isnan(reading.joint_deg[2]) and not math.isnan(reading.joint_deg[1])
+    )
 
 
 def test_the_file_round_trips_and_is_written_whole(tmp_path):
@@ -45,14 +52,17 @@ def test_the_file_round_trips_and_is_written_whole(tmp_path):
     assert store.load("0000000000000000") is None
 
 
-@pytest.mark.parametrize("change, field", [
-    (lambda d: d.update(format=2), "format"),
-    (lambda d: d.update(device_id="XYZ"), "device_id"),
-    (lambda d: d["joint_deg"].pop("pip"), "joint_deg.pip"),
-    (lambda d: d["piston_m"]["distal"].update(per_count=0), "piston_m.distal.per_count"),
-    (lambda d: d["pressure_pa"]["proximal"].update(counts_at_zero="high"), "pressure_pa.proximal"),
-    (lambda d: d.update(touch_threshold_counts={"proximal": 5000}), "touch_threshold_counts"),
-])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (lambda d: d.update(format=2), "format"),
+        (lambda d: d.update(device_id="XYZ"), "device_id"),
+        (lambda d: d["joint_deg"].pop("pip"), "joint_deg.pip"),
+        (lambda d: d["piston_m"]["distal"].update(per_count=0), "piston_m.distal.per_count"),
+        (lambda d: d["pressure_pa"]["proximal"].update(counts_at_zero="high"), "pressure_pa.proximal"),
+        (lambda d: d.update(touch_threshold_counts={"proximal": 5000}), "touch_threshold_counts"),
+    ],
+)
 def test_a_damaged_file_is_one_line_naming_the_file_and_field(tmp_path, change, field):
     store = CalibrationStore(tmp_path)
     calibration = true_calibration()
@@ -88,7 +98,7 @@ def test_the_device_limits_are_the_si_limits_in_counts():
 class Patient:
     """Answers the prompts as a person at the emulated rig would, bending its stand-in finger."""
 
-    BENT = {"MCP": 80.0, "PIP": 95.0, "DIP": 70.0}
+    BENT: ClassVar[dict[str, float]] = {"MCP": 80.0, "PIP": 95.0, "DIP": 70.0}
 
     def __init__(self, finger, answer_angles=True):
         self.finger, self.answer_angles = finger, answer_angles
@@ -176,7 +186,9 @@ def test_enter_takes_the_default_angle_and_bad_numbers_are_asked_again(emulator)
     assert len(retries) == 2
     straight = true_calibration().joint_deg[0].counts(0.0)
     bent = true_calibration().joint_deg[0].counts(80.0)  # the finger was bent 80°, the default says 90°
-    assert calibration.joint_deg[0].value(bent) - calibration.joint_deg[0].value(straight) == pytest.approx(90.0, abs=1.5)
+    assert calibration.joint_deg[0].value(bent) - calibration.joint_deg[0].value(straight) == pytest.approx(
+        90.0, abs=1.5
+    )
 
 
 def test_a_flex_sensor_that_does_not_change_stops_the_calibration(emulator):
@@ -185,7 +197,7 @@ def test_a_flex_sensor_that_does_not_change_stops_the_calibration(emulator):
     link = SerialLink(emulator.path)
     link.open()
     try:
-        with pytest.raises(CalibrationError, match="the MCP flex sensor read .* straight and .* bent: check"):
+        with pytest.raises(CalibrationError, match=r"the MCP flex sensor read .* straight and .* bent: check"):
             run_calibration(link, patient.ask, patient.say)
     finally:
         link.close()

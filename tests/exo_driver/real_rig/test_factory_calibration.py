@@ -9,7 +9,11 @@ import pytest
 from exo_driver.real_rig import wire
 from exo_driver.real_rig.calibration import CalibrationError, CalibrationStore, LinearMap
 from exo_driver.real_rig.factory_calibration import (
-    choose_calibration, factory_calibration, implausible, pack_record, unpack_record,
+    choose_calibration,
+    factory_calibration,
+    implausible,
+    pack_record,
+    unpack_record,
 )
 from exo_driver.real_rig.wire import FactoryAnswer, FactoryCalibration
 from tests.emulated_rigs import true_calibration
@@ -28,11 +32,14 @@ def _answer(record: bytes) -> FactoryCalibration:
 def _close(a, b):
     """Equal to the record's resolution: 1/16 count, and six significant digits of each gain."""
     for group in ("joint_deg", "piston_m", "pressure_pa"):
-        for m, n in zip(getattr(a, group), getattr(b, group)):
+        for m, n in zip(getattr(a, group), getattr(b, group), strict=True):
             assert m.counts_at_zero == pytest.approx(n.counts_at_zero, abs=1 / 32)
             assert m.per_count == pytest.approx(n.per_count, rel=2e-5)
-    assert (a.device_id, a.touch_threshold_counts, a.calibrated_at) == (b.device_id, b.touch_threshold_counts,
-                                                                         b.calibrated_at)
+    assert (a.device_id, a.touch_threshold_counts, a.calibrated_at) == (
+        b.device_id,
+        b.touch_threshold_counts,
+        b.calibrated_at,
+    )
 
 
 def test_a_record_holds_the_calibration_in_the_53_bytes_the_wire_carries():
@@ -51,9 +58,9 @@ def test_the_layout_is_the_documented_one():
     assert (fmt, seconds) == (1, 1772600767)  # 2026-03-04T05:06:07Z
     assert mcp_zero == round(calibration.joint_deg[0].counts_at_zero * 16)
     assert mcp_gain == round(calibration.joint_deg[0].per_count * 1e6)  # µdeg per count
-    plunger_gain, = struct.unpack_from("<i", record, 25)
+    (plunger_gain,) = struct.unpack_from("<i", record, 25)
     assert plunger_gain == round(calibration.piston_m[0].per_count * 1e12)  # pm per count
-    pressure_gain, = struct.unpack_from("<i", record, 37)
+    (pressure_gain,) = struct.unpack_from("<i", record, 37)
     assert pressure_gain == round(calibration.pressure_pa[0].per_count * 1e3)  # mPa per count
     assert struct.unpack_from("<HH", record, 47) == calibration.touch_threshold_counts
 
@@ -65,7 +72,7 @@ def test_none_kept_is_no_factory_calibration():
 
 def test_a_record_copied_onto_another_rig_is_refused():
     record = pack_record(_calibration())
-    with pytest.raises(CalibrationError, match="CRC does not match .*written for another rig"):
+    with pytest.raises(CalibrationError, match=r"CRC does not match .*written for another rig"):
         factory_calibration(_answer(record), f"{int(true_calibration().device_id, 16) ^ 1:016x}")
 
 
@@ -81,7 +88,7 @@ def test_a_record_of_an_unknown_format_is_refused_even_when_sealed():
     device_id = true_calibration().device_id
     unsealed = b"\x02" + pack_record(_calibration())[1:]
     record = unsealed[:-2] + struct.pack("<H", wire.factory_record_crc(int(device_id, 16), unsealed))
-    with pytest.raises(CalibrationError, match="format 2 is unknown .*update exo-session"):
+    with pytest.raises(CalibrationError, match=r"format 2 is unknown .*update exo-session"):
         factory_calibration(_answer(record), device_id)
 
 
@@ -91,7 +98,7 @@ def _sealed(calibration) -> bytes:
     fields = list(struct.unpack("<BI" + "Hi" * 7 + "HHH", good))
     for i, m in enumerate([*calibration.joint_deg, *calibration.piston_m, *calibration.pressure_pa]):
         steps = (1e6, 1e6, 1e6, 1e12, 1e12, 1e3, 1e3)[i]
-        fields[2 + 2 * i: 4 + 2 * i] = [round(m.counts_at_zero * 16), round(m.per_count * steps)]
+        fields[2 + 2 * i : 4 + 2 * i] = [round(m.counts_at_zero * 16), round(m.per_count * steps)]
     unsealed = struct.pack("<BI" + "Hi" * 7 + "HHH", *fields)
     return unsealed[:-2] + struct.pack("<H", wire.factory_record_crc(int(calibration.device_id, 16), unsealed))
 
@@ -102,16 +109,19 @@ def _with_map(group, index, m):
     return replace(true_calibration(), **{group: tuple(maps)})
 
 
-@pytest.mark.parametrize("calibration, words", [
-    (_with_map("joint_deg", 0, LinearMap(1500.0, 0.0)), "the MCP flex sensor's gain is 0"),
-    (_with_map("joint_deg", 1, LinearMap(1500.0, 10.0)), "the PIP flex sensor would read 1500 straight and 1510"),
-    (_with_map("joint_deg", 2, LinearMap(4080.0, -0.05)), "the DIP flex sensor would read 4080 straight"),
-    (_with_map("piston_m", 0, LinearMap(600.0, -1.35e-5)), "the proximal plunger gain is -13.5 µm per count"),
-    (_with_map("piston_m", 1, LinearMap(600.0, 2e-4)), "the distal plunger gain is 200 µm per count"),
-    (_with_map("piston_m", 1, LinearMap(3900.0, 1.35e-5)), "the distal plunger's working stroke would read"),
-    (_with_map("pressure_pa", 0, LinearMap(110.0, 300.0)), "the proximal pressure gain is 300 Pa per count"),
-    (_with_map("pressure_pa", 1, LinearMap(1500.0, 90.0)), "the distal pressure sensor would read 1500 at 0 kPa"),
-])
+@pytest.mark.parametrize(
+    "calibration, words",
+    [
+        (_with_map("joint_deg", 0, LinearMap(1500.0, 0.0)), "the MCP flex sensor's gain is 0"),
+        (_with_map("joint_deg", 1, LinearMap(1500.0, 10.0)), "the PIP flex sensor would read 1500 straight and 1510"),
+        (_with_map("joint_deg", 2, LinearMap(4080.0, -0.05)), "the DIP flex sensor would read 4080 straight"),
+        (_with_map("piston_m", 0, LinearMap(600.0, -1.35e-5)), "the proximal plunger gain is -13.5 µm per count"),
+        (_with_map("piston_m", 1, LinearMap(600.0, 2e-4)), "the distal plunger gain is 200 µm per count"),
+        (_with_map("piston_m", 1, LinearMap(3900.0, 1.35e-5)), "the distal plunger's working stroke would read"),
+        (_with_map("pressure_pa", 0, LinearMap(110.0, 300.0)), "the proximal pressure gain is 300 Pa per count"),
+        (_with_map("pressure_pa", 1, LinearMap(1500.0, 90.0)), "the distal pressure sensor would read 1500 at 0 kPa"),
+    ],
+)
 def test_an_implausible_record_is_refused_naming_the_sensor(calibration, words):
     with pytest.raises(CalibrationError) as refused:
         factory_calibration(_answer(_sealed(calibration)), calibration.device_id)
@@ -133,13 +143,17 @@ def test_unpack_reads_back_what_pack_wrote():
 
 # ---- which calibration a rig runs with ---------------------------------------------------------
 
+
 def _factory_answer():
     return _answer(pack_record(_calibration()))
 
 
 def _own(store):
-    own = replace(true_calibration(), joint_deg=(LinearMap(1400.0, 0.1),) + true_calibration().joint_deg[1:],
-                  calibrated_at="2026-05-06T07:08:09+00:00")
+    own = replace(
+        true_calibration(),
+        joint_deg=(LinearMap(1400.0, 0.1), *true_calibration().joint_deg[1:]),
+        calibrated_at="2026-05-06T07:08:09+00:00",
+    )
     return own, store.save(own)
 
 
@@ -148,15 +162,19 @@ def test_the_users_own_calibration_beats_the_factory_one(tmp_path):
     own, path = _own(store)
     choice = choose_calibration(store, own.device_id, _factory_answer(), URL)
     assert choice.calibration == own
-    assert choice.description == (f"yours of 2026-05-06T07:08:09+00:00 ({path}); it overrides the rig's factory "
-                                  f"calibration of 2026-03-04T05:06:07+00:00")
+    assert choice.description == (
+        f"yours of 2026-05-06T07:08:09+00:00 ({path}); it overrides the rig's factory "
+        f"calibration of 2026-03-04T05:06:07+00:00"
+    )
 
 
 def test_without_ones_own_the_factory_calibration_is_used(tmp_path):
     choice = choose_calibration(CalibrationStore(tmp_path), true_calibration().device_id, _factory_answer(), URL)
     _close(choice.calibration, _calibration())
-    assert choice.description == ("the rig's factory calibration of 2026-03-04T05:06:07+00:00 (one of your own "
-                                  f"overrides it: run `exo-session rig calibrate --port {URL}`)")
+    assert choice.description == (
+        "the rig's factory calibration of 2026-03-04T05:06:07+00:00 (one of your own "
+        f"overrides it: run `exo-session rig calibrate --port {URL}`)"
+    )
 
 
 def test_neither_is_not_calibrated_with_what_to_do(tmp_path):

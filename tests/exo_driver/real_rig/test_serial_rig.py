@@ -4,23 +4,23 @@ import os
 import select
 import signal
 import threading
-import time
 import tty
 from dataclasses import replace
 
 import pytest
 
-from exo_driver.real_rig import wire
-from exo_driver.real_rig.calibration import CalibrationError, CalibrationStore, LinearMap
 from exo_driver.emulator.emulated_firmware import FW_MAX_PRESSURE_COUNTS
 from exo_driver.emulator.pty_device import EmulatedDevice
-from exo_driver.runtime.clock import MonotonicClock
-from exo_driver.runtime.rig_interface import RELEASE, RigCommand
+from exo_driver.real_rig import wire
+from exo_driver.real_rig.calibration import CalibrationError, CalibrationStore, LinearMap
+from exo_driver.real_rig.serial_link import LINK_TIMEOUT_S as PRODUCT_LINK_TIMEOUT_S
 from exo_driver.real_rig.serial_link import LinkMonitor, RigError, SerialLink
 from exo_driver.real_rig.serial_rig import SerialRig
-from tests.standin_finger import StandInFinger
 from exo_driver.real_rig.wire import FrameDecoder, HelloReply, Status, Telemetry, encode_frame
-from tests.emulated_rigs import EMULATOR_SEED, PRODUCT_LINK_TIMEOUT_S, served, true_calibration
+from exo_driver.runtime.clock import MonotonicClock
+from exo_driver.runtime.rig_interface import RELEASE, RigCommand
+from tests.emulated_rigs import EMULATOR_SEED, served, true_calibration
+from tests.standin_finger import StandInFinger
 
 pytestmark = pytest.mark.wall_clock  # real pyserial to real ptys, with the link's timeouts
 
@@ -47,6 +47,7 @@ def wait_for_status(rig, bit, seconds=10.0):
 
 # ---- link health on a synthetic clock --------------------------------------------------------
 
+
 def test_link_monitor_declares_loss_only_after_100_ms_of_silence_and_latches():
     monitor = LinkMonitor(0.1)
     assert not monitor.check(5.0)  # not armed before the first telemetry
@@ -66,6 +67,7 @@ def test_the_first_reason_for_a_loss_wins():
 
 
 # ---- against the in-process emulator ---------------------------------------------------------
+
 
 def test_readings_are_calibrated_si_values_of_the_finger(emulator):
     rig = SerialRig(emulator.path, true_calibration())
@@ -189,7 +191,7 @@ def test_without_a_calibration_of_ones_own_the_rig_runs_on_its_factory_calibrati
 def test_ones_own_calibration_overrides_the_factory_one(emulator, tmp_path):
     truth = true_calibration()
     mcp = truth.joint_deg[0]
-    own = replace(truth, joint_deg=(LinearMap(mcp.counts(10.0), mcp.per_count),) + truth.joint_deg[1:])  # 10° less
+    own = replace(truth, joint_deg=(LinearMap(mcp.counts(10.0), mcp.per_count), *truth.joint_deg[1:]))  # 10° less
     store = CalibrationStore(tmp_path)
     store.save(own)
     reading = _reading_of(SerialRig(emulator.path, store), emulator.finger, (40.0, 45.0, 30.0))
@@ -207,9 +209,11 @@ def test_a_damaged_factory_calibration_is_refused_and_nothing_moves(tmp_path):
         with pytest.raises(CalibrationError) as refused:
             SerialRig(path, CalibrationStore(tmp_path)).start()
         assert tuple(finger.piston_m) == piston
-    assert str(refused.value) == (f"the rig {true_calibration().device_id} on {path} is not calibrated: the rig's "
-                                  f"factory calibration is refused: its CRC does not match (the record is damaged, "
-                                  f"or was written for another rig): run `exo-session rig calibrate --port {path}`")
+    assert str(refused.value) == (
+        f"the rig {true_calibration().device_id} on {path} is not calibrated: the rig's "
+        f"factory calibration is refused: its CRC does not match (the record is damaged, "
+        f"or was written for another rig): run `exo-session rig calibrate --port {path}`"
+    )
 
 
 def test_a_rig_without_a_factory_calibration_says_how_to_calibrate(tmp_path):
@@ -230,6 +234,7 @@ def test_a_missing_port_is_one_clear_line():
 
 
 # ---- against scripted devices ----------------------------------------------------------------
+
 
 class ScriptedDevice:
     """A pty that answers HELLO with `reply` (or not at all) and then sends telemetry: every
@@ -259,7 +264,9 @@ class ScriptedDevice:
                 for _, message in decoder.feed(os.read(self._master, 4096)):
                     if isinstance(message, wire.Configure) and self.session.is_set():
                         self.seq += 1
-                        os.write(self._master, encode_frame(wire.Configured(*message.values()[:4], message.limits), self.seq))
+                        os.write(
+                            self._master, encode_frame(wire.Configured(*message.values()[:4], message.limits), self.seq)
+                        )
                     if isinstance(message, wire.Hello) and self.reply is not None:
                         self.seq += 1
                         os.write(self._master, encode_frame(self.reply, self.seq))
@@ -365,6 +372,7 @@ def test_junk_on_the_line_is_counted_and_survived(scripted):
 
 
 # ---- a real emulator process, stopped and killed ---------------------------------------------
+
 
 def _first_reading(rig):
     clock = MonotonicClock()

@@ -3,8 +3,8 @@
 import random
 import re
 import struct
-from pathlib import Path
 from binascii import crc_hqx
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -12,9 +12,24 @@ from hypothesis import strategies as st
 
 from exo_driver.real_rig import wire
 from exo_driver.real_rig.wire import (
-    ChannelLimits, Command, Configure, Configured, EmergencyStop, FactoryAnswer, FactoryCalibration, Fault,
-    FrameDecoder, Heartbeat, Hello, HelloReply, InvalidMessage, ReadFactoryCalibration, Release, Telemetry,
-    WriteFactoryCalibration, encode_frame,
+    ChannelLimits,
+    Command,
+    Configure,
+    Configured,
+    EmergencyStop,
+    FactoryAnswer,
+    FactoryCalibration,
+    Fault,
+    FrameDecoder,
+    Heartbeat,
+    Hello,
+    HelloReply,
+    InvalidMessage,
+    ReadFactoryCalibration,
+    Release,
+    Telemetry,
+    WriteFactoryCalibration,
+    encode_frame,
 )
 from tests.wire_streams import FrameSource, ReferenceReceiver, chunks, random_message, seal
 
@@ -31,8 +46,14 @@ def channel_limits(draw):
 
 
 def configs(cls):
-    return st.builds(cls, st.integers(1, 100), st.integers(0, 3), st.integers(10, 100), st.integers(500, 60000),
-                     st.tuples(channel_limits(), channel_limits()))
+    return st.builds(
+        cls,
+        st.integers(1, 100),
+        st.integers(0, 3),
+        st.integers(10, 100),
+        st.integers(500, 60000),
+        st.tuples(channel_limits(), channel_limits()),
+    )
 
 
 printable = st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E), min_size=1, max_size=16)
@@ -41,20 +62,41 @@ host_messages = st.one_of(
     st.builds(Hello, u16),
     configs(Configure),
     st.builds(Command, st.tuples(duties, duties), st.integers(0, 1)),
-    st.just(Heartbeat()), st.just(Release()), st.just(EmergencyStop()),
-    st.just(ReadFactoryCalibration()), st.builds(WriteFactoryCalibration, records),
+    st.just(Heartbeat()),
+    st.just(Release()),
+    st.just(EmergencyStop()),
+    st.just(ReadFactoryCalibration()),
+    st.builds(WriteFactoryCalibration, records),
 )
 device_messages = st.one_of(
     st.builds(HelloReply, u16, st.integers(0, 2**32 - 1), st.integers(0, 2**64 - 1), printable),
     configs(Configured),
-    st.builds(Telemetry, st.integers(0, 2**32 - 1), u16, st.tuples(counts, counts), st.tuples(counts, counts),
-              st.tuples(counts, counts), st.tuples(counts, counts, counts), st.integers(0, wire.STATUS_KNOWN),
-              st.tuples(duties, duties), u16),
-    st.builds(Fault, st.integers(1, 9), st.sampled_from((0, 1, wire.NO_CHANNEL)), st.integers(-2**31, 2**31 - 1),
-              st.integers(-2**31, 2**31 - 1)),
+    st.builds(
+        Telemetry,
+        st.integers(0, 2**32 - 1),
+        u16,
+        st.tuples(counts, counts),
+        st.tuples(counts, counts),
+        st.tuples(counts, counts),
+        st.tuples(counts, counts, counts),
+        st.integers(0, wire.STATUS_KNOWN),
+        st.tuples(duties, duties),
+        u16,
+    ),
+    st.builds(
+        Fault,
+        st.integers(1, 9),
+        st.sampled_from((0, 1, wire.NO_CHANNEL)),
+        st.integers(-(2**31), 2**31 - 1),
+        st.integers(-(2**31), 2**31 - 1),
+    ),
     st.builds(FactoryCalibration, st.just(True), st.sampled_from(list(FactoryAnswer)), records),
-    st.builds(FactoryCalibration, st.just(False), st.sampled_from(list(FactoryAnswer)),
-              st.just(bytes(wire.FACTORY_RECORD_BYTES))),
+    st.builds(
+        FactoryCalibration,
+        st.just(False),
+        st.sampled_from(list(FactoryAnswer)),
+        st.just(bytes(wire.FACTORY_RECORD_BYTES)),
+    ),
 )
 
 
@@ -78,7 +120,7 @@ def test_a_stream_cut_anywhere_yields_the_same_messages(messages, data):
     cuts = sorted(data.draw(st.lists(st.integers(0, len(stream)), max_size=10)))
     decoder = FrameDecoder("host")
     got = []
-    for start, end in zip([0, *cuts], [*cuts, len(stream)]):
+    for start, end in zip([0, *cuts], [*cuts, len(stream)], strict=True):
         got += decoder.feed(stream[start:end])
     assert [f.message for f in got] == messages
     assert decoder.rejected_total == 0 and decoder.lost == 0
@@ -97,33 +139,41 @@ def test_configured_is_not_a_configure():
 
 
 def _fields(config):
-    return (config.telemetry_rate_hz, config.enabled_channels, config.watchdog_ms, config.link_loss_release_ms,
-            config.limits)
+    return (
+        config.telemetry_rate_hz,
+        config.enabled_channels,
+        config.watchdog_ms,
+        config.link_loss_release_ms,
+        config.limits,
+    )
 
 
-@pytest.mark.parametrize("message", [
-    Command((10001, 0)),
-    Command((0, -10001)),
-    Command((0, 0), flags=2),
-    Configure(0, 3, 100, 1000, (ChannelLimits(800, 100, 3995, 901),) * 2),
-    Configure(100, 4, 100, 1000, (ChannelLimits(800, 100, 3995, 901),) * 2),
-    Configure(100, 3, 101, 1000, (ChannelLimits(800, 100, 3995, 901),) * 2),
-    Configure(100, 3, 100, 499, (ChannelLimits(800, 100, 3995, 901),) * 2),
-    Configure(100, 3, 100, 1000, (ChannelLimits(800, 3995, 3995, 901),) * 2),
-    Configure(100, 3, 100, 1000, (ChannelLimits(0, 100, 3995, 901),) * 2),
-    HelloReply(1, 0, 0, ""),
-    HelloReply(1, 0, 0, "seventeen chars!!"),
-    HelloReply(1, 0, 0, "tab\there"),
-    Telemetry(0, 0, (4096, 0), (0, 0), (0, 0), (0, 0, 0), 0, (0, 0), 0),
-    Telemetry(0, 0, (0, 0), (0, 0), (0, 0), (0, 0, 0), 1 << 13, (0, 0), 0),
-    Fault(10, 0, 0, 0),
-    Fault(1, 2, 0, 0),
-    Hello(70000),
-    WriteFactoryCalibration(bytes(52)),
-    FactoryCalibration(True, 5, bytes(53)),
-    FactoryCalibration(False, 0, b"\x01" + bytes(52)),  # "none kept" with bytes in the record
-    FactoryCalibration(True, 0, bytes(54)),
-])
+@pytest.mark.parametrize(
+    "message",
+    [
+        Command((10001, 0)),
+        Command((0, -10001)),
+        Command((0, 0), flags=2),
+        Configure(0, 3, 100, 1000, (ChannelLimits(800, 100, 3995, 901),) * 2),
+        Configure(100, 4, 100, 1000, (ChannelLimits(800, 100, 3995, 901),) * 2),
+        Configure(100, 3, 101, 1000, (ChannelLimits(800, 100, 3995, 901),) * 2),
+        Configure(100, 3, 100, 499, (ChannelLimits(800, 100, 3995, 901),) * 2),
+        Configure(100, 3, 100, 1000, (ChannelLimits(800, 3995, 3995, 901),) * 2),
+        Configure(100, 3, 100, 1000, (ChannelLimits(0, 100, 3995, 901),) * 2),
+        HelloReply(1, 0, 0, ""),
+        HelloReply(1, 0, 0, "seventeen chars!!"),
+        HelloReply(1, 0, 0, "tab\there"),
+        Telemetry(0, 0, (4096, 0), (0, 0), (0, 0), (0, 0, 0), 0, (0, 0), 0),
+        Telemetry(0, 0, (0, 0), (0, 0), (0, 0), (0, 0, 0), 1 << 13, (0, 0), 0),
+        Fault(10, 0, 0, 0),
+        Fault(1, 2, 0, 0),
+        Hello(70000),
+        WriteFactoryCalibration(bytes(52)),
+        FactoryCalibration(True, 5, bytes(53)),
+        FactoryCalibration(False, 0, b"\x01" + bytes(52)),  # "none kept" with bytes in the record
+        FactoryCalibration(True, 0, bytes(54)),
+    ],
+)
 def test_the_encoder_refuses_messages_out_of_range(message):
     with pytest.raises(InvalidMessage):
         encode_frame(message, 1)
@@ -143,29 +193,38 @@ def _decoder_after(at, *pieces):
 def test_each_malformed_frame_is_dropped_and_counted_by_reason():
     decoder, frames = _decoder_after(
         "device",
-        b"\0",                                                     # empty
-        b"\x05\x11\0",                                             # cobs
-        seal(b"\x03\x01"),                                         # short (4 bytes decoded)
-        encode_frame(Heartbeat(), 1)[:-2] + b"\x42\0",             # crc
-        seal(b"\x42\x01\x00"),                                     # type: unknown
-        seal(b"\x83\x01\x00" + bytes(32)),                         # type: the device never receives telemetry
-        seal(b"\x04\x01\x00\x99"),                                 # length
+        b"\0",  # empty
+        b"\x05\x11\0",  # cobs
+        seal(b"\x03\x01"),  # short (4 bytes decoded)
+        encode_frame(Heartbeat(), 1)[:-2] + b"\x42\0",  # crc
+        seal(b"\x42\x01\x00"),  # type: unknown
+        seal(b"\x83\x01\x00" + bytes(32)),  # type: the device never receives telemetry
+        seal(b"\x04\x01\x00\x99"),  # length
         seal(b"\x03\x01\x00" + struct.pack("<hhB", 10001, 0, 0)),  # invalid
-        b"\x55" * 1000 + b"\0",                                    # oversize
+        b"\x55" * 1000 + b"\0",  # oversize
     )
     assert frames == []
-    assert decoder.rejected == {"empty": 1, "oversize": 1, "cobs": 1, "short": 1, "crc": 1, "type": 2, "length": 1,
-                                "invalid": 1, "stale": 0}
+    assert decoder.rejected == {
+        "empty": 1,
+        "oversize": 1,
+        "cobs": 1,
+        "short": 1,
+        "crc": 1,
+        "type": 2,
+        "length": 1,
+        "invalid": 1,
+        "stale": 0,
+    }
 
 
 def test_old_numbers_are_stale_gaps_are_lost_and_hello_restarts():
     decoder, frames = _decoder_after(
         "device",
         encode_frame(Heartbeat(), 10),
-        encode_frame(Command((5, 5)), 10),   # the same number: stale, not acted on
-        encode_frame(Command((6, 6)), 9),    # older: stale
-        encode_frame(Command((7, 7)), 13),   # 11 and 12 lost
-        encode_frame(Hello(), 2),            # a new session restarts the sequence
+        encode_frame(Command((5, 5)), 10),  # the same number: stale, not acted on
+        encode_frame(Command((6, 6)), 9),  # older: stale
+        encode_frame(Command((7, 7)), 13),  # 11 and 12 lost
+        encode_frame(Hello(), 2),  # a new session restarts the sequence
         encode_frame(Command((8, 8)), 3),
         encode_frame(Command((9, 9)), 0x8003),  # half the sequence space ahead counts as behind
     )

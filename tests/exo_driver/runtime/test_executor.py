@@ -1,18 +1,19 @@
 """The executor: sessions on the simulated finger, on a synthetic clock."""
 
 import dataclasses
+import itertools
 import math
 import random
 
 import pytest
 
+from exo_driver.model.kinematics import DeviceModel
 from exo_driver.runtime.clock import SyntheticClock
 from exo_driver.runtime.executor import SessionRefused
-from exo_driver.sim.simulated_finger import PATIENTS, SimulatedFinger
-from exo_driver.model.kinematics import DeviceModel
-from exo_driver.sim.faults import Fault
 from exo_driver.runtime.rig_interface import RELEASED_PISTON_M
 from exo_driver.runtime.session_builder import build_executor
+from exo_driver.sim.faults import Fault
+from exo_driver.sim.simulated_finger import PATIENTS, SimulatedFinger
 from protocols import resolve_protocol, validate_protocol
 from protocols.records import SafetyAction, SessionStatus
 from tests.sinks import KeepSink
@@ -46,7 +47,7 @@ def test_every_tick_is_recorded_on_the_10_ms_grid():
     outcome = executor.run()
     times = [s.t_s for s in keep.samples]
     assert len(times) == outcome.ticks
-    assert all(abs(b - a - 0.01) < 1e-9 for a, b in zip(times, times[1:]))
+    assert all(abs(b - a - 0.01) < 1e-9 for a, b in itertools.pairwise(times))
 
 
 class StallingClock(SyntheticClock):
@@ -66,17 +67,19 @@ class StallingClock(SyntheticClock):
 def test_a_stalled_loop_skips_the_ticks_it_missed_and_the_supervisor_records_it():
     clock = StallingClock(stall_at_s=3.0, stall_s=0.045)
     keep = KeepSink()
-    executor = build_executor(short_standard(), SimulatedFinger(clock, PATIENTS["typical"], seed=2), clock, sinks=[keep])
+    executor = build_executor(
+        short_standard(), SimulatedFinger(clock, PATIENTS["typical"], seed=2), clock, sinks=[keep]
+    )
     outcome = executor.run()
     assert outcome.status is SessionStatus.COMPLETED
     late = [e for e in outcome.events if e.reason == "deadline_overrun"]
     assert len(late) == 1 and late[0].action is SafetyAction.WARN and late[0].values["late_ms"] == pytest.approx(45)
     times = [s.t_s for s in keep.samples]
-    gap = next(i for i, (a, b) in enumerate(zip(times, times[1:])) if b - a > 0.015)
+    gap = next(i for i, (a, b) in enumerate(itertools.pairwise(times)) if b - a > 0.015)
     assert times[gap] == pytest.approx(2.99) and times[gap + 1] == pytest.approx(3.04)  # 4 ticks skipped, none bunched
-    assert all(abs(b - a - 0.01) < 1e-9 for a, b in zip(times[gap + 1:], times[gap + 2:]))
+    assert all(abs(b - a - 0.01) < 1e-9 for a, b in itertools.pairwise(times[gap + 1 :]))
     before, after = keep.samples[gap], keep.samples[gap + 1]
-    step = max(abs(a - b) for a, b in zip(before.target_deg, after.target_deg))
+    step = max(abs(a - b) for a, b in zip(before.target_deg, after.target_deg, strict=True))
     assert step < 0.5  # the plan resumes where it stood: no setpoint jump across the stall
 
 
@@ -107,7 +110,9 @@ def test_a_stop_for_another_reason_is_recorded_over_a_latched_stop_and_ends_the_
     executor.on_tick = on_tick
     outcome = executor.run()
     assert [(e.reason, round(e.t_s, 2)) for e in outcome.events if e.action is SafetyAction.HOLD] == [
-        ("user_stop", 5.01), ("terminal_lost", 6.01)]
+        ("user_stop", 5.01),
+        ("terminal_lost", 6.01),
+    ]
     assert outcome.status is SessionStatus.STOPPED and outcome.trip_reason == "user_stop"
     assert rig.released()
 
@@ -126,8 +131,7 @@ def test_pause_freezes_the_trajectory_and_resume_continues():
 
 
 def test_acknowledging_a_trip_returns_to_rest_and_redoes_the_repetition():
-    executor, rig, keep = session(end_on_trip=False)
-    state = {}
+    executor, _rig, keep = session(end_on_trip=False)
 
     def on_tick(tick):
         if tick == 800:
@@ -147,7 +151,9 @@ def test_a_redone_repetition_keeps_one_result_per_pose_the_redone_one():
     """Acknowledging a trip redoes the repetition from its start: its poses already done are done
     again, and the record keeps one result per repetition and pose (the database refuses two)."""
     executor, _, _ = session(end_on_trip=False)
-    executor.on_tick = lambda tick: executor.stop() if tick == 2500 else (executor.acknowledge() if tick == 2600 else None)
+    executor.on_tick = lambda tick: (
+        executor.stop() if tick == 2500 else (executor.acknowledge() if tick == 2600 else None)
+    )
     outcome = executor.run()
     keys = [(r.repetition, r.step) for r in outcome.step_results]
     assert outcome.status is SessionStatus.COMPLETED
@@ -160,15 +166,13 @@ def test_a_plan_past_a_limit_never_starts():
     protocol = short_standard()
     data = protocol.model_dump(mode="json")
     data["range_limits"]["mcp"]["max_deg"] = 86  # tabletop's 85° sits inside the guard
-    with pytest.raises(SessionRefused, match="mcp would reach 85.0"):
+    with pytest.raises(SessionRefused, match=r"mcp would reach 85\.0"):
         session(validate_protocol(data, "test"))
 
 
 def test_a_finger_outside_its_limits_at_the_start_does_not_move():
     contracted = dataclasses.replace(PATIENTS["contracture"])  # PIP rests at 10°
-    data = short_standard().model_dump(mode="json")
-    executor, rig, keep = session(patient=contracted)
-    executor.supervisor.flexion_trip_deg  # the limits are the protocol's; 10° PIP is inside them
+    executor, rig, _keep = session(patient=contracted)  # the limits are the protocol's; 10° PIP is inside them
     outcome = executor.run()
     assert outcome.trip_reason != "start_refused"
     executor, rig, _ = session(patient=contracted)
@@ -181,10 +185,10 @@ def test_a_finger_outside_its_limits_at_the_start_does_not_move():
 def test_the_soft_stop_keeps_a_high_running_dip_out_of_a_trip():
     """A finger whose PIP stops early sends the distal excursion into the DIP."""
     typical = PATIENTS["typical"]
-    early_pip = dataclasses.replace(typical, joints=(typical.joints[0],
-                                                     dataclasses.replace(typical.joints[1], max_deg=84.0),
-                                                     typical.joints[2]))
-    executor, rig, keep = session(patient=early_pip)
+    early_pip = dataclasses.replace(
+        typical, joints=(typical.joints[0], dataclasses.replace(typical.joints[1], max_deg=84.0), typical.joints[2])
+    )
+    executor, _rig, keep = session(patient=early_pip)
     outcome = executor.run()
     assert outcome.status is SessionStatus.COMPLETED, outcome.events
     assert not any(e.reason == "hard_limit" for e in outcome.events)
@@ -192,7 +196,7 @@ def test_the_soft_stop_keeps_a_high_running_dip_out_of_a_trip():
 
 
 def test_a_lost_reading_holds_one_tick_then_turns_the_motors_off_and_releases():
-    executor, rig, keep = session(faults=(Fault("stall", 3.0),))
+    executor, _rig, keep = session(faults=(Fault("stall", 3.0),))
     outcome = executor.run()
     assert outcome.trip_reason == "stale_sensor"
     first = next(k for k, s in enumerate(keep.samples) if math.isnan(s.measured_deg[0]))
@@ -223,8 +227,11 @@ def true_flexion_speeds(samples, window=5):
     geometry = DeviceModel().geometry
     samples = [s for s in samples if s.true_deg is not None]  # a lost reading has no truth with it
     angles = [geometry.equivalent_deg(s.true_deg) for s in samples]
-    return [(angles[k][ch] - angles[k - window][ch]) / (samples[k].t_s - samples[k - window].t_s)
-            for k in range(window, len(samples)) for ch in range(2)]
+    return [
+        (angles[k][ch] - angles[k - window][ch]) / (samples[k].t_s - samples[k - window].t_s)
+        for k in range(window, len(samples))
+        for ch in range(2)
+    ]
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -234,8 +241,14 @@ def test_a_lost_reading_now_and_then_does_not_jerk_the_finger(seed):
     clock = SyntheticClock()
     finger = SimulatedFinger(clock, PATIENTS["typical"], seed=seed)
     keep = KeepSink()
-    protocol = short_standard(steps=[{"pose": "tabletop", "hold_s": 3.0}, {"pose": "straight-fist", "hold_s": 3.0},
-                                     {"pose": "straight-hand", "hold_s": 2.0}], rest_s=0)
+    protocol = short_standard(
+        steps=[
+            {"pose": "tabletop", "hold_s": 3.0},
+            {"pose": "straight-fist", "hold_s": 3.0},
+            {"pose": "straight-hand", "hold_s": 2.0},
+        ],
+        rest_s=0,
+    )
     outcome = build_executor(protocol, DroppingReadings(finger, 0.05, seed), clock, sinks=[keep]).run()
     assert outcome.status is SessionStatus.COMPLETED, outcome.events
     assert sum(math.isnan(s.measured_deg[0]) for s in keep.samples) > 0.03 * len(keep.samples)

@@ -7,9 +7,9 @@ import threading
 
 import pytest
 
+from exo_driver.real_rig.serial_link import SerialLink
 from exo_driver.runtime import realtime
 from exo_driver.runtime.realtime import LOOP_PRIORITY, is_realtime, request_realtime
-from exo_driver.real_rig.serial_link import SerialLink
 from tests.emulated_rigs import in_a_thread, realtime_allowed
 
 pytestmark = pytest.mark.wall_clock  # threads at real-time priority
@@ -19,8 +19,12 @@ def test_the_block_runs_real_time_where_granted_and_the_thread_is_put_back():
     def probe():
         with realtime.realtime(LOOP_PRIORITY) as refused:
             inside = is_realtime(), os.sched_getparam(0).sched_priority
-            child = subprocess.run([sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"],
-                                   capture_output=True, text=True, check=True).stdout.strip()
+            child = subprocess.run(
+                [sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"],
+                capture_output=True,
+                text=True,
+                check=True,
+            ).stdout.strip()
         return refused, inside, child, is_realtime()
 
     refused, (inside, priority), child, after = in_a_thread(probe)

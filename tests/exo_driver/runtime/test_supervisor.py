@@ -8,8 +8,9 @@ from exo_driver.runtime.rig_interface import MOTORS_OFF, RELEASE, RigCommand, Ri
 from exo_driver.runtime.supervisor import SafetyLimits, Supervisor, SupervisorConfig
 from protocols.records import SafetyAction
 
-LIMITS = SafetyLimits(min_deg=(0.0, 0.0, 0.0), max_deg=(90.0, 100.0, 80.0), overshoot_tolerance_deg=5.0,
-                      max_joint_speed_deg_s=30.0)
+LIMITS = SafetyLimits(
+    min_deg=(0.0, 0.0, 0.0), max_deg=(90.0, 100.0, 80.0), overshoot_tolerance_deg=5.0, max_joint_speed_deg_s=30.0
+)
 HOLD_POSE = (40.0, 40.0, 10.0)
 
 
@@ -132,8 +133,13 @@ def test_a_frozen_sensor_while_the_pump_moves_is_caught(sup):
     for k in range(config.frozen_ticks + 2):
         moving = (piston[0], piston[1] + 0.0001 * k)  # distal plunger moves 0.1 mm a tick
         # Keep the model residual quiet by letting the DIP follow; the PIP reading is frozen.
-        sup.check(0.01 * (k + 1), RigReading(0.0, (40.0, 40.0, 10.0 + 0.2 * k), tuple(moving), (50e3, 50e3)),
-                  HOLD_POSE, HOLD_POSE, (1, 1))
+        sup.check(
+            0.01 * (k + 1),
+            RigReading(0.0, (40.0, 40.0, 10.0 + 0.2 * k), tuple(moving), (50e3, 50e3)),
+            HOLD_POSE,
+            HOLD_POSE,
+            (1, 1),
+        )
     assert any(e.reason == "frozen_sensor" and e.joint == "pip" for e in sup.drain_events())
 
 

@@ -2,10 +2,10 @@
 
 import pytest
 
-from exo_driver.sim.fault_campaign import campaign_passed, plan_cases, run_case, summarise
-from exo_driver.sim.faults import FAULT_KINDS, SENSOR_FAULTS
 from exo_driver.runtime.session_builder import build_executor, safety_limits
 from exo_driver.runtime.supervisor import Supervisor
+from exo_driver.sim.fault_campaign import campaign_passed, plan_cases, run_case, summarise
+from exo_driver.sim.faults import FAULT_KINDS, SENSOR_FAULTS
 from protocols import resolve_protocol, validate_protocol
 
 

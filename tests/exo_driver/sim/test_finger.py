@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
+from exo_driver.model.kinematics import DeviceModel, FingerGeometry
 from exo_driver.runtime.clock import SyntheticClock
+from exo_driver.runtime.rig_interface import RELEASE, RigCommand
 from exo_driver.sim.faults import Fault, FaultSpecError, parse_fault
 from exo_driver.sim.simulated_finger import PATIENTS, SimulatedFinger
-from exo_driver.model.kinematics import DeviceModel, FingerGeometry
-from exo_driver.runtime.rig_interface import RELEASE, RigCommand
 
 
 def finger(patient="typical", faults=(), seed=3, **kw):
@@ -21,7 +21,7 @@ def finger(patient="typical", faults=(), seed=3, **kw):
 
 def drive(clock, rig, duty, seconds):
     readings = []
-    for _ in range(int(round(seconds / 0.01))):
+    for _ in range(round(seconds / 0.01)):
         clock.advance(0.01)
         readings.append(rig.read())
         rig.write(RigCommand(duty=duty))
@@ -97,7 +97,7 @@ def test_release_is_slow_enough_for_a_finger():
         rig.read()
         rig.write(RELEASE)
         now = rig.true_joint_deg
-        fastest = max(fastest, max(abs(a - b) for a, b in zip(now, previous)) / 0.01)
+        fastest = max(fastest, max(abs(a - b) for a, b in zip(now, previous, strict=True)) / 0.01)
         previous = now
     assert fastest < 100.0
 
@@ -133,7 +133,8 @@ def test_spasticity_resists_fast_flexion_more_than_slow():
         return max(r.pressure_pa[0] for r in drive(clock, rig, (duty, 0.0), 0.8))
 
     assert peak_pressure("spastic", 0.4) - peak_pressure("typical", 0.4) > 2 * (
-        peak_pressure("spastic", 0.05) - peak_pressure("typical", 0.05))
+        peak_pressure("spastic", 0.05) - peak_pressure("typical", 0.05)
+    )
 
 
 def test_patients_vary_with_the_seed():
@@ -142,11 +143,19 @@ def test_patients_vary_with_the_seed():
     assert a != b and a == PATIENTS["typical"].varied(np.random.default_rng(1))
 
 
-@pytest.mark.parametrize("kind, check", [
-    ("dropout", lambda before, after: math.isnan(after.joint_deg[1]) and not math.isnan(after.joint_deg[0])),
-    ("stuck", lambda before, after: after.joint_deg[1] == before.joint_deg[1] and after.true_joint_deg[1] > before.true_joint_deg[1] + 5),
-    ("sign-flip", lambda before, after: after.joint_deg[1] < -5.0),
-])
+@pytest.mark.parametrize(
+    "kind, check",
+    [
+        ("dropout", lambda before, after: math.isnan(after.joint_deg[1]) and not math.isnan(after.joint_deg[0])),
+        (
+            "stuck",
+            lambda before, after: (
+                after.joint_deg[1] == before.joint_deg[1] and after.true_joint_deg[1] > before.true_joint_deg[1] + 5
+            ),
+        ),
+        ("sign-flip", lambda before, after: after.joint_deg[1] < -5.0),
+    ],
+)
 def test_sensor_faults_corrupt_the_distal_readings(kind, check):
     clock, rig = finger(faults=[Fault(kind, 0.5, "distal")])
     readings = drive(clock, rig, (0.0, 0.3), 1.2)

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from exo_driver.runtime.clock import SyntheticClock
-from exo_driver.testbed.experiments import excess_reversals
-from exo_driver.sim.simulated_finger import SimulatedFinger
 from exo_driver.model.kinematics import FingerGeometry
+from exo_driver.runtime.clock import SyntheticClock
 from exo_driver.runtime.session_builder import build_executor
+from exo_driver.sim.simulated_finger import SimulatedFinger
+from exo_driver.testbed.experiments import excess_reversals
 from protocols import resolve_protocol
 from protocols.records import SessionStatus
 from tests.sinks import KeepSink

@@ -26,8 +26,11 @@ def assert_same_result(batch, scalar):
             if s_series is not None:
                 assert b_series.shape == s_series.shape
                 assert np.max(np.abs(b_series - s_series)) <= TOLERANCE, name
-    for b_metrics, s_metrics in [(batch.metrics, scalar.metrics), (batch.metrics_std, scalar.metrics_std),
-                                 *zip(batch.trial_metrics, scalar.trial_metrics, strict=True)]:
+    for b_metrics, s_metrics in [
+        (batch.metrics, scalar.metrics),
+        (batch.metrics_std, scalar.metrics_std),
+        *zip(batch.trial_metrics, scalar.trial_metrics, strict=True),
+    ]:
         assert b_metrics.keys() == s_metrics.keys()
         for name, value in s_metrics.items():
             if value is None:
@@ -60,7 +63,9 @@ def batch_results():
     return dict(zip(CONFIGS, run_experiments_batch(CONFIGS), strict=True))
 
 
-@pytest.mark.parametrize("config", CONFIGS, ids=lambda c: f"{c.controller}-{c.signal}-{c.trials}-{'friction' if c.friction else 'smooth'}")
+@pytest.mark.parametrize(
+    "config", CONFIGS, ids=lambda c: f"{c.controller}-{c.signal}-{c.trials}-{'friction' if c.friction else 'smooth'}"
+)
 def test_each_of_the_nine_experiments_matches_the_scalar_path(batch_results, config):
     assert_same_result(batch_results[config], run_experiment(config))
 
@@ -68,8 +73,15 @@ def test_each_of_the_nine_experiments_matches_the_scalar_path(batch_results, con
 def grid_sample():
     """Every plant of the robustness grid, each with another controller and signal."""
     return [
-        ExperimentConfig(controller=NINE[k % 9][0], signal=NINE[k % 9][1], trials=2, seed=k, friction=p.friction,
-                         hanging_load_n=p.hanging_load_n, plant_gain_scale=p.plant_gain_scale)
+        ExperimentConfig(
+            controller=NINE[k % 9][0],
+            signal=NINE[k % 9][1],
+            trials=2,
+            seed=k,
+            friction=p.friction,
+            hanging_load_n=p.hanging_load_n,
+            plant_gain_scale=p.plant_gain_scale,
+        )
         for k, p in enumerate(conditions())
     ]
 
@@ -84,15 +96,19 @@ def test_the_robustness_grids_plants_match_the_scalar_path():
 
 
 def test_one_experiment_alone_matches_too():
-    config = ExperimentConfig(controller="hybrid", signal="ramp", trials=4, seed=3, friction=True,
-                              hanging_load_n=5.26, duration_s=6.0)
+    config = ExperimentConfig(
+        controller="hybrid", signal="ramp", trials=4, seed=3, friction=True, hanging_load_n=5.26, duration_s=6.0
+    )
     assert_same_result(run_experiment_batch(config), run_experiment(config))
 
 
-@pytest.mark.parametrize(("field", "value", "message"), [
-    ("trials", 0, "trials must be at least 1, got 0"),
-    ("controller", "pid", "unknown controller 'pid': choose one of pi, mrac, hybrid"),
-])
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("trials", 0, "trials must be at least 1, got 0"),
+        ("controller", "pid", "unknown controller 'pid': choose one of pi, mrac, hybrid"),
+    ],
+)
 def test_a_bad_config_is_refused_with_the_scalar_paths_message(field, value, message):
     config = ExperimentConfig(**{field: value})
     with pytest.raises(ValueError, match=message):

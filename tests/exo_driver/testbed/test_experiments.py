@@ -8,9 +8,9 @@ from exo_driver.testbed.experiments import (
     ExperimentConfig,
     LinearTestBed,
     desired_strain,
+    plant_options,
     run_experiment,
     run_trial,
-    plant_options,
     tracking_metrics,
 )
 
@@ -54,7 +54,9 @@ def test_mrac_with_experimental_gains_overshoots_at_the_start_like_figure_27(rep
     late = trial.t > 5.0
     assert np.max(np.abs(trial.strain[late] - trial.reference[late])) < 0.01  # then it tracks
     gentle = run_experiment(ExperimentConfig(controller="mrac", signal="step", mrac_initial_gains="simulation"))
-    assert gentle.metrics["max_overshoot_vs_reference"] < report_runs["mrac", "step"].metrics["max_overshoot_vs_reference"]
+    assert (
+        gentle.metrics["max_overshoot_vs_reference"] < report_runs["mrac", "step"].metrics["max_overshoot_vs_reference"]
+    )
 
 
 def test_mrac_error_against_desired_is_reported_too(report_runs):
@@ -99,7 +101,9 @@ def test_metrics_definitions_on_a_synthetic_trial():
     desired = desired_strain("ramp", t)
     lagged = desired_strain("ramp", t - 0.8)
     lagged = np.clip(lagged, 0, None)
-    assert tracking_metrics(Trial("ramp", t, desired, lagged, np.zeros_like(t)))["lag_s"] == pytest.approx(0.8, abs=0.02)
+    assert tracking_metrics(Trial("ramp", t, desired, lagged, np.zeros_like(t)))["lag_s"] == pytest.approx(
+        0.8, abs=0.02
+    )
     m = tracking_metrics(Trial("ramp", t, desired, lagged + 0.001, np.zeros_like(t)))
     assert m["max_overshoot"] == pytest.approx(0.001)
     assert m["final_value"] == pytest.approx(0.201)

@@ -19,8 +19,14 @@ GRID = [c for c in conditions() if c not in BASE]
 
 
 def keyed(results):
-    return {(Condition(r.config.friction, r.config.hanging_load_n, r.config.plant_gain_scale), r.config.signal,
-             r.config.controller): r for r in results}
+    return {
+        (
+            Condition(r.config.friction, r.config.hanging_load_n, r.config.plant_gain_scale),
+            r.config.signal,
+            r.config.controller,
+        ): r
+        for r in results
+    }
 
 
 @pytest.fixture(scope="module")
