@@ -176,6 +176,12 @@ def _sim(commands: argparse._SubParsersAction) -> None:
         metavar="DIR",
         help="with --all: the folder for the nine plots (default ./plots)",
     )
+    p.add_argument(
+        "--workers",
+        type=whole_number(1, 256),
+        default=None,
+        help="with --all: processes to run the experiments in (default: one per core it may use)",
+    )
     p.set_defaults(handler="app.commands.sim:run")
 
 
@@ -206,7 +212,7 @@ def _compare(commands: argparse._SubParsersAction) -> None:
         "--workers",
         type=whole_number(1, 256),
         default=None,
-        help="processes to run experiments in (default: one per core)",
+        help="processes to run experiments in (default: one per core it may use)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(handler="app.commands.compare:run")

@@ -66,6 +66,16 @@ class OutputError(OSError):
         named = f"argument {self.option}: " if self.option else ""
         return f"{named}cannot write {self.filename}: {self.strerror}"
 
+    def __reduce__(self) -> tuple[object, ...]:
+        """Pickled whole, so an output that failed in a worker process is told as it would be here."""
+        return _rebuilt, (self.filename, self.strerror, self.bad_input, self.errno, self.option)
+
+
+def _rebuilt(path: str, reason: str, bad_input: bool, code: int | None, option: str | None) -> OutputError:
+    error = OutputError(path, reason, bad_input=bad_input, code=code)
+    error.option = option
+    return error
+
 
 def check_output(path: Path | str, *, protected: Protected | None = None, may_replace_database: bool = False) -> None:
     """Refuse, before any work, a path that write_atomically would refuse (OutputError, bad_input)."""

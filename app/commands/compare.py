@@ -1,4 +1,4 @@
-"""`exo-session compare`: PI, MRAC and hybrid over issue 7's robustness grid, one table."""
+"""`exo-session compare`: PI, MRAC and hybrid over the robustness grid, one table."""
 
 from __future__ import annotations
 
@@ -9,14 +9,15 @@ import sys
 from app import exit_codes
 from app.progress import progress_bar
 from exo_driver.testbed.experiments import CONTROLLERS, SIGNALS, ExperimentResult
-from exo_driver.testbed.robustness import conditions, grid_configs, run_all, verdict
+from exo_driver.testbed.robustness import conditions, grid_configs, run_all, usable_cores, verdict
 
 
 def run(args: argparse.Namespace) -> int:
     signals = tuple(s for s in SIGNALS if s in args.signals) if args.signals else SIGNALS
     configs = grid_configs(args.trials, args.seed, signals=signals)
     with progress_bar(unit=f"experiments of {args.trials} trials") as show:
-        results = run_all(configs, args.workers, lambda done: show(done, len(configs)))
+        show(0, len(configs))  # at once: the first batch of experiments takes a while
+        results = run_all(configs, args.workers or usable_cores(), lambda done: show(done, len(configs)))
     rows = comparison_rows(results, signals)
     if args.json:
         json.dump({"trials": args.trials, "seed": args.seed, "rows": rows}, sys.stdout, allow_nan=False)

@@ -6,6 +6,8 @@ import argparse
 import csv
 import json
 import sys
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from dataclasses import asdict
 from pathlib import Path
 
@@ -13,6 +15,7 @@ from app import exit_codes
 from app.arguments import UsageError
 from app.output import check_output_path, write_text_output
 from exo_driver.controllers import HybridGains
+from exo_driver.testbed.batch import run_experiment_batch
 from exo_driver.testbed.experiments import (
     CONTROLLERS,
     REPORT_TABLE_3,
@@ -20,9 +23,9 @@ from exo_driver.testbed.experiments import (
     ExperimentConfig,
     ExperimentResult,
     plant_options,
-    run_experiment,
 )
 from exo_driver.testbed.linear_test_bed import LinearTestBed
+from exo_driver.testbed.robustness import run_all, usable_cores
 
 
 def run(args: argparse.Namespace) -> int:
@@ -35,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     if args.all:
         return _run_all(args, configs)
     _check_outputs(args)
-    result = run_experiment(configs[0])
+    result = run_experiment_batch(configs[0])
     if args.plot:
         from app.report_figures import plot_experiment
 
@@ -89,14 +92,14 @@ def _check_amplitude(config: ExperimentConfig, amplitude: float) -> None:
 
 
 def _run_all(args: argparse.Namespace, configs: list[ExperimentConfig]) -> int:
-    from app.report_figures import plot_experiment
-
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    results = []
-    for config in configs:
-        result = run_experiment(config)
-        results.append(result)
-        plot_experiment(result, args.out_dir / f"{config.controller}-{config.signal}.png", "--out-dir")
+    paths = [args.out_dir / f"{c.controller}-{c.signal}.png" for c in configs]
+    for path in paths:  # refused now rather than after the trials
+        check_output_path(path, "--out-dir")
+    workers = args.workers or usable_cores()
+    with ProcessPoolExecutor(workers) if workers > 1 else nullcontext() as pool:  # one pool: trials, then plots
+        results = run_all(configs, workers, pool=pool)
+        list(pool.map(_plot, results, paths) if pool is not None else map(_plot, results, paths))
     if args.json:
         json.dump(
             {"experiments": [experiment_json(r, with_series=False) for r in results]}, sys.stdout, allow_nan=False
@@ -108,6 +111,12 @@ def _run_all(args: argparse.Namespace, configs: list[ExperimentConfig]) -> int:
             f"\nplots: {', '.join(str(args.out_dir / f'{r.config.controller}-{r.config.signal}.png') for r in results)}"
         )
     return exit_codes.OK
+
+
+def _plot(result: ExperimentResult, path: Path) -> None:
+    from app.report_figures import plot_experiment
+
+    plot_experiment(result, path, "--out-dir")
 
 
 def experiment_json(result: ExperimentResult, with_series: bool) -> dict:

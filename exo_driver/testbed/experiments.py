@@ -289,8 +289,16 @@ def lag_seconds(desired: np.ndarray, response: np.ndarray, dt: float) -> float:
     best three shifts, so the answer is not quantised to the 10 ms grid.
     """
     n = len(desired)
-    shifts = np.arange(0, min(int(MAX_LAG_S / dt), n // 2) + 1)
-    cost = np.array([np.mean((response[s:] - desired[: n - s]) ** 2) for s in shifts])
+    last = min(int(MAX_LAG_S / dt), n // 2)
+    shifts = np.arange(0, last + 1)
+    # mean((response[s:] - desired[:n-s])**2) for every shift at once: the squares as running
+    # sums, the cross term as one correlation by FFT (exact to about 1e-12 of the direct sums).
+    size = 1 << (2 * n - 1).bit_length()
+    spectrum = np.fft.rfft(response, size) * np.conj(np.fft.rfft(desired, size))
+    cross = np.fft.irfft(spectrum, size)[: last + 1]
+    response_squares = np.cumsum((response**2)[::-1])[::-1][shifts]
+    desired_squares = np.cumsum(desired**2)[n - 1 - shifts]
+    cost = (response_squares - 2 * cross + desired_squares) / (n - shifts)
     k = int(np.argmin(cost))
     offset = 0.0
     if 0 < k < len(cost) - 1:

@@ -1,16 +1,22 @@
-"""Issue 7's robustness grid: each controller on each signal under the report's hanging loads
-and a ±30 % error in the plant's gain, with and without friction, judged by one verdict.
+"""The controllers' robustness grid: each controller on each signal under the report's hanging
+loads and a ±30 % error in the plant's gain, with and without friction, judged by one verdict.
 
-The experiments are independent, so they run in a process pool: the grid is thousands of
-trials and the machines this runs on have more than one core.
+The grid is thousands of trials. They run as numpy batches (exo_driver.testbed.batch, the same
+numbers as the scalar path), and a command may spread the batches over a pool of processes,
+one per core it may use.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor
+import math
+import os
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from contextlib import nullcontext
 from dataclasses import dataclass, replace
 
+from exo_driver.testbed.batch import run_experiments_batch
 from exo_driver.testbed.experiments import (
     CONTROLLERS,
     OSCILLATION_REVERSALS,
@@ -18,7 +24,6 @@ from exo_driver.testbed.experiments import (
     SIGNALS,
     ExperimentConfig,
     ExperimentResult,
-    run_experiment,
 )
 
 #: Section 3.3.1: the hanging loads of the quasi-static tests, "similar to the range of loads
@@ -76,26 +81,67 @@ def grid_configs(
     ]
 
 
+#: The most trials stepped in one batch: enough that numpy's cost per operation is shared by
+#: many, few enough that a batch's series stay under a hundred MB or so.
+BATCH_TRIALS = 400
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity, not the machine's count)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def run_all(
-    configs: list[ExperimentConfig], workers: int | None = None, on_result: Callable[[int], None] | None = None
+    configs: Sequence[ExperimentConfig],
+    workers: int = 1,
+    on_result: Callable[[int], None] | None = None,
+    pool: Executor | None = None,
 ) -> list[ExperimentResult]:
-    """Run every experiment, in a pool of `workers` processes (None: one per core; 1: here).
+    """Every experiment, in the order of `configs`, as numpy batches: here with `workers` 1, else
+    over a pool of that many processes (`pool`, when the command has one for other work too; a
+    test keeps to its own process).
 
-    `on_result(n)` is called as the n-th result (in the order of `configs`) is in, for progress.
+    `on_result(n)` is called as results come in, n of them so far, for progress.
     """
-    if workers == 1 or len(configs) == 1:
-        return _collect(map(run_experiment, configs), on_result)
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        return _collect(pool.map(run_experiment, configs), on_result)
+    batches = _batches(configs, workers)
+    results: dict[int, ExperimentResult] = {}
 
-
-def _collect(done: Iterable[ExperimentResult], on_result: Callable[[int], None] | None) -> list[ExperimentResult]:
-    results = []
-    for result in done:
-        results.append(result)
+    def collect(indices: list[int], done: list[ExperimentResult]) -> None:
+        results.update(zip(indices, done, strict=True))
         if on_result is not None:
             on_result(len(results))
-    return results
+
+    if workers == 1 or len(batches) == 1:
+        for indices in batches:
+            collect(indices, run_experiments_batch([configs[i] for i in indices]))
+    else:
+        with nullcontext(pool) if pool is not None else ProcessPoolExecutor(max_workers=workers) as running:
+            futures = {running.submit(run_experiments_batch, [configs[i] for i in b]): b for b in batches}
+            for future in as_completed(futures):
+                collect(futures[future], future.result())
+    return [results[i] for i in range(len(configs))]
+
+
+def _batches(configs: Sequence[ExperimentConfig], workers: int) -> list[list[int]]:
+    """The indices of `configs` in batches: one trial length each (a short trial in a batch of
+    long ones would run on for nothing), at most BATCH_TRIALS trials where experiments can be
+    split, and enough batches to keep `workers` processes busy, in proportion to their ticks."""
+    by_length: dict[float, list[int]] = defaultdict(list)
+    for index, config in enumerate(configs):
+        by_length[config.duration].append(index)
+
+    def cost(indices: list[int]) -> float:
+        return sum(configs[i].trials * configs[i].duration for i in indices)
+
+    total = sum(cost(indices) for indices in by_length.values()) or 1.0
+    batches = []
+    for indices in by_length.values():
+        trials = sum(configs[i].trials for i in indices)
+        count = max(math.ceil(trials / BATCH_TRIALS), math.ceil(workers * cost(indices) / total))
+        count = min(count, len(indices))
+        size = math.ceil(len(indices) / count)
+        batches += [indices[i : i + size] for i in range(0, len(indices), size)]
+    return batches
 
 
 def verdict(result: ExperimentResult) -> list[str]:

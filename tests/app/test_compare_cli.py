@@ -52,7 +52,7 @@ def test_the_table_names_the_limits_and_sums_up_after_counting_the_experiments(c
     assert out.splitlines()[0].split()[:3] == ["condition", "signal", "PI"]
     assert "2 % of the peak" in out and "hybrid passes 12 of 12" in out
     seen = lines_seen(terminal.getvalue())
-    assert re.fullmatch(r"\S{30}  1/36 experiments of 2 trials", seen[0]), seen
+    assert re.fullmatch(r"\S{30}  0/36 experiments of 2 trials", seen[0]), seen  # at once, then per batch
     assert re.fullmatch(r"\S{30} 36/36 experiments of 2 trials", seen[-1]), seen
     assert screen(terminal.getvalue()) == [""]  # the line is emptied for the table
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 import fcntl
 import os
+import pickle
 import sqlite3
 import stat
 
@@ -120,3 +121,12 @@ def test_a_writer_by_path_onto_a_device_writes_into_the_device(null_device):
         staged.write_bytes(b"discarded")
         assert staged.parent != os.path.dirname(null_device)
     assert stat.S_ISCHR(os.stat(null_device).st_mode) and not staged.exists()
+
+
+def test_an_output_error_from_a_worker_process_arrives_whole():
+    """A plot that fails in a command's pool of processes is said as it would be here."""
+    refused = OutputError("/plots/pi-step.png", "No space left on device", bad_input=False, code=28)
+    refused.option = "--out-dir"
+    arrived = pickle.loads(pickle.dumps(refused))
+    assert isinstance(arrived, OutputError) and (arrived.bad_input, arrived.errno) == (False, 28)
+    assert str(arrived) == "argument --out-dir: cannot write /plots/pi-step.png: No space left on device"

@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 
 from exo_driver.testbed.batch import run_experiment_batch, run_experiments_batch
-from exo_driver.testbed.experiments import CONTROLLERS, SIGNALS, ExperimentConfig, run_experiment
+from exo_driver.testbed.experiments import (
+    CONTROLLERS,
+    MAX_LAG_S,
+    SIGNALS,
+    ExperimentConfig,
+    desired_strain,
+    lag_seconds,
+    run_experiment,
+)
 from exo_driver.testbed.robustness import conditions
 
 TOLERANCE = 1e-9
@@ -115,3 +123,25 @@ def test_a_bad_config_is_refused_with_the_scalar_paths_message(field, value, mes
         run_experiment(config)
     with pytest.raises(ValueError, match=message):
         run_experiment_batch(config)
+
+
+def direct_lag_cost(desired, response, shifts):
+    """The least-squares cost of each shift, summed directly (the definition)."""
+    n = len(desired)
+    return np.array([np.mean((response[s:] - desired[: n - s]) ** 2) for s in shifts])
+
+
+@pytest.mark.parametrize("signal", SIGNALS)
+def test_the_lag_found_by_fft_is_the_direct_least_squares_one(signal):
+    t = np.arange(4000) * 0.01
+    rng = np.random.default_rng(3)
+    for delay in rng.uniform(0.0, 2.0, 8):
+        desired = desired_strain(signal, t)
+        response = desired_strain(signal, t - delay) + rng.normal(0.0, 3e-4, t.size)
+        shifts = np.arange(0, int(MAX_LAG_S / 0.01) + 1)
+        cost = direct_lag_cost(desired, response, shifts)
+        k = int(np.argmin(cost))
+        c0, c1, c2 = cost[k - 1 : k + 2]
+        expected = (k + 0.5 * (c0 - c2) / (c0 - 2 * c1 + c2)) * 0.01
+        assert lag_seconds(desired, response, 0.01) == pytest.approx(expected, abs=1e-9)
+        assert abs(expected - delay) < 0.02  # and it finds the delay put in
