@@ -6,8 +6,10 @@ itself: `postgres_server` (session scope) finds the PostgreSQL binaries, install
 `postgresql` when they are missing and we are root, starts a throwaway cluster listening only
 on a unix socket in a temporary folder (as an unprivileged user: initdb refuses root), and
 stops it at the end. If no server can be had, the PostgreSQL tests fail with the reason; they
-never skip. Emulated rigs: one in this process (its finger reachable), one as a real subprocess;
-a test that uses either is marked `wall_clock` (see `make test`).
+never skip. A test's record at the current schema (`engine`) is a copy of a template migrated
+once per session, not a migration of its own; `database_url` stays empty. Emulated rigs: one in
+this process (its finger reachable), one as a real subprocess; a test that uses either is marked
+`wall_clock` (see `make test`).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from exo_driver.emulator.pty_device import serve_emulator
 from exo_driver.real_rig import serial_link
 from exo_driver.runtime.realtime import is_realtime
 from tests.emulated_rigs import EMULATOR_SEED, EXO, InProcessEmulator
+from tests.robustness_grid import robustness_grid  # noqa: F401 (a session fixture shared by tests/exo_driver and tests/app)
 from tests.standin_finger import StandInFinger
 
 PORT = 5432  # only names the socket file: the server listens on no TCP address
@@ -127,16 +130,35 @@ def postgres_server():
         shutil.rmtree(folder, ignore_errors=True)
 
 
-def new_postgres_database(server) -> str:
-    """A fresh, empty database on the test server; returns its SQLAlchemy URL."""
+def new_postgres_database(server, template: str = "template1") -> str:
+    """A new database on the test server, a copy of `template` (by default empty); returns its SQLAlchemy URL."""
     import psycopg
 
     name = f"exo_test_{os.getpid()}_{next(_database_numbers)}"
     with psycopg.connect(
         host=server["socket_dir"], port=server["port"], user=server["user"], dbname="postgres", autocommit=True
     ) as connection:
-        connection.execute(f'CREATE DATABASE "{name}"')
+        connection.execute(f'CREATE DATABASE "{name}" TEMPLATE "{template}"')
     return f"postgresql+psycopg://{server['user']}@/{name}?host={server['socket_dir']}&port={server['port']}"
+
+
+@pytest.fixture(scope="session")
+def migrated_template(tmp_path_factory) -> Path:
+    """A SQLite record at the current schema, migrated once per session (per xdist worker): a
+    test's record is a copy of this file, not a migration of its own. Not swept: the sweep reads
+    the data folder, and a test's own open of its copy sweeps in its private one."""
+    path = tmp_path_factory.mktemp("migrated") / "record.db"
+    open_database(f"sqlite:///{path}", sweep=False).dispose()
+    return path
+
+
+@pytest.fixture(scope="session")
+def migrated_postgres_template(postgres_server) -> str:
+    """The name of a PostgreSQL database at the current schema, migrated once per session, that
+    CREATE DATABASE ... TEMPLATE copies (it must have no connection left open: disposed here)."""
+    engine = open_database(new_postgres_database(postgres_server), sweep=False)
+    engine.dispose()
+    return engine.url.database
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
@@ -147,9 +169,26 @@ def database_url(request, tmp_path) -> str:
     return new_postgres_database(request.getfixturevalue("postgres_server"))
 
 
+def copied_database(request, sqlite_template: str, postgres_template: str) -> str:
+    """The URL of a new database on the backend `request.param` names, a copy of the template that
+    fixture `sqlite_template` (a file) or `postgres_template` (a database's name) gives."""
+    if request.param == "sqlite":
+        target = request.getfixturevalue("tmp_path") / "record.db"
+        shutil.copyfile(request.getfixturevalue(sqlite_template), target)
+        return f"sqlite:///{target}"
+    template = request.getfixturevalue(postgres_template)
+    return new_postgres_database(request.getfixturevalue("postgres_server"), template)
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def migrated_database_url(request) -> str:
+    """A database at the current schema on each backend, copied from the session's template."""
+    return copied_database(request, "migrated_template", "migrated_postgres_template")
+
+
 @pytest.fixture
-def engine(database_url):
-    engine = open_database(database_url)
+def engine(migrated_database_url):
+    engine = open_database(migrated_database_url)
     yield engine
     engine.dispose()
 

@@ -1,4 +1,4 @@
-"""Fixtures of the app tests: one demo record (made once, copied per test) and the apps on it."""
+"""Fixtures of the app tests: records made once and copied per test (the demo's, an empty one) and the apps on them."""
 
 from __future__ import annotations
 
@@ -23,3 +23,9 @@ def demo_engine(demo_template, tmp_path):
     engine = open_database(copy_database(demo_template, tmp_path))
     yield engine
     engine.dispose()
+
+
+@pytest.fixture
+def empty_record(migrated_template, tmp_path) -> str:
+    """The URL of a record at the current schema with nothing in it (a copy of the session's template)."""
+    return copy_database(migrated_template, tmp_path)

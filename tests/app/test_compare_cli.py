@@ -1,22 +1,23 @@
-"""`exo-session compare` as a user runs it."""
+"""`exo-session compare` as a user runs it: through `app.cli.main` in this process (tests/cli.py),
+and the whole step grid as a program of its own."""
 
 import json
 import re
 import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
 from app.cli import main
 from tests.app.terminal_screen import at_a_terminal, lines_seen, screen
-
-EXO = str(Path(sys.executable).with_name("exo-session"))
+from tests.cli import run_cli
+from tests.emulated_rigs import EXO
 
 
 @pytest.fixture(scope="module")
 def step_grid():
-    """The whole grid of plants on the step, two trials each: small but complete."""
+    """The whole grid of plants on the step, two trials each: small but complete. In a process of
+    its own, as a user runs it: with its default workers `compare` opens a process pool, which
+    must not be forked from a test worker (the other tests here ask for --workers 1)."""
     result = subprocess.run(
         [EXO, "compare", "--signal", "step", "--trials", "2", "--json"], capture_output=True, text=True, check=True
     )
@@ -58,7 +59,7 @@ def test_the_table_names_the_limits_and_sums_up_after_counting_the_experiments(c
 
 
 @pytest.mark.parametrize("args", [["--trials", "1"], ["--signal", "square"], ["--workers", "0"]])
-def test_bad_input_exits_2_with_one_line(args):
-    result = subprocess.run([EXO, "compare", *args], capture_output=True, text=True)
+def test_bad_input_exits_2_with_one_line(args, capsys):
+    result = run_cli(capsys, "compare", *args)
     assert result.returncode == 2 and result.stdout == ""
     assert len(result.stderr.strip().splitlines()) == 1 and args[0] in result.stderr

@@ -14,19 +14,13 @@ from pathlib import Path
 
 import pytest
 
-from app.cli import main
 from app.tui.patient_app import PatientApp
 from db.database import open_database
 from db.store import add_patient, patient_assignments, patient_sessions, protocol_versions
 from protocols import load_builtin_protocol, protocol_to_toml
+from tests.cli import run_cli
 
 BUILTIN = "tendon-glide-standard"
-
-
-def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def refused(capsys, *argv: str, words: tuple[str, ...] = ()) -> str:
@@ -40,13 +34,12 @@ def refused(capsys, *argv: str, words: tuple[str, ...] = ()) -> str:
 
 
 @pytest.fixture
-def db(tmp_path) -> str:
+def db(empty_record) -> str:
     """A record with patient P and nothing else."""
-    url = f"sqlite:///{tmp_path / 'record.db'}"
-    engine = open_database(url)
+    engine = open_database(empty_record)
     add_patient(engine, "P", "Ann Example")
     engine.dispose()
-    return url
+    return empty_record
 
 
 def _stored(url: str) -> tuple[int, int, int]:
@@ -316,8 +309,8 @@ def test_what_a_user_typed_is_shown_escaped_in_the_error(capsys, db, identifier,
     assert err == f"exo-session: patient {shown}: no such patient (see `exo-session patient list`)\n"
 
 
-def test_a_patients_details_print_one_line_each_however_they_were_typed(capsys, tmp_path):
-    db = f"sqlite:///{tmp_path / 'r.db'}"
+def test_a_patients_details_print_one_line_each_however_they_were_typed(capsys, empty_record):
+    db = empty_record
     code, out, _ = run_cli(
         capsys, "patient", "add", "P", "--name", "Ann\nExample", "--notes", "see\x1b[2Jhere\r\nnow", "--db", db
     )

@@ -22,10 +22,10 @@ from pathlib import Path
 
 import pytest
 
-from app.cli import main
 from db.database import open_database
 from db.demo import generate_demo
 from protocols import protocol_to_toml, resolve_protocol, validate_protocol
+from tests.cli import run_cli
 
 PATIENT = "demo-001"
 
@@ -113,12 +113,6 @@ def writer_args(command: str, out: Path | str, record: Record, protocol: Path) -
     }[command]
 
 
-def run_cli(capsys, argv: list[str]) -> tuple[int, str, str]:
-    code = main(argv)
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
-
-
 def one_line(err: str, *words: str) -> str:
     """The one line a user reads on stderr, holding each of `words`."""
     lines = err.strip().splitlines()
@@ -135,7 +129,7 @@ def leftovers(folder: Path) -> list[Path]:
 
 def record_is_intact(record: Record, before: bytes, capsys) -> None:
     assert record.path.read_bytes() == before
-    code, out, err = run_cli(capsys, ["db", "check", "--db", record.url])
+    code, out, err = run_cli(capsys, "db", "check", "--db", record.url)
     assert code == 0 and "integrity  ok" in out, out + err
 
 
@@ -225,7 +219,7 @@ ALL_WRITERS = [
 @pytest.mark.parametrize("command", ALL_WRITERS)
 def test_an_output_onto_the_record_is_refused_and_the_record_is_untouched(command, record, short_protocol, capsys):
     before = record.path.read_bytes()
-    code, out, err = run_cli(capsys, writer_args(command, record.path, record, short_protocol))
+    code, out, err = run_cli(capsys, *writer_args(command, record.path, record, short_protocol))
     assert code == 2, err
     one_line(err, "argument ", str(record.path), "it is the record" if command in OPEN_THE_RECORD else "SQLite")
     assert out == ""  # refused before anything ran: no session, no summary
@@ -237,7 +231,7 @@ def test_an_output_onto_the_record_is_refused_and_the_record_is_untouched(comman
 def test_an_output_onto_a_side_file_of_the_open_record_is_refused(command, side, record, short_protocol, capsys):
     before = record.path.read_bytes()
     target = Path(f"{record.path}{side}")
-    code, _, err = run_cli(capsys, writer_args(command, target, record, short_protocol))
+    code, _, err = run_cli(capsys, *writer_args(command, target, record, short_protocol))
     assert code == 2, err
     one_line(err, str(target), "it is the record's")
     record_is_intact(record, before, capsys)
@@ -247,7 +241,7 @@ def test_an_output_onto_a_spool_file_of_the_record_is_refused(record, short_prot
     """A spool file holds a session's writes that the record could not take yet (db/spool.py)."""
     spool = Path(f"{record.path}.spool-session-1-end-20260101T000000000000.json")
     spool.write_text('{"kept": "until the next open"}')
-    code, _, err = run_cli(capsys, writer_args("export json", spool, record, short_protocol))
+    code, _, err = run_cli(capsys, *writer_args("export json", spool, record, short_protocol))
     assert code == 2, err
     one_line(err, str(spool), "has not stored yet")
     assert spool.read_text() == '{"kept": "until the next open"}'
@@ -267,7 +261,7 @@ def test_commands_that_never_open_the_record_still_never_write_onto_the_default_
 ):
     before = default_record.path.read_bytes()
     target = Path(f"{default_record.path}{side}")
-    code, _, err = run_cli(capsys, writer_args(command, target, record, short_protocol))
+    code, _, err = run_cli(capsys, *writer_args(command, target, record, short_protocol))
     assert code == 2, err
     one_line(err, str(target), "the record")
     assert side == "" or not target.exists()
@@ -277,7 +271,7 @@ def test_commands_that_never_open_the_record_still_never_write_onto_the_default_
 def test_the_record_named_by_exo_session_db_is_protected_too(record, monkeypatch, capsys):
     monkeypatch.setenv("EXO_SESSION_DB", record.url)
     target = Path(f"{record.path}-shm")
-    code, _, err = run_cli(capsys, ["protocol", "export", "tendon-glide-gentle", "-o", str(target)])
+    code, _, err = run_cli(capsys, "protocol", "export", "tendon-glide-gentle", "-o", str(target))
     assert code == 2
     one_line(err, str(target), "it is the record's")
     assert not target.exists()
@@ -288,7 +282,7 @@ def test_a_symbolic_link_to_the_record_is_refused(command, record, tmp_path, sho
     before = record.path.read_bytes()
     link = tmp_path / "looks-harmless.json"
     link.symlink_to(record.path)
-    code, _, err = run_cli(capsys, writer_args(command, link, record, short_protocol))
+    code, _, err = run_cli(capsys, *writer_args(command, link, record, short_protocol))
     assert code == 2
     one_line(err, str(link), "the record" if command != "protocol export" else "SQLite database")
     assert link.is_symlink()
@@ -301,13 +295,13 @@ def test_another_database_is_never_replaced_by_an_export_but_an_older_backup_is(
     old_backup = tmp_path / "old-backup.db"
     shutil.copyfile(record.path, old_backup)
     kept = old_backup.read_bytes()
-    code, _, err = run_cli(capsys, writer_args("export json", old_backup, record, short_protocol))
+    code, _, err = run_cli(capsys, *writer_args("export json", old_backup, record, short_protocol))
     assert code == 2
     one_line(err, str(old_backup), "SQLite database")
     assert old_backup.read_bytes() == kept
-    code, _, err = run_cli(capsys, writer_args("db backup", old_backup, record, short_protocol))
+    code, _, err = run_cli(capsys, *writer_args("db backup", old_backup, record, short_protocol))
     assert code == 0, err
-    assert run_cli(capsys, ["db", "check", "--db", f"sqlite:///{old_backup}"])[0] == 0
+    assert run_cli(capsys, "db", "check", "--db", f"sqlite:///{old_backup}")[0] == 0
 
 
 # ---- devices, FIFOs, links, folders ------------------------------------------------------------
@@ -317,7 +311,7 @@ DEVICE_WRITERS = ["protocol export", "export json", "db backup", "sim --csv", "r
 
 @pytest.mark.parametrize("command", DEVICE_WRITERS)
 def test_dev_null_discards_the_output_and_stays_a_device(command, devices, record, short_protocol, capsys):
-    code, _, err = run_cli(capsys, writer_args(command, devices["null"], record, short_protocol))
+    code, _, err = run_cli(capsys, *writer_args(command, devices["null"], record, short_protocol))
     assert code == 0, err
     assert stat.S_ISCHR(devices["null"].stat().st_mode)
     assert leftovers(devices["null"].parent) == []
@@ -325,7 +319,7 @@ def test_dev_null_discards_the_output_and_stays_a_device(command, devices, recor
 
 @pytest.mark.parametrize("command", DEVICE_WRITERS)
 def test_dev_full_is_one_line_exit_1_and_leaves_nothing(command, devices, record, short_protocol, tmp_path, capsys):
-    code, _, err = run_cli(capsys, writer_args(command, devices["full"], record, short_protocol))
+    code, _, err = run_cli(capsys, *writer_args(command, devices["full"], record, short_protocol))
     assert code == 1, err
     one_line(err, str(devices["full"]), "No space left on device")
     assert stat.S_ISCHR(devices["full"].stat().st_mode)
@@ -333,7 +327,7 @@ def test_dev_full_is_one_line_exit_1_and_leaves_nothing(command, devices, record
 
 
 def test_a_tripped_run_onto_a_full_device_still_gives_its_summary_and_exit_3(devices, record, short_protocol, capsys):
-    code, out, err = run_cli(capsys, writer_args("tripped run --samples", devices["full"], record, short_protocol))
+    code, out, err = run_cli(capsys, *writer_args("tripped run --samples", devices["full"], record, short_protocol))
     assert code == 3, err
     assert "tripped" in out.splitlines()[0]
     one_line(err, "samples", "not written", "No space left on device")
@@ -348,7 +342,7 @@ def test_a_fifo_is_written_in_place_for_its_reader(command, expected, tmp_path, 
     received: list[bytes] = []
     reader = threading.Thread(target=lambda: received.append(fifo.read_bytes()), daemon=True)
     reader.start()
-    code, _, err = run_cli(capsys, writer_args(command, fifo, record, short_protocol))
+    code, _, err = run_cli(capsys, *writer_args(command, fifo, record, short_protocol))
     assert code == 0, err
     assert stat.S_ISFIFO(fifo.stat().st_mode)
     reader.join(timeout=60)
@@ -361,7 +355,7 @@ def test_a_symbolic_link_is_written_through_and_stays_a_link(tmp_path, capsys):
     real.write_text("old")
     link = tmp_path / "link.toml"
     link.symlink_to(real)
-    code, _, err = run_cli(capsys, ["protocol", "export", "tendon-glide-gentle", "-o", str(link)])
+    code, _, err = run_cli(capsys, "protocol", "export", "tendon-glide-gentle", "-o", str(link))
     assert code == 0, err
     assert link.is_symlink() and 'name = "tendon-glide-gentle"' in real.read_text()
     assert leftovers(tmp_path) == []
@@ -370,7 +364,7 @@ def test_a_symbolic_link_is_written_through_and_stays_a_link(tmp_path, capsys):
 @pytest.mark.parametrize("command", ["protocol export", "export json", "db backup", "sim --csv"])
 def test_a_folder_or_a_missing_folder_is_one_line_exit_2(command, tmp_path, record, short_protocol, capsys):
     for target, why in ((tmp_path, "folder"), (tmp_path / "no-such-folder" / "out.txt", "does not exist")):
-        code, out, err = run_cli(capsys, writer_args(command, target, record, short_protocol))
+        code, out, err = run_cli(capsys, *writer_args(command, target, record, short_protocol))
         assert code == 2, err
         one_line(err, why)
         assert out == ""
@@ -380,7 +374,7 @@ def test_a_folder_or_a_missing_folder_is_one_line_exit_2(command, tmp_path, reco
 def test_a_read_only_folder_is_one_line_exit_2_and_leaves_nothing(
     command, read_only_folder, record, short_protocol, capsys
 ):
-    code, _, err = run_cli(capsys, writer_args(command, read_only_folder / "out", record, short_protocol))
+    code, _, err = run_cli(capsys, *writer_args(command, read_only_folder / "out", record, short_protocol))
     assert code == 2, err
     line = one_line(err, str(read_only_folder / "out")).lower()
     assert "read-only" in line or "permission denied" in line
@@ -395,7 +389,7 @@ def test_a_read_only_folder_is_one_line_exit_2_and_leaves_nothing(
 )
 def test_a_full_disk_is_one_line_exit_1_and_leaves_nothing(command, full_folder, record, short_protocol, capsys):
     target = full_folder / "out"
-    code, _, err = run_cli(capsys, writer_args(command, target, record, short_protocol))
+    code, _, err = run_cli(capsys, *writer_args(command, target, record, short_protocol))
     assert code == 1, err
     line = one_line(err, str(target))
     assert "No space left on device" in line or "disk is full" in line
@@ -407,7 +401,7 @@ def test_a_tripped_run_onto_a_full_disk_gives_its_summary_exit_3_and_says_the_sa
     full_folder, record, short_protocol, capsys
 ):
     target = full_folder / "samples.csv"
-    code, out, err = run_cli(capsys, writer_args("tripped run --samples", target, record, short_protocol))
+    code, out, err = run_cli(capsys, *writer_args("tripped run --samples", target, record, short_protocol))
     assert code == 3, err
     assert "tripped" in out.splitlines()[0]
     one_line(err, str(target), "not written")
@@ -436,6 +430,7 @@ def test_an_export_killed_while_writing_leaves_the_old_file_and_the_next_export_
     target = tmp_path / "patient.json"
     target.write_text("the export of last week")
     args = writer_args("export json", target, record, short_protocol)
+    # a process of its own: what is under test is a writer killed (SIGKILL) halfway through its file
     writer = subprocess.Popen([sys.executable, "-c", HELD_EXPORT, *args], stdout=subprocess.PIPE, text=True)
     try:
         assert writer.stdout.readline() == "writing\n"
@@ -445,7 +440,7 @@ def test_an_export_killed_while_writing_leaves_the_old_file_and_the_next_export_
         writer.kill()
         writer.wait()
     assert target.read_text() == "the export of last week"
-    code, _, err = run_cli(capsys, args)
+    code, _, err = run_cli(capsys, *args)
     assert code == 0, err
     assert json.loads(target.read_text())["format"]
     assert leftovers(tmp_path) == []
@@ -464,7 +459,7 @@ def test_an_existing_file_keeps_its_permission_bits_and_a_new_one_gets_the_umask
     previous = os.umask(0o027)
     try:
         for target in (kept, fresh):
-            assert run_cli(capsys, writer_args("export json", target, record, short_protocol))[0] == 0
+            assert run_cli(capsys, *writer_args("export json", target, record, short_protocol))[0] == 0
     finally:
         os.umask(previous)
     assert stat.S_IMODE(kept.stat().st_mode) == 0o600
@@ -472,7 +467,7 @@ def test_an_existing_file_keeps_its_permission_bits_and_a_new_one_gets_the_umask
 
 
 def test_a_plot_without_a_file_type_extension_is_one_line_exit_2_naming_the_allowed_ones(tmp_path, capsys):
-    code, out, err = run_cli(capsys, ["sim", "--plot", str(tmp_path / "plotnoext")])
+    code, out, err = run_cli(capsys, "sim", "--plot", str(tmp_path / "plotnoext"))
     assert code == 2, err
     one_line(err, "--plot", "plotnoext", ".png", ".pdf", ".svg")
     assert out == "" and list(tmp_path.iterdir()) == []
@@ -487,7 +482,7 @@ def test_no_output_is_ever_named_as_a_side_file_of_any_database(
     other = tmp_path / "clinic-copy.db"
     shutil.copyfile(record.path, other)
     target = Path(f"{other}{side}")
-    code, _, err = run_cli(capsys, writer_args(command, target, record, short_protocol))
+    code, _, err = run_cli(capsys, *writer_args(command, target, record, short_protocol))
     assert code == 2, err
     one_line(err, str(target), "a file of the SQLite database")
     assert not target.exists()

@@ -8,17 +8,12 @@ import sys
 
 import pytest
 
-from app import cli, parser
+from app import parser
 from app.tui.patient_app import PatientApp
 from db import list_patients, open_database
+from tests.cli import run_cli
 
 RUN_ARGS = ["--rig", "sim"]  # with --db and --demo: the Makefile's RUN_ARGS
-
-
-def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
-    code = cli.main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def one_line_error(capsys, *argv: str) -> str:
@@ -109,6 +104,7 @@ def test_a_command_without_its_action_names_the_actions(capsys):
 
 
 def test_building_the_parser_imports_nothing_heavy():
+    """In a new interpreter: this process has imported all of them already."""
     code = (
         "import sys; import app.cli; app.parser.build_parser(); "
         "heavy = [m for m in ('sqlalchemy', 'scipy', 'textual', 'matplotlib', 'numpy', 'pydantic') if m in sys.modules]; "

@@ -1,27 +1,23 @@
-"""`exo-session protocol` as a therapist runs it: through the installed console script."""
+"""`exo-session protocol` as a therapist runs it, through `app.cli.main` in this process (tests/cli.py)."""
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from app.cli import main
 from protocols import load_protocol_file, resolve_protocol
-from tests.protocols.test_files import BRIEF_EXAMPLE
-
-EXO = str(Path(sys.executable).with_name("exo-session"))
-
-
-def exo(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([EXO, "protocol", *args], capture_output=True, text=True, cwd=cwd)
+from tests.cli import Ran, run_cli
+from tests.protocols.test_files import EXAMPLE_PROTOCOL
 
 
-def test_list_shows_each_builtin_with_version_repetitions_duration_and_description():
-    result = exo("list")
+def exo(capsys, *args: str) -> Ran:
+    return run_cli(capsys, "protocol", *args)
+
+
+def test_list_shows_each_builtin_with_version_repetitions_duration_and_description(capsys):
+    result = exo(capsys, "list")
     assert result.returncode == 0 and result.stderr == ""
     lines = result.stdout.splitlines()
     assert lines[0].split() == ["name", "version", "repetitions", "duration", "description"]
@@ -31,8 +27,8 @@ def test_list_shows_each_builtin_with_version_repetitions_duration_and_descripti
     assert any(line.startswith("tendon-glide-gentle") for line in lines)
 
 
-def test_show_prints_the_steps_limits_and_planned_duration():
-    result = exo("show", "tendon-glide-gentle")
+def test_show_prints_the_steps_limits_and_planned_duration(capsys):
+    result = exo(capsys, "show", "tendon-glide-gentle")
     assert result.returncode == 0
     out = result.stdout
     assert "planned duration 6:11 (limit 15:00)" in out
@@ -41,15 +37,15 @@ def test_show_prints_the_steps_limits_and_planned_duration():
     assert any(line.split()[:3] == ["pip", "0", "70"] for line in out.splitlines())
 
 
-def test_show_says_when_a_transition_is_lengthened_for_the_speed_cap(tmp_path):
+def test_show_says_when_a_transition_is_lengthened_for_the_speed_cap(tmp_path, capsys):
     path = tmp_path / "p.toml"
-    path.write_text(BRIEF_EXAMPLE)
-    out = exo("show", str(path)).stdout
+    path.write_text(EXAMPLE_PROTOCOL)
+    out = exo(capsys, "show", str(path)).stdout
     assert "(asked 3 s; lengthened for the speed cap)" in out
 
 
-def test_show_json_is_the_validated_protocol():
-    result = exo("show", "tendon-glide-standard", "--json")
+def test_show_json_is_the_validated_protocol(capsys):
+    result = exo(capsys, "show", "tendon-glide-standard", "--json")
     assert result.returncode == 0
     data = json.loads(result.stdout)
     assert data["max_joint_speed_deg_s"] == 30 and data["description"]  # defaults filled in
@@ -58,10 +54,10 @@ def test_show_json_is_the_validated_protocol():
     )
 
 
-def test_validate_a_good_file(tmp_path):
+def test_validate_a_good_file(tmp_path, capsys):
     path = tmp_path / "p.toml"
-    path.write_text(BRIEF_EXAMPLE)
-    result = exo("validate", str(path))
+    path.write_text(EXAMPLE_PROTOCOL)
+    result = exo(capsys, "validate", str(path))
     assert result.returncode == 0
     # by hand: 85 deg of PIP at 30 deg/s peak takes 1.875 * 85 / 30 = 5.32 s each way at full range
     # (3 s and 1.78 s, then 3.55 s both ways in the two warm-up cycles), 5 s holds, 9 rests of 10 s:
@@ -69,37 +65,37 @@ def test_validate_a_good_file(tmp_path):
     assert result.stdout.strip() == f"{path}: ok (planned duration 3:57)"
 
 
-def test_export_writes_a_toml_file_that_loads_back_the_same(tmp_path):
+def test_export_writes_a_toml_file_that_loads_back_the_same(tmp_path, capsys):
     target = tmp_path / "mine.toml"
-    result = exo("export", "tendon-glide-standard", "-o", str(target))
+    result = exo(capsys, "export", "tendon-glide-standard", "-o", str(target))
     assert result.returncode == 0, result.stderr
     assert load_protocol_file(target) == resolve_protocol("tendon-glide-standard")
     assert [p.name for p in tmp_path.iterdir()] == ["mine.toml"]  # no temporary left behind
 
 
-def test_schema_prints_or_writes_the_json_schema(tmp_path):
-    printed = json.loads(exo("schema").stdout)
+def test_schema_prints_or_writes_the_json_schema(tmp_path, capsys):
+    printed = json.loads(exo(capsys, "schema").stdout)
     assert printed["title"] == "Protocol" and "steps" in printed["properties"]
     target = tmp_path / "schema.json"
-    assert exo("schema", "-o", str(target)).returncode == 0
+    assert exo(capsys, "schema", "-o", str(target)).returncode == 0
     assert json.loads(target.read_text()) == printed
 
 
 BAD_FILES = {
-    "toml syntax": (BRIEF_EXAMPLE.replace("rest_s = 10", "rest_s = = 10"), "line 4"),
-    "nan": (BRIEF_EXAMPLE.replace("rest_s = 10", "rest_s = nan"), "rest_s"),
-    "negative hold": (BRIEF_EXAMPLE.replace("hold_s = 5", "hold_s = -5"), "steps[0].hold_s"),
+    "toml syntax": (EXAMPLE_PROTOCOL.replace("rest_s = 10", "rest_s = = 10"), "line 4"),
+    "nan": (EXAMPLE_PROTOCOL.replace("rest_s = 10", "rest_s = nan"), "rest_s"),
+    "negative hold": (EXAMPLE_PROTOCOL.replace("hold_s = 5", "hold_s = -5"), "steps[0].hold_s"),
     "min above max": (
-        BRIEF_EXAMPLE.replace("mcp = { min_deg = 0, max_deg = 90 }", "mcp = { min_deg = -10, max_deg = -15 }"),
+        EXAMPLE_PROTOCOL.replace("mcp = { min_deg = 0, max_deg = 90 }", "mcp = { min_deg = -10, max_deg = -15 }"),
         "range_limits.mcp.max_deg",
     ),
-    "unknown pose": (BRIEF_EXAMPLE.replace('"hook-fist"', '"claw"'), "steps[0].pose"),
-    "10 000 repetitions": (BRIEF_EXAMPLE.replace("repetitions = 10", "repetitions = 10000"), "repetitions"),
-    "target beyond a limit": (BRIEF_EXAMPLE.replace("pip_deg = 85", "pip_deg = 101"), "steps[0].targets.pip_deg"),
-    "text for a number": (BRIEF_EXAMPLE.replace("transition_s = 3", 'transition_s = "3 s"'), "steps[0].transition_s"),
-    "unknown field": (BRIEF_EXAMPLE.replace("hold_s = 5", "hold_s = 5\nhold_min = 1"), "steps[0].hold_min"),
-    "unknown top-level field": ("patient = 'X'\n" + BRIEF_EXAMPLE, "patient"),
-    "not utf-8": (BRIEF_EXAMPLE.encode("utf-16"), "not UTF-8"),
+    "unknown pose": (EXAMPLE_PROTOCOL.replace('"hook-fist"', '"claw"'), "steps[0].pose"),
+    "10 000 repetitions": (EXAMPLE_PROTOCOL.replace("repetitions = 10", "repetitions = 10000"), "repetitions"),
+    "target beyond a limit": (EXAMPLE_PROTOCOL.replace("pip_deg = 85", "pip_deg = 101"), "steps[0].targets.pip_deg"),
+    "text for a number": (EXAMPLE_PROTOCOL.replace("transition_s = 3", 'transition_s = "3 s"'), "steps[0].transition_s"),
+    "unknown field": (EXAMPLE_PROTOCOL.replace("hold_s = 5", "hold_s = 5\nhold_min = 1"), "steps[0].hold_min"),
+    "unknown top-level field": ("patient = 'X'\n" + EXAMPLE_PROTOCOL, "patient"),
+    "not utf-8": (EXAMPLE_PROTOCOL.encode("utf-16"), "not UTF-8"),
 }
 
 
@@ -111,9 +107,9 @@ def bad_file(tmp_path: Path, case: str) -> tuple[Path, str]:
 
 
 @pytest.mark.parametrize("case", sorted(BAD_FILES))
-def test_validating_a_bad_file_exits_2_with_one_line_naming_file_and_field(case, tmp_path):
+def test_validating_a_bad_file_exits_2_with_one_line_naming_file_and_field(case, tmp_path, capsys):
     path, names = bad_file(tmp_path, case)
-    result = exo("validate", str(path))
+    result = exo(capsys, "validate", str(path))
     assert result.returncode == 2
     assert result.stdout == ""
     lines = result.stderr.splitlines()
@@ -127,10 +123,10 @@ def test_validating_a_bad_file_exits_2_with_one_line_naming_file_and_field(case,
 def test_showing_or_exporting_a_bad_file_is_the_same_one_line_and_writes_nothing(case, action, tmp_path, capsys):
     path, names = bad_file(tmp_path, case)
     extra = ["-o", str(tmp_path / "out.toml")] if action == "export" else []
-    assert main(["protocol", action, str(path), *extra]) == 2
-    captured = capsys.readouterr()
-    assert captured.out == ""
-    assert len(captured.err.splitlines()) == 1 and captured.err.startswith(f"{path}: ") and names in captured.err
+    result = exo(capsys, action, str(path), *extra)
+    assert result.returncode == 2
+    assert result.stdout == ""
+    assert len(result.stderr.splitlines()) == 1 and result.stderr.startswith(f"{path}: ") and names in result.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
 
 
@@ -146,16 +142,17 @@ def test_showing_or_exporting_a_bad_file_is_the_same_one_line_and_writes_nothing
         (["frobnicate"], "unknown command 'frobnicate'"),
     ],
 )
-def test_bad_usage_exits_2_with_one_line(args, names, tmp_path):
-    result = exo(*args, cwd=tmp_path)
+def test_bad_usage_exits_2_with_one_line(args, names, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    result = exo(capsys, *args)
     assert result.returncode == 2
     lines = result.stderr.splitlines()
     assert len(lines) == 1 and names in lines[0], result.stderr
     assert list(tmp_path.iterdir()) == []
 
 
-def test_protocol_without_an_action_names_the_actions_in_one_line():
-    result = exo()
+def test_protocol_without_an_action_names_the_actions_in_one_line(capsys):
+    result = exo(capsys)
     assert result.returncode == 2 and len(result.stderr.splitlines()) == 1
     for action in ("list", "show", "validate", "export", "schema"):
         assert action in result.stderr

@@ -1,11 +1,10 @@
-"""The record's commands as a user runs them: through the installed `exo-session` script."""
+"""The record's commands as a user runs them, through `app.cli.main` in this process (tests/cli.py)."""
 
 import hashlib
 import json
 import re
 import sqlite3
 import subprocess
-import sys
 from datetime import UTC, datetime, time, timedelta
 from pathlib import Path
 from zoneinfo import ZoneInfo
@@ -14,23 +13,26 @@ import pytest
 
 from db.database import HEAD_REVISION, open_database
 from db.demo import generate_demo
+from tests.app.apps_support import copy_database
 from tests.app.terminal_screen import ClosedTerminal, at_a_terminal, lines_seen, screen
+from tests.cli import run_cli
 from tests.conftest import new_postgres_database
+from tests.emulated_rigs import EXO
 
-EXO = str(Path(sys.executable).with_name("exo-session"))
 
-
-def exo(*args, cwd=None):
-    return subprocess.run([EXO, *args], capture_output=True, text=True, cwd=cwd)
+@pytest.fixture(scope="module")
+def six_day_demo(tmp_path_factory) -> Path:
+    """Six days of the demo patient's sessions, generated once for the module and copied per test."""
+    path = tmp_path_factory.mktemp("demo") / "template.db"
+    engine = open_database(f"sqlite:///{path}", sweep=False)
+    generate_demo(engine, 6, seed=1, session_minutes=0.3)
+    engine.dispose()
+    return path
 
 
 @pytest.fixture
-def demo_db(tmp_path):
-    url = f"sqlite:///{tmp_path / 'record.db'}"
-    engine = open_database(url)
-    generate_demo(engine, 6, seed=1, session_minutes=0.3)
-    engine.dispose()
-    return url
+def demo_db(six_day_demo, tmp_path) -> str:
+    return copy_database(six_day_demo, tmp_path)
 
 
 def one_line(result, code, *words):
@@ -42,9 +44,10 @@ def one_line(result, code, *words):
     return lines[0]
 
 
-def test_patient_add_list_show(tmp_path):
-    db = f"sqlite:///{tmp_path / 'r.db'}"
-    added = exo(
+def test_patient_add_list_show(empty_record, capsys):
+    db = empty_record
+    added = run_cli(
+        capsys,
         "patient",
         "add",
         "p-7",
@@ -60,7 +63,7 @@ def test_patient_add_list_show(tmp_path):
         db,
     )
     assert added.returncode == 0 and "added patient p-7" in added.stdout
-    listing = json.loads(exo("patient", "list", "--json", "--db", db).stdout)
+    listing = json.loads(run_cli(capsys, "patient", "list", "--json", "--db", db).stdout)
     assert listing["patients"][0] | {"created_at": None} == {
         "id": "p-7",
         "name": "Ann Example",
@@ -69,52 +72,52 @@ def test_patient_add_list_show(tmp_path):
         "notes": "after repair",
         "created_at": None,
     }
-    shown = exo("patient", "show", "p-7", "--db", db)
+    shown = run_cli(capsys, "patient", "show", "p-7", "--db", db)
     assert "Ann Example" in shown.stdout and "0 sessions" in shown.stdout and "no assignment yet" in shown.stdout
 
 
-def test_db_given_before_or_after_the_command_is_the_one_used(private_data_dir, tmp_path):
-    db = f"sqlite:///{tmp_path / 'r.db'}"
-    assert exo("--db", db, "patient", "add", "p-8", "--name", "Bea").returncode == 0
-    assert "p-8" in exo("patient", "list", "--db", db).stdout
-    assert "p-8" in exo("--db", db, "patient", "list").stdout
+def test_db_given_before_or_after_the_command_is_the_one_used(private_data_dir, empty_record, capsys):
+    db = empty_record
+    assert run_cli(capsys, "--db", db, "patient", "add", "p-8", "--name", "Bea").returncode == 0
+    assert "p-8" in run_cli(capsys, "patient", "list", "--db", db).stdout
+    assert "p-8" in run_cli(capsys, "--db", db, "patient", "list").stdout
     assert not (private_data_dir / "exo-session.db").exists()
 
 
-def test_a_patient_app_option_before_a_command_is_refused_not_ignored(tmp_path):
-    db = f"sqlite:///{tmp_path / 'r.db'}"
-    assert exo("patient", "add", "p-9", "--name", "Cy", "--db", db).returncode == 0
-    refused = exo("--db", db, "--patient", "p-9", "run", "--protocol", "tendon-glide-standard", "--fast")
+def test_a_patient_app_option_before_a_command_is_refused_not_ignored(empty_record, capsys):
+    db = empty_record
+    assert run_cli(capsys, "patient", "add", "p-9", "--name", "Cy", "--db", db).returncode == 0
+    refused = run_cli(capsys, "--db", db, "--patient", "p-9", "run", "--protocol", "tendon-glide-standard", "--fast")
     one_line(refused, 2, "--patient before 'run' would be ignored", "exo-session run --help")
-    assert "0 sessions" in exo("patient", "show", "p-9", "--db", db).stdout
+    assert "0 sessions" in run_cli(capsys, "patient", "show", "p-9", "--db", db).stdout
 
 
-def test_the_default_database_is_in_the_data_dir(private_data_dir):
-    assert exo("patient", "add", "p-1", "--name", "Ann").returncode == 0
+def test_the_default_database_is_in_the_data_dir(private_data_dir, capsys):
+    assert run_cli(capsys, "patient", "add", "p-1", "--name", "Ann").returncode == 0
     assert (private_data_dir / "exo-session.db").exists()
-    assert "p-1" in exo("patient", "list").stdout
+    assert "p-1" in run_cli(capsys, "patient", "list").stdout
 
 
-def test_history_json_lists_the_sessions(demo_db):
-    out = json.loads(exo("history", "--patient", "demo-001", "--json", "--db", demo_db).stdout)
+def test_history_json_lists_the_sessions(demo_db, capsys):
+    out = json.loads(run_cli(capsys, "history", "--patient", "demo-001", "--json", "--db", demo_db).stdout)
     sessions = out["sessions"]
     assert len(sessions) >= 4
     for s in sessions:
         assert {"id", "status", "started_at", "ended_at", "sample_count"} <= set(s)
         assert s["status"] in ("completed", "stopped", "tripped") and s["sample_count"] > 0
     assert [s["started_at"] for s in sessions] == sorted(s["started_at"] for s in sessions)
-    table = exo("history", "--patient", "demo-001", "--db", demo_db).stdout
+    table = run_cli(capsys, "history", "--patient", "demo-001", "--db", demo_db).stdout
     assert "completed" in table and str(sessions[0]["sample_count"]) in table
 
 
-def _record_on_a_schedule(tmp_path, *, session_at=None, schedule_from=None):
-    """p-1 on a daily schedule from `schedule_from` in its zone, with one completed session at `session_at`."""
+def _record_on_a_schedule(url, *, session_at=None, schedule_from=None):
+    """The record at `url` with p-1 on a daily schedule from `schedule_from` in its zone, and one
+    completed session at `session_at`."""
     from db.recorder import SessionRecorder
     from db.store import assign_protocol
     from protocols.records import SessionStatus
     from tests.db.helpers import patient_and_protocol
 
-    url = f"sqlite:///{tmp_path / 'berlin.db'}"
     engine = open_database(url)
     protocol_id = patient_and_protocol(engine)
     starts_at = schedule_from or session_at
@@ -134,29 +137,29 @@ def _record_on_a_schedule(tmp_path, *, session_at=None, schedule_from=None):
     return url
 
 
-def test_history_days_and_times_are_the_patients(tmp_path):
+def test_history_days_and_times_are_the_patients(empty_record, capsys):
     """00:30 in Berlin on 5 January is 23:30 UTC on the 4th: the patient did it on the 5th."""
-    db = _record_on_a_schedule(tmp_path, session_at=datetime(2026, 1, 5, 0, 30, tzinfo=ZoneInfo("Europe/Berlin")))
-    fifth = exo("history", "--patient", "p-1", "--from", "2026-01-05", "--to", "2026-01-05", "--db", db)
+    db = _record_on_a_schedule(empty_record, session_at=datetime(2026, 1, 5, 0, 30, tzinfo=ZoneInfo("Europe/Berlin")))
+    fifth = run_cli(capsys, "history", "--patient", "p-1", "--from", "2026-01-05", "--to", "2026-01-05", "--db", db)
     assert fifth.returncode == 0, fifth.stderr
     header, row = fifth.stdout.splitlines()
     assert "started (Europe/Berlin)" in header and "2026-01-05 00:30" in row
     assert header.index("status") == row.index("completed")  # the columns line up under a long zone name
-    fourth = exo("history", "--patient", "p-1", "--from", "2026-01-04", "--to", "2026-01-04", "--db", db)
+    fourth = run_cli(capsys, "history", "--patient", "p-1", "--from", "2026-01-04", "--to", "2026-01-04", "--db", db)
     assert "no sessions in this period" in fourth.stdout
-    machine = json.loads(exo("history", "--patient", "p-1", "--json", "--db", db).stdout)
+    machine = json.loads(run_cli(capsys, "history", "--patient", "p-1", "--json", "--db", db).stdout)
     assert machine["sessions"][0]["started_at"] == "2026-01-04T23:30:00+00:00"  # ISO 8601 with its offset
     for command in ("history", "export"):
-        assert "in the patient's time zone" in exo(command, "--help").stdout
+        assert "in the patient's time zone" in run_cli(capsys, command, "--help").stdout
 
 
-def test_a_new_patient_whose_schedule_starts_tomorrow_exports_as_pdf(tmp_path):
+def test_a_new_patient_whose_schedule_starts_tomorrow_exports_as_pdf(empty_record, tmp_path, capsys):
     utc = ZoneInfo("UTC")
     tomorrow = datetime.now(utc).date() + timedelta(days=1)
-    db = _record_on_a_schedule(tmp_path, schedule_from=datetime.combine(tomorrow, time(0), utc))
+    db = _record_on_a_schedule(empty_record, schedule_from=datetime.combine(tomorrow, time(0), utc))
     for fmt in ("report", "ics"):
         out = tmp_path / f"new.{fmt}"
-        result = exo("export", "--patient", "p-1", "--format", fmt, "-o", str(out), "--db", db)
+        result = run_cli(capsys, "export", "--patient", "p-1", "--format", fmt, "-o", str(out), "--db", db)
         assert (result.returncode, result.stderr) == (0, "") and out.stat().st_size > 300
 
 
@@ -170,11 +173,22 @@ def test_a_new_patient_whose_schedule_starts_tomorrow_exports_as_pdf(tmp_path):
         ("ics", "ics", b"BEGIN:VCALENDAR"),
     ],
 )
-def test_export_writes_each_format_the_same_twice(demo_db, tmp_path, fmt, suffix, magic):
+def test_export_writes_each_format_the_same_twice(demo_db, tmp_path, fmt, suffix, magic, capsys):
     a, b = tmp_path / f"a.{suffix}", tmp_path / f"b.{suffix}"
     for path in (a, b):
-        result = exo(
-            "export", "--patient", "demo-001", "--format", fmt, "-o", str(path), "--to", "2026-01-10", "--db", demo_db
+        result = run_cli(
+            capsys,
+            "export",
+            "--patient",
+            "demo-001",
+            "--format",
+            fmt,
+            "-o",
+            str(path),
+            "--to",
+            "2026-01-10",
+            "--db",
+            demo_db,
         )
         assert result.returncode == 0, result.stderr
         assert result.stdout.strip() == f"wrote {path}" and result.stderr == ""  # no progress bar off a terminal
@@ -229,28 +243,34 @@ def _digest(url: str) -> str:
         (["patient", "add", "p-9", "--name", "Ann", "--hand", "both"], 2, ["--hand"]),
     ],
 )
-def test_bad_input_is_one_line_and_changes_nothing(demo_db, tmp_path, args, code, words):
+def test_bad_input_is_one_line_and_changes_nothing(demo_db, tmp_path, args, code, words, capsys):
     out = tmp_path / "out"
     out.mkdir()
     before = _digest(demo_db)
-    result = exo(*[a.replace("OUT", str(out)) for a in args], "--db", demo_db)
+    result = run_cli(capsys, *[a.replace("OUT", str(out)) for a in args], "--db", demo_db)
     one_line(result, code, *words)
     assert list(out.iterdir()) == []
     assert _digest(demo_db) == before
 
 
-def test_a_database_from_a_newer_schema_is_refused_untouched(demo_db):
+def test_a_database_from_a_newer_schema_is_refused_untouched(demo_db, capsys):
     path = demo_db.removeprefix("sqlite:///")
     with sqlite3.connect(path) as raw:
         raw.execute("UPDATE alembic_version SET version_num = '0999_newer'")
     raw.close()
     before = _digest(demo_db)
     for args in (["patient", "list"], ["history", "--patient", "demo-001"], ["db", "upgrade"], ["db", "check"]):
-        one_line(exo(*args, "--db", demo_db), 2, path, "0999_newer", "newer exo-session")
+        one_line(run_cli(capsys, *args, "--db", demo_db), 2, path, "0999_newer", "newer exo-session")
     assert _digest(demo_db) == before
 
 
-def test_a_locked_database_is_one_line_exit_1(demo_db):
+def in_its_own_process(*args: str) -> subprocess.CompletedProcess:
+    """`exo-session ARGS` as a program of its own, for a lock that another program holds: POSIX
+    locks are per process, so only a second process meets the lock as a user's command does."""
+    return subprocess.run([EXO, *args], capture_output=True, text=True)
+
+
+def test_a_locked_database_is_one_line_exit_1(demo_db, capsys):
     path = demo_db.removeprefix("sqlite:///")
     holder = sqlite3.connect(path, isolation_level=None)
     holder.execute("PRAGMA locking_mode = EXCLUSIVE")
@@ -262,49 +282,54 @@ def test_a_locked_database_is_one_line_exit_1(demo_db):
             ["patient", "add", "p-2", "--name", "Ben"],
             ["history", "--patient", "demo-001"],
         ):
-            one_line(exo(*args, "--db", demo_db), 1, "locked")
+            one_line(in_its_own_process(*args, "--db", demo_db), 1, "locked")
     finally:
         holder.execute("ROLLBACK")
         holder.close()
-    assert "p-2" not in exo("patient", "list", "--db", demo_db).stdout
+    assert "p-2" not in run_cli(capsys, "patient", "list", "--db", demo_db).stdout
 
 
-def test_a_bad_database_url_or_file_is_bad_input(tmp_path):
-    one_line(exo("patient", "list", "--db", "nonsense"), 2, "--db", "not a database URL")
+def test_a_bad_database_url_or_file_is_bad_input(tmp_path, capsys):
+    one_line(run_cli(capsys, "patient", "list", "--db", "nonsense"), 2, "--db", "not a database URL")
     junk = tmp_path / "junk.db"
     junk.write_bytes(b"this is not a database" * 100)
-    one_line(exo("patient", "list", "--db", f"sqlite:///{junk}"), 2, "not an exo-session database")
+    one_line(run_cli(capsys, "patient", "list", "--db", f"sqlite:///{junk}"), 2, "not an exo-session database")
 
 
-def test_db_upgrade_check_and_backup(demo_db, tmp_path):
-    upgraded = exo("db", "upgrade", "--db", demo_db)
+def test_db_upgrade_check_and_backup(demo_db, tmp_path, capsys):
+    upgraded = run_cli(capsys, "db", "upgrade", "--db", demo_db)
     assert upgraded.returncode == 0 and f"schema at revision {HEAD_REVISION}" in upgraded.stdout
-    report = json.loads(exo("db", "check", "--json", "--db", demo_db).stdout)
+    report = json.loads(run_cli(capsys, "db", "check", "--json", "--db", demo_db).stdout)
     assert report["ok"] and report["integrity"] == ["ok"] and report["counts"]["sessions"] >= 4
     backup = tmp_path / "copy.db"
-    result = exo("db", "backup", "-o", str(backup), "--db", demo_db)
+    result = run_cli(capsys, "db", "backup", "-o", str(backup), "--db", demo_db)
     assert result.returncode == 0 and backup.exists()
-    copied = json.loads(exo("db", "check", "--json", "--db", f"sqlite:///{backup}").stdout)
+    copied = json.loads(run_cli(capsys, "db", "check", "--json", "--db", f"sqlite:///{backup}").stdout)
     assert copied["counts"] == report["counts"]
 
 
-def test_the_commands_work_on_postgresql(postgres_server, tmp_path):
+def test_the_commands_work_on_postgresql(postgres_server, tmp_path, capsys):
     url = new_postgres_database(postgres_server)
-    assert exo("patient", "add", "p-1", "--name", "Ann Example", "--db", url).returncode == 0
+    assert run_cli(capsys, "patient", "add", "p-1", "--name", "Ann Example", "--db", url).returncode == 0
     engine = open_database(url)
     generate_demo(engine, 3, seed=4, session_minutes=0.2, patient_identifier="demo-pg")
     engine.dispose()
-    history = json.loads(exo("history", "--patient", "demo-pg", "--json", "--db", url).stdout)
+    history = json.loads(run_cli(capsys, "history", "--patient", "demo-pg", "--json", "--db", url).stdout)
     assert len(history["sessions"]) >= 2
-    check = json.loads(exo("db", "check", "--json", "--db", url).stdout)
+    check = json.loads(run_cli(capsys, "db", "check", "--json", "--db", url).stdout)
     assert check["backend"] == "postgresql" and check["ok"] and check["counts"]["patients"] == 2
     backup = tmp_path / "pg-copy.db"
-    assert exo("db", "backup", "-o", str(backup), "--db", url).returncode == 0
-    copied = json.loads(exo("db", "check", "--json", "--db", f"sqlite:///{backup}").stdout)
+    assert run_cli(capsys, "db", "backup", "-o", str(backup), "--db", url).returncode == 0
+    copied = json.loads(run_cli(capsys, "db", "check", "--json", "--db", f"sqlite:///{backup}").stdout)
     assert copied["counts"] == check["counts"]
     report = tmp_path / "r.pdf"
-    assert exo("export", "--patient", "demo-pg", "--format", "report", "-o", str(report), "--db", url).returncode == 0
-    one_line(exo("history", "--patient", "nobody", "--db", url), 2, "no such patient")
+    assert (
+        run_cli(
+            capsys, "export", "--patient", "demo-pg", "--format", "report", "-o", str(report), "--db", url
+        ).returncode
+        == 0
+    )
+    one_line(run_cli(capsys, "history", "--patient", "nobody", "--db", url), 2, "no such patient")
 
 
 LONG_WORK = [

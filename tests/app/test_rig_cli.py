@@ -1,10 +1,10 @@
-"""`exo-session rig ...` as a user runs it, against emulated rigs."""
+"""`exo-session rig ...` as a user runs it, against emulated rigs: through `app.cli.main` in this
+process (tests/cli.py), and `rig emulate` as a program of its own, which the signals stop."""
 
 import json
 import os
 import re
 import signal
-import subprocess
 from argparse import Namespace
 from datetime import UTC, datetime
 from types import SimpleNamespace
@@ -16,7 +16,8 @@ from app.commands import rig as rig_command
 from exo_driver.emulator.pty_device import FACTORY_CALIBRATED_AT, EmulatedDevice
 from exo_driver.real_rig.calibration import CalibrationStore
 from exo_driver.real_rig.serial_rig import SerialRig
-from tests.emulated_rigs import EMULATOR_SEED, EXO, realtime_allowed, served, true_calibration
+from tests.cli import run_cli
+from tests.emulated_rigs import EMULATOR_SEED, realtime_allowed, served, true_calibration
 from tests.exo_driver.real_rig.test_calibration import Patient
 from tests.standin_finger import StandInFinger
 
@@ -134,17 +135,10 @@ def test_calibrate_factory_keeps_the_result_in_the_rig_where_every_host_finds_it
         assert m.value(t.counts(60.0)) == pytest.approx(60.0, abs=1.5)
 
 
-def test_calibrate_with_a_finger_that_never_bends_fails_clearly(emulator_process, data_dir):
+def test_calibrate_with_a_finger_that_never_bends_fails_clearly(emulator_process, data_dir, capsys):
     """The emulator in its own process cannot be bent: the MCP sensor never changes."""
     _, path = emulator_process
-    result = subprocess.run(
-        [EXO, "rig", "calibrate", "--port", path],
-        input="\n\n",
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env={**os.environ, "EXO_SESSION_DATA_DIR": str(data_dir)},
-    )
+    result = run_cli(capsys, "rig", "calibrate", "--port", path, stdin="\n\n")
     assert result.returncode == 1
     assert re.fullmatch(
         r"exo-session rig calibrate: the MCP flex sensor read \d+ straight and \d+ bent: check that "
@@ -154,16 +148,9 @@ def test_calibrate_with_a_finger_that_never_bends_fails_clearly(emulator_process
     assert not (data_dir / "calibration").exists()
 
 
-def test_calibrate_stops_cleanly_when_input_ends(emulator_process, data_dir):
+def test_calibrate_stops_cleanly_when_input_ends(emulator_process, data_dir, capsys):
     _, path = emulator_process
-    result = subprocess.run(
-        [EXO, "rig", "calibrate", "--port", path],
-        input="",
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env={**os.environ, "EXO_SESSION_DATA_DIR": str(data_dir)},
-    )
+    result = run_cli(capsys, "rig", "calibrate", "--port", path, stdin="")
     assert result.returncode == 1
     assert result.stderr == "exo-session rig calibrate: cancelled (input ended); nothing was stored\n"
 

@@ -1,20 +1,18 @@
-"""`exo-session sim` as a user runs it."""
+"""`exo-session sim` as a user runs it, through `app.cli.main` in this process (tests/cli.py)."""
 
 import json
 import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
-from app.cli import main
-
-EXO = str(Path(sys.executable).with_name("exo-session"))
+from tests.cli import run_cli
+from tests.emulated_rigs import EXO
 
 
 def run_json(capsys, *args):
-    assert main(["sim", *args, "--json"]) == 0
-    return json.loads(capsys.readouterr().out)
+    result = run_cli(capsys, "sim", *args, "--json")
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout)
 
 
 def test_json_has_the_metrics_and_equal_length_series(capsys):
@@ -50,7 +48,7 @@ def test_gains_change_the_result(capsys):
 
 def test_plot_and_csv_files(tmp_path, capsys):
     png, csv_path = tmp_path / "pi.png", tmp_path / "pi.csv"
-    assert main(["sim", "--trials", "2", "--plot", str(png), "--csv", str(csv_path)]) == 0
+    assert run_cli(capsys, "sim", "--trials", "2", "--plot", png, "--csv", csv_path).returncode == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
     lines = csv_path.read_text().splitlines()
     assert lines[0] == "t_s,desired,strain,u,strain_std,u_std"
@@ -59,8 +57,9 @@ def test_plot_and_csv_files(tmp_path, capsys):
 
 
 def test_all_prints_a_table_beside_table_3_and_writes_nine_plots(tmp_path, capsys):
-    assert main(["sim", "--all", "--out-dir", str(tmp_path / "plots")]) == 0
-    out = capsys.readouterr().out
+    result = run_cli(capsys, "sim", "--all", "--out-dir", tmp_path / "plots")
+    assert result.returncode == 0
+    out = result.stdout
     assert "Table 3" in out
     for value in ("0.0102", "0.0034", "0.0137", "0.0045", "0.0197", "0.0106"):
         assert value in out
@@ -101,8 +100,9 @@ def test_a_plant_gain_error_reaches_the_plant_not_the_controller(capsys):
         (["--plant-gain", "nan"], "--plant-gain"),
     ],
 )
-def test_bad_input_exits_2_with_one_line_naming_the_problem(args, names, tmp_path):
-    result = subprocess.run([EXO, "sim", *args], capture_output=True, text=True, cwd=tmp_path)
+def test_bad_input_exits_2_with_one_line_naming_the_problem(args, names, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    result = run_cli(capsys, "sim", *args)
     assert result.returncode == 2
     assert result.stdout == ""
     lines = result.stderr.strip().splitlines()
@@ -112,13 +112,15 @@ def test_bad_input_exits_2_with_one_line_naming_the_problem(args, names, tmp_pat
 
 
 def test_help_shows_the_commands_and_the_patient_app_options():
+    """The installed `exo-session` script itself, in a process of its own: the one test here of
+    the entry point that every other test reaches through `app.cli.main`."""
     result = subprocess.run([EXO, "--help"], capture_output=True, text=True)
     assert result.returncode == 0
     assert all(word in result.stdout for word in ("sim", "therapist", "--patient", "--demo", "--speed"))
 
 
-def test_no_subcommand_opens_the_patient_app_which_needs_a_patient():
-    result = subprocess.run([EXO], capture_output=True, text=True)  # an empty record in the private data folder
+def test_no_subcommand_opens_the_patient_app_which_needs_a_patient(capsys):
+    result = run_cli(capsys)  # an empty record in the private data folder
     assert result.returncode == 2
     assert result.stderr.strip() == (
         "exo-session: no patient in the record: add one (`exo-session patient add`), or start with --demo"

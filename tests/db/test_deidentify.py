@@ -46,8 +46,9 @@ def _content(name: str, description: str | None = None) -> dict:
 
 
 @pytest.fixture
-def record(tmp_path):
+def record(tmp_path, migrated_template):
     """The marked record: its URL and every day a date of it falls on (all within a few weeks of today)."""
+    shutil.copyfile(migrated_template, tmp_path / "marked.db")
     url = f"sqlite:///{tmp_path / 'marked.db'}"
     engine = open_database(url)
     today = datetime.now(ZONE).date()

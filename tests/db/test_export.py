@@ -4,15 +4,19 @@ import csv
 import io
 import json
 import re
+import shutil
 import zipfile
 from datetime import UTC, date, datetime, timedelta
+from pathlib import Path
 from zoneinfo import ZoneInfo
 
 import matplotlib.pyplot as plt
 import pytest
 from fhir.resources.R4B.bundle import Bundle
 from pydantic import ValidationError
+from sqlalchemy.engine import Engine
 
+from db.database import open_database
 from db.demo import DEMO_START, generate_demo
 from db.errors import InvalidRecordError, NotFoundError
 from db.export import FORMATS, export_patient, gather
@@ -22,6 +26,7 @@ from db.export.report import report_pages
 from db.recorder import SessionRecorder
 from db.store import assign_protocol
 from protocols.records import SessionStatus
+from tests.conftest import copied_database, new_postgres_database
 from tests.db.helpers import patient_and_protocol
 from tests.db.report_text import read_pages, table_rows
 
@@ -29,10 +34,32 @@ NOW = datetime(2026, 1, 12, 12, tzinfo=UTC)
 FIRST, LAST = date(2026, 1, 4), date(2026, 1, 10)
 
 
-@pytest.fixture
-def demo(engine):
+def _generate_demo(url: str) -> Engine:
+    engine = open_database(url, sweep=False)
     generate_demo(engine, 9, seed=5, session_minutes=0.5)
+    engine.dispose()
     return engine
+
+
+@pytest.fixture(scope="module")
+def sqlite_demo(tmp_path_factory, migrated_template) -> Path:
+    path = tmp_path_factory.mktemp("demo") / "record.db"
+    shutil.copyfile(migrated_template, path)
+    _generate_demo(f"sqlite:///{path}")
+    return path
+
+
+@pytest.fixture(scope="module")
+def postgres_demo(postgres_server, migrated_postgres_template) -> str:
+    return _generate_demo(new_postgres_database(postgres_server, migrated_postgres_template)).url.database
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def demo(request):
+    """Nine days of the demo on each backend: generated once for the module, copied per test."""
+    engine = open_database(copied_database(request, "sqlite_demo", "postgres_demo"))
+    yield engine
+    engine.dispose()
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
@@ -146,12 +173,12 @@ def test_bad_export_input_changes_nothing(demo, tmp_path):
     assert list(out.iterdir()) == []
 
 
-def test_the_demo_is_the_same_for_the_same_seed(tmp_path):
-    from db.database import open_database
+def test_the_demo_is_the_same_for_the_same_seed(tmp_path, migrated_template):
     from db.store import session_samples
 
     runs = []
     for name in ("a", "b"):
+        shutil.copyfile(migrated_template, tmp_path / f"{name}.db")
         engine = open_database(f"sqlite:///{tmp_path / name}.db")
         record = generate_demo(engine, 4, seed=9, session_minutes=0.2)
         runs.append([session_samples(engine, s)["measured_deg.pip"].tobytes() for s in record.session_ids])

@@ -1,5 +1,6 @@
 """Backups are complete SQLite copies, never written over the record; check reports integrity, revision and counts."""
 
+import shutil
 import sqlite3
 
 import pytest
@@ -31,7 +32,8 @@ def test_check_reports_a_sound_current_database(engine):
     assert report.counts["sessions"] == 0
 
 
-def test_check_finds_broken_foreign_keys(tmp_path):
+def test_check_finds_broken_foreign_keys(tmp_path, migrated_template):
+    shutil.copyfile(migrated_template, tmp_path / "r.db")
     engine = open_database(f"sqlite:///{tmp_path / 'r.db'}")
     with engine.begin() as connection:
         connection.execute(text("PRAGMA foreign_keys = OFF"))
@@ -42,8 +44,9 @@ def test_check_finds_broken_foreign_keys(tmp_path):
     assert not report.ok and any("foreign key" in line for line in report.integrity)
 
 
-def test_a_backup_never_replaces_the_record_it_copies_nor_its_side_files(tmp_path):
+def test_a_backup_never_replaces_the_record_it_copies_nor_its_side_files(tmp_path, migrated_template):
     path = tmp_path / "record.db"
+    shutil.copyfile(migrated_template, path)
     engine = open_database(f"sqlite:///{path}")
     generate_demo(engine, 1, seed=2, session_minutes=0.1)
     for target in (path, tmp_path / "record.db-wal", tmp_path / "record.db-journal"):
@@ -72,8 +75,9 @@ def test_a_backup_replaces_an_older_backup(engine, tmp_path):
     assert leftovers(tmp_path) == []
 
 
-def test_a_full_disk_during_a_backup_names_the_file_and_leaves_nothing(tmp_path, monkeypatch):
+def test_a_full_disk_during_a_backup_names_the_file_and_leaves_nothing(tmp_path, monkeypatch, migrated_template):
     """SQLite's own "database or disk is full", from a copy that may not grow past a few pages."""
+    shutil.copyfile(migrated_template, tmp_path / "record.db")
     engine = open_database(f"sqlite:///{tmp_path / 'record.db'}")
     generate_demo(engine, 1, seed=2, session_minutes=0.1)
     connect = sqlite3.connect

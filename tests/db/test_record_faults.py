@@ -62,11 +62,12 @@ SAMPLES = 3000
 
 
 @pytest.fixture
-def record(tmp_path, monkeypatch):
+def record(tmp_path, monkeypatch, migrated_template):
     """A SQLite record with patient p-1, quick to find locked (100 ms), and its faults."""
     monkeypatch.setattr(record_engine, "SQLITE_BUSY_TIMEOUT_MS", 100)
     monkeypatch.setattr(recorder_module, "FINISH_PATIENCE_S", 0.5, raising=False)
     path = tmp_path / "record.db"
+    shutil.copyfile(migrated_template, path)
     engine = open_database(f"sqlite:///{path}")
     protocol_id = patient_and_protocol(engine)
     faults = RecordFaults(path)
@@ -372,10 +373,11 @@ def _everything_in_the_record(engine, summary, produced):
 
 
 def test_run_with_the_record_locked_for_seconds_as_it_ends_waits_and_stores_every_sample(
-    tmp_path, drill, capsys, monkeypatch
+    tmp_path, drill, capsys, monkeypatch, migrated_template
 ):
     """The issue's case: another program held the write lock for 8 s as `run --fast` ended."""
     path = tmp_path / "record.db"
+    shutil.copyfile(migrated_template, path)
     engine = open_database(f"sqlite:///{path}")
     add_patient(engine, "p-1", "Ann Example")
     faults = RecordFaults(path)
@@ -489,13 +491,13 @@ def test_the_patient_app_tells_the_patient_in_plain_words_where_a_busy_records_s
 
 
 def test_on_postgresql_a_read_only_database_keeps_the_session_in_the_data_folder_until_the_next_open(
-    postgres_server, private_data_dir
+    postgres_server, migrated_postgres_template, private_data_dir
 ):
     import psycopg
 
     from tests.conftest import new_postgres_database
 
-    url = new_postgres_database(postgres_server)
+    url = new_postgres_database(postgres_server, migrated_postgres_template)
     engine = open_database(url)
     protocol_id = patient_and_protocol(engine)
     recorder = SessionRecorder.open(engine, "p-1", protocol_id)

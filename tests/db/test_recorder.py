@@ -1,6 +1,7 @@
 """The recorder keeps every sample and event it is given, and the start-up sweep keeps crashed sessions."""
 
 import math
+import shutil
 import subprocess
 
 import numpy as np
@@ -101,7 +102,8 @@ def test_the_unfinished_chunk_is_written_then_rewritten_as_it_fills(engine):
     assert counts == [100, 30]
 
 
-def test_a_busy_database_delays_the_writes_but_loses_nothing(tmp_path):
+def test_a_busy_database_delays_the_writes_but_loses_nothing(tmp_path, migrated_template):
+    shutil.copyfile(migrated_template, tmp_path / "r.db")
     url = f"sqlite:///{tmp_path / 'r.db'}"
     engine = open_database(url)
     protocol_id = patient_and_protocol(engine)
