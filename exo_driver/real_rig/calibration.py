@@ -39,6 +39,7 @@ MIN_FLEX_CHANGE_COUNTS = 50
 MIN_PLUNGER_CHANGE_COUNTS = 10
 DEFAULT_BEND_DEG = {"mcp": 90.0, "pip": 100.0, "dip": 80.0}
 ADVANCE_DUTY = 0.4
+#: How long each plunger is driven forward: far enough to measure with calipers.
 ADVANCE_S = 1.0
 SAMPLES = 10
 
@@ -226,11 +227,14 @@ Ask = Callable[[str], str]
 Say = Callable[[str], None]
 
 
-def run_calibration(link: SerialLink, ask: Ask, say: Say, clock: Clock | None = None) -> Calibration:
+def run_calibration(
+    link: SerialLink, ask: Ask, say: Say, clock: Clock | None = None, advance_s: float = ADVANCE_S
+) -> Calibration:
     """Walk the user through each flex sensor and each plunger on an open link.
 
     `ask` shows a prompt and returns the typed line (`input`), `say` shows a line (`print`).
-    The pumps move only after the user has taken the glove off the hand.
+    The pumps move only after the user has taken the glove off the hand, each forward for
+    `advance_s` (a test may take a shorter stroke than a person with calipers would).
     """
     clock = clock or MonotonicClock()
     if link.device is None:
@@ -268,8 +272,8 @@ def run_calibration(link: SerialLink, ask: Ask, say: Say, clock: Clock | None = 
     touch_plunger, touch_pressure = _average(link, "plunger"), _average(link, "pressure")
     piston_maps = []
     for ch, channel in enumerate(CHANNELS):
-        say(f"Advancing the {channel} plunger for {ADVANCE_S:g} s...")
-        _advance(link, ch, clock)
+        say(f"Advancing the {channel} plunger for {advance_s:g} s...")
+        _advance(link, ch, clock, advance_s)
         moved = _average(link, "plunger")[ch] - touch_plunger[ch]
         if moved <= -MIN_PLUNGER_CHANGE_COUNTS:
             raise CalibrationError(
@@ -348,12 +352,12 @@ def _release(link: SerialLink, clock: Clock) -> None:
         received = link.next_telemetry(after=received.count, timeout_s=link.timeout_s)
 
 
-def _advance(link: SerialLink, channel: int, clock: Clock) -> None:
-    """Drive one plunger forward at ADVANCE_DUTY for ADVANCE_S, commanding at 100 Hz, then hold."""
+def _advance(link: SerialLink, channel: int, clock: Clock, advance_s: float) -> None:
+    """Drive one plunger forward at ADVANCE_DUTY for `advance_s`, commanding at 100 Hz, then hold."""
     duty = [0, 0]
     duty[channel] = wire.duty_to_wire(ADVANCE_DUTY)
     start = clock.now()
-    ticks = round(ADVANCE_S / 0.01)
+    ticks = round(advance_s / 0.01)
     for k in range(ticks + 30):  # 0.3 s of holding at the end lets the plunger settle
         link.send(Command((duty[0], duty[1]) if k < ticks else (0, 0)))
         clock.sleep_until(start + (k + 1) * 0.01)

@@ -138,11 +138,12 @@ class Executor:
         self.end_on_trip = end_on_trip
         self.on_tick = on_tick
         trajectory = plan.trajectory
-        self._targets = np.asarray(trajectory.targets_deg, dtype=float)
-        self._segment_index = np.asarray(trajectory.segment_index)
+        # Per sample, only the trajectory's own arrays (read-only views: nothing copied per
+        # sample); what a segment moves to is kept once per segment.
+        self._targets = _read_only(np.asarray(trajectory.targets_deg, dtype=float))
+        self._segment_index = _read_only(np.asarray(trajectory.segment_index))
         self._segments = trajectory.segments
         self._destination, self._approach = _destinations(plan.device, trajectory)
-        self._targets_list: list[Triple] = [(float(m), float(p), float(d)) for m, p, d in self._targets]
         self.controls = _Controls()
         self.latest: Sample | None = None
         self.progress = 0.0
@@ -182,7 +183,7 @@ class Executor:
     def run(self) -> SessionOutcome:
         """Run the session to its end; always returns with the rig stopped."""
         rig, supervisor, clock = self.rig, self.supervisor, self.clock
-        loop = _Loop(n=len(self._targets_list))
+        loop = _Loop(n=len(self._targets))
         rig.start()
         start = clock.now()
         refusal = supervisor.check_start(0.0, rig.read())
@@ -236,9 +237,11 @@ class Executor:
             if end:
                 controls.end = True
         index = min(loop.k, loop.n - 1)
+        segment = int(self._segment_index[index])
         if loop.phase == "running":
-            target = supervisor.clamp_target(t, self._targets_list[index])
-            destination, approach = self._destination[index], self._approach[index]
+            mcp, pip, dip = self._targets[index].tolist()
+            target = supervisor.clamp_target(t, (mcp, pip, dip))
+            destination, approach = self._destination[segment], self._approach[segment]
         else:  # returning to rest or finishing: the target is the straight hand
             target, destination, approach = _REST, _REST, (0, 0)
         verdict = supervisor.check(
@@ -255,10 +258,10 @@ class Executor:
                 c.reset()
         command = self._command(loop, t, reading, target, verdict, latched)
         self.rig.write(command)
-        self._record(loop, t, reading, target, command, index)
+        self._record(loop, t, reading, target, command, segment)
         if loop.phase == "running" and not latched and not self.paused:
             if reading is not None:
-                loop.tracker = self._track(loop.tracker, index, t, reading, loop.results)
+                loop.tracker = self._track(loop.tracker, segment, t, reading, loop.results)
             loop.k += 1
             self.progress = min(1.0, loop.k / loop.n)
             if loop.k >= loop.n:
@@ -319,7 +322,7 @@ class Executor:
                 c.reset()
 
     def _record(
-        self, loop: _Loop, t: float, reading: RigReading | None, target: Triple, command: RigCommand, index: int
+        self, loop: _Loop, t: float, reading: RigReading | None, target: Triple, command: RigCommand, segment: int
     ) -> None:
         sample = Sample(
             t_s=t,
@@ -328,7 +331,7 @@ class Executor:
             effort=command.duty if not command.release else (math.nan, math.nan),
             piston_m=reading.piston_m if reading is not None else (math.nan, math.nan),
             pressure_pa=reading.pressure_pa if reading is not None else (math.nan, math.nan),
-            segment=int(self._segment_index[index]),
+            segment=segment,
             true_deg=reading.true_joint_deg if reading is not None else None,
         )
         self.latest = sample
@@ -380,10 +383,10 @@ class Executor:
         return 0
 
     def _track(
-        self, tracker: _StepTracker | None, index: int, t: float, reading: RigReading, results: list[StepResult]
+        self, tracker: _StepTracker | None, segment_index: int, t: float, reading: RigReading, results: list[StepResult]
     ) -> _StepTracker | None:
         """Per pose and repetition: reached?, when, overshoot and error (channel-equivalent degrees)."""
-        segment = self._segments[int(self._segment_index[index])]
+        segment = self._segments[segment_index]
         if segment.step is None or segment.pose is None:  # a rest or a return to straight-hand
             if tracker is not None:
                 results.append(self._result(tracker))
@@ -406,7 +409,7 @@ class Executor:
         measured = geometry.equivalent_deg(reading.joint_deg)
         goal = tracker.goal_eq
         errors = [abs(measured[c] - goal[c]) for c in range(2)]
-        approach = self._approach[index]
+        approach = self._approach[segment_index]
         for c in range(2):
             if approach[c]:
                 tracker.max_overshoot = max(tracker.max_overshoot, approach[c] * (measured[c] - goal[c]))
@@ -462,9 +465,15 @@ def check_plan(targets_deg: np.ndarray, limits: SafetyLimits, guard_deg: Triple,
             raise SessionRefused(f"{name} target {lowest:g}° is below its {limits.min_deg[j]:g}° limit")
 
 
+def _read_only(array: np.ndarray) -> np.ndarray:
+    view = array.view()
+    view.flags.writeable = False
+    return view
+
+
 def _destinations(device: DeviceModel, trajectory: Trajectory) -> tuple[list[Triple], list[tuple[int, int]]]:
-    """Per sample: the pose its segment moves to or holds, and per channel the direction of
-    that move (+1 flexing, −1 extending, 0 not moved yet). A hold keeps its approach's direction.
+    """Per segment: the pose it moves to or holds, and per channel the direction of that move
+    (+1 flexing, −1 extending, 0 not moved yet). A hold keeps its approach's direction.
 
     Overshoot is judged against these, not against the moving setpoint: a finger that lags
     a setpoint which then turns back has not gone past anything.
@@ -474,16 +483,15 @@ def _destinations(device: DeviceModel, trajectory: Trajectory) -> tuple[list[Tri
     def excursion(pose: Triple) -> Pair:
         return (r[0] * pose[0], r[1] * pose[1] + r[2] * pose[2])
 
-    per_segment_dest: list[Triple] = []
-    per_segment_dir: list[tuple[int, int]] = []
+    destinations: list[Triple] = []
+    directions: list[tuple[int, int]] = []
     previous = excursion(_REST)
     direction = (0, 0)
     for segment in trajectory.segments:
         here = excursion(segment.target_deg)
         moved = [0 if abs(h - p) < 1e-12 else (1 if h > p else -1) for h, p in zip(here, previous, strict=True)]
         direction = (moved[0] or direction[0], moved[1] or direction[1])
-        per_segment_dest.append(segment.target_deg)
-        per_segment_dir.append(direction)
+        destinations.append(segment.target_deg)
+        directions.append(direction)
         previous = here
-    index = np.asarray(trajectory.segment_index)
-    return [per_segment_dest[i] for i in index], [per_segment_dir[i] for i in index]
+    return destinations, directions

@@ -6,7 +6,7 @@ import subprocess
 
 import pytest
 
-from protocols import protocol_to_toml, resolve_protocol, validate_protocol
+from tests.e2e.short_protocols import short_protocol_file
 from tests.emulated_rigs import EXO
 
 pytestmark = pytest.mark.wall_clock  # a real-time session over a pty
@@ -14,16 +14,8 @@ pytestmark = pytest.mark.wall_clock  # a real-time session over a pty
 
 @pytest.fixture
 def two_short_steps(tmp_path):
-    data = resolve_protocol("tendon-glide-standard").model_dump(mode="json")
-    data.update(
-        repetitions=1,
-        warmup_cycles=0,
-        rest_s=0,
-        steps=[{"pose": "tabletop", "hold_s": 2.0}, {"pose": "straight-hand", "hold_s": 1.0}],
-    )
-    path = tmp_path / "two-steps.toml"
-    path.write_text(protocol_to_toml(validate_protocol(data, "test")))
-    return path
+    """A pose and back: a session of about 13 seconds."""
+    return short_protocol_file(tmp_path / "two-steps.toml", {"tabletop": 1.0, "straight-hand": 1.0})
 
 
 @pytest.fixture

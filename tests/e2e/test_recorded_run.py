@@ -1,14 +1,14 @@
-"""`exo-session assign` and `exo-session run --patient`: sessions land in the record."""
+"""`exo-session assign` and `exo-session run --patient`: sessions land in the record. The commands
+run through `app.cli.main` in this process (tests/cli.py); the session killed mid-recording is a
+program of its own."""
 
 import json
 import os
 import signal
 import sqlite3
 import subprocess
-import sys
 import time
 from datetime import UTC, datetime
-from pathlib import Path
 
 import pytest
 
@@ -16,46 +16,37 @@ from db.audit import record_session
 from db.database import open_database
 from db.models import TherapySession
 from db.store import session_samples
-
-EXO = str(Path(sys.executable).with_name("exo-session"))
+from tests.cli import run_cli
+from tests.emulated_rigs import EXO
 
 
 @pytest.fixture
-def record(tmp_path):
-    url = f"sqlite:///{tmp_path / 'record.db'}"
-    env = {**os.environ, "EXO_SESSION_DB": url}
-    subprocess.run(
-        [EXO, "patient", "add", "p1", "--name", "Test Patient", "--hand", "left"],
-        env=env,
-        check=True,
-        capture_output=True,
-    )
-    return tmp_path / "record.db", env
+def record(tmp_path, monkeypatch, capsys):
+    """A record with patient p1, the default record (EXO_SESSION_DB) of the commands run here."""
+    monkeypatch.setenv("EXO_SESSION_DB", f"sqlite:///{tmp_path / 'record.db'}")
+    added = run_cli(capsys, "patient", "add", "p1", "--name", "Test Patient", "--hand", "left")
+    assert added.returncode == 0, added.stderr
+    return tmp_path / "record.db", {**os.environ}
 
 
-def exo(env, *args):
-    return subprocess.run([EXO, *args], capture_output=True, text=True, env=env)
-
-
-def test_a_recorded_simulated_session_shows_in_the_history(record):
-    _, env = record
-    assigned = exo(env, "assign", "--patient", "p1", "--protocol", "tendon-glide-gentle", "--json")
+def test_a_recorded_simulated_session_shows_in_the_history(record, capsys):
+    assigned = run_cli(capsys, "assign", "--patient", "p1", "--protocol", "tendon-glide-gentle", "--json")
     assert assigned.returncode == 0, assigned.stderr
     assert json.loads(assigned.stdout)["protocol"] == "tendon-glide-gentle"
-    result = exo(env, "run", "--protocol", "tendon-glide-gentle", "--fast", "--patient", "p1", "--json")
+    result = run_cli(capsys, "run", "--protocol", "tendon-glide-gentle", "--fast", "--patient", "p1", "--json")
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
-    history = json.loads(exo(env, "history", "--patient", "p1", "--json").stdout)
+    history = json.loads(run_cli(capsys, "history", "--patient", "p1", "--json").stdout)
     (session,) = history["sessions"]
     assert session["id"] == summary["session_id"] and session["status"] == "completed"
     assert session["sample_count"] == round(summary["duration_s"] / 0.01)
     assert session["started_at"] and session["ended_at"]
 
 
-def test_a_tripped_session_is_recorded_as_tripped_with_its_event(record):
-    database, env = record
-    result = exo(
-        env,
+def test_a_tripped_session_is_recorded_as_tripped_with_its_event(record, capsys):
+    database, _ = record
+    result = run_cli(
+        capsys,
         "run",
         "--protocol",
         "tendon-glide-gentle",
@@ -67,25 +58,24 @@ def test_a_tripped_session_is_recorded_as_tripped_with_its_event(record):
         "--json",
     )
     assert result.returncode == 3
-    history = json.loads(exo(env, "history", "--patient", "p1", "--json").stdout)
+    history = json.loads(run_cli(capsys, "history", "--patient", "p1", "--json").stdout)
     assert history["sessions"][0]["status"] == "tripped"
     with sqlite3.connect(database) as raw:
         events = raw.execute("SELECT reason, action FROM safety_events").fetchall()
     assert ("implausible_sensor", "release") in events
 
 
-def test_run_without_patient_records_nothing_and_unknown_patient_moves_nothing(record):
-    database, env = record
-    assert exo(env, "run", "--protocol", "tendon-glide-gentle", "--fast").returncode == 0
-    unknown = exo(env, "run", "--protocol", "tendon-glide-gentle", "--fast", "--patient", "nobody", "--json")
+def test_run_without_patient_records_nothing_and_unknown_patient_moves_nothing(record, capsys):
+    database, _ = record
+    assert run_cli(capsys, "run", "--protocol", "tendon-glide-gentle", "--fast").returncode == 0
+    unknown = run_cli(capsys, "run", "--protocol", "tendon-glide-gentle", "--fast", "--patient", "nobody", "--json")
     assert unknown.returncode == 2 and unknown.stdout == ""
     assert len(unknown.stderr.strip().splitlines()) == 1 and "nobody" in unknown.stderr
     with sqlite3.connect(database) as raw:
         assert raw.execute("SELECT count(*) FROM sessions").fetchone() == (0,)
 
 
-def test_assign_refuses_bad_input_with_one_line(record):
-    _, env = record
+def test_assign_refuses_bad_input_with_one_line(record, capsys):
     for args, word in [
         (["--rrule", "FREQ=SOMETIMES"], "rrule"),
         (["--timezone", "Mars/Olympus"], "--timezone"),
@@ -94,7 +84,7 @@ def test_assign_refuses_bad_input_with_one_line(record):
     ]:
         base = {"--patient": "p1", "--protocol": "tendon-glide-standard"}
         full = [x for k, v in base.items() if k not in args for x in (k, v)] + args
-        result = exo(env, "assign", *full)
+        result = run_cli(capsys, "assign", *full)
         assert result.returncode == 2, (args, result.stderr)
         assert len(result.stderr.strip().splitlines()) == 1 and word in result.stderr
 

@@ -11,29 +11,20 @@ from exo_driver.real_rig.serial_rig import SerialRig
 from exo_driver.runtime.clock import MonotonicClock, SyntheticClock
 from exo_driver.runtime.session_builder import build_executor
 from exo_driver.sim.simulated_finger import SimulatedFinger
-from protocols import load_protocol_file, protocol_to_toml, resolve_protocol, validate_protocol
+from protocols import load_protocol_file
 from protocols.records import SessionStatus
+from tests.e2e.short_protocols import short_protocol_file
 from tests.emulated_rigs import EMULATOR_SEED, EXO, RELAXED_DEADLINES, in_a_thread, served, true_calibration
 from tests.standin_finger import StandInFinger
+
+#: Three full-range poses, each held long enough to be reached and its hold error measured:
+#: with the moves at the speed cap, a real-time session of about 20 seconds.
+SHORT_HOLDS_S = {"tabletop": 1.5, "straight-fist": 1.5, "straight-hand": 1.0}
 
 
 @pytest.fixture
 def short_protocol(tmp_path):
-    """One full-range repetition of three poses: a real-time session of about half a minute."""
-    data = resolve_protocol("tendon-glide-standard").model_dump(mode="json")
-    data.update(
-        repetitions=1,
-        warmup_cycles=0,
-        rest_s=0,
-        steps=[
-            {"pose": "tabletop", "hold_s": 3.0},
-            {"pose": "straight-fist", "hold_s": 3.0},
-            {"pose": "straight-hand", "hold_s": 2.0},
-        ],
-    )
-    path = tmp_path / "short.toml"
-    path.write_text(protocol_to_toml(validate_protocol(data, "test")))
-    return path
+    return short_protocol_file(tmp_path / "short.toml", SHORT_HOLDS_S)
 
 
 #: How many seeds of the simulated finger show the spread sensor noise alone gives a session.

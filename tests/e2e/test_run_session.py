@@ -1,32 +1,40 @@
-"""Whole sessions through `exo-session run`, as a user runs them."""
+"""Whole sessions through `exo-session run`, as a user runs them: the standard protocol as a
+program of its own, the rest through `app.cli.main` in this process (tests/cli.py)."""
 
 import csv
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-EXO = str(Path(sys.executable).with_name("exo-session"))
+from tests.cli import run_cli
+from tests.emulated_rigs import EXO
 
 
-def run(*args, cwd=None):
-    return subprocess.run([EXO, "run", *args], capture_output=True, text=True, cwd=cwd)
+def run(capsys, *args):
+    return run_cli(capsys, "run", *args)
 
 
 @pytest.fixture(scope="module")
 def standard(tmp_path_factory):
+    """The ten-minute standard session, once for the tests that read it, in a process of its own."""
     folder = tmp_path_factory.mktemp("standard")
-    result = run(
-        "--protocol",
-        "tendon-glide-standard",
-        "--fast",
-        "--seed",
-        "7",
-        "--json",
-        "--samples",
-        str(folder / "samples.csv"),
+    result = subprocess.run(
+        [
+            EXO,
+            "run",
+            "--protocol",
+            "tendon-glide-standard",
+            "--fast",
+            "--seed",
+            "7",
+            "--json",
+            "--samples",
+            str(folder / "samples.csv"),
+        ],
+        capture_output=True,
+        text=True,
     )
     return result, json.loads(result.stdout), folder / "samples.csv"
 
@@ -84,8 +92,8 @@ def test_the_simulated_finger_makes_all_five_tendon_glide_positions(standard):
         assert nearest < 8.0, f"the finger never came within 8° of {name} on every joint"
 
 
-def test_a_sensor_fault_trips_with_exit_3_and_a_plain_explanation():
-    result = run("--protocol", "tendon-glide-standard", "--fast", "--fault", "dropout@30:distal", "--json")
+def test_a_sensor_fault_trips_with_exit_3_and_a_plain_explanation(capsys):
+    result = run(capsys, "--protocol", "tendon-glide-standard", "--fast", "--fault", "dropout@30:distal", "--json")
     assert result.returncode == 3
     summary = json.loads(result.stdout)
     assert summary["status"] == "tripped" and summary["trip_reason"] == "missing_sensor"
@@ -94,8 +102,8 @@ def test_a_sensor_fault_trips_with_exit_3_and_a_plain_explanation():
     assert "sensor" in event["message"]
 
 
-def test_spasticity_that_resists_triggers_reverse_on_load_not_a_fight():
-    result = run("--protocol", "tendon-glide-standard", "--fast", "--finger", "spastic", "--json")
+def test_spasticity_that_resists_triggers_reverse_on_load_not_a_fight(capsys):
+    result = run(capsys, "--protocol", "tendon-glide-standard", "--fast", "--finger", "spastic", "--json")
     summary = json.loads(result.stdout)
     assert result.returncode == 3
     first = summary["events"][0]
@@ -103,8 +111,8 @@ def test_spasticity_that_resists_triggers_reverse_on_load_not_a_fight():
     assert first["values"]["pressure_kpa"] > first["values"]["limit_kpa"]
 
 
-def test_the_table_output_reads_like_a_report():
-    result = run("--protocol", "tendon-glide-gentle", "--fast")
+def test_the_table_output_reads_like_a_report(capsys):
+    result = run(capsys, "--protocol", "tendon-glide-gentle", "--fast")
     assert result.returncode == 0
     assert result.stdout.startswith("tendon-glide-gentle v1 on sim: completed after")
     assert "poses reached: 20 of 20" in result.stdout
@@ -123,7 +131,7 @@ def test_the_table_output_reads_like_a_report():
         ("text.toml", None, "rest_s"),
     ],
 )
-def test_bad_protocol_files_exit_2_naming_file_and_field_and_nothing_runs(tmp_path, name, body, field):
+def test_bad_protocol_files_exit_2_naming_file_and_field_and_nothing_runs(tmp_path, name, body, field, capsys):
     good = (Path(__file__).parents[2] / "protocols" / "builtin" / "tendon-glide-standard.toml").read_text()
     edits = {
         "nan.toml": ("overshoot_tolerance_deg = 5", "overshoot_tolerance_deg = nan"),
@@ -144,7 +152,7 @@ def test_bad_protocol_files_exit_2_naming_file_and_field_and_nothing_runs(tmp_pa
         body = good.replace(old, new, 1)
     path.write_text(body)
     samples = tmp_path / "samples.csv"
-    result = run("--protocol", str(path), "--fast", "--samples", str(samples))
+    result = run(capsys, "--protocol", str(path), "--fast", "--samples", str(samples))
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and str(path) in lines[0] and field in lines[0], result.stderr
@@ -152,7 +160,7 @@ def test_bad_protocol_files_exit_2_naming_file_and_field_and_nothing_runs(tmp_pa
     assert not samples.exists()
 
 
-def test_a_plan_the_finger_cannot_make_within_its_limits_does_not_start(tmp_path):
+def test_a_plan_the_finger_cannot_make_within_its_limits_does_not_start(tmp_path, capsys):
     good = (Path(__file__).parents[2] / "protocols" / "builtin" / "tendon-glide-gentle.toml").read_text()
     path = tmp_path / "partial-hook.toml"
     path.write_text(
@@ -161,7 +169,7 @@ def test_a_plan_the_finger_cannot_make_within_its_limits_does_not_start(tmp_path
             'pose = "hook-fist"\nhold_s = 8\ntargets = { pip_deg = 60, dip_deg = 40 }',
         )
     )
-    result = run("--protocol", str(path), "--fast")
+    result = run(capsys, "--protocol", str(path), "--fast")
     assert result.returncode == 2
     assert "not started" in result.stderr and "pip would reach" in result.stderr
 
@@ -176,15 +184,15 @@ def test_a_plan_the_finger_cannot_make_within_its_limits_does_not_start(tmp_path
         (["--protocol", "tendon-glide-standard", "--rig", "/dev/ttyNOPE", "--fast"], "--fast"),
     ],
 )
-def test_bad_arguments_exit_2_with_one_line(args, names):
-    result = run(*args)
+def test_bad_arguments_exit_2_with_one_line(args, names, capsys):
+    result = run(capsys, *args)
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and names in lines[0] and "Traceback" not in result.stderr
 
 
-def test_a_rig_that_cannot_be_reached_is_one_line_and_exit_1():
-    result = run("--protocol", "tendon-glide-standard", "--rig", "/dev/ttyNOPE")
+def test_a_rig_that_cannot_be_reached_is_one_line_and_exit_1(capsys):
+    result = run(capsys, "--protocol", "tendon-glide-standard", "--rig", "/dev/ttyNOPE")
     assert result.returncode == 1
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "/dev/ttyNOPE" in lines[0] and "Traceback" not in result.stderr

@@ -23,6 +23,9 @@ from exo_driver.runtime.clock import MonotonicClock
 from tests.emulated_rigs import true_calibration
 
 finite = st.floats(-1e4, 1e4, allow_nan=False)
+#: The plungers' stroke in these walk-throughs: shorter than a user's (ADVANCE_S), still real time
+#: over the pty and far enough for the potentiometer and the answered displacement to give the gain.
+SHORT_ADVANCE_S = 0.25
 
 
 @given(finite, finite, finite, finite, finite)
@@ -144,7 +147,7 @@ def test_calibration_against_the_emulator_recovers_the_device(emulator, tmp_path
     link = SerialLink(emulator.path)
     link.open()
     try:
-        calibration = run_calibration(link, patient.ask, patient.say)
+        calibration = run_calibration(link, patient.ask, patient.say, advance_s=SHORT_ADVANCE_S)
     finally:
         link.close()
     assert calibration.device_id == true_calibration().device_id
@@ -179,7 +182,7 @@ def test_enter_takes_the_default_angle_and_bad_numbers_are_asked_again(emulator)
     link = SerialLink(emulator.path)
     link.open()
     try:
-        calibration = run_calibration(link, ask, patient.say)
+        calibration = run_calibration(link, ask, patient.say, advance_s=SHORT_ADVANCE_S)
     finally:
         link.close()
     retries = [p for p in patient.prompts if p.startswith("Please type a number of degrees from 5 to 180")]

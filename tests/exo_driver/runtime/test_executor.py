@@ -4,12 +4,13 @@ import dataclasses
 import itertools
 import math
 import random
+import tracemalloc
 
 import pytest
 
 from exo_driver.model.kinematics import DeviceModel
 from exo_driver.runtime.clock import SyntheticClock
-from exo_driver.runtime.executor import SessionRefused
+from exo_driver.runtime.executor import Executor, SessionRefused
 from exo_driver.runtime.rig_interface import RELEASED_PISTON_M
 from exo_driver.runtime.session_builder import build_executor
 from exo_driver.sim.faults import Fault
@@ -253,3 +254,23 @@ def test_a_lost_reading_now_and_then_does_not_jerk_the_finger(seed):
     assert outcome.status is SessionStatus.COMPLETED, outcome.events
     assert sum(math.isnan(s.measured_deg[0]) for s in keep.samples) > 0.03 * len(keep.samples)
     assert max(true_flexion_speeds(keep.samples)) < 45.0  # 32-33 deg/s with no reading lost
+
+
+def test_an_hour_long_plan_costs_the_executor_no_more_than_its_trajectory():
+    """The longest session a protocol may plan: the executor reads the trajectory's own arrays
+    and keeps nothing per sample of its own (an hour is 360 000 samples)."""
+    data = resolve_protocol("tendon-glide-standard").model_dump(mode="json")
+    data.update(repetitions=50, max_session_s=3600)
+    clock = SyntheticClock()
+    built = build_executor(validate_protocol(data, "test"), SimulatedFinger(clock, seed=2), clock)
+    trajectory = built.plan.trajectory
+    assert trajectory.duration_s > 3500
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        executor = Executor(built.rig, built.plan, built.supervisor, clock)
+        held = tracemalloc.get_traced_memory()[0] - before
+    finally:
+        tracemalloc.stop()
+    assert held < 100_000, f"{held / 1e6:.1f} MB held for a plan of {len(trajectory.t_s)} samples"
+    assert executor.plan.trajectory is trajectory

@@ -1,4 +1,4 @@
-"""Issue 7 on the simulated finger: the hybrid controller running tendon-glide-standard."""
+"""The hybrid controller on the simulated finger, running tendon-glide-standard."""
 
 import numpy as np
 import pytest

@@ -1,49 +1,34 @@
-"""Issue 7: the hybrid controller tracks like MRAC (better, against the desired strain) and
+"""The hybrid controller tracks like MRAC (better, against the desired strain) and
 stays as smooth as PI, over seeded noisy trials, friction or not, loaded, with a gain error.
 
-The runs are shared by module-scoped fixtures and spread over the machine's cores.
+The runs are the session's robustness grid (tests/robustness_grid.py).
 """
 
 import pytest
 
 from exo_driver.testbed.experiments import OVERSHOOT_LIMIT_FRACTION, REPORT_AMPLITUDE, SIGNALS
-from exo_driver.testbed.robustness import Condition, conditions, grid_configs, run_all, verdict
+from exo_driver.testbed.robustness import conditions, verdict
+from tests.robustness_grid import BASE, GRID_TRIALS, REPORT_TRIALS
 
-#: The report's 30 trials for the base plant, friction-free and with friction plus noise.
-TRIALS = 30
-#: Fewer for the load and gain grid, to keep the suite quick; `exo-session compare` runs 30.
-GRID_TRIALS = 3
 OVERSHOOT_LIMIT = OVERSHOOT_LIMIT_FRACTION * REPORT_AMPLITUDE
-BASE = [Condition(friction=False), Condition(friction=True)]
 GRID = [c for c in conditions() if c not in BASE]
 
 
-def keyed(results):
-    return {
-        (
-            Condition(r.config.friction, r.config.hanging_load_n, r.config.plant_gain_scale),
-            r.config.signal,
-            r.config.controller,
-        ): r
-        for r in results
-    }
+@pytest.fixture(scope="module")
+def base_runs(robustness_grid):
+    return robustness_grid.keyed(REPORT_TRIALS)
 
 
 @pytest.fixture(scope="module")
-def base_runs():
-    return keyed(run_all(grid_configs(TRIALS, controllers=("mrac", "hybrid"), plants=BASE)))
-
-
-@pytest.fixture(scope="module")
-def grid_runs():
-    return keyed(run_all(grid_configs(GRID_TRIALS, controllers=("mrac", "hybrid"), plants=GRID)))
+def grid_runs(robustness_grid):
+    return robustness_grid.keyed(GRID_TRIALS)
 
 
 @pytest.mark.parametrize("plant", BASE, ids=lambda c: c.label)
 @pytest.mark.parametrize("signal", SIGNALS)
 def test_hybrid_error_against_desired_is_no_higher_than_mracs(base_runs, plant, signal):
     hybrid, mrac = base_runs[plant, signal, "hybrid"], base_runs[plant, signal, "mrac"]
-    assert hybrid.config.trials == TRIALS
+    assert hybrid.config.trials == REPORT_TRIALS
     assert hybrid.metrics["mean_abs_error_vs_desired"] <= mrac.metrics["mean_abs_error_vs_desired"]
 
 
