@@ -58,7 +58,7 @@ REVERSAL_SMOOTHING_S = 0.1
 #: A trial oscillates when it has this many reversals the desired signal does not have: a
 #: swing there and back again. One (an overshoot that returns) is the overshoot limit's job.
 OSCILLATION_REVERSALS = 2
-#: Issue 7's overshoot limit: 2 % of the peak desired strain (0.004 for the report's 0.2).
+#: The smoothness limit on overshoot: 2 % of the peak desired strain (0.004 for the report's 0.2).
 OVERSHOOT_LIMIT_FRACTION = 0.02
 
 

@@ -18,7 +18,7 @@ from protocols import (
     resolve_protocol,
 )
 
-BRIEF_EXAMPLE = """\
+EXAMPLE_PROTOCOL = """\
 name = "tendon-glide-standard"
 version = 1
 repetitions = 10
@@ -52,30 +52,30 @@ def load_error(path: Path) -> ProtocolError:
     return caught.value
 
 
-def test_the_brief_example_file_loads(tmp_path):
-    protocol = load_protocol_file(write(tmp_path, BRIEF_EXAMPLE))
+def test_the_example_protocol_file_loads(tmp_path):
+    protocol = load_protocol_file(write(tmp_path, EXAMPLE_PROTOCOL))
     assert protocol.name == "tendon-glide-standard" and protocol.steps[0].target_deg == (0, 85, 65)
 
 
 def test_a_toml_syntax_error_names_the_line(tmp_path):
-    error = load_error(write(tmp_path, BRIEF_EXAMPLE.replace("repetitions = 10", "repetitions = = 10")))
+    error = load_error(write(tmp_path, EXAMPLE_PROTOCOL.replace("repetitions = 10", "repetitions = = 10")))
     assert error.where == "line 3, column 15" and error.problem.startswith("TOML syntax error: ")
 
 
 def test_a_truncated_file_says_where_it_ended(tmp_path):
-    error = load_error(write(tmp_path, BRIEF_EXAMPLE + "[[steps"))
+    error = load_error(write(tmp_path, EXAMPLE_PROTOCOL + "[[steps"))
     assert error.where == "end of document" and "TOML syntax error" in error.problem
 
 
 def test_a_file_that_is_not_utf8_names_the_line(tmp_path):
-    error = load_error(write(tmp_path, BRIEF_EXAMPLE.encode().replace(b'"hook-fist"', b'"hook-f\xffst"')))
+    error = load_error(write(tmp_path, EXAMPLE_PROTOCOL.encode().replace(b'"hook-fist"', b'"hook-f\xffst"')))
     assert error.where == "line 13" and "not UTF-8" in error.problem and "0xff" in error.problem
 
 
 def test_missing_folder_and_unreadable_files_are_one_line(tmp_path, monkeypatch):
     assert load_error(tmp_path / "absent.toml").problem == "no such file"
     assert "is a folder" in load_error(tmp_path).problem
-    path = write(tmp_path, BRIEF_EXAMPLE)
+    path = write(tmp_path, EXAMPLE_PROTOCOL)
 
     def refuse(*args, **kwargs):  # as root no file is unreadable: the refusal is stood in for
         raise PermissionError(13, "Permission denied")
@@ -85,14 +85,14 @@ def test_missing_folder_and_unreadable_files_are_one_line(tmp_path, monkeypatch)
 
 
 def test_a_validation_error_in_a_file_names_the_file_and_the_field(tmp_path):
-    path = write(tmp_path, BRIEF_EXAMPLE.replace("pip_deg = 85", "pip_deg = 105"))
+    path = write(tmp_path, EXAMPLE_PROTOCOL.replace("pip_deg = 85", "pip_deg = 105"))
     assert str(load_error(path)) == (
         f"{path}: steps[0].targets.pip_deg: 105 deg is outside range_limits.pip; allowed: 0 to 100 deg"
     )
 
 
 def test_writing_round_trips_exactly():
-    protocol = parse_protocol_toml(BRIEF_EXAMPLE, "brief")
+    protocol = parse_protocol_toml(EXAMPLE_PROTOCOL, "example")
     text = protocol_to_toml(protocol)
     assert "hold_s = 5\n" in text or "hold_s = 5," in text  # whole numbers stay whole, as a therapist writes them
     again = parse_protocol_toml(text, "written")
@@ -116,7 +116,7 @@ def test_every_builtin_file_is_declared_package_data_so_a_wheel_ships_it():
 
 def test_resolve_takes_a_builtin_name_or_a_file(tmp_path):
     assert resolve_protocol("tendon-glide-gentle").name == "tendon-glide-gentle"
-    path = write(tmp_path, BRIEF_EXAMPLE.replace('"tendon-glide-standard"', '"my-patient"'))
+    path = write(tmp_path, EXAMPLE_PROTOCOL.replace('"tendon-glide-standard"', '"my-patient"'))
     assert resolve_protocol(str(path)).name == "my-patient"
     with pytest.raises(ProtocolError) as caught:
         resolve_protocol("tendon-glide-extreme")

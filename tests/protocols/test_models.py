@@ -54,7 +54,7 @@ def error_for(data) -> ProtocolError:
     return caught.value
 
 
-def test_the_brief_example_validates_with_defaults_filled_in():
+def test_the_example_protocol_validates_with_defaults_filled_in():
     protocol = validate_protocol(EXAMPLE, "p.toml")
     assert protocol.description == "" and protocol.max_joint_speed_deg_s == 30
     assert protocol.steps[0].target_deg == (0.0, 85.0, 65.0)  # pip overridden, mcp and dip the pose's defaults

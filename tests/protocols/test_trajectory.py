@@ -32,7 +32,7 @@ def speed_cap_of(protocol: Protocol, step: int | None) -> float:
 
 
 def check_trajectory(protocol: Protocol, rate_hz: int = RATE_HZ) -> None:
-    """Every property of the brief, on one protocol."""
+    """Every property a trajectory promises, on one protocol."""
     trajectory = build_trajectory(protocol, rate_hz)
     t, x, index, segments = trajectory.t_s, trajectory.targets_deg, trajectory.segment_index, trajectory.segments
     n = len(t)
