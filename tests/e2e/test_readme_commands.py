@@ -22,7 +22,7 @@ from tests.emulated_rigs import EXO
 ROOT = Path(__file__).resolve().parents[2]
 #: Commands too long to run in the suite, each with the test that runs the same thing shorter.
 TOO_LONG = {
-    "exo-session compare": "tens of CPU-minutes; tests/app/test_compare_cli.py runs it with fewer trials",
+    "exo-session compare": "about a minute of both cores; tests/app/test_compare_cli.py runs it with fewer trials",
     "exo-session safety campaign --sessions 216 --seed 1 --markdown campaign.md": "216 sessions, minutes; tests/exo_driver/sim/test_campaign.py runs the campaign with fewer",
     "exo-session run --rig /dev/pts/N --protocol tendon-glide-standard": "11 minutes in real time; tests/e2e/test_newcomer_rig.py runs the same over a new emulator, shorter",
 }
