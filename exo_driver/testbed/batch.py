@@ -26,7 +26,7 @@ from exo_driver.testbed.experiments import (
     Trial,
     desired_strain,
     plant_options,
-    tracking_metrics,
+    summarise,
 )
 
 
@@ -43,7 +43,7 @@ def run_experiments_batch(configs: Sequence[ExperimentConfig]) -> list[Experimen
     """
     for config in configs:
         _check(config)
-    return [_summarise(config, trials) for config, trials in zip(configs, _run_batch(list(configs)), strict=True)]
+    return [summarise(config, trials) for config, trials in zip(configs, _run_batch(list(configs)), strict=True)]
 
 
 @dataclass(frozen=True)
@@ -153,16 +153,3 @@ def _check(config: ExperimentConfig) -> None:
         raise ValueError(f"trials must be at least 1, got {config.trials}")
     if config.controller not in CONTROLLERS:
         raise ValueError(f"unknown controller {config.controller!r}: choose one of {', '.join(CONTROLLERS)}")
-
-
-def _summarise(config: ExperimentConfig, trials: list[Trial]) -> ExperimentResult:
-    """Per-trial metrics and their mean and spread, exactly as `run_experiment` reports them."""
-    per_trial = [tracking_metrics(tr, config.amplitude) for tr in trials]
-    result = ExperimentResult(config, trials, per_trial)
-    for name in per_trial[0]:
-        values = [m[name] for m in per_trial]
-        known = [v for v in values if v is not None]
-        settled_all = len(known) == len(values)
-        result.metrics[name] = float(np.mean(known)) if settled_all else None
-        result.metrics_std[name] = float(np.std(known)) if settled_all else None
-    return result

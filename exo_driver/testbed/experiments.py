@@ -200,6 +200,11 @@ def run_experiment(config: ExperimentConfig) -> ExperimentResult:
     else:
         seeds = np.random.SeedSequence(config.seed).generate_state(config.trials)
         trials = [run_trial(config, int(s)) for s in seeds]
+    return summarise(config, trials)
+
+
+def summarise(config: ExperimentConfig, trials: list[Trial]) -> ExperimentResult:
+    """Per-trial metrics and their mean and spread over the trials (None where a trial has none)."""
     per_trial = [tracking_metrics(tr, config.amplitude) for tr in trials]
     result = ExperimentResult(config, trials, per_trial)
     for name in per_trial[0]:
