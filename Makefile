@@ -5,6 +5,7 @@
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
+APP    := $(VENV)/.installed
 DEV    := $(VENV)/.installed-dev
 BENCH  := $(VENV)/.installed-bench
 DEMO_DIR := .demo
@@ -12,11 +13,12 @@ RUN_ARGS ?= --db sqlite:///$(DEMO_DIR)/exo-session.db --demo --rig sim
 
 .PHONY: run test bench clean
 
-run: $(DEV)
+# The app needs only the project's own dependencies; the test tools come with `make test`.
+run: $(APP)
 	$(BIN)/exo-session $(RUN_ARGS)
 
-# Lint, format and types first (seconds); then the CPU-bound tests spread over the cores (a module stays on one worker, so its shared
-# fixtures run once); then the wall-clock ones alone, as on a patient's computer. Exit 5 is
+# Lint, format and types first (seconds); then the CPU-bound tests spread over the cores (a
+# module stays on one worker, so its shared fixtures run once); then the wall-clock ones alone, as on a patient's computer. Exit 5 is
 # "nothing selected" (PYTEST_ARGS naming a file of only one kind).
 test: $(DEV)
 	$(BIN)/ruff check --quiet .
@@ -33,9 +35,13 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
+$(APP): $(BIN)/python pyproject.toml
+	$(BIN)/python -m pip install --quiet -e .
+	@touch $@
+
 $(DEV): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
-	@touch $@
+	@touch $@ $(APP)
 
 $(BENCH): $(DEV)
 	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
