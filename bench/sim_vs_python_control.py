@@ -87,7 +87,7 @@ def main() -> None:
     peer_s = time.perf_counter() - start
     diff = abs(ours_final - peer_final)
     print(f"  ours, one trial (exact ZOH, 1 kHz sub-steps): {ours_s * 1e3:9.1f} ms   final strain {ours_final:.5f}")
-    print(f"  ours, {TRIALS} trials as one batch:       {batch_s * 1e3:9.1f} ms a trial")
+    print(f"  ours, {TRIALS} trials as one numpy batch:  {batch_s * 1e3:9.1f} ms a trial (the batch's time / {TRIALS})")
     print(f"  python-control nlsys + input_output_response: {peer_s * 1e3:9.1f} ms   final strain {peer_final:.5f}")
     print(
         f"  speed ratio, one trial: ours {peer_s / ours_s:.0f}x faster (goal >= 50x: "

@@ -103,8 +103,10 @@ def postgres_server():
         shutil.chown(folder, user=user)
     data = folder / "data"
     log = folder / "server.log"
+    # --no-sync: a throwaway cluster (its server runs with fsync=off too); on a busy machine the flush is half of initdb.
+    initdb_args = ["-D", str(data), "-U", "exo", "-A", "trust", "-E", "UTF8", "--no-locale", "--no-sync"]
     initdb = subprocess.run(
-        _as(user, [str(bindir / "initdb"), "-D", str(data), "-U", "exo", "-A", "trust", "-E", "UTF8", "--no-locale"]),
+        _as(user, [str(bindir / "initdb"), *initdb_args]),
         capture_output=True,
         text=True,
     )

@@ -97,9 +97,20 @@ def _run_all(args: argparse.Namespace, configs: list[ExperimentConfig]) -> int:
     for path in paths:  # refused now rather than after the trials
         check_output_path(path, "--out-dir")
     workers = args.workers or usable_cores()
-    with ProcessPoolExecutor(workers) if workers > 1 else nullcontext() as pool:  # one pool: trials, then plots
-        results = run_all(configs, workers, pool=pool)
-        list(pool.map(_plot, results, paths) if pool is not None else map(_plot, results, paths))
+    with ProcessPoolExecutor(workers) if workers > 1 else nullcontext() as pool:  # one pool: trials and plots
+        plots = []
+
+        def draw(indices: list[int], done: list[ExperimentResult]) -> None:
+            """Each batch's plots as it ends, beside the trials still running (the long sine ones)."""
+            for index, result in zip(indices, done, strict=True):
+                if pool is None:
+                    _plot(result, paths[index])
+                else:
+                    plots.append(pool.submit(_plot, result, paths[index]))
+
+        results = run_all(configs, workers, pool=pool, on_batch=draw)
+        for plot in plots:
+            plot.result()  # an unwritable plot raises here, as it would have in this process
     if args.json:
         json.dump(
             {"experiments": [experiment_json(r, with_series=False) for r in results]}, sys.stdout, allow_nan=False

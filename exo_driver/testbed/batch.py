@@ -16,6 +16,7 @@ import numpy as np
 
 from exo_driver.controllers import MRAC_EXPERIMENT_GAINS, MRAC_SIMULATION_GAINS
 from exo_driver.model.pump import REPORT_BREAKAWAY_DUTY
+from exo_driver.testbed.batch_constants import ONE, ZERO
 from exo_driver.testbed.batch_controllers import BatchHybrid, BatchMRAC, BatchPI
 from exo_driver.testbed.batch_plant import BatchTestBed
 from exo_driver.testbed.experiments import (
@@ -77,28 +78,25 @@ def _run_batch(configs: list[ExperimentConfig]) -> list[list[Trial]]:
     mrac = next((where for where, c in controllers if isinstance(c, BatchMRAC)), None)
     reference = np.empty((n, mrac.stop - mrac.start)) if mrac is not None else None
     u = np.empty(len(slots))
+    boosted = bool(boost.any())
     for k in range(n):
         measured = bed.measure(k)
         for where, controller in controllers:
             u[where] = controller.step(setpoints[k, where], measured[where], CONTROL_PERIOD_S)
-            if where == mrac:
+            if where is mrac:
                 reference[k] = controller.reference
         strain[k], effort[k] = measured, u
-        bed.apply(_boosted_duty(u, boost) if boost.any() else u)
+        bed.apply(_boosted_duty(u, boost) if boosted else u)
     per_config: list[list[Trial]] = [[] for _ in configs]
+    # One time and one desired series per experiment, shared by its trials (and so pickled once).
+    shared = [(t[: _ticks(c)], desired[e][: _ticks(c)]) for e, c in enumerate(configs)]
     for column, slot in enumerate(slots):
         config, own = configs[slot.experiment], _ticks(configs[slot.experiment])
         is_mrac = mrac is not None and mrac.start <= column < mrac.stop
         ref = reference[:own, column - mrac.start].copy() if is_mrac else None
+        times, wanted = shared[slot.experiment]
         per_config[slot.experiment].append(
-            Trial(
-                config.signal,
-                t[:own],
-                desired[slot.experiment][:own],
-                strain[:own, column].copy(),
-                effort[:own, column].copy(),
-                ref,
-            )
+            Trial(config.signal, times, wanted, strain[:own, column].copy(), effort[:own, column].copy(), ref)
         )
     return per_config
 
@@ -133,8 +131,10 @@ def _controllers(configs: list[ExperimentConfig]) -> list[tuple[slice, BatchPI |
 
 def _boosted_duty(u: np.ndarray, boost: np.ndarray) -> np.ndarray:
     """`pump.boosted_duty` per trial; a trial without a boost gets its effort unchanged."""
-    boosted = np.where((u == 0.0) | np.isnan(u), 0.0, np.copysign(np.minimum(1.0, np.abs(u) + boost), u))
-    return np.where(boost != 0.0, boosted, u)
+    boosted = np.copysign(np.minimum(ONE, np.abs(u) + boost), u)
+    np.copyto(boosted, ZERO, where=(u == ZERO) | np.isnan(u))
+    np.copyto(boosted, u, where=boost == ZERO)
+    return boosted
 
 
 def _trial_seeds(config: ExperimentConfig) -> list[int | None]:

@@ -11,11 +11,14 @@ from __future__ import annotations
 import numpy as np
 
 from exo_driver.controllers import ChannelModel, HybridGains, MRACGains
+from exo_driver.testbed.batch_constants import HALF, MINUS_ONE, ONE, ZERO
 
 
-def saturate(u: np.ndarray, limit: float | np.ndarray = 1.0) -> np.ndarray:
-    """Clamp to ±limit; a NaN effort becomes 0 (motor off), as `controllers.base.saturate`."""
-    return np.where(np.isnan(u), 0.0, np.minimum(np.maximum(u, -limit), limit))
+def saturate(u: np.ndarray, low: np.ndarray = MINUS_ONE, high: np.ndarray = ONE) -> np.ndarray:
+    """Clamp to [low, high] (±limit); a NaN effort becomes 0 (motor off), as `controllers.base.saturate`."""
+    clamped = np.minimum(np.maximum(u, low), high)  # NaN stays NaN here
+    np.copyto(clamped, ZERO, where=np.isnan(u))
+    return clamped
 
 
 class BatchPI:
@@ -23,16 +26,18 @@ class BatchPI:
 
     def __init__(self, kp: np.ndarray, ki: np.ndarray, anti_windup: np.ndarray) -> None:
         self.kp, self.ki, self.anti_windup = kp, ki, anti_windup
+        self._any_anti_windup = bool(anti_windup.any())
         self.integral, self._last_error = np.zeros(len(kp)), np.zeros(len(kp))
 
     def step(self, setpoint: np.ndarray, measurement: np.ndarray, dt: float) -> np.ndarray:
         error = setpoint - measurement
-        integral = self.integral + 0.5 * (error + self._last_error) * dt
+        integral = self.integral + HALF * (error + self._last_error) * np.array(dt)
         self._last_error = error
         raw = self.kp * error + self.ki * integral
         u = saturate(raw)
-        frozen = self.anti_windup & (u != raw) & (raw * error > 0)
-        self.integral = np.where(frozen, self.integral, integral)
+        if self._any_anti_windup:
+            np.copyto(integral, self.integral, where=self.anti_windup & (u != raw) & (raw * error > ZERO))
+        self.integral = integral
         return u
 
 
@@ -45,7 +50,8 @@ class BatchMRAC:
 
         if np.any(column("a_r") >= 0):
             raise ValueError("the reference model must be stable (a_r < 0)")
-        self._gamma_r, self._gamma_x = column("gamma_r"), column("gamma_x")
+        # −γ·e·x as (−γ)·e·x: negation is exact.
+        self._minus_gamma_r, self._minus_gamma_x = -column("gamma_r"), -column("gamma_x")
         self._a_r, self._b_r = column("a_r"), column("b_r")
         self.theta_r, self.theta_x = column("theta_r0"), column("theta_x0")
         n = len(gains)
@@ -57,16 +63,36 @@ class BatchMRAC:
         )
 
     def step(self, setpoint: np.ndarray, measurement: np.ndarray, dt: float) -> np.ndarray:
+        period = np.array(dt)
         reference_rate = self._a_r * self.reference + self._b_r * setpoint
-        self.reference = self.reference + 0.5 * (reference_rate + self._last_reference_rate) * dt
+        self.reference = self.reference + HALF * (reference_rate + self._last_reference_rate) * period
         self._last_reference_rate = reference_rate
         error = measurement - self.reference
-        theta_x_rate = -self._gamma_x * error * measurement
-        theta_r_rate = -self._gamma_r * error * setpoint
-        self.theta_x = self.theta_x + 0.5 * (theta_x_rate + self._last_theta_x_rate) * dt
-        self.theta_r = self.theta_r + 0.5 * (theta_r_rate + self._last_theta_r_rate) * dt
+        theta_x_rate = self._minus_gamma_x * error * measurement
+        theta_r_rate = self._minus_gamma_r * error * setpoint
+        self.theta_x = self.theta_x + HALF * (theta_x_rate + self._last_theta_x_rate) * period
+        self.theta_r = self.theta_r + HALF * (theta_r_rate + self._last_theta_r_rate) * period
         self._last_theta_x_rate, self._last_theta_r_rate = theta_x_rate, theta_r_rate
         return saturate(self.theta_x * measurement + self.theta_r * setpoint)
+
+
+def _all_finite(values: np.ndarray) -> bool:
+    return bool(np.count_nonzero(np.isfinite(values)) == len(values))
+
+
+class _HybridConstants:
+    """The hybrid gains as 0-d arrays (see batch_constants), with the products the scalar step
+    forms of them first (w·w, 2·w, 1 − share at rest, −deadband)."""
+
+    def __init__(self, g: HybridGains) -> None:
+        w = g.reference_bandwidth_rad_s
+        self.bandwidth_squared, self.twice_bandwidth = np.array(w * w), np.array(2.0 * w)
+        self.kp, self.ki = np.array(g.kp), np.array(g.ki)
+        self.gate_rate = np.array(g.integral_gate_rate)
+        self.deadband, self.minus_deadband = np.array(g.error_deadband), np.array(-g.error_deadband)
+        self.effort_deadband = np.array(g.boosted_effort_deadband)
+        self.rest, self.unheld_at_rest = np.array(g.holding_share_at_rest), np.array(1.0 - g.holding_share_at_rest)
+        self.fade_rate = np.array(g.holding_fade_rate)
 
 
 class BatchHybrid:
@@ -81,14 +107,16 @@ class BatchHybrid:
             raise ValueError("boost duty must be in [0, 1)")
         self.gains = gains
         strain, duty_per_rate, holding = model.tables()
-        self._table_step = float(strain[1])
-        self._max_strain = float(strain[-1])
-        self._last_index = len(strain) - 2
+        self._table_step = np.array(float(strain[1]))
+        self._max_strain = np.array(float(strain[-1]))
+        self._last_index = np.array(len(strain) - 2, dtype=np.intp)
         self._tables = [(table, table[1:] - table[:-1]) for table in (duty_per_rate, holding)]
         self._boosted = boost_duty != 0.0
         self._any_boosted = bool(self._boosted.any())
         self._duty_limit = 1.0 - boost_duty
+        self._minus_duty_limit = -self._duty_limit
         self._planned_duty = gains.planned_duty * self._duty_limit
+        self._constants = _HybridConstants(gains)
         n = len(boost_duty)
         self.reference, self.reference_rate = np.zeros(n), np.zeros(n)
         self.integral, self._last_integrated = np.zeros(n), np.zeros(n)
@@ -96,50 +124,67 @@ class BatchHybrid:
 
     def _lookup(self, strain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Duty per unit strain rate and holding duty at `strain`, linearly interpolated."""
-        position = np.minimum(np.maximum(strain, 0.0), self._max_strain) / self._table_step
+        position = np.minimum(np.maximum(strain, ZERO), self._max_strain) / self._table_step
         k = np.minimum(position.astype(np.intp), self._last_index)
-        w = position - k
+        w = position - k.astype(np.float64)  # as numpy would convert k for the subtraction, only sooner
         (rate, rate_step), (hold, hold_step) = self._tables
         return rate[k] + w * rate_step[k], hold[k] + w * hold_step[k]
 
     def _holding_share(self, planned_rate: np.ndarray) -> np.ndarray:
-        g = self.gains
-        rest = g.holding_share_at_rest
-        forward = np.minimum(rest + (1.0 - rest) * planned_rate / g.holding_fade_rate, 1.0)
-        back = np.maximum(rest * (1.0 + planned_rate / g.holding_fade_rate), 0.0)
-        return np.where(planned_rate >= 0.0, forward, back)
+        c = self._constants
+        forward = np.minimum(c.rest + c.unheld_at_rest * planned_rate / c.fade_rate, ONE)
+        share = np.maximum(c.rest * (ONE + planned_rate / c.fade_rate), ZERO)  # going back
+        np.copyto(share, forward, where=planned_rate >= ZERO)
+        return share
 
     def step(self, setpoint: np.ndarray, measurement: np.ndarray, dt: float) -> np.ndarray:
-        if not (np.isfinite(setpoint).all() and np.isfinite(measurement).all()):
+        if not (_all_finite(setpoint) and _all_finite(measurement)):
             raise ValueError("the batch hybrid controller needs finite setpoints and measurements")
+        period = np.array(dt)
         if self._last_setpoint is None:  # bumpless start from wherever the FAM is
-            self.reference = np.minimum(np.maximum(measurement, 0.0), self._max_strain)
+            self.reference = np.minimum(np.maximum(measurement, ZERO), self._max_strain)
         error = self.reference - measurement
-        self._advance_reference(np.minimum(np.maximum(setpoint, 0.0), self._max_strain), dt)
-        g = self.gains
+        self._advance_reference(np.minimum(np.maximum(setpoint, ZERO), self._max_strain), period)
+        c = self._constants
         duty_per_rate, holding = self._lookup(self.reference)
-        share = np.where(self._boosted, self._holding_share(self.reference_rate), 1.0) if self._any_boosted else 1.0
-        gate = np.maximum(0.0, 1.0 - np.abs(self.reference_rate) / g.integral_gate_rate) * share
-        integrated = (error - np.minimum(np.maximum(error, -g.error_deadband), g.error_deadband)) * gate
-        integral = self.integral + 0.5 * (integrated + self._last_integrated) * dt
-        holding = share * (holding + duty_per_rate * g.ki * integral)
-        raw = duty_per_rate * (self.reference_rate + g.kp * error) + holding
-        u = saturate(raw, self._duty_limit)
-        frozen = (u != raw) & ((raw - u) * error > 0)  # conditional integration (anti-windup)
-        self.integral = np.where(frozen, self.integral, integral)
-        self._last_integrated = np.where(frozen, self._last_integrated, integrated)
-        if self._any_boosted:
-            u = np.where(self._boosted & (np.abs(u) < g.boosted_effort_deadband), 0.0, u)
+        # An unboosted trial's holding share is 1: with none boosted, the products by it are left out
+        # (× 1 changes no number).
+        share = self._holding_shares() if self._any_boosted else None
+        gate = np.maximum(ZERO, ONE - np.abs(self.reference_rate) / c.gate_rate)
+        if share is not None:
+            gate = gate * share
+        integrated = (error - np.minimum(np.maximum(error, c.minus_deadband), c.deadband)) * gate
+        integral = self.integral + HALF * (integrated + self._last_integrated) * period
+        holding = holding + duty_per_rate * c.ki * integral
+        if share is not None:
+            holding = share * holding
+        raw = duty_per_rate * (self.reference_rate + c.kp * error) + holding
+        u = saturate(raw, self._minus_duty_limit, self._duty_limit)
+        saturated = u != raw
+        if np.count_nonzero(saturated):  # conditional integration (anti-windup)
+            frozen = saturated & ((raw - u) * error > ZERO)
+            np.copyto(integral, self.integral, where=frozen)
+            np.copyto(integrated, self._last_integrated, where=frozen)
+        self.integral, self._last_integrated = integral, integrated
+        if share is not None:
+            np.copyto(u, ZERO, where=self._boosted & (np.abs(u) < c.effort_deadband))
         return u
 
-    def _advance_reference(self, setpoint: np.ndarray, dt: float) -> None:
+    def _holding_shares(self) -> np.ndarray:
+        share = self._holding_share(self.reference_rate)
+        np.copyto(share, ONE, where=~self._boosted)
+        return share
+
+    def _advance_reference(self, setpoint: np.ndarray, dt: np.ndarray) -> None:
         duty_per_rate, holding = self._lookup(self.reference)
-        rate_up = np.maximum(0.0, (self._planned_duty - holding) / duty_per_rate)
+        rate_up = np.maximum(ZERO, (self._planned_duty - holding) / duty_per_rate)
         rate_down = -(self._planned_duty + holding) / duty_per_rate
         last = setpoint if self._last_setpoint is None else self._last_setpoint
         setpoint_rate = np.minimum(np.maximum((setpoint - last) / dt, rate_down), rate_up)
         self._last_setpoint = setpoint
-        w = self.gains.reference_bandwidth_rad_s
-        accel = w * w * (setpoint - self.reference) + 2.0 * w * (setpoint_rate - self.reference_rate)
+        c = self._constants
+        accel = c.bandwidth_squared * (setpoint - self.reference) + c.twice_bandwidth * (
+            setpoint_rate - self.reference_rate
+        )
         self.reference_rate = np.minimum(np.maximum(self.reference_rate + accel * dt, rate_down), rate_up)
-        self.reference = np.minimum(np.maximum(self.reference + self.reference_rate * dt, 0.0), self._max_strain)
+        self.reference = np.minimum(np.maximum(self.reference + self.reference_rate * dt, ZERO), self._max_strain)

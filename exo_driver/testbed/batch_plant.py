@@ -15,8 +15,12 @@ from dataclasses import replace
 import numpy as np
 
 from exo_driver.model.fam import OVERFILL_PRESSURE_PA_PER_M3, DynamicallyCorrected, FixedEndFAM, VolumeStrainModel
+from exo_driver.testbed.batch_constants import ONE, ZERO
 from exo_driver.testbed.batch_pump import BatchPump
 from exo_driver.testbed.linear_test_bed import POTENTIOMETER_RESOLUTION_M, LinearTestBed, TestBedOptions
+
+#: The scalar plant's floor under its Newton guess, and how far two Newton steps may move it.
+_LEAST_GUESS, _NEWTON_TRUST = np.array(1e-6), np.array(1e-3)
 
 
 class BatchFAM:
@@ -29,16 +33,24 @@ class BatchFAM:
     """
 
     def __init__(self, nominal: VolumeStrainModel, models: Sequence[VolumeStrainModel], scales: np.ndarray) -> None:
-        self._correction = nominal.factor if isinstance(nominal, DynamicallyCorrected) else None
+        correction = nominal.factor if isinstance(nominal, DynamicallyCorrected) else None
         fixed_end = nominal.model if isinstance(nominal, DynamicallyCorrected) else nominal
         if not isinstance(fixed_end, FixedEndFAM):
             raise ValueError(f"the batch FAM is the test bed's fixed-end model, not {nominal.name}")
         g = fixed_end.geometry
-        self._length_m, self._rest_volume_m3, self._tan2 = g.length_m, g.rest_volume_m3, g.tan2
-        self._inverse_sin2 = 1.0 / g.sin2
-        self._ends_m = 2.0 * fixed_end.end_length_m
-        self._centre_m = g.length_m - 2.0 * fixed_end.end_length_m
-        self._centre_slope = g.length_m / (g.length_m - 2.0 * fixed_end.end_length_m)
+        # Constants as 0-d arrays (see batch_constants).
+        self._correction = None if correction is None else np.array(correction)
+        self._negative_correction = None if correction is None else np.array(-correction)
+        self._length_m, self._rest_volume_m3, self._tan2 = (
+            np.array(g.length_m),
+            np.array(g.rest_volume_m3),
+            np.array(g.tan2),
+        )
+        self._inverse_sin2 = np.array(1.0 / g.sin2)
+        self._ends_m = np.array(2.0 * fixed_end.end_length_m)
+        self._centre_m = np.array(g.length_m - 2.0 * fixed_end.end_length_m)
+        # x·2·q·c is computed as x·q·2c: doubling is exact, so the product is the same number.
+        self._twice_centre_slope = np.array(2.0 * (g.length_m / (g.length_m - 2.0 * fixed_end.end_length_m)))
         self._models = models
         self._scales = scales if np.any(scales != 1.0) else None
         self.rest_volume = np.array([m._rest_volume for m in models])
@@ -49,18 +61,30 @@ class BatchFAM:
 
     def volume_and_slope(self, strain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each trial's FAM volume (m³) and dV/dε at `strain`."""
+        x, q, bracket = self._terms(strain)
+        volume = self._rest_volume_m3 * x * bracket
+        slope = self._slope(x, q, bracket)
+        if self._scales is not None:
+            volume = volume / self._scales
+        return volume, slope
+
+    def slope(self, strain: np.ndarray) -> np.ndarray:
+        """Each trial's dV/dε at `strain`."""
+        return self._slope(*self._terms(strain))
+
+    def _terms(self, strain: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The fixed-end model's x = 1 − ε, centre ratio q and bracket 1/sin² − q²/tan²."""
         if self._correction is not None:
             strain = strain / self._correction
-        x = 1.0 - strain
+        x = ONE - strain
         q = (self._length_m * x - self._ends_m) / self._centre_m
-        bracket = self._inverse_sin2 - q * q / self._tan2
-        volume = self._rest_volume_m3 * x * bracket
-        slope = self._rest_volume_m3 * (bracket - x * 2.0 * q * self._centre_slope / self._tan2)
+        return x, q, self._inverse_sin2 - q * q / self._tan2
+
+    def _slope(self, x: np.ndarray, q: np.ndarray, bracket: np.ndarray) -> np.ndarray:
+        slope = self._rest_volume_m3 * (bracket - x * q * self._twice_centre_slope / self._tan2)
         # dV/dε = −dV/dx (÷ the correction): the sign folded into the divisor, which is exact.
-        slope = -slope if self._correction is None else slope / -self._correction
-        if self._scales is not None:
-            volume, slope = volume / self._scales, slope / self._scales
-        return volume, slope
+        slope = -slope if self._negative_correction is None else slope / self._negative_correction
+        return slope if self._scales is None else slope / self._scales
 
     def refine_strain(self, volume_change_m3: np.ndarray, guess: np.ndarray) -> np.ndarray:
         """`VolumeStrainModel.refine_strain` for every trial: two Newton steps from `guess`."""
@@ -99,59 +123,80 @@ class BatchTestBed:
         self._pump = BatchPump([o.pump for o in options], first.control_period_s / first.substeps_per_tick)
         self._area = np.array([o.pump.syringe_area_m2 for o in options])
         self._elastic = np.array([o.elastic_pressure_pa_per_strain for o in options])
-        self._load_n = np.array([o.hanging_load_n for o in options])
-        self._any_load = bool(self._load_n.any())
+        load_n = np.array([o.hanging_load_n for o in options])
+        self._any_load = bool(load_n.any())
+        #: F·L of the load's virtual work, per trial, as the scalar `load_pressure` multiplies it.
+        self._load_moment = load_n * nominal.geometry.length_m
         self._noise = _sensor_noise(options, seeds, ticks)
         self._quantise = np.array([o.quantise for o in options])
-        self._any_quantise = bool(self._quantise.any())
-        self._resolution = POTENTIOMETER_RESOLUTION_M / nominal.geometry.length_m
-        self._length_m = nominal.geometry.length_m
+        self._any_quantise, self._all_quantise = bool(self._quantise.any()), bool(self._quantise.all())
+        self._resolution = np.array(POTENTIOMETER_RESOLUTION_M / nominal.geometry.length_m)
+        self._substeps = first.substeps_per_tick
+        # The plant at rest: every FAM empty (volume 0), none full.
         self.strain = np.zeros(len(options))
+        self._volume = np.zeros(len(options))
+        self._empty: np.ndarray | None = np.ones(len(options), dtype=bool)
+        self._full: np.ndarray | None = None
 
     @staticmethod
     def _fam_key(o: TestBedOptions) -> tuple:
         return o.dynamic_correction, o.strain_per_volume_scale
 
     def measure(self, tick: int) -> np.ndarray:
-        """Every strain sensor's reading: truth plus that trial's noise draw, optionally quantised."""
+        """Every strain sensor's reading: truth plus that trial's noise draw, optionally quantised.
+
+        `np.rint` is `np.round` to no decimals (round half to even, as Python's `round`).
+        """
         reading = self.strain if self._noise is None else self.strain + self._noise[tick]
+        if self._all_quantise:
+            return np.rint(reading / self._resolution) * self._resolution
         if self._any_quantise:
-            step = self._resolution
-            reading = np.where(self._quantise, np.round(reading / step) * step, reading)
+            reading = np.where(self._quantise, np.rint(reading / self._resolution) * self._resolution, reading)
         return reading
 
     def apply(self, duty: np.ndarray) -> None:
         """Hold each trial's PWM duty for one control period."""
         pump = self._pump
         pump.set_duty(duty)
-        volume = pump.piston_m * self._area
-        for _ in range(self.options[0].substeps_per_tick):
-            pump.substep(self._pressure(self.strain, volume))
-            volume = pump.piston_m * self._area
-            self.strain = self._strain_at(volume)
+        for _ in range(self._substeps):
+            pump.substep(self._pressure())
+            self._follow_volume(pump.piston_m * self._area)
 
-    def _strain_at(self, volume_m3: np.ndarray) -> np.ndarray:
+    def _follow_volume(self, volume_m3: np.ndarray) -> None:
+        """The FAMs' strains at their new volumes; which FAMs are empty, which full (None: none).
+
+        Masks are counted first and applied only where some trial needs them; `np.copyto` with
+        a mask picks the same elements as `np.where`.
+        """
         fam = self.fam
-        guess = np.minimum(np.maximum(self.strain, 1e-6), fam.near_max_strain)
+        guess = np.minimum(np.maximum(self.strain, _LEAST_GUESS), fam.near_max_strain)
         strain = fam.refine_strain(volume_m3, guess)
-        empty, full = volume_m3 <= 0.0, volume_m3 >= fam.max_volume_change
-        trusted = (strain >= 0.0) & (strain <= fam.max_strain) & (np.abs(strain - guess) <= 1e-3)
-        if not trusted.all():
+        empty, full = volume_m3 <= ZERO, volume_m3 >= fam.max_volume_change
+        trusted = (strain >= ZERO) & (strain <= fam.max_strain) & (np.abs(strain - guess) <= _NEWTON_TRUST)
+        if np.count_nonzero(trusted) < len(trusted):
             for trial in np.flatnonzero(~(trusted | empty | full)):
                 strain[trial] = fam.exact_strain(int(trial), float(volume_m3[trial]))
-        return np.where(empty, 0.0, np.where(full, fam.max_strain, strain))
+        self._empty = empty if np.count_nonzero(empty) else None
+        self._full = full if np.count_nonzero(full) else None
+        if self._full is not None:
+            np.copyto(strain, fam.max_strain, where=full)
+        if self._empty is not None:
+            np.copyto(strain, ZERO, where=empty)
+        self.strain, self._volume = strain, volume_m3
 
-    def _pressure(self, strain: np.ndarray, volume_m3: np.ndarray) -> np.ndarray:
+    def _pressure(self) -> np.ndarray:
         """Syringe gauge pressure: bladder elasticity, the hanging load, any overfill."""
+        strain = self.strain
         pressure = self._elastic * strain
         if self._any_load:  # an unloaded trial adds exactly 0
-            _, slope = self.fam.volume_and_slope(np.minimum(strain, self.fam.near_max_strain))
-            pressure = pressure + self._load_n * self._length_m / slope
-        overfill = volume_m3 - self.fam.max_volume_change
-        if (overfill > 0.0).any():
-            pressure = np.where(overfill > 0.0, pressure + OVERFILL_PRESSURE_PA_PER_M3 * overfill, pressure)
+            pressure = pressure + self._load_moment / self.fam.slope(np.minimum(strain, self.fam.near_max_strain))
+        if self._full is not None:  # only a full FAM can be overfilled
+            overfill = self._volume - self.fam.max_volume_change
+            np.copyto(pressure, pressure + OVERFILL_PRESSURE_PA_PER_M3 * overfill, where=overfill > ZERO)
         # An empty FAM's strain is 0, so without a load its pressure is 0 already.
-        return np.where(volume_m3 <= 0.0, 0.0, pressure) if self._any_load else pressure
+        if self._any_load and self._empty is not None:
+            np.copyto(pressure, ZERO, where=self._empty)
+        return pressure
 
 
 def _sensor_noise(options: Sequence[TestBedOptions], seeds: Sequence[int | None], ticks: int) -> np.ndarray | None:

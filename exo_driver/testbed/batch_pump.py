@@ -14,6 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from exo_driver.model.pump import PumpParameters, SyringePump
+from exo_driver.testbed.batch_constants import MINUS_ONE, ONE, ZERO
 
 
 class BatchPump:
@@ -54,35 +55,48 @@ class BatchPump:
 
         The voltage terms are the same in every sub-step of a control period: computed once.
         """
-        duty = np.where(np.isnan(duty), 0.0, np.minimum(np.maximum(duty, -1.0), 1.0))
+        duty = np.minimum(np.maximum(duty, MINUS_ONE), ONE)  # NaN stays NaN here
+        np.copyto(duty, ZERO, where=np.isnan(duty))
         voltage = duty * self._supply_v
         self._voltage_terms = self._b_voltage * voltage
         self._stuck_current = voltage / self._resistance
 
     def substep(self, pressure_pa: np.ndarray) -> None:
-        """Advance every pump one sub-step against its syringe pressure."""
+        """Advance every pump one sub-step against its syringe pressure.
+
+        The masks' rare cases (a stuck shaft, an end stop) are counted first and handled only
+        when present; `np.copyto` with a mask picks the same elements as `np.where`.
+        """
         load = pressure_pa * self._torque_per_pa
         i, w = self.current_a, self.speed_rad_s
+        stuck = None
         if self._any_friction:
-            moving = w != 0.0
-            drive = self._kt * i - load
-            stuck = self._has_friction & ~moving & (np.abs(drive) <= self._friction)
-            # Friction opposes the motion, or, at rest, the torque that breaks the shaft away.
-            direction = np.where(moving, w, drive)
-            load = np.where(self._has_friction & ~stuck, load + np.copysign(self._friction, direction), load)
+            load, stuck = self._dry_friction(load, i, w)
         # a_i·i + a_w·w + b_V·V + b_τ·τ, summed in the scalar pump's order.
-        current, speed, advance = self._a_current * i + self._a_speed * w + self._voltage_terms + self._b_load * load
-        piston = self.piston_m + advance
+        rows = self._a_current * i + self._a_speed * w + self._voltage_terms + self._b_load * load
+        current, speed = rows[0], rows[1]
+        piston = self.piston_m + rows[2]
         if self._any_friction:  # friction cannot reverse the motion: it sticks at zero speed
-            speed = np.where(self._has_friction & (speed * w < 0.0), 0.0, speed)
+            np.copyto(speed, ZERO, where=(speed * w < ZERO) & self._has_friction)
         at_top, at_bottom = piston >= self._stroke_max, piston <= self._stroke_min
-        if at_top.any() or at_bottom.any():  # the end stops
-            top, bottom = at_top & (speed > 0.0), at_bottom & (speed < 0.0)
-            piston = np.where(top, self._stroke_max, np.where(bottom, self._stroke_min, piston))
-            speed = np.where(top | bottom, 0.0, speed)
-        if self._any_friction:  # a stuck shaft: only the current moves, towards V/R
-            stuck_current = self._stuck_current + (i - self._stuck_current) * self._stuck_decay
-            current = np.where(stuck, stuck_current, current)
-            speed = np.where(stuck, 0.0, speed)
-            piston = np.where(stuck, self.piston_m, piston)
+        if np.count_nonzero(at_top) or np.count_nonzero(at_bottom):  # the end stops
+            top, bottom = at_top & (speed > ZERO), at_bottom & (speed < ZERO)
+            np.copyto(piston, self._stroke_min, where=bottom)
+            np.copyto(piston, self._stroke_max, where=top)
+            np.copyto(speed, ZERO, where=top | bottom)
+        if stuck is not None:  # a stuck shaft: only the current moves, towards V/R
+            np.copyto(current, self._stuck_current + (i - self._stuck_current) * self._stuck_decay, where=stuck)
+            np.copyto(speed, ZERO, where=stuck)
+            np.copyto(piston, self.piston_m, where=stuck)
         self.current_a, self.speed_rad_s, self.piston_m = current, speed, piston
+
+    def _dry_friction(self, load: np.ndarray, i: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """The load with each sliding shaft's friction, and which shafts stay stuck (None: none)."""
+        moving = w != ZERO
+        drive = self._kt * i - load
+        stuck = self._has_friction & ~moving & (np.abs(drive) <= self._friction)
+        # Friction opposes the motion, or, at rest, the torque that breaks the shaft away.
+        np.copyto(drive, w, where=moving)
+        sliding = self._has_friction ^ stuck  # stuck is only ever a shaft with friction
+        np.copyto(load, load + np.copysign(self._friction, drive), where=sliding)
+        return load, stuck if np.count_nonzero(stuck) else None

@@ -96,18 +96,22 @@ def run_all(
     workers: int = 1,
     on_result: Callable[[int], None] | None = None,
     pool: Executor | None = None,
+    on_batch: Callable[[list[int], list[ExperimentResult]], None] | None = None,
 ) -> list[ExperimentResult]:
     """Every experiment, in the order of `configs`, as numpy batches: here with `workers` 1, else
     over a pool of that many processes (`pool`, when the command has one for other work too; a
     test keeps to its own process).
 
-    `on_result(n)` is called as results come in, n of them so far, for progress.
+    `on_result(n)` is called as results come in, n of them so far, for progress; `on_batch(indices,
+    results)` with each batch's results as it ends (e.g. to draw their plots while others run).
     """
     batches = _batches(configs, workers)
     results: dict[int, ExperimentResult] = {}
 
     def collect(indices: list[int], done: list[ExperimentResult]) -> None:
         results.update(zip(indices, done, strict=True))
+        if on_batch is not None:
+            on_batch(indices, done)
         if on_result is not None:
             on_result(len(results))
 

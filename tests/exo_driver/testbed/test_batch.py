@@ -4,6 +4,8 @@ The scalar `run_experiment` is the reference. The batch does the same arithmetic
 the agreement asked for (1e-9 strain) is in fact exact; the tests hold it to 1e-9.
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -145,3 +147,24 @@ def test_the_lag_found_by_fft_is_the_direct_least_squares_one(signal):
         expected = (k + 0.5 * (c0 - c2) / (c0 - 2 * c1 + c2)) * 0.01
         assert lag_seconds(desired, response, 0.01) == pytest.approx(expected, abs=1e-9)
         assert abs(expected - delay) < 0.02  # and it finds the delay put in
+
+
+#: Every branch of the batch's arithmetic: friction (stuck, breaking away, the boost), a load, a
+#: plant-gain error, a saturating PI with anti-windup, MRAC from the simulation's gains.
+EXACT_CONFIGS = [
+    ExperimentConfig(controller="pi", signal="step", trials=2, seed=1, kp=40.0, ki=80.0, anti_windup=True),
+    ExperimentConfig(controller="pi", signal="ramp", trials=2, seed=2, friction=True, hanging_load_n=5.26),
+    ExperimentConfig(controller="mrac", signal="sine", trials=2, seed=3, mrac_initial_gains="simulation"),
+    ExperimentConfig(controller="hybrid", signal="step", trials=2, seed=4, friction=True, plant_gain_scale=0.8),
+    ExperimentConfig(controller="hybrid", signal="sine", trials=1, hanging_load_n=10.0),
+]
+
+
+def test_the_batch_series_are_the_scalar_paths_to_the_last_bit():
+    """The batch keeps the scalar path's operations in their order, so its numbers are identical."""
+    configs = [replace(c, duration_s=8.0) for c in EXACT_CONFIGS]
+    for batch, config in zip(run_experiments_batch(configs), configs, strict=True):
+        for b, s in zip(batch.trials, run_experiment(config).trials, strict=True):
+            assert np.array_equal(b.strain, s.strain) and np.array_equal(b.u, s.u)
+            assert (b.reference is None) == (s.reference is None)
+            assert b.reference is None or np.array_equal(b.reference, s.reference)
