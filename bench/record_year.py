@@ -14,6 +14,7 @@ import time
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
+from db.accounts import set_up_first_admin
 from db.database import open_database
 from db.demo import DEMO_START, generate_demo
 from db.export import FORMATS, export_patient
@@ -99,7 +100,8 @@ def _progress(engine) -> None:
 def _recorder(folder: Path) -> None:
     engine = open_database(f"sqlite:///{folder / 'recorder.db'}")
     add_patient(engine, "p-1", "Bench Patient")
-    protocol = store_protocol_version(engine, "bench", 1, {"name": "bench"})
+    signer, _ = set_up_first_admin(engine, "bench-ot", "Bench Clinician", "bench passphrase")
+    protocol = store_protocol_version(engine, "bench", 1, {"name": "bench"}, signer=signer)
     count = 360_000  # one hour of samples
     samples = [
         Sample(

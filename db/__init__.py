@@ -21,7 +21,6 @@ _HOMES = {
     "sweep_unfinished_sessions": "session_end",
     **dict.fromkeys(
         (
-            "add_clinician",
             "add_patient",
             "assign_protocol",
             "change_assignment",
@@ -35,7 +34,6 @@ _HOMES = {
             "protocol_versions",
             "record_comfort",
             "session_samples",
-            "set_clinician_passphrase_hash",
             "store_protocol_version",
             "update_patient",
         ),

@@ -17,12 +17,25 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
 from db.errors import InvalidRecordError
-from db.models import Assignment, AuditEntry, Clinician, ComfortReport, Patient, ProtocolVersion, TherapySession
+from db.models import (
+    Assignment,
+    AuditEntry,
+    Clinician,
+    ClinicianKey,
+    ComfortReport,
+    Patient,
+    ProtocolVersion,
+    TherapySession,
+)
 
-AUDITED = (Patient, Clinician, ProtocolVersion, Assignment, TherapySession, ComfortReport)
+AUDITED = (Patient, Clinician, ClinicianKey, ProtocolVersion, Assignment, TherapySession, ComfortReport)
 #: Columns whose values the log names as changed but never copies (a passphrase hash is a secret too).
-REDACTED_COLUMNS = frozenset({"passphrase_hash"})
+REDACTED_COLUMNS = frozenset({"passphrase_hash", "sealed_private_key"})
 REDACTED = "(redacted)"
+#: Login bookkeeping: its events ("failed", "locked", "unlock") are logged as such (log_event), not as updates.
+QUIET_COLUMNS = frozenset({"failed_logins", "last_failed_at", "locked_at"})
+#: What a stored protocol version may still gain: the signature of a version made before signing.
+SIGNATURE_COLUMNS = frozenset({"signed_by_key_id", "signature"})
 
 
 class RecordSession(Session):
@@ -63,18 +76,38 @@ def _changes(obj) -> dict[str, Any]:
     changed = {}
     for attr in state.mapper.column_attrs:
         history = state.attrs[attr.key].history
-        if history.has_changes():
+        if history.has_changes() and attr.key not in QUIET_COLUMNS:
             old = history.deleted[0] if history.deleted else None
             new = history.added[0] if history.added else None
             changed[attr.key] = {"old": _logged(attr.key, old), "new": _logged(attr.key, new)}
     return changed
 
 
+def _only_signed(version: ProtocolVersion) -> bool:
+    """Whether the only change to a stored version is a first signature (re-signing at set-up)."""
+    changes = _changes(version)
+    return set(changes) <= SIGNATURE_COLUMNS and all(c["old"] is None for c in changes.values())
+
+
+def log_event(orm: Session, row: Any, action: str, changes: dict[str, Any] | None = None) -> None:
+    """An audit row for what is not a column change: a login, a failed one, a lock, a refused prescription."""
+    orm.add(
+        AuditEntry(
+            at=datetime.now(UTC),
+            actor=orm.info.get("actor") or "unknown",
+            table_name=row.__tablename__,
+            row_id=str(row.id),
+            action=action,
+            changes=changes or {},
+        )
+    )
+
+
 @event.listens_for(RecordSession, "before_flush")
 def _collect(session: Session, flush_context, instances) -> None:
     pending = session.info.setdefault("audit_pending", [])
     for obj in session.dirty:
-        if isinstance(obj, ProtocolVersion) and _changes(obj):
+        if isinstance(obj, ProtocolVersion) and not _only_signed(obj):
             raise InvalidRecordError(
                 f"protocol {obj.name} version {obj.version} is immutable: store the edit as a new version"
             )

@@ -20,17 +20,24 @@ from scipy.signal import lfilter
 from sqlalchemy import insert
 from sqlalchemy.engine import Engine
 
+from db.accounts import LoginRefused, authenticate, is_set_up, set_up_first_admin
 from db.audit import record_session
+from db.errors import InvalidRecordError
 from db.models import SafetyEventRow, SampleChunk, TherapySession
+from db.prescriptions import Signer
 from db.recorder import CHUNK_SAMPLES, chunk_values, event_values, software_version
 from db.schedule_rules import parse_rule
 from db.session_end import close_session
-from db.store import add_patient, assign_protocol, record_comfort, store_protocol_version
+from db.store import add_patient, assign_protocol, list_patients, record_comfort, store_protocol_version
 from protocols import load_builtin_protocol, validate_protocol
 from protocols.records import JOINTS, SafetyAction, SafetyEvent, SessionStatus, StepResult
 
 RATE_HZ = 100.0
 DEMO_ACTOR = "exo-session demo"
+#: The demo record's clinician, an admin whose passphrase is public (README): demo records only.
+DEMO_CLINICIAN = "demo-ot"
+DEMO_CLINICIAN_NAME = "Demo Therapist (demo record only)"
+DEMO_PASSPHRASE = "demo-passphrase"
 DEMO_TIMEZONE = "Europe/Berlin"
 DEMO_RRULE = "FREQ=DAILY;BYHOUR=9,14,19;BYMINUTE=0;BYSECOND=0"
 DEMO_START = datetime(2026, 1, 5, tzinfo=ZoneInfo(DEMO_TIMEZONE))  # a Monday
@@ -50,6 +57,28 @@ class DemoRecord:
     protocol_version_id: int
     assignment_id: int
     session_ids: list[int]
+
+
+def demo_signer(engine: Engine, patient_identifier: str = "demo-001") -> Signer:
+    """The demo clinician, set up as the first admin of a record that has none (signing what it holds).
+
+    Refused on a record with real clinicians, or not set up yet and holding a patient other than
+    `patient_identifier` (an upgraded real record): a public passphrase must never sign for one.
+    """
+    if not is_set_up(engine):
+        if any(p.identifier != patient_identifier for p in list_patients(engine)):
+            raise InvalidRecordError(
+                "demo data: this record holds patients of its own; make demo data in a record of its own "
+                "(e.g. --db sqlite:///demo.db)"
+            )
+        return set_up_first_admin(engine, DEMO_CLINICIAN, DEMO_CLINICIAN_NAME, DEMO_PASSPHRASE)[0]
+    try:
+        return authenticate(engine, DEMO_CLINICIAN, DEMO_PASSPHRASE)
+    except LoginRefused:
+        raise InvalidRecordError(
+            "demo data: this record has clinicians of its own; make demo data in a record of its own "
+            "(e.g. --db sqlite:///demo.db)"
+        ) from None
 
 
 def _trajectory(duration_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[int, int, int, int]]]:
@@ -153,13 +182,17 @@ def generate_demo(
     session_minutes: float = 10.0,
     start: datetime = DEMO_START,
     progress: Callable[[int, int], None] | None = None,
+    signer: Signer | None = None,
 ) -> DemoRecord:
     """Write a demo patient, the standard protocol, a 3-a-day assignment and `sessions` sessions.
+
+    The prescription is signed by `signer`, else by the demo clinician (`demo_signer`).
 
     Session k belongs to occurrence k of the schedule; about one in ten is skipped (missed),
     a few are stopped by the patient or end with a safety trip.
     """
     rng = np.random.default_rng(seed)
+    signer = signer or demo_signer(engine, patient_identifier)
     add_patient(
         engine,
         patient_identifier,
@@ -170,7 +203,7 @@ def generate_demo(
         actor=DEMO_ACTOR,
     )
     protocol = store_protocol_version(
-        engine, DEMO_PROTOCOL["name"], DEMO_PROTOCOL["version"], DEMO_PROTOCOL, actor=DEMO_ACTOR
+        engine, DEMO_PROTOCOL["name"], DEMO_PROTOCOL["version"], DEMO_PROTOCOL, signer=signer
     )
     assignment = assign_protocol(
         engine,
@@ -179,7 +212,7 @@ def generate_demo(
         DEMO_RRULE,
         start.astimezone(UTC),
         timezone_name=DEMO_TIMEZONE,
-        actor=DEMO_ACTOR,
+        signer=signer,
     )
     rule = parse_rule(DEMO_RRULE, start, DEMO_TIMEZONE)
     session_ids = []

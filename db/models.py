@@ -75,8 +75,42 @@ class Clinician(Base):
     identifier: Mapped[str] = mapped_column(String(64), unique=True)
     name: Mapped[str] = mapped_column(String(200))
     created_at: Mapped[datetime]
-    #: The therapist app's passphrase: "scrypt$n$r$p$salt$hash" (app/ui/passphrase.py); never the passphrase.
+    #: The passphrase as "scrypt$n$r$p$salt$hash" (db/passphrase.py), never the passphrase; none: locked.
     passphrase_hash: Mapped[str | None] = mapped_column(String(200))
+    #: Wrong passphrases since the last login, and the last one's time: the next try waits (db/accounts.py).
+    failed_logins: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    last_failed_at: Mapped[datetime | None]
+    #: Locked after too many wrong passphrases, until an admin unlocks; disabled by an admin.
+    locked_at: Mapped[datetime | None]
+    disabled_at: Mapped[datetime | None]
+
+    keys: Mapped[list[ClinicianKey]] = relationship(
+        back_populates="clinician", order_by="ClinicianKey.id", foreign_keys="ClinicianKey.clinician_id"
+    )
+
+
+class ClinicianKey(Base):
+    """A clinician's Ed25519 key: the public half, the private half sealed under their passphrase.
+
+    Trusted by an admin's key, which signed `trust_signature` over the clinician's ID, this
+    public key, the admin role and the admin's public key (protocols/signing.py); the first
+    admin's first key signs itself and is the record's one root. A reset retires a key (its
+    earlier signatures stay valid) and makes a new one.
+    """
+
+    __tablename__ = "clinician_keys"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    clinician_id: Mapped[int] = mapped_column(ForeignKey("clinicians.id"), index=True)
+    public_key: Mapped[str] = mapped_column(String(64), unique=True)
+    sealed_private_key: Mapped[str] = mapped_column(Text)
+    is_admin: Mapped[bool]
+    trusted_by_key_id: Mapped[int | None] = mapped_column(ForeignKey("clinician_keys.id"))
+    trust_signature: Mapped[str] = mapped_column(String(100))
+    created_at: Mapped[datetime]
+    retired_at: Mapped[datetime | None]
+
+    clinician: Mapped[Clinician] = relationship(back_populates="keys", foreign_keys=[clinician_id])
 
 
 class ProtocolVersion(Base):
@@ -91,6 +125,9 @@ class ProtocolVersion(Base):
     content: Mapped[dict[str, Any]]
     content_sha256: Mapped[str] = mapped_column(String(64), unique=True)
     created_at: Mapped[datetime]
+    #: The clinician key that signed this version, and its signature (db/prescriptions.py).
+    signed_by_key_id: Mapped[int | None] = mapped_column(ForeignKey("clinician_keys.id"))
+    signature: Mapped[str | None] = mapped_column(String(100))
 
 
 class Assignment(Base):
@@ -107,6 +144,9 @@ class Assignment(Base):
     starts_at: Mapped[datetime]
     ends_at: Mapped[datetime | None]
     created_at: Mapped[datetime]
+    #: The key of the clinician who last wrote it (made, ended) and their signature (db/prescriptions.py).
+    signed_by_key_id: Mapped[int | None] = mapped_column(ForeignKey("clinician_keys.id"))
+    signature: Mapped[str | None] = mapped_column(String(100))
 
     patient: Mapped[Patient] = relationship(back_populates="assignments")
     protocol_version: Mapped[ProtocolVersion] = relationship()
@@ -233,6 +273,7 @@ TABLES_IN_ORDER = [
     for m in (
         Patient,
         Clinician,
+        ClinicianKey,
         ProtocolVersion,
         Assignment,
         TherapySession,

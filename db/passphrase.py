@@ -1,4 +1,4 @@
-"""The therapist app's passphrase: a salted, deliberately slow scrypt hash, never the passphrase.
+"""A clinician's passphrase: a salted, deliberately slow scrypt hash, never the passphrase.
 
 Stored on the clinician's row (`clinicians.passphrase_hash`, migration 0002) as
 `scrypt$<n>$<r>$<p>$<salt, base64>$<hash, base64>`: a random 16-byte salt per clinician,

@@ -4,7 +4,6 @@ versions, assignments, comfort reports. Every write is audited under its actor (
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 from collections.abc import Mapping
@@ -23,6 +22,7 @@ from db.engine import translate_database_error
 from db.errors import DatabaseUnavailableError, InvalidRecordError, NotFoundError, RecordError
 from db.models import Assignment, Clinician, ComfortReport, Patient, ProtocolVersion, SampleChunk, TherapySession
 from db.pending import PendingWrites
+from db.prescriptions import Signer, content_sha256, key_problem, sign_assignment, sign_protocol_version
 from db.samples import Columns, concatenate, decode_chunk
 from db.schedule_rules import parse_rule, schedule_in_words
 
@@ -38,7 +38,7 @@ def check_identifier(identifier: str, what: str = "patient ID") -> str:
     return identifier
 
 
-def _check_name(name: str) -> str:
+def check_name(name: str) -> str:
     name = (name or "").strip()
     if not 1 <= len(name) <= 200:
         raise InvalidRecordError(f"name {name!r}: give 1 to 200 characters")
@@ -51,7 +51,7 @@ def _check_details(name: str, birth_date: date | None, affected_hand: str | None
         raise InvalidRecordError(f"hand {affected_hand!r}: choose left or right")
     if birth_date is not None and birth_date > date.today():
         raise InvalidRecordError(f"birth date {birth_date.isoformat()} is in the future")
-    return _check_name(name)
+    return check_name(name)
 
 
 def add_patient(
@@ -118,17 +118,6 @@ def list_patients(engine: Engine) -> list[Patient]:
         return list(orm.scalars(select(Patient).order_by(Patient.identifier)))
 
 
-def add_clinician(engine: Engine, identifier: str, name: str, actor: str | None = None) -> Clinician:
-    check_identifier(identifier, "clinician ID")
-    with record_session(engine, actor) as orm:
-        if orm.scalar(select(Clinician.id).where(Clinician.identifier == identifier)) is not None:
-            raise InvalidRecordError(f"clinician {identifier} exists already")
-        clinician = Clinician(identifier=identifier, name=_check_name(name), created_at=datetime.now(UTC))
-        orm.add(clinician)
-        orm.commit()
-        return clinician
-
-
 def list_clinicians(engine: Engine) -> list[Clinician]:
     with record_session(engine) as orm:
         return list(orm.scalars(select(Clinician).order_by(Clinician.identifier)))
@@ -142,42 +131,16 @@ def get_clinician(engine: Engine, identifier: str) -> Clinician:
     return clinician
 
 
-def set_clinician_passphrase_hash(
-    engine: Engine, identifier: str, passphrase_hash: str, actor: str | None = None
-) -> Clinician:
-    """Store the salted hash of a clinician's passphrase (the audit log names the change, never the hash)."""
-    with record_session(engine, actor) as orm:
-        clinician = orm.scalar(select(Clinician).where(Clinician.identifier == identifier))
-        if clinician is None:
-            raise NotFoundError(f"clinician {identifier}: no such clinician")
-        clinician.passphrase_hash = passphrase_hash
-        orm.commit()
-        return clinician
-
-
-def content_sha256(name: str, version: int, content: Mapping[str, Any]) -> str:
-    """SHA-256 of the canonical JSON (sorted keys, no spaces, UTF-8) of name, version and content."""
-    try:
-        canonical = json.dumps(
-            {"name": name, "version": version, "content": content},
-            sort_keys=True,
-            separators=(",", ":"),
-            ensure_ascii=False,
-            allow_nan=False,
-        )
-    except (TypeError, ValueError) as error:
-        raise InvalidRecordError(f"protocol {name} version {version}: content is not plain JSON ({error})") from None
-    return hashlib.sha256(canonical.encode("utf-8")).hexdigest()
-
-
 def store_protocol_version(
     engine: Engine,
     name: str,
     version: int,
     content: Mapping[str, Any],
-    actor: str | None = None,
+    *,
+    signer: Signer,
 ) -> ProtocolVersion:
-    """Store a validated protocol (e.g. `json.loads(protocol.model_dump_json())`) as an immutable version.
+    """Store a validated protocol (e.g. `json.loads(protocol.model_dump_json())`) as an immutable
+    version, signed by `signer` (a stored version keeps its first signature).
 
     The same name, version and content again returns the existing row; the same name and
     version with other content is refused: an edit must carry a new version number. A get or
@@ -187,7 +150,8 @@ def store_protocol_version(
     if not isinstance(version, int) or version < 1:
         raise InvalidRecordError(f"protocol {name}: version {version!r} must be a whole number from 1")
     digest = content_sha256(name, version, content)
-    with record_session(engine, actor) as orm:
+    with record_session(engine, signer.clinician) as orm:
+        check_signer(orm, signer)
         existing = _stored_version(orm, name, version, digest)
         if existing is not None:
             return existing
@@ -198,6 +162,7 @@ def store_protocol_version(
             content_sha256=digest,
             created_at=datetime.now(UTC),
         )
+        sign_protocol_version(row, signer)
         orm.add(row)
         try:
             orm.commit()
@@ -247,20 +212,20 @@ def assign_protocol(
     starts_at: datetime,
     ends_at: datetime | None = None,
     timezone_name: str = "UTC",
-    clinician_identifier: str | None = None,
-    actor: str | None = None,
+    *,
+    signer: Signer,
 ) -> Assignment:
-    """Prescribe a protocol version on an RFC 5545 RRULE (e.g. "FREQ=DAILY;BYHOUR=9,14,19;BYMINUTE=0").
+    """Prescribe a protocol version on an RFC 5545 RRULE (e.g. "FREQ=DAILY;BYHOUR=9,14,19;BYMINUTE=0"),
+    signed by `signer`, its prescriber.
 
     The rule is expanded in `timezone_name` from `starts_at` (the DTSTART), so "9:00" stays
     9:00 local time across daylight-saving changes. The same prescription again while one is
     in force is refused: the patient would be asked for every session twice.
     """
     patient = get_patient(engine, patient_identifier)
-    with record_session(engine, actor) as orm:
-        row = _new_assignment(
-            orm, patient, protocol_version_id, rrule, starts_at, ends_at, timezone_name, clinician_identifier
-        )
+    with record_session(engine, signer.clinician) as orm:
+        check_signer(orm, signer)
+        row = _new_assignment(orm, patient, protocol_version_id, rrule, starts_at, ends_at, timezone_name, signer)
         orm.commit()
         return row
 
@@ -275,20 +240,21 @@ def prescribe_protocol(
     starts_at: datetime,
     ends_at: datetime | None = None,
     timezone_name: str = "UTC",
-    clinician_identifier: str | None = None,
-    actor: str | None = None,
+    *,
+    signer: Signer,
 ) -> Assignment:
     """Store a validated protocol's version (if new) and assign it, as `assign_protocol` does, in one
     transaction: an assignment the record refuses leaves no protocol version behind either."""
     patient = get_patient(engine, patient_identifier)
-    with record_session(engine, actor) as orm:
-        stored = _version_row(orm, name, version, content)
-        row = _new_assignment(orm, patient, stored.id, rrule, starts_at, ends_at, timezone_name, clinician_identifier)
+    with record_session(engine, signer.clinician) as orm:
+        check_signer(orm, signer)
+        stored = _version_row(orm, name, version, content, signer)
+        row = _new_assignment(orm, patient, stored.id, rrule, starts_at, ends_at, timezone_name, signer)
         orm.commit()
         return row
 
 
-def _version_row(orm, name: str, version: int, content: Mapping[str, Any]) -> ProtocolVersion:
+def _version_row(orm, name: str, version: int, content: Mapping[str, Any], signer: Signer) -> ProtocolVersion:
     """The stored row of this protocol version, added to `orm` and flushed if new (not committed)."""
     digest = content_sha256(name, version, content)
     existing = orm.scalar(select(ProtocolVersion).where(ProtocolVersion.content_sha256 == digest))
@@ -305,13 +271,14 @@ def _version_row(orm, name: str, version: int, content: Mapping[str, Any]) -> Pr
         content_sha256=digest,
         created_at=datetime.now(UTC),
     )
+    sign_protocol_version(row, signer)
     orm.add(row)
     orm.flush()
     return row
 
 
 def end_assignment(
-    engine: Engine, assignment_id: int, first_day_without: date, actor: str | None = None, now: datetime | None = None
+    engine: Engine, assignment_id: int, first_day_without: date, *, signer: Signer, now: datetime | None = None
 ) -> Assignment:
     """End a prescription: no session is due from `first_day_without` (a day in its zone) on.
 
@@ -320,7 +287,8 @@ def end_assignment(
     before the prescription's start (ending one not begun withdraws it).
     """
     now = now or datetime.now(UTC)
-    with record_session(engine, actor) as orm:
+    with record_session(engine, signer.clinician) as orm:
+        check_signer(orm, signer)
         row = _assignment(orm, assignment_id)
         zone = ZoneInfo(row.timezone)
         today = now.astimezone(zone).date()
@@ -332,6 +300,7 @@ def end_assignment(
         ends_at = max(datetime.combine(first_day_without, time(0), tzinfo=zone), now, row.starts_at)
         _refuse_ended(row, ends_at)
         row.ends_at = ends_at.astimezone(UTC)
+        sign_assignment(orm, row, signer)
         orm.commit()
         return row
 
@@ -344,8 +313,8 @@ def change_assignment(
     starts_at: datetime,
     ends_at: datetime | None = None,
     timezone_name: str = "UTC",
-    clinician_identifier: str | None = None,
-    actor: str | None = None,
+    *,
+    signer: Signer,
     now: datetime | None = None,
 ) -> Assignment:
     """Change a prescription from `starts_at` on: the old one ends there and the new one starts
@@ -356,15 +325,22 @@ def change_assignment(
             f"change of assignment {assignment_id}: it would start {starts_at.isoformat()}, "
             "before now; allowed: from now on (what was due until now stays as it was)"
         )
-    with record_session(engine, actor) as orm:
+    with record_session(engine, signer.clinician) as orm:
+        check_signer(orm, signer)
         old = _assignment(orm, assignment_id)
         _refuse_ended(old, starts_at)
         old.ends_at = max(starts_at, old.starts_at).astimezone(UTC)
-        row = _new_assignment(
-            orm, old.patient, protocol_version_id, rrule, starts_at, ends_at, timezone_name, clinician_identifier
-        )
+        sign_assignment(orm, old, signer)
+        row = _new_assignment(orm, old.patient, protocol_version_id, rrule, starts_at, ends_at, timezone_name, signer)
         orm.commit()
         return row
+
+
+def check_signer(orm, signer: Signer) -> None:
+    """Refuse to sign with a key the record does not trust: the patient's app would refuse what it signs."""
+    problem = key_problem(orm, signer.key_id)
+    if problem is not None:
+        raise InvalidRecordError(f"clinician {signer.clinician} cannot sign prescriptions in this record: {problem}")
 
 
 def _assignment(orm, assignment_id: int) -> Assignment:
@@ -392,9 +368,9 @@ def _new_assignment(
     starts_at: datetime,
     ends_at: datetime | None,
     timezone_name: str,
-    clinician_identifier: str | None,
+    signer: Signer,
 ) -> Assignment:
-    """A checked assignment row, added to `orm` (not committed)."""
+    """A checked assignment row prescribed and signed by `signer`, added to `orm` (not committed)."""
     check_timezone(timezone_name)
     parse_rule(rrule, starts_at, timezone_name)
     if ends_at is not None and ends_at <= starts_at:
@@ -402,11 +378,7 @@ def _new_assignment(
     version = orm.get(ProtocolVersion, protocol_version_id)
     if version is None:
         raise NotFoundError(f"protocol version {protocol_version_id}: no such protocol version")
-    clinician_id = None
-    if clinician_identifier is not None:
-        clinician_id = orm.scalar(select(Clinician.id).where(Clinician.identifier == clinician_identifier))
-        if clinician_id is None:
-            raise NotFoundError(f"clinician {clinician_identifier}: no such clinician")
+    clinician_id = orm.scalar(select(Clinician.id).where(Clinician.identifier == signer.clinician))
     for same in orm.scalars(
         select(Assignment).where(
             Assignment.patient_id == patient.id,
@@ -432,6 +404,7 @@ def _new_assignment(
         created_at=datetime.now(UTC),
     )
     orm.add(row)
+    sign_assignment(orm, row, signer)
     return row
 
 

@@ -8,9 +8,9 @@ from protocols.records import Sample
 PROTOCOL = {"name": "tendon-glide-standard", "version": 1, "steps": [{"pose": "hook", "hold_s": 5.0}]}
 
 
-def patient_and_protocol(engine, identifier="p-1"):
+def patient_and_protocol(engine, signer, identifier="p-1"):
     add_patient(engine, identifier, "Ann Example")
-    return store_protocol_version(engine, PROTOCOL["name"], PROTOCOL["version"], PROTOCOL).id
+    return store_protocol_version(engine, PROTOCOL["name"], PROTOCOL["version"], PROTOCOL, signer=signer).id
 
 
 def sample(k: int) -> Sample:

@@ -202,14 +202,18 @@ def test_a_new_record_opened_by_eight_programs_at_once_is_migrated_once(database
     engine.dispose()
 
 
-def test_eight_recorded_runs_started_at_once_store_one_protocol_version_and_eight_sessions(database_url, tmp_path):
+def test_eight_recorded_runs_started_at_once_store_one_protocol_version_and_eight_sessions(
+    database_url, tmp_path, admin_rows
+):
     from db.models import ProtocolVersion, TherapySession
-    from tests.db.test_record_faults import DRILL
+    from tests.db.conftest import add_admin
+    from tests.db.test_record_faults import DRILL, prescribe_drill
 
     drill = tmp_path / "drill.toml"
     drill.write_text(DRILL)
     engine = open_database(database_url)
     add_patient(engine, "p-1", "Ann Example")
+    prescribe_drill(engine, add_admin(engine, admin_rows))
     engine.dispose()
     _all_succeeded(
         _at_once(
@@ -224,7 +228,7 @@ def test_eight_recorded_runs_started_at_once_store_one_protocol_version_and_eigh
     engine.dispose()
 
 
-def test_a_protocol_version_stored_by_another_program_between_our_look_and_our_insert_is_returned(engine):
+def test_a_protocol_version_stored_by_another_program_between_our_look_and_our_insert_is_returned(engine, signer):
     """What two runs starting at once do: both look, neither finds it, both insert the same content."""
     from sqlalchemy import event
 
@@ -237,12 +241,12 @@ def test_a_protocol_version_stored_by_another_program_between_our_look_and_our_i
     def the_other_program_stores_it_first(session, flush_context, instances):
         if session.bind is engine and not stored_by_the_other:
             stored_by_the_other.append(
-                store_protocol_version(other, PROTOCOL["name"], PROTOCOL["version"], PROTOCOL, actor="the other run")
+                store_protocol_version(other, PROTOCOL["name"], PROTOCOL["version"], PROTOCOL, signer=signer)
             )
 
     event.listen(RecordSession, "before_flush", the_other_program_stores_it_first)
     try:
-        row = store_protocol_version(engine, PROTOCOL["name"], PROTOCOL["version"], PROTOCOL)
+        row = store_protocol_version(engine, PROTOCOL["name"], PROTOCOL["version"], PROTOCOL, signer=signer)
     finally:
         event.remove(RecordSession, "before_flush", the_other_program_stores_it_first)
         other.dispose()

@@ -14,6 +14,7 @@ import json
 import re
 import shutil
 import subprocess
+import sys
 import zipfile
 from datetime import UTC, date, datetime, time, timedelta
 from zoneinfo import ZoneInfo
@@ -25,9 +26,10 @@ from db.database import open_database
 from db.export import FORMATS, gather
 from db.export.collect import date_shift
 from db.recorder import SessionRecorder
-from db.store import add_clinician, add_patient, assign_protocol, record_comfort, store_protocol_version
+from db.store import add_patient, assign_protocol, record_comfort, store_protocol_version
 from protocols import load_builtin_protocol
 from protocols.records import SessionStatus
+from tests.db.conftest import ADMIN_PASSPHRASE, add_admin
 from tests.db.report_text import read_pages
 
 MARKER = "quixotica"
@@ -46,16 +48,20 @@ def _content(name: str, description: str | None = None) -> dict:
 
 
 @pytest.fixture
-def record(tmp_path, migrated_template):
+def record(tmp_path, migrated_template, admin_rows):
     """The marked record: its URL and every day a date of it falls on (all within a few weeks of today)."""
     shutil.copyfile(migrated_template, tmp_path / "marked.db")
     url = f"sqlite:///{tmp_path / 'marked.db'}"
     engine = open_database(url)
     today = datetime.now(ZONE).date()
     add_patient(engine, IDENTIFIER, "Zoe Quixotica", BIRTH_DATE, "left", "Quixotica's sister drives her")
-    add_clinician(engine, "dr-q", "Dr Ann Quixotica")
-    own = store_protocol_version(engine, OWN_PROTOCOL, 3, _content(OWN_PROTOCOL, "Made for Zoe Quixotica's left hand"))
-    builtin = store_protocol_version(engine, "tendon-glide-standard", 1, _content("tendon-glide-standard"))
+    signer = add_admin(engine, admin_rows, name="Dr Ann Quixotica")
+    own = store_protocol_version(
+        engine, OWN_PROTOCOL, 3, _content(OWN_PROTOCOL, "Made for Zoe Quixotica's left hand"), signer=signer
+    )
+    builtin = store_protocol_version(
+        engine, "tendon-glide-standard", 1, _content("tendon-glide-standard"), signer=signer
+    )
     first_day = today - timedelta(days=5)
     until = today + timedelta(days=20)
     assign_protocol(
@@ -65,7 +71,7 @@ def record(tmp_path, migrated_template):
         f"FREQ=DAILY;BYHOUR=9;BYMINUTE=0;UNTIL={until:%Y%m%d}T220000Z",
         datetime.combine(first_day, time(0), ZONE),
         timezone_name=ZONE.key,
-        clinician_identifier="dr-q",
+        signer=signer,
     )
     assign_protocol(
         engine,
@@ -75,7 +81,7 @@ def record(tmp_path, migrated_template):
         datetime.combine(first_day, time(0), ZONE),
         datetime.combine(today + timedelta(days=30), time(0), ZONE),
         ZONE.key,
-        "dr-q",
+        signer=signer,
     )
     started = datetime.combine(today - timedelta(days=2), time(9, 5), ZONE).astimezone(UTC)
     session_id = SessionRecorder.open(engine, IDENTIFIER, own.id, started_at=started).finish(SessionStatus.COMPLETED)
@@ -86,7 +92,15 @@ def record(tmp_path, migrated_template):
 
 
 def _export(capsys, url: str, fmt: str, path, *extra: str) -> None:
-    code = main(["export", "--patient", IDENTIFIER, "--format", fmt, "-o", str(path), "--db", url, *extra])
+    """An export; one that identifies the patient is given the clinician's passphrase, as a script gives it."""
+    stdin = sys.stdin
+    if "--deidentify" not in extra:
+        extra = (*extra, "--passphrase-stdin")
+        sys.stdin = io.TextIOWrapper(io.BytesIO(f"{ADMIN_PASSPHRASE}\n".encode()))
+    try:
+        code = main(["export", "--patient", IDENTIFIER, "--format", fmt, "-o", str(path), "--db", url, *extra])
+    finally:
+        sys.stdin = stdin
     err = capsys.readouterr().err
     assert code == 0 and err == "", err
 

@@ -189,9 +189,9 @@ def test_the_demo_is_the_same_for_the_same_seed(tmp_path, migrated_template):
 BERLIN = ZoneInfo("Europe/Berlin")
 
 
-def _patient_on_a_schedule(engine, starts_at, sessions=()):
+def _patient_on_a_schedule(engine, signer, starts_at, sessions=()):
     """p-1 on 9:00 and 18:00 from `starts_at`, in its zone, with completed sessions started at the given times."""
-    protocol_id = patient_and_protocol(engine)
+    protocol_id = patient_and_protocol(engine, signer)
     assign_protocol(
         engine,
         "p-1",
@@ -199,6 +199,7 @@ def _patient_on_a_schedule(engine, starts_at, sessions=()):
         "FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0",
         starts_at.astimezone(UTC),
         timezone_name=starts_at.tzinfo.key,
+        signer=signer,
     )
     for started_at in sessions:
         SessionRecorder.open(engine, "p-1", protocol_id, started_at=started_at.astimezone(UTC)).finish(
@@ -206,10 +207,10 @@ def _patient_on_a_schedule(engine, starts_at, sessions=()):
         )
 
 
-def test_a_new_patient_whose_schedule_starts_tomorrow_exports_a_report_that_says_so(engine, tmp_path):
+def test_a_new_patient_whose_schedule_starts_tomorrow_exports_a_report_that_says_so(engine, signer, tmp_path):
     new_york = ZoneInfo("America/New_York")  # tomorrow's midnight there is tomorrow in UTC too
     now = datetime(2026, 12, 17, 15, tzinfo=new_york)
-    _patient_on_a_schedule(engine, datetime(2026, 12, 18, tzinfo=new_york))
+    _patient_on_a_schedule(engine, signer, datetime(2026, 12, 18, tzinfo=new_york))
     for fmt in ("report", "json", "csv", "fhir"):
         assert export_patient(engine, "p-1", fmt, tmp_path / f"new.{fmt}", now=now).stat().st_size > 200
     (summary, _), (trends, _), (adherence, _), _ = read_pages(gather(engine, "p-1", now=now))
@@ -220,10 +221,10 @@ def test_a_new_patient_whose_schedule_starts_tomorrow_exports_a_report_that_says
         assert "No sessions in this period" in page and "1970" not in page and "0.04" not in page
 
 
-def test_days_are_the_patients_and_so_is_the_reports_period(engine, tmp_path):
+def test_days_are_the_patients_and_so_is_the_reports_period(engine, signer, tmp_path):
     """A session at 00:30 in Berlin on 5 January is 23:30 UTC on the 4th: it belongs to the 5th."""
     just_after_midnight = datetime(2026, 1, 5, 0, 30, tzinfo=BERLIN)
-    _patient_on_a_schedule(engine, datetime(2026, 1, 5, tzinfo=BERLIN), [just_after_midnight])
+    _patient_on_a_schedule(engine, signer, datetime(2026, 1, 5, tzinfo=BERLIN), [just_after_midnight])
     now = datetime(2026, 1, 6, 12, tzinfo=BERLIN)
     fifth = gather(engine, "p-1", first=date(2026, 1, 5), last=date(2026, 1, 5), now=now)
     assert [s["started_at"] for s in fifth.tables["sessions"]] == ["2026-01-04T23:30:00+00:00"]  # machine time: UTC
@@ -239,8 +240,8 @@ def test_days_are_the_patients_and_so_is_the_reports_period(engine, tmp_path):
     assert (document["from"], document["timezone"]) == ("2026-01-05T00:00:00+01:00", "Europe/Berlin")
 
 
-def test_a_future_from_alone_says_it_is_after_today(engine):
-    _patient_on_a_schedule(engine, datetime(2026, 1, 5, tzinfo=BERLIN))
+def test_a_future_from_alone_says_it_is_after_today(engine, signer):
+    _patient_on_a_schedule(engine, signer, datetime(2026, 1, 5, tzinfo=BERLIN))
     with pytest.raises(InvalidRecordError, match=r"--from 2026-02-01 is after today \(2026-01-06 in Europe/Berlin\)"):
         gather(engine, "p-1", first=date(2026, 2, 1), now=datetime(2026, 1, 6, 12, tzinfo=BERLIN))
 

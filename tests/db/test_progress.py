@@ -19,8 +19,8 @@ def _record(engine, protocol_id, measured, target=(0.0, 0.0, 0.0), started_at=No
     return recorder.finish(SessionStatus.COMPLETED, steps)
 
 
-def test_tam_is_flexion_minus_extension_deficits_with_hyperextension_counting_none(engine):
-    protocol_id = patient_and_protocol(engine)
+def test_tam_is_flexion_minus_extension_deficits_with_hyperextension_counting_none(engine, signer):
+    protocol_id = patient_and_protocol(engine, signer)
     measured = [(5.0, -3.0, 10.0), (80.0, 95.0, 65.0), (40.0, math.nan, 30.0)]
     steps = [
         StepResult(0, 0, "full_fist", (85, 100, 70), False, None, 1.5, 4.0),
@@ -41,8 +41,8 @@ def test_tam_is_flexion_minus_extension_deficits_with_hyperextension_counting_no
     assert session.tracking_error_deg == pytest.approx(sum(values) / len(values), abs=0.01)
 
 
-def test_progress_over_time_is_in_order_and_limited_to_the_range(engine):
-    protocol_id = patient_and_protocol(engine)
+def test_progress_over_time_is_in_order_and_limited_to_the_range(engine, signer):
+    protocol_id = patient_and_protocol(engine, signer)
     day = datetime(2026, 2, 2, 9, tzinfo=UTC)
     for n, flexion in enumerate((50.0, 60.0, 70.0)):
         _record(engine, protocol_id, [(0.0, 0.0, 0.0), (flexion, flexion, flexion)], started_at=day + timedelta(days=n))

@@ -11,7 +11,10 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import sqlite3
 import threading
+import tomllib
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
@@ -28,8 +31,10 @@ from db.errors import DatabaseBusyError, RecordRefusedError
 from db.models import ComfortReport, SafetyEventRow, TherapySession
 from db.models import StepResult as StepRow
 from db.recorder import SessionRecorder
-from db.store import add_patient, record_comfort, session_samples
+from db.store import add_patient, prescribe_protocol, record_comfort, session_samples
+from protocols import validate_protocol
 from protocols.records import SafetyAction, SafetyEvent, SessionStatus, StepResult
+from tests.db.conftest import add_admin
 from tests.db.faults import FAULTS, RecordFaults
 from tests.db.helpers import patient_and_protocol, sample
 
@@ -57,23 +62,44 @@ hold_s = 2
 pose = "straight-hand"
 hold_s = 2
 """
+
+
+def prescribe_drill(engine, signer, patient="p-1"):
+    """The drill, prescribed (signed) to `patient` since long ago: `run --patient` runs only a prescription."""
+    content = json.loads(validate_protocol(tomllib.loads(DRILL), "drill").model_dump_json())
+    prescribe_protocol(
+        engine, patient, "fault-drill", 1, content, "FREQ=DAILY", datetime(2020, 1, 1, tzinfo=UTC), signer=signer
+    )
+
+
 #: Enough samples for 30 chunks: more than the free room of the file's pages, so a full disk bites.
 SAMPLES = 3000
 
 
 @pytest.fixture
-def record(tmp_path, monkeypatch, migrated_template):
-    """A SQLite record with patient p-1, quick to find locked (100 ms), and its faults."""
+def record(tmp_path, monkeypatch, migrated_template, admin_rows):
+    """A SQLite record with patient p-1, prescribed the drill, quick to find locked (100 ms), and its faults."""
     monkeypatch.setattr(record_engine, "SQLITE_BUSY_TIMEOUT_MS", 100)
     monkeypatch.setattr(recorder_module, "FINISH_PATIENCE_S", 0.5, raising=False)
     path = tmp_path / "record.db"
     shutil.copyfile(migrated_template, path)
     engine = open_database(f"sqlite:///{path}")
-    protocol_id = patient_and_protocol(engine)
+    signer = add_admin(engine, admin_rows)
+    protocol_id = patient_and_protocol(engine, signer)
+    prescribe_drill(engine, signer)
+    _vacuum(path)
     faults = RecordFaults(path)
     yield engine, protocol_id, faults
     faults.close()
     engine.dispose()
+
+
+def _vacuum(path: Path) -> None:
+    """No free pages left in the file (a migration's table copies leave some): a full disk then
+    bites at the first page the session needs, as the fault cases mean it to."""
+    connection = sqlite3.connect(path, isolation_level=None)
+    connection.execute("VACUUM")
+    connection.close()
 
 
 def _rows(engine, session_id):
@@ -294,10 +320,10 @@ def test_a_refused_step_result_ends_the_session_with_the_rest_and_names_what_was
     assert "fault in exo-session" in line and "cannot use the database" not in line
 
 
-def test_an_integrity_error_is_translated_as_our_fault_not_an_unavailable_database(engine):
+def test_an_integrity_error_is_translated_as_our_fault_not_an_unavailable_database(engine, signer):
     from sqlalchemy.exc import IntegrityError
 
-    patient_and_protocol(engine)
+    patient_and_protocol(engine, signer)
     with pytest.raises(IntegrityError) as caught, engine.begin() as connection:
         connection.exec_driver_sql(
             "INSERT INTO patients (identifier, name, created_at) SELECT identifier, name, created_at FROM patients"
@@ -373,13 +399,14 @@ def _everything_in_the_record(engine, summary, produced):
 
 
 def test_run_with_the_record_locked_for_seconds_as_it_ends_waits_and_stores_every_sample(
-    tmp_path, drill, capsys, monkeypatch, migrated_template
+    tmp_path, drill, capsys, monkeypatch, migrated_template, admin_rows
 ):
     """The issue's case: another program held the write lock for 8 s as `run --fast` ended."""
     path = tmp_path / "record.db"
     shutil.copyfile(migrated_template, path)
     engine = open_database(f"sqlite:///{path}")
     add_patient(engine, "p-1", "Ann Example")
+    prescribe_drill(engine, add_admin(engine, admin_rows))
     faults = RecordFaults(path)
 
     def lock_for_a_while(recorder):
@@ -491,7 +518,7 @@ def test_the_patient_app_tells_the_patient_in_plain_words_where_a_busy_records_s
 
 
 def test_on_postgresql_a_read_only_database_keeps_the_session_in_the_data_folder_until_the_next_open(
-    postgres_server, migrated_postgres_template, private_data_dir
+    postgres_server, migrated_postgres_template, private_data_dir, admin_rows
 ):
     import psycopg
 
@@ -499,7 +526,7 @@ def test_on_postgresql_a_read_only_database_keeps_the_session_in_the_data_folder
 
     url = new_postgres_database(postgres_server, migrated_postgres_template)
     engine = open_database(url)
-    protocol_id = patient_and_protocol(engine)
+    protocol_id = patient_and_protocol(engine, add_admin(engine, admin_rows))
     recorder = SessionRecorder.open(engine, "p-1", protocol_id)
     for k in range(SAMPLES):
         recorder.sample(sample(k))

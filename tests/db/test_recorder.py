@@ -17,6 +17,7 @@ from db.recorder import CHUNK_SAMPLES, SessionRecorder
 from db.session_end import sweep_unfinished_sessions
 from db.store import session_samples
 from protocols.records import SafetyAction, SafetyEvent, SessionStatus, StepResult
+from tests.db.conftest import add_admin
 from tests.db.helpers import patient_and_protocol, sample
 
 
@@ -25,8 +26,8 @@ def _session(engine, session_id) -> TherapySession:
         return orm.get(TherapySession, session_id)
 
 
-def test_samples_events_and_steps_come_back_as_recorded(engine):
-    protocol_id = patient_and_protocol(engine)
+def test_samples_events_and_steps_come_back_as_recorded(engine, signer):
+    protocol_id = patient_and_protocol(engine, signer)
     recorder = SessionRecorder.open(
         engine,
         "p-1",
@@ -85,8 +86,8 @@ def test_samples_events_and_steps_come_back_as_recorded(engine):
     assert steps == ["hook"]
 
 
-def test_the_unfinished_chunk_is_written_then_rewritten_as_it_fills(engine):
-    protocol_id = patient_and_protocol(engine)
+def test_the_unfinished_chunk_is_written_then_rewritten_as_it_fills(engine, signer):
+    protocol_id = patient_and_protocol(engine, signer)
     recorder = SessionRecorder.open(engine, "p-1", protocol_id)
     for k in range(60):
         recorder.sample(sample(k))
@@ -102,11 +103,11 @@ def test_the_unfinished_chunk_is_written_then_rewritten_as_it_fills(engine):
     assert counts == [100, 30]
 
 
-def test_a_busy_database_delays_the_writes_but_loses_nothing(tmp_path, migrated_template):
+def test_a_busy_database_delays_the_writes_but_loses_nothing(tmp_path, migrated_template, admin_rows):
     shutil.copyfile(migrated_template, tmp_path / "r.db")
     url = f"sqlite:///{tmp_path / 'r.db'}"
     engine = open_database(url)
-    protocol_id = patient_and_protocol(engine)
+    protocol_id = patient_and_protocol(engine, add_admin(engine, admin_rows))
     recorder = SessionRecorder.open(engine, "p-1", protocol_id)
     import sqlite3
 
@@ -122,9 +123,9 @@ def test_a_busy_database_delays_the_writes_but_loses_nothing(tmp_path, migrated_
     assert session_samples(engine, session_id)["t_s"].size == 250
 
 
-def test_a_session_whose_recorder_died_is_interrupted_at_the_next_open(database_url):
+def test_a_session_whose_recorder_died_is_interrupted_at_the_next_open(database_url, admin_rows):
     engine = open_database(database_url)
-    protocol_id = patient_and_protocol(engine)
+    protocol_id = patient_and_protocol(engine, add_admin(engine, admin_rows))
     recorder = SessionRecorder.open(engine, "p-1", protocol_id)
     for k in range(345):
         recorder.sample(sample(k))
@@ -145,8 +146,8 @@ def test_a_session_whose_recorder_died_is_interrupted_at_the_next_open(database_
     assert actors == ["exo-session start-up sweep"]
 
 
-def test_a_live_recording_is_not_swept(engine):
-    protocol_id = patient_and_protocol(engine)
+def test_a_live_recording_is_not_swept(engine, signer):
+    protocol_id = patient_and_protocol(engine, signer)
     recorder = SessionRecorder.open(engine, "p-1", protocol_id)
     recorder.sample(sample(0))
     assert sweep_unfinished_sessions(engine) == []
@@ -156,8 +157,8 @@ def test_a_live_recording_is_not_swept(engine):
     assert _session(engine, recorder.session_id).status == "completed"
 
 
-def test_bad_recorder_input_is_refused(engine):
-    protocol_id = patient_and_protocol(engine)
+def test_bad_recorder_input_is_refused(engine, signer):
+    protocol_id = patient_and_protocol(engine, signer)
     with pytest.raises(NotFoundError, match="patient nobody"):
         SessionRecorder.open(engine, "nobody", protocol_id)
     with pytest.raises(NotFoundError, match="protocol version 999"):

@@ -20,22 +20,26 @@ def _session(engine, protocol_id, started_at, status=SessionStatus.COMPLETED):
     return SessionRecorder.open(engine, "p-1", protocol_id, started_at=started_at).finish(status)
 
 
-def _assigned(engine, rule="FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0", start=datetime(2026, 3, 23, tzinfo=BERLIN)):
-    protocol_id = patient_and_protocol(engine)
-    assign_protocol(engine, "p-1", protocol_id, rule, start.astimezone(UTC), timezone_name="Europe/Berlin")
+def _assigned(
+    engine, signer, rule="FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0", start=datetime(2026, 3, 23, tzinfo=BERLIN)
+):
+    protocol_id = patient_and_protocol(engine, signer)
+    assign_protocol(
+        engine, "p-1", protocol_id, rule, start.astimezone(UTC), timezone_name="Europe/Berlin", signer=signer
+    )
     return protocol_id
 
 
-def test_local_times_survive_the_change_to_summer_time(engine):
-    _assigned(engine)
+def test_local_times_survive_the_change_to_summer_time(engine, signer):
+    _assigned(engine, signer)
     items = occurrences(engine, "p-1", datetime(2026, 3, 28, tzinfo=UTC), datetime(2026, 3, 31, tzinfo=UTC))
     morning = [o.due_at for o in items if o.due_at.astimezone(BERLIN).hour == 9]
     assert [t.astimezone(BERLIN).hour for t in morning] == [9, 9, 9]
     assert [t.hour for t in morning] == [8, 7, 7]  # UTC: CET before 29 March, CEST after
 
 
-def test_the_kth_completed_session_of_a_day_fulfils_the_kth_occurrence(engine):
-    protocol_id = _assigned(engine)
+def test_the_kth_completed_session_of_a_day_fulfils_the_kth_occurrence(engine, signer):
+    protocol_id = _assigned(engine, signer)
     day = datetime(2026, 3, 24, tzinfo=BERLIN)
     late_morning = _session(engine, protocol_id, (day + timedelta(hours=11)).astimezone(UTC))
     _session(engine, protocol_id, (day + timedelta(hours=20)).astimezone(UTC), SessionStatus.STOPPED)
@@ -50,8 +54,10 @@ def test_the_kth_completed_session_of_a_day_fulfils_the_kth_occurrence(engine):
     ]
 
 
-def test_adherence_is_done_over_scheduled_per_iso_week(engine):
-    protocol_id = _assigned(engine, "FREQ=DAILY;BYHOUR=9;BYMINUTE=0;BYSECOND=0", datetime(2026, 3, 23, tzinfo=BERLIN))
+def test_adherence_is_done_over_scheduled_per_iso_week(engine, signer):
+    protocol_id = _assigned(
+        engine, signer, "FREQ=DAILY;BYHOUR=9;BYMINUTE=0;BYSECOND=0", datetime(2026, 3, 23, tzinfo=BERLIN)
+    )
     for day in (23, 24, 30):  # Monday and Tuesday of week 13, Monday of week 14
         _session(engine, protocol_id, datetime(2026, 3, day, 10, tzinfo=BERLIN).astimezone(UTC))
     items = occurrences(
@@ -66,9 +72,11 @@ def test_adherence_is_done_over_scheduled_per_iso_week(engine):
     assert weeks[0].ratio == 2 / 7
 
 
-def test_a_week_in_progress_counts_only_the_sessions_due_so_far(engine):
+def test_a_week_in_progress_counts_only_the_sessions_due_so_far(engine, signer):
     """Wednesday noon: Monday and Tuesday done, Wednesday's 9:00 still doable today, the rest to come."""
-    protocol_id = _assigned(engine, "FREQ=DAILY;BYHOUR=9;BYMINUTE=0;BYSECOND=0", datetime(2026, 3, 23, tzinfo=BERLIN))
+    protocol_id = _assigned(
+        engine, signer, "FREQ=DAILY;BYHOUR=9;BYMINUTE=0;BYSECOND=0", datetime(2026, 3, 23, tzinfo=BERLIN)
+    )
     for day in (23, 24):
         _session(engine, protocol_id, datetime(2026, 3, day, 10, tzinfo=BERLIN).astimezone(UTC))
     wednesday_noon = datetime(2026, 3, 25, 12, tzinfo=BERLIN).astimezone(UTC)
@@ -82,8 +90,8 @@ def test_a_week_in_progress_counts_only_the_sessions_due_so_far(engine):
     assert (week.done, week.overdue, week.ratio) == (2, 2, 0.5)  # Wednesday and Thursday have ended undone
 
 
-def test_the_ics_file_carries_the_rule_and_repeats_itself(engine):
-    _assigned(engine)
+def test_the_ics_file_carries_the_rule_and_repeats_itself(engine, signer):
+    _assigned(engine, signer)
     data = schedule_ics(engine, "p-1")
     assert data == schedule_ics(engine, "p-1")
     calendar = Calendar.from_ical(data)
@@ -105,9 +113,9 @@ def _calendar_sessions(data: bytes, until: datetime) -> list[datetime]:
     return sorted(t.astimezone(UTC) for t in times)
 
 
-def test_a_calendar_shows_exactly_the_scheduled_sessions(engine):
+def test_a_calendar_shows_exactly_the_scheduled_sessions(engine, signer):
     """Midnight starts, an end, a rule with an end of its own, one with none before its end, summer time."""
-    protocol_id = _assigned(engine)  # from midnight 23 March: 9:00 and 18:00, no end
+    protocol_id = _assigned(engine, signer)  # from midnight 23 March: 9:00 and 18:00, no end
     assign_protocol(
         engine,
         "p-1",
@@ -116,6 +124,7 @@ def test_a_calendar_shows_exactly_the_scheduled_sessions(engine):
         datetime(2026, 3, 26, 10, tzinfo=BERLIN),
         datetime(2026, 3, 31, 23, 59, 59, tzinfo=BERLIN),
         timezone_name="Europe/Berlin",
+        signer=signer,
     )
     assign_protocol(
         engine,
@@ -125,6 +134,7 @@ def test_a_calendar_shows_exactly_the_scheduled_sessions(engine):
         datetime(2026, 3, 24, 12, tzinfo=BERLIN),
         datetime(2026, 4, 20, tzinfo=BERLIN),
         timezone_name="Europe/Berlin",
+        signer=signer,
     )
     assign_protocol(
         engine,
@@ -134,6 +144,7 @@ def test_a_calendar_shows_exactly_the_scheduled_sessions(engine):
         datetime(2026, 3, 23, tzinfo=BERLIN),
         datetime(2026, 3, 25, tzinfo=BERLIN),
         timezone_name="Europe/Berlin",
+        signer=signer,
     )
     start, until = datetime(2026, 3, 1, tzinfo=UTC), datetime(2026, 5, 1, tzinfo=UTC)
     expected = sorted(o.due_at for o in occurrences(engine, "p-1", start, until, now=start))

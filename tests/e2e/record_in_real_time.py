@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+from db.accounts import set_up_first_admin
 from db.database import open_database
 from db.recorder import SessionRecorder
 from db.store import add_patient, store_protocol_version
@@ -18,7 +19,8 @@ from tests.db.helpers import PROTOCOL, sample
 database, start_file = sys.argv[1], Path(sys.argv[2])
 engine = open_database(f"sqlite:///{database}")
 add_patient(engine, "p-1", "Ann Example")
-protocol = store_protocol_version(engine, PROTOCOL["name"], PROTOCOL["version"], PROTOCOL)
+signer, _ = set_up_first_admin(engine, "ot-test", "Test Clinician", "test admin passphrase")
+protocol = store_protocol_version(engine, PROTOCOL["name"], PROTOCOL["version"], PROTOCOL, signer=signer)
 recorder = SessionRecorder.open(engine, "p-1", protocol.id)
 start_wall, start = time.time(), time.monotonic()
 partial = start_file.with_suffix(".partial")
