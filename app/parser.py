@@ -25,7 +25,7 @@ from app.arguments import (
     port_url,
     whole_number,
 )
-from app.record_options import add_database_option, add_date_range_options
+from app.record_options import add_database_option, add_date_range_options, add_login_options
 
 DESCRIPTION = (
     "Tendon-glide rehabilitation on a soft hand exoskeleton. With no COMMAND: the patient app "
@@ -65,7 +65,21 @@ def build_parser() -> Parser:
     _app_options(parser)
     parser.set_defaults(handler="app.commands.patient_app_start:run_patient_app")
     commands = parser.add_subparsers(title="commands", metavar="COMMAND", dest="command")
-    for add in (_sim, _protocol, _run, _safety, _patient, _assign, _history, _export, _db, _compare, _rig, _therapist):
+    for add in (
+        _sim,
+        _protocol,
+        _run,
+        _safety,
+        _patient,
+        _assign,
+        _history,
+        _export,
+        _db,
+        _compare,
+        _rig,
+        _therapist,
+        _clinician,
+    ):
         add(commands)
     return parser
 
@@ -313,6 +327,7 @@ def _patient(commands: argparse._SubParsersAction) -> None:
     add.add_argument("--birth-date", type=calendar_date, metavar="YYYY-MM-DD")
     add.add_argument("--hand", choices=HANDS, help="the affected hand")
     add.add_argument("--notes", help="free-text notes (left out of de-identified exports)")
+    add_login_options(add)
     add_database_option(add)
     add.set_defaults(handler="app.commands.patient:run_add")
 
@@ -351,7 +366,7 @@ def _assign(commands: argparse._SubParsersAction) -> None:
         metavar="ZONE",
         help="the patient's IANA time zone, e.g. Europe/Paris (default UTC)",
     )
-    p.add_argument("--clinician", metavar="ID", help="the prescribing clinician's identifier")
+    add_login_options(p, "the prescribing clinician, who signs the prescription")
     p.add_argument("--json", action="store_true", help="print the assignment as JSON")
     add_database_option(p)
     p.set_defaults(handler="app.commands.assign:run")
@@ -392,6 +407,7 @@ def _export(commands: argparse._SubParsersAction) -> None:
         help="drop name, birth date and free text, pseudonymise the ID, shift all dates by a fixed number of weeks",
     )
     p.add_argument("--samples", action="store_true", help="csv and json: add every 100 Hz sample (large)")
+    add_login_options(p, "the clinician exporting identifying data (not asked with --deidentify)")
     add_database_option(p)
     p.set_defaults(handler="app.commands.export:run")
 
@@ -406,6 +422,7 @@ def _db(commands: argparse._SubParsersAction) -> None:
     up.set_defaults(handler="app.commands.db:run_upgrade")
     copy = actions.add_parser("backup", help="write a consistent SQLite copy of the database")
     copy.add_argument("-o", "--output", required=True, type=output_file, metavar="FILE", help="the backup file")
+    add_login_options(copy, "the clinician taking the copy of everything identifying")
     add_database_option(copy)
     copy.set_defaults(handler="app.commands.db:run_backup")
     probe = actions.add_parser("check", help="integrity, schema revision and row counts (changes nothing)")
@@ -469,8 +486,48 @@ def _therapist(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser(
         "therapist",
         help="the therapist's app: patients, protocols, schedules, review",
-        description="Open the therapist's app. The first run sets the clinician's passphrase.",
+        description="Open the therapist's app, behind a clinician's passphrase (the record's first clinician "
+        "is added at a terminal: exo-session clinician add ID --name NAME --admin).",
     )
     p.add_argument("--clinician", metavar="ID", help="the clinician logging in (default: the only one)")
     add_database_option(p)
     p.set_defaults(handler="app.commands.therapist:run")
+
+
+def _clinician(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser(
+        "clinician",
+        help="add, list, disable, enable, unlock and reset clinicians",
+        description="The record's clinicians. The first is added with --admin at a terminal; after that an "
+        "admin (--clinician ADMIN-ID, asked their passphrase) adds and looks after the others.",
+    )
+    actions = _actions(p, "actions")
+    add = actions.add_parser(
+        "add",
+        help="add a clinician (the record's first: with --admin); asks the new passphrase twice",
+        description="Add a clinician with a new passphrase, asked twice and never echoed. On a record with no "
+        "clinician this sets up its first admin (--admin) and signs the prescriptions made before signing.",
+    )
+    add.add_argument("identifier", metavar="ID", help="the clinician's identifier (letters, digits, '.', '_', '-')")
+    add.add_argument("--name", required=True, help="full name, as the audit log and the reports show it")
+    add.add_argument("--admin", action="store_true", help="may add, disable, unlock and reset clinicians")
+    add_login_options(add, "the admin adding them (not on a record with no clinician yet)")
+    add_database_option(add)
+    add.set_defaults(handler="app.commands.clinician:run_add")
+
+    listing = actions.add_parser("list", help="the clinicians: ID, name, state, admin")
+    listing.add_argument("--json", action="store_true", help="print JSON")
+    add_database_option(listing)
+    listing.set_defaults(handler="app.commands.clinician:run_list")
+
+    for action, what in (
+        ("disable", "no more logins; what they signed stays valid"),
+        ("enable", "may log in again"),
+        ("unlock", "after too many wrong passphrases"),
+        ("reset", "a new passphrase, asked twice (and a new key); unlocks too"),
+    ):
+        change = actions.add_parser(action, help=f"{action} a clinician: {what}")
+        change.add_argument("identifier", metavar="ID", help="the clinician's identifier")
+        add_login_options(change, "the admin doing it")
+        add_database_option(change)
+        change.set_defaults(handler=f"app.commands.clinician:run_{action}")

@@ -1,4 +1,4 @@
-"""What the record's subcommands share: the --db option, opening the database, dates."""
+"""What the record's subcommands share: the --db option, the clinician's login options, opening the database, dates."""
 
 from __future__ import annotations
 
@@ -13,6 +13,18 @@ def add_database_option(parser: argparse.ArgumentParser) -> None:
     # SUPPRESS: an unset --db after the command must not overwrite one given before it
     # (`exo-session --db URL therapist`); argparse copies a subparser's defaults over the parent's.
     parser.add_argument("--db", metavar="URL", default=argparse.SUPPRESS, help=DB_HELP)
+
+
+def add_login_options(parser: argparse.ArgumentParser, who: str = "the clinician doing this") -> None:
+    """--clinician and --passphrase-stdin of a command that asks a clinician's passphrase (app/clinician_login.py)."""
+    parser.add_argument(
+        "--clinician", metavar="ID", help=f"{who}, who gives their passphrase (default: the record's only active one)"
+    )
+    parser.add_argument(
+        "--passphrase-stdin",
+        action="store_true",
+        help="read the passphrase from standard input, one line each (for scripts), instead of asking at the terminal",
+    )
 
 
 def open_record(args: argparse.Namespace, *, migrate: bool = True, sweep: bool = True):

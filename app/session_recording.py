@@ -1,15 +1,16 @@
-"""Wiring a session to the record: the protocol version stored, a recorder fed by the executor.
+"""Wiring a session to the record: the prescription verified, a recorder fed by the executor.
 
-Shared by `exo-session run --patient` and the patient app, so a session is recorded the same
-way whoever starts it.
+Shared by `exo-session run --patient` and the patient app, so a session is recorded, and its
+prescription's signatures checked before anything moves, the same way whoever starts it.
 """
 
 from __future__ import annotations
 
 import json
-from datetime import datetime
+from datetime import UTC, datetime
 
-from db import SessionRecorder, store_protocol_version
+from db import SessionRecorder
+from db.prescriptions import verified_prescription
 from exo_driver.runtime.session_builder import FINGER_PI_KI, FINGER_PI_KP
 from protocols import Protocol
 
@@ -32,23 +33,26 @@ def open_recorder(
     scheduled_at: datetime | None = None,
     actor: str | None = None,
 ) -> SessionRecorder:
-    """Store the protocol's version (once) and start recording a session of it.
+    """Verify the patient's prescription of `protocol` (db/prescriptions.py) and start recording a session of it.
 
-    Before anything moves, so a record that cannot take the session's start (locked, full,
-    read-only) stops it here: one line, and nothing to keep.
+    Before anything moves, so a prescription changed outside the therapist's app
+    (PrescriptionRefused), or a record that cannot take the session's start (locked, full,
+    read-only), stops it here: one line, and nothing to keep.
     """
     from sqlalchemy.exc import DBAPIError
 
     from db.database import translate_database_error
 
     try:
-        version = store_protocol_version(
-            engine, protocol.name, protocol.version, json.loads(protocol.model_dump_json()), actor=actor
+        content = json.loads(protocol.model_dump_json())
+        assignment = verified_prescription(
+            engine, patient_id, protocol.name, protocol.version, content, datetime.now(UTC)
         )
         return SessionRecorder.open(
             engine,
             patient_id,
-            version.id,
+            assignment.protocol_version_id,
+            assignment_id=assignment.id,
             scheduled_at=scheduled_at,
             rig=rig,
             controller=controller,

@@ -26,13 +26,21 @@ class Ran(NamedTuple):
     stderr: str
 
 
-def run_cli(capsys, *argv: str | os.PathLike[str], stdin: str = "") -> Ran:
-    """Run `exo-session ARGV`, reading `stdin`; what the test printed before is not the command's."""
+def run_cli(capsys, *argv: str | os.PathLike[str], stdin: str | bytes = "") -> Ran:
+    """Run `exo-session ARGV`, reading `stdin` (text as UTF-8, or bytes as given, as a pipe
+    delivers them); what the test printed before is not the command's."""
     capsys.readouterr()
-    given, sys.stdin = sys.stdin, io.StringIO(stdin)
+    raw = stdin.encode("utf-8") if isinstance(stdin, str) else stdin
+    given, sys.stdin = sys.stdin, io.TextIOWrapper(io.BytesIO(raw), encoding="utf-8")
     try:
         code = main([os.fspath(a) for a in argv])
     finally:
         sys.stdin = given
     out, err = capsys.readouterr()
     return Ran(code, out, err)
+
+
+def run_signed(capsys, passphrase: str, *argv: str | os.PathLike[str]) -> Ran:
+    """`exo-session ARGV --passphrase-stdin`, a command that asks a clinician's passphrase, with the
+    passphrase piped in (the clinician: --clinician in ARGV, or the record's only one)."""
+    return run_cli(capsys, *argv, "--passphrase-stdin", stdin=passphrase + "\n")

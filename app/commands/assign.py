@@ -1,4 +1,5 @@
-"""`exo-session assign`: prescribe a protocol version to a patient on a recurring schedule."""
+"""`exo-session assign`: prescribe a protocol version to a patient on a recurring schedule, signed
+by the prescribing clinician, who logs in for it."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 from app import exit_codes
 from app.arguments import UsageError
+from app.clinician_login import signed_in
 from app.printable import printable
 from app.record_options import open_record
 from db.schedule import occurrences
@@ -31,18 +33,19 @@ def run(args: argparse.Namespace) -> int:
     starts = (args.start or datetime.combine(datetime.now(zone).date(), time())).replace(tzinfo=zone)
     ends = args.end.replace(tzinfo=zone) if args.end else None
     engine = open_record(args)
-    assignment = prescribe_protocol(
-        engine,
-        args.patient,
-        protocol.name,
-        protocol.version,
-        json.loads(protocol.model_dump_json()),
-        args.rrule,
-        starts,
-        ends,
-        args.timezone,
-        args.clinician,
-    )
+    with signed_in(engine, args, "exo-session assign", f"prescribed {protocol.name} to {args.patient}") as signer:
+        assignment = prescribe_protocol(
+            engine,
+            args.patient,
+            protocol.name,
+            protocol.version,
+            json.loads(protocol.model_dump_json()),
+            args.rrule,
+            starts,
+            ends,
+            args.timezone,
+            signer=signer,
+        )
     now = datetime.now(UTC)
     upcoming = [
         o

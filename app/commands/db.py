@@ -6,11 +6,14 @@ import argparse
 import json
 
 from app import exit_codes
+from app.clinician_login import signed_in
 from app.output import naming
 from app.progress import progress_bar
 from app.record_options import open_record
 from db.database import current_revisions, describe, upgrade
 from db.maintenance import backup, check
+from db.record_files import protected_files
+from protocols.atomic_write import check_output
 
 
 def run_upgrade(args: argparse.Namespace) -> int:
@@ -23,8 +26,13 @@ def run_upgrade(args: argparse.Namespace) -> int:
 
 
 def run_backup(args: argparse.Namespace) -> int:
-    with naming("-o/--output"), progress_bar("backup") as show:
-        backup(open_record(args), args.output, show)
+    """A copy of everything identifying: a clinician logs in for it."""
+    engine = open_record(args)
+    with naming("-o/--output"):  # refused before the passphrase is asked
+        check_output(args.output, protected=protected_files(engine.url), may_replace_database=True)
+    doing = f"copied the record to {args.output}"
+    with signed_in(engine, args, "exo-session db backup", doing), naming("-o/--output"), progress_bar("backup") as show:
+        backup(engine, args.output, show)
     print(f"wrote {args.output}")
     return exit_codes.OK
 

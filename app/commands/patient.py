@@ -1,4 +1,4 @@
-"""`exo-session patient add | list | show`: the people whose sessions are recorded."""
+"""`exo-session patient add | list | show`: the people whose sessions are recorded (a clinician adds them)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import json
 from zoneinfo import ZoneInfo
 
 from app import exit_codes
+from app.clinician_login import signed_in
 from app.printable import printable
 from app.record_options import open_record
 from db.progress import session_progress
@@ -15,7 +16,10 @@ from db.store import add_patient, get_patient, list_patients, patient_assignment
 
 def run_add(args: argparse.Namespace) -> int:
     engine = open_record(args)
-    patient = add_patient(engine, args.identifier, args.name, args.birth_date, args.hand, args.notes)
+    with signed_in(engine, args, "exo-session patient add", f"added patient {args.identifier}") as signer:
+        patient = add_patient(
+            engine, args.identifier, args.name, args.birth_date, args.hand, args.notes, actor=signer.clinician
+        )
     print(f"added patient {patient.identifier} ({printable(patient.name)})")
     return exit_codes.OK
 

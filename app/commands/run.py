@@ -92,11 +92,16 @@ def _rig(args: argparse.Namespace):
 
 
 def _recorder(args: argparse.Namespace, protocol: Protocol):
-    """Open the record before anything moves: an unknown patient or database stops us here."""
+    """Open the record before anything moves: an unknown patient or database, or no signed
+    prescription of this protocol in force, stops us here."""
     from app.record_options import open_record
     from app.session_recording import open_recorder
+    from db.prescriptions import NotPrescribedError, PrescriptionRefused
 
-    return open_recorder(open_record(args), args.patient, protocol, args.rig, args.controller)
+    try:
+        return open_recorder(open_record(args), args.patient, protocol, args.rig, args.controller)
+    except (PrescriptionRefused, NotPrescribedError) as error:
+        raise UsageError(f"exo-session run: {error}") from None
 
 
 def _protocol(name_or_path: str) -> Protocol:

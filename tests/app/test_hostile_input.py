@@ -18,14 +18,25 @@ from app.tui.patient_app import PatientApp
 from db.database import open_database
 from db.store import add_patient, patient_assignments, patient_sessions, protocol_versions
 from protocols import load_builtin_protocol, protocol_to_toml
+from tests.app import clinician_records
+from tests.app.clinician_records import JANE_PASSPHRASE
 from tests.cli import run_cli
 
 BUILTIN = "tendon-glide-standard"
+jane_template, jane_record = clinician_records.jane_template, clinician_records.jane_record
+
+
+def cli(capsys, *argv: str):
+    """run_cli, with ot-jane's passphrase on stdin for a command that asks a clinician's."""
+    command = argv[2:] if argv[:1] == ("--db",) else argv
+    if command[:1] in (("assign",), ("export",)) or command[:2] == ("patient", "add"):
+        argv = (*argv, "--passphrase-stdin")
+    return run_cli(capsys, *argv, stdin=JANE_PASSPHRASE + "\n")
 
 
 def refused(capsys, *argv: str, words: tuple[str, ...] = ()) -> str:
     """The one line a refused command prints; exit 2, nothing on stdout."""
-    code, out, err = run_cli(capsys, *argv)
+    code, out, err = cli(capsys, *argv)
     assert (code, out) == (2, ""), (code, out, err)
     assert err.count("\n") == 1 and err.endswith("\n") and "unexpected" not in err, err
     for word in words:
@@ -34,12 +45,12 @@ def refused(capsys, *argv: str, words: tuple[str, ...] = ()) -> str:
 
 
 @pytest.fixture
-def db(empty_record) -> str:
-    """A record with patient P and nothing else."""
-    engine = open_database(empty_record)
+def db(jane_record) -> str:
+    """A record with clinician ot-jane, patient P and nothing else."""
+    engine = open_database(jane_record)
     add_patient(engine, "P", "Ann Example")
     engine.dispose()
-    return empty_record
+    return jane_record
 
 
 def _stored(url: str) -> tuple[int, int, int]:
@@ -97,7 +108,7 @@ def test_an_assignment_at_the_calendars_end_is_refused_and_stores_nothing(capsys
     "args, words",
     [
         (["--rrule", "FREQ=SOMETIMES"], ("rrule",)),
-        (["--clinician", "nobody"], ("clinician nobody",)),
+        (["--clinician", "nobody"], ("wrong clinician ID or passphrase",)),
         (["--start", "2026-03-01", "--end", "2026-02-01"], ("end",)),
     ],
 )
@@ -122,7 +133,7 @@ def test_an_assignment_of_an_unknown_patient_stores_nothing(capsys, db, tmp_path
 
 
 def test_an_assignment_stores_its_protocol_version_and_itself(capsys, db, tmp_path):
-    code, out, err = run_cli(
+    code, out, err = cli(
         capsys,
         "assign",
         "--patient",
@@ -185,7 +196,7 @@ def test_days_at_the_calendars_ends_are_bad_input(capsys, db, tmp_path, args, ar
 )
 def test_the_first_and_last_day_allowed_work(capsys, db, tmp_path, args):
     assert (
-        run_cli(
+        cli(
             capsys,
             "assign",
             "--patient",
@@ -201,7 +212,7 @@ def test_the_first_and_last_day_allowed_work(capsys, db, tmp_path, args):
         )[0]
         == 0
     )
-    code, _, err = run_cli(capsys, *[str(tmp_path / "x") if a == "OUT" else a for a in args], "--db", db)
+    code, _, err = cli(capsys, *[str(tmp_path / "x") if a == "OUT" else a for a in args], "--db", db)
     assert (code, err) == (0, "")
 
 
@@ -309,9 +320,9 @@ def test_what_a_user_typed_is_shown_escaped_in_the_error(capsys, db, identifier,
     assert err == f"exo-session: patient {shown}: no such patient (see `exo-session patient list`)\n"
 
 
-def test_a_patients_details_print_one_line_each_however_they_were_typed(capsys, empty_record):
-    db = empty_record
-    code, out, _ = run_cli(
+def test_a_patients_details_print_one_line_each_however_they_were_typed(capsys, jane_record):
+    db = jane_record
+    code, out, _ = cli(
         capsys, "patient", "add", "P", "--name", "Ann\nExample", "--notes", "see\x1b[2Jhere\r\nnow", "--db", db
     )
     assert code == 0 and out == "added patient P (Ann\\nExample)\n"
@@ -421,7 +432,7 @@ def test_a_bad_setting_in_the_environment_is_one_line_naming_the_variable(
 def test_a_schedule_that_cannot_be_kept_is_refused_and_stores_nothing(capsys, db, rule, words):
     refused(capsys, "assign", "--patient", "P", "--protocol", BUILTIN, "--rrule", rule, "--db", db, words=words)
     assert _stored(db) == (0, 0, 0)
-    code, out, _ = run_cli(
+    code, out, _ = cli(
         capsys,
         "assign",
         "--patient",

@@ -18,12 +18,14 @@ import subprocess
 import sys
 import threading
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
 
 from db.database import open_database
-from db.demo import generate_demo
+from db.demo import DEMO_PASSPHRASE, demo_signer, generate_demo
+from db.store import prescribe_protocol
 from protocols import protocol_to_toml, resolve_protocol, validate_protocol
 from tests.cli import run_cli
 
@@ -40,10 +42,17 @@ class Record:
 
 
 @pytest.fixture(scope="session")
-def record_template(tmp_path_factory) -> Path:
+def record_template(tmp_path_factory, short_protocol) -> Path:
+    """The demo patient's record, with the short protocol prescribed too (for `run --patient`)."""
     path = tmp_path_factory.mktemp("outputs") / "template.db"
     engine = open_database(f"sqlite:///{path}")
     generate_demo(engine, 2, seed=1, session_minutes=0.1, patient_identifier=PATIENT)
+    short = resolve_protocol(str(short_protocol))
+    content = short.model_dump(mode="json")
+    starts = datetime(2026, 1, 1, tzinfo=UTC)
+    prescribe_protocol(
+        engine, PATIENT, short.name, short.version, content, "FREQ=DAILY", starts, signer=demo_signer(engine)
+    )
     engine.dispose()
     return path
 
@@ -66,8 +75,17 @@ def short_protocol(tmp_path_factory) -> Path:
 
 
 def writer_args(command: str, out: Path | str, record: Record, protocol: Path) -> list[str]:
-    """The arguments of `command` writing `out` (the record's commands on `record`)."""
-    out = str(out)
+    """The arguments of `command` writing `out` (the record's commands on `record`); an identifying
+    export and a backup read the demo clinician's passphrase from stdin (run_writer gives it)."""
+    args = _writer_args(command, str(out), record, protocol)
+    return [*args, "--passphrase-stdin"] if command.startswith(("export", "db backup")) else args
+
+
+def run_writer(capsys, *argv: str):
+    return run_cli(capsys, *argv, stdin=DEMO_PASSPHRASE + "\n")
+
+
+def _writer_args(command: str, out: str, record: Record, protocol: Path) -> list[str]:
     return {
         "export json": ["export", "--patient", PATIENT, "--format", "json", "-o", out, "--db", record.url],
         "export report": ["export", "--patient", PATIENT, "--format", "report", "-o", out, "--db", record.url],
@@ -219,7 +237,7 @@ ALL_WRITERS = [
 @pytest.mark.parametrize("command", ALL_WRITERS)
 def test_an_output_onto_the_record_is_refused_and_the_record_is_untouched(command, record, short_protocol, capsys):
     before = record.path.read_bytes()
-    code, out, err = run_cli(capsys, *writer_args(command, record.path, record, short_protocol))
+    code, out, err = run_writer(capsys, *writer_args(command, record.path, record, short_protocol))
     assert code == 2, err
     one_line(err, "argument ", str(record.path), "it is the record" if command in OPEN_THE_RECORD else "SQLite")
     assert out == ""  # refused before anything ran: no session, no summary
@@ -231,7 +249,7 @@ def test_an_output_onto_the_record_is_refused_and_the_record_is_untouched(comman
 def test_an_output_onto_a_side_file_of_the_open_record_is_refused(command, side, record, short_protocol, capsys):
     before = record.path.read_bytes()
     target = Path(f"{record.path}{side}")
-    code, _, err = run_cli(capsys, *writer_args(command, target, record, short_protocol))
+    code, _, err = run_writer(capsys, *writer_args(command, target, record, short_protocol))
     assert code == 2, err
     one_line(err, str(target), "it is the record's")
     record_is_intact(record, before, capsys)
@@ -241,7 +259,7 @@ def test_an_output_onto_a_spool_file_of_the_record_is_refused(record, short_prot
     """A spool file holds a session's writes that the record could not take yet (db/spool.py)."""
     spool = Path(f"{record.path}.spool-session-1-end-20260101T000000000000.json")
     spool.write_text('{"kept": "until the next open"}')
-    code, _, err = run_cli(capsys, *writer_args("export json", spool, record, short_protocol))
+    code, _, err = run_writer(capsys, *writer_args("export json", spool, record, short_protocol))
     assert code == 2, err
     one_line(err, str(spool), "has not stored yet")
     assert spool.read_text() == '{"kept": "until the next open"}'
@@ -261,7 +279,7 @@ def test_commands_that_never_open_the_record_still_never_write_onto_the_default_
 ):
     before = default_record.path.read_bytes()
     target = Path(f"{default_record.path}{side}")
-    code, _, err = run_cli(capsys, *writer_args(command, target, record, short_protocol))
+    code, _, err = run_writer(capsys, *writer_args(command, target, record, short_protocol))
     assert code == 2, err
     one_line(err, str(target), "the record")
     assert side == "" or not target.exists()
@@ -282,7 +300,7 @@ def test_a_symbolic_link_to_the_record_is_refused(command, record, tmp_path, sho
     before = record.path.read_bytes()
     link = tmp_path / "looks-harmless.json"
     link.symlink_to(record.path)
-    code, _, err = run_cli(capsys, *writer_args(command, link, record, short_protocol))
+    code, _, err = run_writer(capsys, *writer_args(command, link, record, short_protocol))
     assert code == 2
     one_line(err, str(link), "the record" if command != "protocol export" else "SQLite database")
     assert link.is_symlink()
@@ -295,11 +313,11 @@ def test_another_database_is_never_replaced_by_an_export_but_an_older_backup_is(
     old_backup = tmp_path / "old-backup.db"
     shutil.copyfile(record.path, old_backup)
     kept = old_backup.read_bytes()
-    code, _, err = run_cli(capsys, *writer_args("export json", old_backup, record, short_protocol))
+    code, _, err = run_writer(capsys, *writer_args("export json", old_backup, record, short_protocol))
     assert code == 2
     one_line(err, str(old_backup), "SQLite database")
     assert old_backup.read_bytes() == kept
-    code, _, err = run_cli(capsys, *writer_args("db backup", old_backup, record, short_protocol))
+    code, _, err = run_writer(capsys, *writer_args("db backup", old_backup, record, short_protocol))
     assert code == 0, err
     assert run_cli(capsys, "db", "check", "--db", f"sqlite:///{old_backup}")[0] == 0
 
@@ -311,7 +329,7 @@ DEVICE_WRITERS = ["protocol export", "export json", "db backup", "sim --csv", "r
 
 @pytest.mark.parametrize("command", DEVICE_WRITERS)
 def test_dev_null_discards_the_output_and_stays_a_device(command, devices, record, short_protocol, capsys):
-    code, _, err = run_cli(capsys, *writer_args(command, devices["null"], record, short_protocol))
+    code, _, err = run_writer(capsys, *writer_args(command, devices["null"], record, short_protocol))
     assert code == 0, err
     assert stat.S_ISCHR(devices["null"].stat().st_mode)
     assert leftovers(devices["null"].parent) == []
@@ -319,7 +337,7 @@ def test_dev_null_discards_the_output_and_stays_a_device(command, devices, recor
 
 @pytest.mark.parametrize("command", DEVICE_WRITERS)
 def test_dev_full_is_one_line_exit_1_and_leaves_nothing(command, devices, record, short_protocol, tmp_path, capsys):
-    code, _, err = run_cli(capsys, *writer_args(command, devices["full"], record, short_protocol))
+    code, _, err = run_writer(capsys, *writer_args(command, devices["full"], record, short_protocol))
     assert code == 1, err
     one_line(err, str(devices["full"]), "No space left on device")
     assert stat.S_ISCHR(devices["full"].stat().st_mode)
@@ -327,7 +345,7 @@ def test_dev_full_is_one_line_exit_1_and_leaves_nothing(command, devices, record
 
 
 def test_a_tripped_run_onto_a_full_device_still_gives_its_summary_and_exit_3(devices, record, short_protocol, capsys):
-    code, out, err = run_cli(capsys, *writer_args("tripped run --samples", devices["full"], record, short_protocol))
+    code, out, err = run_writer(capsys, *writer_args("tripped run --samples", devices["full"], record, short_protocol))
     assert code == 3, err
     assert "tripped" in out.splitlines()[0]
     one_line(err, "samples", "not written", "No space left on device")
@@ -342,7 +360,7 @@ def test_a_fifo_is_written_in_place_for_its_reader(command, expected, tmp_path, 
     received: list[bytes] = []
     reader = threading.Thread(target=lambda: received.append(fifo.read_bytes()), daemon=True)
     reader.start()
-    code, _, err = run_cli(capsys, *writer_args(command, fifo, record, short_protocol))
+    code, _, err = run_writer(capsys, *writer_args(command, fifo, record, short_protocol))
     assert code == 0, err
     assert stat.S_ISFIFO(fifo.stat().st_mode)
     reader.join(timeout=60)
@@ -364,7 +382,7 @@ def test_a_symbolic_link_is_written_through_and_stays_a_link(tmp_path, capsys):
 @pytest.mark.parametrize("command", ["protocol export", "export json", "db backup", "sim --csv"])
 def test_a_folder_or_a_missing_folder_is_one_line_exit_2(command, tmp_path, record, short_protocol, capsys):
     for target, why in ((tmp_path, "folder"), (tmp_path / "no-such-folder" / "out.txt", "does not exist")):
-        code, out, err = run_cli(capsys, *writer_args(command, target, record, short_protocol))
+        code, out, err = run_writer(capsys, *writer_args(command, target, record, short_protocol))
         assert code == 2, err
         one_line(err, why)
         assert out == ""
@@ -374,7 +392,7 @@ def test_a_folder_or_a_missing_folder_is_one_line_exit_2(command, tmp_path, reco
 def test_a_read_only_folder_is_one_line_exit_2_and_leaves_nothing(
     command, read_only_folder, record, short_protocol, capsys
 ):
-    code, _, err = run_cli(capsys, *writer_args(command, read_only_folder / "out", record, short_protocol))
+    code, _, err = run_writer(capsys, *writer_args(command, read_only_folder / "out", record, short_protocol))
     assert code == 2, err
     line = one_line(err, str(read_only_folder / "out")).lower()
     assert "read-only" in line or "permission denied" in line
@@ -389,7 +407,7 @@ def test_a_read_only_folder_is_one_line_exit_2_and_leaves_nothing(
 )
 def test_a_full_disk_is_one_line_exit_1_and_leaves_nothing(command, full_folder, record, short_protocol, capsys):
     target = full_folder / "out"
-    code, _, err = run_cli(capsys, *writer_args(command, target, record, short_protocol))
+    code, _, err = run_writer(capsys, *writer_args(command, target, record, short_protocol))
     assert code == 1, err
     line = one_line(err, str(target))
     assert "No space left on device" in line or "disk is full" in line
@@ -401,7 +419,7 @@ def test_a_tripped_run_onto_a_full_disk_gives_its_summary_exit_3_and_says_the_sa
     full_folder, record, short_protocol, capsys
 ):
     target = full_folder / "samples.csv"
-    code, out, err = run_cli(capsys, *writer_args("tripped run --samples", target, record, short_protocol))
+    code, out, err = run_writer(capsys, *writer_args("tripped run --samples", target, record, short_protocol))
     assert code == 3, err
     assert "tripped" in out.splitlines()[0]
     one_line(err, str(target), "not written")
@@ -431,8 +449,12 @@ def test_an_export_killed_while_writing_leaves_the_old_file_and_the_next_export_
     target.write_text("the export of last week")
     args = writer_args("export json", target, record, short_protocol)
     # a process of its own: what is under test is a writer killed (SIGKILL) halfway through its file
-    writer = subprocess.Popen([sys.executable, "-c", HELD_EXPORT, *args], stdout=subprocess.PIPE, text=True)
+    writer = subprocess.Popen(
+        [sys.executable, "-c", HELD_EXPORT, *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
     try:
+        writer.stdin.write(DEMO_PASSPHRASE + "\n")
+        writer.stdin.close()
         assert writer.stdout.readline() == "writing\n"
         assert len(leftovers(tmp_path)) == 1  # its temporary file, beside the target
         writer.send_signal(signal.SIGKILL)
@@ -440,7 +462,7 @@ def test_an_export_killed_while_writing_leaves_the_old_file_and_the_next_export_
         writer.kill()
         writer.wait()
     assert target.read_text() == "the export of last week"
-    code, _, err = run_cli(capsys, *args)
+    code, _, err = run_writer(capsys, *args)
     assert code == 0, err
     assert json.loads(target.read_text())["format"]
     assert leftovers(tmp_path) == []
@@ -459,7 +481,7 @@ def test_an_existing_file_keeps_its_permission_bits_and_a_new_one_gets_the_umask
     previous = os.umask(0o027)
     try:
         for target in (kept, fresh):
-            assert run_cli(capsys, *writer_args("export json", target, record, short_protocol))[0] == 0
+            assert run_writer(capsys, *writer_args("export json", target, record, short_protocol))[0] == 0
     finally:
         os.umask(previous)
     assert stat.S_IMODE(kept.stat().st_mode) == 0o600
@@ -482,7 +504,7 @@ def test_no_output_is_ever_named_as_a_side_file_of_any_database(
     other = tmp_path / "clinic-copy.db"
     shutil.copyfile(record.path, other)
     target = Path(f"{other}{side}")
-    code, _, err = run_cli(capsys, *writer_args(command, target, record, short_protocol))
+    code, _, err = run_writer(capsys, *writer_args(command, target, record, short_protocol))
     assert code == 2, err
     one_line(err, str(target), "a file of the SQLite database")
     assert not target.exists()

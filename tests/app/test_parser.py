@@ -90,8 +90,39 @@ def test_help_before_a_command_lists_every_command(capsys):
         "compare",
         "rig",
         "therapist",
+        "clinician",
     ):
         assert f"\n    {name} " in commands, name
+
+
+GATED = [
+    ["clinician", "add", "ID", "--name", "N"],
+    *[["clinician", action, "ID"] for action in ("disable", "enable", "unlock", "reset")],
+    ["patient", "add", "ID", "--name", "N"],
+    ["assign", "--patient", "P", "--protocol", "X"],
+    ["export", "--patient", "P", "--format", "json", "-o", "x.json"],
+    ["db", "backup", "-o", "x.db"],
+]
+NOT_GATED = [
+    ["clinician", "list"],
+    ["patient", "list"],
+    ["patient", "show", "P"],
+    ["history", "--patient", "P"],
+    ["run", "--protocol", "X", "--patient", "P"],
+    ["db", "check"],
+    ["db", "upgrade"],
+]
+
+
+@pytest.mark.parametrize("argv", GATED, ids=" ".join)
+def test_each_command_that_writes_who_may_change_the_record_names_its_clinician(argv):
+    args = parser.build_parser().parse_args([*argv, "--clinician", "ot-jane", "--passphrase-stdin"])
+    assert (args.clinician, args.passphrase_stdin) == ("ot-jane", True)
+
+
+@pytest.mark.parametrize("argv", NOT_GATED, ids=" ".join)
+def test_reading_and_running_a_prescribed_session_ask_no_passphrase(capsys, argv):
+    one_line_error(capsys, *argv, "--passphrase-stdin")
 
 
 def test_a_misspelt_command_is_named_with_the_one_meant(capsys):

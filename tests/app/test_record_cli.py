@@ -1,10 +1,12 @@
 """The record's commands as a user runs them, through `app.cli.main` in this process (tests/cli.py)."""
 
 import hashlib
+import io
 import json
 import re
 import sqlite3
 import subprocess
+import sys
 from datetime import UTC, datetime, time, timedelta
 from pathlib import Path
 from zoneinfo import ZoneInfo
@@ -12,12 +14,16 @@ from zoneinfo import ZoneInfo
 import pytest
 
 from db.database import HEAD_REVISION, open_database
-from db.demo import generate_demo
+from db.demo import DEMO_PASSPHRASE, generate_demo
+from tests.app import clinician_records
 from tests.app.apps_support import copy_database
+from tests.app.clinician_records import JANE, JANE_PASSPHRASE
 from tests.app.terminal_screen import ClosedTerminal, at_a_terminal, lines_seen, screen
-from tests.cli import run_cli
+from tests.cli import run_cli, run_signed
 from tests.conftest import new_postgres_database
 from tests.emulated_rigs import EXO
+
+jane_template, jane_record = clinician_records.jane_template, clinician_records.jane_record
 
 
 @pytest.fixture(scope="module")
@@ -44,10 +50,11 @@ def one_line(result, code, *words):
     return lines[0]
 
 
-def test_patient_add_list_show(empty_record, capsys):
-    db = empty_record
-    added = run_cli(
+def test_patient_add_list_show(jane_record, capsys):
+    db = jane_record
+    added = run_signed(
         capsys,
+        JANE_PASSPHRASE,
         "patient",
         "add",
         "p-7",
@@ -76,24 +83,29 @@ def test_patient_add_list_show(empty_record, capsys):
     assert "Ann Example" in shown.stdout and "0 sessions" in shown.stdout and "no assignment yet" in shown.stdout
 
 
-def test_db_given_before_or_after_the_command_is_the_one_used(private_data_dir, empty_record, capsys):
-    db = empty_record
-    assert run_cli(capsys, "--db", db, "patient", "add", "p-8", "--name", "Bea").returncode == 0
+def test_db_given_before_or_after_the_command_is_the_one_used(private_data_dir, jane_record, capsys):
+    db = jane_record
+    assert run_signed(capsys, JANE_PASSPHRASE, "--db", db, "patient", "add", "p-8", "--name", "Bea").returncode == 0
     assert "p-8" in run_cli(capsys, "patient", "list", "--db", db).stdout
     assert "p-8" in run_cli(capsys, "--db", db, "patient", "list").stdout
     assert not (private_data_dir / "exo-session.db").exists()
 
 
-def test_a_patient_app_option_before_a_command_is_refused_not_ignored(empty_record, capsys):
-    db = empty_record
-    assert run_cli(capsys, "patient", "add", "p-9", "--name", "Cy", "--db", db).returncode == 0
+def test_a_patient_app_option_before_a_command_is_refused_not_ignored(jane_record, capsys):
+    db = jane_record
+    assert run_signed(capsys, JANE_PASSPHRASE, "patient", "add", "p-9", "--name", "Cy", "--db", db).returncode == 0
     refused = run_cli(capsys, "--db", db, "--patient", "p-9", "run", "--protocol", "tendon-glide-standard", "--fast")
     one_line(refused, 2, "--patient before 'run' would be ignored", "exo-session run --help")
     assert "0 sessions" in run_cli(capsys, "patient", "show", "p-9", "--db", db).stdout
 
 
 def test_the_default_database_is_in_the_data_dir(private_data_dir, capsys):
-    assert run_cli(capsys, "patient", "add", "p-1", "--name", "Ann").returncode == 0
+    new_passphrase = f"{JANE_PASSPHRASE}\n{JANE_PASSPHRASE}\n"
+    first = run_cli(
+        capsys, "clinician", "add", JANE, "--name", "Jane", "--admin", "--passphrase-stdin", stdin=new_passphrase
+    )
+    assert first.returncode == 0, first.stderr
+    assert run_signed(capsys, JANE_PASSPHRASE, "patient", "add", "p-1", "--name", "Ann").returncode == 0
     assert (private_data_dir / "exo-session.db").exists()
     assert "p-1" in run_cli(capsys, "patient", "list").stdout
 
@@ -113,13 +125,15 @@ def test_history_json_lists_the_sessions(demo_db, capsys):
 def _record_on_a_schedule(url, *, session_at=None, schedule_from=None):
     """The record at `url` with p-1 on a daily schedule from `schedule_from` in its zone, and one
     completed session at `session_at`."""
+    from db.accounts import authenticate
     from db.recorder import SessionRecorder
     from db.store import assign_protocol
     from protocols.records import SessionStatus
     from tests.db.helpers import patient_and_protocol
 
     engine = open_database(url)
-    protocol_id = patient_and_protocol(engine)
+    signer = authenticate(engine, JANE, JANE_PASSPHRASE)
+    protocol_id = patient_and_protocol(engine, signer)
     starts_at = schedule_from or session_at
     assign_protocol(
         engine,
@@ -128,6 +142,7 @@ def _record_on_a_schedule(url, *, session_at=None, schedule_from=None):
         "FREQ=DAILY;BYHOUR=9;BYMINUTE=0;BYSECOND=0",
         starts_at.astimezone(UTC),
         timezone_name=starts_at.tzinfo.key,
+        signer=signer,
     )
     if session_at:
         SessionRecorder.open(engine, "p-1", protocol_id, started_at=session_at.astimezone(UTC)).finish(
@@ -137,9 +152,9 @@ def _record_on_a_schedule(url, *, session_at=None, schedule_from=None):
     return url
 
 
-def test_history_days_and_times_are_the_patients(empty_record, capsys):
+def test_history_days_and_times_are_the_patients(jane_record, capsys):
     """00:30 in Berlin on 5 January is 23:30 UTC on the 4th: the patient did it on the 5th."""
-    db = _record_on_a_schedule(empty_record, session_at=datetime(2026, 1, 5, 0, 30, tzinfo=ZoneInfo("Europe/Berlin")))
+    db = _record_on_a_schedule(jane_record, session_at=datetime(2026, 1, 5, 0, 30, tzinfo=ZoneInfo("Europe/Berlin")))
     fifth = run_cli(capsys, "history", "--patient", "p-1", "--from", "2026-01-05", "--to", "2026-01-05", "--db", db)
     assert fifth.returncode == 0, fifth.stderr
     header, row = fifth.stdout.splitlines()
@@ -153,13 +168,15 @@ def test_history_days_and_times_are_the_patients(empty_record, capsys):
         assert "in the patient's time zone" in run_cli(capsys, command, "--help").stdout
 
 
-def test_a_new_patient_whose_schedule_starts_tomorrow_exports_as_pdf(empty_record, tmp_path, capsys):
+def test_a_new_patient_whose_schedule_starts_tomorrow_exports_as_pdf(jane_record, tmp_path, capsys):
     utc = ZoneInfo("UTC")
     tomorrow = datetime.now(utc).date() + timedelta(days=1)
-    db = _record_on_a_schedule(empty_record, schedule_from=datetime.combine(tomorrow, time(0), utc))
+    db = _record_on_a_schedule(jane_record, schedule_from=datetime.combine(tomorrow, time(0), utc))
     for fmt in ("report", "ics"):
         out = tmp_path / f"new.{fmt}"
-        result = run_cli(capsys, "export", "--patient", "p-1", "--format", fmt, "-o", str(out), "--db", db)
+        result = run_signed(
+            capsys, JANE_PASSPHRASE, "export", "--patient", "p-1", "--format", fmt, "-o", str(out), "--db", db
+        )
         assert (result.returncode, result.stderr) == (0, "") and out.stat().st_size > 300
 
 
@@ -176,8 +193,9 @@ def test_a_new_patient_whose_schedule_starts_tomorrow_exports_as_pdf(empty_recor
 def test_export_writes_each_format_the_same_twice(demo_db, tmp_path, fmt, suffix, magic, capsys):
     a, b = tmp_path / f"a.{suffix}", tmp_path / f"b.{suffix}"
     for path in (a, b):
-        result = run_cli(
+        result = run_signed(
             capsys,
+            DEMO_PASSPHRASE,
             "export",
             "--patient",
             "demo-001",
@@ -197,6 +215,19 @@ def test_export_writes_each_format_the_same_twice(demo_db, tmp_path, fmt, suffix
 
 def _digest(url: str) -> str:
     return hashlib.sha256(Path(url.removeprefix("sqlite:///")).read_bytes()).hexdigest()
+
+
+def _contents(url: str) -> dict[str, list]:
+    """Every table's rows, less the audit rows of clinicians' logins and log-outs: what a command
+    refused after its clinician logged in must leave as it was."""
+    with sqlite3.connect(url.removeprefix("sqlite:///")) as raw:
+        tables = [name for (name,) in raw.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+        contents = {table: sorted(map(repr, raw.execute(f'SELECT * FROM "{table}"'))) for table in tables}
+        contents["audit_log"] = sorted(
+            map(repr, raw.execute("SELECT * FROM audit_log WHERE action NOT IN ('login', 'logout')"))
+        )
+    raw.close()
+    return contents
 
 
 @pytest.mark.parametrize(
@@ -246,11 +277,15 @@ def _digest(url: str) -> str:
 def test_bad_input_is_one_line_and_changes_nothing(demo_db, tmp_path, args, code, words, capsys):
     out = tmp_path / "out"
     out.mkdir()
-    before = _digest(demo_db)
-    result = run_cli(capsys, *[a.replace("OUT", str(out)) for a in args], "--db", demo_db)
+    before = _contents(demo_db)
+    args = [a.replace("OUT", str(out)) for a in args]
+    asks = args[0] == "export" or args[:2] in (["db", "backup"], ["patient", "add"])
+    result = (
+        run_signed(capsys, DEMO_PASSPHRASE, *args, "--db", demo_db) if asks else run_cli(capsys, *args, "--db", demo_db)
+    )
     one_line(result, code, *words)
     assert list(out.iterdir()) == []
-    assert _digest(demo_db) == before
+    assert _contents(demo_db) == before
 
 
 def test_a_database_from_a_newer_schema_is_refused_untouched(demo_db, capsys):
@@ -302,34 +337,49 @@ def test_db_upgrade_check_and_backup(demo_db, tmp_path, capsys):
     report = json.loads(run_cli(capsys, "db", "check", "--json", "--db", demo_db).stdout)
     assert report["ok"] and report["integrity"] == ["ok"] and report["counts"]["sessions"] >= 4
     backup = tmp_path / "copy.db"
-    result = run_cli(capsys, "db", "backup", "-o", str(backup), "--db", demo_db)
+    result = run_signed(capsys, DEMO_PASSPHRASE, "db", "backup", "-o", str(backup), "--db", demo_db)
     assert result.returncode == 0 and backup.exists()
     copied = json.loads(run_cli(capsys, "db", "check", "--json", "--db", f"sqlite:///{backup}").stdout)
-    assert copied["counts"] == report["counts"]
+    assert copied["counts"] == report["counts"] | {"audit_log": report["counts"]["audit_log"] + 1}  # + the login
 
 
 def test_the_commands_work_on_postgresql(postgres_server, tmp_path, capsys):
     url = new_postgres_database(postgres_server)
-    assert run_cli(capsys, "patient", "add", "p-1", "--name", "Ann Example", "--db", url).returncode == 0
     engine = open_database(url)
     generate_demo(engine, 3, seed=4, session_minutes=0.2, patient_identifier="demo-pg")
     engine.dispose()
+    added = run_signed(capsys, DEMO_PASSPHRASE, "patient", "add", "p-1", "--name", "Ann Example", "--db", url)
+    assert added.returncode == 0, added.stderr
     history = json.loads(run_cli(capsys, "history", "--patient", "demo-pg", "--json", "--db", url).stdout)
     assert len(history["sessions"]) >= 2
     check = json.loads(run_cli(capsys, "db", "check", "--json", "--db", url).stdout)
     assert check["backend"] == "postgresql" and check["ok"] and check["counts"]["patients"] == 2
     backup = tmp_path / "pg-copy.db"
-    assert run_cli(capsys, "db", "backup", "-o", str(backup), "--db", url).returncode == 0
+    assert run_signed(capsys, DEMO_PASSPHRASE, "db", "backup", "-o", str(backup), "--db", url).returncode == 0
     copied = json.loads(run_cli(capsys, "db", "check", "--json", "--db", f"sqlite:///{backup}").stdout)
-    assert copied["counts"] == check["counts"]
+    assert copied["counts"] == check["counts"] | {"audit_log": check["counts"]["audit_log"] + 1}  # + the login
     report = tmp_path / "r.pdf"
     assert (
-        run_cli(
-            capsys, "export", "--patient", "demo-pg", "--format", "report", "-o", str(report), "--db", url
+        run_signed(
+            capsys,
+            DEMO_PASSPHRASE,
+            "export",
+            "--patient",
+            "demo-pg",
+            "--format",
+            "report",
+            "-o",
+            str(report),
+            "--db",
+            url,
         ).returncode
         == 0
     )
     one_line(run_cli(capsys, "history", "--patient", "nobody", "--db", url), 2, "no such patient")
+
+
+def passphrase_piped(monkeypatch) -> None:
+    monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(f"{DEMO_PASSPHRASE}\n".encode())))
 
 
 LONG_WORK = [
@@ -345,8 +395,9 @@ def test_long_work_at_a_terminal_shows_its_progress_then_clears_the_line(
     from app.cli import main
 
     terminal = at_a_terminal(monkeypatch)
+    passphrase_piped(monkeypatch)
     out = tmp_path / "out"
-    assert main([*(str(out) if a == "OUT" else a for a in command), "--db", demo_db]) == 0
+    assert main([*(str(out) if a == "OUT" else a for a in command), "--passphrase-stdin", "--db", demo_db]) == 0
     seen = lines_seen(terminal.getvalue())
     assert seen and all(re.fullmatch(rf"{label} .* \d+(\.\d)? ?%", line) for line in seen), seen
     assert re.search(r"100(\.0)? ?%$", seen[-1]), seen
@@ -359,6 +410,7 @@ def test_a_terminal_closed_during_long_work_does_not_stop_it(demo_db, tmp_path, 
     from app.cli import main
 
     at_a_terminal(monkeypatch, ClosedTerminal(lasts=1))
+    passphrase_piped(monkeypatch)
     out = tmp_path / "out"
-    assert main([*(str(out) if a == "OUT" else a for a in command), "--db", demo_db]) == 0
+    assert main([*(str(out) if a == "OUT" else a for a in command), "--passphrase-stdin", "--db", demo_db]) == 0
     assert out.stat().st_size > 0

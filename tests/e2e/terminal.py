@@ -5,11 +5,13 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import re
 import select
 import struct
 import subprocess
 import termios
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 #: Only a program that has hung takes this long to draw what is waited for, or to exit.
@@ -50,6 +52,25 @@ class Window:
                 with contextlib.suppress(OSError):  # the program has gone and its side of the pty with it
                     self.drawn += os.read(self.window, 65536)
         self.drawn = self.drawn[self.drawn.index(text.encode()) + len(text) :]  # wait anew for what follows
+
+    def answer_until_exit(self, prompt: re.Pattern[bytes], answer: Callable[[re.Match[bytes]], str]) -> bytes:
+        """Read what the program draws until it exits, typing `answer(match)` and Enter at each
+        prompt as it appears, as a person does; returns all it drew."""
+        deadline = time.monotonic() + HANG_S
+        drawn, answered_to = b"", 0
+        while True:
+            assert time.monotonic() < deadline, f"still running; last drawn: {drawn[-400:]!r}"
+            if not select.select([self.window], [], [], 0.1)[0]:
+                if self.process.poll() is not None:
+                    return drawn
+                continue
+            try:
+                drawn += os.read(self.window, 65536)
+            except OSError:  # the program has gone and its side of the pty with it
+                return drawn
+            for match in prompt.finditer(drawn, answered_to):
+                self.type(answer(match).encode() + b"\r")
+                answered_to = match.end()
 
     def type(self, keys: bytes) -> None:
         os.write(self.window, keys)

@@ -1,6 +1,8 @@
 """Every `exo-session` command in the README's shell blocks, run as a reader would run it, in the
 README's order, against a throwaway record: it exits as the README says (0, or the exit code its
-comment names) and prints what its comment quotes. The patient app's lines open its home screen
+comment names) and prints what its comment quotes. A command that asks a clinician's passphrase
+runs at a real terminal, where the passphrase is typed at its prompt (and never shown), as the
+reader does; it waits for each prompt, not for the clock. The patient app's lines open its home screen
 in a real terminal and quit with Q; `run` in real time is stopped with Ctrl-C, as the README says;
 the rig lines run against `exo-session rig emulate`, started as the README starts it."""
 
@@ -26,10 +28,31 @@ TOO_LONG = {
     "exo-session safety campaign --sessions 216 --seed 1 --markdown campaign.md": "216 sessions, minutes; tests/exo_driver/sim/test_campaign.py runs the campaign with fewer",
     "exo-session run --rig /dev/pts/N --protocol tendon-glide-standard": "11 minutes in real time; tests/e2e/test_newcomer_rig.py runs the same over a new emulator, shorter",
 }
-#: What a line presupposes that the README leaves to the reader ("a patient's own record").
+#: The passphrases the reader types for the README's clinicians.
+PASSPHRASES = {"ot-jane": "jane's long passphrase", "ot-sam": "sam's own passphrase"}
+PROMPT = re.compile(rb"(?:Passphrase of|New passphrase for) ([\w.-]+)(?:, again)?: ")
+#: What a line presupposes that the README leaves to the reader ("a patient's own record"): each
+#: (arguments, standard input).
 PREPARED = {
     "exo-session --db sqlite:///my.db --patient P-0001": [
-        ["patient", "add", "P-0001", "--name", "Ann Example", "--db", "sqlite:///my.db"]
+        (
+            [
+                "clinician",
+                "add",
+                "ot-jane",
+                "--name",
+                "Jane",
+                "--admin",
+                "--passphrase-stdin",
+                "--db",
+                "sqlite:///my.db",
+            ],
+            f"{PASSPHRASES['ot-jane']}\n" * 2,
+        ),
+        (
+            ["patient", "add", "P-0001", "--name", "Ann Example", "--passphrase-stdin", "--db", "sqlite:///my.db"],
+            f"{PASSPHRASES['ot-jane']}\n",
+        ),
     ],
 }
 
@@ -56,6 +79,8 @@ def kind_of(command: str) -> str:
         return "rig"
     if args.command == "run" and not args.fast:
         return "real time"
+    if hasattr(args, "passphrase_stdin") and not getattr(args, "deidentify", False):
+        return "asks a passphrase"
     return "plain"
 
 
@@ -124,6 +149,16 @@ def run_plain(command: str, folder: Path, env: dict) -> subprocess.CompletedProc
     return subprocess.run(shlex.split(command), cwd=folder, env=env, capture_output=True, text=True, timeout=600)
 
 
+def run_asking_passphrases(command: str, folder: Path, env: dict) -> tuple[int, str]:
+    """(exit code, all it showed) of a command run at a terminal, each passphrase typed at its prompt."""
+    window = Window(shlex.split(command), cwd=folder, env=env)
+    try:
+        shown = window.answer_until_exit(PROMPT, lambda prompt: PASSPHRASES[prompt[1].decode()]).decode()
+        return window.exit_code(), shown
+    finally:
+        window.close()
+
+
 def run_patient_app(command: str, folder: Path, env: dict) -> None:
     window = Window(shlex.split(command), cwd=folder, env=env)
     try:
@@ -154,8 +189,8 @@ def cases():
 
 @pytest.mark.parametrize("command, comment, kind", cases())
 def test_the_readme_command(command, comment, kind, folder, env, request):
-    for prepared in PREPARED.get(command, []):
-        subprocess.run([EXO, *prepared], cwd=folder, env=env, check=True, capture_output=True)
+    for prepared, stdin in PREPARED.get(command, []):
+        subprocess.run([EXO, *prepared], cwd=folder, env=env, input=stdin, text=True, check=True, capture_output=True)
     if kind == "too long":  # parsed as the reader types it; run shorter by the test TOO_LONG names
         args = build_parser().parse_args(shlex.split(command)[1:])
         assert args.handler and args.command, command
@@ -165,6 +200,14 @@ def test_the_readme_command(command, comment, kind, folder, env, request):
         return
     if kind == "real time":
         run_in_real_time(command, folder, env)
+        return
+    if kind == "asks a passphrase":
+        code, shown = run_asking_passphrases(command, folder, env)
+        assert code == expected_exit(comment), shown
+        assert "Passphrase of " in shown or "New passphrase for " in shown, shown
+        for text in quoted(comment):
+            assert text in shown, (text, shown)
+        assert "Traceback" not in shown and not any(p in shown for p in PASSPHRASES.values()), shown
         return
     if kind == "rig":
         emulators = request.getfixturevalue("emulators")

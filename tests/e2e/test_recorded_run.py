@@ -16,21 +16,28 @@ from db.audit import record_session
 from db.database import open_database
 from db.models import TherapySession
 from db.store import session_samples
-from tests.cli import run_cli
+from tests.cli import run_cli, run_signed
 from tests.emulated_rigs import EXO
+
+PASSPHRASE = "jane's long passphrase"
 
 
 @pytest.fixture
 def record(tmp_path, monkeypatch, capsys):
-    """A record with patient p1, the default record (EXO_SESSION_DB) of the commands run here."""
+    """A record with clinician ot-jane and patient p1, the default record (EXO_SESSION_DB) of the commands run here."""
     monkeypatch.setenv("EXO_SESSION_DB", f"sqlite:///{tmp_path / 'record.db'}")
-    added = run_cli(capsys, "patient", "add", "p1", "--name", "Test Patient", "--hand", "left")
+    new = f"{PASSPHRASE}\n{PASSPHRASE}\n"
+    first = run_cli(capsys, "clinician", "add", "ot-jane", "--name", "Jane", "--admin", "--passphrase-stdin", stdin=new)
+    assert first.returncode == 0, first.stderr
+    added = run_signed(capsys, PASSPHRASE, "patient", "add", "p1", "--name", "Test Patient", "--hand", "left")
     assert added.returncode == 0, added.stderr
     return tmp_path / "record.db", {**os.environ}
 
 
 def test_a_recorded_simulated_session_shows_in_the_history(record, capsys):
-    assigned = run_cli(capsys, "assign", "--patient", "p1", "--protocol", "tendon-glide-gentle", "--json")
+    assigned = run_signed(
+        capsys, PASSPHRASE, "assign", "--patient", "p1", "--protocol", "tendon-glide-gentle", "--json"
+    )
     assert assigned.returncode == 0, assigned.stderr
     assert json.loads(assigned.stdout)["protocol"] == "tendon-glide-gentle"
     result = run_cli(capsys, "run", "--protocol", "tendon-glide-gentle", "--fast", "--patient", "p1", "--json")
@@ -45,6 +52,9 @@ def test_a_recorded_simulated_session_shows_in_the_history(record, capsys):
 
 def test_a_tripped_session_is_recorded_as_tripped_with_its_event(record, capsys):
     database, _ = record
+    assert (
+        run_signed(capsys, PASSPHRASE, "assign", "--patient", "p1", "--protocol", "tendon-glide-gentle").returncode == 0
+    )
     result = run_cli(
         capsys,
         "run",
@@ -84,14 +94,18 @@ def test_assign_refuses_bad_input_with_one_line(record, capsys):
     ]:
         base = {"--patient": "p1", "--protocol": "tendon-glide-standard"}
         full = [x for k, v in base.items() if k not in args for x in (k, v)] + args
-        result = run_cli(capsys, "assign", *full)
+        result = run_signed(capsys, PASSPHRASE, "assign", *full)
         assert result.returncode == 2, (args, result.stderr)
         assert len(result.stderr.strip().splitlines()) == 1 and word in result.stderr
 
 
 @pytest.mark.wall_clock
-def test_kill_9_during_a_real_time_simulated_session(record):
+def test_kill_9_during_a_real_time_simulated_session(record, capsys):
     database, env = record
+    assert (
+        run_signed(capsys, PASSPHRASE, "assign", "--patient", "p1", "--protocol", "tendon-glide-standard").returncode
+        == 0
+    )
     session = subprocess.Popen(
         [EXO, "run", "--protocol", "tendon-glide-standard", "--patient", "p1"],
         env=env,

@@ -16,14 +16,24 @@ from tests.e2e.terminal import Window
 from tests.emulated_rigs import EXO
 
 pytestmark = pytest.mark.wall_clock  # a real terminal, a real-time session
+PASSPHRASE = "jane's long passphrase"
 
 
 @pytest.mark.parametrize("number", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP], ids=lambda n: n.name)
 def test_a_signal_stops_releases_records_and_summarises_the_session(tmp_path, number):
     url = f"sqlite:///{tmp_path / 'record.db'}"
-    subprocess.run(
-        [EXO, "patient", "add", "P-1", "--name", "Ann Example", "--db", url], check=True, capture_output=True
-    )
+    for command, passphrases in (
+        (["clinician", "add", "ot-jane", "--name", "Jane", "--admin"], 2),
+        (["patient", "add", "P-1", "--name", "Ann Example"], 1),
+        (["assign", "--patient", "P-1", "--protocol", "tendon-glide-standard"], 1),
+    ):
+        subprocess.run(
+            [EXO, *command, "--passphrase-stdin", "--db", url],
+            input=f"{PASSPHRASE}\n" * passphrases,
+            text=True,
+            check=True,
+            capture_output=True,
+        )
     window = Window(
         [EXO, "run", "--protocol", "tendon-glide-standard", "--patient", "P-1", "--db", url],
         env={"EXO_SESSION_DATA_DIR": str(tmp_path)},

@@ -7,6 +7,7 @@ from sqlalchemy import select as sql
 
 from db.audit import record_session
 from db.database import open_database
+from db.demo import demo_signer
 from db.models import SafetyEventRow, TherapySession
 from tests.e2e.terminal import Window
 from tests.emulated_rigs import EXO
@@ -42,9 +43,11 @@ def test_closing_the_terminal_mid_session_stops_releases_records_and_ends_the_pr
 
 
 def test_the_therapists_app_ends_when_its_terminal_is_closed(tmp_path):
-    window = _in_a_window(tmp_path, "therapist", "--db", f"sqlite:///{tmp_path / 'record.db'}")
+    url = f"sqlite:///{tmp_path / 'record.db'}"
+    demo_signer(open_database(url))  # a clinician to log in as: the app opens only then
+    window = _in_a_window(tmp_path, "therapist", "--db", url)
     try:
-        window.read_until("set the clinician's passphrase")
+        window.read_until("Therapist login")
     finally:
         window.close()
     assert window.exit_code() == 1
