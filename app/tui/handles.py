@@ -16,6 +16,8 @@ from app.tui.live_session import ClockFactory, LiveSession, RigFactory
 if TYPE_CHECKING:  # SQLAlchemy is loaded when the record opens, not by importing the apps
     from sqlalchemy.engine import Engine
 
+    from db.prescriptions import Signer
+
 Now = Callable[[], datetime]
 
 
@@ -35,10 +37,15 @@ class PatientHandle:
 
 @dataclass(frozen=True)
 class ClinicHandle:
-    """The therapist's panes' handle, made at the login: the logged-in clinician is every write's actor."""
+    """The therapist's panes' handle, made at the login: the logged-in clinician is every write's actor,
+    and their opened key (`signer`, for this sitting only) signs every prescription they write."""
 
     engine: Engine
-    clinician: str
+    signer: Signer
     now: Now
     timezone: str  # the clinic's: a patient's first schedule starts in it
     export_dir: Path
+
+    @property
+    def clinician(self) -> str:
+        return self.signer.clinician

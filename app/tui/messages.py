@@ -6,11 +6,15 @@ so no screen imports the app, nor a screen one that imports it back.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from textual.message import Message
 
 from app.tui.live_session import FinishedSession
 from protocols.records import SafetyEvent
+
+if TYPE_CHECKING:  # the record's modules load with the record, not with the apps
+    from db.prescriptions import Signer
 
 # -- the patient's app ---------------------------------------------------------------------
 
@@ -43,9 +47,11 @@ class SessionFailed(Message):
 
 
 class LoggedIn(Message):
-    def __init__(self, clinician: str) -> None:
+    """A clinician gave their passphrase: their opened key, for this sitting."""
+
+    def __init__(self, signer: Signer) -> None:
         super().__init__()
-        self.clinician = clinician
+        self.signer = signer
 
 
 class PatientChosen(Message):

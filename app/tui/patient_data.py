@@ -197,10 +197,19 @@ def resolve_patient(engine, wanted: str | None, demo: bool) -> str:
 
 
 def seed_demo(engine, patient_id: str, now: datetime) -> bool:
-    """Demo data for `patient_id` unless they exist already: four days of history up to today."""
-    from db import list_patients
+    """Demo data for `patient_id` unless they exist already: four days of history up to today.
 
-    if any(p.identifier == patient_id for p in list_patients(engine)):
+    A demo record made before prescriptions were signed gets its demo clinician now, who signs them.
+    """
+    from db import list_patients
+    from db.accounts import is_set_up
+
+    patients = list_patients(engine)
+    if any(p.identifier == patient_id for p in patients):
+        if not is_set_up(engine) and all(p.identifier == patient_id for p in patients):
+            from db.demo import demo_signer
+
+            demo_signer(engine, patient_id)
         return False
     from db.demo import DEMO_TIMEZONE, generate_demo  # scipy: only when there is demo data to make
 

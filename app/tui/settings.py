@@ -28,6 +28,9 @@ class AppSettings(BaseSettings):
     faults: list[str] = Field([], description="simulation only: faults to inject, KIND@SECONDS[:CHANNEL]")
     clinician: str | None = Field(None, description="therapist app: the clinician's ID at the login")
     timezone: str = Field("UTC", description="therapist app: the default time zone of a new schedule")
+    idle_lock_min: float = Field(
+        10.0, gt=0, le=24 * 60, description="therapist app: minutes without a key or mouse event before it logs out"
+    )
 
     @field_validator("faults")
     @classmethod

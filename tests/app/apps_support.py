@@ -17,6 +17,9 @@ NOW = datetime(2026, 1, 8, 7, 30, tzinfo=UTC)
 SIZE = (100, 32)
 #: A deadline for a paced step that never comes only if the loop has died (a hang, not a timing check).
 HANG_S = 60.0
+#: The clinicians of the clinic's record (conftest.clinic_template): an admin, and a colleague who is not one.
+CLINICIAN, PASSPHRASE = "ot-jane", "correct horse battery"
+COLLEAGUE, COLLEAGUE_PASSPHRASE = "ot-sam", "sam's own passphrase"
 
 
 class PacedClock:
@@ -75,6 +78,26 @@ class Rigs:
         rig = SimulatedFinger(clock, PATIENTS["typical"], faults=self.faults, seed=self.seed)
         self.made.append(rig)
         return rig
+
+
+class SettableNow:
+    """The apps' `now`, which a test moves on (an idle lock, a throttled login) without waiting."""
+
+    def __init__(self, at: datetime = NOW) -> None:
+        self.at = at
+
+    def __call__(self) -> datetime:
+        return self.at
+
+
+async def log_in(pilot, clinician=CLINICIAN, passphrase=PASSPHRASE) -> None:
+    """Type an ID and a passphrase in the therapist app's login and press Enter."""
+    screen = pilot.app.screen
+    screen.query_one("#clinician").value = clinician
+    screen.query_one("#passphrase").value = passphrase
+    screen.query_one("#passphrase").focus()
+    await pilot.press("enter")
+    await pilot.pause()
 
 
 def copy_database(template, folder) -> str:

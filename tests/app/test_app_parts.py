@@ -16,9 +16,9 @@ from app.cli import main
 from app.tui.guidance import THERAPIST, guidance_for, plain_words
 from app.tui.hand_art import POSE_TITLES, pose_art
 from app.tui.live_session import APP_CLOSED, TERMINAL_LOST
-from app.tui.passphrase import check_new_passphrase, hash_passphrase, verify_passphrase
 from app.tui.terminal_watch import TerminalWatch
 from app.tui.text_charts import bar_row, trajectory_plot
+from db.passphrase import check_new_passphrase, hash_passphrase, verify_passphrase
 from protocols import POSES, build_trajectory, resolve_protocol
 from protocols.records import SafetyAction, SafetyEvent
 from tests.app.apps_support import HANG_S

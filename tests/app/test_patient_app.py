@@ -6,26 +6,51 @@ from __future__ import annotations
 import ast
 import threading
 import time
-from datetime import UTC
+from datetime import UTC, datetime
 from pathlib import Path
 
-from sqlalchemy import select
+import pytest
+from sqlalchemy import select, text
 
 from app.tui.components.comfort import ComfortScreen
-from app.tui.components.home import HomeScreen
+from app.tui.components.home import NOT_PRESCRIBED_MESSAGE, HomeScreen
 from app.tui.components.session_screen import SessionScreen
 from app.tui.components.summary import SummaryScreen
 from app.tui.patient_app import make_patient_app
 from app.tui.settings import AppSettings
 from db.audit import record_session
-from db.models import AuditEntry, ComfortReport, ProtocolVersion, SafetyEventRow, StepResult, TherapySession
+from db.models import (
+    Assignment,
+    AuditEntry,
+    ComfortReport,
+    ProtocolVersion,
+    SafetyEventRow,
+    StepResult,
+    TherapySession,
+)
+from db.prescriptions import PATIENT_MESSAGE
 from exo_driver.sim.faults import Fault
 from protocols.records import SafetyAction
 from tests.app.apps_support import HANG_S, NOW, PacedClock, Rigs, running, screen_text, stop_and_end, text_of
 
 
-def patient_app(engine, faults=()):
-    clock, rigs = PacedClock(), Rigs(faults)
+class SpiedRigs(Rigs):
+    """Rigs whose every start and command is noted in `commanded`."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.commanded: list[str] = []
+
+    def __call__(self, clock):
+        rig = super().__call__(clock)
+        for name in ("start", "write"):
+            real = getattr(rig, name)
+            setattr(rig, name, lambda *args, real=real, name=name: (self.commanded.append(name), real(*args))[1])
+        return rig
+
+
+def patient_app(engine, faults=(), rigs=None):
+    clock, rigs = PacedClock(), rigs or Rigs(faults)
     app = make_patient_app(
         AppSettings(patient="demo-001"), engine=engine, rig_factory=rigs, clock_factory=lambda: clock, now=lambda: NOW
     )
@@ -346,6 +371,52 @@ async def test_history_gives_each_joints_change_as_the_therapists_review_does(de
         assert f"{change.start:.0f}° → {change.end:.0f}°" in chart, (joint, chart)
 
 
+# -- a prescription changed outside the therapist's app ---------------------------------------
+
+TAMPERING = {
+    "a protocol version's limit": "UPDATE protocol_versions SET content = json_set(content, '$.range_limits.pip.max_deg', 110)",
+    "an assignment's zone": "UPDATE assignments SET timezone = 'UTC'",
+}
+
+
+def sessions_recorded(engine) -> int:
+    with record_session(engine) as orm:
+        return len(orm.scalars(select(TherapySession.id)).all())
+
+
+@pytest.mark.parametrize("change", TAMPERING.values(), ids=TAMPERING.keys())
+async def test_a_prescription_changed_in_the_file_is_refused_in_plain_words_and_nothing_moves(demo_engine, change):
+    with demo_engine.begin() as connection:
+        connection.execute(text(change))
+    before = sessions_recorded(demo_engine)
+    rigs = SpiedRigs()
+    app, clock, _ = patient_app(demo_engine, rigs=rigs)
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        await pilot.pause()
+        assert isinstance(app.screen, HomeScreen)
+        assert text_of(app, "#problem") == PATIENT_MESSAGE
+        assert app.screen.query_one("#problem").has_class("refused")
+    assert rigs.commanded == []
+    assert sessions_recorded(demo_engine) == before
+    with record_session(demo_engine) as orm:
+        refusals = orm.scalars(select(AuditEntry).where(AuditEntry.action == "refused")).all()
+    assert [r.table_name for r in refusals] == ["assignments"] and "does not verify" in refusals[0].changes["why"]
+
+
+async def test_a_session_whose_prescription_is_no_longer_in_force_is_said_so_and_nothing_moves(demo_engine):
+    with record_session(demo_engine, "setup") as orm:  # ended in the record after the home screen read it
+        orm.scalars(select(Assignment)).one().ends_at = datetime(2026, 1, 9, tzinfo=UTC)
+        orm.commit()
+    rigs = SpiedRigs()
+    app, clock, _ = patient_app(demo_engine, rigs=rigs)
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        await pilot.pause()
+        assert isinstance(app.screen, HomeScreen) and text_of(app, "#problem") == NOT_PRESCRIBED_MESSAGE
+    assert rigs.commanded == []
+
+
 # -- nothing in the patient app can change a protocol or a limit -------------------------------
 
 PATIENT_MODULES = [
@@ -362,10 +433,19 @@ WRITES = {
     "update_patient",
     "add_patient",
     "protocol_to_toml",
-    "set_clinician_passphrase_hash",
-    "add_clinician",
+    "prescribe_protocol",
+    "change_assignment",
+    "end_assignment",
+    "sign_protocol_version",
+    "sign_assignment",
+    "set_up_first_admin",
+    "add_account",
+    "reset_passphrase",
+    "set_disabled",
+    "unlock",
     "ProtocolEditor",
     "AssignPane",
+    "CliniciansPane",
 }
 PATIENT_ACTIONS = {"start", "history", "app.quit", "stop", "pause", "continue", "end", "note", "save", "home", "back"}
 

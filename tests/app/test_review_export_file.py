@@ -9,12 +9,12 @@ from tests.app.apps_support import click, running, text_of
 from tests.app.test_therapist_app import log_in, therapist_app
 
 
-async def test_an_export_onto_the_record_itself_is_refused_on_screen_and_the_record_is_intact(demo_engine, tmp_path):
-    record = Path(demo_engine.url.database)
-    app = therapist_app(demo_engine, tmp_path)
-    before = check(demo_engine).counts
+async def test_an_export_onto_the_record_itself_is_refused_on_screen_and_the_record_is_intact(clinic_engine, tmp_path):
+    record = Path(clinic_engine.url.database)
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
+        before = check(clinic_engine).counts  # the login's audit row in
         await pilot.press("f4")
         app.screen.query_one("#r-format").value = "json"
         await pilot.pause()
@@ -27,4 +27,4 @@ async def test_an_export_onto_the_record_itself_is_refused_on_screen_and_the_rec
         status = text_of(app, "#r-status")
         assert status.startswith("Export failed: cannot write") and "it is the record" in status, status
     assert record.read_bytes().startswith(b"SQLite format 3\x00")
-    assert check(demo_engine).ok and check(demo_engine).counts == before
+    assert check(clinic_engine).ok and check(clinic_engine).counts == before

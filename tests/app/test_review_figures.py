@@ -8,7 +8,7 @@ from datetime import timedelta
 import matplotlib.pyplot as plt
 
 from app.tui.text_charts import bar_row
-from db.demo import DEMO_START, generate_demo
+from db.demo import DEMO_CLINICIAN, DEMO_PASSPHRASE, DEMO_START, generate_demo
 from db.export import gather
 from db.export.report import report_pages
 from db.progress import patient_progress
@@ -21,7 +21,7 @@ from tests.db.report_text import table_rows
 async def _review_charts(engine, tmp_path) -> str:
     app = therapist_app(engine, tmp_path)
     async with running(app, size=(160, 40)) as pilot:
-        await log_in(pilot)
+        await log_in(pilot, DEMO_CLINICIAN, DEMO_PASSPHRASE)  # the demo data's clinician signed it
         await pilot.press("f4")
         await pilot.pause()
         return text_of(app, "#r-charts")

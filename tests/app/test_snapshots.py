@@ -9,17 +9,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from sqlalchemy import text
 from textual.widgets import Input
 
-from app.tui.passphrase import hash_passphrase
 from app.tui.patient_app import make_patient_app
 from app.tui.settings import AppSettings
 from app.tui.therapist_app import make_therapist_app
-from db import add_clinician, set_clinician_passphrase_hash
 from exo_driver.sim.faults import Fault
-from tests.app.apps_support import NOW, SIZE, PacedClock, Rigs, stop_and_end
-
-PASSPHRASE = "correct horse battery"
+from tests.app.apps_support import NOW, SIZE, PacedClock, Rigs, log_in, stop_and_end
 
 
 @pytest.fixture
@@ -39,10 +36,7 @@ def patient(engine, clock, faults=()):
     )
 
 
-def therapist(engine, first_run=False):
-    if not first_run:
-        add_clinician(engine, "ot-jane", "Jane Example", actor="setup")
-        set_clinician_passphrase_hash(engine, "ot-jane", hash_passphrase(PASSPHRASE), actor="setup")
+def therapist(engine):
     return make_therapist_app(
         AppSettings(timezone="Europe/Berlin"), engine=engine, now=lambda: NOW, export_dir=Path("/srv/exports")
     )
@@ -112,35 +106,51 @@ def test_history(snap_compare, demo_engine, clock):
     assert snap_compare(patient(demo_engine, clock), press=["h"], terminal_size=SIZE)
 
 
-def test_therapist_first_run(snap_compare, demo_engine):
-    assert snap_compare(therapist(demo_engine, first_run=True), run_before=still, terminal_size=(100, 40))
+def test_prescription_refused(snap_compare, demo_engine, clock):
+    with demo_engine.begin() as connection:  # a limit widened in the file, not in the therapist's app
+        connection.execute(
+            text("UPDATE protocol_versions SET content = json_set(content, '$.range_limits.pip.max_deg', 110)")
+        )
+    assert snap_compare(patient(demo_engine, clock), press=["s"], terminal_size=SIZE)
+
+
+def test_therapist_login_refused(snap_compare, clinic_engine):
+    async def wrong(pilot):
+        await log_in(pilot, "ot-jane", "not the passphrase")
+        await still(pilot)
+
+    assert snap_compare(therapist(clinic_engine), run_before=wrong, terminal_size=(100, 40))
 
 
 async def _logged_in(pilot, tab=None):
-    pilot.app.screen.query_one("#passphrase").value = PASSPHRASE
-    pilot.app.screen.query_one("#passphrase").focus()
-    await pilot.press("enter")
-    await pilot.pause()
+    await log_in(pilot)
     if tab:
         await pilot.press(tab)
     await still(pilot)
 
 
-def test_therapist_patients(snap_compare, demo_engine):
-    assert snap_compare(therapist(demo_engine), run_before=_logged_in, terminal_size=(120, 40))
+def test_therapist_patients(snap_compare, clinic_engine):
+    assert snap_compare(therapist(clinic_engine), run_before=_logged_in, terminal_size=(120, 40))
 
 
-def test_therapist_protocol_editor(snap_compare, demo_engine):
+def test_therapist_protocol_editor(snap_compare, clinic_engine):
     async def editor(pilot):
         await _logged_in(pilot, "f2")
         pilot.app.screen.query_one("#e-source").value = "tendon-glide-standard"
         await still(pilot)
 
-    assert snap_compare(therapist(demo_engine), run_before=editor, terminal_size=(120, 60))
+    assert snap_compare(therapist(clinic_engine), run_before=editor, terminal_size=(120, 60))
 
 
-def test_therapist_review(snap_compare, demo_engine):
+def test_therapist_review(snap_compare, clinic_engine):
     async def review(pilot):
         await _logged_in(pilot, "f4")
 
-    assert snap_compare(therapist(demo_engine), run_before=review, terminal_size=(120, 40))
+    assert snap_compare(therapist(clinic_engine), run_before=review, terminal_size=(120, 40))
+
+
+def test_therapist_clinicians(snap_compare, clinic_engine):
+    async def clinicians(pilot):
+        await _logged_in(pilot, "f5")
+
+    assert snap_compare(therapist(clinic_engine), run_before=clinicians, terminal_size=(120, 40))

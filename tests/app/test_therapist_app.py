@@ -1,102 +1,326 @@
-"""The therapist app through Pilot: first run sets the passphrase, a wrong one is refused, patients
-added and edited, a protocol edited and saved as a new version, an assignment, review and export;
-every change audited under the clinician."""
+"""The therapist app through Pilot: it opens only on a record with a clinician and only with their
+passphrase (wrong ones slow down and lock, every login audited), logs out on a key and when idle,
+an admin's Clinicians tab; patients added and edited, a protocol edited and saved as a new version,
+an assignment, review and export; every change audited under the clinician, every prescription signed."""
 
 from __future__ import annotations
 
 import json
-from datetime import UTC
+from datetime import UTC, timedelta
+from pathlib import Path
 
-from sqlalchemy import select
+import pytest
+from sqlalchemy import select, text
 
+from app.cli import main
 from app.tui.components.clinic import ClinicScreen
 from app.tui.components.login import LoginScreen
-from app.tui.passphrase import hash_passphrase, verify_passphrase
 from app.tui.settings import AppSettings
-from app.tui.therapist_app import make_therapist_app
-from db import (
-    add_clinician,
-    get_clinician,
-    get_patient,
-    patient_assignments,
-    protocol_versions,
-    set_clinician_passphrase_hash,
-)
+from app.tui.therapist_app import NO_CLINICIAN, NoClinicianError, make_therapist_app
+from db import get_clinician, get_patient, patient_assignments, protocol_versions
+from db.accounts import is_set_up
 from db.audit import record_session
-from db.models import AuditEntry
-from tests.app.apps_support import NOW, click, running, text_of
+from db.database import open_database
+from db.models import Assignment, AuditEntry
+from db.prescriptions import prescription_problem
+from tests.app.apps_support import (
+    CLINICIAN,
+    COLLEAGUE,
+    COLLEAGUE_PASSPHRASE,
+    NOW,
+    PASSPHRASE,
+    SettableNow,
+    click,
+    copy_database,
+    log_in,
+    running,
+    text_of,
+)
 
-PASSPHRASE = "correct horse battery"
-CLINICIAN = "ot-jane"
+FIXTURES = Path(__file__).resolve().parents[1] / "db" / "fixtures"
+LOGIN_ACTIONS = ("login", "failed", "locked", "logout", "unlock", "reset")
 
 
-def therapist_app(engine, tmp_path, with_clinician=True):
-    if with_clinician:
-        add_clinician(engine, CLINICIAN, "Jane Example", actor="setup")
-        set_clinician_passphrase_hash(engine, CLINICIAN, hash_passphrase(PASSPHRASE), actor="setup")
+def therapist_app(engine, tmp_path, now=None, **settings):
     return make_therapist_app(
-        AppSettings(timezone="Europe/Berlin"), engine=engine, now=lambda: NOW, export_dir=tmp_path
+        AppSettings(timezone="Europe/Berlin", **settings), engine=engine, now=now or (lambda: NOW), export_dir=tmp_path
     )
-
-
-async def log_in(pilot, passphrase=PASSPHRASE):
-    pilot.app.screen.query_one("#passphrase").value = passphrase
-    pilot.app.screen.query_one("#passphrase").focus()
-    await pilot.press("enter")
-    await pilot.pause()
 
 
 def audited(engine, table):
     with record_session(engine) as orm:
         return orm.execute(
-            select(AuditEntry.actor, AuditEntry.action, AuditEntry.changes).where(AuditEntry.table_name == table)
+            select(AuditEntry.actor, AuditEntry.action, AuditEntry.changes)
+            .where(AuditEntry.table_name == table)
+            .order_by(AuditEntry.id)
         ).all()
 
 
-async def test_the_first_run_sets_a_passphrase_stored_only_as_a_salted_hash(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path, with_clinician=False)
-    async with running(app, size=(120, 40)) as pilot:
-        screen = app.screen
-        assert isinstance(screen, LoginScreen) and screen.first_run
-        for field, value in (
-            ("#clinician", CLINICIAN),
-            ("#name", "Jane Example"),
-            ("#passphrase", "short"),
-            ("#repeat", "short"),
-        ):
-            screen.query_one(field).value = value
-        screen.query_one("#repeat").focus()
-        await pilot.press("enter")
-        assert "at least 8 characters" in text_of(app, "#login-error")
-        screen.query_one("#passphrase").value = PASSPHRASE
-        screen.query_one("#repeat").value = PASSPHRASE
-        await pilot.press("enter")
-        await pilot.pause()
-        assert isinstance(app.screen, ClinicScreen)
-    stored = get_clinician(demo_engine, CLINICIAN).passphrase_hash
-    assert stored.startswith("scrypt$32768$8$1$") and PASSPHRASE not in stored and verify_passphrase(PASSPHRASE, stored)
-    assert hash_passphrase(PASSPHRASE) != stored  # a fresh salt every time
-    changes = json.dumps([row.changes for row in audited(demo_engine, "clinicians")])
-    assert stored not in changes and "(redacted)" in changes
+def logins(engine, clinician=CLINICIAN):
+    """The clinician's login rows in the audit log: (action, why), oldest first."""
+    return [
+        (action, (changes or {}).get("why"))
+        for actor, action, changes in audited(engine, "clinicians")
+        if actor == clinician and action in LOGIN_ACTIONS
+    ]
 
 
-async def test_a_wrong_passphrase_is_refused(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+def unverified(engine):
+    """Each assignment whose signatures do not verify, with why (none, in a record written by the app)."""
+    with record_session(engine) as orm:
+        rows = orm.scalars(select(Assignment)).all()
+        return {row.id: prescription_problem(orm, row) for row in rows if prescription_problem(orm, row)}
+
+
+# -- the door --------------------------------------------------------------------------------------
+
+
+def test_a_record_with_no_clinician_does_not_open_and_says_how_to_make_one(migrated_template, tmp_path, capsys):
+    url = copy_database(migrated_template, tmp_path)
+    with pytest.raises(NoClinicianError):
+        make_therapist_app(AppSettings(db=url))
+    assert main(["therapist", "--db", url]) == 2
+    assert capsys.readouterr().err.strip() == f"exo-session therapist: {NO_CLINICIAN}"
+
+
+def test_a_record_from_before_accounts_does_not_open_its_old_clinician_to_whoever_comes(tmp_path, capsys):
+    """ot-jane of the old demo record had only a passphrase hash, no key: there is no first start to take over."""
+    url = copy_database(FIXTURES / "demo-record-0002.db", tmp_path)
+    assert main(["therapist", "--db", url]) == 2
+    assert capsys.readouterr().err.strip() == f"exo-session therapist: {NO_CLINICIAN}"
+    engine = open_database(url)
+    assert not is_set_up(engine) and logins(engine, "ot-jane") == []
+    engine.dispose()
+
+
+async def test_a_clinician_whose_passphrase_hash_was_removed_in_the_file_is_locked_not_opened(clinic_engine, tmp_path):
+    with clinic_engine.begin() as connection:  # the patient owns the file: every hash gone
+        connection.execute(text("UPDATE clinicians SET passphrase_hash = NULL"))
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
-        await log_in(pilot, "correct horse battery staple")
         assert isinstance(app.screen, LoginScreen)
-        assert "Wrong clinician ID or passphrase" in text_of(app, "#login-error")
+        assert not app.screen.query("#repeat") and not app.screen.query("#name")  # no first start
+        await log_in(pilot, CLINICIAN, "a new passphrase of mine")
+        assert isinstance(app.screen, LoginScreen) and app.signer is None
+        assert text_of(app, "#login-error") == (
+            f"Clinician {CLINICIAN} has no passphrase or key yet: an admin sets one (exo-session clinician reset)."
+        )
+    assert get_clinician(clinic_engine, CLINICIAN).passphrase_hash is None
+    assert ("login", None) not in logins(clinic_engine)
+
+
+async def test_a_wrong_passphrase_is_refused_and_logins_are_audited(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot, CLINICIAN, "correct horse battery staple")
+        assert isinstance(app.screen, LoginScreen)
+        assert text_of(app, "#login-error") == "Wrong clinician ID or passphrase."
         assert app.screen.query_one("#passphrase").value == ""
-        app.screen.query_one("#clinician").value = "nobody"
-        await log_in(pilot)
-        assert isinstance(app.screen, LoginScreen)
-        app.screen.query_one("#clinician").value = CLINICIAN
+        await log_in(pilot, "nobody", PASSPHRASE)
+        assert text_of(app, "#login-error") == "Wrong clinician ID or passphrase."
         await log_in(pilot)
         assert isinstance(app.screen, ClinicScreen) and app.clinician == CLINICIAN
+        assert app.signer.clinician == CLINICIAN and app.sub_title == f"clinician {CLINICIAN}"
+        await pilot.press("ctrl+l")
+        await pilot.pause()
+        assert isinstance(app.screen, LoginScreen) and app.signer is None
+        assert text_of(app, "#login-notice") == "Logged out."
+        assert app.screen.query_one("#clinician").value == CLINICIAN
+        await log_in(pilot)
+        await pilot.press("ctrl+q")
+        await pilot.pause()
+    assert logins(clinic_engine) == [
+        ("failed", None),
+        ("login", None),
+        ("logout", "logged out"),
+        ("login", None),
+        ("logout", "quit"),
+    ]
 
 
-async def test_patients_are_added_and_edited_under_the_clinician(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+async def test_after_three_wrong_passphrases_the_next_try_must_wait(clinic_engine, tmp_path):
+    now = SettableNow()
+    app = therapist_app(clinic_engine, tmp_path, now)
+    async with running(app, size=(120, 40)) as pilot:
+        for _ in range(3):
+            await log_in(pilot, CLINICIAN, "not the passphrase")
+        await log_in(pilot)  # the right one, too soon
+        assert isinstance(app.screen, LoginScreen)
+        assert text_of(app, "#login-error") == f"Too many wrong passphrases for {CLINICIAN}: try again in 1 s."
+        now.at += timedelta(seconds=1)
+        await log_in(pilot)
+        assert isinstance(app.screen, ClinicScreen)
+    assert logins(clinic_engine) == [("failed", None)] * 3 + [("login", None)]
+
+
+async def test_an_account_locks_after_the_limit_across_restarts_until_an_admin_unlocks_it(
+    clinic_engine, tmp_path, monkeypatch
+):
+    import db.accounts
+
+    monkeypatch.setattr(db.accounts, "LOCK_AFTER", 4)  # 10 in use: 4 keeps the test short
+    now = SettableNow()
+    app = therapist_app(clinic_engine, tmp_path, now)
+    async with running(app, size=(120, 40)) as pilot:
+        for _ in range(4):
+            now.at += timedelta(minutes=1)  # past each wait
+            await log_in(pilot, COLLEAGUE, "not the passphrase")
+        assert text_of(app, "#login-error") == (
+            f"Wrong passphrase 4 times in a row: clinician {COLLEAGUE} is locked until an admin unlocks it."
+        )
+    now.at += timedelta(hours=1)
+    app = therapist_app(clinic_engine, tmp_path, now)  # a restart does not unlock it
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot, COLLEAGUE, COLLEAGUE_PASSPHRASE)
+        assert isinstance(app.screen, LoginScreen)
+        assert text_of(app, "#login-error") == (
+            f"Clinician {COLLEAGUE} is locked: an admin unlocks it (exo-session clinician unlock)."
+        )
+        await log_in(pilot)
+        await pilot.press("f5")
+        pane = app.screen.query_one("CliniciansPane")
+        table = pane.query_one("#clinicians-table")
+        assert table.get_row(COLLEAGUE)[2] == "locked"
+        table.move_cursor(row=table.get_row_index(COLLEAGUE))
+        await pilot.pause()
+        await click(pilot, "#c-unlock")
+        assert text_of(app, "#c-status") == f"Unlocked {COLLEAGUE}."
+        assert table.get_row(COLLEAGUE)[2] == "active"
+        await pilot.press("ctrl+l")
+        await pilot.pause()
+        await log_in(pilot, COLLEAGUE, COLLEAGUE_PASSPHRASE)
+        assert isinstance(app.screen, ClinicScreen) and app.clinician == COLLEAGUE
+    assert [action for action, _ in logins(clinic_engine, COLLEAGUE)] == ["failed"] * 4 + ["locked", "login"]
+    assert (CLINICIAN, "unlock") in [(actor, action) for actor, action, _ in audited(clinic_engine, "clinicians")]
+
+
+async def test_the_app_logs_out_after_its_idle_time_without_a_key_or_the_mouse(clinic_engine, tmp_path):
+    now = SettableNow()
+    app = therapist_app(clinic_engine, tmp_path, now, idle_lock_min=10)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        now.at += timedelta(minutes=9)
+        await pilot.press("f2")  # a key: the idle time starts again
+        now.at += timedelta(minutes=9)
+        await pilot.hover("#e-source")  # the mouse too
+        now.at += timedelta(minutes=9)
+        app.lock_if_idle()
+        assert isinstance(app.screen, ClinicScreen) and app.signer is not None
+        now.at += timedelta(minutes=1)
+        app.lock_if_idle()
+        await pilot.pause()
+        assert isinstance(app.screen, LoginScreen) and app.signer is None and app.sub_title == ""
+        assert text_of(app, "#login-notice") == "Logged out after 10 minutes without use: log in again."
+    assert logins(clinic_engine)[-2:] == [("login", None), ("logout", "idle")]
+
+
+def test_the_idle_time_comes_from_the_settings_or_exo_session_idle_lock_min(monkeypatch):
+    assert AppSettings().idle_lock_min == 10
+    monkeypatch.setenv("EXO_SESSION_IDLE_LOCK_MIN", "2.5")
+    assert AppSettings().idle_lock_min == 2.5
+
+
+async def test_an_idle_log_out_closes_a_question_asked_over_the_clinic(clinic_engine, tmp_path):
+    now = SettableNow()
+    app = therapist_app(clinic_engine, tmp_path, now)
+    target = tmp_path / "demo-001.json"
+    target.write_text("the therapist's own notes")
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await pilot.press("f4")
+        app.screen.query_one("#r-format").value = "json"
+        await pilot.pause()
+        await click(pilot, "#r-export")
+        await pilot.pause()
+        assert "Replace it?" in text_of(app, "#confirm-question")
+        now.at += timedelta(minutes=10)
+        app.lock_if_idle()
+        await pilot.pause()
+        assert isinstance(app.screen, LoginScreen) and len(app.screen_stack) == 2
+        await pilot.press("enter")  # what "Replace it" would have been is not done
+        await pilot.pause()
+    assert target.read_text() == "the therapist's own notes"
+
+
+# -- the Clinicians tab -------------------------------------------------------------------------------
+
+
+async def test_an_admin_adds_a_clinician_who_can_then_log_in_and_sees_no_clinicians_tab(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await pilot.press("f5")
+        pane = app.screen.query_one("CliniciansPane")
+        table = pane.query_one("#clinicians-table")
+        assert table.get_row(CLINICIAN) == [CLINICIAN, "Jane Example", "active", "admin"]
+        assert table.get_row(COLLEAGUE) == [COLLEAGUE, "Sam Example", "active", "—"]
+        pane.query_one("#c-id").value = "ot-lee"
+        pane.query_one("#c-name").value = "Lee Example, OT"
+        pane.query_one("#c-passphrase").value = "lee's passphrase"
+        pane.query_one("#c-repeat").value = "lee's passphrase!"
+        await click(pilot, "#c-add")
+        assert text_of(app, "#c-status") == "Passphrase: the two passphrases differ."
+        pane.query_one("#c-repeat").value = "lee's passphrase"
+        await click(pilot, "#c-add")
+        assert text_of(app, "#c-status") == "Added clinician ot-lee: they log in with the passphrase set here."
+        assert table.get_row("ot-lee") == ["ot-lee", "Lee Example, OT", "active", "—"]
+        assert pane.query_one("#c-passphrase").value == pane.query_one("#c-repeat").value == ""
+        pane.query_one("#c-id").value = COLLEAGUE
+        pane.query_one("#c-passphrase").value = pane.query_one("#c-repeat").value = "another passphrase"
+        await click(pilot, "#c-add")
+        assert text_of(app, "#c-status") == f"Clinician {COLLEAGUE} exists already."
+        await pilot.press("ctrl+l")
+        await pilot.pause()
+        await log_in(pilot, "ot-lee", "lee's passphrase")
+        assert isinstance(app.screen, ClinicScreen) and app.clinician == "ot-lee"
+        assert not app.screen.query("CliniciansPane")
+        shown = {b.binding.key for b in app.screen.active_bindings.values() if b.binding.show and b.enabled}
+        assert "f5" not in shown and {"f1", "ctrl+l"} <= shown
+        await pilot.press("f5")
+        assert app.screen.query_one("TabbedContent").active == "patients"
+    assert ("ot-lee", "login") in [(actor, action) for actor, action, _ in audited(clinic_engine, "clinicians")]
+
+
+async def test_an_admin_disables_enables_and_resets_a_clinician(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await pilot.press("f5")
+        pane = app.screen.query_one("CliniciansPane")
+        table = pane.query_one("#clinicians-table")
+        table.move_cursor(row=table.get_row_index(COLLEAGUE))
+        await pilot.pause()
+        assert pane.query_one("#c-id").value == COLLEAGUE
+        await click(pilot, "#c-disable")
+        assert text_of(app, "#c-status") == f"Disabled {COLLEAGUE}."
+        assert table.get_row(COLLEAGUE)[2] == "disabled"
+        pane.query_one("#c-id").value = CLINICIAN
+        await click(pilot, "#c-disable")
+        assert text_of(app, "#c-status") == f"Clinician {CLINICIAN}: an admin cannot disable themselves."
+        pane.query_one("#c-id").value = COLLEAGUE
+        pane.query_one("#c-passphrase").value = pane.query_one("#c-repeat").value = "sam's new passphrase"
+        await click(pilot, "#c-reset")
+        assert text_of(app, "#c-status") == f"New passphrase set for {COLLEAGUE}; the account is unlocked."
+        await pilot.press("ctrl+l")
+        await pilot.pause()
+        await log_in(pilot, COLLEAGUE, "sam's new passphrase")
+        assert text_of(app, "#login-error") == f"Clinician {COLLEAGUE} is disabled: ask an admin."
+        await log_in(pilot)
+        await pilot.press("f5")
+        pane = app.screen.query_one("CliniciansPane")
+        pane.query_one("#c-id").value = COLLEAGUE
+        await click(pilot, "#c-enable")
+        assert text_of(app, "#c-status") == f"Enabled {COLLEAGUE}."
+        await pilot.press("ctrl+l")
+        await pilot.pause()
+        await log_in(pilot, COLLEAGUE, COLLEAGUE_PASSPHRASE)
+        assert text_of(app, "#login-error") == "Wrong clinician ID or passphrase."
+        await log_in(pilot, COLLEAGUE, "sam's new passphrase")
+        assert isinstance(app.screen, ClinicScreen) and app.clinician == COLLEAGUE
+
+
+async def test_patients_are_added_and_edited_under_the_clinician(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         screen = app.screen
@@ -122,13 +346,13 @@ async def test_patients_are_added_and_edited_under_the_clinician(demo_engine, tm
             text_of(app, "#p-status")
             == "Birth date: '1950-02-30' is not a day; give it as YYYY-MM-DD, e.g. 1961-05-06."
         )
-    rows = audited(demo_engine, "patients")
+    rows = audited(clinic_engine, "patients")
     mine = [(actor, action) for actor, action, _ in rows if actor == CLINICIAN]
     assert mine == [(CLINICIAN, "insert"), (CLINICIAN, "update")]
 
 
-async def test_a_protocol_edited_with_messages_beside_the_fields_is_saved_as_a_new_version(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+async def test_a_protocol_edited_with_messages_beside_the_fields_is_saved_as_a_new_version(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 60)) as pilot:
         await log_in(pilot)
         await pilot.press("f2")
@@ -156,7 +380,7 @@ async def test_a_protocol_edited_with_messages_beside_the_fields_is_saved_as_a_n
         await pilot.pause()
         assert "Saved tendon-glide-standard version 2" in text_of(app, "#e-status")
         assert editor.query_one("#e-source").value == "tendon-glide-standard"  # still shown as where it started
-    stored = protocol_versions(demo_engine, "tendon-glide-standard")
+    stored = protocol_versions(clinic_engine, "tendon-glide-standard")
     assert [v.version for v in stored] == [1, 2]
     content = stored[-1].content
     assert content["repetitions"] == 5 and content["warmup_cycles"] == 1
@@ -168,11 +392,13 @@ async def test_a_protocol_edited_with_messages_beside_the_fields_is_saved_as_a_n
         "straight-fist",
     ]
     assert stored[0].content["repetitions"] == 10  # version 1 untouched
-    assert (CLINICIAN, "insert") in [(actor, action) for actor, action, _ in audited(demo_engine, "protocol_versions")]
+    assert (CLINICIAN, "insert") in [
+        (actor, action) for actor, action, _ in audited(clinic_engine, "protocol_versions")
+    ]
 
 
-async def test_a_plan_the_finger_cannot_make_is_shown_and_not_saved(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+async def test_a_plan_the_finger_cannot_make_is_shown_and_not_saved(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 60)) as pilot:
         await log_in(pilot)
         await pilot.press("f2")
@@ -189,17 +415,17 @@ async def test_a_plan_the_finger_cannot_make_is_shown_and_not_saved(demo_engine,
         assert "DIP" in text_of(app, "#err-steps")
         editor.action_save()
         assert "Not saved" in text_of(app, "#e-status")
-    assert [v.version for v in protocol_versions(demo_engine, "tendon-glide-standard")] == [1]
+    assert [v.version for v in protocol_versions(clinic_engine, "tendon-glide-standard")] == [1]
 
 
-async def test_an_assignment_with_a_preset_schedule_is_stored_under_the_clinician(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+async def test_an_assignment_with_a_preset_schedule_is_stored_under_the_clinician(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         await pilot.pause()  # the patients table highlights demo-001: the patient of the other tabs
         await pilot.press("f3")
         pane = app.screen.query_one("AssignPane")
-        version = protocol_versions(demo_engine, "tendon-glide-standard")[0]
+        version = protocol_versions(clinic_engine, "tendon-glide-standard")[0]
         pane.query_one("#a-version").value = version.id
         pane.query_one("#a-preset").value = "FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0"
         await pilot.pause()
@@ -210,14 +436,17 @@ async def test_an_assignment_with_a_preset_schedule_is_stored_under_the_clinicia
         pane.query_one("#a-rrule").value = "FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0"
         pane.assign()
         assert "Assigned" in text_of(app, "#a-status")
-    assignments = patient_assignments(demo_engine, "demo-001")
+    assignments = patient_assignments(clinic_engine, "demo-001")
     assert assignments[-1].rrule == "FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0"
     assert assignments[-1].timezone == "Europe/Berlin"
-    assert (CLINICIAN, "insert") in [(actor, action) for actor, action, _ in audited(demo_engine, "assignments")]
+    assert (CLINICIAN, "insert") in [(actor, action) for actor, action, _ in audited(clinic_engine, "assignments")]
+    assert (
+        assignments[-1].clinician_id == get_clinician(clinic_engine, CLINICIAN).id and unverified(clinic_engine) == {}
+    )
 
 
-async def test_review_shows_range_of_motion_and_events_and_exports_with_progress(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+async def test_review_shows_range_of_motion_and_events_and_exports_with_progress(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         await pilot.pause()
@@ -243,7 +472,7 @@ async def test_review_shows_range_of_motion_and_events_and_exports_with_progress
     assert json.loads(target.read_text())["patient"][0]["identifier"] == "demo-001"
 
 
-async def test_escape_cancels_an_export_and_leaves_no_file(demo_engine, tmp_path, monkeypatch):
+async def test_escape_cancels_an_export_and_leaves_no_file(clinic_engine, tmp_path, monkeypatch):
     import threading
 
     import db.export
@@ -261,7 +490,7 @@ async def test_escape_cancels_an_export_and_leaves_no_file(demo_engine, tmp_path
         return real_export(*args, progress=held, **kwargs)
 
     monkeypatch.setattr(db.export, "export_patient", export_held_at_its_first_progress)
-    app = therapist_app(demo_engine, tmp_path)
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         await pilot.press("f4")
@@ -303,11 +532,11 @@ async def choose_patient(pilot, identifier):
     await pilot.pause()
 
 
-async def test_choosing_another_patient_clears_what_the_review_showed_of_the_previous_one(demo_engine, tmp_path):
+async def test_choosing_another_patient_clears_what_the_review_showed_of_the_previous_one(clinic_engine, tmp_path):
     from db import add_patient
 
-    add_patient(demo_engine, "P-0002", "Ben Example", actor="setup")
-    app = therapist_app(demo_engine, tmp_path)
+    add_patient(clinic_engine, "P-0002", "Ben Example", actor="setup")
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         await choose_patient(pilot, "demo-001")
@@ -331,11 +560,11 @@ async def test_choosing_another_patient_clears_what_the_review_showed_of_the_pre
         assert text_of(app, "#r-status") == "" and pane.query_one("#r-progress").progress == 0
 
 
-async def test_the_keys_shown_work_wherever_the_focus_is(demo_engine, tmp_path):
+async def test_the_keys_shown_work_wherever_the_focus_is(clinic_engine, tmp_path):
     from textual.widgets import TabbedContent
     from textual.widgets._tabbed_content import ContentTabs
 
-    app = therapist_app(demo_engine, tmp_path)
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         tabs = app.screen.query_one(TabbedContent)
@@ -384,8 +613,8 @@ async def test_the_keys_shown_work_wherever_the_focus_is(demo_engine, tmp_path):
     assert app.return_code == 0
 
 
-async def test_every_validation_message_is_shown_whole_at_120_by_40(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+async def test_every_validation_message_is_shown_whole_at_120_by_40(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         await pilot.press("f2")
@@ -411,8 +640,8 @@ async def test_every_validation_message_is_shown_whole_at_120_by_40(demo_engine,
         assert "reason" not in text_of(app, "#err-range_limits")
 
 
-async def test_validation_speaks_the_forms_labels_and_steps_from_1(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+async def test_validation_speaks_the_forms_labels_and_steps_from_1(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 60)) as pilot:
         await log_in(pilot)
         await pilot.press("f2")
@@ -439,8 +668,8 @@ async def test_validation_speaks_the_forms_labels_and_steps_from_1(demo_engine, 
             assert "_" not in message and "[" not in message and " deg" not in message
 
 
-async def test_per_step_targets_are_shown_and_edited(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+async def test_per_step_targets_are_shown_and_edited(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 60)) as pilot:
         await log_in(pilot)
         await pilot.press("f2")
@@ -466,13 +695,13 @@ async def test_per_step_targets_are_shown_and_edited(demo_engine, tmp_path):
         editor.action_save()
         await pilot.pause()
         assert "Saved tendon-glide-gentle version 2" in text_of(app, "#e-status")
-    (saved,) = protocol_versions(demo_engine, "tendon-glide-gentle")
+    (saved,) = protocol_versions(clinic_engine, "tendon-glide-gentle")
     assert saved.content["steps"][2]["targets"] == {"mcp_deg": 55.0, "pip_deg": 65.0, "dip_deg": 0.0}
     assert saved.content["steps"][0]["targets"] == {"mcp_deg": 55.0, "pip_deg": None, "dip_deg": None}
 
 
-async def test_the_patient_id_of_a_patient_added_cannot_be_edited(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+async def test_the_patient_id_of_a_patient_added_cannot_be_edited(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         screen = app.screen
@@ -483,11 +712,11 @@ async def test_the_patient_id_of_a_patient_added_cannot_be_edited(demo_engine, t
         await click(pilot, "#p-save")
         await pilot.pause()
         assert text_of(app, "#p-status") == "Saved patient demo-001."
-    assert get_patient(demo_engine, "demo-001").name == "Alex Demo-Example"
+    assert get_patient(clinic_engine, "demo-001").name == "Alex Demo-Example"
 
 
-async def test_a_new_patient_starts_from_an_empty_form(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+async def test_a_new_patient_starts_from_an_empty_form(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         screen = app.screen
@@ -508,12 +737,12 @@ async def test_a_new_patient_starts_from_an_empty_form(demo_engine, tmp_path):
         assert text_of(app, "#p-status") == "Added patient P-0002."
         assert text_of(app, "#p-title") == "Edit patient P-0002" and screen.query_one("#p-id").disabled
         assert "Ben Example: prescriptions in force" in text_of(app, "#patient-detail")
-    ben = get_patient(demo_engine, "P-0002")
+    ben = get_patient(clinic_engine, "P-0002")
     assert (ben.name, ben.notes, ben.birth_date, ben.affected_hand) == ("Ben Example", None, None, None)
 
 
-async def test_prescriptions_are_said_in_words_with_the_next_sessions_and_zone(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+async def test_prescriptions_are_said_in_words_with_the_next_sessions_and_zone(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         await pilot.pause()
@@ -535,13 +764,13 @@ async def test_prescriptions_are_said_in_words_with_the_next_sessions_and_zone(d
         )
 
 
-async def test_assign_pressed_twice_makes_one_prescription(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+async def test_assign_pressed_twice_makes_one_prescription(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         await pilot.press("f3")
         pane = app.screen.query_one("AssignPane")
-        (demo,) = patient_assignments(demo_engine, "demo-001")
+        (demo,) = patient_assignments(clinic_engine, "demo-001")
         pane.query_one("#a-version").value = demo.protocol_version_id
         await click(pilot, "#a-assign")
         await pilot.pause()
@@ -556,18 +785,18 @@ async def test_assign_pressed_twice_makes_one_prescription(demo_engine, tmp_path
         await click(pilot, "#a-assign")
         await pilot.pause()
         assert "has this prescription already" in text_of(app, "#a-status")
-    assert len(patient_assignments(demo_engine, "demo-001")) == 2
+    assert len(patient_assignments(clinic_engine, "demo-001")) == 2
 
 
-async def test_the_patients_prescriptions_follow_an_assignment_made_on_the_assign_tab(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+async def test_the_patients_prescriptions_follow_an_assignment_made_on_the_assign_tab(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         await pilot.pause()
         assert "every other day" not in text_of(app, "#patient-detail")
         await pilot.press("f3")
         pane = app.screen.query_one("AssignPane")
-        pane.query_one("#a-version").value = patient_assignments(demo_engine, "demo-001")[0].protocol_version_id
+        pane.query_one("#a-version").value = patient_assignments(clinic_engine, "demo-001")[0].protocol_version_id
         pane.query_one("#a-preset").value = "FREQ=DAILY;INTERVAL=2;BYHOUR=10;BYMINUTE=0;BYSECOND=0"
         await click(pilot, "#a-assign")
         await pilot.pause()
@@ -575,10 +804,10 @@ async def test_the_patients_prescriptions_follow_an_assignment_made_on_the_assig
         assert "every other day at 10:00" in text_of(app, "#patient-detail")
 
 
-async def test_a_prescription_is_ended_from_a_day_and_changed_keeping_its_history(demo_engine, tmp_path):
+async def test_a_prescription_is_ended_from_a_day_and_changed_keeping_its_history(clinic_engine, tmp_path):
     from datetime import datetime
 
-    app = therapist_app(demo_engine, tmp_path)
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         await pilot.press("f3")
@@ -589,7 +818,7 @@ async def test_a_prescription_is_ended_from_a_day_and_changed_keeping_its_histor
         prescriptions.focus()
         prescriptions.highlighted = 0
         await pilot.pause()
-        (demo,) = patient_assignments(demo_engine, "demo-001")
+        (demo,) = patient_assignments(clinic_engine, "demo-001")
         assert pane.query_one("#a-version").value == demo.protocol_version_id
         assert pane.query_one("#a-start").value == "2026-01-09"  # a change starts tomorrow at the earliest
         pane.query_one("#a-preset").value = "FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0"
@@ -601,7 +830,7 @@ async def test_a_prescription_is_ended_from_a_day_and_changed_keeping_its_histor
         await click(pilot, "#a-change")
         await pilot.pause()
         assert "Changed" in text_of(app, "#a-status")
-        old, new = patient_assignments(demo_engine, "demo-001")
+        old, new = patient_assignments(clinic_engine, "demo-001")
         assert old.ends_at == new.starts_at == datetime(2026, 1, 11, 23, tzinfo=UTC)
         assert (old.rrule, new.rrule) == (demo.rrule, "FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0")
         assert prescriptions.option_count == 2
@@ -618,12 +847,17 @@ async def test_a_prescription_is_ended_from_a_day_and_changed_keeping_its_histor
         assert "twice a day at 9:00 and 18:00, from Mon 12 Jan 2026 to Mon 19 Jan 2026" in text_of(
             app, "#patient-detail"
         )
-    rows = [(actor, action) for actor, action, _ in audited(demo_engine, "assignments") if actor == CLINICIAN]
+    rows = [
+        (actor, action)
+        for actor, action, changes in audited(clinic_engine, "assignments")
+        if actor == CLINICIAN and set(changes) != {"signature"}  # a signature's own row follows each write
+    ]
     assert rows == [(CLINICIAN, "update"), (CLINICIAN, "insert"), (CLINICIAN, "update")]
+    assert unverified(clinic_engine) == {}  # the ended and the new prescription, each signed by the clinician
 
 
-async def test_a_built_in_protocol_is_assigned_without_saving_it_first(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+async def test_a_built_in_protocol_is_assigned_without_saving_it_first(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         await pilot.press("f3")
@@ -636,16 +870,50 @@ async def test_a_built_in_protocol_is_assigned_without_saving_it_first(demo_engi
         await click(pilot, "#a-assign")
         await pilot.pause()
         assert "Assigned" in text_of(app, "#a-status")
-    (gentle,) = protocol_versions(demo_engine, "tendon-glide-gentle")
-    assert patient_assignments(demo_engine, "demo-001")[-1].protocol_version_id == gentle.id
+    (gentle,) = protocol_versions(clinic_engine, "tendon-glide-gentle")
+    assert patient_assignments(clinic_engine, "demo-001")[-1].protocol_version_id == gentle.id
     assert gentle.content["max_joint_speed_deg_s"] == 10
-    assert (CLINICIAN, "insert") in [(a, act) for a, act, _ in audited(demo_engine, "protocol_versions")]
+    assert (CLINICIAN, "insert") in [(a, act) for a, act, _ in audited(clinic_engine, "protocol_versions")]
+    assert unverified(clinic_engine) == {}
 
 
-async def test_start_from_asks_before_it_discards_unsaved_edits(demo_engine, tmp_path):
+async def test_a_protocol_saved_in_the_editor_and_assigned_is_a_prescription_the_patients_app_accepts(
+    clinic_engine, tmp_path
+):
+    from datetime import datetime
+
+    from db.prescriptions import verified_prescription
+
+    app = therapist_app(clinic_engine, tmp_path)
+    async with running(app, size=(120, 60)) as pilot:
+        await log_in(pilot)
+        await pilot.press("f2")
+        editor = app.screen.query_one("ProtocolEditor")
+        editor.query_one("#e-source").value = "tendon-glide-standard"
+        await pilot.pause()
+        editor.query_one("#f-repetitions").value = "6"
+        await pilot.pause()
+        await pilot.press("ctrl+s")
+        await pilot.pause()
+        assert "Saved tendon-glide-standard version 2" in text_of(app, "#e-status")
+        await pilot.press("f3")
+        pane = app.screen.query_one("AssignPane")
+        saved = protocol_versions(clinic_engine, "tendon-glide-standard")[-1]
+        pane.query_one("#a-version").value = saved.id
+        pane.query_one("#a-preset").value = "FREQ=DAILY;BYHOUR=10;BYMINUTE=0;BYSECOND=0"
+        await click(pilot, "#a-assign")
+        await pilot.pause()
+        assert "Assigned" in text_of(app, "#a-status")
+    assigned = verified_prescription(
+        clinic_engine, "demo-001", saved.name, 2, saved.content, datetime(2026, 1, 9, 12, tzinfo=UTC)
+    )
+    assert assigned.clinician_id == get_clinician(clinic_engine, CLINICIAN).id and unverified(clinic_engine) == {}
+
+
+async def test_start_from_asks_before_it_discards_unsaved_edits(clinic_engine, tmp_path):
     from app.tui.components.confirm import Confirm
 
-    app = therapist_app(demo_engine, tmp_path)
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         await pilot.press("f2")
@@ -669,8 +937,8 @@ async def test_start_from_asks_before_it_discards_unsaved_edits(demo_engine, tmp
         assert editor.query_one("#f-repetitions").value == "10"
 
 
-async def test_an_export_asks_before_it_replaces_a_file(demo_engine, tmp_path):
-    app = therapist_app(demo_engine, tmp_path)
+async def test_an_export_asks_before_it_replaces_a_file(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
     target = tmp_path / "demo-001.json"
     target.write_text("the therapist's own notes")
     async with running(app, size=(120, 40)) as pilot:
@@ -694,29 +962,29 @@ async def test_an_export_asks_before_it_replaces_a_file(demo_engine, tmp_path):
     assert json.loads(target.read_text())["patient"][0]["identifier"] == "demo-001"
 
 
-async def test_the_review_shows_times_in_the_patients_zone(demo_engine, tmp_path):
+async def test_the_review_shows_times_in_the_patients_zone(clinic_engine, tmp_path):
     from zoneinfo import ZoneInfo
 
     from db import patient_sessions
 
-    app = therapist_app(demo_engine, tmp_path)
+    app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
         await pilot.press("f4")
         table = app.screen.query_one("#r-sessions")
         assert str(table.ordered_columns[0].label) == "Started (Europe/Berlin)"
-        newest = patient_sessions(demo_engine, "demo-001")[-1]
+        newest = patient_sessions(clinic_engine, "demo-001")[-1]
         assert table.get_row_at(0)[0] == newest.started_at.astimezone(ZoneInfo("Europe/Berlin")).strftime(
             "%Y-%m-%d %H:%M"
         )
         assert newest.started_at.strftime("%H:%M") != table.get_row_at(0)[0][-5:]
 
 
-async def test_a_first_prescription_is_in_the_clinics_zone_not_the_previous_patients(demo_engine, tmp_path):
+async def test_a_first_prescription_is_in_the_clinics_zone_not_the_previous_patients(clinic_engine, tmp_path):
     from db import add_patient
 
-    add_patient(demo_engine, "P-0002", "Ben Example", actor="setup")
-    app = therapist_app(demo_engine, tmp_path)
+    add_patient(clinic_engine, "P-0002", "Ben Example", actor="setup")
+    app = therapist_app(clinic_engine, tmp_path)
     app.settings = AppSettings(timezone="Europe/Lisbon")
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)

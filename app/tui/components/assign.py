@@ -2,7 +2,8 @@
 for a new one (a stored or built-in protocol version on a preset schedule or any RRULE).
 
 Ending or changing keeps the rows as history (db.store.end_assignment, change_assignment);
-the same prescription twice while one is in force is refused by the record.
+the same prescription twice while one is in force is refused by the record. Every write is
+signed with the logged-in clinician's key (`handle.signer`): the patient's app checks it.
 """
 
 from __future__ import annotations
@@ -100,7 +101,7 @@ class AssignPane(Vertical):
     def reload_versions(self) -> None:
         """Every stored version, and each built-in one not stored yet (stored when assigned)."""
         from db import protocol_versions
-        from db.store import content_sha256
+        from db.prescriptions import content_sha256
 
         stored = protocol_versions(self.handle.engine)
         choices = [(f"{v.name} v{v.version}", v.id) for v in stored]
@@ -231,7 +232,7 @@ class AssignPane(Vertical):
             return
         try:
             day = _day(self.query_one("#a-end-day", Input).value, "First day without it")
-            end_assignment(self.handle.engine, assignment, day, actor=self.handle.clinician, now=self.handle.now())
+            end_assignment(self.handle.engine, assignment, day, signer=self.handle.signer, now=self.handle.now())
         except (ValueError, RecordError) as problem:
             self._status(str(problem))
             return
@@ -263,8 +264,7 @@ class AssignPane(Vertical):
                 starts,
                 ends,
                 zone_name,
-                clinician_identifier=self.handle.clinician,
-                actor=self.handle.clinician,
+                signer=self.handle.signer,
                 now=self.handle.now(),
             )
         except (ValueError, RecordError) as problem:
@@ -292,8 +292,7 @@ class AssignPane(Vertical):
                 starts,
                 ends,
                 zone_name,
-                clinician_identifier=self.handle.clinician,
-                actor=self.handle.clinician,
+                signer=self.handle.signer,
             )
         except (ValueError, RecordError) as problem:
             self._status(str(problem))
@@ -310,7 +309,7 @@ class AssignPane(Vertical):
         if isinstance(chosen, str) and chosen.startswith(BUILT_IN):
             protocol = load_builtin_protocol(chosen.removeprefix(BUILT_IN))
             return store_protocol_version(
-                self.handle.engine, protocol.name, protocol.version, _content(protocol), actor=self.handle.clinician
+                self.handle.engine, protocol.name, protocol.version, _content(protocol), signer=self.handle.signer
             ).id
         return chosen
 

@@ -1,4 +1,5 @@
-"""The therapist's workspace after the login: four tabs, each a pane of its own module.
+"""The therapist's workspace after the login: four tabs, and a fifth, Clinicians, for an admin
+only (a non-admin does not see it); each a pane of its own module.
 
 Every key is bound here, on the screen, so it works wherever the focus is (a form field, a
 button, the tab bar); a pane's keys work while its tab is shown.
@@ -15,6 +16,7 @@ from textual.widget import Widget
 from textual.widgets import Footer, Header, TabbedContent, TabPane
 
 from app.tui.components.assign import AssignPane
+from app.tui.components.clinicians import CliniciansPane
 from app.tui.components.patients import PatientsPane
 from app.tui.components.protocol_editor import ProtocolEditor
 from app.tui.components.review import ReviewPane
@@ -26,6 +28,7 @@ PANES: dict[str, type[Widget]] = {
     "protocols": ProtocolEditor,
     "assign": AssignPane,
     "review": ReviewPane,
+    "clinicians": CliniciansPane,
 }
 
 
@@ -35,6 +38,8 @@ class ClinicScreen(Screen):
         Binding("f2", "tab('protocols')", "Protocol editor"),
         Binding("f3", "tab('assign')", "Assign"),
         Binding("f4", "tab('review')", "Review"),
+        Binding("f5", "tab('clinicians')", "Clinicians"),
+        Binding("ctrl+l", "app.log_out", "Log out"),
         Binding("ctrl+s", "in_tab('protocols', 'save')", "Save"),
         # The step keys are shown on the editor's step buttons.
         Binding("ctrl+n", "in_tab('protocols', 'add_step')", "Add step", show=False),
@@ -59,6 +64,9 @@ class ClinicScreen(Screen):
                 yield AssignPane(self.handle)
             with TabPane("Review (F4)", id="review"):
                 yield ReviewPane(self.handle)
+            if self.handle.signer.is_admin:
+                with TabPane("Clinicians (F5)", id="clinicians"):
+                    yield CliniciansPane(self.handle)
         yield Footer()
 
     def action_tab(self, tab: str) -> None:
@@ -81,6 +89,8 @@ class ClinicScreen(Screen):
                 return
 
     def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        if action == "tab":
+            return parameters[0] != "clinicians" or self.handle.signer.is_admin
         if action != "in_tab":
             return True
         tab, pane_action = parameters

@@ -30,6 +30,8 @@ STATUS_WORDS = {
     "tripped": "ended by a safety stop",
     "interrupted": "interrupted",
 }
+#: What the patient sees when the session they are due has no prescription in force now.
+NOT_PRESCRIBED_MESSAGE = "This exercise is not prescribed for you now: ask your therapist"
 
 
 def greeting(hour: int) -> str:
@@ -70,6 +72,7 @@ class HomeScreen(Screen):
         self.query_one("#week", Static).update(self._week(self.data))
         problem = self.data.next.problem or ""
         self.query_one("#problem", Static).update(problem)
+        self.query_one("#problem").set_class(False, "refused")
         self.query_one("#problem").display = bool(problem)
 
     def _greeting(self) -> Text:
@@ -128,6 +131,9 @@ class HomeScreen(Screen):
         return text
 
     def action_start(self) -> None:
+        """Build the session, its prescription verified (db/prescriptions.py), before anything moves;
+        a refusal is one plain line on this screen, and the rig is never started."""
+        from db.prescriptions import PATIENT_MESSAGE, NotPrescribedError, PrescriptionRefused
         from exo_driver.runtime.executor import SessionRefused  # scipy: not at the app's start
 
         upcoming = self.data.next
@@ -151,14 +157,22 @@ class HomeScreen(Screen):
                 f"This exercise cannot start on your finger as prescribed ({refused}). Please call your therapist."
             )
             return
+        except PrescriptionRefused:  # its reason is in the audit log, for the therapist
+            self._show_problem(PATIENT_MESSAGE, refused=True)
+            return
+        except NotPrescribedError:
+            self._show_problem(NOT_PRESCRIBED_MESSAGE, refused=True)
+            return
         except RecordError as error:
             self._show_problem(f"The session cannot be recorded: {error}. Please call your therapist.")
             return
         self.app.push_screen(SessionScreen(live, sink, handle))
 
-    def _show_problem(self, problem: str) -> None:
+    def _show_problem(self, problem: str, refused: bool = False) -> None:
+        """`refused`: a prescription the session may not run, said large, on its own."""
         widget = self.query_one("#problem", Static)
         widget.update(problem)
+        widget.set_class(refused, "refused")
         widget.display = True
 
     def action_history(self) -> None:

@@ -361,7 +361,7 @@ class ProtocolEditor(VerticalScroll):
                 protocol.name,
                 protocol.version,
                 json.loads(protocol.model_dump_json()),
-                actor=self.handle.clinician,
+                signer=self.handle.signer,
             )
         except RecordError as error:
             status.update(f"Not saved: {error}")
