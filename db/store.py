@@ -155,14 +155,7 @@ def store_protocol_version(
         existing = _stored_version(orm, name, version, digest)
         if existing is not None:
             return existing
-        row = ProtocolVersion(
-            name=name,
-            version=version,
-            content=json.loads(json.dumps(content)),
-            content_sha256=digest,
-            created_at=datetime.now(UTC),
-        )
-        sign_protocol_version(row, signer)
+        row = _signed_version(name, version, content, digest, signer)
         orm.add(row)
         try:
             orm.commit()
@@ -264,6 +257,16 @@ def _version_row(orm, name: str, version: int, content: Mapping[str, Any], signe
         raise InvalidRecordError(
             f"protocol {name} version {version} is stored already with other content: give the edit a new version"
         )
+    row = _signed_version(name, version, content, digest, signer)
+    orm.add(row)
+    orm.flush()
+    return row
+
+
+def _signed_version(
+    name: str, version: int, content: Mapping[str, Any], digest: str, signer: Signer
+) -> ProtocolVersion:
+    """A new protocol version row (a plain-JSON copy of `content`), signed by `signer`."""
     row = ProtocolVersion(
         name=name,
         version=version,
@@ -272,8 +275,6 @@ def _version_row(orm, name: str, version: int, content: Mapping[str, Any], signe
         created_at=datetime.now(UTC),
     )
     sign_protocol_version(row, signer)
-    orm.add(row)
-    orm.flush()
     return row
 
 
