@@ -115,6 +115,7 @@ async def click(pilot, selector: str) -> None:
     for _ in range(50):
         await pilot.pause()
         if await pilot.click(selector):
+            await pilot.pause()  # the press's handler runs from the message queue: let it finish before the test looks
             return
     raise AssertionError(f"a click never landed on {selector}")
 
