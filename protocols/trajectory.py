@@ -37,7 +37,8 @@ class Trajectory:
 
 def minimum_jerk(tau: np.ndarray) -> np.ndarray:
     """Share of the way covered at normalised time tau in [0, 1]: 10τ³ − 15τ⁴ + 6τ⁵."""
-    return tau**3 * (10.0 + tau * (-15.0 + 6.0 * tau))
+    share: np.ndarray = tau**3 * (10.0 + tau * (-15.0 + 6.0 * tau))  # named: numpy 2.4's stubs type the product as Any
+    return share
 
 
 def build_trajectory(protocol: Protocol, rate_hz: int = RATE_HZ) -> Trajectory:
