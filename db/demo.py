@@ -23,7 +23,7 @@ from sqlalchemy.engine import Engine
 from db.accounts import LoginRefused, authenticate, is_set_up, set_up_first_admin
 from db.audit import record_session
 from db.errors import InvalidRecordError
-from db.models import SafetyEventRow, SampleChunk, TherapySession
+from db.models import SafetyEventRow, SampleChunk, TherapySession, new_global_id
 from db.prescriptions import Signer
 from db.recorder import CHUNK_SAMPLES, chunk_values, event_values, software_version
 from db.schedule_rules import parse_rule
@@ -252,6 +252,7 @@ def _write_session(
     events = _events(rng, t, measured, status)
     with record_session(engine, DEMO_ACTOR) as orm:
         row = TherapySession(
+            global_id=new_global_id(),
             patient_id=patient_id,
             protocol_version_id=protocol_id,
             assignment_id=assignment_id,

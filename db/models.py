@@ -7,6 +7,7 @@ are not one row per tick: `SampleChunk` holds about one second of them as a comp
 
 from __future__ import annotations
 
+import uuid
 from datetime import date, datetime
 from typing import Any, ClassVar
 
@@ -40,6 +41,11 @@ NAMING = {
 class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING)
     type_annotation_map: ClassVar[dict[Any, Any]] = {datetime: UTCDateTime(), dict[str, Any]: JSON(), list[str]: JSON()}
+
+
+def new_global_id() -> str:
+    """A row's id across records (home and clinic): a random UUID as text, made where the row is born."""
+    return str(uuid.uuid4())
 
 
 class JointRange:
@@ -147,6 +153,8 @@ class Assignment(Base):
     #: The key of the clinician who last wrote it (made, ended) and their signature (db/prescriptions.py).
     signed_by_key_id: Mapped[int | None] = mapped_column(ForeignKey("clinician_keys.id"))
     signature: Mapped[str | None] = mapped_column(String(100))
+    #: The same prescription in every record (migration 0004): a pulled assignment is one row at home.
+    global_id: Mapped[str] = mapped_column(String(36), unique=True, index=True, default=new_global_id)
 
     patient: Mapped[Patient] = relationship(back_populates="assignments")
     protocol_version: Mapped[ProtocolVersion] = relationship()
@@ -183,6 +191,12 @@ class TherapySession(JointRange, Base):
     recorded_s: Mapped[float | None] = mapped_column(Float)
     tracking_error_deg: Mapped[float | None] = mapped_column(Float)
     max_overshoot_deg: Mapped[float | None] = mapped_column(Float)
+    # Sync (migration 0004, db/sync.py): the session's id in every record; at home, when the clinic
+    # confirmed it whole; at the clinic, the device that pushed it (NULL: recorded here) and when.
+    global_id: Mapped[str] = mapped_column(String(36), unique=True, index=True, default=new_global_id)
+    synced_at: Mapped[datetime | None]
+    device_id: Mapped[int | None] = mapped_column(ForeignKey("devices.id"))
+    received_at: Mapped[datetime | None]
 
     patient: Mapped[Patient] = relationship()
     protocol_version: Mapped[ProtocolVersion] = relationship()
@@ -253,6 +267,92 @@ class ComfortReport(Base):
     session: Mapped[TherapySession] = relationship(back_populates="comfort")
 
 
+class Device(Base):
+    """A patient's home device enrolled at the clinic (db/devices.py): only its token's SHA-256 is kept."""
+
+    __tablename__ = "devices"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    patient_id: Mapped[int] = mapped_column(ForeignKey("patients.id"), index=True)
+    label: Mapped[str] = mapped_column(String(200))
+    token_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    enrolled_at: Mapped[datetime]
+    enrolled_by_clinician_id: Mapped[int | None] = mapped_column(ForeignKey("clinicians.id"))
+    revoked_at: Mapped[datetime | None]
+    revoked_by_clinician_id: Mapped[int | None] = mapped_column(ForeignKey("clinicians.id"))
+    last_seen_at: Mapped[datetime | None]
+    last_push_at: Mapped[datetime | None]
+
+
+class EnrolmentCode(Base):
+    """A one-time code a clinician made for a patient's device (clinic): its SHA-256, never the code."""
+
+    __tablename__ = "enrolment_codes"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    patient_id: Mapped[int] = mapped_column(ForeignKey("patients.id"), index=True)
+    code_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    created_by_clinician_id: Mapped[int] = mapped_column(ForeignKey("clinicians.id"))
+    created_at: Mapped[datetime]
+    expires_at: Mapped[datetime]
+    used_at: Mapped[datetime | None]
+    device_id: Mapped[int | None] = mapped_column(ForeignKey("devices.id"))
+
+
+class StagedChunk(JointRange, Base):
+    """A sample chunk a device pushed for a session it has not completed yet (clinic, db/sync.py).
+
+    Keyed by the device too: one device can neither see nor touch another's staging.
+    """
+
+    __tablename__ = "staged_chunks"
+
+    device_id: Mapped[int] = mapped_column(ForeignKey("devices.id", ondelete="CASCADE"), primary_key=True)
+    session_global_id: Mapped[str] = mapped_column(String(36), primary_key=True)
+    seq: Mapped[int] = mapped_column(primary_key=True)
+    t_start_s: Mapped[float] = mapped_column(Float)
+    t_end_s: Mapped[float] = mapped_column(Float)
+    sample_count: Mapped[int]
+    codec: Mapped[int]
+    channels: Mapped[str] = mapped_column(Text)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+    abs_error_sum_deg: Mapped[float] = mapped_column(Float)
+    abs_error_count: Mapped[int]
+
+
+class ClinicLink(Base):
+    """The home record's link to its clinic (at most one row): where, the device's token, the pinned root."""
+
+    __tablename__ = "clinic_link"
+    __table_args__ = (CheckConstraint("id = 1", name="one_row"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    server_url: Mapped[str] = mapped_column(Text)
+    #: The CA certificate given at enrolment (PEM), pinned; NULL: the system's CAs.
+    ca_pem: Mapped[str | None] = mapped_column(Text)
+    device_token: Mapped[str] = mapped_column(Text)
+    patient_identifier: Mapped[str] = mapped_column(String(64))
+    #: The clinic's root clinician key: every pulled prescription must chain to it.
+    root_public_key: Mapped[str] = mapped_column(String(64))
+    enrolled_at: Mapped[datetime]
+    last_sync_at: Mapped[datetime | None]
+    last_attempt_at: Mapped[datetime | None]
+    last_error: Mapped[str | None] = mapped_column(Text)
+    revoked_at: Mapped[datetime | None]
+
+
+class PatientReview(Base):
+    """A clinician looked at a patient's record (clinic caseload): "since the last review" counts from it."""
+
+    __tablename__ = "patient_reviews"
+    __table_args__ = (Index("ix_patient_reviews_patient_reviewed", "patient_id", "reviewed_at"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    patient_id: Mapped[int] = mapped_column(ForeignKey("patients.id"))
+    clinician_id: Mapped[int] = mapped_column(ForeignKey("clinicians.id"))
+    reviewed_at: Mapped[datetime]
+
+
 class AuditEntry(Base):
     """Who changed what, when: written by the flush listener in db/audit.py."""
 
@@ -276,11 +376,16 @@ TABLES_IN_ORDER = [
         ClinicianKey,
         ProtocolVersion,
         Assignment,
+        Device,
+        EnrolmentCode,
         TherapySession,
         StepResult,
         SampleChunk,
+        StagedChunk,
         SafetyEventRow,
         ComfortReport,
+        ClinicLink,
+        PatientReview,
         AuditEntry,
     )
 ]

@@ -36,7 +36,7 @@ from db.audit import record_session
 from db.database import open_database
 from db.engine import translate_database_error
 from db.errors import DatabaseBusyError, InvalidRecordError, NotFoundError, RecordError, RecordRefusedError
-from db.models import Assignment, Patient, ProtocolVersion, TherapySession
+from db.models import Assignment, Patient, ProtocolVersion, TherapySession, new_global_id
 from db.pending import PendingWrites, Refused, Shortfall, store
 from db.samples import CODEC, Columns, columns_from_samples, encode_chunk
 from db.session_end import step_values
@@ -196,6 +196,7 @@ class SessionRecorder:
                     .order_by(Assignment.starts_at.desc())
                 )
             row = TherapySession(
+                global_id=new_global_id(),
                 patient_id=patient.id,
                 protocol_version_id=protocol_version_id,
                 assignment_id=assignment_id,

@@ -20,7 +20,16 @@ from db import spool
 from db.audit import record_session
 from db.engine import translate_database_error
 from db.errors import DatabaseUnavailableError, InvalidRecordError, NotFoundError, RecordError
-from db.models import Assignment, Clinician, ComfortReport, Patient, ProtocolVersion, SampleChunk, TherapySession
+from db.models import (
+    Assignment,
+    Clinician,
+    ComfortReport,
+    Patient,
+    ProtocolVersion,
+    SampleChunk,
+    TherapySession,
+    new_global_id,
+)
 from db.pending import PendingWrites
 from db.prescriptions import Signer, content_sha256, key_problem, sign_assignment, sign_protocol_version
 from db.samples import Columns, concatenate, decode_chunk
@@ -395,6 +404,7 @@ def _new_assignment(
                 "instead"
             )
     row = Assignment(
+        global_id=new_global_id(),
         patient_id=patient.id,
         protocol_version_id=protocol_version_id,
         clinician_id=clinician_id,

@@ -1,14 +1,16 @@
 """A record made before prescriptions were signed (tests/db/fixtures/README.md) upgrades, and its first
 admin's set-up signs what it holds: refused before, verified after, its history untouched.
 
-SQLite only: the old record is a SQLite file, and the suite's PostgreSQL fixtures give records
-at the current schema only (a record at revision 0002 there would need its own migration and
-a row-by-row copy across the two databases' types).
+The old record is a SQLite file, so those tests are SQLite only (the suite's PostgreSQL fixtures
+give records at the current schema; a record at revision 0002 there would need a row-by-row copy
+across the two databases' types). The sync schema's backfill (0004) is shown on both backends, on
+a record migrated to 0003 and given rows by SQL.
 """
 
 from __future__ import annotations
 
 import shutil
+import uuid
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -130,3 +132,61 @@ def test_demo_data_never_makes_the_demo_clinician_the_root_of_an_upgraded_record
     with pytest.raises(InvalidRecordError):
         seed_demo(engine, PATIENT, datetime.now(UTC))
     assert not is_set_up(engine)
+
+
+def test_the_old_records_sessions_and_prescription_get_global_ids_of_their_own(engine):
+    """Schema 0004 (sync): every row made before it has its own uuid4, and a second row cannot take one."""
+    with engine.connect() as connection:
+        ids = [
+            *connection.execute(select(TherapySession.global_id)).scalars(),
+            *connection.execute(select(Assignment.global_id)).scalars(),
+        ]
+    assert len(ids) == 5 and len(set(ids)) == 5
+    assert all(str(uuid.UUID(i)) == i for i in ids)
+
+
+def test_a_record_at_0003_with_data_upgrades_to_global_ids_on_both_backends(database_url):
+    from alembic import command
+    from sqlalchemy.exc import IntegrityError
+
+    from db.database import alembic_config
+    from db.engine import create_record_engine
+
+    old = create_record_engine(database_url)
+    at = "'2026-01-05 09:00:00+00:00'"
+    with old.begin() as connection:
+        command.upgrade(alembic_config(connection), "0003")
+        connection.execute(text(f"INSERT INTO patients (identifier, name, created_at) VALUES ('p-1', 'Ann', {at})"))
+        connection.execute(
+            text(
+                "INSERT INTO protocol_versions (name, version, content, content_sha256, created_at) "
+                f"VALUES ('drill', 1, '{{}}', 'abc', {at})"
+            )
+        )
+        connection.execute(
+            text(
+                "INSERT INTO assignments (patient_id, protocol_version_id, rrule, timezone, starts_at, created_at) "
+                f"VALUES (1, 1, 'FREQ=DAILY', 'UTC', {at}, {at})"
+            )
+        )
+        for _ in range(3):
+            connection.execute(
+                text(
+                    "INSERT INTO sessions (patient_id, protocol_version_id, started_at, ended_at, status, rig, "
+                    "controller, controller_params, controlled_joints, software_version, sample_count) "
+                    f"VALUES (1, 1, {at}, {at}, 'completed', 'sim', 'pi', '{{}}', '[]', 'old', 0)"
+                )
+            )
+    old.dispose()
+    engine = open_database(database_url)
+    try:
+        with engine.connect() as connection:
+            sessions = connection.execute(select(TherapySession.global_id, TherapySession.synced_at)).all()
+            assignment = connection.execute(select(Assignment.global_id)).scalar_one()
+        assert len({gid for gid, _ in sessions} | {assignment}) == 4 and {s for _, s in sessions} == {None}
+        with pytest.raises(IntegrityError), engine.begin() as connection:
+            connection.execute(
+                text("UPDATE sessions SET global_id = :gid WHERE id = 2"), {"gid": sessions[0].global_id}
+            )
+    finally:
+        engine.dispose()
