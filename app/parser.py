@@ -26,6 +26,7 @@ from app.arguments import (
     whole_number,
 )
 from app.record_options import add_database_option, add_date_range_options, add_login_options
+from app.server.addresses import listen_address, server_url
 
 DESCRIPTION = (
     "Tendon-glide rehabilitation on a soft hand exoskeleton. With no COMMAND: the patient app "
@@ -79,6 +80,10 @@ def build_parser() -> Parser:
         _rig,
         _therapist,
         _clinician,
+        _server,
+        _device,
+        _enrol,
+        _sync,
     ):
         add(commands)
     return parser
@@ -531,3 +536,97 @@ def _clinician(commands: argparse._SubParsersAction) -> None:
         add_login_options(change, "the admin doing it")
         add_database_option(change)
         change.set_defaults(handler=f"app.commands.clinician:run_{action}")
+
+
+def _server(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser(
+        "server",
+        help="the clinic server: an HTTPS API for the patients' home devices (docs/server.md)",
+        description="Serve the clinic's record to enrolled home devices over HTTPS until Ctrl-C or SIGTERM. "
+        "Plain HTTP only on a loopback address. Several processes on one database serve the same clinic.",
+    )
+    p.add_argument(
+        "--listen",
+        type=listen_address,
+        required=True,
+        metavar="HOST:PORT",
+        help="the address and port to listen on, e.g. 0.0.0.0:8443",
+    )
+    p.add_argument("--tls-cert", type=Path, metavar="FILE", help="the server's certificate chain (PEM)")
+    p.add_argument("--tls-key", type=Path, metavar="FILE", help="the certificate's private key (PEM)")
+    p.add_argument("--log", type=output_file, metavar="FILE", help="append the request log here too (always on stderr)")
+    p.add_argument(
+        "--rate-per-minute",
+        type=whole_number(1, 1_000_000),
+        default=600,
+        metavar="N",
+        help="requests per minute per device, kept by each server process on its own (default 600)",
+    )
+    add_database_option(p)
+    p.set_defaults(handler="app.commands.server:run")
+
+
+def _device(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser(
+        "device",
+        help="patients' home devices at the clinic: enrolment codes, list, revoke",
+        description="The home devices enrolled with this clinic's record (docs/server.md).",
+    )
+    actions = _actions(p, "actions")
+    code = actions.add_parser(
+        "enrol-code",
+        help="a one-time code (24 h) that enrols one device for a patient",
+        description="Make a one-time enrolment code for a patient's home device: single use, valid 24 hours.",
+    )
+    code.add_argument("--patient", required=True, metavar="ID", help="the patient whose device it enrols")
+    add_login_options(code, "the clinician making the code")
+    add_database_option(code)
+    code.set_defaults(handler="app.commands.device:run_enrol_code")
+
+    listing = actions.add_parser("list", help="the enrolled devices: patient, label, last seen, revoked")
+    listing.add_argument("--patient", metavar="ID", help="only this patient's devices")
+    listing.add_argument("--json", action="store_true", help="print JSON")
+    add_database_option(listing)
+    listing.set_defaults(handler="app.commands.device:run_list")
+
+    revoke = actions.add_parser(
+        "revoke", help="revoke a device: its token stops working at once (it needs a new enrolment code)"
+    )
+    revoke.add_argument(
+        "device_id", type=whole_number(1, 2**31 - 1), metavar="DEVICE_ID", help="as device list shows it"
+    )
+    add_login_options(revoke, "the clinician revoking it")
+    add_database_option(revoke)
+    revoke.set_defaults(handler="app.commands.device:run_revoke")
+
+
+def _enrol(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser(
+        "enrol",
+        help="enrol this home record with the clinic's server, with a code from the clinic",
+        description="Exchange a one-time code from the clinic for this device's token, check the server's "
+        "certificate (pinned to --ca-file when given), then sync once.",
+    )
+    p.add_argument(
+        "--server", type=server_url, required=True, metavar="URL", help="the clinic server, https://HOST:PORT"
+    )
+    p.add_argument("--code", required=True, metavar="CODE", help="the enrolment code, e.g. K7QM-2XDA-9TRH-CP4W")
+    p.add_argument(
+        "--ca-file", type=Path, metavar="FILE", help="the clinic's CA certificate (PEM), pinned for every sync"
+    )
+    p.add_argument(
+        "--label", metavar="TEXT", help="what the clinic's device list calls this device (default: the computer's name)"
+    )
+    add_database_option(p)
+    p.set_defaults(handler="app.commands.enrol:run")
+
+
+def _sync(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser(
+        "sync",
+        help="push finished sessions to the clinic and pull the prescriptions",
+        description="Push every finished session the clinic has not confirmed and pull the patient's "
+        "prescriptions (verified against the clinic's pinned key). Resumes where a cut sync stopped.",
+    )
+    add_database_option(p)
+    p.set_defaults(handler="app.commands.sync:run")

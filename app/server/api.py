@@ -1,0 +1,396 @@
+"""The clinic server's HTTP API (Starlette): enrolment, prescriptions, session pushes (docs/server.md).
+
+Each endpoint checks its input here, so a malformed body is a 400 with one line and never a
+500, then calls db/devices.py or db/sync.py in a worker thread: the engine is synchronous
+SQLAlchemy and the event loop must not wait on the database. A device's bearer token is its
+only credential; the scope it maps to (one patient) goes with every db call, which refuses
+anything outside it. Limits: the body's size (from Content-Length, and counted while it is
+read, for a body that does not say or lies) and a token bucket of requests per device kept in
+this process's memory, so N server processes on one database allow N times the rate. Every
+request is one line in the server's log; no answer ever carries a traceback.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import json
+import math
+import sys
+import time
+import traceback
+import uuid
+from collections.abc import Awaitable, Callable
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy.engine import Engine
+from sqlalchemy.exc import DBAPIError
+from starlette.applications import Starlette
+from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException
+from starlette.requests import ClientDisconnect, Request
+from starlette.responses import JSONResponse, Response
+from starlette.routing import Route
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from app.printable import printable
+from db import devices, sync
+from db.errors import DatabaseUnavailableError, RecordError
+
+#: A request body's limit: a batch of MAX_BATCH_DATA_BYTES of chunk data as base64 in JSON, with room.
+MAX_BODY_BYTES = 2 * 1024 * 1024
+#: The chunk data (decoded) one POST may carry; the sync client's batches stay under it.
+MAX_BATCH_DATA_BYTES = 1024 * 1024
+MAX_CHUNKS_PER_BATCH = 4096
+#: Requests per minute per device (and per client address for enrolments and refused tokens).
+RATE_PER_MINUTE = 600
+MAX_LABEL_CHARS = 200
+MAX_CODE_CHARS = 64
+MAX_TOKEN_CHARS = 128
+SEQ_LIMIT = sync.MAX_SEQ - 1
+
+LogLine = Callable[[str], None]
+
+
+class Refusal(Exception):
+    """An answer other than success: its status and one line for the client."""
+
+    def __init__(self, status: int, message: str, headers: dict[str, str] | None = None) -> None:
+        super().__init__(message)
+        self.status, self.message, self.headers = status, message, headers or {}
+
+
+def error_response(status: int, message: str, headers: dict[str, str] | None = None) -> JSONResponse:
+    return JSONResponse({"error": message}, status_code=status, headers=headers)
+
+
+def log_to_stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+class TokenBucket:
+    """Requests per minute per key, with a burst of one minute's worth; kept in this process only."""
+
+    MAX_KEYS = 10_000
+
+    def __init__(self, per_minute: int, clock: Callable[[], float] = time.monotonic) -> None:
+        self.capacity = float(per_minute)
+        self.per_second = per_minute / 60.0
+        self.clock = clock
+        self._buckets: dict[str, tuple[float, float]] = {}  # key -> (tokens, when counted)
+
+    def _tokens(self, key: str, now: float) -> float:
+        tokens, at = self._buckets.get(key, (self.capacity, now))
+        return min(self.capacity, tokens + (now - at) * self.per_second)
+
+    def wait_s(self, key: str) -> float:
+        """Seconds until `key` may make a request (0: now), taking nothing."""
+        return max(0.0, (1.0 - self._tokens(key, self.clock())) / self.per_second)
+
+    def take(self, key: str) -> float:
+        """Take a request for `key`: 0 if allowed, else the seconds until one is."""
+        now = self.clock()
+        tokens = self._tokens(key, now)
+        if tokens < 1.0:
+            self._buckets[key] = (tokens, now)
+            return (1.0 - tokens) / self.per_second
+        if len(self._buckets) >= self.MAX_KEYS and key not in self._buckets:
+            self._forget_full(now)
+        self._buckets[key] = (tokens - 1.0, now)
+        return 0.0
+
+    def _forget_full(self, now: float) -> None:
+        """Drop the buckets that have filled up again: they hold nothing a new one would not."""
+        for key in [k for k in self._buckets if self._tokens(k, now) >= self.capacity]:
+            del self._buckets[key]
+
+
+async def read_json(request: Request, limit: int) -> Any:
+    """The body as JSON: 413 beyond `limit` bytes (said or counted), 400 if it is not JSON."""
+    declared = request.headers.get("content-length")
+    if declared is not None:
+        if not declared.isdigit():
+            raise Refusal(400, "Content-Length: expected a whole number of bytes")
+        if int(declared) > limit:
+            raise Refusal(413, f"body of {int(declared)} bytes: the limit is {limit} bytes")
+    body = bytearray()
+    try:
+        async for piece in request.stream():
+            body += piece
+            if len(body) > limit:
+                raise Refusal(413, f"body over {limit} bytes: the limit is {limit} bytes")
+    except ClientDisconnect:  # the connection closed mid-body: nothing to answer, nothing stored
+        raise Refusal(400, "the body ended early: the connection closed") from None
+    try:
+        return json.loads(body, parse_constant=_no_constant)
+    except (UnicodeDecodeError, ValueError, RecursionError) as error:
+        raise Refusal(400, f"body is not JSON: {_one_line(error)}") from None
+
+
+def _no_constant(name: str) -> None:
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def _one_line(error: BaseException) -> str:
+    text = str(error).strip().splitlines()
+    return printable(text[0] if text else type(error).__name__)
+
+
+def _field(body: dict[str, Any], name: str, kind: type, what: str) -> Any:
+    value = body.get(name)
+    if not isinstance(value, kind) or isinstance(value, bool):
+        raise Refusal(400, f"{name}: expected {what}")
+    return value
+
+
+def _object(body: Any, what: str) -> dict[str, Any]:
+    if not isinstance(body, dict):
+        raise Refusal(400, f"{what}: expected a JSON object")
+    return body
+
+
+def _global_id(text: str) -> str:
+    """A session's global id as the record writes it: a UUID in lower-case hex with dashes."""
+    try:
+        if str(uuid.UUID(text)) == text:
+            return text
+    except ValueError:
+        pass
+    raise Refusal(400, "session id: expected a UUID such as 0b8e5a6c-1f2d-4c3b-9a8e-7d6c5b4a3f21")
+
+
+def _short_text(value: Any, name: str, limit: int) -> str:
+    if not isinstance(value, str) or not 1 <= len(value) <= limit or printable(value) != value:
+        raise Refusal(400, f"{name}: expected text of 1 to {limit} characters on one line")
+    return value
+
+
+def _chunk_records(body: Any) -> list[Any]:
+    """The batch's chunks as db.sync.ChunkRecord: each checked, the data decoded from base64."""
+    chunks = _field(_object(body, "body"), "chunks", list, f"a list of 1 to {MAX_CHUNKS_PER_BATCH} chunks")
+    if not 1 <= len(chunks) <= MAX_CHUNKS_PER_BATCH:
+        raise Refusal(400, f"chunks: expected 1 to {MAX_CHUNKS_PER_BATCH} chunks, got {len(chunks)}")
+    records, seqs, total = [], set(), 0
+    for i, item in enumerate(chunks):
+        where = f"chunks[{i}]"
+        item = _object(item, where)
+        seq = item.get("seq")
+        if not isinstance(seq, int) or isinstance(seq, bool) or not 0 <= seq <= SEQ_LIMIT:
+            raise Refusal(400, f"{where}.seq: expected a whole number from 0 to {SEQ_LIMIT}")
+        if seq in seqs:
+            raise Refusal(400, f"{where}.seq: {seq} is in this batch twice")
+        meta = item.get("meta")
+        if not isinstance(meta, dict) or not all(
+            isinstance(k, str) and (v is None or isinstance(v, (int, float, str))) for k, v in meta.items()
+        ):
+            raise Refusal(400, f"{where}.meta: expected an object of numbers and text")
+        if any(isinstance(v, float) and not math.isfinite(v) for v in meta.values()):
+            raise Refusal(400, f"{where}.meta: numbers must be finite")
+        data = item.get("data")
+        if not isinstance(data, str):
+            raise Refusal(400, f"{where}.data: expected base64 text")
+        try:
+            raw = base64.b64decode(data, validate=True)
+        except (binascii.Error, ValueError):
+            raise Refusal(400, f"{where}.data: not valid base64") from None
+        total += len(raw)
+        if total > MAX_BATCH_DATA_BYTES:
+            raise Refusal(413, f"chunk data over {MAX_BATCH_DATA_BYTES} bytes in one request: send smaller batches")
+        seqs.add(seq)
+        records.append(sync.ChunkRecord(seq=seq, meta=meta, data=raw))
+    return records
+
+
+class ClinicApi:
+    """The endpoints, over one record; limits and the log as `make_server_app` was given them."""
+
+    def __init__(self, engine: Engine, max_body_bytes: int, rate_per_minute: int) -> None:
+        self.engine = engine
+        self.max_body_bytes = max_body_bytes
+        self.limiter = TokenBucket(rate_per_minute)
+
+    async def _db(self, call: Callable[..., Any], *args: Any, reading: bool = False) -> Any:
+        """`call(engine, *args)` in a worker thread, its refusals as HTTP answers."""
+        try:
+            return await run_in_threadpool(call, self.engine, *args)
+        except devices.EnrolmentRefused as error:
+            raise Refusal(403, _one_line(error)) from None
+        except sync.OutOfScope:  # the message could name another patient's things: a fixed line instead
+            if reading:
+                raise Refusal(404, "not found") from None
+            raise Refusal(403, "outside this device's patient") from None
+        except sync.SyncConflict as error:
+            raise Refusal(409, _one_line(error)) from None
+        except DatabaseUnavailableError as error:
+            raise Refusal(503, f"the clinic's record is unavailable: {_one_line(error)}") from None
+        except RecordError as error:
+            if error.bad_input:
+                raise Refusal(400, _one_line(error)) from None
+            raise
+        except DBAPIError as error:
+            if error.connection_invalidated or type(error.orig).__name__ == "OperationalError":
+                raise Refusal(503, "the clinic's record is unavailable: try again later") from None
+            raise
+
+    def _client(self, request: Request) -> str:
+        return f"address {request.client.host}" if request.client else "address unknown"
+
+    def _throttle(self, key: str) -> None:
+        wait = self.limiter.take(key)
+        if wait:
+            seconds = max(1, math.ceil(wait))
+            raise Refusal(429, f"too many requests: try again in {seconds} s", {"Retry-After": str(seconds)})
+
+    async def _device(self, request: Request) -> Any:
+        """The token's DeviceScope (401 without one), its request counted against its rate."""
+        client = self._client(request)
+        if self.limiter.wait_s(client):  # this address has sent too many refused tokens lately
+            self._throttle(client)
+        header = request.headers.get("authorization", "")
+        scheme, _, token = header.partition(" ")
+        scope = None
+        if scheme.lower() == "bearer" and 0 < len(token) <= MAX_TOKEN_CHARS and token.isascii():
+            scope = await self._db(devices.device_scope, token.strip())
+        if scope is None:
+            self._throttle(client)
+            why = "no device token" if not header else "this device token is unknown or was revoked"
+            raise Refusal(401, f"{why}: enrol this device with a code from the clinic", {"WWW-Authenticate": "Bearer"})
+        request.state.device_id = scope.device_id
+        self._throttle(f"device {scope.device_id}")
+        return scope
+
+    async def enrol(self, request: Request) -> Response:
+        self._throttle(self._client(request))
+        body = _object(await read_json(request, self.max_body_bytes), "body")
+        code = _short_text(body.get("code"), "code", MAX_CODE_CHARS)
+        label = _short_text(body.get("label"), "label", MAX_LABEL_CHARS)
+        enrolled = await self._db(devices.redeem_code, code, label)
+        request.state.device_id = enrolled.device_id
+        return JSONResponse(
+            {
+                "device_id": enrolled.device_id,
+                "token": enrolled.token,
+                "patient": enrolled.patient_identifier,
+                "root_public_key": enrolled.root_public_key,
+            },
+            status_code=201,
+        )
+
+    async def prescriptions(self, request: Request) -> Response:
+        scope = await self._device(request)
+        return JSONResponse(await self._db(sync.prescription_bundle, scope, reading=True))
+
+    async def session_state(self, request: Request) -> Response:
+        scope = await self._device(request)
+        global_id = _global_id(request.path_params["global_id"])
+        state = await self._db(sync.upload_state, scope, global_id, reading=True)
+        return JSONResponse({"complete": state.complete, "staged_seqs": list(state.staged_seqs)})
+
+    async def session_chunks(self, request: Request) -> Response:
+        scope = await self._device(request)
+        global_id = _global_id(request.path_params["global_id"])
+        records = _chunk_records(await read_json(request, self.max_body_bytes))
+        await self._db(sync.stage_chunks, scope, global_id, records)
+        return JSONResponse({"received": len(records)})
+
+    async def session_bundle(self, request: Request) -> Response:
+        scope = await self._device(request)
+        global_id = _global_id(request.path_params["global_id"])
+        bundle = _object(await read_json(request, self.max_body_bytes), "body")
+        session = _object(bundle.get("session"), "session")
+        if session.get("global_id") != global_id:
+            raise Refusal(400, "session.global_id: must equal the session id in the path")
+        created = await self._db(sync.complete_upload, scope, bundle)
+        return JSONResponse({"created": created}, status_code=201 if created else 200)
+
+
+def answering(handler: Callable[[Request], Awaitable[Response]]) -> Callable[[Request], Awaitable[Response]]:
+    """An endpoint whose refusals are their status and one line, and whose failures a 500 with one line.
+
+    A failure's type, message and place go to the server's log (RequestLog), not to the client.
+    """
+
+    async def endpoint(request: Request) -> Response:
+        try:
+            return await handler(request)
+        except Refusal as refusal:
+            return error_response(refusal.status, refusal.message, refusal.headers)
+        except Exception as error:
+            request.state.log_note = _where(error)
+            return error_response(500, "internal error: the server's log has the details")
+
+    return endpoint
+
+
+def _where(error: BaseException) -> str:
+    """The failure for the log, on one line: its type, message and the innermost place in our code."""
+    frames = traceback.extract_tb(error.__traceback__)
+    ours = [f for f in frames if "/site-packages/" not in f.filename] or frames
+    place = f" at {Path(ours[-1].filename).name}:{ours[-1].lineno}" if ours else ""
+    return f"{type(error).__name__}: {_one_line(error)}{place}"
+
+
+class RequestLog:
+    """ASGI middleware: one line per request in the server's log (time, client, method, path, status, ms, device)."""
+
+    def __init__(self, app: ASGIApp, log: LogLine) -> None:
+        self.app, self.log = app, log
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = time.perf_counter()
+        status = 500
+
+        async def sending(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, sending)
+        except Exception as error:  # beyond our endpoints (Starlette itself): answered 500 by its outer layer
+            scope.setdefault("state", {})["log_note"] = _where(error)
+            raise
+        finally:
+            state = scope.get("state") or {}
+            client = scope.get("client")
+            note = state.get("log_note")
+            self.log(
+                f"{datetime.now(UTC).isoformat(timespec='milliseconds')} {client[0] if client else '-'} "
+                f"{scope['method']} {printable(scope['path'])} {status} "
+                f"{(time.perf_counter() - started) * 1000:.1f}ms device={state.get('device_id', '-')}"
+                + (f" error={note}" if note else "")
+            )
+
+
+async def _http_error(request: Request, error: Exception) -> Response:
+    """Starlette's own refusals (no such path, a method the path does not take) as one JSON line."""
+    assert isinstance(error, HTTPException)
+    return error_response(error.status_code, printable(error.detail), error.headers)
+
+
+def make_server_app(
+    engine: Engine,
+    *,
+    max_body_bytes: int = MAX_BODY_BYTES,
+    rate_per_minute: int = RATE_PER_MINUTE,
+    log: LogLine | None = None,
+) -> ASGIApp:
+    """The clinic server as an ASGI app over `engine` (a clinic record at the current schema)."""
+    api = ClinicApi(engine, max_body_bytes, rate_per_minute)
+    app = Starlette(
+        routes=[
+            Route("/v1/enrol", answering(api.enrol), methods=["POST"]),
+            Route("/v1/prescriptions", answering(api.prescriptions), methods=["GET"]),
+            Route("/v1/sessions/{global_id}", answering(api.session_state), methods=["GET"]),
+            Route("/v1/sessions/{global_id}", answering(api.session_bundle), methods=["PUT"]),
+            Route("/v1/sessions/{global_id}/chunks", answering(api.session_chunks), methods=["POST"]),
+        ],
+        exception_handlers={HTTPException: _http_error},
+    )
+    return RequestLog(app, log or log_to_stderr)

@@ -1,0 +1,135 @@
+"""The clinic server under uvicorn, with TLS: `exo-session server` (docs/server.md).
+
+HTTPS always; plain HTTP only on a loopback address (tests, or a TLS proxy on the same
+machine). The certificate and key are loaded once before listening, so a wrong file is one
+line at start, not a failed handshake later. Stateless: several processes on one database
+serve the same clinic (each with its own rate limits, kept in its memory).
+"""
+
+from __future__ import annotations
+
+import signal
+import socket
+import ssl
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import TextIO
+
+import uvicorn
+from sqlalchemy.engine import Engine
+
+from app.arguments import UsageError
+from app.printable import printable
+from app.server.addresses import is_loopback
+from app.server.api import MAX_BODY_BYTES, RATE_PER_MINUTE, make_server_app
+
+
+def check_tls(host: str, certfile: Path | None, keyfile: Path | None, prog: str) -> None:
+    """Refuse a server without TLS off loopback, or with a certificate and key that do not load."""
+    if (certfile is None) != (keyfile is None):
+        raise UsageError(f"{prog}: give both --tls-cert and --tls-key, or neither (loopback only)")
+    if certfile is None or keyfile is None:
+        if not is_loopback(host):
+            raise UsageError(
+                f"{prog}: --listen {host}: plain HTTP only on a loopback address; "
+                "give --tls-cert FILE and --tls-key FILE to serve HTTPS"
+            )
+        return
+    try:
+        ssl.create_default_context(ssl.Purpose.CLIENT_AUTH).load_cert_chain(certfile, keyfile)
+    except FileNotFoundError as error:
+        raise UsageError(f"{prog}: {error.filename}: no such file") from None
+    except (ssl.SSLError, OSError) as error:
+        raise UsageError(
+            f"{prog}: --tls-cert {certfile} / --tls-key {keyfile}: not a certificate and its key "
+            f"in PEM ({printable(getattr(error, 'reason', None) or error)})"
+        ) from None
+
+
+def server_config(
+    app: Callable, host: str, port: int, certfile: Path | None = None, keyfile: Path | None = None
+) -> uvicorn.Config:
+    """uvicorn's configuration: h11, TLS when given, no access log of its own (the app logs each request)."""
+    return uvicorn.Config(
+        app,
+        host=host,
+        port=port,
+        http="h11",
+        lifespan="off",
+        access_log=False,
+        log_config=None,
+        server_header=False,
+        ssl_certfile=str(certfile) if certfile else None,
+        ssl_keyfile=str(keyfile) if keyfile else None,
+    )
+
+
+@contextmanager
+def _stopping_quietly() -> Iterator[None]:
+    """SIGINT and SIGTERM stop the server gracefully (uvicorn's own handlers), then the command ends
+    with 0: uvicorn raises the signal again once stopped, and without this the process died of it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = {sig: signal.signal(sig, lambda *_: None) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
+
+
+class LogFile:
+    """Each line to stderr, and appended to FILE too when one is given (flushed per line)."""
+
+    def __init__(self, path: Path | None) -> None:
+        self._file: TextIO | None = path.open("a", encoding="utf-8") if path else None
+
+    def __call__(self, line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+        if self._file is not None:
+            self._file.write(line + "\n")
+            self._file.flush()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+
+
+def serve(
+    engine: Engine,
+    host: str,
+    port: int,
+    certfile: Path | None,
+    keyfile: Path | None,
+    log_path: Path | None = None,
+    *,
+    prog: str = "exo-session server",
+    max_body_bytes: int = MAX_BODY_BYTES,
+    rate_per_minute: int = RATE_PER_MINUTE,
+) -> None:
+    """Serve the clinic's record on HOST:PORT until SIGINT or SIGTERM (uvicorn stops gracefully)."""
+    check_tls(host, certfile, keyfile, prog)
+    log = LogFile(log_path)
+    try:
+        app = make_server_app(engine, max_body_bytes=max_body_bytes, rate_per_minute=rate_per_minute, log=log)
+        server = uvicorn.Server(server_config(app, host, port, certfile, keyfile))
+        try:
+            family = socket.AF_INET6 if ":" in host else socket.AF_INET
+            sock = socket.socket(family, socket.SOCK_STREAM)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind((host, port))
+            sock.listen(2048)  # before "serving" is said: a client that hears it is queued, never refused
+        except OSError as error:
+            raise UsageError(f"{prog}: cannot listen on {host}:{port}: {error.strerror or error}") from None
+        scheme = "https" if certfile else "http"
+        shown = f"[{host}]" if ":" in host else host
+        log(f"exo-session server: serving {scheme}://{shown}:{sock.getsockname()[1]} (Ctrl-C stops)")
+        with _stopping_quietly():
+            server.run(sockets=[sock])
+        log("exo-session server: stopped")
+    finally:
+        log.close()

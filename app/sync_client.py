@@ -1,0 +1,324 @@
+"""The home side's HTTPS client: enrol this record with a clinic server, then sync with it (docs/server.md).
+
+The home record stays the truth for its sessions and nothing in a session waits on the network:
+`sync` runs after the fact, pulls the patient's prescriptions (verified against the root key
+pinned at enrolment before anything is written), then pushes each finished session not yet
+confirmed: it asks the server what it holds first, so a push cut half way resumes where it
+stood, and the server applies the same push twice as once. Connection failures, 5xx and 429
+are retried with exponential backoff and full jitter; 401 means the clinic revoked this device
+and is not retried. Network trouble never raises: it is recorded on the link (last error,
+last attempt) and said in the report.
+"""
+
+from __future__ import annotations
+
+import random
+import socket
+import ssl
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import httpx
+from sqlalchemy.engine import Engine
+
+from app.printable import printable
+from app.server.addresses import server_url_problem
+from db.errors import RecordError
+from db.sync import (
+    AppliedCounts,
+    apply_prescription_bundle,
+    clinic_link,
+    link_clinic,
+    mark_synced,
+    note_sync,
+    session_bundle,
+    session_chunks,
+    unsynced_sessions,
+)
+
+#: Chunk data per POST: the server's MAX_BATCH_DATA_BYTES (app/server/api.py; a test keeps them equal).
+CHUNK_BATCH_BYTES = 1024 * 1024
+#: The longest wait a 429's Retry-After may ask of one retry.
+MAX_RETRY_AFTER_S = 30.0
+MAX_CA_FILE_BYTES = 1024 * 1024
+REVOKED = "this device was revoked by the clinic: ask your therapist"
+
+
+@dataclass(frozen=True)
+class SyncReport:
+    """What one sync did: sessions the clinic took now, ones it had already, the prescriptions pulled."""
+
+    pushed: int
+    already: int
+    prescriptions: AppliedCounts | None
+    error: str | None
+    revoked: bool
+
+
+class EnrolError(Exception):
+    """Enrolment did not happen; one line. `bad_input`: the URL, code or CA file (exit 2), else the network (1)."""
+
+    def __init__(self, message: str, bad_input: bool) -> None:
+        super().__init__(message)
+        self.bad_input = bad_input
+
+
+class NotEnrolled(Exception):
+    """Sync on a record that no clinic enrolled."""
+
+
+def _now() -> datetime:
+    return datetime.now(UTC)
+
+
+def check_server_url(text: str) -> str:
+    """The clinic server's base URL: https, or http on a loopback address only; without a trailing slash."""
+    problem = server_url_problem(text)
+    if problem:
+        raise EnrolError(f"server URL {printable(text)!r}: {problem}", bad_input=True)
+    return text.rstrip("/")
+
+
+def read_ca_file(path: Path) -> str:
+    """A CA certificate (PEM) to pin: the server's certificate must chain to it and to nothing else."""
+    try:
+        with path.open("rb") as file:
+            raw = file.read(MAX_CA_FILE_BYTES + 1)
+    except OSError as error:
+        raise EnrolError(f"--ca-file {path}: {error.strerror or error}", bad_input=True) from None
+    try:
+        pem = raw.decode("ascii")
+        if len(raw) > MAX_CA_FILE_BYTES or "-----BEGIN CERTIFICATE-----" not in pem:
+            raise ValueError
+        ssl.create_default_context(cadata=pem)
+    except (ValueError, ssl.SSLError):
+        raise EnrolError(
+            f"--ca-file {path}: expected a CA certificate in PEM (-----BEGIN CERTIFICATE-----)", bad_input=True
+        ) from None
+    return pem
+
+
+def tls_context(ca_pem: str | None) -> ssl.SSLContext:
+    """The pinned CA only when one was given at enrolment, else the system's CAs."""
+    return ssl.create_default_context(cadata=ca_pem) if ca_pem else ssl.create_default_context()
+
+
+def transport_for(ca_pem: str | None) -> httpx.HTTPTransport:
+    return httpx.HTTPTransport(verify=tls_context(ca_pem), retries=0)
+
+
+def default_label() -> str:
+    name = printable(socket.gethostname()).strip()[:200]
+    return name or "home device"
+
+
+def _server_says(response: httpx.Response) -> str:
+    """The server's one-line reason (its JSON "error"), else the status's phrase."""
+    try:
+        said = response.json().get("error")
+    except (ValueError, AttributeError):
+        said = None
+    text = said if isinstance(said, str) and said else response.reason_phrase or "no reason given"
+    return f"HTTP {response.status_code}: {printable(text)[:300]}"
+
+
+def _network_reason(error: httpx.TransportError) -> str:
+    """A failed exchange in words; a certificate the pinned CA (or the system) does not trust says so."""
+    cause: BaseException | None = error
+    while cause is not None:
+        if isinstance(cause, ssl.SSLCertVerificationError):
+            return f"the server's certificate is not trusted ({printable(cause.verify_message or cause)})"
+        cause = cause.__cause__ or cause.__context__
+    if isinstance(error, httpx.TimeoutException):
+        return "no answer in time"
+    detail = printable(str(error)).strip() or type(error).__name__
+    return f"{type(error).__name__}: {detail[:300]}"
+
+
+def enrol(
+    engine: Engine,
+    server_url: str,
+    code: str,
+    ca_file: Path | str | None = None,
+    label: str | None = None,
+    *,
+    timeout_s: float = 10.0,
+    transport: httpx.BaseTransport | None = None,
+) -> str:
+    """Exchange a one-time code for this device's token and link the home record; returns the patient's ID.
+
+    Not retried: a code is single use, and a lost answer to a redeemed one cannot be had again
+    (the clinic makes a new code).
+    """
+    url = check_server_url(server_url)
+    ca_pem = read_ca_file(Path(ca_file)) if ca_file is not None else None
+    label = label or default_label()
+    if printable(label) != label or not 1 <= len(label) <= 200:
+        raise EnrolError("--label: expected text of 1 to 200 characters on one line", bad_input=True)
+    try:
+        with httpx.Client(
+            base_url=url, timeout=timeout_s, transport=transport or transport_for(ca_pem), follow_redirects=False
+        ) as client:
+            response = client.post("/v1/enrol", json={"code": code.strip().upper(), "label": label})
+    except httpx.TransportError as error:
+        raise EnrolError(f"cannot reach {url}: {_network_reason(error)}", bad_input=False) from None
+    if response.status_code in (400, 403):
+        raise EnrolError(f"the clinic refused the enrolment: {_server_says(response)}", bad_input=True)
+    if response.status_code != 201:
+        raise EnrolError(f"enrolment failed: {_server_says(response)}", bad_input=False)
+    try:
+        answer = response.json()
+        token, patient, root = answer["token"], answer["patient"], answer["root_public_key"]
+        if not all(isinstance(v, str) and v for v in (token, patient, root)):
+            raise TypeError
+    except (ValueError, KeyError, TypeError):
+        raise EnrolError(
+            f"{url} answered the enrolment with something else than a device token", bad_input=False
+        ) from None
+    try:
+        link_clinic(engine, url, token, ca_pem, patient, root)
+    except RecordError as error:
+        raise EnrolError(f"{error} (the code is used now: ask the clinic for a new one)", bad_input=True) from None
+    return patient
+
+
+class _Revoked(Exception):
+    pass
+
+
+class _Unreachable(Exception):
+    pass
+
+
+class _Refused(Exception):
+    """A 4xx other than 401 and 429: this request is wrong for the server, and would be again."""
+
+
+class _Calls:
+    """Requests with retries: connection errors, 5xx and 429 back off base * 2^n with full jitter."""
+
+    def __init__(
+        self,
+        client: httpx.Client,
+        attempts: int,
+        base_delay_s: float,
+        sleep: Callable[[float], None],
+        rng: Callable[[], float],
+    ) -> None:
+        self.client, self.attempts, self.base_delay_s = client, max(1, attempts), base_delay_s
+        self.sleep, self.rng = sleep, rng
+
+    def request(self, method: str, path: str, body: Any = None) -> httpx.Response:
+        last = "no attempt made"
+        delay = 0.0
+        for attempt in range(self.attempts):
+            if attempt:
+                self.sleep(max(delay, self.rng() * self.base_delay_s * 2 ** (attempt - 1)))
+            delay = 0.0
+            try:
+                response = self.client.request(method, path, json=body)
+            except httpx.TransportError as error:
+                last = _network_reason(error)
+                if last.startswith("the server's certificate"):
+                    raise _Unreachable(last) from None  # the same certificate again: not worth a retry
+                continue
+            status = response.status_code
+            if status == 401:
+                raise _Revoked
+            if status == 429 or status >= 500:
+                last = _server_says(response)
+                delay = _retry_after(response)
+                continue
+            if status >= 400:
+                raise _Refused(_server_says(response))
+            return response
+        raise _Unreachable(last)
+
+    def json(self, method: str, path: str, body: Any = None) -> Any:
+        response = self.request(method, path, body)
+        try:
+            return response.json()
+        except ValueError:
+            raise _Refused(f"{method} {path}: the server's answer is not JSON") from None
+
+
+def _retry_after(response: httpx.Response) -> float:
+    value = response.headers.get("retry-after", "")
+    return min(float(value), MAX_RETRY_AFTER_S) if value.isdigit() else 0.0
+
+
+def _push(calls: _Calls, engine: Engine, global_id: str) -> bool:
+    """One session to the clinic: what it lacks of the chunks, then the bundle. True: the clinic took it now."""
+    path = f"/v1/sessions/{global_id}"
+    state = calls.json("GET", path)
+    if not isinstance(state, dict) or not isinstance(state.get("staged_seqs"), list):
+        raise _Refused(f"GET {path}: the server's answer is not an upload state")
+    if state.get("complete"):
+        return False
+    staged = {seq for seq in state["staged_seqs"] if isinstance(seq, int)}
+    while batch := session_chunks(engine, global_id, staged, CHUNK_BATCH_BYTES):
+        calls.request("POST", f"{path}/chunks", {"chunks": [c.to_json() for c in batch]})
+        staged.update(c.seq for c in batch)
+    return calls.request("PUT", path, session_bundle(engine, global_id)).status_code == 201
+
+
+def sync(
+    engine: Engine,
+    *,
+    attempts: int = 4,
+    base_delay_s: float = 0.5,
+    timeout_s: float = 10.0,
+    sleep: Callable[[float], None] = time.sleep,
+    rng: Callable[[], float] = random.random,
+    transport: httpx.BaseTransport | None = None,
+    now: Callable[[], datetime] = _now,
+) -> SyncReport:
+    """Pull the prescriptions, push every finished unsynced session; the outcome noted on the link.
+
+    A session the server refuses (a 4xx) is said in the report and the others still go; network
+    trouble stops the sync (the rest would fail the same way) and the next one resumes.
+    """
+    link = clinic_link(engine)
+    if link is None:
+        raise NotEnrolled("this record is not enrolled with a clinic: exo-session enrol --server URL --code CODE")
+    if link.revoked_at is not None:
+        return SyncReport(0, 0, None, REVOKED, True)
+    pushed = already = 0
+    prescriptions: AppliedCounts | None = None
+    problems: list[str] = []
+    try:
+        with httpx.Client(
+            base_url=link.server_url,
+            headers={"Authorization": f"Bearer {link.device_token}"},
+            timeout=timeout_s,
+            transport=transport or transport_for(link.ca_pem),
+            follow_redirects=False,
+        ) as client:
+            calls = _Calls(client, attempts, base_delay_s, sleep, rng)
+            try:
+                bundle = calls.json("GET", "/v1/prescriptions")
+                prescriptions = apply_prescription_bundle(engine, bundle, link.root_public_key)
+            except (_Refused, RecordError) as refused:
+                problems.append(f"prescriptions not taken: {printable(refused)}")
+            for global_id in unsynced_sessions(engine):
+                try:
+                    created = _push(calls, engine, global_id)
+                except _Refused as refused:
+                    problems.append(f"session {global_id} refused: {refused}")
+                    continue
+                pushed, already = pushed + created, already + (not created)
+                mark_synced(engine, global_id, now())
+    except _Revoked:
+        note_sync(engine, now(), error=REVOKED, revoked=True)
+        return SyncReport(pushed, already, prescriptions, REVOKED, True)
+    except _Unreachable as unreachable:
+        error = f"server unreachable: {unreachable}"
+        note_sync(engine, now(), error=error)
+        return SyncReport(pushed, already, prescriptions, error, False)
+    error = "; ".join(problems) or None
+    note_sync(engine, now(), error=error)
+    return SyncReport(pushed, already, prescriptions, error, False)

@@ -1,0 +1,432 @@
+"""The clinic server and the sync client over real TLS on loopback: enrolment, scope, limits, revocation,
+idempotent and resumable pushes (tests/app/clinic_world.py sets the clinic and the homes up)."""
+
+from __future__ import annotations
+
+import base64
+import json
+import shutil
+from datetime import UTC, datetime, timedelta
+
+import httpx
+import pytest
+from sqlalchemy import func, select, text
+
+from app import sync_client
+from app.server import api
+from app.sync_client import REVOKED, EnrolError, enrol, sync, tls_context, transport_for
+from db.database import open_database
+from db.devices import list_devices, redeem_code, revoke_device
+from db.models import (
+    AuditEntry,
+    ComfortReport,
+    Patient,
+    SafetyEventRow,
+    SampleChunk,
+    StagedChunk,
+    StepResult,
+    TherapySession,
+)
+from db.sync import clinic_link, session_bundle, session_chunks, unsynced_sessions
+from tests.app import clinic_world, clinician_records
+from tests.app.clinic_world import PATIENT_A, PATIENT_B, World, code_for, jane, world_from
+
+jane_template = clinician_records.jane_template
+tls, short_protocol_file, world_template, world = (
+    clinic_world.tls,
+    clinic_world.short_protocol_file,
+    clinic_world.world_template,
+    clinic_world.world,
+)
+
+
+# --- what the tests look at ----------------------------------------------------------------------
+
+
+def session_ids(engine, patient: str) -> list[str]:
+    with engine.connect() as c:
+        return list(
+            c.scalars(
+                select(TherapySession.global_id)
+                .join(Patient, Patient.id == TherapySession.patient_id)
+                .where(Patient.identifier == patient)
+                .order_by(TherapySession.started_at)
+            )
+        )
+
+
+def chunks_of(engine, global_id: str) -> list[tuple[int, bytes]]:
+    with engine.connect() as c:
+        return [
+            (seq, bytes(data))
+            for seq, data in c.execute(
+                select(SampleChunk.seq, SampleChunk.data)
+                .join(TherapySession, TherapySession.id == SampleChunk.session_id)
+                .where(TherapySession.global_id == global_id)
+                .order_by(SampleChunk.seq)
+            )
+        ]
+
+
+COUNTED = (TherapySession, SampleChunk, StagedChunk, StepResult, SafetyEventRow, ComfortReport, AuditEntry)
+
+
+def counts(engine) -> dict[str, int]:
+    with engine.connect() as c:
+        return {m.__tablename__: c.scalar(select(func.count()).select_from(m)) for m in COUNTED}
+
+
+def session_rows(engine, global_id: str) -> dict[str, int]:
+    """A session's own rows: steps, events, comfort report, chunks."""
+    with engine.connect() as c:
+        sid = c.scalar(select(TherapySession.id).where(TherapySession.global_id == global_id))
+        return {
+            m.__tablename__: c.scalar(select(func.count()).select_from(m).where(m.session_id == sid))
+            for m in (StepResult, SafetyEventRow, ComfortReport, SampleChunk)
+        }
+
+
+def device_client(world: World, token: str | None, connections: set | None = None) -> httpx.Client:
+    """A client of the test's server; `connections` collects the local address of each response's connection."""
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+
+    def note(response: httpx.Response) -> None:
+        if connections is not None:
+            connections.add(response.extensions["network_stream"].get_extra_info("client_addr"))
+
+    return httpx.Client(
+        base_url=world.server.url,
+        verify=tls_context(world.tls.ca_pem),
+        headers=headers,
+        event_hooks={"response": [note]},
+    )
+
+
+def token_of(home) -> str:
+    return clinic_link(home).device_token
+
+
+def one_line_error(response: httpx.Response, status: int, *words: str) -> str:
+    assert response.status_code == status, response.text
+    said = response.json()["error"]
+    assert "\n" not in said and "Traceback" not in said
+    for word in words:
+        assert word in said, said
+    return said
+
+
+class Recording(httpx.BaseTransport):
+    """The client's real transport, noting each request (method, path, JSON body); after `cut_after`
+    requests every further one fails as a dropped connection would."""
+
+    def __init__(self, inner: httpx.BaseTransport, cut_after: int | None = None, fail_first: int = 0) -> None:
+        self.inner, self.cut_after, self.fail_first = inner, cut_after, fail_first
+        self.sent: list[tuple[str, str, object]] = []
+
+    def handle_request(self, request: httpx.Request) -> httpx.Response:
+        if self.cut_after is not None and len(self.sent) >= self.cut_after:
+            raise httpx.ConnectError("connection cut by the test", request=request)
+        body = request.read()
+        self.sent.append((request.method, request.url.path, json.loads(body) if body else None))
+        if self.fail_first:
+            self.fail_first -= 1
+            return httpx.Response(503, json={"error": "busy (the test's)"}, request=request)
+        return self.inner.handle_request(request)
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def posted_seqs(self) -> list[int]:
+        return [c["seq"] for method, path, body in self.sent if path.endswith("/chunks") for c in body["chunks"]]
+
+
+def recording(world: World, **kwargs) -> Recording:
+    return Recording(transport_for(world.tls.ca_pem), **kwargs)
+
+
+def no_sleep(sleeps: list[float]):
+    return sleeps.append
+
+
+# --- enrolment -------------------------------------------------------------------------------------
+
+
+def test_a_good_code_enrols_a_new_home_which_then_holds_its_verified_prescription(world, migrated_template):
+    shutil.copyfile(migrated_template, world.folder / "new-home.db")
+    home = open_database(f"sqlite:///{world.folder / 'new-home.db'}")
+    try:
+        patient = enrol(home, world.server.url, code_for(world.clinic, PATIENT_A), world.tls.ca_file, "kitchen laptop")
+        assert patient == PATIENT_A
+        link = clinic_link(home)
+        assert link.ca_pem == world.tls.ca_pem and link.patient_identifier == PATIENT_A
+        report = sync(home, sleep=no_sleep([]))
+        assert report.error is None and report.prescriptions.assignments == 1
+        with home.connect() as c:
+            assert c.scalars(select(Patient.identifier)).all() == [PATIENT_A]  # pat-b's profile never came
+    finally:
+        home.dispose()
+    labels = [d.label for d in list_devices(world.clinic, PATIENT_A)]
+    assert "kitchen laptop" in labels
+
+
+@pytest.mark.parametrize("kind", ["wrong", "expired", "used"])
+def test_wrong_expired_and_used_codes_are_refused_and_enrol_nothing(world, migrated_template, kind):
+    if kind == "wrong":
+        code = "K7QM-2XDA-9TRH-CP4W"
+    elif kind == "expired":
+        code = code_for(world.clinic, PATIENT_A, now=datetime.now(UTC) - timedelta(hours=25))
+    else:
+        code = code_for(world.clinic, PATIENT_A)
+        redeem_code(world.clinic, code, "first device")
+    devices_before = len(list_devices(world.clinic))
+    shutil.copyfile(migrated_template, world.folder / "new-home.db")
+    home = open_database(f"sqlite:///{world.folder / 'new-home.db'}")
+    try:
+        with pytest.raises(EnrolError) as refused:
+            enrol(home, world.server.url, code, world.tls.ca_file)
+        assert refused.value.bad_input and "refused" in str(refused.value) and "\n" not in str(refused.value)
+        assert clinic_link(home) is None
+    finally:
+        home.dispose()
+    assert len(list_devices(world.clinic)) == devices_before
+    with world.clinic.connect() as c:
+        why = c.scalars(select(AuditEntry.changes).where(AuditEntry.action == "refused")).all()[-1]["why"]
+    assert {"wrong": "wrong code", "expired": "expired", "used": "used already"}[kind] in why
+
+
+def test_a_server_whose_certificate_the_pinned_ca_did_not_sign_is_refused(world, migrated_template, tmp_path):
+    import trustme
+
+    other_ca = tmp_path / "other-ca.pem"
+    trustme.CA().cert_pem.write_to_path(str(other_ca))
+    shutil.copyfile(migrated_template, tmp_path / "new-home.db")
+    home = open_database(f"sqlite:///{tmp_path / 'new-home.db'}")
+    try:
+        with pytest.raises(EnrolError) as refused:
+            enrol(home, world.server.url, code_for(world.clinic, PATIENT_A), other_ca)
+        assert "certificate is not trusted" in str(refused.value) and clinic_link(home) is None
+    finally:
+        home.dispose()
+
+
+def test_plain_http_is_refused_off_loopback():
+    with pytest.raises(EnrolError, match="plain http only to this machine"):
+        sync_client.check_server_url("http://clinic.example:8080")
+    assert sync_client.check_server_url("https://clinic.example:8443/") == "https://clinic.example:8443"
+
+
+# --- scope -----------------------------------------------------------------------------------------
+
+
+def test_device_a_gets_nothing_of_patient_b_and_changes_nothing(world):
+    b_session = session_ids(world.home_b, PATIENT_B)[0]
+    b_bundle = session_bundle(world.home_b, b_session)
+    b_chunk = session_chunks(world.home_b, b_session, set(), 10_000)[0].to_json()
+    before = counts(world.clinic)
+    with world.clinic.connect() as c:
+        b_row_before = c.execute(select(TherapySession.__table__).where(TherapySession.global_id == b_session)).one()
+    path = f"/v1/sessions/{b_session}"
+    with device_client(world, token_of(world.home_a)) as a:
+        read = a.get(path)
+        one_line_error(read, 404, "not found")
+        assert PATIENT_B not in read.text
+        one_line_error(a.post(f"{path}/chunks", json={"chunks": [b_chunk]}), 403, "outside this device's patient")
+        one_line_error(a.put(path, json=b_bundle), 403)
+        as_if_a = b_bundle | {"patient": PATIENT_A}
+        one_line_error(a.put(path, json=as_if_a), 403)
+        prescriptions = a.get("/v1/prescriptions")
+        assert prescriptions.status_code == 200
+        assert PATIENT_B not in prescriptions.text and "Ben Baker" not in prescriptions.text
+        assert "passphrase" not in prescriptions.text and "sealed" not in prescriptions.text
+    assert counts(world.clinic) == before
+    with world.clinic.connect() as c:
+        assert c.execute(select(TherapySession.__table__).where(TherapySession.global_id == b_session)).one() == (
+            b_row_before
+        )
+
+
+def test_no_token_or_an_unknown_one_is_401_on_every_endpoint(world):
+    gid = session_ids(world.home_b, PATIENT_B)[0]
+    calls = [("GET", "/v1/prescriptions", None), ("GET", f"/v1/sessions/{gid}", None)]
+    calls += [("POST", f"/v1/sessions/{gid}/chunks", {"chunks": []}), ("PUT", f"/v1/sessions/{gid}", {})]
+    before = counts(world.clinic)
+    for token in (None, "not-a-token-of-this-clinic"):
+        with device_client(world, token) as client:
+            for method, path, body in calls:
+                response = client.request(method, path, json=body)
+                one_line_error(response, 401, "enrol this device")
+                assert response.headers["www-authenticate"] == "Bearer"
+    assert counts(world.clinic) == before
+
+
+# --- limits and malformed input --------------------------------------------------------------------
+
+
+def test_oversized_and_malformed_bodies_are_refused_and_the_server_keeps_serving(world_template, tls, tmp_path):
+    with world_from(world_template, tmp_path, tls, max_body_bytes=4096) as world:
+        gid = session_ids(world.home_a, PATIENT_A)[0]
+        path = f"/v1/sessions/{gid}"
+        before = counts(world.clinic)
+        big = json.dumps({"chunks": [{"seq": 0, "meta": {}, "data": "A" * 8000}]}).encode()
+
+        def streamed():
+            yield big[:3000]
+            yield big[3000:]
+
+        connections: set = set()
+        with device_client(world, token_of(world.home_a), connections) as client:
+            refusals = [
+                (client.post(f"{path}/chunks", content=big), 413, "limit is 4096 bytes"),
+                (client.post(f"{path}/chunks", content=streamed()), 413, "limit is 4096 bytes"),
+                (client.post(f"{path}/chunks", content=b"{not json"), 400, "not JSON"),
+                (client.post(f"{path}/chunks", content=b"[1, NaN]"), 400, "not JSON"),
+                (client.post(f"{path}/chunks", json={"chunks": [{"seq": -1, "meta": {}, "data": ""}]}), 400, "seq"),
+                (client.post(f"{path}/chunks", json={"chunks": [{"seq": 0, "meta": {}, "data": "@@"}]}), 400, "base64"),
+                (client.post(f"{path}/chunks", json={"chunk": []}), 400, "chunks"),
+                (client.put(path, json={"session": "no"}), 400, "session"),
+                (client.put(path, json={"session": {"global_id": gid}}), 400, "session bundle"),
+                (client.get("/v1/sessions/not-a-uuid"), 400, "UUID"),
+                (client.get("/v1/nothing-here"), 404, "Not Found"),
+                (client.delete(path), 405, "Method Not Allowed"),
+            ]
+            for response, status, words in refusals:
+                one_line_error(response, status, words)
+                assert client.get("/v1/prescriptions").status_code == 200  # still served
+        assert len(connections) == 1  # and on the same connection: a refused body did not cost it
+        assert counts(world.clinic) == before
+        lines = world.server.log
+        assert all("Traceback" not in line and "\n" not in line for line in lines)
+        assert sum(" 413 " in line for line in lines) == 2 and sum(" 400 " in line for line in lines) == 8
+
+
+def test_a_batch_of_more_than_a_mebibyte_of_chunk_data_is_413(world):
+    gid = session_ids(world.home_a, PATIENT_A)[0]
+    data = base64.b64encode(b"x" * 600_000).decode()
+    chunks = [{"seq": seq, "meta": {}, "data": data} for seq in (0, 1)]
+    with device_client(world, token_of(world.home_a)) as client:
+        one_line_error(client.post(f"/v1/sessions/{gid}/chunks", json={"chunks": chunks}), 413, "smaller batches")
+    assert sync_client.CHUNK_BATCH_BYTES == api.MAX_BATCH_DATA_BYTES
+
+
+def test_past_its_rate_a_device_gets_429_and_the_client_backs_off_as_retry_after_says(world_template, tls, tmp_path):
+    with world_from(world_template, tmp_path, tls, rate_per_minute=2) as world:
+        sleeps: list[float] = []
+        report = sync(world.home_a, sleep=no_sleep(sleeps), rng=lambda: 0.0)
+        assert report.error.startswith("server unreachable: HTTP 429: too many requests")
+        assert sleeps == [30.0, 30.0, 30.0]  # Retry-After, capped, between the four attempts
+        assert unsynced_sessions(world.home_a)  # not pushed: the next sync does it
+        assert clinic_link(world.home_a).last_error == report.error
+
+
+# --- revocation ------------------------------------------------------------------------------------
+
+
+def test_a_revoked_device_is_401_and_the_client_says_revoked_without_retrying(world):
+    device_id = next(d.id for d in list_devices(world.clinic, PATIENT_A))
+    revoke_device(world.clinic, jane(world.clinic), device_id)
+    sleeps: list[float] = []
+    transport = recording(world)
+    report = sync(world.home_a, sleep=no_sleep(sleeps), transport=transport)
+    assert report.revoked and report.error == REVOKED and report.pushed == 0
+    assert sleeps == [] and len(transport.sent) == 1
+    assert clinic_link(world.home_a).revoked_at is not None
+    again = recording(world)
+    assert sync(world.home_a, transport=again).revoked and again.sent == []  # known now: nothing sent
+    with device_client(world, token_of(world.home_a)) as client:
+        one_line_error(client.get("/v1/prescriptions"), 401, "revoked")
+
+
+# --- pushes ----------------------------------------------------------------------------------------
+
+
+def test_a_push_lands_whole_and_the_same_push_twice_stores_nothing_twice(world):
+    gid = session_ids(world.home_a, PATIENT_A)[0]
+    report = sync(world.home_a, sleep=no_sleep([]))
+    assert (report.pushed, report.already, report.error) == (1, 0, None)
+    assert chunks_of(world.clinic, gid) == chunks_of(world.home_a, gid) and chunks_of(world.clinic, gid)
+    assert session_rows(world.clinic, gid) == session_rows(world.home_a, gid)
+    assert unsynced_sessions(world.home_a) == []
+    after_first = counts(world.clinic)
+
+    with world.home_a.begin() as c:  # as if the confirmation had been lost: the home pushes again
+        c.execute(text("UPDATE sessions SET synced_at = NULL"))
+    transport = recording(world)
+    again = sync(world.home_a, sleep=no_sleep([]), transport=transport)
+    assert (again.pushed, again.already, again.error) == (0, 1, None)
+    assert transport.posted_seqs() == []  # the server said it has it all: no chunk sent
+    with device_client(world, token_of(world.home_a)) as client:
+        replay = client.put(f"/v1/sessions/{gid}", json=session_bundle(world.home_a, gid))
+        assert replay.status_code == 200 and replay.json() == {"created": False}
+        first = session_chunks(world.home_a, gid, set(), 10_000)[0].to_json()
+        assert client.post(f"/v1/sessions/{gid}/chunks", json={"chunks": [first]}).status_code == 200
+    assert counts(world.clinic) == after_first
+    with world.clinic.connect() as c:
+        pushed = c.execute(
+            select(TherapySession.device_id, TherapySession.received_at).where(TherapySession.global_id == gid)
+        ).one()
+        actors = set(c.scalars(select(AuditEntry.actor).where(AuditEntry.table_name == "sessions")))
+    assert pushed.device_id is not None and pushed.received_at is not None
+    assert f"device {pushed.device_id}" in actors
+
+
+def test_a_push_cut_half_way_resumes_where_it_stood_and_completes(world, monkeypatch):
+    monkeypatch.setattr(sync_client, "CHUNK_BATCH_BYTES", 16_000)  # several batches for one short session
+    gid = session_ids(world.home_a, PATIENT_A)[0]
+    home_chunks = chunks_of(world.home_a, gid)
+    cut = recording(world, cut_after=4)  # prescriptions, the upload state, two batches: then the line drops
+    first = sync(world.home_a, sleep=no_sleep([]), transport=cut)
+    assert first.error.startswith("server unreachable") and first.pushed == 0 and not first.revoked
+    sent_before = cut.posted_seqs()
+    assert sent_before and len(sent_before) < len(home_chunks)
+    assert chunks_of(world.clinic, gid) == [] and unsynced_sessions(world.home_a) == [gid]
+
+    resumed = recording(world)
+    second = sync(world.home_a, sleep=no_sleep([]), transport=resumed)
+    assert (second.pushed, second.error) == (1, None)
+    sent_after = resumed.posted_seqs()
+    assert not set(sent_before) & set(sent_after)  # nothing sent twice
+    assert sorted(sent_before + sent_after) == [seq for seq, _ in home_chunks]  # nothing left out
+    assert chunks_of(world.clinic, gid) == home_chunks
+    assert session_rows(world.clinic, gid) == session_rows(world.home_a, gid)
+    assert counts(world.clinic)["staged_chunks"] == 0
+    assert unsynced_sessions(world.home_a) == [] and clinic_link(world.home_a).last_error is None
+
+
+def test_5xx_answers_are_retried_with_full_jitter_then_the_sync_completes(world):
+    sleeps: list[float] = []
+    transport = recording(world, fail_first=2)
+    report = sync(world.home_a, sleep=no_sleep(sleeps), rng=lambda: 1.0, transport=transport)
+    assert (report.pushed, report.error) == (1, None)
+    assert sleeps == [0.5, 1.0]  # base * 2^n times the jitter's draw (1.0 here), before each retry
+
+
+def test_a_server_that_is_down_is_noted_and_nothing_raises(world, unused_port):
+    with world.home_a.begin() as c:
+        c.execute(text("UPDATE clinic_link SET server_url = :url"), {"url": f"https://127.0.0.1:{unused_port}"})
+    sleeps: list[float] = []
+    report = sync(world.home_a, sleep=no_sleep(sleeps), rng=lambda: 1.0)
+    assert report.error.startswith("server unreachable: ") and not report.revoked
+    assert sleeps == [0.5, 1.0, 2.0]
+    link = clinic_link(world.home_a)
+    assert link.last_error == report.error and link.last_attempt_at is not None and link.revoked_at is None
+    assert unsynced_sessions(world.home_a)
+
+
+@pytest.fixture
+def unused_port() -> int:
+    """A port nothing listens on (bound and closed: nothing else takes it in the moment the test needs)."""
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_every_request_is_one_log_line_with_its_status_time_and_device(world):
+    sync(world.home_a, sleep=no_sleep([]))
+    device_id = next(d.id for d in list_devices(world.clinic, PATIENT_A))
+    lines = [line for line in world.server.log if "/v1/" in line]
+    assert lines and all(f"device={device_id}" in line and "ms " in line for line in lines)
+    methods = [line.split()[2] for line in lines]
+    assert methods[0] == "GET" and "POST" in methods and methods[-1] == "PUT"
+    assert all(" 200 " in line or " 201 " in line for line in lines)
