@@ -6,6 +6,7 @@ import argparse
 import difflib
 import math
 import os
+import stat
 import sys
 from datetime import date, datetime, time
 from pathlib import Path
@@ -121,6 +122,18 @@ def port_url(text: str) -> str:
     if printable(text) != text:
         raise argparse.ArgumentTypeError(f"expected a device such as /dev/ttyACM0 or a pyserial URL, got {text!r}")
     return text
+
+
+def input_file(text: str) -> Path:
+    """A regular file to read: never a FIFO (it would wait for a writer), a device or a folder."""
+    path = Path(text)
+    try:
+        mode = path.stat().st_mode
+    except OSError as error:
+        raise argparse.ArgumentTypeError(f"{text}: {error.strerror or error}") from None
+    if not stat.S_ISREG(mode):
+        raise argparse.ArgumentTypeError(f"{text}: not a regular file (a folder, device, FIFO or socket)")
+    return path
 
 
 def output_file(text: str) -> Path:

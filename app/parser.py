@@ -19,6 +19,7 @@ from app.arguments import (
     Parser,
     calendar_date,
     finite_number,
+    input_file,
     local_time,
     output_file,
     output_folder,
@@ -552,8 +553,8 @@ def _server(commands: argparse._SubParsersAction) -> None:
         metavar="HOST:PORT",
         help="the address and port to listen on, e.g. 0.0.0.0:8443",
     )
-    p.add_argument("--tls-cert", type=Path, metavar="FILE", help="the server's certificate chain (PEM)")
-    p.add_argument("--tls-key", type=Path, metavar="FILE", help="the certificate's private key (PEM)")
+    p.add_argument("--tls-cert", type=input_file, metavar="FILE", help="the server's certificate chain (PEM)")
+    p.add_argument("--tls-key", type=input_file, metavar="FILE", help="the certificate's private key (PEM)")
     p.add_argument("--log", type=output_file, metavar="FILE", help="append the request log here too (always on stderr)")
     p.add_argument(
         "--rate-per-minute",
@@ -612,7 +613,7 @@ def _enrol(commands: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--code", required=True, metavar="CODE", help="the enrolment code, e.g. K7QM-2XDA-9TRH-CP4W")
     p.add_argument(
-        "--ca-file", type=Path, metavar="FILE", help="the clinic's CA certificate (PEM), pinned for every sync"
+        "--ca-file", type=input_file, metavar="FILE", help="the clinic's CA certificate (PEM), pinned for every sync"
     )
     p.add_argument(
         "--label", metavar="TEXT", help="what the clinic's device list calls this device (default: the computer's name)"

@@ -445,3 +445,27 @@ def test_a_schedule_that_cannot_be_kept_is_refused_and_stores_nothing(capsys, db
         db,
     )
     assert code == 0 and "assigned" in out  # the record is still usable
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ("enrol", "--server", "https://127.0.0.1:9", "--code", "AAAA-BBBB-CCCC-DDDD", "--ca-file"),
+        ("server", "--listen", "127.0.0.1:9", "--tls-key", "KEY", "--tls-cert"),
+    ],
+    ids=["enrol --ca-file", "server --tls-cert"],
+)
+@pytest.mark.parametrize("kind", ["fifo", "device", "folder"])
+def test_a_certificate_that_is_not_a_regular_file_is_refused_unread(capsys, tmp_path, argv, kind):
+    """A FIFO would hang the command waiting for a writer; /dev/zero never ends."""
+    if kind == "fifo":
+        path = tmp_path / "ca.pem"
+        os.mkfifo(path)
+    else:
+        path = Path("/dev/zero") if kind == "device" else tmp_path
+    key = tmp_path / "server.key"
+    key.write_text("a key file, never read\n")
+    db = f"sqlite:///{tmp_path / 'record.db'}"
+    argv = tuple(str(key) if a == "KEY" else a for a in argv)
+    refused(capsys, *argv, str(path), "--db", db, words=(str(path), "not a regular file"))
+    assert not (tmp_path / "record.db").exists()

@@ -74,7 +74,7 @@ def test_the_server_refuses_plain_http_off_loopback_and_a_bad_certificate(capsys
             capsys, "server", "--listen", "0.0.0.0:8443", "--tls-cert", tmp_path / "none.pem", "--tls-key", tls.key_file
         ),
         2,
-        "no such file",
+        "none.pem: No such file or directory",
     )
     one_line(run_cli(capsys, "server", "--listen", "8443", "--db", new_home), 2, "--listen", "HOST:PORT")
     one_line(run_cli(capsys, "server", "--listen", "127.0.0.1:99999", "--db", new_home), 2, "port from 1 to 65535")
