@@ -43,6 +43,14 @@ class SessionFailed(Message):
         self.problem = problem
 
 
+class HomeShown(Message):
+    """The home screen is shown again (after a session, say): the app syncs what the session added."""
+
+
+class SyncEnded(Message):
+    """A sync with the clinic has ended (its outcome is on the record's clinic link)."""
+
+
 # -- the therapist's app -------------------------------------------------------------------
 
 
@@ -52,6 +60,14 @@ class LoggedIn(Message):
     def __init__(self, signer: Signer) -> None:
         super().__init__()
         self.signer = signer
+
+
+class PatientOpened(Message):
+    """The caseload opens a patient (None: the one highlighted there, if any) in the workspace at a tab."""
+
+    def __init__(self, identifier: str | None, tab: str) -> None:
+        super().__init__()
+        self.identifier, self.tab = identifier, tab
 
 
 class PatientChosen(Message):

@@ -3,12 +3,15 @@
 Keyboard only, one key per action, each key shown on screen. STOP (Space or Escape) is on
 the session screen at all times and stops the motors at the next control tick. Nothing here
 can change a protocol or a limit: the app reads prescriptions and writes only sessions and
-comfort reports (tests/app/test_patient_app.py checks that).
+comfort reports (tests/app/test_patient_app.py checks that). A record linked to a clinic syncs
+in the background at the start and after each session, never during one (app/tui/clinic_sync.py).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import threading
 import time
 from datetime import UTC, datetime
 
@@ -16,6 +19,7 @@ from textual.app import App
 
 from app import exit_codes
 from app.loop_tuning import tune_for_the_control_loop
+from app.tui.clinic_sync import SyncRunner
 from app.tui.components.home import HomeScreen
 from app.tui.handles import Now, PatientHandle
 from app.tui.live_session import (
@@ -26,6 +30,7 @@ from app.tui.live_session import (
     clock_factory_for,
     simulated_rig_factory,
 )
+from app.tui.messages import HomeShown, SessionFailed, SessionFinished, SyncEnded
 from app.tui.settings import AppSettings
 from app.tui.terminal_watch import TerminalWatch
 
@@ -43,7 +48,9 @@ class PatientApp(App):
         rig_factory: RigFactory,
         clock_factory: ClockFactory,
         now: Now,
+        sync: SyncRunner | None = None,
     ) -> None:
+        """`sync`: what syncs the record with its clinic (None: it has none, and nothing syncs)."""
         super().__init__()
         self.settings = settings
         self.handle = PatientHandle(
@@ -52,6 +59,12 @@ class PatientApp(App):
         self.animation_level = "none"
         self.ready_at: float | None = None
         self.live_session: LiveSession | None = None  # the session screen's, once one starts
+        self.sync_runner = sync
+        #: Set while a session runs: no sync starts, and one under way stops at its next request.
+        self.in_session = threading.Event()
+        self.syncing = False
+        self._sync_again = False  # asked for while one ran or a session did: run once that ends
+        self._session_since_home = False
 
     def on_mount(self) -> None:
         if not self.is_headless:  # a test's app has no terminal to lose
@@ -60,6 +73,7 @@ class PatientApp(App):
 
     def _keep_session(self, live: LiveSession) -> None:
         """The session screen's session, before it moves: stopped here if the terminal goes away."""
+        self.in_session.set()
         self.live_session = live
 
     def _terminal_lost(self, why: str) -> None:
@@ -79,6 +93,65 @@ class PatientApp(App):
         self.ready_at = time.time()  # the first screen is painted (bench/patient_app_start.py)
         self.run_worker(_load_the_driver, name="preload", thread=True)
         tune_for_the_control_loop()
+        self.request_sync()
+
+    # -- sync with the clinic, in the background -----------------------------------------------
+
+    def request_sync(self) -> None:
+        """Sync now on a thread worker; while a session or another sync runs, once that has ended."""
+        if self.sync_runner is None:
+            return
+        if self.syncing or self.in_session.is_set():
+            self._sync_again = True
+            return
+        self.syncing = True
+        self.run_worker(self._sync, name="sync", group="sync", thread=True, exit_on_error=False)
+
+    def _sync(self) -> None:
+        assert self.sync_runner is not None
+        try:
+            self.sync_runner(self.handle.engine, self.in_session)
+        except Exception as error:  # the network's failures are the link's; this is the home record's own
+            _note_failed_sync(self.handle.engine, self.handle.now(), error)
+        finally:
+            self.post_message(SyncEnded())
+
+    def on_sync_ended(self, message: SyncEnded) -> None:
+        self.syncing = False
+        if isinstance(self.screen, HomeScreen):
+            self.screen.show_sync()
+        if self._sync_again:
+            self._sync_again = False
+            self.request_sync()
+
+    def on_session_finished(self, message: SessionFinished) -> None:
+        """The session is recorded (the session screen has shown what follows): send it now."""
+        self._session_ended()
+
+    def on_session_failed(self, message: SessionFailed) -> None:
+        self._session_ended()
+
+    def _session_ended(self) -> None:
+        self.in_session.clear()
+        self._session_since_home = True
+        self.request_sync()
+
+    def on_home_shown(self, message: HomeShown) -> None:
+        """Home after a session: sync again, for the pain rating given after it."""
+        if self._session_since_home:
+            self._session_since_home = False
+            self.request_sync()
+
+
+def _note_failed_sync(engine, at: datetime, error: Exception) -> None:
+    """Note on the link that a sync failed (the home screen says so); the next one tries again."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from db.errors import RecordError
+    from db.sync import note_sync
+
+    with contextlib.suppress(RecordError, SQLAlchemyError):  # the record cannot take even that now
+        note_sync(engine, at, error=f"{type(error).__name__}: {error}")
 
 
 def _load_the_driver() -> None:
@@ -94,13 +167,16 @@ def make_patient_app(
     rig_factory: RigFactory | None = None,
     clock_factory: ClockFactory | None = None,
     now: Now | None = None,
+    sync: SyncRunner | None = None,
 ) -> PatientApp:
-    """The patient app on `settings`; tests inject the database, the rig, the clock and the time.
+    """The patient app on `settings`; tests inject the database, the rig, the clock, the time and
+    the sync with the clinic (default: `clinic_sync`), which runs only on a record linked to one.
 
     Opens (and migrates) the record, seeds demo data with `settings.demo` (making the record's
     folder if it is not there: a demo starts anywhere), and resolves the
     patient; an unknown patient or an unusable database raises db.errors.RecordError (one line).
     """
+    from app.tui.clinic_sync import clinic_sync, linked
     from app.tui.patient_data import resolve_patient, seed_demo
     from db import get_patient, open_database
 
@@ -117,4 +193,5 @@ def make_patient_app(
         rig_factory or simulated_rig_factory(settings.finger, settings.seed, settings.faults),
         clock_factory or clock_factory_for(settings.speed),
         now,
+        (sync or clinic_sync) if linked(engine) else None,
     )

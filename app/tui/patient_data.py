@@ -43,6 +43,15 @@ class NextSession:
 
 
 @dataclass(frozen=True)
+class SyncState:
+    """The home record's sync with its clinic, as its link says (db.sync)."""
+
+    last_sync_local: str | None  # "today at 09:12", "yesterday at 19:40", "on Mon 5 Jan at 09:12"; None: never
+    failed: bool  # the last try did not get through (it is tried again later)
+    revoked: bool  # the clinic no longer accepts this device
+
+
+@dataclass(frozen=True)
 class HomeData:
     patient_name: str
     local_hour: int
@@ -52,6 +61,7 @@ class HomeData:
     week_missed: int
     week_to_come: int
     next: NextSession
+    sync: SyncState | None = None  # None: the record has no clinic (a demo, or the clinic's own)
 
 
 @dataclass(frozen=True)
@@ -112,7 +122,27 @@ def home_data(engine, patient_id: str, now: datetime) -> HomeData:
         counts[OVERDUE],
         counts[DUE],
         _next_session(assignments, pending, now),
+        sync_state(engine, now, zone),
     )
+
+
+def sync_state(engine, now: datetime, zone: ZoneInfo) -> SyncState | None:
+    """What the record's clinic link (db.sync's row) says of the last sync; None without one."""
+    from sqlalchemy.orm import Session
+
+    from db.models import ClinicLink
+
+    with Session(engine) as orm:
+        link = orm.get(ClinicLink, 1)
+    if link is None:
+        return None
+    synced = None
+    if link.last_sync_at is not None:
+        local, today = link.last_sync_at.astimezone(zone), now.astimezone(zone).date()
+        days = (today - local.date()).days
+        on = "today" if days == 0 else "yesterday" if days == 1 else f"on {local:%a} {local.day} {local:%b}"
+        synced = f"{on} at {local:%H:%M}"
+    return SyncState(synced, link.last_error is not None, link.revoked_at is not None)
 
 
 def _version_label(assignment) -> str:

@@ -1,5 +1,5 @@
-"""The therapist's app (`exo-session therapist`): patients, the protocol editor, schedules, review,
-and for admins the clinicians.
+"""The therapist's app (`exo-session therapist`): the caseload first, then per patient the
+workspace (patients, the protocol editor, schedules, review, and for admins the clinicians).
 
 It opens only on a record that has a clinician (made at a terminal: `exo-session clinician
 add`), and only with a clinician's passphrase (db/accounts.py). The login's opened key signs
@@ -20,10 +20,11 @@ from textual.app import App
 from textual.binding import Binding, BindingType
 
 from app import exit_codes
+from app.tui.components.caseload import CaseloadScreen
 from app.tui.components.clinic import ClinicScreen
 from app.tui.components.login import LoginScreen
 from app.tui.handles import ClinicHandle, Now
-from app.tui.messages import LoggedIn
+from app.tui.messages import LoggedIn, PatientOpened
 from app.tui.settings import AppSettings
 from app.tui.terminal_watch import TerminalWatch
 from db.errors import RecordError
@@ -33,6 +34,8 @@ if TYPE_CHECKING:  # the record's modules load with the record, not with the app
 
 #: How often the app looks whether it has been idle for `idle_lock_min`.
 IDLE_CHECK_S = 5.0
+#: The name the sitting's workspace is installed under: kept while the caseload is shown.
+WORKSPACE = "workspace"
 NO_CLINICIAN = (
     "this record has no clinician yet: create the first with "
     "`exo-session clinician add ID --name NAME --admin` at a terminal"
@@ -80,7 +83,15 @@ class TherapistApp(App):
         self.signer = message.signer
         self.sub_title = f"clinician {message.signer.clinician}"
         handle = ClinicHandle(self.engine, message.signer, self.now, self.settings.timezone, self.export_dir)
-        self.switch_screen(ClinicScreen(handle))
+        self.install_screen(ClinicScreen(handle), WORKSPACE)
+        self.switch_screen(CaseloadScreen(handle))
+
+    def on_patient_opened(self, message: PatientOpened) -> None:
+        """The caseload opens a patient: the sitting's workspace, on them, at the tab asked for."""
+        workspace = self.get_screen(WORKSPACE)
+        assert isinstance(workspace, ClinicScreen)
+        workspace.open_patient(message.identifier, message.tab)
+        self.push_screen(workspace)
 
     def lock_if_idle(self) -> None:
         """Log out a sitting left alone for `idle_lock_min` (called every IDLE_CHECK_S)."""
@@ -106,6 +117,7 @@ class TherapistApp(App):
             notice = f"{notice} (The log-out is not in the audit log: {problem}.)"
         while len(self.screen_stack) > 2:
             self.pop_screen()
+        self.uninstall_screen(WORKSPACE)  # the next sitting starts afresh: nothing of this one is left
         self.switch_screen(LoginScreen(self.engine, clinician, self.now, notice))
 
     def _end_sitting(self, why: str) -> str | None:

@@ -4,9 +4,10 @@ way in it to change a protocol or a limit. Sessions run on a clock the test pace
 from __future__ import annotations
 
 import ast
+import asyncio
 import threading
 import time
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import pytest
@@ -31,7 +32,17 @@ from db.models import (
 from db.prescriptions import PATIENT_MESSAGE
 from exo_driver.sim.faults import Fault
 from protocols.records import SafetyAction
+from tests.app import clinic_world, clinician_records
 from tests.app.apps_support import HANG_S, NOW, PacedClock, Rigs, running, screen_text, stop_and_end, text_of
+from tests.app.clinic_world import PATIENT_A
+
+jane_template = clinician_records.jane_template
+tls, short_protocol_file, world_template, world = (
+    clinic_world.tls,
+    clinic_world.short_protocol_file,
+    clinic_world.world_template,
+    clinic_world.world,
+)
 
 
 class SpiedRigs(Rigs):
@@ -425,6 +436,7 @@ PATIENT_MODULES = [
     "app/tui/live_session.py",
     "app/tui/handles.py",
     "app/tui/messages.py",
+    "app/tui/clinic_sync.py",
     *[f"app/tui/components/{name}.py" for name in ("home", "session_screen", "comfort", "summary", "history", "keys")],
 ]
 WRITES = {
@@ -490,3 +502,180 @@ async def test_no_key_or_field_in_the_patient_app_edits_a_protocol_and_a_session
         assert orm.scalars(select(ProtocolVersion.content_sha256)).all() == versions_before
         patient_writes = orm.scalars(select(AuditEntry.table_name).where(AuditEntry.actor == "patient demo-001")).all()
     assert set(patient_writes) <= {"sessions", "comfort_reports"}
+
+
+# -- sync with the clinic, in the background ------------------------------------------------------
+
+LINK_ROOT = "ab" * 32  # the clinic's root key as the link pins it (these fakes verify nothing)
+
+
+def linked_to_a_clinic(engine, last_sync_at=None) -> None:
+    """The home record's clinic link, as enrolment leaves it (written directly: the demo record has
+    clinicians of its own, which `link_clinic` refuses, and these tests use no server)."""
+    from db.models import ClinicLink
+
+    with record_session(engine) as orm:
+        orm.add(
+            ClinicLink(
+                id=1,
+                server_url="https://clinic.example:8443",
+                device_token="token",
+                patient_identifier="demo-001",
+                root_public_key=LINK_ROOT,
+                enrolled_at=NOW - timedelta(days=2),
+                last_sync_at=last_sync_at,
+            )
+        )
+        orm.commit()
+
+
+class FakeClinic:
+    """A sync as app.sync_client's ends one (the outcome noted on the link); it notes whether a
+    session was running when it started, and can be held until the test lets it end."""
+
+    def __init__(self, outcome: str = "synced", held: bool = False) -> None:
+        self.outcome, self.started = outcome, []
+        self.in_session_seen: list[bool] = []  # at its end, whether the event said a session runs
+        self.go_on = threading.Event()
+        if not held:
+            self.go_on.set()
+
+    def __call__(self, engine, in_session: threading.Event) -> None:
+        from db.sync import note_sync
+
+        self.started.append(in_session.is_set())
+        assert self.go_on.wait(HANG_S)
+        self.in_session_seen.append(in_session.is_set())
+        if self.outcome == "synced":
+            note_sync(engine, NOW)
+        elif self.outcome == "unreachable":
+            note_sync(engine, NOW, error="server unreachable: ConnectError: [Errno 111] Connection refused")
+        else:
+            note_sync(engine, NOW, error="this device was revoked by the clinic: ask your therapist", revoked=True)
+
+
+def synced_app(engine, fake, rigs=None):
+    clock = PacedClock()
+    app = make_patient_app(
+        AppSettings(patient="demo-001"),
+        engine=engine,
+        rig_factory=rigs or Rigs(),
+        clock_factory=lambda: clock,
+        now=lambda: NOW,
+        sync=fake,
+    )
+    return app, clock
+
+
+async def settled(pilot) -> None:
+    await pilot.app.workers.wait_for_complete()
+    await pilot.pause()
+
+
+async def test_without_a_clinic_link_nothing_syncs_and_home_says_nothing_of_it(demo_engine):
+    fake = FakeClinic()
+    app, clock = synced_app(demo_engine, fake)
+    async with running(app, clock) as pilot:
+        await settled(pilot)
+        assert fake.started == [] and not app.screen.query_one("#sync").display
+        assert "clinic" not in screen_text(app)
+
+
+@pytest.mark.parametrize(
+    ("outcome", "line"),
+    [
+        ("synced", "Last synced with your clinic today at 08:30."),
+        (
+            "unreachable",
+            "Last synced with your clinic yesterday at 19:00. Could not reach the clinic, will try again later.",
+        ),
+        ("revoked", "This device is no longer linked to your clinic: ask your therapist."),
+    ],
+)
+async def test_a_linked_record_syncs_at_the_start_and_home_says_how_it_went(demo_engine, outcome, line):
+    from zoneinfo import ZoneInfo
+
+    yesterday = datetime(2026, 1, 7, 19, tzinfo=ZoneInfo("Europe/Berlin"))
+    linked_to_a_clinic(demo_engine, last_sync_at=yesterday)
+    fake = FakeClinic(outcome, held=True)
+    app, clock = synced_app(demo_engine, fake)
+    async with running(app, clock) as pilot:
+        await pilot.pause()
+        assert text_of(app, "#sync") == "Last synced with your clinic yesterday at 19:00."  # until this one ends
+        fake.go_on.set()
+        await settled(pilot)
+        assert fake.started == [False] and text_of(app, "#sync") == line
+        assert "Start the next session" in screen_text(app)  # and nothing else changed on the home screen
+
+
+async def test_a_record_never_synced_says_so(demo_engine):
+    linked_to_a_clinic(demo_engine)
+    app, clock = synced_app(demo_engine, FakeClinic("unreachable"))
+    async with running(app, clock) as pilot:
+        assert text_of(app, "#sync") == "Not synced with your clinic yet."
+        await settled(pilot)
+        assert text_of(app, "#sync") == "Could not reach the clinic, will try again later."
+
+
+async def test_it_syncs_after_each_session_never_during_one_and_a_sync_under_way_is_told_to_stop(demo_engine):
+    linked_to_a_clinic(demo_engine)
+    fake = FakeClinic(held=True)
+    app, clock = synced_app(demo_engine, fake)
+    async with running(app, clock) as pilot:
+        await pilot.pause()
+        assert fake.started == [False]  # the start's sync, still under way
+        await pilot.press("s")
+        assert isinstance(app.screen, SessionScreen)
+        clock.run_to(3.0)  # the session moves without waiting for the sync
+        fake.go_on.set()
+        for _ in range(int(HANG_S / 0.01)):
+            if fake.in_session_seen:
+                break
+            await asyncio.sleep(0.01)
+        assert fake.in_session_seen == [True]  # told a session runs: the real client stops at its next request
+        clock.run_to(4.0)
+        assert fake.started == [False]  # nothing started during the session
+        await stop_and_end(pilot, clock, 4.0)
+        await settled(pilot)
+        assert isinstance(app.screen, ComfortScreen)
+        assert fake.started == [False, False]  # the session is recorded: sent at once, before the pain rating
+        await pilot.press("3", "enter")
+        await pilot.pause()
+        await pilot.press("enter")  # the summary: home
+        await settled(pilot)
+        assert isinstance(app.screen, HomeScreen)
+        assert fake.started == [False, False, False]  # home again: the pain rating follows
+        assert text_of(app, "#sync") == "Last synced with your clinic today at 08:30."
+
+
+def clinic_sessions(clinic, patient: str) -> int:
+    from db.models import Patient
+
+    with record_session(clinic) as orm:
+        return len(orm.scalars(select(TherapySession.id).join(Patient).where(Patient.identifier == patient)).all())
+
+
+async def test_with_the_real_client_the_start_sends_the_waiting_session_and_home_says_so(world):
+    """pat-a's home has a session the clinic has not had yet; the app's own sync (app.sync_client) sends it."""
+    assert clinic_sessions(world.clinic, PATIENT_A) == 0
+    clock = PacedClock()
+    app = make_patient_app(
+        AppSettings(patient=PATIENT_A), engine=world.home_a, rig_factory=Rigs(), clock_factory=lambda: clock
+    )
+    async with running(app, clock) as pilot:
+        await settled(pilot)
+        assert text_of(app, "#sync").startswith("Last synced with your clinic today at ")
+    assert clinic_sessions(world.clinic, PATIENT_A) == 1
+
+
+def test_a_sync_stopped_for_a_session_sends_nothing_and_the_next_sends_it_all(world):
+    from app.tui.clinic_sync import IN_SESSION, clinic_sync
+    from db.sync import clinic_link
+
+    in_session = threading.Event()
+    in_session.set()
+    clinic_sync(world.home_a, in_session)
+    assert clinic_sessions(world.clinic, PATIENT_A) == 0 and IN_SESSION in clinic_link(world.home_a).last_error
+    in_session.clear()
+    clinic_sync(world.home_a, in_session)
+    assert clinic_sessions(world.clinic, PATIENT_A) == 1 and clinic_link(world.home_a).last_error is None

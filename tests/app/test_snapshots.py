@@ -124,13 +124,35 @@ def test_therapist_login_refused(snap_compare, clinic_engine):
 
 async def _logged_in(pilot, tab=None):
     await log_in(pilot)
+    await pilot.app.workers.wait_for_complete()  # the caseload, read on a worker
+    await pilot.pause()
     if tab:
         await pilot.press(tab)
     await still(pilot)
 
 
-def test_therapist_patients(snap_compare, clinic_engine):
+def test_therapist_caseload(snap_compare, clinic_engine):
+    """The first screen after the login: the demo patient (a safety stop), one with nothing yet, and one
+    whose home device has never synced."""
+    from datetime import timedelta
+
+    from db import add_patient
+    from db.audit import record_session
+    from db.models import Device
+
+    add_patient(clinic_engine, "P-0002", "Ben Example", actor="setup")
+    cara = add_patient(clinic_engine, "P-0003", "Cara Example", actor="setup")
+    with record_session(clinic_engine) as orm:
+        orm.add(Device(patient_id=cara.id, label="laptop", token_sha256="c" * 64, enrolled_at=NOW - timedelta(days=5)))
+        orm.commit()
     assert snap_compare(therapist(clinic_engine), run_before=_logged_in, terminal_size=(120, 40))
+
+
+def test_therapist_patients(snap_compare, clinic_engine):
+    async def patients(pilot):
+        await _logged_in(pilot, "f1")
+
+    assert snap_compare(therapist(clinic_engine), run_before=patients, terminal_size=(120, 40))
 
 
 def test_therapist_protocol_editor(snap_compare, clinic_engine):

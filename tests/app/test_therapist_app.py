@@ -13,6 +13,7 @@ import pytest
 from sqlalchemy import select, text
 
 from app.cli import main
+from app.tui.components.caseload import CaseloadScreen
 from app.tui.components.clinic import ClinicScreen
 from app.tui.components.login import LoginScreen
 from app.tui.settings import AppSettings
@@ -63,6 +64,15 @@ def logins(engine, clinician=CLINICIAN):
         for actor, action, changes in audited(engine, "clinicians")
         if actor == clinician and action in LOGIN_ACTIONS
     ]
+
+
+async def open_workspace(pilot, key: str = "f1") -> None:
+    """From the caseload, the first screen after the login: the workspace on its highlighted patient."""
+    await pilot.app.workers.wait_for_complete()
+    await pilot.pause()
+    await pilot.press(key)
+    await pilot.pause()
+    assert isinstance(pilot.app.screen, ClinicScreen)
 
 
 def unverified(engine):
@@ -119,7 +129,7 @@ async def test_a_wrong_passphrase_is_refused_and_logins_are_audited(clinic_engin
         await log_in(pilot, "nobody", PASSPHRASE)
         assert text_of(app, "#login-error") == "Wrong clinician ID or passphrase."
         await log_in(pilot)
-        assert isinstance(app.screen, ClinicScreen) and app.clinician == CLINICIAN
+        assert isinstance(app.screen, CaseloadScreen) and app.clinician == CLINICIAN
         assert app.signer.clinician == CLINICIAN and app.sub_title == f"clinician {CLINICIAN}"
         await pilot.press("ctrl+l")
         await pilot.pause()
@@ -149,7 +159,7 @@ async def test_after_three_wrong_passphrases_the_next_try_must_wait(clinic_engin
         assert text_of(app, "#login-error") == f"Too many wrong passphrases for {CLINICIAN}: try again in 1 s."
         now.at += timedelta(seconds=1)
         await log_in(pilot)
-        assert isinstance(app.screen, ClinicScreen)
+        assert isinstance(app.screen, CaseloadScreen)
     assert logins(clinic_engine) == [("failed", None)] * 3 + [("login", None)]
 
 
@@ -189,7 +199,7 @@ async def test_an_account_locks_after_the_limit_across_restarts_until_an_admin_u
         await pilot.press("ctrl+l")
         await pilot.pause()
         await log_in(pilot, COLLEAGUE, COLLEAGUE_PASSPHRASE)
-        assert isinstance(app.screen, ClinicScreen) and app.clinician == COLLEAGUE
+        assert isinstance(app.screen, CaseloadScreen) and app.clinician == COLLEAGUE
     assert [action for action, _ in logins(clinic_engine, COLLEAGUE)] == ["failed"] * 4 + ["locked", "login"]
     assert (CLINICIAN, "unlock") in [(actor, action) for actor, action, _ in audited(clinic_engine, "clinicians")]
 
@@ -272,7 +282,10 @@ async def test_an_admin_adds_a_clinician_who_can_then_log_in_and_sees_no_clinici
         await pilot.press("ctrl+l")
         await pilot.pause()
         await log_in(pilot, "ot-lee", "lee's passphrase")
-        assert isinstance(app.screen, ClinicScreen) and app.clinician == "ot-lee"
+        assert isinstance(app.screen, CaseloadScreen) and app.clinician == "ot-lee"
+        await pilot.press("f5")  # the caseload does not open a Clinicians tab either
+        assert isinstance(app.screen, CaseloadScreen)
+        await open_workspace(pilot)
         assert not app.screen.query("CliniciansPane")
         shown = {b.binding.key for b in app.screen.active_bindings.values() if b.binding.show and b.enabled}
         assert "f5" not in shown and {"f1", "ctrl+l"} <= shown
@@ -316,13 +329,14 @@ async def test_an_admin_disables_enables_and_resets_a_clinician(clinic_engine, t
         await log_in(pilot, COLLEAGUE, COLLEAGUE_PASSPHRASE)
         assert text_of(app, "#login-error") == "Wrong clinician ID or passphrase."
         await log_in(pilot, COLLEAGUE, "sam's new passphrase")
-        assert isinstance(app.screen, ClinicScreen) and app.clinician == COLLEAGUE
+        assert isinstance(app.screen, CaseloadScreen) and app.clinician == COLLEAGUE
 
 
 async def test_patients_are_added_and_edited_under_the_clinician(clinic_engine, tmp_path):
     app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
+        await open_workspace(pilot)
         screen = app.screen
         screen.query_one("#p-new").press()
         await pilot.pause()
@@ -567,6 +581,7 @@ async def test_the_keys_shown_work_wherever_the_focus_is(clinic_engine, tmp_path
     app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
+        await open_workspace(pilot)
         tabs = app.screen.query_one(TabbedContent)
         for start, key, tab in (
             ("#p-name", "f2", "protocols"),
@@ -704,6 +719,7 @@ async def test_the_patient_id_of_a_patient_added_cannot_be_edited(clinic_engine,
     app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
+        await open_workspace(pilot)
         screen = app.screen
         assert screen.query_one("#p-id").value == "demo-001" and screen.query_one("#p-id").disabled
         await click(pilot, "#p-id")
@@ -719,6 +735,7 @@ async def test_a_new_patient_starts_from_an_empty_form(clinic_engine, tmp_path):
     app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
+        await open_workspace(pilot)
         screen = app.screen
         assert screen.query_one("#p-notes").value  # the demo patient's notes, being edited
         await click(pilot, "#p-new")
@@ -745,6 +762,7 @@ async def test_prescriptions_are_said_in_words_with_the_next_sessions_and_zone(c
     app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
+        await open_workspace(pilot)
         await pilot.pause()
         detail = text_of(app, "#patient-detail")
         assert (
@@ -792,6 +810,7 @@ async def test_the_patients_prescriptions_follow_an_assignment_made_on_the_assig
     app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:
         await log_in(pilot)
+        await open_workspace(pilot)
         await pilot.pause()
         assert "every other day" not in text_of(app, "#patient-detail")
         await pilot.press("f3")
@@ -994,3 +1013,165 @@ async def test_a_first_prescription_is_in_the_clinics_zone_not_the_previous_pati
         await choose_patient(pilot, "P-0002")
         await pilot.press("f3")
         assert app.screen.query_one("#a-timezone").value == "Europe/Lisbon"
+
+
+# -- the caseload ---------------------------------------------------------------------------------
+
+
+def _caseload_record(engine) -> None:
+    """Besides the demo patient (a safety stop, never reviewed): Ben, with nothing yet, and Cara,
+    whose home device was enrolled five days ago and has never synced."""
+    from db import add_patient
+    from db.models import Device
+
+    add_patient(engine, "P-0002", "Ben Example", actor="setup")
+    cara = add_patient(engine, "P-0003", "Cara Example", actor="setup")
+    with record_session(engine) as orm:
+        orm.add(
+            Device(
+                patient_id=cara.id, label="Cara's laptop", token_sha256="c" * 64, enrolled_at=NOW - timedelta(days=5)
+            )
+        )
+        orm.commit()
+
+
+async def caseload_read(pilot) -> None:
+    await pilot.app.workers.wait_for_complete()
+    await pilot.pause()
+
+
+def caseload_rows(app) -> list[list[str]]:
+    table = app.screen.query_one("#cl-table")
+    return [[str(cell) for cell in table.get_row_at(i)] for i in range(table.row_count)]
+
+
+async def test_the_caseload_is_the_first_screen_flagged_patients_first(clinic_engine, tmp_path):
+    _caseload_record(clinic_engine)
+    app = therapist_app(clinic_engine, tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        assert isinstance(app.screen, CaseloadScreen)
+        await caseload_read(pilot)
+        table = app.screen.query_one("#cl-table")
+        assert [str(c.label) for c in table.ordered_columns] == [
+            "! ▼", "ID", "Name", "Last session", "Last sync", "Week", "Missed wk", "since Rx", "Stops", "Pain", "ROM"
+        ]  # fmt: skip
+        assert caseload_rows(app) == [
+            ["!", "demo-001", "Alex Demo", "Wed 19:41 done", "not enrolled", "8/9 89%", "1", "2", "1", "steady", "↑ better"],
+            ["!", "P-0003", "Cara Example", "—", "never", "—", "0", "0", "0", "—", "—"],
+            ["", "P-0002", "Ben Example", "—", "not enrolled", "—", "0", "0", "0", "—", "—"],
+        ]  # fmt: skip
+        assert text_of(app, "#cl-summary").startswith("3 patients, 2 flagged. Read at 08:30 (Europe/Berlin)")
+        detail = text_of(app, "#cl-detail")
+        assert detail.startswith("Alex Demo (demo-001): 1 safety stop since the last review\n")
+        assert "Safety stops since the last review (never reviewed): pressure_high (release) Sun 08:49." in detail
+        assert "Missed 1 this week, 2 since the prescription began (Sun 4 Jan)." in detail
+        await pilot.press("down")
+        assert text_of(app, "#cl-detail").startswith("Cara Example (P-0003): never synced (5 days enrolled)")
+
+
+async def test_the_caseload_sorts_by_a_key_or_a_click_and_filters(clinic_engine, tmp_path):
+    _caseload_record(clinic_engine)
+    app = therapist_app(clinic_engine, tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await caseload_read(pilot)
+        ids = lambda: [row[1] for row in caseload_rows(app)]  # noqa: E731
+        await pilot.press("s")  # the next column: ID, A to Z
+        assert ids() == ["demo-001", "P-0002", "P-0003"]
+        assert str(app.screen.query_one("#cl-table").ordered_columns[1].label) == "ID ▲"
+        await pilot.press("d")
+        assert ids() == ["P-0003", "P-0002", "demo-001"]
+        table = app.screen.query_one("#cl-table")
+        x = sum(c.get_render_width(table) for c in table.ordered_columns[:2]) + 2
+        await pilot.click("#cl-table", offset=(x, 0))  # the Name header
+        await pilot.pause()
+        assert ids() == ["demo-001", "P-0002", "P-0003"]  # Alex, Ben, Cara
+        await pilot.click("#cl-table", offset=(x, 0))
+        await pilot.pause()
+        assert ids() == ["P-0003", "P-0002", "demo-001"]
+        await pilot.press("f")  # flagged only
+        assert app.screen.query_one("#cl-flagged").value and ids() == ["P-0003", "demo-001"]
+        assert text_of(app, "#cl-summary").startswith("3 patients, 2 flagged; 2 shown.")
+        await pilot.press("f", "slash", *"ben")  # all again; find Ben (typed, not keys of the table)
+        assert ids() == ["P-0002"] and text_of(app, "#cl-detail").startswith("Ben Example (P-0002)")
+        app.screen.query_one("#cl-find").value = "nobody"
+        await pilot.pause()
+        assert ids() == [] and text_of(app, "#cl-detail") == "No patient matches."
+        app.screen.query_one("#cl-find").value = "p-000"
+        await pilot.press("enter")  # from the field: to the table
+        assert app.focused is table and ids() == ["P-0003", "P-0002"]
+
+
+async def test_enter_opens_the_patient_in_the_workspace_and_escape_comes_back_to_a_fresh_caseload(
+    clinic_engine, tmp_path
+):
+    from db import add_patient
+
+    _caseload_record(clinic_engine)
+    app = therapist_app(clinic_engine, tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await caseload_read(pilot)
+        await pilot.press("down", "down", "enter")  # Ben
+        assert isinstance(app.screen, ClinicScreen)
+        await pilot.pause()
+        assert app.screen.query_one("TabbedContent").active == "patients"
+        assert app.screen.query_one("#p-id").value == "P-0002"
+        assert text_of(app, "#r-patient") == "Ben Example (P-0002): 0 sessions"  # the other tabs work on Ben
+        await pilot.press("f2")
+        app.screen.query_one("#e-source").value = "tendon-glide-standard"
+        await pilot.pause()
+        app.screen.query_one("#f-repetitions").value = "7"  # not saved
+        add_patient(clinic_engine, "P-0004", "Dan Example", actor="a colleague")  # at another workstation
+        await pilot.press("escape")
+        await caseload_read(pilot)
+        assert isinstance(app.screen, CaseloadScreen)
+        assert [row[1] for row in caseload_rows(app)] == ["demo-001", "P-0003", "P-0002", "P-0004"]
+        assert text_of(app, "#cl-detail").startswith("Ben Example (P-0002)")  # still the one opened
+        await pilot.press("up", "up", "f4")  # the demo patient, on the Review tab
+        await pilot.pause()
+        assert app.screen.query_one("TabbedContent").active == "review"
+        assert text_of(app, "#r-patient").startswith("Alex Demo (demo-001)")
+        assert app.screen.query_one("#p-id").value == "demo-001"
+        await pilot.press("f2")
+        assert app.screen.query_one("#f-repetitions").value == "7"  # the workspace kept its edit
+        await pilot.press("ctrl+l")
+        await pilot.pause()
+        await log_in(pilot)
+        await caseload_read(pilot)
+        await pilot.press("f2")
+        await pilot.pause()
+        assert app.screen.query_one("#f-repetitions").value != "7"  # a new sitting keeps nothing of the last
+
+
+async def test_m_marks_the_patient_reviewed_under_the_clinician_and_r_reads_again(clinic_engine, tmp_path):
+    from db.models import PatientReview
+
+    now = SettableNow()
+    app = therapist_app(clinic_engine, tmp_path, now)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await caseload_read(pilot)
+        assert caseload_rows(app)[0][8] == "1"  # the demo patient's stop
+        now.at += timedelta(minutes=5)
+        await pilot.press("m")
+        await caseload_read(pilot)
+        assert text_of(app, "#cl-status") == "Marked demo-001 reviewed at 08:35: safety stops count from now."
+        row = caseload_rows(app)[0]
+        assert (row[0], row[8]) == ("", "0")
+        assert "Safety stops since the last review (reviewed today 08:35): none." in text_of(app, "#cl-detail")
+        with clinic_engine.begin() as connection:  # a colleague's patient, added meanwhile
+            connection.execute(
+                text("INSERT INTO patients (identifier, name, created_at) VALUES ('P-0009', 'Eve Example', :at)"),
+                {"at": NOW.replace(tzinfo=None)},
+            )
+        assert len(caseload_rows(app)) == 1
+        await pilot.press("r")
+        await caseload_read(pilot)
+        assert [row[1] for row in caseload_rows(app)] == ["demo-001", "P-0009"]
+        assert text_of(app, "#cl-status") == ""
+    with record_session(clinic_engine) as orm:
+        (review,) = orm.scalars(select(PatientReview)).all()
+    assert review.clinician_id == get_clinician(clinic_engine, CLINICIAN).id and review.reviewed_at == now.at
+    assert (CLINICIAN, "reviewed") in [(actor, action) for actor, action, _ in audited(clinic_engine, "patients")]

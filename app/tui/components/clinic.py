@@ -1,8 +1,10 @@
-"""The therapist's workspace after the login: four tabs, and a fifth, Clinicians, for an admin
-only (a non-admin does not see it); each a pane of its own module.
+"""The therapist's workspace, opened from the caseload on a patient: four tabs, and a fifth,
+Clinicians, for an admin only (a non-admin does not see it); each a pane of its own module.
 
 Every key is bound here, on the screen, so it works wherever the focus is (a form field, a
-button, the tab bar); a pane's keys work while its tab is shown.
+button, the tab bar); a pane's keys work while its tab is shown. Escape goes back to the
+caseload (unless it is cancelling an export); the workspace is kept for the sitting, so what
+a tab was doing (an unsaved protocol, say) is still there when a patient is opened again.
 """
 
 from __future__ import annotations
@@ -47,11 +49,14 @@ class ClinicScreen(Screen):
         Binding("ctrl+up", "in_tab('protocols', 'move_step(-1)')", "Step up", show=False),
         Binding("ctrl+down", "in_tab('protocols', 'move_step(1)')", "Step down", show=False),
         Binding("escape", "in_tab('review', 'cancel_export')", "Cancel export"),
+        Binding("escape", "caseload", "Caseload"),  # when no export is running to cancel
     ]
 
     def __init__(self, handle: ClinicHandle) -> None:
         super().__init__()
         self.handle = handle
+        #: What the caseload asked to open, done when the screen is shown: (patient or None, tab).
+        self.wanted: tuple[str | None, str] | None = None
 
     def compose(self) -> ComposeResult:
         yield Header()
@@ -68,6 +73,26 @@ class ClinicScreen(Screen):
                 with TabPane("Clinicians (F5)", id="clinicians"):
                     yield CliniciansPane(self.handle)
         yield Footer()
+
+    def open_patient(self, identifier: str | None, tab: str) -> None:
+        """Show `identifier` (chosen for every tab, as the Patients tab chooses) at `tab`, once shown."""
+        self.wanted = (identifier, tab)
+        if self.is_current:
+            self._open_wanted()
+
+    def on_screen_resume(self) -> None:
+        self.call_after_refresh(self._open_wanted)
+
+    def _open_wanted(self) -> None:
+        if self.wanted is None:
+            return
+        (identifier, tab), self.wanted = self.wanted, None
+        if identifier is not None:
+            self.query_one(PatientsPane).choose(identifier)
+        self.action_tab(tab if self.check_action("tab", (tab,)) else "patients")
+
+    def action_caseload(self) -> None:
+        self.dismiss()
 
     def action_tab(self, tab: str) -> None:
         # A focused widget that the switch hides gives its focus to a sibling, whose tab then

@@ -16,7 +16,8 @@ from app.tui.components.keys import KeyBar
 from app.tui.components.session_screen import SessionScreen, UiSink
 from app.tui.handles import PatientHandle
 from app.tui.live_session import LiveSession
-from app.tui.patient_data import HomeData, home_data
+from app.tui.messages import HomeShown
+from app.tui.patient_data import HomeData, SyncState, home_data
 from db.errors import RecordError
 
 STATE_STYLE = {
@@ -32,6 +33,10 @@ STATUS_WORDS = {
 }
 #: What the patient sees when the session they are due has no prescription in force now.
 NOT_PRESCRIBED_MESSAGE = "This exercise is not prescribed for you now: ask your therapist"
+#: The sync line: calm, one line, nothing to do but in the last case.
+NOT_SYNCED_YET = "Not synced with your clinic yet."
+SYNC_FAILED = "Could not reach the clinic, will try again later."
+REVOKED_MESSAGE = "This device is no longer linked to your clinic: ask your therapist."
 
 
 def greeting(hour: int) -> str:
@@ -56,6 +61,7 @@ class HomeScreen(Screen):
             yield Static(id="last", classes="panel")
             yield Static(id="week", classes="panel")
             yield Static(id="problem", classes="problem")
+            yield Static(id="sync", classes="sync")
         yield KeyBar([("S", "Start the next session"), ("H", "History"), ("Q", "Quit")], id="keys")
 
     def on_mount(self) -> None:
@@ -63,6 +69,7 @@ class HomeScreen(Screen):
 
     def on_screen_resume(self) -> None:
         self.reload()
+        self.post_message(HomeShown())  # back from a session: the app syncs what it added
 
     def reload(self) -> None:
         self.data = home_data(self.handle.engine, self.handle.patient_id, self.handle.now())
@@ -74,6 +81,8 @@ class HomeScreen(Screen):
         self.query_one("#problem", Static).update(problem)
         self.query_one("#problem").set_class(False, "refused")
         self.query_one("#problem").display = bool(problem)
+        self.query_one("#sync", Static).update(sync_words(self.data.sync))
+        self.query_one("#sync").display = self.data.sync is not None
 
     def _greeting(self) -> Text:
         hour = self.data.local_hour
@@ -130,6 +139,11 @@ class HomeScreen(Screen):
         text.append(f", {data.week_to_come} still to do", style="bold bright_white")
         return text
 
+    def show_sync(self) -> None:
+        """A sync has ended: what it brought (a new prescription, say) and its line."""
+        if self.is_current:
+            self.reload()
+
     def action_start(self) -> None:
         """Build the session, its prescription verified (db/prescriptions.py), before anything moves;
         a refusal is one plain line on this screen, and the rig is never started."""
@@ -177,3 +191,15 @@ class HomeScreen(Screen):
 
     def action_history(self) -> None:
         self.app.push_screen(HistoryScreen(self.handle))
+
+
+def sync_words(state: SyncState | None) -> Text:
+    """The home screen's line about the clinic: when it last got the sessions, or why not."""
+    if state is None:
+        return Text()
+    if state.revoked:
+        return Text(REVOKED_MESSAGE, style="bold bright_yellow")
+    synced = f"Last synced with your clinic {state.last_sync_local}." if state.last_sync_local else NOT_SYNCED_YET
+    if state.failed:
+        return Text(f"{synced} {SYNC_FAILED}" if state.last_sync_local else SYNC_FAILED, style="white")
+    return Text(synced, style="white")

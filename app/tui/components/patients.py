@@ -70,6 +70,17 @@ class PatientsPane(Horizontal):
         if select is not None:
             table.move_cursor(row=table.get_row_index(select))
 
+    def choose(self, identifier: str) -> None:
+        """Select `identifier` in the list (read again if a colleague added them since) and edit it."""
+        table = self.query_one("#patients-table", DataTable)
+        if identifier not in {key.value for key in table.rows}:
+            self.reload()
+            if identifier not in {key.value for key in table.rows}:
+                return  # not in the record (any more): the pane stays as it was
+        table.move_cursor(row=table.get_row_index(identifier))
+        if identifier != self.editing:
+            self._fill(identifier)
+
     def on_data_table_row_highlighted(self, event: DataTable.RowHighlighted) -> None:
         if event.row_key.value is not None and event.row_key.value != self.editing:
             self._fill(event.row_key.value)
