@@ -7,10 +7,12 @@ are the patient's (`timezone`, db.schedule.patient_zone).
 
 De-identification (docs/record.md): the name, birth date and every free-text note are dropped,
 the patient identifier becomes a pseudonym, the audit log is left out (it names people and
-quotes changed values), a protocol keeps its name only if it is a built-in's and loses its
-description, and every date and time (an RRULE's UNTIL too) is moved back by the same whole
-number of weeks — so weekdays, times of day, intervals and ISO-week adherence are kept. The
-pseudonyms and the offset are db.deidentify's, as the iCalendar export's.
+quotes changed values), so are the sessions' and assignments' global ids (the same in the
+home's and the clinic's record, they would link the export to both), a protocol keeps its name
+only if it is a built-in's and loses its description, and every date and time (an RRULE's
+UNTIL too) is moved back by the same whole number of weeks — so weekdays, times of day,
+intervals and ISO-week adherence are kept. The pseudonyms and the offset are
+db.deidentify's, as the iCalendar export's.
 """
 
 from __future__ import annotations
@@ -145,8 +147,8 @@ def collect(
     t = data.tables
     t["patient"] = [_patient_row(record.patient, data.patient_identifier, deidentify, s)]
     t["protocol_versions"] = [_protocol_row(p, record.pseudonyms.get(p.name), s) for p in record.protocols]
-    t["assignments"] = [_assignment_row(a, shift, s) for a in record.assignments]
-    t["sessions"] = [_session_row(row, by_id[row.id], s) for row in record.sessions]
+    t["assignments"] = [_assignment_row(a, deidentify, shift, s) for a in record.assignments]
+    t["sessions"] = [_session_row(row, by_id[row.id], deidentify, s) for row in record.sessions]
     t["step_results"] = [_step_row(r) for r in record.steps]
     t["safety_events"] = [_event_row(e) for e in record.events]
     t["comfort_reports"] = [_comfort_row(c, deidentify, s) for c in record.comfort]
@@ -224,9 +226,10 @@ def _patient_row(patient: Patient, shown_identifier: str, deidentify: bool, s: _
     }
 
 
-def _assignment_row(a: Assignment, shift: timedelta, s: _Shifter) -> dict[str, Any]:
+def _assignment_row(a: Assignment, deidentify: bool, shift: timedelta, s: _Shifter) -> dict[str, Any]:
     return {
         "id": a.id,
+        "global_id": None if deidentify else a.global_id,
         "protocol_version_id": a.protocol_version_id,
         "rrule": shifted_rule(a.rrule, shift),
         "timezone": a.timezone,
@@ -334,9 +337,12 @@ def _shifted_week(year: int, week: int, shift: timedelta) -> str:
     return f"{iso.year}-W{iso.week:02d}"
 
 
-def _session_row(row: TherapySession, progress: SessionProgress, s: _Shifter) -> dict[str, Any]:
+def _session_row(row: TherapySession, progress: SessionProgress, deidentify: bool, s: _Shifter) -> dict[str, Any]:
+    """A session with its progress figures; its `global_id` (the same in the home's and the clinic's
+    record: docs/record.md) is left out of a de-identified export, which it would link to both."""
     return {
         "id": row.id,
+        "global_id": None if deidentify else row.global_id,
         "assignment_id": row.assignment_id,
         "protocol_version_id": row.protocol_version_id,
         "scheduled_at": s.at(row.scheduled_at),
@@ -410,9 +416,19 @@ _JOINT_FIGURES = [f"{j}_flexion_max_deg" for j in JOINTS] + [f"{j}_extension_min
 TABLE_COLUMNS: dict[str, list[str]] = {
     "patient": ["identifier", "name", "birth_date", "affected_hand", "notes", "created_at"],
     "protocol_versions": ["id", "name", "version", "content_sha256", "content", "created_at"],
-    "assignments": ["id", "protocol_version_id", "rrule", "timezone", "starts_at", "ends_at", "created_at"],
+    "assignments": [
+        "id",
+        "global_id",
+        "protocol_version_id",
+        "rrule",
+        "timezone",
+        "starts_at",
+        "ends_at",
+        "created_at",
+    ],
     "sessions": [
         "id",
+        "global_id",
         "assignment_id",
         "protocol_version_id",
         "scheduled_at",

@@ -138,7 +138,9 @@ def test_deidentified_exports_drop_the_person_and_shift_dates_by_whole_weeks(dem
         demo, "demo-001", "json", tmp_path / "a.json", first=FIRST, last=LAST, now=NOW, deidentify=True
     )
     text = anon_path.read_text()
-    for secret in ("Alex Demo", "1968-04-17", "demo-001", "hemiparesis", "Stiff this morning"):
+    global_ids = [row["global_id"] for row in (*plain["sessions"], *plain["assignments"])]
+    assert len(global_ids) > 5 and None not in global_ids  # they would link the export to the home's record
+    for secret in ("Alex Demo", "1968-04-17", "demo-001", "hemiparesis", "Stiff this morning", *global_ids):
         assert secret not in text
     anon = json.loads(text)
     assert anon["deidentified"] is True and anon["audit_log"] == []
