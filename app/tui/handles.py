@@ -36,6 +36,16 @@ class PatientHandle:
 
 
 @dataclass(frozen=True)
+class EnrolHandle:
+    """The first start's handle (a record with no patient yet): the record to link, and `fetch`, the
+    app's sync, which brings the patient's profile and prescriptions once it is linked."""
+
+    engine: Engine
+    fetch: Callable[[Engine], object]
+    linked: bool  # linked already, the patient not fetched yet (that sync failed): only the fetch is left
+
+
+@dataclass(frozen=True)
 class ClinicHandle:
     """The therapist's panes' handle, made at the login: the logged-in clinician is every write's actor,
     and their opened key (`signer`, for this sitting only) signs every prescription they write."""
@@ -45,6 +55,7 @@ class ClinicHandle:
     now: Now
     timezone: str  # the clinic's: a patient's first schedule starts in it
     export_dir: Path
+    server_url: str | None = None  # the clinic server's address as homes reach it, for an enrolment code
 
     @property
     def clinician(self) -> str:

@@ -51,6 +51,14 @@ class SyncEnded(Message):
     """A sync with the clinic has ended (its outcome is on the record's clinic link)."""
 
 
+class LinkedToClinic(Message):
+    """The first start has linked the record to the clinic and fetched the patient: their home now."""
+
+    def __init__(self, patient_id: str) -> None:
+        super().__init__()
+        self.patient_id = patient_id
+
+
 # -- the therapist's app -------------------------------------------------------------------
 
 

@@ -5,6 +5,8 @@ the session screen at all times and stops the motors at the next control tick. N
 can change a protocol or a limit: the app reads prescriptions and writes only sessions and
 comfort reports (tests/app/test_patient_app.py checks that). A record linked to a clinic syncs
 in the background at the start and after each session, never during one (app/tui/clinic_sync.py).
+A fresh install (no patient, no clinic) first links this computer to the clinic with the code the
+therapist gave (components/enrol.py), then opens that patient's home.
 """
 
 from __future__ import annotations
@@ -20,8 +22,9 @@ from textual.app import App
 from app import exit_codes
 from app.loop_tuning import tune_for_the_control_loop
 from app.tui.clinic_sync import SyncRunner
+from app.tui.components.enrol import EnrolScreen
 from app.tui.components.home import HomeScreen
-from app.tui.handles import Now, PatientHandle
+from app.tui.handles import EnrolHandle, Now, PatientHandle
 from app.tui.live_session import (
     UNATTENDED_FINISH_S,
     ClockFactory,
@@ -30,7 +33,7 @@ from app.tui.live_session import (
     clock_factory_for,
     simulated_rig_factory,
 )
-from app.tui.messages import HomeShown, SessionFailed, SessionFinished, SyncEnded
+from app.tui.messages import HomeShown, LinkedToClinic, SessionFailed, SessionFinished, SyncEnded
 from app.tui.settings import AppSettings
 from app.tui.terminal_watch import TerminalWatch
 
@@ -44,18 +47,25 @@ class PatientApp(App):
         self,
         settings: AppSettings,
         engine,
-        patient_id: str,
+        patient_id: str | None,
         rig_factory: RigFactory,
         clock_factory: ClockFactory,
         now: Now,
         sync: SyncRunner | None = None,
+        first_start: str | None = None,
     ) -> None:
-        """`sync`: what syncs the record with its clinic (None: it has none, and nothing syncs)."""
+        """`sync`: what syncs the record with its clinic (None: it has none, and nothing syncs).
+        `patient_id` None: the record has no patient yet, and `first_start` (patient_data.ENROL or
+        FETCH) links it to the clinic first, with `sync` fetching the patient."""
         super().__init__()
         self.settings = settings
-        self.handle = PatientHandle(
-            engine, patient_id, now, rig_factory, clock_factory, settings.rig, self._keep_session
-        )
+        self.engine, self.now = engine, now
+        self.rig_factory, self.clock_factory = rig_factory, clock_factory
+        self.first_start = first_start
+        #: The patient's screens' handle; None until the first start has brought the patient.
+        self.handle: PatientHandle | None = None
+        if patient_id is not None:
+            self.handle = self._handle_for(patient_id)
         self.animation_level = "none"
         self.ready_at: float | None = None
         self.live_session: LiveSession | None = None  # the session screen's, once one starts
@@ -66,10 +76,37 @@ class PatientApp(App):
         self._sync_again = False  # asked for while one ran or a session did: run once that ends
         self._session_since_home = False
 
+    def _handle_for(self, patient_id: str) -> PatientHandle:
+        return PatientHandle(
+            self.engine,
+            patient_id,
+            self.now,
+            self.rig_factory,
+            self.clock_factory,
+            self.settings.rig,
+            self._keep_session,
+        )
+
     def on_mount(self) -> None:
         if not self.is_headless:  # a test's app has no terminal to lose
             TerminalWatch(self._terminal_lost).start()
-        self.push_screen(HomeScreen(self.handle))
+        if self.handle is not None:
+            self.push_screen(HomeScreen(self.handle))
+            return
+        from app.tui.patient_data import FETCH
+
+        self.push_screen(EnrolScreen(EnrolHandle(self.engine, self._fetch, self.first_start == FETCH)))
+
+    def _fetch(self, engine) -> None:
+        """The first start's sync, on the enrolment screen's worker: the patient and their prescriptions."""
+        assert self.sync_runner is not None
+        self.sync_runner(engine, self.in_session)
+
+    def on_linked_to_clinic(self, message: LinkedToClinic) -> None:
+        """Linked and fetched: the patient's home, with the prescription the sync brought."""
+        self.handle = self._handle_for(message.patient_id)
+        self.first_start = None
+        self.switch_screen(HomeScreen(self.handle))
 
     def _keep_session(self, live: LiveSession) -> None:
         """The session screen's session, before it moves: stopped here if the terminal goes away."""
@@ -99,7 +136,7 @@ class PatientApp(App):
 
     def request_sync(self) -> None:
         """Sync now on a thread worker; while a session or another sync runs, once that has ended."""
-        if self.sync_runner is None:
+        if self.sync_runner is None or self.handle is None:  # no clinic, or the first start is linking
             return
         if self.syncing or self.in_session.is_set():
             self._sync_again = True
@@ -110,9 +147,9 @@ class PatientApp(App):
     def _sync(self) -> None:
         assert self.sync_runner is not None
         try:
-            self.sync_runner(self.handle.engine, self.in_session)
+            self.sync_runner(self.engine, self.in_session)
         except Exception as error:  # the network's failures are the link's; this is the home record's own
-            _note_failed_sync(self.handle.engine, self.handle.now(), error)
+            _note_failed_sync(self.engine, self.now(), error)
         finally:
             self.post_message(SyncEnded())
 
@@ -173,25 +210,25 @@ def make_patient_app(
     the sync with the clinic (default: `clinic_sync`), which runs only on a record linked to one.
 
     Opens (and migrates) the record, seeds demo data with `settings.demo` (making the record's
-    folder if it is not there: a demo starts anywhere), and resolves the
-    patient; an unknown patient or an unusable database raises db.errors.RecordError (one line).
+    folder if it is not there: a demo starts anywhere), and resolves the patient; an unknown
+    patient or an unusable database raises db.errors.RecordError (one line). A fresh install (no
+    patient, no clinic link, no --patient, no --demo) opens on the enrolment screen instead.
     """
     from app.tui.clinic_sync import clinic_sync, linked
-    from app.tui.patient_data import resolve_patient, seed_demo
+    from app.tui.patient_data import first_start, resolve_patient, seed_demo
     from db import get_patient, open_database
 
     now = now or (lambda: datetime.now(UTC))
     engine = engine if engine is not None else open_database(settings.db, make_folder=settings.demo)
+    rigs = rig_factory or simulated_rig_factory(settings.finger, settings.seed, settings.faults)
+    clocks = clock_factory or clock_factory_for(settings.speed)
+    start = first_start(engine, settings.patient, settings.demo)
+    if start is not None:  # linked (or to be) before there is a patient: the sync fetches them
+        return PatientApp(settings, engine, None, rigs, clocks, now, sync or clinic_sync, first_start=start)
     patient_id = resolve_patient(engine, settings.patient, settings.demo)
     if settings.demo:
         seed_demo(engine, patient_id, now())
     get_patient(engine, patient_id)
     return PatientApp(
-        settings,
-        engine,
-        patient_id,
-        rig_factory or simulated_rig_factory(settings.finger, settings.seed, settings.faults),
-        clock_factory or clock_factory_for(settings.speed),
-        now,
-        (sync or clinic_sync) if linked(engine) else None,
+        settings, engine, patient_id, rigs, clocks, now, (sync or clinic_sync) if linked(engine) else None
     )

@@ -16,6 +16,8 @@ from protocols import Protocol, ProtocolError, validate_protocol
 
 DEMO_PATIENT = "demo-001"
 DEMO_SESSIONS = 12
+#: What the app does first on a record with no patient to open (first_start).
+ENROL, FETCH = "enrol", "fetch"
 
 
 @dataclass(frozen=True)
@@ -206,8 +208,45 @@ def history_rows(engine, patient_id: str, now: datetime) -> tuple[list[HistoryRo
     return rows, progress.sessions
 
 
+def _linked_patient(engine) -> str | None:
+    """The patient of the record's clinic link (read from the model, loaded already), None without one."""
+    from sqlalchemy import select
+
+    from db.models import ClinicLink
+
+    with engine.connect() as connection:
+        return connection.scalar(select(ClinicLink.patient_identifier))
+
+
+def first_start(engine, wanted: str | None, demo: bool) -> str | None:
+    """What a record with no patient to open needs first: ENROL (a fresh install: no patient, no
+    clinician, no clinic link, none asked for, no --demo), FETCH (linked, but its patient's first
+    sync failed: only the fetch is left), or None (open a patient as resolve_patient says: a
+    clinic's new record, with clinicians and no patient yet, is told to add one)."""
+    from sqlalchemy import exists, select
+
+    from db.models import ClinicianKey, Patient
+
+    if demo:
+        return None
+    linked = _linked_patient(engine)
+    with engine.connect() as connection:
+        if linked is not None:
+            if wanted and wanted != linked:
+                return None  # as asked: the record says whether it has them
+            present = connection.scalar(select(exists().where(Patient.identifier == linked)))
+            return None if present else FETCH
+        if wanted:
+            return None
+        someone = select(exists().where(Patient.id.is_not(None))).union_all(
+            select(exists().where(ClinicianKey.id.is_not(None)))
+        )
+        return None if any(connection.scalars(someone)) else ENROL
+
+
 def resolve_patient(engine, wanted: str | None, demo: bool) -> str:
-    """The patient to open: the one asked for, else the only one, else (with --demo) the demo patient."""
+    """The patient to open: the one asked for, else (with --demo) the demo patient, else the clinic
+    link's, else the only one."""
     from db import list_patients
     from db.errors import InvalidRecordError
 
@@ -216,6 +255,9 @@ def resolve_patient(engine, wanted: str | None, demo: bool) -> str:
     patients = list_patients(engine)
     if demo:
         return DEMO_PATIENT
+    linked = _linked_patient(engine)
+    if linked is not None:
+        return linked
     if len(patients) == 1:
         return patients[0].identifier
     if not patients:

@@ -31,6 +31,21 @@ class AppSettings(BaseSettings):
     idle_lock_min: float = Field(
         10.0, gt=0, le=24 * 60, description="therapist app: minutes without a key or mouse event before it logs out"
     )
+    server_url: str | None = Field(
+        None, description="therapist app: the clinic server's address as home devices reach it (shown with a code)"
+    )
+
+    @field_validator("server_url")
+    @classmethod
+    def _server_url_is_one(cls, url: str | None) -> str | None:
+        from app.server.addresses import server_url_problem  # no HTTP library: cheap to import
+
+        if url is None:
+            return None
+        problem = server_url_problem(url)
+        if problem:
+            raise ValueError(problem)
+        return url.rstrip("/")
 
     @field_validator("faults")
     @classmethod

@@ -82,7 +82,14 @@ class TherapistApp(App):
     def on_logged_in(self, message: LoggedIn) -> None:
         self.signer = message.signer
         self.sub_title = f"clinician {message.signer.clinician}"
-        handle = ClinicHandle(self.engine, message.signer, self.now, self.settings.timezone, self.export_dir)
+        handle = ClinicHandle(
+            self.engine,
+            message.signer,
+            self.now,
+            self.settings.timezone,
+            self.export_dir,
+            self.settings.server_url,
+        )
         self.install_screen(ClinicScreen(handle), WORKSPACE)
         self.switch_screen(CaseloadScreen(handle))
 

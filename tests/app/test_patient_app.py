@@ -20,6 +20,7 @@ from app.tui.components.summary import SummaryScreen
 from app.tui.patient_app import make_patient_app
 from app.tui.settings import AppSettings
 from db.audit import record_session
+from db.database import open_database
 from db.models import (
     Assignment,
     AuditEntry,
@@ -437,7 +438,10 @@ PATIENT_MODULES = [
     "app/tui/handles.py",
     "app/tui/messages.py",
     "app/tui/clinic_sync.py",
-    *[f"app/tui/components/{name}.py" for name in ("home", "session_screen", "comfort", "summary", "history", "keys")],
+    *[
+        f"app/tui/components/{name}.py"
+        for name in ("home", "session_screen", "comfort", "summary", "history", "keys", "enrol")
+    ],
 ]
 WRITES = {
     "store_protocol_version",
@@ -679,3 +683,155 @@ def test_a_sync_stopped_for_a_session_sends_nothing_and_the_next_sends_it_all(wo
     in_session.clear()
     clinic_sync(world.home_a, in_session)
     assert clinic_sessions(world.clinic, PATIENT_A) == 1 and clinic_link(world.home_a).last_error is None
+
+
+# -- the first start: link this computer to the clinic ------------------------------------------------
+
+
+def fresh_install_app(url: str):
+    """The patient app as a fresh install starts it: an empty record, no --patient, no --demo."""
+    clock = PacedClock()
+    engine = open_database(url)
+    app = make_patient_app(AppSettings(), engine=engine, rig_factory=Rigs(), clock_factory=lambda: clock)
+    return app, clock, engine
+
+
+async def type_in(pilot, server: str = "", code: str = "", ca_file: str = "") -> None:
+    """Fill the enrolment form as typed and press Enter in its last field."""
+    screen = pilot.app.screen
+    for field, value in (("#enrol-server", server), ("#enrol-code", code), ("#enrol-ca", ca_file)):
+        screen.query_one(field).value = value
+    screen.query_one("#enrol-ca").focus()
+    await pilot.press("enter")
+    await settled(pilot)
+
+
+def the_problem(app) -> str:
+    return " ".join(text_of(app, "#enrol-problem").split())
+
+
+async def test_a_fresh_install_opens_on_the_enrolment_form_which_checks_what_is_typed(empty_record, tmp_path):
+    from app.tui.components import enrol
+    from app.tui.components.keys import KeyBar
+
+    app, clock, engine = fresh_install_app(empty_record)
+    async with running(app, clock) as pilot:
+        screen = app.screen
+        assert isinstance(screen, enrol.EnrolScreen) and app.handle is None
+        assert "Link this computer to your clinic" in screen_text(app)
+        for key, label in screen.query_one(KeyBar).keys:
+            actions = bound_actions(screen, key)
+            assert actions and all(actions), f"{key} {label!r} does nothing"
+        assert {w.id for w in screen.query("Input")} == {"enrol-server", "enrol-code", "enrol-ca"}
+        for typed, problem in (
+            ({}, enrol.NO_ADDRESS),
+            ({"server": "http://clinic.example"}, enrol.BAD_ADDRESS),
+            ({"server": "clinic.example:8443"}, enrol.NO_CODE),
+            ({"server": "clinic.example:8443", "code": "K7QM-2XDA-9TRH"}, enrol.BAD_CODE),
+            ({"server": "clinic.example:8443", "code": "K7QM-2XDA-9TRH-CP4U"}, enrol.BAD_CODE),  # no U in a code
+            (
+                {"server": "clinic.example:8443", "code": "k7qm 2xda 9trh cp4w", "ca_file": str(tmp_path)},
+                f"The certificate file {tmp_path}: not a regular file (a folder, device, FIFO or socket).",
+            ),
+        ):
+            await type_in(pilot, **typed)
+            assert isinstance(app.screen, enrol.EnrolScreen) and the_problem(app) == " ".join(problem.split())
+        assert screen.query_one("#enrol-code").value == "k7qm 2xda 9trh cp4w"  # as typed: nothing is cleared
+    from db.sync import clinic_link
+
+    assert clinic_link(engine) is None
+    engine.dispose()
+
+
+async def test_a_refused_code_an_untrusted_certificate_and_no_answer_each_say_so_and_the_form_stays(
+    world, empty_record
+):
+    from app.tui.components import enrol
+    from db.devices import list_devices
+    from db.sync import clinic_link
+    from tests.app.clinic_world import free_port
+
+    ca_file, devices_before = str(world.tls.ca_file), len(list_devices(world.clinic))
+    good = clinic_world.code_for(world.clinic, PATIENT_A)
+    app, clock, engine = fresh_install_app(empty_record)
+    async with running(app, clock) as pilot:
+        await type_in(pilot, world.server.url, "AAAA-BBBB-CCCC-DDDD", ca_file)
+        assert isinstance(app.screen, enrol.EnrolScreen) and the_problem(app) == " ".join(enrol.CODE_REFUSED.split())
+        assert app.focused is app.screen.query_one("#enrol-code")
+        await type_in(pilot, world.server.url, good)  # no certificate file: the system's CAs do not know this one
+        assert the_problem(app) == " ".join(enrol.UNTRUSTED.split())
+        nobody = f"https://127.0.0.1:{free_port()}"
+        await type_in(pilot, nobody, good, ca_file)
+        assert the_problem(app) == " ".join(enrol.UNREACHABLE.format(url=nobody).split())
+        assert isinstance(app.screen, enrol.EnrolScreen) and app.handle is None
+        assert app.screen.query_one("#enrol-server").value == nobody
+        assert "Traceback" not in screen_text(app)
+    assert clinic_link(engine) is None and len(list_devices(world.clinic)) == devices_before
+    engine.dispose()
+
+
+async def test_a_good_code_links_the_record_and_home_shows_todays_prescription(world, empty_record):
+    from app.tui.components.enrol import EnrolScreen
+    from db.devices import list_devices
+    from db.sync import clinic_link
+
+    code = clinic_world.code_for(world.clinic, PATIENT_A)
+    app, clock, engine = fresh_install_app(empty_record)
+    async with running(app, clock) as pilot:
+        assert isinstance(app.screen, EnrolScreen)
+        # As read out over the phone and typed: small letters, spaces for the dashes, an O for the zero.
+        typed = code.lower().replace("-", " ").replace("0", "o")
+        await type_in(pilot, world.server.url.removeprefix("https://"), typed, str(world.tls.ca_file))
+        await settled(pilot)
+        assert isinstance(app.screen, HomeScreen), screen_text(app)
+        assert app.handle.patient_id == PATIENT_A
+        assert "Good" in text_of(app, "#greeting") and "Ann" in text_of(app, "#greeting")
+        assert "tendon-glide-short v1" in text_of(app, "#today")
+        assert text_of(app, "#sync").startswith("Last synced with your clinic today at ")
+        assert "Start the next session" in screen_text(app)
+    link = clinic_link(engine)
+    assert (link.patient_identifier, link.server_url, link.ca_pem) == (PATIENT_A, world.server.url, world.tls.ca_pem)
+    assert [d.patient_identifier for d in list_devices(world.clinic)].count(PATIENT_A) == 2  # the laptop's and this
+    engine.dispose()
+    # The next start opens the patient's home at once: the record has its patient now.
+    again, clock, engine = fresh_install_app(empty_record)
+    async with running(again, clock) as pilot:
+        await settled(pilot)
+        assert isinstance(again.screen, HomeScreen) and again.handle.patient_id == PATIENT_A
+    engine.dispose()
+
+
+async def test_a_linked_record_whose_first_fetch_failed_fetches_on_enter_then_opens_home(world, empty_record):
+    from app.sync_client import enrol
+    from app.tui.components import enrol as enrol_screen
+    from tests.app.clinic_world import free_port, point_home_at
+
+    engine = open_database(empty_record)
+    enrol(engine, world.server.url, clinic_world.code_for(world.clinic, PATIENT_A), world.tls.ca_file)
+    point_home_at(engine, f"https://127.0.0.1:{free_port()}")  # the clinic out of reach for the first fetch
+    engine.dispose()
+    app, clock, engine = fresh_install_app(empty_record)
+    async with running(app, clock) as pilot:
+        await settled(pilot)
+        screen = app.screen
+        assert isinstance(screen, enrol_screen.EnrolScreen) and not screen.query_one("#enrol-form").display
+        assert the_problem(app) == " ".join(enrol_screen.NOT_FETCHED.split())
+        assert "Try again" in screen_text(app)
+        point_home_at(engine, world.server.url)
+        await pilot.press("enter")
+        await settled(pilot)
+        assert isinstance(app.screen, HomeScreen) and "tendon-glide-short v1" in text_of(app, "#today")
+    engine.dispose()
+
+
+def test_a_clinics_new_record_with_a_clinician_but_no_patient_is_no_fresh_install(jane_template, tmp_path):
+    """The first start is for a home computer: a clinic's record is told to add a patient, as before."""
+    from app.tui.patient_data import first_start
+    from db.errors import InvalidRecordError
+    from tests.app.apps_support import copy_database
+
+    engine = open_database(copy_database(jane_template, tmp_path))
+    assert first_start(engine, None, demo=False) is None
+    with pytest.raises(InvalidRecordError, match="no patient in the record"):
+        make_patient_app(AppSettings(), engine=engine)
+    engine.dispose()

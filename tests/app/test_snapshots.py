@@ -114,6 +114,27 @@ def test_prescription_refused(snap_compare, demo_engine, clock):
     assert snap_compare(patient(demo_engine, clock), press=["s"], terminal_size=SIZE)
 
 
+def test_enrol(snap_compare, empty_record, clock):
+    """A fresh install's first screen: link this computer to the clinic (a code typed, not sent)."""
+    from db.database import open_database
+
+    app = make_patient_app(
+        AppSettings(),
+        engine=open_database(empty_record),
+        rig_factory=Rigs(),
+        clock_factory=lambda: clock,
+        now=lambda: NOW,
+    )
+
+    async def typed(pilot):
+        pilot.app.screen.query_one("#enrol-server").value = "https://clinic.example:8443"
+        pilot.app.screen.query_one("#enrol-code").value = "K7QM-2XDA-9TRH-CP4W"
+        pilot.app.screen.query_one("#enrol-ca").focus()
+        await still(pilot)
+
+    assert snap_compare(app, run_before=typed, terminal_size=SIZE)
+
+
 def test_therapist_login_refused(snap_compare, clinic_engine):
     async def wrong(pilot):
         await log_in(pilot, "ot-jane", "not the passphrase")

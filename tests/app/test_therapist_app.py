@@ -1175,3 +1175,83 @@ async def test_m_marks_the_patient_reviewed_under_the_clinician_and_r_reads_agai
         (review,) = orm.scalars(select(PatientReview)).all()
     assert review.clinician_id == get_clinician(clinic_engine, CLINICIAN).id and review.reviewed_at == now.at
     assert (CLINICIAN, "reviewed") in [(actor, action) for actor, action, _ in audited(clinic_engine, "patients")]
+
+
+# -- a patient's home devices ------------------------------------------------------------------------
+
+
+def devices_rows(app) -> list[list[str]]:
+    table = app.screen.query_one("#devices-table")
+    return [[str(cell) for cell in table.get_row_at(i)] for i in range(table.row_count)]
+
+
+async def test_enrol_a_device_shows_a_one_time_code_once_and_it_redeems_for_the_patient(clinic_engine, tmp_path):
+    from app.tui.components.devices import EnrolmentCodeScreen
+    from db.devices import EnrolmentRefused, redeem_code
+
+    app = therapist_app(clinic_engine, tmp_path, server_url="https://clinic.example:8443/")
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await open_workspace(pilot)  # the demo patient, highlighted first on the caseload
+        assert "No home device yet" in text_of(app, "#d-none") and not app.screen.query_one("#devices-table").display
+        await click(pilot, "#d-enrol")
+        assert isinstance(app.screen, EnrolmentCodeScreen)
+        code = "-".join(text_of(app, "#ec-code").split("   ")).replace(" ", "")  # as read out: K 7 Q M   2 X …
+        assert len(code) == 19 and code.count("-") == 3
+        assert text_of(app, "#ec-title") == "Enrolment code for Alex Demo (demo-001)"
+        # Made at 07:30 UTC on Thursday, for 24 hours, said in the patient's zone.
+        assert "valid until Fri 9 Jan 2026 at 08:30 (Europe/Berlin)" in text_of(app, "#ec-expiry")
+        assert f"exo-session enrol --server https://clinic.example:8443 --code {code}" in text_of(app, "#ec-home")
+        await click(pilot, "#ec-copy")
+        assert app.clipboard == code
+        await click(pilot, "#ec-done")
+        assert isinstance(app.screen, ClinicScreen) and code not in " ".join(
+            str(w.content) for w in app.screen.query("Static")
+        )  # shown once: gone with its window
+        assert text_of(app, "#d-status").startswith("Made a code for demo-001.")
+        enrolled = redeem_code(clinic_engine, code, "kitchen laptop", now=NOW + timedelta(hours=1))
+        assert enrolled.patient_identifier == "demo-001"
+        with pytest.raises(EnrolmentRefused):  # single use
+            redeem_code(clinic_engine, code, "another laptop", now=NOW + timedelta(hours=1))
+        await pilot.press("escape")  # the caseload, and the patient again: the device enrolled meanwhile is listed
+        await open_workspace(pilot)
+        assert devices_rows(app) == [[str(enrolled.device_id), "kitchen laptop", "active", "today 09:30", "—", "—"]]
+    made, reused = audited(clinic_engine, "enrolment_codes")  # made under the clinician; the second try refused
+    assert made[:2] == (CLINICIAN, "insert")
+    assert reused[1] == "refused" and reused[2]["why"].startswith("used already")
+
+
+async def test_revoke_asks_first_then_the_devices_token_is_refused(clinic_engine, tmp_path):
+    from db.accounts import authenticate
+    from db.devices import device_scope, new_enrolment_code, redeem_code
+
+    code = new_enrolment_code(clinic_engine, authenticate(clinic_engine, CLINICIAN, PASSPHRASE), "demo-001", now=NOW)
+    enrolled = redeem_code(clinic_engine, code.code, "kitchen laptop", now=NOW)
+    app = therapist_app(clinic_engine, tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await open_workspace(pilot)
+        assert devices_rows(app)[0][1:3] == ["kitchen laptop", "active"]
+        await click(pilot, "#d-revoke")
+        assert "Revoke kitchen laptop" in text_of(app, "#confirm-question")
+        await pilot.press("escape")
+        await pilot.pause()
+        assert text_of(app, "#d-status") == f"kitchen laptop (device {enrolled.device_id}) stays enrolled."
+        assert device_scope(clinic_engine, enrolled.token, now=NOW) is not None
+        await click(pilot, "#d-revoke")
+        await click(pilot, "#confirm-yes")
+        assert device_scope(clinic_engine, enrolled.token, now=NOW) is None
+        assert devices_rows(app)[0][1:3] == ["kitchen laptop", "revoked"]
+        assert text_of(app, "#d-status") == (
+            f"Revoked kitchen laptop (device {enrolled.device_id}): its token is refused from now on."
+        )
+        assert app.screen.query_one("#d-revoke").disabled  # nothing left to revoke
+    assert (CLINICIAN, "revoke") in [(actor, action) for actor, action, _ in audited(clinic_engine, "devices")]
+
+
+def test_a_server_address_that_homes_could_not_use_is_one_line_before_the_app_opens(clinic_engine, monkeypatch, capsys):
+    monkeypatch.setenv("EXO_SESSION_SERVER_URL", "http://clinic.example:8443")
+    assert main(["therapist", "--db", str(clinic_engine.url)]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "exo-session: EXO_SESSION_SERVER_URL: plain http only to this machine (loopback); a clinic's server is https"
+    )

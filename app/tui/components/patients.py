@@ -1,6 +1,6 @@
-"""Patients: the list, the selected one's prescriptions in words, and a form that edits the
-selected patient (its ID fixed: sessions and exports refer to it) or, after "New patient",
-starts empty to add one."""
+"""Patients: the list, the selected one's prescriptions in words and home devices (enrol one with a
+one-time code, revoke one: components/devices.py), and a form that edits the selected patient (its
+ID fixed: sessions and exports refer to it) or, after "New patient", starts empty to add one."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from textual.app import ComposeResult
 from textual.containers import Horizontal, Vertical
 from textual.widgets import Button, DataTable, Input, Label, Select, Static
 
+from app.tui.components.devices import DevicesPanel
 from app.tui.handles import ClinicHandle
 from app.tui.messages import PatientChosen
 
@@ -28,6 +29,7 @@ class PatientsPane(Horizontal):
         with Vertical(id="patient-list"):
             yield DataTable(id="patients-table", cursor_type="row", zebra_stripes=True)
             yield Static(id="patient-detail", classes="help")
+            yield DevicesPanel(self.handle)
         with Vertical(id="patient-form", classes="form"):
             yield Static("New patient", id="p-title", classes="title")
             yield Label("Patient ID (fixed once added)")
@@ -80,6 +82,8 @@ class PatientsPane(Horizontal):
         table.move_cursor(row=table.get_row_index(identifier))
         if identifier != self.editing:
             self._fill(identifier)
+        else:  # opened again from the caseload: a device may have enrolled since
+            self.query_one(DevicesPanel).reload()
 
     def on_data_table_row_highlighted(self, event: DataTable.RowHighlighted) -> None:
         if event.row_key.value is not None and event.row_key.value != self.editing:
@@ -117,6 +121,7 @@ class PatientsPane(Horizontal):
         self.query_one("#p-add").display, self.query_one("#p-save").display = False, True
         self.query_one("#p-status", Static).update("")
         self.show_prescriptions()
+        self.query_one(DevicesPanel).show_patient(identifier)
         self.post_message(PatientChosen(identifier))
 
     def show_prescriptions(self) -> None:
