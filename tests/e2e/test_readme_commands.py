@@ -28,6 +28,19 @@ TOO_LONG = {
     "exo-session safety campaign --sessions 216 --seed 1 --markdown campaign.md": "216 sessions, minutes; tests/exo_driver/sim/test_campaign.py runs the campaign with fewer",
     "exo-session run --rig /dev/pts/N --protocol tendon-glide-standard": "11 minutes in real time; tests/e2e/test_newcomer_rig.py runs the same over a new emulator, shorter",
 }
+#: Commands that need another machine (the clinic's server and PostgreSQL, a code it printed), each
+#: with the test that runs the same commands against a real server process on this one.
+ANOTHER_MACHINE = dict.fromkeys(
+    (
+        "exo-session server --db postgresql+psycopg://exo@db.clinic/exo --listen 0.0.0.0:8443 --tls-cert server.pem --tls-key server.key",
+        "exo-session device enrol-code --patient P-0001 --clinician ot-jane",
+        "exo-session device list",
+        "exo-session device revoke 1 --clinician ot-jane",
+        "exo-session enrol --server https://clinic.example:8443 --code 78K7-CZ7E-36KJ-BPH4 --ca-file clinic-ca.pem",
+        "exo-session sync",
+    ),
+    "the clinic's server; tests/app/test_sync_cli.py runs server, device, enrol and sync against a real one",
+)
 #: The passphrases the reader types for the README's clinicians.
 PASSPHRASES = {"ot-jane": "jane's long passphrase", "ot-sam": "sam's own passphrase"}
 PROMPT = re.compile(rb"(?:Passphrase of|New passphrase for) ([\w.-]+)(?:, again)?: ")
@@ -70,6 +83,8 @@ def readme_commands() -> list[tuple[str, str]]:
 
 
 def kind_of(command: str) -> str:
+    if command in ANOTHER_MACHINE:  # its files (certificates) are the clinic's: not parsed here
+        return "another machine"
     args = build_parser().parse_args(shlex.split(command)[1:])
     if command in TOO_LONG:
         return "too long"
@@ -191,6 +206,9 @@ def cases():
 def test_the_readme_command(command, comment, kind, folder, env, request):
     for prepared, stdin in PREPARED.get(command, []):
         subprocess.run([EXO, *prepared], cwd=folder, env=env, input=stdin, text=True, check=True, capture_output=True)
+    if kind == "another machine":  # run by the test ANOTHER_MACHINE names, against a real server
+        assert shlex.split(command)[1] in ("server", "device", "enrol", "sync"), command
+        return
     if kind == "too long":  # parsed as the reader types it; run shorter by the test TOO_LONG names
         args = build_parser().parse_args(shlex.split(command)[1:])
         assert args.handler and args.command, command
@@ -229,4 +247,5 @@ def test_the_readme_command(command, comment, kind, folder, env, request):
 
 def test_every_long_command_excused_is_in_the_readme():
     assert set(TOO_LONG) <= {command for command, _ in COMMANDS}
+    assert set(ANOTHER_MACHINE) <= {command for command, _ in COMMANDS}
     assert set(PREPARED) <= {command for command, _ in COMMANDS}
