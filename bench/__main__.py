@@ -14,6 +14,7 @@ from bench import (
     session_ui_deadlines,
     sim_batch,
     sim_vs_python_control,
+    sync_load,
     trajectory_vs_scipy,
 )
 
@@ -30,6 +31,7 @@ BENCHMARKS = {
     "app-start": patient_app_start.main,
     "ui-deadlines": session_ui_deadlines.main,
     "cross-cpu-wake": lambda: cross_cpu_wake.main([]),  # is a late tick the machine's? three minutes
+    "sync": lambda: sync_load.main([]),  # 200 devices push 600 sessions to two servers on PostgreSQL: about 4 minutes
 }
 
 if __name__ == "__main__":

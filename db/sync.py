@@ -194,58 +194,93 @@ def _row_json(table: Table, row: Mapping[str, Any], leave_out: Iterable[str]) ->
     return {c.name: _json_value(row[c.name]) for c in table.columns if c.name not in skip}
 
 
-def _column_value(column, value: Any, what: str) -> Any:
-    name = f"{what} {column.name}"
+#: A column's kind for `_column_value`, in the order its checks go (UTCDateTime before anything else).
+_KINDS = (
+    (UTCDateTime, "time"),
+    (Date, "date"),
+    (Boolean, "bool"),
+    (Integer, "int"),
+    (Float, "float"),
+    (String, "text"),  # Text too
+    (JSONType, "json"),
+    (LargeBinary, "bytes"),
+)
+#: (table, columns left out) -> the columns a row as JSON carries, each with its kind, and their names:
+#: found once, not for each of a pushed session's hundreds of chunks.
+_SENT_COLUMNS: dict[tuple[str, frozenset[str]], tuple[list[tuple[Any, str]], frozenset[str]]] = {}
+
+
+def _kind(column) -> str:
+    return next((name for kind, name in _KINDS if isinstance(column.type, kind)), "unsendable")
+
+
+def _column_value(column, value: Any, what: str, kind: str | None = None) -> Any:
+    """`value` checked against the column (of `kind`, `_kind(column)` if not given); BundleRefused naming it."""
     if value is None:
         if not column.nullable:
-            raise BundleRefused(f"{name}: required, and missing")
+            raise BundleRefused(f"{what} {column.name}: required, and missing")
         return None
-    kind = column.type
-    if isinstance(kind, UTCDateTime):
+    kind = kind or _kind(column)
+    if kind == "float":
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+            return float(value)
+        return _bad(f"{what} {column.name}", "a finite number")
+    if kind == "int":
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        return _bad(f"{what} {column.name}", "a whole number")
+    if kind == "text":
+        length = column.type.length
+        if not isinstance(value, str) or (length is not None and len(value) > length):
+            return _bad(f"{what} {column.name}", f"text of at most {length} characters" if length else "text")
+        return value
+    if kind == "time":
         try:
             parsed = datetime.fromisoformat(value) if isinstance(value, str) else None
         except ValueError:
             parsed = None
         if parsed is None or parsed.tzinfo is None:
-            raise BundleRefused(f"{name}: give an ISO 8601 time with its UTC offset")
+            raise BundleRefused(f"{what} {column.name}: give an ISO 8601 time with its UTC offset")
         return parsed.astimezone(UTC)
-    if isinstance(kind, Date):
+    if kind == "date":
         try:
-            return date.fromisoformat(value) if isinstance(value, str) else _bad(name, "an ISO 8601 date")
+            return (
+                date.fromisoformat(value)
+                if isinstance(value, str)
+                else _bad(f"{what} {column.name}", "an ISO 8601 date")
+            )
         except ValueError:
-            return _bad(name, "an ISO 8601 date")
-    if isinstance(kind, Boolean):
-        return value if isinstance(value, bool) else _bad(name, "true or false")
-    if isinstance(kind, Integer):
-        return value if isinstance(value, int) and not isinstance(value, bool) else _bad(name, "a whole number")
-    if isinstance(kind, Float):
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-        return float(value) if ok else _bad(name, "a finite number")
-    if isinstance(kind, String):  # Text too
-        if not isinstance(value, str) or (kind.length is not None and len(value) > kind.length):
-            return _bad(name, f"text of at most {kind.length} characters" if kind.length else "text")
+            return _bad(f"{what} {column.name}", "an ISO 8601 date")
+    if kind == "bool":
+        return value if isinstance(value, bool) else _bad(f"{what} {column.name}", "true or false")
+    if kind == "json":
         return value
-    if isinstance(kind, JSONType):
-        return value
-    if isinstance(kind, LargeBinary):
-        return value if isinstance(value, bytes) else _bad(name, "bytes")
-    raise BundleRefused(f"{name}: cannot be sent")  # pragma: no cover - every column type is named above
+    if kind == "bytes":
+        return value if isinstance(value, bytes) else _bad(f"{what} {column.name}", "bytes")
+    raise BundleRefused(f"{what} {column.name}: cannot be sent")  # pragma: no cover - every column's kind is above
 
 
 def _bad(name: str, allowed: str):
     raise BundleRefused(f"{name}: give {allowed}")
 
 
+def _sent_columns(table: Table, leave_out: Iterable[str]) -> tuple[list[tuple[Any, str]], frozenset[str]]:
+    key = (table.name, frozenset(leave_out))
+    found = _SENT_COLUMNS.get(key)
+    if found is None:
+        columns = [(c, _kind(c)) for c in table.columns if c.name not in key[1]]
+        found = _SENT_COLUMNS[key] = (columns, frozenset(c.name for c, _ in columns))
+    return found
+
+
 def _row_from_json(table: Table, data: Any, leave_out: Iterable[str], what: str) -> dict[str, Any]:
     """Column values from a row as `_row_json` wrote it, each checked against its column."""
     if not isinstance(data, dict):
         raise BundleRefused(f"{what}: give an object")
-    skip = set(leave_out)
-    columns = [c for c in table.columns if c.name not in skip]
-    unknown = sorted(set(data) - {c.name for c in columns})
-    if unknown:
-        raise BundleRefused(f"{what}: unknown field {unknown[0]!r}")
-    return {c.name: _column_value(c, data.get(c.name), what) for c in columns}
+    columns, names = _sent_columns(table, leave_out)
+    if not names.issuperset(data):
+        raise BundleRefused(f"{what}: unknown field {sorted(set(data) - names)[0]!r}")
+    return {c.name: _column_value(c, data.get(c.name), what, kind) for c, kind in columns}
 
 
 def _checked_global_id(value: Any, what: str = "session global_id") -> str:
@@ -472,29 +507,35 @@ def session_chunks(engine: Engine, global_id: str, after_seqs: set[int], max_byt
     """The session's chunks the clinic lacks (not in `after_seqs`), in seq order, at most `max_bytes`
     of data (but always one, if any is left, so a push never stalls)."""
     meta_columns = [c for c in SampleChunk.__table__.columns if c.name not in _CHUNK_KEY]
+    names = [c.name for c in meta_columns]
     with Session(engine) as orm:
         session_id = _session(orm, global_id).id
         seqs = orm.scalars(
             select(SampleChunk.seq).where(SampleChunk.session_id == session_id).order_by(SampleChunk.seq)
-        )
-        wanted = [seq for seq in seqs if seq not in after_seqs]
+        ).all()
+        first = next((seq for seq in seqs if seq not in after_seqs), None)
         chunks: list[ChunkRecord] = []
-        size = 0
-        for start in range(0, len(wanted), 100):
-            rows = orm.execute(
-                select(SampleChunk.seq, SampleChunk.data, *meta_columns)
-                .where(SampleChunk.session_id == session_id, SampleChunk.seq.in_(wanted[start : start + 100]))
-                .order_by(SampleChunk.seq)
-            ).mappings()
-            for row in rows:
-                if chunks and size + len(row["data"]) > max_bytes:
-                    return chunks
+        if first is None:
+            return chunks
+        # One read from the first chunk wanted on (not a query per hundred), stopped once the batch is full.
+        result = orm.execute(
+            select(SampleChunk.seq, SampleChunk.data, *meta_columns)
+            .where(SampleChunk.session_id == session_id, SampleChunk.seq >= first)
+            .order_by(SampleChunk.seq)
+        )
+        try:
+            size = 0
+            for seq, data, *meta in result:
+                if seq in after_seqs:
+                    continue
+                if chunks and size + len(data) > max_bytes:
+                    break
                 chunks.append(
-                    ChunkRecord(
-                        row["seq"], {c.name: _json_value(row[c.name]) for c in meta_columns}, bytes(row["data"])
-                    )
+                    ChunkRecord(seq, {n: _json_value(v) for n, v in zip(names, meta, strict=True)}, bytes(data))
                 )
-                size += len(row["data"])
+                size += len(data)
+        finally:
+            result.close()
         return chunks
 
 
@@ -576,7 +617,7 @@ def _stage(engine: Engine, scope: DeviceScope, global_id: str, batch: dict[int, 
             if seq not in staged
         ]
         if rows:
-            orm.execute(insert(StagedChunk), rows)
+            orm.connection().execute(insert(StagedChunk.__table__), rows)  # Core: no ORM work per row
         orm.commit()
         return len(rows)
 

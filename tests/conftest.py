@@ -2,26 +2,21 @@
 
 Every test gets its own data folder, so nothing reads or writes the real user data folder.
 The record's tests run on SQLite and on a real PostgreSQL server that this suite starts
-itself: `postgres_server` (session scope) finds the PostgreSQL binaries, installs Debian's
-`postgresql` when they are missing and we are root, starts a throwaway cluster listening only
-on a unix socket in a temporary folder (as an unprivileged user: initdb refuses root), and
-stops it at the end. If no server can be had, the PostgreSQL tests fail with the reason; they
-never skip. A test's record at the current schema (`engine`) is a copy of a template migrated
-once per session, not a migration of its own; `database_url` stays empty. Emulated rigs: one in
-this process (its finger reachable), one as a real subprocess; a test that uses either is marked
-`wall_clock` (see `make test`).
+itself: `postgres_server` (session scope; tests/postgres_cluster.py, shared with the benchmarks)
+finds the PostgreSQL binaries, installs Debian's `postgresql` when they are missing and we are
+root, starts a throwaway cluster listening only on a unix socket in a temporary folder (as an
+unprivileged user: initdb refuses root), and stops it at the end. If no server can be had, the
+PostgreSQL tests fail with the reason; they never skip. A test's record at the current schema
+(`engine`) is a copy of a template migrated once per session, not a migration of its own;
+`database_url` stays empty. Emulated rigs: one in this process (its finger reachable), one as a
+real subprocess; a test that uses either is marked `wall_clock` (see `make test`).
 """
 
 from __future__ import annotations
 
-import glob
-import itertools
-import os
-import pwd
 import queue
 import shutil
 import subprocess
-import tempfile
 import threading
 from pathlib import Path
 
@@ -32,48 +27,9 @@ from exo_driver.emulator.pty_device import serve_emulator
 from exo_driver.real_rig import serial_link
 from exo_driver.runtime.realtime import is_realtime
 from tests.emulated_rigs import EMULATOR_SEED, EXO, InProcessEmulator
+from tests.postgres_cluster import PostgresUnavailable, new_postgres_database, postgres_cluster
 from tests.robustness_grid import robustness_grid  # noqa: F401 (a session fixture shared by tests/exo_driver and tests/app)
 from tests.standin_finger import StandInFinger
-
-PORT = 5432  # only names the socket file: the server listens on no TCP address
-_database_numbers = itertools.count(1)
-
-
-def _postgres_bindir() -> Path | None:
-    for candidate in sorted(glob.glob("/usr/lib/postgresql/*/bin"), reverse=True):
-        if Path(candidate, "initdb").exists() and Path(candidate, "pg_ctl").exists():
-            return Path(candidate)
-    initdb = shutil.which("initdb")
-    return Path(initdb).parent if initdb and shutil.which("pg_ctl") else None
-
-
-def _install_postgres() -> str:
-    """apt-get install postgresql (Debian), updating the lists first if the install alone fails."""
-    env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
-    install = ["apt-get", "install", "-y", "-q", "--no-install-recommends", "postgresql"]
-    result = subprocess.run(install, capture_output=True, text=True, env=env)
-    if result.returncode != 0:
-        subprocess.run(["apt-get", "update", "-q"], capture_output=True, text=True, env=env)
-        result = subprocess.run(install, capture_output=True, text=True, env=env)
-    return (result.stdout + result.stderr)[-2000:]
-
-
-def _server_user() -> str | None:
-    """Who runs the server: ourselves unless we are root; then `postgres` (or `nobody`)."""
-    if os.geteuid() != 0:
-        return None
-    for name in ("postgres", "nobody"):
-        try:
-            pwd.getpwnam(name)
-            return name
-        except KeyError:
-            continue
-    pytest.fail("PostgreSQL tests: running as root and there is no 'postgres' or 'nobody' user to run the server")
-
-
-def _as(user: str | None, command: list[str]) -> list[str]:
-    return command if user is None else ["runuser", "-u", user, "--", *command]
-
 
 #: Fixtures that put a real-time device on a pty: a test using one is paced by the wall clock.
 WALL_CLOCK_FIXTURES = frozenset({"emulator", "emulator_process"})
@@ -87,61 +43,11 @@ def pytest_collection_modifyitems(items):
 
 @pytest.fixture(scope="session")
 def postgres_server():
-    bindir = _postgres_bindir()
-    install_log = ""
-    if bindir is None and os.geteuid() == 0 and shutil.which("apt-get"):
-        install_log = _install_postgres()
-        bindir = _postgres_bindir()
-    if bindir is None:
-        pytest.fail(
-            "PostgreSQL tests need the server binaries (initdb, pg_ctl) and none were found; "
-            "`apt-get install postgresql` as root provides them. " + install_log
-        )
-    user = _server_user()
-    folder = Path(tempfile.mkdtemp(prefix="exo-pg-"))
-    if user is not None:
-        shutil.chown(folder, user=user)
-    data = folder / "data"
-    log = folder / "server.log"
-    # --no-sync: a throwaway cluster (its server runs with fsync=off too); on a busy machine the flush is half of initdb.
-    initdb_args = ["-D", str(data), "-U", "exo", "-A", "trust", "-E", "UTF8", "--no-locale", "--no-sync"]
-    initdb = subprocess.run(
-        _as(user, [str(bindir / "initdb"), *initdb_args]),
-        capture_output=True,
-        text=True,
-    )
-    if initdb.returncode != 0:
-        pytest.fail(f"PostgreSQL tests: initdb failed: {initdb.stderr.strip()[-1000:]}")
-    options = f"-k {folder} -c listen_addresses='' -p {PORT} -c fsync=off"
-    start = subprocess.run(
-        _as(user, [str(bindir / "pg_ctl"), "-D", str(data), "-l", str(log), "-o", options, "-w", "-t", "60", "start"]),
-        capture_output=True,
-        text=True,
-    )
-    if start.returncode != 0:
-        detail = log.read_text()[-1000:] if log.exists() else start.stderr
-        pytest.fail(f"PostgreSQL tests: the server did not start: {detail}")
     try:
-        yield {"socket_dir": str(folder), "port": PORT, "user": "exo"}
-    finally:
-        subprocess.run(
-            _as(user, [str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "-w", "stop"]),
-            capture_output=True,
-            text=True,
-        )
-        shutil.rmtree(folder, ignore_errors=True)
-
-
-def new_postgres_database(server, template: str = "template1") -> str:
-    """A new database on the test server, a copy of `template` (by default empty); returns its SQLAlchemy URL."""
-    import psycopg
-
-    name = f"exo_test_{os.getpid()}_{next(_database_numbers)}"
-    with psycopg.connect(
-        host=server["socket_dir"], port=server["port"], user=server["user"], dbname="postgres", autocommit=True
-    ) as connection:
-        connection.execute(f'CREATE DATABASE "{name}" TEMPLATE "{template}"')
-    return f"postgresql+psycopg://{server['user']}@/{name}?host={server['socket_dir']}&port={server['port']}"
+        with postgres_cluster() as server:
+            yield server
+    except PostgresUnavailable as error:
+        pytest.fail(str(error))
 
 
 @pytest.fixture(scope="session")

@@ -2,18 +2,20 @@
 
 Each endpoint checks its input here, so a malformed body is a 400 with one line and never a
 500, then calls db/devices.py or db/sync.py in a worker thread: the engine is synchronous
-SQLAlchemy and the event loop must not wait on the database. A device's bearer token is its
-only credential; the scope it maps to (one patient) goes with every db call, which refuses
-anything outside it. Limits: the body's size (from Content-Length, and counted while it is
-read, for a body that does not say or lies) and a token bucket of requests per device kept in
-this process's memory, so N server processes on one database allow N times the rate. Every
-request is one line in the server's log; no answer ever carries a traceback.
+SQLAlchemy and the event loop must not wait on the database (at most DB_CALLS_AT_ONCE at a
+time). A device's bearer token is its only credential; the scope it maps to (one patient) goes
+with every db call, which refuses anything outside it. Limits: the body's size (from
+Content-Length, and counted while it is read, for a body that does not say or lies) and a token
+bucket of requests per device kept in this process's memory, so N server processes on one
+database allow N times the rate. Every request is one line in the server's log; no answer ever
+carries a traceback.
 """
 
 from __future__ import annotations
 
 import base64
 import binascii
+import functools
 import json
 import math
 import sys
@@ -25,10 +27,11 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import anyio
+import anyio.to_thread
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import DBAPIError
 from starlette.applications import Starlette
-from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException
 from starlette.requests import ClientDisconnect, Request
 from starlette.responses import JSONResponse, Response
@@ -50,6 +53,13 @@ MAX_LABEL_CHARS = 200
 MAX_CODE_CHARS = 64
 MAX_TOKEN_CHARS = 128
 SEQ_LIMIT = sync.MAX_SEQ - 1
+#: Database calls at once per server process: as many as the engine's pool keeps (SQLAlchemy's 5).
+#: More threads would not go faster (one GIL, one database) and, past the pool, would open
+#: connections only to close them again; under load the requests wait their turn in order instead
+#: of all slowing down together (bench/sync_load.py).
+DB_CALLS_AT_ONCE = 5
+#: The status logged for a request whose client closed the connection before it was served (nginx's).
+CLIENT_GONE = 499
 
 LogLine = Callable[[str], None]
 
@@ -210,11 +220,21 @@ class ClinicApi:
         self.engine = engine
         self.max_body_bytes = max_body_bytes
         self.limiter = TokenBucket(rate_per_minute)
+        self.db_calls = anyio.CapacityLimiter(DB_CALLS_AT_ONCE)
 
-    async def _db(self, call: Callable[..., Any], *args: Any, reading: bool = False) -> Any:
-        """`call(engine, *args)` in a worker thread, its refusals as HTTP answers."""
+    async def _db(
+        self, call: Callable[..., Any], *args: Any, reading: bool = False, read: Request | None = None
+    ) -> Any:
+        """`call(engine, *args)` in a worker thread once one of the DB_CALLS_AT_ONCE is free, its
+        refusals as HTTP answers. `read`: the request, its body read; not done if its client has gone
+        by then (it gave up waiting and will retry: under load that work would only delay the
+        requests still waiting, and an enrolment code would be used up for an answer nobody gets).
+        Only once the body is read: Starlette's disconnect check takes the next message, body or not."""
         try:
-            return await run_in_threadpool(call, self.engine, *args)
+            async with self.db_calls:
+                if read is not None and await read.is_disconnected():
+                    raise Refusal(CLIENT_GONE, "the client closed the connection before its turn")
+                return await anyio.to_thread.run_sync(functools.partial(call, self.engine, *args))
         except devices.EnrolmentRefused as error:
             raise Refusal(403, _one_line(error)) from None
         except sync.OutOfScope:  # the message could name another patient's things: a fixed line instead
@@ -266,7 +286,7 @@ class ClinicApi:
         body = _object(await read_json(request, self.max_body_bytes), "body")
         code = _short_text(body.get("code"), "code", MAX_CODE_CHARS)
         label = _short_text(body.get("label"), "label", MAX_LABEL_CHARS)
-        enrolled = await self._db(devices.redeem_code, code, label)
+        enrolled = await self._db(devices.redeem_code, code, label, read=request)
         request.state.device_id = enrolled.device_id
         return JSONResponse(
             {
@@ -292,7 +312,7 @@ class ClinicApi:
         scope = await self._device(request)
         global_id = _global_id(request.path_params["global_id"])
         records = _chunk_records(await read_json(request, self.max_body_bytes))
-        await self._db(sync.stage_chunks, scope, global_id, records)
+        await self._db(sync.stage_chunks, scope, global_id, records, read=request)
         return JSONResponse({"received": len(records)})
 
     async def session_bundle(self, request: Request) -> Response:
@@ -302,7 +322,7 @@ class ClinicApi:
         session = _object(bundle.get("session"), "session")
         if session.get("global_id") != global_id:
             raise Refusal(400, "session.global_id: must equal the session id in the path")
-        created = await self._db(sync.complete_upload, scope, bundle)
+        created = await self._db(sync.complete_upload, scope, bundle, read=request)
         return JSONResponse({"created": created}, status_code=201 if created else 200)
 
 

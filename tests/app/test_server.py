@@ -430,3 +430,44 @@ def test_every_request_is_one_log_line_with_its_status_time_and_device(world):
     methods = [line.split()[2] for line in lines]
     assert methods[0] == "GET" and "POST" in methods and methods[-1] == "PUT"
     assert all(" 200 " in line or " 201 " in line for line in lines)
+
+
+def test_a_request_whose_client_left_before_its_turn_is_not_done(world):
+    """A client that gave up waiting (under load; its sync retries) has gone when the server's turn
+    for the database comes: nothing is done, so an enrolment code is not used up for an answer
+    nobody gets, and the log says 499 (the client closed the request)."""
+    import anyio
+
+    code = code_for(world.clinic, PATIENT_A)
+    lines: list[str] = []
+    app = api.make_server_app(world.clinic, log=lines.append)
+    body = json.dumps({"code": code, "label": "kitchen laptop"}).encode()
+    arriving = [{"type": "http.request", "body": body, "more_body": False}]
+    sent: list[dict] = []
+
+    async def receive():
+        return arriving.pop(0) if arriving else {"type": "http.disconnect"}  # then the client is gone
+
+    async def send(message):
+        sent.append(message)
+
+    request = {
+        "type": "http",
+        "asgi": {"version": "3.0"},
+        "http_version": "1.1",
+        "method": "POST",
+        "scheme": "https",
+        "path": "/v1/enrol",
+        "raw_path": b"/v1/enrol",
+        "query_string": b"",
+        "root_path": "",
+        "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())],
+        "client": ("127.0.0.1", 50000),
+        "server": ("127.0.0.1", 8443),
+    }
+    devices_before = len(list_devices(world.clinic))
+    anyio.run(app, request, receive, send)
+    assert sent[0]["status"] == api.CLIENT_GONE
+    assert " POST /v1/enrol 499 " in lines[-1]
+    assert len(list_devices(world.clinic)) == devices_before
+    assert redeem_code(world.clinic, code, "kitchen laptop").patient_identifier == PATIENT_A  # still unused

@@ -320,6 +320,22 @@ def test_a_session_pushed_half_then_resumed_arrives_once_and_byte_for_byte(devic
     assert upload_state(clinic, device.scope, global_id).complete
 
 
+def test_the_chunks_the_clinic_lacks_go_in_order_whatever_it_already_holds(device):
+    """Staged seqs with holes (batches that arrived out of order): exactly the missing chunks are
+    sent, in seq order, each batch within its size, and one chunk larger than the size still goes."""
+    device.pull()
+    global_id = _record_at_home(device.home)
+    held = {1, 2, 3, 9, 10, 17, 23}
+    staged, sent = set(held), []
+    while batch := session_chunks(device.home, global_id, staged, BATCH_BYTES):
+        assert len(batch) == 1 or sum(len(c.data) for c in batch) <= BATCH_BYTES
+        sent += [c.seq for c in batch]
+        staged |= {c.seq for c in batch}
+    assert sent == [seq for seq in range(24) if seq not in held]
+    assert [c.seq for c in session_chunks(device.home, global_id, set(range(5)), 1)] == [5]
+    assert session_chunks(device.home, global_id, set(range(24)), BATCH_BYTES) == []
+
+
 def test_the_same_session_completed_twice_is_stored_once(device, clinic):
     device.pull()
     global_id = _record_at_home(device.home)
