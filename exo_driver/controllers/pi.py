@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from exo_driver.controllers.base import saturate
-
 #: Section 4.5.2: the gains used in both simulation and experiment.
 REPORT_KP = 2.35
 REPORT_KI = 0.28
@@ -29,7 +27,7 @@ class PIController:
         integral = self.integral + 0.5 * (error + self._last_error) * dt
         self._last_error = error
         raw = self.kp * error + self.ki * integral
-        u = saturate(raw)
+        u = 0.0 if raw != raw else 1.0 if raw > 1.0 else -1.0 if raw < -1.0 else raw  # saturate(raw), inline
         if not (self.anti_windup and u != raw and raw * error > 0):
             self.integral = integral
         return u

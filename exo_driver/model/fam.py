@@ -78,6 +78,10 @@ class VolumeStrainModel(ABC):
     def _volume_slope(self, strain: FloatOrArray) -> FloatOrArray:
         """dV/dε (m³ per unit strain)."""
 
+    def _volume_and_slope(self, strain: float) -> tuple[float, float]:
+        """`_volume` and `_volume_slope` at one strain; a model may share their common terms."""
+        return self._volume(strain), self._volume_slope(strain)
+
     @property
     def _strain_limit(self) -> float:
         """Largest strain at which the geometry still makes sense (search bound)."""
@@ -125,7 +129,8 @@ class VolumeStrainModel(ABC):
         """
         target = self._rest_volume + volume_change_m3
         for _ in range(2):
-            guess -= (self._volume(guess) - target) / self._volume_slope(guess)
+            volume, slope = self._volume_and_slope(guess)
+            guess -= (volume - target) / slope
         return guess
 
     def load_pressure(self, strain: float, force_n: float) -> float:
@@ -312,6 +317,16 @@ class FixedEndFAM(VolumeStrainModel):
         dv_dx = g.rest_volume_m3 * ((1.0 / g.sin2 - q * q / g.tan2) - x * 2.0 * q * dq_dx / g.tan2)
         return -dv_dx
 
+    def _volume_and_slope(self, strain: float) -> tuple[float, float]:
+        # The two formulas above with their common terms computed once (the same operations,
+        # so the same numbers): the plant's Newton step needs both at every update.
+        g = self.geometry
+        x = 1.0 - strain
+        q = self._centre_ratio(x)
+        bracket = 1.0 / g.sin2 - q * q / g.tan2
+        dq_dx = g.length_m / (g.length_m - 2.0 * self.end_length_m)
+        return g.rest_volume_m3 * x * bracket, -(g.rest_volume_m3 * (bracket - x * 2.0 * q * dq_dx / g.tan2))
+
 
 class _Scaled(VolumeStrainModel):
     """Another model with one positive factor applied; the subclasses say to what."""
@@ -342,6 +357,10 @@ class DynamicallyCorrected(_Scaled):
 
     def _volume_slope(self, strain: FloatOrArray) -> FloatOrArray:
         return self.model._volume_slope(strain / self.factor) / self.factor
+
+    def _volume_and_slope(self, strain: float) -> tuple[float, float]:
+        volume, slope = self.model._volume_and_slope(strain / self.factor)
+        return volume, slope / self.factor
 
 
 class VolumeScaled(_Scaled):

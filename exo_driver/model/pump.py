@@ -71,6 +71,9 @@ class SyringePump:
         self.substep_s = substep_s
         self._screw_m_per_rad = p.lead_m_per_rev / (2.0 * math.pi)
         self._ad, self._bd = _exact_discretisation(p, substep_s, self._screw_m_per_rad)
+        (a00, a01), (a10, a11), (a20, a21) = self._ad
+        (b00, b01), (b10, b11), (b20, b21) = self._bd
+        self._coefficients = (a00, a01, a10, a11, a20, a21, b00, b01, b10, b11, b20, b21)
         self._torque_per_pa = p.load_torque_per_pa
         self._stuck_decay = math.exp(-p.resistance_ohm * substep_s / p.inductance_h)
         self.reset()
@@ -89,35 +92,7 @@ class SyringePump:
 
     def substep(self, duty: float, pressure_pa: float) -> None:
         """Advance one sub-step with PWM `duty` in [−1, 1] against syringe `pressure_pa`."""
-        p = self.parameters
-        if not -1.0 <= duty <= 1.0:
-            duty = 0.0 if duty != duty else max(-1.0, min(1.0, duty))
-        voltage = duty * p.supply_v
-        load = pressure_pa * self._torque_per_pa
-        friction = p.coulomb_friction_nm
-        i, w = self.current_a, self.speed_rad_s
-        if self.jammed:
-            self._stay_stuck(voltage)
-            return
-        if friction > 0.0 and w == 0.0:
-            drive = p.torque_constant_nm_per_a * i - load
-            if abs(drive) <= friction:
-                self._stay_stuck(voltage)
-                self._slip(pressure_pa)
-                return
-            load += math.copysign(friction, drive)
-        elif friction > 0.0:
-            load += math.copysign(friction, w)
-        (a00, a01), (a10, a11), (a20, a21) = self._ad
-        (b00, b01), (b10, b11), (b20, b21) = self._bd
-        self.current_a = a00 * i + a01 * w + b00 * voltage + b01 * load
-        new_w = a10 * i + a11 * w + b10 * voltage + b11 * load
-        self.piston_m += a20 * i + a21 * w + b20 * voltage + b21 * load
-        if friction > 0.0 and new_w * w < 0.0:
-            new_w = 0.0  # friction cannot reverse the motion: it sticks at zero speed
-        self.speed_rad_s = new_w
-        self._slip(pressure_pa)
-        self._end_stops()
+        self._substeps(duty, pressure_pa, 1)
 
     def run(self, duty: float, pressure_pa: float, substeps: int) -> None:
         """`substeps` sub-steps at constant duty and pressure.
@@ -127,35 +102,73 @@ class SyringePump:
         whole stretch is one exact step. Otherwise, sub-step by sub-step.
         """
         p = self.parameters
-        if self.speed_rad_s == 0.0 and p.coulomb_friction_nm > 0.0 and not self.jammed and not self.slip_m_per_s_per_pa:
-            voltage = max(-1.0, min(1.0, duty if duty == duty else 0.0)) * p.supply_v
-            final = (
-                voltage / p.resistance_ohm + (self.current_a - voltage / p.resistance_ohm) * self._stuck_decay**substeps
-            )
+        friction = p.coulomb_friction_nm
+        if self.speed_rad_s == 0.0 and friction > 0.0 and not self.jammed and not self.slip_m_per_s_per_pa:
+            if duty != duty:
+                duty = 0.0
+            voltage = (-1.0 if duty < -1.0 else 1.0 if duty > 1.0 else duty) * p.supply_v
+            settled = voltage / p.resistance_ohm
+            current = self.current_a
+            final = settled + (current - settled) * self._stuck_decay**substeps
             load = pressure_pa * self._torque_per_pa
-            kt, friction = p.torque_constant_nm_per_a, p.coulomb_friction_nm
-            if abs(kt * self.current_a - load) <= friction and abs(kt * final - load) <= friction:
+            kt = p.torque_constant_nm_per_a
+            if abs(kt * current - load) <= friction and abs(kt * final - load) <= friction:
                 self.current_a = final
                 return
-        for _ in range(substeps):
-            self.substep(duty, pressure_pa)
+        self._substeps(duty, pressure_pa, substeps)
 
-    def _stay_stuck(self, voltage: float) -> None:
-        r = self.parameters.resistance_ohm
-        self.current_a = voltage / r + (self.current_a - voltage / r) * self._stuck_decay
-        self.speed_rad_s = 0.0
+    def _substeps(self, duty: float, pressure_pa: float, count: int) -> None:
+        """`count` sub-steps at constant duty and pressure, the state and constants in local
+        variables (this is the simulation's innermost loop).
 
-    def _slip(self, pressure_pa: float) -> None:
-        creep = self.slip_m_per_s_per_pa
-        if creep and pressure_pa > 0.0:
-            self.piston_m -= creep * pressure_pa * self.substep_s
-
-    def _end_stops(self) -> None:
+        Per sub-step: a jammed screw only lets the current relax; with dry friction, a shaft
+        at rest stays stuck (the current relaxing, the plunger creeping) until the drive
+        torque beats the friction; otherwise the exact step, friction never reversing the
+        motion, then the creep and the end stops.
+        """
         p = self.parameters
-        if self.piston_m >= p.stroke_max_m and self.speed_rad_s > 0.0:
-            self.piston_m, self.speed_rad_s = p.stroke_max_m, 0.0
-        elif self.piston_m <= p.stroke_min_m and self.speed_rad_s < 0.0:
-            self.piston_m, self.speed_rad_s = p.stroke_min_m, 0.0
+        if not -1.0 <= duty <= 1.0:
+            duty = 0.0 if duty != duty else max(-1.0, min(1.0, duty))
+        voltage = duty * p.supply_v
+        settled = voltage / p.resistance_ohm  # the current a stuck shaft relaxes to
+        decay = self._stuck_decay
+        pressure_load = pressure_pa * self._torque_per_pa
+        friction, kt = p.coulomb_friction_nm, p.torque_constant_nm_per_a
+        creep = self.slip_m_per_s_per_pa
+        creeping = bool(creep) and pressure_pa > 0.0
+        creep_m = creep * pressure_pa * self.substep_s if creeping else 0.0
+        stroke_min, stroke_max = p.stroke_min_m, p.stroke_max_m
+        a00, a01, a10, a11, a20, a21, b00, b01, b10, b11, b20, b21 = self._coefficients
+        copysign = math.copysign
+        i, w, x = self.current_a, self.speed_rad_s, self.piston_m
+        for _ in range(count):
+            if self.jammed:
+                i, w = settled + (i - settled) * decay, 0.0
+                continue
+            load = pressure_load
+            if friction > 0.0 and w == 0.0:
+                drive = kt * i - load
+                if abs(drive) <= friction:
+                    i, w = settled + (i - settled) * decay, 0.0
+                    if creeping:
+                        x -= creep_m
+                    continue
+                load += copysign(friction, drive)
+            elif friction > 0.0:
+                load += copysign(friction, w)
+            new_i = a00 * i + a01 * w + b00 * voltage + b01 * load
+            new_w = a10 * i + a11 * w + b10 * voltage + b11 * load
+            x += a20 * i + a21 * w + b20 * voltage + b21 * load
+            if friction > 0.0 and new_w * w < 0.0:
+                new_w = 0.0  # friction cannot reverse the motion: it sticks at zero speed
+            i, w = new_i, new_w
+            if creeping:
+                x -= creep_m
+            if x >= stroke_max and w > 0.0:
+                x, w = stroke_max, 0.0
+            elif x <= stroke_min and w < 0.0:
+                x, w = stroke_min, 0.0
+        self.current_a, self.speed_rad_s, self.piston_m = i, w, x
 
 
 #: A 3×2 matrix as three rows of plain floats.
@@ -199,13 +212,30 @@ def load_aware_duty(
     the plunger jump; the boost is reduced by the duty the pressure is worth (never below 0).
     A tiny effort (below `deadband`) is no effort: no boost, no chatter around a target.
     """
-    if u != u or abs(u) < deadband:
-        return 0.0
-    if u > 0.0:
-        return min(1.0, u + boost)
-    stall_torque_per_duty = parameters.torque_constant_nm_per_a * parameters.supply_v / parameters.resistance_ohm
-    assist = max(0.0, pressure_pa) * parameters.load_torque_per_pa / stall_torque_per_duty
-    return max(-1.0, u - max(0.0, boost - assist))
+    return LoadAwareDrive(parameters, boost, deadband)(u, pressure_pa)
+
+
+class LoadAwareDrive:
+    """`load_aware_duty` for one pump, its constants worked out once (a simulated rig calls it
+    for both channels every tick)."""
+
+    def __init__(
+        self, parameters: PumpParameters, boost: float = REPORT_BREAKAWAY_DUTY, deadband: float = 0.005
+    ) -> None:
+        self.boost, self.deadband = boost, deadband
+        self._load_torque_per_pa = parameters.load_torque_per_pa
+        self._stall_torque_per_duty = (
+            parameters.torque_constant_nm_per_a * parameters.supply_v / parameters.resistance_ohm
+        )
+
+    def __call__(self, u: float, pressure_pa: float) -> float:
+        if u != u or abs(u) < self.deadband:
+            return 0.0
+        boost = self.boost
+        if u > 0.0:
+            return min(1.0, u + boost)
+        assist = max(0.0, pressure_pa) * self._load_torque_per_pa / self._stall_torque_per_duty
+        return max(-1.0, u - max(0.0, boost - assist))
 
 
 def boosted_duty(u: float, boost: float = REPORT_BREAKAWAY_DUTY) -> float:

@@ -38,7 +38,11 @@ SOFT_STOP_DEG = 1.0
 #: However long a session pauses or waits for a person after a trip, it ends this long after its plan.
 WAITING_ALLOWANCE_S = 1800.0
 _NAN3: Triple = (math.nan, math.nan, math.nan)
+_NAN2: Pair = (math.nan, math.nan)
 _REST: Triple = (0.0, 0.0, 0.0)
+#: Rows of the trajectory turned into Python floats at a time: a row at a time costs the loop
+#: a numpy call per tick, the whole trajectory at once a copy of it; a block is neither.
+_ROWS_PER_BLOCK = 1024
 
 
 class SessionSink(Protocol):
@@ -144,6 +148,15 @@ class Executor:
         self._segment_index = _read_only(np.asarray(trajectory.segment_index))
         self._segments = trajectory.segments
         self._destination, self._approach = _destinations(plan.device, trajectory)
+        self._block_start = -_ROWS_PER_BLOCK  # the block of rows converted: none yet
+        self._block_targets: list[float] = []  # the block's rows one after another (MCP, PIP, DIP, MCP, ...)
+        self._block_segments: list[int] = []
+        geometry = plan.device.geometry
+        self._channel_strain = geometry.channel_strain
+        self._equivalent_deg = geometry.equivalent_deg
+        trip = supervisor.flexion_trip_deg
+        #: Per channel, its joints and the reading at which each one's soft stop begins.
+        self._soft_stops = tuple(tuple((j, trip[j] - SOFT_STOP_DEG) for j in joints) for joints in CHANNEL_JOINTS)
         self.controls = _Controls()
         self.latest: Sample | None = None
         self.progress = 0.0
@@ -237,9 +250,14 @@ class Executor:
             if end:
                 controls.end = True
         index = min(loop.k, loop.n - 1)
-        segment = int(self._segment_index[index])
+        offset = index - self._block_start
+        if not 0 <= offset < _ROWS_PER_BLOCK:
+            self._load_block(index)
+            offset = 0
+        segment = self._block_segments[offset]
         if loop.phase == "running":
-            mcp, pip, dip = self._targets[index].tolist()
+            row = 3 * offset
+            mcp, pip, dip = self._block_targets[row : row + 3]
             target = supervisor.clamp_target(t, (mcp, pip, dip))
             destination, approach = self._destination[segment], self._approach[segment]
         else:  # returning to rest or finishing: the target is the straight hand
@@ -324,20 +342,33 @@ class Executor:
     def _record(
         self, loop: _Loop, t: float, reading: RigReading | None, target: Triple, command: RigCommand, segment: int
     ) -> None:
-        sample = Sample(
-            t_s=t,
-            target_deg=target,
-            measured_deg=reading.joint_deg if reading is not None else _NAN3,
-            effort=command.duty if not command.release else (math.nan, math.nan),
-            piston_m=reading.piston_m if reading is not None else (math.nan, math.nan),
-            pressure_pa=reading.pressure_pa if reading is not None else (math.nan, math.nan),
-            segment=segment,
-            true_deg=reading.true_joint_deg if reading is not None else None,
-        )
+        effort = command.duty if not command.release else _NAN2
+        if reading is not None:
+            sample = Sample(
+                t,
+                target,
+                reading.joint_deg,
+                effort,
+                reading.piston_m,
+                reading.pressure_pa,
+                segment,
+                reading.true_joint_deg,
+            )
+        else:
+            sample = Sample(t, target, _NAN3, effort, _NAN2, _NAN2, segment, None)
         self.latest = sample
         for sink in self.sinks:
             sink.sample(sample)
-        self._emit(loop.events)
+        if self.supervisor.events:
+            self._emit(loop.events)
+
+    def _load_block(self, index: int) -> None:
+        """Turn the block of trajectory rows holding `index` into Python numbers."""
+        start = index - index % _ROWS_PER_BLOCK
+        end = start + _ROWS_PER_BLOCK
+        self._block_start = start
+        self._block_targets = self._targets[start:end].ravel().tolist()
+        self._block_segments = self._segment_index[start:end].tolist()
 
     # -- helpers -----------------------------------------------------------------------------
 
@@ -353,17 +384,20 @@ class Executor:
         below its target (a sensor offset, a contracture's slack tendon) would only wind its
         integral and retract the plunger into slack, then jerk when the next pose starts.
         """
-        geometry = self.plan.device.geometry
-        wanted = list(geometry.channel_strain(target))
-        measured = geometry.channel_strain(reading.joint_deg)
-        trip = self.supervisor.flexion_trip_deg
-        for c, joints in enumerate(CHANNEL_JOINTS):
-            if wanted[c] > measured[c] and any(reading.joint_deg[j] > trip[j] - SOFT_STOP_DEG for j in joints):
-                wanted[c] = measured[c]
+        joint_deg = reading.joint_deg
+        wanted = list(self._channel_strain(target))
+        measured = self._channel_strain(joint_deg)
+        for c, soft_stops in enumerate(self._soft_stops):
+            if wanted[c] > measured[c]:
+                for j, soft_stop_deg in soft_stops:
+                    if joint_deg[j] > soft_stop_deg:
+                        wanted[c] = measured[c]
+                        break
         effort = [0.0, 0.0]
+        piston_m = reading.piston_m
         for c, controller in enumerate(self.plan.controllers):
             u = controller.step(wanted[c], measured[c], dt)
-            if reading.piston_m[c] <= RELEASED_PISTON_M and (u < 0.0 or wanted[c] <= REST_STRAIN):
+            if piston_m[c] <= RELEASED_PISTON_M and (u < 0.0 or wanted[c] <= REST_STRAIN):
                 controller.reset()  # at rest and asked to pull back further: nothing to do
             else:
                 effort[c] = u
@@ -391,8 +425,7 @@ class Executor:
             if tracker is not None:
                 results.append(self._result(tracker))
             return None
-        key = (segment.repetition, segment.step)
-        if tracker is None or (tracker.repetition, tracker.step) != key:
+        if tracker is None or tracker.repetition != segment.repetition or tracker.step != segment.step:
             if tracker is not None:
                 results.append(self._result(tracker))
             target = segment.target_deg
@@ -402,22 +435,22 @@ class Executor:
                 segment.pose,
                 target,
                 t,
-                goal_eq=self.plan.device.geometry.equivalent_deg(target),
+                goal_eq=self._equivalent_deg(target),
             )
-        geometry = self.plan.device.geometry
         tolerance = self.plan.limits.overshoot_tolerance_deg
-        measured = geometry.equivalent_deg(reading.joint_deg)
-        goal = tracker.goal_eq
-        errors = [abs(measured[c] - goal[c]) for c in range(2)]
-        approach = self._approach[segment_index]
-        for c in range(2):
-            if approach[c]:
-                tracker.max_overshoot = max(tracker.max_overshoot, approach[c] * (measured[c] - goal[c]))
-        within = all(e <= tolerance for e in errors)
+        measured_0, measured_1 = self._equivalent_deg(reading.joint_deg)
+        goal_0, goal_1 = tracker.goal_eq
+        error_0, error_1 = abs(measured_0 - goal_0), abs(measured_1 - goal_1)
+        approach_0, approach_1 = self._approach[segment_index]
+        if approach_0:
+            tracker.max_overshoot = max(tracker.max_overshoot, approach_0 * (measured_0 - goal_0))
+        if approach_1:
+            tracker.max_overshoot = max(tracker.max_overshoot, approach_1 * (measured_1 - goal_1))
+        within = error_0 <= tolerance and error_1 <= tolerance
         if within and tracker.reached_t is None:
             tracker.reached_t = t
         if segment.kind == "hold":
-            tracker.hold_error_sum += 0.5 * (errors[0] + errors[1])
+            tracker.hold_error_sum += 0.5 * (error_0 + error_1)
             tracker.hold_ticks += 1
             tracker.reached_in_hold = tracker.reached_in_hold or within
         return tracker

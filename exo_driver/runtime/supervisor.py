@@ -13,6 +13,7 @@ as any sample-and-hold loop does; the motors are off from the second.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from exo_driver.model.kinematics import CHANNEL_JOINTS, DeviceModel
@@ -89,6 +90,16 @@ class Verdict:
     reading_missing: bool = False  # no new reading this tick: the gate holds or stops
 
 
+#: Every verdict there can be, built once: a verdict is a frozen value, and building one per
+#: tick cost the loop more than some of its checks.
+_VERDICTS = {
+    (action, use, missing): Verdict(action, use, missing)
+    for action in (None, *SafetyAction)
+    for use in (False, True)
+    for missing in (False, True)
+}
+
+
 class Supervisor:
     def __init__(
         self, limits: SafetyLimits, device: DeviceModel | None = None, config: SupervisorConfig | None = None
@@ -105,16 +116,34 @@ class Supervisor:
         self._trip_min = tuple(m - c.limit_guard_margin_deg for m in limits.min_deg)
         self.action: SafetyAction | None = None
         self.events: list[SafetyEvent] = []
-        self._history: list[Triple] = []  # recent valid flex readings, newest last
-        self._history_t: list[float] = []  # their rig timestamps: readings can arrive late or not at all
-        self._pistons: list[Pair] = []
-        self._efforts: list[Pair] = []
+        # Windows of recent values as bounded deques: the oldest falls out as the newest comes in.
+        kept = c.frozen_ticks + 1
+        self._history: deque[Triple] = deque(maxlen=kept)  # recent valid flex readings, newest last
+        # Their rig timestamps: readings can arrive late or not at all.
+        self._history_t: deque[float] = deque(maxlen=kept)
+        self._pistons: deque[Pair] = deque(maxlen=max(c.frozen_ticks, c.blocked_ticks) + 1)
+        #: Commands gated so far (counted up to the blocked window) and, per channel, how many of
+        #: the newest in a row had |duty| >= blocked_effort: "the last blocked_ticks efforts were
+        #: all that strong" is exactly "the run is at least blocked_ticks long".
+        self._efforts_seen = 0
+        self._strong_efforts = [0, 0]
+        self._blocked_effort, self._blocked_ticks = c.blocked_effort, c.blocked_ticks
         self._missing_ticks = 0
         self._last_command = MOTORS_OFF  # the last duty command gated through: held over a missing reading
         self._identical_ticks = [0, 0, 0]
         self._slack_excursion_m: Pair | None = None
-        self._residuals: tuple[list[float], list[float]] = ([], [])
+        window = c.residual_window_ticks
+        self._residuals: tuple[deque[float], deque[float]] = (
+            deque(maxlen=window or None),
+            deque(maxlen=window or None),
+        )
         self._tripped_reasons: set[str] = set()
+        # Per tick constants and bound methods, looked up once.
+        self._excursion_m = self.device.geometry.excursion_m
+        self._equivalent_deg = self.device.geometry.equivalent_deg
+        self._excursion_from_piston_m = self.device.excursion_from_piston_m
+        self._destination: Triple | None = None  # the destination whose equivalent angles are cached
+        self._destination_eq: Pair = (0.0, 0.0)
 
     # -- what the executor calls -----------------------------------------------------------
 
@@ -135,7 +164,7 @@ class Supervisor:
         """
         if link_lost:
             self._trip(t_s, "link_lost", SafetyAction.DISABLE, "The connection to the device was lost.")
-            return Verdict(self.action, use_readings=False)
+            return _VERDICTS[self.action, False, False]
         if reading is None:
             self._missing_ticks += 1
             if self._missing_ticks >= self.config.stale_ticks:
@@ -146,19 +175,16 @@ class Supervisor:
                     "The device stopped sending readings.",
                     {"missing_ticks": self._missing_ticks},
                 )
-            return Verdict(self.action, use_readings=False, reading_missing=True)
+            return _VERDICTS[self.action, False, True]
         self._missing_ticks = 0
         if not self._sensors_plausible(t_s, reading):
-            return Verdict(self.action, use_readings=False)
+            return _VERDICTS[self.action, False, False]
         self._check_motion(t_s, reading, destination_deg, approach)
         self._check_actuators(t_s, reading)
         self._history.append(reading.joint_deg)
         self._history_t.append(reading.t_s)
         self._pistons.append(reading.piston_m)
-        del self._history[: -self.config.frozen_ticks - 1]
-        del self._history_t[: -self.config.frozen_ticks - 1]
-        del self._pistons[: -max(self.config.frozen_ticks, self.config.blocked_ticks) - 1]
-        return Verdict(self.action, use_readings=True)
+        return _VERDICTS[self.action, True, False]
 
     def gate(self, effort: Pair, verdict: Verdict) -> RigCommand:
         """The command that reaches the rig: the effort only when nothing is latched."""
@@ -174,15 +200,21 @@ class Supervisor:
         else:
             command = RELEASE if action is SafetyAction.RELEASE else MOTORS_OFF
         self._last_command = command if not command.release else MOTORS_OFF
-        self._efforts.append(command.duty)  # the blocked check judges what the motors got, a held command too
-        del self._efforts[: -self.config.blocked_ticks - 1]
+        # The blocked check judges what the motors got, a held command too.
+        duty, strong, threshold = command.duty, self._strong_efforts, self._blocked_effort
+        strong[0] = strong[0] + 1 if abs(duty[0]) >= threshold else 0
+        strong[1] = strong[1] + 1 if abs(duty[1]) >= threshold else 0
+        if self._efforts_seen < self._blocked_ticks:
+            self._efforts_seen += 1
         return command
 
     def clamp_target(self, t_s: float, target_deg: Triple) -> Triple:
         """Targets never leave the protocol's range; one outside is clamped and recorded."""
         lo, hi = self.limits.min_deg, self.limits.max_deg
-        mcp, pip, dip = (min(max(v, lo[j]), hi[j]) for j, v in enumerate(target_deg))
-        clamped = (mcp, pip, dip)
+        mcp, pip, dip = target_deg
+        if lo[0] <= mcp <= hi[0] and lo[1] <= pip <= hi[1] and lo[2] <= dip <= hi[2]:
+            return (mcp, pip, dip)  # the usual case: inside the limits, nothing to clamp
+        clamped = (min(max(mcp, lo[0]), hi[0]), min(max(pip, lo[1]), hi[1]), min(max(dip, lo[2]), hi[2]))
         if clamped != tuple(target_deg):
             self._trip(
                 t_s,
@@ -256,11 +288,54 @@ class Supervisor:
 
     # -- checks ----------------------------------------------------------------------------
 
+    # Each check first asks, in a few comparisons, whether anything is wrong at all; only then
+    # does it walk the joints or channels one by one to trip, in the same order, with the same
+    # values. Every check still runs every tick: the fast test is the check itself.
+
     def _sensors_plausible(self, t_s: float, reading: RigReading) -> bool:
         c = self.config
         last = self._history[-1] if self._history else None
         # A jump is judged per 10 ms of rig time: after missed readings a finger moved further.
         ticks = max(1.0, (reading.t_s - self._history_t[-1]) / 0.01) if last is not None else 1.0
+        mcp, pip, dip = reading.joint_deg
+        low, high = c.sensor_span_deg
+        # NaN fails every comparison, so a missing reading fails here too.
+        plausible = low <= mcp <= high and low <= pip <= high and low <= dip <= high
+        if plausible and last is not None:
+            step = c.implausible_step_deg * ticks
+            plausible = abs(mcp - last[0]) <= step and abs(pip - last[1]) <= step and abs(dip - last[2]) <= step
+        if not plausible and not self._judge_each_sensor(t_s, reading, last, ticks):
+            return False
+        ok = True
+        if self._pistons:
+            identical = self._identical_ticks
+            if last is None:
+                identical[0] = identical[1] = identical[2] = 0
+            else:
+                identical[0] = identical[0] + 1 if mcp == last[0] else 0
+                identical[1] = identical[1] + 1 if pip == last[1] else 0
+                identical[2] = identical[2] + 1 if dip == last[2] else 0
+            frozen = c.frozen_ticks
+            if identical[0] >= frozen or identical[1] >= frozen or identical[2] >= frozen:
+                for j, value in enumerate(reading.joint_deg):
+                    if identical[j] >= frozen:
+                        channel = 0 if j == 0 else 1
+                        moved = abs(reading.piston_m[channel] - self._pistons[-frozen][channel])
+                        if moved > c.frozen_piston_m:
+                            self._trip(
+                                t_s,
+                                "frozen_sensor",
+                                SafetyAction.RELEASE,
+                                f"The {JOINTS[j].upper()} sensor stopped changing while the finger moved.",
+                                {"reading_deg": value, "piston_moved_mm": moved * 1e3},
+                                joint=JOINTS[j],
+                            )
+                            ok = False
+        return ok
+
+    def _judge_each_sensor(self, t_s: float, reading: RigReading, last: Triple | None, ticks: float) -> bool:
+        """Per joint: a missing, impossible or jumping reading trips. False if any did."""
+        c = self.config
         ok = True
         for j, value in enumerate(reading.joint_deg):
             name = JOINTS[j]
@@ -293,22 +368,6 @@ class Supervisor:
                     joint=name,
                 )
                 ok = False
-        if ok and self._pistons:
-            for j, value in enumerate(reading.joint_deg):
-                self._identical_ticks[j] = self._identical_ticks[j] + 1 if last is not None and value == last[j] else 0
-                if self._identical_ticks[j] >= c.frozen_ticks:
-                    channel = 0 if j == 0 else 1
-                    moved = abs(reading.piston_m[channel] - self._pistons[-c.frozen_ticks][channel])
-                    if moved > c.frozen_piston_m:
-                        self._trip(
-                            t_s,
-                            "frozen_sensor",
-                            SafetyAction.RELEASE,
-                            f"The {JOINTS[j].upper()} sensor stopped changing while the finger moved.",
-                            {"reading_deg": value, "piston_moved_mm": moved * 1e3},
-                            joint=JOINTS[j],
-                        )
-                        ok = False
         return ok
 
     def _check_motion(
@@ -316,59 +375,72 @@ class Supervisor:
     ) -> None:
         c, limits = self.config, self.limits
         angles = reading.joint_deg
-        for j, value in enumerate(angles):
-            name = JOINTS[j]
-            if value > self._trip_max[j]:
-                self._trip(
-                    t_s,
-                    "hard_limit",
-                    SafetyAction.RELEASE,
-                    f"The {name.upper()} joint reached its flexion limit.",
-                    {"reading_deg": value, "limit_deg": limits.max_deg[j]},
-                    joint=name,
-                )
-            elif value < self._trip_min[j]:
-                self._trip(
-                    t_s,
-                    "hard_limit",
-                    SafetyAction.HOLD,
-                    f"The {name.upper()} joint went past its extension limit.",
-                    {"reading_deg": value, "limit_deg": limits.min_deg[j]},
-                    joint=name,
-                )
-        geometry = self.device.geometry
-        measured_eq = geometry.equivalent_deg(angles)
-        target_eq = geometry.equivalent_deg(destination_deg)
-        for ch in range(2):
-            past = approach[ch] * (measured_eq[ch] - target_eq[ch])
-            if approach[ch] and past > limits.overshoot_tolerance_deg:
-                joint = JOINTS[CHANNEL_JOINTS[ch][0]]
-                self._trip(
-                    t_s,
-                    "overshoot",
-                    SafetyAction.HOLD,
-                    f"The finger moved past its target by more than {limits.overshoot_tolerance_deg:g}°.",
-                    {"past_target_deg": past, "tolerance_deg": limits.overshoot_tolerance_deg},
-                    channel=CHANNELS[ch],
-                    joint=joint,
-                )
+        mcp, pip, dip = angles
+        high, low = self._trip_max, self._trip_min
+        if not (low[0] <= mcp <= high[0] and low[1] <= pip <= high[1] and low[2] <= dip <= high[2]):
+            for j, value in enumerate(angles):
+                name = JOINTS[j]
+                if value > high[j]:
+                    self._trip(
+                        t_s,
+                        "hard_limit",
+                        SafetyAction.RELEASE,
+                        f"The {name.upper()} joint reached its flexion limit.",
+                        {"reading_deg": value, "limit_deg": limits.max_deg[j]},
+                        joint=name,
+                    )
+                elif value < low[j]:
+                    self._trip(
+                        t_s,
+                        "hard_limit",
+                        SafetyAction.HOLD,
+                        f"The {name.upper()} joint went past its extension limit.",
+                        {"reading_deg": value, "limit_deg": limits.min_deg[j]},
+                        joint=name,
+                    )
+        equivalent_deg = self._equivalent_deg
+        measured_eq = equivalent_deg(angles)
+        if destination_deg is not self._destination:  # a new move: its pose in channel degrees, once
+            self._destination, self._destination_eq = destination_deg, equivalent_deg(destination_deg)
+        target_eq = self._destination_eq
+        tolerance = limits.overshoot_tolerance_deg
+        for ch in (0, 1):
+            direction = approach[ch]
+            if direction:
+                past = direction * (measured_eq[ch] - target_eq[ch])
+                if past > tolerance:
+                    self._trip(
+                        t_s,
+                        "overshoot",
+                        SafetyAction.HOLD,
+                        f"The finger moved past its target by more than {tolerance:g}°.",
+                        {"past_target_deg": past, "tolerance_deg": tolerance},
+                        channel=CHANNELS[ch],
+                        joint=JOINTS[CHANNEL_JOINTS[ch][0]],
+                    )
         n = c.speed_window_ticks
         if len(self._history) >= n:
             oldest = self._history[-n]
             window_s = max(reading.t_s - self._history_t[-n], n * 0.01)  # rig time, not the count of readings
-            for j, value in enumerate(angles):
-                speed = abs(value - oldest[j]) / window_s
-                if speed > c.joint_speed_limit_deg_s:
-                    self._trip(
-                        t_s,
-                        "joint_speed",
-                        SafetyAction.HOLD,
-                        f"The {JOINTS[j].upper()} joint moved faster than allowed.",
-                        {"speed_deg_s": speed, "limit_deg_s": c.joint_speed_limit_deg_s},
-                        joint=JOINTS[j],
-                    )
-            oldest_eq = geometry.equivalent_deg(oldest)
-            for ch in range(2):
+            speeds = (
+                abs(mcp - oldest[0]) / window_s,
+                abs(pip - oldest[1]) / window_s,
+                abs(dip - oldest[2]) / window_s,
+            )
+            limit = c.joint_speed_limit_deg_s
+            if speeds[0] > limit or speeds[1] > limit or speeds[2] > limit:
+                for j, speed in enumerate(speeds):
+                    if speed > limit:
+                        self._trip(
+                            t_s,
+                            "joint_speed",
+                            SafetyAction.HOLD,
+                            f"The {JOINTS[j].upper()} joint moved faster than allowed.",
+                            {"speed_deg_s": speed, "limit_deg_s": limit},
+                            joint=JOINTS[j],
+                        )
+            oldest_eq = equivalent_deg(oldest)
+            for ch in (0, 1):
                 speed = (measured_eq[ch] - oldest_eq[ch]) / window_s  # flexing only: extension is the spring's
                 if speed > self._speed_limit:
                     self._trip(
@@ -382,24 +454,25 @@ class Supervisor:
 
     def _check_actuators(self, t_s: float, reading: RigReading) -> None:
         c = self.config
-        for ch in range(2):
-            pressure = reading.pressure_pa[ch]
-            if pressure > c.reverse_on_load_pa:
-                self._trip(
-                    t_s,
-                    "reverse_on_load",
-                    SafetyAction.RELEASE,
-                    "The finger pushed back hard, so the device let go.",
-                    {"pressure_kpa": pressure / 1e3, "limit_kpa": c.reverse_on_load_pa / 1e3},
-                    channel=CHANNELS[ch],
-                )
-        excursion = self.device.geometry.excursion_m(reading.joint_deg)
+        pressures = reading.pressure_pa
+        if pressures[0] > c.reverse_on_load_pa or pressures[1] > c.reverse_on_load_pa:
+            for ch, pressure in enumerate(pressures):
+                if pressure > c.reverse_on_load_pa:
+                    self._trip(
+                        t_s,
+                        "reverse_on_load",
+                        SafetyAction.RELEASE,
+                        "The finger pushed back hard, so the device let go.",
+                        {"pressure_kpa": pressure / 1e3, "limit_kpa": c.reverse_on_load_pa / 1e3},
+                        channel=CHANNELS[ch],
+                    )
+        excursion = self._excursion_m(reading.joint_deg)
         slack = self._slack_excursion_m or (0.0, 0.0)
-        for ch in range(2):
-            expected = max(self.device.excursion_from_piston_m(reading.piston_m[ch]), slack[ch])
+        pistons = reading.piston_m
+        for ch in (0, 1):
+            expected = max(self._excursion_from_piston_m(pistons[ch]), slack[ch])
             recent = self._residuals[ch]
-            recent.append(excursion[ch] - expected)
-            del recent[: -c.residual_window_ticks]
+            recent.append(excursion[ch] - expected)  # the window is a bounded deque
             residual = sum(recent) / len(recent)
             if abs(residual) > c.residual_limit_m:
                 self._trip(
@@ -410,10 +483,12 @@ class Supervisor:
                     {"residual_mm": residual * 1e3, "limit_mm": c.residual_limit_m * 1e3},
                     channel=CHANNELS[ch],
                 )
-        if len(self._efforts) >= c.blocked_ticks and len(self._pistons) >= c.blocked_ticks:
-            for ch in range(2):
-                if all(abs(e[ch]) >= c.blocked_effort for e in self._efforts[-c.blocked_ticks :]):
-                    moved = abs(reading.piston_m[ch] - self._pistons[-c.blocked_ticks][ch])
+        n = c.blocked_ticks
+        if self._efforts_seen >= n and len(self._pistons) >= n:
+            strong = self._strong_efforts
+            for ch in (0, 1):
+                if strong[ch] >= n:  # the last n efforts on this channel were all that strong
+                    moved = abs(pistons[ch] - self._pistons[-n][ch])
                     if moved < c.blocked_piston_m:
                         self._trip(
                             t_s,

@@ -25,7 +25,7 @@ from exo_driver.model.fam import (
     VolumeStrainModel,
 )
 from exo_driver.model.kinematics import CHANNEL_JOINTS, RESTORING_FORCE_N, FingerGeometry
-from exo_driver.model.pump import REPORT_BREAKAWAY_DUTY, PumpParameters, SyringePump, load_aware_duty
+from exo_driver.model.pump import REPORT_BREAKAWAY_DUTY, LoadAwareDrive, PumpParameters, SyringePump
 from exo_driver.runtime.clock import Clock
 from exo_driver.runtime.rig_interface import RELEASED_PISTON_M, RigCommand, RigInfo, RigReading
 from exo_driver.sim.faults import Fault
@@ -139,9 +139,13 @@ class SensorModel:
 class _ChannelState:
     pump: SyringePump
     joints: tuple[int, ...]
-    delta_grid_m: np.ndarray
-    angles_rad: np.ndarray  # (grid, len(joints))
-    tension_n: np.ndarray
+    # The finger's response on an even grid of tendon excursion, 0 to grid_end_m, as plain
+    # Python numbers: read at two neighbouring points per update, where numpy's per-element
+    # access would cost more than the arithmetic.
+    grid_end_m: float
+    grid_points: int
+    angles_rad: list[list[float]]  # per grid point, per joint of the channel
+    tension_n: list[float]
     strain: float = 0.0
     pressure_pa: float = 0.0
     leaked_m3: float = 0.0
@@ -186,8 +190,10 @@ class SimulatedFinger:
         self._flex_offset = self._rng.uniform(-s.flex_offset_deg, s.flex_offset_deg, 3).tolist()
         self._flex_gain = (1.0 + self._rng.uniform(-s.flex_gain_error, s.flex_gain_error, 3)).tolist()
         self._fault_magnitude = {f: self._rng.uniform(0.0, 1.0) for f in self.faults}
+        self._syringe_area_m2 = self.pump_parameters.syringe_area_m2
         has_friction = self.pump_parameters.coulomb_friction_nm > 0
         self._boost = REPORT_BREAKAWAY_DUTY if has_friction and drive_compensation else 0.0
+        self._drive = LoadAwareDrive(self.pump_parameters, self._boost)
         self._channels = [self._make_channel(c) for c in range(2)]
         self._angles_deg = [0.0, 0.0, 0.0]
         for ch in self._channels:  # at rest: each joint at its passive extension limit
@@ -208,21 +214,32 @@ class SimulatedFinger:
     def read(self) -> RigReading | None:
         self._advance_to_clock()
         t = self._time_s
-        if any(f.kind == "stall" and f.active(t) for f in self.faults):
+        if self.faults and any(f.kind == "stall" and f.active(t) for f in self.faults):
             return None
-        return RigReading(
-            t_s=t,
-            joint_deg=self._flex_readings(t),
-            piston_m=tuple(self._piston_reading(ch.pump.piston_m) for ch in self._channels),
-            pressure_pa=tuple(
-                max(0.0, ch.pressure_pa + self.sensors.pressure_noise_pa * self._normal()) for ch in self._channels
-            ),
-            true_joint_deg=tuple(self._angles_deg),
+        # Seven noise draws, in their fixed order: the three flex sensors, then each channel's
+        # plunger, then each channel's pressure.
+        draws = self._normals(7)
+        s = self.sensors
+        joint_deg = self._flex_readings(t, draws)
+        proximal, distal = self._channels
+        noise_m, resolution_m = s.piston_noise_m, s.piston_resolution_m
+        piston_m = (
+            round((proximal.pump.piston_m + noise_m * draws[3]) / resolution_m) * resolution_m,
+            round((distal.pump.piston_m + noise_m * draws[4]) / resolution_m) * resolution_m,
         )
+        noise_pa = s.pressure_noise_pa
+        proximal_pa = proximal.pressure_pa + noise_pa * draws[5]
+        distal_pa = distal.pressure_pa + noise_pa * draws[6]
+        pressure_pa = (  # never below zero (NaN too reads as zero, as max(0.0, x) has it)
+            proximal_pa if proximal_pa > 0.0 else 0.0,
+            distal_pa if distal_pa > 0.0 else 0.0,
+        )
+        angles = self._angles_deg
+        return RigReading(t, joint_deg, piston_m, pressure_pa, (angles[0], angles[1], angles[2]))
 
     def write(self, command: RigCommand) -> None:
         self._advance_to_clock()
-        if any(f.kind == "stall" and f.active(self._time_s) for f in self.faults):
+        if self.faults and any(f.kind == "stall" and f.active(self._time_s) for f in self.faults):
             return  # the link is quiet both ways: the command never arrives
         self._command = command
         self._last_command_s = self._time_s
@@ -272,7 +289,15 @@ class SimulatedFinger:
         on_grid = np.stack([np.interp(grid, delta, angles[:, k]) for k in range(len(joints))], axis=1)
         tension_on_grid = np.where(grid <= rest, 0.0, np.interp(grid, delta, tension))
         pump = SyringePump(self.pump_parameters, self.period_s / self.substeps)
-        return _ChannelState(pump, joints, grid, on_grid, tension_on_grid, angles=[float(a) for a in on_grid[0]])
+        return _ChannelState(
+            pump,
+            joints,
+            float(grid[-1]),
+            len(grid),
+            on_grid.tolist(),
+            tension_on_grid.tolist(),
+            angles=[float(a) for a in on_grid[0]],
+        )
 
     def _advance_to_clock(self) -> None:
         if self._started_at is None:
@@ -283,14 +308,24 @@ class SimulatedFinger:
 
     def _tick(self) -> None:
         t = self._time_s
-        self._apply_actuator_faults(t)
+        if self.faults:
+            self._apply_actuator_faults(t)
         if self._time_s - self._last_command_s > WATCHDOG_S and not self._command.release:
             self._command = RigCommand()
-        area = self.pump_parameters.syringe_area_m2
+        area = self._syringe_area_m2
+        max_volume_change = self.fam.max_volume_change
+        command = self._command
+        patient = self.patient
+        resists = patient.spasticity_nm_s_per_rad or patient.resist_at_s is not None
         for c, ch in enumerate(self._channels):
-            duty = self._channel_duty(c, ch)
+            if command.release:
+                duty = self._release_duty(ch)
+            elif self._boost:
+                duty = self._drive(command.duty[c], ch.pressure_pa)
+            else:
+                duty = command.duty[c]
             pump = ch.pump
-            headroom = self.fam.max_volume_change + ch.leaked_m3 - pump.piston_m * area
+            headroom = max_volume_change + ch.leaked_m3 - pump.piston_m * area
             if headroom > 1e-9:
                 pump.run(duty, ch.pressure_pa, self.substeps)
             else:  # overfilled: the pressure stiffens within the tick, follow it sub-step by sub-step
@@ -300,25 +335,22 @@ class SimulatedFinger:
                     pump.substep(duty, base + OVERFILL_PRESSURE_PA_PER_M3 * max(0.0, overfill))
             if ch.pressure_pa > 0.0 and ch.leak_m3_per_s:
                 ch.leaked_m3 = min(ch.leaked_m3 + ch.leak_m3_per_s * self.period_s, max(0.0, pump.piston_m * area))
-            self._update_finger(c, ch, pump.piston_m * area - ch.leaked_m3)
+            volume_m3 = pump.piston_m * area - ch.leaked_m3
+            if volume_m3 != ch.volume_m3 or ch.extra_tension_n != ch.applied_extra_n or resists:
+                self._update_finger(c, ch, volume_m3)
+            # else nothing moved and nothing pushes: the finger is where it was
         self._time_s = t + self.period_s
 
-    def _channel_duty(self, c: int, ch: _ChannelState) -> float:
-        if not self._command.release:
-            duty = self._command.duty[c]
-            return load_aware_duty(duty, ch.pressure_pa, self.pump_parameters, self._boost) if self._boost else duty
+    def _release_duty(self, ch: _ChannelState) -> float:
         if ch.pump.piston_m <= RELEASE_DONE_M:
             return 0.0
         # Retract at RELEASE_SPEED_M_S: a proportional speed loop on top of the load-aware
         # friction compensation, like the firmware's release (docs/firmware.md).
         error = -RELEASE_SPEED_M_S - ch.pump.piston_speed_m_s
         u = min(0.0, max(-0.3, -0.05 + 10.0 * error))
-        return load_aware_duty(u, ch.pressure_pa, self.pump_parameters, self._boost) if self._boost else u
+        return self._drive(u, ch.pressure_pa) if self._boost else u
 
     def _update_finger(self, c: int, ch: _ChannelState, volume_m3: float) -> None:
-        resistance = self.patient.spasticity_nm_s_per_rad or self.patient.resist_at_s is not None
-        if volume_m3 == ch.volume_m3 and not resistance and ch.extra_tension_n == ch.applied_extra_n:
-            return  # nothing moved and nothing pushes: the finger is where it was
         ch.volume_m3, ch.applied_extra_n = volume_m3, ch.extra_tension_n
         fam = self.fam
         if volume_m3 <= 0.0:
@@ -331,12 +363,12 @@ class SimulatedFinger:
             if not 0.0 <= strain <= fam.max_strain or abs(strain - guess) > 2e-2:
                 strain = fam.strain_from_volume(volume_m3)
         delta = strain * fam.geometry.length_m
-        grid = ch.delta_grid_m
-        position = delta / grid[-1] * (len(grid) - 1)
-        i = min(int(position), len(grid) - 2)
+        position = delta / ch.grid_end_m * (ch.grid_points - 1)
+        i = min(int(position), ch.grid_points - 2)
         w = position - i
-        new_angles = [float((1 - w) * ch.angles_rad[i, k] + w * ch.angles_rad[i + 1, k]) for k in range(len(ch.joints))]
-        tension = float((1 - w) * ch.tension_n[i] + w * ch.tension_n[i + 1])
+        below, above = ch.angles_rad[i], ch.angles_rad[i + 1]
+        new_angles = [(1 - w) * below[k] + w * above[k] for k in range(len(ch.joints))]
+        tension = (1 - w) * ch.tension_n[i] + w * ch.tension_n[i + 1]
         tension += self._resistance_n(c, ch, new_angles) + ch.extra_tension_n
         for k, j in enumerate(ch.joints):
             self._angles_deg[j] = new_angles[k] / _RAD
@@ -385,24 +417,34 @@ class SimulatedFinger:
 
     # -- sensors ------------------------------------------------------------------------
 
-    def _piston_reading(self, piston_m: float) -> float:
-        s = self.sensors
-        value = piston_m + s.piston_noise_m * self._normal()
-        return round(value / s.piston_resolution_m) * s.piston_resolution_m
-
     def _normal(self) -> float:
         """One standard normal draw, from a block drawn at once (a numpy call per draw is slow)."""
         if not self._noise_block:
             self._noise_block = self._rng.standard_normal(4096).tolist()
         return self._noise_block.pop()
 
-    def _flex_readings(self, t: float) -> tuple[float, float, float]:
+    def _normals(self, count: int) -> list[float]:
+        """`count` draws, the same ones as `count` calls of `_normal`, in one slice when the
+        block holds them."""
+        block = self._noise_block
+        if len(block) < count:
+            return [self._normal() for _ in range(count)]
+        draws = block[: -count - 1 : -1]  # the block is used from its end
+        del block[-count:]
+        return draws
+
+    def _flex_readings(self, t: float, draws: list[float]) -> tuple[float, float, float]:
+        """The three flex sensors (the first three of `draws` are their noise), then any sensor faults."""
         s = self.sensors
-        values = []
-        for j in range(3):
-            true = self._angles_deg[j]
-            reading = true * self._flex_gain[j] + self._flex_offset[j] + s.flex_noise_deg * self._normal()
-            values.append(float(round(reading / s.flex_resolution_deg) * s.flex_resolution_deg))
+        noise, resolution = s.flex_noise_deg, s.flex_resolution_deg
+        angles, gain, offset = self._angles_deg, self._flex_gain, self._flex_offset
+        values = [
+            float(round((angles[0] * gain[0] + offset[0] + noise * draws[0]) / resolution) * resolution),
+            float(round((angles[1] * gain[1] + offset[1] + noise * draws[1]) / resolution) * resolution),
+            float(round((angles[2] * gain[2] + offset[2] + noise * draws[2]) / resolution) * resolution),
+        ]
+        if not self.faults:
+            return (values[0], values[1], values[2])
         for fault in self.faults:
             if fault.kind not in ("dropout", "stuck", "spike", "sign-flip") or not fault.active(t):
                 continue
@@ -419,4 +461,4 @@ class SimulatedFinger:
                         values[j] += 20.0 + 40.0 * self._fault_magnitude[fault]
                     elif fault.kind == "sign-flip":
                         values[j] = -values[j]
-        return tuple(values)
+        return (values[0], values[1], values[2])
