@@ -69,6 +69,21 @@ def test_all_prints_a_table_beside_table_3_and_writes_nine_plots(tmp_path, capsy
     )
 
 
+def test_all_draws_the_same_plots_and_table_in_one_process_as_in_several(tmp_path, capsys):
+    """With workers the plots are drawn in the pool's processes as batches end; the files must be
+    those this process draws itself, byte for byte, and the table the same."""
+    outputs = {}
+    for workers in ("1", "2"):
+        result = run_cli(capsys, "sim", "--all", "--trials", "2", "--workers", workers, "--out-dir", tmp_path / workers)
+        assert result.returncode == 0, result.stderr
+        table = result.stdout.split("\nplots: ")[0]
+        outputs[workers] = table, {p.name: p.read_bytes() for p in (tmp_path / workers).iterdir()}
+    (table_1, plots_1), (table_2, plots_2) = outputs["1"], outputs["2"]
+    assert table_1 == table_2 and "HYBRID" in table_1
+    assert len(plots_1) == 9 and plots_1 == plots_2
+    assert all(png[:8] == b"\x89PNG\r\n\x1a\n" for png in plots_1.values())
+
+
 def test_hybrid_tracks_the_ramp_where_pi_lags(capsys):
     hybrid = run_json(capsys, "--controller", "hybrid", "--signal", "ramp")
     pi = run_json(capsys, "--controller", "pi", "--signal", "ramp")
@@ -119,9 +134,13 @@ def test_help_shows_the_commands_and_the_patient_app_options():
     assert all(word in result.stdout for word in ("sim", "therapist", "--patient", "--demo", "--speed"))
 
 
-def test_no_subcommand_opens_the_patient_app_which_needs_a_patient(capsys):
-    result = run_cli(capsys)  # an empty record in the private data folder
-    assert result.returncode == 2
-    assert result.stderr.strip() == (
-        "exo-session: no patient in the record: add one (`exo-session patient add`), or start with --demo"
-    )
+def test_no_subcommand_on_a_fresh_install_opens_the_patient_apps_first_start(capsys, monkeypatch):
+    """An empty record in the private data folder: no patient, no clinic link, so the enrolment screen."""
+    from app.tui.patient_app import PatientApp
+
+    started: list[PatientApp] = []
+    monkeypatch.setattr(PatientApp, "run", lambda self, *a, **k: started.append(self))
+    result = run_cli(capsys)
+    assert (result.returncode, result.stderr) == (0, "")
+    (app,) = started
+    assert app.handle is None and app.first_start == "enrol"
