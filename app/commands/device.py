@@ -62,12 +62,12 @@ def run_list(args: argparse.Namespace) -> int:
     if not devices:
         print("no devices enrolled yet: make a code with `exo-session device enrol-code --patient ID`")
         return exit_codes.OK
-    width = max(len(d.patient_identifier) for d in devices)
-    print(f"{'ID':>4}  {'patient'.ljust(width)}  state    enrolled                last seen               label")
+    width = max(len("patient"), *(len(d.patient_identifier) for d in devices))
+    print(f"{'ID':>4}  {'patient'.ljust(width)}  state    {'enrolled':22}  {'last seen':22}  {'last push':22}  label")
     for d in devices:
         print(
             f"{d.id:>4}  {d.patient_identifier.ljust(width)}  {d.state:7}  {_local(d.enrolled_at):22}  "
-            f"{_local(d.last_seen_at):22}  {printable(d.label)}"
+            f"{_local(d.last_seen_at):22}  {_local(d.last_push_at):22}  {printable(d.label)}"
         )
     return exit_codes.OK
 

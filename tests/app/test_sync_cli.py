@@ -132,6 +132,11 @@ def test_a_clinic_and_a_home_from_the_command_line(
         assert den["state"] == "active" and den["last_push_at"] and den["enrolled_by"] == clinician_records.JANE
         table = run_cli(capsys, "device", "list", "--db", clinic).stdout
         assert "den pc" in table and "pat-b" in table
+        header, *rows = table.splitlines()
+        den_row = next(row for row in rows if row.endswith("den pc"))
+        times = re.findall(r"\d{4}-\d\d-\d\d \d\d:\d\d [+-]\d{4}", den_row)
+        assert "last push" in header and len(times) == 3  # enrolled, last seen, last push
+        assert header.index("state") == den_row.index("active")  # the columns line up
 
         revoked = run_signed(capsys, JANE_PASSPHRASE, "device", "revoke", str(den["id"]), "--db", clinic)
         assert revoked.returncode == 0 and f"revoked device {den['id']}" in revoked.stdout
