@@ -21,7 +21,10 @@ from app.tui.text_charts import bar_row, trajectory_plot
 from db.passphrase import check_new_passphrase, hash_passphrase, verify_passphrase
 from protocols import POSES, build_trajectory, resolve_protocol
 from protocols.records import SafetyAction, SafetyEvent
+from tests.app import clinician_records
 from tests.app.apps_support import HANG_S
+
+jane_template, jane_record = clinician_records.jane_template, clinician_records.jane_record
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -118,9 +121,12 @@ def test_the_patient_app_refuses_an_unknown_patient_in_one_line(tmp_path, capsys
     )
 
 
-def test_with_no_patient_the_patient_app_says_how_to_add_one(tmp_path, capsys):
-    assert main(["--db", f"sqlite:///{tmp_path / 'r.db'}"]) == 2
-    assert "--demo" in capsys.readouterr().err
+def test_on_a_clinic_record_with_no_patient_the_patient_app_says_how_to_add_one(jane_record, capsys):
+    """A record with a clinician is a clinic's, no fresh home install (that opens the enrolment
+    screen: tests/app/test_sim_cli.py): it is told how to add a patient, in one line."""
+    assert main(["--db", jane_record]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "exo-session patient add" in err and "--demo" in err
 
 
 class _LoopProbe:
