@@ -11,6 +11,7 @@ import pytest
 from app.tui.patient_data import DEMO_PATIENT, seed_demo
 from db.database import open_database
 from tests.app.apps_support import CLINICIAN, COLLEAGUE, COLLEAGUE_PASSPHRASE, NOW, PASSPHRASE, copy_database
+from tests.app.clinic_world import short_protocol_file, tls, world, world_template  # noqa: F401 (the sync tests' clinic and homes)
 
 
 @pytest.fixture(scope="session")

@@ -38,12 +38,6 @@ from tests.app.apps_support import HANG_S, NOW, PacedClock, Rigs, running, scree
 from tests.app.clinic_world import PATIENT_A
 
 jane_template = clinician_records.jane_template
-tls, short_protocol_file, world_template, world = (
-    clinic_world.tls,
-    clinic_world.short_protocol_file,
-    clinic_world.world_template,
-    clinic_world.world,
-)
 
 
 class SpiedRigs(Rigs):

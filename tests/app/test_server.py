@@ -28,16 +28,10 @@ from db.models import (
     TherapySession,
 )
 from db.sync import clinic_link, session_bundle, session_chunks, unsynced_sessions
-from tests.app import clinic_world, clinician_records
+from tests.app import clinician_records
 from tests.app.clinic_world import PATIENT_A, PATIENT_B, World, code_for, jane, world_from
 
 jane_template = clinician_records.jane_template
-tls, short_protocol_file, world_template, world = (
-    clinic_world.tls,
-    clinic_world.short_protocol_file,
-    clinic_world.world_template,
-    clinic_world.world,
-)
 
 
 # --- what the tests look at ----------------------------------------------------------------------

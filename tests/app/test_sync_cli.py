@@ -20,12 +20,6 @@ from tests.app.clinician_records import JANE_PASSPHRASE
 from tests.cli import run_cli, run_signed
 
 jane_template = clinician_records.jane_template
-tls, short_protocol_file, world_template, world = (
-    clinic_world.tls,
-    clinic_world.short_protocol_file,
-    clinic_world.world_template,
-    clinic_world.world,
-)
 ROOT = Path(__file__).resolve().parents[2]
 
 
