@@ -71,7 +71,8 @@ def content_sha256(name: str, version: int, content: Mapping[str, Any]) -> str:
     return hashlib.sha256(canonical.encode("utf-8")).hexdigest()
 
 
-def _utc(value: datetime | None) -> str | None:
+def statement_time(value: datetime | None) -> str | None:
+    """A time as a signed statement holds it: UTC, ISO 8601, to the microsecond (db/sync.py checks pulled rows with it)."""
     return None if value is None else value.astimezone(UTC).isoformat(timespec="microseconds")
 
 
@@ -92,8 +93,8 @@ def assignment_statement(orm: Session, row: Assignment) -> dict[str, Any]:
         "protocol": protocol_statement(version) if version else None,
         "rrule": row.rrule,
         "timezone": row.timezone,
-        "starts_at": _utc(row.starts_at),
-        "ends_at": _utc(row.ends_at),
+        "starts_at": statement_time(row.starts_at),
+        "ends_at": statement_time(row.ends_at),
         "prescriber": prescriber.identifier if prescriber else None,
     }
 

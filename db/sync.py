@@ -66,7 +66,7 @@ from db.models import (
     TherapySession,
 )
 from db.models import ClinicLink as ClinicLinkRow
-from db.prescriptions import content_sha256, prescription_problem
+from db.prescriptions import content_sha256, prescription_problem, statement_time
 from db.store import HANDS, check_identifier, check_name
 from db.types import UTCDateTime
 from protocols import signing
@@ -175,6 +175,15 @@ class AppliedCounts:
 # --- JSON for rows ------------------------------------------------------------------------------
 
 
+def _aware_time(value: Any) -> datetime | None:
+    """An ISO 8601 text with its UTC offset as a UTC datetime; None for anything else (a bundle's times)."""
+    try:
+        parsed = datetime.fromisoformat(value) if isinstance(value, str) else None
+    except ValueError:
+        return None
+    return parsed.astimezone(UTC) if parsed is not None and parsed.tzinfo is not None else None
+
+
 def _utc_text(value: datetime) -> str:
     return value.astimezone(UTC).isoformat()
 
@@ -235,13 +244,10 @@ def _column_value(column, value: Any, what: str, kind: str | None = None) -> Any
             return _bad(f"{what} {column.name}", f"text of at most {length} characters" if length else "text")
         return value
     if kind == "time":
-        try:
-            parsed = datetime.fromisoformat(value) if isinstance(value, str) else None
-        except ValueError:
-            parsed = None
-        if parsed is None or parsed.tzinfo is None:
+        parsed = _aware_time(value)
+        if parsed is None:
             raise BundleRefused(f"{what} {column.name}: give an ISO 8601 time with its UTC offset")
-        return parsed.astimezone(UTC)
+        return parsed
     if kind == "date":
         try:
             return (
@@ -942,18 +948,10 @@ def _need(value: Any, kind: type | tuple[type, ...], what: str, nullable: bool =
 def _time(value: Any, what: str, nullable: bool = False) -> datetime | None:
     if value is None and nullable:
         return None
-    try:
-        parsed = datetime.fromisoformat(value) if isinstance(value, str) else None
-    except ValueError:
-        parsed = None
-    if parsed is None or parsed.tzinfo is None:
+    parsed = _aware_time(value)
+    if parsed is None:
         raise PrescriptionBundleRefused(f"{what}: not an ISO 8601 time with its offset")
-    return parsed.astimezone(UTC)
-
-
-def _statement_time(value: datetime | None) -> str | None:
-    """A time as db/prescriptions.py puts it in a signed statement."""
-    return None if value is None else value.astimezone(UTC).isoformat(timespec="microseconds")
+    return parsed
 
 
 @dataclass(frozen=True)
@@ -1102,8 +1100,8 @@ def _verification_problem(pulled: _Pulled, root_public_key: str) -> str | None:
             },
             "rrule": a["rrule"],
             "timezone": a["timezone"],
-            "starts_at": _statement_time(a["starts_at"]),
-            "ends_at": _statement_time(a["ends_at"]),
+            "starts_at": statement_time(a["starts_at"]),
+            "ends_at": statement_time(a["ends_at"]),
             "prescriber": a["prescriber"],
         }
         if not signing.verify(a["signer_public_key"], "assignment", statement, a["signature"]):
