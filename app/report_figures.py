@@ -36,7 +36,10 @@ def plot_experiment(result: ExperimentResult, path: Path, option: str = "--plot"
     mean, std = result.mean_series(), result.std_series()
     t = mean["t"]
     banded = c.trials > 1
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True, constrained_layout=True)
+    # Fixed margins (inches over the 8 x 6.5 figure) that fit the labels: a constrained layout
+    # measured every label twice and cost 40 % of the plot.
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    fig.subplots_adjust(left=0.75 / 8, right=1 - 0.1 / 8, bottom=0.45 / 6.5, top=1 - 0.3 / 6.5, hspace=0.06)
     signal = _SIGNAL_NAMES[c.signal] if abs(c.amplitude - 0.2) < 1e-12 else c.signal
     trials = f"mean of {c.trials} trials, ±1 σ shaded" if banded else "noise-free simulation"
     top.set_title(f"{_NAMES.get(c.controller, c.controller)} response to {signal} ({trials})")

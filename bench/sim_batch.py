@@ -4,12 +4,17 @@
 --trials 30` runs them: the scalar `run_experiment` one experiment after another, the batch
 one experiment at a time (`run_experiment_batch`) and all nine in one batch
 (`run_experiments_batch`). Goal: the nine in one batch at least 10x faster than the scalar
-path, every metric the same (the largest difference is printed).
+path, every metric the same (the largest difference is printed). Then the whole command,
+`exo-session sim --all --trials 30` with its nine plots, three times: goal under 5 s.
 """
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 from exo_driver.testbed.batch import run_experiment_batch, run_experiments_batch
 from exo_driver.testbed.experiments import CONTROLLERS, SIGNALS, ExperimentConfig, ExperimentResult, run_experiment
@@ -68,6 +73,16 @@ def main() -> None:
     print(
         f"  largest metric difference, all nine at once against the scalar path: {difference:.1e} "
         f"(goal <= 1e-9: {'met' if difference <= 1e-9 else 'NOT met'})"
+    )
+    command = [str(Path(sys.executable).with_name("exo-session")), "sim", "--all", "--trials", str(TRIALS)]
+    with tempfile.TemporaryDirectory() as folder:
+        runs = [
+            timed(lambda: subprocess.run([*command, "--out-dir", folder], check=True, capture_output=True))[1]
+            for _ in range(3)
+        ]
+    print(
+        f"  `exo-session sim --all --trials {TRIALS}`, plots included, three runs: "
+        f"{', '.join(f'{s:.2f} s' for s in runs)} (goal < 5 s: {'met' if max(runs) < 5 else 'NOT met'})"
     )
 
 
