@@ -4,7 +4,8 @@
 --trials 30` runs them: the scalar `run_experiment` one experiment after another, the batch
 one experiment at a time (`run_experiment_batch`) and all nine in one batch
 (`run_experiments_batch`). Goal: the nine in one batch at least 10x faster than the scalar
-path, every metric the same (the largest difference is printed). Then the whole command,
+path, every metric the same (the largest difference is printed). One noise-free trial both
+ways, which `sim` runs on the scalar path (below BATCH_FROM_TRIALS). Then the whole command,
 `exo-session sim --all --trials 30` with its nine plots, three times: goal under 5 s.
 """
 
@@ -16,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from exo_driver.testbed.batch import run_experiment_batch, run_experiments_batch
+from exo_driver.testbed.batch import BATCH_FROM_TRIALS, run_experiment_batch, run_experiments_batch
 from exo_driver.testbed.experiments import CONTROLLERS, SIGNALS, ExperimentConfig, ExperimentResult, run_experiment
 
 TRIALS = 30
@@ -73,6 +74,12 @@ def main() -> None:
     print(
         f"  largest metric difference, all nine at once against the scalar path: {difference:.1e} "
         f"(goal <= 1e-9: {'met' if difference <= 1e-9 else 'NOT met'})"
+    )
+    one = ExperimentConfig(controller="pi", signal="step")
+    scalar_s, batch_s = timed(lambda: run_experiment(one))[1], timed(lambda: run_experiment_batch(one))[1]
+    print(
+        f"  one noise-free trial: scalar {scalar_s:.3f} s, a batch of one {batch_s:.3f} s "
+        f"(sim takes the scalar path below {BATCH_FROM_TRIALS} trials)"
     )
     command = [str(Path(sys.executable).with_name("exo-session")), "sim", "--all", "--trials", str(TRIALS)]
     with tempfile.TemporaryDirectory() as folder:

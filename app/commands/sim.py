@@ -15,7 +15,7 @@ from app import exit_codes
 from app.arguments import UsageError
 from app.output import check_output_path, write_text_output
 from exo_driver.controllers import HybridGains
-from exo_driver.testbed.batch import run_experiment_batch
+from exo_driver.testbed.batch import run_experiments
 from exo_driver.testbed.experiments import (
     CONTROLLERS,
     REPORT_TABLE_3,
@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     if args.all:
         return _run_all(args, configs)
     _check_outputs(args)
-    result = run_experiment_batch(configs[0])
+    (result,) = run_experiments(configs)
     if args.plot:
         from app.report_figures import plot_experiment
 

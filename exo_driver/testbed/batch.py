@@ -4,7 +4,8 @@ All the trials of one or many experiments are stepped together, tick by tick, th
 the controllers on arrays (one trial per element). Each trial is seeded and drawn exactly as
 `run_trial` does it, and the arithmetic is the scalar path's, so the results are the same
 numbers; the scalar path (`experiments.run_experiment`) stays the reference the tests hold
-this one to. Experiments of different lengths run as separate batches.
+this one to. Experiments of different lengths run as separate batches. A few trials run
+faster one by one on the scalar path (`run_experiments` chooses).
 """
 
 from __future__ import annotations
@@ -27,8 +28,24 @@ from exo_driver.testbed.experiments import (
     Trial,
     desired_strain,
     plant_options,
+    run_experiment,
     summarise,
 )
+
+#: From this many trials in all a batch is faster than the scalar path trial by trial: a batch's
+#: tick costs numpy's per-operation overhead whatever its width, about ten scalar trials' worth
+#: (bench sim-batch prints both for one trial).
+BATCH_FROM_TRIALS = 10
+
+
+def run_experiments(configs: Sequence[ExperimentConfig]) -> list[ExperimentResult]:
+    """`run_experiment` of each config, by the faster path for their number of trials; both give
+    the same numbers (tests/exo_driver/testbed/test_batch.py holds them to it)."""
+    if sum(config.trials for config in configs) < BATCH_FROM_TRIALS:
+        for config in configs:
+            _check(config)
+        return [run_experiment(config) for config in configs]
+    return run_experiments_batch(configs)
 
 
 def run_experiment_batch(config: ExperimentConfig) -> ExperimentResult:

@@ -2,7 +2,7 @@
 loads and a ±30 % error in the plant's gain, with and without friction, judged by one verdict.
 
 The grid is thousands of trials. They run as numpy batches (exo_driver.testbed.batch, the same
-numbers as the scalar path), and a command may spread the batches over a pool of processes,
+numbers as the scalar path; a batch of a few trials on the scalar path, which is faster there), and a command may spread the batches over a pool of processes,
 one per core it may use.
 """
 
@@ -16,7 +16,7 @@ from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from contextlib import nullcontext
 from dataclasses import dataclass, replace
 
-from exo_driver.testbed.batch import run_experiments_batch
+from exo_driver.testbed.batch import run_experiments
 from exo_driver.testbed.experiments import (
     CONTROLLERS,
     OSCILLATION_REVERSALS,
@@ -117,10 +117,10 @@ def run_all(
 
     if workers == 1 or len(batches) == 1:
         for indices in batches:
-            collect(indices, run_experiments_batch([configs[i] for i in indices]))
+            collect(indices, run_experiments([configs[i] for i in indices]))
     else:
         with nullcontext(pool) if pool is not None else ProcessPoolExecutor(max_workers=workers) as running:
-            futures = {running.submit(run_experiments_batch, [configs[i] for i in b]): b for b in batches}
+            futures = {running.submit(run_experiments, [configs[i] for i in b]): b for b in batches}
             for future in as_completed(futures):
                 collect(futures[future], future.result())
     return [results[i] for i in range(len(configs))]

@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from exo_driver.testbed.batch import run_experiment_batch, run_experiments_batch
+from exo_driver.testbed.batch import BATCH_FROM_TRIALS, run_experiment_batch, run_experiments, run_experiments_batch
 from exo_driver.testbed.experiments import (
     CONTROLLERS,
     MAX_LAG_S,
@@ -125,6 +125,16 @@ def test_a_bad_config_is_refused_with_the_scalar_paths_message(field, value, mes
         run_experiment(config)
     with pytest.raises(ValueError, match=message):
         run_experiment_batch(config)
+    with pytest.raises(ValueError, match=message):
+        run_experiments([config])
+
+
+@pytest.mark.parametrize("trials", [1, BATCH_FROM_TRIALS - 1, BATCH_FROM_TRIALS])
+def test_the_path_chosen_by_the_number_of_trials_gives_the_scalar_numbers(trials):
+    """`sim` and the grids take the scalar path for a few trials (faster there), else the batch."""
+    config = ExperimentConfig(controller="mrac", signal="ramp", trials=trials, seed=5, friction=True, duration_s=3.0)
+    (result,) = run_experiments([config])
+    assert_same_result(result, run_experiment(config))
 
 
 def direct_lag_cost(desired, response, shifts):
