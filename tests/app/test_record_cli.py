@@ -299,10 +299,17 @@ def test_a_database_from_a_newer_schema_is_refused_untouched(demo_db, capsys):
     assert _digest(demo_db) == before
 
 
-def in_its_own_process(*args: str) -> subprocess.CompletedProcess:
-    """`exo-session ARGS` as a program of its own, for a lock that another program holds: POSIX
-    locks are per process, so only a second process meets the lock as a user's command does."""
-    return subprocess.run([EXO, *args], capture_output=True, text=True)
+def in_their_own_processes(*commands: list[str]) -> list[subprocess.CompletedProcess]:
+    """Each `exo-session ARGS` as a program of its own, for a lock that another program holds:
+    POSIX locks are per process, so only a second process meets the lock as a user's command
+    does. They run side by side: each waits out the lock's busy timeout."""
+    running = [
+        subprocess.Popen([EXO, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for args in commands
+    ]
+    outputs = [p.communicate() for p in running]
+    return [
+        subprocess.CompletedProcess(p.args, p.returncode, *output) for p, output in zip(running, outputs, strict=True)
+    ]
 
 
 def test_a_locked_database_is_one_line_exit_1(demo_db, capsys):
@@ -312,12 +319,13 @@ def test_a_locked_database_is_one_line_exit_1(demo_db, capsys):
     holder.execute("BEGIN EXCLUSIVE")
     holder.execute("UPDATE patients SET notes = notes")  # takes the exclusive lock and keeps it
     try:
-        for args in (
+        commands = (
             ["patient", "list"],
             ["patient", "add", "p-2", "--name", "Ben"],
             ["history", "--patient", "demo-001"],
-        ):
-            one_line(in_its_own_process(*args, "--db", demo_db), 1, "locked")
+        )
+        for result in in_their_own_processes(*[[*args, "--db", demo_db] for args in commands]):
+            one_line(result, 1, "locked")
     finally:
         holder.execute("ROLLBACK")
         holder.close()

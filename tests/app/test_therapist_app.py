@@ -628,6 +628,35 @@ async def test_the_keys_shown_work_wherever_the_focus_is(clinic_engine, tmp_path
     assert app.return_code == 0
 
 
+async def test_the_footer_shows_each_tabs_keys_and_keeps_them_while_the_focus_moves_within_a_tab(
+    clinic_engine, tmp_path
+):
+    from textual.widgets._footer import FooterKey
+
+    def footer_keys():
+        return list(app.screen.query(FooterKey))
+
+    app = therapist_app(clinic_engine, tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await open_workspace(pilot)
+        assert "Save" not in [key.description for key in footer_keys()]
+        await pilot.press("f2")
+        await pilot.pause()
+        shown = footer_keys()
+        assert {"Patients", "Save", "Log out"} <= {key.description for key in shown}
+        for where in ("#f-description", "#s-hold", "#b-save"):
+            app.screen.query_one(where).focus()
+            await pilot.pause()
+            assert footer_keys() == shown  # the same keys: not rebuilt on every move of the focus
+        await pilot.press("f1")
+        await pilot.pause()
+        assert "Save" not in [key.description for key in footer_keys()]
+        await pilot.press("f2")
+        await pilot.pause()
+        assert "Save" in [key.description for key in footer_keys()]
+
+
 async def test_every_validation_message_is_shown_whole_at_120_by_40(clinic_engine, tmp_path):
     app = therapist_app(clinic_engine, tmp_path)
     async with running(app, size=(120, 40)) as pilot:

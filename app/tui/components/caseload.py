@@ -21,8 +21,9 @@ from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
 from textual.message import Message
 from textual.screen import Screen
-from textual.widgets import Checkbox, DataTable, Footer, Header, Input, Label, Static
+from textual.widgets import Checkbox, DataTable, Header, Input, Label, Static
 
+from app.tui.components.footer import SteadyFooter
 from app.tui.handles import ClinicHandle
 from app.tui.messages import PatientOpened
 
@@ -167,7 +168,7 @@ class CaseloadScreen(Screen):
             yield CaseloadTable(id="cl-table", cursor_type="row", zebra_stripes=True)
             yield Static(id="cl-detail", classes="detail")
             yield Static(id="cl-status", classes="status")
-        yield Footer()
+        yield SteadyFooter()
 
     def on_mount(self) -> None:
         table = self.query_one("#cl-table", DataTable)

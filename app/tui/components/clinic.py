@@ -15,10 +15,11 @@ from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.screen import Screen
 from textual.widget import Widget
-from textual.widgets import Footer, Header, TabbedContent, TabPane
+from textual.widgets import Header, TabbedContent, TabPane
 
 from app.tui.components.assign import AssignPane
 from app.tui.components.clinicians import CliniciansPane
+from app.tui.components.footer import SteadyFooter
 from app.tui.components.patients import PatientsPane
 from app.tui.components.protocol_editor import ProtocolEditor
 from app.tui.components.review import ReviewPane
@@ -72,7 +73,7 @@ class ClinicScreen(Screen):
             if self.handle.signer.is_admin:
                 with TabPane("Clinicians (F5)", id="clinicians"):
                     yield CliniciansPane(self.handle)
-        yield Footer()
+        yield SteadyFooter()
 
     def open_patient(self, identifier: str | None, tab: str) -> None:
         """Show `identifier` (chosen for every tab, as the Patients tab chooses) at `tab`, once shown."""

@@ -8,7 +8,9 @@ from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
 from textual.screen import ModalScreen
-from textual.widgets import Button, Footer, Static
+from textual.widgets import Button, Static
+
+from app.tui.components.footer import SteadyFooter
 
 
 class Confirm(ModalScreen[bool]):
@@ -26,7 +28,7 @@ class Confirm(ModalScreen[bool]):
             with Horizontal(classes="buttons"):
                 yield Button(self.yes, id="confirm-yes", variant="warning")
                 yield Button(self.no, id="confirm-no", variant="primary")
-        yield Footer()  # covers the screen's below, whose keys do not work while this asks
+        yield SteadyFooter()  # covers the screen's below, whose keys do not work while this asks
 
     def on_mount(self) -> None:
         self.query_one("#confirm-no", Button).focus()

@@ -18,10 +18,11 @@ from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
 from textual.screen import ModalScreen
-from textual.widgets import Button, DataTable, Footer, Static
+from textual.widgets import Button, DataTable, Static
 
 from app.tui.components.caseload import when
 from app.tui.components.confirm import Confirm
+from app.tui.components.footer import SteadyFooter
 from app.tui.handles import ClinicHandle
 
 if TYPE_CHECKING:  # the record's modules load with the record, not with the apps
@@ -80,7 +81,7 @@ class EnrolmentCodeScreen(ModalScreen[None]):
                 yield Button("Done", id="ec-done", variant="primary")
                 yield Button("Copy code", id="ec-copy")
             yield Static(id="ec-status", classes="help")
-        yield Footer()
+        yield SteadyFooter()
 
     def on_mount(self) -> None:
         self.query_one("#ec-done", Button).focus()

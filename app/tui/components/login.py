@@ -12,8 +12,9 @@ from typing import TYPE_CHECKING
 from textual.app import ComposeResult
 from textual.containers import Vertical
 from textual.screen import Screen
-from textual.widgets import Button, Footer, Input, Label, Static
+from textual.widgets import Button, Input, Label, Static
 
+from app.tui.components.footer import SteadyFooter
 from app.tui.handles import Now
 from app.tui.messages import LoggedIn
 
@@ -49,7 +50,7 @@ class LoginScreen(Screen):
             yield Input(password=True, id="passphrase")
             yield Button("Open", id="open", variant="primary")
             yield Static(id="login-error", classes="error")
-        yield Footer()
+        yield SteadyFooter()
 
     def on_mount(self) -> None:
         self.query_one("#login-notice").display = bool(self.notice)
