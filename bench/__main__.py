@@ -15,6 +15,7 @@ from bench import (
     sim_batch,
     sim_vs_python_control,
     sync_load,
+    therapist_tabs,
     trajectory_vs_scipy,
 )
 
@@ -29,6 +30,7 @@ BENCHMARKS = {
     "serial": lambda: serial_jitter.main([]),  # ten minutes at 100 Hz
     "serial-session": serial_session.main,  # the whole standard protocol over the emulator, about 11 minutes
     "app-start": patient_app_start.main,
+    "therapist-tabs": therapist_tabs.main,  # the workspace's tab switch, our footer against Textual's
     "ui-deadlines": session_ui_deadlines.main,
     "cross-cpu-wake": lambda: cross_cpu_wake.main([]),  # is a late tick the machine's? three minutes
     "sync": lambda: sync_load.main([]),  # 200 devices push 600 sessions to two servers on PostgreSQL: about 4 minutes
