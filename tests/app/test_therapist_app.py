@@ -148,6 +148,23 @@ async def test_a_wrong_passphrase_is_refused_and_logins_are_audited(clinic_engin
     ]
 
 
+async def test_enter_or_open_before_a_passphrase_is_typed_asks_for_it_and_uses_no_try(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        app.screen.query_one("#clinician").value = CLINICIAN
+        app.screen.query_one("#passphrase").focus()
+        await pilot.press("enter")
+        await pilot.pause()
+        assert text_of(app, "#login-error") == "Type your passphrase."
+        await click(pilot, "#open")
+        assert text_of(app, "#login-error") == "Type your passphrase." and app.screen.focused.id == "passphrase"
+        await log_in(pilot, "", PASSPHRASE)
+        assert text_of(app, "#login-error") == "Type your clinician ID." and app.screen.focused.id == "clinician"
+        await log_in(pilot)
+        assert isinstance(app.screen, CaseloadScreen)
+    assert logins(clinic_engine)[0] == ("login", None)  # no failed try before it
+
+
 async def test_after_three_wrong_passphrases_the_next_try_must_wait(clinic_engine, tmp_path):
     now = SettableNow()
     app = therapist_app(clinic_engine, tmp_path, now)

@@ -72,6 +72,14 @@ class LoginScreen(Screen):
 
         identifier = self.query_one("#clinician", Input).value.strip()
         passphrase = self.query_one("#passphrase", Input)
+        for field, value, ask in (
+            ("#clinician", identifier, "Type your clinician ID."),
+            ("#passphrase", passphrase.value, "Type your passphrase."),
+        ):
+            if not value:  # an Enter or Open pressed too soon is not a wrong passphrase: no try used up
+                self.query_one(field, Input).focus()
+                self.query_one("#login-error", Static).update(ask)
+                return
         try:
             signer = authenticate(self.engine, identifier, passphrase.value, now=self.now())
         except RecordError as error:
