@@ -34,7 +34,12 @@ class PassphraseReader:
         self.prog = prog
 
     def passphrase_of(self, identifier: str) -> str:
-        return self._read(f"Passphrase of {identifier}: ", f"the passphrase of clinician {identifier}")
+        """Refused when empty (an Enter too soon): that is no wrong passphrase, so it uses no try."""
+        passphrase = self._read(f"Passphrase of {identifier}: ", f"the passphrase of clinician {identifier}")
+        if not passphrase:
+            source = "--passphrase-stdin: an empty line: " if self.from_stdin else ""
+            raise UsageError(f"{self.prog}: {source}no passphrase given for clinician {identifier}")
+        return passphrase
 
     def new_passphrase(self, identifier: str) -> str:
         """A new passphrase for `identifier`, asked twice; refused (nothing written) if short or mistyped."""

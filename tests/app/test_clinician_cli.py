@@ -178,10 +178,11 @@ def test_two_active_clinicians_need_clinician_named(db, capsys):
     "stdin, words",
     [
         (b"", ("standard input ended",)),
+        (b"\n", ("an empty line", "no passphrase given for clinician ot-jane")),  # uses no try either
         (b"\0" * 100_000, ("longer than 1024 bytes",)),
         (b"\xff\xfe not utf-8\n", ("not UTF-8",)),
     ],
-    ids=["empty", "dev-zero", "not-utf-8"],
+    ids=["empty", "empty-line", "dev-zero", "not-utf-8"],
 )
 def test_hostile_stdin_is_one_line_and_writes_nothing(db, capsys, stdin, words):
     before = counts(db), audit(db)
