@@ -59,10 +59,10 @@ def main() -> None:
         try:
             for _ in range(ROUNDS):
                 for name, behaviour in (("ours", ours), ("Textual's footer", Footer.bindings_changed)):
-                    SteadyFooter.bindings_changed = behaviour  # type: ignore[method-assign]
+                    SteadyFooter.bindings_changed = behaviour
                     measured[name] += asyncio.run(_switch_times(engine, folder))
         finally:
-            SteadyFooter.bindings_changed = ours  # type: ignore[method-assign]
+            SteadyFooter.bindings_changed = ours
         engine.dispose()
     ours_s, peer_s = (statistics.median(measured[n]) for n in measured)
     for name, values in measured.items():

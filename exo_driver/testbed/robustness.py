@@ -2,8 +2,8 @@
 loads and a ±30 % error in the plant's gain, with and without friction, judged by one verdict.
 
 The grid is thousands of trials. They run as numpy batches (exo_driver.testbed.batch, the same
-numbers as the scalar path; a batch of a few trials on the scalar path, which is faster there), and a command may spread the batches over a pool of processes,
-one per core it may use.
+numbers as the scalar path, which runs a batch of only a few trials faster), and a command may
+spread the batches over a pool of processes, one per core it may use.
 """
 
 from __future__ import annotations
