@@ -8,6 +8,9 @@ session's writes (db/pending.py) and the spool files (db/spool.py) can all build
 from __future__ import annotations
 
 import os
+import random
+import sqlite3
+import time
 from pathlib import Path
 
 import platformdirs
@@ -58,10 +61,29 @@ def _sqlite_pragmas(dbapi_connection, connection_record) -> None:
     cursor.execute(
         "PRAGMA page_size = 16384"
     )  # takes effect only when the file is created: less slack around ~1 KB chunks
-    cursor.execute("PRAGMA journal_mode = WAL")
+    _switch_to_wal(cursor)
     cursor.execute("PRAGMA foreign_keys = ON")
     cursor.execute("PRAGMA synchronous = FULL")
     cursor.close()
+
+
+def _switch_to_wal(cursor) -> None:
+    """PRAGMA journal_mode = WAL, tried again until the busy timeout while the file is locked.
+
+    A new file turns to WAL under its exclusive lock, and SQLite refuses the switch at once,
+    without the busy wait, while another program opening it holds a shared lock: of several
+    programs opening one new record at the same moment, all but one said "locked". Pauses of a
+    random length, so that one of them gets the lock.
+    """
+    deadline = time.monotonic() + SQLITE_BUSY_TIMEOUT_MS / 1000
+    while True:
+        try:
+            cursor.execute("PRAGMA journal_mode = WAL")
+            return
+        except sqlite3.OperationalError as error:
+            if "locked" not in str(error) or time.monotonic() > deadline:
+                raise
+            time.sleep(random.uniform(0.001, 0.02))
 
 
 def create_record_engine(url: str, *, make_folder: bool = False) -> Engine:

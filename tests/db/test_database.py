@@ -1,8 +1,7 @@
 """Opening the record: migrations from the package, SQLite settings, UTC, refusing newer schemas."""
 
-import os
+import sqlite3
 import subprocess
-import sys
 import time
 from datetime import UTC, datetime, timedelta, timezone
 from pathlib import Path
@@ -17,6 +16,7 @@ from db.engine import database_url
 from db.errors import InvalidRecordError, NewerSchemaError
 from db.models import Base
 from db.store import add_patient, get_patient
+from tests.db.at_once import CONTEXT, at_once, connect_once_go_exists
 
 
 def test_the_migrations_build_exactly_the_models(engine):
@@ -157,42 +157,38 @@ def test_a_locked_record_is_reported_after_one_wait_for_the_lock(tmp_path, monke
 
 # --- a new record opened by several programs at once -------------------------------------------
 
-ROOT = Path(__file__).resolve().parents[2]
-AT_ONCE = Path(__file__).with_name("at_once.py")
 TOGETHER = 8
 
 
 def _at_once(folder: Path, *argv: str) -> list[subprocess.CompletedProcess]:
     """`exo-session ARGV` in TOGETHER real processes let go at the same instant."""
-    go = folder / "go"
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    processes = [
-        subprocess.Popen(
-            [sys.executable, str(AT_ONCE), str(folder / f"ready-{n}"), str(go), *argv],
-            cwd=ROOT,
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        for n in range(TOGETHER)
-    ]
-    deadline = time.monotonic() + 300  # only a hang ends here: the imports take seconds on a loaded machine
-    while not all((folder / f"ready-{n}").exists() for n in range(TOGETHER)):
-        assert all(p.poll() is None for p in processes), [p.communicate() for p in processes if p.poll() is not None]
-        assert time.monotonic() < deadline, "the processes never got ready"
-        time.sleep(0.05)
-    go.touch()
-    results = []
-    for process in processes:
-        out, err = process.communicate(timeout=600)
-        results.append(subprocess.CompletedProcess(process.args, process.returncode, out, err))
-    return results
+    return at_once(folder, TOGETHER, list(argv))
 
 
 def _all_succeeded(results) -> None:
     failures = [(r.returncode, r.stderr.strip()) for r in results if r.returncode != 0 or r.stderr.strip()]
     assert failures == [], failures
+
+
+def test_programs_connecting_to_one_new_file_at_the_same_moment_all_turn_it_to_wal(tmp_path):
+    """A new file turns to WAL under its exclusive lock, which SQLite refuses at once (no busy
+    wait) while another connection holds a shared one: before the switch was tried again, 7 of
+    60 rounds of eight such programs had some say "database is locked"."""
+    for round_ in range(12):
+        folder = tmp_path / str(round_)
+        folder.mkdir()
+        url, go = f"sqlite:///{folder / 'record.db'}", folder / "go"
+        children = [CONTEXT.Process(target=connect_once_go_exists, args=(url, go)) for _ in range(TOGETHER)]
+        for child in children:
+            child.start()
+        time.sleep(0.05)
+        go.touch()
+        for child in children:
+            child.join(timeout=60)
+        assert [child.exitcode for child in children] == [0] * TOGETHER, f"round {round_}"
+        with sqlite3.connect(folder / "record.db") as raw:
+            assert raw.execute("PRAGMA journal_mode").fetchone() == ("wal",)
+        raw.close()
 
 
 def test_a_new_record_opened_by_eight_programs_at_once_is_migrated_once(database_url, tmp_path):
