@@ -38,7 +38,6 @@ import os
 import re
 import resource
 import shutil
-import socket
 import sqlite3
 import statistics
 import subprocess
@@ -55,7 +54,6 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-import trustme
 from sqlalchemy import text
 
 from app.arguments import whole_number
@@ -68,6 +66,7 @@ from db.sync import clinic_link, unsynced_sessions
 from protocols import Protocol, resolve_protocol, validate_protocol
 from protocols.files import protocol_to_toml
 from tests.postgres_cluster import PostgresUnavailable, new_postgres_database, postgres_cluster
+from tests.throwaway_tls import Tls, free_port, make_tls
 
 ROOT = Path(__file__).resolve().parents[1]
 DEVICES = 200
@@ -250,29 +249,6 @@ class CpuUse:
 # --- the clinic, its servers, the homes ---------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class Tls:
-    ca_file: Path
-    cert_file: Path
-    key_file: Path
-
-
-def make_tls(folder: Path) -> Tls:
-    ca = trustme.CA()
-    cert = ca.issue_cert("127.0.0.1", "localhost")
-    tls = Tls(folder / "ca.pem", folder / "server.pem", folder / "server.key")
-    ca.cert_pem.write_to_path(str(tls.ca_file))
-    cert.private_key_and_cert_chain_pem.write_to_path(str(tls.cert_file))
-    cert.private_key_pem.write_to_path(str(tls.key_file))
-    return tls
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 @dataclass
 class ServerProcess:
     url: str
@@ -288,7 +264,7 @@ def server_processes(
     servers: list[ServerProcess] = []
     try:
         for n in range(count):
-            port, log = _free_port(), folder / f"server-{n}.log"
+            port, log = free_port(), folder / f"server-{n}.log"
             command = [sys.executable, "-m", "app.cli", "server", "--db", db_url, "--listen", f"127.0.0.1:{port}"]
             command += ["--tls-cert", str(tls.cert_file), "--tls-key", str(tls.key_file)]
             with log.open("w") as stderr:  # one line per request: a file, never a pipe nobody reads

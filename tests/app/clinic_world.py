@@ -25,7 +25,6 @@ from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import pytest
-import trustme
 import uvicorn
 from sqlalchemy import text
 from sqlalchemy.engine import Engine
@@ -42,34 +41,17 @@ from protocols import validate_protocol
 from protocols.builtins import resolve_protocol
 from protocols.files import protocol_to_toml
 from tests.app.clinician_records import JANE, JANE_PASSPHRASE
+from tests.throwaway_tls import Tls, make_tls
 
 PATIENT_A, PATIENT_B = "pat-a", "pat-b"
 #: A deadline that only a hung server misses (not a timing check).
 HANG_S = 60.0
 
 
-@dataclass(frozen=True)
-class Tls:
-    ca_file: Path
-    cert_file: Path
-    key_file: Path
-
-    @property
-    def ca_pem(self) -> str:
-        return self.ca_file.read_text()
-
-
 @pytest.fixture(scope="session")
 def tls(tmp_path_factory) -> Tls:
     """A throwaway CA and its certificate for 127.0.0.1 and localhost."""
-    folder = tmp_path_factory.mktemp("tls")
-    ca = trustme.CA()
-    cert = ca.issue_cert("127.0.0.1", "localhost")
-    paths = Tls(folder / "ca.pem", folder / "server.pem", folder / "server.key")
-    ca.cert_pem.write_to_path(str(paths.ca_file))
-    cert.private_key_and_cert_chain_pem.write_to_path(str(paths.cert_file))
-    cert.private_key_pem.write_to_path(str(paths.key_file))
-    return paths
+    return make_tls(tmp_path_factory.mktemp("tls"))
 
 
 @dataclass
@@ -222,13 +204,6 @@ def world(world_template, tls, tmp_path) -> Iterator[World]:
 
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def free_port() -> int:
-    """A port nothing listens on now (bound and closed)."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def start_server_process(db_url: str, port: int, tls: Tls, log: Path) -> subprocess.Popen:

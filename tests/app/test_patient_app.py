@@ -743,7 +743,7 @@ async def test_a_refused_code_an_untrusted_certificate_and_no_answer_each_say_so
     from app.tui.components import enrol
     from db.devices import list_devices
     from db.sync import clinic_link
-    from tests.app.clinic_world import free_port
+    from tests.throwaway_tls import free_port
 
     ca_file, devices_before = str(world.tls.ca_file), len(list_devices(world.clinic))
     good = clinic_world.code_for(world.clinic, PATIENT_A)
@@ -798,7 +798,8 @@ async def test_a_good_code_links_the_record_and_home_shows_todays_prescription(w
 async def test_a_linked_record_whose_first_fetch_failed_fetches_on_enter_then_opens_home(world, empty_record):
     from app.sync_client import enrol
     from app.tui.components import enrol as enrol_screen
-    from tests.app.clinic_world import free_port, point_home_at
+    from tests.app.clinic_world import point_home_at
+    from tests.throwaway_tls import free_port
 
     engine = open_database(empty_record)
     enrol(engine, world.server.url, clinic_world.code_for(world.clinic, PATIENT_A), world.tls.ca_file)

@@ -15,9 +15,10 @@ import pytest
 from sqlalchemy import text
 
 from tests.app import clinic_world, clinician_records
-from tests.app.clinic_world import HANG_S, PATIENT_A, free_port, start_server_process
+from tests.app.clinic_world import HANG_S, PATIENT_A, start_server_process
 from tests.app.clinician_records import JANE_PASSPHRASE
 from tests.cli import run_cli, run_signed
+from tests.throwaway_tls import free_port
 
 jane_template = clinician_records.jane_template
 ROOT = Path(__file__).resolve().parents[2]

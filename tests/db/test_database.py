@@ -173,7 +173,9 @@ def _all_succeeded(results) -> None:
 def test_programs_connecting_to_one_new_file_at_the_same_moment_all_turn_it_to_wal(tmp_path):
     """A new file turns to WAL under its exclusive lock, which SQLite refuses at once (no busy
     wait) while another connection holds a shared one: before the switch was tried again, 7 of
-    60 rounds of eight such programs had some say "database is locked"."""
+    60 rounds of eight such programs had some say "database is locked". They are let go 50 ms
+    after they start, not once all are ready as `at_once` does: the race shows when some are
+    still opening while another switches (with the all-ready start, 5 runs of 24 rounds missed it)."""
     for round_ in range(12):
         folder = tmp_path / str(round_)
         folder.mkdir()

@@ -47,11 +47,12 @@ from db.sync import SYNC_ACTOR
 from protocols import protocol_to_toml, resolve_protocol, validate_protocol
 from tests.app import clinic_world
 from tests.app.apps_support import PacedClock, Rigs, running, text_of
-from tests.app.clinic_world import HANG_S, PATIENT_A, PATIENT_B, free_port, run_session, start_server_process
+from tests.app.clinic_world import HANG_S, PATIENT_A, PATIENT_B, run_session, start_server_process
 from tests.app.clinician_records import JANE, JANE_NAME, JANE_PASSPHRASE
 from tests.cli import run_cli, run_signed
 from tests.conftest import new_postgres_database
 from tests.e2e.test_clinic_sync_faults import chunks_by_session
+from tests.throwaway_tls import free_port
 
 tls, short_protocol_file = clinic_world.tls, clinic_world.short_protocol_file
 

@@ -27,7 +27,6 @@ from tests.app.clinic_world import (
     HANG_S,
     PATIENT_A,
     code_for,
-    free_port,
     make_clinic,
     run_session,
     start_server_process,
@@ -35,6 +34,7 @@ from tests.app.clinic_world import (
 )
 from tests.app.clinician_records import JANE, JANE_NAME, JANE_PASSPHRASE
 from tests.conftest import new_postgres_database
+from tests.throwaway_tls import free_port
 
 tls, short_protocol_file = clinic_world.tls, clinic_world.short_protocol_file
 
