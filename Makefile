@@ -37,20 +37,16 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-# --no-compile: pip would byte-compile every file of every package (scipy's and matplotlib's
-# own tests among them): half of the install's time; Python compiles what is imported, once.
-PIP_INSTALL := $(BIN)/python -m pip install --quiet --no-compile
-
 $(APP): $(BIN)/python pyproject.toml
-	$(PIP_INSTALL) -e .
+	$(BIN)/python -m pip install --quiet -e .
 	@touch $@
 
 $(DEV): $(BIN)/python pyproject.toml
-	$(PIP_INSTALL) -e '.[dev]'
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	@touch $@ $(APP)
 
 $(BENCH): $(DEV)
-	$(PIP_INSTALL) -e '.[dev,bench]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
 	@touch $@
 
 clean:
