@@ -7,11 +7,19 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 APP    := $(VENV)/.installed
 DEV    := $(VENV)/.installed-dev
-BENCH  := $(VENV)/.installed-bench
+# One resolution of every dependency, with hashes, for every platform and Python 3.11+ (uv's
+# universal resolution): the app's alone for `make run`, the app's with the test and bench
+# tools for `make test`, the same versions in both. pyproject.toml keeps the ranges; `make lock`
+# resolves again (LOCK_ARGS=--upgrade for the newest the ranges allow) and runs the suite on it.
+APP_LOCK := requirements/app.txt
+DEV_LOCK := requirements/dev.txt
+UV_VERSION := 0.13.15
+LOCK_ARGS ?=
+INSTALL := $(BIN)/python -m pip install --quiet
 DEMO_DIR := .demo
 RUN_ARGS ?= --db sqlite:///$(DEMO_DIR)/exo-session.db --demo --rig sim
 
-.PHONY: run test bench clean
+.PHONY: run test bench lock clean
 
 # The app needs only the project's own dependencies; the test tools come with `make test`.
 run: $(APP)
@@ -29,25 +37,38 @@ test: $(DEV)
 	$(BIN)/python -m pytest -n auto --dist loadfile -m "not wall_clock" $(PYTEST_ARGS) || [ $$? -eq 5 ]
 	$(BIN)/python -m pytest -n auto --dist loadfile -m wall_clock $(PYTEST_ARGS) || [ $$? -eq 5 ]
 
-bench: $(BENCH)
+bench: $(DEV)
 	$(BIN)/python -m bench
+
+# Resolve the locks again, install them and run the whole suite on them: commit requirements/
+# only when it is green.
+lock: $(BIN)/python
+	$(INSTALL) uv==$(UV_VERSION)
+	$(BIN)/uv pip compile --quiet --universal --fork-strategy fewest --generate-hashes --python-version 3.11 \
+		--custom-compile-command "make lock" --extra dev --extra bench $(LOCK_ARGS) \
+		pyproject.toml requirements/tools.in -o $(DEV_LOCK)
+	$(BIN)/uv pip compile --quiet --universal --fork-strategy fewest --generate-hashes --python-version 3.11 \
+		--custom-compile-command "make lock" -c $(DEV_LOCK) pyproject.toml requirements/tools.in -o $(APP_LOCK)
+	$(MAKE) test
 
 $(BIN)/python:
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "exo-session needs Python 3.11 or newer")'
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
 
-$(APP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e .
+# The locked packages (every one pinned and hashed, or pip refuses), then the project itself
+# over them without resolving anything again; `pip check` fails if the lock misses what
+# pyproject.toml asks for (run `make lock`).
+$(APP): $(BIN)/python pyproject.toml $(APP_LOCK)
+	$(INSTALL) --require-hashes -r $(APP_LOCK)
+	$(INSTALL) --no-deps --no-build-isolation -e .
+	$(BIN)/python -m pip check --quiet
 	@touch $@
 
-$(DEV): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+$(DEV): $(BIN)/python pyproject.toml $(DEV_LOCK)
+	$(INSTALL) --require-hashes -r $(DEV_LOCK)
+	$(INSTALL) --no-deps --no-build-isolation -e .
+	$(BIN)/python -m pip check --quiet
 	@touch $@ $(APP)
-
-$(BENCH): $(DEV)
-	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
-	@touch $@
 
 clean:
 	rm -rf $(VENV) plots .pytest_cache $(DEMO_DIR)
