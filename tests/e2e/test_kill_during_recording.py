@@ -1,5 +1,6 @@
-"""kill -9 during a real-time recording: the file is sound, the session interrupted, every chunk
-committed before the kill kept, and at most ~1 s lost."""
+"""kill -9 during a real-time recording: the file is sound, the session interrupted, and every
+sample committed before the kill kept, the unfinished chunk's too: what is lost is only what came
+after the writer's last commit (db/recorder.py: a flush interval, not a chunk of about a second)."""
 
 import os
 import signal
@@ -9,20 +10,22 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from db.audit import record_session
 from db.database import open_database
 from db.models import TherapySession
+from db.recorder import CHUNK_SAMPLES
 from db.store import session_samples
+from tests.e2e.terminal import HANG_S
 
-pytestmark = pytest.mark.wall_clock  # a real-time recording, killed after a wall-clock wait
+pytestmark = pytest.mark.wall_clock  # a real-time recording
 
 ROOT = Path(__file__).resolve().parents[2]
-RECORD_SECONDS = 3.0
 
 
-def test_kill_9_loses_at_most_the_last_second(tmp_path):
+def test_kill_9_keeps_every_committed_sample_and_the_file_sound(tmp_path):
     database, start_file = tmp_path / "record.db", tmp_path / "started"
     producer = subprocess.Popen(
         [sys.executable, str(Path(__file__).with_name("record_in_real_time.py")), str(database), str(start_file)],
@@ -30,13 +33,14 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path):
         env={**os.environ, "PYTHONPATH": str(ROOT)},
         stderr=subprocess.PIPE,
     )
-    deadline = time.monotonic() + 60
-    while not start_file.exists():
+    deadline = time.monotonic() + HANG_S
+    while True:  # until a commit beyond the first chunk that holds an unfinished chunk: kill at once
         assert producer.poll() is None, producer.stderr.read().decode()
-        assert time.monotonic() < deadline, "the producer never started recording"
+        assert time.monotonic() < deadline, "the writer never committed an unfinished second chunk"
+        committed = _committed_samples(database) if start_file.exists() else 0
+        if committed > CHUNK_SAMPLES and committed % CHUNK_SAMPLES:
+            break
         time.sleep(0.05)
-    time.sleep(RECORD_SECONDS)
-    committed = _committed_samples(database)  # read beside the writer (WAL): what is in the record now
     producer.send_signal(signal.SIGKILL)
     killed_at = time.time()
     producer.wait()  # reaped: its pid is gone
@@ -54,8 +58,10 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path):
     last_t = float(samples["t_s"][-1])
     assert samples["t_s"].size == session.sample_count > 100
     assert samples["t_s"].size >= committed  # nothing committed before the kill is lost
+    # from the first sample on, none missing (the codec keeps t_s to 10 µs)
+    assert np.allclose(samples["t_s"], 0.01 * np.arange(samples["t_s"].size), rtol=0, atol=1e-5)
     print(f"recorded for {recorded_for:.3f} s, last sample at {last_t:.3f} s: {recorded_for - last_t:.3f} s lost")
-    assert recorded_for - 1.0 <= last_t <= recorded_for + 0.05, (last_t, recorded_for)
+    assert last_t <= recorded_for + 0.05, (last_t, recorded_for)
 
 
 def _committed_samples(database: Path) -> int:

@@ -3,8 +3,9 @@ README's order, against a throwaway record: it exits as the README says (0, or t
 comment names) and prints what its comment quotes. A command that asks a clinician's passphrase
 runs at a real terminal, where the passphrase is typed at its prompt (and never shown), as the
 reader does; it waits for each prompt, not for the clock. The patient app's lines open its home screen
-in a real terminal and quit with Q; `run` in real time is stopped with Ctrl-C, as the README says;
-the rig lines run against `exo-session rig emulate`, started as the README starts it."""
+in a real terminal and quit with Q; `run` in real time is stopped with Ctrl-C, as the README says
+(its deadline checks relaxed: run_in_real_time says why); the rig lines run against
+`exo-session rig emulate`, started as the README starts it."""
 
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ from pathlib import Path
 import pytest
 
 from app.parser import build_parser
+from db.demo import DEMO_CLINICIAN, DEMO_PASSPHRASE
+from tests.e2e.relaxed_deadlines import RELAXED_ENV, relaxed
 from tests.e2e.terminal import Window
 from tests.emulated_rigs import EXO
 
@@ -42,7 +45,10 @@ ANOTHER_MACHINE = dict.fromkeys(
     "the clinic's server; tests/app/test_sync_cli.py runs server, device, enrol and sync against a real one",
 )
 #: The passphrases the reader types for the README's clinicians.
-PASSPHRASES = {"ot-jane": "jane's long passphrase", "ot-sam": "sam's own passphrase"}
+#: The README's passphrases; the demo record's clinician's is public (db/demo.py), and asked when
+#: the whole file runs in the README's order: the patient app's `--demo` lines (wall-clock ones,
+#: which `make test` runs apart) then have seeded demo-ot into the reader's record.
+PASSPHRASES = {"ot-jane": "jane's long passphrase", "ot-sam": "sam's own passphrase", DEMO_CLINICIAN: DEMO_PASSPHRASE}
 PROMPT = re.compile(rb"(?:Passphrase of|New passphrase for) ([\w.-]+)(?:, again)?: ")
 #: What a line presupposes that the README leaves to the reader ("a patient's own record"): each
 #: (arguments, standard input).
@@ -185,7 +191,11 @@ def run_patient_app(command: str, folder: Path, env: dict) -> None:
 
 
 def run_in_real_time(command: str, folder: Path, env: dict) -> None:
-    window = Window(shlex.split(command), cwd=folder, env=env)
+    """The reader's line, its arguments as typed, to the real program (terminal, Ctrl-C, output),
+    with the supervisor's deadlines relaxed in it: what the line promises is that Ctrl-C is STOP,
+    and on a loaded test machine a stall would stop the session first, a correct hold that leaves
+    Ctrl-C untried (tests/e2e/relaxed_deadlines.py; the deadline checks have tests of their own)."""
+    window = Window(relaxed(*shlex.split(command)[1:]), cwd=folder, env={**env, **RELAXED_ENV})
     try:
         window.read_until("%")  # its progress line: the session runs
         window.process.send_signal(signal.SIGINT)  # Ctrl-C

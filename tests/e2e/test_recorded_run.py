@@ -15,9 +15,11 @@ import pytest
 from db.audit import record_session
 from db.database import open_database
 from db.models import TherapySession
+from db.recorder import CHUNK_SAMPLES
 from db.store import session_samples
 from tests.cli import run_cli, run_signed
-from tests.emulated_rigs import EXO
+from tests.e2e.relaxed_deadlines import RELAXED_ENV, relaxed
+from tests.e2e.terminal import HANG_S
 
 PASSPHRASE = "jane's long passphrase"
 
@@ -106,21 +108,22 @@ def test_kill_9_during_a_real_time_simulated_session(record, capsys):
         run_signed(capsys, PASSPHRASE, "assign", "--patient", "p1", "--protocol", "tendon-glide-standard").returncode
         == 0
     )
+    # The kill is the subject, not the deadline: a stall of a loaded test machine must not end the
+    # session (tripped) before it is killed (tests/e2e/relaxed_deadlines.py).
     session = subprocess.Popen(
-        [EXO, "run", "--protocol", "tendon-glide-standard", "--patient", "p1"],
-        env=env,
+        relaxed("run", "--protocol", "tendon-glide-standard", "--patient", "p1"),
+        env={**env, **RELAXED_ENV},
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
     )
-    deadline = time.monotonic() + 60
-    while True:  # wait until the session row exists, then let it record for a few seconds
+    deadline = time.monotonic() + HANG_S
+    while True:  # until a commit beyond the first chunk that holds an unfinished chunk: kill at once
         assert session.poll() is None, session.stderr.read().decode()
-        assert time.monotonic() < deadline
-        with sqlite3.connect(database) as raw:
-            if raw.execute("SELECT count(*) FROM sessions").fetchone()[0]:
-                break
-        time.sleep(0.1)
-    time.sleep(4.0)
+        assert time.monotonic() < deadline, "the session never committed an unfinished second chunk"
+        committed = _committed_samples(database)
+        if committed > CHUNK_SAMPLES and committed % CHUNK_SAMPLES:
+            break
+        time.sleep(0.05)
     session.send_signal(signal.SIGKILL)
     killed_at = datetime.now(UTC)
     session.wait()
@@ -132,6 +135,11 @@ def test_kill_9_during_a_real_time_simulated_session(record, capsys):
         started_at = row.started_at
     assert row.status == "interrupted"
     samples = session_samples(engine, row.id)
-    recorded_for = (killed_at - started_at).total_seconds()
-    last = float(samples["t_s"][-1])
-    assert recorded_for - 1.0 <= last <= recorded_for, (last, recorded_for)
+    assert samples["t_s"].size >= committed  # nothing committed before the kill is lost, the unfinished chunk too
+    assert float(samples["t_s"][-1]) <= (killed_at - started_at).total_seconds()
+
+
+def _committed_samples(database) -> int:
+    """The samples the record holds now, read beside the session's writer (WAL)."""
+    with sqlite3.connect(database) as raw:
+        return raw.execute("SELECT coalesce(sum(sample_count), 0) FROM sample_chunks").fetchone()[0]

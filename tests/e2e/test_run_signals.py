@@ -12,6 +12,7 @@ from sqlalchemy import select
 from db.audit import record_session
 from db.database import open_database
 from db.models import SafetyEventRow, TherapySession
+from tests.e2e.relaxed_deadlines import RELAXED_ENV, relaxed
 from tests.e2e.terminal import Window
 from tests.emulated_rigs import EXO
 
@@ -34,9 +35,11 @@ def test_a_signal_stops_releases_records_and_summarises_the_session(tmp_path, nu
             check=True,
             capture_output=True,
         )
+    # The signal is the subject, not the deadline: a stall of a loaded test machine must neither
+    # stop the session before the signal nor add a late-tick event (tests/e2e/relaxed_deadlines.py).
     window = Window(
-        [EXO, "run", "--protocol", "tendon-glide-standard", "--patient", "P-1", "--db", url],
-        env={"EXO_SESSION_DATA_DIR": str(tmp_path)},
+        relaxed("run", "--protocol", "tendon-glide-standard", "--patient", "P-1", "--db", url),
+        env={"EXO_SESSION_DATA_DIR": str(tmp_path), **RELAXED_ENV},
     )
     try:
         window.read_until("%")  # the progress line: the session is running
