@@ -25,6 +25,15 @@ DB_URL_ENV = "EXO_SESSION_DB"
 DB_FILE_NAME = "exo-session.db"
 #: How long a write waits for another writer before the database counts as locked.
 SQLITE_BUSY_TIMEOUT_MS = 2000
+#: How long a program that must migrate a SQLite record waits for its write lock. The holder is
+#: then almost always another program migrating the same record (several opening a new one at
+#: once), which keeps the lock until the migration is done: however long that takes on a busy
+#: computer, the wait ends when it commits, and only a hung program lasts this long.
+#: PostgreSQL's migration lock (pg_advisory_xact_lock) waits without a limit.
+SQLITE_MIGRATION_WAIT_MS = 300_000
+#: The WAL switch's race with the other programs opening a new file at once ends as soon as one
+#: of them has switched it; only a hang keeps refusing it this long.
+WAL_SWITCH_PATIENCE_S = 60.0
 #: PostgreSQL advisory lock keys ("exo" and a number): one program at a time migrates the schema
 #: or replays a spool. SQLite has one write lock for the whole file and needs no key.
 MIGRATION_LOCK_KEY = 0x65786F01
@@ -68,20 +77,26 @@ def _sqlite_pragmas(dbapi_connection, connection_record) -> None:
 
 
 def _switch_to_wal(cursor) -> None:
-    """PRAGMA journal_mode = WAL, tried again until the busy timeout while the file is locked.
+    """PRAGMA journal_mode = WAL, tried again while the switch races other programs opening the file.
 
     A new file turns to WAL under its exclusive lock, and SQLite refuses the switch at once,
     without the busy wait, while another program opening it holds a shared lock: of several
-    programs opening one new record at the same moment, all but one said "locked". Pauses of a
-    random length, so that one of them gets the lock.
+    programs opening one new record at the same moment, all but one said "locked". A refusal
+    that came at once is that race, which ends when one of them has switched the file: tried
+    again after a pause of a random length, so that one of them gets the lock. A refusal that
+    came only after the whole busy timeout is a program holding the lock: said at once, after
+    that one wait, as for any other statement.
     """
-    deadline = time.monotonic() + SQLITE_BUSY_TIMEOUT_MS / 1000
+    deadline = time.monotonic() + WAL_SWITCH_PATIENCE_S
+    busy_wait_s = SQLITE_BUSY_TIMEOUT_MS / 1000
     while True:
+        tried = time.monotonic()
         try:
             cursor.execute("PRAGMA journal_mode = WAL")
             return
         except sqlite3.OperationalError as error:
-            if "locked" not in str(error) or time.monotonic() > deadline:
+            now = time.monotonic()
+            if "locked" not in str(error) or now - tried >= busy_wait_s or now > deadline:
                 raise
             time.sleep(random.uniform(0.001, 0.02))
 
@@ -111,16 +126,24 @@ def create_record_engine(url: str, *, make_folder: bool = False) -> Engine:
     return engine
 
 
-def begin_writing(connection: Connection, lock_key: int | None = None) -> None:
+def begin_writing(connection: Connection, lock_key: int | None = None, *, migrating: bool = False) -> None:
     """Start this transaction as a writer; its first statement.
 
     SQLite: BEGIN IMMEDIATE takes the file's one write lock now (waiting the busy timeout for
     it), so a busy record is found before anything is done, and pysqlite's savepoints work
-    (they need a transaction begun by SQL). PostgreSQL: with `lock_key`, the transaction's
-    advisory lock of that key, so that one program at a time does that job.
+    (they need a transaction begun by SQL). `migrating`: the wait is SQLITE_MIGRATION_WAIT_MS
+    instead, for another program migrating the record to finish. PostgreSQL: with `lock_key`,
+    the transaction's advisory lock of that key, so that one program at a time does that job.
     """
     if connection.dialect.name == "sqlite":
-        connection.exec_driver_sql("BEGIN IMMEDIATE")
+        if not migrating:
+            connection.exec_driver_sql("BEGIN IMMEDIATE")
+            return
+        connection.exec_driver_sql(f"PRAGMA busy_timeout = {SQLITE_MIGRATION_WAIT_MS}").close()
+        try:
+            connection.exec_driver_sql("BEGIN IMMEDIATE")
+        finally:  # the lock is held (or refused): the connection's later waits are a writer's again
+            connection.exec_driver_sql(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}").close()
     elif lock_key is not None:
         connection.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": lock_key})
 

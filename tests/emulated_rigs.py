@@ -18,7 +18,9 @@ EXO = str(Path(sys.executable).with_name("exo-session"))
 EMULATOR_SEED = 7
 #: Real-time sessions on a shared, loaded build machine: a 50 ms stall of the whole machine is a
 #: real hold on a patient's computer, not a finding about the link, the firmware or the finger.
-RELAXED_DEADLINES = replace(SupervisorConfig(), deadline_warn_s=1.0, deadline_hold_s=2.0)
+#: The same for readings: they may pause as long as a tick may be late (2 s) before the session
+#: calls them stale (the product's 3 ticks are 30 ms).
+RELAXED_DEADLINES = replace(SupervisorConfig(), deadline_warn_s=1.0, deadline_hold_s=2.0, stale_ticks=200)
 
 
 @dataclass

@@ -200,6 +200,56 @@ def test_a_new_record_opened_by_eight_programs_at_once_is_migrated_once(database
     engine.dispose()
 
 
+def test_a_program_opening_a_record_that_another_is_migrating_waits_for_the_migration_to_end(tmp_path, monkeypatch):
+    """However long the other program's migration takes on a busy computer: the busy timeout (50 ms
+    here) is a writer's wait, not the migration's. While the opener waits, a writer's wait for the
+    same lock runs out (`refused`); the opener goes on waiting, and migrates once the lock is free."""
+    import threading
+
+    from sqlalchemy.exc import OperationalError
+
+    import db.database as database_module
+    from db import engine as record_engine
+
+    monkeypatch.setattr(record_engine, "SQLITE_BUSY_TIMEOUT_MS", 50)
+    path = tmp_path / "record.db"
+    url = f"sqlite:///{path}"
+    migrating = sqlite3.connect(path, isolation_level=None)  # the other program, mid-migration of a new record
+    migrating.execute("PRAGMA journal_mode = WAL")
+    migrating.execute("BEGIN IMMEDIATE")
+    waiting, opened, failed = threading.Event(), [], []
+    begin_writing = database_module.begin_writing
+
+    def begin_writing_once_waiting(connection, *args, **kwargs):
+        waiting.set()
+        begin_writing(connection, *args, **kwargs)
+
+    monkeypatch.setattr(database_module, "begin_writing", begin_writing_once_waiting)
+
+    def open_it():
+        try:
+            opened.append(open_database(url))
+        except Exception as error:
+            failed.append(error)
+
+    opener = threading.Thread(target=open_it)
+    try:
+        opener.start()
+        assert waiting.wait(60), "the opener never asked for the write lock"
+        writer = record_engine.create_record_engine(url)
+        with pytest.raises(OperationalError, match="locked") as refused, writer.connect() as connection:
+            record_engine.begin_writing(connection)
+        writer.dispose()
+    finally:
+        migrating.execute("ROLLBACK")
+        migrating.close()
+        opener.join(timeout=60)
+    assert refused.value is not None and not opener.is_alive()
+    assert failed == [] and len(opened) == 1
+    assert current_revisions(opened[0]) == (head_revision(),)
+    opened[0].dispose()
+
+
 def test_eight_recorded_runs_started_at_once_store_one_protocol_version_and_eight_sessions(
     database_url, tmp_path, admin_rows
 ):

@@ -13,12 +13,11 @@ from __future__ import annotations
 
 import os
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-#: Readings may pause, and telemetry stop, this long before a relaxed session calls them stale or
-#: the link lost: as long as the relaxed deadline's hold.
+#: Telemetry may stop this long before a relaxed session calls the link lost: as long as the
+#: relaxed deadline's hold and stale-reading wait (tests.emulated_rigs.RELAXED_DEADLINES).
 RELAXED_SILENCE_S = 2.0
 RELAXED_ENV = {"PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
 
@@ -34,11 +33,10 @@ def relax_timing_checks() -> None:
     from exo_driver.runtime import session_builder
     from tests.emulated_rigs import RELAXED_DEADLINES
 
-    config = replace(RELAXED_DEADLINES, stale_ticks=round(RELAXED_SILENCE_S / 0.01))
     strict = session_builder.build_executor
 
     def build_executor(*args, supervisor_config=None, **kwargs):
-        return strict(*args, supervisor_config=supervisor_config or config, **kwargs)
+        return strict(*args, supervisor_config=supervisor_config or RELAXED_DEADLINES, **kwargs)
 
     session_builder.build_executor = build_executor
     serial_link.LINK_TIMEOUT_S = RELAXED_SILENCE_S

@@ -177,19 +177,23 @@ def test_the_drive_stage_matches_the_c_law_and_the_hosts_si_law():
 def test_a_tick_after_the_emulator_was_paused_is_stamped_when_it_sampled(monkeypatch):
     """A pause of the emulator's process (a busy machine) while it waits for its next tick: the
     frame it sends then must carry the time its sensors were read, or the host sees the finger
-    cover the paused time's motion in a shorter stretch of device time (a false speed trip)."""
-    real_monotonic = emulator.time.monotonic
-    paused = {"s": 0.0, "next_wait": False}
-    monkeypatch.setattr(emulator.time, "monotonic", lambda: real_monotonic() + paused["s"])
+    cover the paused time's motion in a shorter stretch of device time (a false speed trip).
+
+    On a synthetic clock that only its waits move (the pause among them), so that what is
+    checked is the stamping, not how long this machine takes between two looks at the clock."""
+    clock = {"s": 1000.0, "pause_next_wait": False}
+    monkeypatch.setattr(emulator.time, "monotonic", lambda: clock["s"])
     stamped: list[tuple[int, float]] = []  # (the frame's device time, the clock when it sampled)
 
     class PausedInItsWait(threading.Event):
         def wait(self, timeout=None):
-            woke = super().wait(timeout)
-            if paused["next_wait"]:
-                paused["s"] += 0.040  # the process stood still 40 ms longer than it asked to sleep
-                paused["next_wait"] = False
-            return woke
+            if self.is_set():
+                return True
+            clock["s"] += timeout or 0.0  # it slept as long as it asked...
+            if clock["pause_next_wait"]:
+                clock["s"] += 0.040  # ...and the process stood still 40 ms longer
+                clock["pause_next_wait"] = False
+            return False
 
     stop = PausedInItsWait()
 
@@ -199,7 +203,7 @@ def test_a_tick_after_the_emulator_was_paused_is_stamped_when_it_sampled(monkeyp
 
         def tick(self, now_us: int) -> bytes:
             stamped.append((now_us, emulator.time.monotonic()))
-            paused["next_wait"] = len(stamped) == 10
+            clock["pause_next_wait"] = len(stamped) == 10
             if len(stamped) == 20:
                 stop.set()
             return b""
@@ -209,6 +213,6 @@ def test_a_tick_after_the_emulator_was_paused_is_stamped_when_it_sampled(monkeyp
         pty.serve(stop)
     finally:
         pty.close()
-    offsets = [clock - now_us / 1e6 for now_us, clock in stamped]
-    assert max(offsets) - min(offsets) < 0.003  # every frame's stamp is its sampling time
+    offsets = [sampled - now_us / 1e6 for now_us, sampled in stamped]
+    assert max(offsets) - min(offsets) < 1e-6  # every frame's stamp is its sampling time (to the µs)
     assert stamped[10][0] - stamped[9][0] >= 40_000  # the pause shows as device time passing

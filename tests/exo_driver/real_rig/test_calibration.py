@@ -5,7 +5,7 @@ import math
 from typing import ClassVar
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from exo_driver.real_rig.calibration import (
@@ -28,6 +28,7 @@ finite = st.floats(-1e4, 1e4, allow_nan=False)
 SHORT_ADVANCE_S = 0.25
 
 
+@settings(deadline=None)  # a busy machine makes any example slow
 @given(finite, finite, finite, finite, finite)
 def test_a_map_through_two_points_hits_both_and_inverts(c0, v0, c1, v1, x):
     if abs(c1 - c0) < 1e-3 or abs(v1 - v0) < 1e-3:

@@ -15,7 +15,7 @@ from exo_driver.real_rig import wire
 from exo_driver.real_rig.calibration import CalibrationError, CalibrationStore, LinearMap
 from exo_driver.real_rig.serial_link import LINK_TIMEOUT_S as PRODUCT_LINK_TIMEOUT_S
 from exo_driver.real_rig.serial_link import LinkMonitor, RigError, SerialLink
-from exo_driver.real_rig.serial_rig import SerialRig
+from exo_driver.real_rig.serial_rig import READ_WAIT_S, SerialRig
 from exo_driver.real_rig.wire import FrameDecoder, HelloReply, Status, Telemetry, encode_frame
 from exo_driver.runtime.clock import MonotonicClock
 from exo_driver.runtime.rig_interface import RELEASE, RigCommand
@@ -23,6 +23,10 @@ from tests.emulated_rigs import EMULATOR_SEED, served, true_calibration
 from tests.standin_finger import StandInFinger
 
 pytestmark = pytest.mark.wall_clock  # real pyserial to real ptys, with the link's timeouts
+
+#: How long a test waits for what it is waiting for (a reading, a status, a frame): only a hang
+#: lasts this long. A busy machine delays the event, it does not fail the test.
+HANG_S = 60.0
 
 
 def drive(rig, command, seconds):
@@ -37,7 +41,53 @@ def drive(rig, command, seconds):
     return readings
 
 
-def wait_for_status(rig, bit, seconds=10.0):
+def drive_until(rig, command, done, what):
+    """Write `command` at 100 Hz until `done()` (the device's watchdog needs the commands while
+    it moves): however long a busy machine makes that, up to a hang (HANG_S)."""
+    clock = MonotonicClock()
+    deadline = clock.now() + HANG_S
+    readings = []
+    while not done():
+        assert clock.now() < deadline, f"{what}: not within {HANG_S:g} s (link lost: {rig.link_lost_reason})"
+        readings.append(rig.read())
+        rig.write(command)
+        clock.sleep_until(clock.now() + 0.01)
+    return readings
+
+
+def telemetry_frames(rig, count):
+    """A condition: `count` more telemetry frames have come from the device since it was made
+    (each is one tick of the device, whatever the host's pace)."""
+    start = rig.link.latest().count
+    return lambda: rig.link.latest().count >= start + count
+
+
+class LinkClock:
+    """The link's clock, moved on by the test alone: silence and write failures are judged on it,
+    not on how long this process stood still."""
+
+    def __init__(self) -> None:
+        self.now_s = 0.0
+
+    def __call__(self) -> float:
+        return self.now_s
+
+
+def drive_ticks(rig, clock, command, ticks):
+    """Write `command` `ticks` times, the link's clock 10 ms on each time, each once the device's
+    next telemetry is in: on that clock the device is never silent for longer than a tick or two."""
+    for _ in range(ticks):
+        count = rig.link.latest().count
+        rig.write(command)
+        clock.now_s += 0.01
+        try:
+            rig.link.next_telemetry(after=count, timeout_s=HANG_S)
+        except RigError:
+            assert rig.link_lost, "no telemetry from the device"
+            return
+
+
+def wait_for_status(rig, bit, seconds=HANG_S):
     clock = MonotonicClock()
     deadline = clock.now() + seconds
     while not (rig.status is not None and rig.status & bit):
@@ -73,14 +123,20 @@ def test_readings_are_calibrated_si_values_of_the_finger(emulator):
     rig = SerialRig(emulator.path, true_calibration())
     info = rig.start()
     assert info.name == emulator.path and info.firmware_version == "1.1.0-emulator" and info.simulated
+    finger = emulator.finger
     try:
-        readings = drive(rig, RigCommand(duty=(0.4, 0.3)), 0.6) + drive(rig, RigCommand(), 0.3)
+        moved = drive_until(
+            rig, RigCommand(duty=(0.4, 0.3)), lambda: min(finger.piston_m) > 1e-3, "both pistons 1 mm out"
+        )
+        # At rest: 30 ticks of the device with the motors off (the pistons' lag is 20 ms).
+        readings = moved + drive_until(rig, RigCommand(), telemetry_frames(rig, 30), "30 ticks at rest")
+        readings.append(rig.read())
     finally:
         rig.close()
     got = [r for r in readings if r is not None]
     times = [r.t_s for r in got]
     assert times == sorted(set(times))  # never the same telemetry twice
-    last, finger = got[-1], emulator.finger
+    last = got[-1]
     assert last.true_joint_deg is None
     assert last.piston_m == pytest.approx(tuple(finger.piston_m), abs=5e-5)
     assert last.joint_deg == pytest.approx(finger.joint_deg, abs=0.6)
@@ -101,7 +157,8 @@ def test_release_then_stop_latches_the_motors_off_until_the_next_start(emulator)
         drive(rig, RigCommand(duty=(0.5, 0.5)), 0.2)  # ignored after stop()
         assert max(emulator.finger.pressure_pa) < 300
         rig.start()  # a new handshake clears the device's E-stop latch
-        drive(rig, RigCommand(duty=(0.5, 0.0)), 0.3)
+        finger = emulator.finger
+        drive_until(rig, RigCommand(duty=(0.5, 0.0)), lambda: finger.pressure_pa[0] > 1000, "1 kPa after start()")
         assert emulator.finger.pressure_pa[0] > 1000
         assert wire.FaultCode.ESTOP in [f.code for f in rig.faults()]
     finally:
@@ -124,12 +181,13 @@ def _writes_time_out_after_sending(port, when):
 
 
 def test_a_write_timed_out_by_a_host_pause_is_counted_not_a_lost_link(emulator):
-    rig = SerialRig(emulator.path, true_calibration(), link_timeout_s=PRODUCT_LINK_TIMEOUT_S)
+    clock = LinkClock()  # the product's timeout, on a clock that a stall of this process does not move
+    rig = SerialRig(emulator.path, true_calibration(), link_timeout_s=PRODUCT_LINK_TIMEOUT_S, clock=clock)
     rig.start()
     try:
         once = iter([True])
         _writes_time_out_after_sending(rig.link._port, lambda: next(once, False))
-        drive(rig, RigCommand(duty=(0.3, 0.3)), 0.3)
+        drive_ticks(rig, clock, RigCommand(duty=(0.3, 0.3)), 30)
         assert not rig.link_lost
         assert rig.counters()["write_timeouts"] == 1
         assert emulator.finger.piston_m[0] > 1e-4  # the commands kept arriving
@@ -138,11 +196,12 @@ def test_a_write_timed_out_by_a_host_pause_is_counted_not_a_lost_link(emulator):
 
 
 def test_writes_failing_for_longer_than_the_link_timeout_lose_the_link(emulator):
-    rig = SerialRig(emulator.path, true_calibration(), link_timeout_s=PRODUCT_LINK_TIMEOUT_S)
+    clock = LinkClock()  # the device keeps talking on it: only the writes can lose the link
+    rig = SerialRig(emulator.path, true_calibration(), link_timeout_s=PRODUCT_LINK_TIMEOUT_S, clock=clock)
     rig.start()
     try:
         _writes_time_out_after_sending(rig.link._port, lambda: True)
-        drive(rig, RigCommand(), 3 * PRODUCT_LINK_TIMEOUT_S)
+        drive_ticks(rig, clock, RigCommand(), round(3 * PRODUCT_LINK_TIMEOUT_S / 0.01))
         assert rig.link_lost and "cannot write" in rig.link.monitor.reason
     finally:
         rig.close()
@@ -171,7 +230,7 @@ def _reading_of(rig, finger, angles):
         rig.close()
 
 
-def _reading_where(rig, condition, seconds=5.0):
+def _reading_where(rig, condition, seconds=HANG_S):
     clock = MonotonicClock()
     deadline = clock.now() + seconds
     while (reading := rig.read()) is None or not condition(reading):
@@ -306,7 +365,7 @@ def test_read_gives_each_telemetry_once_and_none_in_between(scripted):
         assert first is not None and rig.read() is None
         count = rig.link.latest().count
         device.emit()
-        rig.link.next_telemetry(after=count, timeout_s=2.0)
+        rig.link.next_telemetry(after=count, timeout_s=HANG_S)
         second = rig.read()
         assert second is not None and second.t_s == pytest.approx(first.t_s + 0.01) and rig.read() is None
     finally:
@@ -314,29 +373,39 @@ def test_read_gives_each_telemetry_once_and_none_in_between(scripted):
 
 
 def test_read_waits_for_a_frame_landing_just_after_the_loop_looks_but_not_for_a_late_one(scripted):
-    """The device's 100 Hz drifts past the loop's: a frame 1 ms behind the tick is that tick's
-    reading (READ_WAIT_S), not a missing one; a frame far behind is not waited for."""
+    """The device's 100 Hz drifts past the loop's: a frame that lands while read() waits for it
+    (READ_WAIT_S) is that tick's reading, not a missing one; one that comes after read() has
+    returned is the next tick's. The device sends its frame from inside read()'s wait, once
+    read() waits, and the wait then lasts until it has landed: what is tested is what read() does
+    with a frame in its wait, not how fast this machine wakes a thread."""
     device = scripted(HelloReply(1, 0, 7, "1.0.0"), stream=False)
     rig = SerialRig(device.path, replace(true_calibration(), device_id=f"{7:016x}"))
     rig.start()
     try:
-        assert rig.read() is not None
+        first = rig.read()
+        assert first is not None
+        arrived = rig.link._telemetry_arrived
+        wait_for, waits = arrived.wait_for, []
 
-        def read_with_a_frame_after(delay_s):
-            """What read() gives when the device's next frame is sent `delay_s` after it is called."""
-            count = rig.link.latest().count
-            emitter = threading.Timer(delay_s, device.emit)
-            emitter.start()
-            reading = rig.read()
-            emitter.join()
-            rig.link.next_telemetry(after=count, timeout_s=2.0)
-            if reading is None:
-                assert rig.read() is not None  # the frame did come: the next tick reads it
-            return reading
+        def the_device_sends_while_read_waits(predicate, timeout=None):
+            waits.append(timeout)
+            device.emit()  # read() is waiting now: the frame lands in its wait
+            return wait_for(predicate, HANG_S)
 
-        caught = sum(read_with_a_frame_after(0.001) is not None for _ in range(10))
-        assert caught >= 5, f"only {caught} of 10 frames landing 1 ms after read() were its reading"
-        assert read_with_a_frame_after(0.2) is None  # not waited for: the next tick's reading
+        arrived.wait_for = the_device_sends_while_read_waits
+        try:
+            caught = [rig.read() for _ in range(3)]
+        finally:
+            del arrived.wait_for  # the condition's own again
+        assert waits == [READ_WAIT_S] * 3  # each read() found no new frame and waited
+        assert [r.t_s for r in caught] == pytest.approx([first.t_s + 0.01 * k for k in (1, 2, 3)])
+
+        count = rig.link.latest().count
+        assert rig.read() is None  # nothing lands in its wait: not waited for beyond it
+        device.emit()  # late: after read() returned
+        rig.link.next_telemetry(after=count, timeout_s=HANG_S)
+        late = rig.read()  # the next tick's reading
+        assert late is not None and late.t_s == pytest.approx(first.t_s + 0.04)
     finally:
         rig.close()
 
@@ -363,7 +432,7 @@ def test_junk_on_the_line_is_counted_and_survived(scripted):
     link.open()
     try:
         first = link.latest().count
-        received = link.next_telemetry(after=first + 20, timeout_s=2.0)
+        received = link.next_telemetry(after=first + 20, timeout_s=HANG_S)
         counters = link.counters()
     finally:
         link.close()
@@ -376,29 +445,30 @@ def test_junk_on_the_line_is_counted_and_survived(scripted):
 
 def _first_reading(rig):
     clock = MonotonicClock()
-    deadline = clock.now() + 5
+    deadline = clock.now() + HANG_S
     while (reading := rig.read()) is None:
-        assert clock.now() < deadline, f"no reading within 5 s (link lost: {rig.link_lost_reason})"
+        assert clock.now() < deadline, f"no reading within {HANG_S:g} s (link lost: {rig.link_lost_reason})"
         clock.sleep_until(clock.now() + 0.005)
     return reading
 
 
 def test_a_frozen_device_is_a_lost_link_until_the_user_reconnects(emulator_process):
     process, path = emulator_process
-    rig = SerialRig(path, true_calibration(), link_timeout_s=PRODUCT_LINK_TIMEOUT_S)
+    rig = SerialRig(path, true_calibration())  # the tests' long link timeout until the device freezes
     rig.start()
     try:
         _first_reading(rig)
+        rig.link.monitor.timeout_s = PRODUCT_LINK_TIMEOUT_S  # the product's own, for the freeze
         os.kill(process.pid, signal.SIGSTOP)
         try:
-            assert rig.link_lost_event.wait(5.0)
+            assert rig.link_lost_event.wait(HANG_S)
         finally:
             os.kill(process.pid, signal.SIGCONT)
         assert rig.link_lost and rig.link_lost_reason.startswith("no telemetry for")
         monitor = rig.link.monitor
         assert monitor.lost_at_s - monitor.last_heard_s > 0.1  # it waited the whole timeout
         clock, heard = MonotonicClock(), rig.link.latest().count
-        deadline = clock.now() + 5
+        deadline = clock.now() + HANG_S
         while rig.link.latest().count < heard + 5:  # the device talks again...
             assert clock.now() < deadline, f"the emulator did not talk again after SIGCONT ({heard} frames)"
             clock.sleep_until(clock.now() + 0.01)
@@ -412,13 +482,14 @@ def test_a_frozen_device_is_a_lost_link_until_the_user_reconnects(emulator_proce
 
 def test_a_killed_device_is_noticed_and_reads_none_forever(emulator_process):
     process, path = emulator_process
-    rig = SerialRig(path, true_calibration(), link_timeout_s=PRODUCT_LINK_TIMEOUT_S)
+    rig = SerialRig(path, true_calibration())  # the tests' long link timeout until the device is killed
     rig.start()
     try:
         drive(rig, RigCommand(duty=(0.2, 0.2)), 0.1)
+        rig.link.monitor.timeout_s = PRODUCT_LINK_TIMEOUT_S  # the product's own, for the kill
         process.kill()
         process.wait(timeout=10)
-        assert rig.link_lost_event.wait(5.0)
+        assert rig.link_lost_event.wait(HANG_S)
         assert "went away" in rig.link_lost_reason or "no telemetry" in rig.link_lost_reason
         assert all(rig.read() is None for _ in range(20))
         rig.write(RigCommand(duty=(0.5, 0.5)))

@@ -100,6 +100,7 @@ device_messages = st.one_of(
 )
 
 
+@settings(deadline=None)  # a busy machine makes any example slow
 @given(host_messages, seqs)
 def test_every_host_message_decodes_to_itself_at_the_device(message, seq):
     frame = encode_frame(message, seq)
@@ -107,6 +108,7 @@ def test_every_host_message_decodes_to_itself_at_the_device(message, seq):
     assert FrameDecoder("device").feed(frame) == [(seq, message)]
 
 
+@settings(deadline=None)  # a busy machine makes any example slow
 @given(device_messages, seqs)
 def test_every_device_message_decodes_to_itself_at_the_host(message, seq):
     frame = encode_frame(message, seq)
@@ -114,6 +116,7 @@ def test_every_device_message_decodes_to_itself_at_the_host(message, seq):
     assert FrameDecoder("host").feed(frame) == [(seq, message)]
 
 
+@settings(deadline=None)  # a busy machine makes any example slow
 @given(st.lists(device_messages, min_size=1, max_size=20), st.data())
 def test_a_stream_cut_anywhere_yields_the_same_messages(messages, data):
     stream = b"".join(encode_frame(m, i) for i, m in enumerate(messages))
@@ -305,7 +308,7 @@ def test_random_messages_of_the_helper_are_valid():
             assert message.problem() is None
 
 
-@settings(max_examples=200)
+@settings(max_examples=200, deadline=None)
 @given(st.floats(allow_nan=True, allow_infinity=True))
 def test_duty_to_wire_always_gives_a_valid_duty(duty):
     counts_ = wire.duty_to_wire(duty)
