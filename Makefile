@@ -16,6 +16,8 @@ DEV_LOCK := requirements/dev.txt
 UV_VERSION := 0.13.15
 LOCK_ARGS ?=
 INSTALL := $(BIN)/python -m pip install --quiet
+COMPILE := $(BIN)/uv pip compile --quiet --universal --fork-strategy fewest --generate-hashes --python-version 3.11 \
+	--custom-compile-command "make lock"
 DEMO_DIR := .demo
 RUN_ARGS ?= --db sqlite:///$(DEMO_DIR)/exo-session.db --demo --rig sim
 
@@ -44,11 +46,8 @@ bench: $(DEV)
 # only when it is green.
 lock: $(BIN)/python
 	$(INSTALL) uv==$(UV_VERSION)
-	$(BIN)/uv pip compile --quiet --universal --fork-strategy fewest --generate-hashes --python-version 3.11 \
-		--custom-compile-command "make lock" --extra dev --extra bench $(LOCK_ARGS) \
-		pyproject.toml requirements/tools.in -o $(DEV_LOCK)
-	$(BIN)/uv pip compile --quiet --universal --fork-strategy fewest --generate-hashes --python-version 3.11 \
-		--custom-compile-command "make lock" -c $(DEV_LOCK) pyproject.toml requirements/tools.in -o $(APP_LOCK)
+	$(COMPILE) --extra dev --extra bench $(LOCK_ARGS) pyproject.toml requirements/tools.in -o $(DEV_LOCK)
+	$(COMPILE) -c $(DEV_LOCK) pyproject.toml requirements/tools.in -o $(APP_LOCK)
 	$(MAKE) test
 
 $(BIN)/python:
@@ -58,16 +57,18 @@ $(BIN)/python:
 # The locked packages (every one pinned and hashed, or pip refuses), then the project itself
 # over them without resolving anything again; `pip check` fails if the lock misses what
 # pyproject.toml asks for (run `make lock`).
-$(APP): $(BIN)/python pyproject.toml $(APP_LOCK)
-	$(INSTALL) --require-hashes -r $(APP_LOCK)
+define install_locked
+	$(INSTALL) --require-hashes -r $(1)
 	$(INSTALL) --no-deps --no-build-isolation -e .
 	$(BIN)/python -m pip check --quiet
+endef
+
+$(APP): $(BIN)/python pyproject.toml $(APP_LOCK)
+	$(call install_locked,$(APP_LOCK))
 	@touch $@
 
 $(DEV): $(BIN)/python pyproject.toml $(DEV_LOCK)
-	$(INSTALL) --require-hashes -r $(DEV_LOCK)
-	$(INSTALL) --no-deps --no-build-isolation -e .
-	$(BIN)/python -m pip check --quiet
+	$(call install_locked,$(DEV_LOCK))
 	@touch $@ $(APP)
 
 clean:
