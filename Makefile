@@ -60,7 +60,7 @@ $(BIN)/python:
 define install_locked
 	$(INSTALL) --require-hashes -r $(1)
 	$(INSTALL) --no-deps --no-build-isolation -e .
-	$(BIN)/python -m pip check --quiet
+	$(BIN)/python -m pip check
 endef
 
 $(APP): $(BIN)/python pyproject.toml $(APP_LOCK)

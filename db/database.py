@@ -91,14 +91,16 @@ def upgrade(engine: Engine) -> str:
     """Bring the schema to the head revision (a no-op when it is there already).
 
     Under the write lock, in one transaction, and looking again once the lock is held: programs
-    opening a new record at once wait for the first to finish migrating it (however long that
-    takes: db.engine.SQLITE_MIGRATION_WAIT_MS), then find the schema made (without the lock,
-    each made tables the others had made: "table audit_log already exists").
+    opening a new record at once wait for the first to finish migrating it (up to
+    db.engine.SQLITE_MIGRATION_WAIT_S), then find the schema made (without the lock, each made
+    tables the others had made: "table audit_log already exists"). A record at the head
+    revision already takes no lock.
     """
     from alembic import command
 
-    check_schema_is_known(engine)
     head = head_revision()
+    if check_schema_is_known(engine) == (head,):
+        return head
     with engine.begin() as connection:
         begin_writing(connection, MIGRATION_LOCK_KEY, migrating=True)
         if check_schema_is_known(engine, connection) != (head,):

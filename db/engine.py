@@ -16,7 +16,7 @@ from pathlib import Path
 import platformdirs
 from sqlalchemy import create_engine, event, text
 from sqlalchemy.engine import Connection, Engine, make_url
-from sqlalchemy.exc import ArgumentError, DataError, DBAPIError, IntegrityError
+from sqlalchemy.exc import ArgumentError, DataError, DBAPIError, IntegrityError, OperationalError
 
 from db.errors import DatabaseBusyError, DatabaseUnavailableError, InvalidRecordError, RecordError, RecordRefusedError
 
@@ -25,12 +25,12 @@ DB_URL_ENV = "EXO_SESSION_DB"
 DB_FILE_NAME = "exo-session.db"
 #: How long a write waits for another writer before the database counts as locked.
 SQLITE_BUSY_TIMEOUT_MS = 2000
-#: How long a program that must migrate a SQLite record waits for its write lock. The holder is
-#: then almost always another program migrating the same record (several opening a new one at
-#: once), which keeps the lock until the migration is done: however long that takes on a busy
-#: computer, the wait ends when it commits, and only a hung program lasts this long.
-#: PostgreSQL's migration lock (pg_advisory_xact_lock) waits without a limit.
-SQLITE_MIGRATION_WAIT_MS = 300_000
+#: How long a program that must migrate a SQLite record waits for its write lock, in tries of the
+#: writer's busy wait (so Ctrl-C is heard between them). The holder is then almost always another
+#: program migrating the same record (several opening a new one at once), which keeps the lock
+#: until the migration is done, however long that takes on a busy computer; a lock held longer is
+#: a program holding the record, said as "locked". PostgreSQL's migration lock waits without a limit.
+SQLITE_MIGRATION_WAIT_S = 60.0
 #: The WAL switch's race with the other programs opening a new file at once ends as soon as one
 #: of them has switched it; only a hang keeps refusing it this long.
 WAL_SWITCH_PATIENCE_S = 60.0
@@ -131,19 +131,20 @@ def begin_writing(connection: Connection, lock_key: int | None = None, *, migrat
 
     SQLite: BEGIN IMMEDIATE takes the file's one write lock now (waiting the busy timeout for
     it), so a busy record is found before anything is done, and pysqlite's savepoints work
-    (they need a transaction begun by SQL). `migrating`: the wait is SQLITE_MIGRATION_WAIT_MS
-    instead, for another program migrating the record to finish. PostgreSQL: with `lock_key`,
-    the transaction's advisory lock of that key, so that one program at a time does that job.
+    (they need a transaction begun by SQL). `migrating`: tried again, busy wait after busy wait,
+    up to SQLITE_MIGRATION_WAIT_S, for another program migrating the record to finish.
+    PostgreSQL: with `lock_key`, the transaction's advisory lock of that key, so that one
+    program at a time does that job.
     """
     if connection.dialect.name == "sqlite":
-        if not migrating:
-            connection.exec_driver_sql("BEGIN IMMEDIATE")
-            return
-        connection.exec_driver_sql(f"PRAGMA busy_timeout = {SQLITE_MIGRATION_WAIT_MS}").close()
-        try:
-            connection.exec_driver_sql("BEGIN IMMEDIATE")
-        finally:  # the lock is held (or refused): the connection's later waits are a writer's again
-            connection.exec_driver_sql(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}").close()
+        deadline = time.monotonic() + SQLITE_MIGRATION_WAIT_S
+        while True:
+            try:
+                connection.exec_driver_sql("BEGIN IMMEDIATE")
+                return
+            except OperationalError as error:
+                if not migrating or "locked" not in str(error.orig) or time.monotonic() > deadline:
+                    raise
     elif lock_key is not None:
         connection.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": lock_key})
 

@@ -27,7 +27,7 @@ def fresh_folder(tmp_path):
     new clone after `make` has installed it (the links keep the installation's time stamps)."""
     folder = tmp_path / "clone"
     folder.mkdir()
-    for name in ("Makefile", "pyproject.toml", ".venv"):
+    for name in ("Makefile", "pyproject.toml", "requirements", ".venv"):
         (folder / name).symlink_to(ROOT / name)
     dry_run = subprocess.run(["make", "-n", "run"], cwd=folder, capture_output=True, text=True, check=True).stdout
     assert "pip install" not in dry_run, "the environment is out of date: run `make test` (or make) first"

@@ -8,9 +8,11 @@ machine where that code and today's agreed to the last bit):
 - exactly, what is discrete: the status, the ticks, the trip reason, every event's reason,
   action, channel, joint and the words of its message, every step's repetition, index, pose and
   reached flag, and every tick's trajectory segment;
-- within a stated tolerance, what is a float: every sample channel (on every tick through its
-  minimum, maximum, mean and mean step, and tick by tick on at most 500 evenly spaced ticks),
-  event times, values and the numbers in their messages, and the step metrics.
+- within a stated tolerance, what is a float: every sample channel (tick by tick on at most 500
+  evenly spaced ticks, and on every tick through its minimum, maximum, mean and mean step: a
+  change of one tick between those rows shows there once it is larger than about the tolerance
+  times the ticks, 0.01° for a 10 000-tick session), event times, values and the decimals in
+  their messages (whole numbers in them exactly), and the step metrics.
 
 A float's last bits depend on the CPU's vector paths, the BLAS kernels and the library
 versions: between two x86-64 machines the same session differs by up to 1e-12° in the
@@ -157,6 +159,8 @@ def trace_summary(samples: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def _close(actual: float, expected: float, atol: float) -> bool:
+    if actual == expected:  # infinities too
+        return True
     if math.isnan(expected) or math.isnan(actual):
         return math.isnan(expected) and math.isnan(actual)
     return abs(actual - expected) <= atol + RTOL * abs(expected)
@@ -182,8 +186,8 @@ def _compare_values(actual, expected, where: str, differences: list[str]) -> Non
             differences.append(f"{where}: {actual!r} instead of {expected!r}")
             return
         for a, e in zip(_NUMBER.findall(actual), _NUMBER.findall(expected), strict=True):
-            printed_unit = 10.0 ** -len(e.partition(".")[2])
-            if not _close(float(a), float(e), printed_unit + SCALAR_ATOL):
+            decimals = e.partition(".")[2]  # a whole number (a count, a repetition) exactly
+            if (a != e) if not decimals else not _close(float(a), float(e), 10.0 ** -len(decimals) + SCALAR_ATOL):
                 differences.append(f"{where}: {actual!r} instead of {expected!r}")
     elif isinstance(expected, float) and isinstance(actual, int | float) and not isinstance(actual, bool):
         if not _close(float(actual), expected, SCALAR_ATOL):
@@ -345,6 +349,8 @@ def test_the_comparison_names_a_changed_event_and_step():
     same = json.loads(json.dumps(record))
     same["events"][0]["message"] = "PIP at 71.4° against 70.0°."  # a rounding at the printed digit
     assert _differences_of(same, record) == []
+    counted = {"events": [{"message": "Repetition 2 of 3."}]}
+    assert _differences_of({"events": [{"message": "Repetition 3 of 3."}]}, counted) != []  # a count exactly
     changed = json.loads(json.dumps(record))
     changed["events"][0]["reason"] = "hard_limit"
     changed["steps"][0]["reached"] = False
