@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import shutil
 import threading
+import time
 from contextlib import asynccontextmanager
 from datetime import UTC, datetime
 
@@ -118,6 +119,17 @@ async def click(pilot, selector: str) -> None:
             await pilot.pause()  # the press's handler runs from the message queue: let it finish before the test looks
             return
     raise AssertionError(f"a click never landed on {selector}")
+
+
+async def export_finished(pilot) -> str:
+    """The review's export status once its worker's last word has reached the screen: the worker
+    posts it as a message, which a loaded machine may not have handled by the first pause."""
+    await pilot.app.workers.wait_for_complete()
+    deadline = time.monotonic() + HANG_S
+    while (status := text_of(pilot.app, "#r-status")).startswith("Exporting"):
+        assert time.monotonic() < deadline, f"the export's status never came: {status}"
+        await pilot.pause(0.02)
+    return status
 
 
 def text_of(app, selector: str) -> str:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from db.maintenance import check
-from tests.app.apps_support import click, running, text_of
+from tests.app.apps_support import click, export_finished, running
 from tests.app.test_therapist_app import log_in, therapist_app
 
 
@@ -22,9 +22,7 @@ async def test_an_export_onto_the_record_itself_is_refused_on_screen_and_the_rec
         await click(pilot, "#r-export")
         await pilot.pause()
         await click(pilot, "#confirm-yes")  # it asks before it replaces a file; the therapist says yes
-        await app.workers.wait_for_complete()
-        await pilot.pause()
-        status = text_of(app, "#r-status")
+        status = await export_finished(pilot)
         assert status.startswith("Export failed: cannot write") and "it is the record" in status, status
     assert record.read_bytes().startswith(b"SQLite format 3\x00")
     assert check(clinic_engine).ok and check(clinic_engine).counts == before

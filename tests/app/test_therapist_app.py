@@ -33,6 +33,7 @@ from tests.app.apps_support import (
     SettableNow,
     click,
     copy_database,
+    export_finished,
     log_in,
     running,
     text_of,
@@ -495,11 +496,10 @@ async def test_review_shows_range_of_motion_and_events_and_exports_with_progress
         target = tmp_path / "demo-001.json"
         assert pane.query_one("#r-path").value == str(target)
         await click(pilot, "#r-export")
-        await app.workers.wait_for_complete()
-        await pilot.pause()
+        status = await export_finished(pilot)
         bar = pane.query_one("#r-progress")
         assert bar.progress == bar.total
-        assert f"Written: {target}" in text_of(app, "#r-status")
+        assert f"Written: {target}" in status
     assert json.loads(target.read_text())["patient"][0]["identifier"] == "demo-001"
 
 
@@ -534,9 +534,7 @@ async def test_escape_cancels_an_export_and_leaves_no_file(clinic_engine, tmp_pa
         assert "Escape cancels" in text_of(app, "#r-status")
         await pilot.press("escape")
         escape_pressed.set()
-        await app.workers.wait_for_complete()
-        await pilot.pause()
-        assert "Export cancelled; nothing was written." in text_of(app, "#r-status")
+        assert "Export cancelled; nothing was written." in await export_finished(pilot)
     assert list((tmp_path / "exports").iterdir()) == []
 
 
