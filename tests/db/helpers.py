@@ -1,6 +1,7 @@
 """Small builders shared by the record's tests."""
 
 import math
+import sqlite3
 
 from db.store import add_patient, store_protocol_version
 from protocols.records import Sample
@@ -25,3 +26,9 @@ def sample(k: int) -> Sample:
         pressure_pa=(5e4 + k, 6e4),
         segment=k // 500,
     )
+
+
+def committed_samples(database) -> int:
+    """The samples a SQLite record holds now, read beside a session's writer (WAL)."""
+    with sqlite3.connect(database) as raw:
+        return raw.execute("SELECT coalesce(sum(sample_count), 0) FROM sample_chunks").fetchone()[0]

@@ -18,6 +18,7 @@ from db.database import open_database
 from db.models import TherapySession
 from db.recorder import CHUNK_SAMPLES
 from db.store import session_samples
+from tests.db.helpers import committed_samples
 from tests.e2e.terminal import HANG_S
 
 pytestmark = pytest.mark.wall_clock  # a real-time recording
@@ -37,7 +38,7 @@ def test_kill_9_keeps_every_committed_sample_and_the_file_sound(tmp_path):
     while True:  # until a commit beyond the first chunk that holds an unfinished chunk: kill at once
         assert producer.poll() is None, producer.stderr.read().decode()
         assert time.monotonic() < deadline, "the writer never committed an unfinished second chunk"
-        committed = _committed_samples(database) if start_file.exists() else 0
+        committed = committed_samples(database) if start_file.exists() else 0
         if committed > CHUNK_SAMPLES and committed % CHUNK_SAMPLES:
             break
         time.sleep(0.05)
@@ -62,8 +63,3 @@ def test_kill_9_keeps_every_committed_sample_and_the_file_sound(tmp_path):
     assert np.allclose(samples["t_s"], 0.01 * np.arange(samples["t_s"].size), rtol=0, atol=1e-5)
     print(f"recorded for {recorded_for:.3f} s, last sample at {last_t:.3f} s: {recorded_for - last_t:.3f} s lost")
     assert last_t <= recorded_for + 0.05, (last_t, recorded_for)
-
-
-def _committed_samples(database: Path) -> int:
-    with sqlite3.connect(database) as raw:
-        return raw.execute("SELECT coalesce(sum(sample_count), 0) FROM sample_chunks").fetchone()[0]

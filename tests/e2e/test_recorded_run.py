@@ -18,6 +18,7 @@ from db.models import TherapySession
 from db.recorder import CHUNK_SAMPLES
 from db.store import session_samples
 from tests.cli import run_cli, run_signed
+from tests.db.helpers import committed_samples
 from tests.e2e.relaxed_deadlines import RELAXED_ENV, relaxed
 from tests.e2e.terminal import HANG_S
 
@@ -120,7 +121,7 @@ def test_kill_9_during_a_real_time_simulated_session(record, capsys):
     while True:  # until a commit beyond the first chunk that holds an unfinished chunk: kill at once
         assert session.poll() is None, session.stderr.read().decode()
         assert time.monotonic() < deadline, "the session never committed an unfinished second chunk"
-        committed = _committed_samples(database)
+        committed = committed_samples(database)
         if committed > CHUNK_SAMPLES and committed % CHUNK_SAMPLES:
             break
         time.sleep(0.05)
@@ -137,9 +138,3 @@ def test_kill_9_during_a_real_time_simulated_session(record, capsys):
     samples = session_samples(engine, row.id)
     assert samples["t_s"].size >= committed  # nothing committed before the kill is lost, the unfinished chunk too
     assert float(samples["t_s"][-1]) <= (killed_at - started_at).total_seconds()
-
-
-def _committed_samples(database) -> int:
-    """The samples the record holds now, read beside the session's writer (WAL)."""
-    with sqlite3.connect(database) as raw:
-        return raw.execute("SELECT coalesce(sum(sample_count), 0) FROM sample_chunks").fetchone()[0]
