@@ -7,7 +7,7 @@ refused; unknown fields are refused. A target outside the protocol's own range l
 error, never silently clamped. Every rule and its reason is in docs/protocols.md.
 
 The plan: the session starts at straight-hand, and for each repetition moves to each step's
-target (scaled by the warm-up) and holds it; between repetitions it returns to straight-hand
+target (a warm-up cycle part of the way along the finger's path) and holds it; between repetitions it returns to straight-hand
 and rests; it ends back at straight-hand. Each move is timed so that no joint passes its speed
 cap on a minimum-jerk curve. Every target is clamped to the range limits as defence in depth
 (validation already refused targets outside them, so for a valid protocol the clamp never acts).
@@ -23,6 +23,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from protocols.errors import rule_violation
+from protocols.finger_path import along_path, off_path
 from protocols.poses import PHYSIOLOGICAL_LIMITS_DEG, POSE_DEFAULTS_DEG, STRAIGHT_HAND, STRAIGHT_HAND_DEG, PoseName
 from protocols.records import JOINTS, Triple
 
@@ -161,7 +162,7 @@ class Protocol(_Strict):
         description="rest at straight-hand between repetitions, seconds"
     )
     warmup_cycles: Annotated[int, Field(ge=0, le=50)] = Field(
-        description="first repetitions with a reduced range, at most repetitions; cycle k of N goes (k+1)/(N+1) of the way"
+        description="first repetitions with a reduced range, at most repetitions; cycle k of N pulls each tendon (k+1)/(N+1) of the way"
     )
     overshoot_tolerance_deg: Annotated[float, Field(ge=0.5, le=20)] = Field(
         description="how far a measured angle may pass its target before the supervisor trips, degrees"
@@ -180,8 +181,9 @@ class Protocol(_Strict):
     def warmup_fraction(self, repetition: int) -> float:
         """How far from straight-hand towards each target repetition `repetition` (0-based) goes.
 
-        Warm-up cycle k of N reaches (k + 1)/(N + 1) of the way, a linear widening as a CPM
-        machine's; every later repetition goes the whole way.
+        Warm-up cycle k of N pulls each tendon (k + 1)/(N + 1) of its excursion, a linear
+        widening as a CPM machine's, with the PIP and DIP where the finger's path puts them
+        (protocols/finger_path.py); every later repetition goes the whole way.
         """
         if repetition < self.warmup_cycles:
             return (repetition + 1) / (self.warmup_cycles + 1)
@@ -232,6 +234,31 @@ class Protocol(_Strict):
                 f"range_limits.{joint}; allowed: set steps[{index}].targets.{joint}_deg "
                 f"within {span}, or widen range_limits.{joint}",
             )
+        self._check_on_path(index, step)
+
+    def _check_on_path(self, index: int, step: Step) -> None:
+        """Refuse a PIP/DIP target the nominal finger would hold past it by more than the
+        tolerance (protocols/finger_path.py): one tendon bends both joints, the finger decides how."""
+        tolerance = self.overshoot_tolerance_deg
+        highest = (self.range_limits.pip.max_deg, self.range_limits.dip.max_deg)
+        off = off_path(step.target_deg, tolerance, highest)
+        if off is None:
+            return
+        _, pip, dip = off.predicted
+        field = f"steps[{index}].targets" if step.overrides("pip") or step.overrides("dip") else f"steps[{index}].pose"
+        asked_pip, asked_dip = step.target_deg[1:]
+        gentler = (
+            ""
+            if off.gentler is None
+            else f", or bending neither joint further than asked: pip_deg = {off.gentler[0]:g}, dip_deg = {off.gentler[1]:g}"
+        )
+        raise rule_violation(
+            field,
+            f"{step.pose} asks PIP {asked_pip:g} deg with DIP {asked_dip:g} deg, which one tendon bends together: "
+            f"this finger would hold PIP at {pip:.0f} deg and DIP at {dip:.0f} deg, its {off.joint.upper()} "
+            f"{off.past_deg:.1f} deg past the target (tolerance {tolerance:g} deg); allowed: a target on the "
+            f"finger's path, the nearest pip_deg = {off.nearest[0]:g}, dip_deg = {off.nearest[1]:g}{gentler}",
+        )
 
 
 def protocol_json_schema() -> dict[str, Any]:
@@ -301,7 +328,7 @@ def plan(protocol: Protocol, rate_hz: int = RATE_HZ) -> list[Piece]:
             pieces.append(Piece("rest", repetition - 1, None, None, rest_samples, home, home))
         fraction = protocol.warmup_fraction(repetition)
         for index, step in enumerate(protocol.steps):
-            target = clamped(straight + fraction * (np.array(step.target_deg) - straight))
+            target = clamped(np.array(along_path(step.target_deg, fraction)))
             move(target, repetition, index, step.pose, step)
             hold_samples = round(step.hold_s * rate_hz)
             if hold_samples > 0:

@@ -15,13 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from exo_driver.model.fam import DYNAMIC_CORRECTION, DynamicallyCorrected, FixedEndFAM, VolumeStrainModel
+from protocols.finger_path import MOMENT_ARMS_M, predicted_path_deg
 from protocols.records import Pair, Triple
 
 #: Section 5.1: the constant-force spring that returns the finger to extension (N).
 RESTORING_FORCE_N = 4.58
-#: On the nominal finger the distal tendon flexes the PIP first and the DIP only once the PIP
-#: nears this angle (its passive end range); docs/models.md, "Finger channels".
-PIP_KNEE_DEG = 90.0
 #: Which joints each channel's tendon crosses, by index into JOINTS.
 CHANNEL_JOINTS: tuple[tuple[int, ...], tuple[int, ...]] = ((0,), (1, 2))
 
@@ -30,7 +28,7 @@ CHANNEL_JOINTS: tuple[tuple[int, ...], tuple[int, ...]] = ((0,), (1, 2))
 class FingerGeometry:
     """The device's tendon routing. Moment arms in metres at MCP, PIP, DIP."""
 
-    moment_arm_m: Triple = (0.008, 0.0055, 0.003)
+    moment_arm_m: Triple = MOMENT_ARMS_M
     fam_length_m: float = 0.054
 
     def channel_strain(self, joint_deg: Triple) -> Pair:
@@ -48,19 +46,15 @@ class FingerGeometry:
         k = math.pi / 180.0
         return (r[0] * joint_deg[0] * k, (r[1] * joint_deg[1] + r[2] * joint_deg[2]) * k)
 
-    def predicted_joint_deg(self, targets_deg: np.ndarray) -> np.ndarray:
-        """Where a nominal finger's joints end up for targets (N, 3): the distal excursion goes
-        into the PIP up to its knee (or the target's own PIP, if higher), the rest into the DIP.
+    @staticmethod
+    def predicted_joint_deg(targets_deg: np.ndarray) -> np.ndarray:
+        """Where a nominal finger's joints end up for targets (N, 3): on its path
+        (protocols/finger_path.py), the PIP almost to its end range before the DIP moves.
 
         Used to refuse plans that would carry a joint past its limit: a partial hook fist
         (PIP 60°, DIP 40°) asks for an excursion this finger makes as PIP ≈ 82°, DIP 0°.
         """
-        t = np.asarray(targets_deg, dtype=float)
-        r = self.moment_arm_m
-        excursion_as_pip = t[:, 1] + r[2] / r[1] * t[:, 2]
-        pip = np.minimum(excursion_as_pip, np.maximum(PIP_KNEE_DEG, t[:, 1]))
-        dip = (excursion_as_pip - pip) * r[1] / r[2]
-        return np.stack([t[:, 0], pip, dip], axis=1)
+        return predicted_path_deg(targets_deg)
 
     def equivalent_deg(self, joint_deg: Triple) -> Pair:
         """Each channel's excursion as the angle of its first joint alone (MCP, PIP), degrees.

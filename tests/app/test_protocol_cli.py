@@ -91,7 +91,7 @@ BAD_FILES = {
     ),
     "unknown pose": (EXAMPLE_PROTOCOL.replace('"hook-fist"', '"claw"'), "steps[0].pose"),
     "10 000 repetitions": (EXAMPLE_PROTOCOL.replace("repetitions = 10", "repetitions = 10000"), "repetitions"),
-    "target beyond a limit": (EXAMPLE_PROTOCOL.replace("pip_deg = 85", "pip_deg = 101"), "steps[0].targets.pip_deg"),
+    "target beyond a limit": (EXAMPLE_PROTOCOL.replace("pip_deg = 95", "pip_deg = 101"), "steps[0].targets.pip_deg"),
     "text for a number": (
         EXAMPLE_PROTOCOL.replace("transition_s = 3", 'transition_s = "3 s"'),
         "steps[0].transition_s",

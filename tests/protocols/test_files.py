@@ -34,7 +34,7 @@ dip = { min_deg = 0, max_deg = 80 }
 pose = "hook-fist"
 hold_s = 5
 transition_s = 3
-targets = { pip_deg = 85 }
+targets = { pip_deg = 95 }
 """
 
 
@@ -54,7 +54,7 @@ def load_error(path: Path) -> ProtocolError:
 
 def test_the_example_protocol_file_loads(tmp_path):
     protocol = load_protocol_file(write(tmp_path, EXAMPLE_PROTOCOL))
-    assert protocol.name == "tendon-glide-standard" and protocol.steps[0].target_deg == (0, 85, 65)
+    assert protocol.name == "tendon-glide-standard" and protocol.steps[0].target_deg == (0, 95, 65)
 
 
 def test_a_toml_syntax_error_names_the_line(tmp_path):
@@ -85,7 +85,7 @@ def test_missing_folder_and_unreadable_files_are_one_line(tmp_path, monkeypatch)
 
 
 def test_a_validation_error_in_a_file_names_the_file_and_the_field(tmp_path):
-    path = write(tmp_path, EXAMPLE_PROTOCOL.replace("pip_deg = 85", "pip_deg = 105"))
+    path = write(tmp_path, EXAMPLE_PROTOCOL.replace("pip_deg = 95", "pip_deg = 105"))
     assert str(load_error(path)) == (
         f"{path}: steps[0].targets.pip_deg: 105 deg is outside range_limits.pip; allowed: 0 to 100 deg"
     )

@@ -31,7 +31,7 @@ EXAMPLE = {
         "dip": {"min_deg": 0, "max_deg": 80},
     },
     "steps": [
-        {"pose": "hook-fist", "hold_s": 5, "transition_s": 3, "targets": {"pip_deg": 85}},
+        {"pose": "hook-fist", "hold_s": 5, "transition_s": 3, "targets": {"pip_deg": 95}},
         {"pose": "straight-hand", "hold_s": 5},
     ],
 }
@@ -57,7 +57,7 @@ def error_for(data) -> ProtocolError:
 def test_the_example_protocol_validates_with_defaults_filled_in():
     protocol = validate_protocol(EXAMPLE, "p.toml")
     assert protocol.description == "" and protocol.max_joint_speed_deg_s == 30
-    assert protocol.steps[0].target_deg == (0.0, 85.0, 65.0)  # pip overridden, mcp and dip the pose's defaults
+    assert protocol.steps[0].target_deg == (0.0, 95.0, 65.0)  # pip overridden, mcp and dip the pose's defaults
     assert protocol.steps[1].target_deg == (0.0, 0.0, 0.0)
 
 
@@ -167,7 +167,7 @@ def test_a_broken_cross_field_rule_names_the_field(path, value, where, words):
 def test_a_target_outside_the_range_limits_is_refused_not_clamped():
     error = error_for(changed("steps.0.targets.pip_deg", 100.5))
     assert "outside range_limits.pip" in str(error)
-    assert validate_protocol(changed("steps.0.targets.pip_deg", 100), "p.toml").steps[0].target_deg[1] == 100
+    assert validate_protocol(changed("steps.0.targets.mcp_deg", 90), "p.toml").steps[0].target_deg[0] == 90
 
 
 def test_a_session_too_long_names_both_durations():

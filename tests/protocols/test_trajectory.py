@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 
 from protocols import RATE_HZ, Protocol, Step, build_trajectory, planned_duration_s, resolve_protocol, validate_protocol
+from protocols.finger_path import along_path, distal_excursion_deg
 from protocols.models import MIN_JERK_PEAK_SPEED_FACTOR
 from protocols.records import JOINTS
 from protocols.trajectory import minimum_jerk
@@ -88,13 +89,16 @@ def check_trajectory(protocol: Protocol, rate_hz: int = RATE_HZ) -> None:
         else:
             assert segment.pose == protocol.steps[segment.step].pose
 
-    # every repetition runs every step in order, each to its warm-up share of the target
+    # every repetition runs every step in order, each to its warm-up share of the target along
+    # the finger's path (each tendon that share of its excursion)
     visited = [(s.repetition, s.step) for s in segments if s.step is not None and s.kind == "transition"]
     assert visited == [(r, i) for r in range(protocol.repetitions) for i in range(len(protocol.steps))]
     for segment in segments:
         if segment.step is not None:
             full = np.array(protocol.steps[segment.step].target_deg)
-            assert np.allclose(segment.target_deg, protocol.warmup_fraction(segment.repetition) * full)
+            mcp, pip, dip = (float(v) for v in full)
+            fraction = protocol.warmup_fraction(segment.repetition)
+            assert np.allclose(segment.target_deg, along_path((mcp, pip, dip), fraction))
 
     # the defence-in-depth clamp never acts on a validated protocol
     low, high = limits_of(protocol)
@@ -116,25 +120,28 @@ def test_a_coarser_grid_keeps_the_properties():
     check_trajectory(resolve_protocol("tendon-glide-standard"), rate_hz=20)
 
 
-def test_warm_up_widens_the_range_cycle_by_cycle_then_stays():
-    protocol = validate_protocol(changed("warmup_cycles", 3), "p.toml")
+def test_warm_up_widens_each_tendon_cycle_by_cycle_along_the_finger_path_then_stays():
+    protocol = validate_protocol(changed("warmup_cycles", 3), "p.toml")  # hook fist PIP 95, DIP 65
     trajectory = build_trajectory(protocol)
     peaks = [
-        np.abs(
-            trajectory.targets_deg[
-                [i for i, s in enumerate(trajectory.segment_index) if trajectory.segments[s].repetition == r]
-            ]
-        ).max(axis=0)
+        trajectory.targets_deg[
+            [i for i, s in enumerate(trajectory.segment_index) if trajectory.segments[s].repetition == r]
+        ].max(axis=0)
         for r in range(protocol.repetitions)
     ]
-    pip_peaks = [p[1] for p in peaks]
-    assert pip_peaks[:5] == pytest.approx([85 / 4, 85 * 2 / 4, 85 * 3 / 4, 85, 85])
-    assert all(b >= a for a, b in itertools.pairwise(pip_peaks))
+    full = distal_excursion_deg(95, 65)
+    excursions = [distal_excursion_deg(p[1], p[2]) for p in peaks]
+    assert excursions[:5] == pytest.approx([full / 4, full * 2 / 4, full * 3 / 4, full, full], abs=1e-9)
+    assert all(b >= a for a, b in itertools.pairwise(excursions))
+    # the first two warm-up hook fists are the PIP alone (the DIP waits until the PIP nears its
+    # end range), the third bends the DIP a little, the full ones are the pose asked
+    assert [round(p[2]) for p in peaks[:5]] == [0, 0, 9, 65, 65]
+    assert peaks[3][1] == pytest.approx(95)
 
 
 def test_a_transition_time_is_kept_when_the_speed_allows_and_lengthened_when_not():
     slow = validate_protocol(changed("steps.0.transition_s", 10), "p.toml")
-    fast = validate_protocol(changed("steps.0.transition_s", 1), "p.toml")  # 85 deg in 1 s: 159 deg/s peak
+    fast = validate_protocol(changed("steps.0.transition_s", 1), "p.toml")  # 43 deg in 1 s: 82 deg/s peak
     first = lambda p: build_trajectory(p).segments[0]  # noqa: E731 - a one-line helper
     slow_move, fast_move = first(slow), first(fast)
     assert slow_move.kind == "transition" and slow_move.stop_index - slow_move.start_index == 10 * RATE_HZ
@@ -152,9 +159,9 @@ def test_a_speed_only_step_moves_as_fast_as_its_cap_allows_set_by_the_farthest_j
     trajectory = build_trajectory(protocol)
     move = trajectory.segments[0]
     speed = np.abs(np.diff(trajectory.targets_deg[move.start_index : move.stop_index + 1], axis=0)) * RATE_HZ
-    assert speed[:, 1].max() == pytest.approx(20, rel=0.01)  # pip moves farthest (85 deg) and sets the pace
+    assert speed[:, 1].max() == pytest.approx(20, rel=0.01)  # pip moves farthest (95 deg) and sets the pace
     assert speed[:, 2].max() < speed[:, 1].max()  # dip (65 deg) moves in the same time, so slower
-    assert move.stop_index - move.start_index == math.ceil(MIN_JERK_PEAK_SPEED_FACTOR * 85 / 20 * RATE_HZ)
+    assert move.stop_index - move.start_index == math.ceil(MIN_JERK_PEAK_SPEED_FACTOR * 95 / 20 * RATE_HZ)
 
 
 def test_the_clamp_guards_against_an_unvalidated_protocol():
