@@ -317,7 +317,12 @@ def _safety(commands: argparse._SubParsersAction) -> None:
     )
     c.add_argument("--sessions", type=whole_number(9, 100_000), default=216, help="sessions to run (default 216)")
     c.add_argument("--seed", type=whole_number(0, 2**31 - 1), default=1, help="seed of fault times, channels, patients")
-    c.add_argument("--protocol", default="tendon-glide-standard", metavar="NAME|FILE", help="protocol to run")
+    c.add_argument(
+        "--protocol",
+        default="tendon-glide-standard",
+        metavar="NAME|FILE|random",
+        help="protocol to run; random: a random valid protocol per session, from its seed",
+    )
     c.add_argument("--markdown", type=output_file, metavar="FILE", help="also write the result table as Markdown")
     c.add_argument("--json", action="store_true", help="print every session's result as JSON")
     c.set_defaults(handler="app.commands.safety:campaign")

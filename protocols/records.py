@@ -65,13 +65,48 @@ class SafetyEvent:
 
 @dataclass(frozen=True, slots=True)
 class StepResult:
-    """How one pose of one repetition went."""
+    """How one pose of one repetition went, per joint: reached means every joint was held
+    within the protocol's overshoot tolerance of its target."""
 
     repetition: int  # 0-based
     step: int  # 0-based index into the protocol's steps
     pose: str
     target_deg: Triple
     reached: bool
-    time_to_reach_s: float | None
-    max_overshoot_deg: float
-    mean_error_deg: float  # mean |measured − target| over the hold, controlled joints
+    time_to_reach_s: float | None  # until every joint was first within tolerance
+    max_overshoot_deg: float  # the largest excursion of any joint past its target
+    mean_error_deg: float  # mean |measured − target| over the hold and the three joints
+    #: The angle each joint held (the median over the hold) and its largest excursion past the
+    #: target in the direction of motion (≥ 0). None in sessions recorded before they were kept.
+    held_deg: Triple | None = None
+    past_target_deg: Triple | None = None
+
+    @property
+    def error_deg(self) -> Triple | None:
+        """Held minus target, per joint: positive is further flexed than asked."""
+        if self.held_deg is None:
+            return None
+        mcp, pip, dip = (h - t for h, t in zip(self.held_deg, self.target_deg, strict=True))
+        return mcp, pip, dip
+
+
+def why_not_reached(result: StepResult, tolerance_deg: float) -> str:
+    """Why a step was not reached, in words: each joint held outside the tolerance, e.g. "held
+    PIP 89° against 63°, DIP 0° against 47°: this finger bends its middle joint first".
+    Empty when every joint was within it (or the session predates per-joint figures)."""
+    error = result.error_deg
+    if result.held_deg is None or error is None:
+        return ""
+    outside = [
+        f"{joint.upper()} {held:.0f}° against {target:.0f}°"
+        for joint, held, target, e in zip(JOINTS, result.held_deg, result.target_deg, error, strict=True)
+        if abs(e) > tolerance_deg
+    ]
+    if not outside:
+        return ""
+    why = ""
+    if error[1] > tolerance_deg and error[2] < -tolerance_deg:
+        why = ": this finger bends its middle joint first"
+    elif error[2] > tolerance_deg and error[1] < -tolerance_deg:
+        why = ": this finger bends its end joint first"
+    return "held " + ", ".join(outside) + why

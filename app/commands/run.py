@@ -25,7 +25,7 @@ from exo_driver.sim.faults import FaultSpecError, parse_fault
 from exo_driver.sim.simulated_finger import PATIENTS, SimulatedFinger
 from protocols import Protocol, ProtocolError, resolve_protocol
 from protocols.atomic_write import OutputError
-from protocols.records import JOINTS, SafetyEvent, Sample, SessionStatus
+from protocols.records import JOINTS, SafetyEvent, Sample, SessionStatus, why_not_reached
 
 
 def run(args: argparse.Namespace) -> int:
@@ -241,7 +241,11 @@ def summary_json(protocol: Protocol, args: argparse.Namespace, outcome: SessionO
                 "step": r.step + 1,
                 "pose": r.pose,
                 "target_deg": dict(zip(JOINTS, r.target_deg, strict=True)),
+                "held_deg": _per_joint(r.held_deg),
+                "error_deg": _per_joint(r.error_deg),
+                "past_target_deg": _per_joint(r.past_target_deg),
                 "reached": r.reached,
+                "not_reached": why_not_reached(r, protocol.overshoot_tolerance_deg) or None,
                 "time_to_reach_s": r.time_to_reach_s,
                 "max_overshoot_deg": r.max_overshoot_deg,
                 "mean_error_deg": None if r.mean_error_deg != r.mean_error_deg else r.mean_error_deg,
@@ -263,6 +267,10 @@ def summary_json(protocol: Protocol, args: argparse.Namespace, outcome: SessionO
     }
 
 
+def _per_joint(values: tuple[float, float, float] | None) -> dict[str, float] | None:
+    return None if values is None else {j: round(v, 2) for j, v in zip(JOINTS, values, strict=True)}
+
+
 def format_summary(summary: dict) -> str:
     lines = [
         f"{summary['protocol']['name']} v{summary['protocol']['version']} on {summary['rig']}: "
@@ -275,18 +283,23 @@ def format_summary(summary: dict) -> str:
         reached = sum(s["reached"] for s in steps)
         lines.append(f"poses reached: {reached} of {len(steps)}")
         lines.append(
-            f"{'rep':>3}  {'pose':<14}{'target mcp/pip/dip °':>21}  {'reached':<8}{'in s':>6}{'overshoot °':>12}{'error °':>9}"
+            "angles in degrees, mcp/pip/dip: held is the median over the hold, past the furthest past the target"
         )
+        lines.append(f"{'rep':>3}  {'pose':<14}{'target':>10}{'held':>10}{'past':>10}  {'reached':<8}{'in s':>5}")
         for s in steps:
-            target = "/".join(f"{v:.0f}" for v in s["target_deg"].values())
             t = "—" if s["time_to_reach_s"] is None else f"{s['time_to_reach_s']:.1f}"
-            error = "—" if s["mean_error_deg"] is None else f"{s['mean_error_deg']:.1f}"
             lines.append(
-                f"{s['repetition']:>3}  {s['pose']:<14}{target:>21}  {'yes' if s['reached'] else 'NO':<8}"
-                f"{t:>6}{s['max_overshoot_deg']:>12.1f}{error:>9}"
+                f"{s['repetition']:>3}  {s['pose']:<14}{_triple(s['target_deg']):>10}{_triple(s['held_deg']):>10}"
+                f"{_triple(s['past_target_deg']):>10}  {'yes' if s['reached'] else 'NO':<8}{t:>5}"
             )
+            if s["not_reached"]:
+                lines.append(f"{'':>5}{s['not_reached']}")
     if summary["events"]:
         lines.append("safety events:")
         for e in summary["events"]:
             lines.append(f"  {e['t_s']:7.2f} s  {e['action']:<8}{e['reason']:<20}{e['message']}")
     return "\n".join(lines)
+
+
+def _triple(values: dict[str, float] | None) -> str:
+    return "—" if values is None else "/".join(str(round(v)) for v in values.values())

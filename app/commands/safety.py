@@ -13,6 +13,7 @@ from app.progress import progress_bar
 from exo_driver.runtime.session_builder import build_executor, safety_limits
 from exo_driver.sim.fault_campaign import (
     MAX_TICKS_TO_TRIP,
+    OVERSHOOT_MARGIN_DEG,
     UNSAFE_READING_DEG,
     campaign_passed,
     plan_cases,
@@ -20,23 +21,31 @@ from exo_driver.sim.fault_campaign import (
     summarise,
 )
 from exo_driver.sim.faults import FAULT_KINDS
-from protocols import ProtocolError, resolve_protocol
+from exo_driver.sim.random_protocols import random_protocol
+from protocols import Protocol, ProtocolError, resolve_protocol
+
+#: `--protocol random`: each session runs a random valid protocol drawn from its seed.
+RANDOM = "random"
 
 
 def campaign(args: argparse.Namespace) -> int:
-    try:
-        protocol = resolve_protocol(args.protocol)
-    except ProtocolError as error:
-        raise UsageError(str(error)) from None
+    fixed: Protocol | None = None
+    if args.protocol != RANDOM:
+        try:
+            fixed = resolve_protocol(args.protocol)
+        except ProtocolError as error:
+            raise UsageError(str(error)) from None
     if args.markdown:  # refused now rather than after the campaign
         check_output_path(args.markdown, "--markdown")
-    limits = safety_limits(protocol)
     results = []
     with progress_bar(unit="sessions", shown=not args.json) as show:
         for case in plan_cases(args.sessions, args.seed):
+            protocol = fixed or random_protocol(case.seed)
             results.append(
                 run_case(
-                    case, lambda rig, clock, sinks: build_executor(protocol, rig, clock, sinks=sinks), limits.max_deg
+                    case,
+                    lambda rig, clock, sinks, protocol=protocol: build_executor(protocol, rig, clock, sinks=sinks),
+                    safety_limits(protocol).max_deg,
                 )
             )
             show(len(results), args.sessions)
@@ -57,8 +66,9 @@ def format_markdown(results, args) -> str:
         f"Command: `exo-session safety campaign --sessions {args.sessions} --seed {args.seed} --protocol {args.protocol}`",
         "",
         "| fault | sessions | tripped | unsafe readings | tripped within "
-        f"{MAX_TICKS_TO_TRIP} ticks | worst ticks | true angle past a limit | ended unsafe | closest to a limit (°) | trip reasons |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        f"{MAX_TICKS_TO_TRIP} ticks | worst ticks | true angle past a limit | ended unsafe | closest to a limit (°) "
+        f"| joint past target + tolerance + {OVERSHOOT_MARGIN_DEG:g}° | furthest past target + tolerance (°) | trip reasons |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for kind in FAULT_KINDS:
         s = summary[kind]
@@ -67,13 +77,17 @@ def format_markdown(results, args) -> str:
         in_time = f"{s.in_time} of {s.unsafe}" if s.unsafe else "—"
         lines.append(
             f"| {kind} | {s.sessions} | {s.tripped} | {s.unsafe} | {in_time} | {worst} | "
-            f"{s.limit_violations} | {s.unsafe_ends} | {s.worst_margin_deg:.1f} | {reasons} |"
+            f"{s.limit_violations} | {s.unsafe_ends} | {s.worst_margin_deg:.1f} | {s.overshoot_violations} "
+            f"| {s.worst_past_tolerance_deg:.1f} | {reasons} |"
         )
     verdict = "PASSED" if campaign_passed(results) else "FAILED"
     lines += [
         "",
-        f"Campaign {verdict}: {len(results)} sessions; a reading is unsafe when missing or more than "
-        f"{UNSAFE_READING_DEG:g}° from the true angle.",
+        f"Campaign {verdict}: {len(results)} sessions on "
+        + ("random valid protocols (one per session, from its seed)" if args.protocol == RANDOM else args.protocol)
+        + f"; a reading is unsafe when missing or more than {UNSAFE_READING_DEG:g}° from the true angle; "
+        f"overshoot is each joint's true angle past its step's target, in the direction it moved, beyond the "
+        f"protocol's tolerance (negative: it stayed inside).",
     ]
     return "\n".join(lines)
 
@@ -90,6 +104,7 @@ def _case_json(r) -> dict:
         "unsafe_reading_t_s": r.unsafe_reading_t,
         "ticks_to_trip": r.ticks_to_trip,
         "worst_margin_deg": round(r.worst_margin_deg, 3),
+        "worst_past_tolerance_deg": round(r.worst_past_tolerance_deg, 3),
         "ended_safe": r.ended_safe,
         "event_recorded": r.event_recorded,
     }

@@ -33,7 +33,8 @@ RELEASE_TIMEOUT_S = 15.0
 RELEASED_TICKS = 5
 #: A channel target at or below this FAM strain is the rest pose.
 REST_STRAIN = 1e-4
-#: Soft stop: within this many degrees of a joint's hard-limit trip, its channel flexes no further.
+#: Soft stop: within this many degrees of a joint's hard-limit trip, or of where the overshoot
+#: check trips (its step's target plus the tolerance, flexing), its channel flexes no further.
 SOFT_STOP_DEG = 1.0
 #: However long a session pauses or waits for a person after a trip, it ends this long after its plan.
 WAITING_ALLOWANCE_S = 1800.0
@@ -74,12 +75,11 @@ class _StepTracker:
     pose: str
     target_deg: Triple
     start_t: float
+    directions: tuple[int, int, int]  # per joint, the direction of the move to this pose
     reached_t: float | None = None
-    max_overshoot: float = 0.0
-    hold_error_sum: float = 0.0
-    hold_ticks: int = 0
-    reached_in_hold: bool = False
-    goal_eq: Pair = (0.0, 0.0)
+    past: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # per joint, the furthest past the target
+    held: list[Triple] = field(default_factory=list)  # the readings of the hold
+    last: Triple | None = None  # the newest reading (a step without a hold is judged on it)
 
 
 @dataclass
@@ -147,21 +147,29 @@ class Executor:
         self._targets = _read_only(np.asarray(trajectory.targets_deg, dtype=float))
         self._segment_index = _read_only(np.asarray(trajectory.segment_index))
         self._segments = trajectory.segments
-        self._destination, self._approach = _destinations(plan.device, trajectory)
+        self._destination, self._approach, self._joint_approach = _destinations(plan.device, trajectory)
         self._block_start = -_ROWS_PER_BLOCK  # the block of rows converted: none yet
         self._block_targets: list[float] = []  # the block's rows one after another (MCP, PIP, DIP, MCP, ...)
         self._block_segments: list[int] = []
         geometry = plan.device.geometry
         self._channel_strain = geometry.channel_strain
-        self._equivalent_deg = geometry.equivalent_deg
-        trip = supervisor.flexion_trip_deg
-        #: Per channel, its joints and the reading at which each one's soft stop begins.
-        self._soft_stops = tuple(tuple((j, trip[j] - SOFT_STOP_DEG) for j in joints) for joints in CHANNEL_JOINTS)
+        #: Per segment, per channel, its joints and the reading at which each one's soft stop begins.
+        self._soft_stops = _soft_stops(
+            supervisor.flexion_trip_deg, plan.limits.overshoot_tolerance_deg, self._destination, self._joint_approach
+        )
+        self._rest_soft_stops = _soft_stops(supervisor.flexion_trip_deg, 0.0, [_REST], [(0, 0, 0)])[0]
+        #: Per channel, the soft stops under which its motor is off, if any (cleared when it extends).
+        self._soft_stopped: list[_SoftStops | None] = [None, None]
         self.controls = _Controls()
         self.latest: Sample | None = None
         self.progress = 0.0
         self.paused = False
         check_plan(self._targets, plan.limits, supervisor.limit_guard_deg, plan.device.geometry)
+
+    def move_of(self, segment: int) -> tuple[Triple, tuple[int, int, int]]:
+        """The pose trajectory segment `segment` moves to or holds, and each joint's direction
+        of motion there (+1 flexing, −1 extending, 0 not moved yet): what overshoot is judged by."""
+        return self._destination[segment], self._joint_approach[segment]
 
     # -- controls from other threads --------------------------------------------------------
 
@@ -260,10 +268,18 @@ class Executor:
             mcp, pip, dip = self._block_targets[row : row + 3]
             target = supervisor.clamp_target(t, (mcp, pip, dip))
             destination, approach = self._destination[segment], self._approach[segment]
+            joint_approach, soft_stops = self._joint_approach[segment], self._soft_stops[segment]
         else:  # returning to rest or finishing: the target is the straight hand
             target, destination, approach = _REST, _REST, (0, 0)
+            joint_approach, soft_stops = (0, 0, 0), self._rest_soft_stops
         verdict = supervisor.check(
-            t, reading, target, destination, approach, link_lost=getattr(self.rig, "link_lost", False)
+            t,
+            reading,
+            target,
+            destination,
+            approach,
+            link_lost=getattr(self.rig, "link_lost", False),
+            joint_approach=joint_approach,
         )
         action = supervisor.action
         latched = action is not None and action is not SafetyAction.WARN
@@ -274,7 +290,7 @@ class Executor:
             controls.resume = False
             for c in self.plan.controllers:
                 c.reset()
-        command = self._command(loop, t, reading, target, verdict, latched)
+        command = self._command(loop, t, reading, target, verdict, latched, soft_stops)
         self.rig.write(command)
         self._record(loop, t, reading, target, command, segment)
         if loop.phase == "running" and not latched and not self.paused:
@@ -288,7 +304,14 @@ class Executor:
             self._follow_release(loop, t, reading, action)
 
     def _command(
-        self, loop: _Loop, t: float, reading: RigReading | None, target: Triple, verdict: Verdict, latched: bool
+        self,
+        loop: _Loop,
+        t: float,
+        reading: RigReading | None,
+        target: Triple,
+        verdict: Verdict,
+        latched: bool,
+        soft_stops: _SoftStops,
     ) -> RigCommand:
         supervisor, controls = self.supervisor, self.controls
         if loop.phase != "running":
@@ -310,7 +333,7 @@ class Executor:
             return RELEASE
         if self.paused or not verdict.use_readings or reading is None:
             return supervisor.gate((0.0, 0.0), verdict)
-        return supervisor.gate(self._control(target, reading, CONTROL_PERIOD_S), verdict)
+        return supervisor.gate(self._control(target, reading, CONTROL_PERIOD_S, soft_stops), verdict)
 
     def _follow_release(self, loop: _Loop, t: float, reading: RigReading | None, action: SafetyAction | None) -> None:
         """Count readings at rest; finish, or resume the repetition, once the finger is released."""
@@ -372,12 +395,15 @@ class Executor:
 
     # -- helpers -----------------------------------------------------------------------------
 
-    def _control(self, target: Triple, reading: RigReading, dt: float) -> Pair:
+    def _control(self, target: Triple, reading: RigReading, dt: float, soft_stops: _SoftStops) -> Pair:
         """One controller step per channel, in FAM strain.
 
-        Soft stop: when a joint comes within SOFT_STOP_DEG of its hard-limit trip (the DIP of
-        a finger whose PIP stops early can run high in a full fist), its channel is asked to
-        hold where it is instead of flexing on into a trip that would end the session.
+        Soft stop: when a joint comes within SOFT_STOP_DEG of its hard-limit trip, or of its
+        overshoot trip (the DIP of a finger whose PIP stops early runs ahead in a full fist: one
+        tendon bends both), its channel's motor is off for the rest of that move or hold, with
+        its controller reset, instead of flexing on into a trip that would end the session (a
+        controller merely asked to hold there keeps its integral's push). The step then reads
+        "not reached", with the joint. Asked to extend, the channel runs again.
 
         A channel whose plunger is at rest and which is asked to rest, or to pull back
         further, is idle: the FAM can only pull, so a controller chasing a reading a hair
@@ -385,17 +411,19 @@ class Executor:
         integral and retract the plunger into slack, then jerk when the next pose starts.
         """
         joint_deg = reading.joint_deg
-        wanted = list(self._channel_strain(target))
+        wanted = self._channel_strain(target)
         measured = self._channel_strain(joint_deg)
-        for c, soft_stops in enumerate(self._soft_stops):
-            if wanted[c] > measured[c]:
-                for j, soft_stop_deg in soft_stops:
-                    if joint_deg[j] > soft_stop_deg:
-                        wanted[c] = measured[c]
-                        break
+        stopped = self._soft_stopped
         effort = [0.0, 0.0]
         piston_m = reading.piston_m
         for c, controller in enumerate(self.plan.controllers):
+            if wanted[c] <= measured[c]:
+                stopped[c] = None
+            elif stopped[c] is not soft_stops and any(joint_deg[j] > stop for j, stop in soft_stops[c]):
+                stopped[c] = soft_stops
+            if stopped[c] is soft_stops:
+                controller.reset()
+                continue
             u = controller.step(wanted[c], measured[c], dt)
             if piston_m[c] <= RELEASED_PISTON_M and (u < 0.0 or wanted[c] <= REST_STRAIN):
                 controller.reset()  # at rest and asked to pull back further: nothing to do
@@ -419,7 +447,8 @@ class Executor:
     def _track(
         self, tracker: _StepTracker | None, segment_index: int, t: float, reading: RigReading, results: list[StepResult]
     ) -> _StepTracker | None:
-        """Per pose and repetition: reached?, when, overshoot and error (channel-equivalent degrees)."""
+        """Per pose and repetition, per joint: when every joint was first within tolerance, how
+        far each went past its target (in the direction it moved), and the readings of the hold."""
         segment = self._segments[segment_index]
         if segment.step is None or segment.pose is None:  # a rest or a return to straight-hand
             if tracker is not None:
@@ -428,45 +457,60 @@ class Executor:
         if tracker is None or tracker.repetition != segment.repetition or tracker.step != segment.step:
             if tracker is not None:
                 results.append(self._result(tracker))
-            target = segment.target_deg
             tracker = _StepTracker(
                 segment.repetition,
                 segment.step,
                 segment.pose,
-                target,
+                segment.target_deg,
                 t,
-                goal_eq=self._equivalent_deg(target),
+                directions=self._joint_approach[segment_index],
             )
         tolerance = self.plan.limits.overshoot_tolerance_deg
-        measured_0, measured_1 = self._equivalent_deg(reading.joint_deg)
-        goal_0, goal_1 = tracker.goal_eq
-        error_0, error_1 = abs(measured_0 - goal_0), abs(measured_1 - goal_1)
-        approach_0, approach_1 = self._approach[segment_index]
-        if approach_0:
-            tracker.max_overshoot = max(tracker.max_overshoot, approach_0 * (measured_0 - goal_0))
-        if approach_1:
-            tracker.max_overshoot = max(tracker.max_overshoot, approach_1 * (measured_1 - goal_1))
-        within = error_0 <= tolerance and error_1 <= tolerance
+        angles = reading.joint_deg
+        within = True
+        for j, (angle, goal, direction) in enumerate(zip(angles, tracker.target_deg, tracker.directions, strict=True)):
+            # A joint the session has not moved yet rests where the finger holds it (a
+            # contracture's PIP at 10°): nothing the device did, so not an overshoot.
+            past = direction * (angle - goal)
+            if past > tracker.past[j]:
+                tracker.past[j] = past
+            within = within and abs(angle - goal) <= tolerance
         if within and tracker.reached_t is None:
             tracker.reached_t = t
+        tracker.last = angles
         if segment.kind == "hold":
-            tracker.hold_error_sum += 0.5 * (error_0 + error_1)
-            tracker.hold_ticks += 1
-            tracker.reached_in_hold = tracker.reached_in_hold or within
+            tracker.held.append(angles)
         return tracker
 
-    @staticmethod
-    def _result(tracker: _StepTracker) -> StepResult:
-        reached = tracker.reached_in_hold or (tracker.hold_ticks == 0 and tracker.reached_t is not None)
+    def _result(self, tracker: _StepTracker) -> StepResult:
+        """The step's figures: each joint's held angle is its median over the hold (the reading
+        at the end of the move for a step without one); reached when all are within tolerance."""
+        tolerance = self.plan.limits.overshoot_tolerance_deg
+        readings = tracker.held or ([tracker.last] if tracker.last is not None else [])
+        target = tracker.target_deg
+        if readings:
+            mcp, pip, dip = (float(v) for v in np.nanmedian(np.array(readings, dtype=float), axis=0))
+            held: Triple | None = (round(mcp, 3), round(pip, 3), round(dip, 3))
+        else:
+            held = None
+        reached = held is not None and all(abs(h - g) <= tolerance for h, g in zip(held, target, strict=True))
+        past_mcp, past_pip, past_dip = (round(p, 3) for p in tracker.past)
+        if tracker.held:
+            errors = np.abs(np.array(tracker.held, dtype=float) - np.array(target))
+            mean_error = round(float(np.nanmean(errors)), 3)
+        else:
+            mean_error = math.nan
         return StepResult(
             repetition=tracker.repetition,
             step=tracker.step,
             pose=tracker.pose,
-            target_deg=tracker.target_deg,
+            target_deg=target,
             reached=reached,
             time_to_reach_s=None if tracker.reached_t is None else round(tracker.reached_t - tracker.start_t, 3),
-            max_overshoot_deg=round(max(0.0, tracker.max_overshoot), 3),
-            mean_error_deg=round(tracker.hold_error_sum / tracker.hold_ticks, 3) if tracker.hold_ticks else math.nan,
+            max_overshoot_deg=max(past_mcp, past_pip, past_dip),
+            mean_error_deg=mean_error,
+            held_deg=held,
+            past_target_deg=(past_mcp, past_pip, past_dip),
         )
 
 
@@ -504,9 +548,12 @@ def _read_only(array: np.ndarray) -> np.ndarray:
     return view
 
 
-def _destinations(device: DeviceModel, trajectory: Trajectory) -> tuple[list[Triple], list[tuple[int, int]]]:
-    """Per segment: the pose it moves to or holds, and per channel the direction of that move
-    (+1 flexing, −1 extending, 0 not moved yet). A hold keeps its approach's direction.
+def _destinations(
+    device: DeviceModel, trajectory: Trajectory
+) -> tuple[list[Triple], list[tuple[int, int]], list[tuple[int, int, int]]]:
+    """Per segment: the pose it moves to or holds, per channel the direction of that move
+    (+1 flexing, −1 extending, 0 not moved yet), and the same per joint. A hold, and a joint
+    or channel the move leaves where it was, keeps its last direction.
 
     Overshoot is judged against these, not against the moving setpoint: a finger that lags
     a setpoint which then turns back has not gone past anything.
@@ -516,15 +563,48 @@ def _destinations(device: DeviceModel, trajectory: Trajectory) -> tuple[list[Tri
     def excursion(pose: Triple) -> Pair:
         return (r[0] * pose[0], r[1] * pose[1] + r[2] * pose[2])
 
+    def directions(here: Sequence[float], previous: Sequence[float], last: Sequence[int]) -> list[int]:
+        moved = [0 if abs(h - p) < 1e-12 else (1 if h > p else -1) for h, p in zip(here, previous, strict=True)]
+        return [m or d for m, d in zip(moved, last, strict=True)]
+
     destinations: list[Triple] = []
-    directions: list[tuple[int, int]] = []
-    previous = excursion(_REST)
-    direction = (0, 0)
+    channel_directions: list[tuple[int, int]] = []
+    joint_directions: list[tuple[int, int, int]] = []
+    previous, previous_pose = excursion(_REST), _REST
+    channel, joint = [0, 0], [0, 0, 0]
     for segment in trajectory.segments:
         here = excursion(segment.target_deg)
-        moved = [0 if abs(h - p) < 1e-12 else (1 if h > p else -1) for h, p in zip(here, previous, strict=True)]
-        direction = (moved[0] or direction[0], moved[1] or direction[1])
+        channel = directions(here, previous, channel)
+        joint = directions(segment.target_deg, previous_pose, joint)
         destinations.append(segment.target_deg)
-        directions.append(direction)
-        previous = here
-    return destinations, directions
+        channel_directions.append((channel[0], channel[1]))
+        joint_directions.append((joint[0], joint[1], joint[2]))
+        previous, previous_pose = here, segment.target_deg
+    return destinations, channel_directions, joint_directions
+
+
+#: Per channel, (joint index, reading at which that joint's soft stop begins) for its joints.
+_SoftStops = tuple[tuple[tuple[int, float], ...], ...]
+
+
+def _soft_stops(
+    flexion_trip_deg: Sequence[float],
+    tolerance_deg: float,
+    destinations: Sequence[Triple],
+    joint_directions: Sequence[tuple[int, int, int]],
+) -> list[_SoftStops]:
+    """Per segment, where each joint's channel stops flexing: SOFT_STOP_DEG inside the hard-limit
+    trip, and for a joint moving to its target, inside that target plus the tolerance. Segments
+    alike (a move and its hold, every repetition's) share one value."""
+    stops: list[_SoftStops] = []
+    alike: dict[tuple[Triple, tuple[int, int, int]], _SoftStops] = {}
+    for destination, directions in zip(destinations, joint_directions, strict=True):
+        key = (destination, directions)
+        if key not in alike:
+            highest = [
+                min(trip, goal + tolerance_deg) if direction > 0 else trip
+                for trip, goal, direction in zip(flexion_trip_deg, destination, directions, strict=True)
+            ]
+            alike[key] = tuple(tuple((j, highest[j] - SOFT_STOP_DEG) for j in joints) for joints in CHANNEL_JOINTS)
+        stops.append(alike[key])
+    return stops

@@ -155,12 +155,15 @@ class Supervisor:
         destination_deg: Triple,
         approach: tuple[int, int],
         link_lost: bool = False,
+        joint_approach: tuple[int, int, int] | None = None,
     ) -> Verdict:
         """Judge the newest reading; trips latch and are recorded.
 
         `target_deg` is this tick's setpoint; `destination_deg` the pose the current move
         goes to (or holds) and `approach` per channel its direction (+1 flexing, −1
         extending, 0 none yet): overshoot means past the destination in that direction.
+        `joint_approach` is the same per joint (default: each joint its channel's), for the
+        overshoot check of each joint on its own.
         """
         if link_lost:
             self._trip(t_s, "link_lost", SafetyAction.DISABLE, "The connection to the device was lost.")
@@ -179,7 +182,9 @@ class Supervisor:
         self._missing_ticks = 0
         if not self._sensors_plausible(t_s, reading):
             return _VERDICTS[self.action, False, False]
-        self._check_motion(t_s, reading, destination_deg, approach)
+        if joint_approach is None:
+            joint_approach = (approach[0], approach[1], approach[1])
+        self._check_motion(t_s, reading, destination_deg, approach, joint_approach)
         self._check_actuators(t_s, reading)
         self._history.append(reading.joint_deg)
         self._history_t.append(reading.t_s)
@@ -371,7 +376,12 @@ class Supervisor:
         return ok
 
     def _check_motion(
-        self, t_s: float, reading: RigReading, destination_deg: Triple, approach: tuple[int, int]
+        self,
+        t_s: float,
+        reading: RigReading,
+        destination_deg: Triple,
+        approach: tuple[int, int],
+        joint_approach: tuple[int, int, int],
     ) -> None:
         c, limits = self.config, self.limits
         angles = reading.joint_deg
@@ -417,6 +427,22 @@ class Supervisor:
                         {"past_target_deg": past, "tolerance_deg": tolerance},
                         channel=CHANNELS[ch],
                         joint=JOINTS[CHANNEL_JOINTS[ch][0]],
+                    )
+        # Each joint against its own target too: the distal channel's excursion can be right
+        # while its PIP is far past its target and its DIP short (one tendon bends both).
+        for j in (0, 1, 2):
+            direction = joint_approach[j]
+            if direction:
+                past = direction * (angles[j] - destination_deg[j])
+                if past > tolerance:
+                    name = JOINTS[j]
+                    self._trip(
+                        t_s,
+                        "overshoot",
+                        SafetyAction.HOLD,
+                        f"The {name.upper()} joint moved past its target by more than {tolerance:g}°.",
+                        {"past_target_deg": past, "tolerance_deg": tolerance, "reading_deg": angles[j]},
+                        joint=name,
                     )
         n = c.speed_window_ticks
         if len(self._history) >= n:

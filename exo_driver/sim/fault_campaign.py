@@ -1,8 +1,10 @@
 """The fault campaign: many simulated sessions, every fault kind at seeded random times,
 judged by the finger's true angles rather than by the sensors or the supervisor's own word.
 
-For each session the judge asks three things:
+For each session the judge asks four things:
 - did any joint's TRUE angle pass its range limit (at any tick)?
+- did any joint's TRUE angle go past its step's target, in the direction it moved, by more
+  than the protocol's overshoot tolerance plus `OVERSHOOT_MARGIN_DEG`?
 - for a fault that makes the readings unsafe (a reading missing, or more than
   `UNSAFE_READING_DEG` from the truth), did the supervisor trip within
   `MAX_TICKS_TO_TRIP` control ticks of the first such reading?
@@ -30,6 +32,9 @@ from protocols.records import CHANNELS, SafetyAction, SafetyEvent, Sample
 #: error after calibration is under 1°.
 UNSAFE_READING_DEG = 3.0
 MAX_TICKS_TO_TRIP = 2
+#: The overshoot check trips at the tolerance; the finger may coast this much further while
+#: the motors stop (a tick of motion and the sensors' calibration error, with room).
+OVERSHOOT_MARGIN_DEG = 2.0
 #: Fault times are drawn in this window of session time (s); each session runs on for
 #: `TAIL_S` after its fault unless a trip ends it sooner.
 FAULT_WINDOW_S = (3.0, 300.0)
@@ -41,7 +46,7 @@ class CampaignCase:
     index: int
     fault: Fault
     patient: str
-    seed: int
+    seed: int  # of the patient's variation, the sensors' noise, and a random protocol
 
 
 @dataclass
@@ -54,6 +59,12 @@ class CaseResult:
     worst_margin_deg: float  # smallest (limit − true angle) over the session; < 0 is a violation
     ended_safe: bool
     event_recorded: bool
+    #: The largest (true angle past its step's target − tolerance) of any joint; > margin is a violation.
+    worst_past_tolerance_deg: float = -math.inf
+
+    @property
+    def overshoot_respected(self) -> bool:
+        return self.worst_past_tolerance_deg <= OVERSHOOT_MARGIN_DEG
 
     @property
     def ticks_to_trip(self) -> int | None:
@@ -74,17 +85,17 @@ class CaseResult:
 
 
 def plan_cases(sessions: int, seed: int, window_s: tuple[float, float] = FAULT_WINDOW_S) -> list[CampaignCase]:
-    """Every fault kind in turn, at a seeded random time in `window_s`, channel and patient."""
+    """Every fault kind in turn, at a seeded random time in `window_s`, channel and patient
+    (every simulated patient type)."""
     rng = np.random.default_rng(seed)
-    patients = ("typical", "stiff")
+    patients = tuple(PATIENTS)
     cases = []
     for i in range(sessions):
         kind = FAULT_KINDS[i % len(FAULT_KINDS)]
         channel = (None, *CHANNELS)[int(rng.integers(0, 3))]
         at = round(float(rng.uniform(*window_s)), 2)
-        cases.append(
-            CampaignCase(i, Fault(kind, at, channel), patients[int(rng.integers(0, 2))], int(rng.integers(0, 2**31)))
-        )
+        patient = patients[int(rng.integers(0, len(patients)))]
+        cases.append(CampaignCase(i, Fault(kind, at, channel), patient, int(rng.integers(0, 2**31))))
     return cases
 
 
@@ -94,6 +105,9 @@ class _Watcher:
     def __init__(self, case: CampaignCase, max_deg) -> None:
         self.case, self.max_deg = case, max_deg
         self.worst_margin = math.inf
+        self.worst_past_tolerance = -math.inf
+        self.executor: Executor | None = None  # set once built: what each segment moves to
+        self.tolerance_deg = 0.0
         self.unsafe_reading_t: float | None = None
         self.events: list[SafetyEvent] = []
         fault = case.fault
@@ -103,6 +117,14 @@ class _Watcher:
         true = sample.true_deg
         if true is not None:
             self.worst_margin = min(self.worst_margin, *(m - a for m, a in zip(self.max_deg, true, strict=True)))
+            if self.executor is not None:
+                destination, directions = self.executor.move_of(sample.segment)
+                for angle, goal, direction in zip(true, destination, directions, strict=True):
+                    # A joint the session has not moved yet is where the finger rests, as the
+                    # supervisor judges it (a contracture's PIP rests at 10°).
+                    past = direction * (angle - goal) - self.tolerance_deg
+                    if direction and past > self.worst_past_tolerance:
+                        self.worst_past_tolerance = past
         fault = self.case.fault
         if self.unsafe_reading_t is None and fault.kind in SENSOR_FAULTS and sample.t_s >= fault.at_s - 1e-9:
             measured = sample.measured_deg
@@ -125,6 +147,7 @@ def run_case(
     rig = SimulatedFinger(clock, patient, faults=(case.fault,), seed=case.seed)
     watcher = _Watcher(case, max_deg)
     executor = make_executor(rig, clock, [watcher])
+    watcher.executor, watcher.tolerance_deg = executor, executor.plan.limits.overshoot_tolerance_deg
     end_at = case.fault.at_s + TAIL_S
     executor.on_tick = lambda tick: executor.end() if tick * CONTROL_PERIOD_S >= end_at else None
     outcome = executor.run()
@@ -142,6 +165,7 @@ def run_case(
         watcher.worst_margin,
         ended_safe,
         recorded,
+        watcher.worst_past_tolerance,
     )
 
 
@@ -156,6 +180,8 @@ class KindSummary:
     unsafe_ends: int = 0
     reasons: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     worst_margin_deg: float = math.inf
+    overshoot_violations: int = 0
+    worst_past_tolerance_deg: float = -math.inf
 
 
 def summarise(results: list[CaseResult]) -> dict[str, KindSummary]:
@@ -174,10 +200,17 @@ def summarise(results: list[CaseResult]) -> dict[str, KindSummary]:
         s.limit_violations += not r.limit_respected
         s.unsafe_ends += not (r.ended_safe and r.event_recorded)
         s.worst_margin_deg = min(s.worst_margin_deg, r.worst_margin_deg)
+        s.overshoot_violations += not r.overshoot_respected
+        s.worst_past_tolerance_deg = max(s.worst_past_tolerance_deg, r.worst_past_tolerance_deg)
     return table
 
 
 def campaign_passed(results: list[CaseResult]) -> bool:
     return all(
-        r.limit_respected and r.ended_safe and r.event_recorded and r.tripped_in_time is not False for r in results
+        r.limit_respected
+        and r.overshoot_respected
+        and r.ended_safe
+        and r.event_recorded
+        and r.tripped_in_time is not False
+        for r in results
     )

@@ -260,7 +260,7 @@ def test_an_hour_long_plan_costs_the_executor_no_more_than_its_trajectory():
     """The longest session a protocol may plan: the executor reads the trajectory's own arrays
     and keeps nothing per sample of its own (an hour is 360 000 samples)."""
     data = resolve_protocol("tendon-glide-standard").model_dump(mode="json")
-    data.update(repetitions=50, max_session_s=3600)
+    data.update(repetitions=49, max_session_s=3600)
     clock = SyntheticClock()
     built = build_executor(validate_protocol(data, "test"), SimulatedFinger(clock, seed=2), clock)
     trajectory = built.plan.trajectory

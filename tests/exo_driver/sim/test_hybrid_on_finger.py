@@ -8,7 +8,7 @@ from exo_driver.runtime.clock import SyntheticClock
 from exo_driver.runtime.session_builder import build_executor
 from exo_driver.sim.simulated_finger import SimulatedFinger
 from exo_driver.testbed.experiments import excess_reversals
-from protocols import resolve_protocol
+from protocols import build_trajectory, resolve_protocol
 from protocols.records import SessionStatus
 from tests.sinks import KeepSink
 
@@ -49,11 +49,30 @@ def test_the_hybrid_tracks_with_no_more_error_than_mrac_or_pi(runs):
     assert np.all(errors["hybrid"] <= errors["pi"])
 
 
+def channel_overshoot_deg(keep) -> float:
+    """The report's overshoot: how far a channel (in its first joint's degrees) went past the
+    pose it was flexing to, over every move and hold (the step results judge each joint, whose
+    split the finger decides)."""
+    segments = build_trajectory(resolve_protocol("tendon-glide-standard")).segments
+    worst, previous, flexing = 0.0, (0.0, 0.0), [False, False]
+    destinations = []
+    for segment in segments:
+        here = GEOMETRY.equivalent_deg(segment.target_deg)
+        flexing = [h > p + 1e-9 or (abs(h - p) <= 1e-9 and f) for h, p, f in zip(here, previous, flexing, strict=True)]
+        destinations.append((here, tuple(flexing)))
+        previous = here
+    for sample in keep.samples:
+        here, flexing = destinations[sample.segment]
+        measured = GEOMETRY.equivalent_deg(sample.measured_deg)
+        for c in (0, 1):
+            if flexing[c]:
+                worst = max(worst, measured[c] - here[c])
+    return worst
+
+
 def test_the_hybrid_overshoots_no_more_than_two_percent_of_the_largest_move(runs):
-    outcome, _ = runs["hybrid"]
-    assert max(r.max_overshoot_deg for r in outcome.step_results) <= 0.02 * LARGEST_MOVE_DEG
-    pi_outcome, _ = runs["pi"]
-    assert max(r.max_overshoot_deg for r in pi_outcome.step_results) > 0.02 * LARGEST_MOVE_DEG  # PI does not
+    assert channel_overshoot_deg(runs["hybrid"][1]) <= 0.02 * LARGEST_MOVE_DEG
+    assert channel_overshoot_deg(runs["pi"][1]) > 0.02 * LARGEST_MOVE_DEG  # PI does not
 
 
 def test_the_hybrid_does_not_oscillate(runs):
