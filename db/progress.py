@@ -1,13 +1,14 @@
-"""How a patient is doing: range of motion, TAM, tracking, overshoot, pain and adherence over time.
+"""How a patient is doing: range of motion, total passive motion, tracking, overshoot, pain and adherence over time.
 
 Definitions (docs/record.md, "Progress"), all from the *measured* angles (what the sensors saw:
 the record of a real rig has no true angle; `true_deg` exists only in simulation):
 - maximum flexion of a joint: the largest measured angle in the session (0° = straight);
 - maximum extension: the smallest measured angle; its extension deficit is max(0, that angle),
   so hyperextension (a negative angle) counts as no deficit;
-- TAM, total active motion (American Society for Surgery of the Hand, Clinical Assessment
-  Committee, 1976): sum of MCP, PIP and DIP maximum flexion minus the sum of their extension
-  deficits; the ASSH norm for a finger is 260°;
+- total passive motion (device-assisted): sum of MCP, PIP and DIP maximum flexion minus the sum
+  of their extension deficits, while the exoskeleton moved the finger. Passive, not active: the
+  device does the moving, and only as far as the protocol's poses ask, so no norm for active
+  motion (nor an examiner's passive maximum) applies to it;
 - tracking error: mean |measured − target| over every sample of the controlled joints;
 - overshoot: the largest `max_overshoot_deg` of the session's step results;
 - comfort: the patient's pain report (0–10) after the session;
@@ -33,7 +34,6 @@ from db.schedule import WeekAdherence, occurrences, weekly_adherence
 from db.store import get_patient
 from protocols.records import JOINTS, SessionStatus
 
-TAM_NORM_DEG = 260.0
 #: Completed sessions at each end of a period whose median is its start and its end figure.
 PERIOD_END_SESSIONS = 5
 
@@ -56,8 +56,8 @@ class SessionProgress:
         return {j: None if v is None else max(0.0, v) for j, v in self.extension_min_deg.items()}
 
     @property
-    def tam_deg(self) -> float | None:
-        """ASSH total active motion; None unless all three joints were measured."""
+    def total_passive_motion_deg(self) -> float | None:
+        """Total passive motion (device-assisted); None unless all three joints were measured."""
         flexion = list(self.flexion_max_deg.values())
         deficit = list(self.extension_deficit_deg.values())
         if any(v is None for v in flexion + deficit):
@@ -74,7 +74,7 @@ class SessionProgress:
             "flexion_max_deg": self.flexion_max_deg,
             "extension_min_deg": self.extension_min_deg,
             "extension_deficit_deg": self.extension_deficit_deg,
-            "tam_deg": self.tam_deg,
+            "total_passive_motion_deg": self.total_passive_motion_deg,
             "tracking_error_deg": self.tracking_error_deg,
             "max_overshoot_deg": self.max_overshoot_deg,
             "pain": self.pain,

@@ -31,7 +31,7 @@ def session_json(row) -> dict:
         "protocol_version": row.protocol_version.version,
         "rig": row.rig,
         "controller": row.controller,
-        "tam_deg": progress.tam_deg,
+        "total_passive_motion_deg": progress.total_passive_motion_deg,
         "tracking_error_deg": row.tracking_error_deg,
         "pain": progress.pain,
     }
@@ -54,12 +54,13 @@ def run(args: argparse.Namespace) -> int:
         return exit_codes.OK
     started = f"started ({zone.key})"
     width = max(16, len(started))
-    print(f"{'id':>6}  {started:{width}}  {'minutes':>7}  {'status':11}  {'samples':>8}  {'TAM':>5}  pain")
+    print(f"{'id':>6}  {started:{width}}  {'minutes':>7}  {'status':11}  {'samples':>8}  {'total passive':>13}  pain")
     for s in sessions:
         item = session_json(s)
         minutes = f"{s.recorded_s / 60:.1f}" if s.recorded_s else "—"
-        tam = f"{item['tam_deg']:.0f}°" if item["tam_deg"] is not None else "—"
+        motion = item["total_passive_motion_deg"]
+        total = "—" if motion is None else f"{motion:.0f}°"
         pain = "—" if item["pain"] is None else str(item["pain"])
         when = s.started_at.astimezone(zone).strftime("%Y-%m-%d %H:%M")
-        print(f"{s.id:>6}  {when:{width}}  {minutes:>7}  {item['status']:11}  {s.sample_count:>8}  {tam:>5}  {pain}")
+        print(f"{s.id:>6}  {when:{width}}  {minutes:>7}  {item['status']:11}  {s.sample_count:>8}  {total:>13}  {pain}")
     return exit_codes.OK

@@ -93,9 +93,11 @@ def run_show(args: argparse.Namespace) -> int:
         print("  no assignment yet")
     print(f"  {len(sessions)} sessions")
     if latest:
-        tam = f"{latest.tam_deg:.0f}°" if latest.tam_deg is not None else "—"
+        motion = latest.total_passive_motion_deg
+        total = "—" if motion is None else f"{motion:.0f}°"
         print(
-            f"  latest: {latest.started_at.isoformat(timespec='minutes')} {latest.status or 'recording'}, TAM {tam}, "
+            f"  latest: {latest.started_at.isoformat(timespec='minutes')} {latest.status or 'recording'}, "
+            f"total passive motion {total}, "
             f"pain {latest.pain if latest.pain is not None else '—'}"
         )
     return exit_codes.OK

@@ -4,8 +4,11 @@ Built with fhir.resources' R4B models (FHIR 4.3.0): fhir.resources 8 defaults to
 ships R4B, not 4.0.1; Patient, Encounter, Observation and Bundle are the same in R4 and R4B
 for every element used here. Contents: one Patient; per session one Encounter (class HH,
 home health) and, referencing it, one Observation per joint (maximum flexion and maximum
-extension in degrees, UCUM `deg`), one for TAM, and the pain report (LOINC 72514-3). Ids are
-UUIDv5 of the patient and session, so the same record gives the same bundle.
+extension in degrees, UCUM `deg`), one for the total passive motion, and the pain report
+(LOINC 72514-3). The motion is passive, the exoskeleton moving the finger, and we know of no
+LOINC code for motion a device produced and measured: these carry the project's own codes
+(`LOCAL_CODES`), each with a display that says what was measured, and category `therapy`.
+Ids are UUIDv5 of the patient and session, so the same record gives the same bundle.
 """
 
 from __future__ import annotations
@@ -73,7 +76,7 @@ def _degrees(value: float) -> Quantity:
 
 
 def _local_code(code: str, text: str) -> CodeableConcept:
-    return CodeableConcept(coding=[Coding(system=LOCAL_CODES, code=code)], text=text)
+    return CodeableConcept(coding=[Coding(system=LOCAL_CODES, code=code, display=text)], text=text)
 
 
 def _observation(session: _Session, part: str, category: str, code: CodeableConcept, **values: Any) -> Observation:
@@ -113,7 +116,8 @@ def _encounter(session: dict[str, Any], ids: _Session) -> Encounter:
 
 
 def _joint_observations(session: dict[str, Any], ids: _Session, hand: str | None) -> list[Observation]:
-    """Per joint with both figures, its active range of motion: maximum flexion and maximum extension."""
+    """Per joint with both figures, its passive range of motion with the device moving it: maximum
+    flexion and maximum extension."""
     observations = []
     for joint in JOINTS:
         flexion, extension = session[f"{joint}_flexion_max_deg"], session[f"{joint}_extension_min_deg"]
@@ -124,18 +128,21 @@ def _joint_observations(session: dict[str, Any], ids: _Session, hand: str | None
             _observation(
                 ids,
                 joint,
-                "exam",
+                "therapy",
                 _local_code(
-                    f"{joint}-active-range-of-motion",
-                    f"Active range of motion of the {name} joint, measured by the exoskeleton",
+                    f"{joint}-device-assisted-passive-range-of-motion",
+                    f"Passive range of motion of the {name} joint, moved and measured by the exoskeleton",
                 ),
                 bodySite=CodeableConcept(text=f"{name} joint" + (f", {hand} hand" if hand else "")),
                 component=[
                     ObservationComponent(
-                        code=_local_code("maximum-flexion", "Maximum flexion"), valueQuantity=_degrees(flexion)
+                        code=_local_code("maximum-flexion", "Maximum flexion reached with the device"),
+                        valueQuantity=_degrees(flexion),
                     ),
                     ObservationComponent(
-                        code=_local_code("maximum-extension", "Maximum extension (negative: hyperextension)"),
+                        code=_local_code(
+                            "maximum-extension", "Maximum extension reached with the device (negative: hyperextension)"
+                        ),
                         valueQuantity=_degrees(extension),
                     ),
                 ],
@@ -144,13 +151,17 @@ def _joint_observations(session: dict[str, Any], ids: _Session, hand: str | None
     return observations
 
 
-def _tam_observation(session: dict[str, Any], ids: _Session) -> list[Observation]:
-    if session["tam_deg"] is None:
+def _total_motion_observation(session: dict[str, Any], ids: _Session) -> list[Observation]:
+    total = session["total_passive_motion_deg"]
+    if total is None:
         return []
     code = _local_code(
-        "total-active-motion", "Total active motion (ASSH): MCP + PIP + DIP flexion minus extension deficits"
+        "device-assisted-total-passive-motion",
+        "Total passive motion of the finger, moved by the exoskeleton: MCP + PIP + DIP maximum flexion "
+        "minus their extension deficits",
     )
-    return [_observation(ids, "tam", "exam", code, valueQuantity=_degrees(session["tam_deg"]))]
+    # "tam" keeps the Observation's id (UUIDv5 of it) what it was before the rename.
+    return [_observation(ids, "tam", "therapy", code, valueQuantity=_degrees(total))]
 
 
 def _pain_observation(session: dict[str, Any], ids: _Session, note: str | None) -> list[Observation]:
@@ -171,7 +182,7 @@ def _pain_observation(session: dict[str, Any], ids: _Session, note: str | None) 
 
 
 def build_bundle(data: ExportData) -> Bundle:
-    """The Patient, then per session its Encounter, joint Observations, TAM and pain, in that order.
+    """The Patient, then per session its Encounter, joint Observations, total passive motion and pain, in that order.
 
     pydantic's ValidationError, naming the element, at the first resource that is not valid FHIR."""
     patient = _patient(data)
@@ -187,7 +198,7 @@ def build_bundle(data: ExportData) -> Bundle:
         resources += [
             _encounter(session, ids),
             *_joint_observations(session, ids, hand),
-            *_tam_observation(session, ids),
+            *_total_motion_observation(session, ids),
             *_pain_observation(session, ids, notes.get(session["id"])),
         ]
     return Bundle(

@@ -24,7 +24,7 @@ from matplotlib.colors import ListedColormap
 from matplotlib.patches import Patch
 
 from db.export.collect import ExportData
-from db.progress import PERIOD_END_SESSIONS, TAM_NORM_DEG, period_change
+from db.progress import PERIOD_END_SESSIONS, period_change
 from db.schedule_rules import first_occurrence
 from protocols.records import JOINTS
 
@@ -174,8 +174,8 @@ def _summary_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
     fig.text(
         0.08,
         0.04,
-        "TAM: total active motion (American Society for Surgery of the Hand): the sum of MCP, PIP\n"
-        "and DIP flexion minus their extension deficits. Definitions: docs/record.md of exo-session.",
+        "Total passive motion (device-assisted): the sum of MCP, PIP and DIP flexion minus their extension\n"
+        "deficits, with the exoskeleton moving the finger. Definitions: docs/record.md of exo-session.",
         fontsize=8,
         color="0.4",
     )
@@ -198,7 +198,12 @@ def _period_rows(data: ExportData):
             "°",
             0,
         )
-    yield "TAM (ASSH norm 260°)", period_change(sessions, lambda s: s.tam_deg), "°", 0
+    yield (
+        "Total passive motion (device-assisted)",
+        period_change(sessions, lambda s: s.total_passive_motion_deg),
+        "°",
+        0,
+    )
     yield ("Tracking error (mean |measured − target|)", period_change(sessions, lambda s: s.tracking_error_deg), "°", 1)
     yield "Pain (0 none – 10 worst)", period_change(sessions, lambda s: s.pain), "", 0
 
@@ -230,7 +235,7 @@ def _trends_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
     fig, axes = plt.subplots(4, 1, figsize=A4, sharex=True, constrained_layout=True)
     fig.suptitle(title, fontsize=13, weight="bold")
     times = [_local(s["started_at"], zone) for s in sessions]
-    for ax, joint in zip(axes[: len(JOINTS)], JOINTS, strict=True):  # the last axes is TAM's
+    for ax, joint in zip(axes[: len(JOINTS)], JOINTS, strict=True):  # the last axes is the total's
         for key, colour, label in (
             (f"{joint}_flexion_max_deg", "tab:blue", "maximum flexion"),
             (f"{joint}_extension_min_deg", "tab:orange", "maximum extension (lowest angle)"),
@@ -246,15 +251,19 @@ def _trends_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
         ax.grid(True, alpha=0.3)
         ax.legend(loc="center right", fontsize=8)
     ax = axes[3]
-    points = [(t, s["tam_deg"]) for t, s in zip(times, sessions, strict=True) if s["tam_deg"] is not None]
+    points = [
+        (t, s["total_passive_motion_deg"])
+        for t, s in zip(times, sessions, strict=True)
+        if s["total_passive_motion_deg"] is not None
+    ]
     if points:
         ax.plot([p[0] for p in points], [p[1] for p in points], "o", ms=2.5, color="tab:green", alpha=0.35)
-    weeks, values = _weekly(sessions, "tam_deg", zone)
-    ax.plot(weeks, values, "-", color="tab:green", lw=2, label="TAM")
-    ax.axhline(TAM_NORM_DEG, color="0.3", lw=1, ls=":", label="ASSH norm 260°")
-    ax.set_ylim(top=TAM_NORM_DEG + 15)
+    weeks, values = _weekly(sessions, "total_passive_motion_deg", zone)
+    ax.plot(weeks, values, "-", color="tab:green", lw=2, label="total passive motion")
     ax.set_ylabel("degrees")
-    ax.set_title("Total active motion (MCP + PIP + DIP flexion − extension deficits)", loc="left", fontsize=11)
+    ax.set_title(
+        "Total passive motion, device-assisted (MCP + PIP + DIP flexion − extension deficits)", loc="left", fontsize=11
+    )
     ax.grid(True, alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
     ax.xaxis.set_major_formatter(mdates.ConciseDateFormatter(ax.xaxis.get_major_locator()))

@@ -15,7 +15,7 @@ from typing import Any, BinaryIO
 from db.export.collect import TABLE_COLUMNS, ExportData
 
 FORMAT_NAME = "exo-session-export"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: sessions.tam_deg became total_passive_motion_deg
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
 

@@ -117,9 +117,11 @@ def test_history_json_lists_the_sessions(demo_db, capsys):
     for s in sessions:
         assert {"id", "status", "started_at", "ended_at", "sample_count"} <= set(s)
         assert s["status"] in ("completed", "stopped", "tripped") and s["sample_count"] > 0
+        assert "total_passive_motion_deg" in s and "tam_deg" not in s
     assert [s["started_at"] for s in sessions] == sorted(s["started_at"] for s in sessions)
     table = run_cli(capsys, "history", "--patient", "demo-001", "--db", demo_db).stdout
     assert "completed" in table and str(sessions[0]["sample_count"]) in table
+    assert "total passive" in table.splitlines()[0] and "TAM" not in table
 
 
 def _record_on_a_schedule(url, *, session_at=None, schedule_from=None):

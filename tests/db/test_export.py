@@ -114,6 +114,30 @@ def test_the_fhir_bundle_validates_and_says_degrees_and_pain(demo, tmp_path):
     assert all(r["subject"]["reference"] in urls for r in resources if "subject" in r)
 
 
+def test_the_fhir_bundle_names_the_motion_passive_with_the_projects_own_codes(demo, tmp_path):
+    """The device moved the finger: no observation may say active motion, nor borrow a LOINC code."""
+    path = export_patient(demo, "demo-001", "fhir", tmp_path / "r.json", first=FIRST, last=LAST, now=NOW)
+    text = path.read_text()
+    assert "active" not in text.lower() and "TAM" not in text
+    motion = [
+        e["resource"]
+        for e in json.loads(text)["entry"]
+        if e["resource"]["resourceType"] == "Observation"
+        and e["resource"]["category"][0]["coding"][0]["code"] == "therapy"
+    ]
+    codes = {r["code"]["coding"][0]["code"] for r in motion}
+    assert codes == {
+        "mcp-device-assisted-passive-range-of-motion",
+        "pip-device-assisted-passive-range-of-motion",
+        "dip-device-assisted-passive-range-of-motion",
+        "device-assisted-total-passive-motion",
+    }
+    for r in motion:
+        (coding,) = r["code"]["coding"]
+        assert coding["system"] == "urn:exo-session:observation"
+        assert "passive" in coding["display"].lower() and "exoskeleton" in coding["display"]
+
+
 @pytest.mark.parametrize(
     "column, value, element",
     [
@@ -149,7 +173,7 @@ def test_deidentified_exports_drop_the_person_and_shift_dates_by_whole_weeks(dem
     for before, after in zip(plain["sessions"], anon["sessions"], strict=True):
         moved = datetime.fromisoformat(before["started_at"]) - datetime.fromisoformat(after["started_at"])
         assert moved == shift
-        assert before["tam_deg"] == after["tam_deg"]
+        assert before["total_passive_motion_deg"] == after["total_passive_motion_deg"]
     fhir = export_patient(
         demo, "demo-001", "fhir", tmp_path / "a.fhir", first=FIRST, last=LAST, now=NOW, deidentify=True
     )
@@ -263,7 +287,7 @@ def test_weekly_median_lines_run_only_between_the_first_and_last_session(demo):
     """The demo's sessions of 5 to 7 January are a Monday to Wednesday: a line at that week's
     Thursday would end after the last session."""
     pages = read_pages(gather(demo, "demo-001", first=FIRST, last=LAST, now=NOW))
-    lines = _weekly_lines(pages[1][1]) + _weekly_lines(pages[2][1])  # range of motion and TAM; pain
+    lines = _weekly_lines(pages[1][1]) + _weekly_lines(pages[2][1])  # range of motion and total passive motion; pain
     assert len(lines) == 8
     for line, dots in lines:
         assert min(dots) <= min(line) and max(line) <= max(dots)
@@ -286,6 +310,6 @@ def test_each_change_in_the_reports_table_is_its_end_minus_its_start_as_printed(
     plt.close(summary)
     number = lambda text: float(text.rstrip("°").replace("−", "-"))  # noqa: E731
     rows = table_rows(summary)
-    assert len(rows) == 9  # flexion and extension deficit per joint, TAM, tracking error, pain
+    assert len(rows) == 9  # flexion and extension deficit per joint, total passive motion, tracking error, pain
     for label, (start, end, change) in rows.items():
         assert number(start) + number(change) == pytest.approx(number(end)), (label, start, end, change)

@@ -1,4 +1,4 @@
-"""Progress figures from what the sensors measured: ROM per joint, ASSH TAM, tracking, overshoot, pain."""
+"""Progress figures from what the sensors measured: ROM per joint, total passive motion, tracking, overshoot, pain."""
 
 import math
 from datetime import UTC, datetime, timedelta
@@ -19,7 +19,7 @@ def _record(engine, protocol_id, measured, target=(0.0, 0.0, 0.0), started_at=No
     return recorder.finish(SessionStatus.COMPLETED, steps)
 
 
-def test_tam_is_flexion_minus_extension_deficits_with_hyperextension_counting_none(engine, signer):
+def test_total_passive_motion_is_flexion_minus_extension_deficits_with_hyperextension_counting_none(engine, signer):
     protocol_id = patient_and_protocol(engine, signer)
     measured = [(5.0, -3.0, 10.0), (80.0, 95.0, 65.0), (40.0, math.nan, 30.0)]
     steps = [
@@ -33,7 +33,7 @@ def test_tam_is_flexion_minus_extension_deficits_with_hyperextension_counting_no
     assert session.flexion_max_deg == pytest.approx({"mcp": 80.0, "pip": 95.0, "dip": 65.0})
     assert session.extension_min_deg == pytest.approx({"mcp": 5.0, "pip": -3.0, "dip": 10.0})
     assert session.extension_deficit_deg == pytest.approx({"mcp": 5.0, "pip": 0.0, "dip": 10.0})
-    assert session.tam_deg == pytest.approx(80 + 95 + 65 - 5 - 0 - 10)
+    assert session.total_passive_motion_deg == pytest.approx(80 + 95 + 65 - 5 - 0 - 10)
     assert session.max_overshoot_deg == 3.25
     assert session.pain == 2
     # tracking error: mean |measured − target| over the controlled joints' samples that were measured
@@ -48,7 +48,7 @@ def test_progress_over_time_is_in_order_and_limited_to_the_range(engine, signer)
         _record(engine, protocol_id, [(0.0, 0.0, 0.0), (flexion, flexion, flexion)], started_at=day + timedelta(days=n))
     progress = patient_progress(engine, "p-1", day + timedelta(days=1), day + timedelta(days=3))
     assert [s.flexion_max_deg["pip"] for s in progress.sessions] == [60.0, 70.0]
-    assert [s.tam_deg for s in progress.sessions] == [180.0, 210.0]
+    assert [s.total_passive_motion_deg for s in progress.sessions] == [180.0, 210.0]
     assert progress.adherence is None  # nothing was scheduled
 
 

@@ -86,14 +86,16 @@ class ReviewPane(Vertical):
         self.query_one("#r-charts", Static).update(self._charts(progress.sessions))
         table = self.query_one("#r-sessions", DataTable)
         table.clear(columns=True)
-        table.add_columns(f"Started ({zone.key})", "Status", "Min", "MCP°", "PIP°", "DIP°", "TAM°", "Error°", "Pain")
+        table.add_columns(
+            f"Started ({zone.key})", "Status", "Min", "MCP°", "PIP°", "DIP°", "Total passive°", "Error°", "Pain"
+        )
         for s in reversed(progress.sessions):
             table.add_row(
                 s.started_at.astimezone(zone).strftime("%Y-%m-%d %H:%M"),
                 s.status or "—",
                 "—" if s.recorded_s is None else f"{s.recorded_s / 60:.1f}",
                 *[_deg(s.flexion_max_deg[j]) for j in JOINTS],
-                _deg(s.tam_deg),
+                _deg(s.total_passive_motion_deg),
                 "—" if s.tracking_error_deg is None else f"{s.tracking_error_deg:.1f}",
                 "—" if s.pain is None else str(s.pain),
                 key=str(s.session_id),
