@@ -14,7 +14,8 @@ the record of a real rig has no true angle; `true_deg` exists only in simulation
 - comfort: the patient's pain report (0–10) after the session;
 - a figure's start and end over a period (what the review and the report show as "57 → 85"):
   its median over the first and over the last completed sessions of the period, five at each
-  end, or half of them (rounded down, at least one) when there are fewer than ten.
+  end, or half of them (rounded down, at least one) when there are fewer than ten; pain's from
+  every report, stopped sessions' too.
 Everything is read from the session rows' summary columns, so a year of sessions is one query.
 """
 
@@ -110,18 +111,31 @@ class PeriodChange:
 
 
 def period_change(
-    sessions: Sequence[SessionProgress], figure: Callable[[SessionProgress], float | None]
+    sessions: Sequence[SessionProgress],
+    figure: Callable[[SessionProgress], float | None],
+    *,
+    completed_only: bool = True,
 ) -> PeriodChange:
     """The figure's median over the first and over the last completed sessions (in time order) that have it.
 
-    Completed only: a session stopped or tripped part way did not go through every pose. A
-    median of several, not one session, so that one bad day does not make the trend.
+    Completed only (by default): a session stopped or tripped part way did not go through every
+    pose. A median of several, not one session, so that one bad day does not make the trend.
     """
-    values = [v for s in sessions if s.status == SessionStatus.COMPLETED and (v := figure(s)) is not None]
+    values = [
+        v
+        for s in sessions
+        if (s.status == SessionStatus.COMPLETED or not completed_only) and (v := figure(s)) is not None
+    ]
     if not values:
         return PeriodChange(None, None, 0)
     n = max(1, min(PERIOD_END_SESSIONS, len(values) // 2))
     return PeriodChange(median(values[:n]), median(values[-n:]), n)
+
+
+def pain_change(sessions: Sequence[SessionProgress]) -> PeriodChange:
+    """Pain at the start and the end of a period, from every report: a session stopped because it
+    hurt, not only a completed one, is a report a clinician must see."""
+    return period_change(sessions, lambda s: s.pain, completed_only=False)
 
 
 #: The session columns progress needs: a year of sessions is one narrow query.

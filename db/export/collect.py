@@ -150,7 +150,7 @@ def collect(
     t["assignments"] = [_assignment_row(a, deidentify, shift, s) for a in record.assignments]
     t["sessions"] = [_session_row(row, by_id[row.id], deidentify, s) for row in record.sessions]
     t["step_results"] = [_step_row(r) for r in record.steps]
-    t["safety_events"] = [_event_row(e) for e in record.events]
+    t["safety_events"] = [event_row(e) for e in record.events]
     t["comfort_reports"] = [_comfort_row(c, deidentify, s) for c in record.comfort]
     t["schedule"] = [_occurrence_row(o, s) for o in record.schedule]
     t["adherence"] = [_adherence_row(w, shift) for w in weekly_adherence(record.schedule)]
@@ -253,7 +253,7 @@ def _step_row(r: Row) -> dict[str, Any]:
     }
 
 
-def _event_row(e: Row) -> dict[str, Any]:
+def event_row(e) -> dict[str, Any]:
     return {
         "session_id": e.session_id,
         "t_s": e.t_s,

@@ -1,12 +1,18 @@
 """A PDF report for the clinician: summary, range-of-motion trends, adherence calendar, safety events.
 
 Written with matplotlib's PdfPages with fixed metadata (no creation date), so the same record
-gives the same bytes. Every day and time is in the patient's zone (docs/record.md, "Time"); the
-start and end of each figure over the period is db.progress.period_change, as in the review.
+gives the same bytes. Every day and time is in the patient's zone (docs/record.md, "Time"), and
+each time axis says so; the start and end of each figure over the period is
+db.progress.period_change, as in the review. What a clinician must not miss is drawn so it
+cannot be: the worst pain and the lowest total passive motion are named on the first page and
+marked on their plots, every stop is listed, every legend sits outside its plot and names only
+what is drawn. The events are db.event_lines' (a busy computer's late ticks one line a session).
 """
 
 from __future__ import annotations
 
+import itertools
+import textwrap
 from collections import Counter, defaultdict
 from collections.abc import Iterator
 from datetime import date, datetime, timedelta
@@ -23,15 +29,23 @@ from matplotlib.backends.backend_pdf import PdfPages
 from matplotlib.colors import ListedColormap
 from matplotlib.patches import Patch
 
+from db.event_lines import LATE_TICK, action_words, check_words, event_lines, plural
 from db.export.collect import ExportData
-from db.progress import PERIOD_END_SESSIONS, period_change
+from db.progress import PERIOD_END_SESSIONS, pain_change, period_change
 from db.schedule_rules import first_occurrence
 from protocols.records import JOINTS
 
 A4 = (8.27, 11.69)
 JOINT_TITLES = {"mcp": "MCP (knuckle)", "pip": "PIP (middle joint)", "dip": "DIP (fingertip joint)"}
-EVENT_ROW_HEIGHT = 0.02  # of the page height
-MAX_EVENT_PAGES = 6
+EVENT_LINE_HEIGHT = 0.0135  # of the page height, one line of text in the events table
+MAX_EVENT_PAGES = 6  # the warnings stop there; every stop is listed however many pages it takes
+EVENT_TEXT_WIDTH = 56  # characters of "what happened" a line
+SEVERE_PAIN = 7  # and above: marked on the pain plot
+STOPPED_COLOUR = "tab:red"
+#: Tick labels of a time axis: day ticks name the weekday; the offset names the year.
+DATE_FORMATS = ["%Y", "%b", "%a\n%d %b", "%H:%M", "%H:%M", "%S"]
+DATE_ZERO_FORMATS = ["", "%b\n%Y", "%a\n%d %b", "%a\n%d %b", "%H:%M", "%H:%M"]
+DATE_OFFSET_FORMATS = ["", "%Y", "%b %Y", "%b %Y", "%d %b %Y", "%d %b %Y %H:%M"]
 CALENDAR_COLOURS = ["#d7301f", "#fc8d59", "#a6d96a", "#1a9850"]
 CALENDAR_LABELS = ["none done", "less than half", "half or more", "all done"]
 
@@ -94,6 +108,12 @@ def _first_scheduled(data: ExportData, zone: ZoneInfo) -> str:
     return min(times).astimezone(zone).strftime("%a %Y-%m-%d %H:%M") if times else "nothing scheduled"
 
 
+def _when(data: ExportData, session_id: int, t_s: float, zone: ZoneInfo) -> str:
+    """A moment of a session as a person reads it: weekday, date and time in the patient's zone."""
+    started = {s["id"]: s["started_at"] for s in data.tables["sessions"]}[session_id]
+    return (_local(started, zone) + timedelta(seconds=t_s)).strftime("%a %Y-%m-%d %H:%M")
+
+
 def _summary_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
     patient = data.tables["patient"][0]
     sessions = data.tables["sessions"]
@@ -114,38 +134,34 @@ def _summary_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
         ("Protocols", ", ".join(f"{p['name']} v{p['version']}" for p in data.tables["protocol_versions"]) or "—"),
         ("Days and times in", f"{zone.key} (the patient's time zone)"),
     ]
-    y = 0.90
-    for label, value in lines:
-        fig.text(0.08, y, label, fontsize=11, color="0.35")
-        fig.text(0.30, y, value, fontsize=11)
-        y -= 0.027
+    y = _label_lines(fig, 0.90, lines)
     statuses = Counter(s["status"] for s in sessions)
     done = sum(o["state"] == "done" for o in schedule)
     decided = sum(o["state"] in ("done", "overdue") for o in schedule)
     y -= 0.02
-    fig.text(0.08, y, "Sessions and adherence", fontsize=14, weight="bold")
-    y -= 0.032
+    fig.text(0.08, y, "Sessions, adherence and what to look at first", fontsize=14, weight="bold")
     status_text = ", ".join(
         f"{statuses[k]} {k}" for k in ("completed", "stopped", "tripped", "interrupted", "recording") if statuses[k]
     )
-    for label, value in [
-        (
-            "Sessions",
-            f"{len(sessions)} ({status_text})"
-            if sessions
-            else f"none recorded yet; first scheduled: {_first_scheduled(data, zone)}",
-        ),
-        (
-            "Adherence",
-            f"{done} of the {decided} sessions due so far done ({100 * done / decided:.0f} %)"
-            if decided
-            else "no session due yet",
-        ),
-        ("Safety events", _event_summary(data.tables["safety_events"])),
-    ]:
-        fig.text(0.08, y, label, fontsize=11, color="0.35")
-        fig.text(0.30, y, value, fontsize=11, wrap=True)
-        y -= 0.027
+    y = _label_lines(
+        fig,
+        y - 0.032,
+        [
+            (
+                "Sessions",
+                f"{plural(len(sessions), 'session')} ({status_text})"
+                if sessions
+                else f"none recorded yet; first scheduled: {_first_scheduled(data, zone)}",
+            ),
+            (
+                "Adherence",
+                f"{done} of the {plural(decided, 'session')} due so far done ({100 * done / decided:.0f} %)"
+                if decided
+                else "no session due yet",
+            ),
+            *_worst_lines(data, zone),
+        ],
+    )
     y -= 0.02
     fig.text(0.08, y, "Range of motion: start of the period → end of the period", fontsize=14, weight="bold")
     y -= 0.02
@@ -153,8 +169,8 @@ def _summary_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
         0.08,
         y,
         f"Start: the median of the period's first {PERIOD_END_SESSIONS} completed sessions; end: of its last "
-        f"{PERIOD_END_SESSIONS} (half of them when\nthere are fewer than {2 * PERIOD_END_SESSIONS}). "
-        "From the exoskeleton's sensors; 0° is straight.",
+        f"{PERIOD_END_SESSIONS} (half of them when\nthere are fewer than {2 * PERIOD_END_SESSIONS}); pain: of every "
+        "report, stopped sessions' too. From the exoskeleton's sensors; 0° is straight.",
         fontsize=9,
         color="0.35",
         va="top",
@@ -182,6 +198,49 @@ def _summary_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
     return fig
 
 
+def _label_lines(fig, y: float, lines: list[tuple[str, ...]]) -> float:
+    """Label and value (and its colour), a line each (a long value wraps onto more); the y below the last."""
+    for label, value, *colour in lines:
+        fig.text(0.08, y, label, fontsize=11, color="0.35")
+        for n, part in enumerate(textwrap.wrap(value, 62)):
+            if n:
+                y -= 0.018
+            fig.text(0.30, y, part, fontsize=11, color=colour[0] if colour else "black")
+        y -= 0.027
+    return y
+
+
+def _worst_lines(data: ExportData, zone: ZoneInfo) -> list[tuple[str, ...]]:
+    """The worst pain, the lowest total passive motion and the safety stops, said in words."""
+    sessions = data.tables["sessions"]
+    reported = [s for s in sessions if s["pain"] is not None]
+    worst = max(reported, key=lambda s: s["pain"], default=None)
+    lowest = min(
+        (s for s in sessions if s["total_passive_motion_deg"] is not None),
+        key=lambda s: s["total_passive_motion_deg"],
+        default=None,
+    )
+    lines = [
+        (
+            "Pain",
+            "no report"
+            if worst is None
+            else f"{plural(len(reported), 'report')}; the worst {worst['pain']}/10, after session {worst['id']} "
+            f"({_when(data, worst['id'], 0.0, zone)}, {worst['status']})",
+            "darkred" if worst is not None and worst["pain"] >= SEVERE_PAIN else "black",
+        ),
+        (
+            "Total passive motion",
+            "—"
+            if lowest is None
+            else f"lowest {lowest['total_passive_motion_deg']:.0f}° (device-assisted), session {lowest['id']} "
+            f"({_when(data, lowest['id'], 0.0, zone)}, {lowest['status']})",
+        ),
+    ]
+    lines += _event_summary(event_lines(data.tables["safety_events"]))
+    return lines
+
+
 def _period_rows(data: ExportData):
     """(label, PeriodChange, unit, digits) of each figure in the summary table."""
     sessions = data.progress
@@ -205,14 +264,28 @@ def _period_rows(data: ExportData):
         0,
     )
     yield ("Tracking error (mean |measured − target|)", period_change(sessions, lambda s: s.tracking_error_deg), "°", 1)
-    yield "Pain (0 none – 10 worst)", period_change(sessions, lambda s: s.pain), "", 0
+    yield "Pain (0 none – 10 worst), every report", pain_change(sessions), "", 0
 
 
-def _event_summary(events: list[dict]) -> str:
-    if not events:
-        return "none"
-    actions = Counter(e["action"] for e in events)
-    return ", ".join(f"{actions[a]} {a}" for a in ("warn", "hold", "release", "disable") if actions[a])
+def _event_summary(lines) -> list[tuple[str, ...]]:
+    """The summary's two event lines: the stops by what the device did, the warnings with the late ticks apart."""
+    stops = Counter(line.action for line in lines if line.stopped)
+    late = [line for line in lines if line.reason == LATE_TICK and not line.stopped]
+    warnings = sum(line.count for line in lines if not line.stopped)
+    stop_text = (
+        f"{plural(stops.total(), 'stop')}: "
+        + ", ".join(f"{stops[a]} {action_words(a)}" for a in ("hold", "release", "disable") if stops[a])
+        + " (all listed on the safety events page)"
+        if stops
+        else "none"
+    )
+    warning_text = plural(warnings, "warning")
+    if late:
+        ticks = sum(line.count for line in late)
+        warning_text += (
+            f", of which {plural(ticks, 'late control tick')} in {plural(len(late), 'session')} (the computer was busy)"
+        )
+    return [("Safety stops", stop_text, "darkred" if stops else "black"), ("Warnings", warning_text)]
 
 
 def _blank(ax, message: str) -> None:
@@ -221,53 +294,90 @@ def _blank(ax, message: str) -> None:
     ax.text(0.5, 0.5, message, ha="center", va="center", fontsize=14, transform=ax.transAxes)
 
 
+def _time_axis(ax, zone: ZoneInfo, what: str) -> None:
+    """Dates (and times, when the axis spans hours) as a person reads them, and the zone they are in."""
+    locator = mdates.AutoDateLocator(minticks=3, maxticks=7)
+    ax.xaxis.set_major_locator(locator)
+    ax.xaxis.set_major_formatter(
+        mdates.ConciseDateFormatter(
+            locator, formats=DATE_FORMATS, zero_formats=DATE_ZERO_FORMATS, offset_formats=DATE_OFFSET_FORMATS
+        )
+    )
+    ax.set_xlabel(f"{what}, local time in {zone.key}\n(the patient's time zone)", fontsize=9)
+
+
+def _outside_legend(ax) -> None:
+    """The legend to the right of the plot, never over its data (none for a plot with nothing drawn)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False, borderaxespad=0.0)
+
+
+def _session_series(ax, sessions: list[dict], times: list[datetime], key: str, colour: str, label: str, zone) -> None:
+    """A figure per session (dots) and its weekly median over completed sessions (squares on a line,
+    in the same colour: the legend's "weekly median" below a series is that series')."""
+    points = [(t, s[key]) for t, s in zip(times, sessions, strict=True) if s[key] is not None]
+    if not points:
+        return
+    ax.plot([p[0] for p in points], [p[1] for p in points], "o", ms=3.5, color=colour, alpha=0.75, label=label)
+    weeks, values = _weekly([s for s in sessions if s["status"] == "completed"], key, zone)
+    if weeks:
+        ax.plot(weeks, values, "s-", ms=4, color=colour, lw=1.8, label="weekly median")
+
+
+def _stopped_marks(ax, sessions: list[dict], times: list[datetime]) -> None:
+    """A thin red line at each session that ended early (stopped, tripped or interrupted)."""
+    early = [t for t, s in zip(times, sessions, strict=True) if s["status"] in ("stopped", "tripped", "interrupted")]
+    for n, t in enumerate(early):
+        ax.axvline(t, color=STOPPED_COLOUR, lw=0.8, alpha=0.6, label=None if n else "session ended early")
+
+
 def _trends_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
     sessions = data.tables["sessions"]
     title = (
-        "Range of motion per session (dots) and weekly median (lines)\n"
-        "0° is straight; above 0 the joint is bent, below 0 hyperextended"
+        "Range of motion per session, with the exoskeleton moving the finger\n"
+        "0° is straight; above 0 the joint is bent, below 0 hyperextended\n"
+        "dots: each session; squares: the weekly median of the completed sessions"
     )
     if not sessions:
         fig = plt.figure(figsize=A4)
-        fig.suptitle(title, fontsize=13, weight="bold")
+        fig.suptitle(title, fontsize=12, weight="bold")
         _blank(fig.add_axes((0.1, 0.1, 0.8, 0.8)), "No sessions in this period")
         return fig
     fig, axes = plt.subplots(4, 1, figsize=A4, sharex=True, constrained_layout=True)
-    fig.suptitle(title, fontsize=13, weight="bold")
+    fig.suptitle(title, fontsize=12, weight="bold")
     times = [_local(s["started_at"], zone) for s in sessions]
     for ax, joint in zip(axes[: len(JOINTS)], JOINTS, strict=True):  # the last axes is the total's
-        for key, colour, label in (
-            (f"{joint}_flexion_max_deg", "tab:blue", "maximum flexion"),
-            (f"{joint}_extension_min_deg", "tab:orange", "maximum extension (lowest angle)"),
-        ):
-            points = [(t, s[key]) for t, s in zip(times, sessions, strict=True) if s[key] is not None]
-            if points:
-                ax.plot([p[0] for p in points], [p[1] for p in points], "o", ms=2.5, color=colour, alpha=0.35)
-            weeks, values = _weekly(sessions, key, zone)
-            ax.plot(weeks, values, "-", color=colour, lw=2, label=label)
+        _session_series(ax, sessions, times, f"{joint}_flexion_max_deg", "tab:blue", "maximum flexion", zone)
+        _session_series(
+            ax, sessions, times, f"{joint}_extension_min_deg", "tab:orange", "maximum extension\n(lowest angle)", zone
+        )
         ax.axhline(0, color="0.5", lw=0.8, ls="--")
-        ax.set_ylabel("degrees")
         ax.set_title(JOINT_TITLES[joint], loc="left", fontsize=11)
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="center right", fontsize=8)
     ax = axes[3]
-    points = [
-        (t, s["total_passive_motion_deg"])
-        for t, s in zip(times, sessions, strict=True)
-        if s["total_passive_motion_deg"] is not None
-    ]
-    if points:
-        ax.plot([p[0] for p in points], [p[1] for p in points], "o", ms=2.5, color="tab:green", alpha=0.35)
-    weeks, values = _weekly(sessions, "total_passive_motion_deg", zone)
-    ax.plot(weeks, values, "-", color="tab:green", lw=2, label="total passive motion")
-    ax.set_ylabel("degrees")
+    key = "total_passive_motion_deg"
+    _session_series(ax, sessions, times, key, "tab:green", "total passive motion", zone)
+    measured = [(t, s[key]) for t, s in zip(times, sessions, strict=True) if s[key] is not None]
+    if measured:
+        t, lowest = min(measured, key=lambda p: p[1])
+        right = t > times[0] + (times[-1] - times[0]) / 2
+        ax.annotate(
+            f"lowest: {lowest:.0f}°",
+            xy=(t, lowest),
+            xytext=(-8 if right else 8, 6),
+            textcoords="offset points",
+            ha="right" if right else "left",
+            fontsize=8,
+            weight="bold",
+        )
     ax.set_title(
-        "Total passive motion, device-assisted (MCP + PIP + DIP flexion − extension deficits)", loc="left", fontsize=11
+        "Total passive motion, device-assisted (MCP + PIP + DIP flexion − extension deficits)", loc="left", fontsize=10
     )
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
-    ax.xaxis.set_major_formatter(mdates.ConciseDateFormatter(ax.xaxis.get_major_locator()))
-    ax.set_xlabel(f"session start ({zone.key})")
+    for ax in axes:
+        _stopped_marks(ax, sessions, times)
+        ax.set_ylabel("degrees")
+        ax.grid(True, alpha=0.3)
+        _outside_legend(ax)
+    _time_axis(axes[3], zone, "session start")
     return fig
 
 
@@ -330,41 +440,58 @@ def _adherence_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
         weekly.set_ylabel("% done")
         weekly.grid(True, axis="y", alpha=0.3)
     weekly.set_title("Adherence per ISO week (done of those due so far)", loc="left", fontsize=11)
-    pain = fig.add_axes((0.1, 0.06, 0.85, 0.16))
+    pain = fig.add_axes((0.1, 0.07, 0.62, 0.15))
     points = [(_local(s["started_at"], zone), s["pain"]) for s in sessions if s["pain"] is not None]
     if not points:
         _blank(pain, "No pain reported in this period" if sessions else "No sessions in this period")
     else:
-        pain.plot([p[0] for p in points], [p[1] for p in points], "o", ms=2.5, color="tab:red", alpha=0.4)
+        pain.plot(
+            [p[0] for p in points], [p[1] for p in points], "o", ms=3.5, color="tab:red", alpha=0.75, label="report"
+        )
+        severe = [p for p in points if p[1] >= SEVERE_PAIN]
+        if severe:
+            pain.plot(
+                [p[0] for p in severe],
+                [p[1] for p in severe],
+                "o",
+                ms=7,
+                color="darkred",
+                label=f"{SEVERE_PAIN} or more",
+            )
+            at, worst = max(severe, key=lambda p: p[1])
+            pain.annotate(
+                f"{worst}/10", xy=(at, worst), xytext=(6, -3), textcoords="offset points", fontsize=8, weight="bold"
+            )
         weeks, values = _weekly(sessions, "pain", zone)
-        pain.plot(weeks, values, "-", color="tab:red", lw=2, label="weekly median")
-        pain.legend(loc="upper right", fontsize=8)
-        pain.xaxis.set_major_formatter(mdates.ConciseDateFormatter(pain.xaxis.get_major_locator()))
-        pain.set_ylim(-0.5, 10.5)
+        pain.plot(weeks, values, "s-", ms=4, color="tab:red", lw=1.8, label="weekly median, every report")
+        _outside_legend(pain)
+        _time_axis(pain, zone, "reported after the session started")
+        pain.set_ylim(-0.5, 10.9)
+        pain.set_yticks(range(0, 11, 2))
         pain.set_ylabel("pain (0–10)")
         pain.grid(True, alpha=0.3)
-    pain.set_title("Pain reported after each session (0 none, 10 worst)", loc="left", fontsize=11)
+    pain.set_title("Pain reported after each session, stopped ones too (0 none, 10 worst)", loc="left", fontsize=11)
     return fig
 
 
 def _event_pages(data: ExportData, zone: ZoneInfo) -> Iterator[plt.Figure]:
-    """A count of every event by check and action, then a table of those that stopped the motion."""
-    events = data.tables["safety_events"]
-    started = {s["id"]: s["started_at"] for s in data.tables["sessions"]}
-    counts = Counter((e["reason"], e["action"]) for e in events)
+    """The events by check and action, then every stop, then the warnings (a session's late ticks on one line)."""
+    lines = event_lines(data.tables["safety_events"])
+    counts = Counter((line.reason, line.action) for line in lines for _ in range(line.count))
+    ordered = [line for line in lines if line.stopped] + [line for line in lines if not line.stopped]
+    stops = sum(line.stopped for line in lines)
     rows = [
         [
-            (_local(started[e["session_id"]], zone) + timedelta(seconds=e["t_s"])).strftime("%Y-%m-%d %H:%M"),
-            str(e["session_id"]),
-            e["reason"],
-            e["action"],
-            _wrap(e["message"], 80),
+            _when(data, line.session_id, line.t_s, zone),
+            str(line.session_id),
+            textwrap.fill(check_words(line.reason), 24),
+            textwrap.fill(action_words(line.action), 12),
+            textwrap.fill(line.text, EVENT_TEXT_WIDTH),
         ]
-        for e in events
-        if e["action"] != "warn"
+        for line in ordered
     ]
     shown = 0
-    for number in range(MAX_EVENT_PAGES):
+    for number in itertools.count():
         fig = plt.figure(figsize=A4)
         fig.text(
             0.06,
@@ -375,48 +502,75 @@ def _event_pages(data: ExportData, zone: ZoneInfo) -> Iterator[plt.Figure]:
         )
         y = 0.91
         if number == 0:
-            fig.text(0.06, y, "All events by check and action:", fontsize=10)
+            fig.text(0.06, y, "All events by check and what the exoskeleton did:", fontsize=10)
             y -= 0.022
-            for (reason, action), count in sorted(counts.items(), key=lambda item: (-item[1], item[0])) or [
-                (("none", ""), 0)
-            ]:
+            for (reason, action), count in sorted(counts.items(), key=lambda item: (-item[1], item[0])):
                 fig.text(
-                    0.08, y, f"{count:5d} × {reason} → {action}" if count else "none", fontsize=9, family="monospace"
+                    0.08,
+                    y,
+                    f"{count:5d} × {check_words(reason)}: {action_words(action)}",
+                    fontsize=9,
+                    family="monospace",
                 )
+                y -= 0.018
+            if not counts:
+                fig.text(0.08, y, "none", fontsize=9)
                 y -= 0.018
             y -= 0.015
             fig.text(
                 0.06,
                 y,
-                "Events that held, released or disabled the exoskeleton (warnings are counted above only):",
-                fontsize=10,
+                "Every stop (the exoskeleton held, released or switched off), then the warnings; a session's late\n"
+                "control ticks are one line, with their count and the worst. Every event is a row of the CSV and JSON.",
+                fontsize=9,
+                va="top",
             )
-            y -= 0.015
-        capacity = int((y - 0.06) / EVENT_ROW_HEIGHT) - 1
-        page = rows[shown : shown + capacity]
-        shown += len(page)
+            y -= 0.04
+        capacity = y - 0.07
+        page: list[list[str]] = []
+        used = EVENT_LINE_HEIGHT * 1.6  # the header row
+        while shown + len(page) < len(rows) and used + _row_height(rows[shown + len(page)]) <= capacity:
+            used += _row_height(rows[shown + len(page)])
+            page.append(rows[shown + len(page)])
         if page:
-            height = EVENT_ROW_HEIGHT * (len(page) + 1)
             _table(
                 fig,
-                (0.06, y - height, 0.9, height),
+                (0.06, y - used, 0.9, used),
                 page,
-                ["time", "session", "check", "action", "what happened"],
-                [0.15, 0.07, 0.13, 0.07, 0.58],
+                [f"time ({zone.key})", "session", "check", "action", "what happened"],
+                [0.17, 0.07, 0.17, 0.14, 0.45],
                 fontsize=7,
+                heights=[1] + [_lines(row) for row in page],
             )
-        elif number == 0:
-            fig.text(0.08, y - 0.02, "none", fontsize=9)
-        last = shown >= len(rows) or number == MAX_EVENT_PAGES - 1
+        shown += len(page)
+        last = shown >= len(rows) or (shown >= stops and number >= MAX_EVENT_PAGES - 1)
         if last and shown < len(rows):
-            fig.text(0.06, 0.03, f"… and {len(rows) - shown} more: see the CSV or JSON export.", fontsize=9)
+            left = len(rows) - shown
+            fig.text(0.06, 0.04, f"… and {plural(left, 'more warning line')}: see the CSV or JSON export.", fontsize=9)
         yield fig
         if last:
             return
 
 
-def _table(fig, box, rows: list[list[str]], header: list[str], widths: list[float], fontsize: float) -> None:
-    """A plain table filling `box` (figure coordinates), bold header, light rules."""
+def _lines(row: list[str]) -> int:
+    return max(cell.count("\n") + 1 for cell in row)
+
+
+def _row_height(row: list[str]) -> float:
+    return EVENT_LINE_HEIGHT * (_lines(row) + 0.6)
+
+
+def _table(
+    fig,
+    box,
+    rows: list[list[str]],
+    header: list[str],
+    widths: list[float],
+    fontsize: float,
+    heights: list[float] | None = None,
+) -> None:
+    """A plain table filling `box` (figure coordinates), bold header, light rules; rows as tall as
+    `heights` says, relative to each other (lines of text), else all alike."""
     axes = fig.add_axes(box)
     axes.axis("off")
     table = axes.table(cellText=rows, colLabels=header, cellLoc="left", colWidths=widths, bbox=(0, 0, 1, 1))
@@ -424,12 +578,10 @@ def _table(fig, box, rows: list[list[str]], header: list[str], widths: list[floa
     table.set_fontsize(fontsize)
     for (row, _), cell in table.get_celld().items():
         cell.set_edgecolor("0.82")
+        if heights is not None:
+            cell.set_height(heights[row] + 0.6)
         if row == 0:
             cell.set_text_props(weight="bold")
-
-
-def _wrap(text: str, width: int) -> str:
-    return text if len(text) <= width else text[: width - 1] + "…"
 
 
 def report_pages(data: ExportData) -> Iterator[plt.Figure]:

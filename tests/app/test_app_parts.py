@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from app.cli import main
+from app.tui.components.review import events_text
 from app.tui.guidance import THERAPIST, guidance_for, plain_words
 from app.tui.hand_art import POSE_TITLES, pose_art
 from app.tui.live_session import APP_CLOSED, TERMINAL_LOST
@@ -71,6 +72,35 @@ def test_when_the_device_is_disabled_only_ending_is_offered():
     assert not guidance_for(SafetyEvent(1.0, "overshoot", SafetyAction.DISABLE, "x")).can_continue
     assert guidance_for(SafetyEvent(1.0, "reverse_on_load", SafetyAction.RELEASE, "x")).can_continue
     assert THERAPIST in guidance_for(SafetyEvent(1.0, "stale_sensor", SafetyAction.HOLD, "x")).next_step
+
+
+def test_the_reviews_event_list_folds_late_ticks_and_says_actions_in_words():
+    """322 late ticks of a loaded computer are one line, not 322 above the stop that matters."""
+    late = [
+        {
+            "session_id": 7,
+            "t_s": 1.0 + k,
+            "reason": "deadline_overrun",
+            "action": "warn",
+            "message": "A control tick ran late.",
+            "values": {"late_ms": 20.5 - k % 7},
+        }
+        for k in range(322)
+    ]
+    stop = {
+        "session_id": 7,
+        "t_s": 400.0,
+        "reason": "reverse_on_load",
+        "action": "release",
+        "message": "Pressure rose.",
+        "values": {},
+    }
+    events = [*late, stop]
+    text = events_text(events)
+    assert text == [
+        "  1.0 s, warning only: 322 control ticks ran late, the worst by 20.5 ms: the computer was busy",
+        "  400.0 s, released the finger: Pressure rose.",
+    ]
 
 
 def test_joint_abbreviations_become_everyday_words():

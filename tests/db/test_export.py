@@ -8,14 +8,18 @@ import shutil
 import zipfile
 from datetime import UTC, date, datetime, timedelta
 from pathlib import Path
+from statistics import median
 from zoneinfo import ZoneInfo
 
 import matplotlib.pyplot as plt
 import pytest
 from fhir.resources.R4B.bundle import Bundle
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from pydantic import ValidationError
+from sqlalchemy import insert, update
 from sqlalchemy.engine import Engine
 
+from db.audit import record_session
 from db.database import open_database
 from db.demo import DEMO_START, generate_demo
 from db.errors import InvalidRecordError, NotFoundError
@@ -23,9 +27,10 @@ from db.export import FORMATS, export_patient, gather
 from db.export.collect import TABLE_COLUMNS, collect, date_shift
 from db.export.fhir import build_bundle
 from db.export.report import report_pages
-from db.recorder import SessionRecorder
+from db.models import ComfortReport, SafetyEventRow, TherapySession
+from db.recorder import SessionRecorder, event_values
 from db.store import assign_protocol
-from protocols.records import SessionStatus
+from protocols.records import SafetyAction, SafetyEvent, SessionStatus
 from tests.conftest import copied_database, new_postgres_database
 from tests.db.helpers import patient_and_protocol
 from tests.db.report_text import read_pages, table_rows
@@ -276,10 +281,8 @@ def _weekly_lines(fig) -> list[tuple[list, list]]:
     """(weekly-median line x, that axes' per-session dots x) for each plotted figure of a page."""
     pairs = []
     for ax in fig.axes:
-        dots = [x for line in ax.lines if line.get_marker() == "o" for x in line.get_xdata()]
-        for line in ax.lines:
-            if line.get_linestyle() == "-" and line.get_marker() in ("None", None, "") and dots:
-                pairs.append((list(line.get_xdata()), dots))
+        dots = [x for line in ax.lines if line.get_linestyle() == "None" for x in line.get_xdata()]
+        pairs += [(list(line.get_xdata()), dots) for line in ax.lines if line.get_label().startswith("weekly median")]
     return pairs
 
 
@@ -291,6 +294,101 @@ def test_weekly_median_lines_run_only_between_the_first_and_last_session(demo):
     assert len(lines) == 8
     for line, dots in lines:
         assert min(dots) <= min(line) and max(line) <= max(dots)
+
+
+def _loaded_computer_record(engine) -> tuple[int, int]:
+    """Twelve demo sessions; in one, 322 late ticks of a busy computer (the worst 24.0 ms late);
+    after another, stopped by the patient, pain 10/10. Returns (late session, painful session)."""
+    record = generate_demo(engine, 12, seed=0, session_minutes=0.5)
+    late, painful = record.session_ids[3], record.session_ids[-2]
+    ticks = [
+        SafetyEvent(
+            0.5 + 0.05 * k,
+            "deadline_overrun",
+            SafetyAction.WARN,
+            "A control tick ran late.",
+            {"late_ms": 24.0 - k % 13},
+        )
+        for k in range(322)
+    ]
+    stop = SafetyEvent(20.0, "user_stop", SafetyAction.HOLD, "The patient stopped the session.", {})
+    with record_session(engine, "test") as orm:
+        orm.execute(insert(SafetyEventRow), [event_values(late, e) for e in ticks] + [event_values(painful, stop)])
+        orm.execute(update(TherapySession).where(TherapySession.id == painful).values(status="stopped"))
+        orm.execute(update(ComfortReport).where(ComfortReport.session_id == painful).values(pain=10))
+        orm.commit()
+    return late, painful
+
+
+def test_the_report_names_the_worst_a_clinician_must_see(engine):
+    _, painful = _loaded_computer_record(engine)
+    data = gather(engine, "demo-001", now=NOW)
+    pages = read_pages(data)
+    text = "\n".join(t for t, _ in pages)
+    summary = pages[0][0].replace("\n", " ")  # its long lines wrap
+    assert re.search(rf"the worst 10/10, after session {painful} \(\w{{3}} 2026-01-\d\d \d\d:\d\d, stopped\)", summary)
+    assert "10/10" in pages[2][0]  # marked on the pain plot too
+    lowest = min(s["total_passive_motion_deg"] for s in data.tables["sessions"])
+    assert f"lowest {lowest:.0f}° (device-assisted)" in summary and f"lowest: {lowest:.0f}°" in pages[1][0]
+    assert "Total passive motion (device-assisted)" in summary
+    for wrong in ("active", "TAM", "ASSH", "norm"):
+        assert wrong not in text, wrong
+    # every stop listed; the 322 late ticks one line, with their count and the worst
+    stops = [e for e in data.tables["safety_events"] if e["action"] != "warn"]
+    assert text.count("patient pressed STOP") == 1 + sum(e["reason"] == "user_stop" for e in stops)  # count line too
+    assert text.count("322 control ticks ran late, the worst by 24.0 ms") == 1
+    assert "322 late control ticks in 1 session (the computer was busy)" in summary
+    assert "  322 × control tick late (computer busy): warning only" in text
+    # plain words: no check code, no action code, no text cut off
+    for code in {e["reason"] for e in data.tables["safety_events"]} | {"warn", "hold", "release", "disable"}:
+        assert not re.search(rf"(?<![\w-]){code}(?![\w-])", text), code
+    assert "…" not in text
+
+
+def test_the_pain_row_counts_every_report(engine):
+    _loaded_computer_record(engine)
+    data = gather(engine, "demo-001", now=NOW)
+    reports = [s["pain"] for s in data.tables["sessions"] if s["pain"] is not None]
+    n = max(1, min(5, len(reports) // 2))
+    rows = table_rows(read_pages(data)[0][1])
+    assert rows["Pain (0 none – 10 worst), every report"][1] == f"{median(reports[-n:]):.0f}"
+
+
+def _legends(fig) -> list:
+    return [ax for ax in fig.axes if ax.get_legend() is not None]
+
+
+def test_every_legend_lies_outside_its_plot_and_names_only_what_is_drawn(engine):
+    _loaded_computer_record(engine)
+    pages = read_pages(gather(engine, "demo-001", now=NOW))
+    with_legends = [ax for _, fig in pages for ax in _legends(fig)]
+    assert len(with_legends) == 6  # the three joints, the total, the calendar, pain
+    for ax in with_legends:
+        renderer = FigureCanvasAgg(ax.figure).get_renderer()  # the page is closed: a canvas to measure it on
+        box, legend = ax.get_window_extent(renderer), ax.get_legend().get_window_extent(renderer)
+        assert not box.overlaps(legend), ax.get_title(loc="left")
+        handles, labels = ax.get_legend_handles_labels()
+        if not handles:  # the calendar: colour patches of the levels its image draws
+            continue
+        assert [t.get_text() for t in ax.get_legend().get_texts()] == labels
+        for handle in handles:
+            assert handle in ax.lines and handle.get_visible()
+            x = handle.get_xdata()
+            assert len(x) >= 1
+            assert handle.get_marker() not in ("None", None, "") or len(x) >= 2, handle.get_label()
+
+
+def test_time_axes_read_as_dates_in_the_patients_zone(engine):
+    _loaded_computer_record(engine)
+    pages = read_pages(gather(engine, "demo-001", now=NOW))
+    time_axes = [ax for _, fig in pages for ax in fig.axes if ax.get_xlabel()]
+    assert len(time_axes) == 2  # the trends' (shared by its four plots) and pain's
+    for ax in time_axes:
+        assert "local time in Europe/Berlin" in ax.get_xlabel() and "time zone" in ax.get_xlabel()
+        ticks = [t.get_text() for t in ax.get_xticklabels() if t.get_text()]
+        assert ticks and all(re.fullmatch(r"(Mon|Tue|Wed|Thu|Fri|Sat|Sun)\n\d\d Jan|\d\d:\d\d", t) for t in ticks), (
+            ticks
+        )
 
 
 def test_a_week_with_nothing_due_yet_is_not_drawn_as_a_week_with_nothing_done(demo):

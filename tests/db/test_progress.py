@@ -5,7 +5,7 @@ from datetime import UTC, datetime, timedelta
 
 import pytest
 
-from db.progress import SessionProgress, patient_progress, period_change
+from db.progress import SessionProgress, pain_change, patient_progress, period_change
 from db.recorder import SessionRecorder
 from db.store import record_comfort
 from protocols.records import JOINTS, Sample, SessionStatus, StepResult
@@ -52,7 +52,7 @@ def test_progress_over_time_is_in_order_and_limited_to_the_range(engine, signer)
     assert progress.adherence is None  # nothing was scheduled
 
 
-def _progress(n: int, mcp: float | None, status: str = "completed") -> SessionProgress:
+def _progress(n: int, mcp: float | None, status: str = "completed", pain: int | None = None) -> SessionProgress:
     return SessionProgress(
         n,
         datetime(2026, 2, 2, tzinfo=UTC) + timedelta(hours=n),
@@ -63,7 +63,7 @@ def _progress(n: int, mcp: float | None, status: str = "completed") -> SessionPr
         dict.fromkeys(JOINTS),
         None,
         None,
-        None,
+        pain,
     )
 
 
@@ -85,3 +85,12 @@ def test_a_period_runs_from_the_median_of_its_first_completed_sessions_to_that_o
     assert (one.start, one.end, one.change) == (40.0, 40.0, 0.0)
     none = period_change([_progress(0, 40.0, "stopped")], mcp)
     assert (none.start, none.end, none.change, none.sessions) == (None, None, None, 0)
+
+
+def test_pain_over_a_period_counts_every_report_stopped_sessions_too():
+    """A session stopped because it hurt is the report that matters most: it is not left out."""
+    sessions = [_progress(0, 50.0, pain=2), _progress(1, 50.0, pain=2)]
+    sessions += [_progress(2, 20.0, "stopped", pain=9), _progress(3, 20.0, "tripped", pain=10)]
+    change = pain_change(sessions)
+    assert (change.start, change.end, change.sessions) == (2, pytest.approx(9.5, abs=1e-9), 2)
+    assert period_change(sessions, lambda s: s.pain).end == 2  # completed only, as range of motion is

@@ -111,7 +111,7 @@ class ReviewPane(Vertical):
     def _charts(sessions) -> Text:
         """Bars for the latest completed sessions; beside each, its start → end over all the period's
         sessions as db.progress.period_change defines it, the numbers the PDF report gives."""
-        from db.progress import PERIOD_END_SESSIONS, period_change
+        from db.progress import PERIOD_END_SESSIONS, pain_change, period_change
 
         completed = [s for s in sessions if s.status == "completed"]
         shown = completed[-CHART_SESSIONS:]
@@ -121,7 +121,7 @@ class ReviewPane(Vertical):
             f"Completed sessions, oldest on the left ({len(shown)} of {len(completed)}). Bars: best flexion "
             f"0–110°, tracking error 0–{error_top}°, pain 0–10\n"
             f"start → end: the median of the first and of the last {PERIOD_END_SESSIONS} completed sessions "
-            "(as in the PDF report)\n",
+            "(pain: of every report), as in the PDF report\n",
             style="bold",
         )
         for joint in JOINTS:
@@ -133,7 +133,7 @@ class ReviewPane(Vertical):
             f"{_span(period_change(sessions, lambda s: s.tracking_error_deg), '°', 1)}\n"
         )
         pains = [None if s.pain is None else float(s.pain) for s in shown]
-        text.append(f" {'pain':<6}{bar_row(pains, 10.0)}  {_span(period_change(sessions, lambda s: s.pain))}")
+        text.append(f" {'pain':<6}{bar_row(pains, 10.0)}  {_span(pain_change(sessions))}")
         return text
 
     def on_data_table_row_highlighted(self, event: DataTable.RowHighlighted) -> None:
@@ -142,19 +142,21 @@ class ReviewPane(Vertical):
         from sqlalchemy import select
 
         from db.audit import record_session
+        from db.export.collect import event_row
         from db.models import ComfortReport, SafetyEventRow
 
         session_id = int(event.row_key.value)
         with record_session(self.handle.engine) as orm:
-            events = list(
-                orm.scalars(
+            events = [
+                event_row(e)
+                for e in orm.scalars(
                     select(SafetyEventRow).where(SafetyEventRow.session_id == session_id).order_by(SafetyEventRow.t_s)
                 )
-            )
+            ]
             comfort = orm.scalar(select(ComfortReport).where(ComfortReport.session_id == session_id))
         started = event.data_table.get_row(event.row_key)[0]
         lines = [f"Session {session_id}, {started}", "Safety events:"]
-        lines += [f"  {e.t_s:.1f} s, {e.action}: {e.message}" for e in events] or ["  none"]
+        lines += events_text(events) or ["  none"]
         lines.append(
             "Comfort: "
             + (
@@ -247,6 +249,13 @@ class ReviewPane(Vertical):
             bar = self.query_one("#r-progress", ProgressBar)
             bar.update(progress=bar.total)
             status.update(f"Written: {message.path}")
+
+
+def events_text(events: list[dict]) -> list[str]:
+    """A session's safety events, a line each (its late ticks in one: db.event_lines), in words."""
+    from db.event_lines import action_words, event_lines
+
+    return [f"  {line.t_s:.1f} s, {action_words(line.action)}: {line.text}" for line in event_lines(events)]
 
 
 def _deg(value) -> str:
