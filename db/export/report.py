@@ -465,7 +465,7 @@ def _adherence_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
         weeks, values = _weekly(sessions, "pain", zone)
         pain.plot(weeks, values, "s-", ms=4, color="tab:red", lw=1.8, label="weekly median, every report")
         _outside_legend(pain)
-        _time_axis(pain, zone, "reported after the session started")
+        _time_axis(pain, zone, "session start")
         pain.set_ylim(-0.5, 10.9)
         pain.set_yticks(range(0, 11, 2))
         pain.set_ylabel("pain (0–10)")
@@ -484,7 +484,7 @@ def _event_pages(data: ExportData, zone: ZoneInfo) -> Iterator[plt.Figure]:
         [
             _when(data, line.session_id, line.t_s, zone),
             str(line.session_id),
-            textwrap.fill(check_words(line.reason), 24),
+            textwrap.fill(check_words(line.reason), 20),
             textwrap.fill(action_words(line.action), 12),
             textwrap.fill(line.text, EVENT_TEXT_WIDTH),
         ]
@@ -538,7 +538,7 @@ def _event_pages(data: ExportData, zone: ZoneInfo) -> Iterator[plt.Figure]:
                 (0.06, y - used, 0.9, used),
                 page,
                 [f"time ({zone.key})", "session", "check", "action", "what happened"],
-                [0.17, 0.07, 0.17, 0.14, 0.45],
+                [0.18, 0.06, 0.18, 0.13, 0.45],
                 fontsize=7,
                 heights=[1] + [_lines(row) for row in page],
             )
