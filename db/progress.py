@@ -1,19 +1,21 @@
-"""How a patient is doing: range of motion, TAM, tracking, overshoot, pain and adherence over time.
+"""How a patient is doing: range of motion, total passive motion, tracking, overshoot, pain and adherence over time.
 
 Definitions (docs/record.md, "Progress"), all from the *measured* angles (what the sensors saw:
 the record of a real rig has no true angle; `true_deg` exists only in simulation):
 - maximum flexion of a joint: the largest measured angle in the session (0° = straight);
 - maximum extension: the smallest measured angle; its extension deficit is max(0, that angle),
   so hyperextension (a negative angle) counts as no deficit;
-- TAM, total active motion (American Society for Surgery of the Hand, Clinical Assessment
-  Committee, 1976): sum of MCP, PIP and DIP maximum flexion minus the sum of their extension
-  deficits; the ASSH norm for a finger is 260°;
+- total passive motion (device-assisted): sum of MCP, PIP and DIP maximum flexion minus the sum
+  of their extension deficits, while the exoskeleton moved the finger. Passive, not active: the
+  device does the moving, and only as far as the protocol's poses ask, so no norm for active
+  motion (nor an examiner's passive maximum) applies to it;
 - tracking error: mean |measured − target| over every sample of the controlled joints;
 - overshoot: the largest `max_overshoot_deg` of the session's step results;
 - comfort: the patient's pain report (0–10) after the session;
 - a figure's start and end over a period (what the review and the report show as "57 → 85"):
   its median over the first and over the last completed sessions of the period, five at each
-  end, or half of them (rounded down, at least one) when there are fewer than ten.
+  end, or half of them (rounded down, at least one) when there are fewer than ten; pain's from
+  every report, stopped sessions' too.
 Everything is read from the session rows' summary columns, so a year of sessions is one query.
 """
 
@@ -33,7 +35,6 @@ from db.schedule import WeekAdherence, occurrences, weekly_adherence
 from db.store import get_patient
 from protocols.records import JOINTS, SessionStatus
 
-TAM_NORM_DEG = 260.0
 #: Completed sessions at each end of a period whose median is its start and its end figure.
 PERIOD_END_SESSIONS = 5
 
@@ -56,8 +57,8 @@ class SessionProgress:
         return {j: None if v is None else max(0.0, v) for j, v in self.extension_min_deg.items()}
 
     @property
-    def tam_deg(self) -> float | None:
-        """ASSH total active motion; None unless all three joints were measured."""
+    def total_passive_motion_deg(self) -> float | None:
+        """Total passive motion (device-assisted); None unless all three joints were measured."""
         flexion = list(self.flexion_max_deg.values())
         deficit = list(self.extension_deficit_deg.values())
         if any(v is None for v in flexion + deficit):
@@ -74,7 +75,7 @@ class SessionProgress:
             "flexion_max_deg": self.flexion_max_deg,
             "extension_min_deg": self.extension_min_deg,
             "extension_deficit_deg": self.extension_deficit_deg,
-            "tam_deg": self.tam_deg,
+            "total_passive_motion_deg": self.total_passive_motion_deg,
             "tracking_error_deg": self.tracking_error_deg,
             "max_overshoot_deg": self.max_overshoot_deg,
             "pain": self.pain,
@@ -110,18 +111,31 @@ class PeriodChange:
 
 
 def period_change(
-    sessions: Sequence[SessionProgress], figure: Callable[[SessionProgress], float | None]
+    sessions: Sequence[SessionProgress],
+    figure: Callable[[SessionProgress], float | None],
+    *,
+    completed_only: bool = True,
 ) -> PeriodChange:
     """The figure's median over the first and over the last completed sessions (in time order) that have it.
 
-    Completed only: a session stopped or tripped part way did not go through every pose. A
-    median of several, not one session, so that one bad day does not make the trend.
+    Completed only (by default): a session stopped or tripped part way did not go through every
+    pose. A median of several, not one session, so that one bad day does not make the trend.
     """
-    values = [v for s in sessions if s.status == SessionStatus.COMPLETED and (v := figure(s)) is not None]
+    values = [
+        v
+        for s in sessions
+        if (s.status == SessionStatus.COMPLETED or not completed_only) and (v := figure(s)) is not None
+    ]
     if not values:
         return PeriodChange(None, None, 0)
     n = max(1, min(PERIOD_END_SESSIONS, len(values) // 2))
     return PeriodChange(median(values[:n]), median(values[-n:]), n)
+
+
+def pain_change(sessions: Sequence[SessionProgress]) -> PeriodChange:
+    """Pain at the start and the end of a period, from every report: a session stopped because it
+    hurt, not only a completed one, is a report a clinician must see."""
+    return period_change(sessions, lambda s: s.pain, completed_only=False)
 
 
 #: The session columns progress needs: a year of sessions is one narrow query.
