@@ -30,6 +30,10 @@ CONTROLLER = "pi"
 TERMINAL_LOST = "terminal_lost"
 #: ... and of one stopped because the app closed under it (it quit, or failed), not by the person's STOP.
 APP_CLOSED = "app_closed"
+#: What a closing or a lost screen did to the finger, in the recorded event's words.
+STOPPED_AND_LET_GO = "The motors were stopped and the device let go of the finger."
+#: Why, when the person closed the app (Ctrl+Q) during the session.
+CLOSED_BY_THE_PERSON = "The app was closed during the session (Ctrl+Q)"
 #: How long a lost screen's session may take to release and be recorded before the app exits.
 UNATTENDED_FINISH_S = 30.0
 
@@ -166,20 +170,15 @@ class LiveSession:
         finally:
             self.done.set()
 
-    def stop_for_closing(self) -> None:
-        """The app is closing under a running session: never leave the motors running."""
-        self.executor.stop(
-            APP_CLOSED,
-            "The app closed during the session. The motors were stopped and the plungers released.",
-            end=True,
-        )
+    def stop_for_closing(self, why: str = "The app closed during the session") -> None:
+        """The app is closing under a running session (`why`, for the record): never leave the motors running."""
+        self.executor.stop(APP_CLOSED, f"{why}. {STOPPED_AND_LET_GO}", end=True)
 
     def stop_unattended(self, why: str) -> None:
         """Nobody can see the session any more (its terminal is gone): stop it, release, end it."""
         self.executor.stop(
             TERMINAL_LOST,
-            f"The app's screen was lost ({why}): nobody could see the session "
-            "or press STOP. The motors were stopped and the plungers released.",
+            f"The app's screen was lost ({why}): nobody could see the session or press STOP. {STOPPED_AND_LET_GO}",
             end=True,
         )
 

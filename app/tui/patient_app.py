@@ -16,14 +16,17 @@ import os
 import threading
 import time
 from datetime import UTC, datetime
+from typing import ClassVar
 
 from textual.app import App
+from textual.binding import Binding, BindingType
 
 from app import exit_codes
 from app.loop_tuning import tune_for_the_control_loop
 from app.tui.clinic_sync import SyncRunner
 from app.tui.components.enrol import EnrolScreen
 from app.tui.components.home import HomeScreen
+from app.tui.components.session_screen import SessionScreen
 from app.tui.handles import EnrolHandle, Now, PatientHandle
 from app.tui.live_session import (
     UNATTENDED_FINISH_S,
@@ -42,6 +45,12 @@ class PatientApp(App):
     CSS_PATH = "components/patient.tcss"
     TITLE = "exo-session"
     ENABLE_COMMAND_PALETTE = False
+    #: Over every screen's keys: a person reaches for these to get out, and mid-session that must
+    #: stop the device (Textual's own Ctrl+C only says "press Ctrl+Q", over the STOP line).
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("ctrl+q", "quit", "Quit", show=False, priority=True),
+        Binding("ctrl+c", "interrupt", show=False, priority=True),
+    ]
 
     def __init__(
         self,
@@ -75,6 +84,7 @@ class PatientApp(App):
         self.syncing = False
         self._sync_again = False  # asked for while one ran or a session did: run once that ends
         self._session_since_home = False
+        self.quitting = False  # asked to quit: a session's end sends nothing to the clinic
 
     def _handle_for(self, patient_id: str) -> PatientHandle:
         return PatientHandle(
@@ -126,6 +136,28 @@ class PatientApp(App):
             live.stop_unattended(why)
             live.done.wait(UNATTENDED_FINISH_S)
 
+    def _running_session(self) -> SessionScreen | None:
+        screen = self.screen
+        return screen if isinstance(screen, SessionScreen) and not screen.finished else None
+
+    async def action_quit(self) -> None:
+        """Ctrl+Q (and Q at home): quit; during a session the device stops and the session is
+        recorded as closed first, and the app quits once it is."""
+        self.quitting = True
+        session = self._running_session()
+        if session is not None:
+            session.close_app()
+        else:
+            self.exit()
+
+    async def action_interrupt(self) -> None:
+        """Ctrl+C: STOP during a session, as Space and Esc; elsewhere it quits as Ctrl+Q does."""
+        session = self._running_session()
+        if session is not None:
+            session.action_stop()
+        else:
+            await self.action_quit()
+
     def on_ready(self) -> None:
         self.ready_at = time.time()  # the first screen is painted (bench/patient_app_start.py)
         self.run_worker(_load_the_driver, name="preload", thread=True)
@@ -171,7 +203,8 @@ class PatientApp(App):
     def _session_ended(self) -> None:
         self.in_session.clear()
         self._session_since_home = True
-        self.request_sync()
+        if not self.quitting:
+            self.request_sync()
 
     def on_home_shown(self, message: HomeShown) -> None:
         """Home after a session: sync again, for the pain rating given after it."""

@@ -136,6 +136,12 @@ def text_of(app, selector: str) -> str:
     return str(app.screen.query_one(selector, Static).content)
 
 
+def terminal_lines(app) -> list[str]:
+    """The terminal's rows as the person sees them now: what is drawn, cut where the screen ends
+    (a widget laid out below the last row, or behind a docked one, is not in them)."""
+    return [strip.text for strip in app.screen._compositor.render_strips()]
+
+
 def screen_text(app) -> str:
     return "\n".join(str(w.content) for w in app.screen.query(Static) if w.display)
 

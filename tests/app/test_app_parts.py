@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from app.cli import main
-from app.tui.guidance import THERAPIST, guidance_for, plain_words
+from app.tui.guidance import THERAPIST, guidance_for, one_per_trip, what_happened
 from app.tui.hand_art import POSE_TITLES, pose_art
 from app.tui.live_session import APP_CLOSED, TERMINAL_LOST
 from app.tui.terminal_watch import TerminalWatch
@@ -50,8 +50,10 @@ def test_a_new_passphrase_must_be_long_enough_and_typed_twice_the_same():
 
 
 def _supervisor_reasons() -> set[str]:
-    source = "\n".join(p.read_text() for p in (ROOT / "exo_driver").glob("*.py"))
-    return set(re.findall(r'(?:_trip|escalate)\([a-z_]+, "([a-z_]+)"', source)) | {
+    source = "\n".join(p.read_text() for p in (ROOT / "exo_driver").rglob("*.py"))
+    found = set(re.findall(r'(?:_trip|escalate|_record)\(\s*[a-z_.]+,\s*"([a-z_]+)"', source))
+    assert {"missing_sensor", "overshoot", "link_lost"} <= found  # the search finds the supervisor's reasons
+    return found | {
         "user_stop",
         "start_refused",
         TERMINAL_LOST,
@@ -73,11 +75,30 @@ def test_when_the_device_is_disabled_only_ending_is_offered():
     assert THERAPIST in guidance_for(SafetyEvent(1.0, "stale_sensor", SafetyAction.HOLD, "x")).next_step
 
 
-def test_joint_abbreviations_become_everyday_words():
-    assert (
-        plain_words("The DIP sensor stopped; the PIP and MCP too.")
-        == "The fingertip sensor stopped; the middle-joint and knuckle too."
-    )
+#: Words a patient should not have to know: the joints' abbreviations, the device's parts, the checks.
+JARGON = r"\b(MCP|PIP|DIP|FAM|PWM|sensors?|pump|plungers?|pistons?|glove|leak|residual|supervisor)\b"
+
+
+@pytest.mark.parametrize("reason", sorted(_supervisor_reasons()))
+def test_what_happened_is_said_in_everyday_words(reason):
+    event = SafetyEvent(1.0, reason, SafetyAction.RELEASE, "The PIP sensor or a leak.", joint="pip")
+    guidance = guidance_for(event)
+    said = what_happened([event])
+    assert said.endswith(".") and "{" not in said
+    assert not re.search(JARGON, " ".join((said, guidance.title, guidance.next_step)), re.IGNORECASE), reason
+
+
+def test_a_trip_that_names_two_joints_is_one_sentence_naming_both():
+    trip = [
+        SafetyEvent(
+            5.0, "missing_sensor", SafetyAction.RELEASE, "The PIP sensor stopped giving readings.", joint="pip"
+        ),
+        SafetyEvent(
+            5.0, "missing_sensor", SafetyAction.RELEASE, "The DIP sensor stopped giving readings.", joint="dip"
+        ),
+    ]
+    assert one_per_trip([*trip, SafetyEvent(5.0, "x", SafetyAction.WARN, "w")]) == [trip]
+    assert what_happened(trip) == "The device could not feel your middle joint and fingertip."
 
 
 def test_every_pose_has_a_title_and_a_drawing_of_the_same_size():

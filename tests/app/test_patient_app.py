@@ -34,7 +34,17 @@ from db.prescriptions import PATIENT_MESSAGE
 from exo_driver.sim.faults import Fault
 from protocols.records import SafetyAction
 from tests.app import clinic_world, clinician_records
-from tests.app.apps_support import HANG_S, NOW, PacedClock, Rigs, running, screen_text, stop_and_end, text_of
+from tests.app.apps_support import (
+    HANG_S,
+    NOW,
+    PacedClock,
+    Rigs,
+    running,
+    screen_text,
+    stop_and_end,
+    terminal_lines,
+    text_of,
+)
 from tests.app.clinic_world import PATIENT_A
 
 jane_template = clinician_records.jane_template
@@ -251,7 +261,10 @@ async def test_a_sensor_dropout_is_explained_with_what_to_do_and_continue_or_end
         screen = app.screen
         screen.refresh_view()
         trip = text_of(app, "#trip")
-        assert "glove is on properly" in trip and "call your therapist" in trip
+        assert "The device could not feel your middle joint and fingertip." in trip, (
+            trip
+        )  # in plain words, not the check's
+        assert "on your hand properly" in trip and "call your therapist" in trip
         keys = text_of(app, "#session-keys")
         assert "Continue" in keys and "End the session" in keys
         await pilot.press("e")
@@ -290,7 +303,9 @@ async def test_the_comfort_rating_and_note_are_saved_then_the_summary_shows(demo
         await pilot.press("enter")
         await pilot.pause()
         assert isinstance(app.screen, SummaryScreen)
-        assert "Pain            3 of 10" in screen_text(app)
+        assert "Pain            3 of 10" in screen_text(app) and "call your therapist" not in screen_text(app)
+        assert "Your note       sore" in screen_text(app)  # the patient sees the note went with the session
+        assert "at 0:08  You pressed STOP." in screen_text(app)
         with record_session(demo_engine) as orm:
             comfort = orm.scalar(select(ComfortReport).where(ComfortReport.session_id == session_id))
             session = orm.get(TherapySession, session_id)
@@ -374,7 +389,9 @@ async def test_history_gives_each_joints_change_as_the_therapists_review_does(de
         chart = text_of(app, "#chart")
     for joint in ("mcp", "pip", "dip"):
         change = period_change(sessions, lambda s, joint=joint: s.flexion_max_deg[joint])
-        assert f"{change.start:.0f}° → {change.end:.0f}°" in chart, (joint, chart)
+        assert change.sessions == 5 and f"{change.start:.0f}° → {change.end:.0f}°" in chart, (joint, chart)
+    # and the screen says what the two numbers are: medians of the first and the last five, not two sessions
+    assert "The numbers: your usual best in your first 5 completed sessions → in your last 5." in chart
 
 
 # -- a prescription changed outside the therapist's app ---------------------------------------
@@ -830,3 +847,179 @@ def test_a_clinics_new_record_with_a_clinician_but_no_patient_is_no_fresh_instal
     with pytest.raises(InvalidRecordError, match="no patient in the record"):
         make_patient_app(AppSettings(), engine=engine)
     engine.dispose()
+
+
+# -- under real hands: capitals, Ctrl+C, Ctrl+Q -------------------------------------------------
+
+
+async def test_capital_letters_do_what_the_keys_on_screen_say(demo_engine):
+    """Caps Lock on, or Shift held: the terminal sends S, not s."""
+    app, clock, rigs = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("H")
+        assert "Your sessions" in screen_text(app)
+        await pilot.press("B")
+        assert isinstance(app.screen, HomeScreen)
+        await pilot.press("S")
+        assert isinstance(app.screen, SessionScreen)
+        clock.run_to(3.0)
+        await pilot.press("P")
+        clock.run_to(3.02)
+        await pilot.pause()
+        app.screen.refresh_view()
+        assert rigs.made[0].motors_off and "Paused" in text_of(app, "#trip")
+        await pilot.press("P")
+        clock.run_to(3.1)
+        await pilot.press("space")
+        clock.run_to(3.15)
+        await pilot.pause()
+        app.screen.refresh_view()
+        assert "You pressed STOP" in text_of(app, "#trip")
+        await pilot.press("C")
+        clock.run_to(3.2)
+        await pilot.pause()
+        app.screen.refresh_view()
+        assert not app.screen.query_one("#trip").display  # continued: the device moves again
+        await pilot.press("space")
+        clock.run_to(3.25)
+        await pilot.press("E")
+        clock.release()
+        await app.workers.wait_for_complete()
+        await pilot.pause()
+        assert isinstance(app.screen, ComfortScreen)
+        await pilot.press("T")
+        assert "Your pain: 10 of 10" in screen_text(app)
+        await pilot.press("N")
+        await pilot.press(*"Sore", "enter")
+        await pilot.pause()
+        assert isinstance(app.screen, SummaryScreen)
+        await pilot.press("H")
+        assert isinstance(app.screen, HomeScreen)
+        await pilot.press("Q")
+        await pilot.pause()
+        assert app.return_code == 0
+    session, _ = last_recorded(demo_engine)
+    with record_session(demo_engine) as orm:
+        comfort = orm.scalar(select(ComfortReport).where(ComfortReport.session_id == session.id))
+    assert (comfort.pain, comfort.note) == (10, "Sore")
+
+
+async def test_ctrl_c_during_a_session_is_stop_not_a_quit_hint(demo_engine):
+    app, clock, rigs = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        screen = app.screen
+        clock.run_to(4.0)  # moving into the hook fist
+        assert not rigs.made[0].motors_off
+        await pilot.press("ctrl+c")
+        clock.run_to(4.01)  # one tick
+        assert rigs.made[0].motors_off and screen.executor.supervisor.action is SafetyAction.HOLD
+        await pilot.pause()
+        screen.refresh_view()
+        assert [(e.reason, e.action) for e in screen.events] == [("user_stop", SafetyAction.HOLD)]
+        assert "You pressed STOP" in text_of(app, "#trip") and "quit" not in screen_text(app).lower()
+        assert app.screen is screen and app.return_code is None
+        await pilot.press("e")
+        clock.release()
+        await app.workers.wait_for_complete()
+
+
+async def test_ctrl_c_at_home_quits_as_q_does(demo_engine):
+    app, clock, _ = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("ctrl+c")
+        await pilot.pause()
+        assert app.return_code == 0
+
+
+async def test_ctrl_q_during_a_session_stops_the_motors_records_why_then_quits(demo_engine):
+    app, clock, rigs = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        screen = app.screen
+        clock.run_to(4.0)
+        rig = rigs.made[0]
+        await pilot.press("ctrl+q")
+        clock.run_to(4.01)  # one tick: stopped, and ending, so the release begins at once
+        assert screen.executor.supervisor.action is SafetyAction.HOLD
+        assert app.return_code is None  # not quit before the session is recorded
+        await pilot.pause()
+        screen.refresh_view()
+        assert "then the app closes" in text_of(app, "#trip")
+        clock.release()
+        await app.workers.wait_for_complete()
+        for _ in range(int(HANG_S / 0.01)):
+            if app.return_code is not None:
+                break
+            await asyncio.sleep(0.01)
+        assert app.return_code == 0
+    assert rig.released()
+    session, _ = last_recorded(demo_engine)
+    with record_session(demo_engine) as orm:
+        events = orm.scalars(select(SafetyEventRow).where(SafetyEventRow.session_id == session.id)).all()
+    assert session.status == "tripped" and session.ended_at is not None
+    assert [(e.reason, e.message) for e in events] == [
+        (
+            "app_closed",
+            "The app was closed during the session (Ctrl+Q). The motors were stopped and the device let go of the finger.",
+        )
+    ]
+
+
+async def test_pain_of_10_tells_the_patient_to_call_their_therapist(demo_engine):
+    app, clock, _ = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        await stop_and_end(pilot, clock, 2.0)
+        await pilot.press("9")
+        assert "call your therapist" not in screen_text(app)
+        await pilot.press("t")
+        assert "Pain 10 of 10: please call your therapist today." in text_of(app, "#chosen")
+        await pilot.press("enter")
+        await pilot.pause()
+        assert isinstance(app.screen, SummaryScreen)
+        assert "Pain 10 of 10: please call your therapist today." in text_of(app, "#summary-text")
+
+
+async def test_the_summary_counts_a_trip_that_names_two_joints_as_one_stop(demo_engine):
+    """The fingertip's sensor drops out: the supervisor records the middle joint and the fingertip
+    at one tick, and the patient saw one stop."""
+    app, clock, _ = patient_app(demo_engine, faults=[Fault("dropout", 2.0, "distal")])
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        clock.run_to(2.5)
+        await pilot.press("e")
+        clock.release()
+        await app.workers.wait_for_complete()
+        await pilot.pause()
+        await pilot.press("3", "enter")
+        await pilot.pause()
+        summary = text_of(app, "#summary-text")
+    _, events = last_recorded(demo_engine)
+    assert len([r for r, a in events if a != "warn"]) >= 2  # the record keeps every joint's event
+    listed = [line for line in summary.splitlines() if line.strip().startswith("at ")]
+    assert "Stops           1" in summary and len(listed) == 1, summary
+    assert "middle joint and fingertip" in listed[0]
+
+
+async def test_at_60_by_20_the_stop_line_and_the_paused_message_stay_on_screen(demo_engine):
+    app, clock, _ = patient_app(demo_engine)
+    async with running(app, clock, size=(60, 20)) as pilot:
+        await pilot.press("s")
+        clock.run_to(3.0)
+        await pilot.pause()
+        app.screen.refresh_view()
+        await pilot.pause()
+        seen = terminal_lines(app)
+        assert any("STOP:  press SPACE  or  ESC" in line for line in seen), "\n".join(seen)
+        bars = [line for line in seen if "(MCP)" in line or "(PIP)" in line or "(DIP)" in line]
+        assert len(bars) == 3 and all("target" in line for line in bars), "\n".join(seen)  # no bar wraps
+        await pilot.press("p")
+        clock.run_to(3.02)
+        await pilot.pause()
+        app.screen.refresh_view()
+        await pilot.pause()
+        seen = "\n".join(terminal_lines(app))
+        assert "Paused. The motors are off." in seen and "STOP:  press SPACE  or  ESC" in seen, seen
+        assert "Resume" in seen and "End the session" in seen, seen
+        await stop_and_end(pilot, clock, 3.1)

@@ -11,8 +11,8 @@ from textual.containers import Vertical
 from textual.screen import Screen
 from textual.widgets import Input, Static
 
-from app.tui.components.keys import KeyBar
-from app.tui.components.summary import COMFORT_KEPT, COMFORT_NOT_SAVED, SummaryScreen
+from app.tui.components.keys import KeyBar, letter_binding
+from app.tui.components.summary import COMFORT_KEPT, COMFORT_NOT_SAVED, SummaryScreen, pain_advice
 from app.tui.handles import PatientHandle
 from app.tui.live_session import FinishedSession
 from protocols import Protocol
@@ -25,8 +25,8 @@ class ComfortScreen(Screen):
     AUTO_FOCUS = None  # the digit keys are the rating; the note field takes keys only after N
     BINDINGS: ClassVar[list[BindingType]] = [
         *[Binding(str(d), f"pain({d})", show=False) for d in range(10)],
-        Binding(TEN_KEY, "pain(10)", show=False),
-        Binding("n", "note", "Note", show=False),
+        letter_binding(TEN_KEY, "pain(10)"),
+        letter_binding("n", "note"),
         Binding("enter", "save", "Save", show=False),
     ]
 
@@ -64,8 +64,10 @@ class ComfortScreen(Screen):
             scale.append(f" {value} ", style=style)
             scale.append(" ")
         self.query_one("#scale", Static).update(scale)
-        chosen = "" if self.pain is None else f"Your pain: {self.pain} of 10"
-        self.query_one("#chosen", Static).update(Text(chosen, style="bold bright_green"))
+        chosen = Text("" if self.pain is None else f"Your pain: {self.pain} of 10", style="bold bright_green")
+        if (advice := pain_advice(self.pain)) is not None:
+            chosen.append(f"\n{advice}", style="bold bright_red")
+        self.query_one("#chosen", Static).update(chosen)
         keys = [("0-9", "Pain"), (TEN_KEY.upper(), "Pain 10")]
         if self.pain is not None:
             keys += [("N", "Add a note"), ("ENTER", "Save")]
@@ -99,7 +101,7 @@ class ComfortScreen(Screen):
                 self.handle.engine, self.finished.session_id, self.pain, note, actor=f"patient {self.handle.patient_id}"
             )
         except RecordError:  # neither the record nor a spool file could take it: the patient must know
-            comfort_note = COMFORT_NOT_SAVED
+            problem = COMFORT_NOT_SAVED
         else:
-            comfort_note = None if stored else COMFORT_KEPT
-        self.app.switch_screen(SummaryScreen(self.finished, self.protocol, pain=self.pain, comfort_note=comfort_note))
+            problem = None if stored else COMFORT_KEPT
+        self.app.switch_screen(SummaryScreen(self.finished, self.protocol, self.pain, note, problem))

@@ -11,7 +11,7 @@ from textual.containers import Vertical
 from textual.screen import Screen
 from textual.widgets import DataTable, Static
 
-from app.tui.components.keys import KeyBar
+from app.tui.components.keys import KeyBar, letter_binding
 from app.tui.handles import PatientHandle
 from app.tui.patient_data import history_rows
 from app.tui.text_charts import bar_row
@@ -25,13 +25,15 @@ STATUS_WORDS = {"completed": "completed", "stopped": "stopped", "tripped": "safe
 
 def rom_chart(sessions) -> Text:
     """Each joint's best flexion per completed session as bars (a session cut short says little about
-    how far the finger bends), and its change over the record as the therapist's review gives it."""
+    how far the finger bends), and its change over the record as the therapist's review gives it:
+    the middle value of the first completed sessions and of the last (db.progress.period_change)."""
     from db.progress import period_change
 
     completed = [s for s in sessions if s.status == "completed"]
     text = Text(
         "How far each joint bent (best of each completed session, oldest on the left)\n", style="bold bright_cyan"
     )
+    counted = 0
     for joint in JOINTS:
         values = [s.flexion_max_deg[joint] for s in completed][-CHART_SESSIONS:]
         change = period_change(sessions, lambda s, joint=joint: s.flexion_max_deg[joint])
@@ -39,13 +41,23 @@ def rom_chart(sessions) -> Text:
         text.append(bar_row(values, 110.0), style="bright_green")
         if change.start is not None:
             text.append(f"  {change.start:.0f}° → {change.end:.0f}°", style="bold bright_white")
+            counted = max(counted, change.sessions)
         text.append("\n")
+    if counted:
+        text.append(change_words(counted), style="white")
     return text
+
+
+def change_words(sessions: int) -> str:
+    """What the two numbers after each joint's bars are, in plain words."""
+    if sessions == 1:
+        return "The numbers: your first completed session → your latest.\n"
+    return f"The numbers: your usual best in your first {sessions} completed sessions → in your last {sessions}.\n"
 
 
 class HistoryScreen(Screen):
     BINDINGS: ClassVar[list[BindingType]] = [
-        Binding("b", "back", "Back", show=False),
+        letter_binding("b", "back"),
         Binding("escape", "back", "Back", show=False),
     ]
 

@@ -6,18 +6,19 @@ from typing import ClassVar
 
 from rich.text import Text
 from textual.app import ComposeResult
-from textual.binding import Binding, BindingType
+from textual.binding import BindingType
 from textual.containers import Vertical
 from textual.screen import Screen
 from textual.widgets import Static
 
 from app.tui.components.history import HistoryScreen
-from app.tui.components.keys import KeyBar
+from app.tui.components.keys import KeyBar, letter_binding
 from app.tui.components.session_screen import SessionScreen, UiSink
 from app.tui.handles import PatientHandle
 from app.tui.live_session import LiveSession
 from app.tui.messages import HomeShown
 from app.tui.patient_data import HomeData, SyncState, home_data
+from app.tui.words import duration_words, for_the_therapist
 from db.errors import RecordError
 
 STATE_STYLE = {
@@ -45,9 +46,9 @@ def greeting(hour: int) -> str:
 
 class HomeScreen(Screen):
     BINDINGS: ClassVar[list[BindingType]] = [
-        Binding("s", "start", "Start", show=False),
-        Binding("h", "history", "History", show=False),
-        Binding("q", "app.quit", "Quit", show=False),
+        letter_binding("s", "start"),
+        letter_binding("h", "history"),
+        letter_binding("q", "app.quit"),
     ]
 
     def __init__(self, handle: PatientHandle) -> None:
@@ -113,7 +114,7 @@ class HomeScreen(Screen):
         if last is None:
             return text.append("  None yet.", style="bright_white")
         text.append(
-            f"  {last.local_start}: {STATUS_WORDS.get(last.status, last.status)}, {last.minutes:.0f} min",
+            f"  {last.local_start}: {STATUS_WORDS.get(last.status, last.status)}, {duration_words(last.minutes * 60)}",
             style="bright_white",
         )
         if last.poses_total:
@@ -168,7 +169,11 @@ class HomeScreen(Screen):
             )
         except SessionRefused as refused:
             self._show_problem(
-                f"This exercise cannot start on your finger as prescribed ({refused}). Please call your therapist."
+                for_the_therapist(
+                    "This exercise cannot start: it would bend your finger past the limits your therapist set. "
+                    "Please call your therapist.",
+                    str(refused),
+                )
             )
             return
         except PrescriptionRefused:  # its reason is in the audit log, for the therapist
@@ -178,7 +183,11 @@ class HomeScreen(Screen):
             self._show_problem(NOT_PRESCRIBED_MESSAGE, refused=True)
             return
         except RecordError as error:
-            self._show_problem(f"The session cannot be recorded: {error}. Please call your therapist.")
+            self._show_problem(
+                for_the_therapist(
+                    "The session cannot start: this computer cannot save it. Please call your therapist.", str(error)
+                )
+            )
             return
         self.app.push_screen(SessionScreen(live, sink, handle))
 

@@ -3,7 +3,14 @@
 from __future__ import annotations
 
 from rich.text import Text
+from textual.binding import Binding
 from textual.widgets import Static
+
+
+def letter_binding(letter: str, action: str) -> Binding:
+    """A letter key bound as the key bar shows it: in capitals too (Caps Lock on, or Shift held),
+    which a terminal sends as another key."""
+    return Binding(f"{letter},{letter.upper()}", action, show=False)
 
 
 def key_text(keys: list[tuple[str, str]]) -> Text:

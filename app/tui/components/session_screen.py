@@ -20,17 +20,18 @@ from textual.widgets import ProgressBar, Static
 
 from app.loop_tuning import freeze_garbage, loop_priority
 from app.tui.components.comfort import ComfortScreen
-from app.tui.components.keys import KeyBar
+from app.tui.components.keys import KeyBar, letter_binding
 from app.tui.components.summary import SummaryScreen
-from app.tui.guidance import UNTOLD_WARNINGS, guidance_for, plain_words
+from app.tui.guidance import UNTOLD_WARNINGS, guidance_for, lead, one_per_trip, what_happened
 from app.tui.hand_art import POSE_HINTS, pose_art, pose_title
 from app.tui.handles import PatientHandle
-from app.tui.live_session import LiveSession, SessionView
+from app.tui.live_session import CLOSED_BY_THE_PERSON, UNATTENDED_FINISH_S, LiveSession, SessionView
 from app.tui.messages import SafetyEventPosted, SessionFailed, SessionFinished
+from app.tui.words import for_the_therapist
 from protocols.records import JOINTS, SafetyAction, SafetyEvent
 
 REFRESH_HZ = 25
-BAR_WIDTH = 32
+BAR_WIDTH = 32  # at most: less on a narrow terminal
 JOINT_LABELS = {"mcp": "Knuckle (MCP)", "pip": "Middle (PIP)", "dip": "Tip (DIP)"}
 #: The angle the joint bars span (the widest range limit a protocol may set is 110°).
 BAR_TOP_DEG = 110.0
@@ -57,15 +58,16 @@ def clock_text(seconds: float) -> str:
     return f"{seconds // 60}:{seconds % 60:02d}"
 
 
-def joint_bars(view: SessionView) -> Text:
+def joint_bars(view: SessionView, width: int = BAR_WIDTH) -> Text:
+    """Each joint's angle as a bar `width` cells long, its target marked."""
     text = Text()
     for j, joint in enumerate(JOINTS):
         measured, target = view.measured_deg[j], view.target_deg[j]
-        cells = ["░"] * BAR_WIDTH
+        cells = ["░"] * width
         if math.isfinite(measured):
-            for i in range(min(BAR_WIDTH, round(max(0.0, measured) / BAR_TOP_DEG * BAR_WIDTH))):
+            for i in range(min(width, round(max(0.0, measured) / BAR_TOP_DEG * width))):
                 cells[i] = "█"
-        marker = min(BAR_WIDTH - 1, max(0, round(target / BAR_TOP_DEG * BAR_WIDTH)))
+        marker = min(width - 1, max(0, round(target / BAR_TOP_DEG * width)))
         text.append(f" {JOINT_LABELS[joint]:<16}", style="bold bright_white")
         for i, cell in enumerate(cells):
             if i == marker:
@@ -82,9 +84,9 @@ class SessionScreen(Screen):
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("space", "stop", "STOP", priority=True, show=False),
         Binding("escape", "stop", "STOP", priority=True, show=False),
-        Binding("p", "pause", "Pause", show=False),
-        Binding("c", "continue", "Continue", show=False),
-        Binding("e", "end", "End", show=False),
+        letter_binding("p", "pause"),
+        letter_binding("c", "continue"),
+        letter_binding("e", "end"),
         Binding("enter", "home", "Home", show=False),
     ]
 
@@ -98,6 +100,7 @@ class SessionScreen(Screen):
         self._shown: dict[str, object] = {}
         self.stop_pressed = False
         self.ending = False
+        self.closing = False  # Ctrl+Q: the session is ending, and the app quits once it is recorded
         self.finished = False
 
     def compose(self) -> ComposeResult:
@@ -114,8 +117,8 @@ class SessionScreen(Screen):
                 yield ProgressBar(total=100, show_eta=False, id="progress")
                 yield Static(id="elapsed")
             yield Static(id="note")
+        with Vertical(id="bottom"):  # docked: on screen however small the terminal (the session may be cut above)
             yield Static(id="trip", classes="trip")
-        with Vertical(id="bottom"):
             yield Static(Text("STOP:  press SPACE  or  ESC", style="bold bright_white on red"), id="stop-bar")
             yield KeyBar([], id="session-keys")
 
@@ -154,6 +157,8 @@ class SessionScreen(Screen):
     # -- what the person does ---------------------------------------------------------------
 
     def action_stop(self) -> None:
+        if self.closing:  # already stopped, and ending: a person's STOP now would undo the ending
+            return
         self.executor.stop()
         self.stop_pressed = True
         self.refresh_view()
@@ -168,9 +173,9 @@ class SessionScreen(Screen):
         self.refresh_view()
 
     def action_continue(self) -> None:
-        event = self._trip_event()
+        trip = self._trip()
         latched = self.executor.supervisor.action not in (None, SafetyAction.WARN)
-        if not latched or (event is not None and not guidance_for(event).can_continue):
+        if not latched or (trip is not None and not guidance_for(lead(trip)).can_continue):
             return  # an acknowledgement sent before the trip latched would clear it unseen
         self.executor.acknowledge()
         self.stop_pressed = False
@@ -183,6 +188,16 @@ class SessionScreen(Screen):
         self.executor.end()
         self.refresh_view()
 
+    def close_app(self) -> None:
+        """Ctrl+Q: the motors off at the next tick and the session ended and recorded as closed by
+        the person; the app quits when it is (or, should the loop hang, after UNATTENDED_FINISH_S)."""
+        if self.closing:
+            return
+        self.closing = True
+        self.live.stop_for_closing(CLOSED_BY_THE_PERSON)
+        self.set_timer(UNATTENDED_FINISH_S, self.app.exit)
+        self.refresh_view()
+
     # -- messages ---------------------------------------------------------------------------
 
     def on_safety_event_posted(self, message: SafetyEventPosted) -> None:
@@ -191,6 +206,9 @@ class SessionScreen(Screen):
 
     def on_session_finished(self, message: SessionFinished) -> None:
         self.finished = True
+        if self.closing:
+            self.app.exit()
+            return
         finished = message.finished
         if finished.record_note is not None:  # the record was busy or failed: said over the comfort question
             self.app.notify(finished.record_note, title="Your session", severity="warning", timeout=RECORD_NOTE_S)
@@ -201,11 +219,11 @@ class SessionScreen(Screen):
 
     def on_session_failed(self, message: SessionFailed) -> None:
         self.finished = True
-        self.query_one("#note", Static).update(
-            Text(
-                f"The session could not go on: {message.problem}. Please call your therapist.", style="bold bright_red"
-            )
-        )
+        if self.closing:
+            self.app.exit()
+            return
+        said = "The session stopped because of a problem in the program. The device is off. Please call your therapist."
+        self.query_one("#note", Static).update(Text(for_the_therapist(said, message.problem), style="bold bright_red"))
         self._panel(None, [("ENTER", "Home")])
 
     def action_home(self) -> None:
@@ -218,9 +236,10 @@ class SessionScreen(Screen):
         """A trip or STOP is latched and waiting for the person."""
         return self.stop_pressed or self.executor.supervisor.action not in (None, SafetyAction.WARN)
 
-    def _trip_event(self) -> SafetyEvent | None:
-        latched = [e for e in self.events if e.action is not SafetyAction.WARN]
-        return latched[-1] if latched else None
+    def _trip(self) -> list[SafetyEvent] | None:
+        """The last trip's events (one tick's: two joints can trip at once)."""
+        trips = one_per_trip(self.events)
+        return trips[-1] if trips else None
 
     def refresh_view(self) -> None:
         if self.finished:
@@ -235,7 +254,8 @@ class SessionScreen(Screen):
             "#countdown", Text("The motors are off.", style="bold bright_yellow") if waiting else self._countdown(view)
         )
         self._show("#hint", Text(POSE_HINTS.get(view.pose or "", "Relax your hand."), style="bright_white"))
-        self._show("#joints", joint_bars(view))
+        # a bar line is BAR_WIDTH + 38 cells: on a narrow terminal the bars shrink rather than wrap
+        self._show("#joints", joint_bars(view, max(8, min(BAR_WIDTH, self.size.width - 42))))
         progress = round(100 * view.progress, 1)
         if self._shown.get("#progress") != progress:
             self._shown["#progress"] = progress
@@ -245,7 +265,7 @@ class SessionScreen(Screen):
             Text(f"{clock_text(view.progress * view.planned_s)} of {clock_text(view.planned_s)}", style="bright_white"),
         )
         notes = [e for e in self.events if e.action is SafetyAction.WARN and e.reason not in UNTOLD_WARNINGS]
-        self._show("#note", Text(f"Note: {plain_words(notes[-1].message)}" if notes else "", style="bright_yellow"))
+        self._show("#note", Text(f"Note: {what_happened(notes[-1:])}" if notes else "", style="bright_yellow"))
         self._show_trip(view)
 
     @staticmethod
@@ -260,7 +280,7 @@ class SessionScreen(Screen):
     @staticmethod
     def _countdown(view: SessionView) -> Text:
         if view.hold_left_s is None:
-            return Text("Relax and let the glove move your finger.", style="bright_white")
+            return Text("Relax and let the device move your finger.", style="bright_white")
         return Text(
             f"{'Hold' if view.kind == 'hold' else 'Rest'} {math.ceil(view.hold_left_s):d} s",
             style="bold black on bright_green",
@@ -270,9 +290,14 @@ class SessionScreen(Screen):
         if self.live.saving:  # a busy record can keep the recorder waiting (up to 20 s) before the next screen
             self._panel(Text("Saving your session for your therapist…", style="bold bright_white"), [])
             return
+        if self.closing:
+            self._panel(
+                Text("Stopping the device and saving your session, then the app closes…", style="bold bright_white"), []
+            )
+            return
         if self.ending:
             self._panel(
-                Text("Ending the session: the glove is letting go of your finger…", style="bold bright_white"), []
+                Text("Ending the session: the device is letting go of your finger…", style="bold bright_white"), []
             )
             return
         if not self._waiting():
@@ -284,7 +309,8 @@ class SessionScreen(Screen):
             else:
                 self._panel(None, [("P", "Pause")])
             return
-        event = self._trip_event()
+        trip = self._trip()
+        event = None if trip is None else lead(trip)
         if event is None or (self.stop_pressed and event.reason != "user_stop" and view.latched is None):
             title, message, next_step, can_continue = (
                 "You pressed STOP",
@@ -294,7 +320,7 @@ class SessionScreen(Screen):
             )
         else:
             guidance = guidance_for(event)
-            message = "The motors are off." if event.reason == "user_stop" else plain_words(event.message)
+            message = "The motors are off." if event.reason == "user_stop" else what_happened(trip)
             title, next_step, can_continue = guidance.title, guidance.next_step, guidance.can_continue
         text = Text(f"{title}\n", style="bold bright_yellow")
         text.append(f"{message}\n", style="bright_white")

@@ -8,14 +8,15 @@ from typing import ClassVar
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
-from textual.containers import Vertical
+from textual.containers import VerticalScroll
 from textual.screen import Screen
 from textual.widgets import Static
 
-from app.tui.components.keys import KeyBar
-from app.tui.guidance import UNTOLD_WARNINGS, plain_words
+from app.tui.components.keys import KeyBar, letter_binding
+from app.tui.guidance import UNTOLD_WARNINGS, one_per_trip, what_happened
 from app.tui.hand_art import pose_title
 from app.tui.live_session import FinishedSession
+from app.tui.words import duration_words
 from protocols import Protocol
 from protocols.records import SafetyAction, SessionStatus
 
@@ -34,25 +35,40 @@ COMFORT_KEPT = (
 COMFORT_NOT_SAVED = (
     "Your pain rating could not be saved. Please tell your therapist how much it hurt after this session."
 )
+#: The stops listed one by one; more are counted on one line (the therapist sees them all).
+STOPS_LISTED = 4
+
+
+def pain_advice(pain: int | None) -> str | None:
+    """What to do about the pain rated, when it is the worst there is: said on the comfort screen and the summary."""
+    return f"Pain {pain} of 10: please call your therapist today." if pain == 10 else None
 
 
 class SummaryScreen(Screen):
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("enter", "home", "Home", show=False),
-        Binding("h", "home", "Home", show=False),
+        letter_binding("h", "home"),
     ]
 
     def __init__(
-        self, finished: FinishedSession, protocol: Protocol, pain: int | None = None, comfort_note: str | None = None
+        self,
+        finished: FinishedSession,
+        protocol: Protocol,
+        pain: int | None = None,
+        note: str | None = None,
+        saving_problem: str | None = None,
     ) -> None:
+        """`note`: what the patient typed for their therapist; `saving_problem`: why the pain rating
+        is not in the record (COMFORT_KEPT, COMFORT_NOT_SAVED), None when it is."""
         super().__init__()
         self.finished = finished
         self.protocol = protocol
         self.pain = pain
-        self.comfort_note = comfort_note
+        self.note = note
+        self.saving_problem = saving_problem
 
     def compose(self) -> ComposeResult:
-        with Vertical(id="summary"):
+        with VerticalScroll(id="summary"):
             yield Static(self._text(), id="summary-text")
         yield KeyBar([("ENTER", "Home")], id="keys")
 
@@ -62,8 +78,7 @@ class SummaryScreen(Screen):
         text = Text(heading + "\n\n", style=style)
         results = outcome.step_results
         reached = sum(r.reached for r in results)
-        minutes, seconds = divmod(int(outcome.duration_s), 60)
-        text.append(f"  Time            {minutes} min {seconds:02d} s\n", style="bright_white")
+        text.append(f"  Time            {duration_words(outcome.duration_s)}\n", style="bright_white")
         text.append(
             f"  Poses reached   {reached} of {len(results)}\n" if results else "  Poses reached   none finished\n",
             style="bright_white",
@@ -75,16 +90,23 @@ class SummaryScreen(Screen):
                 text.append(f"      {pose_title(pose):<15}{by_pose[pose]} of {total}\n", style="white")
         if self.pain is not None:
             text.append(f"  Pain            {self.pain} of 10\n", style="bright_white")
-        stops = [e for e in outcome.events if e.action is not SafetyAction.WARN]
+        if (advice := pain_advice(self.pain)) is not None:
+            text.append(f"  {advice}\n", style="bold bright_red")
+        if self.note:
+            text.append("  Your note       ", style="bright_white")
+            text.append(f"{self.note}\n", style="white")
+        trips = one_per_trip(outcome.events)
+        text.append(f"  Stops           {len(trips)}\n", style="bright_white")
+        for trip in trips[:STOPS_LISTED]:
+            at = int(trip[0].t_s)
+            text.append(f"      at {at // 60}:{at % 60:02d}  {what_happened(trip)}\n", style="white")
+        if len(trips) > STOPS_LISTED:
+            text.append(f"      and {len(trips) - STOPS_LISTED} more\n", style="white")
         warnings = [e for e in outcome.events if e.action is SafetyAction.WARN and e.reason not in UNTOLD_WARNINGS]
-        text.append(f"  Stops           {len(stops)}\n", style="bright_white")
-        for event in stops[:4]:
-            said = "You pressed STOP." if event.reason == "user_stop" else plain_words(event.message)
-            text.append(f"      at {int(event.t_s) // 60}:{int(event.t_s) % 60:02d}  {said}\n", style="white")
         if warnings:
-            text.append(f"  Notes           {len(warnings)} (your therapist will see them)\n", style="bright_white")
+            text.append(f"  Notes           {len(warnings)} for your therapist to see\n", style="bright_white")
         if self.finished.session_id is not None:
-            said = self.comfort_note or self.finished.record_note
+            said = self.saving_problem or self.finished.record_note
             text.append(
                 f"\n  {said or 'Saved for your therapist.'}", style="bold bright_yellow" if said else "bright_cyan"
             )
