@@ -87,7 +87,7 @@ class CaseloadRow:
     week_decided: int  # this week's sessions done or missed so far (what adherence is out of)
     missed_this_week: int
     missed_since_start: int  # of the prescriptions in force, each since its first day
-    prescribed_since: datetime | None  # the first day of the oldest prescription in force
+    prescribed_since: date | None  # the first day of the oldest prescription in force, in its own zone
     reviewed_at: datetime | None  # the last review; None: never reviewed
     stops: tuple[SafetyStop, ...]  # since the last review, oldest first
     pain: str  # rising | falling | steady | none
@@ -143,15 +143,16 @@ def caseload(engine: Engine, now: datetime | None = None, zone: ZoneInfo | None 
     result = []
     for patient in patients:
         counts = Counter[str]()
-        since: datetime | None = None
+        since: date | None = None
         for a in by_patient.get(patient.id, []):
             window = windows[a.id]
             if window is None:
                 continue
             in_force = a.starts_at <= now and (a.ends_at is None or a.ends_at > now)
             counts += _occurrence_counts(a, window, weeks[patient.id], now, done_by_day, in_force)
-            if in_force:
-                since = a.starts_at if since is None else min(since, a.starts_at)
+            if in_force:  # its first day as the prescription says it (the Patients tab's "from ..."), not UTC's
+                first = a.starts_at.astimezone(ZoneInfo(a.timezone)).date()
+                since = first if since is None else min(since, first)
         session_at, status = last.get(patient.id, (None, None))
         enrolled, enrolled_since, synced = syncs.get(patient.id, (False, None, None))
         pain, pain_means = _pain_trend(pains.get(patient.id, []))

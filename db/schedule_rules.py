@@ -7,6 +7,7 @@ schedule (db/schedule.py), which expands the record's assignments into occurrenc
 
 from __future__ import annotations
 
+import re
 from collections import defaultdict, deque
 from datetime import date, datetime
 from zoneinfo import ZoneInfo
@@ -17,7 +18,8 @@ from db.errors import InvalidRecordError
 
 
 def parse_rule(rule: str, starts_at: datetime, timezone_name: str) -> rrule:
-    """The RRULE anchored at `starts_at` in the zone; InvalidRecordError naming what is wrong."""
+    """The RRULE anchored at `starts_at` in the zone; InvalidRecordError naming what is wrong,
+    in one sentence that says what is allowed (never dateutil's own words: "not enough values to unpack")."""
     if starts_at.tzinfo is None:
         raise InvalidRecordError(f"assignment start {starts_at.isoformat()} needs a time zone")
     text = rule.strip()
@@ -28,38 +30,111 @@ def parse_rule(rule: str, starts_at: datetime, timezone_name: str) -> rrule:
     try:
         parsed = rrulestr(text, dtstart=dtstart)
     except (ValueError, TypeError, KeyError) as error:
-        raise InvalidRecordError(f"rrule {rule!r}: {error}") from None
+        invalid = re.fullmatch(r"invalid '(\w+)': .*", str(error))
+        if invalid and invalid[1] in _VALUES:  # dateutil's "invalid 'BYDAY': XX"
+            name = invalid[1]
+            raise InvalidRecordError(
+                f"rrule {rule!r}: {name}={_rule_parts(text).get(name, '')}: allowed: {_VALUES[name]}"
+            ) from None
+        raise InvalidRecordError(f"rrule {rule!r}: {error}; a rule reads like {EXAMPLE_RULE}") from None
     if not isinstance(parsed, rrule):
         raise InvalidRecordError(f"rrule {rule!r}: give one RRULE, not a set")
     return parsed
 
 
-#: Frequencies no prescription has: a session every minute or second is not an exercise plan.
+#: What an error shows as a rule that works.
+EXAMPLE_RULE = "FREQ=DAILY;BYHOUR=9,14,19;BYMINUTE=0"
+#: RFC 5545's parts of a RRULE, in its order.
+_RULE_NAMES = (
+    "FREQ",
+    "UNTIL",
+    "COUNT",
+    "INTERVAL",
+    "BYSECOND",
+    "BYMINUTE",
+    "BYHOUR",
+    "BYDAY",
+    "BYMONTHDAY",
+    "BYYEARDAY",
+    "BYWEEKNO",
+    "BYMONTH",
+    "BYSETPOS",
+    "WKST",
+)
+#: The frequencies a prescription may have; a session every minute or second is not an exercise plan.
+_FREQUENCIES = ("YEARLY", "MONTHLY", "WEEKLY", "DAILY", "HOURLY")
 _TOO_OFTEN = ("MINUTELY", "SECONDLY")
 #: Bounds of a rule's numbers: with INTERVAL=0 the rule never advances, and a COUNT in the
 #: billions is walked to its end wherever the schedule's last session is said.
 _RULE_NUMBERS = {"INTERVAL": (1, 1000), "COUNT": (1, 10_000)}
+#: The lists of numbers, each item within its bounds (a negative one counts from the end).
+_NUMBER_LISTS = {
+    "BYSECOND": (0, 59),
+    "BYMINUTE": (0, 59),
+    "BYHOUR": (0, 23),
+    "BYMONTH": (1, 12),
+    "BYMONTHDAY": (-31, 31),
+    "BYYEARDAY": (-366, 366),
+    "BYWEEKNO": (-53, 53),
+    "BYSETPOS": (-366, 366),
+}
+_DAYS = "MO, TU, WE, TH, FR, SA or SU"
+#: What a part takes, where dateutil says only "invalid".
+_VALUES = {
+    "BYDAY": f"days {_DAYS}, comma-separated, e.g. BYDAY=MO,WE,FR",
+    "WKST": f"one day: {_DAYS}",
+    "UNTIL": "a day as YYYYMMDD, or a time in UTC as YYYYMMDDTHHMMSSZ",
+}
 
 
 def _check_rule_text(rule: str, text: str) -> None:
-    """Refuse what dateutil would take and the schedule cannot keep: other iCalendar lines (a
-    DTSTART of its own), too frequent a rule, an INTERVAL or COUNT out of bounds."""
+    """Refuse what is not a RRULE, and what dateutil would take and the schedule cannot keep: other
+    iCalendar lines (a DTSTART of its own), too frequent a rule, a number out of its bounds."""
     if not text.isprintable() or ":" in text:
         raise InvalidRecordError(
-            f"rrule {rule!r}: give one RRULE such as FREQ=DAILY;BYHOUR=9, without DTSTART or other iCalendar lines"
+            f"rrule {rule!r}: give one RRULE such as {EXAMPLE_RULE}, without DTSTART or other iCalendar lines"
         )
+    if not text:
+        raise InvalidRecordError(f"rrule {rule!r}: empty; give one such as {EXAMPLE_RULE}")
+    for piece in text.split(";"):
+        name, equals, value = piece.partition("=")
+        if not (equals and name and value) or piece != piece.strip() or " " in piece:
+            raise InvalidRecordError(
+                f"rrule {rule!r}: {piece!r} is not NAME=VALUE; a rule is such parts joined by ';' "
+                f"without spaces, e.g. {EXAMPLE_RULE}"
+            )
+        if name.upper() not in _RULE_NAMES:
+            raise InvalidRecordError(
+                f"rrule {rule!r}: {name} is not a part of a RRULE; allowed: {', '.join(_RULE_NAMES)}"
+            )
     parts = _rule_parts(text)
     if parts.get("FREQ") in _TOO_OFTEN:
         raise InvalidRecordError(
-            f"rrule {rule!r}: FREQ={parts['FREQ']} is too often for sessions; allowed: "
-            "YEARLY, MONTHLY, WEEKLY, DAILY or HOURLY"
+            f"rrule {rule!r}: FREQ={parts['FREQ']} is too often for sessions; allowed: {', '.join(_FREQUENCIES)}"
         )
+    if parts.get("FREQ") not in _FREQUENCIES:
+        said = "FREQ is missing" if "FREQ" not in parts else f"FREQ={parts['FREQ']} is not a frequency"
+        raise InvalidRecordError(f"rrule {rule!r}: {said}; allowed: {', '.join(_FREQUENCIES)}, e.g. {EXAMPLE_RULE}")
     for name, (low, high) in _RULE_NUMBERS.items():
         value = parts.get(name)
-        if value is not None and not (
-            value.isascii() and value.isdigit() and len(value) <= 9 and low <= int(value) <= high
-        ):
+        if value is not None and not _whole(value, low, high):
             raise InvalidRecordError(f"rrule {rule!r}: {name}={value}: allowed: a whole number from {low} to {high}")
+    for name, (low, high) in _NUMBER_LISTS.items():
+        value = parts.get(name)
+        if value is not None and not all(_signed(item, low, high) for item in value.split(",")):
+            raise InvalidRecordError(
+                f"rrule {rule!r}: {name}={value}: allowed: whole numbers from {low} to {high}, comma-separated"
+            )
+
+
+def _whole(value: str, low: int, high: int) -> bool:
+    return value.isascii() and value.isdigit() and len(value) <= 9 and low <= int(value) <= high
+
+
+def _signed(value: str, low: int, high: int) -> bool:
+    """A whole number, perhaps negative (BYMONTHDAY=-1: the month's last day), within its bounds."""
+    digits = value.removeprefix("-").removeprefix("+")
+    return _whole(digits, 0, 10**9) and low <= int(value) <= high
 
 
 #: RRULE parts the words below can say; a rule with any other is shown as written.
@@ -83,7 +158,8 @@ def schedule_in_words(rule: str, starts_at: datetime, ends_at: datetime | None, 
             return f"{how}, withdrawn before its first session, {timezone_name}"
         span += f" to {day_in_words(last)}"
     if parts.get("COUNT", "").isdigit():
-        span += f", {parts['COUNT']} sessions in all"
+        count = int(parts["COUNT"])
+        span += f", {count} session{'' if count == 1 else 's'} in all"
     return f"{how}, {span}, {timezone_name}"
 
 

@@ -13,7 +13,9 @@ from app.arguments import UsageError
 from app.clinician_login import signed_in
 from app.printable import printable
 from app.record_options import open_record
+from db.errors import InvalidRecordError
 from db.schedule import occurrences
+from db.schedule_rules import parse_rule
 from db.store import prescribe_protocol
 from protocols import ProtocolError, resolve_protocol
 
@@ -32,6 +34,10 @@ def run(args: argparse.Namespace) -> int:
         ) from None
     starts = (args.start or datetime.combine(datetime.now(zone).date(), time())).replace(tzinfo=zone)
     ends = args.end.replace(tzinfo=zone) if args.end else None
+    try:  # before the record and the login: a rule that can never be stored is bad input, said at once
+        parse_rule(args.rrule, starts, args.timezone)
+    except InvalidRecordError as error:
+        raise UsageError(f"exo-session assign: argument --rrule: {str(error).removeprefix('rrule ')}") from None
     engine = open_record(args)
     with signed_in(engine, args, "exo-session assign", f"prescribed {protocol.name} to {args.patient}") as signer:
         assignment = prescribe_protocol(

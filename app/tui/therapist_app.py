@@ -104,7 +104,8 @@ class TherapistApp(App):
         """Log out a sitting left alone for `idle_lock_min` (called every IDLE_CHECK_S)."""
         minutes = self.settings.idle_lock_min
         if self.signer is not None and self.now() - self.last_input >= timedelta(minutes=minutes):
-            self.log_out("idle", f"Logged out after {minutes:g} minutes without use: log in again.")
+            unit = "minute" if minutes == 1 else "minutes"
+            self.log_out("idle", f"Logged out after {minutes:g} {unit} without use: log in again.")
 
     def action_log_out(self) -> None:
         self.log_out("logged out", "Logged out.")

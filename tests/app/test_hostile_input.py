@@ -427,6 +427,12 @@ def test_a_bad_setting_in_the_environment_is_one_line_naming_the_variable(
         ("FREQ=DAILY;COUNT=0", ("COUNT", "from 1 to 10000")),
         ("FREQ=SECONDLY", ("FREQ", "HOURLY")),
         ("FREQ=MINUTELY;COUNT=3", ("FREQ", "HOURLY")),
+        ("hello world;", ("--rrule", "'hello world' is not NAME=VALUE", "FREQ=DAILY;BYHOUR=9")),
+        ("FREQ=DAILY;;", ("--rrule", "'' is not NAME=VALUE")),
+        ("BYHOUR=9", ("--rrule", "FREQ is missing", "DAILY")),
+        ("FREQ=DAILY;HOUR=9", ("--rrule", "HOUR is not a part of a RRULE", "BYHOUR")),
+        ("FREQ=DAILY;BYHOUR=25", ("--rrule", "BYHOUR=25", "from 0 to 23")),
+        ("FREQ=WEEKLY;BYDAY=MONDAY", ("--rrule", "BYDAY=MONDAY", "MO, TU")),
     ],
 )
 def test_a_schedule_that_cannot_be_kept_is_refused_and_stores_nothing(capsys, db, rule, words):

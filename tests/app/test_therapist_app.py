@@ -1108,10 +1108,52 @@ async def test_the_caseload_is_the_first_screen_flagged_patients_first(clinic_en
         assert text_of(app, "#cl-summary").startswith("3 patients, 2 flagged. Read at 08:30 (Europe/Berlin)")
         detail = text_of(app, "#cl-detail")
         assert detail.startswith("Alex Demo (demo-001): 1 safety stop since the last review\n")
-        assert "Safety stops since the last review (never reviewed): pressure_high (release) Sun 08:49." in detail
+        assert "Safety stops since the last review (never reviewed): pressure too high (released) Sun 08:49." in detail
         assert "Missed 1 this week, 2 since the prescription began (Sun 4 Jan)." in detail
         await pilot.press("down")
         assert text_of(app, "#cl-detail").startswith("Cara Example (P-0003): never synced (5 days enrolled)")
+
+
+async def test_the_caseload_and_the_patients_tab_give_a_prescriptions_first_day_in_its_own_zone(
+    clinic_engine, tmp_path
+):
+    """The demo's prescription starts at midnight in Berlin, Sat 3 Jan 23:00 in UTC: a clinic in
+    UTC showed "began (Sat 3 Jan)" in the caseload against "from Sun 4 Jan 2026" on the Patients tab."""
+    app = make_therapist_app(AppSettings(timezone="UTC"), engine=clinic_engine, now=lambda: NOW, export_dir=tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await caseload_read(pilot)
+        assert "since the prescription began (Sun 4 Jan)." in text_of(app, "#cl-detail")
+        assert "pressure_high" not in text_of(app, "#cl-detail")
+        await open_workspace(pilot)
+        assert "from Sun 4 Jan 2026, Europe/Berlin" in text_of(app, "#patient-detail")
+
+
+async def test_a_schedule_rule_that_is_not_one_is_said_in_a_sentence_naming_the_field(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await open_workspace(pilot, "f3")
+        app.screen.query_one("#a-rrule").value = "hello world;"
+        await pilot.pause()
+        assert text_of(app, "#a-words") == (
+            "rrule 'hello world;': 'hello world' is not NAME=VALUE; a rule is such parts joined by ';' "
+            "without spaces, e.g. FREQ=DAILY;BYHOUR=9,14,19;BYMINUTE=0"
+        )
+        app.screen.query_one("AssignPane").assign()
+        assert text_of(app, "#a-status") == text_of(app, "#a-words")
+    assert len(patient_assignments(clinic_engine, "demo-001")) == 1
+
+
+async def test_a_one_minute_idle_lock_says_minute(clinic_engine, tmp_path):
+    now = SettableNow()
+    app = therapist_app(clinic_engine, tmp_path, now, idle_lock_min=1)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        now.at += timedelta(minutes=1)
+        app.lock_if_idle()
+        await pilot.pause()
+        assert text_of(app, "#login-notice") == "Logged out after 1 minute without use: log in again."
 
 
 async def test_the_caseload_sorts_by_a_key_or_a_click_and_filters(clinic_engine, tmp_path):

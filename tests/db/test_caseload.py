@@ -100,7 +100,7 @@ def test_each_row_has_its_own_patients_stops_pain_misses_sync_and_range_of_motio
     assert ben.stops == ()  # Ann's trip is hers alone, and Ben's warning stopped nothing
     assert (ben.pain, ben.pain_means, ben.rom) == ("none", None, "none")  # one session: no trend yet
     assert (ben.week_done, ben.week_decided, ben.missed_this_week, ben.missed_since_start) == (1, 6, 5, 5)
-    assert ben.adherence == 1 / 6 and ben.prescribed_since == MONDAY.astimezone(UTC)
+    assert ben.adherence == 1 / 6 and ben.prescribed_since == MONDAY.date()
     assert (ben.enrolled, ben.last_sync_at) == (True, NOW - timedelta(days=4, hours=1))
 
 

@@ -53,6 +53,10 @@ def test_the_last_day_is_the_day_of_the_last_session_in_the_zone():
         schedule_in_words("FREQ=DAILY;BYHOUR=10;COUNT=20", THURSDAY, None, "Europe/Berlin")
         == "once a day at 10:00, from Thu 8 Jan 2026 to Tue 27 Jan 2026, 20 sessions in all, Europe/Berlin"
     )
+    assert (
+        schedule_in_words("FREQ=DAILY;BYHOUR=10;COUNT=1", THURSDAY, None, "Europe/Berlin")
+        == "once a day at 10:00, from Thu 8 Jan 2026 to Thu 8 Jan 2026, 1 session in all, Europe/Berlin"
+    )
 
 
 def test_a_prescription_withdrawn_before_its_first_session_says_so():

@@ -10,7 +10,7 @@ open it at that tab); M marks them reviewed, which starts "since the last review
 from __future__ import annotations
 
 from collections.abc import Callable
-from datetime import datetime
+from datetime import date, datetime
 from typing import TYPE_CHECKING, ClassVar
 from zoneinfo import ZoneInfo
 
@@ -26,6 +26,7 @@ from textual.widgets import Checkbox, DataTable, Header, Input, Label, Static
 from app.tui.components.footer import SteadyFooter
 from app.tui.handles import ClinicHandle
 from app.tui.messages import PatientOpened
+from app.tui.safety_words import stop_in_words
 
 if TYPE_CHECKING:  # the record's modules load with the record, not with the apps
     from db.caseload import CaseloadRow
@@ -60,9 +61,9 @@ def when(at: datetime | None, now: datetime, zone: ZoneInfo) -> str:
     return day(at, now, zone)
 
 
-def day(at: datetime, now: datetime, zone: ZoneInfo) -> str:
-    """ "Sun 4 Jan" (with the year when it is not this one)."""
-    local = at.astimezone(zone)
+def day(at: date | datetime, now: datetime, zone: ZoneInfo) -> str:
+    """ "Sun 4 Jan" (with the year when it is not this one); a date is a day already."""
+    local = at.astimezone(zone) if isinstance(at, datetime) else at
     year = "" if local.year == now.astimezone(zone).year else f" {local.year}"
     return f"{local:%a} {local.day} {local:%b}{year}"
 
@@ -340,7 +341,7 @@ def detail_text(row: CaseloadRow, now: datetime, zone: ZoneInfo) -> Text:
         text.append(": " + "; ".join(row.flags), style="bold red")
     text.append("\n")
     reviewed = "never reviewed" if row.reviewed_at is None else f"reviewed {when(row.reviewed_at, now, zone)}"
-    stops = ", ".join(f"{s.reason} ({s.action}) {when(s.at, now, zone)}" for s in row.stops)
+    stops = ", ".join(f"{stop_in_words(s.reason, s.action)} {when(s.at, now, zone)}" for s in row.stops)
     text.append(f"Safety stops since the last review ({reviewed}): {stops or 'none'}.\n")
     if row.prescribed_since is None:
         text.append("No prescription in force.")

@@ -80,7 +80,7 @@ class ReviewPane(Vertical):
         self.sessions = progress.sessions
         adherence = progress.adherence
         self.query_one("#r-patient", Static).update(
-            f"{patient.name} ({identifier}): {len(progress.sessions)} sessions"
+            f"{patient.name} ({identifier}): {len(progress.sessions)} session{'' if len(progress.sessions) == 1 else 's'}"
             + ("" if adherence is None else f", adherence {adherence:.0%}")
         )
         self.query_one("#r-charts", Static).update(self._charts(progress.sessions))
