@@ -110,3 +110,12 @@ class ExportFinished(Message):
     def __init__(self, path: Path | None, problem: str | None = None) -> None:
         super().__init__()
         self.path, self.problem = path, problem
+
+
+class RecordChecked(Message):
+    """The therapist app's look at what changed in the record (db/changes.py): its stamp, or None
+    when the record could not be read (the next look tries again)."""
+
+    def __init__(self, stamp: dict[str, tuple] | None) -> None:
+        super().__init__()
+        self.stamp = stamp

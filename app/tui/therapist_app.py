@@ -24,7 +24,7 @@ from app.tui.components.caseload import CaseloadScreen
 from app.tui.components.clinic import ClinicScreen
 from app.tui.components.login import LoginScreen
 from app.tui.handles import ClinicHandle, Now
-from app.tui.messages import LoggedIn, PatientOpened
+from app.tui.messages import LoggedIn, PatientOpened, RecordChecked
 from app.tui.settings import AppSettings
 from app.tui.terminal_watch import TerminalWatch
 from db.errors import RecordError
@@ -34,6 +34,9 @@ if TYPE_CHECKING:  # the record's modules load with the record, not with the app
 
 #: How often the app looks whether it has been idle for `idle_lock_min`.
 IDLE_CHECK_S = 5.0
+#: How often the app looks whether the record changed under it (a session recorded or synced
+#: elsewhere): what changed is on screen within 5 s, without a key.
+CHANGE_CHECK_S = 2.0
 #: The name the sitting's workspace is installed under: kept while the caseload is shown.
 WORKSPACE = "workspace"
 NO_CLINICIAN = (
@@ -63,6 +66,9 @@ class TherapistApp(App):
         self.signer: Signer | None = None  # the logged-in clinician's opened key, for this sitting only
         self.last_input = now()
         self.animation_level = "none"
+        #: What the screens were read from (db/changes.py); None until the login's first look.
+        self.stamp: dict[str, tuple] | None = None
+        self.checking = False
 
     @property
     def clinician(self) -> str | None:
@@ -73,6 +79,7 @@ class TherapistApp(App):
             TerminalWatch(lambda why: os._exit(exit_codes.RUNTIME_FAILURE)).start()
         self.push_screen(LoginScreen(self.engine, self.settings.clinician, self.now))
         self.set_interval(IDLE_CHECK_S, self.lock_if_idle)
+        self.set_interval(CHANGE_CHECK_S, self.check_record)
 
     async def on_event(self, event: events.Event) -> None:
         if isinstance(event, events.InputEvent):  # every key and mouse event, wherever it goes
@@ -90,6 +97,7 @@ class TherapistApp(App):
             self.export_dir,
             self.settings.server_url,
         )
+        self.stamp = _stamp(self.engine)  # before the caseload reads: what is recorded from now on shows
         self.install_screen(ClinicScreen(handle), WORKSPACE)
         self.switch_screen(CaseloadScreen(handle))
 
@@ -99,6 +107,38 @@ class TherapistApp(App):
         assert isinstance(workspace, ClinicScreen)
         workspace.open_patient(message.identifier, message.tab)
         self.push_screen(workspace)
+
+    def check_record(self) -> None:
+        """Look (on a thread worker, every CHANGE_CHECK_S) whether the record changed under the sitting."""
+        if self.signer is None or self.checking:
+            return
+        self.checking = True
+        self.run_worker(self._look, thread=True, group="check", exit_on_error=False)
+
+    def _look(self) -> None:
+        stamp = None
+        try:
+            stamp = _stamp(self.engine)
+        finally:  # whatever went wrong, the next look runs
+            self.post_message(RecordChecked(stamp))
+
+    def on_record_checked(self, message: RecordChecked) -> None:
+        """Sessions recorded or synced meanwhile: the screens that show those patients read again, in place."""
+        from db.changes import changed_patients
+
+        self.checking = False
+        if message.stamp is None or self.signer is None:
+            return
+        changed = changed_patients(self.stamp, message.stamp) if self.stamp is not None else frozenset()
+        self.stamp = message.stamp
+        if not changed:
+            return
+        screens = set(self.screen_stack)
+        if self.is_screen_installed(WORKSPACE):
+            screens.add(self.get_screen(WORKSPACE))
+        for screen in screens:
+            if isinstance(screen, CaseloadScreen | ClinicScreen):
+                screen.record_changed(changed)
 
     def lock_if_idle(self) -> None:
         """Log out a sitting left alone for `idle_lock_min` (called every IDLE_CHECK_S)."""
@@ -138,6 +178,16 @@ class TherapistApp(App):
             log_out(self.engine, signer, why)
         except RecordError as error:  # a busy record: the sitting ends all the same
             return str(error)
+        return None
+
+
+def _stamp(engine) -> dict[str, tuple] | None:
+    """The record's stamp now; None when it cannot be read (busy: the next look tries again)."""
+    from db.changes import record_stamp
+
+    try:
+        return record_stamp(engine)
+    except RecordError:
         return None
 
 

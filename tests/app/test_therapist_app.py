@@ -6,6 +6,7 @@ an assignment, review and export; every change audited under the clinician, ever
 from __future__ import annotations
 
 import json
+import time
 from datetime import UTC, timedelta
 from pathlib import Path
 
@@ -28,6 +29,7 @@ from tests.app.apps_support import (
     CLINICIAN,
     COLLEAGUE,
     COLLEAGUE_PASSPHRASE,
+    HANG_S,
     NOW,
     PASSPHRASE,
     SettableNow,
@@ -1187,6 +1189,70 @@ async def test_the_caseload_sorts_by_a_key_or_a_click_and_filters(clinic_engine,
         app.screen.query_one("#cl-find").value = "p-000"
         await pilot.press("enter")  # from the field: to the table
         assert app.focused is table and ids() == ["P-0003", "P-0002"]
+
+
+def record_a_session(engine, patient: str, minutes_before_now: int) -> None:
+    """A completed session, recorded as `run --patient` or the patient app records one (another process's, in life)."""
+    from db import SessionRecorder
+    from protocols.records import SessionStatus
+
+    version = protocol_versions(engine, "tendon-glide-standard")[0]
+    started = NOW - timedelta(minutes=minutes_before_now)
+    SessionRecorder.open(engine, patient, version.id, started_at=started).finish(SessionStatus.COMPLETED)
+
+
+async def shown(pilot, what: str, check) -> None:
+    """Wait until `check()` holds on the screen: the app's look at the record comes on its own timer."""
+    deadline = time.monotonic() + HANG_S
+    while not check():
+        assert time.monotonic() < deadline, f"never shown: {what}"
+        await pilot.pause(0.05)
+
+
+async def test_sessions_recorded_while_the_app_is_open_show_where_the_therapist_is(clinic_engine, tmp_path):
+    """Issue 26: F4 said "No sessions recorded yet" after two sessions recorded with the app open."""
+    _caseload_record(clinic_engine)
+    app = therapist_app(clinic_engine, tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await caseload_read(pilot)
+        await pilot.press("down", "down")  # Ben, the last row: the therapist's place
+        assert app.screen.highlighted() == "P-0002"
+        record_a_session(clinic_engine, "P-0002", 10)  # 07:20 UTC, 08:20 in Berlin
+        ben = lambda: next(row for row in caseload_rows(app) if row[1] == "P-0002")  # noqa: E731
+        await shown(pilot, "Ben's session in the caseload", lambda: ben()[3] == "today 08:20 done")
+        assert app.screen.highlighted() == "P-0002" and isinstance(app.screen, CaseloadScreen)
+
+        await pilot.press("enter")  # Ben in the workspace; a name typed, not saved
+        await pilot.pause()
+        app.screen.query_one("#p-name").value = "Ben Example-Unsaved"
+        await pilot.press("f4")
+        await pilot.pause()
+        assert text_of(app, "#r-patient") == "Ben Example (P-0002): 1 session"
+        sessions = app.screen.query_one("#r-sessions")
+        highlighted = lambda: sessions.coordinate_to_cell_key(sessions.cursor_coordinate).row_key.value  # noqa: E731
+        first = highlighted()
+        # in UTC: Ben has no prescription, so no zone of his own
+        assert text_of(app, "#r-events").startswith(f"Session {first}, 2026-01-08 07:20")
+        record_a_session(clinic_engine, "P-0002", 5)
+        await shown(pilot, "the second session in the review", lambda: "2 sessions" in text_of(app, "#r-patient"))
+        assert sessions.row_count == 2 and highlighted() == first  # the new one above it, the place kept
+        assert text_of(app, "#r-events").startswith(f"Session {first},")
+        sessions.move_cursor(row=0)  # the newer one, chosen
+        await pilot.pause()
+        chosen = highlighted()
+        assert chosen != first and text_of(app, "#r-events").startswith(f"Session {chosen}, 2026-01-08 07:25")
+        app.screen.query_one("#r-path").value = str(tmp_path / "ben-typed.pdf")
+        record_a_session(clinic_engine, "P-0002", 1)
+        await shown(pilot, "the third session in the review", lambda: "3 sessions" in text_of(app, "#r-patient"))
+        assert highlighted() == chosen and text_of(app, "#r-events").startswith(f"Session {chosen},")
+        assert app.screen.query_one("#r-path").value == str(tmp_path / "ben-typed.pdf")
+        patients = app.screen.query_one("#patients-table")
+        assert patients.get_cell("P-0002", patients.ordered_columns[4].key) == "3"
+        assert patients.coordinate_to_cell_key(patients.cursor_coordinate).row_key.value == "P-0002"
+        assert app.screen.query_one("#p-name").value == "Ben Example-Unsaved"  # the edit is not clobbered
+        assert app.signer is not None  # all without logging out
+    assert get_patient(clinic_engine, "P-0002").name == "Ben Example"
 
 
 async def test_enter_opens_the_patient_in_the_workspace_and_escape_comes_back_to_a_fresh_caseload(

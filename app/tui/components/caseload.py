@@ -2,7 +2,9 @@
 what to look at first (db/caseload.py), the flagged ones on top.
 
 Read on a thread worker (a clinic's few hundred patients take a moment on a busy record), again
-on R and whenever the screen comes back, since colleagues work on the same record. Enter opens
+on R, whenever the screen comes back, and when the app sees the record change under it (a
+session recorded or synced: `record_changed`), keeping the highlighted patient, the scroll, the
+filter and the order, since colleagues and patients work on the same record. Enter opens
 the highlighted patient in the workspace (the Patients tab, as choosing them there does; F1–F5
 open it at that tab); M marks them reviewed, which starts "since the last review" again.
 """
@@ -157,6 +159,7 @@ class CaseloadScreen(Screen):
         self.rows: list[CaseloadRow] = []
         self.read_at: datetime | None = None
         self.sort_column, self.reverse = FLAGS_COLUMN, True
+        self.keep_scroll = False  # the read under way is a refresh: the table stays where it is scrolled
 
     def compose(self) -> ComposeResult:
         yield Header()
@@ -181,6 +184,13 @@ class CaseloadScreen(Screen):
     def on_screen_resume(self) -> None:
         if self.read_at is not None:  # back from the workspace: what colleagues (and the clinician) changed
             self.reload()
+
+    def record_changed(self, patients: frozenset[str]) -> None:
+        """Sessions recorded or synced meanwhile (the app looks): read again, where the therapist was.
+        Not shown, it reads when it comes back."""
+        if self.is_current and self.read_at is not None:
+            self.keep_scroll = True
+            self.read()
 
     # -- reading ---------------------------------------------------------------------------------
 
@@ -209,7 +219,8 @@ class CaseloadScreen(Screen):
             self.query_one("#cl-summary", Static).update(f"The caseload could not be read: {message.problem}")
             return
         self.rows, self.read_at = message.rows, self.handle.now()
-        self.show()
+        keep_scroll, self.keep_scroll = self.keep_scroll, False
+        self.show(keep_scroll)
 
     # -- showing ---------------------------------------------------------------------------------
 
@@ -226,9 +237,10 @@ class CaseloadScreen(Screen):
             return rows  # the record's order: flags, then stops, then ID
         return sorted(rows, key=COLUMNS[self.sort_column][2], reverse=self.reverse)
 
-    def show(self) -> None:
+    def show(self, keep_scroll: bool = False) -> None:
         table = self.query_one("#cl-table", DataTable)
         highlighted = self.highlighted()
+        scrolled = table.scroll_y
         now = self.handle.now()
         table.clear()
         for index, column in enumerate(table.ordered_columns):
@@ -240,7 +252,9 @@ class CaseloadScreen(Screen):
             table.add_row(*[cell(row, now, self.zone) for _, cell, _ in COLUMNS], key=row.identifier)
         keys = [r.identifier for r in shown]
         if highlighted in keys:
-            table.move_cursor(row=keys.index(highlighted))
+            table.move_cursor(row=keys.index(highlighted), scroll=not keep_scroll)
+        if keep_scroll:  # once the new rows are laid out (until then the table is as high as none)
+            self.call_after_refresh(table.scroll_to, y=scrolled, animate=False)
         flagged = sum(bool(r.flags) for r in self.rows)
         self.query_one("#cl-summary", Static).update(
             f"{len(self.rows)} patient{'' if len(self.rows) == 1 else 's'}, {flagged} flagged"

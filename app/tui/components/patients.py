@@ -50,27 +50,46 @@ class PatientsPane(Horizontal):
 
     def on_mount(self) -> None:
         table = self.query_one("#patients-table", DataTable)
-        table.add_columns("ID", "Name", "Born", "Hand", "Sessions")
+        self.columns = table.add_columns("ID", "Name", "Born", "Hand", "Sessions")
         self._new_form()
         self.reload()
 
     def reload(self, select: str | None = None) -> None:
-        from db import list_patients, patient_sessions
+        from db import list_patients
 
         table = self.query_one("#patients-table", DataTable)
         table.clear()
-        engine = self.handle.engine
-        for patient in list_patients(engine):
-            table.add_row(
-                patient.identifier,
-                patient.name,
-                patient.birth_date.isoformat() if patient.birth_date else "—",
-                patient.affected_hand or "—",
-                str(len(patient_sessions(engine, patient.identifier))),
-                key=patient.identifier,
-            )
+        for patient in list_patients(self.handle.engine):
+            table.add_row(*self._cells(patient), key=patient.identifier)
         if select is not None:
             table.move_cursor(row=table.get_row_index(select))
+
+    def refresh_patients(self, patients: frozenset[str]) -> None:
+        """Those patients' rows read again in place (sessions recorded meanwhile): the highlighted
+        row and the form, saved or not, stay as they are."""
+        from db import list_patients
+
+        table = self.query_one("#patients-table", DataTable)
+        shown = {key.value for key in table.rows}
+        for patient in list_patients(self.handle.engine):
+            if patient.identifier not in patients:
+                continue
+            if patient.identifier not in shown:
+                table.add_row(*self._cells(patient), key=patient.identifier)
+                continue
+            for column, cell in zip(self.columns, self._cells(patient), strict=True):
+                table.update_cell(patient.identifier, column, cell)
+
+    def _cells(self, patient) -> tuple[str, ...]:
+        from db import patient_sessions
+
+        return (
+            patient.identifier,
+            patient.name,
+            patient.birth_date.isoformat() if patient.birth_date else "—",
+            patient.affected_hand or "—",
+            str(len(patient_sessions(self.handle.engine, patient.identifier))),
+        )
 
     def choose(self, identifier: str) -> None:
         """Select `identifier` in the list (read again if a colleague added them since) and edit it."""

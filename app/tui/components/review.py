@@ -44,6 +44,8 @@ class ReviewPane(Vertical):
         super().__init__()
         self.handle = handle
         self.patient: str | None = None
+        self.sessions: list = []
+        self.chosen: str | None = None  # the session whose events are shown (its row key)
         self.exporting = False
 
     def compose(self) -> ComposeResult:
@@ -61,13 +63,34 @@ class ReviewPane(Vertical):
             yield Static(id="r-status", classes="status")
 
     def show_patient(self, identifier: str) -> None:
+        self.patient, self.chosen = identifier, None
+        self._show_sessions(identifier)
+        suffix = SUFFIX[self.query_one("#r-format", Select).value]
+        self.query_one("#r-path", Input).value = str(self.handle.export_dir / f"{identifier}{suffix}")
+        self.query_one("#r-events", Static).update(NO_SESSION_CHOSEN if self.sessions else NO_SESSIONS)
+        if not self.exporting:
+            self.query_one("#r-status", Static).update("")
+            self.query_one("#r-progress", ProgressBar).update(total=100, progress=0)
+
+    def refresh_sessions(self) -> None:
+        """The patient's sessions read again (recorded meanwhile), keeping the session highlighted,
+        the scroll, the file typed and an export under way."""
+        if self.patient is None:
+            return
+        table = self.query_one("#r-sessions", DataTable)
+        chosen, scrolled = self.chosen, table.scroll_y
+        self._show_sessions(self.patient)
+        if chosen is not None and chosen in {key.value for key in table.rows}:
+            table.move_cursor(row=table.get_row_index(chosen), scroll=False)
+        self.call_after_refresh(table.scroll_to, y=scrolled, animate=False)
+
+    def _show_sessions(self, identifier: str) -> None:
         from datetime import datetime, timedelta
 
         from db import get_patient
         from db.progress import patient_progress
         from db.schedule import patient_zone
 
-        self.patient = identifier
         patient = get_patient(self.handle.engine, identifier)
         zone = patient_zone(self.handle.engine, identifier)
         progress = patient_progress(
@@ -98,12 +121,6 @@ class ReviewPane(Vertical):
                 "—" if s.pain is None else str(s.pain),
                 key=str(s.session_id),
             )
-        suffix = SUFFIX[self.query_one("#r-format", Select).value]
-        self.query_one("#r-path", Input).value = str(self.handle.export_dir / f"{identifier}{suffix}")
-        self.query_one("#r-events", Static).update(NO_SESSION_CHOSEN if progress.sessions else NO_SESSIONS)
-        if not self.exporting:
-            self.query_one("#r-status", Static).update("")
-            self.query_one("#r-progress", ProgressBar).update(total=100, progress=0)
 
     @staticmethod
     def _charts(sessions) -> Text:
@@ -142,6 +159,7 @@ class ReviewPane(Vertical):
         from db.audit import record_session
         from db.models import ComfortReport, SafetyEventRow
 
+        self.chosen = event.row_key.value
         session_id = int(event.row_key.value)
         with record_session(self.handle.engine) as orm:
             events = list(
