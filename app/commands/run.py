@@ -32,6 +32,24 @@ def run(args: argparse.Namespace) -> int:
     protocol = _protocol(args.protocol)
     if args.samples:  # refused now, before anything moves, rather than after the session
         check_output_path(args.samples, "--samples", getattr(args, "db", None))
+    with _one_session_at_a_time(args):  # held until the session is recorded and said
+        return _run(args, protocol)
+
+
+def _one_session_at_a_time(args: argparse.Namespace):
+    """The patient's and the rig's lock (app/session_lock.py), before the rig is made or the record
+    written; another session holding one is bad input, its one line naming that session."""
+    from app.session_lock import SessionRunning, take_session_lock
+    from db.engine import database_url
+
+    record = database_url(getattr(args, "db", None)) if args.patient else None
+    try:
+        return take_session_lock(record, args.patient, args.rig, "exo-session run")
+    except SessionRunning as running:
+        raise UsageError(f"exo-session run: not started: {running}") from None
+
+
+def _run(args: argparse.Namespace, protocol: Protocol) -> int:
     clock, rig = _rig(args)
     collector = Collector(keep_samples=args.samples is not None)
     try:

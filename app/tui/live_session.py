@@ -129,29 +129,39 @@ class LiveSession:
         scheduled_at: datetime | None = None,
         rig_name: str = "sim",
     ) -> None:
+        from app.session_lock import take_session_lock
         from exo_driver.runtime.session_builder import build_executor
 
         self.protocol = protocol
         self.done = threading.Event()  # set once run() has returned, the record written
         self.saving = False  # the loop has ended and the recorder is storing the session (it may wait for the record)
-        self.clock = clock_factory()
-        self.rig = rig_factory(self.clock)
-        # build first: a refused plan (SessionRefused) must not leave a recorded session behind
-        self.executor = build_executor(protocol, self.rig, self.clock, CONTROLLER, sinks=list(sinks), end_on_trip=False)
-        self.recorder = None
-        if engine is not None and patient_id is not None:
-            from app.session_recording import open_recorder
-
-            self.recorder = open_recorder(
-                engine,
-                patient_id,
-                protocol,
-                rig_name,
-                CONTROLLER,
-                scheduled_at=scheduled_at,
-                actor=f"patient {patient_id}",
+        # first of all: another session of this patient or rig (SessionRunning) starts nothing here
+        record = engine.url if engine is not None else None
+        self.lock = take_session_lock(record, patient_id, rig_name, "the patient app")
+        try:
+            self.clock = clock_factory()
+            self.rig = rig_factory(self.clock)
+            # build first: a refused plan (SessionRefused) must not leave a recorded session behind
+            self.executor = build_executor(
+                protocol, self.rig, self.clock, CONTROLLER, sinks=list(sinks), end_on_trip=False
             )
-            self.executor.sinks.append(self.recorder)
+            self.recorder = None
+            if engine is not None and patient_id is not None:
+                from app.session_recording import open_recorder
+
+                self.recorder = open_recorder(
+                    engine,
+                    patient_id,
+                    protocol,
+                    rig_name,
+                    CONTROLLER,
+                    scheduled_at=scheduled_at,
+                    actor=f"patient {patient_id}",
+                )
+                self.executor.sinks.append(self.recorder)
+        except BaseException:  # refused: the next start may go
+            self.lock.release()
+            raise
 
     def run(self) -> FinishedSession:
         """Blocks for the whole session: call it on a worker thread, never on the UI's."""
@@ -164,6 +174,7 @@ class LiveSession:
             shortfalls = sorted(self.recorder.shortfalls, key=lambda s: not s.lost)  # a loss is said first
             return FinishedSession(outcome, session_id, shortfalls[0].plain_words() if shortfalls else None)
         finally:
+            self.lock.release()  # ended and recorded: the next session may start
             self.done.set()
 
     def stop_for_closing(self) -> None:

@@ -147,6 +147,7 @@ class HomeScreen(Screen):
     def action_start(self) -> None:
         """Build the session, its prescription verified (db/prescriptions.py), before anything moves;
         a refusal is one plain line on this screen, and the rig is never started."""
+        from app.session_lock import SessionRunning
         from db.prescriptions import PATIENT_MESSAGE, NotPrescribedError, PrescriptionRefused
         from exo_driver.runtime.executor import SessionRefused  # scipy: not at the app's start
 
@@ -166,6 +167,9 @@ class HomeScreen(Screen):
                 upcoming.scheduled_at,
                 handle.rig_name,
             )
+        except SessionRunning as running:  # another program's session (or this one's): nothing started
+            self._show_problem(running.plain_words())
+            return
         except SessionRefused as refused:
             self._show_problem(
                 f"This exercise cannot start on your finger as prescribed ({refused}). Please call your therapist."
