@@ -135,12 +135,11 @@ class ClinicScreen(Screen):
     def record_changed(self, patients: frozenset[str]) -> None:
         """Sessions recorded or synced meanwhile (the app looks): the patients' rows and the review
         read again in place; what is being edited or exported is left as it is."""
-        if not self.is_mounted:  # never shown yet: it reads everything when it first is
-            return
-        self.query_one(PatientsPane).refresh_patients(patients)
-        review = self.query_one(ReviewPane)
-        if review.patient in patients:
-            review.refresh_sessions()
+        for pane in self.query(PatientsPane):  # none while the screen is not (or no longer) composed
+            pane.refresh_patients(patients)
+        for review in self.query(ReviewPane):
+            if review.patient in patients:
+                review.refresh_sessions()
 
     def on_protocol_saved(self, message: ProtocolSaved) -> None:
         self.query_one(AssignPane).reload_versions()
