@@ -6,6 +6,7 @@ an assignment, review and export; every change audited under the clinician, ever
 from __future__ import annotations
 
 import json
+import time
 from datetime import UTC, timedelta
 from pathlib import Path
 
@@ -28,6 +29,7 @@ from tests.app.apps_support import (
     CLINICIAN,
     COLLEAGUE,
     COLLEAGUE_PASSPHRASE,
+    HANG_S,
     NOW,
     PASSPHRASE,
     SettableNow,
@@ -1108,10 +1110,52 @@ async def test_the_caseload_is_the_first_screen_flagged_patients_first(clinic_en
         assert text_of(app, "#cl-summary").startswith("3 patients, 2 flagged. Read at 08:30 (Europe/Berlin)")
         detail = text_of(app, "#cl-detail")
         assert detail.startswith("Alex Demo (demo-001): 1 safety stop since the last review\n")
-        assert "Safety stops since the last review (never reviewed): pressure_high (release) Sun 08:49." in detail
+        assert "Safety stops since the last review (never reviewed): pressure too high (released) Sun 08:49." in detail
         assert "Missed 1 this week, 2 since the prescription began (Sun 4 Jan)." in detail
         await pilot.press("down")
         assert text_of(app, "#cl-detail").startswith("Cara Example (P-0003): never synced (5 days enrolled)")
+
+
+async def test_the_caseload_and_the_patients_tab_give_a_prescriptions_first_day_in_its_own_zone(
+    clinic_engine, tmp_path
+):
+    """The demo's prescription starts at midnight in Berlin, Sat 3 Jan 23:00 in UTC: a clinic in
+    UTC showed "began (Sat 3 Jan)" in the caseload against "from Sun 4 Jan 2026" on the Patients tab."""
+    app = make_therapist_app(AppSettings(timezone="UTC"), engine=clinic_engine, now=lambda: NOW, export_dir=tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await caseload_read(pilot)
+        assert "since the prescription began (Sun 4 Jan)." in text_of(app, "#cl-detail")
+        assert "pressure_high" not in text_of(app, "#cl-detail")
+        await open_workspace(pilot)
+        assert "from Sun 4 Jan 2026, Europe/Berlin" in text_of(app, "#patient-detail")
+
+
+async def test_a_schedule_rule_that_is_not_one_is_said_in_a_sentence_naming_the_field(clinic_engine, tmp_path):
+    app = therapist_app(clinic_engine, tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await open_workspace(pilot, "f3")
+        app.screen.query_one("#a-rrule").value = "hello world;"
+        await pilot.pause()
+        assert text_of(app, "#a-words") == (
+            "rrule 'hello world;': 'hello world' is not NAME=VALUE; a rule is such parts joined by ';' "
+            "without spaces, e.g. FREQ=DAILY;BYHOUR=9,14,19;BYMINUTE=0"
+        )
+        app.screen.query_one("AssignPane").assign()
+        assert text_of(app, "#a-status") == text_of(app, "#a-words")
+    assert len(patient_assignments(clinic_engine, "demo-001")) == 1
+
+
+async def test_a_one_minute_idle_lock_says_minute(clinic_engine, tmp_path):
+    now = SettableNow()
+    app = therapist_app(clinic_engine, tmp_path, now, idle_lock_min=1)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        now.at += timedelta(minutes=1)
+        app.lock_if_idle()
+        await pilot.pause()
+        assert text_of(app, "#login-notice") == "Logged out after 1 minute without use: log in again."
 
 
 async def test_the_caseload_sorts_by_a_key_or_a_click_and_filters(clinic_engine, tmp_path):
@@ -1145,6 +1189,70 @@ async def test_the_caseload_sorts_by_a_key_or_a_click_and_filters(clinic_engine,
         app.screen.query_one("#cl-find").value = "p-000"
         await pilot.press("enter")  # from the field: to the table
         assert app.focused is table and ids() == ["P-0003", "P-0002"]
+
+
+def record_a_session(engine, patient: str, minutes_before_now: int) -> None:
+    """A completed session, recorded as `run --patient` or the patient app records one (another process's, in life)."""
+    from db import SessionRecorder
+    from protocols.records import SessionStatus
+
+    version = protocol_versions(engine, "tendon-glide-standard")[0]
+    started = NOW - timedelta(minutes=minutes_before_now)
+    SessionRecorder.open(engine, patient, version.id, started_at=started).finish(SessionStatus.COMPLETED)
+
+
+async def shown(pilot, what: str, check) -> None:
+    """Wait until `check()` holds on the screen: the app's look at the record comes on its own timer."""
+    deadline = time.monotonic() + HANG_S
+    while not check():
+        assert time.monotonic() < deadline, f"never shown: {what}"
+        await pilot.pause(0.05)
+
+
+async def test_sessions_recorded_while_the_app_is_open_show_where_the_therapist_is(clinic_engine, tmp_path):
+    """Issue 26: F4 said "No sessions recorded yet" after two sessions recorded with the app open."""
+    _caseload_record(clinic_engine)
+    app = therapist_app(clinic_engine, tmp_path)
+    async with running(app, size=(120, 40)) as pilot:
+        await log_in(pilot)
+        await caseload_read(pilot)
+        await pilot.press("down", "down")  # Ben, the last row: the therapist's place
+        assert app.screen.highlighted() == "P-0002"
+        record_a_session(clinic_engine, "P-0002", 10)  # 07:20 UTC, 08:20 in Berlin
+        ben = lambda: next(row for row in caseload_rows(app) if row[1] == "P-0002")  # noqa: E731
+        await shown(pilot, "Ben's session in the caseload", lambda: ben()[3] == "today 08:20 done")
+        assert app.screen.highlighted() == "P-0002" and isinstance(app.screen, CaseloadScreen)
+
+        await pilot.press("enter")  # Ben in the workspace; a name typed, not saved
+        await pilot.pause()
+        app.screen.query_one("#p-name").value = "Ben Example-Unsaved"
+        await pilot.press("f4")
+        await pilot.pause()
+        assert text_of(app, "#r-patient") == "Ben Example (P-0002): 1 session"
+        sessions = app.screen.query_one("#r-sessions")
+        highlighted = lambda: sessions.coordinate_to_cell_key(sessions.cursor_coordinate).row_key.value  # noqa: E731
+        first = highlighted()
+        # in UTC: Ben has no prescription, so no zone of his own
+        assert text_of(app, "#r-events").startswith(f"Session {first}, 2026-01-08 07:20")
+        record_a_session(clinic_engine, "P-0002", 5)
+        await shown(pilot, "the second session in the review", lambda: "2 sessions" in text_of(app, "#r-patient"))
+        assert sessions.row_count == 2 and highlighted() == first  # the new one above it, the place kept
+        assert text_of(app, "#r-events").startswith(f"Session {first},")
+        sessions.move_cursor(row=0)  # the newer one, chosen
+        await pilot.pause()
+        chosen = highlighted()
+        assert chosen != first and text_of(app, "#r-events").startswith(f"Session {chosen}, 2026-01-08 07:25")
+        app.screen.query_one("#r-path").value = str(tmp_path / "ben-typed.pdf")
+        record_a_session(clinic_engine, "P-0002", 1)
+        await shown(pilot, "the third session in the review", lambda: "3 sessions" in text_of(app, "#r-patient"))
+        assert highlighted() == chosen and text_of(app, "#r-events").startswith(f"Session {chosen},")
+        assert app.screen.query_one("#r-path").value == str(tmp_path / "ben-typed.pdf")
+        patients = app.screen.query_one("#patients-table")
+        assert patients.get_cell("P-0002", patients.ordered_columns[4].key) == "3"
+        assert patients.coordinate_to_cell_key(patients.cursor_coordinate).row_key.value == "P-0002"
+        assert app.screen.query_one("#p-name").value == "Ben Example-Unsaved"  # the edit is not clobbered
+        assert app.signer is not None  # all without logging out
+    assert get_patient(clinic_engine, "P-0002").name == "Ben Example"
 
 
 async def test_enter_opens_the_patient_in_the_workspace_and_escape_comes_back_to_a_fresh_caseload(

@@ -132,6 +132,15 @@ class ClinicScreen(Screen):
         self.query_one(AssignPane).show_patient(message.identifier)
         self.query_one(ReviewPane).show_patient(message.identifier)
 
+    def record_changed(self, patients: frozenset[str]) -> None:
+        """Sessions recorded or synced meanwhile (the app looks): the patients' rows and the review
+        read again in place; what is being edited or exported is left as it is."""
+        for pane in self.query(PatientsPane):  # none while the screen is not (or no longer) composed
+            pane.refresh_patients(patients)
+        for review in self.query(ReviewPane):
+            if review.patient in patients:
+                review.refresh_sessions()
+
     def on_protocol_saved(self, message: ProtocolSaved) -> None:
         self.query_one(AssignPane).reload_versions()
 
