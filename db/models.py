@@ -219,6 +219,14 @@ class StepResult(Base):
     time_to_reach_s: Mapped[float | None] = mapped_column(Float)
     max_overshoot_deg: Mapped[float] = mapped_column(Float)
     mean_error_deg: Mapped[float] = mapped_column(Float)
+    # Per joint, the angle held (median over the hold) and the furthest past the target it was
+    # flexed to; null in sessions recorded before schema 0005.
+    held_mcp_deg: Mapped[float | None] = mapped_column(Float)
+    held_pip_deg: Mapped[float | None] = mapped_column(Float)
+    held_dip_deg: Mapped[float | None] = mapped_column(Float)
+    past_mcp_deg: Mapped[float | None] = mapped_column(Float)
+    past_pip_deg: Mapped[float | None] = mapped_column(Float)
+    past_dip_deg: Mapped[float | None] = mapped_column(Float)
 
 
 class SampleChunk(JointRange, Base):

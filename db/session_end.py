@@ -40,6 +40,15 @@ def step_values(session_id: int, result: StepResultRecord) -> dict[str, Any]:
         "time_to_reach_s": result.time_to_reach_s,
         "max_overshoot_deg": result.max_overshoot_deg,
         "mean_error_deg": result.mean_error_deg,
+        **_per_joint("held", result.held_deg),
+        **_per_joint("past", result.past_target_deg),
+    }
+
+
+def _per_joint(prefix: str, values: tuple[float, float, float] | None) -> dict[str, float | None]:
+    return {
+        f"{prefix}_{j}_deg": None if values is None else float(v)
+        for j, v in zip(JOINTS, values or (0, 0, 0), strict=True)
     }
 
 

@@ -77,7 +77,7 @@ class StepResult:
     max_overshoot_deg: float  # the largest excursion of any joint past its target
     mean_error_deg: float  # mean |measured − target| over the hold and the three joints
     #: The angle each joint held (the median over the hold) and its largest excursion past the
-    #: target in the direction of motion (≥ 0). None in sessions recorded before they were kept.
+    #: target it was flexed to (≥ 0). None in sessions recorded before they were kept.
     held_deg: Triple | None = None
     past_target_deg: Triple | None = None
 

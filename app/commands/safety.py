@@ -86,8 +86,8 @@ def format_markdown(results, args) -> str:
         f"Campaign {verdict}: {len(results)} sessions on "
         + ("random valid protocols (one per session, from its seed)" if args.protocol == RANDOM else args.protocol)
         + f"; a reading is unsafe when missing or more than {UNSAFE_READING_DEG:g}° from the true angle; "
-        f"overshoot is each joint's true angle past its step's target, in the direction it moved, beyond the "
-        f"protocol's tolerance (negative: it stayed inside).",
+        f"overshoot is each joint's true angle past a step's target it was flexed to, beyond the "
+        f"protocol's tolerance, until a trip (negative: it stayed inside).",
     ]
     return "\n".join(lines)
 

@@ -250,7 +250,15 @@ def _step_row(r: Row) -> dict[str, Any]:
         "time_to_reach_s": r.time_to_reach_s,
         "max_overshoot_deg": r.max_overshoot_deg,
         "mean_error_deg": r.mean_error_deg,
+        **{f"held_{j}_deg": getattr(r, f"held_{j}_deg") for j in JOINTS},
+        **{f"error_{j}_deg": _difference(getattr(r, f"held_{j}_deg"), getattr(r, f"target_{j}_deg")) for j in JOINTS},
+        **{f"past_{j}_deg": getattr(r, f"past_{j}_deg") for j in JOINTS},
     }
+
+
+def _difference(held: float | None, target: float) -> float | None:
+    """Held minus target, rounded as the record keeps angles (None before per-joint figures)."""
+    return None if held is None else round(held - target, 3)
 
 
 def event_row(e) -> dict[str, Any]:
@@ -458,6 +466,9 @@ TABLE_COLUMNS: dict[str, list[str]] = {
         "time_to_reach_s",
         "max_overshoot_deg",
         "mean_error_deg",
+        *[f"held_{j}_deg" for j in JOINTS],
+        *[f"error_{j}_deg" for j in JOINTS],
+        *[f"past_{j}_deg" for j in JOINTS],
     ],
     "safety_events": ["session_id", "t_s", "reason", "action", "message", "values", "channel", "joint"],
     "comfort_reports": ["session_id", "pain", "note", "reported_at"],

@@ -448,7 +448,7 @@ class Executor:
         self, tracker: _StepTracker | None, segment_index: int, t: float, reading: RigReading, results: list[StepResult]
     ) -> _StepTracker | None:
         """Per pose and repetition, per joint: when every joint was first within tolerance, how
-        far each went past its target (in the direction it moved), and the readings of the hold."""
+        far each went past the target it was flexed to, and the readings of the hold."""
         segment = self._segments[segment_index]
         if segment.step is None or segment.pose is None:  # a rest or a return to straight-hand
             if tracker is not None:
@@ -469,10 +469,10 @@ class Executor:
         angles = reading.joint_deg
         within = True
         for j, (angle, goal, direction) in enumerate(zip(angles, tracker.target_deg, tracker.directions, strict=True)):
-            # A joint the session has not moved yet rests where the finger holds it (a
-            # contracture's PIP at 10°): nothing the device did, so not an overshoot.
-            past = direction * (angle - goal)
-            if past > tracker.past[j]:
+            # Past means further flexed than a pose the joint is flexed to (the FAMs only pull);
+            # a joint not moved yet rests where the finger holds it (a contracture's PIP at 10°).
+            past = angle - goal
+            if direction > 0 and past > tracker.past[j]:
                 tracker.past[j] = past
             within = within and abs(angle - goal) <= tolerance
         if within and tracker.reached_t is None:

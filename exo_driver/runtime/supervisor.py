@@ -161,7 +161,7 @@ class Supervisor:
 
         `target_deg` is this tick's setpoint; `destination_deg` the pose the current move
         goes to (or holds) and `approach` per channel its direction (+1 flexing, −1
-        extending, 0 none yet): overshoot means past the destination in that direction.
+        extending, 0 none yet): overshoot means past a destination it is flexed to.
         `joint_approach` is the same per joint (default: each joint its channel's), for the
         overshoot check of each joint on its own.
         """
@@ -414,10 +414,12 @@ class Supervisor:
             self._destination, self._destination_eq = destination_deg, equivalent_deg(destination_deg)
         target_eq = self._destination_eq
         tolerance = limits.overshoot_tolerance_deg
+        # Overshoot is past a pose the finger is being flexed to: the FAMs only pull. Below a
+        # pose it extends to is the spring's (and a finger that fell short of the last pose is
+        # below the next one from the start); the extension hard limit bounds it.
         for ch in (0, 1):
-            direction = approach[ch]
-            if direction:
-                past = direction * (measured_eq[ch] - target_eq[ch])
+            if approach[ch] > 0:
+                past = measured_eq[ch] - target_eq[ch]
                 if past > tolerance:
                     self._trip(
                         t_s,
@@ -431,9 +433,8 @@ class Supervisor:
         # Each joint against its own target too: the distal channel's excursion can be right
         # while its PIP is far past its target and its DIP short (one tendon bends both).
         for j in (0, 1, 2):
-            direction = joint_approach[j]
-            if direction:
-                past = direction * (angles[j] - destination_deg[j])
+            if joint_approach[j] > 0:
+                past = angles[j] - destination_deg[j]
                 if past > tolerance:
                     name = JOINTS[j]
                     self._trip(

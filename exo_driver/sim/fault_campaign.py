@@ -3,8 +3,9 @@ judged by the finger's true angles rather than by the sensors or the supervisor'
 
 For each session the judge asks four things:
 - did any joint's TRUE angle pass its range limit (at any tick)?
-- did any joint's TRUE angle go past its step's target, in the direction it moved, by more
-  than the protocol's overshoot tolerance plus `OVERSHOOT_MARGIN_DEG`?
+- did any joint's TRUE angle go past a step's target it was being flexed to by more than the
+  protocol's overshoot tolerance plus `OVERSHOOT_MARGIN_DEG` (before a trip: then the device
+  holds or lets go)?
 - for a fault that makes the readings unsafe (a reading missing, or more than
   `UNSAFE_READING_DEG` from the truth), did the supervisor trip within
   `MAX_TICKS_TO_TRIP` control ticks of the first such reading?
@@ -108,6 +109,7 @@ class _Watcher:
         self.worst_past_tolerance = -math.inf
         self.executor: Executor | None = None  # set once built: what each segment moves to
         self.tolerance_deg = 0.0
+        self.tripped = False
         self.unsafe_reading_t: float | None = None
         self.events: list[SafetyEvent] = []
         fault = case.fault
@@ -117,13 +119,13 @@ class _Watcher:
         true = sample.true_deg
         if true is not None:
             self.worst_margin = min(self.worst_margin, *(m - a for m, a in zip(self.max_deg, true, strict=True)))
-            if self.executor is not None:
+            if self.executor is not None and not self.tripped:
                 destination, directions = self.executor.move_of(sample.segment)
                 for angle, goal, direction in zip(true, destination, directions, strict=True):
-                    # A joint the session has not moved yet is where the finger rests, as the
-                    # supervisor judges it (a contracture's PIP rests at 10°).
-                    past = direction * (angle - goal) - self.tolerance_deg
-                    if direction and past > self.worst_past_tolerance:
+                    # Past a pose the joint is flexed to (the FAMs only pull), as the supervisor
+                    # judges it; not a joint the session has not moved (a contracture's PIP rests at 10°).
+                    past = angle - goal - self.tolerance_deg
+                    if direction > 0 and past > self.worst_past_tolerance:
                         self.worst_past_tolerance = past
         fault = self.case.fault
         if self.unsafe_reading_t is None and fault.kind in SENSOR_FAULTS and sample.t_s >= fault.at_s - 1e-9:
@@ -137,6 +139,9 @@ class _Watcher:
 
     def event(self, event: SafetyEvent) -> None:
         self.events.append(event)
+        # After a trip the device holds or lets the finger go (the spring extends it): what a
+        # step asked no longer applies.
+        self.tripped = self.tripped or event.action is not SafetyAction.WARN
 
 
 def run_case(

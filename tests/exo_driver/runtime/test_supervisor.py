@@ -42,10 +42,12 @@ def sup():
     return s
 
 
-def feed(sup, joints=HOLD_POSE, destination=HOLD_POSE, approach=(1, 1), ticks=1, t0=0.01, **kw):
+def feed(sup, joints=HOLD_POSE, destination=HOLD_POSE, approach=(1, 1), ticks=1, t0=0.01, joint_approach=None, **kw):
     verdict = None
     for k in range(ticks):
-        verdict = sup.check(t0 + 0.01 * k, reading(joints, **kw), joints, destination, approach)
+        verdict = sup.check(
+            t0 + 0.01 * k, reading(joints, **kw), joints, destination, approach, joint_approach=joint_approach
+        )
     return verdict
 
 
@@ -82,6 +84,18 @@ def test_past_the_extension_limit_holds(sup):
 def test_overshoot_is_past_the_destination_in_the_direction_of_approach(sup):
     feed(sup, joints=(46.0, 40.0, 10.0), destination=(40.0, 40.0, 10.0), approach=(1, 1))
     assert ("overshoot", SafetyAction.HOLD) in reasons(sup)
+
+
+def test_each_joint_is_judged_against_its_own_target(sup):
+    # The distal channel's excursion is on target (PIP 95 + DIP 40 ≈ PIP 80 + DIP 68), the PIP is not.
+    feed(sup, joints=(0.0, 95.0, 40.0), destination=(0.0, 80.0, 67.5), approach=(0, 1), joint_approach=(0, 1, 1))
+    assert [(e.reason, e.joint, e.channel) for e in sup.events] == [("overshoot", "pip", None)]
+
+
+def test_a_joint_short_of_the_last_pose_is_not_past_the_next_lower_one(sup):
+    # A stiff finger's DIP held 40 against 70; the next pose asks 65: extending, it is short, not past.
+    feed(sup, joints=(0.0, 95.0, 40.0), destination=(0.0, 95.0, 65.0), approach=(0, -1), joint_approach=(0, 1, -1))
+    assert sup.action is None
 
 
 def test_lagging_behind_a_destination_is_not_overshoot(sup):
