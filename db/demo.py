@@ -147,15 +147,17 @@ def _session_columns(t, target, segment, finger, measured, rng) -> dict[str, np.
 
 
 def _step_results(target, measured, holds) -> list[StepResult]:
+    """Each hold's figures as the driver makes them (protocols.records.StepResult): per joint."""
     results = []
-    controlled = [JOINTS.index(j) for j in CONTROLLED_JOINTS]
     for rep, step, start, end in holds:
         pose_target = target[start]
         window = measured[max(0, start - 300) : end]  # the transition into the pose and its hold
-        before = target[max(0, start - 300)]
-        direction = np.sign(pose_target - before)
-        overshoot = np.nan_to_num((window - pose_target) * direction, nan=0.0)[:, controlled]
-        error = np.abs(measured[start:end] - pose_target)[:, controlled]
+        flexing = pose_target > target[max(0, start - 300)]
+        past = np.where(flexing, np.nan_to_num(np.nanmax(window - pose_target, axis=0), nan=0.0), 0.0).clip(0.0)
+        hold = measured[start:end]
+        finite = np.isfinite(hold).all(axis=0)
+        held = np.where(finite, np.nanmedian(hold, axis=0), np.nan) if finite.any() else None
+        error = np.abs(hold - pose_target)
         mean_error = float(np.nanmean(error)) if np.isfinite(error).any() else math.nan
         reached_at = np.flatnonzero(np.nanmax(error, axis=1) <= 5.0) if np.isfinite(error).any() else np.array([])
         results.append(
@@ -164,10 +166,12 @@ def _step_results(target, measured, holds) -> list[StepResult]:
                 step=step,
                 pose=DEMO_PROTOCOL["steps"][step]["pose"],
                 target_deg=tuple(float(v) for v in pose_target),
-                reached=bool(reached_at.size),
+                reached=held is not None and bool(np.all(np.abs(held - pose_target) <= 5.0)),
                 time_to_reach_s=float(reached_at[0] / RATE_HZ + DEMO_TRANSITION_S) if reached_at.size else None,
-                max_overshoot_deg=float(max(0.0, overshoot.max())),
+                max_overshoot_deg=round(float(past.max()), 3),
                 mean_error_deg=round(mean_error, 4),
+                held_deg=None if held is None else tuple(round(float(v), 3) for v in held),
+                past_target_deg=tuple(round(float(v), 3) for v in past),
             )
         )
     return results

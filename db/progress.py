@@ -34,6 +34,7 @@ from db.models import ComfortReport, TherapySession
 from db.schedule import WeekAdherence, occurrences, weekly_adherence
 from db.store import get_patient
 from protocols.records import JOINTS, SessionStatus
+from protocols.records import StepResult as StepResultRecord
 
 #: Completed sessions at each end of a period whose median is its start and its end figure.
 PERIOD_END_SESSIONS = 5
@@ -192,3 +193,45 @@ def patient_progress(
         sessions = [session_progress(row, row.pain) for row in rows]
     weeks = weekly_adherence(occurrences(engine, patient_identifier, start, end, now or datetime.now(UTC)))
     return Progress(patient_identifier, start, end, sessions, weeks)
+
+
+def session_steps(engine: Engine, session_id: int) -> tuple[list[StepResultRecord], float | None]:
+    """A session's step results in order, as the driver made them, and its protocol's overshoot
+    tolerance (what "reached" was judged by; None if the stored protocol lacks it)."""
+    from db.models import StepResult
+
+    with record_session(engine) as orm:
+        session = orm.get(TherapySession, session_id)
+        if session is None:
+            return [], None
+        tolerance = session.protocol_version.content.get("overshoot_tolerance_deg")
+        rows = orm.scalars(
+            select(StepResult)
+            .where(StepResult.session_id == session_id)
+            .order_by(StepResult.repetition, StepResult.step)
+        ).all()
+        return [_step_record(r) for r in rows], tolerance if isinstance(tolerance, int | float) else None
+
+
+def _step_record(row) -> StepResultRecord:
+    def triple(prefix: str) -> tuple[float, float, float] | None:
+        values = [getattr(row, f"{prefix}_{j}_deg") for j in JOINTS]
+        if any(v is None for v in values):
+            return None
+        mcp, pip, dip = values
+        return mcp, pip, dip
+
+    target = triple("target")
+    assert target is not None, "every step result has its targets"
+    return StepResultRecord(
+        row.repetition,
+        row.step,
+        row.pose,
+        target,
+        row.reached,
+        row.time_to_reach_s,
+        row.max_overshoot_deg,
+        row.mean_error_deg,
+        triple("held"),
+        triple("past"),
+    )

@@ -4,7 +4,8 @@ Built with fhir.resources' R4B models (FHIR 4.3.0): fhir.resources 8 defaults to
 ships R4B, not 4.0.1; Patient, Encounter, Observation and Bundle are the same in R4 and R4B
 for every element used here. Contents: one Patient; per session one Encounter (class HH,
 home health) and, referencing it, one Observation per joint (maximum flexion and maximum
-extension in degrees, UCUM `deg`), one for the total passive motion, and the pain report
+extension in degrees, UCUM `deg`), one for the total passive motion, one per pose of the protocol
+(repetitions reached, each joint's target and held angle), and the pain report
 (LOINC 72514-3). The motion is passive, the exoskeleton moving the finger, and we know of no
 LOINC code for motion a device produced and measured: these carry the project's own codes
 (`LOCAL_CODES`), each with a display that says what was measured, and category `therapy`.
@@ -17,6 +18,7 @@ import json
 import uuid
 from dataclasses import dataclass
 from datetime import date
+from statistics import median
 from typing import Any, BinaryIO
 
 from fhir.resources.R4B.annotation import Annotation
@@ -164,6 +166,46 @@ def _total_motion_observation(session: dict[str, Any], ids: _Session) -> list[Ob
     return [_observation(ids, "tam", "therapy", code, valueQuantity=_degrees(total))]
 
 
+def _pose_observations(steps: list[dict[str, Any]], ids: _Session) -> list[Observation]:
+    """Per step of the protocol, over its full-range repetitions (the warm-up's are smaller): how
+    many reached it (every joint within tolerance), and each joint's target and held angle (the
+    median of the repetitions' holds)."""
+    observations = []
+    for index in sorted({s["step"] for s in steps}):
+        of_step = [s for s in steps if s["step"] == index]
+        full = [s for s in of_step if all(s[f"target_{j}_deg"] == of_step[-1][f"target_{j}_deg"] for j in JOINTS)]
+        components = [
+            ObservationComponent(
+                code=_local_code("repetitions-reached", "Repetitions in which every joint was held within tolerance"),
+                valueInteger=sum(bool(s["reached"]) for s in full),
+            ),
+            ObservationComponent(
+                code=_local_code("repetitions", "Full-range repetitions of the pose"), valueInteger=len(full)
+            ),
+        ]
+        for joint in JOINTS:
+            name = JOINT_NAMES[joint]
+            components.append(
+                ObservationComponent(
+                    code=_local_code(f"{joint}-target-angle", f"Target angle of the {name} joint"),
+                    valueQuantity=_degrees(full[-1][f"target_{joint}_deg"]),
+                )
+            )
+            held = [s[f"held_{joint}_deg"] for s in full if s[f"held_{joint}_deg"] is not None]
+            if held:
+                components.append(
+                    ObservationComponent(
+                        code=_local_code(
+                            f"{joint}-held-angle", f"Angle the {name} joint held (median of the repetitions' holds)"
+                        ),
+                        valueQuantity=_degrees(round(median(held), 3)),
+                    )
+                )
+        code = _local_code("device-assisted-pose", f"Tendon-glide pose {full[-1]['pose']}, moved by the exoskeleton")
+        observations.append(_observation(ids, f"step-{index}", "therapy", code, component=components))
+    return observations
+
+
 def _pain_observation(session: dict[str, Any], ids: _Session, note: str | None) -> list[Observation]:
     if session["pain"] is None:
         return []
@@ -182,13 +224,16 @@ def _pain_observation(session: dict[str, Any], ids: _Session, note: str | None) 
 
 
 def build_bundle(data: ExportData) -> Bundle:
-    """The Patient, then per session its Encounter, joint Observations, total passive motion and pain, in that order.
+    """The Patient, then per session its Encounter, joint Observations, total passive motion, poses and pain, in that order.
 
     pydantic's ValidationError, naming the element, at the first resource that is not valid FHIR."""
     patient = _patient(data)
     resources: list[Patient | Encounter | Observation] = [patient]
     hand = data.tables["patient"][0]["affected_hand"]
     notes = {c["session_id"]: c["note"] for c in data.tables["comfort_reports"]}
+    steps: dict[int, list[dict[str, Any]]] = {}
+    for step in data.tables["step_results"]:
+        steps.setdefault(step["session_id"], []).append(step)
     for session in data.tables["sessions"]:
         ids = _Session(
             f"urn:uuid:{patient.id}",
@@ -199,6 +244,7 @@ def build_bundle(data: ExportData) -> Bundle:
             _encounter(session, ids),
             *_joint_observations(session, ids, hand),
             *_total_motion_observation(session, ids),
+            *_pose_observations(steps.get(session["id"], []), ids),
             *_pain_observation(session, ids, notes.get(session["id"])),
         ]
     return Bundle(

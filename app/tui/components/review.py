@@ -20,7 +20,7 @@ from app.tui.components.confirm import Confirm
 from app.tui.handles import ClinicHandle
 from app.tui.messages import ExportFinished, ExportProgress
 from app.tui.text_charts import bar_row
-from protocols.records import JOINTS
+from protocols.records import JOINTS, StepResult, why_not_reached
 
 FORMATS = [
     ("PDF report", "report"),
@@ -161,6 +161,7 @@ class ReviewPane(Vertical):
         from db.audit import record_session
         from db.export.collect import event_row
         from db.models import ComfortReport, SafetyEventRow
+        from db.progress import session_steps
 
         self.chosen = event.row_key.value
         session_id = int(event.row_key.value)
@@ -173,7 +174,8 @@ class ReviewPane(Vertical):
             ]
             comfort = orm.scalar(select(ComfortReport).where(ComfortReport.session_id == session_id))
         started = event.data_table.get_row(event.row_key)[0]
-        lines = [f"Session {session_id}, {started}", "Safety events:"]
+        lines = [f"Session {session_id}, {started}", *steps_text(*session_steps(self.handle.engine, session_id))]
+        lines.append("Safety events:")
         lines += events_text(events) or ["  none"]
         lines.append(
             "Comfort: "
@@ -267,6 +269,33 @@ class ReviewPane(Vertical):
             bar = self.query_one("#r-progress", ProgressBar)
             bar.update(progress=bar.total)
             status.update(f"Written: {message.path}")
+
+
+#: Poses not reached listed one by one in a session's detail; the rest are counted.
+MISSED_LISTED = 6
+
+
+def steps_text(results: list[StepResult], tolerance_deg: float | None) -> list[str]:
+    """Per pose: how often reached, and the last time each joint's held angle against its target
+    (mcp/pip/dip); every repetition not reached, with why in words."""
+    if not results:
+        return ["Poses: none finished"]
+    lines = ["Poses (mcp/pip/dip °, held is the median over the hold):"]
+    last = {r.pose: r for r in results}
+    for pose, result in last.items():
+        of_pose = [r for r in results if r.pose == pose]
+        held = "—" if result.held_deg is None else "/".join(str(round(v)) for v in result.held_deg)
+        target = "/".join(str(round(v)) for v in result.target_deg)
+        lines.append(
+            f"  {pose}: reached {sum(r.reached for r in of_pose)} of {len(of_pose)}; last held {held} against {target}"
+        )
+    missed = [r for r in results if not r.reached]
+    for r in missed[:MISSED_LISTED]:
+        why = why_not_reached(r, tolerance_deg) if tolerance_deg is not None else ""
+        lines.append(f"  repetition {r.repetition + 1} {r.pose} not reached" + (f": {why}" if why else ""))
+    if len(missed) > MISSED_LISTED:
+        lines.append(f"  and {len(missed) - MISSED_LISTED} more not reached")
+    return lines
 
 
 def events_text(events: list[dict]) -> list[str]:

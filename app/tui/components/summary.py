@@ -18,7 +18,7 @@ from app.tui.hand_art import pose_title
 from app.tui.live_session import FinishedSession
 from app.tui.words import duration_words
 from protocols import Protocol
-from protocols.records import SafetyAction, SessionStatus
+from protocols.records import JOINTS, SafetyAction, SessionStatus, StepResult
 
 ENDINGS = {
     SessionStatus.COMPLETED: ("Well done: the session is complete.", "bold bright_green"),
@@ -86,8 +86,10 @@ class SummaryScreen(Screen):
         if results:
             by_pose = Counter(r.pose for r in results if r.reached)
             totals = Counter(r.pose for r in results)
+            last = {r.pose: r for r in results}
             for pose, total in totals.items():
-                text.append(f"      {pose_title(pose):<15}{by_pose[pose]} of {total}\n", style="white")
+                text.append(f"      {pose_title(pose):<15}{by_pose[pose]} of {total}", style="white")
+                text.append(f"{held_words(last[pose])}\n", style="white")
         if self.pain is not None:
             text.append(f"  Pain            {self.pain} of 10\n", style="bright_white")
         if (advice := pain_advice(self.pain)) is not None:
@@ -114,3 +116,18 @@ class SummaryScreen(Screen):
 
     def action_home(self) -> None:
         self.app.pop_screen()
+
+
+#: The joints as the patient's screens name them: knuckle, middle joint, tip.
+JOINT_WORDS = {"mcp": "knuckle", "pip": "middle", "dip": "tip"}
+
+
+def held_words(result: StepResult) -> str:
+    """The last time a pose was held, each joint's angle against what was asked, e.g.
+    "   last: knuckle 0°, middle 95°, tip 64° (asked 0°, 95°, 65°)"; nothing for a session
+    recorded before the figures were kept."""
+    if result.held_deg is None:
+        return ""
+    held = ", ".join(f"{JOINT_WORDS[j]} {round(v)}°" for j, v in zip(JOINTS, result.held_deg, strict=True))
+    asked = ", ".join(f"{round(v)}°" for v in result.target_deg)
+    return f"   last: {held} (asked {asked})"
