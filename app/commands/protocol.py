@@ -26,6 +26,7 @@ from protocols import (
     protocol_to_toml,
     resolve_protocol,
 )
+from protocols.finger_path import predicted_deg
 from protocols.records import JOINTS
 
 
@@ -57,8 +58,21 @@ def run_show(args: argparse.Namespace) -> int:
 
 def run_validate(args: argparse.Namespace) -> int:
     protocol = _protocol(load_protocol_file, args.file)
-    print(f"{args.file}: ok (planned duration {minutes_seconds(planned_duration_s(protocol))})")
+    print(printable(f"{args.file}: ok (planned duration {minutes_seconds(planned_duration_s(protocol))})"))
+    for index, step in enumerate(protocol.steps):
+        print(
+            f"  {index + 1} {step.pose}: target {_angles(step.target_deg)}, the finger holds {_angles(predicted_deg(step.target_deg))}"
+        )
+    print(f"  (mcp/pip/dip deg; what the finger holds is the nominal finger's path: {PATH_WORDS})")
     return exit_codes.OK
+
+
+#: The finger's path in a sentence, for the therapist.
+PATH_WORDS = "one tendon bends the PIP and DIP together, the PIP almost fully before the DIP moves"
+
+
+def _angles(values: tuple[float, float, float]) -> str:
+    return "/".join(str(round(v)) for v in values)
 
 
 def run_export(args: argparse.Namespace) -> int:
@@ -86,7 +100,12 @@ def summary(protocol: Protocol) -> str:
         "",
         f"repetitions {protocol.repetitions}, rest {protocol.rest_s:g} s between them at straight-hand",
         f"warm-up {protocol.warmup_cycles} cycle{'s' if protocol.warmup_cycles != 1 else ''}"
-        + (f" ({warmup} of the range, then all of it)" if warmup else ""),
+        + (
+            f" ({warmup} of each tendon's pull, then all of it; the PIP bends first, so a warm-up fist "
+            "is a smaller fist with the DIP straighter)"
+            if warmup
+            else ""
+        ),
         f"speed cap {protocol.max_joint_speed_deg_s:g} deg/s, overshoot tolerance {protocol.overshoot_tolerance_deg:g} deg",
         f"planned duration {minutes_seconds(trajectory.duration_s)} (limit {minutes_seconds(protocol.max_session_s)})",
         "",
@@ -97,7 +116,7 @@ def summary(protocol: Protocol) -> str:
         for j in JOINTS
     ]
     lines += [format_rows(limits, right_aligned={1, 2}), ""]
-    rows = [("#", "pose", "mcp deg", "pip deg", "dip deg", "hold s", "transition")]
+    rows = [("#", "pose", "mcp deg", "pip deg", "dip deg", "finger holds", "hold s", "transition")]
     for index, step in enumerate(protocol.steps):
         targets = [f"{v:g}{'*' if step.overrides(j) else ''}" for j, v in zip(JOINTS, step.target_deg, strict=True)]
         move = transitions[index]
@@ -106,14 +125,16 @@ def summary(protocol: Protocol) -> str:
                 str(index + 1),
                 step.pose,
                 *targets,
+                _angles(predicted_deg(step.target_deg)),
                 f"{step.hold_s:g}",
                 _transition(step, (move.stop_index - move.start_index) / RATE_HZ),
             )
         )
-    lines.append(format_rows(rows, right_aligned={0, 2, 3, 4, 5}))
+    lines.append(format_rows(rows, right_aligned={0, 2, 3, 4, 5, 6}))
     lines.append(
         "* set by the step; other targets are the pose's defaults. Transition times are a full-range repetition's."
     )
+    lines.append(f"finger holds: mcp/pip/dip deg where the nominal finger holds the target ({PATH_WORDS}).")
     return "\n".join(lines)
 
 

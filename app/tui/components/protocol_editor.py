@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 
 from textual.app import ComposeResult
 from textual.containers import Grid, Horizontal, Vertical, VerticalScroll
@@ -30,6 +31,7 @@ from protocols import (
     load_builtin_protocol,
     validate_protocol,
 )
+from protocols.finger_path import predicted_deg
 from protocols.records import JOINTS
 
 #: The step form's inputs: (input id, step field) for the timing, then one target per joint.
@@ -86,7 +88,8 @@ class ProtocolEditor(VerticalScroll):
                 yield Input(compact=True, id=f"f-{joint}-max")
         yield Static(id="err-range_limits", classes="error")
         yield Static(
-            "Poses, in order (select one to edit it; * a target set for this step, not the pose's own)",
+            "Poses, in order (select one to edit it; * a target set for this step, not the pose's own; "
+            "finger holds: where one tendon bending the PIP first puts the finger)",
             classes="subtitle",
         )
         with Horizontal(id="e-steps-row"):
@@ -118,7 +121,9 @@ class ProtocolEditor(VerticalScroll):
             yield Static(id="e-status", classes="status")
 
     def on_mount(self) -> None:
-        self.query_one("#e-steps", DataTable).add_columns("#", "Pose", "Hold s", "Move", "MCP°", "PIP°", "DIP°")
+        self.query_one("#e-steps", DataTable).add_columns(
+            "#", "Pose", "Hold s", "Move", "MCP°", "PIP°", "DIP°", "Finger holds°"
+        )
         self.reload_sources()
         self.query_one("#e-source", Select).value = list_builtin_protocols()[-1]  # loads it (on_select_changed)
 
@@ -207,7 +212,9 @@ class ProtocolEditor(VerticalScroll):
         table = self.query_one("#e-steps", DataTable)
         table.clear()
         for index, step in enumerate(self.steps):
-            table.add_row(str(index + 1), str(step["pose"]), shown(step["hold_s"]), _move(step), *_targets(step))
+            table.add_row(
+                str(index + 1), str(step["pose"]), shown(step["hold_s"]), _move(step), *_targets(step), _holds(step)
+            )
         if self.steps:
             table.move_cursor(row=max(0, min(select, len(self.steps) - 1)))
 
@@ -396,6 +403,19 @@ def _targets(step: dict) -> list[str]:
         f"{shown(own[f'{joint}_deg'])}*" if f"{joint}_deg" in own else f"{default:g}"
         for joint, default in zip(JOINTS, POSE_DEFAULTS_DEG[step["pose"]], strict=True)
     ]
+
+
+def _holds(step: dict) -> str:
+    """Where the nominal finger holds the step's targets, MCP/PIP/DIP (protocols/finger_path.py):
+    one tendon bends the PIP and DIP, the PIP first. "—" while a target is not a number yet."""
+    own = step.get("targets", {})
+    values = [
+        own.get(f"{joint}_deg", default) for joint, default in zip(JOINTS, POSE_DEFAULTS_DEG[step["pose"]], strict=True)
+    ]
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values):
+        return "—"
+    mcp, pip, dip = (float(v) for v in values)
+    return "/".join(str(round(v)) for v in predicted_deg((mcp, pip, dip)))
 
 
 def _refusal(protocol: Protocol) -> str | None:
