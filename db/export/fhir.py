@@ -201,7 +201,10 @@ def _pose_observations(steps: list[dict[str, Any]], ids: _Session) -> list[Obser
                         valueQuantity=_degrees(round(median(held), 3)),
                     )
                 )
-        code = _local_code("device-assisted-pose", f"Tendon-glide pose {full[-1]['pose']}, moved by the exoskeleton")
+        code = _local_code(
+            "device-assisted-pose",
+            f"Tendon-glide pose {full[-1]['pose']}, the finger moved passively by the exoskeleton",
+        )
         observations.append(_observation(ids, f"step-{index}", "therapy", code, component=components))
     return observations
 

@@ -147,7 +147,7 @@ def test_the_trajectory_plot_spans_the_session_with_each_joint_marked():
     plot = trajectory_plot(trajectory.t_s, trajectory.targets_deg, width=60, height=10, top_deg=100.0)
     lines = plot.splitlines()
     assert len(lines) == 12 and all(len(line) == len(lines[0]) for line in lines[:-1])
-    assert {"M", "P", "D"} <= set(plot) and lines[-1].strip().endswith("11:19")
+    assert {"M", "P", "D"} <= set(plot) and lines[-1].strip().endswith("11:31")
 
 
 @pytest.mark.parametrize(

@@ -147,7 +147,7 @@ def test_an_assignment_stores_its_protocol_version_and_itself(capsys, db, tmp_pa
         "--db",
         db,
     )
-    assert (code, err) == (0, "") and "assigned own-glide v1 to P" in out
+    assert (code, err) == (0, "") and "assigned own-glide v2 to P" in out
     assert _stored(db) == (1, 1, 0)
 
 

@@ -797,7 +797,7 @@ async def test_a_good_code_links_the_record_and_home_shows_todays_prescription(w
         assert isinstance(app.screen, HomeScreen), screen_text(app)
         assert app.handle.patient_id == PATIENT_A
         assert "Good" in text_of(app, "#greeting") and "Ann" in text_of(app, "#greeting")
-        assert "tendon-glide-short v1" in text_of(app, "#today")
+        assert "tendon-glide-short v2" in text_of(app, "#today")
         assert text_of(app, "#sync").startswith("Last synced with your clinic today at ")
         assert "Start the next session" in screen_text(app)
     link = clinic_link(engine)
@@ -832,7 +832,7 @@ async def test_a_linked_record_whose_first_fetch_failed_fetches_on_enter_then_op
         point_home_at(engine, world.server.url)
         await pilot.press("enter")
         await settled(pilot)
-        assert isinstance(app.screen, HomeScreen) and "tendon-glide-short v1" in text_of(app, "#today")
+        assert isinstance(app.screen, HomeScreen) and "tendon-glide-short v2" in text_of(app, "#today")
     engine.dispose()
 
 
@@ -947,7 +947,8 @@ async def test_ctrl_q_during_a_session_stops_the_motors_records_why_then_quits(d
         screen.refresh_view()
         assert "then the app closes" in text_of(app, "#trip")
         clock.release()
-        await app.workers.wait_for_complete()
+        # The app quits once the session is recorded (its worker may be cancelled by then):
+        # wait for that, not for the workers.
         for _ in range(int(HANG_S / 0.01)):
             if app.return_code is not None:
                 break

@@ -22,7 +22,7 @@ def test_list_shows_each_builtin_with_version_repetitions_duration_and_descripti
     lines = result.stdout.splitlines()
     assert lines[0].split() == ["name", "version", "repetitions", "duration", "description"]
     standard = next(line for line in lines if line.startswith("tendon-glide-standard"))
-    assert standard.split()[1:4] == ["1", "10", "11:20"]
+    assert standard.split()[1:4] == ["2", "10", "11:31"]
     assert "Five tendon-glide poses" in standard
     assert any(line.startswith("tendon-glide-gentle") for line in lines)
 
@@ -32,8 +32,10 @@ def test_show_prints_the_steps_limits_and_planned_duration(capsys):
     assert result.returncode == 0
     out = result.stdout
     assert "planned duration 6:11 (limit 15:00)" in out
-    assert "warm-up 3 cycles (25%, 50%, 75% of the range, then all of it)" in out
-    assert any(line.split()[:6] == ["3", "straight-fist", "55*", "60*", "0*", "8"] for line in out.splitlines())
+    assert "warm-up 3 cycles (25%, 50%, 75% of each tendon's pull, then all of it; the PIP bends first" in out
+    assert any(
+        line.split()[:7] == ["3", "straight-fist", "55*", "60*", "0*", "55/60/0", "8"] for line in out.splitlines()
+    )
     assert any(line.split()[:3] == ["pip", "0", "70"] for line in out.splitlines())
 
 
@@ -59,10 +61,24 @@ def test_validate_a_good_file(tmp_path, capsys):
     path.write_text(EXAMPLE_PROTOCOL)
     result = exo(capsys, "validate", str(path))
     assert result.returncode == 0
-    # by hand: 85 deg of PIP at 30 deg/s peak takes 1.875 * 85 / 30 = 5.32 s each way at full range
-    # (3 s and 1.78 s, then 3.55 s both ways in the two warm-up cycles), 5 s holds, 9 rests of 10 s:
-    # 9.78 + 12.10 + 8 * 15.64 + 90 = 237 s
-    assert result.stdout.strip() == f"{path}: ok (planned duration 3:57)"
+    # by hand: the hook fist (PIP 95, DIP 65) at 30 deg/s peak takes 1.875 * 95 / 30 = 5.94 s each way at
+    # full range; the two warm-up cycles pull the tendon 1/3 and 2/3 of the way, the PIP alone to 43.5
+    # and 87 deg (3 s as asked, then 5.44 s; back 2.72 s and 5.44 s), 5 s holds, 9 rests of 10 s:
+    # 10.72 + 15.88 + 8 * 21.88 + 90 = 251.6 s
+    first, *steps, note = result.stdout.strip().splitlines()
+    assert first == f"{path}: ok (planned duration 4:12)"
+    assert steps == ["  1 hook-fist: target 0/95/65, the finger holds 0/96/64"]
+    assert "nominal finger's path" in note
+
+
+def test_validate_shows_where_the_finger_holds_a_target_and_refuses_one_off_its_path(tmp_path, capsys):
+    path = tmp_path / "p.toml"
+    path.write_text(EXAMPLE_PROTOCOL.replace("targets = { pip_deg = 95 }", "targets = { pip_deg = 80 }"))
+    result = exo(capsys, "validate", str(path))
+    assert result.returncode == 2 and result.stdout == ""
+    (line,) = result.stderr.strip().splitlines()
+    assert line.startswith(f"{path}: steps[0].targets: hook-fist asks PIP 80 deg with DIP 65 deg")
+    assert "hold PIP at 95 deg and DIP at 38 deg" in line and "the nearest pip_deg = 96, dip_deg = 65" in line
 
 
 def test_export_writes_a_toml_file_that_loads_back_the_same(tmp_path, capsys):

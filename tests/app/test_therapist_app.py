@@ -393,7 +393,7 @@ async def test_a_protocol_edited_with_messages_beside_the_fields_is_saved_as_a_n
         editor = app.screen.query_one("ProtocolEditor")
         editor.query_one("#e-source").value = "tendon-glide-standard"
         await pilot.pause()
-        assert "saves as version 2" in text_of(app, "#e-version")
+        assert "saves as version 3" in text_of(app, "#e-version")
         editor.query_one("#f-repetitions").value = "0"
         await pilot.pause()
         assert "Repetitions" in text_of(app, "#err-repetitions") and "allowed" in text_of(app, "#err-repetitions")
@@ -412,10 +412,10 @@ async def test_a_protocol_edited_with_messages_beside_the_fields_is_saved_as_a_n
         editor.query_one("#f-repetitions").focus()
         await pilot.press("ctrl+s")
         await pilot.pause()
-        assert "Saved tendon-glide-standard version 2" in text_of(app, "#e-status")
+        assert "Saved tendon-glide-standard version 3" in text_of(app, "#e-status")
         assert editor.query_one("#e-source").value == "tendon-glide-standard"  # still shown as where it started
     stored = protocol_versions(clinic_engine, "tendon-glide-standard")
-    assert [v.version for v in stored] == [1, 2]
+    assert [v.version for v in stored] == [2, 3]
     content = stored[-1].content
     assert content["repetitions"] == 5 and content["warmup_cycles"] == 1
     assert [s["pose"] for s in content["steps"]] == [
@@ -425,7 +425,7 @@ async def test_a_protocol_edited_with_messages_beside_the_fields_is_saved_as_a_n
         "full-fist",
         "straight-fist",
     ]
-    assert stored[0].content["repetitions"] == 10  # version 1 untouched
+    assert stored[0].content["repetitions"] == 10  # version 2 untouched
     assert (CLINICIAN, "insert") in [
         (actor, action) for actor, action, _ in audited(clinic_engine, "protocol_versions")
     ]
@@ -449,7 +449,7 @@ async def test_a_plan_the_finger_cannot_make_is_shown_and_not_saved(clinic_engin
         assert "DIP" in text_of(app, "#err-steps")
         editor.action_save()
         assert "Not saved" in text_of(app, "#e-status")
-    assert [v.version for v in protocol_versions(clinic_engine, "tendon-glide-standard")] == [1]
+    assert [v.version for v in protocol_versions(clinic_engine, "tendon-glide-standard")] == [2]
 
 
 async def test_an_assignment_with_a_preset_schedule_is_stored_under_the_clinician(clinic_engine, tmp_path):
@@ -636,7 +636,7 @@ async def test_the_keys_shown_work_wherever_the_focus_is(clinic_engine, tmp_path
         app.screen.query_one(ContentTabs).focus()
         await pilot.press("ctrl+s")
         await pilot.pause()
-        assert "Saved tendon-glide-standard version 2" in text_of(app, "#e-status")
+        assert "Saved tendon-glide-standard version 3" in text_of(app, "#e-status")
         shown = {b.binding.key for b in app.screen.active_bindings.values() if b.binding.show and b.enabled}
         assert {"f1", "f2", "f3", "f4", "ctrl+s", "ctrl+q"} <= shown
         editor.query_one("#f-name").focus()
@@ -721,12 +721,18 @@ async def test_validation_speaks_the_forms_labels_and_steps_from_1(clinic_engine
         editor.query_one("#s-hold").value = "5"
         editor.query_one("#f-pip-max").value = "60"
         await pilot.pause()
-        assert text_of(app, "#err-steps") == (
-            "Step 1, pose: hook-fist's default PIP target 90° is outside the PIP range limits; allowed: set step 1's "
-            "PIP target within 0 to 60°, or widen the PIP range limits"
+        assert (
+            text_of(app, "#err-steps") == "Step 1, PIP target: 95° is outside the PIP range limits; allowed: 0 to 60°"
         )
         for message in (text_of(app, e) for e in ("#err-steps", "#err-range_limits")):
             assert "_" not in message and "[" not in message and " deg" not in message
+        editor.query_one("#f-pip-max").value = "100"
+        editor.query_one("#s-pip").focus()
+        editor.query_one("#s-pip").value = "80"  # a hook fist off the finger's path
+        await pilot.pause()
+        said = text_of(app, "#err-steps")
+        assert said.startswith("Step 1, targets: hook-fist asks PIP 80° with DIP 65°") and "PIP 96°, DIP 65°" in said
+        assert "_" not in said and " deg" not in said
 
 
 async def test_per_step_targets_are_shown_and_edited(clinic_engine, tmp_path):
@@ -738,7 +744,8 @@ async def test_per_step_targets_are_shown_and_edited(clinic_engine, tmp_path):
         editor.query_one("#e-source").value = "tendon-glide-gentle"
         await pilot.pause()
         steps = editor.query_one("#e-steps")
-        assert steps.get_row_at(0)[4:] == ["55*", "0", "0"]  # tabletop: its MCP set to 55, PIP and DIP the pose's
+        # tabletop: its MCP set to 55, PIP and DIP the pose's; the finger holds it so
+        assert steps.get_row_at(0)[4:] == ["55*", "0", "0", "55/0/0"]
         assert (editor.query_one("#s-mcp").value, editor.query_one("#s-pip").value) == ("55", "")
         assert editor.query_one("#s-pip").placeholder == "0"
         steps.move_cursor(row=2)
@@ -752,7 +759,7 @@ async def test_per_step_targets_are_shown_and_edited(clinic_engine, tmp_path):
         )
         editor.query_one("#s-pip").value = "65"
         await pilot.pause()
-        assert steps.get_row_at(2)[4:] == ["55*", "65*", "0*"]
+        assert steps.get_row_at(2)[4:] == ["55*", "65*", "0*", "55/65/0"]
         editor.action_save()
         await pilot.pause()
         assert "Saved tendon-glide-gentle version 2" in text_of(app, "#e-status")
@@ -812,7 +819,7 @@ async def test_prescriptions_are_said_in_words_with_the_next_sessions_and_zone(c
         await pilot.pause()
         detail = text_of(app, "#patient-detail")
         assert (
-            "tendon-glide-standard v1: 3 times a day at 9:00, 14:00 and 19:00, from Sun 4 Jan 2026, "
+            "tendon-glide-standard v2: 3 times a day at 9:00, 14:00 and 19:00, from Sun 4 Jan 2026, "
             "Europe/Berlin" in detail
         )
         assert "next: Thu 8 Jan at 9:00, 14:00 and 19:00" in detail  # NOW is 8:30 in Berlin
@@ -839,7 +846,7 @@ async def test_assign_pressed_twice_makes_one_prescription(clinic_engine, tmp_pa
         await click(pilot, "#a-assign")
         await pilot.pause()
         assert text_of(app, "#a-status") == (
-            f"patient demo-001 has this prescription already: assignment {demo.id}, tendon-glide-standard v1 3 times "
+            f"patient demo-001 has this prescription already: assignment {demo.id}, tendon-glide-standard v2 3 times "
             "a day at 9:00, 14:00 and 19:00, from Sun 4 Jan 2026, Europe/Berlin; end or change that one instead"
         )
         pane.query_one("#a-preset").value = "FREQ=DAILY;INTERVAL=2;BYHOUR=10;BYMINUTE=0;BYSECOND=0"
@@ -928,8 +935,8 @@ async def test_a_built_in_protocol_is_assigned_without_saving_it_first(clinic_en
         await pilot.press("f3")
         pane = app.screen.query_one("AssignPane")
         choices = {str(label): value for label, value in pane.query_one("#a-version")._options}
-        assert "tendon-glide-gentle v1 (built in)" in choices and "tendon-glide-standard v1" in choices
-        assert "tendon-glide-standard v1 (built in)" not in choices  # the demo stored that one already
+        assert "tendon-glide-gentle v1 (built in)" in choices and "tendon-glide-standard v2" in choices
+        assert "tendon-glide-standard v2 (built in)" not in choices  # the demo stored that one already
         pane.query_one("#a-version").value = choices["tendon-glide-gentle v1 (built in)"]
         pane.query_one("#a-preset").value = "FREQ=DAILY;BYHOUR=10;BYMINUTE=0;BYSECOND=0"
         await click(pilot, "#a-assign")
@@ -960,7 +967,7 @@ async def test_a_protocol_saved_in_the_editor_and_assigned_is_a_prescription_the
         await pilot.pause()
         await pilot.press("ctrl+s")
         await pilot.pause()
-        assert "Saved tendon-glide-standard version 2" in text_of(app, "#e-status")
+        assert "Saved tendon-glide-standard version 3" in text_of(app, "#e-status")
         await pilot.press("f3")
         pane = app.screen.query_one("AssignPane")
         saved = protocol_versions(clinic_engine, "tendon-glide-standard")[-1]
@@ -970,7 +977,7 @@ async def test_a_protocol_saved_in_the_editor_and_assigned_is_a_prescription_the
         await pilot.pause()
         assert "Assigned" in text_of(app, "#a-status")
     assigned = verified_prescription(
-        clinic_engine, "demo-001", saved.name, 2, saved.content, datetime(2026, 1, 9, 12, tzinfo=UTC)
+        clinic_engine, "demo-001", saved.name, 3, saved.content, datetime(2026, 1, 9, 12, tzinfo=UTC)
     )
     assert assigned.clinician_id == get_clinician(clinic_engine, CLINICIAN).id and unverified(clinic_engine) == {}
 

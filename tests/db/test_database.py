@@ -1,5 +1,6 @@
 """Opening the record: migrations from the package, SQLite settings, UTC, refusing newer schemas."""
 
+import itertools
 import sqlite3
 import subprocess
 import time
@@ -250,9 +251,12 @@ def test_a_program_opening_a_record_that_another_is_migrating_waits_for_the_migr
     opened[0].dispose()
 
 
-def test_eight_recorded_runs_started_at_once_store_one_protocol_version_and_eight_sessions(
+def test_eight_recorded_runs_of_one_patient_started_at_once_store_one_protocol_version_and_never_overlap(
     database_url, tmp_path, admin_rows
 ):
+    """Eight programs migrating and recording at once: one protocol version; for the one patient,
+    each run either records a whole session or is refused, naming the one running (exit 2), and
+    no two sessions overlap in time (one session at a time)."""
     from db.models import ProtocolVersion, TherapySession
     from tests.db.conftest import add_admin
     from tests.db.test_record_faults import DRILL, prescribe_drill
@@ -263,17 +267,21 @@ def test_eight_recorded_runs_started_at_once_store_one_protocol_version_and_eigh
     add_patient(engine, "p-1", "Ann Example")
     prescribe_drill(engine, add_admin(engine, admin_rows))
     engine.dispose()
-    _all_succeeded(
-        _at_once(
-            tmp_path, "run", "--protocol", str(drill), "--fast", "--patient", "p-1", "--json", "--db", database_url
-        )
+    results = _at_once(
+        tmp_path, "run", "--protocol", str(drill), "--fast", "--patient", "p-1", "--json", "--db", database_url
     )
+    refused = [r for r in results if r.returncode == 2]
+    assert all("a session is already running for patient p-1" in r.stderr for r in refused), refused
+    _all_succeeded([r for r in results if r.returncode != 2])
     engine = open_database(database_url)
     with engine.connect() as connection:
         versions = connection.execute(text(f"SELECT count(*) FROM {ProtocolVersion.__tablename__}")).scalar()
-        statuses = connection.execute(text(f"SELECT status FROM {TherapySession.__tablename__}")).scalars().all()
-    assert versions == 1 and statuses == ["completed"] * TOGETHER
+        sessions = connection.execute(
+            text(f"SELECT status, started_at, ended_at FROM {TherapySession.__tablename__} ORDER BY started_at")
+        ).all()
     engine.dispose()
+    assert versions == 1 and [s.status for s in sessions] == ["completed"] * (TOGETHER - len(refused))
+    assert all(earlier.ended_at <= later.started_at for earlier, later in itertools.pairwise(sessions))
 
 
 def test_a_protocol_version_stored_by_another_program_between_our_look_and_our_insert_is_returned(engine, signer):

@@ -109,7 +109,12 @@ def test_the_fhir_bundle_validates_and_says_degrees_and_pain(demo, tmp_path):
     resources = [e["resource"] for e in bundle["entry"]]
     kinds = [r["resourceType"] for r in resources]
     assert kinds[0] == "Patient" and kinds.count("Encounter") >= 5
-    rom = [r for r in resources if r["resourceType"] == "Observation" and "component" in r]
+    rom = [
+        r
+        for r in resources
+        if r["resourceType"] == "Observation"
+        and r["code"]["coding"][0]["code"].endswith("-device-assisted-passive-range-of-motion")
+    ]
     assert len(rom) == 3 * kinds.count("Encounter")
     quantity = rom[0]["component"][0]["valueQuantity"]
     assert (quantity["unit"], quantity["system"], quantity["code"]) == ("deg", "http://unitsofmeasure.org", "deg")
@@ -117,6 +122,22 @@ def test_the_fhir_bundle_validates_and_says_degrees_and_pain(demo, tmp_path):
     assert len(pain) == kinds.count("Encounter") and all(0 <= r["valueInteger"] <= 10 for r in pain)
     urls = {e["fullUrl"] for e in bundle["entry"]}
     assert all(r["subject"]["reference"] in urls for r in resources if "subject" in r)
+
+
+def test_the_fhir_bundle_has_each_pose_per_joint_target_and_held_angle(demo, tmp_path):
+    path = export_patient(demo, "demo-001", "fhir", tmp_path / "r.json", first=FIRST, last=LAST, now=NOW)
+    resources = [e["resource"] for e in json.loads(path.read_text())["entry"]]
+    poses = [
+        r
+        for r in resources
+        if r["resourceType"] == "Observation" and r["code"]["coding"][0]["code"] == "device-assisted-pose"
+    ]
+    # each session's poses as far as it went: a completed session of the standard protocol has all six
+    assert 6 <= len(poses) <= 6 * sum(r["resourceType"] == "Encounter" for r in resources)
+    parts = {c["code"]["coding"][0]["code"]: c for c in poses[0]["component"]}
+    assert {f"{j}-{kind}-angle" for j in ("mcp", "pip", "dip") for kind in ("target", "held")} <= set(parts)
+    assert parts["pip-target-angle"]["valueQuantity"]["value"] == 95  # the hook fist of tendon-glide-standard v2
+    assert 0 <= parts["repetitions-reached"]["valueInteger"] <= parts["repetitions"]["valueInteger"]
 
 
 def test_the_fhir_bundle_names_the_motion_passive_with_the_projects_own_codes(demo, tmp_path):
@@ -136,6 +157,7 @@ def test_the_fhir_bundle_names_the_motion_passive_with_the_projects_own_codes(de
         "pip-device-assisted-passive-range-of-motion",
         "dip-device-assisted-passive-range-of-motion",
         "device-assisted-total-passive-motion",
+        "device-assisted-pose",
     }
     for r in motion:
         (coding,) = r["code"]["coding"]

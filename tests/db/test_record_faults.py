@@ -57,6 +57,7 @@ dip = { min_deg = 0, max_deg = 80 }
 [[steps]]
 pose = "hook-fist"
 hold_s = 2
+targets = { pip_deg = 95 }
 
 [[steps]]
 pose = "straight-hand"

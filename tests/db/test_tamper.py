@@ -173,7 +173,7 @@ def wider_range_limits(engine, ids):
 
 def a_steps_targets(engine, ids):
     content = _stored_content(engine, ids["v1"])
-    content["steps"][0]["targets"] = {"mcp_deg": 80.0, "pip_deg": 90.0, "dip_deg": None}
+    content["steps"][0]["targets"] = {"mcp_deg": 80.0, "pip_deg": 96.0, "dip_deg": None}
     _set_content(engine, ids["v1"], content)
     return "p-1", content, "protocol fault-drill version 1: its signature does not verify"
 

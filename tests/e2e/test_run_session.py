@@ -139,10 +139,7 @@ def test_bad_protocol_files_exit_2_naming_file_and_field_and_nothing_runs(tmp_pa
         "min-above-max.toml": ("mcp = { min_deg = 0, max_deg = 90 }", "mcp = { min_deg = 0, max_deg = -10 }"),
         "unknown-pose.toml": ('pose = "hook-fist"', 'pose = "claw"'),
         "too-many.toml": ("repetitions = 10", "repetitions = 10000"),
-        "beyond-limit.toml": (
-            'pose = "hook-fist"\nhold_s = 5',
-            'pose = "hook-fist"\nhold_s = 5\ntargets = { pip_deg = 105 }',
-        ),
+        "beyond-limit.toml": ("targets = { pip_deg = 95 }", "targets = { pip_deg = 105 }"),
         "text.toml": ("rest_s = 10", 'rest_s = "ten"'),
     }
     path = tmp_path / name
@@ -160,7 +157,9 @@ def test_bad_protocol_files_exit_2_naming_file_and_field_and_nothing_runs(tmp_pa
     assert not samples.exists()
 
 
-def test_a_plan_the_finger_cannot_make_within_its_limits_does_not_start(tmp_path, capsys):
+def test_a_target_off_the_fingers_path_is_refused_with_the_nearest_on_it(tmp_path, capsys):
+    """A partial hook fist (PIP 60° with DIP 40°) is held by the finger as PIP 82°, DIP 0°: one
+    tendon bends both joints, the PIP first. Refused before anything moves, saying so."""
     good = (Path(__file__).parents[2] / "protocols" / "builtin" / "tendon-glide-gentle.toml").read_text()
     path = tmp_path / "partial-hook.toml"
     path.write_text(
@@ -170,8 +169,22 @@ def test_a_plan_the_finger_cannot_make_within_its_limits_does_not_start(tmp_path
         )
     )
     result = run(capsys, "--protocol", str(path), "--fast")
+    assert result.returncode == 2 and result.stdout == ""
+    (line,) = result.stderr.strip().splitlines()
+    assert line.startswith(f"{path}: steps[0].targets: hook-fist asks PIP 60 deg with DIP 40 deg")
+    assert "would hold PIP at 82 deg and DIP at 0 deg" in line and "pip_deg = 60, dip_deg = 0" in line
+
+
+def test_a_plan_the_finger_cannot_make_within_its_limits_does_not_start(tmp_path, capsys):
+    """On the path, but the straight fist's PIP 69° lies inside the hard-limit trip of a 70° limit."""
+    good = (Path(__file__).parents[2] / "protocols" / "builtin" / "tendon-glide-gentle.toml").read_text()
+    path = tmp_path / "near-limit.toml"
+    old = "targets = { mcp_deg = 55, pip_deg = 60, dip_deg = 0 }"
+    assert old in good
+    path.write_text(good.replace(old, "targets = { mcp_deg = 55, pip_deg = 69, dip_deg = 0 }"))
+    result = run(capsys, "--protocol", str(path), "--fast")
     assert result.returncode == 2
-    assert "not started" in result.stderr and "pip would reach" in result.stderr
+    assert "not started" in result.stderr and "pip would reach 69.0" in result.stderr
 
 
 @pytest.mark.parametrize(

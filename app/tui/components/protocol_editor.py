@@ -89,7 +89,7 @@ class ProtocolEditor(VerticalScroll):
         yield Static(id="err-range_limits", classes="error")
         yield Static(
             "Poses, in order (select one to edit it; * a target set for this step, not the pose's own; "
-            "finger holds: where one tendon bending the PIP first puts the finger)",
+            "holds: where the finger holds them, one tendon bending the PIP first)",
             classes="subtitle",
         )
         with Horizontal(id="e-steps-row"):
@@ -109,11 +109,11 @@ class ProtocolEditor(VerticalScroll):
                     for input_id, _ in STEP_TARGETS:
                         yield Label(input_id.removeprefix("s-").upper())
                         yield Input(compact=True, id=input_id)
-                with Horizontal(classes="buttons"):
-                    yield Button(compact=True, label="Add ^N", id="b-add")
-                    yield Button(compact=True, label="Remove ^R", id="b-remove")
-                    yield Button(compact=True, label="Up ^↑", id="b-up")
-                    yield Button(compact=True, label="Down ^↓", id="b-down")
+        with Horizontal(classes="buttons"):
+            yield Button(compact=True, label="Add ^N", id="b-add")
+            yield Button(compact=True, label="Remove ^R", id="b-remove")
+            yield Button(compact=True, label="Up ^↑", id="b-up")
+            yield Button(compact=True, label="Down ^↓", id="b-down")
         yield Static(id="err-steps", classes="error")
         yield Static(id="e-plot", classes="plot")
         with Horizontal(classes="buttons"):
@@ -122,7 +122,7 @@ class ProtocolEditor(VerticalScroll):
 
     def on_mount(self) -> None:
         self.query_one("#e-steps", DataTable).add_columns(
-            "#", "Pose", "Hold s", "Move", "MCP°", "PIP°", "DIP°", "Finger holds°"
+            "#", "Pose", "Hold s", "Move", "MCP°", "PIP°", "DIP°", "Holds°"
         )
         self.reload_sources()
         self.query_one("#e-source", Select).value = list_builtin_protocols()[-1]  # loads it (on_select_changed)

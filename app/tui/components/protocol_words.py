@@ -63,6 +63,7 @@ def problem_in_words(problem: str) -> str:
     text = re.sub(rf"range_limits\.({_JOINT})\.(min|max)_deg", lambda m: f"the {m[1].upper()} {m[2]}", text)
     text = re.sub(rf"range_limits\.({_JOINT})", lambda m: f"the {m[1].upper()} range limits", text)
     text = re.sub(r"\b(min|max)_deg\b", r"\1", text)
+    text = re.sub(rf"\b({_JOINT})_deg = (-?[\d.]+)", lambda m: f"{m[1].upper()} {m[2]} deg", text)
     for field, label in FIELD_LABELS.items():
         text = re.sub(rf"\b{field}\b", label, text) if "_" in field else text
     text = re.sub(r"\b(transition_s|max_speed_deg_s)\b", lambda m: STEP_LABELS[m[1]], text)
