@@ -210,10 +210,12 @@ def session_steps(engine: Engine, session_id: int) -> tuple[list[StepResultRecor
             .where(StepResult.session_id == session_id)
             .order_by(StepResult.repetition, StepResult.step)
         ).all()
-        return [_step_record(r) for r in rows], tolerance if isinstance(tolerance, int | float) else None
+        return [step_record(r) for r in rows], tolerance if isinstance(tolerance, int | float) else None
 
 
-def _step_record(row) -> StepResultRecord:
+def step_record(row) -> StepResultRecord:
+    """A stored step result row (anything with its column attributes) as the driver made it."""
+
     def triple(prefix: str) -> tuple[float, float, float] | None:
         values = [getattr(row, f"{prefix}_{j}_deg") for j in JOINTS]
         if any(v is None for v in values):

@@ -12,11 +12,13 @@ what is drawn. The events are db.event_lines' (a busy computer's late ticks one 
 from __future__ import annotations
 
 import itertools
+import math
 import textwrap
 from collections import Counter, defaultdict
 from collections.abc import Iterator
 from datetime import date, datetime, timedelta
 from statistics import median
+from types import SimpleNamespace
 from typing import Any, BinaryIO
 from zoneinfo import ZoneInfo
 
@@ -31,13 +33,15 @@ from matplotlib.patches import Patch
 
 from db.event_lines import LATE_TICK, action_words, check_words, event_lines, plural
 from db.export.collect import ExportData
-from db.progress import PERIOD_END_SESSIONS, pain_change, period_change
+from db.progress import PERIOD_END_SESSIONS, pain_change, period_change, step_record
 from db.schedule_rules import first_occurrence
-from protocols.records import JOINTS
+from protocols.records import JOINTS, why_not_reached
 
 A4 = (8.27, 11.69)
 JOINT_TITLES = {"mcp": "MCP (knuckle)", "pip": "PIP (middle joint)", "dip": "DIP (fingertip joint)"}
 EVENT_LINE_HEIGHT = 0.0135  # of the page height, one line of text in the events table
+#: Rows of the poses table on its one page (a year of one protocol has six; several versions more).
+POSE_ROWS_SHOWN = 24
 MAX_EVENT_PAGES = 6  # the warnings stop there; every stop is listed however many pages it takes
 EVENT_TEXT_WIDTH = 56  # characters of "what happened" a line
 SEVERE_PAIN = 7  # and above: marked on the pain plot
@@ -79,16 +83,20 @@ def _change(first: float | None, last: float | None, unit: str = "°", digits: i
 
 def _weekly(sessions: list[dict], key: str, zone: ZoneInfo) -> tuple[list[datetime], list[float]]:
     """Median of a per-session figure per ISO week (of local days), placed midway between the
-    week's first and last session: a line never starts before the first session or ends after the last."""
+    week's first and last session: a line never starts before the first session or ends after the
+    last, and a NaN between weeks apart breaks it."""
     weeks: dict[date, list[tuple[datetime, float]]] = defaultdict(list)
     for s in sessions:
         if s[key] is None:
             continue
         at = _local(s["started_at"], zone)
         weeks[at.date() - timedelta(days=at.weekday())].append((at, s[key]))
-    points = [
-        (week[0][0] + (week[-1][0] - week[0][0]) / 2, median(v for _, v in week)) for _, week in sorted(weeks.items())
-    ]
+    points: list[tuple[datetime, float]] = []
+    for monday, week in sorted(weeks.items()):
+        if points and monday - timedelta(days=7) not in weeks:
+            # A week without sessions breaks the line: no line across weeks that had none.
+            points.append((points[-1][0] + (week[0][0] - points[-1][0]) / 2, math.nan))
+        points.append((week[0][0] + (week[-1][0] - week[0][0]) / 2, median(v for _, v in week)))
     return [at for at, _ in points], [value for _, value in points]
 
 
@@ -584,12 +592,83 @@ def _table(
             cell.set_text_props(weight="bold")
 
 
+def _pose_rows(data: ExportData) -> list[list[str]]:
+    """Per protocol version and step, over its full-range repetitions (the warm-up's are smaller):
+    the target, how often every joint was held within tolerance, each joint's held angle (median),
+    the furthest any went past its target, and why the latest miss was missed."""
+    versions = {v["id"]: v for v in data.tables["protocol_versions"]}
+    of_session = {s["id"]: s["protocol_version_id"] for s in data.tables["sessions"]}
+    groups: dict[tuple[int, int], list[dict]] = {}
+    for step in data.tables["step_results"]:
+        groups.setdefault((of_session.get(step["session_id"], -1), step["step"]), []).append(step)
+    rows = []
+    for (version_id, index), steps in sorted(groups.items()):
+        version = versions.get(version_id, {})
+        target = [max(s[f"target_{j}_deg"] for s in steps) for j in JOINTS]
+        full = [s for s in steps if [s[f"target_{j}_deg"] for j in JOINTS] == target]
+        held = [[s[f"held_{j}_deg"] for s in full if s[f"held_{j}_deg"] is not None] for j in JOINTS]
+        past = [[s[f"past_{j}_deg"] for s in full if s[f"past_{j}_deg"] is not None] for j in JOINTS]
+        tolerance = (version.get("content") or {}).get("overshoot_tolerance_deg")
+        missed = [s for s in full if not s["reached"]]
+        why = ""
+        if missed and isinstance(tolerance, int | float):
+            why = why_not_reached(step_record(SimpleNamespace(**missed[-1])), float(tolerance))
+        reached = sum(bool(s["reached"]) for s in full)
+        rows.append(
+            [
+                textwrap.fill(
+                    f"{version.get('name', '?')} v{version.get('version', '?')}, {index + 1} {full[0]['pose']}", 24
+                ),
+                "/".join(f"{v:.0f}" for v in target),
+                f"{reached} of {len(full)}",
+                "/".join(f"{median(h):.0f}" if h else "—" for h in held),
+                "/".join(f"{max(p):.0f}" if p else "—" for p in past),
+                textwrap.fill(why or ("—" if not missed else "(no per-joint figures)"), 40),
+            ]
+        )
+    return rows
+
+
+def _poses_page(data: ExportData) -> plt.Figure:
+    """Each pose per joint: what was asked, how often the finger held it, where each joint was held."""
+    fig = plt.figure(figsize=A4)
+    fig.text(0.06, 0.95, "Poses, per joint", fontsize=14, weight="bold")
+    fig.text(
+        0.06,
+        0.92,
+        "Full-range repetitions of each step (warm-up cycles are smaller). Angles MCP/PIP/DIP in degrees: the\n"
+        "target; reached when every joint was held within the protocol's tolerance; held, each joint's median\n"
+        "over the holds; past, the furthest any repetition went past the target. One tendon bends the PIP and\n"
+        "DIP together and the finger decides the split, so a joint can be past its target while another is short.",
+        fontsize=9,
+        va="top",
+    )
+    rows = _pose_rows(data)
+    if not rows:
+        fig.text(0.06, 0.8, "No poses recorded in this period.", fontsize=10)
+        return fig
+    rows = rows[:POSE_ROWS_SHOWN]
+    heights = [1] + [_lines(row) for row in rows]
+    used = EVENT_LINE_HEIGHT * (sum(heights) + 0.6 * len(heights))
+    _table(
+        fig,
+        (0.06, 0.83 - used, 0.9, used),
+        rows,
+        ["protocol, step", "target", "reached", "held", "past", "latest miss"],
+        [0.24, 0.1, 0.08, 0.1, 0.08, 0.4],
+        fontsize=7,
+        heights=heights,
+    )
+    return fig
+
+
 def report_pages(data: ExportData) -> Iterator[plt.Figure]:
     """The report's pages in order; whoever takes one closes it."""
     zone = ZoneInfo(data.timezone)
     yield _summary_page(data, zone)
     yield _trends_page(data, zone)
     yield _adherence_page(data, zone)
+    yield _poses_page(data)
     yield from _event_pages(data, zone)
 
 

@@ -5,6 +5,7 @@ import io
 import json
 import re
 import shutil
+import statistics
 import zipfile
 from datetime import UTC, date, datetime, timedelta
 from pathlib import Path
@@ -266,7 +267,7 @@ def test_a_new_patient_whose_schedule_starts_tomorrow_exports_a_report_that_says
     _patient_on_a_schedule(engine, signer, datetime(2026, 12, 18, tzinfo=new_york))
     for fmt in ("report", "json", "csv", "fhir"):
         assert export_patient(engine, "p-1", fmt, tmp_path / f"new.{fmt}", now=now).stat().st_size > 200
-    (summary, _), (trends, _), (adherence, _), _ = read_pages(gather(engine, "p-1", now=now))
+    (summary, _), (trends, _), (adherence, _), *_ = read_pages(gather(engine, "p-1", now=now))
     assert "Period\n2026-12-17 to 2026-12-17" in summary
     assert "none recorded yet; first scheduled: Fri 2026-12-18 09:00" in summary
     assert "no session due yet" in summary
@@ -433,3 +434,22 @@ def test_each_change_in_the_reports_table_is_its_end_minus_its_start_as_printed(
     assert len(rows) == 9  # flexion and extension deficit per joint, total passive motion, tracking error, pain
     for label, (start, end, change) in rows.items():
         assert number(start) + number(change) == pytest.approx(number(end)), (label, start, end, change)
+
+
+def test_the_reports_poses_page_gives_each_joint_its_target_and_held_angle(demo):
+    """Per step of the protocol, per joint: what was asked, how often every joint was held within
+    tolerance, where each joint was held, and why the latest miss was missed, in words."""
+    data = gather(demo, "demo-001", first=FIRST, last=LAST, now=NOW)
+    (page,) = [fig for t, fig in read_pages(data) if t.startswith("Poses, per joint")]
+    (table,) = [table for ax in page.axes for table in ax.tables]
+    cells = table.get_celld()
+    rows = [[cells[r, c].get_text().get_text() for c in range(6)] for r in sorted({r for r, _ in cells})[1:]]
+    hook = next(row for row in rows if "hook-fist" in row[0])
+    assert hook[1] == "0/95/65"  # tendon-glide-standard v2's hook fist
+    steps = [s for s in data.tables["step_results"] if s["pose"] == "hook-fist" and s["target_pip_deg"] == 95]
+    reached = sum(bool(s["reached"]) for s in steps)
+    assert hook[2] == f"{reached} of {len(steps)}"
+    held_pip = statistics.median(s["held_pip_deg"] for s in steps)
+    assert abs(float(hook[3].split("/")[1]) - held_pip) <= 0.5  # shown to the degree
+    if reached < len(steps):
+        assert hook[5].replace("\n", " ").startswith("held ")
