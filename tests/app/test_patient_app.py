@@ -315,6 +315,24 @@ async def test_the_comfort_rating_and_note_are_saved_then_the_summary_shows(demo
         assert isinstance(app.screen, HomeScreen)
 
 
+async def test_the_summary_says_each_joints_held_angle_of_what_was_asked(demo_engine):
+    """Per pose, the last time it was held: each joint's angle against its target, as the driver measured."""
+    app, clock, _ = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        await stop_and_end(pilot, clock, 14.0)  # past the first hook fist's hold
+        results = app.screen.finished.outcome.step_results
+        await pilot.press("2")
+        await pilot.press("enter")
+        await pilot.pause()
+        assert isinstance(app.screen, SummaryScreen)
+        hook = next(r for r in results if r.pose == "hook-fist")
+        knuckle, middle, tip = (round(v) for v in hook.held_deg)
+        asked = [round(v) for v in hook.target_deg]
+        said = f"knuckle {knuckle}° of {asked[0]}°, middle {middle}° of {asked[1]}°, tip {tip}° of {asked[2]}°"
+        assert said in screen_text(app)
+
+
 async def test_q_on_the_home_screen_quits_with_exit_code_0(demo_engine):
     app, clock, _ = patient_app(demo_engine)
     async with running(app, clock) as pilot:

@@ -88,8 +88,9 @@ class SummaryScreen(Screen):
             totals = Counter(r.pose for r in results)
             last = {r.pose: r for r in results}
             for pose, total in totals.items():
-                text.append(f"      {pose_title(pose):<15}{by_pose[pose]} of {total}", style="white")
-                text.append(f"{held_words(last[pose])}\n", style="white")
+                text.append(f"      {pose_title(pose):<15}{by_pose[pose]} of {total}\n", style="white")
+                if held := held_words(last[pose]):
+                    text.append(f"          {held}\n", style="white")
         if self.pain is not None:
             text.append(f"  Pain            {self.pain} of 10\n", style="bright_white")
         if (advice := pain_advice(self.pain)) is not None:
@@ -123,11 +124,11 @@ JOINT_WORDS = {"mcp": "knuckle", "pip": "middle", "dip": "tip"}
 
 
 def held_words(result: StepResult) -> str:
-    """The last time a pose was held, each joint's angle against what was asked, e.g.
-    "   last: knuckle 0°, middle 95°, tip 64° (asked 0°, 95°, 65°)"; nothing for a session
-    recorded before the figures were kept."""
+    """The last time a pose was held, each joint's angle of what was asked, e.g. "knuckle 0° of
+    0°, middle 95° of 95°, tip 64° of 65°"; nothing for a session recorded before the figures were kept."""
     if result.held_deg is None:
         return ""
-    held = ", ".join(f"{JOINT_WORDS[j]} {round(v)}°" for j, v in zip(JOINTS, result.held_deg, strict=True))
-    asked = ", ".join(f"{round(v)}°" for v in result.target_deg)
-    return f"   last: {held} (asked {asked})"
+    return ", ".join(
+        f"{JOINT_WORDS[j]} {round(held)}° of {round(asked)}°"
+        for j, held, asked in zip(JOINTS, result.held_deg, result.target_deg, strict=True)
+    )
