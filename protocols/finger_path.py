@@ -101,16 +101,16 @@ def off_path(
     if past[joint] <= tolerance_deg:
         return None
     asked = (target_deg[1], target_deg[2])
-    nearest = nearest_on_path(asked, tolerance_deg, highest_deg)
+    nearest = nearest_on_path(asked, tolerance_deg, highest_deg) or (0.0, 0.0)
     gentler = nearest_on_path(asked, tolerance_deg, (min(highest_deg[0], asked[0]), min(highest_deg[1], asked[1])))
     return OffPath(joint, past[joint], predicted, nearest, None if gentler == nearest else gentler)
 
 
 def nearest_on_path(
     asked_deg: tuple[float, float], tolerance_deg: float, highest_deg: tuple[float, float] = (np.inf, np.inf)
-) -> tuple[float, float]:
+) -> tuple[float, float] | None:
     """The (PIP, DIP) target in whole degrees, at most `highest_deg`, nearest `asked_deg` that
-    the nominal finger holds within `tolerance_deg` of each joint (straight, if none is)."""
+    the nominal finger holds within `tolerance_deg` of each joint (None if none is)."""
     e = np.linspace(0.0, LONGEST_EXCURSION_DEG, int(LONGEST_EXCURSION_DEG * 20) + 1)
     pip = np.interp(e, _PATH_EXCURSION_DEG, _PATH_PIP_DEG)
     dip = (e - pip) / DIP_AS_PIP
@@ -121,4 +121,4 @@ def nearest_on_path(
         held = on_path(distal_excursion_deg(*candidate))
         if all(abs(h - c) <= tolerance_deg for h, c in zip(held, candidate, strict=True)):
             return candidate
-    return 0.0, 0.0
+    return None

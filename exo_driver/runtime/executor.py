@@ -288,9 +288,10 @@ class Executor:
         self.paused = controls.pause and loop.phase == "running" and not latched
         if controls.resume:
             controls.resume = False
+            self._soft_stopped = [None, None]  # judged afresh from where the finger is
             for c in self.plan.controllers:
                 c.reset()
-        command = self._command(loop, t, reading, target, verdict, latched, soft_stops)
+        command = self._command(loop, t, reading, target, verdict, latched, soft_stops, approach)
         self.rig.write(command)
         self._record(loop, t, reading, target, command, segment)
         if loop.phase == "running" and not latched and not self.paused:
@@ -312,6 +313,7 @@ class Executor:
         verdict: Verdict,
         latched: bool,
         soft_stops: _SoftStops,
+        approach: tuple[int, int],
     ) -> RigCommand:
         supervisor, controls = self.supervisor, self.controls
         if loop.phase != "running":
@@ -333,7 +335,7 @@ class Executor:
             return RELEASE
         if self.paused or not verdict.use_readings or reading is None:
             return supervisor.gate((0.0, 0.0), verdict)
-        return supervisor.gate(self._control(target, reading, CONTROL_PERIOD_S, soft_stops), verdict)
+        return supervisor.gate(self._control(target, reading, CONTROL_PERIOD_S, soft_stops, approach), verdict)
 
     def _follow_release(self, loop: _Loop, t: float, reading: RigReading | None, action: SafetyAction | None) -> None:
         """Count readings at rest; finish, or resume the repetition, once the finger is released."""
@@ -359,6 +361,7 @@ class Executor:
             # The repetition is done again from its start: the new attempt's results replace the old.
             redone = self._segments[int(self._segment_index[loop.restart_k])].repetition
             loop.results = [r for r in loop.results if r.repetition != redone]
+            self._soft_stopped = [None, None]  # the redone repetition starts with no channel off
             for c in self.plan.controllers:
                 c.reset()
 
@@ -395,15 +398,19 @@ class Executor:
 
     # -- helpers -----------------------------------------------------------------------------
 
-    def _control(self, target: Triple, reading: RigReading, dt: float, soft_stops: _SoftStops) -> Pair:
+    def _control(
+        self, target: Triple, reading: RigReading, dt: float, soft_stops: _SoftStops, approach: tuple[int, int]
+    ) -> Pair:
         """One controller step per channel, in FAM strain.
 
         Soft stop: when a joint comes within SOFT_STOP_DEG of its hard-limit trip, or of its
         overshoot trip (the DIP of a finger whose PIP stops early runs ahead in a full fist: one
-        tendon bends both), its channel's motor is off for the rest of that move or hold, with
-        its controller reset, instead of flexing on into a trip that would end the session (a
-        controller merely asked to hold there keeps its integral's push). The step then reads
-        "not reached", with the joint. Asked to extend, the channel runs again.
+        tendon bends both), its channel's motor is off, with its controller reset, instead of
+        flexing on into a trip that would end the session (a controller merely asked to hold
+        there keeps its integral's push). It stays off through the moves after it until the
+        channel is asked to extend below where it is, or a new flexing move's own stops allow
+        more: the return from a soft-stopped pose must not begin with a pull. The step then
+        reads "not reached", with the joint.
 
         A channel whose plunger is at rest and which is asked to rest, or to pull back
         further, is idle: the FAM can only pull, so a controller chasing a reading a hair
@@ -417,11 +424,14 @@ class Executor:
         effort = [0.0, 0.0]
         piston_m = reading.piston_m
         for c, controller in enumerate(self.plan.controllers):
+            exceeded = any(joint_deg[j] > stop for j, stop in soft_stops[c])
             if wanted[c] <= measured[c]:
                 stopped[c] = None
-            elif stopped[c] is not soft_stops and any(joint_deg[j] > stop for j, stop in soft_stops[c]):
-                stopped[c] = soft_stops
-            if stopped[c] is soft_stops:
+            elif stopped[c] is not None and stopped[c] is not soft_stops and not (approach[c] > 0 and not exceeded):
+                stopped[c] = soft_stops  # a new move that is not a flexing one within its stops: still off
+            elif stopped[c] is not soft_stops:
+                stopped[c] = soft_stops if exceeded else None
+            if stopped[c] is not None:
                 controller.reset()
                 continue
             u = controller.step(wanted[c], measured[c], dt)
@@ -484,7 +494,8 @@ class Executor:
 
     def _result(self, tracker: _StepTracker) -> StepResult:
         """The step's figures: each joint's held angle is its median over the hold (the reading
-        at the end of the move for a step without one); reached when all are within tolerance."""
+        at the end of the move for a step without one); reached when all are within tolerance
+        (for a step without a hold: at the end or at any tick of its move, together)."""
         tolerance = self.plan.limits.overshoot_tolerance_deg
         readings = tracker.held or ([tracker.last] if tracker.last is not None else [])
         target = tracker.target_deg
@@ -494,6 +505,8 @@ class Executor:
         else:
             held = None
         reached = held is not None and all(abs(h - g) <= tolerance for h, g in zip(held, target, strict=True))
+        if not tracker.held:  # a step without a hold: every joint within tolerance at some tick of its move
+            reached = reached or tracker.reached_t is not None
         past_mcp, past_pip, past_dip = (round(p, 3) for p in tracker.past)
         if tracker.held:
             errors = np.abs(np.array(tracker.held, dtype=float) - np.array(target))
@@ -552,8 +565,9 @@ def _destinations(
     device: DeviceModel, trajectory: Trajectory
 ) -> tuple[list[Triple], list[tuple[int, int]], list[tuple[int, int, int]]]:
     """Per segment: the pose it moves to or holds, per channel the direction of that move
-    (+1 flexing, −1 extending, 0 not moved yet), and the same per joint. A hold, and a joint
-    or channel the move leaves where it was, keeps its last direction.
+    (+1 flexing, −1 extending, 0 not moved yet), and the same per joint, where a joint whose
+    channel flexes counts as flexing. A hold, and a joint or channel the move leaves where it
+    was, keeps its last direction.
 
     Overshoot is judged against these, not against the moving setpoint: a finger that lags
     a setpoint which then turns back has not gone past anything.
@@ -576,9 +590,12 @@ def _destinations(
         here = excursion(segment.target_deg)
         channel = directions(here, previous, channel)
         joint = directions(segment.target_deg, previous_pose, joint)
+        # A joint its channel's tendon is flexing is flexed too, whatever its own target does
+        # (a DIP asked to stay at 0 while the tendon bends the PIP): judged as flexing.
+        judged = [1 if channel[c] > 0 else d for c, d in zip((0, 1, 1), joint, strict=True)]
         destinations.append(segment.target_deg)
         channel_directions.append((channel[0], channel[1]))
-        joint_directions.append((joint[0], joint[1], joint[2]))
+        joint_directions.append((judged[0], judged[1], judged[2]))
         previous, previous_pose = here, segment.target_deg
     return destinations, channel_directions, joint_directions
 

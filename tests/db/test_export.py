@@ -213,7 +213,7 @@ def test_a_pdf_report_has_its_pages_and_no_creation_date(demo, tmp_path):
     path = export_patient(demo, "demo-001", "report", tmp_path / "r.pdf", first=FIRST, last=LAST, now=NOW)
     data = path.read_bytes()
     assert data.startswith(b"%PDF")
-    assert len(re.findall(rb"/Type\s*/Page\b(?!s)", data)) == 4  # summary, trends, adherence, safety events
+    assert len(re.findall(rb"/Type\s*/Page\b(?!s)", data)) == 5  # summary, trends, adherence, poses, safety events
     assert b"/CreationDate" not in data
 
 

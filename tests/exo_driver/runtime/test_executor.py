@@ -196,6 +196,25 @@ def test_the_soft_stop_keeps_a_high_running_dip_out_of_a_trip():
     assert max(s.true_deg[2] for s in keep.samples) < 80.0
 
 
+@pytest.mark.parametrize("dip_deg", [0.0, 3.0])
+def test_a_finger_whose_pip_stops_early_keeps_its_dip_within_tolerance_through_the_hold_and_the_return(dip_deg):
+    """A contracture's PIP stops at 72° short of a hook fist at PIP 85°, and the tendon bends the
+    DIP instead: the DIP is judged against its own target though that target never rose (its
+    tendon flexes it), the soft stop turns the motor off before the overshoot trip, and the
+    return to straight-hand does not begin with a pull (a fresh controller chasing the setpoint
+    from PIP 72° took the DIP to 17°, with no check looking)."""
+    data = short_standard(repetitions=2).model_dump(mode="json")
+    data["steps"] = [{"pose": "hook-fist", "hold_s": 5, "targets": {"pip_deg": 85, "dip_deg": dip_deg}}]
+    protocol = validate_protocol(data, "test")
+    executor, _rig, keep = session(protocol, patient=PATIENTS["contracture"])
+    outcome = executor.run()
+    tolerance = protocol.overshoot_tolerance_deg
+    assert max(s.true_deg[2] for s in keep.samples) <= dip_deg + tolerance + 0.5
+    assert outcome.status is SessionStatus.COMPLETED and outcome.events == []
+    assert [r.reached for r in outcome.step_results] == [False, False]  # the PIP stayed short, and it says so
+    assert all(r.held_deg[1] < 85 - tolerance for r in outcome.step_results)
+
+
 def test_a_lost_reading_holds_one_tick_then_turns_the_motors_off_and_releases():
     executor, _rig, keep = session(faults=(Fault("stall", 3.0),))
     outcome = executor.run()
