@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -586,6 +586,7 @@ def _destinations(
     joint_directions: list[tuple[int, int, int]] = []
     previous, previous_pose = excursion(_REST), _REST
     channel, joint = [0, 0], [0, 0, 0]
+    alike: dict[tuple[int, ...], Any] = {}
     for segment in trajectory.segments:
         here = excursion(segment.target_deg)
         channel = directions(here, previous, channel)
@@ -594,8 +595,9 @@ def _destinations(
         # (a DIP asked to stay at 0 while the tendon bends the PIP): judged as flexing.
         judged = [1 if channel[c] > 0 else d for c, d in zip((0, 1, 1), joint, strict=True)]
         destinations.append(segment.target_deg)
-        channel_directions.append((channel[0], channel[1]))
-        joint_directions.append((judged[0], judged[1], judged[2]))
+        # One tuple per distinct value (there are a few): an hour's plan has thousands of segments.
+        channel_directions.append(alike.setdefault((channel[0], channel[1]), (channel[0], channel[1])))
+        joint_directions.append(alike.setdefault((judged[0], judged[1], judged[2]), (judged[0], judged[1], judged[2])))
         previous, previous_pose = here, segment.target_deg
     return destinations, channel_directions, joint_directions
 
