@@ -330,7 +330,7 @@ def _events(rng, t, measured, status) -> list[SafetyEvent]:
                 float(t[-1]),
                 "pressure_high",
                 SafetyAction.RELEASE,
-                "Pressure rose above the safe level; the pistons were retracted.",
+                "Pressure rose above the safe level; the plungers were retracted.",
                 {"pressure_pa": 182000.0, "limit_pa": 180000.0},
                 channel="distal",
             )

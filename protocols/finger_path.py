@@ -69,12 +69,16 @@ def along_path(target_deg: Triple, fraction: float) -> Triple:
     the nominal finger holds it (the MCP a fraction of its angle; the PIP and DIP on the path).
 
     Scaling each joint alone would ask for a partial hook fist the finger cannot hold (PIP 60°
-    with DIP 43° is held as PIP 84°, DIP 0°); the whole way, the target is the one asked.
+    with DIP 43° is held as PIP 84°, DIP 0°); the whole way, the target is the one asked, and
+    no joint is asked more than there.
     """
     if fraction >= 1.0:
         return target_deg
     mcp, pip, dip = target_deg
-    return (fraction * mcp, *on_path(fraction * distal_excursion_deg(pip, dip)))
+    path_pip, path_dip = on_path(fraction * distal_excursion_deg(pip, dip))
+    # The path may hold a joint a little past the full target (within the tolerance it was
+    # validated to); a warm-up never asks more of a joint than the full repetition does.
+    return fraction * mcp, min(path_pip, pip), min(path_dip, dip)
 
 
 @dataclass(frozen=True)

@@ -161,7 +161,7 @@ def _reading_line(telemetry: wire.Telemetry, calibration: Calibration | None) ->
     r = calibration.reading(telemetry, telemetry.device_time_us / 1e6)
     angles = " ".join("  —  " if math.isnan(a) else f"{a:5.1f}" for a in r.joint_deg)
     return (
-        f"{' '.join(j.upper() for j in JOINTS)} {angles} deg  piston "
+        f"{' '.join(j.upper() for j in JOINTS)} {angles} deg  plunger "
         + " ".join(f"{x * 1000:5.2f}" for x in r.piston_m)
         + " mm  pressure "
         + " ".join(f"{p / 1000:5.1f}" for p in r.pressure_pa)

@@ -506,7 +506,7 @@ class Supervisor:
                     t_s,
                     "model_residual",
                     SafetyAction.RELEASE,
-                    "The finger's position and the pump's disagree: a sensor or a leak.",
+                    "The flex sensors and the pump disagree about where the finger is: a sensor may be wrong, or fluid is leaking.",
                     {"residual_mm": residual * 1e3, "limit_mm": c.residual_limit_m * 1e3},
                     channel=CHANNELS[ch],
                 )
