@@ -210,3 +210,15 @@ def test_the_gentle_protocol_is_gentler_than_the_standard_in_every_respect():
         assert all(a <= b for a, b in zip(g.target_deg, standard_targets[g.pose], strict=True))
     peak = lambda p: (np.abs(np.diff(build_trajectory(p).targets_deg, axis=0)) * RATE_HZ).max()  # noqa: E731
     assert peak(gentle) < peak(standard)
+
+
+def test_a_warm_up_never_asks_a_joint_more_than_the_full_repetition():
+    """The path holds PIP 90° with DIP 20° as PIP 92°, DIP 17° (within the tolerance); part of
+    the way there it would put the PIP above 90° before the DIP moves: the warm-up stops at 90°."""
+    data = changed("warmup_cycles", 10)
+    data["steps"][0]["targets"] = {"pip_deg": 90, "dip_deg": 20}
+    data["range_limits"]["pip"]["max_deg"] = 90
+    protocol = validate_protocol(data, "p.toml")
+    for segment in build_trajectory(protocol).segments:
+        if segment.step == 0:
+            assert all(w <= f + 1e-9 for w, f in zip(segment.target_deg, (0, 90, 20), strict=True)), segment
