@@ -162,6 +162,8 @@ class Executor:
         self._soft_stopped: list[_SoftStops | None] = [None, None]
         self.controls = _Controls()
         self.latest: Sample | None = None
+        #: The step result made last (read by a screen on another thread: one reference, swapped whole).
+        self.last_step: StepResult | None = None
         self.progress = 0.0
         self.paused = False
         check_plan(self._targets, plan.limits, supervisor.limit_guard_deg, plan.device.geometry)
@@ -241,7 +243,7 @@ class Executor:
             if self.on_tick is not None:
                 self.on_tick(loop.tick)
         if loop.tracker is not None and loop.status is SessionStatus.COMPLETED:
-            loop.results.append(self._result(loop.tracker))
+            self._step_done(loop.tracker, loop.results)
         rig.stop()
         self._emit(loop.events)
         assert loop.status is not None, "the loop is done only after finishing, which sets the status"
@@ -462,11 +464,11 @@ class Executor:
         segment = self._segments[segment_index]
         if segment.step is None or segment.pose is None:  # a rest or a return to straight-hand
             if tracker is not None:
-                results.append(self._result(tracker))
+                self._step_done(tracker, results)
             return None
         if tracker is None or tracker.repetition != segment.repetition or tracker.step != segment.step:
             if tracker is not None:
-                results.append(self._result(tracker))
+                self._step_done(tracker, results)
             tracker = _StepTracker(
                 segment.repetition,
                 segment.step,
@@ -491,6 +493,10 @@ class Executor:
         if segment.kind == "hold":
             tracker.held.append(angles)
         return tracker
+
+    def _step_done(self, tracker: _StepTracker, results: list[StepResult]) -> None:
+        results.append(self._result(tracker))
+        self.last_step = results[-1]
 
     def _result(self, tracker: _StepTracker) -> StepResult:
         """The step's figures: each joint's held angle is its median over the hold (the reading

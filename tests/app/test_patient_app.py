@@ -315,6 +315,24 @@ async def test_the_comfort_rating_and_note_are_saved_then_the_summary_shows(demo
         assert isinstance(app.screen, HomeScreen)
 
 
+async def test_the_session_screen_says_how_the_pose_just_held_went_per_joint(demo_engine):
+    app, clock, _ = patient_app(demo_engine)
+    async with running(app, clock) as pilot:
+        await pilot.press("s")
+        screen = app.screen
+        clock.run_to(14.0)  # past the first hook fist's hold
+        await pilot.pause()
+        screen.refresh_view()
+        last = screen.executor.last_step
+        assert last is not None and last.pose == "hook-fist"
+        knuckle, middle, tip = (round(v) for v in last.held_deg)
+        asked = [round(v) for v in last.target_deg]
+        assert text_of(app, "#note") == (
+            f"Last: Hook fist, knuckle {knuckle}° of {asked[0]}°, middle {middle}° of {asked[1]}°, tip {tip}° of {asked[2]}°"
+        )
+        await stop_and_end(pilot, clock, 14.5)
+
+
 async def test_the_summary_says_each_joints_held_angle_of_what_was_asked(demo_engine):
     """Per pose, the last time it was held: each joint's angle against its target, as the driver measured."""
     app, clock, _ = patient_app(demo_engine)

@@ -21,7 +21,7 @@ from textual.widgets import ProgressBar, Static
 from app.loop_tuning import freeze_garbage, loop_priority
 from app.tui.components.comfort import ComfortScreen
 from app.tui.components.keys import KeyBar, letter_binding
-from app.tui.components.summary import SummaryScreen
+from app.tui.components.summary import SummaryScreen, held_words
 from app.tui.guidance import UNTOLD_WARNINGS, guidance_for, lead, one_per_trip, what_happened
 from app.tui.hand_art import POSE_HINTS, pose_art, pose_title
 from app.tui.handles import PatientHandle
@@ -265,7 +265,14 @@ class SessionScreen(Screen):
             Text(f"{clock_text(view.progress * view.planned_s)} of {clock_text(view.planned_s)}", style="bright_white"),
         )
         notes = [e for e in self.events if e.action is SafetyAction.WARN and e.reason not in UNTOLD_WARNINGS]
-        self._show("#note", Text(f"Note: {what_happened(notes[-1:])}" if notes else "", style="bright_yellow"))
+        if notes:
+            self._show("#note", Text(f"Note: {what_happened(notes[-1:])}", style="bright_yellow"))
+        else:  # the pose just held, each joint against what was asked
+            last = self.executor.last_step
+            said = held_words(last) if last is not None else ""
+            self._show(
+                "#note", Text(f"Last: {pose_title(last.pose)}, {said}" if said and last else "", style="bright_white")
+            )
         self._show_trip(view)
 
     @staticmethod
