@@ -58,6 +58,10 @@ def run_show(args: argparse.Namespace) -> int:
 
 def run_validate(args: argparse.Namespace) -> int:
     protocol = _protocol(load_protocol_file, args.file)
+    from exo_driver.runtime.session_builder import plan_refusal
+
+    if (refusal := plan_refusal(protocol)) is not None:
+        raise UsageError(f"{args.file}: valid, but a session would not start: {refusal}")
     print(printable(f"{args.file}: ok (planned duration {minutes_seconds(planned_duration_s(protocol))})"))
     for index, step in enumerate(protocol.steps):
         print(

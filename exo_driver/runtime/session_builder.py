@@ -91,3 +91,17 @@ def build_executor(
         config = replace(config, stale_ticks=config.stale_ticks + gap)
     supervisor = Supervisor(limits, device, config)
     return Executor(rig, plan, supervisor, clock, sinks, end_on_trip=end_on_trip)
+
+
+def plan_refusal(protocol: Protocol) -> str | None:
+    """Why the executor would refuse this plan on the nominal device before anything moves
+    (SessionRefused: a predicted angle within the hard-limit guard), or None: what `protocol
+    validate` and the editor say, so a protocol they accept is one `run` starts."""
+    from exo_driver.runtime.clock import SyntheticClock
+    from exo_driver.runtime.executor import SessionRefused
+
+    try:
+        build_executor(protocol, rig=None, clock=SyntheticClock())  # type: ignore[arg-type]  # never run
+    except SessionRefused as refused:
+        return str(refused)
+    return None

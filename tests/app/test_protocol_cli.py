@@ -175,3 +175,15 @@ def test_protocol_without_an_action_names_the_actions_in_one_line(capsys):
     assert result.returncode == 2 and len(result.stderr.splitlines()) == 1
     for action in ("list", "show", "validate", "export", "schema"):
         assert action in result.stderr
+
+
+def test_validate_refuses_a_file_whose_session_would_not_start(tmp_path, capsys):
+    """Valid on paper, but the straight fist's PIP 69° lies inside the hard-limit trip of a 70°
+    limit: `run` would refuse it, so `validate` does not say ok."""
+    gentle = (Path(__file__).parents[2] / "protocols" / "builtin" / "tendon-glide-gentle.toml").read_text()
+    path = tmp_path / "near-limit.toml"
+    path.write_text(gentle.replace("pip_deg = 60, dip_deg = 0", "pip_deg = 69, dip_deg = 0"))
+    result = exo(capsys, "validate", str(path))
+    assert result.returncode == 2 and result.stdout == ""
+    (line,) = result.stderr.strip().splitlines()
+    assert line.startswith(f"{path}: valid, but a session would not start: pip would reach 69.0")

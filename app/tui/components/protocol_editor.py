@@ -330,7 +330,9 @@ class ProtocolEditor(VerticalScroll):
             self._show_error(error.where or "", error.problem)
             self.query_one("#e-plot", Static).update("")
             return None
-        refusal = _refusal(protocol)
+        from exo_driver.runtime.session_builder import plan_refusal  # the driver only once a plan is checked
+
+        refusal = plan_refusal(protocol)
         if refusal:
             self.query_one("#err-steps", Static).update(
                 f"This finger cannot make this plan: {problem_in_words(refusal)}"
@@ -416,16 +418,3 @@ def _holds(step: dict) -> str:
         return "—"
     mcp, pip, dip = (float(v) for v in values)
     return "/".join(str(round(v)) for v in predicted_deg((mcp, pip, dip)))
-
-
-def _refusal(protocol: Protocol) -> str | None:
-    """Why the executor would refuse this plan on the finger (SessionRefused), or None."""
-    from exo_driver.runtime.clock import SyntheticClock
-    from exo_driver.runtime.executor import SessionRefused
-    from exo_driver.runtime.session_builder import build_executor
-
-    try:
-        build_executor(protocol, rig=None, clock=SyntheticClock())
-    except SessionRefused as refused:
-        return str(refused)
-    return None
