@@ -89,7 +89,7 @@ class OffPath:
     past_deg: float
     predicted: Triple
     nearest: tuple[float, float]  # (PIP, DIP) on the path nearest the asked, whole degrees
-    #: The nearest on the path that bends neither joint further than asked (None: `nearest` is).
+    #: The nearest on the path that bends neither joint further than asked (None: `nearest` is, or none does).
     gentler: tuple[float, float] | None
 
 
