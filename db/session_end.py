@@ -11,6 +11,7 @@ import os
 import socket
 from collections.abc import Iterable
 from datetime import UTC, datetime, timedelta
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import func, insert, select
@@ -98,16 +99,44 @@ def close_session(
 
 
 def _recorder_is_gone(row: TherapySession, now: datetime) -> bool:
-    """True when the process that was writing this session is dead (same machine) or silent too long."""
+    """True when the process that was writing this session has ended (same machine) or, on
+    another machine, has been silent too long.
+
+    A recorder on this machine whose process is alive is never taken for dead, however long it
+    has been quiet: a process stopped (SIGSTOP, a suspended laptop) resumes its session held,
+    and ends it itself. Its process id taken by a later process (after a reboot) is told by the
+    process's start, which comes after the session's.
+    """
     if row.recorder_host == socket.gethostname() and row.recorder_pid:
         try:
             os.kill(row.recorder_pid, 0)
         except ProcessLookupError:
             return True
         except PermissionError:
-            pass
+            pass  # alive, another user's
+        started = _process_started_at(row.recorder_pid)
+        return started is not None and started > _utc(row.started_at) + _START_SLACK
     heartbeat = row.heartbeat_at or row.started_at
     return now - heartbeat > timedelta(seconds=HEARTBEAT_STALE_S)
+
+
+#: The boot time the kernel gives is whole seconds; a process starts before its session's row.
+_START_SLACK = timedelta(seconds=2)
+
+
+def _process_started_at(pid: int) -> datetime | None:
+    """When process `pid` started, where the system says (Linux's /proc); None elsewhere."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        boot = next(line for line in Path("/proc/stat").read_text().splitlines() if line.startswith("btime "))
+        ticks = int(stat.rsplit(")", 1)[1].split()[19])  # field 22, after the command's "(name)"
+        return datetime.fromtimestamp(int(boot.split()[1]) + ticks / os.sysconf("SC_CLK_TCK"), UTC)
+    except (OSError, ValueError, IndexError, StopIteration):
+        return None
+
+
+def _utc(moment: datetime) -> datetime:
+    return moment if moment.tzinfo else moment.replace(tzinfo=UTC)
 
 
 def sweep_unfinished_sessions(engine: Engine, now: datetime | None = None) -> list[int]:

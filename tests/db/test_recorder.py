@@ -3,6 +3,8 @@
 import math
 import shutil
 import subprocess
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -155,6 +157,33 @@ def test_a_live_recording_is_not_swept(engine, signer):
     assert _session(engine, recorder.session_id).status is None
     recorder.finish(SessionStatus.COMPLETED)
     assert _session(engine, recorder.session_id).status == "completed"
+
+
+def test_a_recording_whose_process_lives_is_never_swept_however_long_it_is_quiet(engine, signer):
+    """A `run` stopped with SIGSTOP (or a suspended laptop) beats no heartbeat; it is alive, and
+    ends its session itself when it resumes."""
+    protocol_id = patient_and_protocol(engine, signer)
+    recorder = SessionRecorder.open(engine, "p-1", protocol_id)
+    recorder.sample(sample(0))
+    recorder.flush()
+    a_day_later = datetime.now(UTC) + timedelta(days=1)
+    assert sweep_unfinished_sessions(engine, now=a_day_later) == []
+    assert _session(engine, recorder.session_id).status is None
+    recorder.finish(SessionStatus.COMPLETED)
+    assert _session(engine, recorder.session_id).status == "completed"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="a process's start is read from Linux's /proc")
+def test_a_recording_whose_process_id_a_later_process_took_is_swept(engine, signer):
+    protocol_id = patient_and_protocol(engine, signer)
+    recorder = SessionRecorder.open(engine, "p-1", protocol_id)
+    recorder.sample(sample(0))
+    recorder.flush()
+    long_ago = datetime(2020, 1, 1, tzinfo=UTC)  # before this process (which holds the recorder's pid) began
+    with engine.begin() as connection:
+        connection.execute(update(TherapySession).values(started_at=long_ago, heartbeat_at=long_ago))
+    assert sweep_unfinished_sessions(engine) == [recorder.session_id]
+    assert _session(engine, recorder.session_id).status == "interrupted"
 
 
 def test_bad_recorder_input_is_refused(engine, signer):

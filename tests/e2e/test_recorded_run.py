@@ -8,14 +8,15 @@ import signal
 import sqlite3
 import subprocess
 import time
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 
 import pytest
 
 from db.audit import record_session
 from db.database import open_database
-from db.models import TherapySession
+from db.models import SafetyEventRow, TherapySession
 from db.recorder import CHUNK_SAMPLES
+from db.session_end import sweep_unfinished_sessions
 from db.store import session_samples
 from tests.cli import run_cli, run_signed
 from tests.db.helpers import committed_samples
@@ -138,3 +139,47 @@ def test_kill_9_during_a_real_time_simulated_session(record, capsys):
     samples = session_samples(engine, row.id)
     assert samples["t_s"].size >= committed  # nothing committed before the kill is lost, the unfinished chunk too
     assert float(samples["t_s"][-1]) <= (killed_at - started_at).total_seconds()
+
+
+@pytest.mark.wall_clock
+def test_a_stopped_session_is_not_swept_and_resumes_held(record, capsys):
+    """SIGSTOP for longer than the hold deadline, the record opened meanwhile as if a day had
+    passed: the session, its process alive, stays recording; resumed, it holds (motors off) for
+    the overrun and ends itself, tripped, never `interrupted`."""
+    database, env = record
+    assert (
+        run_signed(capsys, PASSPHRASE, "assign", "--patient", "p1", "--protocol", "tendon-glide-standard").returncode
+        == 0
+    )
+    session = subprocess.Popen(
+        relaxed("run", "--protocol", "tendon-glide-standard", "--patient", "p1"),
+        env={**env, **RELAXED_ENV},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    deadline = time.monotonic() + HANG_S
+    while committed_samples(database) == 0:  # the session runs and has written
+        assert session.poll() is None, session.stderr.read().decode()
+        assert time.monotonic() < deadline, "the session never committed a sample"
+        time.sleep(0.05)
+    session.send_signal(signal.SIGSTOP)
+    stopped_for_s = 2.5  # past the relaxed hold deadline (2 s)
+    try:
+        engine = open_database(f"sqlite:///{database}")  # another program's start: its sweep
+        assert sweep_unfinished_sessions(engine, now=datetime.now(UTC) + timedelta(days=1)) == []
+        with record_session(engine) as orm:
+            assert orm.query(TherapySession).one().status is None
+        time.sleep(stopped_for_s)  # the stop lasts at least this long, whatever the machine's load
+    finally:
+        session.send_signal(signal.SIGCONT)
+    out, err = session.communicate(timeout=HANG_S)
+    assert session.returncode == 3, err.decode()  # tripped: held, nobody to go on
+    with record_session(engine) as orm:
+        row = orm.query(TherapySession).one()
+        holds = [
+            e.values
+            for e in orm.query(SafetyEventRow).filter_by(session_id=row.id, reason="deadline_overrun", action="hold")
+        ]
+    assert row.status == "tripped"
+    assert any(values["late_ms"] >= stopped_for_s * 1e3 for values in holds), holds
+    assert "deadline_overrun" in out.decode()
