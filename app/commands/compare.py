@@ -8,6 +8,7 @@ import sys
 
 from app import exit_codes
 from app.progress import progress_bar
+from app.worker_signals import workers_end_with_the_command
 from exo_driver.testbed.experiments import CONTROLLERS, SIGNALS, ExperimentResult
 from exo_driver.testbed.robustness import conditions, grid_configs, run_all, usable_cores, verdict
 
@@ -15,7 +16,7 @@ from exo_driver.testbed.robustness import conditions, grid_configs, run_all, usa
 def run(args: argparse.Namespace) -> int:
     signals = tuple(s for s in SIGNALS if s in args.signals) if args.signals else SIGNALS
     configs = grid_configs(args.trials, args.seed, signals=signals)
-    with progress_bar(unit=f"experiments of {args.trials} trials") as show:
+    with workers_end_with_the_command(), progress_bar(unit=f"experiments of {args.trials} trials") as show:
         show(0, len(configs))  # at once: the first batch of experiments takes a while
         results = run_all(configs, args.workers or usable_cores(), lambda done: show(done, len(configs)))
     rows = comparison_rows(results, signals)
