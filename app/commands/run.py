@@ -25,6 +25,7 @@ from exo_driver.sim.faults import FaultSpecError, parse_fault
 from exo_driver.sim.simulated_finger import PATIENTS, SimulatedFinger
 from protocols import Protocol, ProtocolError, resolve_protocol
 from protocols.atomic_write import OutputError
+from protocols.models import planned_duration_s
 from protocols.records import JOINTS, SafetyEvent, Sample, SessionStatus, why_not_reached
 
 
@@ -50,7 +51,7 @@ def _one_session_at_a_time(args: argparse.Namespace):
 
 
 def _run(args: argparse.Namespace, protocol: Protocol) -> int:
-    clock, rig = _rig(args)
+    clock, rig = _rig(args, protocol)
     collector = Collector(keep_samples=args.samples is not None)
     try:
         executor = build_executor(protocol, rig, clock, args.controller, sinks=[collector])
@@ -86,13 +87,20 @@ def _say_what_the_record_lacks(recorder) -> int:
     return exit_codes.RUNTIME_FAILURE if any(s.lost for s in shortfalls) else exit_codes.OK
 
 
-def _rig(args: argparse.Namespace):
+def _rig(args: argparse.Namespace, protocol: Protocol):
     """The simulated finger, or the real rig on a serial port (its options are simulation-only)."""
     if args.rig == "sim":
         try:
             faults = tuple(parse_fault(spec) for spec in args.fault)
         except FaultSpecError as error:
             raise UsageError(f"exo-session run: argument --fault: {error}") from None
+        planned_s = planned_duration_s(protocol)
+        for fault in faults:  # one after the session's end would never fire, without a word
+            if fault.at_s > planned_s:
+                raise UsageError(
+                    f"exo-session run: argument --fault: {fault} is after the end of {protocol.name}, "
+                    f"planned to last {planned_s:g} s; give a time from 0 to {planned_s:g}"
+                )
         clock = SyntheticClock() if args.fast else MonotonicClock()
         return clock, SimulatedFinger(clock, PATIENTS[args.finger], faults=faults, seed=args.seed)
     simulation_only = [

@@ -72,7 +72,9 @@ def parse_fault(text: str) -> Fault:
     kind, at, rest = text.partition("@")
     if not at:
         raise FaultSpecError(f"expected KIND@SECONDS[:CHANNEL], e.g. stuck@12.5:distal, got {text!r}")
-    seconds, _, channel = rest.partition(":")
+    seconds, colon, channel = rest.partition(":")
+    if colon and not channel.strip():
+        raise FaultSpecError(f"no channel after ':' in {text!r}; give proximal or distal, or no ':' for both")
     try:
         at_s = float(seconds)
     except ValueError:
