@@ -34,7 +34,10 @@ def server_url_problem(text: str) -> str | None:
 
     if not text.isprintable() or any(c.isspace() for c in text):
         return "expected a URL such as https://clinic.example:8443"
-    parts = urlsplit(text)
+    try:
+        parts = urlsplit(text)
+    except ValueError:  # "Invalid IPv6 URL": a '[' never closed
+        return "expected https://HOST[:PORT], an IPv6 host in brackets such as https://[::1]:8443"
     try:
         host, _port = parts.hostname, parts.port
     except ValueError:

@@ -175,6 +175,11 @@ def test_enrol_refuses_a_bad_url_a_wrong_code_and_an_unreachable_server_in_one_l
     one_line(
         run_cli(capsys, "enrol", "--server", "ftp://clinic.example", "--code", "X", "--db", new_home), 2, "https://HOST"
     )
+    one_line(  # urllib's own "Invalid IPv6 URL" is not argparse's "invalid server_url value"
+        run_cli(capsys, "enrol", "--server", "https://[::1", "--code", "X", "--db", new_home),
+        2,
+        "IPv6 host in brackets",
+    )
     wrong = run_cli(
         capsys,
         "enrol",
