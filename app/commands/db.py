@@ -8,6 +8,7 @@ import json
 from app import exit_codes
 from app.clinician_login import signed_in
 from app.output import naming
+from app.printable import printable
 from app.progress import progress_bar
 from app.record_options import open_record
 from db.database import current_revisions, describe, upgrade
@@ -33,7 +34,7 @@ def run_backup(args: argparse.Namespace) -> int:
     doing = f"copied the record to {args.output}"
     with signed_in(engine, args, "exo-session db backup", doing), naming("-o/--output"), progress_bar("backup") as show:
         backup(engine, args.output, show)
-    print(f"wrote {args.output}")
+    print(f"wrote {printable(args.output)}")
     return exit_codes.OK
 
 

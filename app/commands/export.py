@@ -12,6 +12,7 @@ from app import exit_codes
 from app.arguments import UsageError
 from app.clinician_login import signed_in
 from app.output import naming
+from app.printable import printable
 from app.progress import progress_bar
 from app.record_options import check_date_range, open_record
 from db.export import export_patient
@@ -38,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
             with_samples=args.samples,
             progress=show,
         )
-    print(f"wrote {path}")
+    print(f"wrote {printable(path)}")
     return exit_codes.OK
 
 

@@ -11,6 +11,7 @@ import json
 from datetime import datetime
 
 from app import exit_codes
+from app.printable import printable
 from app.record_options import check_date_range, open_record
 from db.progress import session_progress
 from db.schedule import local_days, patient_zone
@@ -62,5 +63,7 @@ def run(args: argparse.Namespace) -> int:
         total = "—" if motion is None else f"{motion:.0f}°"
         pain = "—" if item["pain"] is None else str(item["pain"])
         when = s.started_at.astimezone(zone).strftime("%Y-%m-%d %H:%M")
-        print(f"{s.id:>6}  {when:{width}}  {minutes:>7}  {item['status']:11}  {s.sample_count:>8}  {total:>13}  {pain}")
+        print(
+            f"{s.id:>6}  {when:{width}}  {minutes:>7}  {printable(item['status']):11}  {s.sample_count:>8}  {total:>13}  {pain}"
+        )
     return exit_codes.OK

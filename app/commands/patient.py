@@ -86,7 +86,7 @@ def run_show(args: argparse.Namespace) -> int:
         zone = ZoneInfo(a.timezone)
         until = f" until {a.ends_at.astimezone(zone).date().isoformat()}" if a.ends_at else ""
         print(
-            f"  assignment {a.id}: {p.name} v{p.version}, {printable(a.rrule)} ({a.timezone}) "
+            f"  assignment {a.id}: {printable(p.name)} v{p.version}, {printable(a.rrule)} ({printable(a.timezone)}) "
             f"from {a.starts_at.astimezone(zone).date().isoformat()}{until}"
         )
     if not assignments:
@@ -96,7 +96,7 @@ def run_show(args: argparse.Namespace) -> int:
         motion = latest.total_passive_motion_deg
         total = "—" if motion is None else f"{motion:.0f}°"
         print(
-            f"  latest: {latest.started_at.isoformat(timespec='minutes')} {latest.status or 'recording'}, "
+            f"  latest: {latest.started_at.isoformat(timespec='minutes')} {printable(latest.status or 'recording')}, "
             f"total passive motion {total}, "
             f"pain {latest.pain if latest.pain is not None else '—'}"
         )

@@ -175,7 +175,7 @@ def _protocol(loader: Callable[[str], Protocol], name: str) -> Protocol:
 
 def _write(path: Path, text: str, what: str) -> int:
     write_output(path, lambda out: out.write(text.encode("utf-8")), "-o/--output")
-    print(f"{path}: wrote {what}")
+    print(printable(f"{path}: wrote {what}"))
     return exit_codes.OK
 
 

@@ -14,6 +14,7 @@ from serial.tools import list_ports
 from app import exit_codes
 from app.arguments import UsageError
 from app.paths import data_dir
+from app.printable import printable
 from exo_driver.emulator.pty_device import serve_emulator
 from exo_driver.real_rig import wire
 from exo_driver.real_rig.calibration import Calibration, CalibrationError, CalibrationStore, run_calibration
@@ -63,7 +64,7 @@ def run_ports(args: argparse.Namespace) -> int:
         print("no serial ports found (`exo-session rig emulate` makes one)")
     for p in ports:
         marker = "  <- mbed" if p.vid == MBED_VENDOR_ID else ""
-        print(f"{p.device}  {p.description}{marker}")
+        print(f"{printable(p.device)}  {printable(p.description)}{marker}")  # the names a USB device gives itself
     return exit_codes.OK
 
 
@@ -85,7 +86,7 @@ def run_check(args: argparse.Namespace) -> int:
     try:
         check = gather_check(_port(args), args.readings)
     except RigError as error:
-        print(f"exo-session rig check: {error}", file=sys.stderr)
+        print(printable(f"exo-session rig check: {error}"), file=sys.stderr)
         return exit_codes.RUNTIME_FAILURE
     print(format_check(check))
     return exit_codes.OK
@@ -202,7 +203,7 @@ def _calibrate(url: str, keep, factory: bool = False) -> int:
         calibration = run_calibration(link, ask=input, say=print)
         done = keep(link, calibration)
     except (RigError, CalibrationError) as error:
-        print(f"exo-session rig calibrate: {error}", file=sys.stderr)
+        print(printable(f"exo-session rig calibrate: {error}"), file=sys.stderr)
         return exit_codes.RUNTIME_FAILURE
     except EOFError:
         print("exo-session rig calibrate: cancelled (input ended); nothing was stored", file=sys.stderr)

@@ -62,7 +62,7 @@ def _run(args: argparse.Namespace, protocol: Protocol) -> int:
     try:
         outcome = run_with_progress(executor, shown=not args.json)
     except (RigError, CalibrationError) as error:
-        print(f"exo-session run: {error}", file=sys.stderr)  # the rig could not be used: nothing moved
+        print(printable(f"exo-session run: {error}"), file=sys.stderr)  # the rig could not be used: nothing moved
         return exit_codes.RUNTIME_FAILURE
     if recorder is not None:  # a crash before here leaves the session for the next start to mark interrupted
         args.session_id = recorder.finish(outcome.status, outcome.step_results)
@@ -159,7 +159,7 @@ def run_with_progress(executor: Executor, shown: bool = True) -> SessionOutcome:
         try:
             with loop_priority(executor.clock) as refused:
                 if refused:
-                    print(f"exo-session: note: {refused}", file=sys.stderr)
+                    print(printable(f"exo-session: note: {refused}"), file=sys.stderr)
                 result.append(executor.run())
         except BaseException as error:  # re-raised below, in the caller's thread
             failure.append(error)
@@ -291,7 +291,7 @@ def _per_joint(values: tuple[float, float, float] | None) -> dict[str, float] | 
 
 def format_summary(summary: dict) -> str:
     lines = [
-        f"{summary['protocol']['name']} v{summary['protocol']['version']} on {summary['rig']}: "
+        f"{summary['protocol']['name']} v{summary['protocol']['version']} on {printable(summary['rig'])}: "
         f"{summary['status']} after {summary['duration_s']:.1f} s"
     ]
     if summary["session_id"] is not None:

@@ -334,6 +334,60 @@ def test_a_patients_details_print_one_line_each_however_they_were_typed(capsys, 
     assert "\x1b" not in out and "\r" not in out
 
 
+def test_bidi_and_zero_width_characters_in_names_are_shown_escaped(capsys, jane_record):
+    """A U+202E would show the rest of the line backwards, a zero-width space makes two names that
+    look alike differ: each is shown as it is escaped, so a clinician sees it is there."""
+    from db.accounts import add_account, authenticate
+
+    db = jane_record
+    code, out, _ = cli(
+        capsys, "patient", "add", "P", "--name", "Ann\u202eevil\u200b", "--notes", "a\u2066b\ufeff", "--db", db
+    )
+    assert code == 0 and out == "added patient P (Ann\\u202eevil\\u200b)\n"
+    code, out, _ = run_cli(capsys, "patient", "list", "--db", db)
+    assert code == 0 and out.splitlines()[1].endswith("  Ann\\u202eevil\\u200b")
+    code, out, _ = run_cli(capsys, "patient", "show", "P", "--db", db)
+    assert code == 0 and out.splitlines()[0] == "P: Ann\\u202eevil\\u200b" and "  notes: a\\u2066b\\ufeff" in out
+    engine = open_database(db)
+    add_account(
+        engine, authenticate(engine, "ot-jane", JANE_PASSPHRASE), "ot-sam", "Sam\u200d\u202dX", "sam's passphrase"
+    )
+    engine.dispose()
+    code, out, _ = run_cli(capsys, "clinician", "list", "--db", db)
+    assert code == 0 and any(
+        line.startswith("ot-sam ") and line.endswith("  Sam\\u200d\\u202dX") for line in out.splitlines()
+    )
+
+
+@pytest.mark.parametrize(
+    "name, shown",
+    [("r\x1b[2Jx", "r\\x1b[2Jx"), ("r\u202ex", "r\\u202ex"), ("r\udcffx", "r\\xffx")],
+    ids=["escape", "bidi", "not-utf-8"],
+)
+def test_the_file_a_command_wrote_is_named_escaped(capsys, db, tmp_path, name, shown):
+    """`wrote PATH` with the path as typed would put its escape on the terminal (or, a name that is
+    not UTF-8, fail to print at all once the file is written)."""
+    code, out, err = cli(
+        capsys, "export", "--patient", "P", "--format", "json", "-o", f"{tmp_path}/{name}.json", "--db", db
+    )
+    assert (code, out, err) == (0, f"wrote {tmp_path}/{shown}.json\n", "")
+    code, out, err = run_cli(
+        capsys,
+        "db",
+        "backup",
+        "-o",
+        f"{tmp_path}/{name}.db",
+        "--passphrase-stdin",
+        "--db",
+        db,
+        stdin=JANE_PASSPHRASE + "\n",
+    )
+    assert (code, out) == (0, f"wrote {tmp_path}/{shown}.db\n"), err
+    code, out, err = run_cli(capsys, "protocol", "export", BUILTIN, "-o", f"{tmp_path}/{name}.toml")
+    assert (code, out, err) == (0, f"{tmp_path}/{shown}.toml: wrote {BUILTIN} version 2\n", "")
+    assert len(list(tmp_path.glob("r*x.*"))) == 3
+
+
 def test_a_protocol_description_prints_as_one_line(capsys, tmp_path):
     path = _own_protocol(tmp_path, description='"first line\\nsecond line\\u001b[31m"')
     code, out, _ = run_cli(capsys, "protocol", "show", path)
