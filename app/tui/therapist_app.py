@@ -25,6 +25,7 @@ from app.tui.components.clinic import ClinicScreen
 from app.tui.components.login import LoginScreen
 from app.tui.handles import ClinicHandle, Now
 from app.tui.messages import LoggedIn, PatientOpened, RecordChecked
+from app.tui.plain import as_typed
 from app.tui.settings import AppSettings
 from app.tui.terminal_watch import TerminalWatch
 from db.errors import RecordError
@@ -88,7 +89,7 @@ class TherapistApp(App):
 
     def on_logged_in(self, message: LoggedIn) -> None:
         self.signer = message.signer
-        self.sub_title = f"clinician {message.signer.clinician}"
+        self.sub_title = f"clinician {as_typed(message.signer.clinician)}"
         handle = ClinicHandle(
             self.engine,
             message.signer,

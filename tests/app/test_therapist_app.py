@@ -78,6 +78,11 @@ async def open_workspace(pilot, key: str = "f1") -> None:
     assert isinstance(pilot.app.screen, ClinicScreen)
 
 
+def shown_row(table, key: str) -> list[str]:
+    """A table's row as the screen shows it (a cell of record text is a rich Text)."""
+    return [str(cell) for cell in table.get_row(key)]
+
+
 def unverified(engine):
     """Each assignment whose signatures do not verify, with why (none, in a record written by the app)."""
     with record_session(engine) as orm:
@@ -282,8 +287,8 @@ async def test_an_admin_adds_a_clinician_who_can_then_log_in_and_sees_no_clinici
         await pilot.press("f5")
         pane = app.screen.query_one("CliniciansPane")
         table = pane.query_one("#clinicians-table")
-        assert table.get_row(CLINICIAN) == [CLINICIAN, "Jane Example", "active", "admin"]
-        assert table.get_row(COLLEAGUE) == [COLLEAGUE, "Sam Example", "active", "—"]
+        assert shown_row(table, CLINICIAN) == [CLINICIAN, "Jane Example", "active", "admin"]
+        assert shown_row(table, COLLEAGUE) == [COLLEAGUE, "Sam Example", "active", "—"]
         pane.query_one("#c-id").value = "ot-lee"
         pane.query_one("#c-name").value = "Lee Example, OT"
         pane.query_one("#c-passphrase").value = "lee's passphrase"
@@ -293,7 +298,7 @@ async def test_an_admin_adds_a_clinician_who_can_then_log_in_and_sees_no_clinici
         pane.query_one("#c-repeat").value = "lee's passphrase"
         await click(pilot, "#c-add")
         assert text_of(app, "#c-status") == "Added clinician ot-lee: they log in with the passphrase set here."
-        assert table.get_row("ot-lee") == ["ot-lee", "Lee Example, OT", "active", "—"]
+        assert shown_row(table, "ot-lee") == ["ot-lee", "Lee Example, OT", "active", "—"]
         assert pane.query_one("#c-passphrase").value == pane.query_one("#c-repeat").value == ""
         pane.query_one("#c-id").value = COLLEAGUE
         pane.query_one("#c-passphrase").value = pane.query_one("#c-repeat").value = "another passphrase"
@@ -574,7 +579,7 @@ async def test_choosing_another_patient_clears_what_the_review_showed_of_the_pre
         await pilot.press("f4")
         pane = app.screen.query_one("ReviewPane")
         table = pane.query_one("#r-sessions")
-        tripped = next(i for i in range(table.row_count) if table.get_row_at(i)[1] == "tripped")
+        tripped = next(i for i in range(table.row_count) if str(table.get_row_at(i)[1]) == "tripped")
         table.move_cursor(row=tripped)
         await pilot.pause()
         assert "Session" in text_of(app, "#r-events") and "Comfort: pain" in text_of(app, "#r-events")
@@ -745,7 +750,7 @@ async def test_per_step_targets_are_shown_and_edited(clinic_engine, tmp_path):
         await pilot.pause()
         steps = editor.query_one("#e-steps")
         # tabletop: its MCP set to 55, PIP and DIP the pose's; the finger holds it so
-        assert steps.get_row_at(0)[4:] == ["55*", "0", "0", "55/0/0"]
+        assert [str(cell) for cell in steps.get_row_at(0)[4:]] == ["55*", "0", "0", "55/0/0"]
         assert (editor.query_one("#s-mcp").value, editor.query_one("#s-pip").value) == ("55", "")
         assert editor.query_one("#s-pip").placeholder == "0"
         steps.move_cursor(row=2)
@@ -759,7 +764,7 @@ async def test_per_step_targets_are_shown_and_edited(clinic_engine, tmp_path):
         )
         editor.query_one("#s-pip").value = "65"
         await pilot.pause()
-        assert steps.get_row_at(2)[4:] == ["55*", "65*", "0*", "55/65/0"]
+        assert [str(cell) for cell in steps.get_row_at(2)[4:]] == ["55*", "65*", "0*", "55/65/0"]
         editor.action_save()
         await pilot.pause()
         assert "Saved tendon-glide-gentle version 2" in text_of(app, "#e-status")

@@ -19,6 +19,7 @@ from textual.widgets.option_list import Option
 from app.tui.components.patients import prescription_lines
 from app.tui.handles import ClinicHandle
 from app.tui.messages import AssignmentsChanged
+from app.tui.plain import as_typed, plain
 from protocols import list_builtin_protocols, load_builtin_protocol
 
 CUSTOM = "custom"
@@ -104,7 +105,7 @@ class AssignPane(Vertical):
         from db.prescriptions import content_sha256
 
         stored = protocol_versions(self.handle.engine)
-        choices = [(f"{v.name} v{v.version}", v.id) for v in stored]
+        choices = [(f"{as_typed(v.name)} v{v.version}", v.id) for v in stored]
         digests = {v.content_sha256 for v in stored}
         for name in list_builtin_protocols():
             protocol = load_builtin_protocol(name)
@@ -112,7 +113,7 @@ class AssignPane(Vertical):
                 choices.append((f"{name} v{protocol.version} (built in)", BUILT_IN + name))
         select = self.query_one("#a-version", Select)
         chosen = select.value
-        select.set_options(sorted(choices, key=lambda choice: choice[0]))
+        select.set_options([(plain(said), value) for said, value in sorted(choices, key=lambda choice: choice[0])])
         if chosen in [value for _, value in choices]:
             select.value = chosen
 
@@ -121,7 +122,9 @@ class AssignPane(Vertical):
 
         self.patient = identifier
         patient = get_patient(self.handle.engine, identifier)
-        self.query_one("#a-patient", Static).update(f"Prescriptions of {patient.name} ({identifier})")
+        self.query_one("#a-patient", Static).update(
+            plain(f"Prescriptions of {as_typed(patient.name)} ({as_typed(identifier)})")
+        )
         self._status("")
         assignments = self.reload_prescriptions()
         self._set_zone(assignments[-1].timezone if assignments else self.handle.timezone)  # the clinic's: a first
@@ -136,7 +139,7 @@ class AssignPane(Vertical):
         assignments = patient_assignments(self.handle.engine, self.patient)
         in_force = [a for a in assignments if a.ends_at is None or a.ends_at > now]
         prescriptions.add_options(
-            Option(f"#{a.id} {prescription_lines(a, now).strip()}", id=str(a.id)) for a in in_force
+            Option(plain(f"#{a.id} {prescription_lines(a, now).strip()}"), id=str(a.id)) for a in in_force
         )
         if not in_force:
             prescriptions.add_option(Option("none", disabled=True))
@@ -162,9 +165,9 @@ class AssignPane(Vertical):
             rule, starts, ends, zone_name = self._schedule()
             upcoming = next_sessions(rule, starts, ends, zone_name, max(starts, self.handle.now()))
         except (ValueError, RecordError) as problem:
-            words.update(str(problem))
+            words.update(plain(problem))
             return
-        words.update(f"{schedule_in_words(rule, starts, ends, zone_name)}\nfirst: {sessions_in_words(upcoming)}")
+        words.update(plain(f"{schedule_in_words(rule, starts, ends, zone_name)}\nfirst: {sessions_in_words(upcoming)}"))
 
     def _schedule(self) -> tuple[str, datetime, datetime | None, str]:
         """(rule, start, end, zone) from the form; ValueError or RecordError naming the field."""
@@ -196,8 +199,8 @@ class AssignPane(Vertical):
         self.query_one("#a-version", Select).value = chosen.protocol_version_id
         rules = [rule for _, rule in PRESETS]
         self.query_one("#a-preset", Select).value = chosen.rrule if chosen.rrule in rules else CUSTOM
-        self.query_one("#a-rrule", Input).value = chosen.rrule
-        self.query_one("#a-timezone", Input).value = chosen.timezone
+        self.query_one("#a-rrule", Input).value = as_typed(chosen.rrule)
+        self.query_one("#a-timezone", Input).value = as_typed(chosen.timezone)
         self.query_one("#a-start", Input).value = (self._today() + timedelta(days=1)).isoformat()
 
     def on_button_pressed(self, event: Button.Pressed) -> None:
@@ -214,7 +217,7 @@ class AssignPane(Vertical):
         return int(option.id)
 
     def _status(self, text: str) -> None:
-        self.query_one("#a-status", Static).update(text)
+        self.query_one("#a-status", Static).update(plain(text))
 
     def _written(self, text: str) -> None:
         self._status(text)
@@ -297,7 +300,7 @@ class AssignPane(Vertical):
         except (ValueError, RecordError) as problem:
             self._status(str(problem))
             return
-        self._written(f"Assigned (assignment {row.id}) to {self.patient}.")
+        self._written(f"Assigned (assignment {row.id}) to {as_typed(self.patient)}.")
 
     def _version(self) -> int:
         """The chosen version's id; a built-in one is stored first (as `exo-session assign` does)."""

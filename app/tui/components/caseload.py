@@ -28,6 +28,7 @@ from textual.widgets import Checkbox, DataTable, Header, Input, Label, Static
 from app.tui.components.footer import SteadyFooter
 from app.tui.handles import ClinicHandle
 from app.tui.messages import PatientOpened
+from app.tui.plain import as_typed, plain
 from app.tui.safety_words import stop_in_words
 
 if TYPE_CHECKING:  # the record's modules load with the record, not with the apps
@@ -80,6 +81,11 @@ def _week(row: CaseloadRow) -> str:
     return "—" if row.adherence is None else f"{row.week_done}/{row.week_decided} {row.adherence:.0%}"
 
 
+def _name(row: CaseloadRow) -> Text:
+    name = as_typed(row.name)
+    return Text(name if len(name) <= NAME_WIDTH else name[: NAME_WIDTH - 1] + "…")
+
+
 def _trend(word: str) -> Text:
     return Text(TREND.get(word, "—"), style="bold red" if word in BAD_TRENDS else "")
 
@@ -98,12 +104,8 @@ def _missed(row: CaseloadRow) -> Text:
 Column = tuple[str, Callable[["CaseloadRow", datetime, ZoneInfo], object], Callable[["CaseloadRow"], object]]
 COLUMNS: list[Column] = [
     ("!", lambda r, n, z: Text("!" * len(r.flags), style="bold red"), lambda r: (len(r.flags), len(r.stops))),
-    ("ID", lambda r, n, z: r.identifier, lambda r: r.identifier.casefold()),
-    (
-        "Name",
-        lambda r, n, z: r.name if len(r.name) <= NAME_WIDTH else r.name[: NAME_WIDTH - 1] + "…",
-        lambda r: r.name.casefold(),
-    ),
+    ("ID", lambda r, n, z: plain(r.identifier), lambda r: r.identifier.casefold()),
+    ("Name", lambda r, n, z: _name(r), lambda r: r.name.casefold()),
     (
         "Last session",
         lambda r, n, z: (
@@ -216,7 +218,7 @@ class CaseloadScreen(Screen):
 
     def on_caseload_read(self, message: CaseloadRead) -> None:
         if message.rows is None:
-            self.query_one("#cl-summary", Static).update(f"The caseload could not be read: {message.problem}")
+            self.query_one("#cl-summary", Static).update(plain(f"The caseload could not be read: {message.problem}"))
             return
         self.rows, self.read_at = message.rows, self.handle.now()
         keep_scroll, self.keep_scroll = self.keep_scroll, False
@@ -325,9 +327,11 @@ class CaseloadScreen(Screen):
         try:
             at = mark_reviewed(self.handle.engine, self.handle.signer, identifier, self.handle.now())
         except RecordError as error:
-            status.update(f"Not marked reviewed: {error}")
+            status.update(plain(f"Not marked reviewed: {error}"))
             return
-        status.update(f"Marked {identifier} reviewed at {at.astimezone(self.zone):%H:%M}: safety stops count from now.")
+        status.update(
+            plain(f"Marked {identifier} reviewed at {at.astimezone(self.zone):%H:%M}: safety stops count from now.")
+        )
         self.reload()
 
     def action_find(self) -> None:
@@ -350,12 +354,12 @@ class CaseloadScreen(Screen):
 def detail_text(row: CaseloadRow, now: datetime, zone: ZoneInfo) -> Text:
     """What the row's cells abbreviate: why it is flagged, and each figure with what it counts."""
     text = Text()
-    text.append(f"{row.name} ({row.identifier})", style="bold")
+    text.append(f"{as_typed(row.name)} ({as_typed(row.identifier)})", style="bold")
     if row.flags:
         text.append(": " + "; ".join(row.flags), style="bold red")
     text.append("\n")
     reviewed = "never reviewed" if row.reviewed_at is None else f"reviewed {when(row.reviewed_at, now, zone)}"
-    stops = ", ".join(f"{stop_in_words(s.reason, s.action)} {when(s.at, now, zone)}" for s in row.stops)
+    stops = ", ".join(f"{as_typed(stop_in_words(s.reason, s.action))} {when(s.at, now, zone)}" for s in row.stops)
     text.append(f"Safety stops since the last review ({reviewed}): {stops or 'none'}.\n")
     if row.prescribed_since is None:
         text.append("No prescription in force.")

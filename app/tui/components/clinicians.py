@@ -14,6 +14,7 @@ from textual.widgets import Button, DataTable, Input, Label, Static, Switch
 
 from app.tui.components.login import sentence
 from app.tui.handles import ClinicHandle
+from app.tui.plain import as_typed, plain
 
 PASSPHRASE_FIELDS = ("#c-passphrase", "#c-repeat")
 
@@ -65,8 +66,8 @@ class CliniciansPane(Horizontal):
         table.clear()
         for account in accounts(self.handle.engine):
             table.add_row(
-                account.identifier,
-                account.name,
+                plain(account.identifier),
+                plain(as_typed(account.name)),
                 account.state,
                 "admin" if account.is_admin else "—",
                 key=account.identifier,
@@ -77,7 +78,7 @@ class CliniciansPane(Horizontal):
     def on_data_table_row_highlighted(self, event: DataTable.RowHighlighted) -> None:
         """The highlighted clinician is the one Unlock, Disable, Enable and Reset act on."""
         if event.row_key.value is not None:
-            self.query_one("#c-id", Input).value = event.row_key.value
+            self.query_one("#c-id", Input).value = as_typed(event.row_key.value)
 
     def on_button_pressed(self, event: Button.Pressed) -> None:
         actions = {
@@ -105,7 +106,7 @@ class CliniciansPane(Horizontal):
         return typed[0]
 
     def _status(self, text: str) -> None:
-        self.query_one("#c-status", Static).update(text)
+        self.query_one("#c-status", Static).update(plain(text))
 
     def _written(self, identifier: str, change, done: str) -> None:
         """Make the change with the admin's key; say what was done, or the record's one line why not."""
@@ -135,7 +136,8 @@ class CliniciansPane(Horizontal):
         self._written(
             identifier,
             lambda: add_account(self.handle.engine, self.handle.signer, identifier, name, passphrase, admin),
-            f"Added clinician {identifier}{' (admin)' if admin else ''}: they log in with the passphrase set here.",
+            f"Added clinician {as_typed(identifier)}{' (admin)' if admin else ''}: they log in with the passphrase "
+            "set here.",
         )
 
     def reset(self) -> None:
@@ -148,7 +150,7 @@ class CliniciansPane(Horizontal):
         self._written(
             identifier,
             lambda: reset_passphrase(self.handle.engine, self.handle.signer, identifier, passphrase),
-            f"New passphrase set for {identifier}; the account is unlocked.",
+            f"New passphrase set for {as_typed(identifier)}; the account is unlocked.",
         )
 
     def unlock(self) -> None:
@@ -156,7 +158,9 @@ class CliniciansPane(Horizontal):
 
         identifier = self._identifier()
         self._written(
-            identifier, lambda: unlock(self.handle.engine, self.handle.signer, identifier), f"Unlocked {identifier}."
+            identifier,
+            lambda: unlock(self.handle.engine, self.handle.signer, identifier),
+            f"Unlocked {as_typed(identifier)}.",
         )
 
     def set_disabled(self, disabled: bool) -> None:
@@ -166,5 +170,5 @@ class CliniciansPane(Horizontal):
         self._written(
             identifier,
             lambda: set_disabled(self.handle.engine, self.handle.signer, identifier, disabled),
-            f"{'Disabled' if disabled else 'Enabled'} {identifier}.",
+            f"{'Disabled' if disabled else 'Enabled'} {as_typed(identifier)}.",
         )

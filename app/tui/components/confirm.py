@@ -11,6 +11,7 @@ from textual.screen import ModalScreen
 from textual.widgets import Button, Static
 
 from app.tui.components.footer import SteadyFooter
+from app.tui.plain import plain
 
 
 class Confirm(ModalScreen[bool]):
@@ -19,12 +20,13 @@ class Confirm(ModalScreen[bool]):
     BINDINGS: ClassVar[list[BindingType]] = [Binding("escape", "dismiss(False)", "Cancel")]
 
     def __init__(self, question: str, yes: str, no: str) -> None:
+        """`question`: the program's words, each value of the record or a form in it `as_typed`."""
         super().__init__()
         self.question, self.yes, self.no = question, yes, no
 
     def compose(self) -> ComposeResult:
         with Vertical(id="confirm"):
-            yield Static(self.question, id="confirm-question")
+            yield Static(plain(self.question), id="confirm-question")
             with Horizontal(classes="buttons"):
                 yield Button(self.yes, id="confirm-yes", variant="warning")
                 yield Button(self.no, id="confirm-no", variant="primary")

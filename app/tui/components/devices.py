@@ -24,6 +24,7 @@ from app.tui.components.caseload import when
 from app.tui.components.confirm import Confirm
 from app.tui.components.footer import SteadyFooter
 from app.tui.handles import ClinicHandle
+from app.tui.plain import as_typed, plain
 
 if TYPE_CHECKING:  # the record's modules load with the record, not with the apps
     from db.devices import DeviceInfo, EnrolmentCode
@@ -62,12 +63,16 @@ class EnrolmentCodeScreen(ModalScreen[None]):
         code = self.code
         with Vertical(id="enrolment-code"):
             yield Static(
-                f"Enrolment code for {self.patient_name} ({code.patient_identifier})", classes="title", id="ec-title"
+                plain(f"Enrolment code for {as_typed(self.patient_name)} ({as_typed(code.patient_identifier)})"),
+                classes="title",
+                id="ec-title",
             )
             yield Static(Text(code_for_reading(code.code), style="bold"), id="ec-code")
             yield Static(
-                f"Single use, valid until {local_moment(code.expires_at, self.zone)} ({self.zone.key}). "
-                "It is shown only now: read it out to the patient, or copy it.",
+                plain(
+                    f"Single use, valid until {local_moment(code.expires_at, self.zone)} ({self.zone.key}). "
+                    "It is shown only now: read it out to the patient, or copy it."
+                ),
                 id="ec-expiry",
             )
             home = (
@@ -76,7 +81,7 @@ class EnrolmentCodeScreen(ModalScreen[None]):
             )
             if self.server_url is None:
                 home += f"\n{NO_SERVER_URL}: the clinic server's address (EXO_SESSION_SERVER_URL shows it here)."
-            yield Static(home, id="ec-home")
+            yield Static(plain(home), id="ec-home")
             with Horizontal(classes="buttons"):
                 yield Button("Done", id="ec-done", variant="primary")
                 yield Button("Copy code", id="ec-copy")
@@ -91,7 +96,7 @@ class EnrolmentCodeScreen(ModalScreen[None]):
         if event.button.id == "ec-copy":
             self.app.copy_to_clipboard(self.code.code)
             self.query_one("#ec-status", Static).update(
-                f"Copied {self.code.code} (a terminal that does not pass copies on: select it with the mouse)."
+                plain(f"Copied {self.code.code} (a terminal that does not pass copies on: select it with the mouse).")
             )
         else:
             self.dismiss()
@@ -144,15 +149,15 @@ class DevicesPanel(Vertical):
             self.devices = list_devices(self.handle.engine, self.patient)
         except RecordError as error:  # the patient is gone (a colleague), or the record is busy
             self.devices = []
-            self.query_one("#d-status", Static).update(f"The devices could not be read: {error}")
+            self._status(f"The devices could not be read: {error}")
         zone, now = self.zone(), self.handle.now()
         table = self.query_one("#devices-table", DataTable)
         table.clear()
         for device in self.devices:
             table.add_row(
                 str(device.id),
-                device.label,
-                Text(device.state, style="bold" if device.revoked_at is None else "dim"),
+                plain(as_typed(device.label)),
+                plain(device.state, style="bold" if device.revoked_at is None else "dim"),
                 when(device.enrolled_at, now, zone),
                 when(device.last_seen_at, now, zone),
                 when(device.last_push_at, now, zone),
@@ -160,7 +165,7 @@ class DevicesPanel(Vertical):
             )
         table.display = bool(self.devices)
         self.query_one("#d-none").display = not self.devices
-        self.query_one("#d-title", Static).update(f"Home devices (times in {zone.key})")
+        self.query_one("#d-title", Static).update(plain(f"Home devices (times in {zone.key})"))
         self.query_one("#d-enrol", Button).disabled = False
         self.query_one("#d-revoke", Button).disabled = not any(d.revoked_at is None for d in self.devices)
 
@@ -179,7 +184,7 @@ class DevicesPanel(Vertical):
             self.ask_revoke()
 
     def _status(self, text: str) -> None:
-        self.query_one("#d-status", Static).update(text)
+        self.query_one("#d-status", Static).update(plain(text))
 
     def enrol(self) -> None:
         """A new one-time code, signed for by the logged-in clinician, shown in its own window."""
@@ -195,7 +200,9 @@ class DevicesPanel(Vertical):
         except RecordError as error:
             self._status(f"No code made: {error}")
             return
-        self._status(f"Made a code for {self.patient}. It is not shown again: for a lost one, make a new one.")
+        self._status(
+            f"Made a code for {as_typed(self.patient)}. It is not shown again: for a lost one, make a new one."
+        )
         self.app.push_screen(
             EnrolmentCodeScreen(code, name, self.zone(), self.handle.server_url), lambda _: self.reload()
         )
@@ -215,13 +222,15 @@ class DevicesPanel(Vertical):
         if device.revoked_at is not None:
             zone = self.zone()
             self._status(
-                f"{device.label} (device {device.id}) was revoked {local_moment(device.revoked_at, zone)} already."
+                f"{as_typed(device.label)} (device {device.id}) was revoked {local_moment(device.revoked_at, zone)} "
+                "already."
             )
             return
         self.app.push_screen(
             Confirm(
-                f"Revoke {device.label} (device {device.id}) of {self.patient}? It can no longer send sessions "
-                "or fetch prescriptions, from its next request on; enrolling it again takes a new code.",
+                f"Revoke {as_typed(device.label)} (device {device.id}) of {as_typed(self.patient)}? It can no "
+                "longer send sessions or fetch prescriptions, from its next request on; enrolling it again takes "
+                "a new code.",
                 yes="Revoke it",
                 no="Keep it",
             ),
@@ -233,7 +242,7 @@ class DevicesPanel(Vertical):
         from db.errors import RecordError
 
         if not revoke:
-            self._status(f"{device.label} (device {device.id}) stays enrolled.")
+            self._status(f"{as_typed(device.label)} (device {device.id}) stays enrolled.")
             return
         try:
             revoke_device(self.handle.engine, self.handle.signer, device.id, now=self.handle.now())
@@ -242,4 +251,4 @@ class DevicesPanel(Vertical):
             self.reload()
             return
         self.reload()
-        self._status(f"Revoked {device.label} (device {device.id}): its token is refused from now on.")
+        self._status(f"Revoked {as_typed(device.label)} (device {device.id}): its token is refused from now on.")

@@ -26,6 +26,7 @@ from app.tui.components.home import REVOKED_MESSAGE
 from app.tui.components.keys import KeyBar
 from app.tui.handles import EnrolHandle
 from app.tui.messages import LinkedToClinic
+from app.tui.plain import as_typed, plain
 
 TITLE = "Link this computer to your clinic"
 INTRO = (
@@ -81,12 +82,12 @@ def plain_enrol_problem(message: str, url: str) -> str:
     if message.startswith("the clinic refused the enrolment") and "HTTP 403" in message:
         return CODE_REFUSED
     if message.startswith("cannot reach"):
-        return UNTRUSTED if "certificate is not trusted" in message else UNREACHABLE.format(url=url)
+        return UNTRUSTED if "certificate is not trusted" in message else UNREACHABLE.format(url=as_typed(url))
     if message.startswith("--ca-file "):
-        return f"The certificate file {message.removeprefix('--ca-file ')}."
+        return f"The certificate file {as_typed(message.removeprefix('--ca-file '))}."
     if message.startswith("server URL"):
         return BAD_ADDRESS
-    return f"This computer could not be linked: {message}. Please call your therapist."
+    return f"This computer could not be linked: {as_typed(message)}. Please call your therapist."
 
 
 class EnrolScreen(Screen):
@@ -130,9 +131,9 @@ class EnrolScreen(Screen):
         self.query_one("#enrol-form").display = not self.linked
         for field in self.query(Input):
             field.disabled = self.working
-        self.query_one("#enrol-status", Static).update(status)
+        self.query_one("#enrol-status", Static).update(plain(status))
         self.query_one("#enrol-status").display = bool(status)
-        self.query_one("#enrol-problem", Static).update(problem)
+        self.query_one("#enrol-problem", Static).update(plain(problem))
         self.query_one("#enrol-problem").display = bool(problem)
         keys = [] if self.working else [("ENTER", "Try again" if self.linked else "Link this computer")]
         if not self.linked and not self.working:
@@ -181,7 +182,7 @@ class EnrolScreen(Screen):
             try:  # a FIFO or a folder is refused by its kind, unread (reading one would wait forever)
                 ca_file = input_file(str(Path(ca_text).expanduser()))
             except argparse.ArgumentTypeError as error:
-                self._refuse(f"The certificate file {error}.", "#enrol-ca")
+                self._refuse(f"The certificate file {as_typed(error)}.", "#enrol-ca")
                 return
         code = "-".join(symbols[i : i + 4] for i in range(0, len(symbols), 4))
         self._start(address, code, ca_file)
@@ -209,7 +210,10 @@ class EnrolScreen(Screen):
             patient_id, problem = fetched(engine)
         except Exception as error:  # never a traceback in front of the patient: the line, for the therapist
             self.post_message(
-                EnrolEnded(None, f"Something went wrong ({type(error).__name__}: {error}). Please call your therapist.")
+                EnrolEnded(
+                    None,
+                    f"Something went wrong ({type(error).__name__}: {as_typed(error)}). Please call your therapist.",
+                )
             )
             return
         self.post_message(EnrolEnded(patient_id, problem, linked=True))
@@ -248,4 +252,4 @@ def fetched(engine) -> tuple[str | None, str | None]:
     error = link.last_error or ""
     if error.startswith("server unreachable") or not error:
         return None, NOT_FETCHED
-    return None, f"Linked, but your exercise could not be fetched: {error}. Please call your therapist."
+    return None, f"Linked, but your exercise could not be fetched: {as_typed(error)}. Please call your therapist."

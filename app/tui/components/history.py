@@ -14,6 +14,7 @@ from textual.widgets import DataTable, Static
 from app.tui.components.keys import KeyBar, letter_binding
 from app.tui.handles import PatientHandle
 from app.tui.patient_data import history_rows
+from app.tui.plain import as_typed, plain
 from app.tui.text_charts import bar_row
 from protocols.records import JOINTS
 
@@ -81,7 +82,7 @@ class HistoryScreen(Screen):
             degrees = [("—" if row.flexion_max_deg[j] is None else f"{row.flexion_max_deg[j]:.0f}°") for j in JOINTS]
             table.add_row(
                 row.local_start,
-                STATUS_WORDS.get(row.status, row.status),
+                plain(as_typed(STATUS_WORDS.get(row.status, row.status))),
                 "—" if row.minutes is None else ("<1" if row.minutes < 1 else f"{row.minutes:.0f}"),
                 *degrees,
                 "—" if row.pain is None else f"{row.pain}/10",

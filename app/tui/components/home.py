@@ -18,6 +18,7 @@ from app.tui.handles import PatientHandle
 from app.tui.live_session import LiveSession
 from app.tui.messages import HomeShown
 from app.tui.patient_data import HomeData, SyncState, home_data
+from app.tui.plain import as_typed, plain
 from app.tui.words import duration_words, for_the_therapist
 from db.errors import RecordError
 
@@ -79,7 +80,7 @@ class HomeScreen(Screen):
         self.query_one("#last", Static).update(self._last(self.data))
         self.query_one("#week", Static).update(self._week(self.data))
         problem = self.data.next.problem or ""
-        self.query_one("#problem", Static).update(problem)
+        self.query_one("#problem", Static).update(plain(problem))
         self.query_one("#problem").set_class(False, "refused")
         self.query_one("#problem").display = bool(problem)
         self.query_one("#sync", Static).update(sync_words(self.data.sync))
@@ -87,7 +88,9 @@ class HomeScreen(Screen):
 
     def _greeting(self) -> Text:
         hour = self.data.local_hour
-        return Text(f"{greeting(hour)}, {self.data.patient_name.split()[0]}", style="bold bright_white")
+        words = self.data.patient_name.split()  # never none in a name the record checked; one synced may be blank
+        said = f"{greeting(hour)}, {as_typed(words[0])}" if words else greeting(hour)
+        return Text(said, style="bold bright_white")
 
     @staticmethod
     def _today(data: HomeData) -> Text:
@@ -99,7 +102,7 @@ class HomeScreen(Screen):
             word, style = STATE_STYLE[item.state]
             text.append(f"  {item.local_time}   ", style="bold bright_white")
             text.append(f"{word:<8}", style=style)
-            text.append(f"  {item.protocol}", style="white")
+            text.append(f"  {as_typed(item.protocol)}", style="white")
             if item.state != "done" and not marked:
                 text.append("   ◀ next: press S", style="bold bright_yellow")
                 marked = True
@@ -198,7 +201,7 @@ class HomeScreen(Screen):
     def _show_problem(self, problem: str, refused: bool = False) -> None:
         """`refused`: a prescription the session may not run, said large, on its own."""
         widget = self.query_one("#problem", Static)
-        widget.update(problem)
+        widget.update(plain(problem))
         widget.set_class(refused, "refused")
         widget.display = True
 

@@ -17,6 +17,7 @@ from textual.widgets import Button, Input, Label, Static
 from app.tui.components.footer import SteadyFooter
 from app.tui.handles import Now
 from app.tui.messages import LoggedIn
+from app.tui.plain import as_typed, plain
 
 if TYPE_CHECKING:  # SQLAlchemy is loaded when the record opens, not by importing the apps
     from sqlalchemy.engine import Engine
@@ -43,9 +44,9 @@ class LoginScreen(Screen):
         wanted = self.suggested_clinician or (listed[0].identifier if len(listed) == 1 else "")
         with Vertical(id="login"):
             yield Static("Therapist login", classes="title")
-            yield Static(self.notice, id="login-notice", classes="help")
+            yield Static(plain(self.notice), id="login-notice", classes="help")
             yield Label("Clinician ID")
-            yield Input(wanted, id="clinician")
+            yield Input(as_typed(wanted), id="clinician")
             yield Label("Passphrase")
             yield Input(password=True, id="passphrase")
             yield Button("Open", id="open", variant="primary")
@@ -85,6 +86,6 @@ class LoginScreen(Screen):
         except RecordError as error:
             passphrase.value = ""
             passphrase.focus()  # the next try starts where it is typed, whether Enter or Open sent this one
-            self.query_one("#login-error", Static).update(sentence(str(error)))
+            self.query_one("#login-error", Static).update(plain(sentence(str(error))))
             return
         self.post_message(LoggedIn(signer))

@@ -13,6 +13,7 @@ from textual.widgets import Button, DataTable, Input, Label, Select, Static
 from app.tui.components.devices import DevicesPanel
 from app.tui.handles import ClinicHandle
 from app.tui.messages import PatientChosen
+from app.tui.plain import as_typed, kept, plain
 
 HAND_CHOICES = [("left", "left"), ("right", "right")]
 TEXT_FIELDS = ("#p-id", "#p-name", "#p-birth", "#p-notes")
@@ -23,6 +24,7 @@ class PatientsPane(Horizontal):
         super().__init__()
         self.handle = handle
         self.editing: str | None = None  # the patient the form edits; None: a new one
+        self.filled: dict[str, str | None] = {}  # the record's name and notes the form was filled with
         self.chosen: str | None = None  # the patient selected in the list, whom the other tabs show
 
     def compose(self) -> ComposeResult:
@@ -80,12 +82,12 @@ class PatientsPane(Horizontal):
             for column, cell in zip(self.columns, self._cells(patient), strict=True):
                 table.update_cell(patient.identifier, column, cell)
 
-    def _cells(self, patient) -> tuple[str, ...]:
+    def _cells(self, patient) -> tuple[object, ...]:
         from db import patient_sessions
 
         return (
-            patient.identifier,
-            patient.name,
+            plain(patient.identifier),
+            plain(as_typed(patient.name)),
             patient.birth_date.isoformat() if patient.birth_date else "—",
             patient.affected_hand or "—",
             str(len(patient_sessions(self.handle.engine, patient.identifier))),
@@ -115,7 +117,7 @@ class PatientsPane(Horizontal):
 
     def _new_form(self) -> None:
         """An empty form with the ID open, to add a patient."""
-        self.editing = None
+        self.editing, self.filled = None, {}
         for field in TEXT_FIELDS:
             self.query_one(field, Input).value = ""
         self.query_one("#p-hand", Select).clear()
@@ -130,13 +132,14 @@ class PatientsPane(Horizontal):
 
         patient = get_patient(self.handle.engine, identifier)
         self.editing = self.chosen = identifier
-        self.query_one("#p-id", Input).value = patient.identifier
+        self.filled = {"name": patient.name, "notes": patient.notes}
+        self.query_one("#p-id", Input).value = as_typed(patient.identifier)
         self.query_one("#p-id", Input).disabled = True
-        self.query_one("#p-name", Input).value = patient.name
+        self.query_one("#p-name", Input).value = as_typed(patient.name)
         self.query_one("#p-birth", Input).value = patient.birth_date.isoformat() if patient.birth_date else ""
         self.query_one("#p-hand", Select).value = patient.affected_hand or Select.NULL
-        self.query_one("#p-notes", Input).value = patient.notes or ""
-        self.query_one("#p-title", Static).update(f"Edit patient {identifier}")
+        self.query_one("#p-notes", Input).value = as_typed(patient.notes or "")
+        self.query_one("#p-title", Static).update(plain(f"Edit patient {as_typed(identifier)}"))
         self.query_one("#p-add").display, self.query_one("#p-save").display = False, True
         self.query_one("#p-status", Static).update("")
         self.show_prescriptions()
@@ -154,18 +157,20 @@ class PatientsPane(Horizontal):
             if a.ends_at is None or a.ends_at > now
         ]
         self.query_one("#patient-detail", Static).update(
-            f"{get_patient(self.handle.engine, self.chosen).name}: prescriptions in force\n"
-            + ("\n".join(lines) or "  none (assign one on the Assign tab, F3)")
+            plain(
+                f"{as_typed(get_patient(self.handle.engine, self.chosen).name)}: prescriptions in force\n"
+                + ("\n".join(lines) or "  none (assign one on the Assign tab, F3)")
+            )
         )
 
     def _form(self) -> dict:
         birth = self.query_one("#p-birth", Input).value.strip()
         hand = self.query_one("#p-hand", Select).value
         return {
-            "name": self.query_one("#p-name", Input).value.strip(),
+            "name": kept(self.query_one("#p-name", Input).value.strip(), self.filled.get("name")),
             "birth_date": date.fromisoformat(birth) if birth else None,
             "affected_hand": None if hand is Select.NULL else hand,
-            "notes": self.query_one("#p-notes", Input).value.strip() or None,
+            "notes": kept(self.query_one("#p-notes", Input).value.strip(), self.filled.get("notes")) or None,
         }
 
     def on_button_pressed(self, event: Button.Pressed) -> None:
@@ -184,7 +189,7 @@ class PatientsPane(Horizontal):
             form = self._form()
         except ValueError:
             typed = self.query_one("#p-birth", Input).value.strip()
-            status.update(f"Birth date: {typed!r} is not a day; give it as YYYY-MM-DD, e.g. 1961-05-06.")
+            status.update(plain(f"Birth date: {typed!r} is not a day; give it as YYYY-MM-DD, e.g. 1961-05-06."))
             return
         identifier = self.query_one("#p-id", Input).value.strip() if adding else self.editing
         try:
@@ -193,11 +198,11 @@ class PatientsPane(Horizontal):
             else:
                 update_patient(self.handle.engine, identifier, **form, actor=self.handle.clinician)
         except RecordError as error:
-            status.update(str(error))
+            status.update(plain(error))
             return
         self.reload(select=identifier)
         self._fill(identifier)
-        status.update(f"{'Added' if adding else 'Saved'} patient {identifier}.")
+        status.update(plain(f"{'Added' if adding else 'Saved'} patient {identifier}."))
 
 
 def prescription_lines(assignment, now) -> str:
@@ -207,6 +212,6 @@ def prescription_lines(assignment, now) -> str:
     version = assignment.protocol_version
     rule = (assignment.rrule, assignment.starts_at, assignment.ends_at, assignment.timezone)
     return (
-        f"  {version.name} v{version.version}: {schedule_in_words(*rule)}\n"
+        f"  {as_typed(version.name)} v{version.version}: {schedule_in_words(*rule)}\n"
         f"    next: {sessions_in_words(next_sessions(*rule, now))}"
     )

@@ -21,6 +21,7 @@ from app.tui.components.confirm import Confirm
 from app.tui.components.protocol_words import FIELD_LABELS, FIELDS, message_in_words, problem_in_words
 from app.tui.handles import ClinicHandle
 from app.tui.messages import ProtocolSaved
+from app.tui.plain import as_typed, kept, plain
 from app.tui.text_charts import trajectory_plot
 from protocols import (
     POSE_DEFAULTS_DEG,
@@ -61,6 +62,7 @@ class ProtocolEditor(VerticalScroll):
         self.valid: Protocol | None = None
         self.source: str | None = None  # the protocol "Start from" loaded
         self.unchanged: dict | None = None  # the draft as loaded or last saved
+        self.loaded_description: str | None = None  # the record's, which the field shows `as_typed`
 
     def compose(self) -> ComposeResult:
         with Horizontal(classes="row"):
@@ -133,7 +135,7 @@ class ProtocolEditor(VerticalScroll):
         names = sorted(set(list_builtin_protocols()) | {v.name for v in protocol_versions(self.handle.engine)})
         source = self.query_one("#e-source", Select)
         with self.prevent(Select.Changed):  # set_options empties the choice: put back the one shown
-            source.set_options([(n, n) for n in names])
+            source.set_options([(plain(as_typed(n)), n) for n in names])
             if self.source in names:
                 source.value = self.source
 
@@ -161,8 +163,9 @@ class ProtocolEditor(VerticalScroll):
     def _load(self, name: str) -> None:
         data = self._latest(name)
         with self.prevent(Input.Changed):
-            self.query_one("#f-name", Input).value = data["name"]
-            self.query_one("#f-description", Input).value = data.get("description", "")
+            self.query_one("#f-name", Input).value = as_typed(data["name"])
+            self.loaded_description = data.get("description", "")
+            self.query_one("#f-description", Input).value = as_typed(self.loaded_description)
             for input_id, field, _, _ in FIELDS:
                 self.query_one(f"#{input_id}", Input).value = f"{data[field]:g}"
             for joint in JOINTS:
@@ -196,7 +199,8 @@ class ProtocolEditor(VerticalScroll):
 
         self.app.push_screen(
             Confirm(
-                f"Your changes to {self.unchanged['name']} are not saved. Start from {name} and lose them?",
+                f"Your changes to {as_typed(self.unchanged['name'])} are not saved. Start from {as_typed(name)} and "
+                "lose them?",
                 yes="Discard my changes",
                 no="Keep editing",
             ),
@@ -213,7 +217,12 @@ class ProtocolEditor(VerticalScroll):
         table.clear()
         for index, step in enumerate(self.steps):
             table.add_row(
-                str(index + 1), str(step["pose"]), shown(step["hold_s"]), _move(step), *_targets(step), _holds(step)
+                str(index + 1),
+                plain(as_typed(step["pose"])),
+                plain(as_typed(shown(step["hold_s"]))),
+                plain(as_typed(_move(step))),
+                *[plain(as_typed(target)) for target in _targets(step)],
+                _holds(step),
             )
         if self.steps:
             table.move_cursor(row=max(0, min(select, len(self.steps) - 1)))
@@ -303,7 +312,7 @@ class ProtocolEditor(VerticalScroll):
         data = {
             "name": name,
             "version": self.next_version(name) if name else 1,
-            "description": self.query_one("#f-description", Input).value.strip(),
+            "description": kept(self.query_one("#f-description", Input).value.strip(), self.loaded_description),
         }
         for input_id, field, whole, _ in FIELDS:
             data[field] = number(self.query_one(f"#{input_id}", Input).value, whole)
@@ -322,7 +331,7 @@ class ProtocolEditor(VerticalScroll):
         for static in self.query(".error"):
             static.update("")
         data = self.draft()
-        self.query_one("#e-version", Static).update(f"saves as version {data['version']}")
+        self.query_one("#e-version", Static).update(plain(f"saves as version {data['version']}"))
         self.valid = None
         try:
             protocol = validate_protocol(data, "editor")
@@ -335,7 +344,7 @@ class ProtocolEditor(VerticalScroll):
         refusal = plan_refusal(protocol)
         if refusal:
             self.query_one("#err-steps", Static).update(
-                f"This finger cannot make this plan: {problem_in_words(refusal)}"
+                plain(f"This finger cannot make this plan: {as_typed(problem_in_words(refusal))}")
             )
             self.query_one("#e-plot", Static).update("")
             return None
@@ -345,15 +354,17 @@ class ProtocolEditor(VerticalScroll):
         trajectory = build_trajectory(protocol)
         top = max(protocol.range_limits.of(j).max_deg for j in JOINTS)
         self.query_one("#e-plot", Static).update(
-            "Plan: M = MCP, P = PIP, D = DIP (°) over the session\n"
-            + trajectory_plot(trajectory.t_s, trajectory.targets_deg, width=80, height=10, top_deg=top)
+            plain(
+                "Plan: M = MCP, P = PIP, D = DIP (°) over the session\n"
+                + trajectory_plot(trajectory.t_s, trajectory.targets_deg, width=80, height=10, top_deg=top)
+            )
         )
         return protocol
 
     def _show_error(self, where: str, problem: str) -> None:
         field = where.split(".")[0].split("[")[0]
         target = f"#err-{field}" if field in {*FIELD_LABELS, "range_limits"} else "#err-steps"
-        self.query_one(target, Static).update(message_in_words(where, problem))
+        self.query_one(target, Static).update(plain(as_typed(message_in_words(where, problem))))
 
     def action_save(self) -> None:
         from db import store_protocol_version
@@ -373,13 +384,13 @@ class ProtocolEditor(VerticalScroll):
                 signer=self.handle.signer,
             )
         except RecordError as error:
-            status.update(f"Not saved: {error}")
+            status.update(plain(f"Not saved: {as_typed(error)}"))
             return
         self.source = row.name
         self.reload_sources()
         self.check()
         self.unchanged = self.draft()
-        status.update(f"Saved {row.name} version {row.version}.")
+        status.update(plain(f"Saved {as_typed(row.name)} version {row.version}."))
         self.post_message(ProtocolSaved())
 
 

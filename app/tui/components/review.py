@@ -19,6 +19,7 @@ from textual.worker import get_current_worker
 from app.tui.components.confirm import Confirm
 from app.tui.handles import ClinicHandle
 from app.tui.messages import ExportFinished, ExportProgress
+from app.tui.plain import as_typed, plain
 from app.tui.text_charts import bar_row
 from protocols.records import JOINTS, StepResult, why_not_reached
 
@@ -102,9 +103,12 @@ class ReviewPane(Vertical):
         )
         self.sessions = progress.sessions
         adherence = progress.adherence
+        sessions = f"{len(progress.sessions)} session{'' if len(progress.sessions) == 1 else 's'}"
         self.query_one("#r-patient", Static).update(
-            f"{patient.name} ({identifier}): {len(progress.sessions)} session{'' if len(progress.sessions) == 1 else 's'}"
-            + ("" if adherence is None else f", adherence {adherence:.0%}")
+            plain(
+                f"{as_typed(patient.name)} ({as_typed(identifier)}): {sessions}"
+                + ("" if adherence is None else f", adherence {adherence:.0%}")
+            )
         )
         self.query_one("#r-charts", Static).update(self._charts(progress.sessions))
         table = self.query_one("#r-sessions", DataTable)
@@ -115,7 +119,7 @@ class ReviewPane(Vertical):
         for s in reversed(progress.sessions):
             table.add_row(
                 s.started_at.astimezone(zone).strftime("%Y-%m-%d %H:%M"),
-                s.status or "—",
+                plain(as_typed(s.status or "—")),
                 "—" if s.recorded_s is None else f"{s.recorded_s / 60:.1f}",
                 *[_deg(s.flexion_max_deg[j]) for j in JOINTS],
                 _deg(s.total_passive_motion_deg),
@@ -182,10 +186,10 @@ class ReviewPane(Vertical):
             + (
                 "not reported"
                 if comfort is None
-                else f"pain {comfort.pain}/10" + (f", “{comfort.note}”" if comfort.note else "")
+                else f"pain {comfort.pain}/10" + (f", “{as_typed(comfort.note)}”" if comfort.note else "")
             )
         )
-        self.query_one("#r-events", Static).update("\n".join(lines))
+        self.query_one("#r-events", Static).update(plain("\n".join(lines)))
 
     def on_select_changed(self, event: Select.Changed) -> None:
         if event.select.id == "r-format" and self.patient:
@@ -202,11 +206,11 @@ class ReviewPane(Vertical):
             return
         path = Path(self.query_one("#r-path", Input).value.strip())
         if not path.parent.is_dir():
-            status.update(f"Folder {path.parent} does not exist.")
+            status.update(plain(f"Folder {as_typed(path.parent)} does not exist."))
             return
         if path.exists():
             self.app.push_screen(
-                Confirm(f"{path} exists already. Replace it?", yes="Replace it", no="Cancel"),
+                Confirm(f"{as_typed(path)} exists already. Replace it?", yes="Replace it", no="Cancel"),
                 lambda replace: self._replace(path, replace),
             )
             return
@@ -250,7 +254,7 @@ class ReviewPane(Vertical):
         except ExportCancelled:
             self.post_message(ExportFinished(None, "Export cancelled; nothing was written."))
         except (RecordError, OSError) as error:
-            self.post_message(ExportFinished(None, f"Export failed: {error}"))
+            self.post_message(ExportFinished(None, f"Export failed: {as_typed(error)}"))
         else:
             self.post_message(ExportFinished(written))
 
@@ -264,11 +268,11 @@ class ReviewPane(Vertical):
         self._exporting(False)
         status = self.query_one("#r-status", Static)
         if message.path is None:
-            status.update(message.problem)
+            status.update(plain(message.problem))
         else:
             bar = self.query_one("#r-progress", ProgressBar)
             bar.update(progress=bar.total)
-            status.update(f"Written: {message.path}")
+            status.update(plain(f"Written: {as_typed(message.path)}"))
 
 
 #: Poses not reached listed one by one in a session's detail; the rest are counted.
@@ -287,12 +291,13 @@ def steps_text(results: list[StepResult], tolerance_deg: float | None) -> list[s
         held = "—" if result.held_deg is None else "/".join(str(round(v)) for v in result.held_deg)
         target = "/".join(str(round(v)) for v in result.target_deg)
         lines.append(
-            f"  {pose}: reached {sum(r.reached for r in of_pose)} of {len(of_pose)}; last held {held} against {target}"
+            f"  {as_typed(pose)}: reached {sum(r.reached for r in of_pose)} of {len(of_pose)}; last held {held} "
+            f"against {target}"
         )
     missed = [r for r in results if not r.reached]
     for r in missed[:MISSED_LISTED]:
         why = why_not_reached(r, tolerance_deg) if tolerance_deg is not None else ""
-        lines.append(f"  repetition {r.repetition + 1} {r.pose} not reached" + (f": {why}" if why else ""))
+        lines.append(f"  repetition {r.repetition + 1} {as_typed(r.pose)} not reached" + (f": {why}" if why else ""))
     if len(missed) > MISSED_LISTED:
         lines.append(f"  and {len(missed) - MISSED_LISTED} more not reached")
     return lines
@@ -302,7 +307,10 @@ def events_text(events: list[dict]) -> list[str]:
     """A session's safety events, a line each (its late ticks in one: db.event_lines), in words."""
     from db.event_lines import action_words, event_lines
 
-    return [f"  {line.t_s:.1f} s, {action_words(line.action)}: {line.text}" for line in event_lines(events)]
+    return [
+        f"  {line.t_s:.1f} s, {as_typed(action_words(line.action))}: {as_typed(line.text)}"
+        for line in event_lines(events)
+    ]
 
 
 def _deg(value) -> str:

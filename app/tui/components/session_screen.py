@@ -27,6 +27,7 @@ from app.tui.hand_art import POSE_HINTS, pose_art, pose_title
 from app.tui.handles import PatientHandle
 from app.tui.live_session import CLOSED_BY_THE_PERSON, UNATTENDED_FINISH_S, LiveSession, SessionView
 from app.tui.messages import SafetyEventPosted, SessionFailed, SessionFinished
+from app.tui.plain import as_typed, plain
 from app.tui.words import for_the_therapist
 from protocols.records import JOINTS, SafetyAction, SafetyEvent
 
@@ -211,7 +212,13 @@ class SessionScreen(Screen):
             return
         finished = message.finished
         if finished.record_note is not None:  # the record was busy or failed: said over the comfort question
-            self.app.notify(finished.record_note, title="Your session", severity="warning", timeout=RECORD_NOTE_S)
+            self.app.notify(
+                plain(finished.record_note).plain,
+                title="Your session",
+                severity="warning",
+                timeout=RECORD_NOTE_S,
+                markup=False,
+            )
         if finished.session_id is not None:
             self.app.switch_screen(ComfortScreen(finished, self.live.protocol, self.handle))
         else:
@@ -223,7 +230,9 @@ class SessionScreen(Screen):
             self.app.exit()
             return
         said = "The session stopped because of a problem in the program. The device is off. Please call your therapist."
-        self.query_one("#note", Static).update(Text(for_the_therapist(said, message.problem), style="bold bright_red"))
+        self.query_one("#note", Static).update(
+            Text(for_the_therapist(said, as_typed(message.problem)), style="bold bright_red")
+        )
         self._panel(None, [("ENTER", "Home")])
 
     def action_home(self) -> None:

@@ -16,6 +16,7 @@ from app.tui.components.keys import KeyBar, letter_binding
 from app.tui.guidance import UNTOLD_WARNINGS, one_per_trip, what_happened
 from app.tui.hand_art import pose_title
 from app.tui.live_session import FinishedSession
+from app.tui.plain import as_typed
 from app.tui.words import duration_words
 from protocols import Protocol
 from protocols.records import JOINTS, SafetyAction, SessionStatus, StepResult
@@ -97,7 +98,7 @@ class SummaryScreen(Screen):
             text.append(f"  {advice}\n", style="bold bright_red")
         if self.note:
             text.append("  Your note       ", style="bright_white")
-            text.append(f"{self.note}\n", style="white")
+            text.append(f"{as_typed(self.note)}\n", style="white")
         trips = one_per_trip(outcome.events)
         text.append(f"  Stops           {len(trips)}\n", style="bright_white")
         for trip in trips[:STOPS_LISTED]:
