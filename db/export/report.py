@@ -35,6 +35,7 @@ from db.event_lines import LATE_TICK, action_words, check_words, event_lines, pl
 from db.export.collect import ExportData
 from db.progress import PERIOD_END_SESSIONS, pain_change, period_change, step_record
 from db.schedule_rules import first_occurrence
+from protocols.printable import printable
 from protocols.records import JOINTS, why_not_reached
 
 A4 = (8.27, 11.69)
@@ -131,15 +132,18 @@ def _summary_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
     first_day = data.start.astimezone(zone).date()
     last_day = (data.end.astimezone(zone) - timedelta(days=1)).date()
     lines = [
-        ("Patient", patient["name"] or "(de-identified)"),
-        ("Identifier", patient["identifier"]),
+        ("Patient", printable(patient["name"]) if patient["name"] else "(de-identified)"),
+        ("Identifier", printable(patient["identifier"])),
         ("Birth date", patient["birth_date"] or "—"),
         ("Affected hand", patient["affected_hand"] or "—"),
         (
             "Period",
             f"{first_day.isoformat()} to {last_day.isoformat()}" + (" (dates shifted)" if data.deidentified else ""),
         ),
-        ("Protocols", ", ".join(f"{p['name']} v{p['version']}" for p in data.tables["protocol_versions"]) or "—"),
+        (
+            "Protocols",
+            ", ".join(f"{printable(p['name'])} v{p['version']}" for p in data.tables["protocol_versions"]) or "—",
+        ),
         ("Days and times in", f"{zone.key} (the patient's time zone)"),
     ]
     y = _label_lines(fig, 0.90, lines)
@@ -207,13 +211,14 @@ def _summary_page(data: ExportData, zone: ZoneInfo) -> plt.Figure:
 
 
 def _label_lines(fig, y: float, lines: list[tuple[str, ...]]) -> float:
-    """Label and value (and its colour), a line each (a long value wraps onto more); the y below the last."""
+    """Label and value (and its colour), a line each (a long value wraps onto more); the y below the last.
+    A value is drawn as it is written: a name's "$" is a dollar sign, not mathtext."""
     for label, value, *colour in lines:
         fig.text(0.08, y, label, fontsize=11, color="0.35")
         for n, part in enumerate(textwrap.wrap(value, 62)):
             if n:
                 y -= 0.018
-            fig.text(0.30, y, part, fontsize=11, color=colour[0] if colour else "black")
+            fig.text(0.30, y, part, fontsize=11, color=colour[0] if colour else "black", parse_math=False)
         y -= 0.027
     return y
 
@@ -617,7 +622,8 @@ def _pose_rows(data: ExportData) -> list[list[str]]:
         rows.append(
             [
                 textwrap.fill(
-                    f"{version.get('name', '?')} v{version.get('version', '?')}, {index + 1} {full[0]['pose']}", 24
+                    f"{printable(version.get('name', '?'))} v{version.get('version', '?')}, {index + 1} {full[0]['pose']}",
+                    24,
                 ),
                 "/".join(f"{v:.0f}" for v in target),
                 f"{reached} of {len(full)}",

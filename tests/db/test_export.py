@@ -6,6 +6,7 @@ import json
 import re
 import shutil
 import statistics
+import warnings
 import zipfile
 from datetime import UTC, date, datetime, timedelta
 from pathlib import Path
@@ -30,7 +31,7 @@ from db.export.fhir import build_bundle
 from db.export.report import report_pages
 from db.models import ComfortReport, SafetyEventRow, TherapySession
 from db.recorder import SessionRecorder, event_values
-from db.store import assign_protocol
+from db.store import assign_protocol, update_patient
 from protocols.records import SafetyAction, SafetyEvent, SessionStatus
 from tests.conftest import copied_database, new_postgres_database
 from tests.db.helpers import patient_and_protocol
@@ -273,6 +274,18 @@ def test_a_new_patient_whose_schedule_starts_tomorrow_exports_a_report_that_says
     assert "no session due yet" in summary
     for page in (trends, adherence):  # a message, not empty axes dated 1970
         assert "No sessions in this period" in page and "1970" not in page and "0.04" not in page
+
+
+def test_a_name_with_escapes_bidi_or_dollar_signs_is_drawn_as_typed_without_a_warning(engine, signer, tmp_path):
+    """A terminal escape has no glyph (matplotlib warns), a U+202E would reverse the line, "$...$"
+    is mathtext (a bad one failed the export): the report shows them as the command line does."""
+    _patient_on_a_schedule(engine, signer, datetime(2026, 1, 5, tzinfo=BERLIN))
+    update_patient(engine, "p-1", "Eve\x1b[31m \u202eevil\u200b $\\foo$ and $5", actor="test")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # "Glyph 27 missing from font(s)" among them
+        assert export_patient(engine, "p-1", "report", tmp_path / "r.pdf", now=NOW).stat().st_size > 200
+        (summary, _), *_ = read_pages(gather(engine, "p-1", now=NOW))
+    assert "Patient\nEve\\x1b[31m \\u202eevil\\u200b $\\foo$ and $5\n" in summary
 
 
 def test_days_are_the_patients_and_so_is_the_reports_period(engine, signer, tmp_path):
