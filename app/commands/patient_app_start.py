@@ -44,4 +44,4 @@ def run_patient_app(args: argparse.Namespace) -> int:
 
     app = make_patient_app(settings_from(args))
     app.run()
-    return exit_codes.OK
+    return exit_codes.RUNTIME_FAILURE if app.return_code else exit_codes.OK  # Textual's 1: it crashed

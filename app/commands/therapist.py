@@ -20,4 +20,4 @@ def run(args: argparse.Namespace) -> int:
     except NoClinicianError as error:
         raise UsageError(f"exo-session therapist: {error}") from None
     app.run()
-    return exit_codes.OK
+    return exit_codes.RUNTIME_FAILURE if app.return_code else exit_codes.OK  # Textual's 1: it crashed

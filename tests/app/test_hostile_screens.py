@@ -263,3 +263,18 @@ async def test_a_session_summary_shows_a_hostile_note_as_typed(demo_engine, host
         await pilot.press("enter")
         assert f"Your note       {hostile.typed.translate(ESCAPES)}" in await drawn(pilot)
         assert app.is_running
+
+
+@pytest.mark.parametrize("which", ["therapist", "patient"])
+def test_an_app_that_crashed_exits_1_not_0(clinic_engine, monkeypatch, which):
+    """Textual shows the traceback and sets its return code 1; the command said 0, as if all was well."""
+    from app.cli import main
+    from app.tui.patient_app import PatientApp
+    from app.tui.therapist_app import TherapistApp
+
+    def crashed(self, *args, **kwargs):  # as Textual ends an app whose handler raised
+        self._return_code = 1
+
+    monkeypatch.setattr(TherapistApp if which == "therapist" else PatientApp, "run", crashed)
+    argv = ["therapist"] if which == "therapist" else ["--patient", "demo-001"]
+    assert main([*argv, "--db", str(clinic_engine.url)]) == 1
