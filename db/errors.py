@@ -43,3 +43,14 @@ class DatabaseBusyError(DatabaseUnavailableError):
 
 class RecordRefusedError(RecordError):
     """The database refused a write by a constraint: a fault in exo-session, not in the input (exit 1)."""
+
+
+#: The most of a value an error repeats back: a 10,000-character name is not a 10,000-character line.
+QUOTED_CHARS = 40
+
+
+def quoted(value: str) -> str:
+    """`value` as an error quotes it, repr() (its control characters escaped); a long one cut, its length said."""
+    if len(value) <= QUOTED_CHARS:
+        return repr(value)
+    return f"{value[:QUOTED_CHARS]!r}… ({len(value):,} characters)"

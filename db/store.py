@@ -19,7 +19,7 @@ from sqlalchemy.orm import selectinload
 from db import spool
 from db.audit import record_session
 from db.engine import translate_database_error
-from db.errors import DatabaseUnavailableError, InvalidRecordError, NotFoundError, RecordError
+from db.errors import DatabaseUnavailableError, InvalidRecordError, NotFoundError, RecordError, quoted
 from db.models import (
     Assignment,
     Clinician,
@@ -42,15 +42,18 @@ HANDS = ("left", "right")
 def check_identifier(identifier: str, what: str = "patient ID") -> str:
     if not IDENTIFIER.fullmatch(identifier or ""):
         raise InvalidRecordError(
-            f"{what} {identifier!r}: use 1 to 64 letters, digits, '.', '_' or '-', starting with a letter or digit"
+            f"{what} {quoted(identifier or '')}: use 1 to 64 letters, digits, '.', '_' or '-', starting with a "
+            "letter or digit"
         )
     return identifier
 
 
 def check_name(name: str) -> str:
+    """A person's name, stripped: 1 to 200 characters, one at least that shows (not only zero-width
+    spaces, joiners or bidi marks, which strip() keeps and a screen shows as nothing)."""
     name = (name or "").strip()
-    if not 1 <= len(name) <= 200:
-        raise InvalidRecordError(f"name {name!r}: give 1 to 200 characters")
+    if not 1 <= len(name) <= 200 or not any(ch.isprintable() and not ch.isspace() for ch in name):
+        raise InvalidRecordError(f"name {quoted(name)}: give 1 to 200 characters, not only invisible ones")
     return name
 
 

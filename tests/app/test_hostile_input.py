@@ -334,6 +334,22 @@ def test_a_patients_details_print_one_line_each_however_they_were_typed(capsys, 
     assert "\x1b" not in out and "\r" not in out
 
 
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["patient", "add", "Q", "--name", "x" * 10_000], ("name 'xxxxxxxx", "(10,000 characters)", "1 to 200")),
+        (["patient", "add", "Q" * 10_000, "--name", "Bea"], ("patient ID 'QQQQ", "(10,000 characters)", "1 to 64")),
+        (["patient", "add", "Q", "--name", "\u200b\u202e \u2066"], ("name '\\u200b\\u202e \\u2066'", "invisible")),
+        (["patient", "add", "Q", "--name", " \t "], ("name ''", "1 to 200")),
+    ],
+    ids=["10k-name", "10k-id", "invisible-name", "blank-name"],
+)
+def test_a_name_too_long_or_with_nothing_to_see_is_one_short_line(capsys, db, args, words):
+    err = refused(capsys, *args, "--db", db, words=words)
+    assert len(err) < 200, err
+    assert _stored(db) == (0, 0, 0) and run_cli(capsys, "patient", "show", "Q", "--db", db).returncode == 2
+
+
 def test_bidi_and_zero_width_characters_in_names_are_shown_escaped(capsys, jane_record):
     """A U+202E would show the rest of the line backwards, a zero-width space makes two names that
     look alike differ: each is shown as it is escaped, so a clinician sees it is there."""
