@@ -141,13 +141,16 @@ def output_file(text: str) -> Path:
     an output may not be (the record, a database) the command checks (app/output.py)."""
     path = Path(text)
     folder = path.parent if str(path.parent) else Path(".")
-    if path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text} is a folder, expected a file name")
-    if not folder.is_dir():
-        raise argparse.ArgumentTypeError(f"folder {folder} does not exist")
-    if not os.access(folder, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
-        why = "read-only file system" if os.statvfs(folder).f_flag & os.ST_RDONLY else "permission denied"
-        raise argparse.ArgumentTypeError(f"cannot write {text}: {why}")
+    try:
+        if path.is_dir():
+            raise argparse.ArgumentTypeError(f"{text} is a folder, expected a file name")
+        if not folder.is_dir():
+            raise argparse.ArgumentTypeError(f"folder {folder} does not exist")
+        if not os.access(folder, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+            why = "read-only file system" if os.statvfs(folder).f_flag & os.ST_RDONLY else "permission denied"
+            raise argparse.ArgumentTypeError(f"cannot write {text}: {why}")
+    except OSError as error:  # a name longer than the file system takes (is_dir() lets that through)
+        raise argparse.ArgumentTypeError(f"cannot write {text}: {error.strerror or error}") from None
     return path
 
 
@@ -155,10 +158,13 @@ def output_folder(text: str) -> Path:
     """A folder we may create or write into."""
     path = Path(text)
     existing = path
-    while not existing.exists():
-        existing = existing.parent if existing != existing.parent else Path(".")
-    if not existing.is_dir():
-        raise argparse.ArgumentTypeError(f"{existing} is a file, expected a folder")
+    try:
+        while not existing.exists():
+            existing = existing.parent if existing != existing.parent else Path(".")
+        if not existing.is_dir():
+            raise argparse.ArgumentTypeError(f"{existing} is a file, expected a folder")
+    except OSError as error:  # a name longer than the file system takes
+        raise argparse.ArgumentTypeError(f"cannot write into {text}: {error.strerror or error}") from None
     if not os.access(existing, os.W_OK):
         raise argparse.ArgumentTypeError(f"cannot write into {existing}: permission denied")
     return path

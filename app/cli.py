@@ -41,9 +41,18 @@ def handler_of(args: argparse.Namespace):
     return getattr(importlib.import_module(module), function)
 
 
+#: The longest error line said whole. Past it, its middle is left out (the 10,000 characters of a
+#: value typed); its start (the command, the option) and its end (what is allowed) stay.
+SAID_CHARS = 400
+
+
 def say(message: object) -> None:
     """An error as one line on stderr: whatever a user or the record put in it stays on that line."""
-    print(printable(message), file=sys.stderr)
+    line = printable(message)
+    if len(line) > SAID_CHARS:
+        half = SAID_CHARS // 2
+        line = f"{line[:half]} … ({len(line) - 2 * half:,} characters left out) … {line[-half:]}"
+    print(line, file=sys.stderr)
 
 
 def output_error() -> type[OSError]:

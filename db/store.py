@@ -205,8 +205,10 @@ def protocol_versions(engine: Engine, name: str | None = None) -> list[ProtocolV
 def check_timezone(name: str) -> ZoneInfo:
     try:
         return ZoneInfo(name)
-    except (ZoneInfoNotFoundError, ValueError):
-        raise InvalidRecordError(f"time zone {name!r}: not an IANA zone name such as Europe/Paris or UTC") from None
+    except (ZoneInfoNotFoundError, ValueError, OSError):  # OSError: a name too long to be a file's
+        raise InvalidRecordError(
+            f"time zone {quoted(name)}: not an IANA zone name such as Europe/Paris or UTC"
+        ) from None
 
 
 def assign_protocol(

@@ -27,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(error)) from None
     try:
         zone = ZoneInfo(args.timezone)
-    except (ZoneInfoNotFoundError, ValueError):
+    except (ZoneInfoNotFoundError, ValueError, OSError):  # OSError: a name too long to be a file's
         raise UsageError(
             f"exo-session assign: argument --timezone: {args.timezone!r} is not an IANA zone name "
             f"such as Europe/Paris or UTC"

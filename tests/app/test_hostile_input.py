@@ -341,12 +341,28 @@ def test_a_patients_details_print_one_line_each_however_they_were_typed(capsys, 
         (["patient", "add", "Q" * 10_000, "--name", "Bea"], ("patient ID 'QQQQ", "(10,000 characters)", "1 to 64")),
         (["patient", "add", "Q", "--name", "\u200b\u202e \u2066"], ("name '\\u200b\\u202e \\u2066'", "invisible")),
         (["patient", "add", "Q", "--name", " \t "], ("name ''", "1 to 200")),
+        (["assign", "--patient", "P", "--protocol", BUILTIN, "--timezone", "x" * 10_000], ("--timezone", "IANA")),
+        (["assign", "--patient", "P", "--protocol", BUILTIN, "--rrule", "x" * 10_000], ("--rrule", "NAME=VALUE")),
+        (["export", "--patient", "P", "--format", "json", "-o", "/tmp/" + "x" * 10_000], ("-o", "name too long")),
+        (["sim", "--csv", "/tmp/" + "x" * 10_000], ("--csv", "name too long")),
+        (["history", "--patient", "x" * 10_000], ("patient xxxx", "characters left out", "no such patient")),
     ],
-    ids=["10k-name", "10k-id", "invisible-name", "blank-name"],
+    ids=[
+        "10k-name",
+        "10k-id",
+        "invisible-name",
+        "blank-name",
+        "10k-zone",
+        "10k-rule",
+        "10k-output",
+        "10k-csv",
+        "10k-ID",
+    ],
 )
-def test_a_name_too_long_or_with_nothing_to_see_is_one_short_line(capsys, db, args, words):
-    err = refused(capsys, *args, "--db", db, words=words)
-    assert len(err) < 200, err
+def test_a_value_too_long_or_with_nothing_to_see_is_one_short_line(capsys, db, args, words):
+    """A 10,000-character value is not repeated back whole (nor, a file name too long, an unexpected error)."""
+    err = refused(capsys, *args, *(["--db", db] if args[0] != "sim" else []), words=words)
+    assert len(err) < 500, err
     assert _stored(db) == (0, 0, 0) and run_cli(capsys, "patient", "show", "Q", "--db", db).returncode == 2
 
 

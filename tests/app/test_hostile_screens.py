@@ -119,9 +119,12 @@ async def drawn(pilot) -> str:
 
 
 async def seen(pilot, selector: str) -> str:
-    """What the widget shows on the terminal now, its rows joined as one line (a long message wraps)."""
+    """What the widget shows on the terminal, scrolled into view, its rows joined as one line (a long
+    message wraps)."""
+    widget = pilot.app.screen.query_one(selector)
+    widget.scroll_visible(animate=False)
     await pilot.pause()
-    region = pilot.app.screen.query_one(selector).region
+    region = widget.region
     rows = terminal_lines(pilot.app)[region.y : region.bottom]
     return " ".join(row[region.x : region.right].strip() for row in rows).strip()
 
@@ -278,3 +281,25 @@ def test_an_app_that_crashed_exits_1_not_0(clinic_engine, monkeypatch, which):
     monkeypatch.setattr(TherapistApp if which == "therapist" else PatientApp, "run", crashed)
     argv = ["therapist"] if which == "therapist" else ["--patient", "demo-001"]
     assert main([*argv, "--db", str(clinic_engine.url)]) == 1
+
+
+async def test_a_10000_character_value_pasted_in_a_form_is_refused_in_one_short_message(clinic_engine, tmp_path):
+    """A zone that long made ZoneInfo raise OSError (file name too long), which closed the app; a name
+    that long was quoted back whole, a message as tall as the screen."""
+    app = make_therapist_app(
+        AppSettings(timezone="Europe/Berlin"), engine=clinic_engine, now=lambda: NOW, export_dir=tmp_path
+    )
+    async with running(app, size=SIZE) as pilot:
+        await log_in(pilot)
+        await app.workers.wait_for_complete()
+        await pilot.press("f1")
+        await typed_into(pilot, "#p-name", "x" * 10_000)
+        await click(pilot, "#p-save")
+        said = await seen(pilot, "#p-status")
+        assert "(10,000 characters): give 1 to 200 characters" in said and len(said) < 200
+        await pilot.press("f3")
+        await typed_into(pilot, "#a-timezone", "x" * 10_000)
+        said = await seen(pilot, "#a-words")
+        assert "(10,000 characters): not an IANA zone name" in said and len(said) < 200
+        assert app.is_running and app.return_code is None
+
