@@ -303,3 +303,29 @@ async def test_a_10000_character_value_pasted_in_a_form_is_refused_in_one_short_
         assert "(10,000 characters): not an IANA zone name" in said and len(said) < 200
         assert app.is_running and app.return_code is None
 
+
+async def test_a_form_saved_without_touching_an_escaped_value_keeps_the_records_own(clinic_engine, tmp_path):
+    """The form shows the name, notes and description escaped; saving it unchanged stores what the
+    record held, not the escapes as text."""
+    from db import get_patient, protocol_versions
+
+    make_hostile(clinic_engine, CONTROLS)
+    app = make_therapist_app(
+        AppSettings(timezone="Europe/Berlin"), engine=clinic_engine, now=lambda: NOW, export_dir=tmp_path
+    )
+    async with running(app, size=SIZE) as pilot:
+        await log_in(pilot)
+        await app.workers.wait_for_complete()
+        await pilot.press("f1")
+        await typed_into(pilot, "#p-birth", "1961-05-06")
+        await click(pilot, "#p-save")
+        assert await seen(pilot, "#p-status") == "Saved patient demo-001."
+        await pilot.press("f2")
+        app.screen.query_one("#e-source").value = "hostile-glide"
+        await pilot.pause()
+        await pilot.press("ctrl+s")
+        assert await seen(pilot, "#e-status") == "Saved hostile-glide version 2."
+    patient = get_patient(clinic_engine, "demo-001")
+    assert (patient.name, patient.notes, str(patient.birth_date)) == (CONTROLS.name, CONTROLS.notes, "1961-05-06")
+    saved = protocol_versions(clinic_engine, "hostile-glide")[-1]
+    assert (saved.version, saved.content["description"]) == (2, CONTROLS.description)
