@@ -432,7 +432,19 @@ def _db(commands: argparse._SubParsersAction) -> None:
     add_database_option(up)
     up.set_defaults(handler="app.commands.db:run_upgrade")
     copy = actions.add_parser("backup", help="write a consistent SQLite copy of the database")
-    copy.add_argument("-o", "--output", required=True, type=output_file, metavar="FILE", help="the backup file")
+    copy.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        type=output_file,
+        metavar="FILE",
+        help="the backup file: a new one, or see --force",
+    )
+    copy.add_argument(
+        "--force",
+        action="store_true",
+        help="replace FILE if it is an older backup of this record (never anything else)",
+    )
     add_login_options(copy, "the clinician taking the copy of everything identifying")
     add_database_option(copy)
     copy.set_defaults(handler="app.commands.db:run_backup")

@@ -16,6 +16,7 @@ start names the session that runs. Where the files are:
 
 from __future__ import annotations
 
+import glob
 import hashlib
 import json
 import os
@@ -159,6 +160,24 @@ def _holder(path: Path) -> Holder | None:
         return Holder(**json.loads(path.read_text(encoding="utf-8")))
     except (OSError, ValueError, TypeError):
         return None
+
+
+def session_recording_into(database: Path) -> str | None:
+    """Who records a session into the SQLite file `database` now (a patient's lock beside it is
+    held), as Holder.said words; None when no session is recording into it."""
+    database = Path(os.path.realpath(database))
+    for path in database.parent.glob(f"{glob.escape(database.name)}.session-*.lock"):
+        try:
+            fd = os.open(path, os.O_RDWR)
+        except OSError:
+            continue  # not a lock file we could take either: no session of ours holds it
+        try:
+            if not _lock(fd):
+                holder = _holder(path)
+                return holder.said(patient=True) if holder else "a session that is just starting"
+        finally:
+            os.close(fd)  # drops the lock this look took, if it took one
+    return None
 
 
 def _patient_lock_file(record_url, patient: str) -> Path:

@@ -349,6 +349,18 @@ class ClinicLink(Base):
     revoked_at: Mapped[datetime | None]
 
 
+class RecordIdentity(Base):
+    """The record's identity (one row), made with it and carried by every copy and backup of it:
+    a backup replaces only an older backup of the same record (db/maintenance.py)."""
+
+    __tablename__ = "record_identity"
+    __table_args__ = (CheckConstraint("id = 1", name="one_row"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    #: A random UUID as text, made when the record was made (or first opened by a version that has this table).
+    record_id: Mapped[str] = mapped_column(String(36))
+
+
 class PatientReview(Base):
     """A clinician looked at a patient's record (clinic caseload): "since the last review" counts from it."""
 

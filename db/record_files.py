@@ -44,3 +44,18 @@ def protected_files(url: str | URL | None = None) -> dict[Path, str]:
     for spool in (data_dir() / "spool").glob("*.spool-*"):  # a server record's (db/spool.py)
         files[spool] = "it keeps writes of a session that the record has not stored yet"
     return files
+
+
+def in_use(database: Path) -> str | None:
+    """Why the SQLite file `database` counts as in use (so that nothing may replace it), or None.
+
+    Its write-ahead log, shared memory or journal beside it: a program has it open, or one that
+    ended abruptly left it (the next open replays it: replaced, the file would be damaged by
+    the log of another). Its spool files: a session's writes that it has not stored yet.
+    """
+    for side in SQLITE_SIDE_FILES:
+        if Path(f"{database}{side}").exists():
+            return f"it is a database in use (its {side} file is there: a program has it open, or one that stopped abruptly left it)"
+    if next(database.parent.glob(f"{glob.escape(database.name)}.spool-*"), None) is not None:
+        return "it is a record with a session's writes that it has not stored yet (its spool files)"
+    return None

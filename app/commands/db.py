@@ -10,10 +10,10 @@ from app.clinician_login import signed_in
 from app.output import naming
 from app.progress import progress_bar
 from app.record_options import open_record
+from app.session_lock import session_recording_into
 from db.database import current_revisions, describe, upgrade
-from db.maintenance import backup, check
-from db.record_files import protected_files
-from protocols.atomic_write import check_output
+from db.maintenance import backup, check, check_backup_target
+from protocols.atomic_write import OutputError
 
 
 def run_upgrade(args: argparse.Namespace) -> int:
@@ -29,10 +29,15 @@ def run_backup(args: argparse.Namespace) -> int:
     """A copy of everything identifying: a clinician logs in for it."""
     engine = open_record(args)
     with naming("-o/--output"):  # refused before the passphrase is asked
-        check_output(args.output, protected=protected_files(engine.url), may_replace_database=True)
+        recording = session_recording_into(args.output)
+        if recording:
+            raise OutputError(
+                args.output, f"a session is recording into it: {recording}; choose a new file name", bad_input=True
+            )
+        check_backup_target(engine, args.output, force=args.force)
     doing = f"copied the record to {args.output}"
     with signed_in(engine, args, "exo-session db backup", doing), naming("-o/--output"), progress_bar("backup") as show:
-        backup(engine, args.output, show)
+        backup(engine, args.output, show, force=args.force)
     print(f"wrote {args.output}")
     return exit_codes.OK
 
@@ -43,6 +48,8 @@ def run_check(args: argparse.Namespace) -> int:
         print(json.dumps(report.as_dict(), sort_keys=True))
     else:
         print(f"database   {report.database} ({report.backend})")
+        if report.record_id:
+            print(f"record     {report.record_id} (its backups show the same)")
         print(f"integrity  {'; '.join(report.integrity)}")
         state = (
             "current"

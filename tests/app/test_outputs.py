@@ -25,7 +25,7 @@ import pytest
 
 from db.database import open_database
 from db.demo import DEMO_PASSPHRASE, demo_signer, generate_demo
-from db.store import prescribe_protocol
+from db.store import add_patient, prescribe_protocol
 from protocols import protocol_to_toml, resolve_protocol, validate_protocol
 from tests.cli import run_cli
 
@@ -317,14 +317,14 @@ def test_another_database_is_never_replaced_by_an_export_but_an_older_backup_is(
     assert code == 2
     one_line(err, str(old_backup), "SQLite database")
     assert old_backup.read_bytes() == kept
-    code, _, err = run_writer(capsys, *writer_args("db backup", old_backup, record, short_protocol))
+    code, _, err = run_writer(capsys, *writer_args("db backup", old_backup, record, short_protocol), "--force")
     assert code == 0, err
     assert run_cli(capsys, "db", "check", "--db", f"sqlite:///{old_backup}")[0] == 0
 
 
 # ---- devices, FIFOs, links, folders ------------------------------------------------------------
 
-DEVICE_WRITERS = ["protocol export", "export json", "db backup", "sim --csv", "run --samples"]
+DEVICE_WRITERS = ["protocol export", "export json", "sim --csv", "run --samples"]  # a backup is a file: below
 
 
 @pytest.mark.parametrize("command", DEVICE_WRITERS)
@@ -508,3 +508,147 @@ def test_no_output_is_ever_named_as_a_side_file_of_any_database(
     assert code == 2, err
     one_line(err, str(target), "a file of the SQLite database")
     assert not target.exists()
+
+
+# ---- a backup's file: new, or an older backup of the same record --------------------------------
+
+
+def backup_onto(capsys, target: Path | str, record: Record, *more: str):
+    return run_writer(capsys, "db", "backup", "-o", str(target), "--db", record.url, "--passphrase-stdin", *more)
+
+
+@pytest.fixture
+def other_record(tmp_path) -> Record:
+    """Another clinic's record, made on its own (not a copy of `record`): a patient of its own."""
+    path = tmp_path / "other" / "clinic.db"
+    path.parent.mkdir()
+    engine = open_database(f"sqlite:///{path}")
+    generate_demo(engine, 1, seed=5, session_minutes=0.1, patient_identifier="other-007")
+    engine.dispose()
+    return Record(path)
+
+
+@pytest.mark.parametrize("force", [[], ["--force"]], ids=["plain", "forced"])
+def test_a_backup_never_replaces_another_record(force, record, other_record, capsys):
+    before = other_record.path.read_bytes()
+    code, out, err = backup_onto(capsys, other_record.path, record, *force)
+    assert code == 2, err
+    one_line(err, "--output", str(other_record.path), "another record", "new file name")
+    assert out == ""
+    record_is_intact(other_record, before, capsys)
+    assert "other-007" in run_cli(capsys, "patient", "list", "--db", other_record.url).stdout
+
+
+def test_a_backup_replaces_an_older_backup_of_the_same_record_only_when_forced(record, tmp_path, capsys):
+    older = tmp_path / "monday.db"
+    assert backup_onto(capsys, older, record)[0] == 0
+    kept = older.read_bytes()
+    code, _, err = backup_onto(capsys, older, record)
+    assert code == 2
+    one_line(err, str(older), "older backup of this record", "--force")
+    assert older.read_bytes() == kept
+    engine = open_database(record.url)
+    add_patient(engine, "p-new", "Added after Monday")
+    engine.dispose()
+    code, out, err = backup_onto(capsys, older, record, "--force")
+    assert code == 0, err
+    assert out == f"wrote {older}\n"
+    assert "p-new" in run_cli(capsys, "patient", "list", "--db", f"sqlite:///{older}").stdout
+    assert leftovers(tmp_path) == []
+
+
+def test_a_backup_never_replaces_its_own_record_even_when_forced(record, capsys):
+    before = record.path.read_bytes()
+    code, _, err = backup_onto(capsys, record.path, record, "--force")
+    assert code == 2
+    one_line(err, str(record.path), "it is the record")
+    record_is_intact(record, before, capsys)
+
+
+def test_a_backup_never_replaces_a_record_a_session_is_recording_into(record, tmp_path, capsys):
+    """What a session holds while it records: the patient's lock beside the record, and the record open (WAL)."""
+    from app.session_lock import take_session_lock
+
+    live = tmp_path / "live.db"
+    shutil.copyfile(record.path, live)  # the same record's copy: only its being in use refuses it
+    engine = open_database(f"sqlite:///{live}")
+    try:
+        with engine.connect(), take_session_lock(f"sqlite:///{live}", PATIENT, "sim", "exo-session run"):
+            code, _, err = backup_onto(capsys, live, record, "--force")
+            assert code == 2
+            one_line(err, str(live), "a session is recording into it", f"for patient {PATIENT}", "exo-session run")
+        with engine.connect():  # the session has ended; another program still has the record open
+            code, _, err = backup_onto(capsys, live, record, "--force")
+            assert code == 2
+            one_line(err, str(live), "in use", "-wal")
+    finally:
+        engine.dispose()
+    assert run_cli(capsys, "db", "check", "--db", f"sqlite:///{live}").returncode == 0
+
+
+def test_a_backup_never_replaces_a_record_that_a_stopped_program_left_its_write_ahead_log_beside(
+    record, tmp_path, capsys
+):
+    """Replaced, the record's file would meet the log of another database the next time it opens."""
+    kept = tmp_path / "kept.db"
+    shutil.copyfile(record.path, kept)
+    Path(f"{kept}-wal").write_bytes(b"frames not yet in the file")
+    code, _, err = backup_onto(capsys, kept, record, "--force")
+    assert code == 2
+    one_line(err, str(kept), "-wal")
+    assert Path(f"{kept}-wal").read_bytes() == b"frames not yet in the file"
+
+
+@pytest.mark.parametrize(
+    "what, content",
+    [("text", b"notes of the week"), ("sqlite", None)],
+    ids=["a text file", "another program's database"],
+)
+def test_a_backup_never_replaces_a_file_that_is_no_backup_of_the_record(what, content, record, tmp_path, capsys):
+    target = tmp_path / "precious.db"
+    if content is None:
+        import sqlite3
+
+        with sqlite3.connect(target) as other:
+            other.execute("CREATE TABLE accounts (owner TEXT)")
+    else:
+        target.write_bytes(content)
+    kept = target.read_bytes()
+    code, _, err = backup_onto(capsys, target, record, "--force")
+    assert code == 2
+    one_line(err, str(target), "not a backup of this record", "new file")
+    assert target.read_bytes() == kept
+
+
+def test_a_backup_fills_an_empty_file(record, tmp_path, capsys):
+    """An empty file (made by mktemp, say) holds nothing to lose."""
+    target = tmp_path / "tmp.Xa81"
+    target.touch()
+    code, _, err = backup_onto(capsys, target, record)
+    assert code == 0, err
+    assert run_cli(capsys, "db", "check", "--db", f"sqlite:///{target}").returncode == 0
+
+
+@pytest.mark.parametrize("special", ["null", "full", "fifo"])
+def test_a_backup_is_never_written_into_a_device_or_a_fifo(special, devices, record, tmp_path, capsys):
+    """A FIFO would hold the backup until a reader came; /dev/null would make a backup of nothing."""
+    if special == "fifo":
+        target = tmp_path / "pipe"
+        os.mkfifo(target)
+    else:
+        target = devices[special]
+    code, out, err = backup_onto(capsys, target, record, "--force")
+    assert code == 2, err
+    one_line(err, str(target), "not a regular file", "new file")
+    assert out == "" and not stat.S_ISREG(target.stat().st_mode)
+
+
+def test_a_link_to_another_record_is_refused_and_stays_a_link(record, other_record, tmp_path, capsys):
+    before = other_record.path.read_bytes()
+    link = tmp_path / "latest-backup.db"
+    link.symlink_to(other_record.path)
+    code, _, err = backup_onto(capsys, link, record, "--force")
+    assert code == 2
+    one_line(err, str(link), "another record")
+    assert link.is_symlink()
+    record_is_intact(other_record, before, capsys)

@@ -21,6 +21,7 @@ def test_a_backup_is_a_complete_sqlite_copy(engine, tmp_path):
     copy = open_database(f"sqlite:///{path}")
     copied = check(copy)
     assert copied.ok and copied.counts == report.counts and copied.revision == head_revision()
+    assert copied.record_id == report.record_id and report.record_id is not None  # of the same record
     first = record.session_ids[0]
     assert (session_samples(copy, first)["t_s"] == session_samples(engine, first)["t_s"]).all()
     assert leftovers(tmp_path) == []
@@ -70,9 +71,54 @@ def test_a_backup_replaces_an_older_backup(engine, tmp_path):
     generate_demo(engine, 1, seed=2, session_minutes=0.1)
     older = backup(engine, tmp_path / "backup.db")
     generate_demo(engine, 1, seed=3, session_minutes=0.1, patient_identifier="demo-002")
-    assert backup(engine, older) == older
+    assert backup(engine, older, force=True) == older
     assert check(open_database(f"sqlite:///{older}")).counts["patients"] == 2
     assert leftovers(tmp_path) == []
+
+
+def test_a_backup_replaces_no_older_backup_unless_forced_and_never_another_records(engine, tmp_path):
+    older = backup(engine, tmp_path / "backup.db")
+    with pytest.raises(OutputError, match="--force") as refused:
+        backup(engine, older)
+    assert refused.value.bad_input
+    another = open_database(f"sqlite:///{tmp_path / 'another.db'}")
+    try:
+        with pytest.raises(OutputError, match="another record") as refused:
+            backup(another, older, force=True)
+    finally:
+        another.dispose()
+    assert refused.value.bad_input and check(open_database(f"sqlite:///{older}")).ok
+
+
+def test_a_backup_of_a_record_being_written_is_one_snapshot_copied_once(tmp_path, migrated_template, monkeypatch):
+    """Another program commits between the copy's steps (a recorder, every second): the copy is
+    the record as it was when the backup began, copied once, however often the record changes."""
+    shutil.copyfile(migrated_template, tmp_path / "record.db")
+    engine = open_database(f"sqlite:///{tmp_path / 'record.db'}")
+    generate_demo(engine, 2, seed=2, session_minutes=0.2)
+    monkeypatch.setattr(maintenance, "_BACKUP_STEP_PAGES", 1)
+    before = check(engine).counts
+    recorder = sqlite3.connect(tmp_path / "record.db")
+    steps, writes = [], []
+
+    def a_write_between_steps(done, total):
+        steps.append(done)
+        if len(writes) < 40:  # a bounded writer: the old backup began again after each of its commits
+            recorder.execute(
+                "INSERT INTO audit_log (at, actor, table_name, row_id, action, changes) "
+                "VALUES ('2026-01-01 00:00:00', 'recorder', 'sessions', '1', 'update', '{}')"
+            )
+            recorder.commit()
+            writes.append(done)
+
+    try:
+        path = backup(engine, tmp_path / "backup.db", a_write_between_steps)
+    finally:
+        recorder.close()
+    copied = check(open_database(f"sqlite:///{path}"))
+    assert copied.ok and copied.counts == before
+    assert len(writes) > 5 and check(engine).counts["audit_log"] == before["audit_log"] + len(writes)
+    assert steps == sorted(steps)  # never began again
 
 
 def test_a_full_disk_during_a_backup_names_the_file_and_leaves_nothing(tmp_path, monkeypatch, migrated_template):
