@@ -118,10 +118,21 @@ def _on_the_calendar(day: date, value):
 
 
 def port_url(text: str) -> str:
-    """A serial device or pyserial URL: a line break or control character can be in neither."""
-    if printable(text) != text:
+    """A serial device or pyserial URL: a line break or control character can be in neither, and
+    neither is empty (`--rig ""` reached the serial port's "could not open port ''")."""
+    if not text.strip() or printable(text) != text:
         raise argparse.ArgumentTypeError(f"expected a device such as /dev/ttyACM0 or a pyserial URL, got {text!r}")
     return text
+
+
+def rig_url(text: str) -> str:
+    """`run --rig`: sim (the simulated finger), or a serial device or pyserial URL (port_url)."""
+    try:
+        return port_url(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected sim (the simulated finger), a device such as /dev/ttyACM0 or a pyserial URL, got {text!r}"
+        ) from None
 
 
 def input_file(text: str) -> Path:

@@ -24,6 +24,7 @@ from app.arguments import (
     output_file,
     output_folder,
     port_url,
+    rig_url,
     whole_number,
 )
 from app.record_options import add_database_option, add_date_range_options, add_login_options
@@ -280,7 +281,7 @@ def _run(commands: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--rig",
-        type=port_url,
+        type=rig_url,
         default="sim",
         metavar="sim|URL",
         help="sim (the simulated finger) or the rig's pyserial URL, e.g. /dev/ttyACM0 (default sim)",

@@ -9,7 +9,7 @@ newer one is refused untouched, what a recorder had to keep in a spool file is s
 
 from __future__ import annotations
 
-from sqlalchemy import text
+from sqlalchemy import inspect, text
 from sqlalchemy.engine import Connection, Engine
 from sqlalchemy.exc import DBAPIError, OperationalError, ProgrammingError
 
@@ -21,7 +21,7 @@ from db.engine import (
     describe,
     translate_database_error,
 )
-from db.errors import NewerSchemaError
+from db.errors import InvalidRecordError, NewerSchemaError
 from db.session_end import sweep_unfinished_sessions
 from db.spool import replay_spools
 
@@ -76,6 +76,8 @@ def check_schema_is_known(engine: Engine, connection: Connection | None = None) 
     from alembic.script import ScriptDirectory
 
     current = _revisions(connection) if connection is not None else current_revisions(engine)
+    if not current:
+        _refuse_another_programs_database(engine, connection)
     script = ScriptDirectory.from_config(alembic_config())
     known = {revision.revision for revision in script.walk_revisions()}
     unknown = [r for r in current if r not in known]
@@ -85,6 +87,26 @@ def check_schema_is_known(engine: Engine, connection: Connection | None = None) 
             f"(this one knows up to {script.get_current_head()}); upgrade exo-session to open it"
         )
     return current
+
+
+def _refuse_another_programs_database(engine: Engine, connection: Connection | None) -> None:
+    """A database without a schema revision is a new one: empty, or it is not ours, and ours is
+    not made in it (migrated, a database of another program gained exo-session's tables).
+
+    Looked at in one snapshot of the table names: a program migrating the new record at the same
+    moment commits its tables and the version table together, so ours are never taken for another's.
+    """
+    if connection is not None:
+        tables = inspect(connection).get_table_names()
+    else:
+        with engine.connect() as looking:
+            tables = inspect(looking).get_table_names()
+    if tables and "alembic_version" not in tables:
+        shown = ", ".join(sorted(tables)[:3]) + (", ..." if len(tables) > 3 else "")
+        raise InvalidRecordError(
+            f"{describe(engine)}: not an exo-session database: it holds another program's tables ({shown}) "
+            "and no exo-session schema; give an exo-session record, or a new file for a new one"
+        )
 
 
 def upgrade(engine: Engine) -> str:

@@ -10,12 +10,13 @@ from __future__ import annotations
 import os
 import random
 import sqlite3
+import stat
 import time
 from pathlib import Path
 
 import platformdirs
 from sqlalchemy import create_engine, event, text
-from sqlalchemy.engine import Connection, Engine, make_url
+from sqlalchemy.engine import URL, Connection, Engine, make_url
 from sqlalchemy.exc import ArgumentError, DataError, DBAPIError, IntegrityError, OperationalError
 
 from db.errors import DatabaseBusyError, DatabaseUnavailableError, InvalidRecordError, RecordError, RecordRefusedError
@@ -101,22 +102,78 @@ def _switch_to_wal(cursor) -> None:
             time.sleep(random.uniform(0.001, 0.02))
 
 
-def create_record_engine(url: str, *, make_folder: bool = False) -> Engine:
-    """An engine for `url`, with the SQLite settings attached when it is SQLite. No schema work.
+_URL_EXAMPLES = "sqlite:///path/to/file.db or postgresql+psycopg://USER@HOST/NAME"
 
-    A SQLite file's folder must exist (a mistyped path is refused), unless `make_folder`."""
+
+def parse_record_url(url: str) -> URL:
+    """`url` parsed, or InvalidRecordError saying why no record can live there: not a URL (a
+    control character, a NUL among them, is in none), a backend other than SQLite and
+    PostgreSQL, a port out of range, an in-memory SQLite database (it keeps nothing once the
+    command ends: `clinician add` said added, the next command found none) or SQLite options
+    (`?mode=ro` was ignored with a warning: the record is opened as exo-session opens it or not
+    at all). A SQLite path's `~` is the home folder, here as everywhere the path is used."""
+    if any(ord(ch) < 32 or ord(ch) == 127 for ch in url):
+        raise InvalidRecordError(f"--db {url!r}: a database URL holds no control characters ({_URL_EXAMPLES})")
     try:
         parsed = make_url(url)
-    except ArgumentError:
-        raise InvalidRecordError(
-            f"--db {url!r}: not a database URL (e.g. sqlite:///path/to/file.db or postgresql+psycopg://host/db)"
-        ) from None
-    if parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database != ":memory:":
-        folder = Path(parsed.database).expanduser().resolve().parent
-        if make_folder and not folder.exists():
-            folder.mkdir(parents=True)
-        if not folder.is_dir():
-            raise InvalidRecordError(f"--db {url}: folder {folder} does not exist")
+        port = parsed.port  # a port that is not a number is found here
+    except (ArgumentError, ValueError):
+        raise InvalidRecordError(f"--db {url!r}: not a database URL (e.g. {_URL_EXAMPLES})") from None
+    backend = parsed.get_backend_name()
+    if backend == "sqlite":
+        if parsed.query:
+            option = next(iter(parsed.query))
+            raise InvalidRecordError(
+                f"--db {url}: a SQLite URL takes no options (?{option}=...): give sqlite:///path/to/file.db"
+            )
+        if parsed.database in (None, "", ":memory:"):
+            raise InvalidRecordError(
+                f"--db {url}: an in-memory database keeps nothing once the command ends: "
+                "give the record's file, sqlite:///path/to/file.db"
+            )
+        return parsed.set(database=str(Path(parsed.database).expanduser()))
+    if backend == "postgresql":
+        if port is not None and not 1 <= port <= 65535:
+            raise InvalidRecordError(f"--db {url}: port {port} is out of range: give one from 1 to 65535")
+        return parsed
+    raise InvalidRecordError(f"--db {url}: exo-session keeps its record in SQLite or PostgreSQL: {_URL_EXAMPLES}")
+
+
+def _check_sqlite_file(url: str, database: Path, make_folder: bool) -> None:
+    """A SQLite record's path: a regular file or a new one, in a folder that exists (a mistyped
+    path is refused; `make_folder` makes it) and that SQLite may write (its -wal and -shm live
+    beside the file). A folder, a device (/dev/null: "disk I/O error", and a /dev/null-journal
+    made) or a FIFO (SQLite would wait on it) is refused before SQLite opens it."""
+    folder = database.resolve().parent
+    if make_folder and not folder.exists():
+        folder.mkdir(parents=True)
+    if not folder.is_dir():
+        raise InvalidRecordError(f"--db {url}: folder {folder} does not exist")
+    try:
+        mode = database.stat().st_mode
+    except FileNotFoundError:
+        mode = None
+    except OSError as error:
+        raise InvalidRecordError(f"--db {url}: {database}: {error.strerror}") from None
+    if mode is not None and stat.S_ISDIR(mode):
+        raise InvalidRecordError(f"--db {url}: {database} is a folder: give the record's file in it")
+    if mode is not None and not stat.S_ISREG(mode):
+        raise InvalidRecordError(f"--db {url}: {database} is not a regular file (a device, a FIFO or a socket)")
+    for path in (folder, database) if mode is not None else (folder,):
+        if not os.access(path, os.W_OK):
+            why = "read-only file system" if os.statvfs(folder).f_flag & os.ST_RDONLY else "permission denied"
+            raise InvalidRecordError(
+                f"--db {url}: cannot write {path} ({why}): SQLite writes the record, and its -wal and -shm "
+                "files beside it, even to read it; copy the record to a folder you can write"
+            )
+
+
+def create_record_engine(url: str, *, make_folder: bool = False) -> Engine:
+    """An engine for `url` (parse_record_url), with the SQLite settings attached when it is SQLite.
+    No schema work. A SQLite file's path is checked first (_check_sqlite_file)."""
+    parsed = parse_record_url(url)
+    if parsed.get_backend_name() == "sqlite" and parsed.database:
+        _check_sqlite_file(url, Path(parsed.database), make_folder)
     try:
         engine = create_engine(parsed)
     except Exception as error:  # unknown dialect or driver

@@ -40,9 +40,11 @@ def _one_session_at_a_time(args: argparse.Namespace):
     """The patient's and the rig's lock (app/session_lock.py), before the rig is made or the record
     written; another session holding one is bad input, its one line naming that session."""
     from app.session_lock import SessionRunning, take_session_lock
-    from db.engine import database_url
+    from db.engine import database_url, parse_record_url
 
     record = database_url(getattr(args, "db", None)) if args.patient else None
+    if record is not None:
+        parse_record_url(record)  # a URL no record can be at is refused before its lock is named after it
     try:
         return take_session_lock(record, args.patient, args.rig, "exo-session run")
     except SessionRunning as running:
