@@ -137,6 +137,8 @@ def rig_url(text: str) -> str:
 
 def input_file(text: str) -> Path:
     """A regular file to read: never a FIFO (it would wait for a writer), a device or a folder."""
+    if not text:
+        raise argparse.ArgumentTypeError("the file name is empty: give the file to read")
     path = Path(text)
     try:
         mode = path.stat().st_mode
@@ -149,7 +151,10 @@ def input_file(text: str) -> Path:
 
 def output_file(text: str) -> Path:
     """A file we can create: its folder exists and is writable, and it is not a folder. What else
-    an output may not be (the record, a database) the command checks (app/output.py)."""
+    an output may not be (the record, a database) the command checks (app/output.py). An empty
+    name is not the current folder (Path("") is "."): it is refused as empty."""
+    if not text:
+        raise argparse.ArgumentTypeError("the file name is empty: give the file to write")
     path = Path(text)
     folder = path.parent if str(path.parent) else Path(".")
     if path.is_dir():
@@ -163,7 +168,9 @@ def output_file(text: str) -> Path:
 
 
 def output_folder(text: str) -> Path:
-    """A folder we may create or write into."""
+    """A folder we may create or write into (an empty name is refused, not taken as ".")."""
+    if not text:
+        raise argparse.ArgumentTypeError("the folder name is empty: give the folder to write into")
     path = Path(text)
     existing = path
     while not existing.exists():

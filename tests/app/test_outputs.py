@@ -388,6 +388,16 @@ def test_a_folder_or_a_missing_folder_is_one_line_exit_2(command, tmp_path, reco
         assert out == ""
 
 
+@pytest.mark.parametrize("command", ["protocol export", "export json", "db backup", "sim --csv", "run --samples"])
+def test_an_empty_output_name_is_said_to_be_empty(command, record, short_protocol, tmp_path, monkeypatch, capsys):
+    """It said "argument -o/--output:  is a folder" (an empty name was the current folder)."""
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run_writer(capsys, *writer_args(command, "", record, short_protocol))
+    assert code == 2, err
+    assert "folder" not in one_line(err, "the file name is empty")
+    assert out == ""
+
+
 @pytest.mark.parametrize("command", ["protocol export", "export json", "db backup"])
 def test_a_read_only_folder_is_one_line_exit_2_and_leaves_nothing(
     command, read_only_folder, record, short_protocol, capsys
