@@ -184,9 +184,9 @@ def _patient_lock_file(record_url, patient: str) -> Path:
     database = sqlite_file(record_url)
     if database is not None:
         database = database.resolve()
-        return database.parent / f"{database.name}.session-{_key(patient)}.lock"
+        return database.parent / f"{database.name}.session-{_key(patient.lower())}.lock"  # IDs are case-blind
     where = make_url(record_url).render_as_string(hide_password=True)  # an engine's URL and a typed one agree
-    return _lock_folder() / f"patient-{_key(where, patient)}.lock"
+    return _lock_folder() / f"patient-{_key(where, patient.lower())}.lock"
 
 
 def _lock_folder() -> Path:

@@ -19,7 +19,9 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
 from db.audit import log_event, record_session
+from db.engine import IDENTIFIER_LOCK_KEY, begin_writing
 from db.errors import InvalidRecordError, NotFoundError, RecordError
+from db.identifiers import find_identified, identifiers_match, refuse_taken_identifier
 from db.models import Assignment, Clinician, ClinicianKey, ProtocolVersion
 from db.passphrase import MIN_LENGTH, hash_passphrase, verify_passphrase
 from db.prescriptions import (
@@ -97,7 +99,7 @@ def is_set_up(engine: Engine) -> bool:
 
 
 def _clinician(orm: Session, identifier: str) -> Clinician:
-    clinician = orm.scalar(select(Clinician).where(Clinician.identifier == identifier))
+    clinician = find_identified(orm, Clinician, identifier)
     if clinician is None:
         raise NotFoundError(f"clinician {identifier}: no such clinician")
     return clinician
@@ -147,7 +149,7 @@ def set_up_first_admin(engine: Engine, identifier: str, name: str | None, passph
                 "this record holds signed prescriptions but no clinician keys: it has been changed outside "
                 "exo-session; restore it from a backup"
             )
-        clinician = orm.scalar(select(Clinician).where(Clinician.identifier == identifier))
+        clinician = find_identified(orm, Clinician, identifier)  # one made before accounts is adopted
         if clinician is None:
             clinician = Clinician(identifier=identifier, name=check_name(name or ""), created_at=datetime.now(UTC))
             orm.add(clinician)
@@ -183,10 +185,14 @@ def authenticate(engine: Engine, identifier: str, passphrase: str, now: datetime
     """The clinician's opened key, if `passphrase` is theirs and the account may log in; else LoginRefused."""
     now = now or datetime.now(UTC)
     with record_session(engine, identifier) as orm:
-        clinician = orm.scalar(select(Clinician).where(Clinician.identifier == identifier))
+        try:
+            clinician = find_identified(orm, Clinician, identifier)  # OT-Jane logs in as ot-jane
+        except InvalidRecordError as ambiguous:
+            raise LoginRefused(str(ambiguous)) from None
         if clinician is None:
             verify_passphrase(passphrase, None)  # as slow as a known clinician's
             raise LoginRefused("wrong clinician ID or passphrase")
+        identifier = orm.info["actor"] = clinician.identifier  # as the record writes it, in the audit log too
         key = _current_key(orm, clinician)
         state = _state(clinician, key)
         if state == "disabled":
@@ -212,7 +218,7 @@ def authenticate(engine: Engine, identifier: str, passphrase: str, now: datetime
         clinician.last_failed_at = None
         log_event(orm, clinician, "login")
         orm.commit()
-        return Signer(identifier, key.id, private_key, bool(key.is_admin))
+        return Signer(clinician.identifier, key.id, private_key, bool(key.is_admin))
 
 
 def _opened_key(orm: Session, clinician: Clinician, key: ClinicianKey, passphrase: str) -> Ed25519PrivateKey:
@@ -277,9 +283,10 @@ def add_account(
     """A new clinician with a key that `admin` trusts (or one made before accounts, adopted)."""
     check_identifier(identifier, "clinician ID")
     with _admin_session(engine, admin) as orm:
-        clinician = orm.scalar(select(Clinician).where(Clinician.identifier == identifier))
+        begin_writing(orm.connection(), IDENTIFIER_LOCK_KEY)  # one writer between the look and the insert
+        clinician = find_identified(orm, Clinician, identifier)  # one made before accounts is adopted
         if clinician is not None and _current_key(orm, clinician) is not None:
-            raise InvalidRecordError(f"clinician {identifier} exists already")
+            refuse_taken_identifier(orm, Clinician, identifier)
         if clinician is None:
             clinician = Clinician(identifier=identifier, name=check_name(name), created_at=datetime.now(UTC))
             orm.add(clinician)
@@ -289,7 +296,7 @@ def add_account(
         orm.flush()
         _new_key(orm, clinician, passphrase, is_admin, admin)
         orm.commit()
-        return Account(identifier, clinician.name, "active", is_admin)
+        return Account(clinician.identifier, clinician.name, "active", is_admin)
 
 
 def reset_passphrase(engine: Engine, admin: Signer, identifier: str, passphrase: str) -> None:
@@ -323,7 +330,7 @@ def unlock(engine: Engine, admin: Signer, identifier: str) -> None:
 
 def set_disabled(engine: Engine, admin: Signer, identifier: str, disabled: bool) -> None:
     """Disable a clinician (no more logins; what they signed stays valid) or enable them again."""
-    if disabled and identifier == admin.clinician:
+    if disabled and identifiers_match(identifier, admin.clinician):
         raise InvalidRecordError(f"clinician {identifier}: an admin cannot disable themselves")
     with _admin_session(engine, admin) as orm:
         clinician = _clinician(orm, identifier)

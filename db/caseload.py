@@ -35,6 +35,7 @@ from sqlalchemy.exc import DBAPIError
 from db.audit import log_event, record_session
 from db.engine import translate_database_error
 from db.errors import NotFoundError
+from db.identifiers import find_identified
 from db.models import (
     Assignment,
     Clinician,
@@ -186,7 +187,7 @@ def mark_reviewed(engine: Engine, signer, patient_identifier: str, now: datetime
     counts from `now`. One review row, and the patient's audit row under the clinician."""
     now = now or datetime.now(UTC)
     with record_session(engine, signer.clinician) as orm:
-        patient = orm.scalar(select(Patient).where(Patient.identifier == patient_identifier))
+        patient = find_identified(orm, Patient, patient_identifier)
         if patient is None:
             raise NotFoundError(f"patient {patient_identifier}: no such patient")
         clinician_id = orm.scalar(select(Clinician.id).where(Clinician.identifier == signer.clinician))

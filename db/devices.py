@@ -22,6 +22,7 @@ from sqlalchemy.orm import Session
 from db.audit import log_event, record_session
 from db.engine import begin_writing
 from db.errors import InvalidRecordError, NotFoundError
+from db.identifiers import find_identified
 from db.models import AuditEntry, Clinician, ClinicianKey, Device, Patient, StagedChunk
 from db.models import EnrolmentCode as EnrolmentCodeRow
 from db.prescriptions import Signer
@@ -111,7 +112,8 @@ def normalised_code(code: str) -> str | None:
 
 
 def _clinician_id(orm: Session, identifier: str) -> int | None:
-    return orm.scalar(select(Clinician.id).where(Clinician.identifier == identifier))
+    clinician = find_identified(orm, Clinician, identifier)
+    return clinician.id if clinician is not None else None
 
 
 def new_enrolment_code(
@@ -272,10 +274,10 @@ def list_devices(engine: Engine, patient_identifier: str | None = None) -> list[
     with record_session(engine) as orm:
         query = select(Device, Patient.identifier).join(Patient, Patient.id == Device.patient_id).order_by(Device.id)
         if patient_identifier is not None:
-            patient_id = orm.scalar(select(Patient.id).where(Patient.identifier == patient_identifier))
-            if patient_id is None:
+            patient = find_identified(orm, Patient, patient_identifier)
+            if patient is None:
                 raise NotFoundError(f"patient {patient_identifier}: no such patient")
-            query = query.where(Device.patient_id == patient_id)
+            query = query.where(Device.patient_id == patient.id)
         names = dict(orm.execute(select(Clinician.id, Clinician.identifier)).all())
         return [
             DeviceInfo(

@@ -35,10 +35,13 @@ SQLITE_MIGRATION_WAIT_S = 60.0
 #: The WAL switch's race with the other programs opening a new file at once ends as soon as one
 #: of them has switched it; only a hang keeps refusing it this long.
 WAL_SWITCH_PATIENCE_S = 60.0
-#: PostgreSQL advisory lock keys ("exo" and a number): one program at a time migrates the schema
-#: or replays a spool. SQLite has one write lock for the whole file and needs no key.
+#: PostgreSQL advisory lock keys ("exo" and a number): one program at a time migrates the schema,
+#: replays a spool or adds a patient or a clinician. SQLite has one write lock for the whole file and needs no key.
 MIGRATION_LOCK_KEY = 0x65786F01
 SPOOL_LOCK_KEY = 0x65786F02
+#: One program at a time looks whether an ID is taken and adds it (IDs are case-blind: no unique
+#: index says P-1 and p-1 are one; a record from before may hold both and must still open).
+IDENTIFIER_LOCK_KEY = 0x65786F03
 
 
 def data_dir() -> Path:

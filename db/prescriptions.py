@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session
 
 from db.audit import log_event, record_session
 from db.errors import InvalidRecordError, NotFoundError, RecordError
+from db.identifiers import find_identified
 from db.models import Assignment, Clinician, ClinicianKey, Patient, ProtocolVersion
 from protocols import signing
 
@@ -208,7 +209,7 @@ def verified_prescription(
     """
     digest = content_sha256(name, version, content)
     with record_session(engine, f"patient {patient_identifier}") as orm:
-        patient = orm.scalar(select(Patient).where(Patient.identifier == patient_identifier))
+        patient = find_identified(orm, Patient, patient_identifier)
         if patient is None:
             raise NotFoundError(f"patient {patient_identifier}: no such patient")
         candidates = list(

@@ -36,6 +36,7 @@ from db.audit import record_session
 from db.database import open_database
 from db.engine import translate_database_error
 from db.errors import DatabaseBusyError, InvalidRecordError, NotFoundError, RecordError, RecordRefusedError
+from db.identifiers import find_identified
 from db.models import Assignment, Patient, ProtocolVersion, TherapySession, new_global_id
 from db.pending import PendingWrites, Refused, Shortfall, store
 from db.samples import CODEC, Columns, columns_from_samples, encode_chunk
@@ -179,7 +180,7 @@ class SessionRecorder:
             raise InvalidRecordError(f"controlled_joints: {unknown or 'none'} is not a subset of {', '.join(JOINTS)}")
         started_at = started_at or datetime.now(UTC)
         with record_session(engine, actor) as orm:
-            patient = orm.scalar(select(Patient).where(Patient.identifier == patient_id))
+            patient = find_identified(orm, Patient, patient_id)
             if patient is None:
                 raise NotFoundError(f"patient {patient_id}: no such patient")
             if orm.get(ProtocolVersion, protocol_version_id) is None:

@@ -18,8 +18,9 @@ from sqlalchemy.orm import selectinload
 
 from db import spool
 from db.audit import record_session
-from db.engine import translate_database_error
+from db.engine import IDENTIFIER_LOCK_KEY, begin_writing, translate_database_error
 from db.errors import DatabaseUnavailableError, InvalidRecordError, NotFoundError, RecordError
+from db.identifiers import find_identified, refuse_taken_identifier
 from db.models import (
     Assignment,
     Clinician,
@@ -75,8 +76,8 @@ def add_patient(
     check_identifier(identifier)
     name = _check_details(name, birth_date, affected_hand)
     with record_session(engine, actor) as orm:
-        if orm.scalar(select(Patient.id).where(Patient.identifier == identifier)) is not None:
-            raise InvalidRecordError(f"patient {identifier} exists already")
+        begin_writing(orm.connection(), IDENTIFIER_LOCK_KEY)  # one writer between the look and the insert
+        refuse_taken_identifier(orm, Patient, identifier)
         patient = Patient(
             identifier=identifier,
             name=name,
@@ -95,7 +96,7 @@ def add_patient(
 
 def get_patient(engine: Engine, identifier: str) -> Patient:
     with record_session(engine) as orm:
-        patient = orm.scalar(select(Patient).where(Patient.identifier == identifier))
+        patient = find_identified(orm, Patient, identifier)
     if patient is None:
         raise NotFoundError(f"patient {identifier}: no such patient (see `exo-session patient list`)")
     return patient
@@ -113,7 +114,7 @@ def update_patient(
     """Change a patient's details (the identifier stays: sessions and exports refer to it)."""
     name = _check_details(name, birth_date, affected_hand)
     with record_session(engine, actor) as orm:
-        patient = orm.scalar(select(Patient).where(Patient.identifier == identifier))
+        patient = find_identified(orm, Patient, identifier)
         if patient is None:
             raise NotFoundError(f"patient {identifier}: no such patient")
         patient.name, patient.birth_date, patient.affected_hand = name, birth_date, affected_hand
@@ -134,7 +135,7 @@ def list_clinicians(engine: Engine) -> list[Clinician]:
 
 def get_clinician(engine: Engine, identifier: str) -> Clinician:
     with record_session(engine) as orm:
-        clinician = orm.scalar(select(Clinician).where(Clinician.identifier == identifier))
+        clinician = find_identified(orm, Clinician, identifier)
     if clinician is None:
         raise NotFoundError(f"clinician {identifier}: no such clinician")
     return clinician

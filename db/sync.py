@@ -51,6 +51,7 @@ from db.audit import log_event, record_session
 from db.devices import DeviceScope
 from db.engine import begin_writing
 from db.errors import InvalidRecordError, NotFoundError, RecordError
+from db.identifiers import find_identified, same_identifier
 from db.models import (
     Assignment,
     Clinician,
@@ -354,7 +355,7 @@ def link_clinic(
         other = orm.scalar(
             select(Patient.identifier)
             .join(TherapySession, TherapySession.patient_id == Patient.id)
-            .where(Patient.identifier != patient_identifier)
+            .where(~same_identifier(Patient.identifier, patient_identifier))
             .limit(1)
         )
         if other is not None:
@@ -433,7 +434,7 @@ def unsynced_sessions(engine: Engine) -> list[str]:
                 .join(Patient, Patient.id == TherapySession.patient_id)
                 .outerjoin(ComfortReport, ComfortReport.session_id == TherapySession.id)
                 .where(
-                    Patient.identifier == link.patient_identifier,
+                    same_identifier(Patient.identifier, link.patient_identifier),
                     TherapySession.status.is_not(None),
                     TherapySession.ended_at.is_not(None),
                     or_(TherapySession.synced_at.is_(None), ComfortReport.reported_at > TherapySession.synced_at),
@@ -1142,14 +1143,15 @@ def apply_prescription_bundle(engine: Engine, bundle: Any, root_public_key: str)
             raise PrescriptionBundleRefused(
                 f"it is patient {identifier}'s, and this record is {link.patient_identifier}'s"
             )
-        patient = orm.scalar(select(Patient).where(Patient.identifier == identifier))
+        patient = find_identified(orm, Patient, identifier)
         profile = {
+            "identifier": identifier,  # the clinic's spelling, should the record have another (IDs are case-blind)
             "name": name,
             "birth_date": pulled.patient["birth_date"],
             "affected_hand": pulled.patient["affected_hand"],
         }
         if patient is None:
-            patient = Patient(identifier=identifier, created_at=datetime.now(UTC), **profile)
+            patient = Patient(created_at=datetime.now(UTC), **profile)
             orm.add(patient)
             patient_changes = 1
         else:
@@ -1173,13 +1175,13 @@ def apply_prescription_bundle(engine: Engine, bundle: Any, root_public_key: str)
 def _apply_clinicians(orm: Session, pulled: _Pulled, counts: dict[str, int]) -> dict[str, Clinician]:
     rows = {}
     for identifier, c in pulled.clinicians.items():
-        row = orm.scalar(select(Clinician).where(Clinician.identifier == identifier))
+        row = find_identified(orm, Clinician, identifier)
         if row is None:
             row = Clinician(identifier=identifier, name=c["name"], created_at=c["created_at"], passphrase_hash=None)
             orm.add(row)
             counts["clinicians"] += 1
         else:
-            counts["clinicians"] += _set(row, {"name": c["name"], "passphrase_hash": None})
+            counts["clinicians"] += _set(row, {"identifier": identifier, "name": c["name"], "passphrase_hash": None})
         rows[identifier] = row
     orm.flush()
     return rows

@@ -261,7 +261,7 @@ def make_patient_app(
     patient_id = resolve_patient(engine, settings.patient, settings.demo)
     if settings.demo:
         seed_demo(engine, patient_id, now())
-    get_patient(engine, patient_id)
+    patient_id = get_patient(engine, patient_id).identifier  # as the record writes it (IDs are case-blind)
     return PatientApp(
         settings, engine, patient_id, rigs, clocks, now, (sync or clinic_sync) if linked(engine) else None
     )

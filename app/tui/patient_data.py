@@ -225,6 +225,7 @@ def first_start(engine, wanted: str | None, demo: bool) -> str | None:
     clinic's new record, with clinicians and no patient yet, is told to add one)."""
     from sqlalchemy import exists, select
 
+    from db.identifiers import identifiers_match, same_identifier
     from db.models import ClinicianKey, Patient
 
     if demo:
@@ -232,9 +233,9 @@ def first_start(engine, wanted: str | None, demo: bool) -> str | None:
     linked = _linked_patient(engine)
     with engine.connect() as connection:
         if linked is not None:
-            if wanted and wanted != linked:
+            if wanted and not identifiers_match(wanted, linked):
                 return None  # as asked: the record says whether it has them
-            present = connection.scalar(select(exists().where(Patient.identifier == linked)))
+            present = connection.scalar(select(exists().where(same_identifier(Patient.identifier, linked))))
             return None if present else FETCH
         if wanted:
             return None
@@ -275,10 +276,11 @@ def seed_demo(engine, patient_id: str, now: datetime) -> bool:
     """
     from db import list_patients
     from db.accounts import is_set_up
+    from db.identifiers import identifiers_match
 
     patients = list_patients(engine)
-    if any(p.identifier == patient_id for p in patients):
-        if not is_set_up(engine) and all(p.identifier == patient_id for p in patients):
+    if any(identifiers_match(p.identifier, patient_id) for p in patients):
+        if not is_set_up(engine) and all(identifiers_match(p.identifier, patient_id) for p in patients):
             from db.demo import demo_signer
 
             demo_signer(engine, patient_id)

@@ -87,8 +87,8 @@ def export_patient(
     A path that may not be written (the record among them) is refused before the record is read."""
     protected = protected_files(engine.url)
     check_output(path, protected=protected)
+    identifier = get_patient(engine, identifier).identifier  # as written: its pseudonym and date shift derive from it
     if fmt == "ics":
-        get_patient(engine, identifier)
         payload = schedule_ics(engine, identifier, deidentify=deidentify)
         return write_atomically(path, lambda out: out.write(payload), protected=protected)
     writer = _writer(fmt)

@@ -32,7 +32,7 @@ from db.models import (
 )
 from db.prescriptions import NotPrescribedError, content_sha256, verified_prescription
 from db.recorder import SessionRecorder
-from db.store import add_patient, end_assignment, prescribe_protocol, record_comfort
+from db.store import add_patient, end_assignment, list_patients, prescribe_protocol, record_comfort
 from db.sync import (
     BundleRefused,
     ChunkRecord,
@@ -440,3 +440,12 @@ def test_linking_refuses_a_record_with_its_own_clinicians_or_another_patients_se
     assert (clinic_link(device.home).last_error, clinic_link(device.home).last_sync_at) == (None, at)
     note_sync(device.home, at, error="device revoked", revoked=True)
     assert clinic_link(device.home).revoked_at == at
+
+
+def test_a_home_patient_spelt_in_another_case_is_the_clinics_patient_and_takes_its_spelling(clinic, signer, home):
+    """IDs are case-blind (db/identifiers.py): the home's P-1, added before enrolment, is the clinic's p-1."""
+    add_patient(home, "P-1", "Patient p-1")
+    device = HomeDevice(clinic, signer, "p-1", home)
+    device.pull()
+    assert [p.identifier for p in list_patients(home)] == ["p-1"]
+    assert _verify_at_home(home).patient_id == list_patients(home)[0].id
