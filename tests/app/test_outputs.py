@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import stat
 import subprocess
 import sys
@@ -662,3 +663,23 @@ def test_a_link_to_another_record_is_refused_and_stays_a_link(record, other_reco
     one_line(err, str(link), "another record")
     assert link.is_symlink()
     record_is_intact(other_record, before, capsys)
+
+
+# ---- the server's request log: appended to, never onto a database ------------------------------
+
+
+@pytest.mark.parametrize("target", ["the record", "its -wal", "another database"])
+def test_the_servers_log_is_never_appended_to_a_database(target, record, tmp_path, capsys):
+    """`server --log RECORD` appended each request's line to the record file itself. (The address is
+    taken: a server that got past its --log would stop at once, saying it cannot listen.)"""
+    other = tmp_path / "other.db"
+    shutil.copyfile(record.path, other)
+    path = {"the record": record.path, "its -wal": Path(f"{record.path}-wal"), "another database": other}[target]
+    kept = {p: p.read_bytes() for p in (record.path, other)}
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        address = f"127.0.0.1:{taken.getsockname()[1]}"
+        code, out, err = run_cli(capsys, "server", "--listen", address, "--log", str(path), "--db", record.url)
+    assert code == 2, err
+    one_line(err, "--log", str(path))
+    assert out == "" and {p: p.read_bytes() for p in kept} == kept
+    assert not Path(f"{record.path}-wal").exists()
