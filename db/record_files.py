@@ -1,8 +1,9 @@
 """Which files are the record, so that no output (an export, a plot, a CSV, a backup) replaces one.
 
 The record is the open database and the default one (EXO_SESSION_DB, and the user data folder's
-file), each with SQLite's side files (its write-ahead log, its shared memory and its journal) and
-its spool files (db/spool.py: a session's writes the record has not stored yet).
+file), each with SQLite's side files (its write-ahead log, its shared memory and its journal), its
+spool files (db/spool.py: a session's writes the record has not stored yet) and its sessions'
+lock files (app/session_lock.py), and the user data folder's spool and lock files.
 Writers pass these to protocols.atomic_write, which refuses them (and, without being told, any
 other SQLite database's side files, and an SQLite database where the writer does not write one).
 """
@@ -41,9 +42,17 @@ def protected_files(url: str | URL | None = None) -> dict[Path, str]:
             files[Path(f"{database}{side}")] = f"it is the record's {side} file"
         for spool in database.parent.glob(f"{glob.escape(database.name)}.spool-*"):
             files[spool] = "it keeps writes of a session that the record has not stored yet"
+        for lock in database.parent.glob(f"{glob.escape(database.name)}.session-*.lock"):
+            files[lock] = _LOCK_WHY
     for spool in (data_dir() / "spool").glob("*.spool-*"):  # a server record's (db/spool.py)
         files[spool] = "it keeps writes of a session that the record has not stored yet"
+    for lock in (data_dir() / "locks").glob("*.lock"):  # a PostgreSQL record's patients', and the rigs'
+        files[lock] = _LOCK_WHY
     return files
+
+
+#: A session lock (app/session_lock.py) replaced by another file is no lock: a second session would start.
+_LOCK_WHY = "it is a session's lock (one session at a time for a patient or a rig)"
 
 
 def in_use(database: Path) -> str | None:

@@ -266,6 +266,20 @@ def test_an_output_onto_a_spool_file_of_the_record_is_refused(record, short_prot
     assert spool.read_text() == '{"kept": "until the next open"}'
 
 
+@pytest.mark.parametrize("command", ["export json", "run --samples", "db backup"])
+def test_an_output_onto_a_sessions_lock_is_refused_and_the_lock_still_holds(command, record, short_protocol, capsys):
+    """Replaced by the output, the lock file was no lock: a second session for the patient would start."""
+    from app.session_lock import SessionRunning, take_session_lock
+
+    with take_session_lock(record.url, PATIENT, "sim", "the patient app"):
+        lock = next(record.path.parent.glob(f"{record.path.name}.session-*.lock"))
+        code, _, err = run_writer(capsys, *writer_args(command, lock, record, short_protocol))
+        assert code == 2, err
+        one_line(err, str(lock), "a session's lock")
+        with pytest.raises(SessionRunning, match="the patient app"):
+            take_session_lock(record.url, PATIENT, "sim", "exo-session run")
+
+
 @pytest.fixture
 def default_record(private_data_dir) -> Record:
     """The record a command opens with no --db: the user data folder's (made by opening it)."""
