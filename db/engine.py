@@ -146,7 +146,9 @@ def _check_sqlite_file(url: str, database: Path, make_folder: bool) -> None:
     """A SQLite record's path: a regular file or a new one, in a folder that exists (a mistyped
     path is refused; `make_folder` makes it) and that SQLite may write (its -wal and -shm live
     beside the file). A folder, a device (/dev/null: "disk I/O error", and a /dev/null-journal
-    made) or a FIFO (SQLite would wait on it) is refused before SQLite opens it."""
+    made), a FIFO (SQLite would wait on it) or another database's -wal, -shm or -journal (an empty
+    one became a database, under the feet of the programs using its own) is refused before SQLite
+    opens it."""
     folder = database.resolve().parent
     if make_folder and not folder.exists():
         folder.mkdir(parents=True)
@@ -162,6 +164,9 @@ def _check_sqlite_file(url: str, database: Path, make_folder: bool) -> None:
         raise InvalidRecordError(f"--db {url}: {database} is a folder: give the record's file in it")
     if mode is not None and not stat.S_ISREG(mode):
         raise InvalidRecordError(f"--db {url}: {database} is not a regular file (a device, a FIFO or a socket)")
+    owner = _database_of_side_file(database)
+    if owner is not None:
+        raise InvalidRecordError(f"--db {url}: {database} is a file of the SQLite database {owner}, not a record")
     for path in (folder, database) if mode is not None else (folder,):
         if not os.access(path, os.W_OK):
             why = "read-only file system" if os.statvfs(folder).f_flag & os.ST_RDONLY else "permission denied"
@@ -169,6 +174,22 @@ def _check_sqlite_file(url: str, database: Path, make_folder: bool) -> None:
                 f"--db {url}: cannot write {path} ({why}): SQLite writes the record, and its -wal and -shm "
                 "files beside it, even to read it; copy the record to a folder you can write"
             )
+
+
+def _database_of_side_file(path: Path) -> Path | None:
+    """The SQLite database whose -wal, -shm or -journal `path` is named as; None if it is none's."""
+    from protocols.atomic_write import SQLITE_HEADER, SQLITE_SIDE_FILES  # pure data, loaded with the record anyway
+
+    for side in SQLITE_SIDE_FILES:
+        owner = path.with_name(path.name.removesuffix(side))
+        if path.name.endswith(side) and owner.is_file():
+            try:
+                with open(owner, "rb") as file:
+                    if file.read(len(SQLITE_HEADER)) == SQLITE_HEADER:
+                        return owner
+            except OSError:
+                return None
+    return None
 
 
 def create_record_engine(url: str, *, make_folder: bool = False) -> Engine:

@@ -187,3 +187,17 @@ def test_a_usable_record_still_opens(demo_template, tmp_path, capsys):
     record.write_bytes(Path(demo_template).read_bytes())
     code, out, err = run_cli(capsys, "patient", "list", "--db", f"sqlite+pysqlite:///{record}")
     assert code == 0 and "demo-001" in out, err
+
+
+@pytest.mark.parametrize("side", ["-wal", "-shm", "-journal"])
+def test_a_side_file_of_a_database_is_no_record(side, demo_template, tmp_path, capsys):
+    """An empty -shm (a program has the record open and has not written yet) became a database."""
+    record = tmp_path / "record.db"
+    record.write_bytes(Path(demo_template).read_bytes())
+    beside = Path(f"{record}{side}")
+    beside.touch()
+    refused(
+        capsys, "patient", "list", "--db", f"sqlite:///{beside}", words=(str(beside), "SQLite database", "not a record")
+    )
+    assert beside.read_bytes() == b""
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([record.name, beside.name])
