@@ -134,9 +134,9 @@ def new_enrolment_code(
         )
         orm.add(row)
         orm.flush()
-        log_event(orm, row, "insert", {"patient": patient_identifier, "expires_at": row.expires_at.isoformat()})
+        log_event(orm, row, "insert", {"patient": patient.identifier, "expires_at": row.expires_at.isoformat()})
         orm.commit()
-        return EnrolmentCode(code, row.expires_at, patient_identifier)
+        return EnrolmentCode(code, row.expires_at, patient.identifier)  # as the record writes it
 
 
 def check_label(label: str) -> str:
