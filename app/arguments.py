@@ -118,14 +118,27 @@ def _on_the_calendar(day: date, value):
 
 
 def port_url(text: str) -> str:
-    """A serial device or pyserial URL: a line break or control character can be in neither."""
-    if printable(text) != text:
+    """A serial device or pyserial URL: a line break or control character can be in neither, and
+    neither is empty (`--rig ""` reached the serial port's "could not open port ''")."""
+    if not text.strip() or printable(text) != text:
         raise argparse.ArgumentTypeError(f"expected a device such as /dev/ttyACM0 or a pyserial URL, got {text!r}")
     return text
 
 
+def rig_url(text: str) -> str:
+    """`run --rig`: sim (the simulated finger), or a serial device or pyserial URL (port_url)."""
+    try:
+        return port_url(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected sim (the simulated finger), a device such as /dev/ttyACM0 or a pyserial URL, got {text!r}"
+        ) from None
+
+
 def input_file(text: str) -> Path:
     """A regular file to read: never a FIFO (it would wait for a writer), a device or a folder."""
+    if not text:
+        raise argparse.ArgumentTypeError("the file name is empty: give the file to read")
     path = Path(text)
     try:
         mode = path.stat().st_mode
@@ -138,7 +151,10 @@ def input_file(text: str) -> Path:
 
 def output_file(text: str) -> Path:
     """A file we can create: its folder exists and is writable, and it is not a folder. What else
-    an output may not be (the record, a database) the command checks (app/output.py)."""
+    an output may not be (the record, a database) the command checks (app/output.py). An empty
+    name is not the current folder (Path("") is "."): it is refused as empty."""
+    if not text:
+        raise argparse.ArgumentTypeError("the file name is empty: give the file to write")
     path = Path(text)
     folder = path.parent if str(path.parent) else Path(".")
     try:
@@ -155,7 +171,9 @@ def output_file(text: str) -> Path:
 
 
 def output_folder(text: str) -> Path:
-    """A folder we may create or write into."""
+    """A folder we may create or write into (an empty name is refused, not taken as ".")."""
+    if not text:
+        raise argparse.ArgumentTypeError("the folder name is empty: give the folder to write into")
     path = Path(text)
     existing = path
     try:

@@ -16,6 +16,7 @@ start names the session that runs. Where the files are:
 
 from __future__ import annotations
 
+import glob
 import hashlib
 import json
 import os
@@ -161,13 +162,31 @@ def _holder(path: Path) -> Holder | None:
         return None
 
 
+def session_recording_into(database: Path) -> str | None:
+    """Who records a session into the SQLite file `database` now (a patient's lock beside it is
+    held), as Holder.said words; None when no session is recording into it."""
+    database = Path(os.path.realpath(database))
+    for path in database.parent.glob(f"{glob.escape(database.name)}.session-*.lock"):
+        try:
+            fd = os.open(path, os.O_RDWR)
+        except OSError:
+            continue  # not a lock file we could take either: no session of ours holds it
+        try:
+            if not _lock(fd):
+                holder = _holder(path)
+                return holder.said(patient=True) if holder else "a session that is just starting"
+        finally:
+            os.close(fd)  # drops the lock this look took, if it took one
+    return None
+
+
 def _patient_lock_file(record_url, patient: str) -> Path:
     database = sqlite_file(record_url)
     if database is not None:
         database = database.resolve()
-        return database.parent / f"{database.name}.session-{_key(patient)}.lock"
+        return database.parent / f"{database.name}.session-{_key(patient.lower())}.lock"  # IDs are case-blind
     where = make_url(record_url).render_as_string(hide_password=True)  # an engine's URL and a typed one agree
-    return _lock_folder() / f"patient-{_key(where, patient)}.lock"
+    return _lock_folder() / f"patient-{_key(where, patient.lower())}.lock"
 
 
 def _lock_folder() -> Path:

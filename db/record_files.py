@@ -1,8 +1,9 @@
 """Which files are the record, so that no output (an export, a plot, a CSV, a backup) replaces one.
 
 The record is the open database and the default one (EXO_SESSION_DB, and the user data folder's
-file), each with SQLite's side files (its write-ahead log, its shared memory and its journal) and
-its spool files (db/spool.py: a session's writes the record has not stored yet).
+file), each with SQLite's side files (its write-ahead log, its shared memory and its journal), its
+spool files (db/spool.py: a session's writes the record has not stored yet) and its sessions'
+lock files (app/session_lock.py), and the user data folder's spool and lock files.
 Writers pass these to protocols.atomic_write, which refuses them (and, without being told, any
 other SQLite database's side files, and an SQLite database where the writer does not write one).
 """
@@ -41,6 +42,29 @@ def protected_files(url: str | URL | None = None) -> dict[Path, str]:
             files[Path(f"{database}{side}")] = f"it is the record's {side} file"
         for spool in database.parent.glob(f"{glob.escape(database.name)}.spool-*"):
             files[spool] = "it keeps writes of a session that the record has not stored yet"
+        for lock in database.parent.glob(f"{glob.escape(database.name)}.session-*.lock"):
+            files[lock] = _LOCK_WHY
     for spool in (data_dir() / "spool").glob("*.spool-*"):  # a server record's (db/spool.py)
         files[spool] = "it keeps writes of a session that the record has not stored yet"
+    for lock in (data_dir() / "locks").glob("*.lock"):  # a PostgreSQL record's patients', and the rigs'
+        files[lock] = _LOCK_WHY
     return files
+
+
+#: A session lock (app/session_lock.py) replaced by another file is no lock: a second session would start.
+_LOCK_WHY = "it is a session's lock (one session at a time for a patient or a rig)"
+
+
+def in_use(database: Path) -> str | None:
+    """Why the SQLite file `database` counts as in use (so that nothing may replace it), or None.
+
+    Its write-ahead log, shared memory or journal beside it: a program has it open, or one that
+    ended abruptly left it (the next open replays it: replaced, the file would be damaged by
+    the log of another). Its spool files: a session's writes that it has not stored yet.
+    """
+    for side in SQLITE_SIDE_FILES:
+        if Path(f"{database}{side}").exists():
+            return f"it is a database in use (its {side} file is there: a program has it open, or one that stopped abruptly left it)"
+    if next(database.parent.glob(f"{glob.escape(database.name)}.spool-*"), None) is not None:
+        return "it is a record with a session's writes that it has not stored yet (its spool files)"
+    return None
