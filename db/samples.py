@@ -119,17 +119,60 @@ def encode_chunk(columns: Mapping[str, np.ndarray]) -> tuple[bytes, str]:
     return zlib.compress(np.ascontiguousarray(planes).tobytes(), 6), ",".join(names)
 
 
-def decode_chunk(data: bytes, channels: str, sample_count: int, t_start_s: float) -> Columns:
-    """Decode a chunk blob back to float64 arrays (NaN where the sentinel was)."""
-    names = channels.split(",")
+def _quantised(data: bytes, names: list[str], sample_count: int) -> np.ndarray:
+    """The blob's int32 steps, channels × samples (NaN still the sentinel)."""
     planes = np.frombuffer(zlib.decompress(data), dtype=np.uint8).reshape(4, len(names), sample_count)
     zigzag = np.ascontiguousarray(planes.transpose(1, 2, 0)).view("<u4").reshape(len(names), sample_count)
     delta = ((zigzag >> 1) ^ (-(zigzag & 1)).astype(np.uint32)).view(np.int32)
-    q = np.cumsum(delta, axis=1, dtype=np.int32)
+    return np.cumsum(delta, axis=1, dtype=np.int32)
+
+
+def decode_chunk(data: bytes, channels: str, sample_count: int, t_start_s: float) -> Columns:
+    """Decode a chunk blob back to float64 arrays (NaN where the sentinel was)."""
+    names = channels.split(",")
+    q = _quantised(data, names, sample_count)
     values = np.where(q == NAN_SENTINEL, np.nan, q.astype(np.float64) * np.array([[SCALES[n]] for n in names]))
     columns = dict(zip(names, values, strict=True))
     columns["t_s"] = columns["t_s"] + t_start_s
     return columns
+
+
+#: Decimals of the exports' sample values (db.export).
+EXPORT_DECIMALS = 6
+
+
+def decode_rounded(data: bytes, channels: str, sample_count: int, t_start_s: float) -> dict[str, list[float | None]]:
+    """Decode a chunk to Python floats, each what round(value, EXPORT_DECIMALS) gives of its
+    decode_chunk value, None where that is NaN; about ten times faster than rounding each.
+
+    A channel whose step is 10⁻ᵏ (k ≤ EXPORT_DECIMALS) decodes to q·step, within a few ulps of the
+    decimal q·10⁻ᵏ and so far nearer it than to any other multiple of 10⁻⁶: rounded, it is the
+    double nearest q·10⁻ᵏ, which is what the correctly rounded division q / 10ᵏ gives. A whole step
+    decodes to a whole number, which rounding keeps. `t_s`, offset by the chunk's start, is
+    rounded value by value."""
+    names = channels.split(",")
+    q = _quantised(data, names, sample_count)
+    columns: dict[str, list[float | None]] = {}
+    for name, steps in zip(names, q, strict=True):
+        step = SCALES[name]
+        if step.is_integer():
+            values = (steps * step).tolist()
+        elif step in _POWERS_OF_TEN and name != "t_s":
+            values = (steps / _POWERS_OF_TEN[step]).tolist()
+        else:
+            offset = t_start_s if name == "t_s" else 0.0
+            values = [round(v, EXPORT_DECIMALS) for v in (steps * step + offset).tolist()]
+        missing = steps == NAN_SENTINEL
+        columns[name] = (
+            [None if gap else v for v, gap in zip(values, missing.tolist(), strict=True)] if missing.any() else values
+        )
+    return columns
+
+
+#: The steps of SCALES that are 10⁻ᵏ (k ≤ EXPORT_DECIMALS), each with its 10ᵏ.
+_POWERS_OF_TEN = {
+    step: float(10**k) for k in range(1, EXPORT_DECIMALS + 1) for step in SCALES.values() if step == float(f"1e-{k}")
+}
 
 
 def concatenate(chunks: Sequence[Columns]) -> Columns:

@@ -2,6 +2,7 @@
 
 `export_patient` writes through protocols.atomic_write: a failed export leaves nothing behind,
 an existing file is replaced only by a complete one, and never the record (db.record_files).
+The writers write as they read (db.export.collect): the file grows, the memory does not.
 """
 
 from __future__ import annotations
@@ -93,7 +94,7 @@ def export_patient(
         return write_atomically(path, lambda out: out.write(payload), protected=protected)
     writer = _writer(fmt)
     report = progress or (lambda done, total: None)
-    report(0, 2)  # two halves: gathering the record, then writing the file
+    report(0, 2)  # two halves: gathering the record, then writing the file (the samples' sessions as they pass)
     data = gather(
         engine,
         identifier,
@@ -102,7 +103,7 @@ def export_patient(
         deidentify=deidentify,
         with_samples=with_samples,
         now=now,
-        progress=lambda done, total: report(done, 2 * total),
+        progress=lambda done, total: report(total + done, 2 * total),
     )
     report(1, 2)
     written = write_atomically(path, lambda out: writer(data, out), protected=protected)

@@ -5,6 +5,11 @@ a fixed order and hold only JSON-able values (NaN becomes None), so the same rec
 gives the same bytes. Timestamps are ISO 8601 in UTC; the days of the range and of the schedule
 are the patient's (`timezone`, db.schedule.patient_zone).
 
+The tables a session adds a row or two to are held whole (`tables`); the two that grow with
+every pose and every tick are read from the record as they are written: `step_results` (a
+StepRows, read anew each time it is iterated) and `samples` (a SampleRows, chunk by chunk,
+decoded as it goes), so an export of a year needs the memory of an export of a day.
+
 De-identification (docs/record.md): the name, birth date and every free-text note are dropped,
 the patient identifier becomes a pseudonym, the audit log is left out (it names people and
 quotes changed values), so are the sessions' and assignments' global ids (the same in the
@@ -18,13 +23,13 @@ db.deidentify's, as the iCalendar export's.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, date, datetime, timedelta
 from typing import Any
 from zoneinfo import ZoneInfo
 
-from sqlalchemy import select
+from sqlalchemy import Select, func, select
 from sqlalchemy.engine import Engine, Row
 
 from db.audit import record_session
@@ -42,12 +47,100 @@ from db.models import (
     TherapySession,
 )
 from db.progress import SessionProgress, patient_progress
-from db.samples import REQUIRED, Columns, decode_chunk
+from db.samples import REQUIRED, decode_rounded
 from db.schedule import Occurrence, WeekAdherence, local_days, occurrences, patient_zone, weekly_adherence
 from db.store import get_patient
 from protocols.records import JOINTS
 
 Progress = Callable[[int, int], None]
+#: Rows a streamed query fetches at a time (PostgreSQL: through a server-side cursor).
+ROWS_AT_ONCE = 500
+#: Sample chunks (about a second of samples each) fetched at a time.
+CHUNKS_AT_ONCE = 50
+
+
+class StepRows:
+    """The step results of the sessions in range, in order of session, repetition and step: read
+    from the record each time they are iterated, a few hundred rows at a time (a year has tens of
+    thousands)."""
+
+    def __init__(self, engine: Engine, in_range: Sequence[Any]) -> None:
+        self._engine = engine
+        self._query = (
+            select(*StepResult.__table__.columns)
+            .join(TherapySession, TherapySession.id == StepResult.session_id)
+            .where(*in_range)
+        )
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        return self._rows(self._query.order_by(StepResult.session_id, StepResult.repetition, StepResult.step))
+
+    def of_session(self, session_id: int) -> list[dict[str, Any]]:
+        """One session's, in order of repetition and step."""
+        query = self._query.where(StepResult.session_id == session_id)
+        return list(self._rows(query.order_by(StepResult.repetition, StepResult.step)))
+
+    def size(self) -> tuple[int, int]:
+        """How many rows there are, and the longest pose name's length in characters."""
+        rows = self._query.subquery()
+        query = select(func.count(), func.coalesce(func.max(func.length(rows.c.pose)), 0))
+        with self._engine.connect() as connection:
+            count, longest = connection.execute(query).one()
+        return int(count), int(longest)
+
+    def _rows(self, query: Select) -> Iterator[dict[str, Any]]:
+        with self._engine.connect() as connection:
+            for row in connection.execution_options(yield_per=ROWS_AT_ONCE).execute(query):
+                yield _cleaned(_step_row(row))
+
+
+@dataclass(frozen=True)
+class SampleBlock:
+    """One chunk of a session's samples as the exports write them: per channel (the chunk's own, in
+    codec order), each tick's value rounded to 6 decimals, None for a dropout, the segment a whole number."""
+
+    session_id: int
+    columns: dict[str, list[Any]]
+    count: int
+
+
+class SampleRows:
+    """Every sample of the sessions in range, session by session, chunk by chunk: each chunk read
+    and decoded as it is written, CHUNKS_AT_ONCE fetched at a time. `progress(n, sessions)` is
+    called as session n (from 0) begins."""
+
+    def __init__(
+        self, engine: Engine, session_ids: Sequence[int], in_range: Sequence[Any], progress: Progress | None = None
+    ) -> None:
+        self._engine = engine
+        self._session_ids = list(session_ids)  # in the order of the sessions table
+        self._in_range = in_range  # the same sessions, for the count
+        self._progress = progress
+
+    def __iter__(self) -> Iterator[SampleBlock]:
+        for n, session_id in enumerate(self._session_ids):
+            if self._progress:
+                self._progress(n, len(self._session_ids))
+            with self._engine.connect() as connection:
+                chunks = connection.execution_options(yield_per=CHUNKS_AT_ONCE).execute(
+                    select(SampleChunk.data, SampleChunk.channels, SampleChunk.sample_count, SampleChunk.t_start_s)
+                    .where(SampleChunk.session_id == session_id)
+                    .order_by(SampleChunk.seq)
+                )
+                for chunk in chunks:
+                    yield SampleBlock(session_id, _sample_values(chunk), chunk.sample_count)
+
+    def count(self) -> int:
+        """How many samples there are."""
+        if not self._session_ids:
+            return 0
+        query = (
+            select(func.coalesce(func.sum(SampleChunk.sample_count), 0))
+            .join(TherapySession, TherapySession.id == SampleChunk.session_id)
+            .where(*self._in_range)
+        )
+        with self._engine.connect() as connection:
+            return int(connection.execute(query).scalar_one())
 
 
 @dataclass
@@ -56,7 +149,10 @@ class ExportData:
     start: datetime
     end: datetime
     deidentified: bool
+    step_results: StepRows
+    samples: SampleRows  # none unless asked for
     timezone: str = "UTC"  # the patient's: the zone of the range's days and of the report's times
+    #: Every other table (TABLE_COLUMNS), held whole: a row or two a session.
     tables: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     progress: list[SessionProgress] = field(default_factory=list)
 
@@ -103,13 +199,13 @@ class _Shifter:
 
 @dataclass
 class _Record:
-    """The patient's rows for the range, as the database gives them (`_gather`), before any projection."""
+    """The patient's rows for the range, as the database gives them (`_gather`), before any projection;
+    not the step results and samples (ExportData reads them as they are written)."""
 
     patient: Patient
     sessions: list[TherapySession]
     assignments: list[Assignment]
     protocols: list[ProtocolVersion]
-    steps: list[Row]
     events: list[Row]
     comfort: list[Row]
     audit: list[AuditEntry]
@@ -129,17 +225,21 @@ def collect(
     now: datetime | None = None,
     progress: Progress | None = None,
 ) -> ExportData:
-    """Gather the patient's record for sessions started in [start, end)."""
+    """Gather the patient's record for sessions started in [start, end); the step results and
+    the samples are read as they are written (`progress` is the samples', see SampleRows)."""
     now = now or datetime.now(UTC)
     zone = patient_zone(engine, identifier)
     record = _gather(engine, identifier, start, end, deidentify, now, zone)
     shift = date_shift(identifier) if deidentify else timedelta(0)
     s = _Shifter(shift)
+    in_range = _in_range(record.patient, start, end)
     data = ExportData(
         pseudonym(identifier) if deidentify else identifier,
         start - shift,
         end - shift,
         deidentify,
+        StepRows(engine, in_range),
+        SampleRows(engine, [row.id for row in record.sessions] if with_samples else [], in_range, progress),
         zone.key,
         progress=record.progress,
     )
@@ -149,25 +249,27 @@ def collect(
     t["protocol_versions"] = [_protocol_row(p, record.pseudonyms.get(p.name), s) for p in record.protocols]
     t["assignments"] = [_assignment_row(a, deidentify, shift, s) for a in record.assignments]
     t["sessions"] = [_session_row(row, by_id[row.id], deidentify, s) for row in record.sessions]
-    t["step_results"] = [_step_row(r) for r in record.steps]
     t["safety_events"] = [event_row(e) for e in record.events]
     t["comfort_reports"] = [_comfort_row(c, deidentify, s) for c in record.comfort]
     t["schedule"] = [_occurrence_row(o, s) for o in record.schedule]
     t["adherence"] = [_adherence_row(w, shift) for w in weekly_adherence(record.schedule)]
     t["audit_log"] = [_audit_row(a, s) for a in record.audit]
-    session_ids = [row.id for row in record.sessions]
-    t["samples"] = (
-        [
-            _sample_row(session_id, columns, k)
-            for session_id, columns, count in _sample_chunks(engine, session_ids, progress)
-            for k in range(count)
-        ]
-        if with_samples
-        else []
-    )
     for name, rows in t.items():
-        t[name] = [{k: _clean(v) for k, v in row.items()} for row in rows]
+        t[name] = [_cleaned(row) for row in rows]
     return data
+
+
+def _in_range(patient: Patient, start: datetime, end: datetime) -> tuple[Any, ...]:
+    """The patient's sessions started in [start, end)."""
+    return (
+        TherapySession.patient_id == patient.id,
+        TherapySession.started_at >= start,
+        TherapySession.started_at < end,
+    )
+
+
+def _cleaned(row: dict[str, Any]) -> dict[str, Any]:
+    return {k: _clean(v) for k, v in row.items()}
 
 
 def _gather(
@@ -175,11 +277,7 @@ def _gather(
 ) -> _Record:
     """Every row the export needs, from the database: the audit log and pseudonyms only as asked."""
     patient = get_patient(engine, identifier)
-    in_range = (
-        TherapySession.patient_id == patient.id,
-        TherapySession.started_at >= start,
-        TherapySession.started_at < end,
-    )
+    in_range = _in_range(patient, start, end)
     with record_session(engine) as orm:
         sessions = list(
             orm.scalars(select(TherapySession).where(*in_range).order_by(TherapySession.started_at, TherapySession.id))
@@ -193,7 +291,6 @@ def _gather(
                 select(ProtocolVersion).where(ProtocolVersion.id.in_(protocol_ids)).order_by(ProtocolVersion.id)
             )
         )
-        steps = _rows(orm, StepResult, in_range, (StepResult.session_id, StepResult.repetition, StepResult.step))
         events = _rows(
             orm, SafetyEventRow, in_range, (SafetyEventRow.session_id, SafetyEventRow.t_s, SafetyEventRow.id)
         )
@@ -205,7 +302,6 @@ def _gather(
         sessions,
         assignments,
         protocols,
-        steps,
         events,
         comfort,
         audit,
@@ -388,34 +484,18 @@ def _audit_entries(orm, patient_id, assignments, sessions, comfort) -> list[Audi
     wanted = {("patients", str(patient_id))} | {("assignments", str(a.id)) for a in assignments}
     wanted |= {("sessions", str(r.id)) for r in sessions} | {("comfort_reports", str(c.id)) for c in comfort}
     tables = sorted({table for table, _ in wanted})
-    rows = orm.scalars(select(AuditEntry).where(AuditEntry.table_name.in_(tables)).order_by(AuditEntry.id)).all()
+    query = select(AuditEntry).where(AuditEntry.table_name.in_(tables)).order_by(AuditEntry.id)
+    # Every patient's rows of these tables pass by (a clinic's record has many): read a few at a time.
+    rows = orm.scalars(query.execution_options(yield_per=ROWS_AT_ONCE))
     return [row for row in rows if (row.table_name, row.row_id) in wanted]
 
 
-def _sample_chunks(
-    engine: Engine, session_ids: list[int], progress: Progress | None
-) -> Iterator[tuple[int, Columns, int]]:
-    """Each session's chunks decoded, in order: (session id, columns, sample count), session by session."""
-    for n, session_id in enumerate(session_ids):
-        if progress:
-            progress(n, len(session_ids))
-        with engine.connect() as connection:
-            chunks = connection.execute(
-                select(SampleChunk.data, SampleChunk.channels, SampleChunk.sample_count, SampleChunk.t_start_s)
-                .where(SampleChunk.session_id == session_id)
-                .order_by(SampleChunk.seq)
-            ).all()
-        for chunk in chunks:
-            yield session_id, decode_chunk(*chunk), chunk.sample_count
-
-
-def _sample_row(session_id: int, columns: Columns, k: int) -> dict[str, Any]:
-    """Tick k of a chunk: NaN (a dropout) as None, the segment as a whole number."""
-    row: dict[str, Any] = {"session_id": session_id}
-    for name in columns:
-        value = float(columns[name][k])
-        row[name] = int(value) if name == "segment" else (None if math.isnan(value) else round(value, 6))
-    return row
+def _sample_values(chunk: Row) -> dict[str, list[Any]]:
+    """Per channel, each tick: rounded to 6 decimals, None for a dropout, the segment a whole number."""
+    columns = decode_rounded(chunk.data, chunk.channels, chunk.sample_count, chunk.t_start_s)
+    if "segment" in columns:
+        columns["segment"] = [None if v is None else int(v) for v in columns["segment"]]
+    return columns
 
 
 SAMPLE_COLUMNS = ["session_id", *REQUIRED, *[f"true_deg.{j}" for j in JOINTS]]

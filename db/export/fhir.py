@@ -10,12 +10,15 @@ extension in degrees, UCUM `deg`), one for the total passive motion, one per pos
 LOINC code for motion a device produced and measured: these carry the project's own codes
 (`LOCAL_CODES`), each with a display that says what was measured, and category `therapy`.
 Ids are UUIDv5 of the patient and session, so the same record gives the same bundle.
+
+The bundle is written as it is built, an entry at a time (db.export.json_text), so a year of
+sessions needs the memory of one: the same bytes as the Bundle model's dump written whole.
 """
 
 from __future__ import annotations
 
-import json
 import uuid
+from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import date
 from statistics import median
@@ -35,6 +38,7 @@ from fhir.resources.R4B.quantity import Quantity
 from fhir.resources.R4B.reference import Reference
 
 from db.export.collect import ExportData
+from db.export.json_text import StreamedArray, items, write_document
 from protocols.records import JOINTS
 
 NAMESPACE = uuid.UUID("6f1c1f5e-3b0e-5d1c-9a59-0c9f6b2f4e11")
@@ -226,35 +230,32 @@ def _pain_observation(session: dict[str, Any], ids: _Session, note: str | None) 
     ]
 
 
-def build_bundle(data: ExportData) -> Bundle:
+def bundle_entries(data: ExportData) -> Iterator[BundleEntry]:
     """The Patient, then per session its Encounter, joint Observations, total passive motion, poses and pain, in that order.
 
     pydantic's ValidationError, naming the element, at the first resource that is not valid FHIR."""
     patient = _patient(data)
-    resources: list[Patient | Encounter | Observation] = [patient]
+    yield _entry(patient)
     hand = data.tables["patient"][0]["affected_hand"]
     notes = {c["session_id"]: c["note"] for c in data.tables["comfort_reports"]}
-    steps: dict[int, list[dict[str, Any]]] = {}
-    for step in data.tables["step_results"]:
-        steps.setdefault(step["session_id"], []).append(step)
     for session in data.tables["sessions"]:
         ids = _Session(
             f"urn:uuid:{patient.id}",
             _urn("patient", data.patient_identifier, "session", session["id"]),
             session["started_at"],
         )
-        resources += [
+        resources: list[Encounter | Observation] = [
             _encounter(session, ids),
             *_joint_observations(session, ids, hand),
             *_total_motion_observation(session, ids),
-            *_pose_observations(steps.get(session["id"], []), ids),
+            *_pose_observations(data.step_results.of_session(session["id"]), ids),
             *_pain_observation(session, ids, notes.get(session["id"])),
         ]
-    return Bundle(
-        id=_uuid("bundle", data.patient_identifier, data.start.isoformat(), data.end.isoformat()),
-        type="collection",
-        entry=[BundleEntry(fullUrl=f"urn:uuid:{resource.id}", resource=resource) for resource in resources],
-    )
+        yield from (_entry(resource) for resource in resources)
+
+
+def _entry(resource: Patient | Encounter | Observation) -> BundleEntry:
+    return BundleEntry(fullUrl=f"urn:uuid:{resource.id}", resource=resource)
 
 
 def _iso(value: Any) -> str:
@@ -265,10 +266,9 @@ def _iso(value: Any) -> str:
 
 
 def write_fhir(data: ExportData, out: BinaryIO) -> None:
-    document = build_bundle(data).model_dump(mode="python")
-    out.write(
-        json.dumps(document, sort_keys=True, indent=1, ensure_ascii=False, allow_nan=False, default=_iso).encode(
-            "utf-8"
-        )
-        + b"\n"
+    """The Bundle, its entries written as they are built."""
+    bundle = Bundle(
+        id=_uuid("bundle", data.patient_identifier, data.start.isoformat(), data.end.isoformat()), type="collection"
     )
+    entries = items((entry.model_dump(mode="python") for entry in bundle_entries(data)), default=_iso)
+    write_document(out, {**bundle.model_dump(mode="python"), "entry": StreamedArray(entries)}, default=_iso)

@@ -599,7 +599,7 @@ def _pose_rows(data: ExportData) -> list[list[str]]:
     versions = {v["id"]: v for v in data.tables["protocol_versions"]}
     of_session = {s["id"]: s["protocol_version_id"] for s in data.tables["sessions"]}
     groups: dict[tuple[int, int], list[dict]] = {}
-    for step in data.tables["step_results"]:
+    for step in data.step_results:
         groups.setdefault((of_session.get(step["session_id"], -1), step["step"]), []).append(step)
     rows = []
     for (version_id, index), steps in sorted(groups.items()):

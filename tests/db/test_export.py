@@ -26,7 +26,7 @@ from db.demo import DEMO_START, generate_demo
 from db.errors import InvalidRecordError, NotFoundError
 from db.export import FORMATS, export_patient, gather
 from db.export.collect import TABLE_COLUMNS, collect, date_shift
-from db.export.fhir import build_bundle
+from db.export.fhir import write_fhir
 from db.export.report import report_pages
 from db.models import ComfortReport, SafetyEventRow, TherapySession
 from db.recorder import SessionRecorder, event_values
@@ -176,10 +176,10 @@ def test_the_fhir_bundle_names_the_motion_passive_with_the_projects_own_codes(de
 )
 def test_a_value_that_is_not_fhir_stops_the_bundle_at_the_resource_that_holds_it(demo, column, value, element):
     data = collect(demo, "demo-001", datetime(2026, 1, 4, tzinfo=UTC), datetime(2026, 1, 11, tzinfo=UTC), now=NOW)
-    build_bundle(data)
+    write_fhir(data, io.BytesIO())
     data.tables["sessions"][0][column] = value
     with pytest.raises(ValidationError, match=element):
-        build_bundle(data)
+        write_fhir(data, io.BytesIO())
 
 
 def test_deidentified_exports_drop_the_person_and_shift_dates_by_whole_weeks(demo, tmp_path):
@@ -446,7 +446,7 @@ def test_the_reports_poses_page_gives_each_joint_its_target_and_held_angle(demo)
     rows = [[cells[r, c].get_text().get_text() for c in range(6)] for r in sorted({r for r, _ in cells})[1:]]
     hook = next(row for row in rows if "hook-fist" in row[0])
     assert hook[1] == "0/95/65"  # tendon-glide-standard v2's hook fist
-    steps = [s for s in data.tables["step_results"] if s["pose"] == "hook-fist" and s["target_pip_deg"] == 95]
+    steps = [s for s in data.step_results if s["pose"] == "hook-fist" and s["target_pip_deg"] == 95]
     reached = sum(bool(s["reached"]) for s in steps)
     assert hook[2] == f"{reached} of {len(steps)}"
     held_pip = statistics.median(s["held_pip_deg"] for s in steps)

@@ -4,8 +4,16 @@ and memory that does not grow with the record."""
 from __future__ import annotations
 
 import json
+import shutil
+import tracemalloc
+from pathlib import Path
 
-from tests.db.fixtures.export_reference import EXPORTS, RECORD, REFERENCE, export_digests
+import pytest
+
+from db.database import open_database
+from db.demo import generate_demo
+from db.export import export_patient
+from tests.db.fixtures.export_reference import EXPORTS, NOW, RECORD, REFERENCE, export_digests
 
 
 def test_every_export_is_byte_for_byte_what_the_whole_in_memory_export_wrote():
@@ -16,3 +24,56 @@ def test_every_export_is_byte_for_byte_what_the_whole_in_memory_export_wrote():
     written = export_digests(RECORD)
     assert {name: d["bytes"] for name, d in written.items()} == {name: d["bytes"] for name, d in reference.items()}
     assert written == reference
+
+
+SESSIONS = 4  # the small record's; the large one has four times as many, of the same length
+
+
+@pytest.fixture(scope="module")
+def records(tmp_path_factory, migrated_template) -> dict[int, Path]:
+    """Two demo records of 12-second sessions (1,200 samples each): SESSIONS and 4 × SESSIONS of them."""
+    folder = tmp_path_factory.mktemp("records")
+    paths = {}
+    for count in (SESSIONS, 4 * SESSIONS):
+        paths[count] = folder / f"{count}.db"
+        shutil.copyfile(migrated_template, paths[count])
+        engine = open_database(f"sqlite:///{paths[count]}", sweep=False)
+        generate_demo(engine, count, seed=1, session_minutes=0.2)
+        engine.dispose()
+    return paths
+
+
+def _export(engine, fmt: str, samples: bool, path: Path) -> float:
+    """The export's peak of memory allocated through Python (numpy's arrays included), in MB."""
+    tracemalloc.start()
+    try:
+        export_patient(engine, "demo-001", fmt, path, with_samples=samples, now=NOW)
+        return tracemalloc.get_traced_memory()[1] / 1e6
+    finally:
+        tracemalloc.stop()
+
+
+@pytest.mark.parametrize("fmt, samples", [("csv", True), ("json", True), ("fhir", False)])
+def test_an_export_of_four_times_the_record_needs_about_the_same_memory(records, tmp_path, fmt, samples):
+    """Built whole, the exports of the large record took four times the small one's memory, about
+    3 KB a sample (commit bc98e8d: csv 5.2 MB against 21 MB, json 15 MB against 61 MB; fhir, its
+    resources, 1.1 MB against 4.1 MB). Written as they are read, each takes under 1 MB for either
+    (here csv 0.7 and 0.9 MB, json 0.5 and 0.6, fhir 0.4 and 0.7). The tolerance, 1.5 × the small
+    one's peak + 1 MB, leaves room for what is held per session on purpose (its row of `sessions`,
+    of the schedule, of the audit log: a few KB each) and for what a first query of a kind
+    caches; twelve more sessions' samples held whole would be over 40 MB."""
+    engines = {count: open_database(f"sqlite:///{path}") for count, path in records.items()}
+    try:
+        peaks, sizes = {}, {}
+        for count, engine in engines.items():
+            _export(engine, fmt, samples, tmp_path / "warm-up")  # imports, statement caches
+            peaks[count] = _export(engine, fmt, samples, tmp_path / f"{count}.out")
+            sizes[count] = (tmp_path / f"{count}.out").stat().st_size
+    finally:
+        for engine in engines.values():
+            engine.dispose()
+    small, large = peaks[SESSIONS], peaks[4 * SESSIONS]
+    assert sizes[4 * SESSIONS] > 3 * sizes[SESSIONS]  # the large record's export is that much larger
+    assert large <= 1.5 * small + 1.0, (
+        f"{fmt}: {large:.2f} MB for {4 * SESSIONS} sessions, {small:.2f} MB for {SESSIONS}"
+    )

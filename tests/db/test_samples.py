@@ -5,8 +5,9 @@ import math
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
-from db.samples import SCALES, columns_from_samples, decode_chunk, encode_chunk, samples_from_columns
+from db.samples import SCALES, columns_from_samples, decode_chunk, decode_rounded, encode_chunk, samples_from_columns
 from protocols.records import Sample
 
 finite = lambda bound: st.floats(min_value=-bound, max_value=bound, allow_nan=False)  # noqa: E731
@@ -84,3 +85,41 @@ def test_values_beyond_the_integer_range_saturate_instead_of_wrapping():
     assert back["target_deg.mcp"][0] > 2e7 and back["target_deg.pip"][0] < -2e7
     assert back["measured_deg.mcp"][0] > 2e7 and back["measured_deg.pip"][0] < -2e7
     assert math.isnan(back["measured_deg.dip"][0])
+
+
+#: Steps of int32 at its ends and about zero: where a decoded value is largest, smallest, or flips sign.
+EDGE_STEPS = [-(2**31) + 1, -(2**31) + 2, -1, 0, 1, 2**31 - 2, 2**31 - 1]
+
+
+@st.composite
+def quantised_chunks(draw):
+    """Any chunk a blob can hold: every channel's steps anywhere in int32 (its ends too), NaN anywhere
+    but in t_s, the first sample's time anything a session could have."""
+    n = draw(st.integers(1, 100))
+    steps = st.one_of(st.integers(-(2**31) + 1, 2**31 - 1), st.sampled_from(EDGE_STEPS))
+    columns = {}
+    for name, step in SCALES.items():
+        values = draw(arrays(np.int32, n, elements=steps)).astype(np.float64) * step
+        if name != "t_s":
+            values[draw(arrays(np.bool_, n))] = np.nan
+        columns[name] = values
+    columns["t_s"] = columns["t_s"] - columns["t_s"][0]
+    return columns, draw(st.floats(0, 1e7, allow_nan=False))
+
+
+@settings(max_examples=100, deadline=None)
+@given(quantised_chunks())
+def test_the_exports_rounded_decoding_is_each_decoded_value_rounded_to_6_decimals(chunk):
+    """What the exports write of a sample (db.samples.decode_rounded) is, bit for bit, round(value, 6)
+    of every decoded value, None for NaN: what they wrote when they rounded each value."""
+    columns, t_start = chunk
+    data, channels = encode_chunk(columns)
+    n = len(columns["t_s"])
+    decoded = decode_chunk(data, channels, n, t_start)
+    expected = {name: [None if math.isnan(v) else round(v, 6) for v in decoded[name].tolist()] for name in decoded}
+    rounded = decode_rounded(data, channels, n, t_start)
+    assert rounded.keys() == expected.keys()
+    for name, values in expected.items():
+        assert [None if v is None else v.hex() for v in rounded[name]] == [
+            None if v is None else v.hex() for v in values
+        ], name
