@@ -4,6 +4,7 @@ import sys
 
 from bench import (
     cross_cpu_wake,
+    export_memory,
     fuzz_wire,
     patient_app_start,
     pi_vs_simple_pid,
@@ -26,6 +27,7 @@ BENCHMARKS = {
     "trajectory": trajectory_vs_scipy.main,
     "session": session_speed.main,
     "record": record_year.main,
+    "export-memory": lambda: export_memory.main([]),  # a year with its samples, each format: about an hour
     "fuzz": lambda: fuzz_wire.main([]),
     "serial": lambda: serial_jitter.main([]),  # ten minutes at 100 Hz
     "serial-session": serial_session.main,  # the whole standard protocol over the emulator, about 11 minutes

@@ -77,3 +77,30 @@ def test_an_export_of_four_times_the_record_needs_about_the_same_memory(records,
     assert large <= 1.5 * small + 1.0, (
         f"{fmt}: {large:.2f} MB for {4 * SESSIONS} sessions, {small:.2f} MB for {SESSIONS}"
     )
+
+
+@pytest.mark.parametrize("fmt", ["csv", "json"])
+def test_an_export_stopped_halfway_through_its_samples_leaves_the_file_it_was_to_replace(records, tmp_path, fmt):
+    """Ctrl-C while the samples are being written: what was written of them goes (its temporary
+    file with them), the file the export was to replace stays as it was."""
+    folder = tmp_path / "exports"
+    folder.mkdir()
+    target = folder / f"patient.{fmt}"
+    target.write_bytes(b"last week's export")
+    written_before_the_stop = []
+
+    def progress(done: int, total: int) -> None:
+        sessions = total // 2  # the second half is the samples', a session at a time
+        if done >= sessions + 2:
+            written_before_the_stop.extend(p.stat().st_size for p in folder.iterdir() if p != target)
+            raise KeyboardInterrupt
+
+    engine = open_database(f"sqlite:///{records[SESSIONS]}")
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            export_patient(engine, "demo-001", fmt, target, with_samples=True, now=NOW, progress=progress)
+    finally:
+        engine.dispose()
+    assert len(written_before_the_stop) == 1 and written_before_the_stop[0] > 0  # it was written as it was read
+    assert target.read_bytes() == b"last week's export"
+    assert list(folder.iterdir()) == [target]
