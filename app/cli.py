@@ -41,9 +41,10 @@ def handler_of(args: argparse.Namespace):
     return getattr(importlib.import_module(module), function)
 
 
-#: The longest error line said whole. Past it, its middle is left out (the 10,000 characters of a
-#: value typed); its start (the command, the option) and its end (what is allowed) stay.
-SAID_CHARS = 400
+#: The longest error line said whole (the longest the program writes, a protocol's step off the
+#: finger's path in a deep folder, is about half). Past it, its middle is left out (the 10,000
+#: characters of a value typed); its start (the command, the option) and its end (what is allowed) stay.
+SAID_CHARS = 1000
 
 
 def say(message: object) -> None:
