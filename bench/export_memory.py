@@ -8,8 +8,8 @@ quarter's stage of recovery; every other session is opened and finished by the r
 its chunks copied from its quarter's recording, so the export reads and decodes every one of
 them. Generated once into .bench-cache/ and reused. Each format is then exported by
 `exo-session export` in a process of its own (`--samples` for csv and json, the formats that
-take it) and its peak resident memory read from the kernel (wait4's rusage). Goal: under
-300 MB for each format, the year as for a day.
+take it) and its peak resident memory read from the kernel (/proc's VmHWM, see
+EXPORT_COMMAND). Goal: under 300 MB for each format, the year as for a day.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import shutil
 import sqlite3
 import subprocess
 import sys
+import tempfile
 import time
 from datetime import UTC, date, datetime, timedelta
 from pathlib import Path
@@ -189,27 +190,49 @@ def _record(days: int) -> tuple[Path, int]:
     return path, int(samples)
 
 
-def export_in_a_process(record: Path, fmt: str, output: Path, *extra: str) -> tuple[float, float]:
+#: The export command, which at its exit writes its peak resident memory (VmHWM, kB) to the file
+#: named by PEAK_FILE. Not the rusage of wait4 or RUSAGE_CHILDREN: Linux carries a process's
+#: high-water mark across exec, so a child's ru_maxrss is at least the RSS of the parent that
+#: forked it (this benchmark's, some 200 MB under `python -m bench`); VmHWM is the new image's.
+EXPORT_COMMAND = """
+import atexit, os, sys
+
+def peak():
+    with open("/proc/self/status") as status:
+        line = next(line for line in status if line.startswith("VmHWM:"))
+    with open(os.environ["PEAK_FILE"], "w") as out:
+        out.write(line.split()[1])
+
+atexit.register(peak)
+from app.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def export_in_a_process(record: Path, fmt: str, output: Path, peak_file: Path, *extra: str) -> tuple[float, float]:
     """`exo-session export` of the record in a process of its own: its peak resident memory (MB) and wall time (s)."""
+    peak_file.unlink(missing_ok=True)
     command = [
         sys.executable,
         "-c",
-        "import sys; from app.cli import main; sys.exit(main(sys.argv[1:]))",
+        EXPORT_COMMAND,
         *("--db", f"sqlite:///{record}", "export", "--patient", PATIENT, "--format", fmt, "-o", str(output)),
         *("--clinician", CLINICIAN, "--passphrase-stdin", *extra),
     ]
     started = time.perf_counter()
-    process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    assert process.stdin is not None and process.stderr is not None
-    process.stdin.write(PASSPHRASE.encode() + b"\n")
-    process.stdin.close()
-    errors = process.stderr.read().decode(errors="replace")
-    _, status, usage = os.wait4(process.pid, 0)
-    process.returncode = os.waitstatus_to_exitcode(status)
+    done = subprocess.run(
+        command,
+        input=PASSPHRASE.encode() + b"\n",
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env={**os.environ, "PEAK_FILE": str(peak_file)},
+        check=False,
+    )
     elapsed = time.perf_counter() - started
-    if process.returncode != 0:
-        raise SystemExit(f"bench export-memory: export {fmt} exited {process.returncode}: {errors.strip()[-2000:]}")
-    return usage.ru_maxrss / 1024, elapsed  # ru_maxrss is in KiB on Linux
+    if done.returncode != 0:
+        errors = done.stderr.decode(errors="replace").strip()[-2000:]
+        raise SystemExit(f"bench export-memory: export {fmt} exited {done.returncode}: {errors}")
+    return int(peak_file.read_text()) / 1024, elapsed
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -220,9 +243,8 @@ def main(argv: list[str] | None = None) -> None:
     record, samples = _record(args.days)
     day_samples = samples // args.days  # the first day's two sessions
     print(f"record: {2 * args.days} sessions, {samples / 1e6:.1f} M samples, {record.stat().st_size / 1e6:.0f} MB")
-    folder = CACHE / "export-memory-out"
-    shutil.rmtree(folder, ignore_errors=True)
-    folder.mkdir()
+    folder = Path(tempfile.mkdtemp(prefix="export-memory-", dir=CACHE))  # beside the record: the disk that has room
+    peak_file = folder / "peak"
     missed = []
     try:
         for fmt in args.formats:
@@ -232,9 +254,9 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"  {fmt}: not enough free disk for the file here: written to /dev/null", flush=True)
                 output = Path(os.devnull)
             day_mb, _ = export_in_a_process(
-                record, fmt, output, "--from", FIRST.isoformat(), "--to", FIRST.isoformat(), *extra
+                record, fmt, output, peak_file, "--from", FIRST.isoformat(), "--to", FIRST.isoformat(), *extra
             )
-            peak_mb, elapsed = export_in_a_process(record, fmt, output, *extra)
+            peak_mb, elapsed = export_in_a_process(record, fmt, output, peak_file, *extra)
             size = output.stat().st_size
             if output != Path(os.devnull):
                 output.unlink()
