@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import re
 from collections import defaultdict, deque
-from datetime import date, datetime
+from datetime import MAXYEAR, UTC, date, datetime, timedelta
 from zoneinfo import ZoneInfo
 
 from dateutil.rrule import rrule, rrulestr
@@ -30,6 +30,12 @@ def parse_rule(rule: str, starts_at: datetime, timezone_name: str) -> rrule:
     try:
         parsed = rrulestr(text, dtstart=dtstart)
     except (ValueError, TypeError, KeyError) as error:
+        parts = _rule_parts(text)
+        if "empty set" in str(error) and "BYHOUR" in parts:  # dateutil's "Invalid rrule byxxx generates an empty set."
+            raise InvalidRecordError(
+                f"rrule {rule!r}: gives no session: {parts.get('INTERVAL', '1')} hours at a time from "
+                f"{dtstart:%H}:00 never reach an hour of BYHOUR={parts['BYHOUR']}"
+            ) from None
         invalid = re.fullmatch(r"invalid '(\w+)': .*", str(error))
         if invalid and invalid[1] in _VALUES:  # dateutil's "invalid 'BYDAY': XX"
             name = invalid[1]
@@ -252,3 +258,151 @@ def first_occurrence(
     """The assignment's first occurrence at or after `after` (default: its start) and before its end."""
     found = parse_rule(rule, starts_at, timezone_name).after(max(after or starts_at, starts_at), inc=True)
     return None if found is None or (ends_at is not None and found >= ends_at) else found
+
+
+# -- what a rule may give, checked when it is prescribed -------------------------------------------
+
+#: The most sessions a rule may give in one local day: one an hour. HOURLY is the most often a rule
+#: may fire (`_FREQUENCIES`), but BYMINUTE and BYSECOND multiply it (every second of every hour is
+#: 86 400 a day); a therapist's most generous plan, every waking hour, is 16.
+MOST_SESSIONS_A_DAY = 24
+#: A rule's first session is within this many years of its start (29 February comes at most 8
+#: years apart): a later one is a mistake, and the search for it has to end somewhere.
+FIRST_SESSION_YEARS = 10
+#: The Gregorian calendar repeats itself, weekdays and leap years alike, every 400 years.
+_CYCLE_YEARS, _CYCLE_DAYS = 400, 146_097
+#: The parts that pick a rule's days (with FREQ, INTERVAL and BYSETPOS), as an error names them.
+_DAY_PARTS = ("FREQ", "INTERVAL", "BYMONTH", "BYWEEKNO", "BYYEARDAY", "BYMONTHDAY", "BYDAY", "BYSETPOS")
+
+
+def check_rule(rule: str, starts_at: datetime, ends_at: datetime | None, timezone_name: str) -> datetime:
+    """parse_rule's checks, and what a patient must be able to keep: at most MOST_SESSIONS_A_DAY a
+    day, and a first session within FIRST_SESSION_YEARS of the start, by its UNTIL and before the
+    end (`ends_at`, if given). Returns that first session, in the zone. Judged in bounded time
+    whatever the rule: the day's count from the parts' sizes, the first session by a search that
+    ends (`_first_session`)."""
+    parsed = parse_rule(rule, starts_at, timezone_name)
+    parts = _rule_parts(rule)
+    start = starts_at.astimezone(ZoneInfo(timezone_name))
+    busiest = _most_in_a_day(parts, start)
+    if busiest > MOST_SESSIONS_A_DAY:
+        raise InvalidRecordError(
+            f"rrule {rule!r}: gives up to {busiest} sessions a day; allowed: at most {MOST_SESSIONS_A_DAY} "
+            f"a day (one an hour), e.g. {EXAMPLE_RULE}"
+        )
+    first = _first_session(rule, parsed, parts, start, timezone_name)
+    if ends_at is not None and first >= ends_at:
+        raise InvalidRecordError(
+            f"rrule {rule!r}: gives no session before the assignment's end, "
+            f"{ends_at.astimezone(start.tzinfo):%Y-%m-%d %H:%M}: its first is {first:%Y-%m-%d %H:%M} {timezone_name}"
+        )
+    return first
+
+
+def _most_in_a_day(parts: dict[str, str], start: datetime) -> int:
+    """The most occurrences the rule gives in one day, from its parts' sizes: a day it gives has
+    every time of BYHOUR x BYMINUTE x BYSECOND (the start's own where one is missing), an HOURLY
+    rule's the hours it steps on that day; BYSETPOS keeps at most its positions of each period
+    (an hour for HOURLY, a day or more otherwise). An upper bound, reached by all but odd rules."""
+
+    def size(name: str) -> int:
+        return len({int(v) for v in parts[name].split(",")}) if name in parts else 1
+
+    times = size("BYMINUTE") * size("BYSECOND")
+    positions = size("BYSETPOS") if "BYSETPOS" in parts else None
+    if parts["FREQ"] != "HOURLY":
+        per_day = size("BYHOUR") * times
+        return per_day if positions is None else min(per_day, positions)
+    interval = int(parts.get("INTERVAL", "1"))
+    hours = {int(v) for v in parts["BYHOUR"].split(",")} if "BYHOUR" in parts else set(range(24))
+    # d days after the start, the steps fall on the hours h with 24 d + h = start hour (mod INTERVAL)
+    stepped = max(sum((24 * d + h - start.hour) % interval == 0 for h in hours) for d in range(interval))
+    return stepped * (times if positions is None else min(times, positions))
+
+
+def _first_session(rule: str, parsed: rrule, parts: dict[str, str], start: datetime, timezone_name: str) -> datetime:
+    """The rule's first occurrence; InvalidRecordError saying why there is none within FIRST_SESSION_YEARS.
+
+    dateutil looks for an occurrence period by period until the year 9999 (February 30 would be
+    looked for day by day through 8000 years), so the search runs on the rule moved on by whole
+    400-year cycles (the same weekdays and leap years) to start a little more than
+    FIRST_SESSION_YEARS before 9999, where dateutil gives up: at most ~410 years of periods.
+    """
+    zone_time = f"{start:%Y-%m-%d %H:%M} {timezone_name}"
+    until = parsed._until  # the UNTIL dateutil read (it has no public way to give it)
+    if until is not None and until < start:
+        raise InvalidRecordError(
+            f"rrule {rule!r}: gives no session: its UNTIL, {until.astimezone(UTC):%Y-%m-%d %H:%M} UTC, "
+            f"is before its start, {zone_time}"
+        )
+    if not _any_day_fits(parts):
+        picks = ";".join(f"{name}={parts[name]}" for name in _DAY_PARTS[2:7] if name in parts)
+        raise InvalidRecordError(f"rrule {rule!r}: gives no session: no day of any year fits {picks}")
+    _check_positions(rule, parts)
+    naive = start.replace(tzinfo=None)
+    cycles = max(0, (MAXYEAR - FIRST_SESSION_YEARS - 1 - naive.year) // _CYCLE_YEARS)
+    moved = naive.replace(year=naive.year + cycles * _CYCLE_YEARS)
+    endless = ";".join(f"{name}={value}" for name, value in parts.items() if name not in ("UNTIL", "COUNT"))
+    found = rrulestr(endless, dtstart=moved).after(moved, inc=True)
+    if found is None:
+        picks = ";".join(f"{name}={parts[name]}" for name in _DAY_PARTS if name in parts)
+        raise InvalidRecordError(
+            f"rrule {rule!r}: gives no session: no day in the {FIRST_SESSION_YEARS} years from its start "
+            f"({start:%Y-%m-%d}) fits {picks}"
+        )
+    if found - moved >= timedelta(days=round(FIRST_SESSION_YEARS * 365.25)):
+        would_be = found - timedelta(days=cycles * _CYCLE_DAYS)
+        raise InvalidRecordError(
+            f"rrule {rule!r}: its first session would be on {would_be:%Y-%m-%d}, more than "
+            f"{FIRST_SESSION_YEARS} years after its start ({start:%Y-%m-%d}); allowed: a first session "
+            f"within {FIRST_SESSION_YEARS} years"
+        )
+    first = next(iter(parsed), None)  # the rule's own walk: it stops at the occurrence found, at the latest
+    if first is None:
+        raise InvalidRecordError(
+            f"rrule {rule!r}: gives no session: its UNTIL, {until.astimezone(UTC):%Y-%m-%d %H:%M} UTC, is "
+            f"before its first session, {found - timedelta(days=cycles * _CYCLE_DAYS):%Y-%m-%d %H:%M} {timezone_name}"
+        )
+    return first
+
+
+#: Each FREQ's period, that BYSETPOS's positions count in, and the most days it has.
+_PERIODS = {"YEARLY": ("year", 366), "MONTHLY": ("month", 31), "WEEKLY": ("week", 7), "DAILY": ("day", 1)}
+
+
+def _check_positions(rule: str, parts: dict[str, str]) -> None:
+    """Refuse a BYSETPOS whose every position is past the most sessions a period can hold: an
+    HOURLY rule's would otherwise be looked for hour by hour through four centuries."""
+    if "BYSETPOS" not in parts:
+        return
+
+    def size(name: str) -> int:
+        return len({int(v) for v in parts[name].split(",")}) if name in parts else 1
+
+    period, days = _PERIODS.get(parts["FREQ"], ("hour", 1))
+    most = size("BYMINUTE") * size("BYSECOND") * (1 if period == "hour" else size("BYHOUR") * days)
+    if all(abs(int(p)) > most for p in parts["BYSETPOS"].split(",")):
+        raise InvalidRecordError(
+            f"rrule {rule!r}: gives no session: BYSETPOS={parts['BYSETPOS']} counts past the {most} "
+            f"session{'' if most == 1 else 's'} {'an' if period == 'hour' else 'a'} {period} can have at most"
+        )
+
+
+def _any_day_fits(parts: dict[str, str]) -> bool:
+    """Whether any day of the calendar fits the rule's day parts (BYMONTH, BYWEEKNO, BYYEARDAY,
+    BYMONTHDAY, BYDAY) at all, February 30 being none: one walk through a 400-year cycle a year
+    (or a month) at a time, where the rule's own walk would go day by day, or hour by hour."""
+    days = {name: parts[name] for name in _DAY_PARTS[2:7] if name in parts}
+    if not days.keys() - {"BYMONTH"}:
+        return True
+    if "WKST" in parts:  # BYWEEKNO's weeks begin on it
+        days["WKST"] = parts["WKST"]
+    freq = "YEARLY"
+    if "BYDAY" in days and any(not d.isalpha() for d in days["BYDAY"].split(",")):  # e.g. 1MO, -1FR
+        if parts["FREQ"] == "MONTHLY":
+            freq = "MONTHLY"  # the n-th weekday of the month (of the year for YEARLY, of the month with BYMONTH)
+        elif parts["FREQ"] != "YEARLY":
+            days["BYDAY"] = ",".join(d.lstrip("+-0123456789") for d in days["BYDAY"].split(","))  # n is ignored
+    cycle = datetime(MAXYEAR + 1 - _CYCLE_YEARS, 1, 1)  # its last cycle: dateutil's walk ends with 9999
+    text = ";".join([f"FREQ={freq}", *(f"{name}={value}" for name, value in days.items()), "BYHOUR=0;BYMINUTE=0"])
+    return rrulestr(text, dtstart=cycle).after(cycle, inc=True) is not None

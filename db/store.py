@@ -33,7 +33,7 @@ from db.models import (
 from db.pending import PendingWrites
 from db.prescriptions import Signer, content_sha256, key_problem, sign_assignment, sign_protocol_version
 from db.samples import Columns, concatenate, decode_chunk
-from db.schedule_rules import parse_rule, schedule_in_words
+from db.schedule_rules import check_rule, schedule_in_words
 
 IDENTIFIER = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 HANDS = ("left", "right")
@@ -382,9 +382,9 @@ def _new_assignment(
 ) -> Assignment:
     """A checked assignment row prescribed and signed by `signer`, added to `orm` (not committed)."""
     check_timezone(timezone_name)
-    parse_rule(rrule, starts_at, timezone_name)
     if ends_at is not None and ends_at <= starts_at:
         raise InvalidRecordError(f"assignment end {ends_at.isoformat()} is not after its start {starts_at.isoformat()}")
+    check_rule(rrule, starts_at, ends_at, timezone_name)
     version = orm.get(ProtocolVersion, protocol_version_id)
     if version is None:
         raise NotFoundError(f"protocol version {protocol_version_id}: no such protocol version")

@@ -15,7 +15,7 @@ from app.printable import printable
 from app.record_options import open_record
 from db.errors import InvalidRecordError
 from db.schedule import occurrences
-from db.schedule_rules import parse_rule
+from db.schedule_rules import check_rule
 from db.store import prescribe_protocol
 from protocols import ProtocolError, resolve_protocol
 
@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     starts = (args.start or datetime.combine(datetime.now(zone).date(), time())).replace(tzinfo=zone)
     ends = args.end.replace(tzinfo=zone) if args.end else None
     try:  # before the record and the login: a rule that can never be stored is bad input, said at once
-        parse_rule(args.rrule, starts, args.timezone)
+        check_rule(args.rrule, starts, None, args.timezone)  # against the end: the record's check, after the login
     except InvalidRecordError as error:
         raise UsageError(f"exo-session assign: argument --rrule: {str(error).removeprefix('rrule ')}") from None
     engine = open_record(args)

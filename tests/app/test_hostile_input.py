@@ -110,6 +110,15 @@ def test_an_assignment_at_the_calendars_end_is_refused_and_stores_nothing(capsys
         (["--rrule", "FREQ=SOMETIMES"], ("rrule",)),
         (["--clinician", "nobody"], ("wrong clinician ID or passphrase",)),
         (["--start", "2026-03-01", "--end", "2026-02-01"], ("end",)),
+        (["--start", "2026-03-01", "--end", "2026-03-01T08:00"], ("no session before the assignment's end",)),
+        (
+            ["--start", "2026-03-01", "--rrule", "FREQ=YEARLY;INTERVAL=20;BYMONTH=2;BYMONTHDAY=29"],
+            ("--rrule", "no session", "no day in the 10 years from its start (2026-03-01) fits"),
+        ),
+        (
+            ["--start", "2026-03-01", "--rrule", "FREQ=YEARLY;INTERVAL=11;BYMONTH=2;BYMONTHDAY=29"],
+            ("--rrule", "its first session would be on 2048-02-29, more than 10 years after its start"),
+        ),
     ],
 )
 def test_an_assignment_the_record_refuses_stores_no_protocol_version_either(capsys, db, tmp_path, args, words):
@@ -433,6 +442,18 @@ def test_a_bad_setting_in_the_environment_is_one_line_naming_the_variable(
         ("FREQ=DAILY;HOUR=9", ("--rrule", "HOUR is not a part of a RRULE", "BYHOUR")),
         ("FREQ=DAILY;BYHOUR=25", ("--rrule", "BYHOUR=25", "from 0 to 23")),
         ("FREQ=WEEKLY;BYDAY=MONDAY", ("--rrule", "BYDAY=MONDAY", "MO, TU")),
+        (
+            "FREQ=HOURLY;BYMINUTE=" + ",".join(map(str, range(60))) + ";BYSECOND=" + ",".join(map(str, range(60))),
+            ("--rrule", "up to 86400 sessions a day", "at most 24 a day"),
+        ),
+        ("FREQ=HOURLY;BYMINUTE=0,30", ("--rrule", "up to 48 sessions a day", "at most 24 a day")),
+        ("FREQ=DAILY;BYHOUR=" + ",".join(map(str, range(24))) + ";BYMINUTE=0,30", ("48 sessions a day",)),
+        ("FREQ=DAILY;UNTIL=20200101T000000Z", ("--rrule", "no session", "UNTIL, 2020-01-01 00:00 UTC, is before")),
+        ("FREQ=YEARLY;BYMONTH=2;BYMONTHDAY=30", ("--rrule", "no session", "no day of any year fits BYMONTH=2")),
+        ("FREQ=MONTHLY;BYMONTHDAY=31;BYMONTH=4,6,9,11", ("no session", "no day of any year fits")),
+        ("FREQ=DAILY;BYSETPOS=2", ("no session", "BYSETPOS=2 counts past the 1 session a day can have")),
+        ("FREQ=HOURLY;BYSETPOS=2", ("no session", "BYSETPOS=2 counts past the 1 session an hour can have")),
+        ("FREQ=HOURLY;INTERVAL=2;BYHOUR=1", ("no session", "never reach an hour of BYHOUR=1")),
     ],
 )
 def test_a_schedule_that_cannot_be_kept_is_refused_and_stores_nothing(capsys, db, rule, words):

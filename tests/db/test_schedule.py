@@ -1,6 +1,6 @@
 """Schedules: occurrences in local time, done/overdue/due, adherence per ISO week, the .ics file."""
 
-from datetime import UTC, datetime, timedelta
+from datetime import UTC, date, datetime, timedelta
 from zoneinfo import ZoneInfo
 
 from dateutil.rrule import rrulestr
@@ -9,7 +9,7 @@ from icalendar import Calendar
 from db.progress import patient_progress
 from db.recorder import SessionRecorder
 from db.schedule import DONE, DUE, OVERDUE, occurrences, schedule_ics, weekly_adherence
-from db.store import assign_protocol
+from db.store import assign_protocol, end_assignment
 from protocols.records import SessionStatus
 from tests.db.helpers import patient_and_protocol
 
@@ -136,16 +136,17 @@ def test_a_calendar_shows_exactly_the_scheduled_sessions(engine, signer):
         timezone_name="Europe/Berlin",
         signer=signer,
     )
-    assign_protocol(
+    withdrawn = assign_protocol(
         engine,
         "p-1",
         protocol_id,
-        "FREQ=WEEKLY;BYDAY=SA;BYHOUR=10",  # Monday to Wednesday: none
+        "FREQ=WEEKLY;BYDAY=SA;BYHOUR=10",
         datetime(2026, 3, 23, tzinfo=BERLIN),
-        datetime(2026, 3, 25, tzinfo=BERLIN),
         timezone_name="Europe/Berlin",
         signer=signer,
     )
+    before = datetime(2026, 3, 20, tzinfo=UTC)  # ended Monday to Wednesday, before its first session: none
+    end_assignment(engine, withdrawn.id, date(2026, 3, 25), signer=signer, now=before)
     start, until = datetime(2026, 3, 1, tzinfo=UTC), datetime(2026, 5, 1, tzinfo=UTC)
     expected = sorted(o.due_at for o in occurrences(engine, "p-1", start, until, now=start))
     assert expected[0] == datetime(2026, 3, 23, 9, tzinfo=BERLIN)

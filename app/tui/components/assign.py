@@ -170,7 +170,7 @@ class AssignPane(Vertical):
         """(rule, start, end, zone) from the form; ValueError or RecordError naming the field."""
         from zoneinfo import ZoneInfo
 
-        from db.schedule_rules import parse_rule
+        from db.schedule_rules import check_rule
         from db.store import check_timezone
 
         zone_name = self.query_one("#a-timezone", Input).value.strip()
@@ -181,7 +181,7 @@ class AssignPane(Vertical):
         starts = datetime.combine(first, time(0), tzinfo=zone)
         ends = datetime.combine(_day(last_text, "Last day"), time(23, 59, 59), tzinfo=zone) if last_text else None
         rule = self.query_one("#a-rrule", Input).value.strip()
-        parse_rule(rule, starts, zone_name)
+        check_rule(rule, starts, ends, zone_name)
         return rule, starts, ends, zone_name
 
     def on_option_list_option_highlighted(self, event: OptionList.OptionHighlighted) -> None:
