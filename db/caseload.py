@@ -8,7 +8,9 @@ in all, however many patients; none per patient). The figures keep the record's 
   when a completed session of its assignment started on its local day (the k-th of the day
   fulfils the k-th), overdue ("missed") once its day has ended undone. This week is the ISO
   week of now in the patient's zone (their newest assignment's, as `patient_zone`). "Since the
-  start" counts the missed sessions of the prescriptions in force now, each from its first day.
+  start" counts the missed sessions of the prescriptions in force now, each from its first day
+  but at most `LOOKBACK_WEEKS` back (to the day): counting costs the occurrences counted, and a
+  prescription may have been given from 1900.
 - **safety stops**: safety events that stopped the motors (hold, release, disable; the patient's
   own STOP is one too) and tripped sessions with no such event, since the patient's last review.
   A stop is seen by the clinic when its session arrived (`received_at`, pushed by a device), or
@@ -46,7 +48,8 @@ from db.models import (
     TherapySession,
 )
 from db.progress import PERIOD_END_SESSIONS, PROGRESS_COLUMNS, SessionProgress, period_change, session_progress
-from db.schedule_rules import parse_rule
+from db.schedule import LOOKBACK_WEEKS
+from db.schedule_rules import occurrences_between
 from protocols.records import JOINTS, SafetyAction, SessionStatus
 
 #: Actions that stopped the motors: a warning alone is no stop.
@@ -86,7 +89,7 @@ class CaseloadRow:
     week_done: int
     week_decided: int  # this week's sessions done or missed so far (what adherence is out of)
     missed_this_week: int
-    missed_since_start: int  # of the prescriptions in force, each since its first day
+    missed_since_start: int  # of the prescriptions in force, each since its first day (LOOKBACK_WEEKS at most)
     prescribed_since: date | None  # the first day of the oldest prescription in force, in its own zone
     reviewed_at: datetime | None  # the last review; None: never reviewed
     stops: tuple[SafetyStop, ...]  # since the last review, oldest first
@@ -95,6 +98,7 @@ class CaseloadRow:
     rom: str  # better | worse | steady | none
     rom_change_deg: dict[str, float] = field(default_factory=dict)  # per joint with a trend
     flags: tuple[str, ...] = ()
+    missed_counted_since: date | None = None  # the day missed_since_start counts from: the first, or LOOKBACK_WEEKS ago
 
     @property
     def adherence(self) -> float | None:
@@ -144,6 +148,7 @@ def caseload(engine: Engine, now: datetime | None = None, zone: ZoneInfo | None 
     for patient in patients:
         counts = Counter[str]()
         since: date | None = None
+        counted_since: date | None = None
         for a in by_patient.get(patient.id, []):
             window = windows[a.id]
             if window is None:
@@ -153,6 +158,8 @@ def caseload(engine: Engine, now: datetime | None = None, zone: ZoneInfo | None 
             if in_force:  # its first day as the prescription says it (the Patients tab's "from ..."), not UTC's
                 first = a.starts_at.astimezone(ZoneInfo(a.timezone)).date()
                 since = first if since is None else min(since, first)
+                counted = window[0].astimezone(ZoneInfo(a.timezone)).date()
+                counted_since = counted if counted_since is None else min(counted_since, counted)
         session_at, status = last.get(patient.id, (None, None))
         enrolled, enrolled_since, synced = syncs.get(patient.id, (False, None, None))
         pain, pain_means = _pain_trend(pains.get(patient.id, []))
@@ -169,6 +176,7 @@ def caseload(engine: Engine, now: datetime | None = None, zone: ZoneInfo | None 
             missed_this_week=counts["week_missed"],
             missed_since_start=counts["missed_since_start"],
             prescribed_since=since,
+            missed_counted_since=counted_since,
             reviewed_at=reviews.get(patient.id),
             stops=tuple(sorted(stops.get(patient.id, []), key=lambda s: s.at)),
             pain=pain,
@@ -217,9 +225,12 @@ def _midnight(day: date, zone: ZoneInfo) -> datetime:
 
 def _window(a, week: tuple[datetime, datetime], now: datetime) -> tuple[datetime, datetime] | None:
     """The span whose occurrences the row needs: this week, and for a prescription in force all
-    of it since its start; None when the assignment has no occurrence in it."""
+    of it since its start, LOOKBACK_WEEKS back at most (from a midnight in its zone); None when
+    the assignment has no occurrence in it."""
     in_force = a.starts_at <= now and (a.ends_at is None or a.ends_at > now)
-    lower = max(a.starts_at, a.starts_at if in_force else week[0])
+    zone = ZoneInfo(a.timezone)
+    lookback = _midnight(now.astimezone(zone).date() - timedelta(weeks=LOOKBACK_WEEKS), zone)
+    lower = max(a.starts_at, lookback if in_force else week[0])
     upper = min(week[1], a.ends_at) if a.ends_at else week[1]
     return (lower, upper) if lower < upper else None
 
@@ -245,9 +256,8 @@ def _occurrence_counts(a, window, week, now: datetime, done_by_day, in_force: bo
     so a day's done count is the smaller of the two and the rest are missed once the day is over.
     """
     zone = ZoneInfo(a.timezone)
-    rule = parse_rule(a.rrule, a.starts_at, a.timezone)
     lower, upper = window
-    per_day = Counter(t.astimezone(zone).date() for t in rule.between(lower, upper, inc=True) if t < upper)
+    per_day = Counter(t.date() for t in occurrences_between(a.rrule, a.starts_at, a.ends_at, a.timezone, lower, upper))
     counts: Counter[str] = Counter()
     week_start, week_end = (w.astimezone(zone).date() for w in week)
     for day, scheduled in per_day.items():

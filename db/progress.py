@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from statistics import median
 
 from sqlalchemy import inspect, select
@@ -31,7 +31,7 @@ from sqlalchemy.engine import Engine
 
 from db.audit import record_session
 from db.models import ComfortReport, TherapySession
-from db.schedule import WeekAdherence, occurrences, weekly_adherence
+from db.schedule import LOOKBACK_WEEKS, WeekAdherence, occurrences, weekly_adherence
 from db.store import get_patient
 from protocols.records import JOINTS, SessionStatus
 from protocols.records import StepResult as StepResultRecord
@@ -89,7 +89,7 @@ class Progress:
     start: datetime
     end: datetime
     sessions: list[SessionProgress]
-    weeks: list[WeekAdherence] = field(default_factory=list)
+    weeks: list[WeekAdherence] = field(default_factory=list)  # the period's last LOOKBACK_WEEKS at most
 
     @property
     def adherence(self) -> float | None:
@@ -175,9 +175,17 @@ def session_progress(row, pain: int | None = None) -> SessionProgress:
 
 
 def patient_progress(
-    engine: Engine, patient_identifier: str, start: datetime, end: datetime, now: datetime | None = None
+    engine: Engine,
+    patient_identifier: str,
+    start: datetime,
+    end: datetime,
+    now: datetime | None = None,
+    *,
+    adherence: bool = True,
 ) -> Progress:
-    """Per-session progress for sessions started in [start, end) and adherence per ISO week."""
+    """Per-session progress for sessions started in [start, end) and, with `adherence`, adherence
+    per ISO week over the period's last LOOKBACK_WEEKS at most (a count costs the occurrences it
+    counts, and the review's period runs from 1970)."""
     patient = get_patient(engine, patient_identifier)
     with record_session(engine) as orm:
         rows = orm.execute(
@@ -191,7 +199,10 @@ def patient_progress(
             .order_by(TherapySession.started_at, TherapySession.id)
         ).all()
         sessions = [session_progress(row, row.pain) for row in rows]
-    weeks = weekly_adherence(occurrences(engine, patient_identifier, start, end, now or datetime.now(UTC)))
+    if not adherence:
+        return Progress(patient_identifier, start, end, sessions)
+    since = max(start, end - timedelta(weeks=LOOKBACK_WEEKS))
+    weeks = weekly_adherence(occurrences(engine, patient_identifier, since, end, now or datetime.now(UTC)))
     return Progress(patient_identifier, start, end, sessions, weeks)
 
 

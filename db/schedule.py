@@ -11,6 +11,10 @@ Definitions (docs/record.md, "Schedules and adherence"):
 - Adherence of an ISO week is done / (done + overdue) over the occurrences of that week in the range.
 - A person reads the patient's times and days in the patient's zone: that of their newest
   assignment, UTC when they have none (`patient_zone`).
+
+Each reader expands the window it shows (db.schedule_rules.occurrences_between): what it costs
+grows with the window, never with the years since a schedule's start. A count "since the start"
+(the caseload's missed sessions, the review's adherence) looks `LOOKBACK_WEEKS` back at most.
 """
 
 from __future__ import annotations
@@ -26,11 +30,14 @@ from sqlalchemy.engine import Engine
 from db.audit import record_session
 from db.deidentify import date_shift, protocol_pseudonyms, shifted_rule
 from db.models import Assignment, TherapySession
-from db.schedule_rules import first_occurrence, parse_rule
+from db.schedule_rules import first_occurrence, last_session, occurrences_between
 from db.store import get_patient
 from protocols.records import SessionStatus
 
 DONE, OVERDUE, DUE = "done", "overdue", "due"
+#: How far back a count since a prescription's start looks at most: a count costs the occurrences
+#: it counts, and a schedule may have been given from 1900.
+LOOKBACK_WEEKS = 52
 #: The reminder slot length in the .ics export (the calendar needs one; sessions are ~10 min).
 ICS_EVENT_MINUTES = 15
 
@@ -88,13 +95,10 @@ def local_days(first: date | None, last: date | None, zone: ZoneInfo) -> tuple[d
 
 
 def _occurrence_times(assignment: Assignment, start: datetime, end: datetime) -> list[datetime]:
-    rule = parse_rule(assignment.rrule, assignment.starts_at, assignment.timezone)
-    lower = max(start, assignment.starts_at)
-    upper = min(end, assignment.ends_at) if assignment.ends_at else end
-    if lower >= upper:
-        return []
-    times = rule.between(lower, upper, inc=True)
-    return [t.astimezone(UTC) for t in times if t < upper]
+    times = occurrences_between(
+        assignment.rrule, assignment.starts_at, assignment.ends_at, assignment.timezone, start, end
+    )
+    return [t.astimezone(UTC) for t in times]
 
 
 def occurrences(
@@ -155,14 +159,13 @@ def weekly_adherence(items: list[Occurrence]) -> list[WeekAdherence]:
     ]
 
 
-def _ics_rule(assignment: Assignment, shift: timedelta):
-    """The RRULE for the calendar, its dates moved back by `shift`: its end, if any, is the last
-    occurrence before `ends_at` (UNTIL, in UTC)."""
+def _ics_rule(assignment: Assignment, shift: timedelta, last: datetime | None):
+    """The RRULE for the calendar, its dates moved back by `shift`: an assignment's end becomes
+    UNTIL, in UTC, at `last`, its last occurrence."""
     from icalendar import vRecur
 
     rule = vRecur.from_ical(shifted_rule(assignment.rrule.strip().removeprefix("RRULE:"), shift))
-    if assignment.ends_at:
-        last = parse_rule(assignment.rrule, assignment.starts_at, assignment.timezone).before(assignment.ends_at)
+    if assignment.ends_at and last is not None:
         rule.pop("COUNT", None)
         rule["UNTIL"] = (last - shift).astimezone(UTC)
     return rule
@@ -196,13 +199,14 @@ def schedule_ics(engine: Engine, patient_identifier: str, *, deidentify: bool = 
             first = first_occurrence(assignment.rrule, assignment.starts_at, assignment.ends_at, assignment.timezone)
             if first is None:
                 continue
+            last = last_session(assignment.rrule, assignment.starts_at, assignment.ends_at, assignment.timezone)
             protocol = assignment.protocol_version
             event = Event()
             event.add("uid", f"assignment-{assignment.id}@exo-session")
             event.add("dtstamp", (assignment.created_at - shift).astimezone(UTC))
             event.add("dtstart", first.astimezone(ZoneInfo(assignment.timezone)) - shift)
             event.add("duration", timedelta(minutes=ICS_EVENT_MINUTES))
-            event.add("rrule", _ics_rule(assignment, shift))
+            event.add("rrule", _ics_rule(assignment, shift, last))
             event.add(
                 "summary", f"Tendon-glide exercise: {names.get(protocol.name, protocol.name)} v{protocol.version}"
             )

@@ -1,15 +1,25 @@
 """A schedule's RRULE on its own, without the record: checked and parsed in its zone, its first
 and next occurrences, and said in words (`schedule_in_words`, `sessions_in_words`).
 
+dateutil walks a rule from its DTSTART, one period (a year, month, week, day or hour) at a time,
+to reach any occurrence; a schedule that began in 1900 would be walked through every hour since
+to find today's. So every reader here expands a window only (`occurrences_between`,
+`next_sessions`), from the rule re-anchored at the period that holds the window's start
+(`_expansion`): what that costs depends on the window, never on the years since the start.
+
 Below both the store, which checks a rule and names a clashing prescription in words, and the
 schedule (db/schedule.py), which expands the record's assignments into occurrences.
 """
 
 from __future__ import annotations
 
+import calendar
+import math
 import re
-from collections import defaultdict, deque
-from datetime import MAXYEAR, UTC, date, datetime, timedelta
+from collections import defaultdict
+from collections.abc import Iterator
+from datetime import MAXYEAR, UTC, date, datetime, time, timedelta
+from functools import lru_cache
 from zoneinfo import ZoneInfo
 
 from dateutil.rrule import rrule, rrulestr
@@ -159,7 +169,7 @@ def schedule_in_words(rule: str, starts_at: datetime, ends_at: datetime | None, 
     how = _how_often(parts, start) or f"on the rule {rule.strip()}"
     span = f"from {day_in_words(start)}"
     if ends_at is not None or "UNTIL" in parts or "COUNT" in parts:
-        last = _last_session(rule, starts_at, ends_at, timezone_name)
+        last = last_session(rule, starts_at, ends_at, timezone_name)
         if last is None:
             return f"{how}, withdrawn before its first session, {timezone_name}"
         span += f" to {day_in_words(last)}"
@@ -167,16 +177,6 @@ def schedule_in_words(rule: str, starts_at: datetime, ends_at: datetime | None, 
         count = int(parts["COUNT"])
         span += f", {count} session{'' if count == 1 else 's'} in all"
     return f"{how}, {span}, {timezone_name}"
-
-
-def next_sessions(
-    rule: str, starts_at: datetime, ends_at: datetime | None, timezone_name: str, after: datetime, count: int = 3
-) -> list[datetime]:
-    """The next `count` occurrences at or after `after` and before the end, in the assignment's zone."""
-    upcoming = parse_rule(rule, starts_at, timezone_name).xafter(
-        after.astimezone(ZoneInfo(timezone_name)), count=count, inc=True
-    )
-    return [t for t in upcoming if ends_at is None or t < ends_at]
 
 
 def sessions_in_words(times: list[datetime]) -> str:
@@ -229,15 +229,6 @@ def _days(parts: dict[str, str], start: datetime) -> str | None:
     return f"{every}on {names}"
 
 
-def _last_session(rule: str, starts_at: datetime, ends_at: datetime | None, timezone_name: str) -> datetime | None:
-    """The last occurrence of a schedule that ends (an end, UNTIL or COUNT), in its zone; None if it has none."""
-    parsed = parse_rule(rule, starts_at, timezone_name)
-    if ends_at is not None:
-        return parsed.before(ends_at)
-    tail = deque(parsed, maxlen=1)  # the rule's occurrences, consumed to the last
-    return tail[0] if tail else None
-
-
 def day_in_words(day: date | datetime, year: bool = True) -> str:
     """ "Thu 8 Jan 2026" ("Thu 8 Jan" without the year), in English whatever the locale."""
     named = f"{_DAY_NAMES[day.weekday()]} {day.day} {_MONTH_NAMES[day.month - 1]}"
@@ -250,14 +241,6 @@ def _clock(hour: int, minute: int) -> str:
 
 def _listed(items: list[str]) -> str:
     return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
-
-
-def first_occurrence(
-    rule: str, starts_at: datetime, ends_at: datetime | None, timezone_name: str, after: datetime | None = None
-) -> datetime | None:
-    """The assignment's first occurrence at or after `after` (default: its start) and before its end."""
-    found = parse_rule(rule, starts_at, timezone_name).after(max(after or starts_at, starts_at), inc=True)
-    return None if found is None or (ends_at is not None and found >= ends_at) else found
 
 
 # -- what a rule may give, checked when it is prescribed -------------------------------------------
@@ -406,3 +389,168 @@ def _any_day_fits(parts: dict[str, str]) -> bool:
     cycle = datetime(MAXYEAR + 1 - _CYCLE_YEARS, 1, 1)  # its last cycle: dateutil's walk ends with 9999
     text = ";".join([f"FREQ={freq}", *(f"{name}={value}" for name, value in days.items()), "BYHOUR=0;BYMINUTE=0"])
     return rrulestr(text, dtstart=cycle).after(cycle, inc=True) is not None
+
+
+# -- reading a rule, a window at a time --------------------------------------------------------------
+
+
+def occurrences_between(
+    rule: str, starts_at: datetime, ends_at: datetime | None, timezone_name: str, after: datetime, before: datetime
+) -> list[datetime]:
+    """The occurrences in [after, before), from the start and before the end, in the zone.
+
+    At most MOST_SESSIONS_A_DAY for each day of the window: a rule stored before that limit was
+    checked costs what a rule that keeps it does."""
+    lower = max(after, starts_at)
+    upper = before if ends_at is None else min(before, ends_at)
+    if lower >= upper:
+        return []
+    most = (math.ceil((upper - lower) / timedelta(days=1)) + 1) * MOST_SESSIONS_A_DAY
+    times: list[datetime] = []
+    for t in _walk(rule, starts_at, timezone_name, lower):
+        if t >= upper or len(times) == most:
+            break
+        times.append(t)
+    return times
+
+
+def next_sessions(
+    rule: str, starts_at: datetime, ends_at: datetime | None, timezone_name: str, after: datetime, count: int = 3
+) -> list[datetime]:
+    """The next `count` occurrences at or after `after` and before the end, in the assignment's zone."""
+    upcoming: list[datetime] = []
+    for t in _walk(rule, starts_at, timezone_name, max(after, starts_at)):
+        if ends_at is not None and t >= ends_at:
+            break
+        upcoming.append(t)
+        if len(upcoming) == count:
+            break
+    return upcoming
+
+
+def first_occurrence(
+    rule: str, starts_at: datetime, ends_at: datetime | None, timezone_name: str, after: datetime | None = None
+) -> datetime | None:
+    """The assignment's first occurrence at or after `after` (default: its start) and before its end."""
+    found = next_sessions(rule, starts_at, ends_at, timezone_name, after or starts_at, count=1)
+    return found[0] if found else None
+
+
+def last_session(rule: str, starts_at: datetime, ends_at: datetime | None, timezone_name: str) -> datetime | None:
+    """The last occurrence of a schedule that ends (an end, UNTIL or COUNT), in its zone; None if it
+    has none, or no end. Looked for back from the end over ever longer spans (8 days, 512, 90
+    years, all), so a schedule from 1900 to 2199 is not walked from 1900 to find its last day."""
+    parsed = parse_rule(rule, starts_at, timezone_name)
+    second = timedelta(seconds=1)  # UNTIL and the COUNT's last are the last allowed; `ends_at` is the first not
+    inclusive = [t for t in (parsed._until, _count_end(rule, starts_at, timezone_name)) if t is not None]
+    ends = [t + second for t in inclusive] + ([ends_at] if ends_at is not None else [])
+    if not ends:
+        return None
+    upper, span = min(ends), timedelta(days=8)
+    while True:
+        lower = max(starts_at, upper - span)
+        last = None
+        for t in _walk(rule, starts_at, timezone_name, lower):
+            if t >= upper:
+                break
+            last = t
+        if last is not None or lower == starts_at:
+            return last
+        span *= 64
+
+
+def _walk(rule: str, starts_at: datetime, timezone_name: str, after: datetime) -> Iterator[datetime]:
+    """The occurrences at or after `after`, in order, without end: the caller stops."""
+    for t in _expansion(rule, starts_at, timezone_name, after):
+        if t >= after:
+            yield t
+
+
+def _expansion(rule: str, starts_at: datetime, timezone_name: str, at: datetime) -> rrule:
+    """The rule re-anchored at the start of its period (of FREQ and INTERVAL) that holds the day
+    before `at`: the same occurrences from `at` on, for the cost of that period, not of every
+    period since the start.
+
+    RFC 5545 takes what a rule leaves out from its DTSTART (the time of day; the weekday, day of
+    the month or date of a WEEKLY, MONTHLY or YEARLY rule), so that is written out (`_explicit`);
+    COUNT counts from the start, so a COUNT rule ends at its last occurrence instead (`_count_end`).
+    """
+    parsed = parse_rule(rule, starts_at, timezone_name)
+    zone = ZoneInfo(timezone_name)
+    start = starts_at.astimezone(zone)
+    parts = _rule_parts(rule)
+    day_before = at.astimezone(zone).replace(tzinfo=None) - timedelta(days=1)
+    anchor = _period_start(parts, start.replace(tzinfo=None), day_before)
+    if anchor is None:
+        return parsed
+    written = _explicit(parts, start)
+    if "COUNT" in parts:
+        written.pop("COUNT")
+        written.pop("UNTIL", None)
+    anchored = rrulestr(
+        ";".join(f"{name}={value}" for name, value in written.items()), dtstart=anchor.replace(tzinfo=zone)
+    )
+    if "COUNT" not in parts:
+        return anchored
+    end = _count_end(rule, starts_at, timezone_name)
+    return parsed if end is None else anchored.replace(until=end)
+
+
+def _period_start(parts: dict[str, str], start: datetime, at: datetime) -> datetime | None:
+    """The first moment (local, naive) of the rule's period that holds `at`, of those it steps on
+    from `start` (every INTERVAL years, months, weeks from WKST, days or hours); None when that is
+    the start's own period (or `at` is before it)."""
+    freq, interval = parts["FREQ"], int(parts.get("INTERVAL", "1"))
+
+    def stepped(periods: int) -> int:
+        return periods // interval * interval
+
+    if freq == "YEARLY":
+        k = stepped(at.year - start.year)
+        return datetime(start.year + k, 1, 1) if k > 0 else None
+    if freq == "MONTHLY":
+        k = stepped((at.year - start.year) * 12 + at.month - start.month)
+        month = start.year * 12 + start.month - 1 + k
+        return datetime(month // 12, month % 12 + 1, 1) if k > 0 else None
+    if freq == "WEEKLY":
+        wkst = _WEEKDAYS.index(parts["WKST"]) if "WKST" in parts else calendar.firstweekday()
+        week = datetime.combine(start.date() - timedelta(days=(start.weekday() - wkst) % 7), time())
+        k = stepped((at - week).days // 7)
+        return week + timedelta(weeks=k) if k > 0 else None
+    if freq == "DAILY":
+        k = stepped((at.date() - start.date()).days)
+        return datetime.combine(start.date() + timedelta(days=k), time()) if k > 0 else None
+    hour = start.replace(minute=0, second=0, microsecond=0)
+    k = stepped((at - hour) // timedelta(hours=1))
+    return hour + timedelta(hours=k) if k > 0 else None
+
+
+def _explicit(parts: dict[str, str], start: datetime) -> dict[str, str]:
+    """The rule's parts with those RFC 5545 (and dateutil) take from DTSTART written out."""
+    written = dict(parts)
+    freq = parts["FREQ"]
+    if not {"BYWEEKNO", "BYYEARDAY", "BYMONTHDAY", "BYDAY"} & parts.keys():
+        if freq == "YEARLY":
+            written.setdefault("BYMONTH", str(start.month))
+            written["BYMONTHDAY"] = str(start.day)
+        elif freq == "MONTHLY":
+            written["BYMONTHDAY"] = str(start.day)
+        elif freq == "WEEKLY":
+            written["BYDAY"] = _WEEKDAYS[start.weekday()]
+    if freq != "HOURLY":
+        written.setdefault("BYHOUR", str(start.hour))
+    written.setdefault("BYMINUTE", str(start.minute))
+    written.setdefault("BYSECOND", str(start.second))
+    return written
+
+
+@lru_cache(maxsize=256)
+def _count_end(rule: str, starts_at: datetime, timezone_name: str) -> datetime | None:
+    """The last occurrence of a COUNT rule (None without COUNT, or with no occurrence): COUNT counts
+    from the start, so the rule is walked from there, once (COUNT is at most 10 000)."""
+    if "COUNT" not in _rule_parts(rule):
+        return None
+    last = None
+    for last in parse_rule(rule, starts_at, timezone_name):  # noqa: B007 - the last one is what is kept
+        pass
+    return last

@@ -194,7 +194,7 @@ def history_rows(engine, patient_id: str, now: datetime) -> tuple[list[HistoryRo
 
     zone = patient_zone(engine, patient_id)
     far_past = datetime(1970, 1, 1, tzinfo=UTC)
-    progress = patient_progress(engine, patient_id, far_past, now + timedelta(days=1), now=now)
+    progress = patient_progress(engine, patient_id, far_past, now + timedelta(days=1), now=now, adherence=False)
     rows = [
         HistoryRow(
             s.started_at.astimezone(zone).strftime("%a %d %b %H:%M"),

@@ -48,6 +48,9 @@ from db.store import get_patient
 from protocols.records import JOINTS
 
 Progress = Callable[[int, int], None]
+#: The schedule and adherence tables cover the range's last SCHEDULE_WEEKS at most (five years,
+#: from a Monday): they list each occurrence, and a schedule may have been given from 1900.
+SCHEDULE_WEEKS = 261
 
 
 @dataclass
@@ -210,8 +213,8 @@ def _gather(
         comfort,
         audit,
         pseudonyms,
-        progress=patient_progress(engine, identifier, start, end, now).sessions,
-        schedule=occurrences(engine, identifier, start, min(end, _end_of_today(now, zone)), now),
+        progress=patient_progress(engine, identifier, start, end, now, adherence=False).sessions,
+        schedule=occurrences(engine, identifier, *_schedule_span(start, min(end, _end_of_today(now, zone)), zone), now),
     )
 
 
@@ -332,6 +335,13 @@ def _protocol_row(version: ProtocolVersion, shown_name: str | None, s: _Shifter)
         "content_sha256": None,
         "content": _clean(deidentified_content(version.content, shown_name)),
     }
+
+
+def _schedule_span(start: datetime, end: datetime, zone: ZoneInfo) -> tuple[datetime, datetime]:
+    """[start, end), or its last SCHEDULE_WEEKS from a Monday when it is longer."""
+    first = (end.astimezone(zone) - timedelta(weeks=SCHEDULE_WEEKS)).date()
+    monday = first - timedelta(days=first.weekday())
+    return max(start, local_days(monday, monday, zone)[0]), end
 
 
 def _end_of_today(now: datetime, zone: ZoneInfo) -> datetime:

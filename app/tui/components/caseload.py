@@ -360,9 +360,15 @@ def detail_text(row: CaseloadRow, now: datetime, zone: ZoneInfo) -> Text:
     if row.prescribed_since is None:
         text.append("No prescription in force.")
     else:
+        from db.schedule import LOOKBACK_WEEKS
+
+        counted = row.missed_counted_since or row.prescribed_since
+        began = f"the prescription began ({day(row.prescribed_since, now, zone)})"
         text.append(
-            f"Missed {row.missed_this_week} this week, {row.missed_since_start} since the prescription "
-            f"began ({day(row.prescribed_since, now, zone)})."
+            f"Missed {row.missed_this_week} this week, {row.missed_since_start} since {began}."
+            if counted <= row.prescribed_since
+            else f"Missed {row.missed_this_week} this week, {row.missed_since_start} since "
+            f"{day(counted, now, zone)} (the last {LOOKBACK_WEEKS} weeks; {began})."
         )
     if row.pain_means is not None:
         before, recent = row.pain_means

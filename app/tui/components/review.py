@@ -89,7 +89,7 @@ class ReviewPane(Vertical):
 
         from db import get_patient
         from db.progress import patient_progress
-        from db.schedule import patient_zone
+        from db.schedule import LOOKBACK_WEEKS, patient_zone
 
         patient = get_patient(self.handle.engine, identifier)
         zone = patient_zone(self.handle.engine, identifier)
@@ -104,7 +104,7 @@ class ReviewPane(Vertical):
         adherence = progress.adherence
         self.query_one("#r-patient", Static).update(
             f"{patient.name} ({identifier}): {len(progress.sessions)} session{'' if len(progress.sessions) == 1 else 's'}"
-            + ("" if adherence is None else f", adherence {adherence:.0%}")
+            + ("" if adherence is None else f", adherence {adherence:.0%} over the last {LOOKBACK_WEEKS} weeks")
         )
         self.query_one("#r-charts", Static).update(self._charts(progress.sessions))
         table = self.query_one("#r-sessions", DataTable)
