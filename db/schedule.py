@@ -40,6 +40,9 @@ DONE, OVERDUE, DUE = "done", "overdue", "due"
 LOOKBACK_WEEKS = 52
 #: The reminder slot length in the .ics export (the calendar needs one; sessions are ~10 min).
 ICS_EVENT_MINUTES = 15
+#: The day after the last a session can be due on as the commands give days (to 2199-12-31,
+#: app.arguments.LATEST_DAY): where the .ics file's zones end for a schedule without an end.
+CALENDAR_END = date(2200, 1, 1)
 
 
 @dataclass(frozen=True)
@@ -181,6 +184,8 @@ def schedule_ics(engine: Engine, patient_identifier: str, *, deidentify: bool = 
     time, so the same record always gives the same bytes. No name or note goes in; de-identified,
     every date moves back by the patient's shift in the zone's local time (a 9:00 session stays
     at 9:00) and a protocol not built in is named by its pseudonym, as in the other exports.
+    The VTIMEZONEs' offsets (icalendar's, one observance per change of the zone) run from the
+    first event's day to the last one's last session, or to CALENDAR_END for one without end.
     """
     from icalendar import Calendar, Event
 
@@ -195,11 +200,13 @@ def schedule_ics(engine: Engine, patient_identifier: str, *, deidentify: bool = 
             orm.scalars(select(Assignment).where(Assignment.patient_id == patient.id).order_by(Assignment.id))
         )
         names = protocol_pseudonyms(orm, patient.id) if deidentify else {}
+        days: list[date] = []  # each event's first day and the day after its last: the zones' span
         for assignment in assignments:
             first = first_occurrence(assignment.rrule, assignment.starts_at, assignment.ends_at, assignment.timezone)
             if first is None:
                 continue
             last = last_session(assignment.rrule, assignment.starts_at, assignment.ends_at, assignment.timezone)
+            days += [(first - shift).date(), (last - shift).date() + timedelta(days=1) if last else CALENDAR_END]
             protocol = assignment.protocol_version
             event = Event()
             event.add("uid", f"assignment-{assignment.id}@exo-session")
@@ -212,5 +219,6 @@ def schedule_ics(engine: Engine, patient_identifier: str, *, deidentify: bool = 
             )
             event.add("description", "Put on the exoskeleton glove and start the session in exo-session.")
             calendar.add_component(event)
-    calendar.add_missing_timezones()
+    if days:
+        calendar.add_missing_timezones(first_date=min(days), last_date=max(days))
     return calendar.to_ical()

@@ -151,3 +151,19 @@ def test_a_calendar_shows_exactly_the_scheduled_sessions(engine, signer):
     expected = sorted(o.due_at for o in occurrences(engine, "p-1", start, until, now=start))
     assert expected[0] == datetime(2026, 3, 23, 9, tzinfo=BERLIN)
     assert _calendar_sessions(schedule_ics(engine, "p-1"), until) == expected
+
+
+def test_the_calendars_time_zone_runs_from_the_first_session_to_the_last_day_a_schedule_may_have(engine, signer):
+    """A calendar reads a session's offset from the file's VTIMEZONE: right in 1900 (no summer
+    time yet) and in the summer of 2199 (the last year a command takes), not only to 2037."""
+    _assigned(engine, signer, "FREQ=DAILY;BYHOUR=9;BYMINUTE=0;BYSECOND=0", datetime(1900, 1, 1, tzinfo=BERLIN))
+    (vtimezone,) = Calendar.from_ical(schedule_ics(engine, "p-1")).walk("VTIMEZONE")
+    zone = vtimezone.to_tz(lookup_tzid=False)  # the file's own offsets, not the reader's zoneinfo
+    for day, offset in [
+        (datetime(1900, 1, 1, 9), 1),
+        (datetime(2026, 7, 1, 9), 2),
+        (datetime(2150, 1, 1, 9), 1),
+        (datetime(2199, 7, 1, 9), 2),
+        (datetime(2199, 12, 31, 9), 1),
+    ]:
+        assert day.replace(tzinfo=zone).utcoffset() == timedelta(hours=offset), day
