@@ -1,6 +1,6 @@
 """Schedules: occurrences in local time, done/overdue/due, adherence per ISO week, the .ics file."""
 
-from datetime import UTC, datetime, timedelta
+from datetime import UTC, date, datetime, timedelta
 from zoneinfo import ZoneInfo
 
 from dateutil.rrule import rrulestr
@@ -9,7 +9,7 @@ from icalendar import Calendar
 from db.progress import patient_progress
 from db.recorder import SessionRecorder
 from db.schedule import DONE, DUE, OVERDUE, occurrences, schedule_ics, weekly_adherence
-from db.store import assign_protocol
+from db.store import assign_protocol, end_assignment
 from protocols.records import SessionStatus
 from tests.db.helpers import patient_and_protocol
 
@@ -136,17 +136,34 @@ def test_a_calendar_shows_exactly_the_scheduled_sessions(engine, signer):
         timezone_name="Europe/Berlin",
         signer=signer,
     )
-    assign_protocol(
+    withdrawn = assign_protocol(
         engine,
         "p-1",
         protocol_id,
-        "FREQ=WEEKLY;BYDAY=SA;BYHOUR=10",  # Monday to Wednesday: none
+        "FREQ=WEEKLY;BYDAY=SA;BYHOUR=10",
         datetime(2026, 3, 23, tzinfo=BERLIN),
-        datetime(2026, 3, 25, tzinfo=BERLIN),
         timezone_name="Europe/Berlin",
         signer=signer,
     )
+    before = datetime(2026, 3, 20, tzinfo=UTC)  # ended Monday to Wednesday, before its first session: none
+    end_assignment(engine, withdrawn.id, date(2026, 3, 25), signer=signer, now=before)
     start, until = datetime(2026, 3, 1, tzinfo=UTC), datetime(2026, 5, 1, tzinfo=UTC)
     expected = sorted(o.due_at for o in occurrences(engine, "p-1", start, until, now=start))
     assert expected[0] == datetime(2026, 3, 23, 9, tzinfo=BERLIN)
     assert _calendar_sessions(schedule_ics(engine, "p-1"), until) == expected
+
+
+def test_the_calendars_time_zone_runs_from_the_first_session_to_the_last_day_a_schedule_may_have(engine, signer):
+    """A calendar reads a session's offset from the file's VTIMEZONE: right in 1900 (no summer
+    time yet) and in the summer of 2199 (the last year a command takes), not only to 2037."""
+    _assigned(engine, signer, "FREQ=DAILY;BYHOUR=9;BYMINUTE=0;BYSECOND=0", datetime(1900, 1, 1, tzinfo=BERLIN))
+    (vtimezone,) = Calendar.from_ical(schedule_ics(engine, "p-1")).walk("VTIMEZONE")
+    zone = vtimezone.to_tz(lookup_tzid=False)  # the file's own offsets, not the reader's zoneinfo
+    for day, offset in [
+        (datetime(1900, 1, 1, 9), 1),
+        (datetime(2026, 7, 1, 9), 2),
+        (datetime(2150, 1, 1, 9), 1),
+        (datetime(2199, 7, 1, 9), 2),
+        (datetime(2199, 12, 31, 9), 1),
+    ]:
+        assert day.replace(tzinfo=zone).utcoffset() == timedelta(hours=offset), day
