@@ -298,8 +298,8 @@ def recording_rig(monkeypatch) -> list[RecordingRig]:
     made: list[RecordingRig] = []
     real = run_command._rig
 
-    def recorded(args):
-        clock, rig = real(args)
+    def recorded(args, protocol):
+        clock, rig = real(args, protocol)
         made.append(RecordingRig(rig))
         return clock, made[-1]
 

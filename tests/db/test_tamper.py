@@ -118,8 +118,8 @@ def rig_log(monkeypatch) -> list[LoggedRig]:
     rigs = []
     real = app.commands.run._rig
 
-    def logged(args):
-        clock, rig = real(args)
+    def logged(args, protocol):
+        clock, rig = real(args, protocol)
         rigs.append(LoggedRig(rig))
         return clock, rigs[-1]
 
