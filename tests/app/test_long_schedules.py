@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from dateutil.rrule import rrule
 
-from app.tui.components.caseload import detail_text
+from app.tui.components.caseload import day, detail_text
 from app.tui.patient_data import home_data
 from db.caseload import caseload
 from db.database import open_database
@@ -159,7 +159,8 @@ def test_the_caseload_counts_missed_sessions_of_a_schedule_from_1900_over_the_la
     assert old.missed_since_start == newer.missed_since_start == 24 * 52 * 7
     assert costs[0] == costs[1]
     said = detail_text(old, now, UTC).plain
-    assert f"{old.missed_since_start} since " in said and "(the last 52 weeks; the prescription began" in said
+    assert f"{old.missed_since_start} since {day(year_ago, now, UTC)} (the last 52 weeks; " in said
+    assert "the prescription began Mon 1 Jan 1900)." in said
 
 
 def test_the_json_export_of_an_hourly_schedule_from_1900_lists_its_last_five_years(
@@ -187,7 +188,7 @@ def test_the_json_export_of_an_hourly_schedule_from_1900_lists_its_last_five_yea
     assert (code, err) == (0, ""), (code, stdout, err)
     document = json.loads(out.read_text(encoding="utf-8"))
     assert document["from"] == "1900-01-01T00:00:00+00:00"  # its sessions' range: the whole record
-    today = date.today()
+    today = datetime.now(UTC).date()  # the schedule is in UTC
     first = today - timedelta(weeks=261)
     monday = first - timedelta(days=first.weekday())  # the schedule's: five years, from a Monday
     days = [row["local_day"] for row in document["schedule"]]

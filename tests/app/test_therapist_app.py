@@ -467,6 +467,11 @@ async def test_an_assignment_with_a_preset_schedule_is_stored_under_the_clinicia
         pane.query_one("#a-rrule").value = "FREQ=SOMETIMES"
         pane.assign()
         assert "rrule" in text_of(app, "#a-status")
+        pane.query_one("#a-rrule").value = "FREQ=YEARLY;BYMONTH=2;BYMONTHDAY=30"  # no session, ever
+        await pilot.pause()
+        assert "gives no session: no day of any year fits BYMONTH=2;BYMONTHDAY=30" in text_of(app, "#a-words")
+        pane.assign()
+        assert "gives no session" in text_of(app, "#a-status")
         pane.query_one("#a-rrule").value = "FREQ=DAILY;BYHOUR=9,18;BYMINUTE=0;BYSECOND=0"
         pane.assign()
         assert "Assigned" in text_of(app, "#a-status")

@@ -363,12 +363,12 @@ def detail_text(row: CaseloadRow, now: datetime, zone: ZoneInfo) -> Text:
         from db.schedule import LOOKBACK_WEEKS
 
         counted = row.missed_counted_since or row.prescribed_since
-        began = f"the prescription began ({day(row.prescribed_since, now, zone)})"
+        began = day(row.prescribed_since, now, zone)
         text.append(
-            f"Missed {row.missed_this_week} this week, {row.missed_since_start} since {began}."
+            f"Missed {row.missed_this_week} this week, {row.missed_since_start} since the prescription began ({began})."
             if counted <= row.prescribed_since
-            else f"Missed {row.missed_this_week} this week, {row.missed_since_start} since "
-            f"{day(counted, now, zone)} (the last {LOOKBACK_WEEKS} weeks; {began})."
+            else f"Missed {row.missed_this_week} this week, {row.missed_since_start} since {day(counted, now, zone)} "
+            f"(the last {LOOKBACK_WEEKS} weeks; the prescription began {began})."
         )
     if row.pain_means is not None:
         before, recent = row.pain_means
