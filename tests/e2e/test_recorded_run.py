@@ -103,21 +103,25 @@ def test_assign_refuses_bad_input_with_one_line(record, capsys):
         assert len(result.stderr.strip().splitlines()) == 1 and word in result.stderr
 
 
-@pytest.mark.wall_clock
-def test_kill_9_during_a_real_time_simulated_session(record, capsys):
-    database, env = record
-    assert (
-        run_signed(capsys, PASSPHRASE, "assign", "--patient", "p1", "--protocol", "tendon-glide-standard").returncode
-        == 0
-    )
-    # The kill is the subject, not the deadline: a stall of a loaded test machine must not end the
-    # session (tripped) before it is killed (tests/e2e/relaxed_deadlines.py).
-    session = subprocess.Popen(
+def start_prescribed_run(record, capsys, stdout) -> subprocess.Popen:
+    """p1 prescribed the standard protocol, and its real-time `run` started as its own program.
+    Timing checks relaxed: the signal is the subject, not the deadline, and a stall of a loaded
+    test machine must not end the session (tripped) first (tests/e2e/relaxed_deadlines.py)."""
+    _, env = record
+    assign = ("assign", "--patient", "p1", "--protocol", "tendon-glide-standard")
+    assert run_signed(capsys, PASSPHRASE, *assign).returncode == 0
+    return subprocess.Popen(
         relaxed("run", "--protocol", "tendon-glide-standard", "--patient", "p1"),
         env={**env, **RELAXED_ENV},
-        stdout=subprocess.DEVNULL,
+        stdout=stdout,
         stderr=subprocess.PIPE,
     )
+
+
+@pytest.mark.wall_clock
+def test_kill_9_during_a_real_time_simulated_session(record, capsys):
+    database, _ = record
+    session = start_prescribed_run(record, capsys, stdout=subprocess.DEVNULL)
     deadline = time.monotonic() + HANG_S
     while True:  # until a commit beyond the first chunk that holds an unfinished chunk: kill at once
         assert session.poll() is None, session.stderr.read().decode()
@@ -146,17 +150,8 @@ def test_a_stopped_session_is_not_swept_and_resumes_held(record, capsys):
     """SIGSTOP for longer than the hold deadline, the record opened meanwhile as if a day had
     passed: the session, its process alive, stays recording; resumed, it holds (motors off) for
     the overrun and ends itself, tripped, never `interrupted`."""
-    database, env = record
-    assert (
-        run_signed(capsys, PASSPHRASE, "assign", "--patient", "p1", "--protocol", "tendon-glide-standard").returncode
-        == 0
-    )
-    session = subprocess.Popen(
-        relaxed("run", "--protocol", "tendon-glide-standard", "--patient", "p1"),
-        env={**env, **RELAXED_ENV},
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-    )
+    database, _ = record
+    session = start_prescribed_run(record, capsys, stdout=subprocess.PIPE)
     deadline = time.monotonic() + HANG_S
     while committed_samples(database) == 0:  # the session runs and has written
         assert session.poll() is None, session.stderr.read().decode()
