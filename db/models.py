@@ -191,7 +191,7 @@ class TherapySession(JointRange, Base):
     recorded_s: Mapped[float | None] = mapped_column(Float)
     tracking_error_deg: Mapped[float | None] = mapped_column(Float)
     max_overshoot_deg: Mapped[float | None] = mapped_column(Float)
-    # Sync (migration 0004, db/sync.py): the session's id in every record; at home, when the clinic
+    # Sync (migration 0004, db/sync/): the session's id in every record; at home, when the clinic
     # confirmed it whole; at the clinic, the device that pushed it (NULL: recorded here) and when.
     global_id: Mapped[str] = mapped_column(String(36), unique=True, index=True, default=new_global_id)
     synced_at: Mapped[datetime | None]
@@ -308,7 +308,7 @@ class EnrolmentCode(Base):
 
 
 class StagedChunk(JointRange, Base):
-    """A sample chunk a device pushed for a session it has not completed yet (clinic, db/sync.py).
+    """A sample chunk a device pushed for a session it has not completed yet (clinic, db/sync/clinic_receive.py).
 
     Keyed by the device too: one device can neither see nor touch another's staging.
     """

@@ -73,7 +73,7 @@ def content_sha256(name: str, version: int, content: Mapping[str, Any]) -> str:
 
 
 def statement_time(value: datetime | None) -> str | None:
-    """A time as a signed statement holds it: UTC, ISO 8601, to the microsecond (db/sync.py checks pulled rows with it)."""
+    """A time as a signed statement holds it: UTC, ISO 8601, to the microsecond (db/sync/prescriptions_in.py checks pulled rows with it)."""
     return None if value is None else value.astimezone(UTC).isoformat(timespec="microseconds")
 
 

@@ -2,5 +2,5 @@
 
 api.py is the Starlette app (endpoints, the bearer token's scope, limits, the request log);
 serve.py runs it under uvicorn with TLS. What moves between records is db/devices.py's and
-db/sync.py's; this package only speaks HTTP. docs/server.md describes it.
+db/sync/'s; this package only speaks HTTP. docs/server.md describes it.
 """

@@ -1,7 +1,7 @@
 """The clinic server's HTTP API (Starlette): enrolment, prescriptions, session pushes (docs/server.md).
 
 Each endpoint checks its input here, so a malformed body is a 400 with one line and never a
-500, then calls db/devices.py or db/sync.py in a worker thread: the engine is synchronous
+500, then calls db/devices.py or db/sync/ in a worker thread: the engine is synchronous
 SQLAlchemy and the event loop must not wait on the database (at most DB_CALLS_AT_ONCE at a
 time). A device's bearer token is its only credential; the scope it maps to (one patient) goes
 with every db call, which refuses anything outside it. Limits: the body's size (from

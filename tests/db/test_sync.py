@@ -1,4 +1,4 @@
-"""Home and clinic records (db/sync.py): prescriptions down, verified against the pinned root; sessions
+"""Home and clinic records (db/sync/): prescriptions down, verified against the pinned root; sessions
 up in resumable chunk batches, stored once and byte for byte; nothing outside a device's patient.
 
 The clinic runs on both backends (`engine`); the home is always a SQLite file of its own. What
