@@ -30,6 +30,7 @@ from app.server.addresses import server_url_problem
 from db.errors import RecordError
 from db.sync import (
     AppliedCounts,
+    BundleRefused,
     apply_prescription_bundle,
     clinic_link,
     link_clinic,
@@ -38,6 +39,7 @@ from db.sync import (
     session_bundle,
     session_chunks,
     unsynced_sessions,
+    wire,
 )
 
 #: Chunk data per POST: the server's MAX_BATCH_DATA_BYTES (app/server/api.py; a test keeps them equal).
@@ -119,10 +121,10 @@ def default_label() -> str:
 def _server_says(response: httpx.Response) -> str:
     """The server's one-line reason (its JSON "error"), else the status's phrase."""
     try:
-        said = response.json().get("error")
-    except (ValueError, AttributeError):
+        said: str | None = wire.ErrorAnswer.model_validate(response.json()).error
+    except ValueError:  # not JSON, or not an error body (pydantic's ValidationError is a ValueError)
         said = None
-    text = said if isinstance(said, str) and said else response.reason_phrase or "no reason given"
+    text = said or response.reason_phrase or "no reason given"
     return f"HTTP {response.status_code}: {printable(text)[:300]}"
 
 
@@ -171,19 +173,17 @@ def enrol(
     if response.status_code != 201:
         raise EnrolError(f"enrolment failed: {_server_says(response)}", bad_input=False)
     try:
-        answer = response.json()
-        token, patient, root = answer["token"], answer["patient"], answer["root_public_key"]
-        if not all(isinstance(v, str) and v for v in (token, patient, root)):
-            raise TypeError
-    except (ValueError, KeyError, TypeError):
+        answer = wire.parsed(wire.EnrolAnswer, response.json())
+    except (ValueError, BundleRefused) as error:
+        why = f" ({error})" if isinstance(error, BundleRefused) else ""
         raise EnrolError(
-            f"{url} answered the enrolment with something else than a device token", bad_input=False
+            f"{url} answered the enrolment with something else than a device token{why}", bad_input=False
         ) from None
     try:
-        link_clinic(engine, url, token, ca_pem, patient, root)
+        link_clinic(engine, url, answer.token, ca_pem, answer.patient, answer.root_public_key)
     except RecordError as error:
         raise EnrolError(f"{error} (the code is used now: ask the clinic for a new one)", bad_input=True) from None
-    return patient
+    return answer.patient
 
 
 class _Revoked(Exception):
@@ -254,12 +254,13 @@ def _retry_after(response: httpx.Response) -> float:
 def _push(calls: _Calls, engine: Engine, global_id: str) -> bool:
     """One session to the clinic: what it lacks of the chunks, then the bundle. True: the clinic took it now."""
     path = f"/v1/sessions/{global_id}"
-    state = calls.json("GET", path)
-    if not isinstance(state, dict) or not isinstance(state.get("staged_seqs"), list):
-        raise _Refused(f"GET {path}: the server's answer is not an upload state")
-    if state.get("complete"):
+    try:
+        state = wire.parsed(wire.UploadStateAnswer, calls.json("GET", path))
+    except BundleRefused as error:
+        raise _Refused(f"GET {path}: the server's answer is not an upload state ({error})") from None
+    if state.complete:
         return False
-    staged = {seq for seq in state["staged_seqs"] if isinstance(seq, int)}
+    staged = set(state.staged_seqs)
     while batch := session_chunks(engine, global_id, staged, CHUNK_BATCH_BYTES):
         calls.request("POST", f"{path}/chunks", {"chunks": [c.to_json() for c in batch]})
         staged.update(c.seq for c in batch)

@@ -119,12 +119,45 @@ def encode_chunk(columns: Mapping[str, np.ndarray]) -> tuple[bytes, str]:
     return zlib.compress(np.ascontiguousarray(planes).tobytes(), 6), ",".join(names)
 
 
+class BadChunk(ValueError):
+    """A blob that is not codec 1 for its channels and sample count (one line: what is wrong)."""
+
+
+def _inflated(data: bytes, size: int) -> bytes:
+    """The blob decompressed, which must be exactly `size` bytes: never more is inflated (a small
+    blob that would inflate to gigabytes is refused after `size` + 1 bytes)."""
+    inflater = zlib.decompressobj()
+    try:
+        raw = inflater.decompress(data, size + 1)
+        if len(raw) > size or inflater.unconsumed_tail:
+            raise BadChunk(f"its data holds more than the {size} bytes its channels and sample count make")
+        if not inflater.eof:
+            raise BadChunk("its data ends early (not a whole zlib stream)")
+    except zlib.error as error:
+        raise BadChunk(f"its data is not a zlib stream ({error})") from None
+    if inflater.unused_data:
+        raise BadChunk("its data goes on past its zlib stream")
+    if len(raw) != size:
+        raise BadChunk(f"its data holds {len(raw)} bytes, not the {size} its channels and sample count make")
+    return raw
+
+
 def _quantised(data: bytes, names: list[str], sample_count: int) -> np.ndarray:
-    """The blob's int32 steps, channels × samples (NaN still the sentinel)."""
-    planes = np.frombuffer(zlib.decompress(data), dtype=np.uint8).reshape(4, len(names), sample_count)
+    """The blob's int32 steps, channels × samples (NaN still the sentinel); BadChunk if it is not that."""
+    raw = _inflated(data, 4 * len(names) * sample_count)
+    planes = np.frombuffer(raw, dtype=np.uint8).reshape(4, len(names), sample_count)
     zigzag = np.ascontiguousarray(planes.transpose(1, 2, 0)).view("<u4").reshape(len(names), sample_count)
     delta = ((zigzag >> 1) ^ (-(zigzag & 1)).astype(np.uint32)).view(np.int32)
     return np.cumsum(delta, axis=1, dtype=np.int32)
+
+
+def chunk_time_offsets(data: bytes, channels: str, sample_count: int) -> np.ndarray:
+    """The samples' times in the blob, seconds after the chunk's first (the first is 0): decoded as
+    `decode_chunk` decodes them, so a blob this reads, every export reads. BadChunk if it cannot be."""
+    names = channels.split(",")
+    if names != [name for name in SCALES if name in names] or not set(REQUIRED) <= set(names):
+        raise BadChunk(f"channels {channels[:80]!r}: not codec {CODEC}'s channels")
+    return _quantised(data, names, sample_count)[0] * SCALES["t_s"]
 
 
 def decode_chunk(data: bytes, channels: str, sample_count: int, t_start_s: float) -> Columns:

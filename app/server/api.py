@@ -25,10 +25,11 @@ import uuid
 from collections.abc import Awaitable, Callable
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import anyio
 import anyio.to_thread
+from pydantic import BaseModel
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import DBAPIError
 from starlette.applications import Starlette
@@ -41,18 +42,16 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from app.printable import printable
 from db import devices, sync
 from db.errors import DatabaseUnavailableError, RecordError
+from db.sync import wire
 
 #: A request body's limit: a batch of MAX_BATCH_DATA_BYTES of chunk data as base64 in JSON, with room.
 MAX_BODY_BYTES = 2 * 1024 * 1024
 #: The chunk data (decoded) one POST may carry; the sync client's batches stay under it.
 MAX_BATCH_DATA_BYTES = 1024 * 1024
-MAX_CHUNKS_PER_BATCH = 4096
+MAX_CHUNKS_PER_BATCH = wire.MAX_CHUNKS_PER_BATCH
 #: Requests per minute per device (and per client address for enrolments and refused tokens).
 RATE_PER_MINUTE = 600
-MAX_LABEL_CHARS = 200
-MAX_CODE_CHARS = 64
 MAX_TOKEN_CHARS = 128
-SEQ_LIMIT = sync.MAX_SEQ - 1
 #: Database calls at once per server process: as many as the engine's pool keeps (SQLAlchemy's 5).
 #: More threads would not go faster (one GIL, one database) and, past the pool, would open
 #: connections only to close them again; under load the requests wait their turn in order instead
@@ -62,18 +61,33 @@ DB_CALLS_AT_ONCE = 5
 CLIENT_GONE = 499
 
 LogLine = Callable[[str], None]
+M = TypeVar("M", bound=BaseModel)
 
 
 class Refusal(Exception):
     """An answer other than success: its status and one line for the client."""
 
-    def __init__(self, status: int, message: str, headers: dict[str, str] | None = None) -> None:
+    def __init__(
+        self, status: int, message: str, headers: dict[str, str] | None = None, field: str | None = None
+    ) -> None:
         super().__init__(message)
-        self.status, self.message, self.headers = status, message, headers or {}
+        self.status, self.message, self.headers, self.field = status, message, headers or {}, field
 
 
-def error_response(status: int, message: str, headers: dict[str, str] | None = None) -> JSONResponse:
-    return JSONResponse({"error": message}, status_code=status, headers=headers)
+def error_response(
+    status: int, message: str, headers: dict[str, str] | None = None, field: str | None = None
+) -> JSONResponse:
+    """A refusal's body (db.sync.wire.ErrorAnswer): one line, and the path of the field at fault if one is."""
+    body = {"error": message} if field is None else {"error": message, "field": field}
+    return JSONResponse(body, status_code=status, headers=headers)
+
+
+def _wire(model: type[M], value: Any) -> M:
+    """`value` as the wire's `model`: a 400 naming the field's path if it is not that."""
+    try:
+        return wire.parsed(model, value)
+    except sync.BundleRefused as refused:
+        raise Refusal(400, str(refused), field=refused.field) from None
 
 
 def log_to_stderr(line: str) -> None:
@@ -148,19 +162,6 @@ def _one_line(error: BaseException) -> str:
     return printable(text[0] if text else type(error).__name__)
 
 
-def _field(body: dict[str, Any], name: str, kind: type, what: str) -> Any:
-    value = body.get(name)
-    if not isinstance(value, kind) or isinstance(value, bool):
-        raise Refusal(400, f"{name}: expected {what}")
-    return value
-
-
-def _object(body: Any, what: str) -> dict[str, Any]:
-    if not isinstance(body, dict):
-        raise Refusal(400, f"{what}: expected a JSON object")
-    return body
-
-
 def _global_id(text: str) -> str:
     """A session's global id as the record writes it: a UUID in lower-case hex with dashes."""
     try:
@@ -171,45 +172,24 @@ def _global_id(text: str) -> str:
     raise Refusal(400, "session id: expected a UUID such as 0b8e5a6c-1f2d-4c3b-9a8e-7d6c5b4a3f21")
 
 
-def _short_text(value: Any, name: str, limit: int) -> str:
-    if not isinstance(value, str) or not 1 <= len(value) <= limit or printable(value) != value:
-        raise Refusal(400, f"{name}: expected text of 1 to {limit} characters on one line")
-    return value
-
-
 def _chunk_records(body: Any) -> list[Any]:
-    """The batch's chunks as db.sync.ChunkRecord: each checked, the data decoded from base64."""
-    chunks = _field(_object(body, "body"), "chunks", list, f"a list of 1 to {MAX_CHUNKS_PER_BATCH} chunks")
-    if not 1 <= len(chunks) <= MAX_CHUNKS_PER_BATCH:
-        raise Refusal(400, f"chunks: expected 1 to {MAX_CHUNKS_PER_BATCH} chunks, got {len(chunks)}")
+    """The batch's chunks as db.sync.ChunkRecord: the batch's shape checked by the wire's model, the
+    data decoded from base64 (db.sync.stage_chunks checks each chunk's metadata against its data)."""
+    batch = _wire(wire.ChunkBatchWire, body)
     records, seqs, total = [], set(), 0
-    for i, item in enumerate(chunks):
+    for i, chunk in enumerate(batch.chunks):
         where = f"chunks[{i}]"
-        item = _object(item, where)
-        seq = item.get("seq")
-        if not isinstance(seq, int) or isinstance(seq, bool) or not 0 <= seq <= SEQ_LIMIT:
-            raise Refusal(400, f"{where}.seq: expected a whole number from 0 to {SEQ_LIMIT}")
-        if seq in seqs:
-            raise Refusal(400, f"{where}.seq: {seq} is in this batch twice")
-        meta = item.get("meta")
-        if not isinstance(meta, dict) or not all(
-            isinstance(k, str) and (v is None or isinstance(v, (int, float, str))) for k, v in meta.items()
-        ):
-            raise Refusal(400, f"{where}.meta: expected an object of numbers and text")
-        if any(isinstance(v, float) and not math.isfinite(v) for v in meta.values()):
-            raise Refusal(400, f"{where}.meta: numbers must be finite")
-        data = item.get("data")
-        if not isinstance(data, str):
-            raise Refusal(400, f"{where}.data: expected base64 text")
+        if chunk.seq in seqs:
+            raise Refusal(400, f"{where}.seq: {chunk.seq} is in this batch twice", field=f"{where}.seq")
         try:
-            raw = base64.b64decode(data, validate=True)
+            raw = base64.b64decode(chunk.data, validate=True)
         except (binascii.Error, ValueError):
-            raise Refusal(400, f"{where}.data: not valid base64") from None
+            raise Refusal(400, f"{where}.data: not valid base64", field=f"{where}.data") from None
         total += len(raw)
         if total > MAX_BATCH_DATA_BYTES:
             raise Refusal(413, f"chunk data over {MAX_BATCH_DATA_BYTES} bytes in one request: send smaller batches")
-        seqs.add(seq)
-        records.append(sync.ChunkRecord(seq=seq, meta=meta, data=raw))
+        seqs.add(chunk.seq)
+        records.append(sync.ChunkRecord(seq=chunk.seq, meta=body["chunks"][i]["meta"], data=raw))
     return records
 
 
@@ -247,7 +227,7 @@ class ClinicApi:
             raise Refusal(503, f"the clinic's record is unavailable: {_one_line(error)}") from None
         except RecordError as error:
             if error.bad_input:
-                raise Refusal(400, _one_line(error)) from None
+                raise Refusal(400, _one_line(error), field=getattr(error, "field", None)) from None
             raise
         except DBAPIError as error:
             if error.connection_invalidated or type(error.orig).__name__ == "OperationalError":
@@ -283,10 +263,8 @@ class ClinicApi:
 
     async def enrol(self, request: Request) -> Response:
         self._throttle(self._client(request))
-        body = _object(await read_json(request, self.max_body_bytes), "body")
-        code = _short_text(body.get("code"), "code", MAX_CODE_CHARS)
-        label = _short_text(body.get("label"), "label", MAX_LABEL_CHARS)
-        enrolled = await self._db(devices.redeem_code, code, label, read=request)
+        asked = _wire(wire.EnrolWire, await read_json(request, self.max_body_bytes))
+        enrolled = await self._db(devices.redeem_code, asked.code, asked.label, read=request)
         request.state.device_id = enrolled.device_id
         return JSONResponse(
             {
@@ -318,10 +296,10 @@ class ClinicApi:
     async def session_bundle(self, request: Request) -> Response:
         scope = await self._device(request)
         global_id = _global_id(request.path_params["global_id"])
-        bundle = _object(await read_json(request, self.max_body_bytes), "body")
-        session = _object(bundle.get("session"), "session")
-        if session.get("global_id") != global_id:
-            raise Refusal(400, "session.global_id: must equal the session id in the path")
+        bundle = await read_json(request, self.max_body_bytes)
+        session = bundle.get("session") if isinstance(bundle, dict) else None
+        if isinstance(session, dict) and session.get("global_id") != global_id:
+            raise Refusal(400, "session.global_id: must equal the session id in the path", field="session.global_id")
         created = await self._db(sync.complete_upload, scope, bundle, read=request)
         return JSONResponse({"created": created}, status_code=201 if created else 200)
 
@@ -336,7 +314,7 @@ def answering(handler: Callable[[Request], Awaitable[Response]]) -> Callable[[Re
         try:
             return await handler(request)
         except Refusal as refusal:
-            return error_response(refusal.status, refusal.message, refusal.headers)
+            return error_response(refusal.status, refusal.message, refusal.headers, refusal.field)
         except Exception as error:
             request.state.log_note = _where(error)
             return error_response(500, "internal error: the server's log has the details")

@@ -33,22 +33,17 @@ from db.models import (
     StepResult,
     TherapySession,
 )
-from db.prescriptions import content_sha256
 from db.sync.wire import (
-    _PER_SESSION,
-    BUNDLE_FORMAT,
-    FINISHED,
-    MAX_SEQ,
-    SESSION_LOCAL,
     BundleRefused,
     ChunkRecord,
     OutOfScope,
+    SessionBundleWire,
     SyncConflict,
     UploadState,
-    _checked_chunk,
     _checked_global_id,
     _chunks_digest,
-    _row_from_json,
+    checked_chunk,
+    parsed,
 )
 
 # --- clinic: sessions in -------------------------------------------------------------------------
@@ -86,7 +81,7 @@ def stage_chunks(engine: Engine, scope: DeviceScope, global_id: str, chunks: lis
     global_id = _checked_global_id(global_id)
     batch: dict[int, tuple[ChunkRecord, dict[str, Any]]] = {}
     for chunk in chunks:
-        meta = _checked_chunk(chunk)
+        meta = {k: v for k, v in checked_chunk(chunk.seq, chunk.meta, chunk.data).items() if k not in ("seq", "data")}
         if chunk.seq in batch and batch[chunk.seq][0].data != chunk.data:
             raise SyncConflict(f"session {global_id} chunk {chunk.seq}: sent twice with other bytes")
         batch[chunk.seq] = (chunk, meta)
@@ -141,72 +136,21 @@ class _CheckedBundle:
 
 
 def _checked_bundle(bundle: Any, scope: DeviceScope) -> _CheckedBundle:
-    if not isinstance(bundle, dict):
-        raise BundleRefused("session bundle: give an object")
-    expected = {
-        "format",
-        "session",
-        "patient",
-        "protocol_version",
-        "assignment_global_id",
-        "steps",
-        "events",
-        "comfort",
-        "chunk_count",
-        "chunks_sha256",
-    }
-    if set(bundle) != expected:
-        missing = sorted(expected - set(bundle)) or sorted(set(bundle) - expected)
-        raise BundleRefused(f"session bundle: field {missing[0]!r} missing or unknown")
-    if bundle["format"] != BUNDLE_FORMAT:
-        raise BundleRefused(f"session bundle format {bundle['format']!r}: this clinic reads format {BUNDLE_FORMAT}")
-    if bundle["patient"] != scope.patient_identifier:
-        raise OutOfScope(f"session bundle: patient {bundle['patient']!r} is not this device's patient")
-    session = _row_from_json(TherapySession.__table__, bundle["session"], SESSION_LOCAL, "session")
-    global_id = _checked_global_id(session["global_id"])
-    session["global_id"] = global_id
-    if session["status"] not in FINISHED or session["ended_at"] is None:
-        raise BundleRefused(f"session status {session['status']!r}: give a finished session ({', '.join(FINISHED)})")
-    version = bundle["protocol_version"]
-    if not isinstance(version, dict) or set(version) != {
-        "name",
-        "version",
-        "content",
-        "content_sha256",
-        "signature",
-        "signer_public_key",
-    }:
-        raise BundleRefused(
-            "protocol_version: give name, version, content, content_sha256, signature, signer_public_key"
-        )
-    if (
-        not isinstance(version["name"], str)
-        or not isinstance(version["version"], int)
-        or not isinstance(version["content"], dict)
-    ):
-        raise BundleRefused("protocol_version: give a name, a whole version number and the content as an object")
-    if content_sha256(version["name"], version["version"], version["content"]) != version["content_sha256"]:
-        raise BundleRefused("protocol_version content_sha256: not the digest of its name, version and content")
-    assignment = bundle["assignment_global_id"]
-    if assignment is not None:
-        assignment = _checked_global_id(assignment, "assignment_global_id")
-    for field in ("steps", "events"):
-        if not isinstance(bundle[field], list):
-            raise BundleRefused(f"{field}: give a list")
-    steps = [_row_from_json(StepResult.__table__, s, _PER_SESSION, "step") for s in bundle["steps"]]
-    events = [_row_from_json(SafetyEventRow.__table__, e, _PER_SESSION, "event") for e in bundle["events"]]
-    comfort = bundle["comfort"]
-    if comfort is not None:
-        comfort = _row_from_json(ComfortReport.__table__, comfort, _PER_SESSION, "comfort")
-        if not 0 <= comfort["pain"] <= 10:
-            raise BundleRefused(f"comfort pain {comfort['pain']}: give a whole number from 0 to 10")
-    count = bundle["chunk_count"]
-    if isinstance(count, bool) or not isinstance(count, int) or not 0 <= count <= MAX_SEQ:
-        raise BundleRefused(f"chunk_count {count!r}: give a whole number from 0 to {MAX_SEQ}")
-    digest = bundle["chunks_sha256"]
-    if not isinstance(digest, str) or len(digest) != 64:
-        raise BundleRefused("chunks_sha256: give the SHA-256 of the chunks' data as 64 hex digits")
-    return _CheckedBundle(global_id, session, version, assignment, steps, events, comfort, count, digest.lower())
+    """The bundle as the wire's SessionBundleWire reads it: BundleRefused naming the field's path."""
+    checked = parsed(SessionBundleWire, bundle)
+    if checked.patient != scope.patient_identifier:
+        raise OutOfScope(f"session bundle: patient {checked.patient!r} is not this device's patient")
+    return _CheckedBundle(
+        checked.session.global_id,
+        checked.session.model_dump(),
+        checked.protocol_version.model_dump(),
+        checked.assignment_global_id,
+        [s.model_dump() for s in checked.steps],
+        [e.model_dump() for e in checked.events],
+        checked.comfort.model_dump() if checked.comfort is not None else None,
+        checked.chunk_count,
+        checked.chunks_sha256,
+    )
 
 
 def complete_upload(engine: Engine, scope: DeviceScope, bundle: dict[str, Any], now: datetime | None = None) -> bool:
@@ -238,13 +182,15 @@ def _complete(engine: Engine, scope: DeviceScope, checked: _CheckedBundle, now: 
             return False
         staged = StagedChunk.__table__
         where = (staged.c.device_id == scope.device_id, staged.c.session_global_id == checked.global_id)
-        blobs = orm.execute(select(staged.c.seq, staged.c.data).where(*where).order_by(staged.c.seq)).all()
-        if [seq for seq, _ in blobs] != list(range(checked.chunk_count)):
+        blobs = orm.execute(
+            select(staged.c.seq, staged.c.data, staged.c.sample_count).where(*where).order_by(staged.c.seq)
+        ).all()
+        if [seq for seq, _, _ in blobs] != list(range(checked.chunk_count)):
             raise SyncConflict(
                 f"session {checked.global_id}: the clinic has {len(blobs)} of its {checked.chunk_count} chunks; "
                 "push the rest first"
             )
-        if _chunks_digest(bytes(data) for _, data in blobs) != checked.chunks_sha256:
+        if _chunks_digest(bytes(data) for _, data, _ in blobs) != checked.chunks_sha256:
             orm.rollback()
             with Session(engine) as cleanup:
                 cleanup.execute(delete(StagedChunk).where(*where))
@@ -252,6 +198,13 @@ def _complete(engine: Engine, scope: DeviceScope, checked: _CheckedBundle, now: 
             raise SyncConflict(
                 f"session {checked.global_id}: the staged chunks are not the session's (their digest differs); "
                 "they were dropped: push them again"
+            )
+        samples = sum(count for _, _, count in blobs)
+        if samples != checked.session["sample_count"]:
+            raise BundleRefused(
+                f"session.sample_count: {checked.session['sample_count']} samples, and its chunks hold {samples}: "
+                "give the samples its chunks hold",
+                field="session.sample_count",
             )
         version_id = _version_id(orm, checked.version)
         assignment_id = _assignment_id(orm, scope, checked.assignment_global_id)
@@ -321,8 +274,11 @@ def _assignment_id(orm: Session, scope: DeviceScope, global_id: str | None) -> i
     if global_id is None:
         return None
     row = orm.scalar(select(Assignment).where(Assignment.global_id == global_id))
-    if row is None:
-        return None
+    if row is None:  # refused, not stored unlinked: the session would lose what it was prescribed as
+        raise BundleRefused(
+            f"assignment_global_id: the clinic has no assignment {global_id}: give one of the patient's or null",
+            field="assignment_global_id",
+        )
     if row.patient_id != scope.patient_id:
         raise OutOfScope(f"assignment {global_id}: not patient {scope.patient_identifier}'s")
     return row.id

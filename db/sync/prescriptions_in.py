@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from datetime import UTC, date, datetime
+from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import (
@@ -26,15 +26,14 @@ from db.models import (
 )
 from db.models import ClinicLink as ClinicLinkRow
 from db.prescriptions import content_sha256, prescription_problem, statement_time
-from db.store import HANDS, check_identifier, check_name
+from db.store import check_identifier, check_name
 from db.sync.wire import (
     _MAX_CHAIN,
-    BUNDLE_FORMAT,
     SYNC_ACTOR,
     BundleRefused,
+    PrescriptionBundleAnswer,
     PrescriptionBundleRefused,
-    _aware_time,
-    _checked_global_id,
+    parsed,
 )
 from protocols import signing
 
@@ -57,23 +56,6 @@ class AppliedCounts:
 # --- home: prescriptions in ----------------------------------------------------------------------
 
 
-def _need(value: Any, kind: type | tuple[type, ...], what: str, nullable: bool = False) -> Any:
-    if value is None and nullable:
-        return None
-    if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
-        raise PrescriptionBundleRefused(f"{what}: malformed")
-    return value
-
-
-def _time(value: Any, what: str, nullable: bool = False) -> datetime | None:
-    if value is None and nullable:
-        return None
-    parsed = _aware_time(value)
-    if parsed is None:
-        raise PrescriptionBundleRefused(f"{what}: not an ISO 8601 time with its offset")
-    return parsed
-
-
 @dataclass(frozen=True)
 class _Pulled:
     patient: dict[str, Any]
@@ -84,74 +66,18 @@ class _Pulled:
 
 
 def _pulled(bundle: Any) -> _Pulled:
-    """The bundle's parts, each field of the right type (signatures are checked after)."""
-    if not isinstance(bundle, dict) or bundle.get("format") != BUNDLE_FORMAT:
-        raise PrescriptionBundleRefused(f"not a prescription bundle of format {BUNDLE_FORMAT}")
-    patient = _need(bundle.get("patient"), dict, "patient")
-    _need(patient.get("identifier"), str, "patient identifier")
-    _need(patient.get("name"), str, "patient name")
-    birth = _need(patient.get("birth_date"), str, "patient birth_date", nullable=True)
+    """The bundle's parts as the wire's PrescriptionBundleAnswer reads them (signatures are checked after)."""
     try:
-        birth_date = date.fromisoformat(birth) if birth else None
-    except ValueError:
-        raise PrescriptionBundleRefused("patient birth_date: not an ISO 8601 date") from None
-    if patient.get("affected_hand") not in (*HANDS, None):
-        raise PrescriptionBundleRefused("patient affected_hand: left, right or none")
-    patient = {**patient, "birth_date": birth_date}
-    clinicians = {}
-    for c in _need(bundle.get("clinicians"), list, "clinicians"):
-        _need(c, dict, "clinician")
-        clinicians[_need(c.get("identifier"), str, "clinician identifier")] = {
-            "name": _need(c.get("name"), str, "clinician name"),
-            "created_at": _time(c.get("created_at"), "clinician created_at"),
-        }
-    keys = {}
-    for k in _need(bundle.get("keys"), list, "keys"):
-        _need(k, dict, "key")
-        keys[_need(k.get("public_key"), str, "key public_key")] = {
-            "clinician": _need(k.get("clinician"), str, "key clinician"),
-            "is_admin": _need(k.get("is_admin"), bool, "key is_admin"),
-            "trusted_by": _need(k.get("trusted_by"), str, "key trusted_by", nullable=True),
-            "trust_signature": _need(k.get("trust_signature"), str, "key trust_signature"),
-            "created_at": _time(k.get("created_at"), "key created_at"),
-            "retired_at": _time(k.get("retired_at"), "key retired_at", nullable=True),
-        }
-    versions = {}
-    for v in _need(bundle.get("protocol_versions"), list, "protocol_versions"):
-        _need(v, dict, "protocol version")
-        versions[_need(v.get("content_sha256"), str, "protocol version content_sha256")] = {
-            "name": _need(v.get("name"), str, "protocol version name"),
-            "version": _need(v.get("version"), int, "protocol version number"),
-            "content": _need(v.get("content"), dict, "protocol version content"),
-            "created_at": _time(v.get("created_at"), "protocol version created_at"),
-            "signature": _need(v.get("signature"), str, "protocol version signature"),
-            "signer_public_key": _need(v.get("signer_public_key"), str, "protocol version signer_public_key"),
-        }
-    assignments = []
-    for a in _need(bundle.get("assignments"), list, "assignments"):
-        _need(a, dict, "assignment")
-        assignments.append(
-            {
-                "global_id": _checked_pulled_id(a.get("global_id")),
-                "protocol_content_sha256": _need(a.get("protocol_content_sha256"), str, "assignment protocol"),
-                "prescriber": _need(a.get("prescriber"), str, "assignment prescriber", nullable=True),
-                "rrule": _need(a.get("rrule"), str, "assignment rrule"),
-                "timezone": _need(a.get("timezone"), str, "assignment timezone"),
-                "starts_at": _time(a.get("starts_at"), "assignment starts_at"),
-                "ends_at": _time(a.get("ends_at"), "assignment ends_at", nullable=True),
-                "created_at": _time(a.get("created_at"), "assignment created_at"),
-                "signature": _need(a.get("signature"), str, "assignment signature"),
-                "signer_public_key": _need(a.get("signer_public_key"), str, "assignment signer_public_key"),
-            }
-        )
-    return _Pulled(patient, clinicians, keys, versions, assignments)
-
-
-def _checked_pulled_id(value: Any) -> str:
-    try:
-        return _checked_global_id(value, "assignment global_id")
-    except BundleRefused as error:
-        raise PrescriptionBundleRefused(str(error)) from None
+        pulled = parsed(PrescriptionBundleAnswer, bundle)
+    except BundleRefused as refused:
+        raise PrescriptionBundleRefused(str(refused)) from None
+    return _Pulled(
+        pulled.patient.model_dump(),
+        {c.identifier: c.model_dump(exclude={"identifier"}) for c in pulled.clinicians},
+        {k.public_key: k.model_dump(exclude={"public_key"}) for k in pulled.keys},
+        {v.content_sha256: v.model_dump(exclude={"content_sha256"}) for v in pulled.protocol_versions},
+        [a.model_dump() for a in pulled.assignments],
+    )
 
 
 def _key_chain_problem(pulled: _Pulled, public_key: str, root_public_key: str) -> str | None:

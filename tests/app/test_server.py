@@ -262,6 +262,7 @@ def test_oversized_and_malformed_bodies_are_refused_and_the_server_keeps_serving
         path = f"/v1/sessions/{gid}"
         before = counts(world.clinic)
         big = json.dumps({"chunks": [{"seq": 0, "meta": {}, "data": "A" * 8000}]}).encode()
+        meta = session_chunks(world.home_a, gid, set(), 10_000)[0].meta
 
         def streamed():
             yield big[:3000]
@@ -275,10 +276,14 @@ def test_oversized_and_malformed_bodies_are_refused_and_the_server_keeps_serving
                 (client.post(f"{path}/chunks", content=b"{not json"), 400, "not JSON"),
                 (client.post(f"{path}/chunks", content=b"[1, NaN]"), 400, "not JSON"),
                 (client.post(f"{path}/chunks", json={"chunks": [{"seq": -1, "meta": {}, "data": ""}]}), 400, "seq"),
-                (client.post(f"{path}/chunks", json={"chunks": [{"seq": 0, "meta": {}, "data": "@@"}]}), 400, "base64"),
+                (
+                    client.post(f"{path}/chunks", json={"chunks": [{"seq": 0, "meta": meta, "data": "@@"}]}),
+                    400,
+                    "base64",
+                ),
                 (client.post(f"{path}/chunks", json={"chunk": []}), 400, "chunks"),
-                (client.put(path, json={"session": "no"}), 400, "session"),
-                (client.put(path, json={"session": {"global_id": gid}}), 400, "session bundle"),
+                (client.put(path, json={"session": "no"}), 400, "format: required"),
+                (client.put(path, json={"session": {"global_id": gid}}), 400, "format: required"),
                 (client.get("/v1/sessions/not-a-uuid"), 400, "UUID"),
                 (client.get("/v1/nothing-here"), 404, "Not Found"),
                 (client.delete(path), 405, "Method Not Allowed"),
@@ -296,7 +301,8 @@ def test_oversized_and_malformed_bodies_are_refused_and_the_server_keeps_serving
 def test_a_batch_of_more_than_a_mebibyte_of_chunk_data_is_413(world):
     gid = session_ids(world.home_a, PATIENT_A)[0]
     data = base64.b64encode(b"x" * 600_000).decode()
-    chunks = [{"seq": seq, "meta": {}, "data": data} for seq in (0, 1)]
+    meta = session_chunks(world.home_a, gid, set(), 10_000)[0].meta
+    chunks = [{"seq": seq, "meta": meta, "data": data} for seq in (0, 1)]
     with device_client(world, token_of(world.home_a)) as client:
         one_line_error(client.post(f"/v1/sessions/{gid}/chunks", json={"chunks": chunks}), 413, "smaller batches")
     assert sync_client.CHUNK_BATCH_BYTES == api.MAX_BATCH_DATA_BYTES

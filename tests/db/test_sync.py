@@ -369,10 +369,10 @@ def test_a_chunk_staged_with_other_bytes_is_a_conflict(device, clinic):
     device.pull()
     global_id = _record_at_home(device.home)
     device.push(global_id, batches=1)
-    (first, *_) = session_chunks(device.home, global_id, set(), BATCH_BYTES)
+    (_, second, *_) = session_chunks(device.home, global_id, set(), BATCH_BYTES)
     before = counts(clinic)
-    with pytest.raises(SyncConflict, match="chunk 0: the clinic has other bytes"):
-        stage_chunks(clinic, device.scope, global_id, [ChunkRecord(0, first.meta, first.data[::-1])])
+    with pytest.raises(SyncConflict, match="chunk 0: the clinic has other bytes"):  # a valid chunk, but not seq 0's
+        stage_chunks(clinic, device.scope, global_id, [ChunkRecord(0, second.meta, second.data)])
     assert counts(clinic) == before
 
 
@@ -404,10 +404,10 @@ def test_another_patients_device_can_neither_read_nor_touch_the_session(device, 
 @pytest.mark.parametrize(
     "field, value, message",
     [
-        ("status", "flying", "session status 'flying'"),
-        ("started_at", "yesterday", "session started_at: give an ISO 8601 time"),
-        ("rig", None, "session rig: required"),
-        ("sample_count", "many", "session sample_count: give a whole number"),
+        ("status", "flying", "session.status: give 'completed', 'stopped', 'tripped' or 'interrupted'"),
+        ("started_at", "yesterday", "session.started_at: give an ISO 8601 time with its UTC offset"),
+        ("rig", None, "session.rig: give text of 0 to 200 characters"),
+        ("sample_count", "many", "session.sample_count: give a whole number from 0 to 2147483647"),
     ],
 )
 def test_a_malformed_session_bundle_is_refused_naming_the_field(device, clinic, field, value, message):
