@@ -80,8 +80,9 @@ def stage_chunks(engine: Engine, scope: DeviceScope, global_id: str, chunks: lis
     a SyncConflict (nothing of the batch is kept); the same bytes again change nothing."""
     global_id = _checked_global_id(global_id)
     batch: dict[int, tuple[ChunkRecord, dict[str, Any]]] = {}
-    for chunk in chunks:
-        meta = {k: v for k, v in checked_chunk(chunk.seq, chunk.meta, chunk.data).items() if k not in ("seq", "data")}
+    for i, chunk in enumerate(chunks):
+        row = checked_chunk(chunk.seq, chunk.meta, chunk.data, f"chunks[{i}]")
+        meta = {k: v for k, v in row.items() if k not in ("seq", "data")}
         if chunk.seq in batch and batch[chunk.seq][0].data != chunk.data:
             raise SyncConflict(f"session {global_id} chunk {chunk.seq}: sent twice with other bytes")
         batch[chunk.seq] = (chunk, meta)

@@ -668,10 +668,9 @@ def parsed(model: type[M], value: Any, prefix: str = "", refused: type[BundleRef
         raise (refused or BundleRefused)(f"{path or 'body'}: {message}", field=path or None) from None
 
 
-def chunk_row(seq: int, meta: ChunkMetaWire, data: bytes) -> dict[str, Any]:
+def chunk_row(seq: int, meta: ChunkMetaWire, data: bytes, where: str = "chunk") -> dict[str, Any]:
     """The staged row of a chunk whose metadata is checked: its data decoded by db/samples.py (the
     exports' decoder) and found to hold `sample_count` samples from `t_start_s` to `t_end_s`."""
-    where = f"chunks[seq {seq}]"
     try:
         offsets = chunk_time_offsets(data, meta.channels, meta.sample_count)
     except BadChunk as error:
@@ -686,12 +685,13 @@ def chunk_row(seq: int, meta: ChunkMetaWire, data: bytes) -> dict[str, Any]:
     return {"seq": seq, "data": data, **meta.model_dump()}
 
 
-def checked_chunk(seq: Any, meta: Any, data: Any) -> dict[str, Any]:
+def checked_chunk(seq: Any, meta: Any, data: Any, where: str = "chunk") -> dict[str, Any]:
     """A chunk as it arrives (its seq, its metadata as JSON, its data's bytes) checked whole, as the
-    staged row: seq, data and the meta columns. BundleRefused naming the field's path if anything
-    is wrong, the data decoded and counted against its metadata included."""
+    row to stage: seq, data and the meta columns. BundleRefused naming the field's path (from
+    `where`, e.g. "chunks[3]") if anything is wrong, its data decoded and counted against its
+    metadata included: what is staged, every export of the clinic can read."""
     if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq < MAX_SEQ:
-        raise BundleRefused(f"chunks[?].seq: give a whole number from 0 to {MAX_SEQ - 1}", field="chunks[?].seq")
+        raise BundleRefused(f"{where}.seq: give a whole number from 0 to {MAX_SEQ - 1}", field=f"{where}.seq")
     if not isinstance(data, bytes) or not data:
-        raise BundleRefused(f"chunks[seq {seq}].data: give the blob's bytes", field=f"chunks[seq {seq}].data")
-    return chunk_row(seq, parsed(ChunkMetaWire, meta, f"chunks[seq {seq}].meta"), data)
+        raise BundleRefused(f"{where}.data: give the blob's bytes", field=f"{where}.data")
+    return chunk_row(seq, parsed(ChunkMetaWire, meta, f"{where}.meta"), data, where)
