@@ -1,4 +1,9 @@
-"""The sync's wire: what a session bundle, a chunk and an upload state are, and the checks on them."""
+"""The sync's wire: every JSON shape that crosses between a home and the clinic, as pydantic models
+(the one contract the server, the home client and db/sync read through), and the checks on them.
+
+`parsed(Model, value)` reads a body, BundleRefused naming the field's path if it is not that;
+`checked_chunk(seq, meta, data)` checks one chunk whole (its data decoded) as the row to stage.
+"""
 
 from __future__ import annotations
 
@@ -417,7 +422,7 @@ class StepWire(Wire):
 
 
 class EventWire(Wire):
-    t_s: NonNegative
+    t_s: Finite
     reason: text(50)
     action: text(16)
     message: text()
@@ -489,8 +494,8 @@ class SessionBundleWire(Wire):
 class ChunkMetaWire(JointRangeWire):
     """A sample chunk's columns but its session, seq and data (db/models.py SampleChunk)."""
 
-    t_start_s: NonNegative
-    t_end_s: NonNegative
+    t_start_s: Finite
+    t_end_s: Finite
     sample_count: whole(1, MAX_CHUNK_SAMPLES)
     codec: Annotated[int, PlainValidator(_check_codec), WithJsonSchema({"type": "integer", "enum": [CODEC]})]
     channels: text(2000, min_length=1)
