@@ -13,7 +13,9 @@ from datetime import UTC, datetime, timedelta
 
 import pytest
 
+from db.models import ComfortReport, SafetyEventRow, SampleChunk, StepResult, TherapySession
 from db.prescriptions import content_sha256
+from db.sync import SESSION_LOCAL
 from tests.app.wire_world import wire_world
 from tests.db.conftest import admin_rows  # noqa: F401 (the session fixture wire_world's admin comes from)
 
@@ -197,3 +199,22 @@ def test_the_session_times_allow_a_home_clock_a_little_ahead(world):
     ahead = datetime.now(UTC) + timedelta(hours=1)
     session.update(started_at=ahead.isoformat(), ended_at=(ahead + timedelta(minutes=5)).isoformat())
     assert wire.parsed(wire.SessionWire, session).started_at == ahead
+
+
+@pytest.mark.parametrize(
+    "model, table, left_out",
+    [
+        ("SessionWire", TherapySession, SESSION_LOCAL),
+        ("StepWire", StepResult, {"id", "session_id"}),
+        ("EventWire", SafetyEventRow, {"id", "session_id"}),
+        ("ComfortWire", ComfortReport, {"id", "session_id"}),
+        ("ChunkMetaWire", SampleChunk, {"session_id", "seq", "data"}),
+    ],
+)
+def test_each_row_model_has_exactly_the_columns_the_home_sends(model, table, left_out):
+    """The home sends a row's every column but its own ids (db/sync/home_push.py): a column added to
+    the table and not to its wire model would have every session refused for an unknown field."""
+    from db.sync import wire
+
+    columns = {c.name for c in table.__table__.columns} - set(left_out)
+    assert set(getattr(wire, model).model_fields) == columns
