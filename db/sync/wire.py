@@ -110,15 +110,6 @@ class UploadState:
 # --- JSON for rows ------------------------------------------------------------------------------
 
 
-def _aware_time(value: Any) -> datetime | None:
-    """An ISO 8601 text with its UTC offset as a UTC datetime; None for anything else (a bundle's times)."""
-    try:
-        parsed = datetime.fromisoformat(value) if isinstance(value, str) else None
-    except ValueError:
-        return None
-    return parsed.astimezone(UTC) if parsed is not None and parsed.tzinfo is not None else None
-
-
 def _utc_text(value: datetime) -> str:
     return value.astimezone(UTC).isoformat()
 
@@ -148,7 +139,8 @@ def _checked_global_id(value: Any, what: str = "session global_id") -> str:
 
 
 def _checked_chunk(chunk: ChunkRecord) -> dict[str, Any]:
-    """`checked_chunk` of a ChunkRecord: its meta columns, checked (the row less its seq and data)."""
+    """`checked_chunk` of a ChunkRecord: its meta columns, checked (the row less its seq and data).
+    Kept for code written against the earlier checks; new code calls `checked_chunk`."""
     row = checked_chunk(chunk.seq, chunk.meta, chunk.data)
     return {k: v for k, v in row.items() if k not in ("seq", "data")}
 
