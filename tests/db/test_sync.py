@@ -230,6 +230,27 @@ def test_a_tampered_prescription_bundle_writes_nothing_at_home(device, tamper, r
         _verify_at_home(device.home)
 
 
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (
+            lambda b: b["protocol_versions"][0].update(version="1"),
+            r"protocol_versions\[0\]\.version: give a whole number",
+        ),
+        (lambda b: b["assignments"][0].update(starts_at="0001-01-01T00:00:00+01:00"), r"assignments\[0\]\.starts_at: "),
+        (lambda b: b["patient"].update(name="Ann\x00"), r"patient\.name: give text of 1 to 200 characters"),
+    ],
+    ids=["version as text", "a time that overflows", "NUL in the name"],
+)
+def test_a_malformed_prescription_bundle_is_refused_at_home_naming_the_field(device, change, message):
+    before = counts(device.home)
+    bundle = wire(prescription_bundle(device.clinic, device.scope))
+    change(bundle)
+    with pytest.raises(PrescriptionBundleRefused, match=message):
+        apply_prescription_bundle(device.home, bundle, device.link.root_public_key)
+    assert counts(device.home) == before
+
+
 def test_a_bundle_checked_against_another_pinned_root_writes_nothing(device):
     before = counts(device.home)
     bundle = wire(prescription_bundle(device.clinic, device.scope))
