@@ -22,13 +22,14 @@ from db.audit import log_event, record_session
 from db.engine import IDENTIFIER_LOCK_KEY, begin_writing
 from db.errors import InvalidRecordError, NotFoundError, RecordError
 from db.identifiers import find_identified, identifiers_match, refuse_taken_identifier
-from db.models import Assignment, Clinician, ClinicianKey, ProtocolVersion
+from db.models import Assignment, Clinician, ClinicianKey, ClinicLink, ProtocolVersion
 from db.passphrase import MIN_LENGTH, hash_passphrase, verify_passphrase
 from db.prescriptions import (
     Signer,
     key_problem,
     sign_assignment,
     sign_key_trust,
+    sign_prescription_sequence,
     sign_protocol_version,
 )
 from db.store import check_identifier, check_name
@@ -135,6 +136,11 @@ def set_up_first_admin(engine: Engine, identifier: str, name: str | None, passph
     """
     check_identifier(identifier, "clinician ID")
     with record_session(engine, identifier) as orm:
+        if orm.get(ClinicLink, 1) is not None:  # a root of its own would make the clinic's prescriptions unverifiable
+            raise LoginRefused(
+                "this record is linked to a clinic: its clinicians and prescriptions come from the clinic only "
+                "(exo-session sync); set clinicians up at the clinic"
+            )
         if orm.scalar(select(ClinicianKey.id).limit(1)) is not None:
             raise LoginRefused(
                 "this record has its first admin already: an admin adds clinicians (exo-session clinician add "
@@ -174,10 +180,14 @@ def _resign_unsigned(orm: Session, admin: Signer) -> int:
         sign_protocol_version(version, admin)
         log_event(orm, version, "re-sign", {"signed_by": admin.clinician, "why": RESIGNED_WHY})
         count += 1
+    patients = set()
     for row in orm.scalars(select(Assignment).where(Assignment.signature.is_(None))):
         sign_assignment(orm, row, admin)
         log_event(orm, row, "re-sign", {"signed_by": admin.clinician, "why": RESIGNED_WHY})
+        patients.add(row.patient_id)
         count += 1
+    for patient_id in sorted(patients):
+        sign_prescription_sequence(orm, patient_id, admin)
     return count
 
 

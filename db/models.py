@@ -160,6 +160,23 @@ class Assignment(Base):
     protocol_version: Mapped[ProtocolVersion] = relationship()
 
 
+class PrescriptionSequence(Base):
+    """A patient's prescriptions as a clinician last signed them (migration 0007): at the clinic, made
+    at every signed change with the next sequence number; at home, the last one a sync applied. A
+    rollback to an older signed state shows as a lower sequence, or as rows that no longer match."""
+
+    __tablename__ = "prescription_sequences"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    patient_id: Mapped[int] = mapped_column(ForeignKey("patients.id"), unique=True)
+    sequence: Mapped[int]
+    #: SHA-256 of the patient's signed assignments' statements (db/prescriptions.py).
+    assignments_sha256: Mapped[str] = mapped_column(String(64))
+    signed_by_key_id: Mapped[int] = mapped_column(ForeignKey("clinician_keys.id"))
+    signature: Mapped[str] = mapped_column(String(100))
+    signed_at: Mapped[datetime]
+
+
 class TherapySession(JointRange, Base):
     """One therapy session. `status` is NULL while a recorder is writing it."""
 
@@ -396,6 +413,7 @@ TABLES_IN_ORDER = [
         ClinicianKey,
         ProtocolVersion,
         Assignment,
+        PrescriptionSequence,
         Device,
         EnrolmentCode,
         TherapySession,

@@ -25,7 +25,15 @@ from sqlalchemy.orm import Session
 from db.audit import log_event, record_session
 from db.errors import InvalidRecordError, NotFoundError, RecordError
 from db.identifiers import find_identified
-from db.models import Assignment, Clinician, ClinicianKey, Patient, ProtocolVersion
+from db.models import (
+    Assignment,
+    Clinician,
+    ClinicianKey,
+    ClinicLink,
+    Patient,
+    PrescriptionSequence,
+    ProtocolVersion,
+)
 from protocols import signing
 
 #: What the patient sees when a prescription does not verify (the reason goes to the record).
@@ -125,6 +133,62 @@ def sign_assignment(orm: Session, row: Assignment, signer: Signer) -> None:
     row.signature = signing.sign(signer.private_key, "assignment", statement)
 
 
+def signed_assignments(orm: Session, patient_id: int) -> list[Assignment]:
+    """The patient's signed assignments of signed protocol versions, by id: what the clinic serves a
+    home (db/sync/prescriptions_out.py) and what its prescription sequence covers."""
+    return list(
+        orm.scalars(
+            select(Assignment)
+            .join(ProtocolVersion, Assignment.protocol_version_id == ProtocolVersion.id)
+            .where(
+                Assignment.patient_id == patient_id,
+                Assignment.signature.is_not(None),
+                ProtocolVersion.signature.is_not(None),
+            )
+            .order_by(Assignment.id)
+        )
+    )
+
+
+def assignments_sha256(statements: Mapping[str, Mapping[str, Any]]) -> str:
+    """SHA-256 of the canonical JSON of the assignments' signed statements by global id: one patient's
+    prescriptions as signed, computed the same way at the clinic and, from a pulled bundle, at home."""
+    canonical = json.dumps(statements, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+    return hashlib.sha256(canonical.encode("utf-8")).hexdigest()
+
+
+def current_assignments_sha256(orm: Session, patient_id: int) -> str:
+    with orm.no_autoflush:
+        return assignments_sha256(
+            {a.global_id: assignment_statement(orm, a) for a in signed_assignments(orm, patient_id)}
+        )
+
+
+def sequence_statement(patient: str, sequence: int, digest: str) -> dict[str, Any]:
+    return {"patient": patient, "sequence": sequence, "assignments_sha256": digest}
+
+
+def sign_prescription_sequence(orm: Session, patient_id: int, signer: Signer) -> PrescriptionSequence:
+    """After a signed change of the patient's prescriptions: the next sequence number, signed over the
+    patient's signed assignments as they now stand, so an older signed state restored is found."""
+    orm.flush()
+    patient = orm.get(Patient, patient_id)
+    row = orm.scalar(select(PrescriptionSequence).where(PrescriptionSequence.patient_id == patient_id))
+    if row is None:
+        row = PrescriptionSequence(patient_id=patient_id, sequence=0)
+        orm.add(row)
+    row.sequence += 1
+    row.assignments_sha256 = current_assignments_sha256(orm, patient_id)
+    row.signed_by_key_id = signer.key_id
+    row.signed_at = datetime.now(UTC)
+    row.signature = signing.sign(
+        signer.private_key,
+        "prescription-sequence",
+        sequence_statement(patient.identifier, row.sequence, row.assignments_sha256),
+    )
+    return row
+
+
 def sign_key_trust(orm: Session, key: ClinicianKey, truster: Signer | None, private_key: Ed25519PrivateKey) -> None:
     """An admin's statement that `key` is the clinician's (the root's: `truster` None, signed by itself)."""
     key.trusted_by_key_id = truster.key_id if truster else None
@@ -169,6 +233,21 @@ def _signature_problem(orm: Session, what: str, key_id: int | None, kind: str, s
     return None
 
 
+def protocol_version_problem(orm: Session, version: ProtocolVersion) -> str | None:
+    """Why this protocol version is not as a clinician the record trusts signed it; None if it is."""
+    try:
+        return _signature_problem(
+            orm,
+            f"protocol {version.name} version {version.version}",
+            version.signed_by_key_id,
+            "protocol-version",
+            protocol_statement(version),
+            version.signature,
+        )
+    except InvalidRecordError as error:  # content that is no longer plain JSON: changed in the file
+        return str(error)
+
+
 def prescription_problem(orm: Session, row: Assignment) -> str | None:
     """Why assignment `row` and its protocol version are not as a trusted clinician signed them; None if they are."""
     version = orm.get(ProtocolVersion, row.protocol_version_id)
@@ -181,15 +260,7 @@ def prescription_problem(orm: Session, row: Assignment) -> str | None:
 
 
 def _prescription_problem(orm: Session, row: Assignment, version: ProtocolVersion) -> str | None:
-    problem = _signature_problem(
-        orm,
-        f"protocol {version.name} version {version.version}",
-        version.signed_by_key_id,
-        "protocol-version",
-        protocol_statement(version),
-        version.signature,
-    )
-    return problem or _signature_problem(
+    return protocol_version_problem(orm, version) or _signature_problem(
         orm,
         f"assignment {row.id}",
         row.signed_by_key_id,
@@ -197,6 +268,18 @@ def _prescription_problem(orm: Session, row: Assignment, version: ProtocolVersio
         assignment_statement(orm, row),
         row.signature,
     )
+
+
+def _not_the_clinics(orm: Session) -> str | None:
+    """On a record linked to a clinic, why its prescriptions are not the clinic's (a root key other than
+    the pinned one): a session of them could never be taken by the clinic. None if they are, or unlinked."""
+    link = orm.get(ClinicLink, 1)
+    if link is None:
+        return None
+    roots = set(orm.scalars(select(ClinicianKey.public_key).where(ClinicianKey.trusted_by_key_id.is_(None))))
+    if roots != {link.root_public_key}:
+        return "this record is linked to a clinic, but its prescriptions are not signed under the clinic's root key"
+    return None
 
 
 def verified_prescription(
@@ -229,7 +312,7 @@ def verified_prescription(
         problems = []
         for row in candidates:
             stored = orm.get(ProtocolVersion, row.protocol_version_id)
-            problem = prescription_problem(orm, row)
+            problem = prescription_problem(orm, row) or _not_the_clinics(orm)
             # the digest of the content as signed, never the column's: that can be set to any protocol's
             if problem is None and content_sha256(stored.name, stored.version, stored.content) == digest:
                 return row

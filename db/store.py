@@ -32,7 +32,14 @@ from db.models import (
     new_global_id,
 )
 from db.pending import PendingWrites
-from db.prescriptions import Signer, content_sha256, key_problem, sign_assignment, sign_protocol_version
+from db.prescriptions import (
+    Signer,
+    content_sha256,
+    key_problem,
+    sign_assignment,
+    sign_prescription_sequence,
+    sign_protocol_version,
+)
 from db.samples import Columns, concatenate, decode_chunk
 from db.schedule_rules import check_rule, schedule_in_words
 
@@ -234,6 +241,7 @@ def assign_protocol(
     with record_session(engine, signer.clinician) as orm:
         check_signer(orm, signer)
         row = _new_assignment(orm, patient, protocol_version_id, rrule, starts_at, ends_at, timezone_name, signer)
+        sign_prescription_sequence(orm, patient.id, signer)
         orm.commit()
         return row
 
@@ -258,6 +266,7 @@ def prescribe_protocol(
         check_signer(orm, signer)
         stored = _version_row(orm, name, version, content, signer)
         row = _new_assignment(orm, patient, stored.id, rrule, starts_at, ends_at, timezone_name, signer)
+        sign_prescription_sequence(orm, patient.id, signer)
         orm.commit()
         return row
 
@@ -317,6 +326,7 @@ def end_assignment(
         _refuse_ended(row, ends_at)
         row.ends_at = ends_at.astimezone(UTC)
         sign_assignment(orm, row, signer)
+        sign_prescription_sequence(orm, row.patient_id, signer)
         orm.commit()
         return row
 
@@ -348,6 +358,7 @@ def change_assignment(
         old.ends_at = max(starts_at, old.starts_at).astimezone(UTC)
         sign_assignment(orm, old, signer)
         row = _new_assignment(orm, old.patient, protocol_version_id, rrule, starts_at, ends_at, timezone_name, signer)
+        sign_prescription_sequence(orm, old.patient_id, signer)
         orm.commit()
         return row
 

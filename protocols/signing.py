@@ -24,7 +24,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey,
 from cryptography.hazmat.primitives.ciphers.aead import AESGCM
 
 #: The kinds of signed statement; each is its own domain.
-KINDS = frozenset({"protocol-version", "assignment", "key-trust"})
+KINDS = frozenset({"protocol-version", "assignment", "key-trust", "prescription-sequence"})
 _DOMAIN = "exo-session/{kind}/v1\n"
 #: scrypt parameters of a sealed key (as the passphrase hash's: about 32 MiB and a tenth of a second).
 SEAL_N, SEAL_R, SEAL_P = 2**15, 8, 1

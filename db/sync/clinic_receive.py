@@ -23,7 +23,6 @@ from db.devices import DeviceScope
 from db.engine import begin_writing
 from db.models import (
     Assignment,
-    ClinicianKey,
     ComfortReport,
     Device,
     ProtocolVersion,
@@ -33,7 +32,7 @@ from db.models import (
     StepResult,
     TherapySession,
 )
-from db.prescriptions import content_sha256
+from db.prescriptions import protocol_version_problem
 from db.sync.wire import (
     _PER_SESSION,
     BUNDLE_FORMAT,
@@ -168,25 +167,15 @@ def _checked_bundle(bundle: Any, scope: DeviceScope) -> _CheckedBundle:
     if session["status"] not in FINISHED or session["ended_at"] is None:
         raise BundleRefused(f"session status {session['status']!r}: give a finished session ({', '.join(FINISHED)})")
     version = bundle["protocol_version"]
-    if not isinstance(version, dict) or set(version) != {
-        "name",
-        "version",
-        "content",
-        "content_sha256",
-        "signature",
-        "signer_public_key",
-    }:
-        raise BundleRefused(
-            "protocol_version: give name, version, content, content_sha256, signature, signer_public_key"
-        )
+    if not isinstance(version, dict) or set(version) != {"name", "version", "content_sha256"}:
+        raise BundleRefused("protocol_version: give the name, version and content_sha256 of the clinic's version run")
     if (
         not isinstance(version["name"], str)
+        or isinstance(version["version"], bool)
         or not isinstance(version["version"], int)
-        or not isinstance(version["content"], dict)
+        or not isinstance(version["content_sha256"], str)
     ):
-        raise BundleRefused("protocol_version: give a name, a whole version number and the content as an object")
-    if content_sha256(version["name"], version["version"], version["content"]) != version["content_sha256"]:
-        raise BundleRefused("protocol_version content_sha256: not the digest of its name, version and content")
+        raise BundleRefused("protocol_version: give a name, a whole version number and content_sha256 as text")
     assignment = bundle["assignment_global_id"]
     if assignment is not None:
         assignment = _checked_global_id(assignment, "assignment_global_id")
@@ -286,34 +275,15 @@ def _complete(engine: Engine, scope: DeviceScope, checked: _CheckedBundle, now: 
 
 
 def _version_id(orm: Session, version: Mapping[str, Any]) -> int:
-    """The clinic's row of the session's protocol version (content-addressed), stored if new."""
-    found = orm.scalar(select(ProtocolVersion.id).where(ProtocolVersion.content_sha256 == version["content_sha256"]))
-    if found is not None:
-        return found
-    if orm.scalar(
-        select(ProtocolVersion.id).where(
-            ProtocolVersion.name == version["name"], ProtocolVersion.version == version["version"]
-        )
-    ):
-        raise SyncConflict(
-            f"protocol {version['name']} version {version['version']}: the clinic has other content under that version"
-        )
-    key_id = (
-        orm.scalar(select(ClinicianKey.id).where(ClinicianKey.public_key == version["signer_public_key"]))
-        if version["signer_public_key"]
-        else None
-    )
-    row = ProtocolVersion(
-        name=version["name"],
-        version=version["version"],
-        content=version["content"],
-        content_sha256=version["content_sha256"],
-        created_at=datetime.now(UTC),
-        signed_by_key_id=key_id,
-        signature=version["signature"] if key_id is not None else None,
-    )
-    orm.add(row)
-    orm.flush()
+    """The clinic's row of the version the session ran, found by its content digest and signed by a
+    clinician the clinic trusts. Only the clinic signs: a device never adds a version here."""
+    what = f"protocol_version content_sha256 {version['content_sha256']!r} ({version['name']} v{version['version']})"
+    row = orm.scalar(select(ProtocolVersion).where(ProtocolVersion.content_sha256 == version["content_sha256"]))
+    if row is None or (row.name, row.version) != (version["name"], version["version"]):
+        raise BundleRefused(f"{what}: the clinic holds no such version; only versions the clinic signed are taken")
+    problem = protocol_version_problem(orm, row)
+    if problem is not None:
+        raise BundleRefused(f"{what}: not signed by the clinic ({problem}); only versions the clinic signed are taken")
     return row.id
 
 

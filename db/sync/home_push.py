@@ -18,7 +18,6 @@ from db.errors import InvalidRecordError, NotFoundError
 from db.identifiers import same_identifier
 from db.models import (
     Assignment,
-    ClinicianKey,
     ComfortReport,
     Patient,
     ProtocolVersion,
@@ -28,6 +27,7 @@ from db.models import (
     TherapySession,
 )
 from db.models import ClinicLink as ClinicLinkRow
+from db.prescriptions import content_sha256
 from db.sync.link import _linked
 from db.sync.wire import (
     _CHUNK_KEY,
@@ -84,7 +84,6 @@ def session_bundle(engine: Engine, global_id: str) -> dict[str, Any]:
         if link is not None and patient.identifier != link.patient_identifier:
             raise InvalidRecordError(f"session {global_id} is patient {patient.identifier}'s, not the linked patient's")
         version = orm.get(ProtocolVersion, row.protocol_version_id)
-        signer = orm.get(ClinicianKey, version.signed_by_key_id) if version.signed_by_key_id is not None else None
         assignment = orm.get(Assignment, row.assignment_id) if row.assignment_id is not None else None
         connection = orm.connection()
         steps = connection.execute(
@@ -114,13 +113,10 @@ def session_bundle(engine: Engine, global_id: str) -> dict[str, Any]:
             "format": BUNDLE_FORMAT,
             "session": _row_json(TherapySession.__table__, session_values, SESSION_LOCAL),
             "patient": patient.identifier,
-            "protocol_version": {
+            "protocol_version": {  # the clinic's own version, named by its digest: only the clinic signs
                 "name": version.name,
                 "version": version.version,
-                "content": version.content,
-                "content_sha256": version.content_sha256,
-                "signature": version.signature,
-                "signer_public_key": signer.public_key if signer else None,
+                "content_sha256": content_sha256(version.name, version.version, version.content),
             },
             "assignment_global_id": assignment.global_id if assignment else None,
             "steps": [_row_json(StepResult.__table__, s, _PER_SESSION) for s in steps],

@@ -22,10 +22,17 @@ from db.models import (
     Clinician,
     ClinicianKey,
     Patient,
+    PrescriptionSequence,
     ProtocolVersion,
 )
 from db.models import ClinicLink as ClinicLinkRow
-from db.prescriptions import content_sha256, prescription_problem, statement_time
+from db.prescriptions import (
+    assignments_sha256,
+    content_sha256,
+    prescription_problem,
+    sequence_statement,
+    statement_time,
+)
 from db.store import HANDS, check_identifier, check_name
 from db.sync.wire import (
     _MAX_CHAIN,
@@ -81,6 +88,7 @@ class _Pulled:
     keys: dict[str, dict[str, Any]]
     versions: dict[str, dict[str, Any]]
     assignments: list[dict[str, Any]]
+    sequence: dict[str, Any] | None
 
 
 def _pulled(bundle: Any) -> _Pulled:
@@ -144,7 +152,19 @@ def _pulled(bundle: Any) -> _Pulled:
                 "signer_public_key": _need(a.get("signer_public_key"), str, "assignment signer_public_key"),
             }
         )
-    return _Pulled(patient, clinicians, keys, versions, assignments)
+    sequence = _need(bundle.get("sequence"), dict, "sequence", nullable=True)
+    if sequence is not None:
+        number = _need(sequence.get("sequence"), int, "sequence number")
+        if not 1 <= number <= 2**31 - 1:
+            raise PrescriptionBundleRefused(f"sequence number {number}: give a whole number from 1")
+        sequence = {
+            "sequence": number,
+            "assignments_sha256": _need(sequence.get("assignments_sha256"), str, "sequence assignments_sha256"),
+            "signed_at": _time(sequence.get("signed_at"), "sequence signed_at"),
+            "signature": _need(sequence.get("signature"), str, "sequence signature"),
+            "signer_public_key": _need(sequence.get("signer_public_key"), str, "sequence signer_public_key"),
+        }
+    return _Pulled(patient, clinicians, keys, versions, assignments, sequence)
 
 
 def _checked_pulled_id(value: Any) -> str:
@@ -202,6 +222,7 @@ def _verification_problem(pulled: _Pulled, root_public_key: str) -> str | None:
         statement = {"name": v["name"], "version": v["version"], "content_sha256": actual}
         if not signing.verify(v["signer_public_key"], "protocol-version", statement, v["signature"]):
             return f"{what}: its signature does not verify (changed after it was signed)"
+    statements = {}
     for a in pulled.assignments:
         what = f"assignment {a['global_id']}"
         version = pulled.versions.get(a["protocol_content_sha256"])
@@ -226,6 +247,23 @@ def _verification_problem(pulled: _Pulled, root_public_key: str) -> str | None:
         }
         if not signing.verify(a["signer_public_key"], "assignment", statement, a["signature"]):
             return f"{what}: its signature does not verify (changed after it was signed)"
+        statements[a["global_id"]] = statement
+    return _sequence_problem(pulled, statements)
+
+
+def _sequence_problem(pulled: _Pulled, statements: dict[str, dict[str, Any]]) -> str | None:
+    """Why the bundle's signed sequence does not cover exactly its assignments; None if it does (or it has none)."""
+    sequence = pulled.sequence
+    if sequence is None:
+        return None
+    what = f"prescription sequence {sequence['sequence']}"
+    if sequence["signer_public_key"] not in pulled.keys:
+        return f"{what}: signed by a key not in the bundle"
+    statement = sequence_statement(pulled.patient["identifier"], sequence["sequence"], sequence["assignments_sha256"])
+    if not signing.verify(sequence["signer_public_key"], "prescription-sequence", statement, sequence["signature"]):
+        return f"{what}: its signature does not verify (changed after it was signed)"
+    if assignments_sha256(statements) != sequence["assignments_sha256"]:
+        return f"{what}: the assignments sent are not those a clinician signed at that sequence"
     return None
 
 
@@ -263,6 +301,14 @@ def apply_prescription_bundle(engine: Engine, bundle: Any, root_public_key: str)
                 f"it is patient {identifier}'s, and this record is {link.patient_identifier}'s"
             )
         patient = find_identified(orm, Patient, identifier)
+        applied = (
+            orm.scalar(select(PrescriptionSequence).where(PrescriptionSequence.patient_id == patient.id))
+            if patient is not None
+            else None
+        )
+        problem = _rollback_problem(applied, pulled.sequence)
+        if problem is not None:
+            raise PrescriptionBundleRefused(problem)
         profile = {
             "identifier": identifier,  # the clinic's spelling, should the record have another (IDs are case-blind)
             "name": name,
@@ -281,6 +327,8 @@ def apply_prescription_bundle(engine: Engine, bundle: Any, root_public_key: str)
         versions = _apply_versions(orm, pulled, keys, counts)
         orm.flush()
         rows = _apply_assignments(orm, pulled, patient, clinicians, keys, versions, counts)
+        if pulled.sequence is not None:
+            _apply_sequence(orm, applied, patient, pulled.sequence, keys)
         orm.flush()
         for row in rows:  # the record's own check, on what is now in it: what the patient app will run
             problem = prescription_problem(orm, row)
@@ -289,6 +337,44 @@ def apply_prescription_bundle(engine: Engine, bundle: Any, root_public_key: str)
                 raise PrescriptionBundleRefused(problem)
         orm.commit()
         return AppliedCounts(patient=patient_changes, **counts)
+
+
+def _rollback_problem(applied: PrescriptionSequence | None, sequence: dict[str, Any] | None) -> str | None:
+    """Why a bundle of this signed sequence would take this record back to an older state of its
+    prescriptions (say, one restored at the clinic from a backup); None if it would not."""
+    if applied is None:
+        return None
+    held = f"this record applied sequence {applied.sequence}"
+    if sequence is None:
+        return f"the clinic sent its prescriptions without a signed sequence and {held}: a rollback at the clinic?"
+    if sequence["sequence"] < applied.sequence:
+        return f"prescription sequence {sequence['sequence']} is older than the {held}: a rollback at the clinic?"
+    if sequence["sequence"] == applied.sequence and sequence["assignments_sha256"] != applied.assignments_sha256:
+        return f"prescription sequence {sequence['sequence']} comes with other prescriptions than the ones {held} with"
+    return None
+
+
+def _apply_sequence(
+    orm: Session,
+    applied: PrescriptionSequence | None,
+    patient: Patient,
+    sequence: dict[str, Any],
+    keys: dict[str, ClinicianKey],
+) -> None:
+    """The bundle's signed sequence, kept as the last one applied here."""
+    if applied is None:
+        applied = PrescriptionSequence(patient_id=patient.id)
+        orm.add(applied)
+    _set(
+        applied,
+        {
+            "sequence": sequence["sequence"],
+            "assignments_sha256": sequence["assignments_sha256"],
+            "signed_by_key_id": keys[sequence["signer_public_key"]].id,
+            "signature": sequence["signature"],
+            "signed_at": sequence["signed_at"],
+        },
+    )
 
 
 def _apply_clinicians(orm: Session, pulled: _Pulled, counts: dict[str, int]) -> dict[str, Clinician]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 from sqlalchemy import (
@@ -12,19 +13,23 @@ from sqlalchemy.orm import Session
 
 from db.devices import DeviceScope
 from db.models import (
-    Assignment,
     Clinician,
     ClinicianKey,
     Patient,
+    PrescriptionSequence,
     ProtocolVersion,
 )
+from db.prescriptions import current_assignments_sha256, signed_assignments
 from db.sync.wire import (
     _MAX_CHAIN,
     BUNDLE_FORMAT,
     OutOfScope,
+    SyncConflict,
     _json_value,
     _utc_text,
 )
+
+_log = logging.getLogger(__name__)
 
 # --- clinic: prescriptions out -------------------------------------------------------------------
 
@@ -50,25 +55,17 @@ def prescription_bundle(engine: Engine, scope: DeviceScope) -> dict[str, Any]:
         patient = orm.get(Patient, scope.patient_id)
         if patient is None:
             raise OutOfScope(f"patient {scope.patient_identifier}: not in this record")
-        assignments = list(
-            orm.scalars(
-                select(Assignment)
-                .where(Assignment.patient_id == patient.id, Assignment.signature.is_not(None))
-                .order_by(Assignment.id)
-            )
-        )
+        assignments = signed_assignments(orm, patient.id)
         versions = {
             v.id: v
             for v in orm.scalars(
-                select(ProtocolVersion).where(
-                    ProtocolVersion.id.in_({a.protocol_version_id for a in assignments}),
-                    ProtocolVersion.signature.is_not(None),
-                )
+                select(ProtocolVersion).where(ProtocolVersion.id.in_({a.protocol_version_id for a in assignments}))
             )
         }
-        assignments = [a for a in assignments if a.protocol_version_id in versions]
+        sequence = _sequence(orm, patient)
         keys: dict[int, ClinicianKey] = {}
-        pending = [r.signed_by_key_id for r in (*assignments, *versions.values()) if r.signed_by_key_id is not None]
+        signed_rows = (*assignments, *versions.values(), *([sequence] if sequence is not None else []))
+        pending = [r.signed_by_key_id for r in signed_rows if r.signed_by_key_id is not None]
         while pending:
             key_id = pending.pop()
             if key_id in keys or len(keys) > 10 * _MAX_CHAIN:
@@ -128,4 +125,31 @@ def prescription_bundle(engine: Engine, scope: DeviceScope) -> dict[str, Any]:
                 }
                 for a in assignments
             ],
+            "sequence": None
+            if sequence is None
+            else {
+                "sequence": sequence.sequence,
+                "assignments_sha256": sequence.assignments_sha256,
+                "signed_at": _utc_text(sequence.signed_at),
+                "signature": sequence.signature,
+                "signer_public_key": public.get(sequence.signed_by_key_id),
+            },
         }
+
+
+def _sequence(orm: Session, patient: Patient) -> PrescriptionSequence | None:
+    """The patient's latest signed prescription sequence; SyncConflict if the signed rows no longer match
+    it (an older signed row restored, as a database restore would): a home must not be served that."""
+    row = orm.scalar(select(PrescriptionSequence).where(PrescriptionSequence.patient_id == patient.id))
+    if row is not None and current_assignments_sha256(orm, patient.id) != row.assignments_sha256:
+        _log.warning(
+            "prescriptions of patient %s not served: they no longer match their signed sequence %d",
+            patient.id,
+            row.sequence,
+        )
+        raise SyncConflict(
+            f"the clinic's prescriptions of this patient no longer match what a clinician last signed "
+            f"(sequence {row.sequence}): a row was restored or changed outside exo-session; "
+            "a clinician must sign the prescriptions again"
+        )
+    return row

@@ -13,9 +13,10 @@ import shutil
 from datetime import UTC, datetime, timedelta
 
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import func, select, update
 
-from db.accounts import LoginRefused, accounts, authenticate
+from db.accounts import LoginRefused, accounts, authenticate, set_up_first_admin
+from db.audit import record_session
 from db.database import open_database
 from db.devices import device_scope, new_enrolment_code, redeem_code
 from db.errors import InvalidRecordError, NotFoundError
@@ -32,7 +33,14 @@ from db.models import (
 )
 from db.prescriptions import NotPrescribedError, content_sha256, verified_prescription
 from db.recorder import SessionRecorder
-from db.store import add_patient, end_assignment, list_patients, prescribe_protocol, record_comfort
+from db.store import (
+    add_patient,
+    end_assignment,
+    list_patients,
+    prescribe_protocol,
+    protocol_versions,
+    record_comfort,
+)
 from db.sync import (
     BundleRefused,
     ChunkRecord,
@@ -163,6 +171,75 @@ def test_a_prescription_ended_at_the_clinic_ends_at_home_after_the_next_pull(dev
     assert _verify_at_home(device.home).ends_at is not None and row.ends_at is None
 
 
+def _prescription_rows(clinic) -> dict[str, list[dict]]:
+    """The clinic's prescription tables as a backup holds them (the assignments and their signed sequences)."""
+    with clinic.connect() as connection:
+        return {
+            t.name: [dict(r) for r in connection.execute(select(t)).mappings()]
+            for t in TABLES_IN_ORDER
+            if t.name in ("assignments", "prescription_sequences")
+        }
+
+
+def _restore(clinic, backup: dict[str, list[dict]], tables: tuple[str, ...]) -> None:
+    """Put these tables' rows back as the backup holds them, as a database restore would."""
+    with clinic.begin() as connection:
+        for table in TABLES_IN_ORDER:
+            if table.name in tables:
+                for row in backup[table.name]:
+                    connection.execute(table.update().where(table.c.id == row["id"]).values(**row))
+
+
+def _end_tomorrow_and_pull(device, clinic, signer) -> dict[str, list[dict]]:
+    """The clinic's prescriptions backed up, then the assignment ended there and at home: the backup."""
+    device.pull()
+    backup = _prescription_rows(clinic)
+    end_assignment(clinic, _clinic_assignment_id(clinic), (datetime.now(UTC) + timedelta(days=2)).date(), signer=signer)
+    assert device.pull().assignments == 1
+    assert _verify_at_home(device.home).ends_at is not None
+    return backup
+
+
+def test_an_older_signed_assignment_restored_at_the_clinic_is_not_served(device, clinic, signer):
+    """Only the row restored: the clinic's latest signed sequence no longer matches it, so it serves nothing."""
+    backup = _end_tomorrow_and_pull(device, clinic, signer)
+    _restore(clinic, backup, ("assignments",))
+    before = counts(device.home)
+    with pytest.raises(SyncConflict, match=r"no longer match what a clinician last signed \(sequence 2\)"):
+        device.pull()
+    assert counts(device.home) == before
+    assert _verify_at_home(device.home).ends_at is not None  # still ended at home
+
+
+def test_a_clinic_restored_to_an_older_signed_state_does_not_un_end_a_prescription_at_home(device, clinic, signer):
+    """The whole record restored (rows and their sequence): the home refuses the older sequence, writing nothing."""
+    backup = _end_tomorrow_and_pull(device, clinic, signer)
+    _restore(clinic, backup, ("assignments", "prescription_sequences"))
+    before = counts(device.home)
+    with pytest.raises(PrescriptionBundleRefused, match="sequence 1 is older than the this record applied sequence 2"):
+        device.pull()
+    assert counts(device.home) == before
+    assert _verify_at_home(device.home).ends_at is not None
+    # a clinician signing again there after the restore reaches sequence 2 with other rows: refused too
+    prescribe_protocol(
+        clinic, "p-1", OTHER_PROTOCOL["name"], 1, OTHER_PROTOCOL, RRULE, datetime.now(UTC), signer=signer
+    )
+    with pytest.raises(PrescriptionBundleRefused, match="sequence 2 comes with other prescriptions"):
+        device.pull()
+    assert counts(device.home) == before
+    # the next signed change passes what the home holds: it is taken
+    end_assignment(clinic, _clinic_assignment_id(clinic), (datetime.now(UTC) + timedelta(days=3)).date(), signer=signer)
+    assert device.pull().assignments == 2
+    assert _verify_at_home(device.home).ends_at is not None
+
+
+def test_a_linked_home_record_cannot_make_clinicians_of_its_own(device):
+    """A root key of the home's own would sign prescriptions, and sessions, the clinic never signed."""
+    with pytest.raises(LoginRefused, match="linked to a clinic: its clinicians and prescriptions come from the clinic"):
+        set_up_first_admin(device.home, "home-admin", "Home Admin", "a long passphrase here")
+    assert accounts(device.home) == []
+
+
 def _clinic_assignment_id(clinic) -> int:
     with clinic.connect() as connection:
         return connection.execute(
@@ -239,11 +316,9 @@ def test_a_bundle_checked_against_another_pinned_root_writes_nothing(device):
     assert counts(device.home) == before
 
 
-def _record_at_home(home, comfort: bool = True) -> str:
+def _record_at_home(home, comfort: bool = True, protocol: str = PROTOCOL["name"]) -> str:
     with home.connect() as connection:
-        version_id = connection.execute(
-            select(ProtocolVersion.id).where(ProtocolVersion.name == PROTOCOL["name"])
-        ).scalar_one()
+        version_id = connection.execute(select(ProtocolVersion.id).where(ProtocolVersion.name == protocol)).scalar_one()
     recorder = SessionRecorder.open(home, "p-1", version_id, controller_params={"kp": 2.35}, controlled_joints=("pip",))
     for k in range(SAMPLES):
         recorder.sample(sample(k))
@@ -419,6 +494,53 @@ def test_a_malformed_session_bundle_is_refused_naming_the_field(device, clinic, 
     before = counts(clinic)
     with pytest.raises(BundleRefused, match=message):
         complete_upload(clinic, device.scope, bundle)
+    assert counts(clinic) == before
+
+
+def _clinic_versions(clinic) -> list[tuple[str, int]]:
+    """The protocol versions a clinician can assign at the clinic (the therapist app's list)."""
+    return [(v.name, v.version) for v in protocol_versions(clinic)]
+
+
+def test_a_session_of_a_version_the_home_made_is_refused_and_the_clinic_gains_no_version(device, clinic):
+    """Only the clinic signs: a version made at home never enters the clinic's protocol list."""
+    device.pull()
+    gentle = {"name": "tendon-glide-gentle", "version": 2, "steps": [{"pose": "hook", "hold_s": 1.0}]}
+    with record_session(device.home, "test") as orm:  # as a home with a hand-edited record would hold it
+        orm.add(
+            ProtocolVersion(
+                name=gentle["name"],
+                version=2,
+                content=gentle,
+                content_sha256=content_sha256(gentle["name"], 2, gentle),
+                created_at=datetime.now(UTC),
+            )
+        )
+        orm.commit()
+    global_id = _record_at_home(device.home, protocol=gentle["name"])
+    device.push(global_id)
+    before, listed = counts(clinic), _clinic_versions(clinic)
+    with pytest.raises(BundleRefused, match=r"protocol_version content_sha256 .* the clinic holds no such version"):
+        device.complete(global_id)
+    assert counts(clinic) == before and _clinic_versions(clinic) == listed == [
+        (OTHER_PROTOCOL["name"], 1),
+        (PROTOCOL["name"], 1),
+    ]
+
+
+def test_a_session_of_a_version_the_clinic_holds_unsigned_is_refused(device, clinic):
+    device.pull()
+    global_id = _record_at_home(device.home)
+    device.push(global_id)
+    with clinic.begin() as connection:  # a version no clinician signed (as a device-made one was stored before)
+        connection.execute(
+            update(ProtocolVersion)
+            .where(ProtocolVersion.name == PROTOCOL["name"])
+            .values(signature=None, signed_by_key_id=None)
+        )
+    before = counts(clinic)
+    with pytest.raises(BundleRefused, match="not signed by the clinic"):
+        device.complete(global_id)
     assert counts(clinic) == before
 
 
