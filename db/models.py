@@ -172,7 +172,7 @@ class PrescriptionSequence(Base):
     sequence: Mapped[int]
     #: SHA-256 of the patient's signed assignments' statements (db/prescriptions.py).
     assignments_sha256: Mapped[str] = mapped_column(String(64))
-    signed_by_key_id: Mapped[int] = mapped_column(ForeignKey("clinician_keys.id"))
+    signed_by_key_id: Mapped[int | None] = mapped_column(ForeignKey("clinician_keys.id"))
     signature: Mapped[str] = mapped_column(String(100))
     signed_at: Mapped[datetime]
 

@@ -344,13 +344,14 @@ def _rollback_problem(applied: PrescriptionSequence | None, sequence: dict[str, 
     prescriptions (say, one restored at the clinic from a backup); None if it would not."""
     if applied is None:
         return None
-    held = f"this record applied sequence {applied.sequence}"
+    held = f"sequence {applied.sequence}, which this record applied"
+    rollback = "a rollback at the clinic (restored from a backup?): nothing was taken"
     if sequence is None:
-        return f"the clinic sent its prescriptions without a signed sequence and {held}: a rollback at the clinic?"
+        return f"the clinic sent its prescriptions without a signed sequence, older than {held}: {rollback}"
     if sequence["sequence"] < applied.sequence:
-        return f"prescription sequence {sequence['sequence']} is older than the {held}: a rollback at the clinic?"
+        return f"prescription sequence {sequence['sequence']} is older than {held}: {rollback}"
     if sequence["sequence"] == applied.sequence and sequence["assignments_sha256"] != applied.assignments_sha256:
-        return f"prescription sequence {sequence['sequence']} comes with other prescriptions than the ones {held} with"
+        return f"prescription sequence {sequence['sequence']} comes with other prescriptions than {held}: {rollback}"
     return None
 
 

@@ -10,7 +10,7 @@ from datetime import UTC, datetime, timedelta
 
 import httpx
 import pytest
-from sqlalchemy import func, select, text
+from sqlalchemy import func, insert, inspect, select, text
 
 from app import sync_client
 from app.server import api
@@ -18,15 +18,19 @@ from app.sync_client import REVOKED, EnrolError, enrol, sync, tls_context, trans
 from db.database import open_database
 from db.devices import list_devices, redeem_code, revoke_device
 from db.models import (
+    Assignment,
     AuditEntry,
     ComfortReport,
     Patient,
+    ProtocolVersion,
     SafetyEventRow,
     SampleChunk,
     StagedChunk,
     StepResult,
     TherapySession,
 )
+from db.prescriptions import content_sha256
+from db.store import end_assignment, protocol_versions
 from db.sync import clinic_link, session_bundle, session_chunks, unsynced_sessions
 from tests.app import clinician_records
 from tests.app.clinic_world import PATIENT_A, PATIENT_B, World, code_for, jane, world_from
@@ -465,3 +469,72 @@ def test_a_request_whose_client_left_before_its_turn_is_not_done(world):
     assert " POST /v1/enrol 499 " in lines[-1]
     assert len(list_devices(world.clinic)) == devices_before
     assert redeem_code(world.clinic, code, "kitchen laptop").patient_identifier == PATIENT_A  # still unused
+
+
+# --- only the clinic signs ----------------------------------------------------------------------------
+
+
+def test_a_session_of_a_version_made_at_home_is_refused_naming_the_field_and_the_clinic_lists_no_new_version(world):
+    """A home's own version (here a row put in the home record by hand) never enters the clinic's list."""
+    gid = session_ids(world.home_a, PATIENT_A)[0]
+    gentle = {"name": "tendon-glide-gentle", "version": 2, "steps": []}
+    with world.home_a.begin() as c:
+        c.execute(
+            insert(ProtocolVersion).values(
+                name=gentle["name"],
+                version=2,
+                content=gentle,
+                content_sha256=content_sha256(gentle["name"], 2, gentle),
+                created_at=datetime.now(UTC),
+            )
+        )
+        c.execute(text("UPDATE sessions SET protocol_version_id = (SELECT max(id) FROM protocol_versions)"))
+    listed = [(v.name, v.version) for v in protocol_versions(world.clinic)]
+    before = counts(world.clinic)
+    report = sync(world.home_a, sleep=no_sleep([]))
+    assert report.pushed == 0
+    assert f"session {gid} refused: HTTP 400" in report.error
+    assert "protocol_version content_sha256" in report.error and "the clinic holds no such version" in report.error
+    assert [(v.name, v.version) for v in protocol_versions(world.clinic)] == listed
+    assert {t: n for t, n in counts(world.clinic).items() if t != "staged_chunks"} == {
+        t: n for t, n in before.items() if t != "staged_chunks"
+    }
+    assert unsynced_sessions(world.home_a) == [gid]  # not marked synced: the next sync says why again
+
+
+def _ended_at_home_then_restored(world, tables: tuple[str, ...]) -> None:
+    """pat-a's prescription ended at the clinic and synced home; then the clinic's older signed rows put
+    back, as restoring a backup of the database made before the end would."""
+    signer = jane(world.clinic)
+    with world.clinic.connect() as c:
+        present = [t for t in tables if inspect(c).has_table(t)]  # a record from before 0007 has no sequences
+        backup = {t: [dict(r) for r in c.execute(text(f"SELECT * FROM {t}")).mappings()] for t in present}
+        (assignment_id,) = c.scalars(select(Assignment.id).join(Patient).where(Patient.identifier == PATIENT_A)).all()
+    end_assignment(world.clinic, assignment_id, (datetime.now(UTC) + timedelta(days=2)).date(), signer=signer)
+    assert sync(world.home_a, sleep=no_sleep([])).prescriptions.assignments == 1
+    with world.clinic.begin() as c:
+        for table, rows in backup.items():
+            for row in rows:
+                sets = ", ".join(f"{k} = :{k}" for k in row if k != "id")
+                c.execute(text(f"UPDATE {table} SET {sets} WHERE id = :id"), row)
+
+
+def _ended_at_home(world) -> bool:
+    with world.home_a.connect() as c:
+        return c.scalars(select(Assignment.ends_at)).all() != [None]
+
+
+def test_an_older_signed_assignment_restored_at_the_clinic_is_not_served_and_the_sync_line_says_why(world):
+    _ended_at_home_then_restored(world, ("assignments",))
+    report = sync(world.home_a, sleep=no_sleep([]))
+    assert "prescriptions not taken: HTTP 409" in report.error
+    assert "no longer match what a clinician last signed (sequence 2)" in report.error
+    assert _ended_at_home(world)
+
+
+def test_a_clinic_restored_to_an_older_signed_state_does_not_un_end_the_prescription_at_home(world):
+    _ended_at_home_then_restored(world, ("assignments", "prescription_sequences"))
+    report = sync(world.home_a, sleep=no_sleep([]))
+    assert "prescriptions not taken:" in report.error
+    assert "prescription sequence 1 is older than sequence 2, which this record applied" in report.error
+    assert _ended_at_home(world)

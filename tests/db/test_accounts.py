@@ -209,6 +209,7 @@ def test_a_record_whose_keys_were_deleted_but_whose_signatures_remain_is_not_set
     for statement in (
         "UPDATE protocol_versions SET signed_by_key_id = NULL",
         "UPDATE assignments SET signed_by_key_id = NULL",
+        "UPDATE prescription_sequences SET signed_by_key_id = NULL",
         "UPDATE clinician_keys SET trusted_by_key_id = NULL",
         "DELETE FROM clinician_keys",
     ):

@@ -216,7 +216,9 @@ def test_a_clinic_restored_to_an_older_signed_state_does_not_un_end_a_prescripti
     backup = _end_tomorrow_and_pull(device, clinic, signer)
     _restore(clinic, backup, ("assignments", "prescription_sequences"))
     before = counts(device.home)
-    with pytest.raises(PrescriptionBundleRefused, match="sequence 1 is older than the this record applied sequence 2"):
+    with pytest.raises(
+        PrescriptionBundleRefused, match="sequence 1 is older than sequence 2, which this record applied"
+    ):
         device.pull()
     assert counts(device.home) == before
     assert _verify_at_home(device.home).ends_at is not None

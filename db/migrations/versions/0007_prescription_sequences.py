@@ -26,7 +26,7 @@ def upgrade() -> None:
         sa.Column("patient_id", sa.Integer(), nullable=False),
         sa.Column("sequence", sa.Integer(), nullable=False),
         sa.Column("assignments_sha256", sa.String(length=64), nullable=False),
-        sa.Column("signed_by_key_id", sa.Integer(), nullable=False),
+        sa.Column("signed_by_key_id", sa.Integer(), nullable=True),
         sa.Column("signature", sa.String(length=100), nullable=False),
         sa.Column("signed_at", db.types.UTCDateTime(timezone=True), nullable=False),
         sa.ForeignKeyConstraint(
