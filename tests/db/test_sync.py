@@ -13,7 +13,7 @@ import shutil
 from datetime import UTC, datetime, timedelta
 
 import pytest
-from sqlalchemy import func, select, update
+from sqlalchemy import func, insert, select, update
 
 from db.accounts import LoginRefused, accounts, authenticate, set_up_first_admin
 from db.audit import record_session
@@ -31,7 +31,8 @@ from db.models import (
     StepResult,
     TherapySession,
 )
-from db.prescriptions import NotPrescribedError, content_sha256, verified_prescription
+from db.models import ClinicLink as ClinicLinkRow
+from db.prescriptions import NotPrescribedError, PrescriptionRefused, content_sha256, verified_prescription
 from db.recorder import SessionRecorder
 from db.store import (
     add_patient,
@@ -240,6 +241,34 @@ def test_a_linked_home_record_cannot_make_clinicians_of_its_own(device):
     with pytest.raises(LoginRefused, match="linked to a clinic: its clinicians and prescriptions come from the clinic"):
         set_up_first_admin(device.home, "home-admin", "Home Admin", "a long passphrase here")
     assert accounts(device.home) == []
+
+
+def test_a_linked_record_whose_prescriptions_are_its_own_records_no_session_of_them(clinic, home):
+    """A home record given clinicians of its own and then a clinic link by hand (linking refuses it):
+    a session of its own prescriptions could never be taken by the clinic, so none starts."""
+    own, _ = set_up_first_admin(home, "home-admin", "Home Admin", "a long passphrase here")
+    add_patient(home, "p-1", "Patient p-1")
+    prescribe_protocol(
+        home, "p-1", PROTOCOL["name"], 1, PROTOCOL, RRULE, datetime.now(UTC) - timedelta(days=1), signer=own
+    )
+    _verify_at_home(home)  # unlinked, the record's own prescription is the one it runs
+    root = signing.public_key_text(signing.new_private_key())
+    with home.begin() as connection:
+        connection.execute(
+            insert(ClinicLinkRow).values(
+                id=1,
+                server_url="https://clinic.test",
+                device_token="token",
+                patient_identifier="p-1",
+                root_public_key=root,
+                enrolled_at=datetime.now(UTC),
+            )
+        )
+    with pytest.raises(PrescriptionRefused) as refused:
+        _verify_at_home(home)
+    assert (
+        "linked to a clinic, but its prescriptions are not signed under the clinic's root key" in refused.value.reason
+    )
 
 
 def _clinic_assignment_id(clinic) -> int:
