@@ -64,6 +64,7 @@ from db.sync import (
 from protocols import signing
 from protocols.records import SafetyAction, SafetyEvent, SessionStatus
 from protocols.records import StepResult as StepRecord
+from tests.cli import run_cli
 from tests.db.conftest import ADMIN, ADMIN_PASSPHRASE
 from tests.db.helpers import PROTOCOL, sample
 
@@ -236,10 +237,20 @@ def test_a_clinic_restored_to_an_older_signed_state_does_not_un_end_a_prescripti
     assert _verify_at_home(device.home).ends_at is not None
 
 
-def test_a_linked_home_record_cannot_make_clinicians_of_its_own(device):
-    """A root key of the home's own would sign prescriptions, and sessions, the clinic never signed."""
+def test_a_linked_home_record_cannot_make_clinicians_of_its_own(device, capsys):
+    """A root key of the home's own would sign prescriptions, and sessions, the clinic never signed
+    (and `--demo`'s demo clinician is made by the same set-up)."""
     with pytest.raises(LoginRefused, match="linked to a clinic: its clinicians and prescriptions come from the clinic"):
         set_up_first_admin(device.home, "home-admin", "Home Admin", "a long passphrase here")
+    passphrase = "a long passphrase here\n" * 2
+    db = device.home.url.render_as_string(hide_password=False)
+    added = run_cli(capsys, "clinician", "add", "home-ot", "--name", "Home OT", "--admin", "--passphrase-stdin", "--db", db, stdin=passphrase)  # fmt: skip
+    assert added == (
+        2,
+        "",
+        "exo-session: this record is linked to a clinic: its clinicians and prescriptions come from the clinic "
+        "only (exo-session sync); set clinicians up at the clinic\n",
+    )
     assert accounts(device.home) == []
 
 
