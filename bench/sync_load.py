@@ -366,6 +366,7 @@ def copy_home(template: Path, target: Path, patient: str, assignment_global_id: 
     with sqlite3.connect(target) as connection:
         connection.execute("PRAGMA foreign_keys = ON")
         connection.execute("DELETE FROM clinic_link")
+        connection.execute("DELETE FROM prescription_sequences")  # the template patient's: this one's comes at the pull
         connection.execute("UPDATE patients SET identifier = ? WHERE identifier = ?", (patient, TEMPLATE_PATIENT))
         connection.execute(
             "UPDATE assignments SET global_id = ? WHERE global_id = ?", (assignment_global_id, template_assignment)
