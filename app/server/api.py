@@ -300,7 +300,11 @@ class ClinicApi:
 
     async def prescriptions(self, request: Request) -> Response:
         scope = await self._device(request)
-        return JSONResponse(await self._db(sync.prescription_bundle, scope, reading=True))
+        try:
+            return JSONResponse(await self._db(sync.prescription_bundle, scope, reading=True))
+        except Refusal as refusal:  # not served (its rows no longer match their signed sequence): the log says why
+            request.state.log_note = refusal.message
+            raise
 
     async def session_state(self, request: Request) -> Response:
         scope = await self._device(request)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 from typing import Any
 
 from sqlalchemy import (
@@ -28,8 +27,6 @@ from db.sync.wire import (
     _json_value,
     _utc_text,
 )
-
-_log = logging.getLogger(__name__)
 
 # --- clinic: prescriptions out -------------------------------------------------------------------
 
@@ -139,14 +136,10 @@ def prescription_bundle(engine: Engine, scope: DeviceScope) -> dict[str, Any]:
 
 def _sequence(orm: Session, patient: Patient) -> PrescriptionSequence | None:
     """The patient's latest signed prescription sequence; SyncConflict if the signed rows no longer match
-    it (an older signed row restored, as a database restore would): a home must not be served that."""
+    it (an older signed row restored, as a database restore would): a home must not be served that
+    (the server's log line of the request says why)."""
     row = orm.scalar(select(PrescriptionSequence).where(PrescriptionSequence.patient_id == patient.id))
     if row is not None and current_assignments_sha256(orm, patient.id) != row.assignments_sha256:
-        _log.warning(
-            "prescriptions of patient %s not served: they no longer match their signed sequence %d",
-            patient.id,
-            row.sequence,
-        )
         raise SyncConflict(
             f"the clinic's prescriptions of this patient no longer match what a clinician last signed "
             f"(sequence {row.sequence}): a row was restored or changed outside exo-session; "

@@ -557,22 +557,22 @@ async def test_no_key_or_field_in_the_patient_app_edits_a_protocol_and_a_session
 
 # -- sync with the clinic, in the background ------------------------------------------------------
 
-LINK_ROOT = "ab" * 32  # the clinic's root key as the link pins it (these fakes verify nothing)
-
 
 def linked_to_a_clinic(engine, last_sync_at=None) -> None:
-    """The home record's clinic link, as enrolment leaves it (written directly: the demo record has
-    clinicians of its own, which `link_clinic` refuses, and these tests use no server)."""
-    from db.models import ClinicLink
+    """The home record's clinic link, as enrolment leaves it (written directly: these tests use no
+    server), pinning the demo record's root key as the clinic's, so its prescriptions are the clinic's
+    (a linked record records no session of prescriptions signed under another root)."""
+    from db.models import ClinicianKey, ClinicLink
 
     with record_session(engine) as orm:
+        root = orm.scalar(select(ClinicianKey.public_key).where(ClinicianKey.trusted_by_key_id.is_(None)))
         orm.add(
             ClinicLink(
                 id=1,
                 server_url="https://clinic.example:8443",
                 device_token="token",
                 patient_identifier="demo-001",
-                root_public_key=LINK_ROOT,
+                root_public_key=root,
                 enrolled_at=NOW - timedelta(days=2),
                 last_sync_at=last_sync_at,
             )

@@ -530,6 +530,8 @@ def test_an_older_signed_assignment_restored_at_the_clinic_is_not_served_and_the
     assert "prescriptions not taken: HTTP 409" in report.error
     assert "no longer match what a clinician last signed (sequence 2)" in report.error
     assert _ended_at_home(world)
+    (logged,) = [line for line in world.server.log if "GET /v1/prescriptions 409" in line]
+    assert "error=the clinic's prescriptions of this patient no longer match" in logged
 
 
 def test_a_clinic_restored_to_an_older_signed_state_does_not_un_end_the_prescription_at_home(world):
