@@ -173,7 +173,9 @@ def sign_prescription_sequence(orm: Session, patient_id: int, signer: Signer) ->
     patient's signed assignments as they now stand, so an older signed state restored is found."""
     orm.flush()
     patient = orm.get(Patient, patient_id)
-    row = orm.scalar(select(PrescriptionSequence).where(PrescriptionSequence.patient_id == patient_id))
+    row = orm.scalar(  # locked: two clinicians signing for one patient at once take two numbers
+        select(PrescriptionSequence).where(PrescriptionSequence.patient_id == patient_id).with_for_update()
+    )
     if row is None:
         row = PrescriptionSequence(patient_id=patient_id, sequence=0)
         orm.add(row)
