@@ -320,6 +320,17 @@ def _changed_rrule(bundle: dict) -> dict:
     return bundle
 
 
+def _raised_sequence(bundle: dict) -> dict:
+    """A sequence number set past any the home holds, without a clinician's signature over it."""
+    bundle["sequence"]["sequence"] += 5
+    return bundle
+
+
+def _dropped_assignment(bundle: dict) -> dict:
+    bundle["assignments"] = []
+    return bundle
+
+
 def _swapped_content(bundle: dict) -> dict:
     """Another protocol's steps under the prescribed name and version, its digest recomputed to match."""
     version = bundle["protocol_versions"][0]
@@ -336,8 +347,10 @@ def _swapped_content(bundle: dict) -> dict:
         (_changed_rrule, "signature does not verify"),
         (_resigned_by_another_root, "not the clinic's pinned root"),
         (_swapped_content, "signature does not verify"),
+        (_raised_sequence, "prescription sequence 6: its signature does not verify"),
+        (_dropped_assignment, "the assignments sent are not those a clinician signed at that sequence"),
     ],
-    ids=["changed rrule", "another root", "swapped content"],
+    ids=["changed rrule", "another root", "swapped content", "raised sequence", "dropped assignment"],
 )
 def test_a_tampered_prescription_bundle_writes_nothing_at_home(device, tamper, reason):
     before = counts(device.home)
