@@ -176,6 +176,10 @@ def _checked_bundle(bundle: Any, scope: DeviceScope) -> _CheckedBundle:
         or not isinstance(version["content_sha256"], str)
     ):
         raise BundleRefused("protocol_version: give a name, a whole version number and content_sha256 as text")
+    if len(version["content_sha256"]) != 64 or not set(version["content_sha256"]) <= set("0123456789abcdef"):
+        raise BundleRefused("protocol_version content_sha256: give the version's SHA-256 as 64 lowercase hex digits")
+    if len(version["name"]) > 100:
+        raise BundleRefused("protocol_version name: give at most 100 characters")
     assignment = bundle["assignment_global_id"]
     if assignment is not None:
         assignment = _checked_global_id(assignment, "assignment_global_id")

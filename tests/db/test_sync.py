@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 from datetime import UTC, datetime, timedelta
 
@@ -596,6 +597,27 @@ def test_a_session_of_a_version_the_clinic_holds_unsigned_is_refused(device, cli
     before = counts(clinic)
     with pytest.raises(BundleRefused, match="not signed by the clinic"):
         device.complete(global_id)
+    assert counts(clinic) == before
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("content_sha256", "z" * 64, "protocol_version content_sha256: give the version's SHA-256 as 64 lowercase"),
+        ("name", "n" * 101, "protocol_version name: give at most 100 characters"),
+        ("version", 2**40, "the clinic holds no such version"),
+        ("content", {"steps": []}, "protocol_version: give the name, version and content_sha256"),
+    ],
+)
+def test_a_malformed_protocol_version_of_a_session_is_refused_naming_the_field(device, clinic, field, value, message):
+    device.pull()
+    global_id = _record_at_home(device.home)
+    device.push(global_id)
+    bundle = wire(session_bundle(device.home, global_id))
+    bundle["protocol_version"][field] = value
+    before = counts(clinic)
+    with pytest.raises(BundleRefused, match=re.escape(message)):
+        complete_upload(clinic, device.scope, bundle)
     assert counts(clinic) == before
 
 
