@@ -32,7 +32,6 @@ from pydantic_core import PydanticCustomError
 from sqlalchemy import Table
 
 from db.errors import InvalidRecordError, RecordError
-from db.prescriptions import content_sha256
 from db.samples import CODEC, BadChunk, chunk_time_offsets
 from protocols.printable import printable
 
@@ -430,24 +429,12 @@ class ComfortWire(Wire):
 
 
 class ProtocolVersionWire(Wire):
-    """The protocol version a session ran, as the home holds it."""
+    """The clinic's protocol version a session ran, named by the id both records share: the clinic
+    stores no version a device sends, and takes a session only on a version it signed."""
 
     name: text(100, min_length=1)
     version: whole(1, INT32_MAX)
-    content: JsonObject
     content_sha256: Hex64
-    signature: text(100) | None = None
-    signer_public_key: text(64) | None = None
-
-    @model_validator(mode="after")
-    def _digest_is_its_content(self) -> ProtocolVersionWire:
-        try:
-            actual = content_sha256(self.name, self.version, self.content)
-        except InvalidRecordError:
-            actual = None
-        if actual != self.content_sha256:
-            raise _FieldRefused("content_sha256", "not the digest of its name, version and content: give that")
-        return self
 
 
 class SessionBundleWire(Wire):
@@ -587,6 +574,16 @@ class PrescribedAssignment(Answer):
     signer_public_key: text(64, min_length=1)
 
 
+class PrescriptionSequence(Answer):
+    """The signed, increasing number of the patient's prescriptions: a home refuses an older one (a rollback)."""
+
+    sequence: whole(1, INT32_MAX)
+    assignments_sha256: Hex64
+    signed_at: AnyTime
+    signature: text(100, min_length=1)
+    signer_public_key: text(64, min_length=1)
+
+
 class PrescriptionBundleAnswer(Answer):
     """GET /v1/prescriptions: the patient's profile, signed prescriptions, and what verifies them."""
 
@@ -596,6 +593,7 @@ class PrescriptionBundleAnswer(Answer):
     keys: Annotated[list[PrescribedKey], Field(max_length=MAX_LIST)]
     protocol_versions: Annotated[list[PrescribedVersion], Field(max_length=MAX_LIST)]
     assignments: Annotated[list[PrescribedAssignment], Field(max_length=MAX_LIST)]
+    sequence: PrescriptionSequence | None = None
 
 
 #: Every route's request body, for docs and the fuzz test's generated bodies (their JSON Schema).

@@ -9,13 +9,15 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 from datetime import UTC, datetime, timedelta
 
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import func, insert, select, update
 
-from db.accounts import LoginRefused, accounts, authenticate
+from db.accounts import LoginRefused, accounts, authenticate, set_up_first_admin
+from db.audit import record_session
 from db.database import open_database
 from db.devices import device_scope, new_enrolment_code, redeem_code
 from db.errors import InvalidRecordError, NotFoundError
@@ -30,9 +32,17 @@ from db.models import (
     StepResult,
     TherapySession,
 )
-from db.prescriptions import NotPrescribedError, content_sha256, verified_prescription
+from db.models import ClinicLink as ClinicLinkRow
+from db.prescriptions import NotPrescribedError, PrescriptionRefused, content_sha256, verified_prescription
 from db.recorder import SessionRecorder
-from db.store import add_patient, end_assignment, list_patients, prescribe_protocol, record_comfort
+from db.store import (
+    add_patient,
+    end_assignment,
+    list_patients,
+    prescribe_protocol,
+    protocol_versions,
+    record_comfort,
+)
 from db.sync import (
     BundleRefused,
     ChunkRecord,
@@ -55,6 +65,7 @@ from db.sync import (
 from protocols import signing
 from protocols.records import SafetyAction, SafetyEvent, SessionStatus
 from protocols.records import StepResult as StepRecord
+from tests.cli import run_cli
 from tests.db.conftest import ADMIN, ADMIN_PASSPHRASE
 from tests.db.helpers import PROTOCOL, sample
 
@@ -163,6 +174,115 @@ def test_a_prescription_ended_at_the_clinic_ends_at_home_after_the_next_pull(dev
     assert _verify_at_home(device.home).ends_at is not None and row.ends_at is None
 
 
+def _prescription_rows(clinic) -> dict[str, list[dict]]:
+    """The clinic's prescription tables as a backup holds them (the assignments and their signed sequences)."""
+    with clinic.connect() as connection:
+        return {
+            t.name: [dict(r) for r in connection.execute(select(t)).mappings()]
+            for t in TABLES_IN_ORDER
+            if t.name in ("assignments", "prescription_sequences")
+        }
+
+
+def _restore(clinic, backup: dict[str, list[dict]], tables: tuple[str, ...]) -> None:
+    """Put these tables' rows back as the backup holds them, as a database restore would."""
+    with clinic.begin() as connection:
+        for table in TABLES_IN_ORDER:
+            if table.name in tables:
+                for row in backup[table.name]:
+                    connection.execute(table.update().where(table.c.id == row["id"]).values(**row))
+
+
+def _end_tomorrow_and_pull(device, clinic, signer) -> dict[str, list[dict]]:
+    """The clinic's prescriptions backed up, then the assignment ended there and at home: the backup."""
+    device.pull()
+    backup = _prescription_rows(clinic)
+    end_assignment(clinic, _clinic_assignment_id(clinic), (datetime.now(UTC) + timedelta(days=2)).date(), signer=signer)
+    assert device.pull().assignments == 1
+    assert _verify_at_home(device.home).ends_at is not None
+    return backup
+
+
+def test_an_older_signed_assignment_restored_at_the_clinic_is_not_served(device, clinic, signer):
+    """Only the row restored: the clinic's latest signed sequence no longer matches it, so it serves nothing."""
+    backup = _end_tomorrow_and_pull(device, clinic, signer)
+    _restore(clinic, backup, ("assignments",))
+    before = counts(device.home)
+    with pytest.raises(SyncConflict, match=r"no longer match what a clinician last signed \(sequence 2\)"):
+        device.pull()
+    assert counts(device.home) == before
+    assert _verify_at_home(device.home).ends_at is not None  # still ended at home
+
+
+def test_a_clinic_restored_to_an_older_signed_state_does_not_un_end_a_prescription_at_home(device, clinic, signer):
+    """The whole record restored (rows and their sequence): the home refuses the older sequence, writing nothing."""
+    backup = _end_tomorrow_and_pull(device, clinic, signer)
+    _restore(clinic, backup, ("assignments", "prescription_sequences"))
+    before = counts(device.home)
+    with pytest.raises(
+        PrescriptionBundleRefused, match="sequence 1 is older than sequence 2, which this record applied"
+    ):
+        device.pull()
+    assert counts(device.home) == before
+    assert _verify_at_home(device.home).ends_at is not None
+    # a clinician signing again there after the restore reaches sequence 2 with other rows: refused too
+    prescribe_protocol(
+        clinic, "p-1", OTHER_PROTOCOL["name"], 1, OTHER_PROTOCOL, RRULE, datetime.now(UTC), signer=signer
+    )
+    with pytest.raises(PrescriptionBundleRefused, match="sequence 2 comes with other prescriptions"):
+        device.pull()
+    assert counts(device.home) == before
+    # the next signed change passes what the home holds: it is taken
+    end_assignment(clinic, _clinic_assignment_id(clinic), (datetime.now(UTC) + timedelta(days=3)).date(), signer=signer)
+    assert device.pull().assignments == 2
+    assert _verify_at_home(device.home).ends_at is not None
+
+
+def test_a_linked_home_record_cannot_make_clinicians_of_its_own(device, capsys):
+    """A root key of the home's own would sign prescriptions, and sessions, the clinic never signed
+    (and `--demo`'s demo clinician is made by the same set-up)."""
+    with pytest.raises(LoginRefused, match="linked to a clinic: its clinicians and prescriptions come from the clinic"):
+        set_up_first_admin(device.home, "home-admin", "Home Admin", "a long passphrase here")
+    passphrase = "a long passphrase here\n" * 2
+    db = device.home.url.render_as_string(hide_password=False)
+    added = run_cli(capsys, "clinician", "add", "home-ot", "--name", "Home OT", "--admin", "--passphrase-stdin", "--db", db, stdin=passphrase)  # fmt: skip
+    assert added == (
+        2,
+        "",
+        "exo-session: this record is linked to a clinic: its clinicians and prescriptions come from the clinic "
+        "only (exo-session sync); set clinicians up at the clinic\n",
+    )
+    assert accounts(device.home) == []
+
+
+def test_a_linked_record_whose_prescriptions_are_its_own_records_no_session_of_them(clinic, home):
+    """A home record given clinicians of its own and then a clinic link by hand (linking refuses it):
+    a session of its own prescriptions could never be taken by the clinic, so none starts."""
+    own, _ = set_up_first_admin(home, "home-admin", "Home Admin", "a long passphrase here")
+    add_patient(home, "p-1", "Patient p-1")
+    prescribe_protocol(
+        home, "p-1", PROTOCOL["name"], 1, PROTOCOL, RRULE, datetime.now(UTC) - timedelta(days=1), signer=own
+    )
+    _verify_at_home(home)  # unlinked, the record's own prescription is the one it runs
+    root = signing.public_key_text(signing.new_private_key())
+    with home.begin() as connection:
+        connection.execute(
+            insert(ClinicLinkRow).values(
+                id=1,
+                server_url="https://clinic.test",
+                device_token="token",
+                patient_identifier="p-1",
+                root_public_key=root,
+                enrolled_at=datetime.now(UTC),
+            )
+        )
+    with pytest.raises(PrescriptionRefused) as refused:
+        _verify_at_home(home)
+    assert (
+        "linked to a clinic, but its prescriptions are not signed under the clinic's root key" in refused.value.reason
+    )
+
+
 def _clinic_assignment_id(clinic) -> int:
     with clinic.connect() as connection:
         return connection.execute(
@@ -201,6 +321,17 @@ def _changed_rrule(bundle: dict) -> dict:
     return bundle
 
 
+def _raised_sequence(bundle: dict) -> dict:
+    """A sequence number set past any the home holds, without a clinician's signature over it."""
+    bundle["sequence"]["sequence"] += 5
+    return bundle
+
+
+def _dropped_assignment(bundle: dict) -> dict:
+    bundle["assignments"] = []
+    return bundle
+
+
 def _swapped_content(bundle: dict) -> dict:
     """Another protocol's steps under the prescribed name and version, its digest recomputed to match."""
     version = bundle["protocol_versions"][0]
@@ -217,8 +348,10 @@ def _swapped_content(bundle: dict) -> dict:
         (_changed_rrule, "signature does not verify"),
         (_resigned_by_another_root, "not the clinic's pinned root"),
         (_swapped_content, "signature does not verify"),
+        (_raised_sequence, "prescription sequence 6: its signature does not verify"),
+        (_dropped_assignment, "the assignments sent are not those a clinician signed at that sequence"),
     ],
-    ids=["changed rrule", "another root", "swapped content"],
+    ids=["changed rrule", "another root", "swapped content", "raised sequence", "dropped assignment"],
 )
 def test_a_tampered_prescription_bundle_writes_nothing_at_home(device, tamper, reason):
     before = counts(device.home)
@@ -260,11 +393,9 @@ def test_a_bundle_checked_against_another_pinned_root_writes_nothing(device):
     assert counts(device.home) == before
 
 
-def _record_at_home(home, comfort: bool = True) -> str:
+def _record_at_home(home, comfort: bool = True, protocol: str = PROTOCOL["name"]) -> str:
     with home.connect() as connection:
-        version_id = connection.execute(
-            select(ProtocolVersion.id).where(ProtocolVersion.name == PROTOCOL["name"])
-        ).scalar_one()
+        version_id = connection.execute(select(ProtocolVersion.id).where(ProtocolVersion.name == protocol)).scalar_one()
     recorder = SessionRecorder.open(home, "p-1", version_id, controller_params={"kp": 2.35}, controlled_joints=("pip",))
     for k in range(SAMPLES):
         recorder.sample(sample(k))
@@ -439,6 +570,74 @@ def test_a_malformed_session_bundle_is_refused_naming_the_field(device, clinic, 
     bundle["session"][field] = value
     before = counts(clinic)
     with pytest.raises(BundleRefused, match=message):
+        complete_upload(clinic, device.scope, bundle)
+    assert counts(clinic) == before
+
+
+def _clinic_versions(clinic) -> list[tuple[str, int]]:
+    """The protocol versions a clinician can assign at the clinic (the therapist app's list)."""
+    return [(v.name, v.version) for v in protocol_versions(clinic)]
+
+
+def test_a_session_of_a_version_the_home_made_is_refused_and_the_clinic_gains_no_version(device, clinic):
+    """Only the clinic signs: a version made at home never enters the clinic's protocol list."""
+    device.pull()
+    gentle = {"name": "tendon-glide-gentle", "version": 2, "steps": [{"pose": "hook", "hold_s": 1.0}]}
+    with record_session(device.home, "test") as orm:  # as a home with a hand-edited record would hold it
+        orm.add(
+            ProtocolVersion(
+                name=gentle["name"],
+                version=2,
+                content=gentle,
+                content_sha256=content_sha256(gentle["name"], 2, gentle),
+                created_at=datetime.now(UTC),
+            )
+        )
+        orm.commit()
+    global_id = _record_at_home(device.home, protocol=gentle["name"])
+    device.push(global_id)
+    before, listed = counts(clinic), _clinic_versions(clinic)
+    with pytest.raises(BundleRefused, match=r"protocol_version content_sha256 .* the clinic holds no such version"):
+        device.complete(global_id)
+    assert counts(clinic) == before and _clinic_versions(clinic) == listed == [
+        (OTHER_PROTOCOL["name"], 1),
+        (PROTOCOL["name"], 1),
+    ]
+
+
+def test_a_session_of_a_version_the_clinic_holds_unsigned_is_refused(device, clinic):
+    device.pull()
+    global_id = _record_at_home(device.home)
+    device.push(global_id)
+    with clinic.begin() as connection:  # a version no clinician signed (as a device-made one was stored before)
+        connection.execute(
+            update(ProtocolVersion)
+            .where(ProtocolVersion.name == PROTOCOL["name"])
+            .values(signature=None, signed_by_key_id=None)
+        )
+    before = counts(clinic)
+    with pytest.raises(BundleRefused, match="not signed by the clinic"):
+        device.complete(global_id)
+    assert counts(clinic) == before
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("content_sha256", "z" * 64, "protocol_version content_sha256: give the version's SHA-256 as 64 lowercase"),
+        ("name", "n" * 101, "protocol_version name: give at most 100 characters"),
+        ("version", 2**40, "the clinic holds no such version"),
+        ("content", {"steps": []}, "protocol_version: give the name, version and content_sha256"),
+    ],
+)
+def test_a_malformed_protocol_version_of_a_session_is_refused_naming_the_field(device, clinic, field, value, message):
+    device.pull()
+    global_id = _record_at_home(device.home)
+    device.push(global_id)
+    bundle = wire(session_bundle(device.home, global_id))
+    bundle["protocol_version"][field] = value
+    before = counts(clinic)
+    with pytest.raises(BundleRefused, match=re.escape(message)):
         complete_upload(clinic, device.scope, bundle)
     assert counts(clinic) == before
 
