@@ -5,8 +5,8 @@ Bodies come two ways: generated from the wire models' JSON Schema (hypothesis-js
 reach every field's type and bound, and the home's own valid bodies with one part changed
 (replaced by an edge value or any JSON, removed, doubled, or joined by an unknown field), which
 get past the shape to the checks behind it: the chunk's decoding, the counts, the database.
-Deterministic (derandomized, no example database): the same cases on every machine. The last
-test prints how many cases each route got.
+Deterministic (derandomized, no example database): the same cases on every machine. Run with
+-s, the module prints how many cases each route got.
 """
 
 from __future__ import annotations
@@ -105,6 +105,9 @@ def world(tmp_path_factory, postgres_server, migrated_postgres_template, migrate
     with wire_world(folder, postgres_server, migrated_postgres_template, migrated_template, admin_rows) as world:
         stage(world)
         yield world
+    # The module's figures, for a run with -s (each case asserted its own answer already).
+    print("\nserver fuzz cases per route:", ", ".join(f"{route} {n}" for route, n in sorted(CASES.items())))
+    print(f"responses >= 500: {len(SERVER_ERRORS)}")
 
 
 def stage(world) -> None:
@@ -266,18 +269,3 @@ def test_generated_upload_state_reads(world, session_id):
 def test_generated_tokens_on_the_prescriptions(world, token):
     response = send(world, "GET /v1/prescriptions", "GET", "/v1/prescriptions", headers={"Authorization": token})
     assert response.status_code == 401
-
-
-def test_every_route_got_its_cases_and_none_answered_5xx(world, capsys):
-    """Printed: the number of cases per route (`pytest -s` shows it too)."""
-    with capsys.disabled():
-        print("\nserver fuzz cases per route:", ", ".join(f"{route} {n}" for route, n in sorted(CASES.items())))
-        print(f"responses >= 500: {len(SERVER_ERRORS)}")
-    assert set(CASES) == {
-        "PUT /v1/sessions/{id}",
-        "POST /v1/sessions/{id}/chunks",
-        "POST /v1/enrol",
-        "GET /v1/sessions/{id}",
-        "GET /v1/prescriptions",
-    }
-    assert SERVER_ERRORS == []

@@ -14,7 +14,6 @@ from datetime import UTC, datetime, timedelta
 import pytest
 
 from db.models import ComfortReport, SafetyEventRow, SampleChunk, StepResult, TherapySession
-from db.prescriptions import content_sha256
 from db.sync import SESSION_LOCAL
 from tests.app.wire_world import wire_world
 from tests.db.conftest import admin_rows  # noqa: F401 (the session fixture wire_world's admin comes from)
@@ -43,18 +42,13 @@ def refused(world, response, field: str) -> None:
 # --- the session bundle ----------------------------------------------------------------------------
 
 
-def _resigned(version: dict) -> dict:
-    """The version with its digest made again for what it now says (a device that lies consistently)."""
-    return version | {"content_sha256": content_sha256(version["name"], version["version"], version["content"])}
-
-
 def _repeated_step(bundle: dict) -> None:
     bundle["steps"][1] = copy.deepcopy(bundle["steps"][0])
 
 
 def _signed_long(bundle: dict) -> None:
-    version = bundle["protocol_version"]
-    bundle["protocol_version"] = _resigned(version | {"name": "another-drill", "signature": "s" * 150})
+    """A device sending a signature of its own (the clinic signs; it takes none from a device)."""
+    bundle["protocol_version"]["signature"] = "s" * 150
 
 
 def _no_chunks(bundle: dict) -> None:
@@ -82,7 +76,7 @@ def _session(**values):
 
 def _version(**values):
     def change(bundle: dict) -> None:
-        bundle["protocol_version"] = _resigned(bundle["protocol_version"] | values)
+        bundle["protocol_version"].update(values)
 
     return change
 

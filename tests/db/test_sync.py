@@ -624,10 +624,10 @@ def test_a_session_of_a_version_the_clinic_holds_unsigned_is_refused(device, cli
 @pytest.mark.parametrize(
     "field, value, message",
     [
-        ("content_sha256", "z" * 64, "protocol_version content_sha256: give the version's SHA-256 as 64 lowercase"),
-        ("name", "n" * 101, "protocol_version name: give at most 100 characters"),
-        ("version", 2**40, "the clinic holds no such version"),
-        ("content", {"steps": []}, "protocol_version: give the name, version and content_sha256"),
+        ("content_sha256", "z" * 64, "protocol_version.content_sha256: give a SHA-256 as 64 hex digits"),
+        ("name", "n" * 101, "protocol_version.name: give text of 1 to 100 characters"),
+        ("version", 2**40, "protocol_version.version: give a whole number from 1 to 2147483647"),
+        ("content", {"steps": []}, "protocol_version.content: unknown field"),
     ],
 )
 def test_a_malformed_protocol_version_of_a_session_is_refused_naming_the_field(device, clinic, field, value, message):
