@@ -31,6 +31,7 @@ from db.errors import RecordError
 from db.sync import (
     AppliedCounts,
     apply_prescription_bundle,
+    check_linkable,
     clinic_link,
     link_clinic,
     mark_synced,
@@ -152,7 +153,9 @@ def enrol(
     """Exchange a one-time code for this device's token and link the home record; returns the patient's ID.
 
     Not retried: a code is single use, and a lost answer to a redeemed one cannot be had again
-    (the clinic makes a new code).
+    (the clinic makes a new code). A record no link could take is refused before the code is
+    used; one that refuses the code's patient after it gives the new token up (DELETE /v1/device),
+    so the clinic lists no active device whose token no one holds.
     """
     url = check_server_url(server_url)
     ca_pem = read_ca_file(Path(ca_file)) if ca_file is not None else None
@@ -160,10 +163,19 @@ def enrol(
     if printable(label) != label or not 1 <= len(label) <= 200:
         raise EnrolError("--label: expected text of 1 to 200 characters on one line", bad_input=True)
     try:
-        with httpx.Client(
-            base_url=url, timeout=timeout_s, transport=transport or transport_for(ca_pem), follow_redirects=False
-        ) as client:
-            response = client.post("/v1/enrol", json={"code": code.strip().upper(), "label": label})
+        check_linkable(engine)
+    except RecordError as error:
+        raise EnrolError(f"{error} (the code was not used)", bad_input=True) from None
+    client = httpx.Client(
+        base_url=url, timeout=timeout_s, transport=transport or transport_for(ca_pem), follow_redirects=False
+    )
+    with client:
+        return _enrolled(engine, client, url, code, label, ca_pem)
+
+
+def _enrolled(engine: Engine, client: httpx.Client, url: str, code: str, label: str, ca_pem: str | None) -> str:
+    try:
+        response = client.post("/v1/enrol", json={"code": code.strip().upper(), "label": label})
     except httpx.TransportError as error:
         raise EnrolError(f"cannot reach {url}: {_network_reason(error)}", bad_input=False) from None
     if response.status_code in (400, 403):
@@ -182,8 +194,22 @@ def enrol(
     try:
         link_clinic(engine, url, token, ca_pem, patient, root)
     except RecordError as error:
-        raise EnrolError(f"{error} (the code is used now: ask the clinic for a new one)", bad_input=True) from None
+        raise EnrolError(f"{error} ({_given_up(client, token, answer.get('device_id'))})", bad_input=True) from None
     return patient
+
+
+def _given_up(client: httpx.Client, token: str, device_id: Any) -> str:
+    """Revoke the token of an enrolment the home record refused; what the clinic now knows, in words."""
+    device = f"device {device_id}" if isinstance(device_id, int) else "the new device"
+    try:
+        response = client.delete("/v1/device", headers={"Authorization": f"Bearer {token}"})
+    except httpx.TransportError as error:
+        why = _network_reason(error)
+    else:
+        if response.status_code in (200, 401):  # 401: revoked already
+            return f"the code is used now and {device} revoked again: ask the clinic for a new code"
+        why = _server_says(response)
+    return f"the code is used now and {device} could not be revoked ({why}): ask the clinic to revoke it"
 
 
 class _Revoked(Exception):

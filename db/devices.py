@@ -23,7 +23,7 @@ from db.audit import log_event, record_session
 from db.engine import begin_writing
 from db.errors import InvalidRecordError, NotFoundError
 from db.identifiers import find_identified
-from db.models import AuditEntry, Clinician, ClinicianKey, Device, Patient, StagedChunk
+from db.models import AuditEntry, Clinician, ClinicianKey, Device, Patient, StagedChunk, StagedSession
 from db.models import EnrolmentCode as EnrolmentCodeRow
 from db.prescriptions import Signer
 from db.store import check_signer, get_patient
@@ -264,8 +264,27 @@ def revoke_device(engine: Engine, signer: Signer, device_id: int, now: datetime 
             raise InvalidRecordError(f"device {device_id} is revoked already ({device.revoked_at:%Y-%m-%d %H:%M} UTC)")
         device.revoked_at = now
         device.revoked_by_clinician_id = _clinician_id(orm, signer.clinician)
-        orm.execute(delete(StagedChunk).where(StagedChunk.device_id == device_id))
+        _drop_staging(orm, device_id)
         log_event(orm, device, "revoke", {"label": device.label})
+        orm.commit()
+
+
+def _drop_staging(orm: Session, device_id: int) -> None:
+    orm.execute(delete(StagedChunk).where(StagedChunk.device_id == device_id))
+    orm.execute(delete(StagedSession).where(StagedSession.device_id == device_id))
+
+
+def revoke_own_token(engine: Engine, scope: DeviceScope, now: datetime | None = None) -> None:
+    """The device gives its token up (an enrolment its home record then refused: no one would hold
+    the token otherwise); revoked as a clinician's revocation is, by the device in the audit log."""
+    now = now or datetime.now(UTC)
+    with record_session(engine, f"device {scope.device_id}") as orm:
+        device = orm.get(Device, scope.device_id)
+        if device is None or device.revoked_at is not None:
+            return  # revoked already (a retry of a lost answer): nothing to do
+        device.revoked_at = now
+        _drop_staging(orm, scope.device_id)
+        log_event(orm, device, "revoke", {"label": device.label, "by": "the device itself"})
         orm.commit()
 
 

@@ -13,6 +13,7 @@ from typing import Any, ClassVar
 
 from sqlalchemy import (
     JSON,
+    BigInteger,
     CheckConstraint,
     Date,
     Float,
@@ -326,6 +327,22 @@ class StagedChunk(JointRange, Base):
     data: Mapped[bytes] = mapped_column(LargeBinary)
     abs_error_sum_deg: Mapped[float] = mapped_column(Float)
     abs_error_count: Mapped[int]
+
+
+class StagedSession(Base):
+    """A session a device is pushing and has not completed (clinic): bound to that device, dated, sized.
+
+    Keyed by the session id alone, so the first device to stage it holds it: another can neither
+    stage nor complete under it (db/sync/clinic_receive.py). `staged_at` is when its last chunk was
+    staged (expiry); `staged_bytes` the data staged (the device's quota).
+    """
+
+    __tablename__ = "staged_sessions"
+
+    session_global_id: Mapped[str] = mapped_column(String(36), primary_key=True)
+    device_id: Mapped[int] = mapped_column(ForeignKey("devices.id", ondelete="CASCADE"), index=True)
+    staged_at: Mapped[datetime] = mapped_column(index=True)
+    staged_bytes: Mapped[int] = mapped_column(BigInteger)
 
 
 class ClinicLink(Base):

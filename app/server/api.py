@@ -64,16 +64,26 @@ CLIENT_GONE = 499
 LogLine = Callable[[str], None]
 
 
+#: An error body's "reason" for the refusals a client acts on (docs/server.md, "Errors").
+SESSION_BOUND = "session_bound"
+STAGING_QUOTA = "staging_quota"
+
+
 class Refusal(Exception):
-    """An answer other than success: its status and one line for the client."""
+    """An answer other than success: its status and one line for the client (and a `reason` it can act on)."""
 
-    def __init__(self, status: int, message: str, headers: dict[str, str] | None = None) -> None:
+    def __init__(
+        self, status: int, message: str, headers: dict[str, str] | None = None, reason: str | None = None
+    ) -> None:
         super().__init__(message)
-        self.status, self.message, self.headers = status, message, headers or {}
+        self.status, self.message, self.headers, self.reason = status, message, headers or {}, reason
 
 
-def error_response(status: int, message: str, headers: dict[str, str] | None = None) -> JSONResponse:
-    return JSONResponse({"error": message}, status_code=status, headers=headers)
+def error_response(
+    status: int, message: str, headers: dict[str, str] | None = None, reason: str | None = None
+) -> JSONResponse:
+    body = {"error": message} if reason is None else {"error": message, "reason": reason}
+    return JSONResponse(body, status_code=status, headers=headers)
 
 
 def log_to_stderr(line: str) -> None:
@@ -237,6 +247,10 @@ class ClinicApi:
                 return await anyio.to_thread.run_sync(functools.partial(call, self.engine, *args))
         except devices.EnrolmentRefused as error:
             raise Refusal(403, _one_line(error)) from None
+        except sync.SessionBound as error:
+            raise Refusal(409, _one_line(error), reason=SESSION_BOUND) from None
+        except sync.StagingQuotaFull as error:
+            raise Refusal(409, _one_line(error), reason=STAGING_QUOTA) from None
         except sync.OutOfScope:  # the message could name another patient's things: a fixed line instead
             if reading:
                 raise Refusal(404, "not found") from None
@@ -264,10 +278,10 @@ class ClinicApi:
             raise Refusal(429, f"too many requests: try again in {seconds} s", {"Retry-After": str(seconds)})
 
     async def _device(self, request: Request) -> Any:
-        """The token's DeviceScope (401 without one), its request counted against its rate."""
+        """The token's DeviceScope (401 without one), its request counted against its device's rate only:
+        refused tokens count against the address (429 once it has sent too many), but a valid token is
+        never refused for what others behind the same address (a shared NAT) spent it on."""
         client = self._client(request)
-        if self.limiter.wait_s(client):  # this address has sent too many refused tokens lately
-            self._throttle(client)
         header = request.headers.get("authorization", "")
         scheme, _, token = header.partition(" ")
         scope = None
@@ -297,6 +311,12 @@ class ClinicApi:
             },
             status_code=201,
         )
+
+    async def withdraw(self, request: Request) -> Response:
+        """The device revokes its own token (its home record refused the enrolment it came from)."""
+        scope = await self._device(request)
+        await self._db(devices.revoke_own_token, scope)
+        return JSONResponse({"revoked": True})
 
     async def prescriptions(self, request: Request) -> Response:
         scope = await self._device(request)
@@ -336,7 +356,7 @@ def answering(handler: Callable[[Request], Awaitable[Response]]) -> Callable[[Re
         try:
             return await handler(request)
         except Refusal as refusal:
-            return error_response(refusal.status, refusal.message, refusal.headers)
+            return error_response(refusal.status, refusal.message, refusal.headers, refusal.reason)
         except Exception as error:
             request.state.log_note = _where(error)
             return error_response(500, "internal error: the server's log has the details")
@@ -406,6 +426,7 @@ def make_server_app(
     app = Starlette(
         routes=[
             Route("/v1/enrol", answering(api.enrol), methods=["POST"]),
+            Route("/v1/device", answering(api.withdraw), methods=["DELETE"]),
             Route("/v1/prescriptions", answering(api.prescriptions), methods=["GET"]),
             Route("/v1/sessions/{global_id}", answering(api.session_state), methods=["GET"]),
             Route("/v1/sessions/{global_id}", answering(api.session_bundle), methods=["PUT"]),

@@ -25,6 +25,7 @@ from app.arguments import UsageError
 from app.printable import printable
 from app.server.addresses import is_loopback
 from app.server.api import MAX_BODY_BYTES, RATE_PER_MINUTE, make_server_app
+from app.server.housekeeping import housekeeping
 
 
 def check_tls(host: str, certfile: Path | None, keyfile: Path | None, prog: str) -> None:
@@ -128,7 +129,7 @@ def serve(
         scheme = "https" if certfile else "http"
         shown = f"[{host}]" if ":" in host else host
         log(f"exo-session server: serving {scheme}://{shown}:{sock.getsockname()[1]} (Ctrl-C stops)")
-        with _stopping_quietly():
+        with _stopping_quietly(), housekeeping(engine, log):
             server.run(sockets=[sock])
         log("exo-session server: stopped")
     finally:

@@ -17,9 +17,20 @@ prescriptions_out.py (the clinic's signed bundle) and prescriptions_in.py (verif
 
 from __future__ import annotations
 
-from db.sync.clinic_receive import complete_upload, stage_chunks, staged_count, upload_state
+from db.sync.clinic_receive import (
+    STAGING_EXPIRY,
+    STAGING_MAX_BYTES,
+    STAGING_MAX_SESSIONS,
+    SessionBound,
+    StagingQuotaFull,
+    complete_upload,
+    drop_expired_staging,
+    stage_chunks,
+    staged_count,
+    upload_state,
+)
 from db.sync.home_push import mark_synced, session_bundle, session_chunks, unsynced_sessions
-from db.sync.link import ClinicLink, clinic_link, link_clinic, note_sync
+from db.sync.link import ClinicLink, check_linkable, clinic_link, link_clinic, note_sync
 from db.sync.prescriptions_in import AppliedCounts, apply_prescription_bundle
 from db.sync.prescriptions_out import prescription_bundle
 from db.sync.wire import (
@@ -41,6 +52,9 @@ __all__ = [
     "FINISHED",
     "MAX_SEQ",
     "SESSION_LOCAL",
+    "STAGING_EXPIRY",
+    "STAGING_MAX_BYTES",
+    "STAGING_MAX_SESSIONS",
     "SYNC_ACTOR",
     "AppliedCounts",
     "BundleRefused",
@@ -48,11 +62,15 @@ __all__ = [
     "ClinicLink",
     "OutOfScope",
     "PrescriptionBundleRefused",
+    "SessionBound",
+    "StagingQuotaFull",
     "SyncConflict",
     "UploadState",
     "apply_prescription_bundle",
+    "check_linkable",
     "clinic_link",
     "complete_upload",
+    "drop_expired_staging",
     "link_clinic",
     "mark_synced",
     "note_sync",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
 from sqlalchemy import (
@@ -13,6 +13,7 @@ from sqlalchemy import (
     insert,
     literal,
     select,
+    update,
 )
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import IntegrityError
@@ -30,6 +31,7 @@ from db.models import (
     SafetyEventRow,
     SampleChunk,
     StagedChunk,
+    StagedSession,
     StepResult,
     TherapySession,
 )
@@ -53,6 +55,68 @@ from db.sync.wire import (
 
 # --- clinic: sessions in -------------------------------------------------------------------------
 
+#: A device's staging quota: sessions staged and not completed, and their chunk data. A home pushes
+#: one session at a time; one of the longest a protocol allows (an hour: 3,600 chunks of 100
+#: samples, measured 0.72 kB each on average and 1.14 kB at most from `run --fast`) is 2.6 to 4.1
+#: MB. A home whose finished sessions the clinic keeps refusing at completion (their chunks stay
+#: staged till they expire) may hold 48 of them, a week of sessions several times a day; 48 hours
+#: at the largest chunks measured are 197 MB, under the bytes, so the count is met first.
+STAGING_MAX_SESSIONS = 48
+STAGING_MAX_BYTES = 256 * 1024 * 1024
+#: Staged chunks of a session that no chunk was added to for this long are dropped (its home, if
+#: it is still pushing, sends them again: a push resumes from what the clinic holds).
+STAGING_EXPIRY = timedelta(days=7)
+
+
+class SessionBound(SyncConflict):
+    """The session id belongs to another device: the one that first staged or completed it."""
+
+
+class StagingQuotaFull(SyncConflict):
+    """The device's staging would pass STAGING_MAX_SESSIONS or STAGING_MAX_BYTES."""
+
+
+def _check_bound(orm: Session, scope: DeviceScope, global_id: str) -> TherapySession | None:
+    """The device's own completed session of this id, if any; SessionBound if another device holds
+    the id (completed it, or is staging it). Before the patient's scope: the owner of an id another
+    device took must hear that, not "not found" (nothing of the other device or patient is named)."""
+    row = orm.scalar(select(TherapySession).where(TherapySession.global_id == global_id))
+    holder = (
+        row.device_id
+        if row is not None
+        else orm.scalar(select(StagedSession.device_id).where(StagedSession.session_global_id == global_id))
+    )
+    if (row is not None or holder is not None) and holder != scope.device_id:
+        done = "completed" if row is not None else "is staging"
+        raise SessionBound(
+            f"session {global_id}: another device {done} a session under this id first; "
+            "this device cannot push under it (the clinic keeps what that device sent)"
+        )
+    return _in_scope(orm, scope, global_id)
+
+
+def drop_expired_staging(engine: Engine, now: datetime | None = None) -> int:
+    """Housekeeping: drop every device's staged sessions idle past STAGING_EXPIRY; how many went."""
+    now = now or datetime.now(UTC)
+    with Session(engine) as orm:
+        begin_writing(orm.connection())
+        dropped = _drop_expired(orm, now)
+        orm.commit()
+        return dropped
+
+
+def _drop_expired(orm: Session, now: datetime, device_id: int | None = None) -> int:
+    where = [StagedSession.staged_at < now - STAGING_EXPIRY]
+    if device_id is not None:
+        where.append(StagedSession.device_id == device_id)
+    expired = orm.execute(select(StagedSession.device_id, StagedSession.session_global_id).where(*where)).all()
+    for device, global_id in expired:
+        orm.execute(
+            delete(StagedChunk).where(StagedChunk.device_id == device, StagedChunk.session_global_id == global_id)
+        )
+        orm.execute(delete(StagedSession).where(StagedSession.session_global_id == global_id))
+    return len(expired)
+
 
 def _in_scope(orm: Session, scope: DeviceScope, global_id: str) -> TherapySession | None:
     """The clinic's session of this global id, if any; OutOfScope if it is another patient's."""
@@ -75,14 +139,19 @@ def _staged_seqs(orm: Session, scope: DeviceScope, global_id: str) -> list[int]:
 def upload_state(engine: Engine, scope: DeviceScope, global_id: str) -> UploadState:
     global_id = _checked_global_id(global_id)
     with Session(engine) as orm:
-        if _in_scope(orm, scope, global_id) is not None:
+        if _check_bound(orm, scope, global_id) is not None:
             return UploadState(True, [])
         return UploadState(False, _staged_seqs(orm, scope, global_id))
 
 
-def stage_chunks(engine: Engine, scope: DeviceScope, global_id: str, chunks: list[ChunkRecord]) -> int:
+def stage_chunks(
+    engine: Engine, scope: DeviceScope, global_id: str, chunks: list[ChunkRecord], now: datetime | None = None
+) -> int:
     """Stage the chunks the clinic lacks; returns how many were new. A seq staged with other bytes is
-    a SyncConflict (nothing of the batch is kept); the same bytes again change nothing."""
+    a SyncConflict (nothing of the batch is kept); the same bytes again change nothing. The first
+    chunk staged binds the session id to this device (SessionBound for any other); past the
+    device's quota, StagingQuotaFull; the device's expired staging is dropped first."""
+    now = now or datetime.now(UTC)
     global_id = _checked_global_id(global_id)
     batch: dict[int, tuple[ChunkRecord, dict[str, Any]]] = {}
     for chunk in chunks:
@@ -92,17 +161,21 @@ def stage_chunks(engine: Engine, scope: DeviceScope, global_id: str, chunks: lis
         batch[chunk.seq] = (chunk, meta)
     for attempt in (1, 2):  # a second request of the same device inserting the same seqs at once
         try:
-            return _stage(engine, scope, global_id, batch)
-        except IntegrityError:
+            return _stage(engine, scope, global_id, batch, now)
+        except IntegrityError:  # then the second attempt sees the other's row (the same device's or not)
             if attempt == 2:
                 raise
     return 0  # pragma: no cover
 
 
-def _stage(engine: Engine, scope: DeviceScope, global_id: str, batch: dict[int, tuple[ChunkRecord, dict]]) -> int:
+def _stage(
+    engine: Engine, scope: DeviceScope, global_id: str, batch: dict[int, tuple[ChunkRecord, dict]], now: datetime
+) -> int:
     with Session(engine) as orm:
         begin_writing(orm.connection())
-        if _in_scope(orm, scope, global_id) is not None or not batch:
+        _drop_expired(orm, now)  # anyone's: an expired id is free again
+        if _check_bound(orm, scope, global_id) is not None or not batch:
+            orm.commit()
             return 0  # complete already: a late retry of a batch it had
         staged = dict(
             orm.execute(
@@ -122,9 +195,41 @@ def _stage(engine: Engine, scope: DeviceScope, global_id: str, batch: dict[int, 
             if seq not in staged
         ]
         if rows:
+            _count_staging(orm, scope, global_id, sum(len(row["data"]) for row in rows), now)
             orm.connection().execute(insert(StagedChunk.__table__), rows)  # Core: no ORM work per row
         orm.commit()
         return len(rows)
+
+
+def _count_staging(orm: Session, scope: DeviceScope, global_id: str, new_bytes: int, now: datetime) -> None:
+    """Count `new_bytes` more staged under the session (its row made if new, binding the id to the
+    device), or StagingQuotaFull if the device's staging would pass its quota."""
+    sessions, staged_bytes = orm.execute(
+        select(func.count(), func.coalesce(func.sum(StagedSession.staged_bytes), 0)).where(
+            StagedSession.device_id == scope.device_id
+        )
+    ).one()
+    held = orm.scalar(select(StagedSession.staged_bytes).where(StagedSession.session_global_id == global_id))
+    if held is None and sessions + 1 > STAGING_MAX_SESSIONS:
+        raise StagingQuotaFull(
+            f"session {global_id}: this device has {sessions} sessions staged and not completed, "
+            f"the limit is {STAGING_MAX_SESSIONS}; complete them (or they are dropped after "
+            f"{STAGING_EXPIRY.days} days without a chunk)"
+        )
+    if staged_bytes + new_bytes > STAGING_MAX_BYTES:
+        raise StagingQuotaFull(
+            f"session {global_id}: this device's staged chunks would be {staged_bytes + new_bytes} bytes, "
+            f"the limit is {STAGING_MAX_BYTES} bytes; complete its sessions (or they are dropped after "
+            f"{STAGING_EXPIRY.days} days without a chunk)"
+        )
+    if held is None:
+        orm.add(StagedSession(session_global_id=global_id, device_id=scope.device_id, staged_at=now, staged_bytes=0))
+        orm.flush()  # IntegrityError here: another request took the id at this moment (stage_chunks retries)
+    orm.execute(
+        update(StagedSession)
+        .where(StagedSession.session_global_id == global_id)
+        .values(staged_bytes=StagedSession.staged_bytes + new_bytes, staged_at=now)
+    )
 
 
 @dataclass(frozen=True)
@@ -218,7 +323,7 @@ def complete_upload(engine: Engine, scope: DeviceScope, bundle: dict[str, Any], 
         return _complete(engine, scope, checked, now)
     except IntegrityError:  # the same session completed by another request at this moment
         with Session(engine) as orm:
-            if _in_scope(orm, scope, checked.global_id) is not None:
+            if _check_bound(orm, scope, checked.global_id) is not None:
                 return False
         raise
 
@@ -227,7 +332,7 @@ def _complete(engine: Engine, scope: DeviceScope, checked: _CheckedBundle, now: 
     actor = f"device {scope.device_id}"
     with record_session(engine, actor) as orm:
         begin_writing(orm.connection())
-        existing = _in_scope(orm, scope, checked.global_id)
+        existing = _check_bound(orm, scope, checked.global_id)
         if existing is not None:
             if (
                 checked.comfort is not None
@@ -248,6 +353,7 @@ def _complete(engine: Engine, scope: DeviceScope, checked: _CheckedBundle, now: 
             orm.rollback()
             with Session(engine) as cleanup:
                 cleanup.execute(delete(StagedChunk).where(*where))
+                cleanup.execute(delete(StagedSession).where(StagedSession.session_global_id == checked.global_id))
                 cleanup.commit()
             raise SyncConflict(
                 f"session {checked.global_id}: the staged chunks are not the session's (their digest differs); "
@@ -278,6 +384,7 @@ def _complete(engine: Engine, scope: DeviceScope, checked: _CheckedBundle, now: 
             )
         )
         orm.execute(delete(StagedChunk).where(*where))
+        orm.execute(delete(StagedSession).where(StagedSession.session_global_id == checked.global_id))
         device = orm.get(Device, scope.device_id)
         if device is not None:
             device.last_push_at = now

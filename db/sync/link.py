@@ -81,6 +81,41 @@ def link_clinic(
         raise InvalidRecordError("clinic link: the server URL, the device token and the root key are all required")
     with record_session(engine, SYNC_ACTOR) as orm:
         begin_writing(orm.connection())
+        _refuse_link(orm, patient_identifier, root_public_key)
+        row = orm.get(ClinicLinkRow, 1)
+        if row is None:
+            row = ClinicLinkRow(id=1)
+            orm.add(row)
+        row.server_url, row.device_token, row.ca_pem = server_url, device_token, ca_pem
+        row.patient_identifier, row.root_public_key, row.enrolled_at = patient_identifier, root_public_key, now
+        row.last_sync_at = row.last_attempt_at = row.last_error = row.revoked_at = None
+        orm.flush()
+        log_event(orm, row, "link", {"server_url": server_url, "patient": patient_identifier})
+        orm.commit()
+        return _link_value(row)
+
+
+def check_linkable(engine: Engine) -> None:
+    """Refuse, before an enrolment code is redeemed, a record that no clinic patient's link could take
+    (sessions of two patients, clinicians of its own): the code would be used up for nothing."""
+    with Session(engine) as orm:
+        row = orm.get(ClinicLinkRow, 1)
+        patients = orm.scalars(
+            select(Patient.identifier).join(TherapySession, TherapySession.patient_id == Patient.id).distinct().limit(2)
+        ).all()
+        if len(patients) > 1:
+            raise InvalidRecordError(
+                f"this record holds sessions of patients {patients[0]} and {patients[1]}: "
+                "enrol a record of one patient's own (e.g. --db sqlite:///home.db)"
+            )
+        patient = row.patient_identifier if row is not None else (patients[0] if patients else None)
+        _refuse_link(orm, patient, row.root_public_key if row is not None else None)
+
+
+def _refuse_link(orm: Session, patient_identifier: str | None, root_public_key: str | None) -> None:
+    """InvalidRecordError if this record cannot be the clinic's device for the patient under the root
+    (None: not known yet, before the code is redeemed; then only what refuses any patient, any root)."""
+    if patient_identifier is not None:
         other = orm.scalar(
             select(Patient.identifier)
             .join(TherapySession, TherapySession.patient_id == Patient.id)
@@ -92,31 +127,19 @@ def link_clinic(
                 f"this record holds sessions of patient {other}: enrol a record of patient "
                 f"{patient_identifier}'s own (e.g. --db sqlite:///home.db)"
             )
-        own_root = orm.scalar(
-            select(ClinicianKey.public_key).where(
-                ClinicianKey.trusted_by_key_id.is_(None), ClinicianKey.public_key != root_public_key
-            )
+    roots = select(ClinicianKey.public_key).where(ClinicianKey.trusted_by_key_id.is_(None))
+    if root_public_key is not None:
+        roots = roots.where(ClinicianKey.public_key != root_public_key)
+    if orm.scalar(roots.limit(1)) is not None:
+        raise InvalidRecordError(
+            "this record has clinicians of its own: a home record takes its prescriptions from the clinic only; "
+            "enrol a record of its own (e.g. --db sqlite:///home.db)"
         )
-        if own_root is not None:
-            raise InvalidRecordError(
-                "this record has clinicians of its own: a home record takes its prescriptions from the clinic only; "
-                "enrol a record of its own (e.g. --db sqlite:///home.db)"
-            )
-        row = orm.get(ClinicLinkRow, 1)
-        if row is not None and row.patient_identifier != patient_identifier:
-            raise InvalidRecordError(
-                f"this record is linked to the clinic for patient {row.patient_identifier}, not {patient_identifier}"
-            )
-        if row is None:
-            row = ClinicLinkRow(id=1)
-            orm.add(row)
-        row.server_url, row.device_token, row.ca_pem = server_url, device_token, ca_pem
-        row.patient_identifier, row.root_public_key, row.enrolled_at = patient_identifier, root_public_key, now
-        row.last_sync_at = row.last_attempt_at = row.last_error = row.revoked_at = None
-        orm.flush()
-        log_event(orm, row, "link", {"server_url": server_url, "patient": patient_identifier})
-        orm.commit()
-        return _link_value(row)
+    row = orm.get(ClinicLinkRow, 1)
+    if row is not None and patient_identifier is not None and row.patient_identifier != patient_identifier:
+        raise InvalidRecordError(
+            f"this record is linked to the clinic for patient {row.patient_identifier}, not {patient_identifier}"
+        )
 
 
 def clinic_link(engine: Engine) -> ClinicLink | None:
