@@ -207,7 +207,7 @@ def _given_up(client: httpx.Client, token: str, device_id: Any) -> str:
         why = _network_reason(error)
     else:
         if response.status_code in (200, 401):  # 401: revoked already
-            return f"the code is used now and {device} revoked again: ask the clinic for a new code"
+            return f"the code is used now and {device} revoked again: ask the clinic for a new one"
         why = _server_says(response)
     return f"the code is used now and {device} could not be revoked ({why}): ask the clinic to revoke it"
 

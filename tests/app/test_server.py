@@ -221,13 +221,13 @@ def test_device_a_gets_nothing_of_patient_b_and_changes_nothing(world):
         b_row_before = c.execute(select(TherapySession.__table__).where(TherapySession.global_id == b_session)).one()
     path = f"/v1/sessions/{b_session}"
     with device_client(world, token_of(world.home_a)) as a:
-        read = a.get(path)
-        one_line_error(read, 404, "not found")
+        read = a.get(path)  # the id is bound to the device that pushed it; nothing of it is said
+        one_line_error(read, 409, "another device completed a session under this id")
         assert PATIENT_B not in read.text
-        one_line_error(a.post(f"{path}/chunks", json={"chunks": [b_chunk]}), 403, "outside this device's patient")
+        one_line_error(a.post(f"{path}/chunks", json={"chunks": [b_chunk]}), 409, "another device")
         one_line_error(a.put(path, json=b_bundle), 403)
         as_if_a = b_bundle | {"patient": PATIENT_A}
-        one_line_error(a.put(path, json=as_if_a), 403)
+        one_line_error(a.put(path, json=as_if_a), 409, "another device")
         prescriptions = a.get("/v1/prescriptions")
         assert prescriptions.status_code == 200
         assert PATIENT_B not in prescriptions.text and "Ben Baker" not in prescriptions.text

@@ -38,6 +38,7 @@ from db.sync import (
     ChunkRecord,
     OutOfScope,
     PrescriptionBundleRefused,
+    SessionBound,
     SyncConflict,
     apply_prescription_bundle,
     clinic_link,
@@ -387,9 +388,9 @@ def test_another_patients_device_can_neither_read_nor_touch_the_session(device, 
     try:
         other = HomeDevice(clinic, signer, "p-2", other_home)
         before = counts(clinic)
-        with pytest.raises(OutOfScope):
+        with pytest.raises(SessionBound, match="another device completed a session under this id"):
             upload_state(clinic, other.scope, global_id)
-        with pytest.raises(OutOfScope):
+        with pytest.raises(SessionBound, match="another device completed a session under this id"):
             stage_chunks(clinic, other.scope, global_id, chunks)
         with pytest.raises(OutOfScope):
             complete_upload(clinic, other.scope, bundle)
