@@ -332,6 +332,7 @@ def _complete(engine: Engine, scope: DeviceScope, checked: _CheckedBundle, now: 
     actor = f"device {scope.device_id}"
     with record_session(engine, actor) as orm:
         begin_writing(orm.connection())
+        _drop_expired(orm, now)  # an expired id of another device's is free again
         existing = _check_bound(orm, scope, checked.global_id)
         if existing is not None:
             if (
