@@ -105,11 +105,12 @@ def drop_expired_staging(engine: Engine, now: datetime | None = None) -> int:
         return dropped
 
 
-def _drop_expired(orm: Session, now: datetime, device_id: int | None = None) -> int:
-    where = [StagedSession.staged_at < now - STAGING_EXPIRY]
-    if device_id is not None:
-        where.append(StagedSession.device_id == device_id)
-    expired = orm.execute(select(StagedSession.device_id, StagedSession.session_global_id).where(*where)).all()
+def _drop_expired(orm: Session, now: datetime) -> int:
+    expired = orm.execute(
+        select(StagedSession.device_id, StagedSession.session_global_id).where(
+            StagedSession.staged_at < now - STAGING_EXPIRY
+        )
+    ).all()
     for device, global_id in expired:
         orm.execute(
             delete(StagedChunk).where(StagedChunk.device_id == device, StagedChunk.session_global_id == global_id)
@@ -150,7 +151,7 @@ def stage_chunks(
     """Stage the chunks the clinic lacks; returns how many were new. A seq staged with other bytes is
     a SyncConflict (nothing of the batch is kept); the same bytes again change nothing. The first
     chunk staged binds the session id to this device (SessionBound for any other); past the
-    device's quota, StagingQuotaFull; the device's expired staging is dropped first."""
+    device's quota, StagingQuotaFull. Expired staging (any device's) is dropped first."""
     now = now or datetime.now(UTC)
     global_id = _checked_global_id(global_id)
     batch: dict[int, tuple[ChunkRecord, dict[str, Any]]] = {}
