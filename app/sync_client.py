@@ -283,7 +283,8 @@ def _push(calls: _Calls, engine: Engine, global_id: str) -> bool:
     state = calls.json("GET", path)
     if not isinstance(state, dict) or not isinstance(state.get("staged_seqs"), list):
         raise _Refused(f"GET {path}: the server's answer is not an upload state")
-    if state.get("complete"):
+    if state.get("complete"):  # the bundle still goes: it carries a comfort report given after the sync
+        calls.request("PUT", path, session_bundle(engine, global_id))
         return False
     staged = {seq for seq in state["staged_seqs"] if isinstance(seq, int)}
     while batch := session_chunks(engine, global_id, staged, CHUNK_BATCH_BYTES):

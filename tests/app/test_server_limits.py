@@ -21,7 +21,8 @@ from app.sync_client import EnrolError, enrol, sync
 from db import sync as db_sync
 from db.database import open_database
 from db.devices import device_scope, list_devices, redeem_code
-from db.models import StagedChunk, TherapySession
+from db.models import ComfortReport, StagedChunk, TherapySession
+from db.store import record_comfort
 from db.sync import clinic_link, session_bundle, session_chunks, stage_chunks, unsynced_sessions
 from tests.app import clinician_records
 from tests.app.clinic_world import HANG_S, PATIENT_A, PATIENT_B, code_for, world_from
@@ -235,3 +236,20 @@ def test_a_device_may_give_its_own_token_up_and_is_then_401(world):
         assert client.delete("/v1/device").json() == {"revoked": True}
         one_line_error(client.get("/v1/prescriptions"), 401, "revoked")
     assert [d.state for d in list_devices(world.clinic, PATIENT_A) if d.label == "spare tablet"] == ["revoked"]
+
+
+# --- found beside: a comfort report given after the session went up ----------------------------------
+
+
+def test_a_comfort_report_given_after_the_sync_reaches_the_clinic_at_the_next(world):
+    gid = session_ids(world.home_b, PATIENT_B)[0]  # pushed already, without a comfort report
+    with world.home_b.connect() as c:
+        session_id = c.scalar(select(TherapySession.id).where(TherapySession.global_id == gid))
+    with world.clinic.connect() as c:
+        assert c.scalar(select(func.count()).select_from(ComfortReport)) == 0
+    record_comfort(world.home_b, session_id, 4, "stiff after")
+    report = sync(world.home_b, sleep=no_sleep([]))
+    assert (report.pushed, report.already, report.error) == (0, 1, None)
+    with world.clinic.connect() as c:
+        assert c.execute(select(ComfortReport.pain, ComfortReport.note)).all() == [(4, "stiff after")]
+    assert unsynced_sessions(world.home_b) == []
