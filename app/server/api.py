@@ -64,21 +64,41 @@ LogLine = Callable[[str], None]
 M = TypeVar("M", bound=BaseModel)
 
 
+#: An error body's "reason" for the refusals a client acts on (docs/server.md, "Errors").
+SESSION_BOUND = "session_bound"
+STAGING_QUOTA = "staging_quota"
+
+
 class Refusal(Exception):
-    """An answer other than success: its status and one line for the client."""
+    """An answer other than success: its status and one line for the client (and a `reason` it can act on)."""
 
     def __init__(
-        self, status: int, message: str, headers: dict[str, str] | None = None, field: str | None = None
+        self,
+        status: int,
+        message: str,
+        headers: dict[str, str] | None = None,
+        field: str | None = None,
+        reason: str | None = None,
     ) -> None:
         super().__init__(message)
-        self.status, self.message, self.headers, self.field = status, message, headers or {}, field
+        self.status, self.message, self.headers = status, message, headers or {}
+        self.field, self.reason = field, reason
 
 
 def error_response(
-    status: int, message: str, headers: dict[str, str] | None = None, field: str | None = None
+    status: int,
+    message: str,
+    headers: dict[str, str] | None = None,
+    field: str | None = None,
+    reason: str | None = None,
 ) -> JSONResponse:
-    """A refusal's body (db.sync.wire.ErrorAnswer): one line, and the path of the field at fault if one is."""
-    body = {"error": message} if field is None else {"error": message, "field": field}
+    """A refusal's body (db.sync.wire.ErrorAnswer): one line, the path of the field at fault if one is,
+    and a `reason` a client acts on if there is one."""
+    body: dict[str, str] = {"error": message}
+    if field is not None:
+        body["field"] = field
+    if reason is not None:
+        body["reason"] = reason
     return JSONResponse(body, status_code=status, headers=headers)
 
 
@@ -217,6 +237,10 @@ class ClinicApi:
                 return await anyio.to_thread.run_sync(functools.partial(call, self.engine, *args))
         except devices.EnrolmentRefused as error:
             raise Refusal(403, _one_line(error)) from None
+        except sync.SessionBound as error:
+            raise Refusal(409, _one_line(error), reason=SESSION_BOUND) from None
+        except sync.StagingQuotaFull as error:
+            raise Refusal(409, _one_line(error), reason=STAGING_QUOTA) from None
         except sync.OutOfScope:  # the message could name another patient's things: a fixed line instead
             if reading:
                 raise Refusal(404, "not found") from None
@@ -244,10 +268,10 @@ class ClinicApi:
             raise Refusal(429, f"too many requests: try again in {seconds} s", {"Retry-After": str(seconds)})
 
     async def _device(self, request: Request) -> Any:
-        """The token's DeviceScope (401 without one), its request counted against its rate."""
+        """The token's DeviceScope (401 without one), its request counted against its device's rate only:
+        refused tokens count against the address (429 once it has sent too many), but a valid token is
+        never refused for what others behind the same address (a shared NAT) spent it on."""
         client = self._client(request)
-        if self.limiter.wait_s(client):  # this address has sent too many refused tokens lately
-            self._throttle(client)
         header = request.headers.get("authorization", "")
         scheme, _, token = header.partition(" ")
         scope = None
@@ -275,6 +299,12 @@ class ClinicApi:
             },
             status_code=201,
         )
+
+    async def withdraw(self, request: Request) -> Response:
+        """The device revokes its own token (its home record refused the enrolment it came from)."""
+        scope = await self._device(request)
+        await self._db(devices.revoke_own_token, scope)
+        return JSONResponse({"revoked": True})
 
     async def prescriptions(self, request: Request) -> Response:
         scope = await self._device(request)
@@ -318,7 +348,7 @@ def answering(handler: Callable[[Request], Awaitable[Response]]) -> Callable[[Re
         try:
             return await handler(request)
         except Refusal as refusal:
-            return error_response(refusal.status, refusal.message, refusal.headers, refusal.field)
+            return error_response(refusal.status, refusal.message, refusal.headers, refusal.field, refusal.reason)
         except Exception as error:
             request.state.log_note = _where(error)
             return error_response(500, "internal error: the server's log has the details")
@@ -388,6 +418,7 @@ def make_server_app(
     app = Starlette(
         routes=[
             Route("/v1/enrol", answering(api.enrol), methods=["POST"]),
+            Route("/v1/device", answering(api.withdraw), methods=["DELETE"]),
             Route("/v1/prescriptions", answering(api.prescriptions), methods=["GET"]),
             Route("/v1/sessions/{global_id}", answering(api.session_state), methods=["GET"]),
             Route("/v1/sessions/{global_id}", answering(api.session_bundle), methods=["PUT"]),

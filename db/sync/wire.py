@@ -522,10 +522,12 @@ class UploadStateAnswer(Answer):
 
 
 class ErrorAnswer(Answer):
-    """Every refusal's body: one line, and the path of the field at fault when one is."""
+    """Every refusal's body: one line, the path of the field at fault when one is, and a `reason` a
+    client acts on for some (app/server/api.py: session_bound, staging_quota)."""
 
     error: str
     field: str | None = None
+    reason: str | None = None
 
 
 class PrescribedPatient(Answer):
