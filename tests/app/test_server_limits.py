@@ -50,13 +50,16 @@ def first_chunks(world, n: int = 1) -> list[dict]:
 
 
 def empty_bundle(home, gid: str, patient: str) -> dict:
-    """The home's session as a squatter would complete it: no chunks, under another device's patient."""
-    return session_bundle(home, gid) | {
+    """The home's session as a squatter would complete it: no chunks (and so no samples, as the wire
+    contract wants of a session without chunks), under another device's patient."""
+    bundle = session_bundle(home, gid) | {
         "patient": patient,
         "assignment_global_id": None,
         "chunk_count": 0,
         "chunks_sha256": hashlib.sha256(b"").hexdigest(),
     }
+    bundle["session"] = bundle["session"] | {"sample_count": 0}
+    return bundle
 
 
 def second_device_of(world, patient: str, label: str = "second tablet") -> str:
