@@ -14,9 +14,15 @@ finite = lambda bound: st.floats(min_value=-bound, max_value=bound, allow_nan=Fa
 maybe_missing = lambda bound: st.one_of(finite(bound), st.just(math.nan))  # noqa: E731
 
 
+#: Samples in a drawn chunk: the encoding is column by column (steps, their deltas, zlib) with nothing
+#: that depends on a chunk's length, so 30 samples (29 deltas a channel) reach what 120 did, at a
+#: quarter of the draws (drawing the values is most of this test's time).
+CHUNK_SAMPLES = 30
+
+
 @st.composite
 def chunks(draw):
-    n = draw(st.integers(1, 120))
+    n = draw(st.integers(1, CHUNK_SAMPLES))
     t0 = draw(st.floats(0, 3600, allow_nan=False))
     with_true = draw(st.booleans())
     samples = []
@@ -54,7 +60,7 @@ def _close(original: Sample, decoded: Sample) -> None:
                 assert abs(x - y) <= step / 2 + 1e-9 * max(1.0, abs(x)), (field, x, y)
 
 
-@settings(max_examples=60, deadline=None)  # each example is up to 120 samples of 20 values
+@settings(max_examples=60, deadline=None)  # each example is up to CHUNK_SAMPLES samples of 20 values
 @given(chunks())
 def test_a_chunk_round_trips_to_the_quantisation_with_nan_kept(samples):
     columns = columns_from_samples(samples)
@@ -95,7 +101,7 @@ EDGE_STEPS = [-(2**31) + 1, -(2**31) + 2, -1, 0, 1, 2**31 - 2, 2**31 - 1]
 def quantised_chunks(draw):
     """Any chunk a blob can hold: every channel's steps anywhere in int32 (its ends too), NaN anywhere
     but in t_s, the first sample's time anything a session could have."""
-    n = draw(st.integers(1, 100))
+    n = draw(st.integers(1, CHUNK_SAMPLES))  # a value's rounding is its own; its neighbours are its delta
     steps = st.one_of(st.integers(-(2**31) + 1, 2**31 - 1), st.sampled_from(EDGE_STEPS))
     columns = {}
     for name, step in SCALES.items():
