@@ -36,14 +36,14 @@ SESSIONS = 4  # the small record's; the large one has four times as many, of the
 
 @pytest.fixture(scope="module")
 def records(tmp_path_factory, migrated_template) -> dict[int, Path]:
-    """Two demo records of 12-second sessions (1,200 samples each): SESSIONS and 4 × SESSIONS of them."""
+    """Two demo records of 6-second sessions (600 samples each): SESSIONS and 4 × SESSIONS of them."""
     folder = tmp_path_factory.mktemp("records")
     paths = {}
     for count in (SESSIONS, 4 * SESSIONS):
         paths[count] = folder / f"{count}.db"
         shutil.copyfile(migrated_template, paths[count])
         engine = open_database(f"sqlite:///{paths[count]}", sweep=False)
-        generate_demo(engine, count, seed=1, session_minutes=0.2)
+        generate_demo(engine, count, seed=1, session_minutes=0.1)
         engine.dispose()
     return paths
 
@@ -61,17 +61,20 @@ def _export(engine, fmt: str, samples: bool, path: Path) -> float:
 @pytest.mark.parametrize("fmt, samples", [("csv", True), ("json", True), ("fhir", False)])
 def test_an_export_of_four_times_the_record_needs_about_the_same_memory(records, tmp_path, fmt, samples):
     """Built whole, the exports of the large record took four times the small one's memory, about
-    3 KB a sample (commit bc98e8d: csv 5.2 MB against 21 MB, json 15 MB against 61 MB; fhir, its
-    resources, 1.1 MB against 4.1 MB). Written as they are read, each takes under 1 MB for either
-    (here csv 0.7 and 0.9 MB, json 0.5 and 0.6, fhir 0.4 and 0.7). The tolerance, 1.5 × the small
-    one's peak + 1 MB, leaves room for what is held per session on purpose (its row of `sessions`,
-    of the schedule, of the audit log: a few KB each) and for what a first query of a kind
-    caches; twelve more sessions' samples held whole would be over 40 MB."""
+    3 KB a sample (commit bc98e8d, of sessions twice as long as these: csv 5.2 MB against 21 MB,
+    json 15 MB against 61 MB; fhir, its resources, 1.1 MB against 4.1 MB). Written as they are
+    read, each takes under 1 MB for either (here csv 0.65 and 0.8 MB, json 0.43 and 0.6, fhir 0.34
+    and 0.52). The tolerance, 1.5 × the small one's peak + 1 MB,
+    leaves room for what is held per session on purpose (its row of `sessions`, of the schedule,
+    of the audit log: a few KB each) and for what a first query of a kind caches; twelve more
+    sessions' samples held whole would be over 20 MB. Sessions of 600 samples keep that margin
+    tenfold at half the export time of 1,200."""
     engines = {count: open_database(f"sqlite:///{path}") for count, path in records.items()}
     try:
         peaks, sizes = {}, {}
         for count, engine in engines.items():
-            _export(engine, fmt, samples, tmp_path / "warm-up")  # imports, statement caches
+            # imports, statement caches; not traced (tracemalloc slows all it watches some threefold)
+            export_patient(engine, "demo-001", fmt, tmp_path / "warm-up", with_samples=samples, now=NOW)
             peaks[count] = _export(engine, fmt, samples, tmp_path / f"{count}.out")
             sizes[count] = (tmp_path / f"{count}.out").stat().st_size
     finally:
