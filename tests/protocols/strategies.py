@@ -26,14 +26,18 @@ def range_limits(draw) -> dict:
     return limits
 
 
+#: The path's PIP and DIP at every tenth of a degree of excursion, worked out once: a drawn step
+#: looked them up afresh, some 1,500 interpolations each (a third of the protocol tests' time).
+_PATH_BY_TENTHS = [(tenth / 10, *on_path(tenth / 10)) for tenth in range(int(LONGEST_EXCURSION_DEG * 10) + 1)]
+
+
 def _highest_excursion(limits: dict) -> float:
     """The furthest along the path (it only rises) that stays inside the PIP and DIP maxima."""
     highest = 0.0
-    for tenth in range(int(LONGEST_EXCURSION_DEG * 10) + 1):
-        pip, dip = on_path(tenth / 10)
+    for excursion, pip, dip in _PATH_BY_TENTHS:
         if pip > limits["pip"]["max_deg"] or dip > limits["dip"]["max_deg"]:
             break
-        highest = tenth / 10
+        highest = excursion
     return highest
 
 
