@@ -33,8 +33,10 @@ def _row(charts: str, label: str) -> str:
 
 
 async def test_the_review_and_the_report_give_each_joint_the_same_range_of_motion(engine, tmp_path):
-    """Over 60 completed sessions, so the review's bars show only the latest while its numbers cover the period."""
-    generate_demo(engine, 75, seed=3, session_minutes=0.5, start=DEMO_START - timedelta(weeks=4))  # up to NOW
+    """Over 60 completed sessions, so the review's bars show only the latest while its numbers cover the period;
+    6-second sessions: their angles and errors still change from the first week to the last (PIP 66° → 95°,
+    error 18.3° → 4.4°), which is what both must agree on."""
+    generate_demo(engine, 75, seed=3, session_minutes=0.1, start=DEMO_START - timedelta(weeks=4))  # up to NOW
     charts = await _review_charts(engine, tmp_path)
     summary = next(report_pages(gather(engine, "demo-001", now=NOW)))
     rows = table_rows(summary)
