@@ -25,7 +25,7 @@ def test_every_export_is_byte_for_byte_what_the_whole_in_memory_export_wrote():
     # Not the PDF (matplotlib's floats: their last bits are the machine's, as issue 25 says) nor
     # the iCalendar file (not streamed; its VTIMEZONE now covers the schedule's span on purpose).
     reference = {name: d for name, d in reference.items() if EXPORTS[name]["fmt"] in BYTE_FOR_BYTE}
-    written = {name: d for name, d in export_digests(RECORD).items() if name in reference}
+    written = export_digests(RECORD, names=reference)
     assert {name: d["bytes"] for name, d in written.items()} == {name: d["bytes"] for name, d in reference.items()}
     assert written == reference
 
