@@ -13,9 +13,10 @@ DEV    := $(VENV)/.installed-dev
 # resolves again (LOCK_ARGS=--upgrade for the newest the ranges allow) and runs the suite on it.
 APP_LOCK := requirements/app.txt
 DEV_LOCK := requirements/dev.txt
-UV_VERSION := 0.13.15
+UV_LOCK  := requirements/uv.txt
 LOCK_ARGS ?=
 INSTALL := $(BIN)/python -m pip install --quiet
+UV_INSTALL := $(BIN)/uv pip install --quiet --python $(BIN)/python --compile-bytecode
 COMPILE := $(BIN)/uv pip compile --quiet --universal --fork-strategy fewest --generate-hashes --python-version 3.11 \
 	--custom-compile-command "make lock"
 DEMO_DIR := .demo
@@ -44,8 +45,8 @@ bench: $(DEV)
 
 # Resolve the locks again, install them and run the whole suite on them: commit requirements/
 # only when it is green.
-lock: $(BIN)/python
-	$(INSTALL) uv==$(UV_VERSION)
+lock: $(BIN)/uv
+	$(COMPILE) requirements/uv.in -o $(UV_LOCK)
 	$(COMPILE) --extra dev --extra bench $(LOCK_ARGS) pyproject.toml requirements/tools.in -o $(DEV_LOCK)
 	$(COMPILE) -c $(DEV_LOCK) pyproject.toml requirements/tools.in -o $(APP_LOCK)
 	$(MAKE) test
@@ -54,20 +55,26 @@ $(BIN)/python:
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "exo-session needs Python 3.11 or newer")'
 	$(PYTHON) -m venv $(VENV)
 
-# The locked packages (every one pinned and hashed, or pip refuses), then the project itself
-# over them without resolving anything again; `pip check` fails if the lock misses what
-# pyproject.toml asks for (run `make lock`).
+# uv, the installer of the locks: one hashed wheel by pip (uv.in says why uv).
+$(BIN)/uv: $(BIN)/python $(UV_LOCK)
+	$(INSTALL) --require-hashes -r $(UV_LOCK)
+	@touch $@
+
+# The locked packages (every one pinned and hashed, or the install refuses), compiled to bytecode
+# as pip would (the environment may forbid writing it later), then the project itself over them
+# without resolving anything again; `pip check` fails if the lock misses what pyproject.toml
+# asks for (run `make lock`).
 define install_locked
-	$(INSTALL) --require-hashes -r $(1)
-	$(INSTALL) --no-deps --no-build-isolation -e .
+	$(UV_INSTALL) --require-hashes -r $(1)
+	$(UV_INSTALL) --no-deps --no-build-isolation -e .
 	$(BIN)/python -m pip check
 endef
 
-$(APP): $(BIN)/python pyproject.toml $(APP_LOCK)
+$(APP): $(BIN)/uv pyproject.toml $(APP_LOCK)
 	$(call install_locked,$(APP_LOCK))
 	@touch $@
 
-$(DEV): $(BIN)/python pyproject.toml $(DEV_LOCK)
+$(DEV): $(BIN)/uv pyproject.toml $(DEV_LOCK)
 	$(call install_locked,$(DEV_LOCK))
 	@touch $@ $(APP)
 
