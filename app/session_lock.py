@@ -140,6 +140,35 @@ def take_session_lock(record_url, patient: str | None, rig: str, program: str) -
     return SessionLock(taken)
 
 
+class SyncRunning(Exception):
+    """Another sync of this record runs: this one did nothing."""
+
+    def __init__(self, holder: Holder | None) -> None:
+        self.holder = holder
+        who = f"{holder.program}, since {holder.since} (process {holder.pid})" if holder else "one just starting"
+        super().__init__(f"another sync of this record is running ({who}): this one did nothing")
+
+
+def take_sync_lock(record_url, program: str) -> SessionLock:
+    """The record's sync lock, so that one sync at a time pushes its sessions and reports them (two at
+    once would both push, and both say they had); SyncRunning naming the holder if another has it.
+    Beside an SQLite record (`exo-session.db.sync.lock`), else in the user data folder's `locks/`."""
+    database = sqlite_file(record_url)
+    if database is not None:
+        database = database.resolve()
+        path = database.parent / f"{database.name}.sync.lock"
+    else:
+        path = _lock_folder() / f"sync-{_key(make_url(record_url).render_as_string(hide_password=True))}.lock"
+    holder = Holder(program, None, "-", datetime.now().astimezone().strftime("%Y-%m-%d %H:%M"), os.getpid())
+    try:
+        fd = _take(path, holder)
+    except OSError as error:
+        raise RecordError(f"the sync's lock {path} cannot be taken: {error.strerror}") from None
+    if fd is None:
+        raise SyncRunning(_holder(path))
+    return SessionLock([fd])
+
+
 def _take(path: Path, holder: Holder) -> int | None:
     """The lock on `path`, its file then saying `holder`; None if another holds it."""
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -27,10 +27,13 @@ from sqlalchemy.engine import Engine
 
 from app.printable import printable
 from app.server.addresses import server_url_problem
+from app.session_lock import SyncRunning, take_sync_lock
 from db.errors import RecordError
 from db.sync import (
     AppliedCounts,
+    ClinicLink,
     apply_prescription_bundle,
+    chunk_frames,
     clinic_link,
     link_clinic,
     mark_synced,
@@ -40,7 +43,8 @@ from db.sync import (
     unsynced_sessions,
 )
 
-#: Chunk data per POST: the server's MAX_BATCH_DATA_BYTES (app/server/api.py; a test keeps them equal).
+#: A chunk batch's body as sent, at most: half the server's MAX_BODY_BYTES (app/server/api.py; a test
+#: keeps it so), the chunks' bytes and their framing (db/sync/chunk_frames.py) counted alike.
 CHUNK_BATCH_BYTES = 1024 * 1024
 #: The longest wait a 429's Retry-After may ask of one retry.
 MAX_RETRY_AFTER_S = 30.0
@@ -50,13 +54,21 @@ REVOKED = "this device was revoked by the clinic: ask your therapist"
 
 @dataclass(frozen=True)
 class SyncReport:
-    """What one sync did: sessions the clinic took now, ones it had already, the prescriptions pulled."""
+    """What one sync did: sessions the clinic took now, ones it had already, the prescriptions pulled;
+    `went`: the global ids of both, in the order they went; `refused`: the sessions the clinic refused;
+    `left`: the finished sessions still not confirmed when it ended (refused or not reached);
+    `error`: what went wrong, one line (the refusals, the network), None if nothing did."""
 
     pushed: int
     already: int
     prescriptions: AppliedCounts | None
     error: str | None
     revoked: bool
+    went: tuple[str, ...] = ()
+    refused: int = 0
+    left: int = 0
+    unreachable: bool = False
+    busy: bool = False
 
 
 class EnrolError(Exception):
@@ -212,7 +224,11 @@ class _Calls:
         self.client, self.attempts, self.base_delay_s = client, max(1, attempts), base_delay_s
         self.sleep, self.rng = sleep, rng
 
-    def request(self, method: str, path: str, body: Any = None) -> httpx.Response:
+    def request(
+        self, method: str, path: str, body: Any = None, content: bytes | None = None, media_type: str = ""
+    ) -> httpx.Response:
+        """`body` as JSON, or `content` as it is (of `media_type`)."""
+        headers = {"Content-Type": media_type} if content is not None else None
         last = "no attempt made"
         delay = 0.0
         for attempt in range(self.attempts):
@@ -220,7 +236,7 @@ class _Calls:
                 self.sleep(max(delay, self.rng() * self.base_delay_s * 2 ** (attempt - 1)))
             delay = 0.0
             try:
-                response = self.client.request(method, path, json=body)
+                response = self.client.request(method, path, json=body, content=content, headers=headers)
             except httpx.TransportError as error:
                 last = _network_reason(error)
                 if last.startswith("the server's certificate"):
@@ -260,8 +276,11 @@ def _push(calls: _Calls, engine: Engine, global_id: str) -> bool:
     if state.get("complete"):
         return False
     staged = {seq for seq in state["staged_seqs"] if isinstance(seq, int)}
-    while batch := session_chunks(engine, global_id, staged, CHUNK_BATCH_BYTES):
-        calls.request("POST", f"{path}/chunks", {"chunks": [c.to_json() for c in batch]})
+    # Each batch sized by the body that carries it, so no session of any length meets the server's limit.
+    budget = CHUNK_BATCH_BYTES - chunk_frames.FRAME_OVERHEAD
+    while batch := session_chunks(engine, global_id, staged, budget, chunk_frames.framed_size):
+        body = chunk_frames.encode_chunks(batch)
+        calls.request("POST", f"{path}/chunks", content=body, media_type=chunk_frames.MEDIA_TYPE)
         staged.update(c.seq for c in batch)
     return calls.request("PUT", path, session_bundle(engine, global_id)).status_code == 201
 
@@ -276,20 +295,52 @@ def sync(
     rng: Callable[[], float] = random.random,
     transport: httpx.BaseTransport | None = None,
     now: Callable[[], datetime] = _now,
+    program: str = "exo-session sync",
 ) -> SyncReport:
     """Pull the prescriptions, push every finished unsynced session; the outcome noted on the link.
 
     A session the server refuses (a 4xx) is said in the report and the others still go; network
-    trouble stops the sync (the rest would fail the same way) and the next one resumes.
+    trouble stops the sync (the rest would fail the same way) and the next one resumes. One sync at
+    a time per record (app/session_lock.py's sync lock): while another holds it this one does
+    nothing and says so (`busy`), the other's outcome left on the link.
     """
     link = clinic_link(engine)
     if link is None:
         raise NotEnrolled("this record is not enrolled with a clinic: exo-session enrol --server URL --code CODE")
     if link.revoked_at is not None:
         return SyncReport(0, 0, None, REVOKED, True)
+    try:
+        lock = take_sync_lock(engine.url, program)
+    except SyncRunning as running:
+        return SyncReport(0, 0, None, str(running), False, busy=True)
+    with lock:
+        return _sync(engine, link, attempts, base_delay_s, timeout_s, sleep, rng, transport, now)
+
+
+def _sync(
+    engine: Engine,
+    link: ClinicLink,
+    attempts: int,
+    base_delay_s: float,
+    timeout_s: float,
+    sleep: Callable[[float], None],
+    rng: Callable[[], float],
+    transport: httpx.BaseTransport | None,
+    now: Callable[[], datetime],
+) -> SyncReport:
     pushed = already = 0
+    went: list[str] = []
     prescriptions: AppliedCounts | None = None
     problems: list[str] = []
+
+    def report(error: str | None, revoked: bool = False, unreachable: bool = False) -> SyncReport:
+        note_sync(engine, now(), error=error, revoked=revoked)
+        left = len(unsynced_sessions(engine))
+        return SyncReport(
+            pushed, already, prescriptions, error, revoked, tuple(went), refused, left, unreachable=unreachable
+        )
+
+    refused = 0
     try:
         with httpx.Client(
             base_url=link.server_url,
@@ -302,23 +353,20 @@ def sync(
             try:
                 bundle = calls.json("GET", "/v1/prescriptions")
                 prescriptions = apply_prescription_bundle(engine, bundle, link.root_public_key)
-            except (_Refused, RecordError) as refused:
-                problems.append(f"prescriptions not taken: {printable(refused)}")
+            except (_Refused, RecordError) as refusal:
+                problems.append(f"prescriptions not taken: {printable(refusal)}")
             for global_id in unsynced_sessions(engine):
                 try:
                     created = _push(calls, engine, global_id)
-                except _Refused as refused:
-                    problems.append(f"session {global_id} refused: {refused}")
+                except _Refused as refusal:
+                    problems.append(f"session {global_id} refused: {refusal}")
+                    refused += 1
                     continue
                 pushed, already = pushed + created, already + (not created)
+                went.append(global_id)
                 mark_synced(engine, global_id, now())
     except _Revoked:
-        note_sync(engine, now(), error=REVOKED, revoked=True)
-        return SyncReport(pushed, already, prescriptions, REVOKED, True)
+        return report(REVOKED, revoked=True)
     except _Unreachable as unreachable:
-        error = f"server unreachable: {unreachable}"
-        note_sync(engine, now(), error=error)
-        return SyncReport(pushed, already, prescriptions, error, False)
-    error = "; ".join(problems) or None
-    note_sync(engine, now(), error=error)
-    return SyncReport(pushed, already, prescriptions, error, False)
+        return report("; ".join([f"server unreachable: {unreachable}", *problems]), unreachable=True)
+    return report("; ".join(problems) or None)

@@ -23,7 +23,7 @@ def run(args: argparse.Namespace) -> int:
             say(f"{PROG}: {error}")
             return exit_codes.BAD_INPUT if error.bad_input else exit_codes.RUNTIME_FAILURE
         print(f"enrolled this device with {args.server} for patient {printable(patient)}")
-        report = sync(engine)
+        report = sync(engine, program="exo-session enrol")
     finally:
         engine.dispose()
     if report.error is None and not report.revoked:

@@ -13,8 +13,6 @@ carries a traceback.
 
 from __future__ import annotations
 
-import base64
-import binascii
 import functools
 import json
 import math
@@ -41,18 +39,15 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from app.printable import printable
 from db import devices, sync
 from db.errors import DatabaseUnavailableError, RecordError
+from db.sync import chunk_frames
 
-#: A request body's limit: a batch of MAX_BATCH_DATA_BYTES of chunk data as base64 in JSON, with room.
+#: A request body's limit; the sync client's chunk batches are at most half of it, counted as sent.
 MAX_BODY_BYTES = 2 * 1024 * 1024
-#: The chunk data (decoded) one POST may carry; the sync client's batches stay under it.
-MAX_BATCH_DATA_BYTES = 1024 * 1024
-MAX_CHUNKS_PER_BATCH = 4096
 #: Requests per minute per device (and per client address for enrolments and refused tokens).
 RATE_PER_MINUTE = 600
 MAX_LABEL_CHARS = 200
 MAX_CODE_CHARS = 64
 MAX_TOKEN_CHARS = 128
-SEQ_LIMIT = sync.MAX_SEQ - 1
 #: Database calls at once per server process: as many as the engine's pool keeps (SQLAlchemy's 5).
 #: More threads would not go faster (one GIL, one database) and, past the pool, would open
 #: connections only to close them again; under load the requests wait their turn in order instead
@@ -117,8 +112,8 @@ class TokenBucket:
             del self._buckets[key]
 
 
-async def read_json(request: Request, limit: int) -> Any:
-    """The body as JSON: 413 beyond `limit` bytes (said or counted), 400 if it is not JSON."""
+async def read_body(request: Request, limit: int) -> bytes:
+    """The body's bytes: 413 beyond `limit` bytes (said or counted)."""
     declared = request.headers.get("content-length")
     if declared is not None:
         if not declared.isdigit():
@@ -133,6 +128,12 @@ async def read_json(request: Request, limit: int) -> Any:
                 raise Refusal(413, f"body over {limit} bytes: the limit is {limit} bytes")
     except ClientDisconnect:  # the connection closed mid-body: nothing to answer, nothing stored
         raise Refusal(400, "the body ended early: the connection closed") from None
+    return bytes(body)
+
+
+async def read_json(request: Request, limit: int) -> Any:
+    """The body as JSON: 413 beyond `limit` bytes (said or counted), 400 if it is not JSON."""
+    body = await read_body(request, limit)
     try:
         return json.loads(body, parse_constant=_no_constant)
     except (UnicodeDecodeError, ValueError, RecursionError) as error:
@@ -177,40 +178,19 @@ def _short_text(value: Any, name: str, limit: int) -> str:
     return value
 
 
-def _chunk_records(body: Any) -> list[Any]:
-    """The batch's chunks as db.sync.ChunkRecord: each checked, the data decoded from base64."""
-    chunks = _field(_object(body, "body"), "chunks", list, f"a list of 1 to {MAX_CHUNKS_PER_BATCH} chunks")
-    if not 1 <= len(chunks) <= MAX_CHUNKS_PER_BATCH:
-        raise Refusal(400, f"chunks: expected 1 to {MAX_CHUNKS_PER_BATCH} chunks, got {len(chunks)}")
-    records, seqs, total = [], set(), 0
-    for i, item in enumerate(chunks):
-        where = f"chunks[{i}]"
-        item = _object(item, where)
-        seq = item.get("seq")
-        if not isinstance(seq, int) or isinstance(seq, bool) or not 0 <= seq <= SEQ_LIMIT:
-            raise Refusal(400, f"{where}.seq: expected a whole number from 0 to {SEQ_LIMIT}")
-        if seq in seqs:
-            raise Refusal(400, f"{where}.seq: {seq} is in this batch twice")
-        meta = item.get("meta")
-        if not isinstance(meta, dict) or not all(
-            isinstance(k, str) and (v is None or isinstance(v, (int, float, str))) for k, v in meta.items()
-        ):
-            raise Refusal(400, f"{where}.meta: expected an object of numbers and text")
-        if any(isinstance(v, float) and not math.isfinite(v) for v in meta.values()):
-            raise Refusal(400, f"{where}.meta: numbers must be finite")
-        data = item.get("data")
-        if not isinstance(data, str):
-            raise Refusal(400, f"{where}.data: expected base64 text")
-        try:
-            raw = base64.b64decode(data, validate=True)
-        except (binascii.Error, ValueError):
-            raise Refusal(400, f"{where}.data: not valid base64") from None
-        total += len(raw)
-        if total > MAX_BATCH_DATA_BYTES:
-            raise Refusal(413, f"chunk data over {MAX_BATCH_DATA_BYTES} bytes in one request: send smaller batches")
-        seqs.add(seq)
-        records.append(sync.ChunkRecord(seq=seq, meta=meta, data=raw))
-    return records
+def _chunk_records(request: Request, body: bytes) -> list[Any]:
+    """The batch's chunks as db.sync.ChunkRecord, from the binary body db/sync/chunk_frames.py frames."""
+    media_type = request.headers.get("content-type", "").partition(";")[0].strip().lower()
+    if media_type != chunk_frames.MEDIA_TYPE:
+        raise Refusal(
+            415,
+            f"Content-Type {printable(media_type or 'none')!r}: chunks go as {chunk_frames.MEDIA_TYPE} "
+            "(update exo-session on this device)",
+        )
+    try:
+        return chunk_frames.decode_chunks(body)
+    except sync.BundleRefused as refused:
+        raise Refusal(400, _one_line(refused)) from None
 
 
 class ClinicApi:
@@ -311,7 +291,7 @@ class ClinicApi:
     async def session_chunks(self, request: Request) -> Response:
         scope = await self._device(request)
         global_id = _global_id(request.path_params["global_id"])
-        records = _chunk_records(await read_json(request, self.max_body_bytes))
+        records = _chunk_records(request, await read_body(request, self.max_body_bytes))
         await self._db(sync.stage_chunks, scope, global_id, records, read=request)
         return JSONResponse({"received": len(records)})
 

@@ -36,7 +36,12 @@ def clinic_sync(engine: Engine, in_session: threading.Event) -> None:
     def wait(seconds: float) -> None:  # a retry's wait ends at once while a session runs: the sync ends soon
         in_session.wait(seconds)
 
-    sync(engine, transport=_quiet_in_sessions(transport_for(link.ca_pem), in_session), sleep=wait)
+    sync(
+        engine,
+        transport=_quiet_in_sessions(transport_for(link.ca_pem), in_session),
+        sleep=wait,
+        program="the patient app",
+    )
 
 
 def _quiet_in_sessions(inner: httpx.BaseTransport, in_session: threading.Event) -> httpx.BaseTransport:

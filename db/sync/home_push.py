@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from datetime import datetime
 from typing import Any
 
@@ -131,9 +132,16 @@ def session_bundle(engine: Engine, global_id: str) -> dict[str, Any]:
         }
 
 
-def session_chunks(engine: Engine, global_id: str, after_seqs: set[int], max_bytes: int) -> list[ChunkRecord]:
+def session_chunks(
+    engine: Engine,
+    global_id: str,
+    after_seqs: set[int],
+    max_bytes: int,
+    size: Callable[[ChunkRecord], int] = lambda chunk: len(chunk.data),
+) -> list[ChunkRecord]:
     """The session's chunks the clinic lacks (not in `after_seqs`), in seq order, at most `max_bytes`
-    of data (but always one, if any is left, so a push never stalls)."""
+    by `size` (the data's bytes, or what each adds to the body that carries it), but always one, if
+    any is left, so a push never stalls."""
     meta_columns = [c for c in SampleChunk.__table__.columns if c.name not in _CHUNK_KEY]
     names = [c.name for c in meta_columns]
     with Session(engine) as orm:
@@ -152,16 +160,16 @@ def session_chunks(engine: Engine, global_id: str, after_seqs: set[int], max_byt
             .order_by(SampleChunk.seq)
         )
         try:
-            size = 0
+            total = 0
             for seq, data, *meta in result:
                 if seq in after_seqs:
                     continue
-                if chunks and size + len(data) > max_bytes:
+                chunk = ChunkRecord(seq, {n: _json_value(v) for n, v in zip(names, meta, strict=True)}, bytes(data))
+                cost = size(chunk)
+                if chunks and total + cost > max_bytes:
                     break
-                chunks.append(
-                    ChunkRecord(seq, {n: _json_value(v) for n, v in zip(names, meta, strict=True)}, bytes(data))
-                )
-                size += len(data)
+                chunks.append(chunk)
+                total += cost
         finally:
             result.close()
         return chunks
