@@ -3,7 +3,6 @@ idempotent and resumable pushes (tests/app/clinic_world.py sets the clinic and t
 
 from __future__ import annotations
 
-import base64
 import json
 import shutil
 from datetime import UTC, datetime, timedelta
@@ -27,7 +26,7 @@ from db.models import (
     StepResult,
     TherapySession,
 )
-from db.sync import clinic_link, session_bundle, session_chunks, unsynced_sessions
+from db.sync import ChunkRecord, chunk_frames, clinic_link, session_bundle, session_chunks, unsynced_sessions
 from tests.app import clinician_records
 from tests.app.clinic_world import PATIENT_A, PATIENT_B, World, code_for, jane, world_from
 
@@ -121,7 +120,11 @@ class Recording(httpx.BaseTransport):
         if self.cut_after is not None and len(self.sent) >= self.cut_after:
             raise httpx.ConnectError("connection cut by the test", request=request)
         body = request.read()
-        self.sent.append((request.method, request.url.path, json.loads(body) if body else None))
+        if request.url.path.endswith("/chunks"):
+            sent = {"chunks": [{"seq": c.seq} for c in chunk_frames.decode_chunks(body)]}
+        else:
+            sent = json.loads(body) if body else None
+        self.sent.append((request.method, request.url.path, sent))
         if self.fail_first:
             self.fail_first -= 1
             return httpx.Response(503, json={"error": "busy (the test's)"}, request=request)
@@ -132,6 +135,11 @@ class Recording(httpx.BaseTransport):
 
     def posted_seqs(self) -> list[int]:
         return [c["seq"] for method, path, body in self.sent if path.endswith("/chunks") for c in body["chunks"]]
+
+
+def framed(*chunks) -> dict:
+    """A chunk batch's request as the sync client sends it (db/sync/chunk_frames.py)."""
+    return {"content": chunk_frames.encode_chunks(chunks), "headers": {"Content-Type": chunk_frames.MEDIA_TYPE}}
 
 
 def recording(world: World, **kwargs) -> Recording:
@@ -215,7 +223,7 @@ def test_plain_http_is_refused_off_loopback():
 def test_device_a_gets_nothing_of_patient_b_and_changes_nothing(world):
     b_session = session_ids(world.home_b, PATIENT_B)[0]
     b_bundle = session_bundle(world.home_b, b_session)
-    b_chunk = session_chunks(world.home_b, b_session, set(), 10_000)[0].to_json()
+    b_chunk = session_chunks(world.home_b, b_session, set(), 10_000)[0]
     before = counts(world.clinic)
     with world.clinic.connect() as c:
         b_row_before = c.execute(select(TherapySession.__table__).where(TherapySession.global_id == b_session)).one()
@@ -224,7 +232,7 @@ def test_device_a_gets_nothing_of_patient_b_and_changes_nothing(world):
         read = a.get(path)
         one_line_error(read, 404, "not found")
         assert PATIENT_B not in read.text
-        one_line_error(a.post(f"{path}/chunks", json={"chunks": [b_chunk]}), 403, "outside this device's patient")
+        one_line_error(a.post(f"{path}/chunks", **framed(b_chunk)), 403, "outside this device's patient")
         one_line_error(a.put(path, json=b_bundle), 403)
         as_if_a = b_bundle | {"patient": PATIENT_A}
         one_line_error(a.put(path, json=as_if_a), 403)
@@ -261,7 +269,9 @@ def test_oversized_and_malformed_bodies_are_refused_and_the_server_keeps_serving
         gid = session_ids(world.home_a, PATIENT_A)[0]
         path = f"/v1/sessions/{gid}"
         before = counts(world.clinic)
-        big = json.dumps({"chunks": [{"seq": 0, "meta": {}, "data": "A" * 8000}]}).encode()
+        big = framed(ChunkRecord(0, {}, b"A" * 8000))["content"]
+        kind = {"Content-Type": chunk_frames.MEDIA_TYPE}
+        no_zlib = chunk_frames.MAGIC + b"\x00\x00\x00\x04" + b"nope"
 
         def streamed():
             yield big[:3000]
@@ -270,13 +280,19 @@ def test_oversized_and_malformed_bodies_are_refused_and_the_server_keeps_serving
         connections: set = set()
         with device_client(world, token_of(world.home_a), connections) as client:
             refusals = [
-                (client.post(f"{path}/chunks", content=big), 413, "limit is 4096 bytes"),
-                (client.post(f"{path}/chunks", content=streamed()), 413, "limit is 4096 bytes"),
-                (client.post(f"{path}/chunks", content=b"{not json"), 400, "not JSON"),
-                (client.post(f"{path}/chunks", content=b"[1, NaN]"), 400, "not JSON"),
-                (client.post(f"{path}/chunks", json={"chunks": [{"seq": -1, "meta": {}, "data": ""}]}), 400, "seq"),
-                (client.post(f"{path}/chunks", json={"chunks": [{"seq": 0, "meta": {}, "data": "@@"}]}), 400, "base64"),
-                (client.post(f"{path}/chunks", json={"chunk": []}), 400, "chunks"),
+                (client.post(f"{path}/chunks", content=big, headers=kind), 413, "limit is 4096 bytes"),
+                (client.post(f"{path}/chunks", content=streamed(), headers=kind), 413, "limit is 4096 bytes"),
+                (client.post(f"{path}/chunks", json={"chunks": []}), 415, chunk_frames.MEDIA_TYPE),
+                (client.post(f"{path}/chunks", content=b"{not frames", headers=kind), 400, "expected"),
+                (client.post(f"{path}/chunks", content=no_zlib, headers=kind), 400, "not zlib"),
+                (client.post(f"{path}/chunks", **framed(ChunkRecord(-1, {}, b"x"))), 400, "chunks[0].seq"),
+                (
+                    client.post(
+                        f"{path}/chunks", content=framed(ChunkRecord(0, {}, b"abc"))["content"] + b"x", headers=kind
+                    ),
+                    400,
+                    "after the last chunk",
+                ),
                 (client.put(path, json={"session": "no"}), 400, "session"),
                 (client.put(path, json={"session": {"global_id": gid}}), 400, "session bundle"),
                 (client.get("/v1/sessions/not-a-uuid"), 400, "UUID"),
@@ -290,16 +306,8 @@ def test_oversized_and_malformed_bodies_are_refused_and_the_server_keeps_serving
         assert counts(world.clinic) == before
         lines = world.server.log
         assert all("Traceback" not in line and "\n" not in line for line in lines)
-        assert sum(" 413 " in line for line in lines) == 2 and sum(" 400 " in line for line in lines) == 8
-
-
-def test_a_batch_of_more_than_a_mebibyte_of_chunk_data_is_413(world):
-    gid = session_ids(world.home_a, PATIENT_A)[0]
-    data = base64.b64encode(b"x" * 600_000).decode()
-    chunks = [{"seq": seq, "meta": {}, "data": data} for seq in (0, 1)]
-    with device_client(world, token_of(world.home_a)) as client:
-        one_line_error(client.post(f"/v1/sessions/{gid}/chunks", json={"chunks": chunks}), 413, "smaller batches")
-    assert sync_client.CHUNK_BATCH_BYTES == api.MAX_BATCH_DATA_BYTES
+        assert sum(" 413 " in line for line in lines) == 2 and sum(" 400 " in line for line in lines) == 7
+        assert sum(" 415 " in line for line in lines) == 1
 
 
 def test_past_its_rate_a_device_gets_429_and_the_client_backs_off_as_retry_after_says(world_template, tls, tmp_path):
@@ -351,8 +359,8 @@ def test_a_push_lands_whole_and_the_same_push_twice_stores_nothing_twice(world):
     with device_client(world, token_of(world.home_a)) as client:
         replay = client.put(f"/v1/sessions/{gid}", json=session_bundle(world.home_a, gid))
         assert replay.status_code == 200 and replay.json() == {"created": False}
-        first = session_chunks(world.home_a, gid, set(), 10_000)[0].to_json()
-        assert client.post(f"/v1/sessions/{gid}/chunks", json={"chunks": [first]}).status_code == 200
+        first = session_chunks(world.home_a, gid, set(), 10_000)[0]
+        assert client.post(f"/v1/sessions/{gid}/chunks", **framed(first)).status_code == 200
     assert counts(world.clinic) == after_first
     with world.clinic.connect() as c:
         pushed = c.execute(

@@ -4,7 +4,6 @@ the next sync completes and the clinic's sessions equal the home's, chunk for ch
 
 from __future__ import annotations
 
-import json
 import shutil
 import signal
 import socket
@@ -16,12 +15,13 @@ import pytest
 from sqlalchemy import func, select
 
 from app import sync_client
+from app.commands.sync import describe
 from app.sync_client import enrol, sync, transport_for
 from db.accounts import set_up_first_admin
 from db.database import open_database
 from db.devices import list_devices
 from db.models import SampleChunk, StagedChunk, TherapySession
-from db.sync import clinic_link, session_chunks, unsynced_sessions
+from db.sync import chunk_frames, clinic_link, session_chunks, unsynced_sessions
 from tests.app import clinic_world
 from tests.app.clinic_world import (
     HANG_S,
@@ -104,7 +104,7 @@ class KillsMidBody(httpx.BaseTransport):
             request = httpx.Request(request.method, request.url, headers=request.headers, content=halves())
         response = self.inner.handle_request(request)
         if response.status_code == 200:
-            self.delivered += [c["seq"] for c in json.loads(body)["chunks"]]
+            self.delivered += [c.seq for c in chunk_frames.decode_chunks(body)]
         return response
 
     def close(self) -> None:
@@ -132,6 +132,7 @@ def test_the_server_killed_mid_upload_and_a_day_offline_then_one_sync_sends_it_a
         killed = sync(home, sleep=lambda s: None, transport=cut)
         assert server.returncode == -signal.SIGKILL
         assert killed.error.startswith("server unreachable: ") and killed.pushed == 0
+        assert describe(killed).startswith("no session synced, 1 session left for the next sync, ")
         assert cut.delivered and staged(clinic) == len(cut.delivered)  # two whole batches; the cut one: nothing
 
         for _ in range(3):  # a day's sessions while the clinic is down: they run as ever
@@ -154,6 +155,52 @@ def test_the_server_killed_mid_upload_and_a_day_offline_then_one_sync_sends_it_a
     assert server.returncode == 0
 
 
+class KillsAfterFirstSession(httpx.BaseTransport):
+    """The real transport; once the clinic has answered the first session's bundle (201), `kill()` runs."""
+
+    def __init__(self, inner: httpx.BaseTransport, kill) -> None:
+        self.inner, self.kill, self.killed = inner, kill, False
+
+    def handle_request(self, request: httpx.Request) -> httpx.Response:
+        response = self.inner.handle_request(request)
+        if request.method == "PUT" and response.status_code == 201 and not self.killed:
+            response.read()
+            self.killed = True
+            self.kill()
+        return response
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def test_the_server_killed_after_a_session_went_the_line_names_it(clinic_url, home, tls, short_protocol_file, tmp_path):
+    """Before: "server unreachable: ... (will retry at the next sync)", as if nothing had gone."""
+    port, log = free_port(), tmp_path / "server.log"
+    server = start_server_process(clinic_url, port, tls, log)
+    clinic = open_database(clinic_url)
+    try:
+        assert enrol(home, f"https://127.0.0.1:{port}", code_for(clinic, PATIENT_A), tls.ca_file) == PATIENT_A
+        assert sync(home).error is None  # the prescription, for the sessions to run
+        for _ in range(2):
+            run_session(str(home.url), PATIENT_A, short_protocol_file)
+        first, second = unsynced_sessions(home)
+
+        def kill_9():
+            server.send_signal(signal.SIGKILL)
+            server.wait(HANG_S)
+
+        report = sync(home, sleep=lambda s: None, transport=KillsAfterFirstSession(transport_for(tls.ca_pem), kill_9))
+        assert server.returncode == -signal.SIGKILL
+        line = describe(report)
+        assert line.startswith(
+            f"synced 1 session ({first[:8]}) before the server became unreachable, 1 left for the next sync, "
+        )
+        assert "; server unreachable: " in line and line.endswith("(will retry at the next sync)")
+        assert unsynced_sessions(home) == [second] and list(chunks_by_session(clinic)) == [first]
+    finally:
+        clinic.dispose()
+
+
 def test_a_connection_cut_mid_body_stores_nothing_and_the_server_serves_on(
     clinic_url, home, tls, short_protocol_file, tmp_path
 ):
@@ -165,10 +212,10 @@ def test_a_connection_cut_mid_body_stores_nothing_and_the_server_serves_on(
         assert sync(home).error is None  # the prescription, for the session to run
         run_session(str(home.url), PATIENT_A, short_protocol_file)
         (global_id,) = unsynced_sessions(home)
-        body = json.dumps({"chunks": [c.to_json() for c in session_chunks(home, global_id, set(), 50_000)]}).encode()
+        body = chunk_frames.encode_chunks(session_chunks(home, global_id, set(), 50_000))
         head = (
             f"POST /v1/sessions/{global_id}/chunks HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n"
-            f"Authorization: Bearer {clinic_link(home).device_token}\r\nContent-Type: application/json\r\n"
+            f"Authorization: Bearer {clinic_link(home).device_token}\r\nContent-Type: {chunk_frames.MEDIA_TYPE}\r\n"
             f"Content-Length: {len(body)}\r\n\r\n"
         ).encode()
         context = ssl.create_default_context(cafile=str(tls.ca_file))
