@@ -1,4 +1,5 @@
-"""`python -m bench` (or `make bench`): run every benchmark, or those named on the command line."""
+"""`python -m bench` (or `make bench`): run every benchmark, or those named on the command line;
+exits 1 if any failed (a benchmark that checks what it measured returns nonzero when a check fails)."""
 
 import sys
 
@@ -38,11 +39,23 @@ BENCHMARKS = {
     "sync": lambda: sync_load.main([]),  # 200 devices push 600 sessions to two servers on PostgreSQL: about 4 minutes
 }
 
-if __name__ == "__main__":
-    names = sys.argv[1:] or list(BENCHMARKS)
+
+def main(names: list[str]) -> int:
+    """Run the benchmarks named (all if none); 1 if any of them failed (returned a nonzero status:
+    a goal its run checks, such as the sync bench's consistency, not met), else 0."""
+    names = names or list(BENCHMARKS)
     unknown = [n for n in names if n not in BENCHMARKS]
     if unknown:
         sys.exit(f"bench: unknown benchmark {', '.join(unknown)}; choose from {', '.join(BENCHMARKS)}")
+    failed = []
     for name in names:
-        BENCHMARKS[name]()
+        if BENCHMARKS[name]():
+            failed.append(name)
         print()
+    if failed:
+        print(f"bench: {', '.join(failed)} failed", file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

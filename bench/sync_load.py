@@ -27,6 +27,12 @@ chunk bytes equal to the homes' (count, sum of lengths, one SHA-256 over all in 
 seq order); nothing is left staged; every home says all synced. Where the time went is printed
 too: the CPU seconds of the servers, PostgreSQL, the clients and everything else on the machine
 (/proc; other work on a shared machine shows there), and the connections PostgreSQL accepted.
+
+Devices that a round left with sessions unsynced (they gave up under the load, as a home does
+until its next sync) sync again, round after round, until every session has gone (MAX_ROUNDS at
+most): the checks are of the end. Exit 1 when a consistency check fails (or the set-up does);
+the speed goals (600 sessions < 40 s, p99 < 5 s, bodies within 1.1× the chunk bytes) hold on a
+quiet machine and are printed, met or not.
 """
 
 from __future__ import annotations
@@ -73,13 +79,17 @@ DEVICES = 200
 SESSIONS_PER_DEVICE = 3
 CLIENT_PROCESSES = 2
 GOAL_ALONE_S = 1.0
-GOAL_ALL_S = 120.0
+GOAL_ALL_S = 40.0
+GOAL_P99_S = 5.0
+GOAL_BODY_RATIO = 1.1
 CLIENT_TIMEOUT_S = 10.0  # app.sync_client.sync's default: what a device waits for an answer
 TEMPLATE_PATIENT = "bench-template"
 ADMIN, ADMIN_PASSPHRASE = "bench-ot", "bench admin passphrase"
 #: Only a hung server or client misses these (not timing checks).
 START_DEADLINE_S = 60.0
 LOAD_DEADLINE_S = 600.0
+#: Rounds of syncs at most: the first, then again for the devices it left with sessions unsynced.
+MAX_ROUNDS = 10
 _LOG_LINE = re.compile(r" (GET|POST|PUT) (\S+) (\d{3}) ([\d.]+)ms ")
 
 
@@ -146,6 +156,7 @@ class TimedTransport(httpx.BaseTransport):
 
 @dataclass(frozen=True)
 class DeviceResult:
+    home: str
     pushed: int
     already: int
     error: str | None
@@ -166,7 +177,14 @@ def sync_device(home: Path) -> DeviceResult:
         report = sync(engine, transport=transport, timeout_s=CLIENT_TIMEOUT_S)
         ended = time.monotonic()
         return DeviceResult(
-            report.pushed, report.already, report.error, len(unsynced_sessions(engine)), started, ended, transport.calls
+            str(home),
+            report.pushed,
+            report.already,
+            report.error,
+            len(unsynced_sessions(engine)),
+            started,
+            ended,
+            transport.calls,
         )
     finally:
         engine.dispose()
@@ -540,8 +558,24 @@ def print_load(results: list[DeviceResult], went: float, server_ms: list[float])
         )
     durations = [r.ended - r.started for r in results]
     print(f"  per device: sync p50 {statistics.median(durations):.1f} s, longest {max(durations):.1f} s")
-    print(f"  goal: {len(results) * SESSIONS_PER_DEVICE} sessions < {GOAL_ALL_S:.0f} s: {_met(total < GOAL_ALL_S)}")
     return total
+
+
+def print_goals(results: list[DeviceResult], total: float, chunk_bytes: int) -> None:
+    """The speed goals of a quiet machine (issue 28), met or not: under other load they may not be, and
+    that alone is no failure (the consistency checks are)."""
+    calls = [c for r in results for c in r.calls]
+    latencies = [c.seconds for c in calls if c.status]
+    p99 = _percentile(latencies, 0.99) if latencies else float("inf")
+    bodies = sum(c.sent + c.received for c in calls)
+    ratio = bodies / chunk_bytes if chunk_bytes else float("inf")
+    sessions = len(results) * SESSIONS_PER_DEVICE
+    print(f"goals (a quiet machine): {sessions} sessions < {GOAL_ALL_S:.0f} s: {_met(total < GOAL_ALL_S)}")
+    print(f"  p99 latency < {GOAL_P99_S:.0f} s: {_met(p99 < GOAL_P99_S)} ({p99:.1f} s)")
+    print(
+        f"  bodies within {GOAL_BODY_RATIO}× the chunk bytes: {_met(ratio <= GOAL_BODY_RATIO)} "
+        f"({bodies / 1e6:.1f} MB for {chunk_bytes / 1e6:.1f} MB, {ratio:.3f}×)"
+    )
 
 
 def print_cpu(cpu: CpuUse, seconds: float) -> None:
@@ -617,6 +651,40 @@ def run_load(homes: list[Path], processes: int) -> tuple[list[DeviceResult], flo
                 worker.join(timeout=10)
 
 
+def _merged(before: DeviceResult, again: DeviceResult) -> DeviceResult:
+    """A device's syncs as one: what each sent and confirmed, how the last one ended."""
+    return DeviceResult(
+        before.home,
+        before.pushed + again.pushed,
+        before.already + again.already,
+        again.error,
+        again.left_unsynced,
+        before.started,
+        again.ended,
+        before.calls + again.calls,
+    )
+
+
+def sync_until_done(homes: list[Path], processes: int) -> tuple[list[DeviceResult], float, float, list[int]]:
+    """Every device syncs at once; those left with sessions unsynced (they gave up under the load, as a
+    home does, until its next sync) sync again at once, round after round, until none is left or
+    MAX_ROUNDS. Returns each device's syncs merged, when the first round went, the clients' CPU
+    seconds, and how many devices each round after the first synced again."""
+    results, went, cpu = run_load(homes, processes)
+    by_home = {r.home: r for r in results}
+    again: list[int] = []
+    while len(again) < MAX_ROUNDS - 1:
+        pending = [Path(h) for h, r in by_home.items() if r.left_unsynced or r.error]
+        if not pending:
+            break
+        again.append(len(pending))
+        retried, _, spent = run_load(pending, min(processes, len(pending)))
+        cpu += spent
+        for result in retried:
+            by_home[result.home] = _merged(by_home[result.home], result)
+    return list(by_home.values()), went, cpu, again
+
+
 def bench(folder: Path, devices: int, processes: int) -> bool:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "EXO_SESSION_DATA_DIR": str(folder / "user-data")}
     os.environ["EXO_SESSION_DATA_DIR"] = env["EXO_SESSION_DATA_DIR"]  # nothing of the user's own data folder
@@ -663,9 +731,11 @@ def bench(folder: Path, devices: int, processes: int) -> bool:
         pids = [s.process.pid for s in servers]
         connections_before = postgres_sessions(clinic.url)
         cpu_before = CpuUse.now(pids, cluster["socket_dir"])
-        results, went, client_cpu = run_load(homes, processes)
+        results, went, client_cpu, rounds = sync_until_done(homes, processes)
         cpu = CpuUse.now(pids, cluster["socket_dir"]).since(cpu_before, client_cpu)
         total = print_load(results, went, _server_ms([s.log for s in servers], log_lines))
+        if rounds:
+            print(f"  devices that synced again, round by round, until all had synced: {rounds}")
         print_cpu(cpu, total)
         print(
             "  PostgreSQL connections opened by the servers during the load: "
@@ -673,8 +743,8 @@ def bench(folder: Path, devices: int, processes: int) -> bool:
         )
         clinic_held, staged = clinic_holdings(clinic.url)
         ok = print_checks(results, clinic_held, staged, homes_holdings([template, *homes]))
-        took_alone = alone.ended - alone.started
-        return ok and total < GOAL_ALL_S and took_alone < GOAL_ALONE_S
+        print_goals(results, total, clinic_held.chunk_bytes)
+        return ok
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -695,6 +765,8 @@ def main(argv: list[str] | None = None) -> int:
     except (BenchFailed, PostgresUnavailable) as error:
         print(f"sync load: {error}", file=sys.stderr)
         return 1
+    if not ok:
+        print("sync load: FAILED: a consistency check did not hold (above)", file=sys.stderr)
     return 0 if ok else 1
 
 
