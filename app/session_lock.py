@@ -1,4 +1,4 @@
-"""One session at a time: for a patient on a record, and on a rig. Taken before the rig is made
+"""One session at a time: for a patient on a record, and on a rig; and one sync at a time per record. Taken before the rig is made
 and before the session's row is written, by `exo-session run` and the patient app alike; held
 until the session has ended and been recorded.
 
@@ -12,6 +12,10 @@ start names the session that runs. Where the files are:
 - a patient on another record (PostgreSQL), and a serial rig (by its port's real path): in the
   user data folder's `locks/`. The simulated finger is per patient and record: the patient's
   lock is its lock.
+
+The sync lock (`take_sync_lock`) is the same kind of lock: beside an SQLite record
+(`exo-session.db.sync.lock`), else in `locks/`; taken by every sync of that record (the command,
+`enrol`'s first sync, the patient app's), so that two never push and report the same sessions.
 """
 
 from __future__ import annotations
