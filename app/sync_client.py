@@ -328,7 +328,7 @@ def _sync(
     transport: httpx.BaseTransport | None,
     now: Callable[[], datetime],
 ) -> SyncReport:
-    pushed = already = 0
+    pushed = already = refused = 0
     went: list[str] = []
     prescriptions: AppliedCounts | None = None
     problems: list[str] = []
@@ -340,7 +340,6 @@ def _sync(
             pushed, already, prescriptions, error, revoked, tuple(went), refused, left, unreachable=unreachable
         )
 
-    refused = 0
     try:
         with httpx.Client(
             base_url=link.server_url,

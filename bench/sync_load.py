@@ -563,18 +563,30 @@ def print_load(results: list[DeviceResult], went: float, server_ms: list[float])
 
 def print_goals(results: list[DeviceResult], total: float, chunk_bytes: int) -> None:
     """The speed goals of a quiet machine (issue 28), met or not: under other load they may not be, and
-    that alone is no failure (the consistency checks are)."""
+    that alone is no failure (the consistency checks are). `chunk_bytes`: the load's sessions' chunks."""
     calls = [c for r in results for c in r.calls]
+    batches = sum(c.sent for c in calls if c.status and c.kind == "chunks")
+    others = {
+        kind: sum(c.sent + c.received for c in calls if c.status and c.kind == kind)
+        for kind in ("prescriptions", "state", "bundle")
+    }
+    print(
+        f"bodies: chunk batches {batches / 1e6:.1f} MB for {chunk_bytes / 1e6:.1f} MB of chunks "
+        f"({batches / max(chunk_bytes, 1):.3f}×); "
+        + ", ".join(f"{kind} {size / 1e6:.1f} MB" for kind, size in others.items())
+    )
     latencies = [c.seconds for c in calls if c.status]
     p99 = _percentile(latencies, 0.99) if latencies else float("inf")
-    bodies = sum(c.sent + c.received for c in calls)
+    bodies = sum(c.sent + c.received for c in calls if c.status)  # the requests answered: the wire format's
+    resent = sum(c.sent for c in calls if not c.status)  # requests sent again after no answer in time
     ratio = bodies / chunk_bytes if chunk_bytes else float("inf")
     sessions = len(results) * SESSIONS_PER_DEVICE
     print(f"goals (a quiet machine): {sessions} sessions < {GOAL_ALL_S:.0f} s: {_met(total < GOAL_ALL_S)}")
     print(f"  p99 latency < {GOAL_P99_S:.0f} s: {_met(p99 < GOAL_P99_S)} ({p99:.1f} s)")
     print(
         f"  bodies within {GOAL_BODY_RATIO}× the chunk bytes: {_met(ratio <= GOAL_BODY_RATIO)} "
-        f"({bodies / 1e6:.1f} MB for {chunk_bytes / 1e6:.1f} MB, {ratio:.3f}×)"
+        f"({bodies / 1e6:.1f} MB for {chunk_bytes / 1e6:.1f} MB, {ratio:.3f}×, in the requests answered; "
+        f"besides, {resent / 1e6:.1f} MB sent in requests left unanswered and retried)"
     )
 
 
@@ -743,7 +755,7 @@ def bench(folder: Path, devices: int, processes: int) -> bool:
         )
         clinic_held, staged = clinic_holdings(clinic.url)
         ok = print_checks(results, clinic_held, staged, homes_holdings([template, *homes]))
-        print_goals(results, total, clinic_held.chunk_bytes)
+        print_goals(results, total, homes_holdings(homes).chunk_bytes)
         return ok
 
 
