@@ -120,6 +120,9 @@ class Call:
     received: int
 
 
+_KINDS = ("prescriptions", "state", "chunks", "bundle")
+
+
 def _kind(request: httpx.Request) -> str:
     path = request.url.path
     if path == "/v1/prescriptions":
@@ -529,7 +532,7 @@ def print_load(results: list[DeviceResult], went: float, server_ms: list[float])
         f"  latency per request (client, send to answer read): p50 {_percentile(latencies, 0.5) * 1000:.0f} ms, "
         f"p99 {_percentile(latencies, 0.99) * 1000:.0f} ms, max {max(latencies) * 1000:.0f} ms"
     )
-    for kind in ("prescriptions", "state", "chunks", "bundle"):
+    for kind in _KINDS:
         of_kind = [c.seconds for c in answered if c.kind == kind]
         if of_kind:
             print(
@@ -563,30 +566,24 @@ def print_load(results: list[DeviceResult], went: float, server_ms: list[float])
 
 def print_goals(results: list[DeviceResult], total: float, chunk_bytes: int) -> None:
     """The speed goals of a quiet machine (issue 28), met or not: under other load they may not be, and
-    that alone is no failure (the consistency checks are). `chunk_bytes`: the load's sessions' chunks."""
+    that alone is no failure (the consistency checks are). `chunk_bytes`: the load's sessions' chunks.
+    Bodies count every attempt, as the network carries them: under load a request left without an
+    answer in the client's time is sent again whole (said apart)."""
     calls = [c for r in results for c in r.calls]
-    batches = sum(c.sent for c in calls if c.status and c.kind == "chunks")
-    others = {
-        kind: sum(c.sent + c.received for c in calls if c.status and c.kind == kind)
-        for kind in ("prescriptions", "state", "bundle")
-    }
-    print(
-        f"bodies: chunk batches {batches / 1e6:.1f} MB for {chunk_bytes / 1e6:.1f} MB of chunks "
-        f"({batches / max(chunk_bytes, 1):.3f}×); "
-        + ", ".join(f"{kind} {size / 1e6:.1f} MB" for kind, size in others.items())
-    )
     latencies = [c.seconds for c in calls if c.status]
     p99 = _percentile(latencies, 0.99) if latencies else float("inf")
-    bodies = sum(c.sent + c.received for c in calls if c.status)  # the requests answered: the wire format's
-    resent = sum(c.sent for c in calls if not c.status)  # requests sent again after no answer in time
+    bodies = sum(c.sent + c.received for c in calls)
+    resent = sum(c.sent for c in calls if not c.status)
+    by_kind = {kind: sum(c.sent + c.received for c in calls if c.kind == kind) for kind in _KINDS}
     ratio = bodies / chunk_bytes if chunk_bytes else float("inf")
     sessions = len(results) * SESSIONS_PER_DEVICE
     print(f"goals (a quiet machine): {sessions} sessions < {GOAL_ALL_S:.0f} s: {_met(total < GOAL_ALL_S)}")
     print(f"  p99 latency < {GOAL_P99_S:.0f} s: {_met(p99 < GOAL_P99_S)} ({p99:.1f} s)")
     print(
         f"  bodies within {GOAL_BODY_RATIO}× the chunk bytes: {_met(ratio <= GOAL_BODY_RATIO)} "
-        f"({bodies / 1e6:.1f} MB for {chunk_bytes / 1e6:.1f} MB, {ratio:.3f}×, in the requests answered; "
-        f"besides, {resent / 1e6:.1f} MB sent in requests left unanswered and retried)"
+        f"({bodies / 1e6:.1f} MB for {chunk_bytes / 1e6:.1f} MB, {ratio:.3f}×: "
+        + ", ".join(f"{kind} {size / 1e6:.1f} MB" for kind, size in by_kind.items())
+        + f"; of all, {resent / 1e6:.1f} MB in requests sent again after no answer in time)"
     )
 
 
