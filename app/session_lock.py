@@ -149,7 +149,7 @@ class SyncRunning(Exception):
 
     def __init__(self, holder: Holder | None) -> None:
         self.holder = holder
-        who = f"{holder.program}, since {holder.since} (process {holder.pid})" if holder else "one just starting"
+        who = f"{holder.program}, since {holder.since}, process {holder.pid}" if holder else "one just starting"
         super().__init__(f"another sync of this record is running ({who}): this one did nothing")
 
 
