@@ -1,4 +1,4 @@
-"""One session at a time: for a patient on a record, and on a rig. Taken before the rig is made
+"""One session at a time: for a patient on a record, and on a rig; and one sync at a time per record. Taken before the rig is made
 and before the session's row is written, by `exo-session run` and the patient app alike; held
 until the session has ended and been recorded.
 
@@ -12,6 +12,10 @@ start names the session that runs. Where the files are:
 - a patient on another record (PostgreSQL), and a serial rig (by its port's real path): in the
   user data folder's `locks/`. The simulated finger is per patient and record: the patient's
   lock is its lock.
+
+The sync lock (`take_sync_lock`) is the same kind of lock: beside an SQLite record
+(`exo-session.db.sync.lock`), else in `locks/`; taken by every sync of that record (the command,
+`enrol`'s first sync, the patient app's), so that two never push and report the same sessions.
 """
 
 from __future__ import annotations
@@ -138,6 +142,35 @@ def take_session_lock(record_url, patient: str | None, rig: str, program: str) -
         SessionLock(taken).release()
         raise
     return SessionLock(taken)
+
+
+class SyncRunning(Exception):
+    """Another sync of this record runs: this one did nothing."""
+
+    def __init__(self, holder: Holder | None) -> None:
+        self.holder = holder
+        who = f"{holder.program}, since {holder.since}, process {holder.pid}" if holder else "one just starting"
+        super().__init__(f"another sync of this record is running ({who}): this one did nothing")
+
+
+def take_sync_lock(record_url, program: str) -> SessionLock:
+    """The record's sync lock, so that one sync at a time pushes its sessions and reports them (two at
+    once would both push, and both say they had); SyncRunning naming the holder if another has it.
+    Beside an SQLite record (`exo-session.db.sync.lock`), else in the user data folder's `locks/`."""
+    database = sqlite_file(record_url)
+    if database is not None:
+        database = database.resolve()
+        path = database.parent / f"{database.name}.sync.lock"
+    else:
+        path = _lock_folder() / f"sync-{_key(make_url(record_url).render_as_string(hide_password=True))}.lock"
+    holder = Holder(program, None, "-", datetime.now().astimezone().strftime("%Y-%m-%d %H:%M"), os.getpid())
+    try:
+        fd = _take(path, holder)
+    except OSError as error:
+        raise RecordError(f"the sync's lock {path} cannot be taken: {error.strerror}") from None
+    if fd is None:
+        raise SyncRunning(_holder(path))
+    return SessionLock([fd])
 
 
 def _take(path: Path, holder: Holder) -> int | None:

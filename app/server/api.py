@@ -13,8 +13,6 @@ carries a traceback.
 
 from __future__ import annotations
 
-import base64
-import binascii
 import functools
 import json
 import math
@@ -42,13 +40,10 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from app.printable import printable
 from db import devices, sync
 from db.errors import DatabaseUnavailableError, RecordError
-from db.sync import wire
+from db.sync import chunk_frames, wire
 
-#: A request body's limit: a batch of MAX_BATCH_DATA_BYTES of chunk data as base64 in JSON, with room.
+#: A request body's limit; the sync client's chunk batches are at most half of it, counted as sent.
 MAX_BODY_BYTES = 2 * 1024 * 1024
-#: The chunk data (decoded) one POST may carry; the sync client's batches stay under it.
-MAX_BATCH_DATA_BYTES = 1024 * 1024
-MAX_CHUNKS_PER_BATCH = wire.MAX_CHUNKS_PER_BATCH
 #: Requests per minute per device (and per client address for enrolments and refused tokens).
 RATE_PER_MINUTE = 600
 MAX_TOKEN_CHARS = 128
@@ -151,8 +146,8 @@ class TokenBucket:
             del self._buckets[key]
 
 
-async def read_json(request: Request, limit: int) -> Any:
-    """The body as JSON: 413 beyond `limit` bytes (said or counted), 400 if it is not JSON."""
+async def read_body(request: Request, limit: int) -> bytes:
+    """The body's bytes: 413 beyond `limit` bytes (said or counted)."""
     declared = request.headers.get("content-length")
     if declared is not None:
         if not declared.isdigit():
@@ -167,6 +162,12 @@ async def read_json(request: Request, limit: int) -> Any:
                 raise Refusal(413, f"body over {limit} bytes: the limit is {limit} bytes")
     except ClientDisconnect:  # the connection closed mid-body: nothing to answer, nothing stored
         raise Refusal(400, "the body ended early: the connection closed") from None
+    return bytes(body)
+
+
+async def read_json(request: Request, limit: int) -> Any:
+    """The body as JSON: 413 beyond `limit` bytes (said or counted), 400 if it is not JSON."""
+    body = await read_body(request, limit)
     try:
         return json.loads(body, parse_constant=_no_constant)
     except (UnicodeDecodeError, ValueError, RecursionError) as error:
@@ -192,25 +193,20 @@ def _global_id(text: str) -> str:
     raise Refusal(400, "session id: expected a UUID such as 0b8e5a6c-1f2d-4c3b-9a8e-7d6c5b4a3f21")
 
 
-def _chunk_records(body: Any) -> list[Any]:
-    """The batch's chunks as db.sync.ChunkRecord: the batch's shape checked by the wire's model, the
-    data decoded from base64 (db.sync.stage_chunks checks each chunk's metadata against its data)."""
-    batch = _wire(wire.ChunkBatchWire, body)
-    records, seqs, total = [], set(), 0
-    for i, chunk in enumerate(batch.chunks):
-        where = f"chunks[{i}]"
-        if chunk.seq in seqs:
-            raise Refusal(400, f"{where}.seq: {chunk.seq} is in this batch twice", field=f"{where}.seq")
-        try:
-            raw = base64.b64decode(chunk.data, validate=True)
-        except (binascii.Error, ValueError):
-            raise Refusal(400, f"{where}.data: not valid base64", field=f"{where}.data") from None
-        total += len(raw)
-        if total > MAX_BATCH_DATA_BYTES:
-            raise Refusal(413, f"chunk data over {MAX_BATCH_DATA_BYTES} bytes in one request: send smaller batches")
-        seqs.add(chunk.seq)
-        records.append(sync.ChunkRecord(seq=chunk.seq, meta=body["chunks"][i]["meta"], data=raw))
-    return records
+def _chunk_records(request: Request, body: bytes) -> list[Any]:
+    """The batch's chunks as db.sync.ChunkRecord, from the binary body db/sync/chunk_frames.py frames
+    (db.sync.stage_chunks checks each chunk's metadata against its data)."""
+    media_type = request.headers.get("content-type", "").partition(";")[0].strip().lower()
+    if media_type != chunk_frames.MEDIA_TYPE:
+        raise Refusal(
+            415,
+            f"Content-Type {printable(media_type or 'none')!r}: chunks go as {chunk_frames.MEDIA_TYPE} "
+            "(update exo-session on this device)",
+        )
+    try:
+        return chunk_frames.decode_chunks(body)
+    except sync.BundleRefused as refused:
+        raise Refusal(400, _one_line(refused), field=refused.field) from None
 
 
 class ClinicApi:
@@ -323,7 +319,7 @@ class ClinicApi:
     async def session_chunks(self, request: Request) -> Response:
         scope = await self._device(request)
         global_id = _global_id(request.path_params["global_id"])
-        records = _chunk_records(await read_json(request, self.max_body_bytes))
+        records = _chunk_records(request, await read_body(request, self.max_body_bytes))
         await self._db(sync.stage_chunks, scope, global_id, records, read=request)
         return JSONResponse({"received": len(records)})
 

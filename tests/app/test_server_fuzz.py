@@ -28,7 +28,7 @@ from sqlalchemy import delete, select, text
 
 from db.models import TABLES_IN_ORDER, AuditEntry, TherapySession
 from db.sync import wire
-from tests.app.wire_world import wire_world
+from tests.app.wire_world import chunk_request, wire_world
 from tests.db.conftest import admin_rows  # noqa: F401 (the session fixture wire_world's admin comes from)
 
 FUZZ = settings(
@@ -111,7 +111,7 @@ def world(tmp_path_factory, postgres_server, migrated_postgres_template, migrate
 
 
 def stage(world) -> None:
-    response = world.client.post(f"/v1/sessions/{world.global_id}/chunks", json={"chunks": world.chunks})
+    response = world.client.post(f"/v1/sessions/{world.global_id}/chunks", **chunk_request({"chunks": world.chunks}))
     assert response.status_code == 200, response.text
 
 
@@ -131,7 +131,11 @@ def send(world, route: str, method: str, path: str, body: Any = None, headers: d
     """One case: the answer is never 5xx, and if it is a refusal nothing was stored (an enrolment's
     refusal is audited as refused, and only that)."""
     before, audit_before = stored_counts(world), audit_rows(world)
-    content = None if body is None else json.dumps(body).encode()
+    if route == "POST /v1/sessions/{id}/chunks":  # a batch goes framed, as the home sends it
+        framed = chunk_request(body)
+        content, headers = framed["content"], {**(headers or {}), **framed["headers"]}
+    else:
+        content = None if body is None else json.dumps(body).encode()
     response = world.client.request(method, path, content=content, headers=headers)
     CASES[route] += 1
     if response.status_code >= 500:
@@ -142,7 +146,7 @@ def send(world, route: str, method: str, path: str, body: Any = None, headers: d
         added = audit_rows(world)[len(audit_before) :]
         assert audit_rows(world)[: len(audit_before)] == audit_before
         assert all(action == "refused" for action in added), added
-        assert set(response.json()) <= {"error", "field"}
+        assert set(response.json()) <= {"error", "field", "reason"}
     return response
 
 

@@ -35,6 +35,7 @@ from tests.app.test_server import (
     session_ids,
     token_of,
 )
+from tests.app.wire_world import chunk_request
 
 jane_template = clinician_records.jane_template
 
@@ -74,13 +75,18 @@ def test_staging_under_more_sessions_than_the_quota_is_409_saying_the_limit(worl
     chunk = first_chunks(world)
     with device_client(world, token_of(world.home_a)) as client:
         for _ in range(2):
-            assert client.post(f"/v1/sessions/{uuid.uuid4()}/chunks", json={"chunks": chunk}).status_code == 200
-        third = client.post(f"/v1/sessions/{uuid.uuid4()}/chunks", json={"chunks": chunk})
+            assert (
+                client.post(f"/v1/sessions/{uuid.uuid4()}/chunks", **chunk_request({"chunks": chunk})).status_code
+                == 200
+            )
+        third = client.post(f"/v1/sessions/{uuid.uuid4()}/chunks", **chunk_request({"chunks": chunk}))
         one_line_error(third, 409, "2 sessions staged and not completed", "the limit is 2")
         assert third.json()["reason"] == api.STAGING_QUOTA
         # another device of the same patient has its own quota
         with device_client(world, second_device_of(world, PATIENT_A)) as other:
-            assert other.post(f"/v1/sessions/{uuid.uuid4()}/chunks", json={"chunks": chunk}).status_code == 200
+            assert (
+                other.post(f"/v1/sessions/{uuid.uuid4()}/chunks", **chunk_request({"chunks": chunk})).status_code == 200
+            )
     assert staged_chunks(world.clinic) == 3
 
 
@@ -90,8 +96,11 @@ def test_staging_past_the_quota_of_bytes_is_409_and_keeps_nothing_of_the_batch(w
     limit = sum(sizes) - 1  # the first chunk fits, the next two with it do not
     monkeypatch.setattr(db_sync.clinic_receive, "STAGING_MAX_BYTES", limit)
     with device_client(world, token_of(world.home_a)) as client:
-        assert client.post(f"/v1/sessions/{uuid.uuid4()}/chunks", json={"chunks": chunks[:1]}).status_code == 200
-        over = client.post(f"/v1/sessions/{uuid.uuid4()}/chunks", json={"chunks": chunks[1:]})
+        assert (
+            client.post(f"/v1/sessions/{uuid.uuid4()}/chunks", **chunk_request({"chunks": chunks[:1]})).status_code
+            == 200
+        )
+        over = client.post(f"/v1/sessions/{uuid.uuid4()}/chunks", **chunk_request({"chunks": chunks[1:]}))
         one_line_error(over, 409, f"would be {sum(sizes)} bytes, the limit is {limit} bytes")
         assert over.json()["reason"] == api.STAGING_QUOTA
     assert staged_chunks(world.clinic) == 1
@@ -145,13 +154,16 @@ def test_the_servers_housekeeping_drops_expired_staging_when_it_starts(world):
 def test_another_device_cannot_complete_under_an_id_a_device_is_staging(world):
     gid = session_ids(world.home_a, PATIENT_A)[0]
     with device_client(world, token_of(world.home_a)) as owner:
-        assert owner.post(f"/v1/sessions/{gid}/chunks", json={"chunks": first_chunks(world)}).status_code == 200
+        assert (
+            owner.post(f"/v1/sessions/{gid}/chunks", **chunk_request({"chunks": first_chunks(world)})).status_code
+            == 200
+        )
     squatter_token = second_device_of(world, PATIENT_A)
     with device_client(world, squatter_token) as squatter:
         refused = squatter.put(f"/v1/sessions/{gid}", json=empty_bundle(world.home_a, gid, PATIENT_A))
         one_line_error(refused, 409, "another device is staging a session under this id first")
         assert refused.json()["reason"] == api.SESSION_BOUND
-        staged = squatter.post(f"/v1/sessions/{gid}/chunks", json={"chunks": first_chunks(world)})
+        staged = squatter.post(f"/v1/sessions/{gid}/chunks", **chunk_request({"chunks": first_chunks(world)}))
         one_line_error(staged, 409, "another device")
         one_line_error(squatter.get(f"/v1/sessions/{gid}"), 409, "another device")
     report = sync(world.home_a, sleep=no_sleep([]))

@@ -15,7 +15,7 @@ import pytest
 
 from db.models import ComfortReport, SafetyEventRow, SampleChunk, StepResult, TherapySession
 from db.sync import SESSION_LOCAL
-from tests.app.wire_world import wire_world
+from tests.app.wire_world import chunk_request, wire_world
 from tests.db.conftest import admin_rows  # noqa: F401 (the session fixture wire_world's admin comes from)
 
 INT32_BEYOND = 2**31
@@ -26,7 +26,7 @@ def world(tmp_path_factory, postgres_server, migrated_postgres_template, migrate
     """The clinic with the session's chunks staged (valid ones, as the home sent them), not completed."""
     folder = tmp_path_factory.mktemp("wire-contract")
     with wire_world(folder, postgres_server, migrated_postgres_template, migrated_template, admin_rows) as world:
-        staged = world.client.post(f"/v1/sessions/{world.global_id}/chunks", json={"chunks": world.chunks})
+        staged = world.client.post(f"/v1/sessions/{world.global_id}/chunks", **chunk_request({"chunks": world.chunks}))
         assert staged.status_code == 200, staged.text
         yield world
 
@@ -175,13 +175,13 @@ def test_a_chunk_whose_data_or_metadata_the_clinic_could_not_read_back_is_refuse
     chunk = copy.deepcopy(world.chunks[1])
     change(chunk)
     before = world.counts()
-    response = world.client.post(f"/v1/sessions/{uuid.uuid4()}/chunks", json={"chunks": [chunk]})
+    response = world.client.post(f"/v1/sessions/{uuid.uuid4()}/chunks", **chunk_request({"chunks": [chunk]}))
     refused(world, response, field)
     assert world.counts() == before
 
 
 def test_the_chunk_as_the_home_sent_it_is_staged(world):
-    response = world.client.post(f"/v1/sessions/{uuid.uuid4()}/chunks", json={"chunks": [world.chunks[1]]})
+    response = world.client.post(f"/v1/sessions/{uuid.uuid4()}/chunks", **chunk_request({"chunks": [world.chunks[1]]}))
     assert response.status_code == 200 and response.json() == {"received": 1}
 
 

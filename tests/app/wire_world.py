@@ -8,6 +8,8 @@ The home's bundle and chunks are what `exo-session sync` would send; the tests c
 
 from __future__ import annotations
 
+import base64
+import binascii
 import json
 import math
 import shutil
@@ -28,7 +30,15 @@ from db.devices import device_scope, new_enrolment_code, redeem_code
 from db.models import TABLES_IN_ORDER, Assignment, ProtocolVersion, TherapySession
 from db.recorder import SessionRecorder
 from db.store import add_patient, prescribe_protocol, record_comfort
-from db.sync import apply_prescription_bundle, link_clinic, prescription_bundle, session_bundle, session_chunks
+from db.sync import (
+    ChunkRecord,
+    apply_prescription_bundle,
+    chunk_frames,
+    link_clinic,
+    prescription_bundle,
+    session_bundle,
+    session_chunks,
+)
 from protocols.records import SafetyAction, SafetyEvent, SessionStatus
 from protocols.records import StepResult as StepRecord
 from tests.app.clinic_world import running_server
@@ -126,3 +136,24 @@ def wire_world(
         finally:
             home.dispose()
             clinic.dispose()
+
+
+def _blob(data: Any) -> bytes:
+    """A chunk's data as JSON writes it (base64) as its bytes; other text as its UTF-8."""
+    try:
+        return base64.b64decode(data, validate=True)
+    except (binascii.Error, ValueError):
+        return str(data).encode("utf-8", "surrogatepass")
+
+
+def chunk_request(body: Any) -> dict[str, Any]:
+    """A batch of chunks written as JSON ({"chunks": [{"seq", "meta", "data" (base64)}]}) as the binary
+    body the server takes (db/sync/chunk_frames.py), for `client.post(..., **chunk_request(body))`. A
+    body that is no such batch goes as its JSON text under the frames' media type: the server must
+    refuse it as a malformed frame."""
+    try:
+        records = [ChunkRecord(c["seq"], c["meta"], _blob(c["data"])) for c in body["chunks"]]
+        content = chunk_frames.encode_chunks(records)
+    except (TypeError, KeyError, ValueError, AttributeError, IndexError):
+        content = json.dumps(body).encode()
+    return {"content": content, "headers": {"Content-Type": chunk_frames.MEDIA_TYPE}}
