@@ -71,6 +71,13 @@ class StagingQuotaFull(SyncConflict):
     """The device's staging would pass STAGING_MAX_SESSIONS or STAGING_MAX_BYTES."""
 
 
+def _bound_elsewhere(global_id: str, done: str) -> SessionBound:
+    return SessionBound(
+        f"session {global_id}: another device {done} a session under this id first; "
+        "this device cannot push under it (the clinic keeps what that device sent)"
+    )
+
+
 def _check_bound(orm: Session, scope: DeviceScope, global_id: str) -> TherapySession | None:
     """The device's own completed session of this id, if any; SessionBound if another device holds
     the id (completed it, or is staging it). Before the patient's scope: the owner of an id another
@@ -82,11 +89,7 @@ def _check_bound(orm: Session, scope: DeviceScope, global_id: str) -> TherapySes
         else orm.scalar(select(StagedSession.device_id).where(StagedSession.session_global_id == global_id))
     )
     if (row is not None or holder is not None) and holder != scope.device_id:
-        done = "completed" if row is not None else "is staging"
-        raise SessionBound(
-            f"session {global_id}: another device {done} a session under this id first; "
-            "this device cannot push under it (the clinic keeps what that device sent)"
-        )
+        raise _bound_elsewhere(global_id, "completed" if row is not None else "is staging")
     return _in_scope(orm, scope, global_id)
 
 
@@ -206,7 +209,12 @@ def _count_staging(orm: Session, scope: DeviceScope, global_id: str, new_bytes: 
             StagedSession.device_id == scope.device_id
         )
     ).one()
-    held = orm.scalar(select(StagedSession.staged_bytes).where(StagedSession.session_global_id == global_id))
+    holder = orm.execute(
+        select(StagedSession.device_id, StagedSession.staged_bytes).where(StagedSession.session_global_id == global_id)
+    ).one_or_none()
+    if holder is not None and holder.device_id != scope.device_id:  # another took it since _check_bound read
+        raise _bound_elsewhere(global_id, "is staging")
+    held = holder.staged_bytes if holder is not None else None
     if held is None and sessions + 1 > STAGING_MAX_SESSIONS:
         raise StagingQuotaFull(
             f"session {global_id}: this device has {sessions} sessions staged and not completed, "
