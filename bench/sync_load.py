@@ -386,7 +386,9 @@ def copy_home(template: Path, target: Path, patient: str, assignment_global_id: 
     shutil.copyfile(template, target)
     with sqlite3.connect(target) as connection:
         connection.execute("PRAGMA foreign_keys = ON")
-        connection.execute("DELETE FROM clinic_link")
+        # The template's link, made this patient's: its pinned root (the clinic's) stays, so the pulled
+        # keys are the clinic's and the record can be enrolled (a record of keys and no link cannot).
+        connection.execute("UPDATE clinic_link SET patient_identifier = ?, device_token = 'none'", (patient,))
         connection.execute("DELETE FROM prescription_sequences")  # the template patient's: this one's comes at the pull
         connection.execute("UPDATE patients SET identifier = ? WHERE identifier = ?", (patient, TEMPLATE_PATIENT))
         connection.execute(
