@@ -29,6 +29,7 @@ from app.printable import printable
 from app.server.addresses import server_url_problem
 from app.session_lock import SyncRunning, take_sync_lock
 from db.errors import RecordError
+from db.models import SYNC_UNREACHABLE
 from db.sync import (
     AppliedCounts,
     BundleRefused,
@@ -395,5 +396,5 @@ def _sync(
     except _Revoked:
         return report(REVOKED, revoked=True)
     except _Unreachable as unreachable:
-        return report("; ".join([f"server unreachable: {unreachable}", *problems]), unreachable=True)
+        return report("; ".join([f"{SYNC_UNREACHABLE}: {unreachable}", *problems]), unreachable=True)
     return report("; ".join(problems) or None)

@@ -362,6 +362,11 @@ class StagedSession(Base):
     staged_bytes: Mapped[int] = mapped_column(BigInteger)
 
 
+#: How a clinic link's `last_error` begins when the clinic was not reached (app/sync_client.py
+#: writes it); any other error is the clinic's refusal of something sent or pulled.
+SYNC_UNREACHABLE = "server unreachable"
+
+
 class ClinicLink(Base):
     """The home record's link to its clinic (at most one row): where, the device's token, the pinned root."""
 

@@ -51,6 +51,7 @@ class SyncState:
     last_sync_local: str | None  # "today at 09:12", "yesterday at 19:40", "on Mon 5 Jan at 09:12"; None: never
     failed: bool  # the last try did not get through (it is tried again later)
     revoked: bool  # the clinic no longer accepts this device
+    refused: bool = False  # the clinic was reached and refused a session or the prescriptions
 
 
 @dataclass(frozen=True)
@@ -132,7 +133,7 @@ def sync_state(engine, now: datetime, zone: ZoneInfo) -> SyncState | None:
     """What the record's clinic link (db.sync's row) says of the last sync; None without one."""
     from sqlalchemy.orm import Session
 
-    from db.models import ClinicLink
+    from db.models import SYNC_UNREACHABLE, ClinicLink
 
     with Session(engine) as orm:
         link = orm.get(ClinicLink, 1)
@@ -144,7 +145,9 @@ def sync_state(engine, now: datetime, zone: ZoneInfo) -> SyncState | None:
         days = (today - local.date()).days
         on = "today" if days == 0 else "yesterday" if days == 1 else f"on {local:%a} {local.day} {local:%b}"
         synced = f"{on} at {local:%H:%M}"
-    return SyncState(synced, link.last_error is not None, link.revoked_at is not None)
+    failed = link.last_error is not None
+    refused = failed and not link.revoked_at and not link.last_error.startswith(SYNC_UNREACHABLE)
+    return SyncState(synced, failed, link.revoked_at is not None, refused)
 
 
 def _version_label(assignment) -> str:

@@ -601,6 +601,10 @@ class FakeClinic:
             note_sync(engine, NOW)
         elif self.outcome == "unreachable":
             note_sync(engine, NOW, error="server unreachable: ConnectError: [Errno 111] Connection refused")
+        elif self.outcome == "refused":  # as app.sync_client notes a session the clinic refused
+            note_sync(
+                engine, NOW, error="session 5f3c0a1e-0000-4000-8000-000000000000 refused: HTTP 400: protocol_version"
+            )
         else:
             note_sync(engine, NOW, error="this device was revoked by the clinic: ask your therapist", revoked=True)
 
@@ -639,6 +643,11 @@ async def test_without_a_clinic_link_nothing_syncs_and_home_says_nothing_of_it(d
         (
             "unreachable",
             "Last synced with your clinic yesterday at 19:00. Could not reach the clinic, will try again later.",
+        ),
+        (
+            "refused",
+            "Last synced with your clinic yesterday at 19:00. "
+            "The clinic did not take everything from this device: ask your therapist.",
         ),
         ("revoked", "This device is no longer linked to your clinic: ask your therapist."),
     ],

@@ -38,6 +38,8 @@ NOT_PRESCRIBED_MESSAGE = "This exercise is not prescribed for you now: ask your 
 #: The sync line: calm, one line, nothing to do but in the last case.
 NOT_SYNCED_YET = "Not synced with your clinic yet."
 SYNC_FAILED = "Could not reach the clinic, will try again later."
+#: The clinic was reached and refused a session or the prescriptions: trying again will not help.
+SYNC_REFUSED = "The clinic did not take everything from this device: ask your therapist."
 REVOKED_MESSAGE = "This device is no longer linked to your clinic: ask your therapist."
 
 
@@ -216,6 +218,8 @@ def sync_words(state: SyncState | None) -> Text:
     if state.revoked:
         return Text(REVOKED_MESSAGE, style="bold bright_yellow")
     synced = f"Last synced with your clinic {state.last_sync_local}." if state.last_sync_local else NOT_SYNCED_YET
+    if state.refused:
+        return Text(f"{synced} {SYNC_REFUSED}", style="bold bright_yellow")
     if state.failed:
         return Text(f"{synced} {SYNC_FAILED}" if state.last_sync_local else SYNC_FAILED, style="white")
     return Text(synced, style="white")
