@@ -179,7 +179,12 @@ def _last_session(engine, session, zone: ZoneInfo) -> LastSession:
                 StepResult.session_id == session.id
             )
         ).one()
-    minutes = ((session.ended_at or session.started_at) - session.started_at).total_seconds() / 60.0
+    # The session's own length (its samples' time, as the history shows it); the wall clock's span
+    # only for a session without one (swept before its summary was written).
+    seconds = session.recorded_s
+    if seconds is None:
+        seconds = ((session.ended_at or session.started_at) - session.started_at).total_seconds()
+    minutes = seconds / 60.0
     return LastSession(
         session.started_at.astimezone(zone).strftime("%a %d %b %H:%M"),
         session.status,

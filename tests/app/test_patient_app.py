@@ -97,6 +97,18 @@ async def test_home_shows_today_the_last_session_and_the_week(demo_engine):
         assert "Start the next session" in screen_text(app)
 
 
+async def test_the_last_session_is_as_long_as_its_samples_say_as_in_the_history(demo_engine):
+    """A session run faster than real time (`run --fast`) lasted 3 s by the wall clock and 11 min 31 s
+    of the finger's time: the home said "3 seconds" while the history said 11.5 minutes."""
+    with record_session(demo_engine, "test") as orm:
+        last = orm.scalars(select(TherapySession).order_by(TherapySession.started_at.desc())).first()
+        last.ended_at, last.recorded_s = last.started_at + timedelta(seconds=3), 691.0
+        orm.commit()
+    app, clock, _ = patient_app(demo_engine)
+    async with running(app, clock):
+        assert "11 minutes 31 seconds" in text_of(app, "#last"), text_of(app, "#last")
+
+
 async def test_s_starts_a_session_that_moves_the_finger(demo_engine):
     app, clock, rigs = patient_app(demo_engine)
     async with running(app, clock) as pilot:
