@@ -11,7 +11,7 @@ def plural(count: int, word: str, words: str | None = None) -> str:
 
 def duration_words(seconds: float) -> str:
     """A session's length as a person says it: "8 seconds", "1 minute 5 seconds", "10 minutes"."""
-    minutes, rest = divmod(max(0, int(seconds)), 60)
+    minutes, rest = divmod(max(0, round(seconds)), 60)  # 599.99 s of samples is "10 minutes"
     if not minutes:
         return plural(rest, "second")
     return plural(minutes, "minute") + (f" {plural(rest, 'second')}" if rest else "")

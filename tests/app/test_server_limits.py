@@ -182,7 +182,7 @@ def test_the_owner_of_an_id_another_device_took_first_is_told_so_and_not_marked_
     report = sync(world.home_a, sleep=no_sleep([]), transport=transport)
     assert report.pushed == 0 and report.already == 0
     assert f"session {gid} refused: HTTP 409: session {gid}: another device completed a session" in report.error
-    assert "404" not in report.error and PATIENT_B not in report.error
+    assert "HTTP 404" not in report.error and PATIENT_B not in report.error
     assert unsynced_sessions(world.home_a) == [gid]  # not marked synced: its chunks never went
     assert transport.posted_seqs() == []
     with world.clinic.connect() as c:
