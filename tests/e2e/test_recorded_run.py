@@ -176,5 +176,7 @@ def test_a_stopped_session_is_not_swept_and_resumes_held(record, capsys):
             for e in orm.query(SafetyEventRow).filter_by(session_id=row.id, reason="deadline_overrun", action="hold")
         ]
     assert row.status == "tripped"
-    assert any(values["late_ms"] >= stopped_for_s * 1e3 for values in holds), holds
+    # Late by the stop, less at most the one period (10 ms) the loop was sleeping toward its next tick
+    # when it was stopped (that tick's deadline is the lateness's start: 2499.06 ms once for 2.5 s).
+    assert any(values["late_ms"] >= stopped_for_s * 1e3 - 10.0 for values in holds), holds
     assert "deadline_overrun" in out.decode()
