@@ -20,12 +20,11 @@ import zlib
 from collections.abc import Iterable
 from typing import Any
 
-from db.sync.wire import MAX_SEQ, BundleRefused, ChunkRecord
+from db.sync.wire import MAX_CHUNKS_PER_BATCH, MAX_SEQ, BundleRefused, ChunkRecord
 
 MEDIA_TYPE = "application/vnd.exo-session.chunks"
 MAGIC = b"exo-chunks/1\n"
 _LENGTH = struct.Struct(">I")
-MAX_CHUNKS_PER_BATCH = 4096
 #: The decompressed header's limit: a body cannot make the server inflate more than this.
 MAX_HEADER_BYTES = MAX_CHUNKS_PER_BATCH * 1024
 #: A body's fixed part besides its chunks' framed sizes: the magic, the length, the header's brackets
