@@ -8,7 +8,7 @@ import sys
 
 from app import exit_codes
 from app.progress import progress_bar
-from app.worker_signals import workers_end_with_the_command
+from app.worker_signals import command_pool, workers_end_with_the_command
 from exo_driver.testbed.experiments import CONTROLLERS, SIGNALS, ExperimentResult
 from exo_driver.testbed.robustness import conditions, grid_configs, run_all, usable_cores, verdict
 
@@ -16,9 +16,14 @@ from exo_driver.testbed.robustness import conditions, grid_configs, run_all, usa
 def run(args: argparse.Namespace) -> int:
     signals = tuple(s for s in SIGNALS if s in args.signals) if args.signals else SIGNALS
     configs = grid_configs(args.trials, args.seed, signals=signals)
-    with workers_end_with_the_command(), progress_bar(unit=f"experiments of {args.trials} trials") as show:
+    workers = args.workers or usable_cores()
+    with (
+        workers_end_with_the_command(),
+        command_pool(workers) as pool,
+        progress_bar(unit=f"experiments of {args.trials} trials") as show,
+    ):
         show(0, len(configs))  # at once: the first batch of experiments takes a while
-        results = run_all(configs, args.workers or usable_cores(), lambda done: show(done, len(configs)))
+        results = run_all(configs, workers, lambda done: show(done, len(configs)), pool=pool)
     rows = comparison_rows(results, signals)
     if args.json:
         json.dump({"trials": args.trials, "seed": args.seed, "rows": rows}, sys.stdout, allow_nan=False)

@@ -6,15 +6,13 @@ import argparse
 import csv
 import json
 import sys
-from concurrent.futures import ProcessPoolExecutor
-from contextlib import nullcontext
 from dataclasses import asdict
 from pathlib import Path
 
 from app import exit_codes
 from app.arguments import UsageError
 from app.output import check_output_path, write_text_output
-from app.worker_signals import workers_end_with_the_command
+from app.worker_signals import command_pool, workers_end_with_the_command
 from exo_driver.controllers import HybridGains
 from exo_driver.testbed.batch import run_experiments
 from exo_driver.testbed.experiments import (
@@ -98,8 +96,7 @@ def _run_all(args: argparse.Namespace, configs: list[ExperimentConfig]) -> int:
     for path in paths:  # refused now rather than after the trials
         check_output_path(path, "--out-dir")
     workers = args.workers or usable_cores()
-    pool_or_none = ProcessPoolExecutor(workers) if workers > 1 else nullcontext()
-    with workers_end_with_the_command(), pool_or_none as pool:  # one pool: trials and plots
+    with workers_end_with_the_command(), command_pool(workers) as pool:  # one pool: trials and plots
         plots = []
 
         def draw(indices: list[int], done: list[ExperimentResult]) -> None:

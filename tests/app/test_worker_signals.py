@@ -1,5 +1,5 @@
-"""SIGTERM or SIGHUP to `sim --all` or `compare` ends its pool workers with it: none is left
-waiting on its pipe under PID 1."""
+"""SIGTERM, SIGHUP or SIGKILL to `sim --all` or `compare` ends its pool workers with it: none is
+left waiting on its pipe under PID 1."""
 
 import contextlib
 import os
@@ -41,8 +41,9 @@ def alive(pid: int) -> bool:
     [
         (["sim", "--all", "--trials", "30"], signal.SIGTERM),
         (["compare", "--trials", "30"], signal.SIGHUP),
+        (["compare", "--trials", "30"], signal.SIGKILL),  # no handler runs: each worker sees it is orphaned
     ],
-    ids=["sim-all-SIGTERM", "compare-SIGHUP"],
+    ids=["sim-all-SIGTERM", "compare-SIGHUP", "compare-SIGKILL"],
 )
 def test_a_signal_that_ends_the_command_ends_its_workers(tmp_path, command, number):
     program = subprocess.Popen(
@@ -68,6 +69,7 @@ def test_a_signal_that_ends_the_command_ends_its_workers(tmp_path, command, numb
     program.send_signal(number)
     program.wait(timeout=HANG_S)
     assert program.returncode == -number  # ended as the signal ends a program: 128 + N to a shell
+    deadline = time.monotonic() + HANG_S  # anew: a loaded machine may have spent the first on the start
     try:
         while left := {w for w in workers if alive(w)}:
             assert time.monotonic() < deadline, f"workers {sorted(left)} outlived the command"
