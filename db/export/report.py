@@ -16,6 +16,7 @@ import math
 import textwrap
 from collections import Counter, defaultdict
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from datetime import date, datetime, timedelta
 from statistics import median
 from types import SimpleNamespace
@@ -592,38 +593,62 @@ def _table(
             cell.set_text_props(weight="bold")
 
 
+@dataclass
+class _FullRange:
+    """What the poses table needs of one step's full-range repetitions, taken a step result at a
+    time (a year has tens of thousands): counts, the held and past angles, the latest miss."""
+
+    pose: str
+    repetitions: int = 0
+    reached: int = 0
+    held: list[list[float]] = field(default_factory=lambda: [[] for _ in JOINTS])
+    past: list[list[float]] = field(default_factory=lambda: [[] for _ in JOINTS])
+    latest_miss: dict | None = None
+
+    def add(self, step: dict) -> None:
+        self.repetitions += 1
+        self.reached += bool(step["reached"])
+        for j, held, past in zip(JOINTS, self.held, self.past, strict=True):
+            held += [] if step[f"held_{j}_deg"] is None else [step[f"held_{j}_deg"]]
+            past += [] if step[f"past_{j}_deg"] is None else [step[f"past_{j}_deg"]]
+        if not step["reached"]:
+            self.latest_miss = step
+
+
 def _pose_rows(data: ExportData) -> list[list[str]]:
     """Per protocol version and step, over its full-range repetitions (the warm-up's are smaller):
     the target, how often every joint was held within tolerance, each joint's held angle (median),
     the furthest any went past its target, and why the latest miss was missed."""
     versions = {v["id"]: v for v in data.tables["protocol_versions"]}
     of_session = {s["id"]: s["protocol_version_id"] for s in data.tables["sessions"]}
-    groups: dict[tuple[int, int], list[dict]] = {}
-    for step in data.step_results:
-        groups.setdefault((of_session.get(step["session_id"], -1), step["step"]), []).append(step)
+    targets: dict[tuple[int, int], list[float]] = {}
+    for step in data.step_results:  # first each step's full range: its largest targets
+        key = (of_session.get(step["session_id"], -1), step["step"])
+        largest = targets.get(key, [-math.inf] * len(JOINTS))
+        targets[key] = [max(t, step[f"target_{j}_deg"]) for t, j in zip(largest, JOINTS, strict=True)]
+    groups: dict[tuple[int, int], _FullRange] = {}
+    for step in data.step_results:  # then its repetitions that went there
+        key = (of_session.get(step["session_id"], -1), step["step"])
+        if [step[f"target_{j}_deg"] for j in JOINTS] == targets[key]:
+            groups.setdefault(key, _FullRange(step["pose"])).add(step)
     rows = []
-    for (version_id, index), steps in sorted(groups.items()):
+    for (version_id, index), full in sorted(groups.items()):
         version = versions.get(version_id, {})
-        target = [max(s[f"target_{j}_deg"] for s in steps) for j in JOINTS]
-        full = [s for s in steps if [s[f"target_{j}_deg"] for j in JOINTS] == target]
-        held = [[s[f"held_{j}_deg"] for s in full if s[f"held_{j}_deg"] is not None] for j in JOINTS]
-        past = [[s[f"past_{j}_deg"] for s in full if s[f"past_{j}_deg"] is not None] for j in JOINTS]
+        target = targets[version_id, index]
         tolerance = (version.get("content") or {}).get("overshoot_tolerance_deg")
-        missed = [s for s in full if not s["reached"]]
         why = ""
-        if missed and isinstance(tolerance, int | float):
-            why = why_not_reached(step_record(SimpleNamespace(**missed[-1])), float(tolerance))
-        reached = sum(bool(s["reached"]) for s in full)
+        if full.latest_miss is not None and isinstance(tolerance, int | float):
+            why = why_not_reached(step_record(SimpleNamespace(**full.latest_miss)), float(tolerance))
         rows.append(
             [
                 textwrap.fill(
-                    f"{version.get('name', '?')} v{version.get('version', '?')}, {index + 1} {full[0]['pose']}", 24
+                    f"{version.get('name', '?')} v{version.get('version', '?')}, {index + 1} {full.pose}", 24
                 ),
                 "/".join(f"{v:.0f}" for v in target),
-                f"{reached} of {len(full)}",
-                "/".join(f"{median(h):.0f}" if h else "—" for h in held),
-                "/".join(f"{max(p):.0f}" if p else "—" for p in past),
-                textwrap.fill(why or ("—" if not missed else "(no per-joint figures)"), 40),
+                f"{full.reached} of {full.repetitions}",
+                "/".join(f"{median(h):.0f}" if h else "—" for h in full.held),
+                "/".join(f"{max(p):.0f}" if p else "—" for p in full.past),
+                textwrap.fill(why or ("—" if full.latest_miss is None else "(no per-joint figures)"), 40),
             ]
         )
     return rows
