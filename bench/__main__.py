@@ -27,7 +27,7 @@ BENCHMARKS = {
     "trajectory": trajectory_vs_scipy.main,
     "session": session_speed.main,
     "record": record_year.main,
-    "export-memory": lambda: export_memory.main([]),  # a year with its samples, each format: about an hour
+    "export-memory": lambda: export_memory.main([]),  # a year with its samples, each format: about 40 minutes
     "fuzz": lambda: fuzz_wire.main([]),
     "serial": lambda: serial_jitter.main([]),  # ten minutes at 100 Hz
     "serial-session": serial_session.main,  # the whole standard protocol over the emulator, about 11 minutes
