@@ -609,8 +609,10 @@ class _FullRange:
         self.repetitions += 1
         self.reached += bool(step["reached"])
         for j, held, past in zip(JOINTS, self.held, self.past, strict=True):
-            held += [] if step[f"held_{j}_deg"] is None else [step[f"held_{j}_deg"]]
-            past += [] if step[f"past_{j}_deg"] is None else [step[f"past_{j}_deg"]]
+            if step[f"held_{j}_deg"] is not None:
+                held.append(step[f"held_{j}_deg"])
+            if step[f"past_{j}_deg"] is not None:
+                past.append(step[f"past_{j}_deg"])
         if not step["reached"]:
             self.latest_miss = step
 
