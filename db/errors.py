@@ -37,6 +37,11 @@ class DatabaseUnavailableError(RecordError):
     """The database cannot be opened or written (unreachable, full, read-only): try again later (exit 1)."""
 
 
+class SessionNotInRecordError(RecordError):
+    """The record no longer holds the session being written: it was replaced or restored while the
+    session ran. Its writes are kept in a spool for a person; the record will never take them."""
+
+
 class DatabaseBusyError(DatabaseUnavailableError):
     """Another program holds the database's lock: waiting a little may be enough."""
 

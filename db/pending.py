@@ -207,6 +207,7 @@ class Shortfall:
     kept_in: Path | None = None  # the spool file, stored at the next open
     spool_error: str | None = None  # why the spool file could not be written either
     refused: bool = False  # refused by a constraint: a fault of ours, never kept
+    orphaned: bool = False  # the record no longer holds the session: the spool is for a person, not the next open
 
     @property
     def lost(self) -> bool:
@@ -224,6 +225,11 @@ class Shortfall:
             return f"{cause}, and no spool file could be written beside it ({self.spool_error}): {what} were not kept"
         single = len(self.parts) == 1 and (self.parts[0].startswith("1 ") or not self.parts[0][0].isdigit())
         verb = "is" if single else "are"
+        if self.orphaned:
+            return (
+                f"{self.why}: {what} {verb} kept in {self.kept_in} for a person to look at (the record will not "
+                "take them)"
+            )
         return (
             f"{cause}: {what} {verb} kept in {self.kept_in} and will be stored the next time exo-session "
             "opens the record"
@@ -233,6 +239,11 @@ class Shortfall:
         """For the patient: whether their session is safe, and what happens next."""
         if self.lost:
             return "Part of your session could not be saved. Please tell your therapist."
+        if self.orphaned:
+            return (
+                "The record was replaced while your session ran, so your session is kept on this computer. "
+                "Please tell your therapist."
+            )
         cause = "The record was busy" if self.busy else "The record could not be written"
         return (
             f"{cause}, so your session is kept on this computer for now. It will be saved for your therapist "

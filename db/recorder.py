@@ -35,10 +35,17 @@ from db import spool
 from db.audit import record_session
 from db.database import open_database
 from db.engine import translate_database_error
-from db.errors import DatabaseBusyError, InvalidRecordError, NotFoundError, RecordError, RecordRefusedError
+from db.errors import (
+    DatabaseBusyError,
+    InvalidRecordError,
+    NotFoundError,
+    RecordError,
+    RecordRefusedError,
+    SessionNotInRecordError,
+)
 from db.identifiers import find_identified
 from db.models import Assignment, Patient, ProtocolVersion, TherapySession, new_global_id
-from db.pending import PendingWrites, Refused, Shortfall, store
+from db.pending import NotThisRecord, PendingWrites, Refused, Shortfall, store
 from db.samples import CODEC, Columns, columns_from_samples, encode_chunk
 from db.session_end import step_values
 from protocols.records import JOINTS, SafetyEvent, Sample, SessionStatus
@@ -298,6 +305,10 @@ class SessionRecorder:
             refused = store(self.engine, pending)
         except DBAPIError as error:  # nothing was committed: the writer's side keeps everything for the next try
             raise translate_database_error(self.engine, error) from None
+        except NotThisRecord:  # e.g. a backup restored onto the record while the session ran
+            raise SessionNotInRecordError(
+                f"the record no longer holds session {self.session_id} (it was replaced or restored while the session ran)"
+            ) from None
         self._refused += refused
         self._stored(pending, sum(r.count for r in refused if r.kind == "safety event"))
 
@@ -362,6 +373,7 @@ class SessionRecorder:
     def _keep(self, pending: PendingWrites, error: RecordError) -> Shortfall:
         """Put what the record could not take in a spool file, and say so (what it refuses would never be stored)."""
         busy = isinstance(error, DatabaseBusyError)
+        orphaned = isinstance(error, SessionNotInRecordError)
         why = error.detail or str(error)
         if isinstance(error, RecordRefusedError):
             return Shortfall(tuple(pending.parts()), why, refused=True)
@@ -369,7 +381,7 @@ class SessionRecorder:
             path = spool.write_spool(self.engine, pending, "end")
         except OSError as failure:
             return Shortfall(tuple(pending.parts()), why, busy=busy, spool_error=str(failure))
-        return Shortfall(tuple(pending.parts()), why, busy=busy, kept_in=path)
+        return Shortfall(tuple(pending.parts()), why, busy=busy, kept_in=path, orphaned=orphaned)
 
 
 def _drain(queue: deque) -> list:

@@ -18,7 +18,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import func, select, text
 
 import app.session_recording
 from app.cli import main
@@ -27,7 +27,7 @@ from db import recorder as recorder_module
 from db.audit import record_session
 from db.database import open_database
 from db.engine import translate_database_error
-from db.errors import DatabaseBusyError, RecordRefusedError
+from db.errors import DatabaseBusyError, RecordRefusedError, SessionNotInRecordError
 from db.models import ComfortReport, SafetyEventRow, TherapySession
 from db.models import StepResult as StepRow
 from db.recorder import SessionRecorder
@@ -195,6 +195,35 @@ def test_a_full_disk_under_the_samples_is_said_with_the_databases_own_words(reco
     recorder, _ = _record_with_fault_at(engine, protocol_id, faults, "disk full", "sample chunks")
     (shortfall,) = recorder.shortfalls
     assert "could not be written (database or disk is full)" in shortfall.line()
+
+
+def test_a_record_replaced_while_the_session_runs_keeps_the_session_in_a_spool_for_a_person(record):
+    """Before: the writer thread died with a NotThisRecord traceback and `finish` raised it, the rest
+    of the session in memory only (what a backup restored onto the record mid-session does)."""
+    engine, protocol_id, _ = record
+    recorder = SessionRecorder.open(engine, "p-1", protocol_id)
+    for k in range(SAMPLES // 2):
+        recorder.sample(sample(k))
+    recorder.flush()
+    with engine.begin() as c:  # the record as a backup from before the session left it
+        for table in ("sample_chunks", "safety_events", "sessions"):
+            column = "id" if table == "sessions" else "session_id"
+            c.execute(text(f"DELETE FROM {table} WHERE {column} = :id"), {"id": recorder.session_id})
+    for k in range(SAMPLES // 2, SAMPLES):
+        recorder.sample(sample(k))
+    recorder.event(EVENT)
+    with pytest.raises(SessionNotInRecordError, match="no longer holds session"):
+        recorder.flush()
+    recorder.finish(SessionStatus.COMPLETED, STEPS)
+
+    (shortfall,) = recorder.shortfalls
+    line = shortfall.line()
+    assert "no longer holds session" in line and "for a person to look at" in line and "will be stored" not in line
+    assert "replaced while your session ran" in shortfall.plain_words()
+    assert shortfall.kept_in.exists() and _spools(engine) == [shortfall.kept_in]
+    engine = _reopened(engine)  # the next open leaves it where it is
+    assert _spools(engine) == [shortfall.kept_in] and _rows(engine, recorder.session_id)[0] is None
+    engine.dispose()
 
 
 def test_a_lock_lifted_while_the_recorder_waits_at_the_end_stores_everything_with_nothing_spooled(record, monkeypatch):
