@@ -28,13 +28,17 @@ RUN_ARGS ?= --db sqlite:///$(DEMO_DIR)/exo-session.db --demo --rig sim
 run: $(APP)
 	$(BIN)/exo-session $(RUN_ARGS)
 
-# Lint, format and types first (seconds); then the CPU-bound tests and, beside them, the
-# wall-clock ones (tests/run_suite.py says how they share the cores).
+# Lint, format and types first (seconds); then the CPU-bound tests spread over the cores (a
+# module stays on one worker, so its shared fixtures run once); then the wall-clock ones, apart
+# from those: they need about half a core each (mostly real time), so one per core still leaves
+# each its core, as on a patient's computer. Exit 5 is "nothing selected" (PYTEST_ARGS naming a
+# file of only one kind).
 test: $(DEV)
 	$(BIN)/ruff check --quiet .
 	$(BIN)/ruff format --check --quiet .
 	$(BIN)/mypy
-	$(BIN)/python tests/run_suite.py $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n auto --dist loadfile -m "not wall_clock" $(PYTEST_ARGS) || [ $$? -eq 5 ]
+	$(BIN)/python -m pytest -n auto --dist loadfile -m wall_clock $(PYTEST_ARGS) || [ $$? -eq 5 ]
 
 bench: $(DEV)
 	$(BIN)/python -m bench
