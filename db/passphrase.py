@@ -44,14 +44,10 @@ def hash_passphrase(passphrase: str, salt: bytes | None = None) -> str:
     return f"scrypt${SCRYPT_N}${SCRYPT_R}${SCRYPT_P}${encode(salt)}${encode(key)}"
 
 
-#: Checked against when there is no stored hash, so an unknown clinician takes as long as a known one.
-_NO_HASH = "scrypt$32768$8$1$AAAAAAAAAAAAAAAAAAAAAA==$AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAA="
-
-
 def verify_passphrase(passphrase: str, stored: str | None) -> bool:
     """True only when `passphrase` gives the stored hash; a missing or malformed hash is False."""
-    if not stored:
-        verify_passphrase(passphrase, _NO_HASH)
+    if not stored:  # checked against a hash of today's cost, so an unknown clinician takes as long as a known one
+        verify_passphrase(passphrase, f"scrypt${SCRYPT_N}${SCRYPT_R}${SCRYPT_P}${'A' * 22}==${'A' * 43}=")
         return False
     try:
         scheme, n, r, p, salt, key = stored.split("$")

@@ -22,14 +22,18 @@ from pathlib import Path
 
 import pytest
 
+from db import passphrase
 from db.database import open_database
 from exo_driver.emulator.pty_device import serve_emulator
 from exo_driver.real_rig import serial_link
 from exo_driver.runtime.realtime import is_realtime
+from protocols import signing
 from tests.emulated_rigs import EMULATOR_SEED, EXO, InProcessEmulator
 from tests.postgres_cluster import PostgresUnavailable, new_postgres_database, postgres_cluster
 from tests.robustness_grid import robustness_grid  # noqa: F401 (a session fixture shared by tests/exo_driver and tests/app)
 from tests.standin_finger import StandInFinger
+
+PRODUCT_SCRYPT_N, PRODUCT_SEAL_N = passphrase.SCRYPT_N, signing.SEAL_N
 
 #: Fixtures that put a real-time device on a pty: a test using one is paced by the wall clock.
 WALL_CLOCK_FIXTURES = frozenset({"emulator", "emulator_process"})
@@ -39,6 +43,28 @@ def pytest_collection_modifyitems(items):
     for item in items:
         if WALL_CLOCK_FIXTURES & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.wall_clock)
+
+
+#: scrypt's cost for the passphrase hashes and sealed signing keys this process makes: the
+#: product's n = 2**15 (32 MiB, a tenth of a second a try, db/passphrase.py) would cost the suite
+#: about a minute of CPU and tells a login test nothing more; `product_scrypt` keeps it.
+TEST_SCRYPT_N = 2**10
+
+
+@pytest.fixture(scope="session", autouse=True)
+def cheap_scrypt():
+    """Before any template is made: every hash and sealed key made in-process is cheap to check."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(passphrase, "SCRYPT_N", TEST_SCRYPT_N)
+        patch.setattr(signing, "SEAL_N", TEST_SCRYPT_N)
+        yield
+
+
+@pytest.fixture(autouse=True)
+def product_scrypt_when_marked(request, monkeypatch):
+    if request.node.get_closest_marker("product_scrypt"):
+        monkeypatch.setattr(passphrase, "SCRYPT_N", PRODUCT_SCRYPT_N)
+        monkeypatch.setattr(signing, "SEAL_N", PRODUCT_SEAL_N)
 
 
 @pytest.fixture(scope="session")

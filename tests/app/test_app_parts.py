@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 import re
 import signal
 import threading
 from pathlib import Path
+from unittest.mock import patch
 
 import pytest
 from hypothesis import given, settings
@@ -20,7 +22,7 @@ from app.tui.live_session import APP_CLOSED, TERMINAL_LOST
 from app.tui.terminal_watch import TerminalWatch
 from app.tui.text_charts import bar_row, trajectory_plot
 from db.passphrase import check_new_passphrase, hash_passphrase, verify_passphrase
-from protocols import POSES, build_trajectory, resolve_protocol
+from protocols import POSES, build_trajectory, resolve_protocol, signing
 from protocols.records import SafetyAction, SafetyEvent
 from tests.app import clinician_records
 from tests.app.apps_support import HANG_S
@@ -37,6 +39,18 @@ def test_a_passphrase_verifies_against_its_hash_and_no_other(passphrase, other):
     assert verify_passphrase(passphrase, stored)
     assert verify_passphrase(other, stored) == (other == passphrase)
     assert passphrase not in stored.split("$")[4:]
+
+
+@pytest.mark.product_scrypt
+def test_the_product_hashes_and_seals_at_32_mib_of_scrypt_and_an_unknown_clinician_costs_the_same():
+    stored = hash_passphrase("a long passphrase")
+    assert stored.split("$")[1:4] == ["32768", "8", "1"] and verify_passphrase("a long passphrase", stored)
+    sealed = signing.seal(signing.new_private_key(), "a long passphrase", "ot-jane")
+    assert sealed.split("$")[1:4] == ["32768", "8", "1"]
+    derived = []
+    with patch.object(hashlib, "scrypt", side_effect=lambda *a, **k: derived.append(k["n"]) or b"x" * 32):
+        verify_passphrase("a guess", None)
+    assert derived == [32768]
 
 
 @pytest.mark.parametrize("stored", [None, "", "plain", "md5$x$y", "scrypt$1$8$1$!!$!!", "scrypt$a$b$c$d$e"])
