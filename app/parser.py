@@ -63,8 +63,27 @@ MAX_LOAD_N = 20.0
 PLANT_GAIN_RANGE = (0.5, 2.0)
 
 
+class PrintVersion(argparse.Action):
+    """`--version`: the distribution's version (pyproject.toml, through importlib.metadata: the one
+    every session records as its software_version) and the record schema this software writes; both
+    imported only when asked, so building the parser stays light."""
+
+    def __init__(self, option_strings: list[str], dest: str, help: str | None = None) -> None:
+        super().__init__(option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        from db.database import HEAD_REVISION
+        from db.recorder import software_version
+
+        print(f"exo-session {software_version()} (record schema {HEAD_REVISION})")
+        parser.exit()
+
+
 def build_parser() -> Parser:
     parser = Parser(prog="exo-session", description=DESCRIPTION)
+    parser.add_argument(
+        "--version", action=PrintVersion, help="print the software's version and its record schema, then exit"
+    )
     _app_options(parser)
     parser.set_defaults(handler="app.commands.patient_app_start:run_patient_app")
     commands = parser.add_subparsers(title="commands", metavar="COMMAND", dest="command")

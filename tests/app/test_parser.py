@@ -134,6 +134,16 @@ def test_a_command_without_its_action_names_the_actions(capsys):
     assert "exo-session db: choose one of upgrade, backup, check" in err
 
 
+def test_version_prints_the_distributions_version_and_the_record_schema_it_writes(capsys):
+    from importlib import metadata
+
+    from db.database import head_revision
+
+    ran = run_cli(capsys, "--version")
+    assert ran.returncode == 0 and ran.stderr == ""
+    assert ran.stdout == f"exo-session {metadata.version('exo-session')} (record schema {head_revision()})\n"
+
+
 def test_building_the_parser_imports_nothing_heavy():
     """In a new interpreter: this process has imported all of them already."""
     code = (
