@@ -39,7 +39,9 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.printable import printable
 from db import devices, sync
+from db.database import HEAD_REVISION
 from db.errors import DatabaseUnavailableError, RecordError
+from db.recorder import software_version
 from db.sync import chunk_frames, wire
 
 #: A request body's limit; the sync client's chunk batches are at most half of it, counted as sent.
@@ -296,6 +298,12 @@ class ClinicApi:
             status_code=201,
         )
 
+    async def version(self, request: Request) -> Response:
+        """The server's software version (the one its sessions record) and record schema: no token
+        needed, nothing of the record read; counted against the address like an enrolment."""
+        self._throttle(self._client(request))
+        return JSONResponse({"software_version": software_version(), "schema_revision": HEAD_REVISION})
+
     async def withdraw(self, request: Request) -> Response:
         """The device revokes its own token (its home record refused the enrolment it came from)."""
         scope = await self._device(request)
@@ -413,6 +421,7 @@ def make_server_app(
     api = ClinicApi(engine, max_body_bytes, rate_per_minute)
     app = Starlette(
         routes=[
+            Route("/v1/version", answering(api.version), methods=["GET"]),
             Route("/v1/enrol", answering(api.enrol), methods=["POST"]),
             Route("/v1/device", answering(api.withdraw), methods=["DELETE"]),
             Route("/v1/prescriptions", answering(api.prescriptions), methods=["GET"]),

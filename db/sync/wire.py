@@ -521,6 +521,14 @@ class UploadStateAnswer(Answer):
     staged_seqs: Annotated[list[whole(0, MAX_SEQ - 1)], Field(max_length=MAX_SEQ)]
 
 
+class VersionAnswer(Answer):
+    """GET /v1/version (no token): the clinic's software and the record schema it writes, for a
+    clinician comparing a home's `exo-session --version` with the clinic's."""
+
+    software_version: text(50, min_length=1, one_line=True)
+    schema_revision: text(32, min_length=1, one_line=True)
+
+
 class ErrorAnswer(Answer):
     """Every refusal's body: one line, the path of the field at fault when one is, and a `reason` a
     client acts on for some (app/server/api.py: session_bound, staging_quota)."""

@@ -265,6 +265,20 @@ def test_no_token_or_an_unknown_one_is_401_on_every_endpoint(world):
     assert counts(world.clinic) == before
 
 
+def test_the_clinics_version_is_answered_without_a_token_as_the_home_reads_it(world):
+    from importlib import metadata
+
+    from db.database import head_revision
+    from db.sync import wire
+
+    with device_client(world, None) as client:
+        response = client.get("/v1/version")
+    assert response.status_code == 200, response.text
+    answer = wire.parsed(wire.VersionAnswer, response.json())
+    assert answer.software_version == metadata.version("exo-session")
+    assert answer.schema_revision == head_revision()
+
+
 # --- limits and malformed input --------------------------------------------------------------------
 
 
