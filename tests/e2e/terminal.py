@@ -49,8 +49,12 @@ class Window:
                 f"the program exited ({self.process.returncode}) before showing {text!r}: {self.drawn[-400:]!r}"
             )
             if select.select([self.window], [], [], 0.2)[0]:
-                with contextlib.suppress(OSError):  # the program has gone and its side of the pty with it
+                try:
                     self.drawn += os.read(self.window, 65536)
+                except OSError:  # the program has gone and its side of the pty with it: all it drew is read
+                    assert self.process.poll() is None, (
+                        f"the program exited ({self.process.returncode}) before showing {text!r}: {self.drawn[-400:]!r}"
+                    )
         self.drawn = self.drawn[self.drawn.index(text.encode()) + len(text) :]  # wait anew for what follows
 
     def answer_until_exit(self, prompt: re.Pattern[bytes], answer: Callable[[re.Match[bytes]], str]) -> bytes:
