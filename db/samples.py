@@ -142,11 +142,13 @@ def _inflated(data: bytes, size: int) -> bytes:
     return raw
 
 
-def _quantised(data: bytes, names: list[str], sample_count: int) -> np.ndarray:
-    """The blob's int32 steps, channels × samples (NaN still the sentinel); BadChunk if it is not that."""
+def _quantised(data: bytes, names: list[str], sample_count: int, channels: int | None = None) -> np.ndarray:
+    """The blob's int32 steps, channels × samples (NaN still the sentinel), of its first `channels`
+    only when given (the whole blob inflated and its size checked either way); BadChunk if it is
+    not that."""
     raw = _inflated(data, 4 * len(names) * sample_count)
-    planes = np.frombuffer(raw, dtype=np.uint8).reshape(4, len(names), sample_count)
-    zigzag = np.ascontiguousarray(planes.transpose(1, 2, 0)).view("<u4").reshape(len(names), sample_count)
+    planes = np.frombuffer(raw, dtype=np.uint8).reshape(4, len(names), sample_count)[:, :channels]
+    zigzag = np.ascontiguousarray(planes.transpose(1, 2, 0)).view("<u4").reshape(planes.shape[1], sample_count)
     delta = ((zigzag >> 1) ^ (-(zigzag & 1)).astype(np.uint32)).view(np.int32)
     return np.cumsum(delta, axis=1, dtype=np.int32)
 
@@ -157,7 +159,7 @@ def chunk_time_offsets(data: bytes, channels: str, sample_count: int) -> np.ndar
     names = channels.split(",")
     if names != [name for name in SCALES if name in names] or not set(REQUIRED) <= set(names):
         raise BadChunk(f"channels {channels[:80]!r}: not codec {CODEC}'s channels")
-    return _quantised(data, names, sample_count)[0] * SCALES["t_s"]
+    return _quantised(data, names, sample_count, channels=1)[0] * SCALES["t_s"]  # t_s comes first
 
 
 def decode_chunk(data: bytes, channels: str, sample_count: int, t_start_s: float) -> Columns:

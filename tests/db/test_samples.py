@@ -7,7 +7,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from db.samples import SCALES, columns_from_samples, decode_chunk, decode_rounded, encode_chunk, samples_from_columns
+from db.samples import (
+    SCALES,
+    chunk_time_offsets,
+    columns_from_samples,
+    decode_chunk,
+    decode_rounded,
+    encode_chunk,
+    samples_from_columns,
+)
 from protocols.records import Sample
 
 finite = lambda bound: st.floats(min_value=-bound, max_value=bound, allow_nan=False)  # noqa: E731
@@ -69,6 +77,15 @@ def test_a_chunk_round_trips_to_the_quantisation_with_nan_kept(samples):
     assert len(decoded) == len(samples)
     for original, back in zip(samples, decoded, strict=True):
         _close(original, back)
+
+
+@settings(max_examples=30, deadline=None)
+@given(chunks())
+def test_the_clinics_time_check_reads_the_times_every_export_reads(samples):
+    """chunk_time_offsets decodes the time channel alone (the clinic's check of every chunk)."""
+    data, channels = encode_chunk(columns_from_samples(samples))
+    offsets = chunk_time_offsets(data, channels, len(samples))
+    assert np.array_equal(offsets, decode_chunk(data, channels, len(samples), 0.0)["t_s"])
 
 
 def test_a_second_of_smooth_motion_is_small():
