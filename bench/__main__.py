@@ -7,6 +7,7 @@ from bench import (
     cross_cpu_wake,
     export_memory,
     fuzz_wire,
+    pacing,
     patient_app_start,
     pi_vs_simple_pid,
     record_year,
@@ -35,6 +36,7 @@ BENCHMARKS = {
     "app-start": patient_app_start.main,
     "therapist-tabs": therapist_tabs.main,  # the workspace's tab switch, our footer against Textual's
     "ui-deadlines": session_ui_deadlines.main,
+    "pacing": lambda: pacing.main([]),  # the loop's wait for its tick, three ways, quiet and loaded: 6 minutes
     "cross-cpu-wake": lambda: cross_cpu_wake.main([]),  # is a late tick the machine's? three minutes
     "sync": lambda: sync_load.main([]),  # 200 devices push 600 sessions to two servers on PostgreSQL: about 4 minutes
 }
