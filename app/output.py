@@ -36,15 +36,19 @@ def check_output_path(path: Path, option: str, db: str | None = None) -> None:
         check_output(path, protected=protected_files(db))
 
 
-def write_output(path: Path, write: Callable[[BinaryIO], object], option: str, db: str | None = None) -> Path:
-    """Write `path` with `write(binary_file)`."""
+def write_output(
+    path: Path, write: Callable[[BinaryIO], object], option: str, db: str | None = None, *, private: bool = False
+) -> Path:
+    """Write `path` with `write(binary_file)`; `private`: its owner's alone (0600), for a person's data."""
     from db.record_files import protected_files
 
     with naming(option):
-        return write_atomically(path, write, protected=protected_files(db))
+        return write_atomically(path, write, protected=protected_files(db), private=private)
 
 
-def write_text_output(path: Path, write: Callable[[TextIO], object], option: str, db: str | None = None) -> Path:
+def write_text_output(
+    path: Path, write: Callable[[TextIO], object], option: str, db: str | None = None, *, private: bool = False
+) -> Path:
     """As write_output, for a writer of UTF-8 text (csv.writer wants newline="")."""
 
     def write_binary(out: BinaryIO) -> None:
@@ -53,4 +57,4 @@ def write_text_output(path: Path, write: Callable[[TextIO], object], option: str
         text.flush()
         text.detach()  # the binary file is the helper's to close
 
-    return write_output(path, write_binary, option, db)
+    return write_output(path, write_binary, option, db, private=private)

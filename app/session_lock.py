@@ -31,7 +31,7 @@ from pathlib import Path
 
 from sqlalchemy.engine import make_url
 
-from db.engine import data_dir
+from db.engine import make_private_folder, private_data_dir
 from db.errors import RecordError
 from db.record_files import sqlite_file
 
@@ -175,7 +175,6 @@ def take_sync_lock(record_url, program: str) -> SessionLock:
 
 def _take(path: Path, holder: Holder) -> int | None:
     """The lock on `path`, its file then saying `holder`; None if another holds it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
     if not _lock(fd):
         os.close(fd)
@@ -223,7 +222,10 @@ def _patient_lock_file(record_url, patient: str) -> Path:
 
 
 def _lock_folder() -> Path:
-    return data_dir() / "locks"
+    """The data folder's locks (its owner's alone, as the data folder is: db.engine.private_data_dir)."""
+    folder = private_data_dir() / "locks"
+    make_private_folder(folder)
+    return folder
 
 
 def _key(*parts: str) -> str:

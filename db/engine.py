@@ -7,10 +7,12 @@ session's writes (db/pending.py) and the spool files (db/spool.py) can all build
 
 from __future__ import annotations
 
+import glob
 import os
 import random
 import sqlite3
 import stat
+import sys
 import time
 from pathlib import Path
 
@@ -44,9 +46,74 @@ SPOOL_LOCK_KEY = 0x65786F02
 IDENTIFIER_LOCK_KEY = 0x65786F03
 
 
+#: The record, its side files and every file that holds what it holds: its owner's alone (docs/security.md).
+PRIVATE_FILE_MODE = 0o600
+PRIVATE_FOLDER_MODE = 0o700
+#: Access of the group and of others: none on the record's files, whatever the umask.
+_SHARED_BITS = 0o077
+
+
 def data_dir() -> Path:
     """The platform's user data folder for exo-session, or EXO_SESSION_DATA_DIR."""
     return Path(os.environ.get(DATA_DIR_ENV) or platformdirs.user_data_dir("exo-session", appauthor=False))
+
+
+def private_data_dir() -> Path:
+    """The data folder, made if missing, and its owner's alone (0700): it holds the record, its
+    spools and its locks, whose names and contents are no other account's business. One that
+    other accounts may open is tightened, once, with a line saying so (tighten)."""
+    folder = data_dir()
+    make_private_folder(folder)
+    tighten([folder], "the data folder")
+    return folder
+
+
+def make_private_folder(folder: Path) -> None:
+    """`folder` made 0700 if missing (its missing parents as the umask says: they are not ours alone)."""
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    folder.mkdir(mode=PRIVATE_FOLDER_MODE, exist_ok=True)  # the umask can only narrow 0700
+
+
+#: Files already warned about in this process: a warning is said once, not at every open.
+_warned: set[Path] = set()
+
+
+def tighten(paths: list[Path], what: str) -> None:
+    """Take the group's and others' access away from those of `paths` that have it, with one line
+    on stderr naming the first; one that cannot be changed (another account owns it) keeps its
+    mode, with a warning naming the risk. A path that is not there is left alone."""
+    opened: list[tuple[Path, int]] = []
+    for path in paths:
+        try:
+            mode = stat.S_IMODE(path.stat().st_mode)
+        except OSError:
+            continue
+        if mode & _SHARED_BITS:
+            opened.append((path, mode))
+    if not opened:
+        return
+    first, first_mode = opened[0]
+    others = f" and {len(opened) - 1} file(s) beside it" if len(opened) > 1 else ""
+    for path, mode in opened:
+        try:
+            os.chmod(path, mode & ~_SHARED_BITS)
+        except OSError as error:
+            if path not in _warned:
+                _warned.add(path)
+                _tell(
+                    f"exo-session: warning: {what} {path} can be read by other accounts on this computer "
+                    f"(mode {mode:o}) and cannot be made private ({error.strerror}): they can read the "
+                    f"patients' health data in it; its owner can run: chmod go= {path}"
+                )
+            return
+    _tell(
+        f"exo-session: note: {what} {first}{others} could be read by other accounts on this computer "
+        f"(mode {first_mode:o}): made private to you (mode {first_mode & ~_SHARED_BITS:o})"
+    )
+
+
+def _tell(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
 
 
 def database_url(url: str | None = None) -> str:
@@ -55,9 +122,7 @@ def database_url(url: str | None = None) -> str:
         return url
     if os.environ.get(DB_URL_ENV):
         return os.environ[DB_URL_ENV]
-    folder = data_dir()
-    folder.mkdir(parents=True, exist_ok=True)
-    return f"sqlite:///{folder / DB_FILE_NAME}"
+    return f"sqlite:///{private_data_dir() / DB_FILE_NAME}"
 
 
 def describe(engine: Engine) -> str:
@@ -151,7 +216,7 @@ def _check_sqlite_file(url: str, database: Path, make_folder: bool) -> None:
     opens it."""
     folder = database.resolve().parent
     if make_folder and not folder.exists():
-        folder.mkdir(parents=True)
+        make_private_folder(folder)
     if not folder.is_dir():
         raise InvalidRecordError(f"--db {url}: folder {folder} does not exist")
     try:
@@ -174,6 +239,24 @@ def _check_sqlite_file(url: str, database: Path, make_folder: bool) -> None:
                 f"--db {url}: cannot write {path} ({why}): SQLite writes the record, and its -wal and -shm "
                 "files beside it, even to read it; copy the record to a folder you can write"
             )
+    _make_private(database, exists=mode is not None)
+
+
+def _make_private(database: Path, *, exists: bool) -> None:
+    """A new record made empty and 0600 before SQLite opens it: SQLite gives its -wal, -shm and
+    -journal the main file's mode, so none of them is ever readable by another account, whatever
+    the umask. An old one, and its side files and spools, readable by others is tightened."""
+    from protocols.atomic_write import SQLITE_SIDE_FILES  # pure data, loaded with the record anyway
+
+    if not exists:
+        try:
+            os.close(os.open(database, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, PRIVATE_FILE_MODE))
+            return
+        except FileExistsError:
+            pass  # another program opening the new record made it a moment ago: looked at as an old one
+    beside = [Path(f"{database}{side}") for side in SQLITE_SIDE_FILES]
+    spools = database.parent.glob(f"{glob.escape(database.name)}.spool-*")
+    tighten([database, *beside, *spools], "the record")
 
 
 def _database_of_side_file(path: Path) -> Path | None:

@@ -32,11 +32,12 @@ def backup(engine: Engine, path: Path, progress: Progress | None = None, *, forc
 
     SQLite is copied page by page with SQLite's online backup, from one snapshot (the recorder
     may keep writing); any other backend is copied row by row into a new SQLite file at the
-    same schema revision. The copy keeps the record's identity (RecordIdentity).
+    same schema revision. The copy keeps the record's identity (RecordIdentity), and is its owner's
+    alone (0600) from the first byte, as the record is.
     """
     path = Path(path)
     check_backup_target(engine, path, force=force)
-    with atomic_path(path, protected=protected_files(engine.url), may_replace_database=True) as partial:
+    with atomic_path(path, protected=protected_files(engine.url), may_replace_database=True, private=True) as partial:
         try:
             if engine.dialect.name == "sqlite":
                 _sqlite_backup(engine, partial, progress)

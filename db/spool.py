@@ -24,7 +24,7 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.exc import DataError, DBAPIError, IntegrityError
 
 from db.audit import default_actor
-from db.engine import SPOOL_LOCK_KEY, data_dir
+from db.engine import SPOOL_LOCK_KEY, data_dir, make_private_folder, private_data_dir
 from db.pending import NotThisRecord, PendingWrites, store
 from protocols.atomic_write import write_atomically
 
@@ -50,12 +50,14 @@ def write_spool(engine: Engine, pending: PendingWrites, kind: str) -> Path:
     if place is None:
         raise OSError("an in-memory database has no folder to keep a spool file in")
     folder, prefix = place
-    folder.mkdir(parents=True, exist_ok=True)
+    if engine.dialect.name != "sqlite":
+        private_data_dir()  # the data folder's spool: the folder made its owner's alone first
+    make_private_folder(folder)
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%f")
     path = folder / f"{prefix}session-{pending.session_id}-{kind}-{stamp}.json"
     pending = replace(pending, actor=pending.actor or default_actor())  # whoever replays it, the audit names them
     document = {"format": FORMAT, "format_version": FORMAT_VERSION, "writes": pending.to_json()}
-    write_atomically(path, lambda out: out.write(json.dumps(document).encode("utf-8")))
+    write_atomically(path, lambda out: out.write(json.dumps(document).encode("utf-8")), private=True)
     return path
 
 

@@ -32,6 +32,9 @@ SQLITE_HEADER = b"SQLite format 3\x00"
 #: What SQLite keeps beside a database while it is open or mid-transaction: never an output's name.
 SQLITE_SIDE_FILES = ("-wal", "-shm", "-journal")
 PARTIAL = ".partial"
+#: A private output's mode (a copy of the record, an identifying export, a spool): its owner's
+#: alone from the first byte, whatever the umask, and also where it replaces a file others could read.
+PRIVATE_MODE = 0o600
 #: Errors that make the path itself unusable: the path is refused (bad input). Any other error
 #: is a failure while writing (a full disk, an I/O error).
 REFUSING_ERRNOS = frozenset(
@@ -88,24 +91,31 @@ def write_atomically(
     *,
     protected: Protected | None = None,
     may_replace_database: bool = False,
+    private: bool = False,
 ) -> Path:
     """Write `path` whole with `write(binary_file)`, or leave it as it was and raise OutputError.
 
     Refused: a folder, a path in a missing folder, a protected file (also through a link), a
-    side file of an SQLite database, and an existing SQLite database unless `may_replace_database`."""
+    side file of an SQLite database, and an existing SQLite database unless `may_replace_database`.
+    A new file's mode is the umask's, a replaced one's is kept; `private`: PRIVATE_MODE either way
+    (the group's and others' access taken from a replaced file's)."""
     path = Path(path)
     target, status = _inspect(path, protected or {}, may_replace_database)
     if status is not None and not stat.S_ISREG(status.st_mode):
         _write_in_place(path, write)
     else:
-        with _replacing(path, target, status) as (_, out):
+        with _replacing(path, target, status, private) as (_, out):
             write(out)
     return path
 
 
 @contextmanager
 def atomic_path(
-    path: Path | str, *, protected: Protected | None = None, may_replace_database: bool = False
+    path: Path | str,
+    *,
+    protected: Protected | None = None,
+    may_replace_database: bool = False,
+    private: bool = False,
 ) -> Iterator[Path]:
     """As write_atomically, for a writer that needs a path (sqlite3's backup): yields the
     temporary path to write; when the block ends without an error it becomes `path`."""
@@ -122,7 +132,7 @@ def atomic_path(
                 raise _output_error(path, error) from error
             _write_in_place(path, lambda out: _copy(staged, out))
         return
-    with _replacing(path, target, status) as (temporary, _):
+    with _replacing(path, target, status, private) as (temporary, _):
         yield temporary
 
 
@@ -177,19 +187,25 @@ def _is_sqlite(path: Path) -> bool:
 
 
 @contextmanager
-def _replacing(path: Path, target: Path, status: os.stat_result | None) -> Iterator[tuple[Path, BinaryIO]]:
+def _replacing(
+    path: Path, target: Path, status: os.stat_result | None, private: bool = False
+) -> Iterator[tuple[Path, BinaryIO]]:
     """A temporary file beside `target`, locked while it lives; renamed over `target` at the end."""
     _remove_abandoned(target)
     temporary = target.with_name(f".{target.name}.{secrets.token_hex(4)}{PARTIAL}")
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC
     try:
-        descriptor = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)  # umask applies
+        descriptor = os.open(
+            temporary, flags, PRIVATE_MODE if private else 0o666
+        )  # the umask applies: it can only narrow
     except OSError as error:
         raise _output_error(path, error) from None
     try:
         with os.fdopen(descriptor, "wb") as out:
             fcntl.flock(out, fcntl.LOCK_EX)  # held until the rename: see _remove_abandoned
             if status is not None:
-                os.fchmod(out.fileno(), stat.S_IMODE(status.st_mode))
+                kept = stat.S_IMODE(status.st_mode)
+                os.fchmod(out.fileno(), kept & PRIVATE_MODE if private else kept)
             yield temporary, out
             out.flush()
             os.fsync(out.fileno())

@@ -14,6 +14,7 @@ real subprocess; a test that uses either is marked `wall_clock` (see `make test`
 
 from __future__ import annotations
 
+import os
 import queue
 import shutil
 import subprocess
@@ -33,6 +34,14 @@ from tests.standin_finger import StandInFinger
 
 #: Fixtures that put a real-time device on a pty: a test using one is paced by the wall clock.
 WALL_CLOCK_FIXTURES = frozenset({"emulator", "emulator_process"})
+
+
+def pytest_configure(config):
+    """The tests' files are their owner's alone, as a careful user's are (umask 077): a record a
+    test copies (shutil.copyfile takes the umask) is then no old world-readable one, which every
+    command would tighten with a note on stderr. The tests of the modes set their own umask
+    (tests/app/test_owner_only_files.py)."""
+    os.umask(0o077)
 
 
 def pytest_collection_modifyitems(items):

@@ -247,7 +247,7 @@ def write_samples(samples: list[Sample], path: Path) -> None:
                 row += [f"{v:.3f}" for v in (s.true_deg or (float("nan"),) * 3)]
             writer.writerow(row)
 
-    write_text_output(path, write, "--samples")
+    write_text_output(path, write, "--samples", private=True)  # a hand's movements: a patient's, maybe
 
 
 def summary_json(protocol: Protocol, args: argparse.Namespace, outcome: SessionOutcome) -> dict:

@@ -8,9 +8,11 @@ serve the same clinic (each with its own rate limits, kept in its memory).
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
 import ssl
+import stat
 import sys
 import threading
 from collections.abc import Callable, Iterator
@@ -26,6 +28,7 @@ from app.printable import printable
 from app.server.addresses import is_loopback
 from app.server.api import MAX_BODY_BYTES, RATE_PER_MINUTE, make_server_app
 from app.server.housekeeping import housekeeping
+from db.engine import PRIVATE_FILE_MODE, tighten
 
 
 def check_tls(host: str, certfile: Path | None, keyfile: Path | None, prog: str) -> None:
@@ -39,6 +42,7 @@ def check_tls(host: str, certfile: Path | None, keyfile: Path | None, prog: str)
                 "give --tls-cert FILE and --tls-key FILE to serve HTTPS"
             )
         return
+    _refuse_an_open_key(keyfile, prog)
     try:
         ssl.create_default_context(ssl.Purpose.CLIENT_AUTH).load_cert_chain(certfile, keyfile)
     except FileNotFoundError as error:
@@ -48,6 +52,20 @@ def check_tls(host: str, certfile: Path | None, keyfile: Path | None, prog: str)
             f"{prog}: --tls-cert {certfile} / --tls-key {keyfile}: not a certificate and its key "
             f"in PEM ({printable(getattr(error, 'reason', None) or error)})"
         ) from None
+
+
+def _refuse_an_open_key(keyfile: Path, prog: str) -> None:
+    """A private key that other accounts may read is no longer private: refused, as ssh refuses
+    its keys, before it is used (they could read it and pose as the clinic's server)."""
+    try:
+        mode = stat.S_IMODE(keyfile.stat().st_mode)
+    except OSError:
+        return  # loading it says why it cannot be read
+    if mode & 0o077:
+        raise UsageError(
+            f"{prog}: --tls-key {keyfile}: other accounts on this computer may read this private key "
+            f"(mode {mode:o}): make it its owner's alone (chmod 600 {keyfile}) and start the server again"
+        )
 
 
 def server_config(
@@ -83,11 +101,19 @@ def _stopping_quietly() -> Iterator[None]:
             signal.signal(sig, handler)
 
 
+def _private_log(path: Path) -> TextIO:
+    """The request log opened to append, its owner's alone (0600) from the first line: it names
+    devices, patients' sessions and addresses. An old one readable by others is tightened."""
+    tighten([path], "the request log")
+    descriptor = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, PRIVATE_FILE_MODE)
+    return os.fdopen(descriptor, "a", encoding="utf-8")
+
+
 class LogFile:
     """Each line to stderr, and appended to FILE too when one is given (flushed per line)."""
 
     def __init__(self, path: Path | None) -> None:
-        self._file: TextIO | None = path.open("a", encoding="utf-8") if path else None
+        self._file: TextIO | None = _private_log(path) if path else None
 
     def __call__(self, line: str) -> None:
         print(line, file=sys.stderr, flush=True)

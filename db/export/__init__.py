@@ -85,13 +85,14 @@ def export_patient(
 ) -> Path:
     """Write the patient's record for the inclusive days [first, last] (the patient's) to `path` in `fmt`.
 
-    A path that may not be written (the record among them) is refused before the record is read."""
+    A path that may not be written (the record among them) is refused before the record is read.
+    The file is its owner's alone (0600) unless de-identified: it names the patient (docs/security.md)."""
     protected = protected_files(engine.url)
     check_output(path, protected=protected)
     identifier = get_patient(engine, identifier).identifier  # as written: its pseudonym and date shift derive from it
     if fmt == "ics":
         payload = schedule_ics(engine, identifier, deidentify=deidentify)
-        return write_atomically(path, lambda out: out.write(payload), protected=protected)
+        return write_atomically(path, lambda out: out.write(payload), protected=protected, private=not deidentify)
     writer = _writer(fmt)
     report = progress or (lambda done, total: None)
     report(0, 2)  # two halves: gathering the record, then writing the file (the samples' sessions as they pass)
@@ -106,6 +107,6 @@ def export_patient(
         progress=lambda done, total: report(total + done, 2 * total),
     )
     report(1, 2)
-    written = write_atomically(path, lambda out: writer(data, out), protected=protected)
+    written = write_atomically(path, lambda out: writer(data, out), protected=protected, private=not deidentify)
     report(2, 2)
     return written

@@ -216,7 +216,8 @@ class CalibrationStore:
     def save(self, calibration: Calibration) -> Path:
         """Written whole (protocols.atomic_write): a reader sees the old file or the new one, never half of one."""
         path = self.path_for(calibration.device_id)
-        path.parent.mkdir(parents=True, exist_ok=True)
+        path.parent.parent.mkdir(mode=0o700, parents=True, exist_ok=True)  # the data folder: its owner's alone
+        path.parent.mkdir(mode=0o700, exist_ok=True)
         text = json.dumps(calibration.to_json(), indent=2) + "\n"
         return write_atomically(path, lambda out: out.write(text.encode("utf-8")))
 

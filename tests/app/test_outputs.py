@@ -499,14 +499,15 @@ def test_an_export_killed_while_writing_leaves_the_old_file_and_the_next_export_
 def test_an_existing_file_keeps_its_permission_bits_and_a_new_one_gets_the_umask_ones(
     tmp_path, record, short_protocol, capsys
 ):
-    kept = tmp_path / "private.json"
+    """A file of no patient's (identifying ones are 0600 whatever: tests/app/test_owner_only_files.py)."""
+    kept = tmp_path / "private.toml"
     kept.write_text("old")
     kept.chmod(0o600)
-    fresh = tmp_path / "new.json"
+    fresh = tmp_path / "new.toml"
     previous = os.umask(0o027)
     try:
         for target in (kept, fresh):
-            assert run_writer(capsys, *writer_args("export json", target, record, short_protocol))[0] == 0
+            assert run_writer(capsys, *writer_args("protocol export", target, record, short_protocol))[0] == 0
     finally:
         os.umask(previous)
     assert stat.S_IMODE(kept.stat().st_mode) == 0o600
