@@ -28,6 +28,7 @@ from sqlalchemy.engine import Engine
 from app.printable import printable
 from app.server.addresses import server_url_problem
 from app.session_lock import SyncRunning, take_sync_lock
+from db.device_token import token_file
 from db.errors import RecordError
 from db.models import SYNC_UNREACHABLE
 from db.sync import (
@@ -338,6 +339,12 @@ def sync(
         raise NotEnrolled("this record is not enrolled with a clinic: exo-session enrol --server URL --code CODE")
     if link.revoked_at is not None:
         return SyncReport(0, 0, None, REVOKED, True)
+    if link.device_token is None:
+        raise NotEnrolled(
+            f"this record's device token ({token_file(engine.url)}) is not there: a record moved or copied to "
+            "another computer is enrolled again there (a new code from the clinic): "
+            "exo-session enrol --server URL --code CODE"
+        )
     try:
         lock = take_sync_lock(engine.url, program)
     except SyncRunning as running:

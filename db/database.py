@@ -27,7 +27,7 @@ from db.spool import replay_spools
 
 #: The newest migration in db/migrations (a test keeps it equal to Alembic's head). A database
 #: already there opens without importing Alembic, which keeps the patient app's start fast.
-HEAD_REVISION = "0008"
+HEAD_REVISION = "0009"
 
 
 def alembic_config(connection=None):

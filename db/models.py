@@ -377,7 +377,9 @@ class ClinicLink(Base):
     server_url: Mapped[str] = mapped_column(Text)
     #: The CA certificate given at enrolment (PEM), pinned; NULL: the system's CAs.
     ca_pem: Mapped[str | None] = mapped_column(Text)
-    device_token: Mapped[str] = mapped_column(Text)
+    #: Always empty: the device's token is kept out of the record, in a file of its owner's alone
+    #: (db/device_token.py), so that no backup or export carries it (migration 0009 moved old ones).
+    device_token: Mapped[str] = mapped_column(Text, default="")
     patient_identifier: Mapped[str] = mapped_column(String(64))
     #: The clinic's root clinician key: every pulled prescription must chain to it.
     root_public_key: Mapped[str] = mapped_column(String(64))

@@ -2,6 +2,7 @@
 
 The record is the open database and the default one (EXO_SESSION_DB, and the user data folder's
 file), each with SQLite's side files (its write-ahead log, its shared memory and its journal), its
+device token (db/device_token.py), its
 spool files (db/spool.py: a session's writes the record has not stored yet) and its sessions'
 lock files (app/session_lock.py), and the user data folder's spool and lock files.
 Writers pass these to protocols.atomic_write, which refuses them (and, without being told, any
@@ -19,6 +20,9 @@ from sqlalchemy.exc import ArgumentError
 
 from db.engine import DB_FILE_NAME, DB_URL_ENV, data_dir
 from protocols.atomic_write import SQLITE_SIDE_FILES
+
+#: The name's end of a SQLite record's device token file beside it (db/device_token.py).
+TOKEN_SUFFIX = ".device-token"
 
 
 def sqlite_file(url: str | URL) -> Path | None:
@@ -40,6 +44,7 @@ def protected_files(url: str | URL | None = None) -> dict[Path, str]:
         files[database] = "it is the record"
         for side in SQLITE_SIDE_FILES:
             files[Path(f"{database}{side}")] = f"it is the record's {side} file"
+        files[Path(f"{database}{TOKEN_SUFFIX}")] = "it is the record's device token"
         for spool in database.parent.glob(f"{glob.escape(database.name)}.spool-*"):
             files[spool] = "it keeps writes of a session that the record has not stored yet"
         for lock in database.parent.glob(f"{glob.escape(database.name)}.session-*.lock"):

@@ -12,6 +12,7 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
 from db.audit import log_event, record_session
+from db.device_token import load_token, save_token
 from db.engine import begin_writing
 from db.errors import InvalidRecordError
 from db.identifiers import same_identifier
@@ -33,7 +34,8 @@ class ClinicLink:
 
     server_url: str
     ca_pem: str | None
-    device_token: str
+    #: None: its file (db/device_token.py) is not there: the record was moved, or copied, without it.
+    device_token: str | None
     patient_identifier: str
     root_public_key: str
     enrolled_at: datetime
@@ -46,11 +48,11 @@ class ClinicLink:
 # --- home: the link -------------------------------------------------------------------------------
 
 
-def _link_value(row: ClinicLinkRow) -> ClinicLink:
+def _link_value(row: ClinicLinkRow, device_token: str | None) -> ClinicLink:
     return ClinicLink(
         row.server_url,
         row.ca_pem,
-        row.device_token,
+        device_token,
         row.patient_identifier,
         row.root_public_key,
         row.enrolled_at,
@@ -73,7 +75,8 @@ def link_clinic(
     """Make this home record the clinic's device for one patient (enrolment; again after a new one).
 
     Refused on a record holding another patient's sessions, or clinicians' keys of its own: its
-    prescriptions would then be trusted from two roots.
+    prescriptions would then be trusted from two roots. The token is kept out of the record, in
+    its owner's file (db/device_token.py): no backup or export carries it.
     """
     now = now or datetime.now(UTC)
     check_identifier(patient_identifier)
@@ -86,13 +89,14 @@ def link_clinic(
         if row is None:
             row = ClinicLinkRow(id=1)
             orm.add(row)
-        row.server_url, row.device_token, row.ca_pem = server_url, device_token, ca_pem
+        save_token(engine.url, device_token)  # before the link is committed: a link never lacks its token
+        row.server_url, row.device_token, row.ca_pem = server_url, "", ca_pem
         row.patient_identifier, row.root_public_key, row.enrolled_at = patient_identifier, root_public_key, now
         row.last_sync_at = row.last_attempt_at = row.last_error = row.revoked_at = None
         orm.flush()
         log_event(orm, row, "link", {"server_url": server_url, "patient": patient_identifier})
         orm.commit()
-        return _link_value(row)
+        return _link_value(row, device_token)
 
 
 def check_linkable(engine: Engine) -> None:
@@ -145,7 +149,7 @@ def _refuse_link(orm: Session, patient_identifier: str | None, root_public_key: 
 def clinic_link(engine: Engine) -> ClinicLink | None:
     with Session(engine) as orm:
         row = orm.get(ClinicLinkRow, 1)
-        return _link_value(row) if row is not None else None
+        return _link_value(row, load_token(engine.url)) if row is not None else None
 
 
 def _linked(orm: Session) -> ClinicLinkRow:

@@ -35,6 +35,7 @@ from app.server.serve import server_config
 from app.sync_client import enrol, sync
 from db.accounts import authenticate
 from db.database import open_database
+from db.device_token import token_file
 from db.devices import new_enrolment_code
 from db.store import add_patient, prescribe_protocol
 from protocols import validate_protocol
@@ -186,6 +187,9 @@ def world_from(files: WorldFiles, folder: Path, tls: Tls, **limits) -> Iterator[
     for source in (files.clinic, files.home_a, files.home_b):
         paths.append(folder / source.name)
         shutil.copyfile(source, paths[-1])
+        token = token_file(f"sqlite:///{source}")
+        if token.exists():  # a home's device token beside it (db/device_token.py): the same computer's copy
+            shutil.copyfile(token, token_file(f"sqlite:///{paths[-1]}"))
     clinic, home_a, home_b = (open_database(f"sqlite:///{p}") for p in paths)
     try:
         with running_server(clinic, tls, **limits) as server:
