@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import sqlite3
+import stat
 import threading
 import tomllib
 from datetime import UTC, datetime
@@ -586,4 +588,18 @@ def test_on_postgresql_a_read_only_database_keeps_the_session_in_the_data_folder
     assert (session.status, session.sample_count, events, steps) == ("completed", SAMPLES, 1, 2)
     assert session_samples(engine, session_id)["t_s"].size == SAMPLES
     assert not shortfall.kept_in.exists()
+    engine.dispose()
+
+
+def test_a_spool_is_its_owner_s_alone_whatever_the_umask(record):
+    """It holds the session's samples and events, as the record does: 0600 under umask 000 too."""
+    engine, protocol_id, faults = record
+    previous = os.umask(0o000)
+    try:
+        recorder, _ = _record_with_fault_at(engine, protocol_id, faults, "read-only", "session end")
+    finally:
+        os.umask(previous)
+    faults.lift()
+    (shortfall,) = recorder.shortfalls
+    assert stat.S_IMODE(shortfall.kept_in.stat().st_mode) == 0o600
     engine.dispose()
