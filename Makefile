@@ -19,6 +19,11 @@ INSTALL := $(BIN)/python -m pip install --quiet
 UV_INSTALL := $(BIN)/uv pip install --quiet --python $(BIN)/python --compile-bytecode
 COMPILE := $(BIN)/uv pip compile --quiet --universal --fork-strategy fewest --generate-hashes --python-version 3.11 \
 	--custom-compile-command "make lock"
+# The project's own modules compiled to bytecode, as the install compiles the packages: where the
+# environment forbids writing it (PYTHONDONTWRITEBYTECODE=1, as on this project's CI machines),
+# every program would compile them again at its start (about 0.3 s each, and the suite starts
+# hundreds). Incremental: only what changed since.
+COMPILE_OWN := $(BIN)/python -m compileall -q -j 0 app db exo_driver protocols
 DEMO_DIR := .demo
 RUN_ARGS ?= --db sqlite:///$(DEMO_DIR)/exo-session.db --demo --rig sim
 
@@ -26,6 +31,7 @@ RUN_ARGS ?= --db sqlite:///$(DEMO_DIR)/exo-session.db --demo --rig sim
 
 # The app needs only the project's own dependencies; the test tools come with `make test`.
 run: $(APP)
+	@$(COMPILE_OWN)
 	$(BIN)/exo-session $(RUN_ARGS)
 
 # Lint, format and types first (seconds); then the CPU-bound tests spread over the cores (a
@@ -37,6 +43,7 @@ test: $(DEV)
 	$(BIN)/ruff check --quiet .
 	$(BIN)/ruff format --check --quiet .
 	$(BIN)/mypy
+	$(COMPILE_OWN) tests bench
 	$(BIN)/python -m pytest -n auto --dist loadfile -m "not wall_clock" $(PYTEST_ARGS) || [ $$? -eq 5 ]
 	$(BIN)/python -m pytest -n auto --dist loadfile -m wall_clock $(PYTEST_ARGS) || [ $$? -eq 5 ]
 
