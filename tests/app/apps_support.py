@@ -103,7 +103,7 @@ async def log_in(pilot, clinician=CLINICIAN, passphrase=PASSPHRASE) -> None:
 
 def copy_database(template, folder) -> str:
     target = folder / "record.db"
-    shutil.copy(template, target)
+    shutil.copyfile(template, target)  # a new file, as a record is made: owner-only under the suite umask
     return f"sqlite:///{target}"
 
 

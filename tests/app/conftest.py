@@ -30,7 +30,7 @@ def clinic_template(demo_template, tmp_path_factory):
     from db.demo import demo_signer
 
     path = tmp_path_factory.mktemp("clinic") / "template.db"
-    shutil.copy(demo_template, path)
+    shutil.copyfile(demo_template, path)
     engine = open_database(f"sqlite:///{path}")
     demo = demo_signer(engine)
     add_account(engine, demo, CLINICIAN, "Jane Example", PASSPHRASE, is_admin=True)
