@@ -43,5 +43,8 @@ def run_patient_app(args: argparse.Namespace) -> int:
     from app.tui.patient_app import make_patient_app
 
     app = make_patient_app(settings_from(args))
-    app.run()
+    try:
+        app.run()
+    finally:  # the record's connections closed: SQLite folds its -wal back in and removes it
+        app.engine.dispose()
     return exit_codes.RUNTIME_FAILURE if app.return_code else exit_codes.OK  # Textual's 1: it crashed

@@ -19,5 +19,8 @@ def run(args: argparse.Namespace) -> int:
         app = make_therapist_app(settings)
     except NoClinicianError as error:
         raise UsageError(f"exo-session therapist: {error}") from None
-    app.run()
+    try:
+        app.run()
+    finally:  # the record's connections closed: SQLite folds its -wal back in and removes it
+        app.engine.dispose()
     return exit_codes.RUNTIME_FAILURE if app.return_code else exit_codes.OK  # Textual's 1: it crashed

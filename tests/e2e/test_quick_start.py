@@ -59,7 +59,10 @@ def test_make_run_as_the_readme_gives_it(fresh_folder, tmp_path):
             window.process.kill()
         window.close()
 
-    engine = open_database(f"sqlite:///{fresh_folder / '.demo' / 'exo-session.db'}")
+    demo = fresh_folder / ".demo"
+    left = [f"exo-session.db{end}" for end in ("-wal", "-shm") if (demo / f"exo-session.db{end}").exists()]
+    assert left == []  # the app closed the record: SQLite folded its -wal back in
+    engine = open_database(f"sqlite:///{demo / 'exo-session.db'}")
     try:
         with record_session(engine) as orm:
             session = orm.scalars(select(TherapySession).order_by(TherapySession.id.desc())).first()
