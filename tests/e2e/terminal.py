@@ -96,3 +96,13 @@ class Window:
         finally:
             if self.process.poll() is None:
                 self.process.kill()
+
+
+def quit_from_the_home_screen(window: Window) -> None:
+    """The patient app's home shown, Q quits it with exit code 0; the window closed either way."""
+    try:
+        window.read_until("Start the next session")
+        window.type(b"q")
+        assert window.exit_code() == 0
+    finally:
+        window.close()

@@ -21,7 +21,7 @@ import pytest
 from app.parser import build_parser
 from db.demo import DEMO_CLINICIAN, DEMO_PASSPHRASE
 from tests.e2e.relaxed_deadlines import RELAXED_ENV, relaxed
-from tests.e2e.terminal import Window
+from tests.e2e.terminal import Window, quit_from_the_home_screen
 from tests.emulated_rigs import EXO
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -181,13 +181,7 @@ def run_asking_passphrases(command: str, folder: Path, env: dict) -> tuple[int, 
 
 
 def run_patient_app(command: str, folder: Path, env: dict) -> None:
-    window = Window(shlex.split(command), cwd=folder, env=env)
-    try:
-        window.read_until("Start the next session")
-        window.type(b"q")
-        assert window.exit_code() == 0
-    finally:
-        window.close()
+    quit_from_the_home_screen(Window(shlex.split(command), cwd=folder, env=env))
 
 
 def run_in_real_time(command: str, folder: Path, env: dict) -> None:

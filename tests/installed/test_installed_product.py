@@ -31,7 +31,7 @@ from db.database import head_revision
 from db.demo import DEMO_CLINICIAN, DEMO_PASSPHRASE
 from tests.app.clinic_world import wait_for_log
 from tests.e2e.short_protocols import short_protocol_file
-from tests.e2e.terminal import HANG_S, Window
+from tests.e2e.terminal import HANG_S, Window, quit_from_the_home_screen
 from tests.installed.built import PACKAGES, ROOT, build_wheel
 from tests.throwaway_tls import free_port
 
@@ -109,13 +109,7 @@ def record(installed) -> str:
     url = f"sqlite:///{installed.home / 'exo-session.db'}"
     with pytest.MonkeyPatch.context() as environment:  # a module's fixture: set up before the tests' own
         as_a_user_runs_it(environment, installed)
-        window = installed.window("--db", url, "--demo", "--rig", "sim")
-        try:
-            window.read_until("Start the next session")
-            window.type(b"q")
-            assert window.exit_code() == 0
-        finally:
-            window.close()
+        quit_from_the_home_screen(installed.window("--db", url, "--demo", "--rig", "sim"))
     return url
 
 
