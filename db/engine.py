@@ -22,6 +22,7 @@ from sqlalchemy.engine import URL, Connection, Engine, make_url
 from sqlalchemy.exc import ArgumentError, DataError, DBAPIError, IntegrityError, OperationalError
 
 from db.errors import DatabaseBusyError, DatabaseUnavailableError, InvalidRecordError, RecordError, RecordRefusedError
+from protocols.atomic_write import PRIVATE_MODE, SQLITE_SIDE_FILES
 
 DATA_DIR_ENV = "EXO_SESSION_DATA_DIR"
 DB_URL_ENV = "EXO_SESSION_DB"
@@ -46,8 +47,7 @@ SPOOL_LOCK_KEY = 0x65786F02
 IDENTIFIER_LOCK_KEY = 0x65786F03
 
 
-#: The record, its side files and every file that holds what it holds: its owner's alone (docs/security.md).
-PRIVATE_FILE_MODE = 0o600
+#: The record's folders: their owner's alone (docs/security.md); its files are PRIVATE_MODE (0600).
 PRIVATE_FOLDER_MODE = 0o700
 #: Access of the group and of others: none on the record's files, whatever the umask.
 _SHARED_BITS = 0o077
@@ -246,11 +246,9 @@ def _make_private(database: Path, *, exists: bool) -> None:
     """A new record made empty and 0600 before SQLite opens it: SQLite gives its -wal, -shm and
     -journal the main file's mode, so none of them is ever readable by another account, whatever
     the umask. An old one, and its side files and spools, readable by others is tightened."""
-    from protocols.atomic_write import SQLITE_SIDE_FILES  # pure data, loaded with the record anyway
-
     if not exists:
         try:
-            os.close(os.open(database, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, PRIVATE_FILE_MODE))
+            os.close(os.open(database, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, PRIVATE_MODE))
             return
         except FileExistsError:
             pass  # another program opening the new record made it a moment ago: looked at as an old one
