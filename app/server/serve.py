@@ -28,7 +28,8 @@ from app.printable import printable
 from app.server.addresses import is_loopback
 from app.server.api import MAX_BODY_BYTES, RATE_PER_MINUTE, make_server_app
 from app.server.housekeeping import housekeeping
-from db.engine import PRIVATE_FILE_MODE, tighten
+from db.engine import tighten
+from protocols.atomic_write import PRIVATE_MODE
 
 
 def check_tls(host: str, certfile: Path | None, keyfile: Path | None, prog: str) -> None:
@@ -87,13 +88,16 @@ def server_config(
 
 
 @contextmanager
-def _stopping_quietly() -> Iterator[None]:
+def _stopping_quietly(server: uvicorn.Server) -> Iterator[None]:
     """SIGINT and SIGTERM stop the server gracefully (uvicorn's own handlers), then the command ends
-    with 0: uvicorn raises the signal again once stopped, and without this the process died of it."""
+    with 0: uvicorn raises the signal again once stopped, and without this the process died of it.
+    Until uvicorn installs its handlers, and after, the signal goes to the same `handle_exit`: one
+    that came before it started (just after "serving" was said) stops it as it starts, instead of
+    being dropped and leaving the server running."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    before = {sig: signal.signal(sig, lambda *_: None) for sig in (signal.SIGINT, signal.SIGTERM)}
+    before = {sig: signal.signal(sig, server.handle_exit) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
@@ -105,7 +109,7 @@ def _private_log(path: Path) -> TextIO:
     """The request log opened to append, its owner's alone (0600) from the first line: it names
     devices, patients' sessions and addresses. An old one readable by others is tightened."""
     tighten([path], "the request log")
-    descriptor = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, PRIVATE_FILE_MODE)
+    descriptor = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, PRIVATE_MODE)
     return os.fdopen(descriptor, "a", encoding="utf-8")
 
 
@@ -154,9 +158,10 @@ def serve(
             raise UsageError(f"{prog}: cannot listen on {host}:{port}: {error.strerror or error}") from None
         scheme = "https" if certfile else "http"
         shown = f"[{host}]" if ":" in host else host
-        log(f"exo-session server: serving {scheme}://{shown}:{sock.getsockname()[1]} (Ctrl-C stops)")
-        with _stopping_quietly(), housekeeping(engine, log):
-            server.run(sockets=[sock])
+        with _stopping_quietly(server):  # before "serving" is said: a signal from whoever heard it stops the server
+            log(f"exo-session server: serving {scheme}://{shown}:{sock.getsockname()[1]} (Ctrl-C stops)")
+            with housekeeping(engine, log):
+                server.run(sockets=[sock])
         log("exo-session server: stopped")
     finally:
         log.close()
